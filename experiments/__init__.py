@@ -1,0 +1,1 @@
+"""Experiment configs, the runner, metrics, tables, plots and the command line."""

@@ -1,0 +1,222 @@
+"""What a user brings besides the robot: ``planes.yaml`` and ``touches.csv`` (DESIGN §5)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .errors import InputError
+from .robots import ANGLE_UNITS, write_atomically
+from .yamlio import check_keys, line_of, number, read_yaml
+
+MIN_TOUCHES_PER_PLANE = 3
+PARALLEL_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class PlaneSpec:
+    """What is known about one plane ``n . x = offset``: a unit normal and/or an offset, or neither."""
+
+    label: str
+    normal: np.ndarray | None = None
+    offset: float | None = None
+
+
+@dataclass(frozen=True)
+class Gauge:
+    """A known distance between parallel planes: ``offset(second) = offset(first) + distance``,
+    both measured along the first plane's normal."""
+
+    first: str
+    second: str
+    distance: float
+
+
+@dataclass(frozen=True)
+class PlaneSet:
+    planes: dict[str, PlaneSpec]
+    gauges: list[Gauge] = field(default_factory=list)
+
+    @property
+    def labels(self) -> list[str]:
+        return list(self.planes)
+
+
+@dataclass(frozen=True)
+class TouchSet:
+    """Joint readings (m, n) in radians and the plane label of each touch, in recording order."""
+
+    labels: np.ndarray
+    q: np.ndarray
+    source: str = "<memory>"
+    lines: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def subset(self, index) -> "TouchSet":
+        index = np.asarray(index)
+        return TouchSet(self.labels[index], self.q[index], self.source,
+                        None if self.lines is None else self.lines[index])
+
+    def indices_of(self, label: str) -> np.ndarray:
+        return np.flatnonzero(self.labels == label)
+
+
+def unit_normal(values, *, file, line, field_name) -> np.ndarray:
+    arr = np.asarray(values, dtype=float) if isinstance(values, list) else None
+    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.linalg.norm(arr) == 0:
+        raise InputError(f"normal must be three finite numbers, not all zero; got {values!r}",
+                         file=file, line=line, field=field_name)
+    return arr / np.linalg.norm(arr)
+
+
+def load_planes(path) -> PlaneSet:
+    """Read ``planes.yaml``; an empty mapping for a plane means nothing is known about it."""
+    file = str(path)
+    data = read_yaml(path)
+    check_keys(data, {"planes", "gauges"}, file=file, field_prefix="")
+    raw = data.get("planes")
+    if not isinstance(raw, dict) or not [k for k in raw if k != "__line__"]:
+        raise InputError("expected a non-empty mapping of plane labels", file=file, field="planes")
+    planes = {}
+    for label, node in raw.items():
+        if label == "__line__":
+            continue
+        label = str(label)
+        where = f"planes.{label}"
+        node = {} if node is None else node
+        if not isinstance(node, dict):
+            raise InputError("expected a mapping {normal, offset}", file=file, field=where)
+        check_keys(node, {"normal", "offset"}, file=file, field_prefix=where + ".")
+        normal = offset = None
+        if node.get("normal") is not None:
+            raw_normal = node["normal"]
+            normal = unit_normal(raw_normal, file=file, line=line_of(node), field_name=where + ".normal")
+        if node.get("offset") is not None:
+            if normal is None:
+                raise InputError("an offset needs a known normal", file=file, line=line_of(node),
+                                 field=where + ".offset")
+            offset = number(node, "offset", file=file, field=where + ".offset") / np.linalg.norm(raw_normal)
+        planes[label] = PlaneSpec(label, normal, offset)
+    gauges = []
+    for i, node in enumerate(data.get("gauges") or []):
+        where = f"gauges[{i}]"
+        if not isinstance(node, dict):
+            raise InputError("expected a mapping {planes: [A, B], distance}", file=file, field=where)
+        check_keys(node, {"planes", "distance"}, file=file, field_prefix=where + ".")
+        pair = node.get("planes")
+        if not isinstance(pair, list) or len(pair) != 2 or pair[0] == pair[1]:
+            raise InputError("planes must name two different planes", file=file, line=line_of(node),
+                             field=where + ".planes")
+        for label in map(str, pair):
+            if label not in planes:
+                raise InputError(f"plane {label!r} is not defined under planes", file=file,
+                                 line=line_of(node), field=where + ".planes")
+        first, second = planes[str(pair[0])], planes[str(pair[1])]
+        if first.normal is not None and second.normal is not None and \
+                np.linalg.norm(np.cross(first.normal, second.normal)) > PARALLEL_TOLERANCE:
+            raise InputError(f"gauge between planes {first.label!r} and {second.label!r} that are not "
+                             "parallel", file=file, line=line_of(node), field=where + ".planes")
+        distance = number(node, "distance", file=file, field=where + ".distance")
+        gauges.append(Gauge(first.label, second.label, distance))
+    return PlaneSet(planes, gauges)
+
+
+def save_planes(planes: PlaneSet, path) -> None:
+    data = {"planes": {}}
+    for label, spec in planes.planes.items():
+        node = {}
+        if spec.normal is not None:
+            node["normal"] = [float(v) for v in spec.normal]
+        if spec.offset is not None:
+            node["offset"] = float(spec.offset)
+        data["planes"][label] = node
+    if planes.gauges:
+        data["gauges"] = [{"planes": [g.first, g.second], "distance": float(g.distance)} for g in planes.gauges]
+    write_atomically(path, yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+
+
+def load_touches(path, *, n_joints: int, planes: PlaneSet | None = None, angle_unit: str = "rad",
+                 min_per_plane: int = MIN_TOUCHES_PER_PLANE) -> TouchSet:
+    """Read ``touches.csv`` (header ``plane,q1..qN``; extra columns are ignored), validated."""
+    return _read_joint_csv(path, n_joints=n_joints, angle_unit=angle_unit, with_plane=True,
+                           planes=planes, min_per_plane=min_per_plane)
+
+
+def load_joints(path, *, n_joints: int, angle_unit: str = "rad") -> np.ndarray:
+    """Read a ``q1..qN`` CSV of joint readings (for prediction) into radians."""
+    return _read_joint_csv(path, n_joints=n_joints, angle_unit=angle_unit, with_plane=False).q
+
+
+def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_per_plane=0) -> TouchSet:
+    file = str(path)
+    try:
+        handle = open(path, newline="")
+    except OSError as exc:
+        raise InputError(f"cannot read file ({exc.strerror})", file=file) from None
+    with handle:
+        rows = list(csv.reader(handle))
+    rows = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
+    if not rows:
+        raise InputError("file is empty", file=file)
+    header_line, header = rows[0]
+    header = [h.strip() for h in header]
+    needed = (["plane"] if with_plane else []) + [f"q{j + 1}" for j in range(n_joints)]
+    missing = [h for h in needed if h not in header]
+    if missing:
+        extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
+        hint = f"; the robot has {n_joints} joints" + (f" but the file has {', '.join(extra_q)}" if extra_q else "")
+        raise InputError(f"header lacks column(s) {', '.join(missing)}{hint}", file=file, line=header_line)
+    extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
+    if extra_q:
+        raise InputError(f"the robot has {n_joints} joints but the header has {', '.join(extra_q)}",
+                         file=file, line=header_line)
+    if len(rows) == 1:
+        raise InputError("file has a header but no readings", file=file)
+    col = {h: header.index(h) for h in needed}
+    to_rad = ANGLE_UNITS[angle_unit]
+    labels, q, lines = [], np.empty((len(rows) - 1, n_joints)), []
+    for k, (line, row) in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise InputError(f"expected {len(header)} columns as in the header, got {len(row)}",
+                             file=file, line=line)
+        for j in range(n_joints):
+            name = f"q{j + 1}"
+            text = row[col[name]].strip()
+            try:
+                value = float(text)
+            except ValueError:
+                raise InputError(f"not a number: {text!r}", file=file, line=line, field=name) from None
+            if not math.isfinite(value):
+                raise InputError(f"reading is {text}", file=file, line=line, field=name)
+            q[k, j] = value * to_rad
+        if with_plane:
+            label = row[col["plane"]].strip()
+            if planes is not None and label not in planes.planes:
+                raise InputError(f"plane {label!r} is not defined in the planes file "
+                                 f"(defined: {', '.join(planes.labels)})", file=file, line=line, field="plane")
+            labels.append(label)
+        lines.append(line)
+    touches = TouchSet(np.array(labels if with_plane else [""] * len(q)), q, file, np.array(lines))
+    if with_plane:
+        for label in dict.fromkeys(labels):
+            count = int((touches.labels == label).sum())
+            if count < min_per_plane:
+                raise InputError(f"plane {label!r} has {count} touch(es); at least {min_per_plane} are "
+                                 "needed to constrain a plane", file=file, field="plane")
+    return touches
+
+
+def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad") -> None:
+    from_rad = 1.0 / ANGLE_UNITS[angle_unit]
+    n = touches.q.shape[1]
+    lines = ["plane," + ",".join(f"q{j + 1}" for j in range(n))]
+    lines += [f"{label}," + ",".join(repr(float(v * from_rad)) for v in row)
+              for label, row in zip(touches.labels, touches.q)]
+    write_atomically(path, "\n".join(lines) + "\n")

@@ -1,0 +1,145 @@
+"""Identifiability of a plane-constraint problem: what the data can and cannot determine.
+
+Along a symmetry direction v of the problem (uniform length scaling, and for
+normal-consistency a base rotation) the Jacobian obeys J v = g(r) exactly, so away from a
+consistent point it looks "near-null" with a size set by the residual, not by the data's
+geometry.  The analysis therefore removes that part (J - sum_k g_k w_k', with w_k dual to the v_k
+and orthogonal to the exact null directions of J, which it thus keeps) and takes the SVD of what
+remains: the structure the data would have at a consistent point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .problem import HOMOGENEITY_DEGREE, Problem
+
+DEFAULT_RANK_TOLERANCE = 1e-8
+COEFFICIENT_CUTOFF = 1e-6
+
+
+@dataclass
+class IdentifiabilityReport:
+    parameters: list[str]
+    unknowns: list[str]
+    rank: int
+    n_unknowns: int
+    n_residuals: int
+    condition_number: float
+    singular_values: list[float]
+    observability: dict[str, float]
+    unidentifiable: list[str]
+    scale_observable: bool
+    minimal_set: list[str]
+    fixed: list[str]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        lines = [
+            f"{self.n_residuals} residuals, {self.n_unknowns} unknowns ({len(self.parameters)} robot "
+            f"parameters + {self.n_unknowns - len(self.parameters)} plane parameters)",
+            f"numerical rank {self.rank} of {self.n_unknowns}; condition number {self.condition_number:.3g}",
+            "observability: " + ", ".join(f"{k} = {v:.3g}" for k, v in self.observability.items()),
+            "length scale: " + ("observable" if self.scale_observable else
+                                "NOT observable (no gauge or known plane offset fixes it)"),
+        ]
+        if self.unidentifiable:
+            lines.append("unidentifiable directions (held at nominal by the default free set):")
+            lines += [f"  - {d}" for d in self.unidentifiable]
+            lines.append("parameters held at nominal: " + ", ".join(self.fixed))
+        else:
+            lines.append("every parameter is identifiable")
+        return "\n".join(lines)
+
+
+def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAULT_RANK_TOLERANCE):
+    """The Jacobian with the residual-driven part along each symmetry direction removed, the
+    symmetry directions as (name, v) pairs, and an orthonormal basis of J's own null space."""
+    x = problem.x0 if x is None else np.asarray(x)
+    J = problem.jacobian(x)
+    _, s, Vt = np.linalg.svd(J, full_matrices=False)
+    exact_null = Vt[(s > rank_tolerance * s[0]).sum():].T
+    symmetries = problem.symmetry_directions(x)
+    V = np.array([v - exact_null @ (exact_null.T @ v) for _, v, _ in symmetries]).T
+    W = V @ np.linalg.pinv(V.T @ np.array([v for _, v, _ in symmetries]).T).T
+    G = np.array([g for _, _, g in symmetries]).T
+    return J - G @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
+
+
+def _format_direction(coefficients: np.ndarray, names: list[str]) -> str:
+    """``"d3 - d2"``-style text for a null direction given in physical units."""
+    c = coefficients / np.abs(coefficients).max()
+    keep = np.flatnonzero(np.abs(c) > COEFFICIENT_CUTOFF)
+    if c[keep[-1]] < 0:
+        c = -c
+    terms = sorted(keep, key=lambda j: (c[j] < 0, j))
+    words = [names[j] if abs(abs(c[j]) - 1) < 1e-6 else f"{abs(c[j]):.3g} {names[j]}" for j in terms]
+    return words[0] + "".join(f" {'-' if c[j] < 0 else '+'} {w}" for j, w in zip(terms[1:], words[1:]))
+
+
+def _sparse_basis(null: np.ndarray) -> np.ndarray:
+    """Rows spanning the same space as the columns of ``null``, in reduced row echelon form."""
+    A = null.T.copy()
+    row = 0
+    for col in range(A.shape[1]):
+        if row == len(A):
+            break
+        pivot = row + np.argmax(np.abs(A[row:, col]))
+        if abs(A[pivot, col]) < 1e-9:
+            continue
+        A[[row, pivot]] = A[[pivot, row]]
+        A[row] /= A[row, col]
+        others = np.arange(len(A)) != row
+        A[others] -= np.outer(A[others, col], A[row])
+        row += 1
+    return A[:row]
+
+
+def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> IdentifiabilityReport:
+    """Rank, conditioning, observability indices, named null directions, scale observability and
+    a minimal identifiable parameter set (QR with column pivoting, planes always free)."""
+    tol = DEFAULT_RANK_TOLERANCE if rank_tolerance is None else rank_tolerance
+    J, symmetries, exact_null = structural_jacobian(problem, x, tol)
+    _, s, Vt = np.linalg.svd(J, full_matrices=False)
+    rank = int((s > tol * s[0]).sum())
+    null = Vt[rank:].T
+    names = problem.unknown_names
+    directions = [_format_direction(row * problem.scale, names) for row in _sparse_basis(exact_null)]
+    explained = [exact_null]
+    scale_observable = True
+    for k, (name, v) in enumerate(symmetries):
+        if null.shape[1] and np.linalg.norm(null.T @ v) > (1 - 1e-6) * np.linalg.norm(v):
+            scale_observable &= k != 0
+            directions.append(name)
+            explained.append(v[:, None] / np.linalg.norm(v))
+    basis = np.linalg.qr(np.hstack(explained))[0] if sum(e.shape[1] for e in explained) else None
+    rest = null if basis is None else null - basis @ (basis.T @ null)
+    u, sv, _ = np.linalg.svd(rest, full_matrices=False)
+    rest = u[:, sv > 1e-6]
+    directions += [_format_direction(row * problem.scale, names) for row in _sparse_basis(rest)]
+    k = problem.n_params
+    Jp = J[:, :k]
+    if problem.has_unknown_planes:
+        Q, _ = np.linalg.qr(J[:, k:])
+        Jp = Jp - Q @ (Q.T @ Jp)
+    _, R, piv = scipy.linalg.qr(Jp, mode="economic", pivoting=True)
+    diag = np.abs(np.diag(R))
+    param_rank = int((diag > tol * diag[0]).sum())
+    minimal = [problem.free_names[j] for j in sorted(piv[:param_rank])]
+    sr = s[:rank]
+    observability = {
+        "O1": float(np.prod(sr ** (1.0 / rank)) / np.sqrt(J.shape[0])),
+        "O2": float(sr[-1] / sr[0]),
+        "O3": float(sr[-1]),
+        "O4 (noise amplification)": float(sr[-1] ** 2 / sr[0]),
+    }
+    return IdentifiabilityReport(
+        parameters=list(problem.free_names), unknowns=list(names), rank=rank, n_unknowns=len(names),
+        n_residuals=J.shape[0], condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],
+        observability=observability, unidentifiable=directions, scale_observable=scale_observable,
+        minimal_set=minimal, fixed=[n for n in problem.free_names if n not in minimal])

@@ -1,0 +1,421 @@
+"""The common problem spec every solver back-end consumes (DESIGN §3, §6).
+
+A :class:`Problem` stacks the unknowns ``x`` = [free link-parameter errors, plane parameters],
+each scaled so one unit is about one length unit of tip motion (angles are multiplied by the
+robot's reach).  It yields residuals ``r(x)`` and their analytic Jacobian for one of three
+formulations, the diagonal regulariser ``Lambda`` of the paper's eq. 8, optional box bounds,
+and maps a solution back to a robot and planes.  Every back-end minimises the same objective
+``0.5 |r(x)|^2 + 0.5 x' Lambda x`` from ``x = 0`` (the nominal robot, fitted planes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from .data import PlaneSet, TouchSet
+from .errors import InputError
+from .kinematics import Robot, forward_kinematics, tip_jacobian
+
+FORMULATIONS = ("aligned-difference", "normal-consistency", "point-to-plane")
+HOMOGENEITY_DEGREE = {"aligned-difference": 1, "normal-consistency": 4, "point-to-plane": 1}
+NUMPY_XP = SimpleNamespace(
+    rows=lambda A, i: A[i], stack=lambda rows: np.stack(rows), sum_rows=lambda A: A.sum(axis=0),
+    concat=lambda parts: np.concatenate([np.ravel(np.transpose(p)) for p in parts]), sqrt=np.sqrt)
+
+
+def casadi_xp():
+    """The array operations :meth:`Problem.residual_from_tips` needs, for CasADi matrices."""
+    import casadi as ca
+
+    return SimpleNamespace(rows=lambda A, i: A[i, :], stack=lambda rows: ca.vertcat(*rows),
+                           sum_rows=ca.sum1, concat=lambda parts: ca.vertcat(*[ca.vec(p) for p in parts]),
+                           sqrt=ca.sqrt)
+
+
+def _cross(u, v, xp):
+    """Cross product of (3, K) stacks of column vectors."""
+    r = xp.rows
+    return xp.stack([r(u, 1) * r(v, 2) - r(u, 2) * r(v, 1), r(u, 2) * r(v, 0) - r(u, 0) * r(v, 2),
+                     r(u, 0) * r(v, 1) - r(u, 1) * r(v, 0)])
+
+
+def _cross_jac(u, dv):
+    """u x dv for u (K, 3) and dv (K, 3, k): the derivative of u x v along each column of dv."""
+    return np.cross(u[:, :, None], dv, axisa=1, axisb=1, axisc=1)
+
+
+def _tangent_basis(n):
+    helper = np.eye(3)[np.argmin(np.abs(n))]
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(n, t1)
+
+
+@dataclass
+class PlaneGroup:
+    """Planes tied by gauges: one normal, one offset; member ``label`` sits ``shift`` further along it."""
+
+    labels: list[str]
+    shifts: dict[str, float]
+    normal: np.ndarray
+    offset: float
+    normal_known: bool
+    offset_known: bool
+    tangents: tuple[np.ndarray, np.ndarray] | None = None
+
+
+class Problem:
+    """Plane-constraint identification problem; build it with :func:`build_problem`."""
+
+    def __init__(self, robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str,
+                 free_names: list[str], ridge, bounds):
+        if formulation not in FORMULATIONS:
+            raise InputError(f"unknown formulation {formulation!r} (choose from {', '.join(FORMULATIONS)})",
+                             field="formulation")
+        self.robot, self.planes, self.touches, self.formulation = robot, planes, touches, formulation
+        self.parameter_names = robot.parameter_names
+        unknown = [n for n in free_names if n not in self.parameter_names]
+        if unknown:
+            raise InputError(f"unknown parameter(s) {', '.join(unknown)} (the robot has "
+                             f"{', '.join(self.parameter_names)})", field="free")
+        self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
+        self.free_names = list(free_names)
+        self.p0 = robot.parameters
+        self.reach = robot.reach
+        self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
+        self._check_labels()
+        self.groups = self._plane_groups()
+        self.group_of = {label: g for g, grp in enumerate(self.groups) for label in grp.labels}
+        self._build_rows()
+        self._layout_planes()
+        self.scale = np.concatenate([self.param_scale, self.plane_scale])
+        self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
+        lo = self._per_unknown(bounds and {k: v[0] for k, v in bounds.items()}, "bounds", -np.inf)
+        hi = self._per_unknown(bounds and {k: v[1] for k, v in bounds.items()}, "bounds", np.inf)
+        self.lower, self.upper = (lo / self.scale, hi / self.scale) if bounds else (None, None)
+
+    # -- structure ------------------------------------------------------------------------------
+    def _check_labels(self):
+        for label in dict.fromkeys(self.touches.labels):
+            if label not in self.planes.planes:
+                raise InputError(f"touches use plane {label!r} that the planes file does not define "
+                                 f"(defined: {', '.join(self.planes.labels)})", file=self.touches.source,
+                                 field="plane")
+
+    def _plane_groups(self) -> list[PlaneGroup]:
+        root = {label: label for label in self.planes.labels}
+        shift = {label: 0.0 for label in self.planes.labels}
+
+        def find(label):
+            total = 0.0
+            while root[label] != label:
+                total += shift[label]
+                label = root[label]
+            return label, total
+
+        for g in self.planes.gauges:
+            (ra, sa), (rb, sb) = find(g.first), find(g.second)
+            if ra == rb:
+                raise InputError(f"gauges tie {g.first!r} and {g.second!r} twice", field="gauges")
+            root[rb], shift[rb] = ra, sa + g.distance - sb
+        tips = forward_kinematics(self.robot, self.touches.q)
+        used = set(self.touches.labels)
+        groups = []
+        for r in dict.fromkeys(find(label)[0] for label in self.planes.labels):
+            members = [label for label in self.planes.labels if find(label)[0] == r]
+            if not used.intersection(members):
+                continue
+            shifts = {label: find(label)[1] for label in members}
+            groups.append(self._initial_group(members, shifts, tips))
+        return groups
+
+    def _initial_group(self, members, shifts, tips) -> PlaneGroup:
+        specs = [self.planes.planes[label] for label in members]
+        known_normals = [s.normal for s in specs if s.normal is not None]
+        touched = [label for label in members if label in set(self.touches.labels)]
+        if known_normals:
+            normal = known_normals[0]
+            signs = {s.label: float(np.sign(s.normal @ normal)) for s in specs if s.normal is not None}
+        else:
+            centred = np.vstack([tips[self.touches.labels == label] - tips[self.touches.labels == label].mean(0)
+                                 for label in touched])
+            normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
+            signs = {}
+            if len(touched) > 1:
+                a, b = touched[0], touched[1]
+                gap = (tips[self.touches.labels == b] @ normal).mean() - (tips[self.touches.labels == a] @ normal).mean()
+                if np.sign(gap) != np.sign(shifts[b] - shifts[a]):
+                    normal = -normal
+        known_offsets = [(s.label, signs[s.label] * s.offset - shifts[s.label]) for s in specs if s.offset is not None]
+        if known_offsets:
+            offset = known_offsets[0][1]
+            for label, value in known_offsets[1:]:
+                if abs(value - offset) > 1e-9 * max(1.0, abs(offset)):
+                    raise InputError(f"known offsets of {known_offsets[0][0]!r} and {label!r} contradict the "
+                                     "gauge distance between them", field=f"planes.{label}.offset")
+        else:
+            offset = float(np.mean(np.concatenate([tips[self.touches.labels == label] @ normal - shifts[label]
+                                                   for label in touched])))
+        return PlaneGroup(members, shifts, normal, offset, bool(known_normals), bool(known_offsets),
+                          None if known_normals else _tangent_basis(normal))
+
+    def _build_rows(self):
+        labels = self.touches.labels
+        if self.formulation == "aligned-difference":
+            first, second = [], []
+            for g, grp in enumerate(self.groups):
+                if not grp.normal_known:
+                    raise InputError("aligned-difference needs every plane's normal; add one or use "
+                                     "point-to-plane", field=f"planes.{grp.labels[0]}.normal")
+                idx = np.flatnonzero(np.isin(labels, grp.labels))
+                first.append(idx[:-1])
+                second.append(idx[1:])
+            self.pair_first, self.pair_second = np.concatenate(first), np.concatenate(second)
+        elif self.formulation == "normal-consistency":
+            quads = []
+            for label in dict.fromkeys(labels):
+                idx = self.touches.indices_of(label)
+                quads += [idx[j:j + 4] for j in range(len(idx) - 3)]
+            if not quads:
+                raise InputError("normal-consistency needs at least 4 touches on one plane", field="plane")
+            self.quads = np.array(quads)
+            z1, z2 = self._normals_of_quads(forward_kinematics(self.robot, self.touches.q).T, NUMPY_XP)
+            self.quad_weight = 1.0 / (np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0))
+        self.touch_group = np.array([self.group_of[label] for label in labels])
+        self.touch_shift = np.array([self.groups[self.group_of[label]].shifts[label] for label in labels])
+
+    def _layout_planes(self):
+        """Plane unknowns: two tangent-tilt coordinates per unknown normal, one per unknown offset."""
+        names, scale, self.normal_slot, self.offset_slot = [], [], {}, {}
+        if self.formulation == "point-to-plane":
+            for g, grp in enumerate(self.groups):
+                tag = "+".join(grp.labels)
+                if not grp.normal_known:
+                    self.normal_slot[g] = len(names)
+                    names += [f"tilt1_{tag}", f"tilt2_{tag}"]
+                    scale += [1.0 / self.reach] * 2
+                if not grp.offset_known:
+                    self.offset_slot[g] = len(names)
+                    names.append(f"offset_{tag}")
+                    scale.append(1.0)
+        self.plane_names, self.plane_scale = names, np.array(scale)
+        self.unknown_names = self.free_names + names
+
+    def _per_unknown(self, value, what, default, allow_planes=True) -> np.ndarray:
+        out = np.full(self.n_unknowns, float(default))
+        if value is None:
+            return out
+        if np.isscalar(value):
+            out[:len(self.free_names)] = float(value)
+            return out
+        for name, v in value.items():
+            allowed = self.unknown_names if allow_planes else self.free_names
+            if name not in allowed:
+                raise InputError(f"{name!r} is not a free unknown (free: {', '.join(allowed)})", field=what)
+            out[self.unknown_names.index(name)] = float(v)
+        return out
+
+    # -- sizes and maps -------------------------------------------------------------------------
+    @property
+    def n_unknowns(self) -> int:
+        return len(self.free_names) + len(self.plane_names)
+
+    @property
+    def n_params(self) -> int:
+        return len(self.free_names)
+
+    @property
+    def n_residuals(self) -> int:
+        return {"aligned-difference": lambda: len(self.pair_first),
+                "normal-consistency": lambda: 3 * len(self.quads),
+                "point-to-plane": lambda: len(self.touches)}[self.formulation]()
+
+    @property
+    def has_unknown_planes(self) -> bool:
+        return bool(self.plane_names)
+
+    @property
+    def x0(self) -> np.ndarray:
+        return np.zeros(self.n_unknowns)
+
+    def parameters_at(self, x) -> np.ndarray:
+        p = self.p0.copy()
+        p[self.free_index] += self.param_scale * np.asarray(x)[:self.n_params]
+        return p
+
+    def robot_at(self, x) -> Robot:
+        return self.robot.with_parameters(self.parameters_at(x))
+
+    def parameter_errors(self, x) -> dict[str, float]:
+        """Identified error of every robot parameter (zero where held at nominal)."""
+        return dict(zip(self.parameter_names, self.parameters_at(x) - self.p0))
+
+    def plane_state(self, x_planes, xp=NUMPY_XP):
+        """Per plane group, its unit normal (3, G) and offset (G,) for the plane unknowns given."""
+        normals, offsets = [], []
+        for g, grp in enumerate(self.groups):
+            n = grp.normal
+            if g in self.normal_slot:
+                k = self.normal_slot[g]
+                t1, t2 = grp.tangents
+                u, v = x_planes[k] / self.reach, x_planes[k + 1] / self.reach
+                w = [n[c] + u * t1[c] + v * t2[c] for c in range(3)]
+                norm = xp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+                n = [w[c] / norm for c in range(3)]
+            else:
+                n = [float(c) for c in n]
+            normals.append(n)
+            offsets.append(grp.offset + x_planes[self.offset_slot[g]] if g in self.offset_slot else grp.offset)
+        return normals, offsets
+
+    def planes_at(self, x) -> dict[str, tuple[np.ndarray, float]]:
+        """Each touched plane's (unit normal, offset) at ``x`` (point-to-plane estimates them;
+        the other formulations keep the initial fit)."""
+        normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
+        return {label: (np.array(normals[g], dtype=float), float(offsets[g]) + grp.shifts[label])
+                for g, grp in enumerate(self.groups) for label in grp.labels}
+
+    def length_direction(self, x=None) -> np.ndarray:
+        """The uniform length-scaling direction in x-space (every length and unknown offset grows
+        in proportion); the residual is homogeneous along it unless a gauge or known offset
+        sets the scale."""
+        x = self.x0 if x is None else np.asarray(x)
+        p = self.parameters_at(x)
+        ell = np.zeros(self.n_unknowns)
+        is_length = self.robot.is_length[self.free_index]
+        ell[:self.n_params][is_length] = p[self.free_index][is_length] / self.param_scale[is_length]
+        _, offsets = self.plane_state(x[self.n_params:])
+        for g, k in self.offset_slot.items():
+            ell[self.n_params + k] = offsets[g]
+        return ell
+
+    def length_ratio(self, x) -> float:
+        """|link lengths at x| / |nominal link lengths|: near zero means the collapse of DESIGN §2."""
+        lengths = self.robot.is_length
+        return float(np.linalg.norm(self.parameters_at(x)[lengths]) / np.linalg.norm(self.p0[lengths]))
+
+    def symmetry_directions(self, x=None) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Directions v along which the residual only transforms, J v = g(r): uniform length
+        scaling for every formulation (g = deg * r), and, for normal-consistency, which no plane
+        pose anchors, a rotation of the base about z (theta1; g = e_z x r per residual triple).
+        Returns (name, v, g) triples; a direction is unobservable exactly when data consistent
+        with the model cannot tell it apart."""
+        x = self.x0 if x is None else np.asarray(x)
+        r = self.residual(x)
+        out = [("length scale (all lengths and unknown plane offsets in proportion)",
+                self.length_direction(x), HOMOGENEITY_DEGREE[self.formulation] * r)]
+        if self.formulation == "normal-consistency" and "theta1" in self.free_names:
+            v = np.zeros(self.n_unknowns)
+            k = self.free_names.index("theta1")
+            v[k] = 1.0 / self.param_scale[k]
+            rows = r.reshape(-1, 3)
+            out.append(("base rotation about z (theta1)", v,
+                        np.cross(np.array([0.0, 0.0, 1.0]), rows).ravel()))
+        return out
+
+    # -- residuals ------------------------------------------------------------------------------
+    def _normals_of_quads(self, P, xp):
+        a, b, c, d = (self.quads[:, j] for j in range(4))
+        z1 = _cross(P[:, c] - P[:, b], P[:, b] - P[:, a], xp)
+        z2 = _cross(P[:, d] - P[:, c], P[:, c] - P[:, b], xp)
+        return z1, z2
+
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        """Residuals from tip positions P (3, m) and plane state; generic over numpy and CasADi."""
+        if self.formulation == "aligned-difference":
+            n = np.array([self.groups[g].normal for g in self.touch_group[self.pair_second]]).T
+            target = self.touch_shift[self.pair_second] - self.touch_shift[self.pair_first]
+            return xp.concat([xp.sum_rows(n * (P[:, self.pair_second] - P[:, self.pair_first])) - target])
+        if self.formulation == "normal-consistency":
+            z1, z2 = self._normals_of_quads(P, xp)
+            return xp.concat([_cross(z2, z1, xp) * self.quad_weight])
+        rows = []
+        for g, grp in enumerate(self.groups):
+            idx = np.flatnonzero(self.touch_group == g)
+            n = normals[g]
+            rows.append(n[0] * P[:, idx][0:1, :] + n[1] * P[:, idx][1:2, :] + n[2] * P[:, idx][2:3, :]
+                        - (offsets[g] + self.touch_shift[idx][None, :]))
+        return self._scatter_groups(rows, xp)
+
+    def _scatter_groups(self, rows, xp):
+        order = np.concatenate([np.flatnonzero(self.touch_group == g) for g in range(len(self.groups))])
+        stacked = xp.concat([r for r in rows])
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(len(order))
+        return stacked[inverse.tolist()]
+
+    def residual(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        P = forward_kinematics(self.robot, self.touches.q, self.parameters_at(x)).T
+        normals, offsets = self.plane_state(x[self.n_params:])
+        return self.residual_from_tips(P, normals, offsets)
+
+    def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x."""
+        x = np.asarray(x, dtype=float)
+        tips, J = tip_jacobian(self.robot, self.touches.q, self.parameters_at(x))
+        Jx = J[:, :, self.free_index] * self.param_scale
+        normals, offsets = self.plane_state(x[self.n_params:])
+        r = self.residual_from_tips(tips.T, normals, offsets)
+        if self.formulation == "aligned-difference":
+            n = np.array([self.groups[g].normal for g in self.touch_group[self.pair_second]])
+            return r, np.einsum("rc,rck->rk", n, Jx[self.pair_second] - Jx[self.pair_first])
+        if self.formulation == "normal-consistency":
+            return r, self._normal_consistency_jacobian(tips, Jx)
+        N = np.array(normals, dtype=float)[self.touch_group]
+        jac = np.zeros((len(r), self.n_unknowns))
+        jac[:, :self.n_params] = np.einsum("rc,rck->rk", N, Jx)
+        for g, grp in enumerate(self.groups):
+            rows = self.touch_group == g
+            if g in self.normal_slot:
+                k = self.n_params + self.normal_slot[g]
+                t1, t2 = grp.tangents
+                u, v = x[k] / self.reach, x[k + 1] / self.reach
+                w = grp.normal + u * t1 + v * t2
+                n = w / np.linalg.norm(w)
+                for j, t in enumerate((t1, t2)):
+                    dn = (t - n * (n @ t)) / np.linalg.norm(w)
+                    jac[rows, k + j] = tips[rows] @ dn / self.reach
+            if g in self.offset_slot:
+                jac[rows, self.n_params + self.offset_slot[g]] = -1.0
+        return r, jac
+
+    def _normal_consistency_jacobian(self, tips, Jx):
+        a, b, c, d = (self.quads[:, j] for j in range(4))
+        u1, v1, u2 = tips[c] - tips[b], tips[b] - tips[a], tips[d] - tips[c]
+        du1, dv1, du2 = Jx[c] - Jx[b], Jx[b] - Jx[a], Jx[d] - Jx[c]
+        z1, z2 = np.cross(u1, v1), np.cross(u2, u1)
+        dz1 = _cross_jac(u1, dv1) - _cross_jac(v1, du1)
+        dz2 = _cross_jac(u2, du1) - _cross_jac(u1, du2)
+        dr = (_cross_jac(z2, dz1) - _cross_jac(z1, dz2)) * self.quad_weight[:, None, None]
+        return dr.reshape(-1, Jx.shape[2])
+
+    def jacobian(self, x) -> np.ndarray:
+        return self.residual_jacobian(x)[1]
+
+    def cost(self, x) -> float:
+        """The objective every back-end minimises: 0.5 |r|^2 + 0.5 x' Lambda x."""
+        r = self.residual(x)
+        return 0.5 * float(r @ r) + 0.5 * float(np.asarray(x) @ (self.ridge * np.asarray(x)))
+
+
+def build_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str = "point-to-plane",
+                  free="identifiable", ridge=None, bounds=None, rank_tolerance: float | None = None) -> Problem:
+    """Build the spec.  ``free``: ``"identifiable"`` (default: a minimal identifiable parameter set
+    chosen by QR with column pivoting), ``"all"``, or a list of parameter names.  ``ridge``: a
+    scalar or ``{name: value}`` diagonal of Lambda on the parameter unknowns.  ``bounds``:
+    ``{name: (lower, upper)}`` on parameter errors, in the parameter's unit."""
+    names = robot.parameter_names
+    if isinstance(free, str) and free == "all":
+        free = names
+    elif isinstance(free, str) and free == "identifiable":
+        from .identifiability import analyze
+
+        full = Problem(robot, planes, touches, formulation, names, None, None)
+        free = analyze(full, rank_tolerance=rank_tolerance).minimal_set
+    elif isinstance(free, str):
+        raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
+    return Problem(robot, planes, touches, formulation, list(free), ridge, bounds)

@@ -1,0 +1,135 @@
+"""Robot files (``robot.yaml``, DESIGN §5) and the built-in robots."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .errors import InputError
+from .kinematics import CONVENTIONS, LINK_FIELDS, Robot, make_robot
+from .yamlio import check_keys, line_of, number, read_yaml
+
+BUILTIN_DIR = Path(__file__).parent / "robot_files"
+ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}
+TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool"}
+LINK_KEYS = {*LINK_FIELDS, "beta", "limits"}
+
+
+def builtin_robots() -> list[str]:
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.yaml"))
+
+
+def load_robot(source) -> Robot:
+    """Load a robot from a ``robot.yaml`` path or a built-in name (see :func:`builtin_robots`)."""
+    path = Path(source)
+    if not path.exists() and str(source) in builtin_robots():
+        path = BUILTIN_DIR / f"{source}.yaml"
+    if not path.exists():
+        raise InputError(f"no such robot file or built-in robot (built-in: {', '.join(builtin_robots())})",
+                         file=str(source))
+    return parse_robot(read_yaml(path), file=str(path))
+
+
+def parse_robot(data: dict, *, file: str) -> Robot:
+    check_keys(data, TOP_KEYS, file=file, field_prefix="")
+    convention = data.get("convention", "dh")
+    if convention not in CONVENTIONS:
+        raise InputError(f"convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}",
+                         file=file, line=line_of(data), field="convention")
+    angle_unit = data.get("angle_unit", "rad")
+    if angle_unit not in ANGLE_UNITS:
+        raise InputError(f"angle_unit must be one of {', '.join(ANGLE_UNITS)}, got {angle_unit!r}",
+                         file=file, field="angle_unit")
+    to_rad = ANGLE_UNITS[angle_unit]
+    links = data.get("links")
+    if not isinstance(links, list) or not links:
+        raise InputError("expected a non-empty list of links", file=file, field="links")
+    rows, limits = [], []
+    for i, link in enumerate(links):
+        where = f"links[{i}]."
+        if not isinstance(link, dict):
+            raise InputError("expected a mapping {a, d, alpha, theta}", file=file, field=where[:-1])
+        check_keys(link, LINK_KEYS, file=file, field_prefix=where)
+        row = {f: number(link, f, file=file, field=where + f, default=0.0 if f == "theta" else None)
+               for f in LINK_FIELDS}
+        row["alpha"] *= to_rad
+        row["theta"] *= to_rad
+        if link.get("beta") is not None:
+            row["beta"] = number(link, "beta", file=file, field=where + "beta") * to_rad
+        rows.append(row)
+        lim = link.get("limits")
+        if lim is not None:
+            if (not isinstance(lim, list) or len(lim) != 2 or not all(isinstance(v, (int, float)) for v in lim)
+                    or lim[0] >= lim[1]):
+                raise InputError("limits must be [lower, upper] with lower < upper", file=file,
+                                 line=line_of(link), field=where + "limits")
+            limits.append([lim[0] * to_rad, lim[1] * to_rad])
+    if limits and len(limits) != len(rows):
+        raise InputError("give limits for every link or for none", file=file, field="links")
+    tool = None
+    if data.get("tool") is not None:
+        node = data["tool"]
+        if not isinstance(node, dict):
+            raise InputError("expected a mapping {x, y, z}", file=file, field="tool")
+        check_keys(node, {"x", "y", "z"}, file=file, field_prefix="tool.")
+        tool = [number(node, k, file=file, field=f"tool.{k}", default=0.0) for k in "xyz"]
+    return make_robot(str(data.get("name", Path(file).stem)), convention, rows, tool=tool,
+                      joint_limits=limits or None, length_unit=str(data.get("length_unit", "mm")),
+                      angle_unit=angle_unit)
+
+
+def robot_to_dict(robot: Robot) -> dict:
+    from_rad = 1.0 / ANGLE_UNITS[robot.angle_unit]
+    links = []
+    for i in range(robot.n_joints):
+        row = {"a": float(robot.a[i]), "d": float(robot.d[i]),
+               "alpha": float(robot.alpha[i] * from_rad), "theta": float(robot.theta[i] * from_rad)}
+        if robot.has_beta[i]:
+            row["beta"] = float(robot.beta[i] * from_rad)
+        if robot.joint_limits is not None:
+            row["limits"] = [float(v * from_rad) for v in robot.joint_limits[i]]
+        links.append(row)
+    data = {"name": robot.name, "convention": robot.convention, "length_unit": robot.length_unit,
+            "angle_unit": robot.angle_unit, "links": links}
+    if robot.tool is not None:
+        data["tool"] = dict(zip("xyz", map(float, robot.tool)))
+    return data
+
+
+class _FlowLinks(yaml.SafeDumper):
+    """Writes each link (and limits) on one line, like the files users write by hand."""
+
+    def represent_dict(self, data):
+        flow = "a" in data or set(data) == {"x", "y", "z"}
+        return self.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
+
+    def represent_list(self, data):
+        flow = all(isinstance(v, (int, float)) for v in data)
+        return self.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
+_FlowLinks.add_representer(list, _FlowLinks.represent_list)
+
+
+def write_atomically(path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_robot(robot: Robot, path) -> None:
+    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly)."""
+    write_atomically(path, yaml.dump(robot_to_dict(robot), Dumper=_FlowLinks, sort_keys=False, width=200))

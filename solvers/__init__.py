@@ -1,0 +1,13 @@
+"""Interchangeable back-ends on the common problem spec; ``available()`` lists the installed ones."""
+
+from importlib import import_module
+
+from .base import (REGISTRY, Outcome, Result, Solver, SolverError, Status, UnknownOptionError,
+                   UnknownSolverError, UnsupportedProblemError, available, get_solver, register)
+
+BACKEND_MODULES = ()  # each module registers its back-end on import; its heavy imports are lazy
+for _module in BACKEND_MODULES:
+    import_module(f"{__name__}.{_module}")
+
+__all__ = ["REGISTRY", "Outcome", "Result", "Solver", "SolverError", "Status", "UnknownOptionError",
+           "UnknownSolverError", "UnsupportedProblemError", "available", "get_solver", "register"]
