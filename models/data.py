@@ -220,3 +220,13 @@ def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad") -> None:
     lines += [f"{label}," + ",".join(repr(float(v * from_rad)) for v in row)
               for label, row in zip(touches.labels, touches.q)]
     write_atomically(path, "\n".join(lines) + "\n")
+
+
+def load_inputs(robot_path, touches_path, planes_path):
+    """The three files a user brings, loaded and cross-checked: (robot, planes, touches)."""
+    from .robots import load_robot
+
+    robot = load_robot(robot_path)
+    planes = load_planes(planes_path)
+    touches = load_touches(touches_path, n_joints=robot.n_joints, planes=planes, angle_unit=robot.angle_unit)
+    return robot, planes, touches

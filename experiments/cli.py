@@ -1,0 +1,44 @@
+"""The ``planecal`` command line.  Each subcommand lives in its own module, imported only when
+used, which exposes ``add_arguments(parser)`` and ``main(args) -> int``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from models.errors import PlanecalError
+
+COMMANDS = {
+    "run": ("experiments.runner", "run an experiment config and tabulate the back-ends"),
+    "calibrate": ("experiments.calibrate", "calibrate a robot from its touches on planes"),
+    "predict": ("experiments.predict", "tip positions of a robot model for joint readings"),
+    "identifiability": ("experiments.identifiability_cmd", "what the touches can and cannot identify"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="planecal", description="Robot kinematic calibration from plane "
+                                     "constraints (Zhong & Lewis, ICRA 1995).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        cmd = sub.add_parser(name, help=help_text, description=help_text)
+        cmd.set_defaults(module=module)
+        importlib.import_module(module).add_arguments(cmd)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(importlib.import_module(args.module).main(args) or 0)
+    except PlanecalError as exc:
+        print(f"planecal {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"planecal {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
