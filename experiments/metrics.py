@@ -6,7 +6,7 @@ import numpy as np
 
 from models.data import TouchSet
 from models.identifiability import structural_jacobian
-from models.kinematics import Robot, forward_kinematics
+from models.kinematics import Robot, forward_kinematics, tip_jacobian
 from models.problem import Problem
 
 
@@ -37,18 +37,42 @@ def plane_deviations(robot: Robot, touches: TouchSet, planes=None) -> np.ndarray
     return out
 
 
-def identifiable_projector(problem: Problem, x=None, rank_tolerance: float = 1e-8) -> np.ndarray:
-    """Orthogonal projector, in the problem's scaled parameter coordinates, onto the parameter
-    combinations the data identify (plane unknowns eliminated, symmetry directions removed)."""
+def _identifiable_basis(problem: Problem, x=None, rank_tolerance: float = 1e-8):
+    """Right singular vectors of the parameter block (plane unknowns eliminated, symmetry
+    directions removed), split into the identified and the unidentifiable ones."""
     J, _, _ = structural_jacobian(problem, x, rank_tolerance)
     k = problem.n_params
     Jp = J[:, :k]
     if problem.has_unknown_planes:
         Q, _ = np.linalg.qr(J[:, k:])
         Jp = Jp - Q @ (Q.T @ Jp)
-    _, s, Vt = np.linalg.svd(Jp, full_matrices=False)
-    V = Vt[: int((s > rank_tolerance * s[0]).sum())].T
+    _, s, Vt = np.linalg.svd(Jp, full_matrices=True)
+    rank = int((s > rank_tolerance * s[0]).sum())
+    return Vt[:rank].T, Vt[rank:].T
+
+
+def identifiable_projector(problem: Problem, x=None, rank_tolerance: float = 1e-8) -> np.ndarray:
+    """Orthogonal projector, in the problem's scaled parameter coordinates, onto the parameter
+    combinations the data identify."""
+    V, _ = _identifiable_basis(problem, x, rank_tolerance)
     return V @ V.T
+
+
+def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q,
+                              iterations: int = 3) -> float:
+    """RMS tip position error on ``q`` after moving the estimate along the directions the data
+    cannot identify (e.g. d1, the base height, with aligned planes) to best match the truth:
+    the part of the position error that calibration from these touches is answerable for."""
+    _, null = _identifiable_basis(problem_all)
+    target = forward_kinematics(actual, q).ravel()
+    p = estimated.parameters.copy()
+    if null.shape[1]:
+        directions = null * problem_all.param_scale[:, None]
+        for _ in range(iterations):
+            tips, J = tip_jacobian(estimated, q, p)
+            A = (J.reshape(-1, J.shape[2])[:, problem_all.free_index]) @ directions
+            p[problem_all.free_index] += directions @ np.linalg.lstsq(A, target - tips.ravel(), rcond=None)[0]
+    return rms(position_errors(estimated.with_parameters(p), actual, q))
 
 
 def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual: Robot) -> dict[str, float]:

@@ -54,6 +54,7 @@ class SimulationSpec:
     false_trigger_rate: float = 0.0
     false_trigger_height: tuple[float, float] = (1.0, 5.0)
     approach_range: tuple[float, float] = (5.0, 150.0)
+    perturbed: tuple[str, ...] | None = None
     seed: int = 0
 
 
@@ -95,9 +96,15 @@ class SimulatedDataset:
         return paths
 
 
-def induce_errors(nominal: Robot, rng, length_error: float, angle_error: float) -> Robot:
-    """The 'actual' robot: every parameter perturbed uniformly within +-length/angle error."""
+def induce_errors(nominal: Robot, rng, length_error: float, angle_error: float, perturbed=None) -> Robot:
+    """The 'actual' robot: parameters perturbed uniformly within +-length/angle error; all of them
+    (as in the paper) or only those named in ``perturbed``."""
     bound = np.where(nominal.is_length, length_error, angle_error)
+    if perturbed is not None:
+        unknown = set(perturbed) - set(nominal.parameter_names)
+        if unknown:
+            raise ValueError(f"cannot perturb unknown parameter(s) {', '.join(sorted(unknown))}")
+        bound = bound * np.isin(nominal.parameter_names, list(perturbed))
     return nominal.with_parameters(nominal.parameters + rng.uniform(-bound, bound))
 
 
@@ -146,7 +153,7 @@ def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
     """Simulate a calibration data set as described by ``spec``."""
     rng = np.random.default_rng(spec.seed)
     nominal = load_robot(spec.robot) if isinstance(spec.robot, str) else spec.robot
-    actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error)
+    actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed)
     per_plane = spec.touches_per_plane + spec.test_touches_per_plane
     cal, test = [], []
     for plane in spec.planes:
