@@ -213,13 +213,23 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
     return touches
 
 
-def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad") -> None:
+def _write_joint_csv(path, q, angle_unit, labels=None) -> None:
     from_rad = 1.0 / ANGLE_UNITS[angle_unit]
-    n = touches.q.shape[1]
-    lines = ["plane," + ",".join(f"q{j + 1}" for j in range(n))]
-    lines += [f"{label}," + ",".join(repr(float(v * from_rad)) for v in row)
-              for label, row in zip(touches.labels, touches.q)]
-    write_atomically(path, "\n".join(lines) + "\n")
+    header = [f"q{j + 1}" for j in range(q.shape[1])]
+    rows = [[repr(float(v * from_rad)) for v in row] for row in q]
+    if labels is not None:
+        header, rows = ["plane"] + header, [[str(label)] + row for label, row in zip(labels, rows)]
+    write_atomically(path, "\n".join(",".join(r) for r in [header] + rows) + "\n")
+
+
+def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad") -> None:
+    """Write ``touches.csv`` (``plane,q1..qN``) with angles in ``angle_unit``."""
+    _write_joint_csv(path, touches.q, angle_unit, touches.labels)
+
+
+def save_joints(q, path, *, angle_unit: str = "rad") -> None:
+    """Write a ``q1..qN`` CSV of joint readings with angles in ``angle_unit``."""
+    _write_joint_csv(path, np.atleast_2d(q), angle_unit)
 
 
 def load_inputs(robot_path, touches_path, planes_path):

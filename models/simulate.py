@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_planes, save_touches
+from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .kinematics import Robot, forward_kinematics, joint_jacobian
 from .robots import load_robot, robot_to_dict, save_robot, write_atomically
 
@@ -75,17 +75,17 @@ class SimulatedDataset:
         return dict(zip(self.nominal.parameter_names, self.actual.parameters - self.nominal.parameters))
 
     def write(self, directory) -> dict[str, Path]:
-        """Write the files a user brings (robot, planes, touches) plus the truth, into ``directory``."""
+        """Write the files a user brings (robot, planes, touches; angles in the robot file's unit)
+        plus held-out touches and configurations and the truth, into ``directory``."""
         d = Path(directory)
         paths = {name: d / name for name in ("robot.yaml", "planes.yaml", "touches.csv", "test_touches.csv",
                                              "test_joints.csv", "truth.yaml")}
         save_robot(self.nominal, paths["robot.yaml"])
         save_planes(self.planes, paths["planes.yaml"])
-        save_touches(self.touches, paths["touches.csv"])
-        save_touches(self.test_touches, paths["test_touches.csv"])
-        header = ",".join(f"q{j + 1}" for j in range(self.nominal.n_joints))
-        write_atomically(paths["test_joints.csv"], header + "\n" + "\n".join(
-            ",".join(repr(float(v)) for v in row) for row in self.test_q) + "\n")
+        unit = self.nominal.angle_unit
+        save_touches(self.touches, paths["touches.csv"], angle_unit=unit)
+        save_touches(self.test_touches, paths["test_touches.csv"], angle_unit=unit)
+        save_joints(self.test_q, paths["test_joints.csv"], angle_unit=unit)
         truth = {"actual_robot": robot_to_dict(self.actual),
                  "induced_errors": {k: float(v) for k, v in self.induced_errors.items()},
                  "planes": {k: {"normal": [float(c) for c in n], "offset": float(c0)}

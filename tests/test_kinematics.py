@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+
+from models.kinematics import (casadi_fk_function, forward_kinematics, forward_kinematics_torch, make_robot,
+                               tip_jacobian)
+from models.robots import builtin_robots, load_robot, save_robot
+
+
+def robot_with_beta(convention):
+    """A 6-joint arm with a Hayati beta on link 3 and a tool offset, in either convention."""
+    links = [dict(a=10, d=300, alpha=-np.pi / 2), dict(a=400, d=20, alpha=0.01),
+             dict(a=-25, d=5, alpha=np.pi / 2, beta=0.003, theta=0.1), dict(a=3, d=420, alpha=-np.pi / 2),
+             dict(a=1, d=2, alpha=np.pi / 2), dict(a=4, d=80, alpha=0.02)]
+    return make_robot(f"beta-{convention}", convention, links, tool=[5.0, -3.0, 150.0])
+
+
+ROBOTS = [load_robot(name) for name in builtin_robots()] + [robot_with_beta("dh"), robot_with_beta("mdh")]
+IDS = [r.name for r in ROBOTS]
+
+
+def configurations(robot, m, seed=0):
+    return np.random.default_rng(seed).uniform(-np.pi, np.pi, (m, robot.n_joints))
+
+
+def reference_fk(robot, q):
+    """Plain 4x4 homogeneous matrices per link, one configuration at a time."""
+    def rot(axis, t):
+        c, s = np.cos(t), np.sin(t)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        T = np.eye(4)
+        T[i, i], T[i, j], T[j, i], T[j, j] = c, -s, s, c
+        return T
+
+    def trans(axis, v):
+        T = np.eye(4)
+        T[axis, 3] = v
+        return T
+
+    out = []
+    for row in q:
+        T = np.eye(4)
+        for i, qi in enumerate(row):
+            beta = rot(1, robot.beta[i]) if robot.has_beta[i] else np.eye(4)
+            if robot.convention == "dh":
+                T = T @ rot(2, robot.theta[i] + qi) @ trans(2, robot.d[i]) @ trans(0, robot.a[i]) \
+                    @ rot(0, robot.alpha[i]) @ beta
+            else:
+                T = T @ rot(0, robot.alpha[i]) @ trans(0, robot.a[i]) @ beta @ rot(2, robot.theta[i] + qi) \
+                    @ trans(2, robot.d[i])
+        tool = np.append(robot.tool if robot.tool is not None else np.zeros(3), 1.0)
+        out.append((T @ tool)[:3])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_fk_matches_homogeneous_matrices(robot):
+    q = configurations(robot, 20)
+    np.testing.assert_allclose(forward_kinematics(robot, q), reference_fk(robot, q), atol=1e-9)
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_analytic_jacobian_matches_central_differences(robot):
+    q = configurations(robot, 15, seed=1)
+    p = robot.parameters
+    tips, J = tip_jacobian(robot, q)
+    np.testing.assert_allclose(tips, forward_kinematics(robot, q), atol=1e-12)
+    h = 1e-6
+    for j in range(len(p)):
+        e = np.zeros_like(p)
+        e[j] = h
+        fd = (forward_kinematics(robot, q, p + e) - forward_kinematics(robot, q, p - e)) / (2 * h)
+        np.testing.assert_allclose(J[:, :, j], fd, atol=1e-6, err_msg=robot.parameter_names[j])
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_numpy_torch_casadi_agree(robot):
+    q = configurations(robot, 25, seed=2)
+    reference = forward_kinematics(robot, q)
+    np.testing.assert_allclose(forward_kinematics_torch(robot, q).numpy(), reference, atol=1e-9)
+    fk = casadi_fk_function(robot)
+    np.testing.assert_allclose(np.array(fk.map(len(q))(robot.parameters, q.T)).T, reference, atol=1e-9)
+
+
+def test_torch_autograd_agrees_with_analytic_jacobian():
+    import torch
+
+    robot = robot_with_beta("mdh")
+    q = configurations(robot, 4, seed=3)
+    p = torch.tensor(robot.parameters, requires_grad=True)
+    auto = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, q, v), p).numpy()
+    np.testing.assert_allclose(auto, tip_jacobian(robot, q)[1], atol=1e-9)
+
+
+def test_vectorised_fk_equals_row_by_row():
+    robot = load_robot("puma560-paper")
+    q = configurations(robot, 7, seed=4)
+    rows = np.vstack([forward_kinematics(robot, row[None]) for row in q])
+    np.testing.assert_array_equal(forward_kinematics(robot, q), rows)
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_robot_file_round_trip_is_lossless(robot, tmp_path):
+    save_robot(robot, tmp_path / "robot.yaml")
+    loaded = load_robot(tmp_path / "robot.yaml")
+    assert loaded.parameter_names == robot.parameter_names
+    np.testing.assert_array_equal(loaded.parameters, robot.parameters)
+    assert (loaded.convention, loaded.angle_unit, loaded.length_unit) == (robot.convention, robot.angle_unit,
+                                                                          robot.length_unit)
+
+
+def test_paper_puma_folds_the_probe_into_link_6():
+    robot = load_robot("puma560-paper")
+    assert len(robot.parameter_names) == 24 and robot.tool is None
+    values = dict(zip(robot.parameter_names, robot.parameters))
+    assert values["a6"] == 5.0 and values["d6"] == pytest.approx(56.25 + 302.34)
+    assert values["a3"] == -20.32 and values["d4"] == 433.07 and values["d2"] == 149.09
+    np.testing.assert_allclose(robot.alpha, [-np.pi / 2, 0, np.pi / 2, -np.pi / 2, np.pi / 2, 0])
+
+
+def test_craig_and_paper_puma_reach_the_same_workspace():
+    """Both PUMA models describe the same arm: equal distance from shoulder to probe tip range."""
+    q = configurations(load_robot("puma560-paper"), 2000, seed=5)
+    radii = [np.linalg.norm(forward_kinematics(load_robot(n), q), axis=1) for n in ("puma560-paper", "puma560-craig")]
+    assert abs(radii[0].max() - radii[1].max()) < 30.0

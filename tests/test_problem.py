@@ -1,0 +1,122 @@
+"""The common problem spec: residuals, analytic Jacobians, plane unknowns, gauges, ridge, bounds."""
+
+import numpy as np
+import pytest
+
+from models.data import Gauge, PlaneSet, PlaneSpec
+from models.errors import InputError
+from models.problem import FORMULATIONS, build_problem
+
+
+def unknown_pose(planes):
+    return PlaneSet({k: PlaneSpec(k) for k in planes.planes}, planes.gauges)
+
+
+def finite_difference_jacobian(problem, x, h=1e-5):
+    cols = []
+    for j in range(problem.n_unknowns):
+        e = np.zeros_like(x)
+        e[j] = h
+        cols.append((problem.residual(x + e) - problem.residual(x - e)) / (2 * h))
+    return np.array(cols).T
+
+
+CASES = [(f, False) for f in FORMULATIONS] + [("point-to-plane", True)]
+
+
+@pytest.mark.parametrize("formulation,unknown_planes", CASES)
+def test_analytic_jacobian_matches_finite_differences(paper_data_gauge, formulation, unknown_planes):
+    ds = paper_data_gauge
+    planes = unknown_pose(ds.planes) if unknown_planes else ds.planes
+    problem = build_problem(ds.nominal, planes, ds.touches, formulation, free="all")
+    x = np.random.default_rng(1).normal(0.0, 1.0, problem.n_unknowns)
+    r, J = problem.residual_jacobian(x)
+    np.testing.assert_array_equal(r, problem.residual(x))
+    assert J.shape == (problem.n_residuals, problem.n_unknowns)
+    np.testing.assert_allclose(J, finite_difference_jacobian(problem, x), atol=1e-6 * np.abs(J).max())
+
+
+def test_residual_shapes_and_plane_unknowns(paper_data_gauge):
+    ds = paper_data_gauge
+    m = len(ds.touches)
+    sizes = {f: build_problem(ds.nominal, ds.planes, ds.touches, f, free="all").n_residuals for f in FORMULATIONS}
+    assert sizes == {"aligned-difference": m - 3, "normal-consistency": 3 * (m - 12), "point-to-plane": m}
+    known = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
+    assert known.plane_names == ["offset_X", "offset_Y", "offset_Z+Z2"]
+    unknown = build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, free="all")
+    assert len(unknown.plane_names) == 9 and unknown.has_unknown_planes
+
+
+def test_point_to_plane_is_zero_at_the_truth(paper_data_gauge):
+    """With a noise-free (1e-9 mm quantisation) truth inserted, every residual vanishes."""
+    from models.simulate import paper_spec, simulate
+
+    ds = simulate(paper_spec(gauge=True, probe_step=1e-9, seed=4))
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
+    x = np.zeros(problem.n_unknowns)
+    x[:problem.n_params] = (ds.actual.parameters - ds.nominal.parameters) / problem.param_scale
+    _, offsets = problem.plane_state(np.zeros(len(problem.plane_names)))
+    for g, grp in enumerate(problem.groups):
+        x[problem.n_params + problem.offset_slot[g]] = ds.true_planes[grp.labels[0]][1] - offsets[g]
+    assert np.abs(problem.residual(x)).max() < 1e-6
+    planes = problem.planes_at(x)
+    assert planes["Z2"][1] == pytest.approx(ds.true_planes["Z2"][1], abs=1e-9)
+
+
+def test_gauge_ties_offsets_and_plane_fits_start_close(paper_data_gauge):
+    ds = paper_data_gauge
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
+    planes = problem.planes_at(problem.x0)
+    assert planes["Z2"][1] - planes["Z"][1] == pytest.approx(200.0)
+    tilted = build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, free="all")
+    for label, (normal, _) in tilted.planes_at(tilted.x0).items():
+        assert abs(normal @ ds.true_planes[label][0]) > 0.999
+
+
+def test_identifiable_free_set_is_full_rank(paper_data):
+    ds = paper_data
+    for formulation in FORMULATIONS:
+        problem = build_problem(ds.nominal, ds.planes, ds.touches, formulation)
+        s = np.linalg.svd(problem.jacobian(problem.x0), compute_uv=False)
+        assert s[-1] / s[0] > 1e-6, formulation
+        assert "d1" not in problem.free_names and "alpha6" not in problem.free_names
+
+
+def test_ridge_bounds_and_scaling(paper_data):
+    ds = paper_data
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all", ridge={"a2": 2.0},
+                            bounds={"a2": (-1.0, 1.0), "alpha2": (-0.01, 0.01)})
+    k_a, k_alpha = problem.unknown_names.index("a2"), problem.unknown_names.index("alpha2")
+    assert problem.ridge[k_a] == 2.0 and problem.ridge.sum() == 2.0
+    assert problem.upper[k_alpha] == pytest.approx(0.01 * ds.nominal.reach)
+    x = np.zeros(problem.n_unknowns)
+    x[k_alpha] = ds.nominal.reach * 1e-3
+    assert problem.parameter_errors(x)["alpha2"] == pytest.approx(1e-3)
+    assert problem.cost(x) == pytest.approx(0.5 * np.sum(problem.residual(x) ** 2))
+
+
+def test_collapse_direction_shrinks_lengths(paper_data):
+    """Every tip at the origin is coplanar: the residual of the difference model vanishes there."""
+    ds = paper_data
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free="all")
+    x = -problem.length_direction()
+    assert problem.length_ratio(x) == pytest.approx(0.0, abs=1e-12)
+    assert np.abs(problem.residual(x)).max() < 1e-9
+
+
+def test_bad_problem_requests_raise(paper_data):
+    ds = paper_data
+    with pytest.raises(InputError, match="unknown formulation 'planar'"):
+        build_problem(ds.nominal, ds.planes, ds.touches, "planar")
+    with pytest.raises(InputError, match=r"field 'planes\.X\.normal': aligned-difference needs"):
+        build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, "aligned-difference")
+    with pytest.raises(InputError, match="unknown parameter"):
+        build_problem(ds.nominal, ds.planes, ds.touches, free=["a9"])
+    with pytest.raises(InputError, match="not a free unknown"):
+        build_problem(ds.nominal, ds.planes, ds.touches, ridge={"offset_X": 1.0})
+    missing = PlaneSet({"X": ds.planes.planes["X"]}, [])
+    with pytest.raises(InputError, match="does not define"):
+        build_problem(ds.nominal, missing, ds.touches)
+    twice = PlaneSet(ds.planes.planes, [Gauge("X", "Y", 1.0), Gauge("Y", "X", 1.0)])
+    with pytest.raises(InputError, match="twice"):
+        build_problem(ds.nominal, twice, ds.touches)

@@ -1,0 +1,73 @@
+"""The probing simulator: touches lie on the true planes within the retract step, seeded."""
+
+import numpy as np
+import pytest
+
+from models.data import load_inputs
+from models.kinematics import forward_kinematics
+from models.robots import load_robot
+from models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
+
+
+def signed_distances(ds, touches):
+    tips = forward_kinematics(ds.actual, touches.q)
+    return np.array([tips[i] @ ds.true_planes[label][0] - ds.true_planes[label][1]
+                     for i, label in enumerate(touches.labels)])
+
+
+def test_touches_sit_one_retract_step_above_the_true_plane(paper_data):
+    """Probing in 1 mm steps and retracting in 0.1 mm steps leaves each touch 0-0.1 mm off the
+    plane on the approach side (up to the nominal/actual speed mismatch of the approach)."""
+    d = signed_distances(paper_data, paper_data.touches)
+    assert d.min() > 0 and d.max() < 0.15 and 0.03 < d.mean() < 0.08
+    assert [int((paper_data.touches.labels == p).sum()) for p in "XYZ"] == [40, 40, 40]
+
+
+def test_induced_errors_follow_the_spec(paper_data):
+    errors = np.array(list(paper_data.induced_errors.values()))
+    lengths = paper_data.nominal.is_length
+    assert np.abs(errors[lengths]).max() <= 2.0 and np.abs(errors[~lengths]).max() <= 0.02
+    assert np.abs(errors[lengths]).max() > 1.0
+
+
+def test_seeded_and_split():
+    spec = paper_spec(seed=7, touches_per_plane=10, test_touches_per_plane=5)
+    a, b = simulate(spec), simulate(spec)
+    np.testing.assert_array_equal(a.touches.q, b.touches.q)
+    assert len(a.touches) == 30 and len(a.test_touches) == 15
+    assert not np.array_equal(simulate(paper_spec(seed=8, touches_per_plane=10)).touches.q[:10], a.touches.q[:10])
+
+
+def test_noise_sources():
+    base = dict(seed=3, touches_per_plane=30, probe_step=1e-9)
+    clean = simulate(paper_spec(**base))
+    assert np.abs(signed_distances(clean, clean.touches)).max() < 1e-6
+    noisy = simulate(paper_spec(**base, encoder_noise=1e-4))
+    assert 0.01 < np.std(signed_distances(noisy, noisy.touches)) < 0.2
+    false = simulate(paper_spec(**base, false_trigger_rate=0.2))
+    d = signed_distances(false, false.touches)
+    assert false.false_trigger.sum() > 5
+    assert np.all(d[false.false_trigger] >= 1.0 - 1e-6) and np.all(d[~false.false_trigger] < 1e-6)
+
+
+def test_only_named_parameters_are_perturbed():
+    ds = simulate(paper_spec(seed=1, touches_per_plane=5, perturbed=("a2", "theta3")))
+    changed = {k for k, v in ds.induced_errors.items() if v != 0}
+    assert changed == {"a2", "theta3"}
+
+
+def test_unreachable_plane_is_reported():
+    spec = SimulationSpec(planes=(SimulatedPlane("far", (1.0, 0.0, 0.0), 5000.0),), touches_per_plane=3)
+    with pytest.raises(RuntimeError, match="could only place 0 of 3"):
+        simulate(spec)
+
+
+def test_written_files_load_back(tmp_path, paper_data_gauge):
+    ds = paper_data_gauge
+    paths = ds.write(tmp_path)
+    robot, planes, touches = load_inputs(paths["robot.yaml"], paths["touches.csv"], paths["planes.yaml"])
+    np.testing.assert_array_equal(robot.parameters, ds.nominal.parameters)
+    np.testing.assert_allclose(touches.q, ds.touches.q, rtol=0, atol=1e-14)  # written in degrees
+    assert planes.gauges == ds.planes.gauges and planes.planes["X"].offset is None
+    assert load_robot(paths["robot.yaml"]).name == "puma560-paper"
+    assert "induced_errors" in paths["truth.yaml"].read_text()
