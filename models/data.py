@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import yaml
@@ -41,6 +40,7 @@ class Gauge:
 class PlaneSet:
     planes: dict[str, PlaneSpec]
     gauges: list[Gauge] = field(default_factory=list)
+    source: str = "the planes file"
 
     @property
     def labels(self) -> list[str]:
@@ -125,7 +125,7 @@ def load_planes(path) -> PlaneSet:
                              "parallel", file=file, line=line_of(node), field=where + ".planes")
         distance = number(node, "distance", file=file, field=where + ".distance")
         gauges.append(Gauge(first.label, second.label, distance))
-    return PlaneSet(planes, gauges)
+    return PlaneSet(planes, gauges, file)
 
 
 def save_planes(planes: PlaneSet, path) -> None:
@@ -197,19 +197,11 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
                 raise InputError(f"reading is {text}", file=file, line=line, field=name)
             q[k, j] = value * to_rad
         if with_plane:
-            label = row[col["plane"]].strip()
-            if planes is not None and label not in planes.planes:
-                raise InputError(f"plane {label!r} is not defined in the planes file "
-                                 f"(defined: {', '.join(planes.labels)})", file=file, line=line, field="plane")
-            labels.append(label)
+            labels.append(row[col["plane"]].strip())
         lines.append(line)
     touches = TouchSet(np.array(labels if with_plane else [""] * len(q)), q, file, np.array(lines))
     if with_plane:
-        for label in dict.fromkeys(labels):
-            count = int((touches.labels == label).sum())
-            if count < min_per_plane:
-                raise InputError(f"plane {label!r} has {count} touch(es); at least {min_per_plane} are "
-                                 "needed to constrain a plane", file=file, field="plane")
+        _check_plane_labels(touches, planes, min_per_plane)
     return touches
 
 
@@ -220,6 +212,25 @@ def _write_joint_csv(path, q, angle_unit, labels=None) -> None:
     if labels is not None:
         header, rows = ["plane"] + header, [[str(label)] + row for label, row in zip(labels, rows)]
     write_atomically(path, "\n".join(",".join(r) for r in [header] + rows) + "\n")
+
+
+def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plane: int) -> None:
+    """Every label defined in the planes file (checked first, so a mistyped label is reported as
+    such) and enough touches on every plane."""
+    order = list(map(str, dict.fromkeys(touches.labels)))
+    for label in order if planes is not None else ():
+        if label not in planes.planes:
+            rows = touches.indices_of(label)
+            raise InputError(f"plane {label!r} ({len(rows)} touch(es), first here) is not defined in "
+                             f"{planes.source} (defined: {', '.join(planes.labels)}): add it under 'planes:' "
+                             "there or correct the label", file=touches.source, line=int(touches.lines[rows[0]]),
+                             field="plane")
+    for label in order:
+        rows = touches.indices_of(label)
+        if len(rows) < min_per_plane:
+            raise InputError(f"plane {label!r} has {len(rows)} touch(es); at least {min_per_plane} are needed "
+                             "to constrain a plane: record more on it or remove its touches",
+                             file=touches.source, line=int(touches.lines[rows[-1]]), field="plane")
 
 
 def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad") -> None:

@@ -59,7 +59,8 @@ BAD_TOUCHES = {
     "nan reading": (GOOD_ROWS[:4] + ["Z,nan,0.2,0.3"] + GOOD_ROWS[5:], r"t\.csv:6, field 'q1': reading is nan"),
     "non-numeric": (GOOD_ROWS[:2] + ["X,0.1,abc,0.3"] + GOOD_ROWS[3:], r"t\.csv:4, field 'q2': not a number"),
     "wrong column count": (GOOD_ROWS[:6] + ["T,0.1,0.2"] + GOOD_ROWS[7:], r"t\.csv:8: expected 4 columns"),
-    "unknown plane": (GOOD_ROWS + ["Q,0.1,0.2,0.3"], r"t\.csv:11, field 'plane': plane 'Q' is not defined"),
+    "unknown plane": (GOOD_ROWS + ["Q,0.1,0.2,0.3"],
+                      r"t\.csv:11, field 'plane': plane 'Q' \(1 touch\(es\), first here\) is not defined in .*planes\.yaml"),
     "too few touches": (GOOD_ROWS[:8], r"plane 'T' has 2 touch\(es\); at least 3"),
     "header only": ([], r"t\.csv: file has a header but no readings"),
 }

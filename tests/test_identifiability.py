@@ -76,4 +76,4 @@ def test_command_line_reports_bad_input_in_one_line(paper_data, tmp_path, capsys
                  str(paths["planes.yaml"])])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
-    assert "touches.csv:2, field 'plane': plane 'W' is not defined" in err
+    assert "touches.csv:2, field 'plane': plane 'W' (1 touch(es), first here) is not defined in" in err
