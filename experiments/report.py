@@ -377,7 +377,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
            f"- touches: `{c.sources['touches']}`, {len(c.touches)} on planes "
            + ", ".join(f"{label} ({int((c.touches.labels == label).sum())})"
                        for label in dict.fromkeys(c.touches.labels)),
-           f"- planes: `{c.sources['planes']}`" + (f", gauges: " + ", ".join(
+           f"- planes: `{c.sources['planes']}`" + (", gauges: " + ", ".join(
                f"{g.first}-{g.second} {g.distance:g} {u}" for g in c.planes.gauges) if c.planes.gauges else ""),
            f"- formulation: {problem.formulation}; ridge: {_g(problem.ridge[:problem.n_params].max())}", "",
            "## Back-end", "",

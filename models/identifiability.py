@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.linalg
 
-from .problem import HOMOGENEITY_DEGREE, Problem
+from .problem import Problem
 
 DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6

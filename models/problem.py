@@ -95,6 +95,9 @@ class Problem:
         self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
         lo = self._per_unknown(bounds and {k: v[0] for k, v in bounds.items()}, "bounds", -np.inf)
         hi = self._per_unknown(bounds and {k: v[1] for k, v in bounds.items()}, "bounds", np.inf)
+        empty = [name for name, a, b in zip(self.unknown_names, lo, hi) if a > b]
+        if empty:
+            raise InputError(f"lower bound above upper bound for {', '.join(empty)}", field="bounds")
         self.lower, self.upper = (lo / self.scale, hi / self.scale) if bounds else (None, None)
 
     # -- structure ------------------------------------------------------------------------------
@@ -328,10 +331,10 @@ class Problem:
         if self.formulation == "aligned-difference":
             n = np.array([self.groups[g].normal for g in self.touch_group[self.pair_second]]).T
             target = self.touch_shift[self.pair_second] - self.touch_shift[self.pair_first]
-            return xp.concat([xp.sum_rows(n * (P[:, self.pair_second] - P[:, self.pair_first])) - target])
+            return xp.concat([xp.sum_rows(n * (P[:, self.pair_second] - P[:, self.pair_first])) - target[None, :]])
         if self.formulation == "normal-consistency":
             z1, z2 = self._normals_of_quads(P, xp)
-            return xp.concat([_cross(z2, z1, xp) * self.quad_weight])
+            return xp.concat([_cross(z2, z1, xp) * np.tile(self.quad_weight, (3, 1))])
         rows = []
         for g, grp in enumerate(self.groups):
             idx = np.flatnonzero(self.touch_group == g)

@@ -112,6 +112,8 @@ def test_bad_problem_requests_raise(paper_data):
         build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, "aligned-difference")
     with pytest.raises(InputError, match="unknown parameter"):
         build_problem(ds.nominal, ds.planes, ds.touches, free=["a9"])
+    with pytest.raises(InputError, match="field 'bounds': lower bound above upper bound for a2"):
+        build_problem(ds.nominal, ds.planes, ds.touches, free="all", bounds={"a2": (1.0, -1.0)})
     with pytest.raises(InputError, match="not a free unknown"):
         build_problem(ds.nominal, ds.planes, ds.touches, ridge={"offset_X": 1.0})
     missing = PlaneSet({"X": ds.planes.planes["X"]}, [])

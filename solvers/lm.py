@@ -1,0 +1,190 @@
+"""Levenberg–Marquardt on the nonlinear residuals: the default back-end for users.
+
+The fast path (``method="normal-equations"``) is an LM loop on column-scaled normal equations
+``(J'J + Lambda + mu D) h = -(J'r + Lambda x)`` with ``D = diag(J'J + Lambda)``, solved by
+Cholesky, with Nielsen's gain-ratio damping update; where the scaled system is too
+ill-conditioned for normal equations it falls back to a least-squares solve of the stacked
+system.  A trial point's Jacobian is evaluated with its residual (and reused once the step is
+accepted) unless the trial follows a rejection or the model predicts a negligible reduction;
+then the residual alone decides.  ``history`` holds the start cost and the current cost after
+every iteration (rejected trials repeat it).  ``method="minpack"`` runs SciPy's MINPACK
+``lmder`` on the augmented residual ``[r; sqrt(Lambda) x]`` for comparison.
+"""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+
+import numpy as np
+import scipy.linalg
+
+from models.errors import InputError
+from models.problem import Problem
+
+from .base import Outcome, Solver, Status, register
+
+METHODS = ("normal-equations", "minpack")
+CHOLESKY_CONDITION_LIMIT = 1e10  # above this, normal equations lose too many digits: use lstsq
+
+# scipy.optimize.least_squares(method="lm") reports MINPACK lmder's info translated to its
+# ``status`` (lmder info in brackets); one table maps it onto the shared enum.
+MINPACK_STATUS = {
+    -2: (Status.FAILED, "stopped by a callback"),
+    -1: (Status.FAILED, "improper input parameters (lmder info 0)"),
+    0: (Status.MAX_ITERATIONS, "function evaluation limit reached (lmder info 5)"),
+    1: (Status.CONVERGED, "gtol: residual orthogonal to the Jacobian columns (lmder info 4)"),
+    2: (Status.CONVERGED, "ftol: relative cost reduction below ftol (lmder info 1)"),
+    3: (Status.CONVERGED, "xtol: relative step below xtol (lmder info 2)"),
+    4: (Status.CONVERGED, "ftol and xtol both satisfied (lmder info 3)"),
+}
+
+
+def minpack_status(code: int) -> tuple[Status, str]:
+    """The shared status and message for a least_squares(method="lm") status code."""
+    return MINPACK_STATUS.get(int(code), (Status.FAILED, f"unknown MINPACK status {code}"))
+
+
+def check_positive(solver: Solver, *names: str, integer: tuple[str, ...] = ()) -> None:
+    """Raise InputError naming the option if one of ``names`` is not a positive number."""
+    for name in names:
+        value = solver.options[name]
+        kind = Integral if name in integer else Real
+        if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
+            raise InputError(f"{solver.name} option {name} must be a positive "
+                             f"{'integer' if name in integer else 'number'}, got {value!r}",
+                             field=f"{solver.name}.{name}")
+
+
+class Linearisation:
+    """The scaled normal equations at one point; reused by every trial step from it."""
+
+    def __init__(self, J, r, x, ridge):
+        self.J, self.r, self.x, self.ridge = J, r, x, ridge
+        self.A = J.T @ J
+        self.A[np.diag_indices_from(self.A)] += ridge
+        self.g = J.T @ r + ridge * x
+        diag = self.A.diagonal()
+        self.s = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
+        self.scaled = self.A * self.s[:, None] * self.s[None, :]
+
+    def gradient_cosine(self) -> float:
+        """Largest |cosine| between the augmented residual and an augmented Jacobian column."""
+        norm_r = np.sqrt(self.r @ self.r + self.x @ (self.ridge * self.x))
+        return float(np.max(np.abs(self.g) * self.s) / norm_r) if norm_r > 0 else 0.0
+
+    def step(self, mu) -> tuple[np.ndarray, float, bool]:
+        """LM step h, its predicted cost reduction, and whether the lstsq fallback solved it."""
+        s, n = self.s, len(self.x)
+        M = self.scaled.copy()
+        M[np.diag_indices_from(M)] += mu
+        fallback = np.linalg.cond(M) > CHOLESKY_CONDITION_LIMIT
+        if not fallback:
+            try:
+                z = scipy.linalg.cho_solve(scipy.linalg.cho_factor(M), -s * self.g)
+            except np.linalg.LinAlgError:
+                fallback = True
+        if fallback:
+            root_ridge = np.sqrt(self.ridge)
+            stacked = np.vstack([self.J * s, np.diag(root_ridge * s), np.sqrt(mu) * np.eye(n)])
+            rhs = -np.concatenate([self.r, root_ridge * self.x, np.zeros(n)])
+            z = scipy.linalg.lstsq(stacked, rhs, lapack_driver="gelsy")[0]
+        return s * z, 0.5 * float(z @ (mu * z - s * self.g)), fallback
+
+
+@register
+class LevenbergMarquardt(Solver):
+    name = "lm"
+    supports_bounds = False
+    defaults = {"max_iterations": 100, "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-10,
+                "method": "normal-equations", "initial_damping": 1e-9}
+
+    def __init__(self, **options):
+        super().__init__(**options)
+        check_positive(self, "max_iterations", "ftol", "xtol", "gtol", "initial_damping",
+                       integer=("max_iterations",))
+        if self.options["method"] not in METHODS:
+            raise InputError(f"lm option method must be one of {', '.join(METHODS)}, got "
+                             f"{self.options['method']!r}", field="lm.method")
+
+    def _solve(self, problem: Problem, state) -> Outcome:
+        if self.options["method"] == "minpack":
+            return self._solve_minpack(problem)
+        return self._solve_normal_equations(problem)
+
+    def _solve_normal_equations(self, problem: Problem) -> Outcome:
+        o, ridge = self.options, problem.ridge
+
+        def cost(r, x):
+            return 0.5 * float(r @ r) + 0.5 * float(x @ (ridge * x))
+
+        x = problem.x0
+        r, J = problem.residual_jacobian(x)
+        here, F = Linearisation(J, r, x, ridge), cost(r, x)
+        history, iterations, jacobians, fallbacks = [F], 0, 1, 0
+        mu, nu = o["initial_damping"], 2.0
+        status, message = Status.MAX_ITERATIONS, f"no convergence in {o['max_iterations']} iterations"
+        accepted = True
+        while iterations < o["max_iterations"]:
+            if F == 0.0 or here.gradient_cosine() <= o["gtol"]:
+                status, message = Status.CONVERGED, "gtol: residual orthogonal to the Jacobian columns"
+                break
+            h, predicted, fallback = here.step(mu)
+            fallbacks += fallback
+            if np.linalg.norm(h) <= o["xtol"] * (np.linalg.norm(x) + o["xtol"]):
+                if accepted or mu <= 1.0:  # a tiny step that the damping does not dominate
+                    status, message = Status.CONVERGED, "xtol: relative step below xtol"
+                else:
+                    status, message = Status.STALLED, f"damping grew to {mu:.3g} and no step reduced the cost"
+                break
+            x_new = x + h
+            # the Jacobian comes with the residual unless this trial is likely rejected or the last
+            with_jacobian = accepted and predicted > o["ftol"] * F
+            r_new, J_new = (problem.residual_jacobian(x_new) if with_jacobian
+                            else (problem.residual(x_new), None))
+            iterations += 1
+            jacobians += with_jacobian
+            F_new = cost(r_new, x_new) if np.all(np.isfinite(r_new)) else np.inf
+            if abs(F - F_new) <= o["ftol"] * F and predicted <= o["ftol"] * F:
+                x, F = (x_new, F_new) if F_new < F else (x, F)
+                history.append(F)
+                status, message = Status.CONVERGED, "ftol: relative cost reduction below ftol"
+                break
+            rho = (F - F_new) / predicted if predicted > 0 else -np.inf
+            accepted = rho > 0
+            if accepted:
+                if J_new is None:
+                    r_new, J_new = problem.residual_jacobian(x_new)
+                    jacobians += 1
+                x, r, F = x_new, r_new, F_new
+                here = Linearisation(J_new, r, x, ridge)
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+            else:
+                mu *= nu
+                nu *= 2.0
+            history.append(F)
+        info = {"evaluations": iterations + 1, "jacobians": jacobians, "lstsq_fallbacks": int(fallbacks),
+                "damping": mu}
+        return Outcome(x, status, message, iterations, history, info)
+
+    def _solve_minpack(self, problem: Problem) -> Outcome:
+        from scipy.optimize import least_squares
+
+        o = self.options
+        root_ridge = np.sqrt(problem.ridge)
+        history = []
+
+        def residual(x):
+            return np.concatenate([problem.residual(x), root_ridge * x])
+
+        def jacobian(x):
+            r, J = problem.residual_jacobian(x)
+            history.append(0.5 * float(r @ r) + 0.5 * float(x @ (problem.ridge * x)))
+            return np.vstack([J, np.diag(root_ridge)])
+
+        result = least_squares(residual, problem.x0, jac=jacobian, method="lm", x_scale="jac",
+                               ftol=o["ftol"], xtol=o["xtol"], gtol=o["gtol"], max_nfev=o["max_iterations"] + 1)
+        status, message = minpack_status(result.status)
+        # history: the cost at each MINPACK iteration's Jacobian, then at the returned point
+        return Outcome(result.x, status, message, int(result.njev), history,
+                       {"evaluations": int(result.nfev), "minpack_status": int(result.status)})

@@ -1,0 +1,133 @@
+"""The regularised QP of eq. 8 with box bounds, solved by OSQP at each re-linearisation.
+
+Each outer iteration (the Gauss–Newton loop of :mod:`solvers.lstsq`) solves for the step d
+``min 0.5 d'(J'J + Lambda) d + (J'r + Lambda x)'d  s.t.  lower - x <= d <= upper - x``
+in column-scaled variables (unit diagonal).  One OSQP object is built in ``_setup`` with a
+dense upper-triangular pattern for P and A = I; each iteration updates P's values, q and the
+bounds, and warm-starts from d = 0 (steps shrink fast) with the previous bound multipliers.
+Polishing, which makes an active bound exact, runs where the problem has bounds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+
+import numpy as np
+
+from models.errors import InputError
+from models.problem import Problem
+
+from .base import Outcome, Solver, Status, register
+from .lm import check_positive
+from .lstsq import gauss_newton
+
+# OSQP's SolverStatus names (osqp 1.x) onto the shared enum; a step is used only when CONVERGED.
+OSQP_STATUS = {
+    "OSQP_SOLVED": Status.CONVERGED,
+    "OSQP_SOLVED_INACCURATE": Status.CONVERGED,
+    "OSQP_PRIMAL_INFEASIBLE": Status.INFEASIBLE,
+    "OSQP_PRIMAL_INFEASIBLE_INACCURATE": Status.INFEASIBLE,
+    "OSQP_DUAL_INFEASIBLE": Status.DIVERGED,
+    "OSQP_DUAL_INFEASIBLE_INACCURATE": Status.DIVERGED,
+    "OSQP_MAX_ITER_REACHED": Status.MAX_ITERATIONS,
+    "OSQP_TIME_LIMIT_REACHED": Status.MAX_ITERATIONS,
+    "OSQP_NON_CVX": Status.NUMERICAL_ERROR,
+    "OSQP_SIGINT": Status.FAILED,
+    "OSQP_UNSOLVED": Status.FAILED,
+}
+
+
+# q lies in the range of P (both come from [J; sqrt(Lambda)]), so the QP is never unbounded; OSQP's
+# default 1e-4 flags the weakly identified directions (scaled eigenvalues ~1e-5) as unbounded.
+DUAL_INFEASIBILITY_TOLERANCE = 1e-14
+
+
+def osqp_status(status_val: int) -> tuple[Status, str]:
+    """The shared status for an OSQP ``info.status_val``, and the OSQP status name."""
+    import osqp
+
+    try:
+        name = osqp.SolverStatus(int(status_val)).name
+    except ValueError:
+        return Status.FAILED, f"unknown OSQP status {status_val}"
+    return OSQP_STATUS.get(name, Status.FAILED), name
+
+
+def upper_triangle_pattern(n: int):
+    """CSC (indices, indptr) of a dense n x n upper triangle, and the (row, col) of each entry."""
+    rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+    cols = np.repeat(np.arange(n), np.arange(1, n + 1))
+    indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+    return rows, cols, indptr
+
+
+@register
+class RegularisedQP(Solver):
+    name = "osqp"
+    requires = ("osqp",)
+    supports_bounds = True
+    defaults = {"max_iterations": 50, "xtol": 1e-10, "ftol": 1e-12, "eps_abs": 1e-10, "eps_rel": 1e-10,
+                "max_inner_iterations": 20000, "polish": True}
+
+    def __init__(self, **options):
+        super().__init__(**options)
+        check_positive(self, "max_iterations", "xtol", "ftol", "eps_abs", "eps_rel", "max_inner_iterations",
+                       integer=("max_iterations", "max_inner_iterations"))
+        if not isinstance(self.options["polish"], bool):
+            raise InputError(f"osqp option polish must be true or false, got {self.options['polish']!r}",
+                             field="osqp.polish")
+
+    def _setup(self, problem: Problem):
+        import osqp
+        import scipy.sparse as sp
+
+        n, o = problem.n_unknowns, self.options
+        rows, cols, indptr = upper_triangle_pattern(n)
+        P = sp.csc_matrix(((rows == cols).astype(float), rows, indptr), shape=(n, n))
+        infinite = np.full(n, np.inf)
+        qp = osqp.OSQP()
+        qp.setup(P, np.zeros(n), sp.identity(n, format="csc"), -infinite, infinite, verbose=False,
+                 polishing=self.polishes(problem), warm_starting=True, eps_abs=o["eps_abs"], eps_rel=o["eps_rel"],
+                 max_iter=int(o["max_inner_iterations"]), eps_dual_inf=DUAL_INFEASIBILITY_TOLERANCE)
+        return qp, rows, cols
+
+    def polishes(self, problem: Problem) -> bool:
+        """Polish (re-solve on the active set) only where a bound can be active."""
+        return self.options["polish"] and problem.lower is not None
+
+    def _solve(self, problem: Problem, state) -> Outcome:
+        qp, rows, cols = state
+        o, ridge, n = self.options, problem.ridge, problem.n_unknowns
+        lower = problem.lower if problem.lower is not None else np.full(n, -np.inf)
+        upper = problem.upper if problem.upper is not None else np.full(n, np.inf)
+        quiet = contextlib.redirect_stdout(io.StringIO()) if self.polishes(problem) else contextlib.nullcontext()
+        inner = {"inner_iterations": [], "polished": 0, "inaccurate": 0}
+
+        def step(x, r, J):
+            H = J.T @ J
+            H[np.diag_indices_from(H)] += ridge
+            diag = H.diagonal()
+            s = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
+            qp.update(q=s * (J.T @ r + ridge * x), Px=(H * s[:, None] * s[None, :])[rows, cols],
+                      l=(lower - x) / s, u=(upper - x) / s)
+            qp.warm_start(x=np.zeros(n))
+            with quiet:  # OSQP 1.1 prints "Polishing not needed ..." on sys.stdout whatever verbose says
+                result = qp.solve(raise_error=False)
+            status, name = osqp_status(result.info.status_val)
+            inner["inner_iterations"].append(int(result.info.iter))
+            inner["polished"] += int(result.info.status_polish == 1)
+            inner["inaccurate"] += name == "OSQP_SOLVED_INACCURATE"
+            if status is not Status.CONVERGED:
+                outer = len(inner["inner_iterations"])
+                return None, (status, f"OSQP: {result.info.status} at outer iteration {outer}")
+            return s * result.x, None
+
+        outcome = gauss_newton(problem, step, o["max_iterations"], o["xtol"], o["ftol"])
+        scale = np.maximum(1.0, np.abs(outcome.x))
+        at_bound = (np.abs(outcome.x - lower) <= 1e-8 * scale) | (np.abs(outcome.x - upper) <= 1e-8 * scale)
+        active = [problem.unknown_names[i] for i in np.flatnonzero(at_bound)]
+        if active:
+            outcome.message += f"; {len(active)} bound(s) active: {', '.join(active)}"
+        outcome.info.update(inner, active_bounds=active)
+        return outcome
