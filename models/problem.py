@@ -173,9 +173,15 @@ class Problem:
                 if not grp.normal_known:
                     raise InputError("aligned-difference needs every plane's normal; add one or use "
                                      "point-to-plane", field=f"planes.{grp.labels[0]}.normal")
-                idx = np.flatnonzero(np.isin(labels, grp.labels))
-                first.append(idx[:-1])
-                second.append(idx[1:])
+                members = [self.touches.indices_of(label) for label in grp.labels]
+                members = [idx for idx in members if len(idx)]
+                for idx in members:  # consecutive touches of one plane (eq. 7)
+                    first.append(idx[:-1])
+                    second.append(idx[1:])
+                for idx in members[1:]:  # across a gauge: the j-th touch of each tied plane
+                    k = min(len(idx), len(members[0]))
+                    first.append(members[0][:k])
+                    second.append(idx[:k])
             self.pair_first, self.pair_second = np.concatenate(first), np.concatenate(second)
         elif self.formulation == "normal-consistency":
             quads = []

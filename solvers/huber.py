@@ -6,10 +6,15 @@ Each outer iteration re-linearises the residuals at ``x`` and solves the convex 
 
 then sets ``x += d`` until the step is small.  The threshold ``M`` is fixed or, by default,
 1.345 times a robust (MAD) scale of the current residuals, so touches whose probe triggered
-falsely enter linearly instead of quadratically.  The cvxpy problem is built once, with DPP
-parameters for J, r, x, M and the room to the bounds; an outer iteration only sets their
-values.  The data are divided by the residual scale s first (huber(s u, s M) = s^2 huber(u, M)),
-so the conic solver sees an O(1) problem however far the fit has converged.
+falsely enter linearly instead of quadratically.  The default M is re-estimated every outer
+iteration, never raised, and held once an update lowers it by less than 1 %: with a ridge a
+freely re-estimated M locked the loop into a 2-cycle (M alternating 0.074 / 0.088 mm), and
+without the hold M crept down by a factor 0.64 per iteration (34 iterations at 120 touches).
+Up to DPP_MAX_RESIDUALS residuals the cvxpy problem is built and compiled once in setup, with
+DPP parameters for J, r, x, M and the room to the bounds, and an outer iteration only sets
+their values; larger problems are rebuilt from arrays each iteration.  The data are divided by
+the residual scale s first (huber(s u, s M) = s^2 huber(u, M)), so the conic solver sees an
+O(1) problem however far the fit has converged.
 
 Note the reported ``Result.cost`` is the shared squared cost of the problem, not the Huber
 objective this back-end minimises (that one is in ``info["robust_objective"]``).
@@ -17,8 +22,9 @@ objective this back-end minimises (that one is in ``info["robust_objective"]``).
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
-import scipy.special
 
 from models.errors import InputError
 from models.problem import Problem
@@ -28,7 +34,13 @@ from .base import Outcome, Solver, Status, register
 HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
 SCALE_FLOOR = 1e-3  # the robust scale is at least this fraction of the residual RMS
+THRESHOLD_SETTLED = 0.01  # the default M is held once an update lowers it by less than this
 DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
+# cvxpy 1.9 extracts a quadratic objective's coefficients as a dense (objective variables x
+# parameter entries) array, ~(m x m n) here: harmless (mostly untouched memory) up to a few
+# thousand residuals, an allocation failure (27 GB) at 12 000.  Above this the step problem is
+# rebuilt from arrays each iteration (canonicalisation measured at ~10 % of Clarabel's time).
+DPP_MAX_RESIDUALS = 2000
 
 # cvxpy's problem.status -> the shared Status that ends the outer loop; None: the step is usable.
 CVXPY_STATUS = {
@@ -49,11 +61,36 @@ def cvxpy_status(status: str) -> Status | None:
     return CVXPY_STATUS.get(status, Status.FAILED)
 
 
+def huber_loss(r: np.ndarray, threshold: float) -> np.ndarray:
+    """0.5 r^2 inside the threshold, linear beyond it (half of cvxpy's ``huber``)."""
+    a = np.abs(r)
+    return np.where(a <= threshold, 0.5 * a ** 2, threshold * (a - 0.5 * threshold))
+
+
 def robust_scale(r: np.ndarray) -> float:
     """MAD estimate of the residuals' standard deviation, floored at a fraction of their RMS
     (1.0 when every residual is zero)."""
     mad = MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
     return max(mad, SCALE_FLOOR * float(np.sqrt(np.mean(r ** 2)))) or 1.0
+
+
+def step_program(cp, data: dict, ridge: np.ndarray, bounded: dict):
+    """The scaled step problem over d' = d / s and its variable; ``data`` holds J, r / s, M / s,
+    x / s and the room (bound - x) / s on the bounded unknowns, as cvxpy Parameters or arrays.
+    The Huber loss is written as its split 0.5 huber(u) = min over u = w + v of 0.5 w^2 + M |v|
+    (inlier part w, outlier part v), which keeps cvxpy's DPP compilation sparse."""
+    m, n = data["J"].shape
+    d, inlier, outlier = cp.Variable(n, name="d"), cp.Variable(m, name="w"), cp.Variable(m, name="v")
+    objective = 0.5 * cp.sum_squares(inlier) + data["M"] * cp.norm1(outlier)
+    if np.any(ridge > 0):
+        objective = objective + 0.5 * cp.sum_squares(cp.multiply(np.sqrt(ridge), data["x"] + d))
+    constraints = [data["J"] @ d + data["r"] == inlier + outlier]
+    constraints += [d[idx] >= data[side] if side == "lower" else d[idx] <= data[side] for side, idx in bounded.items()]
+    return cp.Problem(cp.Minimize(objective), constraints), d
+
+
+def _positive(value, kind=numbers.Real) -> bool:
+    return isinstance(value, kind) and not isinstance(value, bool) and bool(np.isfinite(value) and value > 0)
 
 
 @register
@@ -74,55 +111,64 @@ class Huber(Solver):
             choices = [s for s in DEFAULT_CVXPY_SOLVERS if s in installed]
             if not choices:
                 raise InputError(f"none of {', '.join(DEFAULT_CVXPY_SOLVERS)} is installed for cvxpy; "
-                                 f"name one of {', '.join(installed)}", field="solver")
+                                 f"name one of {', '.join(installed)}", field="huber.solver")
             o["solver"] = choices[0]
         elif o["solver"] not in installed:
             raise InputError(f"cvxpy solver {o['solver']!r} is not installed (installed: "
-                             f"{', '.join(installed)})", field="solver")
-        if o["threshold"] is not None and not (np.isfinite(o["threshold"]) and o["threshold"] > 0):
-            raise InputError(f"threshold must be a positive number or None, got {o['threshold']!r}",
-                             field="threshold")
-        if not (isinstance(o["max_iterations"], int) and o["max_iterations"] >= 1):
-            raise InputError(f"max_iterations must be a positive integer, got {o['max_iterations']!r}",
-                             field="max_iterations")
-        if not (np.isfinite(o["xtol"]) and o["xtol"] > 0):
-            raise InputError(f"xtol must be positive, got {o['xtol']!r}", field="xtol")
+                             f"{', '.join(installed)})", field="huber.solver")
+        checks = {"threshold": (o["threshold"] is None or _positive(o["threshold"]), "a positive number or None"),
+                  "max_iterations": (_positive(o["max_iterations"], numbers.Integral), "a positive integer"),
+                  "xtol": (_positive(o["xtol"]), "a positive number")}
+        for option, (ok, what) in checks.items():
+            if not ok:
+                raise InputError(f"huber option {option} must be {what}, got {o[option]!r}",
+                                 field=f"huber.{option}")
 
     def _setup(self, problem: Problem) -> dict:
-        """The scaled DPP problem: variable d' = d / s; parameters J, r / s, x / s, M / s and the
-        room (bound - x) / s on the unknowns with a finite bound."""
+        """Up to DPP_MAX_RESIDUALS residuals: the step problem with cvxpy Parameters, built and
+        compiled once; beyond, it is rebuilt from arrays each iteration (see DPP_MAX_RESIDUALS)."""
         import cvxpy as cp
 
         m, n = problem.n_residuals, problem.n_unknowns
-        p = {"J": cp.Parameter((m, n), name="J"), "r": cp.Parameter(m, name="r"),
-             "M": cp.Parameter(nonneg=True, name="M")}
-        d = cp.Variable(n, name="d")
-        objective = 0.5 * cp.sum(cp.huber(p["J"] @ d + p["r"], p["M"]))
-        if np.any(problem.ridge > 0):
-            p["x"] = cp.Parameter(n, name="x")
-            objective = objective + 0.5 * cp.sum_squares(cp.multiply(np.sqrt(problem.ridge), p["x"] + d))
-        constraints, bounded = [], {}
-        for side, bound in (("lower", problem.lower), ("upper", problem.upper)):
-            idx = np.flatnonzero(np.isfinite(bound)) if bound is not None else np.zeros(0, int)
-            if len(idx):
-                bounded[side] = idx
-                p[side] = cp.Parameter(len(idx), name=f"room_{side}")
-                constraints.append(d[idx] >= p[side] if side == "lower" else d[idx] <= p[side])
-        program = cp.Problem(cp.Minimize(objective), constraints)
-        program.get_problem_data(self.options["solver"])  # compile the DPP map once, here
-        return {"program": program, "d": d, "params": p, "bounded": bounded}
+        bounded = {side: np.flatnonzero(np.isfinite(bound)) for side, bound in
+                   (("lower", problem.lower), ("upper", problem.upper)) if bound is not None}
+        state = {"bounded": {side: idx for side, idx in bounded.items() if len(idx)}, "program": None}
+        if m <= DPP_MAX_RESIDUALS:
+            shapes = {"J": (m, n), "r": m, **({"x": n} if np.any(problem.ridge > 0) else {}),
+                      **{side: len(idx) for side, idx in state["bounded"].items()}}
+            params = {key: cp.Parameter(shape, name=key) for key, shape in shapes.items()}
+            params["M"] = cp.Parameter(nonneg=True, name="M")
+            state["params"] = params
+            state["program"], state["d"] = step_program(cp, params, problem.ridge, state["bounded"])
+            state["program"].get_problem_data(self.options["solver"], canon_backend="COO")  # compile once
+        return state
 
-    def _solve(self, problem: Problem, state: dict) -> Outcome:
+    def _step(self, problem: Problem, state: dict, data: dict) -> tuple[str, np.ndarray | None]:
+        """Solve the step problem for ``data``: cvxpy's status (with the error for a solver
+        error) and d' = d / s."""
         import cvxpy as cp
 
-        o, p, program = self.options, state["params"], state["program"]
-        x = problem.x0.copy()
+        if state["program"] is not None:
+            program, d = state["program"], state["d"]
+            for key, param in state["params"].items():
+                param.value = data[key]
+        else:
+            program, d = step_program(cp, data, problem.ridge, state["bounded"])
+        try:
+            program.solve(solver=self.options["solver"], canon_backend="COO" if state["program"] is not None else None)
+        except cp.error.SolverError as err:
+            return f"solver_error: {err}", None
+        return program.status, d.value
+
+    def _solve(self, problem: Problem, state: dict) -> Outcome:
+        o = self.options
+        x, threshold, settled = problem.x0.copy(), np.inf, False
         history, robust, inner = [problem.cost(x)], [], []
 
-        def outcome(status, message, iterations, threshold=np.nan):
+        def outcome(status, message, iterations):
             return Outcome(x, status, message, iterations, history,
                            {"robust_objective": robust, "inner_status": inner, "threshold": threshold,
-                            "cvxpy_solver": o["solver"]})
+                            "cvxpy_solver": o["solver"], "dpp": state["program"] is not None})
 
         for iteration in range(1, o["max_iterations"] + 1):
             r, J = problem.residual_jacobian(x)
@@ -130,30 +176,28 @@ class Huber(Solver):
                 return outcome(Status.NUMERICAL_ERROR, f"non-finite residuals at iteration {iteration}",
                                iteration - 1)
             s = robust_scale(r)
-            threshold = o["threshold"] if o["threshold"] is not None else HUBER_TUNING * s
-            robust.append(float(scipy.special.huber(threshold, r).sum() + 0.5 * x @ (problem.ridge * x)))
-            p["J"].value, p["r"].value, p["M"].value = J, r / s, threshold / s
-            if "x" in p:
-                p["x"].value = x / s
-            for side, idx in state["bounded"].items():
-                p[side].value = (getattr(problem, side)[idx] - x[idx]) / s
-            try:
-                program.solve(solver=o["solver"])
-                status = program.status
-            except cp.error.SolverError as err:
-                status = "solver_error"
-                inner.append(f"{status}: {err}")
-            else:
-                inner.append(status)
-            stop = cvxpy_status(status)
+            if o["threshold"] is not None:
+                threshold = o["threshold"]
+            elif not settled:
+                estimate = min(threshold, HUBER_TUNING * s)
+                settled, threshold = estimate >= (1 - THRESHOLD_SETTLED) * threshold, estimate
+            robust.append(float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x)))
+            # every |r_i| / s <= sqrt(m) / SCALE_FLOOR: a larger scaled threshold changes nothing but
+            # the conic solver's conditioning (a fixed 1e6 mm over s = 1e-11 mm broke Clarabel)
+            scaled_threshold = min(threshold / s, 10 * np.sqrt(len(r)) / SCALE_FLOOR)
+            data = {"J": J, "r": r / s, "M": scaled_threshold, "x": x / s,
+                    **{side: (getattr(problem, side)[idx] - x[idx]) / s for side, idx in state["bounded"].items()}}
+            status, scaled_step = self._step(problem, state, data)
+            inner.append(status)
+            stop = cvxpy_status(status.split(":")[0])
             if stop is not None:
                 return outcome(stop, f"cvxpy/{o['solver']} returned {status!r} at iteration {iteration}",
-                               iteration - 1, threshold)
-            step = s * state["d"].value
+                               iteration - 1)
+            step = s * scaled_step
             x = x + step
             history.append(problem.cost(x))
             if np.linalg.norm(step) <= o["xtol"] * (o["xtol"] + np.linalg.norm(x)):
                 return outcome(Status.CONVERGED, f"step below xtol after {iteration} iterations "
-                               f"(threshold {threshold:.3g})", iteration, threshold)
+                               f"(threshold {threshold:.3g})", iteration)
         return outcome(Status.MAX_ITERATIONS, f"no convergence in {o['max_iterations']} iterations",
-                       o["max_iterations"], threshold)
+                       o["max_iterations"])

@@ -40,7 +40,8 @@ def test_residual_shapes_and_plane_unknowns(paper_data_gauge):
     ds = paper_data_gauge
     m = len(ds.touches)
     sizes = {f: build_problem(ds.nominal, ds.planes, ds.touches, f, free="all").n_residuals for f in FORMULATIONS}
-    assert sizes == {"aligned-difference": m - 3, "normal-consistency": 3 * (m - 12), "point-to-plane": m}
+    # aligned: 39 consecutive pairs on each of X, Y, Z, Z2 plus 40 pairs across the Z-Z2 gauge
+    assert sizes == {"aligned-difference": m - 4 + 40, "normal-consistency": 3 * (m - 12), "point-to-plane": m}
     known = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
     assert known.plane_names == ["offset_X", "offset_Y", "offset_Z+Z2"]
     unknown = build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, free="all")
