@@ -5,7 +5,8 @@ from importlib import import_module
 from .base import (REGISTRY, Outcome, Result, Solver, SolverError, Status, UnknownOptionError,
                    UnknownSolverError, UnsupportedProblemError, available, get_solver, register)
 
-BACKEND_MODULES = ()  # each module registers its back-end on import; its heavy imports are lazy
+# each module registers its back-end on import; its heavy imports are lazy
+BACKEND_MODULES = ("huber", "hopfield", "ipopt", "lm", "lstsq", "osqp_")
 for _module in BACKEND_MODULES:
     import_module(f"{__name__}.{_module}")
 

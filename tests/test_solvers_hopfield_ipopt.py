@@ -1,0 +1,224 @@
+"""The ``hopfield`` and ``ipopt`` back-ends: the batch path, the integrators, the network's
+equilibrium, the sigmoid; the CasADi residual, Ipopt's status table, bounds; noise-free recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import solvers
+from experiments.metrics import identifiable_parameter_error, identifiable_position_rms
+from models.errors import InputError
+from models.problem import build_problem
+from models.simulate import SimulatedPlane, paper_spec, simulate
+from solvers.ipopt import IPOPT_STATUS, ipopt_status, joint_readings, symbolic_residual
+
+# Every ApplicationReturnStatus of Ipopt 3.14 (IpReturnCodes_inc.h), as CasADi names them.
+IPOPT_RETURN_STATUSES = (
+    "Solve_Succeeded", "Solved_To_Acceptable_Level", "Infeasible_Problem_Detected",
+    "Search_Direction_Becomes_Too_Small", "Diverging_Iterates", "User_Requested_Stop", "Feasible_Point_Found",
+    "Maximum_Iterations_Exceeded", "Restoration_Failed", "Error_In_Step_Computation", "Maximum_CpuTime_Exceeded",
+    "Maximum_WallTime_Exceeded", "Not_Enough_Degrees_Of_Freedom", "Invalid_Problem_Definition", "Invalid_Option",
+    "Invalid_Number_Detected", "Unrecoverable_Exception", "NonIpopt_Exception_Thrown", "Insufficient_Memory",
+    "Internal_Error")
+BATCH = 64
+TOUCHES = 40
+
+
+def free_set(formulation, gauge=True):
+    probe = simulate(paper_spec(gauge=gauge, seed=0))
+    return build_problem(probe.nominal, probe.planes, probe.touches, formulation).free_names
+
+
+def gauss_newton_step(problem):
+    """The direct solve of the first linearised step (eq. 8) at x0, in numpy."""
+    r, J = problem.residual_jacobian(problem.x0)
+    return np.linalg.solve(J.T @ J + np.diag(problem.ridge), -J.T @ r)
+
+
+@pytest.fixture(scope="module")
+def exact():
+    """Noise-free paper setup with a gauge whose truth the free set represents exactly."""
+    free = free_set("point-to-plane")
+    data = simulate(paper_spec(gauge=True, seed=1, probe_step=1e-9, perturbed=tuple(free)))
+    return (data, build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free=free),
+            build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free="all"))
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A small, well-conditioned network (10 touches per plane, ridge 10): cheap for explicit ODEs."""
+    data = simulate(paper_spec(gauge=True, seed=0, touches_per_plane=10))
+    return build_problem(data.nominal, data.planes, data.touches, "point-to-plane", ridge=10.0)
+
+
+@pytest.fixture(scope="module")
+def trials():
+    """BATCH Monte Carlo trials of the paper setup: one free set, different noisy touches
+    (one long simulation split into trials of TOUCHES per plane)."""
+    free = free_set("aligned-difference", gauge=False)
+    data = simulate(paper_spec(seed=3, touches_per_plane=TOUCHES * BATCH, encoder_noise=1e-5))
+    per_plane = [np.flatnonzero(data.touches.labels == label) for label in dict.fromkeys(data.touches.labels)]
+    trial = [np.concatenate([idx[k * TOUCHES:(k + 1) * TOUCHES] for idx in per_plane]) for k in range(BATCH)]
+    return [build_problem(data.nominal, data.planes, data.touches.subset(rows), "aligned-difference", free=free,
+                          ridge=1e-3) for rows in trial]
+
+
+# -- hopfield ------------------------------------------------------------------------------------
+def test_hopfield_batch_equals_single_solves(trials):
+    hopfield = solvers.get_solver("hopfield")
+    singles = [hopfield.solve(p) for p in trials]
+    batch = hopfield.solve_batch(trials)
+    assert len(batch) == BATCH
+    for single, batched in zip(singles, batch):
+        assert batched.status == single.status == solvers.Status.CONVERGED
+        assert batched.iterations == single.iterations
+        np.testing.assert_allclose(batched.x, single.x, rtol=0, atol=1e-9)
+        assert batched.info["batch"]["size"] == BATCH
+    assert len({tuple(np.round(b.x, 3)) for b in batch}) == BATCH  # the trials really differ
+
+
+def test_hopfield_batch_rejects_mixed_shapes(trials, small):
+    with pytest.raises(InputError, match="one shape"):
+        solvers.get_solver("hopfield").solve_batch([trials[0], small])
+
+
+@pytest.mark.parametrize("integrator", ["exponential", "rk4", "euler", "dopri5"])
+def test_hopfield_integrators_reach_the_direct_solve(small, integrator):
+    result = solvers.get_solver("hopfield", integrator=integrator, outer_iterations=1).solve(small)
+    direct = gauss_newton_step(small)
+    assert np.linalg.norm(result.x - direct) <= 1e-8 * np.linalg.norm(direct)
+    assert result.info["inner_stable"] == [True]
+    assert result.info["equilibrium_distance"][0] < 1e-8
+
+
+def test_hopfield_equilibrium_on_the_stiff_paper_problem(exact):
+    _, problem, _ = exact
+    result = solvers.get_solver("hopfield", outer_iterations=1).solve(problem)
+    np.testing.assert_allclose(result.x, gauss_newton_step(problem), rtol=1e-8, atol=1e-8)
+    assert result.info["stiffness"][0] > 1e4 and result.info["inner_steps"][0] > 10
+    assert result.info["equilibrium_distance"][0] < 1e-8
+    # an explicit integrator needs ~stiffness steps: within a small budget it cannot settle
+    explicit = solvers.get_solver("hopfield", integrator="rk4", max_steps=2000, outer_iterations=2).solve(problem)
+    assert explicit.info["inner_stable"] == [False, False] and not explicit.ok
+
+
+@pytest.mark.parametrize("integrator", ["exponential", "rk4"])
+def test_hopfield_sigmoid(small, integrator):
+    linear = solvers.get_solver("hopfield", integrator=integrator).solve(small)
+    wide = solvers.get_solver("hopfield", integrator=integrator, sigmoid=1e4).solve(small)
+    np.testing.assert_allclose(wide.x, linear.x, rtol=0, atol=1e-8)
+    # a saturation scale below the first step bounds every step by it, and still converges
+    assert np.abs(gauss_newton_step(small)).max() > 2.0  # the linear first step exceeds the scale below
+    first = solvers.get_solver("hopfield", integrator=integrator, sigmoid=0.5, outer_iterations=1).solve(small)
+    assert np.abs(first.x).max() <= 0.5
+    bounded = solvers.get_solver("hopfield", integrator=integrator, sigmoid=0.5, outer_iterations=60).solve(small)
+    assert bounded.ok and bounded.iterations > linear.iterations
+    np.testing.assert_allclose(bounded.x, linear.x, rtol=0, atol=1e-7)
+
+
+def test_hopfield_unregularised_rank_deficient_problem_fails(exact):
+    _, _, problem_all = exact  # every parameter free, no ridge: d1, d2/d3, alpha6 unidentifiable
+    result = solvers.get_solver("hopfield", outer_iterations=4).solve(problem_all)
+    assert not result.ok and np.all(np.isfinite(result.x))
+
+
+def test_hopfield_device(small):
+    import torch
+
+    if not torch.cuda.is_available():
+        with pytest.raises(solvers.UnsupportedProblemError, match="CUDA"):
+            solvers.get_solver("hopfield", device="cuda").solve(small)
+        return
+    on_gpu = solvers.get_solver("hopfield", device="cuda").solve(small)
+    np.testing.assert_allclose(on_gpu.x, solvers.get_solver("hopfield").solve(small).x, rtol=0, atol=1e-9)
+
+
+def test_hopfield_options_are_checked():
+    with pytest.raises(solvers.UnknownOptionError):
+        solvers.get_solver("hopfield", integrtor="rk4")
+    with pytest.raises(InputError, match="integrator"):
+        solvers.get_solver("hopfield", integrator="rk45")
+    with pytest.raises(InputError, match="gains"):
+        solvers.get_solver("hopfield", gains=[1.0, -1.0])
+    with pytest.raises(InputError, match="sigmoid"):
+        solvers.get_solver("hopfield", sigmoid=0.0)
+
+
+# -- ipopt ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("formulation", ["aligned-difference", "normal-consistency", "point-to-plane"])
+def test_ipopt_casadi_residual_equals_numpy(formulation):
+    import casadi as ca
+
+    tilted = SimulatedPlane("T", (0.8, 0.3, 0.52), 420.0, normal_known=False)
+    planes = paper_spec().planes + (() if formulation == "aligned-difference" else (tilted,))
+    data = simulate(paper_spec(gauge=True, seed=2, planes=planes, touches_per_plane=12))
+    problem = build_problem(data.nominal, data.planes, data.touches, formulation, free="all")
+    x, q, r, f, hess = symbolic_residual(problem)
+    evaluate = ca.Function("r", [x, q], [r, f, hess, ca.hessian(f, x)[0]])
+    for point in np.random.default_rng(4).normal(0.0, 0.5, (3, problem.n_unknowns)):
+        expected = problem.residual(point)
+        got, cost, chain_rule, casadi_own = (np.array(v) for v in evaluate(point, joint_readings(problem)))
+        np.testing.assert_allclose(got.ravel(), expected, rtol=0, atol=1e-9 * max(1.0, np.abs(expected).max()))
+        assert cost.item() == pytest.approx(problem.cost(point), rel=1e-12)
+        # the Hessian assembled from per-touch derivatives is CasADi's exact Hessian
+        np.testing.assert_allclose(chain_rule, casadi_own, rtol=0, atol=1e-10 * np.abs(casadi_own).max())
+
+
+def test_ipopt_graph_does_not_grow_with_touches():
+    nodes = []
+    for per_plane in (10, 400):
+        data = simulate(paper_spec(seed=0, touches_per_plane=per_plane))
+        problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane",
+                                free=free_set("point-to-plane", gauge=False))
+        nodes.append(solvers.get_solver("ipopt").solve(problem).info["graph_nodes"])
+    assert nodes[0] == nodes[1]
+
+
+def test_ipopt_status_table_covers_every_return_status():
+    assert set(IPOPT_STATUS) == set(IPOPT_RETURN_STATUSES)
+    converged = {name for name in IPOPT_RETURN_STATUSES if ipopt_status(name)[0].ok}
+    assert converged == {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+    assert ipopt_status("Maximum_Iterations_Exceeded")[0] is solvers.Status.MAX_ITERATIONS
+    assert ipopt_status("Diverging_Iterates")[0] is solvers.Status.DIVERGED
+    assert ipopt_status("Infeasible_Problem_Detected")[0] is solvers.Status.INFEASIBLE
+    assert ipopt_status("Invalid_Number_Detected")[0] is solvers.Status.NUMERICAL_ERROR
+    assert ipopt_status("Something_New")[0] is solvers.Status.FAILED
+
+
+def test_ipopt_reports_its_iteration_limit(exact):
+    result = solvers.get_solver("ipopt", max_iterations=2).solve(exact[1])
+    assert result.status is solvers.Status.MAX_ITERATIONS and "Maximum_Iterations_Exceeded" in result.message
+    assert result.iterations == 2 and len(result.history) == 3
+
+
+def test_ipopt_honours_bounds(exact):
+    data, problem, _ = exact
+    errors = dict(zip(problem.parameter_names, data.actual.parameters - data.nominal.parameters))
+    name = max((n for n in problem.free_names if data.nominal.is_length[problem.parameter_names.index(n)]),
+               key=lambda n: abs(errors[n]))
+    limit = abs(errors[name]) / 4
+    bounded = build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free=problem.free_names,
+                            bounds={name: (-limit, limit)})
+    result = solvers.get_solver("ipopt").solve(bounded)
+    assert np.all(result.x >= bounded.lower - 1e-9) and np.all(result.x <= bounded.upper + 1e-9)
+    assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-6)  # active
+    assert result.cost > 1e3 * max(problem.cost(solvers.get_solver("ipopt").solve(problem).x), 1e-12)
+
+
+def test_ipopt_options_are_checked():
+    with pytest.raises(InputError, match="hessian"):
+        solvers.get_solver("ipopt", hessian="bfgs")
+    with pytest.raises(solvers.UnknownOptionError):
+        solvers.get_solver("ipopt", linear_solver="ma27")
+
+
+# -- both ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("solver", ["hopfield", "ipopt"])
+def test_noise_free_exact_case_is_recovered(exact, solver):
+    data, problem, problem_all = exact
+    result = solvers.get_solver(solver).solve(problem)
+    assert result.ok, result.message
+    assert identifiable_parameter_error(problem_all, result.robot, data.actual)["param_error_rel"] < 1e-6
+    assert identifiable_position_rms(problem_all, result.robot, data.actual, data.test_q) < 1e-4
+    assert result.history[-1] <= 1e-12 * result.history[0]
