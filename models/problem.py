@@ -358,14 +358,20 @@ class Problem:
 
     def residual(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
-        P = forward_kinematics(self.robot, self.touches.q, self.parameters_at(x)).T
-        normals, offsets = self.plane_state(x[self.n_params:])
-        return self.residual_from_tips(P, normals, offsets)
+        return self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q, self.parameters_at(x)))
+
+    def residual_at_tips(self, x, tips) -> np.ndarray:
+        """Residuals at x given the touches' tip positions (m, 3) computed at x."""
+        normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
+        return self.residual_from_tips(tips.T, normals, offsets)
 
     def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x."""
         x = np.asarray(x, dtype=float)
-        tips, J = tip_jacobian(self.robot, self.touches.q, self.parameters_at(x))
+        return self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+
+    def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
         Jx = J[:, :, self.free_index] * self.param_scale
         normals, offsets = self.plane_state(x[self.n_params:])
         r = self.residual_from_tips(tips.T, normals, offsets)
@@ -405,10 +411,38 @@ class Problem:
     def jacobian(self, x) -> np.ndarray:
         return self.residual_jacobian(x)[1]
 
-    def cost(self, x) -> float:
+    def cost(self, x, residual=None) -> float:
         """The objective every back-end minimises: 0.5 |r|^2 + 0.5 x' Lambda x."""
-        r = self.residual(x)
+        r = self.residual(x) if residual is None else residual
         return 0.5 * float(r @ r) + 0.5 * float(np.asarray(x) @ (self.ridge * np.asarray(x)))
+
+
+def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
+    """One kinematics pass over the touches of many problems on robots of one structure, each at
+    its own x (the FK takes one parameter vector per configuration), split back per problem."""
+    robot = problems[0].robot
+    if any(p.robot.parameter_names != robot.parameter_names or p.robot.convention != robot.convention
+           for p in problems):
+        raise InputError("a batch needs robots of one kinematic structure", field="problems")
+    counts = [len(p.touches) for p in problems]
+    q = np.vstack([p.touches.q for p in problems])
+    params = np.repeat(np.array([p.parameters_at(x) for p, x in zip(problems, X)]).T, counts, axis=1)
+    cuts = np.cumsum(counts)[:-1]
+    if jacobian:
+        tips, J = tip_jacobian(robot, q, params)
+        return list(zip(np.split(tips, cuts), np.split(J, cuts)))
+    return np.split(forward_kinematics(robot, q, params), cuts)
+
+
+def batch_residual_jacobian(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[p.residual_jacobian(x) for p, x in zip(problems, X)]`` with one kinematics pass."""
+    return [p.residual_jacobian_at_tips(x, tips, J)
+            for p, x, (tips, J) in zip(problems, X, _batch_kinematics(problems, X, jacobian=True))]
+
+
+def batch_residual(problems: list[Problem], X) -> list[np.ndarray]:
+    """``[p.residual(x) for p, x in zip(problems, X)]`` with one kinematics pass."""
+    return [p.residual_at_tips(x, tips) for p, x, tips in zip(problems, X, _batch_kinematics(problems, X, False))]
 
 
 def build_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str = "point-to-plane",

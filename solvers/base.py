@@ -133,12 +133,15 @@ class Solver:
         raise NotImplementedError
 
 
-def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float) -> Result:
-    """Apply the shared failure checks and build the Result."""
+def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float,
+           costs: tuple[float, float] | None = None) -> Result:
+    """Apply the shared failure checks and build the Result; ``costs`` = (cost at the result, cost
+    at the start) where the caller has them already (a batch computes them in one pass)."""
     x = np.asarray(outcome.x, dtype=float)
     status, message = outcome.status, outcome.message
-    cost = problem.cost(x) if np.all(np.isfinite(x)) else float("nan")
-    start_cost = problem.cost(problem.x0)
+    if costs is None:
+        costs = (problem.cost(x) if np.all(np.isfinite(x)) else float("nan"), problem.cost(problem.x0))
+    cost, start_cost = costs
     if not np.isfinite(cost):
         status, message = Status.NUMERICAL_ERROR, f"non-finite result ({message})"
     elif problem.length_ratio(x) < COLLAPSE_RATIO:

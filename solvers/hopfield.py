@@ -24,7 +24,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from models.errors import InputError
-from models.problem import Problem
+from models.problem import Problem, batch_residual, batch_residual_jacobian
 
 from .base import Outcome, Result, Solver, Status, UnsupportedProblemError, finish, register
 
@@ -111,10 +111,13 @@ class Hopfield(Solver):
         outcomes = self._run(problems, state)
         solve_done = time.perf_counter()
         setup, solve, size = setup_done - start, solve_done - setup_done, len(problems)
+        residuals = batch_residual(problems, np.stack([o.x for o in outcomes]))
+        start = batch_residual(problems, np.zeros((size, first.n_unknowns)))
         results = []
-        for problem, outcome in zip(problems, outcomes):
+        for problem, outcome, r, r0 in zip(problems, outcomes, residuals, start):
             outcome.info["batch"] = {"size": size, "setup_time": setup, "solve_time": solve}
-            results.append(finish(self.name, problem, outcome, setup / size, solve / size))
+            results.append(finish(self.name, problem, outcome, setup / size, solve / size,
+                                  costs=(problem.cost(outcome.x, r), problem.cost(problem.x0, r0))))
         return results
 
     # -- setup ---------------------------------------------------------------------------------
@@ -154,7 +157,7 @@ class Hopfield(Solver):
             idx = np.flatnonzero(active)
             if not idx.size:
                 break
-            pairs = [problems[b].residual_jacobian(x[b]) for b in idx]
+            pairs = batch_residual_jacobian([problems[b] for b in idx], x[idx])
             r, J = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
             new_cost = 0.5 * np.sum(r * r, axis=1) + 0.5 * np.sum(ridge[idx] * x[idx] ** 2, axis=1)
             keep = np.ones(idx.size, dtype=bool)
@@ -182,9 +185,10 @@ class Hopfield(Solver):
                 if inner["inner_stable"][k] and np.linalg.norm(dx[k]) <= o["xtol"] * (o["xtol"] + np.linalg.norm(x[b])):
                     ends[b], active[b] = (Status.CONVERGED, f"step below xtol={o['xtol']:g}"), False
         outcomes = []
+        stale = np.flatnonzero(~cost_known)
+        for b, r in zip(stale, batch_residual([problems[b] for b in stale], x[stale]) if stale.size else []):
+            history[b].append(problems[b].cost(x[b], r))
         for b, problem in enumerate(problems):
-            if not cost_known[b]:
-                history[b].append(problem.cost(x[b]))
             unsettled = info[b]["inner_stable"].count(False)
             status, message = ends[b] or (Status.MAX_ITERATIONS,
                                           f"no convergence in {o['outer_iterations']} outer iterations ({unsettled} "

@@ -123,3 +123,19 @@ def test_bad_problem_requests_raise(paper_data):
     twice = PlaneSet(ds.planes.planes, [Gauge("X", "Y", 1.0), Gauge("Y", "X", 1.0)])
     with pytest.raises(InputError, match="twice"):
         build_problem(ds.nominal, twice, ds.touches)
+
+
+def test_batched_kinematics_equals_one_problem_at_a_time():
+    from models.problem import batch_residual, batch_residual_jacobian
+    from models.simulate import paper_spec, simulate
+
+    problems = []
+    for seed in range(3):
+        ds = simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=10))
+        problems.append(build_problem(ds.nominal, ds.planes, ds.touches, free=["a2", "d2", "theta3"]))
+    X = np.random.default_rng(0).normal(0.0, 1.0, (3, problems[0].n_unknowns))
+    for p, x, (r, J), r_only in zip(problems, X, batch_residual_jacobian(problems, X), batch_residual(problems, X)):
+        r1, J1 = p.residual_jacobian(x)
+        np.testing.assert_array_equal(r, r1)
+        np.testing.assert_array_equal(J, J1)
+        np.testing.assert_array_equal(r_only, r1)
