@@ -372,17 +372,16 @@ class Problem:
 
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
         """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
-        Jx = J[:, :, self.free_index] * self.param_scale
         normals, offsets = self.plane_state(x[self.n_params:])
         r = self.residual_from_tips(tips.T, normals, offsets)
-        if self.formulation == "aligned-difference":
-            n = np.array([self.groups[g].normal for g in self.touch_group[self.pair_second]])
-            return r, np.einsum("rc,rck->rk", n, Jx[self.pair_second] - Jx[self.pair_first])
         if self.formulation == "normal-consistency":
-            return r, self._normal_consistency_jacobian(tips, Jx)
+            return r, self._normal_consistency_jacobian(tips, J[:, :, self.free_index] * self.param_scale)
         N = np.array(normals, dtype=float)[self.touch_group]
+        along = self._jacobian_along(J, N)
+        if self.formulation == "aligned-difference":
+            return r, (along[:, self.pair_second] - along[:, self.pair_first]).T
         jac = np.zeros((len(r), self.n_unknowns))
-        jac[:, :self.n_params] = np.einsum("rc,rck->rk", N, Jx)
+        jac[:, :self.n_params] = along.T
         for g, grp in enumerate(self.groups):
             rows = self.touch_group == g
             if g in self.normal_slot:
@@ -397,6 +396,13 @@ class Problem:
             if g in self.offset_slot:
                 jac[rows, self.n_params + self.offset_slot[g]] = -1.0
         return r, jac
+
+    def _jacobian_along(self, J, N):
+        """d(N_t . P_t)/dx for per-touch directions N (m, 3): (n_params, m), computed in the
+        (params, 3, m) layout tip_jacobian builds J in (J itself is its transposed view)."""
+        Jn = J.transpose(2, 1, 0)
+        return (Jn[:, 0] * N[:, 0] + Jn[:, 1] * N[:, 1] + Jn[:, 2] * N[:, 2])[self.free_index] \
+            * self.param_scale[:, None]
 
     def _normal_consistency_jacobian(self, tips, Jx):
         a, b, c, d = (self.quads[:, j] for j in range(4))
