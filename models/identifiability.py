@@ -19,6 +19,7 @@ from .problem import Problem
 
 DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6
+TIE_BREAK = 1e-10
 
 
 @dataclass
@@ -59,16 +60,22 @@ class IdentifiabilityReport:
 
 def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAULT_RANK_TOLERANCE):
     """The Jacobian with the residual-driven part along each symmetry direction removed, the
-    symmetry directions as (name, v) pairs, and an orthonormal basis of J's own null space."""
+    symmetry directions as (name, v) pairs, and an orthonormal basis of J's own null space.
+
+    The matrix is returned as its R factor (at most n_unknowns rows, the same Gram matrix, hence
+    the same singular values, right singular vectors and pivoted-QR order), so the analysis
+    costs one QR of the tall Jacobian whatever the number of touches."""
     x = problem.x0 if x is None else np.asarray(x)
     J = problem.jacobian(x)
-    _, s, Vt = np.linalg.svd(J, full_matrices=False)
-    exact_null = Vt[(s > rank_tolerance * s[0]).sum():].T
     symmetries = problem.symmetry_directions(x)
+    G = np.array([g for _, _, g in symmetries]).T
+    R = np.linalg.qr(np.hstack([J, G]), mode="r")
+    RJ, RG = R[:, :J.shape[1]], R[:, J.shape[1]:]
+    _, s, Vt = np.linalg.svd(RJ, full_matrices=False)
+    exact_null = Vt[(s > rank_tolerance * s[0]).sum():].T
     V = np.array([v - exact_null @ (exact_null.T @ v) for _, v, _ in symmetries]).T
     W = V @ np.linalg.pinv(V.T @ np.array([v for _, v, _ in symmetries]).T).T
-    G = np.array([g for _, _, g in symmetries]).T
-    return J - G @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
+    return RJ - RG @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
 
 
 def _format_direction(coefficients: np.ndarray, names: list[str]) -> str:
@@ -127,19 +134,22 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
     if problem.has_unknown_planes:
         Q, _ = np.linalg.qr(J[:, k:])
         Jp = Jp - Q @ (Q.T @ Jp)
-    _, R, piv = scipy.linalg.qr(Jp, mode="economic", pivoting=True)
+    # columns equal to rounding (d2 and d3 of parallel axes) tie: prefer the earlier parameter,
+    # so the choice of what to hold at nominal does not flip between data sets
+    tie_break = 1.0 - TIE_BREAK * np.arange(k)
+    _, R, piv = scipy.linalg.qr(Jp * tie_break, mode="economic", pivoting=True)
     diag = np.abs(np.diag(R))
     param_rank = int((diag > tol * diag[0]).sum())
     minimal = [problem.free_names[j] for j in sorted(piv[:param_rank])]
     sr = s[:rank]
     observability = {
-        "O1": float(np.prod(sr ** (1.0 / rank)) / np.sqrt(J.shape[0])),
+        "O1": float(np.prod(sr ** (1.0 / rank)) / np.sqrt(problem.n_residuals)),
         "O2": float(sr[-1] / sr[0]),
         "O3": float(sr[-1]),
         "O4 (noise amplification)": float(sr[-1] ** 2 / sr[0]),
     }
     return IdentifiabilityReport(
         parameters=list(problem.free_names), unknowns=list(names), rank=rank, n_unknowns=len(names),
-        n_residuals=J.shape[0], condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],
+        n_residuals=problem.n_residuals, condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],
         observability=observability, unidentifiable=directions, scale_observable=scale_observable,
         minimal_set=minimal, fixed=[n for n in problem.free_names if n not in minimal])

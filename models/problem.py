@@ -86,6 +86,9 @@ class Problem:
         self.p0 = robot.parameters
         self.reach = robot.reach
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
+        labels = touches.labels
+        _, first = np.unique(labels, return_index=True)
+        self.rows_of = {str(labels[i]): np.flatnonzero(labels == labels[i]) for i in sorted(first)}
         self._check_labels()
         self.groups = self._plane_groups()
         self.group_of = {label: g for g, grp in enumerate(self.groups) for label in grp.labels}
@@ -102,7 +105,7 @@ class Problem:
 
     # -- structure ------------------------------------------------------------------------------
     def _check_labels(self):
-        for label in dict.fromkeys(self.touches.labels):
+        for label in self.rows_of:
             if label not in self.planes.planes:
                 raise InputError(f"touches use plane {label!r} that the planes file does not define "
                                  f"(defined: {', '.join(self.planes.labels)})", file=self.touches.source,
@@ -125,7 +128,7 @@ class Problem:
                 raise InputError(f"gauges tie {g.first!r} and {g.second!r} twice", field="gauges")
             root[rb], shift[rb] = ra, sa + g.distance - sb
         tips = forward_kinematics(self.robot, self.touches.q)
-        used = set(self.touches.labels)
+        used = set(self.rows_of)
         groups = []
         for r in dict.fromkeys(find(label)[0] for label in self.planes.labels):
             members = [label for label in self.planes.labels if find(label)[0] == r]
@@ -138,18 +141,17 @@ class Problem:
     def _initial_group(self, members, shifts, tips) -> PlaneGroup:
         specs = [self.planes.planes[label] for label in members]
         known_normals = [s.normal for s in specs if s.normal is not None]
-        touched = [label for label in members if label in set(self.touches.labels)]
+        touched = [label for label in members if label in self.rows_of]
         if known_normals:
             normal = known_normals[0]
             signs = {s.label: float(np.sign(s.normal @ normal)) for s in specs if s.normal is not None}
         else:
-            centred = np.vstack([tips[self.touches.labels == label] - tips[self.touches.labels == label].mean(0)
-                                 for label in touched])
+            centred = np.vstack([tips[self.rows_of[label]] - tips[self.rows_of[label]].mean(0) for label in touched])
             normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
             signs = {}
             if len(touched) > 1:
                 a, b = touched[0], touched[1]
-                gap = (tips[self.touches.labels == b] @ normal).mean() - (tips[self.touches.labels == a] @ normal).mean()
+                gap = (tips[self.rows_of[b]] @ normal).mean() - (tips[self.rows_of[a]] @ normal).mean()
                 if np.sign(gap) != np.sign(shifts[b] - shifts[a]):
                     normal = -normal
         known_offsets = [(s.label, signs[s.label] * s.offset - shifts[s.label]) for s in specs if s.offset is not None]
@@ -160,7 +162,7 @@ class Problem:
                     raise InputError(f"known offsets of {known_offsets[0][0]!r} and {label!r} contradict the "
                                      "gauge distance between them", field=f"planes.{label}.offset")
         else:
-            offset = float(np.mean(np.concatenate([tips[self.touches.labels == label] @ normal - shifts[label]
+            offset = float(np.mean(np.concatenate([tips[self.rows_of[label]] @ normal - shifts[label]
                                                    for label in touched])))
         return PlaneGroup(members, shifts, normal, offset, bool(known_normals), bool(known_offsets),
                           None if known_normals else _tangent_basis(normal))
@@ -173,8 +175,7 @@ class Problem:
                 if not grp.normal_known:
                     raise InputError("aligned-difference needs every plane's normal; add one or use "
                                      "point-to-plane", field=f"planes.{grp.labels[0]}.normal")
-                members = [self.touches.indices_of(label) for label in grp.labels]
-                members = [idx for idx in members if len(idx)]
+                members = [self.rows_of[label] for label in grp.labels if label in self.rows_of]
                 for idx in members:  # consecutive touches of one plane (eq. 7)
                     first.append(idx[:-1])
                     second.append(idx[1:])
@@ -185,16 +186,18 @@ class Problem:
             self.pair_first, self.pair_second = np.concatenate(first), np.concatenate(second)
         elif self.formulation == "normal-consistency":
             quads = []
-            for label in dict.fromkeys(labels):
-                idx = self.touches.indices_of(label)
+            for idx in self.rows_of.values():
                 quads += [idx[j:j + 4] for j in range(len(idx) - 3)]
             if not quads:
                 raise InputError("normal-consistency needs at least 4 touches on one plane", field="plane")
             self.quads = np.array(quads)
             z1, z2 = self._normals_of_quads(forward_kinematics(self.robot, self.touches.q).T, NUMPY_XP)
             self.quad_weight = 1.0 / (np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0))
-        self.touch_group = np.array([self.group_of[label] for label in labels])
-        self.touch_shift = np.array([self.groups[self.group_of[label]].shifts[label] for label in labels])
+        self.touch_group = np.empty(len(labels), dtype=int)
+        self.touch_shift = np.empty(len(labels))
+        for label, idx in self.rows_of.items():
+            self.touch_group[idx] = self.group_of[label]
+            self.touch_shift[idx] = self.groups[self.group_of[label]].shifts[label]
 
     def _layout_planes(self):
         """Plane unknowns: two tangent-tilt coordinates per unknown normal, one per unknown offset."""
