@@ -71,7 +71,7 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
     G = np.array([g for _, _, g in symmetries]).T
     R = np.linalg.qr(np.hstack([J, G]), mode="r")
     RJ, RG = R[:, :J.shape[1]], R[:, J.shape[1]:]
-    _, s, Vt = np.linalg.svd(RJ, full_matrices=False)
+    _, s, Vt = np.linalg.svd(RJ)  # small (at most n_unknowns rows): all of Vt, also when rows < columns
     exact_null = Vt[(s > rank_tolerance * s[0]).sum():].T
     V = np.array([v - exact_null @ (exact_null.T @ v) for _, v, _ in symmetries]).T
     W = V @ np.linalg.pinv(V.T @ np.array([v for _, v, _ in symmetries]).T).T
@@ -112,7 +112,7 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
     a minimal identifiable parameter set (QR with column pivoting, planes always free)."""
     tol = DEFAULT_RANK_TOLERANCE if rank_tolerance is None else rank_tolerance
     J, symmetries, exact_null = structural_jacobian(problem, x, tol)
-    _, s, Vt = np.linalg.svd(J, full_matrices=False)
+    _, s, Vt = np.linalg.svd(J)
     rank = int((s > tol * s[0]).sum())
     null = Vt[rank:].T
     names = problem.unknown_names

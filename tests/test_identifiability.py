@@ -77,3 +77,13 @@ def test_command_line_reports_bad_input_in_one_line(paper_data, tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
     assert "touches.csv:2, field 'plane': plane 'W' (1 touch(es), first here) is not defined in" in err
+
+
+def test_fewer_residuals_than_unknowns_keeps_the_whole_null_space():
+    from models.simulate import paper_spec, simulate
+
+    ds = simulate(paper_spec(seed=2, touches_per_plane=8))
+    rep = report(ds, "aligned-difference")
+    assert (rep.n_residuals, rep.n_unknowns) == (21, 24) and rep.rank <= 21
+    assert rep.unidentifiable[:3] == PAPER_NULLS
+    assert len(rep.fixed) == 24 - len(rep.minimal_set) >= 24 - rep.rank
