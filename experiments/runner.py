@@ -32,7 +32,7 @@ from models.simulate import SimulatedDataset, simulate
 from solvers.base import Result, Status, UnsupportedProblemError
 
 from . import metrics
-from .config import SETTING_COLUMNS, Config, SolverSpec, Trial, load_config
+from .config import SETTING_COLUMNS, SolverSpec, Trial, load_config
 
 SKIPPED, FAILED = "skipped", Status.FAILED.value
 ID_COLUMNS = ("row_id", "setting_id", "seed", "solver", "backend", "options")

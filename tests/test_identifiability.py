@@ -2,7 +2,6 @@
 
 import json
 
-import pytest
 
 from experiments.cli import main
 from models.identifiability import analyze
