@@ -2,7 +2,6 @@
 
 import json
 
-
 from experiments.cli import main
 from models.identifiability import analyze
 from models.problem import build_problem
