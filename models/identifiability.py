@@ -66,8 +66,8 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
     the same singular values, right singular vectors and pivoted-QR order), so the analysis
     costs one QR of the tall Jacobian whatever the number of touches."""
     x = problem.x0 if x is None else np.asarray(x)
-    J = problem.jacobian(x)
-    symmetries = problem.symmetry_directions(x)
+    r, J = problem.residual_jacobian(x)
+    symmetries = problem.symmetry_directions(x, r)
     G = np.array([g for _, _, g in symmetries]).T
     R = np.linalg.qr(np.hstack([J, G]), mode="r")
     RJ, RG = R[:, :J.shape[1]], R[:, J.shape[1]:]

@@ -71,7 +71,7 @@ class Problem:
     """Plane-constraint identification problem; build it with :func:`build_problem`."""
 
     def __init__(self, robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str,
-                 free_names: list[str], ridge, bounds):
+                 free_names: list[str], ridge, bounds, groups: list[PlaneGroup] | None = None):
         if formulation not in FORMULATIONS:
             raise InputError(f"unknown formulation {formulation!r} (choose from {', '.join(FORMULATIONS)})",
                              field="formulation")
@@ -90,7 +90,7 @@ class Problem:
         _, first = np.unique(labels, return_index=True)
         self.rows_of = {str(labels[i]): np.flatnonzero(labels == labels[i]) for i in sorted(first)}
         self._check_labels()
-        self.groups = self._plane_groups()
+        self.groups = self._plane_groups() if groups is None else groups  # independent of the free set
         self.group_of = {label: g for g, grp in enumerate(self.groups) for label in grp.labels}
         self._build_rows()
         self._layout_planes()
@@ -309,14 +309,14 @@ class Problem:
         lengths = self.robot.is_length
         return float(np.linalg.norm(self.parameters_at(x)[lengths]) / np.linalg.norm(self.p0[lengths]))
 
-    def symmetry_directions(self, x=None) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    def symmetry_directions(self, x=None, residual=None) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """Directions v along which the residual only transforms, J v = g(r): uniform length
         scaling for every formulation (g = deg * r), and, for normal-consistency, which no plane
         pose anchors, a rotation of the base about z (theta1; g = e_z x r per residual triple).
         Returns (name, v, g) triples; a direction is unobservable exactly when data consistent
-        with the model cannot tell it apart."""
+        with the model cannot tell it apart.  ``residual``: r(x), where the caller has it."""
         x = self.x0 if x is None else np.asarray(x)
-        r = self.residual(x)
+        r = self.residual(x) if residual is None else residual
         out = [("length scale (all lengths and unknown plane offsets in proportion)",
                 self.length_direction(x), HOMOGENEITY_DEGREE[self.formulation] * r)]
         if self.formulation == "normal-consistency" and "theta1" in self.free_names:
@@ -468,6 +468,7 @@ def build_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation
 
         full = Problem(robot, planes, touches, formulation, names, None, None)
         free = analyze(full, rank_tolerance=rank_tolerance).minimal_set
+        return Problem(robot, planes, touches, formulation, list(free), ridge, bounds, full.groups)
     elif isinstance(free, str):
         raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
     return Problem(robot, planes, touches, formulation, list(free), ridge, bounds)
