@@ -213,25 +213,50 @@ def _frames(robot: Robot, params, q, ops, record: bool):
     return o, frames, last
 
 
-def _as_numpy_xyz(components, m):
-    return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (m,)) for c in components], axis=1)
+CHUNK = 16384  # configurations per pass: the chain's temporaries then stay in cache
+
+
+def _chunks(p: np.ndarray, m: int):
+    """(slice, parameters for it) over the configurations; ``p`` is (P,) or one column per
+    configuration (P, m)."""
+    for lo in range(0, m, CHUNK):
+        sl = slice(lo, min(lo + CHUNK, m))
+        yield sl, (p[:, sl] if p.ndim == 2 else p)
+
+
+def _inputs(robot: Robot, q, params):
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    return q, robot.parameters if params is None else np.asarray(params, dtype=float)
 
 
 def forward_kinematics(robot: Robot, q, params=None) -> np.ndarray:
-    """Tip positions (m, 3) for joint angles ``q`` (m, n); ``params`` overrides the robot's."""
-    q = np.atleast_2d(np.asarray(q, dtype=float))
-    p = robot.parameters if params is None else np.asarray(params, dtype=float)
-    tip, _, _ = _frames(robot, p, q, NUMPY_OPS, record=False)
-    return _as_numpy_xyz(tip, len(q))
+    """Tip positions (m, 3) for joint angles ``q`` (m, n); ``params`` overrides the robot's, as
+    one vector or one column per configuration (n_params, m)."""
+    q, p = _inputs(robot, q, params)
+    out = np.empty((len(q), 3))
+    for sl, ps in _chunks(p, len(q)):
+        tip, _, _ = _frames(robot, ps, q[sl], NUMPY_OPS, record=False)
+        for k in range(3):
+            out[sl, k] = tip[k]
+    return out
 
 
 def tip_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
-    """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)."""
-    q = np.atleast_2d(np.asarray(q, dtype=float))
+    """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
+    (a view of a (n_params, 3, m) array); ``params`` as in :func:`forward_kinematics`."""
+    q, p = _inputs(robot, q, params)
     m = len(q)
-    p = robot.parameters if params is None else np.asarray(params, dtype=float)
+    tips, J = np.empty((m, 3)), np.empty((len(p), 3, m))
+    for sl, ps in _chunks(p, m):
+        _jacobian_into(robot, ps, q[sl], tips[sl], J[:, :, sl])
+    return tips, J.transpose(2, 1, 0)
+
+
+def _jacobian_into(robot: Robot, p, q, tips, J) -> None:
+    """Fill ``tips`` (m, 3) and ``J`` (n_params, 3, m) for one chunk of configurations."""
     tip, frames, last = _frames(robot, p, q, NUMPY_OPS, record=True)
-    J = np.empty((len(p), 3, m))
+    for k in range(3):
+        tips[:, k] = tip[k]
 
     def put(col, vec):
         for k in range(3):
@@ -257,7 +282,6 @@ def tip_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
         t = robot.tool_index()
         for j in range(3):
             put(t + j, last[j])
-    return _as_numpy_xyz(tip, m), J.transpose(2, 1, 0)
 
 
 def joint_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ and maps a solution back to a robot and planes.  Every back-end minimises the sa
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -84,6 +85,7 @@ class Problem:
         self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
         self.free_names = list(free_names)
         self.p0 = robot.parameters
+        self._last_residual = None
         self.reach = robot.reach
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         labels = touches.labels
@@ -361,7 +363,16 @@ class Problem:
 
     def residual(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
-        return self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q, self.parameters_at(x)))
+        if self._last_residual is not None and np.array_equal(self._last_residual[0], x):
+            return self._last_residual[1].copy()
+        return self._remember(x, self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q,
+                                                                              self.parameters_at(x))))
+
+    def _remember(self, x, r):
+        """Keep the last residual evaluated: solvers end where they last evaluated, and the shared
+        checks then score that point again without another kinematics pass."""
+        self._last_residual = (x.copy(), r.copy())
+        return r
 
     def residual_at_tips(self, x, tips) -> np.ndarray:
         """Residuals at x given the touches' tip positions (m, 3) computed at x."""
@@ -371,7 +382,8 @@ class Problem:
     def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x."""
         x = np.asarray(x, dtype=float)
-        return self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+        r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+        return self._remember(x, r), jac
 
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
         """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
@@ -419,6 +431,11 @@ class Problem:
 
     def jacobian(self, x) -> np.ndarray:
         return self.residual_jacobian(x)[1]
+
+    @functools.cached_property
+    def start_cost(self) -> float:
+        """The objective at x0 (the nominal robot and fitted planes)."""
+        return self.cost(self.x0)
 
     def cost(self, x, residual=None) -> float:
         """The objective every back-end minimises: 0.5 |r|^2 + 0.5 x' Lambda x."""

@@ -122,3 +122,18 @@ def test_craig_and_paper_puma_reach_the_same_workspace():
     q = configurations(load_robot("puma560-paper"), 2000, seed=5)
     radii = [np.linalg.norm(forward_kinematics(load_robot(n), q), axis=1) for n in ("puma560-paper", "puma560-craig")]
     assert abs(radii[0].max() - radii[1].max()) < 30.0
+
+
+def test_chunked_passes_equal_single_passes():
+    """Large inputs run in chunks of configurations; per-configuration parameters follow them."""
+    from models.kinematics import CHUNK
+
+    robot = robot_with_beta("dh")
+    q = configurations(robot, 2 * CHUNK + 5, seed=6)
+    params = robot.parameters[:, None] + np.random.default_rng(7).normal(0, 1e-3, (len(robot.parameters), len(q)))
+    tips, J = tip_jacobian(robot, q, params)
+    np.testing.assert_array_equal(tips, forward_kinematics(robot, q, params))
+    for i in (0, CHUNK - 1, CHUNK, 2 * CHUNK + 4):
+        tip_i, J_i = tip_jacobian(robot, q[i:i + 1], params[:, i])
+        np.testing.assert_allclose(tips[i], tip_i[0], atol=1e-12)
+        np.testing.assert_allclose(J[i], J_i[0], atol=1e-12)
