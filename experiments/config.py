@@ -197,6 +197,7 @@ class Trial:
     setting: Setting
     seed: int
     solvers: tuple[SolverSpec, ...]
+    device: str | None = None  # torch device for the back-ends with a ``device`` option; not in the row id
 
     def row_id(self, solver: SolverSpec) -> str:
         return digest({"setting": self.setting.setting_id, "seed": self.seed, "label": solver.label,

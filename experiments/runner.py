@@ -1,23 +1,33 @@
-"""``planecal run CONFIG.toml [--out DIR] [--jobs N]``: run an experiment and tabulate it.
+"""``planecal run CONFIG.toml [--out DIR] [--jobs N] [--scheduler ADDRESS|local] [--device cuda]``.
 
 Each trial (setting, seed) simulates its data set once and calibrates it with every back-end;
 each back-end gives one row of ``DIR/runs.csv`` (setting columns, status, timings, metrics).
 :func:`run_trial` is a pure function of the :class:`~experiments.config.Trial` (plain,
-picklable data), so trials can run in other processes.  Rows are appended and flushed as trials
-complete, and only whole: a re-run into the same DIR skips the rows already there (an
-interrupted sweep resumes).  Then the tables and figures the config's ``[report]`` asks for are
-written into DIR and the tables printed.
+picklable data), so trials can run in other processes: ``--jobs N`` local processes, or the
+workers of a ``dask.distributed`` cluster (``--scheduler``).  Where a back-end can batch
+(``hopfield``: ``solve_batch``), the trials of one setting form one task (:func:`run_batch`) and
+that back-end solves all their problems in one call; the rows are those of solving them one by
+one (a batched row's setup and solve time are its share of the batch's).  Rows are appended and
+flushed by this process alone as tasks complete, and only whole: a re-run into the same DIR
+skips the rows already there (an interrupted sweep resumes; a batch solves only its missing
+seeds).  Then the tables and figures the config's ``[report]`` asks for are written into DIR
+and the tables printed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import functools
+import importlib.util
 import io
 import json
+import math
 import multiprocessing
 import os
+import re
 import time
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,10 +39,10 @@ from models.identifiability import analyze
 from models.problem import Problem, build_problem
 from models.robots import write_atomically
 from models.simulate import SimulatedDataset, simulate
-from solvers.base import Result, Status, UnsupportedProblemError
+from solvers.base import REGISTRY, Result, Solver, Status, UnsupportedProblemError
 
 from . import metrics
-from .config import SETTING_COLUMNS, SolverSpec, Trial, load_config
+from .config import SETTING_COLUMNS, Config, SolverSpec, Trial, load_config
 
 SKIPPED, FAILED = "skipped", Status.FAILED.value
 ID_COLUMNS = ("row_id", "setting_id", "seed", "solver", "backend", "options")
@@ -50,31 +60,60 @@ TEXT_COLUMNS = ("variant", "robot", "planes", "gauges", "formulation", "free", "
                 "backend", "options", "status", "message", *DETAIL_COLUMNS)
 NUMERIC_COLUMNS = tuple(c for c in COLUMNS if c not in TEXT_COLUMNS)
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
+DASK_FIX = 'pip install -e ".[dask]"'
+WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
+
+Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("config", help="experiment config (TOML; see experiments/configs/)")
     parser.add_argument("--out", help="output directory (default: runs/<config name>); re-running into "
                         "it resumes, skipping the rows already in its runs.csv")
-    parser.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes (default 1)")
+    parser.add_argument("--jobs", type=int, help="tasks run in parallel processes (default 1); with "
+                        "--scheduler local, the LocalCluster's workers (default: one per core)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="run the tasks on a dask.distributed cluster: "
+                        "its scheduler's address (tcp://host:8786), or 'local' for a LocalCluster on this "
+                        f"machine, on loopback only (needs {DASK_FIX})")
+    parser.add_argument("--batch-size", type=int, metavar="N", help="at most N seeds of one setting per "
+                        "batched call of a back-end that batches (hopfield) [all of the setting's seeds, "
+                        "split so that every worker gets some]; 1 solves them one by one")
+    parser.add_argument("--device", help="torch device of the back-ends that have one (hopfield): cpu, cuda "
+                        "or cuda:N [the config's option, else cpu]")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main(args) -> int:
-    if args.jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {args.jobs}", field="--jobs")
+    for flag, value in (("--jobs", args.jobs), ("--batch-size", args.batch_size)):
+        if value is not None and value < 1:
+            raise InputError(f"{flag} must be >= 1, got {value}", field=flag)
+    if args.scheduler is not None:
+        _distributed()
+        if args.scheduler != "local" and args.jobs is not None:
+            raise InputError("--jobs sets the workers of --scheduler local; an existing cluster has its own "
+                             "(dask-worker --nworkers)", field="--jobs")
     config = load_config(args.config)
+    if args.device is not None:
+        check_device_option(config, args.device)
     out = Path(args.out) if args.out else Path("runs") / config.name
     store = RunsFile(out / "runs.csv")
     plan = config.trials()
     done = store.row_ids()
-    pending = [t for t in (pending_part(t, done) for t in plan) if t is not None]
+    pending = [replace(t, device=args.device) for t in (pending_part(t, done) for t in plan) if t is not None]
     total = sum(len(t.solvers) for t in pending)
     planned = len(plan) * len(config.solvers)
     print(f"{config.name}: {len(config.settings)} setting(s) x {len(config.seeds)} seed(s) x "
           f"{len(config.solvers)} back-end(s) = {planned} rows; {planned - total} already in {store.path}")
     start = time.perf_counter()
-    run_trials(pending, args.jobs, store, total, not args.no_progress, config.name)
+    if total:
+        with open_engine(args.scheduler, args.jobs) as engine:
+            if args.device is not None and args.device != "cpu":
+                check_device_available(engine, args.device)
+            tasks = plan_tasks(pending, engine.workers, args.batch_size)
+            if args.scheduler:
+                print(f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)")
+            run_tasks(tasks, engine, store, total, not args.no_progress, config.name)
     elapsed = time.perf_counter() - start
     from . import plots, tables
 
@@ -96,28 +135,144 @@ def pending_part(trial: Trial, done: set[str]) -> Trial | None:
     return replace(trial, solvers=solvers) if solvers else None
 
 
-def run_trials(trials, jobs: int, store: "RunsFile", total: int, progress: bool, name: str) -> None:
+def can_batch(spec: SolverSpec) -> bool:
+    return hasattr(REGISTRY[spec.backend], "solve_batch")
+
+
+def plan_tasks(trials: Sequence[Trial], workers: int, batch_size: int | None = None) -> list[Task]:
+    """One task per trial, unless a back-end can batch: then the trials of each setting together,
+    in chunks of at most ``batch_size``, split evenly where there are fewer settings than workers."""
+    if batch_size == 1 or not any(can_batch(s) for t in trials for s in t.solvers):
+        return [(t,) for t in trials]
+    groups: dict[str, list[Trial]] = {}
+    for trial in trials:
+        groups.setdefault(trial.setting.setting_id, []).append(trial)
+    limit = batch_size or max(map(len, groups.values()))
+    if len(groups) < workers:
+        limit = min(limit, math.ceil(len(trials) / workers))
+    tasks = []
+    for group in groups.values():
+        pieces = math.ceil(len(group) / limit)
+        bounds = [len(group) * k // pieces for k in range(pieces + 1)]
+        tasks += [tuple(group[a:b]) for a, b in zip(bounds, bounds[1:])]
+    return tasks
+
+
+def run_task(task: Task) -> list[dict]:
+    """The rows of one task (in a worker process, a Dask worker or here)."""
+    return run_trial(task[0]) if len(task) == 1 else run_batch(task)
+
+
+def run_tasks(tasks: Sequence[Task], engine: "Engine", store: "RunsFile", total: int, progress: bool,
+              name: str) -> None:
+    """Run the tasks on the engine; append each one's rows as it completes."""
     from tqdm import tqdm
 
-    with tqdm(total=total, desc=name, unit="row", disable=None if progress and total else True) as bar:
-        if jobs == 1 or len(trials) <= 1:
-            for trial in trials:
-                rows = run_trial(trial)
-                store.append(rows)
-                bar.update(len(rows))
-            return
-        with _single_threaded_children(), ProcessPoolExecutor(
-                max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(run_trial, trial) for trial in trials]
-            try:
-                for future in as_completed(futures):
-                    rows = future.result()
-                    store.append(rows)
-                    bar.update(len(rows))
-            except BaseException:
-                for future in futures:
-                    future.cancel()
-                raise
+    with tqdm(total=total, desc=name, unit="row", disable=None if progress and total else True) as bar, \
+            contextlib.closing(engine.results(tasks)) as results:
+        for rows in results:
+            store.append(rows)
+            bar.update(len(rows))
+
+
+# -- where the tasks run ------------------------------------------------------------------------
+
+@dataclass
+class Engine:
+    """``results(tasks)`` yields each task's rows as it completes, on ``workers`` in parallel;
+    ``probe(fn)`` runs ``fn()`` where the tasks run (once per worker on a remote cluster)."""
+
+    workers: int
+    where: str
+    results: Callable[[Sequence[Task]], Iterator[list[dict]]]
+    probe: Callable[[Callable], list]
+
+
+def _here(fn: Callable) -> list:
+    return [fn()]
+
+
+@contextlib.contextmanager
+def open_engine(scheduler: str | None, jobs: int | None) -> Iterator[Engine]:
+    """Serial (jobs 1), a process pool (``--jobs N``), a LocalCluster (``--scheduler local``, N
+    workers, default one per core) or the cluster of an existing scheduler (its own workers)."""
+    if scheduler is None:
+        jobs = jobs or 1
+        yield Engine(jobs, "this machine", _serial_results if jobs == 1 else
+                     (lambda tasks: _pool_results(tasks, jobs)), _here)
+        return
+    distributed = _distributed()
+    if scheduler == "local":
+        workers = jobs or os.cpu_count() or 1
+        # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
+        loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
+        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                      protocol="tcp", scheduler_kwargs=loopback) as cluster, \
+                distributed.Client(cluster) as client:
+            yield Engine(workers, f"a LocalCluster at {cluster.scheduler_address}",
+                         lambda tasks: _dask_results(client, tasks), _here)
+        return
+    try:
+        client = distributed.Client(scheduler)
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}",
+                         field="--scheduler") from None
+    with client:
+        try:
+            client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+        except TimeoutError:
+            raise InputError(f"the Dask scheduler at {scheduler} has no workers after {WORKER_WAIT_S} s (start "
+                             f"some: dask-worker {scheduler})", field="--scheduler") from None
+        missing = workers_missing(client, __name__)
+        if missing:
+            raise InputError(f"{len(missing)} Dask worker(s) ({', '.join(missing[:3])}) cannot import planecal: "
+                             f"install it on every worker ({DASK_FIX})", field="--scheduler")
+        yield Engine(sum(client.nthreads().values()), f"the Dask scheduler at {scheduler}",
+                     lambda tasks: _dask_results(client, tasks), lambda fn: list(client.run(fn).values()))
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise InputError(f"--scheduler needs dask.distributed, which is not installed ({DASK_FIX})",
+                         field="--scheduler") from None
+    return distributed
+
+
+def workers_missing(client, module: str) -> list[str]:
+    """The workers that cannot import ``module`` (a task of theirs would never deserialise: it hangs)."""
+    found = client.run(importlib.util.find_spec, module, on_error="return")
+    return sorted(w for w, spec in found.items() if spec is None or isinstance(spec, BaseException))
+
+
+def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
+    for task in tasks:
+        yield run_task(task)
+
+
+def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
+    if len(tasks) <= 1:  # no parallelism to gain: spare the processes' start
+        yield from _serial_results(tasks)
+        return
+    with _single_threaded_children(), ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(run_task, task) for task in tasks]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+def _dask_results(client, tasks: Sequence[Task]) -> Iterator[list[dict]]:
+    futures = client.map(run_task, tasks, pure=False)
+    try:
+        for future in _distributed().as_completed(futures):
+            yield future.result()
+    finally:
+        client.cancel(futures)
 
 
 @contextlib.contextmanager
@@ -136,7 +291,48 @@ def _single_threaded_children():
                 os.environ[v] = value
 
 
-# -- one trial ----------------------------------------------------------------------------------
+# -- devices ------------------------------------------------------------------------------------
+
+def check_device_option(config: Config, device: str) -> None:
+    """``--device`` must name a torch device and apply to a back-end of the config."""
+    if not DEVICE_PATTERN.fullmatch(device):
+        raise InputError(f"--device must be cpu, cuda or cuda:N, got {device!r}", field="--device")
+    if not any("device" in REGISTRY[s.backend].defaults for s in config.solvers):
+        with_device = sorted(name for name, cls in REGISTRY.items() if "device" in cls.defaults)
+        raise InputError(f"--device applies to {', '.join(with_device)}, and {config.path} runs none of them",
+                         field="--device")
+
+
+def cuda_problem(device: str) -> str | None:
+    """Why torch cannot run on the CUDA ``device`` in this process, or None where it can."""
+    try:
+        import torch
+    except ImportError:
+        return "torch is not installed"
+    if not torch.cuda.is_available():
+        return f"torch {torch.__version__} sees no CUDA device"
+    index = int(device.partition(":")[2] or 0)
+    if index >= torch.cuda.device_count():
+        return f"torch sees {torch.cuda.device_count()} CUDA device(s), no {device}"
+    return None
+
+
+def check_device_available(engine: Engine, device: str) -> None:
+    problems = sorted({p for p in engine.probe(functools.partial(cuda_problem, device)) if p})
+    if problems:
+        raise InputError(f"--device {device}: {'; '.join(problems)} on {engine.where}; leave --device out to "
+                         "run on the CPU", field="--device")
+
+
+def make_solver(spec: SolverSpec, device: str | None) -> Solver:
+    """The back-end of ``spec``, on ``device`` where it has that option."""
+    cls = REGISTRY[spec.backend]
+    if device is None or "device" not in cls.defaults:
+        return spec.make()
+    return cls(**{**spec.options, "device": device})
+
+
+# -- one trial, or a batch of them --------------------------------------------------------------
 
 @dataclass
 class Prepared:
@@ -152,14 +348,37 @@ def run_trial(trial: Trial) -> list[dict]:
     """The rows of one trial: simulate (setting, seed) once, then solve and score per back-end.
     A back-end that raises or fails gives a failed row; one that cannot take the problem, a
     skipped row with the reason."""
-    base = {**trial.setting.columns(), "setting_id": trial.setting.setting_id, "seed": trial.seed}
-    rows = [{**base, "row_id": trial.row_id(s), "solver": s.label, "backend": s.backend,
-             "options": json.dumps(s.options, sort_keys=True)} for s in trial.solvers]
-    try:
-        prepared = prepare(trial)
-    except Exception as exc:  # a setting the simulator or the problem builder rejects fails every row
-        return [{**row, "status": FAILED, "message": f"setting failed: {describe(exc)}"} for row in rows]
-    return [{**row, **prepared.shared, **solve_and_score(prepared, spec)} for row, spec in zip(rows, trial.solvers)]
+    return run_batch((trial,))
+
+
+def run_batch(trials: Sequence[Trial]) -> list[dict]:
+    """The rows of trials (of one setting), trial by trial as :func:`run_trial` gives them; a
+    back-end that can batch solves the problems of all the trials that need it in one call."""
+    prepared = []
+    for trial in trials:
+        try:
+            prepared.append(prepare(trial))
+        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
+            prepared.append(f"setting failed: {describe(exc)}")
+    parts: dict[tuple[int, str], dict] = {}
+    specs = {s.label: s for t in trials for s in t.solvers}
+    for label, spec in specs.items():
+        members = [i for i, t in enumerate(trials)
+                   if isinstance(prepared[i], Prepared) and any(s.label == label for s in t.solvers)]
+        batch, device = [prepared[i] for i in members], trials[0].device
+        found = (solve_and_score_batch(batch, spec, device) if can_batch(spec) and len(batch) > 1
+                 else [solve_and_score(p, spec, device) for p in batch])
+        parts.update(zip(((i, label) for i in members), found))
+    rows = []
+    for i, trial in enumerate(trials):
+        base = {**trial.setting.columns(), "setting_id": trial.setting.setting_id, "seed": trial.seed}
+        for spec in trial.solvers:
+            row = {**base, "row_id": trial.row_id(spec), "solver": spec.label, "backend": spec.backend,
+                   "options": json.dumps(spec.options, sort_keys=True)}
+            failure = prepared[i] if isinstance(prepared[i], str) else None
+            rows.append({**row, "status": FAILED, "message": failure} if failure else
+                        {**row, **prepared[i].shared, **parts[i, spec.label]})
+    return rows
 
 
 def prepare(trial: Trial) -> Prepared:
@@ -188,10 +407,10 @@ def prepare(trial: Trial) -> Prepared:
     return Prepared(ds, problem, full, shared)
 
 
-def solve_and_score(prepared: Prepared, spec: SolverSpec) -> dict:
+def solve_and_score(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> dict:
     reason = spec.not_installed_reason()
     try:
-        solver = spec.make()
+        solver = make_solver(spec, device)
         reason = reason or solver.unsupported_reason(prepared.problem)
         if reason:
             return {"status": SKIPPED, "message": reason}
@@ -200,6 +419,44 @@ def solve_and_score(prepared: Prepared, spec: SolverSpec) -> dict:
         return {"status": SKIPPED, "message": str(exc)}
     except Exception as exc:  # a back-end that raises is a failed row, not a crashed run
         return {"status": FAILED, "message": describe(exc)}
+    return result_part(prepared, result)
+
+
+def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: str | None = None) -> list[dict]:
+    """:func:`solve_and_score` of each member, solved by the back-end's ``solve_batch``, one call
+    per problem shape.  Where that cannot start or raises, its members are solved one by one, so
+    each failure is the row it would be unbatched."""
+    def one_by_one(members):
+        return [solve_and_score(batch[k], spec, device) for k in members]
+
+    if spec.not_installed_reason():
+        return one_by_one(range(len(batch)))
+    try:
+        solver = make_solver(spec, device)
+    except Exception:
+        return one_by_one(range(len(batch)))
+    parts: list[dict | None] = [None] * len(batch)
+    shapes: dict[tuple, list[int]] = {}
+    for k, p in enumerate(batch):
+        if solver.unsupported_reason(p.problem):
+            parts[k] = solve_and_score(p, spec, device)
+        else:
+            shapes.setdefault((p.problem.formulation, tuple(p.problem.unknown_names), p.problem.n_residuals),
+                              []).append(k)
+    for members in shapes.values():
+        try:
+            results = solver.solve_batch([batch[k].problem for k in members])
+        except Exception:
+            found = one_by_one(members)
+        else:
+            found = [result_part(batch[k], result) for k, result in zip(members, results)]
+        for k, part in zip(members, found):
+            parts[k] = part
+    return parts
+
+
+def result_part(prepared: Prepared, result: Result) -> dict:
+    """The result columns of one back-end's row, scored where the result is finite."""
     row = {"status": result.status.value, "message": one_line(result.message), "iterations": result.iterations,
            "setup_time": result.setup_time, "solve_time": result.solve_time, "cost": result.cost}
     if np.all(np.isfinite(result.x)):

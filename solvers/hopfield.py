@@ -16,6 +16,7 @@ Lyapunov function) would rise.  :meth:`Hopfield.solve_batch` solves many same-sh
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import math
 import time
@@ -36,6 +37,22 @@ VELOCITY_FLOOR = 16 * np.finfo(float).eps  # a velocity this small is rounding: 
 NULL_RATE = 1e-12  # modes slower than this fraction of the fastest count as null: the horizon stops there
 MAX_SPLITS = 8  # an exponential Rosenbrock step is halved at most this many times
 _WARMED: set[str] = set()
+
+
+@contextlib.contextmanager
+def _one_cpu_thread(state):
+    """Batches on the CPU run torch on one thread: its products of small matrices gain little
+    from more, and while another process holds a core, OpenMP's waiting makes them 8-17 times
+    slower (50 paper-size trials, 2 cores, one busy).  The caller's setting is restored."""
+    if state.device != "cpu":
+        yield
+        return
+    saved = state.torch.get_num_threads()
+    state.torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        state.torch.set_num_threads(saved)
 
 
 class _StepBudgetExceeded(Exception):
@@ -108,7 +125,8 @@ class Hopfield(Solver):
         start = time.perf_counter()
         state = self._prepare(problems)
         setup_done = time.perf_counter()
-        outcomes = self._run(problems, state)
+        with _one_cpu_thread(state):
+            outcomes = self._run(problems, state)
         solve_done = time.perf_counter()
         setup, solve, size = setup_done - start, solve_done - setup_done, len(problems)
         residuals = batch_residual(problems, np.stack([o.x for o in outcomes]))

@@ -222,3 +222,22 @@ def test_noise_free_exact_case_is_recovered(exact, solver):
     assert identifiable_parameter_error(problem_all, result.robot, data.actual)["param_error_rel"] < 1e-6
     assert identifiable_position_rms(problem_all, result.robot, data.actual, data.test_q) < 1e-4
     assert result.history[-1] <= 1e-12 * result.history[0]
+
+
+def test_hopfield_batch_runs_on_one_cpu_thread_and_restores_it(monkeypatch, small):
+    """On the CPU a batch runs torch single-threaded (OpenMP waiting on a busy 2-core machine
+    made batches 8-17x slower); the caller's thread setting comes back afterwards."""
+    import torch
+
+    from solvers.hopfield import Hopfield
+
+    seen, real = [], Hopfield._run
+
+    def spy(self, problems, state):
+        seen.append(torch.get_num_threads())
+        return real(self, problems, state)
+
+    monkeypatch.setattr(Hopfield, "_run", spy)
+    threads = torch.get_num_threads()
+    solvers.get_solver("hopfield").solve_batch([small, small])
+    assert seen == [1] and torch.get_num_threads() == threads
