@@ -157,7 +157,7 @@ def load_joints(path, *, n_joints: int, angle_unit: str = "rad") -> np.ndarray:
 def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_per_plane=0) -> TouchSet:
     file = str(path)
     try:
-        handle = open(path, newline="")
+        handle = open(path, newline="", encoding="utf-8-sig")  # a spreadsheet's byte-order mark is no column
     except OSError as exc:
         raise InputError(f"cannot read file ({exc.strerror})", file=file) from None
     with handle:
@@ -169,14 +169,13 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
     header = [h.strip() for h in header]
     needed = (["plane"] if with_plane else []) + [f"q{j + 1}" for j in range(n_joints)]
     missing = [h for h in needed if h not in header]
-    if missing:
-        extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
-        hint = f"; the robot has {n_joints} joints" + (f" but the file has {', '.join(extra_q)}" if extra_q else "")
-        raise InputError(f"header lacks column(s) {', '.join(missing)}{hint}", file=file, line=header_line)
     extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
+    joints = f"the robot has {n_joints} joints" + (f" but the header has {', '.join(extra_q)}" if extra_q else "")
+    if missing:
+        hint = f"; {joints}" if any(h != "plane" for h in missing) or extra_q else ""
+        raise InputError(f"header lacks column(s) {', '.join(missing)}{hint}", file=file, line=header_line)
     if extra_q:
-        raise InputError(f"the robot has {n_joints} joints but the header has {', '.join(extra_q)}",
-                         file=file, line=header_line)
+        raise InputError(joints, file=file, line=header_line)
     if len(rows) == 1:
         raise InputError("file has a header but no readings", file=file)
     col = {h: header.index(h) for h in needed}

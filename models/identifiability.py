@@ -24,6 +24,9 @@ TIE_BREAK = 1e-10
 
 @dataclass
 class IdentifiabilityReport:
+    """``condition_number`` is that of the identifiable part (sigma_1 / sigma_rank of the
+    scaled structural Jacobian); ``singular_values`` lists them all."""
+
     parameters: list[str]
     unknowns: list[str]
     rank: int
@@ -44,7 +47,8 @@ class IdentifiabilityReport:
         lines = [
             f"{self.n_residuals} residuals, {self.n_unknowns} unknowns ({len(self.parameters)} robot "
             f"parameters + {self.n_unknowns - len(self.parameters)} plane parameters)",
-            f"numerical rank {self.rank} of {self.n_unknowns}; condition number {self.condition_number:.3g}",
+            f"numerical rank {self.rank} of {self.n_unknowns}; condition number {self.condition_number:.3g} "
+            "(of the identifiable part: largest / smallest of the first `rank` singular values)",
             "observability: " + ", ".join(f"{k} = {v:.3g}" for k, v in self.observability.items()),
             "length scale: " + ("observable" if self.scale_observable else
                                 "NOT observable (no gauge or known plane offset fixes it)"),

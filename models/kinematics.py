@@ -9,8 +9,7 @@ built from the frames the numpy pass records.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -42,7 +41,6 @@ class Robot:
     joint_limits: np.ndarray | None = None
     length_unit: str = "mm"
     angle_unit: str = "rad"
-    extra: dict = field(default_factory=dict)
 
     @property
     def n_joints(self) -> int:
@@ -311,8 +309,3 @@ def casadi_fk_function(robot: Robot, symbol: str = "SX"):
     q = sym.sym("q", robot.n_joints)
     tip, _, _ = _frames(robot, p, q, SimpleNamespace(cos=ca.cos, sin=ca.sin), record=False)
     return ca.Function("fk", [p, q], [ca.vertcat(*tip)], ["p", "q"], ["tip"])
-
-
-def wrap_angles(q):
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(q) + math.pi) % (2 * math.pi) - math.pi

@@ -98,8 +98,12 @@ class Problem:
         self._layout_planes()
         self.scale = np.concatenate([self.param_scale, self.plane_scale])
         self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
+        if not np.all(np.isfinite(self.ridge) & (self.ridge >= 0)):
+            raise InputError("the ridge (Lambda) must be finite and non-negative", field="ridge")
         lo = self._per_unknown(bounds and {k: v[0] for k, v in bounds.items()}, "bounds", -np.inf)
         hi = self._per_unknown(bounds and {k: v[1] for k, v in bounds.items()}, "bounds", np.inf)
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            raise InputError("bounds must be numbers (use -inf / inf for no bound)", field="bounds")
         empty = [name for name, a, b in zip(self.unknown_names, lo, hi) if a > b]
         if empty:
             raise InputError(f"lower bound above upper bound for {', '.join(empty)}", field="bounds")
@@ -114,49 +118,62 @@ class Problem:
                                  field="plane")
 
     def _plane_groups(self) -> list[PlaneGroup]:
-        root = {label: label for label in self.planes.labels}
-        shift = {label: 0.0 for label in self.planes.labels}
-
-        def find(label):
-            total = 0.0
-            while root[label] != label:
-                total += shift[label]
-                label = root[label]
-            return label, total
-
+        """Planes tied by gauges form one group; each member's shift along the group normal
+        follows the gauges from the first member, a gauge's distance counting along its first
+        plane's normal (so antiparallel faces of a block subtract)."""
+        links = {label: [] for label in self.planes.labels}
         for g in self.planes.gauges:
-            (ra, sa), (rb, sb) = find(g.first), find(g.second)
-            if ra == rb:
-                raise InputError(f"gauges tie {g.first!r} and {g.second!r} twice", field="gauges")
-            root[rb], shift[rb] = ra, sa + g.distance - sb
+            links[g.first].append((g.second, g, 1.0))
+            links[g.second].append((g.first, g, -1.0))
         tips = forward_kinematics(self.robot, self.touches.q)
-        used = set(self.rows_of)
-        groups = []
-        for r in dict.fromkeys(find(label)[0] for label in self.planes.labels):
-            members = [label for label in self.planes.labels if find(label)[0] == r]
-            if not used.intersection(members):
+        groups, seen = [], set()
+        for start in self.planes.labels:
+            if start in seen:
                 continue
-            shifts = {label: find(label)[1] for label in members}
-            groups.append(self._initial_group(members, shifts, tips))
+            members, edges, stack = [], set(), [start]
+            while stack:
+                label = stack.pop()
+                if label in members:
+                    continue
+                members.append(label)
+                for other, gauge, _ in links[label]:
+                    edges.add(id(gauge))
+                    stack.append(other)
+            if len(edges) >= len(members):
+                raise InputError(f"gauges tie the planes {', '.join(members)} in a loop; give each pair once",
+                                 field="gauges")
+            seen.update(members)
+            members = [label for label in self.planes.labels if label in members]
+            if set(members) & set(self.rows_of):
+                groups.append(self._initial_group(members, links, tips))
         return groups
 
-    def _initial_group(self, members, shifts, tips) -> PlaneGroup:
+    def _initial_group(self, members, links, tips) -> PlaneGroup:
         specs = [self.planes.planes[label] for label in members]
         known_normals = [s.normal for s in specs if s.normal is not None]
+        normal = known_normals[0] if known_normals else None
+
+        def along(label):  # +1/-1: a member's normal relative to the group's (unknown: the group's)
+            n = self.planes.planes[label].normal
+            return 1.0 if n is None or normal is None else float(np.sign(n @ normal))
+
+        shifts, stack = {members[0]: 0.0}, [members[0]]
+        while stack:
+            label = stack.pop()
+            for other, gauge, direction in links[label]:
+                if other not in shifts:
+                    shifts[other] = shifts[label] + direction * along(gauge.first) * gauge.distance
+                    stack.append(other)
         touched = [label for label in members if label in self.rows_of]
-        if known_normals:
-            normal = known_normals[0]
-            signs = {s.label: float(np.sign(s.normal @ normal)) for s in specs if s.normal is not None}
-        else:
+        if normal is None:
             centred = np.vstack([tips[self.rows_of[label]] - tips[self.rows_of[label]].mean(0) for label in touched])
             normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
-            signs = {}
             if len(touched) > 1:
                 a, b = touched[0], touched[1]
                 gap = (tips[self.rows_of[b]] @ normal).mean() - (tips[self.rows_of[a]] @ normal).mean()
                 if np.sign(gap) != np.sign(shifts[b] - shifts[a]):
                     normal = -normal
-        known_offsets = [(s.label, signs[s.label] * s.offset - shifts[s.label]) for s in specs if s.offset is not None]
+        known_offsets = [(s.label, along(s.label) * s.offset - shifts[s.label]) for s in specs if s.offset is not None]
         if known_offsets:
             offset = known_offsets[0][1]
             for label, value in known_offsets[1:]:
@@ -194,7 +211,16 @@ class Problem:
                 raise InputError("normal-consistency needs at least 4 touches on one plane", field="plane")
             self.quads = np.array(quads)
             z1, z2 = self._normals_of_quads(forward_kinematics(self.robot, self.touches.q).T, NUMPY_XP)
-            self.quad_weight = 1.0 / (np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0))
+            size = np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0)
+            degenerate = size <= 1e-12 * max(float(size.max()), 1e-300)
+            if degenerate.any():
+                lines = self.touches.lines[self.quads[degenerate][0]] if self.touches.lines is not None else None
+                raise InputError("three consecutive touches of a plane are collinear or repeated, so they define "
+                                 "no normal for normal-consistency" + (f" (lines {', '.join(map(str, lines))})"
+                                                                        if lines is not None else "")
+                                 + ": remove the repeated reading or use point-to-plane",
+                                 file=self.touches.source, field="plane")
+            self.quad_weight = 1.0 / size
         self.touch_group = np.empty(len(labels), dtype=int)
         self.touch_shift = np.empty(len(labels))
         for label, idx in self.rows_of.items():

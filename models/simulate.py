@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
+from .errors import InputError
 from .kinematics import Robot, forward_kinematics, joint_jacobian
 from .robots import load_robot, robot_to_dict, save_robot, write_atomically
 
@@ -103,7 +104,8 @@ def induce_errors(nominal: Robot, rng, length_error: float, angle_error: float, 
     if perturbed is not None:
         unknown = set(perturbed) - set(nominal.parameter_names)
         if unknown:
-            raise ValueError(f"cannot perturb unknown parameter(s) {', '.join(sorted(unknown))}")
+            raise InputError(f"cannot perturb unknown parameter(s) {', '.join(sorted(unknown))} (the robot has "
+                             f"{', '.join(nominal.parameter_names)})", field="perturbed")
         bound = bound * np.isin(nominal.parameter_names, list(perturbed))
     return nominal.with_parameters(nominal.parameters + rng.uniform(-bound, bound))
 
@@ -144,8 +146,8 @@ def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, of
             break
     q = np.concatenate(found_q)[:count] if found_q else np.empty((0, nominal.n_joints))
     if len(q) < count:
-        raise RuntimeError(f"could only place {len(q)} of {count} touches on plane n={n}, c={offset}: "
-                           "is it inside the workspace?")
+        raise InputError(f"could only place {len(q)} of {count} touches on plane n={n}, c={offset}: is it "
+                         "inside the workspace?", field="planes")
     return q, np.concatenate(found_false)[:count]
 
 

@@ -4,7 +4,7 @@ A back-end is a small class configured in its constructor (unknown options raise
 declares what problems it can take and implements ``_setup`` (timed as setup: graph building,
 factorisation structure, warm-up) and ``_solve`` (timed as solve).  :meth:`Solver.solve` wraps
 both, applies the shared failure checks (non-finite result, a cost above the start, the
-collapse of link lengths toward zero) and returns a :class:`Result`.
+collapse of link lengths toward zero, flagged past 5 % shrinkage) and returns a :class:`Result`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from models.errors import PlanecalError
 from models.kinematics import Robot
 from models.problem import FORMULATIONS, Problem
 
-COLLAPSE_RATIO = 0.5
+SHRINK_LIMIT = 0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
 
 
 class Status(enum.Enum):
@@ -144,7 +144,7 @@ def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, s
     cost, start_cost = costs
     if not np.isfinite(cost):
         status, message = Status.NUMERICAL_ERROR, f"non-finite result ({message})"
-    elif problem.length_ratio(x) < COLLAPSE_RATIO:
+    elif problem.length_ratio(x) < 1 - SHRINK_LIMIT:
         status, message = Status.COLLAPSED, (f"link lengths collapsed to {problem.length_ratio(x):.2g} of "
                                              f"nominal: the data cannot fix the scale without a gauge or "
                                              f"regulariser ({message})")
@@ -173,6 +173,10 @@ def available() -> list[str]:
 
 
 def get_solver(name: str, **options) -> Solver:
-    if name not in REGISTRY or not installed(REGISTRY[name]):
+    if name not in REGISTRY:
         raise UnknownSolverError(f"unknown solver {name!r} (available: {', '.join(available())})")
+    if not installed(REGISTRY[name]):
+        missing = [m for m in REGISTRY[name].requires if importlib.util.find_spec(m) is None]
+        raise UnknownSolverError(f"solver {name!r} needs {', '.join(missing)}, which is not installed "
+                                 f"(available: {', '.join(available())})")
     return REGISTRY[name](**options)

@@ -241,9 +241,9 @@ class Hopfield(Solver):
 
     def _gains(self, torch, A):
         gains = self.options["gains"]
-        if gains == "unit":
+        if isinstance(gains, str) and gains == "unit":
             return torch.ones(A.shape[:2], dtype=A.dtype, device=A.device)
-        if gains == "jacobi":
+        if isinstance(gains, str) and gains == "jacobi":
             d = torch.diagonal(A, dim1=1, dim2=2)
             return 1.0 / d.clamp_min(1e-12 * d.amax(dim=1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny))
         return torch.as_tensor(np.asarray(gains, dtype=float), device=A.device).expand(A.shape[:2]).clone()

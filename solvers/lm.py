@@ -93,6 +93,9 @@ class Linearisation:
 
 @register
 class LevenbergMarquardt(Solver):
+    """Levenberg-Marquardt.  ``max_iterations`` counts accepted and rejected trial steps of the
+    own loop; with ``method="minpack"`` it caps MINPACK's Jacobian evaluations (``max_nfev``)."""
+
     name = "lm"
     supports_bounds = False
     defaults = {"max_iterations": 100, "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-10,

@@ -121,3 +121,11 @@ def test_bad_robot_files_name_the_field(tmp_path, case):
 def test_unknown_robot_lists_the_built_ins():
     with pytest.raises(InputError, match="built-in: planar3, puma560-craig, puma560-paper, ur5"):
         load_robot("no-such-robot")
+
+
+def test_a_spreadsheet_byte_order_mark_is_not_a_column(tmp_path, planes_file):
+    path = tmp_path / "t.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + touches_text(GOOD_ROWS).encode())
+    assert load_touches(path, n_joints=3, planes=load_planes(planes_file)).q.shape == (9, 3)
+    with pytest.raises(InputError, match=r"header lacks column\(s\) plane$"):
+        load_touches(write(tmp_path, "u.csv", "q1,q2,q3\n1,2,3\n"), n_joints=3)

@@ -117,11 +117,16 @@ def test_paper_puma_folds_the_probe_into_link_6():
     np.testing.assert_allclose(robot.alpha, [-np.pi / 2, 0, np.pi / 2, -np.pi / 2, np.pi / 2, 0])
 
 
-def test_craig_and_paper_puma_reach_the_same_workspace():
-    """Both PUMA models describe the same arm: equal distance from shoulder to probe tip range."""
-    q = configurations(load_robot("puma560-paper"), 2000, seed=5)
-    radii = [np.linalg.norm(forward_kinematics(load_robot(n), q), axis=1) for n in ("puma560-paper", "puma560-craig")]
-    assert abs(radii[0].max() - radii[1].max()) < 30.0
+def test_craig_and_paper_puma_are_the_same_arm():
+    """The same joint readings put the probe at the same place on both PUMA models: their tips
+    differ by one rigid motion of the base frame (a proper rotation, no mirror)."""
+    q = configurations(load_robot("puma560-paper"), 200, seed=5)
+    a, b = (forward_kinematics(load_robot(n), q) for n in ("puma560-paper", "puma560-craig"))
+    a0, b0 = a - a.mean(0), b - b.mean(0)
+    U, _, Vt = np.linalg.svd(b0.T @ a0)
+    rotation = (U @ Vt).T
+    assert np.linalg.det(rotation) == pytest.approx(1.0)
+    np.testing.assert_allclose(b0 @ rotation.T, a0, atol=1e-9)
 
 
 def test_chunked_passes_equal_single_passes():

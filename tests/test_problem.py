@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from models.data import Gauge, PlaneSet, PlaneSpec
+from models.data import Gauge, PlaneSet, PlaneSpec, TouchSet
 from models.errors import InputError
 from models.problem import FORMULATIONS, build_problem
 
@@ -115,13 +115,20 @@ def test_bad_problem_requests_raise(paper_data):
         build_problem(ds.nominal, ds.planes, ds.touches, free=["a9"])
     with pytest.raises(InputError, match="field 'bounds': lower bound above upper bound for a2"):
         build_problem(ds.nominal, ds.planes, ds.touches, free="all", bounds={"a2": (1.0, -1.0)})
+    for ridge in (-5.0, float("nan")):
+        with pytest.raises(InputError, match="field 'ridge': the ridge"):
+            build_problem(ds.nominal, ds.planes, ds.touches, ridge=ridge)
+    repeated = TouchSet(ds.touches.labels, np.vstack([ds.touches.q[:1], ds.touches.q[:-1]]), "t.csv",
+                        np.arange(2, len(ds.touches) + 2))
+    with pytest.raises(InputError, match=r"t\.csv, field 'plane': three consecutive touches .* \(lines 2, 3, 4, 5\)"):
+        build_problem(ds.nominal, ds.planes, repeated, "normal-consistency")
     with pytest.raises(InputError, match="not a free unknown"):
         build_problem(ds.nominal, ds.planes, ds.touches, ridge={"offset_X": 1.0})
     missing = PlaneSet({"X": ds.planes.planes["X"]}, [])
     with pytest.raises(InputError, match="does not define"):
         build_problem(ds.nominal, missing, ds.touches)
     twice = PlaneSet(ds.planes.planes, [Gauge("X", "Y", 1.0), Gauge("Y", "X", 1.0)])
-    with pytest.raises(InputError, match="twice"):
+    with pytest.raises(InputError, match="tie the planes X, Y in a loop"):
         build_problem(ds.nominal, twice, ds.touches)
 
 
@@ -139,3 +146,24 @@ def test_batched_kinematics_equals_one_problem_at_a_time():
         np.testing.assert_array_equal(r, r1)
         np.testing.assert_array_equal(J, J1)
         np.testing.assert_array_equal(r_only, r1)
+
+
+@pytest.mark.parametrize("order", [("X", "X2", "Y", "Z"), ("X2", "Y", "Z", "X")])
+def test_gauge_between_antiparallel_faces_whatever_the_file_order(order):
+    """Two opposite faces of a block, 200 mm apart: X at x = 500 facing +x, X2 at x = 700 facing -x.
+    The gauge's distance counts along its first plane's normal, in any listing order."""
+    from models.simulate import SimulatedPlane, SimulationSpec, simulate
+
+    faces = {"X": SimulatedPlane("X", (1.0, 0.0, 0.0), 500.0), "X2": SimulatedPlane("X2", (-1.0, 0.0, 0.0), -700.0),
+             "Y": SimulatedPlane("Y", (0.0, 1.0, 0.0), 500.0), "Z": SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0)}
+    ds = simulate(SimulationSpec(planes=tuple(faces[k] for k in order), gauges=(Gauge("X", "X2", 200.0),),
+                                 touches_per_plane=15, probe_step=1e-9, seed=2))
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
+    x = np.zeros(problem.n_unknowns)
+    x[:problem.n_params] = (ds.actual.parameters - ds.nominal.parameters) / problem.param_scale
+    _, offsets = problem.plane_state(np.zeros(len(problem.plane_names)))
+    for g, grp in enumerate(problem.groups):
+        label = grp.labels[0]
+        normal, offset = ds.true_planes[label]
+        x[problem.n_params + problem.offset_slot[g]] = offset * (normal @ grp.normal) - offsets[g]
+    assert np.abs(problem.residual(x)).max() < 1e-6

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from models.data import load_inputs
+from models.errors import InputError
 from models.kinematics import forward_kinematics
 from models.robots import load_robot
 from models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
@@ -58,7 +59,7 @@ def test_only_named_parameters_are_perturbed():
 
 def test_unreachable_plane_is_reported():
     spec = SimulationSpec(planes=(SimulatedPlane("far", (1.0, 0.0, 0.0), 5000.0),), touches_per_plane=3)
-    with pytest.raises(RuntimeError, match="could only place 0 of 3"):
+    with pytest.raises(InputError, match="could only place 0 of 3"):
         simulate(spec)
 
 

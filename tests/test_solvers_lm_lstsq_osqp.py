@@ -152,3 +152,14 @@ def test_unknown_option_raises(name):
 def test_bad_option_value_raises(name, options):
     with pytest.raises(InputError, match=next(iter(options))):
         get_solver(name, **options)
+
+
+@pytest.mark.parametrize("name", ["lm", "lstsq"])
+def test_a_partial_collapse_is_not_converged(name):
+    """A light ridge slows the collapse of an unregularised scale but does not stop it: every
+    link 22 % short is no calibration, whatever the optimiser's own criterion says."""
+    ds = simulate(paper_spec(seed=0))
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free="all", ridge=1e-6)
+    result = get_solver(name).solve(problem)
+    assert problem.length_ratio(result.x) < 0.95
+    assert result.status is Status.COLLAPSED
