@@ -117,10 +117,20 @@ def test_hopfield_sigmoid(small, integrator):
     np.testing.assert_allclose(bounded.x, linear.x, rtol=0, atol=1e-7)
 
 
-def test_hopfield_unregularised_rank_deficient_problem_fails(exact):
-    _, _, problem_all = exact  # every parameter free, no ridge: d1, d2/d3, alpha6 unidentifiable
-    result = solvers.get_solver("hopfield", outer_iterations=4).solve(problem_all)
-    assert not result.ok and np.all(np.isfinite(result.x))
+def test_hopfield_unregularised_rank_deficient_network_stays_off_the_null_directions(exact):
+    """Every parameter free, no ridge: d1 (with the Z offset) and alpha6 are exact null modes of
+    the network (the d2/d3 split is one only at nominal, where axes 2 and 3 are parallel).
+    Started at rest, its input never excites them, so it settles orthogonal to them and still
+    fits the touches."""
+    data, _, problem_all = exact
+    result = solvers.get_solver("hopfield", outer_iterations=50).solve(problem_all)
+    assert result.ok, result.message
+    _, s, Vt = np.linalg.svd(problem_all.jacobian(result.x))
+    null = Vt[(s > 1e-8 * s[0]).sum():]
+    assert len(null) == 2
+    assert np.linalg.norm(null @ result.x) < 1e-4 * np.linalg.norm(result.x)  # measured 1e-5
+    assert abs(problem_all.parameter_errors(result.x)["alpha6"]) < 1e-9
+    assert identifiable_position_rms(problem_all, result.robot, data.actual, data.test_q) < 1e-6
 
 
 def test_hopfield_device(small):
