@@ -226,6 +226,11 @@ class Problem:
         for label, idx in self.rows_of.items():
             self.touch_group[idx] = self.group_of[label]
             self.touch_shift[idx] = self.groups[self.group_of[label]].shifts[label]
+        self.group_rows = [np.flatnonzero(self.touch_group == g) for g in range(len(self.groups))]
+        self.touch_order = np.argsort(np.concatenate(self.group_rows), kind="stable")
+        if self.formulation == "aligned-difference":
+            self.pair_normals = np.array([self.groups[g].normal for g in self.touch_group[self.pair_second]]).T
+            self.pair_target = self.touch_shift[self.pair_second] - self.touch_shift[self.pair_first]
 
     def _layout_planes(self):
         """Plane unknowns: two tangent-tilt coordinates per unknown normal, one per unknown offset."""
@@ -366,26 +371,18 @@ class Problem:
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
         """Residuals from tip positions P (3, m) and plane state; generic over numpy and CasADi."""
         if self.formulation == "aligned-difference":
-            n = np.array([self.groups[g].normal for g in self.touch_group[self.pair_second]]).T
-            target = self.touch_shift[self.pair_second] - self.touch_shift[self.pair_first]
-            return xp.concat([xp.sum_rows(n * (P[:, self.pair_second] - P[:, self.pair_first])) - target[None, :]])
+            return xp.concat([xp.sum_rows(self.pair_normals * (P[:, self.pair_second] - P[:, self.pair_first]))
+                              - self.pair_target[None, :]])
         if self.formulation == "normal-consistency":
             z1, z2 = self._normals_of_quads(P, xp)
             return xp.concat([_cross(z2, z1, xp) * np.tile(self.quad_weight, (3, 1))])
         rows = []
-        for g, grp in enumerate(self.groups):
-            idx = np.flatnonzero(self.touch_group == g)
-            n = normals[g]
-            rows.append(n[0] * P[:, idx][0:1, :] + n[1] * P[:, idx][1:2, :] + n[2] * P[:, idx][2:3, :]
+        for g, idx in enumerate(self.group_rows):
+            n, Pg = normals[g], P[:, idx]
+            rows.append(n[0] * Pg[0:1, :] + n[1] * Pg[1:2, :] + n[2] * Pg[2:3, :]
                         - (offsets[g] + self.touch_shift[idx][None, :]))
-        return self._scatter_groups(rows, xp)
-
-    def _scatter_groups(self, rows, xp):
-        order = np.concatenate([np.flatnonzero(self.touch_group == g) for g in range(len(self.groups))])
-        stacked = xp.concat([r for r in rows])
-        inverse = np.empty_like(order)
-        inverse[order] = np.arange(len(order))
-        return stacked[inverse.tolist()]
+        stacked = xp.concat(rows)  # group by group: put back in touch order
+        return stacked[self.touch_order if xp is NUMPY_XP else self.touch_order.tolist()]
 
     def residual(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -424,7 +421,7 @@ class Problem:
         jac = np.zeros((len(r), self.n_unknowns))
         jac[:, :self.n_params] = along.T
         for g, grp in enumerate(self.groups):
-            rows = self.touch_group == g
+            rows = self.group_rows[g]
             if g in self.normal_slot:
                 k = self.n_params + self.normal_slot[g]
                 t1, t2 = grp.tangents
