@@ -70,8 +70,9 @@ def main(argv=None) -> None:
         print(table.to_string(index=False))
     largest = table[table["touches"] == table["touches"].max()]
     for _, row in largest.iterrows():
-        ok = row["solve s"] < TARGET_SECONDS and row["max RSS MiB"] < TARGET_GIB * 1024
-        print(f"{row['solver']} at {row['touches']} touches: solve {row['solve s']:.2f} s, peak RSS "
+        total = row["build s"] + row["solve s"]
+        ok = total < TARGET_SECONDS and row["max RSS MiB"] < TARGET_GIB * 1024
+        print(f"{row['solver']} at {row['touches']} touches: build + solve {total:.2f} s, peak RSS "
               f"{row['max RSS MiB'] / 1024:.2f} GiB -> {'meets' if ok else 'MISSES'} the "
               f"{TARGET_SECONDS:g} s / {TARGET_GIB:g} GiB target")
 
