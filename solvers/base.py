@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import enum
 import importlib.util
+import math
 import time
+from numbers import Integral, Real
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from models.errors import PlanecalError
+from models.errors import InputError, PlanecalError
 from models.kinematics import Robot
 from models.problem import FORMULATIONS, Problem
 
@@ -153,6 +155,35 @@ def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, s
     robot = problem.robot_at(x) if np.all(np.isfinite(x)) else problem.robot
     return Result(solver, x, robot, status, message, outcome.iterations, setup_time, solve_time, cost,
                   list(outcome.history), dict(outcome.info))
+
+
+def _bad_option(solver: Solver, name: str, wanted: str):
+    return InputError(f"{solver.name} option {name} must be {wanted}, got {solver.options[name]!r}",
+                      field=f"{solver.name}.{name}")
+
+
+def check_positive(solver: Solver, *names: str, integer: tuple[str, ...] = (), allow_zero: tuple[str, ...] = ()):
+    """Raise InputError naming the option unless each of ``names`` is a positive (or, for those in
+    ``allow_zero``, non-negative) finite number, an integer for those in ``integer``."""
+    for name in names:
+        value = solver.options[name]
+        kind = Integral if name in integer else Real
+        ok = not isinstance(value, bool) and isinstance(value, kind) and math.isfinite(value) and (
+            value >= 0 if name in allow_zero else value > 0)
+        if not ok:
+            raise _bad_option(solver, name, f"a {'non-negative' if name in allow_zero else 'positive'} "
+                                            f"{'integer' if name in integer else 'number'}")
+
+
+def check_choice(solver: Solver, name: str, allowed) -> None:
+    if solver.options[name] not in allowed:
+        raise _bad_option(solver, name, f"one of {', '.join(map(str, allowed))}")
+
+
+def check_flags(solver: Solver, *names: str) -> None:
+    for name in names:
+        if not isinstance(solver.options[name], bool):
+            raise _bad_option(solver, name, "true or false")
 
 
 REGISTRY: dict[str, type[Solver]] = {}

@@ -27,7 +27,8 @@ import numpy as np
 from models.errors import InputError
 from models.problem import Problem, batch_residual, batch_residual_jacobian
 
-from .base import Outcome, Result, Solver, Status, UnsupportedProblemError, finish, register
+from .base import (Outcome, Result, Solver, Status, UnsupportedProblemError, check_choice, check_positive,
+                   finish, register)
 
 INTEGRATORS = ("exponential", "euler", "rk4", "dopri5")
 STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
@@ -74,30 +75,27 @@ class Hopfield(Solver):
     def __init__(self, **options):
         super().__init__(**options)
         o = self.options
-        if o["integrator"] not in INTEGRATORS:
-            raise InputError(f"unknown integrator {o['integrator']!r} (choose from {', '.join(INTEGRATORS)})",
-                             field="integrator")
+        check_choice(self, "integrator", INTEGRATORS)
         if o["integrator"] == "dopri5" and importlib.util.find_spec("torchdiffeq") is None:
             raise UnsupportedProblemError("integrator 'dopri5' needs torchdiffeq, which is not installed "
                                           "(pip install torchdiffeq, or use integrator='exponential')")
         if isinstance(o["gains"], str):
             if o["gains"] not in ("jacobi", "unit"):
-                raise InputError(f"gains must be 'jacobi', 'unit' or an array, got {o['gains']!r}", field="gains")
+                raise InputError(f"gains must be 'jacobi', 'unit' or an array, got {o['gains']!r}",
+                                 field="hopfield.gains")
         else:
             gains = np.asarray(o["gains"], dtype=float)
             if gains.ndim != 1 or not np.all(np.isfinite(gains) & (gains > 0)):
-                raise InputError("gains must be a 1-D array of positive finite values", field="gains")
+                raise InputError("gains must be a 1-D array of positive finite values", field="hopfield.gains")
         if o["sigmoid"] is not None and not (isinstance(o["sigmoid"], (int, float)) and np.isfinite(o["sigmoid"])
                                              and o["sigmoid"] > 0):
-            raise InputError(f"sigmoid (saturation scale) must be positive, got {o['sigmoid']!r}", field="sigmoid")
-        for key in ("outer_iterations", "max_doublings", "max_steps"):
-            if not (isinstance(o[key], (int, np.integer)) and not isinstance(o[key], bool) and o[key] >= 1):
-                raise InputError(f"{key} must be a positive integer, got {o[key]!r}", field=key)
-        for key in ("xtol", "ftol", "state_tolerance", "rtol", "atol"):
-            if not (isinstance(o[key], (int, float)) and np.isfinite(o[key]) and o[key] >= 0):
-                raise InputError(f"{key} must be a non-negative number, got {o[key]!r}", field=key)
+            raise InputError(f"sigmoid (saturation scale) must be positive, got {o['sigmoid']!r}",
+                             field="hopfield.sigmoid")
+        tolerances = ("xtol", "ftol", "state_tolerance", "rtol", "atol")
+        check_positive(self, "outer_iterations", "max_doublings", "max_steps", *tolerances,
+                       integer=("outer_iterations", "max_doublings", "max_steps"), allow_zero=tolerances)
         if not (o["device"] == "cpu" or str(o["device"]).startswith("cuda")):
-            raise InputError(f"device must be 'cpu' or 'cuda', got {o['device']!r}", field="device")
+            raise InputError(f"device must be 'cpu' or 'cuda', got {o['device']!r}", field="hopfield.device")
 
     # -- public entry points -------------------------------------------------------------------
     def _setup(self, problem: Problem):

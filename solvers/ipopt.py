@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.errors import InputError
 from models.problem import Problem, casadi_xp
 
-from .base import Outcome, Solver, Status, register
+from .base import Outcome, Solver, Status, check_choice, check_flags, check_positive, register
 
 # Ipopt's ApplicationReturnStatus names (as CasADi reports them) onto the shared enum.
 IPOPT_STATUS = {
@@ -62,17 +61,9 @@ class Ipopt(Solver):
 
     def __init__(self, **options):
         super().__init__(**options)
-        o = self.options
-        if o["hessian"] not in HESSIANS:
-            raise InputError(f"hessian must be one of {', '.join(HESSIANS)}, got {o['hessian']!r}", field="hessian")
-        if not (isinstance(o["max_iterations"], (int, np.integer)) and not isinstance(o["max_iterations"], bool)
-                and o["max_iterations"] >= 1):
-            raise InputError(f"max_iterations must be a positive integer, got {o['max_iterations']!r}",
-                             field="max_iterations")
-        if not (isinstance(o["tol"], (int, float)) and np.isfinite(o["tol"]) and o["tol"] > 0):
-            raise InputError(f"tol must be a positive number, got {o['tol']!r}", field="tol")
-        if not isinstance(o["jit"], bool):
-            raise InputError(f"jit must be true or false, got {o['jit']!r}", field="jit")
+        check_choice(self, "hessian", HESSIANS)
+        check_positive(self, "max_iterations", "tol", integer=("max_iterations",))
+        check_flags(self, "jit")
 
     def _setup(self, problem: Problem):
         import casadi as ca

@@ -13,15 +13,12 @@ every iteration (rejected trials repeat it).  ``method="minpack"`` runs SciPy's 
 
 from __future__ import annotations
 
-from numbers import Integral, Real
-
 import numpy as np
 import scipy.linalg
 
-from models.errors import InputError
 from models.problem import Problem
 
-from .base import Outcome, Solver, Status, register
+from .base import Outcome, Solver, Status, check_choice, check_positive, register
 
 METHODS = ("normal-equations", "minpack")
 CHOLESKY_CONDITION_LIMIT = 1e10  # above this, normal equations lose too many digits: use lstsq
@@ -42,17 +39,6 @@ MINPACK_STATUS = {
 def minpack_status(code: int) -> tuple[Status, str]:
     """The shared status and message for a least_squares(method="lm") status code."""
     return MINPACK_STATUS.get(int(code), (Status.FAILED, f"unknown MINPACK status {code}"))
-
-
-def check_positive(solver: Solver, *names: str, integer: tuple[str, ...] = ()) -> None:
-    """Raise InputError naming the option if one of ``names`` is not a positive number."""
-    for name in names:
-        value = solver.options[name]
-        kind = Integral if name in integer else Real
-        if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
-            raise InputError(f"{solver.name} option {name} must be a positive "
-                             f"{'integer' if name in integer else 'number'}, got {value!r}",
-                             field=f"{solver.name}.{name}")
 
 
 class Linearisation:
@@ -105,9 +91,7 @@ class LevenbergMarquardt(Solver):
         super().__init__(**options)
         check_positive(self, "max_iterations", "ftol", "xtol", "gtol", "initial_damping",
                        integer=("max_iterations",))
-        if self.options["method"] not in METHODS:
-            raise InputError(f"lm option method must be one of {', '.join(METHODS)}, got "
-                             f"{self.options['method']!r}", field="lm.method")
+        check_choice(self, "method", METHODS)
 
     def _solve(self, problem: Problem, state) -> Outcome:
         if self.options["method"] == "minpack":

@@ -16,8 +16,7 @@ import scipy.linalg
 from models.identifiability import DEFAULT_RANK_TOLERANCE
 from models.problem import Problem
 
-from .base import Outcome, Solver, Status, register
-from .lm import check_positive
+from .base import Outcome, Solver, Status, check_positive, register
 
 MAX_HALVINGS = 30
 

@@ -15,11 +15,9 @@ import io
 
 import numpy as np
 
-from models.errors import InputError
 from models.problem import Problem
 
-from .base import Outcome, Solver, Status, register
-from .lm import check_positive
+from .base import Outcome, Solver, Status, check_flags, check_positive, register
 from .lstsq import gauss_newton
 
 # OSQP's SolverStatus names (osqp 1.x) onto the shared enum; a step is used only when CONVERGED.
@@ -74,9 +72,7 @@ class RegularisedQP(Solver):
         super().__init__(**options)
         check_positive(self, "max_iterations", "xtol", "ftol", "eps_abs", "eps_rel", "max_inner_iterations",
                        integer=("max_iterations", "max_inner_iterations"))
-        if not isinstance(self.options["polish"], bool):
-            raise InputError(f"osqp option polish must be true or false, got {self.options['polish']!r}",
-                             field="osqp.polish")
+        check_flags(self, "polish")
 
     def _setup(self, problem: Problem):
         import osqp
