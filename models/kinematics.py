@@ -47,6 +47,13 @@ class Robot:
         return len(self.a)
 
     @property
+    def joint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) joint readings: the file's limits, or a full turn where none are given."""
+        if self.joint_limits is None:
+            return np.full(self.n_joints, -np.pi), np.full(self.n_joints, np.pi)
+        return self.joint_limits[:, 0], self.joint_limits[:, 1]
+
+    @property
     def has_beta(self) -> np.ndarray:
         return ~np.isnan(self.beta)
 

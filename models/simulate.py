@@ -113,7 +113,7 @@ def induce_errors(nominal: Robot, rng, length_error: float, angle_error: float, 
 def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, count, rng):
     """Joint readings of ``count`` touches on one plane, and which of them are false triggers."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    lo, hi = nominal.joint_limits.T if nominal.joint_limits is not None else (-np.pi, np.pi)
+    lo, hi = nominal.joint_bounds
     found_q, found_false = [], []
     for _ in range(200):
         q0 = rng.uniform(lo, hi, (max(64, 8 * count), nominal.n_joints))
@@ -171,7 +171,7 @@ def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
 
     touches, false = stack(cal, "simulated touches")
     test_touches, _ = stack(test, "simulated test touches")
-    lo, hi = nominal.joint_limits.T if nominal.joint_limits is not None else (-np.pi, np.pi)
+    lo, hi = nominal.joint_bounds
     known = {}
     for p in spec.planes:
         normal = np.asarray(p.normal, dtype=float) / np.linalg.norm(p.normal)
