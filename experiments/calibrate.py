@@ -4,15 +4,15 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-from models.data import PlaneSet, TouchSet, load_inputs
+from models.data import load_inputs
 from models.errors import InputError
-from models.identifiability import IdentifiabilityReport, analyze
-from models.kinematics import Robot
+from models.identifiability import analyze
 from models.problem import FORMULATIONS, Problem, build_problem
 from models.robots import save_robot
 from solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+
+from . import report
+from .report import Calibration
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -30,21 +30,6 @@ FIXES = {
     Status.NUMERICAL_ERROR: "the problem is ill-conditioned: keep --free identifiable or add --ridge",
     Status.FAILED: "try another --solver",
 }
-
-
-@dataclass
-class Calibration:
-    """Everything a calibration run produced: inputs, the problem solved, and the result."""
-
-    robot: Robot
-    planes: PlaneSet
-    touches: TouchSet
-    problem: Problem
-    problem_all: Problem
-    identifiability: IdentifiabilityReport
-    solver: Solver
-    result: Result
-    sources: dict[str, str]
 
 
 def add_arguments(parser) -> None:
@@ -69,12 +54,11 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    from . import report
-
     folds = check_folds(args.folds, args.report)
     calibration = calibrate(args.robot, args.touches, args.planes, solver=args.solver,
                             formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
-    findings = report.build(calibration, folds=folds)
+    # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
+    findings = report.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
         writing(report.write, findings, args.report, what="--report")
     if args.output:  # last: the calibrated robot appears only when everything else succeeded
@@ -88,6 +72,12 @@ def writing(write, value, path, *, what: str) -> None:
         write(value, path)
     except OSError as exc:
         raise InputError(f"cannot write ({exc.strerror})", file=str(path), field=what) from None
+
+
+def check_formulation(formulation: str) -> None:
+    if formulation not in FORMULATIONS:
+        raise InputError(f"unknown formulation {formulation!r} (choose from {', '.join(FORMULATIONS)})",
+                         field="--formulation")
 
 
 def check_folds(folds: int | None, report_dir) -> int:
@@ -150,9 +140,7 @@ def calibrate(robot_path, touches_path, planes_path, *, solver: str = DEFAULT_SO
               formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None) -> Calibration:
     """Load, check, build the problem (the identifiable free set from the analysis of the problem
     with every parameter free) and solve it; raise a PlanecalError on anything that fails."""
-    if formulation not in FORMULATIONS:
-        raise InputError(f"unknown formulation {formulation!r} (choose from {', '.join(FORMULATIONS)})",
-                         field="--formulation")
+    check_formulation(formulation)
     backend = make_solver(solver)
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
     problem_all = build_problem(robot, planes, touches, formulation, free="all")

@@ -5,21 +5,34 @@ from __future__ import annotations
 import json
 
 from models.data import load_inputs
-from models.identifiability import analyze
+from models.errors import InputError
+from models.identifiability import DEFAULT_RANK_TOLERANCE, analyze
 from models.problem import FORMULATIONS, build_problem
+
+from .calibrate import DEFAULT_FORMULATION, check_formulation
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("robot", help="robot.yaml or a built-in robot name")
     parser.add_argument("touches", help="touches.csv (plane,q1..qN)")
     parser.add_argument("--planes", required=True, help="planes.yaml")
-    parser.add_argument("--formulation", default="point-to-plane", choices=FORMULATIONS)
+    parser.add_argument("--formulation", default=DEFAULT_FORMULATION,
+                        help=f"{', '.join(FORMULATIONS)} (default {DEFAULT_FORMULATION})")
     parser.add_argument("--rank-tolerance", type=float, default=None,
-                        help="relative singular-value threshold for the numerical rank (default 1e-8)")
+                        help="relative singular-value threshold for the numerical rank, between 0 and 1 "
+                             f"(default {DEFAULT_RANK_TOLERANCE:g})")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
+def check_rank_tolerance(tolerance: float | None) -> None:
+    if tolerance is not None and not 0 < tolerance < 1:
+        raise InputError(f"--rank-tolerance must be between 0 and 1 (exclusive), got {tolerance}",
+                         field="--rank-tolerance")
+
+
 def main(args) -> int:
+    check_formulation(args.formulation)
+    check_rank_tolerance(args.rank_tolerance)
     robot, planes, touches = load_inputs(args.robot, args.touches, args.planes)
     problem = build_problem(robot, planes, touches, args.formulation, free="all")
     report = analyze(problem, rank_tolerance=args.rank_tolerance)

@@ -7,7 +7,7 @@ import weakref
 import numpy as np
 
 from models.data import TouchSet
-from models.identifiability import structural_jacobian
+from models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
 from models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from models.problem import Problem, build_problem
 
@@ -42,37 +42,29 @@ def plane_deviations(robot: Robot, touches: TouchSet, planes=None) -> np.ndarray
 _BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
 
 
-def _identifiable_basis(problem: Problem, x=None, rank_tolerance: float = 1e-8):
-    """Right singular vectors of the parameter block (plane unknowns eliminated, symmetry
-    directions removed), split into the identified and the unidentifiable ones.  At the
-    problem's start with the default tolerance (what scoring uses) it is computed once per
-    problem: every back-end of a trial is scored against the same problem."""
-    if x is None and rank_tolerance == 1e-8:
-        if problem not in _BASES:
-            _BASES[problem] = _identifiable_basis(problem, problem.x0, rank_tolerance)
+def _identifiable_basis(problem: Problem):
+    """Right singular vectors of the parameter block at the problem's start (plane unknowns
+    eliminated, symmetry directions removed), split into the identified and the unidentifiable
+    ones at DEFAULT_RANK_TOLERANCE.  Computed once per problem: every back-end of a trial is
+    scored against the same problem."""
+    if problem in _BASES:
         return _BASES[problem]
-    J, _, _ = structural_jacobian(problem, x, rank_tolerance)
+    J, _, _ = structural_jacobian(problem, problem.x0, DEFAULT_RANK_TOLERANCE)
     k = problem.n_params
     Jp = J[:, :k]
     if problem.has_unknown_planes:
         Q, _ = np.linalg.qr(J[:, k:])
         Jp = Jp - Q @ (Q.T @ Jp)
     _, s, Vt = np.linalg.svd(Jp, full_matrices=Jp.shape[0] < Jp.shape[1])  # all of Vt, never a big U
-    rank = int((s > rank_tolerance * s[0]).sum())
-    return Vt[:rank].T, Vt[rank:].T
+    rank = int((s > DEFAULT_RANK_TOLERANCE * s[0]).sum())
+    _BASES[problem] = Vt[:rank].T, Vt[rank:].T
+    return _BASES[problem]
 
 
 def _scale_observable(problem_all: Problem, identified: np.ndarray) -> bool:
     """Whether the uniform length scaling leaves the identified subspace (a gauge fixes it)."""
     lengths = problem_all.length_direction()[:problem_all.n_params]
     return bool(np.linalg.norm(identified.T @ lengths) > 1e-6 * np.linalg.norm(lengths))
-
-
-def identifiable_projector(problem: Problem, x=None, rank_tolerance: float = 1e-8) -> np.ndarray:
-    """Orthogonal projector, in the problem's scaled parameter coordinates, onto the parameter
-    combinations the data identify."""
-    V, _ = _identifiable_basis(problem, x, rank_tolerance)
-    return V @ V.T
 
 
 def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q,

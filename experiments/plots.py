@@ -203,7 +203,7 @@ def accuracy_vs_noise(frame: pd.DataFrame, config: Config, path) -> bool:
         return False
     unit = config.settings[0].robot.length_unit
     levels = np.sort(frame[axis].unique())
-    noise_unit = "rad" if axis == "noise.encoder" else ("" if axis.endswith("rate") else unit)
+    noise_unit = {"noise.encoder": "rad", "noise.probe_step": unit, "noise.probe_repeatability": unit}.get(axis, "")
     fig, panels, styles = _panels(frame, config, (axis,))
     for ax, title, group in panels:
         ok = group[group["status"] == CONVERGED]

@@ -1,8 +1,9 @@
 """The calibration report: identified errors with standard deviations, what the data cannot
 identify and what would fix it, plane residuals before/after, k-fold cross-validated residuals on
 held-out touches, the touches with the largest residuals, the back-end's status and times, and
-figures.  :func:`build` computes it, :func:`summary` prints it short, :func:`write` writes
-``report.md`` and PNG figures."""
+figures.  :class:`Calibration` holds what a calibration run produced, :func:`build` computes the
+report from it, :func:`summary` prints it short, :func:`write` writes ``report.md`` and PNG
+figures."""
 
 from __future__ import annotations
 
@@ -12,23 +13,38 @@ from pathlib import Path
 
 import numpy as np
 
-from models.data import MIN_TOUCHES_PER_PLANE, TouchSet
+from models.data import MIN_TOUCHES_PER_PLANE, PlaneSet, TouchSet
 from models.errors import InputError
+from models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
 from models.kinematics import TOOL_NAMES, Robot, tip_jacobian
 from models.problem import Problem, build_problem
 from models.robots import ANGLE_UNITS, write_atomically
+from solvers import Result, Solver
+from solvers.huber import MAD_TO_SIGMA, mad_sigma
 
-from .calibrate import Calibration
 from .metrics import plane_deviations, rms
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
 SCREEN_ROUNDS = 5
-MAD_TO_SIGMA = 1.4826
-RANK_TOLERANCE = 1e-8  # relative singular value below which a covariance direction is unidentified
 ADVICE_CONFIGURATIONS = 200
 MOTION_TOLERANCE = 1e-3  # relative tip motion below which a direction "does not move the tip"
 CV_SEED = 0
+
+
+@dataclass
+class Calibration:
+    """Everything a calibration run produced: inputs, the problem solved, and the result."""
+
+    robot: Robot
+    planes: PlaneSet
+    touches: TouchSet
+    problem: Problem
+    problem_all: Problem
+    identifiability: IdentifiabilityReport
+    solver: Solver
+    result: Result
+    sources: dict[str, str]
 
 
 @dataclass
@@ -89,6 +105,11 @@ class Findings:
     screened: np.ndarray  # residuals against a refit without the candidate false triggers
     flagged: np.ndarray  # candidate false triggers (bool per touch)
     robust_sigma: float
+    refitted: bool  # whether the candidates were judged against refits without them (else in-sample)
+
+    @property
+    def judged(self) -> str:
+        return "against a refit without them" if self.refitted else "in-sample, with no refit"
 
     @property
     def suspects(self) -> np.ndarray:
@@ -128,9 +149,11 @@ def covariance(problem: Problem, x) -> tuple[np.ndarray, float, int]:
     r, J = problem.residual_jacobian(x)
     dof = len(r) - problem.n_unknowns
     sigma2 = float(r @ r) / dof
-    _, s, Vt = np.linalg.svd(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), full_matrices=True)
-    keep = s > RANK_TOLERANCE * s[0]
-    V, Vnull = Vt[:len(s)][keep].T, Vt[keep.sum():].T
+    # the SVD of the small R factor (n x n): same singular values and right vectors, never an N x N U
+    R = np.linalg.qr(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), mode="r")
+    _, s, Vt = np.linalg.svd(R)
+    keep = s > DEFAULT_RANK_TOLERANCE * s[0]
+    V, Vnull = Vt[keep].T, Vt[keep.sum():].T
     inverse = (V / s[keep] ** 2) @ V.T
     cov = sigma2 * inverse @ (J.T @ J) @ inverse
     cov[np.linalg.norm(Vnull, axis=1) > 1e-6] = np.inf
@@ -211,20 +234,19 @@ def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
     return Fold(len(train), len(held), result.status.value, time, rms(before), rms(after)), before, after
 
 
-def robust_sigma(r: np.ndarray) -> float:
-    return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
-
-
-def screen(calibration: Calibration, after: np.ndarray):
+def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
     """Candidate false triggers: touches more than OUTLIER_SIGMAS robust sigmas off their plane,
     re-judged against a refit without them until the set settles (a least-squares fit spreads a
-    false trigger over its neighbours and can hide a second one).  Returns (residuals against the
-    last refit, flagged mask, robust sigma of the kept touches)."""
+    false trigger over its neighbours and can hide a second one; up to SCREEN_ROUNDS refits).
+    With ``refit`` False they are judged once, in-sample, with no refit.  Returns (residuals
+    against the last refit, flagged mask, robust sigma of the kept touches)."""
     touches, planes = calibration.touches, calibration.planes
     residuals, flagged = after, np.zeros(len(after), bool)
     for _ in range(SCREEN_ROUNDS):
-        sigma = robust_sigma(residuals[~flagged])
+        sigma = mad_sigma(residuals[~flagged])
         new = np.abs(residuals) > OUTLIER_SIGMAS * sigma if sigma > 0 else flagged
+        if not refit:
+            return residuals, new, mad_sigma(residuals[~new])
         if np.array_equal(new, flagged):
             break
         kept = touches.subset(np.flatnonzero(~new))
@@ -233,22 +255,47 @@ def screen(calibration: Calibration, after: np.ndarray):
             break
         flagged = new
         residuals = plane_deviations(result.robot, touches, fitted_planes(result.robot, planes, kept))
-    return residuals, flagged, robust_sigma(residuals[~flagged])
+    return residuals, flagged, mad_sigma(residuals[~flagged])
 
 
-def _parse_direction(text: str, names: list[str]) -> dict[str, float] | None:
-    """``{"d3": 1, "d2": -1}`` from ``"d3 - d2"`` (the format identifiability writes), or None."""
-    parts = re.split(r" ([+-]) ", text)
-    coefficients, sign = {}, 1.0
-    for k, part in enumerate(parts):
+def _parse_terms(text: str) -> list[tuple[float, str]] | None:
+    """``[(1.0, "d3"), (-1.0, "d2")]`` from ``"d3 - d2"`` (the format identifiability writes, its
+    coefficients rounded to 3 digits), or None for text of another form."""
+    terms, sign = [], 1.0
+    for k, part in enumerate(re.split(r" ([+-]) ", text)):
         if k % 2:
             sign = 1.0 if part == "+" else -1.0
             continue
         words = part.split(" ")
-        if len(words) > 2 or words[-1] not in names:
+        if len(words) > 2:
             return None
-        coefficients[words[-1]] = sign * (float(words[0]) if len(words) == 2 else 1.0)
-    return coefficients
+        try:
+            terms.append((sign * (float(words[0]) if len(words) == 2 else 1.0), words[-1]))
+        except ValueError:
+            return None
+    return terms
+
+
+def direction_coefficients(text: str, problem_all: Problem, structural: np.ndarray) -> dict[str, float] | None:
+    """The exact coefficients (physical units) of the unidentifiable direction ``text``: the null
+    vector of ``structural`` (:func:`models.identifiability.structural_jacobian` of ``problem_all``)
+    on the unknowns the text names that is nearest to its rounded coefficients; None where the
+    text is not such a combination of unknowns."""
+    terms = _parse_terms(text)
+    names = problem_all.unknown_names
+    if terms is None or any(name not in names for _, name in terms):
+        return None
+    idx = np.array([names.index(name) for _, name in terms])
+    scale = problem_all.scale[idx]
+    rounded = np.array([c for c, _ in terms]) / scale  # in the problem's scaled unknowns
+    _, s, Vt = np.linalg.svd(structural[:, idx])
+    norm = np.linalg.norm(structural, 2)
+    null = Vt[int((s > DEFAULT_RANK_TOLERANCE * norm).sum()):].T
+    exact = null @ (null.T @ rounded)
+    if np.linalg.norm(exact) < 0.5 * np.linalg.norm(rounded):  # not near a null direction on these unknowns
+        return None
+    physical = exact * scale
+    return {name: float(c) for (_, name), c in zip(terms, physical / np.abs(physical).max())}
 
 
 def _configurations(robot: Robot, count: int) -> np.ndarray:
@@ -256,9 +303,9 @@ def _configurations(robot: Robot, count: int) -> np.ndarray:
     return np.random.default_rng(CV_SEED).uniform(lo, hi, (count, robot.n_joints))
 
 
-def advise(text: str, calibration: Calibration) -> str:
+def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
     """What the direction ``text`` means for the tip and what would make it identifiable, decided
-    from how it moves the tip over the workspace."""
+    from how it moves the tip over the workspace (``structural``: see :func:`direction_coefficients`)."""
     problem_all, robot, planes = calibration.problem_all, calibration.robot, calibration.planes
     with_normal = [label for label, spec in planes.planes.items() if spec.normal is not None]
     ignores_planes = problem_all.formulation == "normal-consistency"
@@ -277,7 +324,7 @@ def advise(text: str, calibration: Calibration) -> str:
         return ("no plane orientation is used, so turning the whole robot about the base z axis changes no "
                 "residual. Fix: give the plane normals in the planes file and use point-to-plane."
                 + (" Held at nominal: theta1." if "theta1" in calibration.identifiability.fixed else ""))
-    coefficients = _parse_direction(text, problem_all.unknown_names)
+    coefficients = direction_coefficients(text, problem_all, structural)
     if coefficients is None:
         return "no automatic advice for this direction."
     params = [n for n in coefficients if n in robot.parameter_names]
@@ -318,16 +365,20 @@ def advise(text: str, calibration: Calibration) -> str:
             "(tilted) normal or more planes, and spread the touches over the workspace." + held_text)
 
 
-def build(calibration: Calibration, folds: int = 0) -> Findings:
-    """Compute the report's content; ``folds`` >= 2 adds k-fold cross-validation (k refits)."""
+def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findings:
+    """Compute the report's content; ``folds`` >= 2 adds k-fold cross-validation (k refits),
+    ``refit`` re-judges the candidate false triggers against refits without them (see
+    :func:`screen`; False: in-sample only, no refit)."""
     problem, result, robot = calibration.problem, calibration.result, calibration.robot
     cov, sigma, dof = covariance(problem, result.x)
     before = plane_residuals(robot, calibration.planes, calibration.touches)
     after = plane_residuals(result.robot, calibration.planes, calibration.touches)
-    screened, flagged, sigma_kept = screen(calibration, after)
-    directions = [Direction(text, advise(text, calibration)) for text in calibration.identifiability.unidentifiable]
+    screened, flagged, sigma_kept = screen(calibration, after, refit)
+    texts = calibration.identifiability.unidentifiable
+    structural = structural_jacobian(calibration.problem_all)[0] if texts else None
+    directions = [Direction(text, advise(text, calibration, structural)) for text in texts]
     return Findings(calibration, parameter_rows(calibration, cov), sigma, dof, directions, before, after,
-                    cross_validate(calibration, folds) if folds else None, screened, flagged, sigma_kept)
+                    cross_validate(calibration, folds) if folds else None, screened, flagged, sigma_kept, refit)
 
 
 # -- writing --------------------------------------------------------------------------------------
@@ -358,7 +409,10 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     if held:
         lines.append(f"held at nominal: {', '.join(held)}")
     outliers = findings.suspects[:int(findings.flagged.sum())]
-    if len(outliers):
+    if len(outliers) and not findings.refitted:
+        lines.append(f"{len(outliers)} touch(es) lie more than {OUTLIER_SIGMAS:g} robust sigmas off their plane in "
+                     "this fit: --report screens them for false triggers (refitting without them) and lists them")
+    elif len(outliers):
         lines.append("candidate false triggers (CSV line: residual against a refit without them): " + ", ".join(
             f"{findings.lines[i]}: {_g(findings.screened[i])} {u}" for i in outliers))
     if output:
@@ -430,8 +484,8 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
     else:
         out.append("Every parameter is identifiable from these touches.")
     out += ["", "## Touches with the largest residuals", "",
-            f"Candidate false triggers: touches more than {OUTLIER_SIGMAS:g} robust sigmas (1.4826 MAD) off their "
-            "plane, judged against a refit without them (a least-squares fit spreads a false trigger over the other "
+            f"Candidate false triggers: touches more than {OUTLIER_SIGMAS:g} robust sigmas ({MAD_TO_SIGMA} MAD) off "
+            f"their plane, judged {findings.judged} (a least-squares fit spreads a false trigger over the other "
             f"touches and can hide a second one); robust sigma of the rest: {findings.robust_sigma:.4g} {u}. "
             + (f"{int(findings.flagged.sum())} flagged: check them, remove them from the touches file and recalibrate, "
                "or use `--solver huber`." if findings.flagged.any() else "None flagged."), "",

@@ -2,7 +2,8 @@
 
 * ``accuracy``: per setting and back-end, medians over the converged seeds of the identifiable
   parameter error, the held-out position and plane errors, and the statistical efficiency
-  (mean Cramér–Rao trace / mean squared parameter error over the converged seeds).
+  (mean Cramér–Rao trace / mean squared parameter error over the converged seeds; none for a
+  noise-free setting, see NOISE_FREE).
 * ``noise``: against the config's noise axis, median and interquartile range of the position
   error and the failure rate (rows neither converged nor skipped).
 * ``runtime``: median setup and solve time and iterations.
@@ -28,6 +29,9 @@ from .config import SETTING_COLUMNS, Config
 from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 
 CONVERGED, SKIPPED = "converged", "skipped"
+# A setting is noise-free where its Cramér–Rao trace is below this fraction of the squared induced
+# error (identifiable part): the error left is then model error, and an efficiency is meaningless.
+NOISE_FREE = 1e-12
 # Zhong & Lewis (1995) Table 3, mm, on 40 test touches per plane of their PUMA 560 experiment.
 PAPER_TABLE3 = {
     "before": {"avg": (1.210, 4.545, 1.313), "stdev": (0.196, 0.737, 0.213), "max": (2.662, 5.357, 3.250)},
@@ -132,9 +136,14 @@ def _key_dict(keys, values) -> dict:
 
 
 def efficiency(ok: pd.DataFrame) -> float:
-    """Mean Cramér–Rao trace over mean squared identifiable parameter error (1 = attains the bound)."""
-    mse = float(np.mean(ok["param_error"] ** 2)) if len(ok) else float("nan")
-    return float(ok["crb_trace"].mean()) / mse if mse > 0 else float("nan")
+    """Mean Cramér–Rao trace over mean squared identifiable parameter error (1 = attains the
+    bound); NaN where the setting is noise-free (see NOISE_FREE) or nothing converged."""
+    scored = ok[ok["param_error_rel"] > 0]
+    if not len(scored):
+        return float("nan")
+    induced = float(np.mean((scored["param_error"] / scored["param_error_rel"]) ** 2))
+    crb, mse = float(ok["crb_trace"].mean()), float(np.mean(ok["param_error"] ** 2))
+    return crb / mse if crb >= NOISE_FREE * induced else float("nan")
 
 
 def _median(ok: pd.DataFrame, column: str) -> float:
@@ -155,6 +164,11 @@ def _status_summary(group: pd.DataFrame) -> dict:
 
 # -- the tables ---------------------------------------------------------------------------------
 
+EFFICIENCY_NOTE = ("Efficiency: mean Cramér–Rao trace / mean squared parameter error; – where the setting is "
+                   f"noise-free (Cramér–Rao trace below {NOISE_FREE:g} of the squared induced error: what error "
+                   "is left is model error, with no noise to be efficient against).")
+
+
 def accuracy_table(frame: pd.DataFrame, config: Config) -> Table:
     unit = config.settings[0].robot.length_unit
     keys = varying(frame) + ["solver"]
@@ -171,8 +185,7 @@ def accuracy_table(frame: pd.DataFrame, config: Config) -> Table:
                      "solve (s)": _median(ok, "solve_time"), "iterations": _median(ok, "iterations")})
     note = ("Medians over converged seeds. param error: identifiable parameter combinations, relative to "
             "the induced error there; position RMS: over held-out configurations, after moving the estimate "
-            "along the unidentifiable directions; efficiency: mean Cramér–Rao trace / mean squared parameter "
-            "error.")
+            "along the unidentifiable directions. " + EFFICIENCY_NOTE)
     return Table("accuracy", "Accuracy per back-end", pd.DataFrame(rows), note)
 
 
@@ -192,7 +205,7 @@ def noise_table(frame: pd.DataFrame, config: Config) -> Table:
                      "param error (rel) median": _median(ok, "param_error_rel"),
                      "efficiency": efficiency(ok)})
     note = ("Failure rate: rows neither converged nor skipped. IQR: 75th minus 25th percentile over "
-            "converged seeds.")
+            "converged seeds. " + EFFICIENCY_NOTE)
     return Table("noise", f"Noise robustness against {axis}", pd.DataFrame(rows), note)
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from models.errors import InputError
 from models.problem import Problem
 
-from .base import Outcome, Solver, Status, register
+from .base import Outcome, Solver, Status, installed, register
 
 HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
@@ -67,11 +67,15 @@ def huber_loss(r: np.ndarray, threshold: float) -> np.ndarray:
     return np.where(a <= threshold, 0.5 * a ** 2, threshold * (a - 0.5 * threshold))
 
 
+def mad_sigma(r: np.ndarray) -> float:
+    """MAD estimate of the standard deviation of ``r`` (0 when more than half are equal)."""
+    return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
+
+
 def robust_scale(r: np.ndarray) -> float:
-    """MAD estimate of the residuals' standard deviation, floored at a fraction of their RMS
-    (1.0 when every residual is zero)."""
-    mad = MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
-    return max(mad, SCALE_FLOOR * float(np.sqrt(np.mean(r ** 2)))) or 1.0
+    """:func:`mad_sigma` of the residuals, floored at a fraction of their RMS (1.0 when every
+    residual is zero): a scale to divide by."""
+    return max(mad_sigma(r), SCALE_FLOOR * float(np.sqrt(np.mean(r ** 2)))) or 1.0
 
 
 def step_program(cp, data: dict, ridge: np.ndarray, bounded: dict):
@@ -102,20 +106,11 @@ class Huber(Solver):
     defaults = {"threshold": None, "solver": None, "max_iterations": 50, "xtol": 1e-9}
 
     def __init__(self, **options):
+        """Check the options; the cvxpy solver name only where cvxpy is installed (without it the
+        back-end is listed as unavailable, and constructing it, as loading a config does, must
+        not fail)."""
         super().__init__(**options)
-        import cvxpy as cp
-
         o = self.options
-        installed = cp.installed_solvers()
-        if o["solver"] is None:
-            choices = [s for s in DEFAULT_CVXPY_SOLVERS if s in installed]
-            if not choices:
-                raise InputError(f"none of {', '.join(DEFAULT_CVXPY_SOLVERS)} is installed for cvxpy; "
-                                 f"name one of {', '.join(installed)}", field="huber.solver")
-            o["solver"] = choices[0]
-        elif o["solver"] not in installed:
-            raise InputError(f"cvxpy solver {o['solver']!r} is not installed (installed: "
-                             f"{', '.join(installed)})", field="huber.solver")
         checks = {"threshold": (o["threshold"] is None or _positive(o["threshold"]), "a positive number or None"),
                   "max_iterations": (_positive(o["max_iterations"], numbers.Integral), "a positive integer"),
                   "xtol": (_positive(o["xtol"]), "a positive number")}
@@ -123,6 +118,25 @@ class Huber(Solver):
             if not ok:
                 raise InputError(f"huber option {option} must be {what}, got {o[option]!r}",
                                  field=f"huber.{option}")
+        if installed(type(self)):
+            o["solver"] = self._cvxpy_solver(o["solver"])
+
+    @staticmethod
+    def _cvxpy_solver(name: str | None) -> str:
+        """The installed cvxpy solver ``name``, or the first installed of DEFAULT_CVXPY_SOLVERS."""
+        import cvxpy as cp
+
+        choices = cp.installed_solvers()
+        if name is None:
+            found = [s for s in DEFAULT_CVXPY_SOLVERS if s in choices]
+            if not found:
+                raise InputError(f"none of {', '.join(DEFAULT_CVXPY_SOLVERS)} is installed for cvxpy; "
+                                 f"name one of {', '.join(choices)}", field="huber.solver")
+            return found[0]
+        if name not in choices:
+            raise InputError(f"cvxpy solver {name!r} is not installed (installed: {', '.join(choices)})",
+                             field="huber.solver")
+        return name
 
     def _setup(self, problem: Problem) -> dict:
         """Up to DPP_MAX_RESIDUALS residuals: the step problem with cvxpy Parameters, built and

@@ -16,11 +16,12 @@ import pytest
 import yaml
 
 import solvers
-from experiments import cli
+from experiments import cli, report
 from experiments.metrics import identifiable_position_rms
 from models.data import load_joints, load_planes, load_touches
+from models.identifiability import analyze, structural_jacobian
 from models.kinematics import joint_jacobian, tip_jacobian
-from models.problem import build_problem
+from models.problem import FORMULATIONS, build_problem
 from models.robots import load_robot, parse_robot
 from models.simulate import paper_spec, simulate
 
@@ -161,6 +162,90 @@ def test_report_advises_a_gauge_when_the_scale_is_unobservable(no_gauge_case, tm
     assert "length scale NOT observable" in capsys.readouterr().out
     text = (tmp_path / "r" / "report.md").read_text()
     assert "a gauge, a second plane parallel to X" in text and "scale reference: d4" in text
+
+
+def test_without_report_no_refits_run_and_the_summary_counts_the_outliers(tmp_path, capsys, monkeypatch):
+    ds = simulate(paper_spec(gauge=True, encoder_noise=ENCODER_NOISE, probe_step=NO_QUANTISATION,
+                             false_trigger_rate=0.03, seed=1))
+    paths = ds.write(tmp_path / "case")
+
+    def no_refit(*args):
+        raise AssertionError("a refit ran without --report")
+
+    monkeypatch.setattr(report, "_refit", no_refit)
+    code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
+                     str(paths["planes.yaml"])])
+    out = capsys.readouterr().out
+    assert code == 0
+    counted = re.search(r"(\d+) touch\(es\) lie more than 4 robust sigmas off their plane in this fit: --report "
+                        r"screens them", out)
+    assert counted and int(counted.group(1)) >= ds.false_trigger.sum() // 2, out
+    assert "candidate false triggers" not in out
+
+
+def test_covariance_is_sigma2_inverse_gram_and_the_ridge_sandwich():
+    ds = simulate(paper_spec(gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=15, seed=2))
+    for ridge in (None, 0.5):
+        problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", ridge=ridge)
+        x = solvers.get_solver("lm").solve(problem).x
+        cov, sigma, dof = report.covariance(problem, x)
+        r, J = problem.residual_jacobian(x)
+        inverse = np.linalg.inv(J.T @ J + np.diag(problem.ridge))
+        assert dof == len(r) - problem.n_unknowns and sigma ** 2 == pytest.approx(r @ r / dof)
+        np.testing.assert_allclose(cov, sigma ** 2 * inverse @ J.T @ J @ inverse, rtol=1e-6, atol=0)
+    full = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
+    cov, _, _ = report.covariance(full, full.x0)
+    infinite = {full.unknown_names[j] for j in np.flatnonzero(np.isinf(np.diag(cov)))}
+    assert {"d1", "d2", "d3", "alpha6"} <= infinite and "a2" not in infinite
+
+
+def test_direction_coefficients_are_exact_not_the_rounded_text():
+    ds = simulate(paper_spec(robot="ur5", touches_per_plane=20, seed=0))
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
+    structural = structural_jacobian(problem)[0]
+    text = "0.00667 alpha6 + tool_y"  # 1/150 rounded to 3 digits by the analysis
+    assert text in analyze(problem).unidentifiable
+
+    def residual(coefficients):
+        v = np.zeros(problem.n_unknowns)
+        for name, c in coefficients.items():
+            j = problem.unknown_names.index(name)
+            v[j] = c / problem.scale[j]
+        return np.linalg.norm(structural @ v) / (np.linalg.norm(structural, 2) * np.linalg.norm(v))
+
+    exact = report.direction_coefficients(text, problem, structural)
+    assert set(exact) == {"alpha6", "tool_y"} and exact["tool_y"] == 1.0
+    assert exact["alpha6"] == pytest.approx(0.00667, rel=1e-3)
+    assert residual(exact) < 1e-12 < 1e-6 < residual({"alpha6": 0.00667, "tool_y": 1.0})
+    assert report.direction_coefficients("d4 - d2", problem, structural) == pytest.approx({"d4": 1.0, "d2": -1.0})
+    for not_a_direction in ("a2", "d4 - zz9", "length scale (all lengths)", "two words here"):
+        assert report.direction_coefficients(not_a_direction, problem, structural) is None
+
+
+# -- identifiability ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--formulation", "plane-fit"], ["field '--formulation'", "'plane-fit'", *FORMULATIONS]),
+    (["--rank-tolerance", "0"], ["field '--rank-tolerance'", "between 0 and 1", "got 0.0"]),
+    (["--rank-tolerance=-1e-6"], ["field '--rank-tolerance'", "got -1e-06"]),
+    (["--rank-tolerance", "1"], ["field '--rank-tolerance'", "got 1.0"]),
+    (["--rank-tolerance", "nan"], ["field '--rank-tolerance'", "got nan"]),
+])
+def test_identifiability_bad_option_is_one_line(extra, expected, gauge_case, capsys):
+    _, paths = gauge_case
+    code = cli.main(["identifiability", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
+                     str(paths["planes.yaml"]), *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and err.startswith("planecal identifiability: error: "), err
+    for text in expected:
+        assert text in err, (text, err)
+
+
+def test_identifiability_takes_a_valid_rank_tolerance(gauge_case, capsys):
+    _, paths = gauge_case
+    code = cli.main(["identifiability", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
+                     str(paths["planes.yaml"]), "--formulation", "aligned-difference", "--rank-tolerance", "1e-6"])
+    assert code == 0 and "aligned-difference formulation" in capsys.readouterr().out
 
 
 # -- predict ----------------------------------------------------------------------------------

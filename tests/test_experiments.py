@@ -105,6 +105,7 @@ def test_tables_and_figures_are_written(tiny_run):
     assert list(zip(accuracy["variant"], accuracy["solver"])) == [
         ("aligned", "lm"), ("aligned", "lstsq"), ("gauge", "lm"), ("gauge", "lstsq")]
     assert (accuracy["converged"] == "2/2").all()
+    assert (accuracy["efficiency"] > 0).all()  # 0.1 mm probe quantisation: noise, so an efficiency
     table3 = pd.read_csv(out / "tables" / "table3.csv")
     assert table3["solver"].iloc[0].startswith("paper") and table3["before dx"].iloc[0] == 1.210
     parameters = pd.read_csv(out / "tables" / "parameters.csv")
@@ -114,6 +115,24 @@ def test_tables_and_figures_are_written(tiny_run):
     assert "## Accuracy per back-end" in report and "figures/fig3_gauge.png" in report
     for name in ("fig3_aligned", "fig3_gauge", "fig4_aligned", "fig4_gauge"):
         assert (out / "figures" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
+    frame = pd.DataFrame({"param_error": [1e-3, 2e-3], "param_error_rel": [1e-5, 2e-5]})  # induced error 100
+    assert tables.efficiency(frame.assign(crb_trace=[2e-6, 3e-6])) == pytest.approx(1.0)
+    assert np.isnan(tables.efficiency(frame.assign(crb_trace=[1e-11, 1e-11])))  # below 1e-12 * 100^2
+    # end to end: no noise (probe step 1e-6 mm), so no efficiency in the table, and a footnote saying why
+    config = write_config(tmp_path, TINY.format(seeds=1, extra="[noise]\nprobe_step = 1e-6\n"))
+    out = tmp_path / "out"
+    assert run(config, out) == 0
+    assert all(float(r["crb_trace"]) > 0 for r in read_rows(out))
+    accuracy = pd.read_csv(out / "tables" / "accuracy.csv")
+    assert accuracy["efficiency"].isna().all() and accuracy["param error (rel)"].notna().all()
+    text = (out / "tables" / "accuracy.md").read_text()
+    header, _, *rows = [[cell.strip() for cell in line.split("|")[1:-1]] for line in text.splitlines()
+                        if line.startswith("|")]
+    assert len(rows) == 4 and {row[header.index("efficiency")] for row in rows} == {"–"}, text
+    assert "– where the setting is noise-free" in text
 
 
 def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
