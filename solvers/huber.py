@@ -22,14 +22,12 @@ objective this back-end minimises (that one is in ``info["robust_objective"]``).
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 
 from models.errors import InputError
 from models.problem import Problem
 
-from .base import Outcome, Solver, Status, installed, register
+from .base import Outcome, Solver, Status, check_positive, installed, register
 
 HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
@@ -93,10 +91,6 @@ def step_program(cp, data: dict, ridge: np.ndarray, bounded: dict):
     return cp.Problem(cp.Minimize(objective), constraints), d
 
 
-def _positive(value, kind=numbers.Real) -> bool:
-    return isinstance(value, kind) and not isinstance(value, bool) and bool(np.isfinite(value) and value > 0)
-
-
 @register
 class Huber(Solver):
     name = "huber"
@@ -111,13 +105,8 @@ class Huber(Solver):
         not fail)."""
         super().__init__(**options)
         o = self.options
-        checks = {"threshold": (o["threshold"] is None or _positive(o["threshold"]), "a positive number or None"),
-                  "max_iterations": (_positive(o["max_iterations"], numbers.Integral), "a positive integer"),
-                  "xtol": (_positive(o["xtol"]), "a positive number")}
-        for option, (ok, what) in checks.items():
-            if not ok:
-                raise InputError(f"huber option {option} must be {what}, got {o[option]!r}",
-                                 field=f"huber.{option}")
+        check_positive(self, "max_iterations", "xtol", *(() if o["threshold"] is None else ("threshold",)),
+                       integer=("max_iterations",))
         if installed(type(self)):
             o["solver"] = self._cvxpy_solver(o["solver"])
 
