@@ -446,8 +446,9 @@ def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: s
     for members in shapes.values():
         try:
             results = solver.solve_batch([batch[k].problem for k in members])
-        except Exception:
-            found = one_by_one(members)
+        except Exception as exc:  # the batch path's failure must not hide: each row says it was solved alone
+            note = f"batch solve failed ({type(exc).__name__}: {one_line(exc)}), solved alone: "
+            found = [{**part, "message": note + part["message"]} for part in one_by_one(members)]
         else:
             found = [result_part(batch[k], result) for k, result in zip(members, results)]
         for k, part in zip(members, found):

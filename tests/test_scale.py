@@ -120,6 +120,11 @@ def test_a_failing_batch_is_solved_one_by_one(tmp_path, one_by_one, monkeypatch)
     monkeypatch.setattr(Hopfield, "solve_batch", broken)
     assert run(write_config(tmp_path, seeds=2), tmp_path / "out") == 0
     rows = read_rows(tmp_path / "out")
+    note = "batch solve failed (RuntimeError: batch kernel failed), solved alone: "
+    for row in rows.values():
+        if row["solver"] == "hopfield":
+            assert row["message"].startswith(note)
+            row["message"] = row["message"][len(note):]
     assert_same_rows(rows, {k: v for k, v in one_by_one.items() if v["seed"] in ("0", "1")})
 
 
