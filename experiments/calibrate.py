@@ -32,14 +32,19 @@ FIXES = {
 }
 
 
-def add_arguments(parser) -> None:
+def add_input_arguments(parser) -> None:
+    """The user's three files and the formulation: shared by calibrate and identifiability."""
     parser.add_argument("robot", help="robot.yaml or a built-in robot name")
     parser.add_argument("touches", help="touches.csv (plane,q1..qN, angles in the robot file's unit)")
     parser.add_argument("--planes", required=True, help="planes.yaml")
-    parser.add_argument("--solver", default=DEFAULT_SOLVER,
-                        help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
     parser.add_argument("--formulation", default=DEFAULT_FORMULATION,
                         help=f"{', '.join(FORMULATIONS)} (default {DEFAULT_FORMULATION})")
+
+
+def add_arguments(parser) -> None:
+    add_input_arguments(parser)
+    parser.add_argument("--solver", default=DEFAULT_SOLVER,
+                        help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
     parser.add_argument("--free", default="identifiable",
                         help="parameters to identify: 'identifiable' (default: a minimal identifiable set), "
                              "'all', or a comma-separated list of names")

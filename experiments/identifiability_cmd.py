@@ -7,17 +7,13 @@ import json
 from models.data import load_inputs
 from models.errors import InputError
 from models.identifiability import DEFAULT_RANK_TOLERANCE, analyze
-from models.problem import FORMULATIONS, build_problem
+from models.problem import build_problem
 
-from .calibrate import DEFAULT_FORMULATION, check_formulation
+from .calibrate import add_input_arguments, check_formulation
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("robot", help="robot.yaml or a built-in robot name")
-    parser.add_argument("touches", help="touches.csv (plane,q1..qN)")
-    parser.add_argument("--planes", required=True, help="planes.yaml")
-    parser.add_argument("--formulation", default=DEFAULT_FORMULATION,
-                        help=f"{', '.join(FORMULATIONS)} (default {DEFAULT_FORMULATION})")
+    add_input_arguments(parser)
     parser.add_argument("--rank-tolerance", type=float, default=None,
                         help="relative singular-value threshold for the numerical rank, between 0 and 1 "
                              f"(default {DEFAULT_RANK_TOLERANCE:g})")
