@@ -143,8 +143,12 @@ class SolverSpec:
     backend: str
     options: dict = field(default_factory=dict)
 
-    def make(self) -> Solver:
-        return REGISTRY[self.backend](**self.options)
+    def make(self, device: str | None = None) -> Solver:
+        """The back-end with its options, on ``device`` where it has that option."""
+        cls = REGISTRY[self.backend]
+        if device is None or "device" not in cls.defaults:
+            return cls(**self.options)
+        return cls(**{**self.options, "device": device})
 
     def not_installed_reason(self) -> str | None:
         cls = REGISTRY[self.backend]

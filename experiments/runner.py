@@ -39,7 +39,7 @@ from models.identifiability import analyze
 from models.problem import Problem, build_problem
 from models.robots import write_atomically
 from models.simulate import SimulatedDataset, simulate
-from solvers.base import REGISTRY, Result, Solver, Status, UnsupportedProblemError
+from solvers.base import REGISTRY, Result, Status, UnsupportedProblemError
 
 from . import metrics
 from .config import SETTING_COLUMNS, Config, SolverSpec, Trial, load_config
@@ -324,14 +324,6 @@ def check_device_available(engine: Engine, device: str) -> None:
                          "run on the CPU", field="--device")
 
 
-def make_solver(spec: SolverSpec, device: str | None) -> Solver:
-    """The back-end of ``spec``, on ``device`` where it has that option."""
-    cls = REGISTRY[spec.backend]
-    if device is None or "device" not in cls.defaults:
-        return spec.make()
-    return cls(**{**spec.options, "device": device})
-
-
 # -- one trial, or a batch of them --------------------------------------------------------------
 
 @dataclass
@@ -410,7 +402,7 @@ def prepare(trial: Trial) -> Prepared:
 def solve_and_score(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> dict:
     reason = spec.not_installed_reason()
     try:
-        solver = make_solver(spec, device)
+        solver = spec.make(device)
         reason = reason or solver.unsupported_reason(prepared.problem)
         if reason:
             return {"status": SKIPPED, "message": reason}
@@ -432,7 +424,7 @@ def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: s
     if spec.not_installed_reason():
         return one_by_one(range(len(batch)))
     try:
-        solver = make_solver(spec, device)
+        solver = spec.make(device)
     except Exception:
         return one_by_one(range(len(batch)))
     parts: list[dict | None] = [None] * len(batch)
