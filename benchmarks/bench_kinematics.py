@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from models.kinematics import casadi_fk_function, forward_kinematics, forward_kinematics_torch, tip_jacobian
-from models.robots import load_robot
+from planecal.models.kinematics import casadi_fk_function, forward_kinematics, forward_kinematics_torch, tip_jacobian
+from planecal.models.robots import load_robot
 
 FK_TARGET_MS, JACOBIAN_TARGET_MS = 50.0, 150.0  # issue 2 targets at 100 000 configurations
 

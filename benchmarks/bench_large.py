@@ -24,9 +24,9 @@ TARGET_SECONDS, TARGET_GIB = 2.0, 2.0  # issue 6, at 120 000 touches, for lm and
 
 def measure(per_plane: int, solver: str) -> dict:
     """Simulate, build and solve once in this process; return times and memory."""
-    import solvers
-    from models.problem import build_problem
-    from models.simulate import paper_spec, simulate
+    from planecal import solvers
+    from planecal.models.problem import build_problem
+    from planecal.models.simulate import paper_spec, simulate
 
     data = simulate(paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0))
     backend = solvers.get_solver(solver)

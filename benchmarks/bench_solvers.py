@@ -21,10 +21,10 @@ import time
 import numpy as np
 import pandas as pd
 
-import solvers
-from models.data import TouchSet
-from models.problem import build_problem
-from models.simulate import paper_spec, simulate
+from planecal import solvers
+from planecal.models.data import TouchSet
+from planecal.models.problem import build_problem
+from planecal.models.simulate import paper_spec, simulate
 
 PLANES = 4  # X, Y, Z, Z2
 ENCODER_NOISE = 1e-5

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import runner
-from experiments.config import load_config
+from planecal.experiments import runner
+from planecal.experiments.config import load_config
 
 BATCH_CONFIG = """
 name = "bench_batch"

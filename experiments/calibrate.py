@@ -4,12 +4,12 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
-from models.data import load_inputs
-from models.errors import InputError
-from models.identifiability import analyze
-from models.problem import FORMULATIONS, Problem, build_problem
-from models.robots import save_robot
-from solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.models.data import load_inputs
+from planecal.models.errors import InputError
+from planecal.models.identifiability import analyze
+from planecal.models.problem import FORMULATIONS, Problem, build_problem
+from planecal.models.robots import save_robot
+from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
 from . import report
 from .report import Calibration

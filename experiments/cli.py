@@ -7,13 +7,13 @@ import argparse
 import importlib
 import sys
 
-from models.errors import PlanecalError
+from planecal.models.errors import PlanecalError
 
 COMMANDS = {
-    "run": ("experiments.runner", "run an experiment config and tabulate the back-ends"),
-    "calibrate": ("experiments.calibrate", "calibrate a robot from its touches on planes"),
-    "predict": ("experiments.predict", "tip positions of a robot model for joint readings"),
-    "identifiability": ("experiments.identifiability_cmd", "what the touches can and cannot identify"),
+    "run": ("planecal.experiments.runner", "run an experiment config and tabulate the back-ends"),
+    "calibrate": ("planecal.experiments.calibrate", "calibrate a robot from its touches on planes"),
+    "predict": ("planecal.experiments.predict", "tip positions of a robot model for joint readings"),
+    "identifiability": ("planecal.experiments.identifiability_cmd", "what the touches can and cannot identify"),
 }
 
 

@@ -79,13 +79,13 @@ from typing import Any
 
 import numpy as np
 
-from models.data import MIN_TOUCHES_PER_PLANE, PARALLEL_TOLERANCE, Gauge
-from models.errors import InputError, PlanecalError
-from models.kinematics import Robot
-from models.problem import FORMULATIONS
-from models.robots import load_robot, robot_to_dict
-from models.simulate import SimulatedPlane, SimulationSpec
-from solvers.base import REGISTRY, Solver, installed
+from planecal.models.data import MIN_TOUCHES_PER_PLANE, PARALLEL_TOLERANCE, Gauge
+from planecal.models.errors import InputError, PlanecalError
+from planecal.models.kinematics import Robot
+from planecal.models.problem import FORMULATIONS
+from planecal.models.robots import load_robot, robot_to_dict
+from planecal.models.simulate import SimulatedPlane, SimulationSpec
+from planecal.solvers.base import REGISTRY, Solver, installed
 
 FREE_CHOICES = ("identifiable", "all")
 TABLES = ("accuracy", "noise", "runtime", "parameters", "table3")

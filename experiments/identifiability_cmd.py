@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 
-from models.data import load_inputs
-from models.errors import InputError
-from models.identifiability import DEFAULT_RANK_TOLERANCE, analyze
-from models.problem import build_problem
+from planecal.models.data import load_inputs
+from planecal.models.errors import InputError
+from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, analyze
+from planecal.models.problem import build_problem
 
 from .calibrate import add_input_arguments, check_formulation
 

@@ -6,10 +6,10 @@ import weakref
 
 import numpy as np
 
-from models.data import TouchSet
-from models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
-from models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
-from models.problem import Problem, build_problem
+from planecal.models.data import TouchSet
+from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
+from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
+from planecal.models.problem import Problem, build_problem
 
 
 def position_errors(estimated: Robot, actual: Robot, q) -> np.ndarray:

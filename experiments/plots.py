@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from models.simulate import simulate  # noqa: E402
+from planecal.models.simulate import simulate  # noqa: E402
 
 from . import metrics  # noqa: E402
 from .config import Config, Setting  # noqa: E402

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import sys
 
-from models.data import load_joints
-from models.kinematics import forward_kinematics
-from models.robots import load_robot, write_atomically
+from planecal.models.data import load_joints
+from planecal.models.kinematics import forward_kinematics
+from planecal.models.robots import load_robot, write_atomically
 
 
 def add_arguments(parser) -> None:

@@ -13,14 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from models.data import MIN_TOUCHES_PER_PLANE, PlaneSet, TouchSet
-from models.errors import InputError
-from models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
-from models.kinematics import TOOL_NAMES, Robot, tip_jacobian
-from models.problem import Problem, build_problem
-from models.robots import ANGLE_UNITS, write_atomically
-from solvers import Result, Solver
-from solvers.huber import MAD_TO_SIGMA, mad_sigma
+from planecal.models.data import MIN_TOUCHES_PER_PLANE, PlaneSet, TouchSet
+from planecal.models.errors import InputError
+from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
+from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
+from planecal.models.problem import Problem, build_problem
+from planecal.models.robots import ANGLE_UNITS, write_atomically
+from planecal.solvers import Result, Solver
+from planecal.solvers.huber import MAD_TO_SIGMA, mad_sigma
 
 from .metrics import plane_deviations, rms
 

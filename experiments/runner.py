@@ -34,12 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import InputError
-from models.identifiability import analyze
-from models.problem import Problem, build_problem
-from models.robots import write_atomically
-from models.simulate import SimulatedDataset, simulate
-from solvers.base import REGISTRY, Result, Status, UnsupportedProblemError
+from planecal.models.errors import InputError
+from planecal.models.identifiability import analyze
+from planecal.models.problem import Problem, build_problem
+from planecal.models.robots import write_atomically
+from planecal.models.simulate import SimulatedDataset, simulate
+from planecal.solvers.base import REGISTRY, Result, Status, UnsupportedProblemError
 
 from . import metrics
 from .config import SETTING_COLUMNS, Config, SolverSpec, Trial, load_config

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from models.robots import write_atomically
+from planecal.models.robots import write_atomically
 
 from .config import SETTING_COLUMNS, Config
 from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS

@@ -19,9 +19,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from models.errors import InputError, PlanecalError
-from models.kinematics import Robot
-from models.problem import FORMULATIONS, Problem
+from planecal.models.errors import InputError, PlanecalError
+from planecal.models.kinematics import Robot
+from planecal.models.problem import FORMULATIONS, Problem
 
 SHRINK_LIMIT = 0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
 

@@ -24,8 +24,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from models.errors import InputError
-from models.problem import Problem, batch_residual, batch_residual_jacobian
+from planecal.models.errors import InputError
+from planecal.models.problem import Problem, batch_residual, batch_residual_jacobian
 
 from .base import (Outcome, Result, Solver, Status, UnsupportedProblemError, check_choice, check_positive,
                    finish, register)

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.errors import InputError
-from models.problem import Problem
+from planecal.models.errors import InputError
+from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, check_positive, installed, register
 

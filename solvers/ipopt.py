@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.problem import Problem, casadi_xp
+from planecal.models.problem import Problem, casadi_xp
 
 from .base import Outcome, Solver, Status, check_choice, check_flags, check_positive, register
 
@@ -106,7 +106,7 @@ def _touch_functions(problem: Problem, jit: bool = False):
     ``jit`` compiles them with the system C compiler."""
     import casadi as ca
 
-    from models.kinematics import casadi_fk_function
+    from planecal.models.kinematics import casadi_fk_function
 
     k = problem.n_params
     xp, q, w = ca.SX.sym("xp", k), ca.SX.sym("q", problem.robot.n_joints), ca.SX.sym("w", 3)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from models.problem import Problem
+from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, check_choice, check_positive, register
 

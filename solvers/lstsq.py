@@ -13,8 +13,8 @@ from collections.abc import Callable
 import numpy as np
 import scipy.linalg
 
-from models.identifiability import DEFAULT_RANK_TOLERANCE
-from models.problem import Problem
+from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE
+from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, check_positive, register
 

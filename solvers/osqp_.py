@@ -15,7 +15,7 @@ import io
 
 import numpy as np
 
-from models.problem import Problem
+from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, check_flags, check_positive, register
 from .lstsq import gauss_newton

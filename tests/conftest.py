@@ -2,7 +2,7 @@
 
 import pytest
 
-from models.simulate import paper_spec, simulate
+from planecal.models.simulate import paper_spec, simulate
 
 
 @pytest.fixture(scope="session")

@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 import yaml
 
-import solvers
-from experiments import cli, report
-from experiments.metrics import identifiable_position_rms
-from models.data import load_joints, load_planes, load_touches
-from models.identifiability import analyze, structural_jacobian
-from models.kinematics import joint_jacobian, tip_jacobian
-from models.problem import FORMULATIONS, build_problem
-from models.robots import load_robot, parse_robot
-from models.simulate import paper_spec, simulate
+from planecal import solvers
+from planecal.experiments import cli, report
+from planecal.experiments.metrics import identifiable_position_rms
+from planecal.models.data import load_joints, load_planes, load_touches
+from planecal.models.identifiability import analyze, structural_jacobian
+from planecal.models.kinematics import joint_jacobian, tip_jacobian
+from planecal.models.problem import FORMULATIONS, build_problem
+from planecal.models.robots import load_robot, parse_robot
+from planecal.models.simulate import paper_spec, simulate
 
 ENCODER_NOISE = 1e-5  # rad
 LIMIT_FACTOR = 3.0
@@ -32,7 +32,7 @@ PREDICT_TOLERANCE = 1e-6  # mm
 
 
 def planecal(*args, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "planecal.experiments.cli", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd, timeout=120)
 
 

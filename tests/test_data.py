@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from models.data import load_planes, load_touches
-from models.errors import InputError
-from models.robots import load_robot
+from planecal.models.data import load_planes, load_touches
+from planecal.models.errors import InputError
+from planecal.models.robots import load_robot
 
 PLANES = """planes:
   X: {normal: [1, 0, 0]}

@@ -11,14 +11,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import solvers
-from experiments import cli, metrics, runner, tables
-from experiments.config import load_config
-from models.errors import InputError
-from models.kinematics import forward_kinematics
-from models.problem import build_problem
-from models.simulate import paper_spec, simulate
-from solvers.base import REGISTRY, Outcome, Solver, Status
+from planecal import solvers
+from planecal.experiments import cli, metrics, runner, tables
+from planecal.experiments.config import load_config
+from planecal.models.errors import InputError
+from planecal.models.kinematics import forward_kinematics
+from planecal.models.problem import build_problem
+from planecal.models.simulate import paper_spec, simulate
+from planecal.solvers.base import REGISTRY, Outcome, Solver, Status
 
 TINY = """
 name = "tiny"
@@ -294,7 +294,7 @@ def test_cli_subprocess_runs_trials_in_parallel_like_a_serial_run(tmp_path):
     """``planecal run --jobs 2`` (as ``python -m experiments.cli``, from this checkout)."""
     config = write_config(tmp_path, SMALL)
     root = Path(__file__).parents[1]
-    done = subprocess.run([sys.executable, "-m", "experiments.cli", "run", str(config), "--out",
+    done = subprocess.run([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out",
                            str(tmp_path / "parallel"), "--jobs", "2"], capture_output=True, text=True,
                           timeout=120, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
     assert done.returncode == 0, done.stderr

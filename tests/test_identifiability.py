@@ -2,9 +2,9 @@
 
 import json
 
-from experiments.cli import main
-from models.identifiability import analyze
-from models.problem import build_problem
+from planecal.experiments.cli import main
+from planecal.models.identifiability import analyze
+from planecal.models.problem import build_problem
 
 PAPER_NULLS = ["d1", "d3 - d2", "alpha6"]
 SCALE = "length scale (all lengths and unknown plane offsets in proportion)"
@@ -43,7 +43,7 @@ def test_normal_consistency_cannot_see_a_base_rotation(paper_data_gauge):
 
 
 def test_known_offset_fixes_the_scale(paper_data):
-    from models.data import PlaneSet, PlaneSpec
+    from planecal.models.data import PlaneSet, PlaneSpec
 
     planes = dict(paper_data.planes.planes)
     normal, offset = paper_data.true_planes["X"]
@@ -78,7 +78,7 @@ def test_command_line_reports_bad_input_in_one_line(paper_data, tmp_path, capsys
 
 
 def test_fewer_residuals_than_unknowns_keeps_the_whole_null_space():
-    from models.simulate import paper_spec, simulate
+    from planecal.models.simulate import paper_spec, simulate
 
     ds = simulate(paper_spec(seed=2, touches_per_plane=8))
     rep = report(ds, "aligned-difference")

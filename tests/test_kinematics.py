@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from models.kinematics import (casadi_fk_function, forward_kinematics, forward_kinematics_torch, make_robot,
+from planecal.models.kinematics import (casadi_fk_function, forward_kinematics, forward_kinematics_torch, make_robot,
                                tip_jacobian)
-from models.robots import builtin_robots, load_robot, save_robot
+from planecal.models.robots import builtin_robots, load_robot, save_robot
 
 
 def robot_with_beta(convention):
@@ -131,7 +131,7 @@ def test_craig_and_paper_puma_are_the_same_arm():
 
 def test_chunked_passes_equal_single_passes():
     """Large inputs run in chunks of configurations; per-configuration parameters follow them."""
-    from models.kinematics import CHUNK
+    from planecal.models.kinematics import CHUNK
 
     robot = robot_with_beta("dh")
     q = configurations(robot, 2 * CHUNK + 5, seed=6)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from models.data import Gauge, PlaneSet, PlaneSpec, TouchSet
-from models.errors import InputError
-from models.problem import FORMULATIONS, build_problem
+from planecal.models.data import Gauge, PlaneSet, PlaneSpec, TouchSet
+from planecal.models.errors import InputError
+from planecal.models.problem import FORMULATIONS, build_problem
 
 
 def unknown_pose(planes):
@@ -50,7 +50,7 @@ def test_residual_shapes_and_plane_unknowns(paper_data_gauge):
 
 def test_point_to_plane_is_zero_at_the_truth(paper_data_gauge):
     """With a noise-free (1e-9 mm quantisation) truth inserted, every residual vanishes."""
-    from models.simulate import paper_spec, simulate
+    from planecal.models.simulate import paper_spec, simulate
 
     ds = simulate(paper_spec(gauge=True, probe_step=1e-9, seed=4))
     problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
@@ -133,8 +133,8 @@ def test_bad_problem_requests_raise(paper_data):
 
 
 def test_batched_kinematics_equals_one_problem_at_a_time():
-    from models.problem import batch_residual, batch_residual_jacobian
-    from models.simulate import paper_spec, simulate
+    from planecal.models.problem import batch_residual, batch_residual_jacobian
+    from planecal.models.simulate import paper_spec, simulate
 
     problems = []
     for seed in range(3):
@@ -152,7 +152,7 @@ def test_batched_kinematics_equals_one_problem_at_a_time():
 def test_gauge_between_antiparallel_faces_whatever_the_file_order(order):
     """Two opposite faces of a block, 200 mm apart: X at x = 500 facing +x, X2 at x = 700 facing -x.
     The gauge's distance counts along its first plane's normal, in any listing order."""
-    from models.simulate import SimulatedPlane, SimulationSpec, simulate
+    from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
 
     faces = {"X": SimulatedPlane("X", (1.0, 0.0, 0.0), 500.0), "X2": SimulatedPlane("X2", (-1.0, 0.0, 0.0), -700.0),
              "Y": SimulatedPlane("Y", (0.0, 1.0, 0.0), 500.0), "Z": SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0)}

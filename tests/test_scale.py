@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from experiments import cli, runner
-from experiments.config import load_config
-from solvers.hopfield import Hopfield
+from planecal.experiments import cli, runner
+from planecal.experiments.config import load_config
+from planecal.solvers.hopfield import Hopfield
 
 CONFIG = """
 name = "scale"
@@ -163,8 +163,8 @@ def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, bat
         assert batch_sizes == [2, 2]  # per setting, only the two missing seeds
         assert run(write_config(tmp_path), out, "--scheduler", cluster.scheduler_address, "--jobs", "2") == 2
         with distributed.Client(cluster.scheduler_address) as client:  # an existing cluster's pre-flight check
-            assert runner.workers_missing(client, "experiments.runner") == []
-            assert len(runner.workers_missing(client, "experiments.no_such_module")) == 2
+            assert runner.workers_missing(client, "planecal.experiments.runner") == []
+            assert len(runner.workers_missing(client, "planecal.experiments.no_such_module")) == 2
             assert len(runner.workers_missing(client, "no_such_package_planecal.runner")) == 2
     assert (out / "runs.csv").read_text().startswith(first)
     assert_same_rows(read_rows(out), one_by_one)

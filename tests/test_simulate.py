@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from models.data import load_inputs
-from models.errors import InputError
-from models.kinematics import forward_kinematics
-from models.robots import load_robot
-from models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
+from planecal.models.data import load_inputs
+from planecal.models.errors import InputError
+from planecal.models.kinematics import forward_kinematics
+from planecal.models.robots import load_robot
+from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
 
 
 def signed_distances(ds, touches):

@@ -6,9 +6,9 @@ import sys
 import numpy as np
 import pytest
 
-from models.errors import InputError
-from solvers import Status, UnknownOptionError, UnknownSolverError, available, get_solver
-from solvers.huber import CVXPY_STATUS, SCALE_FLOOR, Huber, cvxpy_status, mad_sigma, robust_scale
+from planecal.models.errors import InputError
+from planecal.solvers import Status, UnknownOptionError, UnknownSolverError, available, get_solver
+from planecal.solvers.huber import CVXPY_STATUS, SCALE_FLOOR, Huber, cvxpy_status, mad_sigma, robust_scale
 
 EXPECTED_STATUS = {
     "optimal": None, "optimal_inaccurate": None,

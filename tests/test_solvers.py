@@ -16,10 +16,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pytest
 
-import solvers
-from experiments.metrics import identifiable_parameter_error, identifiable_position_rms
-from models.problem import Problem, build_problem
-from models.simulate import SimulatedDataset, SimulatedPlane, paper_spec, simulate
+from planecal import solvers
+from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
+from planecal.models.problem import Problem, build_problem
+from planecal.models.simulate import SimulatedDataset, SimulatedPlane, paper_spec, simulate
 
 SEED = 0
 TILT = np.array([1.0, 0.3, 0.6]) / np.linalg.norm([1.0, 0.3, 0.6])

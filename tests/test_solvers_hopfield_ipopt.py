@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import solvers
-from experiments.metrics import identifiable_parameter_error, identifiable_position_rms
-from models.errors import InputError
-from models.problem import build_problem
-from models.simulate import SimulatedPlane, paper_spec, simulate
-from solvers.ipopt import IPOPT_STATUS, ipopt_status, joint_readings, symbolic_residual
+from planecal import solvers
+from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
+from planecal.models.errors import InputError
+from planecal.models.problem import build_problem
+from planecal.models.simulate import SimulatedPlane, paper_spec, simulate
+from planecal.solvers.ipopt import IPOPT_STATUS, ipopt_status, joint_readings, symbolic_residual
 
 # Every ApplicationReturnStatus of Ipopt 3.14 (IpReturnCodes_inc.h), as CasADi names them.
 IPOPT_RETURN_STATUSES = (
@@ -239,7 +239,7 @@ def test_hopfield_batch_runs_on_one_cpu_thread_and_restores_it(monkeypatch, smal
     made batches 8-17x slower); the caller's thread setting comes back afterwards."""
     import torch
 
-    from solvers.hopfield import Hopfield
+    from planecal.solvers.hopfield import Hopfield
 
     seen, real = [], Hopfield._run
 

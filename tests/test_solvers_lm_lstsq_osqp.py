@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from experiments.metrics import identifiable_parameter_error, identifiable_position_rms
-from models.errors import InputError
-from models.problem import build_problem
-from models.simulate import paper_spec, simulate
-from solvers import Status, UnknownOptionError, UnsupportedProblemError, get_solver
-from solvers.lm import MINPACK_STATUS, minpack_status
-from solvers.osqp_ import OSQP_STATUS, osqp_status
+from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
+from planecal.models.errors import InputError
+from planecal.models.problem import build_problem
+from planecal.models.simulate import paper_spec, simulate
+from planecal.solvers import Status, UnknownOptionError, UnsupportedProblemError, get_solver
+from planecal.solvers.lm import MINPACK_STATUS, minpack_status
+from planecal.solvers.osqp_ import OSQP_STATUS, osqp_status
 
 BACK_ENDS = [("lm", {}), ("lm", {"method": "minpack"}), ("lstsq", {}), ("osqp", {})]
 IDS = ["lm", "lm-minpack", "lstsq", "osqp"]

@@ -1,0 +1,38 @@
+"""Numerical pieces shared by the problem spec, the identifiability analysis, the metrics, the
+report and the back-ends: one home each."""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
+
+
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane through ``points`` (m, 3): its unit normal n and offset c, n . p = c."""
+    centre = points.mean(axis=0)
+    normal = np.linalg.svd(points - centre, full_matrices=False)[2][-1]
+    return normal, float(centre @ normal)
+
+
+def numerical_rank(values: np.ndarray, tolerance: float) -> int:
+    """How many of the descending singular values (or |R| diagonal) exceed ``tolerance`` times
+    the largest (0 for an all-zero matrix)."""
+    values = np.abs(np.asarray(values, dtype=float))
+    if values.size == 0 or values[0] <= 0:
+        return 0
+    return int((values > tolerance * values[0]).sum())
+
+
+def project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A`` with its component in the column space of ``B`` removed (eliminates e.g. the plane
+    unknowns from a Jacobian's parameter columns)."""
+    if B.shape[1] == 0:
+        return A
+    Q, _ = np.linalg.qr(B)
+    return A - Q @ (Q.T @ A)
+
+
+def mad_sigma(r: np.ndarray) -> float:
+    """MAD estimate of the standard deviation of ``r`` (0 when more than half are equal)."""
+    return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
