@@ -1,0 +1,47 @@
+"""Prior scales of the parameter errors: how large a manufacturing or assembly error of each
+parameter class plausibly is.  They give eq. 8's regulariser a meaning (a MAP fit with these
+standard deviations), split directions into identified / weakly identified / unidentifiable
+(a predicted standard deviation above the prior scale means the data say less than the prior),
+and gate every written result (an identified error many prior scales large is a mistake in the
+input, not a calibration)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .checks import expect_keys, expect_number
+from .kinematics import TOOL_NAMES, Robot
+
+MM_PER_UNIT = {"mm": 1.0, "m": 1000.0}
+
+
+@dataclass(frozen=True)
+class PriorScales:
+    """One standard deviation of a parameter error per class: link lengths (a, d) and the tool
+    offset in mm, joint and twist angles (alpha, theta, beta) in rad."""
+
+    length: float = 2.0
+    angle: float = 0.02
+    tool: float = 5.0
+
+    CLASSES = ("length", "angle", "tool")
+
+    def updated(self, values: dict, *, file=None, line=None, prefix: str = "prior.") -> "PriorScales":
+        """These scales with the classes in ``values`` replaced (each a positive number)."""
+        expect_keys(values, self.CLASSES, prefix=prefix, file=file, line=line)
+        return replace(self, **{k: expect_number(v, field=prefix + k, file=file, line=line, minimum=0.0,
+                                                 exclusive_minimum=True) for k, v in values.items()})
+
+    def classes_of(self, robot: Robot) -> list[str]:
+        """The class of each of ``robot.parameter_names``."""
+        return ["tool" if name in TOOL_NAMES else "length" if length else "angle"
+                for name, length in zip(robot.parameter_names, robot.is_length)]
+
+    def per_parameter(self, robot: Robot) -> np.ndarray:
+        """The scale of each parameter in the robot's own units (lengths in its length unit,
+        angles in rad, as :attr:`Robot.parameters` holds them)."""
+        to_unit = 1.0 / MM_PER_UNIT[robot.length_unit]
+        size = {"length": self.length * to_unit, "angle": self.angle, "tool": self.tool * to_unit}
+        return np.array([size[c] for c in self.classes_of(robot)])
