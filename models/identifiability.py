@@ -5,7 +5,8 @@ normal-consistency a base rotation) the Jacobian obeys J v = g(r) exactly, so aw
 consistent point it looks "near-null" with a size set by the residual, not by the data's
 geometry.  The analysis therefore removes that part (J - sum_k g_k w_k', with w_k dual to the v_k
 and orthogonal to the exact null directions of J, which it thus keeps) and takes the SVD of what
-remains: the structure the data would have at a consistent point.
+remains: the structure the data would have at a consistent point.  :func:`identifiable_problem`
+builds the problem on the minimal identifiable parameter set this analysis picks.
 """
 
 from __future__ import annotations
@@ -15,7 +16,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.linalg
 
-from .problem import Problem
+from .data import PlaneSet, TouchSet
+from .kinematics import Robot
+from .numerics import numerical_rank, project_out
+from .spec import Problem
 
 DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6
@@ -76,7 +80,7 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
     R = np.linalg.qr(np.hstack([J, G]), mode="r")
     RJ, RG = R[:, :J.shape[1]], R[:, J.shape[1]:]
     _, s, Vt = np.linalg.svd(RJ)  # small (at most n_unknowns rows): all of Vt, also when rows < columns
-    exact_null = Vt[(s > rank_tolerance * s[0]).sum():].T
+    exact_null = Vt[numerical_rank(s, rank_tolerance):].T
     V = np.array([v - exact_null @ (exact_null.T @ v) for _, v, _ in symmetries]).T
     W = V @ np.linalg.pinv(V.T @ np.array([v for _, v, _ in symmetries]).T).T
     return RJ - RG @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
@@ -117,7 +121,7 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
     tol = DEFAULT_RANK_TOLERANCE if rank_tolerance is None else rank_tolerance
     J, symmetries, exact_null = structural_jacobian(problem, x, tol)
     _, s, Vt = np.linalg.svd(J)
-    rank = int((s > tol * s[0]).sum())
+    rank = numerical_rank(s, tol)
     null = Vt[rank:].T
     names = problem.unknown_names
     directions = [_format_direction(row * problem.scale, names) for row in _sparse_basis(exact_null)]
@@ -134,16 +138,12 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
     rest = u[:, sv > 1e-6]
     directions += [_format_direction(row * problem.scale, names) for row in _sparse_basis(rest)]
     k = problem.n_params
-    Jp = J[:, :k]
-    if problem.has_unknown_planes:
-        Q, _ = np.linalg.qr(J[:, k:])
-        Jp = Jp - Q @ (Q.T @ Jp)
+    Jp = project_out(J[:, :k], J[:, k:])
     # columns equal to rounding (d2 and d3 of parallel axes) tie: prefer the earlier parameter,
     # so the choice of what to hold at nominal does not flip between data sets
     tie_break = 1.0 - TIE_BREAK * np.arange(k)
     _, R, piv = scipy.linalg.qr(Jp * tie_break, mode="economic", pivoting=True)
-    diag = np.abs(np.diag(R))
-    param_rank = int((diag > tol * diag[0]).sum())
+    param_rank = numerical_rank(np.diag(R), tol)
     minimal = [problem.free_names[j] for j in sorted(piv[:param_rank])]
     sr = s[:rank]
     observability = {
@@ -157,3 +157,14 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
         n_residuals=problem.n_residuals, condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],
         observability=observability, unidentifiable=directions, scale_observable=scale_observable,
         minimal_set=minimal, fixed=[n for n in problem.free_names if n not in minimal])
+
+
+def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, ridge=None,
+                         bounds=None, rank_tolerance: float | None = None
+                         ) -> tuple[Problem, Problem, IdentifiabilityReport]:
+    """The problem whose free set is the minimal identifiable one, the all-free problem it is
+    chosen from (both on the same plane groups), and the analysis of the all-free problem."""
+    full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None)
+    report = analyze(full, rank_tolerance=rank_tolerance)
+    problem = Problem(robot, planes, touches, formulation, list(report.minimal_set), ridge, bounds, full.groups)
+    return problem, full, report

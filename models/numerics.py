@@ -11,8 +11,14 @@ MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares plane through ``points`` (m, 3): its unit normal n and offset c, n . p = c."""
     centre = points.mean(axis=0)
-    normal = np.linalg.svd(points - centre, full_matrices=False)[2][-1]
+    normal = common_normal([points])
     return normal, float(centre @ normal)
+
+
+def common_normal(point_sets: list[np.ndarray]) -> np.ndarray:
+    """Unit normal of parallel planes, each through one of ``point_sets`` (m_k, 3), by least squares."""
+    centred = np.vstack([points - points.mean(axis=0) for points in point_sets])
+    return np.linalg.svd(centred, full_matrices=False)[2][-1]
 
 
 def numerical_rank(values: np.ndarray, tolerance: float) -> int:

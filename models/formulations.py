@@ -1,0 +1,231 @@
+"""The formulations of DESIGN §3, one class each: which touches make a residual, the residual
+(numpy or CasADi), its analytic Jacobian, and its homogeneity degree along uniform length scaling.
+
+A formulation is built once per problem from the touches and their plane groups; the
+:class:`~planecal.models.problem.Problem` owns the unknowns and hands itself to
+:meth:`Formulation.jacobian` for their layout.  A new formulation is a new subclass listed in
+:data:`FORMULATIONS`.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import ClassVar
+
+import numpy as np
+
+from .data import TouchSet
+from .errors import InputError
+from .kinematics import Robot, forward_kinematics
+from .planes import TouchGroups
+
+NUMPY_XP = SimpleNamespace(
+    rows=lambda A, i: A[i], stack=lambda rows: np.stack(rows), sum_rows=lambda A: A.sum(axis=0),
+    concat=lambda parts: np.concatenate([np.ravel(np.transpose(p)) for p in parts]), sqrt=np.sqrt)
+
+
+def casadi_xp():
+    """The array operations :meth:`Formulation.residual_from_tips` needs, for CasADi matrices."""
+    import casadi as ca
+
+    return SimpleNamespace(rows=lambda A, i: A[i, :], stack=lambda rows: ca.vertcat(*rows),
+                           sum_rows=ca.sum1, concat=lambda parts: ca.vertcat(*[ca.vec(p) for p in parts]),
+                           sqrt=ca.sqrt)
+
+
+def _cross(u, v, xp):
+    """Cross product of (3, K) stacks of column vectors."""
+    r = xp.rows
+    return xp.stack([r(u, 1) * r(v, 2) - r(u, 2) * r(v, 1), r(u, 2) * r(v, 0) - r(u, 0) * r(v, 2),
+                     r(u, 0) * r(v, 1) - r(u, 1) * r(v, 0)])
+
+
+def _cross_jac(u, dv):
+    """u x dv for u (K, 3) and dv (K, 3, k): the derivative of u x v along each column of dv."""
+    return np.cross(u[:, :, None], dv, axisa=1, axisb=1, axisc=1)
+
+
+def _jacobian_along(problem, J, N):
+    """d(N_t . P_t)/dx for per-touch directions N (m, 3): (n_params, m), computed in the
+    (params, 3, m) layout tip_jacobian builds J in (J itself is its transposed view)."""
+    Jn = J.transpose(2, 1, 0)
+    return (Jn[:, 0] * N[:, 0] + Jn[:, 1] * N[:, 1] + Jn[:, 2] * N[:, 2])[problem.free_index] \
+        * problem.param_scale[:, None]
+
+
+class Formulation:
+    """Residuals of one formulation for given touches on given plane groups."""
+
+    name: ClassVar[str]
+    degree: ClassVar[int]  # r(s x_lengths) = s^degree r(x): the residual's homogeneity in length
+    estimates_planes: ClassVar[bool] = False  # whether plane normals / offsets are unknowns
+
+    def __init__(self, robot: Robot, touches: TouchSet, layout: TouchGroups):
+        self.layout = layout
+
+    @property
+    def n_residuals(self) -> int:
+        raise NotImplementedError
+
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        """Residuals from tip positions P (3, m) and plane state; generic over numpy and CasADi."""
+        raise NotImplementedError
+
+    def jacobian(self, problem, x, tips, J, normals) -> np.ndarray:
+        """d r / d x (N, n_unknowns) at ``x`` given the tips (m, 3) and tip Jacobian (m, 3, n_params)."""
+        raise NotImplementedError
+
+    def symmetries(self, problem, r) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Symmetry directions besides length scaling, as (name, v, J v) triples."""
+        return []
+
+
+class AlignedDifference(Formulation):
+    """Eq. 7: along a known normal, the difference of consecutive touches of a plane (the offset
+    cancels), and of the j-th touches of planes a gauge ties."""
+
+    name, degree = "aligned-difference", 1
+
+    def __init__(self, robot, touches, layout):
+        super().__init__(robot, touches, layout)
+        first, second = [], []
+        for grp in layout.groups:
+            if not grp.normal_known:
+                raise InputError("aligned-difference needs every plane's normal; add one or use "
+                                 "point-to-plane", field=f"planes.{grp.labels[0]}.normal")
+            members = [layout.rows_of[label] for label in grp.labels if label in layout.rows_of]
+            for idx in members:  # consecutive touches of one plane (eq. 7)
+                first.append(idx[:-1])
+                second.append(idx[1:])
+            for idx in members[1:]:  # across a gauge: the j-th touch of each tied plane
+                k = min(len(idx), len(members[0]))
+                first.append(members[0][:k])
+                second.append(idx[:k])
+        self.pair_first, self.pair_second = np.concatenate(first), np.concatenate(second)
+        self.pair_normals = np.array([layout.groups[g].normal for g in layout.touch_group[self.pair_second]]).T
+        self.pair_target = layout.touch_shift[self.pair_second] - layout.touch_shift[self.pair_first]
+
+    @property
+    def n_residuals(self) -> int:
+        return len(self.pair_first)
+
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        return xp.concat([xp.sum_rows(self.pair_normals * (P[:, self.pair_second] - P[:, self.pair_first]))
+                          - self.pair_target[None, :]])
+
+    def jacobian(self, problem, x, tips, J, normals):
+        along = _jacobian_along(problem, J, np.array(normals, dtype=float)[self.layout.touch_group])
+        return (along[:, self.pair_second] - along[:, self.pair_first]).T
+
+
+class NormalConsistency(Formulation):
+    """Eqs. 3-6: the normals of consecutive touch triples of a plane are parallel (no plane pose
+    needed), each residual triple weighted by one over the normals' sizes at the start."""
+
+    name, degree = "normal-consistency", 4
+
+    def __init__(self, robot, touches, layout):
+        super().__init__(robot, touches, layout)
+        quads = []
+        for idx in layout.rows_of.values():
+            quads += [idx[j:j + 4] for j in range(len(idx) - 3)]
+        if not quads:
+            raise InputError("normal-consistency needs at least 4 touches on one plane", field="plane")
+        self.quads = np.array(quads)
+        z1, z2 = self._normals_of_quads(forward_kinematics(robot, touches.q).T, NUMPY_XP)
+        size = np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0)
+        degenerate = size <= 1e-12 * max(float(size.max()), 1e-300)
+        if degenerate.any():
+            lines = touches.lines[self.quads[degenerate][0]] if touches.lines is not None else None
+            raise InputError("three consecutive touches of a plane are collinear or repeated, so they define "
+                             "no normal for normal-consistency" + (f" (lines {', '.join(map(str, lines))})"
+                                                                    if lines is not None else "")
+                             + ": remove the repeated reading or use point-to-plane",
+                             file=touches.source, field="plane")
+        self.quad_weight = 1.0 / size
+
+    @property
+    def n_residuals(self) -> int:
+        return 3 * len(self.quads)
+
+    def _normals_of_quads(self, P, xp):
+        a, b, c, d = (self.quads[:, j] for j in range(4))
+        z1 = _cross(P[:, c] - P[:, b], P[:, b] - P[:, a], xp)
+        z2 = _cross(P[:, d] - P[:, c], P[:, c] - P[:, b], xp)
+        return z1, z2
+
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        z1, z2 = self._normals_of_quads(P, xp)
+        return xp.concat([_cross(z2, z1, xp) * np.tile(self.quad_weight, (3, 1))])
+
+    def jacobian(self, problem, x, tips, J, normals):
+        Jx = J[:, :, problem.free_index] * problem.param_scale
+        a, b, c, d = (self.quads[:, j] for j in range(4))
+        u1, v1, u2 = tips[c] - tips[b], tips[b] - tips[a], tips[d] - tips[c]
+        du1, dv1, du2 = Jx[c] - Jx[b], Jx[b] - Jx[a], Jx[d] - Jx[c]
+        z1, z2 = np.cross(u1, v1), np.cross(u2, u1)
+        dz1 = _cross_jac(u1, dv1) - _cross_jac(v1, du1)
+        dz2 = _cross_jac(u2, du1) - _cross_jac(u1, du2)
+        dr = (_cross_jac(z2, dz1) - _cross_jac(z1, dz2)) * self.quad_weight[:, None, None]
+        return dr.reshape(-1, Jx.shape[2])
+
+    def symmetries(self, problem, r):
+        """No plane pose anchors the base's rotation about z (theta1): J v = e_z x r per triple."""
+        if "theta1" not in problem.free_names:
+            return []
+        v = np.zeros(problem.n_unknowns)
+        k = problem.free_names.index("theta1")
+        v[k] = 1.0 / problem.param_scale[k]
+        return [("base rotation about z (theta1)", v, np.cross(np.array([0.0, 0.0, 1.0]), r.reshape(-1, 3)).ravel())]
+
+
+class PointToPlane(Formulation):
+    """The signed distance of each touch's tip from its plane, whose unknown normal and offset
+    are unknowns of the problem."""
+
+    name, degree, estimates_planes = "point-to-plane", 1, True
+
+    @property
+    def n_residuals(self) -> int:
+        return len(self.layout.touch_group)
+
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        rows = []
+        for g, idx in enumerate(self.layout.group_rows):
+            n, Pg = normals[g], P[:, idx]
+            rows.append(n[0] * Pg[0:1, :] + n[1] * Pg[1:2, :] + n[2] * Pg[2:3, :]
+                        - (offsets[g] + self.layout.touch_shift[idx][None, :]))
+        stacked = xp.concat(rows)  # group by group: put back in touch order
+        order = self.layout.touch_order
+        return stacked[order if xp is NUMPY_XP else order.tolist()]
+
+    def jacobian(self, problem, x, tips, J, normals):
+        along = _jacobian_along(problem, J, np.array(normals, dtype=float)[self.layout.touch_group])
+        jac = np.zeros((self.n_residuals, problem.n_unknowns))
+        jac[:, :problem.n_params] = along.T
+        for g, grp in enumerate(self.layout.groups):
+            rows = self.layout.group_rows[g]
+            if g in problem.normal_slot:
+                k = problem.n_params + problem.normal_slot[g]
+                t1, t2 = grp.tangents
+                u, v = x[k] / problem.reach, x[k + 1] / problem.reach
+                w = grp.normal + u * t1 + v * t2
+                n = w / np.linalg.norm(w)
+                for j, t in enumerate((t1, t2)):
+                    dn = (t - n * (n @ t)) / np.linalg.norm(w)
+                    jac[rows, k + j] = tips[rows] @ dn / problem.reach
+            if g in problem.offset_slot:
+                jac[rows, problem.n_params + problem.offset_slot[g]] = -1.0
+        return jac
+
+
+FORMULATIONS: dict[str, type[Formulation]] = {
+    cls.name: cls for cls in (AlignedDifference, NormalConsistency, PointToPlane)}
+
+
+def formulation_class(name: str) -> type[Formulation]:
+    """The formulation called ``name``, or an InputError listing them."""
+    if not isinstance(name, str) or name not in FORMULATIONS:
+        raise InputError(f"unknown formulation {name!r} (choose from {', '.join(FORMULATIONS)})",
+                         field="formulation")
+    return FORMULATIONS[name]

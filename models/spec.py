@@ -1,0 +1,226 @@
+"""The common problem spec every solver back-end consumes (DESIGN §3, §6).
+
+A :class:`Problem` stacks the unknowns ``x`` = [free link-parameter errors, plane parameters],
+each scaled so one unit is about one length unit of tip motion (angles are multiplied by the
+robot's reach).  It yields residuals ``r(x)`` and their analytic Jacobian from its formulation
+(:mod:`.formulations`), the diagonal regulariser ``Lambda`` of the paper's eq. 8, optional box
+bounds, and maps a solution back to a robot and planes.  Every back-end minimises the same
+objective ``0.5 |r(x)|^2 + 0.5 x' Lambda x`` from ``x = 0`` (the nominal robot, fitted planes).
+Build one with :func:`planecal.models.problem.build_problem`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from .data import PlaneSet, TouchSet
+from .errors import InputError
+from .formulations import NUMPY_XP, formulation_class
+from .kinematics import Robot, forward_kinematics, tip_jacobian
+from .planes import PlaneGroup, TouchGroups, plane_groups, tilted_normal
+
+
+class Problem:
+    """Plane-constraint identification problem: the unknowns' layout, scales, ridge and bounds;
+    residuals and Jacobians come from its formulation."""
+
+    def __init__(self, robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str,
+                 free_names: list[str], ridge, bounds, groups: list[PlaneGroup] | None = None):
+        rule = formulation_class(formulation)
+        self.robot, self.planes, self.touches, self.formulation = robot, planes, touches, formulation
+        self.parameter_names = robot.parameter_names
+        unknown = [n for n in free_names if n not in self.parameter_names]
+        if unknown:
+            raise InputError(f"unknown parameter(s) {', '.join(unknown)} (the robot has "
+                             f"{', '.join(self.parameter_names)})", field="free")
+        self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
+        self.free_names = list(free_names)
+        self.p0 = robot.parameters
+        self._last_residual = None
+        self.reach = robot.reach
+        self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
+        # the plane groups do not depend on the free set: problems on the same data may share them
+        self.groups = plane_groups(robot, planes, touches) if groups is None else groups
+        self.rule = rule(robot, touches, TouchGroups(self.groups, touches))
+        self._layout_planes()
+        self.scale = np.concatenate([self.param_scale, self.plane_scale])
+        self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
+        if not np.all(np.isfinite(self.ridge) & (self.ridge >= 0)):
+            raise InputError("the ridge (Lambda) must be finite and non-negative", field="ridge")
+        lo = self._per_unknown(bounds and {k: v[0] for k, v in bounds.items()}, "bounds", -np.inf)
+        hi = self._per_unknown(bounds and {k: v[1] for k, v in bounds.items()}, "bounds", np.inf)
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            raise InputError("bounds must be numbers (use -inf / inf for no bound)", field="bounds")
+        empty = [name for name, a, b in zip(self.unknown_names, lo, hi) if a > b]
+        if empty:
+            raise InputError(f"lower bound above upper bound for {', '.join(empty)}", field="bounds")
+        self.lower, self.upper = (lo / self.scale, hi / self.scale) if bounds else (None, None)
+
+    # -- structure ------------------------------------------------------------------------------
+    def _layout_planes(self):
+        """Plane unknowns: two tangent-tilt coordinates per unknown normal, one per unknown offset."""
+        names, scale, self.normal_slot, self.offset_slot = [], [], {}, {}
+        if self.rule.estimates_planes:
+            for g, grp in enumerate(self.groups):
+                tag = "+".join(grp.labels)
+                if not grp.normal_known:
+                    self.normal_slot[g] = len(names)
+                    names += [f"tilt1_{tag}", f"tilt2_{tag}"]
+                    scale += [1.0 / self.reach] * 2
+                if not grp.offset_known:
+                    self.offset_slot[g] = len(names)
+                    names.append(f"offset_{tag}")
+                    scale.append(1.0)
+        self.plane_names, self.plane_scale = names, np.array(scale)
+        self.unknown_names = self.free_names + names
+
+    def _per_unknown(self, value, what, default, allow_planes=True) -> np.ndarray:
+        out = np.full(self.n_unknowns, float(default))
+        if value is None:
+            return out
+        if np.isscalar(value):
+            out[:len(self.free_names)] = float(value)
+            return out
+        for name, v in value.items():
+            allowed = self.unknown_names if allow_planes else self.free_names
+            if name not in allowed:
+                raise InputError(f"{name!r} is not a free unknown (free: {', '.join(allowed)})", field=what)
+            out[self.unknown_names.index(name)] = float(v)
+        return out
+
+    # -- sizes and maps -------------------------------------------------------------------------
+    @property
+    def n_unknowns(self) -> int:
+        return len(self.free_names) + len(self.plane_names)
+
+    @property
+    def n_params(self) -> int:
+        return len(self.free_names)
+
+    @property
+    def n_residuals(self) -> int:
+        return self.rule.n_residuals
+
+    @property
+    def has_unknown_planes(self) -> bool:
+        return bool(self.plane_names)
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Box bounds (lower, upper) on the scaled unknowns, or None when unbounded."""
+        return None if self.lower is None else (self.lower, self.upper)
+
+    @property
+    def x0(self) -> np.ndarray:
+        return np.zeros(self.n_unknowns)
+
+    def parameters_at(self, x) -> np.ndarray:
+        p = self.p0.copy()
+        p[self.free_index] += self.param_scale * np.asarray(x)[:self.n_params]
+        return p
+
+    def robot_at(self, x) -> Robot:
+        return self.robot.with_parameters(self.parameters_at(x))
+
+    def parameter_errors(self, x) -> dict[str, float]:
+        """Identified error of every robot parameter (zero where held at nominal)."""
+        return dict(zip(self.parameter_names, self.parameters_at(x) - self.p0))
+
+    def plane_state(self, x_planes, xp=NUMPY_XP):
+        """Per plane group, its unit normal (3, G) and offset (G,) for the plane unknowns given."""
+        normals, offsets = [], []
+        for g, grp in enumerate(self.groups):
+            if g in self.normal_slot:
+                k = self.normal_slot[g]
+                n = tilted_normal(grp, x_planes[k] / self.reach, x_planes[k + 1] / self.reach, xp.sqrt)
+            else:
+                n = [float(c) for c in grp.normal]
+            normals.append(n)
+            offsets.append(grp.offset + x_planes[self.offset_slot[g]] if g in self.offset_slot else grp.offset)
+        return normals, offsets
+
+    def planes_at(self, x) -> dict[str, tuple[np.ndarray, float]]:
+        """Each touched plane's (unit normal, offset) at ``x`` (point-to-plane estimates them;
+        the other formulations keep the initial fit)."""
+        normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
+        return {label: (np.array(normals[g], dtype=float), float(offsets[g]) + grp.shifts[label])
+                for g, grp in enumerate(self.groups) for label in grp.labels}
+
+    def length_direction(self, x=None) -> np.ndarray:
+        """The uniform length-scaling direction in x-space (every length and unknown offset grows
+        in proportion); the residual is homogeneous along it unless a gauge or known offset
+        sets the scale."""
+        x = self.x0 if x is None else np.asarray(x)
+        p = self.parameters_at(x)
+        ell = np.zeros(self.n_unknowns)
+        is_length = self.robot.is_length[self.free_index]
+        ell[:self.n_params][is_length] = p[self.free_index][is_length] / self.param_scale[is_length]
+        _, offsets = self.plane_state(x[self.n_params:])
+        for g, k in self.offset_slot.items():
+            ell[self.n_params + k] = offsets[g]
+        return ell
+
+    def length_ratio(self, x) -> float:
+        """|link lengths at x| / |nominal link lengths|: near zero means the collapse of DESIGN §2."""
+        lengths = self.robot.is_length
+        return float(np.linalg.norm(self.parameters_at(x)[lengths]) / np.linalg.norm(self.p0[lengths]))
+
+    def symmetry_directions(self, x=None, residual=None) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Directions v along which the residual only transforms, J v = g(r): uniform length
+        scaling for every formulation (g = deg * r), and those of the formulation (for
+        normal-consistency, which no plane pose anchors, a rotation of the base about z).
+        Returns (name, v, g) triples; a direction is unobservable exactly when data consistent
+        with the model cannot tell it apart.  ``residual``: r(x), where the caller has it."""
+        x = self.x0 if x is None else np.asarray(x)
+        r = self.residual(x) if residual is None else residual
+        return [("length scale (all lengths and unknown plane offsets in proportion)",
+                 self.length_direction(x), self.rule.degree * r)] + self.rule.symmetries(self, r)
+
+    # -- residuals ------------------------------------------------------------------------------
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        """Residuals from tip positions P (3, m) and plane state; generic over numpy and CasADi."""
+        return self.rule.residual_from_tips(P, normals, offsets, xp)
+
+    def residual(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if self._last_residual is not None and np.array_equal(self._last_residual[0], x):
+            return self._last_residual[1].copy()
+        return self._remember(x, self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q,
+                                                                              self.parameters_at(x))))
+
+    def _remember(self, x, r):
+        """Keep the last residual evaluated: solvers end where they last evaluated, and the shared
+        checks then score that point again without another kinematics pass."""
+        self._last_residual = (x.copy(), r.copy())
+        return r
+
+    def residual_at_tips(self, x, tips) -> np.ndarray:
+        """Residuals at x given the touches' tip positions (m, 3) computed at x."""
+        normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
+        return self.residual_from_tips(tips.T, normals, offsets)
+
+    def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x."""
+        x = np.asarray(x, dtype=float)
+        r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+        return self._remember(x, r), jac
+
+    def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
+        normals, offsets = self.plane_state(x[self.n_params:])
+        return self.residual_from_tips(tips.T, normals, offsets), self.rule.jacobian(self, x, tips, J, normals)
+
+    def jacobian(self, x) -> np.ndarray:
+        return self.residual_jacobian(x)[1]
+
+    @functools.cached_property
+    def start_cost(self) -> float:
+        """The objective at x0 (the nominal robot and fitted planes)."""
+        return self.cost(self.x0)
+
+    def cost(self, x, residual=None) -> float:
+        """The objective every back-end minimises: 0.5 |r|^2 + 0.5 x' Lambda x."""
+        r = self.residual(x) if residual is None else residual
+        return 0.5 * float(r @ r) + 0.5 * float(np.asarray(x) @ (self.ridge * np.asarray(x)))
