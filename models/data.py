@@ -10,7 +10,7 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .robots import ANGLE_UNITS, write_atomically
+from .files import ANGLE_UNITS, write_atomically
 from .yamlio import check_keys, line_of, number, read_yaml
 
 MIN_TOUCHES_PER_PLANE = 3

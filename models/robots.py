@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
-import numpy as np
 import yaml
 
+from .checks import expect_choice
 from .errors import InputError
+from .files import ANGLE_UNITS, write_atomically  # re-exported until experiments/ imports models.files
 from .kinematics import CONVENTIONS, LINK_FIELDS, Robot, make_robot
 from .yamlio import check_keys, line_of, number, read_yaml
 
 BUILTIN_DIR = Path(__file__).parent / "robot_files"
-ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}
 TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool"}
 LINK_KEYS = {*LINK_FIELDS, "beta", "limits"}
 
@@ -36,14 +34,9 @@ def load_robot(source) -> Robot:
 
 def parse_robot(data: dict, *, file: str) -> Robot:
     check_keys(data, TOP_KEYS, file=file, field_prefix="")
-    convention = data.get("convention", "dh")
-    if convention not in CONVENTIONS:
-        raise InputError(f"convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}",
-                         file=file, line=line_of(data), field="convention")
-    angle_unit = data.get("angle_unit", "rad")
-    if angle_unit not in ANGLE_UNITS:
-        raise InputError(f"angle_unit must be one of {', '.join(ANGLE_UNITS)}, got {angle_unit!r}",
-                         file=file, field="angle_unit")
+    convention = expect_choice(data.get("convention", "dh"), CONVENTIONS, field="convention", file=file,
+                               line=line_of(data))
+    angle_unit = expect_choice(data.get("angle_unit", "rad"), ANGLE_UNITS, field="angle_unit", file=file)
     to_rad = ANGLE_UNITS[angle_unit]
     links = data.get("links")
     if not isinstance(links, list) or not links:
@@ -114,23 +107,6 @@ class _FlowLinks(yaml.SafeDumper):
 
 _FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
 _FlowLinks.add_representer(list, _FlowLinks.represent_list)
-
-
-def write_atomically(path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_robot(robot: Robot, path) -> None:

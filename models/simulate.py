@@ -18,8 +18,9 @@ import yaml
 
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .errors import InputError
+from .files import write_atomically
 from .kinematics import Robot, forward_kinematics, joint_jacobian
-from .robots import load_robot, robot_to_dict, save_robot, write_atomically
+from .robots import load_robot, robot_to_dict, save_robot
 
 MAX_JOINT_SPEED = 0.01  # rad per mm of approach: slower approaches are too near a singularity
 

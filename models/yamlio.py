@@ -6,6 +6,7 @@ from pathlib import Path
 
 import yaml
 
+from .checks import expect_keys, expect_number
 from .errors import InputError
 
 LINE_KEY = "__line__"
@@ -43,23 +44,15 @@ def line_of(node, default=None):
 
 
 def check_keys(node: dict, allowed, *, file, field_prefix: str):
-    """Raise on keys outside ``allowed`` (typos must not be silently ignored)."""
-    for key in node:
-        if key != LINE_KEY and key not in allowed:
-            raise InputError(f"unknown key (allowed: {', '.join(sorted(allowed))})", file=file,
-                             line=line_of(node), field=f"{field_prefix}{key}")
+    """:func:`~.checks.expect_keys` on a parsed node, at its line, its line marker ignored."""
+    expect_keys(node, allowed, prefix=field_prefix, file=file, line=line_of(node), ignore=(LINE_KEY,))
 
 
 def number(node: dict, key: str, *, file, field: str, default=None) -> float:
-    """A finite float from ``node[key]`` or an :class:`InputError` naming the field."""
-    import math
-
+    """``node[key]`` checked by :func:`~.checks.expect_number`; ``default`` where it is absent
+    (without one, its absence is an InputError naming the field)."""
     if key not in node or node[key] is None:
         if default is None:
             raise InputError("missing required number", file=file, line=line_of(node), field=field)
         return default
-    value = node[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"expected a finite number, got {value!r}", file=file, line=line_of(node),
-                         field=field)
-    return float(value)
+    return expect_number(node[key], field=field, file=file, line=line_of(node))
