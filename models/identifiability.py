@@ -132,8 +132,7 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
             scale_observable &= k != 0
             directions.append(name)
             explained.append(v[:, None] / np.linalg.norm(v))
-    basis = np.linalg.qr(np.hstack(explained))[0] if sum(e.shape[1] for e in explained) else None
-    rest = null if basis is None else null - basis @ (basis.T @ null)
+    rest = project_out(null, np.hstack(explained))
     u, sv, _ = np.linalg.svd(rest, full_matrices=False)
     rest = u[:, sv > 1e-6]
     directions += [_format_direction(row * problem.scale, names) for row in _sparse_basis(rest)]
