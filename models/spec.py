@@ -24,11 +24,12 @@ from .planes import PlaneGroup, TouchGroups, plane_groups, tilted_normal
 
 class Problem:
     """Plane-constraint identification problem: the unknowns' layout, scales, ridge and bounds;
-    residuals and Jacobians come from its formulation."""
+    residuals and Jacobians come from ``formulation_rule``, its :class:`.formulations.Formulation`
+    (``formulation`` is that one's name)."""
 
     def __init__(self, robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str,
                  free_names: list[str], ridge, bounds, groups: list[PlaneGroup] | None = None):
-        rule = formulation_class(formulation)
+        formulation_rule = formulation_class(formulation)
         self.robot, self.planes, self.touches, self.formulation = robot, planes, touches, formulation
         self.parameter_names = robot.parameter_names
         unknown = [n for n in free_names if n not in self.parameter_names]
@@ -43,7 +44,7 @@ class Problem:
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
         self.groups = plane_groups(robot, planes, touches) if groups is None else groups
-        self.rule = rule(robot, touches, TouchGroups(self.groups, touches))
+        self.formulation_rule = formulation_rule(robot, touches, TouchGroups(self.groups, touches))
         self._layout_planes()
         self.scale = np.concatenate([self.param_scale, self.plane_scale])
         self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
@@ -62,7 +63,7 @@ class Problem:
     def _layout_planes(self):
         """Plane unknowns: two tangent-tilt coordinates per unknown normal, one per unknown offset."""
         names, scale, self.normal_slot, self.offset_slot = [], [], {}, {}
-        if self.rule.estimates_planes:
+        if self.formulation_rule.estimates_planes:
             for g, grp in enumerate(self.groups):
                 tag = "+".join(grp.labels)
                 if not grp.normal_known:
@@ -101,7 +102,7 @@ class Problem:
 
     @property
     def n_residuals(self) -> int:
-        return self.rule.n_residuals
+        return self.formulation_rule.n_residuals
 
     @property
     def has_unknown_planes(self) -> bool:
@@ -175,13 +176,14 @@ class Problem:
         with the model cannot tell it apart.  ``residual``: r(x), where the caller has it."""
         x = self.x0 if x is None else np.asarray(x)
         r = self.residual(x) if residual is None else residual
-        return [("length scale (all lengths and unknown plane offsets in proportion)",
-                 self.length_direction(x), self.rule.degree * r)] + self.rule.symmetries(self, r)
+        scaling = ("length scale (all lengths and unknown plane offsets in proportion)",
+                   self.length_direction(x), self.formulation_rule.degree * r)
+        return [scaling] + self.formulation_rule.symmetries(self, r)
 
     # -- residuals ------------------------------------------------------------------------------
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
         """Residuals from tip positions P (3, m) and plane state; generic over numpy and CasADi."""
-        return self.rule.residual_from_tips(P, normals, offsets, xp)
+        return self.formulation_rule.residual_from_tips(P, normals, offsets, xp)
 
     def residual(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -210,7 +212,8 @@ class Problem:
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
         """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
         normals, offsets = self.plane_state(x[self.n_params:])
-        return self.residual_from_tips(tips.T, normals, offsets), self.rule.jacobian(self, x, tips, J, normals)
+        r = self.residual_from_tips(tips.T, normals, offsets)
+        return r, self.formulation_rule.jacobian(self, x, tips, J, normals)
 
     def jacobian(self, x) -> np.ndarray:
         return self.residual_jacobian(x)[1]
