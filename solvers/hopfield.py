@@ -34,7 +34,10 @@ INTEGRATORS = ("exponential", "euler", "rk4", "dopri5")
 STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
 WORK_UNIT = {"exponential": "matrix exponentials and squarings", "euler": "Euler steps",
              "rk4": "RK4 steps", "dopri5": "dopri5 right-hand-side evaluations"}
-VELOCITY_FLOOR = 16 * np.finfo(float).eps  # a velocity this small is rounding: stable
+# a velocity this small, relative to the scale its input is rounded at, is rounding: stable.  That
+# scale is mu (|J|'|r| + Lambda |x|), not |mu I|: near the fit's floor J'r cancels to far below
+# its terms, and along exact null modes (unregularised, rank-deficient) rounding is all it holds.
+VELOCITY_FLOOR = 16 * np.finfo(float).eps
 NULL_RATE = 1e-12  # modes slower than this fraction of the fastest count as null: the horizon stops there
 MAX_SPLITS = 8  # an exponential Rosenbrock step is halved at most this many times
 _WARMED: set[str] = set()
@@ -219,17 +222,21 @@ class Hopfield(Solver):
         lam, xt = torch.from_numpy(ridge).to(dev), torch.from_numpy(x).to(dev)
         A = Jt.mT @ Jt + torch.diag_embed(lam)  # -W
         I = -(_matvec(Jt.mT, rt) + lam * xt)
+        rounding_scale = _matvec(Jt.abs().mT, rt.abs()) + lam * xt.abs()
         mu = self._gains(torch, A)
         root = mu.sqrt()
         eig = torch.linalg.eigvalsh(root[:, :, None] * A * root[:, None, :])  # spectrum of -mu W
         rho = eig[:, -1].clamp_min(torch.finfo(A.dtype).tiny)
         mu_n = mu / rho[:, None]  # time in units of the fastest time constant
         M, c = -mu_n[:, :, None] * A, mu_n * I
-        slowest = (eig[:, 0] / rho).clamp_min(NULL_RATE)
+        rates = eig / rho[:, None]
+        # null modes never settle: the horizon is set by the slowest mode that is not null
+        slowest = torch.where(rates >= NULL_RATE, rates, torch.inf).amin(dim=1)
         horizon = 2 * math.log(1 / max(self.options["state_tolerance"], np.finfo(float).eps)) / slowest
         growing = (-eig[:, 0] / rho).clamp_min(0)  # rounding makes null modes grow: stop before e-fold
         horizon = torch.where(growing > 0, torch.minimum(horizon, 1 / growing), horizon)
-        dx, work, stable = self._integrate(torch, state, A, I, M, c, mu_n.sqrt(), horizon)
+        floor = VELOCITY_FLOOR * torch.linalg.vector_norm(mu_n * rounding_scale, dim=1)
+        dx, work, stable = self._integrate(torch, state, A, I, M, c, mu_n.sqrt(), horizon, floor)
         direct, failed = torch.linalg.solve_ex(A, I)  # W dx = -I
         distance = torch.linalg.vector_norm(dx - direct, dim=1) / torch.linalg.vector_norm(direct, dim=1)
         distance = torch.where(failed == 0, distance, torch.nan)
@@ -247,7 +254,7 @@ class Hopfield(Solver):
         return torch.as_tensor(np.asarray(gains, dtype=float), device=A.device).expand(A.shape[:2]).clone()
 
     # -- inner integration: one driver, one `advance` per integrator ---------------------------
-    def _integrate(self, torch, state, A, I, M, c, R, horizon):
+    def _integrate(self, torch, state, A, I, M, c, R, horizon, floor):
         """Integrate du/dtau = M g(u) + c from u = 0 over horizons 1, 2, 4, ... until the output
         g(u) stops changing (or its velocity is rounding); stable members stay frozen.  A member
         whose horizon passes ``horizon`` (twice the time its slowest mode needs to settle) stops
@@ -262,7 +269,6 @@ class Hopfield(Solver):
         work = torch.zeros(size, dtype=torch.int64, device=c.device)
         active = torch.ones(size, dtype=torch.bool, device=c.device)
         stable = torch.zeros_like(active)
-        c_norm = torch.linalg.vector_norm(c, dim=1)
         # an adaptive integrator cannot resolve changes below its own relative tolerance
         tolerance = max(o["state_tolerance"], o["rtol"]) if o["integrator"] == "dopri5" else o["state_tolerance"]
         tau, chunk = 0.0, 1.0
@@ -276,7 +282,7 @@ class Hopfield(Solver):
             change = torch.linalg.vector_norm(v_new - v, dim=1)
             velocity = torch.linalg.vector_norm(_matvec(M, v_new) + c, dim=1)
             done = (change <= tolerance * torch.linalg.vector_norm(v_new, dim=1)) | (
-                velocity <= VELOCITY_FLOOR * c_norm)
+                velocity <= floor)
             u = torch.where(active[:, None], u_new, u)
             v = g(u)
             work += cost * active

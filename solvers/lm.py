@@ -131,7 +131,9 @@ class LevenbergMarquardt(Solver):
             iterations += 1
             jacobians += with_jacobian
             F_new = cost(r_new, x_new) if np.all(np.isfinite(r_new)) else np.inf
-            if abs(F - F_new) <= o["ftol"] * F and predicted <= o["ftol"] * F:
+            # the model at an accepted point predicts under ftol: x is optimal to ftol, and a rise of
+            # the cost there is the rounding of F (|r| eps |tip|, above ftol F at the noise floor)
+            if predicted <= o["ftol"] * F and (abs(F - F_new) <= o["ftol"] * F or (accepted and F_new >= F)):
                 x, F = (x_new, F_new) if F_new < F else (x, F)
                 history.append(F)
                 status, message = Status.CONVERGED, "ftol: relative cost reduction below ftol"
