@@ -460,6 +460,11 @@ class Problem:
         """The objective at x0 (the nominal robot and fitted planes)."""
         return self.cost(self.x0)
 
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Box bounds (lower, upper) on the scaled unknowns, or None when unbounded."""
+        return None if self.lower is None else (self.lower, self.upper)
+
     def cost(self, x, residual=None) -> float:
         """The objective every back-end minimises: 0.5 |r|^2 + 0.5 x' Lambda x."""
         r = self.residual(x) if residual is None else residual

@@ -1,29 +1,34 @@
-"""What every back-end shares: the Result, the status enum, the errors, the registry.
+"""What every back-end shares: the Result, the status enum and its messages, the errors, the
+registry, the option checks and the outer re-linearisation loop.
 
 A back-end is a small class configured in its constructor (unknown options raise), that
 declares what problems it can take and implements ``_setup`` (timed as setup: graph building,
 factorisation structure, warm-up) and ``_solve`` (timed as solve).  :meth:`Solver.solve` wraps
 both, applies the shared failure checks (non-finite result, a cost above the start, the
 collapse of link lengths toward zero, flagged past 5 % shrinkage) and returns a :class:`Result`.
+
+Rule: a back-end module imports only ``planecal.models``, ``planecal.solvers.base`` and its own
+libraries; what two back-ends share lives here.
 """
 
 from __future__ import annotations
 
 import enum
 import importlib.util
-import math
 import time
-from numbers import Integral, Real
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from planecal.models.errors import InputError, PlanecalError
+from planecal.models.checks import expect_choice, expect_flag, expect_number
+from planecal.models.errors import PlanecalError
 from planecal.models.kinematics import Robot
-from planecal.models.problem import FORMULATIONS, Problem
+from planecal.models.problem import FORMULATIONS, Problem, batch_residual_jacobian
 
 SHRINK_LIMIT = 0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
+MAX_HALVINGS = 30  # Gauss-Newton back-ends halve a step that raises the cost at most this many times
 
 
 class Status(enum.Enum):
@@ -39,6 +44,28 @@ class Status(enum.Enum):
     @property
     def ok(self) -> bool:
         return self is Status.CONVERGED
+
+
+# The generic stop reasons of every back-end's own loop, one table (as scipy.optimize's
+# TERMINATION_MESSAGES); a library's native codes map onto Status through that back-end's table
+# (MINPACK_STATUS, OSQP_STATUS, IPOPT_STATUS, CVXPY_STATUS).
+TERMINATION_MESSAGES = {
+    "max_iterations": (Status.MAX_ITERATIONS, "no convergence in {iterations} iterations"),
+    "xtol": (Status.CONVERGED, "xtol: relative step below xtol"),
+    "ftol": (Status.CONVERGED, "ftol: relative cost change below ftol"),
+    "gtol": (Status.CONVERGED, "gtol: residual orthogonal to the Jacobian columns"),
+    "halvings": (Status.STALLED, "the cost rises along the step even at 2^-{halvings} of it"),
+    "damping": (Status.STALLED, "damping grew to {damping:.3g} and no step reduced the cost"),
+    "non_finite": (Status.NUMERICAL_ERROR, "non-finite residual or Jacobian"),
+    "non_finite_step": (Status.NUMERICAL_ERROR, "non-finite step"),
+}
+
+
+def termination(reason: str, note: str | None = None, **values) -> tuple[Status, str]:
+    """The shared status and message of a stop reason in TERMINATION_MESSAGES (``values`` fill
+    its fields), with ``note`` in brackets after it."""
+    status, text = TERMINATION_MESSAGES[reason]
+    return status, text.format(**values) + (f" ({note})" if note else "")
 
 
 class SolverError(PlanecalError):
@@ -95,6 +122,8 @@ class Solver:
     formulations: ClassVar[tuple[str, ...]] = FORMULATIONS
     supports_bounds: ClassVar[bool] = False
     supports_unknown_planes: ClassVar[bool] = True
+    supports_batch: ClassVar[bool] = False  # has solve_batch(problems) -> list[Result]
+    supports_device: ClassVar[bool] = False  # takes a torch ``device`` option
     defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, **options):
@@ -111,7 +140,7 @@ class Solver:
         """Why this back-end cannot take ``problem``, or None if it can."""
         if problem.formulation not in self.formulations:
             return f"{self.name} does not handle the {problem.formulation} formulation"
-        if problem.lower is not None and not self.supports_bounds:
+        if problem.bounds is not None and not self.supports_bounds:
             return f"{self.name} does not handle bounds"
         if problem.has_unknown_planes and not self.supports_unknown_planes:
             return f"{self.name} does not handle unknown plane parameters"
@@ -157,33 +186,112 @@ def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, s
                   list(outcome.history), dict(outcome.info))
 
 
-def _bad_option(solver: Solver, name: str, wanted: str):
-    return InputError(f"{solver.name} option {name} must be {wanted}, got {solver.options[name]!r}",
-                      field=f"{solver.name}.{name}")
-
-
 def check_positive(solver: Solver, *names: str, integer: tuple[str, ...] = (), allow_zero: tuple[str, ...] = ()):
-    """Raise InputError naming the option unless each of ``names`` is a positive (or, for those in
-    ``allow_zero``, non-negative) finite number, an integer for those in ``integer``."""
+    """Raise InputError (field ``solver.option``) unless each of ``names`` is a positive (or, for
+    those in ``allow_zero``, non-negative) finite number, an integer for those in ``integer``."""
     for name in names:
-        value = solver.options[name]
-        kind = Integral if name in integer else Real
-        ok = not isinstance(value, bool) and isinstance(value, kind) and math.isfinite(value) and (
-            value >= 0 if name in allow_zero else value > 0)
-        if not ok:
-            raise _bad_option(solver, name, f"a {'non-negative' if name in allow_zero else 'positive'} "
-                                            f"{'integer' if name in integer else 'number'}")
+        expect_number(solver.options[name], field=f"{solver.name}.{name}", integer=name in integer, minimum=0,
+                      exclusive_minimum=name not in allow_zero)
 
 
 def check_choice(solver: Solver, name: str, allowed) -> None:
-    if solver.options[name] not in allowed:
-        raise _bad_option(solver, name, f"one of {', '.join(map(str, allowed))}")
+    expect_choice(solver.options[name], allowed, field=f"{solver.name}.{name}")
 
 
 def check_flags(solver: Solver, *names: str) -> None:
     for name in names:
-        if not isinstance(solver.options[name], bool):
-            raise _bad_option(solver, name, "true or false")
+        expect_flag(solver.options[name], field=f"{solver.name}.{name}")
+
+
+@dataclass
+class Step:
+    """A back-end's answer at one linearisation: the step ``d``, or ``stop`` = (Status, message)
+    to end the loop there.  ``settled=False`` marks an approximate step (a network stopped before
+    it was stable): the loop never stops on its size."""
+
+    d: np.ndarray | None = None
+    stop: tuple[Status, str] | None = None
+    settled: bool = True
+
+
+def _linearise(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
+    if len(problems) == 1:
+        return [problems[0].residual_jacobian(X[0])]
+    return batch_residual_jacobian(problems, X)
+
+
+def _cost(problem: Problem, x, r) -> float:
+    return problem.cost(x, residual=r) if np.all(np.isfinite(r)) else np.inf
+
+
+def relinearise_batch(problems: list[Problem], step: Callable, *, max_iterations: int, xtol: float,
+                      ftol: float, halvings: int = 0) -> list[Outcome]:
+    """The outer re-linearisation loop of the Gauss-Newton family, over same-shaped problems (one
+    kinematics pass per evaluation for all of them).
+
+    From x0, at each x: the residuals and Jacobian (non-finite: stop); ``step(idx, X, R, J)``
+    (the indices of the active problems, their x, residuals and Jacobians) returns one
+    :class:`Step` each.  A settled step below ``xtol`` relative to |x| ends converged, untaken.
+    Otherwise x + d is evaluated; with ``halvings`` > 0 a step that raises the cost by more than
+    ``ftol`` is halved up to that many times (then STALLED) and one that raises it within ftol is
+    evaluated but not taken; with 0 it is taken.  A relative cost change below ``ftol`` ends
+    converged.  Outcome.history: the cost at x0 and after every iteration; info: ``evaluations``,
+    ``halvings``, to which the back-end adds its own."""
+    size = len(problems)
+    X = np.array([p.x0 for p in problems], dtype=float)
+    lin = _linearise(problems, X)
+    F = [_cost(p, x, r) for p, x, (r, _) in zip(problems, X, lin)]
+    history = [[f] for f in F]
+    info = [{"evaluations": 1, "halvings": 0} for _ in problems]
+    iterations, ends = [0] * size, [None] * size
+    for _ in range(max_iterations):
+        for b in range(size):
+            if ends[b] is None and not (np.all(np.isfinite(lin[b][0])) and np.all(np.isfinite(lin[b][1]))):
+                ends[b] = termination("non_finite")
+        idx = [b for b in range(size) if ends[b] is None]
+        if not idx:
+            break
+        trials = {}
+        for b, s in zip(idx, step(idx, X[idx], [lin[b][0] for b in idx], [lin[b][1] for b in idx])):
+            if s.stop is not None:
+                ends[b] = s.stop
+            elif not np.all(np.isfinite(s.d)):
+                ends[b] = termination("non_finite_step")
+            elif s.settled and np.linalg.norm(s.d) <= xtol * (np.linalg.norm(X[b]) + xtol):
+                ends[b] = termination("xtol")
+            else:
+                trials[b] = s.d
+                iterations[b] += 1
+        taken = {}
+        for _ in range(halvings + 1):
+            if not trials:
+                break
+            bs = list(trials)
+            for b, (r, J) in zip(bs, _linearise([problems[b] for b in bs], np.array([X[b] + trials[b] for b in bs]))):
+                info[b]["evaluations"] += 1
+                F_new = _cost(problems[b], X[b] + trials[b], r)
+                if not halvings or F_new <= F[b] or abs(F_new - F[b]) <= ftol * F[b]:
+                    taken[b] = (trials.pop(b), r, J, F_new)
+                else:
+                    trials[b] = trials[b] / 2
+                    info[b]["halvings"] += 1
+        for b in trials:  # still rising after every halving
+            history[b].append(F[b])
+            ends[b] = termination("halvings", halvings=halvings)
+        for b, (d, r, J, F_new) in taken.items():
+            change, F_before = abs(F[b] - F_new), F[b]
+            if not halvings or F_new <= F[b]:
+                X[b], lin[b], F[b] = X[b] + d, (r, J), F_new
+            history[b].append(F[b])
+            if change <= ftol * F_before:
+                ends[b] = termination("ftol")
+    return [Outcome(X[b].copy(), *(ends[b] or termination("max_iterations", iterations=max_iterations)),
+                    iterations[b], history[b], info[b]) for b in range(size)]
+
+
+def relinearise(problem: Problem, step: Callable, **options) -> Outcome:
+    """:func:`relinearise_batch` for one problem, with ``step(x, r, J) -> Step``."""
+    return relinearise_batch([problem], lambda idx, X, R, J: [step(X[0], R[0], J[0])], **options)[0]
 
 
 REGISTRY: dict[str, type[Solver]] = {}

@@ -84,8 +84,7 @@ class Ipopt(Solver):
 
     def _solve(self, problem: Problem, state) -> Outcome:
         n = problem.n_unknowns
-        lower = problem.lower if problem.lower is not None else np.full(n, -np.inf)
-        upper = problem.upper if problem.upper is not None else np.full(n, np.inf)
+        lower, upper = problem.bounds or (np.full(n, -np.inf), np.full(n, np.inf))
         solution = state["solver"](x0=problem.x0, p=joint_readings(problem), lbx=lower, ubx=upper)
         stats = state["solver"].stats()
         status, message = ipopt_status(stats["return_status"])

@@ -1,6 +1,6 @@
 """The regularised QP of eq. 8 with box bounds, solved by OSQP at each re-linearisation.
 
-Each outer iteration (the Gauss–Newton loop of :mod:`solvers.lstsq`) solves for the step d
+Each outer iteration (the shared loop, :func:`solvers.base.relinearise`) solves for the step d
 ``min 0.5 d'(J'J + Lambda) d + (J'r + Lambda x)'d  s.t.  lower - x <= d <= upper - x``
 in column-scaled variables (unit diagonal).  One OSQP object is built in ``_setup`` with a
 dense upper-triangular pattern for P and A = I; each iteration updates P's values, q and the
@@ -17,8 +17,7 @@ import numpy as np
 
 from planecal.models.problem import Problem
 
-from .base import Outcome, Solver, Status, check_flags, check_positive, register
-from .lstsq import gauss_newton
+from .base import MAX_HALVINGS, Outcome, Solver, Status, Step, check_flags, check_positive, register, relinearise
 
 # OSQP's SolverStatus names (osqp 1.x) onto the shared enum; a step is used only when CONVERGED.
 OSQP_STATUS = {
@@ -90,13 +89,12 @@ class RegularisedQP(Solver):
 
     def polishes(self, problem: Problem) -> bool:
         """Polish (re-solve on the active set) only where a bound can be active."""
-        return self.options["polish"] and problem.lower is not None
+        return self.options["polish"] and problem.bounds is not None
 
     def _solve(self, problem: Problem, state) -> Outcome:
         qp, rows, cols = state
         o, ridge, n = self.options, problem.ridge, problem.n_unknowns
-        lower = problem.lower if problem.lower is not None else np.full(n, -np.inf)
-        upper = problem.upper if problem.upper is not None else np.full(n, np.inf)
+        lower, upper = problem.bounds or (np.full(n, -np.inf), np.full(n, np.inf))
         quiet = contextlib.redirect_stdout(io.StringIO()) if self.polishes(problem) else contextlib.nullcontext()
         inner = {"inner_iterations": [], "polished": 0, "inaccurate": 0}
 
@@ -116,10 +114,11 @@ class RegularisedQP(Solver):
             inner["inaccurate"] += name == "OSQP_SOLVED_INACCURATE"
             if status is not Status.CONVERGED:
                 outer = len(inner["inner_iterations"])
-                return None, (status, f"OSQP: {result.info.status} at outer iteration {outer}")
-            return s * result.x, None
+                return Step(stop=(status, f"OSQP: {result.info.status} at outer iteration {outer}"))
+            return Step(s * result.x)
 
-        outcome = gauss_newton(problem, step, o["max_iterations"], o["xtol"], o["ftol"])
+        outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=o["ftol"],
+                              halvings=MAX_HALVINGS)
         scale = np.maximum(1.0, np.abs(outcome.x))
         at_bound = (np.abs(outcome.x - lower) <= 1e-8 * scale) | (np.abs(outcome.x - upper) <= 1e-8 * scale)
         active = [problem.unknown_names[i] for i in np.flatnonzero(at_bound)]
