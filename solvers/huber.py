@@ -1,6 +1,7 @@
 """``huber``: outlier-robust identification (Huber loss) through cvxpy, for false probe triggers.
 
-Each outer iteration re-linearises the residuals at ``x`` and solves the convex problem
+Each outer iteration (the shared loop, :func:`solvers.base.relinearise`) re-linearises the
+residuals at ``x`` and solves the convex problem
 
     min_d  sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d)    (within the box bounds)
 
@@ -25,12 +26,12 @@ from __future__ import annotations
 import numpy as np
 
 from planecal.models.errors import InputError
+from planecal.models.numerics import MAD_TO_SIGMA, mad_sigma  # noqa: F401  (report imports them from here until the merge)
 from planecal.models.problem import Problem
 
-from .base import Outcome, Solver, Status, check_positive, installed, register
+from .base import Outcome, Solver, Status, Step, check_positive, installed, register, relinearise
 
 HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
-MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
 SCALE_FLOOR = 1e-3  # the robust scale is at least this fraction of the residual RMS
 THRESHOLD_SETTLED = 0.01  # the default M is held once an update lowers it by less than this
 DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
@@ -63,11 +64,6 @@ def huber_loss(r: np.ndarray, threshold: float) -> np.ndarray:
     """0.5 r^2 inside the threshold, linear beyond it (half of cvxpy's ``huber``)."""
     a = np.abs(r)
     return np.where(a <= threshold, 0.5 * a ** 2, threshold * (a - 0.5 * threshold))
-
-
-def mad_sigma(r: np.ndarray) -> float:
-    """MAD estimate of the standard deviation of ``r`` (0 when more than half are equal)."""
-    return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
 
 
 def robust_scale(r: np.ndarray) -> float:
@@ -134,7 +130,7 @@ class Huber(Solver):
 
         m, n = problem.n_residuals, problem.n_unknowns
         bounded = {side: np.flatnonzero(np.isfinite(bound)) for side, bound in
-                   (("lower", problem.lower), ("upper", problem.upper)) if bound is not None}
+                   zip(("lower", "upper"), problem.bounds or ())}
         state = {"bounded": {side: idx for side, idx in bounded.items() if len(idx)}, "program": None}
         if m <= DPP_MAX_RESIDUALS:
             shapes = {"J": (m, n), "r": m, **({"x": n} if np.any(problem.ridge > 0) else {}),
@@ -165,19 +161,10 @@ class Huber(Solver):
 
     def _solve(self, problem: Problem, state: dict) -> Outcome:
         o = self.options
-        x, threshold, settled = problem.x0.copy(), np.inf, False
-        history, robust, inner = [problem.cost(x)], [], []
+        threshold, settled, robust, inner = np.inf, False, [], []
 
-        def outcome(status, message, iterations):
-            return Outcome(x, status, message, iterations, history,
-                           {"robust_objective": robust, "inner_status": inner, "threshold": threshold,
-                            "cvxpy_solver": o["solver"], "dpp": state["program"] is not None})
-
-        for iteration in range(1, o["max_iterations"] + 1):
-            r, J = problem.residual_jacobian(x)
-            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
-                return outcome(Status.NUMERICAL_ERROR, f"non-finite residuals at iteration {iteration}",
-                               iteration - 1)
+        def step(x, r, J):
+            nonlocal threshold, settled
             s = robust_scale(r)
             if o["threshold"] is not None:
                 threshold = o["threshold"]
@@ -188,19 +175,19 @@ class Huber(Solver):
             # every |r_i| / s <= sqrt(m) / SCALE_FLOOR: a larger scaled threshold changes nothing but
             # the conic solver's conditioning (a fixed 1e6 mm over s = 1e-11 mm broke Clarabel)
             scaled_threshold = min(threshold / s, 10 * np.sqrt(len(r)) / SCALE_FLOOR)
+            bounds = dict(zip(("lower", "upper"), problem.bounds or ()))
             data = {"J": J, "r": r / s, "M": scaled_threshold, "x": x / s,
-                    **{side: (getattr(problem, side)[idx] - x[idx]) / s for side, idx in state["bounded"].items()}}
+                    **{side: (bounds[side][idx] - x[idx]) / s for side, idx in state["bounded"].items()}}
             status, scaled_step = self._step(problem, state, data)
             inner.append(status)
             stop = cvxpy_status(status.split(":")[0])
             if stop is not None:
-                return outcome(stop, f"cvxpy/{o['solver']} returned {status!r} at iteration {iteration}",
-                               iteration - 1)
-            step = s * scaled_step
-            x = x + step
-            history.append(problem.cost(x))
-            if np.linalg.norm(step) <= o["xtol"] * (o["xtol"] + np.linalg.norm(x)):
-                return outcome(Status.CONVERGED, f"step below xtol after {iteration} iterations "
-                               f"(threshold {threshold:.3g})", iteration)
-        return outcome(Status.MAX_ITERATIONS, f"no convergence in {o['max_iterations']} iterations",
-                       o["max_iterations"])
+                return Step(stop=(stop, f"cvxpy/{o['solver']} returned {status!r} at iteration {len(inner)}"))
+            return Step(s * scaled_step)
+
+        outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=0.0)
+        if outcome.status is Status.CONVERGED:
+            outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
+        outcome.info.update({"robust_objective": robust, "inner_status": inner, "threshold": threshold,
+                             "cvxpy_solver": o["solver"], "dpp": state["program"] is not None})
+        return outcome
