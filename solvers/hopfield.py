@@ -25,10 +25,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from planecal.models.errors import InputError
-from planecal.models.problem import Problem, batch_residual, batch_residual_jacobian
+from planecal.models.problem import Problem
 
-from .base import (Outcome, Result, Solver, Status, UnsupportedProblemError, check_choice, check_positive,
-                   finish, register)
+from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_choice, check_positive,
+                   finish, register, relinearise_batch, termination)
 
 INTEGRATORS = ("exponential", "euler", "rk4", "dopri5")
 STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
@@ -71,6 +71,8 @@ def _matvec(M, v):
 class Hopfield(Solver):
     name = "hopfield"
     requires = ("torch",)
+    supports_batch = True
+    supports_device = True
     defaults = {"integrator": "exponential", "gains": "jacobi", "sigmoid": None, "outer_iterations": 10,
                 "xtol": 1e-11, "ftol": 0.0, "state_tolerance": 1e-12, "max_doublings": 80,
                 "max_steps": 200_000, "rtol": 1e-8, "atol": 1e-10, "device": "cpu"}
@@ -130,13 +132,11 @@ class Hopfield(Solver):
             outcomes = self._run(problems, state)
         solve_done = time.perf_counter()
         setup, solve, size = setup_done - start, solve_done - setup_done, len(problems)
-        residuals = batch_residual(problems, np.stack([o.x for o in outcomes]))
-        start = batch_residual(problems, np.zeros((size, first.n_unknowns)))
         results = []
-        for problem, outcome, r, r0 in zip(problems, outcomes, residuals, start):
+        for problem, outcome in zip(problems, outcomes):  # the loop's history ends at the cost of x
             outcome.info["batch"] = {"size": size, "setup_time": setup, "solve_time": solve}
             results.append(finish(self.name, problem, outcome, setup / size, solve / size,
-                                  costs=(problem.cost(outcome.x, r), problem.cost(problem.x0, r0))))
+                                  costs=(outcome.history[-1], outcome.history[0])))
         return results
 
     # -- setup ---------------------------------------------------------------------------------
@@ -158,61 +158,28 @@ class Hopfield(Solver):
             _WARMED.add(device)
         return SimpleNamespace(torch=torch, device=device, odeint=odeint)
 
-    # -- the outer re-linearisation loop -------------------------------------------------------
+    # -- the outer re-linearisation loop: the shared one, a batch of networks per step -----------
     def _run(self, problems: list[Problem], state) -> list[Outcome]:
-        torch, o = state.torch, self.options
-        size, n = len(problems), problems[0].n_unknowns
-        x = np.zeros((size, n))
+        o = self.options
         ridge = np.stack([p.ridge for p in problems])
-        active = np.ones(size, dtype=bool)
-        ends = [None] * size
-        cost_known = np.zeros(size, dtype=bool)
-        cost = np.full(size, np.nan)
-        iterations = np.zeros(size, dtype=int)
-        info = [{"integrator": o["integrator"], "inner_step_unit": WORK_UNIT[o["integrator"]], "inner_steps": [],
-                 "inner_stable": [], "equilibrium_distance": [], "stiffness": []} for _ in problems]
-        history = [[] for _ in problems]
-        for _ in range(o["outer_iterations"]):
-            idx = np.flatnonzero(active)
-            if not idx.size:
-                break
-            pairs = batch_residual_jacobian([problems[b] for b in idx], x[idx])
-            r, J = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-            new_cost = 0.5 * np.sum(r * r, axis=1) + 0.5 * np.sum(ridge[idx] * x[idx] ** 2, axis=1)
-            keep = np.ones(idx.size, dtype=bool)
+        keys = ("inner_steps", "inner_stable", "equilibrium_distance", "stiffness")
+        info = [{"integrator": o["integrator"], "inner_step_unit": WORK_UNIT[o["integrator"]],
+                 **{key: [] for key in keys}} for _ in problems]
+
+        def step(idx, X, R, J):
+            dx, inner = self._network_step(state.torch, state, np.stack(J), np.stack(R), ridge[idx], X)
             for k, b in enumerate(idx):
-                history[b].append(float(new_cost[k]))
-                if not np.isfinite(new_cost[k]) or not np.all(np.isfinite(J[k])):
-                    ends[b], keep[k] = (Status.NUMERICAL_ERROR, "non-finite residual or Jacobian"), False
-                elif iterations[b] and abs(cost[b] - new_cost[k]) <= o["ftol"] * cost[b]:
-                    ends[b], keep[k] = (Status.CONVERGED, f"cost change below ftol={o['ftol']:g}"), False
-            cost[idx], cost_known[idx] = new_cost, True
-            active[idx[~keep]] = False
-            idx, r, J = idx[keep], r[keep], J[keep]
-            if not idx.size:
-                break
-            dx, inner = self._network_step(torch, state, J, r, ridge[idx], x[idx])
-            for k, b in enumerate(idx):
-                for key in ("inner_steps", "inner_stable", "equilibrium_distance", "stiffness"):
+                for key in keys:
                     info[b][key].append(inner[key][k])
-                if not np.all(np.isfinite(dx[k])):
-                    ends[b], active[b] = (Status.NUMERICAL_ERROR, "non-finite network state"), False
-                    continue
-                x[b] += dx[k]
-                iterations[b] += 1
-                cost_known[b] = False
-                if inner["inner_stable"][k] and np.linalg.norm(dx[k]) <= o["xtol"] * (o["xtol"] + np.linalg.norm(x[b])):
-                    ends[b], active[b] = (Status.CONVERGED, f"step below xtol={o['xtol']:g}"), False
-        outcomes = []
-        stale = np.flatnonzero(~cost_known)
-        for b, r in zip(stale, batch_residual([problems[b] for b in stale], x[stale]) if stale.size else []):
-            history[b].append(problems[b].cost(x[b], r))
-        for b, problem in enumerate(problems):
-            unsettled = info[b]["inner_stable"].count(False)
-            status, message = ends[b] or (Status.MAX_ITERATIONS,
-                                          f"no convergence in {o['outer_iterations']} outer iterations ({unsettled} "
-                                          "ended before the network was stable)")
-            outcomes.append(Outcome(x[b].copy(), status, message, int(iterations[b]), history[b], info[b]))
+            return [Step(d, settled=stable) for d, stable in zip(dx, inner["inner_stable"])]
+
+        outcomes = relinearise_batch(problems, step, max_iterations=o["outer_iterations"], xtol=o["xtol"],
+                                     ftol=o["ftol"])
+        for outcome, extra in zip(outcomes, info):
+            outcome.info.update(extra)
+            if outcome.status is Status.MAX_ITERATIONS:
+                outcome.message = termination("max_iterations", f"{extra['inner_stable'].count(False)} ended before "
+                                              "the network was stable", iterations=o["outer_iterations"])[1]
         return outcomes
 
     def _network_step(self, torch, state, J, r, ridge, x):
