@@ -18,7 +18,7 @@ import scipy.linalg
 
 from planecal.models.problem import Problem
 
-from .base import Outcome, Solver, Status, check_choice, check_positive, register
+from .base import Outcome, Solver, Status, check_choice, check_positive, register, termination
 
 METHODS = ("normal-equations", "minpack")
 CHOLESKY_CONDITION_LIMIT = 1e10  # above this, normal equations lose too many digits: use lstsq
@@ -29,9 +29,9 @@ MINPACK_STATUS = {
     -2: (Status.FAILED, "stopped by a callback"),
     -1: (Status.FAILED, "improper input parameters (lmder info 0)"),
     0: (Status.MAX_ITERATIONS, "function evaluation limit reached (lmder info 5)"),
-    1: (Status.CONVERGED, "gtol: residual orthogonal to the Jacobian columns (lmder info 4)"),
-    2: (Status.CONVERGED, "ftol: relative cost reduction below ftol (lmder info 1)"),
-    3: (Status.CONVERGED, "xtol: relative step below xtol (lmder info 2)"),
+    1: termination("gtol", "lmder info 4"),
+    2: termination("ftol", "lmder info 1"),
+    3: termination("xtol", "lmder info 2"),
     4: (Status.CONVERGED, "ftol and xtol both satisfied (lmder info 3)"),
 }
 
@@ -100,28 +100,24 @@ class LevenbergMarquardt(Solver):
 
     def _solve_normal_equations(self, problem: Problem) -> Outcome:
         o, ridge = self.options, problem.ridge
-
-        def cost(r, x):
-            return 0.5 * float(r @ r) + 0.5 * float(x @ (ridge * x))
-
         x = problem.x0
         r, J = problem.residual_jacobian(x)
-        here, F = Linearisation(J, r, x, ridge), cost(r, x)
+        here, F = Linearisation(J, r, x, ridge), problem.cost(x, residual=r)
         history, iterations, jacobians, fallbacks = [F], 0, 1, 0
         mu, nu = o["initial_damping"], 2.0
-        status, message = Status.MAX_ITERATIONS, f"no convergence in {o['max_iterations']} iterations"
+        status, message = termination("max_iterations", iterations=o["max_iterations"])
         accepted = True
         while iterations < o["max_iterations"]:
             if F == 0.0 or here.gradient_cosine() <= o["gtol"]:
-                status, message = Status.CONVERGED, "gtol: residual orthogonal to the Jacobian columns"
+                status, message = termination("gtol")
                 break
             h, predicted, fallback = here.step(mu)
             fallbacks += fallback
             if np.linalg.norm(h) <= o["xtol"] * (np.linalg.norm(x) + o["xtol"]):
                 if accepted or mu <= 1.0:  # a tiny step that the damping does not dominate
-                    status, message = Status.CONVERGED, "xtol: relative step below xtol"
+                    status, message = termination("xtol")
                 else:
-                    status, message = Status.STALLED, f"damping grew to {mu:.3g} and no step reduced the cost"
+                    status, message = termination("damping", damping=mu)
                 break
             x_new = x + h
             # the Jacobian comes with the residual unless this trial is likely rejected or the last
@@ -130,13 +126,13 @@ class LevenbergMarquardt(Solver):
                             else (problem.residual(x_new), None))
             iterations += 1
             jacobians += with_jacobian
-            F_new = cost(r_new, x_new) if np.all(np.isfinite(r_new)) else np.inf
+            F_new = problem.cost(x_new, residual=r_new) if np.all(np.isfinite(r_new)) else np.inf
             # the model at an accepted point predicts under ftol: x is optimal to ftol, and a rise of
             # the cost there is the rounding of F (|r| eps |tip|, above ftol F at the noise floor)
             if predicted <= o["ftol"] * F and (abs(F - F_new) <= o["ftol"] * F or (accepted and F_new >= F)):
                 x, F = (x_new, F_new) if F_new < F else (x, F)
                 history.append(F)
-                status, message = Status.CONVERGED, "ftol: relative cost reduction below ftol"
+                status, message = termination("ftol")
                 break
             rho = (F - F_new) / predicted if predicted > 0 else -np.inf
             accepted = rho > 0
@@ -168,7 +164,7 @@ class LevenbergMarquardt(Solver):
 
         def jacobian(x):
             r, J = problem.residual_jacobian(x)
-            history.append(0.5 * float(r @ r) + 0.5 * float(x @ (problem.ridge * x)))
+            history.append(problem.cost(x, residual=r))
             return np.vstack([J, np.diag(root_ridge)])
 
         result = least_squares(residual, problem.x0, jac=jacobian, method="lm", x_scale="jac",
