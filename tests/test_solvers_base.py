@@ -1,0 +1,75 @@
+"""The shared machinery of solvers.base: the stop-message table, the capability attributes, the
+option checks and the outer re-linearisation loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planecal.models.errors import InputError
+from planecal.models.problem import build_problem
+from planecal.models.simulate import paper_spec, simulate
+from planecal.solvers.base import (REGISTRY, TERMINATION_MESSAGES, Status, Step, relinearise, relinearise_batch,
+                                   termination)
+
+
+@pytest.fixture(scope="module")
+def problems():
+    """Two noisy paper-size problems of one shape (same free set)."""
+    first = simulate(paper_spec(seed=0, touches_per_plane=20, encoder_noise=1e-5))
+    free = build_problem(first.nominal, first.planes, first.touches, "aligned-difference", ridge=1e-3).free_names
+    out = []
+    for seed in (0, 1):
+        ds = simulate(paper_spec(seed=seed, touches_per_plane=20, encoder_noise=1e-5))
+        out.append(build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free=free, ridge=1e-3))
+    return out
+
+
+def gauss_newton(x, r, J, ridge):
+    return Step(np.linalg.solve(J.T @ J + np.diag(ridge), -(J.T @ r + ridge * x)))
+
+
+def test_every_stop_reason_formats():
+    assert termination("max_iterations", iterations=7) == (Status.MAX_ITERATIONS, "no convergence in 7 iterations")
+    assert termination("xtol", "lmder info 2") == (Status.CONVERGED, "xtol: relative step below xtol (lmder info 2)")
+    for reason in TERMINATION_MESSAGES:
+        assert isinstance(termination(reason, iterations=1, halvings=2, damping=3.0)[1], str)
+
+
+def test_capabilities_are_declared():
+    for cls in REGISTRY.values():
+        assert cls.supports_batch == hasattr(cls, "solve_batch")
+        assert cls.supports_device == ("device" in cls.defaults)
+    assert REGISTRY["hopfield"].supports_batch and REGISTRY["hopfield"].supports_device
+
+
+@pytest.mark.parametrize("name, option, value", [("lm", "ftol", -1.0), ("lm", "max_iterations", 2.5),
+                                                 ("lm", "method", "qr"), ("osqp", "polish", "yes")])
+def test_option_checks_name_the_field(name, option, value):
+    with pytest.raises(InputError) as info:
+        REGISTRY[name](**{option: value})
+    assert info.value.field == f"{name}.{option}"
+
+
+def test_loop_converges_and_a_batch_equals_single_runs(problems):
+    singles = [relinearise(p, lambda x, r, J, p=p: gauss_newton(x, r, J, p.ridge), max_iterations=20, xtol=1e-10,
+                           ftol=1e-12, halvings=30) for p in problems]
+    batch = relinearise_batch(problems, lambda idx, X, R, J: [gauss_newton(x, r, j, problems[b].ridge) for b, x, r, j
+                                                              in zip(idx, X, R, J)],
+                              max_iterations=20, xtol=1e-10, ftol=1e-12, halvings=30)
+    for single, batched, problem in zip(singles, batch, problems):
+        assert single.status is Status.CONVERGED, single.message
+        assert single.iterations == batched.iterations and single.history[0] == problem.start_cost
+        assert single.history[-1] == pytest.approx(problem.cost(single.x), rel=1e-12)
+        np.testing.assert_allclose(batched.x, single.x, rtol=0, atol=1e-9 * np.abs(single.x).max())
+
+
+def test_loop_stops_on_a_step_stop_and_halves_a_rising_step(problems):
+    problem = problems[0]
+    stopped = relinearise(problem, lambda x, r, J: Step(stop=(Status.FAILED, "no")), max_iterations=5, xtol=1e-10,
+                          ftol=1e-12)
+    assert (stopped.status, stopped.message, stopped.iterations) == (Status.FAILED, "no", 0)
+    uphill = relinearise(problem, lambda x, r, J: Step(-gauss_newton(x, r, J, problem.ridge).d), max_iterations=5,
+                         xtol=1e-10, ftol=1e-12, halvings=3)
+    assert uphill.status is Status.STALLED and uphill.info["halvings"] == 4
+    np.testing.assert_array_equal(uphill.x, problem.x0)
