@@ -8,7 +8,10 @@ system.  A trial point's Jacobian is evaluated with its residual (and reused onc
 accepted) unless the trial follows a rejection or the model predicts a negligible reduction;
 then the residual alone decides.  ``history`` holds the start cost and the current cost after
 every iteration (rejected trials repeat it).  ``method="minpack"`` runs SciPy's MINPACK
-``lmder`` on the augmented residual ``[r; sqrt(Lambda) x]`` for comparison.
+``lmder`` on the augmented residual ``[r; sqrt(Lambda) x]`` for comparison.  The damped trial
+loop is this back-end's own, not the shared re-linearise-and-step loop of :mod:`solvers.base`: a
+rejected trial re-solves from the same linearisation with more damping; its stops come from the
+shared table.
 """
 
 from __future__ import annotations
