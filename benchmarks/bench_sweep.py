@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planecal.experiments import runner
+from planecal.experiments import trials
 from planecal.experiments.config import load_config
 
 BATCH_CONFIG = """
@@ -75,12 +75,12 @@ def batching(seeds: int, device: str, directory: Path) -> None:
     config = load(BATCH_CONFIG.format(seeds=seeds), directory, "batch")
     spec = config.solvers[0]
     device_option = None if device == "cpu" else device
-    warm = [runner.prepare(t) for t in config.trials()[:2]]
-    runner.solve_and_score_batch(warm, spec, device_option)  # library loading, first kernels: untimed
-    runner.solve_and_score(warm[0], spec, device_option)
-    prepared, t_prepare = timed(lambda: [runner.prepare(t) for t in config.trials()])
-    one_by_one, t_one = timed(lambda: [runner.solve_and_score(p, spec, device_option) for p in prepared])
-    batched, t_batch = timed(lambda: runner.solve_and_score_batch(prepared, spec, device_option))
+    warm = [trials.prepare(t) for t in config.trials()[:2]]
+    trials.solve_and_score_batch(warm, spec, device_option)  # library loading, first kernels: untimed
+    trials.solve_and_score(warm[0], spec, device_option)
+    prepared, t_prepare = timed(lambda: [trials.prepare(t) for t in config.trials()])
+    one_by_one, t_one = timed(lambda: [trials.solve_and_score(p, spec, device_option) for p in prepared])
+    batched, t_batch = timed(lambda: trials.solve_and_score_batch(prepared, spec, device_option))
     solver_one = sum(r["setup_time"] + r["solve_time"] for r in one_by_one)
     solver_batch = sum(r["setup_time"] + r["solve_time"] for r in batched)
     same_status = sum(a["status"] == b["status"] for a, b in zip(one_by_one, batched))

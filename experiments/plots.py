@@ -35,8 +35,9 @@ import pandas as pd  # noqa: E402
 from planecal.models.simulate import simulate  # noqa: E402
 
 from . import metrics  # noqa: E402
-from .config import Config, Setting  # noqa: E402
-from .tables import CONVERGED, ordered, varying  # noqa: E402
+from .runs import CONVERGED  # noqa: E402
+from .schema import Config, Setting  # noqa: E402
+from .tables import ordered, varying  # noqa: E402
 
 STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9, "axes.titlesize": 10,
          "legend.fontsize": 8}

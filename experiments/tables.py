@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from planecal.models.robots import write_atomically
+from planecal.models.files import write_atomically
 
-from .config import SETTING_COLUMNS, Config
 from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
+from .runs import CONVERGED, SETTING_COLUMNS, SKIPPED
+from .schema import Config
 
-CONVERGED, SKIPPED = "converged", "skipped"
 # A setting is noise-free where its Cramér–Rao trace is below this fraction of the squared induced
 # error (identifiable part): the error left is then model error, and an efficiency is meaningless.
 NOISE_FREE = 1e-12

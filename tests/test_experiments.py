@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from planecal import solvers
-from planecal.experiments import cli, metrics, runner, tables
+from planecal.experiments import cli, metrics, tables, trials
 from planecal.experiments.config import load_config
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
@@ -138,7 +138,7 @@ def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
 def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
     config = write_config(tmp_path, TINY.format(seeds=2, extra=""))
     out = tmp_path / "out"
-    real, calls = runner.run_trial, []
+    real, calls = trials.run_trial, []
 
     def interrupted(trial):
         if len(calls) == 2:
@@ -146,13 +146,13 @@ def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
         calls.append(trial)
         return real(trial)
 
-    monkeypatch.setattr(runner, "run_trial", interrupted)
+    monkeypatch.setattr(trials, "run_trial", interrupted)
     assert run(config, out) == 130  # Ctrl-C after two of the four trials
     assert len(read_rows(out)) == 4
     with open(out / "runs.csv", "a") as handle:  # and a row torn by a crash mid-write
         handle.write("aligned,puma560-paper,X Y Z,,3,12,6")
     first = (out / "runs.csv").read_text().splitlines()[:5]
-    monkeypatch.setattr(runner, "run_trial", real)
+    monkeypatch.setattr(trials, "run_trial", real)
     assert run(config, out) == 0
     rows = read_rows(out)
     assert len(rows) == 8 and len({r["row_id"] for r in rows}) == 8

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from planecal.experiments import cli, runner
+from planecal.experiments import cli, engines, runner, runs
 from planecal.experiments.config import load_config
 from planecal.solvers.hopfield import Hopfield
 
@@ -52,12 +52,12 @@ def assert_same_rows(rows: dict, expected: dict) -> None:
     for row_id, want in expected.items():
         got = rows[row_id]
         assert got["status"] == want["status"] and want["status"] == "converged", (got["message"], want["message"])
-        for column in runner.NUMERIC_COLUMNS:
+        for column in runs.NUMERIC_COLUMNS:
             if column in TIMING or want[column] == "":
                 assert (got[column] == "") == (want[column] == ""), column
                 continue
             assert float(got[column]) == pytest.approx(float(want[column]), rel=1e-6, abs=1e-9, nan_ok=True), column
-        for column in set(runner.TEXT_COLUMNS) - {"identified"}:
+        for column in set(runs.TEXT_COLUMNS) - {"identified"}:
             assert got[column] == want[column], column
         identified, wanted = json.loads(got["identified"]), json.loads(want["identified"])
         assert identified.keys() == wanted.keys()
@@ -163,9 +163,9 @@ def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, bat
         assert batch_sizes == [2, 2]  # per setting, only the two missing seeds
         assert run(write_config(tmp_path), out, "--scheduler", cluster.scheduler_address, "--jobs", "2") == 2
         with distributed.Client(cluster.scheduler_address) as client:  # an existing cluster's pre-flight check
-            assert runner.workers_missing(client, "planecal.experiments.runner") == []
-            assert len(runner.workers_missing(client, "planecal.experiments.no_such_module")) == 2
-            assert len(runner.workers_missing(client, "no_such_package_planecal.runner")) == 2
+            assert engines.workers_missing(client, "planecal.experiments.runner") == []
+            assert len(engines.workers_missing(client, "planecal.experiments.no_such_module")) == 2
+            assert len(engines.workers_missing(client, "no_such_package_planecal.runner")) == 2
     assert (out / "runs.csv").read_text().startswith(first)
     assert_same_rows(read_rows(out), one_by_one)
 

@@ -1,0 +1,198 @@
+"""One trial, or a batch of trials of one setting: simulate each (setting, seed) once, then solve
+and score it with every back-end, one ``runs.csv`` row each.  Pure functions of plain, picklable
+data, so they run in worker processes and on Dask workers alike (see :mod:`.engines`)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from planecal.models.identifiability import analyze
+from planecal.models.problem import Problem, build_problem
+from planecal.models.simulate import SimulatedDataset, simulate
+from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
+
+from . import metrics
+from .runs import FAILED, SKIPPED
+from .schema import SolverSpec, Trial
+
+Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
+
+
+def can_batch(spec: SolverSpec) -> bool:
+    """Whether the back-end solves many problems in one call (``solve_batch``)."""
+    return hasattr(REGISTRY[spec.backend], "solve_batch")
+
+
+def run_task(task: Task) -> list[dict]:
+    """The rows of one task (in a worker process, a Dask worker or here)."""
+    return run_trial(task[0]) if len(task) == 1 else run_batch(task)
+
+
+@dataclass
+class Prepared:
+    """A trial's simulated data set and problems, shared by all its back-ends."""
+
+    dataset: SimulatedDataset
+    problem: Problem
+    problem_all: Problem
+    shared: dict
+
+
+def run_trial(trial: Trial) -> list[dict]:
+    """The rows of one trial: simulate (setting, seed) once, then solve and score per back-end.
+    A back-end that raises or fails gives a failed row; one that cannot take the problem, a
+    skipped row with the reason."""
+    return run_batch((trial,))
+
+
+def run_batch(trials: Sequence[Trial]) -> list[dict]:
+    """The rows of trials (of one setting), trial by trial as :func:`run_trial` gives them; a
+    back-end that can batch solves the problems of all the trials that need it in one call."""
+    prepared = []
+    for trial in trials:
+        try:
+            prepared.append(prepare(trial))
+        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
+            prepared.append(f"setting failed: {describe(exc)}")
+    parts: dict[tuple[int, str], dict] = {}
+    specs = {s.label: s for t in trials for s in t.solvers}
+    for label, spec in specs.items():
+        members = [i for i, t in enumerate(trials)
+                   if isinstance(prepared[i], Prepared) and any(s.label == label for s in t.solvers)]
+        batch, device = [prepared[i] for i in members], trials[0].device
+        found = (solve_and_score_batch(batch, spec, device) if can_batch(spec) and len(batch) > 1
+                 else [solve_and_score(p, spec, device) for p in batch])
+        parts.update(zip(((i, label) for i in members), found))
+    rows = []
+    for i, trial in enumerate(trials):
+        base = {**trial.setting.columns(), "setting_id": trial.setting.setting_id, "seed": trial.seed}
+        for spec in trial.solvers:
+            row = {**base, "row_id": trial.row_id(spec), "solver": spec.label, "backend": spec.backend,
+                   "options": json.dumps(spec.options, sort_keys=True)}
+            failure = prepared[i] if isinstance(prepared[i], str) else None
+            rows.append({**row, "status": FAILED, "message": failure} if failure else
+                        {**row, **prepared[i].shared, **parts[i, spec.label]})
+    return rows
+
+
+def prepare(trial: Trial) -> Prepared:
+    setting = trial.setting
+    ds = simulate(setting.simulation_spec(trial.seed))
+    start = time.perf_counter()
+    full = build_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"], free="all")
+    report = analyze(full)
+    free = report.minimal_set if setting["free"] == "identifiable" else "all"
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"], free=free,
+                            ridge=setting["ridge"] or None)
+    build_time = time.perf_counter() - start
+    induced = ds.actual.parameters - ds.nominal.parameters
+    names = ds.nominal.parameter_names
+    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes,
+                                   {k: n for k, (n, _) in ds.true_planes.items()}, setting["noise.encoder"],
+                                   setting["noise.probe_step"], setting["noise.probe_repeatability"])
+    shared = {
+        "build_time": build_time, "n_touches": len(ds.touches), "n_unknowns": problem.n_unknowns,
+        "n_free": problem.n_params, "free_set": " ".join(problem.free_names),
+        "unidentifiable": "; ".join(report.unidentifiable), "crb_trace": crb,
+        "induced": json.dumps(dict(zip(names, induced.tolist()))),
+        "induced_free": json.dumps(dict(zip(names, metrics.induced_in_free_set(
+            full, induced, problem.free_names).tolist()))),
+    }
+    return Prepared(ds, problem, full, shared)
+
+
+def solve_and_score(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> dict:
+    reason = spec.not_installed_reason()
+    try:
+        solver = spec.make(device)
+        reason = reason or solver.unsupported_reason(prepared.problem)
+        if reason:
+            return {"status": SKIPPED, "message": reason}
+        result = solver.solve(prepared.problem)
+    except UnsupportedProblemError as exc:
+        return {"status": SKIPPED, "message": str(exc)}
+    except Exception as exc:  # a back-end that raises is a failed row, not a crashed run
+        return {"status": FAILED, "message": describe(exc)}
+    return result_part(prepared, result)
+
+
+def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: str | None = None) -> list[dict]:
+    """:func:`solve_and_score` of each member, solved by the back-end's ``solve_batch``, one call
+    per problem shape.  Where that cannot start or raises, its members are solved one by one, so
+    each failure is the row it would be unbatched."""
+    def one_by_one(members):
+        return [solve_and_score(batch[k], spec, device) for k in members]
+
+    if spec.not_installed_reason():
+        return one_by_one(range(len(batch)))
+    try:
+        solver = spec.make(device)
+    except Exception:
+        return one_by_one(range(len(batch)))
+    parts: list[dict | None] = [None] * len(batch)
+    shapes: dict[tuple, list[int]] = {}
+    for k, p in enumerate(batch):
+        if solver.unsupported_reason(p.problem):
+            parts[k] = solve_and_score(p, spec, device)
+        else:
+            shapes.setdefault((p.problem.formulation, tuple(p.problem.unknown_names), p.problem.n_residuals),
+                              []).append(k)
+    for members in shapes.values():
+        try:
+            results = solver.solve_batch([batch[k].problem for k in members])
+        except Exception as exc:  # the batch path's failure must not hide: each row says it was solved alone
+            note = f"batch solve failed ({type(exc).__name__}: {one_line(exc)}), solved alone: "
+            found = [{**part, "message": note + part["message"]} for part in one_by_one(members)]
+        else:
+            found = [result_part(batch[k], result) for k, result in zip(members, results)]
+        for k, part in zip(members, found):
+            parts[k] = part
+    return parts
+
+
+def result_part(prepared: Prepared, result: Result) -> dict:
+    """The result columns of one back-end's row, scored where the result is finite."""
+    row = {"status": result.status.value, "message": one_line(result.message), "iterations": result.iterations,
+           "setup_time": result.setup_time, "solve_time": result.solve_time, "cost": result.cost}
+    if np.all(np.isfinite(result.x)):
+        try:
+            with np.errstate(all="ignore"):  # a collapsed or diverged result scores as garbage, quietly
+                row.update(score(prepared, result))
+        except Exception as exc:  # nor may a result too broken to score crash the run
+            row["message"] = f"{row['message']}; not scored: {describe(exc)}"
+    return row
+
+
+def score(prepared: Prepared, result: Result) -> dict:
+    """Every metric of one back-end's result (the same functions for every back-end)."""
+    ds, problem, full = prepared.dataset, prepared.problem, prepared.problem_all
+    est = result.robot
+    reference = metrics.reference_planes(est, ds.touches, ds.planes)
+    heldout_before = metrics.heldout_deviation(ds.nominal, ds.test_touches, reference)
+    heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference)
+    return {
+        **metrics.identifiable_parameter_error(full, est, ds.actual),
+        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q),
+        "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q)),
+        "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q),
+        "length_ratio": problem.length_ratio(result.x),
+        "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference)),
+        "cal_rms_after": metrics.rms(metrics.plane_deviations(est, ds.touches, reference)),
+        "heldout_rms_before": heldout_before[0], "heldout_max_before": heldout_before[1],
+        "heldout_rms_after": heldout_after[0], "heldout_max_after": heldout_after[1],
+        **metrics.table3_statistics(ds.nominal, est, ds.test_touches, reference),
+        "identified": json.dumps({k: float(v) for k, v in problem.parameter_errors(result.x).items()}),
+    }
+
+
+def describe(exc: BaseException) -> str:
+    return one_line(f"{type(exc).__name__}: {exc}")
+
+
+def one_line(text) -> str:
+    return " ".join(str(text).split())
