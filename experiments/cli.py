@@ -11,9 +11,9 @@ from planecal.models.errors import PlanecalError
 
 COMMANDS = {
     "run": ("planecal.experiments.runner", "run an experiment config and tabulate the back-ends"),
-    "calibrate": ("planecal.experiments.calibrate", "calibrate a robot from its touches on planes"),
-    "predict": ("planecal.experiments.predict", "tip positions of a robot model for joint readings"),
-    "identifiability": ("planecal.experiments.identifiability_cmd", "what the touches can and cannot identify"),
+    "calibrate": ("planecal.experiments.commands.calibrate", "calibrate a robot from its touches on planes"),
+    "predict": ("planecal.experiments.commands.predict", "tip positions of a robot model for joint readings"),
+    "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),
 }
 
 

@@ -7,7 +7,8 @@ import sys
 
 from planecal.models.data import load_joints
 from planecal.models.kinematics import forward_kinematics
-from planecal.models.robots import load_robot, write_atomically
+from planecal.models.files import write_atomically
+from planecal.models.robots import load_robot
 
 
 def add_arguments(parser) -> None:

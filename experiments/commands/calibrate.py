@@ -11,8 +11,8 @@ from planecal.models.problem import FORMULATIONS, Problem, build_problem
 from planecal.models.robots import save_robot
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
-from . import report
-from .report import Calibration
+from .. import report
+from ..report import Calibration
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"

@@ -1,0 +1,1 @@
+"""The user commands of the command line: calibrate, predict, identifiability."""
