@@ -16,7 +16,6 @@ Only the setting columns that vary among the rows are shown.  Medians are over c
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from planecal.models.files import write_atomically
+from planecal.models.formatting import format_number
 
 from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 from .runs import CONVERGED, SETTING_COLUMNS, SKIPPED
@@ -50,24 +50,9 @@ class Table:
 
 # -- formatting ---------------------------------------------------------------------------------
 
-def format_value(value) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    if isinstance(value, (bool, np.bool_)):
-        return str(bool(value))
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        if v == 0:
-            return "0"
-        return f"{v:.3e}" if abs(v) < 1e-3 or abs(v) >= 1e5 else f"{v:.4g}"
-    return str(value)
-
-
 def _cells(frame: pd.DataFrame, escape=lambda text: text) -> tuple[list[str], list[list[str]], list[bool]]:
     header = [escape(str(c)) for c in frame.columns]
-    rows = [[escape(format_value(v)) for v in row] for row in frame.itertuples(index=False)]
+    rows = [[escape(format_number(v)) for v in row] for row in frame.itertuples(index=False)]
     numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in frame.columns]
     return header, rows, numeric
 

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from planecal import solvers
-from planecal.experiments import cli, report
+from planecal.experiments import cli, diagnostics
 from planecal.experiments.metrics import identifiable_position_rms
 from planecal.models.data import load_joints, load_planes, load_touches
 from planecal.models.identifiability import analyze, structural_jacobian
@@ -172,7 +172,7 @@ def test_without_report_no_refits_run_and_the_summary_counts_the_outliers(tmp_pa
     def no_refit(*args):
         raise AssertionError("a refit ran without --report")
 
-    monkeypatch.setattr(report, "_refit", no_refit)
+    monkeypatch.setattr(diagnostics, "_refit", no_refit)
     code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
                      str(paths["planes.yaml"])])
     out = capsys.readouterr().out
@@ -188,13 +188,13 @@ def test_covariance_is_sigma2_inverse_gram_and_the_ridge_sandwich():
     for ridge in (None, 0.5):
         problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", ridge=ridge)
         x = solvers.get_solver("lm").solve(problem).x
-        cov, sigma, dof = report.covariance(problem, x)
+        cov, sigma, dof = diagnostics.covariance(problem, x)
         r, J = problem.residual_jacobian(x)
         inverse = np.linalg.inv(J.T @ J + np.diag(problem.ridge))
         assert dof == len(r) - problem.n_unknowns and sigma ** 2 == pytest.approx(r @ r / dof)
         np.testing.assert_allclose(cov, sigma ** 2 * inverse @ J.T @ J @ inverse, rtol=1e-6, atol=0)
     full = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
-    cov, _, _ = report.covariance(full, full.x0)
+    cov, _, _ = diagnostics.covariance(full, full.x0)
     infinite = {full.unknown_names[j] for j in np.flatnonzero(np.isinf(np.diag(cov)))}
     assert {"d1", "d2", "d3", "alpha6"} <= infinite and "a2" not in infinite
 
@@ -213,13 +213,13 @@ def test_direction_coefficients_are_exact_not_the_rounded_text():
             v[j] = c / problem.scale[j]
         return np.linalg.norm(structural @ v) / (np.linalg.norm(structural, 2) * np.linalg.norm(v))
 
-    exact = report.direction_coefficients(text, problem, structural)
+    exact = diagnostics.direction_coefficients(text, problem, structural)
     assert set(exact) == {"alpha6", "tool_y"} and exact["tool_y"] == 1.0
     assert exact["alpha6"] == pytest.approx(0.00667, rel=1e-3)
     assert residual(exact) < 1e-12 < 1e-6 < residual({"alpha6": 0.00667, "tool_y": 1.0})
-    assert report.direction_coefficients("d4 - d2", problem, structural) == pytest.approx({"d4": 1.0, "d2": -1.0})
+    assert diagnostics.direction_coefficients("d4 - d2", problem, structural) == pytest.approx({"d4": 1.0, "d2": -1.0})
     for not_a_direction in ("a2", "d4 - zz9", "length scale (all lengths)", "two words here"):
-        assert report.direction_coefficients(not_a_direction, problem, structural) is None
+        assert diagnostics.direction_coefficients(not_a_direction, problem, structural) is None
 
 
 # -- identifiability ------------------------------------------------------------------------

@@ -11,8 +11,8 @@ from planecal.models.problem import FORMULATIONS, Problem, build_problem
 from planecal.models.robots import save_robot
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
-from .. import report
-from ..report import Calibration
+from .. import diagnostics, report
+from ..diagnostics import Calibration
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -63,7 +63,7 @@ def main(args) -> int:
     calibration = calibrate(args.robot, args.touches, args.planes, solver=args.solver,
                             formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
-    findings = report.build(calibration, folds=folds, refit=bool(args.report))
+    findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
         writing(report.write, findings, args.report, what="--report")
     if args.output:  # last: the calibrated robot appears only when everything else succeeded

@@ -1,0 +1,379 @@
+"""What the calibration report says, computed: identified errors with standard deviations, what
+the data cannot identify and what would fix it, plane residuals before/after, k-fold
+cross-validated residuals on held-out touches and the candidate false triggers.
+:class:`Calibration` holds what a calibration run produced and :func:`build` computes its
+:class:`Findings`; :mod:`.report` writes them."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from planecal.models.data import MIN_TOUCHES_PER_PLANE, PlaneSet, TouchSet
+from planecal.models.errors import InputError
+from planecal.models.files import ANGLE_UNITS
+from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
+from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
+from planecal.models.numerics import mad_sigma, numerical_rank
+from planecal.models.problem import Problem, build_problem
+from planecal.solvers import Result, Solver
+
+from .metrics import plane_deviations, rms
+
+MAX_SUSPECTS = 8
+OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
+SCREEN_ROUNDS = 5
+ADVICE_CONFIGURATIONS = 200
+MOTION_TOLERANCE = 1e-3  # relative tip motion below which a direction "does not move the tip"
+CV_SEED = 0
+
+
+@dataclass
+class Calibration:
+    """Everything a calibration run produced: inputs, the problem solved, and the result."""
+
+    robot: Robot
+    planes: PlaneSet
+    touches: TouchSet
+    problem: Problem
+    problem_all: Problem
+    identifiability: IdentifiabilityReport
+    solver: Solver
+    result: Result
+    sources: dict[str, str]
+
+
+@dataclass
+class ParameterRow:
+    name: str
+    nominal: float
+    error: float
+    std: float
+    unit: str
+    free: bool
+    identifiable: bool
+    note: str
+
+
+@dataclass
+class Direction:
+    text: str
+    advice: str
+
+
+@dataclass
+class Fold:
+    n_train: int
+    n_held: int
+    status: str
+    time: float
+    rms_before: float
+    rms_after: float
+
+
+@dataclass
+class CrossValidation:
+    folds: list[Fold]
+    held_before: np.ndarray  # per touch, its residual when held out (NaN where its fold was skipped)
+    held_after: np.ndarray
+
+    @property
+    def rms_before(self) -> float:
+        held = self.held_before[~np.isnan(self.held_before)]
+        return rms(held) if len(held) else float("nan")
+
+    @property
+    def rms_after(self) -> float:
+        held = self.held_after[~np.isnan(self.held_after)]
+        return rms(held) if len(held) else float("nan")
+
+
+@dataclass
+class Findings:
+    calibration: Calibration
+    parameters: list[ParameterRow]
+    sigma: float
+    dof: int
+    directions: list[Direction]
+    before: np.ndarray
+    after: np.ndarray
+    cv: CrossValidation | None
+    screened: np.ndarray  # residuals against a refit without the candidate false triggers
+    flagged: np.ndarray  # candidate false triggers (bool per touch)
+    robust_sigma: float
+    refitted: bool  # whether the candidates were judged against refits without them (else in-sample)
+
+    @property
+    def judged(self) -> str:
+        return "against a refit without them" if self.refitted else "in-sample, with no refit"
+
+    @property
+    def suspects(self) -> np.ndarray:
+        """The flagged touches (largest first), then the largest other residuals, MAX_SUSPECTS at least."""
+        flagged = np.flatnonzero(self.flagged)
+        flagged = flagged[np.argsort(-np.abs(self.screened[flagged]))]
+        others = [i for i in np.argsort(-np.abs(self.after)) if not self.flagged[i]]
+        return np.concatenate([flagged, others[:max(0, MAX_SUSPECTS - len(flagged))]]).astype(int)
+
+    @property
+    def lines(self) -> np.ndarray:
+        touches = self.calibration.touches
+        return touches.lines if touches.lines is not None else np.arange(len(touches)) + 2
+
+    @property
+    def unit(self) -> str:
+        return self.calibration.robot.length_unit
+
+
+# -- computing ------------------------------------------------------------------------------------
+
+def fitted_planes(robot: Robot, planes, touches: TouchSet) -> dict:
+    """``{label: (normal, offset)}`` fitted to the touches' tips with ``robot`` (least squares; the
+    planes file's known normals, offsets and gauges held)."""
+    problem = build_problem(robot, planes, touches, "point-to-plane", free=[])
+    return problem.planes_at(problem.x0)
+
+
+def plane_residuals(robot: Robot, planes, touches: TouchSet) -> np.ndarray:
+    """Signed distance of each touch's tip from its plane fitted to these touches."""
+    return plane_deviations(robot, touches, fitted_planes(robot, planes, touches))
+
+
+def covariance(problem: Problem, x) -> tuple[np.ndarray, float, int]:
+    """Covariance of the scaled unknowns, sigma^2 (J'J + L)^+ J'J (J'J + L)^+ (= sigma^2 (J'J)^-1
+    without a ridge), with sigma^2 = |r|^2 / (N - n); unidentified combinations get infinite variance."""
+    r, J = problem.residual_jacobian(x)
+    dof = len(r) - problem.n_unknowns
+    sigma2 = float(r @ r) / dof
+    # the SVD of the small R factor (n x n): same singular values and right vectors, never an N x N U
+    R = np.linalg.qr(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), mode="r")
+    _, s, Vt = np.linalg.svd(R)
+    rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
+    V, Vnull = Vt[:rank].T, Vt[rank:].T
+    inverse = (V / s[:rank] ** 2) @ V.T
+    cov = sigma2 * inverse @ (J.T @ J) @ inverse
+    cov[np.linalg.norm(Vnull, axis=1) > 1e-6] = np.inf
+    return cov, float(np.sqrt(sigma2)), dof
+
+
+def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterRow]:
+    problem, robot = calibration.problem, calibration.robot
+    angle_factor = 1.0 / ANGLE_UNITS[robot.angle_unit]
+    errors = problem.parameters_at(calibration.result.x) - problem.p0
+    std = np.full(len(errors), np.nan)
+    std[problem.free_index] = np.sqrt(np.diag(cov)[:problem.n_params]) * problem.param_scale
+    rows = []
+    for j, name in enumerate(problem.parameter_names):
+        factor = 1.0 if robot.is_length[j] else angle_factor
+        unit = robot.length_unit if robot.is_length[j] else robot.angle_unit
+        unidentifiable = name in calibration.identifiability.fixed
+        if name in problem.free_names:
+            note = "free but not identifiable: its value is arbitrary" if unidentifiable else "identified"
+        elif unidentifiable:
+            note = "held at nominal: not identifiable from these touches"
+        else:
+            note = "held at nominal (--free)"
+        rows.append(ParameterRow(name, problem.p0[j] * factor, errors[j] * factor, std[j] * factor, unit,
+                                 name in problem.free_names, not unidentifiable, note))
+    return rows
+
+
+def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
+    """Refit on k-1 folds (stratified by plane, seeded) and measure the held-out fold's touches
+    against the planes fitted to the training touches with the trained robot.  A plane with too
+    few touches to spare one fold's share is never held out."""
+    touches = calibration.touches
+    fold_of = np.empty(len(touches), dtype=int)
+    rng = np.random.default_rng(CV_SEED)
+    for label in dict.fromkeys(touches.labels):
+        idx = touches.indices_of(label)
+        if len(idx) - -(-len(idx) // folds) < MIN_TOUCHES_PER_PLANE:
+            fold_of[idx] = -1  # too few to hold any out: always in training
+        else:
+            fold_of[idx[rng.permutation(len(idx))]] = np.arange(len(idx)) % folds
+    held_before, held_after = np.full(len(touches), np.nan), np.full(len(touches), np.nan)
+    results = []
+    for k in range(folds):
+        train, held = touches.subset(np.flatnonzero(fold_of != k)), touches.subset(np.flatnonzero(fold_of == k))
+        fold = _fit_fold(calibration, train, held)
+        results.append(fold[0])
+        if fold[1] is not None:
+            held_before[fold_of == k], held_after[fold_of == k] = fold[1], fold[2]
+    return CrossValidation(results, held_before, held_after)
+
+
+def _refit(calibration: Calibration, train: TouchSet):
+    """The calibration redone on a subset of the touches: (Result, None), or (None, why not)."""
+    problem, planes = calibration.problem, calibration.planes
+    counts = [int((train.labels == label).sum()) for label in dict.fromkeys(calibration.touches.labels)]
+    if min(counts) < MIN_TOUCHES_PER_PLANE:
+        return None, f"skipped: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
+    try:
+        subset_problem = build_problem(calibration.robot, planes, train, problem.formulation, free=problem.free_names,
+                                       ridge=dict(zip(problem.free_names, problem.ridge[:problem.n_params])))
+    except InputError as exc:
+        return None, f"skipped: {exc}"
+    if subset_problem.n_residuals <= subset_problem.n_unknowns:
+        return None, "skipped: too few touches for the free parameters"
+    result = calibration.solver.solve(subset_problem)
+    return (result, None) if result.ok else (None, result.status.value)
+
+
+def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
+    robot, planes = calibration.robot, calibration.planes
+    result, why_not = _refit(calibration, train)
+    if result is None:
+        return Fold(len(train), len(held), why_not, 0.0, np.nan, np.nan), None, None
+    before = plane_deviations(robot, held, fitted_planes(robot, planes, train))
+    after = plane_deviations(result.robot, held, fitted_planes(result.robot, planes, train))
+    time = result.setup_time + result.solve_time
+    return Fold(len(train), len(held), result.status.value, time, rms(before), rms(after)), before, after
+
+
+def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
+    """Candidate false triggers: touches more than OUTLIER_SIGMAS robust sigmas off their plane,
+    re-judged against a refit without them until the set settles (a least-squares fit spreads a
+    false trigger over its neighbours and can hide a second one; up to SCREEN_ROUNDS refits).
+    With ``refit`` False they are judged once, in-sample, with no refit.  Returns (residuals
+    against the last refit, flagged mask, robust sigma of the kept touches)."""
+    touches, planes = calibration.touches, calibration.planes
+    residuals, flagged = after, np.zeros(len(after), bool)
+    for _ in range(SCREEN_ROUNDS):
+        sigma = mad_sigma(residuals[~flagged])
+        new = np.abs(residuals) > OUTLIER_SIGMAS * sigma if sigma > 0 else flagged
+        if not refit:
+            return residuals, new, mad_sigma(residuals[~new])
+        if np.array_equal(new, flagged):
+            break
+        kept = touches.subset(np.flatnonzero(~new))
+        result, _ = _refit(calibration, kept)
+        if result is None:
+            break
+        flagged = new
+        residuals = plane_deviations(result.robot, touches, fitted_planes(result.robot, planes, kept))
+    return residuals, flagged, mad_sigma(residuals[~flagged])
+
+
+def _parse_terms(text: str) -> list[tuple[float, str]] | None:
+    """``[(1.0, "d3"), (-1.0, "d2")]`` from ``"d3 - d2"`` (the format identifiability writes, its
+    coefficients rounded to 3 digits), or None for text of another form."""
+    terms, sign = [], 1.0
+    for k, part in enumerate(re.split(r" ([+-]) ", text)):
+        if k % 2:
+            sign = 1.0 if part == "+" else -1.0
+            continue
+        words = part.split(" ")
+        if len(words) > 2:
+            return None
+        try:
+            terms.append((sign * (float(words[0]) if len(words) == 2 else 1.0), words[-1]))
+        except ValueError:
+            return None
+    return terms
+
+
+def direction_coefficients(text: str, problem_all: Problem, structural: np.ndarray) -> dict[str, float] | None:
+    """The exact coefficients (physical units) of the unidentifiable direction ``text``: the null
+    vector of ``structural`` (:func:`models.identifiability.structural_jacobian` of ``problem_all``)
+    on the unknowns the text names that is nearest to its rounded coefficients; None where the
+    text is not such a combination of unknowns."""
+    terms = _parse_terms(text)
+    names = problem_all.unknown_names
+    if terms is None or any(name not in names for _, name in terms):
+        return None
+    idx = np.array([names.index(name) for _, name in terms])
+    scale = problem_all.scale[idx]
+    rounded = np.array([c for c, _ in terms]) / scale  # in the problem's scaled unknowns
+    _, s, Vt = np.linalg.svd(structural[:, idx])
+    norm = np.linalg.norm(structural, 2)
+    null = Vt[int((s > DEFAULT_RANK_TOLERANCE * norm).sum()):].T
+    exact = null @ (null.T @ rounded)
+    if np.linalg.norm(exact) < 0.5 * np.linalg.norm(rounded):  # not near a null direction on these unknowns
+        return None
+    physical = exact * scale
+    return {name: float(c) for (_, name), c in zip(terms, physical / np.abs(physical).max())}
+
+
+def _configurations(robot: Robot, count: int) -> np.ndarray:
+    lo, hi = robot.joint_limits.T if robot.joint_limits is not None else (-np.pi, np.pi)
+    return np.random.default_rng(CV_SEED).uniform(lo, hi, (count, robot.n_joints))
+
+
+def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
+    """What the direction ``text`` means for the tip and what would make it identifiable, decided
+    from how it moves the tip over the workspace (``structural``: see :func:`direction_coefficients`)."""
+    problem_all, robot, planes = calibration.problem_all, calibration.robot, calibration.planes
+    with_normal = [label for label, spec in planes.planes.items() if spec.normal is not None]
+    ignores_planes = problem_all.formulation == "normal-consistency"
+    use_planes = (" The normal-consistency formulation uses none of the planes file's normals, offsets or "
+                  "gauges: use point-to-plane (or aligned-difference) to let them fix this." if ignores_planes else "")
+    if text.startswith("length scale"):
+        named = " ".join(calibration.identifiability.unidentifiable)
+        reference = [n for n in calibration.identifiability.fixed if not re.search(rf"\b{n}\b", named)]
+        example = with_normal[0] if with_normal else "P"
+        return (f"scaling every length keeps each plane a plane and the unknown plane offsets absorb it, so the "
+                f"touches cannot tell the robot's size. Fix: a gauge, a second plane parallel to {example} at a "
+                f"measured distance (`gauges: [{{planes: [{example}, {example}2], distance: ...}}]` in the planes "
+                "file), or a known plane offset." + use_planes
+                + (f" Held at nominal as the scale reference: {', '.join(reference)}." if reference else ""))
+    if text.startswith("base rotation"):
+        return ("no plane orientation is used, so turning the whole robot about the base z axis changes no "
+                "residual. Fix: give the plane normals in the planes file and use point-to-plane."
+                + (" Held at nominal: theta1." if "theta1" in calibration.identifiability.fixed else ""))
+    coefficients = direction_coefficients(text, problem_all, structural)
+    if coefficients is None:
+        return "no automatic advice for this direction."
+    params = [n for n in coefficients if n in robot.parameter_names]
+    held = [n for n in params if n not in calibration.problem.free_names]
+    held_text = f" Held at nominal: {', '.join(held)}." if held else ""
+    if not params:
+        return ("involves only plane parameters: spread more touches over those planes." + held_text)
+    dp = np.zeros(len(robot.parameter_names))
+    for name in params:
+        dp[robot.parameter_names.index(name)] = coefficients[name]
+    _, J = tip_jacobian(robot, _configurations(robot, ADVICE_CONFIGURATIONS))
+    motion = J @ dp
+    lever = float(np.sum(np.abs(dp) * np.where(robot.is_length, 1.0, robot.reach)))
+    shift = motion.mean(axis=0)
+    names = " and ".join(sorted(params))
+    one = len(params) == 1
+    if rms(motion) < MOTION_TOLERANCE * lever:
+        last_angles = {f"{f}{robot.n_joints}" for f in ("alpha", "theta", "beta")}
+        last_link = last_angles | {f"{f}{robot.n_joints}" for f in ("a", "d")} | set(TOOL_NAMES)
+        if set(params) <= last_angles:
+            return (f"{names} only {'turns' if one else 'turn'} the last frame about an axis through the tip, so "
+                    "no tip position depends on it. Fix: mount the probe off that axis (a `tool:` offset in the "
+                    "robot file perpendicular to it); predicted tip positions do not need it." + held_text)
+        why = ("the last link and the tool offset place the same tip point in two ways" if set(params) <= last_link
+               else "a redundancy of the DH parameterisation, typically parallel joint axes")
+        return (f"{names} move the tip identically in every configuration ({why}): no measurement separates them "
+                "and tip positions depend only on their combination; no fix is needed." + held_text)
+    if rms(motion - shift) < MOTION_TOLERANCE * lever:
+        axis = shift / np.linalg.norm(shift)
+        along = [label for label in with_normal if abs(planes.planes[label].normal @ axis) > 0.5
+                 and planes.planes[label].offset is None]
+        return (f"{names} {'translates' if one else 'translate'} every tip by the same vector (direction "
+                f"{np.round(axis, 3).tolist()}), which the unknown plane offsets absorb. Fix: measure the offset of "
+                f"{'plane ' + ' or '.join(along) if along else 'a plane with a normal along it'} in the base frame "
+                "(`offset:` in the planes file); it only shifts predictions by a constant." + use_planes + held_text)
+    return (f"{names} {'changes' if one else 'change'} tip positions elsewhere in the workspace but not at these "
+            "touches: the planes and configurations do not excite them. Fix: add a plane with a different "
+            "(tilted) normal or more planes, and spread the touches over the workspace." + held_text)
+
+
+def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findings:
+    """Compute the report's content; ``folds`` >= 2 adds k-fold cross-validation (k refits),
+    ``refit`` re-judges the candidate false triggers against refits without them (see
+    :func:`screen`; False: in-sample only, no refit)."""
+    problem, result, robot = calibration.problem, calibration.result, calibration.robot
+    cov, sigma, dof = covariance(problem, result.x)
+    before = plane_residuals(robot, calibration.planes, calibration.touches)
+    after = plane_residuals(result.robot, calibration.planes, calibration.touches)
+    screened, flagged, sigma_kept = screen(calibration, after, refit)
+    texts = calibration.identifiability.unidentifiable
+    structural = structural_jacobian(calibration.problem_all)[0] if texts else None
+    directions = [Direction(text, advise(text, calibration, structural)) for text in texts]
+    return Findings(calibration, parameter_rows(calibration, cov), sigma, dof, directions, before, after,
+                    cross_validate(calibration, folds) if folds else None, screened, flagged, sigma_kept, refit)
