@@ -9,6 +9,7 @@ import numpy as np
 from planecal.models.data import TouchSet
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
+from planecal.models.numerics import fit_plane, numerical_rank, project_out
 from planecal.models.problem import Problem, build_problem
 
 
@@ -29,12 +30,7 @@ def plane_deviations(robot: Robot, touches: TouchSet, planes=None) -> np.ndarray
     out = np.empty(len(touches))
     for label in dict.fromkeys(touches.labels):
         rows = touches.labels == label
-        if planes is not None and label in planes:
-            normal, offset = planes[label]
-        else:
-            centre = tips[rows].mean(axis=0)
-            normal = np.linalg.svd(tips[rows] - centre, full_matrices=False)[2][-1]
-            offset = centre @ normal
+        normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
         out[rows] = tips[rows] @ normal - offset
     return out
 
@@ -51,12 +47,9 @@ def _identifiable_basis(problem: Problem):
         return _BASES[problem]
     J, _, _ = structural_jacobian(problem, problem.x0, DEFAULT_RANK_TOLERANCE)
     k = problem.n_params
-    Jp = J[:, :k]
-    if problem.has_unknown_planes:
-        Q, _ = np.linalg.qr(J[:, k:])
-        Jp = Jp - Q @ (Q.T @ Jp)
+    Jp = project_out(J[:, :k], J[:, k:])
     _, s, Vt = np.linalg.svd(Jp, full_matrices=Jp.shape[0] < Jp.shape[1])  # all of Vt, never a big U
-    rank = int((s > DEFAULT_RANK_TOLERANCE * s[0]).sum())
+    rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
     _BASES[problem] = Vt[:rank].T, Vt[rank:].T
     return _BASES[problem]
 
@@ -141,8 +134,7 @@ def reference_planes(robot: Robot, touches: TouchSet, planes) -> dict[str, tuple
         rows = tips[touches.labels == label]
         normal = planes.planes[label].normal
         if normal is None:
-            centre = rows.mean(axis=0)
-            normal = np.linalg.svd(rows - centre, full_matrices=False)[2][-1]
+            normal = fit_plane(rows)[0]
         out[label] = (np.asarray(normal, dtype=float), float((rows @ normal).mean()))
     return out
 
@@ -273,10 +265,7 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
     normals = np.array([true_normals[label] for label in touches.labels])
     weight = 1.0 / np.sqrt(touch_noise_variance(actual, touches, normals, encoder, probe_step,
                                                 probe_repeatability))
-    Jp = Jp * weight[:, None]
-    if truth.has_unknown_planes:
-        Q, _ = np.linalg.qr(J[:, k:] * weight[:, None])
-        Jp = Jp - Q @ (Q.T @ Jp)
+    Jp = project_out(Jp * weight[:, None], J[:, k:] * weight[:, None])
     V, _ = _identifiable_basis(problem_all)
     A = Jp @ V
     try:
