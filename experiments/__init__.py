@@ -1,1 +1,2 @@
-"""Experiment configs, the runner, metrics, tables, plots and the command line."""
+"""Experiment configs, the runner, metrics, tables, plots, the calibration report, the user
+commands and the command line."""

@@ -1,4 +1,5 @@
-"""Experiment configs: one TOML file describes a set of simulated calibration trials.
+"""Experiment configs: one TOML file describes a set of simulated calibration trials; this module
+reads and checks it into the :mod:`.schema` objects.
 
 A trial is one (setting, seed): the probing of the planes is simulated once and every back-end
 of ``[solvers]`` calibrates from those same touches, each giving one row of ``runs.csv``.

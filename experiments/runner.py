@@ -2,10 +2,10 @@
 
 Each trial (setting, seed) simulates its data set once and calibrates it with every back-end;
 each back-end gives one row of ``DIR/runs.csv`` (setting columns, status, timings, metrics).
-:func:`run_trial` is a pure function of the :class:`~.schema.Trial` (plain,
-picklable data), so trials can run in other processes: ``--jobs N`` local processes, or the
-workers of a ``dask.distributed`` cluster (``--scheduler``).  Where a back-end can batch
-(``hopfield``: ``solve_batch``), the trials of one setting form one task (:func:`run_batch`) and
+:func:`.trials.run_trial` is a pure function of the :class:`~.schema.Trial` (plain, picklable
+data), so trials can run in other processes (:mod:`.engines`): ``--jobs N`` local processes, or
+the workers of a ``dask.distributed`` cluster (``--scheduler``).  Where a back-end can batch
+(``hopfield``: ``solve_batch``), the trials of one setting form one task (:func:`.trials.run_batch`) and
 that back-end solves all their problems in one call; the rows are those of solving them one by
 one (a batched row's setup and solve time are its share of the batch's).  Rows are appended and
 flushed by this process alone as tasks complete, and only whole: a re-run into the same DIR

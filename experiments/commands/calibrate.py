@@ -4,6 +4,7 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
+from planecal.models.checks import expect_choice
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.identifiability import analyze
@@ -80,9 +81,7 @@ def writing(write, value, path, *, what: str) -> None:
 
 
 def check_formulation(formulation: str) -> None:
-    if formulation not in FORMULATIONS:
-        raise InputError(f"unknown formulation {formulation!r} (choose from {', '.join(FORMULATIONS)})",
-                         field="--formulation")
+    expect_choice(formulation, FORMULATIONS, field="--formulation")
 
 
 def check_folds(folds: int | None, report_dir) -> int:
