@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planecal.experiments import trials
+from planecal.experiments import engines as engine_module
+from planecal.experiments import runner, trials
+from planecal.experiments.runs import RunsFile
 from planecal.experiments.config import load_config
 
 BATCH_CONFIG = """
@@ -100,23 +102,23 @@ def batching(seeds: int, device: str, directory: Path) -> None:
 
 def engines(seeds: int, jobs: int, directory: Path) -> None:
     config = load(SWEEP_CONFIG.format(seeds=seeds), directory, "sweep")
-    trials = config.trials()
-    total = len(trials) * len(config.solvers)
-    runner.run_batch(trials[:2])  # this process's imports and first kernels: the serial run starts warm
+    planned = config.trials()
+    total = len(planned) * len(config.solvers)
+    trials.run_batch(planned[:2])  # this process's imports and first kernels: the serial run starts warm
     times, frames = {}, {}
 
     def sweep(label: str, engine) -> None:
-        store = runner.RunsFile(directory / label.replace(" ", "_").replace(",", "") / "runs.csv")
-        tasks = runner.plan_tasks(trials, engine.workers)
+        store = RunsFile(directory / label.replace(" ", "_").replace(",", "") / "runs.csv")
+        tasks = runner.plan_tasks(planned, engine.workers)
         _, seconds = timed(lambda: runner.run_tasks(tasks, engine, store, total, False, label))
         times[label], frames[label] = (seconds, len(tasks)), store.frame().set_index("row_id").sort_index()
 
     for label, scheduler, workers in (("serial", None, None), (f"--jobs {jobs}", None, jobs)):
-        with runner.open_engine(scheduler, workers) as engine:
+        with engine_module.open_engine(scheduler, workers) as engine:
             sweep(label, engine)
     dask = f"--scheduler local --jobs {jobs}"
     start = time.perf_counter()
-    with runner.open_engine("local", jobs) as engine:
+    with engine_module.open_engine("local", jobs) as engine:
         started = time.perf_counter() - start
         sweep(f"{dask}, cold workers", engine)
         sweep(f"{dask}, warm workers", engine)

@@ -16,6 +16,7 @@ from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
 from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
+from planecal.models.planes import fit_planes
 from planecal.models.numerics import mad_sigma, numerical_rank
 from planecal.models.problem import Problem, build_problem
 from planecal.solvers import Result, Solver
@@ -129,16 +130,9 @@ class Findings:
 
 # -- computing ------------------------------------------------------------------------------------
 
-def fitted_planes(robot: Robot, planes, touches: TouchSet) -> dict:
-    """``{label: (normal, offset)}`` fitted to the touches' tips with ``robot`` (least squares; the
-    planes file's known normals, offsets and gauges held)."""
-    problem = build_problem(robot, planes, touches, "point-to-plane", free=[])
-    return problem.planes_at(problem.x0)
-
-
 def plane_residuals(robot: Robot, planes, touches: TouchSet) -> np.ndarray:
     """Signed distance of each touch's tip from its plane fitted to these touches."""
-    return plane_deviations(robot, touches, fitted_planes(robot, planes, touches))
+    return plane_deviations(robot, touches, fit_planes(robot, planes, touches))
 
 
 def covariance(problem: Problem, x) -> tuple[np.ndarray, float, int]:
@@ -226,8 +220,8 @@ def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
     result, why_not = _refit(calibration, train)
     if result is None:
         return Fold(len(train), len(held), why_not, 0.0, np.nan, np.nan), None, None
-    before = plane_deviations(robot, held, fitted_planes(robot, planes, train))
-    after = plane_deviations(result.robot, held, fitted_planes(result.robot, planes, train))
+    before = plane_deviations(robot, held, fit_planes(robot, planes, train))
+    after = plane_deviations(result.robot, held, fit_planes(result.robot, planes, train))
     time = result.setup_time + result.solve_time
     return Fold(len(train), len(held), result.status.value, time, rms(before), rms(after)), before, after
 
@@ -252,7 +246,7 @@ def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
         if result is None:
             break
         flagged = new
-        residuals = plane_deviations(result.robot, touches, fitted_planes(result.robot, planes, kept))
+        residuals = plane_deviations(result.robot, touches, fit_planes(result.robot, planes, kept))
     return residuals, flagged, mad_sigma(residuals[~flagged])
 
 

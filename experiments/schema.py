@@ -66,7 +66,7 @@ REPORT_KEYS = ("tables", "figures", "figure_solver", "noise_axis")
 
 def supports_device(backend: type[Solver]) -> bool:
     """Whether the back-end has a torch ``device`` option."""
-    return "device" in backend.defaults
+    return backend.supports_device
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planecal.models.identifiability import analyze
-from planecal.models.problem import Problem, build_problem
+from planecal.models.identifiability import identifiable_problem
+from planecal.models.problem import Problem
 from planecal.models.simulate import SimulatedDataset, simulate
 from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
@@ -25,7 +25,7 @@ Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
 
 def can_batch(spec: SolverSpec) -> bool:
     """Whether the back-end solves many problems in one call (``solve_batch``)."""
-    return hasattr(REGISTRY[spec.backend], "solve_batch")
+    return REGISTRY[spec.backend].supports_batch
 
 
 def run_task(task: Task) -> list[dict]:
@@ -84,11 +84,8 @@ def prepare(trial: Trial) -> Prepared:
     setting = trial.setting
     ds = simulate(setting.simulation_spec(trial.seed))
     start = time.perf_counter()
-    full = build_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"], free="all")
-    report = analyze(full)
-    free = report.minimal_set if setting["free"] == "identifiable" else "all"
-    problem = build_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"], free=free,
-                            ridge=setting["ridge"] or None)
+    problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"],
+                                                 free=setting["free"], ridge=setting["ridge"] or None)
     build_time = time.perf_counter() - start
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names

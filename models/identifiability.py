@@ -17,6 +17,7 @@ import numpy as np
 import scipy.linalg
 
 from .data import PlaneSet, TouchSet
+from .errors import InputError
 from .kinematics import Robot
 from .numerics import numerical_rank, project_out
 from .spec import Problem
@@ -158,12 +159,21 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
         minimal_set=minimal, fixed=[n for n in problem.free_names if n not in minimal])
 
 
-def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, ridge=None,
-                         bounds=None, rank_tolerance: float | None = None
+def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, free="identifiable",
+                         ridge=None, bounds=None, rank_tolerance: float | None = None
                          ) -> tuple[Problem, Problem, IdentifiabilityReport]:
-    """The problem whose free set is the minimal identifiable one, the all-free problem it is
-    chosen from (both on the same plane groups), and the analysis of the all-free problem."""
+    """The problem to solve, the all-free problem its free set is judged on (both on the same
+    plane groups), and the analysis of the all-free problem.  ``free``: ``"identifiable"`` (the
+    minimal identifiable set of that analysis), ``"all"``, or a list of parameter names."""
     full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None)
     report = analyze(full, rank_tolerance=rank_tolerance)
-    problem = Problem(robot, planes, touches, formulation, list(report.minimal_set), ridge, bounds, full.groups)
+    if free == "identifiable":
+        names = report.minimal_set
+    elif free == "all":
+        names = robot.parameter_names
+    elif isinstance(free, str):
+        raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
+    else:
+        names = free
+    problem = Problem(robot, planes, touches, formulation, list(names), ridge, bounds, full.groups)
     return problem, full, report

@@ -8,7 +8,7 @@ import yaml
 
 from .checks import expect_choice
 from .errors import InputError
-from .files import ANGLE_UNITS, write_atomically  # re-exported until experiments/ imports models.files
+from .files import ANGLE_UNITS, write_atomically
 from .kinematics import CONVENTIONS, LINK_FIELDS, Robot, make_robot
 from .yamlio import check_keys, line_of, number, read_yaml
 

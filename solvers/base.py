@@ -119,7 +119,7 @@ class Outcome:
 class Solver:
     name: ClassVar[str]
     requires: ClassVar[tuple[str, ...]] = ()
-    formulations: ClassVar[tuple[str, ...]] = FORMULATIONS
+    formulations: ClassVar[tuple[str, ...]] = tuple(FORMULATIONS)
     supports_bounds: ClassVar[bool] = False
     supports_unknown_planes: ClassVar[bool] = True
     supports_batch: ClassVar[bool] = False  # has solve_batch(problems) -> list[Result]

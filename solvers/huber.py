@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from planecal.models.errors import InputError
-from planecal.models.numerics import MAD_TO_SIGMA, mad_sigma  # noqa: F401  (the report imports both from here)
+from planecal.models.numerics import mad_sigma
 from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, Step, check_positive, installed, register, relinearise

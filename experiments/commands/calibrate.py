@@ -7,8 +7,8 @@ from __future__ import annotations
 from planecal.models.checks import expect_choice
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
-from planecal.models.identifiability import analyze
-from planecal.models.problem import FORMULATIONS, Problem, build_problem
+from planecal.models.identifiability import identifiable_problem
+from planecal.models.problem import FORMULATIONS, Problem
 from planecal.models.robots import save_robot
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
@@ -147,10 +147,8 @@ def calibrate(robot_path, touches_path, planes_path, *, solver: str = DEFAULT_SO
     check_formulation(formulation)
     backend = make_solver(solver)
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
-    problem_all = build_problem(robot, planes, touches, formulation, free="all")
-    findings = analyze(problem_all)
-    free_names = findings.minimal_set if free == "identifiable" else free
-    problem = build_problem(robot, planes, touches, formulation, free=free_names, ridge=ridge)
+    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation, free=free,
+                                                          ridge=ridge)
     check_enough_touches(problem, problem_all)
     check_supported(backend, problem)
     result = solve(backend, problem)
