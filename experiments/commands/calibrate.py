@@ -4,33 +4,17 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
-from planecal.models.checks import expect_choice
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
-from planecal.models.identifiability import identifiable_problem
-from planecal.models.problem import FORMULATIONS, Problem
+from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
-from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers import available
 
 from .. import diagnostics, report
+from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
 from ..diagnostics import Calibration
 
-DEFAULT_SOLVER = "lm"
-DEFAULT_FORMULATION = "point-to-plane"
 DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
-
-# What to do when a back-end ends in a status that is not a success.
-FIXES = {
-    Status.COLLAPSED: "the data do not fix the length scale: add a gauge between two parallel planes "
-                      "('gauges:' in the planes file) or a known plane offset, keep the default "
-                      "--free identifiable, or add --ridge",
-    Status.DIVERGED: "try --solver lm or a --ridge, and check the touches for false triggers",
-    Status.MAX_ITERATIONS: "the back-end ran out of iterations: try --solver lm or a --ridge",
-    Status.STALLED: "the back-end stopped making progress: try --solver lm or a --ridge",
-    Status.INFEASIBLE: "the constraints cannot be met: check the planes file's known offsets and gauges",
-    Status.NUMERICAL_ERROR: "the problem is ill-conditioned: keep --free identifiable or add --ridge",
-    Status.FAILED: "try another --solver",
-}
 
 
 def add_input_arguments(parser) -> None:
@@ -61,8 +45,8 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     folds = check_folds(args.folds, args.report)
-    calibration = calibrate(args.robot, args.touches, args.planes, solver=args.solver,
-                            formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
+    calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
+                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
@@ -78,10 +62,6 @@ def writing(write, value, path, *, what: str) -> None:
         write(value, path)
     except OSError as exc:
         raise InputError(f"cannot write ({exc.strerror})", file=str(path), field=what) from None
-
-
-def check_formulation(formulation: str) -> None:
-    expect_choice(formulation, FORMULATIONS, field="--formulation")
 
 
 def check_folds(folds: int | None, report_dir) -> int:
@@ -101,56 +81,10 @@ def parse_free(text: str):
     return names
 
 
-def make_solver(name: str) -> Solver:
-    try:
-        return get_solver(name)
-    except UnknownSolverError as exc:
-        raise UnknownSolverError(f"--solver: {exc}") from None
 
 
-def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
-    """More residuals than unknowns, so the fit is overdetermined and its residual variance (hence
-    every standard deviation) is defined.  With too few touches the identifiable set shrinks to
-    the number of residuals, so this is where too little data shows."""
-    n, N = problem.n_unknowns, problem.n_residuals
-    if N <= n:
-        raise InputError(f"{len(problem.touches)} touches give {N} {problem.formulation} residuals, no more than the "
-                         f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
-                         f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
-                         f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
-                         "several residuals per unknown) or free fewer parameters (--free)",
-                         file=problem.touches.source)
-
-
-def check_supported(solver: Solver, problem: Problem) -> None:
-    reason = solver.unsupported_reason(problem)
-    if reason:
-        takers = [name for name in available() if get_solver(name).unsupported_reason(problem) is None]
-        raise SolverError(f"--solver: {reason}; for this problem use --solver "
-                          f"{' or '.join(takers) or 'lm'}, or change --formulation")
-
-
-def solve(solver: Solver, problem: Problem) -> Result:
-    """Run the back-end; a status other than success is an error naming the status and the fix."""
-    result = solver.solve(problem)
-    if not result.ok:
-        message = " ".join(result.message.split())
-        raise SolverError(f"back-end {result.solver!r} ended {result.status.value} after {result.iterations} "
-                          f"iterations ({message}); no calibrated robot written. Fix: {FIXES[result.status]}")
-    return result
-
-
-def calibrate(robot_path, touches_path, planes_path, *, solver: str = DEFAULT_SOLVER,
-              formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None) -> Calibration:
-    """Load, check, build the problem (the identifiable free set from the analysis of the problem
-    with every parameter free) and solve it; raise a PlanecalError on anything that fails."""
-    check_formulation(formulation)
-    backend = make_solver(solver)
+def calibrate_files(robot_path, touches_path, planes_path, **options) -> Calibration:
+    """:func:`..calibration.calibrate` on the user's three files."""
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
-    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation, free=free,
-                                                          ridge=ridge)
-    check_enough_touches(problem, problem_all)
-    check_supported(backend, problem)
-    result = solve(backend, problem)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
-    return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, sources)
+    return calibrate(robot, planes, touches, sources=sources, **options)

@@ -9,7 +9,8 @@ from planecal.models.errors import InputError
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, analyze
 from planecal.models.problem import build_problem
 
-from .calibrate import add_input_arguments, check_formulation
+from ..calibration import check_formulation
+from .calibrate import add_input_arguments
 
 
 def add_arguments(parser) -> None:
