@@ -9,6 +9,8 @@ A formulation is built once per problem from the touches and their plane groups;
 
 from __future__ import annotations
 
+import copy
+
 from types import SimpleNamespace
 from typing import ClassVar
 
@@ -16,12 +18,14 @@ import numpy as np
 
 from .data import TouchSet
 from .errors import InputError
-from .kinematics import Robot, forward_kinematics
+from .kinematics import Robot, forward_kinematics, tip_jacobian
+from .noise import NoiseModel, theta_columns
 from .planes import TouchGroups
 
 NUMPY_XP = SimpleNamespace(
     rows=lambda A, i: A[i], stack=lambda rows: np.stack(rows), sum_rows=lambda A: A.sum(axis=0),
-    concat=lambda parts: np.concatenate([np.ravel(np.transpose(p)) for p in parts]), sqrt=np.sqrt)
+    concat=lambda parts: np.concatenate([np.ravel(np.transpose(p)) for p in parts]), sqrt=np.sqrt,
+    weigh=lambda r, w: r * w)
 
 
 def casadi_xp():
@@ -30,7 +34,7 @@ def casadi_xp():
 
     return SimpleNamespace(rows=lambda A, i: A[i, :], stack=lambda rows: ca.vertcat(*rows),
                            sum_rows=ca.sum1, concat=lambda parts: ca.vertcat(*[ca.vec(p) for p in parts]),
-                           sqrt=ca.sqrt)
+                           sqrt=ca.sqrt, weigh=lambda r, w: r * ca.DM(w))
 
 
 def _cross(u, v, xp):
@@ -60,7 +64,7 @@ class Formulation:
     degree: ClassVar[int]  # r(s x_lengths) = s^degree r(x): the residual's homogeneity in length
     estimates_planes: ClassVar[bool] = False  # whether plane normals / offsets are unknowns
 
-    def __init__(self, robot: Robot, touches: TouchSet, layout: TouchGroups):
+    def __init__(self, robot: Robot, touches: TouchSet, layout: TouchGroups, noise: NoiseModel | None = None):
         self.layout = layout
 
     @property
@@ -86,7 +90,7 @@ class AlignedDifference(Formulation):
 
     name, degree = "aligned-difference", 1
 
-    def __init__(self, robot, touches, layout):
+    def __init__(self, robot, touches, layout, noise=None):
         super().__init__(robot, touches, layout)
         first, second = [], []
         for grp in layout.groups:
@@ -124,7 +128,7 @@ class NormalConsistency(Formulation):
 
     name, degree = "normal-consistency", 4
 
-    def __init__(self, robot, touches, layout):
+    def __init__(self, robot, touches, layout, noise=None):
         super().__init__(robot, touches, layout)
         quads = []
         for idx in layout.rows_of.values():
@@ -219,8 +223,48 @@ class PointToPlane(Formulation):
         return jac
 
 
+class WeightedPointToPlane(PointToPlane):
+    """Point-to-plane weighted by the noise model (generalised least squares): each signed
+    distance divided by its standard deviation (:mod:`.noise`), so the fit is the maximum-
+    likelihood one under Gaussian noise of that variance.  The weights are constants of the
+    problem, evaluated on the robot and plane normals it is built at (the nominal model and the
+    initial fits); :meth:`reweighted` evaluates them at an estimate, which the back-ends' shared
+    solve does until they settle (:func:`planecal.solvers.base.settle_weights`)."""
+
+    name = "weighted-point-to-plane"
+
+    def __init__(self, robot, touches, layout, noise=None):
+        super().__init__(robot, touches, layout)
+        if noise is None:
+            raise InputError("weighted-point-to-plane needs a noise model (encoder noise, probe step, "
+                             "repeatability), given or estimated from an unweighted fit", field="noise")
+        self.noise, self._q, self._thetas = noise, touches.q, theta_columns(robot)
+        _, J = tip_jacobian(robot, touches.q)
+        self.sigma = self.sigma_at(J, [grp.normal for grp in layout.groups])
+
+    def sigma_at(self, J, normals) -> np.ndarray:
+        """Standard deviation of each touch's signed distance, from the tip Jacobian (m, 3,
+        n_params) of the robot and the plane normals (per group) at which it is evaluated."""
+        per_touch = np.array(normals, dtype=float)[self.layout.touch_group]
+        return np.sqrt(self.noise.variance(J[:, :, self._thetas], per_touch))
+
+    def reweighted(self, robot: Robot, params, normals) -> tuple["WeightedPointToPlane", float]:
+        """A copy weighted at the robot ``params`` and per-group ``normals``, and the largest
+        relative change of a standard deviation."""
+        _, J = tip_jacobian(robot, self._q, params)
+        other = copy.copy(self)
+        other.sigma = self.sigma_at(J, normals)
+        return other, float(np.max(np.abs(other.sigma / self.sigma - 1.0)))
+
+    def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
+        return xp.weigh(super().residual_from_tips(P, normals, offsets, xp), 1.0 / self.sigma)
+
+    def jacobian(self, problem, x, tips, J, normals):
+        return super().jacobian(problem, x, tips, J, normals) / self.sigma[:, None]
+
+
 FORMULATIONS: dict[str, type[Formulation]] = {
-    cls.name: cls for cls in (AlignedDifference, NormalConsistency, PointToPlane)}
+    cls.name: cls for cls in (AlignedDifference, NormalConsistency, PointToPlane, WeightedPointToPlane)}
 
 
 def formulation_class(name: str) -> type[Formulation]:

@@ -160,12 +160,13 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
 
 
 def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, free="identifiable",
-                         ridge=None, bounds=None, rank_tolerance: float | None = None
+                         ridge=None, bounds=None, rank_tolerance: float | None = None, noise=None
                          ) -> tuple[Problem, Problem, IdentifiabilityReport]:
     """The problem to solve, the all-free problem its free set is judged on (both on the same
     plane groups), and the analysis of the all-free problem.  ``free``: ``"identifiable"`` (the
-    minimal identifiable set of that analysis), ``"all"``, or a list of parameter names."""
-    full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None)
+    minimal identifiable set of that analysis), ``"all"``, or a list of parameter names.
+    ``noise``: the :class:`.noise.NoiseModel` a weighted formulation weighs by."""
+    full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None, noise=noise)
     report = analyze(full, rank_tolerance=rank_tolerance)
     if free == "identifiable":
         names = report.minimal_set
@@ -175,5 +176,5 @@ def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, form
         raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
     else:
         names = free
-    problem = Problem(robot, planes, touches, formulation, list(names), ridge, bounds, full.groups)
+    problem = Problem(robot, planes, touches, formulation, list(names), ridge, bounds, full.groups, noise)
     return problem, full, report

@@ -47,17 +47,19 @@ def batch_residual(problems: list[Problem], X) -> list[np.ndarray]:
 
 
 def build_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str = "point-to-plane",
-                  free="identifiable", ridge=None, bounds=None, rank_tolerance: float | None = None) -> Problem:
+                  free="identifiable", ridge=None, bounds=None, rank_tolerance: float | None = None,
+                  noise=None) -> Problem:
     """Build the spec.  ``free``: ``"identifiable"`` (default: a minimal identifiable parameter set
     chosen by QR with column pivoting, see :func:`.identifiability.identifiable_problem`),
     ``"all"``, or a list of parameter names.  ``ridge``: a scalar or ``{name: value}`` diagonal
     of Lambda on the parameter unknowns.  ``bounds``: ``{name: (lower, upper)}`` on parameter
-    errors, in the parameter's unit."""
+    errors, in the parameter's unit.  ``noise``: the :class:`.noise.NoiseModel` of
+    ``weighted-point-to-plane``."""
     if isinstance(free, str) and free == "all":
         free = robot.parameter_names
     elif isinstance(free, str) and free == "identifiable":
         return identifiable_problem(robot, planes, touches, formulation, ridge=ridge, bounds=bounds,
-                                    rank_tolerance=rank_tolerance)[0]
+                                    rank_tolerance=rank_tolerance, noise=noise)[0]
     elif isinstance(free, str):
         raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
-    return Problem(robot, planes, touches, formulation, list(free), ridge, bounds)
+    return Problem(robot, planes, touches, formulation, list(free), ridge, bounds, noise=noise)

@@ -20,9 +20,11 @@ from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes
 from .errors import InputError
 from .files import write_atomically
 from .kinematics import Robot, forward_kinematics, joint_jacobian
+from .noise import NoiseModel
 from .robots import load_robot, robot_to_dict, save_robot
 
 MAX_JOINT_SPEED = 0.01  # rad per mm of approach: slower approaches are too near a singularity
+RETRACT_FRACTION = 0.1  # the probe retracts in steps of this fraction of its approach step (Sect. 4)
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,11 @@ class SimulationSpec:
     approach_range: tuple[float, float] = (5.0, 150.0)
     perturbed: tuple[str, ...] | None = None
     seed: int = 0
+
+    def noise_model(self) -> NoiseModel:
+        """The noise model of this simulation (false triggers aside): the probe retracts in steps
+        of one tenth of ``probe_step``."""
+        return NoiseModel(self.encoder_noise, self.probe_step * RETRACT_FRACTION, self.probe_repeatability)
 
 
 @dataclass
@@ -136,7 +143,7 @@ def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, of
         ok = (np.abs(residual) < 1e-9) & (s > 0) & np.all((end >= lo) & (end <= hi), axis=1)
         q0, dq, s = q0[ok], dq[ok], s[ok]
         trigger = s + rng.normal(0.0, spec.probe_repeatability, len(s)) if spec.probe_repeatability else s
-        step, retract = spec.probe_step, spec.probe_step / 10.0
+        step, retract = spec.probe_step, spec.probe_step * RETRACT_FRACTION
         stop = np.ceil(trigger / step) * step
         recorded = stop - (np.floor((stop - trigger) / retract) + 1) * retract
         false = rng.random(len(s)) < spec.false_trigger_rate

@@ -11,6 +11,7 @@ Build one with :func:`planecal.models.problem.build_problem`.
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import numpy as np
@@ -19,6 +20,7 @@ from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .formulations import NUMPY_XP, formulation_class
 from .kinematics import Robot, forward_kinematics, tip_jacobian
+from .noise import NoiseModel
 from .planes import PlaneGroup, TouchGroups, plane_groups, tilted_normal
 
 
@@ -28,9 +30,11 @@ class Problem:
     (``formulation`` is that one's name)."""
 
     def __init__(self, robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str,
-                 free_names: list[str], ridge, bounds, groups: list[PlaneGroup] | None = None):
+                 free_names: list[str], ridge, bounds, groups: list[PlaneGroup] | None = None,
+                 noise: NoiseModel | None = None):
         formulation_rule = formulation_class(formulation)
         self.robot, self.planes, self.touches, self.formulation = robot, planes, touches, formulation
+        self.noise = noise
         self.parameter_names = robot.parameter_names
         unknown = [n for n in free_names if n not in self.parameter_names]
         if unknown:
@@ -44,7 +48,7 @@ class Problem:
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
         self.groups = plane_groups(robot, planes, touches) if groups is None else groups
-        self.formulation_rule = formulation_rule(robot, touches, TouchGroups(self.groups, touches))
+        self.formulation_rule = formulation_rule(robot, touches, TouchGroups(self.groups, touches), noise)
         self._layout_planes()
         self.scale = np.concatenate([self.param_scale, self.plane_scale])
         self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
@@ -179,6 +183,23 @@ class Problem:
         scaling = ("length scale (all lengths and unknown plane offsets in proportion)",
                    self.length_direction(x), self.formulation_rule.degree * r)
         return [scaling] + self.formulation_rule.symmetries(self, r)
+
+    @property
+    def is_weighted(self) -> bool:
+        """Whether the residuals are weighted by a noise model evaluated at the start."""
+        return hasattr(self.formulation_rule, "reweighted")
+
+    def reweighted(self, x) -> tuple["Problem", float]:
+        """This problem with its noise weights evaluated at ``x`` (same unknowns, same start),
+        and the largest relative change of a touch's standard deviation (0 if unweighted)."""
+        if not self.is_weighted:
+            return self, 0.0
+        normals, _ = self.plane_state(np.asarray(x)[self.n_params:])
+        rule, change = self.formulation_rule.reweighted(self.robot, self.parameters_at(x), normals)
+        other = copy.copy(self)
+        other.__dict__.pop("start_cost", None)
+        other.formulation_rule, other._last_residual = rule, None
+        return other, change
 
     # -- residuals ------------------------------------------------------------------------------
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):

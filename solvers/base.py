@@ -147,6 +147,10 @@ class Solver:
         return None
 
     def solve(self, problem: Problem) -> Result:
+        return settle_weights(self, problem, self.solve_once(problem))
+
+    def solve_once(self, problem: Problem) -> Result:
+        """Solve with the problem as it is (for a weighted one, its weights as they are)."""
         reason = self.unsupported_reason(problem)
         if reason:
             raise UnsupportedProblemError(reason)
@@ -162,6 +166,29 @@ class Solver:
 
     def _solve(self, problem: Problem, state: Any) -> Outcome:
         raise NotImplementedError
+
+
+REWEIGHT_TOLERANCE = 0.05  # a weight off by e costs O(e^2) of efficiency: 5 % costs < 0.3 %
+MAX_REWEIGHTS = 3
+
+
+def settle_weights(solver: Solver, problem: Problem, result: Result) -> Result:
+    """For a problem weighted by a noise model (weights evaluated at its start): re-evaluate the
+    weights at the result and solve again with them while some touch's standard deviation moved
+    by more than REWEIGHT_TOLERANCE (at most MAX_REWEIGHTS times); ``info['reweights']`` counts
+    the re-solves, whose times add to the result's."""
+    reweights = 0
+    while problem.is_weighted and result.ok and reweights < MAX_REWEIGHTS:
+        reweighted, change = problem.reweighted(result.x)
+        if change <= REWEIGHT_TOLERANCE:
+            break
+        problem, reweights, before = reweighted, reweights + 1, result
+        result = solver.solve_once(problem)
+        result.setup_time += before.setup_time
+        result.solve_time += before.solve_time
+    if problem.is_weighted:
+        result.info["reweights"] = reweights
+    return result
 
 
 def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float,

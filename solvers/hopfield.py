@@ -28,7 +28,7 @@ from planecal.models.errors import InputError
 from planecal.models.problem import Problem
 
 from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_choice, check_positive,
-                   finish, register, relinearise_batch, termination)
+                   finish, register, relinearise_batch, settle_weights, termination)
 
 INTEGRATORS = ("exponential", "euler", "rk4", "dopri5")
 STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
@@ -135,8 +135,9 @@ class Hopfield(Solver):
         results = []
         for problem, outcome in zip(problems, outcomes):  # the loop's history ends at the cost of x
             outcome.info["batch"] = {"size": size, "setup_time": setup, "solve_time": solve}
-            results.append(finish(self.name, problem, outcome, setup / size, solve / size,
-                                  costs=(outcome.history[-1], outcome.history[0])))
+            results.append(settle_weights(self, problem, finish(self.name, problem, outcome, setup / size,
+                                                                solve / size,
+                                                                costs=(outcome.history[-1], outcome.history[0]))))
         return results
 
     # -- setup ---------------------------------------------------------------------------------

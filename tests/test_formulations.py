@@ -4,6 +4,7 @@ import numpy as np
 
 from planecal.models.formulations import FORMULATIONS, Formulation
 from planecal.models.identifiability import analyze, identifiable_problem
+from planecal.models.noise import NoiseModel
 from planecal.models.planes import fit_planes
 from planecal.models.problem import build_problem
 
@@ -12,7 +13,7 @@ def test_every_formulation_is_one_registered_class(paper_data_gauge):
     ds = paper_data_gauge
     for name, cls in FORMULATIONS.items():
         assert issubclass(cls, Formulation) and cls.name == name
-        problem = build_problem(ds.nominal, ds.planes, ds.touches, name, free="all")
+        problem = build_problem(ds.nominal, ds.planes, ds.touches, name, free="all", noise=NoiseModel(1e-5, 0.1))
         assert problem.formulation == name and problem.has_unknown_planes == cls.estimates_planes
 
 

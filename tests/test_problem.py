@@ -5,7 +5,10 @@ import pytest
 
 from planecal.models.data import Gauge, PlaneSet, PlaneSpec, TouchSet
 from planecal.models.errors import InputError
+from planecal.models.noise import NoiseModel
 from planecal.models.problem import FORMULATIONS, build_problem
+
+NOISE = NoiseModel(encoder=1e-5, retract_step=0.1)  # what weighted-point-to-plane weighs by
 
 
 def unknown_pose(planes):
@@ -28,7 +31,7 @@ CASES = [(f, False) for f in FORMULATIONS] + [("point-to-plane", True)]
 def test_analytic_jacobian_matches_finite_differences(paper_data_gauge, formulation, unknown_planes):
     ds = paper_data_gauge
     planes = unknown_pose(ds.planes) if unknown_planes else ds.planes
-    problem = build_problem(ds.nominal, planes, ds.touches, formulation, free="all")
+    problem = build_problem(ds.nominal, planes, ds.touches, formulation, free="all", noise=NOISE)
     x = np.random.default_rng(1).normal(0.0, 1.0, problem.n_unknowns)
     r, J = problem.residual_jacobian(x)
     np.testing.assert_array_equal(r, problem.residual(x))
@@ -39,9 +42,11 @@ def test_analytic_jacobian_matches_finite_differences(paper_data_gauge, formulat
 def test_residual_shapes_and_plane_unknowns(paper_data_gauge):
     ds = paper_data_gauge
     m = len(ds.touches)
-    sizes = {f: build_problem(ds.nominal, ds.planes, ds.touches, f, free="all").n_residuals for f in FORMULATIONS}
+    sizes = {f: build_problem(ds.nominal, ds.planes, ds.touches, f, free="all", noise=NOISE).n_residuals
+             for f in FORMULATIONS}
     # aligned: 39 consecutive pairs on each of X, Y, Z, Z2 plus 40 pairs across the Z-Z2 gauge
-    assert sizes == {"aligned-difference": m - 4 + 40, "normal-consistency": 3 * (m - 12), "point-to-plane": m}
+    assert sizes == {"aligned-difference": m - 4 + 40, "normal-consistency": 3 * (m - 12), "point-to-plane": m,
+                     "weighted-point-to-plane": m}
     known = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
     assert known.plane_names == ["offset_X", "offset_Y", "offset_Z+Z2"]
     unknown = build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, free="all")
@@ -77,7 +82,7 @@ def test_gauge_ties_offsets_and_plane_fits_start_close(paper_data_gauge):
 def test_identifiable_free_set_is_full_rank(paper_data):
     ds = paper_data
     for formulation in FORMULATIONS:
-        problem = build_problem(ds.nominal, ds.planes, ds.touches, formulation)
+        problem = build_problem(ds.nominal, ds.planes, ds.touches, formulation, noise=NOISE)
         s = np.linalg.svd(problem.jacobian(problem.x0), compute_uv=False)
         assert s[-1] / s[0] > 1e-6, formulation
         assert "d1" not in problem.free_names and "alpha6" not in problem.free_names

@@ -35,6 +35,7 @@ CASES = {
     "noisy-aligned-difference": ("aligned-difference", NOISE, ()),
     "tilted-unknown-plane": ("point-to-plane", EXACT, (TILTED_PLANE,)),
     "false-triggers": ("point-to-plane", {**NOISE, "false_trigger_rate": 0.05}, ()),
+    "noisy-weighted-point-to-plane": ("weighted-point-to-plane", NOISE, ()),
 }
 
 
@@ -62,6 +63,7 @@ CASE_LIMITS = {
     "exact-aligned-difference": EXACT_LIMITS,
     "noisy-point-to-plane": NOISY_LIMITS,
     "noisy-aligned-difference": NOISY_LIMITS,
+    "noisy-weighted-point-to-plane": NOISY_LIMITS,
     "tilted-unknown-plane": Limits(most={**EXACT_LIMITS.most, "normal": 1e-8, "offset": 1e-6}),
     # 7 of 160 touches triggered 1-5 mm early: every squared-loss back-end measured 0.34 mm
     # held-out RMS and param_rel 1.4, huber 0.018 mm and 0.044 (19x better; on seeds 1-5, with
@@ -94,10 +96,11 @@ def build_case(name: str) -> Case:
     # then exactly representable (QR pivoting could pick another of tied columns such as d2/d3
     # on the perturbed data)
     probe = simulate(spec)
-    free = build_problem(probe.nominal, probe.planes, probe.touches, formulation).free_names
+    noise = spec.noise_model()  # what weighted-point-to-plane weighs by; the others ignore it
+    free = build_problem(probe.nominal, probe.planes, probe.touches, formulation, noise=noise).free_names
     data = simulate(replace(spec, perturbed=tuple(free)))
-    return Case(data, build_problem(data.nominal, data.planes, data.touches, formulation, free=free),
-                build_problem(data.nominal, data.planes, data.touches, formulation, free="all"))
+    return Case(data, build_problem(data.nominal, data.planes, data.touches, formulation, free=free, noise=noise),
+                build_problem(data.nominal, data.planes, data.touches, formulation, free="all", noise=noise))
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,88 @@
+"""The measurement noise model of a touch, and the per-touch variance of its signed plane distance.
+
+Per touch i on a plane with unit normal n:
+  * encoder noise, i.i.d. N(0, s_q^2) on each recorded joint angle, moves the modelled tip by
+    J_q(q_i) dq, so the signed plane distance by n' J_q dq: variance s_q^2 |J_q(q_i)' n|^2;
+  * probe quantisation: the probe retracts in steps of ``retract_step`` until the trigger
+    releases, so the recorded point lies uniformly within one retract step of the trigger point
+    along the normal: variance retract_step^2 / 12 (its mean, half a step, is a constant shift
+    of each plane that the plane offset absorbs);
+  * probe repeatability: the trigger point moves along the approach (the normal) with
+    variance s_rep^2.
+The joint Jacobian is the theta columns of the identification Jacobian (a joint reading enters
+exactly as its theta offset does), so the variance costs no extra kinematics where that
+Jacobian is at hand.  Where the model is not known, :func:`estimate_noise` fits its two variance
+components (the encoder part and the constant part) to the residuals of an unweighted fit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+
+from .checks import expect_number
+from .errors import InputError
+from .kinematics import Robot
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Encoder standard deviation (the robot's angle unit as the solver sees it: rad), probe retract
+    step and repeatability (length unit); ``source`` says whether it was given or estimated."""
+
+    encoder: float = 0.0
+    retract_step: float = 0.0
+    repeatability: float = 0.0
+    source: str = "given"
+
+    def __post_init__(self):
+        for name in ("encoder", "retract_step", "repeatability"):
+            expect_number(getattr(self, name), field=f"noise.{name}", minimum=0.0)
+        if self.constant_variance <= 0.0 and self.encoder <= 0.0:
+            raise InputError("a noise model needs a positive encoder noise, probe step or repeatability "
+                             "(every touch would weigh infinitely)", field="noise")
+
+    @property
+    def constant_variance(self) -> float:
+        """The part of every touch's variance that does not depend on the configuration."""
+        return self.retract_step ** 2 / 12.0 + self.repeatability ** 2
+
+    def variance(self, joint_jacobian: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """Variance of each touch's signed plane distance, from the joint Jacobians (m, 3, n) and the
+        unit normals (m, 3) of the touches' planes."""
+        return self.encoder ** 2 * encoder_gain(joint_jacobian, normals) + self.constant_variance
+
+    def describe(self) -> str:
+        parts = [f"encoder {self.encoder:.3g} rad", f"retract step {self.retract_step:.3g}",
+                 f"repeatability {self.repeatability:.3g}"]
+        return f"{self.source}: " + ", ".join(parts)
+
+
+def encoder_gain(joint_jacobian: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """|J_q' n|^2 per touch: the plane-distance variance of unit encoder noise."""
+    projected = np.einsum("mc,mcj->mj", np.asarray(normals, dtype=float), joint_jacobian)
+    return np.sum(projected ** 2, axis=1)
+
+
+def theta_columns(robot: Robot) -> list[int]:
+    """Indices of the theta parameters: their Jacobian columns are the joint Jacobian."""
+    return [row["theta"] for row in robot.layout()]
+
+
+def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseModel:
+    """The two variance components (encoder, constant) from the residuals of an unweighted fit
+    with ``dof`` residual degrees of freedom: E r_i^2 = (N - n)/N (a g_i + b), g_i the encoder gain,
+    fitted by non-negative least squares.  The constant part is reported as repeatability."""
+    N = len(residuals)
+    if dof <= 0:
+        raise InputError("too few touches to estimate the noise from the residuals: give the noise model "
+                         "(--encoder-noise, --probe-step, --repeatability)", field="noise")
+    A = np.column_stack([gain, np.ones(N)]) * (dof / N)
+    scale = np.abs(A).max(axis=0)
+    (a, b), _ = scipy.optimize.nnls(A / scale, np.asarray(residuals, dtype=float) ** 2)
+    a, b = a / scale[0], b / scale[1]
+    if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
+        b = 1e-6 * float(np.mean(a * gain))
+    return NoiseModel(encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated")
