@@ -9,6 +9,7 @@ import numpy as np
 from planecal.models.data import TouchSet
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
+from planecal.models.noise import NoiseModel
 from planecal.models.numerics import fit_plane, numerical_rank, project_out
 from planecal.models.problem import Problem, build_problem
 
@@ -221,16 +222,8 @@ def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: i
 
 # -- statistical efficiency ---------------------------------------------------------------------
 #
-# Noise model of the simulator (models.simulate), per touch i on plane k with unit normal n_k:
-#   * encoder noise, i.i.d. N(0, s_q^2) on each recorded joint angle, moves the modelled tip by
-#     J_q(q_i) dq, i.e. the touch's signed plane distance by n_k' J_q dq: variance
-#     s_q^2 |J_q(q_i)' n_k|^2;
-#   * probe quantisation: the probe retracts in steps of probe_step / 10 until the trigger
-#     releases, so the recorded point lies uniformly within one retract step of the trigger
-#     point along the normal: variance (probe_step / 10)^2 / 12 = probe_step^2 / 1200 (its mean,
-#     half a retract step, is a constant shift of each plane and is absorbed by the plane offset);
-#   * probe repeatability: the trigger point moves along the approach (the normal) with
-#     variance s_rep^2.
+# The noise model is that of models.noise (encoder noise through the joint Jacobian, probe
+# quantisation retract_step^2 / 12, repeatability^2), the simulator's by SimulationSpec.noise_model.
 # Touches are independent, so the Fisher information of the point-to-plane model at the truth is
 # F = J' W J with W = diag(1 / var_i), J the Jacobian of the signed plane distances with respect
 # to [robot parameters, unknown plane parameters].  The plane parameters are nuisances: they are
@@ -241,19 +234,27 @@ def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: i
 # For the uniform quantisation error, which has no regular Fisher information, this is the bound
 # of the Gaussian with the same variance, i.e. that of the best linear unbiased estimator.
 # False triggers (outliers) are not part of the model.  The efficiency of a back-end over Monte
-# Carlo seeds is this trace divided by its mean squared ``param_error`` (1 = attains the bound).
+# Carlo seeds is this trace divided by its mean squared ``param_error`` (1 = attains the bound);
+# the analytic efficiency divides it by the estimator's own predicted mean squared error
+# (:func:`predicted_trace`).
 
-def touch_noise_variance(actual: Robot, touches: TouchSet, normals, encoder: float, probe_step: float,
-                         probe_repeatability: float = 0.0) -> np.ndarray:
-    """Variance of each touch's signed plane distance under the noise model above;
-    ``normals`` (m, 3) are the true unit normals of the touches' planes."""
+ANALYTIC_MAX_TOUCHES = 5000  # the predicted covariance builds an (N x touches) noise map
+AFFINE_IN_TIPS = ("aligned-difference", "point-to-plane", "weighted-point-to-plane")  # predicted_trace's
+
+
+def touch_noise_variance(actual: Robot, touches: TouchSet, normals, noise: NoiseModel) -> np.ndarray:
+    """Variance of each touch's signed plane distance under ``noise``; ``normals`` (m, 3) are the
+    true unit normals of the touches' planes."""
     _, Jq = joint_jacobian(actual, touches.q)
-    projected = np.einsum("mc,mcj->mj", np.asarray(normals, dtype=float), Jq)
-    return encoder ** 2 * np.sum(projected ** 2, axis=1) + probe_step ** 2 / 1200.0 + probe_repeatability ** 2
+    return noise.variance(Jq, normals)
+
+
+def _true_normals(touches: TouchSet, true_normals) -> np.ndarray:
+    return np.array([true_normals[label] for label in touches.labels])
 
 
 def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, planes, true_normals,
-                     encoder: float, probe_step: float, probe_repeatability: float = 0.0) -> float:
+                     noise: NoiseModel) -> float:
     """Cramér-Rao bound on E|param_error|^2 (scaled units squared) for the identifiable parameter
     combinations of ``problem_all``, from the point-to-plane Fisher information at the truth
     (``actual`` robot, ``planes`` as the user knows them: known normals/offsets, gauges).
@@ -262,9 +263,7 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
     J = truth.jacobian(truth.x0)
     k = truth.n_params
     Jp = J[:, :k] / truth.param_scale * problem_all.param_scale
-    normals = np.array([true_normals[label] for label in touches.labels])
-    weight = 1.0 / np.sqrt(touch_noise_variance(actual, touches, normals, encoder, probe_step,
-                                                probe_repeatability))
+    weight = 1.0 / np.sqrt(touch_noise_variance(actual, touches, _true_normals(touches, true_normals), noise))
     Jp = project_out(Jp * weight[:, None], J[:, k:] * weight[:, None])
     V, _ = _identifiable_basis(problem_all)
     A = Jp @ V
@@ -272,3 +271,35 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
         return float(np.trace(np.linalg.inv(A.T @ A)))
     except np.linalg.LinAlgError:  # the data carry no information on some identifiable direction
         return float("inf")
+
+
+def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_normals,
+                    noise: NoiseModel) -> float:
+    """The mean squared ``param_error`` that ``problem``'s estimator (its formulation, free set and
+    ridge, linearised at the truth) predicts under ``noise``: E|V' E dx|^2 with dx = -(J'J +
+    Lambda)^-1 J' M e, M the map from the touches' plane-distance noise e (standardised) to the
+    residuals, E placing the free parameters among all.  Exact for any noise of those second
+    moments (the estimator is linear to first order); NaN above ANALYTIC_MAX_TOUCHES touches."""
+    touches = problem.touches
+    if len(touches) > ANALYTIC_MAX_TOUCHES:
+        return float("nan")
+    ridge = dict(zip(problem.free_names, problem.ridge[:problem.n_params]))
+    truth = Problem(actual, problem.planes, touches, problem.formulation, problem.free_names, ridge, None,
+                    noise=problem.noise)
+    x = truth.x0
+    tips = forward_kinematics(actual, touches.q)
+    normals = _true_normals(touches, true_normals)
+    sigma = np.sqrt(touch_noise_variance(actual, touches, normals, noise))
+    plane_normals, offsets = truth.plane_state(x[truth.n_params:])
+    base = truth.residual_from_tips(tips.T, plane_normals, offsets)
+    M = np.empty((len(base), len(touches)))
+    for i in range(len(touches)):  # the residuals are affine in each tip: one column per touch
+        moved = tips.copy()
+        moved[i] += sigma[i] * normals[i]
+        M[:, i] = truth.residual_from_tips(moved.T, plane_normals, offsets) - base
+    J = truth.jacobian(x)
+    gain = -np.linalg.lstsq(J.T @ J + np.diag(truth.ridge), J.T @ M, rcond=None)[0][:truth.n_params]
+    V, _ = _identifiable_basis(problem_all)
+    placed = np.zeros((problem_all.n_params, len(touches)))
+    placed[[problem_all.free_names.index(n) for n in truth.free_names]] = gain
+    return float(np.sum((V.T @ placed) ** 2))

@@ -26,7 +26,7 @@ RESULT_COLUMNS = ("status", "message", "iterations", "build_time", "setup_time",
 METRIC_COLUMNS = (
     "param_error", "param_error_rel", "position_rms", "position_rms_raw", "scale_error", "length_ratio",
     "cal_rms_before", "cal_rms_after", "heldout_rms_before", "heldout_rms_after",
-    "heldout_max_before", "heldout_max_after", "crb_trace",
+    "heldout_max_before", "heldout_max_after", "crb_trace", "predicted_trace",
     *(f"{stage}_{stat}_d{a}" for stage in TABLE3_STAGES for stat in TABLE3_STATS for a in AXES))
 DETAIL_COLUMNS = ("free_set", "unidentifiable", "induced", "induced_free", "identified")
 COLUMNS = (*SETTING_COLUMNS, *ID_COLUMNS, *RESULT_COLUMNS, *METRIC_COLUMNS, *DETAIL_COLUMNS)

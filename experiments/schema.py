@@ -19,7 +19,7 @@ from planecal.solvers.base import REGISTRY, Solver, installed
 from .runs import SETTING_COLUMNS
 
 FREE_CHOICES = ("identifiable", "all")
-TABLES = ("accuracy", "noise", "runtime", "parameters", "table3")
+TABLES = ("accuracy", "efficiency", "noise", "runtime", "parameters", "table3")
 FIGURES = ("fig3", "fig4", "accuracy_vs_noise", "runtime_vs_touches")
 DEFAULT_PLANES = (
     {"label": "X", "normal": [1.0, 0.0, 0.0], "offset": 500.0},

@@ -4,6 +4,8 @@
   parameter error, the held-out position and plane errors, and the statistical efficiency
   (mean Cramér–Rao trace / mean squared parameter error over the converged seeds; none for a
   noise-free setting, see NOISE_FREE).
+* ``efficiency``: per setting and back-end, the Cramér–Rao bound against the estimator's analytic
+  (predicted) and Monte-Carlo mean squared parameter error, with a confidence interval.
 * ``noise``: against the config's noise axis, median and interquartile range of the position
   error and the failure rate (rows neither converged nor skipped).
 * ``runtime``: median setup and solve time and iterations.
@@ -129,6 +131,25 @@ def efficiency(ok: pd.DataFrame) -> float:
     induced = float(np.mean((scored["param_error"] / scored["param_error_rel"]) ** 2))
     crb, mse = float(ok["crb_trace"].mean()), float(np.mean(ok["param_error"] ** 2))
     return crb / mse if crb >= NOISE_FREE * induced else float("nan")
+
+
+def efficiency_interval(ok: pd.DataFrame, level_z: float = 1.96) -> tuple[float, float]:
+    """The Monte-Carlo efficiency's 95 % confidence interval, by the delta method for the ratio of
+    means c/e of the Cramér–Rao traces c_i and squared errors e_i over the n seeds: standard error
+    std(c_i - eff e_i) / (sqrt(n) mean(e))."""
+    eff = efficiency(ok)
+    if not np.isfinite(eff) or len(ok) < 2:
+        return float("nan"), float("nan")
+    e = ok["param_error"].to_numpy() ** 2
+    se = float(np.std(ok["crb_trace"].to_numpy() - eff * e, ddof=1) / (np.sqrt(len(e)) * e.mean()))
+    return eff - level_z * se, eff + level_z * se
+
+
+def analytic_efficiency(ok: pd.DataFrame) -> float:
+    """Mean Cramér–Rao trace over the estimator's mean predicted squared error (its covariance
+    from the noise model, :func:`.metrics.predicted_trace`); NaN where not predicted."""
+    predicted = ok["predicted_trace"].dropna()
+    return float(ok["crb_trace"].mean() / predicted.mean()) if len(predicted) == len(ok) and len(ok) else float("nan")
 
 
 def _median(ok: pd.DataFrame, column: str) -> float:
@@ -277,7 +298,29 @@ def table3_table(frame: pd.DataFrame, config: Config) -> Table:
     return Table("table3", "Accuracy on test touches (Table 3 analogue)", table, note)
 
 
-BUILDERS = {"accuracy": accuracy_table, "noise": noise_table, "runtime": runtime_table,
+def efficiency_table(frame: pd.DataFrame, config: Config) -> Table:
+    """Per setting and back-end: the bound, the estimator's predicted and its Monte-Carlo mean
+    squared identifiable parameter error, and the two efficiencies with the latter's interval."""
+    keys = varying(frame) + ["solver"]
+    rows = []
+    for values, group in _groups(frame, keys):
+        ok = group[group["status"] == CONVERGED]
+        low, high = efficiency_interval(ok)
+        rows.append({**_key_dict(keys, values), "seeds": len(ok),
+                     "Cramér–Rao trace": float(ok["crb_trace"].mean()) if len(ok) else float("nan"),
+                     "predicted MSE": float(ok["predicted_trace"].mean()) if len(ok) else float("nan"),
+                     "Monte-Carlo MSE": float(np.mean(ok["param_error"] ** 2)) if len(ok) else float("nan"),
+                     "efficiency (analytic)": analytic_efficiency(ok), "efficiency (Monte Carlo)": efficiency(ok),
+                     "95 % CI low": low, "95 % CI high": high})
+    note = ("Mean squared error of the identifiable parameter combinations (scaled units: length units, angles "
+            "times the reach) over converged seeds. Analytic: mean Cramér–Rao trace / mean predicted squared "
+            "error of the estimator (its formulation linearised at the truth, under the simulated noise model: "
+            "exact to first order whatever the noise's distribution); Monte Carlo: the same bound / the mean "
+            "squared error found, with a 95 % confidence interval (delta method over seeds). " + EFFICIENCY_NOTE)
+    return Table("efficiency", "Statistical efficiency per estimator", pd.DataFrame(rows), note)
+
+
+BUILDERS = {"accuracy": accuracy_table, "efficiency": efficiency_table, "noise": noise_table, "runtime": runtime_table,
             "parameters": parameters_table, "table3": table3_table}
 
 

@@ -82,20 +82,23 @@ def run_batch(trials: Sequence[Trial]) -> list[dict]:
 
 def prepare(trial: Trial) -> Prepared:
     setting = trial.setting
-    ds = simulate(setting.simulation_spec(trial.seed))
+    spec = setting.simulation_spec(trial.seed)
+    ds, noise = simulate(spec), spec.noise_model()
     start = time.perf_counter()
     problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"],
-                                                 free=setting["free"], ridge=setting["ridge"] or None)
+                                                 free=setting["free"], ridge=setting["ridge"] or None, noise=noise)
     build_time = time.perf_counter() - start
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names
-    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes,
-                                   {k: n for k, (n, _) in ds.true_planes.items()}, setting["noise.encoder"],
-                                   setting["noise.probe_step"], setting["noise.probe_repeatability"])
+    true_normals = {k: n for k, (n, _) in ds.true_planes.items()}
+    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise)
+    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise)
+                 if problem.formulation in metrics.AFFINE_IN_TIPS else float("nan"))
     shared = {
         "build_time": build_time, "n_touches": len(ds.touches), "n_unknowns": problem.n_unknowns,
         "n_free": problem.n_params, "free_set": " ".join(problem.free_names),
         "unidentifiable": "; ".join(report.unidentifiable), "crb_trace": crb,
+        "predicted_trace": predicted,
         "induced": json.dumps(dict(zip(names, induced.tolist()))),
         "induced_free": json.dumps(dict(zip(names, metrics.induced_in_free_set(
             full, induced, problem.free_names).tolist()))),

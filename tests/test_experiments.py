@@ -16,6 +16,7 @@ from planecal.experiments import cli, metrics, tables, trials
 from planecal.experiments.config import load_config
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
+from planecal.models.noise import NoiseModel
 from planecal.models.problem import build_problem
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers.base import REGISTRY, Outcome, Solver, Status
@@ -350,9 +351,10 @@ def test_cramer_rao_bound_matches_monte_carlo_noise():
     full = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
     sigma = 1e-4
     normals = {k: n for k, (n, _) in ds.true_planes.items()}
-    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, normals, sigma, 1e-9)
+    noise = NoiseModel(sigma, 1e-10)
+    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, normals, noise)
     weight = 1 / np.sqrt(metrics.touch_noise_variance(
-        ds.actual, ds.touches, np.array([normals[label] for label in ds.touches.labels]), sigma, 1e-9))
+        ds.actual, ds.touches, np.array([normals[label] for label in ds.touches.labels]), noise))
     assert weight.max() > 3 * weight.min()  # the encoder noise reaches the planes unequally
     rng = np.random.default_rng(0)
     errors = []
