@@ -4,18 +4,22 @@ refuse a result that is not a success, naming the status and the fix."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from planecal.models.checks import expect_choice
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.identifiability import identifiable_problem
-from planecal.models.kinematics import Robot
+from planecal.models.kinematics import Robot, joint_jacobian
+from planecal.models.noise import NoiseModel, encoder_gain, estimate_noise
 from planecal.models.problem import FORMULATIONS, Problem
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
 from .diagnostics import Calibration
 
 DEFAULT_SOLVER = "lm"
-DEFAULT_FORMULATION = "point-to-plane"
+DEFAULT_FORMULATION = "point-to-plane"  # without a noise model
+WEIGHTED_FORMULATION = "weighted-point-to-plane"
 
 # What to do when a back-end ends in a status that is not a success.
 FIXES = {
@@ -74,16 +78,41 @@ def solve(solver: Solver, problem: Problem) -> Result:
     return result
 
 
+def default_formulation(noise: NoiseModel | None) -> str:
+    """The recommended estimator: weighted by the noise model where one is known."""
+    return WEIGHTED_FORMULATION if noise is not None else DEFAULT_FORMULATION
+
+
+def estimated_noise(backend: Solver, robot: Robot, planes: PlaneSet, touches: TouchSet, free, ridge) -> NoiseModel:
+    """The noise model's variance components (encoder, constant) estimated from the residuals of
+    the unweighted point-to-plane fit with the same free set (:func:`models.noise.estimate_noise`)."""
+    problem, problem_all, _ = identifiable_problem(robot, planes, touches, DEFAULT_FORMULATION, free=free,
+                                                   ridge=ridge)
+    check_enough_touches(problem, problem_all)
+    check_supported(backend, problem)
+    result = solve(backend, problem)
+    normals, _ = problem.plane_state(result.x[problem.n_params:])
+    per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]
+    gain = encoder_gain(joint_jacobian(result.robot, touches.q)[1], per_touch)
+    return estimate_noise(gain, problem.residual(result.x), problem.n_residuals - problem.n_unknowns)
+
+
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
-              formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None,
+              formulation: str | None = None, free="identifiable", ridge=None, noise: NoiseModel | None = None,
               sources: dict[str, str] | None = None) -> Calibration:
     """Check, build the problem (the identifiable free set from the analysis of the problem with
     every parameter free) and solve it; raise a PlanecalError on anything that fails.
+    ``formulation``: default weighted-point-to-plane where ``noise`` (a NoiseModel) is given, else
+    point-to-plane; weighted-point-to-plane without ``noise`` estimates the noise model from the
+    residuals of an unweighted fit first (the problem's ``noise.source`` says which).
     ``sources``: where the robot, touches and planes came from, for the report."""
+    formulation = default_formulation(noise) if formulation is None else formulation
     check_formulation(formulation)
     backend = make_solver(solver)
+    if formulation == WEIGHTED_FORMULATION and noise is None:
+        noise = estimated_noise(backend, robot, planes, touches, free, ridge)
     problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation, free=free,
-                                                          ridge=ridge)
+                                                          ridge=ridge, noise=noise)
     check_enough_touches(problem, problem_all)
     check_supported(backend, problem)
     result = solve(backend, problem)

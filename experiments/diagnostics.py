@@ -206,7 +206,8 @@ def _refit(calibration: Calibration, train: TouchSet):
         return None, f"skipped: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
     try:
         subset_problem = build_problem(calibration.robot, planes, train, problem.formulation, free=problem.free_names,
-                                       ridge=dict(zip(problem.free_names, problem.ridge[:problem.n_params])))
+                                       ridge=dict(zip(problem.free_names, problem.ridge[:problem.n_params])),
+                                       noise=problem.noise)
     except InputError as exc:
         return None, f"skipped: {exc}"
     if subset_problem.n_residuals <= subset_problem.n_unknowns:

@@ -30,6 +30,9 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
         lines.append(f"cross-validated ({len(findings.cv.folds)} folds) held-out RMS "
                      f"{format_number(findings.cv.rms_before)} -> {format_number(findings.cv.rms_after)} {u} "
                      f"({int(ok.sum())} of {len(ok)} touches held out)")
+    if c.problem.noise is not None:
+        lines.append(f"weighted by the noise model ({c.problem.noise.describe()}); residual sigma "
+                     f"{format_number(findings.sigma)} of the model's (about 1 when the model fits)")
     lines.append(f"identified {c.problem.n_params} parameters; length scale "
                  f"{'observable' if ident.scale_observable else 'NOT observable'}")
     if ident.unidentifiable:
@@ -105,7 +108,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
             f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} ({findings.dof} degrees "
             "of freedom). "
             "They assume independent residuals" + (" (consecutive differences are correlated, so read them as "
-                                                   "indicative)" if problem.formulation != "point-to-plane" else "")
+                                                   "indicative)" if not problem.formulation.endswith("point-to-plane") else "")
             + ".", "",
             "| parameter | nominal | identified error | std | unit | |", "|---|---|---|---|---|---|"]
     out += [_row(p.name, format_number(p.nominal, 6), format_number(p.error, 6), p.std, p.unit, p.note)

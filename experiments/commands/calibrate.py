@@ -4,30 +4,46 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
+from planecal.models.checks import expect_number
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.problem import FORMULATIONS
+from planecal.models.files import ANGLE_UNITS
+from planecal.models.kinematics import Robot
+from planecal.models.noise import NoiseModel
 from planecal.models.robots import save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
-from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
+from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULATION, calibrate
 from ..diagnostics import Calibration
 
 DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
 
 
-def add_input_arguments(parser) -> None:
+def add_input_arguments(parser, formulation_default: str | None = DEFAULT_FORMULATION,
+                        default_text: str = DEFAULT_FORMULATION) -> None:
     """The user's three files and the formulation: shared by calibrate and identifiability."""
     parser.add_argument("robot", help="robot.yaml or a built-in robot name")
     parser.add_argument("touches", help="touches.csv (plane,q1..qN, angles in the robot file's unit)")
     parser.add_argument("--planes", required=True, help="planes.yaml")
-    parser.add_argument("--formulation", default=DEFAULT_FORMULATION,
-                        help=f"{', '.join(FORMULATIONS)} (default {DEFAULT_FORMULATION})")
+    parser.add_argument("--formulation", default=formulation_default,
+                        help=f"{', '.join(FORMULATIONS)} (default {default_text})")
 
 
 def add_arguments(parser) -> None:
-    add_input_arguments(parser)
+    add_input_arguments(parser, None, f"{WEIGHTED_FORMULATION} when a noise flag is given, else "
+                        f"{DEFAULT_FORMULATION}; {WEIGHTED_FORMULATION} without one estimates the noise "
+                        "from the residuals of an unweighted fit")
+    noise = parser.add_argument_group("noise model (any of them makes the weighted fit the default)")
+    noise.add_argument("--encoder-noise", type=float, metavar="SIGMA",
+                       help="standard deviation of each joint reading, in the robot file's angle unit")
+    noise.add_argument("--probe-step", type=float, metavar="STEP",
+                       help="the probe's retract step along the normal, in the length unit: the recorded "
+                            "touch lies uniformly within one step (variance STEP^2/12); 0.1 for the "
+                            "paper's 1 mm approach / 0.1 mm retract")
+    noise.add_argument("--repeatability", type=float, metavar="SIGMA",
+                       help="standard deviation of the probe's trigger point, in the length unit")
     parser.add_argument("--solver", default=DEFAULT_SOLVER,
                         help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
     parser.add_argument("--free", default="identifiable",
@@ -46,7 +62,8 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     folds = check_folds(args.folds, args.report)
     calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
-                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
+                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge,
+                                  noise_flags=noise_flags(args))
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
@@ -83,8 +100,28 @@ def parse_free(text: str):
 
 
 
-def calibrate_files(robot_path, touches_path, planes_path, **options) -> Calibration:
-    """:func:`..calibration.calibrate` on the user's three files."""
+NOISE_FLAGS = {"--encoder-noise": "encoder_noise", "--probe-step": "probe_step", "--repeatability": "repeatability"}
+
+
+def noise_flags(args) -> dict[str, float] | None:
+    """The noise flags given ({flag: value}, each checked non-negative), or None if none is."""
+    given = {flag: getattr(args, attr) for flag, attr in NOISE_FLAGS.items() if getattr(args, attr) is not None}
+    for flag, value in given.items():
+        expect_number(value, field=flag, minimum=0.0)
+    return given or None
+
+
+def noise_model(robot: Robot, flags: dict[str, float] | None) -> NoiseModel | None:
+    """The noise model of the flags, the encoder noise converted from the robot's angle unit."""
+    if flags is None:
+        return None
+    return NoiseModel(encoder=flags.get("--encoder-noise", 0.0) * ANGLE_UNITS[robot.angle_unit],
+                      retract_step=flags.get("--probe-step", 0.0), repeatability=flags.get("--repeatability", 0.0))
+
+
+def calibrate_files(robot_path, touches_path, planes_path, noise_flags=None, **options) -> Calibration:
+    """:func:`..calibration.calibrate` on the user's three files, with the noise model of the
+    command line's ``noise_flags`` (see :func:`noise_flags`)."""
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
-    return calibrate(robot, planes, touches, sources=sources, **options)
+    return calibrate(robot, planes, touches, sources=sources, noise=noise_model(robot, noise_flags), **options)
