@@ -1,6 +1,7 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
-build the problem (free set judged on the all-free problem), solve it with one back-end, and
-refuse a result that is not a success, naming the status and the fix."""
+build the problem (free set judged on the all-free problem; for small data the model chosen by
+cross-validation, :mod:`.selection`; with a prior the MAP fit, :mod:`.prior_fit`), solve it with
+one back-end, and refuse a result that is not a success, naming the status and the fix."""
 
 from __future__ import annotations
 
@@ -9,10 +10,13 @@ from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.kinematics import Robot
+from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
 from .diagnostics import Calibration
+from .prior_fit import declared_noise, map_problem, noise_level, on
+from .selection import choose_model, small_data
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -43,17 +47,26 @@ def make_solver(name: str) -> Solver:
 
 
 def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
-    """More residuals than unknowns, so the fit is overdetermined and its residual variance (hence
-    every standard deviation) is defined.  With too few touches the identifiable set shrinks to
-    the number of residuals, so this is where too little data shows."""
-    n, N = problem.n_unknowns, problem.n_residuals
+    """More equations (residuals, plus one prior row per parameter a ridge or prior covers) than
+    unknowns, so the fit is well posed and its residual variance is defined.  With too few
+    touches the identifiable set shrinks to the number of residuals, so this is where too little
+    data shows."""
+    n, N = problem.n_unknowns, problem.n_equations
     if N <= n:
-        raise InputError(f"{len(problem.touches)} touches give {N} {problem.formulation} residuals, no more than the "
+        prior = N - problem.n_residuals
+        raise InputError(f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} residuals"
+                         + (f" (+ {prior} prior rows)" if prior else "") + f", no more than the "
                          f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
                          f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
                          f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
-                         "several residuals per unknown) or free fewer parameters (--free)",
+                         "several residuals per unknown), free fewer parameters (--free) or add --prior",
                          file=problem.touches.source)
+
+
+def check_prior(prior: bool, ridge) -> None:
+    if prior and ridge is not None:
+        raise InputError("--prior sets Lambda from the prior scales and the noise; give --prior or --ridge, "
+                         "not both", field="--ridge")
 
 
 def check_supported(solver: Solver, problem: Problem) -> None:
@@ -75,16 +88,34 @@ def solve(solver: Solver, problem: Problem) -> Result:
 
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
-              formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None,
-              sources: dict[str, str] | None = None) -> Calibration:
-    """Check, build the problem (the identifiable free set from the analysis of the problem with
-    every parameter free) and solve it; raise a PlanecalError on anything that fails.
-    ``sources``: where the robot, touches and planes came from, for the report."""
+              formulation: str = DEFAULT_FORMULATION, free="auto", ridge=None, prior: bool = False, noise=None,
+              prior_scales: PriorScales | None = None, sources: dict[str, str] | None = None) -> Calibration:
+    """Check, build the problem and solve it; raise a PlanecalError on anything that fails.
+
+    ``free``: ``"auto"`` (default: the minimal identifiable set, or for small data the model
+    cross-validation chooses, see :mod:`.selection`), ``"identifiable"``, ``"all"`` or names.
+    ``prior``: a MAP fit with ``prior_scales`` (default :class:`PriorScales`) on the free set
+    (every parameter with ``"auto"``) and ``noise``, the readings' standard deviation in the
+    robot's length unit (default: estimated, or assumed where too few residuals).  ``sources``:
+    where the robot, touches and planes came from, for the report."""
     check_formulation(formulation)
+    check_prior(prior, ridge)
     backend = make_solver(solver)
-    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation, free=free,
+    scales = prior_scales or PriorScales()
+    declared = None if noise is None else declared_noise(noise)
+    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation,
+                                                          free="identifiable" if free == "auto" else free,
                                                           ridge=ridge)
-    check_enough_touches(problem, problem_all)
     check_supported(backend, problem)
+    selection = level = None
+    if prior:
+        level = noise_level(on(problem_all, findings.minimal_set), backend, declared)
+        problem = map_problem(problem_all, robot.parameter_names if free == "auto" else problem.free_names,
+                              level, scales)
+    elif free == "auto" and ridge is None and small_data(problem):
+        problem, selection, level = choose_model(problem, backend, declared, scales)
+    check_enough_touches(problem, problem_all)
     result = solve(backend, problem)
-    return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}))
+    return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
+                       noise=level, selection=selection)
+

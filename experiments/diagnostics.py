@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from planecal.models.problem import Problem, build_problem
 from planecal.solvers import Result, Solver
 
 from .metrics import plane_deviations, rms
+from .prior_fit import NoiseLevel
+
+if TYPE_CHECKING:
+    from .selection import Selection
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
@@ -29,6 +34,8 @@ SCREEN_ROUNDS = 5
 ADVICE_CONFIGURATIONS = 200
 MOTION_TOLERANCE = 1e-3  # relative tip motion below which a direction "does not move the tip"
 CV_SEED = 0
+LEAVE_ONE_OUT_BELOW = 60  # touches: below this, cross-validation leaves one out
+DEFAULT_FOLDS = 5
 
 
 @dataclass
@@ -44,6 +51,8 @@ class Calibration:
     solver: Solver
     result: Result
     sources: dict[str, str]
+    noise: NoiseLevel | None = None  # the noise level a MAP fit weighted its prior with
+    selection: Selection | None = None  # the cross-validated choice of the model, where one was made
 
 
 @dataclass
@@ -96,7 +105,7 @@ class Findings:
     calibration: Calibration
     parameters: list[ParameterRow]
     sigma: float
-    dof: int
+    dof: float
     directions: list[Direction]
     before: np.ndarray
     after: np.ndarray
@@ -135,19 +144,29 @@ def plane_residuals(robot: Robot, planes, touches: TouchSet) -> np.ndarray:
     return plane_deviations(robot, touches, fit_planes(robot, planes, touches))
 
 
-def covariance(problem: Problem, x) -> tuple[np.ndarray, float, int]:
-    """Covariance of the scaled unknowns, sigma^2 (J'J + L)^+ J'J (J'J + L)^+ (= sigma^2 (J'J)^-1
-    without a ridge), with sigma^2 = |r|^2 / (N - n); unidentified combinations get infinite variance."""
+def covariance(problem: Problem, x, noise: float | None = None) -> tuple[np.ndarray, float, float]:
+    """Covariance of the scaled unknowns and the sigma and degrees of freedom it used.  For a MAP
+    fit (``noise``: the sigma its prior was weighted with) the posterior sigma^2 (J'J + L)^-1;
+    otherwise sigma^2 (J'J + L)^+ J'J (J'J + L)^+ (= sigma^2 (J'J)^-1 without a ridge) with
+    sigma^2 = |r|^2 / dof, dof = N - n, or where a ridge leaves no more residuals than unknowns
+    N minus the effective number of parameters, trace J (J'J + L)^+ J'.  Unidentified
+    combinations get infinite variance."""
     r, J = problem.residual_jacobian(x)
-    dof = len(r) - problem.n_unknowns
-    sigma2 = float(r @ r) / dof
     # the SVD of the small R factor (n x n): same singular values and right vectors, never an N x N U
     R = np.linalg.qr(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), mode="r")
     _, s, Vt = np.linalg.svd(R)
     rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
     V, Vnull = Vt[:rank].T, Vt[rank:].T
     inverse = (V / s[:rank] ** 2) @ V.T
-    cov = sigma2 * inverse @ (J.T @ J) @ inverse
+    spread = J @ inverse  # (J'J+L)^+ J'J (J'J+L)^+ = spread' spread, positive semi-definite in rounding too
+    dof = len(r) - problem.n_unknowns
+    if dof <= 0:
+        dof = len(r) - float(np.sum(spread * J))  # minus the trace of the hat matrix J (J'J+L)^+ J'
+    if noise is not None:
+        sigma2, cov = noise ** 2, noise ** 2 * inverse
+    else:
+        sigma2 = float(r @ r) / dof if dof > 0 else float("nan")
+        cov = sigma2 * spread.T @ spread
     cov[np.linalg.norm(Vnull, axis=1) > 1e-6] = np.inf
     return cov, float(np.sqrt(sigma2)), dof
 
@@ -174,11 +193,17 @@ def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterR
     return rows
 
 
-def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
-    """Refit on k-1 folds (stratified by plane, seeded) and measure the held-out fold's touches
-    against the planes fitted to the training touches with the trained robot.  A plane with too
-    few touches to spare one fold's share is never held out."""
-    touches = calibration.touches
+def default_folds(touches: TouchSet) -> tuple[int, str]:
+    """The cross-validation scheme for these touches: leave-one-out (one touch of each plane per
+    fold) below LEAVE_ONE_OUT_BELOW touches, else DEFAULT_FOLDS folds; (folds, its name)."""
+    if len(touches) < LEAVE_ONE_OUT_BELOW:
+        return max(len(touches.indices_of(label)) for label in dict.fromkeys(touches.labels)), "leave-one-out"
+    return DEFAULT_FOLDS, f"{DEFAULT_FOLDS}-fold"
+
+
+def assign_folds(touches: TouchSet, folds: int) -> np.ndarray:
+    """Each touch's fold (stratified by plane, seeded); -1 for the touches of a plane with too few
+    to spare one fold's share: those are never held out."""
     fold_of = np.empty(len(touches), dtype=int)
     rng = np.random.default_rng(CV_SEED)
     for label in dict.fromkeys(touches.labels):
@@ -187,6 +212,14 @@ def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
             fold_of[idx] = -1  # too few to hold any out: always in training
         else:
             fold_of[idx[rng.permutation(len(idx))]] = np.arange(len(idx)) % folds
+    return fold_of
+
+
+def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
+    """Refit on k-1 folds (see :func:`assign_folds`) and measure the held-out fold's touches
+    against the planes fitted to the training touches with the trained robot."""
+    touches = calibration.touches
+    fold_of = assign_folds(touches, folds)
     held_before, held_after = np.full(len(touches), np.nan), np.full(len(touches), np.nan)
     results = []
     for k in range(folds):
@@ -198,21 +231,27 @@ def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
     return CrossValidation(results, held_before, held_after)
 
 
-def _refit(calibration: Calibration, train: TouchSet):
-    """The calibration redone on a subset of the touches: (Result, None), or (None, why not)."""
-    problem, planes = calibration.problem, calibration.planes
-    counts = [int((train.labels == label).sum()) for label in dict.fromkeys(calibration.touches.labels)]
+def refit(problem: Problem, solver: Solver, train: TouchSet):
+    """``problem`` (its free set and Lambda) solved again on a subset of its touches: (Result,
+    None), or (None, why not)."""
+    counts = [int((train.labels == label).sum()) for label in dict.fromkeys(problem.touches.labels)]
     if min(counts) < MIN_TOUCHES_PER_PLANE:
         return None, f"skipped: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
     try:
-        subset_problem = build_problem(calibration.robot, planes, train, problem.formulation, free=problem.free_names,
+        subset_problem = build_problem(problem.robot, problem.planes, train, problem.formulation,
+                                       free=problem.free_names,
                                        ridge=dict(zip(problem.free_names, problem.ridge[:problem.n_params])))
     except InputError as exc:
         return None, f"skipped: {exc}"
-    if subset_problem.n_residuals <= subset_problem.n_unknowns:
+    if subset_problem.n_equations <= subset_problem.n_unknowns:
         return None, "skipped: too few touches for the free parameters"
-    result = calibration.solver.solve(subset_problem)
+    result = solver.solve(subset_problem)
     return (result, None) if result.ok else (None, result.status.value)
+
+
+def _refit(calibration: Calibration, train: TouchSet):
+    """The calibration redone on a subset of the touches: (Result, None), or (None, why not)."""
+    return refit(calibration.problem, calibration.solver, train)
 
 
 def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
@@ -357,12 +396,18 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
             "(tilted) normal or more planes, and spread the touches over the workspace." + held_text)
 
 
+def map_noise(calibration: Calibration) -> float | None:
+    """The sigma the solved problem's prior was weighted with, where it is a MAP fit."""
+    is_map = calibration.noise is not None and np.any(calibration.problem.ridge)
+    return calibration.noise.sigma if is_map else None
+
+
 def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findings:
     """Compute the report's content; ``folds`` >= 2 adds k-fold cross-validation (k refits),
     ``refit`` re-judges the candidate false triggers against refits without them (see
     :func:`screen`; False: in-sample only, no refit)."""
     problem, result, robot = calibration.problem, calibration.result, calibration.robot
-    cov, sigma, dof = covariance(problem, result.x)
+    cov, sigma, dof = covariance(problem, result.x, map_noise(calibration))
     before = plane_residuals(robot, calibration.planes, calibration.touches)
     after = plane_residuals(result.robot, calibration.planes, calibration.touches)
     screened, flagged, sigma_kept = screen(calibration, after, refit)

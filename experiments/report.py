@@ -11,7 +11,7 @@ from planecal.models.files import write_atomically
 from planecal.models.formatting import format_number
 from planecal.models.numerics import MAD_TO_SIGMA
 
-from .diagnostics import OUTLIER_SIGMAS, Findings
+from .diagnostics import OUTLIER_SIGMAS, Findings, map_noise
 from .metrics import rms
 
 
@@ -25,12 +25,9 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
              f"plane residual RMS {format_number(rms(findings.before))} -> {format_number(rms(findings.after))} {u} "
              f"(max {format_number(np.abs(findings.before).max())} -> "
              f"{format_number(np.abs(findings.after).max())} {u})"]
-    if findings.cv is not None:
-        ok = ~np.isnan(findings.cv.held_after)
-        lines.append(f"cross-validated ({len(findings.cv.folds)} folds) held-out RMS "
-                     f"{format_number(findings.cv.rms_before)} -> {format_number(findings.cv.rms_after)} {u} "
-                     f"({int(ok.sum())} of {len(ok)} touches held out)")
-    lines.append(f"identified {c.problem.n_params} parameters; length scale "
+    lines += model_lines(findings) + [held_out_line(findings)]
+    fitted = ("fitted {} parameters under the prior (MAP)" if map_noise(c) is not None else "identified {} parameters")
+    lines.append(f"{fitted.format(c.problem.n_params)}; length scale "
                  f"{'observable' if ident.scale_observable else 'NOT observable'}")
     if ident.unidentifiable:
         lines.append(f"unidentifiable: {'; '.join(ident.unidentifiable)}")
@@ -50,6 +47,34 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     if report_dir:
         lines.append(f"wrote the report to {Path(report_dir) / 'report.md'}")
     return "\n".join(lines)
+
+
+def model_lines(findings: Findings) -> list[str]:
+    """How the model was chosen (cross-validation) and the noise level its prior was weighted with."""
+    c, u = findings.calibration, findings.unit
+    lines = [c.selection.describe(u)] if c.selection is not None else []
+    if map_noise(c) is not None:
+        lines.append(f"MAP prior weighted with {c.noise.describe(u)}")
+    return lines
+
+
+def held_out_line(findings: Findings) -> str:
+    """The held-out error measured (before -> after), or why none was."""
+    c, u, cv = findings.calibration, findings.unit, findings.cv
+    if cv is not None:
+        ok = ~np.isnan(cv.held_after)
+        if ok.any():
+            return (f"cross-validated ({len(cv.folds)} folds) held-out RMS {format_number(cv.rms_before)} -> "
+                    f"{format_number(cv.rms_after)} {u} ({int(ok.sum())} of {len(ok)} touches held out)")
+        reasons = "; ".join(dict.fromkeys(f.status for f in cv.folds)) or "no fold"
+        return f"held-out error not measured: every one of the {len(cv.folds)} cross-validation folds was {reasons}"
+    if c.selection is not None and c.selection.chosen is not None:
+        chosen = c.selection.held_rms[c.selection.chosen]
+        return (f"held-out RMS {format_number(c.selection.held_rms[0])} -> {format_number(chosen)} {u} "
+                f"(nominal -> chosen model, {c.selection.scheme})")
+    return (f"held-out error not measured: {c.problem.n_residuals} residuals for {c.problem.n_unknowns} unknowns "
+            "are enough data to fit without choosing the model by cross-validation; --report or --folds K "
+            "measures it")
 
 
 def _row(*cells) -> str:
@@ -74,6 +99,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
            "|---|---|---|---|---|---|---|",
            _row(r.solver, r.status.value, r.iterations, r.setup_time, r.solve_time, r.cost,
                 " ".join(r.message.split())), "",
+           *_model_section(findings),
            "## Plane residuals", "",
            f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the touches with the "
            "nominal model (before) and with the calibrated one (after), holding the planes file's known normals, "
@@ -86,7 +112,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         out.append(_row(label or "**all**", int(rows.sum()), rms(b), np.abs(b).max(), rms(a), np.abs(a).max()))
     out += ["", "## Cross-validated residuals on held-out touches", ""]
     if findings.cv is None:
-        out.append("Not computed (`--folds 0`).")
+        out.append(f"Not computed (`--folds 0`): {held_out_line(findings)}.")
     else:
         cv = findings.cv
         out += [f"{len(cv.folds)}-fold, stratified by plane: each fold's touches are held out, the robot is refitted "
@@ -95,15 +121,17 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
                 "touches show it (the exact null directions under Identifiability move no touch on these planes and "
                 f"show in neither). Held-out RMS: before {format_number(cv.rms_before)} {u}, "
                 f"after {format_number(cv.rms_after)} {u} (in-sample after: {format_number(rms(findings.after))} "
-                f"{u}).", "",
+                f"{u}).", "", held_out_line(findings) + ".", "",
                 f"| fold | training | held out | status | time (s) | RMS before ({u}) | RMS after ({u}) |",
                 "|---|---|---|---|---|---|---|"]
         out += [_row(k + 1, f.n_train, f.n_held, f.status, format_number(f.time, 3), f.rms_before, f.rms_after)
                 for k, f in enumerate(cv.folds)]
     out += ["", "## Identified parameter errors", "",
-            f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
-            f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} ({findings.dof} degrees "
-            "of freedom). "
+            (f"Standard deviations of the MAP posterior sigma^2 (J'J+L)^-1 at the solution, sigma = "
+             f"{format_number(findings.sigma)} ({c.noise.source}). " if map_noise(c) is not None else
+             f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
+             f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} "
+             f"({format_number(findings.dof)} degrees of freedom). ") +
             "They assume independent residuals" + (" (consecutive differences are correlated, so read them as "
                                                    "indicative)" if problem.formulation != "point-to-plane" else "")
             + ".", "",
@@ -137,6 +165,20 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
                         "candidate false trigger" if findings.flagged[i] else ""))
     out += ["", "## Figures", ""] + [f"![{name}]({name})" for name in figures]
     return "\n".join(out) + "\n"
+
+
+def _model_section(findings: Findings) -> list[str]:
+    """The cross-validated choice of the model and the prior's weighting, where there was one."""
+    c = findings.calibration
+    lines = model_lines(findings)
+    if not lines:
+        return []
+    out = ["## Model", ""] + [f"- {line}" for line in lines] + [""]
+    if c.selection is not None and c.selection.chosen is not None:
+        out += [f"| candidate | held-out RMS ({findings.unit}) | |", "|---|---|---|"]
+        out += [_row(name, value, "chosen" if k == c.selection.chosen else "")
+                for k, (name, value) in enumerate(zip(c.selection.names, c.selection.held_rms))] + [""]
+    return out
 
 
 def write(findings: Findings, directory) -> Path:

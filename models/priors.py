@@ -15,6 +15,7 @@ from .checks import expect_keys, expect_number
 from .kinematics import TOOL_NAMES, Robot
 
 MM_PER_UNIT = {"mm": 1.0, "m": 1000.0}
+ASSUMED_NOISE_MM = 0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
 
 
 @dataclass(frozen=True)
@@ -45,3 +46,12 @@ class PriorScales:
         to_unit = 1.0 / MM_PER_UNIT[robot.length_unit]
         size = {"length": self.length * to_unit, "angle": self.angle, "tool": self.tool * to_unit}
         return np.array([size[c] for c in self.classes_of(robot)])
+
+
+def prior_ridge(problem, noise: float, scales: PriorScales) -> dict[str, float]:
+    """Lambda of the MAP fit, per free parameter of ``problem`` (a :class:`.spec.Problem`):
+    noise^2 / prior scale^2 in the problem's scaled unknowns, so that the objective
+    0.5 |r|^2 + 0.5 x' Lambda x is noise^2 times the negative log posterior of Gaussian readings of
+    standard deviation ``noise`` (the robot's length unit) and Gaussian parameter errors of these scales."""
+    in_unknowns = scales.per_parameter(problem.robot)[problem.free_index] / problem.param_scale
+    return dict(zip(problem.free_names, (noise / in_unknowns) ** 2))

@@ -105,6 +105,12 @@ class Problem:
         return self.formulation_rule.n_residuals
 
     @property
+    def n_equations(self) -> int:
+        """Rows of the stacked eq. 8 system: the residuals plus one prior (ridge) row per parameter
+        Lambda covers; the fit is well posed only with more rows than unknowns."""
+        return self.n_residuals + int(np.count_nonzero(self.ridge))
+
+    @property
     def has_unknown_planes(self) -> bool:
         return bool(self.plane_names)
 

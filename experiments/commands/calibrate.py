@@ -6,15 +6,16 @@ from __future__ import annotations
 
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
+from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
-from ..diagnostics import Calibration
+from ..diagnostics import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, Calibration
 
-DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
+PRIORS = PriorScales()
 
 
 def add_input_arguments(parser) -> None:
@@ -30,23 +31,34 @@ def add_arguments(parser) -> None:
     add_input_arguments(parser)
     parser.add_argument("--solver", default=DEFAULT_SOLVER,
                         help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
-    parser.add_argument("--free", default="identifiable",
-                        help="parameters to identify: 'identifiable' (default: a minimal identifiable set), "
-                             "'all', or a comma-separated list of names")
+    parser.add_argument("--free", default="auto",
+                        help="parameters to identify: 'auto' (default: a minimal identifiable set, or for small "
+                             "data the model that predicts held-out touches best: nominal, that set, or a MAP fit "
+                             "of every parameter), 'identifiable', 'all', or a comma-separated list of names")
     parser.add_argument("--ridge", type=float, default=None,
                         help="regulariser Lambda on the scaled parameter errors (1 unit ~ 1 length unit "
                              "of tip motion); default none")
+    parser.add_argument("--prior", action="store_true",
+                        help="MAP fit: Lambda = noise^2 / prior scale^2 per parameter (lengths "
+                             f"{PRIORS.length:g} mm, angles {PRIORS.angle:g} rad, tool {PRIORS.tool:g} mm), on every "
+                             "parameter unless --free names them")
+    parser.add_argument("--noise", type=float, default=None,
+                        help="standard deviation of a touch's distance from its plane, in the robot's length "
+                             "unit (default: estimated from the fit, or 0.1 mm where too few touches)")
     parser.add_argument("-o", "--output", help="write the calibrated robot here (only on success)")
     parser.add_argument("--report", metavar="DIR", help="write report.md and figures into DIR")
     parser.add_argument("--folds", type=int, default=None,
-                        help=f"k-fold cross-validation on held-out touches (default {DEFAULT_FOLDS} with "
-                             "--report, none without; 0 turns it off)")
+                        help=f"k-fold cross-validation on held-out touches (default with --report: leave-one-out "
+                             f"below {LEAVE_ONE_OUT_BELOW} touches, else {DEFAULT_FOLDS} folds; none without; "
+                             "0 turns it off)")
 
 
 def main(args) -> int:
-    folds = check_folds(args.folds, args.report)
+    check_folds(args.folds)
     calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
-                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
+                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge,
+                                  prior=args.prior, noise=args.noise)
+    folds = cv_folds(args.folds, args.report, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
@@ -64,20 +76,24 @@ def writing(write, value, path, *, what: str) -> None:
         raise InputError(f"cannot write ({exc.strerror})", file=str(path), field=what) from None
 
 
-def check_folds(folds: int | None, report_dir) -> int:
-    if folds is None:
-        return DEFAULT_FOLDS if report_dir else 0
-    if folds == 1 or folds < 0:
+def check_folds(folds: int | None) -> None:
+    if folds is not None and (folds == 1 or folds < 0):
         raise InputError(f"--folds must be 0 (off) or at least 2, got {folds}", field="--folds")
-    return folds
+
+
+def cv_folds(folds: int | None, report_dir, calibration: Calibration) -> int:
+    """--folds, or its default: the scheme of :func:`..diagnostics.default_folds` with --report, else none."""
+    if folds is not None:
+        return folds
+    return diagnostics.default_folds(calibration.touches)[0] if report_dir else 0
 
 
 def parse_free(text: str):
-    if text in ("identifiable", "all"):
+    if text in ("auto", "identifiable", "all"):
         return text
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
-        raise InputError("--free needs 'identifiable', 'all' or parameter names", field="--free")
+        raise InputError("--free needs 'auto', 'identifiable', 'all' or parameter names", field="--free")
     return names
 
 

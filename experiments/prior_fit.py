@@ -1,0 +1,68 @@
+"""The prior-weighted (MAP) fit: eq. 8's Lambda with a meaning.  With Gaussian readings of
+standard deviation sigma and Gaussian parameter errors of the per-class prior scales
+(:class:`planecal.models.priors.PriorScales`), the posterior mode minimises the shared objective
+with Lambda = sigma^2 / prior scale^2 per parameter in the problem's scaled unknowns.  Every
+prior row adds an equation, so the fit is well posed with every parameter free however few the
+touches.  sigma is declared by the user, estimated from a least-squares fit with enough degrees
+of freedom, or assumed (the paper's probe accuracy), and the summary says which."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planecal.models.checks import expect_number
+from planecal.models.formatting import format_number
+from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales, prior_ridge
+from planecal.models.spec import Problem
+from planecal.solvers import Solver
+
+MIN_NOISE_DOF = 10  # residual degrees of freedom below which a fit's residual does not estimate the noise
+
+
+@dataclass(frozen=True)
+class NoiseLevel:
+    """Standard deviation of a residual (the robot's length unit) and where it came from."""
+
+    sigma: float
+    source: str
+
+    def describe(self, unit: str) -> str:
+        return f"noise sigma {format_number(self.sigma)} {unit} ({self.source})"
+
+
+def declared_noise(value) -> NoiseLevel:
+    return NoiseLevel(expect_number(value, field="--noise", minimum=0.0, exclusive_minimum=True), "declared")
+
+
+def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = None) -> NoiseLevel:
+    """``declared``, else sigma^2 = |r|^2 / (N - n) of the least-squares fit of the minimal
+    identifiable set (``minimal``, no ridge) where it has MIN_NOISE_DOF degrees of freedom, else
+    the assumed level (the paper's probe accuracy)."""
+    if declared is not None:
+        return declared
+    dof = minimal.n_residuals - minimal.n_unknowns
+    if dof < MIN_NOISE_DOF:
+        why = f"the least-squares fit of the minimal identifiable set leaves {max(dof, 0)} of the {MIN_NOISE_DOF} " \
+              "degrees of freedom needed to estimate it"
+    else:
+        fit = solver.solve(minimal)
+        if fit.ok:
+            r = minimal.residual(fit.x)
+            return NoiseLevel(float(np.sqrt(r @ r / dof)), "estimated from the residual of the least-squares fit of "
+                                                            f"the minimal identifiable set, {dof} degrees of freedom")
+        why = f"the least-squares fit of the minimal identifiable set ended {fit.status.value}"
+    return NoiseLevel(ASSUMED_NOISE_MM / MM_PER_UNIT[minimal.robot.length_unit],
+                      f"assumed, the paper's probe accuracy: {why}; declare it with --noise")
+
+
+def on(problem_all: Problem, free_names, ridge=None) -> Problem:
+    """The problem on ``free_names`` with ``ridge``, on the touches and plane groups of ``problem_all``."""
+    p = problem_all
+    return Problem(p.robot, p.planes, p.touches, p.formulation, list(free_names), ridge, None, p.groups)
+
+
+def map_problem(problem_all: Problem, free_names, noise: NoiseLevel, scales: PriorScales) -> Problem:
+    """The MAP problem on ``free_names`` (touches and plane groups of ``problem_all``)."""
+    return on(problem_all, free_names, prior_ridge(on(problem_all, free_names), noise.sigma, scales))

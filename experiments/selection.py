@@ -1,0 +1,101 @@
+"""The default model for small data, chosen by cross-validation on held-out touches.
+
+With few residuals per unknown a minimal identifiable set fits the noise (and, on a long chain,
+the errors of the parameters it holds at nominal) and can predict new touches worse than the
+nominal robot.  The candidates are the nominal model, the least-squares fit of the minimal
+identifiable set and the MAP fit of every parameter (:mod:`.prior_fit`; with fewer residuals than
+unknowns it interpolates, and its solution then depends on the prior's shape, not on its overall
+strength, so one strength is enough); each is refitted without each fold and scored by the RMS distance of the held-out touches from the
+planes fitted to the training touches with the refitted robot.  The lowest wins, the nominal
+model on a tie, so the chosen model predicts held-out touches at least as well as the nominal one
+by construction.  It costs one solve per fold and fitted candidate (leave-one-out below 60
+touches), which is why it runs only for small data."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planecal.models.data import MIN_TOUCHES_PER_PLANE
+from planecal.models.formatting import format_number
+from planecal.models.planes import fit_planes
+from planecal.models.priors import PriorScales
+from planecal.models.spec import Problem
+from planecal.solvers import Solver
+
+from .diagnostics import assign_folds, default_folds, refit
+from .metrics import plane_deviations, rms
+from .prior_fit import NoiseLevel, map_problem, noise_level, on
+
+SMALL_DATA_RATIO = 5  # fewer residuals than this per unknown: the model is large for the data
+
+
+def small_data(problem: Problem) -> bool:
+    return problem.n_residuals < SMALL_DATA_RATIO * problem.n_unknowns
+
+
+@dataclass
+class Selection:
+    """The candidates' held-out RMS (NaN: a fold failed or could not be fitted), the chosen one
+    (None: nothing could be held out), and on how many touches and by which scheme."""
+
+    scheme: str
+    names: list[str]
+    held_rms: list[float]
+    chosen: int | None
+    n_held: int
+    note: str
+
+    def describe(self, unit: str) -> str:
+        if self.chosen is None:
+            return f"no held-out error could be measured ({self.note}); the minimal identifiable set is fitted"
+        scores = ", ".join(f"{name} {format_number(value)}" for name, value in zip(self.names, self.held_rms))
+        return (f"model chosen by {self.scheme} cross-validation ({self.n_held} touches held out): held-out RMS "
+                f"{scores} {unit} -> {self.names[self.chosen]}" + (f" ({self.note})" if self.note else ""))
+
+
+def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Per candidate and touch, its distance from the training planes when held out (NaN where
+    not held out or its refit failed), and per candidate why a fold failed ('' if none)."""
+    touches, planes = problems[0].touches, problems[0].planes
+    held = np.full((len(problems), len(touches)), np.nan)
+    why = [""] * len(problems)
+    for k in np.unique(fold_of[fold_of >= 0]):
+        train, rows = touches.subset(np.flatnonzero(fold_of != k)), np.flatnonzero(fold_of == k)
+        for c, problem in enumerate(problems):
+            robot = problem.robot
+            if problem.n_params:
+                result, failure = refit(problem, solver, train)
+                if result is None:
+                    why[c] = why[c] or failure
+                    continue
+                robot = result.robot
+            held[c, rows] = plane_deviations(robot, touches.subset(rows), fit_planes(robot, planes, train))
+    return held, why
+
+
+def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
+                 scales: PriorScales) -> tuple[Problem, Selection, NoiseLevel]:
+    """The problem to fit on all touches, the selection that chose it, and the noise level of
+    its MAP candidates (``declared``, else estimated from the minimal set's fit, else assumed)."""
+    fitted = minimal.n_equations > minimal.n_unknowns
+    noise = noise_level(minimal, solver, declared)
+    p = minimal
+    candidates = [("nominal model", on(p, []))] + ([("minimal identifiable set", minimal)] if fitted else [])
+    candidates.append(("MAP fit of every parameter", map_problem(p, p.robot.parameter_names, noise, scales)))
+    folds, scheme = default_folds(p.touches)
+    fold_of = assign_folds(p.touches, folds)
+    names = [name for name, _ in candidates]
+    if not (fold_of >= 0).any():
+        note = f"every plane has too few touches to hold one out and keep {MIN_TOUCHES_PER_PLANE}"
+        return minimal, Selection(scheme, names, [np.nan] * len(names), None, 0, note), noise
+    held, why = held_out([problem for _, problem in candidates], solver, fold_of)
+    rows = fold_of >= 0
+    scores = [rms(h[rows]) if not np.isnan(h[rows]).any() else np.nan for h in held]
+    chosen = int(np.nanargmin(scores))  # the first of equals: the nominal model on a tie
+    dropped = [f"{names[c]} not scored: {why[c]}" for c in range(len(names)) if np.isnan(scores[c])]
+    if not fitted:
+        dropped.insert(0, f"minimal identifiable set not a candidate: {minimal.n_residuals} residuals for "
+                          f"{minimal.n_unknowns} unknowns")
+    return candidates[chosen][1], Selection(scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped)), noise

@@ -1,0 +1,110 @@
+"""Small data sets: the MAP fit with the per-class prior scales, the model chosen by cross-validation
+on held-out touches, and what the summary says about held-out error.  The hard case is a long
+redundant chain (15 revolute joints, 63 parameters) touching one table of unknown pose ~25 times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import planecal
+from planecal.experiments import cli, diagnostics, report
+from planecal.experiments.metrics import plane_deviations, rms
+from planecal.models.kinematics import make_robot
+from planecal.models.planes import fit_planes
+from planecal.models.priors import PriorScales, prior_ridge
+from planecal.models.problem import build_problem
+from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
+
+PRIOR_SCALES_ALLOWED = 3.0  # identified errors stay within this many prior scales
+
+
+def long_chain() -> planecal.Robot:
+    links = [{"a": 60.0 + 5.0 * (i % 3), "d": 30.0 * (i % 2), "alpha": np.pi / 2 * (-1) ** (i + 1), "theta": 0.0}
+             for i in range(15)]
+    return make_robot("chain15", "dh", links, tool=[0.0, 0.0, 50.0], joint_limits=[[-1.2, 1.2]] * 15)
+
+
+def table_case(touches: int, seed: int):
+    """One table of unknown pose; encoder noise 1e-4 rad and the probe's 0.1 mm retract steps."""
+    spec = SimulationSpec(robot=long_chain(), planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
+                          touches_per_plane=touches, test_touches_per_plane=100, encoder_noise=1e-4, seed=seed)
+    return simulate(spec)
+
+
+def held_out_rms(robot, ds) -> float:
+    """RMS distance of the test touches from the table fitted to the calibration touches with ``robot``."""
+    return rms(plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches)))
+
+
+@pytest.mark.parametrize("touches, seed", [(21, 0), (29, 1)])
+def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed):
+    ds = table_case(touches, seed)
+    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    selection = calibration.selection
+    assert selection is not None and selection.scheme == "leave-one-out" and selection.n_held == touches
+    assert selection.held_rms[selection.chosen] <= selection.held_rms[0]  # nominal is candidate 0
+    robot = calibration.result.robot
+    assert held_out_rms(robot, ds) <= held_out_rms(ds.nominal, ds)
+    scales = PriorScales().per_parameter(ds.nominal)
+    assert np.abs(robot.parameters - ds.nominal.parameters).max(initial=0.0) <= PRIOR_SCALES_ALLOWED * scales.max()
+    assert np.all(np.abs(robot.parameters - ds.nominal.parameters) <= PRIOR_SCALES_ALLOWED * scales)
+    summary = report.summary(diagnostics.build(calibration, refit=False))
+    assert "model chosen by leave-one-out cross-validation" in summary and "held-out RMS" in summary
+
+
+def test_the_minimal_set_overfits_the_long_chain_where_the_map_fit_does_not():
+    """The issue's case, kept as the reason for the default: least squares on the minimal
+    identifiable set predicts the held-out touches worse than the nominal model."""
+    ds = table_case(25, 2)
+    minimal = planecal.calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable").result.robot
+    mapped = planecal.calibrate(ds.nominal, ds.planes, ds.touches, prior=True).result.robot
+    assert held_out_rms(minimal, ds) > held_out_rms(ds.nominal, ds) > held_out_rms(mapped, ds)
+
+
+def test_lambda_is_noise_over_prior_scale_squared_in_scaled_unknowns():
+    robot = long_chain()
+    ds = table_case(8, 3)
+    problem = build_problem(robot, ds.planes, ds.touches, free=["a1", "alpha2", "tool_z"])
+    ridge = prior_ridge(problem, 0.05, PriorScales(length=2.0, angle=0.01, tool=4.0))
+    # x = dp / param_scale: a length unknown is in mm, an angle one in rad * reach
+    assert ridge == pytest.approx({"a1": (0.05 / 2.0) ** 2, "alpha2": (0.05 / (0.01 * robot.reach)) ** 2,
+                                   "tool_z": (0.05 / 4.0) ** 2})
+
+
+def _chain_files(tmp_path, touches=20, seed=4):
+    ds = table_case(touches, seed)
+    paths = ds.write(tmp_path / "chain")
+    return [str(paths[name]) for name in ("robot.yaml", "touches.csv")] + ["--planes", str(paths["planes.yaml"])]
+
+
+def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path, capsys):
+    files = _chain_files(tmp_path)
+    assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1"]) == 0
+    assert "identified 63 parameters" in capsys.readouterr().out
+    assert cli.main(["calibrate", *files, "--free", "all", "--prior", "--noise", "0.05"]) == 0
+    out = capsys.readouterr().out
+    assert "fitted 63 parameters under the prior (MAP)" in out and "noise sigma 0.05 mm (declared)" in out
+    assert cli.main(["calibrate", *files, "--prior"]) == 0
+    assert "(assumed, the paper's probe accuracy" in capsys.readouterr().out
+    assert cli.main(["calibrate", *files, "--prior", "--ridge", "1"]) != 0
+    assert "give --prior or --ridge, not both" in capsys.readouterr().err
+
+
+def test_report_cross_validates_small_data_by_leaving_one_out(tmp_path, capsys):
+    files = _chain_files(tmp_path, touches=12)
+    assert cli.main(["calibrate", *files, "--report", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr().out
+    assert "cross-validated (12 folds) held-out RMS" in out and "(12 of 12 touches held out)" in out
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "## Model" in text and "| nominal model |" in text
+
+
+def test_paper_size_data_says_why_no_held_out_error_was_measured(capsys, tmp_path):
+    ds = simulate(paper_spec(gauge=True, encoder_noise=1e-5, seed=5))
+    paths = ds.write(tmp_path / "paper")
+    assert cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
+                     str(paths["planes.yaml"])]) == 0
+    out = capsys.readouterr().out
+    assert "held-out error not measured: 160 residuals for 24 unknowns are enough data" in out
+    assert "model chosen by" not in out
