@@ -26,6 +26,8 @@ from .checks import expect_number
 from .errors import InputError
 from .kinematics import Robot
 
+MIN_DOF_PER_COMPONENT = 10  # residual degrees of freedom per variance component estimated
+
 
 @dataclass(frozen=True)
 class NoiseModel:
@@ -76,9 +78,10 @@ def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseMo
     with ``dof`` residual degrees of freedom: E r_i^2 = (N - n)/N (a g_i + b), g_i the encoder gain,
     fitted by non-negative least squares.  The constant part is reported as repeatability."""
     N = len(residuals)
-    if dof <= 0:
-        raise InputError("too few touches to estimate the noise from the residuals: give the noise model "
-                         "(--encoder-noise, --probe-step, --repeatability)", field="noise")
+    if dof < 2 * MIN_DOF_PER_COMPONENT:
+        raise InputError(f"{dof} residual degrees of freedom are too few to estimate the two noise components "
+                         f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (--encoder-noise, "
+                         "--probe-step, --repeatability)", field="noise")
     A = np.column_stack([gain, np.ones(N)]) * (dof / N)
     scale = np.abs(A).max(axis=0)
     (a, b), _ = scipy.optimize.nnls(A / scale, np.asarray(residuals, dtype=float) ** 2)

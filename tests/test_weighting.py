@@ -132,3 +132,13 @@ def test_calibrate_estimates_the_noise_when_not_given(tmp_path, capsys):
 def test_calibrate_refuses_a_negative_noise_flag(tmp_path, capsys):
     assert calibrate_cli(tmp_path, "--repeatability", "-0.01") == 2
     assert "field '--repeatability'" in capsys.readouterr().err
+
+
+def test_calibrate_weighted_map_fit_and_noise_flags_exclusive(tmp_path, capsys):
+    """With a prior, the weighted residuals' unit variance sets Lambda; --noise (an unweighted
+    fit's sigma in mm) does not mix with a noise model."""
+    assert calibrate_cli(tmp_path, "--encoder-noise", str(float(np.degrees(5e-5))), "--prior") == 0
+    out = capsys.readouterr().out
+    assert "under the prior (MAP)" in out and "noise sigma 1 noise-model sigma" in out
+    assert calibrate_cli(tmp_path, "--encoder-noise", "0.003", "--noise", "0.05") == 2
+    assert "field '--noise'" in capsys.readouterr().err
