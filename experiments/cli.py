@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import io
+import os
 import sys
+import warnings
 
-from planecal.models.errors import PlanecalError
+from planecal.models.errors import PlanecalError, one_line
 
 COMMANDS = {
     "run": ("planecal.experiments.runner", "run an experiment config and tabulate the back-ends"),
@@ -29,15 +32,37 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run one command.  Bad input is one line on stderr (exit 2) with nothing before it: the
+    warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are held back and
+    shown only when the command succeeds.  Output cut short by its reader (``| head``) ends quietly."""
     args = build_parser().parse_args(argv)
+    with warnings.catch_warnings(record=True) as held:
+        warnings.simplefilter("default")
+        try:
+            code = int(importlib.import_module(args.module).main(args) or 0)
+        except PlanecalError as exc:
+            print(f"planecal {args.command}: error: {one_line(exc)}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"planecal {args.command}: interrupted", file=sys.stderr)
+            return 130
+        except BrokenPipeError:
+            _silence_stdout()
+            return 141  # as a shell reports a process ended by SIGPIPE
+    for w in held:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    return code
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that flushing it at exit raises no second BrokenPipeError."""
     try:
-        return int(importlib.import_module(args.module).main(args) or 0)
-    except PlanecalError as exc:
-        print(f"planecal {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"planecal {args.command}: interrupted", file=sys.stderr)
-        return 130
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, io.UnsupportedOperation):  # not a real file (captured): nothing to flush
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 if __name__ == "__main__":

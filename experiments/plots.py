@@ -21,7 +21,6 @@ Table 3).
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import matplotlib
@@ -32,6 +31,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from planecal.models.files import file_slug  # noqa: E402
 from planecal.models.simulate import simulate  # noqa: E402
 
 from . import metrics  # noqa: E402
@@ -39,8 +39,9 @@ from .runs import CONVERGED  # noqa: E402
 from .schema import Config, Setting  # noqa: E402
 from .tables import ordered, varying  # noqa: E402
 
-STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9, "axes.titlesize": 10,
-         "legend.fontsize": 8}
+# text.parse_math off: names from the user's files ("a$\\frac$b") are drawn as written, not as TeX
+STYLE = {"text.parse_math": False, "figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9,
+         "axes.titlesize": 10, "legend.fontsize": 8}
 
 
 def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
@@ -53,7 +54,7 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
         for name in config.report.figures:
             if name in ("fig3", "fig4"):
                 for variant, setting, row in _figure_rows(frame, config):
-                    path = folder / (f"{name}.png" if variant == "default" else f"{name}_{_slug(variant)}.png")
+                    path = folder / (f"{name}.png" if variant == "default" else f"{name}_{file_slug(variant)}.png")
                     if (fig3 if name == "fig3" else fig4)(setting, row, path):
                         paths.append(path)
             elif len(frame):
@@ -63,9 +64,6 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
                     paths.append(path)
     return paths
 
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^0-9A-Za-z]+", "_", text).strip("_")
 
 
 def _figure_rows(frame, config: Config):

@@ -141,9 +141,12 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
 
 def write(findings: Findings, directory) -> Path:
     """Write ``report.md`` and its figures into ``directory``; returns the report's path."""
+    from matplotlib import rc_context
+
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    figures = [_residual_figure(findings, d / "residuals.png"), _error_figure(findings, d / "errors.png")]
+    with rc_context({"text.parse_math": False}):  # names from the user's files are drawn as written, not as TeX
+        figures = [_residual_figure(findings, d / "residuals.png"), _error_figure(findings, d / "errors.png")]
     path = d / "report.md"
     write_atomically(path, _markdown(findings, figures))
     return path

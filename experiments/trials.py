@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planecal.models.errors import one_line
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.problem import Problem
 from planecal.models.simulate import SimulatedDataset, simulate
@@ -189,7 +190,3 @@ def score(prepared: Prepared, result: Result) -> dict:
 
 def describe(exc: BaseException) -> str:
     return one_line(f"{type(exc).__name__}: {exc}")
-
-
-def one_line(text) -> str:
-    return " ".join(str(text).split())

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 import yaml
 
+from .checks import MAX_MAGNITUDE, as_float, expect_number, expect_text, shown
 from .errors import InputError
-from .files import ANGLE_UNITS, write_atomically
+from .files import ANGLE_UNITS, read_text, write_atomically
 from .yamlio import check_keys, line_of, number, read_yaml
 
 MIN_TOUCHES_PER_PLANE = 3
@@ -68,12 +71,18 @@ class TouchSet:
         return np.flatnonzero(self.labels == label)
 
 
-def unit_normal(values, *, file, line, field_name) -> np.ndarray:
-    arr = np.asarray(values, dtype=float) if isinstance(values, list) else None
-    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.linalg.norm(arr) == 0:
-        raise InputError(f"normal must be three finite numbers, not all zero; got {values!r}",
+def normal_and_length(values, *, file, line, field_name) -> tuple[np.ndarray, float]:
+    """The unit normal along ``values`` (three finite numbers, not all zero, of any magnitude)
+    and the length of ``values``, computed without overflow or underflow."""
+    numbers = [v for v in values if as_float(v, bound=math.inf) is not None] if isinstance(values, list) else []
+    if len(numbers) != 3 or len(values) != 3 or not any(numbers):
+        raise InputError(f"normal must be three finite numbers, not all zero; got {shown(values)}",
                          file=file, line=line, field=field_name)
-    return arr / np.linalg.norm(arr)
+    arr = np.array([float(v) for v in numbers])
+    largest = np.abs(arr).max()
+    scaled = arr / largest
+    length = float(np.linalg.norm(scaled))
+    return scaled / length, largest * length
 
 
 def load_planes(path) -> PlaneSet:
@@ -88,7 +97,7 @@ def load_planes(path) -> PlaneSet:
     for label, node in raw.items():
         if label == "__line__":
             continue
-        label = str(label)
+        label = expect_text(str(label), field="planes", file=file, line=line_of(raw))
         where = f"planes.{label}"
         node = {} if node is None else node
         if not isinstance(node, dict):
@@ -96,27 +105,32 @@ def load_planes(path) -> PlaneSet:
         check_keys(node, {"normal", "offset"}, file=file, field_prefix=where + ".")
         normal = offset = None
         if node.get("normal") is not None:
-            raw_normal = node["normal"]
-            normal = unit_normal(raw_normal, file=file, line=line_of(node), field_name=where + ".normal")
+            normal, length = normal_and_length(node["normal"], file=file, line=line_of(node),
+                                               field_name=where + ".normal")
         if node.get("offset") is not None:
             if normal is None:
                 raise InputError("an offset needs a known normal", file=file, line=line_of(node),
                                  field=where + ".offset")
-            offset = number(node, "offset", file=file, field=where + ".offset") / np.linalg.norm(raw_normal)
+            offset = expect_number(float(number(node, "offset", file=file, field=where + ".offset") / length),
+                                   field=where + ".offset", file=file, line=line_of(node))
         planes[label] = PlaneSpec(label, normal, offset)
     gauges = []
-    for i, node in enumerate(data.get("gauges") or []):
+    raw_gauges = data.get("gauges") or []
+    if not isinstance(raw_gauges, list):
+        raise InputError(f"expected a list of gauges, got {shown(raw_gauges)}", file=file, line=line_of(data),
+                         field="gauges")
+    for i, node in enumerate(raw_gauges):
         where = f"gauges[{i}]"
         if not isinstance(node, dict):
             raise InputError("expected a mapping {planes: [A, B], distance}", file=file, field=where)
         check_keys(node, {"planes", "distance"}, file=file, field_prefix=where + ".")
         pair = node.get("planes")
-        if not isinstance(pair, list) or len(pair) != 2 or pair[0] == pair[1]:
-            raise InputError("planes must name two different planes", file=file, line=line_of(node),
-                             field=where + ".planes")
+        if not isinstance(pair, list) or len(pair) != 2 or str(pair[0]) == str(pair[1]):
+            raise InputError(f"planes must name two different planes, got {shown(pair)}", file=file,
+                             line=line_of(node), field=where + ".planes")
         for label in map(str, pair):
             if label not in planes:
-                raise InputError(f"plane {label!r} is not defined under planes", file=file,
+                raise InputError(f"plane {shown(label)} is not defined under planes", file=file,
                                  line=line_of(node), field=where + ".planes")
         first, second = planes[str(pair[0])], planes[str(pair[1])]
         if first.normal is not None and second.normal is not None and \
@@ -156,20 +170,18 @@ def load_joints(path, *, n_joints: int, angle_unit: str = "rad") -> np.ndarray:
 
 def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_per_plane=0) -> TouchSet:
     file = str(path)
+    reader = csv.reader(io.StringIO(read_text(path), newline=""))  # a spreadsheet's byte-order mark is no column
     try:
-        handle = open(path, newline="", encoding="utf-8-sig")  # a spreadsheet's byte-order mark is no column
-    except OSError as exc:
-        raise InputError(f"cannot read file ({exc.strerror})", file=file) from None
-    with handle:
-        rows = list(csv.reader(handle))
-    rows = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
+        rows = [(reader.line_num, r) for r in reader if any(c.strip() for c in r)]
+    except csv.Error as exc:  # e.g. a field past the csv module's 131 072 characters
+        raise InputError(f"not a readable CSV row ({exc})", file=file, line=max(reader.line_num, 1)) from None
     if not rows:
         raise InputError("file is empty", file=file)
     header_line, header = rows[0]
     header = [h.strip() for h in header]
     needed = (["plane"] if with_plane else []) + [f"q{j + 1}" for j in range(n_joints)]
     missing = [h for h in needed if h not in header]
-    extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
+    extra_q = [h for h in header if re.fullmatch(r"q[0-9]{1,9}", h) and int(h[1:]) > n_joints]
     joints = f"the robot has {n_joints} joints" + (f" but the header has {', '.join(extra_q)}" if extra_q else "")
     if missing:
         hint = f"; {joints}" if any(h != "plane" for h in missing) or extra_q else ""
@@ -191,9 +203,12 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
             try:
                 value = float(text)
             except ValueError:
-                raise InputError(f"not a number: {text!r}", file=file, line=line, field=name) from None
+                raise InputError(f"not a number: {shown(text)}", file=file, line=line, field=name) from None
             if not math.isfinite(value):
-                raise InputError(f"reading is {text}", file=file, line=line, field=name)
+                raise InputError(f"reading is {value}", file=file, line=line, field=name)
+            if abs(value) > MAX_MAGNITUDE:
+                raise InputError(f"reading {shown(text)} is larger in magnitude than {MAX_MAGNITUDE:g}",
+                                 file=file, line=line, field=name)
             q[k, j] = value * to_rad
         if with_plane:
             labels.append(row[col["plane"]].strip())

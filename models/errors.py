@@ -6,6 +6,15 @@ the offending file, line and field so the command line can print it on one line.
 
 from __future__ import annotations
 
+MAX_MESSAGE = 2000  # characters: a message echoes parts of the input, which may be huge
+MAX_FIELD = 120
+
+
+def one_line(text, limit: int = MAX_MESSAGE) -> str:
+    """``text`` on one line (whitespace runs collapsed), cut to ``limit`` characters."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
 
 class PlanecalError(Exception):
     """Base class of every error planecal raises on purpose."""
@@ -23,5 +32,5 @@ class InputError(PlanecalError, ValueError):
         elif line is not None:
             where.append(f"line {line}")
         if field is not None:
-            where.append(f"field '{field}'")
-        super().__init__((", ".join(where) + ": " if where else "") + message)
+            where.append(f"field '{one_line(field, MAX_FIELD)}'")
+        super().__init__(one_line((", ".join(where) + ": " if where else "") + message))

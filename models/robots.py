@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from .checks import expect_choice
+from .checks import expect_choice, expect_number, expect_text
 from .errors import InputError
 from .files import ANGLE_UNITS, write_atomically
 from .kinematics import CONVENTIONS, LINK_FIELDS, Robot, make_robot
@@ -56,11 +56,15 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         rows.append(row)
         lim = link.get("limits")
         if lim is not None:
-            if (not isinstance(lim, list) or len(lim) != 2 or not all(isinstance(v, (int, float)) for v in lim)
-                    or lim[0] >= lim[1]):
+            if not isinstance(lim, list) or len(lim) != 2:
                 raise InputError("limits must be [lower, upper] with lower < upper", file=file,
                                  line=line_of(link), field=where + "limits")
-            limits.append([lim[0] * to_rad, lim[1] * to_rad])
+            lower, upper = (expect_number(v, field=f"{where}limits[{k}]", file=file, line=line_of(link))
+                            for k, v in enumerate(lim))
+            if lower >= upper:
+                raise InputError(f"limits must be [lower, upper] with lower < upper, got {lim!r}", file=file,
+                                 line=line_of(link), field=where + "limits")
+            limits.append([lower * to_rad, upper * to_rad])
     if limits and len(limits) != len(rows):
         raise InputError("give limits for every link or for none", file=file, field="links")
     tool = None
@@ -70,8 +74,12 @@ def parse_robot(data: dict, *, file: str) -> Robot:
             raise InputError("expected a mapping {x, y, z}", file=file, field="tool")
         check_keys(node, {"x", "y", "z"}, file=file, field_prefix="tool.")
         tool = [number(node, k, file=file, field=f"tool.{k}", default=0.0) for k in "xyz"]
-    return make_robot(str(data.get("name", Path(file).stem)), convention, rows, tool=tool,
-                      joint_limits=limits or None, length_unit=str(data.get("length_unit", "mm")),
+    if not any(row[f] for row in rows for f in ("a", "d")) and not any(tool or ()):
+        raise InputError("every link length (a, d) and the tool offset are 0: the tip never leaves the base "
+                         "origin, so touches cannot constrain anything", file=file, field="links")
+    name = expect_text(data.get("name", Path(file).stem), field="name", file=file, line=line_of(data))
+    length_unit = expect_text(data.get("length_unit", "mm"), field="length_unit", file=file, line=line_of(data))
+    return make_robot(name, convention, rows, tool=tool, joint_limits=limits or None, length_unit=length_unit,
                       angle_unit=angle_unit)
 
 

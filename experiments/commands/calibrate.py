@@ -4,8 +4,11 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
+import contextlib
+
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
+from planecal.models.files import staged_directory
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
@@ -13,6 +16,7 @@ from planecal.solvers import available
 from .. import diagnostics, report
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
 from ..diagnostics import Calibration
+from .outputs import check_output, check_report_directory, writing
 
 DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
 
@@ -44,24 +48,30 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    folds = check_folds(args.folds, args.report)
+    inputs = {"robot": args.robot, "touches": args.touches, "planes": args.planes}
+    output = check_output(args.output, what="--output", inputs=inputs)
+    report_dir = check_report_directory(args.report, inputs=inputs)
+    folds = check_folds(args.folds, report_dir)
     calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
                                   formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
-    findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
-    if args.report:
-        writing(report.write, findings, args.report, what="--report")
-    if args.output:  # last: the calibrated robot appears only when everything else succeeded
-        writing(save_robot, calibration.result.robot, args.output, what="--output")
-    print(report.summary(findings, output=args.output, report_dir=args.report))
+    findings = diagnostics.build(calibration, folds=folds, refit=bool(report_dir))
+    write_outputs(findings, output, report_dir)
+    print(report.summary(findings, output=output, report_dir=report_dir))
     return 0
 
 
-def writing(write, value, path, *, what: str) -> None:
-    try:
-        write(value, path)
-    except OSError as exc:
-        raise InputError(f"cannot write ({exc.strerror})", file=str(path), field=what) from None
+def write_outputs(findings, output, report_dir) -> None:
+    """The report into a directory beside ``report_dir``, then the calibrated robot (so it appears
+    only when everything else succeeded), then the report moved into place; a failed write
+    leaves neither output behind."""
+    with contextlib.ExitStack() as stack:
+        if report_dir:
+            stack.enter_context(writing(report_dir, "--report"))
+            report.write(findings, stack.enter_context(staged_directory(report_dir)))
+        if output:
+            with writing(output, "--output"):
+                save_robot(findings.calibration.result.robot, output)
 
 
 def check_folds(folds: int | None, report_dir) -> int:

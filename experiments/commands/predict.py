@@ -10,6 +10,8 @@ from planecal.models.kinematics import forward_kinematics
 from planecal.models.files import write_atomically
 from planecal.models.robots import load_robot
 
+from .outputs import check_output, writing
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("robot", help="robot.yaml (e.g. a calibrated one) or a built-in robot name")
@@ -24,11 +26,13 @@ def positions_csv(robot, q) -> str:
 
 
 def main(args) -> int:
+    output = check_output(args.output, what="--output", inputs={"robot": args.robot, "joints": args.joints})
     robot = load_robot(args.robot)
     q = load_joints(args.joints, n_joints=robot.n_joints, angle_unit=robot.angle_unit)
     text = positions_csv(robot, q)
-    if args.output:
-        write_atomically(args.output, text)
+    if output:
+        with writing(output, "--output"):
+            write_atomically(output, text)
     else:
         sys.stdout.write(text)
     return 0

@@ -1,0 +1,145 @@
+"""Fuzzing the loaders and the command line (hypothesis, derandomised so every run tries the same
+cases): any value in any field of robot.yaml / planes.yaml, any bytes spliced into any file, any
+touches.csv cell.  The contract: a file is loaded or refused with one InputError line of bounded
+length; ``planecal predict`` exits 0 or 2, and on 2 prints one stderr line and writes nothing."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import tempfile
+import warnings
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planecal.experiments import cli
+from planecal.models.data import load_planes, load_touches
+from planecal.models.errors import InputError
+from planecal.models.robots import load_robot
+
+ROBOT = {"name": "r", "convention": "dh", "length_unit": "mm", "angle_unit": "rad",
+         "links": [{"a": 100.0, "d": 50.0, "alpha": 1.5707963267948966, "theta": 0.0, "limits": [-3.0, 3.0]},
+                   {"a": 200.0, "d": 0.0, "alpha": 0.0, "theta": 0.1, "limits": [-3.0, 3.0]}],
+         "tool": {"x": 0.0, "y": 0.0, "z": 10.0}}
+PLANES = {"planes": {"X": {"normal": [1.0, 0.0, 0.0]}, "Z": {"normal": [0.0, 0.0, 1.0], "offset": 5.0}, "T": {}},
+          "gauges": [{"planes": ["Z", "T"], "distance": 20.0}]}
+TOUCHES = "plane,q1,q2\n" + "".join(f"{p},{0.1 * k},{-0.2 * k}\n" for p in "XZT" for k in range(1, 4))
+FUZZ = settings(max_examples=120, deadline=2000, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.too_slow])
+MAX_MESSAGE = 2500
+
+scalars = (st.none() | st.booleans() | st.integers() | st.integers(min_value=10 ** 300, max_value=10 ** 400)
+           | st.floats() | st.text(max_size=12) | st.sampled_from(["$\\frac$", "1e999", "*x", "&", ".nan", "mm"]))
+values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
+                      | st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=8)
+
+
+def paths_of(node, prefix=()):
+    """Every key path into a nested dict/list document."""
+    yield prefix
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for key, child in items:
+        yield from paths_of(child, (*prefix, key))
+
+
+def set_at(document, path, value):
+    if not path:
+        return value
+    out = yaml.safe_load(yaml.safe_dump(document))  # a deep copy
+    node = out
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return out
+
+
+@st.composite
+def mutated(draw, document):
+    """A YAML text: ``document`` with one to three fields set to any value, or any bytes spliced in."""
+    if draw(st.booleans()):
+        for _ in range(draw(st.integers(1, 3))):
+            path = draw(st.sampled_from(list(paths_of(document))[1:]))
+            document = set_at(document, path, draw(values))
+        return yaml.safe_dump(document).encode()
+    return splice(draw, yaml.safe_dump(document).encode())
+
+
+def splice(draw, data: bytes) -> bytes:
+    at = draw(st.integers(0, len(data)))
+    cut = draw(st.integers(0, 8))
+    return data[:at] + draw(st.binary(max_size=12)) + data[at + cut:]
+
+
+def assert_loads_or_refuses(name: str, data: bytes, load) -> None:
+    """``load(path)`` of ``data`` written as ``name`` returns, or raises one bounded InputError line."""
+    with tempfile.TemporaryDirectory() as folder, warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning on the way is a failure too
+        path = Path(folder) / name
+        path.write_bytes(data)
+        try:
+            load(path)
+        except InputError as exc:
+            assert "\n" not in str(exc) and len(str(exc)) < MAX_MESSAGE
+
+
+@FUZZ
+@given(text=mutated(ROBOT))
+def test_robot_loader(text):
+    assert_loads_or_refuses("robot.yaml", text, load_robot)
+
+
+@FUZZ
+@given(text=mutated(PLANES))
+def test_planes_loader(text):
+    assert_loads_or_refuses("planes.yaml", text, load_planes)
+
+
+@st.composite
+def touches_files(draw):
+    data = TOUCHES.encode()
+    if draw(st.booleans()):
+        return splice(draw, data)
+    lines = TOUCHES.splitlines()
+    row = draw(st.integers(0, len(lines) - 1))
+    cells = lines[row].split(",")
+    cells[draw(st.integers(0, len(cells) - 1))] = draw(
+        st.text(max_size=30) | st.sampled_from(["nan", "-inf", "1e308", "1" * 400, '"', "a,b", "\r"]))
+    lines[row] = ",".join(cells)
+    return ("\n".join(lines) + "\n").encode()
+
+
+@FUZZ
+@given(data=touches_files())
+def test_touches_loader(data):
+    planes = load_planes_text(yaml.safe_dump(PLANES))
+    assert_loads_or_refuses("touches.csv", data, lambda path: load_touches(path, n_joints=2, planes=planes))
+
+
+def load_planes_text(text: str):
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "planes.yaml").write_text(text)
+        return load_planes(Path(folder) / "planes.yaml")
+
+
+@pytest.mark.filterwarnings("error")
+@settings(FUZZ, max_examples=60)
+@given(robot=mutated(ROBOT), joints=touches_files())
+def test_predict_command(robot, joints):
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        (folder / "robot.yaml").write_bytes(robot)
+        (folder / "joints.csv").write_bytes(joints)
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = cli.main(["predict", str(folder / "robot.yaml"), str(folder / "joints.csv"),
+                             "-o", str(folder / "tips.csv")])
+        assert code in (0, 2)
+        if code == 2:
+            assert err.getvalue().count("\n") == 1 and err.getvalue().startswith("planecal predict: error: ")
+            assert len(err.getvalue()) < MAX_MESSAGE and not (folder / "tips.csv").exists()
+        assert sorted(p.name for p in folder.iterdir()) == sorted(
+            ["robot.yaml", "joints.csv"] + (["tips.csv"] if code == 0 else []))
