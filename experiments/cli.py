@@ -11,6 +11,7 @@ from planecal.models.errors import PlanecalError
 
 COMMANDS = {
     "run": ("planecal.experiments.runner", "run an experiment config and tabulate the back-ends"),
+    "configs": ("planecal.experiments.commands.configs", "list the shipped experiment configs and their questions"),
     "calibrate": ("planecal.experiments.commands.calibrate", "calibrate a robot from its touches on planes"),
     "predict": ("planecal.experiments.commands.predict", "tip positions of a robot model for joint readings"),
     "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),

@@ -3,66 +3,10 @@ reads and checks it into the :mod:`.schema` objects.
 
 A trial is one (setting, seed): the probing of the planes is simulated once and every back-end
 of ``[solvers]`` calibrates from those same touches, each giving one row of ``runs.csv``.
-
-Top-level keys (default in brackets; ``length`` is the robot's length unit, mm for the PUMA)::
-
-    name = "paper_simulation"      # title of the experiment [the file's stem]
-    description = "..."            # one line for the reports [""]
-    robot = "puma560-paper"        # built-in name or robot.yaml path (relative to this file)
-    touches_per_plane = 40         # calibration touches per plane [40]
-    test_touches_per_plane = 0     # held-out touches per plane (Table 3, held-out deviation) [0]
-    test_configurations = 200      # random held-out configurations for the position error [200]
-    length_error = 2.0             # induced errors uniform in +-length_error (length) [2.0]
-    angle_error = 0.02             # ... and +-angle_error (rad) [0.02]
-    perturbed = ["a2", "d4"]       # parameters to perturb [all of them, as in the paper]
-    formulation = "aligned-difference"   # aligned-difference | normal-consistency | point-to-plane
-                                         # [point-to-plane]
-    free = "identifiable"          # identifiable (a minimal identifiable set) | all [identifiable]
-    ridge = 0.0                    # Lambda on every free robot parameter (scaled units) [0]
-    plane_count = 3                # use only the first N of ``planes`` [all]
-    seeds = 5                      # N (seeds 0..N-1) or a list of seeds [1]
-
-    [noise]
-    encoder = 0.0                  # std of each joint reading (rad) [0]
-    probe_step = 1.0               # probing step (length); the retract step is a tenth [1.0]
-    probe_repeatability = 0.0      # std of the trigger point along the approach (length) [0]
-    false_trigger_rate = 0.0       # fraction of touches recorded 1-5 length units early [0]
-
-    [[planes]]                     # [the paper's X (x = 500), Y (y = 500), Z (z = 0)]
-    label = "X"
-    normal = [1, 0, 0]             # the true plane is normal . p = offset
-    offset = 500.0
-    normal_known = true            # is the user told the normal? [true]
-    offset_known = false           # ... and the offset (needs a known normal)? [false]
-
-    [[gauges]]                     # a known distance between two parallel planes [none]
-    first = "Z"
-    second = "Z2"
-    distance = 200.0               # offset(second) - offset(first) along first's normal
-
-    [solvers.lm]                   # one table per back-end: its options (see solvers/); a
-    [solvers.lm_minpack]           # registered back-end that is not installed gives "skipped"
-    backend = "lm"                 # rows.  A second option set of one back-end runs under its
-    method = "minpack"             # own label, naming the back-end in ``backend``.
-
-Sweeps.  Keys whose values are lists by nature (``planes``, ``normal``, ``seeds``) are never
-swept implicitly; instead:
-
-* ``[sweep]`` maps a scalar field to the list of values to try; the runner takes the cross
-  product.  Sweepable fields: the scalar keys above and ``noise.<key>`` (write
-  ``noise.encoder = [0, 1e-5]`` or ``"noise.encoder" = [...]``).
-* ``[variants.NAME]`` are named sets of overrides of any key above except ``seeds``, ``solvers``
-  and ``name`` (e.g. other planes and a gauge, another formulation), run side by side and
-  crossed with the sweep.  A variant may have its own ``[variants.NAME.sweep]``, crossed with
-  the global one: one variant per question of a design study.  A field is set or swept in one
-  place only.
-
-``[report]`` chooses what is written after the run::
-
-    tables = ["accuracy", "runtime"]      # accuracy | noise | runtime | parameters | table3
-    figures = ["fig3"]                    # fig3 | fig4 | accuracy_vs_noise | runtime_vs_touches
-    figure_solver = "lm"                  # whose result fig3/fig4/parameters show [first solver]
-    noise_axis = "noise.encoder"          # x axis of the noise table and plot [first swept noise.*]
+``docs/configs.md`` documents every key, its unit and default, sweeps, variants and ``[report]``;
+the shipped configs (``configs/*.toml``) are found by name (:func:`find_config`).  Planes and
+gauges take planes.yaml's shapes (a table by label; ``planes = [A, B]``) beside arrays of tables
+with ``label`` and ``first``/``second``.
 
 Every error (unknown key, wrong type, unknown solver, option, formulation or robot) is an
 :class:`~models.errors.InputError` naming the file and the key.
@@ -84,8 +28,11 @@ from planecal.models.robots import load_robot
 from planecal.models.simulate import SimulatedPlane
 from planecal.solvers.base import REGISTRY
 
+from .calibration import DEFAULT_SOLVER
 from .schema import (DEFAULT_PLANES, FIGURES, GAUGE_KEYS, PLANE_KEYS, REPORT_KEYS, SCALARS, STRUCTURED, TABLES,
                      TOP_ONLY, Config, Report, Setting, SolverSpec)
+
+CONFIG_DIR = Path(__file__).parent / "configs"
 
 
 class _Checker:
@@ -123,12 +70,21 @@ class _Checker:
         return tuple(value)
 
     def planes(self, value, key: str) -> tuple[SimulatedPlane, ...]:
-        if not isinstance(value, list) or not value or not all(isinstance(p, dict) for p in value):
-            self.fail("expected a non-empty array of tables [[planes]]", key)
+        """Planes as planes.yaml writes them (a table LABEL = {normal, offset, ...}) or as an
+        array of tables [[planes]] with a ``label`` each."""
+        if isinstance(value, dict) and value and all(isinstance(p, dict) for p in value.values()):
+            for label, node in value.items():
+                self.keys(node, [k for k in PLANE_KEYS if k != "label"], f"{key}.{label}.")
+            nodes = [(f"{key}.{label}", {**node, "label": label}) for label, node in value.items()]
+        elif isinstance(value, list) and value and all(isinstance(p, dict) for p in value):
+            nodes = [(f"{key}[{i}]", node) for i, node in enumerate(value)]
+            for where, node in nodes:
+                self.keys(node, PLANE_KEYS, where + ".")
+        else:
+            self.fail("expected a table of planes (LABEL = {normal = [...], offset = ...}) or a non-empty "
+                      "array of tables [[planes]]", key)
         out = []
-        for i, node in enumerate(value):
-            where = f"{key}[{i}]"
-            self.keys(node, PLANE_KEYS, where + ".")
+        for where, node in nodes:
             for required in ("label", "normal", "offset"):
                 if required not in node:
                     self.fail("missing required key", f"{where}.{required}")
@@ -161,19 +117,44 @@ class _Checker:
         for i, node in enumerate(value):
             where = f"{key}[{i}]"
             self.keys(node, GAUGE_KEYS, where + ".")
-            for required in GAUGE_KEYS:
+            if "planes" in node:  # planes.yaml's shape: planes = [FIRST, SECOND]
+                if "first" in node or "second" in node:
+                    self.fail("name the planes either as planes = [A, B] or as first and second", where)
+                pair = node["planes"]
+                if not isinstance(pair, list) or len(pair) != 2:
+                    self.fail(f"expected two plane labels [A, B], got {pair!r}", where + ".planes")
+                node = {**node, "first": pair[0], "second": pair[1]}
+            for required in ("first", "second", "distance"):
                 if required not in node:
-                    self.fail("missing required key", f"{where}.{required}")
+                    self.fail("missing required key" + (" (or planes = [A, B])" if required != "distance" else ""),
+                              f"{where}.{required}")
             first, second = node["first"], node["second"]
             if not isinstance(first, str) or not isinstance(second, str) or first == second:
-                self.fail("first and second must name two different planes", where)
+                self.fail("the gauge must name two different planes", where)
             out.append(Gauge(first, second, self.number(node["distance"], where + ".distance")))
         return tuple(out)
 
 
-def load_config(path) -> Config:
-    """Read and validate an experiment config (see the module docstring)."""
-    path = Path(path)
+def shipped_configs() -> dict[str, Path]:
+    """The configs that come with planecal, by name (their file stem)."""
+    return {p.stem: p for p in sorted(CONFIG_DIR.glob("*.toml"))}
+
+
+def find_config(source) -> Path:
+    """A config file's path, or the shipped config of that name (as robots are found by name)."""
+    path = Path(source)
+    shipped = shipped_configs()
+    if not path.exists() and str(source) in shipped:
+        return shipped[str(source)]
+    if not path.exists():
+        raise InputError(f"no such config file or shipped config (shipped: {', '.join(shipped)})", file=str(source))
+    return path
+
+
+def load_config(source) -> Config:
+    """Read and validate an experiment config, a path or a shipped config's name (see the module
+    docstring and docs/configs.md)."""
+    path = find_config(source)
     file = str(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -190,7 +171,8 @@ def load_config(path) -> Config:
     solvers = _solvers(check, raw.get("solvers"))
     name = raw.get("name", path.stem)
     description = raw.get("description", "")
-    for key, value in (("name", name), ("description", description)):
+    question = raw.get("question", "")
+    for key, value in (("name", name), ("description", description), ("question", question)):
         if not isinstance(value, str):
             check.fail(f"expected a string, got {value!r}", key)
     robots: dict[str, Robot] = {}
@@ -203,7 +185,7 @@ def load_config(path) -> Config:
             values = {**base, **overrides, **dict(zip(axes, combo))}
             settings.append(_resolve(check, path, variant, values, robots))
     report = _report(check, raw.get("report", {}), solvers, tuple(swept))
-    return Config(path, name, description, tuple(settings), seeds, solvers, tuple(swept), report)
+    return Config(path, name, description, question, tuple(settings), seeds, solvers, tuple(swept), report)
 
 
 def _overrides(check: _Checker, table: dict, prefix: str) -> dict:
@@ -358,7 +340,8 @@ def _report(check: _Checker, table, solvers, sweep) -> Report:
                 check.fail(f"unknown {key[:-1]} {v!r} (choose from {', '.join(allowed)})", f"report.{key}")
         chosen[key] = values
     labels = [s.label for s in solvers]
-    figure_solver = table.get("figure_solver", labels[0])
+    default = next((s.label for s in solvers if s.label == DEFAULT_SOLVER), labels[0])
+    figure_solver = table.get("figure_solver", default)
     if figure_solver not in labels:
         check.fail(f"{figure_solver!r} is not one of the solvers ({', '.join(labels)})", "report.figure_solver")
     noise_axis = table.get("noise_axis", next((k for k in sweep if k.startswith("noise.")), None))

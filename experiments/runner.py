@@ -1,4 +1,4 @@
-"""``planecal run CONFIG.toml [--out DIR] [--jobs N] [--scheduler ADDRESS|local] [--device cuda]``.
+"""``planecal run CONFIG.toml|NAME [--out DIR] [--jobs N] [--scheduler ADDRESS|local] [--device cuda]``.
 
 Each trial (setting, seed) simulates its data set once and calibrates it with every back-end;
 each back-end gives one row of ``DIR/runs.csv`` (setting columns, status, timings, metrics).
@@ -10,8 +10,9 @@ that back-end solves all their problems in one call; the rows are those of solvi
 one (a batched row's setup and solve time are its share of the batch's).  Rows are appended and
 flushed by this process alone as tasks complete, and only whole: a re-run into the same DIR
 skips the rows already there (an interrupted sweep resumes; a batch solves only its missing
-seeds).  Then the tables and figures the config's ``[report]`` asks for are written into DIR
-and the tables printed.
+seeds).  Then the tables and figures the config's ``[report]`` asks for are written into DIR,
+and a summary that fits 100 columns (:mod:`.summary`) is printed with the files' names.  Progress
+(:mod:`.progress`) is a bar on a terminal and a line every few seconds in a pipe or a log.
 """
 
 from __future__ import annotations
@@ -29,13 +30,15 @@ from planecal.models.errors import InputError
 from .config import load_config
 from .engines import (DASK_FIX, Engine, check_device_available, check_device_option, import_distributed,
                       open_engine)
+from .progress import PROGRESS_EVERY_S, open_progress
 from .runs import RunsFile
 from .schema import Trial
 from .trials import Task, can_batch
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("config", help="experiment config (TOML; see experiments/configs/)")
+    parser.add_argument("config", help="experiment config: a TOML file (docs/configs.md) or the name of a "
+                        "shipped one (planecal configs lists them)")
     parser.add_argument("--out", help="output directory (default: runs/<config name>); re-running into "
                         "it resumes, skipping the rows already in its runs.csv")
     parser.add_argument("--jobs", type=int, help="tasks run in parallel processes (default 1); with "
@@ -48,13 +51,17 @@ def add_arguments(parser) -> None:
                         "split so that every worker gets some]; 1 solves them one by one")
     parser.add_argument("--device", help="torch device of the back-ends that have one (hopfield): cpu, cuda "
                         "or cuda:N [the config's option, else cpu]")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    parser.add_argument("--progress-every", type=float, default=PROGRESS_EVERY_S, metavar="SECONDS",
+                        help="where stderr is not a terminal, a progress line at most this often "
+                        f"[{PROGRESS_EVERY_S:g}]")
 
 
 def main(args) -> int:
     for flag, value in (("--jobs", args.jobs), ("--batch-size", args.batch_size)):
         if value is not None:
             expect_number(value, field=flag, integer=True, minimum=1)
+    expect_number(args.progress_every, field="--progress-every", minimum=0.0)
     if args.scheduler is not None:
         import_distributed()
         if args.scheduler != "local" and args.jobs is not None:
@@ -80,9 +87,10 @@ def main(args) -> int:
             tasks = plan_tasks(pending, engine.workers, args.batch_size)
             if args.scheduler:
                 print(f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)")
-            run_tasks(tasks, engine, store, total, not args.no_progress, config.name)
+            with open_progress(total, config.name, not args.no_progress, args.progress_every) as progress:
+                run_tasks(tasks, engine, store, progress)
     elapsed = time.perf_counter() - start
-    from . import plots, tables
+    from . import plots, summary, tables
 
     every = store.frame()
     wanted = {t.row_id(s) for t in plan for s in t.solvers}
@@ -91,7 +99,8 @@ def main(args) -> int:
         print(f"note: {len(every) - len(frame)} row(s) of {store.path} come from another version of the "
               "config and are left out of the tables")
     figures = plots.write_figures(frame, config, out)
-    print(tables.write_report(frame, config, out, figures))
+    tables.write_report(frame, config, out, figures)
+    print(summary.summary_text(frame, config, out, config.report.tables, figures))
     print(f"{total} row(s) run in {elapsed:.1f} s; tables, {len(figures)} figure(s) and report.md in {out}")
     return 0
 
@@ -121,13 +130,10 @@ def plan_tasks(trials: Sequence[Trial], workers: int, batch_size: int | None = N
     return tasks
 
 
-def run_tasks(tasks: Sequence[Task], engine: Engine, store: RunsFile, total: int, progress: bool,
-              name: str) -> None:
-    """Run the tasks on the engine; append each one's rows as it completes."""
-    from tqdm import tqdm
-
-    with tqdm(total=total, desc=name, unit="row", disable=None if progress and total else True) as bar, \
-            contextlib.closing(engine.results(tasks)) as results:
+def run_tasks(tasks: Sequence[Task], engine: Engine, store: RunsFile, progress) -> None:
+    """Run the tasks on the engine; append each one's rows as it completes and count them in
+    ``progress`` (its ``update(rows)``)."""
+    with contextlib.closing(engine.results(tasks)) as results:
         for rows in results:
             store.append(rows)
-            bar.update(len(rows))
+            progress.update(len(rows))

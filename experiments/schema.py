@@ -58,9 +58,9 @@ SCALARS: dict[str, Field] = {
     "noise.false_trigger_rate": Field(float, 0.0, minimum=0.0, maximum=1.0),
 }
 STRUCTURED = ("planes", "gauges", "perturbed")
-TOP_ONLY = ("name", "description", "seeds", "solvers", "sweep", "variants", "report")
+TOP_ONLY = ("name", "description", "question", "seeds", "solvers", "sweep", "variants", "report")
 PLANE_KEYS = ("label", "normal", "offset", "normal_known", "offset_known")
-GAUGE_KEYS = ("first", "second", "distance")
+GAUGE_KEYS = ("planes", "first", "second", "distance")
 REPORT_KEYS = ("tables", "figures", "figure_solver", "noise_axis")
 
 
@@ -155,6 +155,7 @@ class Config:
     path: Path
     name: str
     description: str
+    question: str
     settings: tuple[Setting, ...]
     seeds: tuple[int, ...]
     solvers: tuple[SolverSpec, ...]

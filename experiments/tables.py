@@ -286,9 +286,9 @@ def build_tables(frame: pd.DataFrame, config: Config) -> list[Table]:
     return [BUILDERS[name](frame, config) for name in config.report.tables]
 
 
-def write_report(frame: pd.DataFrame, config: Config, out, figures=()) -> str:
+def write_report(frame: pd.DataFrame, config: Config, out, figures=()) -> None:
     """Write each table as ``tables/NAME.{md,csv,tex}`` and all of them (with the figures) into
-    ``report.md`` under ``out``; return the text to print."""
+    ``report.md`` under ``out``."""
     out = Path(out)
     built = build_tables(frame, config) if len(frame) else []
     sections = []
@@ -304,4 +304,3 @@ def write_report(frame: pd.DataFrame, config: Config, out, figures=()) -> str:
     document = "\n".join([heading, *sections, *(["## Figures\n\n" + "\n\n".join(figure_lines) + "\n"]
                                                  if figure_lines else [])])
     write_atomically(out / "report.md", document)
-    return "\n".join(sections) if sections else "no rows to tabulate"

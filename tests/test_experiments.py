@@ -3,6 +3,7 @@ and the metrics the runner adds (Table 3, held-out deviation, Cramér–Rao effi
 
 import csv
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -291,14 +292,20 @@ tables = ["accuracy"]
 
 
 def test_cli_subprocess_runs_trials_in_parallel_like_a_serial_run(tmp_path):
-    """``planecal run --jobs 2`` (as ``python -m experiments.cli``, from this checkout)."""
+    """``planecal run --jobs 2`` (as ``python -m experiments.cli``, from this checkout), its
+    output piped: the summary on stdout, a progress line per completed trial on stderr."""
     config = write_config(tmp_path, SMALL)
     root = Path(__file__).parents[1]
     done = subprocess.run([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out",
-                           str(tmp_path / "parallel"), "--jobs", "2"], capture_output=True, text=True,
-                          timeout=120, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+                           str(tmp_path / "parallel"), "--jobs", "2", "--progress-every", "0"],
+                          capture_output=True, text=True, timeout=120, cwd=root,
+                          env={**os.environ, "PYTHONPATH": str(root)})
     assert done.returncode == 0, done.stderr
-    assert "Accuracy per back-end" in done.stdout
+    assert "back-end  converged  position" in done.stdout and "tables/accuracy.md" in done.stdout
+    progress = [line for line in done.stderr.splitlines() if line.startswith("tiny: ")]
+    assert len(progress) == 2, done.stderr
+    assert re.fullmatch(r"tiny: 2/4 rows \(50 %\), \d+ s elapsed, ETA \d+ s", progress[0])
+    assert re.fullmatch(r"tiny: 4/4 rows \(100 %\), \d+ s elapsed", progress[1])
     assert run(config, tmp_path / "serial") == 0
     timing = {"build_time", "setup_time", "solve_time"}
     parallel = sorted((r["row_id"], {k: v for k, v in r.items() if k not in timing})

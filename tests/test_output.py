@@ -1,0 +1,113 @@
+"""What a researcher reads: the number formatter, the terminal summary of ``planecal run``,
+configs found by name and listed, and configs written in planes.yaml's shapes."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from planecal.experiments import cli, summary
+from planecal.experiments.config import find_config, load_config, shipped_configs
+from planecal.experiments.progress import duration
+from planecal.experiments.runs import RunsFile
+from planecal.models.errors import InputError
+from planecal.models.formatting import format_length, format_milliseconds, format_significant
+
+RESULTS = Path(__file__).parents[1] / "results"
+
+
+@pytest.mark.parametrize("value, digits, text", [
+    (0.000123456, 3, "0.000123"), (4.5, 3, "4.50"), (26012.0, 3, "26000"), (9.996, 3, "10.0"),
+    (-0.0448, 2, "-0.045"), (0.0, 3, "0"), (float("nan"), 3, "–")])
+def test_significant_figures_never_use_an_exponent(value, digits, text):
+    assert format_significant(value, digits) == text
+
+
+@pytest.mark.parametrize("value, unit, text", [
+    (12.34, "mm", "12.3 mm"), (0.9, "mm", "900 µm"), (0.0448, "mm", "44.8 µm"), (4.479e-05, "mm", "44.8 nm"),
+    (0.02, "m", "20.0 mm"), (3.0, "in", "3.00 in"), (None, "mm", "–")])
+def test_lengths_are_shown_in_the_unit_that_reads_as_a_plain_number(value, unit, text):
+    assert format_length(value, unit) == text
+
+
+def test_durations():
+    assert format_milliseconds(0.008628) == "8.63 ms" and format_milliseconds(26.0) == "26000 ms"
+    assert [duration(s) for s in (4.4, 187, 3720)] == ["4 s", "3 min 07 s", "1 h 02 min"]
+
+
+def test_the_quickstart_summary_fits_100_columns_one_line_per_variant_and_backend():
+    """The Quickstart's config (by name) on its committed rows, as ``planecal run`` prints it."""
+    config = load_config("paper_simulation")
+    frame = RunsFile(RESULTS / "paper_simulation" / "runs.csv").frame()
+    text = summary.summary_text(frame, config, "runs/paper_simulation", config.report.tables, ["f1", "f2"])
+    lines = text.splitlines()
+    assert max(map(len, lines)) <= summary.WIDTH
+    table = summary.summary_lines(frame, config)
+    assert len(table) == 1 + len(config.settings) * len(config.solvers)
+    assert table[0].split() == ["setting", "back-end", "converged", "position", "solve", "efficiency"]
+    first = table[1].split()  # aligned-difference, lm: every seed converges, the error in nm
+    assert first[:3] == ["aligned-difference", "lm", "10/10"] and first[4] == "nm" and first[6] == "ms"
+    assert "runs/paper_simulation/tables/accuracy.md (also .csv, .tex)" in text
+
+
+def test_configs_are_found_by_name_and_listed_with_their_question(capsys):
+    assert set(shipped_configs()) == {"paper_simulation", "paper_experiment", "noise_robustness",
+                                      "runtime_scaling", "design_study"}
+    assert find_config("design_study") == shipped_configs()["design_study"]
+    with pytest.raises(InputError, match=r"no_such: no such config file or shipped config \(shipped: design_study"):
+        find_config("no_such")
+    assert cli.main(["configs"]) == 0
+    out = capsys.readouterr().out
+    for name, path in shipped_configs().items():
+        question = load_config(path).question
+        assert question and f"  {name}  " in out and question.split()[0] in out
+    assert max(map(len, out.splitlines()[1:])) <= 100
+
+
+ARRAY_SHAPE = """
+[solvers.lm]
+[[planes]]
+label = "Z"
+normal = [0, 0, 2]
+offset = 0.0
+[[planes]]
+label = "Z2"
+normal = [0, 0, 1]
+offset = 200.0
+offset_known = true
+[[gauges]]
+first = "Z"
+second = "Z2"
+distance = 200.0
+"""
+YAML_SHAPE = """
+[solvers.lm]
+[planes]
+Z = {normal = [0, 0, 2], offset = 0.0}
+Z2 = {normal = [0, 0, 1], offset = 200.0, offset_known = true}
+[[gauges]]
+planes = ["Z", "Z2"]
+distance = 200.0
+"""
+
+
+def test_planes_and_gauges_in_planes_yaml_shape_define_the_same_setting(tmp_path):
+    (tmp_path / "array.toml").write_text(ARRAY_SHAPE)
+    (tmp_path / "yaml.toml").write_text(YAML_SHAPE)
+    array, yaml = (load_config(tmp_path / f"{n}.toml").settings[0] for n in ("array", "yaml"))
+    assert yaml.planes == array.planes and yaml.gauges == array.gauges
+    assert yaml.setting_id == array.setting_id  # the same rows, resumable across the two spellings
+
+
+@pytest.mark.parametrize("text, field", [
+    (YAML_SHAPE.replace("offset = 0.0}", "offset = 0.0, label = \"W\"}"), "planes.Z.label"),
+    (YAML_SHAPE.replace('planes = ["Z", "Z2"]', 'planes = ["Z", "Z2"]\nfirst = "Z"'), "gauges[0]"),
+    (YAML_SHAPE.replace('planes = ["Z", "Z2"]', 'planes = ["Z"]'), "gauges[0].planes"),
+    (YAML_SHAPE.replace("Z2 = {normal = [0, 0, 1],", "Z2 = {normal = [0, 1],"), "planes.Z2.normal"),
+    ("planes = 3\n[solvers.lm]\n", "planes"),
+])
+def test_bad_planes_yaml_shapes_name_the_field(tmp_path, text, field):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(InputError, match=re.escape(f"bad.toml, field '{field}'")):
+        load_config(path)
