@@ -1,7 +1,8 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
 build the problem (free set judged on the all-free problem; for small data the model chosen by
 cross-validation, :mod:`.selection`; with a prior the MAP fit, :mod:`.prior_fit`), solve it with
-one back-end, and refuse a result that is not a success, naming the status and the fix."""
+one back-end (from a second start too where the problem is large for its data, :mod:`.starts`),
+and refuse a result that is not a success, naming the status and the fix."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverE
 from .diagnostics import Calibration
 from .prior_fit import declared_noise, map_problem, noise_level, on
 from .selection import choose_model, small_data
+from .starts import compare_starts
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -116,6 +118,9 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
         problem, selection, level = choose_model(problem, backend, declared, scales)
     check_enough_touches(problem, problem_all)
     result = solve(backend, problem)
+    starts = None
+    if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
+        result, starts = compare_starts(backend, problem, result, scales)
     return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
-                       noise=level, selection=selection)
+                       noise=level, selection=selection, starts=starts)
 

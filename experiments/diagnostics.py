@@ -27,6 +27,7 @@ from .prior_fit import NoiseLevel
 
 if TYPE_CHECKING:
     from .selection import Selection
+    from .starts import Starts
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
@@ -53,6 +54,7 @@ class Calibration:
     sources: dict[str, str]
     noise: NoiseLevel | None = None  # the noise level a MAP fit weighted its prior with
     selection: Selection | None = None  # the cross-validated choice of the model, where one was made
+    starts: Starts | None = None  # the minima from the nominal and a second start, where both were tried
 
 
 @dataclass

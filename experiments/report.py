@@ -50,11 +50,14 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
 
 
 def model_lines(findings: Findings) -> list[str]:
-    """How the model was chosen (cross-validation) and the noise level its prior was weighted with."""
+    """How the model was chosen (cross-validation), the noise level its prior was weighted with and
+    the minima of a second start."""
     c, u = findings.calibration, findings.unit
     lines = [c.selection.describe(u)] if c.selection is not None else []
     if map_noise(c) is not None:
         lines.append(f"MAP prior weighted with {c.noise.describe(u)}")
+    if c.starts is not None:
+        lines.append(c.starts.describe())
     return lines
 
 
@@ -168,7 +171,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
 
 
 def _model_section(findings: Findings) -> list[str]:
-    """The cross-validated choice of the model and the prior's weighting, where there was one."""
+    """The cross-validated choice of the model, the prior's weighting and the second start, where there were."""
     c = findings.calibration
     lines = model_lines(findings)
     if not lines:

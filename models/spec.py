@@ -5,12 +5,14 @@ each scaled so one unit is about one length unit of tip motion (angles are multi
 robot's reach).  It yields residuals ``r(x)`` and their analytic Jacobian from its formulation
 (:mod:`.formulations`), the diagonal regulariser ``Lambda`` of the paper's eq. 8, optional box
 bounds, and maps a solution back to a robot and planes.  Every back-end minimises the same
-objective ``0.5 |r(x)|^2 + 0.5 x' Lambda x`` from ``x = 0`` (the nominal robot, fitted planes).
+objective ``0.5 |r(x)|^2 + 0.5 x' Lambda x`` from ``x0`` (0: the nominal robot, fitted planes,
+unless :meth:`Problem.started_at` moved it).
 Build one with :func:`planecal.models.problem.build_problem`.
 """
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import numpy as np
@@ -40,6 +42,7 @@ class Problem:
         self.free_names = list(free_names)
         self.p0 = robot.parameters
         self._last_residual = None
+        self.start = None
         self.reach = robot.reach
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
@@ -121,7 +124,16 @@ class Problem:
 
     @property
     def x0(self) -> np.ndarray:
-        return np.zeros(self.n_unknowns)
+        """Where back-ends start: zeros (the nominal robot, fitted planes) unless :meth:`started_at` moved it."""
+        return np.zeros(self.n_unknowns) if self.start is None else self.start.copy()
+
+    def started_at(self, x) -> "Problem":
+        """This problem with back-ends starting from ``x`` (a second start, to compare minima)."""
+        moved = copy.copy(self)
+        moved.start = np.array(x, dtype=float)
+        moved._last_residual = None
+        moved.__dict__.pop("start_cost", None)
+        return moved
 
     def parameters_at(self, x) -> np.ndarray:
         p = self.p0.copy()

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 import planecal
+from planecal import solvers
 from planecal.experiments import cli, diagnostics, report
 from planecal.experiments.metrics import plane_deviations, rms
+from planecal.experiments.starts import compare_starts
 from planecal.models.kinematics import make_robot
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales, prior_ridge
@@ -108,3 +110,22 @@ def test_paper_size_data_says_why_no_held_out_error_was_measured(capsys, tmp_pat
     out = capsys.readouterr().out
     assert "held-out error not measured: 160 residuals for 24 unknowns are enough data" in out
     assert "model chosen by" not in out
+
+
+def test_a_second_start_runs_only_for_large_problems_and_the_lower_minimum_is_kept():
+    ds = table_case(21, 0)
+    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    starts = calibration.starts
+    assert starts is not None and all(np.isfinite(starts.costs))
+    assert calibration.result.cost == pytest.approx(min(starts.costs), rel=1e-6)  # one minimum: kept the first
+    assert "second start" in report.summary(diagnostics.build(calibration, refit=False))
+
+    problem = calibration.problem
+    early = solvers.get_solver("lm", gtol=1.0).solve(problem)  # stops where it starts, above the minimum
+    assert early.ok
+    kept, starts = compare_starts(solvers.get_solver("lm"), problem, early, PriorScales())
+    assert starts.kept == 1 and kept.cost < early.cost and starts.spread == pytest.approx(early.cost - kept.cost)
+    assert "several minima" in starts.describe()
+
+    paper = simulate(paper_spec(gauge=True, encoder_noise=1e-5, seed=5))
+    assert planecal.calibrate(paper.nominal, paper.planes, paper.touches).starts is None
