@@ -17,6 +17,7 @@ COMMANDS = {
     "configs": ("planecal.experiments.commands.configs", "list the shipped experiment configs and their questions"),
     "calibrate": ("planecal.experiments.commands.calibrate", "calibrate a robot from its touches on planes"),
     "predict": ("planecal.experiments.commands.predict", "tip positions of a robot model for joint readings"),
+    "plan": ("planecal.experiments.commands.plan", "plan where to touch: fewer touches for the same accuracy"),
     "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),
 }
 

@@ -7,10 +7,10 @@ import weakref
 import numpy as np
 
 from planecal.models.data import TouchSet
-from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
+from planecal.models.identifiability import identified_basis, scale_observable
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.noise import NoiseModel
-from planecal.models.numerics import fit_plane, numerical_rank, project_out
+from planecal.models.numerics import fit_plane, project_out
 from planecal.models.problem import Problem, build_problem
 
 
@@ -40,52 +40,62 @@ _BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary(
 
 
 def _identifiable_basis(problem: Problem):
-    """Right singular vectors of the parameter block at the problem's start (plane unknowns
-    eliminated, symmetry directions removed), split into the identified and the unidentifiable
-    ones at DEFAULT_RANK_TOLERANCE.  Computed once per problem: every back-end of a trial is
-    scored against the same problem."""
-    if problem in _BASES:
-        return _BASES[problem]
-    J, _, _ = structural_jacobian(problem, problem.x0, DEFAULT_RANK_TOLERANCE)
-    k = problem.n_params
-    Jp = project_out(J[:, :k], J[:, k:])
-    _, s, Vt = np.linalg.svd(Jp, full_matrices=Jp.shape[0] < Jp.shape[1])  # all of Vt, never a big U
-    rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
-    _BASES[problem] = Vt[:rank].T, Vt[rank:].T
+    """:func:`~planecal.models.identifiability.identified_basis` of the problem at its start,
+    computed once per problem: every back-end of a trial is scored against the same problem."""
+    if problem not in _BASES:
+        _BASES[problem] = identified_basis(problem)
     return _BASES[problem]
 
 
-def _scale_observable(problem_all: Problem, identified: np.ndarray) -> bool:
-    """Whether the uniform length scaling leaves the identified subspace (a gauge fixes it)."""
-    lengths = problem_all.length_direction()[:problem_all.n_params]
-    return bool(np.linalg.norm(identified.T @ lengths) > 1e-6 * np.linalg.norm(lengths))
+ALIGNMENT_ITERATIONS, ALIGNMENT_TOLERANCE = 30, 1e-12
 
 
-def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q,
-                              iterations: int = 3) -> float:
-    """RMS tip position error on ``q`` after moving the estimate along the directions the data
-    cannot identify (e.g. d1, the base height, with aligned planes) to best match the truth:
-    the part of the position error that calibration from these touches is answerable for.
-    Where the length scale is unobservable (no gauge) the estimate is first scaled exactly (all
-    lengths times s scale every tip by s), as the linearised scale direction is only first-order."""
+def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q) -> np.ndarray:
+    """The estimate's tips on ``q`` after one joint nonlinear alignment to the truth, fitted on the
+    configurations ``align_q``: over exactly what plane data cannot fix, a translation of every
+    tip, the parameter directions the identifiability analysis finds unidentifiable (d1, the d2/d3
+    split, alpha6, ...), and where no gauge fixes it the length scale (all lengths times s scale
+    every tip by s, exactly).  Minimises sum |s FK(p + D c, align_q) + t - FK(truth, align_q)|^2
+    over (c, t, s) by Gauss-Newton; the moves reachable from p and from p + D c' (or s' p) are the
+    same, so an estimate moved along any of them scores the same."""
     identified, null = _identifiable_basis(problem_all)
-    target = forward_kinematics(actual, q).ravel()
-    p = estimated.parameters.copy()
-    if not _scale_observable(problem_all, identified):
-        tips = forward_kinematics(estimated, q).ravel()
-        p[estimated.is_length] *= (tips @ target) / (tips @ tips)
-    if null.shape[1]:
-        directions = null * problem_all.param_scale[:, None]
-        for _ in range(iterations):
-            tips, J = tip_jacobian(estimated, q, p)
-            A = (J.reshape(-1, J.shape[2])[:, problem_all.free_index]) @ directions
-            p[problem_all.free_index] += directions @ np.linalg.lstsq(A, target - tips.ravel(), rcond=None)[0]
-    return rms(position_errors(estimated.with_parameters(p), actual, q))
+    D = null * problem_all.param_scale[:, None]  # physical units, every parameter
+    with_scale = not scale_observable(problem_all, identified)
+    target = forward_kinematics(actual, align_q)
+    p0, c, t, s = estimated.parameters, np.zeros(D.shape[1]), np.zeros(3), 1.0
+    for _ in range(ALIGNMENT_ITERATIONS):
+        tips, J = tip_jacobian(estimated, align_q, p0 + D @ c)
+        residual = (s * tips + t - target).ravel()
+        columns = [s * (J.reshape(-1, J.shape[2]) @ D), np.tile(np.eye(3), (len(tips), 1))]
+        if with_scale:
+            columns.append(tips.reshape(-1, 1))
+        step = np.linalg.lstsq(np.hstack(columns), -residual, rcond=None)[0]
+        c, t = c + step[:D.shape[1]], t + step[D.shape[1]:D.shape[1] + 3]
+        s = s + step[-1] if with_scale else s
+        if np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(p0)):
+            break
+    return s * forward_kinematics(estimated, q, p0 + D @ c) + t
+
+
+def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None) -> float:
+    """RMS tip position error on ``q`` after the alignment of :func:`aligned_tips` fitted on
+    ``align_q`` (configurations apart from ``q``; default ``q`` itself): the part of the position
+    error that calibration from these touches is answerable for."""
+    aligned = aligned_tips(problem_all, estimated, actual, q if align_q is None else align_q, q)
+    return rms(aligned - forward_kinematics(actual, q))
+
+
+def translation_removed_rms(estimated: Robot, actual: Robot, q, align_q) -> float:
+    """RMS raw tip error on ``q`` after removing the mean translation found on ``align_q``."""
+    shift = np.mean(forward_kinematics(actual, align_q) - forward_kinematics(estimated, align_q), axis=0)
+    return rms(position_errors(estimated, actual, q) + shift)
 
 
 def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual: Robot) -> dict[str, float]:
     """Error of the identified parameters on the identifiable subspace, absolute (scaled units:
-    length units, angles times reach) and relative to the size of the induced error there.
+    length units, angles times reach) and relative to the size of the induced error there, and
+    per class: the norm of its length components (length unit) and of its angle components
+    (mrad), so that neither class hides behind the other's scale.
     ``problem_all`` must have every robot parameter free.  Where the length scale is
     unobservable the estimate's lengths are first scaled to the truth's overall scale (exactly;
     the projector removes the scale direction only to first order)."""
@@ -93,14 +103,18 @@ def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual:
     P = V @ V.T
     nominal = problem_all.p0
     p = estimated.parameters.copy()
-    if not _scale_observable(problem_all, V):
+    if not scale_observable(problem_all, V):
         scale = 1.0 + length_scale_error(estimated, actual, problem_all.touches.q)
         if scale > 0:  # (a collapsed estimate has scale 0)
             p[estimated.is_length] /= scale
-    error = (p - actual.parameters) / problem_all.param_scale
+    error = P @ ((p - actual.parameters) / problem_all.param_scale)
     induced = (actual.parameters - nominal) / problem_all.param_scale
-    abs_err = float(np.linalg.norm(P @ error))
-    return {"param_error": abs_err, "param_error_rel": abs_err / max(float(np.linalg.norm(P @ induced)), 1e-300)}
+    abs_err = float(np.linalg.norm(error))
+    physical = error * problem_all.param_scale
+    lengths = problem_all.robot.is_length
+    return {"param_error": abs_err, "param_error_rel": abs_err / max(float(np.linalg.norm(P @ induced)), 1e-300),
+            "param_error_lengths": float(np.linalg.norm(physical[lengths])),
+            "param_error_angles": 1e3 * float(np.linalg.norm(physical[~lengths]))}
 
 
 # -- the paper's Table 3 and held-out plane deviations ------------------------------------------
@@ -200,7 +214,7 @@ def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: i
         return np.asarray(induced, dtype=float).copy()
     truth = problem_all.p0 + np.asarray(induced, dtype=float)
     is_length = problem_all.robot.is_length
-    if _scale_observable(problem_all, identified):
+    if scale_observable(problem_all, identified):
         move = null @ np.linalg.lstsq(null[fixed], -(truth - problem_all.p0)[fixed] / scale[fixed], rcond=None)[0]
         return truth + move * scale - problem_all.p0
     ell = problem_all.length_direction()[:problem_all.n_params]

@@ -18,19 +18,20 @@ from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 CONVERGED, SKIPPED, FAILED = Status.CONVERGED.value, "skipped", Status.FAILED.value
 SETTING_COLUMNS = ("variant", "robot", "planes", "gauges", "n_planes", "touches_per_plane",
                    "test_touches_per_plane", "test_configurations", "length_error", "angle_error",
-                   "formulation", "free", "ridge", "noise.encoder", "noise.probe_step",
+                   "formulation", "free", "ridge", "design", "noise.encoder", "noise.probe_step",
                    "noise.probe_repeatability", "noise.false_trigger_rate")
 ID_COLUMNS = ("row_id", "setting_id", "seed", "solver", "backend", "options")
 RESULT_COLUMNS = ("status", "message", "iterations", "build_time", "setup_time", "solve_time", "cost",
                   "n_touches", "n_unknowns", "n_free")
 METRIC_COLUMNS = (
-    "param_error", "param_error_rel", "position_rms", "position_rms_raw", "scale_error", "length_ratio",
+    "param_error", "param_error_rel", "param_error_lengths", "param_error_angles", "position_rms",
+    "position_rms_raw", "position_rms_translation_removed", "scale_error", "length_ratio",
     "cal_rms_before", "cal_rms_after", "heldout_rms_before", "heldout_rms_after",
     "heldout_max_before", "heldout_max_after", "crb_trace", "predicted_trace",
     *(f"{stage}_{stat}_d{a}" for stage in TABLE3_STAGES for stat in TABLE3_STATS for a in AXES))
 DETAIL_COLUMNS = ("free_set", "unidentifiable", "induced", "induced_free", "identified")
 COLUMNS = (*SETTING_COLUMNS, *ID_COLUMNS, *RESULT_COLUMNS, *METRIC_COLUMNS, *DETAIL_COLUMNS)
-TEXT_COLUMNS = ("variant", "robot", "planes", "gauges", "formulation", "free", "row_id", "setting_id", "solver",
+TEXT_COLUMNS = ("variant", "robot", "planes", "gauges", "formulation", "free", "design", "row_id", "setting_id", "solver",
                 "backend", "options", "status", "message", *DETAIL_COLUMNS)
 NUMERIC_COLUMNS = tuple(c for c in COLUMNS if c not in TEXT_COLUMNS)
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from planecal.models.data import MIN_TOUCHES_PER_PLANE, Gauge
+from planecal.models.design import DESIGNS
 from planecal.models.kinematics import Robot
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import robot_to_dict
@@ -52,6 +53,7 @@ SCALARS: dict[str, Field] = {
     "formulation": Field(str, "point-to-plane", choices=FORMULATIONS),
     "free": Field(str, "identifiable", choices=FREE_CHOICES),
     "ridge": Field(float, 0.0, minimum=0.0),
+    "design": Field(str, "random", choices=DESIGNS),
     "noise.encoder": Field(float, 0.0, minimum=0.0),
     "noise.probe_step": Field(float, 1.0, minimum=0.0, exclusive_minimum=True),
     "noise.probe_repeatability": Field(float, 0.0, minimum=0.0),
@@ -111,7 +113,8 @@ class Setting:
             test_configurations=v["test_configurations"], length_error=v["length_error"],
             angle_error=v["angle_error"], encoder_noise=v["noise.encoder"], probe_step=v["noise.probe_step"],
             probe_repeatability=v["noise.probe_repeatability"],
-            false_trigger_rate=v["noise.false_trigger_rate"], perturbed=self.perturbed, seed=seed)
+            false_trigger_rate=v["noise.false_trigger_rate"], perturbed=self.perturbed, design=v["design"],
+            seed=seed)
 
     def columns(self) -> dict:
         """The setting columns of a runs.csv row."""

@@ -183,15 +183,21 @@ def accuracy_table(frame: pd.DataFrame, config: Config) -> Table:
         ok = group[group["status"] == CONVERGED]
         rows.append({**_key_dict(keys, values), **_status_summary(group),
                      "param error (rel)": _median(ok, "param_error_rel"),
+                     f"param error lengths ({unit})": _median(ok, "param_error_lengths"),
+                     "param error angles (mrad)": _median(ok, "param_error_angles"),
                      f"position RMS ({unit})": _median(ok, "position_rms"),
+                     f"raw RMS less translation ({unit})": _median(ok, "position_rms_translation_removed"),
                      f"held-out plane RMS ({unit})": _median(ok, "heldout_rms_after"),
                      f"calibration plane RMS ({unit})": _median(ok, "cal_rms_after"),
                      "scale error (abs)": float(ok["scale_error"].abs().median()) if len(ok) else float("nan"),
                      "efficiency": efficiency(ok),
                      "solve (s)": _median(ok, "solve_time"), "iterations": _median(ok, "iterations")})
     note = ("Medians over converged seeds. param error: identifiable parameter combinations, relative to "
-            "the induced error there; position RMS: over held-out configurations, after moving the estimate "
-            "along the unidentifiable directions. " + EFFICIENCY_NOTE)
+            "the induced error there, and the norms of their length and angle parts; position RMS: over held-out "
+            "configurations, after one joint alignment fitted on other configurations over exactly what plane "
+            "data cannot fix (a translation, the unidentifiable parameter directions, and the length scale where "
+            "no gauge fixes it); raw RMS less translation: the estimate's raw error less its mean "
+            "translation. " + EFFICIENCY_NOTE)
     return Table("accuracy", "Accuracy per back-end", pd.DataFrame(rows), note)
 
 

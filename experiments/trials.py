@@ -178,8 +178,9 @@ def score(prepared: Prepared, result: Result) -> dict:
     heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference)
     return {
         **metrics.identifiable_parameter_error(full, est, ds.actual),
-        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q),
+        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, ds.align_q),
         "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q)),
+        "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q),
         "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q),
         "length_ratio": problem.length_ratio(result.x),
         "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference)),

@@ -87,6 +87,24 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
     return RJ - RG @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
 
 
+def identified_basis(problem: Problem, rank_tolerance: float = DEFAULT_RANK_TOLERANCE):
+    """Orthonormal bases (identified, unidentifiable) of the robot-parameter space (scaled units):
+    the right singular vectors of the structural Jacobian's parameter block with the plane
+    unknowns eliminated, split at the numerical rank."""
+    J, _, _ = structural_jacobian(problem, problem.x0, rank_tolerance)
+    k = problem.n_params
+    Jp = project_out(J[:, :k], J[:, k:])
+    _, s, Vt = np.linalg.svd(Jp, full_matrices=Jp.shape[0] < Jp.shape[1])  # all of Vt, never a big U
+    rank = numerical_rank(s, rank_tolerance)
+    return Vt[:rank].T, Vt[rank:].T
+
+
+def scale_observable(problem: Problem, identified: np.ndarray) -> bool:
+    """Whether the uniform length scaling leaves the identified subspace (a gauge fixes it)."""
+    lengths = problem.length_direction()[:problem.n_params]
+    return bool(np.linalg.norm(identified.T @ lengths) > 1e-6 * np.linalg.norm(lengths))
+
+
 def _format_direction(coefficients: np.ndarray, names: list[str]) -> str:
     """``"d3 - d2"``-style text for a null direction given in physical units."""
     c = coefficients / np.abs(coefficients).max()

@@ -19,11 +19,14 @@ import yaml
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .errors import InputError
 from .files import write_atomically
-from .kinematics import Robot, forward_kinematics, joint_jacobian
+from .approach import approach, approach_direction, random_starts
+from .design import plan_touches
+from .kinematics import Robot
 from .noise import NoiseModel
 from .robots import load_robot, robot_to_dict, save_robot
 
-MAX_JOINT_SPEED = 0.01  # rad per mm of approach: slower approaches are too near a singularity
+PLANNED_BACKOFF = 50.0  # length units above a planned touch where its approach starts: beyond the
+# nominal model's error, so the actual tip starts above the plane
 RETRACT_FRACTION = 0.1  # the probe retracts in steps of this fraction of its approach step (Sect. 4)
 
 
@@ -59,6 +62,8 @@ class SimulationSpec:
     false_trigger_height: tuple[float, float] = (1.0, 5.0)
     approach_range: tuple[float, float] = (5.0, 150.0)
     perturbed: tuple[str, ...] | None = None
+    design: str = "random"  # or a criterion of models.design: the calibration touches are planned
+    design_candidates: int = 1000
     seed: int = 0
 
     def noise_model(self) -> NoiseModel:
@@ -78,6 +83,7 @@ class SimulatedDataset:
     test_touches: TouchSet
     test_q: np.ndarray
     false_trigger: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    align_q: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # for the metrics' alignment
 
     @property
     def induced_errors(self) -> dict[str, float]:
@@ -118,37 +124,30 @@ def induce_errors(nominal: Robot, rng, length_error: float, angle_error: float, 
     return nominal.with_parameters(nominal.parameters + rng.uniform(-bound, bound))
 
 
+def _record(spec: SimulationSpec, q0, dq, s, rng):
+    """The recorded joint readings of approaches that meet the plane at travel ``s``: the trigger
+    (with repeatability) stops the probe at the next approach step, which then retracts in retract
+    steps until it releases; or a false trigger fires early.  Returns (readings, false)."""
+    trigger = s + rng.normal(0.0, spec.probe_repeatability, len(s)) if spec.probe_repeatability else s
+    step, retract = spec.probe_step, spec.probe_step * RETRACT_FRACTION
+    stop = np.ceil(trigger / step) * step
+    recorded = stop - (np.floor((stop - trigger) / retract) + 1) * retract
+    false = rng.random(len(s)) < spec.false_trigger_rate
+    recorded[false] = s[false] - rng.uniform(*spec.false_trigger_height, int(false.sum()))
+    return q0 + recorded[:, None] * dq, false
+
+
 def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, count, rng):
-    """Joint readings of ``count`` touches on one plane, and which of them are false triggers."""
+    """Joint readings of ``count`` touches on one plane from random starts, and which of them are
+    false triggers."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    lo, hi = nominal.joint_bounds
     found_q, found_false = [], []
     for _ in range(200):
-        q0 = rng.uniform(lo, hi, (max(64, 8 * count), nominal.n_joints))
-        height = forward_kinematics(actual, q0) @ n - offset
-        q0 = q0[(height > spec.approach_range[0]) & (height < spec.approach_range[1])]
+        q0 = random_starts(nominal, actual, n, offset, max(64, 8 * count), rng, spec.approach_range)
         if not len(q0):
             continue
-        _, Jq = joint_jacobian(nominal, q0)
-        dq = np.einsum("mjc,c->mj", np.linalg.pinv(Jq), -n)
-        keep = np.linalg.norm(dq, axis=1) < MAX_JOINT_SPEED
-        q0, dq = q0[keep], dq[keep]
-        s = forward_kinematics(actual, q0) @ n - offset
-        for _ in range(8):
-            tips, Ja = joint_jacobian(actual, q0 + s[:, None] * dq)
-            slope = np.einsum("c,mcj,mj->m", n, Ja, dq)
-            s = s - (tips @ n - offset) / slope
-        residual = forward_kinematics(actual, q0 + s[:, None] * dq) @ n - offset
-        end = q0 + s[:, None] * dq
-        ok = (np.abs(residual) < 1e-9) & (s > 0) & np.all((end >= lo) & (end <= hi), axis=1)
-        q0, dq, s = q0[ok], dq[ok], s[ok]
-        trigger = s + rng.normal(0.0, spec.probe_repeatability, len(s)) if spec.probe_repeatability else s
-        step, retract = spec.probe_step, spec.probe_step * RETRACT_FRACTION
-        stop = np.ceil(trigger / step) * step
-        recorded = stop - (np.floor((stop - trigger) / retract) + 1) * retract
-        false = rng.random(len(s)) < spec.false_trigger_rate
-        recorded[false] = s[false] - rng.uniform(*spec.false_trigger_height, int(false.sum()))
-        found_q.append(q0 + recorded[:, None] * dq)
+        q, false = _record(spec, *approach(nominal, actual, n, offset, q0), rng)
+        found_q.append(q)
         found_false.append(false)
         if sum(map(len, found_q)) >= count:
             break
@@ -159,19 +158,53 @@ def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, of
     return q, np.concatenate(found_false)[:count]
 
 
+def _probe_planned(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, planned, rng):
+    """Joint readings of touches at planned configurations (on the plane for the nominal model):
+    each approach starts PLANNED_BACKOFF above the planned touch, along the normal; the few that
+    the actual robot cannot complete within the joint limits are left out."""
+    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    q0 = planned - PLANNED_BACKOFF * approach_direction(nominal, planned, n)
+    return _record(spec, *approach(nominal, actual, n, offset, q0), rng)
+
+
+def _known_planes(spec: SimulationSpec) -> PlaneSet:
+    """What the user is told about the planes."""
+    known = {}
+    for p in spec.planes:
+        normal = np.asarray(p.normal, dtype=float) / np.linalg.norm(p.normal)
+        known[p.label] = PlaneSpec(p.label, normal if p.normal_known else None,
+                                   p.offset if p.offset_known and p.normal_known else None)
+    return PlaneSet(known, list(spec.gauges))
+
+
 def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
-    """Simulate a calibration data set as described by ``spec``."""
+    """Simulate a calibration data set as described by ``spec``: touches from random starts, or
+    with ``design`` A / D / E at the configurations :func:`.design.plan_touches` plans on the
+    nominal model (the planes' true poses as the user's approximate ones); test touches random."""
     rng = np.random.default_rng(spec.seed)
     nominal = load_robot(spec.robot) if isinstance(spec.robot, str) else spec.robot
     actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed)
-    per_plane = spec.touches_per_plane + spec.test_touches_per_plane
+    true_planes = {p.label: (np.asarray(p.normal, float) / np.linalg.norm(p.normal), float(p.offset))
+                   for p in spec.planes}
+    planes = _known_planes(spec)
+    plan = None if spec.design == "random" else plan_touches(
+        nominal, planes, spec.touches_per_plane * len(spec.planes), spec.noise_model(), spec.design,
+        spec.design_candidates, int(rng.integers(2 ** 31)), poses=true_planes).touches
+    per_plane = spec.touches_per_plane + spec.test_touches_per_plane if plan is None else spec.test_touches_per_plane
     cal, test = [], []
     for plane in spec.planes:
-        q, false = _probe_plane(spec, nominal, actual, plane.normal, plane.offset, per_plane, rng)
-        q = q + rng.normal(0.0, spec.encoder_noise, q.shape) if spec.encoder_noise else q
+        if plan is not None:
+            q, false = _probe_planned(spec, nominal, actual, plane.normal, plane.offset,
+                                      plan.q[plan.labels == plane.label], rng)
+            cal.append((np.full(len(q), plane.label), _read(spec, q, rng), false))
+        q, false = (_probe_plane(spec, nominal, actual, plane.normal, plane.offset, per_plane, rng) if per_plane
+                    else (np.empty((0, nominal.n_joints)), np.zeros(0, bool)))
+        q = _read(spec, q, rng)
+        split = spec.touches_per_plane if plan is None else 0
         order = rng.permutation(per_plane)
-        for part, idx in ((cal, order[:spec.touches_per_plane]), (test, order[spec.touches_per_plane:])):
-            part.append((np.full(len(idx), plane.label), q[np.sort(idx)], false[np.sort(idx)]))
+        for part, idx in ((cal, order[:split]), (test, order[split:])):
+            if plan is None or part is test:
+                part.append((np.full(len(idx), plane.label), q[np.sort(idx)], false[np.sort(idx)]))
 
     def stack(parts, source):
         return (TouchSet(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), source),
@@ -180,16 +213,14 @@ def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
     touches, false = stack(cal, "simulated touches")
     test_touches, _ = stack(test, "simulated test touches")
     lo, hi = nominal.joint_bounds
-    known = {}
-    for p in spec.planes:
-        normal = np.asarray(p.normal, dtype=float) / np.linalg.norm(p.normal)
-        known[p.label] = PlaneSpec(p.label, normal if p.normal_known else None,
-                                   p.offset if p.offset_known and p.normal_known else None)
-    true_planes = {p.label: (np.asarray(p.normal, float) / np.linalg.norm(p.normal), float(p.offset))
-                   for p in spec.planes}
-    return SimulatedDataset(spec, nominal, actual, PlaneSet(known, list(spec.gauges)), true_planes, touches,
-                            test_touches, rng.uniform(lo, hi, (spec.test_configurations, nominal.n_joints)),
-                            false)
+    test_q = rng.uniform(lo, hi, (spec.test_configurations, nominal.n_joints))
+    return SimulatedDataset(spec, nominal, actual, planes, true_planes, touches, test_touches, test_q, false,
+                            rng.uniform(lo, hi, (spec.test_configurations, nominal.n_joints)))
+
+
+def _read(spec: SimulationSpec, q, rng):
+    """The joint readings as recorded: with encoder noise."""
+    return q + rng.normal(0.0, spec.encoder_noise, q.shape) if spec.encoder_noise else q
 
 
 def paper_spec(*, gauge: bool = False, **overrides) -> SimulationSpec:

@@ -3,11 +3,22 @@
 Each outer iteration re-linearises at x (H = J, the residual Jacobian), sets the weights
 ``W = -(H'H + Lambda)`` and inputs ``I = -(H'r + Lambda x)``, and integrates the neuron dynamics
 ``d(dx)/dt = mu * (W dx + I)`` from ``dx = 0`` until the state is stable; then ``x += dx``.
+
+A deviation from the paper, deliberate: its eq. 8 has ``I = -H'r``, so Lambda damps each step
+dx (a Levenberg-style damping that the outer iterations accumulate past); here the input adds
+``-Lambda x``, so Lambda pulls the *total* deviation x + dx toward nominal, which is the spec's
+objective ``0.5 |r|^2 + 0.5 x' Lambda x`` that every back-end minimises.  Read literally, the
+paper's version lets the link lengths collapse at small Lambda (DESIGN.md section 2).
 The dynamics are stiff (time constants spread by the condition number of ``mu W``), so time is
 measured in units of the fastest time constant and the horizon doubles until the state stops
-changing.  Integrators: ``exponential`` (exact: ``matrix_exp`` of the augmented linear system,
-squared to double the horizon), fixed-step ``euler`` and ``rk4`` inside their stability
-intervals, and torchdiffeq's adaptive ``dopri5``.  With the optional ``sigmoid`` the neuron
+changing.  Integrators: ``exponential`` (the exact flow: ``matrix_exp`` of the augmented linear
+system, squared to double the horizon, so it jumps 2^k time constants at once: a matrix-function
+solve rather than time-stepping, and what makes the network "as fast as lm"), fixed-step
+``euler`` and ``rk4`` inside their stability intervals (at the paper's stiffness they need
+millions of steps), torchdiffeq's adaptive explicit ``dopri5``, and ``implicit``: extrapolated
+backward Euler with step-doubling error control (as analogue-circuit simulators step stiff
+networks): L-stable, so its steps grow with the slowest live time constant instead of being
+bound by the fastest one, and it settles in some hundred steps per network.  With the optional ``sigmoid`` the neuron
 outputs are ``s tanh(u / s)``; the exponential integrator then takes exponential
 Rosenbrock–Euler steps, split wherever the network's energy (the quadratic model of eq. 8, its
 Lyapunov function) would rise.  :meth:`Hopfield.solve_batch` solves many same-shaped problems
@@ -30,10 +41,11 @@ from planecal.models.problem import Problem
 from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_choice, check_positive,
                    finish, register, relinearise_batch, settle_weights, termination)
 
-INTEGRATORS = ("exponential", "euler", "rk4", "dopri5")
+INTEGRATORS = ("exponential", "euler", "rk4", "dopri5", "implicit")
 STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
 WORK_UNIT = {"exponential": "matrix exponentials and squarings", "euler": "Euler steps",
-             "rk4": "RK4 steps", "dopri5": "dopri5 right-hand-side evaluations"}
+             "rk4": "RK4 steps", "dopri5": "dopri5 right-hand-side evaluations",
+             "implicit": "extrapolated backward-Euler steps (3 linear solves each)"}
 # a velocity this small, relative to the scale its input is rounded at, is rounding: stable.  That
 # scale is mu (|J|'|r| + Lambda |x|), not |mu I|: near the fit's floor J'r cancels to far below
 # its terms, and along exact null modes (unregularised, rank-deficient) rounding is all it holds.
@@ -75,12 +87,15 @@ class Hopfield(Solver):
     supports_device = True
     defaults = {"integrator": "exponential", "gains": "jacobi", "sigmoid": None, "outer_iterations": 10,
                 "xtol": 1e-11, "ftol": 0.0, "state_tolerance": 1e-12, "max_doublings": 80,
-                "max_steps": 200_000, "rtol": 1e-8, "atol": 1e-10, "device": "cpu"}
+                "max_steps": 200_000, "rtol": 1e-8, "atol": 1e-10, "step_rtol": 1e-3, "device": "cpu"}
 
     def __init__(self, **options):
         super().__init__(**options)
         o = self.options
         check_choice(self, "integrator", INTEGRATORS)
+        if o["integrator"] == "implicit" and o["sigmoid"] is not None:
+            raise InputError("the implicit integrator steps the linear network; use integrator='exponential' "
+                             "with a sigmoid", field="hopfield.integrator")
         if o["integrator"] == "dopri5" and importlib.util.find_spec("torchdiffeq") is None:
             raise UnsupportedProblemError("integrator 'dopri5' needs torchdiffeq, which is not installed "
                                           "(pip install torchdiffeq, or use integrator='exponential')")
@@ -96,7 +111,7 @@ class Hopfield(Solver):
                                              and o["sigmoid"] > 0):
             raise InputError(f"sigmoid (saturation scale) must be positive, got {o['sigmoid']!r}",
                              field="hopfield.sigmoid")
-        tolerances = ("xtol", "ftol", "state_tolerance", "rtol", "atol")
+        tolerances = ("xtol", "ftol", "state_tolerance", "rtol", "atol", "step_rtol")
         check_positive(self, "outer_iterations", "max_doublings", "max_steps", *tolerances,
                        integer=("outer_iterations", "max_doublings", "max_steps"), allow_zero=tolerances)
         if not (o["device"] == "cpu" or str(o["device"]).startswith("cuda")):
@@ -163,7 +178,7 @@ class Hopfield(Solver):
     def _run(self, problems: list[Problem], state) -> list[Outcome]:
         o = self.options
         ridge = np.stack([p.ridge for p in problems])
-        keys = ("inner_steps", "inner_stable", "equilibrium_distance", "stiffness")
+        keys = ("inner_steps", "inner_stable", "equilibrium_distance", "stiffness", "network_time")
         info = [{"integrator": o["integrator"], "inner_step_unit": WORK_UNIT[o["integrator"]],
                  **{key: [] for key in keys}} for _ in problems]
 
@@ -204,13 +219,14 @@ class Hopfield(Solver):
         growing = (-eig[:, 0] / rho).clamp_min(0)  # rounding makes null modes grow: stop before e-fold
         horizon = torch.where(growing > 0, torch.minimum(horizon, 1 / growing), horizon)
         floor = VELOCITY_FLOOR * torch.linalg.vector_norm(mu_n * rounding_scale, dim=1)
-        dx, work, stable = self._integrate(torch, state, A, I, M, c, mu_n.sqrt(), horizon, floor)
+        dx, work, stable, reached = self._integrate(torch, state, A, I, M, c, mu_n.sqrt(), horizon, floor)
         direct, failed = torch.linalg.solve_ex(A, I)  # W dx = -I
         distance = torch.linalg.vector_norm(dx - direct, dim=1) / torch.linalg.vector_norm(direct, dim=1)
         distance = torch.where(failed == 0, distance, torch.nan)
         stiffness = rho / eig[:, 0]
         return dx.cpu().numpy(), {"inner_steps": work.tolist(), "inner_stable": stable.tolist(),
-                                  "equilibrium_distance": distance.tolist(), "stiffness": stiffness.tolist()}
+                                  "equilibrium_distance": distance.tolist(), "stiffness": stiffness.tolist(),
+                                  "network_time": reached.tolist()}
 
     def _gains(self, torch, A):
         gains = self.options["gains"]
@@ -224,7 +240,9 @@ class Hopfield(Solver):
     # -- inner integration: one driver, one `advance` per integrator ---------------------------
     def _integrate(self, torch, state, A, I, M, c, R, horizon, floor):
         """Integrate du/dtau = M g(u) + c from u = 0 over horizons 1, 2, 4, ... until the output
-        g(u) stops changing (or its velocity is rounding); stable members stay frozen.  A member
+        g(u) stops changing (or its velocity is rounding); stable members stay frozen.  Returns
+        the outputs, the work, which members are stable, and the network time (in fastest time
+        constants) each was integrated to.  A member
         whose horizon passes ``horizon`` (twice the time its slowest mode needs to settle) stops
         there unstable: its network is numerically singular, with no stable state to reach."""
         o = self.options
@@ -240,6 +258,7 @@ class Hopfield(Solver):
         # an adaptive integrator cannot resolve changes below its own relative tolerance
         tolerance = max(o["state_tolerance"], o["rtol"]) if o["integrator"] == "dopri5" else o["state_tolerance"]
         tau, chunk = 0.0, 1.0
+        reached = torch.zeros(size, dtype=c.dtype, device=c.device)  # network time integrated, per member
         for _ in range(o["max_doublings"] + 1):
             budget = o["max_steps"] - int(work[active].max())
             stepped = advance(u, tau, chunk, active, budget)
@@ -255,11 +274,12 @@ class Hopfield(Solver):
             v = g(u)
             work += cost * active
             stable |= active & done
+            reached = torch.where(active, tau + chunk, reached)
             tau, chunk = tau + chunk, tau + chunk
             active &= ~done & (horizon > tau)
             if not bool(active.any()):
                 break
-        return v, work, stable
+        return v, work, stable, reached
 
     def _advance(self, torch, state, A, I, M, c, R, g):
         """``advance(u, tau, h, active, budget) -> (u at tau + h, work per member)`` or None when
@@ -285,6 +305,8 @@ class Hopfield(Solver):
             return advance
         if method == "exponential":
             return lambda u, tau, h, active, budget: self._rosenbrock(torch, u, h, active, A, I, M, c, g)
+        if method == "implicit":
+            return self._implicit(torch, M, c)
         if method in STEP_SIZE:
             def advance(u, tau, h, active, budget):
                 steps = max(1, math.ceil(h / STEP_SIZE[method]))
@@ -318,6 +340,43 @@ class Hopfield(Solver):
             except _StepBudgetExceeded:
                 return None
             return y, calls[0]
+        return advance
+
+    def _implicit(self, torch, M, c):
+        """Extrapolated backward Euler on the linear network du/dtau = M u + c, one step size per
+        member: a step of dt is compared with two of dt/2 (their difference estimates the local
+        error) and 2 (two halves) - (one step) taken, second order; accepted where the estimate is
+        within step_rtol |u| + atol |c|, dt then changing by 0.9 / error^(1/3), at most 4 times.
+        L-stable, so the fast modes never limit the step, only the accuracy of the live ones; the
+        stable state is the method's exact fixed point (M u + c = 0) whatever the step, so the
+        transient needs only a circuit simulator's accuracy (step_rtol 1e-3, SPICE's reltol)."""
+        o = self.options
+        eye = torch.eye(c.shape[1], dtype=c.dtype, device=c.device)
+        held = {"dt": torch.full(c.shape[:1], 1.0, dtype=c.dtype, device=c.device)}
+
+        def solve(u, dt):
+            return torch.linalg.solve(eye - dt[:, None, None] * M, u + dt[:, None] * c)
+
+        def advance(u, tau, h, active, budget):
+            left = torch.where(active, torch.full_like(held["dt"], h), 0.0)
+            work = torch.zeros(c.shape[0], dtype=torch.int64, device=c.device)
+            scale = o["atol"] * torch.linalg.vector_norm(c, dim=1)
+            while bool((left > 0).any()):
+                if int(work.max()) >= budget:
+                    return None
+                moving = left > 0
+                dt = torch.where(moving, torch.minimum(held["dt"], left), 0.0)
+                whole, half = solve(u, dt), solve(solve(u, dt / 2), dt / 2)
+                extrapolated = 2 * half - whole  # second order, and still L-stable
+                error = torch.linalg.vector_norm(half - whole, dim=1) / (
+                    o["step_rtol"] * torch.linalg.vector_norm(extrapolated, dim=1) + scale)
+                accept = moving & (error <= 1)
+                u = torch.where(accept[:, None], extrapolated, u)
+                left = torch.where(accept, left - dt, left)
+                factor = (0.9 / error.clamp_min(1e-12) ** (1 / 3)).clamp(0.2, 4.0)
+                held["dt"] = torch.where(moving, dt * factor, held["dt"])
+                work += moving
+            return u, work
         return advance
 
     def _rosenbrock(self, torch, u, h, active, A, I, M, c, g):

@@ -52,7 +52,7 @@ def test_the_quickstart_summary_fits_100_columns_one_line_per_variant_and_backen
 
 def test_configs_are_found_by_name_and_listed_with_their_question(capsys):
     assert set(shipped_configs()) == {"paper_simulation", "paper_experiment", "noise_robustness",
-                                      "runtime_scaling", "design_study"}
+                                      "runtime_scaling", "design_study", "efficiency"}
     assert find_config("design_study") == shipped_configs()["design_study"]
     with pytest.raises(InputError, match=r"no_such: no such config file or shipped config \(shipped: design_study"):
         find_config("no_such")

@@ -251,3 +251,20 @@ def test_hopfield_batch_runs_on_one_cpu_thread_and_restores_it(monkeypatch, smal
     threads = torch.get_num_threads()
     solvers.get_solver("hopfield").solve_batch([small, small])
     assert seen == [1] and torch.get_num_threads() == threads
+
+
+def test_implicit_integrator_steps_the_stiff_network_to_the_direct_solution():
+    """Extrapolated backward Euler with error control steps in network time (no matrix
+    exponential) and still settles: its stable state is the exact equilibrium, in a few hundred
+    steps per network where explicit steps would need the stiffness's worth."""
+    data = simulate(paper_spec(gauge=True, seed=0, touches_per_plane=20, encoder_noise=1e-5))
+    problem = build_problem(data.nominal, data.planes, data.touches, free="all", ridge=1e-2)
+    reference = solvers.get_solver("lm").solve(problem)
+    result = solvers.get_solver("hopfield", integrator="implicit").solve(problem)
+    assert result.ok, result.message
+    assert np.linalg.norm(result.x - reference.x) <= 1e-6 * np.linalg.norm(reference.x)
+    info = result.info
+    assert all(info["inner_stable"]) and min(info["network_time"]) > 1e3
+    assert max(info["inner_steps"]) < 1000 < max(info["stiffness"])
+    with pytest.raises(InputError, match="implicit integrator steps the linear network"):
+        solvers.get_solver("hopfield", integrator="implicit", sigmoid=1.0)

@@ -39,15 +39,7 @@ def add_arguments(parser) -> None:
     add_input_arguments(parser, None, f"{WEIGHTED_FORMULATION} when a noise flag is given, else "
                         f"{DEFAULT_FORMULATION}; {WEIGHTED_FORMULATION} without one estimates the noise "
                         "from the residuals of an unweighted fit")
-    noise = parser.add_argument_group("noise model (any of them makes the weighted fit the default)")
-    noise.add_argument("--encoder-noise", type=float, metavar="SIGMA",
-                       help="standard deviation of each joint reading, in the robot file's angle unit")
-    noise.add_argument("--probe-step", type=float, metavar="STEP",
-                       help="the probe's retract step along the normal, in the length unit: the recorded "
-                            "touch lies uniformly within one step (variance STEP^2/12); 0.1 for the "
-                            "paper's 1 mm approach / 0.1 mm retract")
-    noise.add_argument("--repeatability", type=float, metavar="SIGMA",
-                       help="standard deviation of the probe's trigger point, in the length unit")
+    add_noise_arguments(parser, "noise model (any of them makes the weighted fit the default)")
     parser.add_argument("--solver", default=DEFAULT_SOLVER,
                         help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
     parser.add_argument("--free", default="auto",
@@ -122,6 +114,19 @@ def parse_free(text: str):
     return names
 
 
+
+
+def add_noise_arguments(parser, title: str) -> None:
+    """The noise model's flags (shared by calibrate and plan)."""
+    noise = parser.add_argument_group(title)
+    noise.add_argument("--encoder-noise", type=float, metavar="SIGMA",
+                       help="standard deviation of each joint reading, in the robot file's angle unit")
+    noise.add_argument("--probe-step", type=float, metavar="STEP",
+                       help="the probe's retract step along the normal, in the length unit: the recorded "
+                            "touch lies uniformly within one step (variance STEP^2/12); 0.1 for the "
+                            "paper's 1 mm approach / 0.1 mm retract")
+    noise.add_argument("--repeatability", type=float, metavar="SIGMA",
+                       help="standard deviation of the probe's trigger point, in the length unit")
 
 
 NOISE_FLAGS = {"--encoder-noise": "encoder_noise", "--probe-step": "probe_step", "--repeatability": "repeatability"}

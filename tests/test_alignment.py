@@ -1,0 +1,79 @@
+"""Held-out position metrics that cannot flatter: the joint alignment over exactly what plane
+data cannot fix (fitted on configurations apart from the test set) ignores any move along those
+directions and sees every identifiable error; raw errors and per-class parameter errors beside it."""
+
+import numpy as np
+import pytest
+
+from planecal import solvers
+from planecal.experiments import metrics
+from planecal.models.identifiability import identifiable_problem
+from planecal.models.simulate import paper_spec, simulate
+
+
+def fitted(gauge: bool):
+    ds = simulate(paper_spec(gauge=gauge, seed=5, touches_per_plane=25, encoder_noise=1e-5, test_configurations=60))
+    problem, full, _ = identifiable_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane")
+    return ds, full, solvers.get_solver("lm").solve(problem).robot
+
+
+def moved(robot, **changes):
+    p = robot.parameters.copy()
+    names = robot.parameter_names
+    for name, delta in changes.items():
+        p[names.index(name)] += delta
+    return robot.with_parameters(p)
+
+
+def scaled(robot, s):
+    return robot.with_parameters(np.where(robot.is_length, s * robot.parameters, robot.parameters))
+
+
+@pytest.mark.parametrize("gauge", [False, True])
+def test_moving_along_an_unidentifiable_direction_leaves_the_metric_unchanged(gauge):
+    ds, full, estimate = fitted(gauge)
+    score = lambda robot: metrics.identifiable_position_rms(full, robot, ds.actual, ds.test_q, ds.align_q)  # noqa: E731
+    base = score(estimate)
+    assert 1e-3 < base < 0.05
+    moves = [moved(estimate, d1=5.0), moved(estimate, d1=-5.0), moved(estimate, d2=3.0, d3=-3.0),
+             moved(estimate, alpha6=0.05)]
+    if not gauge:  # the length scale is free only without a gauge
+        moves += [scaled(estimate, 0.97), scaled(estimate, 1.05)]
+    for robot in moves:
+        assert score(robot) == pytest.approx(base, rel=1e-6, abs=1e-9)
+
+
+def test_an_identifiable_error_raises_the_metric():
+    """With a gauge, shrinking every length by 3 % is an error the data fix: it shows, as does an
+    error of one identifiable parameter; the raw and scale figures beside it see the shrink."""
+    ds, full, estimate = fitted(gauge=True)
+    score = lambda robot: metrics.identifiable_position_rms(full, robot, ds.actual, ds.test_q, ds.align_q)  # noqa: E731
+    base = score(estimate)
+    assert score(scaled(estimate, 0.97)) > 100 * base
+    assert score(moved(estimate, a2=0.5)) > 5 * base
+    shrunk = scaled(estimate, 0.97)
+    assert metrics.length_scale_error(shrunk, ds.actual, ds.test_q) == pytest.approx(-0.03, abs=1e-3)
+    raw = metrics.translation_removed_rms(estimate, ds.actual, ds.test_q, ds.align_q)
+    assert metrics.translation_removed_rms(shrunk, ds.actual, ds.test_q, ds.align_q) > 10 * raw
+    # d1 is a pure translation along z: removing the translation removes it from the raw error too
+    assert metrics.translation_removed_rms(moved(estimate, d1=5.0), ds.actual, ds.test_q, ds.align_q) == \
+        pytest.approx(raw, rel=1e-9)
+
+
+def test_exact_identification_scores_at_the_floor():
+    """Noise-free paper data, the paper's aligned differences: the alignment leaves nothing
+    (the old metric's ~1e-3 mm floor came from its own linearisation)."""
+    ds = simulate(paper_spec(seed=0, probe_step=1e-9, test_configurations=60))
+    problem, full, _ = identifiable_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference")
+    estimate = solvers.get_solver("lm").solve(problem).robot
+    assert metrics.identifiable_position_rms(full, estimate, ds.actual, ds.test_q, ds.align_q) < 2e-4
+
+
+def test_parameter_error_per_class_in_length_units_and_mrad():
+    ds, full, _ = fitted(gauge=True)
+    errors = metrics.identifiable_parameter_error(full, moved(ds.actual, a2=0.2), ds.actual)
+    assert errors["param_error_lengths"] == pytest.approx(0.2, rel=0.05)  # a2 is identifiable
+    assert errors["param_error_angles"] < 1e-3 * errors["param_error_lengths"] * 1e3
+    errors = metrics.identifiable_parameter_error(full, moved(ds.actual, alpha2=1e-3), ds.actual)
+    assert errors["param_error_angles"] == pytest.approx(1.0, rel=0.05)  # mrad
+    assert errors["param_error_lengths"] < 0.05
