@@ -6,22 +6,23 @@
   after-calibration curve on its own scale.
 * ``fig4``: the paper's Fig. 4: differences between consecutive test touches on the same plane
   (the x component on the X plane, ...) as predicted before and after calibration.
-* ``accuracy_vs_noise``: median held-out position error (band: interquartile range) against the
-  noise axis, one line per back-end.
+* ``accuracy_vs_noise``: against the noise axis, the median held-out position error (band:
+  interquartile range) and, below, the RMS identifiable parameter error over seeds beside the
+  Cramér–Rao bound (black line), one line per back-end.
+* ``accuracy_by_setting``: one panel per variant, the median held-out position error of each of
+  its settings per back-end (the design study's figure).
 * ``runtime_vs_touches``: median solve time (and setup, dotted) against the number of touches,
-  log-log.
+  log-log, with each back-end's fitted growth exponent (slope) in the legend.
 
-The per-touch figures show the report's figure solver on the first seed of each variant's
-first setting (one file per variant).  They re-simulate the trial (a pure function of setting
-and seed) and rebuild the calibrated robot from the identified errors stored in the row, so
-they need no solver.  The reference planes are those the calibrated model reports (as for
-Table 3).
+The per-touch figures (:mod:`.touch_plots`) are drawn for the first seed of each variant's first
+setting, one file per variant, from the report's figure solver (the default back-end ``lm``
+unless ``[report] figure_solver`` names another); the caption says which other back-ends agree.
 """
 
 from __future__ import annotations
 
-import json
 import re
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -32,12 +33,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from planecal.models.simulate import simulate  # noqa: E402
+from planecal.models.formatting import format_setting, format_significant  # noqa: E402
 
-from . import metrics  # noqa: E402
 from .runs import CONVERGED  # noqa: E402
-from .schema import Config, Setting  # noqa: E402
+from .schema import Config  # noqa: E402
 from .tables import ordered, varying  # noqa: E402
+from .touch_plots import PER_TOUCH, per_touch_figure  # noqa: E402
 
 STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9, "axes.titlesize": 10,
          "legend.fontsize": 8}
@@ -51,14 +52,15 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
     paths = []
     with plt.rc_context(STYLE):
         for name in config.report.figures:
-            if name in ("fig3", "fig4"):
-                for variant, setting, row in _figure_rows(frame, config):
+            if name in PER_TOUCH:
+                for variant, setting, rows in _figure_rows(frame, config):
                     path = folder / (f"{name}.png" if variant == "default" else f"{name}_{_slug(variant)}.png")
-                    if (fig3 if name == "fig3" else fig4)(setting, row, path):
+                    if per_touch_figure(PER_TOUCH[name], setting, rows, path):
                         paths.append(path)
             elif len(frame):
                 path = folder / f"{name}.png"
-                if {"accuracy_vs_noise": accuracy_vs_noise, "runtime_vs_touches": runtime_vs_touches}[name](
+                if {"accuracy_vs_noise": accuracy_vs_noise, "runtime_vs_touches": runtime_vs_touches,
+                        "accuracy_by_setting": accuracy_by_setting}[name](
                         frame, config, path):
                     paths.append(path)
     return paths
@@ -69,157 +71,165 @@ def _slug(text: str) -> str:
 
 
 def _figure_rows(frame, config: Config):
-    """(variant, setting, row) of the figure solver, first seed, first setting of each variant."""
+    """(variant, setting, rows) for the first seed of each variant's first setting: the rows with
+    identified errors, the figure solver's first."""
+    shown = config.report.figure_solver
     for variant in dict.fromkeys(s.variant for s in config.settings):
         setting = next(s for s in config.settings if s.variant == variant)
-        rows = frame[(frame["setting_id"] == setting.setting_id) & (frame["solver"] == config.report.figure_solver)
-                     & (frame["seed"] == config.seeds[0])] if len(frame) else frame
-        if len(rows) and isinstance(rows.iloc[0]["identified"], str):
-            yield variant, setting, rows.iloc[0]
-
-
-def _models(setting: Setting, row):
-    """The re-simulated data set and the calibrated robot of ``row``."""
-    ds = simulate(setting.simulation_spec(int(row["seed"])))
-    identified = json.loads(row["identified"])
-    errors = np.array([identified[n] for n in ds.nominal.parameter_names])
-    return ds, ds.nominal.with_parameters(ds.nominal.parameters + errors)
-
-
-def _title(setting: Setting, row, what: str) -> str:
-    parts = [] if setting.variant == "default" else [f"variant: {setting.variant}"]
-    if setting["formulation"] not in setting.variant:
-        parts.append(f"formulation: {setting['formulation']}")
-    parts += [f"back-end: {row['solver']}", f"seed {int(row['seed'])}"]
-    status = "" if row["status"] == CONVERGED else f" [{row['status']}]"
-    return f"{what}\n{' · '.join(parts)}{status}"
-
-
-def _block_axes(ax, labels, axis_names, named=True):
-    """Vertical separators and (if ``named``) block names for consecutive plane blocks."""
-    edges = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    bounds = np.concatenate([[0], edges, [len(labels)]])
-    for e in edges:
-        ax.axvline(e + 0.5, color="0.6", lw=0.8)
-    for lo, hi in zip(bounds[:-1], bounds[1:]) if named else ():
-        ax.text((lo + hi) / 2 + 0.5, 1.0, f"{labels[lo]} plane ({axis_names[lo]})", transform=ax.get_xaxis_transform(),
-                ha="center", va="bottom", fontsize=8, color="0.3")
-
-
-def _axis_names(reference, labels, prefix: str) -> np.ndarray:
-    names = {}
-    for label, (normal, _) in reference.items():
-        k = metrics.axis_of(normal)
-        names[label] = f"{prefix}{metrics.AXES[k]}" if k is not None else f"{prefix}n"
-    return np.array([names[label] for label in labels])
-
-
-def _before_after(path, title, x, before, after, labels, axis_names, ylabel, xlabel, unit):
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, height_ratios=(3, 2))
-    top.plot(x, before, "--", color="tab:red", lw=1.1, label="before calibration (nominal model)")
-    top.plot(x, after, "-", color="tab:blue", lw=1.3, label="after calibration")
-    top.set_ylabel(f"{ylabel} ({unit})")
-    _block_axes(top, labels, axis_names)
-    top.set_title(title, pad=16)
-    bottom.plot(x, after, "-", color="tab:blue", lw=1.1, marker=".", ms=3)
-    bottom.set_ylabel(f"after calibration ({unit})")
-    bottom.set_xlabel(xlabel)
-    _block_axes(bottom, labels, axis_names, named=False)
-    for ax in (top, bottom):
-        ax.set_xlim(0.5, len(x) + 0.5)
-    fig.legend(*top.get_legend_handles_labels(), loc="lower center", ncol=2, frameon=False)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def fig3(setting: Setting, row, path) -> bool:
-    ds, calibrated = _models(setting, row)
-    reference = metrics.reference_planes(calibrated, ds.touches, ds.planes)
-    before = metrics.axis_deviations(ds.nominal, ds.touches, reference)
-    after = metrics.axis_deviations(calibrated, ds.touches, reference)
-    labels = ds.touches.labels
-    unit = ds.nominal.length_unit
-    _before_after(path, _title(setting, row, "Deviation of each calibration touch from its plane (Fig. 3)"),
-                  np.arange(1, len(labels) + 1), before, after, labels, _axis_names(reference, labels, "d"),
-                  "deviation from the plane", "calibration touch", unit)
-    return True
-
-
-def fig4(setting: Setting, row, path) -> bool:
-    ds, calibrated = _models(setting, row)
-    test = ds.test_touches
-    if len(test) < 2:
-        return False
-    reference = metrics.reference_planes(calibrated, ds.touches, ds.planes)
-    keep = test.labels[1:] == test.labels[:-1]
-    diffs = [np.diff(metrics.axis_deviations(robot, test, reference))[keep] for robot in (ds.nominal, calibrated)]
-    labels = test.labels[1:][keep]
-    _before_after(path, _title(setting, row, "Differences between consecutive test touches on a plane (Fig. 4)"),
-                  np.arange(1, len(labels) + 1), diffs[0], diffs[1], labels, _axis_names(reference, labels, "Δ"),
-                  "consecutive-touch difference", "test touch pair", ds.nominal.length_unit)
-    return True
+        rows = frame[(frame["setting_id"] == setting.setting_id) & (frame["seed"] == config.seeds[0])
+                     & frame["identified"].map(lambda v: isinstance(v, str))] if len(frame) else frame
+        if (rows["solver"] == shown).any():
+            yield variant, setting, pd.concat([rows[rows["solver"] == shown], rows[rows["solver"] != shown]])
 
 
 MARKERS = "osD^vxP*"
 SETUP_WORTH_SHOWING = 1e-3  # s: setups faster than this (nothing to prepare) are not drawn
 
 
-def _panels(frame: pd.DataFrame, config: Config, exclude):
-    """A figure with one panel per combination of the varying setting columns not in
-    ``exclude``; returns the figure, [(axes, title, rows)] and a (colour, marker) per back-end."""
+def _panels(frame: pd.DataFrame, config: Config, exclude, rows: int = 1):
+    """A figure with one panel (a column of ``rows`` axes) per combination of the varying setting
+    columns not in ``exclude``, three to a line; returns the figure, [(axes, title, frame rows)]
+    and a (colour, marker) per back-end.  The axes of one grid row share their y range."""
     keys = varying(frame, exclude=exclude)
     groups = list(frame.groupby(keys, sort=False)) if keys else [((), frame)]
     ncols = min(3, len(groups))
     nrows = -(-len(groups) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols + 0.6, 3.6 * nrows + 0.9), squeeze=False,
-                             sharex=True, sharey=True)
-    for ax in axes.flat[len(groups):]:
-        ax.set_visible(False)
+    fig, axes = plt.subplots(nrows * rows, ncols, figsize=(4.2 * ncols + 0.6, 3.3 * nrows * rows + 1.1),
+                             squeeze=False, sharex=True, sharey="row")
+    columns = [tuple(axes[r * rows:(r + 1) * rows, c]) for r in range(nrows) for c in range(ncols)]
+    for unused in columns[len(groups):]:
+        for ax in unused:
+            ax.set_visible(False)
     palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     styles = {s.label: (palette[i % len(palette)], MARKERS[i % len(MARKERS)]) for i, s in enumerate(config.solvers)}
-    panels = [(ax, ", ".join(map(str, v if isinstance(v, tuple) else (v,))), rows)
-              for ax, (v, rows) in zip(axes.flat, groups)]
+    panels = [(column, ", ".join(v if k == "variant" else f"{k}={format_setting(v)}"
+                                 for k, v in zip(keys, v if isinstance(v, tuple) else (v,))), group)
+              for column, (v, group) in zip(columns, groups)]
     return fig, panels, styles
 
 
-def _finish(fig, title: str, path) -> None:
-    """Shared legend below the panels, a title above, log-scale ticks that do not collide."""
+def _finish(fig, title: str, path, note: str = "", shared_legend: bool = True, outer_labels: bool = True) -> None:
+    """A title above, (if ``shared_legend``) one legend below the panels, ``note`` at the foot,
+    log-scale ticks that do not collide, (if ``outer_labels``) axis labels on the outer panels only."""
     handles = {}
     for ax in fig.axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(label, handle)
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        ax.label_outer()
-    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=min(len(handles), 6), frameon=False)
+        if outer_labels:
+            ax.label_outer()
+    lines = textwrap.wrap(note, int(fig.get_figwidth() * 16))
+    foot = (0.1 + 0.13 * len(lines)) / fig.get_figheight()
+    fig.text(0.01, 0.005, "\n".join(lines), fontsize=7.5, color="0.25", va="bottom")
+    if shared_legend:
+        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=min(len(handles), 7), frameon=False,
+                   bbox_to_anchor=(0.5, foot))
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.09, 1, 1))
+    fig.tight_layout(rect=(0, foot + (0.5 / fig.get_figheight() if shared_legend else 0.0), 1, 1))
     fig.savefig(path)
     plt.close(fig)
 
 
 def accuracy_vs_noise(frame: pd.DataFrame, config: Config, path) -> bool:
+    """Per variant (columns): held-out position error (top) and RMS identifiable parameter error
+    with the Cramér–Rao bound (bottom) against the noise axis."""
     axis = config.report.noise_axis
     if axis is None or not (frame["status"] == CONVERGED).any():
         return False
     unit = config.settings[0].robot.length_unit
     levels = np.sort(frame[axis].unique())
     noise_unit = {"noise.encoder": "rad", "noise.probe_step": unit, "noise.probe_repeatability": unit}.get(axis, "")
-    fig, panels, styles = _panels(frame, config, (axis,))
-    for ax, title, group in panels:
+    fig, panels, styles = _panels(frame, config, (axis,), rows=2)
+    for (top, bottom), title, group in panels:
         ok = group[group["status"] == CONVERGED]
         for solver, rows in ok.groupby("solver", sort=False):
             colour, marker = styles[solver]
             stats = rows.groupby(axis)["position_rms"].quantile([0.25, 0.5, 0.75]).unstack()
-            ax.plot(stats.index, stats[0.5], marker=marker, ms=4, mfc="none", color=colour, label=solver)
-            ax.fill_between(stats.index, stats[0.25], stats[0.75], color=colour, alpha=0.1)
-        ax.set_xscale("symlog", linthresh=levels[levels > 0].min() if (levels > 0).any() else 1.0)
-        ax.set_yscale("log")
-        ax.set_title(title)
-        ax.set_xlabel(axis + (f" ({noise_unit})" if noise_unit else ""))
-        ax.set_ylabel(f"held-out position RMS ({unit})")
-    _finish(fig, f"{config.name}: accuracy against noise (median over seeds, band: interquartile range)", path)
+            top.plot(stats.index, stats[0.5], marker=marker, ms=4, mfc="none", color=colour, label=solver)
+            top.fill_between(stats.index, stats[0.25], stats[0.75], color=colour, alpha=0.1)
+            rms = rows.groupby(axis)["param_error"].apply(lambda e: float(np.sqrt(np.mean(e ** 2))))
+            bottom.plot(rms.index, rms, marker=marker, ms=4, mfc="none", color=colour)
+        trials = group.drop_duplicates(["setting_id", "seed"])
+        bound = np.sqrt(trials.groupby(axis)["crb_trace"].mean())
+        bound = bound[np.isfinite(bound) & (bound > 0)]
+        bottom.plot(bound.index, bound, "-", color="black", lw=1.6, alpha=0.8, label="Cramér–Rao bound", zorder=5)
+        top.set_title(title)
+        top.set_ylabel(f"held-out position RMS ({unit})")
+        bottom.set_ylabel(f"parameter error RMS ({unit}, scaled)")
+        bottom.set_xlabel(axis + (f" ({noise_unit})" if noise_unit else ""))
+        for ax in (top, bottom):
+            ax.set_xscale("symlog", linthresh=levels[levels > 0].min() if (levels > 0).any() else 1.0)
+            ax.set_yscale("log")
+    _finish(fig, f"{config.name}: accuracy against noise", path,
+            "Top: median over seeds of the held-out position error (band: interquartile range). Bottom: RMS over "
+            "seeds of the identifiable parameter error, in scaled units (lengths in the robot's unit, angles "
+            "times the reach), and in black its Cramér–Rao bound (point-to-plane model of the simulated noise: "
+            "false triggers are outside it, so no estimator need reach it there).")
     return True
+
+
+def accuracy_by_setting(frame: pd.DataFrame, config: Config, path) -> bool:
+    """One panel per variant: each setting's median held-out position error (bars: interquartile
+    range over converged seeds), one marker per back-end; "none converged" where none did."""
+    if not (frame["status"] == CONVERGED).any():
+        return False
+    unit = config.settings[0].robot.length_unit
+    variants = list(dict.fromkeys(frame["variant"]))
+    ncols = min(3, len(variants))
+    nrows = -(-len(variants) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.4 * ncols + 0.6, 3.6 * nrows + 1.4), squeeze=False,
+                             sharey=True)
+    for ax in axes.flat[len(variants):]:
+        ax.set_visible(False)
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    solvers = [s.label for s in config.solvers]
+    for ax, variant in zip(axes.flat, variants):
+        rows = frame[frame["variant"] == variant]
+        keys = varying(rows)
+        if {"planes", "n_planes"} <= set(keys):  # the count reads shorter than the list of labels
+            keys.remove("planes")
+        settings = list(dict.fromkeys(rows["setting_id"]))
+        firsts = [rows[rows["setting_id"] == sid].iloc[0] for sid in settings]
+        for j, solver in enumerate(solvers):
+            ok = rows[(rows["solver"] == solver) & (rows["status"] == CONVERGED)]
+            stats = ok.groupby("setting_id")["position_rms"].quantile([0.25, 0.5, 0.75]).unstack()
+            stats = stats.reindex(settings)
+            x = np.arange(len(settings)) + 0.12 * (j - (len(solvers) - 1) / 2)
+            ax.errorbar(x, stats[0.5], yerr=[stats[0.5] - stats[0.25], stats[0.75] - stats[0.5]],
+                        fmt=MARKERS[j % len(MARKERS)], color=palette[j % len(palette)], ms=4, mfc="none",
+                        capsize=2, label=solver)
+        for i, sid in enumerate(settings):
+            if not (rows.loc[rows["setting_id"] == sid, "status"] == CONVERGED).any():
+                ax.text(i, 0.03, "none\nconverged", transform=ax.get_xaxis_transform(), ha="center",
+                        fontsize=7, color="tab:red")
+        labels = [", ".join(format_setting(r[k]) for k in keys) or variant for r in firsts]
+        ax.set_xticks(np.arange(len(settings)), labels, rotation=30 if max(map(len, labels)) > 6 else 0,
+                      ha="right" if max(map(len, labels)) > 6 else "center", fontsize=7.5)
+        ax.set_xlim(-0.6, len(settings) - 0.4)
+        ax.set_yscale("log")
+        ax.set_title(variant)
+        ax.set_xlabel(", ".join(keys))
+        ax.set_ylabel(f"held-out position RMS ({unit})")
+    _finish(fig, f"{config.name}: accuracy per setting", path,
+            "Median over converged seeds of the held-out tip position error (after moving each estimate along "
+            "the directions the data cannot identify); bars: interquartile range.", outer_labels=False)
+    return True
+
+
+# The growth exponent of solve time is fitted over the sizes within this factor of the largest
+# (the large-problem regime; at small sizes fixed per-call costs flatten the curve).
+SLOPE_RANGE = 100.0
+
+
+def growth_exponent(touches, seconds) -> tuple[float, tuple[float, float]]:
+    """Least-squares slope of log(seconds) on log(touches) over the sizes within SLOPE_RANGE of
+    the largest (NaN with fewer than two), and the range of sizes it is fitted over."""
+    touches, seconds = np.asarray(touches, float), np.asarray(seconds, float)
+    keep = (touches >= touches.max() / SLOPE_RANGE) & (seconds > 0)
+    fitted = (float(touches[keep].min()), float(touches[keep].max())) if keep.any() else (np.nan, np.nan)
+    if keep.sum() < 2:
+        return float("nan"), fitted
+    return float(np.polyfit(np.log(touches[keep]), np.log(seconds[keep]), 1)[0]), fitted
 
 
 def runtime_vs_touches(frame: pd.DataFrame, config: Config, path) -> bool:
@@ -227,11 +237,13 @@ def runtime_vs_touches(frame: pd.DataFrame, config: Config, path) -> bool:
     if not len(ok) or ok["n_touches"].nunique() < 2:
         return False
     fig, panels, styles = _panels(ok, config, ("touches_per_plane", "test_touches_per_plane"))
-    for ax, title, group in panels:
+    for (ax,), title, group in panels:
         for solver, rows in group.groupby("solver", sort=False):
             colour, marker = styles[solver]
             stats = rows.groupby("n_touches")[["solve_time", "setup_time"]].median()
-            ax.plot(stats.index, stats["solve_time"], marker=marker, ms=4, mfc="none", color=colour, label=solver)
+            slope, fitted = growth_exponent(stats.index, stats["solve_time"])
+            ax.plot(stats.index, stats["solve_time"], marker=marker, ms=4, mfc="none", color=colour,
+                    label=f"{solver}: slope {format_significant(slope, 2)}")
             if stats["setup_time"].max() > SETUP_WORTH_SHOWING:
                 ax.plot(stats.index, stats["setup_time"], ":", color=colour, lw=1.2)
         ax.set_xscale("log")
@@ -239,5 +251,8 @@ def runtime_vs_touches(frame: pd.DataFrame, config: Config, path) -> bool:
         ax.set_title(title)
         ax.set_xlabel("number of calibration touches")
         ax.set_ylabel("median time (s)")
-    _finish(fig, f"{config.name}: runtime against problem size (solid: solve, dotted: setup where > 1 ms)", path)
+        ax.legend(loc="lower right", frameon=False, title_fontsize=7.5,
+                  title=f"slope of log solve time, fitted over {fitted[0]:,.0f}–{fitted[1]:,.0f} touches")
+    _finish(fig, f"{config.name}: runtime against problem size (solid: solve, dotted: setup where > 1 ms)", path,
+            shared_legend=False)
     return True

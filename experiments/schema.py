@@ -20,7 +20,7 @@ from .runs import SETTING_COLUMNS
 
 FREE_CHOICES = ("identifiable", "all")
 TABLES = ("accuracy", "noise", "runtime", "parameters", "table3")
-FIGURES = ("fig3", "fig4", "accuracy_vs_noise", "runtime_vs_touches")
+FIGURES = ("fig3", "fig4", "accuracy_vs_noise", "accuracy_by_setting", "runtime_vs_touches")
 DEFAULT_PLANES = (
     {"label": "X", "normal": [1.0, 0.0, 0.0], "offset": 500.0},
     {"label": "Y", "normal": [0.0, 1.0, 0.0], "offset": 500.0},

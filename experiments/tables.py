@@ -25,6 +25,7 @@ import pandas as pd
 from planecal.models.files import write_atomically
 from planecal.models.formatting import format_number
 
+from .calibration import DEFAULT_SOLVER
 from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 from .runs import CONVERGED, SETTING_COLUMNS, SKIPPED
 from .schema import Config
@@ -233,11 +234,33 @@ def parameters_table(frame: pd.DataFrame, config: Config) -> Table:
         held = [n for n in names if n not in free]
         notes.append(f"{variant or 'this setting'} ({row['formulation']}, {row['status']}): held at nominal "
                      f"(–): {', '.join(held) or 'none'}; unidentifiable: "
-                     f"{row['unidentifiable'] if isinstance(row['unidentifiable'], str) else 'none'}")
-    note = (f"Back-end {solver}, seed {picks[0][1]['seed'] if picks else '–'}. 'expected' is the induced error "
-            "moved along the unidentifiable directions until the held parameters are zero: what an exact "
+                     f"{row['unidentifiable'] if isinstance(row['unidentifiable'], str) else 'none'}; "
+                     + _agreement(frame, row, robot))
+    seed = picks[0][1]["seed"] if picks else "–"
+    note = (f"Back-end {solver} ({figure_solver_reason(solver)}), seed {seed}. 'expected' is the induced "
+            "error moved along the unidentifiable directions until the held parameters are zero: what an exact "
             "identification with that free set recovers.\n" + "\n".join(f"- {n}" for n in notes))
     return Table("parameters", "Induced and identified parameter errors (Table 2 analogue)", table, note)
+
+
+def figure_solver_reason(solver: str) -> str:
+    """Why the figures and per-trial tables show ``solver``."""
+    return "the default back-end" if solver == DEFAULT_SOLVER else "the config's [report] figure_solver"
+
+
+def _agreement(frame: pd.DataFrame, row: pd.Series, robot) -> str:
+    """How far the other converged back-ends' identified errors (same trial) are from ``row``'s:
+    the largest difference over the lengths and over the angles."""
+    others = frame[(frame["setting_id"] == row["setting_id"]) & (frame["seed"] == row["seed"])
+                   & (frame["solver"] != row["solver"]) & (frame["status"] == CONVERGED)]
+    if not len(others) or not isinstance(row["identified"], str):
+        return "no other converged back-end to compare"
+    names = np.array(robot.parameter_names)
+    mine = np.array([json.loads(row["identified"])[n] for n in names])
+    gaps = np.abs(np.array([[json.loads(v)[n] for n in names] for v in others["identified"]]) - mine).max(axis=0)
+    length, angle = gaps[robot.is_length].max(), gaps[~robot.is_length].max()
+    return (f"the other converged back-ends ({', '.join(others['solver'])}) differ from these identified errors "
+            f"by at most {format_number(length, 2)} {robot.length_unit} and {format_number(angle, 2)} rad")
 
 
 def _first_rows(frame: pd.DataFrame, config: Config, solver: str) -> list[tuple[str, pd.Series]]:
@@ -272,8 +295,8 @@ def table3_table(frame: pd.DataFrame, config: Config) -> Table:
     unit = config.settings[0].robot.length_unit
     note = (f"|dx|, |dy|, |dz| ({unit}) of the test touches on the planes perpendicular to x, y, z from the "
             "plane positions the calibrated model reports (the paper's reference), with the nominal (before) "
-            f"and the calibrated (after) model; our rows ({solver}; the other back-ends' are in runs.csv) are "
-            "means over converged seeds.")
+            f"and the calibrated (after) model; our rows ({solver}, {figure_solver_reason(solver)}; the other "
+            "back-ends' are in runs.csv) are means over converged seeds.")
     return Table("table3", "Accuracy on test touches (Table 3 analogue)", table, note)
 
 

@@ -4,9 +4,11 @@ configs found by name and listed, and configs written in planes.yaml's shapes.""
 import re
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 
-from planecal.experiments import cli, summary
+from planecal.experiments import cli, plots, summary, touch_plots
 from planecal.experiments.config import find_config, load_config, shipped_configs
 from planecal.experiments.progress import duration
 from planecal.experiments.runs import RunsFile
@@ -48,6 +50,17 @@ def test_the_quickstart_summary_fits_100_columns_one_line_per_variant_and_backen
     first = table[1].split()  # aligned-difference, lm: every seed converges, the error in nm
     assert first[:3] == ["aligned-difference", "lm", "10/10"] and first[4] == "nm" and first[6] == "ms"
     assert "runs/paper_simulation/tables/accuracy.md (also .csv, .tex)" in text
+
+
+def test_a_swept_variant_gets_a_heading_and_one_block_per_setting():
+    config = load_config("noise_robustness")
+    frame = RunsFile(RESULTS / "noise_robustness" / "runs.csv").frame()
+    lines = summary.summary_lines(frame, config)
+    assert max(map(len, lines)) <= summary.WIDTH
+    variants = list(dict.fromkeys(s.variant for s in config.settings))
+    assert len(lines) == 1 + len(variants) + len(config.settings) * len(config.solvers)
+    assert lines[1] == variants[0] and lines[2].split()[:2] == ["noise.encoder=0", "lm"]
+    assert lines[2 + len(config.solvers)].split()[0] == "noise.encoder=1e-05"
 
 
 def test_configs_are_found_by_name_and_listed_with_their_question(capsys):
@@ -111,3 +124,53 @@ def test_bad_planes_yaml_shapes_name_the_field(tmp_path, text, field):
     path.write_text(text)
     with pytest.raises(InputError, match=re.escape(f"bad.toml, field '{field}'")):
         load_config(path)
+
+
+def test_growth_exponent_is_fitted_over_the_large_sizes():
+    touches = np.array([10, 100, 1000, 10000, 100000])
+    seconds = 1e-6 * touches ** 1.5 + 1e-4  # a fixed cost that flattens the small sizes
+    slope, fitted = plots.growth_exponent(touches, seconds)
+    assert fitted == (1000, 100000) and slope == pytest.approx(1.5, abs=0.05)
+    assert np.isnan(plots.growth_exponent([10, 100000], [1.0, 2.0])[0])  # one size in range: no slope
+
+
+def test_the_caption_names_the_backends_that_agree_to_plotting_precision():
+    curve = np.sin(np.arange(40.0)) * 1e-5  # mm
+    rows = pd.DataFrame({"solver": ["lm", "lstsq", "huber", "osqp"], "seed": 0,
+                         "status": ["converged", "converged", "converged", "failed"]})
+    after = {"lm": curve, "lstsq": curve + 1e-9, "huber": curve * 1.1, "osqp": curve * 3}
+    caption = touch_plots._agreement(rows.iloc[0], after, rows, "mm")
+    assert caption.startswith("Drawn: back-end lm (the default back-end), seed 0. lstsq draw the same")
+    assert "Not drawn, as they differ: huber (by up to 1.00 nm)." in caption and "osqp" not in caption
+
+
+def test_per_touch_axes_are_in_the_unit_that_makes_plain_tick_labels():
+    assert touch_plots._unit_for(np.array([2e-5, -4.2e-5]), "mm") == ("nm", 1e6)
+    assert touch_plots._unit_for(np.array([12.0, -25.0]), "mm") == ("mm", 1.0)
+
+
+SWEEP = """
+name = "sweep"
+touches_per_plane = 6
+test_configurations = 10
+seeds = 1
+[noise]
+probe_step = 1.0
+[sweep]
+noise.encoder = [0.0, 1e-4]
+touches_per_plane = [6, 12]
+[solvers.lm]
+[report]
+tables = ["noise", "runtime"]
+figures = ["accuracy_vs_noise", "runtime_vs_touches"]
+"""
+
+
+def test_a_sweep_draws_accuracy_with_the_bound_and_runtime_with_slopes(tmp_path, capsys):
+    (tmp_path / "sweep.toml").write_text(SWEEP.replace("touches_per_plane = 6\n", "", 1))
+    assert cli.main(["run", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert max(len(line) for line in out.splitlines() if str(tmp_path) not in line) <= summary.WIDTH
+    assert "2 figure(s) in" in out
+    for name in ("accuracy_vs_noise", "runtime_vs_touches"):
+        assert (tmp_path / "out" / "figures" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
