@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import textwrap
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import matplotlib
@@ -32,8 +33,8 @@ class PerTouch:
     """What a per-touch figure draws: ``curve(ds, robot, reference)`` and the labels of its points."""
 
     title: str
-    curve: object
-    labels: object
+    curve: Callable  # (data set, robot, reference planes) -> one value per point
+    labels: Callable  # data set -> the plane label of each point
     prefix: str
     ylabel: str
     xlabel: str
