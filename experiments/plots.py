@@ -21,7 +21,6 @@ unless ``[report] figure_solver`` names another); the caption says which other b
 
 from __future__ import annotations
 
-import re
 import textwrap
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from planecal.models.files import file_slug  # noqa: E402
 from planecal.models.formatting import format_setting, format_significant  # noqa: E402
 
 from .runs import CONVERGED  # noqa: E402
@@ -40,8 +40,9 @@ from .schema import Config  # noqa: E402
 from .tables import ordered, varying  # noqa: E402
 from .touch_plots import PER_TOUCH, per_touch_figure  # noqa: E402
 
-STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9, "axes.titlesize": 10,
-         "legend.fontsize": 8}
+# text.parse_math off: names from the user's files ("a$\\frac$b") are drawn as written, not as TeX
+STYLE = {"text.parse_math": False, "figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9,
+         "axes.titlesize": 10, "legend.fontsize": 8}
 
 
 def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
@@ -54,7 +55,7 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
         for name in config.report.figures:
             if name in PER_TOUCH:
                 for variant, setting, rows in _figure_rows(frame, config):
-                    path = folder / (f"{name}.png" if variant == "default" else f"{name}_{_slug(variant)}.png")
+                    path = folder / (f"{name}.png" if variant == "default" else f"{name}_{file_slug(variant)}.png")
                     if per_touch_figure(PER_TOUCH[name], setting, rows, path):
                         paths.append(path)
             elif len(frame):
@@ -64,10 +65,6 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
                         frame, config, path):
                     paths.append(path)
     return paths
-
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^0-9A-Za-z]+", "_", text).strip("_")
 
 
 def _figure_rows(frame, config: Config):
