@@ -21,6 +21,7 @@ unless ``[report] figure_solver`` names another); the caption says which other b
 
 from __future__ import annotations
 
+import math
 import textwrap
 from pathlib import Path
 
@@ -105,6 +106,20 @@ def _panels(frame: pd.DataFrame, config: Config, exclude, rows: int = 1):
     return fig, panels, styles
 
 
+SUPERSCRIPTS = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def power_of_ten(value: float, _position=None) -> str:
+    """A log axis's decade tick as plain text (10⁻⁵, 10⁰, 0; "" between decades): STYLE turns
+    mathtext off, so matplotlib's own $10^{-5}$ labels would show as written."""
+    if value == 0:
+        return "0"
+    exponent = round(math.log10(abs(value)))
+    if not math.isclose(abs(value), 10.0 ** exponent, rel_tol=1e-9):
+        return ""
+    return ("−" if value < 0 else "") + "10" + str(exponent).translate(SUPERSCRIPTS)
+
+
 def _finish(fig, title: str, path, note: str = "", shared_legend: bool = True, outer_labels: bool = True) -> None:
     """A title above, (if ``shared_legend``) one legend below the panels, ``note`` at the foot,
     log-scale ticks that do not collide, (if ``outer_labels``) axis labels on the outer panels only."""
@@ -112,7 +127,10 @@ def _finish(fig, title: str, path, note: str = "", shared_legend: bool = True, o
     for ax in fig.axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(label, handle)
-        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+            if scale in ("log", "symlog"):
+                axis.set_major_formatter(matplotlib.ticker.FuncFormatter(power_of_ten))
+                axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         if outer_labels:
             ax.label_outer()
     lines = textwrap.wrap(note, int(fig.get_figwidth() * 16))

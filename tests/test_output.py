@@ -144,6 +144,11 @@ def test_the_caption_names_the_backends_that_agree_to_plotting_precision():
     assert "Not drawn, as they differ: huber (by up to 1.00 nm)." in caption and "osqp" not in caption
 
 
+def test_log_ticks_are_plain_text_powers_of_ten():
+    assert [plots.power_of_ten(v) for v in (1e-5, 1.0, 1e3, 0.0, -1e-2, 3e-5)] == ["10⁻⁵", "10⁰", "10³", "0",
+                                                                                    "−10⁻²", ""]
+
+
 def test_per_touch_axes_are_in_the_unit_that_makes_plain_tick_labels():
     assert touch_plots._unit_for(np.array([2e-5, -4.2e-5]), "mm") == ("nm", 1e6)
     assert touch_plots._unit_for(np.array([12.0, -25.0]), "mm") == ("mm", 1.0)
