@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from planecal.models.files import write_atomically
-from planecal.models.formatting import format_number
+from planecal.models.formatting import format_column, format_number
 
 from .calibration import DEFAULT_SOLVER
 from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
@@ -53,7 +53,8 @@ class Table:
 
 def _cells(frame: pd.DataFrame, escape=lambda text: text) -> tuple[list[str], list[list[str]], list[bool]]:
     header = [escape(str(c)) for c in frame.columns]
-    rows = [[escape(format_number(v)) for v in row] for row in frame.itertuples(index=False)]
+    columns = [format_column(frame[c].tolist()) for c in frame.columns]
+    rows = [[escape(column[i]) for column in columns] for i in range(len(frame))]
     numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in frame.columns]
     return header, rows, numeric
 

@@ -34,6 +34,17 @@ def format_number(value, digits: int = 4) -> str:
     return str(value)
 
 
+def format_column(values, digits: int = 4) -> list[str]:
+    """One table column by :func:`format_number`, but in one notation: if any of its floats needs
+    scientific notation, all of them get it (``8.365e-07`` beside ``2.336e-01``, never beside
+    ``0.2336``)."""
+    floats = [float(v) for v in values if isinstance(v, (float, np.floating)) and math.isfinite(v) and v != 0]
+    if not any(abs(v) < 1e-3 or abs(v) >= 1e5 for v in floats):
+        return [format_number(v, digits) for v in values]
+    return [f"{float(v):.{digits - 1}e}" if isinstance(v, (float, np.floating)) and math.isfinite(v) and v != 0
+            else format_number(v, digits) for v in values]
+
+
 def format_setting(value) -> str:
     """A setting's value as short as it reads exactly (1e-05, 0.5, 40, a name), "–" if missing."""
     if _missing(value):

@@ -13,7 +13,7 @@ from planecal.experiments.config import find_config, load_config, shipped_config
 from planecal.experiments.progress import duration
 from planecal.experiments.runs import RunsFile
 from planecal.models.errors import InputError
-from planecal.models.formatting import format_length, format_milliseconds, format_significant
+from planecal.models.formatting import format_column, format_length, format_milliseconds, format_significant
 
 RESULTS = Path(__file__).parents[1] / "results"
 
@@ -30,6 +30,12 @@ def test_significant_figures_never_use_an_exponent(value, digits, text):
     (0.02, "m", "20.0 mm"), (3.0, "in", "3.00 in"), (None, "mm", "–")])
 def test_lengths_are_shown_in_the_unit_that_reads_as_a_plain_number(value, unit, text):
     assert format_length(value, unit) == text
+
+
+def test_a_table_column_keeps_one_notation():
+    assert format_column([8.27e-07, 0.4332, float("nan"), 0.0]) == ["8.270e-07", "4.332e-01", "–", "0"]
+    assert format_column([0.006949, 0.1193, 4]) == ["0.006949", "0.1193", "4"]
+    assert format_column(["lm", 3]) == ["lm", "3"]
 
 
 def test_durations():
