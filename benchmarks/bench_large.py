@@ -1,80 +1,98 @@
-"""Large touch sets: time and memory of a calibration as the number of touches grows.
+"""Large touch sets: the whole ``planecal calibrate`` process, its time and peak memory.
 
-    python benchmarks/bench_large.py [--per-plane 400 4000 40000] [--solvers lm osqp]
+    python benchmarks/bench_large.py [--per-plane 30000 250000] [--repeats 7 3] [--data DIR]
 
-Three base-aligned planes plus a gauge plane (the paper setup scaled up), point-to-plane.  Each
-(size, back-end) runs in a fresh process so its peak resident memory is its own; the table gives
-setup (problem building: kinematics, identifiability, plane fits) and solve time apart, the peak
-memory traced during build + solve (numpy allocations, tracemalloc) and the process's peak RSS,
-plus each quantity relative to the smallest size, so growth reads as a ratio.
+Three base-aligned planes plus a gauge plane (the paper setup scaled up, encoder noise 1e-5 rad),
+written as the files a user brings; then, per size, ``--repeats`` interleaved runs of three fresh
+processes: ``planecal calibrate`` (lm, point-to-plane, the default free set, summary printed),
+and two references on the same files: the floor (the interpreter importing the calibrate
+command and reading the touches with ``pandas.read_csv``, nothing checked or solved) and the
+first version's way of reading (``csv.reader`` and a Python float per cell).  Printed: medians of
+wall time and peak resident memory (``wait4``, per process), the ratio of calibrate to each
+reference measured in the same run, and the issue 14 targets (120 000 touches: 1 s and
+0.5 GiB; 1 000 000: 8 s and 2 GiB).  On a machine shared with other work read the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import resource
+import os
+import statistics
 import subprocess
 import sys
+import tempfile
 import time
-import tracemalloc
+from pathlib import Path
 
-TARGET_SECONDS, TARGET_GIB = 2.0, 2.0  # issue 6, at 120 000 touches, for lm and osqp
+TARGETS = {120_000: (1.0, 0.5), 1_000_000: (8.0, 2.0)}  # touches: (seconds, GiB)
+
+FLOOR = """
+import sys, pandas
+import planecal.experiments.commands.calibrate
+pandas.read_csv(sys.argv[1])
+"""
+
+PYTHON_CSV = """
+import csv, sys
+import planecal.experiments.commands.calibrate
+with open(sys.argv[1], newline="") as handle:
+    rows = list(csv.reader(handle))
+values = [[float(cell) for cell in row[1:]] for row in rows[1:]]
+"""
 
 
-def measure(per_plane: int, solver: str) -> dict:
-    """Simulate, build and solve once in this process; return times and memory."""
-    from planecal import solvers
-    from planecal.models.problem import build_problem
+def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
     from planecal.models.simulate import paper_spec, simulate
 
-    data = simulate(paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0))
-    backend = solvers.get_solver(solver)
-    tracemalloc.start()
+    target = directory / f"paper-{per_plane}"
+    if not (target / "touches.csv").exists():
+        simulate(paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0,
+                            test_configurations=1)).write(target)
+    return {name: target / name for name in ("robot.yaml", "touches.csv", "planes.yaml")}
+
+
+def run(argv: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak resident GiB of one fresh process."""
     start = time.perf_counter()
-    problem = build_problem(data.nominal, data.planes, data.touches)
-    built = time.perf_counter()
-    result = backend.solve(problem)
-    done = time.perf_counter()
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    return {"touches": len(data.touches), "solver": solver, "status": result.status.value,
-            "iterations": result.iterations, "build s": built - start, "solve s": done - built,
-            "traced peak MiB": peak / 2**20,
-            "max RSS MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(process.pid, 0)
+    wall = time.perf_counter() - start
+    process.returncode = os.waitstatus_to_exitcode(status)
+    if process.returncode:
+        raise SystemExit(f"{' '.join(argv)} failed: {process.stderr.read().decode()}")
+    return wall, usage.ru_maxrss / 2**20
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--per-plane", type=int, nargs="+", default=[300, 3000, 30000])
-    parser.add_argument("--solvers", nargs="+", default=["lm", "osqp"])
-    parser.add_argument("--child", nargs=2, metavar=("PER_PLANE", "SOLVER"), help=argparse.SUPPRESS)
+    parser.add_argument("--per-plane", type=int, nargs="+", default=[30000, 250000])
+    parser.add_argument("--repeats", type=int, nargs="+", default=[7, 3], help="per size (the last repeats)")
+    parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "planecal-bench-large")
     args = parser.parse_args(argv)
-    if args.child:
-        print(json.dumps(measure(int(args.child[0]), args.child[1])))
-        return
-    import pandas as pd
-
-    rows = []
-    for solver in args.solvers:
-        for per_plane in args.per_plane:
-            out = subprocess.run([sys.executable, __file__, "--child", str(per_plane), solver],
-                                 capture_output=True, text=True, check=True)
-            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    table = pd.DataFrame(rows)
-    for col in ("solve s", "traced peak MiB"):
-        first = table.groupby("solver")[col].transform("first")
-        table[f"{col} / smallest"] = table[col] / first
-    table["touches / smallest"] = table["touches"] / table.groupby("solver")["touches"].transform("first")
-    with pd.option_context("display.width", 200, "display.max_columns", 20, "display.float_format", "{:.3g}".format):
-        print(table.to_string(index=False))
-    largest = table[table["touches"] == table["touches"].max()]
-    for _, row in largest.iterrows():
-        total = row["build s"] + row["solve s"]
-        ok = total < TARGET_SECONDS and row["max RSS MiB"] < TARGET_GIB * 1024
-        print(f"{row['solver']} at {row['touches']} touches: build + solve {total:.2f} s, peak RSS "
-              f"{row['max RSS MiB'] / 1024:.2f} GiB -> {'meets' if ok else 'MISSES'} the "
-              f"{TARGET_SECONDS:g} s / {TARGET_GIB:g} GiB target")
+    args.data.mkdir(parents=True, exist_ok=True)
+    for k, per_plane in enumerate(args.per_plane):
+        files = write_data(per_plane, args.data)
+        touches = 4 * per_plane
+        commands = {
+            "calibrate": [sys.executable, "-m", "planecal.experiments.cli", "calibrate", str(files["robot.yaml"]),
+                          str(files["touches.csv"]), "--planes", str(files["planes.yaml"]), "--solver", "lm"],
+            "floor (imports + pandas.read_csv)": [sys.executable, "-c", FLOOR, str(files["touches.csv"])],
+            "csv.reader + float per cell": [sys.executable, "-c", PYTHON_CSV, str(files["touches.csv"])],
+        }
+        samples = {name: [] for name in commands}
+        for _ in range(args.repeats[min(k, len(args.repeats) - 1)]):
+            for name, command in commands.items():  # interleaved: load from other work hits all alike
+                samples[name].append(run(command))
+        wall = {name: statistics.median(s[0] for s in runs) for name, runs in samples.items()}
+        memory = {name: statistics.median(s[1] for s in runs) for name, runs in samples.items()}
+        print(f"{touches} touches, median of {len(samples['calibrate'])} interleaved runs:")
+        for name in commands:
+            ratio = "" if name == "calibrate" else f"  calibrate / this {wall['calibrate'] / wall[name]:.2f}"
+            print(f"  {name:36s} {wall[name]:7.2f} s  {memory[name]:5.2f} GiB{ratio}")
+        if touches in TARGETS:
+            seconds, gib = TARGETS[touches]
+            ok = wall["calibrate"] <= seconds and memory["calibrate"] <= gib
+            print(f"  target {seconds:g} s and {gib:g} GiB: {'met' if ok else 'MISSED'} on this machine now")
 
 
 if __name__ == "__main__":

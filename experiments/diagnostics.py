@@ -15,7 +15,7 @@ from planecal.models.data import MIN_TOUCHES_PER_PLANE, PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
-from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
+from planecal.models.kinematics import TOOL_NAMES, Robot, forward_kinematics, tip_jacobian
 from planecal.models.planes import fit_planes
 from planecal.models.numerics import mad_sigma, numerical_rank
 from planecal.models.problem import Problem, build_problem
@@ -115,7 +115,8 @@ class Findings:
         """The flagged touches (largest first), then the largest other residuals, MAX_SUSPECTS at least."""
         flagged = np.flatnonzero(self.flagged)
         flagged = flagged[np.argsort(-np.abs(self.screened[flagged]))]
-        others = [i for i in np.argsort(-np.abs(self.after)) if not self.flagged[i]]
+        order = np.argsort(-np.abs(self.after))
+        others = order[~self.flagged[order]]
         return np.concatenate([flagged, others[:max(0, MAX_SUSPECTS - len(flagged))]]).astype(int)
 
     @property
@@ -132,22 +133,23 @@ class Findings:
 
 def plane_residuals(robot: Robot, planes, touches: TouchSet) -> np.ndarray:
     """Signed distance of each touch's tip from its plane fitted to these touches."""
-    return plane_deviations(robot, touches, fit_planes(robot, planes, touches))
+    tips = forward_kinematics(robot, touches.q)
+    return plane_deviations(robot, touches, fit_planes(robot, planes, touches, tips), tips)
 
 
 def covariance(problem: Problem, x) -> tuple[np.ndarray, float, int]:
     """Covariance of the scaled unknowns, sigma^2 (J'J + L)^+ J'J (J'J + L)^+ (= sigma^2 (J'J)^-1
     without a ridge), with sigma^2 = |r|^2 / (N - n); unidentified combinations get infinite variance."""
-    r, J = problem.residual_jacobian(x)
-    dof = len(r) - problem.n_unknowns
-    sigma2 = float(r @ r) / dof
+    factor = problem.factor(x, triangular=True)
+    dof = problem.n_residuals - problem.n_unknowns
+    sigma2 = factor.rss / dof
     # the SVD of the small R factor (n x n): same singular values and right vectors, never an N x N U
-    R = np.linalg.qr(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), mode="r")
+    R = np.linalg.qr(np.vstack([factor.R, np.diag(np.sqrt(problem.ridge))]), mode="r")
     _, s, Vt = np.linalg.svd(R)
     rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
     V, Vnull = Vt[:rank].T, Vt[rank:].T
     inverse = (V / s[:rank] ** 2) @ V.T
-    cov = sigma2 * inverse @ (J.T @ J) @ inverse
+    cov = sigma2 * inverse @ factor.gram @ inverse
     cov[np.linalg.norm(Vnull, axis=1) > 1e-6] = np.inf
     return cov, float(np.sqrt(sigma2)), dof
 

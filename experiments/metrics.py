@@ -10,6 +10,7 @@ from planecal.models.data import TouchSet
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, structural_jacobian
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.numerics import fit_plane, numerical_rank, project_out
+from planecal.models.planes import touch_rows
 from planecal.models.problem import Problem, build_problem
 
 
@@ -23,13 +24,13 @@ def rms(values) -> float:
     return float(np.sqrt(np.mean(values ** 2 if values.ndim == 1 else np.sum(values ** 2, axis=-1))))
 
 
-def plane_deviations(robot: Robot, touches: TouchSet, planes=None) -> np.ndarray:
+def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) -> np.ndarray:
     """Signed distance of each touch's predicted tip from its plane: the given ``{label: (normal,
-    offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches."""
-    tips = forward_kinematics(robot, touches.q)
+    offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches.
+    ``tips``: the touches' tips with ``robot``, where known."""
+    tips = forward_kinematics(robot, touches.q) if tips is None else tips
     out = np.empty(len(touches))
-    for label in dict.fromkeys(touches.labels):
-        rows = touches.labels == label
+    for label, rows in touch_rows(touches).items():
         normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
         out[rows] = tips[rows] @ normal - offset
     return out

@@ -10,6 +10,7 @@ import numpy as np
 import yaml
 
 from .errors import InputError
+from .fastcsv import read_clean
 from .files import ANGLE_UNITS, write_atomically
 from .yamlio import check_keys, line_of, number, read_yaml
 
@@ -156,6 +157,14 @@ def load_joints(path, *, n_joints: int, angle_unit: str = "rad") -> np.ndarray:
 
 def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_per_plane=0) -> TouchSet:
     file = str(path)
+    needed = (["plane"] if with_plane else []) + [f"q{j + 1}" for j in range(n_joints)]
+    clean = read_clean(path, needed, "plane" if with_plane else None)
+    if clean is not None and not _extra_joints(clean[0], n_joints):
+        _, labels, q, lines = clean
+        touches = TouchSet(labels if with_plane else np.full(len(q), ""), q * ANGLE_UNITS[angle_unit], file, lines)
+        if with_plane:
+            _check_plane_labels(touches, planes, min_per_plane)
+        return touches
     try:
         handle = open(path, newline="", encoding="utf-8-sig")  # a spreadsheet's byte-order mark is no column
     except OSError as exc:
@@ -167,9 +176,8 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
         raise InputError("file is empty", file=file)
     header_line, header = rows[0]
     header = [h.strip() for h in header]
-    needed = (["plane"] if with_plane else []) + [f"q{j + 1}" for j in range(n_joints)]
     missing = [h for h in needed if h not in header]
-    extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
+    extra_q = _extra_joints(header, n_joints)
     joints = f"the robot has {n_joints} joints" + (f" but the header has {', '.join(extra_q)}" if extra_q else "")
     if missing:
         hint = f"; {joints}" if any(h != "plane" for h in missing) or extra_q else ""
@@ -204,6 +212,11 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
     return touches
 
 
+def _extra_joints(header: list[str], n_joints: int) -> list[str]:
+    """Joint columns of the header beyond the robot's joints."""
+    return [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
+
+
 def _write_joint_csv(path, q, angle_unit, labels=None) -> None:
     from_rad = 1.0 / ANGLE_UNITS[angle_unit]
     header = [f"q{j + 1}" for j in range(q.shape[1])]
@@ -216,7 +229,8 @@ def _write_joint_csv(path, q, angle_unit, labels=None) -> None:
 def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plane: int) -> None:
     """Every label defined in the planes file (checked first, so a mistyped label is reported as
     such) and enough touches on every plane."""
-    order = list(map(str, dict.fromkeys(touches.labels)))
+    names, first = np.unique(touches.labels, return_index=True)
+    order = [str(names[k]) for k in np.argsort(first)]  # in order of appearance
     for label in order if planes is not None else ():
         if label not in planes.planes:
             rows = touches.indices_of(label)

@@ -59,6 +59,7 @@ class Formulation:
     name: ClassVar[str]
     degree: ClassVar[int]  # r(s x_lengths) = s^degree r(x): the residual's homogeneity in length
     estimates_planes: ClassVar[bool] = False  # whether plane normals / offsets are unknowns
+    per_touch: ClassVar[bool] = False  # one residual per touch (touch_residual, touch_jacobian)
 
     def __init__(self, robot: Robot, touches: TouchSet, layout: TouchGroups):
         self.layout = layout
@@ -183,7 +184,7 @@ class PointToPlane(Formulation):
     """The signed distance of each touch's tip from its plane, whose unknown normal and offset
     are unknowns of the problem."""
 
-    name, degree, estimates_planes = "point-to-plane", 1, True
+    name, degree, estimates_planes, per_touch = "point-to-plane", 1, True, True
 
     @property
     def n_residuals(self) -> int:
@@ -200,11 +201,23 @@ class PointToPlane(Formulation):
         return stacked[order if xp is NUMPY_XP else order.tolist()]
 
     def jacobian(self, problem, x, tips, J, normals):
-        along = _jacobian_along(problem, J, np.array(normals, dtype=float)[self.layout.touch_group])
-        jac = np.zeros((self.n_residuals, problem.n_unknowns))
-        jac[:, :problem.n_params] = along.T
+        return self.touch_jacobian(problem, x, slice(None), tips, J, normals)
+
+    def touch_residual(self, index, tips, normals, offsets) -> np.ndarray:
+        """The residuals of the touches ``index`` (one per touch, in touch order) from their tips
+        (m, 3); the same arithmetic as :meth:`residual_from_tips`, so the same numbers."""
+        group = self.layout.touch_group[index]
+        n = np.array(normals, dtype=float)[group]
+        return (n[:, 0] * tips[:, 0] + n[:, 1] * tips[:, 1] + n[:, 2] * tips[:, 2]
+                - (np.asarray(offsets, dtype=float)[group] + self.layout.touch_shift[index]))
+
+    def touch_jacobian(self, problem, x, index, tips, J, normals) -> np.ndarray:
+        """The Jacobian rows of the touches ``index`` given their tips (m, 3) and tip Jacobian."""
+        group = self.layout.touch_group[index]
+        jac = np.zeros((len(group), problem.n_unknowns))
+        jac[:, :problem.n_params] = _jacobian_along(problem, J, np.array(normals, dtype=float)[group]).T
         for g, grp in enumerate(self.layout.groups):
-            rows = self.layout.group_rows[g]
+            rows = np.flatnonzero(group == g)
             if g in problem.normal_slot:
                 k = problem.n_params + problem.normal_slot[g]
                 t1, t2 = grp.tangents

@@ -73,13 +73,18 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
 
     The matrix is returned as its R factor (at most n_unknowns rows, the same Gram matrix, hence
     the same singular values, right singular vectors and pivoted-QR order), so the analysis
-    costs one QR of the tall Jacobian whatever the number of touches."""
+    costs one QR of the tall Jacobian whatever the number of touches: the problem's
+    :meth:`~.spec.Problem.factor`, which the solver and the covariance share."""
     x = problem.x0 if x is None else np.asarray(x)
-    r, J = problem.residual_jacobian(x)
-    symmetries = problem.symmetry_directions(x, r)
-    G = np.array([g for _, _, g in symmetries]).T
-    R = np.linalg.qr(np.hstack([J, G]), mode="r")
-    RJ, RG = R[:, :J.shape[1]], R[:, J.shape[1]:]
+    factor = problem.factor(x, triangular=True)
+    symmetries = problem.symmetry_directions(x, problem.residual(x))
+    n = problem.n_unknowns
+    if len(symmetries) == 1:  # length scaling alone, g = degree r: the factor of [J | r] is that of [J | G]
+        RJ, RG = factor.R, factor.z[:, None] * problem.formulation_rule.degree
+    else:
+        r, J = problem.residual_jacobian(x)
+        R = np.linalg.qr(np.hstack([J, np.array([g for _, _, g in symmetries]).T]), mode="r")
+        RJ, RG = R[:, :n], R[:, n:]
     _, s, Vt = np.linalg.svd(RJ)  # small (at most n_unknowns rows): all of Vt, also when rows < columns
     exact_null = Vt[numerical_rank(s, rank_tolerance):].T
     V = np.array([v - exact_null @ (exact_null.T @ v) for _, v, _ in symmetries]).T
@@ -176,4 +181,5 @@ def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, form
     else:
         names = free
     problem = Problem(robot, planes, touches, formulation, list(names), ridge, bounds, full.groups)
+    problem.start_from(full)
     return problem, full, report

@@ -3,6 +3,8 @@ report and the back-ends: one home each."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
@@ -42,3 +44,15 @@ def project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 def mad_sigma(r: np.ndarray) -> float:
     """MAD estimate of the standard deviation of ``r`` (0 when more than half are equal)."""
     return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
+
+
+def one_blas_thread():
+    """A context running BLAS on one thread (through threadpoolctl, where it is installed): the
+    products and QRs of narrow blocks here gain little from threads, and on a machine whose
+    cores are busy the threads spin against each other (a calibration ran 2-5x slower so on the
+    shared 2-core machine)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")

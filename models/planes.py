@@ -49,11 +49,11 @@ def touch_rows(touches: TouchSet) -> dict[str, np.ndarray]:
     return {str(labels[i]): np.flatnonzero(labels == labels[i]) for i in sorted(first)}
 
 
-def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet) -> list[PlaneGroup]:
+def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -> list[PlaneGroup]:
     """Planes tied by gauges form one group, fitted to the touches' tips with ``robot``; each
     member's shift along the group normal follows the gauges from the first member, a gauge's
     distance counting along its first plane's normal (so antiparallel faces of a block subtract).
-    Groups with no touch are left out."""
+    Groups with no touch are left out.  ``tips``: the touches' tips with ``robot``, where known."""
     rows_of = touch_rows(touches)
     for label in rows_of:
         if label not in planes.planes:
@@ -63,7 +63,7 @@ def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet) -> list[Plan
     for g in planes.gauges:
         links[g.first].append((g.second, g, 1.0))
         links[g.second].append((g.first, g, -1.0))
-    tips = forward_kinematics(robot, touches.q)
+    tips = forward_kinematics(robot, touches.q) if tips is None else tips
     groups, seen = [], set()
     for start in planes.labels:
         if start in seen:
@@ -143,11 +143,12 @@ def tilted_normal(group: PlaneGroup, u, v, sqrt=np.sqrt) -> list:
     return [w[c] / norm for c in range(3)]
 
 
-def fit_planes(robot: Robot, planes: PlaneSet, touches: TouchSet) -> dict[str, tuple[np.ndarray, float]]:
+def fit_planes(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -> dict[str, tuple[np.ndarray, float]]:
     """``{label: (unit normal, offset)}`` of every plane in a touched group: least squares through
-    the touches' tips with ``robot``, the planes file's known normals, offsets and gauges held."""
+    the touches' tips with ``robot`` (``tips``, where known), the planes file's known normals,
+    offsets and gauges held."""
     fits = {}
-    for grp in plane_groups(robot, planes, touches):
+    for grp in plane_groups(robot, planes, touches, tips):
         normal = np.array(grp.normal if grp.normal_known else tilted_normal(grp, 0.0, 0.0), dtype=float)
         fits.update({label: (normal.copy(), float(grp.offset) + grp.shifts[label]) for label in grp.labels})
     return fits

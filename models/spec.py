@@ -17,9 +17,30 @@ import numpy as np
 
 from .data import PlaneSet, TouchSet
 from .errors import InputError
+from .factor import Factor, FactorBuilder, factor_of
 from .formulations import NUMPY_XP, formulation_class
-from .kinematics import Robot, forward_kinematics, tip_jacobian
+from .kinematics import CHUNK, Robot, forward_kinematics, tip_jacobian
+from .numerics import one_blas_thread
 from .planes import PlaneGroup, TouchGroups, plane_groups, tilted_normal
+
+
+class Memo:
+    """The values at the last ``size`` points x (and, kept apart, at the point ``keep`` marks)."""
+
+    def __init__(self, size: int):
+        self.size, self.recent, self.kept = size, {}, {}
+
+    def get(self, x):
+        key = np.asarray(x, dtype=float).tobytes()
+        return self.kept.get(key, self.recent.get(key))
+
+    def put(self, x, value, keep: bool = False) -> None:
+        key = np.asarray(x, dtype=float).tobytes()
+        store = self.kept if keep else self.recent
+        store.pop(key, None)
+        store[key] = value
+        while len(self.recent) > self.size:
+            del self.recent[next(iter(self.recent))]
 
 
 class Problem:
@@ -39,7 +60,9 @@ class Problem:
         self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
         self.free_names = list(free_names)
         self.p0 = robot.parameters
-        self._last_residual = None
+        # the residuals and factors last evaluated: a solver ends at one of its last two points, and
+        # the shared checks, the covariance and the report then reuse them (x0's is kept too)
+        self._residuals, self._factors = Memo(3), Memo(4)
         self.reach = robot.reach
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
@@ -187,15 +210,17 @@ class Problem:
 
     def residual(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
-        if self._last_residual is not None and np.array_equal(self._last_residual[0], x):
-            return self._last_residual[1].copy()
+        known = self._residuals.get(x)
+        if known is not None:
+            return known.copy()
         return self._remember(x, self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q,
                                                                               self.parameters_at(x))))
 
     def _remember(self, x, r):
-        """Keep the last residual evaluated: solvers end where they last evaluated, and the shared
-        checks then score that point again without another kinematics pass."""
-        self._last_residual = (x.copy(), r.copy())
+        """Keep the residual evaluated (with the last few and x0's): solvers end where they last
+        evaluated or one step before, and the shared checks then score that point again without
+        another kinematics pass."""
+        self._residuals.put(x, r.copy(), keep=not x.any())
         return r
 
     def residual_at_tips(self, x, tips) -> np.ndarray:
@@ -214,6 +239,42 @@ class Problem:
         normals, offsets = self.plane_state(x[self.n_params:])
         r = self.residual_from_tips(tips.T, normals, offsets)
         return r, self.formulation_rule.jacobian(self, x, tips, J, normals)
+
+    def factor(self, x, triangular: bool = False) -> Factor:
+        """The normal equations at x, with the R factor of [J | r] where ``triangular``
+        (:mod:`.factor`), built touch chunk by touch chunk where the formulation has one residual
+        per touch, so the Jacobian is never held whole.  The last few are kept, as residuals are."""
+        x = np.asarray(x, dtype=float)
+        known = self._factors.get(x)
+        if known is not None and (known.top is not None or not triangular):
+            return known
+        with one_blas_thread():
+            result = self._factor(x, triangular)
+        self._factors.put(x, result, keep=not x.any())
+        return result
+
+    def _factor(self, x, triangular: bool) -> Factor:
+        rule = self.formulation_rule
+        if not rule.per_touch:  # a residual spans several touches: factor the whole Jacobian
+            r, J = self.residual_jacobian(x)
+            return factor_of(J, r, CHUNK, triangular)
+        p, (normals, offsets) = self.parameters_at(x), self.plane_state(x[self.n_params:])
+        builder, parts = FactorBuilder(self.n_unknowns, triangular), []
+        for lo in range(0, len(self.touches), CHUNK):
+            index = slice(lo, lo + CHUNK)
+            tips, J = tip_jacobian(self.robot, self.touches.q[index], p)
+            parts.append(rule.touch_residual(index, tips, normals, offsets))
+            builder.add(rule.touch_jacobian(self, x, index, tips, J, normals), parts[-1])
+        self._remember(x, np.concatenate(parts))
+        return builder.factor()
+
+    def start_from(self, other: "Problem") -> None:
+        """Take the start factor of ``other``, a problem on the same robot, planes and touches
+        whose unknowns include all of this one's: at x0 both have the same residual, and this
+        one's Jacobian is a subset of the other's columns."""
+        columns = [other.unknown_names.index(name) for name in self.unknown_names]
+        self._factors.put(self.x0, other.factor(other.x0, triangular=True).select(columns), keep=True)
+        self._remember(self.x0, other.residual(other.x0))
 
     def jacobian(self, x) -> np.ndarray:
         return self.residual_jacobian(x)[1]

@@ -4,7 +4,9 @@ The fast path (``method="normal-equations"``) is an LM loop on column-scaled nor
 ``(J'J + Lambda + mu D) h = -(J'r + Lambda x)`` with ``D = diag(J'J + Lambda)``, solved by
 Cholesky, with Nielsen's gain-ratio damping update; where the scaled system is too
 ill-conditioned for normal equations it falls back to a least-squares solve of the stacked
-system.  A trial point's Jacobian is evaluated with its residual (and reused once the step is
+system.  Both come from the problem (:meth:`Problem.factor`: the Gram matrix, or the R factor
+of ``[J | r]`` for the fallback, folded touch chunk by touch chunk), so a linearisation costs
+one Jacobian pass and holds no tall Jacobian.  A trial point's Jacobian is evaluated with its residual (and reused once the step is
 accepted) unless the trial follows a rejection or the model predicts a negligible reduction;
 then the residual alone decides.  ``history`` holds the start cost and the current cost after
 every iteration (rejected trials repeat it).  ``method="minpack"`` runs SciPy's MINPACK
@@ -45,20 +47,22 @@ def minpack_status(code: int) -> tuple[Status, str]:
 
 
 class Linearisation:
-    """The scaled normal equations at one point; reused by every trial step from it."""
+    """The scaled normal equations at one point (one pass over the touches serves every trial
+    step from it); the R factor there is asked of the problem only for the lstsq fallback."""
 
-    def __init__(self, J, r, x, ridge):
-        self.J, self.r, self.x, self.ridge = J, r, x, ridge
-        self.A = J.T @ J
+    def __init__(self, problem: Problem, x, ridge):
+        self.problem, self.x, self.ridge = problem, x, ridge
+        self.factor = problem.factor(x)
+        self.A = self.factor.gram.copy()
         self.A[np.diag_indices_from(self.A)] += ridge
-        self.g = J.T @ r + ridge * x
+        self.g = self.factor.gradient + ridge * x
         diag = self.A.diagonal()
         self.s = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
         self.scaled = self.A * self.s[:, None] * self.s[None, :]
 
     def gradient_cosine(self) -> float:
         """Largest |cosine| between the augmented residual and an augmented Jacobian column."""
-        norm_r = np.sqrt(self.r @ self.r + self.x @ (self.ridge * self.x))
+        norm_r = np.sqrt(self.factor.rss + self.x @ (self.ridge * self.x))
         return float(np.max(np.abs(self.g) * self.s) / norm_r) if norm_r > 0 else 0.0
 
     def step(self, mu) -> tuple[np.ndarray, float, bool]:
@@ -72,10 +76,10 @@ class Linearisation:
                 z = scipy.linalg.cho_solve(scipy.linalg.cho_factor(M), -s * self.g)
             except np.linalg.LinAlgError:
                 fallback = True
-        if fallback:
-            root_ridge = np.sqrt(self.ridge)
-            stacked = np.vstack([self.J * s, np.diag(root_ridge * s), np.sqrt(mu) * np.eye(n)])
-            rhs = -np.concatenate([self.r, root_ridge * self.x, np.zeros(n)])
+        if fallback:  # |J h + r| = |R h + z| up to a constant: the small triangle stands for J
+            root_ridge, factor = np.sqrt(self.ridge), self.problem.factor(self.x, triangular=True)
+            stacked = np.vstack([factor.R * s, np.diag(root_ridge * s), np.sqrt(mu) * np.eye(n)])
+            rhs = -np.concatenate([factor.z, root_ridge * self.x, np.zeros(n)])
             z = scipy.linalg.lstsq(stacked, rhs, lapack_driver="gelsy")[0]
         return s * z, 0.5 * float(z @ (mu * z - s * self.g)), fallback
 
@@ -104,8 +108,8 @@ class LevenbergMarquardt(Solver):
     def _solve_normal_equations(self, problem: Problem) -> Outcome:
         o, ridge = self.options, problem.ridge
         x = problem.x0
-        r, J = problem.residual_jacobian(x)
-        here, F = Linearisation(J, r, x, ridge), problem.cost(x, residual=r)
+        here = Linearisation(problem, x, ridge)
+        F = problem.cost(x, residual=problem.residual(x))
         history, iterations, jacobians, fallbacks = [F], 0, 1, 0
         mu, nu = o["initial_damping"], 2.0
         status, message = termination("max_iterations", iterations=o["max_iterations"])
@@ -125,8 +129,9 @@ class LevenbergMarquardt(Solver):
             x_new = x + h
             # the Jacobian comes with the residual unless this trial is likely rejected or the last
             with_jacobian = accepted and predicted > o["ftol"] * F
-            r_new, J_new = (problem.residual_jacobian(x_new) if with_jacobian
-                            else (problem.residual(x_new), None))
+            if with_jacobian:
+                problem.factor(x_new)  # kept by the problem with its residual, for the Linearisation
+            r_new = problem.residual(x_new)
             iterations += 1
             jacobians += with_jacobian
             F_new = problem.cost(x_new, residual=r_new) if np.all(np.isfinite(r_new)) else np.inf
@@ -140,11 +145,9 @@ class LevenbergMarquardt(Solver):
             rho = (F - F_new) / predicted if predicted > 0 else -np.inf
             accepted = rho > 0
             if accepted:
-                if J_new is None:
-                    r_new, J_new = problem.residual_jacobian(x_new)
-                    jacobians += 1
-                x, r, F = x_new, r_new, F_new
-                here = Linearisation(J_new, r, x, ridge)
+                jacobians += not with_jacobian
+                x, F = x_new, F_new
+                here = Linearisation(problem, x, ridge)
                 mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
             else:

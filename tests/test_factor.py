@@ -1,0 +1,58 @@
+"""The streamed normal equations and R factor equal those of the whole Jacobian, and the solver,
+the identifiability analysis and the covariance share them."""
+
+import numpy as np
+import pytest
+
+from planecal.models import kinematics
+from planecal.models.factor import factor_of
+from planecal.models.identifiability import identifiable_problem
+from planecal.models.simulate import paper_spec, simulate
+from planecal.solvers import get_solver
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return simulate(paper_spec(gauge=True, touches_per_plane=15, encoder_noise=1e-5, seed=4))
+
+
+def test_chunked_factors_equal_those_of_the_whole_matrix():
+    rng = np.random.default_rng(0)
+    J, r = rng.normal(size=(103, 7)), rng.normal(size=103)
+    J[:, 6] = J[:, 0] - J[:, 1]  # an exact null direction survives the folding
+    for triangular in (True, False):
+        f = factor_of(J, r, chunk=10, triangular=triangular)
+        np.testing.assert_allclose(f.gram, J.T @ J, atol=1e-12)
+        np.testing.assert_allclose(f.gradient, J.T @ r, atol=1e-12)
+        assert f.rss == pytest.approx(r @ r, rel=1e-14)
+    f = factor_of(J, r, chunk=10, triangular=True)
+    np.testing.assert_allclose(f.top.T @ f.top, np.column_stack([J, r]).T @ np.column_stack([J, r]), atol=1e-11)
+    assert np.linalg.svd(f.R, compute_uv=False)[-1] < 1e-13 * np.linalg.norm(J, 2)
+    sub = f.select([0, 2, 5])
+    np.testing.assert_allclose(sub.gram, J[:, [0, 2, 5]].T @ J[:, [0, 2, 5]], atol=1e-12)
+
+
+@pytest.mark.parametrize("formulation", ["point-to-plane", "aligned-difference"])
+def test_problem_factor_streams_over_touch_chunks(paper, monkeypatch, formulation):
+    monkeypatch.setattr("planecal.models.spec.CHUNK", 7)  # many chunks, one partial
+    problem, full, _ = identifiable_problem(paper.nominal, paper.planes, paper.touches, formulation)
+    x = np.linspace(-0.01, 0.01, problem.n_unknowns)
+    r, J = problem.residual_jacobian(x)
+    f = problem.factor(x, triangular=True)
+    np.testing.assert_allclose(f.gram, J.T @ J, rtol=1e-10, atol=1e-8 * np.abs(J.T @ J).max())
+    np.testing.assert_allclose(f.gradient, J.T @ r, rtol=1e-10, atol=1e-8 * np.abs(J.T @ r).max())
+    np.testing.assert_array_equal(problem.residual(x), r)  # the same numbers as the whole pass
+    # the solved problem starts from the analysed one's factor, restricted to its columns
+    r0, J0 = problem.residual_jacobian(problem.x0)
+    np.testing.assert_allclose(problem.factor(problem.x0).gram, J0.T @ J0, rtol=1e-9, atol=1e-9 * np.abs(J0).max() ** 2)
+
+
+def test_lm_evaluates_at_most_one_jacobian_per_iteration(paper, monkeypatch):
+    problem, _, _ = identifiable_problem(paper.nominal, paper.planes, paper.touches, "point-to-plane")
+    passes = []
+    tip_jacobian = kinematics.tip_jacobian
+    monkeypatch.setattr("planecal.models.spec.tip_jacobian", lambda *a: passes.append(1) or tip_jacobian(*a))
+    result = get_solver("lm").solve(problem)
+    assert result.ok
+    # at most one Jacobian pass per iteration; the start's comes from the identifiability analysis
+    assert len(passes) == result.info["jacobians"] - 1 <= result.iterations

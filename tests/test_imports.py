@@ -1,0 +1,44 @@
+"""The command line loads only what a command needs: ``--help`` and a calibration with lm import
+neither torch nor cvxpy (nor casadi, nor matplotlib without --report), checked in a fresh
+interpreter so no other test's imports count."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("torch", "cvxpy", "casadi", "matplotlib")
+
+PROBE = """
+import json, sys
+from planecal.experiments import cli
+try:
+    code = cli.main(sys.argv[1:])
+except SystemExit as exc:
+    code = exc.code
+print(json.dumps({"code": code, "loaded": [m for m in %r if m in sys.modules]}))
+""" % (HEAVY,)
+
+
+def loaded_by(*argv) -> dict:
+    out = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def paper_files(tmp_path_factory):
+    from planecal.models.simulate import paper_spec, simulate
+
+    return simulate(paper_spec(gauge=True, touches_per_plane=12, seed=3)).write(tmp_path_factory.mktemp("paper"))
+
+
+def test_help_imports_no_heavy_back_end():
+    assert loaded_by("--help") == {"code": 0, "loaded": []}
+
+
+def test_calibrate_with_lm_imports_no_heavy_back_end(paper_files):
+    p = paper_files
+    probe = loaded_by("calibrate", str(p["robot.yaml"]), str(p["touches.csv"]), "--planes", str(p["planes.yaml"]),
+                      "--solver", "lm")
+    assert probe == {"code": 0, "loaded": []}
