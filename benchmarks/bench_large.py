@@ -9,7 +9,8 @@ and two references on the same files: the floor (the interpreter importing the c
 command and reading the touches with ``pandas.read_csv``, nothing checked or solved) and the
 first version's way of reading (``csv.reader`` and a Python float per cell).  Printed: medians of
 wall time and peak resident memory (``wait4``, per process), the ratio of calibrate to each
-reference measured in the same run, and the issue 14 targets (120 000 touches: 1 s and
+reference measured in the same run (CPU time, which other work on the machine inflates less than
+wall time, too), and the issue 14 targets (120 000 touches: 1 s and
 0.5 GiB; 1 000 000: 8 s and 2 GiB).  On a machine shared with other work read the ratios.
 """
 
@@ -51,8 +52,8 @@ def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
     return {name: target / name for name in ("robot.yaml", "touches.csv", "planes.yaml")}
 
 
-def run(argv: list[str]) -> tuple[float, float]:
-    """Wall seconds and peak resident GiB of one fresh process."""
+def run(argv: list[str]) -> tuple[float, float, float]:
+    """Wall seconds, CPU seconds (user + system) and peak resident GiB of one fresh process."""
     start = time.perf_counter()
     process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(process.pid, 0)
@@ -60,7 +61,7 @@ def run(argv: list[str]) -> tuple[float, float]:
     process.returncode = os.waitstatus_to_exitcode(status)
     if process.returncode:
         raise SystemExit(f"{' '.join(argv)} failed: {process.stderr.read().decode()}")
-    return wall, usage.ru_maxrss / 2**20
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 2**20
 
 
 def main(argv=None) -> None:
@@ -83,12 +84,13 @@ def main(argv=None) -> None:
         for _ in range(args.repeats[min(k, len(args.repeats) - 1)]):
             for name, command in commands.items():  # interleaved: load from other work hits all alike
                 samples[name].append(run(command))
-        wall = {name: statistics.median(s[0] for s in runs) for name, runs in samples.items()}
-        memory = {name: statistics.median(s[1] for s in runs) for name, runs in samples.items()}
+        wall, cpu, memory = ({name: statistics.median(s[k] for s in runs) for name, runs in samples.items()}
+                             for k in range(3))
         print(f"{touches} touches, median of {len(samples['calibrate'])} interleaved runs:")
         for name in commands:
-            ratio = "" if name == "calibrate" else f"  calibrate / this {wall['calibrate'] / wall[name]:.2f}"
-            print(f"  {name:36s} {wall[name]:7.2f} s  {memory[name]:5.2f} GiB{ratio}")
+            ratio = "" if name == "calibrate" else (f"  calibrate / this: wall {wall['calibrate'] / wall[name]:.2f}, "
+                                                    f"CPU {cpu['calibrate'] / cpu[name]:.2f}")
+            print(f"  {name:36s} wall {wall[name]:6.2f} s  CPU {cpu[name]:6.2f} s  {memory[name]:5.2f} GiB{ratio}")
         if touches in TARGETS:
             seconds, gib = TARGETS[touches]
             ok = wall["calibrate"] <= seconds and memory["calibrate"] <= gib

@@ -1,6 +1,6 @@
 """lm against lstsq on many paper trials: lm must never stop short where lstsq converges.
 
-    python benchmarks/bench_lm_stalls.py [--trials 1000] [--variant "point-to-plane + gauge"]
+    python benchmarks/bench_lm_stalls.py [--trials 1000] [--first-seed 0] [--variant "point-to-plane + gauge"]
 
 The Quickstart's setting (``experiments/configs/paper_simulation.toml``, the variant given), one
 trial per seed: both back-ends solve the same problem; printed: the count of each pair of
@@ -25,12 +25,13 @@ CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "pape
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=1000)
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--variant", default="point-to-plane + gauge")
     args = parser.parse_args(argv)
     config = load_config(CONFIG)
     setting = next(s for s in config.settings if s.variant == args.variant)
     pairs, short = collections.Counter(), []
-    for seed in range(args.trials):
+    for seed in range(args.first_seed, args.first_seed + args.trials):
         prepared = trials.prepare(dataclasses.replace(config.trials()[0], setting=setting, seed=seed))
         lm, lstsq = (get_solver(name).solve(prepared.problem) for name in ("lm", "lstsq"))
         pairs[lm.status.value, lstsq.status.value] += 1

@@ -1,11 +1,12 @@
 """A vectorised reader for the common case of a clean joint-readings CSV.
 
-:func:`read_clean` parses a file with pandas' C tokenizer and returns its columns only when
-the file is provably clean: the header on line 1, one reading per line (no blank line, no
-quoted line break), every row as wide as the header, every needed reading a finite number and
-every label a string, no field longer than the csv module takes.  Anything else returns None, and the caller's line-by-line reader, the
-one authority on what is wrong and where, reads the file instead.  So the messages naming
-file:line:field stay exactly those of that reader, and only clean files take the fast path.
+:func:`read_clean` parses a file with pandas' C tokenizer and returns its columns only when the
+file is provably clean: the header on line 1, one reading per line (no blank line, no quoted
+line break), every row as wide as the header, every needed reading a finite number and every
+label a string, no field longer than the csv module takes. Anything else returns None, and the
+caller's line-by-line reader, the one authority on what is wrong and where, reads the file
+instead. So the messages naming file:line:field stay exactly those of that reader, and only
+clean files take the fast path.
 """
 
 from __future__ import annotations

@@ -3,17 +3,17 @@
 The fast path (``method="normal-equations"``) is an LM loop on column-scaled normal equations
 ``(J'J + Lambda + mu D) h = -(J'r + Lambda x)`` with ``D = diag(J'J + Lambda)``, solved by
 Cholesky, with Nielsen's gain-ratio damping update; where the scaled system is too
-ill-conditioned for normal equations it falls back to a least-squares solve of the stacked
-system.  Both come from the problem (:meth:`Problem.factor`: the Gram matrix, or the R factor
-of ``[J | r]`` for the fallback, folded touch chunk by touch chunk), so a linearisation costs
-one Jacobian pass and holds no tall Jacobian.  A trial point's Jacobian is evaluated with its residual (and reused once the step is
-accepted) unless the trial follows a rejection or the model predicts a negligible reduction;
-then the residual alone decides.  ``history`` holds the start cost and the current cost after
-every iteration (rejected trials repeat it).  ``method="minpack"`` runs SciPy's MINPACK
-``lmder`` on the augmented residual ``[r; sqrt(Lambda) x]`` for comparison.  The damped trial
-loop is this back-end's own, not the shared re-linearise-and-step loop of :mod:`solvers.base`: a
-rejected trial re-solves from the same linearisation with more damping; its stops come from the
-shared table.
+ill-conditioned for normal equations it falls back to a least-squares solve of the stacked system.
+Both come from the problem (:meth:`Problem.factor`: the Gram matrix, or the R factor of
+``[J | r]`` for the fallback, folded touch chunk by touch chunk), so a linearisation costs one
+Jacobian pass and holds no tall Jacobian. A trial point's Jacobian is evaluated with its
+residual (and reused once the step is accepted) unless the trial follows a rejection or the
+model predicts a negligible reduction; then the residual alone decides. ``history`` holds the
+start cost and the current cost after every iteration (rejected trials repeat it).
+``method="minpack"`` runs SciPy's MINPACK ``lmder`` on the augmented residual ``[r; sqrt(Lambda)
+x]`` for comparison. The damped trial loop is this back-end's own, not the shared
+re-linearise-and-step loop of :mod:`solvers.base`: a rejected trial re-solves from the same
+linearisation with more damping; its stops come from the shared table.
 """
 
 from __future__ import annotations
