@@ -3,10 +3,10 @@
 :func:`read_clean` parses a file with pandas' C tokenizer and returns its columns only when the
 file is provably clean: the header on line 1, one reading per line (no blank line, no quoted
 line break), every row as wide as the header, every needed reading a finite number and every
-label a string, no field longer than the csv module takes. Anything else returns None, and the
-caller's line-by-line reader, the one authority on what is wrong and where, reads the file
-instead. So the messages naming file:line:field stay exactly those of that reader, and only
-clean files take the fast path.
+label a string, no reading past the bound given, no field longer than the csv module takes.
+Anything else returns None, and the caller's line-by-line reader, the one authority on what is
+wrong and where, reads the file instead. So the messages naming file:line:field stay exactly
+those of that reader, and only clean files take the fast path.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ import numpy as np
 BYTE_ORDER_MARK = b"\xef\xbb\xbf"
 
 
-def read_clean(path, needed: list[str], label_column: str | None):
+def read_clean(path, needed: list[str], label_column: str | None, bound: float):
     """``(header, labels or None, values (m, len(needed)), lines)`` of a clean file whose stripped
-    header has every name in ``needed`` (``label_column`` among them read as text), or None."""
+    header has every name in ``needed`` (``label_column`` among them read as text) and whose
+    readings are at most ``bound`` in magnitude, or None."""
     import pandas as pd
 
     try:
@@ -50,7 +51,7 @@ def read_clean(path, needed: list[str], label_column: str | None):
     if any(frame[c].str.len().max() > csv.field_size_limit() for c in texts):  # the csv module's limit
         return None
     values = frame.iloc[:, numeric].to_numpy(dtype=float)
-    if not np.isfinite(values).all():
+    if not (np.abs(values) <= bound).all():  # NaN and infinities fail too
         return None
     labels = None
     if label_column:

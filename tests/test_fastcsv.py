@@ -6,6 +6,7 @@ import pytest
 
 from planecal.models import data
 from planecal.models.data import PlaneSet, PlaneSpec, load_joints, load_touches
+from planecal.models.checks import MAX_MAGNITUDE
 from planecal.models.errors import InputError
 from planecal.models.fastcsv import read_clean
 
@@ -31,6 +32,7 @@ DIRTY = {
     "empty reading": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,,0.3"] + ROWS[3:]) + "\n",
     "nan": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,nan,0.3"] + ROWS[3:]) + "\n",
     "inf": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,0.2,-inf"] + ROWS[3:]) + "\n",
+    "past the magnitude bound": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,0.2,3e12"] + ROWS[3:]) + "\n",
     "empty label": "\n".join([HEADER] + ROWS[:2] + [",0.1,0.2,0.3"] + ROWS[3:]) + "\n",
     "label NA": "\n".join([HEADER] + ROWS[:2] + ["NA,0.1,0.2,0.3"] + ROWS[3:]) + "\n",
     "quoted line break": "\n".join([HEADER] + ROWS[:2] + ['"X\nX",0.1,0.2,0.3'] + ROWS[3:]) + "\n",
@@ -63,7 +65,7 @@ def read_both(path, monkeypatch, **kwargs):
 def test_clean_files_take_the_fast_path_with_the_same_numbers(tmp_path, monkeypatch, case):
     path = tmp_path / "t.csv"
     path.write_bytes(CLEAN[case].encode("utf-8"))
-    assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane") is not None
+    assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane", MAX_MAGNITUDE) is not None
     fast, slow = read_both(path, monkeypatch, angle_unit="deg")
     assert fast == slow and not isinstance(fast, str)
 
@@ -79,13 +81,13 @@ def test_other_files_get_the_line_by_line_readers_answer(tmp_path, monkeypatch, 
 def test_non_utf8_bytes_go_to_the_line_by_line_reader(tmp_path):
     path = tmp_path / "t.csv"
     path.write_bytes(("\n".join([HEADER] + ROWS) + "\n").encode("utf-8").replace(b"0.7", b"0\xff7"))
-    assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane") is None
+    assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane", MAX_MAGNITUDE) is None
 
 
 def test_a_field_longer_than_the_csv_limit_goes_to_the_line_by_line_reader(tmp_path):
     path = tmp_path / "t.csv"
     path.write_text(HEADER + ",note\n" + "\n".join(r + ",x" for r in ROWS[:-1]) + f"\n{ROWS[-1]}," + "x" * 131073 + "\n")
-    assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane") is None
+    assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane", MAX_MAGNITUDE) is None
 
 
 def test_joint_files_without_labels(tmp_path, monkeypatch):
