@@ -42,13 +42,20 @@ values = [[float(cell) for cell in row[1:]] for row in rows[1:]]
 """
 
 
-def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
-    from planecal.models.simulate import paper_spec, simulate
+SIMULATE = """
+import sys
+from planecal.models.simulate import paper_spec, simulate
+simulate(paper_spec(gauge=True, touches_per_plane=int(sys.argv[1]), encoder_noise=1e-5, seed=0,
+                    test_configurations=1)).write(sys.argv[2])
+"""
 
+
+def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
+    """The user's files for ``per_plane`` touches per plane, simulated in a child process: this
+    one stays small, so the processes it starts inherit no large resident image."""
     target = directory / f"paper-{per_plane}"
     if not (target / "touches.csv").exists():
-        simulate(paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0,
-                            test_configurations=1)).write(target)
+        subprocess.run([sys.executable, "-c", SIMULATE, str(per_plane), str(target)], check=True)
     return {name: target / name for name in ("robot.yaml", "touches.csv", "planes.yaml")}
 
 
