@@ -5,12 +5,14 @@ each scaled so one unit is about one length unit of tip motion (angles are multi
 robot's reach).  It yields residuals ``r(x)`` and their analytic Jacobian from its formulation
 (:mod:`.formulations`), the diagonal regulariser ``Lambda`` of the paper's eq. 8, optional box
 bounds, and maps a solution back to a robot and planes.  Every back-end minimises the same
-objective ``0.5 |r(x)|^2 + 0.5 x' Lambda x`` from ``x = 0`` (the nominal robot, fitted planes).
+objective ``0.5 |r(x)|^2 + 0.5 x' Lambda x`` from ``x0`` (0: the nominal robot, fitted planes,
+unless :meth:`Problem.started_at` moved it).
 Build one with :func:`planecal.models.problem.build_problem`.
 """
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import numpy as np
@@ -61,8 +63,9 @@ class Problem:
         self.free_names = list(free_names)
         self.p0 = robot.parameters
         # the residuals and factors last evaluated: a solver ends at one of its last two points, and
-        # the shared checks, the covariance and the report then reuse them (x0's is kept too)
+        # the shared checks, the covariance and the report then reuse them (the start's is kept too)
         self._residuals, self._factors = Memo(3), Memo(4)
+        self.start = None
         self.reach = robot.reach
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
@@ -144,7 +147,16 @@ class Problem:
 
     @property
     def x0(self) -> np.ndarray:
-        return np.zeros(self.n_unknowns)
+        """Where back-ends start: zeros (the nominal robot, fitted planes) unless :meth:`started_at` moved it."""
+        return np.zeros(self.n_unknowns) if self.start is None else self.start.copy()
+
+    def started_at(self, x) -> "Problem":
+        """This problem with back-ends starting from ``x`` (a second start, to compare minima)."""
+        moved = copy.copy(self)
+        moved.start = np.array(x, dtype=float)
+        moved._residuals, moved._factors = Memo(3), Memo(4)
+        moved.__dict__.pop("start_cost", None)
+        return moved
 
     def parameters_at(self, x) -> np.ndarray:
         p = self.p0.copy()
@@ -222,11 +234,14 @@ class Problem:
         return self._remember(x, self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q,
                                                                               self.parameters_at(x))))
 
+    def _is_start(self, x) -> bool:
+        return np.array_equal(x, self.x0)
+
     def _remember(self, x, r):
         """Keep the residual evaluated (with the last few and x0's): solvers end where they last
         evaluated or one step before, and the shared checks then score that point again without
         another kinematics pass."""
-        self._residuals.put(x, r.copy(), keep=not x.any())
+        self._residuals.put(x, r.copy(), keep=self._is_start(x))
         return r
 
     def residual_at_tips(self, x, tips) -> np.ndarray:
@@ -256,7 +271,7 @@ class Problem:
             return known
         with one_blas_thread():
             result = self._factor(x, triangular)
-        self._factors.put(x, result, keep=not x.any())
+        self._factors.put(x, result, keep=self._is_start(x))
         return result
 
     def _factor(self, x, triangular: bool) -> Factor:
