@@ -56,6 +56,10 @@ class Linearisation:
         self.A = self.factor.gram.copy()
         self.A[np.diag_indices_from(self.A)] += ridge
         self.g = self.factor.gradient + ridge * x
+        # the cost's rounding: each tip, hence residual, carries about n_joints eps reach of it, so
+        # F = |r|^2 / 2 is known to n_joints eps reach sum|r|; a smaller predicted reduction is noise
+        r = problem.residual(x)
+        self.rounding = float(problem.robot.n_joints * np.finfo(float).eps * problem.reach * np.abs(r).sum())
         diag = self.A.diagonal()
         self.s = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
         self.scaled = self.A * self.s[:, None] * self.s[None, :]
@@ -128,19 +132,21 @@ class LevenbergMarquardt(Solver):
                 break
             x_new = x + h
             # the Jacobian comes with the residual unless this trial is likely rejected or the last
-            with_jacobian = accepted and predicted > o["ftol"] * F
+            negligible = max(o["ftol"] * F, here.rounding)
+            with_jacobian = accepted and predicted > negligible
             if with_jacobian:
                 problem.factor(x_new)  # kept by the problem with its residual, for the Linearisation
             r_new = problem.residual(x_new)
             iterations += 1
             jacobians += with_jacobian
             F_new = problem.cost(x_new, residual=r_new) if np.all(np.isfinite(r_new)) else np.inf
-            # the model at an accepted point predicts under ftol: x is optimal to ftol, and a rise of
-            # the cost there is the rounding of F (|r| eps |tip|, above ftol F at the noise floor)
-            if predicted <= o["ftol"] * F and (abs(F - F_new) <= o["ftol"] * F or (accepted and F_new >= F)):
+            # the model predicts under ftol or under the cost's rounding: x is optimal to that, and a
+            # rise of the cost there is the rounding of F (above ftol F at the noise floor)
+            if predicted <= negligible and (abs(F - F_new) <= negligible or (accepted and F_new >= F)):
                 x, F = (x_new, F_new) if F_new < F else (x, F)
                 history.append(F)
-                status, message = termination("ftol")
+                status, message = termination("ftol", "the cost is at its rounding level"
+                                              if here.rounding > o["ftol"] * F else None)
                 break
             rho = (F - F_new) / predicted if predicted > 0 else -np.inf
             accepted = rho > 0

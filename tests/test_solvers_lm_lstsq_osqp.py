@@ -163,3 +163,22 @@ def test_a_partial_collapse_is_not_converged(name):
     result = get_solver(name).solve(problem)
     assert problem.length_ratio(result.x) < 0.95
     assert result.status is Status.COLLAPSED
+
+
+def test_lm_stops_converged_at_the_rounding_level_of_a_noise_free_cost():
+    """The Quickstart's point-to-plane + gauge trial of seed 814 ends at a cost of 1.6e-7, where
+    F is known only to n_joints eps reach sum|r| (~6e-8 F): lm used to grow its damping there and
+    report a stall while lstsq converged to the same cost."""
+    import dataclasses
+    from pathlib import Path
+
+    from planecal.experiments import trials
+    from planecal.experiments.config import load_config
+
+    config = load_config(Path(__file__).resolve().parents[1] / "experiments" / "configs" / "paper_simulation.toml")
+    setting = next(s for s in config.settings if s.variant == "point-to-plane + gauge")
+    problem = trials.prepare(dataclasses.replace(config.trials()[0], setting=setting, seed=814)).problem
+    lm, lstsq = get_solver("lm").solve(problem), get_solver("lstsq").solve(problem)
+    assert lstsq.ok and lm.ok, lm.message
+    assert "rounding level" in lm.message
+    assert lm.cost == pytest.approx(lstsq.cost, rel=1e-6)
