@@ -1,28 +1,42 @@
 """Where the tasks of ``planecal run`` run: here one by one, in a pool of local processes, or
-on a ``dask.distributed`` cluster; and the checks of the ``--device`` option against them."""
+on a ``dask.distributed`` cluster; and the checks of the ``--device`` option against them.
+
+Trust: a cluster's results come back pickled, and unpickling runs code, so whoever controls the
+scheduler or any worker of ``--scheduler ADDRESS`` can run code in this process (and the tasks
+sent there may be read).  Connect only to a cluster you control; across a network you do not
+trust, use a ``tls://`` address with ``--tls-ca-file``/``--tls-cert``/``--tls-key`` (Dask's
+mutual TLS: both sides prove a certificate signed by your CA, traffic is encrypted).  Serial
+runs and ``--jobs`` pools stay on this machine, and ``--scheduler local`` listens on loopback."""
 
 from __future__ import annotations
 
 import contextlib
 import functools
 import importlib.util
+import logging
 import multiprocessing
 import os
+import queue
 import re
+import signal
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from planecal.models.errors import InputError
 from planecal.solvers.base import REGISTRY
 
 from .schema import Config, supports_device
-from .trials import Task, run_task
+from .trials import Task, run_task, task_parts
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
 DASK_FIX = 'pip install -e ".[dask]"'
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
+QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
+PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
 
 
 @dataclass
@@ -41,9 +55,10 @@ def _here(fn: Callable) -> list:
 
 
 @contextlib.contextmanager
-def open_engine(scheduler: str | None, jobs: int | None) -> Iterator[Engine]:
+def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Iterator[Engine]:
     """Serial (jobs 1), a process pool (``--jobs N``), a LocalCluster (``--scheduler local``, N
-    workers, default one per core) or the cluster of an existing scheduler (its own workers)."""
+    workers, default one per core) or the cluster of an existing scheduler (its own workers,
+    reached with Dask's ``security``, see :func:`dask_security`)."""
     if scheduler is None:
         jobs = jobs or 1
         yield Engine(jobs, "this machine", _serial_results if jobs == 1 else
@@ -54,14 +69,16 @@ def open_engine(scheduler: str | None, jobs: int | None) -> Iterator[Engine]:
         workers = jobs or os.cpu_count() or 1
         # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
         loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                      protocol="tcp", scheduler_kwargs=loopback) as cluster, \
-                distributed.Client(cluster) as client:
+        with _interrupts_ignored():  # by the cluster's processes: Ctrl-C stops this one, which closes them
+            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                               host="127.0.0.1", protocol="tcp", scheduler_kwargs=loopback,
+                                               silence_logs=logging.ERROR)  # not the warnings of a cancelled task
+        with cluster, distributed.Client(cluster) as client:
             yield Engine(workers, f"a LocalCluster at {cluster.scheduler_address}",
                          lambda tasks: _dask_results(client, tasks), _here)
         return
     try:
-        client = distributed.Client(scheduler)
+        client = distributed.Client(scheduler, security=security)
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}",
                          field="--scheduler") from None
@@ -77,6 +94,29 @@ def open_engine(scheduler: str | None, jobs: int | None) -> Iterator[Engine]:
                              f"install it on every worker ({DASK_FIX})", field="--scheduler")
         yield Engine(sum(client.nthreads().values()), f"the Dask scheduler at {scheduler}",
                      lambda tasks: _dask_results(client, tasks), lambda fn: list(client.run(fn).values()))
+
+
+def dask_security(scheduler: str | None, ca_file: str | None, cert: str | None, key: str | None):
+    """Dask's TLS settings (``distributed.security.Security``, encryption required) for a
+    ``tls://`` scheduler from the CA, certificate and key files (the key may be in the
+    certificate's file), or None where none is given; checked against the address."""
+    files = {"--tls-ca-file": ca_file, "--tls-cert": cert, "--tls-key": key}
+    tls = scheduler is not None and scheduler.startswith("tls://")
+    if not any(files.values()):
+        if tls:
+            raise InputError("a tls:// scheduler needs --tls-ca-file and --tls-cert (and --tls-key unless the "
+                             "certificate's file holds it)", field="--scheduler")
+        return None
+    if not tls:
+        raise InputError(f"--tls-* options secure a tls:// scheduler address, not {scheduler!r}", field="--scheduler")
+    for flag, path in files.items():
+        if path is None and flag != "--tls-key":
+            raise InputError("is needed with a tls:// scheduler", field=flag)
+        if path is not None and not os.path.isfile(path):
+            raise InputError("no such file", file=path, field=flag)
+    from distributed.security import Security
+
+    return Security(tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key, require_encryption=True)
 
 
 def import_distributed():
@@ -96,22 +136,61 @@ def workers_missing(client, module: str) -> list[str]:
 
 def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
     for task in tasks:
-        yield run_task(task)
+        yield from task_parts(task)
 
 
 def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
+    """Each task in a worker process, which sends its rows back through a queue as they complete
+    (:func:`.trials.task_parts`), so this process saves them before the task ends."""
     if len(tasks) <= 1:  # no parallelism to gain: spare the processes' start
         yield from _serial_results(tasks)
         return
+    context = multiprocessing.get_context("spawn")
+    parts = context.Queue()
     with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(run_task, task) for task in tasks]
+            max_workers=jobs, mp_context=context, initializer=_pool_worker, initargs=(parts, os.getpid())) as pool:
+        futures = {pool.submit(_stream_task, task) for task in tasks}
+        sent = received = 0  # rows the finished tasks sent, rows taken off the queue
         try:
-            for future in as_completed(futures):
-                yield future.result()
+            while futures or received < sent:
+                try:
+                    part = parts.get(timeout=QUEUE_POLL_S)
+                except queue.Empty:
+                    finished = {f for f in futures if f.done()}
+                    sent += sum(f.result() for f in finished)  # a worker's crash is raised here
+                    futures -= finished
+                    continue
+                received += len(part)
+                yield part
         finally:
             for future in futures:
                 future.cancel()
+
+
+_parts_queue = None  # in a pool worker: where its rows go
+
+
+def _pool_worker(parts, parent: int) -> None:
+    """Set up a pool worker: its queue of rows, and a watch that ends it when the parent dies
+    (a SIGKILLed run must not leave its workers computing for nobody)."""
+    global _parts_queue
+    _parts_queue = parts
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
+
+
+def _stream_task(task: Task) -> int:
+    """Run ``task`` in a pool worker, putting its rows on the queue as they complete; their count."""
+    count = 0
+    for part in task_parts(task):
+        _parts_queue.put(part)
+        count += len(part)
+    return count
 
 
 def _dask_results(client, tasks: Sequence[Task]) -> Iterator[list[dict]]:
@@ -121,6 +200,20 @@ def _dask_results(client, tasks: Sequence[Task]) -> Iterator[list[dict]]:
             yield future.result()
     finally:
         client.cancel(futures)
+
+
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """SIGINT ignored while child processes start, so they inherit that: a Ctrl-C (sent to the
+    whole process group) then interrupts only this process, not every worker with a traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager

@@ -8,9 +8,11 @@ the workers of a ``dask.distributed`` cluster (``--scheduler``).  Where a back-e
 (``hopfield``: ``solve_batch``), the trials of one setting form one task (:func:`.trials.run_batch`) and
 that back-end solves all their problems in one call; the rows are those of solving them one by
 one (a batched row's setup and solve time are its share of the batch's).  Rows are appended and
-flushed by this process alone as tasks complete, and only whole: a re-run into the same DIR
-skips the rows already there (an interrupted sweep resumes; a batch solves only its missing
-seeds).  Then the tables and figures the config's ``[report]`` asks for are written into DIR,
+flushed by this process alone as they complete (a batch's back-end by back-end, also from
+``--jobs`` workers; from a Dask cluster when its task ends), and only whole, by one run at a time
+per DIR (a lock; pool workers end with the run): a re-run into the same DIR skips the rows
+already there (an interrupted or killed sweep resumes; a batch solves only its missing seeds).
+Without ``--out``, DIR is ``runs/`` and the config's name made a safe file name.  Then the tables and figures the config's ``[report]`` asks for are written into DIR,
 and a summary that fits 100 columns (:mod:`.summary`) is printed with the files' names.  Progress
 (:mod:`.progress`) is a bar on a terminal and a line every few seconds in a pipe or a log.
 """
@@ -26,10 +28,11 @@ from pathlib import Path
 
 from planecal.models.checks import expect_number
 from planecal.models.errors import InputError
+from planecal.models.files import file_slug
 
 from .config import load_config
-from .engines import (DASK_FIX, Engine, check_device_available, check_device_option, import_distributed,
-                      open_engine)
+from .engines import (DASK_FIX, Engine, check_device_available, check_device_option, dask_security,
+                      import_distributed, open_engine)
 from .progress import PROGRESS_EVERY_S, open_progress
 from .runs import RunsFile
 from .schema import Trial
@@ -44,8 +47,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--jobs", type=int, help="tasks run in parallel processes (default 1); with "
                         "--scheduler local, the LocalCluster's workers (default: one per core)")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="run the tasks on a dask.distributed cluster: "
-                        "its scheduler's address (tcp://host:8786), or 'local' for a LocalCluster on this "
-                        f"machine, on loopback only (needs {DASK_FIX})")
+                        "its scheduler's address (tcp://host:8786, tls://host:8786), or 'local' for a LocalCluster "
+                        f"on this machine, on loopback only (needs {DASK_FIX}).  Results come back pickled: connect "
+                        "only to a cluster you control, over tls:// across an untrusted network")
+    for flag, what in (("--tls-ca-file", "the CA that signed the cluster's certificates"),
+                       ("--tls-cert", "this client's certificate"), ("--tls-key", "its private key")):
+        parser.add_argument(flag, metavar="FILE", help=f"for a tls:// --scheduler: {what} (PEM)")
     parser.add_argument("--batch-size", type=int, metavar="N", help="at most N seeds of one setting per "
                         "batched call of a back-end that batches (hopfield) [all of the setting's seeds, "
                         "split so that every worker gets some]; 1 solves them one by one")
@@ -67,11 +74,22 @@ def main(args) -> int:
         if args.scheduler != "local" and args.jobs is not None:
             raise InputError("--jobs sets the workers of --scheduler local; an existing cluster has its own "
                              "(dask-worker --nworkers)", field="--jobs")
+    security = dask_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)
     config = load_config(args.config)
     if args.device is not None:
         check_device_option(config, args.device)
-    out = Path(args.out) if args.out else Path("runs") / config.name
+    if args.out is not None and not args.out.strip():
+        raise InputError("is empty: give a directory", field="--out")
+    out = Path(args.out) if args.out else Path("runs") / (file_slug(config.name) or "run")
     store = RunsFile(out / "runs.csv")
+    with store.exclusive():
+        return run_config(args, config, store, security)
+
+
+def run_config(args, config, store: RunsFile, security=None) -> int:
+    """Run the config's pending rows into ``store`` (held by this run), then write the tables,
+    figures and report beside it."""
+    out = store.path.parent
     plan = config.trials()
     done = store.row_ids()
     pending = [replace(t, device=args.device) for t in (pending_part(t, done) for t in plan) if t is not None]
@@ -81,7 +99,7 @@ def main(args) -> int:
           f"{len(config.solvers)} back-end(s) = {planned} rows; {planned - total} already in {store.path}")
     start = time.perf_counter()
     if total:
-        with open_engine(args.scheduler, args.jobs) as engine:
+        with open_engine(args.scheduler, args.jobs, security) as engine:
             if args.device is not None and args.device != "cpu":
                 check_device_available(engine, args.device)
             tasks = plan_tasks(pending, engine.workers, args.batch_size)

@@ -4,9 +4,12 @@ and writer."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import io
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 from planecal.models.errors import InputError
@@ -36,13 +39,32 @@ NUMERIC_COLUMNS = tuple(c for c in COLUMNS if c not in TEXT_COLUMNS)
 
 
 class RunsFile:
-    """The long table of rows: appended one whole trial at a time and flushed, so an interrupted
-    run leaves only complete rows (a torn last line is dropped when the file is reopened)."""
+    """The long table of rows, written by one run at a time (:meth:`exclusive`): appended a few
+    whole rows at a time and flushed, so an interrupted run leaves only complete rows (a torn
+    last line is dropped when a run takes the file over), and a failed append (a full disk)
+    leaves the file as it was."""
 
     def __init__(self, path):
         self.path = Path(path)
-        if self.path.exists():
-            self._repair()
+
+    @contextlib.contextmanager
+    def exclusive(self) -> Iterator[None]:
+        """Hold the file's directory for this run (an advisory lock, released when the process
+        ends however it ends): a second run into it is refused in one line."""
+        directory = self.path.parent
+        directory.mkdir(parents=True, exist_ok=True)
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise InputError("another planecal run is writing into this directory: wait for it to finish, "
+                                 "or run into another --out", file=str(directory), field="--out") from None
+            if self.path.exists():
+                self._repair()
+            yield
+        finally:
+            os.close(fd)  # releases the lock
 
     def _repair(self) -> None:
         text = self.path.read_text()
@@ -55,10 +77,16 @@ class RunsFile:
                              "--out directory", file=str(self.path))
 
     def rows(self) -> list[dict]:
+        """The whole rows, the first of each row id: a row torn short or long is no row, a repeated
+        one (an older run's duplicate) is not counted twice.  Every reader of the file reads this."""
         if not self.path.exists():
             return []
+        first: dict[str, dict] = {}
         with open(self.path, newline="") as handle:
-            return [r for r in csv.DictReader(handle) if None not in r and None not in r.values()]
+            for row in csv.DictReader(handle):
+                if None not in row and None not in row.values():
+                    first.setdefault(row["row_id"], row)
+        return list(first.values())
 
     def row_ids(self) -> set[str]:
         return {r["row_id"] for r in self.rows()}
@@ -71,18 +99,28 @@ class RunsFile:
         if new:
             writer.writeheader()
         writer.writerows(rows)
-        with open(self.path, "a", newline="") as handle:
-            handle.write(buffer.getvalue())
-            handle.flush()
-            os.fsync(handle.fileno())
+        data = buffer.getvalue().encode()
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        start = os.fstat(fd).st_size
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        except OSError as exc:
+            os.ftruncate(fd, start)  # no torn row: the rows before stay, and a re-run resumes after them
+            raise InputError(f"cannot append rows ({exc.strerror}); the whole rows written before are kept and "
+                             "a re-run resumes after them", file=str(self.path)) from None
+        finally:
+            os.close(fd)
 
     def frame(self):
+        """:meth:`rows` as a DataFrame: numeric columns as numbers, empty cells as NaN."""
         import pandas as pd
 
-        if not self.path.exists():
-            return pd.DataFrame(columns=list(COLUMNS))
-        frame = pd.read_csv(self.path, dtype={c: str for c in TEXT_COLUMNS}, keep_default_na=False,
-                            na_values=[""])
+        frame = pd.DataFrame(self.rows(), columns=list(COLUMNS))
+        text = list(TEXT_COLUMNS)
+        frame[text] = frame[text].mask(frame[text] == "")
         for column in NUMERIC_COLUMNS:
             frame[column] = pd.to_numeric(frame[column], errors="coerce")
         return frame

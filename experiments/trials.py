@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +31,16 @@ def can_batch(spec: SolverSpec) -> bool:
 
 def run_task(task: Task) -> list[dict]:
     """The rows of one task (in a worker process, a Dask worker or here)."""
-    return run_trial(task[0]) if len(task) == 1 else run_batch(task)
+    return [row for part in task_parts(task) for row in part]
+
+
+def task_parts(task: Task) -> Iterator[list[dict]]:
+    """The rows of one task as they complete: a trial's at once, a batch's back-end by back-end
+    (see :func:`batch_parts`), so a run killed mid-task keeps what was done."""
+    if len(task) == 1:
+        yield run_trial(task[0])
+    else:
+        yield from batch_parts(task)
 
 
 @dataclass
@@ -52,33 +61,43 @@ def run_trial(trial: Trial) -> list[dict]:
 
 
 def run_batch(trials: Sequence[Trial]) -> list[dict]:
-    """The rows of trials (of one setting), trial by trial as :func:`run_trial` gives them; a
-    back-end that can batch solves the problems of all the trials that need it in one call."""
+    """The rows of trials (of one setting), those :func:`run_trial` gives for each; a back-end
+    that can batch solves the problems of all the trials that need it in one call."""
+    return [row for part in batch_parts(trials) for row in part]
+
+
+def batch_parts(trials: Sequence[Trial]) -> Iterator[list[dict]]:
+    """The rows of :func:`run_batch` as they complete: the failed rows of settings that could not
+    be prepared, then per back-end its rows of every trial, in one part where it solved them in
+    one call, else one row at a time."""
     prepared = []
     for trial in trials:
         try:
             prepared.append(prepare(trial))
         except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
             prepared.append(f"setting failed: {describe(exc)}")
-    parts: dict[tuple[int, str], dict] = {}
+    failed = [i for i, p in enumerate(prepared) if isinstance(p, str)]
+    if failed:
+        yield [{**_row_base(trials[i], spec), "status": FAILED, "message": prepared[i]}
+               for i in failed for spec in trials[i].solvers]
     specs = {s.label: s for t in trials for s in t.solvers}
     for label, spec in specs.items():
         members = [i for i, t in enumerate(trials)
                    if isinstance(prepared[i], Prepared) and any(s.label == label for s in t.solvers)]
         batch, device = [prepared[i] for i in members], trials[0].device
-        found = (solve_and_score_batch(batch, spec, device) if can_batch(spec) and len(batch) > 1
-                 else [solve_and_score(p, spec, device) for p in batch])
-        parts.update(zip(((i, label) for i in members), found))
-    rows = []
-    for i, trial in enumerate(trials):
-        base = {**trial.setting.columns(), "setting_id": trial.setting.setting_id, "seed": trial.seed}
-        for spec in trial.solvers:
-            row = {**base, "row_id": trial.row_id(spec), "solver": spec.label, "backend": spec.backend,
-                   "options": json.dumps(spec.options, sort_keys=True)}
-            failure = prepared[i] if isinstance(prepared[i], str) else None
-            rows.append({**row, "status": FAILED, "message": failure} if failure else
-                        {**row, **prepared[i].shared, **parts[i, spec.label]})
-    return rows
+        if can_batch(spec) and len(batch) > 1:
+            found = solve_and_score_batch(batch, spec, device)
+            yield [{**_row_base(trials[i], spec), **prepared[i].shared, **part} for i, part in zip(members, found)]
+            continue
+        for i, p in zip(members, batch):
+            yield [{**_row_base(trials[i], spec), **p.shared, **solve_and_score(p, spec, device)}]
+
+
+def _row_base(trial: Trial, spec: SolverSpec) -> dict:
+    """The setting and identity columns of ``trial``'s row of back-end ``spec``."""
+    return {**trial.setting.columns(), "setting_id": trial.setting.setting_id, "seed": trial.seed,
+            "row_id": trial.row_id(spec), "solver": spec.label, "backend": spec.backend,
+            "options": json.dumps(spec.options, sort_keys=True)}
 
 
 def prepare(trial: Trial) -> Prepared:

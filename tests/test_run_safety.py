@@ -1,0 +1,172 @@
+"""``planecal run`` under faults: rows saved as they complete, a SIGKILLed run's pool workers
+exit with it and a re-run resumes, one run at a time per output directory, one reader of
+runs.csv, a full disk without a torn row, and a config name that cannot leave ``runs/``."""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from planecal.experiments import cli, trials
+from planecal.experiments.config import load_config
+from planecal.experiments.runs import COLUMNS, RunsFile
+from planecal.models.errors import InputError
+
+CONFIG = """
+name = "{name}"
+touches_per_plane = 8
+test_touches_per_plane = 3
+test_configurations = 20
+formulation = "aligned-difference"
+seeds = {seeds}
+[solvers.lm]
+[solvers.lstsq]
+[report]
+tables = ["accuracy"]
+"""
+
+
+def write_config(folder: Path, seeds: int, name: str = "safety") -> Path:
+    path = folder / "safety.toml"
+    path.write_text(CONFIG.format(name=name, seeds=seeds))
+    return path
+
+
+def run(config, *extra) -> int:
+    return cli.main(["run", str(config), "--no-progress", *map(str, extra)])
+
+
+def children_of(pid: int) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry.name))
+        except (OSError, IndexError, ValueError):
+            continue
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
+    config = load_config(write_config(tmp_path, seeds=3))
+    parts = list(trials.batch_parts(tuple(config.trials())))
+    assert [len(p) for p in parts] == [1] * 6  # neither back-end batches: one row at a time
+    assert [r["solver"] for p in parts for r in p] == ["lm"] * 3 + ["lstsq"] * 3
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path):
+    config, out = write_config(tmp_path, seeds=8), tmp_path / "out"
+    store = RunsFile(out / "runs.csv")
+    proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
+                             "--no-progress", "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = children_of(proc.pid)
+    proc.kill()
+    proc.wait()
+    kept = (out / "runs.csv").read_text().splitlines()
+    assert 2 <= len(store.rows()) < 16, proc.stderr.read()  # killed mid-run, its finished rows saved
+    assert workers
+    deadline = time.monotonic() + 15
+    while any(map(alive, workers)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(map(alive, workers)), "pool workers outlived the run that started them"
+    assert run(config, "--out", out) == 0
+    rows = store.rows()
+    assert len(rows) == 16 and len({r["row_id"] for r in rows}) == 16
+    assert (out / "runs.csv").read_text().splitlines()[:len(kept) - 1] == kept[:-1]  # finished rows not re-run
+
+
+def test_a_second_run_into_the_same_directory_is_refused(tmp_path, capsys):
+    config, out = write_config(tmp_path, seeds=1), tmp_path / "out"
+    with RunsFile(out / "runs.csv").exclusive():
+        assert run(config, "--out", out) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "another planecal run is writing into this directory" in err
+    assert not (out / "runs.csv").exists()
+
+
+def test_every_reader_skips_a_short_row_and_counts_a_row_once(tmp_path):
+    store = RunsFile(tmp_path / "runs.csv")
+    whole = {column: "" for column in COLUMNS} | {"row_id": "a", "seed": "0", "status": "converged", "cost": "1.5"}
+    store.append([whole, whole | {"row_id": "b", "cost": "2"}, whole | {"cost": "9"}])
+    with open(store.path, "a") as handle:
+        handle.write("variant,robot\n")  # short: a crash mid-row of an older version
+    assert store.row_ids() == {"a", "b"} and [r["row_id"] for r in store.rows()] == ["a", "b"]
+    frame = store.frame()
+    assert list(frame["row_id"]) == ["a", "b"] and list(frame["cost"]) == [1.5, 2.0]
+
+
+def test_a_full_disk_leaves_no_torn_row(tmp_path, monkeypatch):
+    store = RunsFile(tmp_path / "runs.csv")
+    row = {column: "" for column in COLUMNS} | {"row_id": "a", "status": "converged"}
+    store.append([row])
+    before = store.path.read_bytes()
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(InputError, match=r"runs\.csv: cannot append rows \(No space left on device\)"):
+        store.append([row | {"row_id": "b"}])
+    assert store.path.read_bytes() == before
+
+
+def test_a_config_name_is_a_safe_directory_name(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    config = write_config(tmp_path, seeds=1, name="../../outside me")
+    assert run(config) == 0
+    assert (tmp_path / "runs" / "outside_me" / "runs.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs", "safety.toml"]
+    assert run(config, "--out", "") == 2 and "field '--out': is empty" in capsys.readouterr().err
+
+
+
+def test_tls_options_build_dask_security_and_are_checked(tmp_path):
+    pytest.importorskip("distributed")
+    from planecal.experiments.engines import dask_security
+
+    for name in ("ca.pem", "client.pem"):
+        (tmp_path / name).write_text("")
+    ca, cert = str(tmp_path / "ca.pem"), str(tmp_path / "client.pem")
+    assert dask_security("tcp://host:8786", None, None, None) is None
+    security = dask_security("tls://host:8786", ca, cert, None)
+    assert security.require_encryption and security.tls_ca_file == ca and security.tls_client_cert == cert
+    for args, message in ((("tls://host:8786", None, None, None), "needs --tls-ca-file"),
+                          (("tcp://host:8786", ca, cert, None), "secure a tls:// scheduler"),
+                          (("tls://host:8786", ca, None, None), "'--tls-cert': is needed"),
+                          (("tls://host:8786", ca, str(tmp_path / "no.pem"), None), "no such file")):
+        with pytest.raises(InputError, match=message):
+            dask_security(*args)
+
+
+def test_ctrl_c_of_a_local_cluster_run_is_one_quiet_line(tmp_path):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the cluster's processes
+    must not each print a traceback."""
+    pytest.importorskip("distributed")
+    config, out = write_config(tmp_path, seeds=30), tmp_path / "out"
+    store = RunsFile(out / "runs.csv")
+    proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
+                             "--no-progress", "--scheduler", "local", "--jobs", "2"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err == "planecal run: interrupted\n", err
