@@ -124,6 +124,10 @@ def load_planes(path) -> PlaneSet:
             raise InputError(f"gauge between planes {first.label!r} and {second.label!r} that are not "
                              "parallel", file=file, line=line_of(node), field=where + ".planes")
         distance = number(node, "distance", file=file, field=where + ".distance")
+        if distance == 0:
+            raise InputError(f"a gauge distance of 0 makes {first.label!r} and {second.label!r} one plane: give "
+                             "the distance measured between the two faces, or one label for both",
+                             file=file, line=line_of(node), field=where + ".distance")
         gauges.append(Gauge(first.label, second.label, distance))
     return PlaneSet(planes, gauges, file)
 

@@ -41,6 +41,7 @@ class Robot:
     joint_limits: np.ndarray | None = None
     length_unit: str = "mm"
     angle_unit: str = "rad"
+    prior: dict[str, float] | None = None  # the file's per-class prior scales (its length unit, rad)
 
     @property
     def n_joints(self) -> int:
@@ -123,8 +124,9 @@ class Robot:
 
 
 def make_robot(name, convention, links, tool=None, joint_limits=None, length_unit="mm",
-               angle_unit="rad") -> Robot:
-    """Build a :class:`Robot` from rows of ``{a, d, alpha, theta[, beta]}`` in radians."""
+               angle_unit="rad", prior=None) -> Robot:
+    """Build a :class:`Robot` from rows of ``{a, d, alpha, theta[, beta]}`` in radians; ``prior``:
+    per-class prior scales ``{length, angle, tool}`` (length unit, rad; see :mod:`.priors`)."""
     if convention not in CONVENTIONS:
         raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
     cols = {f: np.array([float(row.get(f, 0.0)) for row in links]) for f in LINK_FIELDS}
@@ -132,7 +134,7 @@ def make_robot(name, convention, links, tool=None, joint_limits=None, length_uni
     return Robot(name=name, convention=convention, beta=beta,
                  tool=None if tool is None else np.asarray(tool, dtype=float),
                  joint_limits=None if joint_limits is None else np.asarray(joint_limits, dtype=float),
-                 length_unit=length_unit, angle_unit=angle_unit, **cols)
+                 length_unit=length_unit, angle_unit=angle_unit, prior=dict(prior) if prior else None, **cols)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -34,6 +34,14 @@ class PriorScales:
         return replace(self, **{k: expect_number(v, field=prefix + k, file=file, line=line, minimum=0.0,
                                                  exclusive_minimum=True) for k, v in values.items()})
 
+    @classmethod
+    def for_robot(cls, robot: Robot) -> "PriorScales":
+        """The defaults with the robot file's ``prior:`` classes (:attr:`Robot.prior`, in the
+        robot's length unit and rad) replacing them."""
+        to_mm = MM_PER_UNIT[robot.length_unit]
+        given = robot.prior or {}
+        return replace(cls(), **{k: v * (1.0 if k == "angle" else to_mm) for k, v in given.items()})
+
     def classes_of(self, robot: Robot) -> list[str]:
         """The class of each of ``robot.parameter_names``."""
         return ["tool" if name in TOOL_NAMES else "length" if length else "angle"

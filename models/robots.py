@@ -10,10 +10,11 @@ from .checks import expect_choice
 from .errors import InputError
 from .files import ANGLE_UNITS, write_atomically
 from .kinematics import CONVENTIONS, LINK_FIELDS, Robot, make_robot
+from .priors import PriorScales
 from .yamlio import check_keys, line_of, number, read_yaml
 
 BUILTIN_DIR = Path(__file__).parent / "robot_files"
-TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool"}
+TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool", "prior", "plausibility"}
 LINK_KEYS = {*LINK_FIELDS, "beta", "limits"}
 
 
@@ -72,7 +73,19 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         tool = [number(node, k, file=file, field=f"tool.{k}", default=0.0) for k in "xyz"]
     return make_robot(str(data.get("name", Path(file).stem)), convention, rows, tool=tool,
                       joint_limits=limits or None, length_unit=str(data.get("length_unit", "mm")),
-                      angle_unit=angle_unit)
+                      angle_unit=angle_unit, prior=parse_prior(data.get("prior"), to_rad, file=file))
+
+
+def parse_prior(node, to_rad: float, *, file: str) -> dict[str, float] | None:
+    """The ``prior: {length, angle, tool}`` mapping (positive numbers in the file's units), angles
+    in rad; None where absent.  The ``plausibility:`` note of a result written with
+    --accept-implausible is read and ignored."""
+    if node is None:
+        return None
+    check_keys(node, PriorScales.CLASSES, file=file, field_prefix="prior.")
+    values = {k: v for k, v in node.items() if k in PriorScales.CLASSES}
+    PriorScales().updated(values, file=file, line=line_of(node))
+    return {k: float(v) * (to_rad if k == "angle" else 1.0) for k, v in values.items()}
 
 
 def robot_to_dict(robot: Robot) -> dict:
@@ -90,6 +103,8 @@ def robot_to_dict(robot: Robot) -> dict:
             "angle_unit": robot.angle_unit, "links": links}
     if robot.tool is not None:
         data["tool"] = dict(zip("xyz", map(float, robot.tool)))
+    if robot.prior:
+        data["prior"] = {k: v * (from_rad if k == "angle" else 1.0) for k, v in robot.prior.items()}
     return data
 
 
@@ -97,7 +112,7 @@ class _FlowLinks(yaml.SafeDumper):
     """Writes each link (and limits) on one line, like the files users write by hand."""
 
     def represent_dict(self, data):
-        flow = "a" in data or set(data) == {"x", "y", "z"}
+        flow = "a" in data or set(data) == {"x", "y", "z"} or set(data) <= set(PriorScales.CLASSES)
         return self.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
 
     def represent_list(self, data):
@@ -109,6 +124,10 @@ _FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
 _FlowLinks.add_representer(list, _FlowLinks.represent_list)
 
 
-def save_robot(robot: Robot, path) -> None:
-    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly)."""
-    write_atomically(path, yaml.dump(robot_to_dict(robot), Dumper=_FlowLinks, sort_keys=False, width=200))
+def save_robot(robot: Robot, path, plausibility: list[str] | None = None) -> None:
+    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly);
+    ``plausibility``: the checks a result written anyway failed, noted at the top level."""
+    data = robot_to_dict(robot)
+    if plausibility:
+        data["plausibility"] = {"status": "implausible, written with --accept-implausible", "failed": plausibility}
+    write_atomically(path, yaml.dump(data, Dumper=_FlowLinks, sort_keys=False, width=200))
