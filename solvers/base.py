@@ -125,6 +125,8 @@ class Solver:
     supports_batch: ClassVar[bool] = False  # has solve_batch(problems) -> list[Result]
     supports_device: ClassVar[bool] = False  # takes a torch ``device`` option
     defaults: ClassVar[dict[str, Any]] = {}
+    iteration_option: ClassVar[str] = "max_iterations"  # the option that caps its (outer) iterations
+    failure_hint: ClassVar[str] = ""  # what to try when this back-end (and only it) fails
 
     def __init__(self, **options):
         unknown = sorted(set(options) - set(self.defaults))

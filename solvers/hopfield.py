@@ -70,6 +70,9 @@ def _matvec(M, v):
 @register
 class Hopfield(Solver):
     name = "hopfield"
+    iteration_option = "outer_iterations"
+    failure_hint = ("hopfield integrates the network only approximately at each linearisation: raise "
+                    "--max-iterations (its outer_iterations) or compare with --solver lm")
     requires = ("torch",)
     supports_batch = True
     supports_device = True

@@ -91,6 +91,8 @@ def step_program(cp, data: dict, ridge: np.ndarray, bounded: dict):
 class Huber(Solver):
     name = "huber"
     requires = ("cvxpy",)
+    failure_hint = ("huber down-weights large residuals: when it fails, many residuals are large, so the data or the "
+                    "planes file, not a few false triggers, are at fault")
     supports_bounds = True
     supports_unknown_planes = True
     defaults = {"threshold": None, "solver": None, "max_iterations": 50, "xtol": 1e-9}

@@ -57,6 +57,7 @@ class Ipopt(Solver):
     name = "ipopt"
     requires = ("casadi",)
     supports_bounds = True
+    failure_hint = "ipopt's log (its status in the message above) names the step that failed; compare with --solver lm"
     defaults = {"hessian": "exact", "max_iterations": 200, "tol": 1e-10, "jit": False}
 
     def __init__(self, **options):

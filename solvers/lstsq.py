@@ -32,6 +32,7 @@ def truncated_svd_step(J, r, x, ridge, rank_tolerance) -> tuple[np.ndarray, int]
 class TruncatedGaussNewton(Solver):
     name = "lstsq"
     supports_bounds = False
+    failure_hint = "lstsq takes undamped Gauss-Newton steps truncated at the numerical rank: --solver lm damps them"
     defaults = {"max_iterations": 50, "rank_tolerance": DEFAULT_RANK_TOLERANCE, "xtol": 1e-10, "ftol": 1e-12}
 
     def __init__(self, **options):

@@ -64,6 +64,8 @@ class RegularisedQP(Solver):
     name = "osqp"
     requires = ("osqp",)
     supports_bounds = True
+    failure_hint = ("osqp solves each linearisation as a QP, up to its max_inner_iterations option and within any "
+                    "bounds: compare with --solver lm, which has neither")
     defaults = {"max_iterations": 50, "xtol": 1e-10, "ftol": 1e-12, "eps_abs": 1e-10, "eps_rel": 1e-10,
                 "max_inner_iterations": 20000, "polish": True}
 
