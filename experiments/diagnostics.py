@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from planecal.models.problem import Problem, build_problem
 from planecal.solvers import Result, Solver
 
 from .metrics import plane_deviations, rms
+
+if TYPE_CHECKING:  # plausibility uses this module's covariance
+    from .plausibility import Plausibility
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
@@ -44,6 +48,7 @@ class Calibration:
     solver: Solver
     result: Result
     sources: dict[str, str]
+    plausibility: Plausibility | None = None  # the gate's verdict (failed only with --accept-implausible)
 
 
 @dataclass

@@ -45,11 +45,23 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     elif len(outliers):
         lines.append("candidate false triggers (CSV line: residual against a refit without them): " + ", ".join(
             f"{findings.lines[i]}: {format_number(findings.screened[i])} {u}" for i in outliers))
+    lines.append(plausibility_line(c.plausibility, u))
     if output:
         lines.append(f"wrote the calibrated robot to {output}")
     if report_dir:
         lines.append(f"wrote the report to {Path(report_dir) / 'report.md'}")
     return "\n".join(lines)
+
+
+def plausibility_line(plausibility, unit: str) -> str:
+    """What the plausibility gate judged, or, for a result accepted anyway, what it failed."""
+    p = plausibility
+    if not p.passed:
+        return "IMPLAUSIBLE, kept with --accept-implausible: " + "; ".join(p.failed)
+    return (f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
+            f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, residual RMS "
+            f"{format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} {unit} for "
+            f"{format_number(p.noise)} {unit} touch noise, {'declared' if p.noise_declared else 'default'})")
 
 
 def _row(*cells) -> str:

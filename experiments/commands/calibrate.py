@@ -4,8 +4,13 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
+from planecal.models.files import ANGLE_UNITS
+from planecal.models.kinematics import Robot
+from planecal.models.priors import MM_PER_UNIT, PriorScales
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
@@ -13,6 +18,7 @@ from planecal.solvers import available
 from .. import diagnostics, report
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
 from ..diagnostics import Calibration
+from ..plausibility import DEFAULT_TOUCH_NOISE_MM
 
 DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
 
@@ -36,6 +42,21 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ridge", type=float, default=None,
                         help="regulariser Lambda on the scaled parameter errors (1 unit ~ 1 length unit "
                              "of tip motion); default none")
+    parser.add_argument("--noise", type=float, default=None, metavar="MM",
+                        help="RMS touch noise along the plane normal, in the robot's length unit, that the fit's "
+                             f"residual is judged against (default {DEFAULT_TOUCH_NOISE_MM:g} mm, a touch probe's)")
+    defaults = PriorScales()
+    for name, what, default in (("length", "link lengths a, d", f"{defaults.length:g} mm"),
+                                ("angle", "angles alpha, theta, beta", f"{defaults.angle:g} rad"),
+                                ("tool", "the tool offset", f"{defaults.tool:g} mm")):
+        parser.add_argument(f"--prior-{name}", type=float, default=None,
+                            help=f"prior standard deviation of the errors of {what}, in the robot's units; "
+                                 f"overrides the robot file's prior.{name} (default {default})")
+    parser.add_argument("--max-iterations", type=int, default=None,
+                        help="the back-end's iteration cap (its own option: max_iterations, or outer_iterations "
+                             "for hopfield); default the back-end's")
+    parser.add_argument("--accept-implausible", action="store_true",
+                        help="write a result that fails the plausibility checks anyway, marked as such")
     parser.add_argument("-o", "--output", help="write the calibrated robot here (only on success)")
     parser.add_argument("--report", metavar="DIR", help="write report.md and figures into DIR")
     parser.add_argument("--folds", type=int, default=None,
@@ -46,13 +67,18 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     folds = check_folds(args.folds, args.report)
     calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
-                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
+                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge,
+                                  noise=args.noise, max_iterations=args.max_iterations,
+                                  accept_implausible=args.accept_implausible,
+                                  prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES})
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
         writing(report.write, findings, args.report, what="--report")
     if args.output:  # last: the calibrated robot appears only when everything else succeeded
-        writing(save_robot, calibration.result.robot, args.output, what="--output")
+        failed = calibration.plausibility.failed if calibration.plausibility else []
+        writing(lambda robot, path: save_robot(robot, path, plausibility=failed), calibration.result.robot,
+                args.output, what="--output")
     print(report.summary(findings, output=args.output, report_dir=args.report))
     return 0
 
@@ -83,8 +109,18 @@ def parse_free(text: str):
 
 
 
-def calibrate_files(robot_path, touches_path, planes_path, **options) -> Calibration:
-    """:func:`..calibration.calibrate` on the user's three files."""
+def calibrate_files(robot_path, touches_path, planes_path, prior_flags=None, **options) -> Calibration:
+    """:func:`..calibration.calibrate` on the user's three files; ``prior_flags``: the
+    ``--prior-*`` values given (None where not), in the robot's units."""
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
-    return calibrate(robot, planes, touches, sources=sources, **options)
+    return calibrate(robot, planes, touches, sources=sources, priors=priors_with_flags(robot, prior_flags or {}),
+                     **options)
+
+
+def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
+    """The robot's prior scales with the ``--prior-*`` flags given (robot units) replacing them."""
+    given = {k: v for k, v in flags.items() if v is not None}
+    to_mm, to_rad = MM_PER_UNIT[robot.length_unit], ANGLE_UNITS[robot.angle_unit]
+    PriorScales().updated(given, prefix="--prior-")  # each positive and finite
+    return replace(PriorScales.for_robot(robot), **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()})

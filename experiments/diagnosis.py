@@ -1,0 +1,175 @@
+"""Why a calibration failed or was refused, from evidence in the data rather than a fixed table:
+joint readings in the wrong angle unit, a plane or gauge whose removal makes the rest consistent
+(leave-one-out refits, each judged by the plausibility gate, which also measure what the removed
+item should have said), an iteration cap reached, nothing fixing the length scale, and the hint of
+the back-end that ran.  Runs only when a result failed, so a sound fit pays nothing for it.
+(:mod:`.diagnostics` computes the report of a calibration that succeeded.)"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from planecal.models.data import PlaneSet, PlaneSpec, TouchSet
+from planecal.models.errors import PlanecalError
+from planecal.models.files import ANGLE_UNITS
+from planecal.models.formatting import format_number
+from planecal.models.kinematics import Robot
+from planecal.models.planes import fit_planes, touch_rows
+from planecal.solvers import Result, Solver, Status
+
+from .plausibility import Plausibility
+
+FULL_TURN = 2 * np.pi
+SAME_FACTOR = 0.05  # a file value within 5 % of a unit factor times the measured one is that slip
+# (factor file / measured, what it suggests in a robot of this length unit)
+UNIT_SLIPS = {"mm": {1e-3: "metres instead of mm?", 1e-2: "decimetres instead of mm?", 0.1: "centimetres instead of mm?",
+                     1 / 25.4: "inches instead of mm?", 10.0: "a digit too many?"},
+              "m": {1e3: "millimetres instead of m?", 1e2: "centimetres instead of m?", 0.1: "a digit too few?",
+                    10.0: "a digit too many?"}}
+MIN_ANGLE_DEGREES = 2 * np.pi  # readings of a deg robot all within this many degrees are radians
+
+
+@dataclass(frozen=True)
+class Cause:
+    """What the evidence shows, and what to do about it."""
+
+    evidence: str
+    fix: str
+
+    def __str__(self) -> str:
+        return f"{self.evidence}. Fix: {self.fix}."
+
+
+# A refit of the calibration on other planes/touches: (Result, Plausibility or None), or raises PlanecalError.
+Refit = Callable[[PlaneSet, TouchSet], tuple[Result, Plausibility | None]]
+
+
+def compared(file_value: float, measured: float, unit: str) -> str:
+    """How ``file_value`` relates to ``measured``: its sign, a unit factor, or the ratio."""
+    if measured == 0:
+        return "the data put it at 0"
+    ratio = file_value / measured
+    sign = " with the opposite sign" if ratio < 0 else ""
+    for factor, slip in {1.0: "", **UNIT_SLIPS.get(unit, {})}.items():
+        if abs(abs(ratio) / factor - 1) < SAME_FACTOR:
+            if factor == 1.0:
+                return "the measured value with the opposite sign" if ratio < 0 else "about the measured value"
+            size = f"{format_number(factor)} times" if factor > 1 else f"1/{format_number(1 / factor)} of"
+            return f"{size} the measured{sign}: {slip}"
+    return f"{format_number(ratio, 3)} times the measured"
+
+
+def joint_units(robot: Robot, touches: TouchSet) -> Cause | None:
+    """Readings beyond a full turn on a radian robot (that its limits do not allow), or all within
+    a full turn's worth of degrees on a degree robot: the touches are in the other unit."""
+    q = np.abs(touches.q)
+    if robot.angle_unit == "rad":
+        lo, hi = robot.joint_bounds
+        limit = np.maximum(FULL_TURN, np.maximum(np.abs(lo), np.abs(hi)))
+        beyond = q > limit
+        if beyond.any():
+            return Cause(f"{int(beyond.sum())} of {q.size} joint readings exceed a full turn (2 pi rad; largest "
+                         f"{format_number(q.max())}) although the robot file's angle_unit is rad",
+                         "the touches look like degrees: set `angle_unit: deg` in the robot file (touches are read "
+                         "in its unit), or convert them to radians")
+    elif q.max() < MIN_ANGLE_DEGREES * ANGLE_UNITS["deg"]:
+        return Cause(f"every joint reading is within {format_number(q.max() / ANGLE_UNITS[robot.angle_unit], 3)} "
+                     "degrees although the robot file's angle_unit is deg",
+                     "the touches look like radians: set `angle_unit: rad` in the robot file, or convert them to "
+                     "degrees")
+    return None
+
+
+def iteration_cap(solver: Solver, result: Result) -> Cause | None:
+    if result.status is not Status.MAX_ITERATIONS:
+        return None
+    cap = solver.options[solver.iteration_option]
+    return Cause(f"{solver.name} stopped at its iteration cap ({cap})",
+                 f"raise it with --max-iterations (the back-end's {solver.iteration_option}), e.g. --max-iterations "
+                 f"{4 * int(cap)}")
+
+
+def scale_reference(planes: PlaneSet, formulation: str, result: Result) -> Cause | None:
+    """A collapse of the lengths where nothing fixes the scale."""
+    if result.status is not Status.COLLAPSED:
+        return None
+    if formulation == "normal-consistency":
+        return Cause("the normal-consistency formulation uses no gauge or known offset, so nothing fixes the length "
+                     "scale", "use --formulation point-to-plane with a gauge, or keep the default --free identifiable")
+    if not planes.gauges and all(spec.offset is None for spec in planes.planes.values()):
+        return Cause("the planes file has no gauge and no known offset, so nothing fixes the length scale",
+                     "add a gauge between two parallel planes (`gauges:` in the planes file) or a known plane "
+                     "offset, or keep the default --free identifiable, which holds a scale reference at nominal")
+    return None
+
+
+def _candidates(planes: PlaneSet, touches: TouchSet):
+    """(what is removed, the planes and touches without it, what the refit says about it) for each
+    gauge, known offset, known normal and touched plane, in that order."""
+    for i, gauge in enumerate(planes.gauges):
+        def measure(robot, fits, unit, gauge=gauge, i=i):
+            (n1, c1), (n2, c2) = fits[gauge.first], fits[gauge.second]
+            distance = float(n1 @ n2) * c2 - c1
+            return (f"the refit without gauge {gauge.first}-{gauge.second} measures the distance "
+                    f"{distance:+.1f} {unit} where the file says {format_number(gauge.distance)} "
+                    f"({compared(gauge.distance, distance, unit)})",
+                    f"correct gauges[{i}].distance in {planes.source} (it counts along {gauge.first}'s normal)")
+        yield replace(planes, gauges=[g for g in planes.gauges if g is not gauge]), touches, measure
+    for label, spec in planes.planes.items():
+        if spec.offset is None:
+            continue
+
+        def measure(robot, fits, unit, spec=spec):
+            offset = fits[spec.label][1] * float(fits[spec.label][0] @ spec.normal)
+            return (f"the refit without plane {spec.label}'s known offset puts it at {offset:.1f} {unit} where the "
+                    f"file says {format_number(spec.offset)} ({compared(spec.offset, offset, unit)})",
+                    f"correct planes.{spec.label}.offset in {planes.source}")
+        yield replace(planes, planes={**planes.planes, label: PlaneSpec(label, spec.normal)}), touches, measure
+    for label, spec in planes.planes.items():
+        if spec.normal is None:
+            continue
+
+        def measure(robot, fits, unit, spec=spec):
+            normal = fits[spec.label][0] * np.sign(fits[spec.label][0] @ spec.normal or 1.0)
+            angle = np.degrees(np.arccos(np.clip(abs(normal @ spec.normal), -1, 1)))
+            return (f"the refit without plane {spec.label}'s known normal measures "
+                    f"{np.round(normal, 3).tolist()} where the file says {np.round(spec.normal, 3).tolist()} "
+                    f"({format_number(angle, 3)} degrees apart)",
+                    f"correct planes.{spec.label}.normal in {planes.source}")
+        yield replace(planes, planes={**planes.planes, label: PlaneSpec(label)}), touches, measure
+    rows = touch_rows(touches)
+    for label, idx in rows.items() if len(rows) > 1 else ():
+        def measure(robot, fits, unit, label=label, count=len(idx)):
+            return (f"without the {count} touches of plane {label} the rest calibrate plausibly",
+                    f"check plane {label}'s touches (labels, false triggers) and its entry in {planes.source}")
+        kept = touches.subset(np.flatnonzero(touches.labels != label))
+        others = [g for g in planes.gauges if label not in (g.first, g.second)]
+        yield replace(planes, gauges=others), kept, measure
+
+
+def leave_one_out(planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | None:
+    """The first gauge, known offset, known normal or plane whose removal makes the refit pass the
+    plausibility gate, with what the refit measured for it; None where no single one does."""
+    for fewer_planes, fewer_touches, measure in _candidates(planes, touches):
+        try:
+            result, plausibility = refit(fewer_planes, fewer_touches)
+        except PlanecalError:
+            continue
+        if result.ok and plausibility is not None and plausibility.passed:
+            robot = result.robot
+            return Cause(*measure(robot, fit_planes(robot, fewer_planes, fewer_touches), robot.length_unit))
+    return None
+
+
+def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, solver: Solver, result: Result,
+             refit: Refit) -> list[Cause]:
+    """The causes the evidence shows for a failed or implausible ``result`` (possibly none)."""
+    causes = [joint_units(robot, touches), iteration_cap(solver, result),
+              scale_reference(planes, formulation, result)]
+    causes.append(leave_one_out(planes, touches, refit) if causes[0] is None else None)
+    if not result.ok and solver.failure_hint:
+        causes.append(Cause(f"{solver.name} ended {result.status.value}", solver.failure_hint))
+    return [c for c in causes if c is not None]

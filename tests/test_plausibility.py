@@ -1,0 +1,213 @@
+"""The plausibility gate and the diagnosis of ``planecal calibrate`` on the mistakes of issue 10:
+each ends with a non-zero exit, no output file and a one-line message naming the culprit, while the
+same data done right calibrates (simulated PUMA with a gauge, and the UR5; in-process CLI calls)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from planecal.experiments import cli
+from planecal.experiments.diagnosis import compared
+from planecal.experiments.plausibility import sigmas_limit
+from planecal.models.data import save_touches
+from planecal.models.robots import load_robot, save_robot
+from planecal.models.simulate import SimulatedPlane, paper_spec, simulate
+
+ENCODER_NOISE = 1e-5  # rad
+
+
+@pytest.fixture(scope="module")
+def puma(tmp_path_factory):
+    ds = simulate(paper_spec(gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=4))
+    return ds, ds.write(tmp_path_factory.mktemp("puma"))
+
+
+@pytest.fixture(scope="module")
+def puma_known_offset(tmp_path_factory):
+    """The floor plane Z at a known offset of -300 mm (no gauge: the offset fixes the scale)."""
+    spec = paper_spec(encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=5)
+    planes = spec.planes[:2] + (SimulatedPlane("Z", (0.0, 0.0, 1.0), -300.0, offset_known=True),)
+    ds = simulate(replace(spec, planes=planes))
+    return ds, ds.write(tmp_path_factory.mktemp("offset"))
+
+
+@pytest.fixture(scope="module")
+def ur5(tmp_path_factory):
+    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=6))
+    return ds, ds.write(tmp_path_factory.mktemp("ur5"))
+
+
+def calibrate(case, tmp_path, capsys, edit=None, extra=()):
+    """Copy the case's files into a fresh folder, apply ``edit(folder)``, run calibrate; (exit code,
+    stdout, stderr, output path)."""
+    _, paths = case
+    tmp_path = Path(tmp_path) / f"run{len(list(Path(tmp_path).iterdir()))}"
+    tmp_path.mkdir()
+    for name in ("robot.yaml", "planes.yaml", "touches.csv"):
+        shutil.copy(paths[name], tmp_path / name)
+    if edit:
+        edit(tmp_path)
+    out = tmp_path / "out.yaml"
+    code = cli.main(["calibrate", str(tmp_path / "robot.yaml"), str(tmp_path / "touches.csv"), "--planes",
+                     str(tmp_path / "planes.yaml"), "-o", str(out), *extra])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err, out
+
+
+def measured(pattern: str, err: str) -> float:
+    return float(re.search(pattern, err).group(1))
+
+
+def refused(code, err, out: Path, *expected):
+    assert code != 0 and not out.exists()
+    assert err.count("\n") == 1 and err.startswith("planecal calibrate: error: ") and "Traceback" not in err, err
+    for text in expected:
+        assert text in err, (text, err)
+
+
+def set_yaml(name: str, change):
+    def edit(folder: Path):
+        data = yaml.safe_load((folder / name).read_text())
+        change(data)
+        (folder / name).write_text(yaml.safe_dump(data, sort_keys=False))
+    return edit
+
+
+def set_gauge(distance: float):
+    return set_yaml("planes.yaml", lambda data: data["gauges"][0].update(distance=distance))
+
+
+def set_touches(change):
+    def edit(folder: Path):
+        lines = (folder / "touches.csv").read_text().splitlines()
+        rows = [line.split(",") for line in lines[1:]]
+        change(rows)
+        (folder / "touches.csv").write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    return edit
+
+
+def one_configuration(rows):
+    for row in rows:
+        row[1:] = rows[0][1:]
+
+
+def one_point_on_x(rows):
+    first = next(r for r in rows if r[0] == "X")
+    for row in rows:
+        if row[0] == "X":
+            row[1:] = first[1:]
+
+
+@pytest.mark.parametrize("case", ["puma", "ur5"])
+def test_the_controls_calibrate_and_say_they_are_plausible(case, request, tmp_path, capsys):
+    code, out, _, written = calibrate(request.getfixturevalue(case), tmp_path, capsys)
+    assert code == 0 and written.exists()
+    assert "plausible: identified errors within" in out and "default)" in out
+    assert "plausibility" not in yaml.safe_load(written.read_text())
+
+
+def test_negated_gauge_is_a_mirrored_robot_named_by_the_gauge(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_gauge(-200.0))
+    refused(code, err, out, "mirrored", "gauge Z-Z2 measures the distance +", "where the file says -200",
+            "opposite sign", "gauges[0].distance")
+    assert measured(r"measures the distance ([+-][\d.]+)", err) == pytest.approx(200.0, rel=0.01)
+
+
+def test_gauge_ten_times_too_large_grows_the_robot(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_gauge(2000.0))
+    refused(code, err, out, "grew to", "gauge Z-Z2 measures the distance +", "10 times the measured")
+    assert measured(r"grew to ([\d.]+) times", err) == pytest.approx(10.0, rel=0.01)
+    assert measured(r"measures the distance ([+-][\d.]+)", err) == pytest.approx(200.0, rel=0.01)
+
+
+def test_gauge_distance_zero_is_refused_when_loading(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_gauge(0))
+    refused(code, err, out, "planes.yaml", "gauges[0].distance", "one plane")
+
+
+def test_known_offset_in_metres_is_named_with_its_measured_value(puma_known_offset, tmp_path, capsys):
+    code, out_text, _, written = calibrate(puma_known_offset, tmp_path, capsys)
+    assert code == 0 and written.exists(), out_text  # the control: -300 mm as measured
+    edit = set_yaml("planes.yaml", lambda data: data["planes"]["Z"].update(offset=-0.3))
+    code, _, err, out = calibrate(puma_known_offset, tmp_path, capsys, edit)
+    refused(code, err, out, "d1 moved ", "plane Z's known offset puts it at -", "file says -0.3",
+            "1/1000 of the measured: metres", "planes.Z.offset")
+    assert measured(r"d1 moved ([\d.]+) mm", err) == pytest.approx(300.0, rel=0.01)
+    assert measured(r"puts it at (-[\d.]+)", err) == pytest.approx(-300.0, rel=0.01)
+
+
+def test_absurd_nominal_length_is_refused(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d["links"][1].update(a=1.5e153)))
+    refused(code, err, out, "field 'a2'", "1.500e+153", "typo or a wrong unit")
+
+
+@pytest.mark.parametrize("case", ["puma", "ur5"])
+def test_degrees_fed_to_a_radian_robot_file_are_named(case, request, tmp_path, capsys):
+    ds, _ = request.getfixturevalue(case)
+
+    def radian_robot(folder):
+        save_robot(replace(load_robot(folder / "robot.yaml"), angle_unit="rad"), folder / "robot.yaml")
+        save_touches(ds.touches, folder / "touches.csv", angle_unit="deg")
+
+    code, _, err, out = calibrate(request.getfixturevalue(case), tmp_path, capsys, radian_robot)
+    refused(code, err, out, "exceed a full turn", "angle_unit is rad", "look like degrees", "angle_unit: deg")
+
+
+def test_one_configuration_for_every_touch_is_refused(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_touches(one_configuration))
+    refused(code, err, out, "all 80 touches repeat one joint configuration")
+
+
+def test_all_touches_of_a_plane_identical_name_the_plane(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_touches(one_point_on_x))
+    refused(code, err, out, "the 20 touches of plane X are one point", "without the 20 touches of plane X")
+
+
+def test_accept_implausible_writes_the_result_marked(puma, tmp_path, capsys):
+    code, out, _, written = calibrate(puma, tmp_path, capsys, set_gauge(-200.0), ["--accept-implausible"])
+    assert code == 0 and "IMPLAUSIBLE, kept with --accept-implausible: " in out and "mirrored" in out
+    note = yaml.safe_load(written.read_text())["plausibility"]
+    assert note["status"].startswith("implausible") and any("mirrored" in line for line in note["failed"])
+    mirrored = load_robot(written)  # a marked file still loads
+    assert mirrored.a[1] < 0 < puma[0].nominal.a[1]
+
+
+def test_prior_scales_from_the_robot_file_and_the_flags(puma, tmp_path, capsys):
+    tight = set_yaml("robot.yaml", lambda d: d.update(prior={"length": 0.01}))
+    code, _, err, out = calibrate(puma, tmp_path, capsys, tight)
+    refused(code, err, out, "standard deviations (prior 0.01 mm")
+    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--prior-length", "0.01"])
+    refused(code, err, out, "standard deviations (prior 0.01 mm")
+    code, _, _, written = calibrate(puma, tmp_path, capsys, tight, ["--prior-length", "2"])
+    assert code == 0 and yaml.safe_load(written.read_text())["prior"] == {"length": 0.01}
+    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--prior-angle", "-1"])
+    refused(code, err, out, "--prior-angle", "must be > 0")
+
+
+def test_declared_noise_is_what_the_residual_is_judged_against(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--noise", "0.001"])
+    refused(code, err, out, "above the 0.001 mm touch noise (declared with --noise")
+
+
+def test_iteration_cap_names_the_option_that_raises_it(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "1"])
+    refused(code, err, out, "ended max_iterations", "iteration cap (1)", "--max-iterations")
+    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "0"])
+    refused(code, err, out, "--max-iterations")
+
+
+def test_unit_comparisons_and_thresholds():
+    assert compared(-200.0, 200.9, "mm") == "the measured value with the opposite sign"
+    assert compared(2000.0, 200.9, "mm").startswith("10 times the measured")
+    assert compared(-0.3, -300.2, "mm").endswith("metres instead of mm?")
+    assert compared(150.0, 200.0, "mm") == "0.75 times the measured"
+    assert sigmas_limit(1) == pytest.approx(3.2905, abs=1e-4)
+    assert sigmas_limit(1) < sigmas_limit(20) < sigmas_limit(120000)
+    assert np.isfinite(sigmas_limit(0))
