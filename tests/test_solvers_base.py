@@ -40,6 +40,7 @@ def test_capabilities_are_declared():
     for cls in REGISTRY.values():
         assert cls.supports_batch == hasattr(cls, "solve_batch")
         assert cls.supports_device == ("device" in cls.defaults)
+        assert isinstance(cls.defaults[cls.iteration_option], int)  # what --max-iterations sets
     assert REGISTRY["hopfield"].supports_batch and REGISTRY["hopfield"].supports_device
 
 
