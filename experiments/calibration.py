@@ -1,7 +1,8 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
-build the problem (free set judged on the all-free problem), solve it with one back-end, pass the
-result through the plausibility gate (:mod:`.plausibility`), and refuse a result that failed or is
-implausible with the cause the evidence shows (:mod:`.diagnosis`)."""
+build the problem (free set judged on the all-free problem; for small data the model chosen by
+cross-validation, :mod:`.selection`; with a prior the MAP fit, :mod:`.prior_fit`), solve it with
+one back-end, pass the result through the plausibility gate (:mod:`.plausibility`), and refuse a
+result that failed or is implausible with the cause the evidence shows (:mod:`.diagnosis`)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from planecal.solvers import Result, Solver, SolverError, UnknownSolverError, av
 from .diagnosis import diagnose
 from .diagnostics import Calibration
 from .plausibility import Plausibility, check_geometry, check_nominal, check_result, refusal, touch_noise
+from .prior_fit import NoiseLevel, declared_noise, map_problem, noise_level, on
+from .selection import Selection, choose_model, small_data
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -45,17 +48,26 @@ def make_solver(name: str, max_iterations: int | None = None) -> Solver:
 
 
 def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
-    """More residuals than unknowns, so the fit is overdetermined and its residual variance (hence
-    every standard deviation) is defined.  With too few touches the identifiable set shrinks to
-    the number of residuals, so this is where too little data shows."""
-    n, N = problem.n_unknowns, problem.n_residuals
+    """More equations (residuals, plus one prior row per parameter a ridge or prior covers) than
+    unknowns, so the fit is well posed and its residual variance is defined.  With too few
+    touches the identifiable set shrinks to the number of residuals, so this is where too little
+    data shows."""
+    n, N = problem.n_unknowns, problem.n_equations
     if N <= n:
-        raise InputError(f"{len(problem.touches)} touches give {N} {problem.formulation} residuals, no more than the "
+        prior = N - problem.n_residuals
+        raise InputError(f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} residuals"
+                         + (f" (+ {prior} prior rows)" if prior else "") + f", no more than the "
                          f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
                          f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
                          f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
-                         "several residuals per unknown) or free fewer parameters (--free)",
+                         "several residuals per unknown), free fewer parameters (--free) or add --prior",
                          file=problem.touches.source)
+
+
+def check_prior(prior: bool, ridge) -> None:
+    if prior and ridge is not None:
+        raise InputError("--prior sets Lambda from the prior scales and the noise; give --prior or --ridge, "
+                         "not both", field="--ridge")
 
 
 def check_supported(solver: Solver, problem: Problem) -> None:
@@ -68,13 +80,17 @@ def check_supported(solver: Solver, problem: Problem) -> None:
 
 @dataclass(frozen=True)
 class Settings:
-    """How a calibration is done, the same for the fit and every diagnostic refit."""
+    """How a calibration is done, the same for the fit and every diagnostic refit.  ``declared``:
+    the noise level the user declared (for the MAP weighting); ``noise``: the touch noise the
+    gate judges the residual against (declared, else a touch probe's)."""
 
     solver: Solver
     formulation: str
     free: object
     ridge: object
-    priors: PriorScales
+    prior: bool
+    prior_scales: PriorScales
+    declared: NoiseLevel | None
     noise: float
     noise_declared: bool
 
@@ -86,42 +102,60 @@ class Attempt:
     identifiability: IdentifiabilityReport
     result: Result
     plausibility: Plausibility | None  # None where the back-end did not converge
+    noise: NoiseLevel | None  # the level a MAP fit weighted its prior with
+    selection: Selection | None  # the cross-validated choice of the model, where one was made
 
 
 def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Attempt:
     """Build the problem, solve it and judge a converged result; raises on a problem that cannot
     be solved (too few touches, a back-end that cannot take it)."""
+    free, backend = settings.free, settings.solver
     problem, problem_all, findings = identifiable_problem(robot, planes, touches, settings.formulation,
-                                                          free=settings.free, ridge=settings.ridge)
+                                                          free="identifiable" if free == "auto" else free,
+                                                          ridge=settings.ridge)
+    check_supported(backend, problem)
+    selection = level = None
+    if settings.prior:
+        level = noise_level(on(problem_all, findings.minimal_set), backend, settings.declared)
+        problem = map_problem(problem_all, robot.parameter_names if free == "auto" else problem.free_names,
+                              level, settings.prior_scales)
+    elif free == "auto" and settings.ridge is None and small_data(problem):
+        problem, selection, level = choose_model(problem, backend, settings.declared, settings.prior_scales)
     check_enough_touches(problem, problem_all)
-    check_supported(settings.solver, problem)
-    result = settings.solver.solve(problem)
+    result = backend.solve(problem)
     plausibility = None
     if result.ok:
-        plausibility = check_result(problem, result, settings.priors, settings.noise, settings.solver,
+        plausibility = check_result(problem, result, settings.prior_scales, settings.noise, backend,
                                     noise_declared=settings.noise_declared,
                                     geometry=check_geometry(robot, touches, settings.noise))
-    return Attempt(problem, problem_all, findings, result, plausibility)
+    return Attempt(problem, problem_all, findings, result, plausibility, level, selection)
 
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
-              formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None,
-              priors: PriorScales | None = None, noise: float | None = None, max_iterations: int | None = None,
+              formulation: str = DEFAULT_FORMULATION, free="auto", ridge=None, prior: bool = False, noise=None,
+              prior_scales: PriorScales | None = None, max_iterations: int | None = None,
               accept_implausible: bool = False, sources: dict[str, str] | None = None) -> Calibration:
-    """Check, build the problem (the identifiable free set from the analysis of the problem with
-    every parameter free), solve it and gate the result; raise a PlanecalError on anything that
-    fails, naming its cause.  ``priors``: prior scales of the parameter errors (default: the robot
-    file's ``prior:`` over planecal's defaults); ``noise``: the RMS touch noise in the robot's
-    length unit (default: a touch probe's); ``max_iterations``: the back-end's iteration cap;
-    ``accept_implausible``: return a result that fails the gate (its ``plausibility`` says so)
-    instead of raising.  ``sources``: where the robot, touches and planes came from, for the report."""
+    """Check, build the problem, solve it and gate the result; raise a PlanecalError on anything
+    that fails, naming its cause.
+
+    ``free``: ``"auto"`` (default: the minimal identifiable set, or for small data the model
+    cross-validation chooses, see :mod:`.selection`), ``"identifiable"``, ``"all"`` or names.
+    ``prior_scales``: prior scales of the parameter errors, for the gate and ``prior`` (default:
+    the robot file's ``prior:`` over planecal's defaults).  ``prior``: a MAP fit with them on the
+    free set (every parameter with ``"auto"``).  ``noise``: the readings' standard deviation in
+    the robot's length unit; the gate judges the residual against it (default: a touch probe's)
+    and the MAP fit weights with it (default: estimated, or assumed where too few residuals).
+    ``max_iterations``: the back-end's iteration cap.  ``accept_implausible``: return a result
+    that fails the gate (its ``plausibility`` says so) instead of raising.  ``sources``: where the
+    robot, touches and planes came from, for the report."""
     sources = dict(sources or {})
     check_formulation(formulation)
+    check_prior(prior, ridge)
     check_nominal(robot, file=sources.get("robot"))
-    if noise is not None:
-        expect_number(noise, field="--noise", minimum=0.0, exclusive_minimum=True)
-    settings = Settings(make_solver(solver, max_iterations), formulation, free, ridge,
-                        PriorScales.for_robot(robot) if priors is None else priors, *touch_noise(robot, noise))
+    declared = None if noise is None else declared_noise(noise)
+    settings = Settings(make_solver(solver, max_iterations), formulation, free, ridge, prior,
+                        PriorScales.for_robot(robot) if prior_scales is None else prior_scales, declared,
+                        *touch_noise(robot, None if declared is None else declared.sigma))
     fit = attempt(robot, planes, touches, settings)
     result = fit.result
     if not result.ok or not (fit.plausibility.passed or accept_implausible):
@@ -134,7 +168,7 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
                               + (" Cause: " + " ".join(map(str, causes)) if causes else ""))
         raise ImplausibleResultError(refusal(fit.plausibility, [str(c) for c in causes]))
     return Calibration(robot, planes, touches, fit.problem, fit.problem_all, fit.identifiability, settings.solver,
-                       result, sources, fit.plausibility)
+                       result, sources, noise=fit.noise, selection=fit.selection, plausibility=fit.plausibility)
 
 
 def _refit(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings):

@@ -34,7 +34,7 @@ from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
-from planecal.models.priors import MM_PER_UNIT, PriorScales
+from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
@@ -42,7 +42,6 @@ from .diagnostics import covariance
 from .metrics import plane_deviations, rms
 
 FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the tests
-DEFAULT_TOUCH_NOISE_MM = 0.1  # RMS touch noise along the normal of a touch-trigger probe (the paper's ~0.1 mm)
 LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot
 LENGTH_RATIO_LIMIT = 100.0  # nor is one 100 times the sum of all the others
 MIN_IMPROVEMENT = 0.01  # a fit that lowers an inconsistent start's cost by less has not moved
@@ -86,7 +85,7 @@ def touch_noise(robot: Robot, noise: float | None) -> tuple[float, bool]:
     """The RMS touch noise in the robot's length unit: ``noise`` (declared, ``--noise``) or the
     default; and whether it was declared."""
     if noise is None:
-        return DEFAULT_TOUCH_NOISE_MM / MM_PER_UNIT[robot.length_unit], False
+        return ASSUMED_NOISE_MM / MM_PER_UNIT[robot.length_unit], False
     return noise, True
 
 
@@ -146,20 +145,32 @@ def n_plane_unknowns(problem: Problem) -> int:
     return sum(2 * (not g.normal_known) + (not g.offset_known) for g in problem.groups)
 
 
+def fitted_unknowns(problem: Problem, x) -> float:
+    """How many unknowns the fit at ``x`` spent on the plane residuals: their count, or under a
+    ridge or prior the effective number, the trace of the hat matrix J (J'J + Lambda)^-1 J' (its
+    own Jacobian pass, so only for regularised problems)."""
+    planes = 0 if problem.formulation == "point-to-plane" else n_plane_unknowns(problem)
+    if not problem.ridge.any():
+        return problem.n_unknowns + planes
+    J = problem.residual_jacobian(x)[1]
+    R = np.linalg.qr(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), mode="r")
+    return float(np.sum(np.linalg.lstsq(R.T, J.T, rcond=None)[0] ** 2)) + planes
+
+
 def outliers(r: np.ndarray) -> np.ndarray:
     """Residuals beyond :func:`sigmas_limit` (over all of them) robust sigmas: candidate false triggers."""
     robust = mad_sigma(r)
     return np.abs(r) > sigmas_limit(len(r)) * robust if robust > 0 else np.zeros(len(r), bool)
 
 
-def refit_without_outliers(problem: Problem, solver: Solver, r: np.ndarray):
+def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
     """The fit redone without its outliers, re-flagged against each refit until they settle (a
     least-squares fit spreads a false trigger over its neighbours and can hide a second one; at
     most SCREEN_ROUNDS refits), with the same free set and ridge.  Returns (the last problem, its
-    plane residuals, the outlier mask over ``problem``'s touches); the kept touches of the fit
-    itself where a refit cannot be done or does not converge."""
+    plane residuals, the outlier mask over ``problem``'s touches, its x); the kept touches of the
+    fit itself (at ``x``, residuals ``r``) where a refit cannot be done or does not converge."""
     touches, flagged = problem.touches, outliers(r)
-    judged, kept_r, judged_flags = problem, r[~flagged], flagged
+    judged = (problem, r[~flagged], flagged, x)
     for _ in range(SCREEN_ROUNDS):
         try:
             sub = Problem(problem.robot, problem.planes, touches.subset(np.flatnonzero(~flagged)), problem.formulation,
@@ -167,15 +178,15 @@ def refit_without_outliers(problem: Problem, solver: Solver, r: np.ndarray):
         except InputError:
             break
         result = solver.solve(sub)
-        if not result.ok or sub.n_residuals <= sub.n_unknowns:
+        if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
-        judged, kept_r, judged_flags = sub, plane_residuals(sub, result), flagged
+        judged = (sub, plane_residuals(sub, result), flagged, result.x)
         every = plane_deviations(result.robot, touches, fit_planes(result.robot, problem.planes, sub.touches))
-        again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(kept_r)
+        again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
             break
         flagged = again
-    return judged, kept_r, judged_flags
+    return judged
 
 
 def check_result(problem: Problem, result: Result, priors: PriorScales, noise: float, solver: Solver, *,
@@ -231,11 +242,11 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
                                     f"nominal {format_number(p0[j])}, {format_number(ratio[i], 3)} standard deviations "
                                     f"(prior {format_number(scale[j])} {where}{widened}; limit {format_number(k, 2)})"))
 
-    judged, r = problem, plane_residuals(problem, result)
+    judged, r, x = problem, plane_residuals(problem, result), result.x
     set_apart = outliers(r)
     if set_apart.any():
-        judged, r, set_apart = refit_without_outliers(problem, solver, r)
-    dof = max(len(r) - judged.n_params - n_plane_unknowns(judged), 1)
+        judged, r, set_apart, x = refit_without_outliers(problem, solver, x, r)
+    dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
     residual_limit = noise * float(np.sqrt(chi2.isf(FALSE_ALARM, dof) / dof))
     # the test is on the sum of squares over dof; what is shown is its RMS over the same dof
     residual = float(np.sqrt(np.sum(r ** 2) / dof))

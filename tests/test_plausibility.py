@@ -197,7 +197,8 @@ def test_declared_noise_is_what_the_residual_is_judged_against(puma, tmp_path, c
 
 
 def test_iteration_cap_names_the_option_that_raises_it(puma, tmp_path, capsys):
-    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "1"])
+    # the minimal set itself: for data this small the default may fall back to the nominal model
+    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "1", "--free", "identifiable"])
     refused(code, err, out, "ended max_iterations", "iteration cap (1)", "--max-iterations")
     code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "0"])
     refused(code, err, out, "--max-iterations")

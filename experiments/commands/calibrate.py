@@ -10,17 +10,16 @@ from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.kinematics import Robot
-from planecal.models.priors import MM_PER_UNIT, PriorScales
+from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
-from ..diagnostics import Calibration
-from ..plausibility import DEFAULT_TOUCH_NOISE_MM
+from ..diagnostics import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, Calibration
 
-DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
+PRIORS = PriorScales()
 
 
 def add_input_arguments(parser) -> None:
@@ -36,22 +35,29 @@ def add_arguments(parser) -> None:
     add_input_arguments(parser)
     parser.add_argument("--solver", default=DEFAULT_SOLVER,
                         help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
-    parser.add_argument("--free", default="identifiable",
-                        help="parameters to identify: 'identifiable' (default: a minimal identifiable set), "
-                             "'all', or a comma-separated list of names")
+    parser.add_argument("--free", default="auto",
+                        help="parameters to identify: 'auto' (default: a minimal identifiable set, or for small "
+                             "data the model that predicts held-out touches best: nominal, that set, or a MAP fit "
+                             "of every parameter), 'identifiable', 'all', or a comma-separated list of names")
     parser.add_argument("--ridge", type=float, default=None,
                         help="regulariser Lambda on the scaled parameter errors (1 unit ~ 1 length unit "
                              "of tip motion); default none")
-    parser.add_argument("--noise", type=float, default=None, metavar="MM",
-                        help="RMS touch noise along the plane normal, in the robot's length unit, that the fit's "
-                             f"residual is judged against (default {DEFAULT_TOUCH_NOISE_MM:g} mm, a touch probe's)")
-    defaults = PriorScales()
-    for name, what, default in (("length", "link lengths a, d", f"{defaults.length:g} mm"),
-                                ("angle", "angles alpha, theta, beta", f"{defaults.angle:g} rad"),
-                                ("tool", "the tool offset", f"{defaults.tool:g} mm")):
+    parser.add_argument("--prior", action="store_true",
+                        help="MAP fit: Lambda = noise^2 / prior scale^2 per parameter (lengths "
+                             f"{PRIORS.length:g} mm, angles {PRIORS.angle:g} rad, tool {PRIORS.tool:g} mm, or the "
+                             "robot file's prior: and the --prior-* flags), on every parameter unless --free names them")
+    for name, what, default in (("length", "link lengths a, d", f"{PRIORS.length:g} mm"),
+                                ("angle", "angles alpha, theta, beta", f"{PRIORS.angle:g} rad"),
+                                ("tool", "the tool offset", f"{PRIORS.tool:g} mm")):
         parser.add_argument(f"--prior-{name}", type=float, default=None,
-                            help=f"prior standard deviation of the errors of {what}, in the robot's units; "
-                                 f"overrides the robot file's prior.{name} (default {default})")
+                            help=f"prior standard deviation of the errors of {what}, in the robot's units, for "
+                                 f"the plausibility checks and --prior; overrides the robot file's prior.{name} "
+                                 f"(default {default})")
+    parser.add_argument("--noise", type=float, default=None,
+                        help="standard deviation (RMS) of a touch's distance from its plane, in the robot's length "
+                             "unit: the fit's residual must be consistent with it (default "
+                             f"{ASSUMED_NOISE_MM:g} mm, a touch probe's), and --prior weights with it (default: "
+                             "estimated from the fit, or that level where too few touches)")
     parser.add_argument("--max-iterations", type=int, default=None,
                         help="the back-end's iteration cap (its own option: max_iterations, or outer_iterations "
                              "for hopfield); default the back-end's")
@@ -60,17 +66,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("-o", "--output", help="write the calibrated robot here (only on success)")
     parser.add_argument("--report", metavar="DIR", help="write report.md and figures into DIR")
     parser.add_argument("--folds", type=int, default=None,
-                        help=f"k-fold cross-validation on held-out touches (default {DEFAULT_FOLDS} with "
-                             "--report, none without; 0 turns it off)")
+                        help=f"k-fold cross-validation on held-out touches (default with --report: leave-one-out "
+                             f"below {LEAVE_ONE_OUT_BELOW} touches, else {DEFAULT_FOLDS} folds; none without; "
+                             "0 turns it off)")
 
 
 def main(args) -> int:
-    folds = check_folds(args.folds, args.report)
+    check_folds(args.folds)
     calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
                                   formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge,
-                                  noise=args.noise, max_iterations=args.max_iterations,
+                                  prior=args.prior, noise=args.noise, max_iterations=args.max_iterations,
                                   accept_implausible=args.accept_implausible,
                                   prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES})
+    folds = cv_folds(args.folds, args.report, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
@@ -90,20 +98,24 @@ def writing(write, value, path, *, what: str) -> None:
         raise InputError(f"cannot write ({exc.strerror})", file=str(path), field=what) from None
 
 
-def check_folds(folds: int | None, report_dir) -> int:
-    if folds is None:
-        return DEFAULT_FOLDS if report_dir else 0
-    if folds == 1 or folds < 0:
+def check_folds(folds: int | None) -> None:
+    if folds is not None and (folds == 1 or folds < 0):
         raise InputError(f"--folds must be 0 (off) or at least 2, got {folds}", field="--folds")
-    return folds
+
+
+def cv_folds(folds: int | None, report_dir, calibration: Calibration) -> int:
+    """--folds, or its default: the scheme of :func:`..diagnostics.default_folds` with --report, else none."""
+    if folds is not None:
+        return folds
+    return diagnostics.default_folds(calibration.touches)[0] if report_dir else 0
 
 
 def parse_free(text: str):
-    if text in ("identifiable", "all"):
+    if text in ("auto", "identifiable", "all"):
         return text
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
-        raise InputError("--free needs 'identifiable', 'all' or parameter names", field="--free")
+        raise InputError("--free needs 'auto', 'identifiable', 'all' or parameter names", field="--free")
     return names
 
 
@@ -114,7 +126,7 @@ def calibrate_files(robot_path, touches_path, planes_path, prior_flags=None, **o
     ``--prior-*`` values given (None where not), in the robot's units."""
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
-    return calibrate(robot, planes, touches, sources=sources, priors=priors_with_flags(robot, prior_flags or {}),
+    return calibrate(robot, planes, touches, sources=sources, prior_scales=priors_with_flags(robot, prior_flags or {}),
                      **options)
 
 
