@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2, norm
 
-from planecal.models.data import PlaneSet, TouchSet
+from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot
