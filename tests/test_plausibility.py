@@ -15,8 +15,10 @@ import yaml
 
 from planecal.experiments import cli
 from planecal.experiments.diagnosis import compared
-from planecal.experiments.plausibility import sigmas_limit
+from planecal.experiments.plausibility import check_nominal, sigmas_limit
 from planecal.models.data import save_touches
+from planecal.models.errors import InputError
+from planecal.models.kinematics import make_robot
 from planecal.models.robots import load_robot, save_robot
 from planecal.models.simulate import SimulatedPlane, paper_spec, simulate
 
@@ -143,9 +145,11 @@ def test_known_offset_in_metres_is_named_with_its_measured_value(puma_known_offs
     assert measured(r"puts it at (-[\d.]+)", err) == pytest.approx(-300.0, rel=0.01)
 
 
-def test_absurd_nominal_length_is_refused(puma, tmp_path, capsys):
-    code, _, err, out = calibrate(puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d["links"][1].update(a=1.5e153)))
-    refused(code, err, out, "field 'a2'", "1.500e+153", "typo or a wrong unit")
+@pytest.mark.parametrize("a2, expected", [(1.5e153, ["field 'links[1].a'", "1.5e+153"]),  # the loader's bound
+                                           (2.5e5, ["field 'a2'", "2.500e+05 mm is beyond", "typo or a wrong unit"])])
+def test_absurd_nominal_length_is_refused(a2, expected, puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d["links"][1].update(a=a2)))
+    refused(code, err, out, *expected)
 
 
 @pytest.mark.parametrize("case", ["puma", "ur5"])
@@ -202,6 +206,13 @@ def test_iteration_cap_names_the_option_that_raises_it(puma, tmp_path, capsys):
     refused(code, err, out, "ended max_iterations", "iteration cap (1)", "--max-iterations")
     code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "0"])
     refused(code, err, out, "--max-iterations")
+
+
+def test_a_length_far_above_the_others_is_refused():
+    links = [{"a": a, "d": 0.0, "alpha": 0.0} for a in (10.0, 10.0, 5000.0)]
+    with pytest.raises(InputError, match="a3.*250 times the sum of the robot's other lengths"):
+        check_nominal(make_robot("arm", "dh", links), file="arm.yaml")
+    check_nominal(make_robot("arm", "dh", links[:2]))
 
 
 def test_unit_comparisons_and_thresholds():
