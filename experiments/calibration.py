@@ -1,8 +1,9 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
 build the problem (free set judged on the all-free problem; for small data the model chosen by
 cross-validation, :mod:`.selection`; with a prior the MAP fit, :mod:`.prior_fit`), solve it with
-one back-end, pass the result through the plausibility gate (:mod:`.plausibility`), and refuse a
-result that failed or is implausible with the cause the evidence shows (:mod:`.diagnosis`)."""
+one back-end (from a second start too where the problem is large for its data, :mod:`.starts`),
+pass the result through the plausibility gate (:mod:`.plausibility`), and refuse a result that
+failed or is implausible with the cause the evidence shows (:mod:`.diagnosis`)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from .diagnostics import Calibration
 from .plausibility import Plausibility, check_geometry, check_nominal, check_result, refusal, touch_noise
 from .prior_fit import NoiseLevel, declared_noise, map_problem, noise_level, on
 from .selection import Selection, choose_model, small_data
+from .starts import Starts, compare_starts
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -104,6 +106,7 @@ class Attempt:
     plausibility: Plausibility | None  # None where the back-end did not converge
     noise: NoiseLevel | None  # the level a MAP fit weighted its prior with
     selection: Selection | None  # the cross-validated choice of the model, where one was made
+    starts: Starts | None  # the minima from the nominal and a second start, where both were tried
 
 
 def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Attempt:
@@ -123,12 +126,15 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         problem, selection, level = choose_model(problem, backend, settings.declared, settings.prior_scales)
     check_enough_touches(problem, problem_all)
     result = backend.solve(problem)
+    starts = None
+    if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
+        result, starts = compare_starts(backend, problem, result, settings.prior_scales)
     plausibility = None
     if result.ok:
         plausibility = check_result(problem, result, settings.prior_scales, settings.noise, backend,
                                     noise_declared=settings.noise_declared,
                                     geometry=check_geometry(robot, touches, settings.noise))
-    return Attempt(problem, problem_all, findings, result, plausibility, level, selection)
+    return Attempt(problem, problem_all, findings, result, plausibility, level, selection, starts)
 
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
@@ -168,7 +174,8 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
                               + (" Cause: " + " ".join(map(str, causes)) if causes else ""))
         raise ImplausibleResultError(refusal(fit.plausibility, [str(c) for c in causes]))
     return Calibration(robot, planes, touches, fit.problem, fit.problem_all, fit.identifiability, settings.solver,
-                       result, sources, noise=fit.noise, selection=fit.selection, plausibility=fit.plausibility)
+                       result, sources, noise=fit.noise, selection=fit.selection, starts=fit.starts,
+                       plausibility=fit.plausibility)
 
 
 def _refit(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings):

@@ -28,6 +28,7 @@ from .prior_fit import NoiseLevel
 if TYPE_CHECKING:  # both use this module (plausibility its covariance)
     from .plausibility import Plausibility
     from .selection import Selection
+    from .starts import Starts
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
@@ -55,6 +56,7 @@ class Calibration:
     noise: NoiseLevel | None = None  # the noise level a MAP fit weighted its prior with
     selection: Selection | None = None  # the cross-validated choice of the model, where one was made
     plausibility: Plausibility | None = None  # the gate's verdict (failed only with --accept-implausible)
+    starts: Starts | None = None  # the minima from the nominal and a second start, where both were tried
 
 
 @dataclass
