@@ -5,11 +5,13 @@ convention and units as the input) only when the calibration succeeded."""
 from __future__ import annotations
 
 import contextlib
+from dataclasses import replace
 
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
-from planecal.models.files import staged_directory
-from planecal.models.priors import PriorScales
+from planecal.models.files import ANGLE_UNITS, staged_directory
+from planecal.models.kinematics import Robot
+from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
@@ -44,11 +46,25 @@ def add_arguments(parser) -> None:
                              "of tip motion); default none")
     parser.add_argument("--prior", action="store_true",
                         help="MAP fit: Lambda = noise^2 / prior scale^2 per parameter (lengths "
-                             f"{PRIORS.length:g} mm, angles {PRIORS.angle:g} rad, tool {PRIORS.tool:g} mm), on every "
-                             "parameter unless --free names them")
+                             f"{PRIORS.length:g} mm, angles {PRIORS.angle:g} rad, tool {PRIORS.tool:g} mm, or the "
+                             "robot file's prior: and the --prior-* flags), on every parameter unless --free names them")
+    for name, what, default in (("length", "link lengths a, d", f"{PRIORS.length:g} mm"),
+                                ("angle", "angles alpha, theta, beta", f"{PRIORS.angle:g} rad"),
+                                ("tool", "the tool offset", f"{PRIORS.tool:g} mm")):
+        parser.add_argument(f"--prior-{name}", type=float, default=None,
+                            help=f"prior standard deviation of the errors of {what}, in the robot's units, for "
+                                 f"the plausibility checks and --prior; overrides the robot file's prior.{name} "
+                                 f"(default {default})")
     parser.add_argument("--noise", type=float, default=None,
-                        help="standard deviation of a touch's distance from its plane, in the robot's length "
-                             "unit (default: estimated from the fit, or 0.1 mm where too few touches)")
+                        help="standard deviation (RMS) of a touch's distance from its plane, in the robot's length "
+                             "unit: the fit's residual must be consistent with it (default "
+                             f"{ASSUMED_NOISE_MM:g} mm, a touch probe's), and --prior weights with it (default: "
+                             "estimated from the fit, or that level where too few touches)")
+    parser.add_argument("--max-iterations", type=int, default=None,
+                        help="the back-end's iteration cap (its own option: max_iterations, or outer_iterations "
+                             "for hopfield); default the back-end's")
+    parser.add_argument("--accept-implausible", action="store_true",
+                        help="write a result that fails the plausibility checks anyway, marked as such")
     parser.add_argument("-o", "--output", help="write the calibrated robot here (only on success)")
     parser.add_argument("--report", metavar="DIR", help="write report.md and figures into DIR")
     parser.add_argument("--folds", type=int, default=None,
@@ -64,7 +80,9 @@ def main(args) -> int:
     check_folds(args.folds)
     calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
                                   formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge,
-                                  prior=args.prior, noise=args.noise)
+                                  prior=args.prior, noise=args.noise, max_iterations=args.max_iterations,
+                                  accept_implausible=args.accept_implausible,
+                                  prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES})
     folds = cv_folds(args.folds, report_dir, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(report_dir))
@@ -83,7 +101,8 @@ def write_outputs(findings, output, report_dir) -> None:
             report.write(findings, stack.enter_context(staged_directory(report_dir)))
         if output:
             with writing(output, "--output"):
-                save_robot(findings.calibration.result.robot, output)
+                plausibility = findings.calibration.plausibility
+                save_robot(findings.calibration.result.robot, output, plausibility=plausibility and plausibility.failed)
 
 
 def check_folds(folds: int | None) -> None:
@@ -109,8 +128,18 @@ def parse_free(text: str):
 
 
 
-def calibrate_files(robot_path, touches_path, planes_path, **options) -> Calibration:
-    """:func:`..calibration.calibrate` on the user's three files."""
+def calibrate_files(robot_path, touches_path, planes_path, prior_flags=None, **options) -> Calibration:
+    """:func:`..calibration.calibrate` on the user's three files; ``prior_flags``: the
+    ``--prior-*`` values given (None where not), in the robot's units."""
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
-    return calibrate(robot, planes, touches, sources=sources, **options)
+    return calibrate(robot, planes, touches, sources=sources, prior_scales=priors_with_flags(robot, prior_flags or {}),
+                     **options)
+
+
+def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
+    """The robot's prior scales with the ``--prior-*`` flags given (robot units) replacing them."""
+    given = {k: v for k, v in flags.items() if v is not None}
+    to_mm, to_rad = MM_PER_UNIT[robot.length_unit], ANGLE_UNITS[robot.angle_unit]
+    PriorScales().updated(given, prefix="--prior-")  # each positive and finite
+    return replace(PriorScales.for_robot(robot), **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()})
