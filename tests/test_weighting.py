@@ -62,7 +62,7 @@ def test_reweighting_evaluates_the_weights_at_the_estimate(joint_noise_data, mon
     assert 1e-4 < change < base.REWEIGHT_TOLERANCE
     monkeypatch.setattr(base, "REWEIGHT_TOLERANCE", 0.0)  # every change now asks for a re-solve
     settled = solvers.get_solver("lm").solve(problem)
-    assert settled.ok and settled.info["reweights"] == base.MAX_REWEIGHTS
+    assert settled.ok and 1 <= settled.info["reweights"] <= base.MAX_REWEIGHTS  # stops once no weight moves
     assert settled.solve_time > once.solve_time / 2
     np.testing.assert_allclose(settled.x, once.x, atol=0.05 * np.abs(once.x).max())
 
