@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from planecal.models.checks import expect_choice, expect_flag, expect_keys, expect_number
-from planecal.models.data import PARALLEL_TOLERANCE, Gauge
+from planecal.models.checks import expect_choice, expect_flag, expect_keys, expect_number, expect_text, shown
+from planecal.models.data import PARALLEL_TOLERANCE, Gauge, normal_and_length
 from planecal.models.errors import InputError, PlanecalError
+from planecal.models.files import read_text
 from planecal.models.kinematics import Robot
 from planecal.models.robots import load_robot
 from planecal.models.simulate import SimulatedPlane
@@ -31,6 +32,9 @@ from planecal.solvers.base import REGISTRY
 from .calibration import DEFAULT_SOLVER
 from .schema import (DEFAULT_PLANES, FIGURES, GAUGE_KEYS, PLANE_KEYS, REPORT_KEYS, SCALARS, STRUCTURED, TABLES,
                      TOP_ONLY, Config, Report, Setting, SolverSpec)
+
+MAX_SEEDS = 100_000  # trials per setting: more than any run could finish, and a sign of a typo
+
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 
@@ -91,19 +95,14 @@ class _Checker:
             label = node["label"]
             if not isinstance(label, str) or not label:
                 self.fail(f"expected a non-empty string, got {label!r}", where + ".label")
-            normal = node["normal"]
-            if (not isinstance(normal, list) or len(normal) != 3
-                    or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in normal)
-                    or not np.all(np.isfinite(normal)) or not np.any(normal)):
-                self.fail(f"expected three numbers, not all zero, got {normal!r}", where + ".normal")
+            normal, length = normal_and_length(node["normal"], file=self.file, line=None, field_name=where + ".normal")
             normal_known = self.boolean(node.get("normal_known", True), where + ".normal_known")
             offset_known = self.boolean(node.get("offset_known", False), where + ".offset_known")
             if offset_known and not normal_known:
                 self.fail("a known offset needs a known normal", where + ".offset_known")
-            scale = float(np.linalg.norm(normal))
-            out.append(SimulatedPlane(label, tuple(float(c) / scale for c in normal),
-                                      self.number(node["offset"], where + ".offset") / scale,
-                                      normal_known, offset_known))
+            out.append(SimulatedPlane(label, tuple(map(float, normal)),
+                                      self.number(self.number(node["offset"], where + ".offset") / length,
+                                                  where + ".offset"), normal_known, offset_known))
         labels = [p.label for p in out]
         for label in labels:
             if labels.count(label) > 1:
@@ -156,12 +155,13 @@ def load_config(source) -> Config:
     docstring and docs/configs.md)."""
     path = find_config(source)
     file = str(path)
+    text = read_text(path)
     try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise InputError(f"cannot read config ({exc.strerror})", file=file) from None
-    except tomllib.TOMLDecodeError as exc:
+        raw = tomllib.loads(text)
+    except ValueError as exc:  # TOMLDecodeError, or an integer past Python's int-to-text limit
         raise InputError(f"not valid TOML ({exc})", file=file) from None
+    except RecursionError:
+        raise InputError("not valid TOML (nested too deeply)", file=file) from None
     check = _Checker(file)
     check.keys(raw, set(SCALARS) - {k for k in SCALARS if "." in k} | {"noise", *STRUCTURED, *TOP_ONLY}, "")
     base = _overrides(check, raw, "")
@@ -172,7 +172,8 @@ def load_config(source) -> Config:
     name = raw.get("name", path.stem)
     description = raw.get("description", "")
     question = raw.get("question", "")
-    for key, value in (("name", name), ("description", description), ("question", question)):
+    expect_text(name, field="name", file=file)
+    for key, value in (("description", description), ("question", question)):
         if not isinstance(value, str):
             check.fail(f"expected a string, got {value!r}", key)
     robots: dict[str, Robot] = {}
@@ -257,12 +258,14 @@ def _variants(check: _Checker, table, sweep) -> dict[str, tuple[dict, dict]]:
 
 def _seeds(check: _Checker, value) -> tuple[int, ...]:
     if isinstance(value, int) and not isinstance(value, bool):
-        if value < 1:
-            check.fail(f"the number of seeds must be >= 1, got {value}", "seeds")
+        if not 1 <= value <= MAX_SEEDS:
+            check.fail(f"the number of seeds must be between 1 and {MAX_SEEDS}, got {shown(value)}", "seeds")
         return tuple(range(value))
     if (not isinstance(value, list) or not value
             or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value)):
-        check.fail(f"expected a count or a non-empty list of non-negative integers, got {value!r}", "seeds")
+        check.fail(f"expected a count or a non-empty list of non-negative integers, got {shown(value)}", "seeds")
+    if len(value) > MAX_SEEDS:
+        check.fail(f"lists more than {MAX_SEEDS} seeds", "seeds")
     if len(set(value)) != len(value):
         check.fail("lists a seed twice", "seeds")
     return tuple(value)

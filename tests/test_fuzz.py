@@ -143,3 +143,44 @@ def test_predict_command(robot, joints):
             assert len(err.getvalue()) < MAX_MESSAGE and not (folder / "tips.csv").exists()
         assert sorted(p.name for p in folder.iterdir()) == sorted(
             ["robot.yaml", "joints.csv"] + (["tips.csv"] if code == 0 else []))
+
+
+CONFIG = b"""name = "fuzz"
+touches_per_plane = 8
+seeds = 2
+[[planes]]
+label = "X"
+normal = [1, 0, 0]
+offset = 500.0
+[[planes]]
+label = "Z"
+normal = [0, 0, 1]
+offset = 0.0
+[[planes]]
+label = "Y"
+normal = [0, 1, 0]
+offset = 500.0
+[solvers.lm]
+[sweep]
+"noise.encoder" = [0.0, 1e-5]
+"""
+
+
+@FUZZ
+@given(data=st.data())
+def test_config_loader(data):
+    from planecal.experiments.config import load_config
+
+    assert_loads_or_refuses("config.toml", splice(data.draw, CONFIG), load_config)
+
+
+def test_the_files_fuzzed_are_valid(tmp_path):
+    """The fuzzing starts from valid files, so it probes the line between loaded and refused."""
+    from planecal.experiments.config import load_config
+
+    (tmp_path / "config.toml").write_bytes(CONFIG)
+    assert len(load_config(tmp_path / "config.toml").settings) == 2
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(ROBOT))
+    assert load_robot(tmp_path / "robot.yaml").n_joints == 2
+    (tmp_path / "touches.csv").write_text(TOUCHES)
+    assert len(load_touches(tmp_path / "touches.csv", n_joints=2, planes=load_planes_text(yaml.safe_dump(PLANES)))) == 9

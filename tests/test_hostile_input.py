@@ -240,3 +240,36 @@ def test_output_piped_into_head_ends_quietly(case_files, tmp_path):
     run = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
     assert run.stdout.splitlines()[0] == "x,y,z" and len(run.stdout.splitlines()) == 2
     assert run.stderr == ""
+
+
+CONFIG_PLANES = "".join(f'[[planes]]\nlabel = "{k}"\nnormal = {n}\noffset = 1.0\n'
+                        for k, n in (("X", "[1e300, 1e300, 0]"), ("Y", "[0, 1, 0]"), ("Z", "[0, 0, 1]")))
+BAD_CONFIGS = {
+    "not UTF-8": (b'name = "a\xff"\n[solvers.lm]\n', ["c.toml:1", "not UTF-8"]),
+    "nested 5000 deep": (b"x = " + b"[" * 5000 + b"]" * 5000 + b"\n", ["c.toml", "nested too deeply"]),
+    "seeds of 500 digits": (b"seeds = 1" + b"0" * 500 + b"\n[solvers.lm]\n", ["field 'seeds'", "between 1 and"]),
+    "integer of 5000 digits": (b"touches_per_plane = 1" + b"0" * 5000 + b"\n[solvers.lm]\n", ["4300 digits"]),
+    "seeds beyond any run": (b"seeds = 100000000000\n[solvers.lm]\n", ["field 'seeds'", "between 1 and 100000"]),
+    "name a list": (b"name = [1]\n[solvers.lm]\n", ["field 'name'"]),
+    "name of 100000 characters": (b'name = "' + b"x" * 100_000 + b'"\n[solvers.lm]\n', ["field 'name'", "at most 200"]),
+    "length near 1e308": (b"length_error = 1e308\n[solvers.lm]\n", ["field 'length_error'", "magnitude"]),
+}
+
+
+@pytest.mark.parametrize("name", BAD_CONFIGS)
+def test_bad_config_is_one_line_and_creates_nothing(name, tmp_path, capsys, monkeypatch):
+    data, expected = BAD_CONFIGS[name]
+    (tmp_path / "c.toml").write_bytes(data)
+    monkeypatch.chdir(tmp_path)
+    code, _, err, seen, seconds = run_cli(["run", tmp_path / "c.toml", "--no-progress"], capsys)
+    assert_refused(code, err, seen, seconds, "run", expected)
+    assert os.listdir(tmp_path) == ["c.toml"]
+
+
+def test_a_config_normal_of_any_magnitude_is_its_direction(tmp_path):
+    from planecal.experiments.config import load_config
+
+    (tmp_path / "c.toml").write_text(CONFIG_PLANES + "[solvers.lm]\n")
+    plane = load_config(tmp_path / "c.toml").settings[0].planes[0]
+    np.testing.assert_allclose(plane.normal, [0.5 ** 0.5, 0.5 ** 0.5, 0.0], rtol=1e-15)
+    assert plane.offset == pytest.approx(1.0 / (2 ** 0.5 * 1e300), rel=1e-12)
