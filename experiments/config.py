@@ -33,10 +33,8 @@ from .calibration import DEFAULT_SOLVER
 from .schema import (DEFAULT_PLANES, FIGURES, GAUGE_KEYS, PLANE_KEYS, REPORT_KEYS, SCALARS, STRUCTURED, TABLES,
                      TOP_ONLY, Config, Report, Setting, SolverSpec)
 
-MAX_SEEDS = 100_000  # trials per setting: more than any run could finish, and a sign of a typo
-
-
 CONFIG_DIR = Path(__file__).parent / "configs"
+MAX_SEEDS = 100_000  # trials per setting: more than any run could finish, and a sign of a typo
 
 
 class _Checker:
