@@ -12,9 +12,10 @@ flushed by this process alone as they complete (a batch's back-end by back-end, 
 ``--jobs`` workers; from a Dask cluster when its task ends), and only whole, by one run at a time
 per DIR (a lock; pool workers end with the run): a re-run into the same DIR skips the rows
 already there (an interrupted or killed sweep resumes; a batch solves only its missing seeds).
-Without ``--out``, DIR is ``runs/`` and the config's name made a safe file name.  Then the tables and figures the config's ``[report]`` asks for are written into DIR,
-and a summary that fits 100 columns (:mod:`.summary`) is printed with the files' names.  Progress
-(:mod:`.progress`) is a bar on a terminal and a line every few seconds in a pipe or a log.
+Without ``--out``, DIR is ``runs/`` and the config's name made a safe file name.  Then the tables
+and figures the config's ``[report]`` asks for are written into DIR, and a summary that fits 100
+columns (:mod:`.summary`) is printed with the files' names.  Progress (:mod:`.progress`) is a bar
+on a terminal and a line every few seconds in a pipe or a log.
 """
 
 from __future__ import annotations

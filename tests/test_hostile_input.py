@@ -65,7 +65,8 @@ def assert_refused(code, err, seen, seconds, command, expected):
 
 # file: (edit of its bytes, strings the one-line message must contain)
 BAD_FILES = {
-    "robot not UTF-8": ("robot.yaml", lambda b: b.replace(b"puma", b"pu\xffma", 1), ["robot.yaml:1", "not UTF-8", "0xff"]),
+    "robot not UTF-8": ("robot.yaml", lambda b: b.replace(b"puma", b"pu\xffma", 1),
+                        ["robot.yaml:1", "not UTF-8", "0xff"]),
     "touches not UTF-8": ("touches.csv", lambda b: b.replace(b"X,", b"X\xfe,", 3), ["touches.csv:2", "not UTF-8"]),
     "planes not UTF-8": ("planes.yaml", lambda b: b + b"# \xc3\n", ["planes.yaml:8", "not UTF-8"]),
     "gauges a boolean": ("planes.yaml", lambda b: b + b"gauges: true\n", ["field 'gauges'", "list of gauges"]),
@@ -83,7 +84,8 @@ BAD_FILES = {
     "length near 1e308": ("robot.yaml", replace("a: 431.8", "a: 1.7e+308"), ["field 'links[1].a'", "magnitude"]),
     "reading near 1e308": ("touches.csv", lambda b: re.sub(rb"\nX,[^,]*,", b"\nX,1.7e308,", b, count=1),
                            ["touches.csv:2", "field 'q1'", "magnitude"]),
-    "CSV field over 131072 characters": ("touches.csv", lambda b: b.replace(b"\nX,", b'\nX,"' + b"1" * 140_000 + b'",', 1),
+    "CSV field over 131072 characters": ("touches.csv",
+                                         lambda b: b.replace(b"\nX,", b'\nX,"' + b"1" * 140_000 + b'",', 1),
                                          ["touches.csv:2", "field larger than field limit"]),
     "limits with a NaN": ("robot.yaml", replace("limits: [-160.0, 160.0]", "limits: [.nan, 1]"),
                           ["robot.yaml:6", "field 'links[0].limits[0]'"]),
@@ -95,7 +97,8 @@ BAD_FILES = {
     "duplicate key": ("robot.yaml", replace("name: puma560-paper", "name: a\nname: b"),
                       ["robot.yaml:2", "duplicate key 'name'"]),
     "duplicate plane": ("planes.yaml", replace("  Y:", "  X:"), ["planes.yaml:4", "duplicate key 'X'"]),
-    "multi-line YAML error": ("robot.yaml", replace("links:", "links: [\n  - {a: 1"), ["robot.yaml:", "not valid YAML"]),
+    "multi-line YAML error": ("robot.yaml", replace("links:", "links: [\n  - {a: 1"),
+                              ["robot.yaml:", "not valid YAML"]),
     "alias bomb in the name": ("robot.yaml", lambda b: b"a: &a [x, x, x, x, x, x, x, x, x]\n" + BOMB.encode()
                                + b.replace(b"name: puma560-paper", b"name: *h"), ["robot.yaml:", "past 100000 nodes"]),
     "alias bomb in a gauge": ("planes.yaml", lambda b: b"a: &a [x, x, x, x, x, x, x, x, x]\n" + BOMB.encode() + b
