@@ -69,11 +69,11 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
         workers = jobs or os.cpu_count() or 1
         # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
         loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-        with _interrupts_ignored():  # by the cluster's processes: Ctrl-C stops this one, which closes them
+        with _sigint_handled_by(signal.SIG_IGN):  # by the cluster's processes: Ctrl-C stops this one only
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", protocol="tcp", scheduler_kwargs=loopback,
                                                silence_logs=logging.ERROR)  # not the warnings of a cancelled task
-        with cluster, distributed.Client(cluster) as client:
+        with _quiet_on_interrupt(), cluster, distributed.Client(cluster) as client:
             yield Engine(workers, f"a LocalCluster at {cluster.scheduler_address}",
                          lambda tasks: _dask_results(client, tasks), _here)
         return
@@ -82,7 +82,7 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}",
                          field="--scheduler") from None
-    with client:
+    with _quiet_on_interrupt(), client:
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
         except TimeoutError:
@@ -203,17 +203,33 @@ def _dask_results(client, tasks: Sequence[Task]) -> Iterator[list[dict]]:
 
 
 @contextlib.contextmanager
-def _interrupts_ignored():
-    """SIGINT ignored while child processes start, so they inherit that: a Ctrl-C (sent to the
-    whole process group) then interrupts only this process, not every worker with a traceback."""
+def _sigint_handled_by(handler):
+    """SIGINT handled by ``handler`` within (only the main thread can set it: elsewhere, as it was).
+    With ``signal.SIG_IGN``, child processes started within inherit it: a Ctrl-C, sent to the whole
+    process group, then interrupts only this process, not every worker with a traceback of its own."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = signal.signal(signal.SIGINT, handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _quiet_on_interrupt():
+    """A Ctrl-C within silences logging until the block has unwound: distributed logs tracebacks
+    of the calls the KeyboardInterrupt cuts short, and the one line 'interrupted' is to be all."""
+    def interrupt(signum, frame):
+        logging.disable(logging.CRITICAL)
+        raise KeyboardInterrupt
+
+    with _sigint_handled_by(interrupt):
+        try:
+            yield
+        finally:
+            logging.disable(logging.NOTSET)
 
 
 @contextlib.contextmanager
