@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2, norm
+from scipy.special import chdtri, ndtri
 
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
@@ -92,44 +92,42 @@ def touch_noise(robot: Robot, noise: float | None) -> tuple[float, bool]:
 def sigmas_limit(count: int) -> float:
     """How many standard deviations one of ``count`` normal variables may reach: the two-sided
     quantile at FALSE_ALARM shared among them (Bonferroni)."""
-    return float(norm.isf(FALSE_ALARM / (2 * max(count, 1))))
+    return float(-ndtri(FALSE_ALARM / (2 * max(count, 1))))
 
 
 def check_nominal(robot: Robot, *, file=None) -> None:
     """Refuse absurd nominal lengths (beyond LENGTH_LIMIT_MM, or LENGTH_RATIO_LIMIT times the sum
     of the robot's other lengths): no calibration can start from them."""
-    lengths = np.abs(robot.parameters[robot.is_length])
-    names = np.array(robot.parameter_names)[robot.is_length]
+    is_length = robot.is_length
+    values = robot.parameters[is_length]
+    lengths = np.abs(values)
     unit, limit = robot.length_unit, LENGTH_LIMIT_MM / MM_PER_UNIT[robot.length_unit]
     others = lengths.sum() - lengths
-    for name, value, rest in zip(names, lengths, others):
-        if value > limit or (rest > 0 and value > LENGTH_RATIO_LIMIT * rest):
-            why = (f"beyond {format_number(limit)} {unit}" if value > limit else
-                   f"{format_number(value / rest)} times the sum of the robot's other lengths")
-            raise InputError(f"nominal {name} = {format_number(float(robot.parameters[robot.parameter_names.index(name)]))}"
-                             f" {unit} is {why}: a typo or a wrong unit in the robot file", file=file, field=name)
+    absurd = (lengths > limit) | ((others > 0) & (lengths > LENGTH_RATIO_LIMIT * others))
+    for k in np.flatnonzero(absurd)[:1]:
+        name = np.array(robot.parameter_names)[is_length][k]
+        why = (f"beyond {format_number(limit)} {unit}" if lengths[k] > limit else
+               f"{format_number(lengths[k] / others[k])} times the sum of the robot's other lengths")
+        raise InputError(f"nominal {name} = {format_number(float(values[k]))} {unit} is {why}: a typo or a wrong "
+                         "unit in the robot file", file=file, field=str(name))
 
 
 def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Finding]:
     """Touches that carry no geometry: every touch at one joint configuration, or all touches of
     a plane at one point.  The tip spread is bounded by reach x the RMS spread of the joint
     readings (no kinematics pass); below the touch noise the touches are one point."""
-    def spread(q):
-        return robot.reach * float(np.sqrt(np.sum(q.var(axis=0))))
-
-    unit = robot.length_unit
-    if len(touches) > 1 and spread(touches.q) < noise:
+    reach, unit, q = robot.reach, robot.length_unit, touches.q
+    if len(touches) > 1 and reach * np.sqrt(q.var(axis=0).sum()) < noise:
         return [Finding("geometry", "touches", f"all {len(touches)} touches repeat one joint configuration (they "
-                        f"move the tip by at most {format_number(spread(touches.q))} {unit}): record each touch "
-                        "from its own configuration")]
-    findings = []
-    for label in dict.fromkeys(touches.labels):
-        q = touches.q[touches.indices_of(label)]
-        if spread(q) < noise:
-            findings.append(Finding("geometry", f"plane {label}", f"the {len(q)} touches of plane {label} are one "
-                                    f"point (spread at most {format_number(spread(q))} {unit}): spread them over "
-                                    "the plane"))
-    return findings
+                        f"move the tip by at most {format_number(reach * np.sqrt(q.var(axis=0).sum()))} {unit}): "
+                        "record each touch from its own configuration")]
+    labels, plane_of, counts = np.unique(touches.labels, return_inverse=True, return_counts=True)
+    mean = np.array([np.bincount(plane_of, q[:, j]) for j in range(q.shape[1])]).T / counts[:, None]
+    square = np.array([np.bincount(plane_of, q[:, j] ** 2) for j in range(q.shape[1])]).T / counts[:, None]
+    spread = reach * np.sqrt(np.maximum(square - mean ** 2, 0.0).sum(axis=1))
+    return [Finding("geometry", f"plane {label}", f"the {count} touches of plane {label} are one point (spread at "
+                    f"most {format_number(s)} {unit}): spread them over the plane")
+            for label, count, s in zip(labels, counts, spread) if s < noise]
 
 
 def plane_residuals(problem: Problem, result: Result) -> np.ndarray:
@@ -218,7 +216,7 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
     free_mask = np.zeros(len(p0), bool)
     free_mask[free] = True
     size_sd = float(np.linalg.norm((p0 * scale)[lengths & free_mask]) / (p0[lengths] @ p0[lengths]))
-    size_limit = float(norm.isf(FALSE_ALARM / 2)) * size_sd
+    size_limit = sigmas_limit(1) * size_sd
     if size > 0 and abs(size - 1) > size_limit:  # a negative size is the mirrored robot above
         grew = "grew" if size > 1 else "shrank"
         findings.append(Finding("size", "robot", f"the robot {grew} to {format_number(size)} times its nominal size "
@@ -247,7 +245,7 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
     if set_apart.any():
         judged, r, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
-    residual_limit = noise * float(np.sqrt(chi2.isf(FALSE_ALARM, dof) / dof))
+    residual_limit = noise * float(np.sqrt(chdtri(dof, FALSE_ALARM) / dof))  # the chi-square quantile
     # the test is on the sum of squares over dof; what is shown is its RMS over the same dof
     residual = float(np.sqrt(np.sum(r ** 2) / dof))
     if residual > residual_limit:
