@@ -1,0 +1,80 @@
+"""What the plausibility gate and the diagnosis cost, as ratios measured in the same run.
+
+    python benchmarks/bench_plausibility.py [--per-plane 40 30000] [--repeats 5]
+
+For each size (touches per plane of the paper setup with a gauge: 4 planes, so 40 -> 160 touches,
+30000 -> 120 000) it times, on the same simulated data, the bare calibration (the problem built
+and solved, as before the gate) and ``planecal.calibrate`` (the same plus the checks of the
+nominal robot, of the touch geometry and of the result), the best of ``--repeats`` each, and
+prints the overhead.  A sound fit pays only the gate: the diagnosis refits run on failure, and
+the last line times a refused calibration (the gauge negated) against the sound one at the
+smallest size, to show what a failure costs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+TARGET_OVERHEAD = 0.20  # issue 10: the gate adds under 20 % to a paper-size calibration
+
+
+def best_time(function, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--per-plane", type=int, nargs="+", default=[40, 30000])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+
+    from planecal import solvers
+    from planecal.experiments.calibration import calibrate
+    from planecal.models.data import Gauge
+    from planecal.models.errors import PlanecalError
+    from planecal.models.identifiability import identifiable_problem
+    from planecal.models.simulate import paper_spec, simulate
+
+    print(f"{'touches':>8} {'bare (s)':>10} {'gated (s)':>10} {'overhead':>9}")
+    for per_plane in args.per_plane:
+        data = simulate(paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0))
+        backend = solvers.get_solver("lm")
+
+        def bare():
+            problem = identifiable_problem(data.nominal, data.planes, data.touches, "point-to-plane")[0]
+            assert backend.solve(problem).ok
+
+        def gated():
+            assert calibrate(data.nominal, data.planes, data.touches).plausibility.passed
+
+        repeats = args.repeats if per_plane < 1000 else max(1, args.repeats // 2)
+        t_bare, t_gated = best_time(bare, repeats), best_time(gated, repeats)
+        overhead = t_gated / t_bare - 1
+        flag = "" if per_plane > 1000 or overhead < TARGET_OVERHEAD else f"  (target < {TARGET_OVERHEAD:.0%})"
+        print(f"{len(data.touches):>8} {t_bare:>10.4f} {t_gated:>10.4f} {overhead:>+9.1%}{flag}")
+
+    data = simulate(paper_spec(gauge=True, touches_per_plane=min(args.per_plane), encoder_noise=1e-5, seed=0))
+    mirrored = replace(data.planes, gauges=[Gauge("Z", "Z2", -200.0)])
+
+    def refused():
+        try:
+            calibrate(data.nominal, mirrored, data.touches)
+        except PlanecalError:
+            return
+        raise AssertionError("the negated gauge was not refused")
+
+    t_sound = best_time(lambda: calibrate(data.nominal, data.planes, data.touches), args.repeats)
+    t_refused = best_time(refused, args.repeats)
+    print(f"refused (negated gauge, with its diagnosis refits) at {len(data.touches)} touches: {t_refused:.4f} s, "
+          f"{t_refused / t_sound:.1f} x the sound calibration ({t_sound:.4f} s)")
+
+
+if __name__ == "__main__":
+    main()
