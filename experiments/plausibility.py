@@ -191,79 +191,98 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
                  noise_declared: bool = False, geometry: list[Finding] = ()) -> Plausibility:
     """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers;
     see the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches."""
-    robot, unit = problem.robot, problem.robot.length_unit
-    p0, p = problem.p0, result.robot.parameters
-    names, is_length = np.array(problem.parameter_names), robot.is_length
-    error = p - p0
-    error[~is_length] = (error[~is_length] + np.pi) % (2 * np.pi) - np.pi  # an angle is known modulo a turn
+    robot = problem.robot
+    error = result.robot.parameters - problem.p0
+    angles = ~robot.is_length
+    error[angles] = (error[angles] + np.pi) % (2 * np.pi) - np.pi  # an angle is known modulo a turn
     scale = priors.per_parameter(robot)
-    free = problem.free_index
-    k = sigmas_limit(len(free))
-    findings = []
+    k = sigmas_limit(len(problem.free_index))
+    findings, size = _sign_and_size(problem, result, scale, k)
+    shown = 1 if findings else 3  # beside a mirrored or rescaled robot, the worst parameter is example enough
+    prior_findings, largest = _prior(problem, result, error, scale, k, shown)
+    residual_findings, residual, limit, set_apart = _residual(problem, result, solver, noise, noise_declared)
+    return Plausibility(list(geometry) + findings + prior_findings + residual_findings, noise, noise_declared,
+                        largest, k, size, residual, limit, set_apart)
 
+
+def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float) -> tuple[list[Finding], float]:
+    """Nominal lengths (beyond ``k`` prior scales) that changed sign, and the robot's length scale
+    factor against 1 +- the spread the priors of the free lengths allow."""
+    p0, p, is_length = problem.p0, result.robot.parameters, problem.robot.is_length
+    names, unit = problem.parameter_names, problem.robot.length_unit
     significant = is_length & (np.abs(p0) > k * scale)
     flipped = significant & (np.sign(p) == -np.sign(p0))
     if flipped.sum() > significant.sum() / 2:
-        findings.append(Finding("sign", "robot", f"{int(flipped.sum())} of {int(significant.sum())} nominal lengths "
-                                "changed sign (a mirrored robot): a gauge distance or known offset with the wrong "
-                                "sign?"))
+        findings = [Finding("sign", "robot", f"{int(flipped.sum())} of {int(significant.sum())} nominal lengths "
+                            "changed sign (a mirrored robot): a gauge distance or known offset with the wrong sign?")]
     else:
-        findings += [Finding("sign", str(names[j]), f"{names[j]} changed sign ({format_number(p0[j])} -> "
-                             f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
-
-    lengths = is_length
-    size = float(p[lengths] @ p0[lengths] / (p0[lengths] @ p0[lengths]))
-    free_mask = np.zeros(len(p0), bool)
-    free_mask[free] = True
-    size_sd = float(np.linalg.norm((p0 * scale)[lengths & free_mask]) / (p0[lengths] @ p0[lengths]))
-    size_limit = sigmas_limit(1) * size_sd
+        findings = [Finding("sign", names[j], f"{names[j]} changed sign ({format_number(p0[j])} -> "
+                            f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
+    nominal = p0[is_length] @ p0[is_length]
+    size = float(p[is_length] @ p0[is_length] / nominal)
+    free_lengths = np.zeros(len(p0), bool)
+    free_lengths[problem.free_index] = True
+    free_lengths &= is_length
+    size_limit = sigmas_limit(1) * float(np.linalg.norm((p0 * scale)[free_lengths]) / nominal)
     if size > 0 and abs(size - 1) > size_limit:  # a negative size is the mirrored robot above
-        grew = "grew" if size > 1 else "shrank"
-        findings.append(Finding("size", "robot", f"the robot {grew} to {format_number(size)} times its nominal size "
-                                f"(limit 1 +- {format_number(size_limit, 2)}): a gauge distance or known offset in "
-                                "the wrong unit?"))
+        findings.append(Finding("size", "robot", f"the robot {'grew' if size > 1 else 'shrank'} to "
+                                f"{format_number(size)} times its nominal size (limit 1 +- "
+                                f"{format_number(size_limit, 2)}): a gauge distance or known offset in the wrong unit?"))
+    return findings, size
 
-    spread = scale[free].copy()  # prior sd, widened by the estimate's own sd where the prior alone is exceeded
+
+def _prior(problem: Problem, result: Result, error: np.ndarray, scale: np.ndarray, k: float,
+           shown: int) -> tuple[list[Finding], float]:
+    """The free parameters whose error exceeds ``k`` prior scales, each widened by its own standard
+    deviation from the fit (the covariance, computed only when the prior alone is exceeded); at
+    most ``shown`` named, worst first; and the largest ratio."""
+    free, unit = problem.free_index, problem.robot.length_unit
+    spread = scale[free].copy()
     beyond = np.abs(error[free]) > k * spread
     if beyond.any():
         cov = covariance(problem, result.x)[0]
         estimate_sd = np.sqrt(np.diag(cov)[:problem.n_params]) * problem.param_scale
         spread[beyond] = np.hypot(spread, estimate_sd)[beyond]
     ratio = np.abs(error[free]) / spread
-    shown = 1 if findings else 3  # beside a mirrored or rescaled robot, the worst parameter is example enough
+    findings = []
     for i in np.argsort(-ratio)[:shown]:
-        j = free[i]
+        j, name = free[i], problem.parameter_names[free[i]]
         if ratio[i] > k:
-            where = unit if is_length[j] else "rad"
+            where = unit if problem.robot.is_length[j] else "rad"
             widened = f", {format_number(spread[i])} with its fit uncertainty" if spread[i] > scale[j] else ""
-            findings.append(Finding("prior", str(names[j]), f"{names[j]} moved {format_number(error[j])} {where} from "
-                                    f"nominal {format_number(p0[j])}, {format_number(ratio[i], 3)} standard deviations "
+            findings.append(Finding("prior", name, f"{name} moved {format_number(error[j])} {where} from nominal "
+                                    f"{format_number(problem.p0[j])}, {format_number(ratio[i], 3)} standard deviations "
                                     f"(prior {format_number(scale[j])} {where}{widened}; limit {format_number(k, 2)})"))
+    return findings, float(ratio.max()) if len(ratio) else 0.0
 
+
+def _residual(problem: Problem, result: Result, solver: Solver, noise: float, declared: bool):
+    """The plane residuals' sum of squares over its degrees of freedom against the chi-square
+    quantile for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
+    improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers)."""
+    unit = problem.robot.length_unit
     judged, r, x = problem, plane_residuals(problem, result), result.x
     set_apart = outliers(r)
     if set_apart.any():
         judged, r, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
-    residual_limit = noise * float(np.sqrt(chdtri(dof, FALSE_ALARM) / dof))  # the chi-square quantile
-    # the test is on the sum of squares over dof; what is shown is its RMS over the same dof
-    residual = float(np.sqrt(np.sum(r ** 2) / dof))
-    if residual > residual_limit:
+    limit = noise * float(np.sqrt(chdtri(dof, FALSE_ALARM) / dof))  # the chi-square quantile
+    residual = float(np.sqrt(np.sum(r ** 2) / dof))  # what is shown: the tested sum of squares as an RMS
+    findings = []
+    if residual > limit:
         labels = judged.touches.labels
         worst = max(dict.fromkeys(labels), key=lambda label: rms(r[labels == label]))
-        source = "declared with --noise" if noise_declared else "planecal's default for a touch probe; --noise sets it"
+        source = "declared with --noise" if declared else "planecal's default for a touch probe; --noise sets it"
         findings.append(Finding("residual", f"plane {worst}", f"plane residual RMS {format_number(residual)} {unit} is "
                                 f"above the {format_number(noise)} {unit} touch noise ({source}; limit "
-                                f"{format_number(residual_limit)} {unit}), worst on plane {worst} "
+                                f"{format_number(limit)} {unit}), worst on plane {worst} "
                                 f"({format_number(rms(r[labels == worst]))} {unit})"
                                 + (f", {int(set_apart.sum())} outliers set apart" if set_apart.any() else "")))
         if result.cost > (1 - MIN_IMPROVEMENT) * problem.start_cost:
             findings.append(Finding("no improvement", "fit", f"the fit lowered the cost by only "
                                     f"{format_number(100 * (1 - result.cost / problem.start_cost), 2)} % from the "
                                     "nominal start: the model cannot explain these touches"))
-    largest = float(ratio.max()) if len(ratio) else 0.0
-    return Plausibility(list(geometry) + findings, noise, noise_declared, largest, k, size, residual,
-                        residual_limit, int(set_apart.sum()))
+    return findings, residual, limit, int(set_apart.sum())
 
 
 def refusal(plausibility: Plausibility, causes: list[str]) -> str:

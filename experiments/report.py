@@ -58,7 +58,8 @@ def plausibility_line(plausibility, unit: str) -> str:
     return (f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
             f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, residual RMS "
             f"{format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} {unit} for "
-            f"{format_number(p.noise)} {unit} touch noise, {'declared' if p.noise_declared else 'default'})")
+            f"{format_number(p.noise)} {unit} touch noise, {'declared' if p.noise_declared else 'default'}"
+            + (f"; {p.outliers} outliers set apart, judged on a refit without them" if p.outliers else "") + ")")
 
 
 def model_lines(findings: Findings) -> list[str]:
