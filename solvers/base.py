@@ -173,8 +173,7 @@ def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, s
     x = np.asarray(outcome.x, dtype=float)
     status, message = outcome.status, outcome.message
     if costs is None:
-        start_cost = problem.start_cost  # first, so that x's residual is the one the problem keeps
-        costs = (problem.cost(x) if np.all(np.isfinite(x)) else float("nan"), start_cost)
+        costs = (problem.cost(x) if np.all(np.isfinite(x)) else float("nan"), problem.start_cost)
     cost, start_cost = costs
     if not np.isfinite(cost):
         status, message = Status.NUMERICAL_ERROR, f"non-finite result ({message})"
