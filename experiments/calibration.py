@@ -13,7 +13,8 @@ from planecal.models.identifiability import identifiable_problem
 from planecal.models.kinematics import Robot
 from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
-from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers import Outcome, Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers.base import finish
 
 from .diagnostics import Calibration
 from .prior_fit import declared_noise, map_problem, noise_level, on
@@ -80,7 +81,11 @@ def check_supported(solver: Solver, problem: Problem) -> None:
 
 
 def solve(solver: Solver, problem: Problem) -> Result:
-    """Run the back-end; a status other than success is an error naming the status and the fix."""
+    """Run the back-end (none where nothing is unknown: the nominal model under normal-consistency);
+    a status other than success is an error naming the status and the fix."""
+    if not problem.n_unknowns:
+        return finish(solver.name, problem, Outcome(problem.x0, Status.CONVERGED, "nothing to fit: no unknowns", 0),
+                      0.0, 0.0)
     result = solver.solve(problem)
     if not result.ok:
         message = " ".join(result.message.split())

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planecal.models.checks import expect_number
+from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales, prior_ridge
 from planecal.models.spec import Problem
@@ -39,7 +40,12 @@ def declared_noise(value) -> NoiseLevel:
 def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = None) -> NoiseLevel:
     """``declared``, else sigma^2 = |r|^2 / (N - n) of the least-squares fit of the minimal
     identifiable set (``minimal``, no ridge) where it has MIN_NOISE_DOF degrees of freedom, else
-    the assumed level (the paper's probe accuracy)."""
+    the assumed level (the paper's probe accuracy).  A declared or assumed level is a length, so
+    it applies only to residuals that are lengths (homogeneous of degree 1 in them)."""
+    lengths = minimal.formulation_rule.degree == 1
+    if declared is not None and not lengths:
+        raise InputError(f"--noise is a length, but {minimal.formulation} residuals are not: leave it out to "
+                         "estimate their noise from the fit, or use point-to-plane", field="--noise")
     if declared is not None:
         return declared
     dof = minimal.n_residuals - minimal.n_unknowns
@@ -53,6 +59,10 @@ def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = 
             return NoiseLevel(float(np.sqrt(r @ r / dof)), "estimated from the residual of the least-squares fit of "
                                                             f"the minimal identifiable set, {dof} degrees of freedom")
         why = f"the least-squares fit of the minimal identifiable set ended {fit.status.value}"
+    if not lengths:
+        raise InputError(f"a MAP fit weights the prior with the noise of the {minimal.formulation} residuals, which "
+                         f"are not lengths, so it must be estimated from the fit, but {why}: use point-to-plane or "
+                         "record more touches", field="--prior")
     return NoiseLevel(ASSUMED_NOISE_MM / MM_PER_UNIT[minimal.robot.length_unit],
                       f"assumed, the paper's probe accuracy: {why}; declare it with --noise")
 

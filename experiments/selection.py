@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
+from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
@@ -76,14 +77,19 @@ def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tu
 
 
 def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
-                 scales: PriorScales) -> tuple[Problem, Selection, NoiseLevel]:
+                 scales: PriorScales) -> tuple[Problem, Selection, NoiseLevel | None]:
     """The problem to fit on all touches, the selection that chose it, and the noise level of
-    its MAP candidates (``declared``, else estimated from the minimal set's fit, else assumed)."""
+    its MAP candidate (``declared``, else estimated from the minimal set's fit, else assumed; None
+    where there is none)."""
     fitted = minimal.n_equations > minimal.n_unknowns
-    noise = noise_level(minimal, solver, declared)
     p = minimal
     candidates = [("nominal model", on(p, []))] + ([("minimal identifiable set", minimal)] if fitted else [])
-    candidates.append(("MAP fit of every parameter", map_problem(p, p.robot.parameter_names, noise, scales)))
+    try:
+        noise = noise_level(minimal, solver, declared)
+        candidates.append(("MAP fit of every parameter", map_problem(p, p.robot.parameter_names, noise, scales)))
+        unweighted = ""
+    except InputError as exc:  # residuals that are not lengths, with too few to estimate their noise
+        noise, unweighted = None, f"no MAP candidate: {exc}"
     folds, scheme = default_folds(p.touches)
     fold_of = assign_folds(p.touches, folds)
     names = [name for name, _ in candidates]
@@ -95,6 +101,7 @@ def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
     scores = [rms(h[rows]) if not np.isnan(h[rows]).any() else np.nan for h in held]
     chosen = int(np.nanargmin(scores))  # the first of equals: the nominal model on a tie
     dropped = [f"{names[c]} not scored: {why[c]}" for c in range(len(names)) if np.isnan(scores[c])]
+    dropped += [unweighted] if unweighted else []
     if not fitted:
         dropped.insert(0, f"minimal identifiable set not a candidate: {minimal.n_residuals} residuals for "
                           f"{minimal.n_unknowns} unknowns")

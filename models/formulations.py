@@ -167,7 +167,7 @@ class NormalConsistency(Formulation):
         dz1 = _cross_jac(u1, dv1) - _cross_jac(v1, du1)
         dz2 = _cross_jac(u2, du1) - _cross_jac(u1, du2)
         dr = (_cross_jac(z2, dz1) - _cross_jac(z1, dz2)) * self.quad_weight[:, None, None]
-        return dr.reshape(-1, Jx.shape[2])
+        return dr.reshape(3 * len(self.quads), Jx.shape[2])  # explicit rows: also with no free parameter
 
     def symmetries(self, problem, r):
         """No plane pose anchors the base's rotation about z (theta1): J v = e_z x r per triple."""

@@ -129,3 +129,23 @@ def test_a_second_start_runs_only_for_large_problems_and_the_lower_minimum_is_ke
 
     paper = simulate(paper_spec(gauge=True, encoder_noise=1e-5, seed=5))
     assert planecal.calibrate(paper.nominal, paper.planes, paper.touches).starts is None
+
+
+def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_no_length_noise(capsys, tmp_path):
+    spec = SimulationSpec(robot=long_chain(), planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
+                          touches_per_plane=21, encoder_noise=1e-4, length_error=0.0, angle_error=0.0, seed=6)
+    ds = simulate(spec)
+    touches = ds.touches.subset(np.arange(12))
+    for formulation in ("point-to-plane", "normal-consistency"):
+        calibration = planecal.calibrate(ds.nominal, ds.planes, touches, formulation=formulation)
+        selection = calibration.selection
+        assert selection.held_rms[selection.chosen] <= selection.held_rms[0]
+    # normal-consistency has no MAP candidate here (too few residuals to estimate their noise) and the
+    # minimal set fits the noise: the nominal model, with no unknowns at all, is solved by no back-end
+    assert selection.names[selection.chosen] == "nominal model" and "no MAP candidate" in selection.note
+    np.testing.assert_array_equal(calibration.result.robot.parameters, ds.nominal.parameters)
+    assert "identified 0 parameters" in report.summary(diagnostics.build(calibration, refit=False))
+    paths = ds.write(tmp_path / "exact")
+    code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
+                     str(paths["planes.yaml"]), "--formulation", "normal-consistency", "--prior", "--noise", "0.1"])
+    assert code != 0 and "--noise is a length, but normal-consistency residuals are not" in capsys.readouterr().err
