@@ -10,6 +10,7 @@ import pytest
 import planecal
 from planecal import solvers
 from planecal.experiments import cli, diagnostics, report
+from planecal.experiments.calibration import ImplausibleResultError
 from planecal.experiments.metrics import plane_deviations, rms
 from planecal.experiments.starts import compare_starts
 from planecal.models.kinematics import make_robot
@@ -59,7 +60,10 @@ def test_the_minimal_set_overfits_the_long_chain_where_the_map_fit_does_not():
     """The issue's case, kept as the reason for the default: least squares on the minimal
     identifiable set predicts the held-out touches worse than the nominal model."""
     ds = table_case(25, 2)
-    minimal = planecal.calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable").result.robot
+    with pytest.raises(ImplausibleResultError, match="plane residual RMS"):  # the gate refuses it ...
+        planecal.calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable")
+    minimal = planecal.calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable",  # ... rightly
+                                 accept_implausible=True).result.robot
     mapped = planecal.calibrate(ds.nominal, ds.planes, ds.touches, prior=True).result.robot
     assert held_out_rms(minimal, ds) > held_out_rms(ds.nominal, ds) > held_out_rms(mapped, ds)
 
@@ -82,7 +86,11 @@ def _chain_files(tmp_path, touches=20, seed=4):
 
 def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path, capsys):
     files = _chain_files(tmp_path)
-    assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1"]) == 0
+    # well posed, not refused as "fewer residuals than unknowns"; this strong a ridge leaves a residual far
+    # above the touch noise, which the plausibility gate refuses: accepted here to see the fit
+    assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1"]) != 0
+    assert "plane residual RMS" in capsys.readouterr().err
+    assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1", "--accept-implausible"]) == 0
     assert "identified 63 parameters" in capsys.readouterr().out
     assert cli.main(["calibrate", *files, "--free", "all", "--prior", "--noise", "0.05"]) == 0
     out = capsys.readouterr().out
