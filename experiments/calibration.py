@@ -1,14 +1,17 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
-build the problem (free set judged on the all-free problem), solve it with one back-end, and
-refuse a result that is not a success, naming the status and the fix."""
+switch near-parallel joints to Hayati's beta, build the problem (free set judged on the all-free
+problem), solve it with one back-end, hold the weakly identified parameters at nominal and solve
+again, and refuse a result that is not a success, naming the status and the fix."""
 
 from __future__ import annotations
 
 from planecal.models.checks import expect_choice
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
-from planecal.models.identifiability import identifiable_problem
+from planecal.models.identifiability import classify, identifiable_problem, residual_sigma, weak_parameters
 from planecal.models.kinematics import Robot
+from planecal.models.parallel_axes import near_parallel_joints, with_beta
+from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
@@ -76,15 +79,30 @@ def solve(solver: Solver, problem: Problem) -> Result:
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
               formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None,
-              sources: dict[str, str] | None = None) -> Calibration:
+              sources: dict[str, str] | None = None, priors: PriorScales | None = None) -> Calibration:
     """Check, build the problem (the identifiable free set from the analysis of the problem with
-    every parameter free) and solve it; raise a PlanecalError on anything that fails.
+    every parameter free) and solve it; with the default free set, parameters the fit's noise
+    leaves weakly identified against ``priors`` are then held at nominal and the problem solved
+    again.  Near-parallel joints get Hayati's beta (:mod:`planecal.models.parallel_axes`), so the
+    calibrated robot carries it.  Raise a PlanecalError on anything that fails.
     ``sources``: where the robot, touches and planes came from, for the report."""
     check_formulation(formulation)
     backend = make_solver(solver)
+    priors = priors or PriorScales()
+    hayati = near_parallel_joints(robot, priors)
+    robot = with_beta(robot, hayati)
     problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation, free=free,
-                                                          ridge=ridge)
+                                                          ridge=ridge, held=[joint.held for joint in hayati])
     check_enough_touches(problem, problem_all)
     check_supported(backend, problem)
     result = solve(backend, problem)
-    return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}))
+    noise = residual_sigma(problem, result.x)[0]
+    weak = weak_parameters(problem, noise, result.x, priors) if free == "identifiable" else []
+    if weak:
+        held = {w.name for w in weak}
+        problem = Problem(robot, planes, touches, formulation, [n for n in problem.free_names if n not in held],
+                          ridge, None, problem_all.groups)
+        result = solve(backend, problem)
+        noise = residual_sigma(problem, result.x)[0]
+    return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
+                       hayati, weak, classify(problem, noise, result.x, priors), noise, priors)

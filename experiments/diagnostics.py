@@ -14,9 +14,13 @@ import numpy as np
 from planecal.models.data import MIN_TOUCHES_PER_PLANE, PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
-from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, IdentifiabilityReport, structural_jacobian
+from planecal.models.formatting import format_number
+from planecal.models.identifiability import (DEFAULT_RANK_TOLERANCE, Classification, IdentifiabilityReport,
+                                             WeakParameter, readable_names, structural_jacobian)
 from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
+from planecal.models.parallel_axes import HayatiJoint
 from planecal.models.planes import fit_planes
+from planecal.models.priors import PriorScales
 from planecal.models.numerics import mad_sigma, numerical_rank
 from planecal.models.problem import Problem, build_problem
 from planecal.solvers import Result, Solver
@@ -33,7 +37,10 @@ CV_SEED = 0
 
 @dataclass
 class Calibration:
-    """Everything a calibration run produced: inputs, the problem solved, and the result."""
+    """Everything a calibration run produced: inputs (``robot`` with Hayati's beta where the
+    joints needed it), the problem solved, the result, and its three-way identifiability: the
+    joints switched to Hayati's beta, the parameters held as weakly identified, the
+    classification of the solved problem's directions at the fit's ``noise`` (one residual's sigma)."""
 
     robot: Robot
     planes: PlaneSet
@@ -44,6 +51,11 @@ class Calibration:
     solver: Solver
     result: Result
     sources: dict[str, str]
+    hayati: list[HayatiJoint]
+    weak: list[WeakParameter]
+    classification: Classification
+    noise: float
+    priors: PriorScales
 
 
 @dataclass
@@ -54,7 +66,7 @@ class ParameterRow:
     std: float
     unit: str
     free: bool
-    identifiable: bool
+    identified: bool
     note: str
 
 
@@ -153,24 +165,38 @@ def covariance(problem: Problem, x) -> tuple[np.ndarray, float, int]:
 
 
 def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterRow]:
+    """One row per robot parameter; a free one is identified only where it is identifiable and its
+    standard deviation is within its prior scale (else it is weakly identified)."""
     problem, robot = calibration.problem, calibration.robot
     angle_factor = 1.0 / ANGLE_UNITS[robot.angle_unit]
     errors = problem.parameters_at(calibration.result.x) - problem.p0
     std = np.full(len(errors), np.nan)
     std[problem.free_index] = np.sqrt(np.diag(cov)[:problem.n_params]) * problem.param_scale
+    prior = calibration.priors.per_parameter(robot)
+    hayati = {joint.held: joint for joint in calibration.hayati}
+    weak = {w.name: w for w in calibration.weak}
     rows = []
     for j, name in enumerate(problem.parameter_names):
         factor = 1.0 if robot.is_length[j] else angle_factor
         unit = robot.length_unit if robot.is_length[j] else robot.angle_unit
         unidentifiable = name in calibration.identifiability.fixed
+        identified = not unidentifiable and name not in weak and not std[j] > prior[j]
         if name in problem.free_names:
-            note = "free but not identifiable: its value is arbitrary" if unidentifiable else "identified"
+            note = ("free but not identifiable: its value is arbitrary" if unidentifiable else "identified" if identified
+                    else f"free but weakly identified: std above its prior scale {format_number(prior[j] * factor)}")
+        elif name in weak:
+            note = (f"held at nominal: weakly identified (predicted std {format_number(weak[name].sigma * factor)} "
+                    f"above its prior scale {format_number(prior[j] * factor)})")
+        elif name in hayati:
+            joint = hayati[name]
+            note = (f"held at nominal: Hayati's beta{joint.row} replaces it (axes of joints {joint.joints[0]} and "
+                    f"{joint.joints[1]} near-parallel)")
         elif unidentifiable:
             note = "held at nominal: not identifiable from these touches"
         else:
             note = "held at nominal (--free)"
         rows.append(ParameterRow(name, problem.p0[j] * factor, errors[j] * factor, std[j] * factor, unit,
-                                 name in problem.free_names, not unidentifiable, note))
+                                 name in problem.free_names, identified, note))
     return rows
 
 
@@ -250,21 +276,20 @@ def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
     return residuals, flagged, mad_sigma(residuals[~flagged])
 
 
-def _parse_terms(text: str) -> list[tuple[float, str]] | None:
-    """``[(1.0, "d3"), (-1.0, "d2")]`` from ``"d3 - d2"`` (the format identifiability writes, its
-    coefficients rounded to 3 digits), or None for text of another form."""
+def _parse_terms(text: str) -> list[tuple[float, str]]:
+    """``[(1.0, "d3"), (-1.0, "d2")]`` from ``"d3 - d2"``, ``[(1.0, "d1"), (1.0, "Z offset")]`` from
+    ``"d1 + Z offset"`` (the format identifiability writes, its coefficients rounded to 3 digits);
+    text of another form gives names that are no unknown's."""
     terms, sign = [], 1.0
     for k, part in enumerate(re.split(r" ([+-]) ", text)):
         if k % 2:
             sign = 1.0 if part == "+" else -1.0
             continue
-        words = part.split(" ")
-        if len(words) > 2:
-            return None
+        number, _, name = part.partition(" ")
         try:
-            terms.append((sign * (float(words[0]) if len(words) == 2 else 1.0), words[-1]))
-        except ValueError:
-            return None
+            terms.append((sign * float(number), name))
+        except ValueError:  # no coefficient written: 1, and the whole part is the name ("Z offset")
+            terms.append((sign, part))
     return terms
 
 
@@ -274,8 +299,8 @@ def direction_coefficients(text: str, problem_all: Problem, structural: np.ndarr
     on the unknowns the text names that is nearest to its rounded coefficients; None where the
     text is not such a combination of unknowns."""
     terms = _parse_terms(text)
-    names = problem_all.unknown_names
-    if terms is None or any(name not in names for _, name in terms):
+    names = readable_names(problem_all)
+    if any(name not in names for _, name in terms):
         return None
     idx = np.array([names.index(name) for _, name in terms])
     scale = problem_all.scale[idx]

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from planecal.models.files import write_atomically
+from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.formatting import format_number
 from planecal.models.numerics import MAD_TO_SIGMA
+from planecal.models.parallel_axes import twist_threshold
 
 from .diagnostics import OUTLIER_SIGMAS, Findings
 from .metrics import rms
@@ -30,10 +31,11 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
         lines.append(f"cross-validated ({len(findings.cv.folds)} folds) held-out RMS "
                      f"{format_number(findings.cv.rms_before)} -> {format_number(findings.cv.rms_after)} {u} "
                      f"({int(ok.sum())} of {len(ok)} touches held out)")
-    lines.append(f"identified {c.problem.n_params} parameters; length scale "
-                 f"{'observable' if ident.scale_observable else 'NOT observable'}")
+    lines += [f"Hayati: {joint.describe(twist_threshold(c.priors))}" for joint in c.hayati]
+    lines.append(f"{identified_text(c)}; length scale {'observable' if ident.scale_observable else 'NOT observable'}")
     if ident.unidentifiable:
         lines.append(f"unidentifiable: {'; '.join(ident.unidentifiable)}")
+    lines += weak_texts(findings)
     held = [row.name for row in findings.parameters if not row.free]
     if held:
         lines.append(f"held at nominal: {', '.join(held)}")
@@ -50,6 +52,38 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     if report_dir:
         lines.append(f"wrote the report to {Path(report_dir) / 'report.md'}")
     return "\n".join(lines)
+
+
+def identified_text(c) -> str:
+    """How many free parameters' directions the touches identify: all, or how many of them and why
+    not the rest (unidentifiable, or weakly identified at the fit's noise)."""
+    k, cls = c.problem.n_params, c.classification
+    if cls.n_identified == k:
+        return f"identified {k} parameters"
+    return (f"identified {cls.n_identified} of {k} free parameters' directions ({cls.n_unidentifiable} unidentifiable, "
+            f"{len(cls.weak)} weakly identified)")
+
+
+def weak_texts(findings: Findings) -> list[str]:
+    """The weakly identified parameters held at nominal and the weak directions left free, each with
+    its predicted standard deviation and the prior scale it exceeds."""
+    c = findings.calibration
+    rows = {p.name: p for p in findings.parameters}
+    lines = []
+    if c.weak:
+        lines.append(f"weakly identified (predicted std above the prior scale at the fit's noise "
+                     f"{format_number(c.noise)} {findings.unit}), held at nominal: " + ", ".join(
+                         f"{w.name} (std {format_number(w.sigma * _display(rows[w.name], c))} > prior "
+                         f"{format_number(w.prior * _display(rows[w.name], c))} {rows[w.name].unit})" for w in c.weak))
+    if c.classification.weak:
+        lines.append("weakly identified directions (std in prior scales), not to be trusted: " + "; ".join(
+            f"{w.direction} ({format_number(w.sigma)})" for w in c.classification.weak))
+    return lines
+
+
+def _display(row, c) -> float:
+    """Factor from the robot's internal unit of ``row``'s parameter (length unit or rad) to its display unit."""
+    return 1.0 if row.unit == c.robot.length_unit else 1.0 / ANGLE_UNITS[c.robot.angle_unit]
 
 
 def _row(*cells) -> str:
@@ -119,6 +153,13 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         out += [f"- **{d.text}**: {d.advice}" for d in findings.directions]
     else:
         out.append("Every parameter is identifiable from these touches.")
+    out += ["", f"Three-way, at the fit's residual noise {format_number(c.noise)} {u} against the prior scales "
+            f"(length {format_number(c.priors.length)} mm, angle {format_number(c.priors.angle)} rad, tool "
+            f"{format_number(c.priors.tool)} mm): {identified_text(c)}. A direction whose predicted standard deviation "
+            "exceeds its prior scale is weakly identified: the touches say less about it than the prior, so the "
+            "default free set holds it at nominal.", ""]
+    out += [f"- {line}" for line in weak_texts(findings)]
+    out += [f"- Hayati: {joint.describe(twist_threshold(c.priors))}." for joint in c.hayati]
     out += ["", "## Touches with the largest residuals", "",
             f"Candidate false triggers: touches more than {format_number(OUTLIER_SIGMAS)} robust sigmas "
             f"({MAD_TO_SIGMA} MAD) off their plane, judged {findings.judged} (a least-squares fit spreads a false "
@@ -198,14 +239,14 @@ def _error_figure(findings: Findings, path: Path) -> str:
     for ax, group in zip(axes, groups):
         x = np.arange(len(group))
         free = np.array([p.free for p in group])
-        good = free & np.array([p.identifiable for p in group])
+        good = free & np.array([p.identified for p in group])
         err = np.array([p.error for p in group])
         bars = np.array([2 * p.std if np.isfinite(p.std) else 0.0 for p in group])
         ax.errorbar(x[good], err[good], yerr=bars[good], fmt="o", ms=5, capsize=4, color="C0",
                     label="identified error (bars: ±2σ)")
         if (free & ~good).any():
             ax.errorbar(x[free & ~good], err[free & ~good], yerr=bars[free & ~good], fmt="^", ms=7, capsize=4,
-                        color="C1", label="free but not identifiable (value arbitrary)")
+                        color="C1", label="free but not identified (arbitrary or weak)")
         if (~free).any():
             ax.plot(x[~free], err[~free], "x", ms=7, color="0.5", label="held at nominal")
         ax.axhline(0.0, color="0.5", lw=0.8)

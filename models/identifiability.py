@@ -7,6 +7,12 @@ geometry.  The analysis therefore removes that part (J - sum_k g_k w_k', with w_
 and orthogonal to the exact null directions of J, which it thus keeps) and takes the SVD of what
 remains: the structure the data would have at a consistent point.  :func:`identifiable_problem`
 builds the problem on the minimal identifiable parameter set this analysis picks.
+
+Given the noise of one residual (declared, or the residual-based sigma of a fit) each direction of
+the robot block (plane unknowns eliminated) is identified, weakly identified or unidentifiable:
+measured in units of the prior scales (:class:`.priors.PriorScales`), a direction whose predicted
+standard deviation exceeds 1 is known better from the prior than from the touches, so it is
+weakly identified and :func:`weak_parameters` holds it at nominal rather than fit it.
 """
 
 from __future__ import annotations
@@ -20,11 +26,32 @@ from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .kinematics import Robot
 from .numerics import numerical_rank, project_out
+from .priors import PriorScales
 from .spec import Problem
 
 DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6
 TIE_BREAK = 1e-10
+WEAK_TERM_CUTOFF = 0.05  # terms of a weak direction below this share of its largest are not named
+
+
+@dataclass
+class WeakDirection:
+    """A direction of the robot block that the touches determine worse than the prior:
+    ``sigma`` is its predicted standard deviation in prior scales (> 1)."""
+
+    direction: str
+    sigma: float
+
+
+@dataclass
+class WeakParameter:
+    """A parameter held at nominal because its predicted standard deviation exceeds its prior
+    scale (both in the robot's units: its length unit or rad)."""
+
+    name: str
+    sigma: float
+    prior: float
 
 
 @dataclass
@@ -44,6 +71,18 @@ class IdentifiabilityReport:
     scale_observable: bool
     minimal_set: list[str]
     fixed: list[str]
+    parameter_rank: int
+    n_parameters: int
+    n_plane_unknowns: int
+    robot_observability: dict[str, float]
+    noise: float | None
+    weak: list[WeakDirection]
+
+    @property
+    def n_identified(self) -> int:
+        """Directions of the robot block the touches determine better than the prior (all of the
+        parameter rank when no noise level is known)."""
+        return self.parameter_rank - len(self.weak)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,6 +94,8 @@ class IdentifiabilityReport:
             f"numerical rank {self.rank} of {self.n_unknowns}; condition number {self.condition_number:.3g} "
             "(of the identifiable part: largest / smallest of the first `rank` singular values)",
             "observability: " + ", ".join(f"{k} = {v:.3g}" for k, v in self.observability.items()),
+            f"robot block (plane unknowns eliminated): rank {self.parameter_rank} of {self.n_parameters} "
+            "parameters; observability " + ", ".join(f"{k} = {v:.3g}" for k, v in self.robot_observability.items()),
             "length scale: " + ("observable" if self.scale_observable else
                                 "NOT observable (no gauge or known plane offset fixes it)"),
         ]
@@ -64,6 +105,14 @@ class IdentifiabilityReport:
             lines.append("parameters held at nominal: " + ", ".join(self.fixed))
         else:
             lines.append("every parameter is identifiable")
+        if self.noise is None:
+            lines.append("weakly identified directions: not judged (no noise level known)")
+        elif self.weak:
+            lines.append(f"weakly identified directions (predicted sigma above the prior scale, residual noise "
+                         f"{self.noise:.3g}; held at nominal by the default free set):")
+            lines += [f"  - {w.direction}: sigma {w.sigma:.3g} prior scales" for w in self.weak]
+        else:
+            lines.append(f"no weakly identified direction (residual noise {self.noise:.3g})")
         return "\n".join(lines)
 
 
@@ -87,15 +136,96 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
     return RJ - RG @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
 
 
-def _format_direction(coefficients: np.ndarray, names: list[str]) -> str:
-    """``"d3 - d2"``-style text for a null direction given in physical units."""
+def readable_name(unknown: str) -> str:
+    """``"Z offset"`` for ``offset_Z+Z2`` (a plane group is named by its first plane), ``"Z tilt 1"``
+    for ``tilt1_Z``; a robot parameter's name unchanged."""
+    for prefix, word in (("offset_", "offset"), ("tilt1_", "tilt 1"), ("tilt2_", "tilt 2")):
+        if unknown.startswith(prefix):
+            return f"{unknown[len(prefix):].split('+')[0]} {word}"
+    return unknown
+
+
+def readable_names(problem: Problem) -> list[str]:
+    return [readable_name(n) for n in problem.unknown_names]
+
+
+def _format_direction(coefficients: np.ndarray, names: list[str], cutoff: float = COEFFICIENT_CUTOFF) -> str:
+    """``"d3 - d2"``-style text for a direction given in physical units (terms below ``cutoff``
+    of the largest left out; a coefficient that rounds to 1 not written)."""
     c = coefficients / np.abs(coefficients).max()
-    keep = np.flatnonzero(np.abs(c) > COEFFICIENT_CUTOFF)
+    keep = np.flatnonzero(np.abs(c) > cutoff)
     if c[keep[-1]] < 0:
         c = -c
     terms = sorted(keep, key=lambda j: (c[j] < 0, j))
-    words = [names[j] if abs(abs(c[j]) - 1) < 1e-6 else f"{abs(c[j]):.3g} {names[j]}" for j in terms]
+    words = [names[j] if f"{abs(c[j]):.3g}" == "1" else f"{abs(c[j]):.3g} {names[j]}" for j in terms]
     return words[0] + "".join(f" {'-' if c[j] < 0 else '+'} {w}" for j, w in zip(terms[1:], words[1:]))
+
+
+def _observability(s: np.ndarray, n_residuals: int) -> dict[str, float]:
+    """Observability indices O1-O4 of the non-zero singular values ``s`` (descending)."""
+    return {
+        "O1": float(np.prod(s ** (1.0 / len(s))) / np.sqrt(n_residuals)),
+        "O2": float(s[-1] / s[0]),
+        "O3": float(s[-1]),
+        "O4 (noise amplification)": float(s[-1] ** 2 / s[0]),
+    }
+
+
+def residual_sigma(problem: Problem, x) -> tuple[float, int]:
+    """The residual-based noise estimate of a fit at ``x``, sqrt(|r|^2 / (N - n)), and its degrees
+    of freedom N - n (sigma is NaN where they are not positive)."""
+    r = problem.residual(x)
+    dof = len(r) - problem.n_unknowns
+    return (float(np.sqrt(r @ r / dof)) if dof > 0 else float("nan")), dof
+
+
+def _whitened_robot_block(problem: Problem, x, priors: PriorScales):
+    """The robot block of the structural Jacobian with the plane unknowns eliminated, each column
+    in units of its prior scale, and those scales (the robot's units) per free parameter."""
+    J = structural_jacobian(problem, x)[0]
+    k = problem.n_params
+    prior = priors.per_parameter(problem.robot)[problem.free_index]
+    return project_out(J[:, :k], J[:, k:]) * (prior / problem.param_scale), prior
+
+
+@dataclass
+class Classification:
+    """The free parameters' directions split three ways (see the module text)."""
+
+    n_identified: int
+    weak: list[WeakDirection]
+    n_unidentifiable: int
+
+
+def classify(problem: Problem, noise: float, x=None, priors: PriorScales | None = None,
+             rank_tolerance: float = DEFAULT_RANK_TOLERANCE) -> Classification:
+    """Identified / weakly identified (weakest first) / unidentifiable directions of ``problem``'s
+    free parameters, with ``noise`` per residual."""
+    Jz, prior = _whitened_robot_block(problem, x, priors or PriorScales())
+    _, s, Vt = np.linalg.svd(Jz)
+    rank = numerical_rank(s, rank_tolerance)
+    names = readable_names(problem)[:problem.n_params]
+    weak = [WeakDirection(_format_direction(Vt[j] * prior, names, WEAK_TERM_CUTOFF), float(noise / s[j]))
+            for j in range(rank - 1, -1, -1) if noise > s[j]]
+    return Classification(rank - len(weak), weak, problem.n_params - rank)
+
+
+def weak_parameters(problem: Problem, noise: float, x=None, priors: PriorScales | None = None) -> list[WeakParameter]:
+    """Free parameters to hold at nominal so that no direction of those left is weakly identified
+    (``noise`` per residual): while one is, the parameter with the largest predicted standard
+    deviation relative to its prior scale (the others free) is held, and the rest judged again.
+    ``problem`` must be identifiable (a minimal set)."""
+    Jz, prior = _whitened_robot_block(problem, x, priors or PriorScales())
+    keep, held = list(range(problem.n_params)), []
+    while keep:
+        _, s, Vt = np.linalg.svd(Jz[:, keep], full_matrices=False)
+        if noise <= s[-1]:
+            break
+        ratio = noise * np.sqrt(((Vt / s[:, None]) ** 2).sum(axis=0))
+        worst = int(np.argmax(ratio))
+        j = keep.pop(worst)
+        held.append(WeakParameter(problem.free_names[j], float(ratio[worst] * prior[j]), float(prior[j])))
+    return held
 
 
 def _sparse_basis(null: np.ndarray) -> np.ndarray:
@@ -116,15 +246,18 @@ def _sparse_basis(null: np.ndarray) -> np.ndarray:
     return A[:row]
 
 
-def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> IdentifiabilityReport:
-    """Rank, conditioning, observability indices, named null directions, scale observability and
-    a minimal identifiable parameter set (QR with column pivoting, planes always free)."""
+def analyze(problem: Problem, x=None, rank_tolerance: float | None = None, noise: float | None = None,
+            priors: PriorScales | None = None, held=()) -> IdentifiabilityReport:
+    """Rank, conditioning, observability indices (of all unknowns and of the robot block), named
+    null directions, scale observability, a minimal identifiable parameter set (QR with column
+    pivoting, planes always free, never one of ``held``) and, given the ``noise`` of one residual,
+    the weakly identified directions (against ``priors``, default :class:`.priors.PriorScales`)."""
     tol = DEFAULT_RANK_TOLERANCE if rank_tolerance is None else rank_tolerance
     J, symmetries, exact_null = structural_jacobian(problem, x, tol)
     _, s, Vt = np.linalg.svd(J)
     rank = numerical_rank(s, tol)
     null = Vt[rank:].T
-    names = problem.unknown_names
+    names = readable_names(problem)
     directions = [_format_direction(row * problem.scale, names) for row in _sparse_basis(exact_null)]
     explained = [exact_null]
     scale_observable = True
@@ -137,40 +270,45 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None) -> Id
     u, sv, _ = np.linalg.svd(rest, full_matrices=False)
     rest = u[:, sv > 1e-6]
     directions += [_format_direction(row * problem.scale, names) for row in _sparse_basis(rest)]
+    directions = list(dict.fromkeys(directions))
     k = problem.n_params
     Jp = project_out(J[:, :k], J[:, k:])
+    sp = np.linalg.svd(Jp, compute_uv=False)
     # columns equal to rounding (d2 and d3 of parallel axes) tie: prefer the earlier parameter,
     # so the choice of what to hold at nominal does not flip between data sets
-    tie_break = 1.0 - TIE_BREAK * np.arange(k)
-    _, R, piv = scipy.linalg.qr(Jp * tie_break, mode="economic", pivoting=True)
-    param_rank = numerical_rank(np.diag(R), tol)
-    minimal = [problem.free_names[j] for j in sorted(piv[:param_rank])]
+    candidates = np.array([j for j, name in enumerate(problem.free_names) if name not in held], dtype=int)
+    tie_break = 1.0 - TIE_BREAK * np.arange(len(candidates))
+    _, R, piv = scipy.linalg.qr(Jp[:, candidates] * tie_break, mode="economic", pivoting=True)
+    minimal = [problem.free_names[j] for j in sorted(candidates[piv[:numerical_rank(np.diag(R), tol)]])]
+    param_rank = numerical_rank(sp, tol)
     sr = s[:rank]
-    observability = {
-        "O1": float(np.prod(sr ** (1.0 / rank)) / np.sqrt(problem.n_residuals)),
-        "O2": float(sr[-1] / sr[0]),
-        "O3": float(sr[-1]),
-        "O4 (noise amplification)": float(sr[-1] ** 2 / sr[0]),
-    }
+    weak = [] if noise is None else classify(problem, noise, x, priors, tol).weak
     return IdentifiabilityReport(
-        parameters=list(problem.free_names), unknowns=list(names), rank=rank, n_unknowns=len(names),
+        parameters=list(problem.free_names), unknowns=list(problem.unknown_names), rank=rank, n_unknowns=len(names),
         n_residuals=problem.n_residuals, condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],
-        observability=observability, unidentifiable=directions, scale_observable=scale_observable,
-        minimal_set=minimal, fixed=[n for n in problem.free_names if n not in minimal])
+        observability=_observability(sr, problem.n_residuals), unidentifiable=directions,
+        scale_observable=scale_observable, minimal_set=minimal,
+        fixed=[n for n in problem.free_names if n not in minimal], parameter_rank=param_rank, n_parameters=k,
+        n_plane_unknowns=len(names) - k, robot_observability=_observability(sp[:param_rank], problem.n_residuals),
+        noise=noise, weak=weak)
 
 
 def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, free="identifiable",
-                         ridge=None, bounds=None, rank_tolerance: float | None = None
+                         ridge=None, bounds=None, rank_tolerance: float | None = None, held=()
                          ) -> tuple[Problem, Problem, IdentifiabilityReport]:
     """The problem to solve, the all-free problem its free set is judged on (both on the same
     plane groups), and the analysis of the all-free problem.  ``free``: ``"identifiable"`` (the
-    minimal identifiable set of that analysis), ``"all"``, or a list of parameter names."""
+    minimal identifiable set of that analysis), ``"all"``, or a list of parameter names.
+    ``held``: parameters the parameterisation holds at nominal (e.g. Hayati's d, see
+    :mod:`.parallel_axes`): analysed with the rest (scaling every length is a symmetry only with
+    them), but left out of "identifiable" and "all"."""
+    every = [n for n in robot.parameter_names if n not in held]
     full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None)
-    report = analyze(full, rank_tolerance=rank_tolerance)
+    report = analyze(full, rank_tolerance=rank_tolerance, held=held)
     if free == "identifiable":
         names = report.minimal_set
     elif free == "all":
-        names = robot.parameter_names
+        names = every
     elif isinstance(free, str):
         raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
     else:

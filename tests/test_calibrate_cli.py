@@ -19,8 +19,9 @@ from planecal import solvers
 from planecal.experiments import cli, diagnostics
 from planecal.experiments.metrics import identifiable_position_rms
 from planecal.models.data import load_joints, load_planes, load_touches
-from planecal.models.identifiability import analyze, structural_jacobian
+from planecal.models.identifiability import analyze, identifiable_problem, structural_jacobian
 from planecal.models.kinematics import joint_jacobian, tip_jacobian
+from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.problem import FORMULATIONS, build_problem
 from planecal.models.robots import load_robot, parse_robot
 from planecal.models.simulate import paper_spec, simulate
@@ -49,6 +50,13 @@ def no_gauge_case(tmp_path_factory):
     return ds, ds.write(tmp_path_factory.mktemp("no_gauge"))
 
 
+def hayati(robot):
+    """``robot`` as calibrate parameterises it: Hayati's beta on near-parallel joints, and the d
+    held at nominal there."""
+    joints = near_parallel_joints(robot)
+    return with_beta(robot, joints), [joint.held for joint in joints]
+
+
 def encoder_noise_limit(ds, free_names) -> float:
     """The held-out position error (RMS over ``ds.test_q``, identifiable part) that encoder noise
     alone leaves in the least-squares estimate every back-end aims at, to first order.
@@ -63,9 +71,10 @@ def encoder_noise_limit(ds, free_names) -> float:
     of one noise draw and for robust or approximate back-ends, while a back-end that stops short
     (0.1 mm and more here) fails.
     """
-    truth = build_problem(ds.actual, ds.planes, ds.touches, "point-to-plane", free=free_names)
+    actual, _ = hayati(ds.actual)
+    truth = build_problem(actual, ds.planes, ds.touches, "point-to-plane", free=free_names)
     J = truth.jacobian(truth.x0)
-    _, Jq = joint_jacobian(ds.actual, ds.touches.q)
+    _, Jq = joint_jacobian(actual, ds.touches.q)
     normals = np.array([ds.true_planes[label][0] for label in ds.touches.labels])
     noise = ENCODER_NOISE ** 2 * (np.einsum("mc,mcj->mj", normals, Jq) ** 2).sum(axis=1)
     pinv = np.linalg.pinv(J)
@@ -73,13 +82,13 @@ def encoder_noise_limit(ds, free_names) -> float:
     scale = truth.param_scale
     cov_p = cov[:truth.n_params, :truth.n_params] * np.outer(scale, scale)
 
-    full = build_problem(ds.actual, ds.planes, ds.touches, "point-to-plane", free="all")
+    full = build_problem(actual, ds.planes, ds.touches, "point-to-plane", free="all")
     Jf = full.jacobian(full.x0)
     Q = np.linalg.qr(Jf[:, full.n_params:])[0]
     Jp = Jf[:, :full.n_params] - Q @ (Q.T @ Jf[:, :full.n_params])
     _, s, Vt = np.linalg.svd(Jp)
     null = Vt[(s > 1e-8 * s[0]).sum():].T * full.param_scale[:, None]
-    _, Jt = tip_jacobian(ds.actual, ds.test_q)
+    _, Jt = tip_jacobian(actual, ds.test_q)
     Jt = Jt.reshape(-1, Jt.shape[2])
     B = np.linalg.qr(Jt @ null)[0]
     A = Jt[:, truth.free_index]
@@ -95,10 +104,11 @@ def read_truth(paths):
 @pytest.mark.parametrize("solver", solvers.available())
 def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case, tmp_path):
     ds, paths = gauge_case
-    nominal = load_robot(paths["robot.yaml"])
+    nominal, held = hayati(load_robot(paths["robot.yaml"]))
+    assert held == ["d2"]  # PUMA's parallel axes 2 and 3: link 2 gets Hayati's beta2
     planes = load_planes(paths["planes.yaml"])
     touches = load_touches(paths["touches.csv"], n_joints=6, planes=planes, angle_unit=nominal.angle_unit)
-    problem = build_problem(nominal, planes, touches, "point-to-plane")
+    problem = identifiable_problem(nominal, planes, touches, "point-to-plane", held=held)[0]
     reason = solvers.get_solver(solver).unsupported_reason(problem)
     if reason:
         pytest.skip(reason)
@@ -106,7 +116,7 @@ def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case,
     run = planecal("calibrate", paths["robot.yaml"], paths["touches.csv"], "--planes", paths["planes.yaml"],
                    "--solver", solver, "-o", out)
     assert run.returncode == 0, run.stderr
-    assert "converged" in run.stdout and "held at nominal: d1, d3, alpha6" in run.stdout
+    assert "converged" in run.stdout and "held at nominal: d1, d2, alpha6" in run.stdout
 
     calibrated = load_robot(out)
     actual, _ = read_truth(paths)
@@ -120,9 +130,10 @@ def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case,
     # same schema, convention and units; parameters the data cannot identify stay at nominal
     written, given = yaml.safe_load(out.read_text()), yaml.safe_load(Path(paths["robot.yaml"]).read_text())
     assert {k: v for k, v in written.items() if k != "links"} == {k: v for k, v in given.items() if k != "links"}
-    assert [set(link) for link in written["links"]] == [set(link) for link in given["links"]]
+    assert [set(link) for link in written["links"]] == [set(link) | ({"beta"} if k == 1 else set())
+                                                        for k, link in enumerate(given["links"])]
     assert [link["limits"] for link in written["links"]] == [link["limits"] for link in given["links"]]
-    for name in ("d1", "d3", "alpha6"):
+    for name in ("d1", "d2", "alpha6"):
         j = nominal.parameter_names.index(name)
         assert calibrated.parameters[j] == nominal.parameters[j]
 
@@ -149,7 +160,7 @@ def test_report_finds_the_false_triggers_and_cross_validates(tmp_path):
     held = re.search(r"Held-out RMS: before ([\d.]+) mm, after ([\d.]+) mm", text)
     assert float(held.group(2)) < 0.1 * float(held.group(1))
     assert "**alpha6**" in text and "tool:" in text  # the wrist direction, and its fix: a tool offset
-    assert "**d1 + offset_Z+Z2**" in text and "measure the offset of plane Z or Z2" in text
+    assert "**d1 + Z offset**" in text and "measure the offset of plane Z or Z2" in text
     for figure in ("residuals.png", "errors.png"):
         assert (report / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"]({figure})" in text
 

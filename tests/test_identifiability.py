@@ -30,7 +30,7 @@ def test_a_gauge_makes_the_scale_observable(paper_data_gauge):
         assert rep.scale_observable is True, formulation
         assert SCALE not in rep.unidentifiable
     rep = report(paper_data_gauge, "point-to-plane")
-    assert rep.unidentifiable == ["d1 + offset_Z+Z2", "d3 - d2", "alpha6"]
+    assert rep.unidentifiable == ["d1 + Z offset", "d3 - d2", "alpha6"]
     assert rep.rank == rep.n_unknowns - 3
 
 
@@ -65,6 +65,34 @@ def test_command_line_json(paper_data, tmp_path, capsys):
           str(paths["planes.yaml"])])
     text = capsys.readouterr().out
     assert "NOT observable" in text and "d3 - d2" in text
+
+
+def test_command_line_json_counts_the_robot_block_and_names_weak_directions(paper_data_gauge, tmp_path, capsys):
+    from planecal.models.problem import build_problem as build
+    from planecal.models.robots import save_robot
+    from planecal.solvers import get_solver
+
+    ds = paper_data_gauge
+    paths = ds.write(tmp_path)
+    # a robot calibrated in plain DH: axes 2 and 3 slightly non-parallel, d3 - d2 no longer exactly null
+    save_robot(get_solver("lm").solve(build(ds.nominal, ds.planes, ds.touches)).robot, tmp_path / "calibrated.yaml")
+    code = main(["identifiability", str(tmp_path / "calibrated.yaml"), str(paths["touches.csv"]), "--planes",
+                 str(paths["planes.yaml"]), "--noise", "0.1", "--json"])
+    assert code == 0
+    data = json.loads(capsys.readouterr().out)
+    assert (data["n_parameters"], data["n_plane_unknowns"]) == (24, data["n_unknowns"] - 24)
+    assert data["parameter_rank"] == 22 and data["rank"] == data["n_unknowns"] - 2
+    assert list(data["robot_observability"]) == ["O1", "O2", "O3", "O4 (noise amplification)"]
+    assert data["unidentifiable"] == ["d1 + Z offset", "alpha6"]  # readable, deduplicated
+    assert data["noise"] == 0.1 and data["noise_source"] == "declared (--noise)"
+    weak = {w["direction"]: w["sigma"] for w in data["weak"]}
+    assert weak["d3 - d2"] > 10 and data["n_identified"] == 22 - len(weak)
+    assert not any(" 1 " in text or text.startswith("1 ") for text in [*weak, *data["unidentifiable"]])
+    assert data["near_parallel"][0]["held"] == "d2"
+    assert "add `beta: 0.0` to link 2 in robot.yaml" in data["near_parallel"][0]["change"]
+    for key in ("parameters", "unknowns", "rank", "condition_number", "singular_values", "observability",
+                "scale_observable", "minimal_set", "fixed"):
+        assert key in data
 
 
 def test_command_line_reports_bad_input_in_one_line(paper_data, tmp_path, capsys):
