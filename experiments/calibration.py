@@ -1,7 +1,9 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
-switch near-parallel joints to Hayati's beta, build the problem (free set judged on the all-free
-problem), solve it with one back-end, hold the weakly identified parameters at nominal and solve
-again, and refuse a result that is not a success, naming the status and the fix."""
+switch near-parallel joints to Hayati's beta (:mod:`planecal.models.parallel_axes`), build the
+problem (free set judged on the all-free problem; for small data the model chosen by
+cross-validation, :mod:`.selection`, after the minimal set's weakly identified parameters are
+held at nominal; with a prior the MAP fit, :mod:`.prior_fit`), solve it with one back-end, and
+refuse a result that is not a success, naming the status and the fix."""
 
 from __future__ import annotations
 
@@ -11,11 +13,13 @@ from planecal.models.errors import InputError
 from planecal.models.identifiability import classify, identifiable_problem, residual_sigma, weak_parameters
 from planecal.models.kinematics import Robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
-from planecal.models.priors import PriorScales
+from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
 from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 
 from .diagnostics import Calibration
+from .prior_fit import MIN_NOISE_DOF, NoiseLevel, declared_noise, map_problem, noise_level, on
+from .selection import choose_model, small_data
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -46,17 +50,26 @@ def make_solver(name: str) -> Solver:
 
 
 def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
-    """More residuals than unknowns, so the fit is overdetermined and its residual variance (hence
-    every standard deviation) is defined.  With too few touches the identifiable set shrinks to
-    the number of residuals, so this is where too little data shows."""
-    n, N = problem.n_unknowns, problem.n_residuals
+    """More equations (residuals, plus one prior row per parameter a ridge or prior covers) than
+    unknowns, so the fit is well posed and its residual variance is defined.  With too few
+    touches the identifiable set shrinks to the number of residuals, so this is where too little
+    data shows."""
+    n, N = problem.n_unknowns, problem.n_equations
     if N <= n:
-        raise InputError(f"{len(problem.touches)} touches give {N} {problem.formulation} residuals, no more than the "
+        prior = N - problem.n_residuals
+        raise InputError(f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} residuals"
+                         + (f" (+ {prior} prior rows)" if prior else "") + f", no more than the "
                          f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
                          f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
                          f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
-                         "several residuals per unknown) or free fewer parameters (--free)",
+                         "several residuals per unknown), free fewer parameters (--free) or add --prior",
                          file=problem.touches.source)
+
+
+def check_prior(prior: bool, ridge) -> None:
+    if prior and ridge is not None:
+        raise InputError("--prior sets Lambda from the prior scales and the noise; give --prior or --ridge, "
+                         "not both", field="--ridge")
 
 
 def check_supported(solver: Solver, problem: Problem) -> None:
@@ -78,31 +91,79 @@ def solve(solver: Solver, problem: Problem) -> Result:
 
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
-              formulation: str = DEFAULT_FORMULATION, free="identifiable", ridge=None,
-              sources: dict[str, str] | None = None, priors: PriorScales | None = None) -> Calibration:
-    """Check, build the problem (the identifiable free set from the analysis of the problem with
-    every parameter free) and solve it; with the default free set, parameters the fit's noise
-    leaves weakly identified against ``priors`` are then held at nominal and the problem solved
-    again.  Near-parallel joints get Hayati's beta (:mod:`planecal.models.parallel_axes`), so the
-    calibrated robot carries it.  Raise a PlanecalError on anything that fails.
-    ``sources``: where the robot, touches and planes came from, for the report."""
+              formulation: str = DEFAULT_FORMULATION, free="auto", ridge=None, prior: bool = False, noise=None,
+              prior_scales: PriorScales | None = None, sources: dict[str, str] | None = None) -> Calibration:
+    """Check, build the problem and solve it; raise a PlanecalError on anything that fails.
+
+    ``free``: ``"auto"`` (default: the minimal identifiable set, or for small data the model
+    cross-validation chooses, see :mod:`.selection`), ``"identifiable"``, ``"all"`` or names.
+    ``prior``: a MAP fit with ``prior_scales`` (default :class:`PriorScales`) on the free set
+    (every parameter with ``"auto"``) and ``noise``, the readings' standard deviation in the
+    robot's length unit (default: estimated, or assumed where too few residuals).  ``sources``:
+    where the robot, touches and planes came from, for the report.
+
+    Near-parallel joints get Hayati's beta, so the calibrated robot carries it.  With ``"auto"`` or
+    ``"identifiable"`` and no prior or ridge, the parameters a least-squares fit of the minimal
+    identifiable set leaves weakly identified against ``prior_scales`` (at ``noise``, else the
+    fit's residual sigma; :func:`planecal.models.identifiability.weak_parameters`) are held at
+    nominal before anything else is chosen or solved."""
     check_formulation(formulation)
+    check_prior(prior, ridge)
     backend = make_solver(solver)
-    priors = priors or PriorScales()
-    hayati = near_parallel_joints(robot, priors)
+    scales = prior_scales or PriorScales()
+    declared = None if noise is None else declared_noise(noise)
+    hayati = near_parallel_joints(robot, scales)
     robot = with_beta(robot, hayati)
-    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation, free=free,
-                                                          ridge=ridge, held=[joint.held for joint in hayati])
-    check_enough_touches(problem, problem_all)
+    held = [joint.held for joint in hayati]
+    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation,
+                                                          free="identifiable" if free == "auto" else free,
+                                                          ridge=ridge, held=held)
     check_supported(backend, problem)
-    result = solve(backend, problem)
-    noise = residual_sigma(problem, result.x)[0]
-    weak = weak_parameters(problem, noise, result.x, priors) if free == "identifiable" else []
-    if weak:
-        held = {w.name for w in weak}
-        problem = Problem(robot, planes, touches, formulation, [n for n in problem.free_names if n not in held],
-                          ridge, None, problem_all.groups)
-        result = solve(backend, problem)
-        noise = residual_sigma(problem, result.x)[0]
+    weak, fit = [], None
+    if not prior and ridge is None and free in ("auto", "identifiable"):
+        problem, weak, fit = hold_weak(problem, problem_all, backend, declared, scales)
+    selection = level = None
+    if prior:
+        level = noise_level(on(problem_all, findings.minimal_set), backend, declared)
+        problem = map_problem(problem_all, [n for n in robot.parameter_names if n not in held] if free == "auto"
+                              else problem.free_names, level, scales)
+    elif free == "auto" and ridge is None and small_data(problem):
+        problem, selection, level = choose_model(problem, backend, declared, scales, held)
+        fit = None
+    check_enough_touches(problem, problem_all)
+    result = solve(backend, problem) if fit is None else fit
+    judged = judging_noise(problem, result, declared or level)
+    weak = [w for w in weak if w.name not in problem.free_names]  # a MAP candidate chosen frees them again
     return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
-                       hayati, weak, classify(problem, noise, result.x, priors), noise, priors)
+                       noise=level, selection=selection, hayati=hayati, weak=weak,
+                       classification=classify(problem, judged.sigma, result.x, scales), judged_noise=judged,
+                       prior_scales=scales)
+
+
+def hold_weak(minimal: Problem, problem_all: Problem, backend: Solver, declared: NoiseLevel | None,
+              scales: PriorScales) -> tuple[Problem, list, Result | None]:
+    """The minimal identifiable set without its weakly identified parameters, those parameters, and
+    the least-squares fit of the set where it is still the one to solve (else None).  Judged at the
+    declared noise or the fit's residual sigma, and only where that has MIN_NOISE_DOF degrees of
+    freedom (with fewer the model choice of :mod:`.selection` decides what to fit)."""
+    if declared is None and minimal.n_residuals - minimal.n_unknowns < MIN_NOISE_DOF:
+        return minimal, [], None
+    fit = backend.solve(minimal)  # a failure is reported by the final solve (or the model choice copes)
+    if not fit.ok:
+        return minimal, [], None
+    weak = weak_parameters(minimal, judging_noise(minimal, fit, declared).sigma, fit.x, scales)
+    if not weak:
+        return minimal, [], fit
+    return on(problem_all, [n for n in minimal.free_names if n not in {w.name for w in weak}]), weak, None
+
+
+def judging_noise(problem: Problem, result: Result, given: NoiseLevel | None) -> NoiseLevel:
+    """The noise level weak directions are judged at: ``given`` (declared, or what a MAP fit or
+    the model choice used), else the residual sigma of the fit."""
+    if given is not None:
+        return given
+    sigma, dof = residual_sigma(problem, result.x)
+    if dof > 0:
+        return NoiseLevel(sigma, f"the fit's residual sigma, {dof} degrees of freedom")
+    return NoiseLevel(ASSUMED_NOISE_MM / MM_PER_UNIT[problem.robot.length_unit],
+                      "assumed, the paper's probe accuracy: the fit leaves no residual degrees of freedom")

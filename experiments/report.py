@@ -12,7 +12,7 @@ from planecal.models.formatting import format_number
 from planecal.models.numerics import MAD_TO_SIGMA
 from planecal.models.parallel_axes import twist_threshold
 
-from .diagnostics import OUTLIER_SIGMAS, Findings
+from .diagnostics import OUTLIER_SIGMAS, Findings, map_noise
 from .metrics import rms
 
 
@@ -26,12 +26,8 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
              f"plane residual RMS {format_number(rms(findings.before))} -> {format_number(rms(findings.after))} {u} "
              f"(max {format_number(np.abs(findings.before).max())} -> "
              f"{format_number(np.abs(findings.after).max())} {u})"]
-    if findings.cv is not None:
-        ok = ~np.isnan(findings.cv.held_after)
-        lines.append(f"cross-validated ({len(findings.cv.folds)} folds) held-out RMS "
-                     f"{format_number(findings.cv.rms_before)} -> {format_number(findings.cv.rms_after)} {u} "
-                     f"({int(ok.sum())} of {len(ok)} touches held out)")
-    lines += [f"Hayati: {joint.describe(twist_threshold(c.priors))}" for joint in c.hayati]
+    lines += model_lines(findings) + [held_out_line(findings)]
+    lines += [f"Hayati: {joint.describe(twist_threshold(c.prior_scales))}" for joint in c.hayati]
     lines.append(f"{identified_text(c)}; length scale {'observable' if ident.scale_observable else 'NOT observable'}")
     if ident.unidentifiable:
         lines.append(f"unidentifiable: {'; '.join(ident.unidentifiable)}")
@@ -56,8 +52,13 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
 
 def identified_text(c) -> str:
     """How many free parameters' directions the touches identify: all, or how many of them and why
-    not the rest (unidentifiable, or weakly identified at the fit's noise)."""
+    not the rest (unidentifiable, or weakly identified at the judged noise; under a MAP prior
+    those are set or damped by the prior)."""
     k, cls = c.problem.n_params, c.classification
+    if map_noise(c) is not None:
+        return (f"fitted {k} parameters under the prior (MAP): {cls.n_identified} directions identified by the touches, "
+                f"{len(cls.weak)} weakly identified (damped by the prior), {cls.n_unidentifiable} unidentifiable "
+                "(set by the prior)")
     if cls.n_identified == k:
         return f"identified {k} parameters"
     return (f"identified {cls.n_identified} of {k} free parameters' directions ({cls.n_unidentifiable} unidentifiable, "
@@ -71,12 +72,13 @@ def weak_texts(findings: Findings) -> list[str]:
     rows = {p.name: p for p in findings.parameters}
     lines = []
     if c.weak:
-        lines.append(f"weakly identified (predicted std above the prior scale at the fit's noise "
-                     f"{format_number(c.noise)} {findings.unit}), held at nominal: " + ", ".join(
+        lines.append(f"weakly identified (predicted std above the prior scale at noise sigma "
+                     f"{format_number(c.judged_noise.sigma)} {findings.unit}), held at nominal: " + ", ".join(
                          f"{w.name} (std {format_number(w.sigma * _display(rows[w.name], c))} > prior "
                          f"{format_number(w.prior * _display(rows[w.name], c))} {rows[w.name].unit})" for w in c.weak))
     if c.classification.weak:
-        lines.append("weakly identified directions (std in prior scales), not to be trusted: " + "; ".join(
+        trust = "damped by the prior" if map_noise(c) is not None else "not to be trusted"
+        lines.append(f"weakly identified directions (std in prior scales), {trust}: " + "; ".join(
             f"{w.direction} ({format_number(w.sigma)})" for w in c.classification.weak))
     return lines
 
@@ -84,6 +86,34 @@ def weak_texts(findings: Findings) -> list[str]:
 def _display(row, c) -> float:
     """Factor from the robot's internal unit of ``row``'s parameter (length unit or rad) to its display unit."""
     return 1.0 if row.unit == c.robot.length_unit else 1.0 / ANGLE_UNITS[c.robot.angle_unit]
+
+
+def model_lines(findings: Findings) -> list[str]:
+    """How the model was chosen (cross-validation) and the noise level its prior was weighted with."""
+    c, u = findings.calibration, findings.unit
+    lines = [c.selection.describe(u)] if c.selection is not None else []
+    if map_noise(c) is not None:
+        lines.append(f"MAP prior weighted with {c.noise.describe(u)}")
+    return lines
+
+
+def held_out_line(findings: Findings) -> str:
+    """The held-out error measured (before -> after), or why none was."""
+    c, u, cv = findings.calibration, findings.unit, findings.cv
+    if cv is not None:
+        ok = ~np.isnan(cv.held_after)
+        if ok.any():
+            return (f"cross-validated ({len(cv.folds)} folds) held-out RMS {format_number(cv.rms_before)} -> "
+                    f"{format_number(cv.rms_after)} {u} ({int(ok.sum())} of {len(ok)} touches held out)")
+        reasons = "; ".join(dict.fromkeys(f.status for f in cv.folds)) or "no fold"
+        return f"held-out error not measured: every one of the {len(cv.folds)} cross-validation folds was {reasons}"
+    if c.selection is not None and c.selection.chosen is not None:
+        chosen = c.selection.held_rms[c.selection.chosen]
+        return (f"held-out RMS {format_number(c.selection.held_rms[0])} -> {format_number(chosen)} {u} "
+                f"(nominal -> chosen model, {c.selection.scheme})")
+    return (f"held-out error not measured: {c.problem.n_residuals} residuals for {c.problem.n_unknowns} unknowns "
+            "are enough data to fit without choosing the model by cross-validation; --report or --folds K "
+            "measures it")
 
 
 def _row(*cells) -> str:
@@ -108,6 +138,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
            "|---|---|---|---|---|---|---|",
            _row(r.solver, r.status.value, r.iterations, r.setup_time, r.solve_time, r.cost,
                 " ".join(r.message.split())), "",
+           *_model_section(findings),
            "## Plane residuals", "",
            f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the touches with the "
            "nominal model (before) and with the calibrated one (after), holding the planes file's known normals, "
@@ -120,7 +151,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         out.append(_row(label or "**all**", int(rows.sum()), rms(b), np.abs(b).max(), rms(a), np.abs(a).max()))
     out += ["", "## Cross-validated residuals on held-out touches", ""]
     if findings.cv is None:
-        out.append("Not computed (`--folds 0`).")
+        out.append(f"Not computed (`--folds 0`): {held_out_line(findings)}.")
     else:
         cv = findings.cv
         out += [f"{len(cv.folds)}-fold, stratified by plane: each fold's touches are held out, the robot is refitted "
@@ -129,15 +160,17 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
                 "touches show it (the exact null directions under Identifiability move no touch on these planes and "
                 f"show in neither). Held-out RMS: before {format_number(cv.rms_before)} {u}, "
                 f"after {format_number(cv.rms_after)} {u} (in-sample after: {format_number(rms(findings.after))} "
-                f"{u}).", "",
+                f"{u}).", "", held_out_line(findings) + ".", "",
                 f"| fold | training | held out | status | time (s) | RMS before ({u}) | RMS after ({u}) |",
                 "|---|---|---|---|---|---|---|"]
         out += [_row(k + 1, f.n_train, f.n_held, f.status, format_number(f.time, 3), f.rms_before, f.rms_after)
                 for k, f in enumerate(cv.folds)]
     out += ["", "## Identified parameter errors", "",
-            f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
-            f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} ({findings.dof} degrees "
-            "of freedom). "
+            (f"Standard deviations of the MAP posterior sigma^2 (J'J+L)^-1 at the solution, sigma = "
+             f"{format_number(findings.sigma)} ({c.noise.source}). " if map_noise(c) is not None else
+             f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
+             f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} "
+             f"({format_number(findings.dof)} degrees of freedom). ") +
             "They assume independent residuals" + (" (consecutive differences are correlated, so read them as "
                                                    "indicative)" if problem.formulation != "point-to-plane" else "")
             + ".", "",
@@ -153,13 +186,14 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         out += [f"- **{d.text}**: {d.advice}" for d in findings.directions]
     else:
         out.append("Every parameter is identifiable from these touches.")
-    out += ["", f"Three-way, at the fit's residual noise {format_number(c.noise)} {u} against the prior scales "
-            f"(length {format_number(c.priors.length)} mm, angle {format_number(c.priors.angle)} rad, tool "
-            f"{format_number(c.priors.tool)} mm): {identified_text(c)}. A direction whose predicted standard deviation "
+    scales = c.prior_scales
+    out += ["", f"Three-way, at the {c.judged_noise.describe(u)}, against the prior scales "
+            f"(length {format_number(scales.length)} mm, angle {format_number(scales.angle)} rad, tool "
+            f"{format_number(scales.tool)} mm): {identified_text(c)}. A direction whose predicted standard deviation "
             "exceeds its prior scale is weakly identified: the touches say less about it than the prior, so the "
             "default free set holds it at nominal.", ""]
     out += [f"- {line}" for line in weak_texts(findings)]
-    out += [f"- Hayati: {joint.describe(twist_threshold(c.priors))}." for joint in c.hayati]
+    out += [f"- Hayati: {joint.describe(twist_threshold(scales))}." for joint in c.hayati]
     out += ["", "## Touches with the largest residuals", "",
             f"Candidate false triggers: touches more than {format_number(OUTLIER_SIGMAS)} robust sigmas "
             f"({MAD_TO_SIGMA} MAD) off their plane, judged {findings.judged} (a least-squares fit spreads a false "
@@ -178,6 +212,20 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
                         "candidate false trigger" if findings.flagged[i] else ""))
     out += ["", "## Figures", ""] + [f"![{name}]({name})" for name in figures]
     return "\n".join(out) + "\n"
+
+
+def _model_section(findings: Findings) -> list[str]:
+    """The cross-validated choice of the model and the prior's weighting, where there was one."""
+    c = findings.calibration
+    lines = model_lines(findings)
+    if not lines:
+        return []
+    out = ["## Model", ""] + [f"- {line}" for line in lines] + [""]
+    if c.selection is not None and c.selection.chosen is not None:
+        out += [f"| candidate | held-out RMS ({findings.unit}) | |", "|---|---|---|"]
+        out += [_row(name, value, "chosen" if k == c.selection.chosen else "")
+                for k, (name, value) in enumerate(zip(c.selection.names, c.selection.held_rms))] + [""]
+    return out
 
 
 def write(findings: Findings, directory) -> Path:

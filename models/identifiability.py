@@ -201,6 +201,8 @@ def classify(problem: Problem, noise: float, x=None, priors: PriorScales | None 
              rank_tolerance: float = DEFAULT_RANK_TOLERANCE) -> Classification:
     """Identified / weakly identified (weakest first) / unidentifiable directions of ``problem``'s
     free parameters, with ``noise`` per residual."""
+    if problem.n_params == 0:
+        return Classification(0, [], 0)
     Jz, prior = _whitened_robot_block(problem, x, priors or PriorScales())
     _, s, Vt = np.linalg.svd(Jz)
     rank = numerical_rank(s, rank_tolerance)

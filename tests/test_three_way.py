@@ -71,7 +71,7 @@ def test_recalibrating_a_calibrated_puma_moves_no_length_by_a_millimetre(few_tou
 
 def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_data_gauge):
     ds = few_touches
-    c = calibrate(ds.nominal, ds.planes, ds.touches)
+    c = calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable")
     assert c.weak, "15 touches per plane with 0.1 mm noise leave some directions weaker than the prior"
     for w in c.weak:
         assert w.sigma > w.prior and w.name not in c.problem.free_names
@@ -80,8 +80,12 @@ def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_da
     free = c.problem.free_names + [w.name for w in c.weak]
     wider = build_problem(c.robot, ds.planes, ds.touches, free=free)
     x = get_solver("lm").solve(wider).x
-    weak = classify(wider, c.noise, x).weak
+    weak = classify(wider, c.judged_noise.sigma, x).weak
     assert weak and all(w.sigma > 1 for w in weak)
+    # the default may choose a MAP fit for so few touches: then the prior damps them, and says so
+    auto = calibrate(ds.nominal, ds.planes, ds.touches)
+    if auto.problem.ridge.any():
+        assert auto.weak == [] and auto.classification.weak
     # enough touches: nothing is weak
     assert calibrate(paper_data_gauge.nominal, paper_data_gauge.planes, paper_data_gauge.touches).weak == []
 
@@ -89,7 +93,7 @@ def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_da
 def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(few_touches, tmp_path, capsys):
     paths = few_touches.write(tmp_path / "puma")
     inputs = [str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes", str(paths["planes.yaml"])]
-    assert cli.main(["calibrate", *inputs]) == 0
+    assert cli.main(["calibrate", *inputs, "--free", "identifiable"]) == 0
     out = capsys.readouterr().out
     assert "Hayati: axes of joints 2 and 3 are near-parallel" in out and "d2 is held at nominal" in out
     line = next(text for text in out.splitlines() if text.startswith("weakly identified"))
