@@ -2,8 +2,9 @@
 switch near-parallel joints to Hayati's beta (:mod:`planecal.models.parallel_axes`), build the
 problem (free set judged on the all-free problem; for small data the model chosen by
 cross-validation, :mod:`.selection`, after the minimal set's weakly identified parameters are
-held at nominal; with a prior the MAP fit, :mod:`.prior_fit`), solve it with one back-end, and
-refuse a result that is not a success, naming the status and the fix."""
+held at nominal; with a prior the MAP fit, :mod:`.prior_fit`), solve it with one back-end (from a
+second start too where the problem is large for its data, :mod:`.starts`), and refuse a result
+that is not a success, naming the status and the fix."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverE
 from .diagnostics import Calibration
 from .prior_fit import MIN_NOISE_DOF, NoiseLevel, declared_noise, map_problem, noise_level, on
 from .selection import choose_model, small_data
+from .starts import compare_starts
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
@@ -132,10 +134,13 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
         fit = None
     check_enough_touches(problem, problem_all)
     result = solve(backend, problem) if fit is None else fit
+    starts = None
+    if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
+        result, starts = compare_starts(backend, problem, result, scales)
     judged = judging_noise(problem, result, declared or level)
     weak = [w for w in weak if w.name not in problem.free_names]  # a MAP candidate chosen frees them again
     return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
-                       noise=level, selection=selection, hayati=hayati, weak=weak,
+                       noise=level, selection=selection, starts=starts, hayati=hayati, weak=weak,
                        classification=classify(problem, judged.sigma, result.x, scales), judged_noise=judged,
                        prior_scales=scales)
 
