@@ -11,7 +11,8 @@ from __future__ import annotations
 from planecal.models.checks import expect_choice
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
-from planecal.models.identifiability import classify, identifiable_problem, residual_sigma, weak_parameters
+from planecal.models.identifiability import (RobotBlock, classify, identifiable_problem, residual_sigma, robot_block,
+                                             weak_parameters)
 from planecal.models.kinematics import Robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
@@ -121,9 +122,9 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
                                                           free="identifiable" if free == "auto" else free,
                                                           ridge=ridge, held=held)
     check_supported(backend, problem)
-    weak, fit = [], None
+    weak, fit, block = [], None, None
     if not prior and ridge is None and free in ("auto", "identifiable"):
-        problem, weak, fit = hold_weak(problem, problem_all, backend, declared, scales)
+        problem, weak, fit, block = hold_weak(problem, problem_all, backend, declared, scales)
     selection = level = None
     if prior:
         level = noise_level(on(problem_all, findings.minimal_set), backend, declared)
@@ -138,28 +139,31 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
     if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
         result, starts = compare_starts(backend, problem, result, scales)
     judged = judging_noise(problem, result, declared or level)
+    if result is not fit:  # the block of the minimal set's fit holds only where that fit is the result
+        block = robot_block(problem, result.x, scales)
     weak = [w for w in weak if w.name not in problem.free_names]  # a MAP candidate chosen frees them again
     return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
                        noise=level, selection=selection, starts=starts, hayati=hayati, weak=weak,
-                       classification=classify(problem, judged.sigma, result.x, scales), judged_noise=judged,
+                       classification=classify(block, judged.sigma), judged_noise=judged,
                        prior_scales=scales)
 
 
 def hold_weak(minimal: Problem, problem_all: Problem, backend: Solver, declared: NoiseLevel | None,
-              scales: PriorScales) -> tuple[Problem, list, Result | None]:
+              scales: PriorScales) -> tuple[Problem, list, Result | None, RobotBlock | None]:
     """The minimal identifiable set without its weakly identified parameters, those parameters, and
-    the least-squares fit of the set where it is still the one to solve (else None).  Judged at the
-    declared noise or the fit's residual sigma, and only where that has MIN_NOISE_DOF degrees of
-    freedom (with fewer the model choice of :mod:`.selection` decides what to fit)."""
+    the least-squares fit of the set with its robot block where it is still the one to solve (else
+    None, None).  Judged at the declared noise or the fit's residual sigma, and only where that has
+    MIN_NOISE_DOF degrees of freedom (with fewer the model choice of :mod:`.selection` decides)."""
     if declared is None and minimal.n_residuals - minimal.n_unknowns < MIN_NOISE_DOF:
-        return minimal, [], None
+        return minimal, [], None, None
     fit = backend.solve(minimal)  # a failure is reported by the final solve (or the model choice copes)
     if not fit.ok:
-        return minimal, [], None
-    weak = weak_parameters(minimal, judging_noise(minimal, fit, declared).sigma, fit.x, scales)
+        return minimal, [], None, None
+    block = robot_block(minimal, fit.x, scales)
+    weak = weak_parameters(block, judging_noise(minimal, fit, declared).sigma)
     if not weak:
-        return minimal, [], fit
-    return on(problem_all, [n for n in minimal.free_names if n not in {w.name for w in weak}]), weak, None
+        return minimal, [], fit, block
+    return on(problem_all, [n for n in minimal.free_names if n not in {w.name for w in weak}]), weak, None, None
 
 
 def judging_noise(problem: Problem, result: Result, given: NoiseLevel | None) -> NoiseLevel:

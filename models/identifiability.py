@@ -179,13 +179,28 @@ def residual_sigma(problem: Problem, x) -> tuple[float, int]:
     return (float(np.sqrt(r @ r / dof)) if dof > 0 else float("nan")), dof
 
 
-def _whitened_robot_block(problem: Problem, x, priors: PriorScales):
-    """The robot block of the structural Jacobian with the plane unknowns eliminated, each column
-    in units of its prior scale, and those scales (the robot's units) per free parameter."""
-    J = structural_jacobian(problem, x)[0]
+@dataclass
+class RobotBlock:
+    """The robot block of a problem's structural Jacobian at one x with the plane unknowns
+    eliminated, each column in units of its prior scale; those scales (the robot's units) and the
+    readable names of the free parameters.  Computed once, judged at any noise level."""
+
+    matrix: np.ndarray
+    prior: np.ndarray
+    names: list[str]
+
+
+def robot_block(problem: Problem, x=None, priors: PriorScales | None = None) -> RobotBlock:
+    """:class:`RobotBlock` of ``problem`` at ``x`` (default x0) against ``priors`` (default
+    :class:`.priors.PriorScales`): one structural Jacobian."""
+    return _whiten(problem, structural_jacobian(problem, x)[0], priors)
+
+
+def _whiten(problem: Problem, J: np.ndarray, priors: PriorScales | None) -> RobotBlock:
     k = problem.n_params
-    prior = priors.per_parameter(problem.robot)[problem.free_index]
-    return project_out(J[:, :k], J[:, k:]) * (prior / problem.param_scale), prior
+    prior = (priors or PriorScales()).per_parameter(problem.robot)[problem.free_index]
+    return RobotBlock(project_out(J[:, :k], J[:, k:]) * (prior / problem.param_scale), prior,
+                      readable_names(problem)[:k])
 
 
 @dataclass
@@ -197,36 +212,32 @@ class Classification:
     n_unidentifiable: int
 
 
-def classify(problem: Problem, noise: float, x=None, priors: PriorScales | None = None,
-             rank_tolerance: float = DEFAULT_RANK_TOLERANCE) -> Classification:
-    """Identified / weakly identified (weakest first) / unidentifiable directions of ``problem``'s
-    free parameters, with ``noise`` per residual."""
-    if problem.n_params == 0:
+def classify(block: RobotBlock, noise: float, rank_tolerance: float = DEFAULT_RANK_TOLERANCE) -> Classification:
+    """Identified / weakly identified (weakest first) / unidentifiable directions of the free
+    parameters of ``block`` (:func:`robot_block`), with ``noise`` per residual."""
+    if not block.names:
         return Classification(0, [], 0)
-    Jz, prior = _whitened_robot_block(problem, x, priors or PriorScales())
-    _, s, Vt = np.linalg.svd(Jz)
+    _, s, Vt = np.linalg.svd(block.matrix)
     rank = numerical_rank(s, rank_tolerance)
-    names = readable_names(problem)[:problem.n_params]
-    weak = [WeakDirection(_format_direction(Vt[j] * prior, names, WEAK_TERM_CUTOFF), float(noise / s[j]))
+    weak = [WeakDirection(_format_direction(Vt[j] * block.prior, block.names, WEAK_TERM_CUTOFF), float(noise / s[j]))
             for j in range(rank - 1, -1, -1) if noise > s[j]]
-    return Classification(rank - len(weak), weak, problem.n_params - rank)
+    return Classification(rank - len(weak), weak, len(block.names) - rank)
 
 
-def weak_parameters(problem: Problem, noise: float, x=None, priors: PriorScales | None = None) -> list[WeakParameter]:
-    """Free parameters to hold at nominal so that no direction of those left is weakly identified
-    (``noise`` per residual): while one is, the parameter with the largest predicted standard
-    deviation relative to its prior scale (the others free) is held, and the rest judged again.
-    ``problem`` must be identifiable (a minimal set)."""
-    Jz, prior = _whitened_robot_block(problem, x, priors or PriorScales())
-    keep, held = list(range(problem.n_params)), []
+def weak_parameters(block: RobotBlock, noise: float) -> list[WeakParameter]:
+    """Free parameters of ``block`` (:func:`robot_block` of a minimal identifiable set) to hold at
+    nominal so that no direction of those left is weakly identified (``noise`` per residual):
+    while one is, the parameter with the largest predicted standard deviation relative to its
+    prior scale (the others free) is held, and the rest judged again."""
+    keep, held = list(range(len(block.names))), []
     while keep:
-        _, s, Vt = np.linalg.svd(Jz[:, keep], full_matrices=False)
+        _, s, Vt = np.linalg.svd(block.matrix[:, keep], full_matrices=False)
         if noise <= s[-1]:
             break
         ratio = noise * np.sqrt(((Vt / s[:, None]) ** 2).sum(axis=0))
         worst = int(np.argmax(ratio))
         j = keep.pop(worst)
-        held.append(WeakParameter(problem.free_names[j], float(ratio[worst] * prior[j]), float(prior[j])))
+        held.append(WeakParameter(block.names[j], float(ratio[worst] * block.prior[j]), float(block.prior[j])))
     return held
 
 
@@ -284,7 +295,7 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None, noise
     minimal = [problem.free_names[j] for j in sorted(candidates[piv[:numerical_rank(np.diag(R), tol)]])]
     param_rank = numerical_rank(sp, tol)
     sr = s[:rank]
-    weak = [] if noise is None else classify(problem, noise, x, priors, tol).weak
+    weak = [] if noise is None else classify(_whiten(problem, J, priors), noise, tol).weak
     return IdentifiabilityReport(
         parameters=list(problem.free_names), unknowns=list(problem.unknown_names), rank=rank, n_unknowns=len(names),
         n_residuals=problem.n_residuals, condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],

@@ -6,7 +6,7 @@ import pytest
 
 from planecal.experiments import cli
 from planecal.experiments.calibration import calibrate
-from planecal.models.identifiability import _format_direction, classify, identifiable_problem
+from planecal.models.identifiability import _format_direction, classify, identifiable_problem, robot_block
 from planecal.models.kinematics import forward_kinematics, make_robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import PriorScales
@@ -80,7 +80,7 @@ def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_da
     free = c.problem.free_names + [w.name for w in c.weak]
     wider = build_problem(c.robot, ds.planes, ds.touches, free=free)
     x = get_solver("lm").solve(wider).x
-    weak = classify(wider, c.judged_noise.sigma, x).weak
+    weak = classify(robot_block(wider, x), c.judged_noise.sigma).weak
     assert weak and all(w.sigma > 1 for w in weak)
     # the default may choose a MAP fit for so few touches: then the prior damps them, and says so
     auto = calibrate(ds.nominal, ds.planes, ds.touches)
