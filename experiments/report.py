@@ -43,6 +43,7 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     elif len(outliers):
         lines.append("candidate false triggers (CSV line: residual against a refit without them): " + ", ".join(
             f"{findings.lines[i]}: {format_number(findings.screened[i])} {u}" for i in outliers))
+    lines.append(plausibility_line(c.plausibility, u))
     if output:
         lines.append(f"wrote the calibrated robot to {output}")
     if report_dir:
@@ -86,6 +87,17 @@ def weak_texts(findings: Findings) -> list[str]:
 def _display(row, c) -> float:
     """Factor from the robot's internal unit of ``row``'s parameter (length unit or rad) to its display unit."""
     return 1.0 if row.unit == c.robot.length_unit else 1.0 / ANGLE_UNITS[c.robot.angle_unit]
+
+
+def plausibility_line(plausibility, unit: str) -> str:
+    """What the plausibility gate judged, or, for a result accepted anyway, what it failed."""
+    p = plausibility
+    if not p.passed:
+        return "IMPLAUSIBLE, kept with --accept-implausible: " + "; ".join(p.failed)
+    return (f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
+            f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, residual RMS "
+            f"{format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} {unit} for "
+            f"{format_number(p.noise)} {unit} touch noise, {'declared' if p.noise_declared else 'default'})")
 
 
 def model_lines(findings: Findings) -> list[str]:
