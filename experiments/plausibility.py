@@ -31,7 +31,7 @@ from scipy.stats import chi2, norm
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
-from planecal.models.kinematics import Robot
+from planecal.models.kinematics import Robot, forward_kinematics
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
 from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
@@ -214,7 +214,10 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
                              f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
 
     lengths = is_length
-    size = float(p[lengths] @ p0[lengths] / (p0[lengths] @ p0[lengths]))
+    # measured on the tips (scaling every length scales every tip exactly), so a parameterisation that
+    # holds one length and lets a parallel one carry its share (Hayati's d) measures the same size
+    tips0 = forward_kinematics(robot, problem.touches.q)
+    size = float(np.sum(forward_kinematics(result.robot, problem.touches.q) * tips0) / np.sum(tips0 * tips0))
     free_mask = np.zeros(len(p0), bool)
     free_mask[free] = True
     size_sd = float(np.linalg.norm((p0 * scale)[lengths & free_mask]) / (p0[lengths] @ p0[lengths]))
