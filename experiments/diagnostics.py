@@ -18,7 +18,7 @@ from planecal.models.files import ANGLE_UNITS
 from planecal.models.formatting import format_number
 from planecal.models.identifiability import (DEFAULT_RANK_TOLERANCE, Classification, IdentifiabilityReport,
                                              WeakParameter, readable_names, structural_jacobian)
-from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
+from planecal.models.kinematics import TOOL_NAMES, Robot, forward_kinematics, tip_jacobian
 from planecal.models.parallel_axes import HayatiJoint
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
@@ -140,7 +140,8 @@ class Findings:
         """The flagged touches (largest first), then the largest other residuals, MAX_SUSPECTS at least."""
         flagged = np.flatnonzero(self.flagged)
         flagged = flagged[np.argsort(-np.abs(self.screened[flagged]))]
-        others = [i for i in np.argsort(-np.abs(self.after)) if not self.flagged[i]]
+        order = np.argsort(-np.abs(self.after))
+        others = order[~self.flagged[order]]
         return np.concatenate([flagged, others[:max(0, MAX_SUSPECTS - len(flagged))]]).astype(int)
 
     @property
@@ -157,7 +158,8 @@ class Findings:
 
 def plane_residuals(robot: Robot, planes, touches: TouchSet) -> np.ndarray:
     """Signed distance of each touch's tip from its plane fitted to these touches."""
-    return plane_deviations(robot, touches, fit_planes(robot, planes, touches))
+    tips = forward_kinematics(robot, touches.q)
+    return plane_deviations(robot, touches, fit_planes(robot, planes, touches, tips), tips)
 
 
 def covariance(problem: Problem, x, noise: float | None = None) -> tuple[np.ndarray, float, float]:
@@ -166,22 +168,24 @@ def covariance(problem: Problem, x, noise: float | None = None) -> tuple[np.ndar
     otherwise sigma^2 (J'J + L)^+ J'J (J'J + L)^+ (= sigma^2 (J'J)^-1 without a ridge) with
     sigma^2 = |r|^2 / dof, dof = N - n, or where a ridge leaves no more residuals than unknowns
     N minus the effective number of parameters, trace J (J'J + L)^+ J'.  Unidentified
-    combinations get infinite variance."""
-    r, J = problem.residual_jacobian(x)
+    combinations get infinite variance.  All from the problem's R factor of [J | r] at x (R'R =
+    J'J), never the tall Jacobian."""
+    factor = problem.factor(x, triangular=True)
+    J, N = factor.R, problem.n_residuals  # R stands for J in every product below
     # the SVD of the small R factor (n x n): same singular values and right vectors, never an N x N U
-    R = np.linalg.qr(np.vstack([J, np.diag(np.sqrt(problem.ridge))]), mode="r")
+    R = np.linalg.qr(np.vstack([factor.R, np.diag(np.sqrt(problem.ridge))]), mode="r")
     _, s, Vt = np.linalg.svd(R)
     rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
     V, Vnull = Vt[:rank].T, Vt[rank:].T
     inverse = (V / s[:rank] ** 2) @ V.T
     spread = J @ inverse  # (J'J+L)^+ J'J (J'J+L)^+ = spread' spread, positive semi-definite in rounding too
-    dof = len(r) - problem.n_unknowns
+    dof = N - problem.n_unknowns
     if dof <= 0:
-        dof = len(r) - float(np.sum(spread * J))  # minus the trace of the hat matrix J (J'J+L)^+ J'
+        dof = N - float(np.sum(spread * J))  # minus the trace of the hat matrix J (J'J+L)^+ J'
     if noise is not None:
         sigma2, cov = noise ** 2, noise ** 2 * inverse
     else:
-        sigma2 = float(r @ r) / dof if dof > 0 else float("nan")
+        sigma2 = factor.rss / dof if dof > 0 else float("nan")
         cov = sigma2 * spread.T @ spread
     cov[np.linalg.norm(Vnull, axis=1) > 1e-6] = np.inf
     return cov, float(np.sqrt(sigma2)), dof
