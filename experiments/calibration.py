@@ -20,7 +20,8 @@ from planecal.models.kinematics import Robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
-from planecal.solvers import Result, Solver, SolverError, UnknownSolverError, available, get_solver
+from planecal.solvers import Outcome, Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers.base import finish
 
 from .diagnosis import diagnose
 from .diagnostics import Calibration
@@ -84,6 +85,15 @@ def check_supported(solver: Solver, problem: Problem) -> None:
                           f"{' or '.join(takers) or 'lm'}, or change --formulation")
 
 
+def run_backend(solver: Solver, problem: Problem) -> Result:
+    """The back-end's result; none runs where nothing is unknown (the nominal model under
+    normal-consistency, which has no plane unknowns)."""
+    if not problem.n_unknowns:
+        return finish(solver.name, problem, Outcome(problem.x0, Status.CONVERGED, "nothing to fit: no unknowns", 0),
+                      0.0, 0.0)
+    return solver.solve(problem)
+
+
 @dataclass(frozen=True)
 class Settings:
     """How a calibration is done, the same for the fit and every diagnostic refit.  ``declared``:
@@ -129,8 +139,10 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
                                                           ridge=settings.ridge, held=held)
     check_supported(backend, problem)
     weak, fit, block = [], None, None
+    # a declared noise is a length: it judges only residuals that are lengths
+    declared = settings.declared if problem.formulation_rule.degree == 1 else None
     if not settings.prior and settings.ridge is None and free in ("auto", "identifiable"):
-        problem, weak, fit, block = hold_weak(problem, problem_all, backend, settings.declared, scales)
+        problem, weak, fit, block = hold_weak(problem, problem_all, backend, declared, scales)
     selection = level = None
     if settings.prior:
         level = noise_level(on(problem_all, findings.minimal_set), backend, settings.declared)
@@ -140,7 +152,7 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         problem, selection, level = choose_model(problem, backend, settings.declared, scales, held)
         fit = None
     check_enough_touches(problem, problem_all)
-    result = backend.solve(problem) if fit is None else fit
+    result = run_backend(backend, problem) if fit is None else fit
     starts = None
     if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
         result, starts = compare_starts(backend, problem, result, scales)
@@ -149,7 +161,7 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         plausibility = check_result(problem, result, scales, settings.noise, backend,
                                     noise_declared=settings.noise_declared,
                                     geometry=check_geometry(robot, touches, settings.noise))
-        judged = judging_noise(problem, result, settings.declared or level)
+        judged = judging_noise(problem, result, declared or level)
         if result is not fit:  # the block of the minimal set's fit holds only where that fit is the result
             block = robot_block(problem, result.x, scales)
         classification = classify(block, judged.sigma)

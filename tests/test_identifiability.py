@@ -84,7 +84,7 @@ def test_command_line_json_counts_the_robot_block_and_names_weak_directions(pape
     assert data["parameter_rank"] == 22 and data["rank"] == data["n_unknowns"] - 2
     assert list(data["robot_observability"]) == ["O1", "O2", "O3", "O4 (noise amplification)"]
     assert data["unidentifiable"] == ["d1 + Z offset", "alpha6"]  # readable, deduplicated
-    assert data["noise"] == 0.1 and data["noise_source"] == "declared"
+    assert data["noise"] == 0.1 and data["noise_source"] == "noise sigma 0.1 mm (declared)"
     weak = {w["direction"]: w["sigma"] for w in data["weak"]}
     assert weak["d3 - d2"] > 10 and data["n_identified"] == 22 - len(weak)
     assert not any(" 1 " in text or text.startswith("1 ") for text in [*weak, *data["unidentifiable"]])

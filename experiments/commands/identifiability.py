@@ -44,20 +44,24 @@ def main(args) -> int:
     robot, planes, touches = load_inputs(args.robot, args.touches, args.planes)
     priors = PriorScales()
     minimal = build_problem(robot, planes, touches, args.formulation, rank_tolerance=args.rank_tolerance)
-    noise = noise_level(minimal, get_solver(DEFAULT_SOLVER), declared)
+    try:
+        noise = noise_level(minimal, get_solver(DEFAULT_SOLVER), declared)
+        sigma, noise_source = noise.sigma, noise.describe(robot.length_unit)
+    except InputError as exc:  # residuals that are not lengths, too few to estimate their noise
+        sigma, noise_source = None, f"no noise level: {exc}"
     problem = build_problem(robot, planes, touches, args.formulation, free="all")
-    report = analyze(problem, rank_tolerance=args.rank_tolerance, noise=noise.sigma, priors=priors)
+    report = analyze(problem, rank_tolerance=args.rank_tolerance, noise=sigma, priors=priors)
     joints = [joint for joint in near_parallel_joints(robot, priors) if joint.added_beta]
     threshold = twist_threshold(priors)
     if args.json:
-        print(json.dumps({**report.to_dict(), "n_identified": report.n_identified, "noise_source": noise.source,
+        print(json.dumps({**report.to_dict(), "n_identified": report.n_identified, "noise_source": noise_source,
                           "near_parallel": [{"row": j.row, "joints": list(j.joints), "alpha": j.alpha, "held": j.held,
                                              "change": j.robot_yaml_change()} for j in joints]}, indent=2))
     else:
         print(f"{robot.name}: {len(touches)} touches on {len(set(touches.labels))} planes, "
               f"{args.formulation} formulation")
         print(report.summary())
-        print(noise.describe(robot.length_unit))
+        print(noise_source)
         for joint in joints:
             print(f"near-parallel: {joint.problem(threshold)}; calibrate gives link {joint.row} Hayati's "
                   f"beta{joint.row} itself; to do it by hand: {joint.robot_yaml_change()}")
