@@ -34,7 +34,7 @@ from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
-from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
+from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
@@ -85,7 +85,7 @@ def touch_noise(robot: Robot, noise: float | None) -> tuple[float, bool]:
     """The RMS touch noise in the robot's length unit: ``noise`` (declared, ``--noise``) or the
     default; and whether it was declared."""
     if noise is None:
-        return ASSUMED_NOISE_MM / MM_PER_UNIT[robot.length_unit], False
+        return ASSUMED_NOISE_MM / mm_per_unit(robot), False
     return noise, True
 
 
@@ -97,11 +97,12 @@ def sigmas_limit(count: int) -> float:
 
 def check_nominal(robot: Robot, *, file=None) -> None:
     """Refuse absurd nominal lengths (beyond LENGTH_LIMIT_MM, or LENGTH_RATIO_LIMIT times the sum
-    of the robot's other lengths): no calibration can start from them."""
+    of the robot's other lengths; and a length unit they cannot be converted from): no calibration
+    can start from them."""
     is_length = robot.is_length
     values = robot.parameters[is_length]
     lengths = np.abs(values)
-    unit, limit = robot.length_unit, LENGTH_LIMIT_MM / MM_PER_UNIT[robot.length_unit]
+    unit, limit = robot.length_unit, LENGTH_LIMIT_MM / mm_per_unit(robot)
     others = lengths.sum() - lengths
     absurd = (lengths > limit) | ((others > 0) & (lengths > LENGTH_RATIO_LIMIT * others))
     for k in np.flatnonzero(absurd)[:1]:

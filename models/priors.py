@@ -11,10 +11,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .checks import expect_keys, expect_number
+from .checks import expect_choice, expect_keys, expect_number
 from .kinematics import TOOL_NAMES, Robot
 
 MM_PER_UNIT = {"mm": 1.0, "m": 1000.0}
+
+
+def mm_per_unit(robot: Robot) -> float:
+    """Millimetres per the robot's length unit (an InputError naming ``length_unit`` for another)."""
+    return MM_PER_UNIT[expect_choice(robot.length_unit, MM_PER_UNIT, field="length_unit")]
 ASSUMED_NOISE_MM = 0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
 
 
@@ -39,7 +44,7 @@ class PriorScales:
     def for_robot(cls, robot: Robot) -> "PriorScales":
         """The defaults with the robot file's ``prior:`` classes (:attr:`Robot.prior`, in the
         robot's length unit and rad) replacing them."""
-        to_mm = MM_PER_UNIT[robot.length_unit]
+        to_mm = mm_per_unit(robot)
         given = robot.prior or {}
         return replace(cls(), **{k: v * (1.0 if k == "angle" else to_mm) for k, v in given.items()})
 
@@ -51,7 +56,7 @@ class PriorScales:
     def per_parameter(self, robot: Robot) -> np.ndarray:
         """The scale of each parameter in the robot's own units (lengths in its length unit,
         angles in rad, as :attr:`Robot.parameters` holds them)."""
-        to_unit = 1.0 / MM_PER_UNIT[robot.length_unit]
+        to_unit = 1.0 / mm_per_unit(robot)
         size = {"length": self.length * to_unit, "angle": self.angle, "tool": self.tool * to_unit}
         return np.array([size[c] for c in self.classes_of(robot)])
 

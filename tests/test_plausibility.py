@@ -208,11 +208,18 @@ def test_iteration_cap_names_the_option_that_raises_it(puma, tmp_path, capsys):
     refused(code, err, out, "--max-iterations")
 
 
+def test_a_length_unit_without_prior_scales_is_refused(puma, tmp_path, capsys):
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d.update(length_unit="cm")))
+    refused(code, err, out, "length_unit", "cm")
+
+
 def test_a_length_far_above_the_others_is_refused():
     links = [{"a": a, "d": 0.0, "alpha": 0.0} for a in (10.0, 10.0, 5000.0)]
     with pytest.raises(InputError, match="a3.*250 times the sum of the robot's other lengths"):
         check_nominal(make_robot("arm", "dh", links), file="arm.yaml")
     check_nominal(make_robot("arm", "dh", links[:2]))
+    with pytest.raises(InputError, match="field 'length_unit': must be one of mm, m, got 'cm'"):
+        check_nominal(make_robot("arm", "dh", links[:2], length_unit="cm"))
 
 
 def test_unit_comparisons_and_thresholds():

@@ -11,7 +11,7 @@ from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS, staged_directory
 from planecal.models.kinematics import Robot
-from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
+from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
 from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
@@ -140,6 +140,6 @@ def calibrate_files(robot_path, touches_path, planes_path, prior_flags=None, **o
 def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
     """The robot's prior scales with the ``--prior-*`` flags given (robot units) replacing them."""
     given = {k: v for k, v in flags.items() if v is not None}
-    to_mm, to_rad = MM_PER_UNIT[robot.length_unit], ANGLE_UNITS[robot.angle_unit]
+    to_mm, to_rad = mm_per_unit(robot), ANGLE_UNITS[robot.angle_unit]
     PriorScales().updated(given, prefix="--prior-")  # each positive and finite
     return replace(PriorScales.for_robot(robot), **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()})
