@@ -65,7 +65,8 @@ def assert_refused(code, err, seen, seconds, command, expected):
 
 # file: (edit of its bytes, strings the one-line message must contain)
 BAD_FILES = {
-    "robot not UTF-8": ("robot.yaml", lambda b: b.replace(b"puma", b"pu\xffma", 1), ["robot.yaml:1", "not UTF-8", "0xff"]),
+    "robot not UTF-8": ("robot.yaml", lambda b: b.replace(b"puma", b"pu\xffma", 1),
+                        ["robot.yaml:1", "not UTF-8", "0xff"]),
     "touches not UTF-8": ("touches.csv", lambda b: b.replace(b"X,", b"X\xfe,", 3), ["touches.csv:2", "not UTF-8"]),
     "planes not UTF-8": ("planes.yaml", lambda b: b + b"# \xc3\n", ["planes.yaml:8", "not UTF-8"]),
     "gauges a boolean": ("planes.yaml", lambda b: b + b"gauges: true\n", ["field 'gauges'", "list of gauges"]),
@@ -83,7 +84,8 @@ BAD_FILES = {
     "length near 1e308": ("robot.yaml", replace("a: 431.8", "a: 1.7e+308"), ["field 'links[1].a'", "magnitude"]),
     "reading near 1e308": ("touches.csv", lambda b: re.sub(rb"\nX,[^,]*,", b"\nX,1.7e308,", b, count=1),
                            ["touches.csv:2", "field 'q1'", "magnitude"]),
-    "CSV field over 131072 characters": ("touches.csv", lambda b: b.replace(b"\nX,", b'\nX,"' + b"1" * 140_000 + b'",', 1),
+    "CSV field over 131072 characters": ("touches.csv",
+                                         lambda b: b.replace(b"\nX,", b'\nX,"' + b"1" * 140_000 + b'",', 1),
                                          ["touches.csv:2", "field larger than field limit"]),
     "limits with a NaN": ("robot.yaml", replace("limits: [-160.0, 160.0]", "limits: [.nan, 1]"),
                           ["robot.yaml:6", "field 'links[0].limits[0]'"]),
@@ -95,7 +97,8 @@ BAD_FILES = {
     "duplicate key": ("robot.yaml", replace("name: puma560-paper", "name: a\nname: b"),
                       ["robot.yaml:2", "duplicate key 'name'"]),
     "duplicate plane": ("planes.yaml", replace("  Y:", "  X:"), ["planes.yaml:4", "duplicate key 'X'"]),
-    "multi-line YAML error": ("robot.yaml", replace("links:", "links: [\n  - {a: 1"), ["robot.yaml:", "not valid YAML"]),
+    "multi-line YAML error": ("robot.yaml", replace("links:", "links: [\n  - {a: 1"),
+                              ["robot.yaml:", "not valid YAML"]),
     "alias bomb in the name": ("robot.yaml", lambda b: b"a: &a [x, x, x, x, x, x, x, x, x]\n" + BOMB.encode()
                                + b.replace(b"name: puma560-paper", b"name: *h"), ["robot.yaml:", "past 100000 nodes"]),
     "alias bomb in a gauge": ("planes.yaml", lambda b: b"a: &a [x, x, x, x, x, x, x, x, x]\n" + BOMB.encode() + b
@@ -240,3 +243,36 @@ def test_output_piped_into_head_ends_quietly(case_files, tmp_path):
     run = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
     assert run.stdout.splitlines()[0] == "x,y,z" and len(run.stdout.splitlines()) == 2
     assert run.stderr == ""
+
+
+CONFIG_PLANES = "".join(f'[[planes]]\nlabel = "{k}"\nnormal = {n}\noffset = 1.0\n'
+                        for k, n in (("X", "[1e300, 1e300, 0]"), ("Y", "[0, 1, 0]"), ("Z", "[0, 0, 1]")))
+BAD_CONFIGS = {
+    "not UTF-8": (b'name = "a\xff"\n[solvers.lm]\n', ["c.toml:1", "not UTF-8"]),
+    "nested 5000 deep": (b"x = " + b"[" * 5000 + b"]" * 5000 + b"\n", ["c.toml", "nested too deeply"]),
+    "seeds of 500 digits": (b"seeds = 1" + b"0" * 500 + b"\n[solvers.lm]\n", ["field 'seeds'", "between 1 and"]),
+    "integer of 5000 digits": (b"touches_per_plane = 1" + b"0" * 5000 + b"\n[solvers.lm]\n", ["4300 digits"]),
+    "seeds beyond any run": (b"seeds = 100000000000\n[solvers.lm]\n", ["field 'seeds'", "between 1 and 100000"]),
+    "name a list": (b"name = [1]\n[solvers.lm]\n", ["field 'name'"]),
+    "name of 100000 characters": (b'name = "' + b"x" * 100_000 + b'"\n[solvers.lm]\n', ["field 'name'", "at most 200"]),
+    "length near 1e308": (b"length_error = 1e308\n[solvers.lm]\n", ["field 'length_error'", "magnitude"]),
+}
+
+
+@pytest.mark.parametrize("name", BAD_CONFIGS)
+def test_bad_config_is_one_line_and_creates_nothing(name, tmp_path, capsys, monkeypatch):
+    data, expected = BAD_CONFIGS[name]
+    (tmp_path / "c.toml").write_bytes(data)
+    monkeypatch.chdir(tmp_path)
+    code, _, err, seen, seconds = run_cli(["run", tmp_path / "c.toml", "--no-progress"], capsys)
+    assert_refused(code, err, seen, seconds, "run", expected)
+    assert os.listdir(tmp_path) == ["c.toml"]
+
+
+def test_a_config_normal_of_any_magnitude_is_its_direction(tmp_path):
+    from planecal.experiments.config import load_config
+
+    (tmp_path / "c.toml").write_text(CONFIG_PLANES + "[solvers.lm]\n")
+    plane = load_config(tmp_path / "c.toml").settings[0].planes[0]
+    np.testing.assert_allclose(plane.normal, [0.5 ** 0.5, 0.5 ** 0.5, 0.0], rtol=1e-15)
+    assert plane.offset == pytest.approx(1.0 / (2 ** 0.5 * 1e300), rel=1e-12)
