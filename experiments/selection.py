@@ -77,16 +77,18 @@ def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tu
 
 
 def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
-                 scales: PriorScales) -> tuple[Problem, Selection, NoiseLevel | None]:
+                 scales: PriorScales, held=()) -> tuple[Problem, Selection, NoiseLevel | None]:
     """The problem to fit on all touches, the selection that chose it, and the noise level of
     its MAP candidate (``declared``, else estimated from the minimal set's fit, else assumed; None
-    where there is none)."""
+    where there is none).  ``held``: parameters the parameterisation holds at nominal (Hayati's d),
+    never in a candidate."""
     fitted = minimal.n_equations > minimal.n_unknowns
     p = minimal
     candidates = [("nominal model", on(p, []))] + ([("minimal identifiable set", minimal)] if fitted else [])
+    every = [name for name in p.robot.parameter_names if name not in held]
     try:
         noise = noise_level(minimal, solver, declared)
-        candidates.append(("MAP fit of every parameter", map_problem(p, p.robot.parameter_names, noise, scales)))
+        candidates.append(("MAP fit of every parameter", map_problem(p, every, noise, scales)))
         unweighted = ""
     except InputError as exc:  # residuals that are not lengths, with too few to estimate their noise
         noise, unweighted = None, f"no MAP candidate: {exc}"

@@ -4,6 +4,8 @@ redundant chain (15 revolute joints, 63 parameters) touching one table of unknow
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -91,7 +93,9 @@ def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path,
     assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1"]) != 0
     assert "plane residual RMS" in capsys.readouterr().err
     assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1", "--accept-implausible"]) == 0
-    assert "identified 63 parameters" in capsys.readouterr().out
+    # only the directions the touches identify are counted (63 free, most of them unidentifiable here)
+    assert re.search(r"identified \d+ of 63 free parameters' directions \(\d+ unidentifiable",
+                     capsys.readouterr().out)
     assert cli.main(["calibrate", *files, "--free", "all", "--prior", "--noise", "0.05"]) == 0
     out = capsys.readouterr().out
     assert "fitted 63 parameters under the prior (MAP)" in out and "noise sigma 0.05 mm (declared)" in out
@@ -116,7 +120,8 @@ def test_paper_size_data_says_why_no_held_out_error_was_measured(capsys, tmp_pat
     assert cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
                      str(paths["planes.yaml"])]) == 0
     out = capsys.readouterr().out
-    assert "held-out error not measured: 160 residuals for 24 unknowns are enough data" in out
+    # 22 robot parameters (Hayati's beta2 in, d2 held) + 3 plane offsets
+    assert "held-out error not measured: 160 residuals for 25 unknowns are enough data" in out
     assert "model chosen by" not in out
 
 
