@@ -1,4 +1,4 @@
-"""Writing output files and the angle units they are written in."""
+"""Writing output files, and the angle and length units files are written in."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}  # radians per unit
+LENGTH_UNITS = {"mm": 1.0, "m": 1000.0}  # millimetres per unit
 
 
 def write_atomically(path, text: str) -> None:

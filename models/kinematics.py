@@ -1,7 +1,9 @@
-"""Serial-robot kinematics: standard and modified DH, Hayati's beta, a tool offset.
+"""Serial-robot kinematics: standard and modified DH, revolute and prismatic joints, Hayati's
+beta, a tool offset or full tool frame, an optional base transform.
 
 A robot's geometry is one flat parameter vector with one name per entry (``a1, d1, alpha1,
-theta1, [beta1], ..., [tool_x, tool_y, tool_z]``).  Forward kinematics is written once on
+theta1, [beta1], ..., [tool_x, tool_y, tool_z, [tool_roll, tool_pitch, tool_yaw]],
+[base_x, base_y, base_z, base_roll, base_pitch, base_yaw]``).  Forward kinematics is written once on
 rotation-matrix columns, so the same code runs on numpy arrays (vectorised over configurations),
 torch tensors and CasADi symbols; :func:`tip_jacobian` is the analytic identification Jacobian
 built from the frames the numpy pass records.
@@ -18,16 +20,24 @@ CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
 LENGTH_FIELDS = ("a", "d")
 TOOL_NAMES = ("tool_x", "tool_y", "tool_z")
+TOOL_ROTATION_NAMES = ("tool_roll", "tool_pitch", "tool_yaw")
+BASE_NAMES = ("base_x", "base_y", "base_z", "base_roll", "base_pitch", "base_yaw")
+LENGTH_NAMES = frozenset(TOOL_NAMES + BASE_NAMES[:3])
+JOINT_TYPES = ("revolute", "prismatic")
 
 
 @dataclass(frozen=True)
 class Robot:
-    """A serial robot with revolute joints.
+    """A serial robot with revolute and prismatic joints.
 
     Angles are stored in radians whatever the file's unit; ``angle_unit`` only records how the
     robot is written back.  ``beta`` holds NaN for links without a Hayati parameter.
     Standard DH link transform: Rz(theta+q) Tz(d) Tx(a) Rx(alpha) [Ry(beta)];
-    modified DH (Craig): Rx(alpha) Tx(a) [Ry(beta)] Rz(theta+q) Tz(d).
+    modified DH (Craig): Rx(alpha) Tx(a) [Ry(beta)] Rz(theta+q) Tz(d); a prismatic joint's
+    reading adds to d instead of theta.  ``base`` (x, y, z, roll, pitch, yaw; URDF's rpy) places
+    frame 0 in the reference frame; ``tool`` (x, y, z[, roll, pitch, yaw]) is the tool frame in
+    the last frame, its origin the probe tip.  ``joint_names`` name the joint-reading columns;
+    ``urdf`` records where an imported robot came from (its file, links and probe point).
     """
 
     name: str
@@ -41,10 +51,25 @@ class Robot:
     joint_limits: np.ndarray | None = None
     length_unit: str = "mm"
     angle_unit: str = "rad"
+    joint_types: tuple[str, ...] | None = None
+    joint_names: tuple[str, ...] | None = None
+    base: np.ndarray | None = None
+    urdf: dict | None = None
 
     @property
     def n_joints(self) -> int:
         return len(self.a)
+
+    @property
+    def is_prismatic(self) -> np.ndarray:
+        if self.joint_types is None:
+            return np.zeros(self.n_joints, dtype=bool)
+        return np.array([t == "prismatic" for t in self.joint_types])
+
+    @property
+    def columns(self) -> list[str]:
+        """The joint-reading column names: the joint names, or q1..qN."""
+        return list(self.joint_names) if self.joint_names else [f"q{j + 1}" for j in range(self.n_joints)]
 
     @property
     def joint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +90,9 @@ class Robot:
             if self.has_beta[i]:
                 names.append(f"beta{i + 1}")
         if self.tool is not None:
-            names += list(TOOL_NAMES)
+            names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:len(self.tool)])
+        if self.base is not None:
+            names += list(BASE_NAMES)
         return names
 
     @property
@@ -75,20 +102,23 @@ class Robot:
             values += [self.a[i], self.d[i], self.alpha[i], self.theta[i]]
             if self.has_beta[i]:
                 values.append(self.beta[i])
-        if self.tool is not None:
-            values += list(self.tool)
+        for extra in (self.tool, self.base):
+            if extra is not None:
+                values += list(extra)
         return np.array(values, dtype=float)
 
     @property
     def is_length(self) -> np.ndarray:
         """Boolean mask over :attr:`parameter_names`: True for lengths, False for angles."""
-        return np.array([n.rstrip("0123456789") in LENGTH_FIELDS or n in TOOL_NAMES
+        return np.array([n.rstrip("0123456789") in LENGTH_FIELDS or n in LENGTH_NAMES
                          for n in self.parameter_names])
 
     @property
     def reach(self) -> float:
-        """Characteristic length: sum of all link lengths and the tool offset."""
-        return float(np.abs(self.parameters[self.is_length]).sum())
+        """Characteristic length: sum of all link lengths and the tool offset (the base placement,
+        which moves no tip relative to another, is not counted)."""
+        not_base = ~np.isin(self.parameter_names, BASE_NAMES)
+        return float(np.abs(self.parameters[self.is_length & not_base]).sum())
 
     def with_parameters(self, values) -> "Robot":
         """A copy of this robot with the flat parameter vector replaced."""
@@ -104,8 +134,12 @@ class Robot:
             if self.has_beta[i]:
                 fields["beta"][i] = values[k]
                 k += 1
-        tool = values[k:k + 3].copy() if self.tool is not None else None
-        return replace(self, tool=tool, **fields)
+        tool = base = None
+        if self.tool is not None:
+            tool, k = values[k:k + len(self.tool)].copy(), k + len(self.tool)
+        if self.base is not None:
+            base = values[k:k + 6].copy()
+        return replace(self, tool=tool, base=base, **fields)
 
     def layout(self) -> list[dict]:
         """Per link, the index of each of its parameters in the flat vector (beta: None if absent)."""
@@ -119,20 +153,34 @@ class Robot:
         return rows
 
     def tool_index(self) -> int | None:
-        return len(self.parameter_names) - 3 if self.tool is not None else None
+        """Index of tool_x in the flat vector (the tool's entries follow it)."""
+        return self.base_index() - len(self.tool) if self.tool is not None else None
+
+    def base_index(self) -> int:
+        """Index of base_x in the flat vector (where it would be, if there is no base)."""
+        return len(self.parameter_names) - (6 if self.base is not None else 0)
 
 
 def make_robot(name, convention, links, tool=None, joint_limits=None, length_unit="mm",
-               angle_unit="rad") -> Robot:
+               angle_unit="rad", joint_types=None, joint_names=None, base=None, urdf=None) -> Robot:
     """Build a :class:`Robot` from rows of ``{a, d, alpha, theta[, beta]}`` in radians."""
     if convention not in CONVENTIONS:
         raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
+    if tool is not None and len(tool) not in (3, 6):
+        raise ValueError(f"tool must have 3 or 6 entries, got {len(tool)}")
+    if base is not None and len(base) != 6:
+        raise ValueError(f"base must have 6 entries, got {len(base)}")
+    if joint_types is not None and "prismatic" in joint_types and joint_limits is None:
+        raise ValueError("a prismatic joint needs joint limits (its travel)")
     cols = {f: np.array([float(row.get(f, 0.0)) for row in links]) for f in LINK_FIELDS}
     beta = np.array([float(row["beta"]) if row.get("beta") is not None else np.nan for row in links])
     return Robot(name=name, convention=convention, beta=beta,
                  tool=None if tool is None else np.asarray(tool, dtype=float),
                  joint_limits=None if joint_limits is None else np.asarray(joint_limits, dtype=float),
-                 length_unit=length_unit, angle_unit=angle_unit, **cols)
+                 length_unit=length_unit, angle_unit=angle_unit,
+                 joint_types=None if joint_types is None else tuple(joint_types),
+                 joint_names=None if joint_names is None else tuple(joint_names),
+                 base=None if base is None else np.asarray(base, dtype=float), urdf=urdf, **cols)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -171,21 +219,40 @@ def _axpy(o, s, u):
 NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin)
 
 
+def _base_frame(robot: Robot, params, ops):
+    """Frame 0 in the reference frame: rotation columns and origin (identity without a base),
+    and the base rotation's roll and pitch axes (for the Jacobian)."""
+    zero, one = 0.0, 1.0
+    ez = [zero, zero, one]
+    if robot.base is None:
+        return ([one, zero, zero], [zero, one, zero], ez), [zero, zero, zero], None
+    b = robot.base_index()
+    x, y, z, roll, pitch, yaw = (params[b + k] for k in range(6))
+    cr, sr, cp, sp, cy, sy = ops.cos(roll), ops.sin(roll), ops.cos(pitch), ops.sin(pitch), ops.cos(yaw), ops.sin(yaw)
+    c0 = [cy * cp, sy * cp, -sp]
+    c1 = [-sy * cr + cy * sp * sr, cy * cr + sy * sp * sr, cp * sr]
+    c2 = [sy * sr + cy * sp * cr, -cy * sr + sy * sp * cr, cp * cr]
+    return (c0, c1, c2), [x, y, z], (c0, [-sy, cy, zero], ez)
+
+
 def _frames(robot: Robot, params, q, ops, record: bool):
     """Run the kinematic chain; return tip position and, if ``record``, the per-link frames.
 
     ``params`` is the flat parameter vector (floats, a tensor or a CasADi symbol); ``q`` is an
-    (m, n) array of joint angles (or a length-n CasADi vector).  Positions and rotation columns
+    (m, n) array of joint readings (or a length-n CasADi vector).  Positions and rotation columns
     are component lists ``[x, y, z]`` so that every operation is elementwise.
     """
-    zero, one = 0.0, 1.0
-    c0, c1, c2 = [one, zero, zero], [zero, one, zero], [zero, zero, one]
-    o = [zero, zero, zero]
+    (c0, c1, c2), o, _ = _base_frame(robot, params, ops)
     frames = []
+    prismatic = robot.is_prismatic
     for i, idx in enumerate(robot.layout()):
         a, d, alpha, theta = (params[idx[f]] for f in LINK_FIELDS)
         qi = q[:, i] if hasattr(q, "ndim") and q.ndim == 2 else q[i]
-        ct, st = ops.cos(theta + qi), ops.sin(theta + qi)
+        if prismatic[i]:
+            d = d + qi
+        else:
+            theta = theta + qi
+        ct, st = ops.cos(theta), ops.sin(theta)
         ca, sa = ops.cos(alpha), ops.sin(alpha)
         rec = {}
         if robot.convention == "dh":
@@ -283,16 +350,23 @@ def _jacobian_into(robot: Robot, p, q, tips, J) -> None:
             put(idx["d"], f["z_axis"])
         if idx["beta"] is not None:
             put(idx["beta"], moment(f["y_beta"], f["o_link"]))
-    if robot.tool is not None:
+    if robot.tool is not None:  # the tool frame's rotation moves no tip: its columns are zero
         t = robot.tool_index()
-        for j in range(3):
-            put(t + j, last[j])
+        for j in range(len(robot.tool)):
+            put(t + j, last[j] if j < 3 else [0.0, 0.0, 0.0])
+    _, origin, rotation_axes = _base_frame(robot, p, NUMPY_OPS)
+    if rotation_axes is not None:
+        b = robot.base_index()
+        for j, axis in enumerate(([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]) + rotation_axes):
+            put(b + j, axis if j < 3 else moment(axis, origin))
 
 
 def joint_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
-    """Tip positions (m, 3) and dP/dq (m, 3, n): a joint reading enters exactly as theta does."""
+    """Tip positions (m, 3) and dP/dq (m, 3, n): a joint reading enters exactly as theta (a
+    prismatic one as d) does."""
     tips, J = tip_jacobian(robot, q, params)
-    return tips, J[:, :, [row["theta"] for row in robot.layout()]]
+    columns = [row["d" if prismatic else "theta"] for row, prismatic in zip(robot.layout(), robot.is_prismatic)]
+    return tips, J[:, :, columns]
 
 
 def forward_kinematics_torch(robot: Robot, q, params=None):

@@ -12,15 +12,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .checks import expect_keys, expect_number
-from .kinematics import TOOL_NAMES, Robot
-
-MM_PER_UNIT = {"mm": 1.0, "m": 1000.0}
+from .files import LENGTH_UNITS
+from .kinematics import BASE_NAMES, TOOL_NAMES, Robot
 
 
 @dataclass(frozen=True)
 class PriorScales:
-    """One standard deviation of a parameter error per class: link lengths (a, d) and the tool
-    offset in mm, joint and twist angles (alpha, theta, beta) in rad."""
+    """One standard deviation of a parameter error per class: link lengths (a, d) in mm, the tool
+    offset and base placement ("tool") in mm, joint, twist and mounting angles in rad."""
 
     length: float = 2.0
     angle: float = 0.02
@@ -36,12 +35,13 @@ class PriorScales:
 
     def classes_of(self, robot: Robot) -> list[str]:
         """The class of each of ``robot.parameter_names``."""
-        return ["tool" if name in TOOL_NAMES else "length" if length else "angle"
+        mounting = set(TOOL_NAMES + BASE_NAMES[:3])
+        return ["tool" if name in mounting else "length" if length else "angle"
                 for name, length in zip(robot.parameter_names, robot.is_length)]
 
     def per_parameter(self, robot: Robot) -> np.ndarray:
         """The scale of each parameter in the robot's own units (lengths in its length unit,
         angles in rad, as :attr:`Robot.parameters` holds them)."""
-        to_unit = 1.0 / MM_PER_UNIT[robot.length_unit]
+        to_unit = 1.0 / LENGTH_UNITS[robot.length_unit]
         size = {"length": self.length * to_unit, "angle": self.angle, "tool": self.tool * to_unit}
         return np.array([size[c] for c in self.classes_of(robot)])

@@ -8,13 +8,15 @@ import yaml
 
 from .checks import expect_choice
 from .errors import InputError
-from .files import ANGLE_UNITS, write_atomically
-from .kinematics import CONVENTIONS, LINK_FIELDS, Robot, make_robot
-from .yamlio import check_keys, line_of, number, read_yaml
+from .files import ANGLE_UNITS, LENGTH_UNITS, write_atomically
+from .kinematics import CONVENTIONS, JOINT_TYPES, LINK_FIELDS, Robot, make_robot
+from .yamlio import LINE_KEY, check_keys, line_of, number, read_yaml
 
 BUILTIN_DIR = Path(__file__).parent / "robot_files"
-TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool"}
-LINK_KEYS = {*LINK_FIELDS, "beta", "limits"}
+TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool", "base", "urdf", "provenance"}
+LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint"}
+FRAME_KEYS = ("x", "y", "z", "roll", "pitch", "yaw")
+URDF_KEYS = {"file", "base_link", "tip_link", "probe"}
 
 
 def builtin_robots() -> list[str]:
@@ -37,16 +39,21 @@ def parse_robot(data: dict, *, file: str) -> Robot:
     convention = expect_choice(data.get("convention", "dh"), CONVENTIONS, field="convention", file=file,
                                line=line_of(data))
     angle_unit = expect_choice(data.get("angle_unit", "rad"), ANGLE_UNITS, field="angle_unit", file=file)
+    length_unit = expect_choice(data.get("length_unit", "mm"), LENGTH_UNITS, field="length_unit", file=file)
     to_rad = ANGLE_UNITS[angle_unit]
     links = data.get("links")
     if not isinstance(links, list) or not links:
         raise InputError("expected a non-empty list of links", file=file, field="links")
-    rows, limits = [], []
+    rows, limits, types, names = [], [], [], []
     for i, link in enumerate(links):
         where = f"links[{i}]."
         if not isinstance(link, dict):
             raise InputError("expected a mapping {a, d, alpha, theta}", file=file, field=where[:-1])
         check_keys(link, LINK_KEYS, file=file, field_prefix=where)
+        types.append(expect_choice(link.get("type", "revolute"), JOINT_TYPES, field=where + "type", file=file,
+                                   line=line_of(link)))
+        if link.get("joint") is not None:
+            names.append(str(link["joint"]))
         row = {f: number(link, f, file=file, field=where + f, default=0.0 if f == "theta" else None)
                for f in LINK_FIELDS}
         row["alpha"] *= to_rad
@@ -60,44 +67,90 @@ def parse_robot(data: dict, *, file: str) -> Robot:
                     or lim[0] >= lim[1]):
                 raise InputError("limits must be [lower, upper] with lower < upper", file=file,
                                  line=line_of(link), field=where + "limits")
-            limits.append([lim[0] * to_rad, lim[1] * to_rad])
+            scale = 1.0 if types[-1] == "prismatic" else to_rad  # a prismatic joint travels in lengths
+            limits.append([lim[0] * scale, lim[1] * scale])
+        elif types[-1] == "prismatic":
+            raise InputError("a prismatic joint needs limits [lower, upper] (its travel)", file=file,
+                             line=line_of(link), field=where + "limits")
     if limits and len(limits) != len(rows):
         raise InputError("give limits for every link or for none", file=file, field="links")
-    tool = None
-    if data.get("tool") is not None:
-        node = data["tool"]
-        if not isinstance(node, dict):
-            raise InputError("expected a mapping {x, y, z}", file=file, field="tool")
-        check_keys(node, {"x", "y", "z"}, file=file, field_prefix="tool.")
-        tool = [number(node, k, file=file, field=f"tool.{k}", default=0.0) for k in "xyz"]
-    return make_robot(str(data.get("name", Path(file).stem)), convention, rows, tool=tool,
-                      joint_limits=limits or None, length_unit=str(data.get("length_unit", "mm")),
-                      angle_unit=angle_unit)
+    if names and (len(names) != len(rows) or len(set(names)) != len(names)):
+        raise InputError("give every link a distinct joint name or none", file=file, field="links")
+    return make_robot(str(data.get("name", Path(file).stem)), convention, rows,
+                      tool=_frame(data, "tool", 3, to_rad, file), joint_limits=limits or None,
+                      length_unit=length_unit, angle_unit=angle_unit, joint_types=types,
+                      joint_names=names or None, base=_frame(data, "base", 6, to_rad, file),
+                      urdf=_urdf_source(data.get("urdf"), file))
 
 
-def robot_to_dict(robot: Robot) -> dict:
+def _frame(data: dict, key: str, least: int, to_rad: float, file: str) -> list[float] | None:
+    """``tool`` ({x, y, z} or a full frame with roll, pitch, yaw) or ``base`` (always a full
+    frame; keys left out are 0) as a flat list, angles in radians."""
+    node = data.get(key)
+    if node is None:
+        return None
+    if not isinstance(node, dict):
+        raise InputError(f"expected a mapping {{{', '.join(FRAME_KEYS)}}}", file=file, field=key)
+    check_keys(node, FRAME_KEYS, file=file, field_prefix=f"{key}.")
+    size = 6 if any(k in node for k in FRAME_KEYS[3:]) else least
+    return [number(node, k, file=file, field=f"{key}.{k}", default=0.0) * (to_rad if j >= 3 else 1.0)
+            for j, k in enumerate(FRAME_KEYS[:size])]
+
+
+def _urdf_source(node, file: str) -> dict | None:
+    """Where an imported robot came from (``planecal import-urdf`` writes it; export reads it)."""
+    if node is None:
+        return None
+    check_keys(node, URDF_KEYS, file=file, field_prefix="urdf.")
+    probe = node.get("probe", [0.0, 0.0, 0.0])
+    if not isinstance(probe, list) or len(probe) != 3:
+        raise InputError("expected [x, y, z] in metres", file=file, line=line_of(node), field="urdf.probe")
+    source = {k: str(node[k]) for k in ("file", "base_link", "tip_link") if node.get(k) is not None}
+    if set(source) != URDF_KEYS - {"probe"}:
+        raise InputError("needs file, base_link and tip_link", file=file, line=line_of(node), field="urdf")
+    return source | {"probe": [number(dict(enumerate(probe)), k, file=file, field=f"urdf.probe[{k}]")
+                               for k in range(3)]}
+
+
+def robot_to_dict(robot: Robot, provenance: dict | None = None) -> dict:
+    """The robot.yaml mapping; ``provenance`` (what produced the file) is written last."""
     from_rad = 1.0 / ANGLE_UNITS[robot.angle_unit]
     links = []
     for i in range(robot.n_joints):
-        row = {"a": float(robot.a[i]), "d": float(robot.d[i]),
-               "alpha": float(robot.alpha[i] * from_rad), "theta": float(robot.theta[i] * from_rad)}
+        row = {"joint": robot.joint_names[i]} if robot.joint_names else {}
+        if robot.is_prismatic[i]:
+            row["type"] = "prismatic"
+        row |= {"a": float(robot.a[i]), "d": float(robot.d[i]),
+                "alpha": float(robot.alpha[i] * from_rad), "theta": float(robot.theta[i] * from_rad)}
         if robot.has_beta[i]:
             row["beta"] = float(robot.beta[i] * from_rad)
         if robot.joint_limits is not None:
-            row["limits"] = [float(v * from_rad) for v in robot.joint_limits[i]]
+            scale = 1.0 if robot.is_prismatic[i] else from_rad
+            row["limits"] = [float(v * scale) for v in robot.joint_limits[i]]
         links.append(row)
     data = {"name": robot.name, "convention": robot.convention, "length_unit": robot.length_unit,
-            "angle_unit": robot.angle_unit, "links": links}
+            "angle_unit": robot.angle_unit}
+    if robot.base is not None:
+        data["base"] = _frame_dict(robot.base, from_rad)
+    data["links"] = links
     if robot.tool is not None:
-        data["tool"] = dict(zip("xyz", map(float, robot.tool)))
+        data["tool"] = _frame_dict(robot.tool, from_rad)
+    if robot.urdf is not None:
+        data["urdf"] = dict(robot.urdf)
+    if provenance:
+        data["provenance"] = {k: v for k, v in provenance.items() if k != LINE_KEY}
     return data
+
+
+def _frame_dict(values, from_rad: float) -> dict:
+    return {k: float(v * (from_rad if j >= 3 else 1.0)) for j, (k, v) in enumerate(zip(FRAME_KEYS, values))}
 
 
 class _FlowLinks(yaml.SafeDumper):
     """Writes each link (and limits) on one line, like the files users write by hand."""
 
     def represent_dict(self, data):
-        flow = "a" in data or set(data) == {"x", "y", "z"}
+        flow = "a" in data or set(data) <= set(FRAME_KEYS)
         return self.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
 
     def represent_list(self, data):
@@ -109,6 +162,8 @@ _FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
 _FlowLinks.add_representer(list, _FlowLinks.represent_list)
 
 
-def save_robot(robot: Robot, path) -> None:
-    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly)."""
-    write_atomically(path, yaml.dump(robot_to_dict(robot), Dumper=_FlowLinks, sort_keys=False, width=200))
+def save_robot(robot: Robot, path, provenance: dict | None = None) -> None:
+    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly),
+    with ``provenance`` (version, date, command line, input hashes, fit summary) if given."""
+    text = yaml.dump(robot_to_dict(robot, provenance), Dumper=_FlowLinks, sort_keys=False, width=200)
+    write_atomically(path, text)

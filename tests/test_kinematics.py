@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from planecal.models.kinematics import (casadi_fk_function, forward_kinematics, forward_kinematics_torch, make_robot,
-                               tip_jacobian)
+from planecal.models.kinematics import (casadi_fk_function, forward_kinematics, forward_kinematics_torch,
+                                        joint_jacobian, make_robot, tip_jacobian)
+from planecal.models.transforms import pose_xyz_rpy
 from planecal.models.robots import builtin_robots, load_robot, save_robot
 
 
@@ -14,7 +15,18 @@ def robot_with_beta(convention):
     return make_robot(f"beta-{convention}", convention, links, tool=[5.0, -3.0, 150.0])
 
 
-ROBOTS = [load_robot(name) for name in builtin_robots()] + [robot_with_beta("dh"), robot_with_beta("mdh")]
+def prismatic_robot(convention):
+    """A gantry-like arm: prismatic joints 1 and 3, a base transform and a full tool frame."""
+    links = [dict(a=15, d=200, alpha=-np.pi / 2, theta=0.2), dict(a=300, d=10, alpha=np.pi / 2, beta=0.002),
+             dict(a=5, d=-40, alpha=-np.pi / 2, theta=0.05), dict(a=2, d=120, alpha=0.3)]
+    limits = [[0, 400], [-np.pi, np.pi], [-50, 250], [-np.pi, np.pi]]
+    return make_robot(f"prismatic-{convention}", convention, links, tool=[4.0, -6.0, 90.0, 0.1, -0.2, 0.3],
+                      joint_limits=limits, joint_types=["prismatic", "revolute", "prismatic", "revolute"],
+                      base=[100.0, -50.0, 20.0, 0.3, -0.4, 1.1])
+
+
+ROBOTS = [load_robot(name) for name in builtin_robots()] + [robot_with_beta("dh"), robot_with_beta("mdh"),
+                                                            prismatic_robot("dh"), prismatic_robot("mdh")]
 IDS = [r.name for r in ROBOTS]
 
 
@@ -38,16 +50,16 @@ def reference_fk(robot, q):
 
     out = []
     for row in q:
-        T = np.eye(4)
+        T = np.eye(4) if robot.base is None else pose_xyz_rpy(robot.base)
         for i, qi in enumerate(row):
             beta = rot(1, robot.beta[i]) if robot.has_beta[i] else np.eye(4)
+            theta, d = (robot.theta[i], robot.d[i] + qi) if robot.is_prismatic[i] else (robot.theta[i] + qi,
+                                                                                          robot.d[i])
             if robot.convention == "dh":
-                T = T @ rot(2, robot.theta[i] + qi) @ trans(2, robot.d[i]) @ trans(0, robot.a[i]) \
-                    @ rot(0, robot.alpha[i]) @ beta
+                T = T @ rot(2, theta) @ trans(2, d) @ trans(0, robot.a[i]) @ rot(0, robot.alpha[i]) @ beta
             else:
-                T = T @ rot(0, robot.alpha[i]) @ trans(0, robot.a[i]) @ beta @ rot(2, robot.theta[i] + qi) \
-                    @ trans(2, robot.d[i])
-        tool = np.append(robot.tool if robot.tool is not None else np.zeros(3), 1.0)
+                T = T @ rot(0, robot.alpha[i]) @ trans(0, robot.a[i]) @ beta @ rot(2, theta) @ trans(2, d)
+        tool = np.append(robot.tool[:3] if robot.tool is not None else np.zeros(3), 1.0)
         out.append((T @ tool)[:3])
     return np.array(out)
 
@@ -70,6 +82,33 @@ def test_analytic_jacobian_matches_central_differences(robot):
         e[j] = h
         fd = (forward_kinematics(robot, q, p + e) - forward_kinematics(robot, q, p - e)) / (2 * h)
         np.testing.assert_allclose(J[:, :, j], fd, atol=1e-6, err_msg=robot.parameter_names[j])
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_joint_jacobian_matches_central_differences(robot):
+    """dP/dq: a revolute reading turns like theta, a prismatic one slides like d."""
+    q = configurations(robot, 6, seed=8)
+    _, Jq = joint_jacobian(robot, q)
+    h = 1e-6
+    for j in range(robot.n_joints):
+        e = np.zeros(robot.n_joints)
+        e[j] = h
+        fd = (forward_kinematics(robot, q + e) - forward_kinematics(robot, q - e)) / (2 * h)
+        np.testing.assert_allclose(Jq[:, :, j], fd, atol=1e-6, err_msg=robot.columns[j])
+
+
+def test_prismatic_parameters_and_units():
+    robot = prismatic_robot("dh")
+    names = robot.parameter_names
+    assert names[-12:] == ["tool_x", "tool_y", "tool_z", "tool_roll", "tool_pitch", "tool_yaw",
+                           "base_x", "base_y", "base_z", "base_roll", "base_pitch", "base_yaw"]
+    length = dict(zip(names, robot.is_length))
+    assert length["d1"] and length["base_z"] and length["tool_z"]
+    assert not (length["base_yaw"] or length["tool_roll"] or length["theta1"])
+    _, J = tip_jacobian(robot, configurations(robot, 3))
+    np.testing.assert_array_equal(J[:, :, names.index("tool_roll")], 0.0)  # a point probe has no orientation
+    with pytest.raises(ValueError, match="prismatic joint needs joint limits"):
+        make_robot("p", "dh", [dict(a=0, d=0, alpha=0)], joint_types=["prismatic"])
 
 
 @pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
@@ -106,6 +145,8 @@ def test_robot_file_round_trip_is_lossless(robot, tmp_path):
     np.testing.assert_array_equal(loaded.parameters, robot.parameters)
     assert (loaded.convention, loaded.angle_unit, loaded.length_unit) == (robot.convention, robot.angle_unit,
                                                                           robot.length_unit)
+    assert loaded.joint_types == tuple(np.where(robot.is_prismatic, "prismatic", "revolute"))
+    np.testing.assert_allclose(loaded.joint_bounds, robot.joint_bounds, rtol=1e-15)
 
 
 def test_paper_puma_folds_the_probe_into_link_6():
