@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 import yaml
 
+from .checks import expect_choice
 from .errors import InputError
 from .files import ANGLE_UNITS, write_atomically
 from .yamlio import check_keys, line_of, number, read_yaml
 
 MIN_TOUCHES_PER_PLANE = 3
 PARALLEL_TOLERANCE = 1e-6
+UNIT_COMMENT = re.compile(r"#\s*angle_unit\s*[:=]\s*(\S+)")  # '# angle_unit: deg' above the header
 
 
 @dataclass(frozen=True)
@@ -142,20 +145,65 @@ def save_planes(planes: PlaneSet, path) -> None:
     write_atomically(path, yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 
+@dataclass(frozen=True)
+class JointColumns:
+    """How a robot's joint readings appear in a CSV: by joint name (or positionally q1..qN),
+    which are prismatic (lengths, never converted as angles), and the angle unit: ``unit`` the
+    robot's default, ``override`` one the user gave (``--joint-unit``); a ``# angle_unit: deg``
+    comment above the header declares the file's own, which must agree with an override."""
+
+    n_joints: int
+    unit: str = "rad"
+    names: tuple[str, ...] | None = None
+    prismatic: tuple[bool, ...] | None = None
+    override: str | None = None
+
+    @classmethod
+    def of(cls, robot, override: str | None = None) -> "JointColumns":
+        return cls(robot.n_joints, robot.angle_unit, robot.joint_names, tuple(robot.is_prismatic), override)
+
+
 def load_touches(path, *, n_joints: int, planes: PlaneSet | None = None, angle_unit: str = "rad",
-                 min_per_plane: int = MIN_TOUCHES_PER_PLANE) -> TouchSet:
-    """Read ``touches.csv`` (header ``plane,q1..qN``; extra columns are ignored), validated."""
-    return _read_joint_csv(path, n_joints=n_joints, angle_unit=angle_unit, with_plane=True,
-                           planes=planes, min_per_plane=min_per_plane)
+                 min_per_plane: int = MIN_TOUCHES_PER_PLANE, columns: JointColumns | None = None) -> TouchSet:
+    """Read ``touches.csv`` (header ``plane,q1..qN`` or ``plane,<joint names>``; extra columns
+    are ignored), validated."""
+    columns = columns or JointColumns(n_joints, angle_unit)
+    return _read_joint_csv(path, columns, with_plane=True, planes=planes, min_per_plane=min_per_plane)[0]
 
 
-def load_joints(path, *, n_joints: int, angle_unit: str = "rad") -> np.ndarray:
+def load_joints(path, *, n_joints: int, angle_unit: str = "rad", columns: JointColumns | None = None) -> np.ndarray:
     """Read a ``q1..qN`` CSV of joint readings (for prediction) into radians."""
-    return _read_joint_csv(path, n_joints=n_joints, angle_unit=angle_unit, with_plane=False).q
+    return load_joint_table(path, columns or JointColumns(n_joints, angle_unit))[0]
 
 
-def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_per_plane=0) -> TouchSet:
+def load_joint_table(path, columns: JointColumns) -> tuple[np.ndarray, list[str], list[list[str]]]:
+    """Joint readings (radians, lengths as written), and the other columns' names and values
+    row by row (a plane label, a marker), so that results can be matched to their rows."""
+    touches, extra_names, extra_rows = _read_joint_csv(path, columns, with_plane=False)
+    return touches.q, extra_names, extra_rows
+
+
+def _declared_unit(comments: list[tuple[int, str]], columns: JointColumns, file: str) -> str:
+    declared = [(line, m.group(1)) for line, text in comments if (m := UNIT_COMMENT.match(text))]
+    for line, unit in declared:
+        expect_choice(unit, ANGLE_UNITS, field="angle_unit", file=file, line=line)
+        if columns.override and unit != columns.override:
+            raise InputError(f"the file declares its angles in {unit} but --joint-unit says {columns.override}",
+                             file=file, line=line, field="angle_unit")
+    return declared[-1][1] if declared else columns.override or columns.unit
+
+
+def _joint_header(header: list[str], columns: JointColumns) -> list[str]:
+    """The joint columns as the header names them: the robot's joint names if it has them and
+    they are all there, else q1..qN."""
+    if columns.names and all(name in header for name in columns.names):
+        return list(columns.names)
+    return [f"q{j + 1}" for j in range(columns.n_joints)]
+
+
+def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min_per_plane=0):
     file = str(path)
+    n_joints = columns.n_joints
     try:
         handle = open(path, newline="", encoding="utf-8-sig")  # a spreadsheet's byte-order mark is no column
     except OSError as exc:
@@ -163,30 +211,37 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
     with handle:
         rows = list(csv.reader(handle))
     rows = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
+    comments = [(line, ",".join(r).strip()) for line, r in rows if r[0].lstrip().startswith("#")]
+    rows = [(line, r) for line, r in rows if not r[0].lstrip().startswith("#")]
+    angle_unit = _declared_unit(comments, columns, file)
     if not rows:
         raise InputError("file is empty", file=file)
     header_line, header = rows[0]
     header = [h.strip() for h in header]
-    needed = (["plane"] if with_plane else []) + [f"q{j + 1}" for j in range(n_joints)]
+    joint_names = _joint_header(header, columns)
+    needed = (["plane"] if with_plane else []) + joint_names
     missing = [h for h in needed if h not in header]
     extra_q = [h for h in header if h.startswith("q") and h[1:].isdigit() and int(h[1:]) > n_joints]
     joints = f"the robot has {n_joints} joints" + (f" but the header has {', '.join(extra_q)}" if extra_q else "")
     if missing:
         hint = f"; {joints}" if any(h != "plane" for h in missing) or extra_q else ""
+        if columns.names:
+            hint += f" (name them {', '.join(columns.names)} or q1..q{n_joints})"
         raise InputError(f"header lacks column(s) {', '.join(missing)}{hint}", file=file, line=header_line)
     if extra_q:
         raise InputError(joints, file=file, line=header_line)
     if len(rows) == 1:
         raise InputError("file has a header but no readings", file=file)
     col = {h: header.index(h) for h in needed}
-    to_rad = ANGLE_UNITS[angle_unit]
-    labels, q, lines = [], np.empty((len(rows) - 1, n_joints)), []
+    extra = [j for j, h in enumerate(header) if h not in col]
+    prismatic = columns.prismatic or (False,) * n_joints
+    to_rad = np.where(prismatic, 1.0, ANGLE_UNITS[angle_unit])
+    labels, q, lines, extra_rows = [], np.empty((len(rows) - 1, n_joints)), [], []
     for k, (line, row) in enumerate(rows[1:]):
         if len(row) != len(header):
             raise InputError(f"expected {len(header)} columns as in the header, got {len(row)}",
                              file=file, line=line)
-        for j in range(n_joints):
-            name = f"q{j + 1}"
+        for j, name in enumerate(joint_names):
             text = row[col[name]].strip()
             try:
                 value = float(text)
@@ -194,23 +249,26 @@ def _read_joint_csv(path, *, n_joints, angle_unit, with_plane, planes=None, min_
                 raise InputError(f"not a number: {text!r}", file=file, line=line, field=name) from None
             if not math.isfinite(value):
                 raise InputError(f"reading is {text}", file=file, line=line, field=name)
-            q[k, j] = value * to_rad
+            q[k, j] = value * to_rad[j]
         if with_plane:
             labels.append(row[col["plane"]].strip())
         lines.append(line)
+        extra_rows.append([row[j] for j in extra])
     touches = TouchSet(np.array(labels if with_plane else [""] * len(q)), q, file, np.array(lines))
     if with_plane:
         _check_plane_labels(touches, planes, min_per_plane)
-    return touches
+    return touches, [header[j] for j in extra], extra_rows
 
 
-def _write_joint_csv(path, q, angle_unit, labels=None) -> None:
-    from_rad = 1.0 / ANGLE_UNITS[angle_unit]
-    header = [f"q{j + 1}" for j in range(q.shape[1])]
-    rows = [[repr(float(v * from_rad)) for v in row] for row in q]
+def _write_joint_csv(path, q, angle_unit, labels=None, columns=None, prismatic=None) -> None:
+    """``# angle_unit: ...`` then ``[plane,]q1..qN`` (or the joint names in ``columns``)."""
+    from_rad = np.where(prismatic if prismatic is not None else False, 1.0, 1.0 / ANGLE_UNITS[angle_unit])
+    header = list(columns) if columns else [f"q{j + 1}" for j in range(q.shape[1])]
+    rows = [[repr(float(v)) for v in row] for row in q * from_rad]
     if labels is not None:
         header, rows = ["plane"] + header, [[str(label)] + row for label, row in zip(labels, rows)]
-    write_atomically(path, "\n".join(",".join(r) for r in [header] + rows) + "\n")
+    text = "\n".join(",".join(r) for r in [header] + rows) + "\n"
+    write_atomically(path, f"# angle_unit: {angle_unit}\n" + text)
 
 
 def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plane: int) -> None:
@@ -232,21 +290,28 @@ def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plan
                              file=touches.source, line=int(touches.lines[rows[-1]]), field="plane")
 
 
-def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad") -> None:
-    """Write ``touches.csv`` (``plane,q1..qN``) with angles in ``angle_unit``."""
-    _write_joint_csv(path, touches.q, angle_unit, touches.labels)
+def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad", robot=None) -> None:
+    """Write ``touches.csv`` (``plane,q1..qN``, or ``robot``'s joint names, its prismatic
+    readings as lengths) with angles in ``angle_unit``, declared in a comment line."""
+    _write_joint_csv(path, touches.q, angle_unit, touches.labels, *_robot_columns(robot))
 
 
-def save_joints(q, path, *, angle_unit: str = "rad") -> None:
-    """Write a ``q1..qN`` CSV of joint readings with angles in ``angle_unit``."""
-    _write_joint_csv(path, np.atleast_2d(q), angle_unit)
+def save_joints(q, path, *, angle_unit: str = "rad", robot=None) -> None:
+    """Write a ``q1..qN`` CSV of joint readings with angles in ``angle_unit`` (see save_touches)."""
+    _write_joint_csv(path, np.atleast_2d(q), angle_unit, None, *_robot_columns(robot))
 
 
-def load_inputs(robot_path, touches_path, planes_path):
-    """The three files a user brings, loaded and cross-checked: (robot, planes, touches)."""
+def _robot_columns(robot):
+    return (None, None) if robot is None else (robot.joint_names, robot.is_prismatic)
+
+
+def load_inputs(robot_path, touches_path, planes_path, joint_unit: str | None = None):
+    """The three files a user brings, loaded and cross-checked: (robot, planes, touches);
+    ``joint_unit``: the touches' angle unit where the user gave one (default the robot's)."""
     from .robots import load_robot
 
     robot = load_robot(robot_path)
     planes = load_planes(planes_path)
-    touches = load_touches(touches_path, n_joints=robot.n_joints, planes=planes, angle_unit=robot.angle_unit)
+    touches = load_touches(touches_path, n_joints=robot.n_joints, planes=planes,
+                           columns=JointColumns.of(robot, joint_unit))
     return robot, planes, touches

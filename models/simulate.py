@@ -85,9 +85,9 @@ class SimulatedDataset:
         save_robot(self.nominal, paths["robot.yaml"])
         save_planes(self.planes, paths["planes.yaml"])
         unit = self.nominal.angle_unit
-        save_touches(self.touches, paths["touches.csv"], angle_unit=unit)
-        save_touches(self.test_touches, paths["test_touches.csv"], angle_unit=unit)
-        save_joints(self.test_q, paths["test_joints.csv"], angle_unit=unit)
+        save_touches(self.touches, paths["touches.csv"], angle_unit=unit, robot=self.nominal)
+        save_touches(self.test_touches, paths["test_touches.csv"], angle_unit=unit, robot=self.nominal)
+        save_joints(self.test_q, paths["test_joints.csv"], angle_unit=unit, robot=self.nominal)
         truth = {"actual_robot": robot_to_dict(self.actual),
                  "induced_errors": {k: float(v) for k, v in self.induced_errors.items()},
                  "planes": {k: {"normal": [float(c) for c in n], "offset": float(c0)}

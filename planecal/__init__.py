@@ -18,7 +18,7 @@ from importlib.metadata import PackageNotFoundError, version
 import numpy as np
 
 from planecal.experiments.calibration import calibrate
-from planecal.models.data import PlaneSet, TouchSet, load_planes
+from planecal.models.data import JointColumns, PlaneSet, TouchSet, load_planes
 from planecal.models.data import load_touches as _load_touches
 from planecal.models.kinematics import Robot, forward_kinematics
 from planecal.models.problem import build_problem
@@ -31,9 +31,9 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 
 def load_touches(path, robot: Robot, planes: PlaneSet | None = None) -> TouchSet:
-    """Read ``touches.csv`` for ``robot`` (its joint count; angles in its unit), checking the plane
-    labels against ``planes`` where given."""
-    return _load_touches(path, n_joints=robot.n_joints, planes=planes, angle_unit=robot.angle_unit)
+    """Read ``touches.csv`` for ``robot`` (its joint names or q1..qN; angles in its unit unless the
+    file declares its own), checking the plane labels against ``planes`` where given."""
+    return _load_touches(path, n_joints=robot.n_joints, planes=planes, columns=JointColumns.of(robot))
 
 
 def predict(robot: Robot, q) -> np.ndarray:

@@ -303,8 +303,9 @@ def test_predict_matches_an_independent_dh_implementation(convention, angle_unit
     run = planecal(*args)
     assert run.returncode == 0, run.stderr
     text = (tmp_path / "tips.csv").read_text() if to_file else run.stdout
-    assert text.splitlines()[0] == "x,y,z"
-    predicted = np.loadtxt(text.splitlines()[1:], delimiter=",")
+    assert text.splitlines()[0] == "note,x_mm,y_mm,z_mm"  # the unit, and the input's other columns kept
+    assert all(line.startswith("x,") for line in text.splitlines()[1:])
+    predicted = np.loadtxt(text.splitlines()[1:], delimiter=",", usecols=(1, 2, 3))
     np.testing.assert_allclose(predicted, reference_tips(robot_file, q), rtol=0, atol=PREDICT_TOLERANCE)
 
 

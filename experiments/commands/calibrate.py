@@ -11,6 +11,7 @@ from planecal.models.robots import save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
+from .predict import add_joint_unit_argument
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
 from ..diagnostics import Calibration
 
@@ -20,8 +21,10 @@ DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
 def add_input_arguments(parser) -> None:
     """The user's three files and the formulation: shared by calibrate and identifiability."""
     parser.add_argument("robot", help="robot.yaml or a built-in robot name")
-    parser.add_argument("touches", help="touches.csv (plane,q1..qN, angles in the robot file's unit)")
+    parser.add_argument("touches", help="touches.csv (plane,q1..qN or plane,<joint names>; angles in the robot "
+                                        "file's unit unless the file declares '# angle_unit: deg|rad')")
     parser.add_argument("--planes", required=True, help="planes.yaml")
+    add_joint_unit_argument(parser)
     parser.add_argument("--formulation", default=DEFAULT_FORMULATION,
                         help=f"{', '.join(FORMULATIONS)} (default {DEFAULT_FORMULATION})")
 
@@ -45,8 +48,9 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     folds = check_folds(args.folds, args.report)
-    calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
-                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge)
+    calibration = calibrate_files(args.robot, args.touches, args.planes, joint_unit=args.joint_unit,
+                                  solver=args.solver, formulation=args.formulation, free=parse_free(args.free),
+                                  ridge=args.ridge)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
     if args.report:
@@ -83,8 +87,8 @@ def parse_free(text: str):
 
 
 
-def calibrate_files(robot_path, touches_path, planes_path, **options) -> Calibration:
+def calibrate_files(robot_path, touches_path, planes_path, joint_unit=None, **options) -> Calibration:
     """:func:`..calibration.calibrate` on the user's three files."""
-    robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
+    robot, planes, touches = load_inputs(robot_path, touches_path, planes_path, joint_unit)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
     return calibrate(robot, planes, touches, sources=sources, **options)

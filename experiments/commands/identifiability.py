@@ -30,7 +30,7 @@ def check_rank_tolerance(tolerance: float | None) -> None:
 def main(args) -> int:
     check_formulation(args.formulation)
     check_rank_tolerance(args.rank_tolerance)
-    robot, planes, touches = load_inputs(args.robot, args.touches, args.planes)
+    robot, planes, touches = load_inputs(args.robot, args.touches, args.planes, args.joint_unit)
     problem = build_problem(robot, planes, touches, args.formulation, free="all")
     report = analyze(problem, rank_tolerance=args.rank_tolerance)
     if args.json:

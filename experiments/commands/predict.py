@@ -1,32 +1,50 @@
 """``planecal predict ROBOT.yaml JOINTS.csv [-o POSITIONS.csv]``: tip positions of a robot model
-(columns ``x,y,z`` in the robot's length unit) for joint readings ``q1..qN`` (in its angle unit)."""
+for joint readings (columns q1..qN or the robot's joint names; angles in the robot's unit, a
+``# angle_unit:`` comment in the file or ``--joint-unit``).  The output keeps the input's other
+columns (plane label, marker) and names the unit in its header: ``...,x_mm,y_mm,z_mm``."""
 
 from __future__ import annotations
 
+import csv
+import io
 import sys
 
-from planecal.models.data import load_joints
+from planecal.models.data import JointColumns, load_joint_table
+from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.kinematics import forward_kinematics
-from planecal.models.files import write_atomically
 from planecal.models.robots import load_robot
+
+
+def add_joint_unit_argument(parser) -> None:
+    parser.add_argument("--joint-unit", choices=sorted(ANGLE_UNITS),
+                        help="angle unit of the joint readings (default: the file's '# angle_unit:' comment, "
+                             "else the robot file's angle_unit); prismatic readings are in its length_unit")
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("robot", help="robot.yaml (e.g. a calibrated one) or a built-in robot name")
-    parser.add_argument("joints", help="CSV with columns q1..qN (extra columns are ignored)")
+    parser.add_argument("joints", help="CSV with columns q1..qN or the robot's joint names (other columns are "
+                                       "copied to the output)")
+    add_joint_unit_argument(parser)
     parser.add_argument("-o", "--output", help="write the positions here instead of to standard output")
 
 
-def positions_csv(robot, q) -> str:
-    """CSV text of the tip positions, every float written exactly (repr)."""
+def positions_csv(robot, q, extra_names=(), extra_rows=None) -> str:
+    """CSV text of the tip positions after the input's other columns, every float written
+    exactly (repr); the header names the length unit."""
     tips = forward_kinematics(robot, q)
-    return "x,y,z\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in tips)
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow([*extra_names] + [f"{axis}_{robot.length_unit}" for axis in "xyz"])
+    for extra, tip in zip(extra_rows or [[] for _ in tips], tips):
+        writer.writerow([*extra, *(repr(float(v)) for v in tip)])
+    return out.getvalue()
 
 
 def main(args) -> int:
     robot = load_robot(args.robot)
-    q = load_joints(args.joints, n_joints=robot.n_joints, angle_unit=robot.angle_unit)
-    text = positions_csv(robot, q)
+    q, extra_names, extra_rows = load_joint_table(args.joints, JointColumns.of(robot, args.joint_unit))
+    text = positions_csv(robot, q, extra_names, extra_rows)
     if args.output:
         write_atomically(args.output, text)
     else:
