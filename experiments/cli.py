@@ -14,12 +14,17 @@ COMMANDS = {
     "calibrate": ("planecal.experiments.commands.calibrate", "calibrate a robot from its touches on planes"),
     "predict": ("planecal.experiments.commands.predict", "tip positions of a robot model for joint readings"),
     "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),
+    "import-urdf": ("planecal.experiments.commands.import_urdf", "the serial chain between two links of a URDF as "
+                    "a robot file"),
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planecal", description="Robot kinematic calibration from plane "
                                      "constraints (Zhong & Lewis, ICRA 1995).")
+    from .provenance import planecal_version
+
+    parser.add_argument("--version", action="version", version=f"planecal {planecal_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         cmd = sub.add_parser(name, help=help_text, description=help_text)

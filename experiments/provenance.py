@@ -1,0 +1,39 @@
+"""What produced a file: planecal's version, the date, the command line, the SHA-256 of every
+input file and, for a calibration, the fit summary.  Calibrated robot files, reports and exports
+carry it so that a result can be traced back to its data."""
+
+from __future__ import annotations
+
+import hashlib
+import shlex
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+
+def planecal_version() -> str:
+    from planecal import __version__
+
+    return __version__
+
+
+def file_hash(path) -> str | None:
+    """``sha256:<hex>`` of a file's bytes, or None for a built-in name that is not a file."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def provenance(inputs: dict[str, str], fit: dict | None = None) -> dict:
+    """The provenance mapping: ``inputs`` maps a role (robot, touches, planes, urdf) to a path."""
+    record = {
+        "planecal": planecal_version(),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": shlex.join(["planecal", *sys.argv[1:]]) if Path(sys.argv[0]).name == "planecal"
+        else shlex.join(sys.argv),
+        "inputs": {role: {"path": str(path), "hash": file_hash(path) or "built-in"} for role, path in inputs.items()},
+    }
+    if fit:
+        record["fit"] = fit
+    return record
