@@ -16,6 +16,10 @@ COMMANDS = {
     "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),
     "import-urdf": ("planecal.experiments.commands.import_urdf", "the serial chain between two links of a URDF as "
                     "a robot file"),
+    "export": ("planecal.experiments.commands.export", "a calibrated robot as a corrected URDF, UR calibration or "
+               "JSON of corrections"),
+    "simulate": ("planecal.experiments.commands.simulate", "simulated touches by a robot with induced errors, to "
+                 "rehearse a calibration"),
 }
 
 

@@ -25,6 +25,23 @@ def file_hash(path) -> str | None:
     return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def fit_summary(findings) -> dict:
+    """The fit in a few numbers (a :class:`~.diagnostics.Findings`), lengths in the robot's unit."""
+    from .metrics import rms
+
+    c = findings.calibration
+    r = c.result
+    summary = {"solver": r.solver, "formulation": c.problem.formulation, "status": r.status.value,
+               "iterations": int(r.iterations), "touches": len(c.touches), "planes": len(set(c.touches.labels)),
+               "free_parameters": list(c.problem.free_names), "length_unit": findings.unit,
+               "residual_rms_before": float(rms(findings.before)), "residual_rms_after": float(rms(findings.after)),
+               "length_scale_observable": bool(c.identifiability.scale_observable)}
+    if findings.cv is not None:
+        summary["held_out_rms_before"] = float(findings.cv.rms_before)
+        summary["held_out_rms_after"] = float(findings.cv.rms_after)
+    return summary
+
+
 def provenance(inputs: dict[str, str], fit: dict | None = None) -> dict:
     """The provenance mapping: ``inputs`` maps a role (robot, touches, planes, urdf) to a path."""
     record = {

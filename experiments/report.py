@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from planecal.models.files import write_atomically
 from planecal.models.formatting import format_number
@@ -139,13 +140,17 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
     return "\n".join(out) + "\n"
 
 
-def write(findings: Findings, directory) -> Path:
-    """Write ``report.md`` and its figures into ``directory``; returns the report's path."""
+def write(findings: Findings, directory, provenance: dict | None = None) -> Path:
+    """Write ``report.md`` and its figures into ``directory``, ending with ``provenance`` (what
+    produced it) where given; returns the report's path."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     figures = [_residual_figure(findings, d / "residuals.png"), _error_figure(findings, d / "errors.png")]
     path = d / "report.md"
-    write_atomically(path, _markdown(findings, figures))
+    text = _markdown(findings, figures)
+    if provenance:
+        text += "\n## Provenance\n\n```yaml\n" + yaml.safe_dump(provenance, sort_keys=False) + "```\n"
+    write_atomically(path, text)
     return path
 
 

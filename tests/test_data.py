@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planecal.models.data import load_planes, load_touches
+from planecal.models.data import JointColumns, load_planes, load_touches
 from planecal.models.errors import InputError
 from planecal.models.robots import load_robot
 
@@ -107,6 +107,8 @@ BAD_ROBOTS = {
     "non-numeric": ("{a: x, d: 0, alpha: 0}", r"field 'links\[1\]\.a': expected a finite number"),
     "unknown key": ("{a: 1, d: 0, alpha: 0, offset: 2}", r"field 'links\[1\]\.offset': unknown key"),
     "bad limits": ("{a: 1, d: 0, alpha: 0, limits: [2, 1]}", r"field 'links\[1\]\.limits'"),
+    "bad joint type": ("{a: 1, d: 0, alpha: 0, type: spherical}", r"field 'links\[1\]\.type': must be one of"),
+    "prismatic without travel": ("{a: 1, d: 0, alpha: 0, type: prismatic}", r"links\[1\]\.limits'.*travel"),
 }
 
 
@@ -116,6 +118,44 @@ def test_bad_robot_files_name_the_field(tmp_path, case):
     text = f"name: r\nconvention: dh\nlinks:\n  - {{a: 1, d: 0, alpha: 0}}\n  - {link}\n"
     with pytest.raises(InputError, match=message):
         load_robot(write(tmp_path, "robot.yaml", text))
+
+
+@pytest.mark.parametrize("field,value", [("length_unit", "cm"), ("angle_unit", "grad")])
+def test_robot_units_are_validated(tmp_path, field, value):
+    text = f"name: r\n{field}: {value}\nlinks:\n  - {{a: 1, d: 0, alpha: 0}}\n"
+    with pytest.raises(InputError, match=f"field '{field}': must be one of"):
+        load_robot(write(tmp_path, "robot.yaml", text))
+
+
+def test_touches_declare_their_angle_unit(tmp_path, planes_file):
+    """A '# angle_unit:' comment sets the unit (over the robot's default); --joint-unit must agree
+    with it; prismatic readings are lengths, never converted."""
+    planes = load_planes(planes_file)
+    plain = write(tmp_path, "t.csv", touches_text(GOOD_ROWS))
+    declared = write(tmp_path, "d.csv", "# angle_unit: deg\n" + touches_text(GOOD_ROWS))
+    rad = load_touches(plain, n_joints=3, planes=planes).q
+    np.testing.assert_allclose(load_touches(declared, n_joints=3, planes=planes).q, np.deg2rad(rad))
+    override = JointColumns(3, "rad", override="deg")
+    np.testing.assert_allclose(load_touches(plain, n_joints=3, planes=planes, columns=override).q, np.deg2rad(rad))
+    with pytest.raises(InputError, match=r"d\.csv:1, field 'angle_unit': the file declares its angles in deg but "
+                                         "--joint-unit says rad"):
+        load_touches(declared, n_joints=3, planes=planes, columns=JointColumns(3, override="rad"))
+    with pytest.raises(InputError, match=r"field 'angle_unit': must be one of"):
+        load_touches(write(tmp_path, "u.csv", "# angle_unit: gon\n" + touches_text(GOOD_ROWS)), n_joints=3)
+    slider = JointColumns(3, "deg", prismatic=(False, True, False))
+    q = load_touches(plain, n_joints=3, planes=planes, columns=slider).q
+    np.testing.assert_allclose(q[:, 1], rad[:, 1])
+    np.testing.assert_allclose(q[:, [0, 2]], np.deg2rad(rad[:, [0, 2]]))
+
+
+def test_touches_by_joint_name(tmp_path, planes_file):
+    named = JointColumns(3, names=("pan", "lift", "roll"))
+    text = touches_text([r for r in GOOD_ROWS], "plane,lift,pan,roll")  # any order: matched by name
+    q = load_touches(write(tmp_path, "n.csv", text), n_joints=3, planes=load_planes(planes_file), columns=named).q
+    np.testing.assert_allclose(q[0], [0.2, 0.1, 0.3])
+    with pytest.raises(InputError, match="lacks column.*name them pan, lift, roll or q1..q3"):
+        load_touches(write(tmp_path, "m.csv", touches_text(GOOD_ROWS, "plane,pan,lift,yaw")), n_joints=3,
+                     columns=named)
 
 
 def test_unknown_robot_lists_the_built_ins():

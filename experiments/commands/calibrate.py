@@ -4,6 +4,8 @@ convention and units as the input) only when the calibration succeeded."""
 
 from __future__ import annotations
 
+from functools import partial
+
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.problem import FORMULATIONS
@@ -14,6 +16,7 @@ from .. import diagnostics, report
 from .predict import add_joint_unit_argument
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, calibrate
 from ..diagnostics import Calibration
+from ..provenance import fit_summary, provenance
 
 DEFAULT_FOLDS = 5  # cross-validation folds when a report is written
 
@@ -53,10 +56,11 @@ def main(args) -> int:
                                   ridge=args.ridge)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
+    record = provenance(inputs=calibration.sources, fit=fit_summary(findings))
     if args.report:
-        writing(report.write, findings, args.report, what="--report")
+        writing(partial(report.write, provenance=record), findings, args.report, what="--report")
     if args.output:  # last: the calibrated robot appears only when everything else succeeded
-        writing(save_robot, calibration.result.robot, args.output, what="--output")
+        writing(partial(save_robot, provenance=record), calibration.result.robot, args.output, what="--output")
     print(report.summary(findings, output=args.output, report_dir=args.report))
     return 0
 
