@@ -12,8 +12,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .checks import expect_keys, expect_number
-from .files import LENGTH_UNITS
+from .files import LENGTH_UNITS as MM_PER_UNIT
 from .kinematics import BASE_NAMES, TOOL_NAMES, Robot
+
+ASSUMED_NOISE_MM = 0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,15 @@ class PriorScales:
     def per_parameter(self, robot: Robot) -> np.ndarray:
         """The scale of each parameter in the robot's own units (lengths in its length unit,
         angles in rad, as :attr:`Robot.parameters` holds them)."""
-        to_unit = 1.0 / LENGTH_UNITS[robot.length_unit]
+        to_unit = 1.0 / MM_PER_UNIT[robot.length_unit]
         size = {"length": self.length * to_unit, "angle": self.angle, "tool": self.tool * to_unit}
         return np.array([size[c] for c in self.classes_of(robot)])
+
+
+def prior_ridge(problem, noise: float, scales: PriorScales) -> dict[str, float]:
+    """Lambda of the MAP fit, per free parameter of ``problem`` (a :class:`.spec.Problem`):
+    noise^2 / prior scale^2 in the problem's scaled unknowns, so that the objective
+    0.5 |r|^2 + 0.5 x' Lambda x is noise^2 times the negative log posterior of Gaussian readings of
+    standard deviation ``noise`` (the robot's length unit) and Gaussian parameter errors of these scales."""
+    in_unknowns = scales.per_parameter(problem.robot)[problem.free_index] / problem.param_scale
+    return dict(zip(problem.free_names, (noise / in_unknowns) ** 2))
