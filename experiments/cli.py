@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import shlex
 import sys
 
 from planecal.models.errors import PlanecalError
@@ -38,7 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
+    args.command_line = shlex.join(["planecal", *argv])  # for the provenance of what it writes
     try:
         return int(importlib.import_module(args.module).main(args) or 0)
     except PlanecalError as exc:

@@ -5,8 +5,6 @@ carry it so that a result can be traced back to its data."""
 from __future__ import annotations
 
 import hashlib
-import shlex
-import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -42,13 +40,13 @@ def fit_summary(findings) -> dict:
     return summary
 
 
-def provenance(inputs: dict[str, str], fit: dict | None = None) -> dict:
-    """The provenance mapping: ``inputs`` maps a role (robot, touches, planes, urdf) to a path."""
+def provenance(command: str, inputs: dict[str, str], fit: dict | None = None) -> dict:
+    """The provenance mapping: ``command`` the command line, ``inputs`` a role (robot, touches,
+    planes, urdf) -> path mapping, ``fit`` the fit summary of a calibration."""
     record = {
         "planecal": planecal_version(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "command": shlex.join(["planecal", *sys.argv[1:]]) if Path(sys.argv[0]).name == "planecal"
-        else shlex.join(sys.argv),
+        "command": command,
         "inputs": {role: {"path": str(path), "hash": file_hash(path) or "built-in"} for role, path in inputs.items()},
     }
     if fit:

@@ -119,6 +119,9 @@ def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case,
     assert error < LIMIT_FACTOR * limit, f"{solver}: {error:.4g} mm vs limit {limit:.4g} mm"
     # same schema, convention and units; parameters the data cannot identify stay at nominal
     written, given = yaml.safe_load(out.read_text()), yaml.safe_load(Path(paths["robot.yaml"]).read_text())
+    provenance = written.pop("provenance")  # what produced the file: version, command, input hashes, fit
+    assert provenance["fit"]["solver"] == solver and provenance["fit"]["status"] == "converged"
+    assert provenance["inputs"]["touches"]["hash"].startswith("sha256:") and "calibrate" in provenance["command"]
     assert {k: v for k, v in written.items() if k != "links"} == {k: v for k, v in given.items() if k != "links"}
     assert [set(link) for link in written["links"]] == [set(link) for link in given["links"]]
     assert [link["limits"] for link in written["links"]] == [link["limits"] for link in given["links"]]

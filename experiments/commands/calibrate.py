@@ -67,7 +67,7 @@ def main(args) -> int:
     folds = cv_folds(args.folds, args.report, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(args.report))
-    record = provenance(inputs=calibration.sources, fit=fit_summary(findings))
+    record = provenance(args.command_line, calibration.sources, fit=fit_summary(findings))
     if args.report:
         writing(partial(report.write, provenance=record), findings, args.report, what="--report")
     if args.output:  # last: the calibrated robot appears only when everything else succeeded

@@ -33,7 +33,7 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     robot = load_robot(args.calibrated)
     inputs = {"calibrated": args.calibrated} | {k: v for k, v in (("urdf", args.urdf), ("nominal", args.nominal)) if v}
-    record = provenance(inputs=inputs)
+    record = provenance(args.command_line, inputs)
     if args.format == "urdf":
         if not args.urdf:
             raise InputError("--format urdf needs --urdf ORIGINAL.urdf (the URDF the robot was imported from)",

@@ -45,7 +45,7 @@ def main(args) -> int:
     robot = chain_to_robot(chain, convention=args.convention, probe=probe, length_unit=args.length_unit,
                            angle_unit=args.angle_unit)
     try:
-        save_robot(robot, args.output, provenance(inputs={"urdf": args.urdf}))
+        save_robot(robot, args.output, provenance(args.command_line, {"urdf": args.urdf}))
     except OSError as exc:
         raise InputError(f"cannot write ({exc.strerror})", file=str(args.output), field="--output") from None
     kinds = ", ".join(f"{n} ({'P' if p else 'R'})" for n, p in zip(robot.columns, robot.is_prismatic))
