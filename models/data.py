@@ -17,7 +17,7 @@ from .yamlio import check_keys, line_of, number, read_yaml
 
 MIN_TOUCHES_PER_PLANE = 3
 PARALLEL_TOLERANCE = 1e-6
-UNIT_COMMENT = re.compile(r"#\s*angle_unit\s*[:=]\s*(\S+)")  # '# angle_unit: deg' above the header
+UNIT_COMMENT = re.compile(r"#\s*angle_unit\s*[:=]\s*([A-Za-z]+)")  # '# angle_unit: deg' above the header
 
 
 @dataclass(frozen=True)
@@ -261,14 +261,13 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
 
 
 def _write_joint_csv(path, q, angle_unit, labels=None, columns=None, prismatic=None) -> None:
-    """``# angle_unit: ...`` then ``[plane,]q1..qN`` (or the joint names in ``columns``)."""
+    """``[plane,]q1..qN`` (or the joint names in ``columns``), angles in ``angle_unit``."""
     from_rad = np.where(prismatic if prismatic is not None else False, 1.0, 1.0 / ANGLE_UNITS[angle_unit])
     header = list(columns) if columns else [f"q{j + 1}" for j in range(q.shape[1])]
     rows = [[repr(float(v)) for v in row] for row in q * from_rad]
     if labels is not None:
         header, rows = ["plane"] + header, [[str(label)] + row for label, row in zip(labels, rows)]
-    text = "\n".join(",".join(r) for r in [header] + rows) + "\n"
-    write_atomically(path, f"# angle_unit: {angle_unit}\n" + text)
+    write_atomically(path, "\n".join(",".join(r) for r in [header] + rows) + "\n")
 
 
 def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plane: int) -> None:
@@ -292,7 +291,7 @@ def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plan
 
 def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad", robot=None) -> None:
     """Write ``touches.csv`` (``plane,q1..qN``, or ``robot``'s joint names, its prismatic
-    readings as lengths) with angles in ``angle_unit``, declared in a comment line."""
+    readings as lengths) with angles in ``angle_unit``."""
     _write_joint_csv(path, touches.q, angle_unit, touches.labels, *_robot_columns(robot))
 
 

@@ -23,6 +23,12 @@ def builtin_robots() -> list[str]:
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.yaml"))
 
 
+def builtin_units_text() -> str:
+    """The built-in robots and their units, for command-line help: ``name (mm, deg), ...``."""
+    robots = [load_robot(name) for name in builtin_robots()]
+    return ", ".join(f"{name} ({r.length_unit}, {r.angle_unit})" for name, r in zip(builtin_robots(), robots))
+
+
 def load_robot(source) -> Robot:
     """Load a robot from a ``robot.yaml`` path or a built-in name (see :func:`builtin_robots`)."""
     path = Path(source)

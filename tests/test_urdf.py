@@ -102,3 +102,24 @@ def test_import_urdf_command_and_named_columns(tmp_path, capsys):
         assert lines[0].endswith("x_mm,y_mm,z_mm") and lines[0].startswith("marker") == bool(first)
         tips = np.array([[float(v) for v in line.split(",")[first:]] for line in lines[1:]])
         np.testing.assert_allclose(tips, expected, rtol=0, atol=1e-9)
+
+
+def test_identifiability_says_which_base_and_tool_directions_planes_fix(tmp_path):
+    """Aligned planes with unknown offsets and a gauge: the base's translations go into the plane
+    offsets and the tool frame's rotations are invisible to a point probe (unidentifiable), while
+    the base's tilts are fixed by the known normals."""
+    from planecal.models.data import Gauge
+    from planecal.models.identifiability import analyze
+    from planecal.models.problem import build_problem
+    from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
+
+    path, base, tip = write_case(tmp_path, "6r-arm")
+    robot = chain_to_robot(read_chain(path, base, "flange"), probe=(0.0, 0.0, 0.12))
+    planes = (SimulatedPlane("X", (1, 0, 0), 500.0), SimulatedPlane("Y", (0, 1, 0), 100.0),
+              SimulatedPlane("Z", (0, 0, 1), 0.0), SimulatedPlane("Z2", (0, 0, 1), 150.0))
+    data = simulate(SimulationSpec(robot=robot, planes=planes, gauges=(Gauge("Z", "Z2", 150.0),),
+                                   touches_per_plane=12, seed=1))
+    report = analyze(build_problem(robot, data.planes, data.touches, "point-to-plane", free="all"))
+    assert {"tool_roll", "tool_pitch", "tool_yaw", "base_x + offset_X", "base_y + offset_Y"} <= set(report.unidentifiable)
+    assert {"base_roll", "base_pitch"} <= set(report.minimal_set)
+    assert not {"tool_roll", "base_x", "base_y", "base_z"} & set(report.minimal_set)

@@ -10,7 +10,7 @@ from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS
-from planecal.models.robots import save_robot
+from planecal.models.robots import builtin_units_text, save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
@@ -24,7 +24,7 @@ PRIORS = PriorScales()
 
 def add_input_arguments(parser) -> None:
     """The user's three files and the formulation: shared by calibrate and identifiability."""
-    parser.add_argument("robot", help="robot.yaml or a built-in robot name")
+    parser.add_argument("robot", help=f"robot.yaml or a built-in robot: {builtin_units_text()}")
     parser.add_argument("touches", help="touches.csv (plane,q1..qN or plane,<joint names>; angles in the robot "
                                         "file's unit unless the file declares '# angle_unit: deg|rad')")
     parser.add_argument("--planes", required=True, help="planes.yaml")

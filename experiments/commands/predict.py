@@ -12,7 +12,7 @@ import sys
 from planecal.models.data import JointColumns, load_joint_table
 from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.kinematics import forward_kinematics
-from planecal.models.robots import load_robot
+from planecal.models.robots import builtin_units_text, load_robot
 
 
 def add_joint_unit_argument(parser) -> None:
@@ -22,7 +22,7 @@ def add_joint_unit_argument(parser) -> None:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("robot", help="robot.yaml (e.g. a calibrated one) or a built-in robot name")
+    parser.add_argument("robot", help=f"robot.yaml (e.g. a calibrated one) or a built-in robot: {builtin_units_text()}")
     parser.add_argument("joints", help="CSV with columns q1..qN or the robot's joint names (other columns are "
                                        "copied to the output)")
     add_joint_unit_argument(parser)
