@@ -225,6 +225,10 @@ def chain_to_robot(chain: UrdfChain, *, convention: str = "dh", probe=(0.0, 0.0,
     base[:3] *= scale
     types = [MOVING[s.joint.type] for s in moving]
     limits = [_limits(s, scale) for s in moving]
+    if "prismatic" in types and any(lim is None for lim in limits):
+        raise InputError("a prismatic joint needs URDF limits (its travel) on every joint of the chain; "
+                         f"missing on {', '.join(s.joint.name for s, lim in zip(moving, limits) if lim is None)}",
+                         file=chain.file)
     zero_frame0 = np.allclose(frame0, np.eye(4), rtol=0, atol=1e-15)
     robot = make_robot(name or chain.urdf.robot.name, convention, rows, tool=np.zeros(6), length_unit=length_unit,
                        angle_unit=angle_unit, joint_types=types, joint_names=[s.joint.name for s in moving],
@@ -232,8 +236,6 @@ def chain_to_robot(chain: UrdfChain, *, convention: str = "dh", probe=(0.0, 0.0,
                        joint_limits=limits if all(lim is not None for lim in limits) else None,
                        urdf={"file": chain.file, "base_link": chain.base_link, "tip_link": chain.tip_link,
                              "probe": [float(v) for v in probe]})
-    if robot.joint_limits is None and "prismatic" in types:
-        raise InputError("a prismatic joint needs URDF limits for the travel", file=chain.file)
     last = link_frames(robot, np.zeros(robot.n_joints))[-1]
     tip = chain.poses[chain.tip_link] @ pose(np.asarray(probe, dtype=float))
     last[:3, 3] /= scale

@@ -13,6 +13,7 @@ child's origin: where the calibrated line misses the child's origin, a fixed lin
 from __future__ import annotations
 
 import copy
+import tempfile
 
 import numpy as np
 
@@ -107,8 +108,6 @@ def calibrated_urdf(robot: Robot, urdf_path, comment: str = "") -> str:
 
 def _check_export(text: str, robot: Robot, configurations: int = 8, seed: int = 1) -> None:
     """The written URDF's chain (parsed again) puts the probe where ``robot`` predicts."""
-    import tempfile
-
     with tempfile.NamedTemporaryFile("w", suffix=".urdf") as handle:
         handle.write(text)
         handle.flush()

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "real-cell"
@@ -25,3 +26,18 @@ def test_real_cell_example_runs_end_to_end(tmp_path):
     assert "## Provenance" in (tmp_path / "report" / "report.md").read_text()
     assert (tmp_path / "calibrated.urdf").read_text().count("<joint ") >= 9
     assert (tmp_path / "corrections.json").exists()
+
+
+def test_version_and_simulate_refusals(tmp_path, capsys):
+    from planecal import __version__
+    from planecal.experiments.cli import main as cli
+
+    with pytest.raises(SystemExit) as stop:
+        cli(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"planecal {__version__}"
+    (tmp_path / "planes.yaml").write_text("planes:\n  X: {normal: [1, 0, 0]}\n")
+    assert cli(["simulate", "puma560-paper", "--planes", str(tmp_path / "planes.yaml"), "--touches", "5", "-o",
+                str(tmp_path / "sim")]) == 2
+    assert "every plane needs its true normal and offset; X lack(s) them" in capsys.readouterr().err
+    assert not (tmp_path / "sim").exists()
