@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from .checks import expect_choice
+from .checks import expect_choice, expect_number, expect_text
 from .errors import InputError
 from .files import ANGLE_UNITS, LENGTH_UNITS, write_atomically
 from .kinematics import CONVENTIONS, JOINT_TYPES, LINK_FIELDS, Robot, make_robot
@@ -59,7 +59,7 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         types.append(expect_choice(link.get("type", "revolute"), JOINT_TYPES, field=where + "type", file=file,
                                    line=line_of(link)))
         if link.get("joint") is not None:
-            names.append(str(link["joint"]))
+            names.append(expect_text(link["joint"], field=where + "joint", file=file, line=line_of(link)))
         row = {f: number(link, f, file=file, field=where + f, default=0.0 if f == "theta" else None)
                for f in LINK_FIELDS}
         row["alpha"] *= to_rad
@@ -69,12 +69,16 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         rows.append(row)
         lim = link.get("limits")
         if lim is not None:
-            if (not isinstance(lim, list) or len(lim) != 2 or not all(isinstance(v, (int, float)) for v in lim)
-                    or lim[0] >= lim[1]):
+            if not isinstance(lim, list) or len(lim) != 2:
                 raise InputError("limits must be [lower, upper] with lower < upper", file=file,
                                  line=line_of(link), field=where + "limits")
+            lower, upper = (expect_number(v, field=f"{where}limits[{k}]", file=file, line=line_of(link))
+                            for k, v in enumerate(lim))
+            if lower >= upper:
+                raise InputError(f"limits must be [lower, upper] with lower < upper, got {lim!r}", file=file,
+                                 line=line_of(link), field=where + "limits")
             scale = 1.0 if types[-1] == "prismatic" else to_rad  # a prismatic joint travels in lengths
-            limits.append([lim[0] * scale, lim[1] * scale])
+            limits.append([lower * scale, upper * scale])
         elif types[-1] == "prismatic":
             raise InputError("a prismatic joint needs limits [lower, upper] (its travel)", file=file,
                              line=line_of(link), field=where + "limits")
@@ -82,10 +86,13 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         raise InputError("give limits for every link or for none", file=file, field="links")
     if names and (len(names) != len(rows) or len(set(names)) != len(names)):
         raise InputError("give every link a distinct joint name or none", file=file, field="links")
-    return make_robot(str(data.get("name", Path(file).stem)), convention, rows,
-                      tool=_frame(data, "tool", 3, to_rad, file), joint_limits=limits or None,
-                      length_unit=length_unit, angle_unit=angle_unit, joint_types=types,
-                      joint_names=names or None, base=_frame(data, "base", 6, to_rad, file),
+    tool, base = _frame(data, "tool", 3, to_rad, file), _frame(data, "base", 6, to_rad, file)
+    if not any(row[f] for row in rows for f in ("a", "d")) and not any((tool or [])[:3]):
+        raise InputError("every link length (a, d) and the tool offset are 0: the tip never leaves the base "
+                         "origin, so touches cannot constrain anything", file=file, field="links")
+    name = expect_text(data.get("name", Path(file).stem), field="name", file=file, line=line_of(data))
+    return make_robot(name, convention, rows, tool=tool, joint_limits=limits or None, length_unit=length_unit,
+                      angle_unit=angle_unit, joint_types=types, joint_names=names or None, base=base,
                       urdf=_urdf_source(data.get("urdf"), file))
 
 
@@ -111,7 +118,8 @@ def _urdf_source(node, file: str) -> dict | None:
     probe = node.get("probe", [0.0, 0.0, 0.0])
     if not isinstance(probe, list) or len(probe) != 3:
         raise InputError("expected [x, y, z] in metres", file=file, line=line_of(node), field="urdf.probe")
-    source = {k: str(node[k]) for k in ("file", "base_link", "tip_link") if node.get(k) is not None}
+    source = {k: expect_text(node[k], field=f"urdf.{k}", file=file, line=line_of(node))
+              for k in ("file", "base_link", "tip_link") if node.get(k) is not None}
     if set(source) != URDF_KEYS - {"probe"}:
         raise InputError("needs file, base_link and tip_link", file=file, line=line_of(node), field="urdf")
     return source | {"probe": [number(dict(enumerate(probe)), k, file=file, field=f"urdf.probe[{k}]")

@@ -16,6 +16,7 @@ from planecal.models.robots import load_robot
 from planecal.models.urdf_export import calibrated_urdf, nominal_for
 
 from ..provenance import provenance
+from .outputs import check_output, writing
 
 FORMATS = ("urdf", "ur", "json")
 
@@ -31,8 +32,9 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    robot = load_robot(args.calibrated)
     inputs = {"calibrated": args.calibrated} | {k: v for k, v in (("urdf", args.urdf), ("nominal", args.nominal)) if v}
+    output = check_output(args.output, what="--output", inputs=inputs)
+    robot = load_robot(args.calibrated)
     record = provenance(args.command_line, inputs)
     if args.format == "urdf":
         if not args.urdf:
@@ -49,9 +51,7 @@ def main(args) -> int:
             text = yaml.safe_dump(ur_calibration(nominal, robot) | {"provenance": record}, sort_keys=False)
         else:
             text = json.dumps(corrections(nominal, robot) | {"provenance": record}, indent=2) + "\n"
-    try:
-        write_atomically(args.output, text)
-    except OSError as exc:
-        raise InputError(f"cannot write ({exc.strerror})", file=str(args.output), field="--output") from None
+    with writing(output, "--output"):
+        write_atomically(output, text)
     print(f"wrote {args.output} ({args.format})")
     return 0

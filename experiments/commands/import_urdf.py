@@ -11,6 +11,7 @@ from planecal.models.robots import save_robot
 from planecal.models.urdf import chain_to_robot, read_chain
 
 from ..provenance import provenance
+from .outputs import check_output, writing
 
 
 def add_arguments(parser) -> None:
@@ -40,14 +41,13 @@ def parse_point(text: str, *, field: str) -> list[float]:
 
 
 def main(args) -> int:
+    output = check_output(args.output, what="--output", inputs={"urdf": args.urdf})
     probe = parse_point(args.tool, field="--tool")
     chain = read_chain(args.urdf, args.base, args.tip)
     robot = chain_to_robot(chain, convention=args.convention, probe=probe, length_unit=args.length_unit,
                            angle_unit=args.angle_unit)
-    try:
-        save_robot(robot, args.output, provenance(args.command_line, {"urdf": args.urdf}))
-    except OSError as exc:
-        raise InputError(f"cannot write ({exc.strerror})", file=str(args.output), field="--output") from None
+    with writing(output, "--output"):
+        save_robot(robot, output, provenance(args.command_line, {"urdf": args.urdf}))
     kinds = ", ".join(f"{n} ({'P' if p else 'R'})" for n, p in zip(robot.columns, robot.is_prismatic))
     print(f"wrote {args.output}: {robot.n_joints} joints {kinds}, {robot.convention}, "
           f"{robot.length_unit}/{robot.angle_unit}; positions in the frame of link {args.base!r}")

@@ -14,6 +14,8 @@ from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.robots import builtin_units_text, load_robot
 
+from .outputs import check_output, writing
+
 
 def add_joint_unit_argument(parser) -> None:
     parser.add_argument("--joint-unit", choices=sorted(ANGLE_UNITS),
@@ -42,11 +44,13 @@ def positions_csv(robot, q, extra_names=(), extra_rows=None) -> str:
 
 
 def main(args) -> int:
+    output = check_output(args.output, what="--output", inputs={"robot": args.robot, "joints": args.joints})
     robot = load_robot(args.robot)
     q, extra_names, extra_rows = load_joint_table(args.joints, JointColumns.of(robot, args.joint_unit))
     text = positions_csv(robot, q, extra_names, extra_rows)
-    if args.output:
-        write_atomically(args.output, text)
+    if output:
+        with writing(output, "--output"):
+            write_atomically(output, text)
     else:
         sys.stdout.write(text)
     return 0
