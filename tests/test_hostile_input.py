@@ -238,5 +238,5 @@ def test_output_piped_into_head_ends_quietly(case_files, tmp_path):
     joints.write_text("\n".join(rows[:1] + rows[1:] * (20_000 // len(rows))) + "\n")  # far more than a pipe holds
     command = (f"{sys.executable} -m planecal.experiments.cli predict {case_files['robot.yaml']} {joints} | head -n 2")
     run = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
-    assert run.stdout.splitlines()[0] == "x,y,z" and len(run.stdout.splitlines()) == 2
+    assert run.stdout.splitlines()[0] == "x_mm,y_mm,z_mm" and len(run.stdout.splitlines()) == 2
     assert run.stderr == ""
