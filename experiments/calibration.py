@@ -2,50 +2,51 @@
 build the problem (free set judged on the all-free problem; for small data the model chosen by
 cross-validation, :mod:`.selection`; with a prior the MAP fit, :mod:`.prior_fit`), solve it with
 one back-end (from a second start too where the problem is large for its data, :mod:`.starts`),
-and refuse a result that is not a success, naming the status and the fix."""
+pass the result through the plausibility gate (:mod:`.plausibility`), and refuse a result that
+failed or is implausible with the cause the evidence shows (:mod:`.diagnosis`)."""
 
 from __future__ import annotations
 
-from planecal.models.checks import expect_choice
+from dataclasses import dataclass
+
+from planecal.models.checks import expect_choice, expect_number
 from planecal.models.data import PlaneSet, TouchSet
-from planecal.models.errors import InputError
-from planecal.models.identifiability import identifiable_problem
+from planecal.models.errors import InputError, PlanecalError
+from planecal.models.identifiability import IdentifiabilityReport, identifiable_problem
 from planecal.models.kinematics import Robot
 from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
-from planecal.solvers import Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers import Result, Solver, SolverError, UnknownSolverError, available, get_solver
 
+from .diagnosis import diagnose
 from .diagnostics import Calibration
-from .prior_fit import declared_noise, map_problem, noise_level, on
-from .selection import choose_model, small_data
-from .starts import compare_starts
+from .plausibility import Plausibility, check_geometry, check_nominal, check_result, refusal, touch_noise
+from .prior_fit import NoiseLevel, declared_noise, map_problem, noise_level, on
+from .selection import Selection, choose_model, small_data
+from .starts import Starts, compare_starts
 
 DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"
-
-# What to do when a back-end ends in a status that is not a success.
-FIXES = {
-    Status.COLLAPSED: "the data do not fix the length scale: add a gauge between two parallel planes "
-                      "('gauges:' in the planes file) or a known plane offset, keep the default "
-                      "--free identifiable, or add --ridge",
-    Status.DIVERGED: "try --solver lm or a --ridge, and check the touches for false triggers",
-    Status.MAX_ITERATIONS: "the back-end ran out of iterations: try --solver lm or a --ridge",
-    Status.STALLED: "the back-end stopped making progress: try --solver lm or a --ridge",
-    Status.INFEASIBLE: "the constraints cannot be met: check the planes file's known offsets and gauges",
-    Status.NUMERICAL_ERROR: "the problem is ill-conditioned: keep --free identifiable or add --ridge",
-    Status.FAILED: "try another --solver",
-}
 
 
 def check_formulation(formulation: str) -> None:
     expect_choice(formulation, FORMULATIONS, field="--formulation")
 
 
-def make_solver(name: str) -> Solver:
+class ImplausibleResultError(PlanecalError):
+    """A converged result that failed the plausibility gate; the message names what and why."""
+
+
+def make_solver(name: str, max_iterations: int | None = None) -> Solver:
+    """The back-end ``name``, its own iteration option set to ``max_iterations`` where given."""
     try:
-        return get_solver(name)
+        cls = type(get_solver(name))
     except UnknownSolverError as exc:
         raise UnknownSolverError(f"--solver: {exc}") from None
+    if max_iterations is None:
+        return cls()
+    expect_number(max_iterations, field="--max-iterations", integer=True, minimum=1)
+    return cls(**{cls.iteration_option: int(max_iterations)})
 
 
 def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
@@ -79,48 +80,104 @@ def check_supported(solver: Solver, problem: Problem) -> None:
                           f"{' or '.join(takers) or 'lm'}, or change --formulation")
 
 
-def solve(solver: Solver, problem: Problem) -> Result:
-    """Run the back-end; a status other than success is an error naming the status and the fix."""
-    result = solver.solve(problem)
-    if not result.ok:
-        message = " ".join(result.message.split())
-        raise SolverError(f"back-end {result.solver!r} ended {result.status.value} after {result.iterations} "
-                          f"iterations ({message}); no calibrated robot written. Fix: {FIXES[result.status]}")
-    return result
+@dataclass(frozen=True)
+class Settings:
+    """How a calibration is done, the same for the fit and every diagnostic refit.  ``declared``:
+    the noise level the user declared (for the MAP weighting); ``noise``: the touch noise the
+    gate judges the residual against (declared, else a touch probe's)."""
+
+    solver: Solver
+    formulation: str
+    free: object
+    ridge: object
+    prior: bool
+    prior_scales: PriorScales
+    declared: NoiseLevel | None
+    noise: float
+    noise_declared: bool
+
+
+@dataclass
+class Attempt:
+    problem: Problem
+    problem_all: Problem
+    identifiability: IdentifiabilityReport
+    result: Result
+    plausibility: Plausibility | None  # None where the back-end did not converge
+    noise: NoiseLevel | None  # the level a MAP fit weighted its prior with
+    selection: Selection | None  # the cross-validated choice of the model, where one was made
+    starts: Starts | None  # the minima from the nominal and a second start, where both were tried
+
+
+def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Attempt:
+    """Build the problem, solve it and judge a converged result; raises on a problem that cannot
+    be solved (too few touches, a back-end that cannot take it)."""
+    free, backend = settings.free, settings.solver
+    problem, problem_all, findings = identifiable_problem(robot, planes, touches, settings.formulation,
+                                                          free="identifiable" if free == "auto" else free,
+                                                          ridge=settings.ridge)
+    check_supported(backend, problem)
+    selection = level = None
+    if settings.prior:
+        level = noise_level(on(problem_all, findings.minimal_set), backend, settings.declared)
+        problem = map_problem(problem_all, robot.parameter_names if free == "auto" else problem.free_names,
+                              level, settings.prior_scales)
+    elif free == "auto" and settings.ridge is None and small_data(problem):
+        problem, selection, level = choose_model(problem, backend, settings.declared, settings.prior_scales)
+    check_enough_touches(problem, problem_all)
+    result = backend.solve(problem)
+    starts = None
+    if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
+        result, starts = compare_starts(backend, problem, result, settings.prior_scales)
+    plausibility = None
+    if result.ok:
+        plausibility = check_result(problem, result, settings.prior_scales, settings.noise, backend,
+                                    noise_declared=settings.noise_declared,
+                                    geometry=check_geometry(robot, touches, settings.noise))
+    return Attempt(problem, problem_all, findings, result, plausibility, level, selection, starts)
 
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
               formulation: str = DEFAULT_FORMULATION, free="auto", ridge=None, prior: bool = False, noise=None,
-              prior_scales: PriorScales | None = None, sources: dict[str, str] | None = None) -> Calibration:
-    """Check, build the problem and solve it; raise a PlanecalError on anything that fails.
+              prior_scales: PriorScales | None = None, max_iterations: int | None = None,
+              accept_implausible: bool = False, sources: dict[str, str] | None = None) -> Calibration:
+    """Check, build the problem, solve it and gate the result; raise a PlanecalError on anything
+    that fails, naming its cause.
 
     ``free``: ``"auto"`` (default: the minimal identifiable set, or for small data the model
     cross-validation chooses, see :mod:`.selection`), ``"identifiable"``, ``"all"`` or names.
-    ``prior``: a MAP fit with ``prior_scales`` (default :class:`PriorScales`) on the free set
-    (every parameter with ``"auto"``) and ``noise``, the readings' standard deviation in the
-    robot's length unit (default: estimated, or assumed where too few residuals).  ``sources``:
-    where the robot, touches and planes came from, for the report."""
+    ``prior_scales``: prior scales of the parameter errors, for the gate and ``prior`` (default:
+    the robot file's ``prior:`` over planecal's defaults).  ``prior``: a MAP fit with them on the
+    free set (every parameter with ``"auto"``).  ``noise``: the readings' standard deviation in
+    the robot's length unit; the gate judges the residual against it (default: a touch probe's)
+    and the MAP fit weights with it (default: estimated, or assumed where too few residuals).
+    ``max_iterations``: the back-end's iteration cap.  ``accept_implausible``: return a result
+    that fails the gate (its ``plausibility`` says so) instead of raising.  ``sources``: where the
+    robot, touches and planes came from, for the report."""
+    sources = dict(sources or {})
     check_formulation(formulation)
     check_prior(prior, ridge)
-    backend = make_solver(solver)
-    scales = prior_scales or PriorScales()
+    check_nominal(robot, file=sources.get("robot"))
     declared = None if noise is None else declared_noise(noise)
-    problem, problem_all, findings = identifiable_problem(robot, planes, touches, formulation,
-                                                          free="identifiable" if free == "auto" else free,
-                                                          ridge=ridge)
-    check_supported(backend, problem)
-    selection = level = None
-    if prior:
-        level = noise_level(on(problem_all, findings.minimal_set), backend, declared)
-        problem = map_problem(problem_all, robot.parameter_names if free == "auto" else problem.free_names,
-                              level, scales)
-    elif free == "auto" and ridge is None and small_data(problem):
-        problem, selection, level = choose_model(problem, backend, declared, scales)
-    check_enough_touches(problem, problem_all)
-    result = solve(backend, problem)
-    starts = None
-    if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
-        result, starts = compare_starts(backend, problem, result, scales)
-    return Calibration(robot, planes, touches, problem, problem_all, findings, backend, result, dict(sources or {}),
-                       noise=level, selection=selection, starts=starts)
+    settings = Settings(make_solver(solver, max_iterations), formulation, free, ridge, prior,
+                        PriorScales.for_robot(robot) if prior_scales is None else prior_scales, declared,
+                        *touch_noise(robot, None if declared is None else declared.sigma))
+    fit = attempt(robot, planes, touches, settings)
+    result = fit.result
+    if not result.ok or not (fit.plausibility.passed or accept_implausible):
+        causes = diagnose(robot, planes, touches, formulation, settings.solver, result,
+                          lambda p, t: _refit(robot, p, t, settings))
+        if not result.ok:
+            message = " ".join(result.message.split())
+            raise SolverError(f"back-end {result.solver!r} ended {result.status.value} after {result.iterations} "
+                              f"iterations ({message}); no calibrated robot written."
+                              + (" Cause: " + " ".join(map(str, causes)) if causes else ""))
+        raise ImplausibleResultError(refusal(fit.plausibility, [str(c) for c in causes]))
+    return Calibration(robot, planes, touches, fit.problem, fit.problem_all, fit.identifiability, settings.solver,
+                       result, sources, noise=fit.noise, selection=fit.selection, starts=fit.starts,
+                       plausibility=fit.plausibility)
 
+
+def _refit(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings):
+    fit = attempt(robot, planes, touches, settings)
+    return fit.result, fit.plausibility

@@ -25,7 +25,8 @@ from planecal.solvers import Result, Solver
 from .metrics import plane_deviations, rms
 from .prior_fit import NoiseLevel
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # both use this module (plausibility its covariance)
+    from .plausibility import Plausibility
     from .selection import Selection
     from .starts import Starts
 
@@ -54,6 +55,7 @@ class Calibration:
     sources: dict[str, str]
     noise: NoiseLevel | None = None  # the noise level a MAP fit weighted its prior with
     selection: Selection | None = None  # the cross-validated choice of the model, where one was made
+    plausibility: Plausibility | None = None  # the gate's verdict (failed only with --accept-implausible)
     starts: Starts | None = None  # the minima from the nominal and a second start, where both were tried
 
 

@@ -55,6 +55,7 @@ class Robot:
     joint_names: tuple[str, ...] | None = None
     base: np.ndarray | None = None
     urdf: dict | None = None
+    prior: dict[str, float] | None = None  # the file's per-class prior scales (its length unit, rad)
 
     @property
     def n_joints(self) -> int:
@@ -162,8 +163,9 @@ class Robot:
 
 
 def make_robot(name, convention, links, tool=None, joint_limits=None, length_unit="mm",
-               angle_unit="rad", joint_types=None, joint_names=None, base=None, urdf=None) -> Robot:
-    """Build a :class:`Robot` from rows of ``{a, d, alpha, theta[, beta]}`` in radians."""
+               angle_unit="rad", joint_types=None, joint_names=None, base=None, urdf=None, prior=None) -> Robot:
+    """Build a :class:`Robot` from rows of ``{a, d, alpha, theta[, beta]}`` in radians; ``prior``:
+    per-class prior scales ``{length, angle, tool}`` (length unit, rad; see :mod:`.priors`)."""
     if convention not in CONVENTIONS:
         raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
     if tool is not None and len(tool) not in (3, 6):
@@ -180,7 +182,8 @@ def make_robot(name, convention, links, tool=None, joint_limits=None, length_uni
                  length_unit=length_unit, angle_unit=angle_unit,
                  joint_types=None if joint_types is None else tuple(joint_types),
                  joint_names=None if joint_names is None else tuple(joint_names),
-                 base=None if base is None else np.asarray(base, dtype=float), urdf=urdf, **cols)
+                 base=None if base is None else np.asarray(base, dtype=float), urdf=urdf,
+                 prior=dict(prior) if prior else None, **cols)
 
 
 # ----------------------------------------------------------------------------------------------

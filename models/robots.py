@@ -10,10 +10,12 @@ from .checks import expect_choice, expect_number, expect_text
 from .errors import InputError
 from .files import ANGLE_UNITS, LENGTH_UNITS, write_atomically
 from .kinematics import CONVENTIONS, JOINT_TYPES, LINK_FIELDS, Robot, make_robot
+from .priors import PriorScales
 from .yamlio import LINE_KEY, check_keys, line_of, number, read_yaml
 
 BUILTIN_DIR = Path(__file__).parent / "robot_files"
-TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool", "base", "urdf", "provenance"}
+TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool", "base", "urdf", "prior",
+            "plausibility", "provenance"}
 LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint"}
 FRAME_KEYS = ("x", "y", "z", "roll", "pitch", "yaw")
 URDF_KEYS = {"file", "base_link", "tip_link", "probe"}
@@ -93,7 +95,20 @@ def parse_robot(data: dict, *, file: str) -> Robot:
     name = expect_text(data.get("name", Path(file).stem), field="name", file=file, line=line_of(data))
     return make_robot(name, convention, rows, tool=tool, joint_limits=limits or None, length_unit=length_unit,
                       angle_unit=angle_unit, joint_types=types, joint_names=names or None, base=base,
-                      urdf=_urdf_source(data.get("urdf"), file))
+                      urdf=_urdf_source(data.get("urdf"), file),
+                      prior=parse_prior(data.get("prior"), to_rad, file=file))
+
+
+def parse_prior(node, to_rad: float, *, file: str) -> dict[str, float] | None:
+    """The ``prior: {length, angle, tool}`` mapping (positive numbers in the file's units), angles
+    in rad; None where absent.  The ``plausibility:`` note of a result written with
+    --accept-implausible is read and ignored."""
+    if node is None:
+        return None
+    check_keys(node, PriorScales.CLASSES, file=file, field_prefix="prior.")
+    values = {k: v for k, v in node.items() if k in PriorScales.CLASSES}
+    PriorScales().updated(values, file=file, line=line_of(node))
+    return {k: float(v) * (to_rad if k == "angle" else 1.0) for k, v in values.items()}
 
 
 def _frame(data: dict, key: str, least: int, to_rad: float, file: str) -> list[float] | None:
@@ -126,8 +141,8 @@ def _urdf_source(node, file: str) -> dict | None:
                                for k in range(3)]}
 
 
-def robot_to_dict(robot: Robot, provenance: dict | None = None) -> dict:
-    """The robot.yaml mapping; ``provenance`` (what produced the file) is written last."""
+def robot_to_dict(robot: Robot) -> dict:
+    """The robot.yaml mapping."""
     from_rad = 1.0 / ANGLE_UNITS[robot.angle_unit]
     links = []
     for i in range(robot.n_joints):
@@ -151,8 +166,8 @@ def robot_to_dict(robot: Robot, provenance: dict | None = None) -> dict:
         data["tool"] = _frame_dict(robot.tool, from_rad)
     if robot.urdf is not None:
         data["urdf"] = dict(robot.urdf)
-    if provenance:
-        data["provenance"] = {k: v for k, v in provenance.items() if k != LINE_KEY}
+    if robot.prior:
+        data["prior"] = {k: v * (from_rad if k == "angle" else 1.0) for k, v in robot.prior.items()}
     return data
 
 
@@ -164,7 +179,7 @@ class _FlowLinks(yaml.SafeDumper):
     """Writes each link (and limits) on one line, like the files users write by hand."""
 
     def represent_dict(self, data):
-        flow = "a" in data or set(data) <= set(FRAME_KEYS)
+        flow = "a" in data or set(data) <= set(FRAME_KEYS) or set(data) <= set(PriorScales.CLASSES)
         return self.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
 
     def represent_list(self, data):
@@ -176,8 +191,13 @@ _FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
 _FlowLinks.add_representer(list, _FlowLinks.represent_list)
 
 
-def save_robot(robot: Robot, path, provenance: dict | None = None) -> None:
-    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly),
-    with ``provenance`` (version, date, command line, input hashes, fit summary) if given."""
-    text = yaml.dump(robot_to_dict(robot, provenance), Dumper=_FlowLinks, sort_keys=False, width=200)
-    write_atomically(path, text)
+def save_robot(robot: Robot, path, plausibility: list[str] | None = None, provenance: dict | None = None) -> None:
+    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly);
+    ``plausibility``: the checks a result written anyway failed, noted at the top level;
+    ``provenance``: version, date, command line, input hashes and fit summary, written last."""
+    data = robot_to_dict(robot)
+    if plausibility:
+        data["plausibility"] = {"status": "implausible, written with --accept-implausible", "failed": plausibility}
+    if provenance:
+        data["provenance"] = {k: v for k, v in provenance.items() if k != LINE_KEY}
+    write_atomically(path, yaml.dump(data, Dumper=_FlowLinks, sort_keys=False, width=200))
