@@ -13,6 +13,7 @@ import yaml
 
 from .checks import MAX_MAGNITUDE, as_float, expect_choice, expect_number, expect_text, shown
 from .errors import InputError
+from .fastcsv import read_clean
 from .files import ANGLE_UNITS, read_text, write_atomically
 from .yamlio import check_keys, line_of, number, read_yaml
 
@@ -220,6 +221,13 @@ def _joint_header(header: list[str], columns: JointColumns) -> list[str]:
 def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min_per_plane=0):
     file = str(path)
     n_joints = columns.n_joints
+    prismatic = columns.prismatic or (False,) * n_joints
+    fast = _read_clean_joints(path, columns, with_plane, np.array(prismatic))
+    if fast is not None:
+        touches = TouchSet(*fast[:2], file, fast[2])
+        if with_plane:
+            _check_plane_labels(touches, planes, min_per_plane)
+        return touches, [], []
     reader = csv.reader(io.StringIO(read_text(path), newline=""))  # a spreadsheet's byte-order mark is no column
     try:
         rows = [(reader.line_num, r) for r in reader if any(c.strip() for c in r)]
@@ -235,7 +243,7 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
     joint_names = _joint_header(header, columns)
     needed = (["plane"] if with_plane else []) + joint_names
     missing = [h for h in needed if h not in header]
-    extra_q = [h for h in header if re.fullmatch(r"q[0-9]{1,9}", h) and int(h[1:]) > n_joints]
+    extra_q = _extra_joints(header, n_joints)
     joints = f"the robot has {n_joints} joints" + (f" but the header has {', '.join(extra_q)}" if extra_q else "")
     if missing:
         hint = f"; {joints}" if any(h != "plane" for h in missing) or extra_q else ""
@@ -248,7 +256,6 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
         raise InputError("file has a header but no readings", file=file)
     col = {h: header.index(h) for h in needed}
     extra = [j for j, h in enumerate(header) if h not in col]
-    prismatic = columns.prismatic or (False,) * n_joints
     to_rad = np.where(prismatic, 1.0, ANGLE_UNITS[angle_unit])
     labels, q, lines, extra_rows = [], np.empty((len(rows) - 1, n_joints)), [], []
     for k, (line, row) in enumerate(rows[1:]):
@@ -277,6 +284,29 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
     return touches, [header[j] for j in extra], extra_rows
 
 
+def _read_clean_joints(path, columns: JointColumns, with_plane: bool, prismatic: np.ndarray):
+    """(labels, q in radians, lines) by the vectorised reader when the file is clean, its header
+    on line 1 names the joints as :func:`_joint_header` would and it has no other columns that
+    must be kept (a joints file's, copied by predict); else None."""
+    positional = [f"q{j + 1}" for j in range(columns.n_joints)]
+    for joint_names in ([list(columns.names)] if columns.names else []) + [positional]:
+        needed = (["plane"] if with_plane else []) + joint_names
+        clean = read_clean(path, needed, "plane" if with_plane else None, MAX_MAGNITUDE)
+        if clean is None:
+            continue
+        header, labels, q, lines = clean
+        if _extra_joints(header, columns.n_joints) or (not with_plane and len(header) != len(needed)):
+            return None
+        to_rad = np.where(prismatic, 1.0, ANGLE_UNITS[columns.override or columns.unit])
+        return labels if with_plane else np.full(len(q), ""), q * to_rad, lines
+    return None
+
+
+def _extra_joints(header: list[str], n_joints: int) -> list[str]:
+    """Joint columns of the header beyond the robot's joints."""
+    return [h for h in header if re.fullmatch(r"q[0-9]{1,9}", h) and int(h[1:]) > n_joints]
+
+
 def _write_joint_csv(path, q, angle_unit, labels=None, columns=None, prismatic=None) -> None:
     """``[plane,]q1..qN`` (or the joint names in ``columns``), angles in ``angle_unit``."""
     from_rad = np.where(prismatic if prismatic is not None else False, 1.0, 1.0 / ANGLE_UNITS[angle_unit])
@@ -290,7 +320,8 @@ def _write_joint_csv(path, q, angle_unit, labels=None, columns=None, prismatic=N
 def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plane: int) -> None:
     """Every label defined in the planes file (checked first, so a mistyped label is reported as
     such) and enough touches on every plane."""
-    order = list(map(str, dict.fromkeys(touches.labels)))
+    names, first = np.unique(touches.labels, return_index=True)
+    order = [str(names[k]) for k in np.argsort(first)]  # in order of appearance
     for label in order if planes is not None else ():
         if label not in planes.planes:
             rows = touches.indices_of(label)
