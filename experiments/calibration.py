@@ -16,7 +16,8 @@ from planecal.models.identifiability import IdentifiabilityReport, identifiable_
 from planecal.models.kinematics import Robot
 from planecal.models.priors import PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
-from planecal.solvers import Result, Solver, SolverError, UnknownSolverError, available, get_solver
+from planecal.solvers import Outcome, Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers.base import finish
 
 from .diagnosis import diagnose
 from .diagnostics import Calibration
@@ -80,6 +81,15 @@ def check_supported(solver: Solver, problem: Problem) -> None:
                           f"{' or '.join(takers) or 'lm'}, or change --formulation")
 
 
+def run_backend(solver: Solver, problem: Problem) -> Result:
+    """The back-end's result; none runs where nothing is unknown (the nominal model under
+    normal-consistency, which has no plane unknowns)."""
+    if not problem.n_unknowns:
+        return finish(solver.name, problem, Outcome(problem.x0, Status.CONVERGED, "nothing to fit: no unknowns", 0),
+                      0.0, 0.0)
+    return solver.solve(problem)
+
+
 @dataclass(frozen=True)
 class Settings:
     """How a calibration is done, the same for the fit and every diagnostic refit.  ``declared``:
@@ -125,7 +135,7 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
     elif free == "auto" and settings.ridge is None and small_data(problem):
         problem, selection, level = choose_model(problem, backend, settings.declared, settings.prior_scales)
     check_enough_touches(problem, problem_all)
-    result = backend.solve(problem)
+    result = run_backend(backend, problem)
     starts = None
     if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
         result, starts = compare_starts(backend, problem, result, settings.prior_scales)
