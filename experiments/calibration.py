@@ -1,7 +1,9 @@
 """The calibration flow shared by ``planecal calibrate`` and the library API: check the inputs,
-build the problem (free set judged on the all-free problem; for small data the model chosen by
-cross-validation, :mod:`.selection`; with a prior the MAP fit, :mod:`.prior_fit`), solve it with
-one back-end (from a second start too where the problem is large for its data, :mod:`.starts`),
+switch near-parallel joints to Hayati's beta (:mod:`planecal.models.parallel_axes`), build the
+problem (free set judged on the all-free problem; for small data the model chosen by
+cross-validation, :mod:`.selection`, after the minimal set's weakly identified parameters are
+held at nominal; with a prior the MAP fit, :mod:`.prior_fit`), solve it with one back-end (from a
+second start too where the problem is large for its data, :mod:`.starts`),
 pass the result through the plausibility gate (:mod:`.plausibility`), and refuse a result that
 failed or is implausible with the cause the evidence shows (:mod:`.diagnosis`)."""
 
@@ -12,9 +14,11 @@ from dataclasses import dataclass
 from planecal.models.checks import expect_choice, expect_number
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError, PlanecalError
-from planecal.models.identifiability import IdentifiabilityReport, identifiable_problem
+from planecal.models.identifiability import (Classification, IdentifiabilityReport, RobotBlock, WeakParameter, classify,
+                                             identifiable_problem, residual_sigma, robot_block, weak_parameters)
 from planecal.models.kinematics import Robot
-from planecal.models.priors import PriorScales
+from planecal.models.parallel_axes import near_parallel_joints, with_beta
+from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
 from planecal.models.problem import FORMULATIONS, Problem
 from planecal.solvers import Outcome, Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 from planecal.solvers.base import finish
@@ -22,7 +26,7 @@ from planecal.solvers.base import finish
 from .diagnosis import diagnose
 from .diagnostics import Calibration
 from .plausibility import Plausibility, check_geometry, check_nominal, check_result, refusal, touch_noise
-from .prior_fit import NoiseLevel, declared_noise, map_problem, noise_level, on
+from .prior_fit import MIN_NOISE_DOF, NoiseLevel, declared_noise, map_problem, noise_level, on
 from .selection import Selection, choose_model, small_data
 from .starts import Starts, compare_starts
 
@@ -117,34 +121,83 @@ class Attempt:
     noise: NoiseLevel | None  # the level a MAP fit weighted its prior with
     selection: Selection | None  # the cross-validated choice of the model, where one was made
     starts: Starts | None  # the minima from the nominal and a second start, where both were tried
+    weak: list[WeakParameter]  # held at nominal as weakly identified
+    classification: Classification | None  # the solved problem's directions, three ways (None: not converged)
+    judged_noise: NoiseLevel | None  # the noise level they were judged at
 
 
 def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Attempt:
     """Build the problem, solve it and judge a converged result; raises on a problem that cannot
-    be solved (too few touches, a back-end that cannot take it)."""
-    free, backend = settings.free, settings.solver
+    be solved (too few touches, a back-end that cannot take it).  The d of a link with Hayati's
+    beta on near-parallel axes is held at nominal; with ``"auto"`` or ``"identifiable"`` and no
+    prior or ridge, the minimal set's weakly identified parameters are held too (:func:`hold_weak`)
+    before anything else is chosen or solved."""
+    free, backend, scales = settings.free, settings.solver, settings.prior_scales
+    held = [joint.held for joint in near_parallel_joints(robot, scales)]
     problem, problem_all, findings = identifiable_problem(robot, planes, touches, settings.formulation,
                                                           free="identifiable" if free == "auto" else free,
-                                                          ridge=settings.ridge)
+                                                          ridge=settings.ridge, held=held)
     check_supported(backend, problem)
+    weak, fit, block = [], None, None
+    # a declared noise is a length: it judges only residuals that are lengths
+    declared = settings.declared if problem.formulation_rule.degree == 1 else None
+    if not settings.prior and settings.ridge is None and free in ("auto", "identifiable"):
+        problem, weak, fit, block = hold_weak(problem, problem_all, backend, declared, scales)
     selection = level = None
     if settings.prior:
         level = noise_level(on(problem_all, findings.minimal_set), backend, settings.declared)
-        problem = map_problem(problem_all, robot.parameter_names if free == "auto" else problem.free_names,
-                              level, settings.prior_scales)
+        problem = map_problem(problem_all, [n for n in robot.parameter_names if n not in held] if free == "auto"
+                              else problem.free_names, level, scales)
     elif free == "auto" and settings.ridge is None and small_data(problem):
-        problem, selection, level = choose_model(problem, backend, settings.declared, settings.prior_scales)
+        problem, selection, level = choose_model(problem, backend, settings.declared, scales, held)
+        fit = None
     check_enough_touches(problem, problem_all)
-    result = run_backend(backend, problem)
+    result = run_backend(backend, problem) if fit is None else fit
     starts = None
     if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
-        result, starts = compare_starts(backend, problem, result, settings.prior_scales)
-    plausibility = None
+        result, starts = compare_starts(backend, problem, result, scales)
+    plausibility = classification = judged = None
     if result.ok:
-        plausibility = check_result(problem, result, settings.prior_scales, settings.noise, backend,
+        plausibility = check_result(problem, result, scales, settings.noise, backend,
                                     noise_declared=settings.noise_declared,
                                     geometry=check_geometry(robot, touches, settings.noise))
-    return Attempt(problem, problem_all, findings, result, plausibility, level, selection, starts)
+        judged = judging_noise(problem, result, declared or level)
+        if result is not fit:  # the block of the minimal set's fit holds only where that fit is the result
+            block = robot_block(problem, result.x, scales)
+        classification = classify(block, judged.sigma)
+    weak = [w for w in weak if w.name not in problem.free_names]  # a MAP candidate chosen frees them again
+    return Attempt(problem, problem_all, findings, result, plausibility, level, selection, starts, weak,
+                   classification, judged)
+
+
+def hold_weak(minimal: Problem, problem_all: Problem, backend: Solver, declared: NoiseLevel | None,
+              scales: PriorScales) -> tuple[Problem, list[WeakParameter], Result | None, RobotBlock | None]:
+    """The minimal identifiable set without its weakly identified parameters, those parameters, and
+    the least-squares fit of the set with its robot block where it is still the one to solve (else
+    None, None).  Judged at the declared noise or the fit's residual sigma, and only where that has
+    MIN_NOISE_DOF degrees of freedom (with fewer the model choice of :mod:`.selection` decides)."""
+    if declared is None and minimal.n_residuals - minimal.n_unknowns < MIN_NOISE_DOF:
+        return minimal, [], None, None
+    fit = backend.solve(minimal)  # a failure is reported by the final solve (or the model choice copes)
+    if not fit.ok:
+        return minimal, [], None, None
+    block = robot_block(minimal, fit.x, scales)
+    weak = weak_parameters(block, judging_noise(minimal, fit, declared).sigma)
+    if not weak:
+        return minimal, [], fit, block
+    return on(problem_all, [n for n in minimal.free_names if n not in {w.name for w in weak}]), weak, None, None
+
+
+def judging_noise(problem: Problem, result: Result, given: NoiseLevel | None) -> NoiseLevel:
+    """The noise level weak directions are judged at: ``given`` (declared, or what a MAP fit or
+    the model choice used), else the residual sigma of the fit."""
+    if given is not None:
+        return given
+    sigma, dof = residual_sigma(problem, result.x)
+    if dof > 0:
+        return NoiseLevel(sigma, f"the fit's residual sigma, {dof} degrees of freedom")
+    return NoiseLevel(ASSUMED_NOISE_MM / MM_PER_UNIT[problem.robot.length_unit],
+                      "assumed, the paper's probe accuracy: the fit leaves no residual degrees of freedom")
 
 
 def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
@@ -169,8 +222,10 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
     check_prior(prior, ridge)
     check_nominal(robot, file=sources.get("robot"))
     declared = None if noise is None else declared_noise(noise)
-    settings = Settings(make_solver(solver, max_iterations), formulation, free, ridge, prior,
-                        PriorScales.for_robot(robot) if prior_scales is None else prior_scales, declared,
+    scales = PriorScales.for_robot(robot) if prior_scales is None else prior_scales
+    hayati = near_parallel_joints(robot, scales)
+    robot = with_beta(robot, hayati)  # the calibrated robot carries the beta (see the module text)
+    settings = Settings(make_solver(solver, max_iterations), formulation, free, ridge, prior, scales, declared,
                         *touch_noise(robot, None if declared is None else declared.sigma))
     fit = attempt(robot, planes, touches, settings)
     result = fit.result
@@ -185,7 +240,8 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
         raise ImplausibleResultError(refusal(fit.plausibility, [str(c) for c in causes]))
     return Calibration(robot, planes, touches, fit.problem, fit.problem_all, fit.identifiability, settings.solver,
                        result, sources, noise=fit.noise, selection=fit.selection, starts=fit.starts,
-                       plausibility=fit.plausibility)
+                       plausibility=fit.plausibility, hayati=hayati, weak=fit.weak,
+                       classification=fit.classification, judged_noise=fit.judged_noise, prior_scales=scales)
 
 
 def _refit(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings):

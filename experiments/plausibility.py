@@ -31,7 +31,7 @@ from scipy.special import chdtri, ndtri
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
-from planecal.models.kinematics import Robot
+from planecal.models.kinematics import Robot, forward_kinematics
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
 from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
@@ -220,7 +220,10 @@ def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float
         findings = [Finding("sign", names[j], f"{names[j]} changed sign ({format_number(p0[j])} -> "
                             f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
     nominal = p0[is_length] @ p0[is_length]
-    size = float(p[is_length] @ p0[is_length] / nominal)
+    # measured on the tips (scaling every length scales every tip exactly), so a parameterisation that
+    # holds one length and lets a parallel one carry its share (Hayati's d) measures the same size
+    tips0 = forward_kinematics(problem.robot, problem.touches.q)
+    size = float(np.sum(forward_kinematics(result.robot, problem.touches.q) * tips0) / np.sum(tips0 * tips0))
     free_lengths = np.zeros(len(p0), bool)
     free_lengths[problem.free_index] = True
     free_lengths &= is_length
