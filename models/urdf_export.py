@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import tempfile
+from dataclasses import replace
 
 import numpy as np
 
@@ -35,6 +36,9 @@ def nominal_for(robot: Robot, urdf_path) -> tuple[UrdfChain, Robot]:
     chain = read_chain(urdf_path, robot.urdf["base_link"], robot.urdf["tip_link"])
     nominal = chain_to_robot(chain, convention=robot.convention, probe=robot.urdf["probe"],
                              length_unit=robot.length_unit, angle_unit=robot.angle_unit, name=robot.name)
+    # a Hayati beta the calibration added (near-parallel axes) is 0 in the nominal model
+    added = robot.has_beta & ~nominal.has_beta if robot.n_joints == nominal.n_joints else False
+    nominal = replace(nominal, beta=np.where(added, 0.0, nominal.beta))
     if nominal.parameter_names != robot.parameter_names or nominal.columns != robot.columns:
         raise InputError(f"the chain {chain.base_link} -> {chain.tip_link} of this URDF has joints "
                          f"{', '.join(nominal.columns)} and parameters {len(nominal.parameter_names)}, the robot "

@@ -120,6 +120,6 @@ def test_identifiability_says_which_base_and_tool_directions_planes_fix(tmp_path
     data = simulate(SimulationSpec(robot=robot, planes=planes, gauges=(Gauge("Z", "Z2", 150.0),),
                                    touches_per_plane=12, seed=1))
     report = analyze(build_problem(robot, data.planes, data.touches, "point-to-plane", free="all"))
-    assert {"tool_roll", "tool_pitch", "tool_yaw", "base_x + offset_X", "base_y + offset_Y"} <= set(report.unidentifiable)
+    assert {"tool_roll", "tool_pitch", "tool_yaw", "base_x + X offset", "base_y + Y offset"} <= set(report.unidentifiable)
     assert {"base_roll", "base_pitch"} <= set(report.minimal_set)
     assert not {"tool_roll", "base_x", "base_y", "base_z"} & set(report.minimal_set)

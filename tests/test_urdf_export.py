@@ -41,7 +41,9 @@ def calibrated(tmp_path, case, convention="dh"):
            ["simulate", tmp_path / "robot.yaml", "--planes", tmp_path / "truth.yaml", "--touches", "12",
             "--test-touches", "0", "-o", tmp_path / "sim"],
            ["calibrate", tmp_path / "sim" / "robot.yaml", tmp_path / "sim" / "touches.csv", "--planes",
-            tmp_path / "sim" / "planes.yaml", "-o", tmp_path / "cal.yaml"]]
+            tmp_path / "sim" / "planes.yaml", "-o", tmp_path / "cal.yaml"]
+           # the export is under test, not the plausibility gate (which flags the biped's size change)
+           + (["--accept-implausible"] if case == "foot-to-hand" else [])]
     for args in run:
         assert cli([str(a) for a in args]) == 0
     return urdf, tmp_path / "cal.yaml"
@@ -52,7 +54,9 @@ def test_exported_urdf_reproduces_the_calibration(tmp_path, case, convention):
     urdf, cal = calibrated(tmp_path, case, convention)
     assert cli(["export", str(cal), "--urdf", str(urdf), "-o", str(tmp_path / "cal.urdf")]) == 0
     robot, nominal = load_robot(cal), load_robot(tmp_path / "robot.yaml")
-    assert np.abs(robot.parameters - nominal.parameters).max() > 0.1  # a real correction is being exported
+    before = dict(zip(nominal.parameter_names, nominal.parameters))
+    change = max(abs(v - before.get(n, 0.0)) for n, v in zip(robot.parameter_names, robot.parameters))
+    assert change > 0.1  # a real correction is being exported (a beta calibrate added counts from 0)
     lo, hi = robot.joint_bounds
     q = np.random.default_rng(3).uniform(lo, hi, (10, robot.n_joints))
     text = (tmp_path / "cal.urdf").read_text()
