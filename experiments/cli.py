@@ -7,6 +7,7 @@ import argparse
 import importlib
 import io
 import os
+import shlex
 import sys
 import warnings
 
@@ -19,12 +20,21 @@ COMMANDS = {
     "predict": ("planecal.experiments.commands.predict", "tip positions of a robot model for joint readings"),
     "plan": ("planecal.experiments.commands.plan", "plan where to touch: fewer touches for the same accuracy"),
     "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),
+    "import-urdf": ("planecal.experiments.commands.import_urdf", "the serial chain between two links of a URDF as "
+                    "a robot file"),
+    "export": ("planecal.experiments.commands.export", "a calibrated robot as a corrected URDF, UR calibration or "
+               "JSON of corrections"),
+    "simulate": ("planecal.experiments.commands.simulate", "simulated touches by a robot with induced errors, to "
+                 "rehearse a calibration"),
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planecal", description="Robot kinematic calibration from plane "
                                      "constraints (Zhong & Lewis, ICRA 1995).")
+    from .provenance import planecal_version
+
+    parser.add_argument("--version", action="version", version=f"planecal {planecal_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         cmd = sub.add_parser(name, help=help_text, description=help_text)
@@ -37,7 +47,9 @@ def main(argv=None) -> int:
     """Run one command.  Bad input is one line on stderr (exit 2) with nothing before it: the
     warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are held back and
     shown only when the command succeeds.  Output cut short by its reader (``| head``) ends quietly."""
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
+    args.command_line = shlex.join(["planecal", *argv])  # for the provenance of what it writes
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("default")
         try:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.formatting import format_number
@@ -248,8 +249,9 @@ def _model_section(findings: Findings) -> list[str]:
     return out
 
 
-def write(findings: Findings, directory) -> Path:
-    """Write ``report.md`` and its figures into ``directory``; returns the report's path."""
+def write(findings: Findings, directory, provenance: dict | None = None) -> Path:
+    """Write ``report.md`` and its figures into ``directory``, ending with ``provenance`` (what
+    produced it) where given; returns the report's path."""
     from matplotlib import rc_context
 
     d = Path(directory)
@@ -257,7 +259,10 @@ def write(findings: Findings, directory) -> Path:
     with rc_context({"text.parse_math": False}):  # names from the user's files are drawn as written, not as TeX
         figures = [_residual_figure(findings, d / "residuals.png"), _error_figure(findings, d / "errors.png")]
     path = d / "report.md"
-    write_atomically(path, _markdown(findings, figures))
+    text = _markdown(findings, figures)
+    if provenance:
+        text += "\n## Provenance\n\n```yaml\n" + yaml.safe_dump(provenance, sort_keys=False) + "```\n"
+    write_atomically(path, text)
     return path
 
 

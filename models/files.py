@@ -1,4 +1,5 @@
-"""Reading the user's files as text, writing output files safely, and the angle units they use."""
+"""Reading the user's files as text, writing output files safely, and the angle and length
+units files use."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import numpy as np
 from .errors import InputError
 
 ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}  # radians per unit
+LENGTH_UNITS = {"mm": 1.0, "m": 1000.0}  # millimetres per unit
 
 
 def read_text(path) -> str:

@@ -12,21 +12,22 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .checks import expect_choice, expect_keys, expect_number
-from .kinematics import TOOL_NAMES, Robot
-
-MM_PER_UNIT = {"mm": 1.0, "m": 1000.0}
+from .files import LENGTH_UNITS as MM_PER_UNIT
+from .kinematics import BASE_NAMES, TOOL_NAMES, Robot
 
 
 def mm_per_unit(robot: Robot) -> float:
     """Millimetres per the robot's length unit (an InputError naming ``length_unit`` for another)."""
     return MM_PER_UNIT[expect_choice(robot.length_unit, MM_PER_UNIT, field="length_unit")]
+
+
 ASSUMED_NOISE_MM = 0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
 
 
 @dataclass(frozen=True)
 class PriorScales:
-    """One standard deviation of a parameter error per class: link lengths (a, d) and the tool
-    offset in mm, joint and twist angles (alpha, theta, beta) in rad."""
+    """One standard deviation of a parameter error per class: link lengths (a, d) in mm, the tool
+    offset and base placement ("tool") in mm, joint, twist and mounting angles in rad."""
 
     length: float = 2.0
     angle: float = 0.02
@@ -50,7 +51,8 @@ class PriorScales:
 
     def classes_of(self, robot: Robot) -> list[str]:
         """The class of each of ``robot.parameter_names``."""
-        return ["tool" if name in TOOL_NAMES else "length" if length else "angle"
+        mounting = set(TOOL_NAMES + BASE_NAMES[:3])
+        return ["tool" if name in mounting else "length" if length else "angle"
                 for name, length in zip(robot.parameter_names, robot.is_length)]
 
     def per_parameter(self, robot: Robot) -> np.ndarray:

@@ -129,6 +129,9 @@ def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case,
     assert error < LIMIT_FACTOR * limit, f"{solver}: {error:.4g} mm vs limit {limit:.4g} mm"
     # same schema, convention and units; parameters the data cannot identify stay at nominal
     written, given = yaml.safe_load(out.read_text()), yaml.safe_load(Path(paths["robot.yaml"]).read_text())
+    provenance = written.pop("provenance")  # what produced the file: version, command, input hashes, fit
+    assert provenance["fit"]["solver"] == solver and provenance["fit"]["status"] == "converged"
+    assert provenance["inputs"]["touches"]["hash"].startswith("sha256:") and "calibrate" in provenance["command"]
     assert {k: v for k, v in written.items() if k != "links"} == {k: v for k, v in given.items() if k != "links"}
     assert [set(link) for link in written["links"]] == [set(link) | ({"beta"} if k == 1 else set())
                                                         for k, link in enumerate(given["links"])]
@@ -314,8 +317,9 @@ def test_predict_matches_an_independent_dh_implementation(convention, angle_unit
     run = planecal(*args)
     assert run.returncode == 0, run.stderr
     text = (tmp_path / "tips.csv").read_text() if to_file else run.stdout
-    assert text.splitlines()[0] == "x,y,z"
-    predicted = np.loadtxt(text.splitlines()[1:], delimiter=",")
+    assert text.splitlines()[0] == "note,x_mm,y_mm,z_mm"  # the unit, and the input's other columns kept
+    assert all(line.startswith("x,") for line in text.splitlines()[1:])
+    predicted = np.loadtxt(text.splitlines()[1:], delimiter=",", usecols=(1, 2, 3))
     np.testing.assert_allclose(predicted, reference_tips(robot_file, q), rtol=0, atol=PREDICT_TOLERANCE)
 
 

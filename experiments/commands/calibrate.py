@@ -15,13 +15,15 @@ from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
 from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
 from planecal.models.problem import FORMULATIONS
-from planecal.models.robots import save_robot
+from planecal.models.robots import builtin_units_text, save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULATION, calibrate
 from ..diagnostics import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, Calibration
+from ..provenance import fit_summary, provenance
 from .outputs import check_output, check_report_directory, writing
+from .predict import add_joint_unit_argument
 
 PRIORS = PriorScales()
 
@@ -29,9 +31,11 @@ PRIORS = PriorScales()
 def add_input_arguments(parser, formulation_default: str | None = DEFAULT_FORMULATION,
                         default_text: str = DEFAULT_FORMULATION) -> None:
     """The user's three files and the formulation: shared by calibrate and identifiability."""
-    parser.add_argument("robot", help="robot.yaml or a built-in robot name")
-    parser.add_argument("touches", help="touches.csv (plane,q1..qN, angles in the robot file's unit)")
+    parser.add_argument("robot", help=f"robot.yaml or a built-in robot: {builtin_units_text()}")
+    parser.add_argument("touches", help="touches.csv (plane,q1..qN or plane,<joint names>; angles in the robot "
+                                        "file's unit unless the file declares '# angle_unit: deg|rad')")
     parser.add_argument("--planes", required=True, help="planes.yaml")
+    add_joint_unit_argument(parser)
     parser.add_argument("--formulation", default=formulation_default,
                         help=f"{', '.join(FORMULATIONS)} (default {default_text})")
 
@@ -84,31 +88,34 @@ def main(args) -> int:
     output = check_output(args.output, what="--output", inputs=inputs)
     report_dir = check_report_directory(args.report, inputs=inputs)
     check_folds(args.folds)
-    calibration = calibrate_files(args.robot, args.touches, args.planes, solver=args.solver,
-                                  formulation=args.formulation, free=parse_free(args.free), ridge=args.ridge,
-                                  prior=args.prior, noise=args.noise, max_iterations=args.max_iterations,
-                                  accept_implausible=args.accept_implausible, noise_flags=noise_flags(args),
+    calibration = calibrate_files(args.robot, args.touches, args.planes, joint_unit=args.joint_unit,
+                                  solver=args.solver, formulation=args.formulation, free=parse_free(args.free),
+                                  ridge=args.ridge, prior=args.prior, noise=args.noise,
+                                  max_iterations=args.max_iterations, accept_implausible=args.accept_implausible,
+                                  noise_flags=noise_flags(args),
                                   prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES})
     folds = cv_folds(args.folds, report_dir, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(report_dir))
-    write_outputs(findings, output, report_dir)
+    write_outputs(findings, output, report_dir, provenance(args.command_line, calibration.sources,
+                                                           fit=fit_summary(findings)))
     print(report.summary(findings, output=output, report_dir=report_dir))
     return 0
 
 
-def write_outputs(findings, output, report_dir) -> None:
+def write_outputs(findings, output, report_dir, record: dict) -> None:
     """The report into a directory beside ``report_dir``, then the calibrated robot (so it appears
     only when everything else succeeded), then the report moved into place; a failed write
-    leaves neither output behind."""
+    leaves neither output behind.  Both carry ``record``, their provenance."""
     with contextlib.ExitStack() as stack:
         if report_dir:
             stack.enter_context(writing(report_dir, "--report"))
-            report.write(findings, stack.enter_context(staged_directory(report_dir)))
+            report.write(findings, stack.enter_context(staged_directory(report_dir)), provenance=record)
         if output:
             with writing(output, "--output"):
                 plausibility = findings.calibration.plausibility
-                save_robot(findings.calibration.result.robot, output, plausibility=plausibility and plausibility.failed)
+                save_robot(findings.calibration.result.robot, output, plausibility=plausibility and plausibility.failed,
+                           provenance=record)
 
 
 def check_folds(folds: int | None) -> None:
@@ -166,12 +173,12 @@ def noise_model(robot: Robot, flags: dict[str, float] | None) -> NoiseModel | No
                       retract_step=flags.get("--probe-step", 0.0), repeatability=flags.get("--repeatability", 0.0))
 
 
-def calibrate_files(robot_path, touches_path, planes_path, prior_flags=None, noise_flags=None,
+def calibrate_files(robot_path, touches_path, planes_path, joint_unit=None, prior_flags=None, noise_flags=None,
                     **options) -> Calibration:
-    """:func:`..calibration.calibrate` on the user's three files; ``prior_flags``: the
-    ``--prior-*`` values given (None where not), in the robot's units; ``noise_flags``: the noise
-    model's (see :func:`noise_flags`)."""
-    robot, planes, touches = load_inputs(robot_path, touches_path, planes_path)
+    """:func:`..calibration.calibrate` on the user's three files; ``joint_unit``: the touches'
+    angle unit where given; ``prior_flags``: the ``--prior-*`` values given (None where not), in
+    the robot's units; ``noise_flags``: the noise model's (see :func:`noise_flags`)."""
+    robot, planes, touches = load_inputs(robot_path, touches_path, planes_path, joint_unit)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
     return calibrate(robot, planes, touches, sources=sources, prior_scales=priors_with_flags(robot, prior_flags or {}),
                      noise_model=noise_model(robot, noise_flags), **options)

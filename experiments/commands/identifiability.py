@@ -41,7 +41,7 @@ def main(args) -> int:
     check_formulation(args.formulation)
     check_rank_tolerance(args.rank_tolerance)
     declared = None if args.noise is None else declared_noise(args.noise)
-    robot, planes, touches = load_inputs(args.robot, args.touches, args.planes)
+    robot, planes, touches = load_inputs(args.robot, args.touches, args.planes, args.joint_unit)
     priors = PriorScales()
     minimal = build_problem(robot, planes, touches, args.formulation, rank_tolerance=args.rank_tolerance)
     try:

@@ -1,0 +1,54 @@
+"""What produced a file: planecal's version, the date, the command line, the SHA-256 of every
+input file and, for a calibration, the fit summary.  Calibrated robot files, reports and exports
+carry it so that a result can be traced back to its data."""
+
+from __future__ import annotations
+
+import hashlib
+from datetime import datetime, timezone
+from pathlib import Path
+
+
+def planecal_version() -> str:
+    from planecal import __version__
+
+    return __version__
+
+
+def file_hash(path) -> str | None:
+    """``sha256:<hex>`` of a file's bytes, or None for a built-in name that is not a file."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def fit_summary(findings) -> dict:
+    """The fit in a few numbers (a :class:`~.diagnostics.Findings`), lengths in the robot's unit."""
+    from .metrics import rms
+
+    c = findings.calibration
+    r = c.result
+    summary = {"solver": r.solver, "formulation": c.problem.formulation, "status": r.status.value,
+               "iterations": int(r.iterations), "touches": len(c.touches), "planes": len(set(c.touches.labels)),
+               "free_parameters": list(c.problem.free_names), "length_unit": findings.unit,
+               "residual_rms_before": float(rms(findings.before)), "residual_rms_after": float(rms(findings.after)),
+               "length_scale_observable": bool(c.identifiability.scale_observable)}
+    if findings.cv is not None:
+        summary["held_out_rms_before"] = float(findings.cv.rms_before)
+        summary["held_out_rms_after"] = float(findings.cv.rms_after)
+    return summary
+
+
+def provenance(command: str, inputs: dict[str, str], fit: dict | None = None) -> dict:
+    """The provenance mapping: ``command`` the command line, ``inputs`` a role (robot, touches,
+    planes, urdf) -> path mapping, ``fit`` the fit summary of a calibration."""
+    record = {
+        "planecal": planecal_version(),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": command,
+        "inputs": {role: {"path": str(path), "hash": file_hash(path) or "built-in"} for role, path in inputs.items()},
+    }
+    if fit:
+        record["fit"] = fit
+    return record
