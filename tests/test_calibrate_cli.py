@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from planecal import solvers
-from planecal.experiments import cli, diagnostics
+from planecal.experiments import advice, cli, diagnostics
 from planecal.experiments.metrics import identifiable_position_rms
 from planecal.models.data import load_joints, load_planes, load_touches
 from planecal.models.identifiability import analyze, identifiable_problem, structural_jacobian
@@ -227,13 +227,13 @@ def test_direction_coefficients_are_exact_not_the_rounded_text():
             v[j] = c / problem.scale[j]
         return np.linalg.norm(structural @ v) / (np.linalg.norm(structural, 2) * np.linalg.norm(v))
 
-    exact = diagnostics.direction_coefficients(text, problem, structural)
+    exact = advice.direction_coefficients(text, problem, structural)
     assert set(exact) == {"alpha6", "tool_y"} and exact["tool_y"] == 1.0
     assert exact["alpha6"] == pytest.approx(0.00667, rel=1e-3)
     assert residual(exact) < 1e-12 < 1e-6 < residual({"alpha6": 0.00667, "tool_y": 1.0})
-    assert diagnostics.direction_coefficients("d4 - d2", problem, structural) == pytest.approx({"d4": 1.0, "d2": -1.0})
+    assert advice.direction_coefficients("d4 - d2", problem, structural) == pytest.approx({"d4": 1.0, "d2": -1.0})
     for not_a_direction in ("a2", "d4 - zz9", "length scale (all lengths)", "two words here"):
-        assert diagnostics.direction_coefficients(not_a_direction, problem, structural) is None
+        assert advice.direction_coefficients(not_a_direction, problem, structural) is None
 
 
 # -- identifiability ------------------------------------------------------------------------
