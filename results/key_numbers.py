@@ -55,10 +55,12 @@ def design_study() -> list[str]:
     lm = frame[frame["solver"] == "lm"]
     out = []
     for variant, group in lm.groupby("variant", sort=False):
-        keys = [c for c in ("n_planes", "touches_per_plane", "ridge", "formulation") if group[c].nunique() > 1]
+        keys = [c for c in ("n_planes", "touches_per_plane", "ridge", "formulation", "design")
+                if group[c].nunique() > 1]
         if keys:
-            steps = [f"{format_setting(v)}: {position(g)} ({converged(g)} converged)"
-                     for v, g in group.groupby(keys[0], sort=False)]
+            steps = [f"{format_setting(v)}: {position(g)} ({converged(g)} converged"
+                     + (f", Cramér–Rao trace {format_significant(g['crb_trace'].median(), 3)})" if keys[0] == "design"
+                        else ")") for v, g in group.groupby(keys[0], sort=False)]
             out.append(f"*{variant}* ({keys[0]}): " + "; ".join(steps) + ".")
         else:
             out.append(f"*{variant}*: {position(group)} ({converged(group)} converged).")
