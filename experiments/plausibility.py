@@ -31,7 +31,7 @@ from scipy.special import chdtri, ndtri
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
-from planecal.models.kinematics import Robot, forward_kinematics
+from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
 from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
@@ -45,6 +45,7 @@ FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the te
 LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot
 LENGTH_RATIO_LIMIT = 100.0  # nor is one 100 times the sum of all the others
 MIN_IMPROVEMENT = 0.01  # a fit that lowers an inconsistent start's cost by less has not moved
+SIZE_SAMPLE = 4096  # touches the size statistic and its spread are computed on, at most
 SCREEN_ROUNDS = 5  # refits without the outliers at most, until the set of them settles
 
 
@@ -209,7 +210,7 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
 
 def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float) -> tuple[list[Finding], float]:
     """Nominal lengths (beyond ``k`` prior scales) that changed sign, and the robot's length scale
-    factor against 1 +- the spread the priors of the free lengths allow."""
+    factor against 1 +- the spread the priors of the free parameters allow."""
     p0, p, is_length = problem.p0, result.robot.parameters, problem.robot.is_length
     names, unit = problem.parameter_names, problem.robot.length_unit
     significant = is_length & (np.abs(p0) > k * scale)
@@ -220,15 +221,17 @@ def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float
     else:
         findings = [Finding("sign", names[j], f"{names[j]} changed sign ({format_number(p0[j])} -> "
                             f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
-    nominal = p0[is_length] @ p0[is_length]
     # measured on the tips (scaling every length scales every tip exactly), so a parameterisation that
-    # holds one length and lets a parallel one carry its share (Hayati's d) measures the same size
-    tips0 = forward_kinematics(problem.robot, problem.touches.q)
-    size = float(np.sum(forward_kinematics(result.robot, problem.touches.q) * tips0) / np.sum(tips0 * tips0))
-    free_lengths = np.zeros(len(p0), bool)
-    free_lengths[problem.free_index] = True
-    free_lengths &= is_length
-    size_limit = sigmas_limit(1) * float(np.linalg.norm((p0 * scale)[free_lengths]) / nominal)
+    # holds one length and lets a parallel one carry its share (Hayati's d) measures the same size; the
+    # statistic is an average over touches, so a strided subset of them suffices
+    q = problem.touches.q[::max(1, len(problem.touches) // SIZE_SAMPLE)]
+    tips0, J = tip_jacobian(problem.robot, q)
+    norm2 = float(np.sum(tips0 * tips0))
+    size = float(np.sum(forward_kinematics(result.robot, q) * tips0) / norm2)
+    # the spread the priors of the free parameters allow, to first order: every length moves the
+    # size, and so does an angle with a long lever (a DH twist between near-parallel axes)
+    gradient = np.einsum("mc,mcn->n", tips0, J[:, :, problem.free_index]) / norm2
+    size_limit = sigmas_limit(1) * float(np.linalg.norm(gradient * scale[problem.free_index]))
     if size > 0 and abs(size - 1) > size_limit:  # a negative size is the mirrored robot above
         findings.append(Finding("size", "robot", f"the robot {'grew' if size > 1 else 'shrank'} to "
                                 f"{format_number(size)} times its nominal size (limit 1 +- "

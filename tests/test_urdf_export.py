@@ -41,9 +41,7 @@ def calibrated(tmp_path, case, convention="dh"):
            ["simulate", tmp_path / "robot.yaml", "--planes", tmp_path / "truth.yaml", "--touches", "12",
             "--test-touches", "0", "-o", tmp_path / "sim"],
            ["calibrate", tmp_path / "sim" / "robot.yaml", tmp_path / "sim" / "touches.csv", "--planes",
-            tmp_path / "sim" / "planes.yaml", "-o", tmp_path / "cal.yaml"]
-           # the export is under test, not the plausibility gate (which flags the biped's size change)
-           + (["--accept-implausible"] if case == "foot-to-hand" else [])]
+            tmp_path / "sim" / "planes.yaml", "-o", tmp_path / "cal.yaml"]]
     for args in run:
         assert cli([str(a) for a in args]) == 0
     return urdf, tmp_path / "cal.yaml"
