@@ -230,3 +230,22 @@ def test_unit_comparisons_and_thresholds():
     assert sigmas_limit(1) == pytest.approx(3.2905, abs=1e-4)
     assert sigmas_limit(1) < sigmas_limit(20) < sigmas_limit(120000)
     assert np.isfinite(sigmas_limit(0))
+
+
+@pytest.fixture(scope="module")
+def ur5_noisy(tmp_path_factory):
+    """Encoder noise of 5e-4 rad, a real cell's: touches scatter ~0.3 mm, above the 0.1 mm default."""
+    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=5e-4, touches_per_plane=12, seed=7))
+    return ds, ds.write(tmp_path_factory.mktemp("ur5_noisy"))
+
+
+def test_a_declared_noise_model_is_what_the_residual_is_judged_against(ur5_noisy, tmp_path, capsys):
+    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys)
+    refused(code, err, out, "touch noise (planecal's default", "--encoder-noise")
+    unit = load_robot(ur5_noisy[1]["robot.yaml"]).angle_unit
+    sigma = 5e-4 if unit == "rad" else float(np.degrees(5e-4))
+    code, stdout, err, written = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma)])
+    assert code == 0 and written.exists(), err
+    assert "from the declared noise model" in stdout
+    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma / 100)])
+    refused(code, err, out, "from the declared noise model")
