@@ -21,7 +21,7 @@ from planecal.models.identifiability import (Classification, IdentifiabilityRepo
 from planecal.models.kinematics import Robot, joint_jacobian
 from planecal.models.noise import NoiseModel, encoder_gain, estimate_noise
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
-from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales
+from planecal.models.priors import PriorScales, assumed_noise
 from planecal.models.problem import FORMULATIONS, Problem
 from planecal.solvers import Outcome, Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
 from planecal.solvers.base import finish
@@ -202,7 +202,7 @@ def judging_noise(problem: Problem, result: Result, given: NoiseLevel | None) ->
     sigma, dof = residual_sigma(problem, result.x)
     if dof > 0:
         return NoiseLevel(sigma, f"the fit's residual sigma, {dof} degrees of freedom")
-    return NoiseLevel(ASSUMED_NOISE_MM / MM_PER_UNIT[problem.robot.length_unit],
+    return NoiseLevel(assumed_noise(problem.robot),
                       "assumed, the paper's probe accuracy: the fit leaves no residual degrees of freedom")
 
 

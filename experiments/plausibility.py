@@ -34,7 +34,7 @@ from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
-from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
+from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
@@ -86,7 +86,7 @@ def touch_noise(robot: Robot, noise: float | None) -> tuple[float, bool]:
     """The RMS touch noise in the robot's length unit: ``noise`` (declared, ``--noise``) or the
     default; and whether it was declared."""
     if noise is None:
-        return ASSUMED_NOISE_MM / mm_per_unit(robot), False
+        return assumed_noise(robot), False
     return noise, True
 
 

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from planecal.models.checks import expect_number
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
-from planecal.models.priors import ASSUMED_NOISE_MM, MM_PER_UNIT, PriorScales, prior_ridge
+from planecal.models.identifiability import residual_sigma
+from planecal.models.priors import PriorScales, assumed_noise, prior_ridge
 from planecal.models.spec import Problem
 from planecal.solvers import Solver
 
@@ -56,15 +55,14 @@ def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = 
     else:
         fit = solver.solve(minimal)
         if fit.ok:
-            r = minimal.residual(fit.x)
-            return NoiseLevel(float(np.sqrt(r @ r / dof)), "estimated from the residual of the least-squares fit of "
+            return NoiseLevel(residual_sigma(minimal, fit.x)[0], "estimated from the residual of the least-squares fit of "
                                                             f"the minimal identifiable set, {dof} degrees of freedom")
         why = f"the least-squares fit of the minimal identifiable set ended {fit.status.value}"
     if not lengths:
         raise InputError(f"a MAP fit weights the prior with the noise of the {minimal.formulation} residuals, which "
                          f"are not lengths, so it must be estimated from the fit, but {why}: use point-to-plane or "
                          "record more touches", field="--prior")
-    return NoiseLevel(ASSUMED_NOISE_MM / MM_PER_UNIT[minimal.robot.length_unit],
+    return NoiseLevel(assumed_noise(minimal.robot),
                       f"assumed, the paper's probe accuracy: {why}; declare it with --noise")
 
 

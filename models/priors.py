@@ -24,6 +24,11 @@ def mm_per_unit(robot: Robot) -> float:
 ASSUMED_NOISE_MM = 0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
 
 
+def assumed_noise(robot: Robot) -> float:
+    """ASSUMED_NOISE_MM in the robot's length unit."""
+    return ASSUMED_NOISE_MM / mm_per_unit(robot)
+
+
 @dataclass(frozen=True)
 class PriorScales:
     """One standard deviation of a parameter error per class: link lengths (a, d) in mm, the tool
