@@ -239,10 +239,6 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
     ``formulation``: default weighted-point-to-plane where ``noise_model`` (a NoiseModel) is
     given, else point-to-plane; weighted-point-to-plane without one estimates the noise model from
     the residuals of an unweighted fit first (the problem's ``noise.source`` says which).
-
-    ``formulation``: default weighted-point-to-plane where ``noise_model`` (a NoiseModel) is
-    given, else point-to-plane; weighted-point-to-plane without one estimates the noise model from
-    the residuals of an unweighted fit first (the problem's ``noise.source`` says which).
     ``free``: ``"auto"`` (default: the minimal identifiable set, or for small data the model
     cross-validation chooses, see :mod:`.selection`), ``"identifiable"``, ``"all"`` or names.
     ``prior_scales``: prior scales of the parameter errors, for the gate and ``prior`` (default:
