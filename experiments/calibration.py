@@ -164,9 +164,9 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         result, starts = compare_starts(backend, problem, result, scales)
     plausibility = classification = judged = None
     if result.ok:
-        gate_noise, gate_source = judged_touch_noise(problem, settings)
-        plausibility = check_result(problem, result, scales, gate_noise, backend, noise_declared=gate_source,
-                                    geometry=check_geometry(robot, touches, gate_noise))
+        plausibility = check_result(problem, result, scales, settings.noise, backend,
+                                    noise_declared=settings.noise_declared,
+                                    geometry=check_geometry(robot, touches, settings.noise))
         judged = judging_noise(problem, result, declared or level)
         if result is not fit:  # the block of the minimal set's fit holds only where that fit is the result
             block = robot_block(problem, result.x, scales)
@@ -174,16 +174,6 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
     weak = [w for w in weak if w.name not in problem.free_names]  # a MAP candidate chosen frees them again
     return Attempt(problem, problem_all, findings, result, plausibility, level, selection, starts, weak,
                    classification, judged)
-
-
-def judged_touch_noise(problem: Problem, settings: Settings) -> tuple[float, str | bool]:
-    """The RMS touch noise the gate judges the residual against, and its source: a given noise
-    model's predicted RMS distance over these touches (the weighted formulation's per-touch
-    sigma), else the declared ``--noise`` or the default (``settings.noise``)."""
-    model, sigma = settings.noise_model, getattr(problem.formulation_rule, "sigma", None)
-    if model is not None and model.source == "given" and sigma is not None:
-        return float(np.sqrt(np.mean(sigma ** 2))), "model"
-    return settings.noise, settings.noise_declared
 
 
 def hold_weak(minimal: Problem, problem_all: Problem, backend: Solver, declared: NoiseLevel | None,

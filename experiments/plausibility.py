@@ -65,7 +65,7 @@ class Plausibility:
 
     findings: list[Finding]
     noise: float  # RMS touch noise used, in the robot's length unit
-    noise_declared: bool | str  # True: --noise; "model": a given noise model's predicted RMS; False: default
+    noise_declared: bool
     largest_prior_ratio: float  # max |error| / prior scale over the free parameters
     prior_limit: float
     size: float  # length scale factor of the result against the nominal robot
@@ -191,7 +191,7 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
 
 
 def check_result(problem: Problem, result: Result, priors: PriorScales, noise: float, solver: Solver, *,
-                 noise_declared: bool | str = False, geometry: list[Finding] = ()) -> Plausibility:
+                 noise_declared: bool = False, geometry: list[Finding] = ()) -> Plausibility:
     """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers;
     see the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches."""
     robot = problem.robot
@@ -264,7 +264,7 @@ def _prior(problem: Problem, result: Result, error: np.ndarray, scale: np.ndarra
     return findings, float(ratio.max()) if len(ratio) else 0.0
 
 
-def _residual(problem: Problem, result: Result, solver: Solver, noise: float, declared: bool | str):
+def _residual(problem: Problem, result: Result, solver: Solver, noise: float, declared: bool):
     """The plane residuals' sum of squares over its degrees of freedom against the chi-square
     quantile for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
     improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers)."""
@@ -280,9 +280,9 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     if residual > limit:
         labels = judged.touches.labels
         worst = max(dict.fromkeys(labels), key=lambda label: rms(r[labels == label]))
-        source = {"model": "from the declared noise model", True: "declared with --noise"}.get(
-            declared, "planecal's default for a touch probe; declare the real noise: --noise for an unweighted "
-            "fit, or --encoder-noise / --repeatability / --probe-step for the weighted one")
+        source = "declared with --noise" if declared else (
+            "planecal's default for a touch probe; declare the real noise: --noise for an unweighted fit, "
+            "or --encoder-noise / --repeatability / --probe-step for the weighted one")
         findings.append(Finding("residual", f"plane {worst}", f"plane residual RMS {format_number(residual)} {unit} is "
                                 f"above the {format_number(noise)} {unit} touch noise ({source}; limit "
                                 f"{format_number(limit)} {unit}), worst on plane {worst} "

@@ -16,9 +16,6 @@ from planecal.models.parallel_axes import twist_threshold
 from .diagnostics import OUTLIER_SIGMAS, Findings, map_noise
 from .metrics import rms
 
-# how the gate's touch noise came (Plausibility.noise_declared): --noise, a given noise model, the default
-NOISE_LABELS = {True: "declared", "model": "from the declared noise model", False: "default"}
-
 
 def summary(findings: Findings, output=None, report_dir=None) -> str:
     c, u = findings.calibration, findings.unit
@@ -105,7 +102,7 @@ def plausibility_line(plausibility, unit: str) -> str:
     return (f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
             f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, residual RMS "
             f"{format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} {unit} for "
-            f"{format_number(p.noise)} {unit} touch noise, {NOISE_LABELS[p.noise_declared]}"
+            f"{format_number(p.noise)} {unit} touch noise, {'declared' if p.noise_declared else 'default'}"
             + (f"; {p.outliers} outliers set apart, judged on a refit without them" if p.outliers else "") + ")")
 
 

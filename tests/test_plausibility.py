@@ -239,13 +239,6 @@ def ur5_noisy(tmp_path_factory):
     return ds, ds.write(tmp_path_factory.mktemp("ur5_noisy"))
 
 
-def test_a_declared_noise_model_is_what_the_residual_is_judged_against(ur5_noisy, tmp_path, capsys):
+def test_noise_above_the_default_is_refused_naming_every_flag_that_declares_it(ur5_noisy, tmp_path, capsys):
     code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys)
     refused(code, err, out, "touch noise (planecal's default", "--encoder-noise")
-    unit = load_robot(ur5_noisy[1]["robot.yaml"]).angle_unit
-    sigma = 5e-4 if unit == "rad" else float(np.degrees(5e-4))
-    code, stdout, err, written = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma)])
-    assert code == 0 and written.exists(), err
-    assert "from the declared noise model" in stdout
-    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma / 100)])
-    refused(code, err, out, "from the declared noise model")
