@@ -38,7 +38,7 @@ from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
-from .diagnostics import covariance
+from .diagnostics import covariance, plane_residuals
 from .metrics import plane_deviations, rms
 
 FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the tests
@@ -132,12 +132,12 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
             for label, count, s in zip(labels, counts, spread) if s < noise]
 
 
-def plane_residuals(problem: Problem, result: Result) -> np.ndarray:
+def result_residuals(problem: Problem, result: Result) -> np.ndarray:
     """Signed distances of the touches from their planes at the result: point-to-plane's own
     residuals (no kinematics pass), else those of planes fitted with the calibrated robot."""
     if problem.formulation == "point-to-plane":
         return problem.residual(result.x)
-    return plane_deviations(result.robot, problem.touches, fit_planes(result.robot, problem.planes, problem.touches))
+    return plane_residuals(result.robot, problem.planes, problem.touches)
 
 
 def n_plane_unknowns(problem: Problem) -> int:
@@ -181,7 +181,7 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
         result = solver.solve(sub)
         if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
-        judged = (sub, plane_residuals(sub, result), flagged, result.x)
+        judged = (sub, result_residuals(sub, result), flagged, result.x)
         every = plane_deviations(result.robot, touches, fit_planes(result.robot, problem.planes, sub.touches))
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
@@ -269,7 +269,7 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     quantile for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
     improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers)."""
     unit = problem.robot.length_unit
-    judged, r, x = problem, plane_residuals(problem, result), result.x
+    judged, r, x = problem, result_residuals(problem, result), result.x
     set_apart = outliers(r)
     if set_apart.any():
         judged, r, set_apart, x = refit_without_outliers(problem, solver, x, r)
