@@ -40,9 +40,9 @@ from planecal.models.problem import Problem
 
 from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_choice, check_positive,
                    finish, register, relinearise_batch, settle_weights, termination)
+from .hopfield_integrators import advancer, matvec
 
 INTEGRATORS = ("exponential", "euler", "rk4", "dopri5", "implicit")
-STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
 WORK_UNIT = {"exponential": "matrix exponentials and squarings", "euler": "Euler steps",
              "rk4": "RK4 steps", "dopri5": "dopri5 right-hand-side evaluations",
              "implicit": "extrapolated backward-Euler steps (3 linear solves each)"}
@@ -51,7 +51,6 @@ WORK_UNIT = {"exponential": "matrix exponentials and squarings", "euler": "Euler
 # its terms, and along exact null modes (unregularised, rank-deficient) rounding is all it holds.
 VELOCITY_FLOOR = 16 * np.finfo(float).eps
 NULL_RATE = 1e-12  # modes slower than this fraction of the fastest count as null: the horizon stops there
-MAX_SPLITS = 8  # an exponential Rosenbrock step is halved at most this many times
 _WARMED: set[str] = set()
 
 
@@ -69,14 +68,6 @@ def _one_cpu_thread(state):
         yield
     finally:
         state.torch.set_num_threads(saved)
-
-
-class _StepBudgetExceeded(Exception):
-    """Raised inside the dopri5 right-hand side when the per-iteration budget is spent."""
-
-
-def _matvec(M, v):
-    return (M @ v.unsqueeze(-1)).squeeze(-1)
 
 
 @register
@@ -207,8 +198,8 @@ class Hopfield(Solver):
         Jt, rt = torch.from_numpy(J).to(dev), torch.from_numpy(r).to(dev)
         lam, xt = torch.from_numpy(ridge).to(dev), torch.from_numpy(x).to(dev)
         A = Jt.mT @ Jt + torch.diag_embed(lam)  # -W
-        I = -(_matvec(Jt.mT, rt) + lam * xt)
-        rounding_scale = _matvec(Jt.abs().mT, rt.abs()) + lam * xt.abs()
+        I = -(matvec(Jt.mT, rt) + lam * xt)
+        rounding_scale = matvec(Jt.abs().mT, rt.abs()) + lam * xt.abs()
         mu = self._gains(torch, A)
         root = mu.sqrt()
         eig = torch.linalg.eigvalsh(root[:, :, None] * A * root[:, None, :])  # spectrum of -mu W
@@ -251,7 +242,7 @@ class Hopfield(Solver):
         o = self.options
         s = o["sigmoid"]
         g = (lambda u: u) if s is None else (lambda u: s * torch.tanh(u / s))
-        advance = self._advance(torch, state, A, I, M, c, R, g)
+        advance = advancer(o, torch, state, A, I, M, c, R, g)
         size = c.shape[0]
         u = torch.zeros_like(c)
         v = g(u)
@@ -270,7 +261,7 @@ class Hopfield(Solver):
             u_new, cost = stepped
             v_new = g(u_new)
             change = torch.linalg.vector_norm(v_new - v, dim=1)
-            velocity = torch.linalg.vector_norm(_matvec(M, v_new) + c, dim=1)
+            velocity = torch.linalg.vector_norm(matvec(M, v_new) + c, dim=1)
             done = (change <= tolerance * torch.linalg.vector_norm(v_new, dim=1)) | (
                 velocity <= floor)
             u = torch.where(active[:, None], u_new, u)
@@ -283,133 +274,3 @@ class Hopfield(Solver):
             if not bool(active.any()):
                 break
         return v, work, stable, reached
-
-    def _advance(self, torch, state, A, I, M, c, R, g):
-        """``advance(u, tau, h, active, budget) -> (u at tau + h, work per member)`` or None when
-        the step budget would be exceeded.  ``R = sqrt(mu)``: in w = u / R the linear network is
-        symmetric, dw/dtau = -R A R w + R I, which keeps its matrix exponential accurate."""
-        method, n = self.options["integrator"], c.shape[1]
-        rhs = lambda u: _matvec(M, g(u)) + c  # noqa: E731
-        if method == "exponential" and self.options["sigmoid"] is None:
-            aug = M.new_zeros(M.shape[0], n + 1, n + 1)
-            beta = torch.linalg.vector_norm(R * I, dim=1, keepdim=True).clamp_min(torch.finfo(I.dtype).tiny)
-            # unit input column: the augmented matrix keeps a small norm, so matrix_exp stays cheap
-            aug[:, :n, :n], aug[:, :n, n] = -(R[:, :, None] * A * R[:, None, :]), R * I / beta
-            held = {"E": None, "h": 1.0}
-
-            def advance(u, tau, h, active, budget):
-                work = 0
-                if held["E"] is None:
-                    held["E"], work = torch.linalg.matrix_exp(aug), 1
-                while held["h"] < h:  # E(2h) = E(h)^2: doubling the horizon is one product
-                    held["E"], held["h"], work = held["E"] @ held["E"], 2 * held["h"], work + 1
-                E = held["E"]
-                return R * (_matvec(E[:, :n, :n], u / R) + beta * E[:, :n, n]), work
-            return advance
-        if method == "exponential":
-            return lambda u, tau, h, active, budget: self._rosenbrock(torch, u, h, active, A, I, M, c, g)
-        if method == "implicit":
-            return self._implicit(torch, M, c)
-        if method in STEP_SIZE:
-            def advance(u, tau, h, active, budget):
-                steps = max(1, math.ceil(h / STEP_SIZE[method]))
-                if steps > budget:
-                    return None
-                dt = h / steps
-                for _ in range(steps):
-                    k1 = rhs(u)
-                    if method == "euler":
-                        u = u + dt * k1
-                        continue
-                    k2 = rhs(u + 0.5 * dt * k1)
-                    k3 = rhs(u + 0.5 * dt * k2)
-                    k4 = rhs(u + dt * k3)
-                    u = u + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-                return u, steps
-            return advance
-
-        def advance(u, tau, h, active, budget):
-            calls = [0]
-
-            def field(t, y):
-                calls[0] += 1
-                if calls[0] > budget:
-                    raise _StepBudgetExceeded
-                return torch.where(active[:, None], rhs(y), 0.0)
-            times = torch.tensor([tau, tau + h], dtype=c.dtype, device=c.device)
-            atol = self.options["atol"] * torch.linalg.vector_norm(c, dim=1, keepdim=True)  # relative to the first step
-            try:
-                y = state.odeint(field, u, times, rtol=self.options["rtol"], atol=atol, method="dopri5")[-1]
-            except _StepBudgetExceeded:
-                return None
-            return y, calls[0]
-        return advance
-
-    def _implicit(self, torch, M, c):
-        """Extrapolated backward Euler on the linear network du/dtau = M u + c, one step size per
-        member: a step of dt is compared with two of dt/2 (their difference estimates the local
-        error) and 2 (two halves) - (one step) taken, second order; accepted where the estimate is
-        within step_rtol |u| + atol |c|, dt then changing by 0.9 / error^(1/3), at most 4 times.
-        L-stable, so the fast modes never limit the step, only the accuracy of the live ones; the
-        stable state is the method's exact fixed point (M u + c = 0) whatever the step, so the
-        transient needs only a circuit simulator's accuracy (step_rtol 1e-3, SPICE's reltol)."""
-        o = self.options
-        eye = torch.eye(c.shape[1], dtype=c.dtype, device=c.device)
-        held = {"dt": torch.full(c.shape[:1], 1.0, dtype=c.dtype, device=c.device)}
-
-        def solve(u, dt):
-            return torch.linalg.solve(eye - dt[:, None, None] * M, u + dt[:, None] * c)
-
-        def advance(u, tau, h, active, budget):
-            left = torch.where(active, torch.full_like(held["dt"], h), 0.0)
-            work = torch.zeros(c.shape[0], dtype=torch.int64, device=c.device)
-            scale = o["atol"] * torch.linalg.vector_norm(c, dim=1)
-            while bool((left > 0).any()):
-                if int(work.max()) >= budget:
-                    return None
-                moving = left > 0
-                dt = torch.where(moving, torch.minimum(held["dt"], left), 0.0)
-                whole, half = solve(u, dt), solve(solve(u, dt / 2), dt / 2)
-                extrapolated = 2 * half - whole  # second order, and still L-stable
-                error = torch.linalg.vector_norm(half - whole, dim=1) / (
-                    o["step_rtol"] * torch.linalg.vector_norm(extrapolated, dim=1) + scale)
-                accept = moving & (error <= 1)
-                u = torch.where(accept[:, None], extrapolated, u)
-                left = torch.where(accept, left - dt, left)
-                factor = (0.9 / error.clamp_min(1e-12) ** (1 / 3)).clamp(0.2, 4.0)
-                held["dt"] = torch.where(moving, dt * factor, held["dt"])
-                work += moving
-            return u, work
-        return advance
-
-    def _rosenbrock(self, torch, u, h, active, A, I, M, c, g):
-        """Exponential Rosenbrock–Euler over h for the sigmoid network; members whose energy
-        0.5 v'(-W)v - I'v would rise retry with the step split in 2, 4, ... pieces."""
-        s, n = self.options["sigmoid"], c.shape[1]
-
-        def energy(v):
-            quad, lin = 0.5 * (v * _matvec(A, v)).sum(1), (I * v).sum(1)
-            return quad - lin, 64 * torch.finfo(v.dtype).eps * (quad.abs() + lin.abs())
-
-        def step(u, dt):
-            v = g(u)
-            aug = M.new_zeros(M.shape[0], n + 1, n + 1)
-            aug[:, :n, :n] = M * (1 - (v / s) ** 2)[:, None, :]
-            aug[:, :n, n] = _matvec(M, v) + c
-            return u + torch.linalg.matrix_exp(aug * dt)[:, :n, n]
-
-        out, work, todo = u.clone(), torch.zeros(u.shape[0], dtype=torch.int64, device=u.device), active.clone()
-        for split in range(MAX_SPLITS + 1):
-            pieces, trial, ok = 2 ** split, u, todo.clone()
-            for _ in range(pieces):
-                nxt = step(trial, h / pieces)
-                (e_old, slack), (e_new, _) = energy(g(trial)), energy(g(nxt))
-                ok &= e_new <= e_old + slack
-                trial = nxt
-            work += todo * pieces
-            accept = (todo & ok) if split < MAX_SPLITS else todo
-            out = torch.where(accept[:, None], trial, out)
-            todo &= ~accept
-            if not bool(todo.any()):
-                break
-        return out, work
