@@ -17,8 +17,9 @@ the prior scales of parameter errors and the touch noise:
 Every threshold is a test at one false-alarm probability, FALSE_ALARM, on a correct input
 (Gaussian prior errors and touch noise): k standard deviations with k Bonferroni-corrected over
 the free parameters (and, for outliers, over the touches), a chi-square quantile for the residual
-sum of squares.  On a sound fit the checks cost no kinematics pass beyond the back-end's own
-(point-to-plane); the covariance and the refit without outliers run only when they are needed.
+sum of squares.  On a sound point-to-plane fit the checks cost one Jacobian pass over at most
+SIZE_SAMPLE touches (the size and its allowed spread) beyond the back-end's own; the covariance
+and the refit without outliers run only when they are needed.
 """
 
 from __future__ import annotations
