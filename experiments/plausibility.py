@@ -134,9 +134,10 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
 
 
 def result_residuals(problem: Problem, result: Result) -> np.ndarray:
-    """Signed distances of the touches from their planes at the result: point-to-plane's own
-    residuals (no kinematics pass), else those of planes fitted with the calibrated robot."""
-    if problem.formulation == "point-to-plane":
+    """The touches' residuals at the result: the formulation's own where it estimates the planes
+    (signed distances; for a whitened formulation divided by each touch's standard deviation; no
+    kinematics pass), else distances from planes fitted with the calibrated robot."""
+    if problem.formulation_rule.estimates_planes:
         return problem.residual(result.x)
     return plane_residuals(result.robot, problem.planes, problem.touches)
 
@@ -150,7 +151,7 @@ def fitted_unknowns(problem: Problem, x) -> float:
     """How many unknowns the fit at ``x`` spent on the plane residuals: their count, or under a
     ridge or prior the effective number, the trace of the hat matrix J (J'J + Lambda)^-1 J' (its
     own Jacobian pass, so only for regularised problems)."""
-    planes = 0 if problem.formulation == "point-to-plane" else n_plane_unknowns(problem)
+    planes = 0 if problem.formulation_rule.estimates_planes else n_plane_unknowns(problem)
     if not problem.ridge.any():
         return problem.n_unknowns + planes
     J = problem.residual_jacobian(x)[1]
@@ -183,7 +184,8 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
         if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
         judged = (sub, result_residuals(sub, result), flagged, result.x)
-        every = plane_deviations(result.robot, touches, fit_planes(result.robot, problem.planes, sub.touches))
+        every = (problem.residual(result.x) if problem.formulation_rule.whitened  # in each touch's own sigma
+                 else plane_deviations(result.robot, touches, fit_planes(result.robot, problem.planes, sub.touches)))
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
             break
@@ -269,7 +271,11 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     """The plane residuals' sum of squares over its degrees of freedom against the chi-square
     quantile for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
     improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers)."""
-    unit = problem.robot.length_unit
+    whitened = problem.formulation_rule.whitened
+    if whitened:  # residuals in units of each touch's standard deviation under the noise model
+        noise, unit = 1.0, "sigma"
+    else:
+        unit = problem.robot.length_unit
     judged, r, x = problem, result_residuals(problem, result), result.x
     set_apart = outliers(r)
     if set_apart.any():
@@ -281,12 +287,17 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     if residual > limit:
         labels = judged.touches.labels
         worst = max(dict.fromkeys(labels), key=lambda label: rms(r[labels == label]))
-        source = "declared with --noise" if declared else (
-            "planecal's default for a touch probe; declare the real noise: --noise for an unweighted fit, "
-            "or --encoder-noise / --repeatability / --probe-step for the weighted one")
-        findings.append(Finding("residual", f"plane {worst}", f"plane residual RMS {format_number(residual)} {unit} is "
-                                f"above the {format_number(noise)} {unit} touch noise ({source}; limit "
-                                f"{format_number(limit)} {unit}), worst on plane {worst} "
+        if whitened:
+            what = (f"weighted residual RMS {format_number(residual)} (each touch divided by its standard "
+                    "deviation under the noise model) is above 1: the noise model understates the touch noise "
+                    f"(limit {format_number(limit)})")
+        else:
+            source = "declared with --noise" if declared else (
+                "planecal's default for a touch probe; declare the real noise: --noise for an unweighted fit, "
+                "or --encoder-noise / --repeatability / --probe-step for the weighted one")
+            what = (f"plane residual RMS {format_number(residual)} {unit} is above the {format_number(noise)} {unit} "
+                    f"touch noise ({source}; limit {format_number(limit)} {unit})")
+        findings.append(Finding("residual", f"plane {worst}", f"{what}, worst on plane {worst} "
                                 f"({format_number(rms(r[labels == worst]))} {unit})"
                                 + (f", {int(set_apart.sum())} outliers set apart" if set_apart.any() else "")))
         if result.cost > (1 - MIN_IMPROVEMENT) * problem.start_cost:

@@ -64,6 +64,7 @@ class Formulation:
     degree: ClassVar[int]  # r(s x_lengths) = s^degree r(x): the residual's homogeneity in length
     estimates_planes: ClassVar[bool] = False  # whether plane normals / offsets are unknowns
     per_touch: ClassVar[bool] = False  # one residual per touch (touch_residual, touch_jacobian)
+    whitened: ClassVar[bool] = False  # residuals divided by their own standard deviation (unit variance)
 
     def __init__(self, robot: Robot, touches: TouchSet, layout: TouchGroups, noise: NoiseModel | None = None):
         self.layout = layout
@@ -245,6 +246,7 @@ class WeightedPointToPlane(PointToPlane):
     solve does until they settle (:func:`planecal.solvers.base.settle_weights`)."""
 
     name = "weighted-point-to-plane"
+    whitened = True
 
     def __init__(self, robot, touches, layout, noise=None):
         super().__init__(robot, touches, layout)
@@ -272,8 +274,13 @@ class WeightedPointToPlane(PointToPlane):
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
         return xp.weigh(super().residual_from_tips(P, normals, offsets, xp), 1.0 / self.sigma)
 
-    def jacobian(self, problem, x, tips, J, normals):
-        return super().jacobian(problem, x, tips, J, normals) / self.sigma[:, None]
+    # the Jacobian (point-to-plane's is its touch_jacobian over every touch) and the chunked factor
+    # both come from the per-touch rows, weighted here once
+    def touch_residual(self, index, tips, normals, offsets) -> np.ndarray:
+        return super().touch_residual(index, tips, normals, offsets) / self.sigma[index]
+
+    def touch_jacobian(self, problem, x, index, tips, J, normals) -> np.ndarray:
+        return super().touch_jacobian(problem, x, index, tips, J, normals) / self.sigma[index, None]
 
 
 FORMULATIONS: dict[str, type[Formulation]] = {

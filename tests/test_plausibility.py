@@ -242,3 +242,14 @@ def ur5_noisy(tmp_path_factory):
 def test_noise_above_the_default_is_refused_naming_every_flag_that_declares_it(ur5_noisy, tmp_path, capsys):
     code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys)
     refused(code, err, out, "touch noise (planecal's default", "--encoder-noise")
+
+
+def test_a_declared_noise_model_judges_the_weighted_residuals(ur5_noisy, tmp_path, capsys):
+    """The weighted fit's residuals are in units of each touch's predicted sigma: the true encoder
+    noise passes, one 100 times too small is refused as understating the noise."""
+    unit = load_robot(ur5_noisy[1]["robot.yaml"]).angle_unit
+    sigma = 5e-4 if unit == "rad" else float(np.degrees(5e-4))
+    code, _, err, written = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma)])
+    assert code == 0 and written.exists(), err
+    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma / 100)])
+    refused(code, err, out, "noise model understates the touch noise")

@@ -40,6 +40,24 @@ def test_weights_are_one_over_the_noise_model_sigma(joint_noise_data):
     np.testing.assert_allclose(weighted.jacobian(weighted.x0), plain.jacobian(plain.x0) / sigma[:, None], rtol=1e-12)
 
 
+def test_the_chunked_factor_is_weighted_as_the_residual(joint_noise_data):
+    """lm and the analysis read the problem through its chunked factor: it must carry the weights
+    (a residual cached by the factor pass is what the shared checks judge afterwards)."""
+    ds = joint_noise_data
+    weighted = build_problem(ds.nominal, ds.planes, ds.touches, "weighted-point-to-plane", free="all",
+                             noise=JOINT_NOISE.noise_model())
+    x = np.full(weighted.n_unknowns, 1e-3)
+    r, J = weighted.residual_jacobian(x)
+    factor = weighted.factor(x, triangular=True)
+    fresh = build_problem(ds.nominal, ds.planes, ds.touches, "weighted-point-to-plane", free="all",
+                          noise=JOINT_NOISE.noise_model())
+    fresh.factor(x, triangular=True)
+    np.testing.assert_allclose(fresh.residual(x), r, rtol=1e-12)  # the factor pass's cached residual
+    gram = J.T @ J
+    np.testing.assert_allclose(factor.gram, gram, rtol=1e-9, atol=1e-12 * np.abs(gram).max())
+    assert factor.rss == pytest.approx(float(r @ r), rel=1e-12)
+
+
 def test_weighted_formulation_needs_a_noise_model(joint_noise_data):
     ds = joint_noise_data
     with pytest.raises(InputError, match="needs a noise model"):
