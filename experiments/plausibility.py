@@ -73,6 +73,7 @@ class Plausibility:
     residual_rms: float  # over the residual degrees of freedom, outliers set apart
     residual_limit: float  # the RMS the chi-square test allows
     outliers: int  # touches set apart as candidate false triggers (judged on a refit without them)
+    whitened: bool = False  # residuals in units of each touch's standard deviation (a weighted fit)
 
     @property
     def passed(self) -> bool:
@@ -208,7 +209,7 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
     prior_findings, largest = _prior(problem, result, error, scale, k, shown)
     residual_findings, residual, limit, set_apart = _residual(problem, result, solver, noise, noise_declared)
     return Plausibility(list(geometry) + findings + prior_findings + residual_findings, noise, noise_declared,
-                        largest, k, size, residual, limit, set_apart)
+                        largest, k, size, residual, limit, set_apart, problem.formulation_rule.whitened)
 
 
 def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float) -> tuple[list[Finding], float]:

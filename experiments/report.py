@@ -99,10 +99,15 @@ def plausibility_line(plausibility, unit: str) -> str:
     p = plausibility
     if not p.passed:
         return "IMPLAUSIBLE, kept with --accept-implausible: " + "; ".join(p.failed)
+    if p.whitened:
+        residual = (f"weighted residual RMS {format_number(p.residual_rms)} sigma (limit "
+                    f"{format_number(p.residual_limit)} for the declared noise model")
+    else:
+        residual = (f"residual RMS {format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} "
+                    f"{unit} for {format_number(p.noise)} {unit} touch noise, "
+                    f"{'declared' if p.noise_declared else 'default'}")
     return (f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
-            f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, residual RMS "
-            f"{format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} {unit} for "
-            f"{format_number(p.noise)} {unit} touch noise, {'declared' if p.noise_declared else 'default'}"
+            f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, {residual}"
             + (f"; {p.outliers} outliers set apart, judged on a refit without them" if p.outliers else "") + ")")
 
 

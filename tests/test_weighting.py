@@ -1,6 +1,8 @@
 """Weighted point-to-plane (GLS): the noise model, its estimation from residuals, re-weighting,
 the analytic efficiency of each estimator, and the calibrate command's noise flags."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -139,6 +141,8 @@ def test_calibrate_weighs_by_the_noise_flags(tmp_path, capsys):
     assert calibrate_cli(tmp_path, "--encoder-noise", str(encoder_deg), "--probe-step", "0.1") == 0
     out = capsys.readouterr().out
     assert "(weighted-point-to-plane)" in out and "given: encoder 5e-05 rad, retract step 0.1" in out
+    judged = re.search(r"weighted residual RMS (\S+) sigma \(limit (\S+) for the declared noise model", out)
+    assert judged and float(judged[1]) < float(judged[2]), out  # judged in sigma, not passed off as mm
 
 
 def test_calibrate_estimates_the_noise_when_not_given(tmp_path, capsys):
