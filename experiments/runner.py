@@ -4,10 +4,11 @@ Each trial (setting, seed) simulates its data set once and calibrates it with ev
 each back-end gives one row of ``DIR/runs.csv`` (setting columns, status, timings, metrics).
 :func:`.trials.run_trial` is a pure function of the :class:`~.schema.Trial` (plain, picklable
 data), so trials can run in other processes (:mod:`.engines`): ``--jobs N`` local processes, or
-the workers of a ``dask.distributed`` cluster (``--scheduler``).  Where a back-end can batch
-(``hopfield``: ``solve_batch``), the trials of one setting form one task (:func:`.trials.run_batch`) and
-that back-end solves all their problems in one call; the rows are those of solving them one by
-one (a batched row's setup and solve time are its share of the batch's).  Rows are appended and
+the workers of a ``dask.distributed`` cluster (``--scheduler``).  Up to ``--batch-size`` trials of
+one setting form one task (:func:`.trials.run_batch`, :func:`plan_tasks`): their data sets are
+simulated together, and a back-end that can batch (``hopfield``: ``solve_batch``) solves all their
+problems in one call; the rows are those of running them one by one (a batched row's setup and
+solve time are its share of the batch's).  Rows are appended and
 flushed by this process alone as they complete (a batch's back-end by back-end, also from
 ``--jobs`` workers; from a Dask cluster when its task ends), and only whole, by one run at a time
 per DIR (a lock; pool workers end with the run): a re-run into the same DIR skips the rows
@@ -37,7 +38,11 @@ from .engines import (DASK_FIX, Engine, check_device_available, check_device_opt
 from .progress import PROGRESS_EVERY_S, open_progress
 from .runs import RunsFile
 from .schema import Trial
-from .trials import Task, can_batch
+from .trials import Task
+
+SEEDS_PER_TASK = 50  # default trials of one setting per task: enough that their batched simulation
+# (and a batching back-end) runs near its per-trial floor, few enough that rows keep coming back
+# and the tasks of a sweep outnumber the workers many times (their unequal costs even out)
 
 
 def add_arguments(parser) -> None:
@@ -55,8 +60,8 @@ def add_arguments(parser) -> None:
                        ("--tls-cert", "this client's certificate"), ("--tls-key", "its private key")):
         parser.add_argument(flag, metavar="FILE", help=f"for a tls:// --scheduler: {what} (PEM)")
     parser.add_argument("--batch-size", type=int, metavar="N", help="at most N seeds of one setting per "
-                        "batched call of a back-end that batches (hopfield) [all of the setting's seeds, "
-                        "split so that every worker gets some]; 1 solves them one by one")
+                        "task: simulated together, and solved in one call by a back-end that batches "
+                        f"(hopfield) [{SEEDS_PER_TASK}, split so that every worker gets some]; 1 runs them one by one")
     parser.add_argument("--device", help="torch device of the back-ends that have one (hopfield): cpu, cuda "
                         "or cuda:N [the config's option, else cpu]")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
@@ -131,15 +136,17 @@ def pending_part(trial: Trial, done: set[str]) -> Trial | None:
 
 
 def plan_tasks(trials: Sequence[Trial], workers: int, batch_size: int | None = None) -> list[Task]:
-    """One task per trial, unless a back-end can batch: then the trials of each setting together,
-    in chunks of at most ``batch_size``, split evenly where there are fewer settings than workers."""
-    if batch_size == 1 or not any(can_batch(s) for t in trials for s in t.solvers):
+    """The trials of each setting together, in chunks of at most ``batch_size`` (default
+    SEEDS_PER_TASK; their data sets are simulated in one batch, and a back-end that can batch
+    solves their problems in one call), split evenly into smaller chunks where there would be fewer
+    tasks than workers; ``batch_size`` 1: one trial per task."""
+    if batch_size == 1:
         return [(t,) for t in trials]
     groups: dict[str, list[Trial]] = {}
     for trial in trials:
         groups.setdefault(trial.setting.setting_id, []).append(trial)
-    limit = batch_size or max(map(len, groups.values()))
-    if len(groups) < workers:
+    limit = batch_size or SEEDS_PER_TASK
+    if sum(math.ceil(len(g) / limit) for g in groups.values()) < workers:
         limit = min(limit, math.ceil(len(trials) / workers))
     tasks = []
     for group in groups.values():

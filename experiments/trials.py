@@ -14,7 +14,7 @@ import numpy as np
 from planecal.models.errors import one_line
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.problem import Problem
-from planecal.models.simulate import SimulatedDataset, simulate
+from planecal.models.simulate import SimulatedDataset, simulate, simulate_many
 from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
 from . import metrics
@@ -70,12 +70,7 @@ def batch_parts(trials: Sequence[Trial]) -> Iterator[list[dict]]:
     """The rows of :func:`run_batch` as they complete: the failed rows of settings that could not
     be prepared, then per back-end its rows of every trial, in one part where it solved them in
     one call, else one row at a time."""
-    prepared = []
-    for trial in trials:
-        try:
-            prepared.append(prepare(trial))
-        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
-            prepared.append(f"setting failed: {describe(exc)}")
+    prepared = prepare_all(trials)
     failed = [i for i, p in enumerate(prepared) if isinstance(p, str)]
     if failed:
         yield [{**_row_base(trials[i], spec), "status": FAILED, "message": prepared[i]}
@@ -101,9 +96,35 @@ def _row_base(trial: Trial, spec: SolverSpec) -> dict:
 
 
 def prepare(trial: Trial) -> Prepared:
+    """The trial's data set simulated and its problems built (raises where the setting fails)."""
+    return _prepared(trial, simulate(trial.setting.simulation_spec(trial.seed)))
+
+
+def prepare_all(trials: Sequence[Trial]) -> list[Prepared | str]:
+    """:func:`prepare` of each trial, their data sets simulated together (:func:`simulate_many`:
+    one batch of kinematics passes per round for all of them, each data set its own exactly); in
+    the place of a trial whose setting the simulator or the problem builder rejects, the reason."""
+    specs, found = {}, {}
+    for i, trial in enumerate(trials):
+        try:
+            specs[i] = trial.setting.simulation_spec(trial.seed)
+        except Exception as exc:
+            found[i] = exc
+    found.update(zip(specs, simulate_many(list(specs.values()))))
+    prepared = []
+    for i, trial in enumerate(trials):
+        try:
+            if isinstance(found[i], Exception):
+                raise found[i]
+            prepared.append(_prepared(trial, found[i]))
+        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
+            prepared.append(f"setting failed: {describe(exc)}")
+    return prepared
+
+
+def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
     setting = trial.setting
-    spec = setting.simulation_spec(trial.seed)
-    ds, noise = simulate(spec), spec.noise_model()
+    noise = ds.spec.noise_model()
     start = time.perf_counter()
     problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"],
                                                  free=setting["free"], ridge=setting["ridge"] or None, noise=noise)

@@ -1,9 +1,17 @@
 """The probe's approach to a plane (Sect. 4): from a configuration above the plane, the
 controller moves the tip toward it along the normal (a resolved-rate line in joint space,
 planned on the nominal model) until the actual tip meets the plane.  Shared by the simulator
-(random starts) and the touch planner (candidate touches on the nominal model)."""
+(random starts) and the touch planner (candidate touches on the nominal model).
+
+:func:`approach_many` runs the approaches of many requests (planes, actual robots of many
+simulated trials) in one batch of kinematics passes; each request's numbers are those
+:func:`approach` gives it alone, bit for bit (the per-plane heights are the same products on the
+same rows)."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -14,10 +22,24 @@ NEWTON_STEPS = 8
 ON_PLANE = 1e-9  # |distance| of an accepted touch from its plane (length unit)
 
 
+@dataclass(frozen=True)
+class Request:
+    """Approaches of the ``actual`` robot from the starts ``q0`` (m, n) to the plane ``normal . x =
+    offset`` (unit normal); with ``heights``, only from the starts whose actual tip is that high
+    above the plane (:func:`random_starts`' filter)."""
+
+    actual: Robot
+    normal: np.ndarray
+    offset: float
+    q0: np.ndarray
+    heights: tuple[float, float] | None = None
+
+
 def approach_direction(nominal: Robot, q0: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Joint-space direction (m, n) moving the nominal tip by -normal per unit length."""
+    """Joint-space direction (m, n) moving the nominal tip by -normal per unit length; ``normal``
+    one (3,) or one per start (m, 3)."""
     _, Jq = joint_jacobian(nominal, q0)
-    return np.einsum("mjc,c->mj", np.linalg.pinv(Jq), -normal)
+    return np.einsum("mjc,mc->mj", np.linalg.pinv(Jq), -np.broadcast_to(normal, (len(q0), 3)))
 
 
 def approach(nominal: Robot, actual: Robot, normal, offset: float, q0: np.ndarray):
@@ -25,19 +47,67 @@ def approach(nominal: Robot, actual: Robot, normal, offset: float, q0: np.ndarra
     with the ``actual`` robot: (q0, direction, travel s) of the starts that get there within the
     joint limits, moving forward and fast enough, the touch being ``q0 + s * direction``."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    lo, hi = nominal.joint_bounds
-    dq = approach_direction(nominal, q0, n)
-    keep = np.linalg.norm(dq, axis=1) < MAX_JOINT_SPEED
-    q0, dq = q0[keep], dq[keep]
-    s = forward_kinematics(actual, q0) @ n - offset
+    return approach_many(nominal, [Request(actual, n, offset, q0)])[0]
+
+
+class _Rows:
+    """The rows of many requests stacked, each request's a contiguous run (kept so by filtering);
+    ``columns``: the requests' actual parameters (P, requests), or one vector where they share it."""
+
+    def __init__(self, requests: Sequence[Request], columns: np.ndarray, q0: np.ndarray, owner: np.ndarray):
+        self.requests, self.columns, self.q0, self.owner = requests, columns, q0, owner
+        self.params = columns if columns.ndim == 1 else columns[:, owner]
+        self.normals = np.stack([r.normal for r in requests])[owner]
+        bounds = np.searchsorted(owner, np.arange(len(requests) + 1))
+        self.slices = [slice(a, b) for a, b in zip(bounds, bounds[1:])]
+
+    @classmethod
+    def of(cls, requests: Sequence[Request]) -> "_Rows":
+        actuals = {id(r.actual): r.actual for r in requests}
+        columns = (requests[0].actual.parameters if len(actuals) == 1 else
+                   np.stack([r.actual.parameters for r in requests], axis=1))
+        return cls(requests, columns, np.concatenate([r.q0 for r in requests]),
+                   np.repeat(np.arange(len(requests)), [len(r.q0) for r in requests]))
+
+    def keep(self, mask: np.ndarray) -> "_Rows":
+        return _Rows(self.requests, self.columns, self.q0[mask], self.owner[mask])
+
+    def heights(self, tips: np.ndarray) -> np.ndarray:
+        """Signed height of each row's tip above its request's plane."""
+        out = np.empty(len(tips))
+        for sl, r in zip(self.slices, self.requests):
+            out[sl] = tips[sl] @ r.normal - r.offset
+        return out
+
+    def actual_tips(self, q) -> np.ndarray:
+        return forward_kinematics(self.requests[0].actual, q, self.params)
+
+    def split(self, *arrays) -> list[tuple]:
+        return [tuple(a[sl] for a in arrays) for sl in self.slices]
+
+
+def approach_many(nominal: Robot, requests: Sequence[Request]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`approach` of every request, (q0, direction, travel s) each, in one batch of
+    kinematics passes (the actual robots share the nominal one's structure)."""
+    rows = _Rows.of(requests)
+    if any(r.heights is not None for r in requests):
+        height = rows.heights(rows.actual_tips(rows.q0))
+        band = np.array([r.heights if r.heights is not None else (-np.inf, np.inf) for r in requests])[rows.owner]
+        rows = rows.keep((height > band[:, 0]) & (height < band[:, 1]))
+    dq = approach_direction(nominal, rows.q0, rows.normals)
+    fast = np.linalg.norm(dq, axis=1) < MAX_JOINT_SPEED
+    rows, dq = rows.keep(fast), dq[fast]
+    q0 = rows.q0
+    s = rows.heights(rows.actual_tips(q0))
     for _ in range(NEWTON_STEPS):
-        tips, Ja = joint_jacobian(actual, q0 + s[:, None] * dq)
-        slope = np.einsum("c,mcj,mj->m", n, Ja, dq)
-        s = s - (tips @ n - offset) / slope
+        tips, Ja = joint_jacobian(requests[0].actual, q0 + s[:, None] * dq, rows.params)
+        slope = np.einsum("mc,mcj,mj->m", rows.normals, Ja, dq)
+        s = s - rows.heights(tips) / slope
     end = q0 + s[:, None] * dq
-    residual = forward_kinematics(actual, end) @ n - offset
-    ok = (np.abs(residual) < ON_PLANE) & (s > 0) & np.all((end >= lo) & (end <= hi), axis=1)
-    return q0[ok], dq[ok], s[ok]
+    lo, hi = nominal.joint_bounds
+    ok = (np.abs(rows.heights(rows.actual_tips(end))) < ON_PLANE) & (s > 0) & np.all((end >= lo) & (end <= hi), axis=1)
+    final = rows.keep(ok)
+    return final.split(q0[ok], dq[ok], s[ok])
 
 
 def random_starts(nominal: Robot, actual: Robot, normal, offset: float, count: int, rng,

@@ -10,6 +10,7 @@ plus probe repeatability, encoder noise and optional false triggers.  Everything
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import yaml
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .errors import InputError
 from .files import write_atomically
-from .approach import approach, approach_direction, random_starts
+from .approach import Request, approach, approach_direction, approach_many
 from .design import plan_touches
 from .kinematics import Robot
 from .noise import NoiseModel
@@ -139,14 +140,14 @@ def _record(spec: SimulationSpec, q0, dq, s, rng):
 
 def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, count, rng):
     """Joint readings of ``count`` touches on one plane from random starts, and which of them are
-    false triggers."""
+    false triggers: a generator that yields each round's :class:`.approach.Request` and is sent
+    its approaches (see :func:`simulate_many`)."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    lo, hi = nominal.joint_bounds
     found_q, found_false = [], []
     for _ in range(200):
-        q0 = random_starts(nominal, actual, n, offset, max(64, 8 * count), rng, spec.approach_range)
-        if not len(q0):
-            continue
-        q, false = _record(spec, *approach(nominal, actual, n, offset, q0), rng)
+        starts = rng.uniform(lo, hi, (max(64, 8 * count), nominal.n_joints))  # random_starts' draw
+        q, false = _record(spec, *(yield Request(actual, n, offset, starts, spec.approach_range)), rng)
         found_q.append(q)
         found_false.append(false)
         if sum(map(len, found_q)) >= count:
@@ -181,8 +182,51 @@ def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
     """Simulate a calibration data set as described by ``spec``: touches from random starts, or
     with ``design`` A / D / E at the configurations :func:`.design.plan_touches` plans on the
     nominal model (the planes' true poses as the user's approximate ones); test touches random."""
+    (found,) = simulate_many([spec])
+    if isinstance(found, Exception):
+        raise found
+    return found
+
+
+def simulate_many(specs: Sequence[SimulationSpec]) -> list[SimulatedDataset | Exception]:
+    """:func:`simulate` of every spec, each its own data set exactly (its own random stream), or in
+    its place the error it raised; the approaches of all of them (every round on every plane)
+    run together in one batch of kinematics passes per round, per nominal robot."""
+    robots: dict[str, Robot] = {}
+    nominals, runs, found = [], [], [None] * len(specs)
+    for spec in specs:
+        if isinstance(spec.robot, str) and spec.robot not in robots:
+            robots[spec.robot] = load_robot(spec.robot)
+        nominals.append(robots[spec.robot] if isinstance(spec.robot, str) else spec.robot)
+        runs.append(_simulation(spec, nominals[-1]))
+    requests = {i: r for i in range(len(runs)) if (r := _advance(runs[i], None, found, i)) is not None}
+    while requests:
+        groups: dict[int, list[int]] = {}
+        for i in requests:
+            groups.setdefault(id(nominals[i]), []).append(i)
+        answered = {}
+        for members in groups.values():
+            answered.update(zip(members, approach_many(nominals[members[0]], [requests[i] for i in members])))
+        requests = {i: r for i in requests if (r := _advance(runs[i], answered[i], found, i)) is not None}
+    return found
+
+
+def _advance(run, answer, found: list, i: int) -> Request | None:
+    """Send ``answer`` to the simulation ``run``: its next request, or None when it has ended
+    (its data set or its error then in ``found[i]``)."""
+    try:
+        return run.send(answer)
+    except StopIteration as end:
+        found[i] = end.value
+    except Exception as exc:  # a spec the simulator rejects fails alone, not its batch
+        found[i] = exc
+    return None
+
+
+def _simulation(spec: SimulationSpec, nominal: Robot):
+    """The simulation of ``spec`` as a generator: it yields the approach requests of its random
+    starts, is sent their approaches, and returns the data set."""
     rng = np.random.default_rng(spec.seed)
-    nominal = load_robot(spec.robot) if isinstance(spec.robot, str) else spec.robot
     actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed)
     true_planes = {p.label: (np.asarray(p.normal, float) / np.linalg.norm(p.normal), float(p.offset))
                    for p in spec.planes}
@@ -197,8 +241,8 @@ def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
             q, false = _probe_planned(spec, nominal, actual, plane.normal, plane.offset,
                                       plan.q[plan.labels == plane.label], rng)
             cal.append((np.full(len(q), plane.label), _read(spec, q, rng), false))
-        q, false = (_probe_plane(spec, nominal, actual, plane.normal, plane.offset, per_plane, rng) if per_plane
-                    else (np.empty((0, nominal.n_joints)), np.zeros(0, bool)))
+        q, false = ((yield from _probe_plane(spec, nominal, actual, plane.normal, plane.offset, per_plane, rng))
+                    if per_plane else (np.empty((0, nominal.n_joints)), np.zeros(0, bool)))
         q = _read(spec, q, rng)
         split = spec.touches_per_plane if plan is None else 0
         order = rng.permutation(per_plane)

@@ -139,7 +139,8 @@ def test_plan_tasks_batches_per_setting_and_feeds_every_worker(tmp_path):
     assert sizes(runner.plan_tasks(trials, 1, batch_size=2)) == [1, 2, 2, 1, 2, 2]
     assert sizes(runner.plan_tasks(trials, 1, batch_size=1)) == [1] * 10
     lm_only = load_config(write_config(tmp_path, text=LM_ONLY)).trials()
-    assert sizes(runner.plan_tasks(lm_only, 1)) == [1] * 6  # nothing batches: one trial per task
+    assert sizes(runner.plan_tasks(lm_only, 1)) == [3, 3]  # nothing batches: still simulated per setting
+    assert sizes(runner.plan_tasks(lm_only, 4)) == [1, 2, 1, 2]
 
 
 def test_dask_local_cluster_gives_the_serial_rows(tmp_path, one_by_one, capsys):
