@@ -15,9 +15,53 @@ from planecal.models.planes import touch_rows
 from planecal.models.problem import Problem, build_problem
 
 
-def position_errors(estimated: Robot, actual: Robot, q) -> np.ndarray:
-    """Tip position error (m, 3) of the estimated model against the actual robot."""
-    return forward_kinematics(estimated, q) - forward_kinematics(actual, q)
+class Tips:
+    """:func:`forward_kinematics` remembered per (robot, configurations) pair of objects, so the
+    metrics of one result share one pass per pair: ``tips(robot, q)``; ``prefetch(robot, qs)``
+    evaluates several configuration sets of one robot in a single pass (the same numbers: each
+    configuration's tip is computed alone).  ``shared``: a memo to read first (a trial's actual
+    and nominal robots, shared by every back-end's row)."""
+
+    def __init__(self, shared: "Tips | None" = None):
+        self.memo: dict[tuple[int, int], tuple] = {}
+        self.shared = shared
+        self.touch_rows = shared.touch_rows if shared else _memoised(touch_rows)
+
+    def __call__(self, robot: Robot, q) -> np.ndarray:
+        key = (id(robot), id(q))
+        for memo in (self.memo, self.shared.memo if self.shared else {}):
+            if key in memo:
+                return memo[key][0]
+        self.prefetch(robot, [q])
+        return self.memo[key][0]
+
+    def prefetch(self, robot: Robot, qs) -> None:
+        qs = [q for q in qs if (id(robot), id(q)) not in self.memo]
+        if not qs:
+            return
+        tips = forward_kinematics(robot, np.concatenate([np.atleast_2d(q) for q in qs]))
+        for q, part in zip(qs, np.split(tips, np.cumsum([len(np.atleast_2d(q)) for q in qs])[:-1])):
+            self.put(robot, q, part)
+
+    def put(self, robot: Robot, q, tips: np.ndarray) -> None:
+        self.memo[(id(robot), id(q))] = (tips, robot, q)  # the objects held: their ids stay theirs
+
+
+def _memoised(fn):
+    """``fn(obj)`` remembered per object (held, so its id stays its own)."""
+    memo = {}
+
+    def call(obj):
+        if id(obj) not in memo:
+            memo[id(obj)] = (fn(obj), obj)
+        return memo[id(obj)][0]
+    return call
+
+
+def position_errors(estimated: Robot, actual: Robot, q, tips=forward_kinematics) -> np.ndarray:
+    """Tip position error (m, 3) of the estimated model against the actual robot (``tips``: a
+    :class:`Tips` where the metrics of one result share their passes)."""
+    return tips(estimated, q) - tips(actual, q)
 
 
 def rms(values) -> float:
@@ -28,10 +72,12 @@ def rms(values) -> float:
 def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) -> np.ndarray:
     """Signed distance of each touch's predicted tip from its plane: the given ``{label: (normal,
     offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches.
-    ``tips``: the touches' tips with ``robot``, where known."""
-    tips = forward_kinematics(robot, touches.q) if tips is None else tips
+    ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips`, where known."""
+    rows_of = tips.touch_rows(touches) if isinstance(tips, Tips) else touch_rows(touches)
+    if tips is None or callable(tips):
+        tips = (tips or forward_kinematics)(robot, touches.q)
     out = np.empty(len(touches))
-    for label, rows in touch_rows(touches).items():
+    for label, rows in rows_of.items():
         normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
         out[rows] = tips[rows] @ normal - offset
     return out
@@ -51,25 +97,28 @@ def _identifiable_basis(problem: Problem):
 ALIGNMENT_ITERATIONS, ALIGNMENT_TOLERANCE = 30, 1e-12
 
 
-def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q) -> np.ndarray:
+def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips=None) -> np.ndarray:
     """The estimate's tips on ``q`` after one joint nonlinear alignment to the truth, fitted on the
     configurations ``align_q``: over exactly what plane data cannot fix, a translation of every
     tip, the parameter directions the identifiability analysis finds unidentifiable (d1, the d2/d3
     split, alpha6, ...), and where no gauge fixes it the length scale (all lengths times s scale
     every tip by s, exactly).  Minimises sum |s FK(p + D c, align_q) + t - FK(truth, align_q)|^2
     over (c, t, s) by Gauss-Newton; the moves reachable from p and from p + D c' (or s' p) are the
-    same, so an estimate moved along any of them scores the same."""
+    same, so an estimate moved along any of them scores the same.  ``tips``: a :class:`Tips`
+    (it is given the estimate's tips on ``align_q``, which the first iteration computes)."""
     identified, null = _identifiable_basis(problem_all)
     D = null * problem_all.param_scale[:, None]  # physical units, every parameter
     with_scale = not scale_observable(problem_all, identified)
-    target = forward_kinematics(actual, align_q)
+    target = (tips or forward_kinematics)(actual, align_q)
     p0, c, t, s = estimated.parameters, np.zeros(D.shape[1]), np.zeros(3), 1.0
-    for _ in range(ALIGNMENT_ITERATIONS):
-        tips, J = tip_jacobian(estimated, align_q, p0 + D @ c)
-        residual = (s * tips + t - target).ravel()
-        columns = [s * (J.reshape(-1, J.shape[2]) @ D), np.tile(np.eye(3), (len(tips), 1))]
+    for k in range(ALIGNMENT_ITERATIONS):
+        tips_at, J = tip_jacobian(estimated, align_q, p0 + D @ c)
+        if k == 0 and tips is not None:
+            tips.put(estimated, align_q, tips_at)
+        residual = (s * tips_at + t - target).ravel()
+        columns = [s * (J.reshape(-1, J.shape[2]) @ D), np.tile(np.eye(3), (len(tips_at), 1))]
         if with_scale:
-            columns.append(tips.reshape(-1, 1))
+            columns.append(tips_at.reshape(-1, 1))
         step = np.linalg.lstsq(np.hstack(columns), -residual, rcond=None)[0]
         c, t = c + step[:D.shape[1]], t + step[D.shape[1]:D.shape[1] + 3]
         s = s + step[-1] if with_scale else s
@@ -78,21 +127,23 @@ def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q,
     return s * forward_kinematics(estimated, q, p0 + D @ c) + t
 
 
-def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None) -> float:
+def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None,
+                              tips=None) -> float:
     """RMS tip position error on ``q`` after the alignment of :func:`aligned_tips` fitted on
     ``align_q`` (configurations apart from ``q``; default ``q`` itself): the part of the position
-    error that calibration from these touches is answerable for."""
-    aligned = aligned_tips(problem_all, estimated, actual, q if align_q is None else align_q, q)
-    return rms(aligned - forward_kinematics(actual, q))
+    error that calibration from these touches is answerable for.  ``tips``: a :class:`Tips`."""
+    aligned = aligned_tips(problem_all, estimated, actual, q if align_q is None else align_q, q, tips)
+    return rms(aligned - (tips or forward_kinematics)(actual, q))
 
 
-def translation_removed_rms(estimated: Robot, actual: Robot, q, align_q) -> float:
+def translation_removed_rms(estimated: Robot, actual: Robot, q, align_q, tips=forward_kinematics) -> float:
     """RMS raw tip error on ``q`` after removing the mean translation found on ``align_q``."""
-    shift = np.mean(forward_kinematics(actual, align_q) - forward_kinematics(estimated, align_q), axis=0)
-    return rms(position_errors(estimated, actual, q) + shift)
+    shift = np.mean(tips(actual, align_q) - tips(estimated, align_q), axis=0)
+    return rms(position_errors(estimated, actual, q, tips) + shift)
 
 
-def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual: Robot) -> dict[str, float]:
+def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual: Robot,
+                                 tips=forward_kinematics) -> dict[str, float]:
     """Error of the identified parameters on the identifiable subspace, absolute (scaled units:
     length units, angles times reach) and relative to the size of the induced error there, and
     per class: the norm of its length components (length unit) and of its angle components
@@ -105,7 +156,7 @@ def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual:
     nominal = problem_all.p0
     p = estimated.parameters.copy()
     if not scale_observable(problem_all, V):
-        scale = 1.0 + length_scale_error(estimated, actual, problem_all.touches.q)
+        scale = 1.0 + length_scale_error(estimated, actual, problem_all.touches.q, tips)
         if scale > 0:  # (a collapsed estimate has scale 0)
             p[estimated.is_length] /= scale
     error = P @ ((p - actual.parameters) / problem_all.param_scale)
@@ -140,11 +191,11 @@ def axis_of(normal, tolerance: float = 1e-9) -> int | None:
     return k if abs(normal[k]) > 1 - tolerance else None
 
 
-def reference_planes(robot: Robot, touches: TouchSet, planes) -> dict[str, tuple[np.ndarray, float]]:
+def reference_planes(robot: Robot, touches: TouchSet, planes, tips=forward_kinematics) -> dict[str, tuple[np.ndarray, float]]:
     """Each touched plane ``{label: (unit normal, offset)}`` as ``robot`` places it from
     ``touches``: the known normal of ``planes`` (a PlaneSet) with the mean offset, or the
     best-fit plane where the normal is unknown."""
-    tips = forward_kinematics(robot, touches.q)
+    tips = tips(robot, touches.q)
     out = {}
     for label in dict.fromkeys(touches.labels):
         rows = tips[touches.labels == label]
@@ -164,17 +215,19 @@ def axis_deviations(robot: Robot, touches: TouchSet, reference) -> np.ndarray:
     return deviation * sign
 
 
-def table3_statistics(before: Robot, after: Robot, test_touches: TouchSet, reference) -> dict[str, float]:
+def table3_statistics(before: Robot, after: Robot, test_touches: TouchSet, reference, tips=None) -> dict[str, float]:
     """The paper's Table 3 on test touches: avg, stdev and max of |dx|, |dy|, |dz| before and after
     calibration, against ``reference`` planes (see :func:`reference_planes`); NaN where no test
     touch lies on a plane perpendicular to that axis.  Keys ``before_avg_dx`` ... ``after_max_dz``."""
     out = {f"{stage}_{stat}_d{a}": float("nan") for stage in TABLE3_STAGES for stat in TABLE3_STATS for a in AXES}
     if not len(test_touches):
         return out
-    axis = np.array([-1 if axis_of(reference[label][0]) is None else axis_of(reference[label][0])
-                     for label in test_touches.labels])
+    axis = np.empty(len(test_touches), dtype=int)
+    for label, rows in (tips.touch_rows if isinstance(tips, Tips) else touch_rows)(test_touches).items():
+        k = axis_of(reference[label][0])
+        axis[rows] = -1 if k is None else k
     for stage, robot in zip(TABLE3_STAGES, (before, after)):
-        deviation = np.abs(plane_deviations(robot, test_touches, reference))
+        deviation = np.abs(plane_deviations(robot, test_touches, reference, tips))
         for k, a in enumerate(AXES):
             values = deviation[axis == k]
             if len(values):
@@ -184,20 +237,20 @@ def table3_statistics(before: Robot, after: Robot, test_touches: TouchSet, refer
     return out
 
 
-def heldout_deviation(robot: Robot, test_touches: TouchSet, reference) -> tuple[float, float]:
+def heldout_deviation(robot: Robot, test_touches: TouchSet, reference, tips=None) -> tuple[float, float]:
     """RMS and max |deviation| of held-out touches from the reference planes (NaN if none)."""
     if not len(test_touches):
         return float("nan"), float("nan")
-    deviation = plane_deviations(robot, test_touches, reference)
+    deviation = plane_deviations(robot, test_touches, reference, tips)
     return rms(deviation), float(np.abs(deviation).max())
 
 
-def length_scale_error(estimated: Robot, actual: Robot, q) -> float:
+def length_scale_error(estimated: Robot, actual: Robot, q, tips=forward_kinematics) -> float:
     """Relative error of the overall length scale, s - 1, from the distances between the tips
     of consecutive configurations ``q``: s = sum(d_est d_act) / sum(d_act^2).  Distances ignore
     what plane data cannot fix anyway (the base height d1, the d2/d3 split, alpha6), so this is
     the scale error alone, which no plane data can fix without a gauge."""
-    est, act = (np.linalg.norm(np.diff(forward_kinematics(robot, q), axis=0), axis=1) for robot in (estimated, actual))
+    est, act = (np.linalg.norm(np.diff(tips(robot, q), axis=0), axis=1) for robot in (estimated, actual))
     return float(est @ act / (act @ act) - 1.0)
 
 

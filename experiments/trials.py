@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -51,6 +51,7 @@ class Prepared:
     problem: Problem
     problem_all: Problem
     shared: dict
+    tips: metrics.Tips = field(default_factory=metrics.Tips)  # the actual and nominal robots' tips
 
 
 def run_trial(trial: Trial) -> list[dict]:
@@ -213,21 +214,26 @@ def score(prepared: Prepared, result: Result) -> dict:
     """Every metric of one back-end's result (the same functions for every back-end)."""
     ds, problem, full = prepared.dataset, prepared.problem, prepared.problem_all
     est = result.robot
-    reference = metrics.reference_planes(est, ds.touches, ds.planes)
-    heldout_before = metrics.heldout_deviation(ds.nominal, ds.test_touches, reference)
-    heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference)
+    prepared.tips.prefetch(ds.actual, [ds.test_q, ds.align_q, ds.touches.q])  # once per trial
+    prepared.tips.prefetch(ds.nominal, [ds.touches.q, ds.test_touches.q])
+    tips = metrics.Tips(prepared.tips)
+    tips.prefetch(est, [ds.touches.q, ds.test_touches.q, ds.test_q])
+    reference = metrics.reference_planes(est, ds.touches, ds.planes, tips)
+    heldout_before = metrics.heldout_deviation(ds.nominal, ds.test_touches, reference, tips)
+    heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference, tips)
     return {
-        **metrics.identifiable_parameter_error(full, est, ds.actual),
-        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, ds.align_q),
-        "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q)),
-        "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q),
-        "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q),
+        **metrics.identifiable_parameter_error(full, est, ds.actual, tips),
+        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, ds.align_q, tips),
+        "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q, tips)),
+        "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q,
+                                                                            tips),
+        "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q, tips),
         "length_ratio": problem.length_ratio(result.x),
-        "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference)),
-        "cal_rms_after": metrics.rms(metrics.plane_deviations(est, ds.touches, reference)),
+        "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference, tips)),
+        "cal_rms_after": metrics.rms(metrics.plane_deviations(est, ds.touches, reference, tips)),
         "heldout_rms_before": heldout_before[0], "heldout_max_before": heldout_before[1],
         "heldout_rms_after": heldout_after[0], "heldout_max_after": heldout_after[1],
-        **metrics.table3_statistics(ds.nominal, est, ds.test_touches, reference),
+        **metrics.table3_statistics(ds.nominal, est, ds.test_touches, reference, tips),
         "identified": json.dumps({k: float(v) for k, v in problem.parameter_errors(result.x).items()}),
     }
 
