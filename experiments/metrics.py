@@ -317,21 +317,24 @@ def touch_noise_variance(actual: Robot, touches: TouchSet, normals, noise: Noise
     return noise.variance(Jq, normals)
 
 
-def _true_normals(touches: TouchSet, true_normals) -> np.ndarray:
+def true_normals_of(touches: TouchSet, true_normals) -> np.ndarray:
     return np.array([true_normals[label] for label in touches.labels])
 
 
 def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, planes, true_normals,
-                     noise: NoiseModel) -> float:
+                     noise: NoiseModel, variance=None) -> float:
     """Cramér-Rao bound on E|param_error|^2 (scaled units squared) for the identifiable parameter
     combinations of ``problem_all``, from the point-to-plane Fisher information at the truth
     (``actual`` robot, ``planes`` as the user knows them: known normals/offsets, gauges).
-    ``true_normals`` maps each plane label to its true unit normal."""
+    ``true_normals`` maps each plane label to its true unit normal; ``variance``: the touches'
+    :func:`touch_noise_variance`, where known."""
     truth = build_problem(actual, planes, touches, "point-to-plane", free="all")
     J = truth.jacobian(truth.x0)
     k = truth.n_params
     Jp = J[:, :k] / truth.param_scale * problem_all.param_scale
-    weight = 1.0 / np.sqrt(touch_noise_variance(actual, touches, _true_normals(touches, true_normals), noise))
+    if variance is None:
+        variance = touch_noise_variance(actual, touches, true_normals_of(touches, true_normals), noise)
+    weight = 1.0 / np.sqrt(variance)
     Jp = project_out(Jp * weight[:, None], J[:, k:] * weight[:, None])
     V, _ = _identifiable_basis(problem_all)
     A = Jp @ V
@@ -342,12 +345,13 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
 
 
 def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_normals,
-                    noise: NoiseModel) -> float:
+                    noise: NoiseModel, variance=None) -> float:
     """The mean squared ``param_error`` that ``problem``'s estimator (its formulation, free set and
     ridge, linearised at the truth) predicts under ``noise``: E|V' E dx|^2 with dx = -(J'J +
     Lambda)^-1 J' M e, M the map from the touches' plane-distance noise e (standardised) to the
     residuals, E placing the free parameters among all.  Exact for any noise of those second
-    moments (the estimator is linear to first order); NaN above ANALYTIC_MAX_TOUCHES touches."""
+    moments (the estimator is linear to first order); NaN above ANALYTIC_MAX_TOUCHES touches.
+    ``variance``: the touches' :func:`touch_noise_variance`, where known."""
     touches = problem.touches
     if len(touches) > ANALYTIC_MAX_TOUCHES:
         return float("nan")
@@ -356,18 +360,39 @@ def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_
                     noise=problem.noise)
     x = truth.x0
     tips = forward_kinematics(actual, touches.q)
-    normals = _true_normals(touches, true_normals)
-    sigma = np.sqrt(touch_noise_variance(actual, touches, normals, noise))
+    normals = true_normals_of(touches, true_normals)
+    sigma = np.sqrt(touch_noise_variance(actual, touches, normals, noise) if variance is None else variance)
     plane_normals, offsets = truth.plane_state(x[truth.n_params:])
     base = truth.residual_from_tips(tips.T, plane_normals, offsets)
-    M = np.empty((len(base), len(touches)))
-    for i in range(len(touches)):  # the residuals are affine in each tip: one column per touch
+    M = np.zeros((len(base), len(touches)))  # the residuals are affine in each tip: one column per touch,
+    reads = truth.formulation_rule.touches_read()  # the change of the rows that read it when it alone moves
+    rows = np.arange(len(base))
+    for moving in _unshared(reads, len(touches)):  # touches no residual reads two of: they move together
         moved = tips.copy()
-        moved[i] += sigma[i] * normals[i]
-        M[:, i] = truth.residual_from_tips(moved.T, plane_normals, offsets) - base
+        moved[moving] += sigma[moving, None] * normals[moving]
+        change = truth.residual_from_tips(moved.T, plane_normals, offsets) - base
+        for read in reads.T:
+            hit = moving[read]
+            M[rows[hit], read[hit]] = change[hit]
     J = truth.jacobian(x)
     gain = -np.linalg.lstsq(J.T @ J + np.diag(truth.ridge), J.T @ M, rcond=None)[0][:truth.n_params]
     V, _ = _identifiable_basis(problem_all)
     placed = np.zeros((problem_all.n_params, len(touches)))
     placed[[problem_all.free_names.index(n) for n in truth.free_names]] = gain
     return float(np.sum((V.T @ placed) ** 2))
+
+
+def _unshared(reads: np.ndarray, count: int) -> list[np.ndarray]:
+    """Masks over ``count`` touches that cover them all, no residual row (``reads``: the touches
+    each reads) reading two touches of one mask: a greedy colouring of the touches."""
+    if reads.shape[1] == 1:
+        return [np.ones(count, dtype=bool)]
+    neighbours: list[set[int]] = [set() for _ in range(count)]
+    for row in reads.tolist():
+        for a in row:
+            neighbours[a].update(b for b in row if b != a)
+    colour = np.full(count, -1)
+    for touch in range(count):
+        taken = {colour[b] for b in neighbours[touch]}
+        colour[touch] = next(c for c in range(count) if c not in taken)
+    return [colour == c for c in range(colour.max() + 1)]

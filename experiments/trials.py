@@ -133,8 +133,10 @@ def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names
     true_normals = {k: n for k, (n, _) in ds.true_planes.items()}
-    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise)
-    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise)
+    variance = metrics.touch_noise_variance(ds.actual, ds.touches, metrics.true_normals_of(ds.touches, true_normals),
+                                            noise)  # of the touches both problems hold
+    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance)
+    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance)
                  if problem.formulation in metrics.AFFINE_IN_TIPS else float("nan"))
     shared = {
         "build_time": build_time, "n_touches": len(ds.touches), "n_unknowns": problem.n_unknowns,

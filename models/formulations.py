@@ -85,6 +85,11 @@ class Formulation:
         """Symmetry directions besides length scaling, as (name, v, J v) triples."""
         return []
 
+    def touches_read(self) -> np.ndarray:
+        """(N, k) the touches whose tips each residual reads (of a formulation whose residuals are
+        elementwise in the tips: each row computed from its own touches' columns alone)."""
+        raise NotImplementedError
+
 
 class AlignedDifference(Formulation):
     """Eq. 7: along a known normal, the difference of consecutive touches of a plane (the offset
@@ -114,6 +119,9 @@ class AlignedDifference(Formulation):
     @property
     def n_residuals(self) -> int:
         return len(self.pair_first)
+
+    def touches_read(self) -> np.ndarray:
+        return np.column_stack([self.pair_first, self.pair_second])
 
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
         return xp.concat([xp.sum_rows(self.pair_normals * (P[:, self.pair_second] - P[:, self.pair_first]))
@@ -194,6 +202,9 @@ class PointToPlane(Formulation):
     @property
     def n_residuals(self) -> int:
         return len(self.layout.touch_group)
+
+    def touches_read(self) -> np.ndarray:
+        return np.arange(len(self.layout.touch_group))[:, None]  # the residuals are in touch order
 
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
         rows = []

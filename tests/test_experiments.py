@@ -140,21 +140,21 @@ def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
 def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
     config = write_config(tmp_path, TINY.format(seeds=2, extra=""))
     out = tmp_path / "out"
-    real, calls = trials.run_trial, []
+    real, calls = trials.solve_and_score, []
 
-    def interrupted(trial):
-        if len(calls) == 2:
+    def interrupted(*args):
+        if len(calls) == 4:
             raise KeyboardInterrupt
-        calls.append(trial)
-        return real(trial)
+        calls.append(args)
+        return real(*args)
 
-    monkeypatch.setattr(trials, "run_trial", interrupted)
-    assert run(config, out) == 130  # Ctrl-C after two of the four trials
+    monkeypatch.setattr(trials, "solve_and_score", interrupted)
+    assert run(config, out) == 130  # Ctrl-C after four of the eight rows
     assert len(read_rows(out)) == 4
     with open(out / "runs.csv", "a") as handle:  # and a row torn by a crash mid-write
         handle.write("aligned,puma560-paper,X Y Z,,3,12,6")
     first = (out / "runs.csv").read_text().splitlines()[:5]
-    monkeypatch.setattr(trials, "run_trial", real)
+    monkeypatch.setattr(trials, "solve_and_score", real)
     assert run(config, out) == 0
     rows = read_rows(out)
     assert len(rows) == 8 and len({r["row_id"] for r in rows}) == 8
