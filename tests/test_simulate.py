@@ -7,7 +7,7 @@ from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.robots import load_robot
-from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
+from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate, simulate_many
 
 
 def signed_distances(ds, touches):
@@ -72,3 +72,24 @@ def test_written_files_load_back(tmp_path, paper_data_gauge):
     assert planes.gauges == ds.planes.gauges and planes.planes["X"].offset is None
     assert load_robot(paths["robot.yaml"]).name == "puma560-paper"
     assert "induced_errors" in paths["truth.yaml"].read_text()
+
+
+def test_a_batch_of_simulations_is_each_simulation_alone():
+    """simulate_many answers every spec's approaches in one batch per round: each data set must be
+    the one simulating it alone gives, bit for bit, and a spec that fails fails alone."""
+    specs = [paper_spec(seed=1, touches_per_plane=6, test_touches_per_plane=2, encoder_noise=1e-4,
+                        probe_repeatability=0.01, false_trigger_rate=0.2),
+             paper_spec(gauge=True, seed=2, touches_per_plane=4),
+             SimulationSpec(planes=(SimulatedPlane("far", (0.0, 0.0, 1.0), 1e5),), touches_per_plane=3),
+             paper_spec(seed=3, touches_per_plane=5, length_error=0.5)]
+    batch = simulate_many(specs)
+    assert isinstance(batch[2], InputError) and "could only place 0 of 3" in str(batch[2])
+    for spec, together in zip(specs[:2] + specs[3:], batch[:2] + batch[3:]):
+        alone = simulate(spec)
+        for name in ("touches", "test_touches"):
+            assert np.array_equal(getattr(alone, name).q, getattr(together, name).q)
+            assert list(getattr(alone, name).labels) == list(getattr(together, name).labels)
+        for name in ("test_q", "align_q", "false_trigger"):
+            assert np.array_equal(getattr(alone, name), getattr(together, name))
+        assert np.array_equal(alone.actual.parameters, together.actual.parameters)
+    assert batch[0].false_trigger.any()

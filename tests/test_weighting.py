@@ -129,6 +129,27 @@ def test_predicted_trace_matches_monte_carlo_for_correlated_differences():
     assert 0.8 < np.mean(np.square(errors)) / predicted < 1.25
 
 
+@pytest.mark.parametrize("formulation", ["aligned-difference", "point-to-plane", "weighted-point-to-plane"])
+def test_touches_read_are_the_rows_a_touch_moves(formulation):
+    """predicted_trace moves the touches of one unshared group together: that gives each touch's
+    column only if moving a touch changes exactly the residual rows that read it."""
+    ds = simulate(paper_spec(gauge=True, seed=4, touches_per_plane=5, encoder_noise=1e-4))
+    problem = build_problem(ds.nominal, ds.planes, ds.touches, formulation, noise=ds.spec.noise_model())
+    tips = 100.0 * np.random.default_rng(0).normal(size=(len(ds.touches), 3))
+    normals, offsets = problem.plane_state(problem.x0[problem.n_params:])
+    base = problem.residual_from_tips(tips.T, normals, offsets)
+    reads = problem.formulation_rule.touches_read()
+    for i in range(len(tips)):
+        moved = tips.copy()
+        moved[i] += 0.5
+        changed = problem.residual_from_tips(moved.T, normals, offsets) != base
+        assert np.array_equal(np.flatnonzero(changed), np.flatnonzero((reads == i).any(axis=1)))
+    groups = metrics._unshared(reads, len(tips))
+    assert np.array_equal(np.sum(groups, axis=0), np.ones(len(tips)))  # every touch in one group
+    assert all(np.sum(g[reads], axis=1).max() == 1 for g in groups)  # no row reads two of a group
+    assert len(groups) == (1 if reads.shape[1] == 1 else 2)
+
+
 def calibrate_cli(tmp_path, *flags):
     ds = simulate(paper_spec(gauge=True, seed=3, touches_per_plane=30, encoder_noise=5e-5))
     paths = ds.write(tmp_path)
