@@ -29,7 +29,10 @@ COMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, with the arguments of ``command`` only (every command's
+    where None): the others are listed by name and help, so their modules (and what their help
+    texts read) are not loaded for a command that does not use them."""
     parser = argparse.ArgumentParser(prog="planecal", description="Robot kinematic calibration from plane "
                                      "constraints (Zhong & Lewis, ICRA 1995).")
     from .provenance import planecal_version
@@ -39,8 +42,15 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         cmd = sub.add_parser(name, help=help_text, description=help_text)
         cmd.set_defaults(module=module)
-        importlib.import_module(module).add_arguments(cmd)
+        if command in (None, name):
+            importlib.import_module(module).add_arguments(cmd)
     return parser
+
+
+def command_named(argv: list[str]) -> str:
+    """The command of ``argv``: its first word that is not an option (the top level's options
+    take no value), or "" where there is none (``--help``, ``--version``)."""
+    return next((word for word in argv if not word.startswith("-")), "")
 
 
 def main(argv=None) -> int:
@@ -48,7 +58,7 @@ def main(argv=None) -> int:
     warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are held back and
     shown only when the command succeeds.  Output cut short by its reader (``| head``) ends quietly."""
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    args = build_parser().parse_args(argv)
+    args = build_parser(command_named(argv)).parse_args(argv)
     args.command_line = shlex.join(["planecal", *argv])  # for the provenance of what it writes
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("default")

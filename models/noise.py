@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from .checks import expect_number
 from .errors import InputError
@@ -82,9 +81,11 @@ def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseMo
         raise InputError(f"{dof} residual degrees of freedom are too few to estimate the two noise components "
                          f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (--encoder-noise, "
                          "--probe-step, --repeatability)", field="noise")
+    from scipy.optimize import nnls  # scipy.optimize costs a third of a second to import: only here
+
     A = np.column_stack([gain, np.ones(N)]) * (dof / N)
     scale = np.abs(A).max(axis=0)
-    (a, b), _ = scipy.optimize.nnls(A / scale, np.asarray(residuals, dtype=float) ** 2)
+    (a, b), _ = nnls(A / scale, np.asarray(residuals, dtype=float) ** 2)
     a, b = a / scale[0], b / scale[1]
     if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
         b = 1e-6 * float(np.mean(a * gain))

@@ -1,5 +1,5 @@
 """The command line loads only what a command needs: ``--help`` and a calibration with lm import
-neither torch nor cvxpy (nor casadi, nor matplotlib without --report), checked in a fresh
+neither torch nor cvxpy (nor casadi, nor matplotlib without --report, nor scipy.optimize), checked in a fresh
 interpreter so no other test's imports count."""
 
 import json
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "cvxpy", "casadi", "matplotlib")
+HEAVY = ("torch", "cvxpy", "casadi", "matplotlib", "scipy.optimize")
 
 PROBE = """
 import json, sys
