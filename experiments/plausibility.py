@@ -176,9 +176,7 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
     judged = (problem, r[~flagged], flagged, x)
     for _ in range(SCREEN_ROUNDS):
         try:
-            sub = Problem(problem.robot, problem.planes, touches.subset(np.flatnonzero(~flagged)), problem.formulation,
-                          problem.free_names, dict(zip(problem.free_names, problem.ridge[:problem.n_params])), None,
-                          noise=problem.noise)
+            sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), judged[3])
         except InputError:
             break
         result = solver.solve(sub)
@@ -192,6 +190,22 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
             break
         flagged = again
     return judged
+
+
+def warm_subproblem(problem: Problem, kept: TouchSet, x) -> Problem:
+    """``problem`` on the touches ``kept``, same free set and ridge, its back-ends starting from
+    ``x`` (a fit of ``problem`` or of an earlier subset: the minimum moves only by what the
+    removed touches pulled, so a few iterations reach it instead of a climb from nominal), with
+    a weighted formulation's weights evaluated there.  The planes keep ``problem``'s groups, so
+    ``x`` means the same planes, where ``kept`` touches every one of them; else the subset's
+    own groups and the nominal start."""
+    shared = np.array_equal(np.unique(kept.labels), np.unique(problem.touches.labels))
+    sub = Problem(problem.robot, problem.planes, kept, problem.formulation, problem.free_names,
+                  dict(zip(problem.free_names, problem.ridge[:problem.n_params])), None,
+                  problem.groups if shared else None, problem.noise)
+    if not shared:
+        return sub
+    return sub.started_at(x).reweighted(x)[0]
 
 
 def check_result(problem: Problem, result: Result, priors: PriorScales, noise: float, solver: Solver, *,

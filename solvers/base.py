@@ -177,14 +177,16 @@ MAX_REWEIGHTS = 3
 def settle_weights(solver: Solver, problem: Problem, result: Result) -> Result:
     """For a problem weighted by a noise model (weights evaluated at its start): re-evaluate the
     weights at the result and solve again with them while some touch's standard deviation moved
-    by more than REWEIGHT_TOLERANCE (at most MAX_REWEIGHTS times); ``info['reweights']`` counts
-    the re-solves, whose times add to the result's."""
+    by more than REWEIGHT_TOLERANCE (at most MAX_REWEIGHTS times), each re-solve starting from the
+    result it reweights (the weights move the minimum only a little: a few iterations, not a
+    climb from the start again); ``info['reweights']`` counts the re-solves, whose times add to
+    the result's."""
     reweights = 0
     while problem.is_weighted and result.ok and reweights < MAX_REWEIGHTS:
         reweighted, change = problem.reweighted(result.x)
         if change <= REWEIGHT_TOLERANCE:
             break
-        problem, reweights, before = reweighted, reweights + 1, result
+        problem, reweights, before = reweighted.started_at(result.x), reweights + 1, result
         result = solver.solve_once(problem)
         result.setup_time += before.setup_time
         result.solve_time += before.solve_time
