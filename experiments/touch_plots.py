@@ -63,6 +63,7 @@ PER_TOUCH = {
 # Back-ends agree to plotting precision where their after-calibration curves differ by less than
 # this fraction of the curve's range (a fraction of a pixel at the saved size).
 PLOT_PRECISION = 2e-3
+MARGINS = {"left": 0.09, "right": 0.975, "bottom": 0.2, "top": 0.9, "hspace": 0.1}  # of the 8 x 6.6 in figure
 
 
 def _calibrated(ds, row):
@@ -160,6 +161,8 @@ def _before_after(path, title, caption, x, before, after, labels, axis_names, yl
     fig.legend(*top.get_legend_handles_labels(), loc="lower center", ncol=2, frameon=False,
                bbox_to_anchor=(0.5, 0.075))
     fig.text(0.02, 0.01, "\n".join(textwrap.wrap(caption, 130)), fontsize=7.5, color="0.25", va="bottom")
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    # fixed margins where tight_layout's measuring draw cost a third of the figure's time: the
+    # tick labels are plain numbers of a few digits (_unit_for), the title at most two lines
+    fig.subplots_adjust(**MARGINS)
     fig.savefig(path)
     plt.close(fig)
