@@ -154,9 +154,10 @@ class Findings:
 
 # -- computing ------------------------------------------------------------------------------------
 
-def plane_residuals(robot: Robot, planes, touches: TouchSet) -> np.ndarray:
-    """Signed distance of each touch's tip from its plane fitted to these touches."""
-    tips = forward_kinematics(robot, touches.q)
+def plane_residuals(robot: Robot, planes, touches: TouchSet, tips=None) -> np.ndarray:
+    """Signed distance of each touch's tip from its plane fitted to these touches; ``tips``: the
+    touches' tips with ``robot``, where known."""
+    tips = forward_kinematics(robot, touches.q) if tips is None else tips
     return plane_deviations(robot, touches, fit_planes(robot, planes, touches, tips), tips)
 
 
@@ -334,8 +335,10 @@ def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findi
     :func:`screen`; False: in-sample only, no refit)."""
     problem, result, robot = calibration.problem, calibration.result, calibration.robot
     cov, sigma, dof = covariance(problem, result.x, map_noise(calibration))
-    before = plane_residuals(robot, calibration.planes, calibration.touches)
-    after = plane_residuals(result.robot, calibration.planes, calibration.touches)
+    # the tips of the analysis at nominal and of the solver's last evaluation, where they are at hand
+    full = calibration.problem_all
+    before = plane_residuals(robot, calibration.planes, calibration.touches, full.tips(full.x0))
+    after = plane_residuals(result.robot, calibration.planes, calibration.touches, problem.tips(result.x))
     screened, flagged, sigma_kept = screen(calibration, after, refit)
     texts = calibration.identifiability.unidentifiable
     structural = structural_jacobian(calibration.problem_all)[0] if texts else None

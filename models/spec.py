@@ -65,9 +65,7 @@ class Problem:
         self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
         self.free_names = list(free_names)
         self.p0 = robot.parameters
-        # the residuals and factors last evaluated: a solver ends at one of its last two points, and
-        # the shared checks, the covariance and the report then reuse them (the start's is kept too)
-        self._residuals, self._factors = Memo(3), Memo(4)
+        self._forget()
         self.start = None
         self.reach = robot.reach
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
@@ -157,7 +155,7 @@ class Problem:
         """This problem with back-ends starting from ``x`` (a second start, to compare minima)."""
         moved = copy.copy(self)
         moved.start = np.array(x, dtype=float)
-        moved._residuals, moved._factors = Memo(3), Memo(4)
+        moved._forget()
         moved.__dict__.pop("start_cost", None)
         return moved
 
@@ -238,8 +236,22 @@ class Problem:
         rule, change = self.formulation_rule.reweighted(self.robot, self.parameters_at(x), normals)
         other = copy.copy(self)
         other.__dict__.pop("start_cost", None)
-        other.formulation_rule, other._residuals, other._factors = rule, Memo(3), Memo(4)
+        other.formulation_rule = rule
+        other._forget()
         return other, change
+
+    def _forget(self) -> None:
+        """Empty memos of the residuals, factors and tips last evaluated: a solver ends at one of
+        its last two points, and the shared checks, the covariance and the report then reuse them
+        (the start's are kept too)."""
+        self._residuals, self._factors, self._tips = Memo(3), Memo(4), Memo(2)
+
+    def tips(self, x) -> np.ndarray:
+        """The touches' tip positions (m, 3) at ``x``: those of the last residual or factor
+        evaluated there, else one kinematics pass."""
+        x = np.asarray(x, dtype=float)
+        known = self._tips.get(x)
+        return known if known is not None else forward_kinematics(self.robot, self.touches.q, self.parameters_at(x))
 
     # -- residuals ------------------------------------------------------------------------------
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
@@ -251,8 +263,9 @@ class Problem:
         known = self._residuals.get(x)
         if known is not None:
             return known.copy()
-        return self._remember(x, self.residual_at_tips(x, forward_kinematics(self.robot, self.touches.q,
-                                                                              self.parameters_at(x))))
+        tips = forward_kinematics(self.robot, self.touches.q, self.parameters_at(x))
+        self._tips.put(x, tips, keep=self._is_start(x))
+        return self._remember(x, self.residual_at_tips(x, tips))
 
     def _is_start(self, x) -> bool:
         return np.array_equal(x, self.x0)
@@ -300,12 +313,14 @@ class Problem:
             r, J = self.residual_jacobian(x)
             return factor_of(J, r, CHUNK, triangular)
         p, (normals, offsets) = self.parameters_at(x), self.plane_state(x[self.n_params:])
-        builder, parts = FactorBuilder(self.n_unknowns, triangular), []
+        builder, parts, every_tip = FactorBuilder(self.n_unknowns, triangular), [], np.empty((len(self.touches), 3))
         for lo in range(0, len(self.touches), CHUNK):
             index = slice(lo, lo + CHUNK)
             tips, J = tip_jacobian(self.robot, self.touches.q[index], p)
+            every_tip[index] = tips
             parts.append(rule.touch_residual(index, tips, normals, offsets))
             builder.add(rule.touch_jacobian(self, x, index, tips, J, normals), parts[-1])
+        self._tips.put(x, every_tip, keep=self._is_start(x))
         self._remember(x, np.concatenate(parts))
         return builder.factor()
 
