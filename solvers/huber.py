@@ -1,9 +1,9 @@
-"""``huber``: outlier-robust identification (Huber loss) through cvxpy, for false probe triggers.
+"""``huber``: outlier-robust identification (Huber loss), for false probe triggers.
 
 Each outer iteration (the shared loop, :func:`solvers.base.relinearise`) re-linearises the
-residuals at ``x`` and solves the convex problem
+residuals at ``x`` and solves the convex step problem
 
-    min_d  sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d)    (within the box bounds)
+    min_d  phi(d) = sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d)    (within the box bounds)
 
 then sets ``x += d`` until the step is small.  The threshold ``M`` is fixed or, by default,
 1.345 times a robust (MAD) scale of the current residuals, so touches whose probe triggered
@@ -11,11 +11,17 @@ falsely enter linearly instead of quadratically.  The default M is re-estimated 
 iteration, never raised, and held once an update lowers it by less than 1 %: with a ridge a
 freely re-estimated M locked the loop into a 2-cycle (M alternating 0.074 / 0.088 mm), and
 without the hold M crept down by a factor 0.64 per iteration (34 iterations at 120 touches).
-Up to DPP_MAX_RESIDUALS residuals the cvxpy problem is built and compiled once in setup, with
-DPP parameters for J, r, x, M and the room to the bounds, and an outer iteration only sets
-their values; larger problems are rebuilt from arrays each iteration.  The data are divided by
-the residual scale s first (huber(s u, s M) = s^2 huber(u, M)), so the conic solver sees an
-O(1) problem however far the fit has converged.
+
+The step problem is solved exactly, in the n unknowns, by the finite Newton method for Huber
+regression (:func:`huber_step`): phi is piecewise quadratic, one piece per split of the residuals
+into inliers (|u_i| <= M) and outliers of either sign; on the current piece its minimiser solves
+``(J_A' J_A + Lambda) Delta = -grad phi`` (A the inliers), an exact line search along Delta finds
+the minimum of phi on the segment, and once the step crosses no piece boundary the piece, and
+so the step, is the solution.  Each Newton iteration costs a matrix-vector product with J and
+an update of J_A' J_A by the residuals that changed sides, so the cost grows linearly with the
+touches (the earlier conic program in cvxpy had 3m variables and grew as m^1.3).  With box
+bounds the Newton direction is the bounded minimiser of the piece's quadratic, a small QP in the
+n unknowns that cvxpy solves (``solver``: the installed cvxpy solver it uses).
 
 Note the reported ``Result.cost`` is the shared squared cost of the problem, not the Huber
 objective this back-end minimises (that one is in ``info["robust_objective"]``).
@@ -24,6 +30,7 @@ objective this back-end minimises (that one is in ``info["robust_objective"]``).
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from planecal.models.errors import InputError
 from planecal.models.numerics import mad_sigma
@@ -35,11 +42,10 @@ HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
 SCALE_FLOOR = 1e-3  # the robust scale is at least this fraction of the residual RMS
 THRESHOLD_SETTLED = 0.01  # the default M is held once an update lowers it by less than this
 DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
-# cvxpy 1.9 extracts a quadratic objective's coefficients as a dense (objective variables x
-# parameter entries) array, ~(m x m n) here: harmless (mostly untouched memory) up to a few
-# thousand residuals, an allocation failure (27 GB) at 12 000.  Above this the step problem is
-# rebuilt from arrays each iteration (canonicalisation measured at ~10 % of Clarabel's time).
-DPP_MAX_RESIDUALS = 2000
+# phi is piecewise quadratic with finitely many pieces and every Newton iteration lowers it, so the
+# method ends; on these problems it takes 2-6 iterations (each residual crossing +-M costs at most one)
+MAX_NEWTON_ITERATIONS = 100
+NEWTON_LIMIT = f"no exact step in {MAX_NEWTON_ITERATIONS} Newton iterations"
 
 # cvxpy's problem.status -> the shared Status that ends the outer loop; None: the step is usable.
 CVXPY_STATUS = {
@@ -72,19 +78,88 @@ def robust_scale(r: np.ndarray) -> float:
     return max(mad_sigma(r), SCALE_FLOOR * float(np.sqrt(np.mean(r ** 2)))) or 1.0
 
 
-def step_program(cp, data: dict, ridge: np.ndarray, bounded: dict):
-    """The scaled step problem over d' = d / s and its variable; ``data`` holds J, r / s, M / s,
-    x / s and the room (bound - x) / s on the bounded unknowns, as cvxpy Parameters or arrays.
-    The Huber loss is written as its split 0.5 huber(u) = min over u = w + v of 0.5 w^2 + M |v|
-    (inlier part w, outlier part v), which keeps cvxpy's DPP compilation sparse."""
-    m, n = data["J"].shape
-    d, inlier, outlier = cp.Variable(n, name="d"), cp.Variable(m, name="w"), cp.Variable(m, name="v")
-    objective = 0.5 * cp.sum_squares(inlier) + data["M"] * cp.norm1(outlier)
-    if np.any(ridge > 0):
-        objective = objective + 0.5 * cp.sum_squares(cp.multiply(np.sqrt(ridge), data["x"] + d))
-    constraints = [data["J"] @ d + data["r"] == inlier + outlier]
-    constraints += [d[idx] >= data[side] if side == "lower" else d[idx] <= data[side] for side, idx in bounded.items()]
-    return cp.Problem(cp.Minimize(objective), constraints), d
+def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: float) -> float:
+    """The t in [0, 1] minimising sum_i huber(u_i + t v_i) + c0 t + c1 t^2 / 2 (convex, piecewise
+    quadratic): its derivative is piecewise linear in t, its slope changing by +-v_i^2 where
+    u_i + t v_i enters or leaves [-M, M]; walk the sorted crossings to where it turns positive."""
+    derivative = float(v @ np.clip(u, -threshold, threshold)) + c0
+    if derivative >= 0:
+        return 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        to_upper, to_lower = (threshold - u) / v, (-threshold - u) / v
+    rising = v > 0  # rising: enters at -M, leaves at +M; falling: the other way round
+    enter, leave = np.where(rising, to_lower, to_upper), np.where(rising, to_upper, to_lower)
+    # inliers on (0, t) just after 0: strictly inside, or on the boundary and entering
+    entering, leaving = (enter >= 0) & (enter <= 1), (leave > 0) & (leave <= 1)
+    times = np.concatenate([enter[entering], leave[leaving]])
+    changes = np.concatenate([v[entering] ** 2, -v[leaving] ** 2])
+    order = np.argsort(times, kind="stable")
+    times, changes = np.append(times[order], 1.0), np.append(changes[order], 0.0)
+    slope0 = float(v[np.abs(u) < threshold] @ v[np.abs(u) < threshold]) + c1
+    slopes = slope0 + np.concatenate([[0.0], np.cumsum(changes[:-1])])  # on (times[k-1], times[k])
+    steps = np.diff(np.concatenate([[0.0], times]))
+    at_times = derivative + np.cumsum(slopes * steps)
+    k = int(np.argmax(at_times >= 0)) if np.any(at_times >= 0) else len(times) - 1
+    if at_times[k] < 0:
+        return 1.0
+    before = at_times[k - 1] if k else derivative
+    start = times[k - 1] if k else 0.0
+    return float(min(start - before / slopes[k], 1.0))
+
+
+def sides(u: np.ndarray, threshold: float) -> np.ndarray:
+    """Which piece of the Huber loss each residual is on: 0 inside [-M, M], else its sign."""
+    return np.where(np.abs(u) <= threshold, 0, np.sign(u)).astype(np.int8)
+
+
+def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray, x: np.ndarray,
+               direction) -> tuple[np.ndarray | None, int, str]:
+    """The exact minimiser d of sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d) by the finite
+    Newton method (module docstring), the Newton iterations taken and the status ("optimal", or
+    why it stopped).  ``direction(H, g, d)`` returns the minimiser of the piece's quadratic
+    0.5 D' H D + g' D (within the bounds, given the step d so far) and a cvxpy-style status."""
+    d, u = np.zeros(len(x)), r.copy()
+    side = sides(u, threshold)
+    inliers = side == 0
+    H = J[inliers].T @ J[inliers] + np.diag(ridge)
+    for iteration in range(1, MAX_NEWTON_ITERATIONS + 1):
+        g = J.T @ np.clip(u, -threshold, threshold) + ridge * (x + d)
+        delta, status = direction(H, g, d)
+        if delta is None:
+            return None, iteration, status
+        v = J @ delta
+        t = line_minimum(u, v, threshold, float(delta @ (ridge * (x + d))), float(delta @ (ridge * delta)))
+        d, u = d + t * delta, u + t * v
+        new_side = sides(u, threshold)
+        changed = np.flatnonzero(new_side != side)
+        if not len(changed) or t == 0.0:  # no piece boundary crossed: the piece's minimiser is phi's
+            return d, iteration, status
+        moved = J[changed] * np.where(new_side[changed] == 0, 1.0, 0.0)[:, None]
+        gone = J[changed] * np.where(side[changed] == 0, 1.0, 0.0)[:, None]
+        H += moved.T @ moved - gone.T @ gone
+        side = new_side
+    return None, MAX_NEWTON_ITERATIONS, NEWTON_LIMIT
+
+
+def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, str]:
+    """-H^-1 g by Cholesky; where H is singular (too few inliers for the unknowns, no ridge), the
+    least-squares solution, along which the outliers' linear pieces still lower phi."""
+    try:
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -g), "optimal"
+    except np.linalg.LinAlgError:
+        return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], "optimal"
+
+
+def box_program(cp, n: int, bounded: dict):
+    """The piece's quadratic over the box as a cvxpy problem with Parameters: ``root`` (R with
+    H = R'R), ``g`` and, per bounded side, the room from the step so far to the bound."""
+    delta = cp.Variable(n, name="delta")
+    params = {"root": cp.Parameter((n, n), name="root"), "g": cp.Parameter(n, name="g"),
+              **{side: cp.Parameter(len(idx), name=side) for side, idx in bounded.items()}}
+    constraints = [delta[idx] >= params[side] if side == "lower" else delta[idx] <= params[side]
+                   for side, idx in bounded.items()]
+    objective = 0.5 * cp.sum_squares(params["root"] @ delta) + params["g"] @ delta
+    return cp.Problem(cp.Minimize(objective), constraints), delta, params
 
 
 @register
@@ -126,70 +201,68 @@ class Huber(Solver):
         return name
 
     def _setup(self, problem: Problem) -> dict:
-        """Up to DPP_MAX_RESIDUALS residuals: the step problem with cvxpy Parameters, built and
-        compiled once; beyond, it is rebuilt from arrays each iteration (see DPP_MAX_RESIDUALS)."""
-        import cvxpy as cp
-
-        m, n = problem.n_residuals, problem.n_unknowns
+        """For a bounded problem, the box-constrained Newton direction's QP in the n unknowns,
+        built and compiled once (cvxpy Parameters); nothing to prepare without bounds."""
         bounded = {side: np.flatnonzero(np.isfinite(bound)) for side, bound in
                    zip(("lower", "upper"), problem.bounds or ())}
         state = {"bounded": {side: idx for side, idx in bounded.items() if len(idx)}, "program": None}
-        if m <= DPP_MAX_RESIDUALS:
-            shapes = {"J": (m, n), "r": m, **({"x": n} if np.any(problem.ridge > 0) else {}),
-                      **{side: len(idx) for side, idx in state["bounded"].items()}}
-            params = {key: cp.Parameter(shape, name=key) for key, shape in shapes.items()}
-            params["M"] = cp.Parameter(nonneg=True, name="M")
-            state["params"] = params
-            state["program"], state["d"] = step_program(cp, params, problem.ridge, state["bounded"])
-            state["program"].get_problem_data(self.options["solver"], canon_backend="COO")  # compile once
+        if state["bounded"]:
+            import cvxpy as cp
+
+            state["program"], state["delta"], state["params"] = box_program(cp, problem.n_unknowns,
+                                                                            state["bounded"])
+            state["program"].get_problem_data(self.options["solver"])  # compile once
         return state
 
-    def _step(self, problem: Problem, state: dict, data: dict) -> tuple[str, np.ndarray | None]:
-        """Solve the step problem for ``data``: cvxpy's status (with the error for a solver
-        error) and d' = d / s."""
+    def _direction(self, problem: Problem, state: dict, x: np.ndarray):
+        """The Newton direction of :func:`huber_step` at x: unbounded, or the box QP's solution."""
+        if state["program"] is None:
+            return unbounded_direction
         import cvxpy as cp
 
-        if state["program"] is not None:
-            program, d = state["program"], state["d"]
-            for key, param in state["params"].items():
-                param.value = data[key]
-        else:
-            program, d = step_program(cp, data, problem.ridge, state["bounded"])
-        try:
-            program.solve(solver=self.options["solver"], canon_backend="COO" if state["program"] is not None else None)
-        except cp.error.SolverError as err:
-            return f"solver_error: {err}", None
-        return program.status, d.value
+        bounds = dict(zip(("lower", "upper"), problem.bounds))
+
+        def bounded_direction(H, g, d):
+            w, V = np.linalg.eigh(H)
+            params = state["params"]
+            params["root"].value = np.sqrt(np.clip(w, 0.0, None))[:, None] * V.T
+            params["g"].value = g
+            for side, idx in state["bounded"].items():
+                params[side].value = bounds[side][idx] - x[idx] - d[idx]
+            try:
+                state["program"].solve(solver=self.options["solver"])
+            except cp.error.SolverError as err:
+                return None, f"solver_error: {err}"
+            status = state["program"].status
+            return (state["delta"].value if cvxpy_status(status) is None else None), status
+
+        return bounded_direction
 
     def _solve(self, problem: Problem, state: dict) -> Outcome:
         o = self.options
-        threshold, settled, robust, inner = np.inf, False, [], []
+        threshold, settled, robust, inner, newton = np.inf, False, [], [], []
 
         def step(x, r, J):
             nonlocal threshold, settled
-            s = robust_scale(r)
             if o["threshold"] is not None:
                 threshold = o["threshold"]
             elif not settled:
-                estimate = min(threshold, HUBER_TUNING * s)
+                estimate = min(threshold, HUBER_TUNING * robust_scale(r))
                 settled, threshold = estimate >= (1 - THRESHOLD_SETTLED) * threshold, estimate
             robust.append(float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x)))
-            # every |r_i| / s <= sqrt(m) / SCALE_FLOOR: a larger scaled threshold changes nothing but
-            # the conic solver's conditioning (a fixed 1e6 mm over s = 1e-11 mm broke Clarabel)
-            scaled_threshold = min(threshold / s, 10 * np.sqrt(len(r)) / SCALE_FLOOR)
-            bounds = dict(zip(("lower", "upper"), problem.bounds or ()))
-            data = {"J": J, "r": r / s, "M": scaled_threshold, "x": x / s,
-                    **{side: (bounds[side][idx] - x[idx]) / s for side, idx in state["bounded"].items()}}
-            status, scaled_step = self._step(problem, state, data)
+            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, self._direction(problem, state, x))
             inner.append(status)
-            stop = cvxpy_status(status.split(":")[0])
-            if stop is not None:
-                return Step(stop=(stop, f"cvxpy/{o['solver']} returned {status!r} at iteration {len(inner)}"))
-            return Step(s * scaled_step)
+            newton.append(iterations)
+            if d is None:
+                stop = Status.MAX_ITERATIONS if status == NEWTON_LIMIT else cvxpy_status(status.split(":")[0])
+                solver = f"cvxpy/{o['solver']}" if state["program"] is not None else "the Newton step"
+                return Step(stop=(stop, f"{solver} returned {status!r} at iteration {len(inner)}"))
+            return Step(d)
 
         outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=0.0)
         if outcome.status is Status.CONVERGED:
             outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
-        outcome.info.update({"robust_objective": robust, "inner_status": inner, "threshold": threshold,
-                             "cvxpy_solver": o["solver"], "dpp": state["program"] is not None})
+        outcome.info.update({"robust_objective": robust, "inner_status": inner, "newton_iterations": newton,
+                             "threshold": threshold, "cvxpy_solver": o["solver"] if state["program"] is not None
+                             else None})
         return outcome

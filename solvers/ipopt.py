@@ -1,20 +1,30 @@
-"""``ipopt``: CasADi + Ipopt on any formulation, with exact derivatives of a symbolic FK.
+"""``ipopt``: CasADi + Ipopt on any formulation.
 
-The forward kinematics of one configuration is an SX function (``casadi_fk_function``); it is
-``map``-ped over the touches inside an MX graph whose node count does not grow with the touches
-(the joint readings enter as the NLP's parameter).  The objective is the spec's
-``0.5 r'r + 0.5 x' Lambda x`` with the residuals built by the problem's own generic code; box
-bounds come from the problem.  The exact Hessian is assembled by the chain rule from per-touch
-SX derivatives (see :func:`symbolic_residual`): CasADi's own Hessian through a map costs setup
-time linear in the touches and is ~10x slower to evaluate.  The Hessian dominates the solve;
-``jit=True`` compiles the per-touch functions with the system C compiler (about a second more
-setup, independent of the touch count, for ~3x faster solves at 12 000 touches).
+Two ways to give Ipopt the objective ``0.5 r'r + 0.5 x' Lambda x`` (box bounds from the problem):
+
+* ``hessian="gauss-newton"`` (default) and ``"limited-memory"``: the NLP in the n unknowns only.
+  Its objective, gradient and Gauss-Newton Hessian ``J'J + Lambda`` are CasADi callbacks onto the
+  problem's own numpy residual and chunked normal equations (:meth:`Problem.factor`: one analytic
+  Jacobian pass per new point, folded touch chunk by touch chunk), so setup is constant and a
+  solve is linear in the touches; ``limited-memory`` lets Ipopt build an L-BFGS Hessian from the
+  gradients instead.  The gradient is exact, so the optimum is the exact Hessian's.
+* ``hessian="exact"``: exact second derivatives of a symbolic FK.  The forward kinematics of one
+  configuration is an SX function (``casadi_fk_function``); it is ``map``-ped over the touches
+  inside an MX graph whose node count does not grow with the touches (the joint readings enter
+  as the NLP's parameter), the residuals built by the problem's own generic code.  The Hessian
+  is assembled by the chain rule from per-touch SX derivatives (see :func:`symbolic_residual`):
+  CasADi's own Hessian through a map costs setup time linear in the touches and is ~10x slower
+  to evaluate.  ``jit=True`` compiles the per-touch functions with the system C compiler (about
+  a second more setup, independent of the touch count, for ~3x faster solves at 12 000 touches).
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
+from planecal.models.errors import InputError
 from planecal.models.problem import Problem, casadi_xp
 
 from .base import Outcome, Solver, Status, check_choice, check_flags, check_positive, register
@@ -42,7 +52,8 @@ IPOPT_STATUS = {
     "Insufficient_Memory": Status.FAILED,
     "Internal_Error": Status.FAILED,
 }
-HESSIANS = ("exact", "limited-memory")
+WATCHDOG_TRIGGER = 1  # shortened line searches before Ipopt's watchdog tries a full step (default 10)
+HESSIANS = ("gauss-newton", "limited-memory", "exact")
 
 
 def ipopt_status(return_status: str) -> tuple[Status, str]:
@@ -58,35 +69,54 @@ class Ipopt(Solver):
     requires = ("casadi",)
     supports_bounds = True
     failure_hint = "ipopt's log (its status in the message above) names the step that failed; compare with --solver lm"
-    defaults = {"hessian": "exact", "max_iterations": 200, "tol": 1e-10, "jit": False}
+    defaults = {"hessian": "gauss-newton", "max_iterations": 200, "tol": 1e-10, "jit": False}
 
     def __init__(self, **options):
         super().__init__(**options)
         check_choice(self, "hessian", HESSIANS)
         check_positive(self, "max_iterations", "tol", integer=("max_iterations",))
         check_flags(self, "jit")
+        if self.options["jit"] and self.options["hessian"] != "exact":
+            raise InputError("jit compiles the symbolic derivatives of hessian='exact'; the "
+                             f"{self.options['hessian']!r} Hessian has none to compile", field="ipopt.jit")
 
     def _setup(self, problem: Problem):
         import casadi as ca
 
-        x, q, _, f, hess = symbolic_residual(problem, self.options["jit"])
-        objective = ca.Function("objective", [x, q], [f])
+        exact = self.options["hessian"] == "exact"
         opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                 "ipopt.max_iter": int(self.options["max_iterations"]), "ipopt.tol": float(self.options["tol"]),
-                "ipopt.hessian_approximation": self.options["hessian"],
-                "ipopt.honor_original_bounds": "yes"}  # Ipopt relaxes bounds by 1e-8 internally
-        nodes = objective.n_nodes()
-        if self.options["hessian"] == "exact":
-            weight, no_constraints = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+                "ipopt.hessian_approximation": "limited-memory" if self.options["hessian"] == "limited-memory"
+                else "exact", "ipopt.honor_original_bounds": "yes",  # Ipopt relaxes bounds by 1e-8 internally
+                # near the optimum a step's decrease of f falls below f's rounding (n_joints eps reach
+                # per residual): Armijo backtracking then halves exact steps on noise (25 trials per
+                # iteration, 15 iterations at 120 000 touches); the watchdog tries the full step after
+                # one shortened iteration and keeps it when the next iterates confirm the progress
+                "ipopt.watchdog_shortened_iter_trigger": WATCHDOG_TRIGGER}
+        weight, no_constraints = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+        if exact:
+            x, q, _, f, hess = symbolic_residual(problem, self.options["jit"])
             opts["hess_lag"] = ca.Function("nlp_hess_l", [x, q, weight, no_constraints], [ca.triu(weight * hess)])
-            nodes += opts["hess_lag"].n_nodes()
+            callbacks = []
+        else:
+            callbacks = numeric_objective(problem)
+            objective, opts["grad_f"], gauss_newton = callbacks
+            x, q = ca.MX.sym("x", problem.n_unknowns), ca.MX.sym("q", 0)
+            f = objective(x, q)
+            if self.options["hessian"] == "gauss-newton":
+                opts["hess_lag"] = ca.Function("nlp_hess_l", [x, q, weight, no_constraints],
+                                               [weight * gauss_newton(x, q)])
+        nodes = ca.Function("objective", [x, q], [f]).n_nodes() + (opts["hess_lag"].n_nodes() if "hess_lag" in opts
+                                                                     else 0)
         solver = ca.nlpsol("planecal_ipopt", "ipopt", {"x": x, "p": q, "f": f}, opts)
-        return {"solver": solver, "graph_nodes": nodes}
+        # the callbacks must outlive the solver that calls them
+        return {"solver": solver, "graph_nodes": nodes, "callbacks": callbacks,
+                "parameter": joint_readings(problem) if exact else np.zeros(0)}
 
     def _solve(self, problem: Problem, state) -> Outcome:
         n = problem.n_unknowns
         lower, upper = problem.bounds or (np.full(n, -np.inf), np.full(n, np.inf))
-        solution = state["solver"](x0=problem.x0, p=joint_readings(problem), lbx=lower, ubx=upper)
+        solution = state["solver"](x0=problem.x0, p=state["parameter"], lbx=lower, ubx=upper)
         stats = state["solver"].stats()
         status, message = ipopt_status(stats["return_status"])
         history = list(stats.get("iterations", {}).get("obj", []))
@@ -98,6 +128,79 @@ class Ipopt(Solver):
 def joint_readings(problem: Problem) -> np.ndarray:
     """The touches' joint readings as the NLP parameter: (n_joints, m) stacked column by column."""
     return problem.touches.q.ravel()
+
+
+@functools.cache
+def _callback_class():
+    """A CasADi Callback evaluating a Python function of dense inputs (defined on first use, so
+    importing this module does not import CasADi); ``jacobian(name)``, where given, is the
+    Callback of its Jacobian."""
+    import casadi as ca
+
+    class NumpyCallback(ca.Callback):
+        def __init__(self, name, inputs, outputs, evaluate, jacobian=None):
+            ca.Callback.__init__(self)
+            self.inputs, self.outputs, self.evaluate, self.jacobian, self.derived = (
+                inputs, outputs, evaluate, jacobian, [])
+            self.construct(name, {})
+
+        def get_n_in(self):
+            return len(self.inputs)
+
+        def get_n_out(self):
+            return len(self.outputs)
+
+        def get_sparsity_in(self, i):
+            return self.inputs[i]
+
+        def get_sparsity_out(self, i):
+            return self.outputs[i]
+
+        def eval(self, args):
+            return self.evaluate(np.array(args[0]).ravel(), *args[1:])
+
+        def has_jacobian(self):
+            return self.jacobian is not None
+
+        def get_jacobian(self, name, inames, onames, opts):
+            self.derived.append(self.jacobian(name))  # kept alive with this callback
+            return self.derived[-1]
+
+    return NumpyCallback
+
+
+def numeric_objective(problem: Problem):
+    """CasADi callbacks (x, p) of the objective, of (objective, gradient) and of the Gauss-Newton
+    Hessian J'J + Lambda (its upper triangle), evaluated by the problem's numpy residual and
+    chunked normal equations (p is empty: the touches are the problem's)."""
+    import casadi as ca
+
+    callback, n, ridge = _callback_class(), problem.n_unknowns, problem.ridge
+    dense, no_parameter = ca.Sparsity.dense, ca.Sparsity.dense(0, 1)
+    upper = ca.Sparsity.upper(n)
+    rows, cols = np.triu_indices(n)
+    column_major = np.lexsort((rows, cols))  # the upper triangle's nonzeros column by column
+
+    def gradient(x):
+        return problem.factor(x).gradient + ridge * x
+
+    def objective_and_gradient(x, p):
+        g = gradient(x)  # the factor pass leaves the residual there for the cost
+        return [problem.cost(x), g]
+
+    def gauss_newton(x, p):
+        H = problem.factor(x).gram + np.diag(ridge)
+        return [ca.DM(upper, H[rows[column_major], cols[column_major]])]
+
+    def objective_jacobian(name):
+        return callback(name, [dense(n, 1), no_parameter, dense(1, 1)], [dense(1, n), dense(1, 0)],
+                        lambda x, p, f: [gradient(x)[None, :], np.zeros((1, 0))])
+
+    return (callback("objective", [dense(n, 1), no_parameter], [dense(1, 1)],
+                     lambda x, p: [problem.cost(x)], objective_jacobian),
+            callback("objective_gradient", [dense(n, 1), no_parameter], [dense(1, 1), dense(n, 1)],
+                     objective_and_gradient),
+            callback("gauss_newton_hessian", [dense(n, 1), no_parameter], [upper], gauss_newton))
 
 
 def _touch_functions(problem: Problem, jit: bool = False):

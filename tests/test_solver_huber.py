@@ -74,3 +74,65 @@ def test_robust_scale():
     spiky[:3] = 10.0  # MAD 0: floored at a fraction of the RMS
     assert mad_sigma(spiky) == 0.0 and robust_scale(spiky) == pytest.approx(SCALE_FLOOR * np.sqrt(3.0))
     assert robust_scale(np.zeros(5)) == 1.0
+
+
+def test_line_minimum_is_the_exact_minimum_on_the_segment():
+    from scipy.optimize import minimize_scalar
+
+    from planecal.solvers.huber import huber_loss, line_minimum
+
+    rng = np.random.default_rng(1)
+    for c0, c1 in ((-3.0, 0.0), (1.0, 2.0), (-50.0, 0.5), (0.0, 0.0)):
+        u, v, M = rng.normal(0.0, 2.0, 300), rng.normal(0.0, 1.0, 300), 0.7
+
+        def phi(t):
+            return huber_loss(u + t * v, M).sum() + c0 * t + 0.5 * c1 * t ** 2
+
+        t = line_minimum(u, v, M, c0, c1)
+        best = minimize_scalar(phi, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-12}).x
+        best = min((best, 0.0, 1.0), key=phi)
+        assert 0.0 <= t <= 1.0 and phi(t) <= phi(best) + 1e-12 * abs(phi(best))
+
+
+@pytest.mark.parametrize("ridge", [0.0, 0.5])
+def test_huber_step_is_the_exact_minimiser(ridge):
+    """The finite Newton step is a stationary point of the convex step objective, so its minimum."""
+    from planecal.solvers.huber import huber_step, unbounded_direction
+
+    rng = np.random.default_rng(2)
+    J, x = rng.normal(size=(400, 6)), rng.normal(size=6)
+    r = rng.normal(0.0, 0.1, 400) + np.where(rng.random(400) < 0.1, rng.normal(0.0, 5.0, 400), 0.0)
+    ridges, M = np.full(6, ridge), 0.13
+    d, iterations, status = huber_step(J, r, M, ridges, x, unbounded_direction)
+    gradient = J.T @ np.clip(r + J @ d, -M, M) + ridges * (x + d)
+    assert status == "optimal" and 1 < iterations < 20
+    assert np.abs(gradient).max() <= 1e-12 * np.abs(J).sum(axis=0).max() * M
+
+
+@needs_cvxpy
+def test_huber_honours_bounds():
+    from planecal.models.problem import build_problem
+    from planecal.models.simulate import paper_spec, simulate
+
+    data = simulate(paper_spec(gauge=True, seed=1, touches_per_plane=15, encoder_noise=1e-5, false_trigger_rate=0.05))
+    free = build_problem(data.nominal, data.planes, data.touches).free_names
+    problem = build_problem(data.nominal, data.planes, data.touches, free=free)
+    unbounded = get_solver("huber").solve(problem)
+    errors = problem.parameter_errors(unbounded.x)
+    name = max((n for n in free if data.nominal.is_length[problem.parameter_names.index(n)]),
+               key=lambda n: abs(errors[n]))
+    limit = abs(errors[name]) / 4
+    bounded = build_problem(data.nominal, data.planes, data.touches, free=free, bounds={name: (-limit, limit)})
+    result = get_solver("huber").solve(bounded)
+    assert unbounded.ok and result.ok, result.message
+    assert np.all(result.x >= bounded.lower - 1e-9) and np.all(result.x <= bounded.upper + 1e-9)
+    assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-6)  # active
+    assert result.info["cvxpy_solver"] == Huber().options["solver"] and unbounded.info["cvxpy_solver"] is None
+    # KKT of the Huber objective at its final threshold: stationary in the free unknowns, pushing
+    # against the active bound in the bounded one
+    r, J = bounded.residual_jacobian(result.x)
+    M, k = result.info["threshold"], bounded.unknown_names.index(name)
+    gradient = J.T @ np.clip(r, -M, M)
+    scale = np.abs(J).sum(axis=0) * M
+    assert np.all(np.abs(np.delete(gradient / scale, k)) < 1e-6)
+    assert -np.sign(result.x[k]) * gradient[k] / scale[k] > 1e-3

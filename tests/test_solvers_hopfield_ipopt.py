@@ -268,3 +268,23 @@ def test_implicit_integrator_steps_the_stiff_network_to_the_direct_solution():
     assert max(info["inner_steps"]) < 1000 < max(info["stiffness"])
     with pytest.raises(InputError, match="implicit integrator steps the linear network"):
         solvers.get_solver("hopfield", integrator="implicit", sigmoid=1.0)
+
+
+def test_ipopt_hessians_reach_one_optimum():
+    """The Gauss-Newton Hessian (numpy callbacks) and the exact one (symbolic FK) solve the same
+    NLP: the same optimum, on a noisy problem with an unknown plane and a ridge."""
+    tilted = SimulatedPlane("T", (0.8, 0.3, 0.52), 420.0, normal_known=False)
+    data = simulate(paper_spec(gauge=True, seed=5, planes=paper_spec().planes + (tilted,), touches_per_plane=10,
+                               encoder_noise=1e-5))
+    problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane", ridge=1e-3)
+    gauss_newton, exact = (solvers.get_solver("ipopt", hessian=h).solve(problem) for h in ("gauss-newton", "exact"))
+    assert gauss_newton.ok and exact.ok
+    assert gauss_newton.info["hessian"] == "gauss-newton" and gauss_newton.iterations >= 1
+    np.testing.assert_allclose(gauss_newton.x, exact.x, rtol=0, atol=1e-6)
+    assert gauss_newton.cost == pytest.approx(exact.cost, rel=1e-10)
+
+
+def test_ipopt_jit_needs_the_exact_hessian():
+    with pytest.raises(InputError, match="ipopt.jit"):
+        solvers.get_solver("ipopt", jit=True)
+    assert solvers.get_solver("ipopt", jit=True, hessian="exact").options["jit"] is True
