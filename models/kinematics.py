@@ -16,6 +16,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from .chain import FAST_CHUNK, Chain, tips_into
+
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
 LENGTH_FIELDS = ("a", "d")
@@ -85,10 +87,10 @@ class Robot:
 
     @property
     def parameter_names(self) -> list[str]:
-        names = []
+        names, has_beta = [], self.has_beta
         for i in range(self.n_joints):
             names += [f"{f}{i + 1}" for f in LINK_FIELDS]
-            if self.has_beta[i]:
+            if has_beta[i]:
                 names.append(f"beta{i + 1}")
         if self.tool is not None:
             names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:len(self.tool)])
@@ -98,10 +100,10 @@ class Robot:
 
     @property
     def parameters(self) -> np.ndarray:
-        values = []
+        values, has_beta = [], self.has_beta
         for i in range(self.n_joints):
             values += [self.a[i], self.d[i], self.alpha[i], self.theta[i]]
-            if self.has_beta[i]:
+            if has_beta[i]:
                 values.append(self.beta[i])
         for extra in (self.tool, self.base):
             if extra is not None:
@@ -144,12 +146,12 @@ class Robot:
 
     def layout(self) -> list[dict]:
         """Per link, the index of each of its parameters in the flat vector (beta: None if absent)."""
-        rows, k = [], 0
+        rows, k, has_beta = [], 0, self.has_beta
         for i in range(self.n_joints):
             row = {f: k + j for j, f in enumerate(LINK_FIELDS)}
             k += 4
-            row["beta"] = k if self.has_beta[i] else None
-            k += int(self.has_beta[i])
+            row["beta"] = k if has_beta[i] else None
+            k += int(has_beta[i])
             rows.append(row)
         return rows
 
@@ -238,24 +240,29 @@ def _base_frame(robot: Robot, params, ops):
     return (c0, c1, c2), [x, y, z], (c0, [-sy, cy, zero], ez)
 
 
-def _frames(robot: Robot, params, q, ops, record: bool):
+def _frames(robot: Robot, params, q, ops, record: bool, joint_trig=None):
     """Run the kinematic chain; return tip position and, if ``record``, the per-link frames.
 
     ``params`` is the flat parameter vector (floats, a tensor or a CasADi symbol); ``q`` is an
     (m, n) array of joint readings (or a length-n CasADi vector).  Positions and rotation columns
-    are component lists ``[x, y, z]`` so that every operation is elementwise.
+    are component lists ``[x, y, z]`` so that every operation is elementwise.  ``joint_trig``:
+    the revolute joints' cos and sin of theta + q, where the caller has them already.
     """
     (c0, c1, c2), o, _ = _base_frame(robot, params, ops)
     frames = []
     prismatic = robot.is_prismatic
+    revolute_trig = iter(zip(*joint_trig)) if joint_trig is not None else None
     for i, idx in enumerate(robot.layout()):
         a, d, alpha, theta = (params[idx[f]] for f in LINK_FIELDS)
         qi = q[:, i] if hasattr(q, "ndim") and q.ndim == 2 else q[i]
         if prismatic[i]:
             d = d + qi
+            ct, st = ops.cos(theta), ops.sin(theta)
+        elif revolute_trig is not None:
+            ct, st = next(revolute_trig)
         else:
             theta = theta + qi
-        ct, st = ops.cos(theta), ops.sin(theta)
+            ct, st = ops.cos(theta), ops.sin(theta)
         ca, sa = ops.cos(alpha), ops.sin(alpha)
         rec = {}
         if robot.convention == "dh":
@@ -288,14 +295,14 @@ def _frames(robot: Robot, params, q, ops, record: bool):
     return o, frames, last
 
 
-CHUNK = 16384  # configurations per pass: the chain's temporaries then stay in cache
+CHUNK = 16384  # touches per block of the callers' chunked factors (models/spec.py)
 
 
 def _chunks(p: np.ndarray, m: int):
     """(slice, parameters for it) over the configurations; ``p`` is (P,) or one column per
     configuration (P, m)."""
-    for lo in range(0, m, CHUNK):
-        sl = slice(lo, min(lo + CHUNK, m))
+    for lo in range(0, m, FAST_CHUNK):
+        sl = slice(lo, min(lo + FAST_CHUNK, m))
         yield sl, (p[:, sl] if p.ndim == 2 else p)
 
 
@@ -309,6 +316,11 @@ def forward_kinematics(robot: Robot, q, params=None) -> np.ndarray:
     one vector or one column per configuration (n_params, m)."""
     q, p = _inputs(robot, q, params)
     out = np.empty((len(q), 3))
+    if p.ndim == 1:
+        chain = Chain(robot, p)
+        for lo in range(0, len(q), FAST_CHUNK):
+            tips_into(chain, q[lo:lo + FAST_CHUNK], out[lo:lo + FAST_CHUNK])
+        return out
     for sl, ps in _chunks(p, len(q)):
         tip, _, _ = _frames(robot, ps, q[sl], NUMPY_OPS, record=False)
         for k in range(3):
@@ -322,16 +334,22 @@ def tip_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
     q, p = _inputs(robot, q, params)
     m = len(q)
     tips, J = np.empty((m, 3)), np.empty((len(p), 3, m))
+    chain = Chain(robot, p) if p.ndim == 1 else None
     for sl, ps in _chunks(p, m):
-        _jacobian_into(robot, ps, q[sl], tips[sl], J[:, :, sl])
+        _jacobian_into(robot, ps, q[sl], tips[sl], J[:, :, sl], chain)
     return tips, J.transpose(2, 1, 0)
 
 
-def _jacobian_into(robot: Robot, p, q, tips, J) -> None:
-    """Fill ``tips`` (m, 3) and ``J`` (n_params, 3, m) for one chunk of configurations."""
-    tip, frames, last = _frames(robot, p, q, NUMPY_OPS, record=True)
-    for k in range(3):
-        tips[:, k] = tip[k]
+def _jacobian_into(robot: Robot, p, q, tips, J, chain: Chain | None = None) -> None:
+    """Fill ``tips`` (m, 3) and ``J`` (n_params, 3, m) for one chunk of configurations; with the
+    fast ``chain`` (one parameter vector), the tips are the ones :func:`forward_kinematics` gives."""
+    trig = chain.joint_trig(q) if chain is not None else None
+    tip, frames, last = _frames(robot, p, q, NUMPY_OPS, record=True, joint_trig=trig)
+    if chain is not None:
+        tips_into(chain, q, tips, trig)
+    else:
+        for k in range(3):
+            tips[:, k] = tip[k]
 
     def put(col, vec):
         for k in range(3):
@@ -367,9 +385,25 @@ def _jacobian_into(robot: Robot, p, q, tips, J) -> None:
 def joint_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and dP/dq (m, 3, n): a joint reading enters exactly as theta (a
     prismatic one as d) does."""
-    tips, J = tip_jacobian(robot, q, params)
-    columns = [row["d" if prismatic else "theta"] for row, prismatic in zip(robot.layout(), robot.is_prismatic)]
-    return tips, J[:, :, columns]
+    q, p = _inputs(robot, q, params)
+    m = len(q)
+    tips, Jq = np.empty((m, 3)), np.empty((robot.n_joints, 3, m))
+    chain = Chain(robot, p) if p.ndim == 1 else None
+    for sl, ps in _chunks(p, m):
+        trig = chain.joint_trig(q[sl]) if chain is not None else None
+        tip, frames, _ = _frames(robot, ps, q[sl], NUMPY_OPS, record=True, joint_trig=trig)
+        for i, (f, prismatic) in enumerate(zip(frames, robot.is_prismatic)):
+            axis = f["z_prev"] if robot.convention == "dh" else f["z_axis"]
+            origin = f["o_prev"] if robot.convention == "dh" else f["o_link"]
+            column = axis if prismatic else _cross(axis, [tip[k] - origin[k] for k in range(3)])
+            for k in range(3):
+                Jq[i, k, sl] = column[k]
+        if chain is not None:
+            tips_into(chain, q[sl], tips[sl], trig)
+        else:
+            for k in range(3):
+                tips[sl, k] = tip[k]
+    return tips, Jq.transpose(2, 1, 0)
 
 
 def forward_kinematics_torch(robot: Robot, q, params=None):
