@@ -1,12 +1,15 @@
-"""The numpy fast path of the chain (models/chain.py) against the generic component-list pass
-(which one parameter vector per configuration selects) on random robots of every structure."""
+"""The numpy chain of elementary steps (models/chain.py) against the generic forward pass on
+rotation columns (which torch and CasADi run) on random robots of every structure: positions
+against the generic pass on numpy, Jacobians against torch autograd through it."""
 
 import itertools
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from planecal.models.kinematics import forward_kinematics, joint_jacobian, make_robot, tip_jacobian
+from planecal.models.kinematics import (forward_kinematics, forward_kinematics_torch, generic_tip, joint_jacobian,
+                                        make_robot, tip_jacobian)
 
 STRUCTURES = list(itertools.product(("dh", "mdh"), (None, 3, 6), (False, True)))
 
@@ -30,32 +33,46 @@ def readings(robot, m, seed):
     return np.random.default_rng(seed).uniform(low, high, (m, robot.n_joints))
 
 
+def generic_jacobians(robot, q):
+    """dP/dp (m, 3, n_params) and dP/dq (m, 3, n) by torch autograd through the generic pass."""
+    import torch
+
+    p, qt = torch.tensor(robot.parameters), torch.tensor(q)
+    by_p = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, qt, v), p, vectorize=True)
+    by_q = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, v, p).sum(0), qt, vectorize=True)
+    return by_p.numpy(), by_q.numpy().transpose(1, 0, 2)
+
+
 @pytest.mark.parametrize("convention, tool_size, with_base", STRUCTURES)
-def test_fast_path_equals_generic_pass(convention, tool_size, with_base):
+def test_chain_equals_generic_pass(convention, tool_size, with_base):
     for seed in range(4):
         robot = random_robot(convention, tool_size, with_base, seed)
         q = readings(robot, 9, seed)
-        per_configuration = np.repeat(robot.parameters[:, None], len(q), axis=1)  # the generic pass
-        scale = 1e-12 * max(1.0, robot.reach + np.abs(robot.parameters[robot.base_index():][:3]).sum())
+        scale = 1e-12 * (1.0 + np.abs(robot.parameters[robot.is_length]).sum())
         tips, J = tip_jacobian(robot, q)
-        generic_tips, generic_J = tip_jacobian(robot, q, per_configuration)
-        np.testing.assert_allclose(tips, generic_tips, rtol=0, atol=scale)
+        generic = np.stack(np.broadcast_arrays(*generic_tip(robot, robot.parameters, q, SimpleNamespace(cos=np.cos, sin=np.sin))), axis=1)
+        generic_J, generic_Jq = generic_jacobians(robot, q)
+        np.testing.assert_allclose(tips, generic, rtol=0, atol=scale)
         np.testing.assert_allclose(J, generic_J, rtol=0, atol=scale)
         np.testing.assert_array_equal(forward_kinematics(robot, q), tips)
         joint_tips, Jq = joint_jacobian(robot, q)
-        generic_joint_tips, generic_Jq = joint_jacobian(robot, q, per_configuration)
         np.testing.assert_array_equal(joint_tips, tips)
         np.testing.assert_allclose(Jq, generic_Jq, rtol=0, atol=scale)
 
 
-def test_fast_path_chunks_and_single_rows_agree():
-    """Batches over several chunks give each configuration the same tip bits as alone."""
+def test_chunks_single_rows_and_per_configuration_parameters_agree():
+    """Batches over several passes give each configuration the same bits as alone, and one
+    parameter column per configuration the same bits as the shared vector."""
     from planecal.models.chain import FAST_CHUNK
 
     robot = random_robot("mdh", 6, True, seed=11)
     q = readings(robot, 2 * FAST_CHUNK + 3, seed=12)
     tips, J = tip_jacobian(robot, q)
+    columns = np.repeat(robot.parameters[:, None], len(q), axis=1)
+    for got in (tip_jacobian(robot, q, columns), joint_jacobian(robot, q, columns)):
+        np.testing.assert_array_equal(got[0], tips)
+    np.testing.assert_array_equal(tip_jacobian(robot, q, columns)[1], J)
     for i in (0, FAST_CHUNK - 1, FAST_CHUNK, 2 * FAST_CHUNK + 2):
         tip_i, J_i = tip_jacobian(robot, q[i:i + 1])
         np.testing.assert_array_equal(tips[i], tip_i[0])
-        np.testing.assert_allclose(J[i], J_i[0], rtol=0, atol=1e-12 * robot.reach)
+        np.testing.assert_array_equal(J[i], J_i[0])
