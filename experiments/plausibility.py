@@ -175,8 +175,12 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
     touches, flagged = problem.touches, outliers(r)
     judged = (problem, r[~flagged], flagged, x)
     for _ in range(SCREEN_ROUNDS):
+        if flagged.all():  # nothing left to refit
+            break
         try:
-            sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), judged[3])
+            # the last refit's x where it kept problem's plane groups (x means the same planes), else the fit's
+            start = judged[3] if judged[0].groups is problem.groups else x
+            sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), start)
         except InputError:
             break
         result = solver.solve(sub)
