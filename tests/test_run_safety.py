@@ -170,3 +170,22 @@ def test_ctrl_c_of_a_local_cluster_run_is_one_quiet_line(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and err == "planecal run: interrupted\n", err
+
+
+def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, monkeypatch):
+    from planecal.experiments.runner import RowWriter
+
+    store = RunsFile(tmp_path / "runs.csv")
+    row = {column: "" for column in COLUMNS} | {"status": "converged"}
+    with RowWriter(store) as writer:
+        for k in range(20):
+            writer.put([row | {"row_id": f"r{k}"}])
+    assert [r["row_id"] for r in store.rows()] == [f"r{k}" for k in range(20)]
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(InputError, match="No space left on device"):
+        with RowWriter(store) as writer:
+            writer.put([row | {"row_id": "lost"}])
+    assert len(store.rows()) == 20
