@@ -230,7 +230,7 @@ def default_folds(touches: TouchSet) -> tuple[int, str]:
     """The cross-validation scheme for these touches: leave-one-out (one touch of each plane per
     fold) below LEAVE_ONE_OUT_BELOW touches, else DEFAULT_FOLDS folds; (folds, its name)."""
     if len(touches) < LEAVE_ONE_OUT_BELOW:
-        return max(len(touches.indices_of(label)) for label in dict.fromkeys(touches.labels)), "leave-one-out"
+        return max(len(touches.indices_of(label)) for label in touches.plane_labels), "leave-one-out"
     return DEFAULT_FOLDS, f"{DEFAULT_FOLDS}-fold"
 
 
@@ -239,7 +239,7 @@ def assign_folds(touches: TouchSet, folds: int) -> np.ndarray:
     to spare one fold's share: those are never held out."""
     fold_of = np.empty(len(touches), dtype=int)
     rng = np.random.default_rng(CV_SEED)
-    for label in dict.fromkeys(touches.labels):
+    for label in touches.plane_labels:
         idx = touches.indices_of(label)
         if len(idx) - -(-len(idx) // folds) < MIN_TOUCHES_PER_PLANE:
             fold_of[idx] = -1  # too few to hold any out: always in training
@@ -267,7 +267,7 @@ def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
 def refit(problem: Problem, solver: Solver, train: TouchSet):
     """``problem`` (its free set and Lambda) solved again on a subset of its touches: (Result,
     None), or (None, why not)."""
-    counts = [int((train.labels == label).sum()) for label in dict.fromkeys(problem.touches.labels)]
+    counts = [int((train.labels == label).sum()) for label in problem.touches.plane_labels]
     if min(counts) < MIN_TOUCHES_PER_PLANE:
         return None, f"skipped: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
     try:

@@ -301,7 +301,7 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     findings = []
     if residual > limit:
         labels = judged.touches.labels
-        worst = max(dict.fromkeys(labels), key=lambda label: rms(r[labels == label]))
+        worst = max(judged.touches.plane_labels, key=lambda label: rms(r[labels == label]))
         if whitened:
             what = (f"weighted residual RMS {format_number(residual)} (each touch divided by its standard "
                     "deviation under the noise model) is above 1: the noise model understates the touch noise "

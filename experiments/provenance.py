@@ -30,7 +30,7 @@ def fit_summary(findings) -> dict:
     c = findings.calibration
     r = c.result
     summary = {"solver": r.solver, "formulation": c.problem.formulation, "status": r.status.value,
-               "iterations": int(r.iterations), "touches": len(c.touches), "planes": len(set(c.touches.labels)),
+               "iterations": int(r.iterations), "touches": len(c.touches), "planes": len(c.touches.plane_labels),
                "free_parameters": list(c.problem.free_names), "length_unit": findings.unit,
                "residual_rms_before": float(rms(findings.before)), "residual_rms_after": float(rms(findings.after)),
                "length_scale_observable": bool(c.identifiability.scale_observable)}

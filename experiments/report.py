@@ -21,7 +21,7 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     c, u = findings.calibration, findings.unit
     r = c.result
     ident = c.identifiability
-    lines = [f"calibrated {c.robot.name} from {len(c.touches)} touches on {len(set(c.touches.labels))} planes "
+    lines = [f"calibrated {c.robot.name} from {len(c.touches)} touches on {len(c.touches.plane_labels)} planes "
              f"with {r.solver} ({c.problem.formulation}): {r.status.value} in {r.iterations} iterations, "
              f"setup {format_number(r.setup_time, 3)} s, solve {format_number(r.solve_time, 3)} s",
              f"plane residual RMS {format_number(rms(findings.before))} -> {format_number(rms(findings.after))} {u} "
@@ -155,7 +155,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
            f"{len(problem.parameter_names)} parameters)",
            f"- touches: `{c.sources['touches']}`, {len(c.touches)} on planes "
            + ", ".join(f"{label} ({int((c.touches.labels == label).sum())})"
-                       for label in dict.fromkeys(c.touches.labels)),
+                       for label in c.touches.plane_labels),
            f"- planes: `{c.sources['planes']}`" + (", gauges: " + ", ".join(
                f"{g.first}-{g.second} {g.distance:g} {u}" for g in c.planes.gauges) if c.planes.gauges else ""),
            f"- formulation: {problem.formulation}; ridge: {format_number(problem.ridge[:problem.n_params].max())}", "",
@@ -171,7 +171,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
            "offsets and gauges" + (" (which normal-consistency does not use: a rotation or scale it cannot see "
                                    "shows here)" if problem.formulation == "normal-consistency" else "") + ".", "",
            "| plane | touches | RMS before | max before | RMS after | max after |", "|---|---|---|---|---|---|"]
-    for label in [*dict.fromkeys(c.touches.labels), None]:
+    for label in [*c.touches.plane_labels, None]:
         rows = np.ones(len(c.touches), bool) if label is None else c.touches.labels == label
         b, a = findings.before[rows], findings.after[rows]
         out.append(_row(label or "**all**", int(rows.sum()), rms(b), np.abs(b).max(), rms(a), np.abs(a).max()))
@@ -285,7 +285,7 @@ def _residual_figure(findings: Findings, path: Path) -> str:
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     lines = findings.lines
     for ax, (title, values) in zip(axes, panels):
-        for label in dict.fromkeys(c.touches.labels):
+        for label in c.touches.plane_labels:
             rows = c.touches.labels == label
             ax.plot(lines[rows], values[rows], "o", ms=4, label=f"plane {label}")
         ax.axhline(0.0, color="0.5", lw=0.8)
@@ -300,7 +300,7 @@ def _residual_figure(findings: Findings, path: Path) -> str:
         axes[1].plot(lines[i], findings.after[i], "o", ms=10, mfc="none", mec="red")
         axes[1].annotate(f"line {lines[i]}", (lines[i], findings.after[i]), textcoords="offset points",
                          xytext=(6, 6 if k % 2 else -12), fontsize=8, color="red")
-    axes[0].legend(loc="upper right", fontsize=8, ncols=min(4, len(set(c.touches.labels))))
+    axes[0].legend(loc="upper right", fontsize=8, ncols=min(4, len(c.touches.plane_labels)))
     axes[-1].set_xlabel("CSV line of the touch"
                         + ("  (red circles: candidate false triggers)" if len(outliers) else ""))
     fig.suptitle(f"{c.robot.name}: signed distance of each touch from its fitted plane", fontsize=11)

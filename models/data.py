@@ -72,6 +72,12 @@ class TouchSet:
     def indices_of(self, label: str) -> np.ndarray:
         return np.flatnonzero(self.labels == label)
 
+    @property
+    def plane_labels(self) -> list[str]:
+        """The planes touched, in order of first touch (from a list of str: hashing numpy's
+        strings one by one is several times slower on a long file)."""
+        return list(dict.fromkeys(self.labels.tolist()))
+
 
 def normal_and_length(values, *, file, line, field_name) -> tuple[np.ndarray, float]:
     """The unit normal along ``values`` (three finite numbers, not all zero, of any magnitude)

@@ -97,13 +97,14 @@ def main(args) -> int:
     folds = cv_folds(args.folds, report_dir, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = diagnostics.build(calibration, folds=folds, refit=bool(report_dir))
-    write_outputs(findings, output, report_dir, provenance(args.command_line, calibration.sources,
-                                                           fit=fit_summary(findings)))
+    record = (provenance(args.command_line, calibration.sources, fit=fit_summary(findings))
+              if output or report_dir else None)  # the inputs' hashes only for what is written
+    write_outputs(findings, output, report_dir, record)
     print(report.summary(findings, output=output, report_dir=report_dir))
     return 0
 
 
-def write_outputs(findings, output, report_dir, record: dict) -> None:
+def write_outputs(findings, output, report_dir, record: dict | None) -> None:
     """The report into a directory beside ``report_dir``, then the calibrated robot (so it appears
     only when everything else succeeded), then the report moved into place; a failed write
     leaves neither output behind.  Both carry ``record``, their provenance."""

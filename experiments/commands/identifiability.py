@@ -58,7 +58,7 @@ def main(args) -> int:
                           "near_parallel": [{"row": j.row, "joints": list(j.joints), "alpha": j.alpha, "held": j.held,
                                              "change": j.robot_yaml_change()} for j in joints]}, indent=2))
     else:
-        print(f"{robot.name}: {len(touches)} touches on {len(set(touches.labels))} planes, "
+        print(f"{robot.name}: {len(touches)} touches on {len(touches.plane_labels)} planes, "
               f"{args.formulation} formulation")
         print(report.summary())
         print(noise_source)

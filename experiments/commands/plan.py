@@ -53,7 +53,7 @@ def main(args) -> int:
 
 def summary(plan: Plan, names: list[str], noise: NoiseModel, output: str) -> str:
     counts = ", ".join(f"{label} {int(np.sum(plan.touches.labels == label))}"
-                       for label in dict.fromkeys(plan.touches.labels))
+                       for label in plan.touches.plane_labels)
     share, direction = plan.largest_variance
     top = np.argsort(-np.abs(direction))[:3]
     along = ", ".join(f"{names[j]} {format_number(direction[j] / np.abs(direction).max(), 2)}" for j in top)
