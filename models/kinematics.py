@@ -3,10 +3,10 @@ beta, a tool offset or full tool frame, an optional base transform.
 
 A robot's geometry is one flat parameter vector with one name per entry (``a1, d1, alpha1,
 theta1, [beta1], ..., [tool_x, tool_y, tool_z, [tool_roll, tool_pitch, tool_yaw]],
-[base_x, base_y, base_z, base_roll, base_pitch, base_yaw]``).  Forward kinematics is written once on
-rotation-matrix columns, so the same code runs on numpy arrays (vectorised over configurations),
-torch tensors and CasADi symbols; :func:`tip_jacobian` is the analytic identification Jacobian
-built from the frames the numpy pass records.
+[base_x, base_y, base_z, base_roll, base_pitch, base_yaw]``).  On numpy arrays (vectorised over
+configurations) the chain runs as elementary steps (:mod:`.chain`): forward kinematics, the
+analytic identification Jacobian :func:`tip_jacobian` and the joint Jacobian; on torch tensors and
+CasADi symbols it runs forward on rotation-matrix columns (:func:`generic_tip`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from dataclasses import dataclass, replace
 from types import SimpleNamespace
 
 import numpy as np
+
+from .chain import FAST_CHUNK, Chain, jacobian_into, joint_jacobian_into, tips_into
 
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
@@ -85,10 +87,10 @@ class Robot:
 
     @property
     def parameter_names(self) -> list[str]:
-        names = []
+        names, has_beta = [], self.has_beta
         for i in range(self.n_joints):
             names += [f"{f}{i + 1}" for f in LINK_FIELDS]
-            if self.has_beta[i]:
+            if has_beta[i]:
                 names.append(f"beta{i + 1}")
         if self.tool is not None:
             names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:len(self.tool)])
@@ -98,10 +100,10 @@ class Robot:
 
     @property
     def parameters(self) -> np.ndarray:
-        values = []
+        values, has_beta = [], self.has_beta
         for i in range(self.n_joints):
             values += [self.a[i], self.d[i], self.alpha[i], self.theta[i]]
-            if self.has_beta[i]:
+            if has_beta[i]:
                 values.append(self.beta[i])
         for extra in (self.tool, self.base):
             if extra is not None:
@@ -144,12 +146,12 @@ class Robot:
 
     def layout(self) -> list[dict]:
         """Per link, the index of each of its parameters in the flat vector (beta: None if absent)."""
-        rows, k = [], 0
+        rows, k, has_beta = [], 0, self.has_beta
         for i in range(self.n_joints):
             row = {f: k + j for j, f in enumerate(LINK_FIELDS)}
             k += 4
-            row["beta"] = k if self.has_beta[i] else None
-            k += int(self.has_beta[i])
+            row["beta"] = k if has_beta[i] else None
+            k += int(has_beta[i])
             rows.append(row)
         return rows
 
@@ -187,12 +189,60 @@ def make_robot(name, convention, links, tool=None, joint_limits=None, length_uni
 
 
 # ----------------------------------------------------------------------------------------------
-# Forward kinematics on rotation columns, generic over numpy / torch / casadi.
+# numpy: the chain of elementary steps (models/chain.py), in passes of FAST_CHUNK configurations.
 
-def _cross(u, v):
-    """Cross product of two stacks of 3-vectors given as ``[x, y, z]`` component lists."""
-    return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+CHUNK = 16384  # touches per block of the callers' chunked factors (models/spec.py)
 
+
+def _inputs(robot: Robot, q, params):
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    return q, robot.parameters if params is None else np.asarray(params, dtype=float)
+
+
+def _chains(robot: Robot, p: np.ndarray, m: int):
+    """(slice, :class:`Chain`) per pass over the configurations; ``p`` is (P,) or one column per
+    configuration (P, m)."""
+    chain = Chain(robot, p) if p.ndim == 1 else None
+    for lo in range(0, m, FAST_CHUNK):
+        sl = slice(lo, min(lo + FAST_CHUNK, m))
+        yield sl, chain if chain is not None else Chain(robot, p[:, sl])
+
+
+def forward_kinematics(robot: Robot, q, params=None) -> np.ndarray:
+    """Tip positions (m, 3) for joint angles ``q`` (m, n); ``params`` overrides the robot's, as
+    one vector or one column per configuration (n_params, m)."""
+    q, p = _inputs(robot, q, params)
+    out = np.empty((len(q), 3))
+    for sl, chain in _chains(robot, p, len(q)):
+        tips_into(chain, q[sl], out[sl])
+    return out
+
+
+def tip_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
+    """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
+    (a view of a (n_params, 3, m) array); ``params`` as in :func:`forward_kinematics`."""
+    q, p = _inputs(robot, q, params)
+    m = len(q)
+    tips, J = np.empty((m, 3)), np.empty((len(p), 3, m))
+    for sl, chain in _chains(robot, p, m):
+        jacobian_into(chain, q[sl], tips[sl], J[:, :, sl])
+    return tips, J.transpose(2, 1, 0)
+
+
+def joint_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
+    """Tip positions (m, 3) and dP/dq (m, 3, n) (a view of a (n, 3, m) array): a joint reading
+    enters exactly as theta (a prismatic one as d) does."""
+    q, p = _inputs(robot, q, params)
+    m = len(q)
+    tips, Jq = np.empty((m, 3)), np.empty((robot.n_joints, 3, m))
+    for sl, chain in _chains(robot, p, m):
+        joint_jacobian_into(chain, q[sl], tips[sl], Jq[:, :, sl])
+    return tips, Jq.transpose(2, 1, 0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Forward kinematics on rotation columns, generic over torch / casadi (and numpy, which the
+# property test compares the chain with).
 
 def _is_zero(x) -> bool:
     return isinstance(x, float) and x == 0.0
@@ -219,34 +269,29 @@ def _axpy(o, s, u):
     return [_add(o[k], _mul(u[k], s)) for k in range(3)]
 
 
-NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin)
-
-
 def _base_frame(robot: Robot, params, ops):
-    """Frame 0 in the reference frame: rotation columns and origin (identity without a base),
-    and the base rotation's roll and pitch axes (for the Jacobian)."""
+    """Frame 0 in the reference frame: rotation columns and origin (identity without a base)."""
     zero, one = 0.0, 1.0
-    ez = [zero, zero, one]
     if robot.base is None:
-        return ([one, zero, zero], [zero, one, zero], ez), [zero, zero, zero], None
+        return ([one, zero, zero], [zero, one, zero], [zero, zero, one]), [zero, zero, zero]
     b = robot.base_index()
     x, y, z, roll, pitch, yaw = (params[b + k] for k in range(6))
     cr, sr, cp, sp, cy, sy = ops.cos(roll), ops.sin(roll), ops.cos(pitch), ops.sin(pitch), ops.cos(yaw), ops.sin(yaw)
     c0 = [cy * cp, sy * cp, -sp]
     c1 = [-sy * cr + cy * sp * sr, cy * cr + sy * sp * sr, cp * sr]
     c2 = [sy * sr + cy * sp * cr, -cy * sr + sy * sp * cr, cp * cr]
-    return (c0, c1, c2), [x, y, z], (c0, [-sy, cy, zero], ez)
+    return (c0, c1, c2), [x, y, z]
 
 
-def _frames(robot: Robot, params, q, ops, record: bool):
-    """Run the kinematic chain; return tip position and, if ``record``, the per-link frames.
+def generic_tip(robot: Robot, params, q, ops):
+    """The tip's components ``[x, y, z]``, running the chain forward on rotation columns.
 
     ``params`` is the flat parameter vector (floats, a tensor or a CasADi symbol); ``q`` is an
-    (m, n) array of joint readings (or a length-n CasADi vector).  Positions and rotation columns
-    are component lists ``[x, y, z]`` so that every operation is elementwise.
+    (m, n) array or tensor of joint readings (or a length-n CasADi vector); ``ops`` gives cos and
+    sin.  Positions and rotation columns are component lists so that every operation is
+    elementwise.
     """
-    (c0, c1, c2), o, _ = _base_frame(robot, params, ops)
-    frames = []
+    (c0, c1, c2), o = _base_frame(robot, params, ops)
     prismatic = robot.is_prismatic
     for i, idx in enumerate(robot.layout()):
         a, d, alpha, theta = (params[idx[f]] for f in LINK_FIELDS)
@@ -257,119 +302,26 @@ def _frames(robot: Robot, params, q, ops, record: bool):
             theta = theta + qi
         ct, st = ops.cos(theta), ops.sin(theta)
         ca, sa = ops.cos(alpha), ops.sin(alpha)
-        rec = {}
         if robot.convention == "dh":
-            rec["z_prev"], rec["o_prev"] = c2, o
             x1, y1 = _lin(c0, ct, c1, st), _lin(c1, ct, c0, -st)
             o = _axpy(_axpy(o, d, c2), a, x1)
-            y2, z2 = _lin(y1, ca, c2, sa), _lin(c2, ca, y1, -sa)
-            rec["x_axis"], rec["o_link"], rec["y_beta"] = x1, o, y2
-            c0, c1, c2 = x1, y2, z2
+            c0, c1, c2 = x1, _lin(y1, ca, c2, sa), _lin(c2, ca, y1, -sa)
             if idx["beta"] is not None:
                 cb, sb = ops.cos(params[idx["beta"]]), ops.sin(params[idx["beta"]])
                 c0, c2 = _lin(c0, cb, c2, -sb), _lin(c0, sb, c2, cb)
         else:
-            rec["x_axis"], rec["o_prev"] = c0, o
             y1, z1 = _lin(c1, ca, c2, sa), _lin(c2, ca, c1, -sa)
             o = _axpy(o, a, c0)
             x2, z2 = c0, z1
             if idx["beta"] is not None:
                 cb, sb = ops.cos(params[idx["beta"]]), ops.sin(params[idx["beta"]])
                 x2, z2 = _lin(c0, cb, z1, -sb), _lin(c0, sb, z1, cb)
-            rec["y_beta"], rec["o_link"], rec["z_axis"] = y1, o, z2
             c0, c1, c2 = _lin(x2, ct, y1, st), _lin(y1, ct, x2, -st), z2
             o = _axpy(o, d, z2)
-        if record:
-            frames.append(rec)
-    last = (c0, c1, c2)
     if robot.tool is not None:
         t = robot.tool_index()
         o = [o[k] + c0[k] * params[t] + c1[k] * params[t + 1] + c2[k] * params[t + 2] for k in range(3)]
-    return o, frames, last
-
-
-CHUNK = 16384  # configurations per pass: the chain's temporaries then stay in cache
-
-
-def _chunks(p: np.ndarray, m: int):
-    """(slice, parameters for it) over the configurations; ``p`` is (P,) or one column per
-    configuration (P, m)."""
-    for lo in range(0, m, CHUNK):
-        sl = slice(lo, min(lo + CHUNK, m))
-        yield sl, (p[:, sl] if p.ndim == 2 else p)
-
-
-def _inputs(robot: Robot, q, params):
-    q = np.atleast_2d(np.asarray(q, dtype=float))
-    return q, robot.parameters if params is None else np.asarray(params, dtype=float)
-
-
-def forward_kinematics(robot: Robot, q, params=None) -> np.ndarray:
-    """Tip positions (m, 3) for joint angles ``q`` (m, n); ``params`` overrides the robot's, as
-    one vector or one column per configuration (n_params, m)."""
-    q, p = _inputs(robot, q, params)
-    out = np.empty((len(q), 3))
-    for sl, ps in _chunks(p, len(q)):
-        tip, _, _ = _frames(robot, ps, q[sl], NUMPY_OPS, record=False)
-        for k in range(3):
-            out[sl, k] = tip[k]
-    return out
-
-
-def tip_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
-    """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
-    (a view of a (n_params, 3, m) array); ``params`` as in :func:`forward_kinematics`."""
-    q, p = _inputs(robot, q, params)
-    m = len(q)
-    tips, J = np.empty((m, 3)), np.empty((len(p), 3, m))
-    for sl, ps in _chunks(p, m):
-        _jacobian_into(robot, ps, q[sl], tips[sl], J[:, :, sl])
-    return tips, J.transpose(2, 1, 0)
-
-
-def _jacobian_into(robot: Robot, p, q, tips, J) -> None:
-    """Fill ``tips`` (m, 3) and ``J`` (n_params, 3, m) for one chunk of configurations."""
-    tip, frames, last = _frames(robot, p, q, NUMPY_OPS, record=True)
-    for k in range(3):
-        tips[:, k] = tip[k]
-
-    def put(col, vec):
-        for k in range(3):
-            J[col, k] = vec[k]
-
-    def moment(axis, origin):
-        return _cross(axis, [tip[k] - origin[k] for k in range(3)])
-
-    for idx, f in zip(robot.layout(), frames):
-        if robot.convention == "dh":
-            put(idx["theta"], moment(f["z_prev"], f["o_prev"]))
-            put(idx["d"], f["z_prev"])
-            put(idx["a"], f["x_axis"])
-            put(idx["alpha"], moment(f["x_axis"], f["o_link"]))
-        else:
-            put(idx["alpha"], moment(f["x_axis"], f["o_prev"]))
-            put(idx["a"], f["x_axis"])
-            put(idx["theta"], moment(f["z_axis"], f["o_link"]))
-            put(idx["d"], f["z_axis"])
-        if idx["beta"] is not None:
-            put(idx["beta"], moment(f["y_beta"], f["o_link"]))
-    if robot.tool is not None:  # the tool frame's rotation moves no tip: its columns are zero
-        t = robot.tool_index()
-        for j in range(len(robot.tool)):
-            put(t + j, last[j] if j < 3 else [0.0, 0.0, 0.0])
-    _, origin, rotation_axes = _base_frame(robot, p, NUMPY_OPS)
-    if rotation_axes is not None:
-        b = robot.base_index()
-        for j, axis in enumerate(([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]) + rotation_axes):
-            put(b + j, axis if j < 3 else moment(axis, origin))
-
-
-def joint_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
-    """Tip positions (m, 3) and dP/dq (m, 3, n): a joint reading enters exactly as theta (a
-    prismatic one as d) does."""
-    tips, J = tip_jacobian(robot, q, params)
-    columns = [row["d" if prismatic else "theta"] for row, prismatic in zip(robot.layout(), robot.is_prismatic)]
-    return tips, J[:, :, columns]
+    return o
 
 
 def forward_kinematics_torch(robot: Robot, q, params=None):
@@ -379,8 +331,7 @@ def forward_kinematics_torch(robot: Robot, q, params=None):
     q = torch.as_tensor(q, dtype=torch.float64)
     q = q.reshape(1, -1) if q.ndim == 1 else q
     p = torch.as_tensor(robot.parameters if params is None else params, dtype=torch.float64)
-    ops = SimpleNamespace(cos=torch.cos, sin=torch.sin)
-    tip, _, _ = _frames(robot, p, q, ops, record=False)
+    tip = generic_tip(robot, p, q, SimpleNamespace(cos=torch.cos, sin=torch.sin))
     return torch.stack([torch.as_tensor(c, dtype=torch.float64).expand(q.shape[0]) for c in tip], dim=1)
 
 
@@ -391,5 +342,5 @@ def casadi_fk_function(robot: Robot, symbol: str = "SX"):
     sym = getattr(ca, symbol)
     p = sym.sym("p", len(robot.parameter_names))
     q = sym.sym("q", robot.n_joints)
-    tip, _, _ = _frames(robot, p, q, SimpleNamespace(cos=ca.cos, sin=ca.sin), record=False)
+    tip = generic_tip(robot, p, q, SimpleNamespace(cos=ca.cos, sin=ca.sin))
     return ca.Function("fk", [p, q], [ca.vertcat(*tip)], ["p", "q"], ["tip"])

@@ -1,0 +1,78 @@
+"""The numpy chain of elementary steps (models/chain.py) against the generic forward pass on
+rotation columns (which torch and CasADi run) on random robots of every structure: positions
+against the generic pass on numpy, Jacobians against torch autograd through it."""
+
+import itertools
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from planecal.models.kinematics import (forward_kinematics, forward_kinematics_torch, generic_tip, joint_jacobian,
+                                        make_robot, tip_jacobian)
+
+STRUCTURES = list(itertools.product(("dh", "mdh"), (None, 3, 6), (False, True)))
+
+
+def random_robot(convention, tool_size, with_base, seed):
+    """1-7 links with random lengths and angles, random joint types and Hayati betas."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 8))
+    links = [dict(a=rng.normal(0, 300), d=rng.normal(0, 300), alpha=rng.uniform(-np.pi, np.pi),
+                  theta=rng.uniform(-np.pi, np.pi), beta=rng.normal(0, 0.1) if rng.random() < 0.4 else None)
+             for _ in range(n)]
+    types = ["prismatic" if rng.random() < 0.3 else "revolute" for _ in range(n)]
+    limits = [[-400, 400] if t == "prismatic" else [-np.pi, np.pi] for t in types]
+    tool = None if tool_size is None else np.concatenate([rng.normal(0, 100, 3), rng.uniform(-1, 1, 3)])[:tool_size]
+    base = np.concatenate([rng.normal(0, 500, 3), rng.uniform(-np.pi, np.pi, 3)]) if with_base else None
+    return make_robot("random", convention, links, tool=tool, joint_limits=limits, joint_types=types, base=base)
+
+
+def readings(robot, m, seed):
+    low, high = robot.joint_bounds
+    return np.random.default_rng(seed).uniform(low, high, (m, robot.n_joints))
+
+
+def generic_jacobians(robot, q):
+    """dP/dp (m, 3, n_params) and dP/dq (m, 3, n) by torch autograd through the generic pass."""
+    import torch
+
+    p, qt = torch.tensor(robot.parameters), torch.tensor(q)
+    by_p = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, qt, v), p, vectorize=True)
+    by_q = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, v, p).sum(0), qt, vectorize=True)
+    return by_p.numpy(), by_q.numpy().transpose(1, 0, 2)
+
+
+@pytest.mark.parametrize("convention, tool_size, with_base", STRUCTURES)
+def test_chain_equals_generic_pass(convention, tool_size, with_base):
+    for seed in range(4):
+        robot = random_robot(convention, tool_size, with_base, seed)
+        q = readings(robot, 9, seed)
+        scale = 1e-12 * (1.0 + np.abs(robot.parameters[robot.is_length]).sum())
+        tips, J = tip_jacobian(robot, q)
+        generic = np.stack(np.broadcast_arrays(*generic_tip(robot, robot.parameters, q, SimpleNamespace(cos=np.cos, sin=np.sin))), axis=1)
+        generic_J, generic_Jq = generic_jacobians(robot, q)
+        np.testing.assert_allclose(tips, generic, rtol=0, atol=scale)
+        np.testing.assert_allclose(J, generic_J, rtol=0, atol=scale)
+        np.testing.assert_array_equal(forward_kinematics(robot, q), tips)
+        joint_tips, Jq = joint_jacobian(robot, q)
+        np.testing.assert_array_equal(joint_tips, tips)
+        np.testing.assert_allclose(Jq, generic_Jq, rtol=0, atol=scale)
+
+
+def test_chunks_single_rows_and_per_configuration_parameters_agree():
+    """Batches over several passes give each configuration the same bits as alone, and one
+    parameter column per configuration the same bits as the shared vector."""
+    from planecal.models.chain import FAST_CHUNK
+
+    robot = random_robot("mdh", 6, True, seed=11)
+    q = readings(robot, 2 * FAST_CHUNK + 3, seed=12)
+    tips, J = tip_jacobian(robot, q)
+    columns = np.repeat(robot.parameters[:, None], len(q), axis=1)
+    for got in (tip_jacobian(robot, q, columns), joint_jacobian(robot, q, columns)):
+        np.testing.assert_array_equal(got[0], tips)
+    np.testing.assert_array_equal(tip_jacobian(robot, q, columns)[1], J)
+    for i in (0, FAST_CHUNK - 1, FAST_CHUNK, 2 * FAST_CHUNK + 2):
+        tip_i, J_i = tip_jacobian(robot, q[i:i + 1])
+        np.testing.assert_array_equal(tips[i], tip_i[0])
+        np.testing.assert_array_equal(J[i], J_i[0])
