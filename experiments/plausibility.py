@@ -175,8 +175,11 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
     touches, flagged = problem.touches, outliers(r)
     judged = (problem, r[~flagged], flagged, x)
     for _ in range(SCREEN_ROUNDS):
+        if flagged.all():  # nothing left to refit on
+            break
+        start = judged[3] if judged[0].groups is problem.groups else x  # an x that means problem's planes
         try:
-            sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), judged[3])
+            sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), start)
         except InputError:
             break
         result = solver.solve(sub)
