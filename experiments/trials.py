@@ -7,14 +7,14 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from planecal.models.errors import one_line
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.problem import Problem
-from planecal.models.simulate import SimulatedDataset, simulate
+from planecal.models.simulate import SimulatedDataset, simulate, simulate_many
 from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
 from . import metrics
@@ -51,6 +51,7 @@ class Prepared:
     problem: Problem
     problem_all: Problem
     shared: dict
+    tips: metrics.Tips = field(default_factory=metrics.Tips)  # the actual and nominal robots' tips
 
 
 def run_trial(trial: Trial) -> list[dict]:
@@ -70,12 +71,7 @@ def batch_parts(trials: Sequence[Trial]) -> Iterator[list[dict]]:
     """The rows of :func:`run_batch` as they complete: the failed rows of settings that could not
     be prepared, then per back-end its rows of every trial, in one part where it solved them in
     one call, else one row at a time."""
-    prepared = []
-    for trial in trials:
-        try:
-            prepared.append(prepare(trial))
-        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
-            prepared.append(f"setting failed: {describe(exc)}")
+    prepared = prepare_all(trials)
     failed = [i for i, p in enumerate(prepared) if isinstance(p, str)]
     if failed:
         yield [{**_row_base(trials[i], spec), "status": FAILED, "message": prepared[i]}
@@ -101,9 +97,35 @@ def _row_base(trial: Trial, spec: SolverSpec) -> dict:
 
 
 def prepare(trial: Trial) -> Prepared:
+    """The trial's data set simulated and its problems built (raises where the setting fails)."""
+    return _prepared(trial, simulate(trial.setting.simulation_spec(trial.seed)))
+
+
+def prepare_all(trials: Sequence[Trial]) -> list[Prepared | str]:
+    """:func:`prepare` of each trial, their data sets simulated together (:func:`simulate_many`:
+    one batch of kinematics passes per round for all of them, each data set its own exactly); in
+    the place of a trial whose setting the simulator or the problem builder rejects, the reason."""
+    specs, found = {}, {}
+    for i, trial in enumerate(trials):
+        try:
+            specs[i] = trial.setting.simulation_spec(trial.seed)
+        except Exception as exc:
+            found[i] = exc
+    found.update(zip(specs, simulate_many(list(specs.values()))))
+    prepared = []
+    for i, trial in enumerate(trials):
+        try:
+            if isinstance(found[i], Exception):
+                raise found[i]
+            prepared.append(_prepared(trial, found[i]))
+        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
+            prepared.append(f"setting failed: {describe(exc)}")
+    return prepared
+
+
+def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
     setting = trial.setting
-    spec = setting.simulation_spec(trial.seed)
-    ds, noise = simulate(spec), spec.noise_model()
+    noise = ds.spec.noise_model()
     start = time.perf_counter()
     problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"],
                                                  free=setting["free"], ridge=setting["ridge"] or None, noise=noise)
@@ -111,8 +133,10 @@ def prepare(trial: Trial) -> Prepared:
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names
     true_normals = {k: n for k, (n, _) in ds.true_planes.items()}
-    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise)
-    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise)
+    variance = metrics.touch_noise_variance(ds.actual, ds.touches, metrics.true_normals_of(ds.touches, true_normals),
+                                            noise)  # of the touches both problems hold
+    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance)
+    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance)
                  if problem.formulation in metrics.AFFINE_IN_TIPS else float("nan"))
     shared = {
         "build_time": build_time, "n_touches": len(ds.touches), "n_unknowns": problem.n_unknowns,
@@ -192,21 +216,26 @@ def score(prepared: Prepared, result: Result) -> dict:
     """Every metric of one back-end's result (the same functions for every back-end)."""
     ds, problem, full = prepared.dataset, prepared.problem, prepared.problem_all
     est = result.robot
-    reference = metrics.reference_planes(est, ds.touches, ds.planes)
-    heldout_before = metrics.heldout_deviation(ds.nominal, ds.test_touches, reference)
-    heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference)
+    prepared.tips.prefetch(ds.actual, [ds.test_q, ds.align_q, ds.touches.q])  # once per trial
+    prepared.tips.prefetch(ds.nominal, [ds.touches.q, ds.test_touches.q])
+    tips = metrics.Tips(prepared.tips)
+    tips.prefetch(est, [ds.touches.q, ds.test_touches.q, ds.test_q])
+    reference = metrics.reference_planes(est, ds.touches, ds.planes, tips)
+    heldout_before = metrics.heldout_deviation(ds.nominal, ds.test_touches, reference, tips)
+    heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference, tips)
     return {
-        **metrics.identifiable_parameter_error(full, est, ds.actual),
-        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, ds.align_q),
-        "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q)),
-        "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q),
-        "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q),
+        **metrics.identifiable_parameter_error(full, est, ds.actual, tips),
+        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, ds.align_q, tips),
+        "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q, tips)),
+        "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q,
+                                                                            tips),
+        "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q, tips),
         "length_ratio": problem.length_ratio(result.x),
-        "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference)),
-        "cal_rms_after": metrics.rms(metrics.plane_deviations(est, ds.touches, reference)),
+        "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference, tips)),
+        "cal_rms_after": metrics.rms(metrics.plane_deviations(est, ds.touches, reference, tips)),
         "heldout_rms_before": heldout_before[0], "heldout_max_before": heldout_before[1],
         "heldout_rms_after": heldout_after[0], "heldout_max_after": heldout_after[1],
-        **metrics.table3_statistics(ds.nominal, est, ds.test_touches, reference),
+        **metrics.table3_statistics(ds.nominal, est, ds.test_touches, reference, tips),
         "identified": json.dumps({k: float(v) for k, v in problem.parameter_errors(result.x).items()}),
     }
 
