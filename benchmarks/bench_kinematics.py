@@ -5,7 +5,8 @@ of the test run).
         [--repeats 7] [--robot puma560-paper]
 
 For each batch size: planecal (``forward_kinematics``, ``tip_jacobian``), a numpy and a torch loop
-over 4x4 homogeneous matrices, the same chain fused by ``jax.jit`` (Jacobian: ``jax.jacfwd``),
+over 4x4 homogeneous matrices, that 4x4 chain and planecal's generic component pass (what torch
+and CasADi run) each fused by ``jax.jit`` (Jacobian: ``jax.jacfwd``),
 pinocchio's forwardKinematics (one configuration per call, up to 10 000), and the memory floor:
 ``np.copyto`` of an array of the output's size ((m, 3) for FK, (m, 3, n_params) for the
 Jacobian: one read and one write of it).  Every method runs once per round, in turn, for
@@ -28,7 +29,7 @@ import time
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
 import numpy as np  # noqa: E402
-from kinematics_peers import jax_peer, numpy_peer, pinocchio_peer, torch_peer  # noqa: E402
+from kinematics_peers import jax_generic_peer, jax_peer, numpy_peer, pinocchio_peer, torch_peer  # noqa: E402
 
 from planecal.models.kinematics import forward_kinematics, tip_jacobian  # noqa: E402
 from planecal.models.robots import load_robot  # noqa: E402
@@ -42,7 +43,7 @@ TOO_SLOW = 60.0  # seconds a call is extrapolated to take at the next size: not 
 def peers(robot):
     """name -> (fk, jacobian or None) for every peer that is installed."""
     found = {"numpy 4x4": numpy_peer(robot)}
-    for name, make in (("torch 4x4", torch_peer), ("jax jit", jax_peer)):
+    for name, make in (("torch 4x4", torch_peer), ("jax 4x4", jax_peer), ("jax generic", jax_generic_peer)):
         try:
             found[name] = make(robot)
         except ImportError:

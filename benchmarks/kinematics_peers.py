@@ -1,7 +1,8 @@
 """Peers of planecal's FK and identification Jacobian for bench_kinematics.py, each written from
 the robot's elementary transforms independently of models/kinematics.py: a numpy and a torch loop
-over 4x4 homogeneous matrices (np.matmul / torch.matmul over the batch), the same chain fused by
-``jax.jit`` (the Jacobian by ``jax.jacfwd``), and pinocchio's forwardKinematics per configuration.
+over 4x4 homogeneous matrices (np.matmul / torch.matmul over the batch), the same 4x4 chain and
+planecal's own generic component pass each fused by ``jax.jit`` (the Jacobian by ``jax.jacfwd``),
+and pinocchio's forwardKinematics per configuration.
 
 A step is ``(kind, axis, parameter index or None, joint index or None)``: "rot" rotates about
 the frame's axis by p[index] (+ q[joint]), "move" translates along it.  The Jacobian column of a
@@ -9,6 +10,8 @@ rotation is its world axis x (tip - its origin), of a translation the world axis
 """
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -133,6 +136,28 @@ def jax_peer(robot: Robot, chunk: int = 131072):
 
     fk = jax.jit(jax.vmap(single, in_axes=(None, 0)))
     jac = jax.jit(jax.vmap(jax.jacfwd(single), in_axes=(None, 0)))
+
+    def chunked(fn, q):
+        return np.concatenate([np.asarray(fn(p, q[lo:lo + chunk])) for lo in range(0, len(q), chunk)])
+
+    return lambda q: chunked(fk, q), lambda q: (chunked(fk, q), chunked(jac, q))
+
+
+def jax_generic_peer(robot: Robot, chunk: int = 131072):
+    """planecal's own generic forward pass (``generic_tip``, elementwise on (m,) component arrays)
+    traced by ``jax.jit`` into one fused loop; the Jacobian by ``jax.jacfwd`` in p."""
+    import jax
+    import jax.numpy as jnp
+
+    from planecal.models.kinematics import generic_tip
+
+    jax.config.update("jax_enable_x64", True)
+    ops, p = SimpleNamespace(cos=jnp.cos, sin=jnp.sin), jnp.asarray(robot.parameters)
+
+    def tips(params, q):
+        return jnp.stack(jnp.broadcast_arrays(*generic_tip(robot, params, q, ops)), axis=1)
+
+    fk, jac = jax.jit(tips), jax.jit(jax.jacfwd(tips))
 
     def chunked(fn, q):
         return np.concatenate([np.asarray(fn(p, q[lo:lo + chunk])) for lo in range(0, len(q), chunk)])
