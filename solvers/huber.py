@@ -120,8 +120,8 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
     0.5 D' H D + g' D (within the bounds, given the step d so far) and a cvxpy-style status."""
     d, u = np.zeros(len(x)), r.copy()
     side = sides(u, threshold)
-    inliers = side == 0
-    H = J[inliers].T @ J[inliers] + np.diag(ridge)
+    inside = J[side == 0]
+    H = inside.T @ inside + np.diag(ridge)
     for iteration in range(1, MAX_NEWTON_ITERATIONS + 1):
         g = J.T @ np.clip(u, -threshold, threshold) + ridge * (x + d)
         delta, status = direction(H, g, d)
