@@ -288,3 +288,16 @@ def test_ipopt_jit_needs_the_exact_hessian():
     with pytest.raises(InputError, match="ipopt.jit"):
         solvers.get_solver("ipopt", jit=True)
     assert solvers.get_solver("ipopt", jit=True, hessian="exact").options["jit"] is True
+
+
+def test_ipopt_symbolic_graph_does_not_grow_with_touches():
+    """The exact Hessian's symbolic graph maps one touch's FK: its size does not depend on the touch count."""
+    from planecal.solvers.ipopt import Ipopt
+
+    nodes = []
+    for per_plane in (10, 400):
+        data = simulate(paper_spec(seed=0, touches_per_plane=per_plane))
+        problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane",
+                                free=free_set("point-to-plane", gauge=False))
+        nodes.append(Ipopt(hessian="exact")._setup(problem)["graph_nodes"])
+    assert nodes[0] == nodes[1] > 10
