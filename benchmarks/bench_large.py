@@ -1,6 +1,7 @@
 """Large touch sets: the whole ``planecal calibrate`` process, its time and peak memory.
 
     python benchmarks/bench_large.py [--per-plane 30000 250000] [--repeats 7 3] [--data DIR]
+                                     [--encoder-noise SIGMA]
 
 Three base-aligned planes plus a gauge plane (the paper setup scaled up, encoder noise 1e-5 rad),
 written as the files a user brings; then, per size, ``--repeats`` interleaved runs of three fresh
@@ -12,6 +13,10 @@ wall time and peak resident memory (``wait4``, per process), the ratio of calibr
 reference measured in the same run (CPU time, which other work on the machine inflates less than
 wall time, too), and the issue 14 targets (120 000 touches: 1 s and
 0.5 GiB; 1 000 000: 8 s and 2 GiB).  On a machine shared with other work read the ratios.
+``--encoder-noise SIGMA`` (the robot file's angle unit, degrees) also times the weighted
+calibration declaring only that encoder noise: the simulated probe quantisation is left
+undeclared, so the gate refuses the fit and the diagnosis's leave-one-out refits run (issue 14
+asks that this take well under a minute).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import time
 from pathlib import Path
 
 TARGETS = {120_000: (1.0, 0.5), 1_000_000: (8.0, 2.0)}  # touches: (seconds, GiB)
+REFUSED = "refused weighted calibrate"  # exits 2, the refusal with its cause
 
 FLOOR = """
 import sys, pandas
@@ -59,14 +65,15 @@ def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
     return {name: target / name for name in ("robot.yaml", "touches.csv", "planes.yaml")}
 
 
-def run(argv: list[str]) -> tuple[float, float, float]:
-    """Wall seconds, CPU seconds (user + system) and peak resident GiB of one fresh process."""
+def run(argv: list[str], refused: bool = False) -> tuple[float, float, float]:
+    """Wall seconds, CPU seconds (user + system) and peak resident GiB of one fresh process, which
+    must succeed (``refused``: must exit 2, a calibration refused with its cause)."""
     start = time.perf_counter()
     process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
     process.returncode = os.waitstatus_to_exitcode(status)
-    if process.returncode:
+    if process.returncode != (2 if refused else 0):
         raise SystemExit(f"{' '.join(argv)} failed: {process.stderr.read().decode()}")
     return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 2**20
 
@@ -76,6 +83,7 @@ def main(argv=None) -> None:
     parser.add_argument("--per-plane", type=int, nargs="+", default=[30000, 250000])
     parser.add_argument("--repeats", type=int, nargs="+", default=[7, 3], help="per size (the last repeats)")
     parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "planecal-bench-large")
+    parser.add_argument("--encoder-noise", type=float, help="also time the refused weighted calibration")
     args = parser.parse_args(argv)
     args.data.mkdir(parents=True, exist_ok=True)
     for k, per_plane in enumerate(args.per_plane):
@@ -87,16 +95,18 @@ def main(argv=None) -> None:
             "floor (imports + pandas.read_csv)": [sys.executable, "-c", FLOOR, str(files["touches.csv"])],
             "csv.reader + float per cell": [sys.executable, "-c", PYTHON_CSV, str(files["touches.csv"])],
         }
+        if args.encoder_noise is not None:
+            commands[REFUSED] = [*commands["calibrate"], "--encoder-noise", str(args.encoder_noise)]
         samples = {name: [] for name in commands}
         for _ in range(args.repeats[min(k, len(args.repeats) - 1)]):
             for name, command in commands.items():  # interleaved: load from other work hits all alike
-                samples[name].append(run(command))
+                samples[name].append(run(command, refused=name == REFUSED))
         wall, cpu, memory = ({name: statistics.median(s[k] for s in runs) for name, runs in samples.items()}
                              for k in range(3))
         print(f"{touches} touches, median of {len(samples['calibrate'])} interleaved runs:")
         for name in commands:
-            ratio = "" if name == "calibrate" else (f"  calibrate / this: wall {wall['calibrate'] / wall[name]:.2f}, "
-                                                    f"CPU {cpu['calibrate'] / cpu[name]:.2f}")
+            ratio = ("" if name in ("calibrate", REFUSED) else f"  calibrate / this: wall "
+                     f"{wall['calibrate'] / wall[name]:.2f}, CPU {cpu['calibrate'] / cpu[name]:.2f}")
             print(f"  {name:36s} wall {wall[name]:6.2f} s  CPU {cpu[name]:6.2f} s  {memory[name]:5.2f} GiB{ratio}")
         if touches in TARGETS:
             seconds, gib = TARGETS[touches]
