@@ -110,7 +110,8 @@ def report(m: int, medians: dict[tuple[str, str], float]) -> None:
         for (name, kind), seconds in medians.items():
             if kind == what and name not in ("planecal", "floor"):
                 verdict = "planecal ahead" if seconds > ours else "PEER AHEAD"
-                print(f"{'':>8} {'':>4} {name:<11} {seconds * 1e3:>10.3f} ms   {seconds / ours:6.2f}x planecal ({verdict})")
+                print(f"{'':>8} {'':>4} {name:<11} {seconds * 1e3:>10.3f} ms   "
+                      f"{seconds / ours:6.2f}x planecal ({verdict})")
 
 
 def main(argv=None) -> None:

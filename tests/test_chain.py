@@ -38,8 +38,9 @@ def generic_jacobians(robot, q):
     import torch
 
     p, qt = torch.tensor(robot.parameters), torch.tensor(q)
-    by_p = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, qt, v), p, vectorize=True)
-    by_q = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, v, p).sum(0), qt, vectorize=True)
+    jacobian = torch.autograd.functional.jacobian
+    by_p = jacobian(lambda v: forward_kinematics_torch(robot, qt, v), p, vectorize=True)
+    by_q = jacobian(lambda v: forward_kinematics_torch(robot, v, p).sum(0), qt, vectorize=True)
     return by_p.numpy(), by_q.numpy().transpose(1, 0, 2)
 
 
@@ -50,7 +51,8 @@ def test_chain_equals_generic_pass(convention, tool_size, with_base):
         q = readings(robot, 9, seed)
         scale = 1e-12 * (1.0 + np.abs(robot.parameters[robot.is_length]).sum())
         tips, J = tip_jacobian(robot, q)
-        generic = np.stack(np.broadcast_arrays(*generic_tip(robot, robot.parameters, q, SimpleNamespace(cos=np.cos, sin=np.sin))), axis=1)
+        components = generic_tip(robot, robot.parameters, q, SimpleNamespace(cos=np.cos, sin=np.sin))
+        generic = np.stack(np.broadcast_arrays(*components), axis=1)
         generic_J, generic_Jq = generic_jacobians(robot, q)
         np.testing.assert_allclose(tips, generic, rtol=0, atol=scale)
         np.testing.assert_allclose(J, generic_J, rtol=0, atol=scale)
