@@ -51,26 +51,32 @@ def approach(nominal: Robot, actual: Robot, normal, offset: float, q0: np.ndarra
 
 
 class _Rows:
-    """The rows of many requests stacked, each request's a contiguous run (kept so by filtering);
-    ``columns``: the requests' actual parameters (P, requests), or one vector where they share it."""
+    """The rows of many requests stacked, each request's a contiguous run (kept so by filtering;
+    ``owner``: each row's request); ``columns``: the actual robots' parameters, one column per
+    distinct robot (P, robots) with ``column_of`` each row's, or one vector where all share it
+    (``column_of`` None)."""
 
-    def __init__(self, requests: Sequence[Request], columns: np.ndarray, q0: np.ndarray, owner: np.ndarray):
-        self.requests, self.columns, self.q0, self.owner = requests, columns, q0, owner
-        self.params = columns if columns.ndim == 1 else columns[:, owner]
-        self.normals = np.stack([r.normal for r in requests])[owner]
+    def __init__(self, requests: Sequence[Request], columns: np.ndarray, column_of, q0: np.ndarray,
+                 owner: np.ndarray, normals: np.ndarray):
+        self.requests, self.columns, self.column_of, self.q0, self.owner = requests, columns, column_of, q0, owner
+        self.normals = normals  # each row's request's
         bounds = np.searchsorted(owner, np.arange(len(requests) + 1))
         self.slices = [slice(a, b) for a, b in zip(bounds, bounds[1:])]
 
     @classmethod
     def of(cls, requests: Sequence[Request]) -> "_Rows":
-        actuals = {id(r.actual): r.actual for r in requests}
-        columns = (requests[0].actual.parameters if len(actuals) == 1 else
-                   np.stack([r.actual.parameters for r in requests], axis=1))
-        return cls(requests, columns, np.concatenate([r.q0 for r in requests]),
-                   np.repeat(np.arange(len(requests)), [len(r.q0) for r in requests]))
+        actuals: dict[int, tuple[int, Robot]] = {}
+        robot_of = np.array([actuals.setdefault(id(r.actual), (len(actuals), r.actual))[0] for r in requests])
+        owner = np.repeat(np.arange(len(requests)), [len(r.q0) for r in requests])
+        columns, column_of = requests[0].actual.parameters, None
+        if len(actuals) > 1:
+            columns, column_of = np.stack([a.parameters for _, a in actuals.values()], axis=1), robot_of[owner]
+        return cls(requests, columns, column_of, np.concatenate([r.q0 for r in requests]), owner,
+                   np.stack([r.normal for r in requests])[owner])
 
     def keep(self, mask: np.ndarray) -> "_Rows":
-        return _Rows(self.requests, self.columns, self.q0[mask], self.owner[mask])
+        column_of = None if self.column_of is None else self.column_of[mask]
+        return _Rows(self.requests, self.columns, column_of, self.q0[mask], self.owner[mask], self.normals[mask])
 
     def heights(self, tips: np.ndarray) -> np.ndarray:
         """Signed height of each row's tip above its request's plane."""
@@ -80,7 +86,7 @@ class _Rows:
         return out
 
     def actual_tips(self, q) -> np.ndarray:
-        return forward_kinematics(self.requests[0].actual, q, self.params)
+        return forward_kinematics(self.requests[0].actual, q, self.columns, self.column_of)
 
     def split(self, *arrays) -> list[tuple]:
         return [tuple(a[sl] for a in arrays) for sl in self.slices]
@@ -89,18 +95,20 @@ class _Rows:
 def approach_many(nominal: Robot, requests: Sequence[Request]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """:func:`approach` of every request, (q0, direction, travel s) each, in one batch of
     kinematics passes (the actual robots share the nominal one's structure)."""
-    rows = _Rows.of(requests)
+    rows, start_tips = _Rows.of(requests), None
     if any(r.heights is not None for r in requests):
-        height = rows.heights(rows.actual_tips(rows.q0))
+        start_tips = rows.actual_tips(rows.q0)
+        height = rows.heights(start_tips)
         band = np.array([r.heights if r.heights is not None else (-np.inf, np.inf) for r in requests])[rows.owner]
-        rows = rows.keep((height > band[:, 0]) & (height < band[:, 1]))
+        inside = (height > band[:, 0]) & (height < band[:, 1])
+        rows, start_tips = rows.keep(inside), start_tips[inside]
     dq = approach_direction(nominal, rows.q0, rows.normals)
     fast = np.linalg.norm(dq, axis=1) < MAX_JOINT_SPEED
     rows, dq = rows.keep(fast), dq[fast]
     q0 = rows.q0
-    s = rows.heights(rows.actual_tips(q0))
+    s = rows.heights(rows.actual_tips(q0) if start_tips is None else start_tips[fast])  # a tip is its row's bits
     for _ in range(NEWTON_STEPS):
-        tips, Ja = joint_jacobian(requests[0].actual, q0 + s[:, None] * dq, rows.params)
+        tips, Ja = joint_jacobian(requests[0].actual, q0 + s[:, None] * dq, rows.columns, rows.column_of)
         slope = np.einsum("mc,mcj,mj->m", rows.normals, Ja, dq)
         s = s - rows.heights(tips) / slope
     end = q0 + s[:, None] * dq

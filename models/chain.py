@@ -12,12 +12,18 @@ axis (a translation) or its axis crossed with the tip in that frame's coordinate
 ``e_k x p`` has two nonzero components), so it needs the rotation columns carried forward and the
 points the backward pass records, and no frame origin at all.
 
-Components stay numbers or (3, 1) arrays until a joint reading reaches them (the constant steps
-fold into numbers), and every configuration runs the same elementwise steps, so a tip is the same
-bits alone, in any batch, or with its parameters given as one column per configuration.
+The steps depend only on the robot's structure (computed once per structure); a pass computes the
+cos and sin of all its constant angles in one call.  Components stay numbers or (3, 1) arrays until
+a joint reading reaches them (the constant steps fold into numbers), and every configuration runs
+the same elementwise steps, so a tip is the same bits alone, in any batch, or with its robot's
+parameters given as one column per robot: the steps no joint reading reaches yet (the tool end of
+the backward pass, the base end of the forward one) then run once per robot, on one number per
+robot, and are spread to that robot's configurations with an index where a joint reading enters.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,77 +34,144 @@ STEP_AXIS = {"theta": 2, "d": 2, "a": 0, "alpha": 0, "beta": 1}
 ROTATIONS = ("theta", "alpha", "beta")
 
 
+@dataclass(frozen=True)
+class Steps:
+    """A robot structure's steps ``(rotates, axis, parameter index, joint)`` (``joint``: the
+    revolute joint's row in :meth:`Chain.joint_trig` for a turning step, the reading's column for a
+    sliding one, else None); ``slot``: each step's row among the rotation angles or the lengths;
+    ``first_joint`` / ``last_joint``: the first and last step a joint reading enters."""
+
+    steps: tuple
+    slot: tuple
+    rotation_index: np.ndarray
+    length_index: np.ndarray
+    theta_index: np.ndarray
+    revolute: np.ndarray
+    joint_steps: tuple
+    tool_rotation: tuple
+    first_joint: int
+    last_joint: int
+
+
+_STEPS: dict[tuple, Steps] = {}
+
+
+def steps_of(robot) -> Steps:
+    """The :class:`Steps` of ``robot``'s structure (built once per structure)."""
+    key = (robot.convention, robot.joint_types, tuple(np.isnan(robot.beta)),
+           None if robot.tool is None else len(robot.tool), robot.base is None)
+    found = _STEPS.get(key)
+    if found is None:
+        found = _STEPS[key] = _build_steps(robot)
+    return found
+
+
+def _build_steps(robot) -> Steps:
+    rows, is_prismatic = robot.layout(), robot.is_prismatic
+    revolute = np.flatnonzero(~is_prismatic)
+    steps, joint_steps, slot, rotation_index, length_index = [], [], [], [], []
+
+    def add(rotates, axis, index, joint=None):
+        indices = rotation_index if rotates else length_index
+        slot.append(len(indices))
+        indices.append(index)
+        steps.append((rotates, axis, index, joint))
+
+    if robot.base is not None:
+        b = robot.base_index()
+        for axis, offset in ((0, 0), (1, 1), (2, 2)):
+            add(False, axis, b + offset)
+        for axis, offset in ((2, 5), (1, 4), (0, 3)):  # yaw, pitch, roll: Rz Ry Rx
+            add(True, axis, b + offset)
+    revolute_row = 0
+    for i, (row, prismatic) in enumerate(zip(rows, is_prismatic)):
+        for field in LINK_STEPS[robot.convention]:
+            if row[field] is None:
+                continue
+            joint = None
+            if field == ("d" if prismatic else "theta"):  # the step the joint reading enters
+                joint = i if prismatic else revolute_row
+                joint_steps.append(len(steps))
+            add(field in ROTATIONS, STEP_AXIS[field], row[field], joint)
+        revolute_row += int(not prismatic)
+    tool_rotation = ()
+    if robot.tool is not None:
+        t = robot.tool_index()
+        for axis in range(3):
+            add(False, axis, t + axis)
+        tool_rotation = tuple(range(t + 3, t + len(robot.tool)))  # moves no tip: zero columns
+    return Steps(tuple(steps), tuple(slot), np.array(rotation_index, dtype=np.intp),
+                 np.array(length_index, dtype=np.intp), np.array([rows[i]["theta"] for i in revolute], dtype=np.intp),
+                 revolute, tuple(joint_steps), tool_rotation,
+                 joint_steps[0] if joint_steps else len(steps), joint_steps[-1] if joint_steps else -1)
+
+
 class Chain:
-    """One robot's steps at parameters ``p`` (one vector, or one column per configuration of the
-    pass): ``(rotates, axis, parameter index, constant (cos, sin) or length, joint)``; ``joint``
-    is the revolute joint's row in :meth:`joint_trig` for a turning step, the reading's column for
-    a sliding one, else None."""
+    """One robot's steps at parameters ``p``: one vector, or one column per robot (P, R) with
+    ``owner`` (m,) the column of each configuration of the pass (:meth:`at`)."""
 
     def __init__(self, robot, p: np.ndarray):
-        rows, is_prismatic = robot.layout(), robot.is_prismatic
-        self.revolute = np.flatnonzero(~is_prismatic)
-        theta = p[[r["theta"] for r in rows]][self.revolute]
-        self.theta = theta[:, None] if p.ndim == 1 else theta  # (n_revolute, 1 or m)
-        self.steps, self.joint_steps = [], []
+        s = self.structure = steps_of(robot)
+        self.steps, self.joint_steps, self.tool_rotation = s.steps, s.joint_steps, s.tool_rotation
+        angles = p[s.rotation_index]
+        cos, sin, lengths = np.cos(angles), np.sin(angles), p[s.length_index]
+        self.owner, self._per_robot = None, (cos, sin, lengths, p[s.theta_index])
+        if p.ndim == 1:
+            cos, sin, lengths = cos.tolist(), sin.tolist(), lengths.tolist()  # Python floats: the same bits
+            self.theta = p[s.theta_index][:, None]
+        self.robot_constants = self._constants(cos, sin, lengths)
+        self.constants = self.robot_constants
 
-        def add(rotates, axis, index, joint=None):
-            value = p[index]
-            self.steps.append((rotates, axis, index, (np.cos(value), np.sin(value)) if rotates else value, joint))
+    def _constants(self, cos, sin, lengths) -> list:
+        return [(cos[k], sin[k]) if step[0] else lengths[k] for step, k in zip(self.steps, self.structure.slot)]
 
-        if robot.base is not None:
-            b = robot.base_index()
-            for axis, offset in ((0, 0), (1, 1), (2, 2)):
-                add(False, axis, b + offset)
-            for axis, offset in ((2, 5), (1, 4), (0, 3)):  # yaw, pitch, roll: Rz Ry Rx
-                add(True, axis, b + offset)
-        revolute_row = 0
-        for i, (row, prismatic) in enumerate(zip(rows, is_prismatic)):
-            for field in LINK_STEPS[robot.convention]:
-                if row[field] is None:
-                    continue
-                joint = None
-                if field == ("d" if prismatic else "theta"):  # the step the joint reading enters
-                    joint = i if prismatic else revolute_row
-                    self.joint_steps.append(len(self.steps))
-                add(field in ROTATIONS, STEP_AXIS[field], row[field], joint)
-            revolute_row += int(not prismatic)
-        self.tool_rotation = []
-        if robot.tool is not None:
-            t = robot.tool_index()
-            for axis in range(3):
-                add(False, axis, t + axis)
-            self.tool_rotation = list(range(t + 3, t + len(robot.tool)))  # moves no tip: zero columns
+    def at(self, owner: np.ndarray) -> "Chain":
+        """This chain for a pass whose configurations belong to the robots ``owner`` (m,)."""
+        part = object.__new__(Chain)
+        part.__dict__.update(self.__dict__)
+        cos, sin, lengths, theta = (np.take(a, owner, axis=1) for a in self._per_robot)
+        part.owner, part.theta, part.constants = owner, theta, self._constants(cos, sin, lengths)
+        return part
+
+    def spread(self, x):
+        """A component of one number per robot as one per configuration (numbers stay numbers)."""
+        return x[self.owner] if self.owner is not None and isinstance(x, np.ndarray) else x
 
     def joint_trig(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """cos and sin (n_revolute, m) of each revolute joint's theta + q."""
-        angles = q[:, self.revolute].T + self.theta
+        angles = q[:, self.structure.revolute].T + self.theta
         return np.cos(angles), np.sin(angles)
 
-    def _motion(self, step, q, trig):
-        """A step's (cos, sin) or length: constant, or with the joint reading (m,)."""
-        rotates, _, _, constant, joint = step
+    def _motion(self, s, q, trig, per_robot=False):
+        """Step ``s``'s (cos, sin) or length: constant (one per robot where ``per_robot``), or with
+        the joint reading (m,)."""
+        rotates, _, _, joint = self.steps[s]
         if joint is None:
-            return constant
-        return (trig[0][joint], trig[1][joint]) if rotates else q[:, joint] + constant
+            return self.robot_constants[s] if per_robot else self.constants[s]
+        return (trig[0][joint], trig[1][joint]) if rotates else q[:, joint] + self.constants[s]
 
     def tips(self, q: np.ndarray, trig=None, points: list | None = None) -> list:
         """The tip's components (each (m,) or a float) for the (m, n) readings ``q``; ``trig``:
         :meth:`joint_trig` of ``q`` where the caller has it; ``points``, if given, receives per
-        step the tip in the frame after that step (the backward pass then updates no array in
-        place)."""
+        step the tip in the frame after that step (one per robot after the last joint step; the
+        backward pass then updates no array in place)."""
         trig = self.joint_trig(q) if trig is None else trig
-        point = [0.0, 0.0, 0.0]
-        for step in reversed(self.steps):
+        point, last_joint = [0.0, 0.0, 0.0], self.structure.last_joint
+        for s in range(len(self.steps) - 1, -1, -1):
+            if s == last_joint:
+                point = [self.spread(x) for x in point]
             if points is not None:
                 points.append(point)
                 point = list(point)
-            rotates, axis, _, _, _ = step
-            motion = self._motion(step, q, trig)
+            rotates, axis, _, _ = self.steps[s]
+            motion = self._motion(s, q, trig, s > last_joint)
             if rotates:
                 i, j = PLANES[axis]
                 point[i], point[j] = _rotate(point[i], point[j], *motion)
             else:
                 point[axis] = point[axis] + motion if points is not None else _add(point[axis], motion)
+        if last_joint < 0:
+            point = [self.spread(x) for x in point]
         if points is not None:
             points.reverse()
         return point
@@ -109,22 +182,30 @@ class Chain:
         trig, points = self.joint_trig(q), []
         for k, component in enumerate(self.tips(q, trig, points)):
             tips[:, k] = component
+        first_joint, last_joint = self.structure.first_joint, self.structure.last_joint
         frame = list(np.eye(3)[:, :, None])  # the current frame's x, y, z columns, (3, 1) or (3, m)
-        for s, step in enumerate(self.steps[:max(outputs) + 1]):
-            rotates, axis, _, _, _ = step
+        for s in range(max(outputs) + 1):
+            per_robot = s < first_joint
+            if s == first_joint and self.owner is not None:
+                frame = [f[:, self.owner] if f.shape[1] > 1 else f for f in frame]
+            rotates, axis, _, _ = self.steps[s]
             if rotates:
                 i, j = PLANES[axis]
-                c, sn = self._motion(step, q, trig)
+                c, sn = self._motion(s, q, trig, per_robot)
                 frame[i], frame[j] = frame[i] * c + frame[j] * sn, frame[j] * c - frame[i] * sn
             out = outputs.get(s)
             if out is None:
                 continue
+            f = [self._spread_frame(x) for x in frame] if per_robot else frame
             if not rotates:
-                out[:] = frame[axis]
+                out[:] = f[axis]
                 continue
-            p = points[s]  # e_axis x p = p_i e_j - p_j e_i, in the frame after the step
-            np.multiply(frame[j], p[i], out=out)
-            out -= frame[i] * p[j]
+            p = [self.spread(x) for x in points[s]] if s > last_joint else points[s]
+            np.multiply(f[j], p[i], out=out)  # e_axis x p = p_i e_j - p_j e_i, in the frame after the step
+            out -= f[i] * p[j]
+
+    def _spread_frame(self, column: np.ndarray) -> np.ndarray:
+        return column[:, self.owner] if self.owner is not None and column.shape[1] > 1 else column
 
 
 def _is_zero(x) -> bool:
@@ -157,7 +238,7 @@ def tips_into(chain: Chain, q: np.ndarray, tips: np.ndarray) -> None:
 def jacobian_into(chain: Chain, q: np.ndarray, tips: np.ndarray, J: np.ndarray) -> None:
     """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m)."""
     chain.columns_into(q, tips, {s: J[step[2]] for s, step in enumerate(chain.steps)})
-    J[chain.tool_rotation] = 0.0
+    J[list(chain.tool_rotation)] = 0.0
 
 
 def joint_jacobian_into(chain: Chain, q: np.ndarray, tips: np.ndarray, Jq: np.ndarray) -> None:

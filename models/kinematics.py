@@ -199,43 +199,47 @@ def _inputs(robot: Robot, q, params):
     return q, robot.parameters if params is None else np.asarray(params, dtype=float)
 
 
-def _chains(robot: Robot, p: np.ndarray, m: int):
-    """(slice, :class:`Chain`) per pass over the configurations; ``p`` is (P,) or one column per
-    configuration (P, m)."""
-    chain = Chain(robot, p) if p.ndim == 1 else None
+def _chains(robot: Robot, p: np.ndarray, m: int, owner=None):
+    """(slice, :class:`Chain`) per pass over the configurations; ``p`` is (P,), one column per
+    configuration (P, m), or one column per robot (P, R) with ``owner`` (m,) each configuration's."""
+    chain = Chain(robot, p)
+    if p.ndim == 2 and owner is None:
+        owner = np.arange(m)
     for lo in range(0, m, FAST_CHUNK):
         sl = slice(lo, min(lo + FAST_CHUNK, m))
-        yield sl, chain if chain is not None else Chain(robot, p[:, sl])
+        yield sl, chain if owner is None else chain.at(owner[sl])
 
 
-def forward_kinematics(robot: Robot, q, params=None) -> np.ndarray:
+def forward_kinematics(robot: Robot, q, params=None, owner=None) -> np.ndarray:
     """Tip positions (m, 3) for joint angles ``q`` (m, n); ``params`` overrides the robot's, as
-    one vector or one column per configuration (n_params, m)."""
+    one vector, one column per configuration (n_params, m), or one column per robot (n_params, R)
+    with ``owner`` (m,) the column of each configuration."""
     q, p = _inputs(robot, q, params)
     out = np.empty((len(q), 3))
-    for sl, chain in _chains(robot, p, len(q)):
+    for sl, chain in _chains(robot, p, len(q), owner):
         tips_into(chain, q[sl], out[sl])
     return out
 
 
-def tip_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
+def tip_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
-    (a view of a (n_params, 3, m) array); ``params`` as in :func:`forward_kinematics`."""
+    (a view of a (n_params, 3, m) array); ``params``, ``owner`` as in :func:`forward_kinematics`."""
     q, p = _inputs(robot, q, params)
     m = len(q)
     tips, J = np.empty((m, 3)), np.empty((len(p), 3, m))
-    for sl, chain in _chains(robot, p, m):
+    for sl, chain in _chains(robot, p, m, owner):
         jacobian_into(chain, q[sl], tips[sl], J[:, :, sl])
     return tips, J.transpose(2, 1, 0)
 
 
-def joint_jacobian(robot: Robot, q, params=None) -> tuple[np.ndarray, np.ndarray]:
+def joint_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and dP/dq (m, 3, n) (a view of a (n, 3, m) array): a joint reading
-    enters exactly as theta (a prismatic one as d) does."""
+    enters exactly as theta (a prismatic one as d) does; ``params``, ``owner`` as in
+    :func:`forward_kinematics`."""
     q, p = _inputs(robot, q, params)
     m = len(q)
     tips, Jq = np.empty((m, 3)), np.empty((robot.n_joints, 3, m))
-    for sl, chain in _chains(robot, p, m):
+    for sl, chain in _chains(robot, p, m, owner):
         joint_jacobian_into(chain, q[sl], tips[sl], Jq[:, :, sl])
     return tips, Jq.transpose(2, 1, 0)
 

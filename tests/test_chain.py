@@ -78,3 +78,25 @@ def test_chunks_single_rows_and_per_configuration_parameters_agree():
         tip_i, J_i = tip_jacobian(robot, q[i:i + 1])
         np.testing.assert_array_equal(tips[i], tip_i[0])
         np.testing.assert_array_equal(J[i], J_i[0])
+
+
+@pytest.mark.parametrize("convention, tool_size, with_base", [("dh", 6, True), ("mdh", 3, False), ("dh", None, False)])
+def test_one_column_per_robot_gives_each_robot_its_own_bits(convention, tool_size, with_base):
+    """Parameters as one column per robot with each configuration's ``owner`` (the steps no joint
+    reading reaches run once per robot, then are spread): every configuration the same bits as
+    its robot alone, across passes."""
+    from planecal.models.chain import FAST_CHUNK
+
+    rng = np.random.default_rng(5)
+    robot = random_robot(convention, tool_size, with_base, seed=3)
+    columns = robot.parameters[:, None] * (1 + 1e-3 * rng.normal(size=(len(robot.parameters), 4)))
+    q = readings(robot, FAST_CHUNK + 7, seed=6)
+    owner = rng.integers(0, 4, len(q))
+    per_robot = [forward_kinematics(robot, q, columns, owner), *tip_jacobian(robot, q, columns, owner),
+                 *joint_jacobian(robot, q, columns, owner)]
+    for r in range(4):
+        mine = owner == r
+        alone = [forward_kinematics(robot, q[mine], columns[:, r]), *tip_jacobian(robot, q[mine], columns[:, r]),
+                 *joint_jacobian(robot, q[mine], columns[:, r])]
+        for got, expected in zip(per_robot, alone):
+            np.testing.assert_array_equal(got[mine], expected)
