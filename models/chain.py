@@ -39,10 +39,16 @@ class Steps:
     """A robot structure's steps ``(rotates, axis, parameter index, joint)`` (``joint``: the
     revolute joint's row in :meth:`Chain.joint_trig` for a turning step, the reading's column for a
     sliding one, else None); ``slot``: each step's row among the rotation angles or the lengths;
-    ``first_joint`` / ``last_joint``: the first and last step a joint reading enters."""
+    ``spread_rotations`` / ``spread_lengths``: the rows a pass needs per configuration where the
+    parameters are per robot (no joint step's angle, no length after the last joint step), each
+    step's row among them ``spread_slot``; ``first_joint`` / ``last_joint``: the first and last
+    step a joint reading enters."""
 
     steps: tuple
     slot: tuple
+    spread_rotations: np.ndarray
+    spread_lengths: np.ndarray
+    spread_slot: tuple
     rotation_index: np.ndarray
     length_index: np.ndarray
     theta_index: np.ndarray
@@ -100,10 +106,19 @@ def _build_steps(robot) -> Steps:
         for axis in range(3):
             add(False, axis, t + axis)
         tool_rotation = tuple(range(t + 3, t + len(robot.tool)))  # moves no tip: zero columns
-    return Steps(tuple(steps), tuple(slot), np.array(rotation_index, dtype=np.intp),
-                 np.array(length_index, dtype=np.intp), np.array([rows[i]["theta"] for i in revolute], dtype=np.intp),
-                 revolute, tuple(joint_steps), tool_rotation,
-                 joint_steps[0] if joint_steps else len(steps), joint_steps[-1] if joint_steps else -1)
+    last_joint = joint_steps[-1] if joint_steps else -1
+    needed = [(rotates and joint is None) or (not rotates and s <= last_joint)
+              for s, (rotates, _, _, joint) in enumerate(steps)]
+    spread = {True: [], False: []}  # per kind, the slots spread per configuration
+    spread_slot = []
+    for (rotates, *_), k, need in zip(steps, slot, needed):
+        spread_slot.append(len(spread[rotates]) if need else None)
+        if need:
+            spread[rotates].append(k)
+    return Steps(tuple(steps), tuple(slot), np.array(spread[True], dtype=np.intp), np.array(spread[False], dtype=np.intp),
+                 tuple(spread_slot), np.array(rotation_index, dtype=np.intp), np.array(length_index, dtype=np.intp),
+                 np.array([rows[i]["theta"] for i in revolute], dtype=np.intp), revolute, tuple(joint_steps),
+                 tool_rotation, joint_steps[0] if joint_steps else len(steps), last_joint)
 
 
 class Chain:
@@ -115,22 +130,23 @@ class Chain:
         self.steps, self.joint_steps, self.tool_rotation = s.steps, s.joint_steps, s.tool_rotation
         angles = p[s.rotation_index]
         cos, sin, lengths = np.cos(angles), np.sin(angles), p[s.length_index]
-        self.owner, self._per_robot = None, (cos, sin, lengths, p[s.theta_index])
-        if p.ndim == 1:
+        self.owner = None
+        if p.ndim == 2:
+            self._spread = (cos[s.spread_rotations], sin[s.spread_rotations], lengths[s.spread_lengths],
+                            p[s.theta_index])
+        else:
             cos, sin, lengths = cos.tolist(), sin.tolist(), lengths.tolist()  # Python floats: the same bits
             self.theta = p[s.theta_index][:, None]
-        self.robot_constants = self._constants(cos, sin, lengths)
+        self.robot_constants = _constants(self.steps, s.slot, cos, sin, lengths)
         self.constants = self.robot_constants
-
-    def _constants(self, cos, sin, lengths) -> list:
-        return [(cos[k], sin[k]) if step[0] else lengths[k] for step, k in zip(self.steps, self.structure.slot)]
 
     def at(self, owner: np.ndarray) -> "Chain":
         """This chain for a pass whose configurations belong to the robots ``owner`` (m,)."""
         part = object.__new__(Chain)
         part.__dict__.update(self.__dict__)
-        cos, sin, lengths, theta = (np.take(a, owner, axis=1) for a in self._per_robot)
-        part.owner, part.theta, part.constants = owner, theta, self._constants(cos, sin, lengths)
+        cos, sin, lengths, theta = (np.take(a, owner, axis=1) for a in self._spread)
+        part.owner, part.theta = owner, theta
+        part.constants = _constants(self.steps, self.structure.spread_slot, cos, sin, lengths)
         return part
 
     def spread(self, x):
@@ -206,6 +222,11 @@ class Chain:
 
     def _spread_frame(self, column: np.ndarray) -> np.ndarray:
         return column[:, self.owner] if self.owner is not None and column.shape[1] > 1 else column
+
+
+def _constants(steps, slots, cos, sin, lengths) -> list:
+    """Each step's constant: (cos, sin) or length from its row ``slots[s]`` (None: not needed)."""
+    return [None if k is None else (cos[k], sin[k]) if step[0] else lengths[k] for step, k in zip(steps, slots)]
 
 
 def _is_zero(x) -> bool:
