@@ -111,16 +111,19 @@ def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q,
     with_scale = not scale_observable(problem_all, identified)
     target = (tips or forward_kinematics)(actual, align_q)
     p0, c, t, s = estimated.parameters, np.zeros(D.shape[1]), np.zeros(3), 1.0
+    n_c = D.shape[1]
+    A = np.empty((3 * len(target), n_c + 3 + int(with_scale)))  # the step's matrix [s J D, tiled I, (tips)]
+    A[:, n_c:n_c + 3] = np.tile(np.eye(3), (len(target), 1))
     for k in range(ALIGNMENT_ITERATIONS):
         tips_at, J = tip_jacobian(estimated, align_q, p0 + D @ c)
         if k == 0 and tips is not None:
             tips.put(estimated, align_q, tips_at)
         residual = (s * tips_at + t - target).ravel()
-        columns = [s * (J.reshape(-1, J.shape[2]) @ D), np.tile(np.eye(3), (len(tips_at), 1))]
+        np.multiply(s, J.reshape(-1, J.shape[2]) @ D, out=A[:, :n_c])
         if with_scale:
-            columns.append(tips_at.reshape(-1, 1))
-        step = np.linalg.lstsq(np.hstack(columns), -residual, rcond=None)[0]
-        c, t = c + step[:D.shape[1]], t + step[D.shape[1]:D.shape[1] + 3]
+            A[:, -1] = tips_at.ravel()
+        step = np.linalg.lstsq(A, -residual, rcond=None)[0]
+        c, t = c + step[:n_c], t + step[n_c:n_c + 3]
         s = s + step[-1] if with_scale else s
         if np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(p0)):
             break

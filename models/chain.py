@@ -154,8 +154,9 @@ class Chain:
         return x[self.owner] if self.owner is not None and isinstance(x, np.ndarray) else x
 
     def joint_trig(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """cos and sin (n_revolute, m) of each revolute joint's theta + q."""
-        angles = q[:, self.structure.revolute].T + self.theta
+        """cos and sin (n_revolute, m) of each revolute joint's theta + q (rows contiguous: every
+        later step reads them a row at a time)."""
+        angles = np.add(q[:, self.structure.revolute].T, self.theta, order="C")
         return np.cos(angles), np.sin(angles)
 
     def _motion(self, s, q, trig, per_robot=False):
