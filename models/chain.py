@@ -64,8 +64,9 @@ _STEPS: dict[tuple, Steps] = {}
 
 def steps_of(robot) -> Steps:
     """The :class:`Steps` of ``robot``'s structure (built once per structure)."""
-    key = (robot.convention, robot.joint_types, tuple(np.isnan(robot.beta)),
-           None if robot.tool is None else len(robot.tool), robot.base is None)
+    types = None if robot.joint_types is None else tuple(robot.joint_types)
+    key = (robot.convention, types, tuple(np.isnan(robot.beta)), None if robot.tool is None else len(robot.tool),
+           robot.base is None)
     found = _STEPS.get(key)
     if found is None:
         found = _STEPS[key] = _build_steps(robot)
@@ -115,10 +116,13 @@ def _build_steps(robot) -> Steps:
         spread_slot.append(len(spread[rotates]) if need else None)
         if need:
             spread[rotates].append(k)
-    return Steps(tuple(steps), tuple(slot), np.array(spread[True], dtype=np.intp), np.array(spread[False], dtype=np.intp),
-                 tuple(spread_slot), np.array(rotation_index, dtype=np.intp), np.array(length_index, dtype=np.intp),
-                 np.array([rows[i]["theta"] for i in revolute], dtype=np.intp), revolute, tuple(joint_steps),
-                 tool_rotation, joint_steps[0] if joint_steps else len(steps), last_joint)
+
+    def index(values):
+        return np.array(values, dtype=np.intp)
+
+    return Steps(tuple(steps), tuple(slot), index(spread[True]), index(spread[False]), tuple(spread_slot),
+                 index(rotation_index), index(length_index), index([rows[i]["theta"] for i in revolute]), revolute,
+                 tuple(joint_steps), tool_rotation, joint_steps[0] if joint_steps else len(steps), last_joint)
 
 
 class Chain:
