@@ -173,14 +173,15 @@ class Huber(Solver):
     defaults = {"threshold": None, "solver": None, "max_iterations": 50, "xtol": 1e-9}
 
     def __init__(self, **options):
-        """Check the options; the cvxpy solver name only where cvxpy is installed (without it the
+        """Check the options; a named cvxpy solver only where cvxpy is installed (without it the
         back-end is listed as unavailable, and constructing it, as loading a config does, must
-        not fail)."""
+        not fail). The default cvxpy solver is chosen when a bounded problem first needs one, so
+        an unbounded fit never imports cvxpy."""
         super().__init__(**options)
         o = self.options
         check_positive(self, "max_iterations", "xtol", *(() if o["threshold"] is None else ("threshold",)),
                        integer=("max_iterations",))
-        if installed(type(self)):
+        if o["solver"] is not None and installed(type(self)):
             o["solver"] = self._cvxpy_solver(o["solver"])
 
     @staticmethod
@@ -209,9 +210,10 @@ class Huber(Solver):
         if state["bounded"]:
             import cvxpy as cp
 
+            state["solver"] = self._cvxpy_solver(self.options["solver"])
             state["program"], state["delta"], state["params"] = box_program(cp, problem.n_unknowns,
                                                                             state["bounded"])
-            state["program"].get_problem_data(self.options["solver"])  # compile once
+            state["program"].get_problem_data(state["solver"])  # compile once
         return state
 
     def _direction(self, problem: Problem, state: dict, x: np.ndarray):
@@ -230,7 +232,7 @@ class Huber(Solver):
             for side, idx in state["bounded"].items():
                 params[side].value = bounds[side][idx] - x[idx] - d[idx]
             try:
-                state["program"].solve(solver=self.options["solver"])
+                state["program"].solve(solver=state["solver"])
             except cp.error.SolverError as err:
                 return None, f"solver_error: {err}"
             status = state["program"].status
@@ -255,7 +257,7 @@ class Huber(Solver):
             newton.append(iterations)
             if d is None:
                 stop = Status.MAX_ITERATIONS if status == NEWTON_LIMIT else cvxpy_status(status.split(":")[0])
-                solver = f"cvxpy/{o['solver']}" if state["program"] is not None else "the Newton step"
+                solver = f"cvxpy/{state['solver']}" if state["program"] is not None else "the Newton step"
                 return Step(stop=(stop, f"{solver} returned {status!r} at iteration {len(inner)}"))
             return Step(d)
 
@@ -263,6 +265,5 @@ class Huber(Solver):
         if outcome.status is Status.CONVERGED:
             outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
         outcome.info.update({"robust_objective": robust, "inner_status": inner, "newton_iterations": newton,
-                             "threshold": threshold, "cvxpy_solver": o["solver"] if state["program"] is not None
-                             else None})
+                             "threshold": threshold, "cvxpy_solver": state.get("solver")})
         return outcome

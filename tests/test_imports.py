@@ -1,6 +1,6 @@
-"""The command line loads only what a command needs: ``--help`` and a calibration with lm import
-neither torch nor cvxpy (nor casadi, nor matplotlib without --report, nor scipy.optimize), checked in a fresh
-interpreter so no other test's imports count."""
+"""The command line loads only what a command needs: ``--help`` and a calibration with lm (or huber,
+on an unbounded fit) import neither torch nor cvxpy (nor casadi, nor matplotlib without --report, nor
+scipy.optimize), checked in a fresh interpreter so no other test's imports count."""
 
 import json
 import subprocess
@@ -37,8 +37,9 @@ def test_help_imports_no_heavy_back_end():
     assert loaded_by("--help") == {"code": 0, "loaded": []}
 
 
-def test_calibrate_with_lm_imports_no_heavy_back_end(paper_files):
+@pytest.mark.parametrize("solver", ["lm", "huber"])  # huber needs cvxpy only for a bounded fit
+def test_calibrate_imports_no_heavy_back_end(paper_files, solver):
     p = paper_files
     probe = loaded_by("calibrate", str(p["robot.yaml"]), str(p["touches.csv"]), "--planes", str(p["planes.yaml"]),
-                      "--solver", "lm")
+                      "--solver", solver)
     assert probe == {"code": 0, "loaded": []}

@@ -54,7 +54,7 @@ def test_unknown_cvxpy_solver_raises_at_construction():
     with pytest.raises(InputError) as info:
         Huber(solver="NO_SUCH_CONIC_SOLVER")
     assert "huber.solver" in str(info.value) and "not installed" in str(info.value)
-    assert Huber().options["solver"] in ("CLARABEL", "ECOS", "OSQP")
+    assert Huber()._cvxpy_solver(None) in ("CLARABEL", "ECOS", "OSQP")
 
 
 def test_construction_without_cvxpy_does_not_import_it(monkeypatch):
@@ -127,7 +127,7 @@ def test_huber_honours_bounds():
     assert unbounded.ok and result.ok, result.message
     assert np.all(result.x >= bounded.lower - 1e-9) and np.all(result.x <= bounded.upper + 1e-9)
     assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-6)  # active
-    assert result.info["cvxpy_solver"] == Huber().options["solver"] and unbounded.info["cvxpy_solver"] is None
+    assert result.info["cvxpy_solver"] == Huber()._cvxpy_solver(None) and unbounded.info["cvxpy_solver"] is None
     # KKT of the Huber objective at its final threshold: stationary in the free unknowns, pushing
     # against the active bound in the bounded one
     r, J = bounded.residual_jacobian(result.x)
