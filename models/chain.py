@@ -126,8 +126,8 @@ def _build_steps(robot) -> Steps:
 
 
 class Chain:
-    """One robot's steps at parameters ``p``: one vector, or one column per robot (P, R) with
-    ``owner`` (m,) the column of each configuration of the pass (:meth:`at`)."""
+    """One robot's steps at parameters ``p``: one vector, or one column per robot (P, R), which
+    runs a pass through :meth:`at` with ``owner`` (m,) the column of each configuration."""
 
     def __init__(self, robot, p: np.ndarray):
         s = self.structure = steps_of(robot)
