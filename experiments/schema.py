@@ -141,8 +141,11 @@ class Trial:
     device: str | None = None  # torch device for the back-ends with a ``device`` option; not in the row id
 
     def row_id(self, solver: SolverSpec) -> str:
+        """The row's identity: its setting, seed, label, back-end and every option the back-end
+        runs with (its defaults included, so a row solved under other defaults is run again)."""
+        options = {**REGISTRY[solver.backend].defaults, **solver.options}
         return digest({"setting": self.setting.setting_id, "seed": self.seed, "label": solver.label,
-                       "backend": solver.backend, "options": solver.options})
+                       "backend": solver.backend, "options": options})
 
 
 @dataclass(frozen=True)

@@ -166,6 +166,22 @@ def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
     assert len(rows) == 12 and len({r["row_id"] for r in rows}) == 12
 
 
+def test_rows_solved_under_other_back_end_defaults_run_again(tmp_path, monkeypatch, capsys):
+    """A row's id covers the options a back-end runs with, its defaults included: after a
+    default changes, a rerun into the same folder solves the rows again and tables only those."""
+    config = write_config(tmp_path, TINY.format(seeds=1, extra=""))
+    out = tmp_path / "out"
+    assert run(config, out) == 0
+    before = {r["row_id"] for r in read_rows(out)}
+    lm = REGISTRY["lm"]
+    monkeypatch.setattr(lm, "defaults", {**lm.defaults, "max_iterations": lm.defaults["max_iterations"] + 1})
+    assert run(config, out) == 0
+    rows = read_rows(out)
+    again = {r["row_id"] for r in rows} - before
+    assert len(rows) == 6 and {r["solver"] for r in rows if r["row_id"] in again} == {"lm"} and len(again) == 2
+    assert "2 row(s) of" in capsys.readouterr().out  # the old lm rows, left out of the tables
+
+
 class Exploding(Solver):
     name = "exploding"
     defaults = {}
