@@ -194,7 +194,8 @@ def axis_of(normal, tolerance: float = 1e-9) -> int | None:
     return k if abs(normal[k]) > 1 - tolerance else None
 
 
-def reference_planes(robot: Robot, touches: TouchSet, planes, tips=forward_kinematics) -> dict[str, tuple[np.ndarray, float]]:
+def reference_planes(robot: Robot, touches: TouchSet, planes,
+                     tips=forward_kinematics) -> dict[str, tuple[np.ndarray, float]]:
     """Each touched plane ``{label: (unit normal, offset)}`` as ``robot`` places it from
     ``touches``: the known normal of ``planes`` (a PlaneSet) with the mean offset, or the
     best-fit plane where the normal is unknown."""

@@ -68,7 +68,11 @@ class _Rows:
         actuals: dict[int, tuple[int, Robot]] = {}
         robot_of = np.array([actuals.setdefault(id(r.actual), (len(actuals), r.actual))[0] for r in requests])
         owner = np.repeat(np.arange(len(requests)), [len(r.q0) for r in requests])
-        columns, column_of = requests[0].actual.parameters, None
+        first = requests[0].actual
+        structure = (first.convention, first.joint_types, first.parameter_names)
+        if any((a.convention, a.joint_types, a.parameter_names) != structure for _, a in actuals.values()):
+            raise ValueError("one approach batch runs the kinematics of one robot structure: batch its robots apart")
+        columns, column_of = first.parameters, None
         if len(actuals) > 1:
             columns, column_of = np.stack([a.parameters for _, a in actuals.values()], axis=1), robot_of[owner]
         return cls(requests, columns, column_of, np.concatenate([r.q0 for r in requests]), owner,

@@ -257,7 +257,8 @@ class Huber(Solver):
             newton.append(iterations)
             if d is None:
                 stop = Status.MAX_ITERATIONS if status == NEWTON_LIMIT else cvxpy_status(status.split(":")[0])
-                solver = f"cvxpy/{state['solver']}" if state["program"] is not None else "the Newton step"
+                by_newton = status == NEWTON_LIMIT or state["program"] is None
+                solver = "the Newton step" if by_newton else f"cvxpy/{state['solver']}"
                 return Step(stop=(stop, f"{solver} returned {status!r} at iteration {len(inner)}"))
             return Step(d)
 

@@ -136,3 +136,22 @@ def test_huber_honours_bounds():
     scale = np.abs(J).sum(axis=0) * M
     assert np.all(np.abs(np.delete(gradient / scale, k)) < 1e-6)
     assert -np.sign(result.x[k]) * gradient[k] / scale[k] > 1e-3
+
+
+@needs_cvxpy
+@pytest.mark.parametrize("bounded", [False, True])
+def test_newton_limit_is_reported_as_the_newton_steps_own(bounded, monkeypatch):
+    """A step the finite Newton method did not finish is an iteration limit of huber's own, with
+    or without the bounded step's cvxpy program beside it."""
+    from planecal.models.problem import build_problem
+    from planecal.models.simulate import paper_spec, simulate
+    from planecal.solvers import huber
+
+    data = simulate(paper_spec(gauge=True, seed=2, touches_per_plane=10, encoder_noise=1e-5))
+    free = build_problem(data.nominal, data.planes, data.touches).free_names
+    bounds = {free[0]: (-1.0, 1.0)} if bounded else None
+    problem = build_problem(data.nominal, data.planes, data.touches, free=free, bounds=bounds)
+    monkeypatch.setattr(huber, "MAX_NEWTON_ITERATIONS", 0)
+    result = get_solver("huber").solve(problem)
+    assert result.status is Status.MAX_ITERATIONS
+    assert result.message.startswith(f"the Newton step returned {huber.NEWTON_LIMIT!r}"), result.message
