@@ -175,14 +175,18 @@ def test_ipopt_casadi_residual_equals_numpy(formulation):
         np.testing.assert_allclose(chain_rule, casadi_own, rtol=0, atol=1e-10 * np.abs(casadi_own).max())
 
 
-def test_ipopt_graph_does_not_grow_with_touches():
+@pytest.mark.parametrize("hessian", ["gauss-newton", "exact"])
+def test_ipopt_graph_does_not_grow_with_touches(hessian):
+    """The NLP's graph is the n unknowns' (callbacks) or maps one touch's FK (the exact Hessian's
+    symbolic graph): its size does not depend on the touch count."""
     nodes = []
     for per_plane in (10, 400):
         data = simulate(paper_spec(seed=0, touches_per_plane=per_plane))
         problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane",
                                 free=free_set("point-to-plane", gauge=False))
-        nodes.append(solvers.get_solver("ipopt").solve(problem).info["graph_nodes"])
+        nodes.append(solvers.get_solver("ipopt", hessian=hessian).solve(problem).info["graph_nodes"])
     assert nodes[0] == nodes[1]
+    assert hessian != "exact" or nodes[0] > 10
 
 
 def test_ipopt_status_table_covers_every_return_status():
@@ -290,14 +294,3 @@ def test_ipopt_jit_needs_the_exact_hessian():
     assert solvers.get_solver("ipopt", jit=True, hessian="exact").options["jit"] is True
 
 
-def test_ipopt_symbolic_graph_does_not_grow_with_touches():
-    """The exact Hessian's symbolic graph maps one touch's FK: its size does not depend on the touch count."""
-    from planecal.solvers.ipopt import Ipopt
-
-    nodes = []
-    for per_plane in (10, 400):
-        data = simulate(paper_spec(seed=0, touches_per_plane=per_plane))
-        problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane",
-                                free=free_set("point-to-plane", gauge=False))
-        nodes.append(Ipopt(hessian="exact")._setup(problem)["graph_nodes"])
-    assert nodes[0] == nodes[1] > 10
