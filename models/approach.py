@@ -26,7 +26,7 @@ ON_PLANE = 1e-9  # |distance| of an accepted touch from its plane (length unit)
 class Request:
     """Approaches of the ``actual`` robot from the starts ``q0`` (m, n) to the plane ``normal . x =
     offset`` (unit normal); with ``heights``, only from the starts whose actual tip is that high
-    above the plane (:func:`random_starts`' filter)."""
+    above the plane (the starts as :func:`draw_starts` gives them)."""
 
     actual: Robot
     normal: np.ndarray
@@ -122,11 +122,8 @@ def approach_many(nominal: Robot, requests: Sequence[Request]) -> list[tuple[np.
     return final.split(q0[ok], dq[ok], s[ok])
 
 
-def random_starts(nominal: Robot, actual: Robot, normal, offset: float, count: int, rng,
-                  heights: tuple[float, float]) -> np.ndarray:
-    """Random configurations within the joint limits whose actual tip is ``heights`` above the plane."""
-    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+def draw_starts(nominal: Robot, count: int, rng) -> np.ndarray:
+    """``count`` random configurations (count, n) uniform within the joint limits: the starts a
+    :class:`Request` with ``heights`` then keeps those of at the right height above its plane."""
     lo, hi = nominal.joint_bounds
-    q0 = rng.uniform(lo, hi, (count, nominal.n_joints))
-    height = forward_kinematics(actual, q0) @ n - offset
-    return q0[(height > heights[0]) & (height < heights[1])]
+    return rng.uniform(lo, hi, (count, nominal.n_joints))

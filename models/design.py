@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .approach import approach, random_starts
+from .approach import Request, approach_many, draw_starts
 from .data import MIN_TOUCHES_PER_PLANE, PlaneSet, PlaneSpec, TouchSet
 from .errors import InputError
 from .identifiability import identified_basis, scale_observable
@@ -42,10 +42,10 @@ CANDIDATE_HEIGHTS = (5.0, 150.0)  # start heights above the plane of the candida
 def plane_candidates(robot: Robot, normal, offset: float, count: int, rng, attempts: int = 200) -> np.ndarray:
     """``count`` configurations (count, n) whose nominal tip lies on the plane, reached along the
     normal from a random start above it, within the joint limits."""
-    found = []
+    n, found = np.asarray(normal, dtype=float) / np.linalg.norm(normal), []
     for _ in range(attempts):
-        q0 = random_starts(robot, robot, normal, offset, max(64, 2 * count), rng, CANDIDATE_HEIGHTS)
-        q0, dq, s = approach(robot, robot, normal, offset, q0)
+        starts = draw_starts(robot, max(64, 2 * count), rng)
+        q0, dq, s = approach_many(robot, [Request(robot, n, offset, starts, CANDIDATE_HEIGHTS)])[0]
         found.append(q0 + s[:, None] * dq)
         if sum(map(len, found)) >= count:
             return np.concatenate(found)[:count]

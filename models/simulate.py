@@ -20,7 +20,7 @@ import yaml
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .errors import InputError
 from .files import write_atomically
-from .approach import Request, approach, approach_direction, approach_many
+from .approach import Request, approach, approach_direction, approach_many, draw_starts
 from .design import plan_touches
 from .kinematics import Robot
 from .noise import NoiseModel
@@ -143,10 +143,9 @@ def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, of
     false triggers: a generator that yields each round's :class:`.approach.Request` and is sent
     its approaches (see :func:`simulate_many`)."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    lo, hi = nominal.joint_bounds
     found_q, found_false = [], []
     for _ in range(200):
-        starts = rng.uniform(lo, hi, (max(64, 8 * count), nominal.n_joints))  # random_starts' draw
+        starts = draw_starts(nominal, max(64, 8 * count), rng)
         q, false = _record(spec, *(yield Request(actual, n, offset, starts, spec.approach_range)), rng)
         found_q.append(q)
         found_false.append(false)
