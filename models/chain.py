@@ -190,7 +190,7 @@ class Chain:
                 i, j = PLANES[axis]
                 point[i], point[j] = _rotate(point[i], point[j], *motion)
             else:
-                point[axis] = point[axis] + motion if points is not None else _add(point[axis], motion)
+                point[axis] = point[axis] + motion if points is not None else _add_in_place(point[axis], motion)
         if last_joint < 0:
             point = [self.spread(x) for x in point]
         if points is not None:
@@ -234,11 +234,12 @@ def _constants(steps, slots, cos, sin, lengths) -> list:
     return [None if k is None else (cos[k], sin[k]) if step[0] else lengths[k] for step, k in zip(steps, slots)]
 
 
-def _is_zero(x) -> bool:
+def is_zero(x) -> bool:
+    """Whether ``x`` is the exact constant 0.0 (a Python float), which the chains fold away."""
     return isinstance(x, float) and x == 0.0
 
 
-def _add(x, y):
+def _add_in_place(x, y):
     """``x + y``, in place where ``x`` is an array of this pass's own."""
     if isinstance(x, np.ndarray):
         x += y
@@ -248,9 +249,9 @@ def _add(x, y):
 
 def _rotate(u, v, c, s):
     """``(u c - v s, u s + v c)``, skipping the products of components still exactly zero."""
-    if _is_zero(v):
-        return (0.0, 0.0) if _is_zero(u) else (u * c, u * s)
-    if _is_zero(u):
+    if is_zero(v):
+        return (0.0, 0.0) if is_zero(u) else (u * c, u * s)
+    if is_zero(u):
         return v * -s, v * c
     return u * c - v * s, u * s + v * c
 

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .chain import FAST_CHUNK, Chain, jacobian_into, joint_jacobian_into, tips_into
+from .chain import FAST_CHUNK, Chain, is_zero, jacobian_into, joint_jacobian_into, tips_into
 
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
@@ -248,19 +248,15 @@ def joint_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray
 # Forward kinematics on rotation columns, generic over torch / casadi (and numpy, which the
 # property test compares the chain with).
 
-def _is_zero(x) -> bool:
-    return isinstance(x, float) and x == 0.0
-
-
 def _mul(x, c):
     """``x * c`` with the exact constants 0 and 1 of the base frame folded away."""
-    if _is_zero(x):
+    if is_zero(x):
         return 0.0
     return c if isinstance(x, float) and x == 1.0 else x * c
 
 
 def _add(x, y):
-    return y if _is_zero(x) else x if _is_zero(y) else x + y
+    return y if is_zero(x) else x if is_zero(y) else x + y
 
 
 def _lin(u, cu, v, cv):
