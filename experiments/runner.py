@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import queue
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -38,7 +36,7 @@ from .config import load_config
 from .engines import (DASK_FIX, Engine, check_device_available, check_device_option, dask_security,
                       import_distributed, open_engine)
 from .progress import PROGRESS_EVERY_S, open_progress
-from .runs import RunsFile
+from .runs import RowWriter, RunsFile
 from .schema import Trial
 from .trials import Task
 
@@ -166,43 +164,3 @@ def run_tasks(tasks: Sequence[Task], engine: Engine, store: RunsFile, progress) 
         for rows in results:
             writer.put(rows)
             progress.update(len(rows))
-
-
-class RowWriter:
-    """Appends rows to ``store`` in a thread of its own: each append (and its fsync) overlaps the
-    work that produces the next rows, and the rows that came in meanwhile go in the next append
-    together.  ``put`` raises the writer's error (a full disk) once it has one; leaving the block
-    writes every row put before (also on Ctrl-C) and then raises it."""
-
-    def __init__(self, store: RunsFile):
-        self.store, self.pending, self.error = store, queue.SimpleQueue(), None
-        self.thread = threading.Thread(target=self._write, name="runs.csv writer", daemon=True)
-
-    def __enter__(self) -> "RowWriter":
-        self.thread.start()
-        return self
-
-    def put(self, rows: list[dict]) -> None:
-        if self.error is not None:
-            raise self.error
-        self.pending.put(rows)
-
-    def __exit__(self, *exc) -> None:
-        self.pending.put(None)
-        self.thread.join()
-        if self.error is not None and exc[0] is None:
-            raise self.error
-
-    def _write(self) -> None:
-        done = False
-        while not done:
-            rows = [self.pending.get()]
-            while not self.pending.empty():
-                rows.append(self.pending.get())
-            done = rows[-1] is None
-            rows = [row for part in rows if part is not None for row in part]
-            if rows and self.error is None:
-                try:
-                    self.store.append(rows)
-                except Exception as exc:  # raised to the run by put or on leaving
-                    self.error = exc

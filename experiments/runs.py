@@ -1,6 +1,6 @@
 """``runs.csv``: the long table of ``planecal run``, one row per (setting, seed, back-end).  Its
-column schema and row statuses are defined here only, and :class:`RunsFile` is its one reader
-and writer."""
+column schema and row statuses are defined here only, :class:`RunsFile` is its one reader and
+writer, and :class:`RowWriter` appends a run's rows from a thread of its own."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import csv
 import fcntl
 import io
 import os
+import queue
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -125,3 +127,43 @@ class RunsFile:
         for column in NUMERIC_COLUMNS:
             frame[column] = pd.to_numeric(frame[column], errors="coerce")
         return frame
+
+
+class RowWriter:
+    """Appends rows to ``store`` in a thread of its own: each append (and its fsync) overlaps the
+    work that produces the next rows, and the rows that came in meanwhile go in the next append
+    together.  ``put`` raises the writer's error (a full disk) once it has one; leaving the block
+    writes every row put before (also on Ctrl-C) and then raises it."""
+
+    def __init__(self, store: RunsFile):
+        self.store, self.pending, self.error = store, queue.SimpleQueue(), None
+        self.thread = threading.Thread(target=self._write, name="runs.csv writer", daemon=True)
+
+    def __enter__(self) -> "RowWriter":
+        self.thread.start()
+        return self
+
+    def put(self, rows: list[dict]) -> None:
+        if self.error is not None:
+            raise self.error
+        self.pending.put(rows)
+
+    def __exit__(self, *exc) -> None:
+        self.pending.put(None)
+        self.thread.join()
+        if self.error is not None and exc[0] is None:
+            raise self.error
+
+    def _write(self) -> None:
+        done = False
+        while not done:
+            rows = [self.pending.get()]
+            while not self.pending.empty():
+                rows.append(self.pending.get())
+            done = rows[-1] is None
+            rows = [row for part in rows if part is not None for row in part]
+            if rows and self.error is None:
+                try:
+                    self.store.append(rows)
+                except Exception as exc:  # raised to the run by put or on leaving
+                    self.error = exc

@@ -173,7 +173,7 @@ def test_ctrl_c_of_a_local_cluster_run_is_one_quiet_line(tmp_path):
 
 
 def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, monkeypatch):
-    from planecal.experiments.runner import RowWriter
+    from planecal.experiments.runs import RowWriter
 
     store = RunsFile(tmp_path / "runs.csv")
     row = {column: "" for column in COLUMNS} | {"status": "converged"}
