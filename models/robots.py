@@ -27,14 +27,15 @@ def builtin_robots() -> list[str]:
 
 def builtin_units_text() -> str:
     """The built-in robots and their units, for command-line help: ``name (mm, deg), ...``."""
-    robots = [load_robot(name) for name in builtin_robots()]
-    return ", ".join(f"{name} ({r.length_unit}, {r.angle_unit})" for name, r in zip(builtin_robots(), robots))
+    robots = {name: load_robot(BUILTIN_DIR / f"{name}.yaml") for name in builtin_robots()}
+    return ", ".join(f"{name} ({r.length_unit}, {r.angle_unit})" for name, r in robots.items())
 
 
 def load_robot(source) -> Robot:
-    """Load a robot from a ``robot.yaml`` path or a built-in name (see :func:`builtin_robots`)."""
+    """Load a robot from a ``robot.yaml`` path or a built-in name (see :func:`builtin_robots`); a
+    file of that name takes precedence over the built-in, a folder does not."""
     path = Path(source)
-    if not path.exists() and str(source) in builtin_robots():
+    if not path.is_file() and str(source) in builtin_robots():
         path = BUILTIN_DIR / f"{source}.yaml"
     if not path.exists():
         raise InputError(f"no such robot file or built-in robot (built-in: {', '.join(builtin_robots())})",

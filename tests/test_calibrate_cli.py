@@ -440,3 +440,15 @@ def test_predict_bad_joints_file(gauge_case, tmp_path):
     assert run.returncode != 0 and "Traceback" not in run.stderr
     assert run.stderr.count("\n") == 1 and "joints.csv:4" in run.stderr and "columns" in run.stderr
     assert not (tmp_path / "out.yaml").exists()
+
+
+def test_a_folder_named_like_a_built_in_robot_does_not_shadow_it(tmp_path, monkeypatch, capsys):
+    """Users name folders after their robots: in a working folder holding one called ``ur5``, the
+    built-in ur5 still loads, and building the calibrate command's help (which lists the
+    built-ins) does not trip over the folder."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ur5").mkdir()
+    assert load_robot("ur5").name == "ur5"
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["calibrate", "--help"])
+    assert exit_.value.code == 0 and "ur5 (mm, deg)" in " ".join(capsys.readouterr().out.split())
