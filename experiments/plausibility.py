@@ -170,23 +170,24 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
     """The fit redone without its outliers, re-flagged against each refit until they settle (a
     least-squares fit spreads a false trigger over its neighbours and can hide a second one; at
     most SCREEN_ROUNDS refits), with the same free set and ridge.  Returns (the last problem, its
-    plane residuals, the outlier mask over ``problem``'s touches, its x); the kept touches of the
-    fit itself (at ``x``, residuals ``r``) where a refit cannot be done or does not converge."""
+    plane residuals, their touches' plane labels, the outlier mask over ``problem``'s touches, its
+    x); the kept touches of the fit itself (at ``x``, residuals ``r``) where a refit cannot be done
+    or does not converge."""
     touches, flagged = problem.touches, outliers(r)
-    judged = (problem, r[~flagged], flagged, x)
+    judged = (problem, r[~flagged], touches.labels[~flagged], flagged, x)
     for _ in range(SCREEN_ROUNDS):
         if flagged.all():  # nothing left to refit
             break
         try:
             # the last refit's x where it kept problem's plane groups (x means the same planes), else the fit's
-            start = judged[3] if judged[0].groups is problem.groups else x
+            start = judged[4] if judged[0].groups is problem.groups else x
             sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), start)
         except InputError:
             break
         result = solver.solve(sub)
         if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
-        judged = (sub, result_residuals(sub, result), flagged, result.x)
+        judged = (sub, result_residuals(sub, result), sub.touches.labels, flagged, result.x)
         every = (problem.residual(result.x) if problem.formulation_rule.whitened  # in each touch's own sigma
                  else plane_deviations(result.robot, touches, fit_planes(result.robot, problem.planes, sub.touches)))
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
@@ -296,16 +297,15 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     else:
         unit = problem.robot.length_unit
     judged, r, x = problem, result_residuals(problem, result), result.x
-    set_apart = outliers(r)
+    labels, set_apart = problem.touches.labels, outliers(r)
     if set_apart.any():
-        judged, r, set_apart, x = refit_without_outliers(problem, solver, x, r)
+        judged, r, labels, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
     limit = noise * float(np.sqrt(chdtri(dof, FALSE_ALARM) / dof))  # the chi-square quantile
     residual = float(np.sqrt(np.sum(r ** 2) / dof))  # what is shown: the tested sum of squares as an RMS
     findings = []
     if residual > limit:
-        labels = judged.touches.labels
-        worst = max(judged.touches.plane_labels, key=lambda label: rms(r[labels == label]))
+        worst = max(dict.fromkeys(labels.tolist()), key=lambda label: rms(r[labels == label]))
         if whitened:
             what = (f"weighted residual RMS {format_number(residual)} (each touch divided by its standard "
                     "deviation under the noise model) is above 1: the noise model understates the touch noise "

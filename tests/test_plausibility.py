@@ -253,3 +253,24 @@ def test_a_declared_noise_model_judges_the_weighted_residuals(ur5_noisy, tmp_pat
     assert code == 0 and written.exists(), err
     code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma / 100)])
     refused(code, err, out, "noise model understates the touch noise")
+
+
+def test_a_refit_that_fails_leaves_the_fits_own_kept_touches_judged():
+    """Where the refit without outliers does not converge, the fit's own residuals of its kept
+    touches are judged, each beside its own touch's plane: the worst plane is named (this path
+    had indexed the kept residuals with every touch's labels)."""
+    from types import SimpleNamespace
+
+    from planecal.experiments.plausibility import check_result
+    from planecal.models.priors import PriorScales
+    from planecal.models.problem import build_problem
+    from planecal.solvers import get_solver
+
+    ds = simulate(paper_spec(gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=7,
+                             false_trigger_rate=0.1))
+    problem = build_problem(ds.nominal, ds.planes, ds.touches)
+    result = get_solver("lm").solve(problem)
+    failing = SimpleNamespace(solve=lambda sub: SimpleNamespace(ok=False))
+    verdict = check_result(problem, result, PriorScales(), 1e-6, failing)  # a noise no fit meets
+    residual = next(f.text for f in verdict.findings if f.kind == "residual")
+    assert verdict.outliers > 0 and re.search(r"worst on plane (X|Y|Z|Z2) ", residual), residual
