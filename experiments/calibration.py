@@ -224,7 +224,7 @@ def estimated_noise(backend: Solver, robot: Robot, planes: PlaneSet, touches: To
                           "noise model (--encoder-noise, --probe-step, --repeatability)")
     normals, _ = problem.plane_state(result.x[problem.n_params:])
     per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]
-    gain = encoder_gain(joint_jacobian(result.robot, touches.q)[1], per_touch)
+    gain = encoder_gain(joint_jacobian(result.robot, touches.readings)[1], per_touch)
     return estimate_noise(gain, problem.residual(result.x), problem.n_residuals - problem.n_unknowns)
 
 

@@ -157,7 +157,7 @@ class Findings:
 def plane_residuals(robot: Robot, planes, touches: TouchSet, tips=None) -> np.ndarray:
     """Signed distance of each touch's tip from its plane fitted to these touches; ``tips``: the
     touches' tips with ``robot``, where known."""
-    tips = forward_kinematics(robot, touches.q) if tips is None else tips
+    tips = forward_kinematics(robot, touches.readings) if tips is None else tips
     return plane_deviations(robot, touches, fit_planes(robot, planes, touches, tips), tips)
 
 

@@ -74,8 +74,10 @@ def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) ->
     offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches.
     ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips`, where known."""
     rows_of = tips.touch_rows(touches) if isinstance(tips, Tips) else touch_rows(touches)
-    if tips is None or callable(tips):
-        tips = (tips or forward_kinematics)(robot, touches.q)
+    if tips is None:
+        tips = forward_kinematics(robot, touches.readings)  # the touches' own trig, computed once
+    elif callable(tips):
+        tips = tips(robot, touches.q)
     out = np.empty(len(touches))
     for label, rows in rows_of.items():
         normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])

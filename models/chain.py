@@ -13,7 +13,11 @@ axis (a translation) or its axis crossed with the tip in that frame's coordinate
 points the backward pass records, and no frame origin at all.
 
 The steps depend only on the robot's structure (computed once per structure); a pass computes the
-cos and sin of all its constant angles in one call.  Components stay numbers or (3, 1) arrays until
+cos and sin of all its constant angles in one call.  A joint's angle theta + q enters by angle
+addition from cos q and sin q (:meth:`Chain.joint_trig`), which :class:`Readings` computes once
+for a set of readings that many passes use (a calibration's touches, at every estimate), so those
+passes call no cos or sin per configuration; readings that carry no trig get it in the pass, by
+the same arithmetic, hence the same bits.  Components stay numbers or (3, 1) arrays until
 a joint reading reaches them (the constant steps fold into numbers), and every configuration runs
 the same elementwise steps, so a tip is the same bits alone, in any batch, or with its robot's
 parameters given as one column per robot: the steps no joint reading reaches yet (the tool end of
@@ -32,6 +36,43 @@ PLANES = ((1, 2), (2, 0), (0, 1))  # the components a rotation about x, y or z m
 LINK_STEPS = {"dh": ("theta", "d", "a", "alpha", "beta"), "mdh": ("alpha", "a", "beta", "theta", "d")}
 STEP_AXIS = {"theta": 2, "d": 2, "a": 0, "alpha": 0, "beta": 1}
 ROTATIONS = ("theta", "alpha", "beta")
+
+
+@dataclass(frozen=True)
+class Readings:
+    """Joint readings ``q`` (m, n) and, where carried (:meth:`with_trig`), the cos and sin (n, m)
+    of every column (rows contiguous).  Indexing takes the same configurations of all three, so a
+    pass over a chunk of readings gets that chunk's trig."""
+
+    q: np.ndarray
+    cos: np.ndarray | None = None
+    sin: np.ndarray | None = None
+
+    @classmethod
+    def with_trig(cls, q: np.ndarray) -> "Readings":
+        """``q`` with its cos and sin, for readings that several passes use."""
+        return cls(q, *_cos_sin(q.T))
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def __getitem__(self, index) -> "Readings":
+        if self.cos is None:
+            return Readings(self.q[index])
+        return Readings(self.q[index], self.cos[:, index], self.sin[:, index])
+
+    def trig(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """cos and sin (len(columns), m) of the readings' ``columns``: the carried ones, else
+        computed now."""
+        if self.cos is None:
+            return _cos_sin(self.q[:, columns].T)
+        if len(columns) == self.cos.shape[0]:  # columns are ascending: all of them, in order
+            return self.cos, self.sin
+        return self.cos[columns], self.sin[columns]
+
+
+def _cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.cos(angles, order="C"), np.sin(angles, order="C")
 
 
 @dataclass(frozen=True)
@@ -135,12 +176,12 @@ class Chain:
         angles = p[s.rotation_index]
         cos, sin, lengths = np.cos(angles), np.sin(angles), p[s.length_index]
         self.owner = None
+        theta = p[s.theta_index]
+        self.theta_trig = None if not theta.any() else _cos_sin(theta if p.ndim == 2 else theta[:, None])
         if p.ndim == 2:
-            self._spread = (cos[s.spread_rotations], sin[s.spread_rotations], lengths[s.spread_lengths],
-                            p[s.theta_index])
+            self._spread = (cos[s.spread_rotations], sin[s.spread_rotations], lengths[s.spread_lengths])
         else:
             cos, sin, lengths = cos.tolist(), sin.tolist(), lengths.tolist()  # Python floats: the same bits
-            self.theta = p[s.theta_index][:, None]
         self.robot_constants = _constants(self.steps, s.slot, cos, sin, lengths)
         self.constants = self.robot_constants
 
@@ -148,8 +189,10 @@ class Chain:
         """This chain for a pass whose configurations belong to the robots ``owner`` (m,)."""
         part = object.__new__(Chain)
         part.__dict__.update(self.__dict__)
-        cos, sin, lengths, theta = (np.take(a, owner, axis=1) for a in self._spread)
-        part.owner, part.theta = owner, theta
+        cos, sin, lengths = (np.take(a, owner, axis=1) for a in self._spread)
+        part.owner = owner
+        if self.theta_trig is not None:
+            part.theta_trig = tuple(np.take(a, owner, axis=1) for a in self.theta_trig)
         part.constants = _constants(self.steps, self.structure.spread_slot, cos, sin, lengths)
         return part
 
@@ -157,11 +200,21 @@ class Chain:
         """A component of one number per robot as one per configuration (numbers stay numbers)."""
         return x[self.owner] if self.owner is not None and isinstance(x, np.ndarray) else x
 
-    def joint_trig(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def joint_trig(self, readings: Readings) -> tuple[np.ndarray, np.ndarray]:
         """cos and sin (n_revolute, m) of each revolute joint's theta + q (rows contiguous: every
-        later step reads them a row at a time)."""
-        angles = np.add(q[:, self.structure.revolute].T, self.theta, order="C")
-        return np.cos(angles), np.sin(angles)
+        later step reads them a row at a time), by angle addition from the readings' cos q and
+        sin q: cos(theta + q) = cos theta cos q - sin theta sin q, sin(theta + q) = cos theta
+        sin q + sin theta cos q, as accurate as cos and sin of the rounded sum theta + q (more
+        so for large angles, whose sum rounds coarsely).  Where every theta is 0, cos q and
+        sin q themselves (what the addition gives)."""
+        c, s = readings.trig(self.structure.revolute)
+        if self.theta_trig is None:
+            return c, s
+        ct, st = self.theta_trig
+        cos, sin = c * ct, s * ct
+        cos -= s * st
+        sin += c * st
+        return cos, sin
 
     def _motion(self, s, q, trig, per_robot=False):
         """Step ``s``'s (cos, sin) or length: constant (one per robot where ``per_robot``), or with
@@ -171,13 +224,13 @@ class Chain:
             return self.robot_constants[s] if per_robot else self.constants[s]
         return (trig[0][joint], trig[1][joint]) if rotates else q[:, joint] + self.constants[s]
 
-    def tips(self, q: np.ndarray, trig=None, points: list | None = None) -> list:
-        """The tip's components (each (m,) or a float) for the (m, n) readings ``q``; ``trig``:
-        :meth:`joint_trig` of ``q`` where the caller has it; ``points``, if given, receives per
-        step the tip in the frame after that step (one per robot after the last joint step; the
+    def tips(self, readings: Readings, trig=None, points: list | None = None) -> list:
+        """The tip's components (each (m,) or a float) for the ``readings`` (m, n); ``trig``:
+        their :meth:`joint_trig` where the caller has it; ``points``, if given, receives per step
+        the tip in the frame after that step (one per robot after the last joint step; the
         backward pass then updates no array in place)."""
-        trig = self.joint_trig(q) if trig is None else trig
-        point, last_joint = [0.0, 0.0, 0.0], self.structure.last_joint
+        trig = self.joint_trig(readings) if trig is None else trig
+        q, point, last_joint = readings.q, [0.0, 0.0, 0.0], self.structure.last_joint
         for s in range(len(self.steps) - 1, -1, -1):
             if s == last_joint:
                 point = [self.spread(x) for x in point]
@@ -197,11 +250,11 @@ class Chain:
             points.reverse()
         return point
 
-    def columns_into(self, q: np.ndarray, tips: np.ndarray, outputs: dict[int, np.ndarray]) -> None:
+    def columns_into(self, readings: Readings, tips: np.ndarray, outputs: dict[int, np.ndarray]) -> None:
         """Tips (m, 3) and the Jacobian column of each step ``s`` in ``outputs`` into
         ``outputs[s]`` (3, m)."""
-        trig, points = self.joint_trig(q), []
-        for k, component in enumerate(self.tips(q, trig, points)):
+        q, trig, points = readings.q, self.joint_trig(readings), []
+        for k, component in enumerate(self.tips(readings, trig, points)):
             tips[:, k] = component
         first_joint, last_joint = self.structure.first_joint, self.structure.last_joint
         frame = list(np.eye(3)[:, :, None])  # the current frame's x, y, z columns, (3, 1) or (3, m)
@@ -256,18 +309,18 @@ def _rotate(u, v, c, s):
     return u * c - v * s, u * s + v * c
 
 
-def tips_into(chain: Chain, q: np.ndarray, tips: np.ndarray) -> None:
-    """Tip positions of the (m, n) readings ``q`` into ``tips`` (m, 3)."""
-    for k, component in enumerate(chain.tips(q)):
+def tips_into(chain: Chain, readings: Readings, tips: np.ndarray) -> None:
+    """Tip positions of the ``readings`` (m, n) into ``tips`` (m, 3)."""
+    for k, component in enumerate(chain.tips(readings)):
         tips[:, k] = component
 
 
-def jacobian_into(chain: Chain, q: np.ndarray, tips: np.ndarray, J: np.ndarray) -> None:
+def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndarray) -> None:
     """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m)."""
-    chain.columns_into(q, tips, {s: J[step[2]] for s, step in enumerate(chain.steps)})
+    chain.columns_into(readings, tips, {s: J[step[2]] for s, step in enumerate(chain.steps)})
     J[list(chain.tool_rotation)] = 0.0
 
 
-def joint_jacobian_into(chain: Chain, q: np.ndarray, tips: np.ndarray, Jq: np.ndarray) -> None:
+def joint_jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, Jq: np.ndarray) -> None:
     """Tips (m, 3) and dP/dq into ``Jq`` (n_joints, 3, m): a joint reading enters as its step."""
-    chain.columns_into(q, tips, dict(zip(chain.joint_steps, Jq)))
+    chain.columns_into(readings, tips, dict(zip(chain.joint_steps, Jq)))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import re
@@ -11,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
+from .chain import Readings
 from .checks import MAX_MAGNITUDE, as_float, expect_choice, expect_number, expect_text, shown
 from .errors import InputError
 from .fastcsv import read_clean
@@ -61,13 +63,27 @@ class TouchSet:
     source: str = "<memory>"
     lines: np.ndarray | None = None
 
+    def __post_init__(self):
+        readonly = np.asarray(self.q).view()  # so the trig of :attr:`readings` stays theirs
+        readonly.flags.writeable = False
+        object.__setattr__(self, "q", readonly)
+
     def __len__(self) -> int:
         return len(self.labels)
 
+    @functools.cached_property
+    def readings(self) -> Readings:
+        """The readings with their cos and sin, computed once for every kinematics pass over these
+        touches (a calibration makes a dozen, at different parameters)."""
+        return Readings.with_trig(self.q)
+
     def subset(self, index) -> "TouchSet":
         index = np.asarray(index)
-        return TouchSet(self.labels[index], self.q[index], self.source,
+        part = TouchSet(self.labels[index], self.q[index], self.source,
                         None if self.lines is None else self.lines[index])
+        if "readings" in self.__dict__:  # already computed: take the subset's rather than recompute
+            part.__dict__["readings"] = Readings(part.q, self.readings.cos[:, index], self.readings.sin[:, index])
+        return part
 
     def indices_of(self, label: str) -> np.ndarray:
         return np.flatnonzero(self.labels == label)

@@ -146,7 +146,7 @@ class NormalConsistency(Formulation):
         if not quads:
             raise InputError("normal-consistency needs at least 4 touches on one plane", field="plane")
         self.quads = np.array(quads)
-        z1, z2 = self._normals_of_quads(forward_kinematics(robot, touches.q).T, NUMPY_XP)
+        z1, z2 = self._normals_of_quads(forward_kinematics(robot, touches.readings).T, NUMPY_XP)
         size = np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0)
         degenerate = size <= 1e-12 * max(float(size.max()), 1e-300)
         if degenerate.any():
@@ -264,8 +264,8 @@ class WeightedPointToPlane(PointToPlane):
         if noise is None:
             raise InputError("weighted-point-to-plane needs a noise model (encoder noise, probe step, "
                              "repeatability), given or estimated from an unweighted fit", field="noise")
-        self.noise, self._q, self._thetas = noise, touches.q, theta_columns(robot)
-        _, J = tip_jacobian(robot, touches.q)
+        self.noise, self._readings, self._thetas = noise, touches.readings, theta_columns(robot)
+        _, J = tip_jacobian(robot, self._readings)
         self.sigma = self.sigma_at(J, [grp.normal for grp in layout.groups])
 
     def sigma_at(self, J, normals) -> np.ndarray:
@@ -277,7 +277,7 @@ class WeightedPointToPlane(PointToPlane):
     def reweighted(self, robot: Robot, params, normals) -> tuple["WeightedPointToPlane", float]:
         """A copy weighted at the robot ``params`` and per-group ``normals``, and the largest
         relative change of a standard deviation."""
-        _, J = tip_jacobian(robot, self._q, params)
+        _, J = tip_jacobian(robot, self._readings, params)
         other = copy.copy(self)
         other.sigma = self.sigma_at(J, normals)
         return other, float(np.max(np.abs(other.sigma / self.sigma - 1.0)))

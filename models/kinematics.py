@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .chain import FAST_CHUNK, Chain, is_zero, jacobian_into, joint_jacobian_into, tips_into
+from .chain import FAST_CHUNK, Chain, Readings, is_zero, jacobian_into, joint_jacobian_into, tips_into
 
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
@@ -195,7 +195,9 @@ CHUNK = 16384  # touches per block of the callers' chunked factors (models/spec.
 
 
 def _inputs(robot: Robot, q, params):
-    q = np.atleast_2d(np.asarray(q, dtype=float))
+    """The readings (a :class:`~.chain.Readings` as given, which may carry its trig) and the parameters."""
+    if not isinstance(q, Readings):
+        q = Readings(np.atleast_2d(np.asarray(q, dtype=float)))
     return q, robot.parameters if params is None else np.asarray(params, dtype=float)
 
 
@@ -211,9 +213,10 @@ def _chains(robot: Robot, p: np.ndarray, m: int, owner=None):
 
 
 def forward_kinematics(robot: Robot, q, params=None, owner=None) -> np.ndarray:
-    """Tip positions (m, 3) for joint angles ``q`` (m, n); ``params`` overrides the robot's, as
-    one vector, one column per configuration (n_params, m), or one column per robot (n_params, R)
-    with ``owner`` (m,) the column of each configuration."""
+    """Tip positions (m, 3) for joint angles ``q`` (m, n), or :class:`~.chain.Readings` carrying
+    their trig (the same numbers, without a cos or sin per configuration); ``params`` overrides
+    the robot's, as one vector, one column per configuration (n_params, m), or one column per
+    robot (n_params, R) with ``owner`` (m,) the column of each configuration."""
     q, p = _inputs(robot, q, params)
     out = np.empty((len(q), 3))
     for sl, chain in _chains(robot, p, len(q), owner):

@@ -63,7 +63,7 @@ def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -
     for g in planes.gauges:
         links[g.first].append((g.second, g, 1.0))
         links[g.second].append((g.first, g, -1.0))
-    tips = forward_kinematics(robot, touches.q) if tips is None else tips
+    tips = forward_kinematics(robot, touches.readings) if tips is None else tips
     groups, seen = [], set()
     for start in planes.labels:
         if start in seen:

@@ -251,7 +251,7 @@ class Problem:
         evaluated there, else one kinematics pass."""
         x = np.asarray(x, dtype=float)
         known = self._tips.get(x)
-        return known if known is not None else forward_kinematics(self.robot, self.touches.q, self.parameters_at(x))
+        return known if known is not None else forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
 
     # -- residuals ------------------------------------------------------------------------------
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
@@ -263,7 +263,7 @@ class Problem:
         known = self._residuals.get(x)
         if known is not None:
             return known.copy()
-        tips = forward_kinematics(self.robot, self.touches.q, self.parameters_at(x))
+        tips = forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
         self._tips.put(x, tips, keep=self._is_start(x))
         return self._remember(x, self.residual_at_tips(x, tips))
 
@@ -285,7 +285,7 @@ class Problem:
     def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x."""
         x = np.asarray(x, dtype=float)
-        r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+        r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.readings, self.parameters_at(x)))
         return self._remember(x, r), jac
 
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
@@ -316,7 +316,7 @@ class Problem:
         builder, parts, every_tip = FactorBuilder(self.n_unknowns, triangular), [], np.empty((len(self.touches), 3))
         for lo in range(0, len(self.touches), CHUNK):
             index = slice(lo, lo + CHUNK)
-            tips, J = tip_jacobian(self.robot, self.touches.q[index], p)
+            tips, J = tip_jacobian(self.robot, self.touches.readings[index], p)
             every_tip[index] = tips
             parts.append(rule.touch_residual(index, tips, normals, offsets))
             builder.add(rule.touch_jacobian(self, x, index, tips, J, normals), parts[-1])

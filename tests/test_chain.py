@@ -100,3 +100,54 @@ def test_one_column_per_robot_gives_each_robot_its_own_bits(convention, tool_siz
                  *joint_jacobian(robot, q[mine], columns[:, r])]
         for got, expected in zip(per_robot, alone):
             np.testing.assert_array_equal(got[mine], expected)
+
+
+
+def test_joint_trig_by_angle_addition_is_accurate_to_rounding():
+    """cos and sin of theta + q by angle addition from cos q, sin q are within 2.5 units of 2^-53
+    of the exact values (cos and sin of the rounded sum theta + q are up to 256 off for readings
+    in degrees taken as radians, |q| <= 400): on a full turn, two, such readings, and sums next
+    to a zero of the cosine, where a swapped or sign-flipped term is off by about 1."""
+    mpmath = pytest.importorskip("mpmath")
+    from planecal.models.chain import Chain, Readings
+
+    mpmath.mp.prec = 120
+    rng = np.random.default_rng(21)
+    for limit in (np.pi, 2 * np.pi, 400.0):
+        for theta in rng.uniform(-np.pi, np.pi, 6):
+            q = np.concatenate([rng.uniform(-limit, limit, 40), np.pi / 2 - theta + rng.uniform(-1e-9, 1e-9, 10)])
+            robot = make_robot("one", "dh", [dict(a=100.0, d=0.0, alpha=0.0, theta=theta)])
+            cos, sin = Chain(robot, robot.parameters).joint_trig(Readings.with_trig(q[:, None]))
+            angles = [mpmath.mpf(theta) + mpmath.mpf(v) for v in q]
+            tolerance = 2.5 * 2.0 ** -53
+            np.testing.assert_allclose(cos[0], [float(mpmath.cos(a)) for a in angles], rtol=0, atol=tolerance)
+            np.testing.assert_allclose(sin[0], [float(mpmath.sin(a)) for a in angles], rtol=0, atol=tolerance)
+
+
+@pytest.mark.parametrize("convention, tool_size, with_base", [("dh", 6, True), ("mdh", 3, False)])
+def test_carried_trig_gives_the_same_bits_through_chunks(convention, tool_size, with_base):
+    """Readings carrying their trig (computed once for all rows) give every pass, chunk and
+    subset the same bits as plain readings, whose trig each pass computes itself: shared and
+    per-robot parameters, a non-zero theta, prismatic joints, a subset of touches."""
+    from planecal.models.chain import FAST_CHUNK, Readings
+    from planecal.models.data import TouchSet
+
+    rng = np.random.default_rng(8)
+    robot = random_robot(convention, tool_size, with_base, seed=9)
+    assert robot.theta[~robot.is_prismatic].all() and robot.is_prismatic.any()
+    q = readings(robot, FAST_CHUNK + 11, seed=10)
+    columns = robot.parameters[:, None] * (1 + 1e-3 * rng.normal(size=(len(robot.parameters), 3)))
+    for args in ((), (columns, rng.integers(0, 3, len(q)))):
+        def passes(r):
+            return [forward_kinematics(robot, r, *args), *tip_jacobian(robot, r, *args),
+                    *joint_jacobian(robot, r, *args)]
+        for plain, carried in zip(passes(q), passes(Readings.with_trig(q))):
+            np.testing.assert_array_equal(plain, carried)
+    touches = TouchSet(np.array(["A"] * len(q)), q)
+    assert touches.readings.cos is not None
+    index = rng.permutation(len(q))[:FAST_CHUNK + 3]
+    part = touches.subset(index)
+    assert part.readings.q is part.q
+    np.testing.assert_array_equal(tip_jacobian(robot, part.readings)[1], tip_jacobian(robot, q[index])[1])
+    with pytest.raises(ValueError):
+        touches.q[0, 0] = 1.0  # read-only: the trig it carries stays its own
