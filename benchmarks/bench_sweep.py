@@ -8,7 +8,7 @@ seeds each): per trial the simulation alone (``simulate``, one spec at a time, a
 before) against the runner's batch of ``SEEDS_PER_TASK`` seeds (``simulate_many``; the data sets
 are checked to be identical), the rest of the preparation (problems, identifiability, bound and
 prediction), and per row the scoring of an lm result with the runner's shared kinematics passes
-(``trials.score``) against every metric making its own passes (the scores are checked to agree
+(``trials.score_many`` of a task's rows together, and ``trials.score`` of a row alone) against every metric making its own passes (the scores are checked to agree
 exactly); medians of ``--repeats`` interleaved repeats.
 
 Part 2, batching: hopfield's batched solve (``solve_and_score_batch``) against one by one, on
@@ -35,6 +35,7 @@ import numpy as np
 
 from planecal.experiments import engines as engine_module
 from planecal.experiments import metrics, runner, trials
+from planecal.experiments.tips import Tips
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import RunsFile
 from planecal.models.simulate import simulate, simulate_many
@@ -94,16 +95,23 @@ def stages(seeds: int, repeats: int) -> None:
     shared = [trials.score(p, r) for p, r in zip(prepared, results)]
     unshared = [score_unshared(p, r) for p, r in zip(prepared, results)]
     assert all(a.keys() == b.keys() and all(a[k] == b[k] or a[k] != a[k] for k in a) for a, b in zip(shared, unshared))
-    times = {k: [] for k in ("simulate alone", "simulate batched", "rest of prepare", "score shared", "score unshared")}
+    tasks = [slice(k, k + runner.SEEDS_PER_TASK) for k in range(0, len(plan), runner.SEEDS_PER_TASK)]
+    batched_scores = [s for t in tasks for s in trials.score_many(prepared[t], results[t])]
+    assert all(a.keys() == b.keys() and all(a[k] == b[k] or a[k] != a[k] for k in a) for a, b in zip(shared, batched_scores))
+    times = {k: [] for k in ("simulate alone", "simulate batched", "rest of prepare", "score alone", "score batched",
+                             "score unshared")}
     datasets = batched
     for _ in range(repeats):  # interleaved
         times["simulate alone"].append(timed(lambda: [simulate(s) for s in specs])[1] / len(specs))
         times["simulate batched"].append(timed(lambda: [simulate_many(b) for b in batches])[1] / len(specs))
         times["rest of prepare"].append(timed(lambda: [trials._prepared(t, d) for t, d in zip(plan, datasets)])[1]
                                         / len(plan))
-        fresh = [dataclasses.replace(p, tips=metrics.Tips()) for p in prepared]  # the per-trial passes counted
-        times["score shared"].append(timed(lambda: [trials.score(p, r) for p, r in zip(fresh, results)])[1]
-                                     / len(results))
+        fresh = [dataclasses.replace(p, tips=Tips()) for p in prepared]  # the per-trial passes counted
+        times["score alone"].append(timed(lambda: [trials.score(p, r) for p, r in zip(fresh, results)])[1]
+                                    / len(results))
+        fresh = [dataclasses.replace(p, tips=Tips()) for p in prepared]
+        times["score batched"].append(timed(lambda: [trials.score_many(fresh[t], results[t]) for t in tasks])[1]
+                                      / len(results))
         times["score unshared"].append(timed(lambda: [score_unshared(p, r) for p, r in zip(prepared, results)])[1]
                                        / len(results))
     ms = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
@@ -112,8 +120,9 @@ def stages(seeds: int, repeats: int) -> None:
           f"{ms['simulate batched']:.2f} ms (ratio {ms['simulate alone'] / ms['simulate batched']:.2f}; "
           "data sets identical)")
     print(f"  rest of preparation per trial (problems, identifiability, bound, prediction) {ms['rest of prepare']:.2f} ms")
-    print(f"  scoring per row (lm): shared passes {ms['score shared']:.2f} ms, each metric its own "
-          f"{ms['score unshared']:.2f} ms (ratio {ms['score unshared'] / ms['score shared']:.2f}; scores identical)")
+    print(f"  scoring per row (lm): a task's rows together ({runner.SEEDS_PER_TASK} seeds) {ms['score batched']:.2f} ms, "
+          f"a row alone with shared passes {ms['score alone']:.2f} ms, each metric its own "
+          f"{ms['score unshared']:.2f} ms (ratio {ms['score unshared'] / ms['score batched']:.2f}; scores identical)")
 
 
 def batching(seeds: int) -> None:
@@ -162,14 +171,14 @@ def engines(seeds: int, jobs: int, solvers: list[str], directory: Path, parallel
             return value
         return call
 
-    real = trials.simulate_many, trials._prepared, trials.score
-    trials.simulate_many, trials._prepared, trials.score = (counted("simulation", real[0]),
+    real = trials.simulate_many, trials._prepared, trials.score_many
+    trials.simulate_many, trials._prepared, trials.score_many = (counted("simulation", real[0]),
                                                             counted("rest of prepare", real[1]), counted("scoring", real[2]))
     try:
         with engine_module.open_engine(None, 1) as engine:
             sweep("serial", engine)
     finally:
-        trials.simulate_many, trials._prepared, trials.score = real
+        trials.simulate_many, trials._prepared, trials.score_many = real
     cluster = 0.0
     if parallel:
         with engine_module.open_engine(None, jobs) as engine:

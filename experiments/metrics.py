@@ -2,60 +2,17 @@
 
 from __future__ import annotations
 
-import weakref
-
 import numpy as np
 
 from planecal.models.data import TouchSet
-from planecal.models.identifiability import identified_basis, scale_observable
-from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
+from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian
 from planecal.models.noise import NoiseModel
 from planecal.models.numerics import fit_plane, project_out
 from planecal.models.planes import touch_rows
 from planecal.models.problem import Problem, build_problem
 
-
-class Tips:
-    """:func:`forward_kinematics` remembered per (robot, configurations) pair of objects, so the
-    metrics of one result share one pass per pair: ``tips(robot, q)``; ``prefetch(robot, qs)``
-    evaluates several configuration sets of one robot in a single pass (the same numbers: each
-    configuration's tip is computed alone).  ``shared``: a memo to read first (a trial's actual
-    and nominal robots, shared by every back-end's row)."""
-
-    def __init__(self, shared: "Tips | None" = None):
-        self.memo: dict[tuple[int, int], tuple] = {}
-        self.shared = shared
-        self.touch_rows = shared.touch_rows if shared else _memoised(touch_rows)
-
-    def __call__(self, robot: Robot, q) -> np.ndarray:
-        key = (id(robot), id(q))
-        for memo in (self.memo, self.shared.memo if self.shared else {}):
-            if key in memo:
-                return memo[key][0]
-        self.prefetch(robot, [q])
-        return self.memo[key][0]
-
-    def prefetch(self, robot: Robot, qs) -> None:
-        qs = [q for q in qs if (id(robot), id(q)) not in self.memo]
-        if not qs:
-            return
-        tips = forward_kinematics(robot, np.concatenate([np.atleast_2d(q) for q in qs]))
-        for q, part in zip(qs, np.split(tips, np.cumsum([len(np.atleast_2d(q)) for q in qs])[:-1])):
-            self.put(robot, q, part)
-
-    def put(self, robot: Robot, q, tips: np.ndarray) -> None:
-        self.memo[(id(robot), id(q))] = (tips, robot, q)  # the objects held: their ids stay theirs
-
-
-def _memoised(fn):
-    """``fn(obj)`` remembered per object (held, so its id stays its own)."""
-    memo = {}
-
-    def call(obj):
-        if id(obj) not in memo:
-            memo[id(obj)] = (fn(obj), obj)
-        return memo[id(obj)][0]
-    return call
+from .alignment import aligned_tips, identifiable_basis, scale_observable
+from .tips import Tips
 
 
 def position_errors(estimated: Robot, actual: Robot, q, tips=forward_kinematics) -> np.ndarray:
@@ -72,7 +29,14 @@ def rms(values) -> float:
 def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) -> np.ndarray:
     """Signed distance of each touch's predicted tip from its plane: the given ``{label: (normal,
     offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches.
-    ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips`, where known."""
+    ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips` (which remembers the
+    deviations from given planes), where known."""
+    if isinstance(tips, Tips) and planes is not None:
+        return tips.once((plane_deviations, robot, touches, planes), lambda: _deviations(robot, touches, planes, tips))
+    return _deviations(robot, touches, planes, tips)
+
+
+def _deviations(robot: Robot, touches: TouchSet, planes, tips) -> np.ndarray:
     rows_of = tips.touch_rows(touches) if isinstance(tips, Tips) else touch_rows(touches)
     if tips is None or callable(tips):
         tips = (tips or forward_kinematics)(robot, touches.q)
@@ -83,59 +47,14 @@ def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) ->
     return out
 
 
-_BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
-
-
-def _identifiable_basis(problem: Problem):
-    """:func:`~planecal.models.identifiability.identified_basis` of the problem at its start,
-    computed once per problem: every back-end of a trial is scored against the same problem."""
-    if problem not in _BASES:
-        _BASES[problem] = identified_basis(problem)
-    return _BASES[problem]
-
-
-ALIGNMENT_ITERATIONS, ALIGNMENT_TOLERANCE = 30, 1e-12
-
-
-def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips=None) -> np.ndarray:
-    """The estimate's tips on ``q`` after one joint nonlinear alignment to the truth, fitted on the
-    configurations ``align_q``: over exactly what plane data cannot fix, a translation of every
-    tip, the parameter directions the identifiability analysis finds unidentifiable (d1, the d2/d3
-    split, alpha6, ...), and where no gauge fixes it the length scale (all lengths times s scale
-    every tip by s, exactly).  Minimises sum |s FK(p + D c, align_q) + t - FK(truth, align_q)|^2
-    over (c, t, s) by Gauss-Newton; the moves reachable from p and from p + D c' (or s' p) are the
-    same, so an estimate moved along any of them scores the same.  ``tips``: a :class:`Tips`
-    (it is given the estimate's tips on ``align_q``, which the first iteration computes)."""
-    identified, null = _identifiable_basis(problem_all)
-    D = null * problem_all.param_scale[:, None]  # physical units, every parameter
-    with_scale = not scale_observable(problem_all, identified)
-    target = (tips or forward_kinematics)(actual, align_q)
-    p0, c, t, s = estimated.parameters, np.zeros(D.shape[1]), np.zeros(3), 1.0
-    n_c = D.shape[1]
-    A = np.empty((3 * len(target), n_c + 3 + int(with_scale)))  # the step's matrix [s J D, tiled I, (tips)]
-    A[:, n_c:n_c + 3] = np.tile(np.eye(3), (len(target), 1))
-    for k in range(ALIGNMENT_ITERATIONS):
-        tips_at, J = tip_jacobian(estimated, align_q, p0 + D @ c)
-        if k == 0 and tips is not None:
-            tips.put(estimated, align_q, tips_at)
-        residual = (s * tips_at + t - target).ravel()
-        np.multiply(s, J.reshape(-1, J.shape[2]) @ D, out=A[:, :n_c])
-        if with_scale:
-            A[:, -1] = tips_at.ravel()
-        step = np.linalg.lstsq(A, -residual, rcond=None)[0]
-        c, t = c + step[:n_c], t + step[n_c:n_c + 3]
-        s = s + step[-1] if with_scale else s
-        if np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(p0)):
-            break
-    return s * forward_kinematics(estimated, q, p0 + D @ c) + t
-
-
 def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None,
-                              tips=None) -> float:
+                              tips=None, aligned=None) -> float:
     """RMS tip position error on ``q`` after the alignment of :func:`aligned_tips` fitted on
     ``align_q`` (configurations apart from ``q``; default ``q`` itself): the part of the position
-    error that calibration from these touches is answerable for.  ``tips``: a :class:`Tips`."""
-    aligned = aligned_tips(problem_all, estimated, actual, q if align_q is None else align_q, q, tips)
+    error that calibration from these touches is answerable for.  ``tips``: a :class:`Tips`;
+    ``aligned``: the aligned tips where :func:`aligned_tips_many` gave them."""
+    if aligned is None:
+        aligned = aligned_tips(problem_all, estimated, actual, q if align_q is None else align_q, q, tips)
     return rms(aligned - (tips or forward_kinematics)(actual, q))
 
 
@@ -154,11 +73,11 @@ def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual:
     ``problem_all`` must have every robot parameter free.  Where the length scale is
     unobservable the estimate's lengths are first scaled to the truth's overall scale (exactly;
     the projector removes the scale direction only to first order)."""
-    V, _ = _identifiable_basis(problem_all)
+    V, _ = identifiable_basis(problem_all)
     P = V @ V.T
     nominal = problem_all.p0
     p = estimated.parameters.copy()
-    if not scale_observable(problem_all, V):
+    if not scale_observable(problem_all):
         scale = 1.0 + length_scale_error(estimated, actual, problem_all.touches.q, tips)
         if scale > 0:  # (a collapsed estimate has scale 0)
             p[estimated.is_length] /= scale
@@ -265,14 +184,14 @@ def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: i
     d2 + d3 when d3 is held).  Compare it with the identified errors, parameter by parameter.
     Where the length scale is unobservable it is applied exactly (all lengths times s) and the
     other unidentifiable directions linearly, solved by Newton's method."""
-    identified, null = _identifiable_basis(problem_all)
+    _, null = identifiable_basis(problem_all)
     scale = problem_all.param_scale
     fixed = [j for j, name in enumerate(problem_all.free_names) if name not in set(free_names)]
     if not fixed or not null.shape[1]:
         return np.asarray(induced, dtype=float).copy()
     truth = problem_all.p0 + np.asarray(induced, dtype=float)
     is_length = problem_all.robot.is_length
-    if scale_observable(problem_all, identified):
+    if scale_observable(problem_all):
         move = null @ np.linalg.lstsq(null[fixed], -(truth - problem_all.p0)[fixed] / scale[fixed], rcond=None)[0]
         return truth + move * scale - problem_all.p0
     ell = problem_all.length_direction()[:problem_all.n_params]
@@ -340,7 +259,7 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
         variance = touch_noise_variance(actual, touches, true_normals_of(touches, true_normals), noise)
     weight = 1.0 / np.sqrt(variance)
     Jp = project_out(Jp * weight[:, None], J[:, k:] * weight[:, None])
-    V, _ = _identifiable_basis(problem_all)
+    V, _ = identifiable_basis(problem_all)
     A = Jp @ V
     try:
         return float(np.trace(np.linalg.inv(A.T @ A)))
@@ -380,7 +299,7 @@ def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_
             M[rows[hit], read[hit]] = change[hit]
     J = truth.jacobian(x)
     gain = -np.linalg.lstsq(J.T @ J + np.diag(truth.ridge), J.T @ M, rcond=None)[0][:truth.n_params]
-    V, _ = _identifiable_basis(problem_all)
+    V, _ = identifiable_basis(problem_all)
     placed = np.zeros((problem_all.n_params, len(touches)))
     placed[[problem_all.free_names.index(n) for n in truth.free_names]] = gain
     return float(np.sum((V.T @ placed) ** 2))

@@ -18,8 +18,10 @@ from planecal.models.simulate import SimulatedDataset, simulate, simulate_many
 from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
 from . import metrics
+from .alignment import aligned_tips_many
 from .runs import FAILED, SKIPPED
 from .schema import SolverSpec, Trial
+from .tips import Tips, prefetch_many
 
 Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
 
@@ -51,7 +53,7 @@ class Prepared:
     problem: Problem
     problem_all: Problem
     shared: dict
-    tips: metrics.Tips = field(default_factory=metrics.Tips)  # the actual and nominal robots' tips
+    tips: Tips = field(default_factory=Tips)  # the actual and nominal robots' tips
 
 
 def run_trial(trial: Trial) -> list[dict]:
@@ -69,8 +71,8 @@ def run_batch(trials: Sequence[Trial]) -> list[dict]:
 
 def batch_parts(trials: Sequence[Trial]) -> Iterator[list[dict]]:
     """The rows of :func:`run_batch` as they complete: the failed rows of settings that could not
-    be prepared, then per back-end its rows of every trial, in one part where it solved them in
-    one call, else one row at a time."""
+    be prepared, then per back-end its rows of every trial in one part (solved in one call where
+    it batches, else one by one; scored together, :func:`score_many`)."""
     prepared = prepare_all(trials)
     failed = [i for i, p in enumerate(prepared) if isinstance(p, str)]
     if failed:
@@ -83,10 +85,9 @@ def batch_parts(trials: Sequence[Trial]) -> Iterator[list[dict]]:
         batch, device = [prepared[i] for i in members], trials[0].device
         if can_batch(spec) and len(batch) > 1:
             found = solve_and_score_batch(batch, spec, device)
-            yield [{**_row_base(trials[i], spec), **prepared[i].shared, **part} for i, part in zip(members, found)]
-            continue
-        for i, p in zip(members, batch):
-            yield [{**_row_base(trials[i], spec), **p.shared, **solve_and_score(p, spec, device)}]
+        else:
+            found = result_parts(batch, [solve(p, spec, device) for p in batch])
+        yield [{**_row_base(trials[i], spec), **prepared[i].shared, **part} for i, part in zip(members, found)]
 
 
 def _row_base(trial: Trial, spec: SolverSpec) -> dict:
@@ -150,19 +151,23 @@ def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
     return Prepared(ds, problem, full, shared)
 
 
-def solve_and_score(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> dict:
+def solve(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> Result | dict:
+    """The back-end's result on the trial's problem, or the row part of its skip or failure."""
     reason = spec.not_installed_reason()
     try:
         solver = spec.make(device)
         reason = reason or solver.unsupported_reason(prepared.problem)
         if reason:
             return {"status": SKIPPED, "message": reason}
-        result = solver.solve(prepared.problem)
+        return solver.solve(prepared.problem)
     except UnsupportedProblemError as exc:
         return {"status": SKIPPED, "message": str(exc)}
     except Exception as exc:  # a back-end that raises is a failed row, not a crashed run
         return {"status": FAILED, "message": describe(exc)}
-    return result_part(prepared, result)
+
+
+def solve_and_score(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> dict:
+    return result_parts([prepared], [solve(prepared, spec, device)])[0]
 
 
 def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: str | None = None) -> list[dict]:
@@ -193,39 +198,69 @@ def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: s
             note = f"batch solve failed ({type(exc).__name__}: {one_line(exc)}), solved alone: "
             found = [{**part, "message": note + part["message"]} for part in one_by_one(members)]
         else:
-            found = [result_part(batch[k], result) for k, result in zip(members, results)]
+            found = result_parts([batch[k] for k in members], results)
         for k, part in zip(members, found):
             parts[k] = part
     return parts
 
 
-def result_part(prepared: Prepared, result: Result) -> dict:
-    """The result columns of one back-end's row, scored where the result is finite."""
-    row = {"status": result.status.value, "message": one_line(result.message), "iterations": result.iterations,
-           "setup_time": result.setup_time, "solve_time": result.solve_time, "cost": result.cost}
-    if np.all(np.isfinite(result.x)):
+def result_parts(batch: Sequence[Prepared], results: Sequence[Result | dict]) -> list[dict]:
+    """The result columns of each member's row (a skip's or failure's part as it is), the finite
+    results scored together (:func:`score_many`)."""
+    rows = [result if isinstance(result, dict) else
+            {"status": result.status.value, "message": one_line(result.message), "iterations": result.iterations,
+             "setup_time": result.setup_time, "solve_time": result.solve_time, "cost": result.cost}
+            for result in results]
+    finite = [k for k, result in enumerate(results) if not isinstance(result, dict) and np.all(np.isfinite(result.x))]
+    with np.errstate(all="ignore"):  # a collapsed or diverged result scores as garbage, quietly
         try:
-            with np.errstate(all="ignore"):  # a collapsed or diverged result scores as garbage, quietly
-                row.update(score(prepared, result))
-        except Exception as exc:  # nor may a result too broken to score crash the run
-            row["message"] = f"{row['message']}; not scored: {describe(exc)}"
-    return row
+            scores = score_many([batch[k] for k in finite], [results[k] for k in finite])
+        except Exception:  # some result too broken to score: each alone, so the others keep their scores
+            scores = [_score_alone(batch[k], results[k]) for k in finite]
+    for k, found in zip(finite, scores):
+        if isinstance(found, Exception):  # nor may it crash the run
+            rows[k]["message"] = f"{rows[k]['message']}; not scored: {describe(found)}"
+        else:
+            rows[k].update(found)
+    return rows
+
+
+def _score_alone(prepared: Prepared, result: Result) -> dict | Exception:
+    try:
+        return score(prepared, result)
+    except Exception as exc:
+        return exc
 
 
 def score(prepared: Prepared, result: Result) -> dict:
     """Every metric of one back-end's result (the same functions for every back-end)."""
+    return score_many([prepared], [result])[0]
+
+
+def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dict]:
+    """:func:`score` of each (trial, result), their kinematics passes shared: each trial's actual
+    and nominal robots' tips once for all its back-ends, the estimates' tips and alignments of all
+    the results together (the same numbers as alone, :mod:`.tips`)."""
+    prefetch_many([entry for p in batch for entry in (
+        (p.tips, p.dataset.actual, [p.dataset.test_q, p.dataset.align_q, p.dataset.touches.q]),
+        (p.tips, p.dataset.nominal, [p.dataset.touches.q, p.dataset.test_touches.q]))])
+    memos = [Tips(p.tips) for p in batch]
+    prefetch_many([(memo, r.robot, [p.dataset.touches.q, p.dataset.test_touches.q, p.dataset.test_q])
+                   for memo, p, r in zip(memos, batch, results)])
+    aligned = aligned_tips_many([(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q,
+                                 p.dataset.test_q) for p, r in zip(batch, results)], memos)
+    return [_scores(*args) for args in zip(batch, results, memos, aligned)]
+
+
+def _scores(prepared: Prepared, result: Result, tips: Tips, aligned: np.ndarray) -> dict:
     ds, problem, full = prepared.dataset, prepared.problem, prepared.problem_all
     est = result.robot
-    prepared.tips.prefetch(ds.actual, [ds.test_q, ds.align_q, ds.touches.q])  # once per trial
-    prepared.tips.prefetch(ds.nominal, [ds.touches.q, ds.test_touches.q])
-    tips = metrics.Tips(prepared.tips)
-    tips.prefetch(est, [ds.touches.q, ds.test_touches.q, ds.test_q])
     reference = metrics.reference_planes(est, ds.touches, ds.planes, tips)
     heldout_before = metrics.heldout_deviation(ds.nominal, ds.test_touches, reference, tips)
     heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference, tips)
     return {
         **metrics.identifiable_parameter_error(full, est, ds.actual, tips),
-        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, ds.align_q, tips),
+        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, tips=tips, aligned=aligned),
         "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q, tips)),
         "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q,
                                                                             tips),

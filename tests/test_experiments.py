@@ -140,7 +140,7 @@ def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
 def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
     config = write_config(tmp_path, TINY.format(seeds=2, extra=""))
     out = tmp_path / "out"
-    real, calls = trials.solve_and_score, []
+    real, calls = trials.solve, []
 
     def interrupted(*args):
         if len(calls) == 4:
@@ -148,13 +148,13 @@ def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
         calls.append(args)
         return real(*args)
 
-    monkeypatch.setattr(trials, "solve_and_score", interrupted)
+    monkeypatch.setattr(trials, "solve", interrupted)
     assert run(config, out) == 130  # Ctrl-C after four of the eight rows
     assert len(read_rows(out)) == 4
     with open(out / "runs.csv", "a") as handle:  # and a row torn by a crash mid-write
         handle.write("aligned,puma560-paper,X Y Z,,3,12,6")
     first = (out / "runs.csv").read_text().splitlines()[:5]
-    monkeypatch.setattr(trials, "solve_and_score", real)
+    monkeypatch.setattr(trials, "solve", real)
     assert run(config, out) == 0
     rows = read_rows(out)
     assert len(rows) == 8 and len({r["row_id"] for r in rows}) == 8

@@ -64,7 +64,7 @@ def alive(pid: int) -> bool:
 def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
     config = load_config(write_config(tmp_path, seeds=3))
     parts = list(trials.batch_parts(tuple(config.trials())))
-    assert [len(p) for p in parts] == [1] * 6  # neither back-end batches: one row at a time
+    assert [len(p) for p in parts] == [3, 3]  # each back-end's rows of the batch, solved one by one, scored together
     assert [r["solver"] for p in parts for r in p] == ["lm"] * 3 + ["lstsq"] * 3
 
 

@@ -1,0 +1,116 @@
+"""The alignment behind the position metrics (:func:`aligned_tips`): the estimate moved, over what
+plane data cannot fix, onto the truth before its tips are compared; and the identified basis of a
+problem, computed once per problem for every back-end scored against it."""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+from planecal.models.identifiability import identified_basis, scale_observable as observable
+from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
+from planecal.models.problem import Problem
+
+from .tips import parameter_columns, structure_of
+
+_BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
+
+
+def identifiable_basis(problem: Problem):
+    """:func:`~planecal.models.identifiability.identified_basis` of the problem at its start,
+    computed once per problem: every back-end of a trial is scored against the same problem."""
+    return _basis_facts(problem)[:2]
+
+
+def scale_observable(problem: Problem) -> bool:
+    """:func:`~planecal.models.identifiability.scale_observable` on that basis (once per problem)."""
+    return _basis_facts(problem)[2]
+
+
+def _basis_facts(problem: Problem) -> tuple:
+    if problem not in _BASES:
+        identified, null = identified_basis(problem)
+        _BASES[problem] = identified, null, observable(problem, identified)
+    return _BASES[problem]
+
+
+ALIGNMENT_ITERATIONS, ALIGNMENT_TOLERANCE = 30, 1e-12
+
+
+def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips=None) -> np.ndarray:
+    """The estimate's tips on ``q`` after one joint nonlinear alignment to the truth, fitted on the
+    configurations ``align_q``: over exactly what plane data cannot fix, a translation of every
+    tip, the parameter directions the identifiability analysis finds unidentifiable (d1, the d2/d3
+    split, alpha6, ...), and where no gauge fixes it the length scale (all lengths times s scale
+    every tip by s, exactly).  Minimises sum |s FK(p + D c, align_q) + t - FK(truth, align_q)|^2
+    over (c, t, s) by Gauss-Newton; the moves reachable from p and from p + D c' (or s' p) are the
+    same, so an estimate moved along any of them scores the same.  ``tips``: a :class:`.tips.Tips`
+    (it is given the estimate's tips on ``align_q``, which the first iteration computes)."""
+    return aligned_tips_many([(problem_all, estimated, actual, align_q, q)], [tips])[0]
+
+
+class _Alignment:
+    """One case's Gauss-Newton state (see :func:`aligned_tips`)."""
+
+    def __init__(self, problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips):
+        _, null = identifiable_basis(problem_all)
+        self.D = null * problem_all.param_scale[:, None]  # physical units, every parameter
+        self.with_scale = not scale_observable(problem_all)
+        self.target = (tips or forward_kinematics)(actual, align_q)
+        self.estimated, self.align_q, self.q, self.tips = estimated, align_q, q, tips
+        self.p0, self.c, self.t, self.s = estimated.parameters, np.zeros(self.D.shape[1]), np.zeros(3), 1.0
+        n_c = self.D.shape[1]
+        self.A = np.empty((3 * len(self.target), n_c + 3 + int(self.with_scale)))  # [s J D, tiled I, (tips)]
+        self.A[:, n_c:n_c + 3] = np.tile(np.eye(3), (len(self.target), 1))
+
+    def params(self) -> np.ndarray:
+        return self.p0 + self.D @ self.c
+
+    def step(self, tips_at: np.ndarray, J: np.ndarray, first: bool) -> bool:
+        """One Gauss-Newton step from the tips and Jacobian at :meth:`params`; whether it converged."""
+        if first and self.tips is not None:
+            self.tips.put(self.estimated, self.align_q, tips_at)
+        n_c, s = self.D.shape[1], self.s
+        residual = (s * tips_at + self.t - self.target).ravel()
+        np.multiply(s, J.reshape(-1, J.shape[2]) @ self.D, out=self.A[:, :n_c])
+        if self.with_scale:
+            self.A[:, -1] = tips_at.ravel()
+        step = np.linalg.lstsq(self.A, -residual, rcond=None)[0]
+        self.c, self.t = self.c + step[:n_c], self.t + step[n_c:n_c + 3]
+        self.s = s + step[-1] if self.with_scale else s
+        return np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(self.p0))
+
+
+def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
+    """:func:`aligned_tips` of every case ``(problem_all, estimated, actual, align_q, q)`` (with
+    ``tips[k]`` its :class:`.tips.Tips` or None): the Gauss-Newton steps of the cases of one robot
+    structure in step, one Jacobian pass per iteration over those still moving; each case's numbers
+    are those it gets alone."""
+    states = [_Alignment(*case, memo) for case, memo in zip(cases, tips or [None] * len(cases))]
+    groups: dict[tuple, list[_Alignment]] = {}
+    for state in states:
+        groups.setdefault(structure_of(state.estimated), []).append(state)
+    out = {}
+    for group in groups.values():
+        moving = group
+        for k in range(ALIGNMENT_ITERATIONS):
+            tips_at, J = _batched(tip_jacobian, moving, "align_q")
+            moving = [a for a, sl in zip(moving, _runs(moving, "align_q")) if not a.step(tips_at[sl], J[sl], k == 0)]
+            if not moving:
+                break
+        final = _batched(forward_kinematics, group, "q")
+        out.update((id(a), a.s * final[sl] + a.t) for a, sl in zip(group, _runs(group, "q")))
+    return [out[id(a)] for a in states]
+
+
+def _runs(states, which: str) -> list[slice]:
+    bounds = np.cumsum([0] + [len(getattr(a, which)) for a in states])
+    return [slice(lo, hi) for lo, hi in zip(bounds, bounds[1:])]
+
+
+def _batched(kinematics, states, which: str):
+    """``kinematics`` of every state's robot at its :meth:`~_Alignment.params` on its ``which``
+    configurations, in one pass (one parameter column each)."""
+    params, owner = parameter_columns([a.params() for a in states], [len(getattr(a, which)) for a in states])
+    return kinematics(states[0].estimated, np.concatenate([getattr(a, which) for a in states]), params, owner)

@@ -1,0 +1,55 @@
+"""A task's rows are scored together (one batch of kinematics passes, the alignments in step):
+every score is the one the row gets scored alone, bit for bit, whatever else is in the batch."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from planecal.experiments import alignment, trials
+from planecal.experiments.config import load_config
+from planecal.experiments.runs import SKIPPED
+
+CONFIG = """
+name = "scoring"
+robot = "{robot}"
+touches_per_plane = 8
+test_touches_per_plane = 3
+test_configurations = 20
+formulation = "{formulation}"
+seeds = 3
+[solvers.lm]
+"""
+
+
+def prepared_and_results(tmp_path, robot="puma560-paper", formulation="aligned-difference"):
+    path = tmp_path / f"{robot}-{formulation}.toml"
+    path.write_text(CONFIG.format(robot=robot, formulation=formulation))
+    plan = load_config(path).trials()
+    prepared = trials.prepare_all(plan)
+    return prepared, [trials.solve(p, plan[0].solvers[0]) for p in prepared]
+
+
+def test_rows_scored_together_are_the_rows_scored_alone(tmp_path):
+    prepared, results = prepared_and_results(tmp_path)
+    broken = results[1].robot.with_parameters(np.full_like(results[1].robot.parameters, np.nan))
+    results[1] = dataclasses.replace(results[1], robot=broken)  # finite x, a robot no pass can score
+    batch = prepared + prepared[:1]
+    found = results + [{"status": SKIPPED, "message": "not this one"}]
+    alone = [trials.result_parts([p], [r])[0] for p, r in zip(batch, found)]
+    together = trials.result_parts(batch, found)
+    assert [repr(row) for row in together] == [repr(row) for row in alone]
+    assert "not scored: LinAlgError" in together[1]["message"] and "position_rms" not in together[1]
+    assert np.isfinite(together[0]["position_rms"]) and together[3] == found[3]
+
+
+def test_alignments_of_robots_of_different_structures_run_apart_with_the_same_numbers(tmp_path):
+    cases = []
+    for robot, formulation in (("puma560-paper", "aligned-difference"), ("ur5", "point-to-plane")):
+        prepared, results = prepared_and_results(tmp_path, robot, formulation)
+        cases += [(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q, p.dataset.test_q)
+                  for p, r in zip(prepared, results)]
+    together = alignment.aligned_tips_many(cases)
+    for case, tips in zip(cases, together):
+        assert np.array_equal(tips, alignment.aligned_tips(*case))
