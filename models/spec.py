@@ -283,10 +283,17 @@ class Problem:
         return self.residual_from_tips(tips.T, normals, offsets)
 
     def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x."""
+        """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x; where the
+        formulation has one residual per touch, built touch chunk by touch chunk into the one
+        (N, n_unknowns) array (the tip Jacobian, 3 n_params numbers a touch, is never held whole)."""
         x = np.asarray(x, dtype=float)
-        r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
-        return self._remember(x, r), jac
+        if not self.formulation_rule.per_touch:
+            r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+            return self._remember(x, r), jac
+        tips, jac = np.empty((len(self.touches), 3)), np.empty((len(self.touches), self.n_unknowns))
+        for index, chunk_tips, chunk_jac in self._touch_chunks(x):
+            tips[index], jac[index] = chunk_tips, chunk_jac
+        return self._remember(x, self.residual_at_tips(x, tips)), jac  # the residuals as residual(x) has them
 
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
         """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
@@ -312,17 +319,24 @@ class Problem:
         if not rule.per_touch:  # a residual spans several touches: factor the whole Jacobian
             r, J = self.residual_jacobian(x)
             return factor_of(J, r, CHUNK, triangular)
-        p, (normals, offsets) = self.parameters_at(x), self.plane_state(x[self.n_params:])
+        normals, offsets = self.plane_state(x[self.n_params:])
         builder, parts, every_tip = FactorBuilder(self.n_unknowns, triangular), [], np.empty((len(self.touches), 3))
-        for lo in range(0, len(self.touches), CHUNK):
-            index = slice(lo, lo + CHUNK)
-            tips, J = tip_jacobian(self.robot, self.touches.q[index], p)
+        for index, tips, J in self._touch_chunks(x):
             every_tip[index] = tips
             parts.append(rule.touch_residual(index, tips, normals, offsets))
-            builder.add(rule.touch_jacobian(self, x, index, tips, J, normals), parts[-1])
+            builder.add(J, parts[-1])
         self._tips.put(x, every_tip, keep=self._is_start(x))
         self._remember(x, np.concatenate(parts))
         return builder.factor()
+
+    def _touch_chunks(self, x):
+        """Per chunk of CHUNK touches (a formulation with one residual per touch): its slice, tips
+        and Jacobian rows at x, from one kinematics pass over the chunk while it is in cache."""
+        p, (normals, _) = self.parameters_at(x), self.plane_state(x[self.n_params:])
+        for lo in range(0, len(self.touches), CHUNK):
+            index = slice(lo, lo + CHUNK)
+            tips, J = tip_jacobian(self.robot, self.touches.q[index], p)
+            yield index, tips, self.formulation_rule.touch_jacobian(self, x, index, tips, J, normals)
 
     def start_from(self, other: "Problem") -> None:
         """Take the start factor of ``other``, a problem on the same robot, planes and touches
