@@ -46,6 +46,10 @@ DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
 # method ends; on these problems it takes 2-6 iterations (each residual crossing +-M costs at most one)
 MAX_NEWTON_ITERATIONS = 100
 NEWTON_LIMIT = f"no exact step in {MAX_NEWTON_ITERATIONS} Newton iterations"
+NEWTON_SINGULAR = ("no exact step: the inliers' Hessian is singular (fewer inliers than the unknowns need) and "
+                   "its least-squares direction does not lower the objective")
+SINGULAR = "singular"  # the status of a least-squares direction on a singular Hessian
+GRAM_ROWS = 4096  # rows of J per block of the inliers' Gram matrix: a block stays in cache while it is folded
 
 # cvxpy's problem.status -> the shared Status that ends the outer loop; None: the step is usable.
 CVXPY_STATUS = {
@@ -59,6 +63,10 @@ CVXPY_STATUS = {
     "user_limit": Status.MAX_ITERATIONS,
     "solver_error": Status.NUMERICAL_ERROR,
 }
+
+
+# the finite Newton method's own stops, before any cvxpy status
+NEWTON_STATUS = {NEWTON_LIMIT: Status.MAX_ITERATIONS, NEWTON_SINGULAR: Status.NUMERICAL_ERROR}
 
 
 def cvxpy_status(status: str) -> Status | None:
@@ -112,21 +120,47 @@ def sides(u: np.ndarray, threshold: float) -> np.ndarray:
     return np.where(np.abs(u) <= threshold, 0, np.sign(u)).astype(np.int8)
 
 
+def inlier_gram(J: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """J_A' J_A for the rows A where ``inside``, folded GRAM_ROWS rows at a time: no copy of the
+    inliers' rows is made, and each block is gathered and multiplied while it is in cache (with
+    the whole of a tall J out of cache, a copy and a product over it grew faster than the rows)."""
+    gram = np.zeros((J.shape[1], J.shape[1]))
+    for lo in range(0, len(J), GRAM_ROWS):
+        block = J[lo:lo + GRAM_ROWS][inside[lo:lo + GRAM_ROWS]]
+        gram += block.T @ block
+    return gram
+
+
+def in_range(H: np.ndarray, g: np.ndarray, delta: np.ndarray, J: np.ndarray, threshold: float) -> bool:
+    """Whether g lies in the range of a singular H, given delta = -H^+ g: H delta + g (g's part in
+    H's null space) is zero to the rounding of g's sums (N eps M sum_i |J_ij|, a length-N dot
+    product's error bound) and of H delta."""
+    eps = np.finfo(float).eps
+    rounding = len(J) * eps * threshold * np.abs(J).sum(axis=0) + len(g) * eps * (np.abs(H) @ np.abs(delta))
+    return bool(np.all(np.abs(H @ delta + g) <= rounding))
+
+
 def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray, x: np.ndarray,
                direction) -> tuple[np.ndarray | None, int, str]:
     """The exact minimiser d of sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d) by the finite
-    Newton method (module docstring), the Newton iterations taken and the status ("optimal", or
-    why it stopped).  ``direction(H, g, d)`` returns the minimiser of the piece's quadratic
-    0.5 D' H D + g' D (within the bounds, given the step d so far) and a cvxpy-style status."""
+    Newton method (module docstring), the Newton iterations taken and the status of the last
+    direction ("optimal", SINGULAR) or why it stopped.  ``direction(H, g, d)`` returns the
+    minimiser of the piece's quadratic 0.5 D' H D + g' D (within the bounds, given the step d so
+    far) and a cvxpy-style status, or SINGULAR for a least-squares direction on a singular H.  That
+    direction minimises the piece's quadratic only where g lies in H's range; where g has a part
+    in H's null space (outliers pull along a direction no inlier constrains, and phi falls
+    linearly along it) the method has no exact step: NEWTON_SINGULAR, where the step along the
+    least-squares direction (t = 0 once it no longer lowers phi) was reported optimal."""
     d, u = np.zeros(len(x)), r.copy()
     side = sides(u, threshold)
-    inside = J[side == 0]
-    H = inside.T @ inside + np.diag(ridge)
+    H = inlier_gram(J, side == 0) + np.diag(ridge)
     for iteration in range(1, MAX_NEWTON_ITERATIONS + 1):
         g = J.T @ np.clip(u, -threshold, threshold) + ridge * (x + d)
         delta, status = direction(H, g, d)
         if delta is None:
             return None, iteration, status
+        if status == SINGULAR and not in_range(H, g, delta, J, threshold):
+            return None, iteration, NEWTON_SINGULAR
         v = J @ delta
         t = line_minimum(u, v, threshold, float(delta @ (ridge * (x + d))), float(delta @ (ridge * delta)))
         d, u = d + t * delta, u + t * v
@@ -147,7 +181,7 @@ def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np
     try:
         return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -g), "optimal"
     except np.linalg.LinAlgError:
-        return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], "optimal"
+        return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
 
 
 def box_program(cp, n: int, bounded: dict):
@@ -216,8 +250,12 @@ class Huber(Solver):
             state["program"].get_problem_data(state["solver"])  # compile once
         return state
 
-    def _direction(self, problem: Problem, state: dict, x: np.ndarray):
-        """The Newton direction of :func:`huber_step` at x: unbounded, or the box QP's solution."""
+    def _direction(self, problem: Problem, state: dict, x: np.ndarray, threshold: float):
+        """The Newton direction of :func:`huber_step` at x: unbounded, or the box QP's solution.
+        The QP is posed in units of the threshold M (a residual scale): D = M D', its objective
+        divided by M^2 (0.5 D'' H D' + (g / M)' D'), so its numbers are of order one whatever
+        the data's scale and the conic solver's absolute tolerances mean the same on every problem
+        (in mm, a noise-free fit's steps of 1e-7 were within them)."""
         if state["program"] is None:
             return unbounded_direction
         import cvxpy as cp
@@ -228,15 +266,15 @@ class Huber(Solver):
             w, V = np.linalg.eigh(H)
             params = state["params"]
             params["root"].value = np.sqrt(np.clip(w, 0.0, None))[:, None] * V.T
-            params["g"].value = g
+            params["g"].value = g / threshold
             for side, idx in state["bounded"].items():
-                params[side].value = bounds[side][idx] - x[idx] - d[idx]
+                params[side].value = (bounds[side][idx] - x[idx] - d[idx]) / threshold
             try:
                 state["program"].solve(solver=state["solver"])
             except cp.error.SolverError as err:
                 return None, f"solver_error: {err}"
             status = state["program"].status
-            return (state["delta"].value if cvxpy_status(status) is None else None), status
+            return (threshold * state["delta"].value if cvxpy_status(status) is None else None), status
 
         return bounded_direction
 
@@ -252,12 +290,12 @@ class Huber(Solver):
                 estimate = min(threshold, HUBER_TUNING * robust_scale(r))
                 settled, threshold = estimate >= (1 - THRESHOLD_SETTLED) * threshold, estimate
             robust.append(float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x)))
-            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, self._direction(problem, state, x))
+            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, self._direction(problem, state, x, threshold))
             inner.append(status)
             newton.append(iterations)
             if d is None:
-                stop = Status.MAX_ITERATIONS if status == NEWTON_LIMIT else cvxpy_status(status.split(":")[0])
-                by_newton = status == NEWTON_LIMIT or state["program"] is None
+                stop = NEWTON_STATUS.get(status) or cvxpy_status(status.split(":")[0])
+                by_newton = status in NEWTON_STATUS or state["program"] is None
                 solver = "the Newton step" if by_newton else f"cvxpy/{state['solver']}"
                 return Step(stop=(stop, f"{solver} returned {status!r} at iteration {len(inner)}"))
             return Step(d)

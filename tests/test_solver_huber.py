@@ -155,3 +155,43 @@ def test_newton_limit_is_reported_as_the_newton_steps_own(bounded, monkeypatch):
     result = get_solver("huber").solve(problem)
     assert result.status is Status.MAX_ITERATIONS
     assert result.message.startswith(f"the Newton step returned {huber.NEWTON_LIMIT!r}"), result.message
+
+
+def test_a_singular_inlier_hessian_whose_gradient_it_cannot_fold_has_no_exact_step():
+    """Outliers pull along a direction no inlier constrains: phi falls linearly along it, so the
+    least-squares direction of the singular Hessian is no exact step (it was reported optimal)."""
+    from planecal.solvers.huber import NEWTON_SINGULAR, SINGULAR, huber_step, unbounded_direction
+
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(0.5, 1.5, 30), rng.uniform(0.5, 1.5, 10)
+    J = np.zeros((40, 2))
+    J[:30, 0], J[30:, 1] = a, b  # the inliers see only unknown 0, the outliers only unknown 1
+    r = np.concatenate([rng.normal(0.0, 0.01, 30), rng.uniform(2.0, 3.0, 10)])
+    d, iterations, status = huber_step(J, r, 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
+    assert d is None and status == NEWTON_SINGULAR and iterations == 1
+    # singular too, but the gradient lies in the Hessian's range (no touch sees unknown 1): a usable step
+    d, _, status = huber_step(J[:30], r[:30], 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
+    assert status == SINGULAR and np.abs(J[:30].T @ np.clip(r[:30] + J[:30] @ d, -0.1, 0.1)).max() < 1e-14
+
+
+@needs_cvxpy
+def test_the_bounded_step_is_exact_at_a_small_residual_scale():
+    """The box QP is posed in units of the threshold: at a residual scale of 1e-2 mm (encoder
+    noise 1e-7 rad) its steps met KKT only to 1e-6 and stopped 4e-6 short of the active bound."""
+    from planecal.models.problem import build_problem
+    from planecal.models.simulate import paper_spec, simulate
+
+    data = simulate(paper_spec(gauge=True, seed=3, touches_per_plane=15, encoder_noise=1e-7))
+    free = build_problem(data.nominal, data.planes, data.touches).free_names
+    problem = build_problem(data.nominal, data.planes, data.touches, free=free)
+    errors = problem.parameter_errors(get_solver("huber").solve(problem).x)
+    name = max((n for n in free if data.nominal.is_length[problem.parameter_names.index(n)]),
+               key=lambda n: abs(errors[n]))
+    limit = abs(errors[name]) / 4
+    bounded = build_problem(data.nominal, data.planes, data.touches, free=free, bounds={name: (-limit, limit)})
+    result = get_solver("huber").solve(bounded)
+    r, J = bounded.residual_jacobian(result.x)
+    M, k = result.info["threshold"], bounded.unknown_names.index(name)
+    gradient = J.T @ np.clip(r, -M, M) / (np.abs(J).sum(axis=0) * M)
+    assert result.ok and np.all(np.abs(np.delete(gradient, k)) < 1e-8)
+    assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-7)
