@@ -4,6 +4,7 @@ report and the back-ends: one home each."""
 from __future__ import annotations
 
 import contextlib
+import functools
 
 import numpy as np
 
@@ -46,13 +47,24 @@ def mad_sigma(r: np.ndarray) -> float:
     return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
 
 
+@functools.cache
+def _blas_pools():
+    """threadpoolctl's controller of the loaded BLAS libraries, or None without threadpoolctl; found
+    once (``threadpool_limits`` searches the loaded libraries on every call, ~3 ms: more than a
+    paper-size solve's arithmetic, paid at each of its factors; a failed import searches the path)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:
+        return None
+    return ThreadpoolController().select(user_api="blas")
+
+
 def one_blas_thread():
     """A context running BLAS on one thread (through threadpoolctl, where it is installed): the
     products and QRs of narrow blocks here gain little from threads, and on a machine whose
     cores are busy the threads spin against each other (a calibration ran 2-5x slower so on the
-    shared 2-core machine)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
+    shared 2-core machine).  Nothing to do where BLAS runs on one thread already."""
+    pools = _blas_pools()
+    if pools is None or all(pool.num_threads == 1 for pool in pools.lib_controllers):
         return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
+    return pools.limit(limits=1)

@@ -172,3 +172,40 @@ def test_gauge_between_antiparallel_faces_whatever_the_file_order(order):
         normal, offset = ds.true_planes[label]
         x[problem.n_params + problem.offset_slot[g]] = offset * (normal @ grp.normal) - offsets[g]
     assert np.abs(problem.residual(x)).max() < 1e-6
+
+
+def test_one_blas_thread_finds_the_libraries_once(monkeypatch):
+    """threadpoolctl's search of the loaded libraries (~3 ms) runs once, not at every factor, and
+    BLAS already on one thread is left alone."""
+    import sys
+    import types
+
+    from planecal.models import numerics
+
+    class Pools:
+        made, limits = 0, []
+
+        def __init__(self):
+            Pools.made += 1
+            self.lib_controllers = [types.SimpleNamespace(num_threads=threads) for threads in (1, 2)]
+
+        def select(self, user_api):
+            return self
+
+        def limit(self, limits):
+            Pools.limits.append(limits)
+            return numerics.contextlib.nullcontext()
+
+    monkeypatch.setitem(sys.modules, "threadpoolctl", types.SimpleNamespace(ThreadpoolController=Pools))
+    numerics._blas_pools.cache_clear()
+    try:
+        for _ in range(3):
+            with numerics.one_blas_thread():
+                pass
+        assert Pools.made == 1 and Pools.limits == [1, 1, 1]
+        numerics._blas_pools().lib_controllers[1].num_threads = 1
+        with numerics.one_blas_thread():
+            pass
+        assert Pools.made == 1 and Pools.limits == [1, 1, 1]
+    finally:
+        numerics._blas_pools.cache_clear()
