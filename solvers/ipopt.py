@@ -21,6 +21,9 @@ Two ways to give Ipopt the objective ``0.5 r'r + 0.5 x' Lambda x`` (box bounds f
 from __future__ import annotations
 
 import functools
+import threading
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -81,42 +84,43 @@ class Ipopt(Solver):
                              f"{self.options['hessian']!r} Hessian has none to compile", field="ipopt.jit")
 
     def _setup(self, problem: Problem):
-        import casadi as ca
+        if self.options["hessian"] == "exact":
+            return self._exact_setup(problem)
+        nlp = numeric_nlp(problem.n_unknowns, self.options["hessian"], tuple(sorted(self._ipopt_options().items())))
+        nlp.target.problem = problem
+        return {"solver": nlp.solver, "graph_nodes": nlp.graph_nodes, "parameter": np.zeros(0), "nlp": nlp}
 
-        exact = self.options["hessian"] == "exact"
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.max_iter": int(self.options["max_iterations"]), "ipopt.tol": float(self.options["tol"]),
-                "ipopt.hessian_approximation": "limited-memory" if self.options["hessian"] == "limited-memory"
-                else "exact", "ipopt.honor_original_bounds": "yes",  # Ipopt relaxes bounds by 1e-8 internally
+    def _ipopt_options(self) -> dict:
+        o = self.options
+        return {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                "ipopt.max_iter": int(o["max_iterations"]), "ipopt.tol": float(o["tol"]),
+                "ipopt.hessian_approximation": "limited-memory" if o["hessian"] == "limited-memory" else "exact",
+                "ipopt.honor_original_bounds": "yes",  # Ipopt relaxes bounds by 1e-8 internally
                 # near the optimum a step's decrease of f falls below f's rounding (n_joints eps reach
                 # per residual): Armijo backtracking then halves exact steps on noise (25 trials per
                 # iteration, 15 iterations at 120 000 touches); the watchdog tries the full step after
                 # one shortened iteration and keeps it when the next iterates confirm the progress
                 "ipopt.watchdog_shortened_iter_trigger": WATCHDOG_TRIGGER}
+
+    def _exact_setup(self, problem: Problem) -> dict:
+        import casadi as ca
+
+        x, q, _, f, hess = symbolic_residual(problem, self.options["jit"])
         weight, no_constraints = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
-        if exact:
-            x, q, _, f, hess = symbolic_residual(problem, self.options["jit"])
-            opts["hess_lag"] = ca.Function("nlp_hess_l", [x, q, weight, no_constraints], [ca.triu(weight * hess)])
-            callbacks = []
-        else:
-            callbacks = numeric_objective(problem)
-            objective, opts["grad_f"], gauss_newton = callbacks
-            x, q = ca.MX.sym("x", problem.n_unknowns), ca.MX.sym("q", 0)
-            f = objective(x, q)
-            if self.options["hessian"] == "gauss-newton":
-                opts["hess_lag"] = ca.Function("nlp_hess_l", [x, q, weight, no_constraints],
-                                               [weight * gauss_newton(x, q)])
-        nodes = ca.Function("objective", [x, q], [f]).n_nodes() + (opts["hess_lag"].n_nodes() if "hess_lag" in opts
-                                                                     else 0)
-        solver = ca.nlpsol("planecal_ipopt", "ipopt", {"x": x, "p": q, "f": f}, opts)
-        # the callbacks must outlive the solver that calls them
-        return {"solver": solver, "graph_nodes": nodes, "callbacks": callbacks,
-                "parameter": joint_readings(problem) if exact else np.zeros(0)}
+        hess_lag = ca.Function("nlp_hess_l", [x, q, weight, no_constraints], [ca.triu(weight * hess)])
+        nodes = ca.Function("objective", [x, q], [f]).n_nodes() + hess_lag.n_nodes()
+        solver = ca.nlpsol("planecal_ipopt", "ipopt", {"x": x, "p": q, "f": f},
+                           {**self._ipopt_options(), "hess_lag": hess_lag})
+        return {"solver": solver, "graph_nodes": nodes, "parameter": joint_readings(problem)}
 
     def _solve(self, problem: Problem, state) -> Outcome:
         n = problem.n_unknowns
         lower, upper = problem.bounds or (np.full(n, -np.inf), np.full(n, np.inf))
-        solution = state["solver"](x0=problem.x0, p=state["parameter"], lbx=lower, ubx=upper)
+        try:
+            solution = state["solver"](x0=problem.x0, p=state["parameter"], lbx=lower, ubx=upper)
+        finally:
+            if "nlp" in state:  # the cached NLP must not keep the problem (and its touches) alive
+                state["nlp"].target.problem = None
         stats = state["solver"].stats()
         status, message = ipopt_status(stats["return_status"])
         history = list(stats.get("iterations", {}).get("obj", []))
@@ -169,27 +173,74 @@ def _callback_class():
     return NumpyCallback
 
 
-def numeric_objective(problem: Problem):
-    """CasADi callbacks (x, p) of the objective, of (objective, gradient) and of the Gauss-Newton
-    Hessian J'J + Lambda (its upper triangle), evaluated by the problem's numpy residual and
-    chunked normal equations (p is empty: the touches are the problem's)."""
+@dataclass
+class Target:
+    """The problem a cached numeric NLP's callbacks evaluate (set for each solve)."""
+
+    problem: Problem | None = None
+
+
+@dataclass(frozen=True)
+class NumericNLP:
+    solver: Any
+    graph_nodes: int
+    target: Target
+    callbacks: tuple  # they must outlive the solver that calls them
+
+
+_NUMERIC_NLPS = threading.local()  # per thread: a solver object runs one solve at a time
+
+
+def numeric_nlp(n: int, hessian: str, options: tuple) -> NumericNLP:
+    """The NLP in n unknowns of a numeric ``hessian`` ("gauss-newton", "limited-memory") with these
+    nlpsol ``options`` (sorted pairs), built on its first use in this thread and reused after: its
+    structure depends on n alone, and building its graph and nlpsol took a fifth of a paper-size
+    solve.  Every solve starts Ipopt afresh from its x0 and bounds, so a reused NLP solves as a
+    new one does, to the bit."""
     import casadi as ca
 
-    callback, n, ridge = _callback_class(), problem.n_unknowns, problem.ridge
+    cache = _NUMERIC_NLPS.__dict__.setdefault("cache", {})
+    key = (n, hessian, options)
+    if key in cache:
+        return cache[key]
+    opts, target = dict(options), Target()
+    callbacks = numeric_objective(target, n)
+    objective, opts["grad_f"], gauss_newton = callbacks
+    x, q = ca.MX.sym("x", n), ca.MX.sym("q", 0)
+    f = objective(x, q)
+    if hessian == "gauss-newton":
+        weight, no_constraints = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+        opts["hess_lag"] = ca.Function("nlp_hess_l", [x, q, weight, no_constraints], [weight * gauss_newton(x, q)])
+    nodes = ca.Function("objective", [x, q], [f]).n_nodes() + (opts["hess_lag"].n_nodes() if "hess_lag" in opts
+                                                                 else 0)
+    solver = ca.nlpsol("planecal_ipopt", "ipopt", {"x": x, "p": q, "f": f}, opts)
+    cache[key] = NumericNLP(solver, nodes, target, callbacks)
+    return cache[key]
+
+
+def numeric_objective(target: Target, n: int):
+    """CasADi callbacks (x, p) of the objective, of (objective, gradient) and of the Gauss-Newton
+    Hessian J'J + Lambda (its upper triangle), evaluated by the numpy residual and chunked normal
+    equations of ``target.problem`` (n unknowns; p is empty: the touches are the problem's)."""
+    import casadi as ca
+
+    callback = _callback_class()
     dense, no_parameter = ca.Sparsity.dense, ca.Sparsity.dense(0, 1)
     upper = ca.Sparsity.upper(n)
     rows, cols = np.triu_indices(n)
     column_major = np.lexsort((rows, cols))  # the upper triangle's nonzeros column by column
 
     def gradient(x):
-        return problem.factor(x).gradient + ridge * x
+        problem = target.problem
+        return problem.factor(x).gradient + problem.ridge * x
 
     def objective_and_gradient(x, p):
         g = gradient(x)  # the factor pass leaves the residual there for the cost
-        return [problem.cost(x), g]
+        return [target.problem.cost(x), g]
 
     def gauss_newton(x, p):
-        H = problem.factor(x).gram + np.diag(ridge)
+        problem = target.problem
+        H = problem.factor(x).gram + np.diag(problem.ridge)
         return [ca.DM(upper, H[rows[column_major], cols[column_major]])]
 
     def objective_jacobian(name):
@@ -197,7 +248,7 @@ def numeric_objective(problem: Problem):
                         lambda x, p, f: [gradient(x)[None, :], np.zeros((1, 0))])
 
     return (callback("objective", [dense(n, 1), no_parameter], [dense(1, 1)],
-                     lambda x, p: [problem.cost(x)], objective_jacobian),
+                     lambda x, p: [target.problem.cost(x)], objective_jacobian),
             callback("objective_gradient", [dense(n, 1), no_parameter], [dense(1, 1), dense(n, 1)],
                      objective_and_gradient),
             callback("gauss_newton_hessian", [dense(n, 1), no_parameter], [upper], gauss_newton))

@@ -294,3 +294,21 @@ def test_ipopt_jit_needs_the_exact_hessian():
     assert solvers.get_solver("ipopt", jit=True, hessian="exact").options["jit"] is True
 
 
+
+
+def test_ipopt_reuses_its_numeric_nlp_to_the_bit():
+    """The Gauss-Newton NLP is built once per size and reused: a solve after another problem's
+    equals the first solve of the same problem bit for bit, and the cached NLP lets go of it."""
+    from planecal.solvers import ipopt
+
+    data = [simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=8, encoder_noise=1e-5)) for seed in (5, 6)]
+    free = free_set("point-to-plane")
+    first, other = (build_problem(d.nominal, d.planes, d.touches, free=free) for d in data)
+    ipopt._NUMERIC_NLPS.__dict__.pop("cache", None)
+    before = solvers.get_solver("ipopt").solve(first.started_at(first.x0))
+    solvers.get_solver("ipopt").solve(other)
+    again = solvers.get_solver("ipopt").solve(first.started_at(first.x0))
+    (nlp,) = ipopt._NUMERIC_NLPS.cache.values()
+    assert nlp.target.problem is None
+    assert np.array_equal(before.x, again.x) and before.history == again.history and before.ok
+    assert before.iterations == again.iterations
