@@ -16,6 +16,7 @@ from planecal.models.data import PlaneSet, PlaneSpec, TouchSet
 from planecal.models.errors import PlanecalError
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.formatting import format_number
+from planecal.models.formulations import formulation_class
 from planecal.models.kinematics import Robot
 from planecal.models.planes import fit_planes, touch_rows
 from planecal.solvers import Result, Solver, Status
@@ -63,20 +64,27 @@ def compared(file_value: float, measured: float, unit: str) -> str:
 
 
 def joint_units(robot: Robot, touches: TouchSet) -> Cause | None:
-    """Readings beyond a full turn on a radian robot (that its limits do not allow), or all within
-    a full turn's worth of degrees on a degree robot: the touches are in the other unit."""
-    q = np.abs(touches.q)
-    if robot.angle_unit == "rad":
-        lo, hi = robot.joint_bounds
-        limit = np.maximum(FULL_TURN, np.maximum(np.abs(lo), np.abs(hi)))
-        beyond = q > limit
-        if beyond.any():
-            return Cause(f"{int(beyond.sum())} of {q.size} joint readings exceed a full turn (2 pi rad; largest "
-                         f"{format_number(q.max())}) although the robot file's angle_unit is rad",
-                         "the touches look like degrees: set `angle_unit: deg` in the robot file (touches are read "
-                         "in its unit), or convert them to radians")
-    elif q.max() < MIN_ANGLE_DEGREES * ANGLE_UNITS["deg"]:
-        return Cause(f"every joint reading is within {format_number(q.max() / ANGLE_UNITS[robot.angle_unit], 3)} "
+    """Revolute readings that, read as radians, go beyond a full turn (and the robot's limits):
+    degrees read as radians, by the robot file's unit or the touches file's ``# angle_unit:``
+    line; or on a degree robot every reading within a full turn's worth of degrees: radians."""
+    revolute = ~robot.is_prismatic
+    q = np.abs(touches.q[:, revolute])  # radians, however the file gave them
+    if not q.size:
+        return None
+    lo, hi = robot.joint_bounds
+    beyond = q > np.maximum(FULL_TURN, np.maximum(np.abs(lo), np.abs(hi))[revolute])
+    if beyond.any():
+        read_as = ("although the robot file's angle_unit is rad" if robot.angle_unit == "rad" else
+                   f"as the touches file's `# angle_unit:` line says, although the robot file's angle_unit is "
+                   f"{robot.angle_unit}")
+        return Cause(f"{int(beyond.sum())} of {q.size} revolute joint readings exceed a full turn read as radians "
+                     f"(2 pi rad; largest {format_number(q.max())} rad), {read_as}",
+                     "the touches look like degrees: " + (
+                         "set `angle_unit: deg` in the robot file (touches are read in its unit), or convert them "
+                         "to radians" if robot.angle_unit == "rad" else
+                         f"correct or remove the `# angle_unit:` line above the header of {touches.source}"))
+    if robot.angle_unit == "deg" and q.max() < MIN_ANGLE_DEGREES * ANGLE_UNITS["deg"]:
+        return Cause(f"every joint reading is within {format_number(q.max() / ANGLE_UNITS['deg'], 3)} "
                      "degrees although the robot file's angle_unit is deg",
                      "the touches look like radians: set `angle_unit: rad` in the robot file, or convert them to "
                      "degrees")
@@ -169,6 +177,8 @@ def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str
     """The causes the evidence shows for a failed or implausible ``result`` (possibly none)."""
     causes = [joint_units(robot, touches), iteration_cap(solver, result),
               scale_reference(planes, formulation, result)]
+    if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
+        planes = replace(planes, planes={label: PlaneSpec(label) for label in touches.plane_labels}, gauges=[])
     causes.append(leave_one_out(planes, touches, refit) if causes[0] is None else None)
     if not result.ok and solver.failure_hint:
         causes.append(Cause(f"{solver.name} ended {result.status.value}", solver.failure_hint))

@@ -289,7 +289,7 @@ def _refit(calibration: Calibration, train: TouchSet):
 
 
 def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
-    robot, planes = calibration.robot, calibration.planes
+    robot, planes = calibration.robot, calibration.problem.judged_planes
     result, why_not = _refit(calibration, train)
     if result is None:
         return Fold(len(train), len(held), why_not, 0.0, np.nan, np.nan), None, None
@@ -305,7 +305,7 @@ def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
     false trigger over its neighbours and can hide a second one; up to SCREEN_ROUNDS refits).
     With ``refit`` False they are judged once, in-sample, with no refit.  Returns (residuals
     against the last refit, flagged mask, robust sigma of the kept touches)."""
-    touches, planes = calibration.touches, calibration.planes
+    touches, planes = calibration.touches, calibration.problem.judged_planes
     residuals, flagged = after, np.zeros(len(after), bool)
     for _ in range(SCREEN_ROUNDS):
         sigma = mad_sigma(residuals[~flagged])
@@ -336,9 +336,9 @@ def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findi
     problem, result, robot = calibration.problem, calibration.result, calibration.robot
     cov, sigma, dof = covariance(problem, result.x, map_noise(calibration))
     # the tips of the analysis at nominal and of the solver's last evaluation, where they are at hand
-    full = calibration.problem_all
-    before = plane_residuals(robot, calibration.planes, calibration.touches, full.tips(full.x0))
-    after = plane_residuals(result.robot, calibration.planes, calibration.touches, problem.tips(result.x))
+    full, planes = calibration.problem_all, problem.judged_planes
+    before = plane_residuals(robot, planes, calibration.touches, full.tips(full.x0))
+    after = plane_residuals(result.robot, planes, calibration.touches, problem.tips(result.x))
     screened, flagged, sigma_kept = screen(calibration, after, refit)
     texts = calibration.identifiability.unidentifiable
     structural = structural_jacobian(calibration.problem_all)[0] if texts else None

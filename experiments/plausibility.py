@@ -137,14 +137,18 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
 def result_residuals(problem: Problem, result: Result) -> np.ndarray:
     """The touches' residuals at the result: the formulation's own where it estimates the planes
     (signed distances; for a whitened formulation divided by each touch's standard deviation; no
-    kinematics pass), else distances from planes fitted with the calibrated robot."""
+    kinematics pass), else distances from planes fitted with the calibrated robot to what the
+    formulation knows of them (:attr:`Problem.judged_planes`)."""
     if problem.formulation_rule.estimates_planes:
         return problem.residual(result.x)
-    return plane_residuals(result.robot, problem.planes, problem.touches)
+    return plane_residuals(result.robot, problem.judged_planes, problem.touches)
 
 
 def n_plane_unknowns(problem: Problem) -> int:
-    """Plane parameters a point-to-plane fit estimates: 2 per unknown normal, 1 per unknown offset."""
+    """Plane parameters a fit of the judged planes estimates: 2 per unknown normal, 1 per unknown
+    offset (3 per touched plane where the formulation uses no plane pose)."""
+    if not problem.formulation_rule.uses_plane_poses:
+        return 3 * len(problem.touches.plane_labels)
     return sum(2 * (not g.normal_known) + (not g.offset_known) for g in problem.groups)
 
 
@@ -189,7 +193,7 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
             break
         judged = (sub, result_residuals(sub, result), sub.touches.labels, flagged, result.x)
         every = (problem.residual(result.x) if problem.formulation_rule.whitened  # in each touch's own sigma
-                 else plane_deviations(result.robot, touches, fit_planes(result.robot, problem.planes, sub.touches)))
+                 else plane_deviations(result.robot, touches, fit_planes(result.robot, problem.judged_planes, sub.touches)))
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
             break
@@ -231,6 +235,13 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
                         largest, k, size, residual, limit, set_apart, problem.formulation_rule.whitened)
 
 
+def _sets_scale(problem: Problem) -> bool:
+    """Whether the planes file gives the fit a length: a gauge or a known offset it uses."""
+    planes = problem.planes
+    return problem.formulation_rule.uses_plane_poses and (
+        bool(planes.gauges) or any(spec.offset is not None for spec in planes.planes.values()))
+
+
 def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float) -> tuple[list[Finding], float]:
     """Nominal lengths (beyond ``k`` prior scales) that changed sign, and the robot's length scale
     factor against 1 +- the spread the priors of the free parameters allow."""
@@ -240,7 +251,8 @@ def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float
     flipped = significant & (np.sign(p) == -np.sign(p0))
     if flipped.sum() > significant.sum() / 2:
         findings = [Finding("sign", "robot", f"{int(flipped.sum())} of {int(significant.sum())} nominal lengths "
-                            "changed sign (a mirrored robot): a gauge distance or known offset with the wrong sign?")]
+                            "changed sign (a mirrored robot)" + (": a gauge distance or known offset with the wrong "
+                                                                  "sign?" if _sets_scale(problem) else ""))]
     else:
         findings = [Finding("sign", names[j], f"{names[j]} changed sign ({format_number(p0[j])} -> "
                             f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
@@ -258,7 +270,8 @@ def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float
     if size > 0 and abs(size - 1) > size_limit:  # a negative size is the mirrored robot above
         findings.append(Finding("size", "robot", f"the robot {'grew' if size > 1 else 'shrank'} to "
                                 f"{format_number(size)} times its nominal size (limit 1 +- "
-                                f"{format_number(size_limit, 2)}): a gauge distance or known offset in the wrong unit?"))
+                                f"{format_number(size_limit, 2)})" + (": a gauge distance or known offset in the wrong "
+                                                                       "unit?" if _sets_scale(problem) else "")))
     return findings, size
 
 

@@ -167,9 +167,9 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
            *_model_section(findings),
            "## Plane residuals", "",
            f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the touches with the "
-           "nominal model (before) and with the calibrated one (after), holding the planes file's known normals, "
-           "offsets and gauges" + (" (which normal-consistency does not use: a rotation or scale it cannot see "
-                                   "shows here)" if problem.formulation == "normal-consistency" else "") + ".", "",
+           "nominal model (before) and with the calibrated one (after), " + (
+               "holding the planes file's known normals, offsets and gauges" if problem.formulation_rule.uses_plane_poses
+               else f"each fitted freely ({problem.formulation} uses no plane pose from the planes file)") + ".", "",
            "| plane | touches | RMS before | max before | RMS after | max after |", "|---|---|---|---|---|---|"]
     for label in [*c.touches.plane_labels, None]:
         rows = np.ones(len(c.touches), bool) if label is None else c.touches.labels == label

@@ -59,7 +59,7 @@ class Selection:
 def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """Per candidate and touch, its distance from the training planes when held out (NaN where
     not held out or its refit failed), and per candidate why a fold failed ('' if none)."""
-    touches, planes = problems[0].touches, problems[0].planes
+    touches, planes = problems[0].touches, problems[0].judged_planes
     held = np.full((len(problems), len(touches)), np.nan)
     why = [""] * len(problems)
     for k in np.unique(fold_of[fold_of >= 0]):

@@ -63,6 +63,7 @@ class Formulation:
     name: ClassVar[str]
     degree: ClassVar[int]  # r(s x_lengths) = s^degree r(x): the residual's homogeneity in length
     estimates_planes: ClassVar[bool] = False  # whether plane normals / offsets are unknowns
+    uses_plane_poses: ClassVar[bool] = True  # whether the planes file's normals, offsets and gauges enter
     per_touch: ClassVar[bool] = False  # one residual per touch (touch_residual, touch_jacobian)
     whitened: ClassVar[bool] = False  # residuals divided by their own standard deviation (unit variance)
 
@@ -136,7 +137,7 @@ class NormalConsistency(Formulation):
     """Eqs. 3-6: the normals of consecutive touch triples of a plane are parallel (no plane pose
     needed), each residual triple weighted by one over the normals' sizes at the start."""
 
-    name, degree = "normal-consistency", 4
+    name, degree, uses_plane_poses = "normal-consistency", 4, False
 
     def __init__(self, robot, touches, layout, noise=None):
         super().__init__(robot, touches, layout)

@@ -17,7 +17,7 @@ import functools
 
 import numpy as np
 
-from .data import PlaneSet, TouchSet
+from .data import PlaneSet, PlaneSpec, TouchSet
 from .errors import InputError
 from .factor import Factor, FactorBuilder, factor_of
 from .formulations import NUMPY_XP, formulation_class
@@ -190,6 +190,15 @@ class Problem:
         normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
         return {label: (np.array(normals[g], dtype=float), float(offsets[g]) + grp.shifts[label])
                 for g, grp in enumerate(self.groups) for label in grp.labels}
+
+    @property
+    def judged_planes(self) -> PlaneSet:
+        """What a fit of this problem is judged against: the planes file, or where the formulation
+        uses no plane pose (normal-consistency) every touched plane free, so that the base rotation
+        and scale it cannot see do not count as misfit."""
+        if self.formulation_rule.uses_plane_poses:
+            return self.planes
+        return PlaneSet({label: PlaneSpec(label) for label in self.touches.plane_labels}, source=self.planes.source)
 
     def length_direction(self, x=None) -> np.ndarray:
         """The uniform length-scaling direction in x-space (every length and unknown offset grows

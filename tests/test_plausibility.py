@@ -115,6 +115,26 @@ def test_the_controls_calibrate_and_say_they_are_plausible(case, request, tmp_pa
     assert "plausibility" not in yaml.safe_load(written.read_text())
 
 
+def swap_plane_labels(count: int):
+    """The first ``count`` touches of plane X labelled Y."""
+    def change(rows):
+        for row in [r for r in rows if r[0] == "X"][:count]:
+            row[0] = "Y"
+    return set_touches(change)
+
+
+def test_normal_consistency_is_judged_on_the_planes_it_fits(puma, tmp_path, capsys):
+    """normal-consistency uses no plane pose, so it cannot see the base's rotation about z or the
+    scale the planes file fixes: the gate judges the touches' coplanarity, not the file's normals
+    (against which the sound fit was refused, the diagnosis blaming a correct normal)."""
+    code, out, err, written = calibrate(puma, tmp_path, capsys, extra=["--formulation", "normal-consistency"])
+    assert code == 0 and written.exists(), err
+    assert "plausible: identified errors within" in out
+    code, _, err, written = calibrate(puma, tmp_path, capsys, swap_plane_labels(8),
+                                      ["--formulation", "normal-consistency"])
+    refused(code, err, written, "implausible result")
+
+
 def test_negated_gauge_is_a_mirrored_robot_named_by_the_gauge(puma, tmp_path, capsys):
     code, _, err, out = calibrate(puma, tmp_path, capsys, set_gauge(-200.0))
     refused(code, err, out, "mirrored", "gauge Z-Z2 measures the distance +", "where the file says -200",
@@ -274,3 +294,14 @@ def test_a_refit_that_fails_leaves_the_fits_own_kept_touches_judged():
     verdict = check_result(problem, result, PriorScales(), 1e-6, failing)  # a noise no fit meets
     residual = next(f.text for f in verdict.findings if f.kind == "residual")
     assert verdict.outliers > 0 and re.search(r"worst on plane (X|Y|Z|Z2) ", residual), residual
+
+
+def test_degrees_declared_as_radians_in_the_touches_file_are_named(ur5, tmp_path, capsys):
+    """A degree robot whose touches file says `# angle_unit: rad` above degree readings."""
+    def radian_comment(folder: Path):
+        path = folder / "touches.csv"
+        path.write_text("# angle_unit: rad\n" + path.read_text())
+
+    code, _, err, out = calibrate(ur5, tmp_path, capsys, radian_comment)
+    refused(code, err, out, "exceed a full turn read as radians", "`# angle_unit:` line says",
+            "robot file's angle_unit is deg", "correct or remove the `# angle_unit:` line")
