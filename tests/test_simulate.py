@@ -5,7 +5,8 @@ import pytest
 
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
-from planecal.models.kinematics import forward_kinematics
+from planecal.models.approach import approach_direction, draw_starts
+from planecal.models.kinematics import forward_kinematics, joint_jacobian
 from planecal.models.robots import load_robot
 from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate, simulate_many
 
@@ -93,3 +94,21 @@ def test_a_batch_of_simulations_is_each_simulation_alone():
             assert np.array_equal(getattr(alone, name), getattr(together, name))
         assert np.array_equal(alone.actual.parameters, together.actual.parameters)
     assert batch[0].false_trigger.any()
+
+
+@pytest.mark.parametrize("robot", ["puma560-paper", "ur5", "planar3"])
+def test_the_approach_direction_is_the_least_norm_one(robot):
+    """The closed form J' (J J')^-1 where J J' is well conditioned, the SVD elsewhere (planar3's
+    J has rank 2): the pseudo-inverse's direction either way, at starts and at a wrist singularity."""
+    nominal = load_robot(robot)
+    rng = np.random.default_rng(3)
+    q = draw_starts(nominal, 500, rng)
+    if nominal.n_joints == 6:
+        q[:50, 4] = 0.0  # joint 5 straight: the wrist's axes 4 and 6 align
+    normal = rng.normal(size=(len(q), 3))
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    _, Jq = joint_jacobian(nominal, q)
+    expected = np.einsum("mjc,mc->mj", np.linalg.pinv(Jq), -normal)
+    found = approach_direction(nominal, q, normal)
+    assert np.all(np.isfinite(found))
+    assert np.linalg.norm(found - expected, axis=1).max() <= 1e-9 * np.linalg.norm(expected, axis=1).max()
