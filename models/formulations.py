@@ -49,12 +49,16 @@ def _cross_jac(u, dv):
     return np.cross(u[:, :, None], dv, axisa=1, axisb=1, axisc=1)
 
 
-def _jacobian_along(problem, J, N):
-    """d(N_t . P_t)/dx for per-touch directions N (m, 3): (n_params, m), computed in the
-    (params, 3, m) layout tip_jacobian builds J in (J itself is its transposed view)."""
-    Jn = J.transpose(2, 1, 0)
-    return (Jn[:, 0] * N[:, 0] + Jn[:, 1] * N[:, 1] + Jn[:, 2] * N[:, 2])[problem.free_index] \
-        * problem.param_scale[:, None]
+def _jacobian_along(problem, J, N, out=None):
+    """d(N_t . P_t)/dx for per-touch directions N (m, 3): (n_params, m), into ``out`` where
+    given, computed in the (params, 3, m) layout tip_jacobian builds J in (J itself is its
+    transposed view), on the free parameters' rows alone."""
+    Jn = J.transpose(2, 1, 0)[problem.free_index]
+    along = np.multiply(Jn[:, 0], N[:, 0], out=out)
+    along += Jn[:, 1] * N[:, 1]
+    along += Jn[:, 2] * N[:, 2]
+    along *= problem.param_scale[:, None]
+    return along
 
 
 class Formulation:
@@ -229,10 +233,13 @@ class PointToPlane(Formulation):
                 - (np.asarray(offsets, dtype=float)[group] + self.layout.touch_shift[index]))
 
     def touch_jacobian(self, problem, x, index, tips, J, normals) -> np.ndarray:
-        """The Jacobian rows of the touches ``index`` given their tips (m, 3) and tip Jacobian."""
+        """The Jacobian rows of the touches ``index`` given their tips (m, 3) and tip Jacobian
+        (the transposed view of an (n_unknowns, m) array: each unknown's column contiguous, as the
+        factor's column-major blocks take them)."""
         group = self.layout.touch_group[index]
-        jac = np.zeros((len(group), problem.n_unknowns))
-        jac[:, :problem.n_params] = _jacobian_along(problem, J, np.array(normals, dtype=float)[group]).T
+        jac = np.zeros((problem.n_unknowns, len(group)))
+        _jacobian_along(problem, J, np.array(normals, dtype=float)[group], out=jac[:problem.n_params])
+        jac = jac.T
         for g, grp in enumerate(self.layout.groups):
             rows = np.flatnonzero(group == g)
             if g in problem.normal_slot:
