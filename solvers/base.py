@@ -98,6 +98,9 @@ class Result:
     cost: float
     history: list[float] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
+    # (at x, at the start) of the objective the back-end minimises where it is not the shared
+    # squared cost (huber's): what the divergence check compares
+    objective: tuple[float, float] | None = None
 
     @property
     def ok(self) -> bool:
@@ -114,6 +117,9 @@ class Outcome:
     iterations: int
     history: list[float] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
+    # (at x, at the start) of the objective the back-end minimises where it is not the shared
+    # squared cost (huber's): what the divergence check compares
+    objective: tuple[float, float] | None = None
 
 
 class Solver:
@@ -156,6 +162,8 @@ class Solver:
         reason = self.unsupported_reason(problem)
         if reason:
             raise UnsupportedProblemError(reason)
+        if not problem.n_unknowns:  # the nominal model with nothing to estimate (a candidate model, a refit)
+            return finish(self.name, problem, Outcome(problem.x0, Status.CONVERGED, "no unknowns", 0), 0.0, 0.0)
         start = time.perf_counter()
         state = self._setup(problem)
         setup_done = time.perf_counter()
@@ -208,10 +216,10 @@ def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, s
         status, message = Status.NUMERICAL_ERROR, f"non-finite result ({message})"
     elif problem.length_ratio(x) < 1 - SHRINK_LIMIT:
         status, message = Status.COLLAPSED, (f"link lengths collapsed to {problem.length_ratio(x):.2g} of "
-                                             f"nominal: the data cannot fix the scale without a gauge or "
-                                             f"regulariser ({message})")
-    elif cost > start_cost * (1 + 1e-9):
-        status, message = Status.DIVERGED, f"cost rose from {start_cost:.3g} to {cost:.3g} ({message})"
+                                             f"nominal: shrinking the robot lowered the residual ({message})")
+    elif (outcome.objective or costs)[0] > (outcome.objective or costs)[1] * (1 + 1e-9):
+        what, (end, start) = ("robust objective", outcome.objective) if outcome.objective else ("cost", costs)
+        status, message = Status.DIVERGED, f"{what} rose from {start:.3g} to {end:.3g} ({message})"
     robot = problem.robot_at(x) if np.all(np.isfinite(x)) else problem.robot
     return Result(solver, x, robot, status, message, outcome.iterations, setup_time, solve_time, cost,
                   list(outcome.history), dict(outcome.info))

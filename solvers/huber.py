@@ -303,6 +303,10 @@ class Huber(Solver):
         outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=0.0)
         if outcome.status is Status.CONVERGED:
             outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
+        def objective(x):  # at the final threshold, which the loop minimised last
+            return float(huber_loss(problem.residual(x), threshold).sum() + 0.5 * x @ (problem.ridge * x))
+
+        outcome.objective = (objective(outcome.x), objective(problem.x0))
         outcome.info.update({"robust_objective": robust, "inner_status": inner, "newton_iterations": newton,
                              "threshold": threshold, "cvxpy_solver": state.get("solver")})
         return outcome

@@ -8,7 +8,7 @@ import pytest
 
 from planecal.models.errors import InputError
 from planecal.solvers import Status, UnknownOptionError, UnknownSolverError, available, get_solver
-from planecal.solvers.huber import CVXPY_STATUS, SCALE_FLOOR, Huber, cvxpy_status, mad_sigma, robust_scale
+from planecal.solvers.huber import CVXPY_STATUS, SCALE_FLOOR, Huber, cvxpy_status, huber_loss, mad_sigma, robust_scale
 
 EXPECTED_STATUS = {
     "optimal": None, "optimal_inaccurate": None,
@@ -195,3 +195,20 @@ def test_the_bounded_step_is_exact_at_a_small_residual_scale():
     gradient = J.T @ np.clip(r, -M, M) / (np.abs(J).sum(axis=0) * M)
     assert result.ok and np.all(np.abs(np.delete(gradient, k)) < 1e-8)
     assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-7)
+
+
+def test_a_robust_fit_above_the_squared_start_cost_is_not_divergence():
+    """Only the plane offsets free at the nominal robot: the least-squares planes of the start have
+    the least squared cost there, so huber's robust planes cost more of it while lowering the Huber
+    objective it minimises; that is the fit, not a divergence (it was reported DIVERGED)."""
+    from planecal.models.problem import Problem
+    from planecal.models.simulate import paper_spec, simulate
+
+    ds = simulate(paper_spec(seed=1, touches_per_plane=8))
+    problem = Problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", [], None, None)
+    result = Huber().solve(problem)
+    assert result.status is Status.CONVERGED, result.message
+    assert result.cost > problem.start_cost  # the squared cost rose ...
+    threshold = result.info["threshold"]
+    end, start = (huber_loss(problem.residual(x), threshold).sum() for x in (result.x, problem.x0))
+    assert end < start  # ... and the robust objective fell

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from planecal.models.errors import InputError
-from planecal.models.problem import build_problem
+from planecal.models.problem import Problem, build_problem
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers.base import (REGISTRY, TERMINATION_MESSAGES, Status, Step, relinearise, relinearise_batch,
                                    termination)
@@ -74,3 +74,15 @@ def test_loop_stops_on_a_step_stop_and_halves_a_rising_step(problems):
                          xtol=1e-10, ftol=1e-12, halvings=3)
     assert uphill.status is Status.STALLED and uphill.info["halvings"] == 4
     np.testing.assert_array_equal(uphill.x, problem.x0)
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+@pytest.mark.parametrize("formulation", ["normal-consistency", "aligned-difference"])
+def test_a_problem_with_no_unknowns_is_the_nominal_model(name, formulation):
+    """Nothing free and no plane unknowns (a candidate model, a refit of it): every back-end ends
+    converged at the nominal robot; four of them crashed on the empty step before."""
+    ds = simulate(paper_spec(seed=1, touches_per_plane=8))
+    problem = Problem(ds.nominal, ds.planes, ds.touches, formulation, [], None, None)
+    result = REGISTRY[name]().solve(problem)
+    assert result.status is Status.CONVERGED and result.x.shape == (0,) and result.iterations == 0
+    np.testing.assert_array_equal(result.robot.parameters, ds.nominal.parameters)
