@@ -272,7 +272,7 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
     fit = attempt(robot, planes, touches, settings)
     result = fit.result
     if not result.ok or not (fit.plausibility.passed or accept_implausible):
-        causes = diagnose(robot, planes, touches, formulation, settings.solver, result,
+        causes = diagnose(robot, planes, touches, formulation, free, settings.solver, result,
                           lambda p, t: _refit(robot, p, t, settings))
         if not result.ok:
             message = " ".join(result.message.split())

@@ -100,17 +100,24 @@ def iteration_cap(solver: Solver, result: Result) -> Cause | None:
                  f"{4 * int(cap)}")
 
 
-def scale_reference(planes: PlaneSet, formulation: str, result: Result) -> Cause | None:
-    """A collapse of the lengths where nothing fixes the scale."""
+def scale_reference(planes: PlaneSet, formulation: str, result: Result, free) -> Cause | None:
+    """A collapse of the lengths: where nothing fixes the scale, that; where the free set holds a
+    scale reference (``free`` "auto" or "identifiable": lengths at nominal, or a prior), touches
+    that no one robot explains, since shrinking lowers any residual that scales with size."""
     if result.status is not Status.COLLAPSED:
         return None
+    if free in ("auto", "identifiable"):
+        return Cause(f"the fit shrank the free lengths although the scale is fixed (by a gauge or known offset, or "
+                     f"where none sets it by --free {free}'s lengths held at nominal or prior): a residual that grows "
+                     "with the robot's size falls by shrinking it when the touches fit no one robot",
+                     "check the touches' plane labels and false triggers")
     if formulation == "normal-consistency":
         return Cause("the normal-consistency formulation uses no gauge or known offset, so nothing fixes the length "
-                     "scale", "use --formulation point-to-plane with a gauge, or keep the default --free identifiable")
+                     "scale", "use --formulation point-to-plane with a gauge, or keep the default --free auto")
     if not planes.gauges and all(spec.offset is None for spec in planes.planes.values()):
         return Cause("the planes file has no gauge and no known offset, so nothing fixes the length scale",
                      "add a gauge between two parallel planes (`gauges:` in the planes file) or a known plane "
-                     "offset, or keep the default --free identifiable, which holds a scale reference at nominal")
+                     "offset, or keep the default --free auto, which holds a scale reference at nominal")
     return None
 
 
@@ -172,11 +179,12 @@ def leave_one_out(planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | 
     return None
 
 
-def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, solver: Solver, result: Result,
-             refit: Refit) -> list[Cause]:
-    """The causes the evidence shows for a failed or implausible ``result`` (possibly none)."""
+def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, free, solver: Solver,
+             result: Result, refit: Refit) -> list[Cause]:
+    """The causes the evidence shows for a failed or implausible ``result`` of a fit with free set
+    ``free`` (calibrate's --free: "auto", "identifiable", "all" or names), possibly none."""
     causes = [joint_units(robot, touches), iteration_cap(solver, result),
-              scale_reference(planes, formulation, result)]
+              scale_reference(planes, formulation, result, free)]
     if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
         planes = replace(planes, planes={label: PlaneSpec(label) for label in touches.plane_labels}, gauges=[])
     causes.append(leave_one_out(planes, touches, refit) if causes[0] is None else None)

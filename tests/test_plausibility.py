@@ -305,3 +305,21 @@ def test_degrees_declared_as_radians_in_the_touches_file_are_named(ur5, tmp_path
     code, _, err, out = calibrate(ur5, tmp_path, capsys, radian_comment)
     refused(code, err, out, "exceed a full turn read as radians", "`# angle_unit:` line says",
             "robot file's angle_unit is deg", "correct or remove the `# angle_unit:` line")
+
+
+def test_a_collapse_is_blamed_on_the_scale_only_where_nothing_holds_it():
+    """With --free auto or identifiable a scale reference is held, so a collapse means touches no
+    one robot explains (it was blamed on the missing gauge, advising the default already in use)."""
+    from planecal.experiments.diagnosis import scale_reference
+    from planecal.models.problem import Problem
+    from planecal.solvers import Status, get_solver
+
+    ds = simulate(paper_spec(seed=1, touches_per_plane=8))
+    problem = Problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", [], None, None)
+    collapsed = replace(get_solver("lm").solve(problem), status=Status.COLLAPSED)
+    for free in ("auto", "identifiable"):
+        cause = str(scale_reference(ds.planes, "point-to-plane", collapsed, free))
+        assert "scale is fixed" in cause and "plane labels and false triggers" in cause, cause
+    assert "no gauge and no known offset" in str(scale_reference(ds.planes, "point-to-plane", collapsed, "all"))
+    assert "uses no gauge" in str(scale_reference(ds.planes, "normal-consistency", collapsed, ["a2", "d3"]))
+    assert scale_reference(ds.planes, "point-to-plane", replace(collapsed, status=Status.CONVERGED), "all") is None
