@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from planecal.models.data import TouchSet
-from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian
+from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.noise import NoiseModel
 from planecal.models.numerics import fit_plane, project_out
 from planecal.models.planes import touch_rows
-from planecal.models.problem import Problem, build_problem
+from planecal.models.problem import Problem
 
 from .alignment import aligned_tips, identifiable_basis, scale_observable
 from .tips import Tips
@@ -244,15 +244,41 @@ def true_normals_of(touches: TouchSet, true_normals) -> np.ndarray:
     return np.array([true_normals[label] for label in touches.labels])
 
 
+class Truth:
+    """What the bound and the prediction of one trial share at the truth: the actual robot's tips
+    and tip Jacobian on the touches (one pass) and the plane groups its problems start from."""
+
+    def __init__(self, actual: Robot, touches: TouchSet):
+        self.actual, self.touches = actual, touches
+        self.tips, self.J = tip_jacobian(actual, touches.q)
+        self.groups: dict[int, tuple] = {}  # per PlaneSet (held): they depend on robot, planes and touches only
+
+    def of(self, actual: Robot, touches: TouchSet) -> "Truth":
+        """This pass where it is of ``actual`` on ``touches``, else a new one."""
+        return self if actual is self.actual and touches is self.touches else Truth(actual, touches)
+
+    def problem(self, planes, formulation: str, free_names, ridge=None, noise=None) -> Problem:
+        known = self.groups.get(id(planes))
+        truth = Problem(self.actual, planes, self.touches, formulation, list(free_names), ridge, None,
+                        known and known[0], noise=noise)
+        self.groups[id(planes)] = truth.groups, planes
+        return truth
+
+    def jacobian(self, truth: Problem) -> np.ndarray:
+        """``truth.jacobian(truth.x0)`` from the shared pass (x0 moves no parameter)."""
+        return truth.residual_jacobian_at_tips(truth.x0, self.tips, self.J)[1]
+
+
 def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, planes, true_normals,
-                     noise: NoiseModel, variance=None) -> float:
+                     noise: NoiseModel, variance=None, truth_pass: Truth | None = None) -> float:
     """Cramér-Rao bound on E|param_error|^2 (scaled units squared) for the identifiable parameter
     combinations of ``problem_all``, from the point-to-plane Fisher information at the truth
     (``actual`` robot, ``planes`` as the user knows them: known normals/offsets, gauges).
     ``true_normals`` maps each plane label to its true unit normal; ``variance``: the touches'
-    :func:`touch_noise_variance`, where known."""
-    truth = build_problem(actual, planes, touches, "point-to-plane", free="all")
-    J = truth.jacobian(truth.x0)
+    :func:`touch_noise_variance`, where known; ``truth_pass``: the trial's :class:`Truth`."""
+    truth_pass = truth_pass.of(actual, touches) if truth_pass else Truth(actual, touches)
+    truth = truth_pass.problem(planes, "point-to-plane", actual.parameter_names)
+    J = truth_pass.jacobian(truth)
     k = truth.n_params
     Jp = J[:, :k] / truth.param_scale * problem_all.param_scale
     if variance is None:
@@ -268,21 +294,22 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
 
 
 def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_normals,
-                    noise: NoiseModel, variance=None) -> float:
+                    noise: NoiseModel, variance=None, truth_pass: Truth | None = None) -> float:
     """The mean squared ``param_error`` that ``problem``'s estimator (its formulation, free set and
     ridge, linearised at the truth) predicts under ``noise``: E|V' E dx|^2 with dx = -(J'J +
     Lambda)^-1 J' M e, M the map from the touches' plane-distance noise e (standardised) to the
     residuals, E placing the free parameters among all.  Exact for any noise of those second
     moments (the estimator is linear to first order); NaN above ANALYTIC_MAX_TOUCHES touches.
-    ``variance``: the touches' :func:`touch_noise_variance`, where known."""
+    ``variance``: the touches' :func:`touch_noise_variance`, where known; ``truth_pass``: the
+    trial's :class:`Truth` (on ``problem``'s touches)."""
     touches = problem.touches
     if len(touches) > ANALYTIC_MAX_TOUCHES:
         return float("nan")
     ridge = dict(zip(problem.free_names, problem.ridge[:problem.n_params]))
-    truth = Problem(actual, problem.planes, touches, problem.formulation, problem.free_names, ridge, None,
-                    noise=problem.noise)
+    truth_pass = truth_pass.of(actual, touches) if truth_pass else Truth(actual, touches)
+    truth = truth_pass.problem(problem.planes, problem.formulation, problem.free_names, ridge, problem.noise)
     x = truth.x0
-    tips = forward_kinematics(actual, touches.q)
+    tips = truth_pass.tips
     normals = true_normals_of(touches, true_normals)
     sigma = np.sqrt(touch_noise_variance(actual, touches, normals, noise) if variance is None else variance)
     plane_normals, offsets = truth.plane_state(x[truth.n_params:])
@@ -297,7 +324,7 @@ def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_
         for read in reads.T:
             hit = moving[read]
             M[rows[hit], read[hit]] = change[hit]
-    J = truth.jacobian(x)
+    J = truth_pass.jacobian(truth)
     gain = -np.linalg.lstsq(J.T @ J + np.diag(truth.ridge), J.T @ M, rcond=None)[0][:truth.n_params]
     V, _ = identifiable_basis(problem_all)
     placed = np.zeros((problem_all.n_params, len(touches)))

@@ -136,8 +136,9 @@ def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
     true_normals = {k: n for k, (n, _) in ds.true_planes.items()}
     variance = metrics.touch_noise_variance(ds.actual, ds.touches, metrics.true_normals_of(ds.touches, true_normals),
                                             noise)  # of the touches both problems hold
-    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance)
-    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance)
+    truth = metrics.Truth(ds.actual, ds.touches)  # one pass at the truth for the bound and the prediction
+    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance, truth)
+    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance, truth)
                  if problem.formulation in metrics.AFFINE_IN_TIPS else float("nan"))
     shared = {
         "build_time": build_time, "n_touches": len(ds.touches), "n_unknowns": problem.n_unknowns,
