@@ -35,6 +35,7 @@ import pandas as pd  # noqa: E402
 
 from planecal.models.files import file_slug  # noqa: E402
 from planecal.models.formatting import format_setting, format_significant  # noqa: E402
+from planecal.models.simulate import simulate  # noqa: E402
 
 from .runs import CONVERGED  # noqa: E402
 from .schema import Config  # noqa: E402
@@ -46,8 +47,9 @@ STYLE = {"text.parse_math": False, "figure.dpi": 110, "axes.grid": True, "grid.a
          "axes.titlesize": 10, "legend.fontsize": 8}
 
 
-def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
-    """Draw the figures the config's ``[report]`` asks for into ``out/figures``; their paths."""
+def write_figures(frame: pd.DataFrame, config: Config, out, datasets=None) -> list[Path]:
+    """Draw the figures the config's ``[report]`` asks for into ``out/figures``; their paths.
+    ``datasets``: the per-touch figures' data sets simulated ahead (:func:`figure_datasets`)."""
     folder = Path(out) / "figures"
     folder.mkdir(parents=True, exist_ok=True)
     frame = ordered(frame, config) if len(frame) else frame
@@ -57,7 +59,7 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
             if name in PER_TOUCH:
                 for variant, setting, rows in _figure_rows(frame, config):
                     path = folder / (f"{name}.png" if variant == "default" else f"{name}_{file_slug(variant)}.png")
-                    if per_touch_figure(PER_TOUCH[name], setting, rows, path):
+                    if per_touch_figure(PER_TOUCH[name], setting, rows, path, datasets):
                         paths.append(path)
             elif len(frame):
                 path = folder / f"{name}.png"
@@ -66,6 +68,15 @@ def write_figures(frame: pd.DataFrame, config: Config, out) -> list[Path]:
                         frame, config, path):
                     paths.append(path)
     return paths
+
+
+def figure_datasets(config: Config) -> dict:
+    """The data sets the per-touch figures draw (each variant's first setting, the first seed),
+    simulated: {(setting_id, seed): data set}."""
+    if not any(name in PER_TOUCH for name in config.report.figures):
+        return {}
+    firsts = {s.variant: s for s in reversed(config.settings)}.values()
+    return {(s.setting_id, config.seeds[0]): simulate(s.simulation_spec(config.seeds[0])) for s in firsts}
 
 
 def _figure_rows(frame, config: Config):

@@ -35,6 +35,7 @@ from planecal.models.files import file_slug
 from .config import load_config
 from .engines import (DASK_FIX, Engine, check_device_available, check_device_option, dask_security,
                       import_distributed, open_engine)
+from .figure_job import FigureJob
 from .progress import PROGRESS_EVERY_S, open_progress
 from .runs import RowWriter, RunsFile
 from .schema import Trial
@@ -104,26 +105,29 @@ def run_config(args, config, store: RunsFile, security=None) -> int:
     print(f"{config.name}: {len(config.settings)} setting(s) x {len(config.seeds)} seed(s) x "
           f"{len(config.solvers)} back-end(s) = {planned} rows; {planned - total} already in {store.path}")
     start = time.perf_counter()
-    if total:
-        with open_engine(args.scheduler, args.jobs, security) as engine:
-            if args.device is not None and args.device != "cpu":
-                check_device_available(engine, args.device)
-            tasks = plan_tasks(pending, engine.workers, args.batch_size)
-            if args.scheduler:
-                print(f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)")
-            with open_progress(total, config.name, not args.no_progress, args.progress_every) as progress:
-                run_tasks(tasks, engine, store, progress)
-    elapsed = time.perf_counter() - start
-    from . import plots, summary, tables
+    with FigureJob(config) as figure_job:  # forked before the trials start threads or import torch
+        if total:
+            with open_engine(args.scheduler, args.jobs, security) as engine:
+                if args.device is not None and args.device != "cpu":
+                    check_device_available(engine, args.device)
+                tasks = plan_tasks(pending, engine.workers, args.batch_size)
+                if args.scheduler:
+                    print(f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)")
+                with open_progress(total, config.name, not args.no_progress, args.progress_every) as progress:
+                    run_tasks(tasks, engine, store, progress)
+        elapsed = time.perf_counter() - start
+        from . import summary, tables
 
-    every = store.frame()
-    wanted = {t.row_id(s) for t in plan for s in t.solvers}
-    frame = every[every["row_id"].isin(wanted)]
-    if len(frame) < len(every):
-        print(f"note: {len(every) - len(frame)} row(s) of {store.path} come from another version of the "
-              "config and are left out of the tables")
-    figures = plots.write_figures(frame, config, out)
-    tables.write_report(frame, config, out, figures)
+        every = store.frame()
+        wanted = {t.row_id(s) for t in plan for s in t.solvers}
+        frame = every[every["row_id"].isin(wanted)]
+        if len(frame) < len(every):
+            print(f"note: {len(every) - len(frame)} row(s) of {store.path} come from another version of the "
+                  "config and are left out of the tables")
+        figure_job.draw(frame, out)
+        sections = tables.write_tables(frame, config, out)  # while the figures are drawn
+        figures = figure_job.paths()
+    tables.write_report(config, out, sections, figures)
     print(summary.summary_text(frame, config, out, config.report.tables, figures))
     print(f"{total} row(s) run in {elapsed:.1f} s; tables, {len(figures)} figure(s) and report.md in {out}")
     return 0

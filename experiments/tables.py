@@ -359,19 +359,23 @@ def build_tables(frame: pd.DataFrame, config: Config) -> list[Table]:
     return [BUILDERS[name](frame, config) for name in config.report.tables]
 
 
-def write_report(frame: pd.DataFrame, config: Config, out, figures=()) -> None:
-    """Write each table as ``tables/NAME.{md,csv,tex}`` and all of them (with the figures) into
-    ``report.md`` under ``out``."""
+def write_tables(frame: pd.DataFrame, config: Config, out) -> list[str]:
+    """Write each table as ``tables/NAME.{md,csv,tex}`` under ``out``; their report sections."""
     out = Path(out)
-    built = build_tables(frame, config) if len(frame) else []
     sections = []
-    for table in built:
+    for table in build_tables(frame, config) if len(frame) else []:
         body = markdown(table.frame)
         text = f"## {table.title}\n\n{body}\n\n{table.note}\n".rstrip() + "\n"
         write_atomically(out / "tables" / f"{table.name}.md", text)
         write_atomically(out / "tables" / f"{table.name}.csv", table.frame.to_csv(index=False))
         write_atomically(out / "tables" / f"{table.name}.tex", latex(table.frame, table.title))
         sections.append(text)
+    return sections
+
+
+def write_report(config: Config, out, sections: list[str], figures=()) -> None:
+    """Write the tables' ``sections`` (:func:`write_tables`) and the figures into ``report.md``."""
+    out = Path(out)
     figure_lines = [f"![{Path(p).stem}]({Path(p).relative_to(out).as_posix()})" for p in figures]
     heading = f"# {config.name}\n\n{config.description}\n".rstrip() + "\n"
     document = "\n".join([heading, *sections, *(["## Figures\n\n" + "\n\n".join(figure_lines) + "\n"]

@@ -72,10 +72,13 @@ def _calibrated(ds, row):
     return ds.nominal.with_parameters(ds.nominal.parameters + errors)
 
 
-def per_touch_figure(kind: PerTouch, setting: Setting, rows: pd.DataFrame, path) -> bool:
+def per_touch_figure(kind: PerTouch, setting: Setting, rows: pd.DataFrame, path, datasets=None) -> bool:
     """Fig. 3 or 4 of the first of ``rows`` (the figure solver); the caption names the others that
-    agree with it to plotting precision."""
-    ds = simulate(setting.simulation_spec(int(rows.iloc[0]["seed"])))
+    agree with it to plotting precision.  ``datasets``: data sets simulated ahead, by (setting id,
+    seed); the trial's is simulated again where it is not among them."""
+    seed = int(rows.iloc[0]["seed"])
+    ds = (datasets or {}).get((setting.setting_id, seed))
+    ds = simulate(setting.simulation_spec(seed)) if ds is None else ds
     labels = kind.labels(ds)
     if len(labels) < 2:
         return False

@@ -185,3 +185,52 @@ def test_a_sweep_draws_accuracy_with_the_bound_and_runtime_with_slopes(tmp_path,
     assert "2 figure(s) in" in out
     for name in ("accuracy_vs_noise", "runtime_vs_touches"):
         assert (tmp_path / "out" / "figures" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+FIG3 = """
+name = "fig3"
+robot = "puma560-paper"
+touches_per_plane = 6
+test_touches_per_plane = 3
+length_error = 2.0
+angle_error = 0.02
+seeds = 1
+[noise]
+probe_step = 1e-6
+[solvers.lm]
+[solvers.lstsq]
+[report]
+tables = ["accuracy"]
+figures = ["fig3"]
+"""
+
+
+def test_figures_drawn_in_the_forked_process_are_those_drawn_here(tmp_path, monkeypatch, capsys):
+    """The figure job draws in a forked process where it can; the files are the same as those
+    drawn in the run's own process (no fork, or the forked process lost)."""
+    from planecal.experiments import figure_job
+    from planecal.experiments.config import load_config
+
+    (tmp_path / "fig3.toml").write_text(FIG3)
+
+    def run(out):
+        assert cli.main(["run", str(tmp_path / "fig3.toml"), "--out", str(tmp_path / out), "--no-progress"]) == 0
+        report = (tmp_path / out / "report.md").read_text()
+        return {p.name: p.read_bytes() for p in (tmp_path / out / "figures").iterdir()}, \
+            report[report.index("## Figures"):]
+
+    forked = run("forked")
+    with monkeypatch.context() as patched:
+        patched.setattr(figure_job.multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+        assert run("here") == forked
+    assert list(forked[0]) == ["fig3.png"] and "![fig3](figures/fig3.png)" in forked[1]
+    config = load_config(tmp_path / "fig3.toml")
+    with figure_job.FigureJob(config) as job:
+        for process in job.pool._processes.values():
+            process.kill()
+            process.join()
+        from planecal.experiments.runs import RunsFile
+
+        job.draw(RunsFile(tmp_path / "forked" / "runs.csv").frame(), tmp_path / "lost")
+        assert [p.name for p in job.paths()] == ["fig3.png"]
+    assert (tmp_path / "lost" / "figures" / "fig3.png").read_bytes() == forked[0]["fig3.png"]

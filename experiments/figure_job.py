@@ -1,0 +1,85 @@
+"""A run's figures drawn in a forked process (POSIX), so that importing matplotlib and simulating
+the per-touch figures' data sets overlap the trials, and drawing overlaps writing the tables.
+
+:class:`FigureJob` forks its process when it is made, before the trials start any thread or
+import torch; the figures are drawn there by :func:`.plots.write_figures` when :meth:`FigureJob.draw`
+is given the rows, exactly as in this process (the same code on the same rows: the same files).
+Where fork is not available, or the process was lost, the figures are drawn here instead.  The
+forked process ignores Ctrl-C (the run's own process handles it and ends the job) and ends with
+its parent.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+
+import pandas as pd
+
+from .engines import _exit_with_parent
+from .schema import Config
+
+
+def _start_child(parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+
+
+_prepared: dict = {}  # in the forked process: the per-touch figures' data sets, simulated ahead
+
+
+def _prepare(config: Config) -> None:
+    from . import plots
+
+    _prepared.update(plots.figure_datasets(config))
+
+
+def _draw(frame: pd.DataFrame, config: Config, out) -> list[Path]:
+    from . import plots
+
+    return plots.write_figures(frame, config, out, _prepared)
+
+
+class FigureJob:
+    """The figures of ``config``'s report, prepared from now on in a forked process."""
+
+    def __init__(self, config: Config):
+        self.config, self.pool, self.drawing, self.inputs = config, None, None, None
+        if config.report.figures and "fork" in multiprocessing.get_all_start_methods():
+            self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
+                                            initializer=_start_child, initargs=(os.getpid(),))
+            self.pool.submit(_prepare, config)
+
+    def draw(self, frame: pd.DataFrame, out) -> None:
+        """Start drawing the figures of ``frame`` into ``out``."""
+        self.inputs = (frame, self.config, out)
+        if self.pool is not None:
+            try:
+                self.drawing = self.pool.submit(_draw, *self.inputs)
+            except BrokenProcessPool:
+                self.drawing = None
+
+    def paths(self) -> list[Path]:
+        """The figures' paths once drawn (here, if there is no forked process or it was lost); an
+        error drawing them raised is raised here."""
+        if self.drawing is not None:
+            try:
+                return self.drawing.result()
+            except BrokenProcessPool:
+                pass
+        return _draw(*self.inputs)
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> "FigureJob":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
