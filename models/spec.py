@@ -260,7 +260,7 @@ class Problem:
         evaluated there, else one kinematics pass."""
         x = np.asarray(x, dtype=float)
         known = self._tips.get(x)
-        return known if known is not None else forward_kinematics(self.robot, self.touches.q, self.parameters_at(x))
+        return known if known is not None else forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
 
     # -- residuals ------------------------------------------------------------------------------
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
@@ -272,7 +272,7 @@ class Problem:
         known = self._residuals.get(x)
         if known is not None:
             return known.copy()
-        tips = forward_kinematics(self.robot, self.touches.q, self.parameters_at(x))
+        tips = forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
         self._tips.put(x, tips, keep=self._is_start(x))
         return self._remember(x, self.residual_at_tips(x, tips))
 
@@ -297,7 +297,7 @@ class Problem:
         (N, n_unknowns) array (the tip Jacobian, 3 n_params numbers a touch, is never held whole)."""
         x = np.asarray(x, dtype=float)
         if not self.formulation_rule.per_touch:
-            r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.q, self.parameters_at(x)))
+            r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.readings, self.parameters_at(x)))
             return self._remember(x, r), jac
         tips, jac = np.empty((len(self.touches), 3)), np.empty((len(self.touches), self.n_unknowns))
         for index, chunk_tips, chunk_jac in self._touch_chunks(x):
@@ -344,7 +344,7 @@ class Problem:
         p, (normals, _) = self.parameters_at(x), self.plane_state(x[self.n_params:])
         for lo in range(0, len(self.touches), CHUNK):
             index = slice(lo, lo + CHUNK)
-            tips, J = tip_jacobian(self.robot, self.touches.q[index], p)
+            tips, J = tip_jacobian(self.robot, self.touches.readings[index], p)
             yield index, tips, self.formulation_rule.touch_jacobian(self, x, index, tips, J, normals)
 
     def start_from(self, other: "Problem") -> None:
