@@ -14,7 +14,9 @@ Jacobian: one read and one write of it).  Every method runs once per round, in t
 runs in as many first rounds as fit in 20 s, one extrapolated past 60 s at the next size is not
 run there and says so); the table holds medians,
 each method's time over planecal's and planecal's over the floor (goals: FK <= 20x, Jacobian
-<= 8x).  Peers run on one thread as numpy does (torch.set_num_threads(1), XLA on one thread); the
+<= 8x).  "trig kept" is not a peer: planecal on readings whose cos and sin are computed once
+(:class:`~planecal.models.chain.Readings`, what a calibration's passes over its touches get) at
+parameters moved off nominal, so theta enters by angle addition.  Peers run on one thread as numpy does (torch.set_num_threads(1), XLA on one thread); the
 peers' results are checked against planecal's first.  The optional ``bench`` dependencies
 (``pip install -e .[bench]``) bring jax; a peer that is not installed is left out.
 """
@@ -31,6 +33,7 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_
 import numpy as np  # noqa: E402
 from kinematics_peers import jax_generic_peer, jax_peer, numpy_peer, pinocchio_peer, torch_peer  # noqa: E402
 
+from planecal.models.chain import Readings  # noqa: E402
 from planecal.models.kinematics import forward_kinematics, tip_jacobian  # noqa: E402
 from planecal.models.robots import load_robot  # noqa: E402
 
@@ -38,6 +41,7 @@ FK_FLOOR_GOAL, JACOBIAN_FLOOR_GOAL = 20.0, 8.0
 PINOCCHIO_MAX = 10_000  # a Python call per configuration: larger batches only take long
 SLOW_CALL, SLOW_BUDGET = 1.0, 20.0  # seconds: a slower call runs in fewer rounds
 TOO_SLOW = 60.0  # seconds a call is extrapolated to take at the next size: not run there
+CARRIED = "planecal, trig carried"  # the same readings at parameters moved off nominal, their trig kept
 
 
 def peers(robot):
@@ -82,6 +86,9 @@ def measure(robot, methods, m: int, repeats: int, rng, skip: set) -> dict[tuple[
     calls = {("floor", "fk"): lambda: np.copyto(fk_dst, fk_src), ("floor", "jac"): lambda: np.copyto(jac_dst, jac_src),
              ("planecal", "fk"): lambda: forward_kinematics(robot, q),
              ("planecal", "jac"): lambda: tip_jacobian(robot, q)}
+    carried, moved = Readings.with_trig(q), robot.parameters + rng.normal(0, 1e-3, n_params)
+    calls[(CARRIED, "fk")] = lambda: forward_kinematics(robot, carried, moved)
+    calls[(CARRIED, "jac")] = lambda: tip_jacobian(robot, carried, moved)
     for name, (fk, jac) in methods.items():
         if name == "pinocchio" and m > PINOCCHIO_MAX:
             continue
@@ -107,8 +114,12 @@ def report(m: int, medians: dict[tuple[str, str], float]) -> None:
         print(f"{m:>8} {what:>4} {'floor':<11} {floor * 1e3:>10.3f} ms")
         print(f"{'':>8} {'':>4} {'planecal':<11} {ours * 1e3:>10.3f} ms   {ours / floor:6.1f}x floor "
               f"(goal <= {goal:.0f}x: {'met' if ours / floor <= goal else 'MISSED'})")
+        if (CARRIED, what) in medians:
+            carried = medians[(CARRIED, what)]
+            print(f"{'':>8} {'':>4} {'  trig kept':<11} {carried * 1e3:>10.3f} ms   {carried / ours:6.2f}x planecal "
+                  f"(a calibration's later passes: readings' trig computed once, theta != 0; not a peer)")
         for (name, kind), seconds in medians.items():
-            if kind == what and name not in ("planecal", "floor"):
+            if kind == what and name not in ("planecal", "floor", CARRIED):
                 verdict = "planecal ahead" if seconds > ours else "PEER AHEAD"
                 print(f"{'':>8} {'':>4} {name:<11} {seconds * 1e3:>10.3f} ms   "
                       f"{seconds / ours:6.2f}x planecal ({verdict})")
