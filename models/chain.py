@@ -250,18 +250,28 @@ class Chain:
             points.reverse()
         return point
 
-    def columns_into(self, readings: Readings, tips: np.ndarray, outputs: dict[int, np.ndarray]) -> None:
+    def columns_into(self, readings: Readings, tips: np.ndarray, outputs: dict[int, np.ndarray],
+                     directions: np.ndarray | None = None) -> None:
         """Tips (m, 3) and the Jacobian column of each step ``s`` in ``outputs`` into
-        ``outputs[s]`` (3, m)."""
+        ``outputs[s]`` (3, m), or with ``directions`` (3, m), one per configuration, the column
+        along it (m,): from the first joint step on, the frame's columns are carried as their
+        components along the direction (a rotation mixes those as it mixes the columns), a third
+        of the work, and no (3, m) column is written."""
         q, trig, points = readings.q, self.joint_trig(readings), []
         for k, component in enumerate(self.tips(readings, trig, points)):
             tips[:, k] = component
         first_joint, last_joint = self.structure.first_joint, self.structure.last_joint
         frame = list(np.eye(3)[:, :, None])  # the current frame's x, y, z columns, (3, 1) or (3, m)
+
+        def along(columns):
+            return columns if directions is None else [directions[0] * f[0] + directions[1] * f[1]
+                                                       + directions[2] * f[2] for f in columns]
         for s in range(max(outputs) + 1):
             per_robot = s < first_joint
-            if s == first_joint and self.owner is not None:
-                frame = [f[:, self.owner] if f.shape[1] > 1 else f for f in frame]
+            if s == first_joint:
+                if self.owner is not None:
+                    frame = [f[:, self.owner] if f.shape[1] > 1 else f for f in frame]
+                frame = along(frame)
             rotates, axis, _, _ = self.steps[s]
             if rotates:
                 i, j = PLANES[axis]
@@ -270,7 +280,7 @@ class Chain:
             out = outputs.get(s)
             if out is None:
                 continue
-            f = [self._spread_frame(x) for x in frame] if per_robot else frame
+            f = along([self._spread_frame(x) for x in frame]) if per_robot else frame
             if not rotates:
                 out[:] = f[axis]
                 continue
@@ -319,6 +329,14 @@ def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndar
     """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m)."""
     chain.columns_into(readings, tips, {s: J[step[2]] for s, step in enumerate(chain.steps)})
     J[list(chain.tool_rotation)] = 0.0
+
+
+def jacobian_along_into(chain: Chain, readings: Readings, directions: np.ndarray, tips: np.ndarray,
+                        D: np.ndarray) -> None:
+    """Tips (m, 3) and the identification Jacobian along ``directions`` (3, m) into ``D``
+    (n_params, m)."""
+    chain.columns_into(readings, tips, {s: D[step[2]] for s, step in enumerate(chain.steps)}, directions)
+    D[list(chain.tool_rotation)] = 0.0
 
 
 def joint_jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, Jq: np.ndarray) -> None:

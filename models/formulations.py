@@ -49,16 +49,20 @@ def _cross_jac(u, dv):
     return np.cross(u[:, :, None], dv, axisa=1, axisb=1, axisc=1)
 
 
-def _jacobian_along(problem, J, N, out=None):
-    """d(N_t . P_t)/dx for per-touch directions N (m, 3): (n_params, m), into ``out`` where
-    given, computed in the (params, 3, m) layout tip_jacobian builds J in (J itself is its
-    transposed view), on the free parameters' rows alone."""
-    Jn = J.transpose(2, 1, 0)[problem.free_index]
-    along = np.multiply(Jn[:, 0], N[:, 0], out=out)
+def contract_along(J, N) -> np.ndarray:
+    """N_t . dP_t/dp (n_params, m) of the tip Jacobian J (m, 3, n_params) for per-touch directions
+    N (m, 3), computed in the (params, 3, m) layout tip_jacobian builds J in (J itself is its
+    transposed view)."""
+    Jn = J.transpose(2, 1, 0)
+    along = Jn[:, 0] * N[:, 0]
     along += Jn[:, 1] * N[:, 1]
     along += Jn[:, 2] * N[:, 2]
-    along *= problem.param_scale[:, None]
     return along
+
+
+def _jacobian_along(problem, J, N):
+    """d(N_t . P_t)/dx for per-touch directions N (m, 3): (n_params, m)."""
+    return contract_along(J, N)[problem.free_index] * problem.param_scale[:, None]
 
 
 class Formulation:
@@ -222,7 +226,13 @@ class PointToPlane(Formulation):
         return stacked[order if xp is NUMPY_XP else order.tolist()]
 
     def jacobian(self, problem, x, tips, J, normals):
-        return self.touch_jacobian(problem, x, slice(None), tips, J, normals)
+        every = slice(None)
+        return self.touch_jacobian(problem, x, every, tips, contract_along(J, self.touch_directions(every, normals)),
+                                   normals)
+
+    def touch_directions(self, index, normals) -> np.ndarray:
+        """The direction each of the touches ``index`` reads its tip along (m, 3): its plane's normal."""
+        return np.array(normals, dtype=float)[self.layout.touch_group[index]]
 
     def touch_residual(self, index, tips, normals, offsets) -> np.ndarray:
         """The residuals of the touches ``index`` (one per touch, in touch order) from their tips
@@ -232,13 +242,14 @@ class PointToPlane(Formulation):
         return (n[:, 0] * tips[:, 0] + n[:, 1] * tips[:, 1] + n[:, 2] * tips[:, 2]
                 - (np.asarray(offsets, dtype=float)[group] + self.layout.touch_shift[index]))
 
-    def touch_jacobian(self, problem, x, index, tips, J, normals) -> np.ndarray:
+    def touch_jacobian(self, problem, x, index, tips, along, normals) -> np.ndarray:
         """The Jacobian rows of the touches ``index`` given their tips (m, 3) and tip Jacobian
-        (the transposed view of an (n_unknowns, m) array: each unknown's column contiguous, as the
-        factor's column-major blocks take them)."""
+        along their :meth:`touch_directions` (n_params, m), as the transposed view of an
+        (n_unknowns, m) array (each unknown's column contiguous, as the factor's column-major
+        blocks take them)."""
         group = self.layout.touch_group[index]
         jac = np.zeros((problem.n_unknowns, len(group)))
-        _jacobian_along(problem, J, np.array(normals, dtype=float)[group], out=jac[:problem.n_params])
+        np.multiply(along[problem.free_index], problem.param_scale[:, None], out=jac[:problem.n_params])
         jac = jac.T
         for g, grp in enumerate(self.layout.groups):
             rows = np.flatnonzero(group == g)
@@ -298,8 +309,8 @@ class WeightedPointToPlane(PointToPlane):
     def touch_residual(self, index, tips, normals, offsets) -> np.ndarray:
         return super().touch_residual(index, tips, normals, offsets) / self.sigma[index]
 
-    def touch_jacobian(self, problem, x, index, tips, J, normals) -> np.ndarray:
-        return super().touch_jacobian(problem, x, index, tips, J, normals) / self.sigma[index, None]
+    def touch_jacobian(self, problem, x, index, tips, along, normals) -> np.ndarray:
+        return super().touch_jacobian(problem, x, index, tips, along, normals) / self.sigma[index, None]
 
 
 FORMULATIONS: dict[str, type[Formulation]] = {

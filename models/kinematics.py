@@ -16,7 +16,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .chain import FAST_CHUNK, Chain, Readings, is_zero, jacobian_into, joint_jacobian_into, tips_into
+from .chain import (FAST_CHUNK, Chain, Readings, is_zero, jacobian_along_into, jacobian_into, joint_jacobian_into,
+                    tips_into)
 
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
@@ -236,6 +237,20 @@ def tip_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray, 
     for sl, chain in _chains(robot, p, m, owner):
         jacobian_into(chain, q[sl], tips[sl], J[:, :, sl])
     return tips, J.transpose(2, 1, 0)
+
+
+def tip_jacobian_along(robot: Robot, q, directions, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:
+    """Tip positions (m, 3) and the identification Jacobian along ``directions`` (m, 3), one per
+    configuration, d(n_t . P_t)/dp (n_params, m), without the (m, 3, n_params) one (what a
+    point-to-plane residual needs; the same numbers to rounding as contracting
+    :func:`tip_jacobian`'s); ``params``, ``owner`` as in :func:`forward_kinematics`."""
+    q, p = _inputs(robot, q, params)
+    m = len(q)
+    rows = np.ascontiguousarray(np.asarray(directions, dtype=float).T)
+    tips, D = np.empty((m, 3)), np.empty((len(p), m))
+    for sl, chain in _chains(robot, p, m, owner):
+        jacobian_along_into(chain, q[sl], rows[:, sl], tips[sl], D[:, sl])
+    return tips, D
 
 
 def joint_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:

@@ -20,8 +20,8 @@ import numpy as np
 from .data import PlaneSet, PlaneSpec, TouchSet
 from .errors import InputError
 from .factor import Factor, FactorBuilder, factor_of
-from .formulations import NUMPY_XP, formulation_class
-from .kinematics import CHUNK, Robot, forward_kinematics, tip_jacobian
+from .formulations import NUMPY_XP, contract_along, formulation_class
+from .kinematics import CHUNK, Robot, forward_kinematics, tip_jacobian, tip_jacobian_along
 from .noise import NoiseModel
 from .numerics import one_blas_thread
 from .planes import PlaneGroup, TouchGroups, plane_groups, tilted_normal
@@ -300,7 +300,7 @@ class Problem:
             r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.readings, self.parameters_at(x)))
             return self._remember(x, r), jac
         tips, jac = np.empty((len(self.touches), 3)), np.empty((len(self.touches), self.n_unknowns))
-        for index, chunk_tips, chunk_jac in self._touch_chunks(x):
+        for index, chunk_tips, chunk_jac in self._touch_chunks(x, directional=False):
             tips[index], jac[index] = chunk_tips, chunk_jac
         return self._remember(x, self.residual_at_tips(x, tips)), jac  # the residuals as residual(x) has them
 
@@ -330,7 +330,7 @@ class Problem:
             return factor_of(J, r, CHUNK, triangular)
         normals, offsets = self.plane_state(x[self.n_params:])
         builder, parts, every_tip = FactorBuilder(self.n_unknowns, triangular), [], np.empty((len(self.touches), 3))
-        for index, tips, J in self._touch_chunks(x):
+        for index, tips, J in self._touch_chunks(x, directional=True):
             every_tip[index] = tips
             parts.append(rule.touch_residual(index, tips, normals, offsets))
             builder.add(J, parts[-1])
@@ -338,14 +338,23 @@ class Problem:
         self._remember(x, np.concatenate(parts))
         return builder.factor()
 
-    def _touch_chunks(self, x):
+    def _touch_chunks(self, x, directional: bool):
         """Per chunk of CHUNK touches (a formulation with one residual per touch): its slice, tips
-        and Jacobian rows at x, from one kinematics pass over the chunk while it is in cache."""
-        p, (normals, _) = self.parameters_at(x), self.plane_state(x[self.n_params:])
+        and Jacobian rows at x, from one kinematics pass over the chunk while it is in cache.
+        ``directional`` (the factor's passes): the tip Jacobian along each touch's direction
+        straight from the chain, a third of the work and the same to rounding; else contracted
+        from the full tip Jacobian, bit for bit what a batched pass
+        (:func:`.problem.batch_residual_jacobian`) gives."""
+        rule, p, (normals, _) = self.formulation_rule, self.parameters_at(x), self.plane_state(x[self.n_params:])
         for lo in range(0, len(self.touches), CHUNK):
             index = slice(lo, lo + CHUNK)
-            tips, J = tip_jacobian(self.robot, self.touches.readings[index], p)
-            yield index, tips, self.formulation_rule.touch_jacobian(self, x, index, tips, J, normals)
+            readings, directions = self.touches.readings[index], rule.touch_directions(index, normals)
+            if directional:
+                tips, along = tip_jacobian_along(self.robot, readings, directions, p)
+            else:
+                tips, J = tip_jacobian(self.robot, readings, p)
+                along = contract_along(J, directions)
+            yield index, tips, rule.touch_jacobian(self, x, index, tips, along, normals)
 
     def start_from(self, other: "Problem") -> None:
         """Take the start factor of ``other``, a problem on the same robot, planes and touches

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planecal.models.kinematics import (forward_kinematics, forward_kinematics_torch, generic_tip, joint_jacobian,
-                                        make_robot, tip_jacobian)
+                                        make_robot, tip_jacobian, tip_jacobian_along)
 
 STRUCTURES = list(itertools.product(("dh", "mdh"), (None, 3, 6), (False, True)))
 
@@ -151,3 +151,24 @@ def test_carried_trig_gives_the_same_bits_through_chunks(convention, tool_size, 
     np.testing.assert_array_equal(tip_jacobian(robot, part.readings)[1], tip_jacobian(robot, q[index])[1])
     with pytest.raises(ValueError):
         touches.q[0, 0] = 1.0  # read-only: the trig it carries stays its own
+
+
+@pytest.mark.parametrize("convention, tool_size, with_base", STRUCTURES)
+def test_jacobian_along_directions_is_the_contracted_jacobian(convention, tool_size, with_base):
+    """The chain's Jacobian along one direction per configuration (the frame carried as its
+    components along it) equals contracting the full tip Jacobian, to rounding, with the same
+    tips: shared parameters, and per-robot columns across passes."""
+    from planecal.models.chain import FAST_CHUNK
+
+    rng = np.random.default_rng(31)
+    for seed in range(2):
+        robot = random_robot(convention, tool_size, with_base, seed)
+        q = readings(robot, FAST_CHUNK + 5, seed)
+        directions = rng.normal(size=(len(q), 3))
+        scale = 1e-13 * (1.0 + np.abs(robot.parameters[robot.is_length]).sum())
+        columns = robot.parameters[:, None] * (1 + 1e-3 * rng.normal(size=(len(robot.parameters), 3)))
+        for args in ((), (columns, rng.integers(0, 3, len(q)))):
+            tips, J = tip_jacobian(robot, q, *args)
+            along_tips, along = tip_jacobian_along(robot, q, directions, *args)
+            np.testing.assert_array_equal(along_tips, tips)
+            np.testing.assert_allclose(along, np.einsum("mkp,mk->pm", J, directions), rtol=0, atol=scale)

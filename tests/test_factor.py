@@ -50,8 +50,9 @@ def test_problem_factor_streams_over_touch_chunks(paper, monkeypatch, formulatio
 def test_lm_evaluates_at_most_one_jacobian_per_iteration(paper, monkeypatch):
     problem, _, _ = identifiable_problem(paper.nominal, paper.planes, paper.touches, "point-to-plane")
     passes = []
-    tip_jacobian = kinematics.tip_jacobian
-    monkeypatch.setattr("planecal.models.spec.tip_jacobian", lambda *a: passes.append(1) or tip_jacobian(*a))
+    for name in ("tip_jacobian", "tip_jacobian_along"):  # the full tip Jacobian, or along each touch's normal
+        monkeypatch.setattr(f"planecal.models.spec.{name}",
+                            lambda *a, jacobian=getattr(kinematics, name): passes.append(1) or jacobian(*a))
     result = get_solver("lm").solve(problem)
     assert result.ok
     # at most one Jacobian pass per iteration; the start's comes from the identifiability analysis
