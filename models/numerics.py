@@ -7,6 +7,7 @@ import contextlib
 import functools
 
 import numpy as np
+from scipy.linalg import lapack
 
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
 
@@ -40,6 +41,32 @@ def project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         return A
     Q, _ = np.linalg.qr(B)
     return A - Q @ (Q.T @ A)
+
+
+def cholesky(A: np.ndarray) -> np.ndarray | None:
+    """The upper Cholesky factor of A (LAPACK potrf, as ``scipy.linalg.cho_factor`` computes it,
+    without its wrappers: 5 us against 30 at n = 27, paid at every step of a paper-size solve), or
+    None where A is not positive definite; non-finite A raises ValueError as cho_factor does."""
+    if not np.all(np.isfinite(A)):
+        raise ValueError("array must not contain infs or NaNs")
+    factor, info = lapack.dpotrf(A, lower=0, clean=0)
+    return None if info else factor
+
+
+def cholesky_solve(factor: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b from A's :func:`cholesky` factor (LAPACK potrs, as ``scipy.linalg.cho_solve``)."""
+    return lapack.dpotrs(factor, b, lower=0)[0]
+
+
+def condition_exceeds(A: np.ndarray, factor: np.ndarray, limit: float) -> bool:
+    """``np.linalg.cond(A) > limit`` for a positive definite A with its :func:`cholesky` factor,
+    without A's SVD (100 us at n = 27) where a bound decides it: cond_2(A) <= cond_1(A) for a
+    symmetric A, and cond_1 from the inverse the factor gives (potri) is off by at most
+    n eps cond_1 (6e-5 at n = 27 and cond 1e10), so below limit / 2 the SVD's answer is no."""
+    inverse = np.triu(lapack.dpotri(factor, lower=0)[0])
+    inverse += np.triu(inverse, 1).T
+    bound = np.abs(A).sum(axis=0).max() * np.abs(inverse).sum(axis=0).max()
+    return bool(bound >= limit / 2 and np.linalg.cond(A) > limit)
 
 
 def mad_sigma(r: np.ndarray) -> float:

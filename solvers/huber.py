@@ -33,7 +33,7 @@ import numpy as np
 import scipy.linalg
 
 from planecal.models.errors import InputError
-from planecal.models.numerics import mad_sigma
+from planecal.models.numerics import cholesky, cholesky_solve, mad_sigma
 from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, Step, check_positive, installed, register, relinearise
@@ -178,10 +178,10 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
 def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, str]:
     """-H^-1 g by Cholesky; where H is singular (too few inliers for the unknowns, no ridge), the
     least-squares solution, along which the outliers' linear pieces still lower phi."""
-    try:
-        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -g), "optimal"
-    except np.linalg.LinAlgError:
+    factor = cholesky(H)
+    if factor is None:
         return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
+    return cholesky_solve(factor, -g), "optimal"
 
 
 def box_program(cp, n: int, bounded: dict):

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
+from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds
 from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, check_choice, check_positive, register, termination
@@ -74,13 +75,11 @@ class Linearisation:
         s, n = self.s, len(self.x)
         M = self.scaled.copy()
         M[np.diag_indices_from(M)] += mu
-        fallback = np.linalg.cond(M) > CHOLESKY_CONDITION_LIMIT
+        factor = cholesky(M)
+        fallback = factor is None or condition_exceeds(M, factor, CHOLESKY_CONDITION_LIMIT)
         if not fallback:
-            try:
-                z = scipy.linalg.cho_solve(scipy.linalg.cho_factor(M), -s * self.g)
-            except np.linalg.LinAlgError:
-                fallback = True
-        if fallback:  # |J h + r| = |R h + z| up to a constant: the small triangle stands for J
+            z = cholesky_solve(factor, -s * self.g)
+        else:  # |J h + r| = |R h + z| up to a constant: the small triangle stands for J
             root_ridge, factor = np.sqrt(self.ridge), self.problem.factor(self.x, triangular=True)
             stacked = np.vstack([factor.R * s, np.diag(root_ridge * s), np.sqrt(mu) * np.eye(n)])
             rhs = -np.concatenate([factor.z, root_ridge * self.x, np.zeros(n)])

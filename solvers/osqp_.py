@@ -11,6 +11,7 @@ Polishing, which makes an active bound exact, runs where the problem has bounds.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 
 import numpy as np
@@ -51,6 +52,16 @@ def osqp_status(status_val: int) -> tuple[Status, str]:
     return OSQP_STATUS.get(name, Status.FAILED), name
 
 
+@functools.cache
+def default_algebra() -> str:
+    """OSQP's default linear-algebra back-end, found once: ``osqp.OSQP()`` looks for it on every
+    construction by importing each candidate (cuda and mkl before builtin: two failed imports, a
+    search of the path each, where only builtin is installed)."""
+    import osqp
+
+    return osqp.default_algebra()
+
+
 def upper_triangle_pattern(n: int):
     """CSC (indices, indptr) of a dense n x n upper triangle, and the (row, col) of each entry."""
     rows = np.concatenate([np.arange(j + 1) for j in range(n)])
@@ -83,7 +94,7 @@ class RegularisedQP(Solver):
         rows, cols, indptr = upper_triangle_pattern(n)
         P = sp.csc_matrix(((rows == cols).astype(float), rows, indptr), shape=(n, n))
         infinite = np.full(n, np.inf)
-        qp = osqp.OSQP()
+        qp = osqp.OSQP(algebra=default_algebra())
         qp.setup(P, np.zeros(n), sp.identity(n, format="csc"), -infinite, infinite, verbose=False,
                  polishing=self.polishes(problem), warm_starting=True, eps_abs=o["eps_abs"], eps_rel=o["eps_rel"],
                  max_iter=int(o["max_inner_iterations"]), eps_dual_inf=DUAL_INFEASIBILITY_TOLERANCE)

@@ -182,3 +182,46 @@ def test_lm_stops_converged_at_the_rounding_level_of_a_noise_free_cost():
     assert lstsq.ok and lm.ok, lm.message
     assert "rounding level" in lm.message
     assert lm.cost == pytest.approx(lstsq.cost, rel=1e-6)
+
+
+def test_osqp_finds_its_linear_algebra_once(monkeypatch):
+    """OSQP() looks for its algebra by importing every candidate; the back-end asks once."""
+    import osqp
+
+    from planecal.solvers import osqp_
+
+    calls = []
+    found = osqp.default_algebra()
+    monkeypatch.setattr(osqp, "default_algebra", lambda: calls.append(1) or found)
+    osqp_.default_algebra.cache_clear()
+    data = simulate(paper_spec(gauge=True, seed=4, touches_per_plane=6))
+    problem = build_problem(data.nominal, data.planes, data.touches)
+    try:
+        results = [get_solver("osqp").solve(problem.started_at(problem.x0)) for _ in range(2)]
+    finally:
+        osqp_.default_algebra.cache_clear()
+    assert calls == [1] and all(r.ok for r in results) and np.array_equal(results[0].x, results[1].x)
+
+
+def test_the_condition_check_answers_as_the_svd_does():
+    """lm's fallback test without an SVD where a bound decides it: the same answer as
+    np.linalg.cond(M) > limit on conditions either side of the limit, and at it."""
+    import scipy.linalg
+
+    from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds
+    from planecal.solvers.lm import CHOLESKY_CONDITION_LIMIT as LIMIT
+
+    rng = np.random.default_rng(7)
+    for condition in (1e2, 1e6, 4e9, 6e9, 9.9e9, 1e10, 1.01e10, 1e12, 1e15):
+        Q = np.linalg.qr(rng.normal(size=(27, 27)))[0]
+        M = (Q * np.geomspace(1.0, 1.0 / condition, 27)) @ Q.T
+        M = (M + M.T) / 2
+        factor = cholesky(M)
+        if factor is None:
+            continue
+        assert condition_exceeds(M, factor, LIMIT) == (np.linalg.cond(M) > LIMIT), condition
+        b = rng.normal(size=27)
+        assert np.array_equal(cholesky_solve(factor, b), scipy.linalg.cho_solve(scipy.linalg.cho_factor(M), b))
+    assert cholesky(-np.eye(3)) is None
+    with pytest.raises(ValueError):
+        cholesky(np.full((2, 2), np.nan))
