@@ -69,9 +69,24 @@ def condition_exceeds(A: np.ndarray, factor: np.ndarray, limit: float) -> bool:
     return bool(bound >= limit / 2 and np.linalg.cond(A) > limit)
 
 
+def median(a: np.ndarray) -> float:
+    """``np.median`` of a 1-D float array, to the bit, without its overhead (40 us against 5 at
+    120 values, twice in every robust scale): the middle of one partition, or the mean of the
+    middle two; NaN where ``a`` has one (the partition's last), np.median's own answer if empty."""
+    n = len(a)
+    if n == 0:
+        return float(np.median(a))
+    middle = [n // 2 - 1, n // 2, n - 1] if n % 2 == 0 else [n // 2, n - 1]
+    part = np.partition(a, middle)
+    if np.isnan(part[-1]):
+        return float("nan")
+    return float((part[n // 2 - 1] + part[n // 2]) / 2.0 if n % 2 == 0 else part[n // 2])
+
+
 def mad_sigma(r: np.ndarray) -> float:
     """MAD estimate of the standard deviation of ``r`` (0 when more than half are equal)."""
-    return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
+    r = np.asarray(r, dtype=float).ravel()
+    return MAD_TO_SIGMA * median(np.abs(r - median(r)))
 
 
 @functools.cache

@@ -99,15 +99,19 @@ def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: 
     enter, leave = np.where(rising, to_lower, to_upper), np.where(rising, to_upper, to_lower)
     # inliers on (0, t) just after 0: strictly inside, or on the boundary and entering
     entering, leaving = (enter >= 0) & (enter <= 1), (leave > 0) & (leave <= 1)
-    times = np.concatenate([enter[entering], leave[leaving]])
-    changes = np.concatenate([v[entering] ** 2, -v[leaving] ** 2])
-    order = np.argsort(times, kind="stable")
-    times, changes = np.append(times[order], 1.0), np.append(changes[order], 0.0)
-    slope0 = float(v[np.abs(u) < threshold] @ v[np.abs(u) < threshold]) + c1
-    slopes = slope0 + np.concatenate([[0.0], np.cumsum(changes[:-1])])  # on (times[k-1], times[k])
-    steps = np.diff(np.concatenate([[0.0], times]))
+    crossings = np.concatenate([enter[entering], leave[leaving]])
+    order = np.argsort(crossings, kind="stable")
+    count = len(crossings)
+    times, changes, slopes = np.empty(count + 1), np.empty(count + 1), np.zeros(count + 1)
+    times[:count], times[count] = crossings[order], 1.0
+    changes[:count], changes[count] = np.concatenate([v[entering] ** 2, -v[leaving] ** 2])[order], 0.0
+    inside = v[np.abs(u) < threshold]
+    np.cumsum(changes[:-1], out=slopes[1:])
+    slopes += float(inside @ inside) + c1  # on (times[k-1], times[k])
+    steps = np.diff(times, prepend=0.0)
     at_times = derivative + np.cumsum(slopes * steps)
-    k = int(np.argmax(at_times >= 0)) if np.any(at_times >= 0) else len(times) - 1
+    turned = at_times >= 0
+    k = int(turned.argmax()) if turned.any() else count
     if at_times[k] < 0:
         return 1.0
     before = at_times[k - 1] if k else derivative

@@ -212,3 +212,14 @@ def test_a_robust_fit_above_the_squared_start_cost_is_not_divergence():
     threshold = result.info["threshold"]
     end, start = (huber_loss(problem.residual(x), threshold).sum() for x in (result.x, problem.x0))
     assert end < start  # ... and the robust objective fell
+
+
+def test_median_is_numpys_to_the_bit():
+    from planecal.models.numerics import median
+
+    rng = np.random.default_rng(4)
+    for trial in range(500):
+        a = rng.normal(size=int(rng.integers(1, 60))) * 10.0 ** rng.uniform(-8, 3)
+        a = np.round(a, 1) if trial % 3 == 0 else a  # ties
+        assert median(a) == np.median(a)
+    assert np.isnan(median(np.array([1.0, np.nan, 2.0])))
