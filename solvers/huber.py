@@ -181,7 +181,7 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
 
 def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, str]:
     """-H^-1 g by Cholesky; where H is singular (too few inliers for the unknowns, no ridge), the
-    least-squares solution, along which the outliers' linear pieces still lower phi."""
+    least-squares solution, with the status SINGULAR (:func:`huber_step` judges whether it is a step)."""
     factor = cholesky(H)
     if factor is None:
         return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
@@ -294,7 +294,8 @@ class Huber(Solver):
                 estimate = min(threshold, HUBER_TUNING * robust_scale(r))
                 settled, threshold = estimate >= (1 - THRESHOLD_SETTLED) * threshold, estimate
             robust.append(float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x)))
-            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, self._direction(problem, state, x, threshold))
+            direction = self._direction(problem, state, x, threshold)
+            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, direction)
             inner.append(status)
             newton.append(iterations)
             if d is None:
