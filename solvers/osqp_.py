@@ -62,12 +62,18 @@ def default_algebra() -> str:
     return osqp.default_algebra()
 
 
-def upper_triangle_pattern(n: int):
-    """CSC (indices, indptr) of a dense n x n upper triangle, and the (row, col) of each entry."""
+@functools.cache
+def qp_structure(n: int):
+    """The QP's fixed structure in n unknowns, built once per size (a sixth of a paper-size
+    setup): P's dense upper-triangle pattern (CSC, unit diagonal, as setup takes it), A = I, and
+    the (row, col) of each of P's entries.  OSQP copies them at setup; they are never written."""
+    import scipy.sparse as sp
+
     rows = np.concatenate([np.arange(j + 1) for j in range(n)])
     cols = np.repeat(np.arange(n), np.arange(1, n + 1))
     indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
-    return rows, cols, indptr
+    P = sp.csc_matrix(((rows == cols).astype(float), rows, indptr), shape=(n, n))
+    return P, sp.identity(n, format="csc"), rows, cols
 
 
 @register
@@ -88,14 +94,12 @@ class RegularisedQP(Solver):
 
     def _setup(self, problem: Problem):
         import osqp
-        import scipy.sparse as sp
 
         n, o = problem.n_unknowns, self.options
-        rows, cols, indptr = upper_triangle_pattern(n)
-        P = sp.csc_matrix(((rows == cols).astype(float), rows, indptr), shape=(n, n))
+        P, identity, rows, cols = qp_structure(n)
         infinite = np.full(n, np.inf)
         qp = osqp.OSQP(algebra=default_algebra())
-        qp.setup(P, np.zeros(n), sp.identity(n, format="csc"), -infinite, infinite, verbose=False,
+        qp.setup(P, np.zeros(n), identity, -infinite, infinite, verbose=False,
                  polishing=self.polishes(problem), warm_starting=True, eps_abs=o["eps_abs"], eps_rel=o["eps_rel"],
                  max_iter=int(o["max_inner_iterations"]), eps_dual_inf=DUAL_INFEASIBILITY_TOLERANCE)
         return qp, rows, cols
