@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from planecal.models.data import TouchSet
@@ -336,15 +338,22 @@ def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_
 
 def _unshared(reads: np.ndarray, count: int) -> list[np.ndarray]:
     """Masks over ``count`` touches that cover them all, no residual row (``reads``: the touches
-    each reads) reading two touches of one mask: a greedy colouring of the touches."""
+    each reads) reading two touches of one mask: a greedy colouring of the touches (remembered:
+    the trials of a setting share their reads)."""
     if reads.shape[1] == 1:
         return [np.ones(count, dtype=bool)]
+    colour = np.array(_colouring(reads.shape, np.asarray(reads, dtype=np.int64).tobytes(), count))
+    return [colour == c for c in range(colour.max() + 1)]
+
+
+@functools.lru_cache(maxsize=64)
+def _colouring(shape: tuple, data: bytes, count: int) -> tuple[int, ...]:
     neighbours: list[set[int]] = [set() for _ in range(count)]
-    for row in reads.tolist():
+    for row in np.frombuffer(data, dtype=np.int64).reshape(shape).tolist():
         for a in row:
             neighbours[a].update(b for b in row if b != a)
-    colour = np.full(count, -1)
+    colour = [-1] * count
     for touch in range(count):
         taken = {colour[b] for b in neighbours[touch]}
         colour[touch] = next(c for c in range(count) if c not in taken)
-    return [colour == c for c in range(colour.max() + 1)]
+    return tuple(colour)
