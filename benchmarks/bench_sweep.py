@@ -8,8 +8,9 @@ seeds each): per trial the simulation alone (``simulate``, one spec at a time, a
 before) against the runner's batch of ``SEEDS_PER_TASK`` seeds (``simulate_many``; the data sets
 are checked to be identical), the rest of the preparation (problems, identifiability, bound and
 prediction), and per row the scoring of an lm result with the runner's shared kinematics passes
-(``trials.score_many`` of a task's rows together, and ``trials.score`` of a row alone) against every metric making its own passes (the scores are checked to agree
-exactly); medians of ``--repeats`` interleaved repeats.
+(``trials.score_many`` of a task's rows together, and ``trials.score`` of a row alone) against
+every metric making its own passes (the scores are checked to agree exactly); medians of
+``--repeats`` interleaved repeats.
 
 Part 2, batching: hopfield's batched solve (``solve_and_score_batch``) against one by one, on
 ``--seeds`` trials of one setting, rows checked to agree.
@@ -35,9 +36,9 @@ import numpy as np
 
 from planecal.experiments import engines as engine_module
 from planecal.experiments import metrics, runner, trials
-from planecal.experiments.tips import Tips
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import RunsFile
+from planecal.experiments.tips import Tips
 from planecal.models.simulate import simulate, simulate_many
 
 AGREEMENT = ("cost", "param_error", "position_rms", "cal_rms_after")
@@ -94,10 +95,10 @@ def stages(seeds: int, repeats: int) -> None:
     assert all(same_dataset(a, b) for a, b in zip(alone, batched)), "batched simulation differs"
     shared = [trials.score(p, r) for p, r in zip(prepared, results)]
     unshared = [score_unshared(p, r) for p, r in zip(prepared, results)]
-    assert all(a.keys() == b.keys() and all(a[k] == b[k] or a[k] != a[k] for k in a) for a, b in zip(shared, unshared))
     tasks = [slice(k, k + runner.SEEDS_PER_TASK) for k in range(0, len(plan), runner.SEEDS_PER_TASK)]
     batched_scores = [s for t in tasks for s in trials.score_many(prepared[t], results[t])]
-    assert all(a.keys() == b.keys() and all(a[k] == b[k] or a[k] != a[k] for k in a) for a, b in zip(shared, batched_scores))
+    for other in (unshared, batched_scores):
+        assert all(a.keys() == b.keys() and all(a[k] == b[k] or a[k] != a[k] for k in a) for a, b in zip(shared, other))
     times = {k: [] for k in ("simulate alone", "simulate batched", "rest of prepare", "score alone", "score batched",
                              "score unshared")}
     datasets = batched
@@ -120,8 +121,8 @@ def stages(seeds: int, repeats: int) -> None:
           f"{ms['simulate batched']:.2f} ms (ratio {ms['simulate alone'] / ms['simulate batched']:.2f}; "
           "data sets identical)")
     print(f"  rest of preparation per trial (problems, identifiability, bound, prediction) {ms['rest of prepare']:.2f} ms")
-    print(f"  scoring per row (lm): a task's rows together ({runner.SEEDS_PER_TASK} seeds) {ms['score batched']:.2f} ms, "
-          f"a row alone with shared passes {ms['score alone']:.2f} ms, each metric its own "
+    print(f"  scoring per row (lm): a task's rows together ({runner.SEEDS_PER_TASK} seeds) "
+          f"{ms['score batched']:.2f} ms, a row alone with shared passes {ms['score alone']:.2f} ms, each metric its own "
           f"{ms['score unshared']:.2f} ms (ratio {ms['score unshared'] / ms['score batched']:.2f}; scores identical)")
 
 
@@ -172,8 +173,8 @@ def engines(seeds: int, jobs: int, solvers: list[str], directory: Path, parallel
         return call
 
     real = trials.simulate_many, trials._prepared, trials.score_many
-    trials.simulate_many, trials._prepared, trials.score_many = (counted("simulation", real[0]),
-                                                            counted("rest of prepare", real[1]), counted("scoring", real[2]))
+    trials.simulate_many, trials._prepared, trials.score_many = (
+        counted("simulation", real[0]), counted("rest of prepare", real[1]), counted("scoring", real[2]))
     try:
         with engine_module.open_engine(None, 1) as engine:
             sweep("serial", engine)

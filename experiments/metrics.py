@@ -254,7 +254,7 @@ class Truth:
 
     def __init__(self, actual: Robot, touches: TouchSet):
         self.actual, self.touches = actual, touches
-        self.tips, self.J = tip_jacobian(actual, touches.q)
+        self.tips, self.J = tip_jacobian(actual, touches.readings)  # as the problems' own passes
         self.groups: dict[int, tuple] = {}  # per PlaneSet (held): they depend on robot, planes and touches only
 
     def of(self, actual: Robot, touches: TouchSet) -> "Truth":

@@ -105,7 +105,8 @@ class _Rows:
 
     def actual(self, kinematics, q, at=slice(None)):
         """``kinematics`` of the rows ``at``'s actual robots at ``q``."""
-        return kinematics(self.requests[0].actual, q, self.columns, None if self.column_of is None else self.column_of[at])
+        owner = None if self.column_of is None else self.column_of[at]
+        return kinematics(self.requests[0].actual, q, self.columns, owner)
 
     def split(self, *arrays) -> list[tuple]:
         return [tuple(a[sl] for a in arrays) for sl in self.slices]
