@@ -135,8 +135,10 @@ def held_out_line(findings: Findings) -> str:
         return f"held-out error not measured: every one of the {len(cv.folds)} cross-validation folds was {reasons}"
     if c.selection is not None and c.selection.chosen is not None:
         chosen = c.selection.held_rms[c.selection.chosen]
+        gain = c.selection.gain
         return (f"held-out RMS {format_number(c.selection.held_rms[0])} -> {format_number(chosen)} {u} "
-                f"(nominal -> chosen model, {c.selection.scheme})")
+                f"(nominal -> chosen model, {c.selection.scheme}" + (", not significant" if gain is not None and
+                                                                     not gain.significant else "") + ")")
     return (f"held-out error not measured: {c.problem.n_residuals} residuals for {c.problem.n_unknowns} unknowns "
             "are enough data to fit without choosing the model by cross-validation; --report or --folds K "
             "measures it")

@@ -8,14 +8,18 @@ unknowns it interpolates, and its solution then depends on the prior's shape, no
 strength, so one strength is enough); each is refitted without each fold and scored by the RMS distance of the held-out touches from the
 planes fitted to the training touches with the refitted robot.  The lowest wins, the nominal
 model on a tie, so the chosen model predicts held-out touches at least as well as the nominal one
-by construction.  It costs one solve per fold and fitted candidate (leave-one-out below 60
-touches), which is why it runs only for small data."""
+on those held-out touches.  So few of them estimate the gain on new configurations loosely (six
+touches of one plane can favour a fit that predicts fresh touches worse), so the selection also
+says whether the chosen model's gain over the nominal one is significant: a one-sided paired t
+test of the held-out squared distances at level GAIN_LEVEL.  It costs one solve per fold and
+fitted candidate (leave-one-out below 60 touches), which is why it runs only for small data."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import stdtrit
 
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
 from planecal.models.errors import InputError
@@ -30,6 +34,7 @@ from .metrics import plane_deviations, rms
 from .prior_fit import NoiseLevel, map_problem, noise_level, on
 
 SMALL_DATA_RATIO = 5  # fewer residuals than this per unknown: the model is large for the data
+GAIN_LEVEL = 0.05  # one-sided level of the paired t test of the chosen model's held-out gain
 
 
 def small_data(problem: Problem) -> bool:
@@ -47,13 +52,42 @@ class Selection:
     chosen: int | None
     n_held: int
     note: str
+    gain: "Gain | None" = None  # the chosen model's gain over the nominal one, where a fitted model won
 
     def describe(self, unit: str) -> str:
         if self.chosen is None:
             return f"no held-out error could be measured ({self.note}); the minimal identifiable set is fitted"
         scores = ", ".join(f"{name} {format_number(value)}" for name, value in zip(self.names, self.held_rms))
         return (f"model chosen by {self.scheme} cross-validation ({self.n_held} touches held out): held-out RMS "
-                f"{scores} {unit} -> {self.names[self.chosen]}" + (f" ({self.note})" if self.note else ""))
+                f"{scores} {unit} -> {self.names[self.chosen]}" + (f" ({self.note})" if self.note else "")
+                + (f"; {self.gain.describe()}" if self.gain is not None and not self.gain.significant else ""))
+
+
+@dataclass(frozen=True)
+class Gain:
+    """A one-sided paired t test of the held-out squared distances, nominal minus chosen, over
+    ``n`` touches: ``t`` against the GAIN_LEVEL ``threshold``."""
+
+    n: int
+    t: float
+    threshold: float
+
+    @classmethod
+    def of(cls, nominal: np.ndarray, chosen: np.ndarray) -> "Gain":
+        d = (nominal ** 2 - chosen ** 2)[~(np.isnan(nominal) | np.isnan(chosen))]
+        spread = float(np.std(d, ddof=1)) if len(d) > 1 else 0.0
+        mean = float(np.mean(d)) if len(d) else 0.0
+        t = float(mean / (spread / np.sqrt(len(d)))) if spread > 0 else (float("inf") if mean > 0 else 0.0)
+        return cls(len(d), t, float(stdtrit(max(len(d) - 1, 1), 1 - GAIN_LEVEL)))
+
+    @property
+    def significant(self) -> bool:
+        return self.t > self.threshold
+
+    def describe(self) -> str:
+        return (f"its gain over the nominal model is not significant on {self.n} held-out touches (paired t "
+                f"{format_number(self.t, 3)} < {format_number(self.threshold, 3)}, the {GAIN_LEVEL:.0%} level), so "
+                "new configurations may not share it: record more touches to confirm it")
 
 
 def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -107,4 +141,6 @@ def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
     if not fitted:
         dropped.insert(0, f"minimal identifiable set not a candidate: {minimal.n_residuals} residuals for "
                           f"{minimal.n_unknowns} unknowns")
-    return candidates[chosen][1], Selection(scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped)), noise
+    gain = Gain.of(held[0][rows], held[chosen][rows]) if chosen else None
+    return candidates[chosen][1], Selection(scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped),
+                                            gain), noise

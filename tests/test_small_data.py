@@ -162,3 +162,25 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
     code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
                      str(paths["planes.yaml"]), "--formulation", "normal-consistency", "--prior", "--noise", "0.1"])
     assert code != 0 and "--noise is a length, but normal-consistency residuals are not" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("robot, planes, touches, significant", [
+    ("ur5", 1, 6, False),  # 6 touches of one plane: the MAP fit's held-out gain is within their scatter
+    ("puma560-paper", 2, 12, True),  # 24 touches of two planes: the gain is many times its scatter
+])
+def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant(robot, planes, touches, significant):
+    from dataclasses import replace
+
+    from planecal.experiments.calibration import calibrate
+    from planecal.experiments.selection import Gain
+
+    spec = paper_spec(robot=robot, touches_per_plane=touches, seed=1)
+    ds = simulate(replace(spec, planes=(SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),) if planes == 1
+                          else spec.planes[:planes]))
+    selection = calibrate(ds.nominal, ds.planes, ds.touches).selection
+    assert selection.chosen and selection.gain.significant is significant
+    assert ("not significant" in selection.describe("mm")) is not significant
+    # the test itself: a gain well above its scatter is significant, one within it is not
+    rng = np.random.default_rng(0)
+    nominal = 2.0 + rng.normal(0.0, 0.1, 30)
+    assert Gain.of(nominal, nominal - 1.0).significant and not Gain.of(nominal, nominal + rng.normal(0, 0.5, 30)).significant
