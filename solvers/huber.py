@@ -33,7 +33,7 @@ import numpy as np
 import scipy.linalg
 
 from planecal.models.errors import InputError
-from planecal.models.numerics import mad_sigma
+from planecal.models.numerics import cholesky, cholesky_solve, mad_sigma
 from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, Step, check_positive, installed, register, relinearise
@@ -99,15 +99,19 @@ def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: 
     enter, leave = np.where(rising, to_lower, to_upper), np.where(rising, to_upper, to_lower)
     # inliers on (0, t) just after 0: strictly inside, or on the boundary and entering
     entering, leaving = (enter >= 0) & (enter <= 1), (leave > 0) & (leave <= 1)
-    times = np.concatenate([enter[entering], leave[leaving]])
-    changes = np.concatenate([v[entering] ** 2, -v[leaving] ** 2])
-    order = np.argsort(times, kind="stable")
-    times, changes = np.append(times[order], 1.0), np.append(changes[order], 0.0)
-    slope0 = float(v[np.abs(u) < threshold] @ v[np.abs(u) < threshold]) + c1
-    slopes = slope0 + np.concatenate([[0.0], np.cumsum(changes[:-1])])  # on (times[k-1], times[k])
-    steps = np.diff(np.concatenate([[0.0], times]))
+    crossings = np.concatenate([enter[entering], leave[leaving]])
+    order = np.argsort(crossings, kind="stable")
+    count = len(crossings)
+    times, changes, slopes = np.empty(count + 1), np.empty(count + 1), np.zeros(count + 1)
+    times[:count], times[count] = crossings[order], 1.0
+    changes[:count], changes[count] = np.concatenate([v[entering] ** 2, -v[leaving] ** 2])[order], 0.0
+    inside = v[np.abs(u) < threshold]
+    np.cumsum(changes[:-1], out=slopes[1:])
+    slopes += float(inside @ inside) + c1  # on (times[k-1], times[k])
+    steps = np.diff(times, prepend=0.0)
     at_times = derivative + np.cumsum(slopes * steps)
-    k = int(np.argmax(at_times >= 0)) if np.any(at_times >= 0) else len(times) - 1
+    turned = at_times >= 0
+    k = int(turned.argmax()) if turned.any() else count
     if at_times[k] < 0:
         return 1.0
     before = at_times[k - 1] if k else derivative
@@ -177,11 +181,11 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
 
 def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, str]:
     """-H^-1 g by Cholesky; where H is singular (too few inliers for the unknowns, no ridge), the
-    least-squares solution, along which the outliers' linear pieces still lower phi."""
-    try:
-        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -g), "optimal"
-    except np.linalg.LinAlgError:
+    least-squares solution, with the status SINGULAR (:func:`huber_step` judges whether it is a step)."""
+    factor = cholesky(H)
+    if factor is None:
         return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
+    return cholesky_solve(factor, -g), "optimal"
 
 
 def box_program(cp, n: int, bounded: dict):
@@ -290,7 +294,8 @@ class Huber(Solver):
                 estimate = min(threshold, HUBER_TUNING * robust_scale(r))
                 settled, threshold = estimate >= (1 - THRESHOLD_SETTLED) * threshold, estimate
             robust.append(float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x)))
-            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, self._direction(problem, state, x, threshold))
+            direction = self._direction(problem, state, x, threshold)
+            d, iterations, status = huber_step(J, r, threshold, problem.ridge, x, direction)
             inner.append(status)
             newton.append(iterations)
             if d is None:
