@@ -1,5 +1,6 @@
 """Why a calibration failed or was refused, from evidence in the data rather than a fixed table:
-joint readings in the wrong angle unit, a plane or gauge whose removal makes the rest consistent
+joint readings in the wrong angle unit, a joint's sign, order or zero that differs from the robot
+file's (each undone and refitted), a plane or gauge whose removal makes the rest consistent
 (leave-one-out refits, each judged by the plausibility gate, which also measure what the removed
 item should have said), an iteration cap reached, nothing fixing the length scale, and the hint of
 the back-end that ran.  Runs only when a result failed, so a sound fit pays nothing for it.
@@ -21,6 +22,8 @@ from planecal.models.kinematics import Robot
 from planecal.models.planes import fit_planes, touch_rows
 from planecal.solvers import Result, Solver, Status
 
+from .diagnostics import plane_residuals
+from .metrics import rms
 from .plausibility import Plausibility
 
 FULL_TURN = 2 * np.pi
@@ -31,6 +34,7 @@ UNIT_SLIPS = {"mm": {1e-3: "metres instead of mm?", 1e-2: "decimetres instead of
               "m": {1e3: "millimetres instead of m?", 1e2: "centimetres instead of m?", 0.1: "a digit too few?",
                     10.0: "a digit too many?"}}
 MIN_ANGLE_DEGREES = 2 * np.pi  # readings of a deg robot all within this many degrees are radians
+MAX_SLIP_REFITS = 3  # joint-convention slips refitted, the best by the nominal robot's coplanarity
 
 
 @dataclass(frozen=True)
@@ -165,6 +169,64 @@ def _candidates(planes: PlaneSet, touches: TouchSet):
         yield replace(planes, gauges=others), kept, measure
 
 
+def _convention_slips(robot: Robot, touches: TouchSet):
+    """(touches with one joint-convention slip undone, what it was, what to do) for each joint's
+    sign, each pair of same-type columns in the other order, and each revolute joint's zero a
+    quarter or half turn off: what a recorder or export commonly gets wrong (ROS joint_states, for
+    one, lists joints in alphabetical order)."""
+    names, q, source = robot.columns, touches.q, touches.source
+    n, prismatic = robot.n_joints, robot.is_prismatic
+
+    def changed(column_values):
+        fixed = q.copy()
+        for j, values in column_values.items():
+            fixed[:, j] = values
+        return TouchSet(touches.labels, fixed, source, touches.lines)
+
+    for j in range(n):
+        yield (changed({j: -q[:, j]}), f"with joint {names[j]}'s readings negated the touches calibrate plausibly: "
+               "its sign convention differs from the robot file's",
+               f"negate column {names[j]} of {source}, or reverse that joint's direction in the robot file")
+    for i in range(n):
+        for j in range(i + 1, n):
+            if prismatic[i] == prismatic[j]:
+                yield (changed({i: q[:, j], j: q[:, i]}), f"with columns {names[i]} and {names[j]} exchanged the "
+                       "touches calibrate plausibly", f"swap columns {names[i]} and {names[j]} of {source} (check "
+                       "the joint order the recorder writes)")
+    for j in np.flatnonzero(~prismatic):
+        for turn in (0.5, -0.5, 1.0):
+            degrees = format_number(180 * turn)
+            yield (changed({j: q[:, j] + np.pi * turn}), f"with {degrees} degrees added to joint {names[j]}'s "
+                   "readings the touches calibrate plausibly: its zero differs from the robot file's",
+                   f"add {degrees} degrees to column {names[j]} of {source}, or to that joint's theta in the robot "
+                   "file")
+
+
+def joint_conventions(robot: Robot, planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | None:
+    """One joint-convention slip (:func:`_convention_slips`) whose undoing makes the refit pass the
+    gate.  Screened by the nominal robot's coplanarity (every plane free): a slip moves tips by
+    the reach, nominal errors by millimetres, so only slips whose undoing halves the nominal
+    residual at least are refitted, the best MAX_SLIP_REFITS of them."""
+    free = PlaneSet({label: PlaneSpec(label) for label in touches.plane_labels})
+
+    def nominal_rms(t: TouchSet) -> float:
+        return rms(plane_residuals(robot, free, t))
+
+    now = nominal_rms(touches)
+    screened = sorted((nominal_rms(t), k, t, evidence, fix)
+                      for k, (t, evidence, fix) in enumerate(_convention_slips(robot, touches)))
+    for residual, _, fixed, evidence, fix in screened[:MAX_SLIP_REFITS]:
+        if residual > now / 2:
+            break
+        try:
+            result, plausibility = refit(planes, fixed)
+        except PlanecalError:
+            continue
+        if result.ok and plausibility is not None and plausibility.passed:
+            return Cause(evidence, fix)
+    return None
+
+
 def leave_one_out(planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | None:
     """The first gauge, known offset, known normal or plane whose removal makes the refit pass the
     plausibility gate, with what the refit measured for it; None where no single one does."""
@@ -187,7 +249,9 @@ def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str
               scale_reference(planes, formulation, result, free)]
     if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
         planes = replace(planes, planes={label: PlaneSpec(label) for label in touches.plane_labels}, gauges=[])
-    causes.append(leave_one_out(planes, touches, refit) if causes[0] is None else None)
+    if causes[0] is None:
+        causes.append(joint_conventions(robot, planes, touches, refit))
+        causes.append(leave_one_out(planes, touches, refit) if causes[-1] is None else None)
     if not result.ok and solver.failure_hint:
         causes.append(Cause(f"{solver.name} ended {result.status.value}", solver.failure_hint))
     return [c for c in causes if c is not None]

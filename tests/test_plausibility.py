@@ -323,3 +323,16 @@ def test_a_collapse_is_blamed_on_the_scale_only_where_nothing_holds_it():
     assert "no gauge and no known offset" in str(scale_reference(ds.planes, "point-to-plane", collapsed, "all"))
     assert "uses no gauge" in str(scale_reference(ds.planes, "normal-consistency", collapsed, ["a2", "d3"]))
     assert scale_reference(ds.planes, "point-to-plane", replace(collapsed, status=Status.CONVERGED), "all") is None
+
+
+def test_joint_columns_in_another_order_are_named(puma, tmp_path, capsys):
+    """The recorder wrote q2 and q3 in each other's place: the diagnosis undoes each common joint
+    convention slip (sign, order, a quarter-turn zero) that the nominal robot's coplanarity favours,
+    and names the one whose refit passes the gate."""
+    def exchange(rows):
+        for row in rows:
+            row[2], row[3] = row[3], row[2]
+
+    code, _, err, out = calibrate(puma, tmp_path, capsys, set_touches(exchange))
+    refused(code, err, out, "with columns q2 and q3 exchanged the touches calibrate plausibly",
+            "swap columns q2 and q3 of")
