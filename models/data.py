@@ -56,7 +56,8 @@ class PlaneSet:
 
 @dataclass(frozen=True)
 class TouchSet:
-    """Joint readings (m, n) in radians and the plane label of each touch, in recording order."""
+    """Joint readings (m, n) in radians (read-only: :attr:`readings` carries their cos and sin) and
+    the plane label of each touch, in recording order."""
 
     labels: np.ndarray
     q: np.ndarray

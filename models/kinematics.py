@@ -192,9 +192,10 @@ def make_robot(name, convention, links, tool=None, joint_limits=None, length_uni
 # ----------------------------------------------------------------------------------------------
 # numpy: the chain of elementary steps (models/chain.py), in passes of FAST_CHUNK configurations.
 
-# touches per block of the callers' chunked factors (models/spec.py): a block's tip Jacobian
-# (n_params x 3 x CHUNK doubles, 6 MB at 30 parameters) and its rows stay in cache (16384, twice
-# that, made the factor passes ~25 % slower on the 2-core machine; 4096 no faster than 8192)
+# touches per block of the callers' chunked passes (models/spec.py): a block's tip Jacobian
+# (n_params x 3 x CHUNK doubles, 6 MB at 30 parameters, where a caller takes it whole) and its
+# rows stay in cache (16384 made the factor passes ~25 % slower on the 2-core machine, 4096 was
+# no faster than 8192)
 CHUNK = 8192
 
 
