@@ -5,8 +5,8 @@ the per-touch figures' data sets overlap the trials, and drawing overlaps writin
 import torch; the figures are drawn there by :func:`.plots.write_figures` when :meth:`FigureJob.draw`
 is given the rows, exactly as in this process (the same code on the same rows: the same files).
 Where fork is not available, or the process was lost, the figures are drawn here instead.  The
-forked process ignores Ctrl-C (the run's own process handles it and ends the job) and ends with
-its parent.
+warnings drawing raised are raised again here; the forked process ignores Ctrl-C (the run's own
+process handles it and ends the job) and ends with its parent.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import multiprocessing
 import os
 import signal
 import threading
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -39,10 +40,15 @@ def _prepare(config: Config) -> None:
     _prepared.update(plots.figure_datasets(config))
 
 
-def _draw(frame: pd.DataFrame, config: Config, out) -> list[Path]:
+def _draw(frame: pd.DataFrame, config: Config, out) -> tuple[list[Path], list[tuple]]:
+    """The figures' paths and the warnings drawing them raised (to be raised again in the run's
+    process, which shows them with its own once the command succeeds)."""
     from . import plots
 
-    return plots.write_figures(frame, config, out, _prepared)
+    with warnings.catch_warnings(record=True) as raised:
+        warnings.simplefilter("default")
+        paths = plots.write_figures(frame, config, out, _prepared)
+    return paths, [(str(w.message), w.category, w.filename, w.lineno) for w in raised]
 
 
 class FigureJob:
@@ -67,12 +73,16 @@ class FigureJob:
     def paths(self) -> list[Path]:
         """The figures' paths once drawn (here, if there is no forked process or it was lost); an
         error drawing them raised is raised here."""
+        drawn = None
         if self.drawing is not None:
             try:
-                return self.drawing.result()
+                drawn = self.drawing.result()
             except BrokenProcessPool:
                 pass
-        return _draw(*self.inputs)
+        paths, raised = drawn or _draw(*self.inputs)
+        for message, category, filename, lineno in raised:
+            warnings.warn_explicit(message, category, filename, lineno)
+        return paths
 
     def close(self) -> None:
         if self.pool is not None:

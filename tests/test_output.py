@@ -234,3 +234,30 @@ def test_figures_drawn_in_the_forked_process_are_those_drawn_here(tmp_path, monk
         job.draw(RunsFile(tmp_path / "forked" / "runs.csv").frame(), tmp_path / "lost")
         assert [p.name for p in job.paths()] == ["fig3.png"]
     assert (tmp_path / "lost" / "figures" / "fig3.png").read_bytes() == forked[0]["fig3.png"]
+
+
+def test_warnings_raised_drawing_in_the_forked_process_reach_the_run(tmp_path, monkeypatch):
+    """cli.main holds a command's warnings back and shows them once it succeeds: those raised in
+    the figure job's process come back with the figures."""
+    import warnings
+
+    from planecal.experiments import figure_job, plots
+    from planecal.experiments.config import load_config
+    from planecal.experiments.runs import RunsFile
+
+    (tmp_path / "fig3.toml").write_text(FIG3)
+    assert cli.main(["run", str(tmp_path / "fig3.toml"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    frame = RunsFile(tmp_path / "out" / "runs.csv").frame()
+    drawn = plots.write_figures
+
+    def warning_figures(*args):
+        warnings.warn("a warning while drawing", UserWarning)
+        return drawn(*args)
+
+    monkeypatch.setattr(plots, "write_figures", warning_figures)  # before the fork: the child has it
+    config = load_config(tmp_path / "fig3.toml")
+    with warnings.catch_warnings(record=True) as held, figure_job.FigureJob(config) as job:
+        warnings.simplefilter("default")
+        job.draw(frame, tmp_path / "again")
+        assert [p.name for p in job.paths()] == ["fig3.png"]
+    assert [str(w.message) for w in held] == ["a warning while drawing"]
