@@ -10,6 +10,7 @@ runs and ``--jobs`` pools stay on this machine, and ``--scheduler local`` listen
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import importlib.util
@@ -37,6 +38,7 @@ DASK_FIX = 'pip install -e ".[dask]"'
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
 QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
 PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
+WORKER_BACKLOG = 2  # tasks handed to each pool worker at a time: one running, one ready to start
 
 
 @dataclass
@@ -140,28 +142,53 @@ def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
 
 
 def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
-    """Each task in a worker process, which sends its rows back through a queue as they complete
-    (:func:`.trials.task_parts`), so this process saves them before the task ends."""
+    """Each task in one of ``jobs - 1`` worker processes or in this one.  The workers are handed
+    tasks from the front of the queue, WORKER_BACKLOG each at a time (the first hand-out leaving
+    one), and this process takes them from the back: a spawned worker imports planecal and the back-ends first (about 2 s with
+    torch), so this process, whose imports are done, works from the start and the run keeps
+    ``jobs`` cores busy to the end.  A worker sends its rows back through a queue as they complete
+    (:func:`.trials.task_parts`), so this process saves them before the task ends, between its own
+    task's back-ends at the latest."""
     if len(tasks) <= 1:  # no parallelism to gain: spare the processes' start
         yield from _serial_results(tasks)
         return
     context = multiprocessing.get_context("spawn")
-    parts = context.Queue()
+    parts, workers = context.Queue(), jobs - 1
     with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=jobs, mp_context=context, initializer=_pool_worker, initargs=(parts, os.getpid())) as pool:
-        futures = {pool.submit(_stream_task, task) for task in tasks}
-        sent = received = 0  # rows the finished tasks sent, rows taken off the queue
-        try:
-            while futures or received < sent:
+            max_workers=workers, mp_context=context, initializer=_pool_worker,
+            initargs=(parts, os.getpid())) as pool:
+        waiting, futures = collections.deque(tasks), set()
+        counts = {"sent": 0, "received": 0}  # rows the finished tasks sent, rows taken off the queue
+
+        def arrived(block: bool) -> Iterator[list[dict]]:
+            """The parts on the queue (waiting up to QUEUE_POLL_S for the first where ``block``),
+            then the finished tasks' row counts (a worker's crash is raised here) and the workers'
+            backlog topped up."""
+            while True:
                 try:
-                    part = parts.get(timeout=QUEUE_POLL_S)
+                    part = parts.get(timeout=QUEUE_POLL_S) if block else parts.get_nowait()
                 except queue.Empty:
-                    finished = {f for f in futures if f.done()}
-                    sent += sum(f.result() for f in finished)  # a worker's crash is raised here
-                    futures -= finished
-                    continue
-                received += len(part)
+                    break
+                counts["received"] += len(part)
+                block = False
                 yield part
+            finished = {f for f in futures if f.done()}
+            counts["sent"] += sum(f.result() for f in finished)
+            futures.difference_update(finished)
+            while len(waiting) > kept and len(futures) < WORKER_BACKLOG * workers:
+                futures.add(pool.submit(_stream_task, waiting.popleft()))
+
+        try:
+            kept = 1  # the first hand-out leaves this process a task
+            yield from arrived(False)
+            kept = 0
+            while waiting or futures or counts["received"] < counts["sent"]:
+                if not waiting:
+                    yield from arrived(True)
+                    continue
+                for part in task_parts(waiting.pop()):
+                    yield part
+                    yield from arrived(False)
         finally:
             for future in futures:
                 future.cancel()

@@ -189,3 +189,16 @@ def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, mon
         with RowWriter(store) as writer:
             writer.put([row | {"row_id": "lost"}])
     assert len(store.rows()) == 20
+
+
+def test_a_process_pool_run_works_in_this_process_too(tmp_path, monkeypatch):
+    """--jobs N runs N - 1 workers and takes tasks from the back of the queue itself while they
+    start (a spawned worker imports planecal and the back-ends first), with every row once."""
+    from planecal.experiments import engines, runner
+
+    tasks = runner.plan_tasks(tuple(load_config(write_config(tmp_path, seeds=4)).trials()), 2, batch_size=1)
+    here, real = [], engines.task_parts
+    monkeypatch.setattr(engines, "task_parts", lambda task: here.append(task) or real(task))
+    rows = [row for part in engines._pool_results(tasks, 2) for row in part]
+    assert 1 <= len(here) < len(tasks) and here[0] is tasks[-1]  # the worker got the front of the queue
+    assert sorted(r["row_id"] for r in rows) == sorted(r["row_id"] for t in tasks for p in real(t) for r in p)
