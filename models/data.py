@@ -65,9 +65,11 @@ class TouchSet:
     lines: np.ndarray | None = None
 
     def __post_init__(self):
-        readonly = np.asarray(self.q).view()  # so the trig of :attr:`readings` stays theirs
-        readonly.flags.writeable = False
-        object.__setattr__(self, "q", readonly)
+        # the set's own read-only copy, so that the trig of :attr:`readings` stays the readings'
+        # even where the caller goes on to change the array it gave (a view would follow it)
+        own = np.array(self.q, dtype=float)
+        own.flags.writeable = False
+        object.__setattr__(self, "q", own)
 
     def __len__(self) -> int:
         return len(self.labels)

@@ -151,6 +151,10 @@ def test_carried_trig_gives_the_same_bits_through_chunks(convention, tool_size, 
     np.testing.assert_array_equal(tip_jacobian(robot, part.readings)[1], tip_jacobian(robot, q[index])[1])
     with pytest.raises(ValueError):
         touches.q[0, 0] = 1.0  # read-only: the trig it carries stays its own
+    before = forward_kinematics(robot, touches.readings)
+    q[:] += 0.5  # the caller reuses the array it gave: the set holds its own copy
+    np.testing.assert_array_equal(forward_kinematics(robot, touches.readings), before)
+    np.testing.assert_array_equal(touches.q + 0.5, q)
 
 
 @pytest.mark.parametrize("convention, tool_size, with_base", STRUCTURES)
