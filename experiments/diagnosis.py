@@ -118,7 +118,7 @@ def scale_reference(planes: PlaneSet, formulation: str, result: Result, free) ->
     if formulation == "normal-consistency":
         return Cause("the normal-consistency formulation uses no gauge or known offset, so nothing fixes the length "
                      "scale", "use --formulation point-to-plane with a gauge, or keep the default --free auto")
-    if not planes.gauges and all(spec.offset is None for spec in planes.planes.values()):
+    if not planes.sets_scale:
         return Cause("the planes file has no gauge and no known offset, so nothing fixes the length scale",
                      "add a gauge between two parallel planes (`gauges:` in the planes file) or a known plane "
                      "offset, or keep the default --free auto, which holds a scale reference at nominal")
@@ -169,35 +169,37 @@ def _candidates(planes: PlaneSet, touches: TouchSet):
         yield replace(planes, gauges=others), kept, measure
 
 
-def _convention_slips(robot: Robot, touches: TouchSet):
-    """(touches with one joint-convention slip undone, what it was, what to do) for each joint's
-    sign, each pair of same-type columns in the other order, and each revolute joint's zero a
-    quarter or half turn off: what a recorder or export commonly gets wrong (ROS joint_states, for
-    one, lists joints in alphabetical order)."""
-    names, q, source = robot.columns, touches.q, touches.source
-    n, prismatic = robot.n_joints, robot.is_prismatic
+def _with_columns(q: np.ndarray, columns: dict[int, np.ndarray]) -> np.ndarray:
+    fixed = q.copy()
+    for j, values in columns.items():
+        fixed[:, j] = values
+    return fixed
 
-    def changed(column_values):
-        fixed = q.copy()
-        for j, values in column_values.items():
-            fixed[:, j] = values
-        return TouchSet(touches.labels, fixed, source, touches.lines)
 
+def _convention_slips(robot: Robot, source: str):
+    """(how to undo one joint-convention slip in readings q, what it was, what to do) for each
+    joint's sign, each pair of same-type columns in the other order, and each revolute joint's
+    zero a quarter or half turn off: what a recorder or export commonly gets wrong (ROS
+    joint_states, for one, lists joints in alphabetical order)."""
+    names, n, prismatic = robot.columns, robot.n_joints, robot.is_prismatic
     for j in range(n):
-        yield (changed({j: -q[:, j]}), f"with joint {names[j]}'s readings negated the touches calibrate plausibly: "
-               "its sign convention differs from the robot file's",
+        yield (lambda q, j=j: _with_columns(q, {j: -q[:, j]}),
+               f"with joint {names[j]}'s readings negated the touches calibrate plausibly: its sign convention "
+               "differs from the robot file's",
                f"negate column {names[j]} of {source}, or reverse that joint's direction in the robot file")
     for i in range(n):
         for j in range(i + 1, n):
             if prismatic[i] == prismatic[j]:
-                yield (changed({i: q[:, j], j: q[:, i]}), f"with columns {names[i]} and {names[j]} exchanged the "
-                       "touches calibrate plausibly", f"swap columns {names[i]} and {names[j]} of {source} (check "
-                       "the joint order the recorder writes)")
+                yield (lambda q, i=i, j=j: _with_columns(q, {i: q[:, j], j: q[:, i]}),
+                       f"with columns {names[i]} and {names[j]} exchanged the touches calibrate plausibly",
+                       f"swap columns {names[i]} and {names[j]} of {source} (check the joint order the recorder "
+                       "writes)")
     for j in np.flatnonzero(~prismatic):
         for turn in (0.5, -0.5, 1.0):
             degrees = format_number(180 * turn)
-            yield (changed({j: q[:, j] + np.pi * turn}), f"with {degrees} degrees added to joint {names[j]}'s "
-                   "readings the touches calibrate plausibly: its zero differs from the robot file's",
+            yield (lambda q, j=j, turn=turn: _with_columns(q, {j: q[:, j] + np.pi * turn}),
+                   f"with {degrees} degrees added to joint {names[j]}'s readings the touches calibrate plausibly: "
+                   "its zero differs from the robot file's",
                    f"add {degrees} degrees to column {names[j]} of {source}, or to that joint's theta in the robot "
                    "file")
 
@@ -206,20 +208,24 @@ def joint_conventions(robot: Robot, planes: PlaneSet, touches: TouchSet, refit: 
     """One joint-convention slip (:func:`_convention_slips`) whose undoing makes the refit pass the
     gate.  Screened by the nominal robot's coplanarity (every plane free): a slip moves tips by
     the reach, nominal errors by millimetres, so only slips whose undoing halves the nominal
-    residual at least are refitted, the best MAX_SLIP_REFITS of them."""
-    free = PlaneSet({label: PlaneSpec(label) for label in touches.plane_labels})
+    residual at least are refitted, the best MAX_SLIP_REFITS of them.  Each undone copy of the
+    readings is made when it is scored or refitted, never all at once."""
+    free = PlaneSet.unposed(touches.plane_labels, touches.source)
+
+    def undone(undo) -> TouchSet:
+        return TouchSet(touches.labels, undo(touches.q), touches.source, touches.lines)
 
     def nominal_rms(t: TouchSet) -> float:
         return rms(plane_residuals(robot, free, t))
 
     now = nominal_rms(touches)
-    screened = sorted((nominal_rms(t), k, t, evidence, fix)
-                      for k, (t, evidence, fix) in enumerate(_convention_slips(robot, touches)))
-    for residual, _, fixed, evidence, fix in screened[:MAX_SLIP_REFITS]:
+    screened = sorted((nominal_rms(undone(undo)), k, undo, evidence, fix)
+                      for k, (undo, evidence, fix) in enumerate(_convention_slips(robot, touches.source)))
+    for residual, _, undo, evidence, fix in screened[:MAX_SLIP_REFITS]:
         if residual > now / 2:
             break
         try:
-            result, plausibility = refit(planes, fixed)
+            result, plausibility = refit(planes, undone(undo))
         except PlanecalError:
             continue
         if result.ok and plausibility is not None and plausibility.passed:
@@ -248,7 +254,7 @@ def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str
     causes = [joint_units(robot, touches), iteration_cap(solver, result),
               scale_reference(planes, formulation, result, free)]
     if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
-        planes = replace(planes, planes={label: PlaneSpec(label) for label in touches.plane_labels}, gauges=[])
+        planes = PlaneSet.unposed(touches.plane_labels, planes.source)
     if causes[0] is None:
         causes.append(joint_conventions(robot, planes, touches, refit))
         causes.append(leave_one_out(planes, touches, refit) if causes[-1] is None else None)

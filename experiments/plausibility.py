@@ -193,7 +193,8 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
             break
         judged = (sub, result_residuals(sub, result), sub.touches.labels, flagged, result.x)
         every = (problem.residual(result.x) if problem.formulation_rule.whitened  # in each touch's own sigma
-                 else plane_deviations(result.robot, touches, fit_planes(result.robot, problem.judged_planes, sub.touches)))
+                 else plane_deviations(result.robot, touches,
+                                       fit_planes(result.robot, problem.judged_planes, sub.touches)))
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
             break
@@ -237,9 +238,7 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
 
 def _sets_scale(problem: Problem) -> bool:
     """Whether the planes file gives the fit a length: a gauge or a known offset it uses."""
-    planes = problem.planes
-    return problem.formulation_rule.uses_plane_poses and (
-        bool(planes.gauges) or any(spec.offset is not None for spec in planes.planes.values()))
+    return problem.formulation_rule.uses_plane_poses and problem.planes.sets_scale
 
 
 def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float) -> tuple[list[Finding], float]:

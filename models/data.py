@@ -53,6 +53,16 @@ class PlaneSet:
     def labels(self) -> list[str]:
         return list(self.planes)
 
+    @classmethod
+    def unposed(cls, labels, source: str = "the planes file") -> "PlaneSet":
+        """The planes ``labels`` with nothing known of them: every normal and offset to be fitted."""
+        return cls({label: PlaneSpec(label) for label in labels}, source=source)
+
+    @property
+    def sets_scale(self) -> bool:
+        """Whether the file gives a fit a length: a gauge or a known offset."""
+        return bool(self.gauges) or any(spec.offset is not None for spec in self.planes.values())
+
 
 @dataclass(frozen=True)
 class TouchSet:

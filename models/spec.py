@@ -17,7 +17,7 @@ import functools
 
 import numpy as np
 
-from .data import PlaneSet, PlaneSpec, TouchSet
+from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .factor import Factor, FactorBuilder, factor_of
 from .formulations import NUMPY_XP, contract_along, formulation_class
@@ -198,7 +198,7 @@ class Problem:
         and scale it cannot see do not count as misfit."""
         if self.formulation_rule.uses_plane_poses:
             return self.planes
-        return PlaneSet({label: PlaneSpec(label) for label in self.touches.plane_labels}, source=self.planes.source)
+        return PlaneSet.unposed(self.touches.plane_labels, self.planes.source)
 
     def length_direction(self, x=None) -> np.ndarray:
         """The uniform length-scaling direction in x-space (every length and unknown offset grows
