@@ -98,9 +98,6 @@ class Result:
     cost: float
     history: list[float] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
-    # (at x, at the start) of the objective the back-end minimises where it is not the shared
-    # squared cost (huber's): what the divergence check compares
-    objective: tuple[float, float] | None = None
 
     @property
     def ok(self) -> bool:
@@ -211,15 +208,16 @@ def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, s
     status, message = outcome.status, outcome.message
     if costs is None:
         costs = (problem.cost(x) if np.all(np.isfinite(x)) else float("nan"), problem.start_cost)
-    cost, start_cost = costs
+    cost = costs[0]
+    # divergence is judged on the objective the back-end minimises: the shared cost, or its own
+    judged, (end, begin) = ("robust objective", outcome.objective) if outcome.objective else ("cost", costs)
     if not np.isfinite(cost):
         status, message = Status.NUMERICAL_ERROR, f"non-finite result ({message})"
     elif problem.length_ratio(x) < 1 - SHRINK_LIMIT:
         status, message = Status.COLLAPSED, (f"link lengths collapsed to {problem.length_ratio(x):.2g} of "
                                              f"nominal: shrinking the robot lowered the residual ({message})")
-    elif (outcome.objective or costs)[0] > (outcome.objective or costs)[1] * (1 + 1e-9):
-        what, (end, start) = ("robust objective", outcome.objective) if outcome.objective else ("cost", costs)
-        status, message = Status.DIVERGED, f"{what} rose from {start:.3g} to {end:.3g} ({message})"
+    elif end > begin * (1 + 1e-9):
+        status, message = Status.DIVERGED, f"{judged} rose from {begin:.3g} to {end:.3g} ({message})"
     robot = problem.robot_at(x) if np.all(np.isfinite(x)) else problem.robot
     return Result(solver, x, robot, status, message, outcome.iterations, setup_time, solve_time, cost,
                   list(outcome.history), dict(outcome.info))
