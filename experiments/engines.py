@@ -144,11 +144,11 @@ def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
 def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
     """Each task in one of ``jobs - 1`` worker processes or in this one.  The workers are handed
     tasks from the front of the queue, WORKER_BACKLOG each at a time (the first hand-out leaving
-    one), and this process takes them from the back: a spawned worker imports planecal and the back-ends first (about 2 s with
-    torch), so this process, whose imports are done, works from the start and the run keeps
-    ``jobs`` cores busy to the end.  A worker sends its rows back through a queue as they complete
-    (:func:`.trials.task_parts`), so this process saves them before the task ends, between its own
-    task's back-ends at the latest."""
+    one), and this process takes them from the back: a spawned worker imports planecal and the
+    back-ends first (about 2 s with torch), so this process, whose imports are done, works from
+    the start and the run keeps ``jobs`` cores busy to the end.  A worker sends its rows back
+    through a queue as they complete (:func:`.trials.task_parts`), so this process saves them
+    before the task ends, between its own task's back-ends at the latest."""
     if len(tasks) <= 1:  # no parallelism to gain: spare the processes' start
         yield from _serial_results(tasks)
         return
@@ -158,31 +158,32 @@ def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
             max_workers=workers, mp_context=context, initializer=_pool_worker,
             initargs=(parts, os.getpid())) as pool:
         waiting, futures = collections.deque(tasks), set()
-        counts = {"sent": 0, "received": 0}  # rows the finished tasks sent, rows taken off the queue
+        sent = received = 0  # rows the finished tasks sent, rows taken off the queue
+        kept = 1  # tasks a hand-out leaves this process: one until it has taken its first
 
         def arrived(block: bool) -> Iterator[list[dict]]:
             """The parts on the queue (waiting up to QUEUE_POLL_S for the first where ``block``),
             then the finished tasks' row counts (a worker's crash is raised here) and the workers'
             backlog topped up."""
+            nonlocal sent, received
             while True:
                 try:
                     part = parts.get(timeout=QUEUE_POLL_S) if block else parts.get_nowait()
                 except queue.Empty:
                     break
-                counts["received"] += len(part)
+                received += len(part)
                 block = False
                 yield part
             finished = {f for f in futures if f.done()}
-            counts["sent"] += sum(f.result() for f in finished)
+            sent += sum(f.result() for f in finished)
             futures.difference_update(finished)
             while len(waiting) > kept and len(futures) < WORKER_BACKLOG * workers:
                 futures.add(pool.submit(_stream_task, waiting.popleft()))
 
         try:
-            kept = 1  # the first hand-out leaves this process a task
             yield from arrived(False)
             kept = 0
-            while waiting or futures or counts["received"] < counts["sent"]:
+            while waiting or futures or received < sent:
                 if not waiting:
                     yield from arrived(True)
                     continue
