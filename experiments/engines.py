@@ -10,7 +10,6 @@ runs and ``--jobs`` pools stay on this machine, and ``--scheduler local`` listen
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import functools
 import importlib.util
@@ -20,6 +19,7 @@ import os
 import queue
 import re
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -35,10 +35,14 @@ from .trials import Task, run_task, task_parts
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
 DASK_FIX = 'pip install -e ".[dask]"'
+# Dask's nannies set glibc's malloc trim threshold in their workers by default, which turns off
+# glibc's dynamic mmap threshold: every array over 128 KiB is then mapped and unmapped afresh, and
+# the page faults made a paper task 20 % slower (1.72 s -> 2.05-2.13 s per 50 trials).  A
+# LocalCluster lives for one run, so its workers keep glibc's own behaviour.
+DASK_MALLOC_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
 QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
 PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
-WORKER_BACKLOG = 2  # tasks handed to each pool worker at a time: one running, one ready to start
 
 
 @dataclass
@@ -68,10 +72,13 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
         return
     distributed = import_distributed()
     if scheduler == "local":
+        from dask import config as dask_config
+
         workers = jobs or os.cpu_count() or 1
         # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
         loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-        with _sigint_handled_by(signal.SIG_IGN):  # by the cluster's processes: Ctrl-C stops this one only
+        with _sigint_handled_by(signal.SIG_IGN), dask_config.set({DASK_MALLOC_TRIM: None}):
+            # SIG_IGN by the cluster's processes: Ctrl-C stops this one only
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", protocol="tcp", scheduler_kwargs=loopback,
                                                silence_logs=logging.ERROR)  # not the warnings of a cancelled task
@@ -141,55 +148,41 @@ def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
         yield from task_parts(task)
 
 
+def _start_method(tasks: Sequence[Task]) -> str:
+    """``fork`` on Linux where every trial runs on the CPU: a forked worker starts with planecal
+    imported (a spawned one imports it and the back-ends first, about 2 s with torch).  ``spawn``
+    elsewhere: macOS's system libraries are not safe to use after a fork, and CUDA cannot be used
+    in a process forked from one that has touched it."""
+    on_cpu = all(trial.device in (None, "cpu") for task in tasks for trial in task)
+    return "fork" if sys.platform.startswith("linux") and on_cpu else "spawn"
+
+
 def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
-    """Each task in one of ``jobs - 1`` worker processes or in this one.  The workers are handed
-    tasks from the front of the queue, WORKER_BACKLOG each at a time (the first hand-out leaving
-    one), and this process takes them from the back: a spawned worker imports planecal and the
-    back-ends first (about 2 s with torch), so this process, whose imports are done, works from
-    the start and the run keeps ``jobs`` cores busy to the end.  A worker sends its rows back
-    through a queue as they complete (:func:`.trials.task_parts`), so this process saves them
-    before the task ends, between its own task's back-ends at the latest."""
+    """Each task in one of ``jobs`` worker processes (:func:`_start_method`), which take the next
+    task from one shared queue as they finish theirs, so none idles while another has a task
+    waiting.  A worker sends its rows back through a queue as they complete
+    (:func:`.trials.task_parts`), so this process saves them before the task ends."""
     if len(tasks) <= 1:  # no parallelism to gain: spare the processes' start
         yield from _serial_results(tasks)
         return
-    context = multiprocessing.get_context("spawn")
-    parts, workers = context.Queue(), jobs - 1
+    context = multiprocessing.get_context(_start_method(tasks))
+    parts = context.Queue()
     with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=workers, mp_context=context, initializer=_pool_worker,
+            max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_pool_worker,
             initargs=(parts, os.getpid())) as pool:
-        waiting, futures = collections.deque(tasks), set()
+        futures = {pool.submit(_stream_task, task) for task in tasks}
         sent = received = 0  # rows the finished tasks sent, rows taken off the queue
-        kept = 1  # tasks a hand-out leaves this process: one until it has taken its first
-
-        def arrived(block: bool) -> Iterator[list[dict]]:
-            """The parts on the queue (waiting up to QUEUE_POLL_S for the first where ``block``),
-            then the finished tasks' row counts (a worker's crash is raised here) and the workers'
-            backlog topped up."""
-            nonlocal sent, received
-            while True:
-                try:
-                    part = parts.get(timeout=QUEUE_POLL_S) if block else parts.get_nowait()
-                except queue.Empty:
-                    break
-                received += len(part)
-                block = False
-                yield part
-            finished = {f for f in futures if f.done()}
-            sent += sum(f.result() for f in finished)
-            futures.difference_update(finished)
-            while len(waiting) > kept and len(futures) < WORKER_BACKLOG * workers:
-                futures.add(pool.submit(_stream_task, waiting.popleft()))
-
         try:
-            yield from arrived(False)
-            kept = 0
-            while waiting or futures or received < sent:
-                if not waiting:
-                    yield from arrived(True)
+            while futures or received < sent:
+                try:
+                    part = parts.get(timeout=QUEUE_POLL_S)
+                except queue.Empty:
+                    finished = {f for f in futures if f.done()}
+                    sent += sum(f.result() for f in finished)  # a worker's crash is raised here
+                    futures.difference_update(finished)
                     continue
-                for part in task_parts(waiting.pop()):
-                    yield part
-                    yield from arrived(False)
+                received += len(part)
+                yield part
         finally:
             for future in futures:
                 future.cancel()

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -155,14 +156,16 @@ def test_tls_options_build_dask_security_and_are_checked(tmp_path):
             dask_security(*args)
 
 
-def test_ctrl_c_of_a_local_cluster_run_is_one_quiet_line(tmp_path):
-    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the cluster's processes
-    must not each print a traceback."""
-    pytest.importorskip("distributed")
+@pytest.mark.parametrize("engine", [["--jobs", "2"], ["--scheduler", "local", "--jobs", "2"]], ids=["pool", "dask"])
+def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the pool's workers or
+    the cluster's processes must not each print a traceback, nor keep the run going."""
+    if "--scheduler" in engine:
+        pytest.importorskip("distributed")
     config, out = write_config(tmp_path, seeds=30), tmp_path / "out"
     store = RunsFile(out / "runs.csv")
     proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
-                             "--no-progress", "--scheduler", "local", "--jobs", "2"], stdout=subprocess.DEVNULL,
+                             "--no-progress", *engine], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 120
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
@@ -191,14 +194,19 @@ def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, mon
     assert len(store.rows()) == 20
 
 
-def test_a_process_pool_run_works_in_this_process_too(tmp_path, monkeypatch):
-    """--jobs N runs N - 1 workers and takes tasks from the back of the queue itself while they
-    start (a spawned worker imports planecal and the back-ends first), with every row once."""
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers are forked on Linux only")
+def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cuda(tmp_path, monkeypatch):
+    """On Linux, --jobs N forks N workers for CPU trials: they start with this process's modules
+    (here a patched task runner, which a spawned worker would not have); every row comes back
+    once, computed in the workers.  CUDA trials get spawned workers."""
     from planecal.experiments import engines, runner
 
     tasks = runner.plan_tasks(tuple(load_config(write_config(tmp_path, seeds=4)).trials()), 2, batch_size=1)
-    here, real = [], engines.task_parts
-    monkeypatch.setattr(engines, "task_parts", lambda task: here.append(task) or real(task))
+    real = engines.task_parts
+    monkeypatch.setattr(engines, "task_parts", lambda task: (
+        [row | {"pid": os.getpid()} for row in part] for part in real(task)))
     rows = [row for part in engines._pool_results(tasks, 2) for row in part]
-    assert 1 <= len(here) < len(tasks) and here[0] is tasks[-1]  # the worker got the front of the queue
+    assert {r["pid"] for r in rows} and os.getpid() not in {r["pid"] for r in rows}
     assert sorted(r["row_id"] for r in rows) == sorted(r["row_id"] for t in tasks for p in real(t) for r in p)
+    assert engines._start_method(tasks) == "fork"
+    assert engines._start_method([tuple(replace(t, device="cuda") for t in tasks[0])] + tasks[1:]) == "spawn"

@@ -3,6 +3,7 @@ of a serial, one-by-one run; resume works across all of them."""
 
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -148,6 +149,16 @@ def test_dask_local_cluster_gives_the_serial_rows(tmp_path, one_by_one, capsys):
     assert run(write_config(tmp_path), tmp_path / "out", "--scheduler", "local", "--jobs", "2") == 0
     assert "on a LocalCluster at tcp://127.0.0.1:" in capsys.readouterr().out
     assert_same_rows(read_rows(tmp_path / "out"), one_by_one)
+
+
+def test_a_runs_local_cluster_leaves_glibcs_malloc_thresholds_alone():
+    """Dask's nannies set MALLOC_TRIM_THRESHOLD_ in their workers, which turns off glibc's dynamic
+    mmap threshold (a paper task 20 % slower); a run's LocalCluster does not."""
+    distributed = pytest.importorskip("distributed")
+    ours = os.environ.get("MALLOC_TRIM_THRESHOLD_")  # read first: the nannies, run here, set it here too
+    with engines.open_engine("local", 1):
+        trims = distributed.get_client().run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+    assert list(trims.values()) == [ours]
 
 
 def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, batch_sizes):
