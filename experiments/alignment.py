@@ -8,11 +8,12 @@ import weakref
 
 import numpy as np
 
+from planecal.models.chain import Readings
 from planecal.models.identifiability import identified_basis, scale_observable as observable
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.problem import Problem
 
-from .tips import parameter_columns, structure_of
+from .tips import joined, parameter_columns, structure_of
 
 _BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
 
@@ -31,7 +32,8 @@ def scale_observable(problem: Problem) -> bool:
 def _basis_facts(problem: Problem) -> tuple:
     if problem not in _BASES:
         identified, null = identified_basis(problem)
-        _BASES[problem] = identified, null, observable(problem, identified)
+        # the alignment's moves: the unidentifiable basis in physical units, every parameter
+        _BASES[problem] = identified, null, observable(problem, identified), null * problem.param_scale[:, None]
     return _BASES[problem]
 
 
@@ -51,18 +53,22 @@ def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q,
 
 
 class _Alignment:
-    """One case's Gauss-Newton state (see :func:`aligned_tips`)."""
+    """One case's Gauss-Newton state (see :func:`aligned_tips`); its readings of ``align_q`` and
+    ``q`` carry their cos and sin (the memo's, :meth:`.tips.Tips.readings`, where it has one)."""
 
     def __init__(self, problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips):
-        _, null = identifiable_basis(problem_all)
-        self.D = null * problem_all.param_scale[:, None]  # physical units, every parameter
-        self.with_scale = not scale_observable(problem_all)
+        self.D, self.with_scale = _moves(problem_all)
         self.target = (tips or forward_kinematics)(actual, align_q)
         self.estimated, self.align_q, self.q, self.tips = estimated, align_q, q, tips
         self.p0, self.c, self.t, self.s = estimated.parameters, np.zeros(self.D.shape[1]), np.zeros(3), 1.0
-        n_c = self.D.shape[1]
-        self.A = np.empty((3 * len(self.target), n_c + 3 + int(self.with_scale)))  # [s J D, tiled I, (tips)]
-        self.A[:, n_c:n_c + 3] = np.tile(np.eye(3), (len(self.target), 1))
+        readings = tips.readings if tips is not None else Readings.with_trig
+        self.align_readings, self.q_readings = readings(align_q), readings(q)
+        self.A = None  # its row of the group's step matrices (:func:`_step_matrices`)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Rows and columns of the step's matrix [s J D, tiled I, (tips)]."""
+        return 3 * len(self.target), self.D.shape[1] + 3 + int(self.with_scale)
 
     def params(self) -> np.ndarray:
         return self.p0 + self.D @ self.c
@@ -82,12 +88,33 @@ class _Alignment:
         return np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(self.p0))
 
 
+def _moves(problem: Problem) -> tuple[np.ndarray, bool]:
+    """The alignment's parameter moves and whether it scales (once per problem)."""
+    _, _, observable_scale, moves = _basis_facts(problem)
+    return moves, not observable_scale
+
+
+def _step_matrices(states) -> None:
+    """Each state's step matrix: those of one shape are the rows of one array, the translation's
+    tiled identity written into it once."""
+    shapes: dict[tuple, list[_Alignment]] = {}
+    for state in states:
+        shapes.setdefault(state.shape, []).append(state)
+    for (rows, columns), members in shapes.items():
+        A = np.empty((len(members), rows, columns))
+        n_c = columns - 3 - int(members[0].with_scale)
+        A[:, :, n_c:n_c + 3] = np.tile(np.eye(3), (rows // 3, 1))
+        for state, matrix in zip(members, A):
+            state.A = matrix
+
+
 def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
     """:func:`aligned_tips` of every case ``(problem_all, estimated, actual, align_q, q)`` (with
     ``tips[k]`` its :class:`.tips.Tips` or None): the Gauss-Newton steps of the cases of one robot
-    structure in step, one Jacobian pass per iteration over those still moving; each case's numbers
-    are those it gets alone."""
+    structure in step, one Jacobian pass per iteration over those still moving, on the
+    configurations' trig computed once; each case's numbers are those it gets alone."""
     states = [_Alignment(*case, memo) for case, memo in zip(cases, tips or [None] * len(cases))]
+    _step_matrices(states)
     groups: dict[tuple, list[_Alignment]] = {}
     for state in states:
         groups.setdefault(structure_of(state.estimated), []).append(state)
@@ -95,8 +122,8 @@ def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
     for group in groups.values():
         moving = group
         for k in range(ALIGNMENT_ITERATIONS):
-            tips_at, J = _batched(tip_jacobian, moving, "align_q")
-            moving = [a for a, sl in zip(moving, _runs(moving, "align_q")) if not a.step(tips_at[sl], J[sl], k == 0)]
+            tips_at, J = _batched(tip_jacobian, moving, "align")
+            moving = [a for a, sl in zip(moving, _runs(moving, "align")) if not a.step(tips_at[sl], J[sl], k == 0)]
             if not moving:
                 break
         final = _batched(forward_kinematics, group, "q")
@@ -105,12 +132,13 @@ def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
 
 
 def _runs(states, which: str) -> list[slice]:
-    bounds = np.cumsum([0] + [len(getattr(a, which)) for a in states])
+    bounds = np.cumsum([0] + [len(getattr(a, f"{which}_readings")) for a in states])
     return [slice(lo, hi) for lo, hi in zip(bounds, bounds[1:])]
 
 
 def _batched(kinematics, states, which: str):
     """``kinematics`` of every state's robot at its :meth:`~_Alignment.params` on its ``which``
-    configurations, in one pass (one parameter column each)."""
-    params, owner = parameter_columns([a.params() for a in states], [len(getattr(a, which)) for a in states])
-    return kinematics(states[0].estimated, np.concatenate([getattr(a, which) for a in states]), params, owner)
+    readings, in one pass (one parameter column each)."""
+    readings = [getattr(a, f"{which}_readings") for a in states]
+    params, owner = parameter_columns([a.params() for a in states], [len(r) for r in readings])
+    return kinematics(states[0].estimated, joined(readings), params, owner)

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from planecal.models.chain import Readings
 from planecal.models.kinematics import Robot, forward_kinematics
 from planecal.models.planes import touch_rows
 
@@ -18,13 +19,16 @@ class Tips:
     """:func:`forward_kinematics` remembered per (robot, configurations) pair of objects, so the
     metrics of one result share one pass per pair: ``tips(robot, q)``; ``prefetch(robot, qs)``
     evaluates several configuration sets of one robot in a single pass.  ``shared``: a memo to
-    read first (a trial's actual and nominal robots, shared by every back-end's row)."""
+    read first (a trial's actual and nominal robots, shared by every back-end's row);
+    ``readings(q)``: a configuration set with its cos and sin, computed once per set for every
+    pass over it (the same bits as a pass computing them, :mod:`planecal.models.chain`)."""
 
     def __init__(self, shared: "Tips | None" = None):
         self.memo: dict[tuple[int, int], tuple] = {}
         self.values: dict[tuple, tuple] = {}
         self.shared = shared
         self.touch_rows = shared.touch_rows if shared else _memoised(touch_rows)
+        self.readings = shared.readings if shared else _memoised(_with_trig)
 
     def __call__(self, robot: Robot, q) -> np.ndarray:
         key = (id(robot), id(q))
@@ -77,12 +81,26 @@ def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
     for group in groups.values():
         sizes = [[len(np.atleast_2d(q)) for q in qs] for _, _, qs in group]
         params, owner = parameter_columns([robot.parameters for _, robot, _ in group], [sum(s) for s in sizes])
-        tips = forward_kinematics(group[0][1], np.concatenate([np.atleast_2d(q) for _, _, qs in group for q in qs]),
+        tips = forward_kinematics(group[0][1], joined([memo.readings(q) for memo, _, qs in group for q in qs]),
                                   params, owner)
         parts = iter(np.split(tips, np.cumsum([n for s in sizes for n in s])[:-1]))
         for memo, robot, qs in group:
             for q in qs:
                 memo.put(robot, q, next(parts))
+
+
+def joined(parts: Sequence[Readings]) -> Readings:
+    """Readings one after another (each part's trig carried where every part carries it)."""
+    if len(parts) == 1:
+        return parts[0]
+    q = np.concatenate([r.q for r in parts])
+    if any(r.cos is None for r in parts):
+        return Readings(q)
+    return Readings(q, np.concatenate([r.cos for r in parts], axis=1), np.concatenate([r.sin for r in parts], axis=1))
+
+
+def _with_trig(q) -> Readings:
+    return Readings.with_trig(np.atleast_2d(np.asarray(q, dtype=float)))
 
 
 def _memoised(fn):
