@@ -17,7 +17,7 @@ from planecal.models.problem import Problem
 from planecal.models.simulate import SimulatedDataset, simulate, simulate_many
 from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
-from . import metrics
+from . import metrics, stacked
 from .alignment import aligned_tips_many
 from .runs import FAILED, SKIPPED
 from .schema import SolverSpec, Trial
@@ -241,7 +241,8 @@ def score(prepared: Prepared, result: Result) -> dict:
 def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dict]:
     """:func:`score` of each (trial, result), their kinematics passes shared: each trial's actual
     and nominal robots' tips once for all its back-ends, the estimates' tips and alignments of all
-    the results together (the same numbers as alone, :mod:`.tips`)."""
+    the results together (the same numbers as alone, :mod:`.tips`), and the metrics' reductions
+    over the rows of one layout stacked (:mod:`.stacked`, the same numbers as :func:`_scores`)."""
     prefetch_many([entry for p in batch for entry in (
         (p.tips, p.dataset.actual, [p.dataset.test_q, p.dataset.align_q, p.dataset.touches.q]),
         (p.tips, p.dataset.nominal, [p.dataset.touches.q, p.dataset.test_touches.q]))])
@@ -250,10 +251,23 @@ def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dic
                    for memo, p, r in zip(memos, batch, results)])
     aligned = aligned_tips_many([(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q,
                                  p.dataset.test_q) for p, r in zip(batch, results)], memos)
-    return [_scores(*args) for args in zip(batch, results, memos, aligned)]
+    found: list[dict | None] = [None] * len(batch)
+    layouts: dict[tuple, list[int]] = {}
+    for k, p in enumerate(batch):
+        key = stacked.layout(p)
+        if key is None:  # a plane's normal fitted per row: each metric's own function
+            found[k] = _scores(p, results[k], memos[k], aligned[k])
+        else:
+            layouts.setdefault(key, []).append(k)
+    for members in layouts.values():
+        parts = stacked.scores(*([seq[k] for k in members] for seq in (batch, results, memos, aligned)))
+        for k, part in zip(members, parts):
+            found[k] = part
+    return found
 
 
 def _scores(prepared: Prepared, result: Result, tips: Tips, aligned: np.ndarray) -> dict:
+    """Every metric of one row, each by its own function of :mod:`.metrics`."""
     ds, problem, full = prepared.dataset, prepared.problem, prepared.problem_all
     est = result.robot
     reference = metrics.reference_planes(est, ds.touches, ds.planes, tips)

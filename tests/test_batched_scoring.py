@@ -6,10 +6,12 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from planecal.experiments import alignment, trials
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import SKIPPED
+from planecal.experiments.tips import Tips
 
 CONFIG = """
 name = "scoring"
@@ -53,3 +55,42 @@ def test_alignments_of_robots_of_different_structures_run_apart_with_the_same_nu
     together = alignment.aligned_tips_many(cases)
     for case, tips in zip(cases, together):
         assert np.array_equal(tips, alignment.aligned_tips(*case))
+
+
+GAUGE_PLANES = """
+planes = [
+    {label = "X", normal = [1, 0, 0], offset = 500.0},
+    {label = "Y", normal = [0, 1, 0], offset = 500.0},
+    {label = "Z", normal = [0, 0, 1], offset = 0.0},
+    {label = "Z2", normal = [0, 0, 1], offset = 200.0},
+]
+gauges = [{first = "Z", second = "Z2", distance = 200.0}]
+"""
+
+
+@pytest.mark.parametrize("formulation, planes, test_touches", [("aligned-difference", "", 12),
+                                                              ("point-to-plane", GAUGE_PLANES, 12),
+                                                              ("aligned-difference", "", 0)])
+def test_stacked_scores_are_each_metrics_own_bits(tmp_path, formulation, planes, test_touches):
+    """The metrics reduced over a task's rows stacked give every row the numbers each metric of
+    :mod:`planecal.experiments.metrics` gives it alone (with a gauge the scale is observable, so
+    the parameter error takes no scale correction; no test touches: NaN where Table 3 has none;
+    12 test touches a plane: sums of 8 or more terms, whose order numpy changes where a row is not
+    contiguous)."""
+    path = tmp_path / "stacked.toml"
+    text = CONFIG.format(robot="puma560-paper", formulation=formulation)
+    path.write_text(text.replace("test_touches_per_plane = 3\n", f"test_touches_per_plane = {test_touches}\n")
+                    .replace("[solvers.lm]", planes + "[solvers.lm]"))
+    plan = load_config(path).trials()
+    prepared = trials.prepare_all(plan)
+    results = [trials.solve(p, plan[0].solvers[0]) for p in prepared]
+    together = trials.score_many(prepared, results)
+    memos = [Tips(p.tips) for p in prepared]
+    aligned = alignment.aligned_tips_many([(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q,
+                                            p.dataset.test_q) for p, r in zip(prepared, results)], memos)
+    for p, r, memo, tips, row in zip(prepared, results, memos, aligned, together):
+        own = trials._scores(p, r, memo, tips)  # each metric's own function
+        assert list(own) == list(row)  # the columns in the same order
+        assert [k for k in own if not (own[k] == row[k] or (own[k] != own[k] and row[k] != row[k]))] == []
+    assert np.isnan(together[0]["after_avg_dx"]) == (test_touches == 0)
+    assert all(np.isfinite(row["position_rms"]) for row in together)
