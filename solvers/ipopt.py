@@ -234,6 +234,15 @@ def numeric_objective(target: Target, n: int):
         problem = target.problem
         return problem.factor(x).gradient + problem.ridge * x
 
+    def objective(x, p):
+        # Ipopt asks for the gradient and Hessian at every trial point whose objective it accepts,
+        # and with the Gauss-Newton Hessian's full steps nearly every trial is accepted: the factor
+        # pass here gives the residual (the same bits as a kinematics pass of the tips alone) and
+        # leaves the normal equations for them, one pass a point instead of two
+        problem = target.problem
+        problem.factor(x)
+        return [problem.cost(x)]
+
     def objective_and_gradient(x, p):
         g = gradient(x)  # the factor pass leaves the residual there for the cost
         return [target.problem.cost(x), g]
@@ -247,8 +256,7 @@ def numeric_objective(target: Target, n: int):
         return callback(name, [dense(n, 1), no_parameter, dense(1, 1)], [dense(1, n), dense(1, 0)],
                         lambda x, p, f: [gradient(x)[None, :], np.zeros((1, 0))])
 
-    return (callback("objective", [dense(n, 1), no_parameter], [dense(1, 1)],
-                     lambda x, p: [target.problem.cost(x)], objective_jacobian),
+    return (callback("objective", [dense(n, 1), no_parameter], [dense(1, 1)], objective, objective_jacobian),
             callback("objective_gradient", [dense(n, 1), no_parameter], [dense(1, 1), dense(n, 1)],
                      objective_and_gradient),
             callback("gauss_newton_hessian", [dense(n, 1), no_parameter], [upper], gauss_newton))

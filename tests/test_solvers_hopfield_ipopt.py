@@ -312,3 +312,19 @@ def test_ipopt_reuses_its_numeric_nlp_to_the_bit():
     assert nlp.target.problem is None
     assert np.array_equal(before.x, again.x) and before.history == again.history and before.ok
     assert before.iterations == again.iterations
+
+
+def test_ipopt_makes_one_kinematics_pass_per_point(monkeypatch):
+    """The objective's evaluation makes the factor pass that the gradient and Gauss-Newton
+    Hessian at that point then reuse: no tips-only pass beside it."""
+    from planecal.models import kinematics
+
+    data = simulate(paper_spec(gauge=True, seed=3, touches_per_plane=8, encoder_noise=1e-5))
+    problem = build_problem(data.nominal, data.planes, data.touches, free=free_set("point-to-plane"))
+    passes = {"tips": 0, "jacobian": 0}
+    for name, kind in (("forward_kinematics", "tips"), ("tip_jacobian", "jacobian"), ("tip_jacobian_along", "jacobian")):
+        monkeypatch.setattr(f"planecal.models.spec.{name}", lambda *a, real=getattr(kinematics, name), kind=kind:
+                            passes.__setitem__(kind, passes[kind] + 1) or real(*a))
+    result = solvers.get_solver("ipopt").solve(problem)
+    assert result.ok
+    assert passes["tips"] == 0 and 0 < passes["jacobian"] <= result.info["function_evaluations"]
