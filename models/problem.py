@@ -20,19 +20,21 @@ __all__ = ["FORMULATIONS", "Problem", "batch_residual", "batch_residual_jacobian
 
 def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
     """One kinematics pass over the touches of many problems on robots of one structure, each at
-    its own x (the FK takes one parameter vector per configuration), split back per problem."""
+    its own x (one parameter column per problem, each configuration's owner given: the constant
+    angles' trig is taken once per problem, not once per configuration), split back per problem."""
     robot = problems[0].robot
     if any(p.robot.parameter_names != robot.parameter_names or p.robot.convention != robot.convention
            for p in problems):
         raise InputError("a batch needs robots of one kinematic structure", field="problems")
     counts = [len(p.touches) for p in problems]
     q = np.vstack([p.touches.q for p in problems])
-    params = np.repeat(np.array([p.parameters_at(x) for p, x in zip(problems, X)]).T, counts, axis=1)
+    params = np.array([p.parameters_at(x) for p, x in zip(problems, X)]).T
+    owner = np.repeat(np.arange(len(problems)), counts)
     cuts = np.cumsum(counts)[:-1]
     if jacobian:
-        tips, J = tip_jacobian(robot, q, params)
+        tips, J = tip_jacobian(robot, q, params, owner)
         return list(zip(np.split(tips, cuts), np.split(J, cuts)))
-    return np.split(forward_kinematics(robot, q, params), cuts)
+    return np.split(forward_kinematics(robot, q, params, owner), cuts)
 
 
 def batch_residual_jacobian(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
