@@ -17,6 +17,7 @@ weakly identified and :func:`weak_parameters` holds it at nominal rather than fi
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -33,6 +34,8 @@ DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6
 TIE_BREAK = 1e-10
 WEAK_TERM_CUTOFF = 0.05  # terms of a weak direction below this share of its largest are not named
+STRUCTURAL_MEMO = 4  # structural Jacobians remembered per problem
+_STRUCTURAL: "weakref.WeakKeyDictionary[Problem, dict]" = weakref.WeakKeyDictionary()
 
 
 @dataclass
@@ -123,8 +126,22 @@ def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAUL
     The matrix is returned as its R factor (at most n_unknowns rows, the same Gram matrix, hence
     the same singular values, right singular vectors and pivoted-QR order), so the analysis
     costs one QR of the tall Jacobian whatever the number of touches: the problem's
-    :meth:`~.spec.Problem.factor`, which the solver and the covariance share."""
-    x = problem.x0 if x is None else np.asarray(x)
+    :meth:`~.spec.Problem.factor`, which the solver and the covariance share.  Remembered per
+    problem for its last few (x, tolerance) (the analysis of a problem and its identified basis
+    share one; the arrays are read-only)."""
+    x = problem.x0 if x is None else np.asarray(x, dtype=float)
+    memo = _STRUCTURAL.setdefault(problem, {})
+    key = (x.tobytes(), float(rank_tolerance))
+    if key not in memo:
+        while len(memo) >= STRUCTURAL_MEMO:
+            del memo[next(iter(memo))]
+        memo[key] = found = _structural(problem, x, rank_tolerance)
+        for array in (found[0], found[2], *(v for _, v in found[1])):
+            array.flags.writeable = False
+    return memo[key]
+
+
+def _structural(problem: Problem, x: np.ndarray, rank_tolerance: float):
     factor = problem.factor(x, triangular=True)
     symmetries = problem.symmetry_directions(x, problem.residual(x))
     n = problem.n_unknowns
