@@ -7,10 +7,10 @@ Part 1, stages (the paper sweep's config, ``paper_simulation``, its two settings
 seeds each): per trial the simulation alone (``simulate``, one spec at a time, as every trial ran
 before) against the runner's batch of ``SEEDS_PER_TASK`` seeds (``simulate_many``; the data sets
 are checked to be identical), the rest of the preparation (problems, identifiability, bound and
-prediction), and per row the scoring of an lm result with the runner's shared kinematics passes
-(``trials.score_many`` of a task's rows together, and ``trials.score`` of a row alone) against
-every metric making its own passes (the scores are checked to agree exactly); medians of
-``--repeats`` interleaved repeats.
+prediction; a task's trials together, ``trials.prepare_simulated``), and per row the scoring of an
+lm result with the runner's shared kinematics passes (``trials.score_many`` of a task's rows
+together, and ``trials.score`` of a row alone) against every metric making its own passes (the
+scores are checked to agree exactly); medians of ``--repeats`` interleaved repeats.
 
 Part 2, batching: hopfield's batched solve (``solve_and_score_batch``) against one by one, on
 ``--seeds`` trials of one setting, rows checked to agree.
@@ -105,8 +105,8 @@ def stages(seeds: int, repeats: int) -> None:
     for _ in range(repeats):  # interleaved
         times["simulate alone"].append(timed(lambda: [simulate(s) for s in specs])[1] / len(specs))
         times["simulate batched"].append(timed(lambda: [simulate_many(b) for b in batches])[1] / len(specs))
-        times["rest of prepare"].append(timed(lambda: [trials._prepared(t, d) for t, d in zip(plan, datasets)])[1]
-                                        / len(plan))
+        times["rest of prepare"].append(
+            timed(lambda: [trials.prepare_simulated(plan[t], datasets[t]) for t in tasks])[1] / len(plan))
         fresh = [dataclasses.replace(p, tips=Tips()) for p in prepared]  # the per-trial passes counted
         times["score alone"].append(timed(lambda: [trials.score(p, r) for p, r in zip(fresh, results)])[1]
                                     / len(results))
@@ -172,14 +172,14 @@ def engines(seeds: int, jobs: int, solvers: list[str], directory: Path, parallel
             return value
         return call
 
-    real = trials.simulate_many, trials._prepared, trials.score_many
-    trials.simulate_many, trials._prepared, trials.score_many = (
+    real = trials.simulate_many, trials.prepare_simulated, trials.score_many
+    trials.simulate_many, trials.prepare_simulated, trials.score_many = (
         counted("simulation", real[0]), counted("rest of prepare", real[1]), counted("scoring", real[2]))
     try:
         with engine_module.open_engine(None, 1) as engine:
             sweep("serial", engine)
     finally:
-        trials.simulate_many, trials._prepared, trials.score_many = real
+        trials.simulate_many, trials.prepare_simulated, trials.score_many = real
     cluster = 0.0
     if parallel:
         with engine_module.open_engine(None, jobs) as engine:

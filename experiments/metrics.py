@@ -14,7 +14,7 @@ from planecal.models.planes import touch_rows
 from planecal.models.problem import Problem
 
 from .alignment import aligned_tips, identifiable_basis, scale_observable
-from .tips import Tips
+from .tips import Tips, joined, parameter_columns, structure_of
 
 
 def position_errors(estimated: Robot, actual: Robot, q, tips=forward_kinematics) -> np.ndarray:
@@ -237,10 +237,11 @@ ANALYTIC_MAX_TOUCHES = 5000  # the predicted covariance builds an (N x touches) 
 AFFINE_IN_TIPS = ("aligned-difference", "point-to-plane", "weighted-point-to-plane")  # predicted_trace's
 
 
-def touch_noise_variance(actual: Robot, touches: TouchSet, normals, noise: NoiseModel) -> np.ndarray:
+def touch_noise_variance(actual: Robot, touches: TouchSet, normals, noise: NoiseModel, Jq=None) -> np.ndarray:
     """Variance of each touch's signed plane distance under ``noise``; ``normals`` (m, 3) are the
-    true unit normals of the touches' planes."""
-    _, Jq = joint_jacobian(actual, touches.q)
+    true unit normals of the touches' planes; ``Jq``: the touches' joint Jacobian, where known."""
+    if Jq is None:
+        _, Jq = joint_jacobian(actual, touches.q)
     return noise.variance(Jq, normals)
 
 
@@ -250,12 +251,34 @@ def true_normals_of(touches: TouchSet, true_normals) -> np.ndarray:
 
 class Truth:
     """What the bound and the prediction of one trial share at the truth: the actual robot's tips
-    and tip Jacobian on the touches (one pass) and the plane groups its problems start from."""
+    and tip Jacobian on the touches (one pass) and the plane groups its problems start from;
+    ``passes``: ``(tips, J, Jq)`` where :meth:`many` made them (``Jq``: the touches' joint
+    Jacobian, for the noise variance; else None)."""
 
-    def __init__(self, actual: Robot, touches: TouchSet):
+    def __init__(self, actual: Robot, touches: TouchSet, passes: tuple | None = None):
         self.actual, self.touches = actual, touches
-        self.tips, self.J = tip_jacobian(actual, touches.readings)  # as the problems' own passes
+        # the tip pass as the problems' own passes make it (on the touches' trig)
+        self.tips, self.J, self.Jq = passes or (*tip_jacobian(actual, touches.readings), None)
         self.groups: dict[int, tuple] = {}  # per PlaneSet (held): they depend on robot, planes and touches only
+
+    @classmethod
+    def many(cls, pairs) -> list["Truth"]:
+        """A :class:`Truth` of each ``(actual, touches)``, the actual robots of one structure in one
+        pass of each kind, one parameter column each (the same bits as their passes alone,
+        :mod:`.tips`)."""
+        found: dict[int, Truth] = {}
+        groups: dict[tuple, list[int]] = {}
+        for k, (actual, _) in enumerate(pairs):
+            groups.setdefault(structure_of(actual), []).append(k)
+        for members in groups.values():
+            readings = [pairs[k][1].readings for k in members]
+            params, owner = parameter_columns([pairs[k][0].parameters for k in members], [len(r) for r in readings])
+            tips, J = tip_jacobian(pairs[members[0]][0], joined(readings), params, owner)
+            _, Jq = joint_jacobian(pairs[members[0]][0], joined(readings), params, owner)
+            bounds = np.cumsum([0] + [len(r) for r in readings])
+            for k, lo, hi in zip(members, bounds, bounds[1:]):
+                found[k] = cls(*pairs[k], (tips[lo:hi], J[lo:hi], Jq[lo:hi]))
+        return [found[k] for k in range(len(pairs))]
 
     def of(self, actual: Robot, touches: TouchSet) -> "Truth":
         """This pass where it is of ``actual`` on ``touches``, else a new one."""

@@ -113,18 +113,34 @@ def prepare_all(trials: Sequence[Trial]) -> list[Prepared | str]:
         except Exception as exc:
             found[i] = exc
     found.update(zip(specs, simulate_many(list(specs.values()))))
+    return prepare_simulated(trials, [found[i] for i in range(len(trials))])
+
+
+def prepare_simulated(trials: Sequence[Trial],
+                      simulated: Sequence[SimulatedDataset | Exception]) -> list[Prepared | str]:
+    """The trials' problems built on their data sets (:func:`_prepared`), the actual robots' passes
+    on the touches for the bound and the prediction in one pass (:meth:`.metrics.Truth.many`); in
+    the place of a trial whose data set is an exception or whose problems cannot be built, the
+    reason."""
+    done = [i for i, ds in enumerate(simulated) if not isinstance(ds, Exception)]
+    try:
+        truths = dict(zip(done, metrics.Truth.many([(simulated[i].actual, simulated[i].touches) for i in done])))
+    except Exception:  # a data set the shared pass cannot take: each trial makes its own, and fails alone
+        truths = {}
     prepared = []
     for i, trial in enumerate(trials):
         try:
-            if isinstance(found[i], Exception):
-                raise found[i]
-            prepared.append(_prepared(trial, found[i]))
+            if isinstance(simulated[i], Exception):
+                raise simulated[i]
+            prepared.append(_prepared(trial, simulated[i], truths.get(i)))
         except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
             prepared.append(f"setting failed: {describe(exc)}")
     return prepared
 
 
-def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
+def _prepared(trial: Trial, ds: SimulatedDataset, truth: metrics.Truth | None = None) -> Prepared:
+    """The trial's problems and shared columns (``truth``: the pass at the truth on its touches,
+    where :func:`prepare_simulated` made it with its other trials')."""
     setting = trial.setting
     noise = ds.spec.noise_model()
     start = time.perf_counter()
@@ -134,9 +150,9 @@ def _prepared(trial: Trial, ds: SimulatedDataset) -> Prepared:
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names
     true_normals = {k: n for k, (n, _) in ds.true_planes.items()}
+    truth = truth or metrics.Truth(ds.actual, ds.touches)  # one pass at the truth for the bound and the prediction
     variance = metrics.touch_noise_variance(ds.actual, ds.touches, metrics.true_normals_of(ds.touches, true_normals),
-                                            noise)  # of the touches both problems hold
-    truth = metrics.Truth(ds.actual, ds.touches)  # one pass at the truth for the bound and the prediction
+                                            noise, truth.Jq)  # of the touches both problems hold
     crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance, truth)
     predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance, truth)
                  if problem.formulation in metrics.AFFINE_IN_TIPS else float("nan"))

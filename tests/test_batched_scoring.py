@@ -94,3 +94,21 @@ def test_stacked_scores_are_each_metrics_own_bits(tmp_path, formulation, planes,
         assert [k for k in own if not (own[k] == row[k] or (own[k] != own[k] and row[k] != row[k]))] == []
     assert np.isnan(together[0]["after_avg_dx"]) == (test_touches == 0)
     assert all(np.isfinite(row["position_rms"]) for row in together)
+
+
+def test_trials_prepared_together_have_the_columns_each_gets_alone(tmp_path):
+    """The actual robots' passes at the truth run once for a task's trials (robots of two
+    structures here, and a data set the simulator rejected): every shared column, the bound and
+    the prediction among them, is the one the trial gets prepared alone."""
+    plan = []
+    for robot, formulation in (("puma560-paper", "aligned-difference"), ("ur5", "point-to-plane")):
+        path = tmp_path / f"{robot}.toml"
+        path.write_text(CONFIG.format(robot=robot, formulation=formulation))
+        plan += load_config(path).trials()[:2]
+    datasets = [trials.prepare(t).dataset for t in plan]
+    together = trials.prepare_simulated(plan, datasets[:3] + [ValueError("no touches")])
+    for t, ds, found in zip(plan[:3], datasets, together):
+        alone = trials._prepared(t, ds).shared
+        assert {k: v for k, v in found.shared.items() if k != "build_time"} == \
+            {k: v for k, v in alone.items() if k != "build_time"}
+    assert together[3] == "setting failed: ValueError: no touches"
