@@ -11,6 +11,7 @@ CasADi symbols it runs forward on rotation-matrix columns (:func:`generic_tip`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
 
@@ -88,41 +89,30 @@ class Robot:
 
     @property
     def parameter_names(self) -> list[str]:
-        names, has_beta = [], self.has_beta
-        for i in range(self.n_joints):
-            names += [f"{f}{i + 1}" for f in LINK_FIELDS]
-            if has_beta[i]:
-                names.append(f"beta{i + 1}")
-        if self.tool is not None:
-            names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:len(self.tool)])
-        if self.base is not None:
-            names += list(BASE_NAMES)
-        return names
+        return list(self._layout_facts()[0])
 
     @property
     def parameters(self) -> np.ndarray:
-        values, has_beta = [], self.has_beta
-        for i in range(self.n_joints):
-            values += [self.a[i], self.d[i], self.alpha[i], self.theta[i]]
-            if has_beta[i]:
-                values.append(self.beta[i])
-        for extra in (self.tool, self.base):
-            if extra is not None:
-                values += list(extra)
-        return np.array(values, dtype=float)
+        links = np.column_stack([self.a, self.d, self.alpha, self.theta, self.beta])
+        present = np.column_stack([np.ones((self.n_joints, 4), dtype=bool), self.has_beta])
+        extras = [np.asarray(extra, dtype=float) for extra in (self.tool, self.base) if extra is not None]
+        return np.concatenate([links[present].astype(float), *extras])  # per joint a, d, alpha, theta[, beta]
 
     @property
     def is_length(self) -> np.ndarray:
         """Boolean mask over :attr:`parameter_names`: True for lengths, False for angles."""
-        return np.array([n.rstrip("0123456789") in LENGTH_FIELDS or n in LENGTH_NAMES
-                         for n in self.parameter_names])
+        return self._layout_facts()[1].copy()
 
     @property
     def reach(self) -> float:
         """Characteristic length: sum of all link lengths and the tool offset (the base placement,
         which moves no tip relative to another, is not counted)."""
-        not_base = ~np.isin(self.parameter_names, BASE_NAMES)
-        return float(np.abs(self.parameters[self.is_length & not_base]).sum())
+        return float(np.abs(self.parameters[self._layout_facts()[2]]).sum())
+
+    def _layout_facts(self) -> tuple:
+        """The parameter names, the length mask and the mask of reach's lengths, per structure."""
+        return _parameter_layout(self.n_joints, tuple(self.has_beta.tolist()),
+                                 None if self.tool is None else len(self.tool), self.base is not None)
 
     def with_parameters(self, values) -> "Robot":
         """A copy of this robot with the flat parameter vector replaced."""
@@ -187,6 +177,25 @@ def make_robot(name, convention, links, tool=None, joint_limits=None, length_uni
                  joint_names=None if joint_names is None else tuple(joint_names),
                  base=None if base is None else np.asarray(base, dtype=float), urdf=urdf,
                  prior=dict(prior) if prior else None, **cols)
+
+
+@functools.lru_cache(maxsize=256)
+def _parameter_layout(n_joints: int, has_beta: tuple, n_tool: int | None, has_base: bool) -> tuple:
+    """A structure's parameter names, length mask and mask of the lengths reach counts (no base)."""
+    names = []
+    for i in range(n_joints):
+        names += [f"{f}{i + 1}" for f in LINK_FIELDS]
+        if has_beta[i]:
+            names.append(f"beta{i + 1}")
+    if n_tool is not None:
+        names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:n_tool])
+    if has_base:
+        names += list(BASE_NAMES)
+    is_length = np.array([n.rstrip("0123456789") in LENGTH_FIELDS or n in LENGTH_NAMES for n in names], dtype=bool)
+    counted = is_length & ~np.isin(names, BASE_NAMES)
+    for mask in (is_length, counted):
+        mask.flags.writeable = False
+    return tuple(names), is_length, counted
 
 
 # ----------------------------------------------------------------------------------------------
