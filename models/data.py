@@ -66,8 +66,9 @@ class PlaneSet:
 
 @dataclass(frozen=True)
 class TouchSet:
-    """Joint readings (m, n) in radians (read-only: :attr:`readings` carries their cos and sin) and
-    the plane label of each touch, in recording order."""
+    """Joint readings (m, n) in radians and the plane label of each touch, in recording order
+    (both read-only: :attr:`readings` carries the readings' cos and sin, :attr:`rows_of` each
+    label's rows)."""
 
     labels: np.ndarray
     q: np.ndarray
@@ -75,11 +76,12 @@ class TouchSet:
     lines: np.ndarray | None = None
 
     def __post_init__(self):
-        # the set's own read-only copy, so that the trig of :attr:`readings` stays the readings'
-        # even where the caller goes on to change the array it gave (a view would follow it)
-        own = np.array(self.q, dtype=float)
-        own.flags.writeable = False
-        object.__setattr__(self, "q", own)
+        # the set's own read-only copies, so that what is computed from them once stays theirs
+        # even where the caller goes on to change the arrays it gave (a view would follow them)
+        for name, dtype in (("q", float), ("labels", None)):
+            own = np.array(getattr(self, name), dtype=dtype)
+            own.flags.writeable = False
+            object.__setattr__(self, name, own)
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -101,11 +103,21 @@ class TouchSet:
     def indices_of(self, label: str) -> np.ndarray:
         return np.flatnonzero(self.labels == label)
 
+    @functools.cached_property
+    def rows_of(self) -> dict[str, np.ndarray]:
+        """The touch indices (read-only) of each plane label, labels in order of first touch:
+        found once (every problem, plane fit and check on these touches asks)."""
+        names, first, group = np.unique(self.labels, return_index=True, return_inverse=True)
+        rows = {}
+        for k in np.argsort(first):
+            rows[str(names[k])] = np.flatnonzero(group == k)
+            rows[str(names[k])].flags.writeable = False
+        return rows
+
     @property
     def plane_labels(self) -> list[str]:
-        """The planes touched, in order of first touch (from a list of str: hashing numpy's
-        strings one by one is several times slower on a long file)."""
-        return list(dict.fromkeys(self.labels.tolist()))
+        """The planes touched, in order of first touch."""
+        return list(self.rows_of)
 
 
 def normal_and_length(values, *, file, line, field_name) -> tuple[np.ndarray, float]:
@@ -355,17 +367,15 @@ def _write_joint_csv(path, q, angle_unit, labels=None, columns=None, prismatic=N
 def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plane: int) -> None:
     """Every label defined in the planes file (checked first, so a mistyped label is reported as
     such) and enough touches on every plane."""
-    names, first = np.unique(touches.labels, return_index=True)
-    order = [str(names[k]) for k in np.argsort(first)]  # in order of appearance
+    order = touches.rows_of  # in order of appearance
     for label in order if planes is not None else ():
         if label not in planes.planes:
-            rows = touches.indices_of(label)
+            rows = order[label]
             raise InputError(f"plane {label!r} ({len(rows)} touch(es), first here) is not defined in "
                              f"{planes.source} (defined: {', '.join(planes.labels)}): add it under 'planes:' "
                              "there or correct the label", file=touches.source, line=int(touches.lines[rows[0]]),
                              field="plane")
-    for label in order:
-        rows = touches.indices_of(label)
+    for label, rows in order.items():
         if len(rows) < min_per_plane:
             raise InputError(f"plane {label!r} has {len(rows)} touch(es); at least {min_per_plane} are needed "
                              "to constrain a plane: record more on it or remove its touches",

@@ -43,10 +43,8 @@ class TouchGroups:
 
 
 def touch_rows(touches: TouchSet) -> dict[str, np.ndarray]:
-    """The touch indices of each plane label, labels in order of first appearance."""
-    labels = touches.labels
-    _, first = np.unique(labels, return_index=True)
-    return {str(labels[i]): np.flatnonzero(labels == labels[i]) for i in sorted(first)}
+    """The touch indices (read-only) of each plane label, labels in order of first appearance."""
+    return dict(touches.rows_of)
 
 
 def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -> list[PlaneGroup]:
@@ -64,6 +62,7 @@ def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -
         links[g.first].append((g.second, g, 1.0))
         links[g.second].append((g.first, g, -1.0))
     tips = forward_kinematics(robot, touches.readings) if tips is None else tips
+    tips_of = {label: tips[rows] for label, rows in rows_of.items()}
     groups, seen = [], set()
     for start in planes.labels:
         if start in seen:
@@ -83,7 +82,7 @@ def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -
         seen.update(members)
         members = [label for label in planes.labels if label in members]
         if set(members) & set(rows_of):
-            groups.append(_initial_group(planes, members, links, {k: tips[v] for k, v in rows_of.items()}))
+            groups.append(_initial_group(planes, members, links, tips_of))
     return groups
 
 

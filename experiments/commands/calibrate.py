@@ -15,7 +15,7 @@ from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
 from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
 from planecal.models.problem import FORMULATIONS
-from planecal.models.robots import builtin_units_text, save_robot
+from planecal.models.robots import save_robot
 from planecal.solvers import available
 
 from .. import diagnostics, report
@@ -23,7 +23,7 @@ from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULAT
 from ..diagnostics import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, Calibration
 from ..provenance import fit_summary, provenance
 from .outputs import check_output, check_report_directory, writing
-from .predict import add_joint_unit_argument
+from .predict import add_joint_unit_argument, add_robot_argument
 
 PRIORS = PriorScales()
 
@@ -31,7 +31,7 @@ PRIORS = PriorScales()
 def add_input_arguments(parser, formulation_default: str | None = DEFAULT_FORMULATION,
                         default_text: str = DEFAULT_FORMULATION) -> None:
     """The user's three files and the formulation: shared by calibrate and identifiability."""
-    parser.add_argument("robot", help=f"robot.yaml or a built-in robot: {builtin_units_text()}")
+    add_robot_argument(parser, "robot.yaml")
     parser.add_argument("touches", help="touches.csv (plane,q1..qN or plane,<joint names>; angles in the robot "
                                         "file's unit unless the file declares '# angle_unit: deg|rad')")
     parser.add_argument("--planes", required=True, help="planes.yaml")

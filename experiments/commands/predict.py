@@ -23,8 +23,22 @@ def add_joint_unit_argument(parser) -> None:
                              "else the robot file's angle_unit); prismatic readings are in its length_unit")
 
 
+class _BuiltinRobots:
+    """Formats as :func:`builtin_units_text`, read only when a help text is printed: it loads
+    every built-in robot file (40 ms that each run of a command would pay otherwise)."""
+
+    def __str__(self) -> str:
+        return builtin_units_text()
+
+
+def add_robot_argument(parser, text: str) -> None:
+    """The robot positional, its help ``text`` followed by the built-in robots and their units."""
+    action = parser.add_argument("robot", help=f"{text} or a built-in robot: %(builtin_robots)s")
+    action.builtin_robots = _BuiltinRobots()  # argparse fills %(name)s from the action's attributes
+
+
 def add_arguments(parser) -> None:
-    parser.add_argument("robot", help=f"robot.yaml (e.g. a calibrated one) or a built-in robot: {builtin_units_text()}")
+    add_robot_argument(parser, "robot.yaml (e.g. a calibrated one)")
     parser.add_argument("joints", help="CSV with columns q1..qN or the robot's joint names (other columns are "
                                        "copied to the output)")
     add_joint_unit_argument(parser)

@@ -8,16 +8,17 @@ from __future__ import annotations
 from planecal.models.data import load_planes
 from planecal.models.errors import InputError
 from planecal.models.files import LENGTH_UNITS
-from planecal.models.robots import builtin_units_text, load_robot
+from planecal.models.robots import load_robot
 from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
 
 from .import_urdf import parse_point
+from .predict import add_robot_argument
 
 KNOWN = ("normals", "nothing", "all")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("robot", help=f"the nominal model: robot.yaml or a built-in robot: {builtin_units_text()}")
+    add_robot_argument(parser, "the nominal model: robot.yaml")
     parser.add_argument("--planes", required=True,
                         help="planes.yaml giving every plane's true normal and offset (and any gauges)")
     parser.add_argument("--touches", type=int, required=True, help="touches per plane")
