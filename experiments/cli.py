@@ -4,6 +4,7 @@ used, which exposes ``add_arguments(parser)`` and ``main(args) -> int``."""
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import io
 import os
@@ -78,6 +79,16 @@ def main(argv=None) -> int:
     return code
 
 
+def entry() -> int:
+    """The ``planecal`` console script: :func:`main` on the process's arguments, its objects then
+    frozen for the exit: they end with the process, and the interpreter's collection at shutdown
+    would walk every one of them (70-80 ms after a calibration, a tenth of its run) to find
+    nothing it has to do; the exit still runs the atexit handlers and flushes the streams."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 def _silence_stdout() -> None:
     """Point stdout at /dev/null, so that flushing it at exit raises no second BrokenPipeError."""
     try:
@@ -90,4 +101,4 @@ def _silence_stdout() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

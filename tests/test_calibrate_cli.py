@@ -5,6 +5,7 @@ files the commands write."""
 
 from __future__ import annotations
 
+import gc
 import re
 import shutil
 import subprocess
@@ -440,6 +441,18 @@ def test_predict_bad_joints_file(gauge_case, tmp_path):
     assert run.returncode != 0 and "Traceback" not in run.stderr
     assert run.stderr.count("\n") == 1 and "joints.csv:4" in run.stderr and "columns" in run.stderr
     assert not (tmp_path / "out.yaml").exists()
+
+
+def test_the_console_script_runs_main_then_freezes_its_objects_for_the_exit(monkeypatch, capsys):
+    """``planecal`` (cli.entry) returns main's exit code, its objects then frozen so that the
+    interpreter's collection at shutdown skips them."""
+    monkeypatch.setattr(sys, "argv", ["planecal", "configs"])
+    gc.unfreeze()
+    try:
+        assert cli.entry() == 0 and "paper_simulation" in capsys.readouterr().out
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
 
 
 def test_a_folder_named_like_a_built_in_robot_does_not_shadow_it(tmp_path, monkeypatch, capsys):
