@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from planecal.models.checks import expect_choice, expect_flag, expect_number
-from planecal.models.errors import PlanecalError
+from planecal.models.errors import InputError, PlanecalError
 from planecal.models.kinematics import Robot
 from planecal.models.problem import FORMULATIONS, Problem, batch_residual_jacobian
 
@@ -117,6 +117,7 @@ class Outcome:
     # (at x, at the start) of the objective the back-end minimises where it is not the shared
     # squared cost (huber's): what the divergence check compares
     objective: tuple[float, float] | None = None
+    residual: np.ndarray | None = None  # r(x), where the loop has it: the shared checks' cost reuses it
 
 
 class Solver:
@@ -200,14 +201,12 @@ def settle_weights(solver: Solver, problem: Problem, result: Result) -> Result:
     return result
 
 
-def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float,
-           costs: tuple[float, float] | None = None) -> Result:
-    """Apply the shared failure checks and build the Result; ``costs`` = (cost at the result, cost
-    at the start) where the caller has them already (a batch computes them in one pass)."""
+def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float) -> Result:
+    """Apply the shared failure checks and build the Result."""
     x = np.asarray(outcome.x, dtype=float)
     status, message = outcome.status, outcome.message
-    if costs is None:
-        costs = (problem.cost(x) if np.all(np.isfinite(x)) else float("nan"), problem.start_cost)
+    costs = (problem.cost(x, residual=outcome.residual) if np.all(np.isfinite(x)) else float("nan"),
+             problem.start_cost)
     cost = costs[0]
     # divergence is judged on the objective the back-end minimises: the shared cost, or its own
     judged, (end, begin) = ("robust objective", outcome.objective) if outcome.objective else ("cost", costs)
@@ -252,9 +251,12 @@ class Step:
 
 
 def _linearise(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each problem's residual and Jacobian at its x, one kinematics pass for them all; a Jacobian
+    in the row-major layout residual_jacobian gives (the batched pass's point-to-plane rows are
+    column-major), so the back-ends' products with it round as they do for a problem alone."""
     if len(problems) == 1:
         return [problems[0].residual_jacobian(X[0])]
-    return batch_residual_jacobian(problems, X)
+    return [(r, np.ascontiguousarray(J)) for r, J in batch_residual_jacobian(problems, X)]
 
 
 def _cost(problem: Problem, x, r) -> float:
@@ -323,12 +325,78 @@ def relinearise_batch(problems: list[Problem], step: Callable, *, max_iterations
             if change <= ftol * F_before:
                 ends[b] = termination("ftol")
     return [Outcome(X[b].copy(), *(ends[b] or termination("max_iterations", iterations=max_iterations)),
-                    iterations[b], history[b], info[b]) for b in range(size)]
+                    iterations[b], history[b], info[b], residual=lin[b][0]) for b in range(size)]
 
 
 def relinearise(problem: Problem, step: Callable, **options) -> Outcome:
     """:func:`relinearise_batch` for one problem, with ``step(x, r, J) -> Step``."""
     return relinearise_batch([problem], lambda idx, X, R, J: [step(X[0], R[0], J[0])], **options)[0]
+
+
+def check_batch(solver: Solver, problems: list[Problem]) -> None:
+    """Raise unless ``solver`` takes every one of ``problems`` and they have one shape (formulation,
+    unknowns, residual count), as a batched solve needs."""
+    for problem in problems:
+        reason = solver.unsupported_reason(problem)
+        if reason:
+            raise UnsupportedProblemError(reason)
+    shape = lambda p: (p.formulation, tuple(p.unknown_names), p.n_residuals)  # noqa: E731
+    mismatched = [i for i, p in enumerate(problems) if shape(p) != shape(problems[0])]
+    if mismatched:
+        raise InputError(f"solve_batch needs problems of one shape (formulation, unknowns, residual "
+                         f"count); problem {mismatched[0]} differs from problem 0", field="problems")
+
+
+def finish_batch(solver: Solver, problems: list[Problem], outcomes: list[Outcome], setup: float,
+                 solve: float) -> list[Result]:
+    """The Results of a batched solve: each with an equal share of the batch's setup and solve
+    time, ``info['batch']`` holding the totals, its weights settled as :meth:`Solver.solve` does."""
+    size, results = len(problems), []
+    for problem, outcome in zip(problems, outcomes):
+        outcome.info["batch"] = {"size": size, "setup_time": setup, "solve_time": solve}
+        results.append(settle_weights(solver, problem, finish(solver.name, problem, outcome, setup / size,
+                                                              solve / size)))
+    return results
+
+
+class LoopSolver(Solver):
+    """A back-end on the shared loop (:func:`relinearise_batch`).  ``_stepper(problem, state)``
+    gives its ``step(x, r, J) -> Step`` at that problem and the ending that completes the loop's
+    Outcome.  :meth:`solve_batch` solves same-shaped problems (a task's trials) in one loop, one
+    kinematics pass per evaluation for all of them (at paper size a third to a half of a lone
+    problem's per problem), each problem's steps its own: every result is bit for bit the one
+    :meth:`Solver.solve` gives, with an equal share of the batch's time."""
+
+    supports_batch = True
+
+    def _stepper(self, problem: Problem, state) -> tuple[Callable, Callable[[Outcome], Outcome]]:
+        raise NotImplementedError
+
+    def _loop_options(self) -> dict:
+        """The loop's options: by default its own max_iterations, xtol and ftol options, a step that
+        raises the cost halved up to MAX_HALVINGS times."""
+        o = self.options
+        return {"max_iterations": o["max_iterations"], "xtol": o["xtol"], "ftol": o["ftol"], "halvings": MAX_HALVINGS}
+
+    def _solve(self, problem: Problem, state) -> Outcome:
+        step, end = self._stepper(problem, state)
+        return end(relinearise(problem, step, **self._loop_options()))
+
+    def solve_batch(self, problems: list[Problem]) -> list[Result]:
+        check_batch(self, problems)
+        if not problems or not problems[0].n_unknowns:
+            return [self.solve(problem) for problem in problems]
+        start = time.perf_counter()
+        states = [self._setup(problem) for problem in problems]
+        setup_done = time.perf_counter()
+        steppers = [self._stepper(problem, state) for problem, state in zip(problems, states)]
+
+        def step(idx, X, R, J):
+            return [steppers[b][0](x, r, jac) for b, x, r, jac in zip(idx, X, R, J)]
+
+        outcomes = relinearise_batch(problems, step, **self._loop_options())
+        outcomes = [end(outcome) for (_, end), outcome in zip(steppers, outcomes)]
+        return finish_batch(self, problems, outcomes, setup_done - start, time.perf_counter() - setup_done)
 
 
 REGISTRY: dict[str, type[Solver]] = {}

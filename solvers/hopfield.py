@@ -38,8 +38,8 @@ import numpy as np
 from planecal.models.errors import InputError
 from planecal.models.problem import Problem
 
-from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_choice, check_positive,
-                   finish, register, relinearise_batch, settle_weights, termination)
+from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_batch, check_choice,
+                   check_positive, finish_batch, register, relinearise_batch, termination)
 from .hopfield_integrators import advancer, matvec
 
 INTEGRATORS = ("exponential", "euler", "rk4", "dopri5", "implicit")
@@ -122,32 +122,15 @@ class Hopfield(Solver):
         """Solve same-shaped problems (same formulation, free set and sizes) in one batched run.
         Each Result carries an equal share of the batch's setup and solve time; ``info['batch']``
         holds the totals."""
+        check_batch(self, problems)
         if not problems:
             return []
-        for problem in problems:
-            reason = self.unsupported_reason(problem)
-            if reason:
-                raise UnsupportedProblemError(reason)
-        first = problems[0]
-        shape = lambda p: (p.formulation, tuple(p.unknown_names), p.n_residuals)  # noqa: E731
-        mismatched = [i for i, p in enumerate(problems) if shape(p) != shape(first)]
-        if mismatched:
-            raise InputError(f"solve_batch needs problems of one shape (formulation, unknowns, residual "
-                             f"count); problem {mismatched[0]} differs from problem 0", field="problems")
         start = time.perf_counter()
         state = self._prepare(problems)
         setup_done = time.perf_counter()
         with _one_cpu_thread(state):
             outcomes = self._run(problems, state)
-        solve_done = time.perf_counter()
-        setup, solve, size = setup_done - start, solve_done - setup_done, len(problems)
-        results = []
-        for problem, outcome in zip(problems, outcomes):  # the loop's history ends at the cost of x
-            outcome.info["batch"] = {"size": size, "setup_time": setup, "solve_time": solve}
-            results.append(settle_weights(self, problem, finish(self.name, problem, outcome, setup / size,
-                                                                solve / size,
-                                                                costs=(outcome.history[-1], outcome.history[0]))))
-        return results
+        return finish_batch(self, problems, outcomes, setup_done - start, time.perf_counter() - setup_done)
 
     # -- setup ---------------------------------------------------------------------------------
     def _prepare(self, problems: list[Problem]):

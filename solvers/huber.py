@@ -36,7 +36,7 @@ from planecal.models.errors import InputError
 from planecal.models.numerics import cholesky, cholesky_solve, mad_sigma
 from planecal.models.problem import Problem
 
-from .base import Outcome, Solver, Status, Step, check_positive, installed, register, relinearise
+from .base import LoopSolver, Outcome, Status, Step, check_positive, installed, register
 
 HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
 SCALE_FLOOR = 1e-3  # the robust scale is at least this fraction of the residual RMS
@@ -201,7 +201,7 @@ def box_program(cp, n: int, bounded: dict):
 
 
 @register
-class Huber(Solver):
+class Huber(LoopSolver):
     name = "huber"
     requires = ("cvxpy",)
     failure_hint = ("huber down-weights large residuals: when it fails, many residuals are large, so the data or the "
@@ -282,7 +282,10 @@ class Huber(Solver):
 
         return bounded_direction
 
-    def _solve(self, problem: Problem, state: dict) -> Outcome:
+    def _loop_options(self) -> dict:
+        return {"max_iterations": self.options["max_iterations"], "xtol": self.options["xtol"], "ftol": 0.0}
+
+    def _stepper(self, problem: Problem, state: dict):
         o = self.options
         threshold, settled, robust, inner, newton = np.inf, False, [], [], []
 
@@ -305,13 +308,17 @@ class Huber(Solver):
                 return Step(stop=(stop, f"{solver} returned {status!r} at iteration {len(inner)}"))
             return Step(d)
 
-        outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=0.0)
-        if outcome.status is Status.CONVERGED:
-            outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
-        def objective(x):  # at the final threshold, which the loop minimised last
-            return float(huber_loss(problem.residual(x), threshold).sum() + 0.5 * x @ (problem.ridge * x))
+        def end(outcome: Outcome) -> Outcome:
+            if outcome.status is Status.CONVERGED:
+                outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
 
-        outcome.objective = (objective(outcome.x), objective(problem.x0))
-        outcome.info.update({"robust_objective": robust, "inner_status": inner, "newton_iterations": newton,
-                             "threshold": threshold, "cvxpy_solver": state.get("solver")})
-        return outcome
+            def objective(x, r):  # at the final threshold, which the loop minimised last
+                return float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x))
+
+            outcome.objective = (objective(outcome.x, outcome.residual),
+                                 objective(problem.x0, problem.residual(problem.x0)))
+            outcome.info.update({"robust_objective": robust, "inner_status": inner, "newton_iterations": newton,
+                                 "threshold": threshold, "cvxpy_solver": state.get("solver")})
+            return outcome
+
+        return step, end

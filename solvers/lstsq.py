@@ -14,7 +14,7 @@ import scipy.linalg
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE
 from planecal.models.problem import Problem
 
-from .base import MAX_HALVINGS, Outcome, Solver, Step, check_positive, register, relinearise
+from .base import LoopSolver, Outcome, Step, check_positive, register
 
 
 def truncated_svd_step(J, r, x, ridge, rank_tolerance) -> tuple[np.ndarray, int]:
@@ -29,7 +29,7 @@ def truncated_svd_step(J, r, x, ridge, rank_tolerance) -> tuple[np.ndarray, int]
 
 
 @register
-class TruncatedGaussNewton(Solver):
+class TruncatedGaussNewton(LoopSolver):
     name = "lstsq"
     supports_bounds = False
     failure_hint = "lstsq takes undamped Gauss-Newton steps truncated at the numerical rank: --solver lm damps them"
@@ -39,16 +39,16 @@ class TruncatedGaussNewton(Solver):
         super().__init__(**options)
         check_positive(self, "max_iterations", "rank_tolerance", "xtol", "ftol", integer=("max_iterations",))
 
-    def _solve(self, problem: Problem, state) -> Outcome:
-        o = self.options
+    def _stepper(self, problem: Problem, state):
         ranks = []
 
         def step(x, r, J):
-            d, rank = truncated_svd_step(J, r, x, problem.ridge, o["rank_tolerance"])
+            d, rank = truncated_svd_step(J, r, x, problem.ridge, self.options["rank_tolerance"])
             ranks.append(rank)
             return Step(d)
 
-        outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=o["ftol"],
-                              halvings=MAX_HALVINGS)
-        outcome.info["ranks"] = ranks
-        return outcome
+        def end(outcome: Outcome) -> Outcome:
+            outcome.info["ranks"] = ranks
+            return outcome
+
+        return step, end

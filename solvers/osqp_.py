@@ -18,7 +18,7 @@ import numpy as np
 
 from planecal.models.problem import Problem
 
-from .base import MAX_HALVINGS, Outcome, Solver, Status, Step, check_flags, check_positive, register, relinearise
+from .base import LoopSolver, Outcome, Status, Step, check_flags, check_positive, register
 
 # OSQP's SolverStatus names (osqp 1.x) onto the shared enum; a step is used only when CONVERGED.
 OSQP_STATUS = {
@@ -77,7 +77,7 @@ def qp_structure(n: int):
 
 
 @register
-class RegularisedQP(Solver):
+class RegularisedQP(LoopSolver):
     name = "osqp"
     requires = ("osqp",)
     supports_bounds = True
@@ -108,9 +108,9 @@ class RegularisedQP(Solver):
         """Polish (re-solve on the active set) only where a bound can be active."""
         return self.options["polish"] and problem.bounds is not None
 
-    def _solve(self, problem: Problem, state) -> Outcome:
+    def _stepper(self, problem: Problem, state):
         qp, rows, cols = state
-        o, ridge, n = self.options, problem.ridge, problem.n_unknowns
+        ridge, n = problem.ridge, problem.n_unknowns
         lower, upper = problem.bounds or (np.full(n, -np.inf), np.full(n, np.inf))
         quiet = contextlib.redirect_stdout(io.StringIO()) if self.polishes(problem) else contextlib.nullcontext()
         inner = {"inner_iterations": [], "polished": 0, "inaccurate": 0}
@@ -134,12 +134,13 @@ class RegularisedQP(Solver):
                 return Step(stop=(status, f"OSQP: {result.info.status} at outer iteration {outer}"))
             return Step(s * result.x)
 
-        outcome = relinearise(problem, step, max_iterations=o["max_iterations"], xtol=o["xtol"], ftol=o["ftol"],
-                              halvings=MAX_HALVINGS)
-        scale = np.maximum(1.0, np.abs(outcome.x))
-        at_bound = (np.abs(outcome.x - lower) <= 1e-8 * scale) | (np.abs(outcome.x - upper) <= 1e-8 * scale)
-        active = [problem.unknown_names[i] for i in np.flatnonzero(at_bound)]
-        if active:
-            outcome.message += f"; {len(active)} bound(s) active: {', '.join(active)}"
-        outcome.info.update(inner, active_bounds=active)
-        return outcome
+        def end(outcome: Outcome) -> Outcome:
+            scale = np.maximum(1.0, np.abs(outcome.x))
+            at_bound = (np.abs(outcome.x - lower) <= 1e-8 * scale) | (np.abs(outcome.x - upper) <= 1e-8 * scale)
+            active = [problem.unknown_names[i] for i in np.flatnonzero(at_bound)]
+            if active:
+                outcome.message += f"; {len(active)} bound(s) active: {', '.join(active)}"
+            outcome.info.update(inner, active_bounds=active)
+            return outcome
+
+        return step, end

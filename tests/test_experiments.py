@@ -140,21 +140,21 @@ def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
 def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
     config = write_config(tmp_path, TINY.format(seeds=2, extra=""))
     out = tmp_path / "out"
-    real, calls = trials.solve, []
+    real, done = trials.result_parts, []
 
-    def interrupted(*args):
-        if len(calls) == 4:
+    def interrupted(batch, results):  # every part of a task's rows, solved one by one or in a batch
+        if len(done) == 4:
             raise KeyboardInterrupt
-        calls.append(args)
-        return real(*args)
+        done.extend(results)
+        return real(batch, results)
 
-    monkeypatch.setattr(trials, "solve", interrupted)
+    monkeypatch.setattr(trials, "result_parts", interrupted)
     assert run(config, out) == 130  # Ctrl-C after four of the eight rows
     assert len(read_rows(out)) == 4
     with open(out / "runs.csv", "a") as handle:  # and a row torn by a crash mid-write
         handle.write("aligned,puma560-paper,X Y Z,,3,12,6")
     first = (out / "runs.csv").read_text().splitlines()[:5]
-    monkeypatch.setattr(trials, "solve", real)
+    monkeypatch.setattr(trials, "result_parts", real)
     assert run(config, out) == 0
     rows = read_rows(out)
     assert len(rows) == 8 and len({r["row_id"] for r in rows}) == 8

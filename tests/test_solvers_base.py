@@ -65,6 +65,24 @@ def test_loop_converges_and_a_batch_equals_single_runs(problems):
         np.testing.assert_allclose(batched.x, single.x, rtol=0, atol=1e-9 * np.abs(single.x).max())
 
 
+@pytest.mark.parametrize("name", ["lstsq", "osqp", "huber"])
+@pytest.mark.parametrize("formulation", ["aligned-difference", "point-to-plane"])
+def test_a_loop_back_ends_batch_is_its_lone_solves_to_the_bit(name, formulation):
+    """solve_batch (one kinematics pass per evaluation for every problem) gives each problem's
+    lone result bit for bit; point-to-plane's batched Jacobian rows came column-major, and
+    products with them rounded differently."""
+    data = [simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=8, encoder_noise=1e-5)) for seed in (1, 2, 3)]
+    free = build_problem(data[0].nominal, data[0].planes, data[0].touches, formulation).free_names
+    problems = [build_problem(d.nominal, d.planes, d.touches, formulation, free=free) for d in data]
+    alone = [REGISTRY[name]().solve(p.started_at(p.x0)) for p in problems]
+    batch = REGISTRY[name]().solve_batch([p.started_at(p.x0) for p in problems])
+    assert any(one.ok for one in alone)  # huber stops on some of these small noisy problems: those must agree too
+    for one, batched in zip(alone, batch):
+        assert (one.status, one.message, one.iterations) == (batched.status, batched.message, batched.iterations)
+        assert np.array_equal(one.x, batched.x) and one.history == batched.history and one.cost == batched.cost
+        assert batched.info["batch"]["size"] == len(problems)
+
+
 def test_loop_stops_on_a_step_stop_and_halves_a_rising_step(problems):
     problem = problems[0]
     stopped = relinearise(problem, lambda x, r, J: Step(stop=(Status.FAILED, "no")), max_iterations=5, xtol=1e-10,
