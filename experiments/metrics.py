@@ -10,7 +10,7 @@ from planecal.models.data import TouchSet
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.noise import NoiseModel
 from planecal.models.numerics import fit_plane, project_out
-from planecal.models.planes import touch_rows
+from planecal.models.planes import plane_groups, touch_rows
 from planecal.models.problem import Problem
 
 from .alignment import aligned_tips, identifiable_basis, scale_observable
@@ -286,8 +286,9 @@ class Truth:
 
     def problem(self, planes, formulation: str, free_names, ridge=None, noise=None) -> Problem:
         known = self.groups.get(id(planes))
-        truth = Problem(self.actual, planes, self.touches, formulation, list(free_names), ridge, None,
-                        known and known[0], noise=noise)
+        groups = known[0] if known else plane_groups(self.actual, planes, self.touches, self.tips)
+        truth = Problem(self.actual, planes, self.touches, formulation, list(free_names), ridge, None, groups,
+                        noise=noise)
         self.groups[id(planes)] = truth.groups, planes
         return truth
 

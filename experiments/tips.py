@@ -20,7 +20,7 @@ class Tips:
     metrics of one result share one pass per pair: ``tips(robot, q)``; ``prefetch(robot, qs)``
     evaluates several configuration sets of one robot in a single pass.  ``shared``: a memo to
     read first (a trial's actual and nominal robots, shared by every back-end's row);
-    ``readings(q)``: a configuration set with its cos and sin, computed once per set for every
+    :meth:`readings`: a configuration set with its cos and sin, computed once per set for every
     pass over it (the same bits as a pass computing them, :mod:`planecal.models.chain`)."""
 
     def __init__(self, shared: "Tips | None" = None):
@@ -28,7 +28,7 @@ class Tips:
         self.values: dict[tuple, tuple] = {}
         self.shared = shared
         self.touch_rows = shared.touch_rows if shared else _memoised(touch_rows)
-        self.readings = shared.readings if shared else _memoised(_with_trig)
+        self.trig: dict[int, tuple] = shared.trig if shared else {}
 
     def __call__(self, robot: Robot, q) -> np.ndarray:
         key = (id(robot), id(q))
@@ -37,6 +37,18 @@ class Tips:
                 return memo[key][0]
         self.prefetch(robot, [q])
         return self.memo[key][0]
+
+    def readings(self, q) -> Readings:
+        """``q`` with its cos and sin (computed once per configuration set, held with it)."""
+        found = self.trig.get(id(q))
+        if found is None:
+            found = self.trig[id(q)] = (Readings.with_trig(np.atleast_2d(np.asarray(q, dtype=float))), q)
+        return found[0]
+
+    def carry(self, *readings: Readings) -> None:
+        """Readings whose trig is computed already (a touch set's): :meth:`readings` of their q."""
+        for r in readings:
+            self.trig.setdefault(id(r.q), (r, r.q))
 
     def prefetch(self, robot: Robot, qs) -> None:
         prefetch_many([(self, robot, qs)])
@@ -97,10 +109,6 @@ def joined(parts: Sequence[Readings]) -> Readings:
     if any(r.cos is None for r in parts):
         return Readings(q)
     return Readings(q, np.concatenate([r.cos for r in parts], axis=1), np.concatenate([r.sin for r in parts], axis=1))
-
-
-def _with_trig(q) -> Readings:
-    return Readings.with_trig(np.atleast_2d(np.asarray(q, dtype=float)))
 
 
 def _memoised(fn):

@@ -123,29 +123,36 @@ def prepare_simulated(trials: Sequence[Trial],
     the place of a trial whose data set is an exception or whose problems cannot be built, the
     reason."""
     done = [i for i, ds in enumerate(simulated) if not isinstance(ds, Exception)]
+    memos = {i: Tips() for i in done}
     try:
         truths = dict(zip(done, metrics.Truth.many([(simulated[i].actual, simulated[i].touches) for i in done])))
-    except Exception:  # a data set the shared pass cannot take: each trial makes its own, and fails alone
-        truths = {}
+        for i in done:
+            memos[i].carry(simulated[i].touches.readings)
+        prefetch_many([(memos[i], simulated[i].nominal, [simulated[i].touches.q]) for i in done])
+    except Exception:  # a data set the shared passes cannot take: each trial makes its own, and fails alone
+        truths, memos = {}, {}
     prepared = []
     for i, trial in enumerate(trials):
         try:
             if isinstance(simulated[i], Exception):
                 raise simulated[i]
-            prepared.append(_prepared(trial, simulated[i], truths.get(i)))
+            prepared.append(_prepared(trial, simulated[i], truths.get(i), memos.get(i)))
         except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
             prepared.append(f"setting failed: {describe(exc)}")
     return prepared
 
 
-def _prepared(trial: Trial, ds: SimulatedDataset, truth: metrics.Truth | None = None) -> Prepared:
+def _prepared(trial: Trial, ds: SimulatedDataset, truth: metrics.Truth | None = None,
+              tips: Tips | None = None) -> Prepared:
     """The trial's problems and shared columns (``truth``: the pass at the truth on its touches,
-    where :func:`prepare_simulated` made it with its other trials')."""
+    ``tips``: a memo holding the nominal robot's tips on them, where :func:`prepare_simulated`
+    made them with its other trials')."""
     setting = trial.setting
     noise = ds.spec.noise_model()
     start = time.perf_counter()
     problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"],
-                                                 free=setting["free"], ridge=setting["ridge"] or None, noise=noise)
+                                                 free=setting["free"], ridge=setting["ridge"] or None, noise=noise,
+                                                 tips=tips and tips(ds.nominal, ds.touches.q))
     build_time = time.perf_counter() - start
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names
@@ -165,7 +172,7 @@ def _prepared(trial: Trial, ds: SimulatedDataset, truth: metrics.Truth | None = 
         "induced_free": json.dumps(dict(zip(names, metrics.induced_in_free_set(
             full, induced, problem.free_names).tolist()))),
     }
-    return Prepared(ds, problem, full, shared)
+    return Prepared(ds, problem, full, shared, tips or Tips())
 
 
 def solve(prepared: Prepared, spec: SolverSpec, device: str | None = None) -> Result | dict:
@@ -259,6 +266,8 @@ def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dic
     and nominal robots' tips once for all its back-ends, the estimates' tips and alignments of all
     the results together (the same numbers as alone, :mod:`.tips`), and the metrics' reductions
     over the rows of one layout stacked (:mod:`.stacked`, the same numbers as :func:`_scores`)."""
+    for p in batch:
+        p.tips.carry(p.dataset.touches.readings)  # computed when its problems were built
     prefetch_many([entry for p in batch for entry in (
         (p.tips, p.dataset.actual, [p.dataset.test_q, p.dataset.align_q, p.dataset.touches.q]),
         (p.tips, p.dataset.nominal, [p.dataset.touches.q, p.dataset.test_touches.q]))])

@@ -27,6 +27,7 @@ from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .kinematics import Robot
 from .numerics import numerical_rank, project_out
+from .planes import plane_groups
 from .priors import PriorScales
 from .spec import Problem
 
@@ -347,17 +348,19 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None, noise
 
 
 def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, free="identifiable",
-                         ridge=None, bounds=None, rank_tolerance: float | None = None, held=(), noise=None
-                         ) -> tuple[Problem, Problem, IdentifiabilityReport]:
+                         ridge=None, bounds=None, rank_tolerance: float | None = None, held=(), noise=None,
+                         tips=None) -> tuple[Problem, Problem, IdentifiabilityReport]:
     """The problem to solve, the all-free problem its free set is judged on (both on the same
     plane groups), and the analysis of the all-free problem.  ``free``: ``"identifiable"`` (the
     minimal identifiable set of that analysis), ``"all"``, or a list of parameter names.
     ``held``: parameters the parameterisation holds at nominal (e.g. Hayati's d, see
     :mod:`.parallel_axes`): analysed with the rest (scaling every length is a symmetry only with
     them), but left out of "identifiable" and "all".  ``noise``: the :class:`.noise.NoiseModel` a
-    weighted formulation weighs by."""
+    weighted formulation weighs by; ``tips``: the touches' tips with ``robot``, where known (the
+    plane groups start from them)."""
     every = [n for n in robot.parameter_names if n not in held]
-    full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None, noise=noise)
+    groups = None if tips is None else plane_groups(robot, planes, touches, tips)
+    full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None, groups, noise)
     report = analyze(full, rank_tolerance=rank_tolerance, held=held)
     if free == "identifiable":
         names = report.minimal_set
