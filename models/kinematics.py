@@ -93,10 +93,15 @@ class Robot:
 
     @property
     def parameters(self) -> np.ndarray:
-        links = np.column_stack([self.a, self.d, self.alpha, self.theta, self.beta])
-        present = np.column_stack([np.ones((self.n_joints, 4), dtype=bool), self.has_beta])
-        extras = [np.asarray(extra, dtype=float) for extra in (self.tool, self.base) if extra is not None]
-        return np.concatenate([links[present].astype(float), *extras])  # per joint a, d, alpha, theta[, beta]
+        values, has_beta = [], self.has_beta
+        for i in range(self.n_joints):
+            values += [self.a[i], self.d[i], self.alpha[i], self.theta[i]]
+            if has_beta[i]:
+                values.append(self.beta[i])
+        for extra in (self.tool, self.base):
+            if extra is not None:
+                values += list(extra)
+        return np.array(values, dtype=float)
 
     @property
     def is_length(self) -> np.ndarray:
