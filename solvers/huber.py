@@ -89,7 +89,10 @@ def robust_scale(r: np.ndarray) -> float:
 def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: float) -> float:
     """The t in [0, 1] minimising sum_i huber(u_i + t v_i) + c0 t + c1 t^2 / 2 (convex, piecewise
     quadratic): its derivative is piecewise linear in t, its slope changing by +-v_i^2 where
-    u_i + t v_i enters or leaves [-M, M]; walk the sorted crossings to where it turns positive."""
+    u_i + t v_i enters or leaves [-M, M]; walk the sorted crossings to where it turns positive.
+    The crossings in [0, 1] are few (none at the last Newton iteration), so after the vectorised
+    search for them the walk is a Python loop: numpy calls on arrays of a few entries cost more
+    than the arithmetic, which the loop does in the same order (sums as cumsum adds)."""
     derivative = float(v @ np.clip(u, -threshold, threshold)) + c0
     if derivative >= 0:
         return 0.0
@@ -99,24 +102,24 @@ def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: 
     enter, leave = np.where(rising, to_lower, to_upper), np.where(rising, to_upper, to_lower)
     # inliers on (0, t) just after 0: strictly inside, or on the boundary and entering
     entering, leaving = (enter >= 0) & (enter <= 1), (leave > 0) & (leave <= 1)
-    crossings = np.concatenate([enter[entering], leave[leaving]])
-    order = np.argsort(crossings, kind="stable")
-    count = len(crossings)
-    times, changes, slopes = np.empty(count + 1), np.empty(count + 1), np.zeros(count + 1)
-    times[:count], times[count] = crossings[order], 1.0
-    changes[:count], changes[count] = np.concatenate([v[entering] ** 2, -v[leaving] ** 2])[order], 0.0
+    crossings = enter[entering].tolist() + leave[leaving].tolist()
+    changes = (v[entering] ** 2).tolist() + (-v[leaving] ** 2).tolist()
+    order = sorted(range(len(crossings)), key=crossings.__getitem__)  # stable, as the crossings came
+    times, changes = [crossings[i] for i in order] + [1.0], [changes[i] for i in order]
     inside = v[np.abs(u) < threshold]
-    np.cumsum(changes[:-1], out=slopes[1:])
-    slopes += float(inside @ inside) + c1  # on (times[k-1], times[k])
-    steps = np.diff(times, prepend=0.0)
-    at_times = derivative + np.cumsum(slopes * steps)
-    turned = at_times >= 0
-    k = int(turned.argmax()) if turned.any() else count
-    if at_times[k] < 0:
+    base = float(inside @ inside) + c1
+    start, before, changed, elapsed = 0.0, derivative, 0.0, 0.0
+    for k, end in enumerate(times):  # on (start, end) the slope is the base plus the changes so far
+        slope = changed + base
+        elapsed = slope * (end - start) if k == 0 else elapsed + slope * (end - start)
+        at = derivative + elapsed  # the derivative at end
+        if at >= 0 or k == len(changes):
+            break
+        changed = changes[k] if k == 0 else changed + changes[k]
+        start, before = end, at
+    if at < 0:
         return 1.0
-    before = at_times[k - 1] if k else derivative
-    start = times[k - 1] if k else 0.0
-    return float(min(start - before / slopes[k], 1.0))
+    return float(min(start - np.float64(before) / slope, 1.0))
 
 
 def sides(u: np.ndarray, threshold: float) -> np.ndarray:
