@@ -23,7 +23,8 @@ def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
     its own x (one parameter column per problem, each configuration's owner given: the constant
     angles' trig is taken once per problem, not once per configuration), split back per problem."""
     robot = problems[0].robot
-    if any(p.robot.parameter_names != robot.parameter_names or p.robot.convention != robot.convention
+    names = robot.parameter_names
+    if any(p.robot is not robot and (p.robot.parameter_names != names or p.robot.convention != robot.convention)
            for p in problems):
         raise InputError("a batch needs robots of one kinematic structure", field="problems")
     counts = [len(p.touches) for p in problems]

@@ -162,21 +162,23 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
     side = sides(u, threshold)
     H = inlier_gram(J, side == 0) + np.diag(ridge)
     for iteration in range(1, MAX_NEWTON_ITERATIONS + 1):
-        g = J.T @ np.clip(u, -threshold, threshold) + ridge * (x + d)
+        prior = ridge * (x + d)
+        g = J.T @ np.clip(u, -threshold, threshold) + prior
         delta, status = direction(H, g, d)
         if delta is None:
             return None, iteration, status
         if status == SINGULAR and not in_range(H, g, delta, J, threshold):
             return None, iteration, NEWTON_SINGULAR
         v = J @ delta
-        t = line_minimum(u, v, threshold, float(delta @ (ridge * (x + d))), float(delta @ (ridge * delta)))
+        t = line_minimum(u, v, threshold, float(delta @ prior), float(delta @ (ridge * delta)))
         d, u = d + t * delta, u + t * v
         new_side = sides(u, threshold)
         changed = np.flatnonzero(new_side != side)
         if not len(changed) or t == 0.0:  # no piece boundary crossed: the piece's minimiser is phi's
             return d, iteration, status
-        moved = J[changed] * np.where(new_side[changed] == 0, 1.0, 0.0)[:, None]
-        gone = J[changed] * np.where(side[changed] == 0, 1.0, 0.0)[:, None]
+        rows = J[changed]
+        moved = rows * np.where(new_side[changed] == 0, 1.0, 0.0)[:, None]
+        gone = rows * np.where(side[changed] == 0, 1.0, 0.0)[:, None]
         H += moved.T @ moved - gone.T @ gone
         side = new_side
     return None, MAX_NEWTON_ITERATIONS, NEWTON_LIMIT
