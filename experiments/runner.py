@@ -6,9 +6,9 @@ each back-end gives one row of ``DIR/runs.csv`` (setting columns, status, timing
 data), so trials can run in other processes (:mod:`.engines`): ``--jobs N`` local processes, or
 the workers of a ``dask.distributed`` cluster (``--scheduler``).  Up to ``--batch-size`` trials of
 one setting form one task (:func:`.trials.run_batch`, :func:`plan_tasks`): their data sets are
-simulated together, and a back-end that can batch (``hopfield``: ``solve_batch``) solves all their
-problems in one call; the rows are those of running them one by one (a batched row's setup and
-solve time are its share of the batch's).  Rows are appended and
+simulated together, and a back-end that can batch (``solve_batch``: hopfield, lstsq, osqp, huber)
+solves all their problems in one call; the rows are those of running them one by one (a batched
+row's setup and solve time are its share of the batch's).  Rows are appended and
 flushed by this process alone as they complete (a batch's back-end by back-end, also from
 ``--jobs`` workers; from a Dask cluster when its task ends), and only whole, by one run at a time
 per DIR (a lock; pool workers end with the run): a re-run into the same DIR skips the rows
@@ -62,7 +62,8 @@ def add_arguments(parser) -> None:
         parser.add_argument(flag, metavar="FILE", help=f"for a tls:// --scheduler: {what} (PEM)")
     parser.add_argument("--batch-size", type=int, metavar="N", help="at most N seeds of one setting per "
                         "task: simulated together, and solved in one call by a back-end that batches "
-                        f"(hopfield) [{SEEDS_PER_TASK}, split so that every worker gets some]; 1 runs them one by one")
+                        f"(hopfield, lstsq, osqp, huber) [{SEEDS_PER_TASK}, split so that every worker gets "
+                        "some]; 1 runs them one by one")
     parser.add_argument("--device", help="torch device of the back-ends that have one (hopfield): cpu, cuda "
                         "or cuda:N [the config's option, else cpu]")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
