@@ -118,10 +118,11 @@ def prepare_all(trials: Sequence[Trial]) -> list[Prepared | str]:
 
 def prepare_simulated(trials: Sequence[Trial],
                       simulated: Sequence[SimulatedDataset | Exception]) -> list[Prepared | str]:
-    """The trials' problems built on their data sets (:func:`_prepared`), the actual robots' passes
-    on the touches for the bound and the prediction in one pass (:meth:`.metrics.Truth.many`); in
-    the place of a trial whose data set is an exception or whose problems cannot be built, the
-    reason."""
+    """The trials' problems built on their data sets (:func:`_prepared`), the passes they share
+    made for all of them at once: the actual robots' on the touches for the bound, the prediction
+    and the noise variance (:meth:`.metrics.Truth.many`), the nominal robots' tips on the touches
+    for the plane groups (kept in each trial's :class:`.tips.Tips` for its scoring); in the place
+    of a trial whose data set is an exception or whose problems cannot be built, the reason."""
     done = [i for i, ds in enumerate(simulated) if not isinstance(ds, Exception)]
     memos = {i: Tips() for i in done}
     try:
