@@ -55,12 +55,23 @@ def command_named(argv: list[str]) -> str:
 
 
 def main(argv=None) -> int:
-    """Run one command.  Bad input is one line on stderr (exit 2) with nothing before it: the
-    warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are held back and
-    shown only when the command succeeds.  Output cut short by its reader (``| head``) ends quietly."""
+    """Run one command line (default the process's): :func:`run` of :func:`parse`."""
+    return run(parse(argv))
+
+
+def parse(argv=None) -> argparse.Namespace:
+    """The arguments of one command line (default the process's), its command's module imported."""
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser(command_named(argv)).parse_args(argv)
     args.command_line = shlex.join(["planecal", *argv])  # for the provenance of what it writes
+    return args
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command :func:`parse` read.  Bad input is one line on stderr (exit 2) with nothing
+    before it: the warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are
+    held back and shown only when the command succeeds.  Output cut short by its reader (``| head``)
+    ends quietly."""
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("default")
         try:
@@ -80,11 +91,14 @@ def main(argv=None) -> int:
 
 
 def entry() -> int:
-    """The ``planecal`` console script: :func:`main` on the process's arguments, its objects then
-    frozen for the exit: they end with the process, and the interpreter's collection at shutdown
-    would walk every one of them (70-80 ms after a calibration, a tenth of its run) to find
-    nothing it has to do; the exit still runs the atexit handlers and flushes the streams."""
-    code = main()
+    """The ``planecal`` console script: :func:`main` on the process's arguments, with the objects
+    of the modules the command imported frozen before it runs and all of them after it: they last
+    as long as the process, and the garbage collections would walk every one of them to find
+    nothing to free (during a 120 000-touch calibration ~20 ms, and at the interpreter's shutdown
+    70-80 ms, a tenth of the run).  The exit still runs the atexit handlers and flushes the streams."""
+    args = parse()
+    gc.freeze()
+    code = run(args)
     gc.freeze()
     return code
 
