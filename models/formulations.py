@@ -231,14 +231,14 @@ class PointToPlane(Formulation):
                                    normals)
 
     def touch_directions(self, index, normals) -> np.ndarray:
-        """The direction each of the touches ``index`` reads its tip along (m, 3): its plane's normal."""
-        return np.array(normals, dtype=float)[self.layout.touch_group[index]]
+        """The direction each of the touches ``index`` reads its tip along (m, 3): its plane's
+        normal (``take`` gathers the rows several times faster than indexing does)."""
+        return np.take(np.array(normals, dtype=float), self.layout.touch_group[index], axis=0)
 
     def touch_residual(self, index, tips, normals, offsets) -> np.ndarray:
         """The residuals of the touches ``index`` (one per touch, in touch order) from their tips
         (m, 3); the same arithmetic as :meth:`residual_from_tips`, so the same numbers."""
-        group = self.layout.touch_group[index]
-        n = np.array(normals, dtype=float)[group]
+        n, group = self.touch_directions(index, normals), self.layout.touch_group[index]
         return (n[:, 0] * tips[:, 0] + n[:, 1] * tips[:, 1] + n[:, 2] * tips[:, 2]
                 - (np.asarray(offsets, dtype=float)[group] + self.layout.touch_shift[index]))
 
