@@ -8,7 +8,8 @@ written as the files a user brings; then, per size, ``--repeats`` interleaved ru
 processes: ``planecal calibrate`` (lm, point-to-plane, the default free set, summary printed),
 and two references on the same files: the floor (the interpreter importing the calibrate
 command and reading the touches with ``pandas.read_csv``, nothing checked or solved) and the
-first version's way of reading (``csv.reader`` and a Python float per cell).  Printed: medians of
+first version's way of reading (``csv.reader`` and a Python float per cell), all with their
+bytecode cached as an installed package has it (an untimed first run writes it).  Printed: medians of
 wall time and peak resident memory (``wait4``, per process), the ratio of calibrate to each
 reference measured in the same run (CPU time, which other work on the machine inflates less than
 wall time, too), and the issue 14 targets (120 000 touches: 1 s and
@@ -65,11 +66,21 @@ def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
     return {name: target / name for name in ("robot.yaml", "touches.csv", "planes.yaml")}
 
 
-def run(argv: list[str], refused: bool = False) -> tuple[float, float, float]:
+def interpreter(data: Path) -> list[str]:
+    """The timed processes' interpreter, its bytecode cached under ``data``: an installed package's
+    modules are compiled at installation, but where PYTHONDONTWRITEBYTECODE is set (as in the
+    development sessions) an editable install compiled planecal's fifty modules at every start
+    (~70 ms of calibrate's time and the floor's).  :func:`run` with ``cache=True`` fills it."""
+    return [sys.executable, "-X", f"pycache_prefix={data / 'pycache'}"]
+
+
+def run(argv: list[str], refused: bool = False, cache: bool = False) -> tuple[float, float, float]:
     """Wall seconds, CPU seconds (user + system) and peak resident GiB of one fresh process, which
-    must succeed (``refused``: must exit 2, a calibration refused with its cause)."""
+    must succeed (``refused``: must exit 2, a calibration refused with its cause); ``cache``: one
+    that writes the bytecode of what it imports (an untimed first run)."""
+    env = {k: v for k, v in os.environ.items() if not (cache and k == "PYTHONDONTWRITEBYTECODE")}
     start = time.perf_counter()
-    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(process.pid, 0)
     wall = time.perf_counter() - start
     process.returncode = os.waitstatus_to_exitcode(status)
@@ -89,14 +100,18 @@ def main(argv=None) -> None:
     for k, per_plane in enumerate(args.per_plane):
         files = write_data(per_plane, args.data)
         touches = 4 * per_plane
+        python = interpreter(args.data)
         commands = {
-            "calibrate": [sys.executable, "-m", "planecal.experiments.cli", "calibrate", str(files["robot.yaml"]),
+            "calibrate": [*python, "-m", "planecal.experiments.cli", "calibrate", str(files["robot.yaml"]),
                           str(files["touches.csv"]), "--planes", str(files["planes.yaml"]), "--solver", "lm"],
-            "floor (imports + pandas.read_csv)": [sys.executable, "-c", FLOOR, str(files["touches.csv"])],
-            "csv.reader + float per cell": [sys.executable, "-c", PYTHON_CSV, str(files["touches.csv"])],
+            "floor (imports + pandas.read_csv)": [*python, "-c", FLOOR, str(files["touches.csv"])],
+            "csv.reader + float per cell": [*python, "-c", PYTHON_CSV, str(files["touches.csv"])],
         }
         if args.encoder_noise is not None:
             commands[REFUSED] = [*commands["calibrate"], "--encoder-noise", str(args.encoder_noise)]
+        if k == 0:
+            for name, command in commands.items():
+                run(command, refused=name == REFUSED, cache=True)
         samples = {name: [] for name in commands}
         for _ in range(args.repeats[min(k, len(args.repeats) - 1)]):
             for name, command in commands.items():  # interleaved: load from other work hits all alike
