@@ -110,8 +110,8 @@ class TouchSet:
         names, first, group = np.unique(self.labels, return_index=True, return_inverse=True)
         rows = {}
         for k in np.argsort(first):
-            rows[str(names[k])] = np.flatnonzero(group == k)
-            rows[str(names[k])].flags.writeable = False
+            rows[str(names[k])] = index = np.flatnonzero(group == k)
+            index.flags.writeable = False
         return rows
 
     @property

@@ -25,7 +25,7 @@ def add_joint_unit_argument(parser) -> None:
 
 class _BuiltinRobots:
     """Formats as :func:`builtin_units_text`, read only when a help text is printed: it loads
-    every built-in robot file (40 ms that each run of a command would pay otherwise)."""
+    every built-in robot file (13 ms that each run of a command would pay otherwise)."""
 
     def __str__(self) -> str:
         return builtin_units_text()
