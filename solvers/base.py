@@ -29,6 +29,11 @@ from planecal.models.problem import FORMULATIONS, Problem, batch_residual_jacobi
 
 SHRINK_LIMIT = 0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
 MAX_HALVINGS = 30  # Gauss-Newton back-ends halve a step that raises the cost at most this many times
+# A batched loop shares each pass's per-call overhead between its problems, which pays only while a
+# problem's own pass is short; larger problems are solved one by one, each pass in cache (three
+# point-to-plane problems batched against alone, lstsq/huber/osqp: 0.75-0.79 of the time at 120
+# residuals each, 0.85-0.87 at 390, 1.03-1.05 at 1 200, 1.34-1.70 from 3 900 to 120 000)
+BATCH_RESIDUALS = 1000
 
 
 class Status(enum.Enum):
@@ -364,7 +369,8 @@ class LoopSolver(Solver):
     gives its ``step(x, r, J) -> Step`` at that problem and the ending that completes the loop's
     Outcome.  :meth:`solve_batch` solves same-shaped problems (a task's trials) in one loop, one
     kinematics pass per evaluation for all of them (at paper size a third to a half of a lone
-    problem's per problem), each problem's steps its own: every result is bit for bit the one
+    problem's per problem; problems over BATCH_RESIDUALS are solved one by one), each problem's
+    steps its own: every result is bit for bit the one
     :meth:`Solver.solve` gives, with an equal share of the batch's time."""
 
     supports_batch = True
@@ -384,7 +390,7 @@ class LoopSolver(Solver):
 
     def solve_batch(self, problems: list[Problem]) -> list[Result]:
         check_batch(self, problems)
-        if not problems or not problems[0].n_unknowns:
+        if not problems or not problems[0].n_unknowns or problems[0].n_residuals > BATCH_RESIDUALS:
             return [self.solve(problem) for problem in problems]
         start = time.perf_counter()
         states = [self._setup(problem) for problem in problems]

@@ -9,8 +9,8 @@ import pytest
 from planecal.models.errors import InputError
 from planecal.models.problem import Problem, build_problem
 from planecal.models.simulate import paper_spec, simulate
-from planecal.solvers.base import (REGISTRY, TERMINATION_MESSAGES, Status, Step, relinearise, relinearise_batch,
-                                   termination)
+from planecal.solvers.base import (BATCH_RESIDUALS, REGISTRY, TERMINATION_MESSAGES, Status, Step, relinearise,
+                                   relinearise_batch, termination)
 
 
 @pytest.fixture(scope="module")
@@ -81,6 +81,16 @@ def test_a_loop_back_ends_batch_is_its_lone_solves_to_the_bit(name, formulation)
         assert (one.status, one.message, one.iterations) == (batched.status, batched.message, batched.iterations)
         assert np.array_equal(one.x, batched.x) and one.history == batched.history and one.cost == batched.cost
         assert batched.info["batch"]["size"] == len(problems)
+
+
+def test_a_loop_back_end_solves_problems_over_the_batch_size_one_by_one():
+    """Above BATCH_RESIDUALS a batched pass is slower than lone ones (out of cache): solve_batch
+    solves such problems alone, each with its own time."""
+    data = [simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=300)) for seed in (1, 2)]
+    problems = [build_problem(d.nominal, d.planes, d.touches, "point-to-plane") for d in data]
+    assert problems[0].n_residuals > BATCH_RESIDUALS
+    for one, batched in zip([REGISTRY["lstsq"]().solve(p) for p in problems], REGISTRY["lstsq"]().solve_batch(problems)):
+        assert "batch" not in batched.info and np.array_equal(one.x, batched.x)
 
 
 def test_loop_stops_on_a_step_stop_and_halves_a_rising_step(problems):
