@@ -27,6 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from planecal.models.errors import InputError
+from planecal.models.numerics import one_blas_thread_from_now
 from planecal.solvers.base import REGISTRY
 
 from .schema import Config, supports_device
@@ -192,10 +193,13 @@ _parts_queue = None  # in a pool worker: where its rows go
 
 
 def _pool_worker(parts, parent: int) -> None:
-    """Set up a pool worker: its queue of rows, and a watch that ends it when the parent dies
-    (a SIGKILLed run must not leave its workers computing for nobody)."""
+    """Set up a pool worker: its queue of rows, BLAS on one thread (a forked worker has the run's
+    BLAS, loaded before :func:`_single_threaded_children` set the thread variables), and a watch
+    that ends it when the parent dies (a SIGKILLed run must not leave its workers computing for
+    nobody)."""
     global _parts_queue
     _parts_queue = parts
+    one_blas_thread_from_now()
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 
 

@@ -101,6 +101,15 @@ def _blas_pools():
     return ThreadpoolController().select(user_api="blas")
 
 
+def one_blas_thread_from_now() -> None:
+    """BLAS on one thread for the rest of this process (a pool worker forked from a process whose
+    BLAS was loaded with a thread per core, so that the thread variables set for workers do not
+    reach it); nothing to do without threadpoolctl."""
+    pools = _blas_pools()
+    if pools is not None:
+        pools.limit(limits=1)
+
+
 def one_blas_thread():
     """A context running BLAS on one thread (through threadpoolctl, where it is installed): the
     products and QRs of narrow blocks here gain little from threads, and on a machine whose

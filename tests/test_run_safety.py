@@ -197,16 +197,23 @@ def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, mon
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers are forked on Linux only")
 def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cuda(tmp_path, monkeypatch):
     """On Linux, --jobs N forks N workers for CPU trials: they start with this process's modules
-    (here a patched task runner, which a spawned worker would not have); every row comes back
-    once, computed in the workers.  CUDA trials get spawned workers."""
+    (here a patched task runner, which a spawned worker would not have) and run BLAS on one
+    thread whatever this process's BLAS has; every row comes back once, computed in the workers.
+    CUDA trials get spawned workers."""
     from planecal.experiments import engines, runner
+    from planecal.models.numerics import _blas_pools
+
+    def blas_threads() -> int:
+        return max((pool.num_threads for pool in _blas_pools().lib_controllers), default=1)
 
     tasks = runner.plan_tasks(tuple(load_config(write_config(tmp_path, seeds=4)).trials()), 2, batch_size=1)
     real = engines.task_parts
     monkeypatch.setattr(engines, "task_parts", lambda task: (
-        [row | {"pid": os.getpid()} for row in part] for part in real(task)))
-    rows = [row for part in engines._pool_results(tasks, 2) for row in part]
+        [row | {"pid": os.getpid(), "blas_threads": blas_threads()} for row in part] for part in real(task)))
+    with _blas_pools().limit(limits=2):  # as a run's BLAS on a machine of two cores or more
+        rows = [row for part in engines._pool_results(tasks, 2) for row in part]
     assert {r["pid"] for r in rows} and os.getpid() not in {r["pid"] for r in rows}
+    assert {r["blas_threads"] for r in rows} == {1}
     assert sorted(r["row_id"] for r in rows) == sorted(r["row_id"] for t in tasks for p in real(t) for r in p)
     assert engines._start_method(tasks) == "fork"
     assert engines._start_method([tuple(replace(t, device="cuda") for t in tasks[0])] + tasks[1:]) == "spawn"
