@@ -10,9 +10,12 @@ planes fitted to the training touches with the refitted robot.  The lowest wins,
 model on a tie, so the chosen model predicts held-out touches at least as well as the nominal one
 on those held-out touches.  So few of them estimate the gain on new configurations loosely (six
 touches of one plane can favour a fit that predicts fresh touches worse), so the selection also
-says whether the chosen model's gain over the nominal one is significant: a one-sided paired t
-test of the held-out squared distances at level GAIN_LEVEL.  It costs one solve per fold and
-fitted candidate (leave-one-out below 60 touches), which is why it runs only for small data."""
+says whether the chosen model's gain over the nominal one is significant: a one-sided t test of
+the folds' mean gains at level GAIN_LEVEL, its variance corrected for the folds' overlapping
+training sets (Nadeau & Bengio 2003: folds refitted on shared touches err alike, so their spread
+understates the mean's; a plain paired t over the touches called such gains significant where
+fresh touches of the same plane came out worse).  It costs one solve per fold and fitted
+candidate (leave-one-out below 60 touches), which is why it runs only for small data."""
 
 from __future__ import annotations
 
@@ -34,7 +37,7 @@ from .metrics import plane_deviations, rms
 from .prior_fit import NoiseLevel, map_problem, noise_level, on
 
 SMALL_DATA_RATIO = 5  # fewer residuals than this per unknown: the model is large for the data
-GAIN_LEVEL = 0.05  # one-sided level of the paired t test of the chosen model's held-out gain
+GAIN_LEVEL = 0.05  # one-sided level of the corrected t test of the chosen model's held-out gain
 
 
 def small_data(problem: Problem) -> bool:
@@ -65,29 +68,46 @@ class Selection:
 
 @dataclass(frozen=True)
 class Gain:
-    """A one-sided paired t test of the held-out squared distances, nominal minus chosen, over
-    ``n`` touches: ``t`` against the GAIN_LEVEL ``threshold``."""
+    """The corrected resampled t test (Nadeau & Bengio 2003) of the chosen model's held-out gain:
+    per fold the mean of the held-out squared distances, nominal minus chosen, over ``folds``
+    folds; ``t`` = their mean over sqrt((1/J + n_test/n_train) s^2) where s^2 is their variance
+    (the plain test's 1/J alone treats the folds as independent, which refits on shared touches
+    are not), against the one-sided GAIN_LEVEL ``threshold`` with J - 1 degrees of freedom."""
 
     n: int
+    folds: int
     t: float
     threshold: float
 
     @classmethod
-    def of(cls, nominal: np.ndarray, chosen: np.ndarray) -> "Gain":
-        d = (nominal ** 2 - chosen ** 2)[~(np.isnan(nominal) | np.isnan(chosen))]
-        spread = float(np.std(d, ddof=1)) if len(d) > 1 else 0.0
-        mean = float(np.mean(d)) if len(d) else 0.0
-        t = float(mean / (spread / np.sqrt(len(d)))) if spread > 0 else (float("inf") if mean > 0 else 0.0)
-        return cls(len(d), t, float(stdtrit(max(len(d) - 1, 1), 1 - GAIN_LEVEL)))
+    def of(cls, nominal: np.ndarray, chosen: np.ndarray, fold_of: np.ndarray) -> "Gain":
+        """From each touch's held-out distance under both models and its fold (-1: never held
+        out; NaN distances are left out)."""
+        scored = (fold_of >= 0) & ~(np.isnan(nominal) | np.isnan(chosen))
+        d, fold = nominal[scored] ** 2 - chosen[scored] ** 2, fold_of[scored]
+        labels, held = np.unique(fold, return_inverse=True)
+        sizes = np.bincount(held)
+        J = len(labels)
+        if J < 2:
+            return cls(len(d), J, float("nan"), float("inf"))
+        means = np.bincount(held, weights=d) / sizes
+        overlap = float(np.mean(sizes / (len(fold_of) - sizes)))  # n_test / n_train of a fold
+        spread = float(np.sqrt((1.0 / J + overlap) * np.var(means, ddof=1)))
+        mean = float(np.mean(means))
+        t = mean / spread if spread > 0 else (float("inf") if mean > 0 else 0.0)
+        return cls(len(d), J, t, float(stdtrit(J - 1, 1 - GAIN_LEVEL)))
 
     @property
     def significant(self) -> bool:
         return self.t > self.threshold
 
     def describe(self) -> str:
-        return (f"its gain over the nominal model is not significant on {self.n} held-out touches (paired t "
-                f"{format_number(self.t, 3)} < {format_number(self.threshold, 3)}, the {GAIN_LEVEL:.0%} level), so "
-                "new configurations may not share it: record more touches to confirm it")
+        measured = (f"t {format_number(self.t, 3)} < {format_number(self.threshold, 3)} over {self.folds} folds, "
+                    f"the {GAIN_LEVEL:.0%} level" if self.folds >= 2
+                    else f"{self.folds} fold{'' if self.folds == 1 else 's'} cannot measure it")
+        return (f"its gain over the nominal model is not significant on {self.n} held-out touches ({measured}, "
+                "corrected for the folds' shared training touches), so new configurations may not share it: "
+                "record more touches to confirm it")
 
 
 def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -141,6 +161,6 @@ def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
     if not fitted:
         dropped.insert(0, f"minimal identifiable set not a candidate: {minimal.n_residuals} residuals for "
                           f"{minimal.n_unknowns} unknowns")
-    gain = Gain.of(held[0][rows], held[chosen][rows]) if chosen else None
+    gain = Gain.of(held[0], held[chosen], fold_of) if chosen else None
     return candidates[chosen][1], Selection(scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped),
                                             gain), noise

@@ -164,23 +164,45 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
     assert code != 0 and "--noise is a length, but normal-consistency residuals are not" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("robot, planes, touches, significant", [
-    ("ur5", 1, 6, False),  # 6 touches of one plane: the MAP fit's held-out gain is within their scatter
-    ("puma560-paper", 2, 12, True),  # 24 touches of two planes: the gain is many times its scatter
+@pytest.mark.parametrize("robot, planes, touches, seed, significant", [
+    ("ur5", 1, 6, 1, False),  # 6 touches of one plane: the MAP fit's held-out gain is within their scatter
+    # a plain paired t over the 6 touches calls this gain significant (2.55 > 2.02), but on 20 fresh touches
+    # of the plane the MAP fit is worse than the nominal robot (7.98 mm against 7.35)
+    ("ur5", 1, 6, 0, False),
+    ("puma560-paper", 2, 12, 1, True),  # 24 touches of two planes: the gain is many times its scatter
 ])
-def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant(robot, planes, touches, significant):
+def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant(robot, planes, touches, seed,
+                                                                                  significant):
     from dataclasses import replace
 
     from planecal.experiments.calibration import calibrate
-    from planecal.experiments.selection import Gain
 
-    spec = paper_spec(robot=robot, touches_per_plane=touches, seed=1)
+    exact = {"encoder_noise": 0.0, "test_touches_per_plane": 20} if seed == 0 else {}
+    spec = paper_spec(robot=robot, touches_per_plane=touches, seed=seed, **exact)
     ds = simulate(replace(spec, planes=(SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),) if planes == 1
                           else spec.planes[:planes]))
     selection = calibrate(ds.nominal, ds.planes, ds.touches).selection
     assert selection.chosen and selection.gain.significant is significant
     assert ("not significant" in selection.describe("mm")) is not significant
-    # the test itself: a gain well above its scatter is significant, one within it is not
+
+
+def test_the_gain_test_corrects_for_folds_refitted_on_shared_touches():
+    from planecal.experiments.selection import Gain
+
     rng = np.random.default_rng(0)
-    nominal = 2.0 + rng.normal(0.0, 0.1, 30)
-    assert Gain.of(nominal, nominal - 1.0).significant and not Gain.of(nominal, nominal + rng.normal(0, 0.5, 30)).significant
+    nominal, loo = 2.0 + rng.normal(0.0, 0.1, 30), np.arange(30)
+    assert Gain.of(nominal, nominal - 1.0, loo).significant  # a gain well above its scatter
+    assert not Gain.of(nominal, nominal + rng.normal(0, 0.5, 30), loo).significant  # one within it
+    # leave-one-out of n touches: the folds overlap in n - 2 of n - 1 training touches, and the
+    # variance of the mean gain is (1/n + 1/(n - 1)) s^2 where a plain paired t takes s^2 / n
+    gains = rng.normal(0.3, 1.0, 12)
+    chosen = np.sqrt(nominal[:12] ** 2 - gains)
+    plain = gains.mean() / (gains.std(ddof=1) / np.sqrt(12))
+    assert Gain.of(nominal[:12], chosen, np.arange(12)).t == pytest.approx(plain / np.sqrt(1 + 12 / 11))
+    # a fold holds one touch of each plane: the fold, not the touch, is the unit; never-held touches
+    # (-1) count in the training size only, and one fold cannot measure a gain
+    folds = np.r_[np.arange(6), np.arange(6), [-1, -1]]
+    gain = Gain.of(np.r_[nominal[:12], 1.0, 1.0], np.r_[nominal[:12] - 0.1, np.nan, np.nan], folds)
+    assert (gain.n, gain.folds) == (12, 6)
+    one = Gain.of(nominal[:4], nominal[:4] - 0.5, np.array([0, 0, -1, -1]))
+    assert not one.significant and "1 fold cannot measure it" in one.describe()
