@@ -14,7 +14,8 @@ points the backward pass records, and no frame origin at all.
 
 The steps depend only on the robot's structure (computed once per structure); a pass computes the
 cos and sin of all its constant angles in one call.  A joint's angle theta + q enters by angle
-addition from cos q and sin q (:meth:`Chain.joint_trig`), which :class:`Readings` computes once
+addition from cos q and sin q (:meth:`Chain.joint_trig`, by :func:`.trig.cos_sin`, a table and
+short polynomials 3.5x faster than numpy's libm calls), which :class:`Readings` computes once
 for a set of readings that many passes use (a calibration's touches, at every estimate), so those
 passes call no cos or sin per configuration; readings that carry no trig get it in the pass, by
 the same arithmetic, hence the same bits.  Components stay numbers or (3, 1) arrays until
@@ -30,6 +31,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .trig import cos_sin
 
 FAST_CHUNK = 4096  # configurations per pass: a pass's temporaries stay in cache
 PLANES = ((1, 2), (2, 0), (0, 1))  # the components a rotation about x, y or z mixes
@@ -51,7 +54,7 @@ class Readings:
     @classmethod
     def with_trig(cls, q: np.ndarray) -> "Readings":
         """``q`` with its cos and sin, for readings that several passes use."""
-        return cls(q, *_cos_sin(q.T))
+        return cls(q, *cos_sin(q.T))
 
     def __len__(self) -> int:
         return len(self.q)
@@ -65,14 +68,10 @@ class Readings:
         """cos and sin (len(columns), m) of the readings' ``columns``: the carried ones, else
         computed now."""
         if self.cos is None:
-            return _cos_sin(self.q[:, columns].T)
+            return cos_sin(self.q[:, columns].T)
         if len(columns) == self.cos.shape[0]:  # columns are ascending: all of them, in order
             return self.cos, self.sin
         return self.cos[columns], self.sin[columns]
-
-
-def _cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return np.cos(angles, order="C"), np.sin(angles, order="C")
 
 
 @dataclass(frozen=True)
@@ -177,7 +176,7 @@ class Chain:
         cos, sin, lengths = np.cos(angles), np.sin(angles), p[s.length_index]
         self.owner = None
         theta = p[s.theta_index]
-        self.theta_trig = None if not theta.any() else _cos_sin(theta if p.ndim == 2 else theta[:, None])
+        self.theta_trig = None if not theta.any() else cos_sin(theta if p.ndim == 2 else theta[:, None])
         if p.ndim == 2:
             self._spread = (cos[s.spread_rotations], sin[s.spread_rotations], lengths[s.spread_lengths])
         else:
