@@ -101,6 +101,20 @@ def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
                 memo.put(robot, q, next(parts))
 
 
+def readings_of_all(entries: Sequence[tuple[Tips, Sequence]]) -> None:
+    """:meth:`Tips.readings` of every (memo, configuration sets), the cos and sin of all the sets
+    not yet held computed in one call (:meth:`~planecal.models.chain.Readings.many`)."""
+    widths: dict[int, dict[tuple[int, int], tuple]] = {}
+    for memo, qs in entries:
+        for q in qs:
+            if id(q) not in memo.trig:
+                array = np.atleast_2d(np.asarray(q, dtype=float))
+                widths.setdefault(array.shape[1], {})[(id(memo.trig), id(q))] = (memo, q, array)
+    for sets in widths.values():
+        for (memo, q, _), readings in zip(sets.values(), Readings.many([a for _, _, a in sets.values()])):
+            memo.trig[id(q)] = (readings, q)
+
+
 def joined(parts: Sequence[Readings]) -> Readings:
     """Readings one after another (each part's trig carried where every part carries it)."""
     if len(parts) == 1:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planecal.models.data import TouchSet
 from planecal.models.errors import one_line
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.problem import Problem
@@ -21,7 +22,7 @@ from . import metrics, stacked
 from .alignment import aligned_tips_many
 from .runs import FAILED, SKIPPED
 from .schema import SolverSpec, Trial
-from .tips import Tips, prefetch_many
+from .tips import Tips, prefetch_many, readings_of_all
 
 Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
 
@@ -126,6 +127,7 @@ def prepare_simulated(trials: Sequence[Trial],
     done = [i for i, ds in enumerate(simulated) if not isinstance(ds, Exception)]
     memos = {i: Tips() for i in done}
     try:
+        TouchSet.carry_readings([simulated[i].touches for i in done])
         truths = dict(zip(done, metrics.Truth.many([(simulated[i].actual, simulated[i].touches) for i in done])))
         for i in done:
             memos[i].carry(simulated[i].touches.readings)
@@ -269,6 +271,7 @@ def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dic
     over the rows of one layout stacked (:mod:`.stacked`, the same numbers as :func:`_scores`)."""
     for p in batch:
         p.tips.carry(p.dataset.touches.readings)  # computed when its problems were built
+    readings_of_all([(p.tips, [p.dataset.test_q, p.dataset.align_q, p.dataset.test_touches.q]) for p in batch])
     prefetch_many([entry for p in batch for entry in (
         (p.tips, p.dataset.actual, [p.dataset.test_q, p.dataset.align_q, p.dataset.touches.q]),
         (p.tips, p.dataset.nominal, [p.dataset.touches.q, p.dataset.test_touches.q]))])

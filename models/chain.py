@@ -28,6 +28,7 @@ robot, and are spread to that robot's configurations with an index where a joint
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,17 @@ class Readings:
     def with_trig(cls, q: np.ndarray) -> "Readings":
         """``q`` with its cos and sin, for readings that several passes use."""
         return cls(q, *cos_sin(q.T))
+
+    @classmethod
+    def many(cls, qs: Sequence[np.ndarray]) -> list["Readings"]:
+        """:meth:`with_trig` of each of ``qs`` (arrays of one width), their cos and sin in one
+        call (elementwise: the same numbers as a call each, which for a few hundred readings
+        costs more than the arithmetic)."""
+        if not qs:
+            return []
+        cos, sin = cos_sin(np.concatenate(qs).T)
+        bounds = np.cumsum([0] + [len(q) for q in qs])
+        return [cls(q, cos[:, lo:hi], sin[:, lo:hi]) for q, lo, hi in zip(qs, bounds, bounds[1:])]
 
     def __len__(self) -> int:
         return len(self.q)
@@ -176,7 +188,7 @@ class Chain:
         cos, sin, lengths = np.cos(angles), np.sin(angles), p[s.length_index]
         self.owner = None
         theta = p[s.theta_index]
-        self.theta_trig = None if not theta.any() else cos_sin(theta if p.ndim == 2 else theta[:, None])
+        self.theta_trig = None if not theta.any() else _constant_trig(theta if p.ndim == 2 else theta[:, None])
         if p.ndim == 2:
             self._spread = (cos[s.spread_rotations], sin[s.spread_rotations], lengths[s.spread_lengths])
         else:
@@ -294,6 +306,13 @@ class Chain:
 def _constants(steps, slots, cos, sin, lengths) -> list:
     """Each step's constant: (cos, sin) or length from its row ``slots[s]`` (None: not needed)."""
     return [None if k is None else (cos[k], sin[k]) if step[0] else lengths[k] for step, k in zip(steps, slots)]
+
+
+def _constant_trig(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin (rows contiguous) of a robot's constant angles, one per robot or per
+    configuration: numpy's, cheaper than the table's for a handful (a pass's readings take
+    :func:`.trig.cos_sin`, whose bits must not depend on how many are computed at once)."""
+    return np.cos(angles, order="C"), np.sin(angles, order="C")
 
 
 def is_zero(x) -> bool:

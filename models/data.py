@@ -7,6 +7,7 @@ import functools
 import io
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +100,18 @@ class TouchSet:
         if "readings" in self.__dict__:  # already computed: take the subset's rather than recompute
             part.__dict__["readings"] = Readings(part.q, self.readings.cos[:, index], self.readings.sin[:, index])
         return part
+
+    @staticmethod
+    def carry_readings(touch_sets: Sequence["TouchSet"]) -> None:
+        """:attr:`readings` of each of ``touch_sets`` not yet computed, their cos and sin in one
+        call (:meth:`~planecal.models.chain.Readings.many`)."""
+        pending = {id(t): t for t in touch_sets if "readings" not in t.__dict__}.values()
+        widths: dict[int, list[TouchSet]] = {}
+        for t in pending:
+            widths.setdefault(t.q.shape[1], []).append(t)
+        for sets in widths.values():
+            for t, readings in zip(sets, Readings.many([t.q for t in sets])):
+                t.__dict__["readings"] = readings
 
     def indices_of(self, label: str) -> np.ndarray:
         return np.flatnonzero(self.labels == label)

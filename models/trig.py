@@ -24,6 +24,7 @@ import numpy as np
 
 TABLE_SIZE = 1024  # a multiple of 8: the octant's symmetries map the table onto itself
 BLOCK = 32768  # angles per block: a forward kinematics chunk's (4096 x 6 joints) in one
+FEW = 24  # at most this many angles: one at a time in Python floats (numpy's calls cost more)
 REDUCTION_LIMIT = 2.0 ** 21 * 2.0 * math.pi / TABLE_SIZE  # |k| < 2**21 below it
 
 
@@ -83,6 +84,9 @@ def _decimal_sin_cos(x: decimal.Decimal, context: decimal.Context) -> tuple[floa
 def cos_sin(angles) -> tuple[np.ndarray, np.ndarray]:
     """cos and sin of ``angles`` (float arrays of their shape, C-contiguous)."""
     x = np.asarray(angles, dtype=float)
+    if x.size <= FEW:
+        cos, sin = zip(*map(_scalar_cos_sin, x.ravel().tolist())) if x.size else ((), ())
+        return np.array(cos).reshape(x.shape), np.array(sin).reshape(x.shape)
     cos, sin = np.empty(x.shape), np.empty(x.shape)
     if x.size <= BLOCK:
         _piece(x, cos.reshape(-1), sin.reshape(-1))
@@ -93,6 +97,44 @@ def cos_sin(angles) -> tuple[np.ndarray, np.ndarray]:
                 block = slice(lo, lo + BLOCK)
                 _piece(row[block], cos_row[block], sin_row[block])
     return cos, sin
+
+
+def _scalar_cos_sin(x: float) -> tuple[float, float]:
+    """:func:`_piece`'s operations on one Python float, in the same order: the same bits (IEEE
+    doubles either way, numpy's operations one at a time), without numpy's cost per call."""
+    inverse_step, (h1, h2, h3), cos_table, sin_table = _tables()
+    if not abs(x) < REDUCTION_LIMIT:
+        return float(np.cos(x)), float(np.sin(x))
+    scaled = x * inverse_step
+    k = math.copysign(round(scaled), scaled)  # as np.rint: half to even, a zero keeps the sign
+    r = x - k * h1
+    r -= k * h2
+    r -= k * h3
+    index = int(k) & (TABLE_SIZE - 1)
+    c_k, s_k = cos_table[index], sin_table[index]
+    r2 = r * r
+    sin_r = r2 * (1.0 / 120.0)
+    sin_r -= 1.0 / 6.0
+    sin_r *= r2
+    sin_r *= r
+    sin_r += r
+    cos_r1 = r2 * (1.0 / 24.0)
+    cos_r1 -= 0.5
+    cos_r1 *= r2
+    sin = s_k * cos_r1
+    sin += c_k * sin_r
+    sin += s_k
+    cos = c_k * cos_r1
+    cos -= s_k * sin_r
+    cos += c_k
+    return cos, sin
+
+
+@cache
+def _tables() -> tuple:
+    """:func:`_constants` with the tables as lists of Python floats (for :func:`_scalar_cos_sin`)."""
+    inverse_step, parts, cos_table, sin_table = _constants()
+    return inverse_step, parts, cos_table.tolist(), sin_table.tolist()
 
 
 _SCRATCH = threading.local()

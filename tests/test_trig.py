@@ -66,3 +66,16 @@ def test_exact_values_shapes_and_what_numpy_takes_over():
     np.testing.assert_array_equal(cos[:, -100:], cos_sin(long[-100:].T)[0])
     np.testing.assert_array_equal(sin, cos_sin(np.ascontiguousarray(long.T))[1])
     assert ulps_off(sin, np.sin(long.T)).max() <= ULPS
+
+
+def test_a_few_angles_at_a_time_give_the_bits_of_a_block():
+    """A handful of angles (a robot's constant thetas, one configuration) go one by one in
+    Python floats; a tip must be the same bits alone and in a batch, so they must match."""
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-50, 50, 20_000), rng.uniform(-1e-3, 1e-3, 500), np.arange(-300, 300) * np.pi,
+                        [0.0, -0.0, -1e-300, 5e-324, 1e9, np.nan]])
+    whole = cos_sin(x)
+    for size in (1, 6, 24):
+        parts = [cos_sin(x[k:k + size]) for k in range(0, len(x), size)]
+        for values, one in zip(whole, zip(*parts)):
+            assert values.tobytes() == np.concatenate(one).tobytes()
