@@ -79,3 +79,20 @@ def test_a_few_angles_at_a_time_give_the_bits_of_a_block():
         parts = [cos_sin(x[k:k + size]) for k in range(0, len(x), size)]
         for values, one in zip(whole, zip(*parts)):
             assert values.tobytes() == np.concatenate(one).tobytes()
+
+
+def test_readings_of_many_sets_in_one_call_are_each_sets_own():
+    from planecal.models.chain import Readings
+    from planecal.models.data import TouchSet
+
+    rng = np.random.default_rng(4)
+    qs = [rng.uniform(-3, 3, (n, 6)) for n in (1, 40, 200)]
+    for together, q in zip(Readings.many(qs), qs):
+        alone = Readings.with_trig(q)
+        assert together.q is q and together.cos.tobytes() == alone.cos.tobytes()
+        assert together.sin.tobytes() == alone.sin.tobytes()
+    sets = [TouchSet(np.array(["A"] * len(q)), q, "test") for q in qs]
+    computed = sets[1].readings  # already computed: kept
+    TouchSet.carry_readings(sets)
+    assert sets[1].readings is computed
+    assert all(t.readings.cos.tobytes() == Readings.with_trig(t.q).cos.tobytes() for t in sets)
