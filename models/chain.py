@@ -15,7 +15,7 @@ points the backward pass records, and no frame origin at all.
 The steps depend only on the robot's structure (computed once per structure); a pass computes the
 cos and sin of all its constant angles in one call.  A joint's angle theta + q enters by angle
 addition from cos q and sin q (:meth:`Chain.joint_trig`, by :func:`.trig.cos_sin`, a table and
-short polynomials 3.5x faster than numpy's libm calls), which :class:`Readings` computes once
+short polynomials 1.4-2.5x faster than numpy's libm calls), which :class:`Readings` computes once
 for a set of readings that many passes use (a calibration's touches, at every estimate), so those
 passes call no cos or sin per configuration; readings that carry no trig get it in the pass, by
 the same arithmetic, hence the same bits.  Components stay numbers or (3, 1) arrays until

@@ -1,16 +1,18 @@
 """cos and sin of many angles at once (the joint readings' trig of every kinematics pass).
 
-numpy's float64 cos and sin call scalar libm on machines without AVX-512, about 18 ns per
-value and function on the 2-core development machine, most of a forward kinematics pass.  Here
-an angle is reduced to x = k h + r with h = 2 pi / TABLE_SIZE, the nearest k and |r| <= h / 2,
-and cos x = cos kh cos r - sin kh sin r, sin x = sin kh cos r + cos kh sin r from a table of
-cos kh and sin kh correctly rounded (computed once, in decimal arithmetic, by the octant's
-symmetries) and short Taylor polynomials of r (truncation below 1.2e-18), in numpy's
-elementwise operations: 1.4x (6 000 angles) to 2.5x (a 4 096-configuration chunk's 24 576)
-faster than numpy's, within 2 ulp of libm (which is within 1 ulp of the truth),
-cos 0 = 1 and sin 0 = 0 exactly.  h is split in three parts of 32, 32 and 53 significant bits,
-so k times each of the first two is exact and x - k h is as accurate as r itself while
-|k| < 2**21 (|x| below about 12 868 rad); beyond that, and for NaN and infinities, numpy's own.
+numpy's float64 cos and sin are scalar libm calls on the AVX2 development machine, about 18 ns a
+value and function, most of a forward kinematics pass. Here an angle is reduced to x = k h + r
+with h = 2 pi / TABLE_SIZE, the nearest k and |r| <= h / 2, and cos x = cos kh cos r - sin kh
+sin r, sin x = sin kh cos r + cos kh sin r from a table of cos kh and sin kh correctly rounded
+(computed once, in decimal arithmetic, by the octant's symmetries) and short Taylor polynomials
+of r (truncation below 1.2e-18), in numpy's elementwise operations: 1.4x (6 000 angles) to 2.5x
+(a 4 096-configuration chunk's 24 576) faster than numpy's, but slower below about 3 000 (its
+~30 numpy calls cost ~35 us, libm 7 us for 300 angles), so a few go one at a time in Python
+floats (:data:`FEW`, the same bits) and callers with many small sets compute them in one call
+(:meth:`.chain.Readings.many`). Within 2 ulp of libm (which is within 1 ulp of the truth), cos 0
+= 1 and sin 0 = 0 exactly. h is split in three parts of 32, 32 and 53 significant bits, so k
+times each of the first two is exact and x - k h is as accurate as r itself while |k| < 2**21
+(|x| below about 12 868 rad); beyond that, and for NaN and infinities, numpy's own.
 """
 
 from __future__ import annotations
