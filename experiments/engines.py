@@ -168,12 +168,13 @@ def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
         return
     context = multiprocessing.get_context(_start_method(tasks))
     parts = context.Queue()
-    with _single_threaded_children(), ProcessPoolExecutor(
-            max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_pool_worker,
-            initargs=(parts, os.getpid())) as pool:
-        futures = {pool.submit(_stream_task, task) for task in tasks}
-        sent = received = 0  # rows the finished tasks sent, rows taken off the queue
+    complete = False
+    with _single_threaded_children():
+        pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_pool_worker,
+                                   initargs=(parts, os.getpid()))
         try:
+            futures = {pool.submit(_stream_task, task) for task in tasks}
+            sent = received = 0  # rows the finished tasks sent, rows taken off the queue
             while futures or received < sent:
                 try:
                     part = parts.get(timeout=QUEUE_POLL_S)
@@ -184,21 +185,39 @@ def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
                     continue
                 received += len(part)
                 yield part
+            complete = True
         finally:
-            for future in futures:
-                future.cancel()
+            if complete:
+                pool.shutdown()
+            else:
+                _stop(pool)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """End a pool whose run stops early (Ctrl-C, an error, its rows no longer wanted): the queued
+    tasks cancelled and the workers terminated, not waited for.  A running task would finish for
+    nobody, and a worker whose rows fill the queue's pipe, read no more, never exits: waiting
+    for it hung a Ctrl-C'd run of 400 seeds.  The executor offers no way to end a running task,
+    hence its (long-stable) table of worker processes."""
+    workers = list(pool._processes.values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        worker.join()
 
 
 _parts_queue = None  # in a pool worker: where its rows go
 
 
 def _pool_worker(parts, parent: int) -> None:
-    """Set up a pool worker: its queue of rows, BLAS on one thread (a forked worker has the run's
-    BLAS, loaded before :func:`_single_threaded_children` set the thread variables), and a watch
-    that ends it when the parent dies (a SIGKILLed run must not leave its workers computing for
-    nobody)."""
+    """Set up a pool worker: its queue of rows, SIGINT ignored, BLAS on one thread (a forked
+    worker has the run's BLAS, loaded before :func:`_single_threaded_children` set the thread
+    variables), and a watch that ends it when the parent dies (a SIGKILLed run must not leave its
+    workers computing for nobody)."""
     global _parts_queue
     _parts_queue = parts
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the whole group: the run alone ends it
     one_blas_thread_from_now()
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 

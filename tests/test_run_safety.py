@@ -71,7 +71,7 @@ def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
 def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path):
-    config, out = write_config(tmp_path, seeds=30), tmp_path / "out"  # enough rows that the kill is mid-run
+    config, out = write_config(tmp_path, seeds=60), tmp_path / "out"  # enough rows that the kill is mid-run
     store = RunsFile(out / "runs.csv")
     proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
                              "--no-progress", "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -82,7 +82,7 @@ def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path
     proc.kill()
     proc.wait()
     kept = (out / "runs.csv").read_text().splitlines()
-    assert 2 <= len(store.rows()) < 60, proc.stderr.read()  # killed mid-run, its finished rows saved
+    assert 2 <= len(store.rows()) < 120, proc.stderr.read()  # killed mid-run, its finished rows saved
     assert workers
     deadline = time.monotonic() + 15
     while any(map(alive, workers)) and time.monotonic() < deadline:
@@ -90,7 +90,7 @@ def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path
     assert not any(map(alive, workers)), "pool workers outlived the run that started them"
     assert run(config, "--out", out) == 0
     rows = store.rows()
-    assert len(rows) == 60 and len({r["row_id"] for r in rows}) == 60
+    assert len(rows) == 120 and len({r["row_id"] for r in rows}) == 120
     assert (out / "runs.csv").read_text().splitlines()[:len(kept) - 1] == kept[:-1]  # finished rows not re-run
 
 
@@ -162,7 +162,9 @@ def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
     the cluster's processes must not each print a traceback, nor keep the run going."""
     if "--scheduler" in engine:
         pytest.importorskip("distributed")
-    config, out = write_config(tmp_path, seeds=30), tmp_path / "out"
+    # many tasks (the interrupt must come mid-run: 30 seeds once finished between two polls in CI;
+    # the interrupt ends the run early, so more seeds cost nothing)
+    config, out = write_config(tmp_path, seeds=400), tmp_path / "out"
     store = RunsFile(out / "runs.csv")
     proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
                              "--no-progress", *engine], stdout=subprocess.DEVNULL,
