@@ -162,13 +162,15 @@ def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
     the cluster's processes must not each print a traceback, nor keep the run going."""
     if "--scheduler" in engine:
         pytest.importorskip("distributed")
-    # many tasks (the interrupt must come mid-run: 30 seeds once finished between two polls in CI;
-    # the interrupt ends the run early, so more seeds cost nothing)
+    # many tasks, so the interrupt finds some still queued (a run of 400 seeds hung there once);
+    # the interrupt ends the run early, so more seeds cost nothing
     config, out = write_config(tmp_path, seeds=400), tmp_path / "out"
     store = RunsFile(out / "runs.csv")
+    # SIGINT as a terminal leaves it (a test run in the background of a shell inherits it ignored)
     proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
                              "--no-progress", *engine], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
