@@ -37,6 +37,13 @@ def fit_summary(findings) -> dict:
     if findings.cv is not None:
         summary["held_out_rms_before"] = float(findings.cv.rms_before)
         summary["held_out_rms_after"] = float(findings.cv.rms_after)
+    choice = c.selection
+    if choice is not None and choice.chosen is not None:  # small data: the model cross-validation chose
+        summary["model_choice"] = {"scheme": choice.scheme, "chosen": choice.names[choice.chosen],
+                                   "held_out_touches": int(choice.n_held),
+                                   "held_out_rms": {n: float(v) for n, v in zip(choice.names, choice.held_rms)}}
+        if choice.gain is not None:  # a fitted model won: whether its gain over nominal is significant
+            summary["model_choice"]["gain_significant"] = bool(choice.gain.significant)
     return summary
 
 

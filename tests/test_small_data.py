@@ -206,3 +206,23 @@ def test_the_gain_test_corrects_for_folds_refitted_on_shared_touches():
     assert (gain.n, gain.folds) == (12, 6)
     one = Gain.of(nominal[:4], nominal[:4] - 0.5, np.array([0, 0, -1, -1]))
     assert not one.significant and "1 fold cannot measure it" in one.describe()
+
+
+def test_the_written_robot_records_the_model_choice_and_whether_its_gain_is_significant(tmp_path):
+    """The caution travels with the robot file: its provenance says which model cross-validation
+    chose and whether the held-out gain over the nominal robot is significant."""
+    from dataclasses import replace
+
+    import yaml
+
+    spec = paper_spec(robot="ur5", touches_per_plane=6, seed=0, encoder_noise=0.0, test_touches_per_plane=20)
+    ds = simulate(replace(spec, planes=(SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),)))
+    paths = ds.write(tmp_path / "one_plane")
+    out = tmp_path / "calibrated.yaml"
+    assert cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
+                     str(paths["planes.yaml"]), "-o", str(out)]) == 0
+    choice = yaml.safe_load(out.read_text())["provenance"]["fit"]["model_choice"]
+    assert choice["scheme"] == "leave-one-out" and choice["held_out_touches"] == 6
+    assert choice["chosen"] == "MAP fit of every parameter" and choice["gain_significant"] is False
+    assert choice["held_out_rms"]["MAP fit of every parameter"] < choice["held_out_rms"]["nominal model"]
+    planecal.load_robot(out)  # still a robot file
