@@ -13,7 +13,7 @@ from planecal.models.identifiability import identified_basis, scale_observable a
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.problem import Problem
 
-from .tips import joined, parameter_columns, structure_of
+from .tips import parameter_columns, structure_of
 
 _BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
 
@@ -141,4 +141,4 @@ def _batched(kinematics, states, which: str):
     readings, in one pass (one parameter column each)."""
     readings = [getattr(a, f"{which}_readings") for a in states]
     params, owner = parameter_columns([a.params() for a in states], [len(r) for r in readings])
-    return kinematics(states[0].estimated, joined(readings), params, owner)
+    return kinematics(states[0].estimated, Readings.joined(readings), params, owner)

@@ -6,6 +6,7 @@ import functools
 
 import numpy as np
 
+from planecal.models.chain import Readings
 from planecal.models.data import TouchSet
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.noise import NoiseModel
@@ -14,7 +15,7 @@ from planecal.models.planes import plane_groups, touch_rows
 from planecal.models.problem import Problem
 
 from .alignment import aligned_tips, identifiable_basis, scale_observable
-from .tips import Tips, joined, parameter_columns, structure_of
+from .tips import Tips, parameter_columns, structure_of
 
 
 def position_errors(estimated: Robot, actual: Robot, q, tips=forward_kinematics) -> np.ndarray:
@@ -273,8 +274,9 @@ class Truth:
         for members in groups.values():
             readings = [pairs[k][1].readings for k in members]
             params, owner = parameter_columns([pairs[k][0].parameters for k in members], [len(r) for r in readings])
-            tips, J = tip_jacobian(pairs[members[0]][0], joined(readings), params, owner)
-            _, Jq = joint_jacobian(pairs[members[0]][0], joined(readings), params, owner)
+            together = Readings.joined(readings)
+            tips, J = tip_jacobian(pairs[members[0]][0], together, params, owner)
+            _, Jq = joint_jacobian(pairs[members[0]][0], together, params, owner)
             bounds = np.cumsum([0] + [len(r) for r in readings])
             for k, lo, hi in zip(members, bounds, bounds[1:]):
                 found[k] = cls(*pairs[k], (tips[lo:hi], J[lo:hi], Jq[lo:hi]))

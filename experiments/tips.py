@@ -40,10 +40,8 @@ class Tips:
 
     def readings(self, q) -> Readings:
         """``q`` with its cos and sin (computed once per configuration set, held with it)."""
-        found = self.trig.get(id(q))
-        if found is None:
-            found = self.trig[id(q)] = (Readings.with_trig(np.atleast_2d(np.asarray(q, dtype=float))), q)
-        return found[0]
+        readings_of_all([(self, [q])])
+        return self.trig[id(q)][0]
 
     def carry(self, *readings: Readings) -> None:
         """Readings whose trig is computed already (a touch set's): :meth:`readings` of their q."""
@@ -93,8 +91,8 @@ def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
     for group in groups.values():
         sizes = [[len(np.atleast_2d(q)) for q in qs] for _, _, qs in group]
         params, owner = parameter_columns([robot.parameters for _, robot, _ in group], [sum(s) for s in sizes])
-        tips = forward_kinematics(group[0][1], joined([memo.readings(q) for memo, _, qs in group for q in qs]),
-                                  params, owner)
+        readings = Readings.joined([memo.readings(q) for memo, _, qs in group for q in qs])
+        tips = forward_kinematics(group[0][1], readings, params, owner)
         parts = iter(np.split(tips, np.cumsum([n for s in sizes for n in s])[:-1]))
         for memo, robot, qs in group:
             for q in qs:
@@ -104,25 +102,10 @@ def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
 def readings_of_all(entries: Sequence[tuple[Tips, Sequence]]) -> None:
     """:meth:`Tips.readings` of every (memo, configuration sets), the cos and sin of all the sets
     not yet held computed in one call (:meth:`~planecal.models.chain.Readings.many`)."""
-    widths: dict[int, dict[tuple[int, int], tuple]] = {}
-    for memo, qs in entries:
-        for q in qs:
-            if id(q) not in memo.trig:
-                array = np.atleast_2d(np.asarray(q, dtype=float))
-                widths.setdefault(array.shape[1], {})[(id(memo.trig), id(q))] = (memo, q, array)
-    for sets in widths.values():
-        for (memo, q, _), readings in zip(sets.values(), Readings.many([a for _, _, a in sets.values()])):
-            memo.trig[id(q)] = (readings, q)
-
-
-def joined(parts: Sequence[Readings]) -> Readings:
-    """Readings one after another (each part's trig carried where every part carries it)."""
-    if len(parts) == 1:
-        return parts[0]
-    q = np.concatenate([r.q for r in parts])
-    if any(r.cos is None for r in parts):
-        return Readings(q)
-    return Readings(q, np.concatenate([r.cos for r in parts], axis=1), np.concatenate([r.sin for r in parts], axis=1))
+    pending = {(id(memo.trig), id(q)): (memo, q) for memo, qs in entries for q in qs if id(q) not in memo.trig}
+    arrays = [np.atleast_2d(np.asarray(q, dtype=float)) for _, q in pending.values()]
+    for (memo, q), readings in zip(pending.values(), Readings.many(arrays)):
+        memo.trig[id(q)] = (readings, q)
 
 
 def _memoised(fn):

@@ -59,14 +59,29 @@ class Readings:
 
     @classmethod
     def many(cls, qs: Sequence[np.ndarray]) -> list["Readings"]:
-        """:meth:`with_trig` of each of ``qs`` (arrays of one width), their cos and sin in one
-        call (elementwise: the same numbers as a call each, which for a few hundred readings
-        costs more than the arithmetic)."""
-        if not qs:
-            return []
-        cos, sin = cos_sin(np.concatenate(qs).T)
-        bounds = np.cumsum([0] + [len(q) for q in qs])
-        return [cls(q, cos[:, lo:hi], sin[:, lo:hi]) for q, lo, hi in zip(qs, bounds, bounds[1:])]
+        """:meth:`with_trig` of each of ``qs`` (in order), the cos and sin of those of one width
+        in one call (elementwise: the same numbers as a call each, which for a few hundred
+        readings costs more than the arithmetic)."""
+        found: list[Readings | None] = [None] * len(qs)
+        widths: dict[int, list[int]] = {}
+        for k, q in enumerate(qs):
+            widths.setdefault(q.shape[1], []).append(k)
+        for members in widths.values():
+            cos, sin = cos_sin((qs[members[0]] if len(members) == 1 else np.concatenate([qs[k] for k in members])).T)
+            bounds = np.cumsum([0] + [len(qs[k]) for k in members])
+            for k, lo, hi in zip(members, bounds, bounds[1:]):
+                found[k] = cls(qs[k], cos[:, lo:hi], sin[:, lo:hi])
+        return found
+
+    @classmethod
+    def joined(cls, parts: Sequence["Readings"]) -> "Readings":
+        """Readings one after another (each part's trig carried where every part carries it)."""
+        if len(parts) == 1:
+            return parts[0]
+        q = np.concatenate([r.q for r in parts])
+        if any(r.cos is None for r in parts):
+            return cls(q)
+        return cls(q, np.concatenate([r.cos for r in parts], axis=1), np.concatenate([r.sin for r in parts], axis=1))
 
     def __len__(self) -> int:
         return len(self.q)

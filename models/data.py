@@ -105,13 +105,9 @@ class TouchSet:
     def carry_readings(touch_sets: Sequence["TouchSet"]) -> None:
         """:attr:`readings` of each of ``touch_sets`` not yet computed, their cos and sin in one
         call (:meth:`~planecal.models.chain.Readings.many`)."""
-        pending = {id(t): t for t in touch_sets if "readings" not in t.__dict__}.values()
-        widths: dict[int, list[TouchSet]] = {}
-        for t in pending:
-            widths.setdefault(t.q.shape[1], []).append(t)
-        for sets in widths.values():
-            for t, readings in zip(sets, Readings.many([t.q for t in sets])):
-                t.__dict__["readings"] = readings
+        pending = list({id(t): t for t in touch_sets if "readings" not in t.__dict__}.values())
+        for t, readings in zip(pending, Readings.many([t.q for t in pending])):
+            t.__dict__["readings"] = readings
 
     def indices_of(self, label: str) -> np.ndarray:
         return np.flatnonzero(self.labels == label)

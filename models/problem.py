@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .chain import Readings
 from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .formulations import FORMULATIONS, casadi_xp
@@ -28,14 +29,14 @@ def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
            for p in problems):
         raise InputError("a batch needs robots of one kinematic structure", field="problems")
     counts = [len(p.touches) for p in problems]
-    q = np.vstack([p.touches.q for p in problems])
+    readings = Readings.joined([p.touches.readings for p in problems])  # their trig, as a lone problem's passes
     params = np.array([p.parameters_at(x) for p, x in zip(problems, X)]).T
     owner = np.repeat(np.arange(len(problems)), counts)
     cuts = np.cumsum(counts)[:-1]
     if jacobian:
-        tips, J = tip_jacobian(robot, q, params, owner)
+        tips, J = tip_jacobian(robot, readings, params, owner)
         return list(zip(np.split(tips, cuts), np.split(J, cuts)))
-    return np.split(forward_kinematics(robot, q, params, owner), cuts)
+    return np.split(forward_kinematics(robot, readings, params, owner), cuts)
 
 
 def batch_residual_jacobian(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
