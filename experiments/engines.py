@@ -79,10 +79,13 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
         # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
         loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
         with _sigint_handled_by(signal.SIG_IGN), dask_config.set({DASK_MALLOC_TRIM: None}):
-            # SIG_IGN by the cluster's processes: Ctrl-C stops this one only
+            # SIG_IGN by the cluster's processes: Ctrl-C stops this one only.  Their logs below
+            # CRITICAL are not shown: a task's failure reaches this process through its future
+            # (and its row), while a worker still busy when a Ctrl-C closes the scheduler logs an
+            # ERROR traceback of its failed heartbeat (1 interrupted run in 12 on a loaded machine)
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", protocol="tcp", scheduler_kwargs=loopback,
-                                               silence_logs=logging.ERROR)  # not the warnings of a cancelled task
+                                               silence_logs=logging.CRITICAL)
         with _quiet_on_interrupt(), cluster, distributed.Client(cluster) as client:
             yield Engine(workers, f"a LocalCluster at {cluster.scheduler_address}",
                          lambda tasks: _dask_results(client, tasks), _here)
