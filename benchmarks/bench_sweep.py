@@ -1,7 +1,7 @@
 """Sweeps: simulation, scoring, batching and parallel scaling of ``planecal run`` (not a test).
 
     python benchmarks/bench_sweep.py [--seeds 100] [--sweep-seeds 100] [--jobs 2] [--repeats 5]
-        [--solvers lm,lstsq,osqp,hopfield] [--serial-only] [--skip stages|batch|engines]
+        [--solvers lm,lstsq,osqp,hopfield] [--serial-only] [--skip stages|batch|engines] [--malloc-defaults]
 
 Part 1, stages (the paper sweep's config, ``paper_simulation``, its two settings, ``--seeds``
 seeds each): per trial the simulation alone (``simulate``, one spec at a time, as every trial ran
@@ -21,6 +21,9 @@ local`` Dask cluster of as many workers (its start and shutdown timed apart; run
 warm); each wall time with its speed-up over serial and the speed-up per worker, the serial run's
 split (simulation, rest of preparation, solving per back-end, scoring), and a check that every
 engine wrote the serial rows.  On a 2-core machine 2 workers is the most N that can show.
+
+Like the ``planecal`` command, this process keeps the memory glibc's malloc frees for reuse
+(``reuse_freed_memory``); ``--malloc-defaults`` leaves glibc's defaults, to compare.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from planecal.experiments import metrics, runner, trials
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import RunsFile
 from planecal.experiments.tips import Tips
+from planecal.models.numerics import reuse_freed_memory
 from planecal.models.simulate import simulate, simulate_many
 
 AGREEMENT = ("cost", "param_error", "position_rms", "cal_rms_after")
@@ -222,7 +226,12 @@ def main(argv=None) -> None:
     parser.add_argument("--serial-only", action="store_true", help="the engine part's serial run alone")
     parser.add_argument("--skip", choices=("stages", "batch", "engines"), action="append", default=[],
                         help="leave a part out (repeatable)")
+    parser.add_argument("--malloc-defaults", action="store_true",
+                        help="leave glibc's malloc as a process starts (the planecal command keeps freed memory "
+                             "for reuse, as this benchmark does by default)")
     args = parser.parse_args(argv)
+    if not args.malloc_defaults:
+        reuse_freed_memory()
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
         if "stages" not in args.skip:
             stages(args.seeds, args.repeats)

@@ -13,6 +13,7 @@ import sys
 import warnings
 
 from planecal.models.errors import PlanecalError, one_line
+from planecal.models.numerics import reuse_freed_memory
 
 COMMANDS = {
     "run": ("planecal.experiments.runner", "run an experiment config and tabulate the back-ends"),
@@ -95,8 +96,10 @@ def entry() -> int:
     of the modules the command imported frozen before it runs and all of them after it: they last
     as long as the process, and the garbage collections would walk every one of them to find
     nothing to free (during a 120 000-touch calibration ~20 ms, and at the interpreter's shutdown
-    70-80 ms, a tenth of the run).  The exit still runs the atexit handlers and flushes the streams."""
+    70-80 ms, a tenth of the run).  The exit still runs the atexit handlers and flushes the streams.
+    glibc's malloc keeps freed memory for reuse (:func:`~planecal.models.numerics.reuse_freed_memory`)."""
     args = parse()
+    reuse_freed_memory()
     gc.freeze()
     code = run(args)
     gc.freeze()

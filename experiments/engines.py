@@ -27,7 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from planecal.models.errors import InputError
-from planecal.models.numerics import one_blas_thread_from_now
+from planecal.models.numerics import MMAP_THRESHOLD, TRIM_THRESHOLD, one_blas_thread_from_now, reuse_freed_memory
 from planecal.solvers.base import REGISTRY
 
 from .schema import Config, supports_device
@@ -36,11 +36,13 @@ from .trials import Task, run_task, task_parts
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
 DASK_FIX = 'pip install -e ".[dask]"'
-# Dask's nannies set glibc's malloc trim threshold in their workers by default, which turns off
-# glibc's dynamic mmap threshold: every array over 128 KiB is then mapped and unmapped afresh, and
-# the page faults made a paper task 20 % slower (1.72 s -> 2.05-2.13 s per 50 trials).  A
-# LocalCluster lives for one run, so its workers keep glibc's own behaviour.
-DASK_MALLOC_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+# Dask's nannies set glibc's malloc trim threshold in their workers to 64 KiB by default, which
+# also turns off glibc's dynamic mmap threshold: every array over 128 KiB is then mapped and
+# unmapped afresh, and the page faults made a paper task 20 % slower (1.72 s -> 2.05-2.13 s per 50
+# trials).  A LocalCluster lives for one run, so its workers get the thresholds this process sets
+# (reuse_freed_memory), through the variables glibc reads at a process's start.
+DASK_WORKER_MALLOC = {"distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD),
+                      "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD)}
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
 QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
 PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
@@ -78,7 +80,7 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
         workers = jobs or os.cpu_count() or 1
         # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
         loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-        with _sigint_handled_by(signal.SIG_IGN), dask_config.set({DASK_MALLOC_TRIM: None}):
+        with _sigint_handled_by(signal.SIG_IGN), dask_config.set(DASK_WORKER_MALLOC):
             # SIG_IGN by the cluster's processes: Ctrl-C stops this one only.  Their logs below
             # CRITICAL are not shown: a task's failure reaches this process through its future
             # (and its row), while a worker still busy when a Ctrl-C closes the scheduler logs an
@@ -216,12 +218,14 @@ _parts_queue = None  # in a pool worker: where its rows go
 def _pool_worker(parts, parent: int) -> None:
     """Set up a pool worker: its queue of rows, SIGINT ignored, BLAS on one thread (a forked
     worker has the run's BLAS, loaded before :func:`_single_threaded_children` set the thread
-    variables), and a watch that ends it when the parent dies (a SIGKILLed run must not leave its
-    workers computing for nobody)."""
+    variables), freed memory kept for reuse (a spawned worker starts with glibc's defaults), and a
+    watch that ends it when the parent dies (a SIGKILLed run must not leave its workers computing
+    for nobody)."""
     global _parts_queue
     _parts_queue = parts
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the whole group: the run alone ends it
     one_blas_thread_from_now()
+    reuse_freed_memory()
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 
 

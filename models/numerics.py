@@ -4,12 +4,19 @@ report and the back-ends: one home each."""
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import functools
+import sys
 
 import numpy as np
 from scipy.linalg import lapack
 
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
+# glibc's malloc, fixed where its dynamic rule ends up after freeing a large array: blocks below
+# 32 MiB (its DEFAULT_MMAP_THRESHOLD_MAX) come from the heap, and up to twice that of freed memory
+# at the heap's top stays mapped for reuse (see :func:`reuse_freed_memory`)
+MMAP_THRESHOLD, TRIM_THRESHOLD = 32 << 20, 64 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameter numbers (malloc.h)
 
 
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -99,6 +106,24 @@ def _blas_pools():
     except ImportError:
         return None
     return ThreadpoolController().select(user_api="blas")
+
+
+def reuse_freed_memory() -> bool:
+    """Have glibc's malloc keep the memory numpy frees for its next arrays, for the rest of this
+    process (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`); whether it was set (False off glibc).
+    By default glibc returns the heap's free top to the system once it exceeds twice the largest
+    block freed so far, and a pass's temporaries, freed together, often do: the next pass then
+    faults every page in again (a Jacobian pass over 25 robots' 4 096 configurations made 1 336
+    page faults, 5.5 MB, and took 5.1 ms instead of 1.3).  The ``planecal`` command and the
+    processes a run starts call this; it holds at most 64 MiB more than needed."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # no C library to ask, or one without mallopt
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
 
 
 def one_blas_thread_from_now() -> None:

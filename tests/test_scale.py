@@ -11,6 +11,7 @@ import pytest
 
 from planecal.experiments import cli, engines, runner, runs
 from planecal.experiments.config import load_config
+from planecal.models.numerics import MMAP_THRESHOLD, TRIM_THRESHOLD
 from planecal.solvers.hopfield import Hopfield
 
 CONFIG = """
@@ -151,14 +152,15 @@ def test_dask_local_cluster_gives_the_serial_rows(tmp_path, one_by_one, capsys):
     assert_same_rows(read_rows(tmp_path / "out"), one_by_one)
 
 
-def test_a_runs_local_cluster_leaves_glibcs_malloc_thresholds_alone():
-    """Dask's nannies set MALLOC_TRIM_THRESHOLD_ in their workers, which turns off glibc's dynamic
-    mmap threshold (a paper task 20 % slower); a run's LocalCluster does not."""
+def test_a_runs_local_cluster_workers_keep_freed_memory_for_reuse():
+    """Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers, which turns off glibc's
+    dynamic mmap threshold (a paper task 20 % slower); a run's LocalCluster gives them the
+    thresholds the command sets itself."""
     distributed = pytest.importorskip("distributed")
-    ours = os.environ.get("MALLOC_TRIM_THRESHOLD_")  # read first: the nannies, run here, set it here too
     with engines.open_engine("local", 1):
-        trims = distributed.get_client().run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
-    assert list(trims.values()) == [ours]
+        found = distributed.get_client().run(
+            lambda: (os.environ.get("MALLOC_MMAP_THRESHOLD_"), os.environ.get("MALLOC_TRIM_THRESHOLD_")))
+    assert list(found.values()) == [(str(MMAP_THRESHOLD), str(TRIM_THRESHOLD))]
 
 
 def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, batch_sizes):
