@@ -11,6 +11,7 @@ import numpy as np
 from planecal.models.chain import Readings
 from planecal.models.identifiability import identified_basis, scale_observable as observable
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
+from planecal.models.numerics import min_norm_lstsq
 from planecal.models.problem import Problem
 
 from .tips import parameter_columns, structure_of
@@ -82,7 +83,7 @@ class _Alignment:
         np.multiply(s, J.reshape(-1, J.shape[2]) @ self.D, out=self.A[:, :n_c])
         if self.with_scale:
             self.A[:, -1] = tips_at.ravel()
-        step = np.linalg.lstsq(self.A, -residual, rcond=None)[0]
+        step = min_norm_lstsq(self.A, -residual)
         self.c, self.t = self.c + step[:n_c], self.t + step[n_c:n_c + 3]
         self.s = s + step[-1] if self.with_scale else s
         return np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(self.p0))

@@ -40,8 +40,11 @@ class Tips:
 
     def readings(self, q) -> Readings:
         """``q`` with its cos and sin (computed once per configuration set, held with it)."""
-        readings_of_all([(self, [q])])
-        return self.trig[id(q)][0]
+        held = self.trig.get(id(q))
+        if held is None:
+            readings_of_all([(self, [q])])
+            held = self.trig[id(q)]
+        return held[0]
 
     def carry(self, *readings: Readings) -> None:
         """Readings whose trig is computed already (a touch set's): :meth:`readings` of their q."""

@@ -65,6 +65,26 @@ def cholesky_solve(factor: np.ndarray, b: np.ndarray) -> np.ndarray:
     return lapack.dpotrs(factor, b, lower=0)[0]
 
 
+def min_norm_lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(A, b, rcond=None)[0]`` for one right-hand side (m, n) x (m,), to the bit:
+    LAPACK's gelsd with the same cut (singular values below eps max(m, n) times the largest),
+    without numpy's wrapper, a third of a 600 x 8 solve (~25 us of ~75, paid at every step of a
+    row's alignment)."""
+    m, n = A.shape
+    lwork, iwork = _gelsd_work(m, n)
+    rhs = b if m >= n else np.concatenate([b, np.zeros(n - m)])
+    x, _, _, info = lapack.dgelsd(A, rhs, lwork, iwork, cond=np.finfo(float).eps * max(m, n))
+    if info > 0:
+        raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+    return x[:n]
+
+
+@functools.cache
+def _gelsd_work(m: int, n: int) -> tuple[int, int]:
+    lwork, iwork, _ = lapack.dgelsd_lwork(m, n, 1)
+    return int(lwork), int(iwork)
+
+
 def condition_exceeds(A: np.ndarray, factor: np.ndarray, limit: float) -> bool:
     """``np.linalg.cond(A) > limit`` for a positive definite A with its :func:`cholesky` factor,
     without A's SVD (100 us at n = 27) where a bound decides it: cond_2(A) <= cond_1(A) for a

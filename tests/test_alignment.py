@@ -77,3 +77,16 @@ def test_parameter_error_per_class_in_length_units_and_mrad():
     errors = metrics.identifiable_parameter_error(full, moved(ds.actual, alpha2=1e-3), ds.actual)
     assert errors["param_error_angles"] == pytest.approx(1.0, rel=0.05)  # mrad
     assert errors["param_error_lengths"] < 0.05
+
+
+def test_min_norm_lstsq_is_numpys_lstsq_to_the_bit():
+    from planecal.models.numerics import min_norm_lstsq
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        m, n = [(600, 8), (60, 5), (4, 9), (7, 7)][trial % 4]
+        A = rng.normal(size=(m, n)) * 10.0 ** rng.uniform(-6, 3)
+        if trial % 3 == 0:  # exactly dependent columns: the rank cut decides
+            A[:, -1] = A[:, 0] - 2.0 * A[:, 1]
+        b = rng.normal(size=m)
+        assert np.array_equal(min_norm_lstsq(A, b), np.linalg.lstsq(A, b, rcond=None)[0])
