@@ -47,9 +47,12 @@ def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q,
     tip, the parameter directions the identifiability analysis finds unidentifiable (d1, the d2/d3
     split, alpha6, ...), and where no gauge fixes it the length scale (all lengths times s scale
     every tip by s, exactly).  Minimises sum |s FK(p + D c, align_q) + t - FK(truth, align_q)|^2
-    over (c, t, s) by Gauss-Newton; the moves reachable from p and from p + D c' (or s' p) are the
-    same, so an estimate moved along any of them scores the same.  ``tips``: a :class:`.tips.Tips`
-    (it is given the estimate's tips on ``align_q``, which the first iteration computes)."""
+    over (c, t, s) by Gauss-Newton in (u = s c, t, s): FK is affine in the lengths, so along
+    length moves s FK(p + D u / s) = s FK(p) + J D u is linear in (u, s) where (c, s) couple, and
+    one step reaches the optimum that (c, t, s) took two to approach (the next confirms it).  The
+    moves reachable from p and from p + D c' (or s' p) are the same, so an estimate moved along
+    any of them scores the same.  ``tips``: a :class:`.tips.Tips` (it is given the estimate's tips
+    on ``align_q``, which the first iteration computes)."""
     return aligned_tips_many([(problem_all, estimated, actual, align_q, q)], [tips])[0]
 
 
@@ -61,7 +64,7 @@ class _Alignment:
         self.D, self.with_scale = _moves(problem_all)
         self.target = (tips or forward_kinematics)(actual, align_q)
         self.estimated, self.align_q, self.q, self.tips = estimated, align_q, q, tips
-        self.p0, self.c, self.t, self.s = estimated.parameters, np.zeros(self.D.shape[1]), np.zeros(3), 1.0
+        self.p0, self.u, self.t, self.s = estimated.parameters, np.zeros(self.D.shape[1]), np.zeros(3), 1.0
         readings = tips.readings if tips is not None else Readings.with_trig
         self.align_readings, self.q_readings = readings(align_q), readings(q)
         self.A = None  # its row of the group's step matrices (:func:`_step_matrices`)
@@ -72,20 +75,23 @@ class _Alignment:
         return 3 * len(self.target), self.D.shape[1] + 3 + int(self.with_scale)
 
     def params(self) -> np.ndarray:
-        return self.p0 + self.D @ self.c
+        """The parameters at the current moves, p + D c with c = u / s."""
+        return self.p0 + self.D @ (self.u / self.s)
 
     def step(self, tips_at: np.ndarray, J: np.ndarray, first: bool) -> bool:
-        """One Gauss-Newton step from the tips and Jacobian at :meth:`params`; whether it converged."""
+        """One Gauss-Newton step in (u, t, s) from the tips and Jacobian at :meth:`params` (the
+        model's derivatives: J D along u, FK - J D c along s); whether it converged."""
         if first and self.tips is not None:
             self.tips.put(self.estimated, self.align_q, tips_at)
-        n_c, s = self.D.shape[1], self.s
-        residual = (s * tips_at + self.t - self.target).ravel()
-        np.multiply(s, J.reshape(-1, J.shape[2]) @ self.D, out=self.A[:, :n_c])
+        n_c = self.D.shape[1]
+        residual = (self.s * tips_at + self.t - self.target).ravel()
+        along_moves = np.matmul(J.reshape(-1, J.shape[2]), self.D, out=self.A[:, :n_c])
         if self.with_scale:
-            self.A[:, -1] = tips_at.ravel()
+            np.subtract(tips_at.ravel(), along_moves @ (self.u / self.s), out=self.A[:, -1])
         step = min_norm_lstsq(self.A, -residual)
-        self.c, self.t = self.c + step[:n_c], self.t + step[n_c:n_c + 3]
-        self.s = s + step[-1] if self.with_scale else s
+        self.u, self.t = self.u + step[:n_c], self.t + step[n_c:n_c + 3]
+        if self.with_scale:
+            self.s = self.s + step[-1]
         return np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(self.p0))
 
 

@@ -79,6 +79,36 @@ def test_parameter_error_per_class_in_length_units_and_mrad():
     assert errors["param_error_lengths"] < 0.05
 
 
+def test_a_free_scale_is_aligned_in_one_step_to_the_optimum(monkeypatch):
+    """Without a gauge the alignment fits a length scale: in (s c, t, s) a length move is linear,
+    so the first Gauss-Newton step lands on the optimum and the second confirms it; the aligned
+    sum of squares is scipy's least-squares optimum over (c, t, s), or below it."""
+    from scipy.optimize import least_squares
+
+    from planecal.experiments import alignment
+    from planecal.models.kinematics import forward_kinematics
+
+    ds, full, estimate = fitted(gauge=False)
+    steps = []
+    real_step = alignment._Alignment.step
+    monkeypatch.setattr(alignment._Alignment, "step",
+                        lambda self, *args: steps.append(self.with_scale) or real_step(self, *args))
+    for robot in (estimate, scaled(moved(estimate, d1=5.0, d2=3.0, d3=-3.0), 1.04)):
+        steps.clear()
+        aligned = alignment.aligned_tips(full, robot, ds.actual, ds.align_q, ds.align_q)
+        assert steps == [True, True]
+        moves, _ = alignment._moves(full)
+        target = forward_kinematics(ds.actual, ds.align_q)
+
+        def residual(x):
+            tips = forward_kinematics(robot, ds.align_q, robot.parameters + moves @ x[:-4])
+            return (x[-1] * tips + x[-4:-1] - target).ravel()
+        best = least_squares(residual, np.r_[np.zeros(moves.shape[1] + 3), 1.0], method="lm", xtol=1e-15, ftol=1e-15,
+                             gtol=1e-15)
+        ours = np.sum((aligned - target) ** 2)
+        assert ours <= 2 * best.cost * (1 + 1e-12) and ours == pytest.approx(2 * best.cost, rel=1e-8)
+
+
 def test_min_norm_lstsq_is_numpys_lstsq_to_the_bit():
     from planecal.models.numerics import min_norm_lstsq
 
