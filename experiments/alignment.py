@@ -71,7 +71,7 @@ class _Alignment:
 
     @property
     def shape(self) -> tuple[int, int]:
-        """Rows and columns of the step's matrix [s J D, tiled I, (tips)]."""
+        """Rows and columns of the step's matrix [J D, tiled I, (FK - J D c)]."""
         return 3 * len(self.target), self.D.shape[1] + 3 + int(self.with_scale)
 
     def params(self) -> np.ndarray:
@@ -102,14 +102,13 @@ def _moves(problem: Problem) -> tuple[np.ndarray, bool]:
 
 
 def _step_matrices(states) -> None:
-    """Each state's step matrix: those of one shape are the rows of one array, the translation's
-    tiled identity written into it once."""
-    shapes: dict[tuple, list[_Alignment]] = {}
+    """Each state's step matrix: those of one layout (shape and count of moves, which place the
+    translation's columns) are the rows of one array, the tiled identity written into it once."""
+    layouts: dict[tuple, list[_Alignment]] = {}
     for state in states:
-        shapes.setdefault(state.shape, []).append(state)
-    for (rows, columns), members in shapes.items():
+        layouts.setdefault((*state.shape, state.D.shape[1]), []).append(state)
+    for (rows, columns, n_c), members in layouts.items():
         A = np.empty((len(members), rows, columns))
-        n_c = columns - 3 - int(members[0].with_scale)
         A[:, :, n_c:n_c + 3] = np.tile(np.eye(3), (rows // 3, 1))
         for state, matrix in zip(members, A):
             state.A = matrix

@@ -120,3 +120,18 @@ def test_min_norm_lstsq_is_numpys_lstsq_to_the_bit():
             A[:, -1] = A[:, 0] - 2.0 * A[:, 1]
         b = rng.normal(size=m)
         assert np.array_equal(min_norm_lstsq(A, b), np.linalg.lstsq(A, b, rcond=None)[0])
+
+
+def test_step_matrices_place_the_translation_after_each_cases_own_moves():
+    """Seven columns are four moves and a translation, or three moves, a translation and a scale:
+    cases sharing a shape need not share where the translation's identity goes."""
+    from types import SimpleNamespace
+
+    from planecal.experiments import alignment
+
+    cases = [SimpleNamespace(D=np.zeros((24, moves)), with_scale=scale, shape=(30, moves + 3 + scale))
+             for moves, scale in ((4, False), (3, True))]
+    alignment._step_matrices(cases)
+    for case in cases:
+        moves = case.D.shape[1]
+        assert np.array_equal(case.A[:, moves:moves + 3], np.tile(np.eye(3), (10, 1)))
