@@ -7,9 +7,11 @@ from __future__ import annotations
 import weakref
 
 import numpy as np
+import scipy.linalg
 
 from planecal.models.chain import Readings
-from planecal.models.identifiability import identified_basis, scale_observable as observable
+from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, identified_basis
+from planecal.models.identifiability import scale_observable as observable
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.numerics import min_norm_lstsq
 from planecal.models.problem import Problem
@@ -33,12 +35,31 @@ def scale_observable(problem: Problem) -> bool:
 def _basis_facts(problem: Problem) -> tuple:
     if problem not in _BASES:
         identified, null = identified_basis(problem)
-        # the alignment's moves: the unidentifiable basis in physical units, every parameter
-        _BASES[problem] = identified, null, observable(problem, identified), null * problem.param_scale[:, None]
+        # the alignment's moves: the unidentifiable directions in physical units, every parameter
+        moves = _sparse_basis(null) * problem.param_scale[:, None]
+        _BASES[problem] = identified, null, observable(problem, identified), moves
     return _BASES[problem]
 
 
+def _sparse_basis(null: np.ndarray) -> np.ndarray:
+    """A basis of the span of the orthonormal ``null`` (P, k) whose vectors touch as few parameters
+    as that span allows: the identity on the k rows a pivoted QR of null^T picks (row echelon
+    form), entries below the span's resolution exactly 0.  The SVD's basis mixes the directions (d1,
+    the d2/d3 split, ...) so that every vector touches most parameters; this one touches the 9
+    of PUMA's 24 that the directions involve, and the alignment's passes need only their columns."""
+    if not null.shape[1]:
+        return null
+    pivots = scipy.linalg.qr(null.T, pivoting=True, mode="r")[1][:null.shape[1]]
+    basis = null @ np.linalg.inv(null[pivots])
+    basis[np.abs(basis) <= BASIS_RESOLUTION * np.abs(basis).max(axis=0)] = 0.0
+    return basis
+
+
 ALIGNMENT_ITERATIONS, ALIGNMENT_TOLERANCE = 30, 1e-12
+# how finely the unidentifiable span itself is known, relative to a basis vector's largest entry:
+# an SVD split at DEFAULT_RANK_TOLERANCE times the largest singular value fixes the subspace to
+# eps / DEFAULT_RANK_TOLERANCE (2e-8; PUMA's bases hold entries above 1e-2 and rounding below 1e-13)
+BASIS_RESOLUTION = np.finfo(float).eps / DEFAULT_RANK_TOLERANCE
 
 
 def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips=None) -> np.ndarray:
@@ -68,6 +89,7 @@ class _Alignment:
         readings = tips.readings if tips is not None else Readings.with_trig
         self.align_readings, self.q_readings = readings(align_q), readings(q)
         self.A = None  # its row of the group's step matrices (:func:`_step_matrices`)
+        self.D_on_columns = self.D  # D's rows of the Jacobian columns its group's passes compute
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -85,7 +107,7 @@ class _Alignment:
             self.tips.put(self.estimated, self.align_q, tips_at)
         n_c = self.D.shape[1]
         residual = (self.s * tips_at + self.t - self.target).ravel()
-        along_moves = np.matmul(J.reshape(-1, J.shape[2]), self.D, out=self.A[:, :n_c])
+        along_moves = np.matmul(J.reshape(-1, J.shape[2]), self.D_on_columns, out=self.A[:, :n_c])
         if self.with_scale:
             np.subtract(tips_at.ravel(), along_moves @ (self.u / self.s), out=self.A[:, -1])
         step = min_norm_lstsq(self.A, -residual)
@@ -117,8 +139,9 @@ def _step_matrices(states) -> None:
 def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
     """:func:`aligned_tips` of every case ``(problem_all, estimated, actual, align_q, q)`` (with
     ``tips[k]`` its :class:`.tips.Tips` or None): the Gauss-Newton steps of the cases of one robot
-    structure in step, one Jacobian pass per iteration over those still moving, on the
-    configurations' trig computed once; each case's numbers are those it gets alone."""
+    structure in step, one Jacobian pass per iteration over those still moving (only the columns
+    of parameters their moves touch), on the configurations' trig computed once; each case's
+    numbers are those it gets alone."""
     states = [_Alignment(*case, memo) for case, memo in zip(cases, tips or [None] * len(cases))]
     _step_matrices(states)
     groups: dict[tuple, list[_Alignment]] = {}
@@ -126,9 +149,12 @@ def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
         groups.setdefault(structure_of(state.estimated), []).append(state)
     out = {}
     for group in groups.values():
+        columns = np.flatnonzero(np.any([a.D.any(axis=1) for a in group], axis=0))
+        for a in group:
+            a.D_on_columns = a.D[columns]
         moving = group
         for k in range(ALIGNMENT_ITERATIONS):
-            tips_at, J = _batched(tip_jacobian, moving, "align")
+            tips_at, J = _batched(tip_jacobian, moving, "align", columns=columns)
             moving = [a for a, sl in zip(moving, _runs(moving, "align")) if not a.step(tips_at[sl], J[sl], k == 0)]
             if not moving:
                 break
@@ -142,9 +168,9 @@ def _runs(states, which: str) -> list[slice]:
     return [slice(lo, hi) for lo, hi in zip(bounds, bounds[1:])]
 
 
-def _batched(kinematics, states, which: str):
+def _batched(kinematics, states, which: str, **options):
     """``kinematics`` of every state's robot at its :meth:`~_Alignment.params` on its ``which``
     readings, in one pass (one parameter column each)."""
     readings = [getattr(a, f"{which}_readings") for a in states]
     params, owner = parameter_columns([a.params() for a in states], [len(r) for r in readings])
-    return kinematics(states[0].estimated, Readings.joined(readings), params, owner)
+    return kinematics(states[0].estimated, Readings.joined(readings), params, owner, **options)

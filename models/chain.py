@@ -292,7 +292,7 @@ class Chain:
         def along(columns):
             return columns if directions is None else [directions[0] * f[0] + directions[1] * f[1]
                                                        + directions[2] * f[2] for f in columns]
-        for s in range(max(outputs) + 1):
+        for s in range(max(outputs, default=-1) + 1):
             per_robot = s < first_joint
             if s == first_joint:
                 if self.owner is not None:
@@ -358,10 +358,14 @@ def tips_into(chain: Chain, readings: Readings, tips: np.ndarray) -> None:
         tips[:, k] = component
 
 
-def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndarray) -> None:
-    """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m)."""
-    chain.columns_into(readings, tips, {s: J[step[2]] for s, step in enumerate(chain.steps)})
-    J[list(chain.tool_rotation)] = 0.0
+def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndarray,
+                  columns: Sequence[int] | None = None) -> None:
+    """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m), or only its
+    ``columns`` (ascending parameter indices) into ``J`` (len(columns), 3, m): the pass then stops
+    at the last step they need and writes no other column."""
+    row = {k: k for k in range(len(J))} if columns is None else {k: r for r, k in enumerate(columns)}
+    chain.columns_into(readings, tips, {s: J[row[step[2]]] for s, step in enumerate(chain.steps) if step[2] in row})
+    J[[row[k] for k in chain.tool_rotation if k in row]] = 0.0
 
 
 def jacobian_along_into(chain: Chain, readings: Readings, directions: np.ndarray, tips: np.ndarray,

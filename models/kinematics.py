@@ -243,14 +243,15 @@ def forward_kinematics(robot: Robot, q, params=None, owner=None) -> np.ndarray:
     return out
 
 
-def tip_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:
+def tip_jacobian(robot: Robot, q, params=None, owner=None, columns=None) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
-    (a view of a (n_params, 3, m) array); ``params``, ``owner`` as in :func:`forward_kinematics`."""
+    (a view of a (n_params, 3, m) array), or only its ``columns`` (ascending parameter indices:
+    (m, 3, len(columns)), the same numbers); ``params``, ``owner`` as in :func:`forward_kinematics`."""
     q, p = _inputs(robot, q, params)
     m = len(q)
-    tips, J = np.empty((m, 3)), np.empty((len(p), 3, m))
+    tips, J = np.empty((m, 3)), np.empty((len(p) if columns is None else len(columns), 3, m))
     for sl, chain in _chains(robot, p, m, owner):
-        jacobian_into(chain, q[sl], tips[sl], J[:, :, sl])
+        jacobian_into(chain, q[sl], tips[sl], J[:, :, sl], columns)
     return tips, J.transpose(2, 1, 0)
 
 

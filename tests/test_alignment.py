@@ -82,7 +82,7 @@ def test_parameter_error_per_class_in_length_units_and_mrad():
 def test_a_free_scale_is_aligned_in_one_step_to_the_optimum(monkeypatch):
     """Without a gauge the alignment fits a length scale: in (s c, t, s) a length move is linear,
     so the first Gauss-Newton step lands on the optimum and the second confirms it; the aligned
-    sum of squares is scipy's least-squares optimum over (c, t, s), or below it."""
+    sum of squares is scipy's least-squares optimum over (c, t, s)."""
     from scipy.optimize import least_squares
 
     from planecal.experiments import alignment
@@ -103,10 +103,9 @@ def test_a_free_scale_is_aligned_in_one_step_to_the_optimum(monkeypatch):
         def residual(x):
             tips = forward_kinematics(robot, ds.align_q, robot.parameters + moves @ x[:-4])
             return (x[-1] * tips + x[-4:-1] - target).ravel()
-        best = least_squares(residual, np.r_[np.zeros(moves.shape[1] + 3), 1.0], method="lm", xtol=1e-15, ftol=1e-15,
-                             gtol=1e-15)
-        ours = np.sum((aligned - target) ** 2)
-        assert ours <= 2 * best.cost * (1 + 1e-12) and ours == pytest.approx(2 * best.cost, rel=1e-8)
+        best = least_squares(residual, np.r_[np.zeros(moves.shape[1] + 3), 1.0], jac="3-point", x_scale="jac",
+                             xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        assert np.sum((aligned - target) ** 2) == pytest.approx(2 * best.cost, rel=1e-10)
 
 
 def test_min_norm_lstsq_is_numpys_lstsq_to_the_bit():
@@ -135,3 +134,21 @@ def test_step_matrices_place_the_translation_after_each_cases_own_moves():
     for case in cases:
         moves = case.D.shape[1]
         assert np.array_equal(case.A[:, moves:moves + 3], np.tile(np.eye(3), (10, 1)))
+
+
+@pytest.mark.parametrize("gauge, touched", [(True, {"d1", "d2", "d3", "alpha6"}),
+                                            (False, {"d1", "a2", "d2", "a3", "d3", "d4", "a6", "d6", "alpha6"})])
+def test_the_alignments_moves_span_what_planes_cannot_fix_touching_only_its_parameters(gauge, touched):
+    """Whatever orthonormal basis of the unidentifiable directions the SVD returns (here mixed by
+    a random rotation), the moves span the same space and touch only the parameters those
+    directions involve (d1; the d2/d3 split; alpha6, which no tip on the last axis feels; with the
+    scale free, the lengths it scales together): the alignment's passes need only their columns."""
+    from planecal.experiments import alignment
+
+    _, full, _ = fitted(gauge)
+    _, null = alignment.identifiable_basis(full)
+    mixed = null @ np.linalg.qr(np.random.default_rng(2).normal(size=(null.shape[1],) * 2))[0]
+    moves = alignment._sparse_basis(mixed)
+    assert np.linalg.matrix_rank(moves) == null.shape[1]
+    assert np.allclose(null @ (null.T @ moves), moves, atol=1e-12)
+    assert {full.free_names[k] for k in np.flatnonzero(moves.any(axis=1))} == touched

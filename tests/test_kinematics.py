@@ -85,6 +85,19 @@ def test_analytic_jacobian_matches_central_differences(robot):
 
 
 @pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_some_jacobian_columns_are_those_columns_of_the_whole(robot):
+    """One parameter vector or one per robot: the columns asked for, the same bits, and the tips."""
+    rng = np.random.default_rng(11)
+    q, n = rng.uniform(-1.0, 1.0, (50, robot.n_joints)), len(robot.parameters)
+    per_robot = robot.parameters[:, None] + 1e-3 * rng.standard_normal((n, 5))
+    for params, owner in ((None, None), (per_robot, np.repeat(np.arange(5), 10))):
+        tips, J = tip_jacobian(robot, q, params, owner)
+        for columns in ([0], [1, 5, 7], list(range(0, n, 3)), [n - 1], []):
+            some_tips, some = tip_jacobian(robot, q, params, owner, columns=columns)
+            assert np.array_equal(some_tips, tips) and np.array_equal(some, J[:, :, columns]), columns
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
 def test_joint_jacobian_matches_central_differences(robot):
     """dP/dq: a revolute reading turns like theta, a prismatic one slides like d."""
     q = configurations(robot, 6, seed=8)
