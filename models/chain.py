@@ -363,9 +363,14 @@ def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndar
     """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m), or only its
     ``columns`` (ascending parameter indices) into ``J`` (len(columns), 3, m): the pass then stops
     at the last step they need and writes no other column."""
-    row = {k: k for k in range(len(J))} if columns is None else {k: r for r, k in enumerate(columns)}
-    chain.columns_into(readings, tips, {s: J[row[step[2]]] for s, step in enumerate(chain.steps) if step[2] in row})
-    J[[row[k] for k in chain.tool_rotation if k in row]] = 0.0
+    if columns is None:
+        outputs, zero = {s: J[step[2]] for s, step in enumerate(chain.steps)}, list(chain.tool_rotation)
+    else:
+        row = {k: r for r, k in enumerate(columns)}
+        outputs = {s: J[row[step[2]]] for s, step in enumerate(chain.steps) if step[2] in row}
+        zero = [row[k] for k in chain.tool_rotation if k in row]
+    chain.columns_into(readings, tips, outputs)
+    J[zero] = 0.0
 
 
 def jacobian_along_into(chain: Chain, readings: Readings, directions: np.ndarray, tips: np.ndarray,
