@@ -45,8 +45,9 @@ def _sparse_basis(null: np.ndarray) -> np.ndarray:
     """A basis of the span of the orthonormal ``null`` (P, k) whose vectors touch as few parameters
     as that span allows: the identity on the k rows a pivoted QR of null^T picks (row echelon
     form), entries below the span's resolution exactly 0.  The SVD's basis mixes the directions (d1,
-    the d2/d3 split, ...) so that every vector touches most parameters; this one touches the 9
-    of PUMA's 24 that the directions involve, and the alignment's passes need only their columns."""
+    the d2/d3 split, alpha6, ...): over a paper task's rows its vectors touched 19 of PUMA's 24
+    parameters, this one's the 9 the directions involve, and the alignment's passes need only
+    those columns."""
     if not null.shape[1]:
         return null
     pivots = scipy.linalg.qr(null.T, pivoting=True, mode="r")[1][:null.shape[1]]

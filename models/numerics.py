@@ -135,7 +135,8 @@ def reuse_freed_memory() -> bool:
     block freed so far, and a pass's temporaries, freed together, often do: the next pass then
     faults every page in again (a Jacobian pass over 25 robots' 4 096 configurations made 1 336
     page faults, 5.5 MB, and took 5.1 ms instead of 1.3).  The ``planecal`` command and the
-    processes a run starts call this; it holds at most 64 MiB more than needed."""
+    processes a run starts call this; the process then keeps up to 64 MiB of freed memory mapped
+    (peak memory unchanged: 0.15 / 0.74 GiB for a 120 000 / 1 000 000-touch calibrate)."""
     if not sys.platform.startswith("linux"):
         return False
     try:
