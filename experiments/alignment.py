@@ -47,7 +47,11 @@ def _sparse_basis(null: np.ndarray) -> np.ndarray:
     form), entries below the span's resolution exactly 0.  The SVD's basis mixes the directions (d1,
     the d2/d3 split, alpha6, ...): over a paper task's rows its vectors touched 19 of PUMA's 24
     parameters, this one's the 9 the directions involve, and the alignment's passes need only
-    those columns."""
+    those columns.  Cutting the SVD's own entries instead drops genuine ones (9e-9 of a vector's
+    largest; the alignment then no longer converged), and the echelon form that names the
+    directions (:func:`planecal.models.identifiability._sparse_basis`) pivots in column order,
+    where a small genuine pivot would amplify the rounding; a pivoted QR picks the
+    best-conditioned rows (condition 1.4-1.7 here)."""
     if not null.shape[1]:
         return null
     pivots = scipy.linalg.qr(null.T, pivoting=True, mode="r")[1][:null.shape[1]]
@@ -90,7 +94,6 @@ class _Alignment:
         readings = tips.readings if tips is not None else Readings.with_trig
         self.align_readings, self.q_readings = readings(align_q), readings(q)
         self.A = None  # its row of the group's step matrices (:func:`_step_matrices`)
-        self.D_on_columns = self.D  # D's rows of the Jacobian columns its group's passes compute
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -101,14 +104,15 @@ class _Alignment:
         """The parameters at the current moves, p + D c with c = u / s."""
         return self.p0 + self.D @ (self.u / self.s)
 
-    def step(self, tips_at: np.ndarray, J: np.ndarray, first: bool) -> bool:
-        """One Gauss-Newton step in (u, t, s) from the tips and Jacobian at :meth:`params` (the
-        model's derivatives: J D along u, FK - J D c along s); whether it converged."""
+    def step(self, tips_at: np.ndarray, J: np.ndarray, columns: np.ndarray, first: bool) -> bool:
+        """One Gauss-Newton step in (u, t, s) from the tips and the Jacobian's ``columns`` at
+        :meth:`params` (the model's derivatives: J D along u, FK - J D c along s); whether it
+        converged."""
         if first and self.tips is not None:
             self.tips.put(self.estimated, self.align_q, tips_at)
         n_c = self.D.shape[1]
         residual = (self.s * tips_at + self.t - self.target).ravel()
-        along_moves = np.matmul(J.reshape(-1, J.shape[2]), self.D_on_columns, out=self.A[:, :n_c])
+        along_moves = np.matmul(J.reshape(-1, J.shape[2]), self.D[columns], out=self.A[:, :n_c])
         if self.with_scale:
             np.subtract(tips_at.ravel(), along_moves @ (self.u / self.s), out=self.A[:, -1])
         step = min_norm_lstsq(self.A, -residual)
@@ -151,12 +155,11 @@ def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
     out = {}
     for group in groups.values():
         columns = np.flatnonzero(np.any([a.D.any(axis=1) for a in group], axis=0))
-        for a in group:
-            a.D_on_columns = a.D[columns]
         moving = group
         for k in range(ALIGNMENT_ITERATIONS):
             tips_at, J = _batched(tip_jacobian, moving, "align", columns=columns)
-            moving = [a for a, sl in zip(moving, _runs(moving, "align")) if not a.step(tips_at[sl], J[sl], k == 0)]
+            moving = [a for a, sl in zip(moving, _runs(moving, "align"))
+                      if not a.step(tips_at[sl], J[sl], columns, k == 0)]
             if not moving:
                 break
         final = _batched(forward_kinematics, group, "q")
