@@ -1,25 +1,23 @@
 """glibc's malloc keeps the memory numpy frees for the next pass (models/numerics.py)."""
 
+import platform
 import subprocess
 import sys
 
 import pytest
 
-from planecal.experiments import cli
+from planecal.experiments import cli, engines
 
 # Jacobian passes over 25 robots' configurations (one parameter column per robot, as the
 # alignment of a task's rows runs them): by default glibc returns the freed temporaries to the
 # system after each pass and faults them in again on the next (~1 300 faults a pass here).
-PASSES = """
-import resource, sys
+FAULTS_PER_PASS = """
+import resource
 import numpy as np
 from planecal.models.chain import Readings
 from planecal.models.kinematics import tip_jacobian
-from planecal.models.numerics import reuse_freed_memory
 from planecal.models.robots import load_robot
 
-if not reuse_freed_memory():
-    sys.exit(3)
 robot, rng = load_robot("puma560-paper"), np.random.default_rng(0)
 readings = Readings.with_trig(rng.uniform(-2.0, 2.0, (4096, 6)))
 params = robot.parameters[:, None] + 1e-4 * rng.standard_normal((robot.parameters.size, 25))
@@ -29,8 +27,18 @@ for _ in range(3):
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(20):
     tip_jacobian(robot, readings, params, owner)
-print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20)
+faults_per_pass = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20
 """
+PASSES = f"""
+import sys
+from planecal.models.numerics import reuse_freed_memory
+
+if not reuse_freed_memory():
+    sys.exit(3)
+{FAULTS_PER_PASS}
+print(faults_per_pass)
+"""
+PAGES = 24 * 3 * 4096 * 8 // 4096  # the Jacobian each pass returns alone fills 576 pages
 
 
 def test_a_pass_reuses_the_memory_the_last_one_freed():
@@ -38,8 +46,23 @@ def test_a_pass_reuses_the_memory_the_last_one_freed():
     if done.returncode == 3:
         pytest.skip("not glibc: malloc's thresholds cannot be set")
     assert done.returncode == 0, done.stderr
-    pages = 24 * 3 * 4096 * 8 // 4096  # the Jacobian each pass returns alone fills 576 pages
-    assert float(done.stdout) < 0.02 * pages
+    assert float(done.stdout) < 0.02 * PAGES
+
+
+def test_a_runs_local_cluster_workers_reuse_it_too():
+    """Forked or spawned, a LocalCluster's workers get it from their preload: Dask's nannies set
+    glibc's trim threshold to 64 KiB in a spawned worker, and a forked one has this process's."""
+    distributed = pytest.importorskip("distributed")
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("not glibc: malloc's thresholds cannot be set")
+
+    def faults_per_pass(code):
+        scope = {}
+        exec(code, scope)
+        return scope["faults_per_pass"]
+    with engines.open_engine("local", 1):
+        found = distributed.get_client().run(faults_per_pass, FAULTS_PER_PASS)
+    assert len(found) == 1 and all(faults < 0.02 * PAGES for faults in found.values()), found
 
 
 def test_the_command_sets_it_before_running(monkeypatch):

@@ -3,7 +3,6 @@ of a serial, one-by-one run; resume works across all of them."""
 
 import csv
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -11,7 +10,6 @@ import pytest
 
 from planecal.experiments import cli, engines, runner, runs
 from planecal.experiments.config import load_config
-from planecal.models.numerics import MMAP_THRESHOLD, TRIM_THRESHOLD
 from planecal.solvers.hopfield import Hopfield
 
 CONFIG = """
@@ -150,17 +148,6 @@ def test_dask_local_cluster_gives_the_serial_rows(tmp_path, one_by_one, capsys):
     assert run(write_config(tmp_path), tmp_path / "out", "--scheduler", "local", "--jobs", "2") == 0
     assert "on a LocalCluster at tcp://127.0.0.1:" in capsys.readouterr().out
     assert_same_rows(read_rows(tmp_path / "out"), one_by_one)
-
-
-def test_a_runs_local_cluster_workers_keep_freed_memory_for_reuse():
-    """Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers, which turns off glibc's
-    dynamic mmap threshold (a paper task 20 % slower); a run's LocalCluster gives them the
-    thresholds the command sets itself."""
-    distributed = pytest.importorskip("distributed")
-    with engines.open_engine("local", 1):
-        found = distributed.get_client().run(
-            lambda: (os.environ.get("MALLOC_MMAP_THRESHOLD_"), os.environ.get("MALLOC_TRIM_THRESHOLD_")))
-    assert list(found.values()) == [(str(MMAP_THRESHOLD), str(TRIM_THRESHOLD))]
 
 
 def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, batch_sizes):
