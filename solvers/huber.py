@@ -47,7 +47,7 @@ DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
 MAX_NEWTON_ITERATIONS = 100
 NEWTON_LIMIT = f"no exact step in {MAX_NEWTON_ITERATIONS} Newton iterations"
 NEWTON_SINGULAR = ("no exact step: the inliers' Hessian is singular (fewer inliers than the unknowns need) and "
-                   "its least-squares direction does not lower the objective")
+                   "no outlier can be moved into the threshold along its null space")
 SINGULAR = "singular"  # the status of a least-squares direction on a singular Hessian
 GRAM_ROWS = 4096  # rows of J per block of the inliers' Gram matrix: a block stays in cache while it is folded
 
@@ -147,6 +147,18 @@ def in_range(H: np.ndarray, g: np.ndarray, delta: np.ndarray, J: np.ndarray, thr
     return bool(np.all(np.abs(H @ delta + g) <= rounding))
 
 
+def to_the_band(J: np.ndarray, u: np.ndarray, side: np.ndarray, threshold: float, descent: np.ndarray):
+    """``descent`` (a direction in the null space of the inliers' Hessian, along which phi falls
+    linearly on the current piece) scaled so that every outlier it moves towards [-M, M] has
+    reached it at t = 1, with J times it; None where it moves none (phi cannot then fall along it)."""
+    v = J @ descent
+    inward = (side != 0) & (side * v < 0)
+    if not inward.any():
+        return None
+    scale = float(np.max((np.abs(u[inward]) - threshold) / np.abs(v[inward])))
+    return descent * scale, v * scale
+
+
 def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray, x: np.ndarray,
                direction) -> tuple[np.ndarray | None, int, str]:
     """The exact minimiser d of sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d) by the finite
@@ -154,10 +166,12 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
     direction ("optimal", SINGULAR) or why it stopped.  ``direction(H, g, d)`` returns the
     minimiser of the piece's quadratic 0.5 D' H D + g' D (within the bounds, given the step d so
     far) and a cvxpy-style status, or SINGULAR for a least-squares direction on a singular H.  That
-    direction minimises the piece's quadratic only where g lies in H's range; where g has a part
-    in H's null space (outliers pull along a direction no inlier constrains, and phi falls
-    linearly along it) the method has no exact step: NEWTON_SINGULAR, where the step along the
-    least-squares direction (t = 0 once it no longer lowers phi) was reported optimal."""
+    direction minimises the piece's quadratic only where g lies in H's range.  Where g has a part
+    in H's null space (fewer inliers than the unknowns need, as with few touches per unknown:
+    outliers pull along a direction no inlier constrains) phi falls linearly along that part, -(H
+    Delta + g), until outliers reach the band: the iteration moves there (:func:`to_the_band`,
+    an exact line search along it), each such move adds inliers, and the Newton iterations go on
+    from the new piece; NEWTON_SINGULAR only where that part moves no outlier inwards."""
     d, u = np.zeros(len(x)), r.copy()
     side = sides(u, threshold)
     H = inlier_gram(J, side == 0) + np.diag(ridge)
@@ -167,15 +181,22 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
         delta, status = direction(H, g, d)
         if delta is None:
             return None, iteration, status
-        if status == SINGULAR and not in_range(H, g, delta, J, threshold):
-            return None, iteration, NEWTON_SINGULAR
-        v = J @ delta
+        exact = status != SINGULAR or in_range(H, g, delta, J, threshold)
+        if exact:
+            v = J @ delta
+        else:
+            move = to_the_band(J, u, side, threshold, -(H @ delta + g))
+            if move is None:
+                return None, iteration, NEWTON_SINGULAR
+            delta, v = move
         t = line_minimum(u, v, threshold, float(delta @ prior), float(delta @ (ridge * delta)))
         d, u = d + t * delta, u + t * v
         new_side = sides(u, threshold)
         changed = np.flatnonzero(new_side != side)
-        if not len(changed) or t == 0.0:  # no piece boundary crossed: the piece's minimiser is phi's
+        if exact and (not len(changed) or t == 0.0):  # no piece boundary crossed: the piece's minimiser is phi's
             return d, iteration, status
+        if not len(changed):  # a move to the band that lowered phi by nothing crosses no boundary either
+            return None, iteration, NEWTON_SINGULAR
         rows = J[changed]
         moved = rows * np.where(new_side[changed] == 0, 1.0, 0.0)[:, None]
         gone = rows * np.where(side[changed] == 0, 1.0, 0.0)[:, None]

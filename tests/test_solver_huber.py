@@ -157,10 +157,11 @@ def test_newton_limit_is_reported_as_the_newton_steps_own(bounded, monkeypatch):
     assert result.message.startswith(f"the Newton step returned {huber.NEWTON_LIMIT!r}"), result.message
 
 
-def test_a_singular_inlier_hessian_whose_gradient_it_cannot_fold_has_no_exact_step():
-    """Outliers pull along a direction no inlier constrains: phi falls linearly along it, so the
-    least-squares direction of the singular Hessian is no exact step (it was reported optimal)."""
-    from planecal.solvers.huber import NEWTON_SINGULAR, SINGULAR, huber_step, unbounded_direction
+def test_a_singular_inlier_hessian_moves_outliers_to_the_band_and_finds_the_exact_step():
+    """Outliers pull along a direction no inlier constrains (phi falls linearly along it): the step
+    moves along it until outliers reach the threshold, then goes on by Newton, to the exact
+    minimiser (a least-squares direction was reported optimal once, then no step at all)."""
+    from planecal.solvers.huber import SINGULAR, huber_step, unbounded_direction
 
     rng = np.random.default_rng(3)
     a, b = rng.uniform(0.5, 1.5, 30), rng.uniform(0.5, 1.5, 10)
@@ -168,10 +169,28 @@ def test_a_singular_inlier_hessian_whose_gradient_it_cannot_fold_has_no_exact_st
     J[:30, 0], J[30:, 1] = a, b  # the inliers see only unknown 0, the outliers only unknown 1
     r = np.concatenate([rng.normal(0.0, 0.01, 30), rng.uniform(2.0, 3.0, 10)])
     d, iterations, status = huber_step(J, r, 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
-    assert d is None and status == NEWTON_SINGULAR and iterations == 1
+    gradient = J.T @ np.clip(r + J @ d, -0.1, 0.1)
+    assert status == "optimal" and iterations > 1 and np.abs(gradient).max() < 1e-13
     # singular too, but the gradient lies in the Hessian's range (no touch sees unknown 1): a usable step
     d, _, status = huber_step(J[:30], r[:30], 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
     assert status == SINGULAR and np.abs(J[:30].T @ np.clip(r[:30] + J[:30] @ d, -0.1, 0.1)).max() < 1e-14
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_huber_step_with_fewer_inliers_than_unknowns_is_the_exact_minimiser(seed):
+    """Few rows per unknown, most of them beyond the threshold at the start (as with a dozen touches
+    a plane): the step still minimises the convex step objective (its gradient vanishes)."""
+    from planecal.solvers.huber import huber_step, unbounded_direction
+
+    rng = np.random.default_rng(seed)
+    m, n, M = 30, 12, 0.1
+    J, x = rng.normal(size=(m, n)), np.zeros(n)
+    r = rng.normal(0.0, 0.05, m)
+    r[rng.permutation(m)[:22]] += rng.choice([-1.0, 1.0], 22) * rng.uniform(0.5, 3.0, 22)  # 8 inliers < 12
+    d, iterations, status = huber_step(J, r, M, np.zeros(n), x, unbounded_direction)
+    assert d is not None, status
+    gradient = J.T @ np.clip(r + J @ d, -M, M)
+    assert np.abs(gradient).max() <= 1e-12 * np.abs(J).sum(axis=0).max() * M
 
 
 @needs_cvxpy
@@ -223,3 +242,4 @@ def test_median_is_numpys_to_the_bit():
         a = np.round(a, 1) if trial % 3 == 0 else a  # ties
         assert median(a) == np.median(a)
     assert np.isnan(median(np.array([1.0, np.nan, 2.0])))
+
