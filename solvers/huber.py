@@ -6,11 +6,14 @@ residuals at ``x`` and solves the convex step problem
     min_d  phi(d) = sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d)    (within the box bounds)
 
 then sets ``x += d`` until the step is small.  The threshold ``M`` is fixed or, by default,
-1.345 times a robust (MAD) scale of the current residuals, so touches whose probe triggered
-falsely enter linearly instead of quadratically.  The default M is re-estimated every outer
-iteration, never raised, and held once an update lowers it by less than 1 %: with a ridge a
-freely re-estimated M locked the loop into a 2-cycle (M alternating 0.074 / 0.088 mm), and
-without the hold M crept down by a factor 0.64 per iteration (34 iterations at 120 touches).
+1.345 times a robust (MAD) scale of the current residuals, corrected for the fit's degrees of
+freedom (:func:`fit_deflation`; without it, 32 sound touches for 29 unknowns ended with M
+at 0.024 mm for residuals of RMS 0.026, five of them outliers, and an implausible robot), so
+touches whose probe triggered falsely enter linearly instead of quadratically.  The default M
+is re-estimated every outer iteration, never raised, and held once an update lowers it by less
+than 1 %: with a ridge a freely re-estimated M locked the loop into a 2-cycle (M alternating
+0.074 / 0.088 mm), and without the hold M crept down by a factor 0.64 per iteration (34
+iterations at 120 touches).
 
 The step problem is solved exactly, in the n unknowns, by the finite Newton method for Huber
 regression (:func:`huber_step`): phi is piecewise quadratic, one piece per split of the residuals
@@ -84,6 +87,21 @@ def robust_scale(r: np.ndarray) -> float:
     """:func:`mad_sigma` of the residuals, floored at a fraction of their RMS (1.0 when every
     residual is zero): a scale to divide by."""
     return max(mad_sigma(r), SCALE_FLOOR * float(np.sqrt(np.mean(r ** 2)))) or 1.0
+
+
+def fit_deflation(J: np.ndarray, ridge: np.ndarray) -> float:
+    """sqrt(m / E(r'r / sigma^2)), the factor by which the m residuals of a fit understate their
+    noise: r = (I - A) e with A = J (J'J + Lambda)^-1 J', so E r'r = sigma^2 trace((I - A)^2), m - n
+    for the n unknowns of a fit without a ridge (more with one, which fits less of the noise).
+    inf where that is 0: no residual is left to judge an outlier by."""
+    m, n = J.shape
+    if ridge.any():
+        gram = J.T @ J
+        B = np.linalg.solve(gram + np.diag(ridge), gram)  # A's nonzero spectrum, as (J'J + Lambda)^-1 J'J
+        free = m - 2.0 * np.trace(B) + float(np.sum(B * B.T))
+    else:
+        free = float(m - n)
+    return float(np.sqrt(m / free)) if free > 0 else np.inf
 
 
 def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: float) -> float:
@@ -313,14 +331,16 @@ class Huber(LoopSolver):
 
     def _stepper(self, problem: Problem, state: dict):
         o = self.options
-        threshold, settled, robust, inner, newton = np.inf, False, [], [], []
+        threshold, settled, deflation, robust, inner, newton = np.inf, False, None, [], [], []
 
         def step(x, r, J):
-            nonlocal threshold, settled
+            nonlocal threshold, settled, deflation
             if o["threshold"] is not None:
                 threshold = o["threshold"]
             elif not settled:
-                estimate = min(threshold, HUBER_TUNING * robust_scale(r))
+                if deflation is None:
+                    deflation = fit_deflation(J, problem.ridge)
+                estimate = min(threshold, HUBER_TUNING * robust_scale(r) * deflation)
                 settled, threshold = estimate >= (1 - THRESHOLD_SETTLED) * threshold, estimate
             robust.append(float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x)))
             direction = self._direction(problem, state, x, threshold)

@@ -226,3 +226,14 @@ def test_the_written_robot_records_the_model_choice_and_whether_its_gain_is_sign
     assert choice["chosen"] == "MAP fit of every parameter" and choice["gain_significant"] is False
     assert choice["held_out_rms"]["MAP fit of every parameter"] < choice["held_out_rms"]["nominal model"]
     planecal.load_robot(out)  # still a robot file
+
+
+@pytest.mark.parametrize("robot,seed", [("ur5", 1), ("ur5", 4), ("puma560-paper", 2)])
+def test_a_robust_fit_of_eight_sound_touches_a_plane_is_not_refused(robot, seed):
+    """huber's threshold comes from its residuals, which a fit of nearly as many unknowns as
+    touches leaves far smaller than the noise; uncorrected for that, sound touches were set apart
+    as outliers and the calibration refused as implausible (8 of 36 sets of 8, 10 and 12 touches
+    a plane on UR5 and PUMA, these three among them; none corrected)."""
+    ds = simulate(paper_spec(robot=robot, gauge=True, encoder_noise=2e-5, touches_per_plane=8, seed=seed))
+    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="huber")
+    assert calibration.plausibility.passed and calibration.result.ok

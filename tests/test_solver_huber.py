@@ -243,3 +243,27 @@ def test_median_is_numpys_to_the_bit():
         assert median(a) == np.median(a)
     assert np.isnan(median(np.array([1.0, np.nan, 2.0])))
 
+
+@pytest.mark.parametrize("ridge", [0.0, 20.0])
+def test_the_threshold_scale_of_a_fits_residuals_is_the_noise_with_few_residuals_per_unknown(ridge):
+    """Two residuals per unknown: a fit's residuals understate the noise by sqrt(1/2), and the
+    threshold's scale, corrected by fit_deflation, is the scale of the noise itself (the same MAD
+    of the noise the fit saw; with a ridge, which fits less of the noise, the correction is smaller)."""
+    from planecal.solvers.huber import fit_deflation
+
+    rng = np.random.default_rng(4)
+    m, n = 40, 20
+    ridges = np.full(n, ridge)
+    noise, plain, corrected = [], [], []
+    for _ in range(400):
+        J, e = rng.normal(size=(m, n)), rng.normal(0.0, 0.3, m)
+        r = e - J @ np.linalg.solve(J.T @ J + np.diag(ridges), J.T @ e)  # the fit of pure noise (truth 0)
+        noise.append(mad_sigma(e))
+        plain.append(mad_sigma(r))
+        corrected.append(mad_sigma(r) * fit_deflation(J, ridges))
+    assert np.median(corrected) / np.median(noise) == pytest.approx(1.0, abs=0.03)
+    if ridge == 0.0:
+        assert np.median(plain) / np.median(noise) == pytest.approx(np.sqrt(0.5), abs=0.03)
+        assert fit_deflation(J, ridges) == np.sqrt(2.0) and fit_deflation(J[:n], ridges) == np.inf
+    else:
+        assert np.sqrt(0.5) + 0.03 < np.median(plain) / np.median(noise) < 0.9
