@@ -202,8 +202,7 @@ def engines(seeds: int, jobs: int, solvers: list[str], directory: Path, parallel
     for label, (wall, n_tasks, workers) in times.items():
         print(f"  {label:40s} {n_tasks:5d} {wall:8.2f} {serial / wall:8.2f} {serial / wall / workers:10.2f}")
     if parallel:
-        print(f"  LocalCluster start + shutdown {cluster:.2f} s more; a cold worker's first tasks inside the timing "
-              f"(its workers {engine_module._start_method([None])}ed from this process, which has run a trial)")
+        print(f"  LocalCluster start + shutdown {cluster:.2f} s more; a cold worker imports planecal inside the timing")
     base = frames["serial"]
     solving = base.groupby("solver")[["setup_time", "solve_time"]].sum().sum(axis=1)
     print(f"  serial split: simulation {split['simulation']:.2f} s ({1e3 * split['simulation'] / len(planned):.2f} ms "

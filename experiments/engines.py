@@ -27,7 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from planecal.models.errors import InputError
-from planecal.models.numerics import one_blas_thread_from_now, reuse_freed_memory
+from planecal.models.numerics import MMAP_THRESHOLD, TRIM_THRESHOLD, one_blas_thread_from_now, reuse_freed_memory
 from planecal.solvers.base import REGISTRY
 
 from .schema import Config, supports_device
@@ -36,6 +36,13 @@ from .trials import Task, run_task, task_parts
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
 DASK_FIX = 'pip install -e ".[dask]"'
+# Dask's nannies set glibc's malloc trim threshold in their workers to 64 KiB by default, which
+# also turns off glibc's dynamic mmap threshold: every array over 128 KiB is then mapped and
+# unmapped afresh, and the page faults made a paper task 20 % slower (1.72 s -> 2.05-2.13 s per 50
+# trials).  A LocalCluster lives for one run, so its workers get the thresholds this process sets
+# (reuse_freed_memory), through the variables glibc reads at a process's start.
+DASK_WORKER_MALLOC = {"distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD),
+                      "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD)}
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
 QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
 PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
@@ -57,11 +64,10 @@ def _here(fn: Callable) -> list:
 
 
 @contextlib.contextmanager
-def open_engine(scheduler: str | None, jobs: int | None, security=None, device: str | None = None) -> Iterator[Engine]:
+def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Iterator[Engine]:
     """Serial (jobs 1), a process pool (``--jobs N``), a LocalCluster (``--scheduler local``, N
-    workers, default one per core, started as :func:`_start_method` says for the trials'
-    ``device``) or the cluster of an existing scheduler (its own workers, reached with Dask's
-    ``security``, see :func:`dask_security`)."""
+    workers, default one per core) or the cluster of an existing scheduler (its own workers,
+    reached with Dask's ``security``, see :func:`dask_security`)."""
     if scheduler is None:
         jobs = jobs or 1
         yield Engine(jobs, "this machine", _serial_results if jobs == 1 else
@@ -74,15 +80,14 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None, device: 
         workers = jobs or os.cpu_count() or 1
         # every listener (scheduler, workers, nannies, their HTTP servers) on loopback, random ports
         loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-        started_by = {"distributed.worker.multiprocessing-method": _start_method([device])}
-        with _sigint_handled_by(signal.SIG_IGN), dask_config.set(started_by):
+        with _sigint_handled_by(signal.SIG_IGN), dask_config.set(DASK_WORKER_MALLOC):
             # SIG_IGN by the cluster's processes: Ctrl-C stops this one only.  Their logs below
             # CRITICAL are not shown: a task's failure reaches this process through its future
             # (and its row), while a worker still busy when a Ctrl-C closes the scheduler logs an
             # ERROR traceback of its failed heartbeat (1 interrupted run in 12 on a loaded machine)
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", protocol="tcp", scheduler_kwargs=loopback,
-                                               silence_logs=logging.CRITICAL, preload=[__name__])
+                                               silence_logs=logging.CRITICAL)
         with _quiet_on_interrupt(), cluster, distributed.Client(cluster) as client:
             yield Engine(workers, f"a LocalCluster at {cluster.scheduler_address}",
                          lambda tasks: _dask_results(client, tasks), _here)
@@ -149,13 +154,12 @@ def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
         yield from task_parts(task)
 
 
-def _start_method(devices) -> str:
-    """How worker processes start for trials on ``devices``: ``fork`` on Linux where every one is
-    the CPU (None or "cpu"), so that a worker starts with planecal imported (a spawned one
-    imports it, and Dask's, first: a LocalCluster took 1.9 s to start instead of 0.5, and its
-    first tasks 1.8 s longer).  ``spawn`` elsewhere: macOS's system libraries are not safe to
-    use after a fork, and CUDA cannot be used in a process forked from one that has touched it."""
-    on_cpu = all(device in (None, "cpu") for device in devices)
+def _start_method(tasks: Sequence[Task]) -> str:
+    """``fork`` on Linux where every trial runs on the CPU: a forked worker starts with planecal
+    imported (a spawned one imports it and the back-ends first, about 2 s with torch).  ``spawn``
+    elsewhere: macOS's system libraries are not safe to use after a fork, and CUDA cannot be used
+    in a process forked from one that has touched it."""
+    on_cpu = all(trial.device in (None, "cpu") for task in tasks for trial in task)
     return "fork" if sys.platform.startswith("linux") and on_cpu else "spawn"
 
 
@@ -167,7 +171,7 @@ def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
     if len(tasks) <= 1:  # no parallelism to gain: spare the processes' start
         yield from _serial_results(tasks)
         return
-    context = multiprocessing.get_context(_start_method(trial.device for task in tasks for trial in task))
+    context = multiprocessing.get_context(_start_method(tasks))
     parts = context.Queue()
     complete = False
     with _single_threaded_children():
@@ -223,18 +227,6 @@ def _pool_worker(parts, parent: int) -> None:
     one_blas_thread_from_now()
     reuse_freed_memory()
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
-
-
-def dask_setup(worker) -> None:
-    """Set up a worker of a run's LocalCluster (its preload, so a restarted worker too): BLAS on
-    one thread and freed memory kept for reuse, as in a pool worker (a forked one has this
-    process's BLAS; Dask's nannies would set glibc's malloc trim threshold to 64 KiB, which also
-    turns off its dynamic mmap threshold: every array over 128 KiB mapped and faulted in afresh,
-    a paper task 20 % slower), and SIGINT ignored where the fork inherited a handler."""
-    one_blas_thread_from_now()
-    reuse_freed_memory()
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _exit_with_parent(parent: int) -> None:

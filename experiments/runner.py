@@ -108,7 +108,7 @@ def run_config(args, config, store: RunsFile, security=None) -> int:
     start = time.perf_counter()
     with FigureJob(config) as figure_job:  # forked before the trials start threads or import torch
         if total:
-            with open_engine(args.scheduler, args.jobs, security, args.device) as engine:
+            with open_engine(args.scheduler, args.jobs, security) as engine:
                 if args.device is not None and args.device != "cpu":
                     check_device_available(engine, args.device)
                 tasks = plan_tasks(pending, engine.workers, args.batch_size)

@@ -50,8 +50,8 @@ def test_a_pass_reuses_the_memory_the_last_one_freed():
 
 
 def test_a_runs_local_cluster_workers_reuse_it_too():
-    """Forked or spawned, a LocalCluster's workers get it from their preload: Dask's nannies set
-    glibc's trim threshold to 64 KiB in a spawned worker, and a forked one has this process's."""
+    """Dask's nannies set glibc's trim threshold to 64 KiB in their workers, which also turns off
+    its dynamic mmap threshold; a run's LocalCluster gives its workers the command's thresholds."""
     distributed = pytest.importorskip("distributed")
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("not glibc: malloc's thresholds cannot be set")

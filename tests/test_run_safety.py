@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -218,27 +219,5 @@ def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cud
     assert {r["pid"] for r in rows} and os.getpid() not in {r["pid"] for r in rows}
     assert {r["blas_threads"] for r in rows} == {1}
     assert sorted(r["row_id"] for r in rows) == sorted(r["row_id"] for t in tasks for p in real(t) for r in p)
-    assert engines._start_method([None, "cpu"]) == "fork"
-    assert engines._start_method(["cpu", "cuda"]) == engines._start_method(["cuda:1"]) == "spawn"
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers are forked on Linux only")
-def test_a_local_cluster_forks_its_workers_for_cpu_trials():
-    """--scheduler local on Linux, CPU trials: its workers start with this process's modules (a
-    marker set here, which a spawned worker would not have) and run BLAS on one thread whatever
-    this process's BLAS has."""
-    distributed = pytest.importorskip("distributed")
-    from planecal.experiments import engines
-    from planecal.models.numerics import _blas_pools
-
-    def seen_in_worker():
-        return (getattr(engines, "marker", None), os.getpid(),
-                max((pool.num_threads for pool in _blas_pools().lib_controllers), default=1))
-    engines.marker = "set before the cluster started"
-    try:
-        with _blas_pools().limit(limits=2), engines.open_engine("local", 2, device="cpu"):
-            found = list(distributed.get_client().run(seen_in_worker).values())
-    finally:
-        del engines.marker
-    assert len(found) == 2 and {pid for _, pid, _ in found}.isdisjoint({os.getpid()})
-    assert {(marker, threads) for marker, _, threads in found} == {("set before the cluster started", 1)}
+    assert engines._start_method(tasks) == "fork"
+    assert engines._start_method([tuple(replace(t, device="cuda") for t in tasks[0])] + tasks[1:]) == "spawn"
