@@ -233,7 +233,7 @@ def test_a_robust_fit_of_eight_sound_touches_a_plane_is_not_refused(robot, seed)
     """huber's threshold comes from its residuals, which a fit of nearly as many unknowns as
     touches leaves far smaller than the noise; uncorrected for that, sound touches were set apart
     as outliers and the calibration refused as implausible (8 of 36 sets of 8, 10 and 12 touches
-    a plane on UR5 and PUMA, these three among them; none corrected)."""
+    a plane on UR5 and PUMA, these three among them; none with the correction)."""
     ds = simulate(paper_spec(robot=robot, gauge=True, encoder_noise=2e-5, touches_per_plane=8, seed=seed))
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="huber")
     assert calibration.plausibility.passed and calibration.result.ok
