@@ -15,7 +15,7 @@ from planecal.models.problem import Problem
 from .metrics import rms
 
 if TYPE_CHECKING:
-    from .diagnostics import Calibration
+    from .calibration_run import Calibration
 
 ADVICE_CONFIGURATIONS = 200
 ADVICE_SEED = 0

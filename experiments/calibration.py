@@ -27,7 +27,7 @@ from planecal.solvers import Outcome, Result, Solver, SolverError, Status, Unkno
 from planecal.solvers.base import finish
 
 from .diagnosis import diagnose
-from .diagnostics import Calibration
+from .calibration_run import Calibration
 from .plausibility import Plausibility, check_geometry, check_nominal, check_result, refusal, touch_noise
 from .prior_fit import MIN_NOISE_DOF, NoiseLevel, declared_noise, map_problem, noise_level, on
 from .selection import Selection, choose_model, small_data

@@ -22,7 +22,7 @@ from planecal.models.kinematics import Robot
 from planecal.models.planes import fit_planes, touch_rows
 from planecal.solvers import Result, Solver, Status
 
-from .diagnostics import plane_residuals
+from .fitting import plane_residuals
 from .metrics import rms
 from .plausibility import Plausibility
 

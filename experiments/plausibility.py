@@ -39,7 +39,7 @@ from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
-from .diagnostics import covariance, plane_residuals
+from .fitting import covariance, plane_residuals
 from .metrics import plane_deviations, rms
 
 FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the tests

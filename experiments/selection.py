@@ -32,7 +32,7 @@ from planecal.models.priors import PriorScales
 from planecal.models.spec import Problem
 from planecal.solvers import Solver
 
-from .diagnostics import assign_folds, default_folds, refit
+from .fitting import assign_folds, default_folds, refit
 from .metrics import plane_deviations, rms
 from .prior_fit import NoiseLevel, map_problem, noise_level, on
 

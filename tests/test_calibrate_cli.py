@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from planecal import solvers
-from planecal.experiments import advice, cli, diagnostics
+from planecal.experiments import advice, cli, diagnostics, fitting
 from planecal.experiments.metrics import identifiable_position_rms
 from planecal.models.data import load_joints, load_planes, load_touches
 from planecal.models.identifiability import analyze, identifiable_problem, structural_jacobian
@@ -203,13 +203,13 @@ def test_covariance_is_sigma2_inverse_gram_and_the_ridge_sandwich():
     for ridge in (None, 0.5):
         problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", ridge=ridge)
         x = solvers.get_solver("lm").solve(problem).x
-        cov, sigma, dof = diagnostics.covariance(problem, x)
+        cov, sigma, dof = fitting.covariance(problem, x)
         r, J = problem.residual_jacobian(x)
         inverse = np.linalg.inv(J.T @ J + np.diag(problem.ridge))
         assert dof == len(r) - problem.n_unknowns and sigma ** 2 == pytest.approx(r @ r / dof)
         np.testing.assert_allclose(cov, sigma ** 2 * inverse @ J.T @ J @ inverse, rtol=1e-6, atol=0)
     full = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
-    cov, _, _ = diagnostics.covariance(full, full.x0)
+    cov, _, _ = fitting.covariance(full, full.x0)
     infinite = {full.unknown_names[j] for j in np.flatnonzero(np.isinf(np.diag(cov)))}
     assert {"d1", "d2", "d3", "alpha6"} <= infinite and "a2" not in infinite
 

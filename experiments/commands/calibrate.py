@@ -20,7 +20,8 @@ from planecal.solvers import available
 
 from .. import diagnostics, report
 from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULATION, calibrate
-from ..diagnostics import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, Calibration
+from ..calibration_run import Calibration
+from ..fitting import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, default_folds
 from ..provenance import fit_summary, provenance
 from .outputs import check_output, check_report_directory, writing
 from .predict import add_joint_unit_argument, add_robot_argument
@@ -125,10 +126,10 @@ def check_folds(folds: int | None) -> None:
 
 
 def cv_folds(folds: int | None, report_dir, calibration: Calibration) -> int:
-    """--folds, or its default: the scheme of :func:`..diagnostics.default_folds` with --report, else none."""
+    """--folds, or its default: the scheme of :func:`..fitting.default_folds` with --report, else none."""
     if folds is not None:
         return folds
-    return diagnostics.default_folds(calibration.touches)[0] if report_dir else 0
+    return default_folds(calibration.touches)[0] if report_dir else 0
 
 
 def parse_free(text: str):
