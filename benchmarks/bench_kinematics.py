@@ -104,7 +104,6 @@ def measure(robot, methods, m: int, repeats: int, rng, skip: set) -> dict[tuple[
         for key, call in calls.items():
             if r < rounds[key]:
                 times[key].append(timed(call))
-    del jac_src, jac_dst
     return {key: statistics.median(values) for key, values in times.items()}
 
 
