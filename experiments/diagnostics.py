@@ -14,9 +14,8 @@ from planecal.models.data import TouchSet
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.formatting import format_number
 from planecal.models.identifiability import structural_jacobian
-from planecal.models.planes import fit_planes
 from planecal.models.numerics import mad_sigma
-
+from planecal.models.planes import fit_planes
 
 from .advice import advise
 from .calibration_run import Calibration
