@@ -42,10 +42,13 @@ def held_out_rms(robot, ds) -> float:
     return rms(plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches)))
 
 
+@pytest.mark.parametrize("solver", ["lm", "huber"])
 @pytest.mark.parametrize("touches, seed", [(21, 0), (29, 1)])
-def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed):
+def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed, solver):
+    """huber too: before its singular-step and degrees-of-freedom fixes (63 parameters, ~25
+    touches) it refused all nine such sets (21-29 touches, 3 seeds) as implausible."""
     ds = table_case(touches, seed)
-    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver=solver)
     selection = calibration.selection
     assert selection is not None and selection.scheme == "leave-one-out" and selection.n_held == touches
     assert selection.held_rms[selection.chosen] <= selection.held_rms[0]  # nominal is candidate 0
