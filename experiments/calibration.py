@@ -273,7 +273,7 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
     result = fit.result
     if not result.ok or not (fit.plausibility.passed or accept_implausible):
         causes = diagnose(robot, planes, touches, formulation, free, settings.solver, result,
-                          lambda p, t: _refit(robot, p, t, settings))
+                          lambda p, t: _refit(robot, p, t, settings), fit.selection)
         if not result.ok:
             message = " ".join(result.message.split())
             raise SolverError(f"back-end {result.solver!r} ended {result.status.value} after {result.iterations} "

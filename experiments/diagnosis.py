@@ -25,6 +25,7 @@ from planecal.solvers import Result, Solver, Status
 from .fitting import plane_residuals
 from .metrics import rms
 from .plausibility import Plausibility
+from .selection import Selection
 
 FULL_TURN = 2 * np.pi
 SAME_FACTOR = 0.05  # a file value within 5 % of a unit factor times the measured one is that slip
@@ -247,12 +248,29 @@ def leave_one_out(planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | 
     return None
 
 
+def unscored_model_choice(selection: Selection | None, solver: Solver) -> Cause | None:
+    """The model choice kept the nominal model only because no fitted candidate could be
+    cross-validated (its refits failed or were skipped), not because nominal predicted better."""
+    if selection is None or selection.chosen != 0 or not np.isnan(selection.held_rms[1:]).all():
+        return None
+    skipped = all(why.startswith("skipped") for why in selection.failures[1:] if why)
+    if skipped:
+        fix = "record more touches, or choose the free parameters with --free"
+    else:
+        remedies = ([] if solver.name == "lm" else ["compare with --solver lm"]) + (  # the default back-end
+            ["raise --max-iterations"] if "max_iterations" in selection.failures else [])
+        fix = f"{solver.name} failed its cross-validation refits" + (f": {', or '.join(remedies)}" if remedies else "")
+    return Cause(f"the model choice kept the nominal model because no fitted model could be scored on held-out "
+                 f"touches ({selection.note})", fix)
+
+
 def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, free, solver: Solver,
-             result: Result, refit: Refit) -> list[Cause]:
+             result: Result, refit: Refit, selection: Selection | None = None) -> list[Cause]:
     """The causes the evidence shows for a failed or implausible ``result`` of a fit with free set
-    ``free`` (calibrate's --free: "auto", "identifiable", "all" or names), possibly none."""
+    ``free`` (calibrate's --free: "auto", "identifiable", "all" or names) and, where the model was
+    chosen by cross-validation, its ``selection``; possibly none."""
     causes = [joint_units(robot, touches), iteration_cap(solver, result),
-              scale_reference(planes, formulation, result, free)]
+              scale_reference(planes, formulation, result, free), unscored_model_choice(selection, solver)]
     if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
         planes = PlaneSet.unposed(touches.plane_labels, planes.source)
     if causes[0] is None:

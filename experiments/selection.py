@@ -56,6 +56,7 @@ class Selection:
     n_held: int
     note: str
     gain: "Gain | None" = None  # the chosen model's gain over the nominal one, where a fitted model won
+    failures: tuple[str, ...] = ()  # per candidate, why its held-out refits failed ('' if none)
 
     def describe(self, unit: str) -> str:
         if self.chosen is None:
@@ -163,4 +164,4 @@ def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
                           f"{minimal.n_unknowns} unknowns")
     gain = Gain.of(held[0], held[chosen], fold_of) if chosen else None
     return candidates[chosen][1], Selection(scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped),
-                                            gain), noise
+                                            gain, tuple(why)), noise

@@ -79,7 +79,7 @@ class Hopfield(Solver):
     requires = ("torch",)
     supports_batch = True
     supports_device = True
-    defaults = {"integrator": "exponential", "gains": "jacobi", "sigmoid": None, "outer_iterations": 10,
+    defaults = {"integrator": "exponential", "gains": "jacobi", "sigmoid": None, "outer_iterations": 50,
                 "xtol": 1e-11, "ftol": 0.0, "state_tolerance": 1e-12, "max_doublings": 80,
                 "max_steps": 200_000, "rtol": 1e-8, "atol": 1e-10, "step_rtol": 1e-3, "device": "cpu"}
 

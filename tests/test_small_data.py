@@ -42,11 +42,13 @@ def held_out_rms(robot, ds) -> float:
     return rms(plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches)))
 
 
-@pytest.mark.parametrize("solver", ["lm", "huber"])
+@pytest.mark.parametrize("solver", ["lm", "huber", "hopfield"])
 @pytest.mark.parametrize("touches, seed", [(21, 0), (29, 1)])
 def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed, solver):
-    """huber too: before its singular-step and degrees-of-freedom fixes (63 parameters, ~25
-    touches) it refused all nine such sets (21-29 touches, 3 seeds) as implausible."""
+    """huber and hopfield too.  Before its singular-step and degrees-of-freedom fixes (63
+    parameters, ~25 touches) huber refused all nine such sets (21-29 touches, 3 seeds) as
+    implausible; hopfield, capped at 10 outer iterations, failed the MAP fit's folds on two, kept
+    the nominal model and was refused."""
     ds = table_case(touches, seed)
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver=solver)
     selection = calibration.selection
@@ -240,3 +242,15 @@ def test_a_robust_fit_of_eight_sound_touches_a_plane_is_not_refused(robot, seed)
     ds = simulate(paper_spec(robot=robot, gauge=True, encoder_noise=2e-5, touches_per_plane=8, seed=seed))
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="huber")
     assert calibration.plausibility.passed and calibration.result.ok
+
+
+def test_a_model_choice_that_could_score_no_fitted_model_is_named_as_the_cause():
+    """Every cross-validation refit of the fitted candidates stopped at a low iteration cap, so the
+    nominal model was kept and refused as implausible: the refusal names the model choice and the
+    cap, not "the model cannot explain these touches" alone (hopfield at its old cap of 10 did so)."""
+    ds = table_case(21, 0)
+    with pytest.raises(ImplausibleResultError) as refused:
+        planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="lm", max_iterations=2)
+    message = str(refused.value)
+    assert "the model choice kept the nominal model because no fitted model could be scored" in message
+    assert "MAP fit of every parameter not scored: max_iterations" in message and "raise --max-iterations" in message
