@@ -250,16 +250,19 @@ def leave_one_out(planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | 
 
 def unscored_model_choice(selection: Selection | None, solver: Solver) -> Cause | None:
     """The model choice kept the nominal model only because no fitted candidate could be
-    cross-validated (its refits failed or were skipped), not because nominal predicted better."""
+    cross-validated, not because nominal predicted better: its refits stopped at the back-end's
+    iteration cap, or were all skipped (too few touches).  Refits that collapsed or failed
+    otherwise point at the data, which the other causes judge."""
     if selection is None or selection.chosen != 0 or not np.isnan(selection.held_rms[1:]).all():
         return None
-    skipped = all(why.startswith("skipped") for why in selection.failures[1:] if why)
-    if skipped:
+    failures = [why for why in selection.failures[1:] if why]
+    if "max_iterations" in failures:
+        fix = ("raise --max-iterations" + ("" if solver.name == "lm" else " or compare with --solver lm")  # the default
+               + f" ({solver.name} stopped at its cap in the cross-validation refits)")
+    elif all(why.startswith("skipped") for why in failures):
         fix = "record more touches, or choose the free parameters with --free"
     else:
-        remedies = ([] if solver.name == "lm" else ["compare with --solver lm"]) + (  # the default back-end
-            ["raise --max-iterations"] if "max_iterations" in selection.failures else [])
-        fix = f"{solver.name} failed its cross-validation refits" + (f": {', or '.join(remedies)}" if remedies else "")
+        return None
     return Cause(f"the model choice kept the nominal model because no fitted model could be scored on held-out "
                  f"touches ({selection.note})", fix)
 
@@ -268,14 +271,15 @@ def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str
              result: Result, refit: Refit, selection: Selection | None = None) -> list[Cause]:
     """The causes the evidence shows for a failed or implausible ``result`` of a fit with free set
     ``free`` (calibrate's --free: "auto", "identifiable", "all" or names) and, where the model was
-    chosen by cross-validation, its ``selection``; possibly none."""
+    chosen by cross-validation, its ``selection``; possibly none.  A model choice that could score
+    no fitted model is named only where the data show no slip (wrong data also stops refits)."""
     causes = [joint_units(robot, touches), iteration_cap(solver, result),
-              scale_reference(planes, formulation, result, free), unscored_model_choice(selection, solver)]
+              scale_reference(planes, formulation, result, free)]
     if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
         planes = PlaneSet.unposed(touches.plane_labels, planes.source)
     if causes[0] is None:
-        causes.append(joint_conventions(robot, planes, touches, refit))
-        causes.append(leave_one_out(planes, touches, refit) if causes[-1] is None else None)
+        slip = joint_conventions(robot, planes, touches, refit) or leave_one_out(planes, touches, refit)
+        causes.append(slip or unscored_model_choice(selection, solver))
     if not result.ok and solver.failure_hint:
         causes.append(Cause(f"{solver.name} ended {result.status.value}", solver.failure_hint))
     return [c for c in causes if c is not None]

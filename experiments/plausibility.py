@@ -192,9 +192,9 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
         if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
         judged = (sub, result_residuals(sub, result), sub.touches.labels, flagged, result.x)
-        every = (problem.residual(result.x) if problem.formulation_rule.whitened  # in each touch's own sigma
-                 else plane_deviations(result.robot, touches,
-                                       fit_planes(result.robot, problem.judged_planes, sub.touches)))
+        every = plane_deviations(result.robot, touches, fit_planes(result.robot, problem.judged_planes, sub.touches))
+        if problem.formulation_rule.whitened:  # in each touch's own sigma (the subset's x may lay out other planes)
+            every = every / problem.formulation_rule.sigma
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
             break

@@ -95,6 +95,11 @@ def set_touches(change):
     return edit
 
 
+def swap_q2_q3(rows):
+    for row in rows:  # plane, q1, q2, q3, ...
+        row[2], row[3] = row[3], row[2]
+
+
 def one_configuration(rows):
     for row in rows:
         row[1:] = rows[0][1:]
@@ -336,3 +341,25 @@ def test_joint_columns_in_another_order_are_named(puma, tmp_path, capsys):
     code, _, err, out = calibrate(puma, tmp_path, capsys, set_touches(exchange))
     refused(code, err, out, "with columns q2 and q3 exchanged the touches calibrate plausibly",
             "swap columns q2 and q3 of")
+
+
+def test_a_weighted_fit_whose_outliers_take_a_whole_plane_is_refused_in_one_line(tmp_path, capsys):
+    """The gate's refit without outliers can drop every touch of a plane, which lays its unknowns
+    out differently; a weighted fit's re-flagging read the refit's x in the full layout (an
+    IndexError and a traceback, on a gauge in metres with a noise model that understates the
+    retract steps)."""
+    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=2e-5, touches_per_plane=12, seed=22))
+    case = ds, ds.write(tmp_path / "data")
+    code, _, err, out = calibrate(case, tmp_path, capsys, set_gauge(0.2), extra=("--encoder-noise", "2e-5"))
+    refused(code, err, out, "weighted residual RMS", "the noise model understates the touch noise")
+
+
+def test_a_slip_in_the_data_is_named_rather_than_the_model_choice_it_stopped(tmp_path, capsys):
+    """Swapped joint columns also stop the small-data model choice's refits (at the iteration cap):
+    the refusal names the swap, not the model choice and a higher cap."""
+    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=2e-5, touches_per_plane=12, seed=22))
+    case = ds, ds.write(tmp_path / "data")
+    code, _, err, out = calibrate(case, tmp_path, capsys, set_touches(swap_q2_q3),
+                                  extra=("--encoder-noise", "2e-5", "--probe-step", "0.1"))
+    refused(code, err, out, "with columns q2 and q3 exchanged the touches calibrate plausibly")
+    assert "the model choice kept the nominal model" not in err
