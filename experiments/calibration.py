@@ -23,7 +23,8 @@ from planecal.models.noise import NoiseModel, encoder_gain, estimate_noise
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import PriorScales, assumed_noise
 from planecal.models.problem import FORMULATIONS, Problem
-from planecal.solvers import Outcome, Result, Solver, SolverError, Status, UnknownSolverError, available, get_solver
+from planecal.solvers import (DEFAULT_SOLVER, Outcome, Result, Solver, SolverError, Status, UnknownSolverError,
+                              available, get_solver)
 from planecal.solvers.base import finish
 
 from .diagnosis import diagnose
@@ -33,7 +34,6 @@ from .prior_fit import MIN_NOISE_DOF, NoiseLevel, declared_noise, map_problem, n
 from .selection import Selection, choose_model, small_data
 from .starts import Starts, compare_starts
 
-DEFAULT_SOLVER = "lm"
 DEFAULT_FORMULATION = "point-to-plane"  # without a noise model
 WEIGHTED_FORMULATION = "weighted-point-to-plane"
 WEIGHTED_NOISE = NoiseLevel(1.0, "a weighted residual's, by its noise model", unit="noise-model sigma")

@@ -20,9 +20,9 @@ from planecal.models.formatting import format_number
 from planecal.models.formulations import formulation_class
 from planecal.models.kinematics import Robot
 from planecal.models.planes import fit_planes, touch_rows
-from planecal.solvers import Result, Solver, Status
+from planecal.solvers import DEFAULT_SOLVER, Result, Solver, Status
 
-from .fitting import plane_residuals
+from .fitting import SKIPPED, plane_residuals
 from .metrics import rms
 from .plausibility import Plausibility
 from .selection import Selection
@@ -256,10 +256,10 @@ def unscored_model_choice(selection: Selection | None, solver: Solver) -> Cause 
     if selection is None or selection.chosen != 0 or not np.isnan(selection.held_rms[1:]).all():
         return None
     failures = [why for why in selection.failures[1:] if why]
-    if "max_iterations" in failures:
-        fix = ("raise --max-iterations" + ("" if solver.name == "lm" else " or compare with --solver lm")  # the default
-               + f" ({solver.name} stopped at its cap in the cross-validation refits)")
-    elif all(why.startswith("skipped") for why in failures):
+    if Status.MAX_ITERATIONS.value in failures:
+        other = "" if solver.name == DEFAULT_SOLVER else f" or compare with --solver {DEFAULT_SOLVER}"
+        fix = f"raise --max-iterations{other} ({solver.name} stopped at its cap in the cross-validation refits)"
+    elif all(why.startswith(SKIPPED) for why in failures):
         fix = "record more touches, or choose the free parameters with --free"
     else:
         return None

@@ -20,6 +20,7 @@ from .metrics import plane_deviations
 CV_SEED = 0
 LEAVE_ONE_OUT_BELOW = 60  # touches: below this, cross-validation leaves one out
 DEFAULT_FOLDS = 5
+SKIPPED = "skipped"  # how a refit that was not attempted says why, e.g. "skipped: too few touches ..."
 
 
 def plane_residuals(robot: Robot, planes, touches: TouchSet, tips=None) -> np.ndarray:
@@ -85,15 +86,15 @@ def refit(problem: Problem, solver: Solver, train: TouchSet):
     None), or (None, why not)."""
     counts = [int((train.labels == label).sum()) for label in problem.touches.plane_labels]
     if min(counts) < MIN_TOUCHES_PER_PLANE:
-        return None, f"skipped: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
+        return None, f"{SKIPPED}: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
     try:
         subset_problem = build_problem(problem.robot, problem.planes, train, problem.formulation,
                                        free=problem.free_names,
                                        ridge=dict(zip(problem.free_names, problem.ridge[:problem.n_params])),
                                        noise=problem.noise)
     except InputError as exc:
-        return None, f"skipped: {exc}"
+        return None, f"{SKIPPED}: {exc}"
     if subset_problem.n_equations <= subset_problem.n_unknowns:
-        return None, "skipped: too few touches for the free parameters"
+        return None, f"{SKIPPED}: too few touches for the free parameters"
     result = solver.solve(subset_problem)
     return (result, None) if result.ok else (None, result.status.value)

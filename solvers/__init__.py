@@ -2,7 +2,7 @@
 
 from importlib import import_module
 
-from .base import (REGISTRY, Outcome, Result, Solver, SolverError, Status, UnknownOptionError,
+from .base import (DEFAULT_SOLVER, REGISTRY, Outcome, Result, Solver, SolverError, Status, UnknownOptionError,
                    UnknownSolverError, UnsupportedProblemError, available, get_solver, register)
 
 # each module registers its back-end on import; its heavy imports are lazy
@@ -10,5 +10,5 @@ BACKEND_MODULES = ("huber", "hopfield", "ipopt", "lm", "lstsq", "osqp_")
 for _module in BACKEND_MODULES:
     import_module(f"{__name__}.{_module}")
 
-__all__ = ["REGISTRY", "Outcome", "Result", "Solver", "SolverError", "Status", "UnknownOptionError",
+__all__ = ["DEFAULT_SOLVER", "REGISTRY", "Outcome", "Result", "Solver", "SolverError", "Status", "UnknownOptionError",
            "UnknownSolverError", "UnsupportedProblemError", "available", "get_solver", "register"]

@@ -406,6 +406,7 @@ class LoopSolver(Solver):
 
 
 REGISTRY: dict[str, type[Solver]] = {}
+DEFAULT_SOLVER = "lm"  # the back-end calibrate and the reports use unless told otherwise
 
 
 def register(cls: type[Solver]) -> type[Solver]:
