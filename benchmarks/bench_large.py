@@ -36,13 +36,13 @@ REFUSED = "refused weighted calibrate"  # exits 2, the refusal with its cause
 
 FLOOR = """
 import sys, pandas
-import planecal.experiments.commands.calibrate
+import planecal.cli.calibrate
 pandas.read_csv(sys.argv[1])
 """
 
 PYTHON_CSV = """
 import csv, sys
-import planecal.experiments.commands.calibrate
+import planecal.cli.calibrate
 with open(sys.argv[1], newline="") as handle:
     rows = list(csv.reader(handle))
 values = [[float(cell) for cell in row[1:]] for row in rows[1:]]
@@ -102,7 +102,7 @@ def main(argv=None) -> None:
         touches = 4 * per_plane
         python = interpreter(args.data)
         commands = {
-            "calibrate": [*python, "-m", "planecal.experiments.cli", "calibrate", str(files["robot.yaml"]),
+            "calibrate": [*python, "-m", "planecal.cli", "calibrate", str(files["robot.yaml"]),
                           str(files["touches.csv"]), "--planes", str(files["planes.yaml"]), "--solver", "lm"],
             "floor (imports + pandas.read_csv)": [*python, "-c", FLOOR, str(files["touches.csv"])],
             "csv.reader + float per cell": [*python, "-c", PYTHON_CSV, str(files["touches.csv"])],

@@ -39,8 +39,8 @@ def main() -> None:
     args = parser.parse_args()
 
     from planecal import solvers
-    from planecal.experiments.calibration import calibrate
-    from planecal.experiments.plausibility import check_geometry, check_nominal, check_result
+    from planecal.calibration.flow import calibrate
+    from planecal.calibration.gate import check_geometry, check_nominal, check_result
     from planecal.models.data import Gauge
     from planecal.models.errors import PlanecalError
     from planecal.models.identifiability import identifiable_problem

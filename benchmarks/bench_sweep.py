@@ -38,10 +38,12 @@ from pathlib import Path
 import numpy as np
 
 from planecal.experiments import engines as engine_module
-from planecal.experiments import metrics, runner, trials
+from planecal.experiments import metrics
+from planecal.experiments import runner
+from planecal.experiments import trials
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import RunsFile
-from planecal.experiments.tips import Tips
+from planecal.models.tips import Tips
 from planecal.models.numerics import reuse_freed_memory
 from planecal.models.simulate import simulate, simulate_many
 

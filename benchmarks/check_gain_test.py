@@ -10,7 +10,7 @@ robot against the nominal one).  Two families: the paper's robots (UR5, PUMA 560
 Craig) on one to three of the paper's planes with 6, 9 or 14 touches each and 0, 2e-5 or 1e-4 rad
 encoder noise; and 7- and 10-joint chains touching one table of unknown pose (10-24 touches),
 the UR5 and PUMA 560 on two planes of unknown normal (5-11 touches each).  Each chosen model's
-gain is judged by the corrected test :class:`planecal.experiments.selection.Gain` and by a
+gain is judged by the corrected test :class:`planecal.calibration.model_choice.Gain` and by a
 plain paired t test over the held-out touches (what it replaced), on the same held-out distances.
 """
 
@@ -24,8 +24,8 @@ from dataclasses import replace
 import numpy as np
 from scipy.special import stdtrit
 
-from planecal.experiments import selection
-from planecal.experiments.calibration import calibrate
+from planecal.calibration import model_choice
+from planecal.calibration.flow import calibrate
 from planecal.experiments.metrics import plane_deviations, rms
 from planecal.models.errors import PlanecalError
 from planecal.models.kinematics import make_robot
@@ -62,28 +62,28 @@ def cases() -> list[tuple[str, SimulationSpec]]:
 
 def plain_paired_t(nominal: np.ndarray, chosen: np.ndarray, fold_of: np.ndarray) -> bool:
     d = (nominal ** 2 - chosen ** 2)[fold_of >= 0]
-    return d.mean() / (d.std(ddof=1) / np.sqrt(len(d))) > stdtrit(len(d) - 1, 1 - selection.GAIN_LEVEL)
+    return d.mean() / (d.std(ddof=1) / np.sqrt(len(d))) > stdtrit(len(d) - 1, 1 - model_choice.GAIN_LEVEL)
 
 
 def judge(case: tuple[str, SimulationSpec]) -> dict:
     """One case: whether a fitted model was chosen, both tests' verdicts and the fresh RMS."""
     name, spec = case
     seen = {}
-    held_out = selection.held_out
+    held_out = model_choice.held_out
 
     def spy(problems, solver, fold_of):
         seen["held"], why = held_out(problems, solver, fold_of)
         seen["fold_of"] = fold_of
         return seen["held"], why
 
-    selection.held_out = spy
+    model_choice.held_out = spy
     ds = simulate(spec)
     try:
         calibration = calibrate(ds.nominal, ds.planes, ds.touches)
     except PlanecalError:
         return {"name": name, "outcome": "refused"}
     finally:
-        selection.held_out = held_out
+        model_choice.held_out = held_out
     chosen = calibration.selection.chosen if calibration.selection else None
     if not chosen:
         return {"name": name, "outcome": "no fitted model chosen"}

@@ -16,7 +16,7 @@ from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.numerics import min_norm_lstsq
 from planecal.models.problem import Problem
 
-from .tips import parameter_columns, structure_of
+from planecal.models.tips import parameter_columns, structure_of
 
 _BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
 

@@ -29,8 +29,8 @@ from planecal.models.robots import load_robot
 from planecal.models.simulate import SimulatedPlane
 from planecal.solvers.base import REGISTRY
 
-from .calibration import DEFAULT_SOLVER
-from .schema import (DEFAULT_PLANES, FIGURES, GAUGE_KEYS, PLANE_KEYS, REPORT_KEYS, SCALARS, STRUCTURED, TABLES,
+from planecal.solvers import DEFAULT_SOLVER
+from planecal.experiments.schema import (DEFAULT_PLANES, FIGURES, GAUGE_KEYS, PLANE_KEYS, REPORT_KEYS, SCALARS, STRUCTURED, TABLES,
                      TOP_ONLY, Config, Report, Setting, SolverSpec)
 
 CONFIG_DIR = Path(__file__).parent / "configs"

@@ -30,8 +30,8 @@ from planecal.models.errors import InputError
 from planecal.models.numerics import MMAP_THRESHOLD, TRIM_THRESHOLD, one_blas_thread_from_now, reuse_freed_memory
 from planecal.solvers.base import REGISTRY
 
-from .schema import Config, supports_device
-from .trials import Task, run_task, task_parts
+from planecal.experiments.schema import Config, supports_device
+from planecal.experiments.trials import Task, run_task, task_parts
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from .engines import _exit_with_parent
-from .schema import Config
+from planecal.experiments.engines import _exit_with_parent
+from planecal.experiments.schema import Config
 
 
 def _start_child(parent: int) -> None:
@@ -35,7 +35,7 @@ _prepared: dict = {}  # in the forked process: the per-touch figures' data sets,
 
 
 def _prepare(config: Config) -> None:
-    from . import plots
+    from planecal.experiments import plots
 
     _prepared.update(plots.figure_datasets(config))
 
@@ -43,7 +43,7 @@ def _prepare(config: Config) -> None:
 def _draw(frame: pd.DataFrame, config: Config, out) -> tuple[list[Path], list[tuple]]:
     """The figures' paths and the warnings drawing them raised (to be raised again in the run's
     process, which shows them with its own once the command succeeds)."""
-    from . import plots
+    from planecal.experiments import plots
 
     with warnings.catch_warnings(record=True) as raised:
         warnings.simplefilter("default")

@@ -14,42 +14,15 @@ from planecal.models.numerics import fit_plane, project_out
 from planecal.models.planes import plane_groups, touch_rows
 from planecal.models.problem import Problem
 
-from .alignment import aligned_tips, identifiable_basis, scale_observable
-from .tips import Tips, parameter_columns, structure_of
+from planecal.experiments.alignment import aligned_tips, identifiable_basis, scale_observable
+from planecal.models.numerics import rms
+from planecal.models.tips import Tips, parameter_columns, plane_deviations, structure_of
 
 
 def position_errors(estimated: Robot, actual: Robot, q, tips=forward_kinematics) -> np.ndarray:
     """Tip position error (m, 3) of the estimated model against the actual robot (``tips``: a
     :class:`Tips` where the metrics of one result share their passes)."""
     return tips(estimated, q) - tips(actual, q)
-
-
-def rms(values) -> float:
-    values = np.asarray(values, dtype=float)
-    return float(np.sqrt(np.mean(values ** 2 if values.ndim == 1 else np.sum(values ** 2, axis=-1))))
-
-
-def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) -> np.ndarray:
-    """Signed distance of each touch's predicted tip from its plane: the given ``{label: (normal,
-    offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches.
-    ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips` (which remembers the
-    deviations from given planes), where known."""
-    if isinstance(tips, Tips) and planes is not None:
-        return tips.once((plane_deviations, robot, touches, planes), lambda: _deviations(robot, touches, planes, tips))
-    return _deviations(robot, touches, planes, tips)
-
-
-def _deviations(robot: Robot, touches: TouchSet, planes, tips) -> np.ndarray:
-    rows_of = tips.touch_rows(touches) if isinstance(tips, Tips) else touch_rows(touches)
-    if tips is None:
-        tips = forward_kinematics(robot, touches.readings)  # the touches' own trig, computed once
-    elif callable(tips):
-        tips = tips(robot, touches.q)
-    out = np.empty(len(touches))
-    for label, rows in rows_of.items():
-        normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
-        out[rows] = tips[rows] @ normal - offset
-    return out
 
 
 def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None,

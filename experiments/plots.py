@@ -37,10 +37,10 @@ from planecal.models.files import file_slug  # noqa: E402
 from planecal.models.formatting import format_setting, format_significant  # noqa: E402
 from planecal.models.simulate import simulate  # noqa: E402
 
-from .runs import CONVERGED  # noqa: E402
-from .schema import Config  # noqa: E402
-from .tables import ordered, varying  # noqa: E402
-from .touch_plots import PER_TOUCH, per_touch_figure  # noqa: E402
+from planecal.experiments.runs import CONVERGED  # noqa: E402
+from planecal.experiments.schema import Config  # noqa: E402
+from planecal.experiments.tables import ordered, varying  # noqa: E402
+from planecal.experiments.touch_plots import PER_TOUCH, per_touch_figure  # noqa: E402
 
 # text.parse_math off: names from the user's files ("a$\\frac$b") are drawn as written, not as TeX
 STYLE = {"text.parse_math": False, "figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9,

@@ -18,7 +18,7 @@ from planecal.models.errors import InputError
 from planecal.models.files import write_atomically
 from planecal.solvers.base import Status
 
-from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
+from planecal.experiments.metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 
 CONVERGED, SKIPPED, FAILED = Status.CONVERGED.value, "skipped", Status.FAILED.value
 SETTING_COLUMNS = ("variant", "robot", "planes", "gauges", "n_planes", "touches_per_plane",

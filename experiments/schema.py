@@ -17,7 +17,7 @@ from planecal.models.robots import robot_to_dict
 from planecal.models.simulate import SimulatedPlane, SimulationSpec
 from planecal.solvers.base import REGISTRY, Solver, installed
 
-from .runs import SETTING_COLUMNS
+from planecal.experiments.runs import SETTING_COLUMNS
 
 FREE_CHOICES = ("identifiable", "all")
 TABLES = ("accuracy", "efficiency", "noise", "runtime", "parameters", "table3")

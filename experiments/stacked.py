@@ -11,9 +11,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import metrics
-from .alignment import identifiable_basis, scale_observable
-from .tips import Tips
+from planecal.experiments import metrics
+from planecal.experiments.alignment import identifiable_basis, scale_observable
+from planecal.models.tips import Tips
 
 
 def layout(prepared) -> tuple | None:

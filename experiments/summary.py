@@ -13,8 +13,8 @@ import pandas as pd
 
 from planecal.models.formatting import format_length, format_milliseconds, format_setting, format_significant
 
-from .schema import Config
-from .tables import accuracy_table, ordered, varying
+from planecal.experiments.schema import Config
+from planecal.experiments.tables import accuracy_table, ordered, varying
 
 WIDTH = 100
 GAP = "  "

@@ -27,10 +27,10 @@ import pandas as pd
 from planecal.models.files import write_atomically
 from planecal.models.formatting import format_column, format_number
 
-from .calibration import DEFAULT_SOLVER
-from .metrics import AXES, TABLE3_STAGES, TABLE3_STATS
-from .runs import CONVERGED, SETTING_COLUMNS, SKIPPED
-from .schema import Config
+from planecal.solvers import DEFAULT_SOLVER
+from planecal.experiments.metrics import AXES, TABLE3_STAGES, TABLE3_STATS
+from planecal.experiments.runs import CONVERGED, SETTING_COLUMNS, SKIPPED
+from planecal.experiments.schema import Config
 
 # A setting is noise-free where its Cramér–Rao trace is below this fraction of the squared induced
 # error (identifiable part): the error left is then model error, and an efficiency is meaningless.

@@ -22,10 +22,10 @@ import pandas as pd  # noqa: E402
 from planecal.models.formatting import format_length, format_significant, length_scale  # noqa: E402
 from planecal.models.simulate import simulate  # noqa: E402
 
-from . import metrics  # noqa: E402
-from .runs import CONVERGED  # noqa: E402
-from .schema import Setting  # noqa: E402
-from .tables import figure_solver_reason  # noqa: E402
+from planecal.experiments import metrics  # noqa: E402
+from planecal.experiments.runs import CONVERGED  # noqa: E402
+from planecal.experiments.schema import Setting  # noqa: E402
+from planecal.experiments.tables import figure_solver_reason  # noqa: E402
 
 
 @dataclass(frozen=True)

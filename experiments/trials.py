@@ -18,11 +18,12 @@ from planecal.models.problem import Problem
 from planecal.models.simulate import SimulatedDataset, simulate, simulate_many
 from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
-from . import metrics, stacked
-from .alignment import aligned_tips_many
-from .runs import FAILED, SKIPPED
-from .schema import SolverSpec, Trial
-from .tips import Tips, prefetch_many, readings_of_all
+from planecal.experiments import metrics
+from planecal.experiments import stacked
+from planecal.experiments.alignment import aligned_tips_many
+from planecal.experiments.runs import FAILED, SKIPPED
+from planecal.experiments.schema import SolverSpec, Trial
+from planecal.models.tips import Tips, prefetch_many, readings_of_all
 
 Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
 

@@ -165,3 +165,9 @@ def one_blas_thread():
     if pools is None or all(pool.num_threads == 1 for pool in pools.lib_controllers):
         return contextlib.nullcontext()
     return pools.limit(limits=1)
+
+
+def rms(values) -> float:
+    """Root mean square of values (m,), or of the lengths of vectors (m, k)."""
+    values = np.asarray(values, dtype=float)
+    return float(np.sqrt(np.mean(values ** 2 if values.ndim == 1 else np.sum(values ** 2, axis=-1))))

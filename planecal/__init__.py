@@ -17,7 +17,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 
-from planecal.experiments.calibration import calibrate
+from planecal.calibration.flow import calibrate
 from planecal.models.data import JointColumns, PlaneSet, TouchSet, load_planes
 from planecal.models.data import load_touches as _load_touches
 from planecal.models.kinematics import Robot, forward_kinematics

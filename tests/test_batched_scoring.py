@@ -8,10 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from planecal.experiments import alignment, trials
+from planecal.experiments import alignment
+from planecal.experiments import trials
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import SKIPPED
-from planecal.experiments.tips import Tips
+from planecal.models.tips import Tips
 
 CONFIG = """
 name = "scoring"

@@ -17,7 +17,10 @@ import pytest
 import yaml
 
 from planecal import solvers
-from planecal.experiments import advice, cli, diagnostics, fitting
+from planecal.calibration import advice
+from planecal import cli
+from planecal.calibration import findings
+from planecal.calibration import evaluation
 from planecal.experiments.metrics import identifiable_position_rms
 from planecal.models.data import load_joints, load_planes, load_touches
 from planecal.models.identifiability import analyze, identifiable_problem, structural_jacobian
@@ -34,7 +37,7 @@ PREDICT_TOLERANCE = 1e-6  # mm
 
 
 def planecal(*args, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "planecal.experiments.cli", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "planecal.cli", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd, timeout=120)
 
 
@@ -187,7 +190,7 @@ def test_without_report_no_refits_run_and_the_summary_counts_the_outliers(tmp_pa
     def no_refit(*args):
         raise AssertionError("a refit ran without --report")
 
-    monkeypatch.setattr(diagnostics, "_refit", no_refit)
+    monkeypatch.setattr(findings, "_refit", no_refit)
     code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
                      str(paths["planes.yaml"])])
     out = capsys.readouterr().out
@@ -203,13 +206,13 @@ def test_covariance_is_sigma2_inverse_gram_and_the_ridge_sandwich():
     for ridge in (None, 0.5):
         problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", ridge=ridge)
         x = solvers.get_solver("lm").solve(problem).x
-        cov, sigma, dof = fitting.covariance(problem, x)
+        cov, sigma, dof = evaluation.covariance(problem, x)
         r, J = problem.residual_jacobian(x)
         inverse = np.linalg.inv(J.T @ J + np.diag(problem.ridge))
         assert dof == len(r) - problem.n_unknowns and sigma ** 2 == pytest.approx(r @ r / dof)
         np.testing.assert_allclose(cov, sigma ** 2 * inverse @ J.T @ J @ inverse, rtol=1e-6, atol=0)
     full = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
-    cov, _, _ = fitting.covariance(full, full.x0)
+    cov, _, _ = evaluation.covariance(full, full.x0)
     infinite = {full.unknown_names[j] for j in np.flatnonzero(np.isinf(np.diag(cov)))}
     assert {"d1", "d2", "d3", "alpha6"} <= infinite and "a2" not in infinite
 

@@ -4,7 +4,8 @@ touches for their criterion, the plan command, and planned touches in the simula
 import numpy as np
 import pytest
 
-from planecal.experiments import cli, metrics
+from planecal import cli
+from planecal.experiments import metrics
 from planecal.models.data import Gauge, PlaneSet, PlaneSpec, load_touches, save_planes
 from planecal.models.design import plan_touches
 from planecal.models.errors import InputError

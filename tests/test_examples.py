@@ -14,7 +14,7 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "real-cell"
 
 
 def test_real_cell_example_runs_end_to_end(tmp_path):
-    env = os.environ | {"PLANECAL": shlex.join([sys.executable, "-m", "planecal.experiments.cli"]),
+    env = os.environ | {"PLANECAL": shlex.join([sys.executable, "-m", "planecal.cli"]),
                         "PYTHON": shlex.quote(sys.executable), "OUT": str(tmp_path)}
     run = subprocess.run(["bash", str(EXAMPLE / "run.sh")], env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
@@ -30,7 +30,7 @@ def test_real_cell_example_runs_end_to_end(tmp_path):
 
 def test_version_and_simulate_refusals(tmp_path, capsys):
     from planecal import __version__
-    from planecal.experiments.cli import main as cli
+    from planecal.cli import main as cli
 
     with pytest.raises(SystemExit) as stop:
         cli(["--version"])

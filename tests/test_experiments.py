@@ -13,7 +13,10 @@ import pandas as pd
 import pytest
 
 from planecal import solvers
-from planecal.experiments import cli, metrics, tables, trials
+from planecal import cli
+from planecal.experiments import metrics
+from planecal.experiments import tables
+from planecal.experiments import trials
 from planecal.experiments.config import load_config
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
@@ -313,7 +316,7 @@ def test_cli_subprocess_runs_trials_in_parallel_like_a_serial_run(tmp_path):
     output piped: the summary on stdout, a progress line per completed trial on stderr."""
     config = write_config(tmp_path, SMALL)
     root = Path(__file__).parents[1]
-    done = subprocess.run([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out",
+    done = subprocess.run([sys.executable, "-m", "planecal.cli", "run", str(config), "--out",
                            str(tmp_path / "parallel"), "--jobs", "2", "--progress-every", "0"],
                           capture_output=True, text=True, timeout=120, cwd=root,
                           env={**os.environ, "PYTHONPATH": str(root)})

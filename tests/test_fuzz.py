@@ -16,7 +16,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planecal.experiments import cli
+from planecal import cli
 from planecal.models.data import load_planes, load_touches
 from planecal.models.errors import InputError
 from planecal.models.robots import load_robot

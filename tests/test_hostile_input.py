@@ -18,7 +18,7 @@ import warnings
 import numpy as np
 import pytest
 
-from planecal.experiments import cli
+from planecal import cli
 from planecal.models.data import load_planes
 from planecal.models.files import write_atomically
 
@@ -239,7 +239,7 @@ def test_output_piped_into_head_ends_quietly(case_files, tmp_path):
     joints = tmp_path / "joints.csv"
     rows = case_files["test_joints.csv"].read_text().splitlines()
     joints.write_text("\n".join(rows[:1] + rows[1:] * (20_000 // len(rows))) + "\n")  # far more than a pipe holds
-    command = (f"{sys.executable} -m planecal.experiments.cli predict {case_files['robot.yaml']} {joints} | head -n 2")
+    command = (f"{sys.executable} -m planecal.cli predict {case_files['robot.yaml']} {joints} | head -n 2")
     run = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
     assert run.stdout.splitlines()[0] == "x_mm,y_mm,z_mm" and len(run.stdout.splitlines()) == 2
     assert run.stderr == ""

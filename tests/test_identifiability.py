@@ -2,7 +2,7 @@
 
 import json
 
-from planecal.experiments.cli import main
+from planecal.cli import main
 from planecal.models.identifiability import analyze
 from planecal.models.problem import build_problem
 

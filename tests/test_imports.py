@@ -12,7 +12,7 @@ HEAVY = ("torch", "cvxpy", "casadi", "matplotlib", "scipy.optimize")
 
 PROBE = """
 import json, sys
-from planecal.experiments import cli
+from planecal import cli
 try:
     code = cli.main(sys.argv[1:])
 except SystemExit as exc:

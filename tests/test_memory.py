@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from planecal.experiments import cli, engines
+from planecal import cli
+from planecal.experiments import engines
 
 # Jacobian passes over 25 robots' configurations (one parameter column per robot, as the
 # alignment of a task's rows runs them): by default glibc returns the freed temporaries to the
@@ -68,7 +69,7 @@ def test_a_runs_local_cluster_workers_reuse_it_too():
 def test_the_command_sets_it_before_running(monkeypatch):
     calls = []
     monkeypatch.setattr(cli, "reuse_freed_memory", lambda: calls.append("set"))
-    monkeypatch.setattr(cli, "run", lambda args: calls.append("run") or 0)
+    monkeypatch.setattr(cli, "execute", lambda args: calls.append("run") or 0)
     monkeypatch.setattr(sys, "argv", ["planecal", "configs"])
     assert cli.entry() == 0
     assert calls == ["set", "run"]

@@ -8,7 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from planecal.experiments import cli, plots, summary, touch_plots
+from planecal import cli
+from planecal.experiments import plots
+from planecal.experiments import summary
+from planecal.experiments import touch_plots
 from planecal.experiments.config import find_config, load_config, shipped_configs
 from planecal.experiments.progress import duration
 from planecal.experiments.runs import RunsFile
@@ -241,7 +244,8 @@ def test_warnings_raised_drawing_in_the_forked_process_reach_the_run(tmp_path, m
     the figure job's process come back with the figures."""
     import warnings
 
-    from planecal.experiments import figure_job, plots
+    from planecal.experiments import figure_job
+    from planecal.experiments import plots
     from planecal.experiments.config import load_config
     from planecal.experiments.runs import RunsFile
 

@@ -27,7 +27,7 @@ def test_wheel_installs_planecal_alone_in_a_fresh_venv(tmp_path):
     (site / "_dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
     subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "--no-deps",
                     str(wheel)], check=True, capture_output=True)
-    probe = ("import planecal, planecal.models, planecal.solvers, planecal.experiments.cli, importlib.util;"
+    probe = ("import planecal, planecal.models, planecal.solvers, planecal.cli, importlib.util;"
              "print(planecal.models.__file__); print(importlib.util.find_spec('models'));"
              "print(planecal.models.builtin_robots())")
     out = subprocess.run([str(python), "-c", probe], check=True, capture_output=True, text=True,

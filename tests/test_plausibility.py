@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import yaml
 
-from planecal.experiments import cli
-from planecal.experiments.diagnosis import compared
-from planecal.experiments.plausibility import check_nominal, sigmas_limit
+from planecal import cli
+from planecal.calibration.causes import compared
+from planecal.calibration.gate import check_nominal, sigmas_limit
 from planecal.models.data import save_touches
 from planecal.models.errors import InputError
 from planecal.models.kinematics import make_robot
@@ -286,7 +286,7 @@ def test_a_refit_that_fails_leaves_the_fits_own_kept_touches_judged():
     had indexed the kept residuals with every touch's labels)."""
     from types import SimpleNamespace
 
-    from planecal.experiments.plausibility import check_result
+    from planecal.calibration.gate import check_result
     from planecal.models.priors import PriorScales
     from planecal.models.problem import build_problem
     from planecal.solvers import get_solver
@@ -315,7 +315,7 @@ def test_degrees_declared_as_radians_in_the_touches_file_are_named(ur5, tmp_path
 def test_a_collapse_is_blamed_on_the_scale_only_where_nothing_holds_it():
     """With --free auto or identifiable a scale reference is held, so a collapse means touches no
     one robot explains (it was blamed on the missing gauge, advising the default already in use)."""
-    from planecal.experiments.diagnosis import scale_reference
+    from planecal.calibration.causes import scale_reference
     from planecal.models.problem import Problem
     from planecal.solvers import Status, get_solver
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from planecal.experiments import cli, trials
+from planecal import cli
+from planecal.experiments import trials
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import COLUMNS, RunsFile
 from planecal.models.errors import InputError
@@ -73,7 +74,7 @@ def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
 def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path):
     config, out = write_config(tmp_path, seeds=60), tmp_path / "out"  # enough rows that the kill is mid-run
     store = RunsFile(out / "runs.csv")
-    proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "planecal.cli", "run", str(config), "--out", str(out),
                              "--no-progress", "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
@@ -167,7 +168,7 @@ def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
     config, out = write_config(tmp_path, seeds=400), tmp_path / "out"
     store = RunsFile(out / "runs.csv")
     # SIGINT as a terminal leaves it (a test run in the background of a shell inherits it ignored)
-    proc = subprocess.Popen([sys.executable, "-m", "planecal.experiments.cli", "run", str(config), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "planecal.cli", "run", str(config), "--out", str(out),
                              "--no-progress", *engine], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -204,7 +205,8 @@ def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cud
     (here a patched task runner, which a spawned worker would not have) and run BLAS on one
     thread whatever this process's BLAS has; every row comes back once, computed in the workers.
     CUDA trials get spawned workers."""
-    from planecal.experiments import engines, runner
+    from planecal.experiments import engines
+    from planecal.experiments import runner
     from planecal.models.numerics import _blas_pools
 
     def blas_threads() -> int:

@@ -8,7 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from planecal.experiments import cli, engines, runner, runs
+from planecal import cli
+from planecal.experiments import engines
+from planecal.experiments import runner
+from planecal.experiments import runs
 from planecal.experiments.config import load_config
 from planecal.solvers.hopfield import Hopfield
 

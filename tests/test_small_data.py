@@ -11,10 +11,12 @@ import pytest
 
 import planecal
 from planecal import solvers
-from planecal.experiments import cli, diagnostics, report
-from planecal.experiments.calibration import ImplausibleResultError
+from planecal import cli
+from planecal.calibration import findings
+from planecal.calibration import report
+from planecal.calibration.flow import ImplausibleResultError
 from planecal.experiments.metrics import plane_deviations, rms
-from planecal.experiments.starts import compare_starts
+from planecal.calibration.second_start import compare_starts
 from planecal.models.kinematics import make_robot
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales, prior_ridge
@@ -59,7 +61,7 @@ def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed
     scales = PriorScales().per_parameter(ds.nominal)
     assert np.abs(robot.parameters - ds.nominal.parameters).max(initial=0.0) <= PRIOR_SCALES_ALLOWED * scales.max()
     assert np.all(np.abs(robot.parameters - ds.nominal.parameters) <= PRIOR_SCALES_ALLOWED * scales)
-    summary = report.summary(diagnostics.build(calibration, refit=False))
+    summary = report.summary(findings.build(calibration, refit=False))
     assert "model chosen by leave-one-out cross-validation" in summary and "held-out RMS" in summary
 
 
@@ -136,7 +138,7 @@ def test_a_second_start_runs_only_for_large_problems_and_the_lower_minimum_is_ke
     starts = calibration.starts
     assert starts is not None and all(np.isfinite(starts.costs))
     assert calibration.result.cost == pytest.approx(min(starts.costs), rel=1e-6)  # one minimum: kept the first
-    assert "second start" in report.summary(diagnostics.build(calibration, refit=False))
+    assert "second start" in report.summary(findings.build(calibration, refit=False))
 
     problem = calibration.problem
     early = solvers.get_solver("lm", gtol=1.0).solve(problem)  # stops where it starts, above the minimum
@@ -162,7 +164,7 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
     # minimal set fits the noise: the nominal model, with no unknowns at all, is solved by no back-end
     assert selection.names[selection.chosen] == "nominal model" and "no MAP candidate" in selection.note
     np.testing.assert_array_equal(calibration.result.robot.parameters, ds.nominal.parameters)
-    assert "identified 0 parameters" in report.summary(diagnostics.build(calibration, refit=False))
+    assert "identified 0 parameters" in report.summary(findings.build(calibration, refit=False))
     paths = ds.write(tmp_path / "exact")
     code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
                      str(paths["planes.yaml"]), "--formulation", "normal-consistency", "--prior", "--noise", "0.1"])
@@ -180,7 +182,7 @@ def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant
                                                                                   significant):
     from dataclasses import replace
 
-    from planecal.experiments.calibration import calibrate
+    from planecal.calibration.flow import calibrate
 
     exact = {"encoder_noise": 0.0, "test_touches_per_plane": 20} if seed == 0 else {}
     spec = paper_spec(robot=robot, touches_per_plane=touches, seed=seed, **exact)
@@ -192,7 +194,7 @@ def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant
 
 
 def test_the_gain_test_corrects_for_folds_refitted_on_shared_touches():
-    from planecal.experiments.selection import Gain
+    from planecal.calibration.model_choice import Gain
 
     rng = np.random.default_rng(0)
     nominal, loo = 2.0 + rng.normal(0.0, 0.1, 30), np.arange(30)

@@ -4,8 +4,8 @@ near-parallel consecutive axes, as calibrate applies them."""
 import numpy as np
 import pytest
 
-from planecal.experiments import cli
-from planecal.experiments.calibration import calibrate
+from planecal import cli
+from planecal.calibration.flow import calibrate
 from planecal.models.identifiability import _format_direction, classify, identifiable_problem, robot_block
 from planecal.models.kinematics import forward_kinematics, make_robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from urdf_cases import PinocchioChain, arm_6r, gantry, humanoid
 
-from planecal.experiments.cli import main as cli
+from planecal.cli import main as cli
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.robots import load_robot

@@ -9,7 +9,7 @@ import pytest
 import yaml
 from urdf_cases import PinocchioChain, arm_6r, humanoid
 
-from planecal.experiments.cli import main as cli
+from planecal.cli import main as cli
 from planecal.models.corrections import ur_calibration
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics, make_robot

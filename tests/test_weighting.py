@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from planecal import solvers
-from planecal.experiments import cli, metrics
+from planecal import cli
+from planecal.experiments import metrics
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.identifiability import identifiable_problem

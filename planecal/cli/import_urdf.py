@@ -10,8 +10,8 @@ from planecal.models.kinematics import CONVENTIONS
 from planecal.models.robots import save_robot
 from planecal.models.urdf import chain_to_robot, read_chain
 
-from ..provenance import provenance
-from .outputs import check_output, writing
+from planecal.calibration.provenance import provenance
+from planecal.cli.outputs import check_output, writing
 
 
 def add_arguments(parser) -> None:

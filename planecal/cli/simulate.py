@@ -11,8 +11,8 @@ from planecal.models.files import LENGTH_UNITS
 from planecal.models.robots import load_robot
 from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
 
-from .import_urdf import parse_point
-from .predict import add_robot_argument
+from planecal.cli.import_urdf import parse_point
+from planecal.cli.predict import add_robot_argument
 
 KNOWN = ("normals", "nothing", "all")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import textwrap
 
-from ..config import CONFIG_DIR, load_config, shipped_configs
+from planecal.experiments.config import CONFIG_DIR, load_config, shipped_configs
 
 WIDTH = 100
 

@@ -15,7 +15,7 @@ from planecal.models.planes import fit_planes
 from planecal.models.problem import Problem, build_problem
 from planecal.solvers import Solver
 
-from .metrics import plane_deviations
+from planecal.models.tips import plane_deviations
 
 CV_SEED = 0
 LEAVE_ONE_OUT_BELOW = 60  # touches: below this, cross-validation leaves one out

@@ -15,8 +15,8 @@ from planecal.models.files import write_atomically
 from planecal.models.robots import load_robot
 from planecal.models.urdf_export import calibrated_urdf, nominal_for
 
-from ..provenance import provenance
-from .outputs import check_output, writing
+from planecal.calibration.provenance import provenance
+from planecal.cli.outputs import check_output, writing
 
 FORMATS = ("urdf", "ur", "json")
 

@@ -14,7 +14,7 @@ from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.robots import builtin_units_text, load_robot
 
-from .outputs import check_output, writing
+from planecal.cli.outputs import check_output, writing
 
 
 def add_joint_unit_argument(parser) -> None:

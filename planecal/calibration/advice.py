@@ -12,10 +12,10 @@ from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, readable_nam
 from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
 from planecal.models.problem import Problem
 
-from .metrics import rms
+from planecal.models.numerics import rms
 
 if TYPE_CHECKING:
-    from .calibration_run import Calibration
+    from planecal.calibration.record import Calibration
 
 ADVICE_CONFIGURATIONS = 200
 ADVICE_SEED = 0

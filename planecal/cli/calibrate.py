@@ -18,13 +18,14 @@ from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
 
-from .. import diagnostics, report
-from ..calibration import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULATION, calibrate
-from ..calibration_run import Calibration
-from ..fitting import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, default_folds
-from ..provenance import fit_summary, provenance
-from .outputs import check_output, check_report_directory, writing
-from .predict import add_joint_unit_argument, add_robot_argument
+from planecal.calibration.findings import build as build_findings
+from planecal.calibration import report
+from planecal.calibration.flow import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULATION, calibrate
+from planecal.calibration.record import Calibration
+from planecal.calibration.evaluation import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, default_folds
+from planecal.calibration.provenance import fit_summary, provenance
+from planecal.cli.outputs import check_output, check_report_directory, writing
+from planecal.cli.predict import add_joint_unit_argument, add_robot_argument
 
 PRIORS = PriorScales()
 
@@ -97,7 +98,7 @@ def main(args) -> int:
                                   prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES})
     folds = cv_folds(args.folds, report_dir, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
-    findings = diagnostics.build(calibration, folds=folds, refit=bool(report_dir))
+    findings = build_findings(calibration, folds=folds, refit=bool(report_dir))
     record = (provenance(args.command_line, calibration.sources, fit=fit_summary(findings))
               if output or report_dir else None)  # the inputs' hashes only for what is written
     write_outputs(findings, output, report_dir, record)

@@ -39,8 +39,9 @@ from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
-from .fitting import covariance, plane_residuals
-from .metrics import plane_deviations, rms
+from planecal.calibration.evaluation import covariance, plane_residuals
+from planecal.models.numerics import rms
+from planecal.models.tips import plane_deviations
 
 FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the tests
 LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot

@@ -25,7 +25,7 @@ def file_hash(path) -> str | None:
 
 def fit_summary(findings) -> dict:
     """The fit in a few numbers (a :class:`~.diagnostics.Findings`), lengths in the robot's unit."""
-    from .metrics import rms
+    from planecal.models.numerics import rms
 
     c = findings.calibration
     r = c.result

@@ -14,12 +14,12 @@ from planecal.models.priors import PriorScales
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
-from .prior_fit import NoiseLevel
+from planecal.calibration.map_fit import NoiseLevel
 
 if TYPE_CHECKING:
-    from .plausibility import Plausibility
-    from .selection import Selection
-    from .starts import Starts
+    from planecal.calibration.gate import Plausibility
+    from planecal.calibration.model_choice import Selection
+    from planecal.calibration.second_start import Starts
 
 
 @dataclass

@@ -16,17 +16,17 @@ from planecal.models.errors import PlanecalError, one_line
 from planecal.models.numerics import reuse_freed_memory
 
 COMMANDS = {
-    "run": ("planecal.experiments.runner", "run an experiment config and tabulate the back-ends"),
-    "configs": ("planecal.experiments.commands.configs", "list the shipped experiment configs and their questions"),
-    "calibrate": ("planecal.experiments.commands.calibrate", "calibrate a robot from its touches on planes"),
-    "predict": ("planecal.experiments.commands.predict", "tip positions of a robot model for joint readings"),
-    "plan": ("planecal.experiments.commands.plan", "plan where to touch: fewer touches for the same accuracy"),
-    "identifiability": ("planecal.experiments.commands.identifiability", "what the touches can and cannot identify"),
-    "import-urdf": ("planecal.experiments.commands.import_urdf", "the serial chain between two links of a URDF as "
+    "run": ("planecal.cli.run", "run an experiment config and tabulate the back-ends"),
+    "configs": ("planecal.cli.configs", "list the shipped experiment configs and their questions"),
+    "calibrate": ("planecal.cli.calibrate", "calibrate a robot from its touches on planes"),
+    "predict": ("planecal.cli.predict", "tip positions of a robot model for joint readings"),
+    "plan": ("planecal.cli.plan", "plan where to touch: fewer touches for the same accuracy"),
+    "identifiability": ("planecal.cli.identifiability", "what the touches can and cannot identify"),
+    "import-urdf": ("planecal.cli.import_urdf", "the serial chain between two links of a URDF as "
                     "a robot file"),
-    "export": ("planecal.experiments.commands.export", "a calibrated robot as a corrected URDF, UR calibration or "
+    "export": ("planecal.cli.export", "a calibrated robot as a corrected URDF, UR calibration or "
                "JSON of corrections"),
-    "simulate": ("planecal.experiments.commands.simulate", "simulated touches by a robot with induced errors, to "
+    "simulate": ("planecal.cli.simulate", "simulated touches by a robot with induced errors, to "
                  "rehearse a calibration"),
 }
 
@@ -37,7 +37,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     texts read) are not loaded for a command that does not use them."""
     parser = argparse.ArgumentParser(prog="planecal", description="Robot kinematic calibration from plane "
                                      "constraints (Zhong & Lewis, ICRA 1995).")
-    from .provenance import planecal_version
+    from planecal.calibration.provenance import planecal_version
 
     parser.add_argument("--version", action="version", version=f"planecal {planecal_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -46,7 +46,26 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         cmd.set_defaults(module=module)
         if command in (None, name):
             importlib.import_module(module).add_arguments(cmd)
+            cmd.set_defaults(flags=flags_of(cmd))
     return parser
+
+
+def flags_of(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """The one table from the library's parameter names to this command's flags: each argument's
+    destination (``noise``, ``max_iterations``) to its long option (``--noise``) or, for a
+    positional argument, its name as the usage shows it."""
+    return {action.dest: (action.option_strings[-1] if action.option_strings else action.metavar or action.dest)
+            for action in parser._actions if action.dest != "help"}
+
+
+def in_flags(exc: PlanecalError, flags: dict[str, str]) -> str:
+    """The error's one-line message with the field it names, where that is a parameter of the
+    command, as the flag that sets it."""
+    message = one_line(exc)
+    field = getattr(exc, "field", None)
+    if field in flags:
+        message = message.replace(f"field '{field}'", f"field '{flags[field]}'", 1)
+    return message
 
 
 def command_named(argv: list[str]) -> str:
@@ -56,8 +75,8 @@ def command_named(argv: list[str]) -> str:
 
 
 def main(argv=None) -> int:
-    """Run one command line (default the process's): :func:`run` of :func:`parse`."""
-    return run(parse(argv))
+    """Run one command line (default the process's): :func:`execute` of :func:`parse`."""
+    return execute(parse(argv))
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -68,7 +87,7 @@ def parse(argv=None) -> argparse.Namespace:
     return args
 
 
-def run(args: argparse.Namespace) -> int:
+def execute(args: argparse.Namespace) -> int:
     """Run the command :func:`parse` read.  Bad input is one line on stderr (exit 2) with nothing
     before it: the warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are
     held back and shown only when the command succeeds.  Output cut short by its reader (``| head``)
@@ -78,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             code = int(importlib.import_module(args.module).main(args) or 0)
         except PlanecalError as exc:
-            print(f"planecal {args.command}: error: {one_line(exc)}", file=sys.stderr)
+            print(f"planecal {args.command}: error: {in_flags(exc, getattr(args, 'flags', {}))}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
             print(f"planecal {args.command}: interrupted", file=sys.stderr)
@@ -101,7 +120,7 @@ def entry() -> int:
     args = parse()
     reuse_freed_memory()
     gc.freeze()
-    code = run(args)
+    code = execute(args)
     gc.freeze()
     return code
 
@@ -116,6 +135,3 @@ def _silence_stdout() -> None:
     os.dup2(devnull, fd)
     os.close(devnull)
 
-
-if __name__ == "__main__":
-    sys.exit(entry())

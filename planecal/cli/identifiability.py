@@ -14,9 +14,9 @@ from planecal.models.priors import PriorScales
 from planecal.models.problem import build_problem
 from planecal.solvers import get_solver
 
-from ..calibration import DEFAULT_SOLVER, check_formulation
-from ..prior_fit import declared_noise, noise_level
-from .calibrate import add_input_arguments
+from planecal.calibration.flow import DEFAULT_SOLVER, check_formulation
+from planecal.calibration.map_fit import declared_noise, noise_level
+from planecal.cli.calibrate import add_input_arguments
 
 
 def add_arguments(parser) -> None:

@@ -32,9 +32,10 @@ from planecal.models.priors import PriorScales
 from planecal.models.spec import Problem
 from planecal.solvers import Solver
 
-from .fitting import assign_folds, default_folds, refit
-from .metrics import plane_deviations, rms
-from .prior_fit import NoiseLevel, map_problem, noise_level, on
+from planecal.calibration.evaluation import assign_folds, default_folds, refit
+from planecal.models.numerics import rms
+from planecal.models.tips import plane_deviations
+from planecal.calibration.map_fit import NoiseLevel, map_problem, noise_level, on
 
 SMALL_DATA_RATIO = 5  # fewer residuals than this per unknown: the model is large for the data
 GAIN_LEVEL = 0.05  # one-sided level of the corrected t test of the chosen model's held-out gain

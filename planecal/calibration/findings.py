@@ -17,10 +17,11 @@ from planecal.models.identifiability import structural_jacobian
 from planecal.models.numerics import mad_sigma
 from planecal.models.planes import fit_planes
 
-from .advice import advise
-from .calibration_run import Calibration
-from .fitting import assign_folds, covariance, plane_residuals, refit
-from .metrics import plane_deviations, rms
+from planecal.calibration.advice import advise
+from planecal.calibration.record import Calibration
+from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
+from planecal.models.numerics import rms
+from planecal.models.tips import plane_deviations
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger

@@ -16,8 +16,8 @@ from planecal.models.formatting import format_number
 from planecal.models.noise import NoiseModel
 from planecal.models.robots import load_robot
 
-from .calibrate import add_noise_arguments, noise_flags, noise_model
-from .outputs import check_output, writing
+from planecal.cli.calibrate import add_noise_arguments, noise_flags, noise_model
+from planecal.cli.outputs import check_output, writing
 
 ASSUMED_NOISE = NoiseModel(retract_step=0.1, source="assumed (the paper's 0.1 mm retract step)")
 

@@ -8,7 +8,6 @@ the back-end that ran.  Runs only when a result failed, so a sound fit pays noth
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,10 +21,10 @@ from planecal.models.kinematics import Robot
 from planecal.models.planes import fit_planes, touch_rows
 from planecal.solvers import DEFAULT_SOLVER, Result, Solver, Status
 
-from .fitting import SKIPPED, plane_residuals
-from .metrics import rms
-from .plausibility import Plausibility
-from .selection import Selection
+from planecal.calibration.evaluation import SKIPPED, plane_residuals
+from planecal.models.numerics import rms
+from planecal.calibration.fit import Settings, attempt
+from planecal.calibration.model_choice import Selection
 
 FULL_TURN = 2 * np.pi
 SAME_FACTOR = 0.05  # a file value within 5 % of a unit factor times the measured one is that slip
@@ -50,7 +49,6 @@ class Cause:
 
 
 # A refit of the calibration on other planes/touches: (Result, Plausibility or None), or raises PlanecalError.
-Refit = Callable[[PlaneSet, TouchSet], tuple[Result, Plausibility | None]]
 
 
 def compared(file_value: float, measured: float, unit: str) -> str:
@@ -205,7 +203,7 @@ def _convention_slips(robot: Robot, source: str):
                    "file")
 
 
-def joint_conventions(robot: Robot, planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | None:
+def joint_conventions(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Cause | None:
     """One joint-convention slip (:func:`_convention_slips`) whose undoing makes the refit pass the
     gate.  Screened by the nominal robot's coplanarity (every plane free): a slip moves tips by
     the reach, nominal errors by millimetres, so only slips whose undoing halves the nominal
@@ -226,24 +224,24 @@ def joint_conventions(robot: Robot, planes: PlaneSet, touches: TouchSet, refit: 
         if residual > now / 2:
             break
         try:
-            result, plausibility = refit(planes, undone(undo))
+            refit = attempt(robot, planes, undone(undo), settings)
         except PlanecalError:
             continue
-        if result.ok and plausibility is not None and plausibility.passed:
+        if refit.passed:
             return Cause(evidence, fix)
     return None
 
 
-def leave_one_out(planes: PlaneSet, touches: TouchSet, refit: Refit) -> Cause | None:
+def leave_one_out(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Cause | None:
     """The first gauge, known offset, known normal or plane whose removal makes the refit pass the
     plausibility gate, with what the refit measured for it; None where no single one does."""
     for fewer_planes, fewer_touches, measure in _candidates(planes, touches):
         try:
-            result, plausibility = refit(fewer_planes, fewer_touches)
+            refit = attempt(robot, fewer_planes, fewer_touches, settings)
         except PlanecalError:
             continue
-        if result.ok and plausibility is not None and plausibility.passed:
-            robot = result.robot
+        if refit.passed:
+            robot = refit.result.robot
             return Cause(*measure(robot, fit_planes(robot, fewer_planes, fewer_touches), robot.length_unit))
     return None
 
@@ -267,18 +265,20 @@ def unscored_model_choice(selection: Selection | None, solver: Solver) -> Cause 
                  f"touches ({selection.note})", fix)
 
 
-def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, free, solver: Solver,
-             result: Result, refit: Refit, selection: Selection | None = None) -> list[Cause]:
+def diagnose(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings, result: Result,
+             selection: Selection | None = None) -> list[Cause]:
     """The causes the evidence shows for a failed or implausible ``result`` of a fit with free set
     ``free`` (calibrate's --free: "auto", "identifiable", "all" or names) and, where the model was
     chosen by cross-validation, its ``selection``; possibly none.  A model choice that could score
     no fitted model is named only where the data show no slip (wrong data also stops refits)."""
+    formulation, free, solver = settings.formulation, settings.free, settings.solver
     causes = [joint_units(robot, touches), iteration_cap(solver, result),
               scale_reference(planes, formulation, result, free)]
     if not formulation_class(formulation).uses_plane_poses:  # only leaving out a plane's touches can matter
         planes = PlaneSet.unposed(touches.plane_labels, planes.source)
     if causes[0] is None:
-        slip = joint_conventions(robot, planes, touches, refit) or leave_one_out(planes, touches, refit)
+        slip = (joint_conventions(robot, planes, touches, settings)
+                or leave_one_out(robot, planes, touches, settings))
         causes.append(slip or unscored_model_choice(selection, solver))
     if not result.ok and solver.failure_hint:
         causes.append(Cause(f"{solver.name} ended {result.status.value}", solver.failure_hint))

@@ -10,9 +10,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from planecal.models.chain import Readings
-from planecal.models.kinematics import Robot, forward_kinematics
-from planecal.models.planes import touch_rows
+from .chain import Readings
+from .data import TouchSet
+from .kinematics import Robot, forward_kinematics
+from .numerics import fit_plane
+from .planes import touch_rows
 
 
 class Tips:
@@ -120,3 +122,26 @@ def _memoised(fn):
             memo[id(obj)] = (fn(obj), obj)
         return memo[id(obj)][0]
     return call
+
+
+def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) -> np.ndarray:
+    """Signed distance of each touch's predicted tip from its plane: the given ``{label: (normal,
+    offset)}`` or, where a plane is not given, the best-fit plane through that plane's touches.
+    ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips` (which remembers the
+    deviations from given planes), where known."""
+    if isinstance(tips, Tips) and planes is not None:
+        return tips.once((plane_deviations, robot, touches, planes), lambda: _deviations(robot, touches, planes, tips))
+    return _deviations(robot, touches, planes, tips)
+
+
+def _deviations(robot: Robot, touches: TouchSet, planes, tips) -> np.ndarray:
+    rows_of = tips.touch_rows(touches) if isinstance(tips, Tips) else touch_rows(touches)
+    if tips is None:
+        tips = forward_kinematics(robot, touches.readings)  # the touches' own trig, computed once
+    elif callable(tips):
+        tips = tips(robot, touches.q)
+    out = np.empty(len(touches))
+    for label, rows in rows_of.items():
+        normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
+        out[rows] = tips[rows] @ normal - offset
+    return out

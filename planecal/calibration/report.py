@@ -13,8 +13,8 @@ from planecal.models.formatting import format_number
 from planecal.models.numerics import MAD_TO_SIGMA
 from planecal.models.parallel_axes import twist_threshold
 
-from .diagnostics import OUTLIER_SIGMAS, Findings, map_noise
-from .metrics import rms
+from planecal.calibration.findings import OUTLIER_SIGMAS, Findings, map_noise
+from planecal.models.numerics import rms
 
 
 def summary(findings: Findings, output=None, report_dir=None) -> str:

@@ -1,1 +1,0 @@
-"""The user commands of the command line: calibrate, predict, identifiability."""
