@@ -32,11 +32,18 @@ def main() -> int:
     from planecal.models.problem import build_problem
     from planecal.models.simulate import paper_spec, simulate
 
-    ds = simulate(paper_spec(gauge=True, touches_per_plane=args.touches, encoder_noise=1e-5, seed=0))
-    cases = {"minimal set": ("identifiable", None), "all free, ridge 1e-2": ("all", 1e-2),
-             "all free, ridge 1e-6": ("all", 1e-6)}
-    print(f"{'case':<22} {'integrator':<12} {'stiffness':>10} {'net time':>10} {'steps':>9} {'wall (s)':>9} "
-          f"{'vs lm':>7} {'|x - x_lm|':>11} status")
+    ds = simulate(
+        paper_spec(gauge=True, touches_per_plane=args.touches, encoder_noise=1e-5, seed=0)
+    )
+    cases = {
+        "minimal set": ("identifiable", None),
+        "all free, ridge 1e-2": ("all", 1e-2),
+        "all free, ridge 1e-6": ("all", 1e-6),
+    }
+    print(
+        f"{'case':<22} {'integrator':<12} {'stiffness':>10} {'net time':>10} {'steps':>9} {'wall (s)':>9} "
+        f"{'vs lm':>7} {'|x - x_lm|':>11} status"
+    )
     for case, (free, ridge) in cases.items():
         problem = build_problem(ds.nominal, ds.planes, ds.touches, free=free, ridge=ridge)
         start = time.perf_counter()
@@ -49,9 +56,11 @@ def main() -> int:
             result = solver.solve(problem)
             wall = time.perf_counter() - start
             info = result.info
-            print(f"{case:<22} {integrator:<12} {max(info['stiffness']):>10.3g} {sum(info['network_time']):>10.3g} "
-                  f"{sum(info['inner_steps']):>9d} {wall:>9.3f} {wall / lm_time:>7.1f} "
-                  f"{np.linalg.norm(result.x - reference.x) / np.linalg.norm(reference.x):>11.2e} {result.status.value}")
+            print(
+                f"{case:<22} {integrator:<12} {max(info['stiffness']):>10.3g} {sum(info['network_time']):>10.3g} "
+                f"{sum(info['inner_steps']):>9d} {wall:>9.3f} {wall / lm_time:>7.1f} "
+                f"{np.linalg.norm(result.x - reference.x) / np.linalg.norm(reference.x):>11.2e} {result.status.value}"
+            )
     return 0
 
 

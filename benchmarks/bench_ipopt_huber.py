@@ -56,15 +56,32 @@ def table_of(times: dict, results: dict) -> pd.DataFrame:
     for (name, touches), runs in times.items():
         setup, solve, cpu = np.median(np.array(runs), axis=0)
         per_seed = [r for (n, t, _), r in results.items() if (n, t) == (name, touches)]
-        rows.append({"solver": name, "touches": touches, "setup s": setup, "solve s": solve,
-                     "total s": float(np.median([s + t for s, t, _ in runs])), "cpu s": cpu,
-                     "iterations": "/".join(str(r.iterations) for r in per_seed),
-                     "status": "/".join(sorted({r.status.value for r in per_seed}))})
-    table = pd.DataFrame(rows).sort_values(["touches", "solver"], key=lambda c: c.map(NAMES.index)
-                                           if c.name == "solver" else c, kind="stable")
+        rows.append(
+            {
+                "solver": name,
+                "touches": touches,
+                "setup s": setup,
+                "solve s": solve,
+                "total s": float(np.median([s + t for s, t, _ in runs])),
+                "cpu s": cpu,
+                "iterations": "/".join(str(r.iterations) for r in per_seed),
+                "status": "/".join(sorted({r.status.value for r in per_seed})),
+            }
+        )
+    table = pd.DataFrame(rows).sort_values(
+        ["touches", "solver"],
+        key=lambda c: c.map(NAMES.index) if c.name == "solver" else c,
+        kind="stable",
+    )
     lm = table[table["solver"] == "lm"].set_index("touches")
-    table.insert(5, "total / lm", table["total s"].to_numpy() / lm.loc[table["touches"], "total s"].to_numpy())
-    table.insert(7, "cpu / lm", table["cpu s"].to_numpy() / lm.loc[table["touches"], "cpu s"].to_numpy())
+    table.insert(
+        5,
+        "total / lm",
+        table["total s"].to_numpy() / lm.loc[table["touches"], "total s"].to_numpy(),
+    )
+    table.insert(
+        7, "cpu / lm", table["cpu s"].to_numpy() / lm.loc[table["touches"], "cpu s"].to_numpy()
+    )
     return table
 
 
@@ -81,25 +98,36 @@ def main(argv=None) -> None:
     for touches in sizes:
         for seed in args.seeds:
             data = dataset(touches, seed)
-            problems[touches, seed] = build_problem(data.nominal, data.planes, data.touches, free=free)
+            problems[touches, seed] = build_problem(
+                data.nominal, data.planes, data.touches, free=free
+            )
     times, results = interleaved(problems, args.repeats)
     table = table_of(times, results)
-    print(f"medians over seeds {args.seeds} x {args.repeats} interleaved rounds (wall: setup, solve, total; "
-          f"process CPU time; iterations per seed):\n" + table.to_string(index=False, float_format="{:.4g}".format))
+    print(
+        f"medians over seeds {args.seeds} x {args.repeats} interleaved rounds (wall: setup, solve, total; "
+        f"process CPU time; iterations per seed):\n"
+        + table.to_string(index=False, float_format="{:.4g}".format)
+    )
     if len(sizes) > 1:
         small, large = sizes[-2:]
-        print(f"\ngrowth exponent from {small} to {large} touches (1 = linear), of the total and of the CPU time:")
+        print(
+            f"\ngrowth exponent from {small} to {large} touches (1 = linear), of the total and of the CPU time:"
+        )
         for name in NAMES:
             t = table[table["solver"] == name].set_index("touches")
-            total, cpu = (np.log(t.loc[large, key] / t.loc[small, key]) / np.log(large / small)
-                          for key in ("total s", "cpu s"))
+            total, cpu = (
+                np.log(t.loc[large, key] / t.loc[small, key]) / np.log(large / small)
+                for key in ("total s", "cpu s")
+            )
             print(f"  {name:>6}: {total:.3f}, {cpu:.3f}")
     print("\nsame objective, same optimum (ipopt against lm, worst over seeds):")
     for touches in sizes:
         pairs = [(results["ipopt", touches, s], results["lm", touches, s]) for s in args.seeds]
         cost = max(abs(i.cost - lm.cost) / lm.cost for i, lm in pairs)
         gap = max(float(np.max(np.abs(i.x - lm.x))) for i, lm in pairs)
-        print(f"  {touches:>7} touches: |cost - lm cost| / lm cost <= {cost:.2g}, max |x_ipopt - x_lm| = {gap:.2g}")
+        print(
+            f"  {touches:>7} touches: |cost - lm cost| / lm cost <= {cost:.2g}, max |x_ipopt - x_lm| = {gap:.2g}"
+        )
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ import os
 import statistics
 import time
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+)
 
 import numpy as np  # noqa: E402
 from kinematics_peers import jax_generic_peer, jax_peer, numpy_peer, pinocchio_peer, torch_peer  # noqa: E402
@@ -41,13 +43,19 @@ FK_FLOOR_GOAL, JACOBIAN_FLOOR_GOAL = 20.0, 8.0
 PINOCCHIO_MAX = 10_000  # a Python call per configuration: larger batches only take long
 SLOW_CALL, SLOW_BUDGET = 1.0, 20.0  # seconds: a slower call runs in fewer rounds
 TOO_SLOW = 60.0  # seconds a call is extrapolated to take at the next size: not run there
-CARRIED = "planecal, trig carried"  # the same readings at parameters moved off nominal, their trig kept
+CARRIED = (
+    "planecal, trig carried"  # the same readings at parameters moved off nominal, their trig kept
+)
 
 
 def peers(robot):
     """name -> (fk, jacobian or None) for every peer that is installed."""
     found = {"numpy 4x4": numpy_peer(robot)}
-    for name, make in (("torch 4x4", torch_peer), ("jax 4x4", jax_peer), ("jax generic", jax_generic_peer)):
+    for name, make in (
+        ("torch 4x4", torch_peer),
+        ("jax 4x4", jax_peer),
+        ("jax generic", jax_generic_peer),
+    ):
         try:
             found[name] = make(robot)
         except ImportError:
@@ -83,9 +91,12 @@ def measure(robot, methods, m: int, repeats: int, rng, skip: set) -> dict[tuple[
     n_params = len(robot.parameter_names)
     fk_src, fk_dst = rng.random((m, 3)), np.empty((m, 3))
     jac_src, jac_dst = rng.random((m, 3, n_params)), np.empty((m, 3, n_params))
-    calls = {("floor", "fk"): lambda: np.copyto(fk_dst, fk_src), ("floor", "jac"): lambda: np.copyto(jac_dst, jac_src),
-             ("planecal", "fk"): lambda: forward_kinematics(robot, q),
-             ("planecal", "jac"): lambda: tip_jacobian(robot, q)}
+    calls = {
+        ("floor", "fk"): lambda: np.copyto(fk_dst, fk_src),
+        ("floor", "jac"): lambda: np.copyto(jac_dst, jac_src),
+        ("planecal", "fk"): lambda: forward_kinematics(robot, q),
+        ("planecal", "jac"): lambda: tip_jacobian(robot, q),
+    }
     carried, moved = Readings.with_trig(q), robot.parameters + rng.normal(0, 1e-3, n_params)
     calls[(CARRIED, "fk")] = lambda: forward_kinematics(robot, carried, moved)
     calls[(CARRIED, "jac")] = lambda: tip_jacobian(robot, carried, moved)
@@ -97,8 +108,12 @@ def measure(robot, methods, m: int, repeats: int, rng, skip: set) -> dict[tuple[
             calls[(name, "jac")] = lambda jac=jac: jac(q)
     calls = {key: call for key, call in calls.items() if key not in skip}
     warm = {key: timed(call) for key, call in calls.items()}  # pages in the outputs, compiles jax
-    rounds = {key: repeats if warm[key] < SLOW_CALL else max(1, min(repeats, int(SLOW_BUDGET / warm[key])))
-              for key in calls}
+    rounds = {
+        key: repeats
+        if warm[key] < SLOW_CALL
+        else max(1, min(repeats, int(SLOW_BUDGET / warm[key])))
+        for key in calls
+    }
     times = {key: [] for key in calls}
     for r in range(repeats):
         for key, call in calls.items():
@@ -111,17 +126,23 @@ def report(m: int, medians: dict[tuple[str, str], float]) -> None:
     for what, goal in (("fk", FK_FLOOR_GOAL), ("jac", JACOBIAN_FLOOR_GOAL)):
         ours, floor = medians[("planecal", what)], medians[("floor", what)]
         print(f"{m:>8} {what:>4} {'floor':<11} {floor * 1e3:>10.3f} ms")
-        print(f"{'':>8} {'':>4} {'planecal':<11} {ours * 1e3:>10.3f} ms   {ours / floor:6.1f}x floor "
-              f"(goal <= {goal:.0f}x: {'met' if ours / floor <= goal else 'MISSED'})")
+        print(
+            f"{'':>8} {'':>4} {'planecal':<11} {ours * 1e3:>10.3f} ms   {ours / floor:6.1f}x floor "
+            f"(goal <= {goal:.0f}x: {'met' if ours / floor <= goal else 'MISSED'})"
+        )
         if (CARRIED, what) in medians:
             carried = medians[(CARRIED, what)]
-            print(f"{'':>8} {'':>4} {'  trig kept':<11} {carried * 1e3:>10.3f} ms   {carried / ours:6.2f}x planecal "
-                  f"(a calibration's later passes: readings' trig computed once, theta != 0; not a peer)")
+            print(
+                f"{'':>8} {'':>4} {'  trig kept':<11} {carried * 1e3:>10.3f} ms   {carried / ours:6.2f}x planecal "
+                f"(a calibration's later passes: readings' trig computed once, theta != 0; not a peer)"
+            )
         for (name, kind), seconds in medians.items():
             if kind == what and name not in ("planecal", "floor", CARRIED):
                 verdict = "planecal ahead" if seconds > ours else "PEER AHEAD"
-                print(f"{'':>8} {'':>4} {name:<11} {seconds * 1e3:>10.3f} ms   "
-                      f"{seconds / ours:6.2f}x planecal ({verdict})")
+                print(
+                    f"{'':>8} {'':>4} {name:<11} {seconds * 1e3:>10.3f} ms   "
+                    f"{seconds / ours:6.2f}x planecal ({verdict})"
+                )
 
 
 def main(argv=None) -> None:
@@ -134,8 +155,10 @@ def main(argv=None) -> None:
     rng = np.random.default_rng(0)
     methods = peers(robot)
     check(robot, methods, rng.uniform(*robot.joint_bounds, (5, robot.n_joints)))
-    print(f"{robot.name}: {robot.n_joints} joints, {len(robot.parameter_names)} parameters; "
-          f"medians of {args.repeats} interleaved rounds\n")
+    print(
+        f"{robot.name}: {robot.n_joints} joints, {len(robot.parameter_names)} parameters; "
+        f"medians of {args.repeats} interleaved rounds\n"
+    )
     print(f"{'configs':>8} {'':>4} {'method':<11} {'median':>13}   ratio")
     import torch
 
@@ -146,7 +169,9 @@ def main(argv=None) -> None:
             for key, seconds in previous[1].items():
                 if seconds * m / previous[0] > TOO_SLOW:
                     skip.add(key)
-                    print(f"({key[0]} {key[1]} at {m}: not run, about {seconds * m / previous[0]:.0f} s a call)")
+                    print(
+                        f"({key[0]} {key[1]} at {m}: not run, about {seconds * m / previous[0]:.0f} s a call)"
+                    )
         medians = measure(robot, methods, m, args.repeats, rng, skip)
         report(m, medians)
         previous = (m, medians)

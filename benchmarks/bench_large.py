@@ -92,9 +92,15 @@ def run(argv: list[str], refused: bool = False, cache: bool = False) -> tuple[fl
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--per-plane", type=int, nargs="+", default=[30000, 250000])
-    parser.add_argument("--repeats", type=int, nargs="+", default=[7, 3], help="per size (the last repeats)")
-    parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "planecal-bench-large")
-    parser.add_argument("--encoder-noise", type=float, help="also time the refused weighted calibration")
+    parser.add_argument(
+        "--repeats", type=int, nargs="+", default=[7, 3], help="per size (the last repeats)"
+    )
+    parser.add_argument(
+        "--data", type=Path, default=Path(tempfile.gettempdir()) / "planecal-bench-large"
+    )
+    parser.add_argument(
+        "--encoder-noise", type=float, help="also time the refused weighted calibration"
+    )
     args = parser.parse_args(argv)
     args.data.mkdir(parents=True, exist_ok=True)
     for k, per_plane in enumerate(args.per_plane):
@@ -102,8 +108,18 @@ def main(argv=None) -> None:
         touches = 4 * per_plane
         python = interpreter(args.data)
         commands = {
-            "calibrate": [*python, "-m", "planecal.cli", "calibrate", str(files["robot.yaml"]),
-                          str(files["touches.csv"]), "--planes", str(files["planes.yaml"]), "--solver", "lm"],
+            "calibrate": [
+                *python,
+                "-m",
+                "planecal.cli",
+                "calibrate",
+                str(files["robot.yaml"]),
+                str(files["touches.csv"]),
+                "--planes",
+                str(files["planes.yaml"]),
+                "--solver",
+                "lm",
+            ],
             "floor (imports + pandas.read_csv)": [*python, "-c", FLOOR, str(files["touches.csv"])],
             "csv.reader + float per cell": [*python, "-c", PYTHON_CSV, str(files["touches.csv"])],
         }
@@ -114,19 +130,32 @@ def main(argv=None) -> None:
                 run(command, refused=name == REFUSED, cache=True)
         samples = {name: [] for name in commands}
         for _ in range(args.repeats[min(k, len(args.repeats) - 1)]):
-            for name, command in commands.items():  # interleaved: load from other work hits all alike
+            for (
+                name,
+                command,
+            ) in commands.items():  # interleaved: load from other work hits all alike
                 samples[name].append(run(command, refused=name == REFUSED))
-        wall, cpu, memory = ({name: statistics.median(s[k] for s in runs) for name, runs in samples.items()}
-                             for k in range(3))
+        wall, cpu, memory = (
+            {name: statistics.median(s[k] for s in runs) for name, runs in samples.items()}
+            for k in range(3)
+        )
         print(f"{touches} touches, median of {len(samples['calibrate'])} interleaved runs:")
         for name in commands:
-            ratio = ("" if name in ("calibrate", REFUSED) else f"  calibrate / this: wall "
-                     f"{wall['calibrate'] / wall[name]:.2f}, CPU {cpu['calibrate'] / cpu[name]:.2f}")
-            print(f"  {name:36s} wall {wall[name]:6.2f} s  CPU {cpu[name]:6.2f} s  {memory[name]:5.2f} GiB{ratio}")
+            ratio = (
+                ""
+                if name in ("calibrate", REFUSED)
+                else f"  calibrate / this: wall "
+                f"{wall['calibrate'] / wall[name]:.2f}, CPU {cpu['calibrate'] / cpu[name]:.2f}"
+            )
+            print(
+                f"  {name:36s} wall {wall[name]:6.2f} s  CPU {cpu[name]:6.2f} s  {memory[name]:5.2f} GiB{ratio}"
+            )
         if touches in TARGETS:
             seconds, gib = TARGETS[touches]
             ok = wall["calibrate"] <= seconds and memory["calibrate"] <= gib
-            print(f"  target {seconds:g} s and {gib:g} GiB: {'met' if ok else 'MISSED'} on this machine now")
+            print(
+                f"  target {seconds:g} s and {gib:g} GiB: {'met' if ok else 'MISSED'} on this machine now"
+            )
 
 
 if __name__ == "__main__":

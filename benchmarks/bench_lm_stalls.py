@@ -32,7 +32,9 @@ def main(argv=None) -> None:
     setting = next(s for s in config.settings if s.variant == args.variant)
     pairs, short = collections.Counter(), []
     for seed in range(args.first_seed, args.first_seed + args.trials):
-        prepared = trials.prepare(dataclasses.replace(config.trials()[0], setting=setting, seed=seed))
+        prepared = trials.prepare(
+            dataclasses.replace(config.trials()[0], setting=setting, seed=seed)
+        )
         lm, lstsq = (get_solver(name).solve(prepared.problem) for name in ("lm", "lstsq"))
         pairs[lm.status.value, lstsq.status.value] += 1
         if lstsq.ok and not lm.ok:

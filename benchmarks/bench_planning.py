@@ -30,17 +30,31 @@ def main() -> int:
     from planecal.models.robots import load_robot
 
     robot = load_robot("puma560-paper")
-    poses = {"X": ([1, 0, 0], 500.0), "Y": ([0, 1, 0], 500.0), "Z": ([0, 0, 1], 0.0), "Z2": ([0, 0, 1], 200.0)}
-    planes = PlaneSet({k: PlaneSpec(k, np.array(n, float), c) for k, (n, c) in poses.items()}, [Gauge("Z", "Z2", 200.0)])
+    poses = {
+        "X": ([1, 0, 0], 500.0),
+        "Y": ([0, 1, 0], 500.0),
+        "Z": ([0, 0, 1], 0.0),
+        "Z2": ([0, 0, 1], 200.0),
+    }
+    planes = PlaneSet(
+        {k: PlaneSpec(k, np.array(n, float), c) for k, (n, c) in poses.items()},
+        [Gauge("Z", "Z2", 200.0)],
+    )
     worst = 0.0
     for criterion in args.criteria:
         start = time.perf_counter()
-        plan = plan_touches(robot, planes, args.touches, NoiseModel(1e-5, 0.1), criterion, args.candidates)
+        plan = plan_touches(
+            robot, planes, args.touches, NoiseModel(1e-5, 0.1), criterion, args.candidates
+        )
         elapsed = time.perf_counter() - start
         worst = max(worst, elapsed)
-        print(f"{criterion}: {elapsed:.2f} s; Cramér–Rao trace {plan.crb_trace:.4g} vs random {plan.random_crb_trace:.4g} "
-              f"({plan.crb_trace / plan.random_crb_trace:.2f} x)")
-    print(f"{args.candidates} candidates x {args.touches} touches: slowest {worst:.2f} s (target under {TARGET_SECONDS:g} s)")
+        print(
+            f"{criterion}: {elapsed:.2f} s; Cramér–Rao trace {plan.crb_trace:.4g} vs random {plan.random_crb_trace:.4g} "
+            f"({plan.crb_trace / plan.random_crb_trace:.2f} x)"
+        )
+    print(
+        f"{args.candidates} candidates x {args.touches} touches: slowest {worst:.2f} s (target under {TARGET_SECONDS:g} s)"
+    )
     return 0 if worst < TARGET_SECONDS else 1
 
 

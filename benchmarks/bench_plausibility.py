@@ -47,13 +47,19 @@ def main() -> None:
     from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales
     from planecal.models.simulate import paper_spec, simulate
 
-    print(f"{'touches':>8} {'bare (s)':>10} {'gated (s)':>10} {'overhead':>9} {'checks (s)':>11} {'checks/bare':>12}")
+    print(
+        f"{'touches':>8} {'bare (s)':>10} {'gated (s)':>10} {'overhead':>9} {'checks (s)':>11} {'checks/bare':>12}"
+    )
     for per_plane in args.per_plane:
-        data = simulate(paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0))
+        data = simulate(
+            paper_spec(gauge=True, touches_per_plane=per_plane, encoder_noise=1e-5, seed=0)
+        )
         backend = solvers.get_solver("lm")
 
         def bare():
-            problem = identifiable_problem(data.nominal, data.planes, data.touches, "point-to-plane")[0]
+            problem = identifiable_problem(
+                data.nominal, data.planes, data.touches, "point-to-plane"
+            )[0]
             result = backend.solve(problem)
             assert result.ok
             return problem, result
@@ -66,16 +72,26 @@ def main() -> None:
         def checks():
             check_nominal(data.nominal)
             geometry = check_geometry(data.nominal, data.touches, ASSUMED_NOISE_MM)
-            assert check_result(problem, result, PriorScales(), ASSUMED_NOISE_MM, backend, geometry=geometry).passed
+            assert check_result(
+                problem, result, PriorScales(), ASSUMED_NOISE_MM, backend, geometry=geometry
+            ).passed
 
         repeats = args.repeats if per_plane < 1000 else max(1, args.repeats // 2)
         t_bare, t_gated, t_checks = best_times([bare, gated, checks], repeats)
         overhead = t_gated / t_bare - 1
-        flag = "" if per_plane > 1000 or overhead < TARGET_OVERHEAD else f"  (target < {TARGET_OVERHEAD:.0%})"
-        print(f"{len(data.touches):>8} {t_bare:>10.4f} {t_gated:>10.4f} {overhead:>+9.1%} {t_checks:>11.4f} "
-              f"{t_checks / t_bare:>12.2%}{flag}")
+        flag = (
+            ""
+            if per_plane > 1000 or overhead < TARGET_OVERHEAD
+            else f"  (target < {TARGET_OVERHEAD:.0%})"
+        )
+        print(
+            f"{len(data.touches):>8} {t_bare:>10.4f} {t_gated:>10.4f} {overhead:>+9.1%} {t_checks:>11.4f} "
+            f"{t_checks / t_bare:>12.2%}{flag}"
+        )
 
-    data = simulate(paper_spec(gauge=True, touches_per_plane=min(args.per_plane), encoder_noise=1e-5, seed=0))
+    data = simulate(
+        paper_spec(gauge=True, touches_per_plane=min(args.per_plane), encoder_noise=1e-5, seed=0)
+    )
     mirrored = replace(data.planes, gauges=[Gauge("Z", "Z2", -200.0)])
 
     def refused():
@@ -85,10 +101,13 @@ def main() -> None:
             return
         raise AssertionError("the negated gauge was not refused")
 
-    t_sound, t_refused = best_times([lambda: calibrate(data.nominal, data.planes, data.touches), refused],
-                                    args.repeats)
-    print(f"refused (negated gauge, with its diagnosis refits) at {len(data.touches)} touches: {t_refused:.4f} s, "
-          f"{t_refused / t_sound:.1f} x the sound calibration ({t_sound:.4f} s)")
+    t_sound, t_refused = best_times(
+        [lambda: calibrate(data.nominal, data.planes, data.touches), refused], args.repeats
+    )
+    print(
+        f"refused (negated gauge, with its diagnosis refits) at {len(data.touches)} touches: {t_refused:.4f} s, "
+        f"{t_refused / t_sound:.1f} x the sound calibration ({t_sound:.4f} s)"
+    )
 
 
 if __name__ == "__main__":

@@ -41,7 +41,9 @@ def main() -> int:
     best = {}
     for _ in range(args.repeats):
         for formulation in ("point-to-plane", "weighted-point-to-plane"):
-            build = lambda: build_problem(data.nominal, data.planes, data.touches, formulation, noise=noise)  # noqa: E731
+            build = lambda: build_problem(
+                data.nominal, data.planes, data.touches, formulation, noise=noise
+            )  # noqa: E731
             setup, solve, result = timed(build, backend.solve)
             assert result.ok, result.message
             total = setup + solve

@@ -34,35 +34,79 @@ from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec,
 
 
 def chain(joints: int):
-    links = [{"a": 60.0 + 5.0 * (i % 3), "d": 30.0 * (i % 2), "alpha": np.pi / 2 * (-1) ** (i + 1), "theta": 0.0}
-             for i in range(joints)]
-    return make_robot(f"chain{joints}", "dh", links, tool=[0.0, 0.0, 50.0], joint_limits=[[-1.2, 1.2]] * joints)
+    links = [
+        {
+            "a": 60.0 + 5.0 * (i % 3),
+            "d": 30.0 * (i % 2),
+            "alpha": np.pi / 2 * (-1) ** (i + 1),
+            "theta": 0.0,
+        }
+        for i in range(joints)
+    ]
+    return make_robot(
+        f"chain{joints}", "dh", links, tool=[0.0, 0.0, 50.0], joint_limits=[[-1.2, 1.2]] * joints
+    )
 
 
 def cases() -> list[tuple[str, SimulationSpec]]:
     found = []
     for robot, planes, per_plane, noise, seed in itertools.product(
-            ("ur5", "puma560-paper", "puma560-craig"), (1, 2, 3), (6, 9, 14), (0.0, 2e-5, 1e-4), range(4)):
-        spec = paper_spec(robot=robot, touches_per_plane=per_plane, seed=100 + seed, test_touches_per_plane=30,
-                          encoder_noise=noise)
-        chosen = (SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),) if planes == 1 else spec.planes[:planes]
+        ("ur5", "puma560-paper", "puma560-craig"),
+        (1, 2, 3),
+        (6, 9, 14),
+        (0.0, 2e-5, 1e-4),
+        range(4),
+    ):
+        spec = paper_spec(
+            robot=robot,
+            touches_per_plane=per_plane,
+            seed=100 + seed,
+            test_touches_per_plane=30,
+            encoder_noise=noise,
+        )
+        chosen = (
+            (SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),) if planes == 1 else spec.planes[:planes]
+        )
         found.append((f"{robot}, {planes} plane(s)", replace(spec, planes=chosen, gauges=())))
-    for joints, per_plane, noise, seed in itertools.product((7, 10), (10, 16, 24), (1e-5, 1e-4), range(3)):
+    for joints, per_plane, noise, seed in itertools.product(
+        (7, 10), (10, 16, 24), (1e-5, 1e-4), range(3)
+    ):
         table = SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False)
-        found.append((f"chain{joints}, one table", SimulationSpec(
-            robot=chain(joints), planes=(table,), touches_per_plane=per_plane, test_touches_per_plane=40,
-            encoder_noise=noise, seed=500 + seed)))
-    for robot, per_plane, noise, seed in itertools.product(("ur5", "puma560-paper"), (5, 8, 11), (0.0, 5e-5), range(4)):
-        spec = paper_spec(robot=robot, touches_per_plane=per_plane, seed=700 + seed, test_touches_per_plane=40,
-                          encoder_noise=noise)
+        found.append(
+            (
+                f"chain{joints}, one table",
+                SimulationSpec(
+                    robot=chain(joints),
+                    planes=(table,),
+                    touches_per_plane=per_plane,
+                    test_touches_per_plane=40,
+                    encoder_noise=noise,
+                    seed=500 + seed,
+                ),
+            )
+        )
+    for robot, per_plane, noise, seed in itertools.product(
+        ("ur5", "puma560-paper"), (5, 8, 11), (0.0, 5e-5), range(4)
+    ):
+        spec = paper_spec(
+            robot=robot,
+            touches_per_plane=per_plane,
+            seed=700 + seed,
+            test_touches_per_plane=40,
+            encoder_noise=noise,
+        )
         unknown = tuple(replace(p, normal_known=False) for p in spec.planes[1:3])
-        found.append((f"{robot}, 2 planes of unknown normal", replace(spec, planes=unknown, gauges=())))
+        found.append(
+            (f"{robot}, 2 planes of unknown normal", replace(spec, planes=unknown, gauges=()))
+        )
     return found
 
 
 def plain_paired_t(nominal: np.ndarray, chosen: np.ndarray, fold_of: np.ndarray) -> bool:
-    d = (nominal ** 2 - chosen ** 2)[fold_of >= 0]
-    return d.mean() / (d.std(ddof=1) / np.sqrt(len(d))) > stdtrit(len(d) - 1, 1 - model_choice.GAIN_LEVEL)
+    d = (nominal**2 - chosen**2)[fold_of >= 0]
+    return d.mean() / (d.std(ddof=1) / np.sqrt(len(d))) > stdtrit(
+        len(d) - 1, 1 - model_choice.GAIN_LEVEL
+    )
 
 
 def judge(case: tuple[str, SimulationSpec]) -> dict:
@@ -89,12 +133,18 @@ def judge(case: tuple[str, SimulationSpec]) -> dict:
         return {"name": name, "outcome": "no fitted model chosen"}
 
     def fresh(robot) -> float:
-        return rms(plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches)))
+        return rms(
+            plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches))
+        )
 
     held, fold_of = seen["held"], seen["fold_of"]
-    return {"name": name, "outcome": "fitted", "corrected": calibration.selection.gain.significant,
-            "plain": bool(plain_paired_t(held[0], held[chosen], fold_of)),
-            "worse": fresh(calibration.result.robot) > fresh(ds.nominal)}
+    return {
+        "name": name,
+        "outcome": "fitted",
+        "corrected": calibration.selection.gain.significant,
+        "plain": bool(plain_paired_t(held[0], held[chosen], fold_of)),
+        "worse": fresh(calibration.result.robot) > fresh(ds.nominal),
+    }
 
 
 def main() -> None:
@@ -105,20 +155,26 @@ def main() -> None:
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(judge, all_cases, chunksize=4))
     fitted = [r for r in rows if r["outcome"] == "fitted"]
-    print(f"{len(all_cases)} small data sets: {len(fitted)} chose a fitted model, "
-          f"{sum(r['outcome'] == 'refused' for r in rows)} refused by the plausibility gate, "
-          f"{sum(r['outcome'] == 'no fitted model chosen' for r in rows)} kept the nominal model")
+    print(
+        f"{len(all_cases)} small data sets: {len(fitted)} chose a fitted model, "
+        f"{sum(r['outcome'] == 'refused' for r in rows)} refused by the plausibility gate, "
+        f"{sum(r['outcome'] == 'no fitted model chosen' for r in rows)} kept the nominal model"
+    )
     worse = sum(r["worse"] for r in fitted)
     print(f"  the chosen model predicts fresh touches worse than the nominal robot: {worse}")
     for test in ("plain", "corrected"):
         called = [r for r in fitted if r[test]]
-        print(f"  {test:9} test: {len(called)} gains called significant, {sum(r['worse'] for r in called)} of them "
-              f"worse on fresh touches; {sum(not r[test] and not r['worse'] for r in fitted)} not significant but "
-              "better")
+        print(
+            f"  {test:9} test: {len(called)} gains called significant, {sum(r['worse'] for r in called)} of them "
+            f"worse on fresh touches; {sum(not r[test] and not r['worse'] for r in fitted)} not significant but "
+            "better"
+        )
     for r in fitted:
         if r["worse"]:
-            print(f"    worse: {r['name']} (plain: {'significant' if r['plain'] else 'not'}, corrected: "
-                  f"{'significant' if r['corrected'] else 'not'})")
+            print(
+                f"    worse: {r['name']} (plain: {'significant' if r['plain'] else 'not'}, corrected: "
+                f"{'significant' if r['corrected'] else 'not'})"
+            )
 
 
 if __name__ == "__main__":

@@ -26,11 +26,20 @@ def elementary_steps(robot: Robot) -> list[tuple[str, int, int | None, int | Non
     steps = []
     if robot.base is not None:
         b = [names.index(n) for n in BASE_NAMES]
-        steps += [("move", 0, b[0], None), ("move", 1, b[1], None), ("move", 2, b[2], None),
-                  ("rot", 2, b[5], None), ("rot", 1, b[4], None), ("rot", 0, b[3], None)]
+        steps += [
+            ("move", 0, b[0], None),
+            ("move", 1, b[1], None),
+            ("move", 2, b[2], None),
+            ("rot", 2, b[5], None),
+            ("rot", 1, b[4], None),
+            ("rot", 0, b[3], None),
+        ]
     for i, row in enumerate(robot.layout()):
         slide = bool(robot.is_prismatic[i])
-        joint = [("rot", 2, row["theta"], None if slide else i), ("move", 2, row["d"], i if slide else None)]
+        joint = [
+            ("rot", 2, row["theta"], None if slide else i),
+            ("move", 2, row["d"], i if slide else None),
+        ]
         rest = [("move", 0, row["a"], None), ("rot", 0, row["alpha"], None)]
         beta = [] if row["beta"] is None else [("rot", 1, row["beta"], None)]
         steps += joint + rest + beta if robot.convention == "dh" else rest[::-1] + beta + joint
@@ -64,8 +73,10 @@ def matrix_chain(xp, steps, p, q, jacobian: bool):
         for kind, axis, k, _ in pending:
             if jacobian:
                 Pt = xp.asarray(P)
-                records.append((kind, k, T[:, :3, :3] @ Pt[:3, axis], T[:, :3, :3] @ Pt[:3, 3] + T[:, :3, 3]))
-            P = P @ _elementary(np, kind, axis, params[k:k + 1], 1)[0]
+                records.append(
+                    (kind, k, T[:, :3, :3] @ Pt[:3, axis], T[:, :3, :3] @ Pt[:3, 3] + T[:, :3, 3])
+                )
+            P = P @ _elementary(np, kind, axis, params[k : k + 1], 1)[0]
         pending.clear()
         return T @ xp.asarray(P)
 
@@ -89,13 +100,22 @@ def matrix_chain(xp, steps, p, q, jacobian: bool):
 
 
 def _cross(xp, u, v):
-    return xp.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
-                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
+    return xp.stack(
+        [
+            u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+            u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+            u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0],
+        ],
+        axis=1,
+    )
 
 
 def numpy_peer(robot: Robot):
     steps, p = elementary_steps(robot), robot.parameters
-    return (lambda q: matrix_chain(np, steps, p, q, False)[0], lambda q: matrix_chain(np, steps, p, q, True))
+    return (
+        lambda q: matrix_chain(np, steps, p, q, False)[0],
+        lambda q: matrix_chain(np, steps, p, q, True),
+    )
 
 
 def torch_peer(robot: Robot):
@@ -138,7 +158,9 @@ def jax_peer(robot: Robot, chunk: int = 131072):
     jac = jax.jit(jax.vmap(jax.jacfwd(single), in_axes=(None, 0)))
 
     def chunked(fn, q):
-        return np.concatenate([np.asarray(fn(p, q[lo:lo + chunk])) for lo in range(0, len(q), chunk)])
+        return np.concatenate(
+            [np.asarray(fn(p, q[lo : lo + chunk])) for lo in range(0, len(q), chunk)]
+        )
 
     return lambda q: chunked(fk, q), lambda q: (chunked(fk, q), chunked(jac, q))
 
@@ -160,7 +182,9 @@ def jax_generic_peer(robot: Robot, chunk: int = 131072):
     fk, jac = jax.jit(tips), jax.jit(jax.jacfwd(tips))
 
     def chunked(fn, q):
-        return np.concatenate([np.asarray(fn(p, q[lo:lo + chunk])) for lo in range(0, len(q), chunk)])
+        return np.concatenate(
+            [np.asarray(fn(p, q[lo : lo + chunk])) for lo in range(0, len(q), chunk)]
+        )
 
     return lambda q: chunked(fk, q), lambda q: (chunked(fk, q), chunked(jac, q))
 

@@ -15,10 +15,9 @@ from planecal.models.identifiability import scale_observable as observable
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.numerics import min_norm_lstsq
 from planecal.models.problem import Problem
-
 from planecal.models.tips import parameter_columns, structure_of
 
-_BASES: "weakref.WeakKeyDictionary[Problem, tuple]" = weakref.WeakKeyDictionary()
+_BASES: weakref.WeakKeyDictionary[Problem, tuple] = weakref.WeakKeyDictionary()
 
 
 def identifiable_basis(problem: Problem):
@@ -54,7 +53,7 @@ def _sparse_basis(null: np.ndarray) -> np.ndarray:
     best-conditioned rows (condition 1.4-1.7 here)."""
     if not null.shape[1]:
         return null
-    pivots = scipy.linalg.qr(null.T, pivoting=True, mode="r")[1][:null.shape[1]]
+    pivots = scipy.linalg.qr(null.T, pivoting=True, mode="r")[1][: null.shape[1]]
     basis = null @ np.linalg.inv(null[pivots])
     basis[np.abs(basis) <= BASIS_RESOLUTION * np.abs(basis).max(axis=0)] = 0.0
     return basis
@@ -67,7 +66,9 @@ ALIGNMENT_ITERATIONS, ALIGNMENT_TOLERANCE = 30, 1e-12
 BASIS_RESOLUTION = np.finfo(float).eps / DEFAULT_RANK_TOLERANCE
 
 
-def aligned_tips(problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips=None) -> np.ndarray:
+def aligned_tips(
+    problem_all: Problem, estimated: Robot, actual: Robot, align_q, q, tips=None
+) -> np.ndarray:
     """The estimate's tips on ``q`` after one joint nonlinear alignment to the truth, fitted on the
     configurations ``align_q``: over exactly what plane data cannot fix, a translation of every
     tip, the parameter directions the identifiability analysis finds unidentifiable (d1, the d2/d3
@@ -90,7 +91,12 @@ class _Alignment:
         self.D, self.with_scale = _moves(problem_all)
         self.target = (tips or forward_kinematics)(actual, align_q)
         self.estimated, self.align_q, self.q, self.tips = estimated, align_q, q, tips
-        self.p0, self.u, self.t, self.s = estimated.parameters, np.zeros(self.D.shape[1]), np.zeros(3), 1.0
+        self.p0, self.u, self.t, self.s = (
+            estimated.parameters,
+            np.zeros(self.D.shape[1]),
+            np.zeros(3),
+            1.0,
+        )
         readings = tips.readings if tips is not None else Readings.with_trig
         self.align_readings, self.q_readings = readings(align_q), readings(q)
         self.A = None  # its row of the group's step matrices (:func:`_step_matrices`)
@@ -116,7 +122,7 @@ class _Alignment:
         if self.with_scale:
             np.subtract(tips_at.ravel(), along_moves @ (self.u / self.s), out=self.A[:, -1])
         step = min_norm_lstsq(self.A, -residual)
-        self.u, self.t = self.u + step[:n_c], self.t + step[n_c:n_c + 3]
+        self.u, self.t = self.u + step[:n_c], self.t + step[n_c : n_c + 3]
         if self.with_scale:
             self.s = self.s + step[-1]
         return np.linalg.norm(step) <= ALIGNMENT_TOLERANCE * (1.0 + np.linalg.norm(self.p0))
@@ -136,7 +142,7 @@ def _step_matrices(states) -> None:
         layouts.setdefault((*state.shape, state.D.shape[1]), []).append(state)
     for (rows, columns, n_c), members in layouts.items():
         A = np.empty((len(members), rows, columns))
-        A[:, :, n_c:n_c + 3] = np.tile(np.eye(3), (rows // 3, 1))
+        A[:, :, n_c : n_c + 3] = np.tile(np.eye(3), (rows // 3, 1))
         for state, matrix in zip(members, A):
             state.A = matrix
 
@@ -158,8 +164,11 @@ def aligned_tips_many(cases, tips=None) -> list[np.ndarray]:
         moving = group
         for k in range(ALIGNMENT_ITERATIONS):
             tips_at, J = _batched(tip_jacobian, moving, "align", columns=columns)
-            moving = [a for a, sl in zip(moving, _runs(moving, "align"))
-                      if not a.step(tips_at[sl], J[sl], columns, k == 0)]
+            moving = [
+                a
+                for a, sl in zip(moving, _runs(moving, "align"))
+                if not a.step(tips_at[sl], J[sl], columns, k == 0)
+            ]
             if not moving:
                 break
         final = _batched(forward_kinematics, group, "q")

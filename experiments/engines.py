@@ -26,12 +26,16 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
-from planecal.models.errors import InputError
-from planecal.models.numerics import MMAP_THRESHOLD, TRIM_THRESHOLD, one_blas_thread_from_now, reuse_freed_memory
-from planecal.solvers.base import REGISTRY
-
 from planecal.experiments.schema import Config, supports_device
 from planecal.experiments.trials import Task, run_task, task_parts
+from planecal.models.errors import InputError
+from planecal.models.numerics import (
+    MMAP_THRESHOLD,
+    TRIM_THRESHOLD,
+    one_blas_thread_from_now,
+    reuse_freed_memory,
+)
+from planecal.solvers.base import REGISTRY
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
@@ -41,8 +45,10 @@ DASK_FIX = 'pip install -e ".[dask]"'
 # unmapped afresh, and the page faults made a paper task 20 % slower (1.72 s -> 2.05-2.13 s per 50
 # trials).  A LocalCluster lives for one run, so its workers get the thresholds this process sets
 # (reuse_freed_memory), through the variables glibc reads at a process's start.
-DASK_WORKER_MALLOC = {"distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD),
-                      "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD)}
+DASK_WORKER_MALLOC = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD),
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD),
+}
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
 QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
 PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
@@ -70,8 +76,12 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
     reached with Dask's ``security``, see :func:`dask_security`)."""
     if scheduler is None:
         jobs = jobs or 1
-        yield Engine(jobs, "this machine", _serial_results if jobs == 1 else
-                     (lambda tasks: _pool_results(tasks, jobs)), _here)
+        yield Engine(
+            jobs,
+            "this machine",
+            _serial_results if jobs == 1 else (lambda tasks: _pool_results(tasks, jobs)),
+            _here,
+        )
         return
     distributed = import_distributed()
     if scheduler == "local":
@@ -85,30 +95,51 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
             # CRITICAL are not shown: a task's failure reaches this process through its future
             # (and its row), while a worker still busy when a Ctrl-C closes the scheduler logs an
             # ERROR traceback of its failed heartbeat (1 interrupted run in 12 on a loaded machine)
-            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                               host="127.0.0.1", protocol="tcp", scheduler_kwargs=loopback,
-                                               silence_logs=logging.CRITICAL)
+            cluster = distributed.LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                protocol="tcp",
+                scheduler_kwargs=loopback,
+                silence_logs=logging.CRITICAL,
+            )
         with _quiet_on_interrupt(), cluster, distributed.Client(cluster) as client:
-            yield Engine(workers, f"a LocalCluster at {cluster.scheduler_address}",
-                         lambda tasks: _dask_results(client, tasks), _here)
+            yield Engine(
+                workers,
+                f"a LocalCluster at {cluster.scheduler_address}",
+                lambda tasks: _dask_results(client, tasks),
+                _here,
+            )
         return
     try:
         client = distributed.Client(scheduler, security=security)
     except (OSError, ValueError, TypeError) as exc:
-        raise InputError(f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}",
-                         field="--scheduler") from None
+        raise InputError(
+            f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}", field="--scheduler"
+        ) from None
     with _quiet_on_interrupt(), client:
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
         except TimeoutError:
-            raise InputError(f"the Dask scheduler at {scheduler} has no workers after {WORKER_WAIT_S} s (start "
-                             f"some: dask-worker {scheduler})", field="--scheduler") from None
+            raise InputError(
+                f"the Dask scheduler at {scheduler} has no workers after {WORKER_WAIT_S} s (start "
+                f"some: dask-worker {scheduler})",
+                field="--scheduler",
+            ) from None
         missing = workers_missing(client, run_task.__module__)
         if missing:
-            raise InputError(f"{len(missing)} Dask worker(s) ({', '.join(missing[:3])}) cannot import planecal: "
-                             f"install it on every worker ({DASK_FIX})", field="--scheduler")
-        yield Engine(sum(client.nthreads().values()), f"the Dask scheduler at {scheduler}",
-                     lambda tasks: _dask_results(client, tasks), lambda fn: list(client.run(fn).values()))
+            raise InputError(
+                f"{len(missing)} Dask worker(s) ({', '.join(missing[:3])}) cannot import planecal: "
+                f"install it on every worker ({DASK_FIX})",
+                field="--scheduler",
+            )
+        yield Engine(
+            sum(client.nthreads().values()),
+            f"the Dask scheduler at {scheduler}",
+            lambda tasks: _dask_results(client, tasks),
+            lambda fn: list(client.run(fn).values()),
+        )
 
 
 def dask_security(scheduler: str | None, ca_file: str | None, cert: str | None, key: str | None):
@@ -119,11 +150,17 @@ def dask_security(scheduler: str | None, ca_file: str | None, cert: str | None, 
     tls = scheduler is not None and scheduler.startswith("tls://")
     if not any(files.values()):
         if tls:
-            raise InputError("a tls:// scheduler needs --tls-ca-file and --tls-cert (and --tls-key unless the "
-                             "certificate's file holds it)", field="--scheduler")
+            raise InputError(
+                "a tls:// scheduler needs --tls-ca-file and --tls-cert (and --tls-key unless the "
+                "certificate's file holds it)",
+                field="--scheduler",
+            )
         return None
     if not tls:
-        raise InputError(f"--tls-* options secure a tls:// scheduler address, not {scheduler!r}", field="--scheduler")
+        raise InputError(
+            f"--tls-* options secure a tls:// scheduler address, not {scheduler!r}",
+            field="--scheduler",
+        )
     for flag, path in files.items():
         if path is None and flag != "--tls-key":
             raise InputError("is needed with a tls:// scheduler", field=flag)
@@ -131,15 +168,19 @@ def dask_security(scheduler: str | None, ca_file: str | None, cert: str | None, 
             raise InputError("no such file", file=path, field=flag)
     from distributed.security import Security
 
-    return Security(tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key, require_encryption=True)
+    return Security(
+        tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key, require_encryption=True
+    )
 
 
 def import_distributed():
     try:
         import distributed
     except ImportError:
-        raise InputError(f"--scheduler needs dask.distributed, which is not installed ({DASK_FIX})",
-                         field="--scheduler") from None
+        raise InputError(
+            f"--scheduler needs dask.distributed, which is not installed ({DASK_FIX})",
+            field="--scheduler",
+        ) from None
     return distributed
 
 
@@ -175,8 +216,12 @@ def _pool_results(tasks: Sequence[Task], jobs: int) -> Iterator[list[dict]]:
     parts = context.Queue()
     complete = False
     with _single_threaded_children():
-        pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_pool_worker,
-                                   initargs=(parts, os.getpid()))
+        pool = ProcessPoolExecutor(
+            max_workers=min(jobs, len(tasks)),
+            mp_context=context,
+            initializer=_pool_worker,
+            initargs=(parts, os.getpid()),
+        )
         try:
             futures = {pool.submit(_stream_task, task) for task in tasks}
             sent = received = 0  # rows the finished tasks sent, rows taken off the queue
@@ -223,7 +268,9 @@ def _pool_worker(parts, parent: int) -> None:
     for nobody)."""
     global _parts_queue
     _parts_queue = parts
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C reaches the whole group: the run alone ends it
+    signal.signal(
+        signal.SIGINT, signal.SIG_IGN
+    )  # a Ctrl-C reaches the whole group: the run alone ends it
     one_blas_thread_from_now()
     reuse_freed_memory()
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
@@ -272,6 +319,7 @@ def _sigint_handled_by(handler):
 def _quiet_on_interrupt():
     """A Ctrl-C within silences logging until the block has unwound: distributed logs tracebacks
     of the calls the KeyboardInterrupt cuts short, and the one line 'interrupted' is to be all."""
+
     def interrupt(signum, frame):
         logging.disable(logging.CRITICAL)
         raise KeyboardInterrupt
@@ -301,14 +349,17 @@ def _single_threaded_children():
 
 # -- devices ------------------------------------------------------------------------------------
 
+
 def check_device_option(config: Config, device: str) -> None:
     """``--device`` must name a torch device and apply to a back-end of the config."""
     if not DEVICE_PATTERN.fullmatch(device):
         raise InputError(f"--device must be cpu, cuda or cuda:N, got {device!r}", field="--device")
     if not any(supports_device(REGISTRY[s.backend]) for s in config.solvers):
         with_device = sorted(name for name, cls in REGISTRY.items() if supports_device(cls))
-        raise InputError(f"--device applies to {', '.join(with_device)}, and {config.path} runs none of them",
-                         field="--device")
+        raise InputError(
+            f"--device applies to {', '.join(with_device)}, and {config.path} runs none of them",
+            field="--device",
+        )
 
 
 def cuda_problem(device: str) -> str | None:
@@ -328,5 +379,8 @@ def cuda_problem(device: str) -> str | None:
 def check_device_available(engine: Engine, device: str) -> None:
     problems = sorted({p for p in engine.probe(functools.partial(cuda_problem, device)) if p})
     if problems:
-        raise InputError(f"--device {device}: {'; '.join(problems)} on {engine.where}; leave --device out to "
-                         "run on the CPU", field="--device")
+        raise InputError(
+            f"--device {device}: {'; '.join(problems)} on {engine.where}; leave --device out to "
+            "run on the CPU",
+            field="--device",
+        )

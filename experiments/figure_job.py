@@ -57,8 +57,12 @@ class FigureJob:
     def __init__(self, config: Config):
         self.config, self.pool, self.drawing, self.inputs = config, None, None, None
         if config.report.figures and "fork" in multiprocessing.get_all_start_methods():
-            self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
-                                            initializer=_start_child, initargs=(os.getpid(),))
+            self.pool = ProcessPoolExecutor(
+                1,
+                mp_context=multiprocessing.get_context("fork"),
+                initializer=_start_child,
+                initargs=(os.getpid(),),
+            )
             self.pool.submit(_prepare, config)
 
     def draw(self, frame: pd.DataFrame, out) -> None:
@@ -88,7 +92,7 @@ class FigureJob:
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
 
-    def __enter__(self) -> "FigureJob":
+    def __enter__(self) -> FigureJob:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -6,16 +6,14 @@ import functools
 
 import numpy as np
 
+from planecal.experiments.alignment import aligned_tips, identifiable_basis, scale_observable
 from planecal.models.chain import Readings
 from planecal.models.data import TouchSet
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.noise import NoiseModel
-from planecal.models.numerics import fit_plane, project_out
+from planecal.models.numerics import fit_plane, project_out, rms
 from planecal.models.planes import plane_groups, touch_rows
 from planecal.models.problem import Problem
-
-from planecal.experiments.alignment import aligned_tips, identifiable_basis, scale_observable
-from planecal.models.numerics import rms
 from planecal.models.tips import Tips, parameter_columns, plane_deviations, structure_of
 
 
@@ -25,25 +23,31 @@ def position_errors(estimated: Robot, actual: Robot, q, tips=forward_kinematics)
     return tips(estimated, q) - tips(actual, q)
 
 
-def identifiable_position_rms(problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None,
-                              tips=None, aligned=None) -> float:
+def identifiable_position_rms(
+    problem_all: Problem, estimated: Robot, actual: Robot, q, align_q=None, tips=None, aligned=None
+) -> float:
     """RMS tip position error on ``q`` after the alignment of :func:`aligned_tips` fitted on
     ``align_q`` (configurations apart from ``q``; default ``q`` itself): the part of the position
     error that calibration from these touches is answerable for.  ``tips``: a :class:`Tips`;
     ``aligned``: the aligned tips where :func:`aligned_tips_many` gave them."""
     if aligned is None:
-        aligned = aligned_tips(problem_all, estimated, actual, q if align_q is None else align_q, q, tips)
+        aligned = aligned_tips(
+            problem_all, estimated, actual, q if align_q is None else align_q, q, tips
+        )
     return rms(aligned - (tips or forward_kinematics)(actual, q))
 
 
-def translation_removed_rms(estimated: Robot, actual: Robot, q, align_q, tips=forward_kinematics) -> float:
+def translation_removed_rms(
+    estimated: Robot, actual: Robot, q, align_q, tips=forward_kinematics
+) -> float:
     """RMS raw tip error on ``q`` after removing the mean translation found on ``align_q``."""
     shift = np.mean(tips(actual, align_q) - tips(estimated, align_q), axis=0)
     return rms(position_errors(estimated, actual, q, tips) + shift)
 
 
-def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual: Robot,
-                                 tips=forward_kinematics) -> dict[str, float]:
+def identifiable_parameter_error(
+    problem_all: Problem, estimated: Robot, actual: Robot, tips=forward_kinematics
+) -> dict[str, float]:
     """Error of the identified parameters on the identifiable subspace, absolute (scaled units:
     length units, angles times reach) and relative to the size of the induced error there, and
     per class: the norm of its length components (length unit) and of its angle components
@@ -64,9 +68,12 @@ def identifiable_parameter_error(problem_all: Problem, estimated: Robot, actual:
     abs_err = float(np.linalg.norm(error))
     physical = error * problem_all.param_scale
     lengths = problem_all.robot.is_length
-    return {"param_error": abs_err, "param_error_rel": abs_err / max(float(np.linalg.norm(P @ induced)), 1e-300),
-            "param_error_lengths": float(np.linalg.norm(physical[lengths])),
-            "param_error_angles": 1e3 * float(np.linalg.norm(physical[~lengths]))}
+    return {
+        "param_error": abs_err,
+        "param_error_rel": abs_err / max(float(np.linalg.norm(P @ induced)), 1e-300),
+        "param_error_lengths": float(np.linalg.norm(physical[lengths])),
+        "param_error_angles": 1e3 * float(np.linalg.norm(physical[~lengths])),
+    }
 
 
 # -- the paper's Table 3 and held-out plane deviations ------------------------------------------
@@ -91,8 +98,9 @@ def axis_of(normal, tolerance: float = 1e-9) -> int | None:
     return k if abs(normal[k]) > 1 - tolerance else None
 
 
-def reference_planes(robot: Robot, touches: TouchSet, planes,
-                     tips=forward_kinematics) -> dict[str, tuple[np.ndarray, float]]:
+def reference_planes(
+    robot: Robot, touches: TouchSet, planes, tips=forward_kinematics
+) -> dict[str, tuple[np.ndarray, float]]:
     """Each touched plane ``{label: (unit normal, offset)}`` as ``robot`` places it from
     ``touches``: the known normal of ``planes`` (a PlaneSet) with the mean offset, or the
     best-fit plane where the normal is unknown."""
@@ -111,20 +119,35 @@ def axis_deviations(robot: Robot, touches: TouchSet, reference) -> np.ndarray:
     """Deviation of each touch's predicted tip from its reference plane, as the component along
     the plane's base axis (sign of +x/+y/+z) for aligned planes, else along the normal."""
     deviation = plane_deviations(robot, touches, reference)
-    sign = np.array([np.sign(reference[label][0][axis_of(reference[label][0])])
-                     if axis_of(reference[label][0]) is not None else 1.0 for label in touches.labels])
+    sign = np.array(
+        [
+            np.sign(reference[label][0][axis_of(reference[label][0])])
+            if axis_of(reference[label][0]) is not None
+            else 1.0
+            for label in touches.labels
+        ]
+    )
     return deviation * sign
 
 
-def table3_statistics(before: Robot, after: Robot, test_touches: TouchSet, reference, tips=None) -> dict[str, float]:
+def table3_statistics(
+    before: Robot, after: Robot, test_touches: TouchSet, reference, tips=None
+) -> dict[str, float]:
     """The paper's Table 3 on test touches: avg, stdev and max of |dx|, |dy|, |dz| before and after
     calibration, against ``reference`` planes (see :func:`reference_planes`); NaN where no test
     touch lies on a plane perpendicular to that axis.  Keys ``before_avg_dx`` ... ``after_max_dz``."""
-    out = {f"{stage}_{stat}_d{a}": float("nan") for stage in TABLE3_STAGES for stat in TABLE3_STATS for a in AXES}
+    out = {
+        f"{stage}_{stat}_d{a}": float("nan")
+        for stage in TABLE3_STAGES
+        for stat in TABLE3_STATS
+        for a in AXES
+    }
     if not len(test_touches):
         return out
     axis = np.empty(len(test_touches), dtype=int)
-    for label, rows in (tips.touch_rows if isinstance(tips, Tips) else touch_rows)(test_touches).items():
+    for label, rows in (tips.touch_rows if isinstance(tips, Tips) else touch_rows)(
+        test_touches
+    ).items():
         k = axis_of(reference[label][0])
         axis[rows] = -1 if k is None else k
     for stage, robot in zip(TABLE3_STAGES, (before, after)):
@@ -138,7 +161,9 @@ def table3_statistics(before: Robot, after: Robot, test_touches: TouchSet, refer
     return out
 
 
-def heldout_deviation(robot: Robot, test_touches: TouchSet, reference, tips=None) -> tuple[float, float]:
+def heldout_deviation(
+    robot: Robot, test_touches: TouchSet, reference, tips=None
+) -> tuple[float, float]:
     """RMS and max |deviation| of held-out touches from the reference planes (NaN if none)."""
     if not len(test_touches):
         return float("nan"), float("nan")
@@ -151,11 +176,15 @@ def length_scale_error(estimated: Robot, actual: Robot, q, tips=forward_kinemati
     of consecutive configurations ``q``: s = sum(d_est d_act) / sum(d_act^2).  Distances ignore
     what plane data cannot fix anyway (the base height d1, the d2/d3 split, alpha6), so this is
     the scale error alone, which no plane data can fix without a gauge."""
-    est, act = (np.linalg.norm(np.diff(tips(robot, q), axis=0), axis=1) for robot in (estimated, actual))
+    est, act = (
+        np.linalg.norm(np.diff(tips(robot, q), axis=0), axis=1) for robot in (estimated, actual)
+    )
     return float(est @ act / (act @ act) - 1.0)
 
 
-def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: int = 8) -> np.ndarray:
+def induced_in_free_set(
+    problem_all: Problem, induced, free_names, iterations: int = 8
+) -> np.ndarray:
     """The induced parameter errors (physical units, every parameter) expressed in the free set:
     moved along the directions the data cannot identify until the parameters held at nominal are
     zero, which is what an exact identification with that free set recovers (e.g. d2 takes up
@@ -170,19 +199,31 @@ def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: i
     truth = problem_all.p0 + np.asarray(induced, dtype=float)
     is_length = problem_all.robot.is_length
     if scale_observable(problem_all):
-        move = null @ np.linalg.lstsq(null[fixed], -(truth - problem_all.p0)[fixed] / scale[fixed], rcond=None)[0]
+        move = (
+            null
+            @ np.linalg.lstsq(
+                null[fixed], -(truth - problem_all.p0)[fixed] / scale[fixed], rcond=None
+            )[0]
+        )
         return truth + move * scale - problem_all.p0
-    ell = problem_all.length_direction()[:problem_all.n_params]
+    ell = problem_all.length_direction()[: problem_all.n_params]
     ell /= np.linalg.norm(ell)
     u, _, _ = np.linalg.svd(null - np.outer(ell, ell @ null), full_matrices=False)
-    others = u[:, :null.shape[1] - 1] * scale[:, None]  # the linear unidentifiable directions
+    others = u[:, : null.shape[1] - 1] * scale[:, None]  # the linear unidentifiable directions
     c, s = np.zeros(others.shape[1]), 1.0
     for _ in range(iterations):
         base = truth + others @ c
         p = np.where(is_length, s * base, base)
         f = (p - problem_all.p0)[fixed] / scale[fixed]
-        J = np.column_stack([np.where(is_length[:, None], s * others, others)[fixed],
-                             np.where(is_length, base, 0.0)[fixed]]) / scale[fixed, None]
+        J = (
+            np.column_stack(
+                [
+                    np.where(is_length[:, None], s * others, others)[fixed],
+                    np.where(is_length, base, 0.0)[fixed],
+                ]
+            )
+            / scale[fixed, None]
+        )
         step = np.linalg.lstsq(J, -f, rcond=None)[0]
         c, s = c + step[:-1], s + step[-1]
     base = truth + others @ c
@@ -208,10 +249,16 @@ def induced_in_free_set(problem_all: Problem, induced, free_names, iterations: i
 # (:func:`predicted_trace`).
 
 ANALYTIC_MAX_TOUCHES = 5000  # the predicted covariance builds an (N x touches) noise map
-AFFINE_IN_TIPS = ("aligned-difference", "point-to-plane", "weighted-point-to-plane")  # predicted_trace's
+AFFINE_IN_TIPS = (
+    "aligned-difference",
+    "point-to-plane",
+    "weighted-point-to-plane",
+)  # predicted_trace's
 
 
-def touch_noise_variance(actual: Robot, touches: TouchSet, normals, noise: NoiseModel, Jq=None) -> np.ndarray:
+def touch_noise_variance(
+    actual: Robot, touches: TouchSet, normals, noise: NoiseModel, Jq=None
+) -> np.ndarray:
     """Variance of each touch's signed plane distance under ``noise``; ``normals`` (m, 3) are the
     true unit normals of the touches' planes; ``Jq``: the touches' joint Jacobian, where known."""
     if Jq is None:
@@ -233,10 +280,12 @@ class Truth:
         self.actual, self.touches = actual, touches
         # the tip pass as the problems' own passes make it (on the touches' trig)
         self.tips, self.J, self.Jq = passes or (*tip_jacobian(actual, touches.readings), None)
-        self.groups: dict[int, tuple] = {}  # per PlaneSet (held): they depend on robot, planes and touches only
+        self.groups: dict[
+            int, tuple
+        ] = {}  # per PlaneSet (held): they depend on robot, planes and touches only
 
     @classmethod
-    def many(cls, pairs) -> list["Truth"]:
+    def many(cls, pairs) -> list[Truth]:
         """A :class:`Truth` of each ``(actual, touches)``, the actual robots of one structure in one
         pass of each kind, one parameter column each (the same bits as their passes alone,
         :mod:`.tips`)."""
@@ -246,7 +295,9 @@ class Truth:
             groups.setdefault(structure_of(actual), []).append(k)
         for members in groups.values():
             readings = [pairs[k][1].readings for k in members]
-            params, owner = parameter_columns([pairs[k][0].parameters for k in members], [len(r) for r in readings])
+            params, owner = parameter_columns(
+                [pairs[k][0].parameters for k in members], [len(r) for r in readings]
+            )
             together = Readings.joined(readings)
             tips, J = tip_jacobian(pairs[members[0]][0], together, params, owner)
             _, Jq = joint_jacobian(pairs[members[0]][0], together, params, owner)
@@ -255,15 +306,24 @@ class Truth:
                 found[k] = cls(*pairs[k], (tips[lo:hi], J[lo:hi], Jq[lo:hi]))
         return [found[k] for k in range(len(pairs))]
 
-    def of(self, actual: Robot, touches: TouchSet) -> "Truth":
+    def of(self, actual: Robot, touches: TouchSet) -> Truth:
         """This pass where it is of ``actual`` on ``touches``, else a new one."""
         return self if actual is self.actual and touches is self.touches else Truth(actual, touches)
 
     def problem(self, planes, formulation: str, free_names, ridge=None, noise=None) -> Problem:
         known = self.groups.get(id(planes))
         groups = known[0] if known else plane_groups(self.actual, planes, self.touches, self.tips)
-        truth = Problem(self.actual, planes, self.touches, formulation, list(free_names), ridge, None, groups,
-                        noise=noise)
+        truth = Problem(
+            self.actual,
+            planes,
+            self.touches,
+            formulation,
+            list(free_names),
+            ridge,
+            None,
+            groups,
+            noise=noise,
+        )
         self.groups[id(planes)] = truth.groups, planes
         return truth
 
@@ -272,8 +332,16 @@ class Truth:
         return truth.residual_jacobian_at_tips(truth.x0, self.tips, self.J)[1]
 
 
-def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, planes, true_normals,
-                     noise: NoiseModel, variance=None, truth_pass: Truth | None = None) -> float:
+def cramer_rao_trace(
+    problem_all: Problem,
+    actual: Robot,
+    touches: TouchSet,
+    planes,
+    true_normals,
+    noise: NoiseModel,
+    variance=None,
+    truth_pass: Truth | None = None,
+) -> float:
     """Cramér-Rao bound on E|param_error|^2 (scaled units squared) for the identifiable parameter
     combinations of ``problem_all``, from the point-to-plane Fisher information at the truth
     (``actual`` robot, ``planes`` as the user knows them: known normals/offsets, gauges).
@@ -285,7 +353,9 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
     k = truth.n_params
     Jp = J[:, :k] / truth.param_scale * problem_all.param_scale
     if variance is None:
-        variance = touch_noise_variance(actual, touches, true_normals_of(touches, true_normals), noise)
+        variance = touch_noise_variance(
+            actual, touches, true_normals_of(touches, true_normals), noise
+        )
     weight = 1.0 / np.sqrt(variance)
     Jp = project_out(Jp * weight[:, None], J[:, k:] * weight[:, None])
     V, _ = identifiable_basis(problem_all)
@@ -296,8 +366,15 @@ def cramer_rao_trace(problem_all: Problem, actual: Robot, touches: TouchSet, pla
         return float("inf")
 
 
-def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_normals,
-                    noise: NoiseModel, variance=None, truth_pass: Truth | None = None) -> float:
+def predicted_trace(
+    problem: Problem,
+    problem_all: Problem,
+    actual: Robot,
+    true_normals,
+    noise: NoiseModel,
+    variance=None,
+    truth_pass: Truth | None = None,
+) -> float:
     """The mean squared ``param_error`` that ``problem``'s estimator (its formulation, free set and
     ridge, linearised at the truth) predicts under ``noise``: E|V' E dx|^2 with dx = -(J'J +
     Lambda)^-1 J' M e, M the map from the touches' plane-distance noise e (standardised) to the
@@ -308,19 +385,29 @@ def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_
     touches = problem.touches
     if len(touches) > ANALYTIC_MAX_TOUCHES:
         return float("nan")
-    ridge = dict(zip(problem.free_names, problem.ridge[:problem.n_params]))
+    ridge = dict(zip(problem.free_names, problem.ridge[: problem.n_params]))
     truth_pass = truth_pass.of(actual, touches) if truth_pass else Truth(actual, touches)
-    truth = truth_pass.problem(problem.planes, problem.formulation, problem.free_names, ridge, problem.noise)
+    truth = truth_pass.problem(
+        problem.planes, problem.formulation, problem.free_names, ridge, problem.noise
+    )
     x = truth.x0
     tips = truth_pass.tips
     normals = true_normals_of(touches, true_normals)
-    sigma = np.sqrt(touch_noise_variance(actual, touches, normals, noise) if variance is None else variance)
-    plane_normals, offsets = truth.plane_state(x[truth.n_params:])
+    sigma = np.sqrt(
+        touch_noise_variance(actual, touches, normals, noise) if variance is None else variance
+    )
+    plane_normals, offsets = truth.plane_state(x[truth.n_params :])
     base = truth.residual_from_tips(tips.T, plane_normals, offsets)
-    M = np.zeros((len(base), len(touches)))  # the residuals are affine in each tip: one column per touch,
-    reads = truth.formulation_rule.touches_read()  # the change of the rows that read it when it alone moves
+    M = np.zeros(
+        (len(base), len(touches))
+    )  # the residuals are affine in each tip: one column per touch,
+    reads = (
+        truth.formulation_rule.touches_read()
+    )  # the change of the rows that read it when it alone moves
     rows = np.arange(len(base))
-    for moving in _unshared(reads, len(touches)):  # touches no residual reads two of: they move together
+    for moving in _unshared(
+        reads, len(touches)
+    ):  # touches no residual reads two of: they move together
         moved = tips.copy()
         moved[moving] += sigma[moving, None] * normals[moving]
         change = truth.residual_from_tips(moved.T, plane_normals, offsets) - base
@@ -328,7 +415,9 @@ def predicted_trace(problem: Problem, problem_all: Problem, actual: Robot, true_
             hit = moving[read]
             M[rows[hit], read[hit]] = change[hit]
     J = truth_pass.jacobian(truth)
-    gain = -np.linalg.lstsq(J.T @ J + np.diag(truth.ridge), J.T @ M, rcond=None)[0][:truth.n_params]
+    gain = -np.linalg.lstsq(J.T @ J + np.diag(truth.ridge), J.T @ M, rcond=None)[0][
+        : truth.n_params
+    ]
     V, _ = identifiable_basis(problem_all)
     placed = np.zeros((problem_all.n_params, len(touches)))
     placed[[problem_all.free_names.index(n) for n in truth.free_names]] = gain

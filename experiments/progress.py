@@ -40,10 +40,17 @@ class LogProgress:
     def _line(self, now: float) -> None:
         self.last = now
         elapsed = now - self.start
-        eta = (f", ETA {duration(elapsed * (self.total - self.done) / self.done)}"
-               if 0 < self.done < self.total else "")
-        print(f"{self.name}: {self.done}/{self.total} rows ({100 * self.done // max(self.total, 1)} %), "
-              f"{duration(elapsed)} elapsed{eta}", file=self.stream, flush=True)
+        eta = (
+            f", ETA {duration(elapsed * (self.total - self.done) / self.done)}"
+            if 0 < self.done < self.total
+            else ""
+        )
+        print(
+            f"{self.name}: {self.done}/{self.total} rows ({100 * self.done // max(self.total, 1)} %), "
+            f"{duration(elapsed)} elapsed{eta}",
+            file=self.stream,
+            flush=True,
+        )
 
     def __enter__(self):
         return self
@@ -52,12 +59,16 @@ class LogProgress:
         self.close()
 
 
-def open_progress(total: int, name: str, enabled: bool, every: float = PROGRESS_EVERY_S, stream=None):
+def open_progress(
+    total: int, name: str, enabled: bool, every: float = PROGRESS_EVERY_S, stream=None
+):
     """A context manager with ``update(rows)``: a tqdm bar where ``stream`` (stderr) is a terminal,
     else a :class:`LogProgress`; silent where not ``enabled`` or nothing is to run."""
     from tqdm import tqdm
 
     stream = sys.stderr if stream is None else stream
     if not enabled or not total or stream.isatty():
-        return tqdm(total=total, desc=name, unit="row", file=stream, disable=not (enabled and total))
+        return tqdm(
+            total=total, desc=name, unit="row", file=stream, disable=not (enabled and total)
+        )
     return LogProgress(total, name, every, stream)

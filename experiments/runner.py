@@ -22,26 +22,40 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from planecal.models.checks import expect_number
-from planecal.models.errors import InputError
-from planecal.models.files import file_slug
-
 from planecal.experiments.config import load_config
-from planecal.experiments.engines import (Engine, check_device_available, check_device_option, import_distributed, open_engine)
+from planecal.experiments.engines import (
+    Engine,
+    check_device_available,
+    check_device_option,
+    import_distributed,
+    open_engine,
+)
 from planecal.experiments.figure_job import FigureJob
 from planecal.experiments.progress import PROGRESS_EVERY_S, open_progress
 from planecal.experiments.runs import RowWriter, RunsFile
 from planecal.experiments.schema import Config, Trial
 from planecal.experiments.trials import Task
+from planecal.models.checks import expect_number
+from planecal.models.errors import InputError
+from planecal.models.files import file_slug
 
 SEEDS_PER_TASK = 50  # default trials of one setting per task: enough that their batched simulation
 # (and a batching back-end) runs near its per-trial floor, few enough that rows keep coming back
 # and the tasks of a sweep outnumber the workers many times (their unequal costs even out)
 
 
-def run_experiment(config, out=None, *, jobs: int | None = None, scheduler: str | None = None,
-                   security=None, batch_size: int | None = None, device: str | None = None,
-                   progress: bool = True, progress_every: float = PROGRESS_EVERY_S) -> Path:
+def run_experiment(
+    config,
+    out=None,
+    *,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    security=None,
+    batch_size: int | None = None,
+    device: str | None = None,
+    progress: bool = True,
+    progress_every: float = PROGRESS_EVERY_S,
+) -> Path:
     """Run an experiment config's pending rows and write its tables, figures and report.
 
     Parameters
@@ -82,8 +96,11 @@ def run_experiment(config, out=None, *, jobs: int | None = None, scheduler: str 
     if scheduler is not None:
         import_distributed()
         if scheduler != "local" and jobs is not None:
-            raise InputError("jobs sets the workers of a local scheduler; an existing cluster has its own "
-                             "(dask-worker --nworkers)", field="jobs")
+            raise InputError(
+                "jobs sets the workers of a local scheduler; an existing cluster has its own "
+                "(dask-worker --nworkers)",
+                field="jobs",
+            )
     if not isinstance(config, Config):
         config = load_config(config)
     if device is not None:
@@ -93,23 +110,46 @@ def run_experiment(config, out=None, *, jobs: int | None = None, scheduler: str 
     out = Path(out) if out else Path("runs") / (file_slug(config.name) or "run")
     store = RunsFile(out / "runs.csv")
     with store.exclusive():
-        _run_config(config, store, jobs=jobs, scheduler=scheduler, security=security, batch_size=batch_size,
-                    device=device, progress=progress, progress_every=progress_every)
+        _run_config(
+            config,
+            store,
+            jobs=jobs,
+            scheduler=scheduler,
+            security=security,
+            batch_size=batch_size,
+            device=device,
+            progress=progress,
+            progress_every=progress_every,
+        )
     return out
 
 
-def _run_config(config, store: RunsFile, *, jobs, scheduler, security, batch_size, device, progress,
-                progress_every) -> None:
+def _run_config(
+    config,
+    store: RunsFile,
+    *,
+    jobs,
+    scheduler,
+    security,
+    batch_size,
+    device,
+    progress,
+    progress_every,
+) -> None:
     """Run the config's pending rows into ``store`` (held by this run), then write the tables,
     figures and report beside it."""
     out = store.path.parent
     plan = config.trials()
     done = store.row_ids()
-    pending = [replace(t, device=device) for t in (pending_part(t, done) for t in plan) if t is not None]
+    pending = [
+        replace(t, device=device) for t in (pending_part(t, done) for t in plan) if t is not None
+    ]
     total = sum(len(t.solvers) for t in pending)
     planned = len(plan) * len(config.solvers)
-    print(f"{config.name}: {len(config.settings)} setting(s) x {len(config.seeds)} seed(s) x "
-          f"{len(config.solvers)} back-end(s) = {planned} rows; {planned - total} already in {store.path}")
+    print(
+        f"{config.name}: {len(config.settings)} setting(s) x {len(config.seeds)} seed(s) x "
+        f"{len(config.solvers)} back-end(s) = {planned} rows; {planned - total} already in {store.path}"
+    )
     start = time.perf_counter()
     with FigureJob(config) as figure_job:  # forked before the trials start threads or import torch
         if total:
@@ -118,25 +158,30 @@ def _run_config(config, store: RunsFile, *, jobs, scheduler, security, batch_siz
                     check_device_available(engine, device)
                 tasks = plan_tasks(pending, engine.workers, batch_size)
                 if scheduler:
-                    print(f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)")
+                    print(
+                        f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)"
+                    )
                 with open_progress(total, config.name, progress, progress_every) as progress:
                     run_tasks(tasks, engine, store, progress)
         elapsed = time.perf_counter() - start
-        from planecal.experiments import summary
-        from planecal.experiments import tables
+        from planecal.experiments import summary, tables
 
         every = store.frame()
         wanted = {t.row_id(s) for t in plan for s in t.solvers}
         frame = every[every["row_id"].isin(wanted)]
         if len(frame) < len(every):
-            print(f"note: {len(every) - len(frame)} row(s) of {store.path} come from another version of the "
-                  "config and are left out of the tables")
+            print(
+                f"note: {len(every) - len(frame)} row(s) of {store.path} come from another version of the "
+                "config and are left out of the tables"
+            )
         figure_job.draw(frame, out)
         sections = tables.write_tables(frame, config, out)  # while the figures are drawn
         figures = figure_job.paths()
     tables.write_report(config, out, sections, figures)
     print(summary.summary_text(frame, config, out, config.report.tables, figures))
-    print(f"{total} row(s) run in {elapsed:.1f} s; tables, {len(figures)} figure(s) and report.md in {out}")
+    print(
+        f"{total} row(s) run in {elapsed:.1f} s; tables, {len(figures)} figure(s) and report.md in {out}"
+    )
 
 
 def pending_part(trial: Trial, done: set[str]) -> Trial | None:

@@ -14,30 +14,84 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+from planecal.experiments.metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 from planecal.models.errors import InputError
 from planecal.models.files import write_atomically
 from planecal.solvers.base import Status
 
-from planecal.experiments.metrics import AXES, TABLE3_STAGES, TABLE3_STATS
-
 CONVERGED, SKIPPED, FAILED = Status.CONVERGED.value, "skipped", Status.FAILED.value
-SETTING_COLUMNS = ("variant", "robot", "planes", "gauges", "n_planes", "touches_per_plane",
-                   "test_touches_per_plane", "test_configurations", "length_error", "angle_error",
-                   "formulation", "free", "ridge", "design", "noise.encoder", "noise.probe_step",
-                   "noise.probe_repeatability", "noise.false_trigger_rate")
+SETTING_COLUMNS = (
+    "variant",
+    "robot",
+    "planes",
+    "gauges",
+    "n_planes",
+    "touches_per_plane",
+    "test_touches_per_plane",
+    "test_configurations",
+    "length_error",
+    "angle_error",
+    "formulation",
+    "free",
+    "ridge",
+    "design",
+    "noise.encoder",
+    "noise.probe_step",
+    "noise.probe_repeatability",
+    "noise.false_trigger_rate",
+)
 ID_COLUMNS = ("row_id", "setting_id", "seed", "solver", "backend", "options")
-RESULT_COLUMNS = ("status", "message", "iterations", "build_time", "setup_time", "solve_time", "cost",
-                  "n_touches", "n_unknowns", "n_free")
+RESULT_COLUMNS = (
+    "status",
+    "message",
+    "iterations",
+    "build_time",
+    "setup_time",
+    "solve_time",
+    "cost",
+    "n_touches",
+    "n_unknowns",
+    "n_free",
+)
 METRIC_COLUMNS = (
-    "param_error", "param_error_rel", "param_error_lengths", "param_error_angles", "position_rms",
-    "position_rms_raw", "position_rms_translation_removed", "scale_error", "length_ratio",
-    "cal_rms_before", "cal_rms_after", "heldout_rms_before", "heldout_rms_after",
-    "heldout_max_before", "heldout_max_after", "crb_trace", "predicted_trace",
-    *(f"{stage}_{stat}_d{a}" for stage in TABLE3_STAGES for stat in TABLE3_STATS for a in AXES))
+    "param_error",
+    "param_error_rel",
+    "param_error_lengths",
+    "param_error_angles",
+    "position_rms",
+    "position_rms_raw",
+    "position_rms_translation_removed",
+    "scale_error",
+    "length_ratio",
+    "cal_rms_before",
+    "cal_rms_after",
+    "heldout_rms_before",
+    "heldout_rms_after",
+    "heldout_max_before",
+    "heldout_max_after",
+    "crb_trace",
+    "predicted_trace",
+    *(f"{stage}_{stat}_d{a}" for stage in TABLE3_STAGES for stat in TABLE3_STATS for a in AXES),
+)
 DETAIL_COLUMNS = ("free_set", "unidentifiable", "induced", "induced_free", "identified")
 COLUMNS = (*SETTING_COLUMNS, *ID_COLUMNS, *RESULT_COLUMNS, *METRIC_COLUMNS, *DETAIL_COLUMNS)
-TEXT_COLUMNS = ("variant", "robot", "planes", "gauges", "formulation", "free", "design", "row_id", "setting_id", "solver",
-                "backend", "options", "status", "message", *DETAIL_COLUMNS)
+TEXT_COLUMNS = (
+    "variant",
+    "robot",
+    "planes",
+    "gauges",
+    "formulation",
+    "free",
+    "design",
+    "row_id",
+    "setting_id",
+    "solver",
+    "backend",
+    "options",
+    "status",
+    "message",
+    *DETAIL_COLUMNS,
+)
 NUMERIC_COLUMNS = tuple(c for c in COLUMNS if c not in TEXT_COLUMNS)
 
 
@@ -61,8 +115,12 @@ class RunsFile:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                raise InputError("another planecal run is writing into this directory: wait for it to finish, "
-                                 "or run into another --out", file=str(directory), field="--out") from None
+                raise InputError(
+                    "another planecal run is writing into this directory: wait for it to finish, "
+                    "or run into another --out",
+                    file=str(directory),
+                    field="--out",
+                ) from None
             if self.path.exists():
                 self._repair()
             yield
@@ -72,12 +130,15 @@ class RunsFile:
     def _repair(self) -> None:
         text = self.path.read_text()
         if text and not text.endswith("\n"):
-            text = text[:text.rfind("\n") + 1]
+            text = text[: text.rfind("\n") + 1]
             write_atomically(self.path, text)
         header = next(csv.reader(io.StringIO(text)), None)
         if header is not None and tuple(header) != COLUMNS:
-            raise InputError("has other columns than this version of planecal writes; run into a new "
-                             "--out directory", file=str(self.path))
+            raise InputError(
+                "has other columns than this version of planecal writes; run into a new "
+                "--out directory",
+                file=str(self.path),
+            )
 
     def rows(self) -> list[dict]:
         """The whole rows, the first of each row id: a row torn short or long is no row, a repeated
@@ -108,12 +169,17 @@ class RunsFile:
         try:
             view = memoryview(data)
             while view:
-                view = view[os.write(fd, view):]
+                view = view[os.write(fd, view) :]
             os.fsync(fd)
         except OSError as exc:
-            os.ftruncate(fd, start)  # no torn row: the rows before stay, and a re-run resumes after them
-            raise InputError(f"cannot append rows ({exc.strerror}); the whole rows written before are kept and "
-                             "a re-run resumes after them", file=str(self.path)) from None
+            os.ftruncate(
+                fd, start
+            )  # no torn row: the rows before stay, and a re-run resumes after them
+            raise InputError(
+                f"cannot append rows ({exc.strerror}); the whole rows written before are kept and "
+                "a re-run resumes after them",
+                file=str(self.path),
+            ) from None
         finally:
             os.close(fd)
 
@@ -139,7 +205,7 @@ class RowWriter:
         self.store, self.pending, self.error = store, queue.SimpleQueue(), None
         self.thread = threading.Thread(target=self._write, name="runs.csv writer", daemon=True)
 
-    def __enter__(self) -> "RowWriter":
+    def __enter__(self) -> RowWriter:
         self.thread.start()
         return self
 

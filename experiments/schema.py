@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from planecal.experiments.runs import SETTING_COLUMNS
 from planecal.models.data import MIN_TOUCHES_PER_PLANE, Gauge
 from planecal.models.design import DESIGNS
 from planecal.models.kinematics import Robot
@@ -16,8 +17,6 @@ from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import robot_to_dict
 from planecal.models.simulate import SimulatedPlane, SimulationSpec
 from planecal.solvers.base import REGISTRY, Solver, installed
-
-from planecal.experiments.runs import SETTING_COLUMNS
 
 FREE_CHOICES = ("identifiable", "all")
 TABLES = ("accuracy", "efficiency", "noise", "runtime", "parameters", "table3")
@@ -108,26 +107,45 @@ class Setting:
     def simulation_spec(self, seed: int) -> SimulationSpec:
         v = self.values
         return SimulationSpec(
-            robot=self.robot, planes=self.planes, gauges=self.gauges,
-            touches_per_plane=v["touches_per_plane"], test_touches_per_plane=v["test_touches_per_plane"],
-            test_configurations=v["test_configurations"], length_error=v["length_error"],
-            angle_error=v["angle_error"], encoder_noise=v["noise.encoder"], probe_step=v["noise.probe_step"],
+            robot=self.robot,
+            planes=self.planes,
+            gauges=self.gauges,
+            touches_per_plane=v["touches_per_plane"],
+            test_touches_per_plane=v["test_touches_per_plane"],
+            test_configurations=v["test_configurations"],
+            length_error=v["length_error"],
+            angle_error=v["angle_error"],
+            encoder_noise=v["noise.encoder"],
+            probe_step=v["noise.probe_step"],
             probe_repeatability=v["noise.probe_repeatability"],
-            false_trigger_rate=v["noise.false_trigger_rate"], perturbed=self.perturbed, design=v["design"],
-            seed=seed)
+            false_trigger_rate=v["noise.false_trigger_rate"],
+            perturbed=self.perturbed,
+            design=v["design"],
+            seed=seed,
+        )
 
     def columns(self) -> dict:
         """The setting columns of a runs.csv row."""
         v = {k: val for k, val in self.values.items() if k in SETTING_COLUMNS}
-        return {**v, "variant": self.variant, "robot": self.robot.name,
-                "planes": " ".join(p.label for p in self.planes), "n_planes": len(self.planes),
-                "gauges": " ".join(f"{g.first}-{g.second}:{g.distance:g}" for g in self.gauges)}
+        return {
+            **v,
+            "variant": self.variant,
+            "robot": self.robot.name,
+            "planes": " ".join(p.label for p in self.planes),
+            "n_planes": len(self.planes),
+            "gauges": " ".join(f"{g.first}-{g.second}:{g.distance:g}" for g in self.gauges),
+        }
 
     @property
     def setting_id(self) -> str:
-        content = {"variant": self.variant, "robot": robot_to_dict(self.robot),
-                   "planes": [p.__dict__ for p in self.planes], "gauges": [g.__dict__ for g in self.gauges],
-                   "perturbed": self.perturbed, "values": self.values}
+        content = {
+            "variant": self.variant,
+            "robot": robot_to_dict(self.robot),
+            "planes": [p.__dict__ for p in self.planes],
+            "gauges": [g.__dict__ for g in self.gauges],
+            "perturbed": self.perturbed,
+            "values": self.values,
+        }
         return digest(content)
 
 
@@ -138,14 +156,23 @@ class Trial:
     setting: Setting
     seed: int
     solvers: tuple[SolverSpec, ...]
-    device: str | None = None  # torch device for the back-ends with a ``device`` option; not in the row id
+    device: str | None = (
+        None  # torch device for the back-ends with a ``device`` option; not in the row id
+    )
 
     def row_id(self, solver: SolverSpec) -> str:
         """The row's identity: its setting, seed, label, back-end and every option the back-end
         runs with (its defaults included, so a row solved under other defaults is run again)."""
         options = {**REGISTRY[solver.backend].defaults, **solver.options}
-        return digest({"setting": self.setting.setting_id, "seed": self.seed, "label": solver.label,
-                       "backend": solver.backend, "options": options})
+        return digest(
+            {
+                "setting": self.setting.setting_id,
+                "seed": self.seed,
+                "label": solver.label,
+                "backend": solver.backend,
+                "options": options,
+            }
+        )
 
 
 @dataclass(frozen=True)
@@ -173,5 +200,7 @@ class Config:
 
 
 def digest(content) -> str:
-    text = json.dumps(content, sort_keys=True, default=lambda o: list(o) if isinstance(o, tuple) else repr(o))
+    text = json.dumps(
+        content, sort_keys=True, default=lambda o: list(o) if isinstance(o, tuple) else repr(o)
+    )
     return hashlib.sha1(text.encode()).hexdigest()[:16]

@@ -26,12 +26,23 @@ def layout(prepared) -> tuple | None:
         if normal is None:
             return None
         normals.append((label, tuple(np.asarray(normal, dtype=float).tolist())))
-    return (ds.touches.labels.tobytes(), ds.test_touches.labels.tobytes(), ds.touches.labels.dtype.str,
-            ds.test_touches.labels.dtype.str, tuple(normals), ds.test_q.shape, ds.align_q.shape,
-            tuple(full.robot.parameter_names), identifiable_basis(full)[0].shape, scale_observable(full))
+    return (
+        ds.touches.labels.tobytes(),
+        ds.test_touches.labels.tobytes(),
+        ds.touches.labels.dtype.str,
+        ds.test_touches.labels.dtype.str,
+        tuple(normals),
+        ds.test_q.shape,
+        ds.align_q.shape,
+        tuple(full.robot.parameter_names),
+        identifiable_basis(full)[0].shape,
+        scale_observable(full),
+    )
 
 
-def scores(batch: Sequence, results: Sequence, memos: Sequence[Tips], aligned: Sequence[np.ndarray]) -> list[dict]:
+def scores(
+    batch: Sequence, results: Sequence, memos: Sequence[Tips], aligned: Sequence[np.ndarray]
+) -> list[dict]:
     """The metrics of rows of one :func:`layout` (``batch``: their trials' prepared data sets,
     ``memos``: their :class:`.tips.Tips` holding every pass, ``aligned``: their aligned tips)."""
     ds0 = batch[0].dataset
@@ -41,17 +52,28 @@ def scores(batch: Sequence, results: Sequence, memos: Sequence[Tips], aligned: S
     def stack(robots, sets):
         return np.stack([memo(robot, q) for memo, robot, q in zip(memos, robots, sets)])
 
-    touches, test_touches = [p.dataset.touches.q for p in batch], [p.dataset.test_touches.q for p in batch]
+    touches, test_touches = (
+        [p.dataset.touches.q for p in batch],
+        [p.dataset.test_touches.q for p in batch],
+    )
     test_q, align_q = [p.dataset.test_q for p in batch], [p.dataset.align_q for p in batch]
-    est_touch, nom_touch, act_touch = stack(est, touches), stack(nominal, touches), stack(actual, touches)
+    est_touch, nom_touch, act_touch = (
+        stack(est, touches),
+        stack(nominal, touches),
+        stack(actual, touches),
+    )
     est_test, nom_test = stack(est, test_touches), stack(nominal, test_touches)
     est_q, act_q = stack(est, test_q), stack(actual, test_q)
     shift = np.mean(stack(actual, align_q) - stack(est, align_q), axis=1)
 
     labels = list(dict.fromkeys(ds0.touches.labels.tolist()))
     normal = {label: np.asarray(ds0.planes.planes[label].normal, dtype=float) for label in labels}
-    offset = {label: (np.ascontiguousarray(est_touch[:, ds0.touches.labels == label]) @ normal[label]).mean(axis=1)
-              for label in labels}
+    offset = {
+        label: (
+            np.ascontiguousarray(est_touch[:, ds0.touches.labels == label]) @ normal[label]
+        ).mean(axis=1)
+        for label in labels
+    }
 
     def deviations(tips, touches):
         out = np.empty(tips.shape[:2])
@@ -60,7 +82,10 @@ def scores(batch: Sequence, results: Sequence, memos: Sequence[Tips], aligned: S
         return out
 
     cal_before, cal_after = deviations(nom_touch, ds0.touches), deviations(est_touch, ds0.touches)
-    test_before, test_after = deviations(nom_test, ds0.test_touches), deviations(est_test, ds0.test_touches)
+    test_before, test_after = (
+        deviations(nom_test, ds0.test_touches),
+        deviations(est_test, ds0.test_touches),
+    )
     found = [{} for _ in batch]  # the columns in the order of trials._scores
     _parameter_errors(found, batch, est, actual, _scale_error(est_touch, act_touch))
     _put(found, "position_rms", _rms(np.stack(aligned) - act_q))
@@ -70,13 +95,24 @@ def scores(batch: Sequence, results: Sequence, memos: Sequence[Tips], aligned: S
     _put(found, "length_ratio", [p.problem.length_ratio(r.x) for p, r in zip(batch, results)])
     _put(found, "cal_rms_before", _rms(cal_before))
     _put(found, "cal_rms_after", _rms(cal_after))
-    for stage, deviation in (("before", test_before), ("after", test_after)):  # NaN without test touches
+    for stage, deviation in (
+        ("before", test_before),
+        ("after", test_after),
+    ):  # NaN without test touches
         held = len(ds0.test_touches) > 0
-        _put(found, f"heldout_rms_{stage}", _rms(deviation) if held else np.full(len(batch), np.nan))
-        _put(found, f"heldout_max_{stage}", np.abs(deviation).max(axis=1) if held else np.full(len(batch), np.nan))
+        _put(
+            found, f"heldout_rms_{stage}", _rms(deviation) if held else np.full(len(batch), np.nan)
+        )
+        _put(
+            found,
+            f"heldout_max_{stage}",
+            np.abs(deviation).max(axis=1) if held else np.full(len(batch), np.nan),
+        )
     _table3(found, ds0.test_touches, normal, memos[0], test_before, test_after)
     for row, p, r in zip(found, batch, results):
-        row["identified"] = json.dumps({k: float(v) for k, v in p.problem.parameter_errors(r.x).items()})
+        row["identified"] = json.dumps(
+            {k: float(v) for k, v in p.problem.parameter_errors(r.x).items()}
+        )
     return found
 
 
@@ -87,16 +123,20 @@ def _put(found: list[dict], key: str, values) -> None:
 
 def _rms(values: np.ndarray) -> np.ndarray:
     """:func:`.metrics.rms` of each row of ``values`` (rows, m) or (rows, m, 3)."""
-    return np.sqrt(np.mean(values ** 2 if values.ndim == 2 else np.sum(values ** 2, axis=-1), axis=-1))
+    return np.sqrt(np.mean(values**2 if values.ndim == 2 else np.sum(values**2, axis=-1), axis=-1))
 
 
 def _scale_error(est: np.ndarray, act: np.ndarray) -> np.ndarray:
     """:func:`.metrics.length_scale_error` of each row's tips (rows, m, 3)."""
     d_est, d_act = (np.linalg.norm(np.diff(tips, axis=1), axis=2) for tips in (est, act))
-    return (d_est[:, None, :] @ d_act[:, :, None])[:, 0, 0] / (d_act[:, None, :] @ d_act[:, :, None])[:, 0, 0] - 1.0
+    return (d_est[:, None, :] @ d_act[:, :, None])[:, 0, 0] / (
+        d_act[:, None, :] @ d_act[:, :, None]
+    )[:, 0, 0] - 1.0
 
 
-def _table3(found: list[dict], test_touches, normal: dict, memo: Tips, before: np.ndarray, after: np.ndarray) -> None:
+def _table3(
+    found: list[dict], test_touches, normal: dict, memo: Tips, before: np.ndarray, after: np.ndarray
+) -> None:
     """:func:`.metrics.table3_statistics` of each row (deviations (rows, m) of the test touches)."""
     nan = np.full(len(found), np.nan)
     axis = np.empty(len(test_touches), dtype=int)
@@ -132,12 +172,19 @@ def _parameter_errors(found: list[dict], batch, est, actual, scale_error: np.nda
     if not scale_observable(full[0]):
         scale = 1.0 + scale_error
         divided = p[:, lengths] / scale[:, None]
-        p[:, lengths] = np.where((scale > 0)[:, None], divided, p[:, lengths])  # (a collapsed estimate has scale 0)
+        p[:, lengths] = np.where(
+            (scale > 0)[:, None], divided, p[:, lengths]
+        )  # (a collapsed estimate has scale 0)
     error = (P @ ((p - truth) / param_scale)[:, :, None])[:, :, 0]
     induced = (P @ ((truth - np.stack([f.p0 for f in full])) / param_scale)[:, :, None])[:, :, 0]
     physical = error * param_scale
     for row, e, i, ph in zip(found, error, induced, physical):
         abs_err = float(np.linalg.norm(e))
-        row.update({"param_error": abs_err, "param_error_rel": abs_err / max(float(np.linalg.norm(i)), 1e-300),
-                    "param_error_lengths": float(np.linalg.norm(ph[lengths])),
-                    "param_error_angles": 1e3 * float(np.linalg.norm(ph[~lengths]))})
+        row.update(
+            {
+                "param_error": abs_err,
+                "param_error_rel": abs_err / max(float(np.linalg.norm(i)), 1e-300),
+                "param_error_lengths": float(np.linalg.norm(ph[lengths])),
+                "param_error_angles": 1e3 * float(np.linalg.norm(ph[~lengths])),
+            }
+        )

@@ -11,16 +11,22 @@ from pathlib import Path
 
 import pandas as pd
 
-from planecal.models.formatting import format_length, format_milliseconds, format_setting, format_significant
-
 from planecal.experiments.schema import Config
 from planecal.experiments.tables import accuracy_table, ordered, varying
+from planecal.models.formatting import (
+    format_length,
+    format_milliseconds,
+    format_setting,
+    format_significant,
+)
 
 WIDTH = 100
 GAP = "  "
 HEADER = ("back-end", "converged", "position", "solve", "efficiency")
-NOTE = ("position: median held-out tip position error; solve: median solve time; efficiency: Cramér–Rao "
-        "trace / mean squared parameter error (– without noise); medians over converged seeds.")
+NOTE = (
+    "position: median held-out tip position error; solve: median solve time; efficiency: Cramér–Rao "
+    "trace / mean squared parameter error (– without noise); medians over converged seeds."
+)
 
 
 def summary_lines(frame: pd.DataFrame, config: Config) -> list[str]:
@@ -35,10 +41,19 @@ def summary_lines(frame: pd.DataFrame, config: Config) -> list[str]:
     for variant, rows in frame.groupby("variant", sort=False):
         keys = varying(rows)
         table = accuracy_table(rows, config).frame
-        cells = [(", ".join(f"{k}={format_setting(r[k])}" for k in keys), (
-            r["solver"], r["converged"], format_length(r[f"position RMS ({unit})"], unit),
-            format_milliseconds(r["solve (s)"]), format_significant(r["efficiency"], 2)))
-            for _, r in table.iterrows()]
+        cells = [
+            (
+                ", ".join(f"{k}={format_setting(r[k])}" for k in keys),
+                (
+                    r["solver"],
+                    r["converged"],
+                    format_length(r[f"position RMS ({unit})"], unit),
+                    format_milliseconds(r["solve (s)"]),
+                    format_significant(r["efficiency"], 2),
+                ),
+            )
+            for _, r in table.iterrows()
+        ]
         shown = "" if variant == "default" else variant
         if keys:
             blocks.append((shown, [("  " * bool(shown) + label, c) for label, c in cells]))
@@ -50,14 +65,14 @@ def summary_lines(frame: pd.DataFrame, config: Config) -> list[str]:
     label_width = min(max(len("setting"), *(len(label) for label, _ in rows)), room)
 
     def line(label, cells):
-        label = label if len(label) <= label_width else label[:label_width - 1] + "…"
+        label = label if len(label) <= label_width else label[: label_width - 1] + "…"
         first = [label.ljust(label_width), cells[0].ljust(widths[0])]
         return GAP.join(first + [c.rjust(w) for c, w in zip(cells[1:], widths[1:])]).rstrip()
 
     lines = [line("setting", HEADER)]
     for heading, block in blocks:
         if heading:
-            lines.append(heading if len(heading) <= WIDTH else heading[:WIDTH - 1] + "…")
+            lines.append(heading if len(heading) <= WIDTH else heading[: WIDTH - 1] + "…")
         for previous, (label, cells) in zip([None, *(label for label, _ in block)], block):
             lines.append(line(label if label != previous else "", cells))
     return lines
@@ -67,7 +82,10 @@ def summary_text(frame: pd.DataFrame, config: Config, out, table_names, figures)
     """The summary table, what its columns mean, and where the wide tables and figures are."""
     out = Path(out)
     where = [f"Wide tables in {(out / 'report.md').as_posix()} and:"]
-    where += [f"  {name}: {(out / 'tables' / name).as_posix()}.md (also .csv, .tex)" for name in table_names]
+    where += [
+        f"  {name}: {(out / 'tables' / name).as_posix()}.md (also .csv, .tex)"
+        for name in table_names
+    ]
     if figures:
         where.append(f"  {len(figures)} figure(s) in {(out / 'figures').as_posix()}/")
     return "\n".join([*summary_lines(frame, config), "", *textwrap.wrap(NOTE, WIDTH), *where])

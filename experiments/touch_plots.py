@@ -19,13 +19,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from planecal.models.formatting import format_length, format_significant, length_scale  # noqa: E402
-from planecal.models.simulate import simulate  # noqa: E402
-
 from planecal.experiments import metrics  # noqa: E402
 from planecal.experiments.runs import CONVERGED  # noqa: E402
 from planecal.experiments.schema import Setting  # noqa: E402
 from planecal.experiments.tables import figure_solver_reason  # noqa: E402
+from planecal.models.formatting import format_length, format_significant, length_scale  # noqa: E402
+from planecal.models.simulate import simulate  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -50,20 +49,39 @@ def _consecutive_pairs(ds):
 
 
 def _test_differences(ds, robot, reference):
-    return np.diff(metrics.axis_deviations(robot, ds.test_touches, reference))[_consecutive_pairs(ds)]
+    return np.diff(metrics.axis_deviations(robot, ds.test_touches, reference))[
+        _consecutive_pairs(ds)
+    ]
 
 
 PER_TOUCH = {
-    "fig3": PerTouch("Deviation of each calibration touch from its plane (Fig. 3)", _calibration_deviations,
-                     lambda ds: ds.touches.labels, "d", "deviation from the plane", "calibration touch"),
-    "fig4": PerTouch("Differences between consecutive test touches on a plane (Fig. 4)", _test_differences,
-                     lambda ds: ds.test_touches.labels[1:][_consecutive_pairs(ds)], "Δ",
-                     "consecutive-touch difference", "test touch pair"),
+    "fig3": PerTouch(
+        "Deviation of each calibration touch from its plane (Fig. 3)",
+        _calibration_deviations,
+        lambda ds: ds.touches.labels,
+        "d",
+        "deviation from the plane",
+        "calibration touch",
+    ),
+    "fig4": PerTouch(
+        "Differences between consecutive test touches on a plane (Fig. 4)",
+        _test_differences,
+        lambda ds: ds.test_touches.labels[1:][_consecutive_pairs(ds)],
+        "Δ",
+        "consecutive-touch difference",
+        "test touch pair",
+    ),
 }
 # Back-ends agree to plotting precision where their after-calibration curves differ by less than
 # this fraction of the curve's range (a fraction of a pixel at the saved size).
 PLOT_PRECISION = 2e-3
-MARGINS = {"left": 0.09, "right": 0.975, "bottom": 0.2, "top": 0.9, "hspace": 0.1}  # of the 8 x 6.6 in figure
+MARGINS = {
+    "left": 0.09,
+    "right": 0.975,
+    "bottom": 0.2,
+    "top": 0.9,
+    "hspace": 0.1,
+}  # of the 8 x 6.6 in figure
 
 
 def _calibrated(ds, row):
@@ -72,7 +90,9 @@ def _calibrated(ds, row):
     return ds.nominal.with_parameters(ds.nominal.parameters + errors)
 
 
-def per_touch_figure(kind: PerTouch, setting: Setting, rows: pd.DataFrame, path, datasets=None) -> bool:
+def per_touch_figure(
+    kind: PerTouch, setting: Setting, rows: pd.DataFrame, path, datasets=None
+) -> bool:
     """Fig. 3 or 4 of the first of ``rows`` (the figure solver); the caption names the others that
     agree with it to plotting precision.  ``datasets``: data sets simulated ahead, by (setting id,
     seed); the trial's is simulated again where it is not among them."""
@@ -89,9 +109,19 @@ def per_touch_figure(kind: PerTouch, setting: Setting, rows: pd.DataFrame, path,
     shown_reference = references[shown["solver"]]
     before = kind.curve(ds, ds.nominal, shown_reference)
     caption = _agreement(shown, after, rows, ds.nominal.length_unit)
-    _before_after(path, _title(setting, kind.title), caption, np.arange(1, len(labels) + 1), before,
-                  after[shown["solver"]], labels, _axis_names(shown_reference, labels, kind.prefix), kind.ylabel,
-                  kind.xlabel, ds.nominal.length_unit)
+    _before_after(
+        path,
+        _title(setting, kind.title),
+        caption,
+        np.arange(1, len(labels) + 1),
+        before,
+        after[shown["solver"]],
+        labels,
+        _axis_names(shown_reference, labels, kind.prefix),
+        kind.ylabel,
+        kind.xlabel,
+        ds.nominal.length_unit,
+    )
     return True
 
 
@@ -99,16 +129,26 @@ def _agreement(shown, after: dict, rows: pd.DataFrame, unit: str) -> str:
     """Which back-end is drawn and why, and which others coincide with it or differ."""
     name = shown["solver"]
     status = "" if shown["status"] == CONVERGED else f" (status: {shown['status']})"
-    text = f"Drawn: back-end {name} ({figure_solver_reason(name)}){status}, seed {int(shown['seed'])}."
+    text = (
+        f"Drawn: back-end {name} ({figure_solver_reason(name)}){status}, seed {int(shown['seed'])}."
+    )
     curve = after[name]
     tolerance = PLOT_PRECISION * max(float(np.ptp(curve)), np.finfo(float).tiny)
     converged = set(rows.loc[rows["status"] == CONVERGED, "solver"])
-    gaps = {s: float(np.max(np.abs(c - curve))) for s, c in after.items() if s != name and s in converged}
+    gaps = {
+        s: float(np.max(np.abs(c - curve)))
+        for s, c in after.items()
+        if s != name and s in converged
+    }
     same = [s for s, gap in gaps.items() if gap <= tolerance]
-    apart = [f"{s} (by up to {format_length(gap, unit)})" for s, gap in gaps.items() if gap > tolerance]
+    apart = [
+        f"{s} (by up to {format_length(gap, unit)})" for s, gap in gaps.items() if gap > tolerance
+    ]
     if same:
-        text += (f" {', '.join(same)} draw the same after-calibration curve to plotting precision (within "
-                 f"{format_significant(100 * PLOT_PRECISION, 1)} % of its range).")
+        text += (
+            f" {', '.join(same)} draw the same after-calibration curve to plotting precision (within "
+            f"{format_significant(100 * PLOT_PRECISION, 1)} % of its range)."
+        )
     if apart:
         text += f" Not drawn, as they differ: {', '.join(apart)}."
     return text
@@ -128,8 +168,16 @@ def _block_axes(ax, labels, axis_names, named=True):
     for e in edges:
         ax.axvline(e + 0.5, color="0.6", lw=0.8)
     for lo, hi in zip(bounds[:-1], bounds[1:]) if named else ():
-        ax.text((lo + hi) / 2 + 0.5, 1.0, f"{labels[lo]} plane ({axis_names[lo]})", transform=ax.get_xaxis_transform(),
-                ha="center", va="bottom", fontsize=8, color="0.3")
+        ax.text(
+            (lo + hi) / 2 + 0.5,
+            1.0,
+            f"{labels[lo]} plane ({axis_names[lo]})",
+            transform=ax.get_xaxis_transform(),
+            ha="center",
+            va="bottom",
+            fontsize=8,
+            color="0.3",
+        )
 
 
 def _axis_names(reference, labels, prefix: str) -> np.ndarray:
@@ -148,7 +196,14 @@ def _unit_for(values, unit: str) -> tuple[str, float]:
 def _before_after(path, title, caption, x, before, after, labels, axis_names, ylabel, xlabel, unit):
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6.6), sharex=True, height_ratios=(3, 2))
     top_unit, factor = _unit_for(np.concatenate([before, after]), unit)
-    top.plot(x, before * factor, "--", color="tab:red", lw=1.1, label="before calibration (nominal model)")
+    top.plot(
+        x,
+        before * factor,
+        "--",
+        color="tab:red",
+        lw=1.1,
+        label="before calibration (nominal model)",
+    )
     top.plot(x, after * factor, "-", color="tab:blue", lw=1.3, label="after calibration")
     top.set_ylabel(f"{ylabel} ({top_unit})")
     _block_axes(top, labels, axis_names)
@@ -161,9 +216,16 @@ def _before_after(path, title, caption, x, before, after, labels, axis_names, yl
     for ax in (top, bottom):
         ax.set_xlim(0.5, len(x) + 0.5)
         ax.ticklabel_format(axis="y", useOffset=False, style="plain")
-    fig.legend(*top.get_legend_handles_labels(), loc="lower center", ncol=2, frameon=False,
-               bbox_to_anchor=(0.5, 0.075))
-    fig.text(0.02, 0.01, "\n".join(textwrap.wrap(caption, 130)), fontsize=7.5, color="0.25", va="bottom")
+    fig.legend(
+        *top.get_legend_handles_labels(),
+        loc="lower center",
+        ncol=2,
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.075),
+    )
+    fig.text(
+        0.02, 0.01, "\n".join(textwrap.wrap(caption, 130)), fontsize=7.5, color="0.25", va="bottom"
+    )
     # fixed margins where tight_layout's measuring draw cost a third of the figure's time: the
     # tick labels are plain numbers of a few digits (_unit_for), the title at most two lines
     fig.subplots_adjust(**MARGINS)

@@ -11,19 +11,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planecal.experiments import metrics, stacked
+from planecal.experiments.alignment import aligned_tips_many
+from planecal.experiments.runs import FAILED, SKIPPED
+from planecal.experiments.schema import SolverSpec, Trial
 from planecal.models.data import TouchSet
 from planecal.models.errors import one_line
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.problem import Problem
 from planecal.models.simulate import SimulatedDataset, simulate, simulate_many
-from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
-
-from planecal.experiments import metrics
-from planecal.experiments import stacked
-from planecal.experiments.alignment import aligned_tips_many
-from planecal.experiments.runs import FAILED, SKIPPED
-from planecal.experiments.schema import SolverSpec, Trial
 from planecal.models.tips import Tips, prefetch_many, readings_of_all
+from planecal.solvers.base import REGISTRY, Result, UnsupportedProblemError
 
 Task = tuple[Trial, ...]  # one trial, or trials of one setting run as a batch
 
@@ -78,25 +76,40 @@ def batch_parts(trials: Sequence[Trial]) -> Iterator[list[dict]]:
     prepared = prepare_all(trials)
     failed = [i for i, p in enumerate(prepared) if isinstance(p, str)]
     if failed:
-        yield [{**_row_base(trials[i], spec), "status": FAILED, "message": prepared[i]}
-               for i in failed for spec in trials[i].solvers]
+        yield [
+            {**_row_base(trials[i], spec), "status": FAILED, "message": prepared[i]}
+            for i in failed
+            for spec in trials[i].solvers
+        ]
     specs = {s.label: s for t in trials for s in t.solvers}
     for label, spec in specs.items():
-        members = [i for i, t in enumerate(trials)
-                   if isinstance(prepared[i], Prepared) and any(s.label == label for s in t.solvers)]
+        members = [
+            i
+            for i, t in enumerate(trials)
+            if isinstance(prepared[i], Prepared) and any(s.label == label for s in t.solvers)
+        ]
         batch, device = [prepared[i] for i in members], trials[0].device
         if can_batch(spec) and len(batch) > 1:
             found = solve_and_score_batch(batch, spec, device)
         else:
             found = result_parts(batch, [solve(p, spec, device) for p in batch])
-        yield [{**_row_base(trials[i], spec), **prepared[i].shared, **part} for i, part in zip(members, found)]
+        yield [
+            {**_row_base(trials[i], spec), **prepared[i].shared, **part}
+            for i, part in zip(members, found)
+        ]
 
 
 def _row_base(trial: Trial, spec: SolverSpec) -> dict:
     """The setting and identity columns of ``trial``'s row of back-end ``spec``."""
-    return {**trial.setting.columns(), "setting_id": trial.setting.setting_id, "seed": trial.seed,
-            "row_id": trial.row_id(spec), "solver": spec.label, "backend": spec.backend,
-            "options": json.dumps(spec.options, sort_keys=True)}
+    return {
+        **trial.setting.columns(),
+        "setting_id": trial.setting.setting_id,
+        "seed": trial.seed,
+        "row_id": trial.row_id(spec),
+        "solver": spec.label,
+        "backend": spec.backend,
+        "options": json.dumps(spec.options, sort_keys=True),
+    }
 
 
 def prepare(trial: Trial) -> Prepared:
@@ -118,8 +131,9 @@ def prepare_all(trials: Sequence[Trial]) -> list[Prepared | str]:
     return prepare_simulated(trials, [found[i] for i in range(len(trials))])
 
 
-def prepare_simulated(trials: Sequence[Trial],
-                      simulated: Sequence[SimulatedDataset | Exception]) -> list[Prepared | str]:
+def prepare_simulated(
+    trials: Sequence[Trial], simulated: Sequence[SimulatedDataset | Exception]
+) -> list[Prepared | str]:
     """The trials' problems built on their data sets (:func:`_prepared`), the passes they share
     made for all of them at once: the actual robots' on the touches for the bound, the prediction
     and the noise variance (:meth:`.metrics.Truth.many`), the nominal robots' tips on the touches
@@ -129,11 +143,18 @@ def prepare_simulated(trials: Sequence[Trial],
     memos = {i: Tips() for i in done}
     try:
         TouchSet.carry_readings([simulated[i].touches for i in done])
-        truths = dict(zip(done, metrics.Truth.many([(simulated[i].actual, simulated[i].touches) for i in done])))
+        truths = dict(
+            zip(
+                done,
+                metrics.Truth.many([(simulated[i].actual, simulated[i].touches) for i in done]),
+            )
+        )
         for i in done:
             memos[i].carry(simulated[i].touches.readings)
         prefetch_many([(memos[i], simulated[i].nominal, [simulated[i].touches.q]) for i in done])
-    except Exception:  # a data set the shared passes cannot take: each trial makes its own, and fails alone
+    except (
+        Exception
+    ):  # a data set the shared passes cannot take: each trial makes its own, and fails alone
         truths, memos = {}, {}
     prepared = []
     for i, trial in enumerate(trials):
@@ -141,40 +162,65 @@ def prepare_simulated(trials: Sequence[Trial],
             if isinstance(simulated[i], Exception):
                 raise simulated[i]
             prepared.append(_prepared(trial, simulated[i], truths.get(i), memos.get(i)))
-        except Exception as exc:  # a setting the simulator or the problem builder rejects fails its rows
+        except (
+            Exception
+        ) as exc:  # a setting the simulator or the problem builder rejects fails its rows
             prepared.append(f"setting failed: {describe(exc)}")
     return prepared
 
 
-def _prepared(trial: Trial, ds: SimulatedDataset, truth: metrics.Truth | None = None,
-              tips: Tips | None = None) -> Prepared:
+def _prepared(
+    trial: Trial, ds: SimulatedDataset, truth: metrics.Truth | None = None, tips: Tips | None = None
+) -> Prepared:
     """The trial's problems and shared columns (``truth``: the pass at the truth on its touches,
     ``tips``: a memo holding the nominal robot's tips on them, where :func:`prepare_simulated`
     made them with its other trials')."""
     setting = trial.setting
     noise = ds.spec.noise_model()
     start = time.perf_counter()
-    problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, setting["formulation"],
-                                                 free=setting["free"], ridge=setting["ridge"] or None, noise=noise,
-                                                 tips=tips and tips(ds.nominal, ds.touches.q))
+    problem, full, report = identifiable_problem(
+        ds.nominal,
+        ds.planes,
+        ds.touches,
+        setting["formulation"],
+        free=setting["free"],
+        ridge=setting["ridge"] or None,
+        noise=noise,
+        tips=tips and tips(ds.nominal, ds.touches.q),
+    )
     build_time = time.perf_counter() - start
     induced = ds.actual.parameters - ds.nominal.parameters
     names = ds.nominal.parameter_names
     true_normals = {k: n for k, (n, _) in ds.true_planes.items()}
-    truth = truth or metrics.Truth(ds.actual, ds.touches)  # one pass at the truth for the bound and the prediction
-    variance = metrics.touch_noise_variance(ds.actual, ds.touches, metrics.true_normals_of(ds.touches, true_normals),
-                                            noise, truth.Jq)  # of the touches both problems hold
-    crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance, truth)
-    predicted = (metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance, truth)
-                 if problem.formulation in metrics.AFFINE_IN_TIPS else float("nan"))
+    truth = truth or metrics.Truth(
+        ds.actual, ds.touches
+    )  # one pass at the truth for the bound and the prediction
+    variance = metrics.touch_noise_variance(
+        ds.actual, ds.touches, metrics.true_normals_of(ds.touches, true_normals), noise, truth.Jq
+    )  # of the touches both problems hold
+    crb = metrics.cramer_rao_trace(
+        full, ds.actual, ds.touches, ds.planes, true_normals, noise, variance, truth
+    )
+    predicted = (
+        metrics.predicted_trace(problem, full, ds.actual, true_normals, noise, variance, truth)
+        if problem.formulation in metrics.AFFINE_IN_TIPS
+        else float("nan")
+    )
     shared = {
-        "build_time": build_time, "n_touches": len(ds.touches), "n_unknowns": problem.n_unknowns,
-        "n_free": problem.n_params, "free_set": " ".join(problem.free_names),
-        "unidentifiable": "; ".join(report.unidentifiable), "crb_trace": crb,
+        "build_time": build_time,
+        "n_touches": len(ds.touches),
+        "n_unknowns": problem.n_unknowns,
+        "n_free": problem.n_params,
+        "free_set": " ".join(problem.free_names),
+        "unidentifiable": "; ".join(report.unidentifiable),
+        "crb_trace": crb,
         "predicted_trace": predicted,
         "induced": json.dumps(dict(zip(names, induced.tolist()))),
-        "induced_free": json.dumps(dict(zip(names, metrics.induced_in_free_set(
-            full, induced, problem.free_names).tolist()))),
+        "induced_free": json.dumps(
+            dict(
+                zip(names, metrics.induced_in_free_set(full, induced, problem.free_names).tolist())
+            )
+        ),
     }
     return Prepared(ds, problem, full, shared, tips or Tips())
 
@@ -198,10 +244,13 @@ def solve_and_score(prepared: Prepared, spec: SolverSpec, device: str | None = N
     return result_parts([prepared], [solve(prepared, spec, device)])[0]
 
 
-def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: str | None = None) -> list[dict]:
+def solve_and_score_batch(
+    batch: Sequence[Prepared], spec: SolverSpec, device: str | None = None
+) -> list[dict]:
     """:func:`solve_and_score` of each member, solved by the back-end's ``solve_batch``, one call
     per problem shape.  Where that cannot start or raises, its members are solved one by one, so
     each failure is the row it would be unbatched."""
+
     def one_by_one(members):
         return [solve_and_score(batch[k], spec, device) for k in members]
 
@@ -217,12 +266,15 @@ def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: s
         if solver.unsupported_reason(p.problem):
             parts[k] = solve_and_score(p, spec, device)
         else:
-            shapes.setdefault((p.problem.formulation, tuple(p.problem.unknown_names), p.problem.n_residuals),
-                              []).append(k)
+            shapes.setdefault(
+                (p.problem.formulation, tuple(p.problem.unknown_names), p.problem.n_residuals), []
+            ).append(k)
     for members in shapes.values():
         try:
             results = solver.solve_batch([batch[k].problem for k in members])
-        except Exception as exc:  # the batch path's failure must not hide: each row says it was solved alone
+        except (
+            Exception
+        ) as exc:  # the batch path's failure must not hide: each row says it was solved alone
             note = f"batch solve failed ({type(exc).__name__}: {one_line(exc)}), solved alone: "
             found = [{**part, "message": note + part["message"]} for part in one_by_one(members)]
         else:
@@ -235,15 +287,30 @@ def solve_and_score_batch(batch: Sequence[Prepared], spec: SolverSpec, device: s
 def result_parts(batch: Sequence[Prepared], results: Sequence[Result | dict]) -> list[dict]:
     """The result columns of each member's row (a skip's or failure's part as it is), the finite
     results scored together (:func:`score_many`)."""
-    rows = [result if isinstance(result, dict) else
-            {"status": result.status.value, "message": one_line(result.message), "iterations": result.iterations,
-             "setup_time": result.setup_time, "solve_time": result.solve_time, "cost": result.cost}
-            for result in results]
-    finite = [k for k, result in enumerate(results) if not isinstance(result, dict) and np.all(np.isfinite(result.x))]
+    rows = [
+        result
+        if isinstance(result, dict)
+        else {
+            "status": result.status.value,
+            "message": one_line(result.message),
+            "iterations": result.iterations,
+            "setup_time": result.setup_time,
+            "solve_time": result.solve_time,
+            "cost": result.cost,
+        }
+        for result in results
+    ]
+    finite = [
+        k
+        for k, result in enumerate(results)
+        if not isinstance(result, dict) and np.all(np.isfinite(result.x))
+    ]
     with np.errstate(all="ignore"):  # a collapsed or diverged result scores as garbage, quietly
         try:
             scores = score_many([batch[k] for k in finite], [results[k] for k in finite])
-        except Exception:  # some result too broken to score: each alone, so the others keep their scores
+        except (
+            Exception
+        ):  # some result too broken to score: each alone, so the others keep their scores
             scores = [_score_alone(batch[k], results[k]) for k in finite]
     for k, found in zip(finite, scores):
         if isinstance(found, Exception):  # nor may it crash the run
@@ -272,15 +339,37 @@ def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dic
     over the rows of one layout stacked (:mod:`.stacked`, the same numbers as :func:`_scores`)."""
     for p in batch:
         p.tips.carry(p.dataset.touches.readings)  # computed when its problems were built
-    readings_of_all([(p.tips, [p.dataset.test_q, p.dataset.align_q, p.dataset.test_touches.q]) for p in batch])
-    prefetch_many([entry for p in batch for entry in (
-        (p.tips, p.dataset.actual, [p.dataset.test_q, p.dataset.align_q, p.dataset.touches.q]),
-        (p.tips, p.dataset.nominal, [p.dataset.touches.q, p.dataset.test_touches.q]))])
+    readings_of_all(
+        [(p.tips, [p.dataset.test_q, p.dataset.align_q, p.dataset.test_touches.q]) for p in batch]
+    )
+    prefetch_many(
+        [
+            entry
+            for p in batch
+            for entry in (
+                (
+                    p.tips,
+                    p.dataset.actual,
+                    [p.dataset.test_q, p.dataset.align_q, p.dataset.touches.q],
+                ),
+                (p.tips, p.dataset.nominal, [p.dataset.touches.q, p.dataset.test_touches.q]),
+            )
+        ]
+    )
     memos = [Tips(p.tips) for p in batch]
-    prefetch_many([(memo, r.robot, [p.dataset.touches.q, p.dataset.test_touches.q, p.dataset.test_q])
-                   for memo, p, r in zip(memos, batch, results)])
-    aligned = aligned_tips_many([(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q,
-                                 p.dataset.test_q) for p, r in zip(batch, results)], memos)
+    prefetch_many(
+        [
+            (memo, r.robot, [p.dataset.touches.q, p.dataset.test_touches.q, p.dataset.test_q])
+            for memo, p, r in zip(memos, batch, results)
+        ]
+    )
+    aligned = aligned_tips_many(
+        [
+            (p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q, p.dataset.test_q)
+            for p, r in zip(batch, results)
+        ],
+        memos,
+    )
     found: list[dict | None] = [None] * len(batch)
     layouts: dict[tuple, list[int]] = {}
     for k, p in enumerate(batch):
@@ -290,7 +379,9 @@ def score_many(batch: Sequence[Prepared], results: Sequence[Result]) -> list[dic
         else:
             layouts.setdefault(key, []).append(k)
     for members in layouts.values():
-        parts = stacked.scores(*([seq[k] for k in members] for seq in (batch, results, memos, aligned)))
+        parts = stacked.scores(
+            *([seq[k] for k in members] for seq in (batch, results, memos, aligned))
+        )
         for k, part in zip(members, parts):
             found[k] = part
     return found
@@ -305,18 +396,27 @@ def _scores(prepared: Prepared, result: Result, tips: Tips, aligned: np.ndarray)
     heldout_after = metrics.heldout_deviation(est, ds.test_touches, reference, tips)
     return {
         **metrics.identifiable_parameter_error(full, est, ds.actual, tips),
-        "position_rms": metrics.identifiable_position_rms(full, est, ds.actual, ds.test_q, tips=tips, aligned=aligned),
+        "position_rms": metrics.identifiable_position_rms(
+            full, est, ds.actual, ds.test_q, tips=tips, aligned=aligned
+        ),
         "position_rms_raw": metrics.rms(metrics.position_errors(est, ds.actual, ds.test_q, tips)),
-        "position_rms_translation_removed": metrics.translation_removed_rms(est, ds.actual, ds.test_q, ds.align_q,
-                                                                            tips),
+        "position_rms_translation_removed": metrics.translation_removed_rms(
+            est, ds.actual, ds.test_q, ds.align_q, tips
+        ),
         "scale_error": metrics.length_scale_error(est, ds.actual, ds.test_q, tips),
         "length_ratio": problem.length_ratio(result.x),
-        "cal_rms_before": metrics.rms(metrics.plane_deviations(ds.nominal, ds.touches, reference, tips)),
+        "cal_rms_before": metrics.rms(
+            metrics.plane_deviations(ds.nominal, ds.touches, reference, tips)
+        ),
         "cal_rms_after": metrics.rms(metrics.plane_deviations(est, ds.touches, reference, tips)),
-        "heldout_rms_before": heldout_before[0], "heldout_max_before": heldout_before[1],
-        "heldout_rms_after": heldout_after[0], "heldout_max_after": heldout_after[1],
+        "heldout_rms_before": heldout_before[0],
+        "heldout_max_before": heldout_before[1],
+        "heldout_rms_after": heldout_after[0],
+        "heldout_max_after": heldout_after[1],
         **metrics.table3_statistics(ds.nominal, est, ds.test_touches, reference, tips),
-        "identified": json.dumps({k: float(v) for k, v in problem.parameter_errors(result.x).items()}),
+        "identified": json.dumps(
+            {k: float(v) for k, v in problem.parameter_errors(result.x).items()}
+        ),
     }
 
 

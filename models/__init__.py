@@ -7,6 +7,24 @@ from .kinematics import Robot, forward_kinematics, make_robot, tip_jacobian
 from .problem import FORMULATIONS, Problem, build_problem
 from .robots import builtin_robots, load_robot, save_robot
 
-__all__ = ["FORMULATIONS", "Gauge", "InputError", "PlaneSet", "PlaneSpec", "PlanecalError", "Problem",
-           "Robot", "TouchSet", "build_problem", "builtin_robots", "forward_kinematics", "load_joints",
-           "load_planes", "load_robot", "load_touches", "make_robot", "save_robot", "tip_jacobian"]
+__all__ = [
+    "FORMULATIONS",
+    "Gauge",
+    "InputError",
+    "PlaneSet",
+    "PlaneSpec",
+    "PlanecalError",
+    "Problem",
+    "Robot",
+    "TouchSet",
+    "build_problem",
+    "builtin_robots",
+    "forward_kinematics",
+    "load_joints",
+    "load_planes",
+    "load_robot",
+    "load_touches",
+    "make_robot",
+    "save_robot",
+    "tip_jacobian",
+]

@@ -37,7 +37,10 @@ from .trig import cos_sin
 
 FAST_CHUNK = 4096  # configurations per pass: a pass's temporaries stay in cache
 PLANES = ((1, 2), (2, 0), (0, 1))  # the components a rotation about x, y or z mixes
-LINK_STEPS = {"dh": ("theta", "d", "a", "alpha", "beta"), "mdh": ("alpha", "a", "beta", "theta", "d")}
+LINK_STEPS = {
+    "dh": ("theta", "d", "a", "alpha", "beta"),
+    "mdh": ("alpha", "a", "beta", "theta", "d"),
+}
 STEP_AXIS = {"theta": 2, "d": 2, "a": 0, "alpha": 0, "beta": 1}
 ROTATIONS = ("theta", "alpha", "beta")
 
@@ -53,12 +56,12 @@ class Readings:
     sin: np.ndarray | None = None
 
     @classmethod
-    def with_trig(cls, q: np.ndarray) -> "Readings":
+    def with_trig(cls, q: np.ndarray) -> Readings:
         """``q`` with its cos and sin, for readings that several passes use."""
         return cls(q, *cos_sin(q.T))
 
     @classmethod
-    def many(cls, qs: Sequence[np.ndarray]) -> list["Readings"]:
+    def many(cls, qs: Sequence[np.ndarray]) -> list[Readings]:
         """:meth:`with_trig` of each of ``qs`` (in order), the cos and sin of those of one width
         in one call (elementwise: the same numbers as a call each, which for a few hundred
         readings costs more than the arithmetic)."""
@@ -67,26 +70,36 @@ class Readings:
         for k, q in enumerate(qs):
             widths.setdefault(q.shape[1], []).append(k)
         for members in widths.values():
-            cos, sin = cos_sin((qs[members[0]] if len(members) == 1 else np.concatenate([qs[k] for k in members])).T)
+            cos, sin = cos_sin(
+                (
+                    qs[members[0]]
+                    if len(members) == 1
+                    else np.concatenate([qs[k] for k in members])
+                ).T
+            )
             bounds = np.cumsum([0] + [len(qs[k]) for k in members])
             for k, lo, hi in zip(members, bounds, bounds[1:]):
                 found[k] = cls(qs[k], cos[:, lo:hi], sin[:, lo:hi])
         return found
 
     @classmethod
-    def joined(cls, parts: Sequence["Readings"]) -> "Readings":
+    def joined(cls, parts: Sequence[Readings]) -> Readings:
         """Readings one after another (each part's trig carried where every part carries it)."""
         if len(parts) == 1:
             return parts[0]
         q = np.concatenate([r.q for r in parts])
         if any(r.cos is None for r in parts):
             return cls(q)
-        return cls(q, np.concatenate([r.cos for r in parts], axis=1), np.concatenate([r.sin for r in parts], axis=1))
+        return cls(
+            q,
+            np.concatenate([r.cos for r in parts], axis=1),
+            np.concatenate([r.sin for r in parts], axis=1),
+        )
 
     def __len__(self) -> int:
         return len(self.q)
 
-    def __getitem__(self, index) -> "Readings":
+    def __getitem__(self, index) -> Readings:
         if self.cos is None:
             return Readings(self.q[index])
         return Readings(self.q[index], self.cos[:, index], self.sin[:, index])
@@ -132,8 +145,13 @@ _STEPS: dict[tuple, Steps] = {}
 def steps_of(robot) -> Steps:
     """The :class:`Steps` of ``robot``'s structure (built once per structure)."""
     types = None if robot.joint_types is None else tuple(robot.joint_types)
-    key = (robot.convention, types, tuple(np.isnan(robot.beta)), None if robot.tool is None else len(robot.tool),
-           robot.base is None)
+    key = (
+        robot.convention,
+        types,
+        tuple(np.isnan(robot.beta)),
+        None if robot.tool is None else len(robot.tool),
+        robot.base is None,
+    )
     found = _STEPS.get(key)
     if found is None:
         found = _STEPS[key] = _build_steps(robot)
@@ -175,8 +193,10 @@ def _build_steps(robot) -> Steps:
             add(False, axis, t + axis)
         tool_rotation = tuple(range(t + 3, t + len(robot.tool)))  # moves no tip: zero columns
     last_joint = joint_steps[-1] if joint_steps else -1
-    needed = [(rotates and joint is None) or (not rotates and s <= last_joint)
-              for s, (rotates, _, _, joint) in enumerate(steps)]
+    needed = [
+        (rotates and joint is None) or (not rotates and s <= last_joint)
+        for s, (rotates, _, _, joint) in enumerate(steps)
+    ]
     spread = {True: [], False: []}  # per kind, the slots spread per configuration
     spread_slot = []
     for (rotates, *_), k, need in zip(steps, slot, needed):
@@ -187,9 +207,21 @@ def _build_steps(robot) -> Steps:
     def index(values):
         return np.array(values, dtype=np.intp)
 
-    return Steps(tuple(steps), tuple(slot), index(spread[True]), index(spread[False]), tuple(spread_slot),
-                 index(rotation_index), index(length_index), index([rows[i]["theta"] for i in revolute]), revolute,
-                 tuple(joint_steps), tool_rotation, joint_steps[0] if joint_steps else len(steps), last_joint)
+    return Steps(
+        tuple(steps),
+        tuple(slot),
+        index(spread[True]),
+        index(spread[False]),
+        tuple(spread_slot),
+        index(rotation_index),
+        index(length_index),
+        index([rows[i]["theta"] for i in revolute]),
+        revolute,
+        tuple(joint_steps),
+        tool_rotation,
+        joint_steps[0] if joint_steps else len(steps),
+        last_joint,
+    )
 
 
 class Chain:
@@ -203,15 +235,25 @@ class Chain:
         cos, sin, lengths = np.cos(angles), np.sin(angles), p[s.length_index]
         self.owner = None
         theta = p[s.theta_index]
-        self.theta_trig = None if not theta.any() else _constant_trig(theta if p.ndim == 2 else theta[:, None])
+        self.theta_trig = (
+            None if not theta.any() else _constant_trig(theta if p.ndim == 2 else theta[:, None])
+        )
         if p.ndim == 2:
-            self._spread = (cos[s.spread_rotations], sin[s.spread_rotations], lengths[s.spread_lengths])
+            self._spread = (
+                cos[s.spread_rotations],
+                sin[s.spread_rotations],
+                lengths[s.spread_lengths],
+            )
         else:
-            cos, sin, lengths = cos.tolist(), sin.tolist(), lengths.tolist()  # Python floats: the same bits
+            cos, sin, lengths = (
+                cos.tolist(),
+                sin.tolist(),
+                lengths.tolist(),
+            )  # Python floats: the same bits
         self.robot_constants = _constants(self.steps, s.slot, cos, sin, lengths)
         self.constants = self.robot_constants
 
-    def at(self, owner: np.ndarray) -> "Chain":
+    def at(self, owner: np.ndarray) -> Chain:
         """This chain for a pass whose configurations belong to the robots ``owner`` (m,)."""
         part = object.__new__(Chain)
         part.__dict__.update(self.__dict__)
@@ -269,15 +311,24 @@ class Chain:
                 i, j = PLANES[axis]
                 point[i], point[j] = _rotate(point[i], point[j], *motion)
             else:
-                point[axis] = point[axis] + motion if points is not None else _add_in_place(point[axis], motion)
+                point[axis] = (
+                    point[axis] + motion
+                    if points is not None
+                    else _add_in_place(point[axis], motion)
+                )
         if last_joint < 0:
             point = [self.spread(x) for x in point]
         if points is not None:
             points.reverse()
         return point
 
-    def columns_into(self, readings: Readings, tips: np.ndarray, outputs: dict[int, np.ndarray],
-                     directions: np.ndarray | None = None) -> None:
+    def columns_into(
+        self,
+        readings: Readings,
+        tips: np.ndarray,
+        outputs: dict[int, np.ndarray],
+        directions: np.ndarray | None = None,
+    ) -> None:
         """Tips (m, 3) and the Jacobian column of each step ``s`` in ``outputs`` into
         ``outputs[s]`` (3, m), or with ``directions`` (3, m), one per configuration, the column
         along it (m,): from the first joint step on, the frame's columns are carried as their
@@ -290,8 +341,15 @@ class Chain:
         frame = list(np.eye(3)[:, :, None])  # the current frame's x, y, z columns, (3, 1) or (3, m)
 
         def along(columns):
-            return columns if directions is None else [directions[0] * f[0] + directions[1] * f[1]
-                                                       + directions[2] * f[2] for f in columns]
+            return (
+                columns
+                if directions is None
+                else [
+                    directions[0] * f[0] + directions[1] * f[1] + directions[2] * f[2]
+                    for f in columns
+                ]
+            )
+
         for s in range(max(outputs, default=-1) + 1):
             per_robot = s < first_joint
             if s == first_joint:
@@ -311,7 +369,9 @@ class Chain:
                 out[:] = f[axis]
                 continue
             p = [self.spread(x) for x in points[s]] if s > last_joint else points[s]
-            np.multiply(f[j], p[i], out=out)  # e_axis x p = p_i e_j - p_j e_i, in the frame after the step
+            np.multiply(
+                f[j], p[i], out=out
+            )  # e_axis x p = p_i e_j - p_j e_i, in the frame after the step
             out -= f[i] * p[j]
 
     def _spread_frame(self, column: np.ndarray) -> np.ndarray:
@@ -320,7 +380,10 @@ class Chain:
 
 def _constants(steps, slots, cos, sin, lengths) -> list:
     """Each step's constant: (cos, sin) or length from its row ``slots[s]`` (None: not needed)."""
-    return [None if k is None else (cos[k], sin[k]) if step[0] else lengths[k] for step, k in zip(steps, slots)]
+    return [
+        None if k is None else (cos[k], sin[k]) if step[0] else lengths[k]
+        for step, k in zip(steps, slots)
+    ]
 
 
 def _constant_trig(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -358,13 +421,21 @@ def tips_into(chain: Chain, readings: Readings, tips: np.ndarray) -> None:
         tips[:, k] = component
 
 
-def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndarray,
-                  columns: Sequence[int] | None = None) -> None:
+def jacobian_into(
+    chain: Chain,
+    readings: Readings,
+    tips: np.ndarray,
+    J: np.ndarray,
+    columns: Sequence[int] | None = None,
+) -> None:
     """Tips (m, 3) and the identification Jacobian into ``J`` (n_params, 3, m), or only its
     ``columns`` (ascending parameter indices) into ``J`` (len(columns), 3, m): the pass then stops
     at the last step they need and writes no other column."""
     if columns is None:
-        outputs, zero = {s: J[step[2]] for s, step in enumerate(chain.steps)}, list(chain.tool_rotation)
+        outputs, zero = (
+            {s: J[step[2]] for s, step in enumerate(chain.steps)},
+            list(chain.tool_rotation),
+        )
     else:
         row = {k: r for r, k in enumerate(columns)}
         outputs = {s: J[row[step[2]]] for s, step in enumerate(chain.steps) if step[2] in row}
@@ -373,11 +444,14 @@ def jacobian_into(chain: Chain, readings: Readings, tips: np.ndarray, J: np.ndar
     J[zero] = 0.0
 
 
-def jacobian_along_into(chain: Chain, readings: Readings, directions: np.ndarray, tips: np.ndarray,
-                        D: np.ndarray) -> None:
+def jacobian_along_into(
+    chain: Chain, readings: Readings, directions: np.ndarray, tips: np.ndarray, D: np.ndarray
+) -> None:
     """Tips (m, 3) and the identification Jacobian along ``directions`` (3, m) into ``D``
     (n_params, m)."""
-    chain.columns_into(readings, tips, {s: D[step[2]] for s, step in enumerate(chain.steps)}, directions)
+    chain.columns_into(
+        readings, tips, {s: D[step[2]] for s, step in enumerate(chain.steps)}, directions
+    )
     D[list(chain.tool_rotation)] = 0.0
 
 

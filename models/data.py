@@ -22,7 +22,9 @@ from .yamlio import check_keys, line_of, number, read_yaml
 
 MIN_TOUCHES_PER_PLANE = 3
 PARALLEL_TOLERANCE = 1e-6
-UNIT_COMMENT = re.compile(r"#\s*angle_unit\s*[:=]\s*([A-Za-z]+)")  # '# angle_unit: deg' above the header
+UNIT_COMMENT = re.compile(
+    r"#\s*angle_unit\s*[:=]\s*([A-Za-z]+)"
+)  # '# angle_unit: deg' above the header
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,7 @@ class PlaneSet:
         return list(self.planes)
 
     @classmethod
-    def unposed(cls, labels, source: str = "the planes file") -> "PlaneSet":
+    def unposed(cls, labels, source: str = "the planes file") -> PlaneSet:
         """The planes ``labels`` with nothing known of them: every normal and offset to be fitted."""
         return cls({label: PlaneSpec(label) for label in labels}, source=source)
 
@@ -93,16 +95,22 @@ class TouchSet:
         touches (a calibration makes a dozen, at different parameters)."""
         return Readings.with_trig(self.q)
 
-    def subset(self, index) -> "TouchSet":
+    def subset(self, index) -> TouchSet:
         index = np.asarray(index)
-        part = TouchSet(self.labels[index], self.q[index], self.source,
-                        None if self.lines is None else self.lines[index])
+        part = TouchSet(
+            self.labels[index],
+            self.q[index],
+            self.source,
+            None if self.lines is None else self.lines[index],
+        )
         if "readings" in self.__dict__:  # already computed: take the subset's rather than recompute
-            part.__dict__["readings"] = Readings(part.q, self.readings.cos[:, index], self.readings.sin[:, index])
+            part.__dict__["readings"] = Readings(
+                part.q, self.readings.cos[:, index], self.readings.sin[:, index]
+            )
         return part
 
     @staticmethod
-    def carry_readings(touch_sets: Sequence["TouchSet"]) -> None:
+    def carry_readings(touch_sets: Sequence[TouchSet]) -> None:
         """:attr:`readings` of each of ``touch_sets`` not yet computed, their cos and sin in one
         call (:meth:`~planecal.models.chain.Readings.many`)."""
         pending = list({id(t): t for t in touch_sets if "readings" not in t.__dict__}.values())
@@ -132,10 +140,18 @@ class TouchSet:
 def normal_and_length(values, *, file, line, field_name) -> tuple[np.ndarray, float]:
     """The unit normal along ``values`` (three finite numbers, not all zero, of any magnitude)
     and the length of ``values``, computed without overflow or underflow."""
-    numbers = [v for v in values if as_float(v, bound=math.inf) is not None] if isinstance(values, list) else []
+    numbers = (
+        [v for v in values if as_float(v, bound=math.inf) is not None]
+        if isinstance(values, list)
+        else []
+    )
     if len(numbers) != 3 or len(values) != 3 or not any(numbers):
-        raise InputError(f"normal must be three finite numbers, not all zero; got {shown(values)}",
-                         file=file, line=line, field=field_name)
+        raise InputError(
+            f"normal must be three finite numbers, not all zero; got {shown(values)}",
+            file=file,
+            line=line,
+            field=field_name,
+        )
     arr = np.array([float(v) for v in numbers])
     largest = np.abs(arr).max()
     scaled = arr / largest
@@ -163,43 +179,77 @@ def load_planes(path) -> PlaneSet:
         check_keys(node, {"normal", "offset"}, file=file, field_prefix=where + ".")
         normal = offset = None
         if node.get("normal") is not None:
-            normal, length = normal_and_length(node["normal"], file=file, line=line_of(node),
-                                               field_name=where + ".normal")
+            normal, length = normal_and_length(
+                node["normal"], file=file, line=line_of(node), field_name=where + ".normal"
+            )
         if node.get("offset") is not None:
             if normal is None:
-                raise InputError("an offset needs a known normal", file=file, line=line_of(node),
-                                 field=where + ".offset")
-            offset = expect_number(float(number(node, "offset", file=file, field=where + ".offset") / length),
-                                   field=where + ".offset", file=file, line=line_of(node))
+                raise InputError(
+                    "an offset needs a known normal",
+                    file=file,
+                    line=line_of(node),
+                    field=where + ".offset",
+                )
+            offset = expect_number(
+                float(number(node, "offset", file=file, field=where + ".offset") / length),
+                field=where + ".offset",
+                file=file,
+                line=line_of(node),
+            )
         planes[label] = PlaneSpec(label, normal, offset)
     gauges = []
     raw_gauges = data.get("gauges") or []
     if not isinstance(raw_gauges, list):
-        raise InputError(f"expected a list of gauges, got {shown(raw_gauges)}", file=file, line=line_of(data),
-                         field="gauges")
+        raise InputError(
+            f"expected a list of gauges, got {shown(raw_gauges)}",
+            file=file,
+            line=line_of(data),
+            field="gauges",
+        )
     for i, node in enumerate(raw_gauges):
         where = f"gauges[{i}]"
         if not isinstance(node, dict):
-            raise InputError("expected a mapping {planes: [A, B], distance}", file=file, field=where)
+            raise InputError(
+                "expected a mapping {planes: [A, B], distance}", file=file, field=where
+            )
         check_keys(node, {"planes", "distance"}, file=file, field_prefix=where + ".")
         pair = node.get("planes")
         if not isinstance(pair, list) or len(pair) != 2 or str(pair[0]) == str(pair[1]):
-            raise InputError(f"planes must name two different planes, got {shown(pair)}", file=file,
-                             line=line_of(node), field=where + ".planes")
+            raise InputError(
+                f"planes must name two different planes, got {shown(pair)}",
+                file=file,
+                line=line_of(node),
+                field=where + ".planes",
+            )
         for label in map(str, pair):
             if label not in planes:
-                raise InputError(f"plane {shown(label)} is not defined under planes", file=file,
-                                 line=line_of(node), field=where + ".planes")
+                raise InputError(
+                    f"plane {shown(label)} is not defined under planes",
+                    file=file,
+                    line=line_of(node),
+                    field=where + ".planes",
+                )
         first, second = planes[str(pair[0])], planes[str(pair[1])]
-        if first.normal is not None and second.normal is not None and \
-                np.linalg.norm(np.cross(first.normal, second.normal)) > PARALLEL_TOLERANCE:
-            raise InputError(f"gauge between planes {first.label!r} and {second.label!r} that are not "
-                             "parallel", file=file, line=line_of(node), field=where + ".planes")
+        if (
+            first.normal is not None
+            and second.normal is not None
+            and np.linalg.norm(np.cross(first.normal, second.normal)) > PARALLEL_TOLERANCE
+        ):
+            raise InputError(
+                f"gauge between planes {first.label!r} and {second.label!r} that are not parallel",
+                file=file,
+                line=line_of(node),
+                field=where + ".planes",
+            )
         distance = number(node, "distance", file=file, field=where + ".distance")
         if distance == 0:
-            raise InputError(f"a gauge distance of 0 makes {first.label!r} and {second.label!r} one plane: give "
-                             "the distance measured between the two faces, or one label for both",
-                             file=file, line=line_of(node), field=where + ".distance")
+            raise InputError(
+                f"a gauge distance of 0 makes {first.label!r} and {second.label!r} one plane: give "
+                "the distance measured between the two faces, or one label for both",
+                file=file,
+                line=line_of(node),
+                field=where + ".distance",
+            )
         gauges.append(Gauge(first.label, second.label, distance))
     return PlaneSet(planes, gauges, file)
 
@@ -214,7 +264,9 @@ def save_planes(planes: PlaneSet, path) -> None:
             node["offset"] = float(spec.offset)
         data["planes"][label] = node
     if planes.gauges:
-        data["gauges"] = [{"planes": [g.first, g.second], "distance": float(g.distance)} for g in planes.gauges]
+        data["gauges"] = [
+            {"planes": [g.first, g.second], "distance": float(g.distance)} for g in planes.gauges
+        ]
     write_atomically(path, yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 
@@ -232,19 +284,32 @@ class JointColumns:
     override: str | None = None
 
     @classmethod
-    def of(cls, robot, override: str | None = None) -> "JointColumns":
-        return cls(robot.n_joints, robot.angle_unit, robot.joint_names, tuple(robot.is_prismatic), override)
+    def of(cls, robot, override: str | None = None) -> JointColumns:
+        return cls(
+            robot.n_joints, robot.angle_unit, robot.joint_names, tuple(robot.is_prismatic), override
+        )
 
 
-def load_touches(path, *, n_joints: int, planes: PlaneSet | None = None, angle_unit: str = "rad",
-                 min_per_plane: int = MIN_TOUCHES_PER_PLANE, columns: JointColumns | None = None) -> TouchSet:
+def load_touches(
+    path,
+    *,
+    n_joints: int,
+    planes: PlaneSet | None = None,
+    angle_unit: str = "rad",
+    min_per_plane: int = MIN_TOUCHES_PER_PLANE,
+    columns: JointColumns | None = None,
+) -> TouchSet:
     """Read ``touches.csv`` (header ``plane,q1..qN`` or ``plane,<joint names>``; extra columns
     are ignored), validated."""
     columns = columns or JointColumns(n_joints, angle_unit)
-    return _read_joint_csv(path, columns, with_plane=True, planes=planes, min_per_plane=min_per_plane)[0]
+    return _read_joint_csv(
+        path, columns, with_plane=True, planes=planes, min_per_plane=min_per_plane
+    )[0]
 
 
-def load_joints(path, *, n_joints: int, angle_unit: str = "rad", columns: JointColumns | None = None) -> np.ndarray:
+def load_joints(
+    path, *, n_joints: int, angle_unit: str = "rad", columns: JointColumns | None = None
+) -> np.ndarray:
     """Read a ``q1..qN`` CSV of joint readings (for prediction) into radians."""
     return load_joint_table(path, columns or JointColumns(n_joints, angle_unit))[0]
 
@@ -261,8 +326,12 @@ def _declared_unit(comments: list[tuple[int, str]], columns: JointColumns, file:
     for line, unit in declared:
         expect_choice(unit, ANGLE_UNITS, field="angle_unit", file=file, line=line)
         if columns.override and unit != columns.override:
-            raise InputError(f"the file declares its angles in {unit} but --joint-unit says {columns.override}",
-                             file=file, line=line, field="angle_unit")
+            raise InputError(
+                f"the file declares its angles in {unit} but --joint-unit says {columns.override}",
+                file=file,
+                line=line,
+                field="angle_unit",
+            )
     return declared[-1][1] if declared else columns.override or columns.unit
 
 
@@ -284,11 +353,15 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
         if with_plane:
             _check_plane_labels(touches, planes, min_per_plane)
         return touches, [], []
-    reader = csv.reader(io.StringIO(read_text(path), newline=""))  # a spreadsheet's byte-order mark is no column
+    reader = csv.reader(
+        io.StringIO(read_text(path), newline="")
+    )  # a spreadsheet's byte-order mark is no column
     try:
         rows = [(reader.line_num, r) for r in reader if any(c.strip() for c in r)]
     except csv.Error as exc:  # e.g. a field past the csv module's 131 072 characters
-        raise InputError(f"not a readable CSV row ({exc})", file=file, line=max(reader.line_num, 1)) from None
+        raise InputError(
+            f"not a readable CSV row ({exc})", file=file, line=max(reader.line_num, 1)
+        ) from None
     comments = [(line, ",".join(r).strip()) for line, r in rows if r[0].lstrip().startswith("#")]
     rows = [(line, r) for line, r in rows if not r[0].lstrip().startswith("#")]
     angle_unit = _declared_unit(comments, columns, file)
@@ -300,12 +373,16 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
     needed = (["plane"] if with_plane else []) + joint_names
     missing = [h for h in needed if h not in header]
     extra_q = _extra_joints(header, n_joints)
-    joints = f"the robot has {n_joints} joints" + (f" but the header has {', '.join(extra_q)}" if extra_q else "")
+    joints = f"the robot has {n_joints} joints" + (
+        f" but the header has {', '.join(extra_q)}" if extra_q else ""
+    )
     if missing:
         hint = f"; {joints}" if any(h != "plane" for h in missing) or extra_q else ""
         if columns.names:
             hint += f" (name them {', '.join(columns.names)} or q1..q{n_joints})"
-        raise InputError(f"header lacks column(s) {', '.join(missing)}{hint}", file=file, line=header_line)
+        raise InputError(
+            f"header lacks column(s) {', '.join(missing)}{hint}", file=file, line=header_line
+        )
     if extra_q:
         raise InputError(joints, file=file, line=header_line)
     if len(rows) == 1:
@@ -316,19 +393,28 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
     labels, q, lines, extra_rows = [], np.empty((len(rows) - 1, n_joints)), [], []
     for k, (line, row) in enumerate(rows[1:]):
         if len(row) != len(header):
-            raise InputError(f"expected {len(header)} columns as in the header, got {len(row)}",
-                             file=file, line=line)
+            raise InputError(
+                f"expected {len(header)} columns as in the header, got {len(row)}",
+                file=file,
+                line=line,
+            )
         for j, name in enumerate(joint_names):
             text = row[col[name]].strip()
             try:
                 value = float(text)
             except ValueError:
-                raise InputError(f"not a number: {shown(text)}", file=file, line=line, field=name) from None
+                raise InputError(
+                    f"not a number: {shown(text)}", file=file, line=line, field=name
+                ) from None
             if not math.isfinite(value):
                 raise InputError(f"reading is {value}", file=file, line=line, field=name)
             if abs(value) > MAX_MAGNITUDE:
-                raise InputError(f"reading {shown(text)} is larger in magnitude than {MAX_MAGNITUDE:g}",
-                                 file=file, line=line, field=name)
+                raise InputError(
+                    f"reading {shown(text)} is larger in magnitude than {MAX_MAGNITUDE:g}",
+                    file=file,
+                    line=line,
+                    field=name,
+                )
             q[k, j] = value * to_rad[j]
         if with_plane:
             labels.append(row[col["plane"]].strip())
@@ -351,7 +437,9 @@ def _read_clean_joints(path, columns: JointColumns, with_plane: bool, prismatic:
         if clean is None:
             continue
         header, labels, q, lines = clean
-        if _extra_joints(header, columns.n_joints) or (not with_plane and len(header) != len(needed)):
+        if _extra_joints(header, columns.n_joints) or (
+            not with_plane and len(header) != len(needed)
+        ):
             return None
         to_rad = np.where(prismatic, 1.0, ANGLE_UNITS[columns.override or columns.unit])
         return labels if with_plane else np.full(len(q), ""), q * to_rad, lines
@@ -365,7 +453,9 @@ def _extra_joints(header: list[str], n_joints: int) -> list[str]:
 
 def _write_joint_csv(path, q, angle_unit, labels=None, columns=None, prismatic=None) -> None:
     """``[plane,]q1..qN`` (or the joint names in ``columns``), angles in ``angle_unit``."""
-    from_rad = np.where(prismatic if prismatic is not None else False, 1.0, 1.0 / ANGLE_UNITS[angle_unit])
+    from_rad = np.where(
+        prismatic if prismatic is not None else False, 1.0, 1.0 / ANGLE_UNITS[angle_unit]
+    )
     header = list(columns) if columns else [f"q{j + 1}" for j in range(q.shape[1])]
     rows = [[repr(float(v)) for v in row] for row in q * from_rad]
     if labels is not None:
@@ -380,15 +470,23 @@ def _check_plane_labels(touches: TouchSet, planes: PlaneSet | None, min_per_plan
     for label in order if planes is not None else ():
         if label not in planes.planes:
             rows = order[label]
-            raise InputError(f"plane {label!r} ({len(rows)} touch(es), first here) is not defined in "
-                             f"{planes.source} (defined: {', '.join(planes.labels)}): add it under 'planes:' "
-                             "there or correct the label", file=touches.source, line=int(touches.lines[rows[0]]),
-                             field="plane")
+            raise InputError(
+                f"plane {label!r} ({len(rows)} touch(es), first here) is not defined in "
+                f"{planes.source} (defined: {', '.join(planes.labels)}): add it under 'planes:' "
+                "there or correct the label",
+                file=touches.source,
+                line=int(touches.lines[rows[0]]),
+                field="plane",
+            )
     for label, rows in order.items():
         if len(rows) < min_per_plane:
-            raise InputError(f"plane {label!r} has {len(rows)} touch(es); at least {min_per_plane} are needed "
-                             "to constrain a plane: record more on it or remove its touches",
-                             file=touches.source, line=int(touches.lines[rows[-1]]), field="plane")
+            raise InputError(
+                f"plane {label!r} has {len(rows)} touch(es); at least {min_per_plane} are needed "
+                "to constrain a plane: record more on it or remove its touches",
+                file=touches.source,
+                line=int(touches.lines[rows[-1]]),
+                field="plane",
+            )
 
 
 def save_touches(touches: TouchSet, path, *, angle_unit: str = "rad", robot=None) -> None:
@@ -413,6 +511,10 @@ def load_inputs(robot_path, touches_path, planes_path, joint_unit: str | None = 
 
     robot = load_robot(robot_path)
     planes = load_planes(planes_path)
-    touches = load_touches(touches_path, n_joints=robot.n_joints, planes=planes,
-                           columns=JointColumns.of(robot, joint_unit))
+    touches = load_touches(
+        touches_path,
+        n_joints=robot.n_joints,
+        planes=planes,
+        columns=JointColumns.of(robot, joint_unit),
+    )
     return robot, planes, touches

@@ -33,13 +33,17 @@ CRITERIA = ("A", "D", "E")
 DESIGNS = ("random", *CRITERIA)  # how a simulated experiment chooses its calibration touches
 DEFAULT_CANDIDATES = 1000
 EXCHANGE_PASSES = 2
-START_RIDGE = 1e-9  # F starts at this fraction of the mean candidate information (keeps it invertible)
+START_RIDGE = (
+    1e-9  # F starts at this fraction of the mean candidate information (keeps it invertible)
+)
 E_SHORTLIST = 32  # candidates whose largest eigenvalue is computed exactly per E step
 RANDOM_DRAWS = 20  # random designs the plan is compared with
 CANDIDATE_HEIGHTS = (5.0, 150.0)  # start heights above the plane of the candidates' approaches
 
 
-def plane_candidates(robot: Robot, normal, offset: float, count: int, rng, attempts: int = 200) -> np.ndarray:
+def plane_candidates(
+    robot: Robot, normal, offset: float, count: int, rng, attempts: int = 200
+) -> np.ndarray:
     """``count`` configurations (count, n) whose nominal tip lies on the plane, reached along the
     normal from a random start above it, within the joint limits."""
     n, found = np.asarray(normal, dtype=float) / np.linalg.norm(normal), []
@@ -49,23 +53,36 @@ def plane_candidates(robot: Robot, normal, offset: float, count: int, rng, attem
         found.append(q0 + s[:, None] * dq)
         if sum(map(len, found)) >= count:
             return np.concatenate(found)[:count]
-    raise InputError(f"found only {sum(map(len, found))} of {count} reachable touches on the plane n={normal}, "
-                     f"offset {offset}: is it inside the workspace?", field="planes")
+    raise InputError(
+        f"found only {sum(map(len, found))} of {count} reachable touches on the plane n={normal}, "
+        f"offset {offset}: is it inside the workspace?",
+        field="planes",
+    )
 
 
 def placed_planes(planes: PlaneSet) -> dict[str, tuple[np.ndarray, float]]:
     """Each plane's (unit normal, offset): the planner needs both to place candidates."""
     missing = [label for label, p in planes.planes.items() if p.normal is None or p.offset is None]
     if missing:
-        raise InputError(f"planning needs each plane's normal and (approximate) offset to place touches on it; "
-                         f"{', '.join(missing)} lack one", file=planes.source, field=f"planes.{missing[0]}")
-    return {label: (np.asarray(p.normal, dtype=float), float(p.offset)) for label, p in planes.planes.items()}
+        raise InputError(
+            f"planning needs each plane's normal and (approximate) offset to place touches on it; "
+            f"{', '.join(missing)} lack one",
+            file=planes.source,
+            field=f"planes.{missing[0]}",
+        )
+    return {
+        label: (np.asarray(p.normal, dtype=float), float(p.offset))
+        for label, p in planes.planes.items()
+    }
 
 
 def estimated_offsets(planes: PlaneSet) -> PlaneSet:
     """The planes as the calibration will see them: normals as given, offsets to be estimated."""
-    return PlaneSet({label: PlaneSpec(label, p.normal, None) for label, p in planes.planes.items()},
-                    planes.gauges, planes.source)
+    return PlaneSet(
+        {label: PlaneSpec(label, p.normal, None) for label, p in planes.planes.items()},
+        planes.gauges,
+        planes.source,
+    )
 
 
 @dataclass
@@ -80,12 +97,24 @@ class Information:
     problem: Problem
 
 
-def information(robot: Robot, planes: PlaneSet, touches: TouchSet, noise: NoiseModel) -> Information:
+def information(
+    robot: Robot, planes: PlaneSet, touches: TouchSet, noise: NoiseModel
+) -> Information:
     """The information rows of ``touches`` on the nominal ``robot`` (offsets estimated)."""
-    problem = Problem(robot, estimated_offsets(planes), touches, "point-to-plane", robot.parameter_names, None, None)
+    problem = Problem(
+        robot,
+        estimated_offsets(planes),
+        touches,
+        "point-to-plane",
+        robot.parameter_names,
+        None,
+        None,
+    )
     tips, J = tip_jacobian(robot, touches.q)
     _, residual_jacobian = problem.residual_jacobian_at_tips(problem.x0, tips, J)
-    normals = np.array([g.normal for g in problem.groups])[problem.formulation_rule.layout.touch_group]
+    normals = np.array([g.normal for g in problem.groups])[
+        problem.formulation_rule.layout.touch_group
+    ]
     sigma = np.sqrt(noise.variance(J[:, :, theta_columns(robot)], normals))
     V, _ = identified_basis(problem)
     k = problem.n_params
@@ -116,7 +145,7 @@ def _scores(C: np.ndarray, U: np.ndarray, r: int, criterion: str) -> np.ndarray:
     if criterion == "D":  # log det C_pp = log det D - log det F, D the nuisance block of F
         return _nuisance_gain(C, U, r) - np.log(denominator)
     top = np.linalg.eigh(C[:r, :r])[1][:, -1]
-    shortlist = np.argsort(-(CU[:, :r] @ top) ** 2 / denominator)[:E_SHORTLIST]
+    shortlist = np.argsort(-((CU[:, :r] @ top) ** 2) / denominator)[:E_SHORTLIST]
     W = CU[shortlist, :r]
     block = C[:r, :r][None] - np.einsum("mi,mj->mij", W, W) / denominator[shortlist, None, None]
     scores = np.full(len(U), np.inf)
@@ -148,19 +177,26 @@ class Plan:
     random_values: np.ndarray
     crb_trace: float
     random_crb_trace: float
-    largest_variance: tuple[float, np.ndarray]  # (its share of the trace, direction in scaled parameter units)
+    largest_variance: tuple[
+        float, np.ndarray
+    ]  # (its share of the trace, direction in scaled parameter units)
     scale_observable: bool
     candidates: int
 
 
-def choose(info: Information, count: int, criterion: str, minimum: int = MIN_TOUCHES_PER_PLANE) -> np.ndarray:
+def choose(
+    info: Information, count: int, criterion: str, minimum: int = MIN_TOUCHES_PER_PLANE
+) -> np.ndarray:
     """Greedy choice of ``count`` rows, at least ``minimum`` per plane, then exchange passes."""
     U, r = info.rows, info.r
     labels = info.touches.labels
     planes = list(dict.fromkeys(labels))
     if count < minimum * len(planes):
-        raise InputError(f"{count} touches cannot give each of the {len(planes)} planes {minimum}", field="--touches")
-    C = np.eye(U.shape[1]) / (START_RIDGE * np.mean(np.sum(U ** 2, axis=0)))
+        raise InputError(
+            f"{count} touches cannot give each of the {len(planes)} planes {minimum}",
+            field="--touches",
+        )
+    C = np.eye(U.shape[1]) / (START_RIDGE * np.mean(np.sum(U**2, axis=0)))
     chosen: list[int] = []
     free = np.ones(len(U), bool)
 
@@ -185,7 +221,7 @@ def choose(info: Information, count: int, criterion: str, minimum: int = MIN_TOU
             at_minimum = np.sum(labels[chosen] == labels[i]) <= minimum
             without = _add(C, U[i], -1.0)
             j, score = best_of(without, labels == labels[i] if at_minimum else everywhere)
-            if score < _scores(without, U[i:i + 1], r, criterion)[0] - 1e-12 * abs(score):
+            if score < _scores(without, U[i : i + 1], r, criterion)[0] - 1e-12 * abs(score):
                 C, chosen[slot] = _add(without, U[j]), j
                 free[i], free[j], swapped = True, False, True
         if not swapped:
@@ -197,21 +233,38 @@ def random_choice(labels: np.ndarray, count: int, rng) -> np.ndarray:
     """A random design: ``count`` candidates spread evenly over the planes."""
     planes = list(dict.fromkeys(labels))
     shares = [count // len(planes) + (k < count % len(planes)) for k in range(len(planes))]
-    return np.concatenate([rng.choice(np.flatnonzero(labels == label), share, replace=False)
-                           for label, share in zip(planes, shares)])
+    return np.concatenate(
+        [
+            rng.choice(np.flatnonzero(labels == label), share, replace=False)
+            for label, share in zip(planes, shares)
+        ]
+    )
 
 
-def plan_touches(robot: Robot, planes: PlaneSet, count: int, noise: NoiseModel, criterion: str = "A",
-                 candidates: int = DEFAULT_CANDIDATES, seed: int = 0, poses=None) -> Plan:
+def plan_touches(
+    robot: Robot,
+    planes: PlaneSet,
+    count: int,
+    noise: NoiseModel,
+    criterion: str = "A",
+    candidates: int = DEFAULT_CANDIDATES,
+    seed: int = 0,
+    poses=None,
+) -> Plan:
     """Plan ``count`` touches on ``planes`` for the criterion, from ``candidates`` candidate
     touches spread evenly over the planes.  ``poses`` ({label: (unit normal, offset)}) places the
     candidates; default: the normals and offsets of ``planes``.  The information assumes the
     calibration estimates every offset (normals as ``planes`` gives them, gauges as it has them)."""
     if criterion not in CRITERIA:
-        raise InputError(f"unknown criterion {criterion!r} (choose from {', '.join(CRITERIA)})", field="--criterion")
+        raise InputError(
+            f"unknown criterion {criterion!r} (choose from {', '.join(CRITERIA)})",
+            field="--criterion",
+        )
     poses = placed_planes(planes) if poses is None else poses
     if candidates < count:
-        raise InputError(f"{candidates} candidates cannot give {count} touches", field="--candidates")
+        raise InputError(
+            f"{candidates} candidates cannot give {count} touches", field="--candidates"
+        )
     rng = np.random.default_rng(seed)
     shares = [candidates // len(poses) + (k < candidates % len(poses)) for k in range(len(poses))]
     q = [plane_candidates(robot, n, c, share, rng) for (n, c), share in zip(poses.values(), shares)]
@@ -219,10 +272,20 @@ def plan_touches(robot: Robot, planes: PlaneSet, count: int, noise: NoiseModel, 
     info = information(robot, planes, TouchSet(labels, np.vstack(q), "candidate touches"), noise)
     chosen = np.sort(choose(info, count, criterion))
     F = info.rows[chosen].T @ info.rows[chosen]
-    random_F = [info.rows[d].T @ info.rows[d] for d in (random_choice(labels, count, rng) for _ in range(RANDOM_DRAWS))]
-    eig, vec = np.linalg.eigh(np.linalg.inv(F)[:info.r, :info.r])
-    return Plan(info.touches.subset(chosen), chosen, criterion, criterion_value(F, info.r, criterion),
-                np.array([criterion_value(G, info.r, criterion) for G in random_F]),
-                criterion_value(F, info.r, "A"), float(np.mean([criterion_value(G, info.r, "A") for G in random_F])),
-                (float(eig[-1] / eig.sum()), info.basis @ vec[:, -1]),
-                scale_observable(info.problem, info.basis), candidates)
+    random_F = [
+        info.rows[d].T @ info.rows[d]
+        for d in (random_choice(labels, count, rng) for _ in range(RANDOM_DRAWS))
+    ]
+    eig, vec = np.linalg.eigh(np.linalg.inv(F)[: info.r, : info.r])
+    return Plan(
+        info.touches.subset(chosen),
+        chosen,
+        criterion,
+        criterion_value(F, info.r, criterion),
+        np.array([criterion_value(G, info.r, criterion) for G in random_F]),
+        criterion_value(F, info.r, "A"),
+        float(np.mean([criterion_value(G, info.r, "A") for G in random_F])),
+        (float(eig[-1] / eig.sum()), info.basis @ vec[:, -1]),
+        scale_observable(info.problem, info.basis),
+        candidates,
+    )

@@ -13,7 +13,7 @@ MAX_FIELD = 120
 def one_line(text, limit: int = MAX_MESSAGE) -> str:
     """``text`` on one line (whitespace runs collapsed), cut to ``limit`` characters."""
     text = " ".join(str(text).split())
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class PlanecalError(Exception):
@@ -23,8 +23,14 @@ class PlanecalError(Exception):
 class InputError(PlanecalError, ValueError):
     """Bad input data: names the file, line and field where it can."""
 
-    def __init__(self, message: str, *, file: str | None = None, line: int | None = None,
-                 field: str | None = None):
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | None = None,
+        line: int | None = None,
+        field: str | None = None,
+    ):
         self.file, self.line, self.field = file, line, field
         where = []
         if file is not None:

@@ -37,7 +37,7 @@ class Factor:
     def z(self) -> np.ndarray:
         return self.top[:, -1]
 
-    def select(self, columns) -> "Factor":
+    def select(self, columns) -> Factor:
         """The triangular factor of the Jacobian restricted to ``columns`` (the same residual)."""
         keep = np.append(np.asarray(columns, dtype=int), self.top.shape[1] - 1)
         return triangular(np.linalg.qr(self.top[:, keep], mode="r"), self.rss)
@@ -66,7 +66,7 @@ class FactorBuilder:
         self.rss += float(r @ r)
         if self.triangular:
             packed = scipy.linalg.lapack.dgeqrf(block, overwrite_a=True)[0]
-            self.top = np.triu(packed[:min(len(block), block.shape[1])])
+            self.top = np.triu(packed[: min(len(block), block.shape[1])])
         else:
             self.gram += block.T @ block
 
@@ -80,5 +80,5 @@ def factor_of(J: np.ndarray, r: np.ndarray, chunk: int, triangular: bool) -> Fac
     """The factor of a Jacobian held whole, folded ``chunk`` rows at a time."""
     builder = FactorBuilder(J.shape[1], triangular)
     for lo in range(0, max(len(r), 1), chunk):
-        builder.add(J[lo:lo + chunk], r[lo:lo + chunk])
+        builder.add(J[lo : lo + chunk], r[lo : lo + chunk])
     return builder.factor()

@@ -28,16 +28,30 @@ def read_clean(path, needed: list[str], label_column: str | None, bound: float):
     try:
         with open(path, "rb") as handle:
             raw = handle.read()
-        text = raw[len(BYTE_ORDER_MARK):] if raw.startswith(BYTE_ORDER_MARK) else raw
+        text = raw[len(BYTE_ORDER_MARK) :] if raw.startswith(BYTE_ORDER_MARK) else raw
         first_end = text.find(b"\n")
-        header = [h.strip() for h in next(csv.reader([text[:first_end if first_end >= 0 else None]
-                                                      .decode("utf-8").rstrip("\r")]))]
+        header = [
+            h.strip()
+            for h in next(
+                csv.reader(
+                    [text[: first_end if first_end >= 0 else None].decode("utf-8").rstrip("\r")]
+                )
+            )
+        ]
         if not all(h in header for h in needed):
             return None
         columns = [header.index(h) for h in needed]
         text_columns = {header.index(label_column): str} if label_column else {}
-        frame = pd.read_csv(io.BytesIO(text), header=None, skiprows=1, engine="c", dtype=text_columns,
-                            keep_default_na=False, skip_blank_lines=False, encoding="utf-8")
+        frame = pd.read_csv(
+            io.BytesIO(text),
+            header=None,
+            skiprows=1,
+            engine="c",
+            dtype=text_columns,
+            keep_default_na=False,
+            skip_blank_lines=False,
+            encoding="utf-8",
+        )
     except (OSError, ValueError, UnicodeDecodeError, csv.Error, pd.errors.ParserError):
         return None
     m = len(frame)
@@ -48,7 +62,9 @@ def read_clean(path, needed: list[str], label_column: str | None, bound: float):
     if any(frame.dtypes[c].kind not in "fi" for c in numeric):
         return None
     texts = [c for c in range(frame.shape[1]) if frame.dtypes[c].kind not in "fi"]
-    if any(frame[c].str.len().max() > csv.field_size_limit() for c in texts):  # the csv module's limit
+    if any(
+        frame[c].str.len().max() > csv.field_size_limit() for c in texts
+    ):  # the csv module's limit
         return None
     values = frame.iloc[:, numeric].to_numpy(dtype=float)
     if not (np.abs(values) <= bound).all():  # NaN and infinities fail too

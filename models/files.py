@@ -30,8 +30,12 @@ def read_text(path) -> str:
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise InputError(f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); save it "
-                         "as UTF-8", file=str(path), line=data.count(b"\n", 0, exc.start) + 1) from None
+        raise InputError(
+            f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); save it "
+            "as UTF-8",
+            file=str(path),
+            line=data.count(b"\n", 0, exc.start) + 1,
+        ) from None
 
 
 def file_slug(text: str) -> str:

@@ -38,11 +38,19 @@ def format_column(values, digits: int = 4) -> list[str]:
     """One table column by :func:`format_number`, but in one notation: if any of its floats needs
     scientific notation, all of them get it (``8.365e-07`` beside ``2.336e-01``, never beside
     ``0.2336``)."""
-    floats = [float(v) for v in values if isinstance(v, (float, np.floating)) and math.isfinite(v) and v != 0]
+    floats = [
+        float(v)
+        for v in values
+        if isinstance(v, (float, np.floating)) and math.isfinite(v) and v != 0
+    ]
     if not any(abs(v) < 1e-3 or abs(v) >= 1e5 for v in floats):
         return [format_number(v, digits) for v in values]
-    return [f"{float(v):.{digits - 1}e}" if isinstance(v, (float, np.floating)) and math.isfinite(v) and v != 0
-            else format_number(v, digits) for v in values]
+    return [
+        f"{float(v):.{digits - 1}e}"
+        if isinstance(v, (float, np.floating)) and math.isfinite(v) and v != 0
+        else format_number(v, digits)
+        for v in values
+    ]
 
 
 def format_setting(value) -> str:
@@ -77,7 +85,9 @@ def length_scale(magnitude: float, unit: str) -> tuple[str, float]:
     smaller = [(name, size / metres) for name, metres in METRES_PER_UNIT.items() if metres <= size]
     if not math.isfinite(magnitude) or magnitude <= 0:
         return unit, 1.0
-    return next(((name, factor) for name, factor in smaller if magnitude * factor >= 1), smaller[-1])
+    return next(
+        ((name, factor) for name, factor in smaller if magnitude * factor >= 1), smaller[-1]
+    )
 
 
 def format_length(value, unit: str, digits: int = 3) -> str:

@@ -10,7 +10,6 @@ A formulation is built once per problem from the touches and their plane groups;
 from __future__ import annotations
 
 import copy
-
 from types import SimpleNamespace
 from typing import ClassVar
 
@@ -23,25 +22,39 @@ from .noise import NoiseModel, theta_columns
 from .planes import TouchGroups
 
 NUMPY_XP = SimpleNamespace(
-    rows=lambda A, i: A[i], stack=lambda rows: np.stack(rows), sum_rows=lambda A: A.sum(axis=0),
-    concat=lambda parts: np.concatenate([np.ravel(np.transpose(p)) for p in parts]), sqrt=np.sqrt,
-    weigh=lambda r, w: r * w)
+    rows=lambda A, i: A[i],
+    stack=lambda rows: np.stack(rows),
+    sum_rows=lambda A: A.sum(axis=0),
+    concat=lambda parts: np.concatenate([np.ravel(np.transpose(p)) for p in parts]),
+    sqrt=np.sqrt,
+    weigh=lambda r, w: r * w,
+)
 
 
 def casadi_xp():
     """The array operations :meth:`Formulation.residual_from_tips` needs, for CasADi matrices."""
     import casadi as ca
 
-    return SimpleNamespace(rows=lambda A, i: A[i, :], stack=lambda rows: ca.vertcat(*rows),
-                           sum_rows=ca.sum1, concat=lambda parts: ca.vertcat(*[ca.vec(p) for p in parts]),
-                           sqrt=ca.sqrt, weigh=lambda r, w: r * ca.DM(w))
+    return SimpleNamespace(
+        rows=lambda A, i: A[i, :],
+        stack=lambda rows: ca.vertcat(*rows),
+        sum_rows=ca.sum1,
+        concat=lambda parts: ca.vertcat(*[ca.vec(p) for p in parts]),
+        sqrt=ca.sqrt,
+        weigh=lambda r, w: r * ca.DM(w),
+    )
 
 
 def _cross(u, v, xp):
     """Cross product of (3, K) stacks of column vectors."""
     r = xp.rows
-    return xp.stack([r(u, 1) * r(v, 2) - r(u, 2) * r(v, 1), r(u, 2) * r(v, 0) - r(u, 0) * r(v, 2),
-                     r(u, 0) * r(v, 1) - r(u, 1) * r(v, 0)])
+    return xp.stack(
+        [
+            r(u, 1) * r(v, 2) - r(u, 2) * r(v, 1),
+            r(u, 2) * r(v, 0) - r(u, 0) * r(v, 2),
+            r(u, 0) * r(v, 1) - r(u, 1) * r(v, 0),
+        ]
+    )
 
 
 def _cross_jac(u, dv):
@@ -71,11 +84,17 @@ class Formulation:
     name: ClassVar[str]
     degree: ClassVar[int]  # r(s x_lengths) = s^degree r(x): the residual's homogeneity in length
     estimates_planes: ClassVar[bool] = False  # whether plane normals / offsets are unknowns
-    uses_plane_poses: ClassVar[bool] = True  # whether the planes file's normals, offsets and gauges enter
+    uses_plane_poses: ClassVar[bool] = (
+        True  # whether the planes file's normals, offsets and gauges enter
+    )
     per_touch: ClassVar[bool] = False  # one residual per touch (touch_residual, touch_jacobian)
-    whitened: ClassVar[bool] = False  # residuals divided by their own standard deviation (unit variance)
+    whitened: ClassVar[bool] = (
+        False  # residuals divided by their own standard deviation (unit variance)
+    )
 
-    def __init__(self, robot: Robot, touches: TouchSet, layout: TouchGroups, noise: NoiseModel | None = None):
+    def __init__(
+        self, robot: Robot, touches: TouchSet, layout: TouchGroups, noise: NoiseModel | None = None
+    ):
         self.layout = layout
 
     @property
@@ -111,8 +130,10 @@ class AlignedDifference(Formulation):
         first, second = [], []
         for grp in layout.groups:
             if not grp.normal_known:
-                raise InputError("aligned-difference needs every plane's normal; add one or use "
-                                 "point-to-plane", field=f"planes.{grp.labels[0]}.normal")
+                raise InputError(
+                    "aligned-difference needs every plane's normal; add one or use point-to-plane",
+                    field=f"planes.{grp.labels[0]}.normal",
+                )
             members = [layout.rows_of[label] for label in grp.labels if label in layout.rows_of]
             for idx in members:  # consecutive touches of one plane (eq. 7)
                 first.append(idx[:-1])
@@ -122,8 +143,12 @@ class AlignedDifference(Formulation):
                 first.append(members[0][:k])
                 second.append(idx[:k])
         self.pair_first, self.pair_second = np.concatenate(first), np.concatenate(second)
-        self.pair_normals = np.array([layout.groups[g].normal for g in layout.touch_group[self.pair_second]]).T
-        self.pair_target = layout.touch_shift[self.pair_second] - layout.touch_shift[self.pair_first]
+        self.pair_normals = np.array(
+            [layout.groups[g].normal for g in layout.touch_group[self.pair_second]]
+        ).T
+        self.pair_target = (
+            layout.touch_shift[self.pair_second] - layout.touch_shift[self.pair_first]
+        )
 
     @property
     def n_residuals(self) -> int:
@@ -133,8 +158,12 @@ class AlignedDifference(Formulation):
         return np.column_stack([self.pair_first, self.pair_second])
 
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
-        return xp.concat([xp.sum_rows(self.pair_normals * (P[:, self.pair_second] - P[:, self.pair_first]))
-                          - self.pair_target[None, :]])
+        return xp.concat(
+            [
+                xp.sum_rows(self.pair_normals * (P[:, self.pair_second] - P[:, self.pair_first]))
+                - self.pair_target[None, :]
+            ]
+        )
 
     def jacobian(self, problem, x, tips, J, normals):
         along = _jacobian_along(problem, J, np.array(normals, dtype=float)[self.layout.touch_group])
@@ -151,20 +180,25 @@ class NormalConsistency(Formulation):
         super().__init__(robot, touches, layout)
         quads = []
         for idx in layout.rows_of.values():
-            quads += [idx[j:j + 4] for j in range(len(idx) - 3)]
+            quads += [idx[j : j + 4] for j in range(len(idx) - 3)]
         if not quads:
-            raise InputError("normal-consistency needs at least 4 touches on one plane", field="plane")
+            raise InputError(
+                "normal-consistency needs at least 4 touches on one plane", field="plane"
+            )
         self.quads = np.array(quads)
         z1, z2 = self._normals_of_quads(forward_kinematics(robot, touches.readings).T, NUMPY_XP)
         size = np.linalg.norm(z1, axis=0) * np.linalg.norm(z2, axis=0)
         degenerate = size <= 1e-12 * max(float(size.max()), 1e-300)
         if degenerate.any():
             lines = touches.lines[self.quads[degenerate][0]] if touches.lines is not None else None
-            raise InputError("three consecutive touches of a plane are collinear or repeated, so they define "
-                             "no normal for normal-consistency" + (f" (lines {', '.join(map(str, lines))})"
-                                                                    if lines is not None else "")
-                             + ": remove the repeated reading or use point-to-plane",
-                             file=touches.source, field="plane")
+            raise InputError(
+                "three consecutive touches of a plane are collinear or repeated, so they define "
+                "no normal for normal-consistency"
+                + (f" (lines {', '.join(map(str, lines))})" if lines is not None else "")
+                + ": remove the repeated reading or use point-to-plane",
+                file=touches.source,
+                field="plane",
+            )
         self.quad_weight = 1.0 / size
 
     @property
@@ -190,7 +224,9 @@ class NormalConsistency(Formulation):
         dz1 = _cross_jac(u1, dv1) - _cross_jac(v1, du1)
         dz2 = _cross_jac(u2, du1) - _cross_jac(u1, du2)
         dr = (_cross_jac(z2, dz1) - _cross_jac(z1, dz2)) * self.quad_weight[:, None, None]
-        return dr.reshape(3 * len(self.quads), Jx.shape[2])  # explicit rows: also with no free parameter
+        return dr.reshape(
+            3 * len(self.quads), Jx.shape[2]
+        )  # explicit rows: also with no free parameter
 
     def symmetries(self, problem, r):
         """No plane pose anchors the base's rotation about z (theta1): J v = e_z x r per triple."""
@@ -199,7 +235,13 @@ class NormalConsistency(Formulation):
         v = np.zeros(problem.n_unknowns)
         k = problem.free_names.index("theta1")
         v[k] = 1.0 / problem.param_scale[k]
-        return [("base rotation about z (theta1)", v, np.cross(np.array([0.0, 0.0, 1.0]), r.reshape(-1, 3)).ravel())]
+        return [
+            (
+                "base rotation about z (theta1)",
+                v,
+                np.cross(np.array([0.0, 0.0, 1.0]), r.reshape(-1, 3)).ravel(),
+            )
+        ]
 
 
 class PointToPlane(Formulation):
@@ -219,16 +261,26 @@ class PointToPlane(Formulation):
         rows = []
         for g, idx in enumerate(self.layout.group_rows):
             n, Pg = normals[g], P[:, idx]
-            rows.append(n[0] * Pg[0:1, :] + n[1] * Pg[1:2, :] + n[2] * Pg[2:3, :]
-                        - (offsets[g] + self.layout.touch_shift[idx][None, :]))
+            rows.append(
+                n[0] * Pg[0:1, :]
+                + n[1] * Pg[1:2, :]
+                + n[2] * Pg[2:3, :]
+                - (offsets[g] + self.layout.touch_shift[idx][None, :])
+            )
         stacked = xp.concat(rows)  # group by group: put back in touch order
         order = self.layout.touch_order
         return stacked[order if xp is NUMPY_XP else order.tolist()]
 
     def jacobian(self, problem, x, tips, J, normals):
         every = slice(None)
-        return self.touch_jacobian(problem, x, every, tips, contract_along(J, self.touch_directions(every, normals)),
-                                   normals)
+        return self.touch_jacobian(
+            problem,
+            x,
+            every,
+            tips,
+            contract_along(J, self.touch_directions(every, normals)),
+            normals,
+        )
 
     def touch_directions(self, index, normals) -> np.ndarray:
         """The direction each of the touches ``index`` reads its tip along (m, 3): its plane's
@@ -239,8 +291,12 @@ class PointToPlane(Formulation):
         """The residuals of the touches ``index`` (one per touch, in touch order) from their tips
         (m, 3); the same arithmetic as :meth:`residual_from_tips`, so the same numbers."""
         n, group = self.touch_directions(index, normals), self.layout.touch_group[index]
-        return (n[:, 0] * tips[:, 0] + n[:, 1] * tips[:, 1] + n[:, 2] * tips[:, 2]
-                - (np.asarray(offsets, dtype=float)[group] + self.layout.touch_shift[index]))
+        return (
+            n[:, 0] * tips[:, 0]
+            + n[:, 1] * tips[:, 1]
+            + n[:, 2] * tips[:, 2]
+            - (np.asarray(offsets, dtype=float)[group] + self.layout.touch_shift[index])
+        )
 
     def touch_jacobian(self, problem, x, index, tips, along, normals) -> np.ndarray:
         """The Jacobian rows of the touches ``index`` given their tips (m, 3) and tip Jacobian
@@ -249,7 +305,9 @@ class PointToPlane(Formulation):
         blocks take them)."""
         group = self.layout.touch_group[index]
         jac = np.zeros((problem.n_unknowns, len(group)))
-        np.multiply(along[problem.free_index], problem.param_scale[:, None], out=jac[:problem.n_params])
+        np.multiply(
+            along[problem.free_index], problem.param_scale[:, None], out=jac[: problem.n_params]
+        )
         jac = jac.T
         for g, grp in enumerate(self.layout.groups):
             rows = np.flatnonzero(group == g)
@@ -281,8 +339,11 @@ class WeightedPointToPlane(PointToPlane):
     def __init__(self, robot, touches, layout, noise=None):
         super().__init__(robot, touches, layout)
         if noise is None:
-            raise InputError("weighted-point-to-plane needs a noise model (encoder noise, probe step, "
-                             "repeatability), given or estimated from an unweighted fit", field="noise")
+            raise InputError(
+                "weighted-point-to-plane needs a noise model (encoder noise, probe step, "
+                "repeatability), given or estimated from an unweighted fit",
+                field="noise",
+            )
         self.noise, self._readings, self._thetas = noise, touches.readings, theta_columns(robot)
         _, J = tip_jacobian(robot, self._readings)
         self.sigma = self.sigma_at(J, [grp.normal for grp in layout.groups])
@@ -293,7 +354,7 @@ class WeightedPointToPlane(PointToPlane):
         per_touch = np.array(normals, dtype=float)[self.layout.touch_group]
         return np.sqrt(self.noise.variance(J[:, :, self._thetas], per_touch))
 
-    def reweighted(self, robot: Robot, params, normals) -> tuple["WeightedPointToPlane", float]:
+    def reweighted(self, robot: Robot, params, normals) -> tuple[WeightedPointToPlane, float]:
         """A copy weighted at the robot ``params`` and per-group ``normals``, and the largest
         relative change of a standard deviation."""
         _, J = tip_jacobian(robot, self._readings, params)
@@ -310,16 +371,23 @@ class WeightedPointToPlane(PointToPlane):
         return super().touch_residual(index, tips, normals, offsets) / self.sigma[index]
 
     def touch_jacobian(self, problem, x, index, tips, along, normals) -> np.ndarray:
-        return super().touch_jacobian(problem, x, index, tips, along, normals) / self.sigma[index, None]
+        return (
+            super().touch_jacobian(problem, x, index, tips, along, normals)
+            / self.sigma[index, None]
+        )
 
 
 FORMULATIONS: dict[str, type[Formulation]] = {
-    cls.name: cls for cls in (AlignedDifference, NormalConsistency, PointToPlane, WeightedPointToPlane)}
+    cls.name: cls
+    for cls in (AlignedDifference, NormalConsistency, PointToPlane, WeightedPointToPlane)
+}
 
 
 def formulation_class(name: str) -> type[Formulation]:
     """The formulation called ``name``, or an InputError listing them."""
     if not isinstance(name, str) or name not in FORMULATIONS:
-        raise InputError(f"unknown formulation {name!r} (choose from {', '.join(FORMULATIONS)})",
-                         field="formulation")
+        raise InputError(
+            f"unknown formulation {name!r} (choose from {', '.join(FORMULATIONS)})",
+            field="formulation",
+        )
     return FORMULATIONS[name]

@@ -36,7 +36,7 @@ COEFFICIENT_CUTOFF = 1e-6
 TIE_BREAK = 1e-10
 WEAK_TERM_CUTOFF = 0.05  # terms of a weak direction below this share of its largest are not named
 STRUCTURAL_MEMO = 4  # structural Jacobians remembered per problem
-_STRUCTURAL: "weakref.WeakKeyDictionary[Problem, dict]" = weakref.WeakKeyDictionary()
+_STRUCTURAL: weakref.WeakKeyDictionary[Problem, dict] = weakref.WeakKeyDictionary()
 
 
 @dataclass
@@ -99,9 +99,14 @@ class IdentifiabilityReport:
             "(of the identifiable part: largest / smallest of the first `rank` singular values)",
             "observability: " + ", ".join(f"{k} = {v:.3g}" for k, v in self.observability.items()),
             f"robot block (plane unknowns eliminated): rank {self.parameter_rank} of {self.n_parameters} "
-            "parameters; observability " + ", ".join(f"{k} = {v:.3g}" for k, v in self.robot_observability.items()),
-            "length scale: " + ("observable" if self.scale_observable else
-                                "NOT observable (no gauge or known plane offset fixes it)"),
+            "parameters; observability "
+            + ", ".join(f"{k} = {v:.3g}" for k, v in self.robot_observability.items()),
+            "length scale: "
+            + (
+                "observable"
+                if self.scale_observable
+                else "NOT observable (no gauge or known plane offset fixes it)"
+            ),
         ]
         if self.unidentifiable:
             lines.append("unidentifiable directions (held at nominal by the default free set):")
@@ -112,8 +117,10 @@ class IdentifiabilityReport:
         if self.noise is None:
             lines.append("weakly identified directions: not judged (no noise level known)")
         elif self.weak:
-            lines.append(f"weakly identified directions (predicted sigma above the prior scale, residual noise "
-                         f"{self.noise:.3g}; held at nominal by the default free set):")
+            lines.append(
+                f"weakly identified directions (predicted sigma above the prior scale, residual noise "
+                f"{self.noise:.3g}; held at nominal by the default free set):"
+            )
             lines += [f"  - {w.direction}: sigma {w.sigma:.3g} prior scales" for w in self.weak]
         else:
             lines.append(f"no weakly identified direction (residual noise {self.noise:.3g})")
@@ -146,14 +153,18 @@ def _structural(problem: Problem, x: np.ndarray, rank_tolerance: float):
     factor = problem.factor(x, triangular=True)
     symmetries = problem.symmetry_directions(x, problem.residual(x))
     n = problem.n_unknowns
-    if len(symmetries) == 1:  # length scaling alone, g = degree r: the factor of [J | r] is that of [J | G]
+    if (
+        len(symmetries) == 1
+    ):  # length scaling alone, g = degree r: the factor of [J | r] is that of [J | G]
         RJ, RG = factor.R, factor.z[:, None] * problem.formulation_rule.degree
     else:
         r, J = problem.residual_jacobian(x)
         R = np.linalg.qr(np.hstack([J, np.array([g for _, _, g in symmetries]).T]), mode="r")
         RJ, RG = R[:, :n], R[:, n:]
-    _, s, Vt = np.linalg.svd(RJ)  # small (at most n_unknowns rows): all of Vt, also when rows < columns
-    exact_null = Vt[numerical_rank(s, rank_tolerance):].T
+    _, s, Vt = np.linalg.svd(
+        RJ
+    )  # small (at most n_unknowns rows): all of Vt, also when rows < columns
+    exact_null = Vt[numerical_rank(s, rank_tolerance) :].T
     V = np.array([v - exact_null @ (exact_null.T @ v) for _, v, _ in symmetries]).T
     W = V @ np.linalg.pinv(V.T @ np.array([v for _, v, _ in symmetries]).T).T
     return RJ - RG @ W.T, [(name, v) for name, v, _ in symmetries], exact_null
@@ -166,14 +177,16 @@ def identified_basis(problem: Problem, rank_tolerance: float = DEFAULT_RANK_TOLE
     J, _, _ = structural_jacobian(problem, problem.x0, rank_tolerance)
     k = problem.n_params
     Jp = project_out(J[:, :k], J[:, k:])
-    _, s, Vt = np.linalg.svd(Jp, full_matrices=Jp.shape[0] < Jp.shape[1])  # all of Vt, never a big U
+    _, s, Vt = np.linalg.svd(
+        Jp, full_matrices=Jp.shape[0] < Jp.shape[1]
+    )  # all of Vt, never a big U
     rank = numerical_rank(s, rank_tolerance)
     return Vt[:rank].T, Vt[rank:].T
 
 
 def scale_observable(problem: Problem, identified: np.ndarray) -> bool:
     """Whether the uniform length scaling leaves the identified subspace (a gauge fixes it)."""
-    lengths = problem.length_direction()[:problem.n_params]
+    lengths = problem.length_direction()[: problem.n_params]
     return bool(np.linalg.norm(identified.T @ lengths) > 1e-6 * np.linalg.norm(lengths))
 
 
@@ -182,7 +195,7 @@ def readable_name(unknown: str) -> str:
     for ``tilt1_Z``; a robot parameter's name unchanged."""
     for prefix, word in (("offset_", "offset"), ("tilt1_", "tilt 1"), ("tilt2_", "tilt 2")):
         if unknown.startswith(prefix):
-            return f"{unknown[len(prefix):].split('+')[0]} {word}"
+            return f"{unknown[len(prefix) :].split('+')[0]} {word}"
     return unknown
 
 
@@ -190,7 +203,9 @@ def readable_names(problem: Problem) -> list[str]:
     return [readable_name(n) for n in problem.unknown_names]
 
 
-def _format_direction(coefficients: np.ndarray, names: list[str], cutoff: float = COEFFICIENT_CUTOFF) -> str:
+def _format_direction(
+    coefficients: np.ndarray, names: list[str], cutoff: float = COEFFICIENT_CUTOFF
+) -> str:
     """``"d3 - d2"``-style text for a direction given in physical units (terms below ``cutoff``
     of the largest left out; a coefficient that rounds to 1 not written)."""
     c = coefficients / np.abs(coefficients).max()
@@ -198,8 +213,12 @@ def _format_direction(coefficients: np.ndarray, names: list[str], cutoff: float 
     if c[keep[-1]] < 0:
         c = -c
     terms = sorted(keep, key=lambda j: (c[j] < 0, j))
-    words = [names[j] if f"{abs(c[j]):.3g}" == "1" else f"{abs(c[j]):.3g} {names[j]}" for j in terms]
-    return words[0] + "".join(f" {'-' if c[j] < 0 else '+'} {w}" for j, w in zip(terms[1:], words[1:]))
+    words = [
+        names[j] if f"{abs(c[j]):.3g}" == "1" else f"{abs(c[j]):.3g} {names[j]}" for j in terms
+    ]
+    return words[0] + "".join(
+        f" {'-' if c[j] < 0 else '+'} {w}" for j, w in zip(terms[1:], words[1:])
+    )
 
 
 def _observability(s: np.ndarray, n_residuals: int) -> dict[str, float]:
@@ -240,8 +259,11 @@ def robot_block(problem: Problem, x=None, priors: PriorScales | None = None) -> 
 def _whiten(problem: Problem, J: np.ndarray, priors: PriorScales | None) -> RobotBlock:
     k = problem.n_params
     prior = (priors or PriorScales()).per_parameter(problem.robot)[problem.free_index]
-    return RobotBlock(project_out(J[:, :k], J[:, k:]) * (prior / problem.param_scale), prior,
-                      readable_names(problem)[:k])
+    return RobotBlock(
+        project_out(J[:, :k], J[:, k:]) * (prior / problem.param_scale),
+        prior,
+        readable_names(problem)[:k],
+    )
 
 
 @dataclass
@@ -253,15 +275,23 @@ class Classification:
     n_unidentifiable: int
 
 
-def classify(block: RobotBlock, noise: float, rank_tolerance: float = DEFAULT_RANK_TOLERANCE) -> Classification:
+def classify(
+    block: RobotBlock, noise: float, rank_tolerance: float = DEFAULT_RANK_TOLERANCE
+) -> Classification:
     """Identified / weakly identified (weakest first) / unidentifiable directions of the free
     parameters of ``block`` (:func:`robot_block`), with ``noise`` per residual."""
     if not block.names:
         return Classification(0, [], 0)
     _, s, Vt = np.linalg.svd(block.matrix)
     rank = numerical_rank(s, rank_tolerance)
-    weak = [WeakDirection(_format_direction(Vt[j] * block.prior, block.names, WEAK_TERM_CUTOFF), float(noise / s[j]))
-            for j in range(rank - 1, -1, -1) if noise > s[j]]
+    weak = [
+        WeakDirection(
+            _format_direction(Vt[j] * block.prior, block.names, WEAK_TERM_CUTOFF),
+            float(noise / s[j]),
+        )
+        for j in range(rank - 1, -1, -1)
+        if noise > s[j]
+    ]
     return Classification(rank - len(weak), weak, len(block.names) - rank)
 
 
@@ -278,7 +308,11 @@ def weak_parameters(block: RobotBlock, noise: float) -> list[WeakParameter]:
         ratio = noise * np.sqrt(((Vt / s[:, None]) ** 2).sum(axis=0))
         worst = int(np.argmax(ratio))
         j = keep.pop(worst)
-        held.append(WeakParameter(block.names[j], float(ratio[worst] * block.prior[j]), float(block.prior[j])))
+        held.append(
+            WeakParameter(
+                block.names[j], float(ratio[worst] * block.prior[j]), float(block.prior[j])
+            )
+        )
     return held
 
 
@@ -300,8 +334,14 @@ def _sparse_basis(null: np.ndarray) -> np.ndarray:
     return A[:row]
 
 
-def analyze(problem: Problem, x=None, rank_tolerance: float | None = None, noise: float | None = None,
-            priors: PriorScales | None = None, held=()) -> IdentifiabilityReport:
+def analyze(
+    problem: Problem,
+    x=None,
+    rank_tolerance: float | None = None,
+    noise: float | None = None,
+    priors: PriorScales | None = None,
+    held=(),
+) -> IdentifiabilityReport:
     """Rank, conditioning, observability indices (of all unknowns and of the robot block), named
     null directions, scale observability, a minimal identifiable parameter set (QR with column
     pivoting, planes always free, never one of ``held``) and, given the ``noise`` of one residual,
@@ -312,7 +352,9 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None, noise
     rank = numerical_rank(s, tol)
     null = Vt[rank:].T
     names = readable_names(problem)
-    directions = [_format_direction(row * problem.scale, names) for row in _sparse_basis(exact_null)]
+    directions = [
+        _format_direction(row * problem.scale, names) for row in _sparse_basis(exact_null)
+    ]
     explained = [exact_null]
     scale_observable = True
     for k, (name, v) in enumerate(symmetries):
@@ -330,26 +372,53 @@ def analyze(problem: Problem, x=None, rank_tolerance: float | None = None, noise
     sp = np.linalg.svd(Jp, compute_uv=False)
     # columns equal to rounding (d2 and d3 of parallel axes) tie: prefer the earlier parameter,
     # so the choice of what to hold at nominal does not flip between data sets
-    candidates = np.array([j for j, name in enumerate(problem.free_names) if name not in held], dtype=int)
+    candidates = np.array(
+        [j for j, name in enumerate(problem.free_names) if name not in held], dtype=int
+    )
     tie_break = 1.0 - TIE_BREAK * np.arange(len(candidates))
     _, R, piv = scipy.linalg.qr(Jp[:, candidates] * tie_break, mode="economic", pivoting=True)
-    minimal = [problem.free_names[j] for j in sorted(candidates[piv[:numerical_rank(np.diag(R), tol)]])]
+    minimal = [
+        problem.free_names[j] for j in sorted(candidates[piv[: numerical_rank(np.diag(R), tol)]])
+    ]
     param_rank = numerical_rank(sp, tol)
     sr = s[:rank]
     weak = [] if noise is None else classify(_whiten(problem, J, priors), noise, tol).weak
     return IdentifiabilityReport(
-        parameters=list(problem.free_names), unknowns=list(problem.unknown_names), rank=rank, n_unknowns=len(names),
-        n_residuals=problem.n_residuals, condition_number=float(sr[0] / sr[-1]), singular_values=[float(v) for v in s],
-        observability=_observability(sr, problem.n_residuals), unidentifiable=directions,
-        scale_observable=scale_observable, minimal_set=minimal,
-        fixed=[n for n in problem.free_names if n not in minimal], parameter_rank=param_rank, n_parameters=k,
-        n_plane_unknowns=len(names) - k, robot_observability=_observability(sp[:param_rank], problem.n_residuals),
-        noise=noise, weak=weak)
+        parameters=list(problem.free_names),
+        unknowns=list(problem.unknown_names),
+        rank=rank,
+        n_unknowns=len(names),
+        n_residuals=problem.n_residuals,
+        condition_number=float(sr[0] / sr[-1]),
+        singular_values=[float(v) for v in s],
+        observability=_observability(sr, problem.n_residuals),
+        unidentifiable=directions,
+        scale_observable=scale_observable,
+        minimal_set=minimal,
+        fixed=[n for n in problem.free_names if n not in minimal],
+        parameter_rank=param_rank,
+        n_parameters=k,
+        n_plane_unknowns=len(names) - k,
+        robot_observability=_observability(sp[:param_rank], problem.n_residuals),
+        noise=noise,
+        weak=weak,
+    )
 
 
-def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str, *, free="identifiable",
-                         ridge=None, bounds=None, rank_tolerance: float | None = None, held=(), noise=None,
-                         tips=None) -> tuple[Problem, Problem, IdentifiabilityReport]:
+def identifiable_problem(
+    robot: Robot,
+    planes: PlaneSet,
+    touches: TouchSet,
+    formulation: str,
+    *,
+    free="identifiable",
+    ridge=None,
+    bounds=None,
+    rank_tolerance: float | None = None,
+    held=(),
+    noise=None,
+    tips=None,
+) -> tuple[Problem, Problem, IdentifiabilityReport]:
     """The problem to solve, the all-free problem its free set is judged on (both on the same
     plane groups), and the analysis of the all-free problem.  ``free``: ``"identifiable"`` (the
     minimal identifiable set of that analysis), ``"all"``, or a list of parameter names.
@@ -360,16 +429,22 @@ def identifiable_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, form
     plane groups start from them)."""
     every = [n for n in robot.parameter_names if n not in held]
     groups = None if tips is None else plane_groups(robot, planes, touches, tips)
-    full = Problem(robot, planes, touches, formulation, robot.parameter_names, None, None, groups, noise)
+    full = Problem(
+        robot, planes, touches, formulation, robot.parameter_names, None, None, groups, noise
+    )
     report = analyze(full, rank_tolerance=rank_tolerance, held=held)
     if free == "identifiable":
         names = report.minimal_set
     elif free == "all":
         names = every
     elif isinstance(free, str):
-        raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
+        raise InputError(
+            f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free"
+        )
     else:
         names = free
-    problem = Problem(robot, planes, touches, formulation, list(names), ridge, bounds, full.groups, noise)
+    problem = Problem(
+        robot, planes, touches, formulation, list(names), ridge, bounds, full.groups, noise
+    )
     problem.start_from(full)
     return problem, full, report

@@ -17,8 +17,16 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .chain import (FAST_CHUNK, Chain, Readings, is_zero, jacobian_along_into, jacobian_into, joint_jacobian_into,
-                    tips_into)
+from .chain import (
+    FAST_CHUNK,
+    Chain,
+    Readings,
+    is_zero,
+    jacobian_along_into,
+    jacobian_into,
+    joint_jacobian_into,
+    tips_into,
+)
 
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
@@ -59,7 +67,9 @@ class Robot:
     joint_names: tuple[str, ...] | None = None
     base: np.ndarray | None = None
     urdf: dict | None = None
-    prior: dict[str, float] | None = None  # the file's per-class prior scales (its length unit, rad)
+    prior: dict[str, float] | None = (
+        None  # the file's per-class prior scales (its length unit, rad)
+    )
 
     @property
     def n_joints(self) -> int:
@@ -74,7 +84,11 @@ class Robot:
     @property
     def columns(self) -> list[str]:
         """The joint-reading column names: the joint names, or q1..qN."""
-        return list(self.joint_names) if self.joint_names else [f"q{j + 1}" for j in range(self.n_joints)]
+        return (
+            list(self.joint_names)
+            if self.joint_names
+            else [f"q{j + 1}" for j in range(self.n_joints)]
+        )
 
     @property
     def joint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -116,10 +130,14 @@ class Robot:
 
     def _layout_facts(self) -> tuple:
         """The parameter names, the length mask and the mask of reach's lengths, per structure."""
-        return _parameter_layout(self.n_joints, tuple(self.has_beta.tolist()),
-                                 None if self.tool is None else len(self.tool), self.base is not None)
+        return _parameter_layout(
+            self.n_joints,
+            tuple(self.has_beta.tolist()),
+            None if self.tool is None else len(self.tool),
+            self.base is not None,
+        )
 
-    def with_parameters(self, values) -> "Robot":
+    def with_parameters(self, values) -> Robot:
         """A copy of this robot with the flat parameter vector replaced."""
         values = np.asarray(values, dtype=float)
         if values.shape != (len(self.parameter_names),):
@@ -135,9 +153,9 @@ class Robot:
                 k += 1
         tool = base = None
         if self.tool is not None:
-            tool, k = values[k:k + len(self.tool)].copy(), k + len(self.tool)
+            tool, k = values[k : k + len(self.tool)].copy(), k + len(self.tool)
         if self.base is not None:
-            base = values[k:k + 6].copy()
+            base = values[k : k + 6].copy()
         return replace(self, tool=tool, base=base, **fields)
 
     def layout(self) -> list[dict]:
@@ -160,8 +178,20 @@ class Robot:
         return len(self.parameter_names) - (6 if self.base is not None else 0)
 
 
-def make_robot(name, convention, links, tool=None, joint_limits=None, length_unit="mm",
-               angle_unit="rad", joint_types=None, joint_names=None, base=None, urdf=None, prior=None) -> Robot:
+def make_robot(
+    name,
+    convention,
+    links,
+    tool=None,
+    joint_limits=None,
+    length_unit="mm",
+    angle_unit="rad",
+    joint_types=None,
+    joint_names=None,
+    base=None,
+    urdf=None,
+    prior=None,
+) -> Robot:
     """Build a :class:`Robot` from rows of ``{a, d, alpha, theta[, beta]}`` in radians; ``prior``:
     per-class prior scales ``{length, angle, tool}`` (length unit, rad; see :mod:`.priors`)."""
     if convention not in CONVENTIONS:
@@ -173,15 +203,24 @@ def make_robot(name, convention, links, tool=None, joint_limits=None, length_uni
     if joint_types is not None and "prismatic" in joint_types and joint_limits is None:
         raise ValueError("a prismatic joint needs joint limits (its travel)")
     cols = {f: np.array([float(row.get(f, 0.0)) for row in links]) for f in LINK_FIELDS}
-    beta = np.array([float(row["beta"]) if row.get("beta") is not None else np.nan for row in links])
-    return Robot(name=name, convention=convention, beta=beta,
-                 tool=None if tool is None else np.asarray(tool, dtype=float),
-                 joint_limits=None if joint_limits is None else np.asarray(joint_limits, dtype=float),
-                 length_unit=length_unit, angle_unit=angle_unit,
-                 joint_types=None if joint_types is None else tuple(joint_types),
-                 joint_names=None if joint_names is None else tuple(joint_names),
-                 base=None if base is None else np.asarray(base, dtype=float), urdf=urdf,
-                 prior=dict(prior) if prior else None, **cols)
+    beta = np.array(
+        [float(row["beta"]) if row.get("beta") is not None else np.nan for row in links]
+    )
+    return Robot(
+        name=name,
+        convention=convention,
+        beta=beta,
+        tool=None if tool is None else np.asarray(tool, dtype=float),
+        joint_limits=None if joint_limits is None else np.asarray(joint_limits, dtype=float),
+        length_unit=length_unit,
+        angle_unit=angle_unit,
+        joint_types=None if joint_types is None else tuple(joint_types),
+        joint_names=None if joint_names is None else tuple(joint_names),
+        base=None if base is None else np.asarray(base, dtype=float),
+        urdf=urdf,
+        prior=dict(prior) if prior else None,
+        **cols,
+    )
 
 
 @functools.lru_cache(maxsize=256)
@@ -196,7 +235,9 @@ def _parameter_layout(n_joints: int, has_beta: tuple, n_tool: int | None, has_ba
         names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:n_tool])
     if has_base:
         names += list(BASE_NAMES)
-    is_length = np.array([n.rstrip("0123456789") in LENGTH_FIELDS or n in LENGTH_NAMES for n in names], dtype=bool)
+    is_length = np.array(
+        [n.rstrip("0123456789") in LENGTH_FIELDS or n in LENGTH_NAMES for n in names], dtype=bool
+    )
     counted = is_length & ~np.isin(names, BASE_NAMES)
     for mask in (is_length, counted):
         mask.flags.writeable = False
@@ -243,7 +284,9 @@ def forward_kinematics(robot: Robot, q, params=None, owner=None) -> np.ndarray:
     return out
 
 
-def tip_jacobian(robot: Robot, q, params=None, owner=None, columns=None) -> tuple[np.ndarray, np.ndarray]:
+def tip_jacobian(
+    robot: Robot, q, params=None, owner=None, columns=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
     (a view of a (n_params, 3, m) array), or only its ``columns`` (ascending parameter indices:
     (m, 3, len(columns)), the same numbers); ``params``, ``owner`` as in :func:`forward_kinematics`."""
@@ -255,7 +298,9 @@ def tip_jacobian(robot: Robot, q, params=None, owner=None, columns=None) -> tupl
     return tips, J.transpose(2, 1, 0)
 
 
-def tip_jacobian_along(robot: Robot, q, directions, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:
+def tip_jacobian_along(
+    robot: Robot, q, directions, params=None, owner=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and the identification Jacobian along ``directions`` (m, 3), one per
     configuration, d(n_t . P_t)/dp (n_params, m), without the (m, 3, n_params) one (what a
     point-to-plane residual needs; the same numbers to rounding as contracting
@@ -285,6 +330,7 @@ def joint_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray
 # Forward kinematics on rotation columns, generic over torch / casadi (and numpy, which the
 # property test compares the chain with).
 
+
 def _mul(x, c):
     """``x * c`` with the exact constants 0 and 1 of the base frame folded away."""
     if is_zero(x):
@@ -313,7 +359,14 @@ def _base_frame(robot: Robot, params, ops):
         return ([one, zero, zero], [zero, one, zero], [zero, zero, one]), [zero, zero, zero]
     b = robot.base_index()
     x, y, z, roll, pitch, yaw = (params[b + k] for k in range(6))
-    cr, sr, cp, sp, cy, sy = ops.cos(roll), ops.sin(roll), ops.cos(pitch), ops.sin(pitch), ops.cos(yaw), ops.sin(yaw)
+    cr, sr, cp, sp, cy, sy = (
+        ops.cos(roll),
+        ops.sin(roll),
+        ops.cos(pitch),
+        ops.sin(pitch),
+        ops.cos(yaw),
+        ops.sin(yaw),
+    )
     c0 = [cy * cp, sy * cp, -sp]
     c1 = [-sy * cr + cy * sp * sr, cy * cr + sy * sp * sr, cp * sr]
     c2 = [sy * sr + cy * sp * cr, -cy * sr + sy * sp * cr, cp * cr]
@@ -357,7 +410,10 @@ def generic_tip(robot: Robot, params, q, ops):
             o = _axpy(o, d, z2)
     if robot.tool is not None:
         t = robot.tool_index()
-        o = [o[k] + c0[k] * params[t] + c1[k] * params[t + 1] + c2[k] * params[t + 2] for k in range(3)]
+        o = [
+            o[k] + c0[k] * params[t] + c1[k] * params[t + 1] + c2[k] * params[t + 2]
+            for k in range(3)
+        ]
     return o
 
 
@@ -369,7 +425,9 @@ def forward_kinematics_torch(robot: Robot, q, params=None):
     q = q.reshape(1, -1) if q.ndim == 1 else q
     p = torch.as_tensor(robot.parameters if params is None else params, dtype=torch.float64)
     tip = generic_tip(robot, p, q, SimpleNamespace(cos=torch.cos, sin=torch.sin))
-    return torch.stack([torch.as_tensor(c, dtype=torch.float64).expand(q.shape[0]) for c in tip], dim=1)
+    return torch.stack(
+        [torch.as_tensor(c, dtype=torch.float64).expand(q.shape[0]) for c in tip], dim=1
+    )
 
 
 def casadi_fk_function(robot: Robot, symbol: str = "SX"):

@@ -42,29 +42,35 @@ class NoiseModel:
         for name in ("encoder", "retract_step", "repeatability"):
             expect_number(getattr(self, name), field=f"noise.{name}", minimum=0.0)
         if self.constant_variance <= 0.0 and self.encoder <= 0.0:
-            raise InputError("a noise model needs a positive encoder noise, probe step or repeatability "
-                             "(every touch would weigh infinitely)", field="noise")
+            raise InputError(
+                "a noise model needs a positive encoder noise, probe step or repeatability "
+                "(every touch would weigh infinitely)",
+                field="noise",
+            )
 
     @property
     def constant_variance(self) -> float:
         """The part of every touch's variance that does not depend on the configuration."""
-        return self.retract_step ** 2 / 12.0 + self.repeatability ** 2
+        return self.retract_step**2 / 12.0 + self.repeatability**2
 
     def variance(self, joint_jacobian: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """Variance of each touch's signed plane distance, from the joint Jacobians (m, 3, n) and the
         unit normals (m, 3) of the touches' planes."""
-        return self.encoder ** 2 * encoder_gain(joint_jacobian, normals) + self.constant_variance
+        return self.encoder**2 * encoder_gain(joint_jacobian, normals) + self.constant_variance
 
     def describe(self) -> str:
-        parts = [f"encoder {self.encoder:.3g} rad", f"retract step {self.retract_step:.3g}",
-                 f"repeatability {self.repeatability:.3g}"]
+        parts = [
+            f"encoder {self.encoder:.3g} rad",
+            f"retract step {self.retract_step:.3g}",
+            f"repeatability {self.repeatability:.3g}",
+        ]
         return f"{self.source}: " + ", ".join(parts)
 
 
 def encoder_gain(joint_jacobian: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """|J_q' n|^2 per touch: the plane-distance variance of unit encoder noise."""
     projected = np.einsum("mc,mcj->mj", np.asarray(normals, dtype=float), joint_jacobian)
-    return np.sum(projected ** 2, axis=1)
+    return np.sum(projected**2, axis=1)
 
 
 def theta_columns(robot: Robot) -> list[int]:
@@ -78,9 +84,12 @@ def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseMo
     fitted by non-negative least squares.  The constant part is reported as repeatability."""
     N = len(residuals)
     if dof < 2 * MIN_DOF_PER_COMPONENT:
-        raise InputError(f"{dof} residual degrees of freedom are too few to estimate the two noise components "
-                         f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (--encoder-noise, "
-                         "--probe-step, --repeatability)", field="noise")
+        raise InputError(
+            f"{dof} residual degrees of freedom are too few to estimate the two noise components "
+            f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (--encoder-noise, "
+            "--probe-step, --repeatability)",
+            field="noise",
+        )
     from scipy.optimize import nnls  # scipy.optimize costs a third of a second to import: only here
 
     A = np.column_stack([gain, np.ones(N)]) * (dof / N)
@@ -89,4 +98,6 @@ def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseMo
     a, b = a / scale[0], b / scale[1]
     if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
         b = 1e-6 * float(np.mean(a * gain))
-    return NoiseModel(encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated")
+    return NoiseModel(
+        encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated"
+    )

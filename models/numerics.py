@@ -144,7 +144,10 @@ def reuse_freed_memory() -> bool:
     except (OSError, AttributeError):  # no C library to ask, or one without mallopt
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+    return (
+        mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
+        and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+    )
 
 
 def one_blas_thread_from_now() -> None:
@@ -170,4 +173,4 @@ def one_blas_thread():
 def rms(values) -> float:
     """Root mean square of values (m,), or of the lengths of vectors (m, k)."""
     values = np.asarray(values, dtype=float)
-    return float(np.sqrt(np.mean(values ** 2 if values.ndim == 1 else np.sum(values ** 2, axis=-1))))
+    return float(np.sqrt(np.mean(values**2 if values.ndim == 1 else np.sum(values**2, axis=-1))))

@@ -48,25 +48,39 @@ class HayatiJoint:
     added_beta: bool
 
     def problem(self, threshold: float) -> str:
-        return (f"axes of joints {self.joints[0]} and {self.joints[1]} are near-parallel (|sin alpha{self.row}| = "
-                f"{abs(np.sin(self.alpha)):.3g} < {threshold:.3g}): DH's {self.held} is ill-conditioned there")
+        return (
+            f"axes of joints {self.joints[0]} and {self.joints[1]} are near-parallel (|sin alpha{self.row}| = "
+            f"{abs(np.sin(self.alpha)):.3g} < {threshold:.3g}): DH's {self.held} is ill-conditioned there"
+        )
 
     def describe(self, threshold: float) -> str:
         """What calibrate did about it."""
         return f"{self.problem(threshold)}, so link {self.row} uses Hayati's beta{self.row} and {self.held} is held at nominal"
 
     def robot_yaml_change(self) -> str:
-        return f"add `beta: 0.0` to link {self.row} in robot.yaml and leave {self.held} out of --free"
+        return (
+            f"add `beta: 0.0` to link {self.row} in robot.yaml and leave {self.held} out of --free"
+        )
 
 
 def near_parallel_joints(robot: Robot, priors: PriorScales | None = None) -> list[HayatiJoint]:
     """The links whose twist between two consecutive joint axes is within the threshold."""
     threshold = twist_threshold(priors or PriorScales())
-    shift = 1 if robot.convention == "dh" else 0  # row i joins the axes of joints i - 1 + shift and i + shift
+    shift = (
+        1 if robot.convention == "dh" else 0
+    )  # row i joins the axes of joints i - 1 + shift and i + shift
     rows = range(2 - shift, robot.n_joints + 1 - shift)
-    return [HayatiJoint(row, (row - 1 + shift, row + shift), float(robot.alpha[row - 1]), f"d{row - 1 + shift}",
-                        not robot.has_beta[row - 1])
-            for row in rows if abs(np.sin(robot.alpha[row - 1])) < threshold]
+    return [
+        HayatiJoint(
+            row,
+            (row - 1 + shift, row + shift),
+            float(robot.alpha[row - 1]),
+            f"d{row - 1 + shift}",
+            not robot.has_beta[row - 1],
+        )
+        for row in rows
+        if abs(np.sin(robot.alpha[row - 1])) < threshold
+    ]
 
 
 def with_beta(robot: Robot, joints: list[HayatiJoint]) -> Robot:

@@ -55,8 +55,12 @@ def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -
     rows_of = touch_rows(touches)
     for label in rows_of:
         if label not in planes.planes:
-            raise InputError(f"touches use plane {label!r} that the planes file does not define "
-                             f"(defined: {', '.join(planes.labels)})", file=touches.source, field="plane")
+            raise InputError(
+                f"touches use plane {label!r} that the planes file does not define "
+                f"(defined: {', '.join(planes.labels)})",
+                file=touches.source,
+                field="plane",
+            )
     links = {label: [] for label in planes.labels}
     for g in planes.gauges:
         links[g.first].append((g.second, g, 1.0))
@@ -77,8 +81,10 @@ def plane_groups(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -
                 edges.add(id(gauge))
                 stack.append(other)
         if len(edges) >= len(members):
-            raise InputError(f"gauges tie the planes {', '.join(members)} in a loop; give each pair once",
-                             field="gauges")
+            raise InputError(
+                f"gauges tie the planes {', '.join(members)} in a loop; give each pair once",
+                field="gauges",
+            )
         seen.update(members)
         members = [label for label in planes.labels if label in members]
         if set(members) & set(rows_of):
@@ -112,17 +118,33 @@ def _initial_group(planes: PlaneSet, members, links, tips_of) -> PlaneGroup:
             gap = (tips_of[b] @ normal).mean() - (tips_of[a] @ normal).mean()
             if np.sign(gap) != np.sign(shifts[b] - shifts[a]):
                 normal = -normal
-    known_offsets = [(s.label, along(s.label) * s.offset - shifts[s.label]) for s in specs if s.offset is not None]
+    known_offsets = [
+        (s.label, along(s.label) * s.offset - shifts[s.label])
+        for s in specs
+        if s.offset is not None
+    ]
     if known_offsets:
         offset = known_offsets[0][1]
         for label, value in known_offsets[1:]:
             if abs(value - offset) > 1e-9 * max(1.0, abs(offset)):
-                raise InputError(f"known offsets of {known_offsets[0][0]!r} and {label!r} contradict the "
-                                 "gauge distance between them", field=f"planes.{label}.offset")
+                raise InputError(
+                    f"known offsets of {known_offsets[0][0]!r} and {label!r} contradict the "
+                    "gauge distance between them",
+                    field=f"planes.{label}.offset",
+                )
     else:
-        offset = float(np.mean(np.concatenate([tips_of[label] @ normal - shifts[label] for label in touched])))
-    return PlaneGroup(members, shifts, normal, offset, bool(known_normals), bool(known_offsets),
-                      None if known_normals else tangent_basis(normal))
+        offset = float(
+            np.mean(np.concatenate([tips_of[label] @ normal - shifts[label] for label in touched]))
+        )
+    return PlaneGroup(
+        members,
+        shifts,
+        normal,
+        offset,
+        bool(known_normals),
+        bool(known_offsets),
+        None if known_normals else tangent_basis(normal),
+    )
 
 
 def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,12 +164,18 @@ def tilted_normal(group: PlaneGroup, u, v, sqrt=np.sqrt) -> list:
     return [w[c] / norm for c in range(3)]
 
 
-def fit_planes(robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None) -> dict[str, tuple[np.ndarray, float]]:
+def fit_planes(
+    robot: Robot, planes: PlaneSet, touches: TouchSet, tips=None
+) -> dict[str, tuple[np.ndarray, float]]:
     """``{label: (unit normal, offset)}`` of every plane in a touched group: least squares through
     the touches' tips with ``robot`` (``tips``, where known), the planes file's known normals,
     offsets and gauges held."""
     fits = {}
     for grp in plane_groups(robot, planes, touches, tips):
-        normal = np.array(grp.normal if grp.normal_known else tilted_normal(grp, 0.0, 0.0), dtype=float)
-        fits.update({label: (normal.copy(), float(grp.offset) + grp.shifts[label]) for label in grp.labels})
+        normal = np.array(
+            grp.normal if grp.normal_known else tilted_normal(grp, 0.0, 0.0), dtype=float
+        )
+        fits.update(
+            {label: (normal.copy(), float(grp.offset) + grp.shifts[label]) for label in grp.labels}
+        )
     return fits

@@ -21,7 +21,9 @@ def mm_per_unit(robot: Robot) -> float:
     return MM_PER_UNIT[expect_choice(robot.length_unit, MM_PER_UNIT, field="length_unit")]
 
 
-ASSUMED_NOISE_MM = 0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
+ASSUMED_NOISE_MM = (
+    0.1  # the paper's probe measurement accuracy (Sect. 4), where no better level is known
+)
 
 
 def assumed_noise(robot: Robot) -> float:
@@ -40,14 +42,23 @@ class PriorScales:
 
     CLASSES = ("length", "angle", "tool")
 
-    def updated(self, values: dict, *, file=None, line=None, prefix: str = "prior.") -> "PriorScales":
+    def updated(
+        self, values: dict, *, file=None, line=None, prefix: str = "prior."
+    ) -> PriorScales:
         """These scales with the classes in ``values`` replaced (each a positive number)."""
         expect_keys(values, self.CLASSES, prefix=prefix, file=file, line=line)
-        return replace(self, **{k: expect_number(v, field=prefix + k, file=file, line=line, minimum=0.0,
-                                                 exclusive_minimum=True) for k, v in values.items()})
+        return replace(
+            self,
+            **{
+                k: expect_number(
+                    v, field=prefix + k, file=file, line=line, minimum=0.0, exclusive_minimum=True
+                )
+                for k, v in values.items()
+            },
+        )
 
     @classmethod
-    def for_robot(cls, robot: Robot) -> "PriorScales":
+    def for_robot(cls, robot: Robot) -> PriorScales:
         """The defaults with the robot file's ``prior:`` classes (:attr:`Robot.prior`, in the
         robot's length unit and rad) replacing them."""
         to_mm = mm_per_unit(robot)
@@ -57,8 +68,10 @@ class PriorScales:
     def classes_of(self, robot: Robot) -> list[str]:
         """The class of each of ``robot.parameter_names``."""
         mounting = set(TOOL_NAMES + BASE_NAMES[:3])
-        return ["tool" if name in mounting else "length" if length else "angle"
-                for name, length in zip(robot.parameter_names, robot.is_length)]
+        return [
+            "tool" if name in mounting else "length" if length else "angle"
+            for name, length in zip(robot.parameter_names, robot.is_length)
+        ]
 
     def per_parameter(self, robot: Robot) -> np.ndarray:
         """The scale of each parameter in the robot's own units (lengths in its length unit,

@@ -16,7 +16,14 @@ from .identifiability import identifiable_problem
 from .kinematics import Robot, forward_kinematics, tip_jacobian
 from .spec import Problem
 
-__all__ = ["FORMULATIONS", "Problem", "batch_residual", "batch_residual_jacobian", "build_problem", "casadi_xp"]
+__all__ = [
+    "FORMULATIONS",
+    "Problem",
+    "batch_residual",
+    "batch_residual_jacobian",
+    "build_problem",
+    "casadi_xp",
+]
 
 
 def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
@@ -25,11 +32,16 @@ def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
     angles' trig is taken once per problem, not once per configuration), split back per problem."""
     robot = problems[0].robot
     names = robot.parameter_names
-    if any(p.robot is not robot and (p.robot.parameter_names != names or p.robot.convention != robot.convention)
-           for p in problems):
+    if any(
+        p.robot is not robot
+        and (p.robot.parameter_names != names or p.robot.convention != robot.convention)
+        for p in problems
+    ):
         raise InputError("a batch needs robots of one kinematic structure", field="problems")
     counts = [len(p.touches) for p in problems]
-    readings = Readings.joined([p.touches.readings for p in problems])  # their trig, as a lone problem's passes
+    readings = Readings.joined(
+        [p.touches.readings for p in problems]
+    )  # their trig, as a lone problem's passes
     params = np.array([p.parameters_at(x) for p, x in zip(problems, X)]).T
     owner = np.repeat(np.arange(len(problems)), counts)
     cuts = np.cumsum(counts)[:-1]
@@ -41,18 +53,31 @@ def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
 
 def batch_residual_jacobian(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
     """``[p.residual_jacobian(x) for p, x in zip(problems, X)]`` with one kinematics pass."""
-    return [p.residual_jacobian_at_tips(x, tips, J)
-            for p, x, (tips, J) in zip(problems, X, _batch_kinematics(problems, X, jacobian=True))]
+    return [
+        p.residual_jacobian_at_tips(x, tips, J)
+        for p, x, (tips, J) in zip(problems, X, _batch_kinematics(problems, X, jacobian=True))
+    ]
 
 
 def batch_residual(problems: list[Problem], X) -> list[np.ndarray]:
     """``[p.residual(x) for p, x in zip(problems, X)]`` with one kinematics pass."""
-    return [p.residual_at_tips(x, tips) for p, x, tips in zip(problems, X, _batch_kinematics(problems, X, False))]
+    return [
+        p.residual_at_tips(x, tips)
+        for p, x, tips in zip(problems, X, _batch_kinematics(problems, X, False))
+    ]
 
 
-def build_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str = "point-to-plane",
-                  free="identifiable", ridge=None, bounds=None, rank_tolerance: float | None = None,
-                  noise=None) -> Problem:
+def build_problem(
+    robot: Robot,
+    planes: PlaneSet,
+    touches: TouchSet,
+    formulation: str = "point-to-plane",
+    free="identifiable",
+    ridge=None,
+    bounds=None,
+    rank_tolerance: float | None = None,
+    noise=None,
+) -> Problem:
     """Build the spec.  ``free``: ``"identifiable"`` (default: a minimal identifiable parameter set
     chosen by QR with column pivoting, see :func:`.identifiability.identifiable_problem`),
     ``"all"``, or a list of parameter names.  ``ridge``: a scalar or ``{name: value}`` diagonal
@@ -62,8 +87,18 @@ def build_problem(robot: Robot, planes: PlaneSet, touches: TouchSet, formulation
     if isinstance(free, str) and free == "all":
         free = robot.parameter_names
     elif isinstance(free, str) and free == "identifiable":
-        return identifiable_problem(robot, planes, touches, formulation, ridge=ridge, bounds=bounds,
-                                    rank_tolerance=rank_tolerance, noise=noise)[0]
+        return identifiable_problem(
+            robot,
+            planes,
+            touches,
+            formulation,
+            ridge=ridge,
+            bounds=bounds,
+            rank_tolerance=rank_tolerance,
+            noise=noise,
+        )[0]
     elif isinstance(free, str):
-        raise InputError(f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free")
+        raise InputError(
+            f"free must be 'identifiable', 'all' or a list of names, got {free!r}", field="free"
+        )
     return Problem(robot, planes, touches, formulation, list(free), ridge, bounds, noise=noise)

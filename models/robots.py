@@ -14,8 +14,19 @@ from .priors import PriorScales
 from .yamlio import LINE_KEY, check_keys, line_of, number, read_yaml
 
 BUILTIN_DIR = Path(__file__).parent / "robot_files"
-TOP_KEYS = {"name", "convention", "length_unit", "angle_unit", "links", "tool", "base", "urdf", "prior",
-            "plausibility", "provenance"}
+TOP_KEYS = {
+    "name",
+    "convention",
+    "length_unit",
+    "angle_unit",
+    "links",
+    "tool",
+    "base",
+    "urdf",
+    "prior",
+    "plausibility",
+    "provenance",
+}
 LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint"}
 FRAME_KEYS = ("x", "y", "z", "roll", "pitch", "yaw")
 URDF_KEYS = {"file", "base_link", "tip_link", "probe"}
@@ -38,17 +49,24 @@ def load_robot(source) -> Robot:
     if not path.is_file() and str(source) in builtin_robots():
         path = BUILTIN_DIR / f"{source}.yaml"
     if not path.exists():
-        raise InputError(f"no such robot file or built-in robot (built-in: {', '.join(builtin_robots())})",
-                         file=str(source))
+        raise InputError(
+            f"no such robot file or built-in robot (built-in: {', '.join(builtin_robots())})",
+            file=str(source),
+        )
     return parse_robot(read_yaml(path), file=str(path))
 
 
 def parse_robot(data: dict, *, file: str) -> Robot:
     check_keys(data, TOP_KEYS, file=file, field_prefix="")
-    convention = expect_choice(data.get("convention", "dh"), CONVENTIONS, field="convention", file=file,
-                               line=line_of(data))
-    angle_unit = expect_choice(data.get("angle_unit", "rad"), ANGLE_UNITS, field="angle_unit", file=file)
-    length_unit = expect_choice(data.get("length_unit", "mm"), LENGTH_UNITS, field="length_unit", file=file)
+    convention = expect_choice(
+        data.get("convention", "dh"), CONVENTIONS, field="convention", file=file, line=line_of(data)
+    )
+    angle_unit = expect_choice(
+        data.get("angle_unit", "rad"), ANGLE_UNITS, field="angle_unit", file=file
+    )
+    length_unit = expect_choice(
+        data.get("length_unit", "mm"), LENGTH_UNITS, field="length_unit", file=file
+    )
     to_rad = ANGLE_UNITS[angle_unit]
     links = data.get("links")
     if not isinstance(links, list) or not links:
@@ -59,12 +77,23 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         if not isinstance(link, dict):
             raise InputError("expected a mapping {a, d, alpha, theta}", file=file, field=where[:-1])
         check_keys(link, LINK_KEYS, file=file, field_prefix=where)
-        types.append(expect_choice(link.get("type", "revolute"), JOINT_TYPES, field=where + "type", file=file,
-                                   line=line_of(link)))
+        types.append(
+            expect_choice(
+                link.get("type", "revolute"),
+                JOINT_TYPES,
+                field=where + "type",
+                file=file,
+                line=line_of(link),
+            )
+        )
         if link.get("joint") is not None:
-            names.append(expect_text(link["joint"], field=where + "joint", file=file, line=line_of(link)))
-        row = {f: number(link, f, file=file, field=where + f, default=0.0 if f == "theta" else None)
-               for f in LINK_FIELDS}
+            names.append(
+                expect_text(link["joint"], field=where + "joint", file=file, line=line_of(link))
+            )
+        row = {
+            f: number(link, f, file=file, field=where + f, default=0.0 if f == "theta" else None)
+            for f in LINK_FIELDS
+        }
         row["alpha"] *= to_rad
         row["theta"] *= to_rad
         if link.get("beta") is not None:
@@ -73,31 +102,63 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         lim = link.get("limits")
         if lim is not None:
             if not isinstance(lim, list) or len(lim) != 2:
-                raise InputError("limits must be [lower, upper] with lower < upper", file=file,
-                                 line=line_of(link), field=where + "limits")
-            lower, upper = (expect_number(v, field=f"{where}limits[{k}]", file=file, line=line_of(link))
-                            for k, v in enumerate(lim))
+                raise InputError(
+                    "limits must be [lower, upper] with lower < upper",
+                    file=file,
+                    line=line_of(link),
+                    field=where + "limits",
+                )
+            lower, upper = (
+                expect_number(v, field=f"{where}limits[{k}]", file=file, line=line_of(link))
+                for k, v in enumerate(lim)
+            )
             if lower >= upper:
-                raise InputError(f"limits must be [lower, upper] with lower < upper, got {lim!r}", file=file,
-                                 line=line_of(link), field=where + "limits")
-            scale = 1.0 if types[-1] == "prismatic" else to_rad  # a prismatic joint travels in lengths
+                raise InputError(
+                    f"limits must be [lower, upper] with lower < upper, got {lim!r}",
+                    file=file,
+                    line=line_of(link),
+                    field=where + "limits",
+                )
+            scale = (
+                1.0 if types[-1] == "prismatic" else to_rad
+            )  # a prismatic joint travels in lengths
             limits.append([lower * scale, upper * scale])
         elif types[-1] == "prismatic":
-            raise InputError("a prismatic joint needs limits [lower, upper] (its travel)", file=file,
-                             line=line_of(link), field=where + "limits")
+            raise InputError(
+                "a prismatic joint needs limits [lower, upper] (its travel)",
+                file=file,
+                line=line_of(link),
+                field=where + "limits",
+            )
     if limits and len(limits) != len(rows):
         raise InputError("give limits for every link or for none", file=file, field="links")
     if names and (len(names) != len(rows) or len(set(names)) != len(names)):
         raise InputError("give every link a distinct joint name or none", file=file, field="links")
     tool, base = _frame(data, "tool", 3, to_rad, file), _frame(data, "base", 6, to_rad, file)
     if not any(row[f] for row in rows for f in ("a", "d")) and not any((tool or [])[:3]):
-        raise InputError("every link length (a, d) and the tool offset are 0: the tip never leaves the base "
-                         "origin, so touches cannot constrain anything", file=file, field="links")
-    name = expect_text(data.get("name", Path(file).stem), field="name", file=file, line=line_of(data))
-    return make_robot(name, convention, rows, tool=tool, joint_limits=limits or None, length_unit=length_unit,
-                      angle_unit=angle_unit, joint_types=types, joint_names=names or None, base=base,
-                      urdf=_urdf_source(data.get("urdf"), file),
-                      prior=parse_prior(data.get("prior"), to_rad, file=file))
+        raise InputError(
+            "every link length (a, d) and the tool offset are 0: the tip never leaves the base "
+            "origin, so touches cannot constrain anything",
+            file=file,
+            field="links",
+        )
+    name = expect_text(
+        data.get("name", Path(file).stem), field="name", file=file, line=line_of(data)
+    )
+    return make_robot(
+        name,
+        convention,
+        rows,
+        tool=tool,
+        joint_limits=limits or None,
+        length_unit=length_unit,
+        angle_unit=angle_unit,
+        joint_types=types,
+        joint_names=names or None,
+        base=base,
+        urdf=_urdf_source(data.get("urdf"), file),
+        prior=parse_prior(data.get("prior"), to_rad, file=file),
+    )
 
 
 def parse_prior(node, to_rad: float, *, file: str) -> dict[str, float] | None:
@@ -122,8 +183,10 @@ def _frame(data: dict, key: str, least: int, to_rad: float, file: str) -> list[f
         raise InputError(f"expected a mapping {{{', '.join(FRAME_KEYS)}}}", file=file, field=key)
     check_keys(node, FRAME_KEYS, file=file, field_prefix=f"{key}.")
     size = 6 if any(k in node for k in FRAME_KEYS[3:]) else least
-    return [number(node, k, file=file, field=f"{key}.{k}", default=0.0) * (to_rad if j >= 3 else 1.0)
-            for j, k in enumerate(FRAME_KEYS[:size])]
+    return [
+        number(node, k, file=file, field=f"{key}.{k}", default=0.0) * (to_rad if j >= 3 else 1.0)
+        for j, k in enumerate(FRAME_KEYS[:size])
+    ]
 
 
 def _urdf_source(node, file: str) -> dict | None:
@@ -133,13 +196,23 @@ def _urdf_source(node, file: str) -> dict | None:
     check_keys(node, URDF_KEYS, file=file, field_prefix="urdf.")
     probe = node.get("probe", [0.0, 0.0, 0.0])
     if not isinstance(probe, list) or len(probe) != 3:
-        raise InputError("expected [x, y, z] in metres", file=file, line=line_of(node), field="urdf.probe")
-    source = {k: expect_text(node[k], field=f"urdf.{k}", file=file, line=line_of(node))
-              for k in ("file", "base_link", "tip_link") if node.get(k) is not None}
+        raise InputError(
+            "expected [x, y, z] in metres", file=file, line=line_of(node), field="urdf.probe"
+        )
+    source = {
+        k: expect_text(node[k], field=f"urdf.{k}", file=file, line=line_of(node))
+        for k in ("file", "base_link", "tip_link")
+        if node.get(k) is not None
+    }
     if set(source) != URDF_KEYS - {"probe"}:
-        raise InputError("needs file, base_link and tip_link", file=file, line=line_of(node), field="urdf")
-    return source | {"probe": [number(dict(enumerate(probe)), k, file=file, field=f"urdf.probe[{k}]")
-                               for k in range(3)]}
+        raise InputError(
+            "needs file, base_link and tip_link", file=file, line=line_of(node), field="urdf"
+        )
+    return source | {
+        "probe": [
+            number(dict(enumerate(probe)), k, file=file, field=f"urdf.probe[{k}]") for k in range(3)
+        ]
+    }
 
 
 def robot_to_dict(robot: Robot) -> dict:
@@ -150,16 +223,24 @@ def robot_to_dict(robot: Robot) -> dict:
         row = {"joint": robot.joint_names[i]} if robot.joint_names else {}
         if robot.is_prismatic[i]:
             row["type"] = "prismatic"
-        row |= {"a": float(robot.a[i]), "d": float(robot.d[i]),
-                "alpha": float(robot.alpha[i] * from_rad), "theta": float(robot.theta[i] * from_rad)}
+        row |= {
+            "a": float(robot.a[i]),
+            "d": float(robot.d[i]),
+            "alpha": float(robot.alpha[i] * from_rad),
+            "theta": float(robot.theta[i] * from_rad),
+        }
         if robot.has_beta[i]:
             row["beta"] = float(robot.beta[i] * from_rad)
         if robot.joint_limits is not None:
             scale = 1.0 if robot.is_prismatic[i] else from_rad
             row["limits"] = [float(v * scale) for v in robot.joint_limits[i]]
         links.append(row)
-    data = {"name": robot.name, "convention": robot.convention, "length_unit": robot.length_unit,
-            "angle_unit": robot.angle_unit}
+    data = {
+        "name": robot.name,
+        "convention": robot.convention,
+        "length_unit": robot.length_unit,
+        "angle_unit": robot.angle_unit,
+    }
     if robot.base is not None:
         data["base"] = _frame_dict(robot.base, from_rad)
     data["links"] = links
@@ -173,7 +254,10 @@ def robot_to_dict(robot: Robot) -> dict:
 
 
 def _frame_dict(values, from_rad: float) -> dict:
-    return {k: float(v * (from_rad if j >= 3 else 1.0)) for j, (k, v) in enumerate(zip(FRAME_KEYS, values))}
+    return {
+        k: float(v * (from_rad if j >= 3 else 1.0))
+        for j, (k, v) in enumerate(zip(FRAME_KEYS, values))
+    }
 
 
 class _FlowLinks(yaml.SafeDumper):
@@ -192,13 +276,18 @@ _FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
 _FlowLinks.add_representer(list, _FlowLinks.represent_list)
 
 
-def save_robot(robot: Robot, path, plausibility: list[str] | None = None, provenance: dict | None = None) -> None:
+def save_robot(
+    robot: Robot, path, plausibility: list[str] | None = None, provenance: dict | None = None
+) -> None:
     """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly);
     ``plausibility``: the checks a result written anyway failed, noted at the top level;
     ``provenance``: version, date, command line, input hashes and fit summary, written last."""
     data = robot_to_dict(robot)
     if plausibility:
-        data["plausibility"] = {"status": "implausible, written with --accept-implausible", "failed": plausibility}
+        data["plausibility"] = {
+            "status": "implausible, written with --accept-implausible",
+            "failed": plausibility,
+        }
     if provenance:
         data["provenance"] = {k: v for k, v in provenance.items() if k != LINE_KEY}
     write_atomically(path, yaml.dump(data, Dumper=_FlowLinks, sort_keys=False, width=200))

@@ -17,18 +17,20 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .approach import Request, approach, approach_direction, approach_many, draw_starts
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
+from .design import plan_touches
 from .errors import InputError
 from .files import write_atomically
-from .approach import Request, approach, approach_direction, approach_many, draw_starts
-from .design import plan_touches
 from .kinematics import Robot
 from .noise import NoiseModel
 from .robots import load_robot, robot_to_dict, save_robot
 
 PLANNED_BACKOFF = 50.0  # length units above a planned touch where its approach starts: beyond the
 # nominal model's error, so the actual tip starts above the plane
-RETRACT_FRACTION = 0.1  # the probe retracts in steps of this fraction of its approach step (Sect. 4)
+RETRACT_FRACTION = (
+    0.1  # the probe retracts in steps of this fraction of its approach step (Sect. 4)
+)
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,9 @@ class SimulationSpec:
     def noise_model(self) -> NoiseModel:
         """The noise model of this simulation (false triggers aside): the probe retracts in steps
         of one tenth of ``probe_step``."""
-        return NoiseModel(self.encoder_noise, self.probe_step * RETRACT_FRACTION, self.probe_repeatability)
+        return NoiseModel(
+            self.encoder_noise, self.probe_step * RETRACT_FRACTION, self.probe_repeatability
+        )
 
 
 @dataclass
@@ -84,43 +88,67 @@ class SimulatedDataset:
     test_touches: TouchSet
     test_q: np.ndarray
     false_trigger: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
-    align_q: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # for the metrics' alignment
+    align_q: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 0))
+    )  # for the metrics' alignment
 
     @property
     def induced_errors(self) -> dict[str, float]:
-        return dict(zip(self.nominal.parameter_names, self.actual.parameters - self.nominal.parameters))
+        return dict(
+            zip(self.nominal.parameter_names, self.actual.parameters - self.nominal.parameters)
+        )
 
     def write(self, directory) -> dict[str, Path]:
         """Write the files a user brings (robot, planes, touches; angles in the robot file's unit)
         plus held-out touches and configurations and the truth, into ``directory``."""
         d = Path(directory)
-        paths = {name: d / name for name in ("robot.yaml", "planes.yaml", "touches.csv", "test_touches.csv",
-                                             "test_joints.csv", "truth.yaml")}
+        paths = {
+            name: d / name
+            for name in (
+                "robot.yaml",
+                "planes.yaml",
+                "touches.csv",
+                "test_touches.csv",
+                "test_joints.csv",
+                "truth.yaml",
+            )
+        }
         save_robot(self.nominal, paths["robot.yaml"])
         save_planes(self.planes, paths["planes.yaml"])
         unit = self.nominal.angle_unit
         save_touches(self.touches, paths["touches.csv"], angle_unit=unit, robot=self.nominal)
-        save_touches(self.test_touches, paths["test_touches.csv"], angle_unit=unit, robot=self.nominal)
+        save_touches(
+            self.test_touches, paths["test_touches.csv"], angle_unit=unit, robot=self.nominal
+        )
         save_joints(self.test_q, paths["test_joints.csv"], angle_unit=unit, robot=self.nominal)
-        truth = {"actual_robot": robot_to_dict(self.actual),
-                 "induced_errors": {k: float(v) for k, v in self.induced_errors.items()},
-                 "planes": {k: {"normal": [float(c) for c in n], "offset": float(c0)}
-                            for k, (n, c0) in self.true_planes.items()},
-                 "false_triggers": [int(i) for i in np.flatnonzero(self.false_trigger)],
-                 "seed": self.spec.seed}
+        truth = {
+            "actual_robot": robot_to_dict(self.actual),
+            "induced_errors": {k: float(v) for k, v in self.induced_errors.items()},
+            "planes": {
+                k: {"normal": [float(c) for c in n], "offset": float(c0)}
+                for k, (n, c0) in self.true_planes.items()
+            },
+            "false_triggers": [int(i) for i in np.flatnonzero(self.false_trigger)],
+            "seed": self.spec.seed,
+        }
         write_atomically(paths["truth.yaml"], yaml.safe_dump(truth, sort_keys=False))
         return paths
 
 
-def induce_errors(nominal: Robot, rng, length_error: float, angle_error: float, perturbed=None) -> Robot:
+def induce_errors(
+    nominal: Robot, rng, length_error: float, angle_error: float, perturbed=None
+) -> Robot:
     """The 'actual' robot: parameters perturbed uniformly within +-length/angle error; all of them
     (as in the paper) or only those named in ``perturbed``."""
     bound = np.where(nominal.is_length, length_error, angle_error)
     if perturbed is not None:
         unknown = set(perturbed) - set(nominal.parameter_names)
         if unknown:
-            raise InputError(f"cannot perturb unknown parameter(s) {', '.join(sorted(unknown))} (the robot has "
-                             f"{', '.join(nominal.parameter_names)})", field="perturbed")
+            raise InputError(
+                f"cannot perturb unknown parameter(s) {', '.join(sorted(unknown))} (the robot has "
+                f"{', '.join(nominal.parameter_names)})",
+                field="perturbed",
+            )
         bound = bound * np.isin(nominal.parameter_names, list(perturbed))
     return nominal.with_parameters(nominal.parameters + rng.uniform(-bound, bound))
 
@@ -129,7 +157,9 @@ def _record(spec: SimulationSpec, q0, dq, s, rng):
     """The recorded joint readings of approaches that meet the plane at travel ``s``: the trigger
     (with repeatability) stops the probe at the next approach step, which then retracts in retract
     steps until it releases; or a false trigger fires early.  Returns (readings, false)."""
-    trigger = s + rng.normal(0.0, spec.probe_repeatability, len(s)) if spec.probe_repeatability else s
+    trigger = (
+        s + rng.normal(0.0, spec.probe_repeatability, len(s)) if spec.probe_repeatability else s
+    )
     step, retract = spec.probe_step, spec.probe_step * RETRACT_FRACTION
     stop = np.ceil(trigger / step) * step
     recorded = stop - (np.floor((stop - trigger) / retract) + 1) * retract
@@ -146,19 +176,26 @@ def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, of
     found_q, found_false = [], []
     for _ in range(200):
         starts = draw_starts(nominal, max(64, 8 * count), rng)
-        q, false = _record(spec, *(yield Request(actual, n, offset, starts, spec.approach_range)), rng)
+        q, false = _record(
+            spec, *(yield Request(actual, n, offset, starts, spec.approach_range)), rng
+        )
         found_q.append(q)
         found_false.append(false)
         if sum(map(len, found_q)) >= count:
             break
     q = np.concatenate(found_q)[:count] if found_q else np.empty((0, nominal.n_joints))
     if len(q) < count:
-        raise InputError(f"could only place {len(q)} of {count} touches on plane n={n}, c={offset}: is it "
-                         "inside the workspace?", field="planes")
+        raise InputError(
+            f"could only place {len(q)} of {count} touches on plane n={n}, c={offset}: is it "
+            "inside the workspace?",
+            field="planes",
+        )
     return q, np.concatenate(found_false)[:count]
 
 
-def _probe_planned(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, planned, rng):
+def _probe_planned(
+    spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, planned, rng
+):
     """Joint readings of touches at planned configurations (on the plane for the nominal model):
     each approach starts PLANNED_BACKOFF above the planned touch, along the normal; the few that
     the actual robot cannot complete within the joint limits are left out."""
@@ -172,8 +209,11 @@ def _known_planes(spec: SimulationSpec) -> PlaneSet:
     known = {}
     for p in spec.planes:
         normal = np.asarray(p.normal, dtype=float) / np.linalg.norm(p.normal)
-        known[p.label] = PlaneSpec(p.label, normal if p.normal_known else None,
-                                   p.offset if p.offset_known and p.normal_known else None)
+        known[p.label] = PlaneSpec(
+            p.label,
+            normal if p.normal_known else None,
+            p.offset if p.offset_known and p.normal_known else None,
+        )
     return PlaneSet(known, list(spec.gauges))
 
 
@@ -198,15 +238,21 @@ def simulate_many(specs: Sequence[SimulationSpec]) -> list[SimulatedDataset | Ex
             robots[spec.robot] = load_robot(spec.robot)
         nominals.append(robots[spec.robot] if isinstance(spec.robot, str) else spec.robot)
         runs.append(_simulation(spec, nominals[-1]))
-    requests = {i: r for i in range(len(runs)) if (r := _advance(runs[i], None, found, i)) is not None}
+    requests = {
+        i: r for i in range(len(runs)) if (r := _advance(runs[i], None, found, i)) is not None
+    }
     while requests:
         groups: dict[int, list[int]] = {}
         for i in requests:
             groups.setdefault(id(nominals[i]), []).append(i)
         answered = {}
         for members in groups.values():
-            answered.update(zip(members, approach_many(nominals[members[0]], [requests[i] for i in members])))
-        requests = {i: r for i in requests if (r := _advance(runs[i], answered[i], found, i)) is not None}
+            answered.update(
+                zip(members, approach_many(nominals[members[0]], [requests[i] for i in members]))
+            )
+        requests = {
+            i: r for i in requests if (r := _advance(runs[i], answered[i], found, i)) is not None
+        }
     return found
 
 
@@ -227,21 +273,52 @@ def _simulation(spec: SimulationSpec, nominal: Robot):
     starts, is sent their approaches, and returns the data set."""
     rng = np.random.default_rng(spec.seed)
     actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed)
-    true_planes = {p.label: (np.asarray(p.normal, float) / np.linalg.norm(p.normal), float(p.offset))
-                   for p in spec.planes}
+    true_planes = {
+        p.label: (np.asarray(p.normal, float) / np.linalg.norm(p.normal), float(p.offset))
+        for p in spec.planes
+    }
     planes = _known_planes(spec)
-    plan = None if spec.design == "random" else plan_touches(
-        nominal, planes, spec.touches_per_plane * len(spec.planes), spec.noise_model(), spec.design,
-        spec.design_candidates, int(rng.integers(2 ** 31)), poses=true_planes).touches
-    per_plane = spec.touches_per_plane + spec.test_touches_per_plane if plan is None else spec.test_touches_per_plane
+    plan = (
+        None
+        if spec.design == "random"
+        else plan_touches(
+            nominal,
+            planes,
+            spec.touches_per_plane * len(spec.planes),
+            spec.noise_model(),
+            spec.design,
+            spec.design_candidates,
+            int(rng.integers(2**31)),
+            poses=true_planes,
+        ).touches
+    )
+    per_plane = (
+        spec.touches_per_plane + spec.test_touches_per_plane
+        if plan is None
+        else spec.test_touches_per_plane
+    )
     cal, test = [], []
     for plane in spec.planes:
         if plan is not None:
-            q, false = _probe_planned(spec, nominal, actual, plane.normal, plane.offset,
-                                      plan.q[plan.labels == plane.label], rng)
+            q, false = _probe_planned(
+                spec,
+                nominal,
+                actual,
+                plane.normal,
+                plane.offset,
+                plan.q[plan.labels == plane.label],
+                rng,
+            )
             cal.append((np.full(len(q), plane.label), _read(spec, q, rng), false))
-        q, false = ((yield from _probe_plane(spec, nominal, actual, plane.normal, plane.offset, per_plane, rng))
-                    if per_plane else (np.empty((0, nominal.n_joints)), np.zeros(0, bool)))
+        q, false = (
+            (
+                yield from _probe_plane(
+                    spec, nominal, actual, plane.normal, plane.offset, per_plane, rng
+                )
+            )
+            if per_plane
+            else (np.empty((0, nominal.n_joints)), np.zeros(0, bool))
+        )
         q = _read(spec, q, rng)
         split = spec.touches_per_plane if plan is None else 0
         order = rng.permutation(per_plane)
@@ -250,15 +327,29 @@ def _simulation(spec: SimulationSpec, nominal: Robot):
                 part.append((np.full(len(idx), plane.label), q[np.sort(idx)], false[np.sort(idx)]))
 
     def stack(parts, source):
-        return (TouchSet(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), source),
-                np.concatenate([p[2] for p in parts]))
+        return (
+            TouchSet(
+                np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), source
+            ),
+            np.concatenate([p[2] for p in parts]),
+        )
 
     touches, false = stack(cal, "simulated touches")
     test_touches, _ = stack(test, "simulated test touches")
     lo, hi = nominal.joint_bounds
     test_q = rng.uniform(lo, hi, (spec.test_configurations, nominal.n_joints))
-    return SimulatedDataset(spec, nominal, actual, planes, true_planes, touches, test_touches, test_q, false,
-                            rng.uniform(lo, hi, (spec.test_configurations, nominal.n_joints)))
+    return SimulatedDataset(
+        spec,
+        nominal,
+        actual,
+        planes,
+        true_planes,
+        touches,
+        test_touches,
+        test_q,
+        false,
+        rng.uniform(lo, hi, (spec.test_configurations, nominal.n_joints)),
+    )
 
 
 def _read(spec: SimulationSpec, q, rng):
@@ -271,6 +362,10 @@ def paper_spec(*, gauge: bool = False, **overrides) -> SimulationSpec:
     stepped gauge block: a plane ``Z2`` 200 mm above ``Z`` at a known distance."""
     spec = SimulationSpec(**overrides)
     if gauge:
-        planes = spec.planes + (SimulatedPlane("Z2", (0.0, 0.0, 1.0), spec.planes[2].offset + 200.0),)
-        spec = SimulationSpec(**{**spec.__dict__, "planes": planes, "gauges": (Gauge("Z", "Z2", 200.0),)})
+        planes = spec.planes + (
+            SimulatedPlane("Z2", (0.0, 0.0, 1.0), spec.planes[2].offset + 200.0),
+        )
+        spec = SimulationSpec(
+            **{**spec.__dict__, "planes": planes, "gauges": (Gauge("Z", "Z2", 200.0),)}
+        )
     return spec

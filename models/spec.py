@@ -51,17 +51,34 @@ class Problem:
     residuals and Jacobians come from ``formulation_rule``, its :class:`.formulations.Formulation`
     (``formulation`` is that one's name)."""
 
-    def __init__(self, robot: Robot, planes: PlaneSet, touches: TouchSet, formulation: str,
-                 free_names: list[str], ridge, bounds, groups: list[PlaneGroup] | None = None,
-                 noise: NoiseModel | None = None):
+    def __init__(
+        self,
+        robot: Robot,
+        planes: PlaneSet,
+        touches: TouchSet,
+        formulation: str,
+        free_names: list[str],
+        ridge,
+        bounds,
+        groups: list[PlaneGroup] | None = None,
+        noise: NoiseModel | None = None,
+    ):
         formulation_rule = formulation_class(formulation)
-        self.robot, self.planes, self.touches, self.formulation = robot, planes, touches, formulation
+        self.robot, self.planes, self.touches, self.formulation = (
+            robot,
+            planes,
+            touches,
+            formulation,
+        )
         self.noise = noise
         self.parameter_names = robot.parameter_names
         unknown = [n for n in free_names if n not in self.parameter_names]
         if unknown:
-            raise InputError(f"unknown parameter(s) {', '.join(unknown)} (the robot has "
-                             f"{', '.join(self.parameter_names)})", field="free")
+            raise InputError(
+                f"unknown parameter(s) {', '.join(unknown)} (the robot has "
+                f"{', '.join(self.parameter_names)})",
+                field="free",
+            )
         self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
         self.free_names = list(free_names)
         self.p0 = robot.parameters
@@ -71,7 +88,9 @@ class Problem:
         self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
         self.groups = plane_groups(robot, planes, touches) if groups is None else groups
-        self.formulation_rule = formulation_rule(robot, touches, TouchGroups(self.groups, touches), noise)
+        self.formulation_rule = formulation_rule(
+            robot, touches, TouchGroups(self.groups, touches), noise
+        )
         self._layout_planes()
         self.scale = np.concatenate([self.param_scale, self.plane_scale])
         self.ridge = self._per_unknown(ridge, "ridge", default=0.0, allow_planes=False)
@@ -83,7 +102,9 @@ class Problem:
             raise InputError("bounds must be numbers (use -inf / inf for no bound)", field="bounds")
         empty = [name for name, a, b in zip(self.unknown_names, lo, hi) if a > b]
         if empty:
-            raise InputError(f"lower bound above upper bound for {', '.join(empty)}", field="bounds")
+            raise InputError(
+                f"lower bound above upper bound for {', '.join(empty)}", field="bounds"
+            )
         self.lower, self.upper = (lo / self.scale, hi / self.scale) if bounds else (None, None)
 
     # -- structure ------------------------------------------------------------------------------
@@ -109,12 +130,14 @@ class Problem:
         if value is None:
             return out
         if np.isscalar(value):
-            out[:len(self.free_names)] = float(value)
+            out[: len(self.free_names)] = float(value)
             return out
         for name, v in value.items():
             allowed = self.unknown_names if allow_planes else self.free_names
             if name not in allowed:
-                raise InputError(f"{name!r} is not a free unknown (free: {', '.join(allowed)})", field=what)
+                raise InputError(
+                    f"{name!r} is not a free unknown (free: {', '.join(allowed)})", field=what
+                )
             out[self.unknown_names.index(name)] = float(v)
         return out
 
@@ -151,7 +174,7 @@ class Problem:
         """Where back-ends start: zeros (the nominal robot, fitted planes) unless :meth:`started_at` moved it."""
         return np.zeros(self.n_unknowns) if self.start is None else self.start.copy()
 
-    def started_at(self, x) -> "Problem":
+    def started_at(self, x) -> Problem:
         """This problem with back-ends starting from ``x`` (a second start, to compare minima)."""
         moved = copy.copy(self)
         moved.start = np.array(x, dtype=float)
@@ -161,7 +184,7 @@ class Problem:
 
     def parameters_at(self, x) -> np.ndarray:
         p = self.p0.copy()
-        p[self.free_index] += self.param_scale * np.asarray(x)[:self.n_params]
+        p[self.free_index] += self.param_scale * np.asarray(x)[: self.n_params]
         return p
 
     def robot_at(self, x) -> Robot:
@@ -177,19 +200,26 @@ class Problem:
         for g, grp in enumerate(self.groups):
             if g in self.normal_slot:
                 k = self.normal_slot[g]
-                n = tilted_normal(grp, x_planes[k] / self.reach, x_planes[k + 1] / self.reach, xp.sqrt)
+                n = tilted_normal(
+                    grp, x_planes[k] / self.reach, x_planes[k + 1] / self.reach, xp.sqrt
+                )
             else:
                 n = [float(c) for c in grp.normal]
             normals.append(n)
-            offsets.append(grp.offset + x_planes[self.offset_slot[g]] if g in self.offset_slot else grp.offset)
+            offsets.append(
+                grp.offset + x_planes[self.offset_slot[g]] if g in self.offset_slot else grp.offset
+            )
         return normals, offsets
 
     def planes_at(self, x) -> dict[str, tuple[np.ndarray, float]]:
         """Each touched plane's (unit normal, offset) at ``x`` (point-to-plane estimates them;
         the other formulations keep the initial fit)."""
-        normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
-        return {label: (np.array(normals[g], dtype=float), float(offsets[g]) + grp.shifts[label])
-                for g, grp in enumerate(self.groups) for label in grp.labels}
+        normals, offsets = self.plane_state(np.asarray(x)[self.n_params :])
+        return {
+            label: (np.array(normals[g], dtype=float), float(offsets[g]) + grp.shifts[label])
+            for g, grp in enumerate(self.groups)
+            for label in grp.labels
+        }
 
     @property
     def judged_planes(self) -> PlaneSet:
@@ -208,8 +238,10 @@ class Problem:
         p = self.parameters_at(x)
         ell = np.zeros(self.n_unknowns)
         is_length = self.robot.is_length[self.free_index]
-        ell[:self.n_params][is_length] = p[self.free_index][is_length] / self.param_scale[is_length]
-        _, offsets = self.plane_state(x[self.n_params:])
+        ell[: self.n_params][is_length] = (
+            p[self.free_index][is_length] / self.param_scale[is_length]
+        )
+        _, offsets = self.plane_state(x[self.n_params :])
         for g, k in self.offset_slot.items():
             ell[self.n_params + k] = offsets[g]
         return ell
@@ -217,9 +249,13 @@ class Problem:
     def length_ratio(self, x) -> float:
         """|link lengths at x| / |nominal link lengths|: near zero means the collapse of DESIGN §2."""
         lengths = self.robot.is_length
-        return float(np.linalg.norm(self.parameters_at(x)[lengths]) / np.linalg.norm(self.p0[lengths]))
+        return float(
+            np.linalg.norm(self.parameters_at(x)[lengths]) / np.linalg.norm(self.p0[lengths])
+        )
 
-    def symmetry_directions(self, x=None, residual=None) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    def symmetry_directions(
+        self, x=None, residual=None
+    ) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """Directions v along which the residual only transforms, J v = g(r): uniform length
         scaling for every formulation (g = deg * r), and those of the formulation (for
         normal-consistency, which no plane pose anchors, a rotation of the base about z).
@@ -227,8 +263,11 @@ class Problem:
         with the model cannot tell it apart.  ``residual``: r(x), where the caller has it."""
         x = self.x0 if x is None else np.asarray(x)
         r = self.residual(x) if residual is None else residual
-        scaling = ("length scale (all lengths and unknown plane offsets in proportion)",
-                   self.length_direction(x), self.formulation_rule.degree * r)
+        scaling = (
+            "length scale (all lengths and unknown plane offsets in proportion)",
+            self.length_direction(x),
+            self.formulation_rule.degree * r,
+        )
         return [scaling] + self.formulation_rule.symmetries(self, r)
 
     @property
@@ -236,12 +275,12 @@ class Problem:
         """Whether the residuals are weighted by a noise model evaluated at the start."""
         return hasattr(self.formulation_rule, "reweighted")
 
-    def reweighted(self, x) -> tuple["Problem", float]:
+    def reweighted(self, x) -> tuple[Problem, float]:
         """This problem with its noise weights evaluated at ``x`` (same unknowns, same start),
         and the largest relative change of a touch's standard deviation (0 if unweighted)."""
         if not self.is_weighted:
             return self, 0.0
-        normals, _ = self.plane_state(np.asarray(x)[self.n_params:])
+        normals, _ = self.plane_state(np.asarray(x)[self.n_params :])
         rule, change = self.formulation_rule.reweighted(self.robot, self.parameters_at(x), normals)
         other = copy.copy(self)
         other.__dict__.pop("start_cost", None)
@@ -260,7 +299,11 @@ class Problem:
         evaluated there, else one kinematics pass."""
         x = np.asarray(x, dtype=float)
         known = self._tips.get(x)
-        return known if known is not None else forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
+        return (
+            known
+            if known is not None
+            else forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
+        )
 
     # -- residuals ------------------------------------------------------------------------------
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
@@ -288,7 +331,7 @@ class Problem:
 
     def residual_at_tips(self, x, tips) -> np.ndarray:
         """Residuals at x given the touches' tip positions (m, 3) computed at x."""
-        normals, offsets = self.plane_state(np.asarray(x)[self.n_params:])
+        normals, offsets = self.plane_state(np.asarray(x)[self.n_params :])
         return self.residual_from_tips(tips.T, normals, offsets)
 
     def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
@@ -297,16 +340,20 @@ class Problem:
         (N, n_unknowns) array (the tip Jacobian, 3 n_params numbers a touch, is never held whole)."""
         x = np.asarray(x, dtype=float)
         if not self.formulation_rule.per_touch:
-            r, jac = self.residual_jacobian_at_tips(x, *tip_jacobian(self.robot, self.touches.readings, self.parameters_at(x)))
+            r, jac = self.residual_jacobian_at_tips(
+                x, *tip_jacobian(self.robot, self.touches.readings, self.parameters_at(x))
+            )
             return self._remember(x, r), jac
         tips, jac = np.empty((len(self.touches), 3)), np.empty((len(self.touches), self.n_unknowns))
         for index, chunk_tips, chunk_jac in self._touch_chunks(x, directional=False):
             tips[index], jac[index] = chunk_tips, chunk_jac
-        return self._remember(x, self.residual_at_tips(x, tips)), jac  # the residuals as residual(x) has them
+        return self._remember(
+            x, self.residual_at_tips(x, tips)
+        ), jac  # the residuals as residual(x) has them
 
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
         """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
-        normals, offsets = self.plane_state(x[self.n_params:])
+        normals, offsets = self.plane_state(x[self.n_params :])
         r = self.residual_from_tips(tips.T, normals, offsets)
         return r, self.formulation_rule.jacobian(self, x, tips, J, normals)
 
@@ -328,8 +375,12 @@ class Problem:
         if not rule.per_touch:  # a residual spans several touches: factor the whole Jacobian
             r, J = self.residual_jacobian(x)
             return factor_of(J, r, CHUNK, triangular)
-        normals, offsets = self.plane_state(x[self.n_params:])
-        builder, parts, every_tip = FactorBuilder(self.n_unknowns, triangular), [], np.empty((len(self.touches), 3))
+        normals, offsets = self.plane_state(x[self.n_params :])
+        builder, parts, every_tip = (
+            FactorBuilder(self.n_unknowns, triangular),
+            [],
+            np.empty((len(self.touches), 3)),
+        )
         for index, tips, J in self._touch_chunks(x, directional=True):
             every_tip[index] = tips
             parts.append(rule.touch_residual(index, tips, normals, offsets))
@@ -345,10 +396,17 @@ class Problem:
         straight from the chain, a third of the work and the same to rounding; else contracted
         from the full tip Jacobian, bit for bit what a batched pass
         (:func:`.problem.batch_residual_jacobian`) gives."""
-        rule, p, (normals, _) = self.formulation_rule, self.parameters_at(x), self.plane_state(x[self.n_params:])
+        rule, p, (normals, _) = (
+            self.formulation_rule,
+            self.parameters_at(x),
+            self.plane_state(x[self.n_params :]),
+        )
         for lo in range(0, len(self.touches), CHUNK):
             index = slice(lo, lo + CHUNK)
-            readings, directions = self.touches.readings[index], rule.touch_directions(index, normals)
+            readings, directions = (
+                self.touches.readings[index],
+                rule.touch_directions(index, normals),
+            )
             if directional:
                 tips, along = tip_jacobian_along(self.robot, readings, directions, p)
             else:
@@ -356,12 +414,14 @@ class Problem:
                 along = contract_along(J, directions)
             yield index, tips, rule.touch_jacobian(self, x, index, tips, along, normals)
 
-    def start_from(self, other: "Problem") -> None:
+    def start_from(self, other: Problem) -> None:
         """Take the start factor of ``other``, a problem on the same robot, planes and touches
         whose unknowns include all of this one's: at x0 both have the same residual, and this
         one's Jacobian is a subset of the other's columns."""
         columns = [other.unknown_names.index(name) for name in self.unknown_names]
-        self._factors.put(self.x0, other.factor(other.x0, triangular=True).select(columns), keep=True)
+        self._factors.put(
+            self.x0, other.factor(other.x0, triangular=True).select(columns), keep=True
+        )
         self._remember(self.x0, other.residual(other.x0))
 
     def jacobian(self, x) -> np.ndarray:

@@ -25,7 +25,7 @@ class Tips:
     :meth:`readings`: a configuration set with its cos and sin, computed once per set for every
     pass over it (the same bits as a pass computing them, :mod:`planecal.models.chain`)."""
 
-    def __init__(self, shared: "Tips | None" = None):
+    def __init__(self, shared: Tips | None = None):
         self.memo: dict[tuple[int, int], tuple] = {}
         self.values: dict[tuple, tuple] = {}
         self.shared = shared
@@ -82,7 +82,9 @@ def parameter_columns(vectors: Sequence[np.ndarray], counts: Sequence[int]):
     robot (P, R) with the owners, or for one robot its vector and None (the chain's faster path)."""
     if len(vectors) == 1:
         return vectors[0], None
-    return np.stack(vectors, axis=1), np.repeat(np.arange(len(vectors)), np.asarray(counts, dtype=int))
+    return np.stack(vectors, axis=1), np.repeat(
+        np.arange(len(vectors)), np.asarray(counts, dtype=int)
+    )
 
 
 def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
@@ -95,7 +97,9 @@ def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
             groups.setdefault(structure_of(robot), []).append((memo, robot, qs))
     for group in groups.values():
         sizes = [[len(np.atleast_2d(q)) for q in qs] for _, _, qs in group]
-        params, owner = parameter_columns([robot.parameters for _, robot, _ in group], [sum(s) for s in sizes])
+        params, owner = parameter_columns(
+            [robot.parameters for _, robot, _ in group], [sum(s) for s in sizes]
+        )
         readings = Readings.joined([memo.readings(q) for memo, _, qs in group for q in qs])
         tips = forward_kinematics(group[0][1], readings, params, owner)
         parts = iter(np.split(tips, np.cumsum([n for s in sizes for n in s])[:-1]))
@@ -107,7 +111,12 @@ def prefetch_many(entries: Sequence[tuple[Tips, Robot, Sequence]]) -> None:
 def readings_of_all(entries: Sequence[tuple[Tips, Sequence]]) -> None:
     """:meth:`Tips.readings` of every (memo, configuration sets), the cos and sin of all the sets
     not yet held computed in one call (:meth:`~planecal.models.chain.Readings.many`)."""
-    pending = {(id(memo.trig), id(q)): (memo, q) for memo, qs in entries for q in qs if id(q) not in memo.trig}
+    pending = {
+        (id(memo.trig), id(q)): (memo, q)
+        for memo, qs in entries
+        for q in qs
+        if id(q) not in memo.trig
+    }
     arrays = [np.atleast_2d(np.asarray(q, dtype=float)) for _, q in pending.values()]
     for (memo, q), readings in zip(pending.values(), Readings.many(arrays)):
         memo.trig[id(q)] = (readings, q)
@@ -121,6 +130,7 @@ def _memoised(fn):
         if id(obj) not in memo:
             memo[id(obj)] = (fn(obj), obj)
         return memo[id(obj)][0]
+
     return call
 
 
@@ -130,7 +140,10 @@ def plane_deviations(robot: Robot, touches: TouchSet, planes=None, tips=None) ->
     ``tips``: the touches' tips with ``robot`` (an array), or a :class:`Tips` (which remembers the
     deviations from given planes), where known."""
     if isinstance(tips, Tips) and planes is not None:
-        return tips.once((plane_deviations, robot, touches, planes), lambda: _deviations(robot, touches, planes, tips))
+        return tips.once(
+            (plane_deviations, robot, touches, planes),
+            lambda: _deviations(robot, touches, planes, tips),
+        )
     return _deviations(robot, touches, planes, tips)
 
 
@@ -142,6 +155,8 @@ def _deviations(robot: Robot, touches: TouchSet, planes, tips) -> np.ndarray:
         tips = tips(robot, touches.q)
     out = np.empty(len(touches))
     for label, rows in rows_of.items():
-        normal, offset = planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
+        normal, offset = (
+            planes[label] if planes is not None and label in planes else fit_plane(tips[rows])
+        )
         out[rows] = tips[rows] @ normal - offset
     return out

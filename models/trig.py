@@ -27,7 +27,7 @@ import numpy as np
 TABLE_SIZE = 1024  # a multiple of 8: the octant's symmetries map the table onto itself
 BLOCK = 32768  # angles per block: a forward kinematics chunk's (4096 x 6 joints) in one
 FEW = 24  # at most this many angles: one at a time in Python floats (numpy's calls cost more)
-REDUCTION_LIMIT = 2.0 ** 21 * 2.0 * math.pi / TABLE_SIZE  # |k| < 2**21 below it
+REDUCTION_LIMIT = 2.0**21 * 2.0 * math.pi / TABLE_SIZE  # |k| < 2**21 below it
 
 
 @cache
@@ -43,12 +43,16 @@ def _constants() -> tuple:
         parts.append(part)
         rest = context.subtract(rest, decimal.Decimal(part))
     parts.append(float(rest))
-    octant = [_decimal_sin_cos(context.multiply(step, j), context) for j in range(TABLE_SIZE // 8 + 1)]
+    octant = [
+        _decimal_sin_cos(context.multiply(step, j), context) for j in range(TABLE_SIZE // 8 + 1)
+    ]
     quarter = TABLE_SIZE // 4
     sin, cos = np.empty(TABLE_SIZE), np.empty(TABLE_SIZE)
     for j in range(TABLE_SIZE):
         turn, i = divmod(j, quarter)
-        s, c = octant[i] if i <= quarter // 2 else octant[quarter - i][::-1]  # sin(pi/2 - b) = cos b
+        s, c = (
+            octant[i] if i <= quarter // 2 else octant[quarter - i][::-1]
+        )  # sin(pi/2 - b) = cos b
         for _ in range(turn):  # a quarter turn: (sin, cos) -> (cos, -sin)
             s, c = c, -s
         sin[j], cos[j] = s, c
@@ -163,7 +167,9 @@ def _piece(x: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> None:
         np.multiply(angle, inverse_step, out=k)
         np.rint(k, out=k)
         np.multiply(k, h1, out=r2)
-        np.subtract(angle, r2, out=r)  # exact (Sterbenz): k h1 is exact and within a factor 2 of x, or k = 0
+        np.subtract(
+            angle, r2, out=r
+        )  # exact (Sterbenz): k h1 is exact and within a factor 2 of x, or k = 0
         np.multiply(k, h2, out=r2)
         r -= r2
         np.multiply(k, h3, out=r2)
@@ -173,7 +179,9 @@ def _piece(x: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> None:
         np.take(cos_table, index, out=c_k)
         np.take(sin_table, index, out=s_k)
         np.multiply(r, r, out=r2)
-        np.multiply(r2, 1.0 / 120.0, out=sin_r)  # sin r = r - r^3/6 + r^5/120, cos r - 1 = -r^2/2 + r^4/24
+        np.multiply(
+            r2, 1.0 / 120.0, out=sin_r
+        )  # sin r = r - r^3/6 + r^5/120, cos r - 1 = -r^2/2 + r^4/24
         sin_r -= 1.0 / 6.0
         sin_r *= r2
         sin_r *= r

@@ -62,7 +62,9 @@ class UrdfChain:
         """(point, unit direction) of a joint's axis in the base link's frame at zero; negated for
         a joint traversed against the tree."""
         T = self.poses[step.joint.child]  # at zero the joint frame is the child's frame
-        axis = np.asarray(step.joint.axis if step.joint.axis is not None else (1.0, 0.0, 0.0), dtype=float)
+        axis = np.asarray(
+            step.joint.axis if step.joint.axis is not None else (1.0, 0.0, 0.0), dtype=float
+        )
         direction = T[:3, :3] @ (axis / np.linalg.norm(axis))
         return T[:3, 3].copy(), -direction if step.reversed else direction
 
@@ -75,7 +77,11 @@ class UrdfChain:
             motion = np.eye(4)
             if step.moving:
                 axis = np.asarray(j.axis, dtype=float) / np.linalg.norm(j.axis)
-                motion = pose(axis * q[k]) if j.type == "prismatic" else pose(R=axis_rotation(axis, q[k]))
+                motion = (
+                    pose(axis * q[k])
+                    if j.type == "prismatic"
+                    else pose(R=axis_rotation(axis, q[k]))
+                )
                 k += 1
             joint_T = origin @ motion
             T = T @ (inverse(joint_T) if step.reversed else joint_T)
@@ -96,8 +102,11 @@ def read_chain(path, base_link: str, tip_link: str) -> UrdfChain:
     links = {link.name for link in urdf.robot.links}
     for name, option in ((base_link, "--base"), (tip_link, "--tip")):
         if name not in links:
-            raise InputError(f"no link {name!r} in the URDF (links: {', '.join(sorted(links))})", file=file,
-                             field=option)
+            raise InputError(
+                f"no link {name!r} in the URDF (links: {', '.join(sorted(links))})",
+                file=file,
+                field=option,
+            )
     if base_link == tip_link:
         raise InputError("--base and --tip name the same link", file=file, field="--tip")
     parent_joint = {j.child: j for j in urdf.robot.joints}
@@ -110,18 +119,28 @@ def read_chain(path, base_link: str, tip_link: str) -> UrdfChain:
 
     up, down = to_root(base_link), to_root(tip_link)
     common = next(link for link in up if link in down)
-    steps = [ChainJoint(parent_joint[a], True, a, parent_joint[a].parent) for a in up[:up.index(common)]]
-    steps += [ChainJoint(parent_joint[b], False, parent_joint[b].parent, b)
-              for b in reversed(down[:down.index(common)])]
+    steps = [
+        ChainJoint(parent_joint[a], True, a, parent_joint[a].parent) for a in up[: up.index(common)]
+    ]
+    steps += [
+        ChainJoint(parent_joint[b], False, parent_joint[b].parent, b)
+        for b in reversed(down[: down.index(common)])
+    ]
     poses = {base_link: np.eye(4)}
     for step in steps:
         j = step.joint
         if j.type not in MOVING and j.type != "fixed":
-            raise InputError(f"joint {j.name!r} is {j.type}: only revolute, continuous, prismatic and fixed "
-                             "joints can be on the chain", file=file)
+            raise InputError(
+                f"joint {j.name!r} is {j.type}: only revolute, continuous, prismatic and fixed "
+                "joints can be on the chain",
+                file=file,
+            )
         if j.mimic is not None and step.moving:
-            raise InputError(f"joint {j.name!r} mimics {j.mimic.joint!r}: a chain with mimic joints is not "
-                             "a serial chain of independent readings", file=file)
+            raise InputError(
+                f"joint {j.name!r} mimics {j.mimic.joint!r}: a chain with mimic joints is not "
+                "a serial chain of independent readings",
+                file=file,
+            )
         origin = np.eye(4) if j.origin is None else j.origin
         poses[step.distal] = poses[step.proximal] @ (inverse(origin) if step.reversed else origin)
     chain = UrdfChain(urdf, file, base_link, tip_link, steps, poses)
@@ -178,8 +197,12 @@ def _dh_links(lines):
     for p_next, u_next in lines[1:]:
         c1, c2, parallel = _common_normal(o, z, p_next, u_next, anchor=o)
         x_next = _normal_axis(c1, c2, z, u_next, x)
-        row = {"a": float(np.dot(c2 - c1, x_next)), "d": float(np.dot(c1 - o, z)),
-               "alpha": _angle(z, u_next, x_next), "theta": _angle(x, x_next, z)}
+        row = {
+            "a": float(np.dot(c2 - c1, x_next)),
+            "d": float(np.dot(c1 - o, z)),
+            "alpha": _angle(z, u_next, x_next),
+            "theta": _angle(x, x_next, z),
+        }
         if parallel:
             row["beta"] = 0.0
         rows.append(row)
@@ -209,8 +232,15 @@ def _mdh_links(lines):
     return rows, frame0
 
 
-def chain_to_robot(chain: UrdfChain, *, convention: str = "dh", probe=(0.0, 0.0, 0.0), length_unit: str = "mm",
-                   angle_unit: str = "rad", name: str | None = None) -> Robot:
+def chain_to_robot(
+    chain: UrdfChain,
+    *,
+    convention: str = "dh",
+    probe=(0.0, 0.0, 0.0),
+    length_unit: str = "mm",
+    angle_unit: str = "rad",
+    name: str | None = None,
+) -> Robot:
     """The chain as a :class:`Robot` whose tip is ``probe`` (metres, in the tip link's frame),
     positions in the base link's frame; raises if it does not reproduce the URDF."""
     moving = chain.moving
@@ -226,22 +256,38 @@ def chain_to_robot(chain: UrdfChain, *, convention: str = "dh", probe=(0.0, 0.0,
     types = [MOVING[s.joint.type] for s in moving]
     limits = [_limits(s, scale) for s in moving]
     if "prismatic" in types and any(lim is None for lim in limits):
-        raise InputError("a prismatic joint needs URDF limits (its travel) on every joint of the chain; "
-                         f"missing on {', '.join(s.joint.name for s, lim in zip(moving, limits) if lim is None)}",
-                         file=chain.file)
+        raise InputError(
+            "a prismatic joint needs URDF limits (its travel) on every joint of the chain; "
+            f"missing on {', '.join(s.joint.name for s, lim in zip(moving, limits) if lim is None)}",
+            file=chain.file,
+        )
     zero_frame0 = np.allclose(frame0, np.eye(4), rtol=0, atol=1e-15)
-    robot = make_robot(name or chain.urdf.robot.name, convention, rows, tool=np.zeros(6), length_unit=length_unit,
-                       angle_unit=angle_unit, joint_types=types, joint_names=[s.joint.name for s in moving],
-                       base=None if zero_frame0 else base,
-                       joint_limits=limits if all(lim is not None for lim in limits) else None,
-                       urdf={"file": chain.file, "base_link": chain.base_link, "tip_link": chain.tip_link,
-                             "probe": [float(v) for v in probe]})
+    robot = make_robot(
+        name or chain.urdf.robot.name,
+        convention,
+        rows,
+        tool=np.zeros(6),
+        length_unit=length_unit,
+        angle_unit=angle_unit,
+        joint_types=types,
+        joint_names=[s.joint.name for s in moving],
+        base=None if zero_frame0 else base,
+        joint_limits=limits if all(lim is not None for lim in limits) else None,
+        urdf={
+            "file": chain.file,
+            "base_link": chain.base_link,
+            "tip_link": chain.tip_link,
+            "probe": [float(v) for v in probe],
+        },
+    )
     last = link_frames(robot, np.zeros(robot.n_joints))[-1]
     tip = chain.poses[chain.tip_link] @ pose(np.asarray(probe, dtype=float))
     last[:3, 3] /= scale
     tool = xyz_rpy(inverse(last) @ tip)
     tool[:3] *= scale
-    values = np.concatenate([robot.parameters[:robot.tool_index()], tool, robot.parameters[robot.base_index():]])
+    values = np.concatenate(
+        [robot.parameters[: robot.tool_index()], tool, robot.parameters[robot.base_index() :]]
+    )
     robot = robot.with_parameters(np.where(np.abs(values) < ROUNDING, 0.0, values))
     check_conversion(chain, robot, probe)
     return robot
@@ -281,7 +327,9 @@ def link_frames(robot: Robot, q) -> list[np.ndarray]:
     return frames
 
 
-def check_conversion(chain: UrdfChain, robot: Robot, probe, configurations: int = 8, seed: int = 0) -> None:
+def check_conversion(
+    chain: UrdfChain, robot: Robot, probe, configurations: int = 8, seed: int = 0
+) -> None:
     """The model's tip equals the URDF chain's probe point on random readings, or PlanecalError."""
     scale = 1000.0 / LENGTH_UNITS[robot.length_unit]
     lo, hi = robot.joint_bounds
@@ -290,5 +338,7 @@ def check_conversion(chain: UrdfChain, robot: Robot, probe, configurations: int 
     expected = np.array([(chain.transform(row) @ np.append(probe, 1.0))[:3] for row in urdf_q])
     error = np.abs(forward_kinematics(robot, q) / scale - expected).max()
     if error > CHECK_TOLERANCE:
-        raise PlanecalError(f"the {robot.convention} model of the chain {chain.base_link} -> {chain.tip_link} "
-                            f"misses the URDF's own tip by {error:.3g} m; this is a bug in the conversion")
+        raise PlanecalError(
+            f"the {robot.convention} model of the chain {chain.base_link} -> {chain.tip_link} "
+            f"misses the URDF's own tip by {error:.3g} m; this is a bug in the conversion"
+        )

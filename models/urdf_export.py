@@ -30,20 +30,31 @@ AXIS_LINK_SUFFIX = "_calibrated_axis"
 def nominal_for(robot: Robot, urdf_path) -> tuple[UrdfChain, Robot]:
     """The URDF's chain and its nominal model, checked to be the one ``robot`` was imported from."""
     if robot.urdf is None:
-        raise InputError("this robot file was not imported from a URDF (it has no 'urdf:' section): export to "
-                         "URDF needs a robot written by planecal import-urdf, or calibrated from one",
-                         field="urdf")
+        raise InputError(
+            "this robot file was not imported from a URDF (it has no 'urdf:' section): export to "
+            "URDF needs a robot written by planecal import-urdf, or calibrated from one",
+            field="urdf",
+        )
     chain = read_chain(urdf_path, robot.urdf["base_link"], robot.urdf["tip_link"])
-    nominal = chain_to_robot(chain, convention=robot.convention, probe=robot.urdf["probe"],
-                             length_unit=robot.length_unit, angle_unit=robot.angle_unit, name=robot.name)
+    nominal = chain_to_robot(
+        chain,
+        convention=robot.convention,
+        probe=robot.urdf["probe"],
+        length_unit=robot.length_unit,
+        angle_unit=robot.angle_unit,
+        name=robot.name,
+    )
     # a Hayati beta the calibration added (near-parallel axes) is 0 in the nominal model
     added = robot.has_beta & ~nominal.has_beta if robot.n_joints == nominal.n_joints else False
     nominal = replace(nominal, beta=np.where(added, 0.0, nominal.beta))
     if nominal.parameter_names != robot.parameter_names or nominal.columns != robot.columns:
-        raise InputError(f"the chain {chain.base_link} -> {chain.tip_link} of this URDF has joints "
-                         f"{', '.join(nominal.columns)} and parameters {len(nominal.parameter_names)}, the robot "
-                         f"file {', '.join(robot.columns)} and {len(robot.parameter_names)}: not the URDF it was "
-                         "imported from", file=str(urdf_path))
+        raise InputError(
+            f"the chain {chain.base_link} -> {chain.tip_link} of this URDF has joints "
+            f"{', '.join(nominal.columns)} and parameters {len(nominal.parameter_names)}, the robot "
+            f"file {', '.join(robot.columns)} and {len(robot.parameter_names)}: not the URDF it was "
+            "imported from",
+            file=str(urdf_path),
+        )
     return chain, nominal
 
 
@@ -64,7 +75,9 @@ def _joint_lines(robot: Robot) -> list[tuple[np.ndarray, np.ndarray]]:
     scale = LENGTH_UNITS[robot.length_unit] / 1000.0
     frames = link_frames(robot, np.zeros(robot.n_joints))
     shift = 0 if robot.convention == "dh" else 1
-    return [(frames[i + shift][:3, 3] * scale, frames[i + shift][:3, 2]) for i in range(robot.n_joints)]
+    return [
+        (frames[i + shift][:3, 3] * scale, frames[i + shift][:3, 2]) for i in range(robot.n_joints)
+    ]
 
 
 def calibrated_urdf(robot: Robot, urdf_path, comment: str = "") -> str:
@@ -79,7 +92,9 @@ def calibrated_urdf(robot: Robot, urdf_path, comment: str = "") -> str:
         k += step.moving
         body[step.distal] = k
     body[chain.tip_link] = len(body_cal) - 1
-    poses = {link: body_cal[b] @ inverse(body_nom[b]) @ chain.poses[link] for link, b in body.items()}
+    poses = {
+        link: body_cal[b] @ inverse(body_nom[b]) @ chain.poses[link] for link, b in body.items()
+    }
     urdf = copy.deepcopy(chain.urdf.robot)
     joints = {j.name: j for j in urdf.joints}
     lines = _joint_lines(robot)
@@ -96,8 +111,15 @@ def calibrated_urdf(robot: Robot, urdf_path, comment: str = "") -> str:
             carrier = pose(child[:3, 3] - miss, child[:3, :3])
             name = j.child + AXIS_LINK_SUFFIX
             urdf.links.append(yourdfpy.Link(name=name))
-            urdf.joints.append(yourdfpy.Joint(name=name, type="fixed", parent=name, child=j.child,
-                                              origin=inverse(carrier) @ child))
+            urdf.joints.append(
+                yourdfpy.Joint(
+                    name=name,
+                    type="fixed",
+                    parent=name,
+                    child=j.child,
+                    origin=inverse(carrier) @ child,
+                )
+            )
             j.origin = inverse(poses[j.parent]) @ carrier
             j.child = name
     from lxml import etree
@@ -120,8 +142,12 @@ def _check_export(text: str, robot: Robot, configurations: int = 8, seed: int = 
     lo, hi = robot.joint_bounds
     q = np.random.default_rng(seed).uniform(lo, hi, (configurations, robot.n_joints))
     urdf_q = q * np.where(robot.is_prismatic, scale, 1.0)
-    tips = np.array([(chain.transform(row) @ np.append(robot.urdf["probe"], 1.0))[:3] for row in urdf_q])
+    tips = np.array(
+        [(chain.transform(row) @ np.append(robot.urdf["probe"], 1.0))[:3] for row in urdf_q]
+    )
     error = np.abs(tips - forward_kinematics(robot, q) * scale).max()
     if error > CHECK_TOLERANCE:
-        raise PlanecalError(f"the exported URDF misses the calibrated tips by {error:.3g} m; this is a bug in the "
-                            "export, no file written")
+        raise PlanecalError(
+            f"the exported URDF misses the calibrated tips by {error:.3g} m; this is a bug in the "
+            "export, no file written"
+        )

@@ -32,7 +32,9 @@ class _LineLoader(yaml.SafeLoader):
             event = self.peek_event()
             node = self.anchors.get(event.anchor)
             if node is not None and id(node) not in self._weight:
-                raise ComposerError(None, None, f"alias *{event.anchor} refers to itself", event.start_mark)
+                raise ComposerError(
+                    None, None, f"alias *{event.anchor} refers to itself", event.start_mark
+                )
             self._count(self._weight.get(id(node), 0), event.start_mark)
             return super().compose_node(parent, index)
         mark = self.peek_event().start_mark
@@ -49,7 +51,9 @@ class _LineLoader(yaml.SafeLoader):
     def _count(self, nodes: int, mark) -> None:
         self._expanded += nodes
         if self._expanded > MAX_NODES:
-            raise ComposerError(None, None, f"aliases expand the document past {MAX_NODES} nodes", mark)
+            raise ComposerError(
+                None, None, f"aliases expand the document past {MAX_NODES} nodes", mark
+            )
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -70,8 +74,11 @@ class _LineLoader(yaml.SafeLoader):
 
 
 # YAML 1.1 reads 1e-3 (no dot) as text; every hand-written number file means a float, as YAML 1.2 does
-_LineLoader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),
-                                  list("-+0123456789"))
+_LineLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 
 
 def read_yaml(path) -> dict:
@@ -85,8 +92,9 @@ def read_yaml(path) -> dict:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or exc
-        raise InputError(f"not valid YAML ({problem})", file=path, line=None if mark is None else mark.line + 1) \
-            from None
+        raise InputError(
+            f"not valid YAML ({problem})", file=path, line=None if mark is None else mark.line + 1
+        ) from None
     except ValueError as exc:  # an integer past Python's int-to-text limit
         raise InputError(f"not valid YAML ({exc})", file=path) from None
     if not isinstance(data, dict):
@@ -100,7 +108,9 @@ def line_of(node, default=None):
 
 def check_keys(node: dict, allowed, *, file, field_prefix: str):
     """:func:`~.checks.expect_keys` on a parsed node, at its line, its line marker ignored."""
-    expect_keys(node, allowed, prefix=field_prefix, file=file, line=line_of(node), ignore=(LINE_KEY,))
+    expect_keys(
+        node, allowed, prefix=field_prefix, file=file, line=line_of(node), ignore=(LINE_KEY,)
+    )
 
 
 def number(node: dict, key: str, *, file, field: str, default=None) -> float:

@@ -33,7 +33,9 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 def load_touches(path, robot: Robot, planes: PlaneSet | None = None) -> TouchSet:
     """Read ``touches.csv`` for ``robot`` (its joint names or q1..qN; angles in its unit unless the
     file declares its own), checking the plane labels against ``planes`` where given."""
-    return _load_touches(path, n_joints=robot.n_joints, planes=planes, columns=JointColumns.of(robot))
+    return _load_touches(
+        path, n_joints=robot.n_joints, planes=planes, columns=JointColumns.of(robot)
+    )
 
 
 def predict(robot: Robot, q) -> np.ndarray:
@@ -41,5 +43,13 @@ def predict(robot: Robot, q) -> np.ndarray:
     return forward_kinematics(robot, np.atleast_2d(np.asarray(q, dtype=float)))
 
 
-__all__ = ["__version__", "build_problem", "calibrate", "load_planes", "load_robot", "load_touches", "predict",
-           "save_robot"]
+__all__ = [
+    "__version__",
+    "build_problem",
+    "calibrate",
+    "load_planes",
+    "load_robot",
+    "load_touches",
+    "predict",
+    "save_robot",
+]

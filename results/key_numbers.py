@@ -12,7 +12,12 @@ from planecal.experiments.config import load_config
 from planecal.experiments.plots import growth_exponent
 from planecal.experiments.runs import CONVERGED, RunsFile
 from planecal.experiments.tables import efficiency
-from planecal.models.formatting import format_length, format_milliseconds, format_setting, format_significant
+from planecal.models.formatting import (
+    format_length,
+    format_milliseconds,
+    format_setting,
+    format_significant,
+)
 
 HERE = Path(__file__).parent
 
@@ -37,16 +42,22 @@ def noise_robustness() -> list[str]:
     out = []
     for variant, by_variant in frame.groupby("variant", sort=False):
         lm = by_variant[by_variant["solver"] == "lm"]
-        steps = [f"{format_setting(level)} rad: {position(g)} (efficiency "
-                 f"{format_significant(efficiency(g[g['status'] == CONVERGED]), 2)})"
-                 for level, g in lm.groupby("noise.encoder")]
-        out.append(f"*{variant}*, lm, held-out position error at encoder noise " + "; ".join(steps) + ".")
+        steps = [
+            f"{format_setting(level)} rad: {position(g)} (efficiency "
+            f"{format_significant(efficiency(g[g['status'] == CONVERGED]), 2)})"
+            for level, g in lm.groupby("noise.encoder")
+        ]
+        out.append(
+            f"*{variant}*, lm, held-out position error at encoder noise " + "; ".join(steps) + "."
+        )
         huber = by_variant[by_variant["solver"] == "huber"]
         if by_variant["noise.false_trigger_rate"].max() > 0 and len(huber):
             level = 1e-5
-            out.append(f"With false triggers at {format_setting(level)} rad, huber "
-                       f"{position(huber[huber['noise.encoder'] == level])} against lm "
-                       f"{position(lm[lm['noise.encoder'] == level])}.")
+            out.append(
+                f"With false triggers at {format_setting(level)} rad, huber "
+                f"{position(huber[huber['noise.encoder'] == level])} against lm "
+                f"{position(lm[lm['noise.encoder'] == level])}."
+            )
     return out
 
 
@@ -55,12 +66,21 @@ def design_study() -> list[str]:
     lm = frame[frame["solver"] == "lm"]
     out = []
     for variant, group in lm.groupby("variant", sort=False):
-        keys = [c for c in ("n_planes", "touches_per_plane", "ridge", "formulation", "design")
-                if group[c].nunique() > 1]
+        keys = [
+            c
+            for c in ("n_planes", "touches_per_plane", "ridge", "formulation", "design")
+            if group[c].nunique() > 1
+        ]
         if keys:
-            steps = [f"{format_setting(v)}: {position(g)} ({converged(g)} converged"
-                     + (f", Cramér–Rao trace {format_significant(g['crb_trace'].median(), 3)})" if keys[0] == "design"
-                        else ")") for v, g in group.groupby(keys[0], sort=False)]
+            steps = [
+                f"{format_setting(v)}: {position(g)} ({converged(g)} converged"
+                + (
+                    f", Cramér–Rao trace {format_significant(g['crb_trace'].median(), 3)})"
+                    if keys[0] == "design"
+                    else ")"
+                )
+                for v, g in group.groupby(keys[0], sort=False)
+            ]
             out.append(f"*{variant}* ({keys[0]}): " + "; ".join(steps) + ".")
         else:
             out.append(f"*{variant}*: {position(group)} ({converged(group)} converged).")
@@ -76,13 +96,18 @@ def runtime_scaling() -> list[str]:
         for solver, group in by_variant.groupby("solver", sort=False):
             stats = group.groupby("n_touches")["solve_time"].median()
             slope, _ = growth_exponent(stats.index, stats.to_numpy())
-            parts.append(f"{solver} slope {format_significant(slope, 2)}, "
-                         f"{format_milliseconds(stats.iloc[-1])} at {int(stats.index[-1]):,}")
+            parts.append(
+                f"{solver} slope {format_significant(slope, 2)}, "
+                f"{format_milliseconds(stats.iloc[-1])} at {int(stats.index[-1]):,}"
+            )
         out.append(f"*{variant}*: " + "; ".join(parts) + " touches.")
     return out
 
 
 if __name__ == "__main__":
-    for name, lines in (("noise_robustness", noise_robustness()), ("design_study", design_study()),
-                        ("runtime_scaling", runtime_scaling())):
+    for name, lines in (
+        ("noise_robustness", noise_robustness()),
+        ("design_study", design_study()),
+        ("runtime_scaling", runtime_scaling()),
+    ):
         print(f"{name}:\n" + "\n".join(f"- {line}" for line in lines) + "\n")

@@ -27,8 +27,12 @@ from planecal.models.errors import InputError, PlanecalError
 from planecal.models.kinematics import Robot
 from planecal.models.problem import FORMULATIONS, Problem, batch_residual_jacobian
 
-SHRINK_LIMIT = 0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
-MAX_HALVINGS = 30  # Gauss-Newton back-ends halve a step that raises the cost at most this many times
+SHRINK_LIMIT = (
+    0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
+)
+MAX_HALVINGS = (
+    30  # Gauss-Newton back-ends halve a step that raises the cost at most this many times
+)
 # A batched loop shares each pass's per-call overhead between its problems, which pays only while a
 # problem's own pass is short; larger problems are solved one by one, each pass in cache (three
 # point-to-plane problems batched against alone, lstsq/huber/osqp: 0.75-0.79 of the time at 120
@@ -122,7 +126,9 @@ class Outcome:
     # (at x, at the start) of the objective the back-end minimises where it is not the shared
     # squared cost (huber's): what the divergence check compares
     objective: tuple[float, float] | None = None
-    residual: np.ndarray | None = None  # r(x), where the loop has it: the shared checks' cost reuses it
+    residual: np.ndarray | None = (
+        None  # r(x), where the loop has it: the shared checks' cost reuses it
+    )
 
 
 class Solver:
@@ -134,14 +140,18 @@ class Solver:
     supports_batch: ClassVar[bool] = False  # has solve_batch(problems) -> list[Result]
     supports_device: ClassVar[bool] = False  # takes a torch ``device`` option
     defaults: ClassVar[dict[str, Any]] = {}
-    iteration_option: ClassVar[str] = "max_iterations"  # the option that caps its (outer) iterations
+    iteration_option: ClassVar[str] = (
+        "max_iterations"  # the option that caps its (outer) iterations
+    )
     failure_hint: ClassVar[str] = ""  # what to try when this back-end (and only it) fails
 
     def __init__(self, **options):
         unknown = sorted(set(options) - set(self.defaults))
         if unknown:
-            raise UnknownOptionError(f"solver {self.name!r} has no option(s) {', '.join(unknown)} "
-                                     f"(options: {', '.join(sorted(self.defaults)) or 'none'})")
+            raise UnknownOptionError(
+                f"solver {self.name!r} has no option(s) {', '.join(unknown)} "
+                f"(options: {', '.join(sorted(self.defaults)) or 'none'})"
+            )
         self.options = {**self.defaults, **options}
 
     def __repr__(self) -> str:
@@ -165,8 +175,16 @@ class Solver:
         reason = self.unsupported_reason(problem)
         if reason:
             raise UnsupportedProblemError(reason)
-        if not problem.n_unknowns:  # the nominal model with nothing to estimate (a candidate model, a refit)
-            return finish(self.name, problem, Outcome(problem.x0, Status.CONVERGED, "no unknowns", 0), 0.0, 0.0)
+        if (
+            not problem.n_unknowns
+        ):  # the nominal model with nothing to estimate (a candidate model, a refit)
+            return finish(
+                self.name,
+                problem,
+                Outcome(problem.x0, Status.CONVERGED, "no unknowns", 0),
+                0.0,
+                0.0,
+            )
         start = time.perf_counter()
         state = self._setup(problem)
         setup_done = time.perf_counter()
@@ -206,33 +224,65 @@ def settle_weights(solver: Solver, problem: Problem, result: Result) -> Result:
     return result
 
 
-def finish(solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float) -> Result:
+def finish(
+    solver: str, problem: Problem, outcome: Outcome, setup_time: float, solve_time: float
+) -> Result:
     """Apply the shared failure checks and build the Result."""
     x = np.asarray(outcome.x, dtype=float)
     status, message = outcome.status, outcome.message
-    costs = (problem.cost(x, residual=outcome.residual) if np.all(np.isfinite(x)) else float("nan"),
-             problem.start_cost)
+    costs = (
+        problem.cost(x, residual=outcome.residual) if np.all(np.isfinite(x)) else float("nan"),
+        problem.start_cost,
+    )
     cost = costs[0]
     # divergence is judged on the objective the back-end minimises: the shared cost, or its own
-    judged, (end, begin) = ("robust objective", outcome.objective) if outcome.objective else ("cost", costs)
+    judged, (end, begin) = (
+        ("robust objective", outcome.objective) if outcome.objective else ("cost", costs)
+    )
     if not np.isfinite(cost):
         status, message = Status.NUMERICAL_ERROR, f"non-finite result ({message})"
     elif problem.length_ratio(x) < 1 - SHRINK_LIMIT:
-        status, message = Status.COLLAPSED, (f"link lengths collapsed to {problem.length_ratio(x):.2g} of "
-                                             f"nominal: shrinking the robot lowered the residual ({message})")
+        status, message = (
+            Status.COLLAPSED,
+            (
+                f"link lengths collapsed to {problem.length_ratio(x):.2g} of "
+                f"nominal: shrinking the robot lowered the residual ({message})"
+            ),
+        )
     elif end > begin * (1 + 1e-9):
-        status, message = Status.DIVERGED, f"{judged} rose from {begin:.3g} to {end:.3g} ({message})"
+        status, message = (
+            Status.DIVERGED,
+            f"{judged} rose from {begin:.3g} to {end:.3g} ({message})",
+        )
     robot = problem.robot_at(x) if np.all(np.isfinite(x)) else problem.robot
-    return Result(solver, x, robot, status, message, outcome.iterations, setup_time, solve_time, cost,
-                  list(outcome.history), dict(outcome.info))
+    return Result(
+        solver,
+        x,
+        robot,
+        status,
+        message,
+        outcome.iterations,
+        setup_time,
+        solve_time,
+        cost,
+        list(outcome.history),
+        dict(outcome.info),
+    )
 
 
-def check_positive(solver: Solver, *names: str, integer: tuple[str, ...] = (), allow_zero: tuple[str, ...] = ()):
+def check_positive(
+    solver: Solver, *names: str, integer: tuple[str, ...] = (), allow_zero: tuple[str, ...] = ()
+):
     """Raise InputError (field ``solver.option``) unless each of ``names`` is a positive (or, for
     those in ``allow_zero``, non-negative) finite number, an integer for those in ``integer``."""
     for name in names:
-        expect_number(solver.options[name], field=f"{solver.name}.{name}", integer=name in integer, minimum=0,
-                      exclusive_minimum=name not in allow_zero)
+        expect_number(
+            solver.options[name],
+            field=f"{solver.name}.{name}",
+            integer=name in integer,
+            minimum=0,
+            exclusive_minimum=name not in allow_zero,
+        )
 
 
 def check_choice(solver: Solver, name: str, allowed) -> None:
@@ -268,8 +318,15 @@ def _cost(problem: Problem, x, r) -> float:
     return problem.cost(x, residual=r) if np.all(np.isfinite(r)) else np.inf
 
 
-def relinearise_batch(problems: list[Problem], step: Callable, *, max_iterations: int, xtol: float,
-                      ftol: float, halvings: int = 0) -> list[Outcome]:
+def relinearise_batch(
+    problems: list[Problem],
+    step: Callable,
+    *,
+    max_iterations: int,
+    xtol: float,
+    ftol: float,
+    halvings: int = 0,
+) -> list[Outcome]:
     """The outer re-linearisation loop of the Gauss-Newton family, over same-shaped problems (one
     kinematics pass per evaluation for all of them).
 
@@ -290,7 +347,9 @@ def relinearise_batch(problems: list[Problem], step: Callable, *, max_iterations
     iterations, ends = [0] * size, [None] * size
     for _ in range(max_iterations):
         for b in range(size):
-            if ends[b] is None and not (np.all(np.isfinite(lin[b][0])) and np.all(np.isfinite(lin[b][1]))):
+            if ends[b] is None and not (
+                np.all(np.isfinite(lin[b][0])) and np.all(np.isfinite(lin[b][1]))
+            ):
                 ends[b] = termination("non_finite")
         idx = [b for b in range(size) if ends[b] is None]
         if not idx:
@@ -311,7 +370,9 @@ def relinearise_batch(problems: list[Problem], step: Callable, *, max_iterations
             if not trials:
                 break
             bs = list(trials)
-            for b, (r, J) in zip(bs, _linearise([problems[b] for b in bs], np.array([X[b] + trials[b] for b in bs]))):
+            for b, (r, J) in zip(
+                bs, _linearise([problems[b] for b in bs], np.array([X[b] + trials[b] for b in bs]))
+            ):
                 info[b]["evaluations"] += 1
                 F_new = _cost(problems[b], X[b] + trials[b], r)
                 if not halvings or F_new <= F[b] or abs(F_new - F[b]) <= ftol * F[b]:
@@ -329,8 +390,17 @@ def relinearise_batch(problems: list[Problem], step: Callable, *, max_iterations
             history[b].append(F[b])
             if change <= ftol * F_before:
                 ends[b] = termination("ftol")
-    return [Outcome(X[b].copy(), *(ends[b] or termination("max_iterations", iterations=max_iterations)),
-                    iterations[b], history[b], info[b], residual=lin[b][0]) for b in range(size)]
+    return [
+        Outcome(
+            X[b].copy(),
+            *(ends[b] or termination("max_iterations", iterations=max_iterations)),
+            iterations[b],
+            history[b],
+            info[b],
+            residual=lin[b][0],
+        )
+        for b in range(size)
+    ]
 
 
 def relinearise(problem: Problem, step: Callable, **options) -> Outcome:
@@ -348,19 +418,26 @@ def check_batch(solver: Solver, problems: list[Problem]) -> None:
     shape = lambda p: (p.formulation, tuple(p.unknown_names), p.n_residuals)  # noqa: E731
     mismatched = [i for i, p in enumerate(problems) if shape(p) != shape(problems[0])]
     if mismatched:
-        raise InputError(f"solve_batch needs problems of one shape (formulation, unknowns, residual "
-                         f"count); problem {mismatched[0]} differs from problem 0", field="problems")
+        raise InputError(
+            f"solve_batch needs problems of one shape (formulation, unknowns, residual "
+            f"count); problem {mismatched[0]} differs from problem 0",
+            field="problems",
+        )
 
 
-def finish_batch(solver: Solver, problems: list[Problem], outcomes: list[Outcome], setup: float,
-                 solve: float) -> list[Result]:
+def finish_batch(
+    solver: Solver, problems: list[Problem], outcomes: list[Outcome], setup: float, solve: float
+) -> list[Result]:
     """The Results of a batched solve: each with an equal share of the batch's setup and solve
     time, ``info['batch']`` holding the totals, its weights settled as :meth:`Solver.solve` does."""
     size, results = len(problems), []
     for problem, outcome in zip(problems, outcomes):
         outcome.info["batch"] = {"size": size, "setup_time": setup, "solve_time": solve}
-        results.append(settle_weights(solver, problem, finish(solver.name, problem, outcome, setup / size,
-                                                              solve / size)))
+        results.append(
+            settle_weights(
+                solver, problem, finish(solver.name, problem, outcome, setup / size, solve / size)
+            )
+        )
     return results
 
 
@@ -382,7 +459,12 @@ class LoopSolver(Solver):
         """The loop's options: by default its own max_iterations, xtol and ftol options, a step that
         raises the cost halved up to MAX_HALVINGS times."""
         o = self.options
-        return {"max_iterations": o["max_iterations"], "xtol": o["xtol"], "ftol": o["ftol"], "halvings": MAX_HALVINGS}
+        return {
+            "max_iterations": o["max_iterations"],
+            "xtol": o["xtol"],
+            "ftol": o["ftol"],
+            "halvings": MAX_HALVINGS,
+        }
 
     def _solve(self, problem: Problem, state) -> Outcome:
         step, end = self._stepper(problem, state)
@@ -402,7 +484,9 @@ class LoopSolver(Solver):
 
         outcomes = relinearise_batch(problems, step, **self._loop_options())
         outcomes = [end(outcome) for (_, end), outcome in zip(steppers, outcomes)]
-        return finish_batch(self, problems, outcomes, setup_done - start, time.perf_counter() - setup_done)
+        return finish_batch(
+            self, problems, outcomes, setup_done - start, time.perf_counter() - setup_done
+        )
 
 
 REGISTRY: dict[str, type[Solver]] = {}
@@ -428,6 +512,8 @@ def get_solver(name: str, **options) -> Solver:
         raise UnknownSolverError(f"unknown solver {name!r} (available: {', '.join(available())})")
     if not installed(REGISTRY[name]):
         missing = [m for m in REGISTRY[name].requires if importlib.util.find_spec(m) is None]
-        raise UnknownSolverError(f"solver {name!r} needs {', '.join(missing)}, which is not installed "
-                                 f"(available: {', '.join(available())})")
+        raise UnknownSolverError(
+            f"solver {name!r} needs {', '.join(missing)}, which is not installed "
+            f"(available: {', '.join(available())})"
+        )
     return REGISTRY[name](**options)

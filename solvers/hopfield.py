@@ -38,19 +38,38 @@ import numpy as np
 from planecal.models.errors import InputError
 from planecal.models.problem import Problem
 
-from .base import (Outcome, Result, Solver, Status, Step, UnsupportedProblemError, check_batch, check_choice,
-                   check_positive, finish_batch, register, relinearise_batch, termination)
+from .base import (
+    Outcome,
+    Result,
+    Solver,
+    Status,
+    Step,
+    UnsupportedProblemError,
+    check_batch,
+    check_choice,
+    check_positive,
+    finish_batch,
+    register,
+    relinearise_batch,
+    termination,
+)
 from .hopfield_integrators import advancer, matvec
 
 INTEGRATORS = ("exponential", "euler", "rk4", "dopri5", "implicit")
-WORK_UNIT = {"exponential": "matrix exponentials and squarings", "euler": "Euler steps",
-             "rk4": "RK4 steps", "dopri5": "dopri5 right-hand-side evaluations",
-             "implicit": "extrapolated backward-Euler steps (3 linear solves each)"}
+WORK_UNIT = {
+    "exponential": "matrix exponentials and squarings",
+    "euler": "Euler steps",
+    "rk4": "RK4 steps",
+    "dopri5": "dopri5 right-hand-side evaluations",
+    "implicit": "extrapolated backward-Euler steps (3 linear solves each)",
+}
 # a velocity this small, relative to the scale its input is rounded at, is rounding: stable.  That
 # scale is mu (|J|'|r| + Lambda |x|), not |mu I|: near the fit's floor J'r cancels to far below
 # its terms, and along exact null modes (unregularised, rank-deficient) rounding is all it holds.
 VELOCITY_FLOOR = 16 * np.finfo(float).eps
-NULL_RATE = 1e-12  # modes slower than this fraction of the fastest count as null: the horizon stops there
+NULL_RATE = (
+    1e-12  # modes slower than this fraction of the fastest count as null: the horizon stops there
+)
 _WARMED: set[str] = set()
 
 
@@ -74,42 +93,79 @@ def _one_cpu_thread(state):
 class Hopfield(Solver):
     name = "hopfield"
     iteration_option = "outer_iterations"
-    failure_hint = ("hopfield integrates the network only approximately at each linearisation: raise "
-                    "--max-iterations (its outer_iterations) or compare with --solver lm")
+    failure_hint = (
+        "hopfield integrates the network only approximately at each linearisation: raise "
+        "--max-iterations (its outer_iterations) or compare with --solver lm"
+    )
     requires = ("torch",)
     supports_batch = True
     supports_device = True
-    defaults = {"integrator": "exponential", "gains": "jacobi", "sigmoid": None, "outer_iterations": 50,
-                "xtol": 1e-11, "ftol": 0.0, "state_tolerance": 1e-12, "max_doublings": 80,
-                "max_steps": 200_000, "rtol": 1e-8, "atol": 1e-10, "step_rtol": 1e-3, "device": "cpu"}
+    defaults = {
+        "integrator": "exponential",
+        "gains": "jacobi",
+        "sigmoid": None,
+        "outer_iterations": 50,
+        "xtol": 1e-11,
+        "ftol": 0.0,
+        "state_tolerance": 1e-12,
+        "max_doublings": 80,
+        "max_steps": 200_000,
+        "rtol": 1e-8,
+        "atol": 1e-10,
+        "step_rtol": 1e-3,
+        "device": "cpu",
+    }
 
     def __init__(self, **options):
         super().__init__(**options)
         o = self.options
         check_choice(self, "integrator", INTEGRATORS)
         if o["integrator"] == "implicit" and o["sigmoid"] is not None:
-            raise InputError("the implicit integrator steps the linear network; use integrator='exponential' "
-                             "with a sigmoid", field="hopfield.integrator")
+            raise InputError(
+                "the implicit integrator steps the linear network; use integrator='exponential' "
+                "with a sigmoid",
+                field="hopfield.integrator",
+            )
         if o["integrator"] == "dopri5" and importlib.util.find_spec("torchdiffeq") is None:
-            raise UnsupportedProblemError("integrator 'dopri5' needs torchdiffeq, which is not installed "
-                                          "(pip install torchdiffeq, or use integrator='exponential')")
+            raise UnsupportedProblemError(
+                "integrator 'dopri5' needs torchdiffeq, which is not installed "
+                "(pip install torchdiffeq, or use integrator='exponential')"
+            )
         if isinstance(o["gains"], str):
             if o["gains"] not in ("jacobi", "unit"):
-                raise InputError(f"gains must be 'jacobi', 'unit' or an array, got {o['gains']!r}",
-                                 field="hopfield.gains")
+                raise InputError(
+                    f"gains must be 'jacobi', 'unit' or an array, got {o['gains']!r}",
+                    field="hopfield.gains",
+                )
         else:
             gains = np.asarray(o["gains"], dtype=float)
             if gains.ndim != 1 or not np.all(np.isfinite(gains) & (gains > 0)):
-                raise InputError("gains must be a 1-D array of positive finite values", field="hopfield.gains")
-        if o["sigmoid"] is not None and not (isinstance(o["sigmoid"], (int, float)) and np.isfinite(o["sigmoid"])
-                                             and o["sigmoid"] > 0):
-            raise InputError(f"sigmoid (saturation scale) must be positive, got {o['sigmoid']!r}",
-                             field="hopfield.sigmoid")
+                raise InputError(
+                    "gains must be a 1-D array of positive finite values", field="hopfield.gains"
+                )
+        if o["sigmoid"] is not None and not (
+            isinstance(o["sigmoid"], (int, float))
+            and np.isfinite(o["sigmoid"])
+            and o["sigmoid"] > 0
+        ):
+            raise InputError(
+                f"sigmoid (saturation scale) must be positive, got {o['sigmoid']!r}",
+                field="hopfield.sigmoid",
+            )
         tolerances = ("xtol", "ftol", "state_tolerance", "rtol", "atol", "step_rtol")
-        check_positive(self, "outer_iterations", "max_doublings", "max_steps", *tolerances,
-                       integer=("outer_iterations", "max_doublings", "max_steps"), allow_zero=tolerances)
+        check_positive(
+            self,
+            "outer_iterations",
+            "max_doublings",
+            "max_steps",
+            *tolerances,
+            integer=("outer_iterations", "max_doublings", "max_steps"),
+            allow_zero=tolerances,
+        )
         if not (o["device"] == "cpu" or str(o["device"]).startswith("cuda")):
-            raise InputError(f"device must be 'cpu' or 'cuda', got {o['device']!r}", field="hopfield.device")
+            raise InputError(
+                f"device must be 'cpu' or 'cuda', got {o['device']!r}", field="hopfield.device"
+            )
 
     # -- public entry points -------------------------------------------------------------------
     def _setup(self, problem: Problem):
@@ -130,7 +186,9 @@ class Hopfield(Solver):
         setup_done = time.perf_counter()
         with _one_cpu_thread(state):
             outcomes = self._run(problems, state)
-        return finish_batch(self, problems, outcomes, setup_done - start, time.perf_counter() - setup_done)
+        return finish_batch(
+            self, problems, outcomes, setup_done - start, time.perf_counter() - setup_done
+        )
 
     # -- setup ---------------------------------------------------------------------------------
     def _prepare(self, problems: list[Problem]):
@@ -138,16 +196,25 @@ class Hopfield(Solver):
 
         device = self.options["device"]
         if device != "cpu" and not torch.cuda.is_available():
-            raise UnsupportedProblemError(f"device {device!r} requested but torch sees no CUDA device")
+            raise UnsupportedProblemError(
+                f"device {device!r} requested but torch sees no CUDA device"
+            )
         gains = self.options["gains"]
         if not isinstance(gains, str) and len(gains) != problems[0].n_unknowns:
-            raise InputError(f"gains has {len(gains)} entries for {problems[0].n_unknowns} unknowns", field="gains")
+            raise InputError(
+                f"gains has {len(gains)} entries for {problems[0].n_unknowns} unknowns",
+                field="gains",
+            )
         odeint = None
         if self.options["integrator"] == "dopri5":
             from torchdiffeq import odeint
         if device not in _WARMED:  # first kernels on a device load libraries: time it as setup
             a = torch.eye(3, dtype=torch.float64, device=device)[None]
-            torch.linalg.matrix_exp(-a), torch.linalg.eigvalsh(a), torch.linalg.solve_ex(a, a[..., 0])
+            (
+                torch.linalg.matrix_exp(-a),
+                torch.linalg.eigvalsh(a),
+                torch.linalg.solve_ex(a, a[..., 0]),
+            )
             _WARMED.add(device)
         return SimpleNamespace(torch=torch, device=device, odeint=odeint)
 
@@ -156,23 +223,35 @@ class Hopfield(Solver):
         o = self.options
         ridge = np.stack([p.ridge for p in problems])
         keys = ("inner_steps", "inner_stable", "equilibrium_distance", "stiffness", "network_time")
-        info = [{"integrator": o["integrator"], "inner_step_unit": WORK_UNIT[o["integrator"]],
-                 **{key: [] for key in keys}} for _ in problems]
+        info = [
+            {
+                "integrator": o["integrator"],
+                "inner_step_unit": WORK_UNIT[o["integrator"]],
+                **{key: [] for key in keys},
+            }
+            for _ in problems
+        ]
 
         def step(idx, X, R, J):
-            dx, inner = self._network_step(state.torch, state, np.stack(J), np.stack(R), ridge[idx], X)
+            dx, inner = self._network_step(
+                state.torch, state, np.stack(J), np.stack(R), ridge[idx], X
+            )
             for k, b in enumerate(idx):
                 for key in keys:
                     info[b][key].append(inner[key][k])
             return [Step(d, settled=stable) for d, stable in zip(dx, inner["inner_stable"])]
 
-        outcomes = relinearise_batch(problems, step, max_iterations=o["outer_iterations"], xtol=o["xtol"],
-                                     ftol=o["ftol"])
+        outcomes = relinearise_batch(
+            problems, step, max_iterations=o["outer_iterations"], xtol=o["xtol"], ftol=o["ftol"]
+        )
         for outcome, extra in zip(outcomes, info):
             outcome.info.update(extra)
             if outcome.status is Status.MAX_ITERATIONS:
-                outcome.message = termination("max_iterations", f"{extra['inner_stable'].count(False)} ended before "
-                                              "the network was stable", iterations=o["outer_iterations"])[1]
+                outcome.message = termination(
+                    "max_iterations",
+                    f"{extra['inner_stable'].count(False)} ended before the network was stable",
+                    iterations=o["outer_iterations"],
+                )[1]
         return outcomes
 
     def _network_step(self, torch, state, J, r, ridge, x):
@@ -192,18 +271,30 @@ class Hopfield(Solver):
         rates = eig / rho[:, None]
         # null modes never settle: the horizon is set by the slowest mode that is not null
         slowest = torch.where(rates >= NULL_RATE, rates, torch.inf).amin(dim=1)
-        horizon = 2 * math.log(1 / max(self.options["state_tolerance"], np.finfo(float).eps)) / slowest
-        growing = (-eig[:, 0] / rho).clamp_min(0)  # rounding makes null modes grow: stop before e-fold
+        horizon = (
+            2 * math.log(1 / max(self.options["state_tolerance"], np.finfo(float).eps)) / slowest
+        )
+        growing = (-eig[:, 0] / rho).clamp_min(
+            0
+        )  # rounding makes null modes grow: stop before e-fold
         horizon = torch.where(growing > 0, torch.minimum(horizon, 1 / growing), horizon)
         floor = VELOCITY_FLOOR * torch.linalg.vector_norm(mu_n * rounding_scale, dim=1)
-        dx, work, stable, reached = self._integrate(torch, state, A, I, M, c, mu_n.sqrt(), horizon, floor)
+        dx, work, stable, reached = self._integrate(
+            torch, state, A, I, M, c, mu_n.sqrt(), horizon, floor
+        )
         direct, failed = torch.linalg.solve_ex(A, I)  # W dx = -I
-        distance = torch.linalg.vector_norm(dx - direct, dim=1) / torch.linalg.vector_norm(direct, dim=1)
+        distance = torch.linalg.vector_norm(dx - direct, dim=1) / torch.linalg.vector_norm(
+            direct, dim=1
+        )
         distance = torch.where(failed == 0, distance, torch.nan)
         stiffness = rho / eig[:, 0]
-        return dx.cpu().numpy(), {"inner_steps": work.tolist(), "inner_stable": stable.tolist(),
-                                  "equilibrium_distance": distance.tolist(), "stiffness": stiffness.tolist(),
-                                  "network_time": reached.tolist()}
+        return dx.cpu().numpy(), {
+            "inner_steps": work.tolist(),
+            "inner_stable": stable.tolist(),
+            "equilibrium_distance": distance.tolist(),
+            "stiffness": stiffness.tolist(),
+            "network_time": reached.tolist(),
+        }
 
     def _gains(self, torch, A):
         gains = self.options["gains"]
@@ -211,8 +302,14 @@ class Hopfield(Solver):
             return torch.ones(A.shape[:2], dtype=A.dtype, device=A.device)
         if isinstance(gains, str) and gains == "jacobi":
             d = torch.diagonal(A, dim1=1, dim2=2)
-            return 1.0 / d.clamp_min(1e-12 * d.amax(dim=1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny))
-        return torch.as_tensor(np.asarray(gains, dtype=float), device=A.device).expand(A.shape[:2]).clone()
+            return 1.0 / d.clamp_min(
+                1e-12 * d.amax(dim=1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny)
+            )
+        return (
+            torch.as_tensor(np.asarray(gains, dtype=float), device=A.device)
+            .expand(A.shape[:2])
+            .clone()
+        )
 
     # -- inner integration: one driver, one `advance` per integrator ---------------------------
     def _integrate(self, torch, state, A, I, M, c, R, horizon, floor):
@@ -233,9 +330,15 @@ class Hopfield(Solver):
         active = torch.ones(size, dtype=torch.bool, device=c.device)
         stable = torch.zeros_like(active)
         # an adaptive integrator cannot resolve changes below its own relative tolerance
-        tolerance = max(o["state_tolerance"], o["rtol"]) if o["integrator"] == "dopri5" else o["state_tolerance"]
+        tolerance = (
+            max(o["state_tolerance"], o["rtol"])
+            if o["integrator"] == "dopri5"
+            else o["state_tolerance"]
+        )
         tau, chunk = 0.0, 1.0
-        reached = torch.zeros(size, dtype=c.dtype, device=c.device)  # network time integrated, per member
+        reached = torch.zeros(
+            size, dtype=c.dtype, device=c.device
+        )  # network time integrated, per member
         for _ in range(o["max_doublings"] + 1):
             budget = o["max_steps"] - int(work[active].max())
             stepped = advance(u, tau, chunk, active, budget)
@@ -246,7 +349,8 @@ class Hopfield(Solver):
             change = torch.linalg.vector_norm(v_new - v, dim=1)
             velocity = torch.linalg.vector_norm(matvec(M, v_new) + c, dim=1)
             done = (change <= tolerance * torch.linalg.vector_norm(v_new, dim=1)) | (
-                velocity <= floor)
+                velocity <= floor
+            )
             u = torch.where(active[:, None], u_new, u)
             v = g(u)
             work += cost * active

@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import math
 
-STEP_SIZE = {"euler": 1.0, "rk4": 2.5}  # times the fastest time constant: inside each stability interval
+STEP_SIZE = {
+    "euler": 1.0,
+    "rk4": 2.5,
+}  # times the fastest time constant: inside each stability interval
 MAX_SPLITS = 8  # an exponential Rosenbrock step is halved at most this many times
 
 
@@ -26,7 +29,9 @@ def advancer(options, torch, state, A, I, M, c, R, g):
     rhs = lambda u: matvec(M, g(u)) + c  # noqa: E731
     if method == "exponential" and options["sigmoid"] is None:
         aug = M.new_zeros(M.shape[0], n + 1, n + 1)
-        beta = torch.linalg.vector_norm(R * I, dim=1, keepdim=True).clamp_min(torch.finfo(I.dtype).tiny)
+        beta = torch.linalg.vector_norm(R * I, dim=1, keepdim=True).clamp_min(
+            torch.finfo(I.dtype).tiny
+        )
         # unit input column: the augmented matrix keeps a small norm, so matrix_exp stays cheap
         aug[:, :n, :n], aug[:, :n, n] = -(R[:, :, None] * A * R[:, None, :]), R * I / beta
         held = {"E": None, "h": 1.0}
@@ -39,12 +44,16 @@ def advancer(options, torch, state, A, I, M, c, R, g):
                 held["E"], held["h"], work = held["E"] @ held["E"], 2 * held["h"], work + 1
             E = held["E"]
             return R * (matvec(E[:, :n, :n], u / R) + beta * E[:, :n, n]), work
+
         return advance
     if method == "exponential":
-        return lambda u, tau, h, active, budget: rosenbrock(options, torch, u, h, active, A, I, M, c, g)
+        return lambda u, tau, h, active, budget: rosenbrock(
+            options, torch, u, h, active, A, I, M, c, g
+        )
     if method == "implicit":
         return implicit(options, torch, M, c)
     if method in STEP_SIZE:
+
         def advance(u, tau, h, active, budget):
             steps = max(1, math.ceil(h / STEP_SIZE[method]))
             if steps > budget:
@@ -60,6 +69,7 @@ def advancer(options, torch, state, A, I, M, c, R, g):
                 k4 = rhs(u + dt * k3)
                 u = u + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             return u, steps
+
         return advance
 
     def advance(u, tau, h, active, budget):
@@ -70,13 +80,17 @@ def advancer(options, torch, state, A, I, M, c, R, g):
             if calls[0] > budget:
                 raise _StepBudgetExceeded
             return torch.where(active[:, None], rhs(y), 0.0)
+
         times = torch.tensor([tau, tau + h], dtype=c.dtype, device=c.device)
-        atol = options["atol"] * torch.linalg.vector_norm(c, dim=1, keepdim=True)  # relative to the first step
+        atol = options["atol"] * torch.linalg.vector_norm(
+            c, dim=1, keepdim=True
+        )  # relative to the first step
         try:
             y = state.odeint(field, u, times, rtol=options["rtol"], atol=atol, method="dopri5")[-1]
         except _StepBudgetExceeded:
             return None
         return y, calls[0]
+
     return advance
 
 
@@ -107,7 +121,8 @@ def implicit(options, torch, M, c):
             whole, half = solve(u, dt), solve(solve(u, dt / 2), dt / 2)
             extrapolated = 2 * half - whole  # second order, and still L-stable
             error = torch.linalg.vector_norm(half - whole, dim=1) / (
-                o["step_rtol"] * torch.linalg.vector_norm(extrapolated, dim=1) + scale)
+                o["step_rtol"] * torch.linalg.vector_norm(extrapolated, dim=1) + scale
+            )
             accept = moving & (error <= 1)
             u = torch.where(accept[:, None], extrapolated, u)
             left = torch.where(accept, left - dt, left)
@@ -115,6 +130,7 @@ def implicit(options, torch, M, c):
             held["dt"] = torch.where(moving, dt * factor, held["dt"])
             work += moving
         return u, work
+
     return advance
 
 
@@ -134,9 +150,13 @@ def rosenbrock(options, torch, u, h, active, A, I, M, c, g):
         aug[:, :n, n] = matvec(M, v) + c
         return u + torch.linalg.matrix_exp(aug * dt)[:, :n, n]
 
-    out, work, todo = u.clone(), torch.zeros(u.shape[0], dtype=torch.int64, device=u.device), active.clone()
+    out, work, todo = (
+        u.clone(),
+        torch.zeros(u.shape[0], dtype=torch.int64, device=u.device),
+        active.clone(),
+    )
     for split in range(MAX_SPLITS + 1):
-        pieces, trial, ok = 2 ** split, u, todo.clone()
+        pieces, trial, ok = 2**split, u, todo.clone()
         for _ in range(pieces):
             nxt = step(trial, h / pieces)
             (e_old, slack), (e_new, _) = energy(g(trial)), energy(g(nxt))

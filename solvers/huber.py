@@ -49,8 +49,10 @@ DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
 # method ends; on these problems it takes 2-6 iterations (each residual crossing +-M costs at most one)
 MAX_NEWTON_ITERATIONS = 100
 NEWTON_LIMIT = f"no exact step in {MAX_NEWTON_ITERATIONS} Newton iterations"
-NEWTON_SINGULAR = ("no exact step: the inliers' Hessian is singular (fewer inliers than the unknowns need) and "
-                   "no outlier can be moved into the threshold along its null space")
+NEWTON_SINGULAR = (
+    "no exact step: the inliers' Hessian is singular (fewer inliers than the unknowns need) and "
+    "no outlier can be moved into the threshold along its null space"
+)
 SINGULAR = "singular"  # the status of a least-squares direction on a singular Hessian
 GRAM_ROWS = 4096  # rows of J per block of the inliers' Gram matrix: a block stays in cache while it is folded
 
@@ -80,13 +82,13 @@ def cvxpy_status(status: str) -> Status | None:
 def huber_loss(r: np.ndarray, threshold: float) -> np.ndarray:
     """0.5 r^2 inside the threshold, linear beyond it (half of cvxpy's ``huber``)."""
     a = np.abs(r)
-    return np.where(a <= threshold, 0.5 * a ** 2, threshold * (a - 0.5 * threshold))
+    return np.where(a <= threshold, 0.5 * a**2, threshold * (a - 0.5 * threshold))
 
 
 def robust_scale(r: np.ndarray) -> float:
     """:func:`mad_sigma` of the residuals, floored at a fraction of their RMS (1.0 when every
     residual is zero): a scale to divide by."""
-    return max(mad_sigma(r), SCALE_FLOOR * float(np.sqrt(np.mean(r ** 2)))) or 1.0
+    return max(mad_sigma(r), SCALE_FLOOR * float(np.sqrt(np.mean(r**2)))) or 1.0
 
 
 def fit_deflation(J: np.ndarray, ridge: np.ndarray) -> float:
@@ -97,7 +99,9 @@ def fit_deflation(J: np.ndarray, ridge: np.ndarray) -> float:
     m, n = J.shape
     if ridge.any():
         gram = J.T @ J
-        B = np.linalg.solve(gram + np.diag(ridge), gram)  # A's nonzero spectrum, as (J'J + Lambda)^-1 J'J
+        B = np.linalg.solve(
+            gram + np.diag(ridge), gram
+        )  # A's nonzero spectrum, as (J'J + Lambda)^-1 J'J
         free = m - 2.0 * np.trace(B) + float(np.sum(B * B.T))
     else:
         free = float(m - n)
@@ -121,8 +125,10 @@ def line_minimum(u: np.ndarray, v: np.ndarray, threshold: float, c0: float, c1: 
     # inliers on (0, t) just after 0: strictly inside, or on the boundary and entering
     entering, leaving = (enter >= 0) & (enter <= 1), (leave > 0) & (leave <= 1)
     crossings = enter[entering].tolist() + leave[leaving].tolist()
-    changes = (v[entering] ** 2).tolist() + (-v[leaving] ** 2).tolist()
-    order = sorted(range(len(crossings)), key=crossings.__getitem__)  # stable, as the crossings came
+    changes = (v[entering] ** 2).tolist() + (-(v[leaving] ** 2)).tolist()
+    order = sorted(
+        range(len(crossings)), key=crossings.__getitem__
+    )  # stable, as the crossings came
     times, changes = [crossings[i] for i in order] + [1.0], [changes[i] for i in order]
     inside = v[np.abs(u) < threshold]
     base = float(inside @ inside) + c1
@@ -151,21 +157,27 @@ def inlier_gram(J: np.ndarray, inside: np.ndarray) -> np.ndarray:
     the whole of a tall J out of cache, a copy and a product over it grew faster than the rows)."""
     gram = np.zeros((J.shape[1], J.shape[1]))
     for lo in range(0, len(J), GRAM_ROWS):
-        block = J[lo:lo + GRAM_ROWS][inside[lo:lo + GRAM_ROWS]]
+        block = J[lo : lo + GRAM_ROWS][inside[lo : lo + GRAM_ROWS]]
         gram += block.T @ block
     return gram
 
 
-def in_range(H: np.ndarray, g: np.ndarray, delta: np.ndarray, J: np.ndarray, threshold: float) -> bool:
+def in_range(
+    H: np.ndarray, g: np.ndarray, delta: np.ndarray, J: np.ndarray, threshold: float
+) -> bool:
     """Whether g lies in the range of a singular H, given delta = -H^+ g: H delta + g (g's part in
     H's null space) is zero to the rounding of g's sums (N eps M sum_i |J_ij|, a length-N dot
     product's error bound) and of H delta."""
     eps = np.finfo(float).eps
-    rounding = len(J) * eps * threshold * np.abs(J).sum(axis=0) + len(g) * eps * (np.abs(H) @ np.abs(delta))
+    rounding = len(J) * eps * threshold * np.abs(J).sum(axis=0) + len(g) * eps * (
+        np.abs(H) @ np.abs(delta)
+    )
     return bool(np.all(np.abs(H @ delta + g) <= rounding))
 
 
-def to_the_band(J: np.ndarray, u: np.ndarray, side: np.ndarray, threshold: float, descent: np.ndarray):
+def to_the_band(
+    J: np.ndarray, u: np.ndarray, side: np.ndarray, threshold: float, descent: np.ndarray
+):
     """``descent`` (a direction in the null space of the inliers' Hessian, along which phi falls
     linearly on the current piece) scaled so that every outlier it moves towards [-M, M] has
     reached it at t = 1, with J times it; None where it moves none (phi cannot then fall along it)."""
@@ -177,8 +189,9 @@ def to_the_band(J: np.ndarray, u: np.ndarray, side: np.ndarray, threshold: float
     return descent * scale, v * scale
 
 
-def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray, x: np.ndarray,
-               direction) -> tuple[np.ndarray | None, int, str]:
+def huber_step(
+    J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray, x: np.ndarray, direction
+) -> tuple[np.ndarray | None, int, str]:
     """The exact minimiser d of sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d) by the finite
     Newton method (module docstring), the Newton iterations taken and the status of the last
     direction ("optimal", SINGULAR) or why it stopped.  ``direction(H, g, d)`` returns the
@@ -211,9 +224,13 @@ def huber_step(J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray
         d, u = d + t * delta, u + t * v
         new_side = sides(u, threshold)
         changed = np.flatnonzero(new_side != side)
-        if exact and (not len(changed) or t == 0.0):  # no piece boundary crossed: the piece's minimiser is phi's
+        if exact and (
+            not len(changed) or t == 0.0
+        ):  # no piece boundary crossed: the piece's minimiser is phi's
             return d, iteration, status
-        if not len(changed):  # a move to the band that lowered phi by nothing crosses no boundary either
+        if not len(
+            changed
+        ):  # a move to the band that lowered phi by nothing crosses no boundary either
             return None, iteration, NEWTON_SINGULAR
         rows = J[changed]
         moved = rows * np.where(new_side[changed] == 0, 1.0, 0.0)[:, None]
@@ -236,10 +253,15 @@ def box_program(cp, n: int, bounded: dict):
     """The piece's quadratic over the box as a cvxpy problem with Parameters: ``root`` (R with
     H = R'R), ``g`` and, per bounded side, the room from the step so far to the bound."""
     delta = cp.Variable(n, name="delta")
-    params = {"root": cp.Parameter((n, n), name="root"), "g": cp.Parameter(n, name="g"),
-              **{side: cp.Parameter(len(idx), name=side) for side, idx in bounded.items()}}
-    constraints = [delta[idx] >= params[side] if side == "lower" else delta[idx] <= params[side]
-                   for side, idx in bounded.items()]
+    params = {
+        "root": cp.Parameter((n, n), name="root"),
+        "g": cp.Parameter(n, name="g"),
+        **{side: cp.Parameter(len(idx), name=side) for side, idx in bounded.items()},
+    }
+    constraints = [
+        delta[idx] >= params[side] if side == "lower" else delta[idx] <= params[side]
+        for side, idx in bounded.items()
+    ]
     objective = 0.5 * cp.sum_squares(params["root"] @ delta) + params["g"] @ delta
     return cp.Problem(cp.Minimize(objective), constraints), delta, params
 
@@ -248,8 +270,10 @@ def box_program(cp, n: int, bounded: dict):
 class Huber(LoopSolver):
     name = "huber"
     requires = ("cvxpy",)
-    failure_hint = ("huber down-weights large residuals: when it fails, many residuals are large, so the data or the "
-                    "planes file, not a few false triggers, are at fault")
+    failure_hint = (
+        "huber down-weights large residuals: when it fails, many residuals are large, so the data or the "
+        "planes file, not a few false triggers, are at fault"
+    )
     supports_bounds = True
     supports_unknown_planes = True
     defaults = {"threshold": None, "solver": None, "max_iterations": 50, "xtol": 1e-9}
@@ -261,8 +285,13 @@ class Huber(LoopSolver):
         an unbounded fit never imports cvxpy."""
         super().__init__(**options)
         o = self.options
-        check_positive(self, "max_iterations", "xtol", *(() if o["threshold"] is None else ("threshold",)),
-                       integer=("max_iterations",))
+        check_positive(
+            self,
+            "max_iterations",
+            "xtol",
+            *(() if o["threshold"] is None else ("threshold",)),
+            integer=("max_iterations",),
+        )
         if o["solver"] is not None and installed(type(self)):
             o["solver"] = self._cvxpy_solver(o["solver"])
 
@@ -275,26 +304,37 @@ class Huber(LoopSolver):
         if name is None:
             found = [s for s in DEFAULT_CVXPY_SOLVERS if s in choices]
             if not found:
-                raise InputError(f"none of {', '.join(DEFAULT_CVXPY_SOLVERS)} is installed for cvxpy; "
-                                 f"name one of {', '.join(choices)}", field="huber.solver")
+                raise InputError(
+                    f"none of {', '.join(DEFAULT_CVXPY_SOLVERS)} is installed for cvxpy; "
+                    f"name one of {', '.join(choices)}",
+                    field="huber.solver",
+                )
             return found[0]
         if name not in choices:
-            raise InputError(f"cvxpy solver {name!r} is not installed (installed: {', '.join(choices)})",
-                             field="huber.solver")
+            raise InputError(
+                f"cvxpy solver {name!r} is not installed (installed: {', '.join(choices)})",
+                field="huber.solver",
+            )
         return name
 
     def _setup(self, problem: Problem) -> dict:
         """For a bounded problem, the box-constrained Newton direction's QP in the n unknowns,
         built and compiled once (cvxpy Parameters); nothing to prepare without bounds."""
-        bounded = {side: np.flatnonzero(np.isfinite(bound)) for side, bound in
-                   zip(("lower", "upper"), problem.bounds or ())}
-        state = {"bounded": {side: idx for side, idx in bounded.items() if len(idx)}, "program": None}
+        bounded = {
+            side: np.flatnonzero(np.isfinite(bound))
+            for side, bound in zip(("lower", "upper"), problem.bounds or ())
+        }
+        state = {
+            "bounded": {side: idx for side, idx in bounded.items() if len(idx)},
+            "program": None,
+        }
         if state["bounded"]:
             import cvxpy as cp
 
             state["solver"] = self._cvxpy_solver(self.options["solver"])
-            state["program"], state["delta"], state["params"] = box_program(cp, problem.n_unknowns,
-                                                                            state["bounded"])
+            state["program"], state["delta"], state["params"] = box_program(
+                cp, problem.n_unknowns, state["bounded"]
+            )
             state["program"].get_problem_data(state["solver"])  # compile once
         return state
 
@@ -322,12 +362,18 @@ class Huber(LoopSolver):
             except cp.error.SolverError as err:
                 return None, f"solver_error: {err}"
             status = state["program"].status
-            return (threshold * state["delta"].value if cvxpy_status(status) is None else None), status
+            return (
+                threshold * state["delta"].value if cvxpy_status(status) is None else None
+            ), status
 
         return bounded_direction
 
     def _loop_options(self) -> dict:
-        return {"max_iterations": self.options["max_iterations"], "xtol": self.options["xtol"], "ftol": 0.0}
+        return {
+            "max_iterations": self.options["max_iterations"],
+            "xtol": self.options["xtol"],
+            "ftol": 0.0,
+        }
 
     def _stepper(self, problem: Problem, state: dict):
         o = self.options
@@ -356,15 +402,26 @@ class Huber(LoopSolver):
 
         def end(outcome: Outcome) -> Outcome:
             if outcome.status is Status.CONVERGED:
-                outcome.message += f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
+                outcome.message += (
+                    f" after {outcome.iterations} iterations (threshold {threshold:.3g})"
+                )
 
             def objective(x, r):  # at the final threshold, which the loop minimised last
                 return float(huber_loss(r, threshold).sum() + 0.5 * x @ (problem.ridge * x))
 
-            outcome.objective = (objective(outcome.x, outcome.residual),
-                                 objective(problem.x0, problem.residual(problem.x0)))
-            outcome.info.update({"robust_objective": robust, "inner_status": inner, "newton_iterations": newton,
-                                 "threshold": threshold, "cvxpy_solver": state.get("solver")})
+            outcome.objective = (
+                objective(outcome.x, outcome.residual),
+                objective(problem.x0, problem.residual(problem.x0)),
+            )
+            outcome.info.update(
+                {
+                    "robust_objective": robust,
+                    "inner_status": inner,
+                    "newton_iterations": newton,
+                    "threshold": threshold,
+                    "cvxpy_solver": state.get("solver"),
+                }
+            )
             return outcome
 
         return step, end

@@ -55,7 +55,9 @@ IPOPT_STATUS = {
     "Insufficient_Memory": Status.FAILED,
     "Internal_Error": Status.FAILED,
 }
-WATCHDOG_TRIGGER = 1  # shortened line searches before Ipopt's watchdog tries a full step (default 10)
+WATCHDOG_TRIGGER = (
+    1  # shortened line searches before Ipopt's watchdog tries a full step (default 10)
+)
 HESSIANS = ("gauss-newton", "limited-memory", "exact")
 
 
@@ -80,37 +82,62 @@ class Ipopt(Solver):
         check_positive(self, "max_iterations", "tol", integer=("max_iterations",))
         check_flags(self, "jit")
         if self.options["jit"] and self.options["hessian"] != "exact":
-            raise InputError("jit compiles the symbolic derivatives of hessian='exact'; the "
-                             f"{self.options['hessian']!r} Hessian has none to compile", field="ipopt.jit")
+            raise InputError(
+                "jit compiles the symbolic derivatives of hessian='exact'; the "
+                f"{self.options['hessian']!r} Hessian has none to compile",
+                field="ipopt.jit",
+            )
 
     def _setup(self, problem: Problem):
         if self.options["hessian"] == "exact":
             return self._exact_setup(problem)
-        nlp = numeric_nlp(problem.n_unknowns, self.options["hessian"], tuple(sorted(self._ipopt_options().items())))
+        nlp = numeric_nlp(
+            problem.n_unknowns,
+            self.options["hessian"],
+            tuple(sorted(self._ipopt_options().items())),
+        )
         nlp.target.problem = problem
-        return {"solver": nlp.solver, "graph_nodes": nlp.graph_nodes, "parameter": np.zeros(0), "nlp": nlp}
+        return {
+            "solver": nlp.solver,
+            "graph_nodes": nlp.graph_nodes,
+            "parameter": np.zeros(0),
+            "nlp": nlp,
+        }
 
     def _ipopt_options(self) -> dict:
         o = self.options
-        return {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.max_iter": int(o["max_iterations"]), "ipopt.tol": float(o["tol"]),
-                "ipopt.hessian_approximation": "limited-memory" if o["hessian"] == "limited-memory" else "exact",
-                "ipopt.honor_original_bounds": "yes",  # Ipopt relaxes bounds by 1e-8 internally
-                # near the optimum a step's decrease of f falls below f's rounding (n_joints eps reach
-                # per residual): Armijo backtracking then halves exact steps on noise (25 trials per
-                # iteration, 15 iterations at 120 000 touches); the watchdog tries the full step after
-                # one shortened iteration and keeps it when the next iterates confirm the progress
-                "ipopt.watchdog_shortened_iter_trigger": WATCHDOG_TRIGGER}
+        return {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": int(o["max_iterations"]),
+            "ipopt.tol": float(o["tol"]),
+            "ipopt.hessian_approximation": "limited-memory"
+            if o["hessian"] == "limited-memory"
+            else "exact",
+            "ipopt.honor_original_bounds": "yes",  # Ipopt relaxes bounds by 1e-8 internally
+            # near the optimum a step's decrease of f falls below f's rounding (n_joints eps reach
+            # per residual): Armijo backtracking then halves exact steps on noise (25 trials per
+            # iteration, 15 iterations at 120 000 touches); the watchdog tries the full step after
+            # one shortened iteration and keeps it when the next iterates confirm the progress
+            "ipopt.watchdog_shortened_iter_trigger": WATCHDOG_TRIGGER,
+        }
 
     def _exact_setup(self, problem: Problem) -> dict:
         import casadi as ca
 
         x, q, _, f, hess = symbolic_residual(problem, self.options["jit"])
         weight, no_constraints = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
-        hess_lag = ca.Function("nlp_hess_l", [x, q, weight, no_constraints], [ca.triu(weight * hess)])
+        hess_lag = ca.Function(
+            "nlp_hess_l", [x, q, weight, no_constraints], [ca.triu(weight * hess)]
+        )
         nodes = ca.Function("objective", [x, q], [f]).n_nodes() + hess_lag.n_nodes()
-        solver = ca.nlpsol("planecal_ipopt", "ipopt", {"x": x, "p": q, "f": f},
-                           {**self._ipopt_options(), "hess_lag": hess_lag})
+        solver = ca.nlpsol(
+            "planecal_ipopt",
+            "ipopt",
+            {"x": x, "p": q, "f": f},
+            {**self._ipopt_options(), "hess_lag": hess_lag},
+        )
         return {"solver": solver, "graph_nodes": nodes, "parameter": joint_readings(problem)}
 
     def _solve(self, problem: Problem, state) -> Outcome:
@@ -124,9 +151,20 @@ class Ipopt(Solver):
         stats = state["solver"].stats()
         status, message = ipopt_status(stats["return_status"])
         history = list(stats.get("iterations", {}).get("obj", []))
-        info = {"return_status": stats["return_status"], "graph_nodes": state["graph_nodes"],
-                "hessian": self.options["hessian"], "function_evaluations": int(stats.get("n_call_nlp_f", 0))}
-        return Outcome(np.array(solution["x"]).ravel(), status, message, int(stats["iter_count"]), history, info)
+        info = {
+            "return_status": stats["return_status"],
+            "graph_nodes": state["graph_nodes"],
+            "hessian": self.options["hessian"],
+            "function_evaluations": int(stats.get("n_call_nlp_f", 0)),
+        }
+        return Outcome(
+            np.array(solution["x"]).ravel(),
+            status,
+            message,
+            int(stats["iter_count"]),
+            history,
+            info,
+        )
 
 
 def joint_readings(problem: Problem) -> np.ndarray:
@@ -145,7 +183,12 @@ def _callback_class():
         def __init__(self, name, inputs, outputs, evaluate, jacobian=None):
             ca.Callback.__init__(self)
             self.inputs, self.outputs, self.evaluate, self.jacobian, self.derived = (
-                inputs, outputs, evaluate, jacobian, [])
+                inputs,
+                outputs,
+                evaluate,
+                jacobian,
+                [],
+            )
             self.construct(name, {})
 
         def get_n_in(self):
@@ -210,9 +253,12 @@ def numeric_nlp(n: int, hessian: str, options: tuple) -> NumericNLP:
     f = objective(x, q)
     if hessian == "gauss-newton":
         weight, no_constraints = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
-        opts["hess_lag"] = ca.Function("nlp_hess_l", [x, q, weight, no_constraints], [weight * gauss_newton(x, q)])
-    nodes = ca.Function("objective", [x, q], [f]).n_nodes() + (opts["hess_lag"].n_nodes() if "hess_lag" in opts
-                                                                 else 0)
+        opts["hess_lag"] = ca.Function(
+            "nlp_hess_l", [x, q, weight, no_constraints], [weight * gauss_newton(x, q)]
+        )
+    nodes = ca.Function("objective", [x, q], [f]).n_nodes() + (
+        opts["hess_lag"].n_nodes() if "hess_lag" in opts else 0
+    )
     solver = ca.nlpsol("planecal_ipopt", "ipopt", {"x": x, "p": q, "f": f}, opts)
     cache[key] = NumericNLP(solver, nodes, target, callbacks)
     return cache[key]
@@ -253,13 +299,25 @@ def numeric_objective(target: Target, n: int):
         return [ca.DM(upper, H[rows[column_major], cols[column_major]])]
 
     def objective_jacobian(name):
-        return callback(name, [dense(n, 1), no_parameter, dense(1, 1)], [dense(1, n), dense(1, 0)],
-                        lambda x, p, f: [gradient(x)[None, :], np.zeros((1, 0))])
+        return callback(
+            name,
+            [dense(n, 1), no_parameter, dense(1, 1)],
+            [dense(1, n), dense(1, 0)],
+            lambda x, p, f: [gradient(x)[None, :], np.zeros((1, 0))],
+        )
 
-    return (callback("objective", [dense(n, 1), no_parameter], [dense(1, 1)], objective, objective_jacobian),
-            callback("objective_gradient", [dense(n, 1), no_parameter], [dense(1, 1), dense(n, 1)],
-                     objective_and_gradient),
-            callback("gauss_newton_hessian", [dense(n, 1), no_parameter], [upper], gauss_newton))
+    return (
+        callback(
+            "objective", [dense(n, 1), no_parameter], [dense(1, 1)], objective, objective_jacobian
+        ),
+        callback(
+            "objective_gradient",
+            [dense(n, 1), no_parameter],
+            [dense(1, 1), dense(n, 1)],
+            objective_and_gradient,
+        ),
+        callback("gauss_newton_hessian", [dense(n, 1), no_parameter], [upper], gauss_newton),
+    )
 
 
 def _touch_functions(problem: Problem, jit: bool = False):
@@ -274,11 +332,15 @@ def _touch_functions(problem: Problem, jit: bool = False):
     xp, q, w = ca.SX.sym("xp", k), ca.SX.sym("q", problem.robot.n_joints), ca.SX.sym("w", 3)
     select = np.zeros((problem.p0.size, k))
     select[problem.free_index, np.arange(k)] = problem.param_scale
-    tip = casadi_fk_function(problem.robot, "SX")(ca.DM(problem.p0) + ca.mtimes(ca.DM(select), xp), q)
+    tip = casadi_fk_function(problem.robot, "SX")(
+        ca.DM(problem.p0) + ca.mtimes(ca.DM(select), xp), q
+    )
     opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
-    return (ca.Function("tip", [xp, q], [tip], opts),
-            ca.Function("tip_jac_t", [xp, q], [ca.jacobian(tip, xp).T], opts),
-            ca.Function("tip_hess_w", [xp, q, w], [ca.hessian(ca.dot(w, tip), xp)[0]], opts))
+    return (
+        ca.Function("tip", [xp, q], [tip], opts),
+        ca.Function("tip_jac_t", [xp, q], [ca.jacobian(tip, xp).T], opts),
+        ca.Function("tip_hess_w", [xp, q, w], [ca.hessian(ca.dot(w, tip), xp)[0]], opts),
+    )
 
 
 def symbolic_residual(problem: Problem, jit: bool = False):
@@ -293,7 +355,12 @@ def symbolic_residual(problem: Problem, jit: bool = False):
     import casadi as ca
 
     tip, tip_jac_t, tip_hess_w = _touch_functions(problem, jit)
-    n, k, m, n_joints = problem.n_unknowns, problem.n_params, len(problem.touches), problem.robot.n_joints
+    n, k, m, n_joints = (
+        problem.n_unknowns,
+        problem.n_params,
+        len(problem.touches),
+        problem.robot.n_joints,
+    )
     x, q = ca.MX.sym("x", n), ca.MX.sym("q", n_joints * m)
     Q = ca.reshape(q, n_joints, m)
 
@@ -303,20 +370,25 @@ def symbolic_residual(problem: Problem, jit: bool = False):
     tips = mapped(tip)(x[:k], Q)
 
     z = ca.MX.sym("z", 3 * m + n)  # (vec of tips, unknowns)
-    zx = z[3 * m:]
+    zx = z[3 * m :]
     xp = casadi_xp()
     normals, offsets = problem.plane_state(zx[k:], xp)
-    r_z = problem.residual_from_tips(ca.reshape(z[:3 * m], 3, m), normals, offsets, xp)
+    r_z = problem.residual_from_tips(ca.reshape(z[: 3 * m], 3, m), normals, offsets, xp)
     phi = 0.5 * ca.dot(r_z, r_z) + 0.5 * ca.dot(zx, ca.DM(problem.ridge) * zx)
     directions = ca.MX.sym("dz", 3 * m + n, n)
     grad = ca.gradient(phi, z)
     objective = ca.Function("phi", [z], [phi, r_z])
-    curvature = ca.Function("phi_curvature", [z, directions],
-                            [ca.mtimes(directions.T, ca.jtimes(grad, z, directions)), grad[:3 * m]])
+    curvature = ca.Function(
+        "phi_curvature",
+        [z, directions],
+        [ca.mtimes(directions.T, ca.jtimes(grad, z, directions)), grad[: 3 * m]],
+    )
 
     z_of_x = ca.vertcat(ca.vec(tips), x)
     dz_dx = ca.vertcat(ca.horzcat(mapped(tip_jac_t)(x[:k], Q).T, ca.MX(3 * m, n - k)), ca.MX.eye(n))
     chain, weights = curvature(z_of_x, dz_dx)
-    hess = chain + ca.diagcat(mapped(tip_hess_w, True)(x[:k], Q, ca.reshape(weights, 3, m)), ca.MX(n - k, n - k))
+    hess = chain + ca.diagcat(
+        mapped(tip_hess_w, True)(x[:k], Q, ca.reshape(weights, 3, m)), ca.MX(n - k, n - k)
+    )
     f, r = objective(z_of_x)
     return x, q, r, f, hess

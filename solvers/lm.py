@@ -60,7 +60,9 @@ class Linearisation:
         # the cost's rounding: each tip, hence residual, carries about n_joints eps reach of it, so
         # F = |r|^2 / 2 is known to n_joints eps reach sum|r|; a smaller predicted reduction is noise
         r = problem.residual(x)
-        self.rounding = float(problem.robot.n_joints * np.finfo(float).eps * problem.reach * np.abs(r).sum())
+        self.rounding = float(
+            problem.robot.n_joints * np.finfo(float).eps * problem.reach * np.abs(r).sum()
+        )
         diag = self.A.diagonal()
         self.s = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
         self.scaled = self.A * self.s[:, None] * self.s[None, :]
@@ -94,13 +96,26 @@ class LevenbergMarquardt(Solver):
 
     name = "lm"
     supports_bounds = False
-    defaults = {"max_iterations": 100, "ftol": 1e-12, "xtol": 1e-10, "gtol": 1e-10,
-                "method": "normal-equations", "initial_damping": 1e-9}
+    defaults = {
+        "max_iterations": 100,
+        "ftol": 1e-12,
+        "xtol": 1e-10,
+        "gtol": 1e-10,
+        "method": "normal-equations",
+        "initial_damping": 1e-9,
+    }
 
     def __init__(self, **options):
         super().__init__(**options)
-        check_positive(self, "max_iterations", "ftol", "xtol", "gtol", "initial_damping",
-                       integer=("max_iterations",))
+        check_positive(
+            self,
+            "max_iterations",
+            "ftol",
+            "xtol",
+            "gtol",
+            "initial_damping",
+            integer=("max_iterations",),
+        )
         check_choice(self, "method", METHODS)
 
     def _solve(self, problem: Problem, state) -> Outcome:
@@ -134,18 +149,24 @@ class LevenbergMarquardt(Solver):
             negligible = max(o["ftol"] * F, here.rounding)
             with_jacobian = accepted and predicted > negligible
             if with_jacobian:
-                problem.factor(x_new)  # kept by the problem with its residual, for the Linearisation
+                problem.factor(
+                    x_new
+                )  # kept by the problem with its residual, for the Linearisation
             r_new = problem.residual(x_new)
             iterations += 1
             jacobians += with_jacobian
             F_new = problem.cost(x_new, residual=r_new) if np.all(np.isfinite(r_new)) else np.inf
             # the model predicts under ftol or under the cost's rounding: x is optimal to that, and a
             # rise of the cost there is the rounding of F (above ftol F at the noise floor)
-            if predicted <= negligible and (abs(F - F_new) <= negligible or (accepted and F_new >= F)):
+            if predicted <= negligible and (
+                abs(F - F_new) <= negligible or (accepted and F_new >= F)
+            ):
                 x, F = (x_new, F_new) if F_new < F else (x, F)
                 history.append(F)
-                status, message = termination("ftol", "the cost is at its rounding level"
-                                              if here.rounding > o["ftol"] * F else None)
+                status, message = termination(
+                    "ftol",
+                    "the cost is at its rounding level" if here.rounding > o["ftol"] * F else None,
+                )
                 break
             rho = (F - F_new) / predicted if predicted > 0 else -np.inf
             accepted = rho > 0
@@ -159,8 +180,12 @@ class LevenbergMarquardt(Solver):
                 mu *= nu
                 nu *= 2.0
             history.append(F)
-        info = {"evaluations": iterations + 1, "jacobians": jacobians, "lstsq_fallbacks": int(fallbacks),
-                "damping": mu}
+        info = {
+            "evaluations": iterations + 1,
+            "jacobians": jacobians,
+            "lstsq_fallbacks": int(fallbacks),
+            "damping": mu,
+        }
         return Outcome(x, status, message, iterations, history, info)
 
     def _solve_minpack(self, problem: Problem) -> Outcome:
@@ -178,9 +203,24 @@ class LevenbergMarquardt(Solver):
             history.append(problem.cost(x, residual=r))
             return np.vstack([J, np.diag(root_ridge)])
 
-        result = least_squares(residual, problem.x0, jac=jacobian, method="lm", x_scale="jac",
-                               ftol=o["ftol"], xtol=o["xtol"], gtol=o["gtol"], max_nfev=o["max_iterations"] + 1)
+        result = least_squares(
+            residual,
+            problem.x0,
+            jac=jacobian,
+            method="lm",
+            x_scale="jac",
+            ftol=o["ftol"],
+            xtol=o["xtol"],
+            gtol=o["gtol"],
+            max_nfev=o["max_iterations"] + 1,
+        )
         status, message = minpack_status(result.status)
         # history: the cost at each MINPACK iteration's Jacobian, then at the returned point
-        return Outcome(result.x, status, message, int(result.njev), history,
-                       {"evaluations": int(result.nfev), "minpack_status": int(result.status)})
+        return Outcome(
+            result.x,
+            status,
+            message,
+            int(result.njev),
+            history,
+            {"evaluations": int(result.nfev), "minpack_status": int(result.status)},
+        )

@@ -22,7 +22,9 @@ def truncated_svd_step(J, r, x, ridge, rank_tolerance) -> tuple[np.ndarray, int]
     root_ridge = np.sqrt(ridge)
     stacked = np.vstack([J, np.diag(root_ridge)])
     rhs = -np.concatenate([r, root_ridge * x])
-    Q, R = scipy.linalg.qr(stacked, mode="economic")  # the SVD of R is that of the tall stack, cheaper
+    Q, R = scipy.linalg.qr(
+        stacked, mode="economic"
+    )  # the SVD of R is that of the tall stack, cheaper
     U, s, Vt = np.linalg.svd(R)
     rank = int((s > rank_tolerance * s[0]).sum()) if s[0] > 0 else 0
     return Vt[:rank].T @ ((U[:, :rank].T @ (Q.T @ rhs)) / s[:rank]), rank
@@ -33,11 +35,18 @@ class TruncatedGaussNewton(LoopSolver):
     name = "lstsq"
     supports_bounds = False
     failure_hint = "lstsq takes undamped Gauss-Newton steps truncated at the numerical rank: --solver lm damps them"
-    defaults = {"max_iterations": 50, "rank_tolerance": DEFAULT_RANK_TOLERANCE, "xtol": 1e-10, "ftol": 1e-12}
+    defaults = {
+        "max_iterations": 50,
+        "rank_tolerance": DEFAULT_RANK_TOLERANCE,
+        "xtol": 1e-10,
+        "ftol": 1e-12,
+    }
 
     def __init__(self, **options):
         super().__init__(**options)
-        check_positive(self, "max_iterations", "rank_tolerance", "xtol", "ftol", integer=("max_iterations",))
+        check_positive(
+            self, "max_iterations", "rank_tolerance", "xtol", "ftol", integer=("max_iterations",)
+        )
 
     def _stepper(self, problem: Problem, state):
         ranks = []

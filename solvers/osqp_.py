@@ -81,15 +81,32 @@ class RegularisedQP(LoopSolver):
     name = "osqp"
     requires = ("osqp",)
     supports_bounds = True
-    failure_hint = ("osqp solves each linearisation as a QP, up to its max_inner_iterations option and within any "
-                    "bounds: compare with --solver lm, which has neither")
-    defaults = {"max_iterations": 50, "xtol": 1e-10, "ftol": 1e-12, "eps_abs": 1e-10, "eps_rel": 1e-10,
-                "max_inner_iterations": 20000, "polish": True}
+    failure_hint = (
+        "osqp solves each linearisation as a QP, up to its max_inner_iterations option and within any "
+        "bounds: compare with --solver lm, which has neither"
+    )
+    defaults = {
+        "max_iterations": 50,
+        "xtol": 1e-10,
+        "ftol": 1e-12,
+        "eps_abs": 1e-10,
+        "eps_rel": 1e-10,
+        "max_inner_iterations": 20000,
+        "polish": True,
+    }
 
     def __init__(self, **options):
         super().__init__(**options)
-        check_positive(self, "max_iterations", "xtol", "ftol", "eps_abs", "eps_rel", "max_inner_iterations",
-                       integer=("max_iterations", "max_inner_iterations"))
+        check_positive(
+            self,
+            "max_iterations",
+            "xtol",
+            "ftol",
+            "eps_abs",
+            "eps_rel",
+            "max_inner_iterations",
+            integer=("max_iterations", "max_inner_iterations"),
+        )
         check_flags(self, "polish")
 
     def _setup(self, problem: Problem):
@@ -99,9 +116,20 @@ class RegularisedQP(LoopSolver):
         P, identity, rows, cols = qp_structure(n)
         infinite = np.full(n, np.inf)
         qp = osqp.OSQP(algebra=default_algebra())
-        qp.setup(P, np.zeros(n), identity, -infinite, infinite, verbose=False,
-                 polishing=self.polishes(problem), warm_starting=True, eps_abs=o["eps_abs"], eps_rel=o["eps_rel"],
-                 max_iter=int(o["max_inner_iterations"]), eps_dual_inf=DUAL_INFEASIBILITY_TOLERANCE)
+        qp.setup(
+            P,
+            np.zeros(n),
+            identity,
+            -infinite,
+            infinite,
+            verbose=False,
+            polishing=self.polishes(problem),
+            warm_starting=True,
+            eps_abs=o["eps_abs"],
+            eps_rel=o["eps_rel"],
+            max_iter=int(o["max_inner_iterations"]),
+            eps_dual_inf=DUAL_INFEASIBILITY_TOLERANCE,
+        )
         return qp, rows, cols
 
     def polishes(self, problem: Problem) -> bool:
@@ -112,7 +140,11 @@ class RegularisedQP(LoopSolver):
         qp, rows, cols = state
         ridge, n = problem.ridge, problem.n_unknowns
         lower, upper = problem.bounds or (np.full(n, -np.inf), np.full(n, np.inf))
-        quiet = contextlib.redirect_stdout(io.StringIO()) if self.polishes(problem) else contextlib.nullcontext()
+        quiet = (
+            contextlib.redirect_stdout(io.StringIO())
+            if self.polishes(problem)
+            else contextlib.nullcontext()
+        )
         inner = {"inner_iterations": [], "polished": 0, "inaccurate": 0}
 
         def step(x, r, J):
@@ -120,10 +152,16 @@ class RegularisedQP(LoopSolver):
             H[np.diag_indices_from(H)] += ridge
             diag = H.diagonal()
             s = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
-            qp.update(q=s * (J.T @ r + ridge * x), Px=(H * s[:, None] * s[None, :])[rows, cols],
-                      l=(lower - x) / s, u=(upper - x) / s)
+            qp.update(
+                q=s * (J.T @ r + ridge * x),
+                Px=(H * s[:, None] * s[None, :])[rows, cols],
+                l=(lower - x) / s,
+                u=(upper - x) / s,
+            )
             qp.warm_start(x=np.zeros(n))
-            with quiet:  # OSQP 1.1 prints "Polishing not needed ..." on sys.stdout whatever verbose says
+            with (
+                quiet
+            ):  # OSQP 1.1 prints "Polishing not needed ..." on sys.stdout whatever verbose says
                 result = qp.solve(raise_error=False)
             status, name = osqp_status(result.info.status_val)
             inner["inner_iterations"].append(int(result.info.iter))
@@ -136,7 +174,9 @@ class RegularisedQP(LoopSolver):
 
         def end(outcome: Outcome) -> Outcome:
             scale = np.maximum(1.0, np.abs(outcome.x))
-            at_bound = (np.abs(outcome.x - lower) <= 1e-8 * scale) | (np.abs(outcome.x - upper) <= 1e-8 * scale)
+            at_bound = (np.abs(outcome.x - lower) <= 1e-8 * scale) | (
+                np.abs(outcome.x - upper) <= 1e-8 * scale
+            )
             active = [problem.unknown_names[i] for i in np.flatnonzero(at_bound)]
             if active:
                 outcome.message += f"; {len(active)} bound(s) active: {', '.join(active)}"

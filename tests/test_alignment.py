@@ -12,7 +12,11 @@ from planecal.models.simulate import paper_spec, simulate
 
 
 def fitted(gauge: bool):
-    ds = simulate(paper_spec(gauge=gauge, seed=5, touches_per_plane=25, encoder_noise=1e-5, test_configurations=60))
+    ds = simulate(
+        paper_spec(
+            gauge=gauge, seed=5, touches_per_plane=25, encoder_noise=1e-5, test_configurations=60
+        )
+    )
     problem, full, _ = identifiable_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane")
     return ds, full, solvers.get_solver("lm").solve(problem).robot
 
@@ -32,11 +36,17 @@ def scaled(robot, s):
 @pytest.mark.parametrize("gauge", [False, True])
 def test_moving_along_an_unidentifiable_direction_leaves_the_metric_unchanged(gauge):
     ds, full, estimate = fitted(gauge)
-    score = lambda robot: metrics.identifiable_position_rms(full, robot, ds.actual, ds.test_q, ds.align_q)  # noqa: E731
+    score = lambda robot: metrics.identifiable_position_rms(
+        full, robot, ds.actual, ds.test_q, ds.align_q
+    )  # noqa: E731
     base = score(estimate)
     assert 1e-3 < base < 0.05
-    moves = [moved(estimate, d1=5.0), moved(estimate, d1=-5.0), moved(estimate, d2=3.0, d3=-3.0),
-             moved(estimate, alpha6=0.05)]
+    moves = [
+        moved(estimate, d1=5.0),
+        moved(estimate, d1=-5.0),
+        moved(estimate, d2=3.0, d3=-3.0),
+        moved(estimate, alpha6=0.05),
+    ]
     if not gauge:  # the length scale is free only without a gauge
         moves += [scaled(estimate, 0.97), scaled(estimate, 1.05)]
     for robot in moves:
@@ -47,17 +57,22 @@ def test_an_identifiable_error_raises_the_metric():
     """With a gauge, shrinking every length by 3 % is an error the data fix: it shows, as does an
     error of one identifiable parameter; the raw and scale figures beside it see the shrink."""
     ds, full, estimate = fitted(gauge=True)
-    score = lambda robot: metrics.identifiable_position_rms(full, robot, ds.actual, ds.test_q, ds.align_q)  # noqa: E731
+    score = lambda robot: metrics.identifiable_position_rms(
+        full, robot, ds.actual, ds.test_q, ds.align_q
+    )  # noqa: E731
     base = score(estimate)
     assert score(scaled(estimate, 0.97)) > 100 * base
     assert score(moved(estimate, a2=0.5)) > 5 * base
     shrunk = scaled(estimate, 0.97)
-    assert metrics.length_scale_error(shrunk, ds.actual, ds.test_q) == pytest.approx(-0.03, abs=1e-3)
+    assert metrics.length_scale_error(shrunk, ds.actual, ds.test_q) == pytest.approx(
+        -0.03, abs=1e-3
+    )
     raw = metrics.translation_removed_rms(estimate, ds.actual, ds.test_q, ds.align_q)
     assert metrics.translation_removed_rms(shrunk, ds.actual, ds.test_q, ds.align_q) > 10 * raw
     # d1 is a pure translation along z: removing the translation removes it from the raw error too
-    assert metrics.translation_removed_rms(moved(estimate, d1=5.0), ds.actual, ds.test_q, ds.align_q) == \
-        pytest.approx(raw, rel=1e-9)
+    assert metrics.translation_removed_rms(
+        moved(estimate, d1=5.0), ds.actual, ds.test_q, ds.align_q
+    ) == pytest.approx(raw, rel=1e-9)
 
 
 def test_exact_identification_scores_at_the_floor():
@@ -66,7 +81,9 @@ def test_exact_identification_scores_at_the_floor():
     ds = simulate(paper_spec(seed=0, probe_step=1e-9, test_configurations=60))
     problem, full, _ = identifiable_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference")
     estimate = solvers.get_solver("lm").solve(problem).robot
-    assert metrics.identifiable_position_rms(full, estimate, ds.actual, ds.test_q, ds.align_q) < 2e-4
+    assert (
+        metrics.identifiable_position_rms(full, estimate, ds.actual, ds.test_q, ds.align_q) < 2e-4
+    )
 
 
 def test_parameter_error_per_class_in_length_units_and_mrad():
@@ -91,8 +108,11 @@ def test_a_free_scale_is_aligned_in_one_step_to_the_optimum(monkeypatch):
     ds, full, estimate = fitted(gauge=False)
     steps = []
     real_step = alignment._Alignment.step
-    monkeypatch.setattr(alignment._Alignment, "step",
-                        lambda self, *args: steps.append(self.with_scale) or real_step(self, *args))
+    monkeypatch.setattr(
+        alignment._Alignment,
+        "step",
+        lambda self, *args: steps.append(self.with_scale) or real_step(self, *args),
+    )
     for robot in (estimate, scaled(moved(estimate, d1=5.0, d2=3.0, d3=-3.0), 1.04)):
         steps.clear()
         aligned = alignment.aligned_tips(full, robot, ds.actual, ds.align_q, ds.align_q)
@@ -103,8 +123,16 @@ def test_a_free_scale_is_aligned_in_one_step_to_the_optimum(monkeypatch):
         def residual(x):
             tips = forward_kinematics(robot, ds.align_q, robot.parameters + moves @ x[:-4])
             return (x[-1] * tips + x[-4:-1] - target).ravel()
-        best = least_squares(residual, np.r_[np.zeros(moves.shape[1] + 3), 1.0], jac="3-point", x_scale="jac",
-                             xtol=1e-15, ftol=1e-15, gtol=1e-15)
+
+        best = least_squares(
+            residual,
+            np.r_[np.zeros(moves.shape[1] + 3), 1.0],
+            jac="3-point",
+            x_scale="jac",
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
         assert np.sum((aligned - target) ** 2) == pytest.approx(2 * best.cost, rel=1e-10)
 
 
@@ -128,17 +156,26 @@ def test_step_matrices_place_the_translation_after_each_cases_own_moves():
 
     from planecal.experiments import alignment
 
-    cases = [SimpleNamespace(D=np.zeros((24, moves)), with_scale=scale, shape=(30, moves + 3 + scale))
-             for moves, scale in ((4, False), (3, True))]
+    cases = [
+        SimpleNamespace(D=np.zeros((24, moves)), with_scale=scale, shape=(30, moves + 3 + scale))
+        for moves, scale in ((4, False), (3, True))
+    ]
     alignment._step_matrices(cases)
     for case in cases:
         moves = case.D.shape[1]
-        assert np.array_equal(case.A[:, moves:moves + 3], np.tile(np.eye(3), (10, 1)))
+        assert np.array_equal(case.A[:, moves : moves + 3], np.tile(np.eye(3), (10, 1)))
 
 
-@pytest.mark.parametrize("gauge, touched", [(True, {"d1", "d2", "d3", "alpha6"}),
-                                            (False, {"d1", "a2", "d2", "a3", "d3", "d4", "a6", "d6", "alpha6"})])
-def test_the_alignments_moves_span_what_planes_cannot_fix_touching_only_its_parameters(gauge, touched):
+@pytest.mark.parametrize(
+    "gauge, touched",
+    [
+        (True, {"d1", "d2", "d3", "alpha6"}),
+        (False, {"d1", "a2", "d2", "a3", "d3", "d4", "a6", "d6", "alpha6"}),
+    ],
+)
+def test_the_alignments_moves_span_what_planes_cannot_fix_touching_only_its_parameters(
+    gauge, touched
+):
     """Whatever orthonormal basis of the unidentifiable directions the SVD returns (here mixed by
     a random rotation), the moves span the same space and touch only the parameters those
     directions involve (d1; the d2/d3 split; alpha6, which no tip on the last axis feels; with the

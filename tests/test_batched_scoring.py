@@ -8,8 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from planecal.experiments import alignment
-from planecal.experiments import trials
+from planecal.experiments import alignment, trials
 from planecal.experiments.config import load_config
 from planecal.experiments.runs import SKIPPED
 from planecal.models.tips import Tips
@@ -37,7 +36,9 @@ def prepared_and_results(tmp_path, robot="puma560-paper", formulation="aligned-d
 def test_rows_scored_together_are_the_rows_scored_alone(tmp_path):
     prepared, results = prepared_and_results(tmp_path)
     broken = results[1].robot.with_parameters(np.full_like(results[1].robot.parameters, np.nan))
-    results[1] = dataclasses.replace(results[1], robot=broken)  # finite x, a robot no pass can score
+    results[1] = dataclasses.replace(
+        results[1], robot=broken
+    )  # finite x, a robot no pass can score
     batch = prepared + prepared[:1]
     found = results + [{"status": SKIPPED, "message": "not this one"}]
     alone = [trials.result_parts([p], [r])[0] for p, r in zip(batch, found)]
@@ -51,8 +52,10 @@ def test_alignments_of_robots_of_different_structures_run_apart_with_the_same_nu
     cases = []
     for robot, formulation in (("puma560-paper", "aligned-difference"), ("ur5", "point-to-plane")):
         prepared, results = prepared_and_results(tmp_path, robot, formulation)
-        cases += [(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q, p.dataset.test_q)
-                  for p, r in zip(prepared, results)]
+        cases += [
+            (p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q, p.dataset.test_q)
+            for p, r in zip(prepared, results)
+        ]
     together = alignment.aligned_tips_many(cases)
     for case, tips in zip(cases, together):
         assert np.array_equal(tips, alignment.aligned_tips(*case))
@@ -69,9 +72,14 @@ gauges = [{first = "Z", second = "Z2", distance = 200.0}]
 """
 
 
-@pytest.mark.parametrize("formulation, planes, test_touches", [("aligned-difference", "", 12),
-                                                              ("point-to-plane", GAUGE_PLANES, 12),
-                                                              ("aligned-difference", "", 0)])
+@pytest.mark.parametrize(
+    "formulation, planes, test_touches",
+    [
+        ("aligned-difference", "", 12),
+        ("point-to-plane", GAUGE_PLANES, 12),
+        ("aligned-difference", "", 0),
+    ],
+)
 def test_stacked_scores_are_each_metrics_own_bits(tmp_path, formulation, planes, test_touches):
     """The metrics reduced over a task's rows stacked give every row the numbers each metric of
     :mod:`planecal.experiments.metrics` gives it alone (with a gauge the scale is observable, so
@@ -80,19 +88,29 @@ def test_stacked_scores_are_each_metrics_own_bits(tmp_path, formulation, planes,
     contiguous)."""
     path = tmp_path / "stacked.toml"
     text = CONFIG.format(robot="puma560-paper", formulation=formulation)
-    path.write_text(text.replace("test_touches_per_plane = 3\n", f"test_touches_per_plane = {test_touches}\n")
-                    .replace("[solvers.lm]", planes + "[solvers.lm]"))
+    path.write_text(
+        text.replace(
+            "test_touches_per_plane = 3\n", f"test_touches_per_plane = {test_touches}\n"
+        ).replace("[solvers.lm]", planes + "[solvers.lm]")
+    )
     plan = load_config(path).trials()
     prepared = trials.prepare_all(plan)
     results = [trials.solve(p, plan[0].solvers[0]) for p in prepared]
     together = trials.score_many(prepared, results)
     memos = [Tips(p.tips) for p in prepared]
-    aligned = alignment.aligned_tips_many([(p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q,
-                                            p.dataset.test_q) for p, r in zip(prepared, results)], memos)
+    aligned = alignment.aligned_tips_many(
+        [
+            (p.problem_all, r.robot, p.dataset.actual, p.dataset.align_q, p.dataset.test_q)
+            for p, r in zip(prepared, results)
+        ],
+        memos,
+    )
     for p, r, memo, tips, row in zip(prepared, results, memos, aligned, together):
         own = trials._scores(p, r, memo, tips)  # each metric's own function
         assert list(own) == list(row)  # the columns in the same order
-        assert [k for k in own if not (own[k] == row[k] or (own[k] != own[k] and row[k] != row[k]))] == []
+        assert [
+            k for k in own if not (own[k] == row[k] or (own[k] != own[k] and row[k] != row[k]))
+        ] == []
     assert np.isnan(together[0]["after_avg_dx"]) == (test_touches == 0)
     assert all(np.isfinite(row["position_rms"]) for row in together)
 
@@ -110,6 +128,7 @@ def test_trials_prepared_together_have_the_columns_each_gets_alone(tmp_path):
     together = trials.prepare_simulated(plan, datasets[:3] + [ValueError("no touches")])
     for t, ds, found in zip(plan[:3], datasets, together):
         alone = trials._prepared(t, ds).shared
-        assert {k: v for k, v in found.shared.items() if k != "build_time"} == \
-            {k: v for k, v in alone.items() if k != "build_time"}
+        assert {k: v for k, v in found.shared.items() if k != "build_time"} == {
+            k: v for k, v in alone.items() if k != "build_time"
+        }
     assert together[3] == "setting failed: ValueError: no touches"

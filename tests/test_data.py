@@ -47,7 +47,9 @@ def test_planes_file_is_read_with_units_normalised(planes_file):
 
 def test_touches_are_read_in_radians_or_degrees(tmp_path, planes_file):
     planes = load_planes(planes_file)
-    path = write(tmp_path, "t.csv", touches_text([r + ",extra" for r in GOOD_ROWS], "plane,q1,q2,q3,note"))
+    path = write(
+        tmp_path, "t.csv", touches_text([r + ",extra" for r in GOOD_ROWS], "plane,q1,q2,q3,note")
+    )
     rad = load_touches(path, n_joints=3, planes=planes)
     deg = load_touches(path, n_joints=3, planes=planes, angle_unit="deg")
     assert list(rad.labels[:3]) == ["X"] * 3 and rad.q.shape == (9, 3)
@@ -56,11 +58,22 @@ def test_touches_are_read_in_radians_or_degrees(tmp_path, planes_file):
 
 
 BAD_TOUCHES = {
-    "nan reading": (GOOD_ROWS[:4] + ["Z,nan,0.2,0.3"] + GOOD_ROWS[5:], r"t\.csv:6, field 'q1': reading is nan"),
-    "non-numeric": (GOOD_ROWS[:2] + ["X,0.1,abc,0.3"] + GOOD_ROWS[3:], r"t\.csv:4, field 'q2': not a number"),
-    "wrong column count": (GOOD_ROWS[:6] + ["T,0.1,0.2"] + GOOD_ROWS[7:], r"t\.csv:8: expected 4 columns"),
-    "unknown plane": (GOOD_ROWS + ["Q,0.1,0.2,0.3"],
-                      r"t\.csv:11, field 'plane': plane 'Q' \(1 touch\(es\), first here\) is not defined in .*planes\.yaml"),
+    "nan reading": (
+        GOOD_ROWS[:4] + ["Z,nan,0.2,0.3"] + GOOD_ROWS[5:],
+        r"t\.csv:6, field 'q1': reading is nan",
+    ),
+    "non-numeric": (
+        GOOD_ROWS[:2] + ["X,0.1,abc,0.3"] + GOOD_ROWS[3:],
+        r"t\.csv:4, field 'q2': not a number",
+    ),
+    "wrong column count": (
+        GOOD_ROWS[:6] + ["T,0.1,0.2"] + GOOD_ROWS[7:],
+        r"t\.csv:8: expected 4 columns",
+    ),
+    "unknown plane": (
+        GOOD_ROWS + ["Q,0.1,0.2,0.3"],
+        r"t\.csv:11, field 'plane': plane 'Q' \(1 touch\(es\), first here\) is not defined in .*planes\.yaml",
+    ),
     "too few touches": (GOOD_ROWS[:8], r"plane 'T' has 2 touch\(es\); at least 3"),
     "header only": ([], r"t\.csv: file has a header but no readings"),
 }
@@ -84,12 +97,23 @@ def test_empty_and_short_header_files(tmp_path):
 
 
 BAD_PLANES = {
-    "not parallel": (PLANES_WITH_X2 + "  - {planes: [X, Z], distance: 5}\n", r"gauges\[1\]\.planes'.*not parallel"),
-    "undefined gauge plane": (PLANES, r"planes\.yaml:6, field 'gauges\[0\]\.planes': plane 'X2' is not defined"),
-    "unknown key": (PLANES_WITH_X2.replace("T: {}", "T: {norml: [1, 0, 0]}"), r"field 'planes\.T\.norml': unknown key"),
+    "not parallel": (
+        PLANES_WITH_X2 + "  - {planes: [X, Z], distance: 5}\n",
+        r"gauges\[1\]\.planes'.*not parallel",
+    ),
+    "undefined gauge plane": (
+        PLANES,
+        r"planes\.yaml:6, field 'gauges\[0\]\.planes': plane 'X2' is not defined",
+    ),
+    "unknown key": (
+        PLANES_WITH_X2.replace("T: {}", "T: {norml: [1, 0, 0]}"),
+        r"field 'planes\.T\.norml': unknown key",
+    ),
     "zero normal": (PLANES_WITH_X2.replace("[1, 0, 0]", "[0, 0, 0]"), r"field 'planes\.X\.normal'"),
-    "offset without normal": (PLANES_WITH_X2.replace("T: {}", "T: {offset: 3}"),
-                              r"field 'planes\.T\.offset': an offset needs"),
+    "offset without normal": (
+        PLANES_WITH_X2.replace("T: {}", "T: {offset: 3}"),
+        r"field 'planes\.T\.offset': an offset needs",
+    ),
     "empty": ("", r"planes\.yaml: file is empty"),
     "bad yaml": ("planes: [", r"planes\.yaml:1: not valid YAML"),
 }
@@ -105,10 +129,19 @@ def test_bad_planes_name_file_line_and_field(tmp_path, case):
 BAD_ROBOTS = {
     "missing number": ("{a: 1, alpha: 0}", r"field 'links\[1\]\.d': missing required number"),
     "non-numeric": ("{a: x, d: 0, alpha: 0}", r"field 'links\[1\]\.a': expected a finite number"),
-    "unknown key": ("{a: 1, d: 0, alpha: 0, offset: 2}", r"field 'links\[1\]\.offset': unknown key"),
+    "unknown key": (
+        "{a: 1, d: 0, alpha: 0, offset: 2}",
+        r"field 'links\[1\]\.offset': unknown key",
+    ),
     "bad limits": ("{a: 1, d: 0, alpha: 0, limits: [2, 1]}", r"field 'links\[1\]\.limits'"),
-    "bad joint type": ("{a: 1, d: 0, alpha: 0, type: spherical}", r"field 'links\[1\]\.type': must be one of"),
-    "prismatic without travel": ("{a: 1, d: 0, alpha: 0, type: prismatic}", r"links\[1\]\.limits'.*travel"),
+    "bad joint type": (
+        "{a: 1, d: 0, alpha: 0, type: spherical}",
+        r"field 'links\[1\]\.type': must be one of",
+    ),
+    "prismatic without travel": (
+        "{a: 1, d: 0, alpha: 0, type: prismatic}",
+        r"links\[1\]\.limits'.*travel",
+    ),
 }
 
 
@@ -136,12 +169,19 @@ def test_touches_declare_their_angle_unit(tmp_path, planes_file):
     rad = load_touches(plain, n_joints=3, planes=planes).q
     np.testing.assert_allclose(load_touches(declared, n_joints=3, planes=planes).q, np.deg2rad(rad))
     override = JointColumns(3, "rad", override="deg")
-    np.testing.assert_allclose(load_touches(plain, n_joints=3, planes=planes, columns=override).q, np.deg2rad(rad))
-    with pytest.raises(InputError, match=r"d\.csv:1, field 'angle_unit': the file declares its angles in deg but "
-                                         "--joint-unit says rad"):
+    np.testing.assert_allclose(
+        load_touches(plain, n_joints=3, planes=planes, columns=override).q, np.deg2rad(rad)
+    )
+    with pytest.raises(
+        InputError,
+        match=r"d\.csv:1, field 'angle_unit': the file declares its angles in deg but "
+        "--joint-unit says rad",
+    ):
         load_touches(declared, n_joints=3, planes=planes, columns=JointColumns(3, override="rad"))
     with pytest.raises(InputError, match=r"field 'angle_unit': must be one of"):
-        load_touches(write(tmp_path, "u.csv", "# angle_unit: gon\n" + touches_text(GOOD_ROWS)), n_joints=3)
+        load_touches(
+            write(tmp_path, "u.csv", "# angle_unit: gon\n" + touches_text(GOOD_ROWS)), n_joints=3
+        )
     slider = JointColumns(3, "deg", prismatic=(False, True, False))
     q = load_touches(plain, n_joints=3, planes=planes, columns=slider).q
     np.testing.assert_allclose(q[:, 1], rad[:, 1])
@@ -151,11 +191,16 @@ def test_touches_declare_their_angle_unit(tmp_path, planes_file):
 def test_touches_by_joint_name(tmp_path, planes_file):
     named = JointColumns(3, names=("pan", "lift", "roll"))
     text = touches_text([r for r in GOOD_ROWS], "plane,lift,pan,roll")  # any order: matched by name
-    q = load_touches(write(tmp_path, "n.csv", text), n_joints=3, planes=load_planes(planes_file), columns=named).q
+    q = load_touches(
+        write(tmp_path, "n.csv", text), n_joints=3, planes=load_planes(planes_file), columns=named
+    ).q
     np.testing.assert_allclose(q[0], [0.2, 0.1, 0.3])
     with pytest.raises(InputError, match="lacks column.*name them pan, lift, roll or q1..q3"):
-        load_touches(write(tmp_path, "m.csv", touches_text(GOOD_ROWS, "plane,pan,lift,yaw")), n_joints=3,
-                     columns=named)
+        load_touches(
+            write(tmp_path, "m.csv", touches_text(GOOD_ROWS, "plane,pan,lift,yaw")),
+            n_joints=3,
+            columns=named,
+        )
 
 
 def test_unknown_robot_lists_the_built_ins():

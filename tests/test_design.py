@@ -22,8 +22,10 @@ def puma_planes(gauge=True) -> PlaneSet:
     planes = {"X": ([1, 0, 0], 500.0), "Y": ([0, 1, 0], 500.0), "Z": ([0, 0, 1], 0.0)}
     if gauge:
         planes["Z2"] = ([0, 0, 1], 200.0)
-    return PlaneSet({k: PlaneSpec(k, np.array(n, float), c) for k, (n, c) in planes.items()},
-                    [Gauge("Z", "Z2", 200.0)] if gauge else [])
+    return PlaneSet(
+        {k: PlaneSpec(k, np.array(n, float), c) for k, (n, c) in planes.items()},
+        [Gauge("Z", "Z2", 200.0)] if gauge else [],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +53,9 @@ def test_a_optimal_plan_halves_the_cramer_rao_trace_of_random_touches(puma_plan)
 
 @pytest.mark.parametrize("criterion", ["D", "E"])
 def test_each_criterion_beats_random_touches_on_itself(criterion):
-    plan = plan_touches(load_robot("puma560-paper"), puma_planes(), 60, NOISE, criterion, 300, seed=1)
+    plan = plan_touches(
+        load_robot("puma560-paper"), puma_planes(), 60, NOISE, criterion, 300, seed=1
+    )
     assert plan.value < np.min(plan.random_values)
 
 
@@ -69,15 +73,46 @@ def test_plan_command_writes_the_plan_in_the_robots_angle_unit(tmp_path, capsys)
     save_planes(puma_planes(gauge=False), planes_path)
     robot = load_robot("puma560-paper")
     out = tmp_path / "plan.csv"
-    assert cli.main(["plan", "puma560-paper", "--planes", str(planes_path), "--touches", "30", "--candidates",
-                     "300", "--encoder-noise", "1e-5", "-o", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "plan",
+                "puma560-paper",
+                "--planes",
+                str(planes_path),
+                "--touches",
+                "30",
+                "--candidates",
+                "300",
+                "--encoder-noise",
+                "1e-5",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "planned 30 touches" in text and "length scale is NOT observable" in text
     plan = load_touches(out, n_joints=6, angle_unit=robot.angle_unit)
     tips = forward_kinematics(robot, plan.q)
     for label, spec in puma_planes(gauge=False).planes.items():
         assert np.abs(tips[plan.labels == label] @ spec.normal - spec.offset).max() <= 1e-6
-    assert cli.main(["plan", "puma560-paper", "--planes", str(planes_path), "--touches", "0", "-o", str(out)]) == 2
+    assert (
+        cli.main(
+            [
+                "plan",
+                "puma560-paper",
+                "--planes",
+                str(planes_path),
+                "--touches",
+                "0",
+                "-o",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert "field '--touches'" in capsys.readouterr().err
 
 
@@ -87,11 +122,25 @@ def test_simulated_planned_touches_tighten_the_bound():
     random touches."""
     traces = {}
     for design in ("random", "A"):
-        spec = paper_spec(gauge=True, seed=3, touches_per_plane=15, encoder_noise=1e-5, design=design,
-                          design_candidates=300)
+        spec = paper_spec(
+            gauge=True,
+            seed=3,
+            touches_per_plane=15,
+            encoder_noise=1e-5,
+            design=design,
+            design_candidates=300,
+        )
         ds = simulate(spec)
         _, full, _ = identifiable_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane")
-        traces[design] = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes,
-                                                  {k: n for k, (n, _) in ds.true_planes.items()}, spec.noise_model())
-        assert len(ds.touches) >= 0.9 * 60  # a planned touch the actual robot would make beyond a joint limit is left out
+        traces[design] = metrics.cramer_rao_trace(
+            full,
+            ds.actual,
+            ds.touches,
+            ds.planes,
+            {k: n for k, (n, _) in ds.true_planes.items()},
+            spec.noise_model(),
+        )
+        assert (
+            len(ds.touches) >= 0.9 * 60
+        )  # a planned touch the actual robot would make beyond a joint limit is left out
     assert traces["A"] < 0.6 * traces["random"]

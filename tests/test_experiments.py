@@ -12,11 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from planecal import solvers
-from planecal import cli
-from planecal.experiments import metrics
-from planecal.experiments import tables
-from planecal.experiments import trials
+from planecal import cli, solvers
+from planecal.experiments import metrics, tables, trials
 from planecal.experiments.config import load_config
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
@@ -85,20 +82,25 @@ def test_run_writes_one_scored_row_per_setting_seed_and_backend(tiny_run):
     rows = read_rows(out)
     assert len(rows) == 2 * 2 * 2 and len({r["row_id"] for r in rows}) == 8
     assert {(r["variant"], r["seed"], r["solver"]) for r in rows} == {
-        (v, s, b) for v in ("aligned", "gauge") for s in "01" for b in ("lm", "lstsq")}
+        (v, s, b) for v in ("aligned", "gauge") for s in "01" for b in ("lm", "lstsq")
+    }
     assert {r["status"] for r in rows} == {"converged"}
     for r in rows:
         # 0.1 mm probe quantisation: the fit reaches the data's floor, far below the 10 mm before
         assert float(r["position_rms"]) < 0.5 and float(r["heldout_rms_after"]) < 0.1
         assert float(r["heldout_rms_before"]) > 1.0 and float(r["cal_rms_before"]) > 1.0
         assert float(r["after_avg_dx"]) < float(r["before_avg_dx"]) / 20
-        assert float(r["crb_trace"]) > 0 and float(r["setup_time"]) >= 0 and int(r["iterations"]) >= 1
+        assert (
+            float(r["crb_trace"]) > 0 and float(r["setup_time"]) >= 0 and int(r["iterations"]) >= 1
+        )
     gauge = [r for r in rows if r["variant"] == "gauge"]
     assert all(r["gauges"] == "Z-Z2:200" and r["n_planes"] == "4" for r in gauge)
     # the two back-ends of one trial saw the same simulated data: the same truth and free set
     for seed in "01":
         pair = [r for r in gauge if r["seed"] == seed]
-        assert pair[0]["induced"] == pair[1]["induced"] and pair[0]["free_set"] == pair[1]["free_set"]
+        assert (
+            pair[0]["induced"] == pair[1]["induced"] and pair[0]["free_set"] == pair[1]["free_set"]
+        )
 
 
 def test_tables_and_figures_are_written(tiny_run):
@@ -108,7 +110,11 @@ def test_tables_and_figures_are_written(tiny_run):
             assert (out / "tables" / f"{name}.{ext}").stat().st_size > 100
     accuracy = pd.read_csv(out / "tables" / "accuracy.csv")
     assert list(zip(accuracy["variant"], accuracy["solver"])) == [
-        ("aligned", "lm"), ("aligned", "lstsq"), ("gauge", "lm"), ("gauge", "lstsq")]
+        ("aligned", "lm"),
+        ("aligned", "lstsq"),
+        ("gauge", "lm"),
+        ("gauge", "lstsq"),
+    ]
     assert (accuracy["converged"] == "2/2").all()
     assert (accuracy["efficiency"] > 0).all()  # 0.1 mm probe quantisation: noise, so an efficiency
     table3 = pd.read_csv(out / "tables" / "table3.csv")
@@ -123,9 +129,13 @@ def test_tables_and_figures_are_written(tiny_run):
 
 
 def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
-    frame = pd.DataFrame({"param_error": [1e-3, 2e-3], "param_error_rel": [1e-5, 2e-5]})  # induced error 100
+    frame = pd.DataFrame(
+        {"param_error": [1e-3, 2e-3], "param_error_rel": [1e-5, 2e-5]}
+    )  # induced error 100
     assert tables.efficiency(frame.assign(crb_trace=[2e-6, 3e-6])) == pytest.approx(1.0)
-    assert np.isnan(tables.efficiency(frame.assign(crb_trace=[1e-11, 1e-11])))  # below 1e-12 * 100^2
+    assert np.isnan(
+        tables.efficiency(frame.assign(crb_trace=[1e-11, 1e-11]))
+    )  # below 1e-12 * 100^2
     # end to end: no noise (probe step 1e-6 mm), so no efficiency in the table, and a footnote saying why
     config = write_config(tmp_path, TINY.format(seeds=1, extra="[noise]\nprobe_step = 1e-6\n"))
     out = tmp_path / "out"
@@ -134,8 +144,11 @@ def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
     accuracy = pd.read_csv(out / "tables" / "accuracy.csv")
     assert accuracy["efficiency"].isna().all() and accuracy["param error (rel)"].notna().all()
     text = (out / "tables" / "accuracy.md").read_text()
-    header, _, *rows = [[cell.strip() for cell in line.split("|")[1:-1]] for line in text.splitlines()
-                        if line.startswith("|")]
+    header, _, *rows = [
+        [cell.strip() for cell in line.split("|")[1:-1]]
+        for line in text.splitlines()
+        if line.startswith("|")
+    ]
     assert len(rows) == 4 and {row[header.index("efficiency")] for row in rows} == {"–"}, text
     assert "– where the setting is noise-free" in text
 
@@ -177,11 +190,17 @@ def test_rows_solved_under_other_back_end_defaults_run_again(tmp_path, monkeypat
     assert run(config, out) == 0
     before = {r["row_id"] for r in read_rows(out)}
     lm = REGISTRY["lm"]
-    monkeypatch.setattr(lm, "defaults", {**lm.defaults, "max_iterations": lm.defaults["max_iterations"] + 1})
+    monkeypatch.setattr(
+        lm, "defaults", {**lm.defaults, "max_iterations": lm.defaults["max_iterations"] + 1}
+    )
     assert run(config, out) == 0
     rows = read_rows(out)
     again = {r["row_id"] for r in rows} - before
-    assert len(rows) == 6 and {r["solver"] for r in rows if r["row_id"] in again} == {"lm"} and len(again) == 2
+    assert (
+        len(rows) == 6
+        and {r["solver"] for r in rows if r["row_id"] in again} == {"lm"}
+        and len(again) == 2
+    )
     assert "2 row(s) of" in capsys.readouterr().out  # the old lm rows, left out of the tables
 
 
@@ -211,17 +230,22 @@ class NotInstalled(Solver):
 def test_failing_and_unsupported_backends_are_rows_not_crashes(tmp_path, monkeypatch):
     for cls in (Exploding, PointToPlaneOnly, NotInstalled):
         monkeypatch.setitem(REGISTRY, cls.name, cls)
-    extra = ('[solvers.exploding]\n[solvers."p2p-only"]\n[solvers."not-installed"]\n'
-             '[solvers.lstsq_all]\nbackend = "lstsq"\n')
-    text = TINY.format(seeds=1, extra=extra).replace('formulation = "aligned-difference"',
-                                                      'formulation = "aligned-difference"\nfree = "all"')
+    extra = (
+        '[solvers.exploding]\n[solvers."p2p-only"]\n[solvers."not-installed"]\n'
+        '[solvers.lstsq_all]\nbackend = "lstsq"\n'
+    )
+    text = TINY.format(seeds=1, extra=extra).replace(
+        'formulation = "aligned-difference"', 'formulation = "aligned-difference"\nfree = "all"'
+    )
     out = tmp_path / "out"
     assert run(write_config(tmp_path, text), out) == 0
     rows = {(r["variant"], r["solver"]): r for r in read_rows(out)}
     assert len(rows) == 2 * 6
     for variant in ("aligned", "gauge"):
         assert rows[variant, "exploding"]["status"] == "failed"
-        assert "FloatingPointError: the test back-end blew up" in rows[variant, "exploding"]["message"]
+        assert (
+            "FloatingPointError: the test back-end blew up" in rows[variant, "exploding"]["message"]
+        )
         assert rows[variant, "not-installed"]["status"] == "skipped"
         assert "no_such_module_planecal" in rows[variant, "not-installed"]["message"]
     assert rows["aligned", "p2p-only"]["status"] == "skipped"
@@ -236,30 +260,35 @@ def test_failing_and_unsupported_backends_are_rows_not_crashes(tmp_path, monkeyp
     assert accuracy.loc[("aligned", "not-installed"), "converged"] == "skipped"
 
 
-@pytest.mark.parametrize("text, field", [
-    ('touches_per_plan = 40', "touches_per_plan"),
-    ('touches_per_plane = "forty"', "touches_per_plane"),
-    ('touches_per_plane = 2', "touches_per_plane"),
-    ('formulation = "eq7"', "formulation"),
-    ('robot = "puma999"', "robot"),
-    ('seeds = 0', "seeds"),
-    ('[noise]\nencodr = 1e-5', "noise.encodr"),
-    ('[noise]\nprobe_step = 0.0', "noise.probe_step"),
-    ('[solvers.newton]', "solvers.newton"),
-    ('[solvers.lm]\nbackend = "newton"', "solvers.lm.backend"),
-    ('[solvers.lm]\nmax_iter = 5', "solvers.lm"),
-    ('[sweep]\nplanes = [1, 2]', "sweep.planes"),
-    ('[sweep]\nnoise.encoder = 1e-5', "sweep.noise.encoder"),
-    ('[sweep]\nridge = [0, "big"]', "sweep.ridge[1]"),
-    ('[[planes]]\nlabel = "X"\nnormal = [1, 0]\noffset = 1.0', "planes[0].normal"),
-    ('[[planes]]\nlabel = "X"\nnormal = [1, 0, 0]\noffset = 500.0\nnormal_known = false\noffset_known = true',
-     "planes[0].offset_known"),
-    ('[[gauges]]\nfirst = "X"\nsecond = "Z"\ndistance = 1.0', "gauges[0]"),
-    ('[[gauges]]\nfirst = "Z"\nsecond = "Q"\ndistance = 1.0', "gauges[0]"),
-    ('[variants.a]\nridge = 1.0\n[sweep]\nridge = [0.0, 1.0]', "variants.a.ridge"),
-    ('[report]\nfigures = ["fig9"]', "report.figures"),
-    ('[report]\ntables = ["noise"]', "report.noise_axis"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("touches_per_plan = 40", "touches_per_plan"),
+        ('touches_per_plane = "forty"', "touches_per_plane"),
+        ("touches_per_plane = 2", "touches_per_plane"),
+        ('formulation = "eq7"', "formulation"),
+        ('robot = "puma999"', "robot"),
+        ("seeds = 0", "seeds"),
+        ("[noise]\nencodr = 1e-5", "noise.encodr"),
+        ("[noise]\nprobe_step = 0.0", "noise.probe_step"),
+        ("[solvers.newton]", "solvers.newton"),
+        ('[solvers.lm]\nbackend = "newton"', "solvers.lm.backend"),
+        ("[solvers.lm]\nmax_iter = 5", "solvers.lm"),
+        ("[sweep]\nplanes = [1, 2]", "sweep.planes"),
+        ("[sweep]\nnoise.encoder = 1e-5", "sweep.noise.encoder"),
+        ('[sweep]\nridge = [0, "big"]', "sweep.ridge[1]"),
+        ('[[planes]]\nlabel = "X"\nnormal = [1, 0]\noffset = 1.0', "planes[0].normal"),
+        (
+            '[[planes]]\nlabel = "X"\nnormal = [1, 0, 0]\noffset = 500.0\nnormal_known = false\noffset_known = true',
+            "planes[0].offset_known",
+        ),
+        ('[[gauges]]\nfirst = "X"\nsecond = "Z"\ndistance = 1.0', "gauges[0]"),
+        ('[[gauges]]\nfirst = "Z"\nsecond = "Q"\ndistance = 1.0', "gauges[0]"),
+        ("[variants.a]\nridge = 1.0\n[sweep]\nridge = [0.0, 1.0]", "variants.a.ridge"),
+        ('[report]\nfigures = ["fig9"]', "report.figures"),
+        ('[report]\ntables = ["noise"]', "report.noise_axis"),
+    ],
+)
 def test_config_errors_name_the_file_and_the_key(tmp_path, text, field):
     if "[solvers" not in text:  # top-level keys go before the first table, tables after it
         text = "[solvers.lm]\n" + text if text.startswith("[") else text + "\n[solvers.lm]\n"
@@ -269,15 +298,20 @@ def test_config_errors_name_the_file_and_the_key(tmp_path, text, field):
     assert str(path) in str(info.value) and f"field '{field}'" in str(info.value)
 
 
-@pytest.mark.parametrize("path", sorted((Path(__file__).parents[1] / "experiments" / "configs").glob("*.toml")),
-                         ids=lambda p: p.stem)
+@pytest.mark.parametrize(
+    "path",
+    sorted((Path(__file__).parents[1] / "experiments" / "configs").glob("*.toml")),
+    ids=lambda p: p.stem,
+)
 def test_shipped_configs_are_valid(path):
     config = load_config(path)
     assert config.trials() and config.solvers and config.description
 
 
 def test_config_sweeps_cross_variants_and_their_own_sweeps(tmp_path):
-    path = write_config(tmp_path, """
+    path = write_config(
+        tmp_path,
+        """
 seeds = [3, 5]
 [solvers.lm]
 [sweep]
@@ -288,11 +322,15 @@ sweep.plane_count = [1, 2, 3]
 formulation = "aligned-difference"
 [variants.ridge.sweep]
 ridge = [0.0, 0.1]
-""")
+""",
+    )
     config = load_config(path)
-    combos = [(s.variant, s["noise.encoder"], s["plane_count"], s["ridge"]) for s in config.settings]
+    combos = [
+        (s.variant, s["noise.encoder"], s["plane_count"], s["ridge"]) for s in config.settings
+    ]
     assert combos == [("planes", e, n, 0.0) for e in (0.0, 1e-5) for n in (1, 2, 3)] + [
-        ("ridge", e, 3, r) for e in (0.0, 1e-5) for r in (0.0, 0.1)]
+        ("ridge", e, 3, r) for e in (0.0, 1e-5) for r in (0.0, 0.1)
+    ]
     assert config.seeds == (3, 5) and len(config.trials()) == 20
     assert config.swept == ("noise.encoder", "plane_count", "ridge")
     assert config.report.noise_axis == "noise.encoder"
@@ -316,10 +354,26 @@ def test_cli_subprocess_runs_trials_in_parallel_like_a_serial_run(tmp_path):
     output piped: the summary on stdout, a progress line per completed trial on stderr."""
     config = write_config(tmp_path, SMALL)
     root = Path(__file__).parents[1]
-    done = subprocess.run([sys.executable, "-m", "planecal.cli", "run", str(config), "--out",
-                           str(tmp_path / "parallel"), "--jobs", "2", "--progress-every", "0"],
-                          capture_output=True, text=True, timeout=120, cwd=root,
-                          env={**os.environ, "PYTHONPATH": str(root)})
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "planecal.cli",
+            "run",
+            str(config),
+            "--out",
+            str(tmp_path / "parallel"),
+            "--jobs",
+            "2",
+            "--progress-every",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": str(root)},
+    )
     assert done.returncode == 0, done.stderr
     assert "back-end  converged  position" in done.stdout and "tables/accuracy.md" in done.stdout
     progress = [line for line in done.stderr.splitlines() if line.startswith("tiny: ")]
@@ -328,10 +382,14 @@ def test_cli_subprocess_runs_trials_in_parallel_like_a_serial_run(tmp_path):
     assert re.fullmatch(r"tiny: 4/4 rows \(100 %\), \d+ s elapsed", progress[1])
     assert run(config, tmp_path / "serial") == 0
     timing = {"build_time", "setup_time", "solve_time"}
-    parallel = sorted((r["row_id"], {k: v for k, v in r.items() if k not in timing})
-                      for r in read_rows(tmp_path / "parallel"))
-    serial = sorted((r["row_id"], {k: v for k, v in r.items() if k not in timing})
-                    for r in read_rows(tmp_path / "serial"))
+    parallel = sorted(
+        (r["row_id"], {k: v for k, v in r.items() if k not in timing})
+        for r in read_rows(tmp_path / "parallel")
+    )
+    serial = sorted(
+        (r["row_id"], {k: v for k, v in r.items() if k not in timing})
+        for r in read_rows(tmp_path / "serial")
+    )
     assert len(parallel) == 4 and [p[0] for p in parallel] == [s[0] for s in serial]
     for (_, p), (_, s) in zip(parallel, serial):
         assert p["status"] == s["status"] and p["induced"] == s["induced"]
@@ -347,10 +405,13 @@ def test_cli_reports_a_config_error_in_one_line(tmp_path, capsys):
 
 # -- metrics ------------------------------------------------------------------------------------
 
+
 def test_table3_measures_test_touches_against_the_calibrated_planes():
     """With the truth as the 'calibrated' model and noise-free probing, the after-statistics are
     zero and the before-statistics are the nominal model's deviations from the true planes."""
-    ds = simulate(paper_spec(seed=2, touches_per_plane=10, test_touches_per_plane=10, probe_step=1e-9))
+    ds = simulate(
+        paper_spec(seed=2, touches_per_plane=10, test_touches_per_plane=10, probe_step=1e-9)
+    )
     reference = metrics.reference_planes(ds.actual, ds.touches, ds.planes)
     for label, (normal, offset) in ds.true_planes.items():
         np.testing.assert_allclose(reference[label][0], normal)
@@ -373,25 +434,36 @@ def test_cramer_rao_bound_matches_monte_carlo_noise():
     identifiable parameter error."""
     base = simulate(paper_spec(gauge=True, seed=0, touches_per_plane=15))
     free = build_problem(base.nominal, base.planes, base.touches, "point-to-plane").free_names
-    ds = simulate(paper_spec(gauge=True, seed=1, touches_per_plane=15, probe_step=1e-9, perturbed=tuple(free)))
+    ds = simulate(
+        paper_spec(gauge=True, seed=1, touches_per_plane=15, probe_step=1e-9, perturbed=tuple(free))
+    )
     full = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free="all")
     sigma = 1e-4
     normals = {k: n for k, (n, _) in ds.true_planes.items()}
     noise = NoiseModel(sigma, 1e-10)
     crb = metrics.cramer_rao_trace(full, ds.actual, ds.touches, ds.planes, normals, noise)
-    weight = 1 / np.sqrt(metrics.touch_noise_variance(
-        ds.actual, ds.touches, np.array([normals[label] for label in ds.touches.labels]), noise))
+    weight = 1 / np.sqrt(
+        metrics.touch_noise_variance(
+            ds.actual, ds.touches, np.array([normals[label] for label in ds.touches.labels]), noise
+        )
+    )
     assert weight.max() > 3 * weight.min()  # the encoder noise reaches the planes unequally
     rng = np.random.default_rng(0)
     errors = []
     for _ in range(300):
-        noisy = type(ds.touches)(ds.touches.labels, ds.touches.q + rng.normal(0, sigma, ds.touches.q.shape))
+        noisy = type(ds.touches)(
+            ds.touches.labels, ds.touches.q + rng.normal(0, sigma, ds.touches.q.shape)
+        )
         problem = build_problem(ds.nominal, ds.planes, noisy, "point-to-plane", free=free)
         x = problem.x0
         for _ in range(4):
             r, J = problem.residual_jacobian(x)
             x = x + np.linalg.lstsq(weight[:, None] * J, -weight * r, rcond=None)[0]
-        errors.append(metrics.identifiable_parameter_error(full, problem.robot_at(x), ds.actual)["param_error"])
+        errors.append(
+            metrics.identifiable_parameter_error(full, problem.robot_at(x), ds.actual)[
+                "param_error"
+            ]
+        )
     assert 0.85 < crb / np.mean(np.square(errors)) < 1.2
 
 
@@ -401,23 +473,33 @@ def test_scale_is_matched_exactly_where_no_gauge_fixes_it():
     nominal = simulate(paper_spec(seed=0, touches_per_plane=3)).nominal
     # a minimal identifiable set holding d3 (nominal 0, so the scaled truth keeps it) and d4
     free = [n for n in nominal.parameter_names if n not in ("d1", "d3", "d4", "alpha6")]
-    ds = simulate(paper_spec(seed=1, touches_per_plane=20, probe_step=1e-9, perturbed=(*free, "d4")))
+    ds = simulate(
+        paper_spec(seed=1, touches_per_plane=20, probe_step=1e-9, perturbed=(*free, "d4"))
+    )
     problem = build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free=free)
     full = build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free="all")
     result = solvers.get_solver("lm").solve(problem)
-    assert metrics.identifiable_parameter_error(full, result.robot, ds.actual)["param_error_rel"] < 1e-8
+    assert (
+        metrics.identifiable_parameter_error(full, result.robot, ds.actual)["param_error_rel"]
+        < 1e-8
+    )
     assert metrics.identifiable_position_rms(full, result.robot, ds.actual, ds.test_q) < 1e-8
     scale = metrics.length_scale_error(result.robot, ds.actual, ds.test_q)
     d4 = ds.nominal.parameter_names.index("d4")
-    assert scale == pytest.approx(ds.nominal.parameters[d4] / ds.actual.parameters[d4] - 1, rel=1e-6)
+    assert scale == pytest.approx(
+        ds.nominal.parameters[d4] / ds.actual.parameters[d4] - 1, rel=1e-6
+    )
     expected = metrics.induced_in_free_set(full, ds.actual.parameters - ds.nominal.parameters, free)
     np.testing.assert_allclose(expected, result.robot.parameters - ds.nominal.parameters, atol=1e-7)
 
 
 # -- formatting ---------------------------------------------------------------------------------
 
+
 def test_markdown_and_latex_formatters():
-    frame = pd.DataFrame({"solver": ["lm", "a_b"], "error (mm)": [0.01234567, float("nan")], "n": [3, 40]})
+    frame = pd.DataFrame(
+        {"solver": ["lm", "a_b"], "error (mm)": [0.01234567, float("nan")], "n": [3, 40]}
+    )
     assert tables.markdown(frame).splitlines() == [
         "| solver | error (mm) |   n |",
         "|:-------|-----------:|----:|",

@@ -26,7 +26,9 @@ def test_chunked_factors_equal_those_of_the_whole_matrix():
         np.testing.assert_allclose(f.gradient, J.T @ r, atol=1e-12)
         assert f.rss == pytest.approx(r @ r, rel=1e-14)
     f = factor_of(J, r, chunk=10, triangular=True)
-    np.testing.assert_allclose(f.top.T @ f.top, np.column_stack([J, r]).T @ np.column_stack([J, r]), atol=1e-11)
+    np.testing.assert_allclose(
+        f.top.T @ f.top, np.column_stack([J, r]).T @ np.column_stack([J, r]), atol=1e-11
+    )
     assert np.linalg.svd(f.R, compute_uv=False)[-1] < 1e-13 * np.linalg.norm(J, 2)
     sub = f.select([0, 2, 5])
     np.testing.assert_allclose(sub.gram, J[:, [0, 2, 5]].T @ J[:, [0, 2, 5]], atol=1e-12)
@@ -44,15 +46,24 @@ def test_problem_factor_streams_over_touch_chunks(paper, monkeypatch, formulatio
     np.testing.assert_array_equal(problem.residual(x), r)  # the same numbers as the whole pass
     # the solved problem starts from the analysed one's factor, restricted to its columns
     r0, J0 = problem.residual_jacobian(problem.x0)
-    np.testing.assert_allclose(problem.factor(problem.x0).gram, J0.T @ J0, rtol=1e-9, atol=1e-9 * np.abs(J0).max() ** 2)
+    np.testing.assert_allclose(
+        problem.factor(problem.x0).gram, J0.T @ J0, rtol=1e-9, atol=1e-9 * np.abs(J0).max() ** 2
+    )
 
 
 def test_lm_evaluates_at_most_one_jacobian_per_iteration(paper, monkeypatch):
-    problem, _, _ = identifiable_problem(paper.nominal, paper.planes, paper.touches, "point-to-plane")
+    problem, _, _ = identifiable_problem(
+        paper.nominal, paper.planes, paper.touches, "point-to-plane"
+    )
     passes = []
-    for name in ("tip_jacobian", "tip_jacobian_along"):  # the full tip Jacobian, or along each touch's normal
-        monkeypatch.setattr(f"planecal.models.spec.{name}",
-                            lambda *a, jacobian=getattr(kinematics, name): passes.append(1) or jacobian(*a))
+    for name in (
+        "tip_jacobian",
+        "tip_jacobian_along",
+    ):  # the full tip Jacobian, or along each touch's normal
+        monkeypatch.setattr(
+            f"planecal.models.spec.{name}",
+            lambda *a, jacobian=getattr(kinematics, name): passes.append(1) or jacobian(*a),
+        )
     result = get_solver("lm").solve(problem)
     assert result.ok
     # at most one Jacobian pass per iteration; the start's comes from the identifiability analysis

@@ -5,22 +5,33 @@ import numpy as np
 import pytest
 
 from planecal.models import data
-from planecal.models.data import PlaneSet, PlaneSpec, load_joints, load_touches
 from planecal.models.checks import MAX_MAGNITUDE
+from planecal.models.data import PlaneSet, PlaneSpec, load_joints, load_touches
 from planecal.models.errors import InputError
 from planecal.models.fastcsv import read_clean
 
 PLANES = PlaneSet({"X": PlaneSpec("X"), "Y": PlaneSpec("Y")})
 HEADER = "plane,q1,q2,q3"
-ROWS = ["X,0.1,0.2,0.3", "X,0.4,0.5,-0.6", "X,1e-3,2,3", "Y,0.7,0.8,0.9", "Y,1.5,-2.5,3.25", " Y ,4,5,6"]
+ROWS = [
+    "X,0.1,0.2,0.3",
+    "X,0.4,0.5,-0.6",
+    "X,1e-3,2,3",
+    "Y,0.7,0.8,0.9",
+    "Y,1.5,-2.5,3.25",
+    " Y ,4,5,6",
+]
 
 CLEAN = {
     "plain": "\n".join([HEADER] + ROWS) + "\n",
     "no final newline": "\n".join([HEADER] + ROWS),
     "crlf": "\r\n".join([HEADER] + ROWS) + "\r\n",
     "byte order mark": "\ufeff" + "\n".join([HEADER] + ROWS) + "\n",
-    "extra column and order": "q3,note,q1,plane,q2\n" + "\n".join(
-        f"{q3},n{k},{q1},{label},{q2}" for k, (label, q1, q2, q3) in enumerate(r.split(",") for r in ROWS)) + "\n",
+    "extra column and order": "q3,note,q1,plane,q2\n"
+    + "\n".join(
+        f"{q3},n{k},{q1},{label},{q2}"
+        for k, (label, q1, q2, q3) in enumerate(r.split(",") for r in ROWS)
+    )
+    + "\n",
 }
 DIRTY = {
     "blank line": "\n".join([HEADER] + ROWS[:3] + [""] + ROWS[3:]) + "\n",
@@ -32,7 +43,8 @@ DIRTY = {
     "empty reading": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,,0.3"] + ROWS[3:]) + "\n",
     "nan": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,nan,0.3"] + ROWS[3:]) + "\n",
     "inf": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,0.2,-inf"] + ROWS[3:]) + "\n",
-    "past the magnitude bound": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,0.2,3e12"] + ROWS[3:]) + "\n",
+    "past the magnitude bound": "\n".join([HEADER] + ROWS[:2] + ["X,0.1,0.2,3e12"] + ROWS[3:])
+    + "\n",
     "empty label": "\n".join([HEADER] + ROWS[:2] + [",0.1,0.2,0.3"] + ROWS[3:]) + "\n",
     "label NA": "\n".join([HEADER] + ROWS[:2] + ["NA,0.1,0.2,0.3"] + ROWS[3:]) + "\n",
     "quoted line break": "\n".join([HEADER] + ROWS[:2] + ['"X\nX",0.1,0.2,0.3'] + ROWS[3:]) + "\n",
@@ -47,6 +59,7 @@ DIRTY = {
 
 def read_both(path, monkeypatch, **kwargs):
     """(fast result, line-by-line result), each a (labels, q, lines) triple or the error text."""
+
     def read():
         try:
             t = load_touches(path, n_joints=3, planes=PLANES, **kwargs)
@@ -86,7 +99,14 @@ def test_non_utf8_bytes_go_to_the_line_by_line_reader(tmp_path):
 
 def test_a_field_longer_than_the_csv_limit_goes_to_the_line_by_line_reader(tmp_path):
     path = tmp_path / "t.csv"
-    path.write_text(HEADER + ",note\n" + "\n".join(r + ",x" for r in ROWS[:-1]) + f"\n{ROWS[-1]}," + "x" * 131073 + "\n")
+    path.write_text(
+        HEADER
+        + ",note\n"
+        + "\n".join(r + ",x" for r in ROWS[:-1])
+        + f"\n{ROWS[-1]},"
+        + "x" * 131073
+        + "\n"
+    )
     assert read_clean(path, ["plane", "q1", "q2", "q3"], "plane", MAX_MAGNITUDE) is None
 
 

@@ -13,7 +13,9 @@ def test_every_formulation_is_one_registered_class(paper_data_gauge):
     ds = paper_data_gauge
     for name, cls in FORMULATIONS.items():
         assert issubclass(cls, Formulation) and cls.name == name
-        problem = build_problem(ds.nominal, ds.planes, ds.touches, name, free="all", noise=NoiseModel(1e-5, 0.1))
+        problem = build_problem(
+            ds.nominal, ds.planes, ds.touches, name, free="all", noise=NoiseModel(1e-5, 0.1)
+        )
         assert problem.formulation == name and problem.has_unknown_planes == cls.estimates_planes
 
 
@@ -29,7 +31,9 @@ def test_fit_planes_is_the_start_of_point_to_plane(paper_data_gauge):
 
 def test_identifiable_problem_shares_the_plane_groups(paper_data):
     ds = paper_data
-    problem, full, report = identifiable_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", ridge=1e-3)
+    problem, full, report = identifiable_problem(
+        ds.nominal, ds.planes, ds.touches, "point-to-plane", ridge=1e-3
+    )
     assert problem.groups is full.groups and full.free_names == ds.nominal.parameter_names
     assert problem.free_names == report.minimal_set == analyze(full).minimal_set
     default = build_problem(ds.nominal, ds.planes, ds.touches, ridge=1e-3)

@@ -21,27 +21,65 @@ from planecal.models.data import load_planes, load_touches
 from planecal.models.errors import InputError
 from planecal.models.robots import load_robot
 
-ROBOT = {"name": "r", "convention": "dh", "length_unit": "mm", "angle_unit": "rad",
-         "links": [{"a": 100.0, "d": 50.0, "alpha": 1.5707963267948966, "theta": 0.0, "limits": [-3.0, 3.0]},
-                   {"a": 200.0, "d": 0.0, "alpha": 0.0, "theta": 0.1, "limits": [-3.0, 3.0]}],
-         "tool": {"x": 0.0, "y": 0.0, "z": 10.0}}
-PLANES = {"planes": {"X": {"normal": [1.0, 0.0, 0.0]}, "Z": {"normal": [0.0, 0.0, 1.0], "offset": 5.0}, "T": {}},
-          "gauges": [{"planes": ["Z", "T"], "distance": 20.0}]}
-TOUCHES = "plane,q1,q2\n" + "".join(f"{p},{0.1 * k},{-0.2 * k}\n" for p in "XZT" for k in range(1, 4))
-FUZZ = settings(max_examples=120, deadline=2000, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow])
+ROBOT = {
+    "name": "r",
+    "convention": "dh",
+    "length_unit": "mm",
+    "angle_unit": "rad",
+    "links": [
+        {"a": 100.0, "d": 50.0, "alpha": 1.5707963267948966, "theta": 0.0, "limits": [-3.0, 3.0]},
+        {"a": 200.0, "d": 0.0, "alpha": 0.0, "theta": 0.1, "limits": [-3.0, 3.0]},
+    ],
+    "tool": {"x": 0.0, "y": 0.0, "z": 10.0},
+}
+PLANES = {
+    "planes": {
+        "X": {"normal": [1.0, 0.0, 0.0]},
+        "Z": {"normal": [0.0, 0.0, 1.0], "offset": 5.0},
+        "T": {},
+    },
+    "gauges": [{"planes": ["Z", "T"], "distance": 20.0}],
+}
+TOUCHES = "plane,q1,q2\n" + "".join(
+    f"{p},{0.1 * k},{-0.2 * k}\n" for p in "XZT" for k in range(1, 4)
+)
+FUZZ = settings(
+    max_examples=120,
+    deadline=2000,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 MAX_MESSAGE = 2500
 
-scalars = (st.none() | st.booleans() | st.integers() | st.integers(min_value=10 ** 300, max_value=10 ** 400)
-           | st.floats() | st.text(max_size=12) | st.sampled_from(["$\\frac$", "1e999", "*x", "&", ".nan", "mm"]))
-values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
-                      | st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=8)
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.integers(min_value=10**300, max_value=10**400)
+    | st.floats()
+    | st.text(max_size=12)
+    | st.sampled_from(["$\\frac$", "1e999", "*x", "&", ".nan", "mm"])
+)
+values = st.recursive(
+    scalars,
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
+    max_leaves=8,
+)
 
 
 def paths_of(node, prefix=()):
     """Every key path into a nested dict/list document."""
     yield prefix
-    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    items = (
+        node.items()
+        if isinstance(node, dict)
+        else enumerate(node)
+        if isinstance(node, list)
+        else ()
+    )
     for key, child in items:
         yield from paths_of(child, (*prefix, key))
 
@@ -71,7 +109,7 @@ def mutated(draw, document):
 def splice(draw, data: bytes) -> bytes:
     at = draw(st.integers(0, len(data)))
     cut = draw(st.integers(0, 8))
-    return data[:at] + draw(st.binary(max_size=12)) + data[at + cut:]
+    return data[:at] + draw(st.binary(max_size=12)) + data[at + cut :]
 
 
 def assert_loads_or_refuses(name: str, data: bytes, load) -> None:
@@ -107,7 +145,9 @@ def touches_files(draw):
     row = draw(st.integers(0, len(lines) - 1))
     cells = lines[row].split(",")
     cells[draw(st.integers(0, len(cells) - 1))] = draw(
-        st.text(max_size=30) | st.sampled_from(["nan", "-inf", "1e308", "1" * 400, '"', "a,b", "\r"]))
+        st.text(max_size=30)
+        | st.sampled_from(["nan", "-inf", "1e308", "1" * 400, '"', "a,b", "\r"])
+    )
     lines[row] = ",".join(cells)
     return ("\n".join(lines) + "\n").encode()
 
@@ -116,7 +156,9 @@ def touches_files(draw):
 @given(data=touches_files())
 def test_touches_loader(data):
     planes = load_planes_text(yaml.safe_dump(PLANES))
-    assert_loads_or_refuses("touches.csv", data, lambda path: load_touches(path, n_joints=2, planes=planes))
+    assert_loads_or_refuses(
+        "touches.csv", data, lambda path: load_touches(path, n_joints=2, planes=planes)
+    )
 
 
 def load_planes_text(text: str):
@@ -135,14 +177,24 @@ def test_predict_command(robot, joints):
         (folder / "joints.csv").write_bytes(joints)
         out, err = io.StringIO(), io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = cli.main(["predict", str(folder / "robot.yaml"), str(folder / "joints.csv"),
-                             "-o", str(folder / "tips.csv")])
+            code = cli.main(
+                [
+                    "predict",
+                    str(folder / "robot.yaml"),
+                    str(folder / "joints.csv"),
+                    "-o",
+                    str(folder / "tips.csv"),
+                ]
+            )
         assert code in (0, 2)
         if code == 2:
-            assert err.getvalue().count("\n") == 1 and err.getvalue().startswith("planecal predict: error: ")
+            assert err.getvalue().count("\n") == 1 and err.getvalue().startswith(
+                "planecal predict: error: "
+            )
             assert len(err.getvalue()) < MAX_MESSAGE and not (folder / "tips.csv").exists()
         assert sorted(p.name for p in folder.iterdir()) == sorted(
-            ["robot.yaml", "joints.csv"] + (["tips.csv"] if code == 0 else []))
+            ["robot.yaml", "joints.csv"] + (["tips.csv"] if code == 0 else [])
+        )
 
 
 CONFIG = b"""name = "fuzz"
@@ -183,4 +235,13 @@ def test_the_files_fuzzed_are_valid(tmp_path):
     (tmp_path / "robot.yaml").write_text(yaml.safe_dump(ROBOT))
     assert load_robot(tmp_path / "robot.yaml").n_joints == 2
     (tmp_path / "touches.csv").write_text(TOUCHES)
-    assert len(load_touches(tmp_path / "touches.csv", n_joints=2, planes=load_planes_text(yaml.safe_dump(PLANES)))) == 9
+    assert (
+        len(
+            load_touches(
+                tmp_path / "touches.csv",
+                n_joints=2,
+                planes=load_planes_text(yaml.safe_dump(PLANES)),
+            )
+        )
+        == 9
+    )

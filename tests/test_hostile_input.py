@@ -41,6 +41,7 @@ def replace(old: str, new: str):
     def edit(data: bytes) -> bytes:
         assert old.encode() in data, old
         return data.replace(old.encode(), new.encode(), 1)
+
     return edit
 
 
@@ -65,59 +66,159 @@ def assert_refused(code, err, seen, seconds, command, expected):
 
 # file: (edit of its bytes, strings the one-line message must contain)
 BAD_FILES = {
-    "robot not UTF-8": ("robot.yaml", lambda b: b.replace(b"puma", b"pu\xffma", 1),
-                        ["robot.yaml:1", "not UTF-8", "0xff"]),
-    "touches not UTF-8": ("touches.csv", lambda b: b.replace(b"X,", b"X\xfe,", 3), ["touches.csv:2", "not UTF-8"]),
+    "robot not UTF-8": (
+        "robot.yaml",
+        lambda b: b.replace(b"puma", b"pu\xffma", 1),
+        ["robot.yaml:1", "not UTF-8", "0xff"],
+    ),
+    "touches not UTF-8": (
+        "touches.csv",
+        lambda b: b.replace(b"X,", b"X\xfe,", 3),
+        ["touches.csv:2", "not UTF-8"],
+    ),
     "planes not UTF-8": ("planes.yaml", lambda b: b + b"# \xc3\n", ["planes.yaml:8", "not UTF-8"]),
-    "gauges a boolean": ("planes.yaml", lambda b: b + b"gauges: true\n", ["field 'gauges'", "list of gauges"]),
-    "angle unit a list": ("robot.yaml", replace("angle_unit: deg", "angle_unit: [deg]"), ["field 'angle_unit'"]),
-    "normal of words": ("planes.yaml", replace("[1.0, 0.0, 0.0]", "[a, b, c]"), ["planes.yaml:3",
-                                                                                "field 'planes.X.normal'"]),
-    "links a scalar": ("robot.yaml", lambda b: b.split(b"links:")[0] + b"links: 5\n", ["field 'links'"]),
-    "integer of 500 digits": ("robot.yaml", replace("a: 431.8", "a: 1" + "0" * 500), ["robot.yaml:7",
-                                                                                       "field 'links[1].a'"]),
-    "integer of 5000 digits": ("robot.yaml", replace("a: 431.8", "a: 1" + "0" * 5000), ["robot.yaml", "4300 digits"]),
-    "nested 5000 deep": ("robot.yaml", replace("name: puma560-paper", "name: " + "[" * 5000 + "]" * 5000),
-                         ["robot.yaml:1", "nested more than"]),
-    "all link lengths 0": ("robot.yaml", lambda b: b"name: z\nlinks:\n" + b"  - {a: 0, d: 0, alpha: 1}\n" * 6,
-                           ["field 'links'", "tip never leaves"]),
-    "length near 1e308": ("robot.yaml", replace("a: 431.8", "a: 1.7e+308"), ["field 'links[1].a'", "magnitude"]),
-    "reading near 1e308": ("touches.csv", lambda b: re.sub(rb"\nX,[^,]*,", b"\nX,1.7e308,", b, count=1),
-                           ["touches.csv:2", "field 'q1'", "magnitude"]),
-    "CSV field over 131072 characters": ("touches.csv",
-                                         lambda b: b.replace(b"\nX,", b'\nX,"' + b"1" * 140_000 + b'",', 1),
-                                         ["touches.csv:2", "field larger than field limit"]),
-    "limits with a NaN": ("robot.yaml", replace("limits: [-160.0, 160.0]", "limits: [.nan, 1]"),
-                          ["robot.yaml:6", "field 'links[0].limits[0]'"]),
-    "limits of booleans": ("robot.yaml", replace("limits: [-160.0, 160.0]", "limits: [false, true]"),
-                           ["field 'links[0].limits[0]'", "got False"]),
-    "length unit a list": ("robot.yaml", replace("length_unit: mm", "length_unit: [mm]"), ["field 'length_unit'"]),
-    "length unit a number": ("robot.yaml", replace("length_unit: mm", "length_unit: 5"), ["field 'length_unit'"]),
+    "gauges a boolean": (
+        "planes.yaml",
+        lambda b: b + b"gauges: true\n",
+        ["field 'gauges'", "list of gauges"],
+    ),
+    "angle unit a list": (
+        "robot.yaml",
+        replace("angle_unit: deg", "angle_unit: [deg]"),
+        ["field 'angle_unit'"],
+    ),
+    "normal of words": (
+        "planes.yaml",
+        replace("[1.0, 0.0, 0.0]", "[a, b, c]"),
+        ["planes.yaml:3", "field 'planes.X.normal'"],
+    ),
+    "links a scalar": (
+        "robot.yaml",
+        lambda b: b.split(b"links:")[0] + b"links: 5\n",
+        ["field 'links'"],
+    ),
+    "integer of 500 digits": (
+        "robot.yaml",
+        replace("a: 431.8", "a: 1" + "0" * 500),
+        ["robot.yaml:7", "field 'links[1].a'"],
+    ),
+    "integer of 5000 digits": (
+        "robot.yaml",
+        replace("a: 431.8", "a: 1" + "0" * 5000),
+        ["robot.yaml", "4300 digits"],
+    ),
+    "nested 5000 deep": (
+        "robot.yaml",
+        replace("name: puma560-paper", "name: " + "[" * 5000 + "]" * 5000),
+        ["robot.yaml:1", "nested more than"],
+    ),
+    "all link lengths 0": (
+        "robot.yaml",
+        lambda b: b"name: z\nlinks:\n" + b"  - {a: 0, d: 0, alpha: 1}\n" * 6,
+        ["field 'links'", "tip never leaves"],
+    ),
+    "length near 1e308": (
+        "robot.yaml",
+        replace("a: 431.8", "a: 1.7e+308"),
+        ["field 'links[1].a'", "magnitude"],
+    ),
+    "reading near 1e308": (
+        "touches.csv",
+        lambda b: re.sub(rb"\nX,[^,]*,", b"\nX,1.7e308,", b, count=1),
+        ["touches.csv:2", "field 'q1'", "magnitude"],
+    ),
+    "CSV field over 131072 characters": (
+        "touches.csv",
+        lambda b: b.replace(b"\nX,", b'\nX,"' + b"1" * 140_000 + b'",', 1),
+        ["touches.csv:2", "field larger than field limit"],
+    ),
+    "limits with a NaN": (
+        "robot.yaml",
+        replace("limits: [-160.0, 160.0]", "limits: [.nan, 1]"),
+        ["robot.yaml:6", "field 'links[0].limits[0]'"],
+    ),
+    "limits of booleans": (
+        "robot.yaml",
+        replace("limits: [-160.0, 160.0]", "limits: [false, true]"),
+        ["field 'links[0].limits[0]'", "got False"],
+    ),
+    "length unit a list": (
+        "robot.yaml",
+        replace("length_unit: mm", "length_unit: [mm]"),
+        ["field 'length_unit'"],
+    ),
+    "length unit a number": (
+        "robot.yaml",
+        replace("length_unit: mm", "length_unit: 5"),
+        ["field 'length_unit'"],
+    ),
     "name a list": ("robot.yaml", replace("name: puma560-paper", "name: [a, b]"), ["field 'name'"]),
-    "duplicate key": ("robot.yaml", replace("name: puma560-paper", "name: a\nname: b"),
-                      ["robot.yaml:2", "duplicate key 'name'"]),
-    "duplicate plane": ("planes.yaml", replace("  Y:", "  X:"), ["planes.yaml:4", "duplicate key 'X'"]),
-    "multi-line YAML error": ("robot.yaml", replace("links:", "links: [\n  - {a: 1"),
-                              ["robot.yaml:", "not valid YAML"]),
-    "alias bomb in the name": ("robot.yaml", lambda b: b"a: &a [x, x, x, x, x, x, x, x, x]\n" + BOMB.encode()
-                               + b.replace(b"name: puma560-paper", b"name: *h"), ["robot.yaml:", "past 100000 nodes"]),
-    "alias bomb in a gauge": ("planes.yaml", lambda b: b"a: &a [x, x, x, x, x, x, x, x, x]\n" + BOMB.encode() + b
-                              + b"gauges:\n  - {planes: [X, *h], distance: 1}\n", ["planes.yaml:", "past 100000"]),
-    "recursive alias": ("robot.yaml", replace("name: puma560-paper", "name: &r [*r]"), ["refers to itself"]),
+    "duplicate key": (
+        "robot.yaml",
+        replace("name: puma560-paper", "name: a\nname: b"),
+        ["robot.yaml:2", "duplicate key 'name'"],
+    ),
+    "duplicate plane": (
+        "planes.yaml",
+        replace("  Y:", "  X:"),
+        ["planes.yaml:4", "duplicate key 'X'"],
+    ),
+    "multi-line YAML error": (
+        "robot.yaml",
+        replace("links:", "links: [\n  - {a: 1"),
+        ["robot.yaml:", "not valid YAML"],
+    ),
+    "alias bomb in the name": (
+        "robot.yaml",
+        lambda b: (
+            b"a: &a [x, x, x, x, x, x, x, x, x]\n"
+            + BOMB.encode()
+            + b.replace(b"name: puma560-paper", b"name: *h")
+        ),
+        ["robot.yaml:", "past 100000 nodes"],
+    ),
+    "alias bomb in a gauge": (
+        "planes.yaml",
+        lambda b: (
+            b"a: &a [x, x, x, x, x, x, x, x, x]\n"
+            + BOMB.encode()
+            + b
+            + b"gauges:\n  - {planes: [X, *h], distance: 1}\n"
+        ),
+        ["planes.yaml:", "past 100000"],
+    ),
+    "recursive alias": (
+        "robot.yaml",
+        replace("name: puma560-paper", "name: &r [*r]"),
+        ["refers to itself"],
+    ),
 }
 
 
 @pytest.mark.parametrize("name", BAD_FILES)
-def test_bad_file_is_one_line_writes_nothing_and_leaves_the_inputs(name, case_files, tmp_path, capsys):
+def test_bad_file_is_one_line_writes_nothing_and_leaves_the_inputs(
+    name, case_files, tmp_path, capsys
+):
     file, edit, expected = BAD_FILES[name]
     paths = copy_inputs(case_files, tmp_path)
     paths[file].write_bytes(edit(paths[file].read_bytes()))
     before = {p: p.read_bytes() for p in paths.values()}
     (tmp_path / "report").mkdir()
     (tmp_path / "report" / "report.md").write_text("an earlier report\n")
-    code, _, err, seen, seconds = run_cli(["calibrate", paths["robot.yaml"], paths["touches.csv"], "--planes",
-                                           paths["planes.yaml"], "-o", tmp_path / "out.yaml", "--report",
-                                           tmp_path / "report"], capsys)
+    code, _, err, seen, seconds = run_cli(
+        [
+            "calibrate",
+            paths["robot.yaml"],
+            paths["touches.csv"],
+            "--planes",
+            paths["planes.yaml"],
+            "-o",
+            tmp_path / "out.yaml",
+            "--report",
+            tmp_path / "report",
+        ],
+        capsys,
+    )
     assert_refused(code, err, seen, seconds, "calibrate", [file, *expected])
     assert {p: p.read_bytes() for p in paths.values()} == before
     assert not (tmp_path / "out.yaml").exists()
@@ -126,12 +227,16 @@ def test_bad_file_is_one_line_writes_nothing_and_leaves_the_inputs(name, case_fi
     assert sorted(os.listdir(tmp_path)) == sorted([*INPUTS, "report"])  # no temporary left behind
 
 
-@pytest.mark.parametrize("values, offset", [([1e200, 0, 0], 2.0), ([1e-200, 0, 0], 2e-200), ([3e307, 4e307, 0], 1.0)])
+@pytest.mark.parametrize(
+    "values, offset", [([1e200, 0, 0], 2.0), ([1e-200, 0, 0], 2e-200), ([3e307, 4e307, 0], 1.0)]
+)
 def test_a_normal_of_any_magnitude_is_its_direction(tmp_path, values, offset):
     """A normal's length cancels (the offset is in its units): it must neither overflow nor
     underflow to zero in the norm."""
     path = tmp_path / "planes.yaml"
-    path.write_text(f"planes:\n  X: {{normal: [{', '.join(map(repr, values))}], offset: {offset!r}}}\n")
+    path.write_text(
+        f"planes:\n  X: {{normal: [{', '.join(map(repr, values))}], offset: {offset!r}}}\n"
+    )
     plane = load_planes(path).planes["X"]
     direction = np.array(values) / max(map(abs, values))
     length = np.linalg.norm(direction) * max(map(abs, values))
@@ -146,10 +251,22 @@ def test_tex_like_names_are_drawn_literally(name, case_files, tmp_path, capsys):
     paths["robot.yaml"].write_text(text)
     planes = paths["planes.yaml"].read_text().replace("  X:", f"  '{name}':")
     paths["planes.yaml"].write_text(planes)
-    touches = paths["touches.csv"].read_text().replace("\nX,", f"\n\"{name}\",")
+    touches = paths["touches.csv"].read_text().replace("\nX,", f'\n"{name}",')
     paths["touches.csv"].write_text(touches)
-    code, out, err, _, _ = run_cli(["calibrate", paths["robot.yaml"], paths["touches.csv"], "--planes",
-                                    paths["planes.yaml"], "--report", tmp_path / "report", "--folds", "0"], capsys)
+    code, out, err, _, _ = run_cli(
+        [
+            "calibrate",
+            paths["robot.yaml"],
+            paths["touches.csv"],
+            "--planes",
+            paths["planes.yaml"],
+            "--report",
+            tmp_path / "report",
+            "--folds",
+            "0",
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert sorted(os.listdir(tmp_path / "report")) == ["errors.png", "report.md", "residuals.png"]
     assert name in (tmp_path / "report" / "report.md").read_text()
@@ -159,8 +276,18 @@ def test_tex_like_names_are_drawn_literally(name, case_files, tmp_path, capsys):
 def test_output_onto_an_input_is_refused(role, case_files, tmp_path, capsys):
     paths = copy_inputs(case_files, tmp_path)
     before = paths[role].read_bytes()
-    code, _, err, seen, seconds = run_cli(["calibrate", paths["robot.yaml"], paths["touches.csv"], "--planes",
-                                           paths["planes.yaml"], "-o", tmp_path / "." / role], capsys)
+    code, _, err, seen, seconds = run_cli(
+        [
+            "calibrate",
+            paths["robot.yaml"],
+            paths["touches.csv"],
+            "--planes",
+            paths["planes.yaml"],
+            "-o",
+            tmp_path / "." / role,
+        ],
+        capsys,
+    )
     assert_refused(code, err, seen, seconds, "calibrate", ["--output", "overwrite the input"])
     assert paths[role].read_bytes() == before
 
@@ -170,25 +297,56 @@ def test_predict_output_onto_its_joints_or_an_empty_name_is_refused(case_files, 
     shutil.copy(case_files["test_joints.csv"], joints)
     before = joints.read_bytes()
     for output, expected in ((joints, "overwrite the input"), ("", "is empty")):
-        code, out, err, seen, seconds = run_cli(["predict", case_files["robot.yaml"], joints, "-o", output], capsys)
+        code, out, err, seen, seconds = run_cli(
+            ["predict", case_files["robot.yaml"], joints, "-o", output], capsys
+        )
         assert_refused(code, err, seen, seconds, "predict", ["--output", expected])
         assert out == "" and joints.read_bytes() == before
-    code, _, err, seen, seconds = run_cli(["calibrate", case_files["robot.yaml"], case_files["touches.csv"],
-                                           "--planes", case_files["planes.yaml"], "--report", ""], capsys)
+    code, _, err, seen, seconds = run_cli(
+        [
+            "calibrate",
+            case_files["robot.yaml"],
+            case_files["touches.csv"],
+            "--planes",
+            case_files["planes.yaml"],
+            "--report",
+            "",
+        ],
+        capsys,
+    )
     assert_refused(code, err, seen, seconds, "calibrate", ["--report", "is empty"])
 
 
-def test_predict_into_an_unwritable_place_or_a_full_disk_is_one_line(case_files, tmp_path, capsys, monkeypatch):
+def test_predict_into_an_unwritable_place_or_a_full_disk_is_one_line(
+    case_files, tmp_path, capsys, monkeypatch
+):
     (tmp_path / "a_file").write_text("")
-    code, _, err, seen, seconds = run_cli(["predict", case_files["robot.yaml"], case_files["test_joints.csv"],
-                                           "-o", tmp_path / "a_file" / "tips.csv"], capsys)
+    code, _, err, seen, seconds = run_cli(
+        [
+            "predict",
+            case_files["robot.yaml"],
+            case_files["test_joints.csv"],
+            "-o",
+            tmp_path / "a_file" / "tips.csv",
+        ],
+        capsys,
+    )
     assert_refused(code, err, seen, seconds, "predict", ["--output", "cannot write"])
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(os, "fsync", full)
-    code, _, err, seen, seconds = run_cli(["predict", case_files["robot.yaml"], case_files["test_joints.csv"],
-                                           "-o", tmp_path / "tips.csv"], capsys)
+    code, _, err, seen, seconds = run_cli(
+        [
+            "predict",
+            case_files["robot.yaml"],
+            case_files["test_joints.csv"],
+            "-o",
+            tmp_path / "tips.csv",
+        ],
+        capsys,
+    )
     assert_refused(code, err, seen, seconds, "predict", ["tips.csv", "No space left on device"])
     assert sorted(os.listdir(tmp_path)) == ["a_file"]
 
@@ -198,8 +356,17 @@ def test_a_failed_report_or_output_leaves_no_report(case_files, tmp_path, capsys
     leaves no report (and an earlier one as it was)."""
     from matplotlib.figure import Figure
 
-    args = ["calibrate", case_files["robot.yaml"], case_files["touches.csv"], "--planes", case_files["planes.yaml"],
-            "--folds", "0", "--report", tmp_path / "report"]
+    args = [
+        "calibrate",
+        case_files["robot.yaml"],
+        case_files["touches.csv"],
+        "--planes",
+        case_files["planes.yaml"],
+        "--folds",
+        "0",
+        "--report",
+        tmp_path / "report",
+    ]
     (tmp_path / "a_file").write_text("")
     code, _, err, seen, seconds = run_cli([*args, "-o", tmp_path / "a_file" / "out.yaml"], capsys)
     assert_refused(code, err, seen, seconds, "calibrate", ["--output", "cannot write"])
@@ -208,6 +375,7 @@ def test_a_failed_report_or_output_leaves_no_report(case_files, tmp_path, capsys
     def full_disk(self, path, **kwargs):
         open(path, "wb").close()  # the 0-byte PNG a full disk leaves
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(Figure, "savefig", full_disk)
     (tmp_path / "report").mkdir()
     (tmp_path / "report" / "report.md").write_text("earlier\n")
@@ -223,7 +391,9 @@ def test_atomic_writes_keep_the_mode_follow_symlinks_and_leave_the_umask(tmp_pat
     target.chmod(0o600)
     link = tmp_path / "link.yaml"
     link.symlink_to(target)
-    monkeypatch.setattr(os, "umask", lambda mask: pytest.fail("write_atomically changed the process umask"))
+    monkeypatch.setattr(
+        os, "umask", lambda mask: pytest.fail("write_atomically changed the process umask")
+    )
     write_atomically(link, "new\n")
     assert link.is_symlink() and target.read_text() == "new\n"
     assert stat.S_IMODE(target.stat().st_mode) == 0o600
@@ -238,24 +408,48 @@ def test_atomic_writes_keep_the_mode_follow_symlinks_and_leave_the_umask(tmp_pat
 def test_output_piped_into_head_ends_quietly(case_files, tmp_path):
     joints = tmp_path / "joints.csv"
     rows = case_files["test_joints.csv"].read_text().splitlines()
-    joints.write_text("\n".join(rows[:1] + rows[1:] * (20_000 // len(rows))) + "\n")  # far more than a pipe holds
-    command = (f"{sys.executable} -m planecal.cli predict {case_files['robot.yaml']} {joints} | head -n 2")
+    joints.write_text(
+        "\n".join(rows[:1] + rows[1:] * (20_000 // len(rows))) + "\n"
+    )  # far more than a pipe holds
+    command = (
+        f"{sys.executable} -m planecal.cli predict {case_files['robot.yaml']} {joints} | head -n 2"
+    )
     run = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
     assert run.stdout.splitlines()[0] == "x_mm,y_mm,z_mm" and len(run.stdout.splitlines()) == 2
     assert run.stderr == ""
 
 
-CONFIG_PLANES = "".join(f'[[planes]]\nlabel = "{k}"\nnormal = {n}\noffset = 1.0\n'
-                        for k, n in (("X", "[1e300, 1e300, 0]"), ("Y", "[0, 1, 0]"), ("Z", "[0, 0, 1]")))
+CONFIG_PLANES = "".join(
+    f'[[planes]]\nlabel = "{k}"\nnormal = {n}\noffset = 1.0\n'
+    for k, n in (("X", "[1e300, 1e300, 0]"), ("Y", "[0, 1, 0]"), ("Z", "[0, 0, 1]"))
+)
 BAD_CONFIGS = {
     "not UTF-8": (b'name = "a\xff"\n[solvers.lm]\n', ["c.toml:1", "not UTF-8"]),
-    "nested 5000 deep": (b"x = " + b"[" * 5000 + b"]" * 5000 + b"\n", ["c.toml", "nested too deeply"]),
-    "seeds of 500 digits": (b"seeds = 1" + b"0" * 500 + b"\n[solvers.lm]\n", ["field 'seeds'", "between 1 and"]),
-    "integer of 5000 digits": (b"touches_per_plane = 1" + b"0" * 5000 + b"\n[solvers.lm]\n", ["4300 digits"]),
-    "seeds beyond any run": (b"seeds = 100000000000\n[solvers.lm]\n", ["field 'seeds'", "between 1 and 100000"]),
+    "nested 5000 deep": (
+        b"x = " + b"[" * 5000 + b"]" * 5000 + b"\n",
+        ["c.toml", "nested too deeply"],
+    ),
+    "seeds of 500 digits": (
+        b"seeds = 1" + b"0" * 500 + b"\n[solvers.lm]\n",
+        ["field 'seeds'", "between 1 and"],
+    ),
+    "integer of 5000 digits": (
+        b"touches_per_plane = 1" + b"0" * 5000 + b"\n[solvers.lm]\n",
+        ["4300 digits"],
+    ),
+    "seeds beyond any run": (
+        b"seeds = 100000000000\n[solvers.lm]\n",
+        ["field 'seeds'", "between 1 and 100000"],
+    ),
     "name a list": (b"name = [1]\n[solvers.lm]\n", ["field 'name'"]),
-    "name of 100000 characters": (b'name = "' + b"x" * 100_000 + b'"\n[solvers.lm]\n', ["field 'name'", "at most 200"]),
-    "length near 1e308": (b"length_error = 1e308\n[solvers.lm]\n", ["field 'length_error'", "magnitude"]),
+    "name of 100000 characters": (
+        b'name = "' + b"x" * 100_000 + b'"\n[solvers.lm]\n',
+        ["field 'name'", "at most 200"],
+    ),
+    "length near 1e308": (
+        b"length_error = 1e308\n[solvers.lm]\n",
+        ["field 'length_error'", "magnitude"],
+    ),
 }
 
 
@@ -274,5 +468,5 @@ def test_a_config_normal_of_any_magnitude_is_its_direction(tmp_path):
 
     (tmp_path / "c.toml").write_text(CONFIG_PLANES + "[solvers.lm]\n")
     plane = load_config(tmp_path / "c.toml").settings[0].planes[0]
-    np.testing.assert_allclose(plane.normal, [0.5 ** 0.5, 0.5 ** 0.5, 0.0], rtol=1e-15)
-    assert plane.offset == pytest.approx(1.0 / (2 ** 0.5 * 1e300), rel=1e-12)
+    np.testing.assert_allclose(plane.normal, [0.5**0.5, 0.5**0.5, 0.0], rtol=1e-15)
+    assert plane.offset == pytest.approx(1.0 / (2**0.5 * 1e300), rel=1e-12)

@@ -11,7 +11,9 @@ SCALE = "length scale (all lengths and unknown plane offsets in proportion)"
 
 
 def report(ds, formulation, planes=None):
-    return analyze(build_problem(ds.nominal, planes or ds.planes, ds.touches, formulation, free="all"))
+    return analyze(
+        build_problem(ds.nominal, planes or ds.planes, ds.touches, formulation, free="all")
+    )
 
 
 def test_paper_setup_names_d1_the_d2_d3_split_alpha6_and_the_scale(paper_data):
@@ -54,20 +56,41 @@ def test_known_offset_fixes_the_scale(paper_data):
 
 def test_command_line_json(paper_data, tmp_path, capsys):
     paths = paper_data.write(tmp_path)
-    code = main(["identifiability", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-                 str(paths["planes.yaml"]), "--formulation", "aligned-difference", "--json"])
+    code = main(
+        [
+            "identifiability",
+            str(paths["robot.yaml"]),
+            str(paths["touches.csv"]),
+            "--planes",
+            str(paths["planes.yaml"]),
+            "--formulation",
+            "aligned-difference",
+            "--json",
+        ]
+    )
     assert code == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["parameters"][:4] == ["a1", "d1", "alpha1", "theta1"] and len(data["parameters"]) == 24
+    assert (
+        data["parameters"][:4] == ["a1", "d1", "alpha1", "theta1"] and len(data["parameters"]) == 24
+    )
     assert data["rank"] == 20 and isinstance(data["condition_number"], float)
     assert "d3 - d2" in data["unidentifiable"] and data["scale_observable"] is False
-    main(["identifiability", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-          str(paths["planes.yaml"])])
+    main(
+        [
+            "identifiability",
+            str(paths["robot.yaml"]),
+            str(paths["touches.csv"]),
+            "--planes",
+            str(paths["planes.yaml"]),
+        ]
+    )
     text = capsys.readouterr().out
     assert "NOT observable" in text and "d3 - d2" in text
 
 
-def test_command_line_json_counts_the_robot_block_and_names_weak_directions(paper_data_gauge, tmp_path, capsys):
+def test_command_line_json_counts_the_robot_block_and_names_weak_directions(
+    paper_data_gauge, tmp_path, capsys
+):
     from planecal.models.problem import build_problem as build
     from planecal.models.robots import save_robot
     from planecal.solvers import get_solver
@@ -75,9 +98,22 @@ def test_command_line_json_counts_the_robot_block_and_names_weak_directions(pape
     ds = paper_data_gauge
     paths = ds.write(tmp_path)
     # a robot calibrated in plain DH: axes 2 and 3 slightly non-parallel, d3 - d2 no longer exactly null
-    save_robot(get_solver("lm").solve(build(ds.nominal, ds.planes, ds.touches)).robot, tmp_path / "calibrated.yaml")
-    code = main(["identifiability", str(tmp_path / "calibrated.yaml"), str(paths["touches.csv"]), "--planes",
-                 str(paths["planes.yaml"]), "--noise", "0.1", "--json"])
+    save_robot(
+        get_solver("lm").solve(build(ds.nominal, ds.planes, ds.touches)).robot,
+        tmp_path / "calibrated.yaml",
+    )
+    code = main(
+        [
+            "identifiability",
+            str(tmp_path / "calibrated.yaml"),
+            str(paths["touches.csv"]),
+            "--planes",
+            str(paths["planes.yaml"]),
+            "--noise",
+            "0.1",
+            "--json",
+        ]
+    )
     assert code == 0
     data = json.loads(capsys.readouterr().out)
     assert (data["n_parameters"], data["n_plane_unknowns"]) == (24, data["n_unknowns"] - 24)
@@ -87,22 +123,42 @@ def test_command_line_json_counts_the_robot_block_and_names_weak_directions(pape
     assert data["noise"] == 0.1 and data["noise_source"] == "noise sigma 0.1 mm (declared)"
     weak = {w["direction"]: w["sigma"] for w in data["weak"]}
     assert weak["d3 - d2"] > 10 and data["n_identified"] == 22 - len(weak)
-    assert not any(" 1 " in text or text.startswith("1 ") for text in [*weak, *data["unidentifiable"]])
+    assert not any(
+        " 1 " in text or text.startswith("1 ") for text in [*weak, *data["unidentifiable"]]
+    )
     assert data["near_parallel"][0]["held"] == "d2"
     assert "add `beta: 0.0` to link 2 in robot.yaml" in data["near_parallel"][0]["change"]
-    for key in ("parameters", "unknowns", "rank", "condition_number", "singular_values", "observability",
-                "scale_observable", "minimal_set", "fixed"):
+    for key in (
+        "parameters",
+        "unknowns",
+        "rank",
+        "condition_number",
+        "singular_values",
+        "observability",
+        "scale_observable",
+        "minimal_set",
+        "fixed",
+    ):
         assert key in data
 
 
 def test_command_line_reports_bad_input_in_one_line(paper_data, tmp_path, capsys):
     paths = paper_data.write(tmp_path)
     paths["touches.csv"].write_text(paths["touches.csv"].read_text().replace("X,", "W,", 1))
-    code = main(["identifiability", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-                 str(paths["planes.yaml"])])
+    code = main(
+        [
+            "identifiability",
+            str(paths["robot.yaml"]),
+            str(paths["touches.csv"]),
+            "--planes",
+            str(paths["planes.yaml"]),
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
-    assert "touches.csv:2, field 'plane': plane 'W' (1 touch(es), first here) is not defined in" in err
+    assert (
+        "touches.csv:2, field 'plane': plane 'W' (1 touch(es), first here) is not defined in" in err
+    )
 
 
 def test_fewer_residuals_than_unknowns_keeps_the_whole_null_space():

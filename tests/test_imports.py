@@ -22,7 +22,9 @@ print(json.dumps({"code": code, "loaded": [m for m in %r if m in sys.modules]}))
 
 
 def loaded_by(*argv) -> dict:
-    out = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, check=True
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -30,7 +32,9 @@ def loaded_by(*argv) -> dict:
 def paper_files(tmp_path_factory):
     from planecal.models.simulate import paper_spec, simulate
 
-    return simulate(paper_spec(gauge=True, touches_per_plane=12, seed=3)).write(tmp_path_factory.mktemp("paper"))
+    return simulate(paper_spec(gauge=True, touches_per_plane=12, seed=3)).write(
+        tmp_path_factory.mktemp("paper")
+    )
 
 
 def test_help_imports_no_heavy_back_end():
@@ -40,6 +44,13 @@ def test_help_imports_no_heavy_back_end():
 @pytest.mark.parametrize("solver", ["lm", "huber"])  # huber needs cvxpy only for a bounded fit
 def test_calibrate_imports_no_heavy_back_end(paper_files, solver):
     p = paper_files
-    probe = loaded_by("calibrate", str(p["robot.yaml"]), str(p["touches.csv"]), "--planes", str(p["planes.yaml"]),
-                      "--solver", solver)
+    probe = loaded_by(
+        "calibrate",
+        str(p["robot.yaml"]),
+        str(p["touches.csv"]),
+        "--planes",
+        str(p["planes.yaml"]),
+        "--solver",
+        solver,
+    )
     assert probe == {"code": 0, "loaded": []}

@@ -1,32 +1,57 @@
 import numpy as np
 import pytest
 
-from planecal.models.kinematics import (casadi_fk_function, forward_kinematics, forward_kinematics_torch,
-                                        joint_jacobian, make_robot, tip_jacobian)
-from planecal.models.transforms import pose_xyz_rpy
+from planecal.models.kinematics import (
+    casadi_fk_function,
+    forward_kinematics,
+    forward_kinematics_torch,
+    joint_jacobian,
+    make_robot,
+    tip_jacobian,
+)
 from planecal.models.robots import builtin_robots, load_robot, save_robot
+from planecal.models.transforms import pose_xyz_rpy
 
 
 def robot_with_beta(convention):
     """A 6-joint arm with a Hayati beta on link 3 and a tool offset, in either convention."""
-    links = [dict(a=10, d=300, alpha=-np.pi / 2), dict(a=400, d=20, alpha=0.01),
-             dict(a=-25, d=5, alpha=np.pi / 2, beta=0.003, theta=0.1), dict(a=3, d=420, alpha=-np.pi / 2),
-             dict(a=1, d=2, alpha=np.pi / 2), dict(a=4, d=80, alpha=0.02)]
+    links = [
+        dict(a=10, d=300, alpha=-np.pi / 2),
+        dict(a=400, d=20, alpha=0.01),
+        dict(a=-25, d=5, alpha=np.pi / 2, beta=0.003, theta=0.1),
+        dict(a=3, d=420, alpha=-np.pi / 2),
+        dict(a=1, d=2, alpha=np.pi / 2),
+        dict(a=4, d=80, alpha=0.02),
+    ]
     return make_robot(f"beta-{convention}", convention, links, tool=[5.0, -3.0, 150.0])
 
 
 def prismatic_robot(convention):
     """A gantry-like arm: prismatic joints 1 and 3, a base transform and a full tool frame."""
-    links = [dict(a=15, d=200, alpha=-np.pi / 2, theta=0.2), dict(a=300, d=10, alpha=np.pi / 2, beta=0.002),
-             dict(a=5, d=-40, alpha=-np.pi / 2, theta=0.05), dict(a=2, d=120, alpha=0.3)]
+    links = [
+        dict(a=15, d=200, alpha=-np.pi / 2, theta=0.2),
+        dict(a=300, d=10, alpha=np.pi / 2, beta=0.002),
+        dict(a=5, d=-40, alpha=-np.pi / 2, theta=0.05),
+        dict(a=2, d=120, alpha=0.3),
+    ]
     limits = [[0, 400], [-np.pi, np.pi], [-50, 250], [-np.pi, np.pi]]
-    return make_robot(f"prismatic-{convention}", convention, links, tool=[4.0, -6.0, 90.0, 0.1, -0.2, 0.3],
-                      joint_limits=limits, joint_types=["prismatic", "revolute", "prismatic", "revolute"],
-                      base=[100.0, -50.0, 20.0, 0.3, -0.4, 1.1])
+    return make_robot(
+        f"prismatic-{convention}",
+        convention,
+        links,
+        tool=[4.0, -6.0, 90.0, 0.1, -0.2, 0.3],
+        joint_limits=limits,
+        joint_types=["prismatic", "revolute", "prismatic", "revolute"],
+        base=[100.0, -50.0, 20.0, 0.3, -0.4, 1.1],
+    )
 
 
-ROBOTS = [load_robot(name) for name in builtin_robots()] + [robot_with_beta("dh"), robot_with_beta("mdh"),
-                                                            prismatic_robot("dh"), prismatic_robot("mdh")]
+ROBOTS = [load_robot(name) for name in builtin_robots()] + [
+    robot_with_beta("dh"),
+    robot_with_beta("mdh"),
+    prismatic_robot("dh"),
+    prismatic_robot("mdh"),
+]
 IDS = [r.name for r in ROBOTS]
 
 
@@ -36,6 +61,7 @@ def configurations(robot, m, seed=0):
 
 def reference_fk(robot, q):
     """Plain 4x4 homogeneous matrices per link, one configuration at a time."""
+
     def rot(axis, t):
         c, s = np.cos(t), np.sin(t)
         i, j = [(1, 2), (2, 0), (0, 1)][axis]
@@ -53,12 +79,29 @@ def reference_fk(robot, q):
         T = np.eye(4) if robot.base is None else pose_xyz_rpy(robot.base)
         for i, qi in enumerate(row):
             beta = rot(1, robot.beta[i]) if robot.has_beta[i] else np.eye(4)
-            theta, d = (robot.theta[i], robot.d[i] + qi) if robot.is_prismatic[i] else (robot.theta[i] + qi,
-                                                                                          robot.d[i])
+            theta, d = (
+                (robot.theta[i], robot.d[i] + qi)
+                if robot.is_prismatic[i]
+                else (robot.theta[i] + qi, robot.d[i])
+            )
             if robot.convention == "dh":
-                T = T @ rot(2, theta) @ trans(2, d) @ trans(0, robot.a[i]) @ rot(0, robot.alpha[i]) @ beta
+                T = (
+                    T
+                    @ rot(2, theta)
+                    @ trans(2, d)
+                    @ trans(0, robot.a[i])
+                    @ rot(0, robot.alpha[i])
+                    @ beta
+                )
             else:
-                T = T @ rot(0, robot.alpha[i]) @ trans(0, robot.a[i]) @ beta @ rot(2, theta) @ trans(2, d)
+                T = (
+                    T
+                    @ rot(0, robot.alpha[i])
+                    @ trans(0, robot.a[i])
+                    @ beta
+                    @ rot(2, theta)
+                    @ trans(2, d)
+                )
         tool = np.append(robot.tool[:3] if robot.tool is not None else np.zeros(3), 1.0)
         out.append((T @ tool)[:3])
     return np.array(out)
@@ -94,7 +137,9 @@ def test_some_jacobian_columns_are_those_columns_of_the_whole(robot):
         tips, J = tip_jacobian(robot, q, params, owner)
         for columns in ([0], [1, 5, 7], list(range(0, n, 3)), [n - 1], []):
             some_tips, some = tip_jacobian(robot, q, params, owner, columns=columns)
-            assert np.array_equal(some_tips, tips) and np.array_equal(some, J[:, :, columns]), columns
+            assert np.array_equal(some_tips, tips) and np.array_equal(some, J[:, :, columns]), (
+                columns
+            )
 
 
 @pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
@@ -113,13 +158,27 @@ def test_joint_jacobian_matches_central_differences(robot):
 def test_prismatic_parameters_and_units():
     robot = prismatic_robot("dh")
     names = robot.parameter_names
-    assert names[-12:] == ["tool_x", "tool_y", "tool_z", "tool_roll", "tool_pitch", "tool_yaw",
-                           "base_x", "base_y", "base_z", "base_roll", "base_pitch", "base_yaw"]
+    assert names[-12:] == [
+        "tool_x",
+        "tool_y",
+        "tool_z",
+        "tool_roll",
+        "tool_pitch",
+        "tool_yaw",
+        "base_x",
+        "base_y",
+        "base_z",
+        "base_roll",
+        "base_pitch",
+        "base_yaw",
+    ]
     length = dict(zip(names, robot.is_length))
     assert length["d1"] and length["base_z"] and length["tool_z"]
     assert not (length["base_yaw"] or length["tool_roll"] or length["theta1"])
     _, J = tip_jacobian(robot, configurations(robot, 3))
-    np.testing.assert_array_equal(J[:, :, names.index("tool_roll")], 0.0)  # a point probe has no orientation
+    np.testing.assert_array_equal(
+        J[:, :, names.index("tool_roll")], 0.0
+    )  # a point probe has no orientation
     with pytest.raises(ValueError, match="prismatic joint needs joint limits"):
         make_robot("p", "dh", [dict(a=0, d=0, alpha=0)], joint_types=["prismatic"])
 
@@ -130,7 +189,9 @@ def test_numpy_torch_casadi_agree(robot):
     reference = forward_kinematics(robot, q)
     np.testing.assert_allclose(forward_kinematics_torch(robot, q).numpy(), reference, atol=1e-9)
     fk = casadi_fk_function(robot)
-    np.testing.assert_allclose(np.array(fk.map(len(q))(robot.parameters, q.T)).T, reference, atol=1e-9)
+    np.testing.assert_allclose(
+        np.array(fk.map(len(q))(robot.parameters, q.T)).T, reference, atol=1e-9
+    )
 
 
 def test_torch_autograd_agrees_with_analytic_jacobian():
@@ -139,7 +200,9 @@ def test_torch_autograd_agrees_with_analytic_jacobian():
     robot = robot_with_beta("mdh")
     q = configurations(robot, 4, seed=3)
     p = torch.tensor(robot.parameters, requires_grad=True)
-    auto = torch.autograd.functional.jacobian(lambda v: forward_kinematics_torch(robot, q, v), p).numpy()
+    auto = torch.autograd.functional.jacobian(
+        lambda v: forward_kinematics_torch(robot, q, v), p
+    ).numpy()
     np.testing.assert_allclose(auto, tip_jacobian(robot, q)[1], atol=1e-9)
 
 
@@ -156,8 +219,11 @@ def test_robot_file_round_trip_is_lossless(robot, tmp_path):
     loaded = load_robot(tmp_path / "robot.yaml")
     assert loaded.parameter_names == robot.parameter_names
     np.testing.assert_array_equal(loaded.parameters, robot.parameters)
-    assert (loaded.convention, loaded.angle_unit, loaded.length_unit) == (robot.convention, robot.angle_unit,
-                                                                          robot.length_unit)
+    assert (loaded.convention, loaded.angle_unit, loaded.length_unit) == (
+        robot.convention,
+        robot.angle_unit,
+        robot.length_unit,
+    )
     assert loaded.joint_types == tuple(np.where(robot.is_prismatic, "prismatic", "revolute"))
     np.testing.assert_allclose(loaded.joint_bounds, robot.joint_bounds, rtol=1e-15)
 
@@ -189,10 +255,12 @@ def test_chunked_passes_equal_single_passes():
 
     robot = robot_with_beta("dh")
     q = configurations(robot, 2 * CHUNK + 5, seed=6)
-    params = robot.parameters[:, None] + np.random.default_rng(7).normal(0, 1e-3, (len(robot.parameters), len(q)))
+    params = robot.parameters[:, None] + np.random.default_rng(7).normal(
+        0, 1e-3, (len(robot.parameters), len(q))
+    )
     tips, J = tip_jacobian(robot, q, params)
     np.testing.assert_array_equal(tips, forward_kinematics(robot, q, params))
     for i in (0, CHUNK - 1, CHUNK, 2 * CHUNK + 4):
-        tip_i, J_i = tip_jacobian(robot, q[i:i + 1], params[:, i])
+        tip_i, J_i = tip_jacobian(robot, q[i : i + 1], params[:, i])
         np.testing.assert_allclose(tips[i], tip_i[0], atol=1e-12)
         np.testing.assert_allclose(J[i], J_i[0], atol=1e-12)

@@ -61,6 +61,7 @@ def test_a_runs_local_cluster_workers_reuse_it_too():
         scope = {}
         exec(code, scope)
         return scope["faults_per_pass"]
+
     with engines.open_engine("local", 1):
         found = distributed.get_client().run(faults_per_pass, FAULTS_PER_PASS)
     assert len(found) == 1 and all(faults < 0.02 * PAGES for faults in found.values()), found

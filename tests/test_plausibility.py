@@ -42,7 +42,11 @@ def puma_known_offset(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ur5(tmp_path_factory):
-    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=6))
+    ds = simulate(
+        paper_spec(
+            robot="ur5", gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=6
+        )
+    )
     return ds, ds.write(tmp_path_factory.mktemp("ur5"))
 
 
@@ -57,8 +61,18 @@ def calibrate(case, tmp_path, capsys, edit=None, extra=()):
     if edit:
         edit(tmp_path)
     out = tmp_path / "out.yaml"
-    code = cli.main(["calibrate", str(tmp_path / "robot.yaml"), str(tmp_path / "touches.csv"), "--planes",
-                     str(tmp_path / "planes.yaml"), "-o", str(out), *extra])
+    code = cli.main(
+        [
+            "calibrate",
+            str(tmp_path / "robot.yaml"),
+            str(tmp_path / "touches.csv"),
+            "--planes",
+            str(tmp_path / "planes.yaml"),
+            "-o",
+            str(out),
+            *extra,
+        ]
+    )
     captured = capsys.readouterr()
     return code, captured.out, captured.err, out
 
@@ -69,7 +83,11 @@ def measured(pattern: str, err: str) -> float:
 
 def refused(code, err, out: Path, *expected):
     assert code != 0 and not out.exists()
-    assert err.count("\n") == 1 and err.startswith("planecal calibrate: error: ") and "Traceback" not in err, err
+    assert (
+        err.count("\n") == 1
+        and err.startswith("planecal calibrate: error: ")
+        and "Traceback" not in err
+    ), err
     for text in expected:
         assert text in err, (text, err)
 
@@ -79,6 +97,7 @@ def set_yaml(name: str, change):
         data = yaml.safe_load((folder / name).read_text())
         change(data)
         (folder / name).write_text(yaml.safe_dump(data, sort_keys=False))
+
     return edit
 
 
@@ -91,7 +110,10 @@ def set_touches(change):
         lines = (folder / "touches.csv").read_text().splitlines()
         rows = [line.split(",") for line in lines[1:]]
         change(rows)
-        (folder / "touches.csv").write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+        (folder / "touches.csv").write_text(
+            "\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n"
+        )
+
     return edit
 
 
@@ -122,9 +144,11 @@ def test_the_controls_calibrate_and_say_they_are_plausible(case, request, tmp_pa
 
 def swap_plane_labels(count: int):
     """The first ``count`` touches of plane X labelled Y."""
+
     def change(rows):
         for row in [r for r in rows if r[0] == "X"][:count]:
             row[0] = "Y"
+
     return set_touches(change)
 
 
@@ -132,24 +156,37 @@ def test_normal_consistency_is_judged_on_the_planes_it_fits(puma, tmp_path, caps
     """normal-consistency uses no plane pose, so it cannot see the base's rotation about z or the
     scale the planes file fixes: the gate judges the touches' coplanarity, not the file's normals
     (against which the sound fit was refused, the diagnosis blaming a correct normal)."""
-    code, out, err, written = calibrate(puma, tmp_path, capsys, extra=["--formulation", "normal-consistency"])
+    code, out, err, written = calibrate(
+        puma, tmp_path, capsys, extra=["--formulation", "normal-consistency"]
+    )
     assert code == 0 and written.exists(), err
     assert "plausible: identified errors within" in out
-    code, _, err, written = calibrate(puma, tmp_path, capsys, swap_plane_labels(8),
-                                      ["--formulation", "normal-consistency"])
+    code, _, err, written = calibrate(
+        puma, tmp_path, capsys, swap_plane_labels(8), ["--formulation", "normal-consistency"]
+    )
     refused(code, err, written, "implausible result")
 
 
 def test_negated_gauge_is_a_mirrored_robot_named_by_the_gauge(puma, tmp_path, capsys):
     code, _, err, out = calibrate(puma, tmp_path, capsys, set_gauge(-200.0))
-    refused(code, err, out, "mirrored", "gauge Z-Z2 measures the distance +", "where the file says -200",
-            "opposite sign", "gauges[0].distance")
+    refused(
+        code,
+        err,
+        out,
+        "mirrored",
+        "gauge Z-Z2 measures the distance +",
+        "where the file says -200",
+        "opposite sign",
+        "gauges[0].distance",
+    )
     assert measured(r"measures the distance ([+-][\d.]+)", err) == pytest.approx(200.0, rel=0.01)
 
 
 def test_gauge_ten_times_too_large_grows_the_robot(puma, tmp_path, capsys):
     code, _, err, out = calibrate(puma, tmp_path, capsys, set_gauge(2000.0))
-    refused(code, err, out, "grew to", "gauge Z-Z2 measures the distance +", "10 times the measured")
+    refused(
+        code, err, out, "grew to", "gauge Z-Z2 measures the distance +", "10 times the measured"
+    )
     assert measured(r"grew to ([\d.]+) times", err) == pytest.approx(10.0, rel=0.01)
     assert measured(r"measures the distance ([+-][\d.]+)", err) == pytest.approx(200.0, rel=0.01)
 
@@ -159,21 +196,38 @@ def test_gauge_distance_zero_is_refused_when_loading(puma, tmp_path, capsys):
     refused(code, err, out, "planes.yaml", "gauges[0].distance", "one plane")
 
 
-def test_known_offset_in_metres_is_named_with_its_measured_value(puma_known_offset, tmp_path, capsys):
+def test_known_offset_in_metres_is_named_with_its_measured_value(
+    puma_known_offset, tmp_path, capsys
+):
     code, out_text, _, written = calibrate(puma_known_offset, tmp_path, capsys)
     assert code == 0 and written.exists(), out_text  # the control: -300 mm as measured
     edit = set_yaml("planes.yaml", lambda data: data["planes"]["Z"].update(offset=-0.3))
     code, _, err, out = calibrate(puma_known_offset, tmp_path, capsys, edit)
-    refused(code, err, out, "d1 moved ", "plane Z's known offset puts it at -", "file says -0.3",
-            "1/1000 of the measured: metres", "planes.Z.offset")
+    refused(
+        code,
+        err,
+        out,
+        "d1 moved ",
+        "plane Z's known offset puts it at -",
+        "file says -0.3",
+        "1/1000 of the measured: metres",
+        "planes.Z.offset",
+    )
     assert measured(r"d1 moved ([\d.]+) mm", err) == pytest.approx(300.0, rel=0.01)
     assert measured(r"puts it at (-[\d.]+)", err) == pytest.approx(-300.0, rel=0.01)
 
 
-@pytest.mark.parametrize("a2, expected", [(1.5e153, ["field 'links[1].a'", "1.5e+153"]),  # the loader's bound
-                                           (2.5e5, ["field 'a2'", "2.500e+05 mm is beyond", "typo or a wrong unit"])])
+@pytest.mark.parametrize(
+    "a2, expected",
+    [
+        (1.5e153, ["field 'links[1].a'", "1.5e+153"]),  # the loader's bound
+        (2.5e5, ["field 'a2'", "2.500e+05 mm is beyond", "typo or a wrong unit"]),
+    ],
+)
 def test_absurd_nominal_length_is_refused(a2, expected, puma, tmp_path, capsys):
-    code, _, err, out = calibrate(puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d["links"][1].update(a=a2)))
+    code, _, err, out = calibrate(
+        puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d["links"][1].update(a=a2))
+    )
     refused(code, err, out, *expected)
 
 
@@ -182,11 +236,21 @@ def test_degrees_fed_to_a_radian_robot_file_are_named(case, request, tmp_path, c
     ds, _ = request.getfixturevalue(case)
 
     def radian_robot(folder):
-        save_robot(replace(load_robot(folder / "robot.yaml"), angle_unit="rad"), folder / "robot.yaml")
+        save_robot(
+            replace(load_robot(folder / "robot.yaml"), angle_unit="rad"), folder / "robot.yaml"
+        )
         save_touches(ds.touches, folder / "touches.csv", angle_unit="deg")
 
     code, _, err, out = calibrate(request.getfixturevalue(case), tmp_path, capsys, radian_robot)
-    refused(code, err, out, "exceed a full turn", "angle_unit is rad", "look like degrees", "angle_unit: deg")
+    refused(
+        code,
+        err,
+        out,
+        "exceed a full turn",
+        "angle_unit is rad",
+        "look like degrees",
+        "angle_unit: deg",
+    )
 
 
 def test_one_configuration_for_every_touch_is_refused(puma, tmp_path, capsys):
@@ -196,14 +260,26 @@ def test_one_configuration_for_every_touch_is_refused(puma, tmp_path, capsys):
 
 def test_all_touches_of_a_plane_identical_name_the_plane(puma, tmp_path, capsys):
     code, _, err, out = calibrate(puma, tmp_path, capsys, set_touches(one_point_on_x))
-    refused(code, err, out, "the 20 touches of plane X are one point", "without the 20 touches of plane X")
+    refused(
+        code,
+        err,
+        out,
+        "the 20 touches of plane X are one point",
+        "without the 20 touches of plane X",
+    )
 
 
 def test_accept_implausible_writes_the_result_marked(puma, tmp_path, capsys):
-    code, out, _, written = calibrate(puma, tmp_path, capsys, set_gauge(-200.0), ["--accept-implausible"])
-    assert code == 0 and "IMPLAUSIBLE, kept with --accept-implausible: " in out and "mirrored" in out
+    code, out, _, written = calibrate(
+        puma, tmp_path, capsys, set_gauge(-200.0), ["--accept-implausible"]
+    )
+    assert (
+        code == 0 and "IMPLAUSIBLE, kept with --accept-implausible: " in out and "mirrored" in out
+    )
     note = yaml.safe_load(written.read_text())["plausibility"]
-    assert note["status"].startswith("implausible") and any("mirrored" in line for line in note["failed"])
+    assert note["status"].startswith("implausible") and any(
+        "mirrored" in line for line in note["failed"]
+    )
     mirrored = load_robot(written)  # a marked file still loads
     assert mirrored.a[1] < 0 < puma[0].nominal.a[1]
 
@@ -227,14 +303,18 @@ def test_declared_noise_is_what_the_residual_is_judged_against(puma, tmp_path, c
 
 def test_iteration_cap_names_the_option_that_raises_it(puma, tmp_path, capsys):
     # the minimal set itself: for data this small the default may fall back to the nominal model
-    code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "1", "--free", "identifiable"])
+    code, _, err, out = calibrate(
+        puma, tmp_path, capsys, extra=["--max-iterations", "1", "--free", "identifiable"]
+    )
     refused(code, err, out, "ended max_iterations", "iteration cap (1)", "--max-iterations")
     code, _, err, out = calibrate(puma, tmp_path, capsys, extra=["--max-iterations", "0"])
     refused(code, err, out, "--max-iterations")
 
 
 def test_a_length_unit_without_prior_scales_is_refused(puma, tmp_path, capsys):
-    code, _, err, out = calibrate(puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d.update(length_unit="cm")))
+    code, _, err, out = calibrate(
+        puma, tmp_path, capsys, set_yaml("robot.yaml", lambda d: d.update(length_unit="cm"))
+    )
     refused(code, err, out, "length_unit", "cm")
 
 
@@ -260,11 +340,15 @@ def test_unit_comparisons_and_thresholds():
 @pytest.fixture(scope="module")
 def ur5_noisy(tmp_path_factory):
     """Encoder noise of 5e-4 rad, a real cell's: touches scatter ~0.3 mm, above the 0.1 mm default."""
-    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=5e-4, touches_per_plane=12, seed=7))
+    ds = simulate(
+        paper_spec(robot="ur5", gauge=True, encoder_noise=5e-4, touches_per_plane=12, seed=7)
+    )
     return ds, ds.write(tmp_path_factory.mktemp("ur5_noisy"))
 
 
-def test_noise_above_the_default_is_refused_naming_every_flag_that_declares_it(ur5_noisy, tmp_path, capsys):
+def test_noise_above_the_default_is_refused_naming_every_flag_that_declares_it(
+    ur5_noisy, tmp_path, capsys
+):
     code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys)
     refused(code, err, out, "touch noise (planecal's default", "--encoder-noise")
 
@@ -274,9 +358,13 @@ def test_a_declared_noise_model_judges_the_weighted_residuals(ur5_noisy, tmp_pat
     noise passes, one 100 times too small is refused as understating the noise."""
     unit = load_robot(ur5_noisy[1]["robot.yaml"]).angle_unit
     sigma = 5e-4 if unit == "rad" else float(np.degrees(5e-4))
-    code, _, err, written = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma)])
+    code, _, err, written = calibrate(
+        ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma)]
+    )
     assert code == 0 and written.exists(), err
-    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma / 100)])
+    code, _, err, out = calibrate(
+        ur5_noisy, tmp_path, capsys, extra=["--encoder-noise", str(sigma / 100)]
+    )
     refused(code, err, out, "noise model understates the touch noise")
 
 
@@ -291,8 +379,15 @@ def test_a_refit_that_fails_leaves_the_fits_own_kept_touches_judged():
     from planecal.models.problem import build_problem
     from planecal.solvers import get_solver
 
-    ds = simulate(paper_spec(gauge=True, encoder_noise=ENCODER_NOISE, touches_per_plane=20, seed=7,
-                             false_trigger_rate=0.1))
+    ds = simulate(
+        paper_spec(
+            gauge=True,
+            encoder_noise=ENCODER_NOISE,
+            touches_per_plane=20,
+            seed=7,
+            false_trigger_rate=0.1,
+        )
+    )
     problem = build_problem(ds.nominal, ds.planes, ds.touches)
     result = get_solver("lm").solve(problem)
     failing = SimpleNamespace(solve=lambda sub: SimpleNamespace(ok=False))
@@ -303,13 +398,21 @@ def test_a_refit_that_fails_leaves_the_fits_own_kept_touches_judged():
 
 def test_degrees_declared_as_radians_in_the_touches_file_are_named(ur5, tmp_path, capsys):
     """A degree robot whose touches file says `# angle_unit: rad` above degree readings."""
+
     def radian_comment(folder: Path):
         path = folder / "touches.csv"
         path.write_text("# angle_unit: rad\n" + path.read_text())
 
     code, _, err, out = calibrate(ur5, tmp_path, capsys, radian_comment)
-    refused(code, err, out, "exceed a full turn read as radians", "`# angle_unit:` line says",
-            "robot file's angle_unit is deg", "correct or remove the `# angle_unit:` line")
+    refused(
+        code,
+        err,
+        out,
+        "exceed a full turn read as radians",
+        "`# angle_unit:` line says",
+        "robot file's angle_unit is deg",
+        "correct or remove the `# angle_unit:` line",
+    )
 
 
 def test_a_collapse_is_blamed_on_the_scale_only_where_nothing_holds_it():
@@ -325,22 +428,37 @@ def test_a_collapse_is_blamed_on_the_scale_only_where_nothing_holds_it():
     for free in ("auto", "identifiable"):
         cause = str(scale_reference(ds.planes, "point-to-plane", collapsed, free))
         assert "scale is fixed" in cause and "plane labels and false triggers" in cause, cause
-    assert "no gauge and no known offset" in str(scale_reference(ds.planes, "point-to-plane", collapsed, "all"))
-    assert "uses no gauge" in str(scale_reference(ds.planes, "normal-consistency", collapsed, ["a2", "d3"]))
-    assert scale_reference(ds.planes, "point-to-plane", replace(collapsed, status=Status.CONVERGED), "all") is None
+    assert "no gauge and no known offset" in str(
+        scale_reference(ds.planes, "point-to-plane", collapsed, "all")
+    )
+    assert "uses no gauge" in str(
+        scale_reference(ds.planes, "normal-consistency", collapsed, ["a2", "d3"])
+    )
+    assert (
+        scale_reference(
+            ds.planes, "point-to-plane", replace(collapsed, status=Status.CONVERGED), "all"
+        )
+        is None
+    )
 
 
 def test_joint_columns_in_another_order_are_named(puma, tmp_path, capsys):
     """The recorder wrote q2 and q3 in each other's place: the diagnosis undoes each common joint
     convention slip (sign, order, a quarter-turn zero) that the nominal robot's coplanarity favours,
     and names the one whose refit passes the gate."""
+
     def exchange(rows):
         for row in rows:
             row[2], row[3] = row[3], row[2]
 
     code, _, err, out = calibrate(puma, tmp_path, capsys, set_touches(exchange))
-    refused(code, err, out, "with columns q2 and q3 exchanged the touches calibrate plausibly",
-            "swap columns q2 and q3 of")
+    refused(
+        code,
+        err,
+        out,
+        "with columns q2 and q3 exchanged the touches calibrate plausibly",
+        "swap columns q2 and q3 of",
+    )
 
 
 def test_a_weighted_fit_whose_outliers_take_a_whole_plane_is_refused_in_one_line(tmp_path, capsys):
@@ -348,18 +466,29 @@ def test_a_weighted_fit_whose_outliers_take_a_whole_plane_is_refused_in_one_line
     out differently; a weighted fit's re-flagging read the refit's x in the full layout (an
     IndexError and a traceback, on a gauge in metres with a noise model that understates the
     retract steps)."""
-    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=2e-5, touches_per_plane=12, seed=22))
+    ds = simulate(
+        paper_spec(robot="ur5", gauge=True, encoder_noise=2e-5, touches_per_plane=12, seed=22)
+    )
     case = ds, ds.write(tmp_path / "data")
-    code, _, err, out = calibrate(case, tmp_path, capsys, set_gauge(0.2), extra=("--encoder-noise", "2e-5"))
+    code, _, err, out = calibrate(
+        case, tmp_path, capsys, set_gauge(0.2), extra=("--encoder-noise", "2e-5")
+    )
     refused(code, err, out, "weighted residual RMS", "the noise model understates the touch noise")
 
 
 def test_a_slip_in_the_data_is_named_rather_than_the_model_choice_it_stopped(tmp_path, capsys):
     """Swapped joint columns also stop the small-data model choice's refits (at the iteration cap):
     the refusal names the swap, not the model choice and a higher cap."""
-    ds = simulate(paper_spec(robot="ur5", gauge=True, encoder_noise=2e-5, touches_per_plane=12, seed=22))
+    ds = simulate(
+        paper_spec(robot="ur5", gauge=True, encoder_noise=2e-5, touches_per_plane=12, seed=22)
+    )
     case = ds, ds.write(tmp_path / "data")
-    code, _, err, out = calibrate(case, tmp_path, capsys, set_touches(swap_q2_q3),
-                                  extra=("--encoder-noise", "2e-5", "--probe-step", "0.1"))
+    code, _, err, out = calibrate(
+        case,
+        tmp_path,
+        capsys,
+        set_touches(swap_q2_q3),
+        extra=("--encoder-noise", "2e-5", "--probe-step", "0.1"),
+    )
     refused(code, err, out, "with columns q2 and q3 exchanged the touches calibrate plausibly")
     assert "the model choice kept the nominal model" not in err

@@ -28,7 +28,9 @@ CASES = [(f, False) for f in FORMULATIONS] + [("point-to-plane", True)]
 
 
 @pytest.mark.parametrize("formulation,unknown_planes", CASES)
-def test_analytic_jacobian_matches_finite_differences(paper_data_gauge, formulation, unknown_planes):
+def test_analytic_jacobian_matches_finite_differences(
+    paper_data_gauge, formulation, unknown_planes
+):
     ds = paper_data_gauge
     planes = unknown_pose(ds.planes) if unknown_planes else ds.planes
     problem = build_problem(ds.nominal, planes, ds.touches, formulation, free="all", noise=NOISE)
@@ -36,17 +38,25 @@ def test_analytic_jacobian_matches_finite_differences(paper_data_gauge, formulat
     r, J = problem.residual_jacobian(x)
     np.testing.assert_array_equal(r, problem.residual(x))
     assert J.shape == (problem.n_residuals, problem.n_unknowns)
-    np.testing.assert_allclose(J, finite_difference_jacobian(problem, x), atol=1e-6 * np.abs(J).max())
+    np.testing.assert_allclose(
+        J, finite_difference_jacobian(problem, x), atol=1e-6 * np.abs(J).max()
+    )
 
 
 def test_residual_shapes_and_plane_unknowns(paper_data_gauge):
     ds = paper_data_gauge
     m = len(ds.touches)
-    sizes = {f: build_problem(ds.nominal, ds.planes, ds.touches, f, free="all", noise=NOISE).n_residuals
-             for f in FORMULATIONS}
+    sizes = {
+        f: build_problem(ds.nominal, ds.planes, ds.touches, f, free="all", noise=NOISE).n_residuals
+        for f in FORMULATIONS
+    }
     # aligned: 39 consecutive pairs on each of X, Y, Z, Z2 plus 40 pairs across the Z-Z2 gauge
-    assert sizes == {"aligned-difference": m - 4 + 40, "normal-consistency": 3 * (m - 12), "point-to-plane": m,
-                     "weighted-point-to-plane": m}
+    assert sizes == {
+        "aligned-difference": m - 4 + 40,
+        "normal-consistency": 3 * (m - 12),
+        "point-to-plane": m,
+        "weighted-point-to-plane": m,
+    }
     known = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
     assert known.plane_names == ["offset_X", "offset_Y", "offset_Z+Z2"]
     unknown = build_problem(ds.nominal, unknown_pose(ds.planes), ds.touches, free="all")
@@ -60,7 +70,7 @@ def test_point_to_plane_is_zero_at_the_truth(paper_data_gauge):
     ds = simulate(paper_spec(gauge=True, probe_step=1e-9, seed=4))
     problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
     x = np.zeros(problem.n_unknowns)
-    x[:problem.n_params] = (ds.actual.parameters - ds.nominal.parameters) / problem.param_scale
+    x[: problem.n_params] = (ds.actual.parameters - ds.nominal.parameters) / problem.param_scale
     _, offsets = problem.plane_state(np.zeros(len(problem.plane_names)))
     for g, grp in enumerate(problem.groups):
         x[problem.n_params + problem.offset_slot[g]] = ds.true_planes[grp.labels[0]][1] - offsets[g]
@@ -90,8 +100,14 @@ def test_identifiable_free_set_is_full_rank(paper_data):
 
 def test_ridge_bounds_and_scaling(paper_data):
     ds = paper_data
-    problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all", ridge={"a2": 2.0},
-                            bounds={"a2": (-1.0, 1.0), "alpha2": (-0.01, 0.01)})
+    problem = build_problem(
+        ds.nominal,
+        ds.planes,
+        ds.touches,
+        free="all",
+        ridge={"a2": 2.0},
+        bounds={"a2": (-1.0, 1.0), "alpha2": (-0.01, 0.01)},
+    )
     k_a, k_alpha = problem.unknown_names.index("a2"), problem.unknown_names.index("alpha2")
     assert problem.ridge[k_a] == 2.0 and problem.ridge.sum() == 2.0
     assert problem.upper[k_alpha] == pytest.approx(0.01 * ds.nominal.reach)
@@ -123,9 +139,16 @@ def test_bad_problem_requests_raise(paper_data):
     for ridge in (-5.0, float("nan")):
         with pytest.raises(InputError, match="field 'ridge': the ridge"):
             build_problem(ds.nominal, ds.planes, ds.touches, ridge=ridge)
-    repeated = TouchSet(ds.touches.labels, np.vstack([ds.touches.q[:1], ds.touches.q[:-1]]), "t.csv",
-                        np.arange(2, len(ds.touches) + 2))
-    with pytest.raises(InputError, match=r"t\.csv, field 'plane': three consecutive touches .* \(lines 2, 3, 4, 5\)"):
+    repeated = TouchSet(
+        ds.touches.labels,
+        np.vstack([ds.touches.q[:1], ds.touches.q[:-1]]),
+        "t.csv",
+        np.arange(2, len(ds.touches) + 2),
+    )
+    with pytest.raises(
+        InputError,
+        match=r"t\.csv, field 'plane': three consecutive touches .* \(lines 2, 3, 4, 5\)",
+    ):
         build_problem(ds.nominal, ds.planes, repeated, "normal-consistency")
     with pytest.raises(InputError, match="not a free unknown"):
         build_problem(ds.nominal, ds.planes, ds.touches, ridge={"offset_X": 1.0})
@@ -144,9 +167,13 @@ def test_batched_kinematics_equals_one_problem_at_a_time():
     problems = []
     for seed in range(3):
         ds = simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=10))
-        problems.append(build_problem(ds.nominal, ds.planes, ds.touches, free=["a2", "d2", "theta3"]))
+        problems.append(
+            build_problem(ds.nominal, ds.planes, ds.touches, free=["a2", "d2", "theta3"])
+        )
     X = np.random.default_rng(0).normal(0.0, 1.0, (3, problems[0].n_unknowns))
-    for p, x, (r, J), r_only in zip(problems, X, batch_residual_jacobian(problems, X), batch_residual(problems, X)):
+    for p, x, (r, J), r_only in zip(
+        problems, X, batch_residual_jacobian(problems, X), batch_residual(problems, X)
+    ):
         r1, J1 = p.residual_jacobian(x)
         np.testing.assert_array_equal(r, r1)
         np.testing.assert_array_equal(J, J1)
@@ -159,13 +186,24 @@ def test_gauge_between_antiparallel_faces_whatever_the_file_order(order):
     The gauge's distance counts along its first plane's normal, in any listing order."""
     from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
 
-    faces = {"X": SimulatedPlane("X", (1.0, 0.0, 0.0), 500.0), "X2": SimulatedPlane("X2", (-1.0, 0.0, 0.0), -700.0),
-             "Y": SimulatedPlane("Y", (0.0, 1.0, 0.0), 500.0), "Z": SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0)}
-    ds = simulate(SimulationSpec(planes=tuple(faces[k] for k in order), gauges=(Gauge("X", "X2", 200.0),),
-                                 touches_per_plane=15, probe_step=1e-9, seed=2))
+    faces = {
+        "X": SimulatedPlane("X", (1.0, 0.0, 0.0), 500.0),
+        "X2": SimulatedPlane("X2", (-1.0, 0.0, 0.0), -700.0),
+        "Y": SimulatedPlane("Y", (0.0, 1.0, 0.0), 500.0),
+        "Z": SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),
+    }
+    ds = simulate(
+        SimulationSpec(
+            planes=tuple(faces[k] for k in order),
+            gauges=(Gauge("X", "X2", 200.0),),
+            touches_per_plane=15,
+            probe_step=1e-9,
+            seed=2,
+        )
+    )
     problem = build_problem(ds.nominal, ds.planes, ds.touches, free="all")
     x = np.zeros(problem.n_unknowns)
-    x[:problem.n_params] = (ds.actual.parameters - ds.nominal.parameters) / problem.param_scale
+    x[: problem.n_params] = (ds.actual.parameters - ds.nominal.parameters) / problem.param_scale
     _, offsets = problem.plane_state(np.zeros(len(problem.plane_names)))
     for g, grp in enumerate(problem.groups):
         label = grp.labels[0]
@@ -187,7 +225,9 @@ def test_one_blas_thread_finds_the_libraries_once(monkeypatch):
 
         def __init__(self):
             Pools.made += 1
-            self.lib_controllers = [types.SimpleNamespace(num_threads=threads) for threads in (1, 2)]
+            self.lib_controllers = [
+                types.SimpleNamespace(num_threads=threads) for threads in (1, 2)
+            ]
 
         def select(self, user_api):
             return self
@@ -196,7 +236,9 @@ def test_one_blas_thread_finds_the_libraries_once(monkeypatch):
             Pools.limits.append(limits)
             return numerics.contextlib.nullcontext()
 
-    monkeypatch.setitem(sys.modules, "threadpoolctl", types.SimpleNamespace(ThreadpoolController=Pools))
+    monkeypatch.setitem(
+        sys.modules, "threadpoolctl", types.SimpleNamespace(ThreadpoolController=Pools)
+    )
     numerics._blas_pools.cache_clear()
     try:
         for _ in range(3):

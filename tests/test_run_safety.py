@@ -49,7 +49,10 @@ def children_of(pid: int) -> list[int]:
     found = []
     for entry in Path("/proc").iterdir():
         try:
-            if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+            if (
+                entry.name.isdigit()
+                and int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid
+            ):
                 found.append(int(entry.name))
         except (OSError, IndexError, ValueError):
             continue
@@ -66,16 +69,38 @@ def alive(pid: int) -> bool:
 def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
     config = load_config(write_config(tmp_path, seeds=3))
     parts = list(trials.batch_parts(tuple(config.trials())))
-    assert [len(p) for p in parts] == [3, 3]  # each back-end's rows of the batch, solved one by one, scored together
+    assert [len(p) for p in parts] == [
+        3,
+        3,
+    ]  # each back-end's rows of the batch, solved one by one, scored together
     assert [r["solver"] for p in parts for r in p] == ["lm"] * 3 + ["lstsq"] * 3
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+@pytest.mark.skipif(
+    not Path("/proc/self/stat").exists(), reason="reads the process table from /proc"
+)
 def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path):
-    config, out = write_config(tmp_path, seeds=60), tmp_path / "out"  # enough rows that the kill is mid-run
+    config, out = (
+        write_config(tmp_path, seeds=60),
+        tmp_path / "out",
+    )  # enough rows that the kill is mid-run
     store = RunsFile(out / "runs.csv")
-    proc = subprocess.Popen([sys.executable, "-m", "planecal.cli", "run", str(config), "--out", str(out),
-                             "--no-progress", "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "planecal.cli",
+            "run",
+            str(config),
+            "--out",
+            str(out),
+            "--no-progress",
+            "--jobs",
+            "2",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.monotonic() + 120
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -83,7 +108,9 @@ def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path
     proc.kill()
     proc.wait()
     kept = (out / "runs.csv").read_text().splitlines()
-    assert 2 <= len(store.rows()) < 120, proc.stderr.read()  # killed mid-run, its finished rows saved
+    assert 2 <= len(store.rows()) < 120, (
+        proc.stderr.read()
+    )  # killed mid-run, its finished rows saved
     assert workers
     deadline = time.monotonic() + 15
     while any(map(alive, workers)) and time.monotonic() < deadline:
@@ -92,7 +119,9 @@ def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path
     assert run(config, "--out", out) == 0
     rows = store.rows()
     assert len(rows) == 120 and len({r["row_id"] for r in rows}) == 120
-    assert (out / "runs.csv").read_text().splitlines()[:len(kept) - 1] == kept[:-1]  # finished rows not re-run
+    assert (out / "runs.csv").read_text().splitlines()[: len(kept) - 1] == kept[
+        :-1
+    ]  # finished rows not re-run
 
 
 def test_a_second_run_into_the_same_directory_is_refused(tmp_path, capsys):
@@ -106,7 +135,12 @@ def test_a_second_run_into_the_same_directory_is_refused(tmp_path, capsys):
 
 def test_every_reader_skips_a_short_row_and_counts_a_row_once(tmp_path):
     store = RunsFile(tmp_path / "runs.csv")
-    whole = {column: "" for column in COLUMNS} | {"row_id": "a", "seed": "0", "status": "converged", "cost": "1.5"}
+    whole = {column: "" for column in COLUMNS} | {
+        "row_id": "a",
+        "seed": "0",
+        "status": "converged",
+        "cost": "1.5",
+    }
     store.append([whole, whole | {"row_id": "b", "cost": "2"}, whole | {"cost": "9"}])
     with open(store.path, "a") as handle:
         handle.write("variant,robot\n")  # short: a crash mid-row of an older version
@@ -123,8 +157,11 @@ def test_a_full_disk_leaves_no_torn_row(tmp_path, monkeypatch):
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(os, "fsync", full)
-    with pytest.raises(InputError, match=r"runs\.csv: cannot append rows \(No space left on device\)"):
+    with pytest.raises(
+        InputError, match=r"runs\.csv: cannot append rows \(No space left on device\)"
+    ):
         store.append([row | {"row_id": "b"}])
     assert store.path.read_bytes() == before
 
@@ -138,7 +175,6 @@ def test_a_config_name_is_a_safe_directory_name(tmp_path, monkeypatch, capsys):
     assert run(config, "--out", "") == 2 and "field '--out': is empty" in capsys.readouterr().err
 
 
-
 def test_tls_options_build_dask_security_and_are_checked(tmp_path):
     pytest.importorskip("distributed")
     from planecal.experiments.engines import dask_security
@@ -148,16 +184,24 @@ def test_tls_options_build_dask_security_and_are_checked(tmp_path):
     ca, cert = str(tmp_path / "ca.pem"), str(tmp_path / "client.pem")
     assert dask_security("tcp://host:8786", None, None, None) is None
     security = dask_security("tls://host:8786", ca, cert, None)
-    assert security.require_encryption and security.tls_ca_file == ca and security.tls_client_cert == cert
-    for args, message in ((("tls://host:8786", None, None, None), "needs --tls-ca-file"),
-                          (("tcp://host:8786", ca, cert, None), "secure a tls:// scheduler"),
-                          (("tls://host:8786", ca, None, None), "'--tls-cert': is needed"),
-                          (("tls://host:8786", ca, str(tmp_path / "no.pem"), None), "no such file")):
+    assert (
+        security.require_encryption
+        and security.tls_ca_file == ca
+        and security.tls_client_cert == cert
+    )
+    for args, message in (
+        (("tls://host:8786", None, None, None), "needs --tls-ca-file"),
+        (("tcp://host:8786", ca, cert, None), "secure a tls:// scheduler"),
+        (("tls://host:8786", ca, None, None), "'--tls-cert': is needed"),
+        (("tls://host:8786", ca, str(tmp_path / "no.pem"), None), "no such file"),
+    ):
         with pytest.raises(InputError, match=message):
             dask_security(*args)
 
 
-@pytest.mark.parametrize("engine", [["--jobs", "2"], ["--scheduler", "local", "--jobs", "2"]], ids=["pool", "dask"])
+@pytest.mark.parametrize(
+    "engine", [["--jobs", "2"], ["--scheduler", "local", "--jobs", "2"]], ids=["pool", "dask"]
+)
 def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the pool's workers or
     the cluster's processes must not each print a traceback, nor keep the run going."""
@@ -168,10 +212,24 @@ def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
     config, out = write_config(tmp_path, seeds=400), tmp_path / "out"
     store = RunsFile(out / "runs.csv")
     # SIGINT as a terminal leaves it (a test run in the background of a shell inherits it ignored)
-    proc = subprocess.Popen([sys.executable, "-m", "planecal.cli", "run", str(config), "--out", str(out),
-                             "--no-progress", *engine], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "planecal.cli",
+            "run",
+            str(config),
+            "--out",
+            str(out),
+            "--no-progress",
+            *engine,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 120
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -192,6 +250,7 @@ def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, mon
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(os, "fsync", full)
     with pytest.raises(InputError, match="No space left on device"):
         with RowWriter(store) as writer:
@@ -200,26 +259,40 @@ def test_the_row_writer_saves_every_row_and_raises_a_failed_append(tmp_path, mon
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers are forked on Linux only")
-def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cuda(tmp_path, monkeypatch):
+def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cuda(
+    tmp_path, monkeypatch
+):
     """On Linux, --jobs N forks N workers for CPU trials: they start with this process's modules
     (here a patched task runner, which a spawned worker would not have) and run BLAS on one
     thread whatever this process's BLAS has; every row comes back once, computed in the workers.
     CUDA trials get spawned workers."""
-    from planecal.experiments import engines
-    from planecal.experiments import runner
+    from planecal.experiments import engines, runner
     from planecal.models.numerics import _blas_pools
 
     def blas_threads() -> int:
         return max((pool.num_threads for pool in _blas_pools().lib_controllers), default=1)
 
-    tasks = runner.plan_tasks(tuple(load_config(write_config(tmp_path, seeds=4)).trials()), 2, batch_size=1)
+    tasks = runner.plan_tasks(
+        tuple(load_config(write_config(tmp_path, seeds=4)).trials()), 2, batch_size=1
+    )
     real = engines.task_parts
-    monkeypatch.setattr(engines, "task_parts", lambda task: (
-        [row | {"pid": os.getpid(), "blas_threads": blas_threads()} for row in part] for part in real(task)))
+    monkeypatch.setattr(
+        engines,
+        "task_parts",
+        lambda task: (
+            [row | {"pid": os.getpid(), "blas_threads": blas_threads()} for row in part]
+            for part in real(task)
+        ),
+    )
     with _blas_pools().limit(limits=2):  # as a run's BLAS on a machine of two cores or more
         rows = [row for part in engines._pool_results(tasks, 2) for row in part]
     assert {r["pid"] for r in rows} and os.getpid() not in {r["pid"] for r in rows}
     assert {r["blas_threads"] for r in rows} == {1}
-    assert sorted(r["row_id"] for r in rows) == sorted(r["row_id"] for t in tasks for p in real(t) for r in p)
+    assert sorted(r["row_id"] for r in rows) == sorted(
+        r["row_id"] for t in tasks for p in real(t) for r in p
+    )
     assert engines._start_method(tasks) == "fork"
-    assert engines._start_method([tuple(replace(t, device="cuda") for t in tasks[0])] + tasks[1:]) == "spawn"
+    assert (
+        engines._start_method([tuple(replace(t, device="cuda") for t in tasks[0])] + tasks[1:])
+        == "spawn"
+    )

@@ -9,9 +9,7 @@ from pathlib import Path
 import pytest
 
 from planecal import cli
-from planecal.experiments import engines
-from planecal.experiments import runner
-from planecal.experiments import runs
+from planecal.experiments import engines, runner, runs
 from planecal.experiments.config import load_config
 from planecal.solvers.hopfield import Hopfield
 
@@ -54,12 +52,17 @@ def assert_same_rows(rows: dict, expected: dict) -> None:
     assert sorted(rows) == sorted(expected)
     for row_id, want in expected.items():
         got = rows[row_id]
-        assert got["status"] == want["status"] and want["status"] == "converged", (got["message"], want["message"])
+        assert got["status"] == want["status"] and want["status"] == "converged", (
+            got["message"],
+            want["message"],
+        )
         for column in runs.NUMERIC_COLUMNS:
             if column in TIMING or want[column] == "":
                 assert (got[column] == "") == (want[column] == ""), column
                 continue
-            assert float(got[column]) == pytest.approx(float(want[column]), rel=1e-6, abs=1e-9, nan_ok=True), column
+            assert float(got[column]) == pytest.approx(
+                float(want[column]), rel=1e-6, abs=1e-9, nan_ok=True
+            ), column
         for column in set(runs.TEXT_COLUMNS) - {"identified"}:
             assert got[column] == want[column], column
         identified, wanted = json.loads(got["identified"]), json.loads(want["identified"])
@@ -127,7 +130,7 @@ def test_a_failing_batch_is_solved_one_by_one(tmp_path, one_by_one, monkeypatch)
     for row in rows.values():
         if row["solver"] == "hopfield":
             assert row["message"].startswith(note)
-            row["message"] = row["message"][len(note):]
+            row["message"] = row["message"][len(note) :]
     assert_same_rows(rows, {k: v for k, v in one_by_one.items() if v["seed"] in ("0", "1")})
 
 
@@ -142,7 +145,10 @@ def test_plan_tasks_batches_per_setting_and_feeds_every_worker(tmp_path):
     assert sizes(runner.plan_tasks(trials, 1, batch_size=2)) == [1, 2, 2, 1, 2, 2]
     assert sizes(runner.plan_tasks(trials, 1, batch_size=1)) == [1] * 10
     lm_only = load_config(write_config(tmp_path, text=LM_ONLY)).trials()
-    assert sizes(runner.plan_tasks(lm_only, 1)) == [3, 3]  # nothing batches: still simulated per setting
+    assert sizes(runner.plan_tasks(lm_only, 1)) == [
+        3,
+        3,
+    ]  # nothing batches: still simulated per setting
     assert sizes(runner.plan_tasks(lm_only, 4)) == [1, 2, 1, 2]
 
 
@@ -161,12 +167,25 @@ def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, bat
     assert run(write_config(tmp_path, seeds=1), out) == 0
     first = (out / "runs.csv").read_text()
     loopback = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, host="127.0.0.1",
-                                  protocol="tcp", scheduler_kwargs=loopback) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=False,
+        host="127.0.0.1",
+        protocol="tcp",
+        scheduler_kwargs=loopback,
+    ) as cluster:
         assert run(write_config(tmp_path), out, "--scheduler", cluster.scheduler_address) == 0
         assert batch_sizes == [2, 2]  # per setting, only the two missing seeds
-        assert run(write_config(tmp_path), out, "--scheduler", cluster.scheduler_address, "--jobs", "2") == 2
-        with distributed.Client(cluster.scheduler_address) as client:  # an existing cluster's pre-flight check
+        assert (
+            run(
+                write_config(tmp_path), out, "--scheduler", cluster.scheduler_address, "--jobs", "2"
+            )
+            == 2
+        )
+        with distributed.Client(
+            cluster.scheduler_address
+        ) as client:  # an existing cluster's pre-flight check
             assert engines.workers_missing(client, "planecal.experiments.runner") == []
             assert len(engines.workers_missing(client, "planecal.experiments.no_such_module")) == 2
             assert len(engines.workers_missing(client, "no_such_package_planecal.runner")) == 2

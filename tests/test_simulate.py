@@ -3,18 +3,28 @@
 import numpy as np
 import pytest
 
+from planecal.models.approach import approach_direction, draw_starts
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
-from planecal.models.approach import approach_direction, draw_starts
 from planecal.models.kinematics import forward_kinematics, joint_jacobian
 from planecal.models.robots import load_robot
-from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate, simulate_many
+from planecal.models.simulate import (
+    SimulatedPlane,
+    SimulationSpec,
+    paper_spec,
+    simulate,
+    simulate_many,
+)
 
 
 def signed_distances(ds, touches):
     tips = forward_kinematics(ds.actual, touches.q)
-    return np.array([tips[i] @ ds.true_planes[label][0] - ds.true_planes[label][1]
-                     for i, label in enumerate(touches.labels)])
+    return np.array(
+        [
+            tips[i] @ ds.true_planes[label][0] - ds.true_planes[label][1]
+            for i, label in enumerate(touches.labels)
+        ]
+    )
 
 
 def test_touches_sit_one_retract_step_above_the_true_plane(paper_data):
@@ -37,7 +47,9 @@ def test_seeded_and_split():
     a, b = simulate(spec), simulate(spec)
     np.testing.assert_array_equal(a.touches.q, b.touches.q)
     assert len(a.touches) == 30 and len(a.test_touches) == 15
-    assert not np.array_equal(simulate(paper_spec(seed=8, touches_per_plane=10)).touches.q[:10], a.touches.q[:10])
+    assert not np.array_equal(
+        simulate(paper_spec(seed=8, touches_per_plane=10)).touches.q[:10], a.touches.q[:10]
+    )
 
 
 def test_noise_sources():
@@ -59,7 +71,9 @@ def test_only_named_parameters_are_perturbed():
 
 
 def test_unreachable_plane_is_reported():
-    spec = SimulationSpec(planes=(SimulatedPlane("far", (1.0, 0.0, 0.0), 5000.0),), touches_per_plane=3)
+    spec = SimulationSpec(
+        planes=(SimulatedPlane("far", (1.0, 0.0, 0.0), 5000.0),), touches_per_plane=3
+    )
     with pytest.raises(InputError, match="could only place 0 of 3"):
         simulate(spec)
 
@@ -67,7 +81,9 @@ def test_unreachable_plane_is_reported():
 def test_written_files_load_back(tmp_path, paper_data_gauge):
     ds = paper_data_gauge
     paths = ds.write(tmp_path)
-    robot, planes, touches = load_inputs(paths["robot.yaml"], paths["touches.csv"], paths["planes.yaml"])
+    robot, planes, touches = load_inputs(
+        paths["robot.yaml"], paths["touches.csv"], paths["planes.yaml"]
+    )
     np.testing.assert_array_equal(robot.parameters, ds.nominal.parameters)
     np.testing.assert_allclose(touches.q, ds.touches.q, rtol=0, atol=1e-14)  # written in degrees
     assert planes.gauges == ds.planes.gauges and planes.planes["X"].offset is None
@@ -78,11 +94,19 @@ def test_written_files_load_back(tmp_path, paper_data_gauge):
 def test_a_batch_of_simulations_is_each_simulation_alone():
     """simulate_many answers every spec's approaches in one batch per round: each data set must be
     the one simulating it alone gives, bit for bit, and a spec that fails fails alone."""
-    specs = [paper_spec(seed=1, touches_per_plane=6, test_touches_per_plane=2, encoder_noise=1e-4,
-                        probe_repeatability=0.01, false_trigger_rate=0.2),
-             paper_spec(gauge=True, seed=2, touches_per_plane=4),
-             SimulationSpec(planes=(SimulatedPlane("far", (0.0, 0.0, 1.0), 1e5),), touches_per_plane=3),
-             paper_spec(seed=3, touches_per_plane=5, length_error=0.5)]
+    specs = [
+        paper_spec(
+            seed=1,
+            touches_per_plane=6,
+            test_touches_per_plane=2,
+            encoder_noise=1e-4,
+            probe_repeatability=0.01,
+            false_trigger_rate=0.2,
+        ),
+        paper_spec(gauge=True, seed=2, touches_per_plane=4),
+        SimulationSpec(planes=(SimulatedPlane("far", (0.0, 0.0, 1.0), 1e5),), touches_per_plane=3),
+        paper_spec(seed=3, touches_per_plane=5, length_error=0.5),
+    ]
     batch = simulate_many(specs)
     assert isinstance(batch[2], InputError) and "could only place 0 of 3" in str(batch[2])
     for spec, together in zip(specs[:2] + specs[3:], batch[:2] + batch[3:]):
@@ -111,4 +135,7 @@ def test_the_approach_direction_is_the_least_norm_one(robot):
     expected = np.einsum("mjc,mc->mj", np.linalg.pinv(Jq), -normal)
     found = approach_direction(nominal, q, normal)
     assert np.all(np.isfinite(found))
-    assert np.linalg.norm(found - expected, axis=1).max() <= 1e-9 * np.linalg.norm(expected, axis=1).max()
+    assert (
+        np.linalg.norm(found - expected, axis=1).max()
+        <= 1e-9 * np.linalg.norm(expected, axis=1).max()
+    )

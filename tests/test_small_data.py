@@ -10,13 +10,11 @@ import numpy as np
 import pytest
 
 import planecal
-from planecal import solvers
-from planecal import cli
-from planecal.calibration import findings
-from planecal.calibration import report
+from planecal import cli, solvers
+from planecal.calibration import findings, report
 from planecal.calibration.flow import ImplausibleResultError
-from planecal.experiments.metrics import plane_deviations, rms
 from planecal.calibration.second_start import compare_starts
+from planecal.experiments.metrics import plane_deviations, rms
 from planecal.models.kinematics import make_robot
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales, prior_ridge
@@ -27,15 +25,30 @@ PRIOR_SCALES_ALLOWED = 3.0  # identified errors stay within this many prior scal
 
 
 def long_chain() -> planecal.Robot:
-    links = [{"a": 60.0 + 5.0 * (i % 3), "d": 30.0 * (i % 2), "alpha": np.pi / 2 * (-1) ** (i + 1), "theta": 0.0}
-             for i in range(15)]
-    return make_robot("chain15", "dh", links, tool=[0.0, 0.0, 50.0], joint_limits=[[-1.2, 1.2]] * 15)
+    links = [
+        {
+            "a": 60.0 + 5.0 * (i % 3),
+            "d": 30.0 * (i % 2),
+            "alpha": np.pi / 2 * (-1) ** (i + 1),
+            "theta": 0.0,
+        }
+        for i in range(15)
+    ]
+    return make_robot(
+        "chain15", "dh", links, tool=[0.0, 0.0, 50.0], joint_limits=[[-1.2, 1.2]] * 15
+    )
 
 
 def table_case(touches: int, seed: int):
     """One table of unknown pose; encoder noise 1e-4 rad and the probe's 0.1 mm retract steps."""
-    spec = SimulationSpec(robot=long_chain(), planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
-                          touches_per_plane=touches, test_touches_per_plane=100, encoder_noise=1e-4, seed=seed)
+    spec = SimulationSpec(
+        robot=long_chain(),
+        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
+        touches_per_plane=touches,
+        test_touches_per_plane=100,
+        encoder_noise=1e-4,
+        seed=seed,
+    )
     return simulate(spec)
 
 
@@ -54,12 +67,19 @@ def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed
     ds = table_case(touches, seed)
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver=solver)
     selection = calibration.selection
-    assert selection is not None and selection.scheme == "leave-one-out" and selection.n_held == touches
+    assert (
+        selection is not None
+        and selection.scheme == "leave-one-out"
+        and selection.n_held == touches
+    )
     assert selection.held_rms[selection.chosen] <= selection.held_rms[0]  # nominal is candidate 0
     robot = calibration.result.robot
     assert held_out_rms(robot, ds) <= held_out_rms(ds.nominal, ds)
     scales = PriorScales().per_parameter(ds.nominal)
-    assert np.abs(robot.parameters - ds.nominal.parameters).max(initial=0.0) <= PRIOR_SCALES_ALLOWED * scales.max()
+    assert (
+        np.abs(robot.parameters - ds.nominal.parameters).max(initial=0.0)
+        <= PRIOR_SCALES_ALLOWED * scales.max()
+    )
     assert np.all(np.abs(robot.parameters - ds.nominal.parameters) <= PRIOR_SCALES_ALLOWED * scales)
     summary = report.summary(findings.build(calibration, refit=False))
     assert "model chosen by leave-one-out cross-validation" in summary and "held-out RMS" in summary
@@ -69,10 +89,17 @@ def test_the_minimal_set_overfits_the_long_chain_where_the_map_fit_does_not():
     """The issue's case, kept as the reason for the default: least squares on the minimal
     identifiable set predicts the held-out touches worse than the nominal model."""
     ds = table_case(25, 2)
-    with pytest.raises(ImplausibleResultError, match="plane residual RMS"):  # the gate refuses it ...
+    with pytest.raises(
+        ImplausibleResultError, match="plane residual RMS"
+    ):  # the gate refuses it ...
         planecal.calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable")
-    minimal = planecal.calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable",  # ... rightly
-                                 accept_implausible=True).result.robot
+    minimal = planecal.calibrate(
+        ds.nominal,
+        ds.planes,
+        ds.touches,
+        free="identifiable",  # ... rightly
+        accept_implausible=True,
+    ).result.robot
     mapped = planecal.calibrate(ds.nominal, ds.planes, ds.touches, prior=True).result.robot
     assert held_out_rms(minimal, ds) > held_out_rms(ds.nominal, ds) > held_out_rms(mapped, ds)
 
@@ -83,14 +110,22 @@ def test_lambda_is_noise_over_prior_scale_squared_in_scaled_unknowns():
     problem = build_problem(robot, ds.planes, ds.touches, free=["a1", "alpha2", "tool_z"])
     ridge = prior_ridge(problem, 0.05, PriorScales(length=2.0, angle=0.01, tool=4.0))
     # x = dp / param_scale: a length unknown is in mm, an angle one in rad * reach
-    assert ridge == pytest.approx({"a1": (0.05 / 2.0) ** 2, "alpha2": (0.05 / (0.01 * robot.reach)) ** 2,
-                                   "tool_z": (0.05 / 4.0) ** 2})
+    assert ridge == pytest.approx(
+        {
+            "a1": (0.05 / 2.0) ** 2,
+            "alpha2": (0.05 / (0.01 * robot.reach)) ** 2,
+            "tool_z": (0.05 / 4.0) ** 2,
+        }
+    )
 
 
 def _chain_files(tmp_path, touches=20, seed=4):
     ds = table_case(touches, seed)
     paths = ds.write(tmp_path / "chain")
-    return [str(paths[name]) for name in ("robot.yaml", "touches.csv")] + ["--planes", str(paths["planes.yaml"])]
+    return [str(paths[name]) for name in ("robot.yaml", "touches.csv")] + [
+        "--planes",
+        str(paths["planes.yaml"]),
+    ]
 
 
 def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path, capsys):
@@ -99,13 +134,21 @@ def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path,
     # above the touch noise, which the plausibility gate refuses: accepted here to see the fit
     assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1"]) != 0
     assert "plane residual RMS" in capsys.readouterr().err
-    assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1", "--accept-implausible"]) == 0
+    assert (
+        cli.main(["calibrate", *files, "--free", "all", "--ridge", "1", "--accept-implausible"])
+        == 0
+    )
     # only the directions the touches identify are counted (63 free, most of them unidentifiable here)
-    assert re.search(r"identified \d+ of 63 free parameters' directions \(\d+ unidentifiable",
-                     capsys.readouterr().out)
+    assert re.search(
+        r"identified \d+ of 63 free parameters' directions \(\d+ unidentifiable",
+        capsys.readouterr().out,
+    )
     assert cli.main(["calibrate", *files, "--free", "all", "--prior", "--noise", "0.05"]) == 0
     out = capsys.readouterr().out
-    assert "fitted 63 parameters under the prior (MAP)" in out and "noise sigma 0.05 mm (declared)" in out
+    assert (
+        "fitted 63 parameters under the prior (MAP)" in out
+        and "noise sigma 0.05 mm (declared)" in out
+    )
     assert cli.main(["calibrate", *files, "--prior"]) == 0
     assert "(assumed, the paper's probe accuracy" in capsys.readouterr().out
     assert cli.main(["calibrate", *files, "--prior", "--ridge", "1"]) != 0
@@ -124,8 +167,18 @@ def test_report_cross_validates_small_data_by_leaving_one_out(tmp_path, capsys):
 def test_paper_size_data_says_why_no_held_out_error_was_measured(capsys, tmp_path):
     ds = simulate(paper_spec(gauge=True, encoder_noise=1e-5, seed=5))
     paths = ds.write(tmp_path / "paper")
-    assert cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-                     str(paths["planes.yaml"])]) == 0
+    assert (
+        cli.main(
+            [
+                "calibrate",
+                str(paths["robot.yaml"]),
+                str(paths["touches.csv"]),
+                "--planes",
+                str(paths["planes.yaml"]),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     # 22 robot parameters (Hayati's beta2 in, d2 held) + 3 plane offsets
     assert "held-out error not measured: 160 residuals for 25 unknowns are enough data" in out
@@ -137,23 +190,40 @@ def test_a_second_start_runs_only_for_large_problems_and_the_lower_minimum_is_ke
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
     starts = calibration.starts
     assert starts is not None and all(np.isfinite(starts.costs))
-    assert calibration.result.cost == pytest.approx(min(starts.costs), rel=1e-6)  # one minimum: kept the first
+    assert calibration.result.cost == pytest.approx(
+        min(starts.costs), rel=1e-6
+    )  # one minimum: kept the first
     assert "second start" in report.summary(findings.build(calibration, refit=False))
 
     problem = calibration.problem
-    early = solvers.get_solver("lm", gtol=1.0).solve(problem)  # stops where it starts, above the minimum
+    early = solvers.get_solver("lm", gtol=1.0).solve(
+        problem
+    )  # stops where it starts, above the minimum
     assert early.ok
     kept, starts = compare_starts(solvers.get_solver("lm"), problem, early, PriorScales())
-    assert starts.kept == 1 and kept.cost < early.cost and starts.spread == pytest.approx(early.cost - kept.cost)
+    assert (
+        starts.kept == 1
+        and kept.cost < early.cost
+        and starts.spread == pytest.approx(early.cost - kept.cost)
+    )
     assert "several minima" in starts.describe()
 
     paper = simulate(paper_spec(gauge=True, encoder_noise=1e-5, seed=5))
     assert planecal.calibrate(paper.nominal, paper.planes, paper.touches).starts is None
 
 
-def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_no_length_noise(capsys, tmp_path):
-    spec = SimulationSpec(robot=long_chain(), planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
-                          touches_per_plane=21, encoder_noise=1e-4, length_error=0.0, angle_error=0.0, seed=6)
+def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_no_length_noise(
+    capsys, tmp_path
+):
+    spec = SimulationSpec(
+        robot=long_chain(),
+        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
+        touches_per_plane=21,
+        encoder_noise=1e-4,
+        length_error=0.0,
+        angle_error=0.0,
+        seed=6,
+    )
     ds = simulate(spec)
     touches = ds.touches.subset(np.arange(12))
     for formulation in ("point-to-plane", "normal-consistency"):
@@ -162,32 +232,73 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
         assert selection.held_rms[selection.chosen] <= selection.held_rms[0]
     # normal-consistency has no MAP candidate here (too few residuals to estimate their noise) and the
     # minimal set fits the noise: the nominal model, with no unknowns at all, is solved by no back-end
-    assert selection.names[selection.chosen] == "nominal model" and "no MAP candidate" in selection.note
+    assert (
+        selection.names[selection.chosen] == "nominal model"
+        and "no MAP candidate" in selection.note
+    )
     np.testing.assert_array_equal(calibration.result.robot.parameters, ds.nominal.parameters)
     assert "identified 0 parameters" in report.summary(findings.build(calibration, refit=False))
     paths = ds.write(tmp_path / "exact")
-    code = cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-                     str(paths["planes.yaml"]), "--formulation", "normal-consistency", "--prior", "--noise", "0.1"])
-    assert code != 0 and "--noise is a length, but normal-consistency residuals are not" in capsys.readouterr().err
+    code = cli.main(
+        [
+            "calibrate",
+            str(paths["robot.yaml"]),
+            str(paths["touches.csv"]),
+            "--planes",
+            str(paths["planes.yaml"]),
+            "--formulation",
+            "normal-consistency",
+            "--prior",
+            "--noise",
+            "0.1",
+        ]
+    )
+    assert (
+        code != 0
+        and "--noise is a length, but normal-consistency residuals are not"
+        in capsys.readouterr().err
+    )
 
 
-@pytest.mark.parametrize("robot, planes, touches, seed, significant", [
-    ("ur5", 1, 6, 1, False),  # 6 touches of one plane: the MAP fit's held-out gain is within their scatter
-    # a plain paired t over the 6 touches calls this gain significant (2.55 > 2.02), but on 20 fresh touches
-    # of the plane the MAP fit is worse than the nominal robot (7.98 mm against 7.35)
-    ("ur5", 1, 6, 0, False),
-    ("puma560-paper", 2, 12, 1, True),  # 24 touches of two planes: the gain is many times its scatter
-])
-def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant(robot, planes, touches, seed,
-                                                                                  significant):
+@pytest.mark.parametrize(
+    "robot, planes, touches, seed, significant",
+    [
+        (
+            "ur5",
+            1,
+            6,
+            1,
+            False,
+        ),  # 6 touches of one plane: the MAP fit's held-out gain is within their scatter
+        # a plain paired t over the 6 touches calls this gain significant (2.55 > 2.02), but on 20 fresh touches
+        # of the plane the MAP fit is worse than the nominal robot (7.98 mm against 7.35)
+        ("ur5", 1, 6, 0, False),
+        (
+            "puma560-paper",
+            2,
+            12,
+            1,
+            True,
+        ),  # 24 touches of two planes: the gain is many times its scatter
+    ],
+)
+def test_the_summary_says_whether_the_chosen_models_held_out_gain_is_significant(
+    robot, planes, touches, seed, significant
+):
     from dataclasses import replace
 
     from planecal.calibration.flow import calibrate
 
     exact = {"encoder_noise": 0.0, "test_touches_per_plane": 20} if seed == 0 else {}
     spec = paper_spec(robot=robot, touches_per_plane=touches, seed=seed, **exact)
-    ds = simulate(replace(spec, planes=(SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),) if planes == 1
-                          else spec.planes[:planes]))
+    ds = simulate(
+        replace(
+            spec,
+            planes=(SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),)
+            if planes == 1
+            else spec.planes[:planes],
+        )
+    )
     selection = calibrate(ds.nominal, ds.planes, ds.touches).selection
     assert selection.chosen and selection.gain.significant is significant
     assert ("not significant" in selection.describe("mm")) is not significant
@@ -205,7 +316,9 @@ def test_the_gain_test_corrects_for_folds_refitted_on_shared_touches():
     gains = rng.normal(0.3, 1.0, 12)
     chosen = np.sqrt(nominal[:12] ** 2 - gains)
     plain = gains.mean() / (gains.std(ddof=1) / np.sqrt(12))
-    assert Gain.of(nominal[:12], chosen, np.arange(12)).t == pytest.approx(plain / np.sqrt(1 + 12 / 11))
+    assert Gain.of(nominal[:12], chosen, np.arange(12)).t == pytest.approx(
+        plain / np.sqrt(1 + 12 / 11)
+    )
     # a fold holds one touch of each plane: the fold, not the touch, is the unit; never-held touches
     # (-1) count in the training size only, and one fold cannot measure a gain
     folds = np.r_[np.arange(6), np.arange(6), [-1, -1]]
@@ -222,16 +335,33 @@ def test_the_written_robot_records_the_model_choice_and_whether_its_gain_is_sign
 
     import yaml
 
-    spec = paper_spec(robot="ur5", touches_per_plane=6, seed=0, encoder_noise=0.0, test_touches_per_plane=20)
+    spec = paper_spec(
+        robot="ur5", touches_per_plane=6, seed=0, encoder_noise=0.0, test_touches_per_plane=20
+    )
     ds = simulate(replace(spec, planes=(SimulatedPlane("Z", (0.0, 0.0, 1.0), 0.0),)))
     paths = ds.write(tmp_path / "one_plane")
     out = tmp_path / "calibrated.yaml"
-    assert cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-                     str(paths["planes.yaml"]), "-o", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "calibrate",
+                str(paths["robot.yaml"]),
+                str(paths["touches.csv"]),
+                "--planes",
+                str(paths["planes.yaml"]),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     choice = yaml.safe_load(out.read_text())["provenance"]["fit"]["model_choice"]
     assert choice["scheme"] == "leave-one-out" and choice["held_out_touches"] == 6
     assert choice["chosen"] == "MAP fit of every parameter" and choice["gain_significant"] is False
-    assert choice["held_out_rms"]["MAP fit of every parameter"] < choice["held_out_rms"]["nominal model"]
+    assert (
+        choice["held_out_rms"]["MAP fit of every parameter"]
+        < choice["held_out_rms"]["nominal model"]
+    )
     planecal.load_robot(out)  # still a robot file
 
 
@@ -241,7 +371,9 @@ def test_a_robust_fit_of_eight_sound_touches_a_plane_is_not_refused(robot, seed)
     touches leaves far smaller than the noise; uncorrected for that, sound touches were set apart
     as outliers and the calibration refused as implausible (8 of 36 sets of 8, 10 and 12 touches
     a plane on UR5 and PUMA, these three among them; none with the correction)."""
-    ds = simulate(paper_spec(robot=robot, gauge=True, encoder_noise=2e-5, touches_per_plane=8, seed=seed))
+    ds = simulate(
+        paper_spec(robot=robot, gauge=True, encoder_noise=2e-5, touches_per_plane=8, seed=seed)
+    )
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="huber")
     assert calibration.plausibility.passed and calibration.result.ok
 
@@ -254,5 +386,10 @@ def test_a_model_choice_that_could_score_no_fitted_model_is_named_as_the_cause()
     with pytest.raises(ImplausibleResultError) as refused:
         planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="lm", max_iterations=2)
     message = str(refused.value)
-    assert "the model choice kept the nominal model because no fitted model could be scored" in message
-    assert "MAP fit of every parameter not scored: max_iterations" in message and "raise --max-iterations" in message
+    assert (
+        "the model choice kept the nominal model because no fitted model could be scored" in message
+    )
+    assert (
+        "MAP fit of every parameter not scored: max_iterations" in message
+        and "raise --max-iterations" in message
+    )

@@ -8,14 +8,26 @@ import pytest
 
 from planecal.models.errors import InputError
 from planecal.solvers import Status, UnknownOptionError, UnknownSolverError, available, get_solver
-from planecal.solvers.huber import CVXPY_STATUS, SCALE_FLOOR, Huber, cvxpy_status, huber_loss, mad_sigma, robust_scale
+from planecal.solvers.huber import (
+    CVXPY_STATUS,
+    SCALE_FLOOR,
+    Huber,
+    cvxpy_status,
+    huber_loss,
+    mad_sigma,
+    robust_scale,
+)
 
 EXPECTED_STATUS = {
-    "optimal": None, "optimal_inaccurate": None,
-    "infeasible": Status.INFEASIBLE, "infeasible_inaccurate": Status.INFEASIBLE,
+    "optimal": None,
+    "optimal_inaccurate": None,
+    "infeasible": Status.INFEASIBLE,
+    "infeasible_inaccurate": Status.INFEASIBLE,
     "infeasible_or_unbounded": Status.INFEASIBLE,
-    "unbounded": Status.DIVERGED, "unbounded_inaccurate": Status.DIVERGED,
-    "user_limit": Status.MAX_ITERATIONS, "solver_error": Status.NUMERICAL_ERROR,
+    "unbounded": Status.DIVERGED,
+    "unbounded_inaccurate": Status.DIVERGED,
+    "user_limit": Status.MAX_ITERATIONS,
+    "solver_error": Status.NUMERICAL_ERROR,
 }
 needs_cvxpy = pytest.mark.skipif("huber" not in available(), reason="cvxpy is not installed")
 
@@ -39,10 +51,20 @@ def test_unknown_option_raises():
         Huber(tol=1e-3)
 
 
-@pytest.mark.parametrize("option, value", [
-    ("threshold", 0.0), ("threshold", -1.0), ("threshold", "big"), ("threshold", True), ("threshold", np.inf),
-    ("max_iterations", 0), ("max_iterations", 2.5), ("xtol", 0.0), ("xtol", np.nan),
-])
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("threshold", 0.0),
+        ("threshold", -1.0),
+        ("threshold", "big"),
+        ("threshold", True),
+        ("threshold", np.inf),
+        ("max_iterations", 0),
+        ("max_iterations", 2.5),
+        ("xtol", 0.0),
+        ("xtol", np.nan),
+    ],
+)
 def test_bad_option_values_raise_input_errors(option, value):
     with pytest.raises(InputError) as info:
         Huber(**{option: value})
@@ -58,7 +80,9 @@ def test_unknown_cvxpy_solver_raises_at_construction():
 
 
 def test_construction_without_cvxpy_does_not_import_it(monkeypatch):
-    monkeypatch.setitem(sys.modules, "cvxpy", None)  # as if not installed: find_spec None, import fails
+    monkeypatch.setitem(
+        sys.modules, "cvxpy", None
+    )  # as if not installed: find_spec None, import fails
     backend = Huber(solver="ANY", threshold=0.1)  # the solver name cannot be checked: left as given
     assert backend.options["solver"] == "ANY"
     assert "huber" not in available()
@@ -72,7 +96,9 @@ def test_robust_scale():
     assert robust_scale(r) == mad_sigma(r)
     spiky = np.zeros(100)
     spiky[:3] = 10.0  # MAD 0: floored at a fraction of the RMS
-    assert mad_sigma(spiky) == 0.0 and robust_scale(spiky) == pytest.approx(SCALE_FLOOR * np.sqrt(3.0))
+    assert mad_sigma(spiky) == 0.0 and robust_scale(spiky) == pytest.approx(
+        SCALE_FLOOR * np.sqrt(3.0)
+    )
     assert robust_scale(np.zeros(5)) == 1.0
 
 
@@ -86,7 +112,7 @@ def test_line_minimum_is_the_exact_minimum_on_the_segment():
         u, v, M = rng.normal(0.0, 2.0, 300), rng.normal(0.0, 1.0, 300), 0.7
 
         def phi(t):
-            return huber_loss(u + t * v, M).sum() + c0 * t + 0.5 * c1 * t ** 2
+            return huber_loss(u + t * v, M).sum() + c0 * t + 0.5 * c1 * t**2
 
         t = line_minimum(u, v, M, c0, c1)
         best = minimize_scalar(phi, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-12}).x
@@ -114,20 +140,31 @@ def test_huber_honours_bounds():
     from planecal.models.problem import build_problem
     from planecal.models.simulate import paper_spec, simulate
 
-    data = simulate(paper_spec(gauge=True, seed=1, touches_per_plane=15, encoder_noise=1e-5, false_trigger_rate=0.05))
+    data = simulate(
+        paper_spec(
+            gauge=True, seed=1, touches_per_plane=15, encoder_noise=1e-5, false_trigger_rate=0.05
+        )
+    )
     free = build_problem(data.nominal, data.planes, data.touches).free_names
     problem = build_problem(data.nominal, data.planes, data.touches, free=free)
     unbounded = get_solver("huber").solve(problem)
     errors = problem.parameter_errors(unbounded.x)
-    name = max((n for n in free if data.nominal.is_length[problem.parameter_names.index(n)]),
-               key=lambda n: abs(errors[n]))
+    name = max(
+        (n for n in free if data.nominal.is_length[problem.parameter_names.index(n)]),
+        key=lambda n: abs(errors[n]),
+    )
     limit = abs(errors[name]) / 4
-    bounded = build_problem(data.nominal, data.planes, data.touches, free=free, bounds={name: (-limit, limit)})
+    bounded = build_problem(
+        data.nominal, data.planes, data.touches, free=free, bounds={name: (-limit, limit)}
+    )
     result = get_solver("huber").solve(bounded)
     assert unbounded.ok and result.ok, result.message
     assert np.all(result.x >= bounded.lower - 1e-9) and np.all(result.x <= bounded.upper + 1e-9)
     assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-6)  # active
-    assert result.info["cvxpy_solver"] == Huber()._cvxpy_solver(None) and unbounded.info["cvxpy_solver"] is None
+    assert (
+        result.info["cvxpy_solver"] == Huber()._cvxpy_solver(None)
+        and unbounded.info["cvxpy_solver"] is None
+    )
     # KKT of the Huber objective at its final threshold: stationary in the free unknowns, pushing
     # against the active bound in the bounded one
     r, J = bounded.residual_jacobian(result.x)
@@ -154,7 +191,9 @@ def test_newton_limit_is_reported_as_the_newton_steps_own(bounded, monkeypatch):
     monkeypatch.setattr(huber, "MAX_NEWTON_ITERATIONS", 0)
     result = get_solver("huber").solve(problem)
     assert result.status is Status.MAX_ITERATIONS
-    assert result.message.startswith(f"the Newton step returned {huber.NEWTON_LIMIT!r}"), result.message
+    assert result.message.startswith(f"the Newton step returned {huber.NEWTON_LIMIT!r}"), (
+        result.message
+    )
 
 
 def test_a_singular_inlier_hessian_moves_outliers_to_the_band_and_finds_the_exact_step():
@@ -173,7 +212,10 @@ def test_a_singular_inlier_hessian_moves_outliers_to_the_band_and_finds_the_exac
     assert status == "optimal" and iterations > 1 and np.abs(gradient).max() < 1e-13
     # singular too, but the gradient lies in the Hessian's range (no touch sees unknown 1): a usable step
     d, _, status = huber_step(J[:30], r[:30], 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
-    assert status == SINGULAR and np.abs(J[:30].T @ np.clip(r[:30] + J[:30] @ d, -0.1, 0.1)).max() < 1e-14
+    assert (
+        status == SINGULAR
+        and np.abs(J[:30].T @ np.clip(r[:30] + J[:30] @ d, -0.1, 0.1)).max() < 1e-14
+    )
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -186,7 +228,9 @@ def test_huber_step_with_fewer_inliers_than_unknowns_is_the_exact_minimiser(seed
     m, n, M = 30, 12, 0.1
     J, x = rng.normal(size=(m, n)), np.zeros(n)
     r = rng.normal(0.0, 0.05, m)
-    r[rng.permutation(m)[:22]] += rng.choice([-1.0, 1.0], 22) * rng.uniform(0.5, 3.0, 22)  # 8 inliers < 12
+    r[rng.permutation(m)[:22]] += rng.choice([-1.0, 1.0], 22) * rng.uniform(
+        0.5, 3.0, 22
+    )  # 8 inliers < 12
     d, iterations, status = huber_step(J, r, M, np.zeros(n), x, unbounded_direction)
     assert d is not None, status
     gradient = J.T @ np.clip(r + J @ d, -M, M)
@@ -204,10 +248,14 @@ def test_the_bounded_step_is_exact_at_a_small_residual_scale():
     free = build_problem(data.nominal, data.planes, data.touches).free_names
     problem = build_problem(data.nominal, data.planes, data.touches, free=free)
     errors = problem.parameter_errors(get_solver("huber").solve(problem).x)
-    name = max((n for n in free if data.nominal.is_length[problem.parameter_names.index(n)]),
-               key=lambda n: abs(errors[n]))
+    name = max(
+        (n for n in free if data.nominal.is_length[problem.parameter_names.index(n)]),
+        key=lambda n: abs(errors[n]),
+    )
     limit = abs(errors[name]) / 4
-    bounded = build_problem(data.nominal, data.planes, data.touches, free=free, bounds={name: (-limit, limit)})
+    bounded = build_problem(
+        data.nominal, data.planes, data.touches, free=free, bounds={name: (-limit, limit)}
+    )
     result = get_solver("huber").solve(bounded)
     r, J = bounded.residual_jacobian(result.x)
     M, k = result.info["threshold"], bounded.unknown_names.index(name)
@@ -257,7 +305,9 @@ def test_the_threshold_scale_of_a_fits_residuals_is_the_noise_with_few_residuals
     noise, plain, corrected = [], [], []
     for _ in range(400):
         J, e = rng.normal(size=(m, n)), rng.normal(0.0, 0.3, m)
-        r = e - J @ np.linalg.solve(J.T @ J + np.diag(ridges), J.T @ e)  # the fit of pure noise (truth 0)
+        r = e - J @ np.linalg.solve(
+            J.T @ J + np.diag(ridges), J.T @ e
+        )  # the fit of pure noise (truth 0)
         noise.append(mad_sigma(e))
         plain.append(mad_sigma(r))
         corrected.append(mad_sigma(r) * fit_deflation(J, ridges))

@@ -97,10 +97,17 @@ def build_case(name: str) -> Case:
     # on the perturbed data)
     probe = simulate(spec)
     noise = spec.noise_model()  # what weighted-point-to-plane weighs by; the others ignore it
-    free = build_problem(probe.nominal, probe.planes, probe.touches, formulation, noise=noise).free_names
+    free = build_problem(
+        probe.nominal, probe.planes, probe.touches, formulation, noise=noise
+    ).free_names
     data = simulate(replace(spec, perturbed=tuple(free)))
-    return Case(data, build_problem(data.nominal, data.planes, data.touches, formulation, free=free, noise=noise),
-                build_problem(data.nominal, data.planes, data.touches, formulation, free="all", noise=noise))
+    return Case(
+        data,
+        build_problem(data.nominal, data.planes, data.touches, formulation, free=free, noise=noise),
+        build_problem(
+            data.nominal, data.planes, data.touches, formulation, free="all", noise=noise
+        ),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -137,15 +144,24 @@ def plane_errors(case: Case, result) -> dict[str, float]:
     for label, (n, c) in case.problem.planes_at(result.x).items():
         n_true, c_true = case.data.true_planes[label]
         sign = np.sign(n @ n_true)
-        normal, offset = max(normal, np.linalg.norm(sign * n - n_true)), max(offset, abs(sign * c - c_true))
+        normal, offset = (
+            max(normal, np.linalg.norm(sign * n - n_true)),
+            max(offset, abs(sign * c - c_true)),
+        )
     return {"normal": normal, "offset": offset}
 
 
 def scores(case: Case, result, huber_position=None) -> dict[str, float]:
     data = case.data
-    out = {"param_rel": identifiable_parameter_error(case.problem_all, result.robot, data.actual)["param_error_rel"],
-           "position": identifiable_position_rms(case.problem_all, result.robot, data.actual, data.test_q),
-           **plane_errors(case, result)}
+    out = {
+        "param_rel": identifiable_parameter_error(case.problem_all, result.robot, data.actual)[
+            "param_error_rel"
+        ],
+        "position": identifiable_position_rms(
+            case.problem_all, result.robot, data.actual, data.test_q
+        ),
+        **plane_errors(case, result),
+    }
     if huber_position is not None:
         out["loss_vs_huber"] = out["position"] / huber_position
     return out
@@ -162,13 +178,17 @@ def test_solver_on_case(solver, case, case_of, solved):
     huber_position = None
     if "loss_vs_huber" in limits.least:
         if "huber" not in solvers.available():
-            pytest.skip("the loss from false triggers is measured against huber, which is not installed")
+            pytest.skip(
+                "the loss from false triggers is measured against huber, which is not installed"
+            )
         huber_position = scores(the_case, solved("huber", case)[0])["position"]
     result, wall = solved(solver, case)
     score = scores(the_case, result, huber_position)
-    print(f"\n{solver} on {case}: {result.status.value} in {result.iterations} iterations, setup "
-          f"{result.setup_time * 1e3:.1f} ms, solve {result.solve_time * 1e3:.1f} ms; "
-          + ", ".join(f"{k} {v:.3g}" for k, v in score.items()))
+    print(
+        f"\n{solver} on {case}: {result.status.value} in {result.iterations} iterations, setup "
+        f"{result.setup_time * 1e3:.1f} ms, solve {result.solve_time * 1e3:.1f} ms; "
+        + ", ".join(f"{k} {v:.3g}" for k, v in score.items())
+    )
 
     assert result.ok, result.message
     assert 0 <= result.setup_time and 0 <= result.solve_time

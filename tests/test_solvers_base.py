@@ -9,19 +9,33 @@ import pytest
 from planecal.models.errors import InputError
 from planecal.models.problem import Problem, build_problem
 from planecal.models.simulate import paper_spec, simulate
-from planecal.solvers.base import (BATCH_RESIDUALS, REGISTRY, TERMINATION_MESSAGES, Status, Step, relinearise,
-                                   relinearise_batch, termination)
+from planecal.solvers.base import (
+    BATCH_RESIDUALS,
+    REGISTRY,
+    TERMINATION_MESSAGES,
+    Status,
+    Step,
+    relinearise,
+    relinearise_batch,
+    termination,
+)
 
 
 @pytest.fixture(scope="module")
 def problems():
     """Two noisy paper-size problems of one shape (same free set)."""
     first = simulate(paper_spec(seed=0, touches_per_plane=20, encoder_noise=1e-5))
-    free = build_problem(first.nominal, first.planes, first.touches, "aligned-difference", ridge=1e-3).free_names
+    free = build_problem(
+        first.nominal, first.planes, first.touches, "aligned-difference", ridge=1e-3
+    ).free_names
     out = []
     for seed in (0, 1):
         ds = simulate(paper_spec(seed=seed, touches_per_plane=20, encoder_noise=1e-5))
-        out.append(build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free=free, ridge=1e-3))
+        out.append(
+            build_problem(
+                ds.nominal, ds.planes, ds.touches, "aligned-difference", free=free, ridge=1e-3
+            )
+        )
     return out
 
 
@@ -30,8 +44,14 @@ def gauss_newton(x, r, J, ridge):
 
 
 def test_every_stop_reason_formats():
-    assert termination("max_iterations", iterations=7) == (Status.MAX_ITERATIONS, "no convergence in 7 iterations")
-    assert termination("xtol", "lmder info 2") == (Status.CONVERGED, "xtol: relative step below xtol (lmder info 2)")
+    assert termination("max_iterations", iterations=7) == (
+        Status.MAX_ITERATIONS,
+        "no convergence in 7 iterations",
+    )
+    assert termination("xtol", "lmder info 2") == (
+        Status.CONVERGED,
+        "xtol: relative step below xtol (lmder info 2)",
+    )
     for reason in TERMINATION_MESSAGES:
         assert isinstance(termination(reason, iterations=1, halvings=2, damping=3.0)[1], str)
 
@@ -44,8 +64,15 @@ def test_capabilities_are_declared():
     assert REGISTRY["hopfield"].supports_batch and REGISTRY["hopfield"].supports_device
 
 
-@pytest.mark.parametrize("name, option, value", [("lm", "ftol", -1.0), ("lm", "max_iterations", 2.5),
-                                                 ("lm", "method", "qr"), ("osqp", "polish", "yes")])
+@pytest.mark.parametrize(
+    "name, option, value",
+    [
+        ("lm", "ftol", -1.0),
+        ("lm", "max_iterations", 2.5),
+        ("lm", "method", "qr"),
+        ("osqp", "polish", "yes"),
+    ],
+)
 def test_option_checks_name_the_field(name, option, value):
     with pytest.raises(InputError) as info:
         REGISTRY[name](**{option: value})
@@ -53,11 +80,27 @@ def test_option_checks_name_the_field(name, option, value):
 
 
 def test_loop_converges_and_a_batch_equals_single_runs(problems):
-    singles = [relinearise(p, lambda x, r, J, p=p: gauss_newton(x, r, J, p.ridge), max_iterations=20, xtol=1e-10,
-                           ftol=1e-12, halvings=30) for p in problems]
-    batch = relinearise_batch(problems, lambda idx, X, R, J: [gauss_newton(x, r, j, problems[b].ridge) for b, x, r, j
-                                                              in zip(idx, X, R, J)],
-                              max_iterations=20, xtol=1e-10, ftol=1e-12, halvings=30)
+    singles = [
+        relinearise(
+            p,
+            lambda x, r, J, p=p: gauss_newton(x, r, J, p.ridge),
+            max_iterations=20,
+            xtol=1e-10,
+            ftol=1e-12,
+            halvings=30,
+        )
+        for p in problems
+    ]
+    batch = relinearise_batch(
+        problems,
+        lambda idx, X, R, J: [
+            gauss_newton(x, r, j, problems[b].ridge) for b, x, r, j in zip(idx, X, R, J)
+        ],
+        max_iterations=20,
+        xtol=1e-10,
+        ftol=1e-12,
+        halvings=30,
+    )
     for single, batched, problem in zip(singles, batch, problems):
         assert single.status is Status.CONVERGED, single.message
         assert single.iterations == batched.iterations and single.history[0] == problem.start_cost
@@ -71,15 +114,28 @@ def test_a_loop_back_ends_batch_is_its_lone_solves_to_the_bit(name, formulation)
     """solve_batch (one kinematics pass per evaluation for every problem) gives each problem's
     lone result bit for bit; point-to-plane's batched Jacobian rows came column-major, and
     products with them rounded differently."""
-    data = [simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=8, encoder_noise=1e-5)) for seed in (1, 2, 3)]
+    data = [
+        simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=8, encoder_noise=1e-5))
+        for seed in (1, 2, 3)
+    ]
     free = build_problem(data[0].nominal, data[0].planes, data[0].touches, formulation).free_names
     problems = [build_problem(d.nominal, d.planes, d.touches, formulation, free=free) for d in data]
     alone = [REGISTRY[name]().solve(p.started_at(p.x0)) for p in problems]
     batch = REGISTRY[name]().solve_batch([p.started_at(p.x0) for p in problems])
-    assert any(one.ok for one in alone)  # huber stops on some of these small noisy problems: those must agree too
+    assert any(
+        one.ok for one in alone
+    )  # huber stops on some of these small noisy problems: those must agree too
     for one, batched in zip(alone, batch):
-        assert (one.status, one.message, one.iterations) == (batched.status, batched.message, batched.iterations)
-        assert np.array_equal(one.x, batched.x) and one.history == batched.history and one.cost == batched.cost
+        assert (one.status, one.message, one.iterations) == (
+            batched.status,
+            batched.message,
+            batched.iterations,
+        )
+        assert (
+            np.array_equal(one.x, batched.x)
+            and one.history == batched.history
+            and one.cost == batched.cost
+        )
         assert batched.info["batch"]["size"] == len(problems)
 
 
@@ -89,17 +145,30 @@ def test_a_loop_back_end_solves_problems_over_the_batch_size_one_by_one():
     data = [simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=300)) for seed in (1, 2)]
     problems = [build_problem(d.nominal, d.planes, d.touches, "point-to-plane") for d in data]
     assert problems[0].n_residuals > BATCH_RESIDUALS
-    for one, batched in zip([REGISTRY["lstsq"]().solve(p) for p in problems], REGISTRY["lstsq"]().solve_batch(problems)):
+    for one, batched in zip(
+        [REGISTRY["lstsq"]().solve(p) for p in problems], REGISTRY["lstsq"]().solve_batch(problems)
+    ):
         assert "batch" not in batched.info and np.array_equal(one.x, batched.x)
 
 
 def test_loop_stops_on_a_step_stop_and_halves_a_rising_step(problems):
     problem = problems[0]
-    stopped = relinearise(problem, lambda x, r, J: Step(stop=(Status.FAILED, "no")), max_iterations=5, xtol=1e-10,
-                          ftol=1e-12)
+    stopped = relinearise(
+        problem,
+        lambda x, r, J: Step(stop=(Status.FAILED, "no")),
+        max_iterations=5,
+        xtol=1e-10,
+        ftol=1e-12,
+    )
     assert (stopped.status, stopped.message, stopped.iterations) == (Status.FAILED, "no", 0)
-    uphill = relinearise(problem, lambda x, r, J: Step(-gauss_newton(x, r, J, problem.ridge).d), max_iterations=5,
-                         xtol=1e-10, ftol=1e-12, halvings=3)
+    uphill = relinearise(
+        problem,
+        lambda x, r, J: Step(-gauss_newton(x, r, J, problem.ridge).d),
+        max_iterations=5,
+        xtol=1e-10,
+        ftol=1e-12,
+        halvings=3,
+    )
     assert uphill.status is Status.STALLED and uphill.info["halvings"] == 4
     np.testing.assert_array_equal(uphill.x, problem.x0)
 

@@ -15,12 +15,27 @@ from planecal.solvers.ipopt import IPOPT_STATUS, ipopt_status, joint_readings, s
 
 # Every ApplicationReturnStatus of Ipopt 3.14 (IpReturnCodes_inc.h), as CasADi names them.
 IPOPT_RETURN_STATUSES = (
-    "Solve_Succeeded", "Solved_To_Acceptable_Level", "Infeasible_Problem_Detected",
-    "Search_Direction_Becomes_Too_Small", "Diverging_Iterates", "User_Requested_Stop", "Feasible_Point_Found",
-    "Maximum_Iterations_Exceeded", "Restoration_Failed", "Error_In_Step_Computation", "Maximum_CpuTime_Exceeded",
-    "Maximum_WallTime_Exceeded", "Not_Enough_Degrees_Of_Freedom", "Invalid_Problem_Definition", "Invalid_Option",
-    "Invalid_Number_Detected", "Unrecoverable_Exception", "NonIpopt_Exception_Thrown", "Insufficient_Memory",
-    "Internal_Error")
+    "Solve_Succeeded",
+    "Solved_To_Acceptable_Level",
+    "Infeasible_Problem_Detected",
+    "Search_Direction_Becomes_Too_Small",
+    "Diverging_Iterates",
+    "User_Requested_Stop",
+    "Feasible_Point_Found",
+    "Maximum_Iterations_Exceeded",
+    "Restoration_Failed",
+    "Error_In_Step_Computation",
+    "Maximum_CpuTime_Exceeded",
+    "Maximum_WallTime_Exceeded",
+    "Not_Enough_Degrees_Of_Freedom",
+    "Invalid_Problem_Definition",
+    "Invalid_Option",
+    "Invalid_Number_Detected",
+    "Unrecoverable_Exception",
+    "NonIpopt_Exception_Thrown",
+    "Insufficient_Memory",
+    "Internal_Error",
+)
 BATCH = 64
 TOUCHES = 40
 
@@ -41,8 +56,11 @@ def exact():
     """Noise-free paper setup with a gauge whose truth the free set represents exactly."""
     free = free_set("point-to-plane")
     data = simulate(paper_spec(gauge=True, seed=1, probe_step=1e-9, perturbed=tuple(free)))
-    return (data, build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free=free),
-            build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free="all"))
+    return (
+        data,
+        build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free=free),
+        build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free="all"),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -58,10 +76,24 @@ def trials():
     (one long simulation split into trials of TOUCHES per plane)."""
     free = free_set("aligned-difference", gauge=False)
     data = simulate(paper_spec(seed=3, touches_per_plane=TOUCHES * BATCH, encoder_noise=1e-5))
-    per_plane = [np.flatnonzero(data.touches.labels == label) for label in dict.fromkeys(data.touches.labels)]
-    trial = [np.concatenate([idx[k * TOUCHES:(k + 1) * TOUCHES] for idx in per_plane]) for k in range(BATCH)]
-    return [build_problem(data.nominal, data.planes, data.touches.subset(rows), "aligned-difference", free=free,
-                          ridge=1e-3) for rows in trial]
+    per_plane = [
+        np.flatnonzero(data.touches.labels == label) for label in dict.fromkeys(data.touches.labels)
+    ]
+    trial = [
+        np.concatenate([idx[k * TOUCHES : (k + 1) * TOUCHES] for idx in per_plane])
+        for k in range(BATCH)
+    ]
+    return [
+        build_problem(
+            data.nominal,
+            data.planes,
+            data.touches.subset(rows),
+            "aligned-difference",
+            free=free,
+            ridge=1e-3,
+        )
+        for rows in trial
+    ]
 
 
 # -- hopfield ------------------------------------------------------------------------------------
@@ -99,7 +131,9 @@ def test_hopfield_equilibrium_on_the_stiff_paper_problem(exact):
     assert result.info["stiffness"][0] > 1e4 and result.info["inner_steps"][0] > 10
     assert result.info["equilibrium_distance"][0] < 1e-8
     # an explicit integrator needs ~stiffness steps: within a small budget it cannot settle
-    explicit = solvers.get_solver("hopfield", integrator="rk4", max_steps=2000, outer_iterations=2).solve(problem)
+    explicit = solvers.get_solver(
+        "hopfield", integrator="rk4", max_steps=2000, outer_iterations=2
+    ).solve(problem)
     assert explicit.info["inner_stable"] == [False, False] and not explicit.ok
 
 
@@ -109,10 +143,16 @@ def test_hopfield_sigmoid(small, integrator):
     wide = solvers.get_solver("hopfield", integrator=integrator, sigmoid=1e4).solve(small)
     np.testing.assert_allclose(wide.x, linear.x, rtol=0, atol=1e-8)
     # a saturation scale below the first step bounds every step by it, and still converges
-    assert np.abs(gauss_newton_step(small)).max() > 2.0  # the linear first step exceeds the scale below
-    first = solvers.get_solver("hopfield", integrator=integrator, sigmoid=0.5, outer_iterations=1).solve(small)
+    assert (
+        np.abs(gauss_newton_step(small)).max() > 2.0
+    )  # the linear first step exceeds the scale below
+    first = solvers.get_solver(
+        "hopfield", integrator=integrator, sigmoid=0.5, outer_iterations=1
+    ).solve(small)
     assert np.abs(first.x).max() <= 0.5
-    bounded = solvers.get_solver("hopfield", integrator=integrator, sigmoid=0.5, outer_iterations=60).solve(small)
+    bounded = solvers.get_solver(
+        "hopfield", integrator=integrator, sigmoid=0.5, outer_iterations=60
+    ).solve(small)
     assert bounded.ok and bounded.iterations > linear.iterations
     np.testing.assert_allclose(bounded.x, linear.x, rtol=0, atol=1e-7)
 
@@ -126,7 +166,7 @@ def test_hopfield_unregularised_rank_deficient_network_stays_off_the_null_direct
     result = solvers.get_solver("hopfield", outer_iterations=50).solve(problem_all)
     assert result.ok, result.message
     _, s, Vt = np.linalg.svd(problem_all.jacobian(result.x))
-    null = Vt[(s > 1e-8 * s[0]).sum():]
+    null = Vt[(s > 1e-8 * s[0]).sum() :]
     assert len(null) == 2
     assert np.linalg.norm(null @ result.x) < 1e-4 * np.linalg.norm(result.x)  # measured 1e-5
     assert abs(problem_all.parameter_errors(result.x)["alpha6"]) < 1e-9
@@ -141,7 +181,9 @@ def test_hopfield_device(small):
             solvers.get_solver("hopfield", device="cuda").solve(small)
         return
     on_gpu = solvers.get_solver("hopfield", device="cuda").solve(small)
-    np.testing.assert_allclose(on_gpu.x, solvers.get_solver("hopfield").solve(small).x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        on_gpu.x, solvers.get_solver("hopfield").solve(small).x, rtol=0, atol=1e-9
+    )
 
 
 def test_hopfield_options_are_checked():
@@ -156,7 +198,9 @@ def test_hopfield_options_are_checked():
 
 
 # -- ipopt ---------------------------------------------------------------------------------------
-@pytest.mark.parametrize("formulation", ["aligned-difference", "normal-consistency", "point-to-plane"])
+@pytest.mark.parametrize(
+    "formulation", ["aligned-difference", "normal-consistency", "point-to-plane"]
+)
 def test_ipopt_casadi_residual_equals_numpy(formulation):
     import casadi as ca
 
@@ -168,11 +212,17 @@ def test_ipopt_casadi_residual_equals_numpy(formulation):
     evaluate = ca.Function("r", [x, q], [r, f, hess, ca.hessian(f, x)[0]])
     for point in np.random.default_rng(4).normal(0.0, 0.5, (3, problem.n_unknowns)):
         expected = problem.residual(point)
-        got, cost, chain_rule, casadi_own = (np.array(v) for v in evaluate(point, joint_readings(problem)))
-        np.testing.assert_allclose(got.ravel(), expected, rtol=0, atol=1e-9 * max(1.0, np.abs(expected).max()))
+        got, cost, chain_rule, casadi_own = (
+            np.array(v) for v in evaluate(point, joint_readings(problem))
+        )
+        np.testing.assert_allclose(
+            got.ravel(), expected, rtol=0, atol=1e-9 * max(1.0, np.abs(expected).max())
+        )
         assert cost.item() == pytest.approx(problem.cost(point), rel=1e-12)
         # the Hessian assembled from per-touch derivatives is CasADi's exact Hessian
-        np.testing.assert_allclose(chain_rule, casadi_own, rtol=0, atol=1e-10 * np.abs(casadi_own).max())
+        np.testing.assert_allclose(
+            chain_rule, casadi_own, rtol=0, atol=1e-10 * np.abs(casadi_own).max()
+        )
 
 
 @pytest.mark.parametrize("hessian", ["gauss-newton", "exact"])
@@ -182,9 +232,16 @@ def test_ipopt_graph_does_not_grow_with_touches(hessian):
     nodes = []
     for per_plane in (10, 400):
         data = simulate(paper_spec(seed=0, touches_per_plane=per_plane))
-        problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane",
-                                free=free_set("point-to-plane", gauge=False))
-        nodes.append(solvers.get_solver("ipopt", hessian=hessian).solve(problem).info["graph_nodes"])
+        problem = build_problem(
+            data.nominal,
+            data.planes,
+            data.touches,
+            "point-to-plane",
+            free=free_set("point-to-plane", gauge=False),
+        )
+        nodes.append(
+            solvers.get_solver("ipopt", hessian=hessian).solve(problem).info["graph_nodes"]
+        )
     assert nodes[0] == nodes[1]
     assert hessian != "exact" or nodes[0] > 10
 
@@ -202,22 +259,35 @@ def test_ipopt_status_table_covers_every_return_status():
 
 def test_ipopt_reports_its_iteration_limit(exact):
     result = solvers.get_solver("ipopt", max_iterations=2).solve(exact[1])
-    assert result.status is solvers.Status.MAX_ITERATIONS and "Maximum_Iterations_Exceeded" in result.message
+    assert (
+        result.status is solvers.Status.MAX_ITERATIONS
+        and "Maximum_Iterations_Exceeded" in result.message
+    )
     assert result.iterations == 2 and len(result.history) == 3
 
 
 def test_ipopt_honours_bounds(exact):
     data, problem, _ = exact
     errors = dict(zip(problem.parameter_names, data.actual.parameters - data.nominal.parameters))
-    name = max((n for n in problem.free_names if data.nominal.is_length[problem.parameter_names.index(n)]),
-               key=lambda n: abs(errors[n]))
+    name = max(
+        (n for n in problem.free_names if data.nominal.is_length[problem.parameter_names.index(n)]),
+        key=lambda n: abs(errors[n]),
+    )
     limit = abs(errors[name]) / 4
-    bounded = build_problem(data.nominal, data.planes, data.touches, "point-to-plane", free=problem.free_names,
-                            bounds={name: (-limit, limit)})
+    bounded = build_problem(
+        data.nominal,
+        data.planes,
+        data.touches,
+        "point-to-plane",
+        free=problem.free_names,
+        bounds={name: (-limit, limit)},
+    )
     result = solvers.get_solver("ipopt").solve(bounded)
     assert np.all(result.x >= bounded.lower - 1e-9) and np.all(result.x <= bounded.upper + 1e-9)
     assert abs(bounded.parameter_errors(result.x)[name]) == pytest.approx(limit, rel=1e-6)  # active
-    assert result.cost > 1e3 * max(problem.cost(solvers.get_solver("ipopt").solve(problem).x), 1e-12)
+    assert result.cost > 1e3 * max(
+        problem.cost(solvers.get_solver("ipopt").solve(problem).x), 1e-12
+    )
 
 
 def test_ipopt_options_are_checked():
@@ -233,7 +303,10 @@ def test_noise_free_exact_case_is_recovered(exact, solver):
     data, problem, problem_all = exact
     result = solvers.get_solver(solver).solve(problem)
     assert result.ok, result.message
-    assert identifiable_parameter_error(problem_all, result.robot, data.actual)["param_error_rel"] < 1e-6
+    assert (
+        identifiable_parameter_error(problem_all, result.robot, data.actual)["param_error_rel"]
+        < 1e-6
+    )
     assert identifiable_position_rms(problem_all, result.robot, data.actual, data.test_q) < 1e-4
     assert result.history[-1] <= 1e-12 * result.history[0]
 
@@ -278,10 +351,19 @@ def test_ipopt_hessians_reach_one_optimum():
     """The Gauss-Newton Hessian (numpy callbacks) and the exact one (symbolic FK) solve the same
     NLP: the same optimum, on a noisy problem with an unknown plane and a ridge."""
     tilted = SimulatedPlane("T", (0.8, 0.3, 0.52), 420.0, normal_known=False)
-    data = simulate(paper_spec(gauge=True, seed=5, planes=paper_spec().planes + (tilted,), touches_per_plane=10,
-                               encoder_noise=1e-5))
+    data = simulate(
+        paper_spec(
+            gauge=True,
+            seed=5,
+            planes=paper_spec().planes + (tilted,),
+            touches_per_plane=10,
+            encoder_noise=1e-5,
+        )
+    )
     problem = build_problem(data.nominal, data.planes, data.touches, "point-to-plane", ridge=1e-3)
-    gauss_newton, exact = (solvers.get_solver("ipopt", hessian=h).solve(problem) for h in ("gauss-newton", "exact"))
+    gauss_newton, exact = (
+        solvers.get_solver("ipopt", hessian=h).solve(problem) for h in ("gauss-newton", "exact")
+    )
     assert gauss_newton.ok and exact.ok
     assert gauss_newton.info["hessian"] == "gauss-newton" and gauss_newton.iterations >= 1
     np.testing.assert_allclose(gauss_newton.x, exact.x, rtol=0, atol=1e-6)
@@ -294,14 +376,15 @@ def test_ipopt_jit_needs_the_exact_hessian():
     assert solvers.get_solver("ipopt", jit=True, hessian="exact").options["jit"] is True
 
 
-
-
 def test_ipopt_reuses_its_numeric_nlp_to_the_bit():
     """The Gauss-Newton NLP is built once per size and reused: a solve after another problem's
     equals the first solve of the same problem bit for bit, and the cached NLP lets go of it."""
     from planecal.solvers import ipopt
 
-    data = [simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=8, encoder_noise=1e-5)) for seed in (5, 6)]
+    data = [
+        simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=8, encoder_noise=1e-5))
+        for seed in (5, 6)
+    ]
     free = free_set("point-to-plane")
     first, other = (build_problem(d.nominal, d.planes, d.touches, free=free) for d in data)
     ipopt._NUMERIC_NLPS.__dict__.pop("cache", None)
@@ -320,11 +403,21 @@ def test_ipopt_makes_one_kinematics_pass_per_point(monkeypatch):
     from planecal.models import kinematics
 
     data = simulate(paper_spec(gauge=True, seed=3, touches_per_plane=8, encoder_noise=1e-5))
-    problem = build_problem(data.nominal, data.planes, data.touches, free=free_set("point-to-plane"))
+    problem = build_problem(
+        data.nominal, data.planes, data.touches, free=free_set("point-to-plane")
+    )
     passes = {"tips": 0, "jacobian": 0}
-    for name, kind in (("forward_kinematics", "tips"), ("tip_jacobian", "jacobian"), ("tip_jacobian_along", "jacobian")):
-        monkeypatch.setattr(f"planecal.models.spec.{name}", lambda *a, real=getattr(kinematics, name), kind=kind:
-                            passes.__setitem__(kind, passes[kind] + 1) or real(*a))
+    for name, kind in (
+        ("forward_kinematics", "tips"),
+        ("tip_jacobian", "jacobian"),
+        ("tip_jacobian_along", "jacobian"),
+    ):
+        monkeypatch.setattr(
+            f"planecal.models.spec.{name}",
+            lambda *a, real=getattr(kinematics, name), kind=kind: (
+                passes.__setitem__(kind, passes[kind] + 1) or real(*a)
+            ),
+        )
     result = solvers.get_solver("ipopt").solve(problem)
     assert result.ok
     assert passes["tips"] == 0 and 0 < passes["jacobian"] <= result.info["function_evaluations"]

@@ -37,7 +37,9 @@ def test_recovers_noise_free_truth(exact, name, options, formulation):
     problem_all = build_problem(ds.nominal, ds.planes, ds.touches, formulation, free="all")
     result = get_solver(name, **options).solve(problem)
     assert result.status is Status.CONVERGED, result.message
-    assert identifiable_parameter_error(problem_all, result.robot, ds.actual)["param_error_rel"] < 1e-8
+    assert (
+        identifiable_parameter_error(problem_all, result.robot, ds.actual)["param_error_rel"] < 1e-8
+    )
     assert identifiable_position_rms(problem_all, result.robot, ds.actual, ds.test_q) < 1e-8
     assert len(result.history) == result.iterations + 1
     assert result.history[0] == pytest.approx(problem.cost(problem.x0))
@@ -47,7 +49,9 @@ def test_recovers_noise_free_truth(exact, name, options, formulation):
 
 @pytest.mark.parametrize("free, ridge", [("identifiable", None), ("all", 1e-3), ("all", None)])
 def test_lm_agrees_with_minpack(noisy, free, ridge):
-    problem = build_problem(noisy.nominal, noisy.planes, noisy.touches, "point-to-plane", free=free, ridge=ridge)
+    problem = build_problem(
+        noisy.nominal, noisy.planes, noisy.touches, "point-to-plane", free=free, ridge=ridge
+    )
     ours = get_solver("lm").solve(problem)
     minpack = get_solver("lm", method="minpack").solve(problem)
     assert ours.status is Status.CONVERGED and minpack.status is Status.CONVERGED
@@ -77,8 +81,12 @@ def test_osqp_status_table():
     import osqp
 
     assert set(OSQP_STATUS) == set(osqp.SolverStatus.__members__)
-    expected = {"OSQP_SOLVED": Status.CONVERGED, "OSQP_PRIMAL_INFEASIBLE": Status.INFEASIBLE,
-                "OSQP_MAX_ITER_REACHED": Status.MAX_ITERATIONS, "OSQP_NON_CVX": Status.NUMERICAL_ERROR}
+    expected = {
+        "OSQP_SOLVED": Status.CONVERGED,
+        "OSQP_PRIMAL_INFEASIBLE": Status.INFEASIBLE,
+        "OSQP_MAX_ITER_REACHED": Status.MAX_ITERATIONS,
+        "OSQP_NON_CVX": Status.NUMERICAL_ERROR,
+    }
     for name, status in expected.items():
         assert osqp_status(osqp.SolverStatus[name].value) == (status, name)
     assert osqp_status(12345)[0] is Status.FAILED
@@ -95,8 +103,14 @@ def test_osqp_inner_iteration_limit_stops_with_max_iterations(noisy):
 def test_osqp_honours_a_bound_tighter_than_the_true_error(exact, parameter):
     ds, free = exact
     half = abs(ds.induced_errors[parameter]) / 2
-    problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane", free=free,
-                            bounds={parameter: (-half, half)})
+    problem = build_problem(
+        ds.nominal,
+        ds.planes,
+        ds.touches,
+        "point-to-plane",
+        free=free,
+        bounds={parameter: (-half, half)},
+    )
     result = get_solver("osqp").solve(problem)
     assert result.status is Status.CONVERGED, result.message
     at_bound = np.sign(ds.induced_errors[parameter]) * half
@@ -110,7 +124,9 @@ def test_osqp_honours_a_bound_tighter_than_the_true_error(exact, parameter):
 @pytest.mark.parametrize("name", ["lm", "lstsq"])
 def test_back_ends_without_bounds_refuse_them(exact, name):
     ds, free = exact
-    problem = build_problem(ds.nominal, ds.planes, ds.touches, free=free, bounds={"a2": (-1.0, 1.0)})
+    problem = build_problem(
+        ds.nominal, ds.planes, ds.touches, free=free, bounds={"a2": (-1.0, 1.0)}
+    )
     with pytest.raises(UnsupportedProblemError, match="bounds"):
         get_solver(name).solve(problem)
 
@@ -146,9 +162,17 @@ def test_unknown_option_raises(name):
         get_solver(name, tolerance_typo=1.0)
 
 
-@pytest.mark.parametrize("name, options", [("lm", {"method": "qr"}), ("lm", {"ftol": -1.0}),
-                                           ("lm", {"max_iterations": 2.5}), ("lstsq", {"rank_tolerance": 0}),
-                                           ("osqp", {"polish": "yes"}), ("osqp", {"max_inner_iterations": 0})])
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("lm", {"method": "qr"}),
+        ("lm", {"ftol": -1.0}),
+        ("lm", {"max_iterations": 2.5}),
+        ("lstsq", {"rank_tolerance": 0}),
+        ("osqp", {"polish": "yes"}),
+        ("osqp", {"max_inner_iterations": 0}),
+    ],
+)
 def test_bad_option_value_raises(name, options):
     with pytest.raises(InputError, match=next(iter(options))):
         get_solver(name, **options)
@@ -159,7 +183,9 @@ def test_a_partial_collapse_is_not_converged(name):
     """A light ridge slows the collapse of an unregularised scale but does not stop it: every
     link 22 % short is no calibration, whatever the optimiser's own criterion says."""
     ds = simulate(paper_spec(seed=0))
-    problem = build_problem(ds.nominal, ds.planes, ds.touches, "aligned-difference", free="all", ridge=1e-6)
+    problem = build_problem(
+        ds.nominal, ds.planes, ds.touches, "aligned-difference", free="all", ridge=1e-6
+    )
     result = get_solver(name).solve(problem)
     assert problem.length_ratio(result.x) < 0.95
     assert result.status is Status.COLLAPSED
@@ -175,9 +201,13 @@ def test_lm_stops_converged_at_the_rounding_level_of_a_noise_free_cost():
     from planecal.experiments import trials
     from planecal.experiments.config import load_config
 
-    config = load_config(Path(__file__).resolve().parents[1] / "experiments" / "configs" / "paper_simulation.toml")
+    config = load_config(
+        Path(__file__).resolve().parents[1] / "experiments" / "configs" / "paper_simulation.toml"
+    )
     setting = next(s for s in config.settings if s.variant == "point-to-plane + gauge")
-    problem = trials.prepare(dataclasses.replace(config.trials()[0], setting=setting, seed=814)).problem
+    problem = trials.prepare(
+        dataclasses.replace(config.trials()[0], setting=setting, seed=814)
+    ).problem
     lm, lstsq = get_solver("lm").solve(problem), get_solver("lstsq").solve(problem)
     assert lstsq.ok and lm.ok, lm.message
     assert "rounding level" in lm.message
@@ -200,7 +230,9 @@ def test_osqp_finds_its_linear_algebra_once(monkeypatch):
         results = [get_solver("osqp").solve(problem.started_at(problem.x0)) for _ in range(2)]
     finally:
         osqp_.default_algebra.cache_clear()
-    assert calls == [1] and all(r.ok for r in results) and np.array_equal(results[0].x, results[1].x)
+    assert (
+        calls == [1] and all(r.ok for r in results) and np.array_equal(results[0].x, results[1].x)
+    )
 
 
 def test_the_condition_check_answers_as_the_svd_does():
@@ -221,7 +253,9 @@ def test_the_condition_check_answers_as_the_svd_does():
             continue
         assert condition_exceeds(M, factor, LIMIT) == (np.linalg.cond(M) > LIMIT), condition
         b = rng.normal(size=27)
-        assert np.array_equal(cholesky_solve(factor, b), scipy.linalg.cho_solve(scipy.linalg.cho_factor(M), b))
+        assert np.array_equal(
+            cholesky_solve(factor, b), scipy.linalg.cho_solve(scipy.linalg.cho_factor(M), b)
+        )
     assert cholesky(-np.eye(3)) is None
     with pytest.raises(ValueError):
         cholesky(np.full((2, 2), np.nan))

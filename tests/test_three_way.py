@@ -6,7 +6,12 @@ import pytest
 
 from planecal import cli
 from planecal.calibration.flow import calibrate
-from planecal.models.identifiability import _format_direction, classify, identifiable_problem, robot_block
+from planecal.models.identifiability import (
+    _format_direction,
+    classify,
+    identifiable_problem,
+    robot_block,
+)
 from planecal.models.kinematics import forward_kinematics, make_robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import PriorScales
@@ -21,12 +26,19 @@ RECALIBRATION_TOLERANCE = 1.0  # mm: the issue's acceptance
 @pytest.fixture(scope="module")
 def few_touches():
     """PUMA with a gauge, 15 touches per plane, realistic encoder noise and probe repeatability."""
-    return simulate(paper_spec(gauge=True, touches_per_plane=15, encoder_noise=1e-4, probe_repeatability=0.02,
-                               seed=0))
+    return simulate(
+        paper_spec(
+            gauge=True, touches_per_plane=15, encoder_noise=1e-4, probe_repeatability=0.02, seed=0
+        )
+    )
 
 
 def lengths(robot) -> dict[str, float]:
-    return {n: v for n, v, is_length in zip(robot.parameter_names, robot.parameters, robot.is_length) if is_length}
+    return {
+        n: v
+        for n, v, is_length in zip(robot.parameter_names, robot.parameters, robot.is_length)
+        if is_length
+    }
 
 
 def largest_move(before, after) -> tuple[str, float]:
@@ -36,18 +48,31 @@ def largest_move(before, after) -> tuple[str, float]:
 
 
 def test_near_parallel_joints_in_both_conventions():
-    assert [(j.row, j.joints, j.held) for j in near_parallel_joints(load_robot("puma560-paper"))] == [(2, (2, 3), "d2")]
+    assert [
+        (j.row, j.joints, j.held) for j in near_parallel_joints(load_robot("puma560-paper"))
+    ] == [(2, (2, 3), "d2")]
     assert [j.held for j in near_parallel_joints(load_robot("ur5"))] == ["d2", "d3"]
     # modified DH: row i twists joint i-1's axis into joint i's; the first joint's d is held
-    links = [dict(alpha=0.0), dict(alpha=-np.pi / 2), dict(a=431.8, d=149.1, alpha=np.pi - 0.01),
-             dict(a=20.3, d=433.1, alpha=-np.pi / 2), dict(alpha=0.1)]
+    links = [
+        dict(alpha=0.0),
+        dict(alpha=-np.pi / 2),
+        dict(a=431.8, d=149.1, alpha=np.pi - 0.01),
+        dict(a=20.3, d=433.1, alpha=-np.pi / 2),
+        dict(alpha=0.1),
+    ]
     mdh = make_robot("arm", "mdh", links)
-    assert [(j.row, j.joints, j.held) for j in near_parallel_joints(mdh)] == [(3, (2, 3), "d2")]  # 0.1 rad: kept DH
-    assert near_parallel_joints(mdh, PriorScales(angle=0.034))[-1].row == 5  # the threshold is 3 prior scales
+    assert [(j.row, j.joints, j.held) for j in near_parallel_joints(mdh)] == [
+        (3, (2, 3), "d2")
+    ]  # 0.1 rad: kept DH
+    assert (
+        near_parallel_joints(mdh, PriorScales(angle=0.034))[-1].row == 5
+    )  # the threshold is 3 prior scales
     switched = with_beta(mdh, near_parallel_joints(mdh))
     assert switched.parameter_names.count("beta3") == 1 and len(switched.parameter_names) == 21
     q = np.random.default_rng(0).uniform(-np.pi, np.pi, (20, 5))
-    np.testing.assert_allclose(forward_kinematics(switched, q), forward_kinematics(mdh, q), atol=1e-12)
+    np.testing.assert_allclose(
+        forward_kinematics(switched, q), forward_kinematics(mdh, q), atol=1e-12
+    )
 
 
 def test_recalibrating_a_calibrated_puma_moves_no_length_by_a_millimetre(few_touches):
@@ -56,7 +81,11 @@ def test_recalibrating_a_calibrated_puma_moves_no_length_by_a_millimetre(few_tou
     first = get_solver("lm").solve(build_problem(ds.nominal, ds.planes, ds.touches)).robot
     assert 1e-4 < abs(first.alpha[1]) < 0.06
     # plain DH again: d2 and d3 both look identifiable and swing by tens to hundreds of mm
-    plain = get_solver("lm").solve(identifiable_problem(first, ds.planes, ds.touches, "point-to-plane")[0]).robot
+    plain = (
+        get_solver("lm")
+        .solve(identifiable_problem(first, ds.planes, ds.touches, "point-to-plane")[0])
+        .robot
+    )
     assert abs(largest_move(first, plain)[1]) > 10.0
     again = calibrate(first, ds.planes, ds.touches)
     assert [j.held for j in again.hayati] == ["d2"] and "d2" not in again.problem.free_names
@@ -72,7 +101,9 @@ def test_recalibrating_a_calibrated_puma_moves_no_length_by_a_millimetre(few_tou
 def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_data_gauge):
     ds = few_touches
     c = calibrate(ds.nominal, ds.planes, ds.touches, free="identifiable")
-    assert c.weak, "15 touches per plane with 0.1 mm noise leave some directions weaker than the prior"
+    assert c.weak, (
+        "15 touches per plane with 0.1 mm noise leave some directions weaker than the prior"
+    )
     for w in c.weak:
         assert w.sigma > w.prior and w.name not in c.problem.free_names
     assert c.classification.weak == [] and c.classification.n_identified == c.problem.n_params
@@ -87,24 +118,53 @@ def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_da
     if auto.problem.ridge.any():
         assert auto.weak == [] and auto.classification.weak
     # enough touches: nothing is weak
-    assert calibrate(paper_data_gauge.nominal, paper_data_gauge.planes, paper_data_gauge.touches).weak == []
+    assert (
+        calibrate(paper_data_gauge.nominal, paper_data_gauge.planes, paper_data_gauge.touches).weak
+        == []
+    )
 
 
-def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(few_touches, tmp_path, capsys):
+def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(
+    few_touches, tmp_path, capsys
+):
     paths = few_touches.write(tmp_path / "puma")
-    inputs = [str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes", str(paths["planes.yaml"])]
+    inputs = [
+        str(paths["robot.yaml"]),
+        str(paths["touches.csv"]),
+        "--planes",
+        str(paths["planes.yaml"]),
+    ]
     assert cli.main(["calibrate", *inputs, "--free", "identifiable"]) == 0
     out = capsys.readouterr().out
-    assert "Hayati: axes of joints 2 and 3 are near-parallel" in out and "d2 is held at nominal" in out
+    assert (
+        "Hayati: axes of joints 2 and 3 are near-parallel" in out and "d2 is held at nominal" in out
+    )
     line = next(text for text in out.splitlines() if text.startswith("weakly identified"))
     assert "held at nominal:" in line and " > prior 2 mm" in line
-    ur5 = simulate(paper_spec(robot="ur5", gauge=True, touches_per_plane=15, encoder_noise=1e-4, seed=0))
+    ur5 = simulate(
+        paper_spec(robot="ur5", gauge=True, touches_per_plane=15, encoder_noise=1e-4, seed=0)
+    )
     paths = ur5.write(tmp_path / "ur5")
-    assert cli.main(["calibrate", str(paths["robot.yaml"]), str(paths["touches.csv"]), "--planes",
-                     str(paths["planes.yaml"]), "--free", "all"]) == 0
+    assert (
+        cli.main(
+            [
+                "calibrate",
+                str(paths["robot.yaml"]),
+                str(paths["touches.csv"]),
+                "--planes",
+                str(paths["planes.yaml"]),
+                "--free",
+                "all",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "identified 27 parameters" not in out
-    assert "identified 22 of 27 free parameters' directions (5 unidentifiable, 0 weakly identified)" in out
+    assert (
+        "identified 22 of 27 free parameters' directions (5 unidentifiable, 0 weakly identified)"
+        in out
+    )
 
 
 def test_direction_text_never_writes_a_coefficient_of_one():

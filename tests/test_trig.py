@@ -18,8 +18,17 @@ def ulps_off(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return np.abs(values - reference) / np.spacing(np.abs(reference))
 
 
-@pytest.mark.parametrize("low, high", [(-7.0, 7.0), (-1e-3, 1e-3), (3.1, 3.2), (1.55, 1.6), (-400.0, 400.0),
-                                       (0.9 * REDUCTION_LIMIT, REDUCTION_LIMIT)])
+@pytest.mark.parametrize(
+    "low, high",
+    [
+        (-7.0, 7.0),
+        (-1e-3, 1e-3),
+        (3.1, 3.2),
+        (1.55, 1.6),
+        (-400.0, 400.0),
+        (0.9 * REDUCTION_LIMIT, REDUCTION_LIMIT),
+    ],
+)
 def test_cos_and_sin_are_within_two_ulp_of_numpys(low, high):
     x = np.random.default_rng(0).uniform(low, high, 100_000)
     cos, sin = cos_sin(x)
@@ -50,17 +59,25 @@ def test_exact_values_shapes_and_what_numpy_takes_over():
     assert cos.shape == (6, 50) and cos.flags.c_contiguous and sin.flags.c_contiguous
     odd = np.array([np.nan, 1e300, -3 * REDUCTION_LIMIT, np.inf, -np.inf, 0.5])
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the reduction's overflows are its own; numpy warns of cos(inf) itself
+        warnings.simplefilter(
+            "error"
+        )  # the reduction's overflows are its own; numpy warns of cos(inf) itself
         cos, sin = cos_sin(odd[:3])
     with np.errstate(invalid="ignore"):
         np.testing.assert_array_equal(cos, np.cos(odd[:3]))  # numpy's own beyond the reduction
         np.testing.assert_array_equal(sin, np.sin(odd[:3]))
         cos, sin = cos_sin(odd)
-    assert np.isnan(cos[:5]).sum() == 3 and np.isnan(sin[3:5]).all() and cos[5] == np.cos(0.5) or \
-        ulps_off(cos[5:], np.cos(odd[5:]))[0] <= ULPS
+    assert (
+        np.isnan(cos[:5]).sum() == 3
+        and np.isnan(sin[3:5]).all()
+        and cos[5] == np.cos(0.5)
+        or ulps_off(cos[5:], np.cos(odd[5:]))[0] <= ULPS
+    )
     assert cos_sin(np.empty((6, 0)))[0].shape == (6, 0)
     # one block or several, any layout: the same numbers (blocks are elementwise)
-    long = np.random.default_rng(2).uniform(-3, 3, (40_000, 6))  # 240 000 angles, read as (6, 40 000)
+    long = np.random.default_rng(2).uniform(
+        -3, 3, (40_000, 6)
+    )  # 240 000 angles, read as (6, 40 000)
     cos, sin = cos_sin(long.T)
     assert cos.flags.c_contiguous and cos.shape == (6, 40_000)
     np.testing.assert_array_equal(cos[:, -100:], cos_sin(long[-100:].T)[0])
@@ -72,11 +89,17 @@ def test_a_few_angles_at_a_time_give_the_bits_of_a_block():
     """A handful of angles (a robot's constant thetas, one configuration) go one by one in
     Python floats; a tip must be the same bits alone and in a batch, so they must match."""
     rng = np.random.default_rng(3)
-    x = np.concatenate([rng.uniform(-50, 50, 20_000), rng.uniform(-1e-3, 1e-3, 500), np.arange(-300, 300) * np.pi,
-                        [0.0, -0.0, -1e-300, 5e-324, 1e9, np.nan]])
+    x = np.concatenate(
+        [
+            rng.uniform(-50, 50, 20_000),
+            rng.uniform(-1e-3, 1e-3, 500),
+            np.arange(-300, 300) * np.pi,
+            [0.0, -0.0, -1e-300, 5e-324, 1e9, np.nan],
+        ]
+    )
     whole = cos_sin(x)
     for size in (1, 6, 24):
-        parts = [cos_sin(x[k:k + size]) for k in range(0, len(x), size)]
+        parts = [cos_sin(x[k : k + size]) for k in range(0, len(x), size)]
         for values, one in zip(whole, zip(*parts)):
             assert values.tobytes() == np.concatenate(one).tobytes()
 

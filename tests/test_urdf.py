@@ -36,7 +36,9 @@ def pinocchio_tips(path, robot, q, base, tip, probe=PROBE):
     """Tips in mm by pinocchio, for readings q (prismatic ones in mm, as the robot file has them)."""
     chain = PinocchioChain(path.read_text())
     metres = q / np.where(robot.is_prismatic, 1000.0, 1.0)
-    return 1000.0 * np.array([chain.tip(dict(zip(robot.joint_names, row)), base, tip, probe) for row in metres])
+    return 1000.0 * np.array(
+        [chain.tip(dict(zip(robot.joint_names, row)), base, tip, probe) for row in metres]
+    )
 
 
 @pytest.mark.parametrize("convention", ["dh", "mdh"])
@@ -45,8 +47,9 @@ def test_import_predicts_as_pinocchio(tmp_path, case, convention):
     path, base, tip = write_case(tmp_path, case)
     robot = chain_to_robot(read_chain(path, base, tip), convention=convention, probe=PROBE)
     q = readings(robot, 20)
-    np.testing.assert_allclose(forward_kinematics(robot, q), pinocchio_tips(path, robot, q, base, tip),
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        forward_kinematics(robot, q), pinocchio_tips(path, robot, q, base, tip), rtol=0, atol=1e-9
+    )
 
 
 def test_import_structure(tmp_path):
@@ -54,17 +57,32 @@ def test_import_structure(tmp_path):
     reversed traversal keeps the readings' sign convention (limits unchanged)."""
     path, base, tip = write_case(tmp_path, "6r-arm")
     robot = chain_to_robot(read_chain(path, base, tip), probe=PROBE)
-    assert robot.columns == ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
+    assert robot.columns == [
+        "shoulder_pan",
+        "shoulder_lift",
+        "elbow",
+        "wrist_1",
+        "wrist_2",
+        "wrist_3",
+    ]
     assert [n for n in robot.parameter_names if n.startswith("beta")] == ["beta2", "beta3"]
     assert robot.base is not None and len(robot.tool) == 6
-    np.testing.assert_allclose(robot.joint_bounds[0][:4], [-3.0, -3.0, -np.pi, -3.0])  # continuous elbow: full turn
+    np.testing.assert_allclose(
+        robot.joint_bounds[0][:4], [-3.0, -3.0, -np.pi, -3.0]
+    )  # continuous elbow: full turn
     gantry_robot = chain_to_robot(read_chain(*write_case(tmp_path, "prismatic")), probe=PROBE)
     assert list(gantry_robot.is_prismatic) == [False, True, True, False]
     np.testing.assert_allclose(gantry_robot.joint_limits[1], [0.0, 400.0])  # metres -> mm
     path, base, tip = write_case(tmp_path, "hand-to-foot")
     chain = read_chain(path, base, tip)
-    assert [(s.joint.name, s.reversed) for s in chain.moving] == [("elbow", True), ("shoulder", True), ("waist", True),
-                                                                  ("hip", False), ("knee", False), ("ankle", False)]
+    assert [(s.joint.name, s.reversed) for s in chain.moving] == [
+        ("elbow", True),
+        ("shoulder", True),
+        ("waist", True),
+        ("hip", False),
+        ("knee", False),
+        ("ankle", False),
+    ]
 
 
 def test_import_refuses_what_is_not_a_serial_chain(tmp_path):
@@ -73,7 +91,9 @@ def test_import_refuses_what_is_not_a_serial_chain(tmp_path):
         read_chain(path, "world", "hand")
     with pytest.raises(InputError, match="no moving joint"):
         read_chain(path, "flange", "probe")
-    text = path.read_text().replace('name="elbow" type="continuous"', 'name="elbow" type="floating"')
+    text = path.read_text().replace(
+        'name="elbow" type="continuous"', 'name="elbow" type="floating"'
+    )
     (tmp_path / "bad.urdf").write_text(text)
     with pytest.raises(InputError, match="elbow.*floating"):
         read_chain(tmp_path / "bad.urdf", "world", "probe")
@@ -84,16 +104,39 @@ def test_import_urdf_command_and_named_columns(tmp_path, capsys):
     still accepted), and predict keeps the input's other columns."""
     path, base, tip = write_case(tmp_path, "foot-to-hand")
     out = tmp_path / "robot.yaml"
-    assert cli(["import-urdf", str(path), "--base", base, "--tip", tip, "--tool", ",".join(map(str, PROBE)),
-                "--convention", "mdh", "-o", str(out)]) == 0
+    assert (
+        cli(
+            [
+                "import-urdf",
+                str(path),
+                "--base",
+                base,
+                "--tip",
+                tip,
+                "--tool",
+                ",".join(map(str, PROBE)),
+                "--convention",
+                "mdh",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     robot = load_robot(out)
     assert robot.convention == "mdh" and robot.urdf["base_link"] == "foot"
     q = readings(robot, 4, seed=1)
     names = ",".join(robot.columns)
-    (tmp_path / "named.csv").write_text(f"marker,{names}\n" + "".join(
-        f"m{i}," + ",".join(repr(float(v)) for v in row) + "\n" for i, row in enumerate(q)))
+    (tmp_path / "named.csv").write_text(
+        f"marker,{names}\n"
+        + "".join(
+            f"m{i}," + ",".join(repr(float(v)) for v in row) + "\n" for i, row in enumerate(q)
+        )
+    )
     positional = ",".join(f"q{j + 1}" for j in range(robot.n_joints))
-    (tmp_path / "positional.csv").write_text(f"{positional}\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in q))
+    (tmp_path / "positional.csv").write_text(
+        f"{positional}\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in q)
+    )
     expected = pinocchio_tips(path, robot, q, base, tip)
     for name, first in (("named.csv", 1), ("positional.csv", 0)):
         capsys.readouterr()
@@ -115,11 +158,24 @@ def test_identifiability_says_which_base_and_tool_directions_planes_fix(tmp_path
 
     path, base, tip = write_case(tmp_path, "6r-arm")
     robot = chain_to_robot(read_chain(path, base, "flange"), probe=(0.0, 0.0, 0.12))
-    planes = (SimulatedPlane("X", (1, 0, 0), 500.0), SimulatedPlane("Y", (0, 1, 0), 100.0),
-              SimulatedPlane("Z", (0, 0, 1), 0.0), SimulatedPlane("Z2", (0, 0, 1), 150.0))
-    data = simulate(SimulationSpec(robot=robot, planes=planes, gauges=(Gauge("Z", "Z2", 150.0),),
-                                   touches_per_plane=12, seed=1))
+    planes = (
+        SimulatedPlane("X", (1, 0, 0), 500.0),
+        SimulatedPlane("Y", (0, 1, 0), 100.0),
+        SimulatedPlane("Z", (0, 0, 1), 0.0),
+        SimulatedPlane("Z2", (0, 0, 1), 150.0),
+    )
+    data = simulate(
+        SimulationSpec(
+            robot=robot,
+            planes=planes,
+            gauges=(Gauge("Z", "Z2", 150.0),),
+            touches_per_plane=12,
+            seed=1,
+        )
+    )
     report = analyze(build_problem(robot, data.planes, data.touches, "point-to-plane", free="all"))
-    assert {"tool_roll", "tool_pitch", "tool_yaw", "base_x + X offset", "base_y + Y offset"} <= set(report.unidentifiable)
+    assert {"tool_roll", "tool_pitch", "tool_yaw", "base_x + X offset", "base_y + Y offset"} <= set(
+        report.unidentifiable
+    )
     assert {"base_roll", "base_pitch"} <= set(report.minimal_set)
     assert not {"tool_roll", "base_x", "base_y", "base_z"} & set(report.minimal_set)

@@ -11,9 +11,36 @@ import numpy as np
 import pandas as pd
 
 planecal = shlex.split(sys.argv[1]) if len(sys.argv) > 1 else ["planecal"]
-run = [["import-urdf", "arm.urdf", "--base", "world", "--tip", "flange", "--tool", "0,0,0.12", "-o", "sim/nominal.yaml"],
-       ["simulate", "sim/nominal.yaml", "--planes", "cell.yaml", "--touches", "15", "--test-touches", "0",
-        "--noise", "1e-5", "--seed", "7", "-o", "sim"]]
+run = [
+    [
+        "import-urdf",
+        "arm.urdf",
+        "--base",
+        "world",
+        "--tip",
+        "flange",
+        "--tool",
+        "0,0,0.12",
+        "-o",
+        "sim/nominal.yaml",
+    ],
+    [
+        "simulate",
+        "sim/nominal.yaml",
+        "--planes",
+        "cell.yaml",
+        "--touches",
+        "15",
+        "--test-touches",
+        "0",
+        "--noise",
+        "1e-5",
+        "--seed",
+        "7",
+        "-o",
+        "sim",
+    ],
+]
 for args in run:
     subprocess.run(planecal + args, check=True)
 touches = pd.read_csv("sim/touches.csv", comment="#")

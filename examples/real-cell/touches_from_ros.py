@@ -19,9 +19,13 @@ fired = pd.read_csv(triggers).sort_values("stamp")
 touches = pd.merge_asof(fired, joints, on="stamp", direction="backward", tolerance=MAX_AGE)
 stale = touches[joints.columns.drop("stamp")].isna().any(axis=1)
 if stale.any():
-    sys.exit(f"{int(stale.sum())} trigger(s) have no joint state within {MAX_AGE} s, first at stamp "
-             f"{touches.stamp[stale].iloc[0]}: record /joint_states faster or check the clocks")
+    sys.exit(
+        f"{int(stale.sum())} trigger(s) have no joint state within {MAX_AGE} s, first at stamp "
+        f"{touches.stamp[stale].iloc[0]}: record /joint_states faster or check the clocks"
+    )
 with open(out, "w") as handle:
-    handle.write("# angle_unit: rad\n")  # ROS joint_states are radians (and metres for prismatic joints)
+    handle.write(
+        "# angle_unit: rad\n"
+    )  # ROS joint_states are radians (and metres for prismatic joints)
     touches.to_csv(handle, index=False)
 print(f"wrote {out}: {len(touches)} touches on planes {', '.join(touches.plane.unique())}")

@@ -10,9 +10,8 @@ import numpy as np
 
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, readable_names
 from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
-from planecal.models.problem import Problem
-
 from planecal.models.numerics import rms
+from planecal.models.problem import Problem
 
 if TYPE_CHECKING:
     from planecal.calibration.record import Calibration
@@ -39,7 +38,9 @@ def _parse_terms(text: str) -> list[tuple[float, str]]:
     return terms
 
 
-def direction_coefficients(text: str, problem_all: Problem, structural: np.ndarray) -> dict[str, float] | None:
+def direction_coefficients(
+    text: str, problem_all: Problem, structural: np.ndarray
+) -> dict[str, float] | None:
     """The exact coefficients (physical units) of the unidentifiable direction ``text``: the null
     vector of ``structural`` (:func:`models.identifiability.structural_jacobian` of ``problem_all``)
     on the unknowns the text names that is nearest to its rounded coefficients; None where the
@@ -53,9 +54,11 @@ def direction_coefficients(text: str, problem_all: Problem, structural: np.ndarr
     rounded = np.array([c for c, _ in terms]) / scale  # in the problem's scaled unknowns
     _, s, Vt = np.linalg.svd(structural[:, idx])
     norm = np.linalg.norm(structural, 2)
-    null = Vt[int((s > DEFAULT_RANK_TOLERANCE * norm).sum()):].T
+    null = Vt[int((s > DEFAULT_RANK_TOLERANCE * norm).sum()) :].T
     exact = null @ (null.T @ rounded)
-    if np.linalg.norm(exact) < 0.5 * np.linalg.norm(rounded):  # not near a null direction on these unknowns
+    if np.linalg.norm(exact) < 0.5 * np.linalg.norm(
+        rounded
+    ):  # not near a null direction on these unknowns
         return None
     physical = exact * scale
     return {name: float(c) for (_, name), c in zip(terms, physical / np.abs(physical).max())}
@@ -72,21 +75,36 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
     problem_all, robot, planes = calibration.problem_all, calibration.robot, calibration.planes
     with_normal = [label for label, spec in planes.planes.items() if spec.normal is not None]
     ignores_planes = problem_all.formulation == "normal-consistency"
-    use_planes = (" The normal-consistency formulation uses none of the planes file's normals, offsets or "
-                  "gauges: use point-to-plane (or aligned-difference) to let them fix this." if ignores_planes else "")
+    use_planes = (
+        " The normal-consistency formulation uses none of the planes file's normals, offsets or "
+        "gauges: use point-to-plane (or aligned-difference) to let them fix this."
+        if ignores_planes
+        else ""
+    )
     if text.startswith("length scale"):
         named = " ".join(calibration.identifiability.unidentifiable)
-        reference = [n for n in calibration.identifiability.fixed if not re.search(rf"\b{n}\b", named)]
+        reference = [
+            n for n in calibration.identifiability.fixed if not re.search(rf"\b{n}\b", named)
+        ]
         example = with_normal[0] if with_normal else "P"
-        return (f"scaling every length keeps each plane a plane and the unknown plane offsets absorb it, so the "
-                f"touches cannot tell the robot's size. Fix: a gauge, a second plane parallel to {example} at a "
-                f"measured distance (`gauges: [{{planes: [{example}, {example}2], distance: ...}}]` in the planes "
-                "file), or a known plane offset." + use_planes
-                + (f" Held at nominal as the scale reference: {', '.join(reference)}." if reference else ""))
+        return (
+            f"scaling every length keeps each plane a plane and the unknown plane offsets absorb it, so the "
+            f"touches cannot tell the robot's size. Fix: a gauge, a second plane parallel to {example} at a "
+            f"measured distance (`gauges: [{{planes: [{example}, {example}2], distance: ...}}]` in the planes "
+            "file), or a known plane offset."
+            + use_planes
+            + (
+                f" Held at nominal as the scale reference: {', '.join(reference)}."
+                if reference
+                else ""
+            )
+        )
     if text.startswith("base rotation"):
-        return ("no plane orientation is used, so turning the whole robot about the base z axis changes no "
-                "residual. Fix: give the plane normals in the planes file and use point-to-plane."
-                + (" Held at nominal: theta1." if "theta1" in calibration.identifiability.fixed else ""))
+        return (
+            "no plane orientation is used, so turning the whole robot about the base z axis changes no "
+            "residual. Fix: give the plane normals in the planes file and use point-to-plane."
+            + (" Held at nominal: theta1." if "theta1" in calibration.identifiability.fixed else "")
+        )
     coefficients = direction_coefficients(text, problem_all, structural)
     if coefficients is None:
         return "no automatic advice for this direction."
@@ -94,7 +112,7 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
     held = [n for n in params if n not in calibration.problem.free_names]
     held_text = f" Held at nominal: {', '.join(held)}." if held else ""
     if not params:
-        return ("involves only plane parameters: spread more touches over those planes." + held_text)
+        return "involves only plane parameters: spread more touches over those planes." + held_text
     dp = np.zeros(len(robot.parameter_names))
     for name in params:
         dp[robot.parameter_names.index(name)] = coefficients[name]
@@ -108,21 +126,38 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
         last_angles = {f"{f}{robot.n_joints}" for f in ("alpha", "theta", "beta")}
         last_link = last_angles | {f"{f}{robot.n_joints}" for f in ("a", "d")} | set(TOOL_NAMES)
         if set(params) <= last_angles:
-            return (f"{names} only {'turns' if one else 'turn'} the last frame about an axis through the tip, so "
-                    "no tip position depends on it. Fix: mount the probe off that axis (a `tool:` offset in the "
-                    "robot file perpendicular to it); predicted tip positions do not need it." + held_text)
-        why = ("the last link and the tool offset place the same tip point in two ways" if set(params) <= last_link
-               else "a redundancy of the DH parameterisation, typically parallel joint axes")
-        return (f"{names} move the tip identically in every configuration ({why}): no measurement separates them "
-                "and tip positions depend only on their combination; no fix is needed." + held_text)
+            return (
+                f"{names} only {'turns' if one else 'turn'} the last frame about an axis through the tip, so "
+                "no tip position depends on it. Fix: mount the probe off that axis (a `tool:` offset in the "
+                "robot file perpendicular to it); predicted tip positions do not need it."
+                + held_text
+            )
+        why = (
+            "the last link and the tool offset place the same tip point in two ways"
+            if set(params) <= last_link
+            else "a redundancy of the DH parameterisation, typically parallel joint axes"
+        )
+        return (
+            f"{names} move the tip identically in every configuration ({why}): no measurement separates them "
+            "and tip positions depend only on their combination; no fix is needed." + held_text
+        )
     if rms(motion - shift) < MOTION_TOLERANCE * lever:
         axis = shift / np.linalg.norm(shift)
-        along = [label for label in with_normal if abs(planes.planes[label].normal @ axis) > 0.5
-                 and planes.planes[label].offset is None]
-        return (f"{names} {'translates' if one else 'translate'} every tip by the same vector (direction "
-                f"{np.round(axis, 3).tolist()}), which the unknown plane offsets absorb. Fix: measure the offset of "
-                f"{'plane ' + ' or '.join(along) if along else 'a plane with a normal along it'} in the base frame "
-                "(`offset:` in the planes file); it only shifts predictions by a constant." + use_planes + held_text)
-    return (f"{names} {'changes' if one else 'change'} tip positions elsewhere in the workspace but not at these "
-            "touches: the planes and configurations do not excite them. Fix: add a plane with a different "
-            "(tilted) normal or more planes, and spread the touches over the workspace." + held_text)
+        along = [
+            label
+            for label in with_normal
+            if abs(planes.planes[label].normal @ axis) > 0.5 and planes.planes[label].offset is None
+        ]
+        return (
+            f"{names} {'translates' if one else 'translate'} every tip by the same vector (direction "
+            f"{np.round(axis, 3).tolist()}), which the unknown plane offsets absorb. Fix: measure the offset of "
+            f"{'plane ' + ' or '.join(along) if along else 'a plane with a normal along it'} in the base frame "
+            "(`offset:` in the planes file); it only shifts predictions by a constant."
+            + use_planes
+            + held_text
+        )
+    return (
+        f"{names} {'changes' if one else 'change'} tip positions elsewhere in the workspace but not at these "
+        "touches: the planes and configurations do not excite them. Fix: add a plane with a different "
+        "(tilted) normal or more planes, and spread the touches over the workspace." + held_text
+    )

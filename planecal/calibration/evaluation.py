@@ -13,14 +13,15 @@ from planecal.models.kinematics import Robot, forward_kinematics
 from planecal.models.numerics import numerical_rank
 from planecal.models.planes import fit_planes
 from planecal.models.problem import Problem, build_problem
-from planecal.solvers import Solver
-
 from planecal.models.tips import plane_deviations
+from planecal.solvers import Solver
 
 CV_SEED = 0
 LEAVE_ONE_OUT_BELOW = 60  # touches: below this, cross-validation leaves one out
 DEFAULT_FOLDS = 5
-SKIPPED = "skipped"  # how a refit that was not attempted says why, e.g. "skipped: too few touches ..."
+SKIPPED = (
+    "skipped"  # how a refit that was not attempted says why, e.g. "skipped: too few touches ..."
+)
 
 
 def plane_residuals(robot: Robot, planes, touches: TouchSet, tips=None) -> np.ndarray:
@@ -46,12 +47,14 @@ def covariance(problem: Problem, x, noise: float | None = None) -> tuple[np.ndar
     rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
     V, Vnull = Vt[:rank].T, Vt[rank:].T
     inverse = (V / s[:rank] ** 2) @ V.T
-    spread = J @ inverse  # (J'J+L)^+ J'J (J'J+L)^+ = spread' spread, positive semi-definite in rounding too
+    spread = (
+        J @ inverse
+    )  # (J'J+L)^+ J'J (J'J+L)^+ = spread' spread, positive semi-definite in rounding too
     dof = N - problem.n_unknowns
     if dof <= 0:
         dof = N - float(np.sum(spread * J))  # minus the trace of the hat matrix J (J'J+L)^+ J'
     if noise is not None:
-        sigma2, cov = noise ** 2, noise ** 2 * inverse
+        sigma2, cov = noise**2, noise**2 * inverse
     else:
         sigma2 = factor.rss / dof if dof > 0 else float("nan")
         cov = sigma2 * spread.T @ spread
@@ -63,7 +66,9 @@ def default_folds(touches: TouchSet) -> tuple[int, str]:
     """The cross-validation scheme for these touches: leave-one-out (one touch of each plane per
     fold) below LEAVE_ONE_OUT_BELOW touches, else DEFAULT_FOLDS folds; (folds, its name)."""
     if len(touches) < LEAVE_ONE_OUT_BELOW:
-        return max(len(touches.indices_of(label)) for label in touches.plane_labels), "leave-one-out"
+        return max(
+            len(touches.indices_of(label)) for label in touches.plane_labels
+        ), "leave-one-out"
     return DEFAULT_FOLDS, f"{DEFAULT_FOLDS}-fold"
 
 
@@ -88,10 +93,15 @@ def refit(problem: Problem, solver: Solver, train: TouchSet):
     if min(counts) < MIN_TOUCHES_PER_PLANE:
         return None, f"{SKIPPED}: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
     try:
-        subset_problem = build_problem(problem.robot, problem.planes, train, problem.formulation,
-                                       free=problem.free_names,
-                                       ridge=dict(zip(problem.free_names, problem.ridge[:problem.n_params])),
-                                       noise=problem.noise)
+        subset_problem = build_problem(
+            problem.robot,
+            problem.planes,
+            train,
+            problem.formulation,
+            free=problem.free_names,
+            ridge=dict(zip(problem.free_names, problem.ridge[: problem.n_params])),
+            noise=problem.noise,
+        )
     except InputError as exc:
         return None, f"{SKIPPED}: {exc}"
     if subset_problem.n_equations <= subset_problem.n_unknowns:

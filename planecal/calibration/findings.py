@@ -10,17 +10,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planecal.calibration.advice import advise
+from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
+from planecal.calibration.record import Calibration
 from planecal.models.data import TouchSet
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.formatting import format_number
 from planecal.models.identifiability import structural_jacobian
-from planecal.models.numerics import mad_sigma
+from planecal.models.numerics import mad_sigma, rms
 from planecal.models.planes import fit_planes
-
-from planecal.calibration.advice import advise
-from planecal.calibration.record import Calibration
-from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
-from planecal.models.numerics import rms
 from planecal.models.tips import plane_deviations
 
 MAX_SUSPECTS = 8
@@ -59,7 +57,9 @@ class Fold:
 @dataclass
 class CrossValidation:
     folds: list[Fold]
-    held_before: np.ndarray  # per touch, its residual when held out (NaN where its fold was skipped)
+    held_before: (
+        np.ndarray
+    )  # per touch, its residual when held out (NaN where its fold was skipped)
     held_after: np.ndarray
 
     @property
@@ -86,7 +86,9 @@ class Findings:
     screened: np.ndarray  # residuals against a refit without the candidate false triggers
     flagged: np.ndarray  # candidate false triggers (bool per touch)
     robust_sigma: float
-    refitted: bool  # whether the candidates were judged against refits without them (else in-sample)
+    refitted: (
+        bool  # whether the candidates were judged against refits without them (else in-sample)
+    )
 
     @property
     def judged(self) -> str:
@@ -99,7 +101,7 @@ class Findings:
         flagged = flagged[np.argsort(-np.abs(self.screened[flagged]))]
         order = np.argsort(-np.abs(self.after))
         others = order[~self.flagged[order]]
-        return np.concatenate([flagged, others[:max(0, MAX_SUSPECTS - len(flagged))]]).astype(int)
+        return np.concatenate([flagged, others[: max(0, MAX_SUSPECTS - len(flagged))]]).astype(int)
 
     @property
     def lines(self) -> np.ndarray:
@@ -113,6 +115,7 @@ class Findings:
 
 # -- computing ------------------------------------------------------------------------------------
 
+
 def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterRow]:
     """One row per robot parameter; a free one is identified only where it is identifiable and its
     standard deviation is within its prior scale (else it is weakly identified)."""
@@ -120,7 +123,7 @@ def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterR
     angle_factor = 1.0 / ANGLE_UNITS[robot.angle_unit]
     errors = problem.parameters_at(calibration.result.x) - problem.p0
     std = np.full(len(errors), np.nan)
-    std[problem.free_index] = np.sqrt(np.diag(cov)[:problem.n_params]) * problem.param_scale
+    std[problem.free_index] = np.sqrt(np.diag(cov)[: problem.n_params]) * problem.param_scale
     prior = calibration.prior_scales.per_parameter(robot)
     hayati = {joint.held: joint for joint in calibration.hayati}
     weak = {w.name: w for w in calibration.weak}
@@ -131,21 +134,40 @@ def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterR
         unidentifiable = name in calibration.identifiability.fixed
         identified = not unidentifiable and name not in weak and not std[j] > prior[j]
         if name in problem.free_names:
-            note = ("free but not identifiable: its value is arbitrary" if unidentifiable else "identified" if identified
-                    else f"free but weakly identified: std above its prior scale {format_number(prior[j] * factor)}")
+            note = (
+                "free but not identifiable: its value is arbitrary"
+                if unidentifiable
+                else "identified"
+                if identified
+                else f"free but weakly identified: std above its prior scale {format_number(prior[j] * factor)}"
+            )
         elif name in weak:
-            note = (f"held at nominal: weakly identified (predicted std {format_number(weak[name].sigma * factor)} "
-                    f"above its prior scale {format_number(prior[j] * factor)})")
+            note = (
+                f"held at nominal: weakly identified (predicted std {format_number(weak[name].sigma * factor)} "
+                f"above its prior scale {format_number(prior[j] * factor)})"
+            )
         elif name in hayati:
             joint = hayati[name]
-            note = (f"held at nominal: Hayati's beta{joint.row} replaces it (axes of joints {joint.joints[0]} and "
-                    f"{joint.joints[1]} near-parallel)")
+            note = (
+                f"held at nominal: Hayati's beta{joint.row} replaces it (axes of joints {joint.joints[0]} and "
+                f"{joint.joints[1]} near-parallel)"
+            )
         elif unidentifiable:
             note = "held at nominal: not identifiable from these touches"
         else:
             note = "held at nominal (--free)"
-        rows.append(ParameterRow(name, problem.p0[j] * factor, errors[j] * factor, std[j] * factor, unit,
-                                 name in problem.free_names, identified, note))
+        rows.append(
+            ParameterRow(
+                name,
+                problem.p0[j] * factor,
+                errors[j] * factor,
+                std[j] * factor,
+                unit,
+                name in problem.free_names,
+                identified,
+                note,
+            )
+        )
     return rows
 
 
@@ -157,7 +179,10 @@ def cross_validate(calibration: Calibration, folds: int) -> CrossValidation:
     held_before, held_after = np.full(len(touches), np.nan), np.full(len(touches), np.nan)
     results = []
     for k in range(folds):
-        train, held = touches.subset(np.flatnonzero(fold_of != k)), touches.subset(np.flatnonzero(fold_of == k))
+        train, held = (
+            touches.subset(np.flatnonzero(fold_of != k)),
+            touches.subset(np.flatnonzero(fold_of == k)),
+        )
         fold = _fit_fold(calibration, train, held)
         results.append(fold[0])
         if fold[1] is not None:
@@ -178,7 +203,11 @@ def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
     before = plane_deviations(robot, held, fit_planes(robot, planes, train))
     after = plane_deviations(result.robot, held, fit_planes(result.robot, planes, train))
     time = result.setup_time + result.solve_time
-    return Fold(len(train), len(held), result.status.value, time, rms(before), rms(after)), before, after
+    return (
+        Fold(len(train), len(held), result.status.value, time, rms(before), rms(after)),
+        before,
+        after,
+    )
 
 
 def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
@@ -225,5 +254,17 @@ def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findi
     texts = calibration.identifiability.unidentifiable
     structural = structural_jacobian(calibration.problem_all)[0] if texts else None
     directions = [Direction(text, advise(text, calibration, structural)) for text in texts]
-    return Findings(calibration, parameter_rows(calibration, cov), sigma, dof, directions, before, after,
-                    cross_validate(calibration, folds) if folds else None, screened, flagged, sigma_kept, refit)
+    return Findings(
+        calibration,
+        parameter_rows(calibration, cov),
+        sigma,
+        dof,
+        directions,
+        before,
+        after,
+        cross_validate(calibration, folds) if folds else None,
+        screened,
+        flagged,
+        sigma_kept,
+        refit,
+    )

@@ -11,10 +11,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planecal.calibration.gate import Plausibility, check_geometry, check_result
+from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
+from planecal.calibration.model_choice import Selection, choose_model, small_data
+from planecal.calibration.second_start import Starts, compare_starts
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
-from planecal.models.identifiability import (Classification, IdentifiabilityReport, RobotBlock, WeakParameter, classify,
-                                             identifiable_problem, residual_sigma, robot_block, weak_parameters)
+from planecal.models.identifiability import (
+    Classification,
+    IdentifiabilityReport,
+    RobotBlock,
+    WeakParameter,
+    classify,
+    identifiable_problem,
+    residual_sigma,
+    robot_block,
+    weak_parameters,
+)
 from planecal.models.kinematics import Robot, joint_jacobian
 from planecal.models.noise import NoiseModel, encoder_gain, estimate_noise
 from planecal.models.parallel_axes import near_parallel_joints
@@ -22,11 +35,6 @@ from planecal.models.priors import PriorScales, assumed_noise
 from planecal.models.problem import Problem
 from planecal.solvers import Outcome, Result, Solver, SolverError, Status, available, get_solver
 from planecal.solvers.base import finish
-
-from planecal.calibration.gate import Plausibility, check_geometry, check_result
-from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
-from planecal.calibration.model_choice import Selection, choose_model, small_data
-from planecal.calibration.second_start import Starts, compare_starts
 
 DEFAULT_FORMULATION = "point-to-plane"  # without a noise model
 
@@ -39,29 +47,41 @@ def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
     n, N = problem.n_unknowns, problem.n_equations
     if N <= n:
         prior = N - problem.n_residuals
-        raise InputError(f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} residuals"
-                         + (f" (+ {prior} prior rows)" if prior else "") + f", no more than the "
-                         f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
-                         f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
-                         f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
-                         "several residuals per unknown), free fewer parameters (--free) or add --prior",
-                         file=problem.touches.source)
+        raise InputError(
+            f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} residuals"
+            + (f" (+ {prior} prior rows)" if prior else "")
+            + f", no more than the "
+            f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
+            f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
+            f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
+            "several residuals per unknown), free fewer parameters (--free) or add --prior",
+            file=problem.touches.source,
+        )
 
 
 def check_supported(solver: Solver, problem: Problem) -> None:
     reason = solver.unsupported_reason(problem)
     if reason:
-        takers = [name for name in available() if get_solver(name).unsupported_reason(problem) is None]
-        raise SolverError(f"--solver: {reason}; for this problem use --solver "
-                          f"{' or '.join(takers) or 'lm'}, or change --formulation")
+        takers = [
+            name for name in available() if get_solver(name).unsupported_reason(problem) is None
+        ]
+        raise SolverError(
+            f"--solver: {reason}; for this problem use --solver "
+            f"{' or '.join(takers) or 'lm'}, or change --formulation"
+        )
 
 
 def run_backend(solver: Solver, problem: Problem) -> Result:
     """The back-end's result; none runs where nothing is unknown (the nominal model under
     normal-consistency, which has no plane unknowns)."""
     if not problem.n_unknowns:
-        return finish(solver.name, problem, Outcome(problem.x0, Status.CONVERGED, "nothing to fit: no unknowns", 0),
-                      0.0, 0.0)
+        return finish(
+            solver.name,
+            problem,
+            Outcome(problem.x0, Status.CONVERGED, "nothing to fit: no unknowns", 0),
+            0.0,
+            0.0,
+        )
     return solver.solve(problem)
 
 
@@ -94,7 +114,9 @@ class Attempt:
     selection: Selection | None  # the cross-validated choice of the model, where one was made
     starts: Starts | None  # the minima from the nominal and a second start, where both were tried
     weak: list[WeakParameter]  # held at nominal as weakly identified
-    classification: Classification | None  # the solved problem's directions, three ways (None: not converged)
+    classification: (
+        Classification | None
+    )  # the solved problem's directions, three ways (None: not converged)
     judged_noise: NoiseLevel | None  # the noise level they were judged at
 
     @property
@@ -111,9 +133,16 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
     before anything else is chosen or solved."""
     free, backend, scales = settings.free, settings.solver, settings.prior_scales
     held = [joint.held for joint in near_parallel_joints(robot, scales)]
-    problem, problem_all, findings = identifiable_problem(robot, planes, touches, settings.formulation,
-                                                          free="identifiable" if free == "auto" else free,
-                                                          ridge=settings.ridge, held=held, noise=settings.noise_model)
+    problem, problem_all, findings = identifiable_problem(
+        robot,
+        planes,
+        touches,
+        settings.formulation,
+        free="identifiable" if free == "auto" else free,
+        ridge=settings.ridge,
+        held=held,
+        noise=settings.noise_model,
+    )
     check_supported(backend, problem)
     weak, fit, block = [], None, None
     # a declared noise is a length: it judges only residuals that are lengths
@@ -123,46 +152,87 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
     selection = level = None
     if settings.prior:
         level = noise_level(on(problem_all, findings.minimal_set), backend, settings.declared)
-        problem = map_problem(problem_all, [n for n in robot.parameter_names if n not in held] if free == "auto"
-                              else problem.free_names, level, scales)
+        problem = map_problem(
+            problem_all,
+            [n for n in robot.parameter_names if n not in held]
+            if free == "auto"
+            else problem.free_names,
+            level,
+            scales,
+        )
     elif free == "auto" and settings.ridge is None and small_data(problem):
         problem, selection, level = choose_model(problem, backend, settings.declared, scales, held)
         fit = None
     check_enough_touches(problem, problem_all)
     result = run_backend(backend, problem) if fit is None else fit
     starts = None
-    if small_data(problem):  # many unknowns for the data: look for a lower minimum from a second start
+    if small_data(
+        problem
+    ):  # many unknowns for the data: look for a lower minimum from a second start
         result, starts = compare_starts(backend, problem, result, scales)
     plausibility = classification = judged = None
     if result.ok:
-        plausibility = check_result(problem, result, scales, settings.noise, backend,
-                                    noise_declared=settings.noise_declared,
-                                    geometry=check_geometry(robot, touches, settings.noise))
+        plausibility = check_result(
+            problem,
+            result,
+            scales,
+            settings.noise,
+            backend,
+            noise_declared=settings.noise_declared,
+            geometry=check_geometry(robot, touches, settings.noise),
+        )
         judged = judging_noise(problem, result, declared or level)
-        if result is not fit:  # the block of the minimal set's fit holds only where that fit is the result
+        if (
+            result is not fit
+        ):  # the block of the minimal set's fit holds only where that fit is the result
             block = robot_block(problem, result.x, scales)
         classification = classify(block, judged.sigma)
-    weak = [w for w in weak if w.name not in problem.free_names]  # a MAP candidate chosen frees them again
-    return Attempt(problem, problem_all, findings, result, plausibility, level, selection, starts, weak,
-                   classification, judged)
+    weak = [
+        w for w in weak if w.name not in problem.free_names
+    ]  # a MAP candidate chosen frees them again
+    return Attempt(
+        problem,
+        problem_all,
+        findings,
+        result,
+        plausibility,
+        level,
+        selection,
+        starts,
+        weak,
+        classification,
+        judged,
+    )
 
 
-def hold_weak(minimal: Problem, problem_all: Problem, backend: Solver, declared: NoiseLevel | None,
-              scales: PriorScales) -> tuple[Problem, list[WeakParameter], Result | None, RobotBlock | None]:
+def hold_weak(
+    minimal: Problem,
+    problem_all: Problem,
+    backend: Solver,
+    declared: NoiseLevel | None,
+    scales: PriorScales,
+) -> tuple[Problem, list[WeakParameter], Result | None, RobotBlock | None]:
     """The minimal identifiable set without its weakly identified parameters, those parameters, and
     the least-squares fit of the set with its robot block where it is still the one to solve (else
     None, None).  Judged at the declared noise or the fit's residual sigma, and only where that has
     MIN_NOISE_DOF degrees of freedom (with fewer the model choice of :mod:`.selection` decides)."""
     if declared is None and minimal.n_residuals - minimal.n_unknowns < MIN_NOISE_DOF:
         return minimal, [], None, None
-    fit = backend.solve(minimal)  # a failure is reported by the final solve (or the model choice copes)
+    fit = backend.solve(
+        minimal
+    )  # a failure is reported by the final solve (or the model choice copes)
     if not fit.ok:
         return minimal, [], None, None
     block = robot_block(minimal, fit.x, scales)
     weak = weak_parameters(block, judging_noise(minimal, fit, declared).sigma)
     if not weak:
         return minimal, [], fit, block
-    return on(problem_all, [n for n in minimal.free_names if n not in {w.name for w in weak}]), weak, None, None
+    return (
+        on(problem_all, [n for n in minimal.free_names if n not in {w.name for w in weak}]),
+        weak,
+        None,
+        None,
+    )
 
 
 def judging_noise(problem: Problem, result: Result, given: NoiseLevel | None) -> NoiseLevel:
@@ -173,22 +243,31 @@ def judging_noise(problem: Problem, result: Result, given: NoiseLevel | None) ->
     sigma, dof = residual_sigma(problem, result.x)
     if dof > 0:
         return NoiseLevel(sigma, f"the fit's residual sigma, {dof} degrees of freedom")
-    return NoiseLevel(assumed_noise(problem.robot),
-                      "assumed, the paper's probe accuracy: the fit leaves no residual degrees of freedom")
+    return NoiseLevel(
+        assumed_noise(problem.robot),
+        "assumed, the paper's probe accuracy: the fit leaves no residual degrees of freedom",
+    )
 
 
-def estimated_noise(backend: Solver, robot: Robot, planes: PlaneSet, touches: TouchSet, free, ridge) -> NoiseModel:
+def estimated_noise(
+    backend: Solver, robot: Robot, planes: PlaneSet, touches: TouchSet, free, ridge
+) -> NoiseModel:
     """The noise model's variance components (encoder, constant) estimated from the residuals of
     the unweighted point-to-plane fit with the same free set (:func:`models.noise.estimate_noise`)."""
-    problem, problem_all, _ = identifiable_problem(robot, planes, touches, DEFAULT_FORMULATION, free=free,
-                                                   ridge=ridge)
+    problem, problem_all, _ = identifiable_problem(
+        robot, planes, touches, DEFAULT_FORMULATION, free=free, ridge=ridge
+    )
     check_enough_touches(problem, problem_all)
     check_supported(backend, problem)
     result = backend.solve(problem)
     if not result.ok:
-        raise SolverError(f"the unweighted fit that estimates the noise model ended {result.status.value}: give the "
-                          "noise model (--encoder-noise, --probe-step, --repeatability)")
-    normals, _ = problem.plane_state(result.x[problem.n_params:])
+        raise SolverError(
+            f"the unweighted fit that estimates the noise model ended {result.status.value}: give the "
+            "noise model (--encoder-noise, --probe-step, --repeatability)"
+        )
+    normals, _ = problem.plane_state(result.x[problem.n_params :])
     per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]
     gain = encoder_gain(joint_jacobian(result.robot, touches.readings)[1], per_touch)
-    return estimate_noise(gain, problem.residual(result.x), problem.n_residuals - problem.n_unknowns)
+    return estimate_noise(
+        gain, problem.residual(result.x), problem.n_residuals - problem.n_unknowns
+    )

@@ -5,26 +5,25 @@ evidence shows (:mod:`.causes`); else record it (:mod:`.record`)."""
 
 from __future__ import annotations
 
-
-
-from planecal.models.checks import expect_choice, expect_number
-from planecal.models.data import PlaneSet, TouchSet
-from planecal.models.errors import InputError, PlanecalError
-from planecal.models.noise import NoiseModel
-from planecal.models.parallel_axes import near_parallel_joints, with_beta
-from planecal.models.priors import PriorScales
-from planecal.models.kinematics import Robot
-from planecal.models.problem import FORMULATIONS
-from planecal.solvers import DEFAULT_SOLVER, Solver, SolverError, UnknownSolverError, get_solver
-
 from planecal.calibration.causes import diagnose
 from planecal.calibration.fit import DEFAULT_FORMULATION, Settings, attempt, estimated_noise
 from planecal.calibration.gate import check_nominal, refusal, touch_noise
 from planecal.calibration.map_fit import NoiseLevel, declared_noise
 from planecal.calibration.record import Calibration
+from planecal.models.checks import expect_choice, expect_number
+from planecal.models.data import PlaneSet, TouchSet
+from planecal.models.errors import InputError, PlanecalError
+from planecal.models.kinematics import Robot
+from planecal.models.noise import NoiseModel
+from planecal.models.parallel_axes import near_parallel_joints, with_beta
+from planecal.models.priors import PriorScales
+from planecal.models.problem import FORMULATIONS
+from planecal.solvers import DEFAULT_SOLVER, Solver, SolverError, UnknownSolverError, get_solver
 
 WEIGHTED_FORMULATION = "weighted-point-to-plane"
-WEIGHTED_NOISE = NoiseLevel(1.0, "a weighted residual's, by its noise model", unit="noise-model sigma")
+WEIGHTED_NOISE = NoiseLevel(
+    1.0, "a weighted residual's, by its noise model", unit="noise-model sigma"
+)
 
 
 def check_formulation(formulation: str) -> None:
@@ -49,8 +48,11 @@ def make_solver(name: str, max_iterations: int | None = None) -> Solver:
 
 def check_prior(prior: bool, ridge) -> None:
     if prior and ridge is not None:
-        raise InputError("--prior sets Lambda from the prior scales and the noise; give --prior or --ridge, "
-                         "not both", field="--ridge")
+        raise InputError(
+            "--prior sets Lambda from the prior scales and the noise; give --prior or --ridge, "
+            "not both",
+            field="--ridge",
+        )
 
 
 def default_formulation(noise: NoiseModel | None) -> str:
@@ -58,11 +60,23 @@ def default_formulation(noise: NoiseModel | None) -> str:
     return WEIGHTED_FORMULATION if noise is not None else DEFAULT_FORMULATION
 
 
-def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str = DEFAULT_SOLVER,
-              formulation: str | None = None, free="auto", ridge=None, prior: bool = False, noise=None,
-              noise_model: NoiseModel | None = None, prior_scales: PriorScales | None = None,
-              max_iterations: int | None = None, accept_implausible: bool = False,
-              sources: dict[str, str] | None = None) -> Calibration:
+def calibrate(
+    robot: Robot,
+    planes: PlaneSet,
+    touches: TouchSet,
+    *,
+    solver: str = DEFAULT_SOLVER,
+    formulation: str | None = None,
+    free="auto",
+    ridge=None,
+    prior: bool = False,
+    noise=None,
+    noise_model: NoiseModel | None = None,
+    prior_scales: PriorScales | None = None,
+    max_iterations: int | None = None,
+    accept_implausible: bool = False,
+    sources: dict[str, str] | None = None,
+) -> Calibration:
     """Check, build the problem, solve it and gate the result; raise a PlanecalError on anything
     that fails, naming its cause.
 
@@ -92,24 +106,55 @@ def calibrate(robot: Robot, planes: PlaneSet, touches: TouchSet, *, solver: str 
     gate_noise = touch_noise(robot, None if declared is None else declared.sigma)
     if formulation == WEIGHTED_FORMULATION:
         if noise is not None:
-            raise InputError("--noise is the readings' sigma of an unweighted fit; the weighted fit takes "
-                             "--encoder-noise, --probe-step, --repeatability", field="--noise")
-        noise_model = noise_model or estimated_noise(backend, robot, planes, touches,
-                                                     "identifiable" if free == "auto" else free, ridge)
+            raise InputError(
+                "--noise is the readings' sigma of an unweighted fit; the weighted fit takes "
+                "--encoder-noise, --probe-step, --repeatability",
+                field="--noise",
+            )
+        noise_model = noise_model or estimated_noise(
+            backend, robot, planes, touches, "identifiable" if free == "auto" else free, ridge
+        )
         declared = WEIGHTED_NOISE  # the MAP prior's weight: a weighted residual has unit variance
-    settings = Settings(backend, formulation, free, ridge, prior, scales, declared, *gate_noise,
-                        noise_model=noise_model)
+    settings = Settings(
+        backend,
+        formulation,
+        free,
+        ridge,
+        prior,
+        scales,
+        declared,
+        *gate_noise,
+        noise_model=noise_model,
+    )
     fit = attempt(robot, planes, touches, settings)
     result = fit.result
     if not result.ok or not (fit.plausibility.passed or accept_implausible):
         causes = diagnose(robot, planes, touches, settings, result, fit.selection)
         if not result.ok:
             message = " ".join(result.message.split())
-            raise SolverError(f"back-end {result.solver!r} ended {result.status.value} after {result.iterations} "
-                              f"iterations ({message}); no calibrated robot written."
-                              + (" Cause: " + " ".join(map(str, causes)) if causes else ""))
+            raise SolverError(
+                f"back-end {result.solver!r} ended {result.status.value} after {result.iterations} "
+                f"iterations ({message}); no calibrated robot written."
+                + (" Cause: " + " ".join(map(str, causes)) if causes else "")
+            )
         raise ImplausibleResultError(refusal(fit.plausibility, [str(c) for c in causes]))
-    return Calibration(robot, planes, touches, fit.problem, fit.problem_all, fit.identifiability, settings.solver,
-                       result, sources, noise=fit.noise, selection=fit.selection, starts=fit.starts,
-                       plausibility=fit.plausibility, hayati=hayati, weak=fit.weak,
-                       classification=fit.classification, judged_noise=fit.judged_noise, prior_scales=scales)
+    return Calibration(
+        robot,
+        planes,
+        touches,
+        fit.problem,
+        fit.problem_all,
+        fit.identifiability,
+        settings.solver,
+        result,
+        sources,
+        noise=fit.noise,
+        selection=fit.selection,
+        starts=fit.starts,
+        plausibility=fit.plausibility,
+        hayati=hayati,
+        weak=fit.weak,
+        classification=fit.classification,
+        judged_noise=fit.judged_noise,
+        prior_scales=scales,
+    )

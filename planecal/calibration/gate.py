@@ -29,19 +29,17 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri, ndtri
 
+from planecal.calibration.evaluation import covariance, plane_residuals
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
-from planecal.models.numerics import mad_sigma
+from planecal.models.numerics import mad_sigma, rms
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
 from planecal.models.problem import Problem
-from planecal.solvers import Result, Solver
-
-from planecal.calibration.evaluation import covariance, plane_residuals
-from planecal.models.numerics import rms
 from planecal.models.tips import plane_deviations
+from planecal.solvers import Result, Solver
 
 FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the tests
 LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot
@@ -111,10 +109,17 @@ def check_nominal(robot: Robot, *, file=None) -> None:
     absurd = (lengths > limit) | ((others > 0) & (lengths > LENGTH_RATIO_LIMIT * others))
     for k in np.flatnonzero(absurd)[:1]:
         name = np.array(robot.parameter_names)[is_length][k]
-        why = (f"beyond {format_number(limit)} {unit}" if lengths[k] > limit else
-               f"{format_number(lengths[k] / others[k])} times the sum of the robot's other lengths")
-        raise InputError(f"nominal {name} = {format_number(float(values[k]))} {unit} is {why}: a typo or a wrong "
-                         "unit in the robot file", file=file, field=str(name))
+        why = (
+            f"beyond {format_number(limit)} {unit}"
+            if lengths[k] > limit
+            else f"{format_number(lengths[k] / others[k])} times the sum of the robot's other lengths"
+        )
+        raise InputError(
+            f"nominal {name} = {format_number(float(values[k]))} {unit} is {why}: a typo or a wrong "
+            "unit in the robot file",
+            file=file,
+            field=str(name),
+        )
 
 
 def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Finding]:
@@ -123,16 +128,32 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
     readings (no kinematics pass); below the touch noise the touches are one point."""
     reach, unit, q = robot.reach, robot.length_unit, touches.q
     if len(touches) > 1 and reach * np.sqrt(q.var(axis=0).sum()) < noise:
-        return [Finding("geometry", "touches", f"all {len(touches)} touches repeat one joint configuration (they "
-                        f"move the tip by at most {format_number(reach * np.sqrt(q.var(axis=0).sum()))} {unit}): "
-                        "record each touch from its own configuration")]
+        return [
+            Finding(
+                "geometry",
+                "touches",
+                f"all {len(touches)} touches repeat one joint configuration (they "
+                f"move the tip by at most {format_number(reach * np.sqrt(q.var(axis=0).sum()))} {unit}): "
+                "record each touch from its own configuration",
+            )
+        ]
     labels, plane_of, counts = np.unique(touches.labels, return_inverse=True, return_counts=True)
     mean = np.array([np.bincount(plane_of, q[:, j]) for j in range(q.shape[1])]).T / counts[:, None]
-    square = np.array([np.bincount(plane_of, q[:, j] ** 2) for j in range(q.shape[1])]).T / counts[:, None]
-    spread = reach * np.sqrt(np.maximum(square - mean ** 2, 0.0).sum(axis=1))
-    return [Finding("geometry", f"plane {label}", f"the {count} touches of plane {label} are one point (spread at "
-                    f"most {format_number(s)} {unit}): spread them over the plane")
-            for label, count, s in zip(labels, counts, spread) if s < noise]
+    square = (
+        np.array([np.bincount(plane_of, q[:, j] ** 2) for j in range(q.shape[1])]).T
+        / counts[:, None]
+    )
+    spread = reach * np.sqrt(np.maximum(square - mean**2, 0.0).sum(axis=1))
+    return [
+        Finding(
+            "geometry",
+            f"plane {label}",
+            f"the {count} touches of plane {label} are one point (spread at "
+            f"most {format_number(s)} {unit}): spread them over the plane",
+        )
+        for label, count, s in zip(labels, counts, spread)
+        if s < noise
+    ]
 
 
 def result_residuals(problem: Problem, result: Result) -> np.ndarray:
@@ -193,8 +214,12 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
         if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
         judged = (sub, result_residuals(sub, result), sub.touches.labels, flagged, result.x)
-        every = plane_deviations(result.robot, touches, fit_planes(result.robot, problem.judged_planes, sub.touches))
-        if problem.formulation_rule.whitened:  # in each touch's own sigma (the subset's x may lay out other planes)
+        every = plane_deviations(
+            result.robot, touches, fit_planes(result.robot, problem.judged_planes, sub.touches)
+        )
+        if (
+            problem.formulation_rule.whitened
+        ):  # in each touch's own sigma (the subset's x may lay out other planes)
             every = every / problem.formulation_rule.sigma
         again = np.abs(every) > sigmas_limit(len(every)) * mad_sigma(judged[1])
         if np.array_equal(again, flagged):
@@ -211,16 +236,32 @@ def warm_subproblem(problem: Problem, kept: TouchSet, x) -> Problem:
     ``x`` means the same planes, where ``kept`` touches every one of them; else the subset's
     own groups and the nominal start."""
     shared = np.array_equal(np.unique(kept.labels), np.unique(problem.touches.labels))
-    sub = Problem(problem.robot, problem.planes, kept, problem.formulation, problem.free_names,
-                  dict(zip(problem.free_names, problem.ridge[:problem.n_params])), None,
-                  problem.groups if shared else None, problem.noise)
+    sub = Problem(
+        problem.robot,
+        problem.planes,
+        kept,
+        problem.formulation,
+        problem.free_names,
+        dict(zip(problem.free_names, problem.ridge[: problem.n_params])),
+        None,
+        problem.groups if shared else None,
+        problem.noise,
+    )
     if not shared:
         return sub
     return sub.started_at(x).reweighted(x)[0]
 
 
-def check_result(problem: Problem, result: Result, priors: PriorScales, noise: float, solver: Solver, *,
-                 noise_declared: bool = False, geometry: list[Finding] = ()) -> Plausibility:
+def check_result(
+    problem: Problem,
+    result: Result,
+    priors: PriorScales,
+    noise: float,
+    solver: Solver,
+    *,
+    noise_declared: bool = False,
+    geometry: list[Finding] = (),
+) -> Plausibility:
     """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers;
     see the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches."""
     robot = problem.robot
@@ -230,11 +271,25 @@ def check_result(problem: Problem, result: Result, priors: PriorScales, noise: f
     scale = priors.per_parameter(robot)
     k = sigmas_limit(len(problem.free_index))
     findings, size = _sign_and_size(problem, result, scale, k)
-    shown = 1 if findings else 3  # beside a mirrored or rescaled robot, the worst parameter is example enough
+    shown = (
+        1 if findings else 3
+    )  # beside a mirrored or rescaled robot, the worst parameter is example enough
     prior_findings, largest = _prior(problem, result, error, scale, k, shown)
-    residual_findings, residual, limit, set_apart = _residual(problem, result, solver, noise, noise_declared)
-    return Plausibility(list(geometry) + findings + prior_findings + residual_findings, noise, noise_declared,
-                        largest, k, size, residual, limit, set_apart, problem.formulation_rule.whitened)
+    residual_findings, residual, limit, set_apart = _residual(
+        problem, result, solver, noise, noise_declared
+    )
+    return Plausibility(
+        list(geometry) + findings + prior_findings + residual_findings,
+        noise,
+        noise_declared,
+        largest,
+        k,
+        size,
+        residual,
+        limit,
+        set_apart,
+        problem.formulation_rule.whitened,
+    )
 
 
 def _sets_scale(problem: Problem) -> bool:
@@ -242,7 +297,9 @@ def _sets_scale(problem: Problem) -> bool:
     return problem.formulation_rule.uses_plane_poses and problem.planes.sets_scale
 
 
-def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float) -> tuple[list[Finding], float]:
+def _sign_and_size(
+    problem: Problem, result: Result, scale: np.ndarray, k: float
+) -> tuple[list[Finding], float]:
     """Nominal lengths (beyond ``k`` prior scales) that changed sign, and the robot's length scale
     factor against 1 +- the spread the priors of the free parameters allow."""
     p0, p, is_length = problem.p0, result.robot.parameters, problem.robot.is_length
@@ -250,16 +307,32 @@ def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float
     significant = is_length & (np.abs(p0) > k * scale)
     flipped = significant & (np.sign(p) == -np.sign(p0))
     if flipped.sum() > significant.sum() / 2:
-        findings = [Finding("sign", "robot", f"{int(flipped.sum())} of {int(significant.sum())} nominal lengths "
-                            "changed sign (a mirrored robot)" + (": a gauge distance or known offset with the wrong "
-                                                                  "sign?" if _sets_scale(problem) else ""))]
+        findings = [
+            Finding(
+                "sign",
+                "robot",
+                f"{int(flipped.sum())} of {int(significant.sum())} nominal lengths "
+                "changed sign (a mirrored robot)"
+                + (
+                    ": a gauge distance or known offset with the wrong sign?"
+                    if _sets_scale(problem)
+                    else ""
+                ),
+            )
+        ]
     else:
-        findings = [Finding("sign", names[j], f"{names[j]} changed sign ({format_number(p0[j])} -> "
-                            f"{format_number(p[j])} {unit})") for j in np.flatnonzero(flipped)]
+        findings = [
+            Finding(
+                "sign",
+                names[j],
+                f"{names[j]} changed sign ({format_number(p0[j])} -> {format_number(p[j])} {unit})",
+            )
+            for j in np.flatnonzero(flipped)
+        ]
     # measured on the tips (scaling every length scales every tip exactly), so a parameterisation that
     # holds one length and lets a parallel one carry its share (Hayati's d) measures the same size; the
     # statistic is an average over touches, so a strided subset of them suffices
-    q = problem.touches.q[::max(1, len(problem.touches) // SIZE_SAMPLE)]
+    q = problem.touches.q[:: max(1, len(problem.touches) // SIZE_SAMPLE)]
     tips0, J = tip_jacobian(problem.robot, q)
     norm2 = float(np.sum(tips0 * tips0))
     size = float(np.sum(forward_kinematics(result.robot, q) * tips0) / norm2)
@@ -268,15 +341,26 @@ def _sign_and_size(problem: Problem, result: Result, scale: np.ndarray, k: float
     gradient = np.einsum("mc,mcn->n", tips0, J[:, :, problem.free_index]) / norm2
     size_limit = sigmas_limit(1) * float(np.linalg.norm(gradient * scale[problem.free_index]))
     if size > 0 and abs(size - 1) > size_limit:  # a negative size is the mirrored robot above
-        findings.append(Finding("size", "robot", f"the robot {'grew' if size > 1 else 'shrank'} to "
-                                f"{format_number(size)} times its nominal size (limit 1 +- "
-                                f"{format_number(size_limit, 2)})" + (": a gauge distance or known offset in the wrong "
-                                                                       "unit?" if _sets_scale(problem) else "")))
+        findings.append(
+            Finding(
+                "size",
+                "robot",
+                f"the robot {'grew' if size > 1 else 'shrank'} to "
+                f"{format_number(size)} times its nominal size (limit 1 +- "
+                f"{format_number(size_limit, 2)})"
+                + (
+                    ": a gauge distance or known offset in the wrong unit?"
+                    if _sets_scale(problem)
+                    else ""
+                ),
+            )
+        )
     return findings, size
 
 
-def _prior(problem: Problem, result: Result, error: np.ndarray, scale: np.ndarray, k: float,
-           shown: int) -> tuple[list[Finding], float]:
+def _prior(
+    problem: Problem, result: Result, error: np.ndarray, scale: np.ndarray, k: float, shown: int
+) -> tuple[list[Finding], float]:
     """The free parameters whose error exceeds ``k`` prior scales, each widened by its own standard
     deviation from the fit (the covariance, computed only when the prior alone is exceeded); at
     most ``shown`` named, worst first; and the largest ratio."""
@@ -285,7 +369,7 @@ def _prior(problem: Problem, result: Result, error: np.ndarray, scale: np.ndarra
     beyond = np.abs(error[free]) > k * spread
     if beyond.any():
         cov = covariance(problem, result.x)[0]
-        estimate_sd = np.sqrt(np.diag(cov)[:problem.n_params]) * problem.param_scale
+        estimate_sd = np.sqrt(np.diag(cov)[: problem.n_params]) * problem.param_scale
         spread[beyond] = np.hypot(spread, estimate_sd)[beyond]
     ratio = np.abs(error[free]) / spread
     findings = []
@@ -293,10 +377,20 @@ def _prior(problem: Problem, result: Result, error: np.ndarray, scale: np.ndarra
         j, name = free[i], problem.parameter_names[free[i]]
         if ratio[i] > k:
             where = unit if problem.robot.is_length[j] else "rad"
-            widened = f", {format_number(spread[i])} with its fit uncertainty" if spread[i] > scale[j] else ""
-            findings.append(Finding("prior", name, f"{name} moved {format_number(error[j])} {where} from nominal "
-                                    f"{format_number(problem.p0[j])}, {format_number(ratio[i], 3)} standard deviations "
-                                    f"(prior {format_number(scale[j])} {where}{widened}; limit {format_number(k, 2)})"))
+            widened = (
+                f", {format_number(spread[i])} with its fit uncertainty"
+                if spread[i] > scale[j]
+                else ""
+            )
+            findings.append(
+                Finding(
+                    "prior",
+                    name,
+                    f"{name} moved {format_number(error[j])} {where} from nominal "
+                    f"{format_number(problem.p0[j])}, {format_number(ratio[i], 3)} standard deviations "
+                    f"(prior {format_number(scale[j])} {where}{widened}; limit {format_number(k, 2)})",
+                )
+            )
     return findings, float(ratio.max()) if len(ratio) else 0.0
 
 
@@ -315,27 +409,50 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
         judged, r, labels, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
     limit = noise * float(np.sqrt(chdtri(dof, FALSE_ALARM) / dof))  # the chi-square quantile
-    residual = float(np.sqrt(np.sum(r ** 2) / dof))  # what is shown: the tested sum of squares as an RMS
+    residual = float(
+        np.sqrt(np.sum(r**2) / dof)
+    )  # what is shown: the tested sum of squares as an RMS
     findings = []
     if residual > limit:
         worst = max(dict.fromkeys(labels.tolist()), key=lambda label: rms(r[labels == label]))
         if whitened:
-            what = (f"weighted residual RMS {format_number(residual)} (each touch divided by its standard "
-                    "deviation under the noise model) is above 1: the noise model understates the touch noise "
-                    f"(limit {format_number(limit)})")
+            what = (
+                f"weighted residual RMS {format_number(residual)} (each touch divided by its standard "
+                "deviation under the noise model) is above 1: the noise model understates the touch noise "
+                f"(limit {format_number(limit)})"
+            )
         else:
-            source = "declared with --noise" if declared else (
-                "planecal's default for a touch probe; declare the real noise: --noise for an unweighted fit, "
-                "or --encoder-noise / --repeatability / --probe-step for the weighted one")
-            what = (f"plane residual RMS {format_number(residual)} {unit} is above the {format_number(noise)} {unit} "
-                    f"touch noise ({source}; limit {format_number(limit)} {unit})")
-        findings.append(Finding("residual", f"plane {worst}", f"{what}, worst on plane {worst} "
-                                f"({format_number(rms(r[labels == worst]))} {unit})"
-                                + (f", {int(set_apart.sum())} outliers set apart" if set_apart.any() else "")))
+            source = (
+                "declared with --noise"
+                if declared
+                else (
+                    "planecal's default for a touch probe; declare the real noise: --noise for an unweighted fit, "
+                    "or --encoder-noise / --repeatability / --probe-step for the weighted one"
+                )
+            )
+            what = (
+                f"plane residual RMS {format_number(residual)} {unit} is above the {format_number(noise)} {unit} "
+                f"touch noise ({source}; limit {format_number(limit)} {unit})"
+            )
+        findings.append(
+            Finding(
+                "residual",
+                f"plane {worst}",
+                f"{what}, worst on plane {worst} "
+                f"({format_number(rms(r[labels == worst]))} {unit})"
+                + (f", {int(set_apart.sum())} outliers set apart" if set_apart.any() else ""),
+            )
+        )
         if result.cost > (1 - MIN_IMPROVEMENT) * problem.start_cost:
-            findings.append(Finding("no improvement", "fit", f"the fit lowered the cost by only "
-                                    f"{format_number(100 * (1 - result.cost / problem.start_cost), 2)} % from the "
-                                    "nominal start: the model cannot explain these touches"))
+            findings.append(
+                Finding(
+                    "no improvement",
+                    "fit",
+                    f"the fit lowered the cost by only "
+                    f"{format_number(100 * (1 - result.cost / problem.start_cost), 2)} % from the "
+                    "nominal start: the model cannot explain these touches",
+                )
+            )
     return findings, residual, limit, int(set_apart.sum())
 
 
@@ -343,5 +460,7 @@ def refusal(plausibility: Plausibility, causes: list[str]) -> str:
     """The one-line message of a result the gate refuses: what failed, then the evidence found."""
     failed = "; ".join(plausibility.failed)
     cause = (" Cause: " + " ".join(causes)) if causes else ""
-    return (f"implausible result: {failed}.{cause} No calibrated robot written (--accept-implausible writes it, "
-            "marked).")
+    return (
+        f"implausible result: {failed}.{cause} No calibrated robot written (--accept-implausible writes it, "
+        "marked)."
+    )

@@ -18,7 +18,9 @@ from planecal.models.priors import PriorScales, assumed_noise, prior_ridge
 from planecal.models.spec import Problem
 from planecal.solvers import Solver
 
-MIN_NOISE_DOF = 10  # residual degrees of freedom below which a fit's residual does not estimate the noise
+MIN_NOISE_DOF = (
+    10  # residual degrees of freedom below which a fit's residual does not estimate the noise
+)
 
 
 @dataclass(frozen=True)
@@ -34,7 +36,9 @@ class NoiseLevel:
 
 
 def declared_noise(value) -> NoiseLevel:
-    return NoiseLevel(expect_number(value, field="--noise", minimum=0.0, exclusive_minimum=True), "declared")
+    return NoiseLevel(
+        expect_number(value, field="--noise", minimum=0.0, exclusive_minimum=True), "declared"
+    )
 
 
 def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = None) -> NoiseLevel:
@@ -44,34 +48,61 @@ def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = 
     it applies only to residuals that are lengths (homogeneous of degree 1 in them)."""
     lengths = minimal.formulation_rule.degree == 1
     if declared is not None and not lengths:
-        raise InputError(f"--noise is a length, but {minimal.formulation} residuals are not: leave it out to "
-                         "estimate their noise from the fit, or use point-to-plane", field="--noise")
+        raise InputError(
+            f"--noise is a length, but {minimal.formulation} residuals are not: leave it out to "
+            "estimate their noise from the fit, or use point-to-plane",
+            field="--noise",
+        )
     if declared is not None:
         return declared
     dof = minimal.n_residuals - minimal.n_unknowns
     if dof < MIN_NOISE_DOF:
-        why = f"the least-squares fit of the minimal identifiable set leaves {max(dof, 0)} of the {MIN_NOISE_DOF} " \
-              "degrees of freedom needed to estimate it"
+        why = (
+            f"the least-squares fit of the minimal identifiable set leaves {max(dof, 0)} of the {MIN_NOISE_DOF} "
+            "degrees of freedom needed to estimate it"
+        )
     else:
         fit = solver.solve(minimal)
         if fit.ok:
-            return NoiseLevel(residual_sigma(minimal, fit.x)[0], "estimated from the residual of the least-squares fit of "
-                                                            f"the minimal identifiable set, {dof} degrees of freedom")
+            return NoiseLevel(
+                residual_sigma(minimal, fit.x)[0],
+                "estimated from the residual of the least-squares fit of "
+                f"the minimal identifiable set, {dof} degrees of freedom",
+            )
         why = f"the least-squares fit of the minimal identifiable set ended {fit.status.value}"
     if not lengths:
-        raise InputError(f"a MAP fit weights the prior with the noise of the {minimal.formulation} residuals, which "
-                         f"are not lengths, so it must be estimated from the fit, but {why}: use point-to-plane or "
-                         "record more touches", field="--prior")
-    return NoiseLevel(assumed_noise(minimal.robot),
-                      f"assumed, the paper's probe accuracy: {why}; declare it with --noise")
+        raise InputError(
+            f"a MAP fit weights the prior with the noise of the {minimal.formulation} residuals, which "
+            f"are not lengths, so it must be estimated from the fit, but {why}: use point-to-plane or "
+            "record more touches",
+            field="--prior",
+        )
+    return NoiseLevel(
+        assumed_noise(minimal.robot),
+        f"assumed, the paper's probe accuracy: {why}; declare it with --noise",
+    )
 
 
 def on(problem_all: Problem, free_names, ridge=None) -> Problem:
     """The problem on ``free_names`` with ``ridge``, on the touches and plane groups of ``problem_all``."""
     p = problem_all
-    return Problem(p.robot, p.planes, p.touches, p.formulation, list(free_names), ridge, None, p.groups, p.noise)
+    return Problem(
+        p.robot,
+        p.planes,
+        p.touches,
+        p.formulation,
+        list(free_names),
+        ridge,
+        None,
+        p.groups,
+        p.noise,
+    )
 
 
-def map_problem(problem_all: Problem, free_names, noise: NoiseLevel, scales: PriorScales) -> Problem:
+def map_problem(
+    problem_all: Problem, free_names, noise: NoiseLevel, scales: PriorScales
+) -> Problem:
     """The MAP problem on ``free_names`` (touches and plane groups of ``problem_all``)."""
-    return on(problem_all, free_names, prior_ridge(on(problem_all, free_names), noise.sigma, scales))
+    return on(
+        problem_all, free_names, prior_ridge(on(problem_all, free_names), noise.sigma, scales)
+    )

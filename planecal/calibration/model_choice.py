@@ -24,18 +24,17 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import stdtrit
 
+from planecal.calibration.evaluation import assign_folds, default_folds, refit
+from planecal.calibration.map_fit import NoiseLevel, map_problem, noise_level, on
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
+from planecal.models.numerics import rms
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
 from planecal.models.spec import Problem
-from planecal.solvers import Solver
-
-from planecal.calibration.evaluation import assign_folds, default_folds, refit
-from planecal.models.numerics import rms
 from planecal.models.tips import plane_deviations
-from planecal.calibration.map_fit import NoiseLevel, map_problem, noise_level, on
+from planecal.solvers import Solver
 
 SMALL_DATA_RATIO = 5  # fewer residuals than this per unknown: the model is large for the data
 GAIN_LEVEL = 0.05  # one-sided level of the corrected t test of the chosen model's held-out gain
@@ -56,16 +55,27 @@ class Selection:
     chosen: int | None
     n_held: int
     note: str
-    gain: "Gain | None" = None  # the chosen model's gain over the nominal one, where a fitted model won
+    gain: Gain | None = (
+        None  # the chosen model's gain over the nominal one, where a fitted model won
+    )
     failures: tuple[str, ...] = ()  # per candidate, why its held-out refits failed ('' if none)
 
     def describe(self, unit: str) -> str:
         if self.chosen is None:
             return f"no held-out error could be measured ({self.note}); the minimal identifiable set is fitted"
-        scores = ", ".join(f"{name} {format_number(value)}" for name, value in zip(self.names, self.held_rms))
-        return (f"model chosen by {self.scheme} cross-validation ({self.n_held} touches held out): held-out RMS "
-                f"{scores} {unit} -> {self.names[self.chosen]}" + (f" ({self.note})" if self.note else "")
-                + (f"; {self.gain.describe()}" if self.gain is not None and not self.gain.significant else ""))
+        scores = ", ".join(
+            f"{name} {format_number(value)}" for name, value in zip(self.names, self.held_rms)
+        )
+        return (
+            f"model chosen by {self.scheme} cross-validation ({self.n_held} touches held out): held-out RMS "
+            f"{scores} {unit} -> {self.names[self.chosen]}"
+            + (f" ({self.note})" if self.note else "")
+            + (
+                f"; {self.gain.describe()}"
+                if self.gain is not None and not self.gain.significant
+                else ""
+            )
+        )
 
 
 @dataclass(frozen=True)
@@ -82,7 +92,7 @@ class Gain:
     threshold: float
 
     @classmethod
-    def of(cls, nominal: np.ndarray, chosen: np.ndarray, fold_of: np.ndarray) -> "Gain":
+    def of(cls, nominal: np.ndarray, chosen: np.ndarray, fold_of: np.ndarray) -> Gain:
         """From each touch's held-out distance under both models and its fold (-1: never held
         out; NaN distances are left out)."""
         scored = (fold_of >= 0) & ~(np.isnan(nominal) | np.isnan(chosen))
@@ -104,15 +114,22 @@ class Gain:
         return self.t > self.threshold
 
     def describe(self) -> str:
-        measured = (f"t {format_number(self.t, 3)} < {format_number(self.threshold, 3)} over {self.folds} folds, "
-                    f"the {GAIN_LEVEL:.0%} level" if self.folds >= 2
-                    else f"{self.folds} fold{'' if self.folds == 1 else 's'} cannot measure it")
-        return (f"its gain over the nominal model is not significant on {self.n} held-out touches ({measured}, "
-                "corrected for the folds' shared training touches), so new configurations may not share it: "
-                "record more touches to confirm it")
+        measured = (
+            f"t {format_number(self.t, 3)} < {format_number(self.threshold, 3)} over {self.folds} folds, "
+            f"the {GAIN_LEVEL:.0%} level"
+            if self.folds >= 2
+            else f"{self.folds} fold{'' if self.folds == 1 else 's'} cannot measure it"
+        )
+        return (
+            f"its gain over the nominal model is not significant on {self.n} held-out touches ({measured}, "
+            "corrected for the folds' shared training touches), so new configurations may not share it: "
+            "record more touches to confirm it"
+        )
 
 
-def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tuple[np.ndarray, list[str]]:
+def held_out(
+    problems: list[Problem], solver: Solver, fold_of: np.ndarray
+) -> tuple[np.ndarray, list[str]]:
     """Per candidate and touch, its distance from the training planes when held out (NaN where
     not held out or its refit failed), and per candidate why a fold failed ('' if none)."""
     touches, planes = problems[0].touches, problems[0].judged_planes
@@ -128,25 +145,32 @@ def held_out(problems: list[Problem], solver: Solver, fold_of: np.ndarray) -> tu
                     why[c] = why[c] or failure
                     continue
                 robot = result.robot
-            held[c, rows] = plane_deviations(robot, touches.subset(rows), fit_planes(robot, planes, train))
+            held[c, rows] = plane_deviations(
+                robot, touches.subset(rows), fit_planes(robot, planes, train)
+            )
     return held, why
 
 
-def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
-                 scales: PriorScales, held=()) -> tuple[Problem, Selection, NoiseLevel | None]:
+def choose_model(
+    minimal: Problem, solver: Solver, declared: NoiseLevel | None, scales: PriorScales, held=()
+) -> tuple[Problem, Selection, NoiseLevel | None]:
     """The problem to fit on all touches, the selection that chose it, and the noise level of
     its MAP candidate (``declared``, else estimated from the minimal set's fit, else assumed; None
     where there is none).  ``held``: parameters the parameterisation holds at nominal (Hayati's d),
     never in a candidate."""
     fitted = minimal.n_equations > minimal.n_unknowns
     p = minimal
-    candidates = [("nominal model", on(p, []))] + ([("minimal identifiable set", minimal)] if fitted else [])
+    candidates = [("nominal model", on(p, []))] + (
+        [("minimal identifiable set", minimal)] if fitted else []
+    )
     every = [name for name in p.robot.parameter_names if name not in held]
     try:
         noise = noise_level(minimal, solver, declared)
         candidates.append(("MAP fit of every parameter", map_problem(p, every, noise, scales)))
         unweighted = ""
-    except InputError as exc:  # residuals that are not lengths, with too few to estimate their noise
+    except (
+        InputError
+    ) as exc:  # residuals that are not lengths, with too few to estimate their noise
         noise, unweighted = None, f"no MAP candidate: {exc}"
     folds, scheme = default_folds(p.touches)
     fold_of = assign_folds(p.touches, folds)
@@ -161,8 +185,16 @@ def choose_model(minimal: Problem, solver: Solver, declared: NoiseLevel | None,
     dropped = [f"{names[c]} not scored: {why[c]}" for c in range(len(names)) if np.isnan(scores[c])]
     dropped += [unweighted] if unweighted else []
     if not fitted:
-        dropped.insert(0, f"minimal identifiable set not a candidate: {minimal.n_residuals} residuals for "
-                          f"{minimal.n_unknowns} unknowns")
+        dropped.insert(
+            0,
+            f"minimal identifiable set not a candidate: {minimal.n_residuals} residuals for "
+            f"{minimal.n_unknowns} unknowns",
+        )
     gain = Gain.of(held[0], held[chosen], fold_of) if chosen else None
-    return candidates[chosen][1], Selection(scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped),
-                                            gain, tuple(why)), noise
+    return (
+        candidates[chosen][1],
+        Selection(
+            scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped), gain, tuple(why)
+        ),
+        noise,
+    )

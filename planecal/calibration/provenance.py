@@ -5,7 +5,7 @@ carry it so that a result can be traced back to its data."""
 from __future__ import annotations
 
 import hashlib
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 
@@ -29,20 +29,35 @@ def fit_summary(findings) -> dict:
 
     c = findings.calibration
     r = c.result
-    summary = {"solver": r.solver, "formulation": c.problem.formulation, "status": r.status.value,
-               "iterations": int(r.iterations), "touches": len(c.touches), "planes": len(c.touches.plane_labels),
-               "free_parameters": list(c.problem.free_names), "length_unit": findings.unit,
-               "residual_rms_before": float(rms(findings.before)), "residual_rms_after": float(rms(findings.after)),
-               "length_scale_observable": bool(c.identifiability.scale_observable)}
+    summary = {
+        "solver": r.solver,
+        "formulation": c.problem.formulation,
+        "status": r.status.value,
+        "iterations": int(r.iterations),
+        "touches": len(c.touches),
+        "planes": len(c.touches.plane_labels),
+        "free_parameters": list(c.problem.free_names),
+        "length_unit": findings.unit,
+        "residual_rms_before": float(rms(findings.before)),
+        "residual_rms_after": float(rms(findings.after)),
+        "length_scale_observable": bool(c.identifiability.scale_observable),
+    }
     if findings.cv is not None:
         summary["held_out_rms_before"] = float(findings.cv.rms_before)
         summary["held_out_rms_after"] = float(findings.cv.rms_after)
     choice = c.selection
-    if choice is not None and choice.chosen is not None:  # small data: the model cross-validation chose
-        summary["model_choice"] = {"scheme": choice.scheme, "chosen": choice.names[choice.chosen],
-                                   "held_out_touches": int(choice.n_held),
-                                   "held_out_rms": {n: float(v) for n, v in zip(choice.names, choice.held_rms)}}
-        if choice.gain is not None:  # a fitted model won: whether its gain over nominal is significant
+    if (
+        choice is not None and choice.chosen is not None
+    ):  # small data: the model cross-validation chose
+        summary["model_choice"] = {
+            "scheme": choice.scheme,
+            "chosen": choice.names[choice.chosen],
+            "held_out_touches": int(choice.n_held),
+            "held_out_rms": {n: float(v) for n, v in zip(choice.names, choice.held_rms)},
+        }
+        if (
+            choice.gain is not None
+        ):  # a fitted model won: whether its gain over nominal is significant
             summary["model_choice"]["gain_significant"] = bool(choice.gain.significant)
     return summary
 
@@ -52,9 +67,12 @@ def provenance(command: str, inputs: dict[str, str], fit: dict | None = None) ->
     planes, urdf) -> path mapping, ``fit`` the fit summary of a calibration."""
     record = {
         "planecal": planecal_version(),
-        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": command,
-        "inputs": {role: {"path": str(path), "hash": file_hash(path) or "built-in"} for role, path in inputs.items()},
+        "inputs": {
+            role: {"path": str(path), "hash": file_hash(path) or "built-in"}
+            for role, path in inputs.items()
+        },
     }
     if fit:
         record["fit"] = fit

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from planecal.calibration.map_fit import NoiseLevel
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.identifiability import Classification, IdentifiabilityReport, WeakParameter
 from planecal.models.kinematics import Robot
@@ -13,8 +14,6 @@ from planecal.models.parallel_axes import HayatiJoint
 from planecal.models.priors import PriorScales
 from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
-
-from planecal.calibration.map_fit import NoiseLevel
 
 if TYPE_CHECKING:
     from planecal.calibration.gate import Plausibility
@@ -39,9 +38,15 @@ class Calibration:
     result: Result
     sources: dict[str, str]
     noise: NoiseLevel | None = None  # the noise level a MAP fit weighted its prior with
-    selection: Selection | None = None  # the cross-validated choice of the model, where one was made
-    plausibility: Plausibility | None = None  # the gate's verdict (failed only with --accept-implausible)
-    starts: Starts | None = None  # the minima from the nominal and a second start, where both were tried
+    selection: Selection | None = (
+        None  # the cross-validated choice of the model, where one was made
+    )
+    plausibility: Plausibility | None = (
+        None  # the gate's verdict (failed only with --accept-implausible)
+    )
+    starts: Starts | None = (
+        None  # the minima from the nominal and a second start, where both were tried
+    )
     hayati: list[HayatiJoint] = field(default_factory=list)  # links switched to Hayati's beta
     weak: list[WeakParameter] = field(default_factory=list)  # held at nominal as weakly identified
     classification: Classification | None = None  # the solved problem's directions, three ways

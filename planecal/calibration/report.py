@@ -8,46 +8,59 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from planecal.calibration.findings import OUTLIER_SIGMAS, Findings, map_noise
 from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.formatting import format_number
-from planecal.models.numerics import MAD_TO_SIGMA
+from planecal.models.numerics import MAD_TO_SIGMA, rms
 from planecal.models.parallel_axes import twist_threshold
-
-from planecal.calibration.findings import OUTLIER_SIGMAS, Findings, map_noise
-from planecal.models.numerics import rms
 
 
 def summary(findings: Findings, output=None, report_dir=None) -> str:
     c, u = findings.calibration, findings.unit
     r = c.result
     ident = c.identifiability
-    lines = [f"calibrated {c.robot.name} from {len(c.touches)} touches on {len(c.touches.plane_labels)} planes "
-             f"with {r.solver} ({c.problem.formulation}): {r.status.value} in {r.iterations} iterations, "
-             f"setup {format_number(r.setup_time, 3)} s, solve {format_number(r.solve_time, 3)} s",
-             f"plane residual RMS {format_number(rms(findings.before))} -> {format_number(rms(findings.after))} {u} "
-             f"(max {format_number(np.abs(findings.before).max())} -> "
-             f"{format_number(np.abs(findings.after).max())} {u})"]
+    lines = [
+        f"calibrated {c.robot.name} from {len(c.touches)} touches on {len(c.touches.plane_labels)} planes "
+        f"with {r.solver} ({c.problem.formulation}): {r.status.value} in {r.iterations} iterations, "
+        f"setup {format_number(r.setup_time, 3)} s, solve {format_number(r.solve_time, 3)} s",
+        f"plane residual RMS {format_number(rms(findings.before))} -> {format_number(rms(findings.after))} {u} "
+        f"(max {format_number(np.abs(findings.before).max())} -> "
+        f"{format_number(np.abs(findings.after).max())} {u})",
+    ]
     lines += model_lines(findings) + [held_out_line(findings)]
     lines += [f"Hayati: {joint.describe(twist_threshold(c.prior_scales))}" for joint in c.hayati]
     if c.problem.noise is not None:
-        lines.append(f"weighted by the noise model ({c.problem.noise.describe()})" + (
-            "" if map_noise(c) is not None else
-            f"; residual sigma {format_number(findings.sigma)} of the model's (about 1 when the model fits)"))
-    lines.append(f"{identified_text(c)}; length scale {'observable' if ident.scale_observable else 'NOT observable'}")
+        lines.append(
+            f"weighted by the noise model ({c.problem.noise.describe()})"
+            + (
+                ""
+                if map_noise(c) is not None
+                else f"; residual sigma {format_number(findings.sigma)} of the model's (about 1 when the model fits)"
+            )
+        )
+    lines.append(
+        f"{identified_text(c)}; length scale {'observable' if ident.scale_observable else 'NOT observable'}"
+    )
     if ident.unidentifiable:
         lines.append(f"unidentifiable: {'; '.join(ident.unidentifiable)}")
     lines += weak_texts(findings)
     held = [row.name for row in findings.parameters if not row.free]
     if held:
         lines.append(f"held at nominal: {', '.join(held)}")
-    outliers = findings.suspects[:int(findings.flagged.sum())]
+    outliers = findings.suspects[: int(findings.flagged.sum())]
     if len(outliers) and not findings.refitted:
-        lines.append(f"{len(outliers)} touch(es) lie more than {format_number(OUTLIER_SIGMAS)} robust sigmas off "
-                     "their plane in this fit: --report screens them for false triggers (refitting without them) and "
-                     "lists them")
+        lines.append(
+            f"{len(outliers)} touch(es) lie more than {format_number(OUTLIER_SIGMAS)} robust sigmas off "
+            "their plane in this fit: --report screens them for false triggers (refitting without them) and "
+            "lists them"
+        )
     elif len(outliers):
-        lines.append("candidate false triggers (CSV line: residual against a refit without them): " + ", ".join(
-            f"{findings.lines[i]}: {format_number(findings.screened[i])} {u}" for i in outliers))
+        lines.append(
+            "candidate false triggers (CSV line: residual against a refit without them): "
+            + ", ".join(
+                f"{findings.lines[i]}: {format_number(findings.screened[i])} {u}" for i in outliers
+            )
+        )
     lines.append(plausibility_line(c.plausibility, u))
     if output:
         lines.append(f"wrote the calibrated robot to {output}")
@@ -62,13 +75,17 @@ def identified_text(c) -> str:
     those are set or damped by the prior)."""
     k, cls = c.problem.n_params, c.classification
     if map_noise(c) is not None:
-        return (f"fitted {k} parameters under the prior (MAP): {cls.n_identified} directions identified by the touches, "
-                f"{len(cls.weak)} weakly identified (damped by the prior), {cls.n_unidentifiable} unidentifiable "
-                "(set by the prior)")
+        return (
+            f"fitted {k} parameters under the prior (MAP): {cls.n_identified} directions identified by the touches, "
+            f"{len(cls.weak)} weakly identified (damped by the prior), {cls.n_unidentifiable} unidentifiable "
+            "(set by the prior)"
+        )
     if cls.n_identified == k:
         return f"identified {k} parameters"
-    return (f"identified {cls.n_identified} of {k} free parameters' directions ({cls.n_unidentifiable} unidentifiable, "
-            f"{len(cls.weak)} weakly identified)")
+    return (
+        f"identified {cls.n_identified} of {k} free parameters' directions ({cls.n_unidentifiable} unidentifiable, "
+        f"{len(cls.weak)} weakly identified)"
+    )
 
 
 def weak_texts(findings: Findings) -> list[str]:
@@ -78,14 +95,21 @@ def weak_texts(findings: Findings) -> list[str]:
     rows = {p.name: p for p in findings.parameters}
     lines = []
     if c.weak:
-        lines.append(f"weakly identified (predicted std above the prior scale at noise sigma "
-                     f"{format_number(c.judged_noise.sigma)} {findings.unit}), held at nominal: " + ", ".join(
-                         f"{w.name} (std {format_number(w.sigma * _display(rows[w.name], c))} > prior "
-                         f"{format_number(w.prior * _display(rows[w.name], c))} {rows[w.name].unit})" for w in c.weak))
+        lines.append(
+            f"weakly identified (predicted std above the prior scale at noise sigma "
+            f"{format_number(c.judged_noise.sigma)} {findings.unit}), held at nominal: "
+            + ", ".join(
+                f"{w.name} (std {format_number(w.sigma * _display(rows[w.name], c))} > prior "
+                f"{format_number(w.prior * _display(rows[w.name], c))} {rows[w.name].unit})"
+                for w in c.weak
+            )
+        )
     if c.classification.weak:
         trust = "damped by the prior" if map_noise(c) is not None else "not to be trusted"
-        lines.append(f"weakly identified directions (std in prior scales), {trust}: " + "; ".join(
-            f"{w.direction} ({format_number(w.sigma)})" for w in c.classification.weak))
+        lines.append(
+            f"weakly identified directions (std in prior scales), {trust}: "
+            + "; ".join(f"{w.direction} ({format_number(w.sigma)})" for w in c.classification.weak)
+        )
     return lines
 
 
@@ -100,15 +124,26 @@ def plausibility_line(plausibility, unit: str) -> str:
     if not p.passed:
         return "IMPLAUSIBLE, kept with --accept-implausible: " + "; ".join(p.failed)
     if p.whitened:
-        residual = (f"weighted residual RMS {format_number(p.residual_rms)} sigma (limit "
-                    f"{format_number(p.residual_limit)} for the declared noise model")
+        residual = (
+            f"weighted residual RMS {format_number(p.residual_rms)} sigma (limit "
+            f"{format_number(p.residual_limit)} for the declared noise model"
+        )
     else:
-        residual = (f"residual RMS {format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} "
-                    f"{unit} for {format_number(p.noise)} {unit} touch noise, "
-                    f"{'declared' if p.noise_declared else 'default'}")
-    return (f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
-            f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, {residual}"
-            + (f"; {p.outliers} outliers set apart, judged on a refit without them" if p.outliers else "") + ")")
+        residual = (
+            f"residual RMS {format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} "
+            f"{unit} for {format_number(p.noise)} {unit} touch noise, "
+            f"{'declared' if p.noise_declared else 'default'}"
+        )
+    return (
+        f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
+        f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, {residual}"
+        + (
+            f"; {p.outliers} outliers set apart, judged on a refit without them"
+            if p.outliers
+            else ""
+        )
+        + ")"
+    )
 
 
 def model_lines(findings: Findings) -> list[str]:
@@ -129,19 +164,26 @@ def held_out_line(findings: Findings) -> str:
     if cv is not None:
         ok = ~np.isnan(cv.held_after)
         if ok.any():
-            return (f"cross-validated ({len(cv.folds)} folds) held-out RMS {format_number(cv.rms_before)} -> "
-                    f"{format_number(cv.rms_after)} {u} ({int(ok.sum())} of {len(ok)} touches held out)")
+            return (
+                f"cross-validated ({len(cv.folds)} folds) held-out RMS {format_number(cv.rms_before)} -> "
+                f"{format_number(cv.rms_after)} {u} ({int(ok.sum())} of {len(ok)} touches held out)"
+            )
         reasons = "; ".join(dict.fromkeys(f.status for f in cv.folds)) or "no fold"
         return f"held-out error not measured: every one of the {len(cv.folds)} cross-validation folds was {reasons}"
     if c.selection is not None and c.selection.chosen is not None:
         chosen = c.selection.held_rms[c.selection.chosen]
         gain = c.selection.gain
-        return (f"held-out RMS {format_number(c.selection.held_rms[0])} -> {format_number(chosen)} {u} "
-                f"(nominal -> chosen model, {c.selection.scheme}" + (", not significant" if gain is not None and
-                                                                     not gain.significant else "") + ")")
-    return (f"held-out error not measured: {c.problem.n_residuals} residuals for {c.problem.n_unknowns} unknowns "
-            "are enough data to fit without choosing the model by cross-validation; --report or --folds K "
-            "measures it")
+        return (
+            f"held-out RMS {format_number(c.selection.held_rms[0])} -> {format_number(chosen)} {u} "
+            f"(nominal -> chosen model, {c.selection.scheme}"
+            + (", not significant" if gain is not None and not gain.significant else "")
+            + ")"
+        )
+    return (
+        f"held-out error not measured: {c.problem.n_residuals} residuals for {c.problem.n_unknowns} unknowns "
+        "are enough data to fit without choosing the model by cross-validation; --report or --folds K "
+        "measures it"
+    )
 
 
 def _row(*cells) -> str:
@@ -152,92 +194,189 @@ def _row(*cells) -> str:
 def _markdown(findings: Findings, figures: list[str]) -> str:
     c, u = findings.calibration, findings.unit
     r, ident, problem = c.result, c.identifiability, c.problem
-    out = [f"# Calibration report: {c.robot.name}", "",
-           f"- robot: `{c.sources['robot']}` ({c.robot.convention}, {c.robot.n_joints} joints, "
-           f"{len(problem.parameter_names)} parameters)",
-           f"- touches: `{c.sources['touches']}`, {len(c.touches)} on planes "
-           + ", ".join(f"{label} ({int((c.touches.labels == label).sum())})"
-                       for label in c.touches.plane_labels),
-           f"- planes: `{c.sources['planes']}`" + (", gauges: " + ", ".join(
-               f"{g.first}-{g.second} {g.distance:g} {u}" for g in c.planes.gauges) if c.planes.gauges else ""),
-           f"- formulation: {problem.formulation}; ridge: {format_number(problem.ridge[:problem.n_params].max())}", "",
-           "## Back-end", "",
-           "| back-end | status | iterations | setup (s) | solve (s) | cost | message |",
-           "|---|---|---|---|---|---|---|",
-           _row(r.solver, r.status.value, r.iterations, r.setup_time, r.solve_time, r.cost,
-                " ".join(r.message.split())), "",
-           *_model_section(findings),
-           "## Plane residuals", "",
-           f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the touches with the "
-           "nominal model (before) and with the calibrated one (after), " + (
-               "holding the planes file's known normals, offsets and gauges" if problem.formulation_rule.uses_plane_poses
-               else f"each fitted freely ({problem.formulation} uses no plane pose from the planes file)") + ".", "",
-           "| plane | touches | RMS before | max before | RMS after | max after |", "|---|---|---|---|---|---|"]
+    out = [
+        f"# Calibration report: {c.robot.name}",
+        "",
+        f"- robot: `{c.sources['robot']}` ({c.robot.convention}, {c.robot.n_joints} joints, "
+        f"{len(problem.parameter_names)} parameters)",
+        f"- touches: `{c.sources['touches']}`, {len(c.touches)} on planes "
+        + ", ".join(
+            f"{label} ({int((c.touches.labels == label).sum())})"
+            for label in c.touches.plane_labels
+        ),
+        f"- planes: `{c.sources['planes']}`"
+        + (
+            ", gauges: "
+            + ", ".join(f"{g.first}-{g.second} {g.distance:g} {u}" for g in c.planes.gauges)
+            if c.planes.gauges
+            else ""
+        ),
+        f"- formulation: {problem.formulation}; ridge: {format_number(problem.ridge[: problem.n_params].max())}",
+        "",
+        "## Back-end",
+        "",
+        "| back-end | status | iterations | setup (s) | solve (s) | cost | message |",
+        "|---|---|---|---|---|---|---|",
+        _row(
+            r.solver,
+            r.status.value,
+            r.iterations,
+            r.setup_time,
+            r.solve_time,
+            r.cost,
+            " ".join(r.message.split()),
+        ),
+        "",
+        *_model_section(findings),
+        "## Plane residuals",
+        "",
+        f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the touches with the "
+        "nominal model (before) and with the calibrated one (after), "
+        + (
+            "holding the planes file's known normals, offsets and gauges"
+            if problem.formulation_rule.uses_plane_poses
+            else f"each fitted freely ({problem.formulation} uses no plane pose from the planes file)"
+        )
+        + ".",
+        "",
+        "| plane | touches | RMS before | max before | RMS after | max after |",
+        "|---|---|---|---|---|---|",
+    ]
     for label in [*c.touches.plane_labels, None]:
         rows = np.ones(len(c.touches), bool) if label is None else c.touches.labels == label
         b, a = findings.before[rows], findings.after[rows]
-        out.append(_row(label or "**all**", int(rows.sum()), rms(b), np.abs(b).max(), rms(a), np.abs(a).max()))
+        out.append(
+            _row(
+                label or "**all**",
+                int(rows.sum()),
+                rms(b),
+                np.abs(b).max(),
+                rms(a),
+                np.abs(a).max(),
+            )
+        )
     out += ["", "## Cross-validated residuals on held-out touches", ""]
     if findings.cv is None:
         out.append(f"Not computed (`--folds 0`): {held_out_line(findings)}.")
     else:
         cv = findings.cv
-        out += [f"{len(cv.folds)}-fold, stratified by plane: each fold's touches are held out, the robot is refitted "
-                "on the rest, and the held-out touches are measured against the planes fitted to the training "
-                "touches. An in-sample fit can look good while poorly determined directions fit the noise; held-out "
-                "touches show it (the exact null directions under Identifiability move no touch on these planes and "
-                f"show in neither). Held-out RMS: before {format_number(cv.rms_before)} {u}, "
-                f"after {format_number(cv.rms_after)} {u} (in-sample after: {format_number(rms(findings.after))} "
-                f"{u}).", "", held_out_line(findings) + ".", "",
-                f"| fold | training | held out | status | time (s) | RMS before ({u}) | RMS after ({u}) |",
-                "|---|---|---|---|---|---|---|"]
-        out += [_row(k + 1, f.n_train, f.n_held, f.status, format_number(f.time, 3), f.rms_before, f.rms_after)
-                for k, f in enumerate(cv.folds)]
-    out += ["", "## Identified parameter errors", "",
-            (f"Standard deviations of the MAP posterior sigma^2 (J'J+L)^-1 at the solution, sigma = "
-             f"{format_number(findings.sigma)} ({c.noise.source}). " if map_noise(c) is not None else
-             f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
-             f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} "
-             f"({format_number(findings.dof)} degrees of freedom). ") +
-            "They assume independent residuals" + (" (consecutive differences are correlated, so read them as "
-                                                   "indicative)" if not problem.formulation.endswith("point-to-plane") else "")
-            + ".", "",
-            "| parameter | nominal | identified error | std | unit | |", "|---|---|---|---|---|---|"]
-    out += [_row(p.name, format_number(p.nominal, 6), format_number(p.error, 6), p.std, p.unit, p.note)
-            for p in findings.parameters]
-    out += ["", "## Identifiability", "",
-            f"Analysis of the problem with every parameter free: numerical rank {ident.rank} of {ident.n_unknowns} "
-            f"unknowns, condition number {format_number(ident.condition_number)}; length scale "
-            f"{'observable' if ident.scale_observable else '**not observable**'}.", ""]
+        out += [
+            f"{len(cv.folds)}-fold, stratified by plane: each fold's touches are held out, the robot is refitted "
+            "on the rest, and the held-out touches are measured against the planes fitted to the training "
+            "touches. An in-sample fit can look good while poorly determined directions fit the noise; held-out "
+            "touches show it (the exact null directions under Identifiability move no touch on these planes and "
+            f"show in neither). Held-out RMS: before {format_number(cv.rms_before)} {u}, "
+            f"after {format_number(cv.rms_after)} {u} (in-sample after: {format_number(rms(findings.after))} "
+            f"{u}).",
+            "",
+            held_out_line(findings) + ".",
+            "",
+            f"| fold | training | held out | status | time (s) | RMS before ({u}) | RMS after ({u}) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        out += [
+            _row(
+                k + 1,
+                f.n_train,
+                f.n_held,
+                f.status,
+                format_number(f.time, 3),
+                f.rms_before,
+                f.rms_after,
+            )
+            for k, f in enumerate(cv.folds)
+        ]
+    out += [
+        "",
+        "## Identified parameter errors",
+        "",
+        (
+            f"Standard deviations of the MAP posterior sigma^2 (J'J+L)^-1 at the solution, sigma = "
+            f"{format_number(findings.sigma)} ({c.noise.source}). "
+            if map_noise(c) is not None
+            else f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
+            f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} "
+            f"({format_number(findings.dof)} degrees of freedom). "
+        )
+        + "They assume independent residuals"
+        + (
+            " (consecutive differences are correlated, so read them as indicative)"
+            if not problem.formulation.endswith("point-to-plane")
+            else ""
+        )
+        + ".",
+        "",
+        "| parameter | nominal | identified error | std | unit | |",
+        "|---|---|---|---|---|---|",
+    ]
+    out += [
+        _row(p.name, format_number(p.nominal, 6), format_number(p.error, 6), p.std, p.unit, p.note)
+        for p in findings.parameters
+    ]
+    out += [
+        "",
+        "## Identifiability",
+        "",
+        f"Analysis of the problem with every parameter free: numerical rank {ident.rank} of {ident.n_unknowns} "
+        f"unknowns, condition number {format_number(ident.condition_number)}; length scale "
+        f"{'observable' if ident.scale_observable else '**not observable**'}.",
+        "",
+    ]
     if findings.directions:
         out += ["What the touches cannot identify, and what would fix it:", ""]
         out += [f"- **{d.text}**: {d.advice}" for d in findings.directions]
     else:
         out.append("Every parameter is identifiable from these touches.")
     scales = c.prior_scales
-    out += ["", f"Three-way, at the {c.judged_noise.describe(u)}, against the prior scales "
-            f"(length {format_number(scales.length)} mm, angle {format_number(scales.angle)} rad, tool "
-            f"{format_number(scales.tool)} mm): {identified_text(c)}. A direction whose predicted standard deviation "
-            "exceeds its prior scale is weakly identified: the touches say less about it than the prior, so the "
-            "default free set holds it at nominal.", ""]
+    out += [
+        "",
+        f"Three-way, at the {c.judged_noise.describe(u)}, against the prior scales "
+        f"(length {format_number(scales.length)} mm, angle {format_number(scales.angle)} rad, tool "
+        f"{format_number(scales.tool)} mm): {identified_text(c)}. A direction whose predicted standard deviation "
+        "exceeds its prior scale is weakly identified: the touches say less about it than the prior, so the "
+        "default free set holds it at nominal.",
+        "",
+    ]
     out += [f"- {line}" for line in weak_texts(findings)]
     out += [f"- Hayati: {joint.describe(twist_threshold(scales))}." for joint in c.hayati]
-    out += ["", "## Touches with the largest residuals", "",
-            f"Candidate false triggers: touches more than {format_number(OUTLIER_SIGMAS)} robust sigmas "
-            f"({MAD_TO_SIGMA} MAD) off their plane, judged {findings.judged} (a least-squares fit spreads a false "
-            "trigger over the other touches and can hide a second one); robust sigma of the rest: "
-            f"{format_number(findings.robust_sigma)} {u}. "
-            + (f"{int(findings.flagged.sum())} flagged: check them, remove them from the touches file and recalibrate, "
-               "or use `--solver huber`." if findings.flagged.any() else "None flagged."), "",
-            f"| CSV line | plane | before ({u}) | after ({u}) | held out ({u}) | without candidates ({u}) "
-            "| robust z | |",
-            "|---|---|---|---|---|---|---|---|"]
+    out += [
+        "",
+        "## Touches with the largest residuals",
+        "",
+        f"Candidate false triggers: touches more than {format_number(OUTLIER_SIGMAS)} robust sigmas "
+        f"({MAD_TO_SIGMA} MAD) off their plane, judged {findings.judged} (a least-squares fit spreads a false "
+        "trigger over the other touches and can hide a second one); robust sigma of the rest: "
+        f"{format_number(findings.robust_sigma)} {u}. "
+        + (
+            f"{int(findings.flagged.sum())} flagged: check them, remove them from the touches file and recalibrate, "
+            "or use `--solver huber`."
+            if findings.flagged.any()
+            else "None flagged."
+        ),
+        "",
+        f"| CSV line | plane | before ({u}) | after ({u}) | held out ({u}) | without candidates ({u}) "
+        "| robust z | |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for i in findings.suspects:
         held = findings.cv.held_after[i] if findings.cv is not None else np.nan
-        z = abs(findings.screened[i]) / findings.robust_sigma if findings.robust_sigma > 0 else np.inf
-        out.append(_row(findings.lines[i], c.touches.labels[i], findings.before[i], findings.after[i], held,
-                        findings.screened[i], format_number(z, 3),
-                        "candidate false trigger" if findings.flagged[i] else ""))
+        z = (
+            abs(findings.screened[i]) / findings.robust_sigma
+            if findings.robust_sigma > 0
+            else np.inf
+        )
+        out.append(
+            _row(
+                findings.lines[i],
+                c.touches.labels[i],
+                findings.before[i],
+                findings.after[i],
+                held,
+                findings.screened[i],
+                format_number(z, 3),
+                "candidate false trigger" if findings.flagged[i] else "",
+            )
+        )
     out += ["", "## Figures", ""] + [f"![{name}]({name})" for name in figures]
     return "\n".join(out) + "\n"
 
@@ -251,8 +390,10 @@ def _model_section(findings: Findings) -> list[str]:
     out = ["## Model", ""] + [f"- {line}" for line in lines] + [""]
     if c.selection is not None and c.selection.chosen is not None:
         out += [f"| candidate | held-out RMS ({findings.unit}) | |", "|---|---|---|"]
-        out += [_row(name, value, "chosen" if k == c.selection.chosen else "")
-                for k, (name, value) in enumerate(zip(c.selection.names, c.selection.held_rms))] + [""]
+        out += [
+            _row(name, value, "chosen" if k == c.selection.chosen else "")
+            for k, (name, value) in enumerate(zip(c.selection.names, c.selection.held_rms))
+        ] + [""]
     return out
 
 
@@ -263,26 +404,42 @@ def write(findings: Findings, directory, provenance: dict | None = None) -> Path
 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    with rc_context({"text.parse_math": False}):  # names from the user's files are drawn as written, not as TeX
-        figures = [_residual_figure(findings, d / "residuals.png"), _error_figure(findings, d / "errors.png")]
+    with rc_context(
+        {"text.parse_math": False}
+    ):  # names from the user's files are drawn as written, not as TeX
+        figures = [
+            _residual_figure(findings, d / "residuals.png"),
+            _error_figure(findings, d / "errors.png"),
+        ]
     path = d / "report.md"
     text = _markdown(findings, figures)
     if provenance:
-        text += "\n## Provenance\n\n```yaml\n" + yaml.safe_dump(provenance, sort_keys=False) + "```\n"
+        text += (
+            "\n## Provenance\n\n```yaml\n" + yaml.safe_dump(provenance, sort_keys=False) + "```\n"
+        )
     write_atomically(path, text)
     return path
 
 
 # -- figures --------------------------------------------------------------------------------------
 
+
 def _residual_figure(findings: Findings, path: Path) -> str:
     """Residual per touch (x: CSV line) before, after and held out, coloured by plane."""
     from matplotlib.figure import Figure
 
     c, u = findings.calibration, findings.unit
-    panels = [("before: nominal model", findings.before), ("after: calibrated model (in-sample)", findings.after)]
+    panels = [
+        ("before: nominal model", findings.before),
+        ("after: calibrated model (in-sample)", findings.after),
+    ]
     if findings.cv is not None and not np.isnan(findings.cv.rms_after):
-        panels.append((f"after, held out ({len(findings.cv.folds)}-fold cross-validation)", findings.cv.held_after))
+        panels.append(
+            (
+                f"after, held out ({len(findings.cv.folds)}-fold cross-validation)",
+                findings.cv.held_after,
+            )
+        )
     fig = Figure(figsize=(10, 2.6 * len(panels) + 0.6), layout="constrained")
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     lines = findings.lines
@@ -300,12 +457,22 @@ def _residual_figure(findings: Findings, path: Path) -> str:
         axes[1].margins(y=0.15)  # room for the labels
     for k, i in enumerate(outliers):
         axes[1].plot(lines[i], findings.after[i], "o", ms=10, mfc="none", mec="red")
-        axes[1].annotate(f"line {lines[i]}", (lines[i], findings.after[i]), textcoords="offset points",
-                         xytext=(6, 6 if k % 2 else -12), fontsize=8, color="red")
+        axes[1].annotate(
+            f"line {lines[i]}",
+            (lines[i], findings.after[i]),
+            textcoords="offset points",
+            xytext=(6, 6 if k % 2 else -12),
+            fontsize=8,
+            color="red",
+        )
     axes[0].legend(loc="upper right", fontsize=8, ncols=min(4, len(c.touches.plane_labels)))
-    axes[-1].set_xlabel("CSV line of the touch"
-                        + ("  (red circles: candidate false triggers)" if len(outliers) else ""))
-    fig.suptitle(f"{c.robot.name}: signed distance of each touch from its fitted plane", fontsize=11)
+    axes[-1].set_xlabel(
+        "CSV line of the touch"
+        + ("  (red circles: candidate false triggers)" if len(outliers) else "")
+    )
+    fig.suptitle(
+        f"{c.robot.name}: signed distance of each touch from its fitted plane", fontsize=11
+    )
     fig.savefig(path, dpi=110)
     return path.name
 
@@ -315,9 +482,15 @@ def _error_figure(findings: Findings, path: Path) -> str:
     from matplotlib.figure import Figure
 
     c = findings.calibration
-    groups = [[p for p in findings.parameters if p.unit == unit] for unit in (c.robot.length_unit, c.robot.angle_unit)]
+    groups = [
+        [p for p in findings.parameters if p.unit == unit]
+        for unit in (c.robot.length_unit, c.robot.angle_unit)
+    ]
     groups = [g for g in groups if g]
-    fig = Figure(figsize=(max(6.0, 0.42 * len(findings.parameters) + 2), 3.2 * len(groups)), layout="constrained")
+    fig = Figure(
+        figsize=(max(6.0, 0.42 * len(findings.parameters) + 2), 3.2 * len(groups)),
+        layout="constrained",
+    )
     axes = fig.subplots(len(groups), 1, squeeze=False)[:, 0]
     for ax, group in zip(axes, groups):
         x = np.arange(len(group))
@@ -325,11 +498,27 @@ def _error_figure(findings: Findings, path: Path) -> str:
         good = free & np.array([p.identified for p in group])
         err = np.array([p.error for p in group])
         bars = np.array([2 * p.std if np.isfinite(p.std) else 0.0 for p in group])
-        ax.errorbar(x[good], err[good], yerr=bars[good], fmt="o", ms=5, capsize=4, color="C0",
-                    label="identified error (bars: ±2σ)")
+        ax.errorbar(
+            x[good],
+            err[good],
+            yerr=bars[good],
+            fmt="o",
+            ms=5,
+            capsize=4,
+            color="C0",
+            label="identified error (bars: ±2σ)",
+        )
         if (free & ~good).any():
-            ax.errorbar(x[free & ~good], err[free & ~good], yerr=bars[free & ~good], fmt="^", ms=7, capsize=4,
-                        color="C1", label="free but not identified (arbitrary or weak)")
+            ax.errorbar(
+                x[free & ~good],
+                err[free & ~good],
+                yerr=bars[free & ~good],
+                fmt="^",
+                ms=7,
+                capsize=4,
+                color="C1",
+                label="free but not identified (arbitrary or weak)",
+            )
         if (~free).any():
             ax.plot(x[~free], err[~free], "x", ms=7, color="0.5", label="held at nominal")
         ax.axhline(0.0, color="0.5", lw=0.8)
@@ -339,7 +528,9 @@ def _error_figure(findings: Findings, path: Path) -> str:
         ax.set_ylabel(f"error ({group[0].unit})")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-    fig.suptitle(f"{c.robot.name}: identified parameter errors ({c.result.solver}, {c.problem.formulation})",
-                 fontsize=11)
+    fig.suptitle(
+        f"{c.robot.name}: identified parameter errors ({c.result.solver}, {c.problem.formulation})",
+        fontsize=11,
+    )
     fig.savefig(path, dpi=110)
     return path.name

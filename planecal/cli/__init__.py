@@ -22,12 +22,18 @@ COMMANDS = {
     "predict": ("planecal.cli.predict", "tip positions of a robot model for joint readings"),
     "plan": ("planecal.cli.plan", "plan where to touch: fewer touches for the same accuracy"),
     "identifiability": ("planecal.cli.identifiability", "what the touches can and cannot identify"),
-    "import-urdf": ("planecal.cli.import_urdf", "the serial chain between two links of a URDF as "
-                    "a robot file"),
-    "export": ("planecal.cli.export", "a calibrated robot as a corrected URDF, UR calibration or "
-               "JSON of corrections"),
-    "simulate": ("planecal.cli.simulate", "simulated touches by a robot with induced errors, to "
-                 "rehearse a calibration"),
+    "import-urdf": (
+        "planecal.cli.import_urdf",
+        "the serial chain between two links of a URDF as a robot file",
+    ),
+    "export": (
+        "planecal.cli.export",
+        "a calibrated robot as a corrected URDF, UR calibration or JSON of corrections",
+    ),
+    "simulate": (
+        "planecal.cli.simulate",
+        "simulated touches by a robot with induced errors, to rehearse a calibration",
+    ),
 }
 
 
@@ -35,8 +41,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser of every command, with the arguments of ``command`` only (every command's
     where None): the others are listed by name and help, so their modules (and what their help
     texts read) are not loaded for a command that does not use them."""
-    parser = argparse.ArgumentParser(prog="planecal", description="Robot kinematic calibration from plane "
-                                     "constraints (Zhong & Lewis, ICRA 1995).")
+    parser = argparse.ArgumentParser(
+        prog="planecal",
+        description="Robot kinematic calibration from plane "
+        "constraints (Zhong & Lewis, ICRA 1995).",
+    )
     from planecal.calibration.provenance import planecal_version
 
     parser.add_argument("--version", action="version", version=f"planecal {planecal_version()}")
@@ -54,8 +63,13 @@ def flags_of(parser: argparse.ArgumentParser) -> dict[str, str]:
     """The one table from the library's parameter names to this command's flags: each argument's
     destination (``noise``, ``max_iterations``) to its long option (``--noise``) or, for a
     positional argument, its name as the usage shows it."""
-    return {action.dest: (action.option_strings[-1] if action.option_strings else action.metavar or action.dest)
-            for action in parser._actions if action.dest != "help"}
+    return {
+        action.dest: (
+            action.option_strings[-1] if action.option_strings else action.metavar or action.dest
+        )
+        for action in parser._actions
+        if action.dest != "help"
+    }
 
 
 def in_flags(exc: PlanecalError, flags: dict[str, str]) -> str:
@@ -97,7 +111,10 @@ def execute(args: argparse.Namespace) -> int:
         try:
             code = int(importlib.import_module(args.module).main(args) or 0)
         except PlanecalError as exc:
-            print(f"planecal {args.command}: error: {in_flags(exc, getattr(args, 'flags', {}))}", file=sys.stderr)
+            print(
+                f"planecal {args.command}: error: {in_flags(exc, getattr(args, 'flags', {}))}",
+                file=sys.stderr,
+            )
             return 2
         except KeyboardInterrupt:
             print(f"planecal {args.command}: interrupted", file=sys.stderr)
@@ -129,9 +146,12 @@ def _silence_stdout() -> None:
     """Point stdout at /dev/null, so that flushing it at exit raises no second BrokenPipeError."""
     try:
         fd = sys.stdout.fileno()
-    except (AttributeError, ValueError, io.UnsupportedOperation):  # not a real file (captured): nothing to flush
+    except (
+        AttributeError,
+        ValueError,
+        io.UnsupportedOperation,
+    ):  # not a real file (captured): nothing to flush
         return
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, fd)
     os.close(devnull)
-

@@ -7,6 +7,19 @@ from __future__ import annotations
 import contextlib
 from dataclasses import replace
 
+from planecal.calibration import report
+from planecal.calibration.evaluation import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, default_folds
+from planecal.calibration.findings import build as build_findings
+from planecal.calibration.flow import (
+    DEFAULT_FORMULATION,
+    DEFAULT_SOLVER,
+    WEIGHTED_FORMULATION,
+    calibrate,
+)
+from planecal.calibration.provenance import fit_summary, provenance
+from planecal.calibration.record import Calibration
+from planecal.cli.outputs import check_output, check_report_directory, writing
+from planecal.cli.predict import add_joint_unit_argument, add_robot_argument
 from planecal.models.checks import expect_number
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
@@ -18,71 +31,109 @@ from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import save_robot
 from planecal.solvers import available
 
-from planecal.calibration.findings import build as build_findings
-from planecal.calibration import report
-from planecal.calibration.flow import DEFAULT_FORMULATION, DEFAULT_SOLVER, WEIGHTED_FORMULATION, calibrate
-from planecal.calibration.record import Calibration
-from planecal.calibration.evaluation import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, default_folds
-from planecal.calibration.provenance import fit_summary, provenance
-from planecal.cli.outputs import check_output, check_report_directory, writing
-from planecal.cli.predict import add_joint_unit_argument, add_robot_argument
-
 PRIORS = PriorScales()
 
 
-def add_input_arguments(parser, formulation_default: str | None = DEFAULT_FORMULATION,
-                        default_text: str = DEFAULT_FORMULATION) -> None:
+def add_input_arguments(
+    parser,
+    formulation_default: str | None = DEFAULT_FORMULATION,
+    default_text: str = DEFAULT_FORMULATION,
+) -> None:
     """The user's three files and the formulation: shared by calibrate and identifiability."""
     add_robot_argument(parser, "robot.yaml")
-    parser.add_argument("touches", help="touches.csv (plane,q1..qN or plane,<joint names>; angles in the robot "
-                                        "file's unit unless the file declares '# angle_unit: deg|rad')")
+    parser.add_argument(
+        "touches",
+        help="touches.csv (plane,q1..qN or plane,<joint names>; angles in the robot "
+        "file's unit unless the file declares '# angle_unit: deg|rad')",
+    )
     parser.add_argument("--planes", required=True, help="planes.yaml")
     add_joint_unit_argument(parser)
-    parser.add_argument("--formulation", default=formulation_default,
-                        help=f"{', '.join(FORMULATIONS)} (default {default_text})")
+    parser.add_argument(
+        "--formulation",
+        default=formulation_default,
+        help=f"{', '.join(FORMULATIONS)} (default {default_text})",
+    )
 
 
 def add_arguments(parser) -> None:
-    add_input_arguments(parser, None, f"{WEIGHTED_FORMULATION} when a noise flag is given, else "
-                        f"{DEFAULT_FORMULATION}; {WEIGHTED_FORMULATION} without one estimates the noise "
-                        "from the residuals of an unweighted fit")
+    add_input_arguments(
+        parser,
+        None,
+        f"{WEIGHTED_FORMULATION} when a noise flag is given, else "
+        f"{DEFAULT_FORMULATION}; {WEIGHTED_FORMULATION} without one estimates the noise "
+        "from the residuals of an unweighted fit",
+    )
     add_noise_arguments(parser, "noise model (any of them makes the weighted fit the default)")
-    parser.add_argument("--solver", default=DEFAULT_SOLVER,
-                        help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})")
-    parser.add_argument("--free", default="auto",
-                        help="parameters to identify: 'auto' (default: a minimal identifiable set, or for small "
-                             "data the model that predicts held-out touches best: nominal, that set, or a MAP fit "
-                             "of every parameter), 'identifiable', 'all', or a comma-separated list of names")
-    parser.add_argument("--ridge", type=float, default=None,
-                        help="regulariser Lambda on the scaled parameter errors (1 unit ~ 1 length unit "
-                             "of tip motion); default none")
-    parser.add_argument("--prior", action="store_true",
-                        help="MAP fit: Lambda = noise^2 / prior scale^2 per parameter (lengths "
-                             f"{PRIORS.length:g} mm, angles {PRIORS.angle:g} rad, tool {PRIORS.tool:g} mm, or the "
-                             "robot file's prior: and the --prior-* flags), on every parameter unless --free names them")
-    for name, what, default in (("length", "link lengths a, d", f"{PRIORS.length:g} mm"),
-                                ("angle", "angles alpha, theta, beta", f"{PRIORS.angle:g} rad"),
-                                ("tool", "the tool offset", f"{PRIORS.tool:g} mm")):
-        parser.add_argument(f"--prior-{name}", type=float, default=None,
-                            help=f"prior standard deviation of the errors of {what}, in the robot's units, for "
-                                 f"the plausibility checks and --prior; overrides the robot file's prior.{name} "
-                                 f"(default {default})")
-    parser.add_argument("--noise", type=float, default=None,
-                        help="standard deviation (RMS) of a touch's distance from its plane, in the robot's length "
-                             "unit: the fit's residual must be consistent with it (default "
-                             f"{ASSUMED_NOISE_MM:g} mm, a touch probe's), and --prior weights with it (default: "
-                             "estimated from the fit, or that level where too few touches)")
-    parser.add_argument("--max-iterations", type=int, default=None,
-                        help="the back-end's iteration cap (its own option: max_iterations, or outer_iterations "
-                             "for hopfield); default the back-end's")
-    parser.add_argument("--accept-implausible", action="store_true",
-                        help="write a result that fails the plausibility checks anyway, marked as such")
+    parser.add_argument(
+        "--solver",
+        default=DEFAULT_SOLVER,
+        help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})",
+    )
+    parser.add_argument(
+        "--free",
+        default="auto",
+        help="parameters to identify: 'auto' (default: a minimal identifiable set, or for small "
+        "data the model that predicts held-out touches best: nominal, that set, or a MAP fit "
+        "of every parameter), 'identifiable', 'all', or a comma-separated list of names",
+    )
+    parser.add_argument(
+        "--ridge",
+        type=float,
+        default=None,
+        help="regulariser Lambda on the scaled parameter errors (1 unit ~ 1 length unit "
+        "of tip motion); default none",
+    )
+    parser.add_argument(
+        "--prior",
+        action="store_true",
+        help="MAP fit: Lambda = noise^2 / prior scale^2 per parameter (lengths "
+        f"{PRIORS.length:g} mm, angles {PRIORS.angle:g} rad, tool {PRIORS.tool:g} mm, or the "
+        "robot file's prior: and the --prior-* flags), on every parameter unless --free names them",
+    )
+    for name, what, default in (
+        ("length", "link lengths a, d", f"{PRIORS.length:g} mm"),
+        ("angle", "angles alpha, theta, beta", f"{PRIORS.angle:g} rad"),
+        ("tool", "the tool offset", f"{PRIORS.tool:g} mm"),
+    ):
+        parser.add_argument(
+            f"--prior-{name}",
+            type=float,
+            default=None,
+            help=f"prior standard deviation of the errors of {what}, in the robot's units, for "
+            f"the plausibility checks and --prior; overrides the robot file's prior.{name} "
+            f"(default {default})",
+        )
+    parser.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        help="standard deviation (RMS) of a touch's distance from its plane, in the robot's length "
+        "unit: the fit's residual must be consistent with it (default "
+        f"{ASSUMED_NOISE_MM:g} mm, a touch probe's), and --prior weights with it (default: "
+        "estimated from the fit, or that level where too few touches)",
+    )
+    parser.add_argument(
+        "--max-iterations",
+        type=int,
+        default=None,
+        help="the back-end's iteration cap (its own option: max_iterations, or outer_iterations "
+        "for hopfield); default the back-end's",
+    )
+    parser.add_argument(
+        "--accept-implausible",
+        action="store_true",
+        help="write a result that fails the plausibility checks anyway, marked as such",
+    )
     parser.add_argument("-o", "--output", help="write the calibrated robot here (only on success)")
     parser.add_argument("--report", metavar="DIR", help="write report.md and figures into DIR")
-    parser.add_argument("--folds", type=int, default=None,
-                        help=f"k-fold cross-validation on held-out touches (default with --report: leave-one-out "
-                             f"below {LEAVE_ONE_OUT_BELOW} touches, else {DEFAULT_FOLDS} folds; none without; "
-                             "0 turns it off)")
+    parser.add_argument(
+        "--folds",
+        type=int,
+        default=None,
+        help=f"k-fold cross-validation on held-out touches (default with --report: leave-one-out "
+        f"below {LEAVE_ONE_OUT_BELOW} touches, else {DEFAULT_FOLDS} folds; none without; "
+        "0 turns it off)",
+    )
 
 
 def main(args) -> int:
@@ -90,17 +141,30 @@ def main(args) -> int:
     output = check_output(args.output, what="--output", inputs=inputs)
     report_dir = check_report_directory(args.report, inputs=inputs)
     check_folds(args.folds)
-    calibration = calibrate_files(args.robot, args.touches, args.planes, joint_unit=args.joint_unit,
-                                  solver=args.solver, formulation=args.formulation, free=parse_free(args.free),
-                                  ridge=args.ridge, prior=args.prior, noise=args.noise,
-                                  max_iterations=args.max_iterations, accept_implausible=args.accept_implausible,
-                                  noise_flags=noise_flags(args),
-                                  prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES})
+    calibration = calibrate_files(
+        args.robot,
+        args.touches,
+        args.planes,
+        joint_unit=args.joint_unit,
+        solver=args.solver,
+        formulation=args.formulation,
+        free=parse_free(args.free),
+        ridge=args.ridge,
+        prior=args.prior,
+        noise=args.noise,
+        max_iterations=args.max_iterations,
+        accept_implausible=args.accept_implausible,
+        noise_flags=noise_flags(args),
+        prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES},
+    )
     folds = cv_folds(args.folds, report_dir, calibration)
     # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
     findings = build_findings(calibration, folds=folds, refit=bool(report_dir))
-    record = (provenance(args.command_line, calibration.sources, fit=fit_summary(findings))
-              if output or report_dir else None)  # the inputs' hashes only for what is written
+    record = (
+        provenance(args.command_line, calibration.sources, fit=fit_summary(findings))
+        if output or report_dir
+        else None
+    )  # the inputs' hashes only for what is written
     write_outputs(findings, output, report_dir, record)
     print(report.summary(findings, output=output, report_dir=report_dir))
     return 0
@@ -113,12 +177,18 @@ def write_outputs(findings, output, report_dir, record: dict | None) -> None:
     with contextlib.ExitStack() as stack:
         if report_dir:
             stack.enter_context(writing(report_dir, "--report"))
-            report.write(findings, stack.enter_context(staged_directory(report_dir)), provenance=record)
+            report.write(
+                findings, stack.enter_context(staged_directory(report_dir)), provenance=record
+            )
         if output:
             with writing(output, "--output"):
                 plausibility = findings.calibration.plausibility
-                save_robot(findings.calibration.result.robot, output, plausibility=plausibility and plausibility.failed,
-                           provenance=record)
+                save_robot(
+                    findings.calibration.result.robot,
+                    output,
+                    plausibility=plausibility and plausibility.failed,
+                    provenance=record,
+                )
 
 
 def check_folds(folds: int | None) -> None:
@@ -138,31 +208,51 @@ def parse_free(text: str):
         return text
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
-        raise InputError("--free needs 'auto', 'identifiable', 'all' or parameter names", field="--free")
+        raise InputError(
+            "--free needs 'auto', 'identifiable', 'all' or parameter names", field="--free"
+        )
     return names
-
-
 
 
 def add_noise_arguments(parser, title: str) -> None:
     """The noise model's flags (shared by calibrate and plan)."""
     noise = parser.add_argument_group(title)
-    noise.add_argument("--encoder-noise", type=float, metavar="SIGMA",
-                       help="standard deviation of each joint reading, in the robot file's angle unit")
-    noise.add_argument("--probe-step", type=float, metavar="STEP",
-                       help="the probe's retract step along the normal, in the length unit: the recorded "
-                            "touch lies uniformly within one step (variance STEP^2/12); 0.1 for the "
-                            "paper's 1 mm approach / 0.1 mm retract")
-    noise.add_argument("--repeatability", type=float, metavar="SIGMA",
-                       help="standard deviation of the probe's trigger point, in the length unit")
+    noise.add_argument(
+        "--encoder-noise",
+        type=float,
+        metavar="SIGMA",
+        help="standard deviation of each joint reading, in the robot file's angle unit",
+    )
+    noise.add_argument(
+        "--probe-step",
+        type=float,
+        metavar="STEP",
+        help="the probe's retract step along the normal, in the length unit: the recorded "
+        "touch lies uniformly within one step (variance STEP^2/12); 0.1 for the "
+        "paper's 1 mm approach / 0.1 mm retract",
+    )
+    noise.add_argument(
+        "--repeatability",
+        type=float,
+        metavar="SIGMA",
+        help="standard deviation of the probe's trigger point, in the length unit",
+    )
 
 
-NOISE_FLAGS = {"--encoder-noise": "encoder_noise", "--probe-step": "probe_step", "--repeatability": "repeatability"}
+NOISE_FLAGS = {
+    "--encoder-noise": "encoder_noise",
+    "--probe-step": "probe_step",
+    "--repeatability": "repeatability",
+}
 
 
 def noise_flags(args) -> dict[str, float] | None:
     """The noise flags given ({flag: value}, each checked non-negative), or None if none is."""
-    given = {flag: getattr(args, attr) for flag, attr in NOISE_FLAGS.items() if getattr(args, attr) is not None}
+    given = {
+        flag: getattr(args, attr)
+        for flag, attr in NOISE_FLAGS.items()
+        if getattr(args, attr) is not None
+    }
     for flag, value in given.items():
         expect_number(value, field=flag, minimum=0.0)
     return given or None
@@ -172,19 +262,36 @@ def noise_model(robot: Robot, flags: dict[str, float] | None) -> NoiseModel | No
     """The noise model of the flags, the encoder noise converted from the robot's angle unit."""
     if flags is None:
         return None
-    return NoiseModel(encoder=flags.get("--encoder-noise", 0.0) * ANGLE_UNITS[robot.angle_unit],
-                      retract_step=flags.get("--probe-step", 0.0), repeatability=flags.get("--repeatability", 0.0))
+    return NoiseModel(
+        encoder=flags.get("--encoder-noise", 0.0) * ANGLE_UNITS[robot.angle_unit],
+        retract_step=flags.get("--probe-step", 0.0),
+        repeatability=flags.get("--repeatability", 0.0),
+    )
 
 
-def calibrate_files(robot_path, touches_path, planes_path, joint_unit=None, prior_flags=None, noise_flags=None,
-                    **options) -> Calibration:
+def calibrate_files(
+    robot_path,
+    touches_path,
+    planes_path,
+    joint_unit=None,
+    prior_flags=None,
+    noise_flags=None,
+    **options,
+) -> Calibration:
     """:func:`..calibration.calibrate` on the user's three files; ``joint_unit``: the touches'
     angle unit where given; ``prior_flags``: the ``--prior-*`` values given (None where not), in
     the robot's units; ``noise_flags``: the noise model's (see :func:`noise_flags`)."""
     robot, planes, touches = load_inputs(robot_path, touches_path, planes_path, joint_unit)
     sources = {"robot": str(robot_path), "touches": str(touches_path), "planes": str(planes_path)}
-    return calibrate(robot, planes, touches, sources=sources, prior_scales=priors_with_flags(robot, prior_flags or {}),
-                     noise_model=noise_model(robot, noise_flags), **options)
+    return calibrate(
+        robot,
+        planes,
+        touches,
+        sources=sources,
+        prior_scales=priors_with_flags(robot, prior_flags or {}),
+        noise_model=noise_model(robot, noise_flags),
+        **options,
+    )
 
 
 def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
@@ -192,4 +299,7 @@ def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
     given = {k: v for k, v in flags.items() if v is not None}
     to_mm, to_rad = mm_per_unit(robot), ANGLE_UNITS[robot.angle_unit]
     PriorScales().updated(given, prefix="--prior-")  # each positive and finite
-    return replace(PriorScales.for_robot(robot), **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()})
+    return replace(
+        PriorScales.for_robot(robot),
+        **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()},
+    )

@@ -9,46 +9,63 @@ import json
 
 import yaml
 
+from planecal.calibration.provenance import provenance
+from planecal.cli.outputs import check_output, writing
 from planecal.models.corrections import corrections, ur_calibration
 from planecal.models.errors import InputError
 from planecal.models.files import write_atomically
 from planecal.models.robots import load_robot
 from planecal.models.urdf_export import calibrated_urdf, nominal_for
 
-from planecal.calibration.provenance import provenance
-from planecal.cli.outputs import check_output, writing
-
 FORMATS = ("urdf", "ur", "json")
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("calibrated", help="the calibrated robot.yaml (planecal calibrate -o)")
-    parser.add_argument("--urdf", help="the URDF the robot was imported from (needed for --format urdf; for ur and "
-                                       "json it gives the nominal model)")
-    parser.add_argument("--nominal", help="the nominal robot.yaml it was calibrated from (for ur and json, "
-                                          "instead of --urdf)")
-    parser.add_argument("--format", choices=FORMATS, default="urdf", help="urdf (default), ur or json")
+    parser.add_argument(
+        "--urdf",
+        help="the URDF the robot was imported from (needed for --format urdf; for ur and "
+        "json it gives the nominal model)",
+    )
+    parser.add_argument(
+        "--nominal",
+        help="the nominal robot.yaml it was calibrated from (for ur and json, instead of --urdf)",
+    )
+    parser.add_argument(
+        "--format", choices=FORMATS, default="urdf", help="urdf (default), ur or json"
+    )
     parser.add_argument("-o", "--output", required=True, help="the file to write")
 
 
 def main(args) -> int:
-    inputs = {"calibrated": args.calibrated} | {k: v for k, v in (("urdf", args.urdf), ("nominal", args.nominal)) if v}
+    inputs = {"calibrated": args.calibrated} | {
+        k: v for k, v in (("urdf", args.urdf), ("nominal", args.nominal)) if v
+    }
     output = check_output(args.output, what="--output", inputs=inputs)
     robot = load_robot(args.calibrated)
     record = provenance(args.command_line, inputs)
     if args.format == "urdf":
         if not args.urdf:
-            raise InputError("--format urdf needs --urdf ORIGINAL.urdf (the URDF the robot was imported from)",
-                             field="--urdf")
-        comment = f"calibrated by planecal {record['planecal']} on {record['date']}: {record['command']}"
+            raise InputError(
+                "--format urdf needs --urdf ORIGINAL.urdf (the URDF the robot was imported from)",
+                field="--urdf",
+            )
+        comment = (
+            f"calibrated by planecal {record['planecal']} on {record['date']}: {record['command']}"
+        )
         text = calibrated_urdf(robot, args.urdf, comment=comment)
     else:
         if bool(args.urdf) == bool(args.nominal):
-            raise InputError(f"--format {args.format} needs the nominal model: give --nominal ROBOT.yaml or "
-                             "--urdf ORIGINAL.urdf (one of them)", field="--nominal")
+            raise InputError(
+                f"--format {args.format} needs the nominal model: give --nominal ROBOT.yaml or "
+                "--urdf ORIGINAL.urdf (one of them)",
+                field="--nominal",
+            )
         nominal = load_robot(args.nominal) if args.nominal else nominal_for(robot, args.urdf)[1]
         if args.format == "ur":
-            text = yaml.safe_dump(ur_calibration(nominal, robot) | {"provenance": record}, sort_keys=False)
+            text = yaml.safe_dump(
+                ur_calibration(nominal, robot) | {"provenance": record}, sort_keys=False
+            )
         else:
             text = json.dumps(corrections(nominal, robot) | {"provenance": record}, indent=2) + "\n"
     with writing(output, "--output"):

@@ -4,29 +4,44 @@ chosen convention, positions in the base link's frame, joint names as the CSV co
 
 from __future__ import annotations
 
+from planecal.calibration.provenance import provenance
+from planecal.cli.outputs import check_output, writing
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS, LENGTH_UNITS
 from planecal.models.kinematics import CONVENTIONS
 from planecal.models.robots import save_robot
 from planecal.models.urdf import chain_to_robot, read_chain
 
-from planecal.calibration.provenance import provenance
-from planecal.cli.outputs import check_output, writing
-
 
 def add_arguments(parser) -> None:
     parser.add_argument("urdf", help="the robot's URDF")
     parser.add_argument("--base", required=True, help="the link whose frame positions are given in")
     parser.add_argument("--tip", required=True, help="the link that carries the probe")
-    parser.add_argument("--tool", default="0,0,0", metavar="X,Y,Z",
-                        help="the probe tip in the tip link's frame, in metres as in URDF (default 0,0,0)")
-    parser.add_argument("--convention", choices=CONVENTIONS, default="dh",
-                        help="dh (standard, default) or mdh (Craig's modified); a Hayati beta is added "
-                             "where consecutive axes are parallel")
-    parser.add_argument("--length-unit", choices=sorted(LENGTH_UNITS), default="mm",
-                        help="length unit of the robot file (default mm; prismatic readings are then in it)")
-    parser.add_argument("--angle-unit", choices=sorted(ANGLE_UNITS), default="rad",
-                        help="angle unit of the robot file and its joint readings (default rad, as ROS)")
+    parser.add_argument(
+        "--tool",
+        default="0,0,0",
+        metavar="X,Y,Z",
+        help="the probe tip in the tip link's frame, in metres as in URDF (default 0,0,0)",
+    )
+    parser.add_argument(
+        "--convention",
+        choices=CONVENTIONS,
+        default="dh",
+        help="dh (standard, default) or mdh (Craig's modified); a Hayati beta is added "
+        "where consecutive axes are parallel",
+    )
+    parser.add_argument(
+        "--length-unit",
+        choices=sorted(LENGTH_UNITS),
+        default="mm",
+        help="length unit of the robot file (default mm; prismatic readings are then in it)",
+    )
+    parser.add_argument(
+        "--angle-unit",
+        choices=sorted(ANGLE_UNITS),
+        default="rad",
+        help="angle unit of the robot file and its joint readings (default rad, as ROS)",
+    )
     parser.add_argument("-o", "--output", required=True, help="the robot.yaml to write")
 
 
@@ -44,11 +59,20 @@ def main(args) -> int:
     output = check_output(args.output, what="--output", inputs={"urdf": args.urdf})
     probe = parse_point(args.tool, field="--tool")
     chain = read_chain(args.urdf, args.base, args.tip)
-    robot = chain_to_robot(chain, convention=args.convention, probe=probe, length_unit=args.length_unit,
-                           angle_unit=args.angle_unit)
+    robot = chain_to_robot(
+        chain,
+        convention=args.convention,
+        probe=probe,
+        length_unit=args.length_unit,
+        angle_unit=args.angle_unit,
+    )
     with writing(output, "--output"):
         save_robot(robot, output, provenance(args.command_line, {"urdf": args.urdf}))
-    kinds = ", ".join(f"{n} ({'P' if p else 'R'})" for n, p in zip(robot.columns, robot.is_prismatic))
-    print(f"wrote {args.output}: {robot.n_joints} joints {kinds}, {robot.convention}, "
-          f"{robot.length_unit}/{robot.angle_unit}; positions in the frame of link {args.base!r}")
+    kinds = ", ".join(
+        f"{n} ({'P' if p else 'R'})" for n, p in zip(robot.columns, robot.is_prismatic)
+    )
+    print(
+        f"wrote {args.output}: {robot.n_joints} joints {kinds}, {robot.convention}, "
+        f"{robot.length_unit}/{robot.angle_unit}; positions in the frame of link {args.base!r}"
+    )
     return 0

@@ -31,8 +31,11 @@ def check_output(path, *, what: str, inputs: Mapping[str, str]) -> str | None:
         raise InputError("is empty: give a file name", field=what)
     for role, source in inputs.items():
         if same_file(path, source):
-            raise InputError(f"is the {role} file {source}: writing there would overwrite the input; choose "
-                             "another path", field=what)
+            raise InputError(
+                f"is the {role} file {source}: writing there would overwrite the input; choose "
+                "another path",
+                field=what,
+            )
     if Path(path).is_dir():
         raise InputError(f"{path} is a directory: give a file name", field=what)
     return str(path)
@@ -58,4 +61,6 @@ def writing(path, what: str) -> Iterator[None]:
     try:
         yield
     except OSError as exc:
-        raise InputError(f"cannot write ({exc.strerror or exc})", file=str(path), field=what) from None
+        raise InputError(
+            f"cannot write ({exc.strerror or exc})", file=str(path), field=what
+        ) from None

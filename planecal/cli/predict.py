@@ -9,18 +9,20 @@ import csv
 import io
 import sys
 
+from planecal.cli.outputs import check_output, writing
 from planecal.models.data import JointColumns, load_joint_table
 from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.robots import builtin_units_text, load_robot
 
-from planecal.cli.outputs import check_output, writing
-
 
 def add_joint_unit_argument(parser) -> None:
-    parser.add_argument("--joint-unit", choices=sorted(ANGLE_UNITS),
-                        help="angle unit of the joint readings (default: the file's '# angle_unit:' comment, "
-                             "else the robot file's angle_unit); prismatic readings are in its length_unit")
+    parser.add_argument(
+        "--joint-unit",
+        choices=sorted(ANGLE_UNITS),
+        help="angle unit of the joint readings (default: the file's '# angle_unit:' comment, "
+        "else the robot file's angle_unit); prismatic readings are in its length_unit",
+    )
 
 
 class _BuiltinRobots:
@@ -39,10 +41,15 @@ def add_robot_argument(parser, text: str) -> None:
 
 def add_arguments(parser) -> None:
     add_robot_argument(parser, "robot.yaml (e.g. a calibrated one)")
-    parser.add_argument("joints", help="CSV with columns q1..qN or the robot's joint names (other columns are "
-                                       "copied to the output)")
+    parser.add_argument(
+        "joints",
+        help="CSV with columns q1..qN or the robot's joint names (other columns are "
+        "copied to the output)",
+    )
     add_joint_unit_argument(parser)
-    parser.add_argument("-o", "--output", help="write the positions here instead of to standard output")
+    parser.add_argument(
+        "-o", "--output", help="write the positions here instead of to standard output"
+    )
 
 
 def positions_csv(robot, q, extra_names=(), extra_rows=None) -> str:
@@ -58,9 +65,13 @@ def positions_csv(robot, q, extra_names=(), extra_rows=None) -> str:
 
 
 def main(args) -> int:
-    output = check_output(args.output, what="--output", inputs={"robot": args.robot, "joints": args.joints})
+    output = check_output(
+        args.output, what="--output", inputs={"robot": args.robot, "joints": args.joints}
+    )
     robot = load_robot(args.robot)
-    q, extra_names, extra_rows = load_joint_table(args.joints, JointColumns.of(robot, args.joint_unit))
+    q, extra_names, extra_rows = load_joint_table(
+        args.joints, JointColumns.of(robot, args.joint_unit)
+    )
     text = positions_csv(robot, q, extra_names, extra_rows)
     if output:
         with writing(output, "--output"):
