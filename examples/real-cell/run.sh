@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # The real-cell workflow of docs/real-robot.md on this folder's recording, end to end.
-# PLANECAL and PYTHON may name other commands (the test runs it with the checkout's interpreter).
+# PLANECAL may name another command (the test runs the checkout's with its interpreter).
 set -euo pipefail
 cd "$(dirname "$0")"
 PLANECAL=${PLANECAL:-planecal}
-PYTHON=${PYTHON:-python}
 OUT=${OUT:-out}
 mkdir -p "$OUT"
 
 # 1. the robot: the chain world -> flange of the URDF, the probe 120 mm along the flange's z
 $PLANECAL import-urdf arm.urdf --base world --tip flange --tool 0,0,0.12 -o "$OUT/robot.yaml"
-# 2. the touches: the joint state at each probe trigger of the ROS recording
-$PYTHON touches_from_ros.py joint_states.csv triggers.csv "$OUT/touches.csv"
+# 2. the touches: the joint state at each probe trigger of the ROS 2 bag, its plane announced
+#    on /probe/plane (touches_from_ros.py does this for the same recording exported to CSV)
+$PLANECAL touches-from-bag session --joints /joint_states --trigger /probe/trigger \
+    --label-topic /probe/plane --robot "$OUT/robot.yaml" -o "$OUT/touches.csv"
 # 3. what these touches can identify, before calibrating
 $PLANECAL identifiability "$OUT/robot.yaml" "$OUT/touches.csv" --planes planes.yaml
 # 4. calibrate: the calibrated robot file and a report with held-out errors

@@ -1,7 +1,9 @@
-"""touches.csv from a ROS recording: the joint state at each probe trigger.
+"""touches.csv from a recording exported to CSV: the last joint state at each probe trigger.
 
+``planecal touches-from-bag`` reads a ROS 1 or ROS 2 bag itself; this is for a recording that
+is not a bag (a controller's own log) or that reached you as CSV.
 joint_states.csv: one row per /joint_states message (``stamp`` in seconds, one column per joint,
-positions in radians, e.g. from ``ros2 bag`` exported with the joint names as columns);
+positions in radians, the joint names as columns);
 triggers.csv: one row per probe trigger (``stamp``, ``plane``: which plane was being probed).
 Usage: python touches_from_ros.py joint_states.csv triggers.csv touches.csv
 """

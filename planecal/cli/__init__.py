@@ -34,6 +34,7 @@ COMMANDS = {
         "planecal.cli.simulate",
         "simulated touches by a robot with induced errors, to rehearse a calibration",
     ),
+    "touches-from-bag": ("planecal.cli.touches_from_bag", "touches.csv from a ROS 1 or 2 bag"),
 }
 
 
