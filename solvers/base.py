@@ -16,14 +16,17 @@ from __future__ import annotations
 import enum
 import importlib.util
 import time
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator, MutableMapping
 from dataclasses import dataclass, field
+from importlib.metadata import EntryPoint, entry_points
+from types import ModuleType
 from typing import Any, ClassVar
 
 import numpy as np
 
 from planecal.models.checks import expect_choice, expect_flag, expect_number
-from planecal.models.errors import InputError, PlanecalError
+from planecal.models.errors import InputError, PlanecalError, one_line
 from planecal.models.kinematics import Robot
 from planecal.models.problem import FORMULATIONS, Problem, batch_residual_jacobian
 
@@ -41,6 +44,17 @@ BATCH_RESIDUALS = 1000
 
 
 class Status(enum.Enum):
+    """How a back-end's solve ended: converged, or why not (the iteration cap, a stalled or
+    diverging step, an infeasible or numerically failed problem, link lengths collapsing toward
+    zero).  Only :attr:`CONVERGED` is :attr:`ok`.
+
+    Examples
+    --------
+    >>> from planecal import Status
+    >>> Status("max_iterations"), Status.MAX_ITERATIONS.ok, Status.CONVERGED.ok
+    (<Status.MAX_ITERATIONS: 'max_iterations'>, False, True)
+    """
+
     CONVERGED = "converged"
     MAX_ITERATIONS = "max_iterations"
     STALLED = "stalled"
@@ -96,6 +110,32 @@ class UnsupportedProblemError(SolverError):
 
 @dataclass
 class Result:
+    """What one back-end's solve of a :class:`~planecal.models.problem.Problem` returned.
+
+    ``x`` holds the scaled unknowns (the free parameters' errors, then the plane unknowns) and
+    ``robot`` the robot at ``x``, in the problem's convention and units.  ``status`` says how the
+    solve ended (:attr:`ok` only for :attr:`Status.CONVERGED`) and ``message`` why, in the
+    back-end's words; ``iterations`` counts its (outer) iterations; ``setup_time`` and
+    ``solve_time`` are seconds; ``cost`` is the shared objective at ``x`` (half the squared
+    residual norm plus the ridge term) and ``history`` its value per iteration where the back-end
+    records it; ``info`` holds what else the back-end reports.
+
+    Examples
+    --------
+    >>> import planecal
+    >>> from planecal.models.simulate import paper_spec, simulate
+    >>> from planecal.solvers import get_solver
+    >>> data = simulate(paper_spec(gauge=True, touches_per_plane=12, seed=3))
+    >>> problem = planecal.build_problem(data.nominal, data.planes, data.touches)
+    >>> result = get_solver("lm").solve(problem)
+    >>> result  # doctest: +ELLIPSIS
+    Result(lm: converged after ... iterations, cost ..., 24 unknowns; robot 'puma560-paper')
+    >>> result.ok, result.status
+    (True, <Status.CONVERGED: 'converged'>)
+    >>> bool(result.cost < 1e-3 * problem.start_cost)
+    True
+    """
+
     solver: str
     x: np.ndarray
     robot: Robot
@@ -110,7 +150,14 @@ class Result:
 
     @property
     def ok(self) -> bool:
+        """Whether the back-end converged."""
         return self.status.ok
+
+    def __repr__(self) -> str:
+        return (
+            f"Result({self.solver}: {self.status.value} after {self.iterations} iterations, "
+            f"cost {self.cost:.4g}, {len(self.x)} unknowns; robot {self.robot.name!r})"
+        )
 
 
 @dataclass
@@ -489,12 +536,179 @@ class LoopSolver(Solver):
         )
 
 
-REGISTRY: dict[str, type[Solver]] = {}
+PLUGIN_GROUP = "planecal.solvers"  # the entry-point group a separate package adds back-ends to
+
+
+class PluginError(UnknownSolverError):
+    """A plug-in back-end that cannot be used (its import failed, it names no Solver subclass of
+    its entry point's name, or another package registers the same name); the message names the
+    entry point and its package, on one line."""
+
+
+def _qualified(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def _describe(point: EntryPoint) -> str:
+    dist = getattr(point, "dist", None)
+    package = f"package {dist.name} {dist.version}" if dist is not None else "an unknown package"
+    return f"entry point '{point.name} = {point.value}' of {package}"
+
+
+class Registry(MutableMapping):
+    """The back-ends by name: the built-in ones, registered as their modules are imported, then
+    the plug-ins, the entry points of the PLUGIN_GROUP group of installed packages.
+
+    A plug-in is loaded only when its name is looked up or when every back-end is listed
+    (iteration), so importing planecal stays light.  Its entry point names a :class:`Solver`
+    subclass whose ``name`` is the entry point's, or a module holding one (registered on import
+    or not).  One that cannot be loaded raises :class:`PluginError` when looked up and is left
+    out of listings with one warning; a plug-in cannot take a built-in back-end's name (the
+    built-in is kept, the plug-in skipped with a warning).  ``name in REGISTRY`` loads nothing:
+    it is true for every discovered plug-in name, a broken one's included, so a lookup reports
+    what is wrong with it.  Entry points are discovered once; :meth:`refresh` discovers again."""
+
+    def __init__(self):
+        self._classes: dict[str, type[Solver]] = {}
+        self._plugins: dict[str, list[EntryPoint]] | None = None  # discovered, by name
+        self._loaded: set[str] = set()  # the names in _classes that came from a plug-in
+        self._broken: dict[str, str] = {}  # a plug-in's name -> why it cannot be used
+        self._warned: set[str] = set()
+        self._loading = False  # a plug-in's entry point is being loaded
+
+    def __getitem__(self, name: str) -> type[Solver]:
+        if name in self._classes:
+            return self._classes[name]
+        if isinstance(name, str) and name in self._discovered():
+            return self._load(name)
+        raise KeyError(name)
+
+    def __setitem__(self, name: str, cls: type[Solver]) -> None:
+        self._classes[name] = cls
+
+    def __delitem__(self, name: str) -> None:
+        del self._classes[name]
+        self._loaded.discard(name)
+
+    def __contains__(self, name) -> bool:
+        return isinstance(name, str) and (name in self._classes or name in self._discovered())
+
+    def __iter__(self) -> Iterator[str]:
+        for name, points in list(self._discovered().items()):
+            if name not in self._classes:
+                try:
+                    self._load(name)
+                except PluginError as exc:
+                    self._warn(name, f"{exc}; skipped")
+            elif name not in self._loaded and not any(
+                self._classes[name].__module__ == point.module for point in points
+            ):
+                where = ", ".join(_describe(point) for point in points)
+                self._warn(
+                    name,
+                    f"solver plug-in {name!r} ({where}) is skipped: {name!r} is a "
+                    "built-in back-end's name",
+                )
+        return iter(list(self._classes))
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self)
+
+    def add(self, cls: type[Solver]) -> None:
+        """Register ``cls`` under its name, unless another class holds that name already."""
+        taken = self._classes.get(cls.name)
+        if taken is not None and _qualified(taken) != _qualified(cls):
+            raise SolverError(f"solver name {cls.name!r} is taken by {_qualified(taken)}")
+        self._classes[cls.name] = cls
+        if self._loading:  # registered by a plug-in's module as it is imported
+            self._loaded.add(cls.name)
+
+    def refresh(self) -> None:
+        """Forget the plug-ins and discover the entry points again at the next lookup (after
+        ``sys.path`` changed, or a package was installed into the running interpreter)."""
+        for name in self._loaded:
+            self._classes.pop(name, None)
+        self._plugins, self._loaded, self._broken, self._warned = None, set(), {}, set()
+
+    def _discovered(self) -> dict[str, list[EntryPoint]]:
+        if self._plugins is None:
+            self._plugins = {}
+            for point in entry_points(group=PLUGIN_GROUP):
+                self._plugins.setdefault(point.name, []).append(point)
+        return self._plugins
+
+    def _warn(self, name: str, message: str) -> None:
+        if name not in self._warned:
+            self._warned.add(name)
+            warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+    def _load(self, name: str) -> type[Solver]:
+        if name not in self._broken:
+            points = self._plugins[name]
+            try:
+                self._classes[name] = self._solver_class(name, points)
+                self._loaded.add(name)
+                return self._classes[name]
+            except PluginError as exc:
+                self._classes.pop(name, None)  # what a module registered before it failed
+                self._broken[name] = str(exc)
+        raise PluginError(self._broken[name])
+
+    def _solver_class(self, name: str, points: list[EntryPoint]) -> type[Solver]:
+        """The Solver subclass entry point ``points[0]`` names, or PluginError saying why not."""
+        where = ", ".join(_describe(point) for point in points)
+
+        def fail(why: str) -> PluginError:
+            return PluginError(one_line(f"solver plug-in {name!r} ({where}) cannot be used: {why}"))
+
+        if len(points) > 1:
+            raise fail("more than one package registers that name")
+        self._loading = True
+        try:
+            target = points[0].load()
+        except Exception as exc:  # any failure of a third-party import is the plug-in's
+            raise fail(f"loading it raised {type(exc).__name__}: {exc}") from None
+        finally:
+            self._loading = False
+        if isinstance(target, ModuleType):
+            found = [
+                c
+                for c in [self._classes.get(name), *vars(target).values()]
+                if isinstance(c, type)
+                and issubclass(c, Solver)
+                and getattr(c, "name", None) == name
+            ]
+            if not found:
+                raise fail(f"module {target.__name__} holds no Solver subclass named {name!r}")
+            target = found[0]
+        if not (isinstance(target, type) and issubclass(target, Solver)):
+            raise fail(f"{points[0].value} is not a subclass of planecal.solvers.Solver")
+        if getattr(target, "name", None) != name:
+            raise fail(
+                f"its class {target.__qualname__} is named {getattr(target, 'name', None)!r}, "
+                f"not {name!r}"
+            )
+        return target
+
+
+REGISTRY = Registry()
 DEFAULT_SOLVER = "lm"  # the back-end calibrate and the reports use unless told otherwise
 
 
 def register(cls: type[Solver]) -> type[Solver]:
-    REGISTRY[cls.name] = cls
+    """Class decorator: register a back-end under its ``name`` (a taken name raises SolverError).
+
+    Parameters
+    ----------
+    cls : type[Solver]
+        The back-end class; its ``name`` is what ``--solver`` and experiment configs call it.
+
+    Returns
+    -------
+    type[Solver]
+        ``cls`` itself.
+    """
+    REGISTRY.add(cls)
     return cls
 
 
@@ -503,7 +717,8 @@ def installed(cls: type[Solver]) -> bool:
 
 
 def available() -> list[str]:
-    """Names of the registered back-ends whose dependencies are installed."""
+    """Names of the back-ends whose dependencies are installed: the built-in ones, then the
+    plug-ins (loaded by this listing; a broken one is left out with a warning)."""
     return [name for name, cls in REGISTRY.items() if installed(cls)]
 
 

@@ -75,6 +75,9 @@ CASE_LIMITS = {
 SOLVER_LIMITS = {
     ("huber", "false-triggers"): NOISY_LIMITS,
 }
+# Plug-in back-ends (a separate package's entry point), each with the fixture that makes its
+# package discoverable: the trf back-end of tests/plugins (docs/backends.md).
+PLUGINS = {"trf": "trf_plugin"}
 
 
 def limits_for(solver: str, case: str) -> Limits:
@@ -168,8 +171,10 @@ def scores(case: Case, result, huber_position=None) -> dict[str, float]:
 
 
 @pytest.mark.parametrize("case", list(CASES))
-@pytest.mark.parametrize("solver", solvers.available())
-def test_solver_on_case(solver, case, case_of, solved):
+@pytest.mark.parametrize("solver", list(dict.fromkeys([*solvers.available(), *PLUGINS])))
+def test_solver_on_case(solver, case, case_of, solved, request):
+    if solver in PLUGINS:  # its package made discoverable for this test (conftest.py)
+        request.getfixturevalue(PLUGINS[solver])
     the_case = case_of(case)
     reason = solvers.get_solver(solver).unsupported_reason(the_case.problem)
     if reason:
