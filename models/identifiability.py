@@ -1,22 +1,18 @@
 """Identifiability of a plane-constraint problem: what the data can and cannot determine.
 
-Along a symmetry direction v of the problem (uniform length scaling, and for
-normal-consistency a base rotation) the Jacobian obeys J v = g(r) exactly, so away from a
-consistent point it looks "near-null" with a size set by the residual, not by the data's
-geometry.  The analysis therefore removes that part (J - sum_k g_k w_k', with w_k dual to the v_k
-and orthogonal to the exact null directions of J, which it thus keeps) and takes the SVD of what
-remains: the structure the data would have at a consistent point.  :func:`identifiable_problem`
-builds the problem on the minimal identifiable parameter set this analysis picks.
-
-Given the noise of one residual (declared, or the residual-based sigma of a fit) each direction of
-the robot block (plane unknowns eliminated) is identified, weakly identified or unidentifiable:
-measured in units of the prior scales (:class:`.priors.PriorScales`), a direction whose predicted
-standard deviation exceeds 1 is known better from the prior than from the touches, so it is
-weakly identified and :func:`weak_parameters` holds it at nominal rather than fit it.
+Along a symmetry direction v of the problem (uniform length scaling; for normal-consistency a base
+rotation) J v = g(r) exactly, so away from a consistent point J looks "near-null" there by the
+residual, not the data's geometry.  The analysis removes that part and takes the SVD of what
+remains, the structure at a consistent point; :func:`identifiable_problem` builds the problem on
+the minimal identifiable parameter set it picks.  Given the noise of one residual, a direction of
+the robot block whose predicted standard deviation exceeds its prior scale
+(:class:`.priors.PriorScales`) is weakly identified: the prior knows it better than the touches, so
+:func:`weak_parameters` holds it at nominal.
 """
 
 from __future__ import annotations
 
+import re
 import weakref
 from dataclasses import asdict, dataclass
 
@@ -34,8 +30,11 @@ from .spec import Problem
 DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6
 TIE_BREAK = 1e-10
+PIVOT_CUTOFF = 1e-6  # smallest pivot of a null basis' row echelon form (entries <= 1)
 WEAK_TERM_CUTOFF = 0.05  # terms of a weak direction below this share of its largest are not named
 STRUCTURAL_MEMO = 4  # structural Jacobians remembered per problem
+SHOWN_DIRECTIONS = 8  # directions a text summary lists (the JSON and the report list them all)
+SHOWN_TERMS = 3  # terms of a direction a text summary shows, the largest
 _STRUCTURAL: weakref.WeakKeyDictionary[Problem, dict] = weakref.WeakKeyDictionary()
 
 
@@ -88,19 +87,57 @@ class IdentifiabilityReport:
         parameter rank when no noise level is known)."""
         return self.parameter_rank - len(self.weak)
 
-    def to_dict(self) -> dict:
-        return asdict(self)
+    @property
+    def n_unidentifiable(self) -> int:
+        """Directions of the robot block the touches cannot determine at all: its null space.  With
+        :attr:`n_identified` and the weak ones they add up to the robot parameters; each is one of
+        :attr:`unidentifiable` (which also names any the plane unknowns leave alone)."""
+        return self.n_parameters - self.parameter_rank
 
-    def summary(self) -> str:
+    @property
+    def n_weak(self) -> int | None:
+        """Directions of the robot block known better from the prior than from the touches at
+        :attr:`noise` (None where no noise level is known: not judged)."""
+        return None if self.noise is None else len(self.weak)
+
+    def counts_text(self) -> str:
+        """The robot block three ways, as ``planecal identifiability`` and the calibration summary
+        both print it: the counts add up to the robot's parameters."""
+        weak = (
+            f"{self.n_weak} weakly identified"
+            if self.n_weak is not None
+            else "weakly identified not judged (no noise level)"
+        )
+        return (
+            f"identified {self.n_identified} of the {self.n_parameters} robot parameters' "
+            f"directions, {weak}, {self.n_unidentifiable} unidentifiable (the robot as given, "
+            "every parameter free, plane unknowns eliminated)"
+        )
+
+    def to_dict(self) -> dict:
+        """The analysis as plain data, with the three counts of :meth:`counts_text`."""
+        return {
+            **asdict(self),
+            "n_identified": self.n_identified,
+            "n_weak": self.n_weak,
+            "n_unidentifiable": self.n_unidentifiable,
+        }
+
+    def summary(self, shown: int | None = None, more: str = "") -> str:
+        """The analysis as text; ``shown``: list at most that many unidentifiable and weak
+        directions, each by its largest terms (:func:`short_direction`), and count the rest,
+        saying ``more`` (where to find them all)."""
         lines = [
-            f"{self.n_residuals} residuals, {self.n_unknowns} unknowns ({len(self.parameters)} robot "
-            f"parameters + {self.n_unknowns - len(self.parameters)} plane parameters)",
-            f"numerical rank {self.rank} of {self.n_unknowns}; condition number {self.condition_number:.3g} "
-            "(of the identifiable part: largest / smallest of the first `rank` singular values)",
+            f"{self.n_residuals} residuals, {self.n_unknowns} unknowns ({len(self.parameters)} "
+            f"robot parameters + {self.n_unknowns - len(self.parameters)} plane parameters)",
+            f"numerical rank {self.rank} of {self.n_unknowns}; condition number "
+            f"{self.condition_number:.3g} (of the identifiable part: largest / smallest of the "
+            "first `rank` singular values)",
             "observability: " + ", ".join(f"{k} = {v:.3g}" for k, v in self.observability.items()),
-            f"robot block (plane unknowns eliminated): rank {self.parameter_rank} of {self.n_parameters} "
-            "parameters; observability "
+            f"robot block (plane unknowns eliminated): rank {self.parameter_rank} of "
+            f"{self.n_parameters} parameters; observability "
             + ", ".join(f"{k} = {v:.3g}" for k, v in self.robot_observability.items()),
+            self.counts_text(),
             "length scale: "
             + (
                 "observable"
@@ -109,8 +146,10 @@ class IdentifiabilityReport:
             ),
         ]
         if self.unidentifiable:
-            lines.append("unidentifiable directions (held at nominal by the default free set):")
-            lines += [f"  - {d}" for d in self.unidentifiable]
+            lines.append(
+                f"{unidentifiable_heading(self)} (held at nominal by the default free set):"
+            )
+            lines += listed(self.unidentifiable, shown, more=more)
             lines.append("parameters held at nominal: " + ", ".join(self.fixed))
         else:
             lines.append("every parameter is identifiable")
@@ -118,13 +157,72 @@ class IdentifiabilityReport:
             lines.append("weakly identified directions: not judged (no noise level known)")
         elif self.weak:
             lines.append(
-                f"weakly identified directions (predicted sigma above the prior scale, residual noise "
-                f"{self.noise:.3g}; held at nominal by the default free set):"
+                f"{len(self.weak)} weakly identified directions (predicted sigma above the prior "
+                f"scale, residual noise {self.noise:.3g}; held at nominal by the default free set):"
             )
-            lines += [f"  - {w.direction}: sigma {w.sigma:.3g} prior scales" for w in self.weak]
+            lines += listed(
+                [w.direction for w in self.weak],
+                shown,
+                [f": sigma {w.sigma:.3g} prior scales" for w in self.weak],
+                more,
+            )
         else:
             lines.append(f"no weakly identified direction (residual noise {self.noise:.3g})")
         return "\n".join(lines)
+
+
+def unidentifiable_heading(report: IdentifiabilityReport) -> str:
+    """``"10 unidentifiable directions"``: as many as :attr:`~IdentifiabilityReport.unidentifiable`
+    names, and where that is more than the robot block's null space, how many of them the plane
+    unknowns alone leave free."""
+    n, robot = len(report.unidentifiable), report.n_unidentifiable
+    text = f"{n} unidentifiable direction{'' if n == 1 else 's'}"
+    if n > robot:
+        text += f" ({robot} of the robot parameters, {n - robot} of the plane unknowns alone)"
+    return text
+
+
+def short_direction(text: str, terms: int = SHOWN_TERMS) -> str:
+    """A direction (as :func:`_format_direction` writes it) by its ``terms`` largest terms by
+    |coefficient|, largest first, with ``+ … (N terms)`` where some are cut: a 20-term combination
+    stays readable on one line.  A text of no more terms, or a named direction (the length
+    scale), is returned unchanged."""
+    parts = re.split(r" ([+-]) ", text)
+    if len(parts) <= 2 * terms - 1:
+        return text
+    signs = ["+", *parts[1::2]]
+    words = parts[::2]
+
+    def size(j: int) -> float:
+        number = words[j].partition(" ")[0]
+        try:
+            return abs(float(number))
+        except ValueError:  # no coefficient written: 1
+            return 1.0
+
+    top = sorted(range(len(words)), key=lambda j: -size(j))[:terms]  # stable: ties keep their order
+    if signs[top[0]] == "-":  # a direction and its negative are one: lead with a plus
+        signs = ["-" if sign == "+" else "+" for sign in signs]
+    return (
+        words[top[0]]
+        + "".join(f" {signs[j]} {words[j]}" for j in top[1:])
+        + f" + … ({len(words)} terms)"
+    )
+
+
+def listed(texts: list[str], shown: int | None = None, suffixes=None, more: str = "") -> list[str]:
+    """``texts`` as indented list lines, each followed by its suffix; with ``shown``, only the
+    first that many, each by its largest terms (:func:`short_direction`), then how many more and
+    ``more`` (where they are all listed)."""
+    suffixes = list(suffixes) if suffixes is not None else [""] * len(texts)
+    if shown is None:
+        return [f"  - {text}{suffix}" for text, suffix in zip(texts, suffixes, strict=True)]
+    lines = [
+        f"  - {short_direction(t)}{s}" for t, s in zip(texts[:shown], suffixes[:shown], strict=True)
+    ]
+    if len(texts) > shown:
+        lines.append(f"  … and {len(texts) - shown} more" + (f" ({more})" if more else ""))
+    return lines
 
 
 def structural_jacobian(problem: Problem, x=None, rank_tolerance: float = DEFAULT_RANK_TOLERANCE):
@@ -191,8 +289,8 @@ def scale_observable(problem: Problem, identified: np.ndarray) -> bool:
 
 
 def readable_name(unknown: str) -> str:
-    """``"Z offset"`` for ``offset_Z+Z2`` (a plane group is named by its first plane), ``"Z tilt 1"``
-    for ``tilt1_Z``; a robot parameter's name unchanged."""
+    """``"Z offset"`` for ``offset_Z+Z2`` (a plane group is named by its first plane),
+    ``"Z tilt 1"`` for ``tilt1_Z``; a robot parameter's name unchanged."""
     for prefix, word in (("offset_", "offset"), ("tilt1_", "tilt 1"), ("tilt2_", "tilt 2")):
         if unknown.startswith(prefix):
             return f"{unknown[len(prefix) :].split('+')[0]} {word}"
@@ -217,7 +315,7 @@ def _format_direction(
         names[j] if f"{abs(c[j]):.3g}" == "1" else f"{abs(c[j]):.3g} {names[j]}" for j in terms
     ]
     return words[0] + "".join(
-        f" {'-' if c[j] < 0 else '+'} {w}" for j, w in zip(terms[1:], words[1:])
+        f" {'-' if c[j] < 0 else '+'} {w}" for j, w in zip(terms[1:], words[1:], strict=True)
     )
 
 
@@ -316,15 +414,24 @@ def weak_parameters(block: RobotBlock, noise: float) -> list[WeakParameter]:
     return held
 
 
+def _orthonormal(A: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the column space of ``A`` (singular values above 1e-6)."""
+    u, sv, _ = np.linalg.svd(A, full_matrices=False)
+    return u[:, sv > 1e-6]
+
+
 def _sparse_basis(null: np.ndarray) -> np.ndarray:
-    """Rows spanning the same space as the columns of ``null``, in reduced row echelon form."""
+    """Rows spanning the same space as the orthonormal columns of ``null``, in reduced row echelon
+    form.  A pivot must reach PIVOT_CUTOFF: the basis is known only to about the rank tolerance,
+    and dividing by an entry at that level would blow its rounding up until every row reads as
+    the same few terms."""
     A = null.T.copy()
     row = 0
     for col in range(A.shape[1]):
         if row == len(A):
             break
         pivot = row + np.argmax(np.abs(A[row:, col]))
-        if abs(A[pivot, col]) < 1e-9:
+        if abs(A[pivot, col]) < PIVOT_CUTOFF:
             continue
         A[[row, pivot]] = A[[pivot, row]]
         A[row] /= A[row, col]
@@ -352,21 +459,24 @@ def analyze(
     rank = numerical_rank(s, tol)
     null = Vt[rank:].T
     names = readable_names(problem)
-    directions = [
-        _format_direction(row * problem.scale, names) for row in _sparse_basis(exact_null)
-    ]
-    explained = [exact_null]
-    scale_observable = True
+    named, scale_observable = [], True
     for k, (name, v) in enumerate(symmetries):
         if null.shape[1] and np.linalg.norm(null.T @ v) > (1 - 1e-6) * np.linalg.norm(v):
             scale_observable &= k != 0
-            directions.append(name)
-            explained.append(v[:, None] / np.linalg.norm(v))
-    rest = project_out(null, np.hstack(explained))
-    u, sv, _ = np.linalg.svd(rest, full_matrices=False)
-    rest = u[:, sv > 1e-6]
-    directions += [_format_direction(row * problem.scale, names) for row in _sparse_basis(rest)]
-    directions = list(dict.fromkeys(directions))
+            named.append((name, v / np.linalg.norm(v)))
+    # one basis vector per null direction: a named symmetry that J itself leaves null (at a
+    # consistent point) is listed by its name, not also among the exact null directions
+    exact = exact_null
+    inside = [v for _, v in named if np.linalg.norm(v - exact @ (exact.T @ v)) < 1e-6]
+    if inside:
+        exact = _orthonormal(project_out(exact, np.array(inside).T))
+    explained = np.hstack([exact, *(v[:, None] for _, v in named)])
+    rest = _orthonormal(project_out(null, _orthonormal(explained)))
+    directions = [
+        *(_format_direction(row * problem.scale, names) for row in _sparse_basis(exact)),
+        *(name for name, _ in named),
+        *(_format_direction(row * problem.scale, names) for row in _sparse_basis(rest)),
+    ]
     k = problem.n_params
     Jp = project_out(J[:, :k], J[:, k:])
     sp = np.linalg.svd(Jp, compute_uv=False)

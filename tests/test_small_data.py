@@ -86,7 +86,7 @@ def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed
 
 
 def test_the_minimal_set_overfits_the_long_chain_where_the_map_fit_does_not():
-    """The issue's case, kept as the reason for the default: least squares on the minimal
+    """A 15-joint chain touching one table, the reason for the default: least squares on the minimal
     identifiable set predicts the held-out touches worse than the nominal model."""
     ds = table_case(25, 2)
     with pytest.raises(
@@ -138,19 +138,23 @@ def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path,
         cli.main(["calibrate", *files, "--free", "all", "--ridge", "1", "--accept-implausible"])
         == 0
     )
-    # only the directions the touches identify are counted (63 free, most of them unidentifiable here)
+    # only the directions the touches identify are counted (63 free, most of them unidentifiable
+    # here); the summary's lines wrap at 100 columns
+    out = " ".join(capsys.readouterr().out.split())
     assert re.search(
-        r"identified \d+ of 63 free parameters' directions \(\d+ unidentifiable",
-        capsys.readouterr().out,
+        r"identified \d+ of the 63 robot parameters' directions, \d+ weakly identified, \d+ "
+        r"unidentifiable",
+        out,
     )
+    assert re.search(r"fitted 63 of the 63 parameters with a ridge: \d+ of their directions", out)
     assert cli.main(["calibrate", *files, "--free", "all", "--prior", "--noise", "0.05"]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())
     assert (
-        "fitted 63 parameters under the prior (MAP)" in out
+        "fitted 63 of the 63 parameters under the prior (MAP)" in out
         and "noise sigma 0.05 mm (declared)" in out
     )
     assert cli.main(["calibrate", *files, "--prior"]) == 0
-    assert "(assumed, the paper's probe accuracy" in capsys.readouterr().out
+    assert "(assumed, the paper's probe accuracy" in " ".join(capsys.readouterr().out.split())
     assert cli.main(["calibrate", *files, "--prior", "--ridge", "1"]) != 0
     assert "give --prior or --ridge, not both" in capsys.readouterr().err
 
@@ -237,7 +241,9 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
         and "no MAP candidate" in selection.note
     )
     np.testing.assert_array_equal(calibration.result.robot.parameters, ds.nominal.parameters)
-    assert "identified 0 parameters" in report.summary(findings.build(calibration, refit=False))
+    assert "fitted no parameter: the nominal model" in report.summary(
+        findings.build(calibration, refit=False)
+    )
     paths = ds.write(tmp_path / "exact")
     code = cli.main(
         [
@@ -391,5 +397,5 @@ def test_a_model_choice_that_could_score_no_fitted_model_is_named_as_the_cause()
     )
     assert (
         "MAP fit of every parameter not scored: max_iterations" in message
-        and "raise --max-iterations" in message
+        and "raise `max_iterations`" in message
     )

@@ -3,6 +3,7 @@ near-parallel consecutive axes, as calibrate applies them."""
 
 import numpy as np
 import pytest
+from test_long_chains import logical_lines
 
 from planecal import cli
 from planecal.calibration.flow import calibrate
@@ -109,7 +110,7 @@ def test_few_touches_hold_the_weakly_identified_parameters(few_touches, paper_da
     assert c.classification.weak == [] and c.classification.n_identified == c.problem.n_params
     # freeing them back shows why: their directions are weak at the fit's noise
     free = c.problem.free_names + [w.name for w in c.weak]
-    wider = build_problem(c.robot, ds.planes, ds.touches, free=free)
+    wider = build_problem(c.nominal, ds.planes, ds.touches, free=free)
     x = get_solver("lm").solve(wider).x
     weak = classify(robot_block(wider, x), c.judged_noise.sigma).weak
     assert weak and all(w.sigma > 1 for w in weak)
@@ -139,7 +140,7 @@ def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(
     assert (
         "Hayati: axes of joints 2 and 3 are near-parallel" in out and "d2 is held at nominal" in out
     )
-    line = next(text for text in out.splitlines() if text.startswith("weakly identified"))
+    line = next(text for text in logical_lines(out) if text.startswith("weakly identified"))
     assert "held at nominal:" in line and " > prior 2 mm" in line
     ur5 = simulate(
         paper_spec(robot="ur5", gauge=True, touches_per_plane=15, encoder_noise=1e-4, seed=0)
@@ -159,11 +160,15 @@ def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(
         )
         == 0
     )
-    out = capsys.readouterr().out
+    out = "\n".join(logical_lines(capsys.readouterr().out))
     assert "identified 27 parameters" not in out
+    # counted on the robot as given, as planecal identifiability counts them: d4 - d2 and d4 - d3
+    # of the parallel axes among its 7 unidentifiable directions; the fit holds d2 and d3 (Hayati)
     assert (
-        "identified 22 of 27 free parameters' directions (5 unidentifiable, 0 weakly identified)"
-        in out
+        "identified 20 of the 27 robot parameters' directions, 0 weakly identified, "
+        "7 unidentifiable (the robot as given" in out
+        and "fitted 27 of the 29 parameters (with Hayati's beta2, beta3): 5 of their directions "
+        "unidentifiable" in out
     )
 
 

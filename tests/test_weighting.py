@@ -234,8 +234,9 @@ def test_calibrate_weighs_by_the_noise_flags(tmp_path, capsys):
     assert (
         "(weighted-point-to-plane)" in out and "given: encoder 5e-05 rad, retract step 0.1" in out
     )
-    judged = re.search(
-        r"weighted residual RMS (\S+) sigma \(limit (\S+) for the declared noise model", out
+    judged = re.search(  # in the summary's lines, which wrap at 100 columns
+        r"weighted residual RMS (\S+) sigma \(limit (\S+) for the declared noise model",
+        " ".join(out.split()),
     )
     assert judged and float(judged[1]) < float(judged[2]), (
         out

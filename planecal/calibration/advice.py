@@ -8,7 +8,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE, readable_names
+from planecal.models.identifiability import (
+    DEFAULT_RANK_TOLERANCE,
+    readable_names,
+    structural_jacobian,
+)
 from planecal.models.kinematics import TOOL_NAMES, Robot, tip_jacobian
 from planecal.models.numerics import rms
 from planecal.models.problem import Problem
@@ -69,10 +73,50 @@ def _configurations(robot: Robot, count: int) -> np.ndarray:
     return np.random.default_rng(ADVICE_SEED).uniform(lo, hi, (count, robot.n_joints))
 
 
-def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
-    """What the direction ``text`` means for the tip and what would make it identifiable, decided
-    from how it moves the tip over the workspace (``structural``: see :func:`direction_coefficients`)."""
-    problem_all, robot, planes = calibration.problem_all, calibration.robot, calibration.planes
+def workspace_jacobian(robot: Robot) -> np.ndarray:
+    """The tip Jacobian (configurations, 3, parameters) at ADVICE_CONFIGURATIONS configurations
+    spread over the joint limits (seeded): the workspace a direction's effect is judged over."""
+    return tip_jacobian(robot, _configurations(robot, ADVICE_CONFIGURATIONS))[1]
+
+
+def tip_effect(
+    text: str, calibration: Calibration, structural: np.ndarray, workspace: np.ndarray
+) -> float:
+    """How far one prior scale along the unidentifiable direction ``text`` moves the tip: the RMS
+    tip displacement over ``workspace`` (:func:`workspace_jacobian`) for its robot part scaled to
+    unit length in prior scales.  0 where it moves no tip (a redundancy of the parameters, or the
+    plane unknowns alone), NaN where the text is no direction of the unknowns.  The touches cannot
+    see it, so this is how much the calibrated model's predictions elsewhere depend on it."""
+    problem_all, robot = calibration.problem_all, calibration.nominal
+    symmetries = dict(structural_jacobian(problem_all)[1])
+    if text in symmetries:  # a named symmetry (the length scale, a base rotation): its own vector
+        physical = symmetries[text] * problem_all.scale
+        step = np.zeros(len(robot.parameter_names))
+        step[problem_all.free_index] = physical[: problem_all.n_params]
+    else:
+        coefficients = direction_coefficients(text, problem_all, structural)
+        if coefficients is None:
+            return float("nan")
+        step = np.array([coefficients.get(name, 0.0) for name in robot.parameter_names])
+    size = np.linalg.norm(step / calibration.prior_scales.per_parameter(robot))
+    if size == 0:
+        return 0.0
+    step = step / size
+    motion = workspace @ step
+    lever = float(np.sum(np.abs(step) * np.where(robot.is_length, 1.0, robot.reach)))
+    effect = float(np.sqrt(np.mean(np.sum(motion**2, axis=1))))
+    return effect if effect >= MOTION_TOLERANCE * lever else 0.0
+
+
+def advise(
+    text: str, calibration: Calibration, structural: np.ndarray, workspace: np.ndarray | None = None
+) -> str:
+    """What the direction ``text`` means for the tip and what would make
+    it identifiable, decided from how it moves the tip over the workspace
+    (``structural``: see :func:`direction_coefficients`; ``workspace``:
+    :func:`workspace_jacobian`, computed where not given)."""
+    problem_all, planes = calibration.problem_all, calibration.planes
+    robot = calibration.nominal
     with_normal = [label for label, spec in planes.planes.items() if spec.normal is not None]
     ignores_planes = problem_all.formulation == "normal-consistency"
     use_planes = (
@@ -88,10 +132,10 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
         ]
         example = with_normal[0] if with_normal else "P"
         return (
-            f"scaling every length keeps each plane a plane and the unknown plane offsets absorb it, so the "
-            f"touches cannot tell the robot's size. Fix: a gauge, a second plane parallel to {example} at a "
-            f"measured distance (`gauges: [{{planes: [{example}, {example}2], distance: ...}}]` in the planes "
-            "file), or a known plane offset."
+            "scaling every length keeps each plane a plane and the unknown plane offsets absorb "
+            "it, so the touches cannot tell the robot's size. Fix: a gauge, a second plane "
+            f"parallel to {example} at a measured distance (`gauges: [{{planes: [{example}, "
+            f"{example}2], distance: ...}}]` in the planes file), or a known plane offset."
             + use_planes
             + (
                 f" Held at nominal as the scale reference: {', '.join(reference)}."
@@ -101,8 +145,9 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
         )
     if text.startswith("base rotation"):
         return (
-            "no plane orientation is used, so turning the whole robot about the base z axis changes no "
-            "residual. Fix: give the plane normals in the planes file and use point-to-plane."
+            "no plane orientation is used, so turning the whole robot about the base z axis "
+            "changes no residual. Fix: give the plane normals in the planes file and use "
+            "point-to-plane."
             + (" Held at nominal: theta1." if "theta1" in calibration.identifiability.fixed else "")
         )
     coefficients = direction_coefficients(text, problem_all, structural)
@@ -116,7 +161,7 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
     dp = np.zeros(len(robot.parameter_names))
     for name in params:
         dp[robot.parameter_names.index(name)] = coefficients[name]
-    _, J = tip_jacobian(robot, _configurations(robot, ADVICE_CONFIGURATIONS))
+    J = workspace_jacobian(robot) if workspace is None else workspace
     motion = J @ dp
     lever = float(np.sum(np.abs(dp) * np.where(robot.is_length, 1.0, robot.reach)))
     shift = motion.mean(axis=0)
@@ -127,10 +172,10 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
         last_link = last_angles | {f"{f}{robot.n_joints}" for f in ("a", "d")} | set(TOOL_NAMES)
         if set(params) <= last_angles:
             return (
-                f"{names} only {'turns' if one else 'turn'} the last frame about an axis through the tip, so "
-                "no tip position depends on it. Fix: mount the probe off that axis (a `tool:` offset in the "
-                "robot file perpendicular to it); predicted tip positions do not need it."
-                + held_text
+                f"{names} only {'turns' if one else 'turn'} the last frame about an axis through "
+                "the tip, so no tip position depends on it. Fix: mount the probe off that axis (a "
+                "`tool:` offset in the robot file perpendicular to it); predicted tip positions "
+                "do not need it." + held_text
             )
         why = (
             "the last link and the tool offset place the same tip point in two ways"
@@ -138,8 +183,9 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
             else "a redundancy of the DH parameterisation, typically parallel joint axes"
         )
         return (
-            f"{names} move the tip identically in every configuration ({why}): no measurement separates them "
-            "and tip positions depend only on their combination; no fix is needed." + held_text
+            f"{names} move the tip identically in every configuration ({why}): no measurement "
+            "separates them and tip positions depend only on their combination; no fix is needed."
+            + held_text
         )
     if rms(motion - shift) < MOTION_TOLERANCE * lever:
         axis = shift / np.linalg.norm(shift)
@@ -149,15 +195,16 @@ def advise(text: str, calibration: Calibration, structural: np.ndarray) -> str:
             if abs(planes.planes[label].normal @ axis) > 0.5 and planes.planes[label].offset is None
         ]
         return (
-            f"{names} {'translates' if one else 'translate'} every tip by the same vector (direction "
-            f"{np.round(axis, 3).tolist()}), which the unknown plane offsets absorb. Fix: measure the offset of "
-            f"{'plane ' + ' or '.join(along) if along else 'a plane with a normal along it'} in the base frame "
-            "(`offset:` in the planes file); it only shifts predictions by a constant."
-            + use_planes
-            + held_text
+            f"{names} {'translates' if one else 'translate'} every tip by the same vector "
+            f"(direction {np.round(axis, 3).tolist()}), which the unknown plane offsets absorb. "
+            "Fix: measure the offset of "
+            f"{'plane ' + ' or '.join(along) if along else 'a plane with a normal along it'} in "
+            "the base frame (`offset:` in the planes file); it only shifts predictions by a "
+            "constant." + use_planes + held_text
         )
     return (
-        f"{names} {'changes' if one else 'change'} tip positions elsewhere in the workspace but not at these "
-        "touches: the planes and configurations do not excite them. Fix: add a plane with a different "
-        "(tilted) normal or more planes, and spread the touches over the workspace." + held_text
+        f"{names} {'changes' if one else 'change'} tip positions elsewhere in the workspace but "
+        "not at these touches: the planes and configurations do not excite them. Fix: add a plane "
+        "with a different (tilted) normal or more planes, and spread the touches over the "
+        "workspace." + held_text
     )

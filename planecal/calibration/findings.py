@@ -1,25 +1,38 @@
 """What the calibration report says, computed: identified errors with standard deviations, what
-the data cannot identify and what would fix it (:mod:`.advice`), plane residuals before/after, k-fold
-cross-validated residuals on held-out touches and the candidate false triggers: :func:`build`
-computes the :class:`Findings` of a :class:`~.calibration_run.Calibration`, and :mod:`.report`
-writes them."""
+the data cannot identify and what would fix it (:mod:`.advice`), the robot's parameters three ways
+as ``planecal identifiability`` counts them (:func:`robot_three_way`), plane residuals
+before/after, k-fold cross-validated residuals on held-out touches and the candidate false
+triggers: :func:`build` computes the :class:`Findings` of a :class:`~.record.Calibration`, and
+:mod:`.report` writes them."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from planecal.calibration.advice import advise
+from planecal.calibration.advice import advise, tip_effect, workspace_jacobian
 from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
+from planecal.calibration.map_fit import NoiseLevel, declared_noise, noise_level
 from planecal.calibration.record import Calibration
-from planecal.models.data import TouchSet
+from planecal.models.data import PlaneSet, TouchSet
+from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.formatting import format_number
-from planecal.models.identifiability import structural_jacobian
+from planecal.models.identifiability import (
+    IdentifiabilityReport,
+    analyze,
+    structural_jacobian,
+)
+from planecal.models.kinematics import Robot
+from planecal.models.noise import NoiseModel
 from planecal.models.numerics import mad_sigma, rms
 from planecal.models.planes import fit_planes
+from planecal.models.priors import PriorScales
+from planecal.models.problem import build_problem
 from planecal.models.tips import plane_deviations
+from planecal.solvers import DEFAULT_SOLVER, get_solver
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
@@ -40,8 +53,12 @@ class ParameterRow:
 
 @dataclass
 class Direction:
+    """An unidentifiable direction, what it means and would fix it, and how far one prior scale
+    along it moves the tip over the workspace (:func:`.advice.tip_effect`; NaN: unknown)."""
+
     text: str
     advice: str
+    tip_effect: float = float("nan")
 
 
 @dataclass
@@ -89,6 +106,8 @@ class Findings:
     refitted: (
         bool  # whether the candidates were judged against refits without them (else in-sample)
     )
+    three_way: IdentifiabilityReport  # what the summary counts: see :func:`three_way`
+    three_way_noise: str  # the noise level the weak directions are judged at, and its source
 
     @property
     def judged(self) -> str:
@@ -96,7 +115,8 @@ class Findings:
 
     @property
     def suspects(self) -> np.ndarray:
-        """The flagged touches (largest first), then the largest other residuals, MAX_SUSPECTS at least."""
+        """The flagged touches (largest first), then the largest other residuals, MAX_SUSPECTS at
+        least."""
         flagged = np.flatnonzero(self.flagged)
         flagged = flagged[np.argsort(-np.abs(self.screened[flagged]))]
         order = np.argsort(-np.abs(self.after))
@@ -110,7 +130,7 @@ class Findings:
 
     @property
     def unit(self) -> str:
-        return self.calibration.robot.length_unit
+        return self.calibration.nominal.length_unit
 
 
 # -- computing ------------------------------------------------------------------------------------
@@ -119,7 +139,7 @@ class Findings:
 def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterRow]:
     """One row per robot parameter; a free one is identified only where it is identifiable and its
     standard deviation is within its prior scale (else it is weakly identified)."""
-    problem, robot = calibration.problem, calibration.robot
+    problem, robot = calibration.problem, calibration.nominal
     angle_factor = 1.0 / ANGLE_UNITS[robot.angle_unit]
     errors = problem.parameters_at(calibration.result.x) - problem.p0
     std = np.full(len(errors), np.nan)
@@ -139,23 +159,25 @@ def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterR
                 if unidentifiable
                 else "identified"
                 if identified
-                else f"free but weakly identified: std above its prior scale {format_number(prior[j] * factor)}"
+                else "free but weakly identified: std above its prior scale "
+                f"{format_number(prior[j] * factor)}"
             )
         elif name in weak:
             note = (
-                f"held at nominal: weakly identified (predicted std {format_number(weak[name].sigma * factor)} "
-                f"above its prior scale {format_number(prior[j] * factor)})"
+                "held at nominal: weakly identified (predicted std "
+                f"{format_number(weak[name].sigma * factor)} above its prior scale "
+                f"{format_number(prior[j] * factor)})"
             )
         elif name in hayati:
             joint = hayati[name]
             note = (
-                f"held at nominal: Hayati's beta{joint.row} replaces it (axes of joints {joint.joints[0]} and "
-                f"{joint.joints[1]} near-parallel)"
+                f"held at nominal: Hayati's beta{joint.row} replaces it (axes of joints "
+                f"{joint.joints[0]} and {joint.joints[1]} near-parallel)"
             )
         elif unidentifiable:
             note = "held at nominal: not identifiable from these touches"
         else:
-            note = "held at nominal (--free)"
+            note = "held at nominal: not in the free set"
         rows.append(
             ParameterRow(
                 name,
@@ -196,7 +218,7 @@ def _refit(calibration: Calibration, train: TouchSet):
 
 
 def _fit_fold(calibration: Calibration, train: TouchSet, held: TouchSet):
-    robot, planes = calibration.robot, calibration.problem.judged_planes
+    robot, planes = calibration.nominal, calibration.problem.judged_planes
     result, why_not = _refit(calibration, train)
     if result is None:
         return Fold(len(train), len(held), why_not, 0.0, np.nan, np.nan), None, None
@@ -244,22 +266,21 @@ def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findi
     """Compute the report's content; ``folds`` >= 2 adds k-fold cross-validation (k refits),
     ``refit`` re-judges the candidate false triggers against refits without them (see
     :func:`screen`; False: in-sample only, no refit)."""
-    problem, result, robot = calibration.problem, calibration.result, calibration.robot
+    problem, result = calibration.problem, calibration.result
+    robot = calibration.nominal
     cov, sigma, dof = covariance(problem, result.x, map_noise(calibration))
-    # the tips of the analysis at nominal and of the solver's last evaluation, where they are at hand
+    # the tips of the analysis at nominal and of the solver's last evaluation, where at hand
     full, planes = calibration.problem_all, problem.judged_planes
     before = plane_residuals(robot, planes, calibration.touches, full.tips(full.x0))
     after = plane_residuals(result.robot, planes, calibration.touches, problem.tips(result.x))
     screened, flagged, sigma_kept = screen(calibration, after, refit)
-    texts = calibration.identifiability.unidentifiable
-    structural = structural_jacobian(calibration.problem_all)[0] if texts else None
-    directions = [Direction(text, advise(text, calibration, structural)) for text in texts]
+    counted, noise_source = three_way(calibration)
     return Findings(
         calibration,
         parameter_rows(calibration, cov),
         sigma,
         dof,
-        directions,
+        unidentifiable_directions(calibration, counted),
         before,
         after,
         cross_validate(calibration, folds) if folds else None,
@@ -267,4 +288,92 @@ def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findi
         flagged,
         sigma_kept,
         refit,
+        counted,
+        noise_source,
+    )
+
+
+def unidentifiable_directions(
+    calibration: Calibration, counted: IdentifiabilityReport
+) -> list[Direction]:
+    """Every direction of ``counted`` (:func:`three_way`) the touches cannot identify, with its
+    advice and tip effect, the largest effect first (the tip's predictions elsewhere depend most
+    on it); the analysis' order among equal ones, those whose effect is unknown last."""
+    texts = counted.unidentifiable
+    if not texts:
+        return []
+    structural = structural_jacobian(calibration.problem_all)[0]
+    workspace = workspace_jacobian(calibration.nominal)
+    directions = [
+        Direction(
+            text,
+            advise(text, calibration, structural, workspace),
+            tip_effect(text, calibration, structural, workspace),
+        )
+        for text in texts
+    ]
+    return sorted(directions, key=lambda d: -d.tip_effect if d.tip_effect >= 0 else np.inf)
+
+
+def robot_three_way(
+    robot: Robot,
+    planes: PlaneSet,
+    touches: TouchSet,
+    formulation: str,
+    *,
+    declared: NoiseLevel | None = None,
+    priors: PriorScales | None = None,
+    rank_tolerance: float | None = None,
+    noise_model: NoiseModel | None = None,
+) -> tuple[IdentifiabilityReport, str]:
+    """What the touches identify of ``robot`` as given, three ways: the analysis of every
+    parameter free (plane unknowns eliminated), its weak directions judged against ``priors`` at
+    ``declared``, else at the noise of the least-squares fit of the minimal identifiable set
+    (assumed where too few residuals; not judged where the residuals are not lengths and too
+    few); and that noise level's description.  ``planecal identifiability`` prints it and the
+    calibration summary counts it, so the two agree on the same files.  ``noise_model``: the
+    weights of ``weighted-point-to-plane``, whose residuals have unit variance."""
+    unit = robot.length_unit
+    if noise_model is not None:
+        from planecal.calibration.flow import WEIGHTED_NOISE
+
+        declared = WEIGHTED_NOISE
+    try:
+        minimal = build_problem(
+            robot, planes, touches, formulation, rank_tolerance=rank_tolerance, noise=noise_model
+        )
+        level = noise_level(minimal, get_solver(DEFAULT_SOLVER), declared)
+        sigma, source = level.sigma, level.describe(unit)
+    except InputError as exc:  # residuals that are not lengths, too few to estimate their noise
+        sigma, source = None, f"no noise level: {exc}"
+    problem = build_problem(robot, planes, touches, formulation, free="all", noise=noise_model)
+    report = analyze(problem, rank_tolerance=rank_tolerance, noise=sigma, priors=priors)
+    return report, source
+
+
+def given_robot(calibration: Calibration) -> Robot:
+    """The robot as the calibration was given it: its nominal less the Hayati beta it added."""
+    beta = calibration.nominal.beta.copy()
+    for joint in calibration.hayati:
+        if joint.added_beta:
+            beta[joint.row - 1] = np.nan
+    return dataclasses.replace(calibration.nominal, beta=beta)
+
+
+def three_way(calibration: Calibration) -> tuple[IdentifiabilityReport, str]:
+    """The robot parameters' directions three ways as ``planecal identifiability`` counts them on
+    the same files (:func:`robot_three_way` of the robot as given, at the declared noise where
+    one was), and the noise level they are judged at."""
+    p = calibration.plausibility
+    declared = (
+        declared_noise(p.noise) if p is not None and p.noise_declared and not p.whitened else None
+    )
+    return robot_three_way(
+        given_robot(calibration),
+        calibration.planes,
+        calibration.touches,
+        calibration.problem.formulation,
+        declared=declared,
+        priors=calibration.prior_scales,
+        noise_model=calibration.problem.noise,
     )

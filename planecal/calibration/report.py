@@ -1,8 +1,9 @@
-"""The calibration report written: :func:`summary` prints the :class:`~.diagnostics.Findings`
+"""The calibration report written: :func:`summary` prints the :class:`~.findings.Findings`
 short, :func:`write` writes ``report.md`` and its PNG figures."""
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -11,19 +12,23 @@ import yaml
 from planecal.calibration.findings import OUTLIER_SIGMAS, Findings, map_noise
 from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.formatting import format_number
+from planecal.models.identifiability import SHOWN_DIRECTIONS, listed, unidentifiable_heading
 from planecal.models.numerics import MAD_TO_SIGMA, rms
 from planecal.models.parallel_axes import twist_threshold
+
+SUMMARY_WIDTH = 100  # columns of a summary line; a longer one continues on indented lines
 
 
 def summary(findings: Findings, output=None, report_dir=None) -> str:
     c, u = findings.calibration, findings.unit
     r = c.result
-    ident = c.identifiability
     lines = [
-        f"calibrated {c.robot.name} from {len(c.touches)} touches on {len(c.touches.plane_labels)} planes "
-        f"with {r.solver} ({c.problem.formulation}): {r.status.value} in {r.iterations} iterations, "
+        f"calibrated {c.robot.name} from {len(c.touches)} touches on "
+        f"{len(c.touches.plane_labels)} planes with {r.solver} ({c.problem.formulation}): "
+        f"{r.status.value} in {r.iterations} iterations, "
         f"setup {format_number(r.setup_time, 3)} s, solve {format_number(r.solve_time, 3)} s",
-        f"plane residual RMS {format_number(rms(findings.before))} -> {format_number(rms(findings.after))} {u} "
+        f"plane residual RMS {format_number(rms(findings.before))} -> "
+        f"{format_number(rms(findings.after))} {u} "
         f"(max {format_number(np.abs(findings.before).max())} -> "
         f"{format_number(np.abs(findings.after).max())} {u})",
     ]
@@ -35,24 +40,26 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
             + (
                 ""
                 if map_noise(c) is not None
-                else f"; residual sigma {format_number(findings.sigma)} of the model's (about 1 when the model fits)"
+                else f"; residual sigma {format_number(findings.sigma)} of the model's (about 1 "
+                "when the model fits)"
             )
         )
     lines.append(
-        f"{identified_text(c)}; length scale {'observable' if ident.scale_observable else 'NOT observable'}"
+        f"{identified_text(findings)}; length scale "
+        f"{'observable' if findings.three_way.scale_observable else 'NOT observable'}"
     )
-    if ident.unidentifiable:
-        lines.append(f"unidentifiable: {'; '.join(ident.unidentifiable)}")
-    lines += weak_texts(findings)
+    lines.append(fitted_text(findings))
+    lines += direction_lines(findings, SHOWN_DIRECTIONS, report_dir)
+    lines += weak_texts(findings, SHOWN_DIRECTIONS)
     held = [row.name for row in findings.parameters if not row.free]
     if held:
         lines.append(f"held at nominal: {', '.join(held)}")
     outliers = findings.suspects[: int(findings.flagged.sum())]
     if len(outliers) and not findings.refitted:
         lines.append(
-            f"{len(outliers)} touch(es) lie more than {format_number(OUTLIER_SIGMAS)} robust sigmas off "
-            "their plane in this fit: --report screens them for false triggers (refitting without them) and "
-            "lists them"
+            f"{len(outliers)} touch(es) lie more than {format_number(OUTLIER_SIGMAS)} robust "
+            "sigmas off their plane in this fit: `report` screens them for false triggers "
+            "(refitting without them) and lists them"
         )
     elif len(outliers):
         lines.append(
@@ -66,31 +73,97 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
         lines.append(f"wrote the calibrated robot to {output}")
     if report_dir:
         lines.append(f"wrote the report to {Path(report_dir) / 'report.md'}")
-    return "\n".join(lines)
+    return "\n".join(wrapped(lines))
 
 
-def identified_text(c) -> str:
-    """How many free parameters' directions the touches identify: all, or how many of them and why
-    not the rest (unidentifiable, or weakly identified at the judged noise; under a MAP prior
-    those are set or damped by the prior)."""
-    k, cls = c.problem.n_params, c.classification
+def wrapped(lines: list[str], width: int = SUMMARY_WIDTH) -> list[str]:
+    """``lines`` (each may hold several, split at its newlines) within ``width`` columns: a longer
+    one broken at spaces, continuing on lines indented two columns past its own indent; a word
+    longer than that (a long path) stays whole."""
+    out = []
+    for line in (part for text in lines for part in text.split("\n")):
+        indent = line[: len(line) - len(line.lstrip(" "))]
+        if len(line) <= width:
+            out.append(line)
+            continue
+        out += textwrap.wrap(
+            line,
+            width,
+            subsequent_indent=indent + "  ",
+            break_long_words=False,
+            break_on_hyphens=False,
+        )
+    return out
+
+
+def identified_text(findings: Findings) -> str:
+    """How many of the robot parameters' directions the touches identify, weakly identify and
+    cannot identify, counted as ``planecal identifiability`` counts them (the robot as given,
+    every parameter free, plane unknowns eliminated: :func:`.findings.three_way`), so the two
+    agree on the same files and the unidentifiable count is that of the directions listed."""
+    return findings.three_way.counts_text()
+
+
+def fitted_text(findings: Findings) -> str:
+    """What was fitted: how many of the robot's parameters (Hayati's beta among them, where
+    added) and how (under the MAP prior, with a ridge, a minimal identifiable set), and the
+    fitted directions that are not identified where there are (their values arbitrary, or set by
+    the ridge)."""
+    c = findings.calibration
+    k, n, cls = c.problem.n_params, len(c.problem.parameter_names), c.classification
+    betas = [f"beta{joint.row}" for joint in c.hayati if joint.added_beta]
+    fitted = f"fitted {k} of the {n} parameters" + (
+        f" (with Hayati's {', '.join(betas)})" if betas else ""
+    )
     if map_noise(c) is not None:
         return (
-            f"fitted {k} parameters under the prior (MAP): {cls.n_identified} directions identified by the touches, "
-            f"{len(cls.weak)} weakly identified (damped by the prior), {cls.n_unidentifiable} unidentifiable "
-            "(set by the prior)"
+            f"{fitted} under the prior (MAP): it damps the weakly identified directions and sets "
+            "the unidentifiable ones"
         )
-    if cls.n_identified == k:
-        return f"identified {k} parameters"
-    return (
-        f"identified {cls.n_identified} of {k} free parameters' directions ({cls.n_unidentifiable} unidentifiable, "
-        f"{len(cls.weak)} weakly identified)"
+    if k == 0:
+        return "fitted no parameter: the nominal model"
+    ridge = bool(np.any(c.problem.ridge[: c.problem.n_params]))
+    minimal = set(c.identifiability.minimal_set)
+    free = set(c.problem.free_names)
+    how = (
+        " with a ridge"
+        if ridge
+        else ", a minimal identifiable set"
+        if free == minimal
+        else f", a minimal identifiable set less {len(c.weak)} weakly identified"
+        if c.weak and free == minimal - {w.name for w in c.weak}
+        else ""
     )
+    text = f"{fitted}{how}"
+    if cls is not None and cls.n_unidentifiable:
+        text += (
+            f": {cls.n_unidentifiable} of their directions unidentifiable "
+            f"({'set by the ridge' if ridge else 'their values arbitrary'})"
+        )
+    return text
 
 
-def weak_texts(findings: Findings) -> list[str]:
-    """The weakly identified parameters held at nominal and the weak directions left free, each with
-    its predicted standard deviation and the prior scale it exceeds."""
+def direction_lines(findings: Findings, shown: int | None = None, report_dir=None) -> list[str]:
+    """The directions the touches cannot identify, the largest tip effect first; with ``shown``,
+    at most that many, each by its largest terms, then how many more and where all are listed."""
+    if not findings.directions:
+        return []
+    where = (
+        f"{Path(report_dir) / 'report.md'} lists them all"
+        if report_dir
+        else "the report lists them all"
+    )
+    return [
+        f"{unidentifiable_heading(findings.three_way)}, the largest tip motion first:",
+        *listed([d.text for d in findings.directions], shown, more=where),
+    ]
+
+
+def weak_texts(findings: Findings, shown: int | None = None) -> list[str]:
+    """The weakly identified parameters the fit held at nominal, each with its predicted standard
+    deviation and the prior scale it exceeds, and the weakly identified directions that
+    :func:`identified_text` counts (with ``shown``, at most that many listed, each by its largest
+    terms)."""
     c = findings.calibration
     rows = {p.name: p for p in findings.parameters}
     lines = []
@@ -104,17 +177,33 @@ def weak_texts(findings: Findings) -> list[str]:
                 for w in c.weak
             )
         )
-    if c.classification.weak:
-        trust = "damped by the prior" if map_noise(c) is not None else "not to be trusted"
+    weak = findings.three_way.weak
+    if weak:
+        fitted_weak = c.classification is not None and c.classification.weak
+        trust = (
+            "damped by the prior"
+            if map_noise(c) is not None
+            else f"{len(fitted_weak)} weak in the fitted set, not to be trusted"
+            if fitted_weak
+            else "none weak in the fitted set"
+        )
+        unit = "noise-model sigma" if c.problem.noise is not None else findings.unit
         lines.append(
-            f"weakly identified directions (std in prior scales), {trust}: "
-            + "; ".join(f"{w.direction} ({format_number(w.sigma)})" for w in c.classification.weak)
+            f"{len(weak)} weakly identified direction{'' if len(weak) == 1 else 's'} (std in prior "
+            f"scales, at noise sigma {format_number(findings.three_way.noise)} {unit}); {trust}:"
+        )
+        lines += listed(
+            [w.direction for w in weak],
+            shown,
+            [f" ({format_number(w.sigma)})" for w in weak],
+            more="the report lists them all",
         )
     return lines
 
 
 def _display(row, c) -> float:
-    """Factor from the robot's internal unit of ``row``'s parameter (length unit or rad) to its display unit."""
+    """Factor from the robot's internal unit of ``row``'s parameter (length unit or rad) to its
+    display unit."""
     return 1.0 if row.unit == c.robot.length_unit else 1.0 / ANGLE_UNITS[c.robot.angle_unit]
 
 
@@ -122,7 +211,7 @@ def plausibility_line(plausibility, unit: str) -> str:
     """What the plausibility gate judged, or, for a result accepted anyway, what it failed."""
     p = plausibility
     if not p.passed:
-        return "IMPLAUSIBLE, kept with --accept-implausible: " + "; ".join(p.failed)
+        return "IMPLAUSIBLE, kept with `accept_implausible=True`: " + "; ".join(p.failed)
     if p.whitened:
         residual = (
             f"weighted residual RMS {format_number(p.residual_rms)} sigma (limit "
@@ -130,12 +219,14 @@ def plausibility_line(plausibility, unit: str) -> str:
         )
     else:
         residual = (
-            f"residual RMS {format_number(p.residual_rms)} {unit} (limit {format_number(p.residual_limit)} "
-            f"{unit} for {format_number(p.noise)} {unit} touch noise, "
+            f"residual RMS {format_number(p.residual_rms)} {unit} (limit "
+            f"{format_number(p.residual_limit)} {unit} for {format_number(p.noise)} {unit} touch "
+            "noise, "
             f"{'declared' if p.noise_declared else 'default'}"
         )
     return (
-        f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior standard deviations "
+        f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior "
+        "standard deviations "
         f"(limit {format_number(p.prior_limit, 3)}), size x{format_number(p.size, 6)}, {residual}"
         + (
             f"; {p.outliers} outliers set apart, judged on a refit without them"
@@ -165,11 +256,15 @@ def held_out_line(findings: Findings) -> str:
         ok = ~np.isnan(cv.held_after)
         if ok.any():
             return (
-                f"cross-validated ({len(cv.folds)} folds) held-out RMS {format_number(cv.rms_before)} -> "
+                f"cross-validated ({len(cv.folds)} folds) held-out RMS "
+                f"{format_number(cv.rms_before)} -> "
                 f"{format_number(cv.rms_after)} {u} ({int(ok.sum())} of {len(ok)} touches held out)"
             )
         reasons = "; ".join(dict.fromkeys(f.status for f in cv.folds)) or "no fold"
-        return f"held-out error not measured: every one of the {len(cv.folds)} cross-validation folds was {reasons}"
+        return (
+            f"held-out error not measured: every one of the {len(cv.folds)} cross-validation "
+            f"folds was {reasons}"
+        )
     if c.selection is not None and c.selection.chosen is not None:
         chosen = c.selection.held_rms[c.selection.chosen]
         gain = c.selection.gain
@@ -180,9 +275,9 @@ def held_out_line(findings: Findings) -> str:
             + ")"
         )
     return (
-        f"held-out error not measured: {c.problem.n_residuals} residuals for {c.problem.n_unknowns} unknowns "
-        "are enough data to fit without choosing the model by cross-validation; --report or --folds K "
-        "measures it"
+        f"held-out error not measured: {c.problem.n_residuals} residuals for "
+        f"{c.problem.n_unknowns} unknowns are enough data to fit without choosing the model by "
+        "cross-validation; `report` or `folds=K` measures it"
     )
 
 
@@ -191,27 +286,34 @@ def _row(*cells) -> str:
     return "| " + " | ".join(map(format_number, cells)) + " |"
 
 
+def _source(c, role: str) -> str:
+    """Where the calibration's ``role`` input came from: its file, or that it was given in
+    memory."""
+    return f"`{c.sources[role]}`" if role in c.sources else "given in memory"
+
+
 def _markdown(findings: Findings, figures: list[str]) -> str:
     c, u = findings.calibration, findings.unit
-    r, ident, problem = c.result, c.identifiability, c.problem
+    r, problem, counted = c.result, c.problem, findings.three_way
     out = [
         f"# Calibration report: {c.robot.name}",
         "",
-        f"- robot: `{c.sources['robot']}` ({c.robot.convention}, {c.robot.n_joints} joints, "
+        f"- robot: {_source(c, 'robot')} ({c.robot.convention}, {c.robot.n_joints} joints, "
         f"{len(problem.parameter_names)} parameters)",
-        f"- touches: `{c.sources['touches']}`, {len(c.touches)} on planes "
+        f"- touches: {_source(c, 'touches')}, {len(c.touches)} on planes "
         + ", ".join(
             f"{label} ({int((c.touches.labels == label).sum())})"
             for label in c.touches.plane_labels
         ),
-        f"- planes: `{c.sources['planes']}`"
+        f"- planes: {_source(c, 'planes')}"
         + (
             ", gauges: "
             + ", ".join(f"{g.first}-{g.second} {g.distance:g} {u}" for g in c.planes.gauges)
             if c.planes.gauges
             else ""
         ),
-        f"- formulation: {problem.formulation}; ridge: {format_number(problem.ridge[: problem.n_params].max())}",
+        f"- formulation: {problem.formulation}; ridge: "
+        f"{format_number(problem.ridge[: problem.n_params].max())}",
         "",
         "## Back-end",
         "",
@@ -230,12 +332,13 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         *_model_section(findings),
         "## Plane residuals",
         "",
-        f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the touches with the "
-        "nominal model (before) and with the calibrated one (after), "
+        f"Signed distance ({u}) of each touch's tip from its plane, the planes fitted to the "
+        "touches with the nominal model (before) and with the calibrated one (after), "
         + (
             "holding the planes file's known normals, offsets and gauges"
             if problem.formulation_rule.uses_plane_poses
-            else f"each fitted freely ({problem.formulation} uses no plane pose from the planes file)"
+            else f"each fitted freely ({problem.formulation} uses no plane pose from the planes "
+            "file)"
         )
         + ".",
         "",
@@ -257,21 +360,23 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         )
     out += ["", "## Cross-validated residuals on held-out touches", ""]
     if findings.cv is None:
-        out.append(f"Not computed (`--folds 0`): {held_out_line(findings)}.")
+        out.append(f"Not computed (`folds=0`): {held_out_line(findings)}.")
     else:
         cv = findings.cv
         out += [
-            f"{len(cv.folds)}-fold, stratified by plane: each fold's touches are held out, the robot is refitted "
-            "on the rest, and the held-out touches are measured against the planes fitted to the training "
-            "touches. An in-sample fit can look good while poorly determined directions fit the noise; held-out "
-            "touches show it (the exact null directions under Identifiability move no touch on these planes and "
-            f"show in neither). Held-out RMS: before {format_number(cv.rms_before)} {u}, "
-            f"after {format_number(cv.rms_after)} {u} (in-sample after: {format_number(rms(findings.after))} "
-            f"{u}).",
+            f"{len(cv.folds)}-fold, stratified by plane: each fold's touches are held out, the "
+            "robot is refitted on the rest, and the held-out touches are measured against the "
+            "planes fitted to the training touches. An in-sample fit can look good while poorly "
+            "determined directions fit the noise; held-out touches show it (the exact null "
+            "directions under Identifiability move no touch on these planes and show in "
+            f"neither). Held-out RMS: before {format_number(cv.rms_before)} {u}, after "
+            f"{format_number(cv.rms_after)} {u} (in-sample after: "
+            f"{format_number(rms(findings.after))} {u}).",
             "",
             held_out_line(findings) + ".",
             "",
-            f"| fold | training | held out | status | time (s) | RMS before ({u}) | RMS after ({u}) |",
+            f"| fold | training | held out | status | time (s) | RMS before ({u}) "
+            f"| RMS after ({u}) |",
             "|---|---|---|---|---|---|---|",
         ]
         out += [
@@ -294,9 +399,9 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
             f"Standard deviations of the MAP posterior sigma^2 (J'J+L)^-1 at the solution, sigma = "
             f"{format_number(findings.sigma)} ({c.noise.source}). "
             if map_noise(c) is not None
-            else f"Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the sandwich "
-            f"(J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = {format_number(findings.sigma)} "
-            f"({format_number(findings.dof)} degrees of freedom). "
+            else "Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the "
+            "sandwich (J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = "
+            f"{format_number(findings.sigma)} ({format_number(findings.dof)} degrees of freedom). "
         )
         + "They assume independent residuals"
         + (
@@ -317,45 +422,64 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         "",
         "## Identifiability",
         "",
-        f"Analysis of the problem with every parameter free: numerical rank {ident.rank} of {ident.n_unknowns} "
-        f"unknowns, condition number {format_number(ident.condition_number)}; length scale "
-        f"{'observable' if ident.scale_observable else '**not observable**'}.",
+        f"Analysis of the robot as given with every parameter free: numerical rank {counted.rank} "
+        f"of {counted.n_unknowns} unknowns, condition number "
+        f"{format_number(counted.condition_number)}; length scale "
+        f"{'observable' if counted.scale_observable else '**not observable**'}. Robot block "
+        f"(plane unknowns eliminated): rank {counted.parameter_rank} of {counted.n_parameters} "
+        "parameters.",
         "",
     ]
     if findings.directions:
-        out += ["What the touches cannot identify, and what would fix it:", ""]
-        out += [f"- **{d.text}**: {d.advice}" for d in findings.directions]
+        out += [
+            f"What the touches cannot identify ({unidentifiable_heading(findings.three_way)}), "
+            "the largest tip motion first (the RMS displacement of the tip over the workspace for "
+            "one prior scale along the direction: how much predictions away from these touches "
+            "depend on it), and what would fix it:",
+            "",
+        ]
+        out += [
+            f"- **{d.text}** (tip motion {format_number(d.tip_effect)} {u}): {d.advice}"
+            for d in findings.directions
+        ]
     else:
         out.append("Every parameter is identifiable from these touches.")
     scales = c.prior_scales
     out += [
         "",
-        f"Three-way, at the {c.judged_noise.describe(u)}, against the prior scales "
+        "Three-way, "
+        + (
+            f"at the {findings.three_way_noise}"
+            if counted.noise is not None
+            else f"weak directions not judged ({findings.three_way_noise})"
+        )
+        + ", against the prior scales "
         f"(length {format_number(scales.length)} mm, angle {format_number(scales.angle)} rad, tool "
-        f"{format_number(scales.tool)} mm): {identified_text(c)}. A direction whose predicted standard deviation "
-        "exceeds its prior scale is weakly identified: the touches say less about it than the prior, so the "
-        "default free set holds it at nominal.",
+        f"{format_number(scales.tool)} mm): {identified_text(findings)}; {fitted_text(findings)}. "
+        "A direction whose predicted standard deviation exceeds its prior scale is weakly "
+        "identified: the touches say less about it than the prior, so the default free set holds "
+        "it at nominal.",
         "",
     ]
-    out += [f"- {line}" for line in weak_texts(findings)]
+    out += [line if line.startswith(" ") else f"- {line}" for line in weak_texts(findings)]
     out += [f"- Hayati: {joint.describe(twist_threshold(scales))}." for joint in c.hayati]
     out += [
         "",
         "## Touches with the largest residuals",
         "",
-        f"Candidate false triggers: touches more than {format_number(OUTLIER_SIGMAS)} robust sigmas "
-        f"({MAD_TO_SIGMA} MAD) off their plane, judged {findings.judged} (a least-squares fit spreads a false "
-        "trigger over the other touches and can hide a second one); robust sigma of the rest: "
-        f"{format_number(findings.robust_sigma)} {u}. "
+        f"Candidate false triggers: touches more than {format_number(OUTLIER_SIGMAS)} robust "
+        f"sigmas ({MAD_TO_SIGMA} MAD) off their plane, judged {findings.judged} (a least-squares "
+        "fit spreads a false trigger over the other touches and can hide a second one); robust "
+        f"sigma of the rest: {format_number(findings.robust_sigma)} {u}. "
         + (
-            f"{int(findings.flagged.sum())} flagged: check them, remove them from the touches file and recalibrate, "
-            "or use `--solver huber`."
+            f"{int(findings.flagged.sum())} flagged: check them, remove them from the touches file "
+            "and recalibrate, or use `solver='huber'`."
             if findings.flagged.any()
             else "None flagged."
         ),
         "",
-        f"| CSV line | plane | before ({u}) | after ({u}) | held out ({u}) | without candidates ({u}) "
-        "| robust z | |",
+        f"| CSV line | plane | before ({u}) | after ({u}) | held out ({u}) "
+        f"| without candidates ({u}) | robust z | |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for i in findings.suspects:
@@ -382,7 +506,8 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
 
 
 def _model_section(findings: Findings) -> list[str]:
-    """The cross-validated choice of the model, the prior's weighting and the second start, where there were."""
+    """The cross-validated choice of the model, the prior's weighting and the second start, where
+    there were."""
     c = findings.calibration
     lines = model_lines(findings)
     if not lines:
@@ -392,7 +517,9 @@ def _model_section(findings: Findings) -> list[str]:
         out += [f"| candidate | held-out RMS ({findings.unit}) | |", "|---|---|---|"]
         out += [
             _row(name, value, "chosen" if k == c.selection.chosen else "")
-            for k, (name, value) in enumerate(zip(c.selection.names, c.selection.held_rms))
+            for k, (name, value) in enumerate(
+                zip(c.selection.names, c.selection.held_rms, strict=True)
+            )
         ] + [""]
     return out
 
@@ -443,7 +570,7 @@ def _residual_figure(findings: Findings, path: Path) -> str:
     fig = Figure(figsize=(10, 2.6 * len(panels) + 0.6), layout="constrained")
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     lines = findings.lines
-    for ax, (title, values) in zip(axes, panels):
+    for ax, (title, values) in zip(axes, panels, strict=True):
         for label in c.touches.plane_labels:
             rows = c.touches.labels == label
             ax.plot(lines[rows], values[rows], "o", ms=4, label=f"plane {label}")
@@ -492,7 +619,7 @@ def _error_figure(findings: Findings, path: Path) -> str:
         layout="constrained",
     )
     axes = fig.subplots(len(groups), 1, squeeze=False)[:, 0]
-    for ax, group in zip(axes, groups):
+    for ax, group in zip(axes, groups, strict=True):
         x = np.arange(len(group))
         free = np.array([p.free for p in group])
         good = free & np.array([p.identified for p in group])
@@ -523,7 +650,7 @@ def _error_figure(findings: Findings, path: Path) -> str:
             ax.plot(x[~free], err[~free], "x", ms=7, color="0.5", label="held at nominal")
         ax.axhline(0.0, color="0.5", lw=0.8)
         ax.set_xticks(x, [p.name for p in group], rotation=60, fontsize=8)
-        for tick, is_good in zip(ax.get_xticklabels(), good):
+        for tick, is_good in zip(ax.get_xticklabels(), good, strict=False):
             tick.set_color("black" if is_good else "0.55")
         ax.set_ylabel(f"error ({group[0].unit})")
         ax.grid(alpha=0.3)
