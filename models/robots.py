@@ -29,7 +29,7 @@ TOP_KEYS = {
 }
 LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint"}
 FRAME_KEYS = ("x", "y", "z", "roll", "pitch", "yaw")
-URDF_KEYS = {"file", "base_link", "tip_link", "probe"}
+URDF_KEYS = {"file", "base_link", "tip_link", "probe", "kinematics"}
 
 
 def builtin_robots() -> list[str]:
@@ -44,7 +44,36 @@ def builtin_units_text() -> str:
 
 def load_robot(source) -> Robot:
     """Load a robot from a ``robot.yaml`` path or a built-in name (see :func:`builtin_robots`); a
-    file of that name takes precedence over the built-in, a folder does not."""
+    file of that name takes precedence over the built-in, a folder does not.
+
+    Parameters
+    ----------
+    source : str or Path
+        A robot file, or a built-in robot's name (``"puma560-paper"``, ``"ur5"``, ...).
+
+    Returns
+    -------
+    Robot
+        Its links in its convention, lengths in its ``length_unit``, angles in radians (its
+        ``angle_unit`` records how it is written back).
+
+    Raises
+    ------
+    InputError
+        No such file or built-in robot, or a malformed file; the message names the file, line
+        and field.
+
+    Examples
+    --------
+    >>> import planecal
+    >>> robot = planecal.load_robot("ur5")
+    >>> robot.n_joints, robot.convention, robot.length_unit, robot.angle_unit
+    (6, 'dh', 'mm', 'deg')
+    >>> planecal.load_robot("no-such-robot")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    planecal.models.errors.InputError: no-such-robot: no such robot file or built-in robot ...
+    """
     path = Path(source)
     if not path.is_file() and str(source) in builtin_robots():
         path = BUILTIN_DIR / f"{source}.yaml"
@@ -204,15 +233,31 @@ def _urdf_source(node, file: str) -> dict | None:
         for k in ("file", "base_link", "tip_link")
         if node.get(k) is not None
     }
-    if set(source) != URDF_KEYS - {"probe"}:
+    if set(source) != URDF_KEYS - {"probe", "kinematics"}:
         raise InputError(
             "needs file, base_link and tip_link", file=file, line=line_of(node), field="urdf"
         )
-    return source | {
-        "probe": [
-            number(dict(enumerate(probe)), k, file=file, field=f"urdf.probe[{k}]") for k in range(3)
-        ]
-    }
+    source["probe"] = [
+        number(dict(enumerate(probe)), k, file=file, field=f"urdf.probe[{k}]") for k in range(3)
+    ]
+    digests = node.get("kinematics")
+    if digests is not None:
+        source["kinematics"] = _kinematics(digests, file)
+    return source
+
+
+def _kinematics(node, file: str) -> dict[str, str]:
+    """The chain's joint name -> kinematic digest mapping import-urdf recorded (an export checks
+    the URDF it is given against it)."""
+    items = {k: v for k, v in node.items() if k != LINE_KEY} if isinstance(node, dict) else None
+    if not items or not all(isinstance(v, str) for v in items.values()):
+        raise InputError(
+            "expected a mapping of joint names to digests, as import-urdf writes it",
+            file=file,
+            line=line_of(node),
+            field="urdf.kinematics",
+        )
+    return {str(k): v for k, v in items.items()}
 
 
 def robot_to_dict(robot: Robot) -> dict:
@@ -279,13 +324,45 @@ _FlowLinks.add_representer(list, _FlowLinks.represent_list)
 def save_robot(
     robot: Robot, path, plausibility: list[str] | None = None, provenance: dict | None = None
 ) -> None:
-    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly);
-    ``plausibility``: the checks a result written anyway failed, noted at the top level;
-    ``provenance``: version, date, command line, input hashes and fit summary, written last."""
+    """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly),
+    atomically: the file appears complete or not at all.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot to write.
+    path : str or Path
+        The file.
+    plausibility : list of str, optional
+        The checks a result written anyway failed, noted at the top level.
+    provenance : dict, optional
+        Version, date, command line, input hashes and fit summary, written last.
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    OSError
+        The file cannot be written.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> import planecal
+    >>> robot = planecal.load_robot("puma560-paper")
+    >>> path = Path(tempfile.mkdtemp()) / "robot.yaml"
+    >>> planecal.save_robot(robot, path)
+    >>> bool(np.array_equal(planecal.load_robot(path).parameters, robot.parameters))
+    True
+    """
     data = robot_to_dict(robot)
     if plausibility:
         data["plausibility"] = {
-            "status": "implausible, written with --accept-implausible",
+            "status": "implausible: written although it failed these plausibility checks",
             "failed": plausibility,
         }
     if provenance:

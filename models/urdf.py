@@ -1,5 +1,16 @@
-"""URDF in: the serial chain between two links of a URDF (parsed by yourdfpy), converted exactly
-to standard or modified DH.
+"""URDF in: the serial chain between two links of a URDF, converted exactly to standard or
+modified DH.
+
+The file is read by a hardened XML parser (lxml: no entities resolved, no DTD loaded, no
+network, no recovery from malformed XML, at most :data:`MAX_DEPTH` levels of nesting) and checked
+strictly before anything is computed from it: at most :data:`MAX_FILE_BYTES` bytes and
+:data:`MAX_ELEMENTS` links and as many joints; no DTD declarations, entities or xacro elements;
+unique link and joint names; every joint's parent and child an existing link, no link the child
+of two joints, no cycle; every number finite and at most :data:`MAX_COORDINATE` in magnitude
+(metres, radians); vectors of exactly three numbers; axes of nonzero length; limits not
+inverted.  A violation is one :class:`InputError` naming the file, the line and the field (the
+joint or link and its attribute).  Only kinematics is read: meshes, inertias and everything else
+stay untouched in the document, which the export edits in place (:mod:`.urdf_export`).
 
 Every joint of the chain becomes a line in the base link's frame at the zero configuration
 (fixed joints fold into the link poses; a joint traversed child->parent, against the tree, keeps
@@ -8,10 +19,14 @@ DH frames then follow from the common normals of consecutive lines, with a Hayat
 consecutive lines are parallel; the base link -> frame 0 transform becomes ``base`` and the
 last frame -> probe transform (the tip link's orientation at the probe point) the full ``tool``
 frame.  The conversion is checked against the URDF's own chain product before it is returned.
+The imported robot records a digest of each chain joint's kinematic content
+(:func:`kinematic_digests`), so an export can tell that it is given the same chain.
 """
 
 from __future__ import annotations
 
+import hashlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,17 +38,415 @@ from .kinematics import Robot, forward_kinematics, make_robot
 from .transforms import axis_rotation, inverse, pose, pose_xyz_rpy, screw, xyz_rpy
 
 PARALLEL = 1e-9  # |sin| of the angle between axes below which they count as parallel
+NEARLY_PARALLEL = 1e-6  # |sin| between this and PARALLEL: the common normal is out of reach
 ON_LINE = 1e-12  # metres: closer than this, points coincide
 ROUNDING = 1e-12  # parameters smaller than this (mm or rad) are rounding noise, written as 0
-CHECK_TOLERANCE = 1e-9  # metres: the converted model must reproduce the URDF's chain this well
+CHECK_TOLERANCE = 1e-9  # metres per metre of chain: how well the model must reproduce the URDF
 MOVING = {"revolute": "revolute", "continuous": "revolute", "prismatic": "prismatic"}
+JOINT_KINDS = (*MOVING, "fixed", "floating", "planar")
+MAX_FILE_BYTES = 16 * 2**20  # a URDF's kinematics and its visuals fit in far less
+MAX_ELEMENTS = 10_000  # links, and joints: a humanoid has some tens of each
+MAX_DEPTH = 256  # libxml2's bound on element nesting without its "huge" option
+MAX_COORDINATE = 1e4  # metres or radians: a bound on every number read from the URDF
+MIN_AXIS = 1e-6  # an axis shorter than this has no direction
+NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+XACRO = ("http://www.ros.org/wiki/xacro", "http://ros.org/wiki/xacro")
+DIGEST_LENGTH = 8  # hex digits of each part of a joint's kinematic digest
+DIGEST_PARTS = ("type, links or traversal", "origin", "axis")  # what each part covers
+
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    """A joint's kinematics as read from its element (``origin`` 4x4 in metres, ``axis`` a unit
+    vector, URDF's default x where the element gives none, None for a fixed joint)."""
+
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin: np.ndarray
+    axis: np.ndarray | None
+    limit: tuple[float, float] | None  # (lower, upper) where both are given
+    mimic: str | None
+    line: int | None
+    element: object  # its lxml element, for the export
+
+    def digest(self, reversed_: bool = False) -> str:
+        """Digest of what the chain takes from this joint, in three dot-separated parts (see
+        :data:`DIGEST_PARTS`): its name, type, links and the direction the chain traverses it;
+        its origin; its axis (exact floats, so any change of a number shows)."""
+        axis = () if self.axis is None else self.axis
+        parts = (
+            "|".join([self.name, self.type, self.parent, self.child, str(reversed_)]),
+            "|".join((float(v) + 0.0).hex() for v in self.origin[:3, :].ravel()),  # -0 is 0
+            "|".join((float(v) + 0.0).hex() for v in axis),
+        )
+        return ".".join(hashlib.sha256(part.encode()).hexdigest()[:DIGEST_LENGTH] for part in parts)
+
+
+@dataclass
+class UrdfDocument:
+    """A parsed URDF: its bytes, the lxml tree (comments and order kept) and its kinematics."""
+
+    file: str
+    data: bytes
+    tree: object  # lxml ElementTree
+    name: str
+    links: dict[str, object]  # name -> <link> element
+    joints: dict[str, UrdfJoint]  # in document order
+    parent_joint: dict[str, UrdfJoint]  # child link -> the joint that carries it
+
+
+def read_urdf(path) -> UrdfDocument:
+    """Read and check a URDF file (see the module text for what is checked).
+
+    Parameters
+    ----------
+    path : str or Path
+        The URDF file.
+
+    Returns
+    -------
+    UrdfDocument
+        Its bytes, its lxml tree and its joints and links.
+
+    Raises
+    ------
+    InputError
+        The file is missing, unreadable, too large, not well-formed XML or not a valid URDF;
+        the message names the file, the line and the field.
+    """
+    file = str(path)
+    source = Path(file)
+    if not source.is_file():
+        raise InputError("no such URDF file", file=file, field="urdf")
+    try:
+        with source.open("rb") as handle:
+            data = handle.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise InputError(f"cannot read the URDF: {exc.strerror}", file=file, field="urdf") from None
+    return parse_urdf(data, file=file)
+
+
+def parse_urdf(data: bytes, *, file: str) -> UrdfDocument:
+    """Parse URDF text (bytes) strictly; ``file`` names it in messages.
+
+    Parameters
+    ----------
+    data : bytes
+        The URDF's text.
+    file : str
+        Its name in messages.
+
+    Returns
+    -------
+    UrdfDocument
+
+    Raises
+    ------
+    InputError
+        As :func:`read_urdf`.
+    """
+    from lxml import etree
+
+    if len(data) > MAX_FILE_BYTES:
+        raise InputError(
+            f"the file is larger than {MAX_FILE_BYTES // 2**20} MiB, the bound on a URDF",
+            file=file,
+            field="urdf",
+        )
+    parser = etree.XMLParser(
+        resolve_entities=False,
+        no_network=True,
+        recover=False,
+        huge_tree=False,
+        remove_comments=False,
+        remove_pis=False,
+        strip_cdata=False,
+        load_dtd=False,
+        dtd_validation=False,
+        attribute_defaults=False,
+    )
+    try:
+        root = etree.fromstring(data, parser)
+    except etree.XMLSyntaxError as exc:
+        message = (
+            f"elements nested deeper than {MAX_DEPTH} levels (the bound on a URDF)"
+            if "Excessive depth" in str(exc.msg)
+            else f"not well-formed XML: {exc.msg}"
+        )
+        raise InputError(message, file=file, line=exc.lineno or None, field="urdf") from None
+    except (ValueError, TypeError) as exc:  # e.g. an encoding declaration lxml cannot take
+        raise InputError(f"not readable as XML: {exc}", file=file, field="urdf") from None
+    tree = root.getroottree()
+    dtd = tree.docinfo.internalDTD
+    if dtd is not None and (list(dtd.entities()) or list(dtd.elements())):
+        raise InputError(
+            "the file declares a DTD (entities or elements); a URDF needs none and planecal "
+            "reads none",
+            file=file,
+            field="urdf",
+        )
+    if root.tag != "robot":
+        raise InputError(
+            f"the root element is <{_tag(root)}>, not <robot>: not a URDF",
+            file=file,
+            line=root.sourceline,
+            field="robot",
+        )
+    for element in root.iter():
+        if element.tag is etree.Entity:
+            raise InputError(
+                "the file uses an entity reference; a URDF needs none and planecal reads none",
+                file=file,
+                line=element.sourceline,
+                field="urdf",
+            )
+        if isinstance(element.tag, str) and etree.QName(element).namespace in XACRO:
+            raise InputError(
+                "this is a xacro file, not a URDF: expand it first (xacro robot.urdf.xacro > "
+                "robot.urdf)",
+                file=file,
+                line=element.sourceline,
+                field=_tag(element),
+            )
+    links = _links(root, file)
+    joints = _joints(root, links, file)
+    parent_joint = _tree(joints, file)
+    name = root.get("name") or Path(file).stem
+    return UrdfDocument(file, data, tree, name, links, joints, parent_joint)
+
+
+def _tag(element) -> str:
+    tag = element.tag if isinstance(element.tag, str) else "?"
+    return tag.rsplit("}", 1)[-1][:40]
+
+
+def _count(found: list, kind: str, file: str) -> None:
+    if len(found) > MAX_ELEMENTS:
+        raise InputError(
+            f"{len(found)} <{kind}> elements, more than {MAX_ELEMENTS} (the bound on a URDF)",
+            file=file,
+            field=kind,
+        )
+
+
+def _links(root, file: str) -> dict[str, object]:
+    found = root.findall("link")
+    _count(found, "link", file)
+    links: dict[str, object] = {}
+    for element in found:
+        name = element.get("name")
+        if not name:
+            raise InputError(
+                "a <link> has no name", file=file, line=element.sourceline, field="link name"
+            )
+        if name in links:
+            raise InputError(
+                f"link {name!r} is defined twice (lines {links[name].sourceline} and "
+                f"{element.sourceline}): link names must be unique",
+                file=file,
+                line=element.sourceline,
+                field=f"link {name!r}",
+            )
+        links[name] = element
+    if not links:
+        raise InputError("the URDF has no <link>", file=file, field="link")
+    return links
+
+
+def _joints(root, links: dict, file: str) -> dict[str, UrdfJoint]:
+    found = root.findall("joint")
+    _count(found, "joint", file)
+    joints: dict[str, UrdfJoint] = {}
+    for element in found:
+        line = element.sourceline
+        name = element.get("name")
+        if not name:
+            raise InputError("a <joint> has no name", file=file, line=line, field="joint name")
+        where = f"joint {name!r}"
+        if name in joints:
+            raise InputError(
+                f"joint {name!r} is defined twice (lines {joints[name].line} and {line}): joint "
+                "names must be unique",
+                file=file,
+                line=line,
+                field=where,
+            )
+        kind = element.get("type")
+        if kind not in JOINT_KINDS:
+            raise InputError(
+                f"type {str(kind)[:40]!r} is not a URDF joint type ({', '.join(JOINT_KINDS)})",
+                file=file,
+                line=line,
+                field=f"{where} type",
+            )
+        parent, child = (_link_of(element, tag, where, links, file) for tag in ("parent", "child"))
+        if parent == child:
+            raise InputError(
+                f"its parent and child are the same link {parent!r} (a cycle)",
+                file=file,
+                line=line,
+                field=where,
+            )
+        origin = _single(element, "origin", where, file)
+        xyz = _vector(origin, "xyz", where, file, (0.0, 0.0, 0.0))
+        rpy = _vector(origin, "rpy", where, file, (0.0, 0.0, 0.0))
+        axis_element = _single(element, "axis", where, file)
+        axis = _vector(axis_element, "xyz", where, file, (1.0, 0.0, 0.0))
+        length = float(np.linalg.norm(axis))
+        if kind != "fixed" and length < MIN_AXIS:
+            raise InputError(
+                f"{axis_element.get('xyz')!r} has no direction (its length is below {MIN_AXIS:g})",
+                file=file,
+                line=axis_element.sourceline,
+                field=f"{where} axis xyz",
+            )
+        limit = _limit(_single(element, "limit", where, file), kind, where, file)
+        mimic = _single(element, "mimic", where, file)
+        joints[name] = UrdfJoint(
+            name=name,
+            type=kind,
+            parent=parent,
+            child=child,
+            origin=pose_xyz_rpy(np.concatenate([xyz, rpy])),
+            axis=None if kind == "fixed" else axis / length,
+            limit=limit,
+            mimic=None if mimic is None else str(mimic.get("joint")),
+            line=line,
+            element=element,
+        )
+    return joints
+
+
+def _single(element, tag: str, where: str, file: str):
+    """The joint's one child element ``tag``, or None; two of them are refused."""
+    found = element.findall(tag)
+    if len(found) > 1:
+        raise InputError(
+            f"{len(found)} <{tag}> elements; URDF takes one",
+            file=file,
+            line=found[1].sourceline,
+            field=f"{where} {tag}",
+        )
+    return found[0] if found else None
+
+
+def _link_of(element, tag: str, where: str, links: dict, file: str) -> str:
+    node = _single(element, tag, where, file)
+    name = None if node is None else node.get("link")
+    if not name:
+        raise InputError(
+            f'needs <{tag} link="..."/>', file=file, line=element.sourceline, field=f"{where} {tag}"
+        )
+    if name not in links:
+        raise InputError(
+            f"{name[:80]!r} is not a <link> of the URDF",
+            file=file,
+            line=node.sourceline,
+            field=f"{where} {tag} link",
+        )
+    return name
+
+
+def _number(text: str, field: str, file: str, line) -> float:
+    """One finite number of at most :data:`MAX_COORDINATE` (Python's float() would also take
+    'nan', 'inf' and '1_0')."""
+    if not NUMBER.fullmatch(text):
+        raise InputError(
+            f"must be a finite number, got {text[:40]!r}", file=file, line=line, field=field
+        )
+    value = float(text)
+    if not abs(value) <= MAX_COORDINATE:
+        raise InputError(
+            f"{text[:40]} is beyond {MAX_COORDINATE:g}, the bound on a URDF number (metres, "
+            "radians)",
+            file=file,
+            line=line,
+            field=field,
+        )
+    return value
+
+
+def _vector(node, attribute: str, where: str, file: str, default) -> np.ndarray:
+    """Three numbers of ``node``'s ``attribute`` (URDF's default where either is absent)."""
+    text = None if node is None else node.get(attribute)
+    if text is None:
+        return np.array(default, dtype=float)
+    field = f"{where} {node.tag} {attribute}"
+    parts = text.split()
+    if len(parts) != 3:
+        raise InputError(
+            f"must be three numbers, got {len(parts)} ({text[:60]!r})",
+            file=file,
+            line=node.sourceline,
+            field=field,
+        )
+    return np.array([_number(p, field, file, node.sourceline) for p in parts])
+
+
+def _limit(node, kind: str, where: str, file: str) -> tuple[float, float] | None:
+    """(lower, upper) of a joint's <limit>, where both are given; a revolute or prismatic
+    joint's must not be inverted (a continuous joint's are ignored, as URDF does)."""
+    if node is None:
+        return None
+    values = {}
+    for key in ("lower", "upper"):
+        text = node.get(key)
+        if text is not None:
+            values[key] = _number(text.strip(), f"{where} limit {key}", file, node.sourceline)
+    if len(values) < 2 or kind not in ("revolute", "prismatic"):
+        return None
+    if values["lower"] > values["upper"]:
+        raise InputError(
+            f"lower {values['lower']:g} is above upper {values['upper']:g}",
+            file=file,
+            line=node.sourceline,
+            field=f"{where} limit",
+        )
+    return values["lower"], values["upper"]
+
+
+def _tree(joints: dict[str, UrdfJoint], file: str) -> dict[str, UrdfJoint]:
+    """Child link -> its joint; refuses a link carried by two joints and a cycle of joints
+    (each link is walked up to the root once: linear in the number of joints)."""
+    parent_joint: dict[str, UrdfJoint] = {}
+    for joint in joints.values():
+        other = parent_joint.get(joint.child)
+        if other is not None:
+            raise InputError(
+                f"link {joint.child!r} is the child of joints {other.name!r} and {joint.name!r}: "
+                "a URDF is a tree, each link has at most one parent joint",
+                file=file,
+                line=joint.line,
+                field=f"joint {joint.name!r} child link",
+            )
+        parent_joint[joint.child] = joint
+    done: set[str] = set()
+    for start in parent_joint:
+        path, seen, link = [], set(), start
+        while link in parent_joint and link not in done:
+            if link in seen:
+                names = [parent_joint[k].name for k in path[path.index(link) :]]
+                raise InputError(
+                    f"the joints {', '.join(map(repr, reversed(names)))} form a cycle: a URDF is "
+                    "a tree",
+                    file=file,
+                    line=parent_joint[link].line,
+                    field=f"joint {parent_joint[link].name!r}",
+                )
+            path.append(link)
+            seen.add(link)
+            link = parent_joint[link].parent
+        done.update(path)
+    return parent_joint
 
 
 @dataclass(frozen=True)
 class ChainJoint:
     """One joint on the path from the base link to the tip link."""
 
-    joint: object  # the yourdfpy Joint
+    joint: UrdfJoint
     reversed: bool  # traversed child -> parent
     proximal: str  # the path link before it
     distal: str  # the path link after it
@@ -47,7 +460,7 @@ class ChainJoint:
 class UrdfChain:
     """The path between two links of a URDF and its poses at the zero configuration (metres)."""
 
-    urdf: object  # yourdfpy.URDF
+    urdf: UrdfDocument
     file: str
     base_link: str
     tip_link: str
@@ -62,63 +475,75 @@ class UrdfChain:
         """(point, unit direction) of a joint's axis in the base link's frame at zero; negated for
         a joint traversed against the tree."""
         T = self.poses[step.joint.child]  # at zero the joint frame is the child's frame
-        axis = np.asarray(
-            step.joint.axis if step.joint.axis is not None else (1.0, 0.0, 0.0), dtype=float
-        )
-        direction = T[:3, :3] @ (axis / np.linalg.norm(axis))
+        direction = T[:3, :3] @ step.joint.axis
         return T[:3, 3].copy(), -direction if step.reversed else direction
 
     def transform(self, q) -> np.ndarray:
-        """Base link -> tip link for readings ``q`` of the moving joints, by the URDF's own chain."""
+        """Base link -> tip link for readings ``q`` of the moving joints, by the URDF's own
+        chain."""
         T, k = np.eye(4), 0
         for step in self.steps:
             j = step.joint
-            origin = np.eye(4) if j.origin is None else j.origin
             motion = np.eye(4)
             if step.moving:
-                axis = np.asarray(j.axis, dtype=float) / np.linalg.norm(j.axis)
                 motion = (
-                    pose(axis * q[k])
+                    pose(j.axis * q[k])
                     if j.type == "prismatic"
-                    else pose(R=axis_rotation(axis, q[k]))
+                    else pose(R=axis_rotation(j.axis, q[k]))
                 )
                 k += 1
-            joint_T = origin @ motion
+            joint_T = j.origin @ motion
             T = T @ (inverse(joint_T) if step.reversed else joint_T)
         return T
+
+    @property
+    def extent(self) -> float:
+        """Metres: the chain's length summed over its joint origins (a scale for tolerances)."""
+        return float(sum(np.linalg.norm(s.joint.origin[:3, 3]) for s in self.steps))
+
+
+def kinematic_digests(chain: UrdfChain) -> dict[str, str]:
+    """Joint name -> hex digest of its kinematic content, for every joint of the chain in order
+    (:meth:`UrdfJoint.digest`): what an export checks it is given the same chain with."""
+    return {s.joint.name: s.joint.digest(s.reversed) for s in chain.steps}
 
 
 def read_chain(path, base_link: str, tip_link: str) -> UrdfChain:
     """Parse a URDF and find the path from ``base_link`` to ``tip_link`` through the tree."""
-    import yourdfpy
+    return chain_of(read_urdf(path), base_link, tip_link)
 
-    file = str(path)
-    if not Path(file).is_file():
-        raise InputError("no such URDF file", file=file)
-    try:
-        urdf = yourdfpy.URDF.load(file, build_scene_graph=False, load_meshes=False)
-    except Exception as exc:  # the parser's own errors (lxml, malformed elements)
-        raise InputError(f"cannot parse URDF ({exc})", file=file) from None
-    links = {link.name for link in urdf.robot.links}
-    for name, option in ((base_link, "--base"), (tip_link, "--tip")):
-        if name not in links:
+
+def chain_of(urdf: UrdfDocument, base_link: str, tip_link: str) -> UrdfChain:
+    """The path from ``base_link`` to ``tip_link`` through a parsed URDF's tree."""
+    file = urdf.file
+    for name, option in ((base_link, "base_link"), (tip_link, "tip_link")):
+        if name not in urdf.links:
             raise InputError(
-                f"no link {name!r} in the URDF (links: {', '.join(sorted(links))})",
+                f"no link {name!r} in the URDF (links: {', '.join(sorted(urdf.links))})",
                 file=file,
                 field=option,
             )
     if base_link == tip_link:
-        raise InputError("--base and --tip name the same link", file=file, field="--tip")
-    parent_joint = {j.child: j for j in urdf.robot.joints}
+        raise InputError(
+            "`base_link` and `tip_link` name the same link", file=file, field="tip_link"
+        )
+    parent_joint = urdf.parent_joint
 
-    def to_root(link):
+    def to_root(link):  # terminates: the tree was checked for cycles
         chain = [link]
         while chain[-1] in parent_joint:
             chain.append(parent_joint[chain[-1]].parent)
         return chain
 
     up, down = to_root(base_link), to_root(tip_link)
-    common = next(link for link in up if link in down)
+    common = next((link for link in up if link in set(down)), None)
+    if common is None:
+        raise InputError(
+            f"links {base_link!r} and {tip_link!r} are not connected: {base_link!r} hangs from "
+            f"the root link {up[-1]!r}, {tip_link!r} from {down[-1]!r}",
+            file=file,
+            field="tip_link",
+        )
     steps = [
         ChainJoint(parent_joint[a], True, a, parent_joint[a].parent) for a in up[: up.index(common)]
     ]
@@ -134,18 +559,25 @@ def read_chain(path, base_link: str, tip_link: str) -> UrdfChain:
                 f"joint {j.name!r} is {j.type}: only revolute, continuous, prismatic and fixed "
                 "joints can be on the chain",
                 file=file,
+                line=j.line,
+                field=f"joint {j.name!r} type",
             )
         if j.mimic is not None and step.moving:
             raise InputError(
-                f"joint {j.name!r} mimics {j.mimic.joint!r}: a chain with mimic joints is not "
+                f"joint {j.name!r} mimics {j.mimic!r}: a chain with mimic joints is not "
                 "a serial chain of independent readings",
                 file=file,
+                line=j.line,
+                field=f"joint {j.name!r} mimic",
             )
-        origin = np.eye(4) if j.origin is None else j.origin
-        poses[step.distal] = poses[step.proximal] @ (inverse(origin) if step.reversed else origin)
+        poses[step.distal] = poses[step.proximal] @ (
+            inverse(j.origin) if step.reversed else j.origin
+        )
     chain = UrdfChain(urdf, file, base_link, tip_link, steps, poses)
     if not chain.moving:
-        raise InputError(f"no moving joint between {base_link!r} and {tip_link!r}", file=file)
+        raise InputError(
+            f"no moving joint between {base_link!r} and {tip_link!r}", file=file, field="tip_link"
+        )
     return chain
 
 
@@ -242,9 +674,13 @@ def chain_to_robot(
     name: str | None = None,
 ) -> Robot:
     """The chain as a :class:`Robot` whose tip is ``probe`` (metres, in the tip link's frame),
-    positions in the base link's frame; raises if it does not reproduce the URDF."""
+    positions in the base link's frame; raises if it does not reproduce the URDF.  The robot's
+    ``urdf`` section records the file, the links, the probe and the chain's
+    :func:`kinematic_digests`."""
+    probe = _probe(probe)
     moving = chain.moving
     lines = [chain.line(s) for s in moving]
+    _check_parallel(moving, lines, chain.file)
     rows, (o0, x0, z0) = (_dh_links if convention == "dh" else _mdh_links)(lines)
     scale = 1000.0 / LENGTH_UNITS[length_unit]  # metres -> the robot's length unit
     for row in rows:
@@ -258,12 +694,23 @@ def chain_to_robot(
     if "prismatic" in types and any(lim is None for lim in limits):
         raise InputError(
             "a prismatic joint needs URDF limits (its travel) on every joint of the chain; "
-            f"missing on {', '.join(s.joint.name for s, lim in zip(moving, limits) if lim is None)}",
+            "missing on "
+            + ", ".join(s.joint.name for s, lim in zip(moving, limits, strict=True) if lim is None),
             file=chain.file,
+            field="limit",
         )
+    for step, limit in zip(moving, limits, strict=True):
+        if limit is not None and not limit[0] < limit[1]:
+            raise InputError(
+                f"lower and upper are both {step.joint.limit[0]:g}: a joint of the chain that "
+                "cannot move",
+                file=chain.file,
+                line=step.joint.line,
+                field=f"joint {step.joint.name!r} limit",
+            )
     zero_frame0 = np.allclose(frame0, np.eye(4), rtol=0, atol=1e-15)
     robot = make_robot(
-        name or chain.urdf.robot.name,
+        name or chain.urdf.name,
         convention,
         rows,
         tool=np.zeros(6),
@@ -278,6 +725,7 @@ def chain_to_robot(
             "base_link": chain.base_link,
             "tip_link": chain.tip_link,
             "probe": [float(v) for v in probe],
+            "kinematics": kinematic_digests(chain),
         },
     )
     last = link_frames(robot, np.zeros(robot.n_joints))[-1]
@@ -299,10 +747,42 @@ def _limits(step: ChainJoint, scale: float):
     limit = step.joint.limit
     if step.joint.type == "continuous":
         return [-np.pi, np.pi]
-    if limit is None or limit.lower is None or limit.upper is None:
+    if limit is None:
         return None
     factor = scale if step.joint.type == "prismatic" else 1.0
-    return [limit.lower * factor, limit.upper * factor]
+    return [limit[0] * factor, limit[1] * factor]
+
+
+def _probe(probe) -> list[float]:
+    """The probe point as three finite numbers within :data:`MAX_COORDINATE` metres."""
+    try:
+        values = [float(v) for v in probe]
+    except (TypeError, ValueError):
+        values = []
+    if len(values) != 3 or not all(abs(v) <= MAX_COORDINATE for v in values):
+        raise InputError(
+            f"the probe point must be three finite numbers of at most {MAX_COORDINATE:g} m, "
+            f"got {probe!r}",
+            field="probe",
+        )
+    return values
+
+
+def _check_parallel(moving: list[ChainJoint], lines, file: str) -> None:
+    """Consecutive axes are parallel (a Hayati beta) or clearly not: in between, their common
+    normal lies kilometres away and no DH model of the chain is accurate."""
+    for k in range(1, len(moving)):
+        a, b, u1, u2 = moving[k - 1], moving[k], lines[k - 1][1], lines[k][1]
+        sin = float(np.linalg.norm(np.cross(u1, u2)))
+        if PARALLEL <= sin < NEARLY_PARALLEL:
+            raise InputError(
+                f"the axes of joints {a.joint.name!r} and {b.joint.name!r} are {sin:.2g} rad "
+                "from parallel: make them exactly parallel or set them clearly apart (DH puts "
+                "their common normal out of reach)",
+                file=file,
+                line=b.joint.line,
+                field=f"joint {b.joint.name!r} axis",
+            )
 
 
 def link_frames(robot: Robot, q) -> list[np.ndarray]:
@@ -337,7 +817,7 @@ def check_conversion(
     urdf_q = q / np.where(robot.is_prismatic, scale, 1.0)
     expected = np.array([(chain.transform(row) @ np.append(probe, 1.0))[:3] for row in urdf_q])
     error = np.abs(forward_kinematics(robot, q) / scale - expected).max()
-    if error > CHECK_TOLERANCE:
+    if not error <= CHECK_TOLERANCE * max(1.0, chain.extent + float(np.linalg.norm(probe))):
         raise PlanecalError(
             f"the {robot.convention} model of the chain {chain.base_link} -> {chain.tip_link} "
             f"misses the URDF's own tip by {error:.3g} m; this is a bug in the conversion"

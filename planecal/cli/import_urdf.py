@@ -4,13 +4,13 @@ chosen convention, positions in the base link's frame, joint names as the CSV co
 
 from __future__ import annotations
 
+from planecal.api import import_urdf
 from planecal.calibration.provenance import provenance
 from planecal.cli.outputs import check_output, writing
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS, LENGTH_UNITS
 from planecal.models.kinematics import CONVENTIONS
 from planecal.models.robots import save_robot
-from planecal.models.urdf import chain_to_robot, read_chain
 
 
 def add_arguments(parser) -> None:
@@ -45,31 +45,33 @@ def add_arguments(parser) -> None:
     parser.add_argument("-o", "--output", required=True, help="the robot.yaml to write")
 
 
-def parse_point(text: str, *, field: str) -> list[float]:
+def parse_numbers(text: str, names: tuple[str, ...], *, field: str) -> list[float]:
+    """``text``, comma-separated, as one finite number per name (``X,Y,Z``)."""
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         values = []
-    if len(values) != 3 or not all(abs(v) < float("inf") for v in values):
-        raise InputError(f"expected three numbers X,Y,Z, got {text!r}", field=field)
+    if len(values) != len(names) or not all(abs(v) < float("inf") for v in values):
+        count = {2: "two", 3: "three"}.get(len(names), str(len(names)))
+        raise InputError(f"expected {count} numbers {','.join(names)}, got {text!r}", field=field)
     return values
 
 
 def main(args) -> int:
     output = check_output(args.output, what="--output", inputs={"urdf": args.urdf})
-    probe = parse_point(args.tool, field="--tool")
-    chain = read_chain(args.urdf, args.base, args.tip)
-    robot = chain_to_robot(
-        chain,
+    robot = import_urdf(
+        args.urdf,
+        args.base,
+        args.tip,
+        tool=parse_numbers(args.tool, ("X", "Y", "Z"), field="--tool"),
         convention=args.convention,
-        probe=probe,
         length_unit=args.length_unit,
         angle_unit=args.angle_unit,
     )
     with writing(output, "--output"):
-        save_robot(robot, output, provenance(args.command_line, {"urdf": args.urdf}))
+        save_robot(robot, output, provenance=provenance(args.command_line, {"urdf": args.urdf}))
     kinds = ", ".join(
-        f"{n} ({'P' if p else 'R'})" for n, p in zip(robot.columns, robot.is_prismatic)
+        f"{n} ({'P' if p else 'R'})" for n, p in zip(robot.columns, robot.is_prismatic, strict=True)
     )
     print(
         f"wrote {args.output}: {robot.n_joints} joints {kinds}, {robot.convention}, "
