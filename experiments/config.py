@@ -48,12 +48,19 @@ from planecal.models.errors import InputError, PlanecalError
 from planecal.models.files import read_text
 from planecal.models.kinematics import Robot
 from planecal.models.robots import load_robot
-from planecal.models.simulate import SimulatedPlane
+from planecal.models.simulate import (
+    MAX_ANGLE_ERROR,
+    MAX_ENCODER_NOISE,
+    SimulatedPlane,
+    check_size,
+)
 from planecal.solvers import DEFAULT_SOLVER
 from planecal.solvers.base import REGISTRY
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 MAX_SEEDS = 100_000  # trials per setting: more than any run could finish, and a sign of a typo
+# The counts the simulator bounds together (its check_size), checked here before any trial runs
+SIZE_FIELDS = ("touches_per_plane", "test_touches_per_plane", "test_configurations")
 
 
 class _Checker:
@@ -110,8 +117,8 @@ class _Checker:
                 self.keys(node, PLANE_KEYS, where + ".")
         else:
             self.fail(
-                "expected a table of planes (LABEL = {normal = [...], offset = ...}) or a non-empty "
-                "array of tables [[planes]]",
+                "expected a table of planes (LABEL = {normal = [...], offset = ...}) or a "
+                "non-empty array of tables [[planes]]",
                 key,
             )
         out = []
@@ -230,7 +237,7 @@ def load_config(source) -> Config:
         axes = {**sweep, **own}
         swept.update(dict.fromkeys(own))
         for combo in itertools.product(*axes.values()):
-            values = {**base, **overrides, **dict(zip(axes, combo))}
+            values = {**base, **overrides, **dict(zip(axes, combo, strict=True))}
             settings.append(_resolve(check, path, variant, values, robots))
     report = _report(check, raw.get("report", {}), solvers, tuple(swept))
     return Config(
@@ -389,6 +396,16 @@ def _resolve(check: _Checker, path: Path, variant: str, values: dict, robots: di
             )
         planes = planes[:count]
     scalars["plane_count"] = len(planes)
+    check_size(
+        scalars["touches_per_plane"],
+        scalars["test_touches_per_plane"],
+        len(planes),
+        scalars["test_configurations"],
+        fields=tuple(where + k for k in SIZE_FIELDS),
+        file=check.file,
+    )
+    for key, bound in (("angle_error", MAX_ANGLE_ERROR), ("noise.encoder", MAX_ENCODER_NOISE)):
+        expect_number(scalars[key], field=where + key, file=check.file, maximum=bound)
     gauges = values.get("gauges", ())
     by_label = {p.label: p for p in planes}
     for i, g in enumerate(gauges):

@@ -42,9 +42,9 @@ DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
 DASK_FIX = 'pip install -e ".[dask]"'
 # Dask's nannies set glibc's malloc trim threshold in their workers to 64 KiB by default, which
 # also turns off glibc's dynamic mmap threshold: every array over 128 KiB is then mapped and
-# unmapped afresh, and the page faults made a paper task 20 % slower (1.72 s -> 2.05-2.13 s per 50
-# trials).  A LocalCluster lives for one run, so its workers get the thresholds this process sets
-# (reuse_freed_memory), through the variables glibc reads at a process's start.
+# unmapped afresh, and the page faults slow every task down.  A LocalCluster lives for one run, so
+# its workers get the thresholds this process sets (reuse_freed_memory), through the variables
+# glibc reads at a process's start.
 DASK_WORKER_MALLOC = {
     "distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD),
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD),
@@ -52,6 +52,7 @@ DASK_WORKER_MALLOC = {
 WORKER_WAIT_S = 60  # how long an existing cluster may take to show its first worker
 QUEUE_POLL_S = 0.2  # how often the pool's queue of rows is left to look at finished tasks
 PARENT_POLL_S = 1.0  # how often a pool worker checks that the run that started it is alive
+PR_SET_PDEATHSIG = 1  # Linux's prctl option: the signal a process gets when its parent dies
 
 
 @dataclass
@@ -116,7 +117,7 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
         client = distributed.Client(scheduler, security=security)
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(
-            f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}", field="--scheduler"
+            f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}", field="scheduler"
         ) from None
     with _quiet_on_interrupt(), client:
         try:
@@ -125,14 +126,14 @@ def open_engine(scheduler: str | None, jobs: int | None, security=None) -> Itera
             raise InputError(
                 f"the Dask scheduler at {scheduler} has no workers after {WORKER_WAIT_S} s (start "
                 f"some: dask-worker {scheduler})",
-                field="--scheduler",
+                field="scheduler",
             ) from None
         missing = workers_missing(client, run_task.__module__)
         if missing:
             raise InputError(
                 f"{len(missing)} Dask worker(s) ({', '.join(missing[:3])}) cannot import planecal: "
                 f"install it on every worker ({DASK_FIX})",
-                field="--scheduler",
+                field="scheduler",
             )
         yield Engine(
             sum(client.nthreads().values()),
@@ -146,23 +147,23 @@ def dask_security(scheduler: str | None, ca_file: str | None, cert: str | None, 
     """Dask's TLS settings (``distributed.security.Security``, encryption required) for a
     ``tls://`` scheduler from the CA, certificate and key files (the key may be in the
     certificate's file), or None where none is given; checked against the address."""
-    files = {"--tls-ca-file": ca_file, "--tls-cert": cert, "--tls-key": key}
+    files = {"ca_file": ca_file, "cert": cert, "key": key}
     tls = scheduler is not None and scheduler.startswith("tls://")
     if not any(files.values()):
         if tls:
             raise InputError(
-                "a tls:// scheduler needs --tls-ca-file and --tls-cert (and --tls-key unless the "
+                "a tls:// scheduler needs `ca_file` and `cert` (and `key` unless the "
                 "certificate's file holds it)",
-                field="--scheduler",
+                field="scheduler",
             )
         return None
     if not tls:
         raise InputError(
-            f"--tls-* options secure a tls:// scheduler address, not {scheduler!r}",
-            field="--scheduler",
+            f"`ca_file`, `cert` and `key` secure a tls:// scheduler address, not {scheduler!r}",
+            field="scheduler",
         )
     for flag, path in files.items():
-        if path is None and flag != "--tls-key":
+        if path is None and flag != "key":
             raise InputError("is needed with a tls:// scheduler", field=flag)
         if path is not None and not os.path.isfile(path):
             raise InputError("no such file", file=path, field=flag)
@@ -178,14 +179,15 @@ def import_distributed():
         import distributed
     except ImportError:
         raise InputError(
-            f"--scheduler needs dask.distributed, which is not installed ({DASK_FIX})",
-            field="--scheduler",
+            f"a Dask scheduler needs dask.distributed, which is not installed ({DASK_FIX})",
+            field="scheduler",
         ) from None
     return distributed
 
 
 def workers_missing(client, module: str) -> list[str]:
-    """The workers that cannot import ``module`` (a task of theirs would never deserialise: it hangs)."""
+    """The workers that cannot import ``module`` (a task
+    of theirs would never deserialise: it hangs)."""
     found = client.run(importlib.util.find_spec, module, on_error="return")
     return sorted(w for w, spec in found.items() if spec is None or isinstance(spec, BaseException))
 
@@ -197,7 +199,7 @@ def _serial_results(tasks: Sequence[Task]) -> Iterator[list[dict]]:
 
 def _start_method(tasks: Sequence[Task]) -> str:
     """``fork`` on Linux where every trial runs on the CPU: a forked worker starts with planecal
-    imported (a spawned one imports it and the back-ends first, about 2 s with torch).  ``spawn``
+    imported (a spawned one imports it and the back-ends, torch among them, first).  ``spawn``
     elsewhere: macOS's system libraries are not safe to use after a fork, and CUDA cannot be used
     in a process forked from one that has touched it."""
     on_cpu = all(trial.device in (None, "cpu") for task in tasks for trial in task)
@@ -277,13 +279,22 @@ def _pool_worker(parts, parent: int) -> None:
 
 
 def _exit_with_parent(parent: int) -> None:
-    while os.getppid() == parent:
+    """End this process when ``parent`` dies: on Linux at once, by the SIGKILL the kernel sends
+    it then (prctl PR_SET_PDEATHSIG; the kernel watches the thread that started the process, and
+    the run starts its pools from its main thread), elsewhere within PARENT_POLL_S."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    while os.getppid() == parent:  # also the parent that died before the prctl
         time.sleep(PARENT_POLL_S)
     os._exit(1)
 
 
 def _stream_task(task: Task) -> int:
-    """Run ``task`` in a pool worker, putting its rows on the queue as they complete; their count."""
+    """Run ``task`` in a pool worker, putting its rows
+    on the queue as they complete; their count."""
     count = 0
     for part in task_parts(task):
         _parts_queue.put(part)
@@ -302,9 +313,10 @@ def _dask_results(client, tasks: Sequence[Task]) -> Iterator[list[dict]]:
 
 @contextlib.contextmanager
 def _sigint_handled_by(handler):
-    """SIGINT handled by ``handler`` within (only the main thread can set it: elsewhere, as it was).
-    With ``signal.SIG_IGN``, child processes started within inherit it: a Ctrl-C, sent to the whole
-    process group, then interrupts only this process, not every worker with a traceback of its own."""
+    """SIGINT handled by ``handler`` within (only the main thread can set it:
+    elsewhere, as it was).  With ``signal.SIG_IGN``, child processes started
+    within inherit it: a Ctrl-C, sent to the whole process group, then interrupts
+    only this process, not every worker with a traceback of its own."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -353,12 +365,12 @@ def _single_threaded_children():
 def check_device_option(config: Config, device: str) -> None:
     """``--device`` must name a torch device and apply to a back-end of the config."""
     if not DEVICE_PATTERN.fullmatch(device):
-        raise InputError(f"--device must be cpu, cuda or cuda:N, got {device!r}", field="--device")
+        raise InputError(f"`device` must be cpu, cuda or cuda:N, got {device!r}", field="device")
     if not any(supports_device(REGISTRY[s.backend]) for s in config.solvers):
         with_device = sorted(name for name, cls in REGISTRY.items() if supports_device(cls))
         raise InputError(
-            f"--device applies to {', '.join(with_device)}, and {config.path} runs none of them",
-            field="--device",
+            f"`device` applies to {', '.join(with_device)}, and {config.path} runs none of them",
+            field="device",
         )
 
 
@@ -380,7 +392,7 @@ def check_device_available(engine: Engine, device: str) -> None:
     problems = sorted({p for p in engine.probe(functools.partial(cuda_problem, device)) if p})
     if problems:
         raise InputError(
-            f"--device {device}: {'; '.join(problems)} on {engine.where}; leave --device out to "
+            f"`device={device!r}`: {'; '.join(problems)} on {engine.where}; leave `device` out to "
             "run on the CPU",
-            field="--device",
+            field="device",
         )

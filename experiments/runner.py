@@ -1,16 +1,13 @@
 """Running an experiment config (:func:`run_experiment`, ``planecal run``).
 
-Each trial (setting, seed) simulates its data set once and calibrates it with every back-end;
-each back-end gives one row of ``DIR/runs.csv`` (setting columns, status, timings, metrics).
-:func:`.trials.run_trial` is a pure function of the :class:`~.schema.Trial` (plain, picklable
-data), so trials can run in other processes (:mod:`.engines`): ``jobs`` local processes, or the
-workers of a ``dask.distributed`` cluster (``scheduler``).  Up to ``batch_size`` trials of one
-setting form one task (:func:`.trials.run_batch`, :func:`plan_tasks`): their data sets are
-simulated together, and a back-end that can batch solves all their problems in one call, with the
-rows of running them one by one.  Rows are appended and flushed by this process alone as they
-complete, by one run at a time per DIR (a lock): a re-run into the same DIR skips the rows already
-there, so an interrupted sweep resumes.  Then the tables and figures the config's ``[report]``
-asks for are written into DIR, and a summary that fits 100 columns (:mod:`.summary`) is printed.
+Each trial (setting, seed) simulates its data set once and calibrates it with every back-end, each
+giving one row of ``DIR/runs.csv``.  A trial is plain, picklable data and
+:func:`.trials.run_trial` a pure function of it, so trials run in other processes too
+(:mod:`.engines`: ``jobs`` local processes or a ``dask.distributed`` cluster); up to
+``batch_size`` trials of one setting form a task, simulated and (where a back-end can) solved
+together, with the rows of running them one by one.  Rows are appended by this process alone, one
+run per DIR at a time (a lock), so a re-run into DIR resumes; then the tables, figures and a
+100-column summary (:mod:`.summary`) are written.
 """
 
 from __future__ import annotations
@@ -22,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
+from planecal.calibration.outputs import check_output
 from planecal.experiments.config import load_config
 from planecal.experiments.engines import (
     Engine,
@@ -39,6 +37,7 @@ from planecal.models.checks import expect_number
 from planecal.models.errors import InputError
 from planecal.models.files import file_slug
 
+WRITTEN = ("runs.csv", "report.md")  # the files a run writes at the top of its directory
 SEEDS_PER_TASK = 50  # default trials of one setting per task: enough that their batched simulation
 # (and a batching back-end) runs near its per-trial floor, few enough that rows keep coming back
 # and the tasks of a sweep outnumber the workers many times (their unequal costs even out)
@@ -88,6 +87,28 @@ def run_experiment(
     ------
     InputError
         A bad config or argument, named.
+
+    Examples
+    --------
+    >>> import contextlib, io, tempfile
+    >>> from pathlib import Path
+    >>> import planecal
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> _ = (folder / "tiny.toml").write_text('''name = "tiny"
+    ... robot = "puma560-paper"
+    ... touches_per_plane = 8
+    ... test_configurations = 20
+    ... seeds = 2
+    ... [solvers.lm]
+    ... [report]
+    ... tables = ["accuracy"]
+    ... ''')
+    >>> with contextlib.redirect_stdout(io.StringIO()) as printed:
+    ...     out = planecal.run_experiment(folder / "tiny.toml", folder / "runs", progress=False)
+    >>> printed.getvalue().splitlines()[0]  # doctest: +ELLIPSIS
+    'tiny: 1 setting(s) x 2 seed(s) x 1 back-end(s) = 2 rows; 0 already in .../runs.csv'
+    >>> sorted(path.name for path in out.iterdir())
+    ['figures', 'report.md', 'runs.csv', 'tables']
     """
     for field, value in (("jobs", jobs), ("batch_size", batch_size)):
         if value is not None:
@@ -108,6 +129,13 @@ def run_experiment(
     if out is not None and not str(out).strip():
         raise InputError("is empty: give a directory", field="out")
     out = Path(out) if out else Path("runs") / (file_slug(config.name) or "run")
+    check_out(out, config)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(
+            f"cannot create the directory ({exc.strerror or exc})", file=str(out), field="out"
+        ) from None
     store = RunsFile(out / "runs.csv")
     with store.exclusive():
         _run_config(
@@ -124,6 +152,16 @@ def run_experiment(
     return out
 
 
+def check_out(out: Path, config: Config) -> None:
+    """Refuse an output directory that is (or is inside) an existing file, or would hold the
+    config itself among the files a run writes there (:data:`WRITTEN`)."""
+    existing = next(p for p in (out, *out.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise InputError(f"{existing} exists and is not a directory", field="out")
+    for name in WRITTEN:
+        check_output(out / name, what="out", inputs={"config": str(config.path)})
+
+
 def _run_config(
     config,
     store: RunsFile,
@@ -138,6 +176,9 @@ def _run_config(
 ) -> None:
     """Run the config's pending rows into ``store`` (held by this run), then write the tables,
     figures and report beside it."""
+    from planecal.experiments import summary, tables
+    from planecal.experiments.summary import wrapped
+
     out = store.path.parent
     plan = config.trials()
     done = store.row_ids()
@@ -146,10 +187,7 @@ def _run_config(
     ]
     total = sum(len(t.solvers) for t in pending)
     planned = len(plan) * len(config.solvers)
-    print(
-        f"{config.name}: {len(config.settings)} setting(s) x {len(config.seeds)} seed(s) x "
-        f"{len(config.solvers)} back-end(s) = {planned} rows; {planned - total} already in {store.path}"
-    )
+    print(header_text(config, planned - total, store.path))
     start = time.perf_counter()
     with FigureJob(config) as figure_job:  # forked before the trials start threads or import torch
         if total:
@@ -159,28 +197,50 @@ def _run_config(
                 tasks = plan_tasks(pending, engine.workers, batch_size)
                 if scheduler:
                     print(
-                        f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker thread(s)"
+                        wrapped(
+                            f"{len(tasks)} task(s) on {engine.where}, {engine.workers} worker "
+                            "thread(s)"
+                        )
                     )
                 with open_progress(total, config.name, progress, progress_every) as progress:
                     run_tasks(tasks, engine, store, progress)
         elapsed = time.perf_counter() - start
-        from planecal.experiments import summary, tables
 
         every = store.frame()
         wanted = {t.row_id(s) for t in plan for s in t.solvers}
         frame = every[every["row_id"].isin(wanted)]
         if len(frame) < len(every):
             print(
-                f"note: {len(every) - len(frame)} row(s) of {store.path} come from another version of the "
-                "config and are left out of the tables"
+                wrapped(
+                    f"note: {len(every) - len(frame)} row(s) of {store.path} come from another "
+                    "version of the config and are left out of the tables"
+                )
             )
         figure_job.draw(frame, out)
         sections = tables.write_tables(frame, config, out)  # while the figures are drawn
         figures = figure_job.paths()
     tables.write_report(config, out, sections, figures)
     print(summary.summary_text(frame, config, out, config.report.tables, figures))
-    print(
-        f"{total} row(s) run in {elapsed:.1f} s; tables, {len(figures)} figure(s) and report.md in {out}"
+    print(footer_text(total, elapsed, len(figures), out))
+
+
+def header_text(config: Config, done: int, path) -> str:
+    """What a run prints first: its rows, and how many of them ``path`` (runs.csv) holds."""
+    from planecal.experiments.summary import wrapped
+
+    planned = len(config.settings) * len(config.seeds) * len(config.solvers)
+    return wrapped(
+        f"{config.name}: {len(config.settings)} setting(s) x {len(config.seeds)} seed(s) x "
+        f"{len(config.solvers)} back-end(s) = {planned} rows; {done} already in {path}"
+    )
+
+
+def footer_text(total: int, elapsed: float, figures: int, out) -> str:
+    """What a run prints last: the rows it ran, and where its tables, figures and report are."""
+    from planecal.experiments.summary import wrapped
+
+    return wrapped(
+        f"{total} row(s) run in {elapsed:.1f} s; tables, {figures} figure(s) and report.md in {out}"
     )
 
 
@@ -207,7 +267,7 @@ def plan_tasks(trials: Sequence[Trial], workers: int, batch_size: int | None = N
     for group in groups.values():
         pieces = math.ceil(len(group) / limit)
         bounds = [len(group) * k // pieces for k in range(pieces + 1)]
-        tasks += [tuple(group[a:b]) for a, b in zip(bounds, bounds[1:])]
+        tasks += [tuple(group[a:b]) for a, b in zip(bounds, bounds[1:], strict=False)]
     return tasks
 
 

@@ -1,18 +1,11 @@
 """Comparison tables from ``runs.csv`` (pandas), written as Markdown, CSV and LaTeX.
 
-* ``accuracy``: per setting and back-end, medians over the converged seeds of the identifiable
-  parameter error, the held-out position and plane errors, and the statistical efficiency
-  (mean Cramér–Rao trace / mean squared parameter error over the converged seeds; none for a
-  noise-free setting, see NOISE_FREE).
-* ``efficiency``: per setting and back-end, the Cramér–Rao bound against the estimator's analytic
-  (predicted) and Monte-Carlo mean squared parameter error, with a confidence interval.
-* ``noise``: against the config's noise axis, median and interquartile range of the position
-  error and the failure rate (rows neither converged nor skipped).
-* ``runtime``: median setup and solve time and iterations.
-* ``parameters``: the paper's Table 2 analogue: induced versus identified error per parameter.
-* ``table3``: the paper's Table 3 on test touches, beside the paper's own numbers.
-
-Only the setting columns that vary among the rows are shown.  Medians are over converged rows.
+Per setting and back-end: ``accuracy`` (parameter, position and plane errors and the statistical
+efficiency against the Cramér–Rao bound), ``efficiency`` (the bound against the analytic and
+Monte-Carlo mean squared error), ``noise`` (position error and failure rate against the noise
+axis), ``runtime`` (setup, solve, iterations), ``parameters`` (the paper's Table 2 analogue) and
+``table3`` (the paper's Table 3 beside its own numbers).  Only the setting columns that vary are
+shown; medians are over converged rows.
 """
 
 from __future__ import annotations
@@ -258,12 +251,12 @@ def accuracy_table(frame: pd.DataFrame, config: Config) -> Table:
             }
         )
     note = (
-        "Medians over converged seeds. param error: identifiable parameter combinations, relative to "
-        "the induced error there, and the norms of their length and angle parts; position RMS: over held-out "
-        "configurations, after one joint alignment fitted on other configurations over exactly what plane "
-        "data cannot fix (a translation, the unidentifiable parameter directions, and the length scale where "
-        "no gauge fixes it); raw RMS less translation: the estimate's raw error less its mean "
-        "translation. " + EFFICIENCY_NOTE
+        "Medians over converged seeds. param error: identifiable parameter combinations, relative "
+        "to the induced error there, and the norms of their length and angle parts; position RMS: "
+        "over held-out configurations, after one joint alignment fitted on other configurations "
+        "over exactly what plane data cannot fix (a translation, the unidentifiable parameter "
+        "directions, and the length scale where no gauge fixes it); raw RMS less translation: the "
+        "estimate's raw error less its mean translation. " + EFFICIENCY_NOTE
     )
     return Table("accuracy", "Accuracy per back-end", pd.DataFrame(rows), note)
 
@@ -315,7 +308,10 @@ def runtime_table(frame: pd.DataFrame, config: Config) -> Table:
                 "iterations": _median(ok, "iterations"),
             }
         )
-    note = "Medians over converged seeds; problem build (shared by the back-ends of a trial) over all rows."
+    note = (
+        "Medians over converged seeds; problem build (shared by the back-ends of a trial) over all "
+        "rows."
+    )
     return Table("runtime", "Runtime", pd.DataFrame(rows), note)
 
 
@@ -350,11 +346,17 @@ def parameters_table(frame: pd.DataFrame, config: Config) -> Table:
             f"{row['unidentifiable'] if isinstance(row['unidentifiable'], str) else 'none'}; "
             + _agreement(frame, row, robot)
         )
+    if not picks:
+        notes.append(
+            f"no trial of the first seed has a simulated data set for {solver} (see the messages "
+            "in runs.csv)"
+        )
     seed = picks[0][1]["seed"] if picks else "–"
     note = (
-        f"Back-end {solver} ({figure_solver_reason(solver)}), seed {seed}. 'expected' is the induced "
-        "error moved along the unidentifiable directions until the held parameters are zero: what an exact "
-        "identification with that free set recovers.\n" + "\n".join(f"- {n}" for n in notes)
+        f"Back-end {solver} ({figure_solver_reason(solver)}), seed {seed}. 'expected' is the "
+        "induced error moved along the unidentifiable directions until the held parameters are "
+        "zero: what an exact identification with that free set recovers.\n"
+        + "\n".join(f"- {n}" for n in notes)
     )
     return Table(
         "parameters", "Induced and identified parameter errors (Table 2 analogue)", table, note
@@ -388,13 +390,15 @@ def _agreement(frame: pd.DataFrame, row: pd.Series, robot) -> str:
     ).max(axis=0)
     length, angle = gaps[robot.is_length].max(), gaps[~robot.is_length].max()
     return (
-        f"the other converged back-ends ({', '.join(others['solver'])}) differ from these identified errors "
-        f"by at most {format_number(length, 2)} {robot.length_unit} and {format_number(angle, 2)} rad"
+        f"the other converged back-ends ({', '.join(others['solver'])}) differ from these "
+        f"identified errors by at most {format_number(length, 2)} {robot.length_unit} and "
+        f"{format_number(angle, 2)} rad"
     )
 
 
 def _first_rows(frame: pd.DataFrame, config: Config, solver: str) -> list[tuple[str, pd.Series]]:
-    """(variant, row) of ``solver`` on the first seed of each variant's first setting."""
+    """(variant, row) of ``solver`` on the first seed of each variant's first setting, where that
+    trial simulated its data set (a row whose simulation failed has no induced error to show)."""
     out = []
     for variant in dict.fromkeys(s.variant for s in config.settings):
         setting = next(s for s in config.settings if s.variant == variant)
@@ -402,6 +406,7 @@ def _first_rows(frame: pd.DataFrame, config: Config, solver: str) -> list[tuple[
             (frame["setting_id"] == setting.setting_id)
             & (frame["solver"] == solver)
             & (frame["seed"] == config.seeds[0])
+            & frame["induced"].map(lambda value: isinstance(value, str))
         ]
         if len(rows):
             out.append(("" if variant == "default" else variant, rows.iloc[0]))
@@ -447,10 +452,11 @@ def table3_table(frame: pd.DataFrame, config: Config) -> Table:
     table = pd.DataFrame(rows)[keys + ["statistic"] + columns]
     unit = config.settings[0].robot.length_unit
     note = (
-        f"|dx|, |dy|, |dz| ({unit}) of the test touches on the planes perpendicular to x, y, z from the "
-        "plane positions the calibrated model reports (the paper's reference), with the nominal (before) "
-        f"and the calibrated (after) model; our rows ({solver}, {figure_solver_reason(solver)}; the other "
-        "back-ends' are in runs.csv) are means over converged seeds."
+        f"|dx|, |dy|, |dz| ({unit}) of the test touches on the planes perpendicular to x, y, z "
+        "from the plane positions the calibrated model reports (the paper's reference), with the "
+        f"nominal (before) and the calibrated (after) model; our rows ({solver}, "
+        f"{figure_solver_reason(solver)}; the other back-ends' are in runs.csv) are means over "
+        "converged seeds."
     )
     return Table("table3", "Accuracy on test touches (Table 3 analogue)", table, note)
 
@@ -479,12 +485,12 @@ def efficiency_table(frame: pd.DataFrame, config: Config) -> Table:
             }
         )
     note = (
-        "Mean squared error of the identifiable parameter combinations (scaled units: length units, angles "
-        "times the reach) over converged seeds. Analytic: mean Cramér–Rao trace / mean predicted squared "
-        "error of the estimator (its formulation linearised at the truth, under the simulated noise model: "
-        "exact to first order whatever the noise's distribution); Monte Carlo: the same bound / the mean "
-        "squared error found, with a 95 % confidence interval (delta method over seeds). "
-        + EFFICIENCY_NOTE
+        "Mean squared error of the identifiable parameter combinations (scaled units: length "
+        "units, angles times the reach) over converged seeds. Analytic: mean Cramér–Rao trace / "
+        "mean predicted squared error of the estimator (its formulation linearised at the truth, "
+        "under the simulated noise model: exact to first order whatever the noise's "
+        "distribution); Monte Carlo: the same bound / the mean squared error found, with a 95 % "
+        "confidence interval (delta method over seeds). " + EFFICIENCY_NOTE
     )
     return Table("efficiency", "Statistical efficiency per estimator", pd.DataFrame(rows), note)
 

@@ -1,19 +1,11 @@
 """Experiment design: which touches to record.  Candidate touches put the nominal tip on each
 plane within the joint limits, reached by the probe approaching along the plane's normal
 (:mod:`.approach`); from them a plan of N touches is chosen greedily, then refined by exchange,
-for an optimality criterion of the predicted covariance of the identifiable parameter
-combinations under the noise model (the Cramér–Rao bound of the weighted point-to-plane fit,
-plane offsets and unknown normals as nuisances):
-
-* ``A``: the trace (the mean squared identifiable parameter error);
-* ``D``: the log-determinant (the volume of the confidence ellipsoid);
-* ``E``: the largest eigenvalue (the worst-determined combination).
-
-The information of a set of touches is F = U'U over whitened rows u_i = [J_p,i V, J_planes,i] / sigma_i
-(V an orthonormal basis of the identifiable parameter combinations, scaled units); the
-covariance of V'theta is the parameter block of F^-1.  Adding a touch is a rank-one update of F^-1,
-so every candidate's effect on the criterion is scored at once (A, D exactly by formula, E by a
-batched eigenvalue solve)."""
+for a criterion of the predicted covariance of the identifiable parameter combinations under the
+noise model (the Cramér–Rao bound of the weighted point-to-plane fit, plane unknowns as
+nuisances): ``A`` its trace, ``D`` its log-determinant, ``E`` its largest eigenvalue.  Adding a
+touch is a rank-one update of the inverse information, so every candidate's effect on the
+criterion is scored at once (A, D exactly by formula, E by a batched eigenvalue solve)."""
 
 from __future__ import annotations
 
@@ -32,6 +24,11 @@ from .spec import Problem
 CRITERIA = ("A", "D", "E")
 DESIGNS = ("random", *CRITERIA)  # how a simulated experiment chooses its calibration touches
 DEFAULT_CANDIDATES = 1000
+# Bounds on a plan's size, checked before any candidate is placed: the candidates' approaches and
+# information rows grow with their number, and every step of the plan scores every candidate;
+# no cell records more touches than this by plan.
+MAX_CANDIDATES = 100_000
+MAX_PLANNED_TOUCHES = 10_000
 EXCHANGE_PASSES = 2
 START_RIDGE = (
     1e-9  # F starts at this fraction of the mean candidate information (keeps it invertible)
@@ -187,22 +184,33 @@ class Plan:
 def choose(
     info: Information, count: int, criterion: str, minimum: int = MIN_TOUCHES_PER_PLANE
 ) -> np.ndarray:
-    """Greedy choice of ``count`` rows, at least ``minimum`` per plane, then exchange passes."""
+    """Greedy choice of ``count`` rows, at least ``minimum`` per plane, then exchange passes; an
+    InputError where ``count`` is too few for the planes or the unknowns, or the rows chosen
+    leave an identifiable combination undetermined (its criterion is infinite)."""
     U, r = info.rows, info.r
     labels = info.touches.labels
     planes = list(dict.fromkeys(labels))
     if count < minimum * len(planes):
         raise InputError(
             f"{count} touches cannot give each of the {len(planes)} planes {minimum}",
-            field="--touches",
+            field="count",
+        )
+    if count < U.shape[1]:
+        raise InputError(
+            f"{count} touches cannot determine the {r} identifiable parameter combinations and "
+            f"{U.shape[1] - r} plane unknowns: plan at least {U.shape[1]}",
+            field="count",
         )
     C = np.eye(U.shape[1]) / (START_RIDGE * np.mean(np.sum(U**2, axis=0)))
     chosen: list[int] = []
     free = np.ones(len(U), bool)
 
     def best_of(C, pool):
-        """The free candidate of ``pool`` (a mask) that the criterion prefers, and its score."""
+        """The free candidate of ``pool`` (a mask) that the criterion prefers and its score, or
+        (-1, inf) where the pool has none left."""
         idx = np.flatnonzero(free & pool)
+        if not len(idx):
+            return -1, np.inf
         scores = _scores(C, U[idx], r, criterion)
         k = int(np.argmin(scores))
         return int(idx[k]), scores[k]
@@ -213,15 +221,25 @@ def choose(
             best, _ = best_of(C, labels == label if label is not None else everywhere)
             C, free[best] = _add(C, U[best]), False
             chosen.append(best)
-    C = np.linalg.inv(U[chosen].T @ U[chosen])
+    F = U[chosen].T @ U[chosen]
+    if not np.isfinite(criterion_value(F, r, criterion)):
+        raise InputError(
+            f"the {count} touches chosen from {len(U)} candidates do not determine every "
+            "identifiable parameter combination: plan more touches or give more candidates",
+            field="count",
+        )
+    C = np.linalg.inv(F)
     for _ in range(EXCHANGE_PASSES):
         swapped = False
         for slot in range(len(chosen)):
             i = chosen[slot]
+            if U[i] @ C @ U[i] > 1.0 - 1e-9:  # the design without touch i is singular: keep it
+                continue
             at_minimum = np.sum(labels[chosen] == labels[i]) <= minimum
             without = _add(C, U[i], -1.0)
             j, score = best_of(without, labels == labels[i] if at_minimum else everywhere)
-            if score < _scores(without, U[i : i + 1], r, criterion)[0] - 1e-12 * abs(score):
+            kept = _scores(without, U[i : i + 1], r, criterion)[0]
+            if j >= 0 and score < kept - 1e-12 * abs(score):
                 C, chosen[slot] = _add(without, U[j]), j
                 free[i], free[j], swapped = True, False, True
         if not swapped:
@@ -236,7 +254,7 @@ def random_choice(labels: np.ndarray, count: int, rng) -> np.ndarray:
     return np.concatenate(
         [
             rng.choice(np.flatnonzero(labels == label), share, replace=False)
-            for label, share in zip(planes, shares)
+            for label, share in zip(planes, shares, strict=True)
         ]
     )
 
@@ -258,17 +276,26 @@ def plan_touches(
     if criterion not in CRITERIA:
         raise InputError(
             f"unknown criterion {criterion!r} (choose from {', '.join(CRITERIA)})",
-            field="--criterion",
+            field="criterion",
         )
+    for name, value, bound in (
+        ("count", count, MAX_PLANNED_TOUCHES),
+        ("candidates", candidates, MAX_CANDIDATES),
+    ):
+        if value > bound:
+            raise InputError(f"must be at most {bound}, got {value}", field=name)
     poses = placed_planes(planes) if poses is None else poses
     if candidates < count:
-        raise InputError(
-            f"{candidates} candidates cannot give {count} touches", field="--candidates"
-        )
+        raise InputError(f"{candidates} candidates cannot give {count} touches", field="candidates")
     rng = np.random.default_rng(seed)
     shares = [candidates // len(poses) + (k < candidates % len(poses)) for k in range(len(poses))]
-    q = [plane_candidates(robot, n, c, share, rng) for (n, c), share in zip(poses.values(), shares)]
-    labels = np.concatenate([np.full(len(block), label) for label, block in zip(poses, q)])
+    q = [
+        plane_candidates(robot, n, c, share, rng)
+        for (n, c), share in zip(poses.values(), shares, strict=True)
+    ]
+    labels = np.concatenate(
+        [np.full(len(block), label) for label, block in zip(poses, q, strict=True)]
+    )
     info = information(robot, planes, TouchSet(labels, np.vstack(q), "candidate touches"), noise)
     chosen = np.sort(choose(info, count, criterion))
     F = info.rows[chosen].T @ info.rows[chosen]

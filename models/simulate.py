@@ -21,7 +21,7 @@ from .approach import Request, approach, approach_direction, approach_many, draw
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .design import plan_touches
 from .errors import InputError
-from .files import write_atomically
+from .files import staged_directory, write_atomically
 from .kinematics import Robot
 from .noise import NoiseModel
 from .robots import load_robot, robot_to_dict, save_robot
@@ -31,6 +31,62 @@ PLANNED_BACKOFF = 50.0  # length units above a planned touch where its approach 
 RETRACT_FRACTION = (
     0.1  # the probe retracts in steps of this fraction of its approach step (Sect. 4)
 )
+# Bounds on a simulation's size, checked before anything is drawn: a plane's touches are found
+# from 8 random starts each, approached together, and the touches of every plane are held and
+# written together.
+MAX_TOUCHES_PER_PLANE = 100_000  # calibration and held-out touches of one plane
+MAX_TOUCHES = 1_000_000  # over all planes
+MAX_TEST_CONFIGURATIONS = 100_000
+MAX_ANGLE_ERROR = np.pi  # rad: an angle perturbed within +-pi takes every value already
+MAX_ENCODER_NOISE = 0.1  # rad (5.7 deg): readings this noisy say nothing of the geometry
+FILES = (
+    "robot.yaml",
+    "planes.yaml",
+    "touches.csv",
+    "test_touches.csv",
+    "test_joints.csv",
+    "truth.yaml",
+)  # what :meth:`SimulatedDataset.write` writes
+
+
+def check_size(
+    touches_per_plane: int,
+    test_touches_per_plane: int,
+    planes: int,
+    test_configurations: int = 0,
+    *,
+    fields=("touches_per_plane", "test_touches_per_plane", "test_configurations"),
+    file=None,
+) -> None:
+    """Refuse a simulation larger than :data:`MAX_TOUCHES_PER_PLANE` touches on a plane,
+    :data:`MAX_TOUCHES` in all or :data:`MAX_TEST_CONFIGURATIONS` held-out configurations, before
+    anything is allocated; ``fields`` name the three counts in the error (the larger of the
+    first two is the field at fault), ``file`` the file they come from."""
+    touches, test, configurations = fields
+    per_plane = touches_per_plane + test_touches_per_plane
+    field, other = (
+        (touches, test) if touches_per_plane >= test_touches_per_plane else (test, touches)
+    )
+    if per_plane > MAX_TOUCHES_PER_PLANE:
+        raise InputError(
+            f"{touches_per_plane} touches and {test_touches_per_plane} held-out touches per plane "
+            f"(with `{other}`) exceed the {MAX_TOUCHES_PER_PLANE} a plane's simulation takes",
+            file=file,
+            field=field,
+        )
+    if per_plane * planes > MAX_TOUCHES:
+        raise InputError(
+            f"{per_plane} touches (with `{other}`) on each of {planes} planes exceed the "
+            f"{MAX_TOUCHES} a simulation takes in all",
+            file=file,
+            field=field,
+        )
+    if test_configurations > MAX_TEST_CONFIGURATIONS:
+        raise InputError(
+            f"must be at most {MAX_TEST_CONFIGURATIONS}, got {test_configurations}",
+            file=file,
+            field=configurations,
+        )
 
 
 @dataclass(frozen=True)
@@ -92,27 +148,35 @@ class SimulatedDataset:
         default_factory=lambda: np.zeros((0, 0))
     )  # for the metrics' alignment
 
+    def __repr__(self) -> str:
+        """What was simulated, in counts: the robot, the touches and the held-out data."""
+        return (
+            f"SimulatedDataset({self.nominal.name!r} with induced errors, seed {self.spec.seed}: "
+            f"{self.touches!r}, {len(self.test_touches)} held-out touches, "
+            f"{len(self.test_q)} held-out configurations, "
+            f"{int(np.count_nonzero(self.false_trigger))} false triggers)"
+        )
+
     @property
     def induced_errors(self) -> dict[str, float]:
         return dict(
-            zip(self.nominal.parameter_names, self.actual.parameters - self.nominal.parameters)
+            zip(
+                self.nominal.parameter_names,
+                self.actual.parameters - self.nominal.parameters,
+                strict=True,
+            )
         )
 
     def write(self, directory) -> dict[str, Path]:
         """Write the files a user brings (robot, planes, touches; angles in the robot file's unit)
-        plus held-out touches and configurations and the truth, into ``directory``."""
-        d = Path(directory)
-        paths = {
-            name: d / name
-            for name in (
-                "robot.yaml",
-                "planes.yaml",
-                "touches.csv",
-                "test_touches.csv",
-                "test_joints.csv",
-                "truth.yaml",
-            )
-        }
+        plus held-out touches and configurations and the truth (:data:`FILES`), into
+        ``directory``: all of them or, where a write fails, none (they are staged beside it)."""
+        with staged_directory(directory) as stage:
+            self._write_files(stage)
+        return {name: Path(directory) / name for name in FILES}
+
+    def _write_files(self, directory: Path) -> None:
+        paths = {name: directory / name for name in FILES}
         save_robot(self.nominal, paths["robot.yaml"])
         save_planes(self.planes, paths["planes.yaml"])
         unit = self.nominal.angle_unit
@@ -132,7 +196,6 @@ class SimulatedDataset:
             "seed": self.spec.seed,
         }
         write_atomically(paths["truth.yaml"], yaml.safe_dump(truth, sort_keys=False))
-        return paths
 
 
 def induce_errors(
@@ -170,8 +233,8 @@ def _record(spec: SimulationSpec, q0, dq, s, rng):
 
 def _probe_plane(spec: SimulationSpec, nominal: Robot, actual: Robot, normal, offset, count, rng):
     """Joint readings of ``count`` touches on one plane from random starts, and which of them are
-    false triggers: a generator that yields each round's :class:`.approach.Request` and is sent
-    its approaches (see :func:`simulate_many`)."""
+    false triggers: a generator that yields a :class:`.approach.Request` for each draw of starts
+    and is sent its approaches (see :func:`simulate_many`)."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
     found_q, found_false = [], []
     for _ in range(200):
@@ -229,8 +292,8 @@ def simulate(spec: SimulationSpec = SimulationSpec()) -> SimulatedDataset:
 
 def simulate_many(specs: Sequence[SimulationSpec]) -> list[SimulatedDataset | Exception]:
     """:func:`simulate` of every spec, each its own data set exactly (its own random stream), or in
-    its place the error it raised; the approaches of all of them (every round on every plane)
-    run together in one batch of kinematics passes per round, per nominal robot."""
+    its place the error it raised; the approaches of all of them (every request on every plane)
+    run together: one batch of kinematics passes per step of requests, per nominal robot."""
     robots: dict[str, Robot] = {}
     nominals, runs, found = [], [], [None] * len(specs)
     for spec in specs:
@@ -248,7 +311,11 @@ def simulate_many(specs: Sequence[SimulationSpec]) -> list[SimulatedDataset | Ex
         answered = {}
         for members in groups.values():
             answered.update(
-                zip(members, approach_many(nominals[members[0]], [requests[i] for i in members]))
+                zip(
+                    members,
+                    approach_many(nominals[members[0]], [requests[i] for i in members]),
+                    strict=True,
+                )
             )
         requests = {
             i: r for i in requests if (r := _advance(runs[i], answered[i], found, i)) is not None
@@ -271,6 +338,12 @@ def _advance(run, answer, found: list, i: int) -> Request | None:
 def _simulation(spec: SimulationSpec, nominal: Robot):
     """The simulation of ``spec`` as a generator: it yields the approach requests of its random
     starts, is sent their approaches, and returns the data set."""
+    check_size(
+        spec.touches_per_plane,
+        spec.test_touches_per_plane,
+        len(spec.planes),
+        spec.test_configurations,
+    )
     rng = np.random.default_rng(spec.seed)
     actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed)
     true_planes = {

@@ -190,9 +190,9 @@ def test_tls_options_build_dask_security_and_are_checked(tmp_path):
         and security.tls_client_cert == cert
     )
     for args, message in (
-        (("tls://host:8786", None, None, None), "needs --tls-ca-file"),
+        (("tls://host:8786", None, None, None), "needs `ca_file`"),
         (("tcp://host:8786", ca, cert, None), "secure a tls:// scheduler"),
-        (("tls://host:8786", ca, None, None), "'--tls-cert': is needed"),
+        (("tls://host:8786", ca, None, None), "'cert': is needed"),
         (("tls://host:8786", ca, str(tmp_path / "no.pem"), None), "no such file"),
     ):
         with pytest.raises(InputError, match=message):
@@ -296,3 +296,135 @@ def test_a_process_pool_forks_its_workers_for_cpu_trials_and_spawns_them_for_cud
         engines._start_method([tuple(replace(t, device="cuda") for t in tasks[0])] + tasks[1:])
         == "spawn"
     )
+
+
+def descendants(pid: int) -> list[int]:
+    """The processes ``pid`` started and theirs (psutil where installed, else /proc)."""
+    try:
+        import psutil
+    except ImportError:
+        found, frontier = [], [pid]
+        while frontier:
+            children = children_of(frontier.pop())
+            found += children
+            frontier += children
+        return found
+    return [child.pid for child in psutil.Process(pid).children(recursive=True)]
+
+
+@pytest.mark.skipif(
+    not Path("/proc/self/stat").exists(), reason="reads the process table from /proc"
+)
+def test_no_process_of_a_sigkilled_parallel_run_outlives_it_by_a_second(tmp_path):
+    """``kill -9`` of a ``--jobs 2`` run mid-sweep: its pool workers and its figure process are
+    gone within a second (the kernel kills them with it), not left computing for nobody."""
+    config, out = write_config(tmp_path, seeds=60), tmp_path / "out"
+    config.write_text(config.read_text() + 'figures = ["accuracy_by_setting"]\n')
+    store = RunsFile(out / "runs.csv")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "planecal.cli",
+            "run",
+            str(config),
+            "--out",
+            str(out),
+            "--no-progress",
+            "--jobs",
+            "2",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + 120
+    while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    started = descendants(proc.pid)
+    proc.kill()
+    killed = time.monotonic()
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read()
+    assert len(started) >= 3, started  # two pool workers and the figure process
+    while any(map(alive, started)) and time.monotonic() < killed + 1.0:
+        time.sleep(0.01)
+    assert not any(map(alive, started)), [p for p in started if alive(p)]
+
+
+def test_an_output_directory_that_is_the_config_or_a_file_is_refused(tmp_path, capsys):
+    config = write_config(tmp_path, seeds=1)
+    before = config.read_bytes()
+    (tmp_path / "runs.csv").write_text(config.read_text())  # a config under an output's name
+    for out, message in (
+        (config, f"field '--out': {config} exists and is not a directory"),
+        (config / "sub", f"field '--out': {config} exists and is not a directory"),
+    ):
+        assert run(config, "--out", out) == 2
+        err = capsys.readouterr().err
+        assert err == f"planecal run: error: {message}\n"
+    assert run(tmp_path / "runs.csv", "--out", tmp_path) == 2
+    assert capsys.readouterr().err == (
+        f"planecal run: error: field '--out': is the config file {tmp_path / 'runs.csv'}: writing "
+        "there would overwrite the input; choose another path\n"
+    )
+    assert config.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.csv", "safety.toml"]
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        (
+            "touches_per_plane = 1000000000",
+            "field 'touches_per_plane': 1000000000 touches and 3 held-out touches per plane",
+        ),
+        (
+            "test_touches_per_plane = 99999",
+            "field 'test_touches_per_plane': 8 touches and 99999 held-out touches per plane",
+        ),
+        (
+            "test_configurations = 1000000000",
+            "field 'test_configurations': must be at most 100000, got 1000000000",
+        ),
+        ("angle_error = 4.0", "field 'angle_error': must be <= 3.14159, got 4.0"),
+        ("noise.encoder = 0.5", "field 'noise.encoder': must be <= 0.1, got 0.5"),
+    ],
+)
+def test_a_config_past_the_simulators_bounds_is_refused_when_loaded(tmp_path, line, message):
+    """Sizes and errors the simulator refuses are refused with the config's file and key before
+    any trial runs (a billion touches per plane failed every trial and then the tables)."""
+    config = write_config(tmp_path, seeds=1)
+    text = config.read_text()
+    key = line.split(" = ")[0]
+    kept = [x for x in text.splitlines() if not x.startswith(f"{key} =")]
+    config.write_text("\n".join([*kept[:2], line, *kept[2:]]) + "\n")
+    with pytest.raises(InputError) as refused:
+        load_config(config)
+    assert str(refused.value).startswith(f"{config}, {message}")
+
+
+def test_a_config_whose_every_trial_fails_gets_its_tables_and_says_why(tmp_path, capsys):
+    """A plane out of reach fails every trial's simulation: every table is still written (no
+    TypeError of a row without an induced error), and the summary quotes the failure."""
+    config = write_config(tmp_path, seeds=2)
+    config.write_text(
+        config.read_text().replace(
+            'tables = ["accuracy"]',
+            'tables = ["accuracy", "efficiency", "noise", "runtime", "parameters", "table3"]',
+        )
+        + "[planes]\nX = {normal = [1, 0, 0], offset = 100000.0}\nZ = {normal = [0, 0, 1], "
+        "offset = 0.0}\n[sweep]\nnoise.encoder = [0.0, 1e-4]\n"
+    )
+    out = tmp_path / "out"
+    assert run(config, "--out", out) == 0
+    printed = capsys.readouterr().out
+    for name in ("accuracy", "efficiency", "noise", "runtime", "parameters", "table3"):
+        assert (out / "tables" / f"{name}.md").exists(), name
+    assert (
+        "no trial of the first seed has a simulated data set for lm"
+        in (out / "tables" / "parameters.md").read_text()
+    )
+    assert "failed x8: setting failed: InputError: field 'planes': could only place 0 of 11" in (
+        " ".join(printed.split())
+    )
+    assert all(len(line) <= 100 for line in printed.splitlines()), printed

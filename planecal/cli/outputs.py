@@ -1,63 +1,40 @@
-"""Where the commands write: output paths checked before any work is done (never empty, never
-one of the command's input files), and writes whose failure (an unwritable directory, a full
-disk) is one line naming the option and the path."""
+"""Where the commands write: output paths checked before any work is done (the checks of
+:mod:`planecal.calibration.outputs`: never empty, never one of the command's input files), and
+writes whose failure (an unwritable directory, a full disk) is one line naming the option and
+the path."""
 
 from __future__ import annotations
 
 import contextlib
-import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
+from planecal.calibration.outputs import check_output, check_report_directory
 from planecal.models.errors import InputError
 
-REPORT_FILES = ("report.md", "residuals.png", "errors.png")
+__all__ = ["check_output", "check_output_directory", "check_report_directory", "writing"]
 
 
-def same_file(a, b) -> bool:
-    """Whether paths ``a`` and ``b`` name one file (through symlinks and hard links)."""
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist yet
-        return os.path.realpath(a) == os.path.realpath(b)
-
-
-def check_output(path, *, what: str, inputs: Mapping[str, str]) -> str | None:
-    """``path`` (None: no output asked for) if the command may write it: not empty, not a
-    directory and not one of ``inputs`` ({role: path}), which it would silently overwrite."""
-    if path is None:
-        return None
+def check_output_directory(
+    path, *, names: Iterable[str], what: str, inputs: Mapping[str, str]
+) -> str:
+    """``path`` if the files ``names`` may be written into it: not empty, neither it nor the
+    nearest of its folders that exists a file, and none of the files one of ``inputs``
+    ({role: path}) or a directory (each file as :func:`check_output` checks an output)."""
     if not str(path).strip():
-        raise InputError("is empty: give a file name", field=what)
-    for role, source in inputs.items():
-        if same_file(path, source):
-            raise InputError(
-                f"is the {role} file {source}: writing there would overwrite the input; choose "
-                "another path",
-                field=what,
-            )
-    if Path(path).is_dir():
-        raise InputError(f"{path} is a directory: give a file name", field=what)
-    return str(path)
-
-
-def check_report_directory(path, *, inputs: Mapping[str, str]) -> str | None:
-    """``path`` (None: no report) if a report may be written into it: not empty, not a file, and
-    none of its report files one of ``inputs``."""
-    if path is None:
-        return None
-    if not str(path).strip():
-        raise InputError("is empty: give a directory", field="--report")
-    if Path(path).exists() and not Path(path).is_dir():
-        raise InputError(f"{path} exists and is not a directory", field="--report")
-    for name in REPORT_FILES:
-        check_output(Path(path) / name, what="--report", inputs=inputs)
+        raise InputError("is empty: give a directory", field=what)
+    existing = next(p for p in (Path(path), *Path(path).absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise InputError(f"{existing} exists and is not a directory", field=what)
+    for name in names:
+        check_output(Path(path) / name, what=what, inputs=inputs)
     return str(path)
 
 
 @contextlib.contextmanager
 def writing(path, what: str) -> Iterator[None]:
-    """Turn an OSError of the writes in the block into an InputError naming ``what`` and ``path``."""
+    """Turn an OSError of the writes in the block into an InputError naming ``what`` and
+    ``path``."""
     try:
         yield
     except OSError as exc:

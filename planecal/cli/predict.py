@@ -1,7 +1,8 @@
 """``planecal predict ROBOT.yaml JOINTS.csv [-o POSITIONS.csv]``: tip positions of a robot model
 for joint readings (columns q1..qN or the robot's joint names; angles in the robot's unit, a
 ``# angle_unit:`` comment in the file or ``--joint-unit``).  The output keeps the input's other
-columns (plane label, marker) and names the unit in its header: ``...,x_mm,y_mm,z_mm``."""
+columns (plane label, marker) and names the unit in its header: ``...,x_mm,y_mm,z_mm``.  With
+``-o`` it prints one line saying what it wrote; without, the CSV is all it prints."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import csv
 import io
 import sys
 
+from planecal.api import predict
 from planecal.cli.outputs import check_output, writing
 from planecal.models.data import JointColumns, load_joint_table
 from planecal.models.files import ANGLE_UNITS, write_atomically
-from planecal.models.kinematics import forward_kinematics
 from planecal.models.robots import builtin_units_text, load_robot
 
 
@@ -27,7 +28,7 @@ def add_joint_unit_argument(parser) -> None:
 
 class _BuiltinRobots:
     """Formats as :func:`builtin_units_text`, read only when a help text is printed: it loads
-    every built-in robot file (13 ms that each run of a command would pay otherwise)."""
+    every built-in robot file, which each run of a command would pay for otherwise."""
 
     def __str__(self) -> str:
         return builtin_units_text()
@@ -55,11 +56,11 @@ def add_arguments(parser) -> None:
 def positions_csv(robot, q, extra_names=(), extra_rows=None) -> str:
     """CSV text of the tip positions after the input's other columns, every float written
     exactly (repr); the header names the length unit."""
-    tips = forward_kinematics(robot, q)
+    tips = predict(robot, q)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow([*extra_names] + [f"{axis}_{robot.length_unit}" for axis in "xyz"])
-    for extra, tip in zip(extra_rows or [[] for _ in tips], tips):
+    for extra, tip in zip(extra_rows or [[] for _ in tips], tips, strict=True):
         writer.writerow([*extra, *(repr(float(v)) for v in tip)])
     return out.getvalue()
 
@@ -76,6 +77,7 @@ def main(args) -> int:
     if output:
         with writing(output, "--output"):
             write_atomically(output, text)
+        print(f"wrote {len(q)} tip positions ({robot.length_unit}) to {output}")
     else:
         sys.stdout.write(text)
     return 0

@@ -1,5 +1,6 @@
-"""``planecal run CONFIG.toml|NAME [--out DIR] [--jobs N] [--scheduler ADDRESS|local] [--device cuda]``:
-an experiment config run by :func:`planecal.experiments.runner.run_experiment`."""
+"""``planecal run CONFIG.toml|NAME [--out DIR] [--jobs N] [--scheduler ADDRESS|local]
+[--device cuda]``: an experiment config run by :func:`planecal.run_experiment`
+(:func:`planecal.experiments.runner.run_experiment`)."""
 
 from __future__ import annotations
 
@@ -28,10 +29,10 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="run the tasks on a dask.distributed cluster: "
-        "its scheduler's address (tcp://host:8786, tls://host:8786), or 'local' for a LocalCluster "
-        f"on this machine, on loopback only (needs {DASK_FIX}).  Results come back pickled: connect "
-        "only to a cluster you control, over tls:// across an untrusted network",
+        help="run the tasks on a dask.distributed cluster: its scheduler's address "
+        "(tcp://host:8786, tls://host:8786), or 'local' for a LocalCluster on this machine, on "
+        f"loopback only (needs {DASK_FIX}).  Results come back pickled: connect only to a cluster "
+        "you control, over tls:// across an untrusted network",
     )
     for flag, what in (
         ("--tls-ca-file", "the CA that signed the cluster's certificates"),

@@ -1,19 +1,23 @@
 """``planecal simulate ROBOT --planes PLANES --touches N [--errors L,A] [--noise S] -o DIR``: the
 files a user brings (robot.yaml, planes.yaml, touches.csv) probed by a simulated robot with
 induced errors, plus held-out touches and configurations and the truth, to rehearse a
-calibration before touching a real robot."""
+calibration before touching a real robot.  Every option is checked, and DIR against the inputs,
+before anything is simulated; the files are written all together or not at all."""
 
 from __future__ import annotations
 
-from planecal.cli.import_urdf import parse_point
+from planecal.api import TELL, simulate
+from planecal.cli.import_urdf import parse_numbers
+from planecal.cli.outputs import check_output_directory, writing
 from planecal.cli.predict import add_robot_argument
 from planecal.models.data import load_planes
-from planecal.models.errors import InputError
-from planecal.models.files import LENGTH_UNITS
 from planecal.models.robots import load_robot
-from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
-
-KNOWN = ("normals", "nothing", "all")
+from planecal.models.simulate import (
+    FILES,
+    MAX_ENCODER_NOISE,
+    MAX_TOUCHES,
+    MAX_TOUCHES_PER_PLANE,
+)
 
 
 def add_arguments(parser) -> None:
@@ -23,7 +27,13 @@ def add_arguments(parser) -> None:
         required=True,
         help="planes.yaml giving every plane's true normal and offset (and any gauges)",
     )
-    parser.add_argument("--touches", type=int, required=True, help="touches per plane")
+    parser.add_argument(
+        "--touches",
+        type=int,
+        required=True,
+        help=f"touches per plane, at least 3; with --test-touches at most "
+        f"{MAX_TOUCHES_PER_PLANE} per plane and {MAX_TOUCHES} over all planes",
+    )
     parser.add_argument(
         "--test-touches", type=int, default=10, help="held-out touches per plane (default 10)"
     )
@@ -31,59 +41,51 @@ def add_arguments(parser) -> None:
         "--errors",
         default="2,0.02",
         metavar="LENGTH,ANGLE",
-        help="induced errors, uniform within +-LENGTH mm and +-ANGLE rad (default 2,0.02)",
+        help="induced errors, uniform within +-LENGTH mm and +-ANGLE rad (ANGLE at most pi; "
+        "default 2,0.02)",
     )
     parser.add_argument(
-        "--noise", type=float, default=0.0, help="encoder noise, standard deviation in rad"
+        "--noise",
+        type=float,
+        default=0.0,
+        help=f"encoder noise, standard deviation in rad, 0 to {MAX_ENCODER_NOISE:g} (default 0)",
     )
     parser.add_argument(
         "--tell",
-        choices=KNOWN,
+        choices=TELL,
         default="normals",
         help="what planes.yaml tells the calibration: the normals (default), nothing, or all",
     )
-    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "-o", "--output", required=True, metavar="DIR", help="directory to write the files into"
+        "--seed", type=int, default=0, help="seed of every random draw, at least 0 (default 0)"
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="DIR",
+        help=f"directory to write the files into: {', '.join(FILES)} (none of them an input)",
     )
 
 
 def main(args) -> int:
-    robot = load_robot(args.robot)
-    truth = load_planes(args.planes)
-    untold = [p.label for p in truth.planes.values() if p.normal is None or p.offset is None]
-    if untold:
-        raise InputError(
-            f"to simulate, every plane needs its true normal and offset; {', '.join(untold)} lack(s) "
-            "them",
-            file=args.planes,
-            field="planes",
-        )
-    if args.touches < 3 or args.test_touches < 0:
-        raise InputError(
-            "--touches must be at least 3 and --test-touches at least 0", field="--touches"
-        )
-    length, angle = parse_point(args.errors + ",0", field="--errors")[:2]
-    mm = 1.0 / LENGTH_UNITS[robot.length_unit]  # one millimetre in the robot's unit
-    planes = tuple(
-        SimulatedPlane(
-            p.label, tuple(p.normal), p.offset, args.tell != "nothing", args.tell == "all"
-        )
-        for p in truth.planes.values()
+    output = check_output_directory(
+        args.output,
+        names=FILES,
+        what="--output",
+        inputs={"robot": args.robot, "planes": args.planes},
     )
-    spec = SimulationSpec(
-        robot=robot,
-        planes=planes,
-        gauges=tuple(truth.gauges),
-        touches_per_plane=args.touches,
-        test_touches_per_plane=args.test_touches,
-        length_error=length * mm,
-        angle_error=angle,
-        encoder_noise=args.noise,
-        probe_step=1.0 * mm,
-        approach_range=(5.0 * mm, 150.0 * mm),
+    data = simulate(
+        load_robot(args.robot),
+        load_planes(args.planes),
+        args.touches,
+        test_touches=args.test_touches,
+        errors=parse_numbers(args.errors, ("LENGTH", "ANGLE"), field="--errors"),
+        noise=args.noise,
+        tell=args.tell,
         seed=args.seed,
     )
-    paths = simulate(spec).write(args.output)
+    with writing(output, "--output"):
+        paths = data.write(output)
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
