@@ -3,13 +3,13 @@
     python benchmarks/bench_plausibility.py [--per-plane 40 30000] [--repeats 5]
 
 For each size (touches per plane of the paper setup with a gauge: 4 planes, so 40 -> 160 touches,
-30000 -> 120 000) it times, on the same simulated data, the bare calibration (the problem built
-and solved, as before the gate) and ``planecal.calibrate`` (the same plus the checks of the
-nominal robot, of the touch geometry and of the result), alternating, the best of ``--repeats``
-each, and prints the overhead; and the gate's checks alone on the bare result (the part of the
-difference that is not timing noise, which at 120 000 touches on a shared machine is larger).  A sound fit pays only the gate: the diagnosis refits run on failure, and
-the last line times a refused calibration (the gauge negated) against the sound one at the
-smallest size, to show what a failure costs.
+30000 -> 120 000) it times, on the same simulated data, the bare calibration (the problem built and
+solved, without the gate) and ``planecal.calibrate`` (the same plus the checks of the nominal robot,
+of the touch geometry and of the result), alternating, the best of ``--repeats`` each, and prints
+the overhead; and the gate's checks alone on the bare result (the part of the difference that is not
+timing noise, which at 120 000 touches on a shared machine is larger).  A sound fit pays only the
+gate: the diagnosis refits run on failure, and the last line times a refused calibration
+(the gauge negated) against the sound one at the smallest size, to show what a failure costs.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import argparse
 import time
 from dataclasses import replace
 
-TARGET_OVERHEAD = 0.20  # issue 10: the gate adds under 20 % to a paper-size calibration
+TARGET_OVERHEAD = 0.20  # target: the gate adds under 20 % to a paper-size calibration
 
 
 def best_times(functions, repeats: int) -> list[float]:
@@ -39,8 +39,8 @@ def main() -> None:
     args = parser.parse_args()
 
     from planecal import solvers
-    from planecal.calibration.flow import calibrate
-    from planecal.calibration.gate import check_geometry, check_nominal, check_result
+    from planecal.calibration.flow import calibrate, check_nominal
+    from planecal.calibration.gate import check_geometry, check_result
     from planecal.models.data import Gauge
     from planecal.models.errors import PlanecalError
     from planecal.models.identifiability import identifiable_problem
@@ -48,7 +48,8 @@ def main() -> None:
     from planecal.models.simulate import paper_spec, simulate
 
     print(
-        f"{'touches':>8} {'bare (s)':>10} {'gated (s)':>10} {'overhead':>9} {'checks (s)':>11} {'checks/bare':>12}"
+        f"{'touches':>8} {'bare (s)':>10} {'gated (s)':>10} {'overhead':>9} {'checks (s)':>11} "
+        f"{'checks/bare':>12}"
     )
     for per_plane in args.per_plane:
         data = simulate(
@@ -56,7 +57,7 @@ def main() -> None:
         )
         backend = solvers.get_solver("lm")
 
-        def bare():
+        def bare(data=data, backend=backend):
             problem = identifiable_problem(
                 data.nominal, data.planes, data.touches, "point-to-plane"
             )[0]
@@ -64,12 +65,12 @@ def main() -> None:
             assert result.ok
             return problem, result
 
-        def gated():
+        def gated(data=data):
             assert calibrate(data.nominal, data.planes, data.touches).plausibility.passed
 
         problem, result = bare()
 
-        def checks():
+        def checks(data=data, backend=backend, problem=problem, result=result):
             check_nominal(data.nominal)
             geometry = check_geometry(data.nominal, data.touches, ASSUMED_NOISE_MM)
             assert check_result(
@@ -85,8 +86,8 @@ def main() -> None:
             else f"  (target < {TARGET_OVERHEAD:.0%})"
         )
         print(
-            f"{len(data.touches):>8} {t_bare:>10.4f} {t_gated:>10.4f} {overhead:>+9.1%} {t_checks:>11.4f} "
-            f"{t_checks / t_bare:>12.2%}{flag}"
+            f"{len(data.touches):>8} {t_bare:>10.4f} {t_gated:>10.4f} {overhead:>+9.1%} "
+            f"{t_checks:>11.4f} {t_checks / t_bare:>12.2%}{flag}"
         )
 
     data = simulate(
@@ -105,8 +106,8 @@ def main() -> None:
         [lambda: calibrate(data.nominal, data.planes, data.touches), refused], args.repeats
     )
     print(
-        f"refused (negated gauge, with its diagnosis refits) at {len(data.touches)} touches: {t_refused:.4f} s, "
-        f"{t_refused / t_sound:.1f} x the sound calibration ({t_sound:.4f} s)"
+        f"refused (negated gauge, with its diagnosis refits) at {len(data.touches)} touches: "
+        f"{t_refused:.4f} s, {t_refused / t_sound:.1f} x the sound calibration ({t_sound:.4f} s)"
     )
 
 

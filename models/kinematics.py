@@ -50,6 +50,16 @@ class Robot:
     frame 0 in the reference frame; ``tool`` (x, y, z[, roll, pitch, yaw]) is the tool frame in
     the last frame, its origin the probe tip.  ``joint_names`` name the joint-reading columns;
     ``urdf`` records where an imported robot came from (its file, links and probe point).
+
+    Examples
+    --------
+    >>> import planecal
+    >>> planecal.load_robot("planar3")
+    Robot 'planar3': 3 joints (RRR), standard DH (dh), lengths in mm, angles in rad (written in deg)
+      link  a [mm]  d [mm]  alpha [rad]  theta [rad]
+      1        400       0            0            0
+      2        300       0            0            0
+      3        150       0            0            0
     """
 
     name: str
@@ -159,7 +169,8 @@ class Robot:
         return replace(self, tool=tool, base=base, **fields)
 
     def layout(self) -> list[dict]:
-        """Per link, the index of each of its parameters in the flat vector (beta: None if absent)."""
+        """Per link, the index of each of its parameters in the flat vector (beta: None if
+        absent)."""
         rows, k, has_beta = [], 0, self.has_beta
         for i in range(self.n_joints):
             row = {f: k + j for j, f in enumerate(LINK_FIELDS)}
@@ -176,6 +187,56 @@ class Robot:
     def base_index(self) -> int:
         """Index of base_x in the flat vector (where it would be, if there is no base)."""
         return len(self.parameter_names) - (6 if self.base is not None else 0)
+
+    def __repr__(self) -> str:
+        """Its parameter table: one row per link (a, d in the length unit; alpha, theta, beta in
+        rad, as stored; beta "-" where the link has none), then the tool and base, each value to
+        six significant figures."""
+        length = self.length_unit
+        kinds = "".join("P" if p else "R" for p in self.is_prismatic)
+        convention = {"dh": "standard DH", "mdh": "modified DH (Craig)"}.get(self.convention)
+        head = (
+            f"Robot {self.name!r}: {self.n_joints} joints ({kinds}), {convention} "
+            f"({self.convention}), lengths in {length}, angles in rad "
+            f"(written in {self.angle_unit})"
+        )
+        columns = [f"a [{length}]", f"d [{length}]", "alpha [rad]", "theta [rad]"]
+        has_beta = self.has_beta
+        if has_beta.any():
+            columns.append("beta [rad]")
+        rows = []
+        for i in range(self.n_joints):
+            row = [_shown(v) for v in (self.a[i], self.d[i], self.alpha[i], self.theta[i])]
+            if has_beta.any():
+                row.append(_shown(self.beta[i]) if has_beta[i] else "-")
+            rows.append(row)
+        names = self.joint_names or [""] * self.n_joints
+        table = [["link", *columns]] + [
+            [f"{i + 1} {names[i]}".rstrip(), *row] for i, row in enumerate(rows)
+        ]
+        widths = [max(len(cells[k]) for cells in table) for k in range(len(columns) + 1)]
+        lines = [head] + [
+            "  "
+            + "  ".join(
+                cell.ljust(width) if k == 0 else cell.rjust(width)
+                for k, (cell, width) in enumerate(zip(cells, widths, strict=True))
+            )
+            for cells in table
+        ]
+        for title, values in (("tool", self.tool), ("base", self.base)):
+            if values is not None:
+                axes = ("x", "y", "z", "roll", "pitch", "yaw")[: len(values)]
+                parts = [f"{n} {_shown(v)}" for n, v in zip(axes, values, strict=True)]
+                text = f"{', '.join(parts[:3])} {length}"
+                if len(values) > 3:
+                    text += f"; {', '.join(parts[3:])} rad"
+                lines.append(f"  {title}: {text}")
+        return "\n".join(lines)
+
+
+def _shown(value) -> str:
+    """A parameter value to six significant figures (0 without a sign)."""
+    return "0" if value == 0 else f"{float(value):.6g}"
 
 
 def make_robot(
@@ -255,7 +316,8 @@ CHUNK = 8192
 
 
 def _inputs(robot: Robot, q, params):
-    """The readings (a :class:`~.chain.Readings` as given, which may carry its trig) and the parameters."""
+    """The readings (a :class:`~.chain.Readings` as given, which may carry its trig) and the
+    parameters."""
     if not isinstance(q, Readings):
         q = Readings(np.atleast_2d(np.asarray(q, dtype=float)))
     return q, robot.parameters if params is None else np.asarray(params, dtype=float)
@@ -263,7 +325,8 @@ def _inputs(robot: Robot, q, params):
 
 def _chains(robot: Robot, p: np.ndarray, m: int, owner=None):
     """(slice, :class:`Chain`) per pass over the configurations; ``p`` is (P,), one column per
-    configuration (P, m), or one column per robot (P, R) with ``owner`` (m,) each configuration's."""
+    configuration (P, m), or one column per robot (P, R) with ``owner`` (m,) each
+    configuration's."""
     chain = Chain(robot, p)
     if p.ndim == 2 and owner is None:
         owner = np.arange(m)
@@ -289,7 +352,8 @@ def tip_jacobian(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and the analytic identification Jacobian dP/dp (m, 3, n_params)
     (a view of a (n_params, 3, m) array), or only its ``columns`` (ascending parameter indices:
-    (m, 3, len(columns)), the same numbers); ``params``, ``owner`` as in :func:`forward_kinematics`."""
+    (m, 3, len(columns)), the same numbers); ``params``, ``owner`` as in
+    :func:`forward_kinematics`."""
     q, p = _inputs(robot, q, params)
     m = len(q)
     tips, J = np.empty((m, 3)), np.empty((len(p) if columns is None else len(columns), 3, m))

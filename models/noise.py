@@ -1,18 +1,11 @@
 """The measurement noise model of a touch, and the per-touch variance of its signed plane distance.
 
-Per touch i on a plane with unit normal n:
-  * encoder noise, i.i.d. N(0, s_q^2) on each recorded joint angle, moves the modelled tip by
-    J_q(q_i) dq, so the signed plane distance by n' J_q dq: variance s_q^2 |J_q(q_i)' n|^2;
-  * probe quantisation: the probe retracts in steps of ``retract_step`` until the trigger
-    releases, so the recorded point lies uniformly within one retract step of the trigger point
-    along the normal: variance retract_step^2 / 12 (its mean, half a step, is a constant shift
-    of each plane that the plane offset absorbs);
-  * probe repeatability: the trigger point moves along the approach (the normal) with
-    variance s_rep^2.
-The joint Jacobian is the theta columns of the identification Jacobian (a joint reading enters
-exactly as its theta offset does), so the variance costs no extra kinematics where that
-Jacobian is at hand.  Where the model is not known, :func:`estimate_noise` fits its two variance
-components (the encoder part and the constant part) to the residuals of an unweighted fit.
+Per touch i on a plane with unit normal n: encoder noise N(0, s_q^2) on each joint reading gives
+variance s_q^2 |J_q(q_i)' n|^2; the probe's retract steps put the recorded point uniformly within
+one step of the trigger point, variance retract_step^2 / 12 (the half-step mean shift is absorbed
+by the plane offset); probe repeatability adds s_rep^2.  J_q is the theta columns of the
+identification Jacobian, so the variance costs no extra kinematics.  Where the model is not known,
+:func:`estimate_noise` fits the encoder and constant components to an unweighted fit's residuals.
 """
 
 from __future__ import annotations
@@ -40,12 +33,11 @@ class NoiseModel:
 
     def __post_init__(self):
         for name in ("encoder", "retract_step", "repeatability"):
-            expect_number(getattr(self, name), field=f"noise.{name}", minimum=0.0)
+            expect_number(getattr(self, name), field=name, minimum=0.0)
         if self.constant_variance <= 0.0 and self.encoder <= 0.0:
             raise InputError(
-                "a noise model needs a positive encoder noise, probe step or repeatability "
-                "(every touch would weigh infinitely)",
-                field="noise",
+                "a noise model needs a positive `encoder`, `retract_step` or `repeatability` "
+                "(every touch would weigh infinitely)"
             )
 
     @property
@@ -54,7 +46,8 @@ class NoiseModel:
         return self.retract_step**2 / 12.0 + self.repeatability**2
 
     def variance(self, joint_jacobian: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        """Variance of each touch's signed plane distance, from the joint Jacobians (m, 3, n) and the
+        """Variance of each touch's signed plane distance, from the joint Jacobians (m, 3, n) and
+        the
         unit normals (m, 3) of the touches' planes."""
         return self.encoder**2 * encoder_gain(joint_jacobian, normals) + self.constant_variance
 
@@ -86,9 +79,8 @@ def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseMo
     if dof < 2 * MIN_DOF_PER_COMPONENT:
         raise InputError(
             f"{dof} residual degrees of freedom are too few to estimate the two noise components "
-            f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (--encoder-noise, "
-            "--probe-step, --repeatability)",
-            field="noise",
+            f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (`noise_model`)",
+            field="noise_model",
         )
     from scipy.optimize import nnls  # scipy.optimize costs a third of a second to import: only here
 

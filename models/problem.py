@@ -78,12 +78,52 @@ def build_problem(
     rank_tolerance: float | None = None,
     noise=None,
 ) -> Problem:
-    """Build the spec.  ``free``: ``"identifiable"`` (default: a minimal identifiable parameter set
-    chosen by QR with column pivoting, see :func:`.identifiability.identifiable_problem`),
-    ``"all"``, or a list of parameter names.  ``ridge``: a scalar or ``{name: value}`` diagonal
-    of Lambda on the parameter unknowns.  ``bounds``: ``{name: (lower, upper)}`` on parameter
-    errors, in the parameter's unit.  ``noise``: the :class:`.noise.NoiseModel` of
-    ``weighted-point-to-plane``."""
+    """The problem every back-end solves: the unknowns (the free parameters' errors and the
+    planes' unknown normals and offsets) and the residuals of ``formulation``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The nominal model.
+    planes : PlaneSet
+        What is known of the planes.
+    touches : TouchSet
+        The touches.
+    formulation : str
+        ``"point-to-plane"``, ``"aligned-difference"``, ``"normal-consistency"`` or
+        ``"weighted-point-to-plane"``.
+    free : str or list of str
+        ``"identifiable"`` (a minimal identifiable parameter set chosen by QR with column
+        pivoting, see :func:`.identifiability.identifiable_problem`), ``"all"``, or names.
+    ridge : float or dict, optional
+        A scalar or ``{name: value}`` diagonal of Lambda on the parameter unknowns.
+    bounds : dict, optional
+        ``{name: (lower, upper)}`` on parameter errors, in the parameter's unit.
+    rank_tolerance : float, optional
+        Relative singular-value threshold of the identifiable set's numerical rank.
+    noise : NoiseModel, optional
+        The noise model of ``weighted-point-to-plane``.
+
+    Returns
+    -------
+    Problem
+
+    Raises
+    ------
+    InputError
+        An unknown formulation or parameter name, or a ``free`` that is none of the above.
+
+    Examples
+    --------
+    >>> import planecal
+    >>> from planecal.models.simulate import paper_spec, simulate
+    >>> data = simulate(paper_spec(gauge=True, touches_per_plane=12, seed=3))
+    >>> problem = planecal.build_problem(data.nominal, data.planes, data.touches)
+    >>> problem.n_params, problem.n_unknowns, problem.formulation  # 3 plane offsets unknown
+    (21, 24, 'point-to-plane')
+    >>> problem.free_names[:4]
+    ['a1', 'alpha1', 'theta1', 'a2']
+    """
     if isinstance(free, str) and free == "all":
         free = robot.parameter_names
     elif isinstance(free, str) and free == "identifiable":

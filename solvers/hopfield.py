@@ -4,25 +4,19 @@ Each outer iteration re-linearises at x (H = J, the residual Jacobian), sets the
 ``W = -(H'H + Lambda)`` and inputs ``I = -(H'r + Lambda x)``, and integrates the neuron dynamics
 ``d(dx)/dt = mu * (W dx + I)`` from ``dx = 0`` until the state is stable; then ``x += dx``.
 
-A deviation from the paper, deliberate: its eq. 8 has ``I = -H'r``, so Lambda damps each step
-dx (a Levenberg-style damping that the outer iterations accumulate past); here the input adds
-``-Lambda x``, so Lambda pulls the *total* deviation x + dx toward nominal, which is the spec's
-objective ``0.5 |r|^2 + 0.5 x' Lambda x`` that every back-end minimises.  Read literally, the
-paper's version lets the link lengths collapse at small Lambda (DESIGN.md section 2).
+A deliberate deviation from the paper: its eq. 8 has ``I = -H'r``, so Lambda damps each step dx
+and, read literally, lets the link lengths collapse at small Lambda; here Lambda pulls the *total*
+deviation x + dx toward nominal, the spec's objective that every back-end minimises.
+
 The dynamics are stiff (time constants spread by the condition number of ``mu W``), so time is
-measured in units of the fastest time constant and the horizon doubles until the state stops
-changing.  Integrators: ``exponential`` (the exact flow: ``matrix_exp`` of the augmented linear
-system, squared to double the horizon, so it jumps 2^k time constants at once: a matrix-function
-solve rather than time-stepping, and what makes the network "as fast as lm"), fixed-step
-``euler`` and ``rk4`` inside their stability intervals (at the paper's stiffness they need
-millions of steps), torchdiffeq's adaptive explicit ``dopri5``, and ``implicit``: extrapolated
-backward Euler with step-doubling error control (as analogue-circuit simulators step stiff
-networks): L-stable, so its steps grow with the slowest live time constant instead of being
-bound by the fastest one, and it settles in some hundred steps per network.  With the optional ``sigmoid`` the neuron
-outputs are ``s tanh(u / s)``; the exponential integrator then takes exponential
-Rosenbrock–Euler steps, split wherever the network's energy (the quadratic model of eq. 8, its
-Lyapunov function) would rise.  :meth:`Hopfield.solve_batch` solves many same-shaped problems
-(Monte Carlo trials) in one batched computation per outer iteration.
+counted in units of the fastest time constant and the horizon doubles until the state settles.
+Integrators: ``exponential`` (the default: the exact flow by ``matrix_exp``, squared to jump 2^k
+time constants at once), ``implicit`` (extrapolated backward Euler with step-doubling error
+control: L-stable, its steps grow with the slowest live time constant), fixed-step ``euler`` and
+``rk4`` (inside their stability intervals) and torchdiffeq's adaptive ``dopri5``.  With the
+optional ``sigmoid`` the outputs are ``s tanh(u / s)`` (exponential Rosenbrock–Euler steps, split
+wherever the network's energy would rise).  :meth:`Hopfield.solve_batch` solves many same-shaped
+problems in one batched computation per outer iteration.
 """
 
 from __future__ import annotations
@@ -76,8 +70,8 @@ _WARMED: set[str] = set()
 @contextlib.contextmanager
 def _one_cpu_thread(state):
     """Batches on the CPU run torch on one thread: its products of small matrices gain little
-    from more, and while another process holds a core, OpenMP's waiting makes them 8-17 times
-    slower (50 paper-size trials, 2 cores, one busy).  The caller's setting is restored."""
+    from more, and while another process holds a core, OpenMP's waiting makes them several times
+    slower.  The caller's setting is restored."""
     if state.device != "cpu":
         yield
         return
@@ -95,7 +89,7 @@ class Hopfield(Solver):
     iteration_option = "outer_iterations"
     failure_hint = (
         "hopfield integrates the network only approximately at each linearisation: raise "
-        "--max-iterations (its outer_iterations) or compare with --solver lm"
+        "`max_iterations` (its outer_iterations) or compare with `solver='lm'`"
     )
     requires = ("torch",)
     supports_batch = True
@@ -255,19 +249,20 @@ class Hopfield(Solver):
         return outcomes
 
     def _network_step(self, torch, state, J, r, ridge, x):
-        """The stable state of each network built at (J, r) and its distance from the direct solve."""
+        """The stable state of each network built at
+        (J, r) and its distance from the direct solve."""
         dev = state.device
         Jt, rt = torch.from_numpy(J).to(dev), torch.from_numpy(r).to(dev)
         lam, xt = torch.from_numpy(ridge).to(dev), torch.from_numpy(x).to(dev)
         A = Jt.mT @ Jt + torch.diag_embed(lam)  # -W
-        I = -(matvec(Jt.mT, rt) + lam * xt)
+        inputs = -(matvec(Jt.mT, rt) + lam * xt)
         rounding_scale = matvec(Jt.abs().mT, rt.abs()) + lam * xt.abs()
         mu = self._gains(torch, A)
         root = mu.sqrt()
         eig = torch.linalg.eigvalsh(root[:, :, None] * A * root[:, None, :])  # spectrum of -mu W
         rho = eig[:, -1].clamp_min(torch.finfo(A.dtype).tiny)
         mu_n = mu / rho[:, None]  # time in units of the fastest time constant
-        M, c = -mu_n[:, :, None] * A, mu_n * I
+        M, c = -mu_n[:, :, None] * A, mu_n * inputs
         rates = eig / rho[:, None]
         # null modes never settle: the horizon is set by the slowest mode that is not null
         slowest = torch.where(rates >= NULL_RATE, rates, torch.inf).amin(dim=1)
@@ -280,9 +275,9 @@ class Hopfield(Solver):
         horizon = torch.where(growing > 0, torch.minimum(horizon, 1 / growing), horizon)
         floor = VELOCITY_FLOOR * torch.linalg.vector_norm(mu_n * rounding_scale, dim=1)
         dx, work, stable, reached = self._integrate(
-            torch, state, A, I, M, c, mu_n.sqrt(), horizon, floor
+            torch, state, A, inputs, M, c, mu_n.sqrt(), horizon, floor
         )
-        direct, failed = torch.linalg.solve_ex(A, I)  # W dx = -I
+        direct, failed = torch.linalg.solve_ex(A, inputs)  # W dx = -I
         distance = torch.linalg.vector_norm(dx - direct, dim=1) / torch.linalg.vector_norm(
             direct, dim=1
         )
@@ -312,7 +307,7 @@ class Hopfield(Solver):
         )
 
     # -- inner integration: one driver, one `advance` per integrator ---------------------------
-    def _integrate(self, torch, state, A, I, M, c, R, horizon, floor):
+    def _integrate(self, torch, state, A, inputs, M, c, R, horizon, floor):
         """Integrate du/dtau = M g(u) + c from u = 0 over horizons 1, 2, 4, ... until the output
         g(u) stops changing (or its velocity is rounding); stable members stay frozen.  Returns
         the outputs, the work, which members are stable, and the network time (in fastest time
@@ -322,7 +317,7 @@ class Hopfield(Solver):
         o = self.options
         s = o["sigmoid"]
         g = (lambda u: u) if s is None else (lambda u: s * torch.tanh(u / s))
-        advance = advancer(o, torch, state, A, I, M, c, R, g)
+        advance = advancer(o, torch, state, A, inputs, M, c, R, g)
         size = c.shape[0]
         u = torch.zeros_like(c)
         v = g(u)

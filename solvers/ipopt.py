@@ -2,20 +2,16 @@
 
 Two ways to give Ipopt the objective ``0.5 r'r + 0.5 x' Lambda x`` (box bounds from the problem):
 
-* ``hessian="gauss-newton"`` (default) and ``"limited-memory"``: the NLP in the n unknowns only.
-  Its objective, gradient and Gauss-Newton Hessian ``J'J + Lambda`` are CasADi callbacks onto the
-  problem's own numpy residual and chunked normal equations (:meth:`Problem.factor`: one analytic
-  Jacobian pass per new point, folded touch chunk by touch chunk), so setup is constant and a
-  solve is linear in the touches; ``limited-memory`` lets Ipopt build an L-BFGS Hessian from the
-  gradients instead.  The gradient is exact, so the optimum is the exact Hessian's.
-* ``hessian="exact"``: exact second derivatives of a symbolic FK.  The forward kinematics of one
-  configuration is an SX function (``casadi_fk_function``); it is ``map``-ped over the touches
-  inside an MX graph whose node count does not grow with the touches (the joint readings enter
-  as the NLP's parameter), the residuals built by the problem's own generic code.  The Hessian
-  is assembled by the chain rule from per-touch SX derivatives (see :func:`symbolic_residual`):
-  CasADi's own Hessian through a map costs setup time linear in the touches and is ~10x slower
-  to evaluate.  ``jit=True`` compiles the per-touch functions with the system C compiler (about
-  a second more setup, independent of the touch count, for ~3x faster solves at 12 000 touches).
+* ``hessian="gauss-newton"`` (default) and ``"limited-memory"``: the NLP in the n unknowns only,
+  its objective, gradient and Gauss-Newton Hessian ``J'J + Lambda`` CasADi callbacks onto the
+  problem's own numpy residual and chunked normal equations (:meth:`Problem.factor`), so setup is
+  constant and a solve linear in the touches; ``limited-memory`` lets Ipopt build an L-BFGS
+  Hessian from the exact gradients instead.
+* ``hessian="exact"``: exact second derivatives of a symbolic FK, ``map``-ped over the touches in
+  an MX graph that does not grow with them, the Hessian assembled by the chain rule from per-touch
+  SX derivatives (:func:`symbolic_residual`; CasADi's own Hessian through a map costs setup linear
+  in the touches and is slower to evaluate).  ``jit=True`` compiles the per-touch functions with
+  the system C compiler: a fixed extra setup for faster solves.
 """
 
 from __future__ import annotations
@@ -73,7 +69,10 @@ class Ipopt(Solver):
     name = "ipopt"
     requires = ("casadi",)
     supports_bounds = True
-    failure_hint = "ipopt's log (its status in the message above) names the step that failed; compare with --solver lm"
+    failure_hint = (
+        "ipopt's log (its status in the message above) names the step that failed; "
+        "compare with `solver='lm'`"
+    )
     defaults = {"hessian": "gauss-newton", "max_iterations": 200, "tol": 1e-10, "jit": False}
 
     def __init__(self, **options):

@@ -34,7 +34,10 @@ def truncated_svd_step(J, r, x, ridge, rank_tolerance) -> tuple[np.ndarray, int]
 class TruncatedGaussNewton(LoopSolver):
     name = "lstsq"
     supports_bounds = False
-    failure_hint = "lstsq takes undamped Gauss-Newton steps truncated at the numerical rank: --solver lm damps them"
+    failure_hint = (
+        "lstsq takes undamped Gauss-Newton steps truncated at the numerical rank: "
+        "`solver='lm'` damps them"
+    )
     defaults = {
         "max_iterations": 50,
         "rank_tolerance": DEFAULT_RANK_TOLERANCE,

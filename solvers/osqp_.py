@@ -82,8 +82,9 @@ class RegularisedQP(LoopSolver):
     requires = ("osqp",)
     supports_bounds = True
     failure_hint = (
-        "osqp solves each linearisation as a QP, up to its max_inner_iterations option and within any "
-        "bounds: compare with --solver lm, which has neither"
+        "osqp solves each linearisation as a QP, up to its max_inner_iterations option and within "
+        "any "
+        "bounds: compare with `solver='lm'`, which has neither"
     )
     defaults = {
         "max_iterations": 50,

@@ -201,7 +201,8 @@ def test_report_finds_the_false_triggers_and_cross_validates(tmp_path):
         4,
     )
     assert run.returncode == 0, run.stderr
-    flagged = re.search(r"candidate false triggers \(CSV line: [^)]*\): (.*)", run.stdout).group(1)
+    summary = run.stdout.replace("\n  ", " ")  # a line over 100 columns continues indented
+    flagged = re.search(r"candidate false triggers \(CSV line: [^)]*\): (.*)", summary).group(1)
     lines = sorted(int(m) for m in re.findall(r"(\d+): ", flagged))
     assert lines == [
         i + 2 for i in truth["false_triggers"]

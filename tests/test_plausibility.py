@@ -1,4 +1,4 @@
-"""The plausibility gate and the diagnosis of ``planecal calibrate`` on the mistakes of issue 10:
+"""The plausibility gate and the diagnosis of ``planecal calibrate`` on a user's typical mistakes:
 each ends with a non-zero exit, no output file and a one-line message naming the culprit, while the
 same data done right calibrates (simulated PUMA with a gauge, and the UR5; in-process CLI calls)."""
 
@@ -15,7 +15,8 @@ import yaml
 
 from planecal import cli
 from planecal.calibration.causes import compared
-from planecal.calibration.gate import check_nominal, sigmas_limit
+from planecal.calibration.flow import check_nominal
+from planecal.calibration.gate import sigmas_limit
 from planecal.models.data import save_touches
 from planecal.models.errors import InputError
 from planecal.models.kinematics import make_robot
@@ -339,7 +340,8 @@ def test_unit_comparisons_and_thresholds():
 
 @pytest.fixture(scope="module")
 def ur5_noisy(tmp_path_factory):
-    """Encoder noise of 5e-4 rad, a real cell's: touches scatter ~0.3 mm, above the 0.1 mm default."""
+    """Encoder noise of 5e-4 rad, a real cell's: touches scatter ~0.3 mm, above the 0.1 mm
+    default."""
     ds = simulate(
         paper_spec(robot="ur5", gauge=True, encoder_noise=5e-4, touches_per_plane=12, seed=7)
     )

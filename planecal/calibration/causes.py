@@ -14,6 +14,7 @@ import numpy as np
 
 from planecal.calibration.evaluation import SKIPPED, plane_residuals
 from planecal.calibration.fit import Settings, attempt
+from planecal.calibration.gate import Plausibility
 from planecal.calibration.model_choice import Selection
 from planecal.models.data import PlaneSet, PlaneSpec, TouchSet
 from planecal.models.errors import PlanecalError
@@ -58,7 +59,8 @@ class Cause:
         return f"{self.evidence}. Fix: {self.fix}."
 
 
-# A refit of the calibration on other planes/touches: (Result, Plausibility or None), or raises PlanecalError.
+# A refit of the calibration on other planes/touches: (Result, Plausibility or None), or raises
+# PlanecalError.
 
 
 def compared(file_value: float, measured: float, unit: str) -> str:
@@ -98,26 +100,27 @@ def joint_units(robot: Robot, touches: TouchSet) -> Cause | None:
         read_as = (
             "although the robot file's angle_unit is rad"
             if robot.angle_unit == "rad"
-            else f"as the touches file's `# angle_unit:` line says, although the robot file's angle_unit is "
-            f"{robot.angle_unit}"
+            else "as the touches file's `# angle_unit:` line says, although the robot file's "
+            f"angle_unit is {robot.angle_unit}"
         )
         return Cause(
-            f"{int(beyond.sum())} of {q.size} revolute joint readings exceed a full turn read as radians "
-            f"(2 pi rad; largest {format_number(q.max())} rad), {read_as}",
+            f"{int(beyond.sum())} of {q.size} revolute joint readings exceed a full turn read as "
+            f"radians (2 pi rad; largest {format_number(q.max())} rad), {read_as}",
             "the touches look like degrees: "
             + (
-                "set `angle_unit: deg` in the robot file (touches are read in its unit), or convert them "
-                "to radians"
+                "set `angle_unit: deg` in the robot file (touches are read in its unit), or "
+                "convert them to radians"
                 if robot.angle_unit == "rad"
-                else f"correct or remove the `# angle_unit:` line above the header of {touches.source}"
+                else "correct or remove the `# angle_unit:` line above the header of "
+                f"{touches.source}"
             ),
         )
     if robot.angle_unit == "deg" and q.max() < MIN_ANGLE_DEGREES * ANGLE_UNITS["deg"]:
         return Cause(
             f"every joint reading is within {format_number(q.max() / ANGLE_UNITS['deg'], 3)} "
             "degrees although the robot file's angle_unit is deg",
-            "the touches look like radians: set `angle_unit: rad` in the robot file, or convert them to "
-            "degrees",
+            "the touches look like radians: set `angle_unit: rad` in the robot file, or convert "
+            "them to degrees",
         )
     return None
 
@@ -128,35 +131,38 @@ def iteration_cap(solver: Solver, result: Result) -> Cause | None:
     cap = solver.options[solver.iteration_option]
     return Cause(
         f"{solver.name} stopped at its iteration cap ({cap})",
-        f"raise it with --max-iterations (the back-end's {solver.iteration_option}), e.g. --max-iterations "
-        f"{4 * int(cap)}",
+        f"raise it with `max_iterations` (the back-end's {solver.iteration_option}), e.g. "
+        f"`max_iterations={4 * int(cap)}`",
     )
 
 
 def scale_reference(planes: PlaneSet, formulation: str, result: Result, free) -> Cause | None:
     """A collapse of the lengths: where nothing fixes the scale, that; where the free set holds a
-    scale reference (``free`` "auto" or "identifiable": lengths at nominal, or a prior), touches
-    that no one robot explains, since shrinking lowers any residual that scales with size."""
+    scale reference (``free`` "auto", "identifiable" or "dh": lengths at nominal, or a prior),
+    touches that no one robot explains, since shrinking lowers any residual that scales with
+    size."""
     if result.status is not Status.COLLAPSED:
         return None
-    if free in ("auto", "identifiable"):
+    if free in ("auto", "identifiable", "dh"):
         return Cause(
-            f"the fit shrank the free lengths although the scale is fixed (by a gauge or known offset, or "
-            f"where none sets it by --free {free}'s lengths held at nominal or prior): a residual that grows "
-            "with the robot's size falls by shrinking it when the touches fit no one robot",
+            "the fit shrank the free lengths although the scale is fixed (by a gauge or known "
+            f"offset, or where none sets it by the lengths `free={free!r}` holds at nominal or "
+            "prior): a residual that grows with the robot's size falls by shrinking it when the "
+            "touches fit no one robot",
             "check the touches' plane labels and false triggers",
         )
     if formulation == "normal-consistency":
         return Cause(
-            "the normal-consistency formulation uses no gauge or known offset, so nothing fixes the length "
-            "scale",
-            "use --formulation point-to-plane with a gauge, or keep the default --free auto",
+            "the normal-consistency formulation uses no gauge or known offset, so nothing fixes "
+            "the length scale",
+            "use `formulation='point-to-plane'` with a gauge, or keep the default `free='auto'`",
         )
     if not planes.sets_scale:
         return Cause(
             "the planes file has no gauge and no known offset, so nothing fixes the length scale",
-            "add a gauge between two parallel planes (`gauges:` in the planes file) or a known plane "
-            "offset, or keep the default --free auto, which holds a scale reference at nominal",
+            "add a gauge between two parallel planes (`gauges:` in the planes file) or a known "
+            "plane offset, or keep the default `free='auto'`, which holds a scale reference at "
+            "nominal",
         )
     return None
 
@@ -173,7 +179,8 @@ def _candidates(planes: PlaneSet, touches: TouchSet):
                 f"the refit without gauge {gauge.first}-{gauge.second} measures the distance "
                 f"{distance:+.1f} {unit} where the file says {format_number(gauge.distance)} "
                 f"({compared(gauge.distance, distance, unit)})",
-                f"correct gauges[{i}].distance in {planes.source} (it counts along {gauge.first}'s normal)",
+                f"correct gauges[{i}].distance in {planes.source} (it counts along {gauge.first}'s "
+                "normal)",
             )
 
         yield replace(planes, gauges=[g for g in planes.gauges if g is not gauge]), touches, measure
@@ -184,8 +191,9 @@ def _candidates(planes: PlaneSet, touches: TouchSet):
         def measure(robot, fits, unit, spec=spec):
             offset = fits[spec.label][1] * float(fits[spec.label][0] @ spec.normal)
             return (
-                f"the refit without plane {spec.label}'s known offset puts it at {offset:.1f} {unit} where the "
-                f"file says {format_number(spec.offset)} ({compared(spec.offset, offset, unit)})",
+                f"the refit without plane {spec.label}'s known offset puts it at {offset:.1f} "
+                f"{unit} where the file says {format_number(spec.offset)} "
+                f"({compared(spec.offset, offset, unit)})",
                 f"correct planes.{spec.label}.offset in {planes.source}",
             )
 
@@ -203,19 +211,21 @@ def _candidates(planes: PlaneSet, touches: TouchSet):
             angle = np.degrees(np.arccos(np.clip(abs(normal @ spec.normal), -1, 1)))
             return (
                 f"the refit without plane {spec.label}'s known normal measures "
-                f"{np.round(normal, 3).tolist()} where the file says {np.round(spec.normal, 3).tolist()} "
-                f"({format_number(angle, 3)} degrees apart)",
+                f"{np.round(normal, 3).tolist()} where the file says "
+                f"{np.round(spec.normal, 3).tolist()} ({format_number(angle, 3)} degrees apart)",
                 f"correct planes.{spec.label}.normal in {planes.source}",
             )
 
         yield replace(planes, planes={**planes.planes, label: PlaneSpec(label)}), touches, measure
     rows = touch_rows(touches)
     for label, idx in rows.items() if len(rows) > 1 else ():
+        count = len(idx)
 
-        def measure(robot, fits, unit, label=label, count=len(idx)):
+        def measure(robot, fits, unit, label=label, count=count):
             return (
                 f"without the {count} touches of plane {label} the rest calibrate plausibly",
-                f"check plane {label}'s touches (labels, false triggers) and its entry in {planes.source}",
+                f"check plane {label}'s touches (labels, false triggers) and its entry in "
+                f"{planes.source}",
             )
 
         kept = touches.subset(np.flatnonzero(touches.labels != label))
@@ -239,28 +249,30 @@ def _convention_slips(robot: Robot, source: str):
     for j in range(n):
         yield (
             lambda q, j=j: _with_columns(q, {j: -q[:, j]}),
-            f"with joint {names[j]}'s readings negated the touches calibrate plausibly: its sign convention "
-            "differs from the robot file's",
-            f"negate column {names[j]} of {source}, or reverse that joint's direction in the robot file",
+            f"with joint {names[j]}'s readings negated the touches calibrate plausibly: its sign "
+            "convention differs from the robot file's",
+            f"negate column {names[j]} of {source}, or reverse that joint's direction in the robot "
+            "file",
         )
     for i in range(n):
         for j in range(i + 1, n):
             if prismatic[i] == prismatic[j]:
                 yield (
                     lambda q, i=i, j=j: _with_columns(q, {i: q[:, j], j: q[:, i]}),
-                    f"with columns {names[i]} and {names[j]} exchanged the touches calibrate plausibly",
-                    f"swap columns {names[i]} and {names[j]} of {source} (check the joint order the recorder "
-                    "writes)",
+                    f"with columns {names[i]} and {names[j]} exchanged the touches calibrate "
+                    "plausibly",
+                    f"swap columns {names[i]} and {names[j]} of {source} (check the joint order "
+                    "the recorder writes)",
                 )
     for j in np.flatnonzero(~prismatic):
         for turn in (0.5, -0.5, 1.0):
             degrees = format_number(180 * turn)
             yield (
                 lambda q, j=j, turn=turn: _with_columns(q, {j: q[:, j] + np.pi * turn}),
-                f"with {degrees} degrees added to joint {names[j]}'s readings the touches calibrate plausibly: "
-                "its zero differs from the robot file's",
-                f"add {degrees} degrees to column {names[j]} of {source}, or to that joint's theta in the robot "
-                "file",
+                f"with {degrees} degrees added to joint {names[j]}'s readings the touches "
+                "calibrate plausibly: its zero differs from the robot file's",
+                f"add {degrees} degrees to column {names[j]} of {source}, or to that joint's theta "
+                "in the robot file",
             )
 
 
@@ -325,16 +337,19 @@ def unscored_model_choice(selection: Selection | None, solver: Solver) -> Cause 
     failures = [why for why in selection.failures[1:] if why]
     if Status.MAX_ITERATIONS.value in failures:
         other = (
-            "" if solver.name == DEFAULT_SOLVER else f" or compare with --solver {DEFAULT_SOLVER}"
+            "" if solver.name == DEFAULT_SOLVER else f" or compare with `solver={DEFAULT_SOLVER!r}`"
         )
-        fix = f"raise --max-iterations{other} ({solver.name} stopped at its cap in the cross-validation refits)"
+        fix = (
+            f"raise `max_iterations`{other} ({solver.name} stopped at its cap in the "
+            "cross-validation refits)"
+        )
     elif all(why.startswith(SKIPPED) for why in failures):
-        fix = "record more touches, or choose the free parameters with --free"
+        fix = "record more touches, or choose the free parameters with `free`"
     else:
         return None
     return Cause(
-        f"the model choice kept the nominal model because no fitted model could be scored on held-out "
-        f"touches ({selection.note})",
+        "the model choice kept the nominal model because no fitted model could be scored on "
+        f"held-out touches ({selection.note})",
         fix,
     )
 
@@ -348,7 +363,7 @@ def diagnose(
     selection: Selection | None = None,
 ) -> list[Cause]:
     """The causes the evidence shows for a failed or implausible ``result`` of a fit with free set
-    ``free`` (calibrate's --free: "auto", "identifiable", "all" or names) and, where the model was
+    ``free`` (calibrate's ``free``: "auto", "identifiable", "all" or names) and, where the model was
     chosen by cross-validation, its ``selection``; possibly none.  A model choice that could score
     no fitted model is named only where the data show no slip (wrong data also stops refits)."""
     formulation, free, solver = settings.formulation, settings.free, settings.solver
@@ -369,3 +384,13 @@ def diagnose(
     if not result.ok and solver.failure_hint:
         causes.append(Cause(f"{solver.name} ended {result.status.value}", solver.failure_hint))
     return [c for c in causes if c is not None]
+
+
+def refusal(plausibility: Plausibility, causes: list[str]) -> str:
+    """The one-line message of a result the gate refuses: what failed, then the evidence found."""
+    failed = "; ".join(plausibility.failed)
+    cause = (" Cause: " + " ".join(causes)) if causes else ""
+    return (
+        f"implausible result: {failed}.{cause} No calibrated robot written "
+        "(`accept_implausible=True` keeps it, marked)."
+    )

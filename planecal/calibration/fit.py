@@ -48,13 +48,13 @@ def check_enough_touches(problem: Problem, problem_all: Problem) -> None:
     if N <= n:
         prior = N - problem.n_residuals
         raise InputError(
-            f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} residuals"
-            + (f" (+ {prior} prior rows)" if prior else "")
-            + f", no more than the "
+            f"{len(problem.touches)} touches give {problem.n_residuals} {problem.formulation} "
+            f"residuals" + (f" (+ {prior} prior rows)" if prior else "") + f", no more than the "
             f"{n} unknowns they would have to fix ({problem.n_params} robot parameters + "
-            f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record more "
+            f"{n - problem.n_params} plane parameters), leaving nothing to check the fit: record "
+            f"more "
             f"touches (the full model has {problem_all.n_unknowns} unknowns; a reliable fit needs "
-            "several residuals per unknown), free fewer parameters (--free) or add --prior",
+            "several residuals per unknown), free fewer parameters (`free`) or add `prior=True`",
             file=problem.touches.source,
         )
 
@@ -66,8 +66,9 @@ def check_supported(solver: Solver, problem: Problem) -> None:
             name for name in available() if get_solver(name).unsupported_reason(problem) is None
         ]
         raise SolverError(
-            f"--solver: {reason}; for this problem use --solver "
-            f"{' or '.join(takers) or 'lm'}, or change --formulation"
+            f"`solver`: {reason}; for this problem use "
+            + " or ".join(f"`solver={name!r}`" for name in takers or ["lm"])
+            + ", or change `formulation`"
         )
 
 
@@ -125,6 +126,16 @@ class Attempt:
         return self.result.ok and self.plausibility is not None and self.plausibility.passed
 
 
+def dh_free_set(robot: Robot, free, held) -> tuple:
+    """The free set and the parameters held at nominal that ``free`` means: ``"dh"`` is the minimal
+    identifiable set of the DH rows (a, d, alpha, theta), base and tool, every Hayati beta held at
+    nominal and the d's of near-parallel axes candidates again; it fits only what a DH-only
+    format (Universal Robots' calibration) can hold.  Any other ``free`` is returned as given."""
+    if isinstance(free, str) and free == "dh":
+        return "identifiable", [name for name in robot.parameter_names if name.startswith("beta")]
+    return free, held
+
+
 def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Settings) -> Attempt:
     """Build the problem, solve it and judge a converged result; raises on a problem that cannot
     be solved (too few touches, a back-end that cannot take it).  The d of a link with Hayati's
@@ -133,6 +144,7 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
     before anything else is chosen or solved."""
     free, backend, scales = settings.free, settings.solver, settings.prior_scales
     held = [joint.held for joint in near_parallel_joints(robot, scales)]
+    free, held = dh_free_set(robot, free, held)
     problem, problem_all, findings = identifiable_problem(
         robot,
         planes,
@@ -253,17 +265,20 @@ def estimated_noise(
     backend: Solver, robot: Robot, planes: PlaneSet, touches: TouchSet, free, ridge
 ) -> NoiseModel:
     """The noise model's variance components (encoder, constant) estimated from the residuals of
-    the unweighted point-to-plane fit with the same free set (:func:`models.noise.estimate_noise`)."""
+    the unweighted point-to-plane fit with the same free set
+    (:func:`models.noise.estimate_noise`)."""
+    free, held = dh_free_set(robot, free, ())
     problem, problem_all, _ = identifiable_problem(
-        robot, planes, touches, DEFAULT_FORMULATION, free=free, ridge=ridge
+        robot, planes, touches, DEFAULT_FORMULATION, free=free, ridge=ridge, held=held
     )
     check_enough_touches(problem, problem_all)
     check_supported(backend, problem)
     result = backend.solve(problem)
     if not result.ok:
         raise SolverError(
-            f"the unweighted fit that estimates the noise model ended {result.status.value}: give the "
-            "noise model (--encoder-noise, --probe-step, --repeatability)"
+            f"the unweighted fit that estimates the noise model ended {result.status.value}: give "
+            f"the "
+            "noise model (`noise_model`)"
         )
     normals, _ = problem.plane_state(result.x[problem.n_params :])
     per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]

@@ -6,13 +6,16 @@ from __future__ import annotations
 
 import hashlib
 from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 
 def planecal_version() -> str:
-    from planecal import __version__
-
-    return __version__
+    """The installed planecal's version ("0+unknown" from a source tree that is not installed)."""
+    try:
+        return version("planecal")
+    except PackageNotFoundError:
+        return "0+unknown"
 
 
 def file_hash(path) -> str | None:

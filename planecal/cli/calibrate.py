@@ -7,17 +7,16 @@ from __future__ import annotations
 import contextlib
 from dataclasses import replace
 
-from planecal.calibration import report
 from planecal.calibration.evaluation import DEFAULT_FOLDS, LEAVE_ONE_OUT_BELOW, default_folds
-from planecal.calibration.findings import build as build_findings
 from planecal.calibration.flow import (
     DEFAULT_FORMULATION,
     DEFAULT_SOLVER,
+    FREE_SETS,
     WEIGHTED_FORMULATION,
     calibrate,
 )
-from planecal.calibration.provenance import fit_summary, provenance
-from planecal.calibration.record import Calibration
+from planecal.calibration.record import Calibration, check_folds
+from planecal.cli import flag_terms
 from planecal.cli.outputs import check_output, check_report_directory, writing
 from planecal.cli.predict import add_joint_unit_argument, add_robot_argument
 from planecal.models.checks import expect_number
@@ -28,7 +27,6 @@ from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
 from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
 from planecal.models.problem import FORMULATIONS
-from planecal.models.robots import save_robot
 from planecal.solvers import available
 
 PRIORS = PriorScales()
@@ -74,7 +72,9 @@ def add_arguments(parser) -> None:
         default="auto",
         help="parameters to identify: 'auto' (default: a minimal identifiable set, or for small "
         "data the model that predicts held-out touches best: nominal, that set, or a MAP fit "
-        "of every parameter), 'identifiable', 'all', or a comma-separated list of names",
+        "of every parameter), 'identifiable', 'dh' (a minimal identifiable set of the DH rows, "
+        "base and tool, no Hayati beta: what export --format ur can hold), 'all', or a "
+        "comma-separated list of names",
     )
     parser.add_argument(
         "--ridge",
@@ -138,9 +138,10 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     inputs = {"robot": args.robot, "touches": args.touches, "planes": args.planes}
-    output = check_output(args.output, what="--output", inputs=inputs)
+    output = check_output(args.output, what="output", inputs=inputs)
     report_dir = check_report_directory(args.report, inputs=inputs)
-    check_folds(args.folds)
+    if args.folds is not None:
+        check_folds(args.folds)
     calibration = calibrate_files(
         args.robot,
         args.touches,
@@ -158,58 +159,46 @@ def main(args) -> int:
         prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES},
     )
     folds = cv_folds(args.folds, report_dir, calibration)
-    # without --report the false-trigger screening is in-sample only (no refits): the summary counts them
-    findings = build_findings(calibration, folds=folds, refit=bool(report_dir))
-    record = (
-        provenance(args.command_line, calibration.sources, fit=fit_summary(findings))
-        if output or report_dir
-        else None
-    )  # the inputs' hashes only for what is written
-    write_outputs(findings, output, report_dir, record)
-    print(report.summary(findings, output=output, report_dir=report_dir))
+    write_outputs(calibration, output, report_dir, folds, args.command_line)
+    # without --report the false-trigger screening is in-sample only (no refits): the summary
+    # counts them
+    summary = calibration.summary(
+        folds, refit=bool(report_dir), output=output, report_dir=report_dir
+    )
+    print(flag_terms(summary, args.flags))  # the summary's parameter names as this command's flags
     return 0
 
 
-def write_outputs(findings, output, report_dir, record: dict | None) -> None:
+def write_outputs(calibration: Calibration, output, report_dir, folds: int, command: str) -> None:
     """The report into a directory beside ``report_dir``, then the calibrated robot (so it appears
     only when everything else succeeded), then the report moved into place; a failed write
-    leaves neither output behind.  Both carry ``record``, their provenance."""
+    leaves neither output behind.  Both carry their provenance, ``command`` its command line."""
     with contextlib.ExitStack() as stack:
         if report_dir:
-            stack.enter_context(writing(report_dir, "--report"))
-            report.write(
-                findings, stack.enter_context(staged_directory(report_dir)), provenance=record
-            )
+            stack.enter_context(writing(report_dir, "report"))
+            stage = stack.enter_context(staged_directory(report_dir))
+            calibration.report(stage, folds, command=command)
         if output:
-            with writing(output, "--output"):
-                plausibility = findings.calibration.plausibility
-                save_robot(
-                    findings.calibration.result.robot,
-                    output,
-                    plausibility=plausibility and plausibility.failed,
-                    provenance=record,
-                )
-
-
-def check_folds(folds: int | None) -> None:
-    if folds is not None and (folds == 1 or folds < 0):
-        raise InputError(f"--folds must be 0 (off) or at least 2, got {folds}", field="--folds")
+            with writing(output, "output"):
+                calibration.save(output, folds=folds, command=command)
 
 
 def cv_folds(folds: int | None, report_dir, calibration: Calibration) -> int:
-    """--folds, or its default: the scheme of :func:`..fitting.default_folds` with --report, else none."""
+    """--folds, or its default: the scheme of :func:`~planecal.calibration.evaluation.default_folds`
+    with --report, else none."""
     if folds is not None:
         return folds
     return default_folds(calibration.touches)[0] if report_dir else 0
 
 
 def parse_free(text: str):
-    if text in ("auto", "identifiable", "all"):
+    if text in FREE_SETS:
         return text
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise InputError(
-            "--free needs 'auto', 'identifiable', 'all' or parameter names", field="--free"
+            f"needs {', '.join(map(repr, FREE_SETS))} or parameter names, got {text!r}",
+            field="free",
         )
     return names
 
@@ -239,22 +228,15 @@ def add_noise_arguments(parser, title: str) -> None:
     )
 
 
-NOISE_FLAGS = {
-    "--encoder-noise": "encoder_noise",
-    "--probe-step": "probe_step",
-    "--repeatability": "repeatability",
-}
+NOISE_FLAGS = ("encoder_noise", "probe_step", "repeatability")  # the noise flags' destinations
 
 
 def noise_flags(args) -> dict[str, float] | None:
-    """The noise flags given ({flag: value}, each checked non-negative), or None if none is."""
-    given = {
-        flag: getattr(args, attr)
-        for flag, attr in NOISE_FLAGS.items()
-        if getattr(args, attr) is not None
-    }
-    for flag, value in given.items():
-        expect_number(value, field=flag, minimum=0.0)
+    """The noise flags given ({destination: value}, each checked non-negative), or None if none
+    is."""
+    given = {dest: getattr(args, dest) for dest in NOISE_FLAGS if getattr(args, dest) is not None}
+    for dest, value in given.items():
+        expect_number(value, field=dest, minimum=0.0)
     return given or None
 
 
@@ -263,9 +245,9 @@ def noise_model(robot: Robot, flags: dict[str, float] | None) -> NoiseModel | No
     if flags is None:
         return None
     return NoiseModel(
-        encoder=flags.get("--encoder-noise", 0.0) * ANGLE_UNITS[robot.angle_unit],
-        retract_step=flags.get("--probe-step", 0.0),
-        repeatability=flags.get("--repeatability", 0.0),
+        encoder=flags.get("encoder_noise", 0.0) * ANGLE_UNITS[robot.angle_unit],
+        retract_step=flags.get("probe_step", 0.0),
+        repeatability=flags.get("repeatability", 0.0),
     )
 
 
@@ -298,7 +280,7 @@ def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
     """The robot's prior scales with the ``--prior-*`` flags given (robot units) replacing them."""
     given = {k: v for k, v in flags.items() if v is not None}
     to_mm, to_rad = mm_per_unit(robot), ANGLE_UNITS[robot.angle_unit]
-    PriorScales().updated(given, prefix="--prior-")  # each positive and finite
+    PriorScales().updated(given, prefix="prior_")  # each positive and finite (--prior-*)
     return replace(
         PriorScales.for_robot(robot),
         **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()},
