@@ -1,8 +1,9 @@
 """The Hopfield network's integrators, honestly: per integrator and stiffness, the simulated
 network time to settle (in units of its fastest time constant), the steps, the wall time, and
-how far the result is from the direct solve (issue 11).
+how far the result is from the direct solve.
 
-    python benchmarks/bench_hopfield_integrators.py [--touches 40] [--integrators exponential implicit rk4]
+    python benchmarks/bench_hopfield_integrators.py [--touches 40]
+        [--integrators exponential implicit rk4]
 
 PUMA 560, paper setup with a gauge, encoder noise 1e-5 rad, point-to-plane.  Stiffness is the
 condition number of mu (H'H + Lambda) with Jacobi gains (its spread of time constants), varied
@@ -41,8 +42,8 @@ def main() -> int:
         "all free, ridge 1e-6": ("all", 1e-6),
     }
     print(
-        f"{'case':<22} {'integrator':<12} {'stiffness':>10} {'net time':>10} {'steps':>9} {'wall (s)':>9} "
-        f"{'vs lm':>7} {'|x - x_lm|':>11} status"
+        f"{'case':<22} {'integrator':<12} {'stiffness':>10} {'net time':>10} {'steps':>9} "
+        f"{'wall (s)':>9} {'vs lm':>7} {'|x - x_lm|':>11} status"
     )
     for case, (free, ridge) in cases.items():
         problem = build_problem(ds.nominal, ds.planes, ds.touches, free=free, ridge=ridge)
@@ -57,9 +58,11 @@ def main() -> int:
             wall = time.perf_counter() - start
             info = result.info
             print(
-                f"{case:<22} {integrator:<12} {max(info['stiffness']):>10.3g} {sum(info['network_time']):>10.3g} "
-                f"{sum(info['inner_steps']):>9d} {wall:>9.3f} {wall / lm_time:>7.1f} "
-                f"{np.linalg.norm(result.x - reference.x) / np.linalg.norm(reference.x):>11.2e} {result.status.value}"
+                f"{case:<22} {integrator:<12} {max(info['stiffness']):>10.3g} "
+                f"{sum(info['network_time']):>10.3g} {sum(info['inner_steps']):>9d} {wall:>9.3f} "
+                f"{wall / lm_time:>7.1f} "
+                f"{np.linalg.norm(result.x - reference.x) / np.linalg.norm(reference.x):>11.2e} "
+                f"{result.status.value}"
             )
     return 0
 

@@ -1,4 +1,4 @@
-"""ipopt and huber against lm as the touches grow (issue 14, goal 4; not a test).
+"""ipopt and huber against lm as the touches grow (not a test).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_ipopt_huber.py [--sizes 120 12000 120000]
         [--seeds 0 1 2] [--repeats 3]
@@ -104,14 +104,15 @@ def main(argv=None) -> None:
     times, results = interleaved(problems, args.repeats)
     table = table_of(times, results)
     print(
-        f"medians over seeds {args.seeds} x {args.repeats} interleaved rounds (wall: setup, solve, total; "
-        f"process CPU time; iterations per seed):\n"
+        f"medians over seeds {args.seeds} x {args.repeats} interleaved rounds (wall: setup, solve, "
+        "total; process CPU time; iterations per seed):\n"
         + table.to_string(index=False, float_format="{:.4g}".format)
     )
     if len(sizes) > 1:
         small, large = sizes[-2:]
         print(
-            f"\ngrowth exponent from {small} to {large} touches (1 = linear), of the total and of the CPU time:"
+            f"\ngrowth exponent from {small} to {large} touches (1 = linear), of the total and of "
+            "the CPU time:"
         )
         for name in NAMES:
             t = table[table["solver"] == name].set_index("touches")
@@ -126,7 +127,8 @@ def main(argv=None) -> None:
         cost = max(abs(i.cost - lm.cost) / lm.cost for i, lm in pairs)
         gap = max(float(np.max(np.abs(i.x - lm.x))) for i, lm in pairs)
         print(
-            f"  {touches:>7} touches: |cost - lm cost| / lm cost <= {cost:.2g}, max |x_ipopt - x_lm| = {gap:.2g}"
+            f"  {touches:>7} touches: |cost - lm cost| / lm cost <= {cost:.2g}, max |x_ipopt - "
+            f"x_lm| = {gap:.2g}"
         )
 
 

@@ -12,12 +12,12 @@ pinocchio's forwardKinematics (one configuration per call, up to 10 000), and th
 Jacobian: one read and one write of it).  Every method runs once per round, in turn, for
 ``--repeats`` rounds (after one warm-up call, which also compiles JAX; a call slower than 1 s
 runs in as many first rounds as fit in 20 s, one extrapolated past 60 s at the next size is not
-run there and says so); the table holds medians,
-each method's time over planecal's and planecal's over the floor (goals: FK <= 20x, Jacobian
-<= 8x).  "trig kept" is not a peer: planecal on readings whose cos and sin are computed once
-(:class:`~planecal.models.chain.Readings`, what a calibration's passes over its touches get) at
-parameters moved off nominal, so theta enters by angle addition.  Peers run on one thread as numpy does (torch.set_num_threads(1), XLA on one thread); the
-peers' results are checked against planecal's first.  The optional ``bench`` dependencies
+run there and says so); the table holds medians, each method's time over planecal's and
+planecal's over the floor.  "trig kept" is not a peer: planecal on readings whose cos and sin
+are computed once (:class:`~planecal.models.chain.Readings`, what a calibration's passes over its
+touches get) at parameters moved off nominal, so theta enters by angle addition.  Peers run on
+one thread as numpy does (torch.set_num_threads(1), XLA on one thread); the peers' results are
+checked against planecal's first.  The optional ``bench`` dependencies
 (``pip install -e .[bench]``) bring jax; a peer that is not installed is left out.
 """
 
@@ -133,8 +133,9 @@ def report(m: int, medians: dict[tuple[str, str], float]) -> None:
         if (CARRIED, what) in medians:
             carried = medians[(CARRIED, what)]
             print(
-                f"{'':>8} {'':>4} {'  trig kept':<11} {carried * 1e3:>10.3f} ms   {carried / ours:6.2f}x planecal "
-                f"(a calibration's later passes: readings' trig computed once, theta != 0; not a peer)"
+                f"{'':>8} {'':>4} {'  trig kept':<11} {carried * 1e3:>10.3f} ms   "
+                f"{carried / ours:6.2f}x planecal (a calibration's later passes: readings' trig "
+                "computed once, theta != 0; not a peer)"
             )
         for (name, kind), seconds in medians.items():
             if kind == what and name not in ("planecal", "floor", CARRIED):
@@ -170,7 +171,8 @@ def main(argv=None) -> None:
                 if seconds * m / previous[0] > TOO_SLOW:
                     skip.add(key)
                     print(
-                        f"({key[0]} {key[1]} at {m}: not run, about {seconds * m / previous[0]:.0f} s a call)"
+                        f"({key[0]} {key[1]} at {m}: not run, about "
+                        f"{seconds * m / previous[0]:.0f} s a call)"
                     )
         medians = measure(robot, methods, m, args.repeats, rng, skip)
         report(m, medians)

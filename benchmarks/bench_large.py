@@ -7,17 +7,16 @@ Three base-aligned planes plus a gauge plane (the paper setup scaled up, encoder
 written as the files a user brings; then, per size, ``--repeats`` interleaved runs of three fresh
 processes: ``planecal calibrate`` (lm, point-to-plane, the default free set, summary printed),
 and two references on the same files: the floor (the interpreter importing the calibrate
-command and reading the touches with ``pandas.read_csv``, nothing checked or solved) and the
-first version's way of reading (``csv.reader`` and a Python float per cell), all with their
-bytecode cached as an installed package has it (an untimed first run writes it).  Printed: medians of
-wall time and peak resident memory (``wait4``, per process), the ratio of calibrate to each
+command and reading the touches with ``pandas.read_csv``, nothing checked or solved) and a plain
+CSV reading (``csv.reader`` and a Python float per cell), all with their
+bytecode cached as an installed package has it (an untimed first run writes it).  Printed: medians
+of wall time and peak resident memory (``wait4``, per process), the ratio of calibrate to each
 reference measured in the same run (CPU time, which other work on the machine inflates less than
-wall time, too), and the issue 14 targets (120 000 touches: 1 s and
-0.5 GiB; 1 000 000: 8 s and 2 GiB).  On a machine shared with other work read the ratios.
-``--encoder-noise SIGMA`` (the robot file's angle unit, degrees) also times the weighted
-calibration declaring only that encoder noise: the simulated probe quantisation is left
-undeclared, so the gate refuses the fit and the diagnosis's leave-one-out refits run (issue 14
-asks that this take well under a minute).
+wall time, too), and the targets (120 000 touches: 1 s and 0.5 GiB; 1 000 000: 8 s and 2 GiB).  On a
+machine shared with other work read the ratios.  ``--encoder-noise SIGMA`` (the robot file's angle
+unit, degrees) also times the weighted calibration declaring only that encoder noise: the simulated
+probe quantisation is left undeclared, so the gate refuses the fit and the diagnosis's leave-one-out
+refits run (a refusal should take well under a minute).
 """
 
 from __future__ import annotations
@@ -69,8 +68,8 @@ def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
 def interpreter(data: Path) -> list[str]:
     """The timed processes' interpreter, its bytecode cached under ``data``: an installed package's
     modules are compiled at installation, but where PYTHONDONTWRITEBYTECODE is set (as in the
-    development sessions) an editable install compiled planecal's fifty modules at every start
-    (~70 ms of calibrate's time and the floor's).  :func:`run` with ``cache=True`` fills it."""
+    development sessions) an editable install compiles planecal's modules at every start, inside
+    calibrate's time and the floor's.  :func:`run` with ``cache=True`` fills it."""
     return [sys.executable, "-X", f"pycache_prefix={data / 'pycache'}"]
 
 
@@ -148,13 +147,15 @@ def main(argv=None) -> None:
                 f"{wall['calibrate'] / wall[name]:.2f}, CPU {cpu['calibrate'] / cpu[name]:.2f}"
             )
             print(
-                f"  {name:36s} wall {wall[name]:6.2f} s  CPU {cpu[name]:6.2f} s  {memory[name]:5.2f} GiB{ratio}"
+                f"  {name:36s} wall {wall[name]:6.2f} s  CPU {cpu[name]:6.2f} s  "
+                f"{memory[name]:5.2f} GiB{ratio}"
             )
         if touches in TARGETS:
             seconds, gib = TARGETS[touches]
             ok = wall["calibrate"] <= seconds and memory["calibrate"] <= gib
             print(
-                f"  target {seconds:g} s and {gib:g} GiB: {'met' if ok else 'MISSED'} on this machine now"
+                f"  target {seconds:g} s and {gib:g} GiB: {'met' if ok else 'MISSED'} on this "
+                "machine now"
             )
 
 

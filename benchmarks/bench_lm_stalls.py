@@ -1,11 +1,12 @@
 """lm against lstsq on many paper trials: lm must never stop short where lstsq converges.
 
-    python benchmarks/bench_lm_stalls.py [--trials 1000] [--first-seed 0] [--variant "point-to-plane + gauge"]
+    python benchmarks/bench_lm_stalls.py [--trials 1000] [--first-seed 0]
+        [--variant "point-to-plane + gauge"]
 
 The Quickstart's setting (``experiments/configs/paper_simulation.toml``, the variant given), one
 trial per seed: both back-ends solve the same problem; printed: the count of each pair of
 statuses, and every trial where lm did not converge but lstsq did (seed, lm's message, both
-costs).  Issue 14 found 3 such trials in 1 000.
+costs).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Touch planning time: candidates, information and greedy + exchange choice (issue 11: 1 000
+"""Touch planning time: candidates, information and greedy + exchange choice (target: 1 000
 candidates x 120 touches under 5 s).
 
     python benchmarks/bench_planning.py [--candidates 1000] [--touches 120] [--criteria A D E]
@@ -49,11 +49,12 @@ def main() -> int:
         elapsed = time.perf_counter() - start
         worst = max(worst, elapsed)
         print(
-            f"{criterion}: {elapsed:.2f} s; Cramér–Rao trace {plan.crb_trace:.4g} vs random {plan.random_crb_trace:.4g} "
-            f"({plan.crb_trace / plan.random_crb_trace:.2f} x)"
+            f"{criterion}: {elapsed:.2f} s; Cramér–Rao trace {plan.crb_trace:.4g} vs random "
+            f"{plan.random_crb_trace:.4g} ({plan.crb_trace / plan.random_crb_trace:.2f} x)"
         )
     print(
-        f"{args.candidates} candidates x {args.touches} touches: slowest {worst:.2f} s (target under {TARGET_SECONDS:g} s)"
+        f"{args.candidates} candidates x {args.touches} touches: slowest {worst:.2f} s (target "
+        f"under {TARGET_SECONDS:g} s)"
     )
     return 0 if worst < TARGET_SECONDS else 1
 

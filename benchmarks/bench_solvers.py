@@ -44,7 +44,8 @@ def dataset(touches: int, seed: int, encoder_noise: float = ENCODER_NOISE):
 
 
 def predicted_time(rows: list[dict], touches: int) -> float:
-    """This back-end's time at ``touches``, extrapolated from its measured sizes (at least linear)."""
+    """This back-end's time at ``touches``, extrapolated
+    from its measured sizes (at least linear)."""
     done = [
         (r["touches"], r["setup (first) s"] + r["solve s"])
         for r in rows
@@ -61,7 +62,8 @@ def predicted_time(rows: list[dict], touches: int) -> float:
 
 
 def time_solver(name: str, problem, repeats: int, budget: float) -> dict:
-    """Cold setup, best setup and solve over up to ``repeats`` runs (fewer once ``budget`` is spent)."""
+    """Cold setup, best setup and solve over up to
+    ``repeats`` runs (fewer once ``budget`` is spent)."""
     runs, spent = [], 0.0
     while len(runs) < repeats and (not runs or spent < budget / 4):
         start = time.perf_counter()
@@ -119,7 +121,8 @@ def scaling_table(names: list[str], sizes: list[int], repeats: int, budget: floa
                 + (
                     row["status"]
                     if row["runs"] == 0
-                    else f"setup {row['setup (first) s']:.3g} s, solve {row['solve s']:.3g} s, {row['status']}"
+                    else f"setup {row['setup (first) s']:.3g} s, solve {row['solve s']:.3g} s, "
+                    f"{row['status']}"
                 ),
                 flush=True,
             )
@@ -127,7 +130,8 @@ def scaling_table(names: list[str], sizes: list[int], repeats: int, budget: floa
 
 
 def growth_exponents(table: pd.DataFrame) -> pd.DataFrame:
-    """Log-log slope of solve time vs touches: from SLOPE_FROM touches on, and between the two largest sizes."""
+    """Log-log slope of solve time vs touches: from SLOPE_FROM
+    touches on, and between the two largest sizes."""
     out = []
     for name, rows in table.dropna(subset=["solve s"]).groupby("solver", sort=False):
         big = rows[rows["touches"] >= SLOPE_FROM]
@@ -183,9 +187,10 @@ def batch_comparison(trials: int, seed: int, device: str) -> str:
     gap = max(float(np.max(np.abs(b.x - s.x))) for b, s in zip(batched, sequential))
     ok = sum(b.ok for b in batched), sum(s.ok for s in sequential)
     return (
-        f"{trials} paper-size trials (120 touches, {problems[0].n_unknowns} unknowns): batched hopfield "
-        f"({device}) {t_batch:.3g} s, sequential lm {t_seq:.3g} s, ratio lm/hopfield = {t_seq / t_batch:.3g}; "
-        f"converged {ok[0]}/{trials} vs {ok[1]}/{trials}; max |x_hopfield - x_lm| = {gap:.2g}"
+        f"{trials} paper-size trials (120 touches, {problems[0].n_unknowns} unknowns): batched "
+        f"hopfield ({device}) {t_batch:.3g} s, sequential lm {t_seq:.3g} s, ratio lm/hopfield = "
+        f"{t_seq / t_batch:.3g}; converged {ok[0]}/{trials} vs {ok[1]}/{trials}; max |x_hopfield - "
+        f"x_lm| = {gap:.2g}"
     )
 
 

@@ -1,7 +1,8 @@
 """Sweeps: simulation, scoring, batching and parallel scaling of ``planecal run`` (not a test).
 
     python benchmarks/bench_sweep.py [--seeds 100] [--sweep-seeds 100] [--jobs 2] [--repeats 5]
-        [--solvers lm,lstsq,osqp,hopfield] [--serial-only] [--skip stages|batch|engines] [--malloc-defaults]
+        [--solvers lm,lstsq,osqp,hopfield] [--serial-only] [--skip stages|batch|engines]
+        [--malloc-defaults]
 
 Part 1, stages (the paper sweep's config, ``paper_simulation``, its two settings, ``--seeds``
 seeds each): per trial the simulation alone (``simulate``, one spec at a time, as every trial ran
@@ -152,15 +153,15 @@ def stages(seeds: int, repeats: int) -> None:
             timed(lambda: [trials.prepare_simulated(plan[t], datasets[t]) for t in tasks])[1]
             / len(plan)
         )
-        fresh = [
-            dataclasses.replace(p, tips=Tips()) for p in prepared
-        ]  # the per-trial passes counted
+        # the per-trial passes counted
+        fresh = [dataclasses.replace(p, tips=Tips()) for p in prepared]
         times["score alone"].append(
-            timed(lambda: [trials.score(p, r) for p, r in zip(fresh, results)])[1] / len(results)
+            timed(lambda fresh=fresh: [trials.score(p, r) for p, r in zip(fresh, results)])[1]
+            / len(results)
         )
         fresh = [dataclasses.replace(p, tips=Tips()) for p in prepared]
         times["score batched"].append(
-            timed(lambda: [trials.score_many(fresh[t], results[t]) for t in tasks])[1]
+            timed(lambda fresh=fresh: [trials.score_many(fresh[t], results[t]) for t in tasks])[1]
             / len(results)
         )
         times["score unshared"].append(
@@ -169,20 +170,23 @@ def stages(seeds: int, repeats: int) -> None:
         )
     ms = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
     print(
-        f"stages: paper_simulation, 2 settings x {seeds} seeds, medians of {repeats} interleaved repeats"
+        f"stages: paper_simulation, 2 settings x {seeds} seeds, medians of {repeats} interleaved "
+        "repeats"
     )
     print(
-        f"  simulation per trial: alone {ms['simulate alone']:.2f} ms, batched ({runner.SEEDS_PER_TASK} seeds) "
-        f"{ms['simulate batched']:.2f} ms (ratio {ms['simulate alone'] / ms['simulate batched']:.2f}; "
-        "data sets identical)"
+        f"  simulation per trial: alone {ms['simulate alone']:.2f} ms, batched "
+        f"({runner.SEEDS_PER_TASK} seeds) {ms['simulate batched']:.2f} ms (ratio "
+        f"{ms['simulate alone'] / ms['simulate batched']:.2f}; data sets identical)"
     )
     print(
-        f"  rest of preparation per trial (problems, identifiability, bound, prediction) {ms['rest of prepare']:.2f} ms"
+        "  rest of preparation per trial (problems, identifiability, bound, prediction) "
+        f"{ms['rest of prepare']:.2f} ms"
     )
     print(
         f"  scoring per row (lm): a task's rows together ({runner.SEEDS_PER_TASK} seeds) "
-        f"{ms['score batched']:.2f} ms, a row alone with shared passes {ms['score alone']:.2f} ms, each metric its own "
-        f"{ms['score unshared']:.2f} ms (ratio {ms['score unshared'] / ms['score batched']:.2f}; scores identical)"
+        f"{ms['score batched']:.2f} ms, a row alone with shared passes {ms['score alone']:.2f} ms, "
+        f"each metric its own {ms['score unshared']:.2f} ms (ratio "
+        f"{ms['score unshared'] / ms['score batched']:.2f}; scores identical)"
     )
 
 
@@ -274,22 +278,26 @@ def engines(
         cluster = started + time.perf_counter() - stopping
     serial = times["serial"][0]
     print(
-        f"\nengines: paper_simulation, 2 settings x {seeds} seeds x {', '.join(solvers)} = {total} rows, end to end"
+        f"\nengines: paper_simulation, 2 settings x {seeds} seeds x {', '.join(solvers)} = {total} "
+        "rows, end to end"
     )
     print(f"  {'':40s} {'tasks':>5s} {'wall s':>8s} {'speed-up':>8s} {'per worker':>10s}")
     for label, (wall, n_tasks, workers) in times.items():
         print(
-            f"  {label:40s} {n_tasks:5d} {wall:8.2f} {serial / wall:8.2f} {serial / wall / workers:10.2f}"
+            f"  {label:40s} {n_tasks:5d} {wall:8.2f} {serial / wall:8.2f} "
+            f"{serial / wall / workers:10.2f}"
         )
     if parallel:
         print(
-            f"  LocalCluster start + shutdown {cluster:.2f} s more; a cold worker imports planecal inside the timing"
+            f"  LocalCluster start + shutdown {cluster:.2f} s more; a cold worker imports planecal "
+            "inside the timing"
         )
     base = frames["serial"]
     solving = base.groupby("solver")[["setup_time", "solve_time"]].sum().sum(axis=1)
     print(
-        f"  serial split: simulation {split['simulation']:.2f} s ({1e3 * split['simulation'] / len(planned):.2f} ms "
-        f"per trial), rest of preparation {split['rest of prepare']:.2f} s, scoring {split['scoring']:.2f} s "
+        f"  serial split: simulation {split['simulation']:.2f} s "
+        f"({1e3 * split['simulation'] / len(planned):.2f} ms per trial), rest of preparation "
+        f"{split['rest of prepare']:.2f} s, scoring {split['scoring']:.2f} s "
         f"({1e3 * split['scoring'] / len(base):.2f} ms per row), solving "
         + ", ".join(f"{k} {v:.2f} s" for k, v in solving.items())
     )
@@ -300,7 +308,8 @@ def engines(
         )
         print(
             f"  {label}: same {len(frame)} row ids as serial, status equal: "
-            f"{bool((frame['status'] == base['status']).all())}, max relative position_rms difference {gap:.1e}"
+            f"{bool((frame['status'] == base['status']).all())}, max relative position_rms "
+            f"difference {gap:.1e}"
         )
 
 

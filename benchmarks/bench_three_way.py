@@ -1,4 +1,5 @@
-"""Cost of the three-way identifiability step against the solve it follows (not part of the test run).
+"""Cost of the three-way identifiability step against
+the solve it follows (not part of the test run).
 
     python benchmarks/bench_three_way.py [--touches 120000]
 

@@ -1,5 +1,5 @@
 """What weighting by the noise model costs: build + solve time of point-to-plane and of weighted
-point-to-plane on the same touches (issue 11: weighting adds under 30 % at 120 000 touches).
+point-to-plane on the same touches (target: weighting adds under 30 % at 120 000 touches).
 
     python benchmarks/bench_weighting.py [--per-plane 30000] [--solver lm] [--repeats 3]
 
@@ -41,9 +41,12 @@ def main() -> int:
     best = {}
     for _ in range(args.repeats):
         for formulation in ("point-to-plane", "weighted-point-to-plane"):
-            build = lambda: build_problem(
-                data.nominal, data.planes, data.touches, formulation, noise=noise
-            )  # noqa: E731
+
+            def build(formulation=formulation):
+                return build_problem(
+                    data.nominal, data.planes, data.touches, formulation, noise=noise
+                )
+
             setup, solve, result = timed(build, backend.solve)
             assert result.ok, result.message
             total = setup + solve

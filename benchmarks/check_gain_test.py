@@ -1,4 +1,5 @@
-"""How often the small-data model choice's "significant gain" is wrong on fresh touches (not a test).
+"""How often the small-data model choice's "significant gain" is wrong on fresh touches
+(not a test).
 
     python benchmarks/check_gain_test.py [--jobs 2]
 
@@ -11,7 +12,7 @@ Craig) on one to three of the paper's planes with 6, 9 or 14 touches each and 0,
 encoder noise; and 7- and 10-joint chains touching one table of unknown pose (10-24 touches),
 the UR5 and PUMA 560 on two planes of unknown normal (5-11 touches each).  Each chosen model's
 gain is judged by the corrected test :class:`planecal.calibration.model_choice.Gain` and by a
-plain paired t test over the held-out touches (what it replaced), on the same held-out distances.
+plain paired t test over the held-out touches, on the same held-out distances.
 """
 
 from __future__ import annotations
@@ -165,15 +166,15 @@ def main() -> None:
     for test in ("plain", "corrected"):
         called = [r for r in fitted if r[test]]
         print(
-            f"  {test:9} test: {len(called)} gains called significant, {sum(r['worse'] for r in called)} of them "
-            f"worse on fresh touches; {sum(not r[test] and not r['worse'] for r in fitted)} not significant but "
-            "better"
+            f"  {test:9} test: {len(called)} gains called significant, "
+            f"{sum(r['worse'] for r in called)} of them worse on fresh touches; "
+            f"{sum(not r[test] and not r['worse'] for r in fitted)} not significant but better"
         )
     for r in fitted:
         if r["worse"]:
             print(
-                f"    worse: {r['name']} (plain: {'significant' if r['plain'] else 'not'}, corrected: "
-                f"{'significant' if r['corrected'] else 'not'})"
+                f"    worse: {r['name']} (plain: {'significant' if r['plain'] else 'not'}, "
+                f"corrected: {'significant' if r['corrected'] else 'not'})"
             )
 
 

@@ -27,7 +27,8 @@ def identifiable_basis(problem: Problem):
 
 
 def scale_observable(problem: Problem) -> bool:
-    """:func:`~planecal.models.identifiability.scale_observable` on that basis (once per problem)."""
+    """:func:`~planecal.models.identifiability.scale_observable`
+    on that basis (once per problem)."""
     return _basis_facts(problem)[2]
 
 
@@ -44,13 +45,12 @@ def _sparse_basis(null: np.ndarray) -> np.ndarray:
     """A basis of the span of the orthonormal ``null`` (P, k) whose vectors touch as few parameters
     as that span allows: the identity on the k rows a pivoted QR of null^T picks (row echelon
     form), entries below the span's resolution exactly 0.  The SVD's basis mixes the directions (d1,
-    the d2/d3 split, alpha6, ...): over a paper task's rows its vectors touched 19 of PUMA's 24
-    parameters, this one's the 9 the directions involve, and the alignment's passes need only
-    those columns.  Cutting the SVD's own entries instead drops genuine ones (9e-9 of a vector's
-    largest; the alignment then no longer converged), and the echelon form that names the
-    directions (:func:`planecal.models.identifiability._sparse_basis`) pivots in column order,
-    where a small genuine pivot would amplify the rounding; a pivoted QR picks the
-    best-conditioned rows (condition 1.4-1.7 here)."""
+    the d2/d3 split, alpha6, ...) over most of the parameters; this one's touch only those the
+    directions involve, and the alignment's passes need only those columns.  Cutting the SVD's own
+    small entries instead drops genuine ones (and the alignment then fails to converge), and the
+    echelon form that names the directions (:func:`planecal.models.identifiability._sparse_basis`)
+    pivots in column order, where a small genuine pivot would amplify the rounding; a pivoted QR
+    picks the best-conditioned rows."""
     if not null.shape[1]:
         return null
     pivots = scipy.linalg.qr(null.T, pivoting=True, mode="r")[1][: null.shape[1]]

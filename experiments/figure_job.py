@@ -2,7 +2,8 @@
 the per-touch figures' data sets overlap the trials, and drawing overlaps writing the tables.
 
 :class:`FigureJob` forks its process when it is made, before the trials start any thread or
-import torch; the figures are drawn there by :func:`.plots.write_figures` when :meth:`FigureJob.draw`
+import torch; the figures are drawn there by :func:`.plots.write_figures` when
+:meth:`FigureJob.draw`
 is given the rows, exactly as in this process (the same code on the same rows: the same files).
 Where fork is not available, or the process was lost, the figures are drawn here instead.  The
 warnings drawing raised are raised again here; the forked process ignores Ctrl-C (the run's own

@@ -135,7 +135,8 @@ def table3_statistics(
 ) -> dict[str, float]:
     """The paper's Table 3 on test touches: avg, stdev and max of |dx|, |dy|, |dz| before and after
     calibration, against ``reference`` planes (see :func:`reference_planes`); NaN where no test
-    touch lies on a plane perpendicular to that axis.  Keys ``before_avg_dx`` ... ``after_max_dz``."""
+    touch lies on a plane perpendicular to that axis.  Keys ``before_avg_dx`` ...
+    ``after_max_dz``."""
     out = {
         f"{stage}_{stat}_d{a}": float("nan")
         for stage in TABLE3_STAGES

@@ -1,22 +1,12 @@
 """Figures (matplotlib, Agg, PNG) from ``runs.csv`` and the configs' settings.
 
-* ``fig3``: the paper's Fig. 3: each calibration touch's deviation from its plane, before
-  (dashed, nominal model) and after (solid, calibrated model) calibration, in plane blocks
-  (X: the x component on the plane perpendicular to x, then Y, then Z); a lower panel shows the
-  after-calibration curve on its own scale.
-* ``fig4``: the paper's Fig. 4: differences between consecutive test touches on the same plane
-  (the x component on the X plane, ...) as predicted before and after calibration.
-* ``accuracy_vs_noise``: against the noise axis, the median held-out position error (band:
-  interquartile range) and, below, the RMS identifiable parameter error over seeds beside the
-  Cramér–Rao bound (black line), one line per back-end.
-* ``accuracy_by_setting``: one panel per variant, the median held-out position error of each of
-  its settings per back-end (the design study's figure).
-* ``runtime_vs_touches``: median solve time (and setup, dotted) against the number of touches,
-  log-log, with each back-end's fitted growth exponent (slope) in the legend.
-
-The per-touch figures (:mod:`.touch_plots`) are drawn for the first seed of each variant's first
-setting, one file per variant, from the report's figure solver (the default back-end ``lm``
-unless ``[report] figure_solver`` names another); the caption says which other back-ends agree.
+``fig3`` and ``fig4`` are the paper's (each touch's deviation from its plane, and differences of
+consecutive test touches, before and after calibration; :mod:`.touch_plots`, drawn for the first
+seed of each variant's first setting from the report's figure solver, with a caption saying which
+other back-ends agree); ``accuracy_vs_noise`` the held-out position and parameter errors against
+the noise axis beside the Cramér–Rao bound; ``accuracy_by_setting`` one panel per variant (the
+design study's); ``runtime_vs_touches`` solve and setup time against touches, log-log, with each
+back-end's fitted growth exponent.
 """
 
 from __future__ import annotations
@@ -179,8 +169,9 @@ def power_of_ten(value: float, _position=None) -> str:
 def _finish(
     fig, title: str, path, note: str = "", shared_legend: bool = True, outer_labels: bool = True
 ) -> None:
-    """A title above, (if ``shared_legend``) one legend below the panels, ``note`` at the foot,
-    log-scale ticks that do not collide, (if ``outer_labels``) axis labels on the outer panels only."""
+    """A title above, (if ``shared_legend``) one legend below the
+    panels, ``note`` at the foot, log-scale ticks that do not collide,
+    (if ``outer_labels``) axis labels on the outer panels only."""
     handles = {}
     for ax in fig.axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
@@ -260,10 +251,11 @@ def accuracy_vs_noise(frame: pd.DataFrame, config: Config, path) -> bool:
         fig,
         f"{config.name}: accuracy against noise",
         path,
-        "Top: median over seeds of the held-out position error (band: interquartile range). Bottom: RMS over "
-        "seeds of the identifiable parameter error, in scaled units (lengths in the robot's unit, angles "
-        "times the reach), and in black its Cramér–Rao bound (point-to-plane model of the simulated noise: "
-        "false triggers are outside it, so no estimator need reach it there).",
+        "Top: median over seeds of the held-out position error (band: interquartile range). "
+        "Bottom: RMS over seeds of the identifiable parameter error, in scaled units (lengths in "
+        "the robot's unit, angles times the reach), and in black its Cramér–Rao bound "
+        "(point-to-plane model of the simulated noise: false triggers are outside it, so no "
+        "estimator need reach it there).",
     )
     return True
 
@@ -335,8 +327,8 @@ def accuracy_by_setting(frame: pd.DataFrame, config: Config, path) -> bool:
         fig,
         f"{config.name}: accuracy per setting",
         path,
-        "Median over converged seeds of the held-out tip position error (after moving each estimate along "
-        "the directions the data cannot identify); bars: interquartile range.",
+        "Median over converged seeds of the held-out tip position error (after moving each "
+        "estimate along the directions the data cannot identify); bars: interquartile range.",
         outer_labels=False,
     )
     return True

@@ -46,7 +46,8 @@ class LogProgress:
             else ""
         )
         print(
-            f"{self.name}: {self.done}/{self.total} rows ({100 * self.done // max(self.total, 1)} %), "
+            f"{self.name}: {self.done}/{self.total} rows ({100 * self.done // max(self.total, 1)} "
+            f"%), "
             f"{duration(elapsed)} elapsed{eta}",
             file=self.stream,
             flush=True,

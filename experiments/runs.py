@@ -117,9 +117,9 @@ class RunsFile:
             except BlockingIOError:
                 raise InputError(
                     "another planecal run is writing into this directory: wait for it to finish, "
-                    "or run into another --out",
+                    "or run into another `out`",
                     file=str(directory),
-                    field="--out",
+                    field="out",
                 ) from None
             if self.path.exists():
                 self._repair()
@@ -136,13 +136,14 @@ class RunsFile:
         if header is not None and tuple(header) != COLUMNS:
             raise InputError(
                 "has other columns than this version of planecal writes; run into a new "
-                "--out directory",
+                "`out` directory",
                 file=str(self.path),
             )
 
     def rows(self) -> list[dict]:
         """The whole rows, the first of each row id: a row torn short or long is no row, a repeated
-        one (an older run's duplicate) is not counted twice.  Every reader of the file reads this."""
+        one (an older run's duplicate) is not counted twice.  Every reader of the file reads
+        this."""
         if not self.path.exists():
             return []
         first: dict[str, dict] = {}

@@ -29,7 +29,8 @@ from planecal.models.simulate import simulate  # noqa: E402
 
 @dataclass(frozen=True)
 class PerTouch:
-    """What a per-touch figure draws: ``curve(ds, robot, reference)`` and the labels of its points."""
+    """What a per-touch figure draws:
+    ``curve(ds, robot, reference)`` and the labels of its points."""
 
     title: str
     curve: Callable  # (data set, robot, reference planes) -> one value per point
@@ -146,8 +147,8 @@ def _agreement(shown, after: dict, rows: pd.DataFrame, unit: str) -> str:
     ]
     if same:
         text += (
-            f" {', '.join(same)} draw the same after-calibration curve to plotting precision (within "
-            f"{format_significant(100 * PLOT_PRECISION, 1)} % of its range)."
+            f" {', '.join(same)} draw the same after-calibration curve to plotting precision "
+            f"(within {format_significant(100 * PLOT_PRECISION, 1)} % of its range)."
         )
     if apart:
         text += f" Not drawn, as they differ: {', '.join(apart)}."
@@ -226,8 +227,8 @@ def _before_after(path, title, caption, x, before, after, labels, axis_names, yl
     fig.text(
         0.02, 0.01, "\n".join(textwrap.wrap(caption, 130)), fontsize=7.5, color="0.25", va="bottom"
     )
-    # fixed margins where tight_layout's measuring draw cost a third of the figure's time: the
-    # tick labels are plain numbers of a few digits (_unit_for), the title at most two lines
+    # fixed margins instead of tight_layout and its measuring draw: the tick labels are plain
+    # numbers of a few digits (_unit_for), the title at most two lines
     fig.subplots_adjust(**MARGINS)
     fig.savefig(path)
     plt.close(fig)

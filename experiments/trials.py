@@ -119,8 +119,9 @@ def prepare(trial: Trial) -> Prepared:
 
 def prepare_all(trials: Sequence[Trial]) -> list[Prepared | str]:
     """:func:`prepare` of each trial, their data sets simulated together (:func:`simulate_many`:
-    one batch of kinematics passes per round for all of them, each data set its own exactly); in
-    the place of a trial whose setting the simulator or the problem builder rejects, the reason."""
+    one batch of kinematics passes per step of requests for all of them, each data set its own
+    exactly); in the place of a trial whose setting the simulator or the problem builder rejects,
+    the reason."""
     specs, found = {}, {}
     for i, trial in enumerate(trials):
         try:

@@ -113,7 +113,8 @@ class _Rows:
             for _, a in actuals.values()
         ):
             raise ValueError(
-                "one approach batch runs the kinematics of one robot structure: batch its robots apart"
+                "one approach batch runs the kinematics of one robot structure: batch its robots "
+                "apart"
             )
         columns, column_of = first.parameters, None
         if len(actuals) > 1:

@@ -2,28 +2,15 @@
 component-list pass in :mod:`.kinematics` serves torch and CasADi; a property test ties the two).
 
 The chain is a list of elementary steps, each a rotation about or a translation along one axis of
-the current frame by one parameter (plus a joint reading): the base (x, y, z, yaw, pitch, roll),
-per link ``Rz(theta+q) Tz(d) Tx(a) Rx(alpha) Ry(beta)`` (standard DH) or ``Rx(alpha) Tx(a)
-Ry(beta) Rz(theta+q) Tz(d)`` (modified DH; a prismatic joint's reading adds to d instead of
-theta), and the tool's offset.  The tip is the tool point carried from the last step to the
-first, right to left: a point is three numbers where a frame is twelve, so a rotation costs a
-plane rotation of two components.  The Jacobian column of a step is, in the frame after it, its
-axis (a translation) or its axis crossed with the tip in that frame's coordinates (a rotation:
-``e_k x p`` has two nonzero components), so it needs the rotation columns carried forward and the
-points the backward pass records, and no frame origin at all.
-
-The steps depend only on the robot's structure (computed once per structure); a pass computes the
-cos and sin of all its constant angles in one call.  A joint's angle theta + q enters by angle
-addition from cos q and sin q (:meth:`Chain.joint_trig`, by :func:`.trig.cos_sin`, a table and
-short polynomials 1.4-2.5x faster than numpy's libm calls), which :class:`Readings` computes once
-for a set of readings that many passes use (a calibration's touches, at every estimate), so those
-passes call no cos or sin per configuration; readings that carry no trig get it in the pass, by
-the same arithmetic, hence the same bits.  Components stay numbers or (3, 1) arrays until
-a joint reading reaches them (the constant steps fold into numbers), and every configuration runs
-the same elementwise steps, so a tip is the same bits alone, in any batch, or with its robot's
-parameters given as one column per robot: the steps no joint reading reaches yet (the tool end of
-the backward pass, the base end of the forward one) then run once per robot, on one number per
-robot, and are spread to that robot's configurations with an index where a joint reading enters.
+the current frame by one parameter (plus a joint reading): the base, per link ``Rz(theta+q) Tz(d)
+Tx(a) Rx(alpha) Ry(beta)`` (standard DH) or ``Rx(alpha) Tx(a) Ry(beta) Rz(theta+q) Tz(d)``
+(modified DH), and the tool offset.  The tip is carried from the last step to the first (a point
+is three numbers where a frame is twelve), and a step's Jacobian column is its axis or its axis
+crossed with the tip in the frame after it, so no frame origin is needed.  Joint angles enter by
+angle addition from cos q and sin q, computed once for a set of readings that many passes use
+(:class:`Readings`).  Every configuration runs the same elementwise steps, so a tip is the same
+bits alone, in any batch, or with one parameter column per robot (the steps no joint reading
+reaches run once per robot and are spread by index).
 """
 
 from __future__ import annotations

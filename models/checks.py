@@ -9,9 +9,9 @@ from numbers import Integral, Real
 
 from .errors import InputError
 
-# No quantity of a robot, its planes or its readings is this large in any unit the suite reads (mm, m,
-# rad, deg): 1e12 mm is a million km.  Beyond it the squared terms of the least squares (1e24 and up)
-# leave no digits for sub-unit residuals, and near 1e154 they overflow to inf.
+# No quantity of a robot, its planes or its readings is this large in any unit the suite reads
+# (mm, m, rad, deg): 1e12 mm is a million km.  Beyond it the squared terms of the least squares
+# (1e24 and up) leave no digits for sub-unit residuals, and near 1e154 they overflow to inf.
 MAX_MAGNITUDE = 1e12
 MAX_TEXT = 200  # characters of a name or unit
 
@@ -21,7 +21,8 @@ _SHOWN.maxstring, _SHOWN.maxother, _SHOWN.maxlong = 60, 60, 40
 
 
 def shown(value) -> str:
-    """``repr(value)`` cut short (nested, long or recursive values too), for echoing in a message."""
+    """``repr(value)`` cut short (nested, long or
+    recursive values too), for echoing in a message."""
     try:
         return _SHOWN.repr(value)
     except ValueError:  # an integer past Python's int-to-text limit
@@ -29,7 +30,8 @@ def shown(value) -> str:
 
 
 def as_float(value, bound: float = MAX_MAGNITUDE) -> float | None:
-    """``value`` as a finite float of magnitude at most ``bound``, or None (booleans are not numbers)."""
+    """``value`` as a finite float of magnitude at most
+    ``bound``, or None (booleans are not numbers)."""
     if isinstance(value, bool) or not isinstance(value, Real):
         return None
     try:

@@ -106,7 +106,8 @@ class Formulation:
         raise NotImplementedError
 
     def jacobian(self, problem, x, tips, J, normals) -> np.ndarray:
-        """d r / d x (N, n_unknowns) at ``x`` given the tips (m, 3) and tip Jacobian (m, 3, n_params)."""
+        """d r / d x (N, n_unknowns) at ``x`` given the
+        tips (m, 3) and tip Jacobian (m, 3, n_params)."""
         raise NotImplementedError
 
     def symmetries(self, problem, r) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -284,7 +285,7 @@ class PointToPlane(Formulation):
 
     def touch_directions(self, index, normals) -> np.ndarray:
         """The direction each of the touches ``index`` reads its tip along (m, 3): its plane's
-        normal (``take`` gathers the rows several times faster than indexing does)."""
+        normal (``take`` gathers the rows faster than indexing does)."""
         return np.take(np.array(normals, dtype=float), self.layout.touch_group[index], axis=0)
 
     def touch_residual(self, index, tips, normals, offsets) -> np.ndarray:

@@ -1,22 +1,13 @@
 """Near-parallel consecutive joint axes and Hayati's beta.
 
 When two consecutive joint axes are (nearly) parallel, Denavit-Hartenberg's common normal between
-them has no well-defined foot: a tilt beta of the second axis about y (the direction DH cannot
-express with a small change) turns the common normal by about beta / |sin alpha| and slides it
-along the first axis by about lever * beta / alpha^2, so the DH offset d of that joint swings by
-tens to hundreds of millimetres for a fraction of a degree of real tilt (the re-calibration of a
-calibrated PUMA showed d2/d3 moving by 650 mm).  The first-order DH model stops being a small
-perturbation where a tilt the prior admits, up to ``NEAR_PARALLEL_PRIOR_SCALES`` prior angle
-scales (3 standard deviations: 99.7 % of a normal prior), is as large as the twist itself
-(beta / |sin alpha| >= 1).  Below that twist planecal uses Hayati's parameterisation for the joint:
-a rotation beta about the link's y axis is added and the ill-conditioned d is held at its nominal
-value (Hayati & Mirmirani 1985).
-
-Standard DH row i (1-based) twists the axis of joint i into that of joint i+1 (z_{i-1} into z_i;
-rows 1 .. n-1 join two joint axes, the last one joins the tool frame); modified DH row i twists
-the axis of joint i-1 into that of joint i (rows 2 .. n; row 1 joins the base frame).  Either way
-the ill-conditioned offset is the d of the first joint of the pair, which positions the common
-normal along that joint's axis.
+them has no well-defined foot: a small tilt beta of the second axis about y slides it along the
+first axis by about lever * beta / alpha^2, so that joint's DH offset d swings by tens to hundreds
+of millimetres for a fraction of a degree.  Where a tilt the prior admits
+(``NEAR_PARALLEL_PRIOR_SCALES`` prior angle scales) is as large as the twist itself, planecal uses
+Hayati's parameterisation for the joint (Hayati & Mirmirani 1985): a rotation beta about the
+link's y axis is added and the ill-conditioned d, that of the first joint of the pair (standard
+DH row i joins joints i and i+1, modified DH row i joints i-1 and i), is held at nominal.
 """
 
 from __future__ import annotations
@@ -49,17 +40,22 @@ class HayatiJoint:
 
     def problem(self, threshold: float) -> str:
         return (
-            f"axes of joints {self.joints[0]} and {self.joints[1]} are near-parallel (|sin alpha{self.row}| = "
-            f"{abs(np.sin(self.alpha)):.3g} < {threshold:.3g}): DH's {self.held} is ill-conditioned there"
+            f"axes of joints {self.joints[0]} and {self.joints[1]} are near-parallel (|sin "
+            f"alpha{self.row}| = {abs(np.sin(self.alpha)):.3g} < {threshold:.3g}): DH's "
+            f"{self.held} is ill-conditioned there"
         )
 
     def describe(self, threshold: float) -> str:
         """What calibrate did about it."""
-        return f"{self.problem(threshold)}, so link {self.row} uses Hayati's beta{self.row} and {self.held} is held at nominal"
+        return (
+            f"{self.problem(threshold)}, so link {self.row} uses Hayati's beta{self.row} and "
+            f"{self.held} is held at nominal"
+        )
 
     def robot_yaml_change(self) -> str:
         return (
-            f"add `beta: 0.0` to link {self.row} in robot.yaml and leave {self.held} out of --free"
+            f"add `beta: 0.0` to link {self.row} in robot.yaml and leave {self.held} out of the "
+            "free parameters"
         )
 
 

@@ -15,7 +15,8 @@ from .numerics import common_normal
 
 @dataclass
 class PlaneGroup:
-    """Planes tied by gauges: one normal, one offset; member ``label`` sits ``shift`` further along it."""
+    """Planes tied by gauges: one normal, one offset;
+    member ``label`` sits ``shift`` further along it."""
 
     labels: list[str]
     shifts: dict[str, float]

@@ -17,7 +17,8 @@ from .kinematics import BASE_NAMES, TOOL_NAMES, Robot
 
 
 def mm_per_unit(robot: Robot) -> float:
-    """Millimetres per the robot's length unit (an InputError naming ``length_unit`` for another)."""
+    """Millimetres per the robot's length unit (an
+    InputError naming ``length_unit`` for another)."""
     return MM_PER_UNIT[expect_choice(robot.length_unit, MM_PER_UNIT, field="length_unit")]
 
 
@@ -42,9 +43,7 @@ class PriorScales:
 
     CLASSES = ("length", "angle", "tool")
 
-    def updated(
-        self, values: dict, *, file=None, line=None, prefix: str = "prior."
-    ) -> PriorScales:
+    def updated(self, values: dict, *, file=None, line=None, prefix: str = "prior.") -> PriorScales:
         """These scales with the classes in ``values`` replaced (each a positive number)."""
         expect_keys(values, self.CLASSES, prefix=prefix, file=file, line=line)
         return replace(
@@ -84,7 +83,8 @@ class PriorScales:
 def prior_ridge(problem, noise: float, scales: PriorScales) -> dict[str, float]:
     """Lambda of the MAP fit, per free parameter of ``problem`` (a :class:`.spec.Problem`):
     noise^2 / prior scale^2 in the problem's scaled unknowns, so that the objective
-    0.5 |r|^2 + 0.5 x' Lambda x is noise^2 times the negative log posterior of Gaussian readings of
-    standard deviation ``noise`` (the robot's length unit) and Gaussian parameter errors of these scales."""
+    0.5 |r|^2 + 0.5 x' Lambda x is noise^2 times the negative log posterior of Gaussian readings
+    of standard deviation ``noise`` (the robot's length unit) and Gaussian parameter errors of
+    these scales."""
     in_unknowns = scales.per_parameter(problem.robot)[problem.free_index] / problem.param_scale
     return dict(zip(problem.free_names, (noise / in_unknowns) ** 2))

@@ -109,7 +109,8 @@ class Problem:
 
     # -- structure ------------------------------------------------------------------------------
     def _layout_planes(self):
-        """Plane unknowns: two tangent-tilt coordinates per unknown normal, one per unknown offset."""
+        """Plane unknowns: two tangent-tilt coordinates
+        per unknown normal, one per unknown offset."""
         names, scale, self.normal_slot, self.offset_slot = [], [], {}, {}
         if self.formulation_rule.estimates_planes:
             for g, grp in enumerate(self.groups):
@@ -141,6 +142,19 @@ class Problem:
             out[self.unknown_names.index(name)] = float(v)
         return out
 
+    def __repr__(self) -> str:
+        """The sizes and the free parameters, not the arrays."""
+        held = [n for n in self.parameter_names if n not in self.free_names]
+        return (
+            f"Problem({self.formulation} on {self.robot.name!r}: {self.n_residuals} residuals, "
+            f"{self.n_unknowns} unknowns ({self.n_params} robot parameters free: "
+            f"{', '.join(self.free_names) or 'none'}; held: {', '.join(held) or 'none'}; "
+            f"{len(self.plane_names)} plane unknowns)"
+            + ("" if self.noise is None else f", weighted by {self.noise.describe()}")
+            + ("" if self.start is None else ", started away from the nominal")
+            + ")"
+        )
+
     # -- sizes and maps -------------------------------------------------------------------------
     @property
     def n_unknowns(self) -> int:
@@ -171,7 +185,8 @@ class Problem:
 
     @property
     def x0(self) -> np.ndarray:
-        """Where back-ends start: zeros (the nominal robot, fitted planes) unless :meth:`started_at` moved it."""
+        """Where back-ends start: zeros (the nominal robot,
+        fitted planes) unless :meth:`started_at` moved it."""
         return np.zeros(self.n_unknowns) if self.start is None else self.start.copy()
 
     def started_at(self, x) -> Problem:
@@ -247,7 +262,8 @@ class Problem:
         return ell
 
     def length_ratio(self, x) -> float:
-        """|link lengths at x| / |nominal link lengths|: near zero means the collapse of DESIGN §2."""
+        """|link lengths at x| / |nominal link lengths|:
+        near zero means the collapse of DESIGN §2."""
         lengths = self.robot.is_length
         return float(
             np.linalg.norm(self.parameters_at(x)[lengths]) / np.linalg.norm(self.p0[lengths])
@@ -335,9 +351,10 @@ class Problem:
         return self.residual_from_tips(tips.T, normals, offsets)
 
     def residual_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with respect to x; where the
-        formulation has one residual per touch, built touch chunk by touch chunk into the one
-        (N, n_unknowns) array (the tip Jacobian, 3 n_params numbers a touch, is never held whole)."""
+        """Residuals (N,) and their analytic Jacobian (N, n_unknowns) with
+        respect to x; where the formulation has one residual per touch, built
+        touch chunk by touch chunk into the one (N, n_unknowns) array (the
+        tip Jacobian, 3 n_params numbers a touch, is never held whole)."""
         x = np.asarray(x, dtype=float)
         if not self.formulation_rule.per_touch:
             r, jac = self.residual_jacobian_at_tips(
@@ -352,7 +369,8 @@ class Problem:
         ), jac  # the residuals as residual(x) has them
 
     def residual_jacobian_at_tips(self, x, tips, J) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals and Jacobian at x given the tips (m, 3) and tip Jacobian (m, 3, n_params) at x."""
+        """Residuals and Jacobian at x given the tips
+        (m, 3) and tip Jacobian (m, 3, n_params) at x."""
         normals, offsets = self.plane_state(x[self.n_params :])
         r = self.residual_from_tips(tips.T, normals, offsets)
         return r, self.formulation_rule.jacobian(self, x, tips, J, normals)

@@ -1,17 +1,12 @@
 """cos and sin of many angles at once (the joint readings' trig of every kinematics pass).
 
-numpy's float64 cos and sin are scalar libm calls on the AVX2 development machine, about 18 ns a
-value and function, most of a forward kinematics pass. Here an angle is reduced to x = k h + r
-with h = 2 pi / TABLE_SIZE, the nearest k and |r| <= h / 2, and cos x = cos kh cos r - sin kh
-sin r, sin x = sin kh cos r + cos kh sin r from a table of cos kh and sin kh correctly rounded
-(computed once, in decimal arithmetic, by the octant's symmetries) and short Taylor polynomials
-of r (truncation below 1.2e-18), in numpy's elementwise operations: 1.4x (6 000 angles) to 2.5x
-(a 4 096-configuration chunk's 24 576) faster than numpy's, but slower below about 3 000 (its
-~30 numpy calls cost ~35 us, libm 7 us for 300 angles), so a few go one at a time in Python
-floats (:data:`FEW`, the same bits) and callers with many small sets compute them in one call
-(:meth:`.chain.Readings.many`). Within 2 ulp of libm (which is within 1 ulp of the truth), cos 0
-= 1 and sin 0 = 0 exactly. h is split in three parts of 32, 32 and 53 significant bits, so k
-times each of the first two is exact and x - k h is as accurate as r itself while |k| < 2**21
+numpy's float64 cos and sin are scalar libm calls, most of a forward kinematics pass.  Here an
+angle is reduced to x = k h + r (h = 2 pi / TABLE_SIZE, |r| <= h / 2) and cos x, sin x come from a
+correctly rounded table of cos kh, sin kh and short Taylor polynomials of r, in numpy's
+elementwise operations: faster than libm for large arrays, slower for small ones, so up to
+:data:`FEW` angles go one at a time in Python floats (the same bits) and callers with many small
+sets compute them in one call (:meth:`.chain.Readings.many`).  Within 2 ulp of libm, cos 0 = 1 and
+sin 0 = 0 exactly; h is split in three parts so that x - k h is as accurate as r while |k| < 2**21
 (|x| below about 12 868 rad); beyond that, and for NaN and infinities, numpy's own.
 """
 
@@ -32,7 +27,8 @@ REDUCTION_LIMIT = 2.0**21 * 2.0 * math.pi / TABLE_SIZE  # |k| < 2**21 below it
 
 @cache
 def _constants() -> tuple:
-    """(1 / h, the three parts of h, the cos and sin tables), built on first use (~6 ms)."""
+    """(1 / h, the three parts of h, the cos and sin tables), built once on first use, in decimal
+    arithmetic by the octant's symmetries."""
     context = decimal.Context(prec=50)
     step = context.divide(context.multiply(2, _decimal_pi(context)), TABLE_SIZE)
     parts, rest = [], step
@@ -138,7 +134,8 @@ def _scalar_cos_sin(x: float) -> tuple[float, float]:
 
 @cache
 def _tables() -> tuple:
-    """:func:`_constants` with the tables as lists of Python floats (for :func:`_scalar_cos_sin`)."""
+    """:func:`_constants` with the tables as lists of
+    Python floats (for :func:`_scalar_cos_sin`)."""
     inverse_step, parts, cos_table, sin_table = _constants()
     return inverse_step, parts, cos_table.tolist(), sin_table.tolist()
 
@@ -156,7 +153,8 @@ def _scratch() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _piece(x: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> None:
-    """cos and sin of the angles ``x`` (at most BLOCK, any layout) into the flat ``cos``, ``sin``."""
+    """cos and sin of the angles ``x`` (at most BLOCK,
+    any layout) into the flat ``cos``, ``sin``."""
     work, index_work = _scratch()
     n = x.size
     angle, k, r, r2, sin_r, cos_r1, c_k, s_k = (row[:n] for row in work)

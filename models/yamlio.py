@@ -73,7 +73,8 @@ class _LineLoader(yaml.SafeLoader):
         return mapping
 
 
-# YAML 1.1 reads 1e-3 (no dot) as text; every hand-written number file means a float, as YAML 1.2 does
+# YAML 1.1 reads 1e-3 (no dot) as text; every hand-written
+# number file means a float, as YAML 1.2 does
 _LineLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),

@@ -21,19 +21,22 @@ def matvec(M, v):
     return (M @ v.unsqueeze(-1)).squeeze(-1)
 
 
-def advancer(options, torch, state, A, I, M, c, R, g):
+def advancer(options, torch, state, A, inputs, M, c, R, g):
     """``advance(u, tau, h, active, budget) -> (u at tau + h, work per member)`` or None when
     the step budget would be exceeded.  ``R = sqrt(mu)``: in w = u / R the linear network is
     symmetric, dw/dtau = -R A R w + R I, which keeps its matrix exponential accurate."""
     method, n = options["integrator"], c.shape[1]
-    rhs = lambda u: matvec(M, g(u)) + c  # noqa: E731
+
+    def rhs(u):
+        return matvec(M, g(u)) + c
+
     if method == "exponential" and options["sigmoid"] is None:
         aug = M.new_zeros(M.shape[0], n + 1, n + 1)
-        beta = torch.linalg.vector_norm(R * I, dim=1, keepdim=True).clamp_min(
-            torch.finfo(I.dtype).tiny
+        beta = torch.linalg.vector_norm(R * inputs, dim=1, keepdim=True).clamp_min(
+            torch.finfo(inputs.dtype).tiny
         )
         # unit input column: the augmented matrix keeps a small norm, so matrix_exp stays cheap
-        aug[:, :n, :n], aug[:, :n, n] = -(R[:, :, None] * A * R[:, None, :]), R * I / beta
+        aug[:, :n, :n], aug[:, :n, n] = -(R[:, :, None] * A * R[:, None, :]), R * inputs / beta
         held = {"E": None, "h": 1.0}
 
         def advance(u, tau, h, active, budget):
@@ -48,7 +51,7 @@ def advancer(options, torch, state, A, I, M, c, R, g):
         return advance
     if method == "exponential":
         return lambda u, tau, h, active, budget: rosenbrock(
-            options, torch, u, h, active, A, I, M, c, g
+            options, torch, u, h, active, A, inputs, M, c, g
         )
     if method == "implicit":
         return implicit(options, torch, M, c)
@@ -134,13 +137,13 @@ def implicit(options, torch, M, c):
     return advance
 
 
-def rosenbrock(options, torch, u, h, active, A, I, M, c, g):
+def rosenbrock(options, torch, u, h, active, A, inputs, M, c, g):
     """Exponential Rosenbrock–Euler over h for the sigmoid network; members whose energy
     0.5 v'(-W)v - I'v would rise retry with the step split in 2, 4, ... pieces."""
     s, n = options["sigmoid"], c.shape[1]
 
     def energy(v):
-        quad, lin = 0.5 * (v * matvec(A, v)).sum(1), (I * v).sum(1)
+        quad, lin = 0.5 * (v * matvec(A, v)).sum(1), (inputs * v).sum(1)
         return quad - lin, 64 * torch.finfo(v.dtype).eps * (quad.abs() + lin.abs())
 
     def step(u, dt):

@@ -1,33 +1,16 @@
 """``huber``: outlier-robust identification (Huber loss), for false probe triggers.
 
-Each outer iteration (the shared loop, :func:`solvers.base.relinearise`) re-linearises the
-residuals at ``x`` and solves the convex step problem
+Each outer iteration of the shared loop (:func:`solvers.base.relinearise`) re-linearises at ``x``
+and solves the convex step problem ``min_d phi(d) = sum_i huber(r_i + J_i d, M) + 0.5 (x + d)'
+Lambda (x + d)`` (within the box bounds) exactly, by the finite Newton method (:func:`huber_step`),
+so touches whose probe triggered falsely enter linearly instead of quadratically, at a cost linear
+in the touches.  The threshold ``M`` is fixed or, by default, 1.345 robust (MAD) sigmas of the
+residuals, corrected for the fit's degrees of freedom (:func:`fit_deflation`: a fit's residuals
+understate the noise); it is re-estimated every outer iteration, never raised, and held once an
+update lowers it by less than 1 % (a freely re-estimated M can cycle or creep down).
 
-    min_d  phi(d) = sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d)    (within the box bounds)
-
-then sets ``x += d`` until the step is small.  The threshold ``M`` is fixed or, by default,
-1.345 times a robust (MAD) scale of the current residuals, corrected for the fit's degrees of
-freedom (:func:`fit_deflation`; without it, 32 sound touches for 29 unknowns ended with M
-at 0.024 mm for residuals of RMS 0.026, five of them outliers, and an implausible robot), so
-touches whose probe triggered falsely enter linearly instead of quadratically.  The default M
-is re-estimated every outer iteration, never raised, and held once an update lowers it by less
-than 1 %: with a ridge a freely re-estimated M locked the loop into a 2-cycle (M alternating
-0.074 / 0.088 mm), and without the hold M crept down by a factor 0.64 per iteration (34
-iterations at 120 touches).
-
-The step problem is solved exactly, in the n unknowns, by the finite Newton method for Huber
-regression (:func:`huber_step`): phi is piecewise quadratic, one piece per split of the residuals
-into inliers (|u_i| <= M) and outliers of either sign; on the current piece its minimiser solves
-``(J_A' J_A + Lambda) Delta = -grad phi`` (A the inliers), an exact line search along Delta finds
-the minimum of phi on the segment, and once the step crosses no piece boundary the piece, and
-so the step, is the solution.  Each Newton iteration costs a matrix-vector product with J and
-an update of J_A' J_A by the residuals that changed sides, so the cost grows linearly with the
-touches (the earlier conic program in cvxpy had 3m variables and grew as m^1.3).  With box
-bounds the Newton direction is the bounded minimiser of the piece's quadratic, a small QP in the
-n unknowns that cvxpy solves (``solver``: the installed cvxpy solver it uses).
-
-Note the reported ``Result.cost`` is the shared squared cost of the problem, not the Huber
-objective this back-end minimises (that one is in ``info["robust_objective"]``).
+``Result.cost`` is the problem's shared squared cost, not the Huber objective this back-end
+minimises (that one is in ``info["robust_objective"]``).
 """
 
 from __future__ import annotations
@@ -45,8 +28,9 @@ HUBER_TUNING = 1.345  # 95 % efficiency under Gaussian noise
 SCALE_FLOOR = 1e-3  # the robust scale is at least this fraction of the residual RMS
 THRESHOLD_SETTLED = 0.01  # the default M is held once an update lowers it by less than this
 DEFAULT_CVXPY_SOLVERS = ("CLARABEL", "ECOS", "OSQP")
-# phi is piecewise quadratic with finitely many pieces and every Newton iteration lowers it, so the
-# method ends; on these problems it takes 2-6 iterations (each residual crossing +-M costs at most one)
+# phi is piecewise quadratic with finitely many pieces and every
+# Newton iteration lowers it, so the method ends; on these problems it
+# takes 2-6 iterations (each residual crossing +-M costs at most one)
 MAX_NEWTON_ITERATIONS = 100
 NEWTON_LIMIT = f"no exact step in {MAX_NEWTON_ITERATIONS} Newton iterations"
 NEWTON_SINGULAR = (
@@ -54,7 +38,8 @@ NEWTON_SINGULAR = (
     "no outlier can be moved into the threshold along its null space"
 )
 SINGULAR = "singular"  # the status of a least-squares direction on a singular Hessian
-GRAM_ROWS = 4096  # rows of J per block of the inliers' Gram matrix: a block stays in cache while it is folded
+# rows of J per block of the inliers' Gram matrix: a block stays in cache while it is folded
+GRAM_ROWS = 4096
 
 # cvxpy's problem.status -> the shared Status that ends the outer loop; None: the step is usable.
 CVXPY_STATUS = {
@@ -153,8 +138,8 @@ def sides(u: np.ndarray, threshold: float) -> np.ndarray:
 
 def inlier_gram(J: np.ndarray, inside: np.ndarray) -> np.ndarray:
     """J_A' J_A for the rows A where ``inside``, folded GRAM_ROWS rows at a time: no copy of the
-    inliers' rows is made, and each block is gathered and multiplied while it is in cache (with
-    the whole of a tall J out of cache, a copy and a product over it grew faster than the rows)."""
+    inliers' rows is made, and each block is gathered and multiplied while it is in cache (a copy
+    of a tall J's inlier rows, and a product over it, would run out of cache)."""
     gram = np.zeros((J.shape[1], J.shape[1]))
     for lo in range(0, len(J), GRAM_ROWS):
         block = J[lo : lo + GRAM_ROWS][inside[lo : lo + GRAM_ROWS]]
@@ -179,8 +164,8 @@ def to_the_band(
     J: np.ndarray, u: np.ndarray, side: np.ndarray, threshold: float, descent: np.ndarray
 ):
     """``descent`` (a direction in the null space of the inliers' Hessian, along which phi falls
-    linearly on the current piece) scaled so that every outlier it moves towards [-M, M] has
-    reached it at t = 1, with J times it; None where it moves none (phi cannot then fall along it)."""
+    linearly on the current piece) scaled so that every outlier it moves towards [-M, M] has reached
+    it at t = 1, with J times it; None where it moves none (phi cannot then fall along it)."""
     v = J @ descent
     inward = (side != 0) & (side * v < 0)
     if not inward.any():
@@ -192,17 +177,23 @@ def to_the_band(
 def huber_step(
     J: np.ndarray, r: np.ndarray, threshold: float, ridge: np.ndarray, x: np.ndarray, direction
 ) -> tuple[np.ndarray | None, int, str]:
-    """The exact minimiser d of sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d) by the finite
-    Newton method (module docstring), the Newton iterations taken and the status of the last
-    direction ("optimal", SINGULAR) or why it stopped.  ``direction(H, g, d)`` returns the
-    minimiser of the piece's quadratic 0.5 D' H D + g' D (within the bounds, given the step d so
-    far) and a cvxpy-style status, or SINGULAR for a least-squares direction on a singular H.  That
-    direction minimises the piece's quadratic only where g lies in H's range.  Where g has a part
-    in H's null space (fewer inliers than the unknowns need, as with few touches per unknown:
-    outliers pull along a direction no inlier constrains) phi falls linearly along that part, -(H
-    Delta + g), until outliers reach the band: the iteration moves there (:func:`to_the_band`,
-    an exact line search along it), each such move adds inliers, and the Newton iterations go on
-    from the new piece; NEWTON_SINGULAR only where that part moves no outlier inwards."""
+    """The exact minimiser d of sum_i huber(r_i + J_i d, M) + 0.5 (x + d)' Lambda (x + d) by the
+    finite Newton method for Huber regression: phi is piecewise quadratic, one piece per split of
+    the residuals into inliers A (|u_i| <= M) and outliers of either sign; on the current piece the
+    minimiser solves ``(J_A' J_A + Lambda) Delta = -grad phi``, an exact line search along Delta
+    finds phi's minimum on the segment, and once a step crosses no piece boundary it is the solution
+    (each iteration: a product with J and an update of J_A' J_A by the residuals that changed sides;
+    with box bounds Delta is the piece's bounded minimiser, a small QP in the n unknowns that cvxpy
+    solves).  Returns d, the Newton iterations taken and the status of the last direction
+    ("optimal", SINGULAR) or why it stopped.  ``direction(H, g, d)`` returns the minimiser of the
+    piece's quadratic 0.5 D' H D + g' D (within the bounds, given the step d so far) and a
+    cvxpy-style status, or SINGULAR for a least-squares direction on a singular H.  That direction
+    minimises the piece's quadratic only where g lies in H's range.  Where g has a part in H's null
+    space (fewer inliers than the unknowns need, as with few touches per unknown: outliers pull
+    along a direction no inlier constrains) phi falls linearly along that part, -(H Delta + g),
+    until outliers reach the band: the iteration moves there (:func:`to_the_band`, an exact line
+    search along it), each such move adds inliers, and the Newton iterations go on from the new
+    piece; NEWTON_SINGULAR only where that part moves no outlier inwards."""
     d, u = np.zeros(len(x)), r.copy()
     side = sides(u, threshold)
     H = inlier_gram(J, side == 0) + np.diag(ridge)
@@ -241,8 +232,9 @@ def huber_step(
 
 
 def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, str]:
-    """-H^-1 g by Cholesky; where H is singular (too few inliers for the unknowns, no ridge), the
-    least-squares solution, with the status SINGULAR (:func:`huber_step` judges whether it is a step)."""
+    """-H^-1 g by Cholesky; where H is singular (too few inliers for the
+    unknowns, no ridge), the least-squares solution, with the status
+    SINGULAR (:func:`huber_step` judges whether it is a step)."""
     factor = cholesky(H)
     if factor is None:
         return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
@@ -271,8 +263,8 @@ class Huber(LoopSolver):
     name = "huber"
     requires = ("cvxpy",)
     failure_hint = (
-        "huber down-weights large residuals: when it fails, many residuals are large, so the data or the "
-        "planes file, not a few false triggers, are at fault"
+        "huber down-weights large residuals: when it fails, many residuals are large, so the data "
+        "or the planes file, not a few false triggers, are at fault"
     )
     supports_bounds = True
     supports_unknown_planes = True
@@ -343,7 +335,7 @@ class Huber(LoopSolver):
         The QP is posed in units of the threshold M (a residual scale): D = M D', its objective
         divided by M^2 (0.5 D'' H D' + (g / M)' D'), so its numbers are of order one whatever
         the data's scale and the conic solver's absolute tolerances mean the same on every problem
-        (in mm, a noise-free fit's steps of 1e-7 were within them)."""
+        (unscaled, in mm, a noise-free fit's steps of 1e-7 would lie within them)."""
         if state["program"] is None:
             return unbounded_direction
         import cvxpy as cp
