@@ -19,7 +19,6 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from planecal.calibration.outputs import check_output
 from planecal.experiments.config import load_config
 from planecal.experiments.engines import (
     Engine,
@@ -36,6 +35,7 @@ from planecal.experiments.trials import Task
 from planecal.models.checks import expect_number
 from planecal.models.errors import InputError
 from planecal.models.files import file_slug
+from planecal.models.outputs import check_output
 
 WRITTEN = ("runs.csv", "report.md")  # the files a run writes at the top of its directory
 SEEDS_PER_TASK = 50  # default trials of one setting per task: enough that their batched simulation

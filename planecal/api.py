@@ -737,9 +737,9 @@ def export_urdf(robot: Robot, urdf, path=None, *, comment: str | None = None) ->
     >>> planecal.predict(back, [0.0, 0.0]).round(6).tolist()
     [[700.5, 0.0, 100.0]]
     """
-    from planecal.calibration.outputs import check_output
     from planecal.calibration.provenance import provenance
     from planecal.models.files import write_atomically
+    from planecal.models.outputs import check_output
     from planecal.models.urdf_export import calibrated_urdf
 
     _check_robot(robot)

@@ -249,8 +249,8 @@ class Calibration:
         """
         from planecal.calibration import report
         from planecal.calibration.evaluation import default_folds
-        from planecal.calibration.outputs import check_report_directory
         from planecal.models.files import staged_directory
+        from planecal.models.outputs import check_report_directory
 
         check_report_directory(directory, inputs=self.sources, what="directory")
         folds = default_folds(self.touches)[0] if folds is None else folds
@@ -298,7 +298,7 @@ class Calibration:
         >>> bool(np.allclose(robot.parameters, calibration.robot.parameters))
         True
         """
-        from planecal.calibration.outputs import check_output
+        from planecal.models.outputs import check_output
         from planecal.models.robots import save_robot
 
         path = Path(check_output(path, what="path", inputs=self.sources))

@@ -1,5 +1,5 @@
 """Where the commands write: output paths checked before any work is done (the checks of
-:mod:`planecal.calibration.outputs`: never empty, never one of the command's input files), and
+:mod:`planecal.models.outputs`: never empty, never one of the command's input files), and
 writes whose failure (an unwritable directory, a full disk) is one line naming the option and
 the path."""
 
@@ -9,8 +9,8 @@ import contextlib
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
-from planecal.calibration.outputs import check_output, check_report_directory
 from planecal.models.errors import InputError
+from planecal.models.outputs import check_output, check_report_directory
 
 __all__ = ["check_output", "check_output_directory", "check_report_directory", "writing"]
 

@@ -1,6 +1,7 @@
 """Where planecal may write: an output path is checked before any work is done (never empty,
 never a directory where a file is meant, never one of the inputs it would silently overwrite).
-The command line and :class:`~.record.Calibration`'s writers share these checks."""
+The command line, the research runner and :class:`~planecal.calibration.record.Calibration`'s
+writers share these checks."""
 
 from __future__ import annotations
 
