@@ -116,8 +116,8 @@ def judge(case: tuple[str, SimulationSpec]) -> dict:
     seen = {}
     held_out = model_choice.held_out
 
-    def spy(problems, solver, fold_of):
-        seen["held"], why = held_out(problems, solver, fold_of)
+    def spy(problems, solver, fold_of, *refits):
+        seen["held"], why = held_out(problems, solver, fold_of, *refits)
         seen["fold_of"] = fold_of
         return seen["held"], why
 

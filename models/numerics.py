@@ -27,7 +27,8 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def common_normal(point_sets: list[np.ndarray]) -> np.ndarray:
-    """Unit normal of parallel planes, each through one of ``point_sets`` (m_k, 3), by least squares."""
+    """Unit normal of parallel planes, each through one
+    of ``point_sets`` (m_k, 3), by least squares."""
     centred = np.vstack([points - points.mean(axis=0) for points in point_sets])
     return np.linalg.svd(centred, full_matrices=False)[2][-1]
 
@@ -52,8 +53,8 @@ def project_out(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 def cholesky(A: np.ndarray) -> np.ndarray | None:
     """The upper Cholesky factor of A (LAPACK potrf, as ``scipy.linalg.cho_factor`` computes it,
-    without its wrappers: 5 us against 30 at n = 27, paid at every step of a paper-size solve), or
-    None where A is not positive definite; non-finite A raises ValueError as cho_factor does."""
+    without the overhead of its wrappers, which every step of a small solve would pay), or None
+    where A is not positive definite; non-finite A raises ValueError as cho_factor does."""
     if not np.all(np.isfinite(A)):
         raise ValueError("array must not contain infs or NaNs")
     factor, info = lapack.dpotrf(A, lower=0, clean=0)
@@ -61,15 +62,16 @@ def cholesky(A: np.ndarray) -> np.ndarray | None:
 
 
 def cholesky_solve(factor: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x with A x = b from A's :func:`cholesky` factor (LAPACK potrs, as ``scipy.linalg.cho_solve``)."""
+    """x with A x = b from A's :func:`cholesky` factor
+    (LAPACK potrs, as ``scipy.linalg.cho_solve``)."""
     return lapack.dpotrs(factor, b, lower=0)[0]
 
 
 def min_norm_lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.linalg.lstsq(A, b, rcond=None)[0]`` for one right-hand side (m, n) x (m,), to the bit:
     LAPACK's gelsd with the same cut (singular values below eps max(m, n) times the largest),
-    without numpy's wrapper, a third of a 600 x 8 solve (~25 us of ~75, paid at every step of a
-    row's alignment)."""
+    without numpy's wrapper, a large part of a small solve's time (paid at every step of a row's
+    alignment)."""
     m, n = A.shape
     lwork, iwork = _gelsd_work(m, n)
     rhs = b if m >= n else np.concatenate([b, np.zeros(n - m)])
@@ -86,19 +88,35 @@ def _gelsd_work(m: int, n: int) -> tuple[int, int]:
 
 
 def condition_exceeds(A: np.ndarray, factor: np.ndarray, limit: float) -> bool:
-    """``np.linalg.cond(A) > limit`` for a positive definite A with its :func:`cholesky` factor,
-    without A's SVD (100 us at n = 27) where a bound decides it: cond_2(A) <= cond_1(A) for a
-    symmetric A, and cond_1 from the inverse the factor gives (potri) is off by at most
-    n eps cond_1 (6e-5 at n = 27 and cond 1e10), so below limit / 2 the SVD's answer is no."""
+    """``np.linalg.cond(A) > limit`` for a positive definite A with its :func:`cholesky` factor R
+    (R'R = A), without A's SVD where a bound decides it.  First the cheapest: cond_2(A) <=
+    |A|_F |R^-1|_F^2 (|A^-1|_2 <= trace A^-1 = |R^-1|_F^2), from the triangle's own inverse
+    (trtri: a third of potri's work, and no product that BLAS threads); then cond_2(A) <=
+    cond_1(A) for a symmetric A, from the inverse potri gives.  Each is off by at most about
+    n eps cond (6e-5 at n = 27 and cond 1e10), so below limit / 2 the SVD's answer is no."""
+    half = limit / 2
+    inverse_R, info = lapack.dtrtri(factor, lower=0)  # its lower triangle: the factor's, ignored
+    if info == 0:
+        upper = np.square(inverse_R[_upper_triangle(len(A))]).sum()
+        if np.sqrt(np.einsum("ij,ij->", A, A)) * upper < half:
+            return False
     inverse = np.triu(lapack.dpotri(factor, lower=0)[0])
     inverse += np.triu(inverse, 1).T
     bound = np.abs(A).sum(axis=0).max() * np.abs(inverse).sum(axis=0).max()
-    return bool(bound >= limit / 2 and np.linalg.cond(A) > limit)
+    return bool(bound >= half and np.linalg.cond(A) > limit)
+
+
+@functools.cache
+def _upper_triangle(n: int) -> np.ndarray:
+    """The mask of an n x n matrix's upper triangle, diagonal included."""
+    mask = np.triu(np.ones((n, n), dtype=bool))
+    mask.setflags(write=False)
+    return mask
 
 
 def median(a: np.ndarray) -> float:
-    """``np.median`` of a 1-D float array, to the bit, without its overhead (40 us against 5 at
-    120 values, twice in every robust scale): the middle of one partition, or the mean of the
+    """``np.median`` of a 1-D float array, to the bit, without its overhead (twice in every
+    robust scale): the middle of one partition, or the mean of the
     middle two; NaN where ``a`` has one (the partition's last), np.median's own answer if empty."""
     n = len(a)
     if n == 0:
@@ -119,8 +137,8 @@ def mad_sigma(r: np.ndarray) -> float:
 @functools.cache
 def _blas_pools():
     """threadpoolctl's controller of the loaded BLAS libraries, or None without threadpoolctl; found
-    once (``threadpool_limits`` searches the loaded libraries on every call, ~3 ms: more than a
-    paper-size solve's arithmetic, paid at each of its factors; a failed import searches the path)."""
+    once (``threadpool_limits`` searches the loaded libraries on every call, which costs more than
+    a small solve's arithmetic at each of its factors; a failed import searches the path)."""
     try:
         from threadpoolctl import ThreadpoolController
     except ImportError:
@@ -133,10 +151,8 @@ def reuse_freed_memory() -> bool:
     process (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`); whether it was set (False off glibc).
     By default glibc returns the heap's free top to the system once it exceeds twice the largest
     block freed so far, and a pass's temporaries, freed together, often do: the next pass then
-    faults every page in again (a Jacobian pass over 25 robots' 4 096 configurations made 1 336
-    page faults, 5.5 MB, and took 5.1 ms instead of 1.3).  The ``planecal`` command and the
-    processes a run starts call this; the process then keeps up to 64 MiB of freed memory mapped
-    (peak memory unchanged: 0.15 / 0.74 GiB for a 120 000 / 1 000 000-touch calibrate)."""
+    faults every page in again.  The ``planecal`` command and the processes a run starts call
+    this; the process then keeps up to 64 MiB of freed memory mapped."""
     if not sys.platform.startswith("linux"):
         return False
     try:
@@ -162,8 +178,8 @@ def one_blas_thread_from_now() -> None:
 def one_blas_thread():
     """A context running BLAS on one thread (through threadpoolctl, where it is installed): the
     products and QRs of narrow blocks here gain little from threads, and on a machine whose
-    cores are busy the threads spin against each other (a calibration ran 2-5x slower so on the
-    shared 2-core machine).  Nothing to do where BLAS runs on one thread already."""
+    cores are busy the threads spin against each other.  Nothing to do where BLAS runs on one
+    thread already."""
     pools = _blas_pools()
     if pools is None or all(pool.num_threads == 1 for pool in pools.lib_controllers):
         return contextlib.nullcontext()

@@ -2,18 +2,12 @@
 
 The fast path (``method="normal-equations"``) is an LM loop on column-scaled normal equations
 ``(J'J + Lambda + mu D) h = -(J'r + Lambda x)`` with ``D = diag(J'J + Lambda)``, solved by
-Cholesky, with Nielsen's gain-ratio damping update; where the scaled system is too
-ill-conditioned for normal equations it falls back to a least-squares solve of the stacked system.
-Both come from the problem (:meth:`Problem.factor`: the Gram matrix, or the R factor of
-``[J | r]`` for the fallback, folded touch chunk by touch chunk), so a linearisation costs one
-Jacobian pass and holds no tall Jacobian. A trial point's Jacobian is evaluated with its
-residual (and reused once the step is accepted) unless the trial follows a rejection or the
-model predicts a negligible reduction; then the residual alone decides. ``history`` holds the
-start cost and the current cost after every iteration (rejected trials repeat it).
-``method="minpack"`` runs SciPy's MINPACK ``lmder`` on the augmented residual ``[r; sqrt(Lambda)
-x]`` for comparison. The damped trial loop is this back-end's own, not the shared
-re-linearise-and-step loop of :mod:`solvers.base`: a rejected trial re-solves from the same
-linearisation with more damping; its stops come from the shared table.
+Cholesky, with Nielsen's gain-ratio damping update, falling back to a least-squares solve of the
+stacked system where the scaled system is too ill-conditioned.  Both come from the problem's
+chunked factor (:meth:`Problem.factor`), so a linearisation costs one Jacobian pass and holds no
+tall Jacobian.  The damped trial loop is this back-end's own (a rejected trial re-solves from the
+same linearisation with more damping); its stops come from the shared table.
+``method="minpack"`` runs SciPy's MINPACK ``lmder`` on ``[r; sqrt(Lambda) x]`` for comparison.
 """
 
 from __future__ import annotations
@@ -57,8 +51,9 @@ class Linearisation:
         self.A = self.factor.gram.copy()
         self.A[np.diag_indices_from(self.A)] += ridge
         self.g = self.factor.gradient + ridge * x
-        # the cost's rounding: each tip, hence residual, carries about n_joints eps reach of it, so
-        # F = |r|^2 / 2 is known to n_joints eps reach sum|r|; a smaller predicted reduction is noise
+        # the cost's rounding: each tip, hence residual, carries about
+        # n_joints eps reach of it, so F = |r|^2 / 2 is known to n_joints
+        # eps reach sum|r|; a smaller predicted reduction is noise
         r = problem.residual(x)
         self.rounding = float(
             problem.robot.n_joints * np.finfo(float).eps * problem.reach * np.abs(r).sum()
@@ -124,6 +119,10 @@ class LevenbergMarquardt(Solver):
         return self._solve_normal_equations(problem)
 
     def _solve_normal_equations(self, problem: Problem) -> Outcome:
+        """The LM loop.  A trial point's Jacobian is evaluated with its residual (and reused once
+        the step is accepted) unless the trial follows a rejection or the model predicts a
+        negligible reduction; then the residual alone decides.  ``history``: the start cost and
+        the current cost after every iteration (rejected trials repeat it)."""
         o, ridge = self.options, problem.ridge
         x = problem.x0
         here = Linearisation(problem, x, ridge)
@@ -156,8 +155,8 @@ class LevenbergMarquardt(Solver):
             iterations += 1
             jacobians += with_jacobian
             F_new = problem.cost(x_new, residual=r_new) if np.all(np.isfinite(r_new)) else np.inf
-            # the model predicts under ftol or under the cost's rounding: x is optimal to that, and a
-            # rise of the cost there is the rounding of F (above ftol F at the noise floor)
+            # the model predicts under ftol or under the cost's rounding: x is optimal to that, and
+            # a rise of the cost there is the rounding of F (above ftol F at the noise floor)
             if predicted <= negligible and (
                 abs(F - F_new) <= negligible or (accepted and F_new >= F)
             ):

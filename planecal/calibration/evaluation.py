@@ -1,6 +1,7 @@
-"""A problem's fit measured and redone, for the report (:mod:`.diagnostics`), the plausibility
-gate and the model choice (:mod:`.selection`): the touches' residuals from their planes, the
-covariance of the unknowns, folds of the touches for cross-validation and a refit on a subset."""
+"""A problem's fit measured and redone, for the report (:mod:`.findings`), the plausibility
+gate and the model choice (:mod:`.model_choice`): the touches' residuals from their planes, the
+covariance of the unknowns, folds of the touches for cross-validation, a refit on a subset, and
+the model choice's refits started from the fit on all touches (:class:`Refits`)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ from planecal.models.data import MIN_TOUCHES_PER_PLANE, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE
 from planecal.models.kinematics import Robot, forward_kinematics
-from planecal.models.numerics import numerical_rank
+from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds, numerical_rank
 from planecal.models.planes import fit_planes
 from planecal.models.problem import Problem, build_problem
 from planecal.models.tips import plane_deviations
-from planecal.solvers import Solver
+from planecal.solvers import Result, Solver
 
 CV_SEED = 0
 LEAVE_ONE_OUT_BELOW = 60  # touches: below this, cross-validation leaves one out
@@ -22,6 +23,8 @@ DEFAULT_FOLDS = 5
 SKIPPED = (
     "skipped"  # how a refit that was not attempted says why, e.g. "skipped: too few touches ..."
 )
+STATIONARY = 1e-6  # largest |cosine| of residual and column at a minimum of the shared cost
+DOWNDATE_CONDITION_LIMIT = 1e10  # a downdated system worse conditioned than this: no step
 
 
 def plane_residuals(robot: Robot, planes, touches: TouchSet, tips=None) -> np.ndarray:
@@ -41,7 +44,8 @@ def covariance(problem: Problem, x, noise: float | None = None) -> tuple[np.ndar
     J'J), never the tall Jacobian."""
     factor = problem.factor(x, triangular=True)
     J, N = factor.R, problem.n_residuals  # R stands for J in every product below
-    # the SVD of the small R factor (n x n): same singular values and right vectors, never an N x N U
+    # the SVD of the small R factor (n x n): same
+    # singular values and right vectors, never an N x N U
     R = np.linalg.qr(np.vstack([factor.R, np.diag(np.sqrt(problem.ridge))]), mode="r")
     _, s, Vt = np.linalg.svd(R)
     rank = numerical_rank(s, DEFAULT_RANK_TOLERANCE)
@@ -89,9 +93,9 @@ def assign_folds(touches: TouchSet, folds: int) -> np.ndarray:
 def refit(problem: Problem, solver: Solver, train: TouchSet):
     """``problem`` (its free set and Lambda) solved again on a subset of its touches: (Result,
     None), or (None, why not)."""
-    counts = [int((train.labels == label).sum()) for label in problem.touches.plane_labels]
-    if min(counts) < MIN_TOUCHES_PER_PLANE:
-        return None, f"{SKIPPED}: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
+    skipped = _skip_reason(problem, train)
+    if skipped:
+        return None, skipped
     try:
         subset_problem = build_problem(
             problem.robot,
@@ -108,3 +112,142 @@ def refit(problem: Problem, solver: Solver, train: TouchSet):
         return None, f"{SKIPPED}: too few touches for the free parameters"
     result = solver.solve(subset_problem)
     return (result, None) if result.ok else (None, result.status.value)
+
+
+def _skip_reason(problem: Problem, train: TouchSet) -> str | None:
+    counts = [int((train.labels == label).sum()) for label in problem.touches.plane_labels]
+    if min(counts) < MIN_TOUCHES_PER_PLANE:
+        return f"{SKIPPED}: a plane keeps fewer than {MIN_TOUCHES_PER_PLANE} touches"
+    return None
+
+
+class Refits:
+    """Refits of ``problem`` without some of its touches (cross-validation's folds), each started
+    from the fit of ``problem`` on all its touches rather than from the nominal robot: the minimum
+    moves only by what the held-out touches pulled.
+
+    Where the residuals are one per touch, the start is the fit moved by the refit's Gauss-Newton
+    step there, which needs no kinematics: the normal equations at the fit less the held-out
+    touches' rows (a rank-k downdate, k the touches held out), where the downdated system is
+    positive definite and not too ill-conditioned; else the fit itself.  The model is not linear
+    enough for that step alone to be the refit, so the back-end solves on from it with its own
+    stops.  The refit keeps ``problem``'s plane groups, so x means the same planes.
+
+    A refit is the cold one (:func:`refit`, from the nominal robot) where the fit failed or is no
+    minimum of the shared cost (a robust back-end's, which its thresholds shape), where
+    ``problem`` is weighted (its weights would be evaluated on other planes), and where the warm
+    refit failed or ended above the refit's cost at the fit (not the minimum a descent from the
+    fit reaches): a warm start never decides a failure or another minimum.
+
+    Parameters
+    ----------
+    problem : Problem
+        The candidate, on all touches.
+    solver : Solver
+        The back-end of its fit and of every refit.
+    solve : callable, optional
+        What fits ``problem`` on all touches (``solver.solve``; a fit shared with another use).
+    warm : bool
+        False: every refit cold (for comparison).
+
+    ``counts`` says how many refits started warm, from a downdated step among them, were done
+    cold, and among those were tried warm first."""
+
+    def __init__(self, problem: Problem, solver: Solver, solve=None, warm: bool = True):
+        self.problem, self.solver, self.warm = problem, solver, warm
+        self._solve = solve or solver.solve
+        self._fit, self._warm, self._rows = None, None, None
+        self.counts = {"warm": 0, "downdated": 0, "cold": 0, "retried": 0}
+
+    @property
+    def fit(self) -> Result:
+        """The fit of ``problem`` on all its touches (solved on first use)."""
+        if self._fit is None:
+            self._fit = self._solve(self.problem)
+        return self._fit
+
+    def without(self, held: np.ndarray) -> tuple[Result | None, str | None]:
+        """The refit without the touches ``held`` (indices): (Result, None) or (None, why not)."""
+        p = self.problem
+        train = p.touches.subset(np.setdiff1d(np.arange(len(p.touches)), held))
+        skipped = _skip_reason(p, train)
+        if skipped:
+            return None, skipped
+        sub = self._subproblem(train) if self._warm_start() else None
+        if sub is not None:
+            if sub.n_equations <= sub.n_unknowns:
+                return None, f"{SKIPPED}: too few touches for the free parameters"
+            start, ceiling, downdated = self._start(held)
+            result = self.solver.solve(sub.started_at(start))
+            if result.ok and result.cost <= ceiling:
+                self.counts["warm"] += 1
+                self.counts["downdated"] += downdated
+                return result, None
+            self.counts["retried"] += 1
+        self.counts["cold"] += 1
+        return refit(p, self.solver, train)
+
+    def _subproblem(self, train: TouchSet) -> Problem | None:
+        """``problem`` on the touches ``train`` with its plane groups (None where it cannot be
+        built so: the cold refit says why)."""
+        p = self.problem
+        try:
+            return Problem(
+                p.robot,
+                p.planes,
+                train,
+                p.formulation,
+                p.free_names,
+                dict(zip(p.free_names, p.ridge[: p.n_params])),
+                None,
+                p.groups,
+                p.noise,
+            )
+        except InputError:
+            return None
+
+    def _warm_start(self) -> bool:
+        """Whether refits start from the fit (see the class), decided once; keeps the per-touch
+        Jacobian rows and residuals at the fit and its normal equations for the downdate."""
+        if self._warm is None:
+            p = self.problem
+            self._warm = self.warm and not p.is_weighted and p.n_unknowns > 0 and self.fit.ok
+            if self._warm:
+                x = self.fit.x
+                if p.formulation_rule.per_touch and p.n_residuals == len(p.touches):
+                    r, J = p.residual_jacobian(x)
+                    gram, gradient, rss = J.T @ J, J.T @ r, float(r @ r)
+                else:
+                    factor = p.factor(x)
+                    gram, gradient, rss, J = factor.gram.copy(), factor.gradient, factor.rss, None
+                gram[np.diag_indices_from(gram)] += p.ridge
+                g, d = gradient + p.ridge * x, gram.diagonal()
+                norm = np.sqrt(rss + float(x @ (p.ridge * x)))
+                cosine = np.max(np.abs(g) / np.sqrt(np.where(d > 0, d, 1.0))) / norm if norm else 0
+                self._warm = bool(cosine <= STATIONARY)
+                self._rows = (J, r, gram, g) if self._warm and J is not None else None
+        return self._warm
+
+    def _start(self, held: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """Where the refit without ``held`` starts, the most it may end at (the refit's cost at
+        the fit, which a descent from there does not exceed; inf where unknown here, and the
+        back-end's own check holds it to its start), and whether the start is a downdated step."""
+        x = self.fit.x
+        if self._rows is None:
+            return x, np.inf, False
+        J, r, A, g = self._rows
+        keep = np.ones(len(r), dtype=bool)
+        keep[held] = False
+        at_fit = 0.5 * float(r[keep] @ r[keep]) + 0.5 * float(x @ (self.problem.ridge * x))
+        ceiling = at_fit * (1.0 + 1e-9)  # the back-ends' shared divergence check allows as much
+        Jk = J[held]
+        A_sub, g_sub = A - Jk.T @ Jk, g - Jk.T @ r[held]
+        d = A_sub.diagonal()
+        if not np.all(d > 0):
+            return x, ceiling, False
+        s = 1.0 / np.sqrt(d)
+        scaled = A_sub * s[:, None] * s[None, :]
+        factor = cholesky(scaled)
+        if factor is None or condition_exceeds(scaled, factor, DOWNDATE_CONDITION_LIMIT):
+            return x, ceiling, False
+        return x - s * cholesky_solve(factor, s * g_sub), ceiling, True

@@ -37,32 +37,35 @@ class NoiseLevel:
 
 def declared_noise(value) -> NoiseLevel:
     return NoiseLevel(
-        expect_number(value, field="--noise", minimum=0.0, exclusive_minimum=True), "declared"
+        expect_number(value, field="noise", minimum=0.0, exclusive_minimum=True), "declared"
     )
 
 
-def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = None) -> NoiseLevel:
+def noise_level(
+    minimal: Problem, solver: Solver, declared: NoiseLevel | None = None, solve=None
+) -> NoiseLevel:
     """``declared``, else sigma^2 = |r|^2 / (N - n) of the least-squares fit of the minimal
     identifiable set (``minimal``, no ridge) where it has MIN_NOISE_DOF degrees of freedom, else
     the assumed level (the paper's probe accuracy).  A declared or assumed level is a length, so
-    it applies only to residuals that are lengths (homogeneous of degree 1 in them)."""
+    it applies only to residuals that are lengths (homogeneous of degree 1 in them).  ``solve``:
+    what fits ``minimal`` (``solver.solve`` unless given: the model choice shares the fit)."""
     lengths = minimal.formulation_rule.degree == 1
     if declared is not None and not lengths:
         raise InputError(
-            f"--noise is a length, but {minimal.formulation} residuals are not: leave it out to "
-            "estimate their noise from the fit, or use point-to-plane",
-            field="--noise",
+            f"`noise` is a length, but {minimal.formulation} residuals are not: leave it out to "
+            "estimate their noise from the fit, or use `formulation='point-to-plane'`",
+            field="noise",
         )
     if declared is not None:
         return declared
     dof = minimal.n_residuals - minimal.n_unknowns
     if dof < MIN_NOISE_DOF:
         why = (
-            f"the least-squares fit of the minimal identifiable set leaves {max(dof, 0)} of the {MIN_NOISE_DOF} "
-            "degrees of freedom needed to estimate it"
+            f"the least-squares fit of the minimal identifiable set leaves {max(dof, 0)} of the "
+            f"{MIN_NOISE_DOF} degrees of freedom needed to estimate it"
         )
     else:
-        fit = solver.solve(minimal)
+        fit = (solve or solver.solve)(minimal)
         if fit.ok:
             return NoiseLevel(
                 residual_sigma(minimal, fit.x)[0],
@@ -72,19 +75,20 @@ def noise_level(minimal: Problem, solver: Solver, declared: NoiseLevel | None = 
         why = f"the least-squares fit of the minimal identifiable set ended {fit.status.value}"
     if not lengths:
         raise InputError(
-            f"a MAP fit weights the prior with the noise of the {minimal.formulation} residuals, which "
-            f"are not lengths, so it must be estimated from the fit, but {why}: use point-to-plane or "
-            "record more touches",
-            field="--prior",
+            f"a MAP fit weights the prior with the noise of the {minimal.formulation} residuals, "
+            f"which are not lengths, so it must be estimated from the fit, but {why}: use "
+            "point-to-plane or record more touches",
+            field="prior",
         )
     return NoiseLevel(
         assumed_noise(minimal.robot),
-        f"assumed, the paper's probe accuracy: {why}; declare it with --noise",
+        f"assumed, the paper's probe accuracy: {why}; declare it with `noise`",
     )
 
 
 def on(problem_all: Problem, free_names, ridge=None) -> Problem:
-    """The problem on ``free_names`` with ``ridge``, on the touches and plane groups of ``problem_all``."""
+    """The problem on ``free_names`` with ``ridge``, on
+    the touches and plane groups of ``problem_all``."""
     p = problem_all
     return Problem(
         p.robot,

@@ -1,21 +1,16 @@
 """The default model for small data, chosen by cross-validation on held-out touches.
 
-With few residuals per unknown a minimal identifiable set fits the noise (and, on a long chain,
-the errors of the parameters it holds at nominal) and can predict new touches worse than the
-nominal robot.  The candidates are the nominal model, the least-squares fit of the minimal
-identifiable set and the MAP fit of every parameter (:mod:`.prior_fit`; with fewer residuals than
-unknowns it interpolates, and its solution then depends on the prior's shape, not on its overall
-strength, so one strength is enough); each is refitted without each fold and scored by the RMS distance of the held-out touches from the
-planes fitted to the training touches with the refitted robot.  The lowest wins, the nominal
-model on a tie, so the chosen model predicts held-out touches at least as well as the nominal one
-on those held-out touches.  So few of them estimate the gain on new configurations loosely (six
-touches of one plane can favour a fit that predicts fresh touches worse), so the selection also
-says whether the chosen model's gain over the nominal one is significant: a one-sided t test of
-the folds' mean gains at level GAIN_LEVEL, its variance corrected for the folds' overlapping
-training sets (Nadeau & Bengio 2003: folds refitted on shared touches err alike, so their spread
-understates the mean's; a plain paired t over the touches called such gains significant where
-fresh touches of the same plane came out worse).  It costs one solve per fold and fitted
-candidate (leave-one-out below 60 touches), which is why it runs only for small data."""
+With few residuals per unknown a minimal identifiable set fits the noise and can predict new
+touches worse than the nominal robot.  The candidates are the nominal model, the least-squares fit
+of the minimal identifiable set and the MAP fit of every parameter (:mod:`.map_fit`; with fewer
+residuals than unknowns it interpolates, depending on the prior's shape but not its strength, so
+one strength is enough); each is refitted without each fold and scored by the held-out touches'
+RMS distance from the planes fitted to the training touches.  The lowest wins, the nominal model
+on a tie.  Few held-out touches estimate the gain loosely, so the choice also says whether the
+gain over the nominal model is significant: a one-sided t test at GAIN_LEVEL, its variance
+corrected for the folds' overlapping training sets (Nadeau & Bengio 2003).  It costs one solve per
+fold and fitted candidate, each started from the candidate's fit on all touches
+(:class:`.evaluation.Refits`), so it runs only for small data."""
 
 from __future__ import annotations
 
@@ -24,11 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import stdtrit
 
-from planecal.calibration.evaluation import assign_folds, default_folds, refit
+from planecal.calibration.evaluation import Refits, assign_folds, default_folds
 from planecal.calibration.map_fit import NoiseLevel, map_problem, noise_level, on
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
+from planecal.models.kinematics import forward_kinematics
 from planecal.models.numerics import rms
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
@@ -62,13 +58,16 @@ class Selection:
 
     def describe(self, unit: str) -> str:
         if self.chosen is None:
-            return f"no held-out error could be measured ({self.note}); the minimal identifiable set is fitted"
+            return (
+                f"no held-out error could be measured ({self.note}); the minimal identifiable "
+                "set is fitted"
+            )
         scores = ", ".join(
             f"{name} {format_number(value)}" for name, value in zip(self.names, self.held_rms)
         )
         return (
-            f"model chosen by {self.scheme} cross-validation ({self.n_held} touches held out): held-out RMS "
-            f"{scores} {unit} -> {self.names[self.chosen]}"
+            f"model chosen by {self.scheme} cross-validation ({self.n_held} touches held out): "
+            f"held-out RMS {scores} {unit} -> {self.names[self.chosen]}"
             + (f" ({self.note})" if self.note else "")
             + (
                 f"; {self.gain.describe()}"
@@ -115,38 +114,52 @@ class Gain:
 
     def describe(self) -> str:
         measured = (
-            f"t {format_number(self.t, 3)} < {format_number(self.threshold, 3)} over {self.folds} folds, "
-            f"the {GAIN_LEVEL:.0%} level"
+            f"t {format_number(self.t, 3)} < {format_number(self.threshold, 3)} over {self.folds} "
+            f"folds, the {GAIN_LEVEL:.0%} level"
             if self.folds >= 2
             else f"{self.folds} fold{'' if self.folds == 1 else 's'} cannot measure it"
         )
         return (
-            f"its gain over the nominal model is not significant on {self.n} held-out touches ({measured}, "
-            "corrected for the folds' shared training touches), so new configurations may not share it: "
-            "record more touches to confirm it"
+            f"its gain over the nominal model is not significant on {self.n} held-out touches "
+            f"({measured}, corrected for the folds' shared training touches), so new "
+            "configurations may not share it: record more touches to confirm it"
         )
 
 
 def held_out(
-    problems: list[Problem], solver: Solver, fold_of: np.ndarray
+    problems: list[Problem], solver: Solver, fold_of: np.ndarray, refits=None
 ) -> tuple[np.ndarray, list[str]]:
     """Per candidate and touch, its distance from the training planes when held out (NaN where
-    not held out or its refit failed), and per candidate why a fold failed ('' if none)."""
+    not held out or its refit failed), and per candidate why a fold failed ('' if none).
+    ``refits``: per candidate its :class:`.evaluation.Refits` (made here where not given), whose
+    refits start from the candidate's fit on all touches.  A robot's tips come from one
+    kinematics pass over every touch (the nominal robot's from one for all folds)."""
     touches, planes = problems[0].touches, problems[0].judged_planes
+    refits = refits or [Refits(problem, solver) for problem in problems]
     held = np.full((len(problems), len(touches)), np.nan)
     why = [""] * len(problems)
+    nominal_tips = None
     for k in np.unique(fold_of[fold_of >= 0]):
-        train, rows = touches.subset(np.flatnonzero(fold_of != k)), np.flatnonzero(fold_of == k)
+        kept, rows = np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k)
+        train = touches.subset(kept)
         for c, problem in enumerate(problems):
-            robot = problem.robot
             if problem.n_params:
-                result, failure = refit(problem, solver, train)
+                result, failure = refits[c].without(rows)
                 if result is None:
                     why[c] = why[c] or failure
                     continue
                 robot = result.robot
+                tips = forward_kinematics(robot, touches.readings)
+            else:
+                robot = problem.robot
+                if nominal_tips is None:
+                    nominal_tips = forward_kinematics(robot, touches.readings)
+                tips = nominal_tips
             held[c, rows] = plane_deviations(
-                robot, touches.subset(rows), fit_planes(robot, planes, train)
+                robot,
+                touches.subset(rows),
+                fit_planes(robot, planes, train, tips[kept]),
+                tips[rows],
             )
     return held, why
 
@@ -164,8 +177,9 @@ def choose_model(
         [("minimal identifiable set", minimal)] if fitted else []
     )
     every = [name for name in p.robot.parameter_names if name not in held]
+    least_squares = Refits(minimal, solver)  # its fit serves the noise estimate and the refits
     try:
-        noise = noise_level(minimal, solver, declared)
+        noise = noise_level(minimal, solver, declared, solve=lambda _: least_squares.fit)
         candidates.append(("MAP fit of every parameter", map_problem(p, every, noise, scales)))
         unweighted = ""
     except (
@@ -178,7 +192,11 @@ def choose_model(
     if not (fold_of >= 0).any():
         note = f"every plane has too few touches to hold one out and keep {MIN_TOUCHES_PER_PLANE}"
         return minimal, Selection(scheme, names, [np.nan] * len(names), None, 0, note), noise
-    held, why = held_out([problem for _, problem in candidates], solver, fold_of)
+    refits = [
+        least_squares if problem is minimal else Refits(problem, solver)
+        for _, problem in candidates
+    ]
+    held, why = held_out([problem for _, problem in candidates], solver, fold_of, refits)
     rows = fold_of >= 0
     scores = [rms(h[rows]) if not np.isnan(h[rows]).any() else np.nan for h in held]
     chosen = int(np.nanargmin(scores))  # the first of equals: the nominal model on a tie

@@ -1,8 +1,8 @@
 """A second start against local minima.  When the problem is large for its data (fewer than
-``selection.SMALL_DATA_RATIO`` residuals per unknown) the objective can have several minima near the nominal
-robot, and back-ends that all start there can all end in the same worse one.  The calibration
-then solves again from a seeded start that moves every free parameter by about one prior scale
-(:class:`planecal.models.priors.PriorScales`), keeps the lower minimum and reports both costs.
+``selection.SMALL_DATA_RATIO`` residuals per unknown) the objective can have several minima near the
+nominal robot, and back-ends that all start there can all end in the same worse one.  The
+calibration then solves again from a seeded start that moves every free parameter by about one prior
+scale (:class:`planecal.models.priors.PriorScales`), keeps the lower minimum and reports both costs.
 It costs one more solve, only for those problems (cross-validation refits get none)."""
 
 from __future__ import annotations
@@ -45,17 +45,19 @@ class Starts:
             outcome = "the same minimum"
         else:
             outcome = (
-                f"kept the {'second' if self.kept else 'nominal'} start's, lower by {format_number(self.spread)}: "
-                "the objective has several minima here"
+                f"kept the {'second' if self.kept else 'nominal'} start's, lower by "
+                f"{format_number(self.spread)}: the objective has several minima here"
             )
         return (
-            f"second start (every free parameter moved by about one prior scale, {format_number(self.time, 3)} s "
-            f"more): cost {nominal} from the nominal start, {second} from the second; {outcome}"
+            "second start (every free parameter moved by about one prior scale, "
+            f"{format_number(self.time, 3)} s more): cost {nominal} from the nominal start, "
+            f"{second} from the second; {outcome}"
         )
 
 
 def second_start(problem: Problem, scales: PriorScales) -> np.ndarray:
-    """A seeded start: each free parameter moved by a normal draw of its prior scale, planes as fitted."""
+    """A seeded start: each free parameter moved by a
+    normal draw of its prior scale, planes as fitted."""
     z = np.random.default_rng(START_SEED).standard_normal(problem.n_params)
     x = np.zeros(problem.n_unknowns)
     x[: problem.n_params] = (
