@@ -29,7 +29,8 @@ UNIT_COMMENT = re.compile(
 
 @dataclass(frozen=True)
 class PlaneSpec:
-    """What is known about one plane ``n . x = offset``: a unit normal and/or an offset, or neither."""
+    """What is known about one plane ``n . x = offset``: a unit normal and/or an offset, or
+    neither."""
 
     label: str
     normal: np.ndarray | None = None
@@ -58,13 +59,37 @@ class PlaneSet:
 
     @classmethod
     def unposed(cls, labels, source: str = "the planes file") -> PlaneSet:
-        """The planes ``labels`` with nothing known of them: every normal and offset to be fitted."""
+        """The planes ``labels`` with nothing known of them: every normal and offset to be
+        fitted."""
         return cls({label: PlaneSpec(label) for label in labels}, source=source)
 
     @property
     def sets_scale(self) -> bool:
         """Whether the file gives a fit a length: a gauge or a known offset."""
         return bool(self.gauges) or any(spec.offset is not None for spec in self.planes.values())
+
+    def __repr__(self) -> str:
+        """One line per plane (its normal and offset, or that they are to be fitted) and gauge."""
+        from .formatting import format_number
+
+        def vector(v) -> str:
+            return "[" + ", ".join(format_number(float(c)) for c in v) + "]"
+
+        width = max(map(len, self.planes), default=0)
+        lines = [
+            f"PlaneSet: {len(self.planes)} plane{'s' * (len(self.planes) != 1)}, "
+            f"{len(self.gauges)} gauge{'s' * (len(self.gauges) != 1)}"
+            + ("" if self.source == "the planes file" else f" (from {self.source})")
+        ]
+        for label, spec in self.planes.items():
+            normal = "unknown" if spec.normal is None else vector(spec.normal)
+            offset = "unknown" if spec.offset is None else format_number(float(spec.offset))
+            lines.append(f"  {label.ljust(width)}  normal {normal}, offset {offset}")
+        lines += [
+            f"  gauge {g.first} -> {g.second}: distance {format_number(float(g.distance))}"
+            for g in self.gauges
+        ]
+        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -136,6 +161,16 @@ class TouchSet:
         """The planes touched, in order of first touch."""
         return list(self.rows_of)
 
+    def __repr__(self) -> str:
+        """The counts, not the arrays: touches, joints, touches per plane and the source."""
+        rows = self.rows_of
+        counts = ", ".join(f"{label} {len(index)}" for label, index in rows.items())
+        joints = self.q.shape[1] if self.q.ndim == 2 else 0
+        return (
+            f"TouchSet({len(self)} touches of {joints} joints on plane{'s' * (len(rows) != 1)} "
+            f"{counts or '-'}; from {self.source})"
+        )
+
 
 def normal_and_length(values, *, file, line, field_name) -> tuple[np.ndarray, float]:
     """The unit normal along ``values`` (three finite numbers, not all zero, of any magnitude)
@@ -160,7 +195,49 @@ def normal_and_length(values, *, file, line, field_name) -> tuple[np.ndarray, fl
 
 
 def load_planes(path) -> PlaneSet:
-    """Read ``planes.yaml``; an empty mapping for a plane means nothing is known about it."""
+    """Read ``planes.yaml``: what is known of each plane, and the gauges between them.
+
+    Each plane is ``normal . p = offset`` in the base frame (lengths in the robot's unit) and may
+    give its ``normal`` (any length: the equation is scaled to a unit normal), its ``offset``,
+    both or neither (an empty mapping: to be fitted); a gauge gives the distance between two
+    parallel planes, ``offset(second) = offset(first) + distance``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The YAML file.
+
+    Returns
+    -------
+    PlaneSet
+        ``planes`` ({label: PlaneSpec}) and ``gauges``.
+
+    Raises
+    ------
+    InputError
+        The file is missing, empty or malformed, a normal is zero or not three numbers, or a
+        gauge names an unknown plane or non-parallel ones; the message names the file, line and
+        field.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import planecal
+    >>> path = Path(tempfile.mkdtemp()) / "planes.yaml"
+    >>> _ = path.write_text('''planes:
+    ...   X: {normal: [2, 0, 0], offset: 1000}
+    ...   Z: {normal: [0, 0, 1]}
+    ...   Z2: {normal: [0, 0, 1]}
+    ... gauges:
+    ...   - {planes: [Z, Z2], distance: 200}
+    ... ''')
+    >>> planes = planecal.load_planes(path)
+    >>> planes.planes["X"].normal.tolist(), planes.planes["X"].offset, planes.planes["Z"].offset
+    ([1.0, 0.0, 0.0], 500.0, None)
+    >>> planes.gauges[0].distance
+    200.0
+    """
     file = str(path)
     data = read_yaml(path)
     check_keys(data, {"planes", "gauges"}, file=file, field_prefix="")
@@ -292,16 +369,96 @@ class JointColumns:
 
 def load_touches(
     path,
-    *,
-    n_joints: int,
+    robot=None,
     planes: PlaneSet | None = None,
+    *,
+    joint_unit: str | None = None,
+    n_joints: int | None = None,
     angle_unit: str = "rad",
-    min_per_plane: int = MIN_TOUCHES_PER_PLANE,
     columns: JointColumns | None = None,
+    min_per_plane: int = MIN_TOUCHES_PER_PLANE,
 ) -> TouchSet:
-    """Read ``touches.csv`` (header ``plane,q1..qN`` or ``plane,<joint names>``; extra columns
-    are ignored), validated."""
-    columns = columns or JointColumns(n_joints, angle_unit)
+    """Read ``touches.csv``: a plane label and the joint readings of each touch, validated.
+
+    The header is ``plane,q1..qN`` or ``plane,<the robot's joint names>``; other columns are
+    ignored.  The joints are those of ``robot`` (its names, its prismatic joints read as lengths,
+    angles in its ``angle_unit``), or, without a robot, ``n_joints`` positional ones in
+    ``angle_unit`` (or exactly as ``columns`` describes them).  A ``# angle_unit: deg`` comment
+    above the header declares the file's own unit.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    robot : Robot, optional
+        The robot that recorded the touches; give it, or ``n_joints`` (or ``columns``).
+    planes : PlaneSet, optional
+        Where given, every plane label must be one of its planes.
+    joint_unit : {"rad", "deg"}, optional
+        The readings' angle unit where it is not the robot's (a declared unit must agree).
+    n_joints : int, optional
+        Without ``robot``: the number of joint columns, q1..qN.
+    angle_unit : {"rad", "deg"}
+        Without ``robot``: the readings' default angle unit.
+    columns : JointColumns, optional
+        Without ``robot``: the joint columns in full (names, prismatic joints, units).
+    min_per_plane : int
+        Touches needed on every plane (3 constrain a plane).
+
+    Returns
+    -------
+    TouchSet
+        The readings in radians (prismatic ones in the robot's length unit), with each touch's
+        plane label and line in the file.
+
+    Raises
+    ------
+    InputError
+        The file is missing, empty or malformed, its header lacks a joint column, a reading is
+        not a finite number, a label is not one of ``planes`` or a plane has too few touches;
+        the message names the file, line and column.
+    TypeError
+        Neither ``robot`` nor ``n_joints``/``columns`` is given, or both are.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import planecal
+    >>> robot = planecal.load_robot("planar3")  # written in degrees
+    >>> path = Path(tempfile.mkdtemp()) / "touches.csv"
+    >>> _ = path.write_text("plane,q1,q2,q3\\n" + "X,10,20,30\\n" * 3)
+    >>> touches = planecal.load_touches(path, robot)
+    >>> touches
+    TouchSet(3 touches of 3 joints on plane X 3; from .../touches.csv)
+    >>> touches.q[0].round(4).tolist()  # in radians
+    [0.1745, 0.3491, 0.5236]
+
+    Without a robot, name the joint count (the readings are then angles in ``angle_unit``):
+
+    >>> planecal.load_touches(path, n_joints=3, angle_unit="deg").q[0].round(4).tolist()
+    [0.1745, 0.3491, 0.5236]
+    >>> planecal.load_touches(path, robot, min_per_plane=4)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    planecal.models.errors.InputError: .../touches.csv...: plane 'X' has 3 touch(es)...
+    """
+    from .kinematics import Robot
+
+    if robot is not None:
+        if not isinstance(robot, Robot):
+            raise TypeError(
+                f"robot must be a Robot (planecal.load_robot reads one), got {type(robot).__name__}"
+            )
+        if n_joints is not None or columns is not None:
+            raise TypeError("give robot, or n_joints or columns, not both")
+        columns = JointColumns.of(robot, joint_unit)
+    elif columns is None:
+        if n_joints is None:
+            raise TypeError("load_touches needs the robot, or n_joints or columns")
+        columns = JointColumns(n_joints, angle_unit, override=joint_unit)
+    elif n_joints is not None and n_joints != columns.n_joints:
+        raise TypeError(f"n_joints={n_joints} but columns has {columns.n_joints} joints")
     return _read_joint_csv(
         path, columns, with_plane=True, planes=planes, min_per_plane=min_per_plane
     )[0]
@@ -327,7 +484,7 @@ def _declared_unit(comments: list[tuple[int, str]], columns: JointColumns, file:
         expect_choice(unit, ANGLE_UNITS, field="angle_unit", file=file, line=line)
         if columns.override and unit != columns.override:
             raise InputError(
-                f"the file declares its angles in {unit} but --joint-unit says {columns.override}",
+                f"the file declares its angles in {unit} but `joint_unit` says {columns.override}",
                 file=file,
                 line=line,
                 field="angle_unit",
@@ -511,10 +668,5 @@ def load_inputs(robot_path, touches_path, planes_path, joint_unit: str | None = 
 
     robot = load_robot(robot_path)
     planes = load_planes(planes_path)
-    touches = load_touches(
-        touches_path,
-        n_joints=robot.n_joints,
-        planes=planes,
-        columns=JointColumns.of(robot, joint_unit),
-    )
+    touches = load_touches(touches_path, robot, planes, joint_unit=joint_unit)
     return robot, planes, touches

@@ -1,25 +1,13 @@
 """The plausibility gate every calibration result passes before it is written, whichever back-end
 produced it.  A low residual proves nothing about sign and scale (a negated gauge gives a mirrored
 robot with the same residual), so a converged result is also judged against the nominal robot,
-the prior scales of parameter errors and the touch noise:
-
-- **prior**: each identified error against its class's prior scale (:class:`PriorScales`),
-  widened by the error's own standard deviation from the fit (a weakly identified parameter may
-  move far; that is its uncertainty, not a mistake);
-- **sign**: a nominal length that changed sign (a mirrored robot);
-- **size**: the robot's overall length scale against 1;
-- **residual**: the fit's plane residuals against the declared (or default) touch noise; touches
-  beyond the outlier threshold (candidate false triggers, which a least-squares fit spreads
-  over the others) are set apart and the rest judged on a refit without them;
-- **no improvement**: the fit did not reduce the objective of an inconsistent start;
-- **geometry**: touches that repeat one configuration, or a plane all of whose touches coincide.
-
-Every threshold is a test at one false-alarm probability, FALSE_ALARM, on a correct input
-(Gaussian prior errors and touch noise): k standard deviations with k Bonferroni-corrected over
-the free parameters (and, for outliers, over the touches), a chi-square quantile for the residual
-sum of squares.  On a sound point-to-plane fit the checks cost one Jacobian pass over at most
-SIZE_SAMPLE touches (the size and its allowed spread) beyond the back-end's own; the covariance
-and the refit without outliers run only when they are needed.
+the prior scales of parameter errors and the touch noise: each identified error against its
+prior (widened by its own standard deviation from the fit), the sign of the nominal lengths, the
+robot's overall size, the residual against the touch noise (candidate false triggers set apart and
+the rest judged on a refit without them), the improvement on an inconsistent start, and the
+touches' geometry.  Every threshold is a test at one false-alarm probability, FALSE_ALARM, on a
+correct input: k standard deviations, Bonferroni-corrected, or a chi-square quantile.  The
+covariance and the refit without outliers run only where they are needed.
 """
 
 from __future__ import annotations
@@ -36,14 +24,12 @@ from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
 from planecal.models.numerics import mad_sigma, rms
 from planecal.models.planes import fit_planes
-from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
+from planecal.models.priors import PriorScales
 from planecal.models.problem import Problem
 from planecal.models.tips import plane_deviations
 from planecal.solvers import Result, Solver
 
 FALSE_ALARM = 1e-3  # probability that a correct calibration fails one of the tests
-LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot
-LENGTH_RATIO_LIMIT = 100.0  # nor is one 100 times the sum of all the others
 MIN_IMPROVEMENT = 0.01  # a fit that lowers an inconsistent start's cost by less has not moved
 SIZE_SAMPLE = 4096  # touches the size statistic and its spread are computed on, at most
 SCREEN_ROUNDS = 5  # refits without the outliers at most, until the set of them settles
@@ -83,43 +69,10 @@ class Plausibility:
         return [f.text for f in self.findings]
 
 
-def touch_noise(robot: Robot, noise: float | None) -> tuple[float, bool]:
-    """The RMS touch noise in the robot's length unit: ``noise`` (declared, ``--noise``) or the
-    default; and whether it was declared."""
-    if noise is None:
-        return assumed_noise(robot), False
-    return noise, True
-
-
 def sigmas_limit(count: int) -> float:
     """How many standard deviations one of ``count`` normal variables may reach: the two-sided
     quantile at FALSE_ALARM shared among them (Bonferroni)."""
     return float(-ndtri(FALSE_ALARM / (2 * max(count, 1))))
-
-
-def check_nominal(robot: Robot, *, file=None) -> None:
-    """Refuse absurd nominal lengths (beyond LENGTH_LIMIT_MM, or LENGTH_RATIO_LIMIT times the sum
-    of the robot's other lengths; and a length unit they cannot be converted from): no calibration
-    can start from them."""
-    is_length = robot.is_length
-    values = robot.parameters[is_length]
-    lengths = np.abs(values)
-    unit, limit = robot.length_unit, LENGTH_LIMIT_MM / mm_per_unit(robot)
-    others = lengths.sum() - lengths
-    absurd = (lengths > limit) | ((others > 0) & (lengths > LENGTH_RATIO_LIMIT * others))
-    for k in np.flatnonzero(absurd)[:1]:
-        name = np.array(robot.parameter_names)[is_length][k]
-        why = (
-            f"beyond {format_number(limit)} {unit}"
-            if lengths[k] > limit
-            else f"{format_number(lengths[k] / others[k])} times the sum of the robot's other lengths"
-        )
-        raise InputError(
-            f"nominal {name} = {format_number(float(values[k]))} {unit} is {why}: a typo or a wrong "
-            "unit in the robot file",
-            file=file,
-            field=str(name),
-        )
 
 
 def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Finding]:
@@ -132,9 +85,9 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
             Finding(
                 "geometry",
                 "touches",
-                f"all {len(touches)} touches repeat one joint configuration (they "
-                f"move the tip by at most {format_number(reach * np.sqrt(q.var(axis=0).sum()))} {unit}): "
-                "record each touch from its own configuration",
+                f"all {len(touches)} touches repeat one joint configuration (they move the tip by "
+                f"at most {format_number(reach * np.sqrt(q.var(axis=0).sum()))} {unit}): record "
+                "each touch from its own configuration",
             )
         ]
     labels, plane_of, counts = np.unique(touches.labels, return_inverse=True, return_counts=True)
@@ -187,7 +140,8 @@ def fitted_unknowns(problem: Problem, x) -> float:
 
 
 def outliers(r: np.ndarray) -> np.ndarray:
-    """Residuals beyond :func:`sigmas_limit` (over all of them) robust sigmas: candidate false triggers."""
+    """Residuals beyond :func:`sigmas_limit` (over all of them)
+    robust sigmas: candidate false triggers."""
     robust = mad_sigma(r)
     return np.abs(r) > sigmas_limit(len(r)) * robust if robust > 0 else np.zeros(len(r), bool)
 
@@ -205,7 +159,8 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
         if flagged.all():  # nothing left to refit
             break
         try:
-            # the last refit's x where it kept problem's plane groups (x means the same planes), else the fit's
+            # the last refit's x where it kept problem's plane groups (x means the same planes),
+            # else the fit's
             start = judged[4] if judged[0].groups is problem.groups else x
             sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), start)
         except InputError:
@@ -262,8 +217,8 @@ def check_result(
     noise_declared: bool = False,
     geometry: list[Finding] = (),
 ) -> Plausibility:
-    """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers;
-    see the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches."""
+    """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers; see
+    the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches."""
     robot = problem.robot
     error = result.robot.parameters - problem.p0
     angles = ~robot.is_length
@@ -329,9 +284,9 @@ def _sign_and_size(
             )
             for j in np.flatnonzero(flipped)
         ]
-    # measured on the tips (scaling every length scales every tip exactly), so a parameterisation that
-    # holds one length and lets a parallel one carry its share (Hayati's d) measures the same size; the
-    # statistic is an average over touches, so a strided subset of them suffices
+    # measured on the tips (scaling every length scales every tip exactly), so a parameterisation
+    # that holds one length and lets a parallel one carry its share (Hayati's d) measures the same
+    # size; the statistic is an average over touches, so a strided subset of them suffices
     q = problem.touches.q[:: max(1, len(problem.touches) // SIZE_SAMPLE)]
     tips0, J = tip_jacobian(problem.robot, q)
     norm2 = float(np.sum(tips0 * tips0))
@@ -387,8 +342,9 @@ def _prior(
                     "prior",
                     name,
                     f"{name} moved {format_number(error[j])} {where} from nominal "
-                    f"{format_number(problem.p0[j])}, {format_number(ratio[i], 3)} standard deviations "
-                    f"(prior {format_number(scale[j])} {where}{widened}; limit {format_number(k, 2)})",
+                    f"{format_number(problem.p0[j])}, {format_number(ratio[i], 3)} standard "
+                    f"deviations (prior {format_number(scale[j])} {where}{widened}; limit "
+                    f"{format_number(k, 2)})",
                 )
             )
     return findings, float(ratio.max()) if len(ratio) else 0.0
@@ -417,22 +373,23 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
         worst = max(dict.fromkeys(labels.tolist()), key=lambda label: rms(r[labels == label]))
         if whitened:
             what = (
-                f"weighted residual RMS {format_number(residual)} (each touch divided by its standard "
-                "deviation under the noise model) is above 1: the noise model understates the touch noise "
-                f"(limit {format_number(limit)})"
+                f"weighted residual RMS {format_number(residual)} (each touch divided by its "
+                "standard deviation under the noise model) is above 1: the noise model "
+                f"understates the touch noise (limit {format_number(limit)})"
             )
         else:
             source = (
-                "declared with --noise"
+                "declared with `noise`"
                 if declared
                 else (
-                    "planecal's default for a touch probe; declare the real noise: --noise for an unweighted fit, "
-                    "or --encoder-noise / --repeatability / --probe-step for the weighted one"
+                    "planecal's default for a touch probe; declare the real noise: `noise` for an "
+                    "unweighted fit, or `noise_model` for the weighted one"
                 )
             )
             what = (
-                f"plane residual RMS {format_number(residual)} {unit} is above the {format_number(noise)} {unit} "
-                f"touch noise ({source}; limit {format_number(limit)} {unit})"
+                f"plane residual RMS {format_number(residual)} {unit} is above the "
+                f"{format_number(noise)} {unit} touch noise ({source}; limit "
+                f"{format_number(limit)} {unit})"
             )
         findings.append(
             Finding(
@@ -454,13 +411,3 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
                 )
             )
     return findings, residual, limit, int(set_apart.sum())
-
-
-def refusal(plausibility: Plausibility, causes: list[str]) -> str:
-    """The one-line message of a result the gate refuses: what failed, then the evidence found."""
-    failed = "; ".join(plausibility.failed)
-    cause = (" Cause: " + " ".join(causes)) if causes else ""
-    return (
-        f"implausible result: {failed}.{cause} No calibrated robot written (--accept-implausible writes it, "
-        "marked)."
-    )
