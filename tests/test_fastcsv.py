@@ -32,6 +32,10 @@ CLEAN = {
         for k, (label, q1, q2, q3) in enumerate(r.split(",") for r in ROWS)
     )
     + "\n",
+    "labels of one width": "\n".join(
+        [HEADER] + [f" {label.strip()}," + rest for label, rest in (r.split(",", 1) for r in ROWS)]
+    )
+    + "\n",
 }
 DIRTY = {
     "blank line": "\n".join([HEADER] + ROWS[:3] + [""] + ROWS[3:]) + "\n",
@@ -47,6 +51,7 @@ DIRTY = {
     + "\n",
     "empty label": "\n".join([HEADER] + ROWS[:2] + [",0.1,0.2,0.3"] + ROWS[3:]) + "\n",
     "label NA": "\n".join([HEADER] + ROWS[:2] + ["NA,0.1,0.2,0.3"] + ROWS[3:]) + "\n",
+    "comment line": "\n".join([HEADER] + ROWS[:2] + ["# X,1,2,3"] + ROWS[2:]) + "\n",
     "quoted line break": "\n".join([HEADER] + ROWS[:2] + ['"X\nX",0.1,0.2,0.3'] + ROWS[3:]) + "\n",
     "unknown plane": "\n".join([HEADER] + ROWS + ["Z,1,2,3"]) + "\n",
     "too few on a plane": "\n".join([HEADER] + ROWS[:5]) + "\n",

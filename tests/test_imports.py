@@ -1,6 +1,7 @@
 """The command line loads only what a command needs: ``--help`` and a calibration with lm (or huber,
-on an unbounded fit) import neither torch nor cvxpy (nor casadi, nor matplotlib without --report, nor
-scipy.optimize), checked in a fresh interpreter so no other test's imports count."""
+on an unbounded fit) import neither torch nor cvxpy (nor casadi, nor matplotlib without --report,
+nor scipy.optimize, nor pandas: the touches are read with numpy), and ``--help`` not even numpy;
+checked in a fresh interpreter so no other test's imports count."""
 
 import json
 import subprocess
@@ -8,17 +9,19 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "cvxpy", "casadi", "matplotlib", "scipy.optimize")
+HEAVY = ("torch", "cvxpy", "casadi", "matplotlib", "scipy.optimize", "pandas")
+HELP_ONLY = ("numpy", "scipy", "planecal.models")  # what --help needs none of
 
-PROBE = """
+PROBE = f"""
 import json, sys
 from planecal import cli
 try:
     code = cli.main(sys.argv[1:])
 except SystemExit as exc:
     code = exc.code
-print(json.dumps({"code": code, "loaded": [m for m in %r if m in sys.modules]}))
-""" % (HEAVY,)
+loaded = [m for m in {HEAVY + HELP_ONLY!r} if m in sys.modules]
+print(json.dumps({{"code": code, "loaded": loaded}}))
+"""
 
 
 def loaded_by(*argv) -> dict:
@@ -37,8 +40,9 @@ def paper_files(tmp_path_factory):
     )
 
 
-def test_help_imports_no_heavy_back_end():
+def test_help_imports_no_heavy_back_end_nor_numpy():
     assert loaded_by("--help") == {"code": 0, "loaded": []}
+    assert loaded_by("--version") == {"code": 0, "loaded": []}
 
 
 @pytest.mark.parametrize("solver", ["lm", "huber"])  # huber needs cvxpy only for a bounded fit
@@ -53,4 +57,5 @@ def test_calibrate_imports_no_heavy_back_end(paper_files, solver):
         "--solver",
         solver,
     )
-    assert probe == {"code": 0, "loaded": []}
+    assert probe["code"] == 0 and not set(probe["loaded"]) & set(HEAVY)
+    assert {"numpy", "planecal.models"} <= set(probe["loaded"])  # the probe sees what is loaded

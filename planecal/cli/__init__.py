@@ -1,5 +1,6 @@
 """The ``planecal`` command line.  Each subcommand lives in its own module, imported only when
-used, which exposes ``add_arguments(parser)`` and ``main(args) -> int``."""
+used, which exposes ``add_arguments(parser)`` and ``main(args) -> int``; ``planecal --help`` and
+``--version`` import neither numpy nor the models."""
 
 from __future__ import annotations
 
@@ -8,12 +9,16 @@ import gc
 import importlib
 import io
 import os
+import re
 import shlex
 import sys
 import warnings
+from typing import TYPE_CHECKING
 
-from planecal.models.errors import PlanecalError, one_line
-from planecal.models.numerics import reuse_freed_memory
+from planecal.threads import one_blas_thread_for_this_process, planecal_blas
+
+if TYPE_CHECKING:
+    from planecal.models.errors import PlanecalError
 
 COMMANDS = {
     "run": ("planecal.cli.run", "run an experiment config and tabulate the back-ends"),
@@ -38,11 +43,23 @@ COMMANDS = {
 }
 
 
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors (an unknown option, a value of the wrong type, a missing
+    argument) are one line on stderr, ``planecal CMD: error: MESSAGE``, and exit 2, as the
+    commands' own errors are; the usage is shown by ``--help`` only.  Its subcommands' parsers
+    are of this class too."""
+
+    def error(self, message: str):
+        from planecal.models.errors import one_line
+
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser of every command, with the arguments of ``command`` only (every command's
     where None): the others are listed by name and help, so their modules (and what their help
     texts read) are not loaded for a command that does not use them."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="planecal",
         description="Robot kinematic calibration from plane "
         "constraints (Zhong & Lewis, ICRA 1995).",
@@ -60,27 +77,79 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# Library parameters that no command-line destination of the same name sets: each to the
+# destinations of the flags that set it (several: any of them), used where the command has them all.
+PARAMETER_FLAGS = {
+    "noise_model": ("encoder_noise", "probe_step", "repeatability"),  # calibrate's NoiseModel
+    "encoder": ("encoder_noise",),  # NoiseModel's (rad; the flag in the robot's angle unit)
+    "retract_step": ("probe_step",),
+    "prior_scales": ("prior_length", "prior_angle", "prior_tool"),  # calibrate's PriorScales
+    "count": ("touches",),  # plan_touches's: plan --touches
+    "base_link": ("base",),  # read_chain's: import-urdf --base, --tip
+    "tip_link": ("tip",),
+    "ca_file": ("tls_ca_file",),  # dask_security's: run --tls-ca-file, --tls-cert, --tls-key
+    "cert": ("tls_cert",),
+    "key": ("tls_key",),
+}
+
+# A parameter in a library message: its name in backticks, alone or with a value in Python's
+# terms (`noise`, `solver='lm'`, `max_iterations=400`, `prior=True`).
+PARAMETER = re.compile(r"`([A-Za-z_]\w*)(?:=([^`]*))?`")
+
+
 def flags_of(parser: argparse.ArgumentParser) -> dict[str, str]:
     """The one table from the library's parameter names to this command's flags: each argument's
     destination (``noise``, ``max_iterations``) to its long option (``--noise``) or, for a
-    positional argument, its name as the usage shows it."""
-    return {
+    positional argument, its name as the usage shows it; and each of :data:`PARAMETER_FLAGS`
+    whose flags the command has to them (``noise_model``: the noise model's three flags)."""
+    flags = {
         action.dest: (
             action.option_strings[-1] if action.option_strings else action.metavar or action.dest
         )
         for action in parser._actions
         if action.dest != "help"
     }
+    for name, dests in PARAMETER_FLAGS.items():
+        if name not in flags and all(dest in flags for dest in dests):
+            flags[name] = " / ".join(flags[dest] for dest in dests)
+    return flags
 
 
 def in_flags(exc: PlanecalError, flags: dict[str, str]) -> str:
-    """The error's one-line message with the field it names, where that is a parameter of the
-    command, as the flag that sets it."""
+    """The error's one-line message in the command's terms: the field it names, where that is a
+    parameter of the command, and every parameter its text names (:func:`flag_terms`), as the
+    flag that sets it."""
+    from planecal.models.errors import one_line
+
     message = one_line(exc)
     field = getattr(exc, "field", None)
     if field in flags:
         message = message.replace(f"field '{field}'", f"field '{flags[field]}'", 1)
-    return message
+    return flag_terms(message, flags)
+
+
+def flag_terms(text: str, flags: dict[str, str]) -> str:
+    """``text`` with each library parameter it names in backticks as the flag that sets it:
+    `noise` as --noise, `solver='lm'` as --solver lm, `prior=True` as --prior; a parameter the
+    command has no flag for stays as it is."""
+
+    def flag(match: re.Match) -> str:
+        name, value = match.groups()
+        if name not in flags:
+            return match.group(0)
+        option = flags[name]
+        if value is None or value == "True":
+            return option
+        return f"{option} {command_line_value(value)}"
+
+    return PARAMETER.sub(flag, text)
+
+
+def command_line_value(value: str) -> str:
+    """A value as Python writes it (``'lm'``, ``['a1', 'd2']``, ``400``) as the command line takes
+    it (``lm``, ``a1,d2``, ``400``)."""
+    items = value[1:-1].split(",") if value[:1] == "[" and value[-1:] == "]" else [value]
+    return ",".join(item.strip().strip("'\"") for item in items)
 
 
 def command_named(argv: list[str]) -> str:
@@ -103,14 +172,18 @@ def parse(argv=None) -> argparse.Namespace:
 
 
 def execute(args: argparse.Namespace) -> int:
-    """Run the command :func:`parse` read.  Bad input is one line on stderr (exit 2) with nothing
-    before it: the warnings raised on the way (numpy's RuntimeWarnings of a doomed computation) are
-    held back and shown only when the command succeeds.  Output cut short by its reader (``| head``)
-    ends quietly."""
+    """Run the command :func:`parse` read, with BLAS on one thread
+    (:func:`~planecal.threads.planecal_blas`, as the library's functions run).  Bad input
+    is one line on stderr (exit 2) with nothing before it: the warnings raised on the way (numpy's
+    RuntimeWarnings of a doomed computation) are held back and shown only when the command
+    succeeds.  Output cut short by its reader (``| head``) ends quietly."""
+    from planecal.models.errors import PlanecalError
+
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("default")
         try:
-            code = int(importlib.import_module(args.module).main(args) or 0)
+            with planecal_blas():
+                code = int(importlib.import_module(args.module).main(args) or 0)
         except PlanecalError as exc:
             print(
                 f"planecal {args.command}: error: {in_flags(exc, getattr(args, 'flags', {}))}",
@@ -131,16 +204,27 @@ def execute(args: argparse.Namespace) -> int:
 def entry() -> int:
     """The ``planecal`` console script: :func:`main` on the process's arguments, with the objects
     of the modules the command imported frozen before it runs and all of them after it: they last
-    as long as the process, and the garbage collections would walk every one of them to find
-    nothing to free (during a 120 000-touch calibration ~20 ms, and at the interpreter's shutdown
-    70-80 ms, a tenth of the run).  The exit still runs the atexit handlers and flushes the streams.
-    glibc's malloc keeps freed memory for reuse (:func:`~planecal.models.numerics.reuse_freed_memory`)."""
+    as long as the process, and the garbage collections (and the interpreter's shutdown) would
+    walk every one of them to find nothing to free.  The exit still runs the atexit handlers and
+    flushes the streams.
+    glibc's malloc keeps freed memory for reuse
+    (:func:`~planecal.models.numerics.reuse_freed_memory`), and BLAS is loaded on one thread
+    (:func:`~planecal.threads.one_blas_thread_for_this_process`)."""
+    one_blas_thread_for_this_process()
     args = parse()
     reuse_freed_memory()
     gc.freeze()
     code = execute(args)
     gc.freeze()
     return code
+
+
+def reuse_freed_memory() -> bool:
+    """:func:`planecal.models.numerics.reuse_freed_memory`, imported on the call: the models load
+    numpy, which ``--help`` does without."""
+    from planecal.models.numerics import reuse_freed_memory as reuse
+
+    return reuse()
 
 
 def _silence_stdout() -> None:
