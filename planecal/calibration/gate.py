@@ -55,7 +55,7 @@ class Plausibility:
     largest_prior_ratio: float  # max |error| / prior scale over the free parameters
     prior_limit: float
     size: float  # length scale factor of the result against the nominal robot
-    residual_rms: float  # over the residual degrees of freedom, outliers set apart
+    residual_rms: float  # the touches' RMS (weighted: over the degrees of freedom), outliers apart
     residual_limit: float  # the RMS the chi-square test allows
     outliers: int  # touches set apart as candidate false triggers (judged on a refit without them)
     whitened: bool = False  # residuals in units of each touch's standard deviation (a weighted fit)
@@ -351,9 +351,11 @@ def _prior(
 
 
 def _residual(problem: Problem, result: Result, solver: Solver, noise: float, declared: bool):
-    """The plane residuals' sum of squares over its degrees of freedom against the chi-square
-    quantile for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
-    improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers)."""
+    """The plane residuals' sum of squares against the chi-square quantile at its degrees of
+    freedom for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
+    improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers): the
+    touches' RMS and the RMS the test allows (for a weighted fit, over the degrees of freedom, so
+    that 1 is the noise model's own level)."""
     whitened = problem.formulation_rule.whitened
     if whitened:  # residuals in units of each touch's standard deviation under the noise model
         noise, unit = 1.0, "sigma"
@@ -364,10 +366,11 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     if set_apart.any():
         judged, r, labels, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
-    limit = noise * float(np.sqrt(chdtri(dof, FALSE_ALARM) / dof))  # the chi-square quantile
-    residual = float(
-        np.sqrt(np.sum(r**2) / dof)
-    )  # what is shown: the tested sum of squares as an RMS
+    quantile = float(chdtri(dof, FALSE_ALARM))  # of the sum of squares over noise**2
+    if whitened:  # each residual has unit variance: the sum of squares over its degrees of freedom
+        residual, limit = float(np.sqrt(np.sum(r**2) / dof)), float(np.sqrt(quantile / dof))
+    else:  # a touch-space RMS the user can check, per touch as per plane: the same test
+        residual, limit = rms(r), noise * float(np.sqrt(quantile / len(r)))
     findings = []
     if residual > limit:
         worst = max(dict.fromkeys(labels.tolist()), key=lambda label: rms(r[labels == label]))
