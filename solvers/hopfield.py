@@ -69,9 +69,9 @@ _WARMED: set[str] = set()
 
 @contextlib.contextmanager
 def _one_cpu_thread(state):
-    """Batches on the CPU run torch on one thread: its products of small matrices gain little
-    from more, and while another process holds a core, OpenMP's waiting makes them several times
-    slower.  The caller's setting is restored."""
+    """Solves on the CPU, single or batched, run torch on one thread: its products of small
+    matrices gain little from more, and while another process holds a core, OpenMP's waiting
+    makes them several times slower.  The caller's setting is restored."""
     if state.device != "cpu":
         yield
         return
@@ -166,7 +166,8 @@ class Hopfield(Solver):
         return self._prepare([problem])
 
     def _solve(self, problem: Problem, state) -> Outcome:
-        return self._run([problem], state)[0]
+        with _one_cpu_thread(state):
+            return self._run([problem], state)[0]
 
     def solve_batch(self, problems: list[Problem]) -> list[Result]:
         """Solve same-shaped problems (same formulation, free set and sizes) in one batched run.
