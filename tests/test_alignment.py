@@ -1,6 +1,7 @@
-"""Held-out position metrics that cannot flatter: the joint alignment over exactly what plane
-data cannot fix (fitted on configurations apart from the test set) ignores any move along those
-directions and sees every identifiable error; raw errors and per-class parameter errors beside it."""
+"""Held-out position metrics that cannot flatter: the joint alignment over
+exactly what plane data cannot fix (fitted on configurations apart from the
+test set) ignores any move along those directions and sees every
+identifiable error; raw errors and per-class parameter errors beside it."""
 
 import numpy as np
 import pytest
@@ -36,9 +37,10 @@ def scaled(robot, s):
 @pytest.mark.parametrize("gauge", [False, True])
 def test_moving_along_an_unidentifiable_direction_leaves_the_metric_unchanged(gauge):
     ds, full, estimate = fitted(gauge)
-    score = lambda robot: metrics.identifiable_position_rms(
-        full, robot, ds.actual, ds.test_q, ds.align_q
-    )  # noqa: E731
+
+    def score(robot):
+        return metrics.identifiable_position_rms(full, robot, ds.actual, ds.test_q, ds.align_q)
+
     base = score(estimate)
     assert 1e-3 < base < 0.05
     moves = [
@@ -57,9 +59,10 @@ def test_an_identifiable_error_raises_the_metric():
     """With a gauge, shrinking every length by 3 % is an error the data fix: it shows, as does an
     error of one identifiable parameter; the raw and scale figures beside it see the shrink."""
     ds, full, estimate = fitted(gauge=True)
-    score = lambda robot: metrics.identifiable_position_rms(
-        full, robot, ds.actual, ds.test_q, ds.align_q
-    )  # noqa: E731
+
+    def score(robot):
+        return metrics.identifiable_position_rms(full, robot, ds.actual, ds.test_q, ds.align_q)
+
     base = score(estimate)
     assert score(scaled(estimate, 0.97)) > 100 * base
     assert score(moved(estimate, a2=0.5)) > 5 * base
@@ -120,7 +123,7 @@ def test_a_free_scale_is_aligned_in_one_step_to_the_optimum(monkeypatch):
         moves, _ = alignment._moves(full)
         target = forward_kinematics(ds.actual, ds.align_q)
 
-        def residual(x):
+        def residual(x, robot=robot, moves=moves, target=target):
             tips = forward_kinematics(robot, ds.align_q, robot.parameters + moves @ x[:-4])
             return (x[-1] * tips + x[-4:-1] - target).ravel()
 

@@ -1,7 +1,6 @@
 """``planecal calibrate`` and ``planecal predict`` driven as a user drives them: files written by
-the simulator, the command line run in a subprocess (bad inputs mostly in-process through
-``experiments.cli.main``, which is what the console command calls), results read back from the
-files the commands write."""
+the simulator, the command line run in a subprocess or in-process through ``planecal.cli.main``
+(what the console command calls), results read back from the files the commands write."""
 
 from __future__ import annotations
 
@@ -112,7 +111,7 @@ def read_truth(paths):
 
 
 @pytest.mark.parametrize("solver", solvers.available())
-def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case, tmp_path):
+def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case, tmp_path, capsys):
     ds, paths = gauge_case
     nominal, held = hayati(load_robot(paths["robot.yaml"]))
     assert held == ["d2"]  # PUMA's parallel axes 2 and 3: link 2 gets Hayati's beta2
@@ -125,19 +124,16 @@ def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case,
     if reason:
         pytest.skip(reason)
     out = tmp_path / "calibrated.yaml"
-    run = planecal(
-        "calibrate",
-        paths["robot.yaml"],
-        paths["touches.csv"],
-        "--planes",
-        paths["planes.yaml"],
-        "--solver",
-        solver,
-        "-o",
-        out,
+    code = cli.main(
+        [
+            "calibrate",
+            *map(str, (paths["robot.yaml"], paths["touches.csv"])),
+            *("--planes", str(paths["planes.yaml"]), "--solver", solver, "-o", str(out)),
+        ]
     )
-    assert run.returncode == 0, run.stderr
-    assert "converged" in run.stdout and "held at nominal: d1, d2, alpha6" in run.stdout
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert "converged" in printed.out and "held at nominal: d1, d2, alpha6" in printed.out
 
     calibrated = load_robot(out)
     actual, _ = read_truth(paths)
@@ -434,7 +430,7 @@ def reference_tips(robot_file: dict, q_rows) -> np.ndarray:
     "convention, angle_unit, to_file", [("dh", "deg", True), ("mdh", "rad", False)]
 )
 def test_predict_matches_an_independent_dh_implementation(
-    convention, angle_unit, to_file, tmp_path
+    convention, angle_unit, to_file, tmp_path, capsys
 ):
     rng = np.random.default_rng(7)
     deg = 180.0 / np.pi if angle_unit == "deg" else 1.0
@@ -463,9 +459,10 @@ def test_predict_matches_an_independent_dh_implementation(
 
     args = ["predict", tmp_path / "robot.yaml", tmp_path / "joints.csv"]
     args += ["-o", tmp_path / "tips.csv"] if to_file else []
-    run = planecal(*args)
-    assert run.returncode == 0, run.stderr
-    text = (tmp_path / "tips.csv").read_text() if to_file else run.stdout
+    code = cli.main(list(map(str, args)))
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    text = (tmp_path / "tips.csv").read_text() if to_file else printed.out
     assert (
         text.splitlines()[0] == "note,x_mm,y_mm,z_mm"
     )  # the unit, and the input's other columns kept
@@ -611,31 +608,23 @@ def test_bad_input_is_one_line_and_writes_nothing(name, gauge_case, tmp_path, ca
     _assert_refused(code, capsys.readouterr().err, expected, tmp_path)
 
 
-def test_collapsing_backend_is_refused_and_writes_nothing(no_gauge_case, tmp_path):
+def test_collapsing_backend_is_refused_and_writes_nothing(no_gauge_case, tmp_path, capsys):
     if "lstsq" not in solvers.available():
         pytest.skip("the lstsq back-end is not registered")
     _, paths = no_gauge_case
     out = tmp_path / "out.yaml"
-    run = planecal(
-        "calibrate",
-        paths["robot.yaml"],
-        paths["touches.csv"],
-        "--planes",
-        paths["planes.yaml"],
-        "--solver",
-        "lstsq",
-        "--formulation",
-        "aligned-difference",
-        "--free",
-        "all",
-        "-o",
-        out,
-        "--report",
-        tmp_path / "report",
+    code = cli.main(
+        [
+            "calibrate",
+            *map(
+                str, (paths["robot.yaml"], paths["touches.csv"], "--planes", paths["planes.yaml"])
+            ),
+            *("--solver", "lstsq", "--formulation", "aligned-difference", "--free", "all"),
+            *("-o", str(out), "--report", str(tmp_path / "report")),
+        ]
     )
-    _assert_refused(
-        run.returncode, run.stderr, ["'lstsq' ended collapsed", "Fix:", "gauge"], tmp_path
-    )
+    expected = ["'lstsq' ended collapsed", "Fix:", "gauge"]
+    _assert_refused(code, capsys.readouterr().err, expected, tmp_path)
 
 
 @pytest.mark.parametrize("name", ["nan reading", "unknown solver"])
@@ -645,14 +634,17 @@ def test_bad_input_through_the_command_line(name, gauge_case, tmp_path):
     _assert_refused(run.returncode, run.stderr, expected, tmp_path)
 
 
-def test_predict_bad_joints_file(gauge_case, tmp_path):
+def test_predict_bad_joints_file(gauge_case, tmp_path, capsys):
     _, paths = gauge_case
     joints = tmp_path / "joints.csv"
     shutil.copy(paths["test_joints.csv"], joints)
     _edit_line(joints, 4, lambda s: s.rsplit(",", 1)[0])
-    run = planecal("predict", paths["robot.yaml"], joints, "-o", tmp_path / "out.yaml")
-    assert run.returncode != 0 and "Traceback" not in run.stderr
-    assert run.stderr.count("\n") == 1 and "joints.csv:4" in run.stderr and "columns" in run.stderr
+    code = cli.main(
+        ["predict", str(paths["robot.yaml"]), str(joints), "-o", str(tmp_path / "out.yaml")]
+    )
+    err = capsys.readouterr().err
+    assert code != 0 and "Traceback" not in err
+    assert err.count("\n") == 1 and "joints.csv:4" in err and "columns" in err
     assert not (tmp_path / "out.yaml").exists()
 
 

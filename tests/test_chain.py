@@ -178,7 +178,7 @@ def test_carried_trig_gives_the_same_bits_through_chunks(convention, tool_size, 
     columns = robot.parameters[:, None] * (1 + 1e-3 * rng.normal(size=(len(robot.parameters), 3)))
     for args in ((), (columns, rng.integers(0, 3, len(q)))):
 
-        def passes(r):
+        def passes(r, args=args):
             return [
                 forward_kinematics(robot, r, *args),
                 *tip_jacobian(robot, r, *args),

@@ -72,7 +72,8 @@ BAD_TOUCHES = {
     ),
     "unknown plane": (
         GOOD_ROWS + ["Q,0.1,0.2,0.3"],
-        r"t\.csv:11, field 'plane': plane 'Q' \(1 touch\(es\), first here\) is not defined in .*planes\.yaml",
+        r"t\.csv:11, field 'plane': plane 'Q' \(1 touch\(es\), first here\) is not defined in "
+        r".*planes\.yaml",
     ),
     "too few touches": (GOOD_ROWS[:8], r"plane 'T' has 2 touch\(es\); at least 3"),
     "header only": ([], r"t\.csv: file has a header but no readings"),
@@ -175,7 +176,7 @@ def test_touches_declare_their_angle_unit(tmp_path, planes_file):
     with pytest.raises(
         InputError,
         match=r"d\.csv:1, field 'angle_unit': the file declares its angles in deg but "
-        "--joint-unit says rad",
+        "`joint_unit` says rad",
     ):
         load_touches(declared, n_joints=3, planes=planes, columns=JointColumns(3, override="rad"))
     with pytest.raises(InputError, match=r"field 'angle_unit': must be one of"):

@@ -50,6 +50,8 @@ gauges = [{{first = "Z", second = "Z2", distance = 200.0}}]
 tables = ["accuracy", "runtime", "parameters", "table3"]
 figures = ["fig3", "fig4"]
 """
+# the same without figures, for the tests of rows and tables (drawing is most of a tiny run)
+NO_FIGURES = TINY.replace('figures = ["fig3", "fig4"]\n', "")
 
 
 def write_config(tmp_path, text, name="tiny.toml") -> Path:
@@ -136,8 +138,11 @@ def test_efficiency_is_left_out_where_the_setting_is_noise_free(tmp_path):
     assert np.isnan(
         tables.efficiency(frame.assign(crb_trace=[1e-11, 1e-11]))
     )  # below 1e-12 * 100^2
-    # end to end: no noise (probe step 1e-6 mm), so no efficiency in the table, and a footnote saying why
-    config = write_config(tmp_path, TINY.format(seeds=1, extra="[noise]\nprobe_step = 1e-6\n"))
+    # end to end: no noise (probe step 1e-6 mm), so no
+    # efficiency in the table, and a footnote saying why
+    config = write_config(
+        tmp_path, NO_FIGURES.format(seeds=1, extra="[noise]\nprobe_step = 1e-6\n")
+    )
     out = tmp_path / "out"
     assert run(config, out) == 0
     assert all(float(r["crb_trace"]) > 0 for r in read_rows(out))
@@ -171,12 +176,13 @@ def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
         handle.write("aligned,puma560-paper,X Y Z,,3,12,6")
     first = (out / "runs.csv").read_text().splitlines()[:5]
     monkeypatch.setattr(trials, "result_parts", real)
+    config.write_text(NO_FIGURES.format(seeds=2, extra=""))  # the report is not in a row's id
     assert run(config, out) == 0
     rows = read_rows(out)
     assert len(rows) == 8 and len({r["row_id"] for r in rows}) == 8
     assert (out / "runs.csv").read_text().splitlines()[:5] == first  # done rows kept, not re-run
-    # more seeds later: only the new rows run
-    bigger = write_config(tmp_path, TINY.format(seeds=3, extra=""))
+    # more seeds later, and no figures: only the new rows run
+    bigger = write_config(tmp_path, NO_FIGURES.format(seeds=3, extra=""))
     assert run(bigger, out) == 0
     rows = read_rows(out)
     assert len(rows) == 12 and len({r["row_id"] for r in rows}) == 12
@@ -185,7 +191,7 @@ def test_rerun_resumes_after_an_interruption(tmp_path, monkeypatch):
 def test_rows_solved_under_other_back_end_defaults_run_again(tmp_path, monkeypatch, capsys):
     """A row's id covers the options a back-end runs with, its defaults included: after a
     default changes, a rerun into the same folder solves the rows again and tables only those."""
-    config = write_config(tmp_path, TINY.format(seeds=1, extra=""))
+    config = write_config(tmp_path, NO_FIGURES.format(seeds=1, extra=""))
     out = tmp_path / "out"
     assert run(config, out) == 0
     before = {r["row_id"] for r in read_rows(out)}
@@ -234,7 +240,7 @@ def test_failing_and_unsupported_backends_are_rows_not_crashes(tmp_path, monkeyp
         '[solvers.exploding]\n[solvers."p2p-only"]\n[solvers."not-installed"]\n'
         '[solvers.lstsq_all]\nbackend = "lstsq"\n'
     )
-    text = TINY.format(seeds=1, extra=extra).replace(
+    text = NO_FIGURES.format(seeds=1, extra=extra).replace(
         'formulation = "aligned-difference"', 'formulation = "aligned-difference"\nfree = "all"'
     )
     out = tmp_path / "out"
@@ -279,7 +285,8 @@ def test_failing_and_unsupported_backends_are_rows_not_crashes(tmp_path, monkeyp
         ('[sweep]\nridge = [0, "big"]', "sweep.ridge[1]"),
         ('[[planes]]\nlabel = "X"\nnormal = [1, 0]\noffset = 1.0', "planes[0].normal"),
         (
-            '[[planes]]\nlabel = "X"\nnormal = [1, 0, 0]\noffset = 500.0\nnormal_known = false\noffset_known = true',
+            '[[planes]]\nlabel = "X"\nnormal = [1, 0, 0]\noffset = 500.0\n'
+            "normal_known = false\noffset_known = true",
             "planes[0].offset_known",
         ),
         ('[[gauges]]\nfirst = "X"\nsecond = "Z"\ndistance = 1.0', "gauges[0]"),

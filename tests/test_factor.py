@@ -56,14 +56,17 @@ def test_lm_evaluates_at_most_one_jacobian_per_iteration(paper, monkeypatch):
         paper.nominal, paper.planes, paper.touches, "point-to-plane"
     )
     passes = []
-    for name in (
-        "tip_jacobian",
-        "tip_jacobian_along",
-    ):  # the full tip Jacobian, or along each touch's normal
-        monkeypatch.setattr(
-            f"planecal.models.spec.{name}",
-            lambda *a, jacobian=getattr(kinematics, name): passes.append(1) or jacobian(*a),
-        )
+
+    def counting(jacobian):
+        def counted(*a):
+            passes.append(1)
+            return jacobian(*a)
+
+        return counted
+
+    # the full tip Jacobian, or along each touch's normal
+    for name in ("tip_jacobian", "tip_jacobian_along"):
+        monkeypatch.setattr(f"planecal.models.spec.{name}", counting(getattr(kinematics, name)))
     result = get_solver("lm").solve(problem)
     assert result.ok
     # at most one Jacobian pass per iteration; the start's comes from the identifiability analysis

@@ -1,4 +1,4 @@
-"""Formulations as objects, plane groups and the identifiable free set (issue 9)."""
+"""Formulations as objects, plane groups and the identifiable free set."""
 
 import numpy as np
 

@@ -84,10 +84,20 @@ def paths_of(node, prefix=()):
         yield from paths_of(child, (*prefix, key))
 
 
+def copied(node):
+    """A deep copy of a YAML document, its mappings' keys in order as ``yaml.safe_dump`` writes
+    them (sorted), as a dump and reload of it would give, without the YAML round trip's cost."""
+    if isinstance(node, dict):
+        return {key: copied(node[key]) for key in sorted(node)}
+    if isinstance(node, list):
+        return [copied(item) for item in node]
+    return node
+
+
 def set_at(document, path, value):
     if not path:
         return value
-    out = yaml.safe_load(yaml.safe_dump(document))  # a deep copy
+    out = copied(document)
     node = out
     for key in path[:-1]:
         node = node[key]
@@ -97,7 +107,8 @@ def set_at(document, path, value):
 
 @st.composite
 def mutated(draw, document):
-    """A YAML text: ``document`` with one to three fields set to any value, or any bytes spliced in."""
+    """A YAML text: ``document`` with one to three
+    fields set to any value, or any bytes spliced in."""
     if draw(st.booleans()):
         for _ in range(draw(st.integers(1, 3))):
             path = draw(st.sampled_from(list(paths_of(document))[1:]))
@@ -113,7 +124,8 @@ def splice(draw, data: bytes) -> bytes:
 
 
 def assert_loads_or_refuses(name: str, data: bytes, load) -> None:
-    """``load(path)`` of ``data`` written as ``name`` returns, or raises one bounded InputError line."""
+    """``load(path)`` of ``data`` written as ``name``
+    returns, or raises one bounded InputError line."""
     with tempfile.TemporaryDirectory() as folder, warnings.catch_warnings():
         warnings.simplefilter("error")  # a warning on the way is a failure too
         path = Path(folder) / name

@@ -8,6 +8,7 @@ untouched."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import tempfile
 from pathlib import Path
@@ -101,10 +102,18 @@ def snapshot(folder: Path) -> dict[str, bytes]:
     }
 
 
+@functools.cache
+def robot_file() -> bytes:
+    """The built-in PUMA as ``save_robot`` writes it (written once, copied into every case)."""
+    with tempfile.TemporaryDirectory() as name:
+        save_robot(load_robot("puma560-paper"), Path(name) / "robot.yaml")
+        return (Path(name) / "robot.yaml").read_bytes()
+
+
 def inputs_in(folder: Path, planes: str) -> tuple[Path, Path]:
     """A robot file and a planes file (``PLANE_FILES[planes]``) in ``folder``."""
     robot, planes_path = folder / "robot.yaml", folder / "planes.yaml"
-    save_robot(load_robot("puma560-paper"), robot)
+    robot.write_bytes(robot_file())
     planes_path.write_text(yaml.safe_dump(PLANE_FILES[planes]))
     (folder / "existing.csv").write_text("plane,q1\n")
     return robot, planes_path

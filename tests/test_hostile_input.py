@@ -1,7 +1,8 @@
-"""Hostile input and output safety (issue 13): every bad file or option is refused with exit 2 and
-exactly one stderr line naming the file, line and field, with no warning before it, within
-seconds, writing nothing and leaving the inputs as they were; outputs never overwrite an input,
-and a failed write (unwritable place, full disk) leaves no partial output behind."""
+"""Hostile input and output safety: every bad file or option is refused with exit 2 and
+exactly one stderr line naming the file, line and field, with no warning before it, before any
+back-end solve or kinematics pass, writing nothing and leaving the inputs as they were; outputs
+never overwrite an input, and a failed write (unwritable place, full disk) leaves no partial
+output behind, after no more work than the command does when the write succeeds."""
 
 from __future__ import annotations
 
@@ -12,17 +13,20 @@ import shutil
 import stat
 import subprocess
 import sys
-import time
 import warnings
+from collections import Counter
 
 import numpy as np
 import pytest
 
 from planecal import cli
+from planecal.models import kinematics
 from planecal.models.data import load_planes
 from planecal.models.files import write_atomically
+from planecal.solvers.base import Solver
 
 INPUTS = ("robot.yaml", "planes.yaml", "touches.csv")
+NO_WORK = Counter()  # no back-end solve, no kinematics pass
 BOMB = "".join(f"{b}: &{b} [{', '.join([f'*{a}'] * 9)}]\n" for a, b in zip("abcdefg", "bcdefgh"))
 
 
@@ -46,20 +50,35 @@ def replace(old: str, new: str):
 
 
 def run_cli(argv, capsys):
-    """``planecal ARGV`` in-process: (exit code, stdout, stderr, warnings that reached the user, seconds)."""
-    start = time.perf_counter()
-    with warnings.catch_warnings(record=True) as seen:
+    """``planecal ARGV`` in-process: (exit code, stdout, stderr, warnings that reached the user,
+    the work done: a Counter of back-end solves and kinematics passes, each pass one call of the
+    generator every forward-kinematics and Jacobian function draws its chains from)."""
+    work, solve_once, chains = Counter(), Solver.solve_once, kinematics._chains
+
+    def counted_solve(self, problem):
+        work["solves"] += 1
+        return solve_once(self, problem)
+
+    def counted_chains(*args, **kwargs):
+        work["kinematics passes"] += 1
+        return chains(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as patch, warnings.catch_warnings(record=True) as seen:
+        patch.setattr(Solver, "solve_once", counted_solve)
+        patch.setattr(kinematics, "_chains", counted_chains)
         warnings.simplefilter("always")
         code = cli.main([str(a) for a in argv])
     captured = capsys.readouterr()
-    return code, captured.out, captured.err, seen, time.perf_counter() - start
+    return code, captured.out, captured.err, seen, work
 
 
-def assert_refused(code, err, seen, seconds, command, expected):
+def assert_refused(code, err, seen, work, command, expected, most=NO_WORK):
+    """Exit 2, one short line naming ``expected``, no warning, and no more work than ``most`` (by
+    default none: refused before solving or evaluating anything)."""
     assert code == 2, err
     assert err.count("\n") == 1 and err.startswith(f"planecal {command}: error: "), err
     assert "Traceback" not in err and not seen, (err, seen)
-    assert seconds < 10 and len(err) < 2500, (seconds, len(err))
+    assert work <= most and len(err) < 2500, (work, most, len(err))
     for text in expected:
         assert text in err, (text, err)
 
@@ -205,7 +224,7 @@ def test_bad_file_is_one_line_writes_nothing_and_leaves_the_inputs(
     before = {p: p.read_bytes() for p in paths.values()}
     (tmp_path / "report").mkdir()
     (tmp_path / "report" / "report.md").write_text("an earlier report\n")
-    code, _, err, seen, seconds = run_cli(
+    code, _, err, seen, work = run_cli(
         [
             "calibrate",
             paths["robot.yaml"],
@@ -219,7 +238,7 @@ def test_bad_file_is_one_line_writes_nothing_and_leaves_the_inputs(
         ],
         capsys,
     )
-    assert_refused(code, err, seen, seconds, "calibrate", [file, *expected])
+    assert_refused(code, err, seen, work, "calibrate", [file, *expected])
     assert {p: p.read_bytes() for p in paths.values()} == before
     assert not (tmp_path / "out.yaml").exists()
     assert sorted(os.listdir(tmp_path / "report")) == ["report.md"]
@@ -276,7 +295,7 @@ def test_tex_like_names_are_drawn_literally(name, case_files, tmp_path, capsys):
 def test_output_onto_an_input_is_refused(role, case_files, tmp_path, capsys):
     paths = copy_inputs(case_files, tmp_path)
     before = paths[role].read_bytes()
-    code, _, err, seen, seconds = run_cli(
+    code, _, err, seen, work = run_cli(
         [
             "calibrate",
             paths["robot.yaml"],
@@ -288,7 +307,7 @@ def test_output_onto_an_input_is_refused(role, case_files, tmp_path, capsys):
         ],
         capsys,
     )
-    assert_refused(code, err, seen, seconds, "calibrate", ["--output", "overwrite the input"])
+    assert_refused(code, err, seen, work, "calibrate", ["--output", "overwrite the input"])
     assert paths[role].read_bytes() == before
 
 
@@ -297,12 +316,12 @@ def test_predict_output_onto_its_joints_or_an_empty_name_is_refused(case_files, 
     shutil.copy(case_files["test_joints.csv"], joints)
     before = joints.read_bytes()
     for output, expected in ((joints, "overwrite the input"), ("", "is empty")):
-        code, out, err, seen, seconds = run_cli(
+        code, out, err, seen, work = run_cli(
             ["predict", case_files["robot.yaml"], joints, "-o", output], capsys
         )
-        assert_refused(code, err, seen, seconds, "predict", ["--output", expected])
+        assert_refused(code, err, seen, work, "predict", ["--output", expected])
         assert out == "" and joints.read_bytes() == before
-    code, _, err, seen, seconds = run_cli(
+    code, _, err, seen, work = run_cli(
         [
             "calibrate",
             case_files["robot.yaml"],
@@ -314,62 +333,53 @@ def test_predict_output_onto_its_joints_or_an_empty_name_is_refused(case_files, 
         ],
         capsys,
     )
-    assert_refused(code, err, seen, seconds, "calibrate", ["--report", "is empty"])
+    assert_refused(code, err, seen, work, "calibrate", ["--report", "is empty"])
 
 
 def test_predict_into_an_unwritable_place_or_a_full_disk_is_one_line(
     case_files, tmp_path, capsys, monkeypatch
 ):
+    """Refused after exactly the work of printing the tips to stdout."""
+    predict = ["predict", case_files["robot.yaml"], case_files["test_joints.csv"]]
+    code, out, err, _, printed = run_cli(predict, capsys)
+    assert code == 0 and out.startswith("x_mm,y_mm,z_mm\n") and printed["kinematics passes"], err
     (tmp_path / "a_file").write_text("")
-    code, _, err, seen, seconds = run_cli(
-        [
-            "predict",
-            case_files["robot.yaml"],
-            case_files["test_joints.csv"],
-            "-o",
-            tmp_path / "a_file" / "tips.csv",
-        ],
-        capsys,
-    )
-    assert_refused(code, err, seen, seconds, "predict", ["--output", "cannot write"])
+    code, _, err, seen, work = run_cli([*predict, "-o", tmp_path / "a_file" / "tips.csv"], capsys)
+    assert_refused(code, err, seen, work, "predict", ["--output", "cannot write"], printed)
+    assert work == printed
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(os, "fsync", full)
-    code, _, err, seen, seconds = run_cli(
-        [
-            "predict",
-            case_files["robot.yaml"],
-            case_files["test_joints.csv"],
-            "-o",
-            tmp_path / "tips.csv",
-        ],
-        capsys,
-    )
-    assert_refused(code, err, seen, seconds, "predict", ["tips.csv", "No space left on device"])
+    code, _, err, seen, work = run_cli([*predict, "-o", tmp_path / "tips.csv"], capsys)
+    expected = ["tips.csv", "No space left on device"]
+    assert_refused(code, err, seen, work, "predict", expected, printed)
+    assert work == printed
     assert sorted(os.listdir(tmp_path)) == ["a_file"]
 
 
-def test_a_failed_report_or_output_leaves_no_report(case_files, tmp_path, capsys, monkeypatch):
+def test_a_failed_report_or_output_leaves_no_report(
+    case_files, tmp_path, tmp_path_factory, capsys, monkeypatch
+):
     """A full disk while a figure is saved, or an -o that cannot be written after the report,
-    leaves no report (and an earlier one as it was)."""
+    leaves no report (and an earlier one as it was); the first fails after all the work of a run
+    that writes both, the second part-way through it."""
     from matplotlib.figure import Figure
 
-    args = [
-        "calibrate",
-        case_files["robot.yaml"],
-        case_files["touches.csv"],
-        "--planes",
-        case_files["planes.yaml"],
-        "--folds",
-        "0",
-        "--report",
-        tmp_path / "report",
-    ]
+    inputs = ["calibrate", case_files["robot.yaml"], case_files["touches.csv"]]
+    inputs += ["--planes", case_files["planes.yaml"], "--folds", "0"]
+    written = tmp_path_factory.mktemp("written")
+    code, _, err, _, wrote = run_cli(
+        [*inputs, "--report", written / "report", "-o", written / "out.yaml"], capsys
+    )
+    assert code == 0 and wrote["solves"] and wrote["kinematics passes"], err
+    assert sorted(os.listdir(written)) == ["out.yaml", "report"]
+    args = [*inputs, "--report", tmp_path / "report"]
     (tmp_path / "a_file").write_text("")
-    code, _, err, seen, seconds = run_cli([*args, "-o", tmp_path / "a_file" / "out.yaml"], capsys)
-    assert_refused(code, err, seen, seconds, "calibrate", ["--output", "cannot write"])
+    code, _, err, seen, work = run_cli([*args, "-o", tmp_path / "a_file" / "out.yaml"], capsys)
+    assert_refused(code, err, seen, work, "calibrate", ["--output", "cannot write"], wrote)
+    assert work == wrote
     assert sorted(os.listdir(tmp_path)) == ["a_file"]
 
     def full_disk(self, path, **kwargs):
@@ -379,8 +389,11 @@ def test_a_failed_report_or_output_leaves_no_report(case_files, tmp_path, capsys
     monkeypatch.setattr(Figure, "savefig", full_disk)
     (tmp_path / "report").mkdir()
     (tmp_path / "report" / "report.md").write_text("earlier\n")
-    code, _, err, seen, seconds = run_cli([*args, "-o", tmp_path / "out.yaml"], capsys)
-    assert_refused(code, err, seen, seconds, "calibrate", ["--report", "No space left on device"])
+    code, _, err, seen, work = run_cli([*args, "-o", tmp_path / "out.yaml"], capsys)
+    assert_refused(
+        code, err, seen, work, "calibrate", ["--report", "No space left on device"], wrote
+    )
+    assert work["solves"] == wrote["solves"]  # the whole fit, then a figure's save failed
     assert sorted(os.listdir(tmp_path)) == ["a_file", "report"]
     assert os.listdir(tmp_path / "report") == ["report.md"]
 
@@ -458,8 +471,8 @@ def test_bad_config_is_one_line_and_creates_nothing(name, tmp_path, capsys, monk
     data, expected = BAD_CONFIGS[name]
     (tmp_path / "c.toml").write_bytes(data)
     monkeypatch.chdir(tmp_path)
-    code, _, err, seen, seconds = run_cli(["run", tmp_path / "c.toml", "--no-progress"], capsys)
-    assert_refused(code, err, seen, seconds, "run", expected)
+    code, _, err, seen, work = run_cli(["run", tmp_path / "c.toml", "--no-progress"], capsys)
+    assert_refused(code, err, seen, work, "run", expected)
     assert os.listdir(tmp_path) == ["c.toml"]
 
 

@@ -97,7 +97,8 @@ def test_command_line_json_counts_the_robot_block_and_names_weak_directions(
 
     ds = paper_data_gauge
     paths = ds.write(tmp_path)
-    # a robot calibrated in plain DH: axes 2 and 3 slightly non-parallel, d3 - d2 no longer exactly null
+    # a robot calibrated in plain DH: axes 2 and 3 slightly
+    # non-parallel, d3 - d2 no longer exactly null
     save_robot(
         get_solver("lm").solve(build(ds.nominal, ds.planes, ds.touches)).robot,
         tmp_path / "calibrated.yaml",

@@ -286,44 +286,54 @@ figures = ["fig3"]
 """
 
 
-def test_figures_drawn_in_the_forked_process_are_those_drawn_here(tmp_path, monkeypatch, capsys):
+def run_fig3(config: Path, out: Path) -> tuple[dict[str, bytes], str]:
+    """``planecal run`` of the FIG3 config into ``out``: its figures' bytes by file name, and its
+    report's figures section."""
+    assert cli.main(["run", str(config), "--out", str(out), "--no-progress"]) == 0
+    report = (out / "report.md").read_text()
+    figures = {p.name: p.read_bytes() for p in (out / "figures").iterdir()}
+    return figures, report[report.index("## Figures") :]
+
+
+@pytest.fixture(scope="module")
+def fig3_run(tmp_path_factory):
+    """The FIG3 config run once, its figure drawn in the figure job's forked process: (the
+    config's path, the output folder, what :func:`run_fig3` returned)."""
+    folder = tmp_path_factory.mktemp("fig3")
+    (folder / "fig3.toml").write_text(FIG3)
+    return (
+        folder / "fig3.toml",
+        folder / "forked",
+        run_fig3(folder / "fig3.toml", folder / "forked"),
+    )
+
+
+def test_figures_drawn_in_the_forked_process_are_those_drawn_here(tmp_path, monkeypatch, fig3_run):
     """The figure job draws in a forked process where it can; the files are the same as those
     drawn in the run's own process (no fork, or the forked process lost)."""
     from planecal.experiments import figure_job
     from planecal.experiments.config import load_config
 
-    (tmp_path / "fig3.toml").write_text(FIG3)
-
-    def run(out):
-        assert (
-            cli.main(
-                ["run", str(tmp_path / "fig3.toml"), "--out", str(tmp_path / out), "--no-progress"]
-            )
-            == 0
-        )
-        report = (tmp_path / out / "report.md").read_text()
-        return {p.name: p.read_bytes() for p in (tmp_path / out / "figures").iterdir()}, report[
-            report.index("## Figures") :
-        ]
-
-    forked = run("forked")
+    path, out, forked = fig3_run
     with monkeypatch.context() as patched:
         patched.setattr(figure_job.multiprocessing, "get_all_start_methods", lambda: ["spawn"])
-        assert run("here") == forked
+        assert run_fig3(path, tmp_path / "here") == forked
     assert list(forked[0]) == ["fig3.png"] and "![fig3](figures/fig3.png)" in forked[1]
-    config = load_config(tmp_path / "fig3.toml")
+    config = load_config(path)
     with figure_job.FigureJob(config) as job:
         for process in job.pool._processes.values():
             process.kill()
             process.join()
         from planecal.experiments.runs import RunsFile
 
-        job.draw(RunsFile(tmp_path / "forked" / "runs.csv").frame(), tmp_path / "lost")
+        job.draw(RunsFile(out / "runs.csv").frame(), tmp_path / "lost")
         assert [p.name for p in job.paths()] == ["fig3.png"]
     assert (tmp_path / "lost" / "figures" / "fig3.png").read_bytes() == forked[0]["fig3.png"]
 
 
-def test_warnings_raised_drawing_in_the_forked_process_reach_the_run(tmp_path, monkeypatch):
+def test_warnings_raised_drawing_in_the_forked_process_reach_the_run(
+    tmp_path, monkeypatch, fig3_run
+):
     """cli.main holds a command's warnings back and shows them once it succeeds: those raised in
     the figure job's process come back with the figures."""
     import warnings
@@ -332,24 +342,18 @@ def test_warnings_raised_drawing_in_the_forked_process_reach_the_run(tmp_path, m
     from planecal.experiments.config import load_config
     from planecal.experiments.runs import RunsFile
 
-    (tmp_path / "fig3.toml").write_text(FIG3)
-    assert (
-        cli.main(
-            ["run", str(tmp_path / "fig3.toml"), "--out", str(tmp_path / "out"), "--no-progress"]
-        )
-        == 0
-    )
-    frame = RunsFile(tmp_path / "out" / "runs.csv").frame()
+    path, out, _ = fig3_run
+    frame = RunsFile(out / "runs.csv").frame()
     drawn = plots.write_figures
 
     def warning_figures(*args):
-        warnings.warn("a warning while drawing", UserWarning)
+        warnings.warn("a warning while drawing", UserWarning, stacklevel=2)
         return drawn(*args)
 
     monkeypatch.setattr(
         plots, "write_figures", warning_figures
     )  # before the fork: the child has it
-    config = load_config(tmp_path / "fig3.toml")
+    config = load_config(path)
     with warnings.catch_warnings(record=True) as held, figure_job.FigureJob(config) as job:
         warnings.simplefilter("default")
         job.draw(frame, tmp_path / "again")

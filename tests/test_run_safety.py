@@ -4,6 +4,8 @@ runs.csv, a full disk without a torn row, and a config name that cannot leave ``
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import errno
 import os
 import signal
@@ -59,11 +61,40 @@ def children_of(pid: int) -> list[int]:
     return found
 
 
-def alive(pid: int) -> bool:
+PR_SET_CHILD_SUBREAPER = 36  # Linux's prctl option: orphaned descendants become our children
+
+
+@contextlib.contextmanager
+def subreaper():
+    """This process adopts the orphans of the processes it starts (and can wait for them)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) != 0:
+        pytest.skip(f"prctl(PR_SET_CHILD_SUBREAPER): {os.strerror(ctypes.get_errno())}")
     try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+        yield
+    finally:
+        libc.prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
+
+
+def ended_by(pids: list[int], patience: float = 60.0) -> dict[int, str]:
+    """How each of ``pids`` (this process's children) ended: ``signal N`` or ``exit N``; those
+    still running after ``patience`` seconds (a hang, not a slow machine) as ``running``."""
+    ended, deadline = {}, time.monotonic() + patience
+    while len(ended) < len(pids) and time.monotonic() < deadline:
+        for pid in set(pids) - set(ended):
+            try:
+                done, status = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:  # reaped by its own parent before the kill
+                ended[pid] = "not a child of this process"
+                continue
+            if done:
+                ended[pid] = (
+                    f"signal {os.WTERMSIG(status)}"
+                    if os.WIFSIGNALED(status)
+                    else f"exit {os.WEXITSTATUS(status)}"
+                )
+        time.sleep(0.01)
+    return {pid: ended.get(pid, "running") for pid in pids}
 
 
 def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
@@ -80,10 +111,10 @@ def test_a_batch_gives_its_rows_back_end_by_back_end(tmp_path):
     not Path("/proc/self/stat").exists(), reason="reads the process table from /proc"
 )
 def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path):
-    config, out = (
-        write_config(tmp_path, seeds=60),
-        tmp_path / "out",
-    )  # enough rows that the kill is mid-run
+    # enough rows that the kill is mid-run: each of the pool's four tasks takes several seeds'
+    # rows, and the kill comes within a poll of the first
+    seeds = 30
+    config, out, rows = write_config(tmp_path, seeds=seeds), tmp_path / "out", 2 * seeds
     store = RunsFile(out / "runs.csv")
     proc = subprocess.Popen(
         [
@@ -105,20 +136,21 @@ def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     workers = children_of(proc.pid)
-    proc.kill()
-    proc.wait()
+    with subreaper():
+        proc.kill()
+        proc.wait()
+        ended = ended_by(workers)  # orphaned by the kill, they are this process's children
     kept = (out / "runs.csv").read_text().splitlines()
-    assert 2 <= len(store.rows()) < 120, (
+    assert 2 <= len(store.rows()) < rows, (
         proc.stderr.read()
     )  # killed mid-run, its finished rows saved
     assert workers
-    deadline = time.monotonic() + 15
-    while any(map(alive, workers)) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not any(map(alive, workers)), "pool workers outlived the run that started them"
+    assert set(ended.values()) == {f"signal {signal.SIGKILL}"}, (
+        "pool workers outlived the run that started them",
+        ended,
+    )  # killed by the kernel with it
     assert run(config, "--out", out) == 0
-    rows = store.rows()
-    assert len(rows) == 120 and len({r["row_id"] for r in rows}) == 120
+    assert len(store.rows()) == rows and len({r["row_id"] for r in store.rows()}) == rows
     assert (out / "runs.csv").read_text().splitlines()[: len(kept) - 1] == kept[
         :-1
     ]  # finished rows not re-run
@@ -315,9 +347,10 @@ def descendants(pid: int) -> list[int]:
 @pytest.mark.skipif(
     not Path("/proc/self/stat").exists(), reason="reads the process table from /proc"
 )
-def test_no_process_of_a_sigkilled_parallel_run_outlives_it_by_a_second(tmp_path):
-    """``kill -9`` of a ``--jobs 2`` run mid-sweep: its pool workers and its figure process are
-    gone within a second (the kernel kills them with it), not left computing for nobody."""
+def test_every_process_of_a_sigkilled_parallel_run_is_killed_with_it(tmp_path):
+    """``kill -9`` of a ``--jobs 2`` run mid-sweep: the kernel kills its pool workers and its
+    figure process with it (their parent-death signal, SIGKILL), not the workers' own watch of
+    their parent (which polls, then exits with status 1) and not left computing for nobody."""
     config, out = write_config(tmp_path, seeds=60), tmp_path / "out"
     config.write_text(config.read_text() + 'figures = ["accuracy_by_setting"]\n')
     store = RunsFile(out / "runs.csv")
@@ -337,18 +370,17 @@ def test_no_process_of_a_sigkilled_parallel_run_outlives_it_by_a_second(tmp_path
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    deadline = time.monotonic() + 120
-    while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    started = descendants(proc.pid)
-    proc.kill()
-    killed = time.monotonic()
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL, proc.stderr.read()
-    assert len(started) >= 3, started  # two pool workers and the figure process
-    while any(map(alive, started)) and time.monotonic() < killed + 1.0:
-        time.sleep(0.01)
-    assert not any(map(alive, started)), [p for p in started if alive(p)]
+    with subreaper():
+        deadline = time.monotonic() + 120
+        while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        started = descendants(proc.pid)
+        proc.kill()
+        proc.wait()
+        assert proc.returncode == -signal.SIGKILL, proc.stderr.read()
+        assert len(started) >= 3, started  # two pool workers and the figure process
+        ended = ended_by(started)  # orphaned by the kill, they are this process's children
+    assert set(ended.values()) == {f"signal {signal.SIGKILL}"}, ended
 
 
 def test_an_output_directory_that_is_the_config_or_a_file_is_refused(tmp_path, capsys):

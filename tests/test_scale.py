@@ -153,10 +153,15 @@ def test_plan_tasks_batches_per_setting_and_feeds_every_worker(tmp_path):
 
 
 def test_dask_local_cluster_gives_the_serial_rows(tmp_path, one_by_one, capsys):
+    """Worker processes of their own (lm only: a worker's import of torch would be most of the
+    test; the batched hopfield rows on a cluster are those of the existing scheduler's test)."""
     pytest.importorskip("distributed")
-    assert run(write_config(tmp_path), tmp_path / "out", "--scheduler", "local", "--jobs", "2") == 0
+    config = write_config(tmp_path, text=LM_ONLY)
+    assert run(config, tmp_path / "out", "--scheduler", "local", "--jobs", "2") == 0
     assert "on a LocalCluster at tcp://127.0.0.1:" in capsys.readouterr().out
-    assert_same_rows(read_rows(tmp_path / "out"), one_by_one)
+    lm = {k: v for k, v in one_by_one.items() if v["solver"] == "lm"}
+    assert len(lm) == 6  # 2 settings x 3 seeds
+    assert_same_rows(read_rows(tmp_path / "out"), lm)
 
 
 def test_existing_dask_scheduler_resumes_a_partial_run(tmp_path, one_by_one, batch_sizes):

@@ -1,4 +1,5 @@
-"""Small data sets: the MAP fit with the per-class prior scales, the model chosen by cross-validation
+"""Small data sets: the MAP fit with the per-class prior scales, the model chosen by
+cross-validation
 on held-out touches, and what the summary says about held-out error.  The hard case is a long
 redundant chain (15 revolute joints, 63 parameters) touching one table of unknown pose ~25 times."""
 
@@ -53,7 +54,8 @@ def table_case(touches: int, seed: int):
 
 
 def held_out_rms(robot, ds) -> float:
-    """RMS distance of the test touches from the table fitted to the calibration touches with ``robot``."""
+    """RMS distance of the test touches from the table fitted to the calibration touches with
+    ``robot``."""
     return rms(plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches)))
 
 
@@ -130,7 +132,8 @@ def _chain_files(tmp_path, touches=20, seed=4):
 
 def test_every_parameter_free_is_well_posed_under_a_ridge_or_the_prior(tmp_path, capsys):
     files = _chain_files(tmp_path)
-    # well posed, not refused as "fewer residuals than unknowns"; this strong a ridge leaves a residual far
+    # well posed, not refused as "fewer residuals than unknowns"; this strong a ridge leaves a
+    # residual far
     # above the touch noise, which the plausibility gate refuses: accepted here to see the fit
     assert cli.main(["calibrate", *files, "--free", "all", "--ridge", "1"]) != 0
     assert "plane residual RMS" in capsys.readouterr().err
@@ -234,8 +237,10 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
         calibration = planecal.calibrate(ds.nominal, ds.planes, touches, formulation=formulation)
         selection = calibration.selection
         assert selection.held_rms[selection.chosen] <= selection.held_rms[0]
-    # normal-consistency has no MAP candidate here (too few residuals to estimate their noise) and the
-    # minimal set fits the noise: the nominal model, with no unknowns at all, is solved by no back-end
+    # normal-consistency has no MAP candidate here (too few residuals to estimate their noise) and
+    # the
+    # minimal set fits the noise: the nominal model, with no unknowns at all, is solved by no
+    # back-end
     assert (
         selection.names[selection.chosen] == "nominal model"
         and "no MAP candidate" in selection.note
@@ -276,7 +281,8 @@ def test_an_exact_nominal_robot_is_not_made_worse_and_normal_consistency_needs_n
             1,
             False,
         ),  # 6 touches of one plane: the MAP fit's held-out gain is within their scatter
-        # a plain paired t over the 6 touches calls this gain significant (2.55 > 2.02), but on 20 fresh touches
+        # a plain paired t over the 6 touches calls this gain significant (2.55 > 2.02), but on 20
+        # fresh touches
         # of the plane the MAP fit is worse than the nominal robot (7.98 mm against 7.35)
         ("ur5", 1, 6, 0, False),
         (
@@ -387,7 +393,8 @@ def test_a_robust_fit_of_eight_sound_touches_a_plane_is_not_refused(robot, seed)
 def test_a_model_choice_that_could_score_no_fitted_model_is_named_as_the_cause():
     """Every cross-validation refit of the fitted candidates stopped at a low iteration cap, so the
     nominal model was kept and refused as implausible: the refusal names the model choice and the
-    cap, not "the model cannot explain these touches" alone (hopfield at its old cap of 10 did so)."""
+    cap, not "the model cannot explain these touches" alone (hopfield at its old cap of 10 did
+    so)."""
     ds = table_case(21, 0)
     with pytest.raises(ImplausibleResultError) as refused:
         planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver="lm", max_iterations=2)

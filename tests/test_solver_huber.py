@@ -111,7 +111,7 @@ def test_line_minimum_is_the_exact_minimum_on_the_segment():
     for c0, c1 in ((-3.0, 0.0), (1.0, 2.0), (-50.0, 0.5), (0.0, 0.0)):
         u, v, M = rng.normal(0.0, 2.0, 300), rng.normal(0.0, 1.0, 300), 0.7
 
-        def phi(t):
+        def phi(t, u=u, v=v, M=M, c0=c0, c1=c1):
             return huber_loss(u + t * v, M).sum() + c0 * t + 0.5 * c1 * t**2
 
         t = line_minimum(u, v, M, c0, c1)
@@ -199,7 +199,7 @@ def test_newton_limit_is_reported_as_the_newton_steps_own(bounded, monkeypatch):
 def test_a_singular_inlier_hessian_moves_outliers_to_the_band_and_finds_the_exact_step():
     """Outliers pull along a direction no inlier constrains (phi falls linearly along it): the step
     moves along it until outliers reach the threshold, then goes on by Newton, to the exact
-    minimiser (a least-squares direction was reported optimal once, then no step at all)."""
+    minimiser."""
     from planecal.solvers.huber import SINGULAR, huber_step, unbounded_direction
 
     rng = np.random.default_rng(3)
@@ -210,7 +210,8 @@ def test_a_singular_inlier_hessian_moves_outliers_to_the_band_and_finds_the_exac
     d, iterations, status = huber_step(J, r, 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
     gradient = J.T @ np.clip(r + J @ d, -0.1, 0.1)
     assert status == "optimal" and iterations > 1 and np.abs(gradient).max() < 1e-13
-    # singular too, but the gradient lies in the Hessian's range (no touch sees unknown 1): a usable step
+    # singular too, but the gradient lies in the Hessian's
+    # range (no touch sees unknown 1): a usable step
     d, _, status = huber_step(J[:30], r[:30], 0.1, np.zeros(2), np.zeros(2), unbounded_direction)
     assert (
         status == SINGULAR
@@ -267,7 +268,7 @@ def test_the_bounded_step_is_exact_at_a_small_residual_scale():
 def test_a_robust_fit_above_the_squared_start_cost_is_not_divergence():
     """Only the plane offsets free at the nominal robot: the least-squares planes of the start have
     the least squared cost there, so huber's robust planes cost more of it while lowering the Huber
-    objective it minimises; that is the fit, not a divergence (it was reported DIVERGED)."""
+    objective it minimises; that is the fit, not a divergence."""
     from planecal.models.problem import Problem
     from planecal.models.simulate import paper_spec, simulate
 
@@ -296,7 +297,8 @@ def test_median_is_numpys_to_the_bit():
 def test_the_threshold_scale_of_a_fits_residuals_is_the_noise_with_few_residuals_per_unknown(ridge):
     """Two residuals per unknown: a fit's residuals understate the noise by sqrt(1/2), and the
     threshold's scale, corrected by fit_deflation, is the scale of the noise itself (the same MAD
-    of the noise the fit saw; with a ridge, which fits less of the noise, the correction is smaller)."""
+    of the noise the fit saw; with a ridge, which fits less of the noise, the correction is
+    smaller)."""
     from planecal.solvers.huber import fit_deflation
 
     rng = np.random.default_rng(4)

@@ -10,7 +10,6 @@ Run with ``-s`` to see the per-solver scores.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -20,6 +19,7 @@ from planecal import solvers
 from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
 from planecal.models.problem import Problem, build_problem
 from planecal.models.simulate import SimulatedDataset, SimulatedPlane, paper_spec, simulate
+from planecal.solvers.base import Solver
 
 SEED = 0
 TILT = np.array([1.0, 0.3, 0.6]) / np.linalg.norm([1.0, 0.3, 0.6])
@@ -128,14 +128,23 @@ def case_of():
 
 @pytest.fixture(scope="module")
 def solved(case_of):
-    """(result, wall time of solve()) per (solver, case), each solved once."""
+    """(result, the (setup, solve) times of each back-end pass it took) per (solver, case), each
+    solved once; a weighted problem takes one pass more per reweight."""
     done = {}
 
     def run(solver: str, case: str):
         if (solver, case) not in done:
-            start = time.perf_counter()
-            result = solvers.get_solver(solver).solve(case_of(case).problem)
-            done[solver, case] = (result, time.perf_counter() - start)
+            passes, solve_once = [], Solver.solve_once
+
+            def counted(self, problem):
+                result = solve_once(self, problem)
+                passes.append((result.setup_time, result.solve_time))  # its own, as returned
+                return result
+
+            with pytest.MonkeyPatch.context() as patch:
+                patch.setattr(Solver, "solve_once", counted)
+                result = solvers.get_solver(solver).solve(case_of(case).problem)
+            done[solver, case] = (result, passes)
         return done[solver, case]
 
     return run
@@ -187,7 +196,7 @@ def test_solver_on_case(solver, case, case_of, solved, request):
                 "the loss from false triggers is measured against huber, which is not installed"
             )
         huber_position = scores(the_case, solved("huber", case)[0])["position"]
-    result, wall = solved(solver, case)
+    result, passes = solved(solver, case)
     score = scores(the_case, result, huber_position)
     print(
         f"\n{solver} on {case}: {result.status.value} in {result.iterations} iterations, setup "
@@ -196,8 +205,10 @@ def test_solver_on_case(solver, case, case_of, solved, request):
     )
 
     assert result.ok, result.message
-    assert 0 <= result.setup_time and 0 <= result.solve_time
-    assert result.setup_time + result.solve_time <= wall
+    assert len(passes) == 1 + result.info.get("reweights", 0) and result.iterations >= 1
+    assert np.all(np.asarray(passes) >= 0)
+    # the result's times are those of every pass
+    assert (result.setup_time, result.solve_time) == pytest.approx(np.sum(passes, axis=0))
     history = np.asarray(result.history)
     assert len(history) and np.all(np.isfinite(history))
     assert history[-1] <= history[0]

@@ -36,8 +36,9 @@ IPOPT_RETURN_STATUSES = (
     "Insufficient_Memory",
     "Internal_Error",
 )
-BATCH = 64
+BATCH = 16  # trials solved as one batch: their networks stop after 5 or 6 outer iterations
 TOUCHES = 40
+CUT = 64  # the trials' worth of touches simulated at once, the first BATCH used
 
 
 def free_set(formulation, gauge=True):
@@ -65,7 +66,8 @@ def exact():
 
 @pytest.fixture(scope="module")
 def small():
-    """A small, well-conditioned network (10 touches per plane, ridge 10): cheap for explicit ODEs."""
+    """A small, well-conditioned network (10 touches
+    per plane, ridge 10): cheap for explicit ODEs."""
     data = simulate(paper_spec(gauge=True, seed=0, touches_per_plane=10))
     return build_problem(data.nominal, data.planes, data.touches, "point-to-plane", ridge=10.0)
 
@@ -73,9 +75,9 @@ def small():
 @pytest.fixture(scope="module")
 def trials():
     """BATCH Monte Carlo trials of the paper setup: one free set, different noisy touches
-    (one long simulation split into trials of TOUCHES per plane)."""
+    (one long simulation of CUT trials' worth cut into trials of TOUCHES per plane)."""
     free = free_set("aligned-difference", gauge=False)
-    data = simulate(paper_spec(seed=3, touches_per_plane=TOUCHES * BATCH, encoder_noise=1e-5))
+    data = simulate(paper_spec(seed=3, touches_per_plane=TOUCHES * CUT, encoder_noise=1e-5))
     per_plane = [
         np.flatnonzero(data.touches.labels == label) for label in dict.fromkeys(data.touches.labels)
     ]
@@ -102,6 +104,7 @@ def test_hopfield_batch_equals_single_solves(trials):
     singles = [hopfield.solve(p) for p in trials]
     batch = hopfield.solve_batch(trials)
     assert len(batch) == BATCH
+    assert len({single.iterations for single in singles}) > 1  # the batch's networks stop apart
     for single, batched in zip(singles, batch):
         assert batched.status == single.status == solvers.Status.CONVERGED
         assert batched.iterations == single.iterations
@@ -312,8 +315,8 @@ def test_noise_free_exact_case_is_recovered(exact, solver):
 
 
 def test_hopfield_batch_runs_on_one_cpu_thread_and_restores_it(monkeypatch, small):
-    """On the CPU a batch runs torch single-threaded (OpenMP waiting on a busy 2-core machine
-    made batches 8-17x slower); the caller's thread setting comes back afterwards."""
+    """On the CPU a batch runs torch single-threaded (OpenMP's waiting on a busy machine slows
+    batches down); the caller's thread setting comes back afterwards."""
     import torch
 
     from planecal.solvers.hopfield import Hopfield
@@ -407,16 +410,21 @@ def test_ipopt_makes_one_kinematics_pass_per_point(monkeypatch):
         data.nominal, data.planes, data.touches, free=free_set("point-to-plane")
     )
     passes = {"tips": 0, "jacobian": 0}
+
+    def counting(real, kind):
+        def counted(*a):
+            passes[kind] += 1
+            return real(*a)
+
+        return counted
+
     for name, kind in (
         ("forward_kinematics", "tips"),
         ("tip_jacobian", "jacobian"),
         ("tip_jacobian_along", "jacobian"),
     ):
         monkeypatch.setattr(
-            f"planecal.models.spec.{name}",
-            lambda *a, real=getattr(kinematics, name), kind=kind: (
-                passes.__setitem__(kind, passes[kind] + 1) or real(*a)
-            ),
+            f"planecal.models.spec.{name}", counting(getattr(kinematics, name), kind)
         )
     result = solvers.get_solver("ipopt").solve(problem)
     assert result.ok

@@ -1,4 +1,5 @@
-"""Unit tests of the lm, lstsq and osqp back-ends: exact recovery, status tables, bounds, options."""
+"""Unit tests of the lm, lstsq and osqp back-ends: exact recovery, status tables, bounds,
+options."""
 
 import numpy as np
 import pytest
@@ -193,8 +194,8 @@ def test_a_partial_collapse_is_not_converged(name):
 
 def test_lm_stops_converged_at_the_rounding_level_of_a_noise_free_cost():
     """The Quickstart's point-to-plane + gauge trial of seed 814 ends at a cost of 1.6e-7, where
-    F is known only to n_joints eps reach sum|r| (~6e-8 F): lm used to grow its damping there and
-    report a stall while lstsq converged to the same cost."""
+    F is known only to n_joints eps reach sum|r| (~6e-8 F): lm must not grow its damping there and
+    report a stall while lstsq converges to the same cost."""
     import dataclasses
     from pathlib import Path
 

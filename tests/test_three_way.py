@@ -78,7 +78,8 @@ def test_near_parallel_joints_in_both_conventions():
 
 def test_recalibrating_a_calibrated_puma_moves_no_length_by_a_millimetre(few_touches):
     ds = few_touches
-    # a robot calibrated in plain DH, as before Hayati's beta: axes 2 and 3 now slightly non-parallel
+    # a robot calibrated in plain DH, as before Hayati's beta: axes 2 and 3 now slightly
+    # non-parallel
     first = get_solver("lm").solve(build_problem(ds.nominal, ds.planes, ds.touches)).robot
     assert 1e-4 < abs(first.alpha[1]) < 0.06
     # plain DH again: d2 and d3 both look identifiable and swing by tens to hundreds of mm
@@ -166,9 +167,11 @@ def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(
     # of the parallel axes among its 7 unidentifiable directions; the fit holds d2 and d3 (Hayati)
     assert (
         "identified 20 of the 27 robot parameters' directions, 0 weakly identified, "
-        "7 unidentifiable (the robot as given" in out
+        "7 unidentifiable (the robot as given"
+        in out
         and "fitted 27 of the 29 parameters (with Hayati's beta2, beta3): 5 of their directions "
-        "unidentifiable" in out
+        "unidentifiable"
+        in out
     )
 
 

@@ -112,17 +112,33 @@ def test_reweighting_evaluates_the_weights_at_the_estimate(joint_noise_data, mon
         free=problem.free_names,
         noise=noise,
     )
-    # the estimate's robot with the planes at the estimate (the initial fits there are those planes to 1e-6)
+    # the estimate's robot with the planes at the estimate (the initial fits there are those planes
+    # to 1e-6)
     np.testing.assert_allclose(
         moved.formulation_rule.sigma, at_estimate.formulation_rule.sigma, rtol=1e-4
     )
     assert 1e-4 < change < base.REWEIGHT_TOLERANCE
     monkeypatch.setattr(base, "REWEIGHT_TOLERANCE", 0.0)  # every change now asks for a re-solve
+    passes, times, solve_once = [], [], base.Solver.solve_once
+
+    def counted(self, problem):
+        passes.append((problem, solve_once(self, problem)))
+        times.append((passes[-1][1].setup_time, passes[-1][1].solve_time))  # its own, as returned
+        return passes[-1][1]
+
+    monkeypatch.setattr(base.Solver, "solve_once", counted)
     settled = solvers.get_solver("lm").solve(problem)
     assert (
         settled.ok and 1 <= settled.info["reweights"] <= base.MAX_REWEIGHTS
     )  # stops once no weight moves
-    assert settled.solve_time > once.solve_time / 2
+    # one solve, then one per reweight, each from the result it reweights: a few steps, not a
+    # climb from the start again; the result's times are those of every solve
+    assert len(passes) == 1 + settled.info["reweights"] and passes[-1][1] is settled
+    assert passes[0][1].iterations == once.iterations
+    for (_, before), (resolved, after) in zip(passes, passes[1:]):
+        np.testing.assert_array_equal(resolved.x0, before.x)
+        assert 1 <= after.iterations < once.iterations
+    assert (settled.setup_time, settled.solve_time) == pytest.approx(np.sum(times, axis=0))
     np.testing.assert_allclose(settled.x, once.x, atol=0.05 * np.abs(once.x).max())
 
 

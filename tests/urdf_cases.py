@@ -14,7 +14,8 @@ def joint(name, kind, parent, child, xyz, rpy, axis=(0, 0, 1), limits=(-3.0, 3.0
     axis_text = f'<axis xyz="{" ".join(map(str, axis))}"/>' if kind != "fixed" else ""
     return (
         f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-        f'<origin xyz="{" ".join(map(str, xyz))}" rpy="{" ".join(map(str, rpy))}"/>{axis_text}{limit}</joint>'
+        f'<origin xyz="{" ".join(map(str, xyz))}" rpy="{" ".join(map(str, rpy))}"/>'
+        f"{axis_text}{limit}</joint>"
     )
 
 
