@@ -30,7 +30,7 @@ def main() -> int:
     args = parser.parse_args()
 
     from planecal import solvers
-    from planecal.models.problem import build_problem
+    from planecal.models.build import build_problem
     from planecal.models.simulate import paper_spec, simulate
 
     ds = simulate(

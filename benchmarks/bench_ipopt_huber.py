@@ -23,7 +23,7 @@ import pandas as pd
 from bench_solvers import dataset
 
 from planecal import solvers
-from planecal.models.problem import build_problem
+from planecal.models.build import build_problem
 
 NAMES = ("lm", "ipopt", "huber")
 

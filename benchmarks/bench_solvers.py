@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 
 from planecal import solvers
+from planecal.models.build import build_problem
 from planecal.models.data import TouchSet
-from planecal.models.problem import build_problem
 from planecal.models.simulate import paper_spec, simulate
 
 PLANES = 4  # X, Y, Z, Z2

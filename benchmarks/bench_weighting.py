@@ -32,7 +32,7 @@ def main() -> int:
     args = parser.parse_args()
 
     from planecal import solvers
-    from planecal.models.problem import build_problem
+    from planecal.models.build import build_problem
     from planecal.models.simulate import paper_spec, simulate
 
     spec = paper_spec(gauge=True, touches_per_plane=args.per_plane, encoder_noise=5e-5, seed=0)

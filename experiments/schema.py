@@ -12,8 +12,8 @@ from typing import Any
 from planecal.experiments.runs import SETTING_COLUMNS
 from planecal.models.data import MIN_TOUCHES_PER_PLANE, Gauge
 from planecal.models.design import DESIGNS
+from planecal.models.formulations import FORMULATIONS
 from planecal.models.kinematics import Robot
-from planecal.models.problem import FORMULATIONS
 from planecal.models.robots import robot_to_dict
 from planecal.models.simulate import SimulatedPlane, SimulationSpec
 from planecal.solvers.base import REGISTRY, Solver, installed

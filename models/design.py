@@ -19,7 +19,7 @@ from .errors import InputError
 from .identifiability import identified_basis, scale_observable
 from .kinematics import Robot, tip_jacobian
 from .noise import NoiseModel, theta_columns
-from .spec import Problem
+from .problem import Problem
 
 CRITERIA = ("A", "D", "E")
 DESIGNS = ("random", *CRITERIA)  # how a simulated experiment chooses its calibration touches

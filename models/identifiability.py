@@ -25,7 +25,7 @@ from .kinematics import Robot
 from .numerics import numerical_rank, project_out
 from .planes import plane_groups
 from .priors import PriorScales
-from .spec import Problem
+from .problem import Problem
 
 DEFAULT_RANK_TOLERANCE = 1e-8
 COEFFICIENT_CUTOFF = 1e-6

@@ -308,7 +308,7 @@ def _parameter_layout(n_joints: int, has_beta: tuple, n_tool: int | None, has_ba
 # ----------------------------------------------------------------------------------------------
 # numpy: the chain of elementary steps (models/chain.py), in passes of FAST_CHUNK configurations.
 
-# touches per block of the callers' chunked passes (models/spec.py): a block's tip Jacobian
+# touches per block of the callers' chunked passes (models/problem.py): a block's tip Jacobian
 # (n_params x 3 x CHUNK doubles, 6 MB at 30 parameters, where a caller takes it whole) and its
 # rows stay in cache (16384 made the factor passes ~25 % slower on the 2-core machine, 4096 was
 # no faster than 8192)

@@ -46,7 +46,7 @@ _EXPORTS = {
     "Robot": "planecal.models.kinematics",
     "Status": "planecal.solvers.base",
     "TouchSet": "planecal.models.data",
-    "build_problem": "planecal.models.problem",
+    "build_problem": "planecal.models.build",
     "calibrate": "planecal.calibration.flow",
     "export_urdf": "planecal.api",
     "identifiability": "planecal.api",
@@ -92,10 +92,11 @@ if TYPE_CHECKING:  # the names as static analysis and editors see them
     from planecal.calibration.flow import calibrate
     from planecal.calibration.record import Calibration
     from planecal.experiments.runner import run_experiment
+    from planecal.models.build import build_problem
     from planecal.models.data import PlaneSet, TouchSet, load_planes, load_touches
     from planecal.models.errors import InputError, PlanecalError
     from planecal.models.kinematics import Robot
-    from planecal.models.problem import Problem, build_problem
+    from planecal.models.problem import Problem
     from planecal.models.robots import load_robot, save_robot
     from planecal.solvers.base import Result, Status
 

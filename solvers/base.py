@@ -25,10 +25,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from planecal.models.build import batch_residual_jacobian
 from planecal.models.checks import expect_choice, expect_flag, expect_number
 from planecal.models.errors import InputError, PlanecalError, one_line
+from planecal.models.formulations import FORMULATIONS
 from planecal.models.kinematics import Robot
-from planecal.models.problem import FORMULATIONS, Problem, batch_residual_jacobian
+from planecal.models.problem import Problem
 
 SHRINK_LIMIT = (
     0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far

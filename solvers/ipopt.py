@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from planecal.models.errors import InputError
-from planecal.models.problem import Problem, casadi_xp
+from planecal.models.formulations import casadi_xp
+from planecal.models.problem import Problem
 
 from .base import Outcome, Solver, Status, check_choice, check_flags, check_positive, register
 

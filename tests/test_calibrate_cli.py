@@ -18,11 +18,12 @@ import yaml
 from planecal import cli, solvers
 from planecal.calibration import advice, evaluation, findings
 from planecal.experiments.metrics import identifiable_position_rms
+from planecal.models.build import build_problem
 from planecal.models.data import load_joints, load_planes, load_touches
+from planecal.models.formulations import FORMULATIONS
 from planecal.models.identifiability import analyze, identifiable_problem, structural_jacobian
 from planecal.models.kinematics import joint_jacobian, tip_jacobian
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
-from planecal.models.problem import FORMULATIONS, build_problem
 from planecal.models.robots import load_robot, parse_robot
 from planecal.models.simulate import paper_spec, simulate
 

@@ -15,10 +15,10 @@ import pytest
 from planecal import cli, solvers
 from planecal.experiments import metrics, tables, trials
 from planecal.experiments.config import load_config
+from planecal.models.build import build_problem
 from planecal.models.errors import InputError
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.noise import NoiseModel
-from planecal.models.problem import build_problem
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers.base import REGISTRY, Outcome, Solver, Status
 

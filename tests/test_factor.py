@@ -36,7 +36,7 @@ def test_chunked_factors_equal_those_of_the_whole_matrix():
 
 @pytest.mark.parametrize("formulation", ["point-to-plane", "aligned-difference"])
 def test_problem_factor_streams_over_touch_chunks(paper, monkeypatch, formulation):
-    monkeypatch.setattr("planecal.models.spec.CHUNK", 7)  # many chunks, one partial
+    monkeypatch.setattr("planecal.models.problem.CHUNK", 7)  # many chunks, one partial
     problem, full, _ = identifiable_problem(paper.nominal, paper.planes, paper.touches, formulation)
     x = np.linspace(-0.01, 0.01, problem.n_unknowns)
     r, J = problem.residual_jacobian(x)
@@ -66,7 +66,7 @@ def test_lm_evaluates_at_most_one_jacobian_per_iteration(paper, monkeypatch):
 
     # the full tip Jacobian, or along each touch's normal
     for name in ("tip_jacobian", "tip_jacobian_along"):
-        monkeypatch.setattr(f"planecal.models.spec.{name}", counting(getattr(kinematics, name)))
+        monkeypatch.setattr(f"planecal.models.problem.{name}", counting(getattr(kinematics, name)))
     result = get_solver("lm").solve(problem)
     assert result.ok
     # at most one Jacobian pass per iteration; the start's comes from the identifiability analysis

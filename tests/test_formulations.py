@@ -2,11 +2,11 @@
 
 import numpy as np
 
+from planecal.models.build import build_problem
 from planecal.models.formulations import FORMULATIONS, Formulation
 from planecal.models.identifiability import analyze, identifiable_problem
 from planecal.models.noise import NoiseModel
 from planecal.models.planes import fit_planes
-from planecal.models.problem import build_problem
 
 
 def test_every_formulation_is_one_registered_class(paper_data_gauge):

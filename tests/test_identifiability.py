@@ -3,8 +3,8 @@
 import json
 
 from planecal.cli import main
+from planecal.models.build import build_problem
 from planecal.models.identifiability import analyze
-from planecal.models.problem import build_problem
 
 PAPER_NULLS = ["d1", "d3 - d2", "alpha6"]
 SCALE = "length scale (all lengths and unknown plane offsets in proportion)"
@@ -91,7 +91,7 @@ def test_command_line_json(paper_data, tmp_path, capsys):
 def test_command_line_json_counts_the_robot_block_and_names_weak_directions(
     paper_data_gauge, tmp_path, capsys
 ):
-    from planecal.models.problem import build_problem as build
+    from planecal.models.build import build_problem as build
     from planecal.models.robots import save_robot
     from planecal.solvers import get_solver
 

@@ -17,13 +17,13 @@ import planecal
 from planecal import cli
 from planecal.calibration import findings, report
 from planecal.calibration.advice import tip_effect, workspace_jacobian
+from planecal.models.build import build_problem
 from planecal.models.identifiability import (
     SHOWN_DIRECTIONS,
     SHOWN_TERMS,
     analyze,
     short_direction,
 )
-from planecal.models.problem import build_problem
 from planecal.models.simulate import SimulatedPlane, SimulationSpec
 from planecal.models.simulate import simulate as simulate_spec
 

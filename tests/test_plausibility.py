@@ -377,8 +377,8 @@ def test_a_refit_that_fails_leaves_the_fits_own_kept_touches_judged():
     from types import SimpleNamespace
 
     from planecal.calibration.gate import check_result
+    from planecal.models.build import build_problem
     from planecal.models.priors import PriorScales
-    from planecal.models.problem import build_problem
     from planecal.solvers import get_solver
 
     ds = simulate(

@@ -21,8 +21,8 @@ import pytest
 import planecal
 from planecal import cli, solvers
 from planecal.experiments.config import load_config
+from planecal.models.build import build_problem
 from planecal.models.errors import InputError
-from planecal.models.problem import build_problem
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers import REGISTRY, PluginError, Solver, SolverError, Status, register
 from planecal.solvers.lm import LevenbergMarquardt

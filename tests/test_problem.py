@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from planecal.models.build import build_problem
 from planecal.models.data import Gauge, PlaneSet, PlaneSpec, TouchSet
 from planecal.models.errors import InputError
+from planecal.models.formulations import FORMULATIONS
 from planecal.models.noise import NoiseModel
-from planecal.models.problem import FORMULATIONS, build_problem
 
 NOISE = NoiseModel(encoder=1e-5, retract_step=0.1)  # what weighted-point-to-plane weighs by
 
@@ -161,7 +162,7 @@ def test_bad_problem_requests_raise(paper_data):
 
 
 def test_batched_kinematics_equals_one_problem_at_a_time():
-    from planecal.models.problem import batch_residual, batch_residual_jacobian
+    from planecal.models.build import batch_residual, batch_residual_jacobian
     from planecal.models.simulate import paper_spec, simulate
 
     problems = []

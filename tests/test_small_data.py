@@ -16,10 +16,10 @@ from planecal.calibration import findings, report
 from planecal.calibration.flow import ImplausibleResultError
 from planecal.calibration.second_start import compare_starts
 from planecal.experiments.metrics import plane_deviations, rms
+from planecal.models.build import build_problem
 from planecal.models.kinematics import make_robot
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales, prior_ridge
-from planecal.models.problem import build_problem
 from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
 
 PRIOR_SCALES_ALLOWED = 3.0  # identified errors stay within this many prior scales

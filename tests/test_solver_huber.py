@@ -137,7 +137,7 @@ def test_huber_step_is_the_exact_minimiser(ridge):
 
 @needs_cvxpy
 def test_huber_honours_bounds():
-    from planecal.models.problem import build_problem
+    from planecal.models.build import build_problem
     from planecal.models.simulate import paper_spec, simulate
 
     data = simulate(
@@ -180,7 +180,7 @@ def test_huber_honours_bounds():
 def test_newton_limit_is_reported_as_the_newton_steps_own(bounded, monkeypatch):
     """A step the finite Newton method did not finish is an iteration limit of huber's own, with
     or without the bounded step's cvxpy program beside it."""
-    from planecal.models.problem import build_problem
+    from planecal.models.build import build_problem
     from planecal.models.simulate import paper_spec, simulate
     from planecal.solvers import huber
 
@@ -242,7 +242,7 @@ def test_huber_step_with_fewer_inliers_than_unknowns_is_the_exact_minimiser(seed
 def test_the_bounded_step_is_exact_at_a_small_residual_scale():
     """The box QP is posed in units of the threshold: at a residual scale of 1e-2 mm (encoder
     noise 1e-7 rad) its steps met KKT only to 1e-6 and stopped 4e-6 short of the active bound."""
-    from planecal.models.problem import build_problem
+    from planecal.models.build import build_problem
     from planecal.models.simulate import paper_spec, simulate
 
     data = simulate(paper_spec(gauge=True, seed=3, touches_per_plane=15, encoder_noise=1e-7))

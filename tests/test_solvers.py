@@ -17,7 +17,8 @@ import pytest
 
 from planecal import solvers
 from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
-from planecal.models.problem import Problem, build_problem
+from planecal.models.build import build_problem
+from planecal.models.problem import Problem
 from planecal.models.simulate import SimulatedDataset, SimulatedPlane, paper_spec, simulate
 from planecal.solvers.base import Solver
 

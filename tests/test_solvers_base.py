@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from planecal.models.build import build_problem
 from planecal.models.errors import InputError
-from planecal.models.problem import Problem, build_problem
+from planecal.models.problem import Problem
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers.base import (
     BATCH_RESIDUALS,

@@ -8,8 +8,8 @@ import pytest
 
 from planecal import solvers
 from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
+from planecal.models.build import build_problem
 from planecal.models.errors import InputError
-from planecal.models.problem import build_problem
 from planecal.models.simulate import SimulatedPlane, paper_spec, simulate
 from planecal.solvers.ipopt import IPOPT_STATUS, ipopt_status, joint_readings, symbolic_residual
 
@@ -424,7 +424,7 @@ def test_ipopt_makes_one_kinematics_pass_per_point(monkeypatch):
         ("tip_jacobian_along", "jacobian"),
     ):
         monkeypatch.setattr(
-            f"planecal.models.spec.{name}", counting(getattr(kinematics, name), kind)
+            f"planecal.models.problem.{name}", counting(getattr(kinematics, name), kind)
         )
     result = solvers.get_solver("ipopt").solve(problem)
     assert result.ok

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from planecal.experiments.metrics import identifiable_parameter_error, identifiable_position_rms
+from planecal.models.build import build_problem
 from planecal.models.errors import InputError
-from planecal.models.problem import build_problem
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers import Status, UnknownOptionError, UnsupportedProblemError, get_solver
 from planecal.solvers.lm import MINPACK_STATUS, minpack_status

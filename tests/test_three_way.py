@@ -7,6 +7,7 @@ from test_long_chains import logical_lines
 
 from planecal import cli
 from planecal.calibration.flow import calibrate
+from planecal.models.build import build_problem
 from planecal.models.identifiability import (
     _format_direction,
     classify,
@@ -16,7 +17,6 @@ from planecal.models.identifiability import (
 from planecal.models.kinematics import forward_kinematics, make_robot
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import PriorScales
-from planecal.models.problem import build_problem
 from planecal.models.robots import load_robot
 from planecal.models.simulate import paper_spec, simulate
 from planecal.solvers import get_solver

@@ -161,9 +161,9 @@ def test_identifiability_says_which_base_and_tool_directions_planes_fix(tmp_path
     """Aligned planes with unknown offsets and a gauge: the base's translations go into the plane
     offsets and the tool frame's rotations are invisible to a point probe (unidentifiable), while
     the base's tilts are fixed by the known normals."""
+    from planecal.models.build import build_problem
     from planecal.models.data import Gauge
     from planecal.models.identifiability import analyze
-    from planecal.models.problem import build_problem
     from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
 
     path, base, tip = write_case(tmp_path, "6r-arm")

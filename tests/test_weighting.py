@@ -8,12 +8,12 @@ import pytest
 
 from planecal import cli, solvers
 from planecal.experiments import metrics
+from planecal.models.build import build_problem
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.identifiability import identifiable_problem
 from planecal.models.kinematics import joint_jacobian
 from planecal.models.noise import NoiseModel, encoder_gain, estimate_noise
-from planecal.models.problem import build_problem
 from planecal.models.simulate import SimulationSpec, paper_spec, simulate
 from planecal.solvers import base
 

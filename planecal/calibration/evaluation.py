@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from planecal.models.build import build_problem
 from planecal.models.data import MIN_TOUCHES_PER_PLANE, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE
 from planecal.models.kinematics import Robot, forward_kinematics
 from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds, numerical_rank
 from planecal.models.planes import fit_planes
-from planecal.models.problem import Problem, build_problem
+from planecal.models.problem import Problem
 from planecal.models.tips import plane_deviations
 from planecal.solvers import Result, Solver
 

@@ -16,6 +16,7 @@ from planecal.calibration.advice import advise, tip_effect, workspace_jacobian
 from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
 from planecal.calibration.map_fit import NoiseLevel, declared_noise, noise_level
 from planecal.calibration.record import Calibration
+from planecal.models.build import build_problem
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
@@ -30,7 +31,6 @@ from planecal.models.noise import NoiseModel
 from planecal.models.numerics import mad_sigma, rms
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
-from planecal.models.problem import build_problem
 from planecal.models.tips import plane_deviations
 from planecal.solvers import DEFAULT_SOLVER, get_solver
 

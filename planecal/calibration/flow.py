@@ -17,11 +17,11 @@ from planecal.models.checks import expect_choice, expect_flag, expect_number, sh
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError, PlanecalError
 from planecal.models.formatting import format_number
+from planecal.models.formulations import FORMULATIONS
 from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
 from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
-from planecal.models.problem import FORMULATIONS
 from planecal.solvers import DEFAULT_SOLVER, Solver, SolverError, UnknownSolverError, get_solver
 
 WEIGHTED_FORMULATION = "weighted-point-to-plane"

@@ -15,7 +15,7 @@ from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.identifiability import residual_sigma
 from planecal.models.priors import PriorScales, assumed_noise, prior_ridge
-from planecal.models.spec import Problem
+from planecal.models.problem import Problem
 from planecal.solvers import Solver
 
 MIN_NOISE_DOF = (

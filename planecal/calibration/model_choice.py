@@ -28,7 +28,7 @@ from planecal.models.kinematics import forward_kinematics
 from planecal.models.numerics import rms
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
-from planecal.models.spec import Problem
+from planecal.models.problem import Problem
 from planecal.models.tips import plane_deviations
 from planecal.solvers import Solver
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from planecal.models.formatting import format_number
 from planecal.models.priors import PriorScales
-from planecal.models.spec import Problem
+from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
 START_SEED = 1

@@ -23,10 +23,10 @@ from planecal.models.checks import expect_number
 from planecal.models.data import load_inputs
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS, staged_directory
+from planecal.models.formulations import FORMULATIONS
 from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
 from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
-from planecal.models.problem import FORMULATIONS
 from planecal.solvers import available
 
 PRIORS = PriorScales()
