@@ -1,22 +1,26 @@
 """Large touch sets: the whole ``planecal calibrate`` process, its time and peak memory.
 
-    python benchmarks/bench_large.py [--per-plane 30000 250000] [--repeats 7 3] [--data DIR]
-                                     [--encoder-noise SIGMA]
+    python benchmarks/bench_large.py [--per-plane 12000 100000] [--repeats 7 3] [--data DIR]
+                                     [--false-triggers RATE] [--encoder-noise SIGMA]
 
-Three base-aligned planes plus a gauge plane (the paper setup scaled up, encoder noise 1e-5 rad),
-written as the files a user brings; then, per size, ``--repeats`` interleaved runs of three fresh
-processes: ``planecal calibrate`` (lm, point-to-plane, the default free set, summary printed),
-and two references on the same files: the floor (the interpreter importing the calibrate
-command and reading the touches with ``pandas.read_csv``, nothing checked or solved) and a plain
-CSV reading (``csv.reader`` and a Python float per cell), all with their
-bytecode cached as an installed package has it (an untimed first run writes it).  Printed: medians
-of wall time and peak resident memory (``wait4``, per process), the ratio of calibrate to each
-reference measured in the same run (CPU time, which other work on the machine inflates less than
-wall time, too), and the targets (120 000 touches: 1 s and 0.5 GiB; 1 000 000: 8 s and 2 GiB).  On a
-machine shared with other work read the ratios.  ``--encoder-noise SIGMA`` (the robot file's angle
-unit, degrees) also times the weighted calibration declaring only that encoder noise: the simulated
-probe quantisation is left undeclared, so the gate refuses the fit and the diagnosis's leave-one-out
-refits run (a refusal should take well under a minute).
+Ten planes (the paper's three base-aligned planes and a gauge plane, with six more parallel to
+them; encoder noise 1e-5 rad; ``--false-triggers``, default 1e-4, the fraction of touches that
+are false triggers, which the gate sets apart and refits without), written as the files a user
+brings: ``--per-plane`` touches each,
+so the defaults are 120 000 and 1 000 000 touches (a plane's simulation takes at most 100 000).
+Then, per size, ``--repeats`` interleaved runs of three fresh processes: ``planecal calibrate``
+(lm, point-to-plane, the default free set, summary printed), and two references on the same
+files: the floor (the interpreter importing the calibrate command and reading the touches with
+planecal's own reader, :func:`planecal.models.fastcsv.read_clean`, nothing checked or solved)
+and a plain CSV reading (``csv.reader`` and a Python float per cell), all with their bytecode
+cached as an installed package has it (an untimed first run writes it).  Printed: medians of wall
+time and peak resident memory (``wait4``, per process), the ratio of calibrate to each reference
+measured in the same run (CPU time, which other work on the machine inflates less than wall
+time, too), and the targets (120 000 touches: 1 s and 0.5 GiB; 1 000 000: 3.5 s and 1 GiB).  On
+a machine shared with other work read the ratios.  ``--encoder-noise SIGMA`` (the robot file's
+angle unit, degrees) also times the weighted calibration declaring only that encoder noise: the
+simulated probe quantisation is left undeclared, so the gate refuses the fit and the diagnosis's
+leave-one-out refits run (a refusal should take well under a minute).
 """
 
 from __future__ import annotations
@@ -30,13 +34,16 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = {120_000: (1.0, 0.5), 1_000_000: (8.0, 2.0)}  # touches: (seconds, GiB)
+TARGETS = {120_000: (1.0, 0.5), 1_000_000: (3.5, 1.0)}  # touches: (seconds, GiB)
 REFUSED = "refused weighted calibrate"  # exits 2, the refusal with its cause
 
 FLOOR = """
-import sys, pandas
+import sys
 import planecal.cli.calibrate
-pandas.read_csv(sys.argv[1])
+from planecal.models.checks import MAX_MAGNITUDE
+from planecal.models.fastcsv import read_clean
+names = ["plane"] + [f"q{j + 1}" for j in range(6)]
+assert read_clean(sys.argv[1], names, "plane", MAX_MAGNITUDE) is not None
 """
 
 PYTHON_CSV = """
@@ -50,18 +57,31 @@ values = [[float(cell) for cell in row[1:]] for row in rows[1:]]
 
 SIMULATE = """
 import sys
-from planecal.models.simulate import paper_spec, simulate
-simulate(paper_spec(gauge=True, touches_per_plane=int(sys.argv[1]), encoder_noise=1e-5, seed=0,
-                    test_configurations=1)).write(sys.argv[2])
+from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
+base = paper_spec(gauge=True)
+more = [("X2", 0, 450.0), ("X3", 0, 550.0), ("Y2", 1, 450.0), ("Y3", 1, 550.0), ("Z3", 2, 100.0),
+        ("Z4", 2, 300.0)]
+planes = base.planes + tuple(
+    SimulatedPlane(label, tuple(float(i == axis) for i in range(3)), offset)
+    for label, axis, offset in more
+)
+simulate(SimulationSpec(**{**base.__dict__, "planes": planes,
+                           "touches_per_plane": int(sys.argv[1]), "encoder_noise": 1e-5,
+                           "false_trigger_rate": float(sys.argv[3]), "seed": 0,
+                           "test_configurations": 1})).write(sys.argv[2])
 """
 
 
-def write_data(per_plane: int, directory: Path) -> dict[str, Path]:
-    """The user's files for ``per_plane`` touches per plane, simulated in a child process: this
+def write_data(per_plane: int, directory: Path, false_triggers: float) -> dict[str, Path]:
+    """The user's files for ``per_plane`` touches per plane, ``false_triggers`` the fraction of
+    them a false trigger (1 to 5 mm short), simulated in a child process: this
     one stays small, so the processes it starts inherit no large resident image."""
-    target = directory / f"paper-{per_plane}"
+    target = directory / f"ten-planes-{per_plane}-{false_triggers:g}"
     if not (target / "touches.csv").exists():
-        subprocess.run([sys.executable, "-c", SIMULATE, str(per_plane), str(target)], check=True)
+        subprocess.run(
+            [sys.executable, "-c", SIMULATE, str(per_plane), str(target), str(false_triggers)],
+            check=True,
+        )
     return {name: target / name for name in ("robot.yaml", "touches.csv", "planes.yaml")}
 
 
@@ -90,7 +110,7 @@ def run(argv: list[str], refused: bool = False, cache: bool = False) -> tuple[fl
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--per-plane", type=int, nargs="+", default=[30000, 250000])
+    parser.add_argument("--per-plane", type=int, nargs="+", default=[12000, 100000])
     parser.add_argument(
         "--repeats", type=int, nargs="+", default=[7, 3], help="per size (the last repeats)"
     )
@@ -98,13 +118,19 @@ def main(argv=None) -> None:
         "--data", type=Path, default=Path(tempfile.gettempdir()) / "planecal-bench-large"
     )
     parser.add_argument(
+        "--false-triggers",
+        type=float,
+        default=1e-4,
+        help="fraction of touches that are false triggers (the gate sets them apart and refits)",
+    )
+    parser.add_argument(
         "--encoder-noise", type=float, help="also time the refused weighted calibration"
     )
     args = parser.parse_args(argv)
     args.data.mkdir(parents=True, exist_ok=True)
     for k, per_plane in enumerate(args.per_plane):
-        files = write_data(per_plane, args.data)
-        touches = 4 * per_plane
+        files = write_data(per_plane, args.data, args.false_triggers)
+        touches = 10 * per_plane
         python = interpreter(args.data)
         commands = {
             "calibrate": [
@@ -119,7 +145,7 @@ def main(argv=None) -> None:
                 "--solver",
                 "lm",
             ],
-            "floor (imports + pandas.read_csv)": [*python, "-c", FLOOR, str(files["touches.csv"])],
+            "floor (imports + read_clean)": [*python, "-c", FLOOR, str(files["touches.csv"])],
             "csv.reader + float per cell": [*python, "-c", PYTHON_CSV, str(files["touches.csv"])],
         }
         if args.encoder_noise is not None:

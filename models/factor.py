@@ -42,6 +42,20 @@ class Factor:
         keep = np.append(np.asarray(columns, dtype=int), self.top.shape[1] - 1)
         return triangular(np.linalg.qr(self.top[:, keep], mode="r"), self.rss)
 
+    def updated(self, added=(), removed=(), rss: float | None = None) -> Factor:
+        """These normal equations with the rows of the factors ``added`` folded in and those of
+        ``removed`` taken out (J'J and J'r are sums over rows, so a few touches more or fewer cost
+        their own rows only); ``rss``: r'r of the result, summed from its residuals where the
+        caller has them (a difference of sums loses the small ones' digits)."""
+        gram, gradient = self.gram.copy(), self.gradient.copy()
+        total = self.rss
+        for sign, factors in ((1.0, added), (-1.0, removed)):
+            for other in factors:
+                gram += sign * other.gram
+                gradient += sign * other.gradient
+                total += sign * other.rss
+        return Factor(gram, gradient, total if rss is None else float(rss))
+
 
 def triangular(top: np.ndarray, rss: float) -> Factor:
     R, z = top[:, :-1], top[:, -1]

@@ -388,6 +388,40 @@ class Problem:
         self._factors.put(x, result, keep=self._is_start(x))
         return result
 
+    def kept_linearisation(self, x) -> tuple[Factor, np.ndarray] | None:
+        """The factor and residual at ``x`` where both are kept from an earlier evaluation, else
+        None (no kinematics pass)."""
+        x = np.asarray(x, dtype=float)
+        factor, residual = self._factors.get(x), self._residuals.get(x)
+        return None if factor is None or residual is None else (factor, residual.copy())
+
+    def touch_factor(self, x, index) -> tuple[Factor, np.ndarray]:
+        """The normal equations of the rows of the touches ``index`` (integers) alone at ``x``,
+        and their residuals, from a kinematics pass over those touches only (a formulation with
+        one residual per touch): what a factor over a set of touches gains or loses with them."""
+        x, index = np.asarray(x, dtype=float), np.asarray(index, dtype=int)
+        rule, p = self.formulation_rule, self.parameters_at(x)
+        normals, offsets = self.plane_state(x[self.n_params :])
+        builder, parts = FactorBuilder(self.n_unknowns, False), []
+        with one_blas_thread():
+            for lo in range(0, len(index), CHUNK):
+                part = index[lo : lo + CHUNK]
+                readings, directions = (
+                    self.touches.readings[part],
+                    rule.touch_directions(part, normals),
+                )
+                tips, along = tip_jacobian_along(self.robot, readings, directions, p)
+                parts.append(rule.touch_residual(part, tips, normals, offsets))
+                builder.add(rule.touch_jacobian(self, x, part, tips, along, normals), parts[-1])
+        return builder.factor(), np.concatenate(parts) if parts else np.zeros(0)
+
+    def seed_start(self, factor: Factor, residual) -> None:
+        """Take the factor and residual at x0 computed elsewhere (a larger problem's factor there
+        with the rows of the touches this one lacks taken out, :meth:`Factor.updated`), so that a
+        back-end's first linearisation costs no kinematics pass."""
+        self._factors.put(self.x0, factor, keep=True)
+        self._remember(self.x0, np.asarray(residual, dtype=float))
+
     def _factor(self, x, triangular: bool) -> Factor:
         rule = self.formulation_rule
         if not rule.per_touch:  # a residual spans several touches: factor the whole Jacobian

@@ -146,15 +146,20 @@ def outliers(r: np.ndarray) -> np.ndarray:
     return np.abs(r) > sigmas_limit(len(r)) * robust if robust > 0 else np.zeros(len(r), bool)
 
 
-def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
+def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray, downdate=True):
     """The fit redone without its outliers, re-flagged against each refit until they settle (a
     least-squares fit spreads a false trigger over its neighbours and can hide a second one; at
     most SCREEN_ROUNDS refits), with the same free set and ridge.  Returns (the last problem, its
     plane residuals, their touches' plane labels, the outlier mask over ``problem``'s touches, its
     x); the kept touches of the fit itself (at ``x``, residuals ``r``) where a refit cannot be done
-    or does not converge."""
+    or does not converge.  ``downdate``: each refit starts from the normal equations of the fit
+    it starts at, less the rows of the touches set apart since (:func:`seed_downdated`), so its
+    first linearisation costs a kinematics pass over those few touches only; else it linearises
+    afresh.  The back-end's own stops (xtol, ftol, gtol) end it either way."""
     touches, flagged = problem.touches, outliers(r)
     judged = (problem, r[~flagged], touches.labels[~flagged], flagged, x)
+    nothing_apart = np.zeros(len(touches), bool)
+    origin = (problem, nothing_apart)  # what the start was fitted on: a problem, its touches apart
     for _ in range(SCREEN_ROUNDS):
         if flagged.all():  # nothing left to refit
             break
@@ -165,13 +170,22 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
             sub = warm_subproblem(problem, touches.subset(np.flatnonzero(~flagged)), start)
         except InputError:
             break
+        if downdate:
+            seed_downdated(problem, sub, *origin, ~flagged, start)
         result = solver.solve(sub)
         if not result.ok or sub.n_equations <= sub.n_unknowns:
             break
         judged = (sub, result_residuals(sub, result), sub.touches.labels, flagged, result.x)
-        every = plane_deviations(
-            result.robot, touches, fit_planes(result.robot, problem.judged_planes, sub.touches)
-        )
+        origin = (sub, flagged) if sub.groups is problem.groups else (problem, nothing_apart)
+        # every touch against the planes the refit's robot fits to the kept ones: the kept tips
+        # as the refit last evaluated them, a kinematics pass over the set-apart ones alone
+        kept_tips, tips = sub.tips(result.x), np.empty((len(touches), 3))
+        tips[~flagged] = kept_tips
+        if flagged.any():
+            apart = touches.readings[np.flatnonzero(flagged)]
+            tips[flagged] = forward_kinematics(result.robot, apart)
+        fitted = fit_planes(result.robot, problem.judged_planes, sub.touches, kept_tips)
+        every = plane_deviations(result.robot, touches, fitted, tips)
         if (
             problem.formulation_rule.whitened
         ):  # in each touch's own sigma (the subset's x may lay out other planes)
@@ -183,6 +197,37 @@ def refit_without_outliers(problem: Problem, solver: Solver, x, r: np.ndarray):
     return judged
 
 
+def seed_downdated(problem: Problem, sub: Problem, origin: Problem, origin_apart, kept, x) -> bool:
+    """Give ``sub`` (``problem`` on its touches ``kept``, starting at ``x``) its normal equations
+    and residuals at ``x`` from those ``origin`` (``problem`` without its touches
+    ``origin_apart``) kept there: the rows of the touches that left taken out, those of the
+    touches that came back folded in, from a kinematics pass over those touches alone.  Only
+    where ``x`` means the same unknowns in both (shared plane groups), the weights are the same
+    (unweighted) and each touch has rows of its own, and where the change is a minority of the
+    touches.  Returns whether ``sub`` was seeded (else it linearises itself)."""
+    if (
+        sub.groups is not problem.groups
+        or problem.is_weighted
+        or not problem.formulation_rule.per_touch
+    ):
+        return False
+    known = origin.kept_linearisation(x)
+    if known is None:
+        return False
+    factor, residual = known
+    left = np.flatnonzero(~origin_apart & ~kept)
+    back = np.flatnonzero(origin_apart & kept)
+    if len(left) + len(back) >= np.count_nonzero(kept) / 2:  # a pass of sub's own is cheaper
+        return False
+    removed, _ = problem.touch_factor(x, left)
+    added, r_back = problem.touch_factor(x, back)
+    every = np.empty(len(kept))
+    every[~origin_apart], every[back] = residual, r_back
+    r = every[kept]
+    sub.seed_start(factor.updated([added], [removed], float(r @ r)), r)
+    return True
+
+
 def warm_subproblem(problem: Problem, kept: TouchSet, x) -> Problem:
     """``problem`` on the touches ``kept``, same free set and ridge, its back-ends starting from
     ``x`` (a fit of ``problem`` or of an earlier subset: the minimum moves only by what the
@@ -190,7 +235,8 @@ def warm_subproblem(problem: Problem, kept: TouchSet, x) -> Problem:
     a weighted formulation's weights evaluated there.  The planes keep ``problem``'s groups, so
     ``x`` means the same planes, where ``kept`` touches every one of them; else the subset's
     own groups and the nominal start."""
-    shared = np.array_equal(np.unique(kept.labels), np.unique(problem.touches.labels))
+    # the labels each set finds once (the problem on kept asks too)
+    shared = set(kept.plane_labels) == set(problem.touches.plane_labels)
     sub = Problem(
         problem.robot,
         problem.planes,
