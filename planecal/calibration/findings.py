@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planecal.calibration.advice import advise, tip_effect, workspace_jacobian
 from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
-from planecal.calibration.map_fit import NoiseLevel, declared_noise, noise_level
-from planecal.calibration.record import Calibration
+from planecal.calibration.map_fit import WEIGHTED_NOISE, NoiseLevel, declared_noise, noise_level
 from planecal.models.build import build_problem
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
@@ -33,6 +33,9 @@ from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
 from planecal.models.tips import plane_deviations
 from planecal.solvers import DEFAULT_SOLVER, get_solver
+
+if TYPE_CHECKING:
+    from planecal.calibration.record import Calibration
 
 MAX_SUSPECTS = 8
 OUTLIER_SIGMAS = 4.0  # robust z-score above which a touch is a candidate false trigger
@@ -335,8 +338,6 @@ def robot_three_way(
     weights of ``weighted-point-to-plane``, whose residuals have unit variance."""
     unit = robot.length_unit
     if noise_model is not None:
-        from planecal.calibration.flow import WEIGHTED_NOISE
-
         declared = WEIGHTED_NOISE
     try:
         minimal = build_problem(

@@ -11,7 +11,7 @@ import numpy as np
 
 from planecal.calibration.causes import diagnose, refusal
 from planecal.calibration.fit import DEFAULT_FORMULATION, Settings, attempt, estimated_noise
-from planecal.calibration.map_fit import NoiseLevel, declared_noise
+from planecal.calibration.map_fit import WEIGHTED_NOISE, declared_noise
 from planecal.calibration.record import Calibration
 from planecal.models.checks import expect_choice, expect_flag, expect_number, shown
 from planecal.models.data import PlaneSet, TouchSet
@@ -27,9 +27,6 @@ from planecal.solvers import DEFAULT_SOLVER, Solver, SolverError, UnknownSolverE
 WEIGHTED_FORMULATION = "weighted-point-to-plane"
 LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot
 LENGTH_RATIO_LIMIT = 100.0  # nor is one 100 times the sum of all the others
-WEIGHTED_NOISE = NoiseLevel(
-    1.0, "a weighted residual's, by its noise model", unit="noise-model sigma"
-)
 
 
 def check_type(value, kind: type, name: str, *, optional: bool = False) -> None:

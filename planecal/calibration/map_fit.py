@@ -35,6 +35,12 @@ class NoiseLevel:
         return f"noise sigma {format_number(self.sigma)} {self.unit or unit} ({self.source})"
 
 
+# the level of a weighted fit's residuals: each divided by its touch's sigma has unit variance
+WEIGHTED_NOISE = NoiseLevel(
+    1.0, "a weighted residual's, by its noise model", unit="noise-model sigma"
+)
+
+
 def declared_noise(value) -> NoiseLevel:
     return NoiseLevel(
         expect_number(value, field="noise", minimum=0.0, exclusive_minimum=True), "declared"
