@@ -17,7 +17,7 @@ import csv
 import io
 import math
 from dataclasses import dataclass
-from decimal import Decimal, InvalidOperation
+from decimal import Decimal, DecimalException
 from pathlib import Path
 
 import numpy as np
@@ -216,8 +216,11 @@ def bag_path(bag) -> Path:
             )
         return path
     if path.suffix != ".bag":
-        with open(path, "rb") as handle:
-            ros1 = handle.read(13) == b"#ROSBAG V2.0\n"
+        try:  # only a regular file is opened: a FIFO would block
+            with open(path, "rb") if path.is_file() else contextlib.nullcontext(None) as handle:
+                ros1 = handle is not None and handle.read(13) == b"#ROSBAG V2.0\n"
+        except OSError as exc:
+            raise InputError(f"cannot read it ({exc.strerror})", file=str(bag)) from None
         raise InputError(
             "is a ROS 1 bag: give it the name ending .bag that rosbags reads it by"
             if ros1
@@ -353,6 +356,13 @@ def _joint_stream(
             )
         if q is None:
             q = np.empty((count, len(names)))
+        if m == count:
+            raise InputError(
+                f"the bag's index counts {count} messages on {topic} but it holds more: reindex "
+                "the bag",
+                file=file,
+                field="joints_topic",
+            )
         stamps[m] = stamp
         q[m] = message.position[index]
         m += 1
@@ -487,7 +497,7 @@ def read_labels(path):
         try:
             value = Decimal(text)
             ns = int(value * NS)
-        except (InvalidOperation, ValueError, OverflowError):
+        except (DecimalException, ValueError, OverflowError):  # decimal's overflow among them
             ns = None
         if ns is None or not value.is_finite() or abs(ns) >= 2**63:
             raise InputError(

@@ -471,3 +471,29 @@ def test_example_recording_script_writes_the_shipped_recording(tmp_path):
     np.testing.assert_array_equal(again.stamps, shipped_bag.stamps)
     np.testing.assert_array_equal(again.touches.labels, shipped_bag.touches.labels)
     np.testing.assert_allclose(again.touches.q, shipped_bag.touches.q, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("stamp", ["1e999999999", "nan", "12:00", "1e30"])
+def test_a_labels_csv_stamp_that_is_no_time_is_refused_with_its_line(tmp_path, stamp):
+    """Stamps too large for decimal arithmetic, or for nanoseconds in 64 bits, or not numbers."""
+    from planecal.models.bags import read_labels
+
+    labels = tmp_path / "labels.csv"
+    labels.write_text(f"stamp,label\n1.0,T\n{stamp},W\n")
+    with pytest.raises(InputError, match="not a stamp in seconds") as refused:
+        read_labels(labels)
+    assert refused.value.line == 3
+
+
+def test_a_file_that_cannot_be_read_is_named_not_a_traceback(tmp_path):
+    """A path that is neither a bag file nor a readable file: a FIFO is not opened (it would
+    block), and the message names the path."""
+    import os
+
+    fifo = tmp_path / "session.pipe"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match="neither a ROS 1 .bag file nor a ROS 2 bag") as refused:
+        touches_from_bag(
+            fifo, joints_topic="/joint_states", trigger_topic="/probe/trigger", label_topic="/p"
+        )
+    assert str(fifo) in str(refused.value)
