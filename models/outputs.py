@@ -6,7 +6,7 @@ writers share these checks."""
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from planecal.models.errors import InputError
@@ -18,7 +18,7 @@ def same_file(a, b) -> bool:
     """Whether paths ``a`` and ``b`` name one file (through symlinks and hard links)."""
     try:
         return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist yet
+    except (OSError, ValueError):  # one of them does not exist yet (or names no file)
         return os.path.realpath(a) == os.path.realpath(b)
 
 
@@ -39,18 +39,35 @@ def check_output(path, *, what: str, inputs: Mapping[str, str]) -> str | None:
             )
     if Path(path).is_dir():
         raise InputError(f"{path} is a directory: give a file name", field=what)
+    check_folder(Path(path).absolute().parent, what)
+    return str(path)
+
+
+def check_output_directory(
+    path, *, names: Iterable[str], what: str, inputs: Mapping[str, str]
+) -> str:
+    """``path`` if the files ``names`` may be written into it: not empty, neither it nor the
+    nearest of its folders that exists a file, and none of the files one of ``inputs``
+    ({role: path}) or a directory (each file as :func:`check_output` checks an output)."""
+    if not str(path).strip():
+        raise InputError("is empty: give a directory", field=what)
+    check_folder(Path(path), what)
+    for name in names:
+        check_output(Path(path) / name, what=what, inputs=inputs)
     return str(path)
 
 
 def check_report_directory(path, *, inputs: Mapping[str, str], what: str = "report") -> str | None:
-    """``path`` (None: no report) if a report may be written into it: not empty, not a file, and
-    none of its report files one of ``inputs``."""
+    """``path`` (None: no report) if a report may be written into it
+    (:func:`check_output_directory` of its report files)."""
     if path is None:
         return None
-    if not str(path).strip():
-        raise InputError("is empty: give a directory", field=what)
-    if Path(path).exists() and not Path(path).is_dir():
-        raise InputError(f"{path} exists and is not a directory", field=what)
-    for name in REPORT_FILES:
-        check_output(Path(path) / name, what=what, inputs=inputs)
-    return str(path)
+    return check_output_directory(path, names=REPORT_FILES, what=what, inputs=inputs)
+
+
+def check_folder(path: Path, what: str) -> None:
+    """Refuse ``path`` whose nearest existing folder (``path`` itself where it exists) is a file:
+    nothing can be written there."""
+    existing = next(p for p in (path, *path.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise InputError(f"{existing} exists and is not a directory", field=what)

@@ -46,7 +46,7 @@ from .urdf import (
     kinematic_digests,
     link_frames,
     parse_urdf,
-    read_urdf,
+    read_chain,
 )
 
 AXIS_LINK_SUFFIX = "_calibrated_axis"
@@ -93,7 +93,7 @@ def nominal_for(robot: Robot, urdf_path) -> tuple[UrdfChain, Robot]:
             field="urdf",
         )
     file = str(urdf_path)
-    chain = chain_of(read_urdf(file), robot.urdf["base_link"], robot.urdf["tip_link"])
+    chain = read_chain(file, robot.urdf["base_link"], robot.urdf["tip_link"])
     recorded = robot.urdf.get("kinematics")
     if recorded is not None:
         check_digests(recorded, chain)

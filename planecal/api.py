@@ -571,7 +571,14 @@ def predict(robot: Robot, q) -> np.ndarray:
     from planecal.models.kinematics import forward_kinematics
 
     _check_robot(robot)
-    q = np.atleast_2d(np.asarray(getattr(q, "q", q), dtype=float))
+    try:
+        q = np.atleast_2d(np.asarray(getattr(q, "q", q), dtype=float))
+    except (TypeError, ValueError):
+        raise InputError(
+            f"expected readings of the robot's {robot.n_joints} joints (m, {robot.n_joints}), "
+            f"got {shown(q)}",
+            field="q",
+        ) from None
     if q.ndim != 2 or q.shape[1] != robot.n_joints:
         raise InputError(
             f"expected readings of the robot's {robot.n_joints} joints (m, {robot.n_joints}), "

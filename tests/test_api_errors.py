@@ -166,6 +166,8 @@ BAD_CALLS = {
         ["field 'q'", "(2, 5)"],
     ),
     "predict not finite": (lambda r, *_: planecal.predict(r, [np.nan] * 6), ["field 'q'"]),
+    "predict ragged": (lambda r, *_: planecal.predict(r, [[0.0] * 6, [0.0] * 5]), ["field 'q'"]),
+    "predict words": (lambda r, *_: planecal.predict(r, ["a"] * 6), ["field 'q'"]),
     "malformed robot file": (
         written(
             "robot.yaml",
@@ -364,6 +366,14 @@ BAD_METHOD_CALLS = {
         ["field 'path'", "is the touches file", "overwrite the input"],
     ),
     "save onto a directory": (lambda c, tmp: c.save(tmp), ["field 'path'", "is a directory"]),
+    "report below a file": (
+        lambda c, tmp: c.report(a_file(tmp) / "sub"),
+        ["field 'directory'", "is not a directory"],
+    ),
+    "save below a file": (
+        lambda c, tmp: c.save(a_file(tmp) / "sub" / "r.yaml"),
+        ["field 'path'", "is not a directory"],
+    ),
 }
 
 

@@ -345,8 +345,8 @@ def test_predict_into_an_unwritable_place_or_a_full_disk_is_one_line(
     assert code == 0 and out.startswith("x_mm,y_mm,z_mm\n") and printed["kinematics passes"], err
     (tmp_path / "a_file").write_text("")
     code, _, err, seen, work = run_cli([*predict, "-o", tmp_path / "a_file" / "tips.csv"], capsys)
-    assert_refused(code, err, seen, work, "predict", ["--output", "cannot write"], printed)
-    assert work == printed
+    # a path below a file is refused before any work, as every output path is checked first
+    assert_refused(code, err, seen, work, "predict", ["--output", "is not a directory"])
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
@@ -378,6 +378,15 @@ def test_a_failed_report_or_output_leaves_no_report(
     args = [*inputs, "--report", tmp_path / "report"]
     (tmp_path / "a_file").write_text("")
     code, _, err, seen, work = run_cli([*args, "-o", tmp_path / "a_file" / "out.yaml"], capsys)
+    assert_refused(code, err, seen, work, "calibrate", ["--output", "is not a directory"])
+    assert sorted(os.listdir(tmp_path)) == ["a_file"]
+
+    def denied(path, text):  # a place the checks cannot foresee refusing the robot file's write
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+
+    with monkeypatch.context() as patch:
+        patch.setattr("planecal.models.robots.write_atomically", denied)
+        code, _, err, seen, work = run_cli([*args, "-o", tmp_path / "out.yaml"], capsys)
     assert_refused(code, err, seen, work, "calibrate", ["--output", "cannot write"], wrote)
     assert work == wrote
     assert sorted(os.listdir(tmp_path)) == ["a_file"]
