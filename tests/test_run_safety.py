@@ -47,6 +47,18 @@ def run(config, *extra) -> int:
     return cli.main(["run", str(config), "--no-progress", *map(str, extra)])
 
 
+def start_run(config, out, *engine, **popen) -> subprocess.Popen:
+    """``planecal run CONFIG --out OUT --no-progress ENGINE...`` in a process of its own, its
+    output discarded and its errors piped (``popen``: more of Popen's options)."""
+    command = [sys.executable, "-m", "planecal.cli", "run", str(config), "--out", str(out)]
+    return subprocess.Popen(
+        [*command, "--no-progress", *engine],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        **popen,
+    )
+
+
 def children_of(pid: int) -> list[int]:
     found = []
     for entry in Path("/proc").iterdir():
@@ -116,22 +128,7 @@ def test_sigkill_of_a_parallel_run_ends_its_workers_and_a_rerun_resumes(tmp_path
     seeds = 30
     config, out, rows = write_config(tmp_path, seeds=seeds), tmp_path / "out", 2 * seeds
     store = RunsFile(out / "runs.csv")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "planecal.cli",
-            "run",
-            str(config),
-            "--out",
-            str(out),
-            "--no-progress",
-            "--jobs",
-            "2",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_run(config, out, "--jobs", "2")
     deadline = time.monotonic() + 120
     while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -244,20 +241,10 @@ def test_ctrl_c_of_a_parallel_run_is_one_quiet_line(tmp_path, engine):
     config, out = write_config(tmp_path, seeds=400), tmp_path / "out"
     store = RunsFile(out / "runs.csv")
     # SIGINT as a terminal leaves it (a test run in the background of a shell inherits it ignored)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "planecal.cli",
-            "run",
-            str(config),
-            "--out",
-            str(out),
-            "--no-progress",
-            *engine,
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+    proc = start_run(
+        config,
+        out,
+        *engine,
         text=True,
         start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
@@ -354,22 +341,7 @@ def test_every_process_of_a_sigkilled_parallel_run_is_killed_with_it(tmp_path):
     config, out = write_config(tmp_path, seeds=60), tmp_path / "out"
     config.write_text(config.read_text() + 'figures = ["accuracy_by_setting"]\n')
     store = RunsFile(out / "runs.csv")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "planecal.cli",
-            "run",
-            str(config),
-            "--out",
-            str(out),
-            "--no-progress",
-            "--jobs",
-            "2",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_run(config, out, "--jobs", "2")
     with subreaper():
         deadline = time.monotonic() + 120
         while len(store.rows()) < 2 and proc.poll() is None and time.monotonic() < deadline:
