@@ -121,13 +121,19 @@ class TouchSet:
         return Readings.with_trig(self.q)
 
     def subset(self, index) -> TouchSet:
+        """The touches ``index`` (integers or a mask), with their readings' cos and sin where
+        these are computed; the indexed arrays are fresh, so the part takes them uncopied."""
         index = np.asarray(index)
-        part = TouchSet(
-            self.labels[index],
-            self.q[index],
-            self.source,
-            None if self.lines is None else self.lines[index],
-        )
+        part = object.__new__(TouchSet)
+        for name, value in (
+            ("labels", self.labels[index]),
+            ("q", self.q[index]),
+            ("source", self.source),
+            ("lines", None if self.lines is None else self.lines[index]),
+        ):
+            if name in ("labels", "q"):
+                value.flags.writeable = False
+            object.__setattr__(part, name, value)
         if "readings" in self.__dict__:  # already computed: take the subset's rather than recompute
             part.__dict__["readings"] = Readings(
                 part.q, self.readings.cos[:, index], self.readings.sin[:, index]

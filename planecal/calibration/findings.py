@@ -15,7 +15,13 @@ import numpy as np
 
 from planecal.calibration.advice import advise, tip_effect, workspace_jacobian
 from planecal.calibration.evaluation import assign_folds, covariance, plane_residuals, refit
-from planecal.calibration.map_fit import WEIGHTED_NOISE, NoiseLevel, declared_noise, noise_level
+from planecal.calibration.map_fit import (
+    WEIGHTED_NOISE,
+    NoiseLevel,
+    declared_noise,
+    noise_level,
+    on,
+)
 from planecal.models.build import build_problem
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
@@ -31,8 +37,9 @@ from planecal.models.noise import NoiseModel
 from planecal.models.numerics import mad_sigma, rms
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
+from planecal.models.problem import Problem
 from planecal.models.tips import plane_deviations
-from planecal.solvers import DEFAULT_SOLVER, get_solver
+from planecal.solvers import DEFAULT_SOLVER, Result, get_solver
 
 if TYPE_CHECKING:
     from planecal.calibration.record import Calibration
@@ -328,6 +335,7 @@ def robot_three_way(
     priors: PriorScales | None = None,
     rank_tolerance: float | None = None,
     noise_model: NoiseModel | None = None,
+    solved: Solved | None = None,
 ) -> tuple[IdentifiabilityReport, str]:
     """What the touches identify of ``robot`` as given, three ways: the analysis of every
     parameter free (plane unknowns eliminated), its weak directions judged against ``priors`` at
@@ -335,21 +343,71 @@ def robot_three_way(
     (assumed where too few residuals; not judged where the residuals are not lengths and too
     few); and that noise level's description.  ``planecal identifiability`` prints it and the
     calibration summary counts it, so the two agree on the same files.  ``noise_model``: the
-    weights of ``weighted-point-to-plane``, whose residuals have unit variance."""
+    weights of ``weighted-point-to-plane``, whose residuals have unit variance.  ``solved``: what
+    a calibration already built and solved on these inputs (:func:`solved_here`), reused."""
     unit = robot.length_unit
     if noise_model is not None:
         declared = WEIGHTED_NOISE
+    full = solved.full if solved is not None else None
+    if full is None:
+        full = build_problem(robot, planes, touches, formulation, free="all", noise=noise_model)
     try:
-        minimal = build_problem(
-            robot, planes, touches, formulation, rank_tolerance=rank_tolerance, noise=noise_model
-        )
-        level = noise_level(minimal, get_solver(DEFAULT_SOLVER), declared)
+        minimal = on(full, analyze(full, rank_tolerance=rank_tolerance).minimal_set)
+        minimal.start_from(full)
+        fit = solved.fit_of(minimal) if solved is not None else None
+        solve = None if fit is None else (lambda _: fit)
+        level = noise_level(minimal, get_solver(DEFAULT_SOLVER), declared, solve=solve)
         sigma, source = level.sigma, level.describe(unit)
     except InputError as exc:  # residuals that are not lengths, too few to estimate their noise
         sigma, source = None, f"no noise level: {exc}"
-    problem = build_problem(robot, planes, touches, formulation, free="all", noise=noise_model)
-    report = analyze(problem, rank_tolerance=rank_tolerance, noise=sigma, priors=priors)
+    report = analyze(full, rank_tolerance=rank_tolerance, noise=sigma, priors=priors)
     return report, source
+
+
+@dataclass(frozen=True)
+class Solved:
+    """What a calibration built and solved that :func:`robot_three_way` would compute again:
+    ``full``, the all-free problem of the robot as given on the same touches (None where the
+    calibration's robot differs: a Hayati beta added), and ``result``, the default back-end's
+    unridged least-squares fit of ``problem`` from the nominal start (None where it is not)."""
+
+    full: Problem | None
+    problem: Problem | None
+    result: Result | None
+
+    def fit_of(self, minimal: Problem) -> Result | None:
+        """The kept fit where it is the fit of ``minimal`` (the same free set on ``full``)."""
+        same = (
+            self.full is not None
+            and self.result is not None
+            and self.problem.free_names == minimal.free_names
+        )
+        return self.result if same else None
+
+
+def solved_here(calibration: Calibration) -> Solved:
+    """The parts of ``calibration`` the three-way counts of the robot as given can reuse: its
+    all-free problem where the robot is the one given, and its result where it is the default
+    back-end's plain least-squares fit from the nominal start of all its touches (no prior or
+    ridge, no second start: what the minimal set's noise fit would compute, bit for bit)."""
+    given, nominal = given_robot(calibration), calibration.nominal
+    same_robot = np.array_equal(given.parameters, nominal.parameters, equal_nan=True)
+    problem, result = calibration.problem, calibration.result
+    plain_fit = (
+        same_robot
+        and result.ok
+        and calibration.solver.name == DEFAULT_SOLVER
+        and calibration.starts is None
+        and not np.any(problem.ridge)
+        and problem.bounds is None
+        and problem.touches is calibration.touches
+        and problem.groups is calibration.problem_all.groups
+    )
+    return Solved(
+        calibration.problem_all if same_robot else None,
+        problem if plain_fit else None,
+        result if plain_fit else None,
+    )
 
 
 def given_robot(calibration: Calibration) -> Robot:
@@ -377,4 +435,5 @@ def three_way(calibration: Calibration) -> tuple[IdentifiabilityReport, str]:
         declared=declared,
         priors=calibration.prior_scales,
         noise_model=calibration.problem.noise,
+        solved=solved_here(calibration),
     )
