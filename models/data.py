@@ -21,6 +21,7 @@ from .files import ANGLE_UNITS, read_text, write_atomically
 from .yamlio import check_keys, line_of, number, read_yaml
 
 MIN_TOUCHES_PER_PLANE = 3
+MARKER_COLUMN = "marker"  # the touches file's column naming the contact a touch samples
 PARALLEL_TOLERANCE = 1e-6
 UNIT_COMMENT = re.compile(
     r"#\s*angle_unit\s*[:=]\s*([A-Za-z]+)"
@@ -96,17 +97,21 @@ class PlaneSet:
 class TouchSet:
     """Joint readings (m, n) in radians and the plane label of each touch, in recording order
     (both read-only: :attr:`readings` carries the readings' cos and sin, :attr:`rows_of` each
-    label's rows)."""
+    label's rows); ``markers``: where several touches are samples of one contact, the contact of
+    each (:mod:`.contacts` combines them), else None."""
 
     labels: np.ndarray
     q: np.ndarray
     source: str = "<memory>"
     lines: np.ndarray | None = None
+    markers: np.ndarray | None = None
 
     def __post_init__(self):
         # the set's own read-only copies, so that what is computed from them once stays theirs
         # even where the caller goes on to change the arrays it gave (a view would follow them)
-        for name, dtype in (("q", float), ("labels", None)):
+        for name, dtype in (("q", float), ("labels", None), ("markers", str)):
+            if name == "markers" and self.markers is None:
+                continue
             own = np.array(getattr(self, name), dtype=dtype)
             own.flags.writeable = False
             object.__setattr__(self, name, own)
@@ -130,8 +135,9 @@ class TouchSet:
             ("q", self.q[index]),
             ("source", self.source),
             ("lines", None if self.lines is None else self.lines[index]),
+            ("markers", None if self.markers is None else self.markers[index]),
         ):
-            if name in ("labels", "q"):
+            if name in ("labels", "q", "markers") and value is not None:
                 value.flags.writeable = False
             object.__setattr__(part, name, value)
         if "readings" in self.__dict__:  # already computed: take the subset's rather than recompute
@@ -386,10 +392,12 @@ def load_touches(
 ) -> TouchSet:
     """Read ``touches.csv``: a plane label and the joint readings of each touch, validated.
 
-    The header is ``plane,q1..qN`` or ``plane,<the robot's joint names>``; other columns are
-    ignored.  The joints are those of ``robot`` (its names, its prismatic joints read as lengths,
-    angles in its ``angle_unit``), or, without a robot, ``n_joints`` positional ones in
-    ``angle_unit`` (or exactly as ``columns`` describes them).  A ``# angle_unit: deg`` comment
+    The header is ``plane,q1..qN`` or ``plane,<the robot's joint names>``, and a ``marker``
+    column where touches repeat one contact (the samples of a contact share its marker and plane:
+    :func:`.contacts.combine_samples`); other columns are ignored.  The joints are those of
+    ``robot`` (its names, its prismatic joints read as lengths, angles in its ``angle_unit``), or,
+    without a robot, ``n_joints`` positional ones in ``angle_unit`` (or exactly as ``columns``
+    describes them).  A ``# angle_unit: deg`` comment
     above the header declares the file's own unit.
 
     Parameters
@@ -415,7 +423,7 @@ def load_touches(
     -------
     TouchSet
         The readings in radians (prismatic ones in the robot's length unit), with each touch's
-        plane label and line in the file.
+        plane label, line in the file and marker (where the file has the column).
 
     Raises
     ------
@@ -510,7 +518,7 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
     file = str(path)
     n_joints = columns.n_joints
     prismatic = columns.prismatic or (False,) * n_joints
-    fast = _read_clean_joints(path, columns, with_plane, np.array(prismatic))
+    fast = _read_clean_joints(path, columns, with_plane, np.array(prismatic))  # (no markers)
     if fast is not None:
         touches = TouchSet(*fast[:2], file, fast[2])
         if with_plane:
@@ -552,6 +560,8 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
         raise InputError("file has a header but no readings", file=file)
     col = {h: header.index(h) for h in needed}
     extra = [j for j, h in enumerate(header) if h not in col]
+    marker = header.index(MARKER_COLUMN) if with_plane and MARKER_COLUMN in header else None
+    markers = []
     to_rad = np.where(prismatic, 1.0, ANGLE_UNITS[angle_unit])
     labels, q, lines, extra_rows = [], np.empty((len(rows) - 1, n_joints)), [], []
     for k, (line, row) in enumerate(rows[1:]):
@@ -581,18 +591,40 @@ def _read_joint_csv(path, columns: JointColumns, *, with_plane, planes=None, min
             q[k, j] = value * to_rad[j]
         if with_plane:
             labels.append(row[col["plane"]].strip())
+        if marker is not None:
+            markers.append(_marker(row[marker], file, line))
         lines.append(line)
         extra_rows.append([row[j] for j in extra])
-    touches = TouchSet(np.array(labels if with_plane else [""] * len(q)), q, file, np.array(lines))
+    touches = TouchSet(
+        np.array(labels if with_plane else [""] * len(q)),
+        q,
+        file,
+        np.array(lines),
+        None if marker is None else np.array(markers, dtype=str),
+    )
     if with_plane:
         _check_plane_labels(touches, planes, min_per_plane)
     return touches, [header[j] for j in extra], extra_rows
 
 
+def _marker(text: str, file: str, line: int) -> str:
+    """A touch's marker: the contact it samples (any text but an empty one)."""
+    marker = text.strip()
+    if not marker:
+        raise InputError(
+            "empty marker: give every touch of a file with a marker column the marker of its "
+            "contact (samples of one contact share it)",
+            file=file,
+            line=line,
+            field=MARKER_COLUMN,
+        )
+    return marker
+
+
 def _read_clean_joints(path, columns: JointColumns, with_plane: bool, prismatic: np.ndarray):
     """(labels, q in radians, lines) by the vectorised reader when the file is clean, its header
     on line 1 names the joints as :func:`_joint_header` would and it has no other columns that
-    must be kept (a joints file's, copied by predict); else None."""
+    must be kept (a joints file's, copied by predict; a touches file's markers); else None."""
     positional = [f"q{j + 1}" for j in range(columns.n_joints)]
     for joint_names in ([list(columns.names)] if columns.names else []) + [positional]:
         needed = (["plane"] if with_plane else []) + joint_names
@@ -600,8 +632,10 @@ def _read_clean_joints(path, columns: JointColumns, with_plane: bool, prismatic:
         if clean is None:
             continue
         header, labels, q, lines = clean
-        if _extra_joints(header, columns.n_joints) or (
-            not with_plane and len(header) != len(needed)
+        if (
+            _extra_joints(header, columns.n_joints)
+            or (not with_plane and len(header) != len(needed))
+            or (with_plane and MARKER_COLUMN in header)
         ):
             return None
         to_rad = np.where(prismatic, 1.0, ANGLE_UNITS[columns.override or columns.unit])
