@@ -9,6 +9,7 @@ import numpy as np
 from planecal.experiments.alignment import aligned_tips, identifiable_basis, scale_observable
 from planecal.models.chain import Readings
 from planecal.models.data import TouchSet
+from planecal.models.design import aligned_tip_sensitivity
 from planecal.models.kinematics import Robot, forward_kinematics, joint_jacobian, tip_jacobian
 from planecal.models.noise import NoiseModel
 from planecal.models.numerics import fit_plane, project_out, rms
@@ -348,6 +349,17 @@ def cramer_rao_trace(
     (``actual`` robot, ``planes`` as the user knows them: known normals/offsets, gauges).
     ``true_normals`` maps each plane label to its true unit normal; ``variance``: the touches'
     :func:`touch_noise_variance`, where known; ``truth_pass``: the trial's :class:`Truth`."""
+    covariance = _cramer_rao_covariance(
+        problem_all, actual, touches, planes, true_normals, noise, variance, truth_pass
+    )
+    return float("inf") if covariance is None else float(np.trace(covariance))
+
+
+def _cramer_rao_covariance(
+    problem_all, actual, touches, planes, true_normals, noise, variance=None, truth_pass=None
+) -> np.ndarray | None:
+    """The bound's covariance (r, r) of the identifiable combinations (:func:`cramer_rao_trace`'s
+    arguments), None where the data carry no information on one of them."""
     truth_pass = truth_pass.of(actual, touches) if truth_pass else Truth(actual, touches)
     truth = truth_pass.problem(planes, "point-to-plane", actual.parameter_names)
     J = truth_pass.jacobian(truth)
@@ -362,9 +374,38 @@ def cramer_rao_trace(
     V, _ = identifiable_basis(problem_all)
     A = Jp @ V
     try:
-        return float(np.trace(np.linalg.inv(A.T @ A)))
+        return np.linalg.inv(A.T @ A)
     except np.linalg.LinAlgError:  # the data carry no information on some identifiable direction
+        return None
+
+
+def predicted_tip_rms(
+    problem_all: Problem,
+    actual: Robot,
+    touches: TouchSet,
+    planes,
+    true_normals,
+    noise: NoiseModel,
+    q,
+    align_q,
+    variance=None,
+    truth_pass: Truth | None = None,
+) -> float:
+    """The RMS tip error on ``q`` that the Cramér-Rao bound predicts for the position metric
+    (:func:`identifiable_position_rms`, aligned on ``align_q``): sqrt of the mean over ``q`` of
+    trace(G_j C G_j'), C the bound's covariance (:func:`cramer_rao_trace`'s arguments) and G_j the
+    first-order aligned tip error per identifiable combination at the truth
+    (:func:`planecal.models.design.aligned_tip_sensitivity`); inf where C is."""
+    covariance = _cramer_rao_covariance(
+        problem_all, actual, touches, planes, true_normals, noise, variance, truth_pass
+    )
+    if covariance is None:
         return float("inf")
+    V, null = identifiable_basis(problem_all)
+    G = aligned_tip_sensitivity(
+        actual, problem_all.param_scale, V, null, not scale_observable(problem_all), q, align_q
+    )
+    return float(np.sqrt(np.mean(np.einsum("nki,ij,nkj->n", G, covariance, G))))
 
 
 def predicted_trace(

@@ -382,9 +382,10 @@ def identifiability(
 @dataclass(frozen=True)
 class TouchPlan:
     """Planned touches: ``design`` holds the chosen touches (``touches``: their configurations,
-    on each plane for the nominal model) and the criterion's value for them and for random
-    designs; ``noise`` is the noise model they were weighed by.  :meth:`save` writes them as
-    ``planecal plan -o`` does, :meth:`summary` is what it prints."""
+    on each plane for the nominal model), the criterion's value for them and for random designs,
+    the predicted tip RMS over the task region and the observability indices of both; ``noise``
+    is the noise model they were weighed by.  :meth:`save` writes them as ``planecal plan -o``
+    does, :meth:`summary` is what it prints."""
 
     robot: Robot
     noise: NoiseModel
@@ -400,6 +401,7 @@ class TouchPlan:
         from planecal.models.formatting import format_number
 
         plan, names = self.design, self.robot.parameter_names
+        unit = self.robot.length_unit
         counts = ", ".join(
             f"{label} {int(np.sum(plan.touches.labels == label))}"
             for label in plan.touches.plane_labels
@@ -410,17 +412,54 @@ class TouchPlan:
             f"{names[j]} {format_number(direction[j] / np.abs(direction).max(), 2)}" for j in top
         )
         written = "" if output is None else f"; written to {output}"
+        after = f" after the {plan.given} given" if plan.given else ""
+        counts = f" ({counts})" if counts else ""
         lines = [
-            f"planned {len(plan.touches)} touches ({counts}) from {plan.candidates} candidates "
-            f"for criterion {plan.criterion}, weighing by the noise model "
+            f"planned {len(plan.touches)} touches{after}{counts} from {plan.candidates} "
+            f"candidates for criterion {plan.criterion}, weighing by the noise model "
             f"({self.noise.describe()}){written}",
+        ]
+        if plan.target_rms is not None:
+            target = f"{format_number(plan.target_rms)} {unit}"
+            if not plan.reached:
+                lines.append(
+                    f"the predicted tip RMS target {target} is NOT reached: the cap of "
+                    f"{len(plan.touches)} touches{after} predicts {format_number(plan.tip_rms)} "
+                    f"{unit}; plan more touches, add a plane or a gauge, or accept a larger error"
+                )
+            elif len(plan.touches):
+                lines.append(
+                    f"{len(plan.touches)} touches{after} reach the predicted tip RMS target "
+                    f"{target}"
+                )
+            else:
+                lines.append(
+                    f"the {plan.given} given touches already reach the predicted tip RMS target "
+                    f"{target}: no more are needed"
+                )
+        ratio = format_number(plan.tip_rms / plan.random_tip_rms, 2)
+        indices = ", ".join(
+            f"{key.split()[0]} {format_number(plan.observability[key], 3)} vs "
+            f"{format_number(plan.random_observability[key], 3)}"
+            for key in plan.observability
+        )
+        lines += [
             f"criterion {plan.criterion}: planned {format_number(plan.value)}, random "
             f"{format_number(np.mean(plan.random_values))} (mean of {len(plan.random_values)} "
-            f"random designs of {len(plan.touches)} touches spread evenly over the planes)",
+            f"random designs of {len(plan.touches)} touches spread evenly over the planes"
+            f"{', after the given ones' if plan.given else ''})",
+            f"predicted tip RMS over the task region ({plan.region.source}; translation, "
+            "unidentifiable directions and an unobservable length scale removed): planned "
+            f"{format_number(plan.tip_rms)} {unit} (max {format_number(plan.tip_max)}), random "
+            f"{format_number(plan.random_tip_rms)} {unit} (max "
+            f"{format_number(plan.random_tip_max)}) ({ratio} x)",
             "Cramér–Rao trace of the identifiable parameters (length units^2, angles times "
             f"reach): planned {format_number(plan.crb_trace)}, random "
             f"{format_number(plan.random_crb_trace)} "
             f"({format_number(plan.crb_trace / plan.random_crb_trace, 2)} x)",
+            "observability of the scaled identification Jacobian, planned vs random (Borm & "
+            "Menq O1 = (s1...sm)^(1/m)/sqrt(N); Sun & Hollerbach O2 = smin/smax, O3 = smin, "
+            f"O4 = smin^2/smax; larger is better): {indices}",
             f"largest predicted variance: {format_number(100 * share, 2)} % of the trace, along "
             f"{along} (scaled units): a gauge or a plane that constrains this combination "
             "helps most",
@@ -456,19 +495,25 @@ class TouchPlan:
 def plan(
     robot: Robot,
     planes: PlaneSet,
-    touches: int,
+    touches: int | None = None,
     *,
-    criterion: str = "A",
+    criterion: str = "I",
     candidates: int | None = None,
     seed: int = 0,
     noise: NoiseModel | None = None,
+    region=None,
+    given: TouchSet | None = None,
+    until_rms: float | None = None,
 ) -> TouchPlan:
-    """Where to touch: ``touches`` touches over ``planes`` that determine the identifiable
-    parameters best, for fewer touches at the same accuracy.
+    """Where to touch: ``touches`` touches over ``planes`` that predict the tip best over the
+    task region (or determine the identifiable parameters best), for fewer touches at the same
+    accuracy.
 
     Candidate touches put the nominal tip on each plane within the joint limits, reached along
     the normal; the plan picks from them greedily, then refines by exchange, for the criterion
-    of the predicted covariance of the identifiable parameters under the noise model.
+    on the predicted covariance of the identifiable parameters under the noise model, or on the
+    tip error it predicts over the task region after the alignment the position metrics make (a
+    translation, the unidentifiable directions, an unobservable length scale).
 
     Parameters
     ----------
@@ -476,29 +521,44 @@ def plan(
         The nominal model.
     planes : PlaneSet
         Each plane's normal and approximate offset (to place the candidates).
-    touches : int
-        Touches to plan, over all planes (at least 3 per plane).
-    criterion : {"A", "D", "E"}
-        A: least mean squared parameter error; D: smallest confidence volume; E: best
+    touches : int, optional
+        Touches to plan, over all planes (with the given ones at least 3 per plane); with
+        ``until_rms`` the most to add (default 500, at most ``candidates``).
+    criterion : {"I", "G", "A", "D", "E"}
+        I: least mean predicted tip variance over the task region; G: least largest one; A:
+        least mean squared parameter error; D: smallest confidence volume; E: best
         worst-determined combination.
     candidates : int, optional
         Candidate touches, spread evenly over the planes (default 1000).
     seed : int
-        Seed of the candidates and of the random designs the plan is compared with.
+        Seed of the candidates, of the default task region and of the random designs the plan
+        is compared with.
     noise : NoiseModel, optional
         The noise model the touches are weighed by (default: the paper's 0.1 mm retract step).
+    region : str, Path or array, optional
+        The task region: a CSV of configurations (``q1..qN`` or the robot's joint names, in its
+        angle unit), or an array (N, n_joints) in radians; default 200 configurations uniform
+        within the joint limits.
+    given : TouchSet, optional
+        Touches already recorded (``planecal.load_touches``): the plan starts from their
+        information and proposes the next ``touches``.
+    until_rms : float, optional
+        Add touches until the predicted tip RMS over the region reaches this (the robot's length
+        unit), ``touches`` at most; ``design.reached`` says whether it did.
 
     Returns
     -------
     TouchPlan
-        ``touches`` (a TouchSet of configurations), ``design`` (the criterion for the plan and
-        for random designs), ``save(path)`` and ``summary()``.
+        ``touches`` (a TouchSet of configurations), ``design`` (the criterion, the predicted tip
+        RMS ``tip_rms`` and maximum ``tip_max``, the Cramér–Rao trace and the observability
+        indices for the plan and for random designs), ``save(path)`` and ``summary()``.
 
     Raises
     ------
     InputError
-        A plane lacks its normal or offset or lies outside the workspace, or too few touches or
-        candidates for the planes.
+        A plane lacks its normal or offset or lies outside the workspace, too few touches or
+        candidates for the planes, a region or given touches that do not fit the robot or the
+        planes.
 
     Examples
     --------
@@ -514,26 +574,83 @@ def plan(
     TouchSet(30 touches of 6 joints on planes X ..., Y ..., Z ...; from candidate touches)
     >>> bool(touch_plan.design.value < np.mean(touch_plan.design.random_values))
     True
+    >>> bool(touch_plan.design.tip_rms < touch_plan.design.random_tip_rms)
+    True
     >>> tips = planecal.predict(robot, touch_plan.touches.q)  # on the planes, for the nominal
     >>> bool(np.abs(tips[touch_plan.touches.labels == "Z", 2]).max() < 1e-6)
     True
+
+    The next touches after those, until the predicted tip RMS is halved:
+
+    >>> target = touch_plan.design.tip_rms / 2
+    >>> more = planecal.plan(robot, planes, 200, candidates=300, seed=2,
+    ...                      given=touch_plan.touches, until_rms=target)
+    >>> bool(more.design.reached and more.design.tip_rms <= target)
+    True
     """
-    from planecal.models.design import DEFAULT_CANDIDATES, plan_touches
+    from planecal.models.design import DEFAULT_CANDIDATES, UNTIL_RMS_CAP, plan_touches
     from planecal.models.files import LENGTH_UNITS
     from planecal.models.noise import NoiseModel
 
     _check_robot(robot)
     candidates = DEFAULT_CANDIDATES if candidates is None else candidates
-    for name, value, least in (("touches", touches, 1), ("candidates", candidates, 1)):
-        expect_number(value, field=name, integer=True, minimum=least)
+    expect_number(candidates, field="candidates", integer=True, minimum=1)
+    if until_rms is not None:
+        expect_number(until_rms, field="until_rms", minimum=0.0, exclusive_minimum=True)
+        touches = min(UNTIL_RMS_CAP, int(candidates)) if touches is None else touches
+    elif touches is None:
+        raise InputError(
+            "give the number of touches to plan, or `until_rms` to plan until the predicted "
+            "tip RMS reaches it",
+            field="touches",
+        )
+    expect_number(touches, field="touches", integer=True, minimum=1)
     expect_number(seed, field="seed", integer=True, minimum=0)
     if noise is None:
         noise = NoiseModel(
             retract_step=ASSUMED_RETRACT_MM / LENGTH_UNITS[robot.length_unit],
             source="assumed (the paper's 0.1 mm retract step)",
         )
-    design = plan_touches(robot, planes, int(touches), noise, criterion, int(candidates), seed)
+    region_q, region_source = _plan_region(robot, region)
+    try:
+        design = plan_touches(
+            robot,
+            planes,
+            int(touches),
+            noise,
+            criterion,
+            int(candidates),
+            seed,
+            region=region_q,
+            region_source=region_source,
+            given=given,
+            until_rms=None if until_rms is None else float(until_rms),
+        )
+    except InputError as exc:
+        if exc.field != "count":
+            raise
+        raise InputError(str(exc).split(": ", 1)[1], field="touches") from None
     return TouchPlan(robot, noise, design)
+
+
+def _plan_region(robot: Robot, region) -> tuple[np.ndarray | None, str | None]:
+    """The task region's configurations (radians) and where they are from: a CSV read as the
+    robot's joint table, an array as it is, or (None, None) for the default region."""
+    if region is None:
+        return None, None
+    if isinstance(region, (str, Path)):
+        from planecal.models.data import JointColumns, load_joint_table
+
+        q = load_joint_table(region, JointColumns.of(robot))[0]
+        return q, f"{len(q)} configurations from {region}"
+    try:
+        q = np.asarray(region, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"expected a CSV of configurations or an array of them, got {shown(region)}",
+            field="region",
+        ) from None
+    return q, (f"{len(q)} configurations given" if q.ndim else None)
 
 
 # -- predict ----------------------------------------------------------------------------------

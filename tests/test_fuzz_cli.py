@@ -58,7 +58,7 @@ SIMULATE = {
 }
 PLAN = {
     "--touches": (["23", "30", "60"], ["0", "9", "-1", "20000", *HUGE, "x"]),
-    "--criterion": (["A", "D", "E"], ["F", ""]),
+    "--criterion": (["A", "D", "E", "I", "G"], ["F", ""]),
     "--seed": SIMULATE["--seed"],
     "--encoder-noise": (["0", "1e-4"], BAD_NUMBERS),
     "--probe-step": (["0.1", "0"], BAD_NUMBERS),
@@ -266,7 +266,7 @@ def test_argparse_errors_are_one_line_and_help_still_shows_the_usage(capsys):
             ["plan", "r", "--planes", "p", "--touches", "3", "--criterion", "Q", "-o", "x"],
             (
                 "planecal plan: error: argument --criterion: invalid choice: 'Q' (choose from 'A', "
-                "'D', 'E')\n"
+                "'D', 'E', 'I', 'G')\n"
             ),
         ),
         (
