@@ -19,7 +19,7 @@ from planecal.calibration.flow import check_nominal
 from planecal.calibration.gate import sigmas_limit
 from planecal.models.data import save_touches
 from planecal.models.errors import InputError
-from planecal.models.kinematics import make_robot
+from planecal.models.kinematics import forward_kinematics, make_robot
 from planecal.models.robots import load_robot, save_robot
 from planecal.models.simulate import SimulatedPlane, paper_spec, simulate
 
@@ -139,7 +139,11 @@ def one_point_on_x(rows):
 def test_the_controls_calibrate_and_say_they_are_plausible(case, request, tmp_path, capsys):
     code, out, _, written = calibrate(request.getfixturevalue(case), tmp_path, capsys)
     assert code == 0 and written.exists()
-    assert "plausible: identified errors within" in out and "default)" in out
+    assert "plausible: identified errors within" in out
+    # no default noise: the touches' own, with its degrees of freedom
+    assert re.search(
+        r"touch noise, estimated [^)]*, [0-9.]+ degrees of freedom\)", " ".join(out.split())
+    )
     assert "plausibility" not in yaml.safe_load(written.read_text())
 
 
@@ -348,11 +352,30 @@ def ur5_noisy(tmp_path_factory):
     return ds, ds.write(tmp_path_factory.mktemp("ur5_noisy"))
 
 
-def test_noise_above_the_default_is_refused_naming_every_flag_that_declares_it(
+def test_noise_above_the_default_is_estimated_from_the_data_not_refused(
     ur5_noisy, tmp_path, capsys
 ):
-    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys)
-    refused(code, err, out, "touch noise (planecal's default", "--encoder-noise")
+    """Touches scattering three times planecal's default noise for a touch probe: with data
+    enough to estimate it, the estimate judges the residual, not the default (which refused
+    them), and the summary shows it; declared, too small a noise still refuses them."""
+    ds, _ = ur5_noisy
+    code, out, err, written = calibrate(ur5_noisy, tmp_path, capsys)
+    assert code == 0 and written.exists(), err
+    shown = re.search(
+        r"for ([0-9.]+) mm touch noise, estimated [^)]*, ([0-9.]+) degrees of freedom\)",
+        " ".join(out.split()),
+    )
+    assert shown, out
+    # the touches' realised scatter about the true planes with the actual robot
+    tips = forward_kinematics(ds.actual, ds.touches.readings)
+    true = np.array([ds.true_planes[label] for label in ds.touches.labels], dtype=object)
+    normals = np.stack([n for n, _ in true]).astype(float)
+    offsets = np.array([c for _, c in true], dtype=float)
+    realised = float(np.sqrt(np.mean((np.sum(normals * tips, axis=1) - offsets) ** 2)))
+    assert realised > 0.2  # the default 0.1 mm is far below it
+    assert 0.5 * realised < float(shown.group(1)) < 2.0 * realised
+    code, _, err, out = calibrate(ur5_noisy, tmp_path, capsys, extra=["--noise", "0.1"])
+    refused(code, err, out, "touch noise (declared with --noise")
 
 
 def test_a_declared_noise_model_judges_the_weighted_residuals(ur5_noisy, tmp_path, capsys):

@@ -369,11 +369,12 @@ def test_the_written_robot_records_the_model_choice_and_whether_its_gain_is_sign
     )
     choice = yaml.safe_load(out.read_text())["provenance"]["fit"]["model_choice"]
     assert choice["scheme"] == "leave-one-out" and choice["held_out_touches"] == 6
-    assert choice["chosen"] == "MAP fit of every parameter" and choice["gain_significant"] is False
-    assert (
-        choice["held_out_rms"]["MAP fit of every parameter"]
-        < choice["held_out_rms"]["nominal model"]
-    )
+    # a MAP candidate (the default prior's or one with the prior from the data), the lowest
+    # held-out RMS of all, its gain not significant on six held-out touches
+    chosen = choice["chosen"]
+    assert chosen.startswith("MAP fit") and choice["gain_significant"] is False
+    assert choice["held_out_rms"][chosen] == min(choice["held_out_rms"].values())
+    assert choice["held_out_rms"][chosen] < choice["held_out_rms"]["nominal model"]
     planecal.load_robot(out)  # still a robot file
 
 

@@ -2,21 +2,32 @@
 identified parameters held; for small data the model chosen by cross-validation,
 :mod:`.model_choice`; with a prior the MAP fit, :mod:`.map_fit`), solve it with one back-end (from
 a second start too where the problem is large for its data, :mod:`.second_start`) and judge a
-converged result with the plausibility gate (:mod:`.gate`).  The flow (:mod:`.flow`) runs it
+converged result with the plausibility gate (:mod:`.gate`).  Where small data or a prior call for
+them, the touch noise and prior scales not declared come from the touches (:mod:`.evidence`):
+the MAP fit weighs with them and the gate judges with them.  The flow (:mod:`.flow`) runs it
 once, and the diagnosis of a refusal (:mod:`.causes`) again on altered data."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planecal.calibration.gate import Plausibility, check_geometry, check_result
+from planecal.calibration import evidence
+from planecal.calibration.evidence import VarianceComponents
+from planecal.calibration.gate import (
+    Finding,
+    Plausibility,
+    check_geometry,
+    check_result,
+    sigmas_limit,
+)
 from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
 from planecal.calibration.model_choice import Selection, choose_model, small_data
 from planecal.calibration.second_start import Starts, compare_starts
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
+from planecal.models.formatting import format_number
 from planecal.models.identifiability import (
     Classification,
     IdentifiabilityReport,
@@ -102,6 +113,7 @@ class Settings:
     noise: float
     noise_declared: bool
     noise_model: NoiseModel | None = None  # what a weighted formulation weighs by
+    declared_scales: tuple[str, ...] = ()  # prior classes the user declared (never estimated)
 
 
 @dataclass
@@ -119,6 +131,7 @@ class Attempt:
         Classification | None
     )  # the solved problem's directions, three ways (None: not converged)
     judged_noise: NoiseLevel | None  # the noise level they were judged at
+    variance: VarianceComponents | None = None  # noise and prior scales estimated from the data
 
     @property
     def passed(self) -> bool:
@@ -162,18 +175,30 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
     if not settings.prior and settings.ridge is None and free in ("auto", "identifiable"):
         problem, weak, fit, block = hold_weak(problem, problem_all, backend, declared, scales)
     selection = level = None
+    every = [n for n in robot.parameter_names if n not in held]
+    minimal = on(problem_all, findings.minimal_set)
+    variance = components(problem, problem_all, every, settings, declared)
+    if variance is not None and minimal.n_residuals - minimal.n_unknowns < MIN_NOISE_DOF:
+        # too few residual degrees of freedom beyond the identifiable set: the parameter errors
+        # can absorb the noise, so the evidence's estimate of it is not to be trusted
+        variance = variance.without_noise()
+    map_scales = scales if variance is None else variance.prior_scales(scales)
+    estimated = reml_noise(variance)
     if settings.prior:
-        level = noise_level(on(problem_all, findings.minimal_set), backend, settings.declared)
+        level = estimated or noise_level(minimal, backend, settings.declared)
         problem = map_problem(
-            problem_all,
-            [n for n in robot.parameter_names if n not in held]
-            if free == "auto"
-            else problem.free_names,
-            level,
-            scales,
+            problem_all, every if free == "auto" else problem.free_names, level, map_scales
         )
     elif free == "auto" and settings.ridge is None and small_data(problem):
-        problem, selection, level = choose_model(problem, backend, settings.declared, scales, held)
+        problem, selection, level = choose_model(
+            problem,
+            backend,
+            estimated or settings.declared,
+            scales,
+            held,
+            (declared or estimated).sigma if declared or estimated else None,
+            evidence_candidates(problem_all, every, settings, variance, estimated or declared),
+        )
         fit = None
     check_enough_touches(problem, problem_all)
     result = run_backend(backend, problem) if fit is None else fit
@@ -184,14 +209,21 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         result, starts = compare_starts(backend, problem, result, scales)
     plausibility = classification = judged = None
     if result.ok:
+        noise, dof, source = gate_noise(settings, problem, result, estimated or level, variance)
         plausibility = check_result(
             problem,
             result,
-            scales,
-            settings.noise,
+            judged_scales(scales, variance),
+            noise,
             backend,
             noise_declared=settings.noise_declared,
             geometry=check_geometry(robot, touches, settings.noise),
+            noise_dof=dof,
+            noise_source=source,
+            geometric=geometric_scatter(problem, result, problem_all, every, scales)
+            if np.isfinite(dof)
+            else None,
+            scale_findings=scale_findings(scales, variance),
         )
         judged = judging_noise(problem, result, declared or level)
         if (
@@ -214,7 +246,194 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         weak,
         classification,
         judged,
+        variance,
     )
+
+
+def lengths_unweighted(problem: Problem) -> bool:
+    """Whether ``problem``'s residuals are lengths with one noise level (the evidence's model)."""
+    rule = problem.formulation_rule
+    return rule.degree == 1 and not rule.whitened and problem.noise is None
+
+
+def components(
+    problem: Problem, problem_all: Problem, every, settings: Settings, declared
+) -> VarianceComponents | None:
+    """The touch noise (unless declared) and the prior scales of the classes not declared, by
+    restricted maximum likelihood on every parameter (:func:`.evidence.estimate`), where the fit
+    is small for its data or under the prior and its residuals are lengths; None elsewhere (a
+    ridge, a weighted fit, or data large enough that the fit's own residual estimates the noise).
+    """
+    if settings.ridge is not None and not small_data(problem):
+        return None
+    if not lengths_unweighted(problem) or not (settings.prior or small_data(problem)):
+        return None
+    if declared is not None and set(settings.declared_scales) >= set(PriorScales.CLASSES):
+        return None
+    return evidence.estimate(
+        on(problem_all, every),
+        settings.prior_scales,
+        noise=None if declared is None else declared.sigma,
+        declared=settings.declared_scales,
+    )
+
+
+# noise levels tried, relative to the nominal robot's residual RMS, where the touches do not fix it
+CV_NOISE_GRID = (0.3, 0.1, 0.03, 0.01)
+
+
+def evidence_candidates(
+    problem_all: Problem,
+    every,
+    settings: Settings,
+    variance: VarianceComponents | None,
+    level: NoiseLevel | None,
+) -> tuple:
+    """MAP candidates for the model choice with priors from the data: at the touch noise the
+    evidence estimated (or the declared one), its estimated scales; where the touches do not
+    identify the noise, one candidate per level of CV_NOISE_GRID times the nominal robot's
+    residual RMS (the most the noise can be), each with the scales the evidence estimates at that
+    noise, so that the held-out touches choose the noise the in-sample ones cannot.  Each is
+    (name, problem, its noise level)."""
+    if variance is None:
+        return ()
+    unit = problem_all.robot.length_unit
+    everything = on(problem_all, every)
+    if level is not None:
+        scales = variance.prior_scales(settings.prior_scales)
+        if scales == settings.prior_scales:
+            return ()
+        name = "MAP fit with the prior scales from the data"
+        return ((name, map_problem(problem_all, every, level, scales), level),)
+    dof = everything.n_residuals - (everything.n_unknowns - everything.n_params)
+    top = float(np.sqrt(everything.factor(everything.x0).rss / max(dof, 1)))
+    out = []
+    for fraction in CV_NOISE_GRID:
+        sigma = fraction * top
+        found = evidence.estimate(
+            everything, settings.prior_scales, noise=sigma, declared=settings.declared_scales
+        )
+        if found is None:
+            continue
+        noise = NoiseLevel(
+            sigma,
+            f"chosen by cross-validation among {len(CV_NOISE_GRID)} levels up to the nominal "
+            f"robot's residual RMS, the touches not fixing it, {everything.n_residuals} held out",
+            dof=float(everything.n_residuals),  # the held-out residuals that chose it
+        )
+        name = f"MAP fit at noise {format_number(sigma)} {unit}, scales from the data"
+        out.append(
+            (
+                name,
+                map_problem(problem_all, every, noise, found.prior_scales(settings.prior_scales)),
+                noise,
+            )
+        )
+    return tuple(out)
+
+
+def reml_noise(variance: VarianceComponents | None) -> NoiseLevel | None:
+    """The evidence's touch noise as a :class:`NoiseLevel`, where it identified it; else None."""
+    if variance is None or not variance.noise.estimated:
+        return None
+    return NoiseLevel(
+        variance.sigma,
+        "estimated by restricted maximum likelihood, "
+        f"{format_number(variance.dof, 3)} degrees of freedom",
+        dof=variance.dof,
+    )
+
+
+def gate_noise(
+    settings: Settings,
+    problem: Problem,
+    result: Result,
+    level: NoiseLevel | None,
+    variance: VarianceComponents | None,
+) -> tuple[float, float, str]:
+    """The touch noise the gate judges the residual against, its degrees of freedom (inf: known)
+    and where it came from: declared; else the evidence's estimate; else the residual sigma of the
+    fit judged, where it fits robot parameters without a ridge and has MIN_NOISE_DOF degrees of
+    freedom (the restricted maximum likelihood estimate under a flat prior), or the estimate a MAP
+    fit was weighted with; else
+    planecal's default for a touch probe, as the touches do not determine it."""
+    if settings.noise_declared or not lengths_unweighted(problem):
+        return settings.noise, np.inf, "declared" if settings.noise_declared else "default"
+    if level is not None and np.isfinite(level.dof):  # estimated: the evidence's or a MAP's
+        return level.sigma, level.dof, level.source
+    dof = problem.n_residuals - problem.n_unknowns
+    # a fit of no robot parameter leaves the robot's errors in its residual: no noise estimate
+    if problem.n_params and not problem.ridge.any() and dof >= MIN_NOISE_DOF:
+        sigma, dof = residual_sigma(problem, result.x)
+        return sigma, float(dof), f"estimated from the fit's residual, {dof} degrees of freedom"
+    return settings.noise, np.inf, "default"
+
+
+def judged_scales(scales: PriorScales, variance: VarianceComponents | None) -> PriorScales:
+    """The scales each identified error is judged against: an estimated class's upper 95 % bound
+    where it exceeds the declared or default scale, which is the least the test allows; not for
+    a class whose estimate is itself implausible (:func:`scale_findings`)."""
+    if variance is None:
+        return scales
+    wider = {
+        c.name: max(c.high, getattr(scales, c.name))
+        for c in variance.scales
+        if c.estimated and not implausible_scale(c, scales)
+    }
+    return replace(scales, **wider)
+
+
+def implausible_scale(component, scales: PriorScales) -> bool:
+    """Whether an estimated class scale's lower 95 % bound exceeds the gate's limit of prior
+    scales (Bonferroni over the classes) times the declared or default one."""
+    k = sigmas_limit(len(PriorScales.CLASSES))
+    return component.estimated and component.low > k * getattr(scales, component.name)
+
+
+def scale_findings(scales: PriorScales, variance: VarianceComponents | None) -> list[Finding]:
+    """A class whose estimated scale lies, with its interval, more than the gate's limit of prior
+    scales above the declared or default one: errors that large are a mistake in the input (a
+    wrong unit or robot file), not manufacturing."""
+    if variance is None:
+        return []
+    k = sigmas_limit(len(PriorScales.CLASSES))
+    return [
+        Finding(
+            "prior",
+            f"class {c.name}",
+            f"the {c.name} errors have scale {format_number(c.value)} {c.unit} (95 % interval "
+            f"{format_number(c.low)} to {format_number(c.high)}), above {format_number(k, 3)} "
+            f"times the prior's {format_number(getattr(scales, c.name))} {c.unit}",
+        )
+        for c in variance.scales
+        if implausible_scale(c, scales)
+    ]
+
+
+def geometric_scatter(
+    problem: Problem, result: Result, problem_all: Problem, every, scales: PriorScales
+) -> float | None:
+    """The touches' RMS deviation from their planes that parameter errors of the declared or
+    default prior scales cause (:func:`.evidence.geometric_deviation`): on the fitted problem at
+    its result where its residuals are point-to-plane lengths and it fits robot parameters (its
+    linearisation there is the one the fit ended on, kept; the directions it does not fit move no
+    touch or are weak), else on every parameter at the nominal robot; None where it cannot be
+    computed."""
+    if problem.n_params and lengths_unweighted(problem) and problem.formulation_rule.per_touch:
+        return evidence.geometric_deviation(problem, scales, x=result.x)
+    try:
+        probe = Problem(
+            problem_all.robot,
+            problem_all.planes,
+            problem_all.touches,
+            DEFAULT_FORMULATION,
+            every,
+            None,
+            None,
+        )
+        return evidence.geometric_deviation(probe, scales)
+    except (InputError, np.linalg.LinAlgError):
+        return None
 
 
 def hold_weak(

@@ -126,6 +126,16 @@ def check_nominal(robot: Robot, *, file=None) -> None:
         )
 
 
+def declared_classes(robot: Robot, scales: PriorScales) -> tuple[str, ...]:
+    """The prior classes the user declared: in the robot file's ``prior:`` or set to other than
+    planecal's default (the evidence estimates the others from the data)."""
+    default = PriorScales()
+    given = set(robot.prior or {})
+    return tuple(
+        c for c in PriorScales.CLASSES if c in given or getattr(scales, c) != getattr(default, c)
+    )
+
+
 def default_formulation(noise: NoiseModel | None) -> str:
     """The recommended estimator: weighted by the noise model where one is known."""
     return WEIGHTED_FORMULATION if noise is not None else DEFAULT_FORMULATION
@@ -183,13 +193,16 @@ def calibrate(
         parameter with ``free="auto"``); not with ``ridge``.
     noise : float, optional
         The touches' standard deviation from their planes, in the robot's length unit: the gate
-        judges the residual against it (default a touch probe's, 0.1 mm) and ``prior`` weighs
-        with it (default estimated); not with the weighted formulation.
+        judges the residual against it and ``prior`` weighs with it; default estimated from the
+        touches with the prior scales (:mod:`.evidence`; a touch probe's 0.1 mm only where they
+        cannot fix it); not with the weighted formulation.
     noise_model : NoiseModel, optional
         Encoder noise, retract step and repeatability, for the weighted formulation.
     prior_scales : PriorScales, optional
         Prior standard deviations of the parameter errors, for the gate and ``prior`` (default
-        the robot file's ``prior:`` over planecal's defaults).
+        the robot file's ``prior:`` over planecal's defaults); a class left at planecal's default
+        is estimated from the touches where they identify it (``variance_components`` of the
+        result).
     max_iterations : int, optional
         The back-end's iteration cap (default its own).
     accept_implausible : bool
@@ -276,6 +289,7 @@ def calibrate(
         declared,
         *gate_noise,
         noise_model=noise_model,
+        declared_scales=declared_classes(robot, scales),
     )
     fit = attempt(robot, planes, touches, settings)
     result = fit.result
@@ -308,4 +322,5 @@ def calibrate(
         classification=fit.classification,
         judged_noise=fit.judged_noise,
         prior_scales=scales,
+        variance_components=fit.variance,
     )

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtri, ndtri
+from scipy.special import chdtri, fdtri, ndtri
 
 from planecal.calibration.evaluation import covariance, plane_residuals
 from planecal.models.data import TouchSet
@@ -59,6 +59,9 @@ class Plausibility:
     residual_limit: float  # the RMS the chi-square test allows
     outliers: int  # touches set apart as candidate false triggers (judged on a refit without them)
     whitened: bool = False  # residuals in units of each touch's standard deviation (a weighted fit)
+    noise_dof: float = np.inf  # degrees of freedom of the noise estimate (inf: declared or assumed)
+    noise_source: str = ""  # where the noise came from
+    geometric: float | None = None  # the RMS scatter parameter errors of the prior scales cause
 
     @property
     def passed(self) -> bool:
@@ -262,9 +265,17 @@ def check_result(
     *,
     noise_declared: bool = False,
     geometry: list[Finding] = (),
+    noise_dof: float = np.inf,
+    noise_source: str = "",
+    geometric: float | None = None,
+    scale_findings: list[Finding] = (),
 ) -> Plausibility:
     """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers; see
-    the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches."""
+    the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches.
+    ``noise``: the touch noise, declared, assumed, or estimated from the data with ``noise_dof``
+    degrees of freedom (``noise_source`` says how); ``geometric``: the scatter parameter errors
+    of the prior scales cause (:func:`.evidence.geometric_deviation`), which an estimated noise
+    must not exceed; ``scale_findings``: the estimated prior scales' own findings."""
     robot = problem.robot
     error = result.robot.parameters - problem.p0
     angles = ~robot.is_length
@@ -277,10 +288,10 @@ def check_result(
     )  # beside a mirrored or rescaled robot, the worst parameter is example enough
     prior_findings, largest = _prior(problem, result, error, scale, k, shown)
     residual_findings, residual, limit, set_apart = _residual(
-        problem, result, solver, noise, noise_declared
+        problem, result, solver, noise, noise_declared, noise_dof, noise_source, geometric
     )
     return Plausibility(
-        list(geometry) + findings + prior_findings + residual_findings,
+        list(geometry) + findings + list(scale_findings) + prior_findings + residual_findings,
         noise,
         noise_declared,
         largest,
@@ -290,7 +301,18 @@ def check_result(
         limit,
         set_apart,
         problem.formulation_rule.whitened,
+        noise_dof,
+        noise_source,
+        geometric,
     )
+
+
+def noise_lower_bound(noise: float, dof: float) -> float:
+    """The one-sided lower confidence bound at FALSE_ALARM of a noise level estimated with ``dof``
+    degrees of freedom (chi-square); the level itself where it is known (``dof`` infinite)."""
+    if not np.isfinite(dof):
+        return noise
+    return noise * float(np.sqrt(dof / chdtri(dof, FALSE_ALARM)))
 
 
 def _sets_scale(problem: Problem) -> bool:
@@ -396,15 +418,26 @@ def _prior(
     return findings, float(ratio.max()) if len(ratio) else 0.0
 
 
-def _residual(problem: Problem, result: Result, solver: Solver, noise: float, declared: bool):
+def _residual(
+    problem: Problem,
+    result: Result,
+    solver: Solver,
+    noise: float,
+    declared: bool,
+    noise_dof: float = np.inf,
+    noise_source: str = "",
+    geometric: float | None = None,
+):
     """The plane residuals' sum of squares against the chi-square quantile at its degrees of
-    freedom for ``noise``, outliers set apart (see :func:`refit_without_outliers`); and no
-    improvement over the start where it fails.  Returns (findings, RMS, its limit, outliers): the
-    touches' RMS and the RMS the test allows (for a weighted fit, over the degrees of freedom, so
-    that 1 is the noise model's own level)."""
+    freedom for ``noise`` (for a noise estimated with ``noise_dof`` degrees of freedom, the F
+    quantile of the ratio of the two mean squares), outliers set apart (see
+    :func:`refit_without_outliers`); an estimated noise whose lower bound exceeds the
+    ``geometric`` scatter; and no improvement over the start where either fails.  Returns
+    (findings, RMS, its limit, outliers): the touches' RMS and the RMS the test allows (for a
+    weighted fit, over the degrees of freedom, so that 1 is the noise model's own level)."""
     whitened = problem.formulation_rule.whitened
     if whitened:  # residuals in units of each touch's standard deviation under the noise model
-        noise, unit = 1.0, "sigma"
+        noise, unit, noise_dof, geometric = 1.0, "sigma", np.inf, None
     else:
         unit = problem.robot.length_unit
     judged, r, x = problem, result_residuals(problem, result), result.x
@@ -412,12 +445,31 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
     if set_apart.any():
         judged, r, labels, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
-    quantile = float(chdtri(dof, FALSE_ALARM))  # of the sum of squares over noise**2
+    if np.isfinite(noise_dof):  # both mean squares estimated: their ratio is F(dof, noise_dof)
+        quantile = dof * float(fdtri(dof, noise_dof, 1 - FALSE_ALARM))
+    else:
+        quantile = float(chdtri(dof, FALSE_ALARM))  # of the sum of squares over noise**2
     if whitened:  # each residual has unit variance: the sum of squares over its degrees of freedom
         residual, limit = float(np.sqrt(np.sum(r**2) / dof)), float(np.sqrt(quantile / dof))
     else:  # a touch-space RMS the user can check, per touch as per plane: the same test
         residual, limit = rms(r), noise * float(np.sqrt(quantile / len(r)))
     findings = []
+    low = noise_lower_bound(noise, noise_dof)
+    too_noisy = np.isfinite(noise_dof) and geometric is not None and low > geometric
+    if too_noisy:
+        worst = max(dict.fromkeys(labels.tolist()), key=lambda label: rms(r[labels == label]))
+        findings.append(
+            Finding(
+                "residual",
+                f"plane {worst}",
+                f"the touches scatter {format_number(noise)} {unit} about their planes (touch "
+                f"noise {noise_source}; at least {format_number(low)} {unit}), more than the "
+                f"{format_number(geometric)} {unit} that parameter errors of the prior scales "
+                "would cause: these touches do not fit this robot on these planes; worst on "
+                f"plane {worst} ({format_number(rms(r[labels == worst]))} {unit})"
+                + (f", {int(set_apart.sum())} outliers set apart" if set_apart.any() else ""),
+            )
+        )
     if residual > limit:
         worst = max(dict.fromkeys(labels.tolist()), key=lambda label: rms(r[labels == label]))
         if whitened:
@@ -430,9 +482,12 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
             source = (
                 "declared with `noise`"
                 if declared
+                else f"{noise_source}: the fit leaves more than the noise"
+                if np.isfinite(noise_dof)
                 else (
-                    "planecal's default for a touch probe; declare the real noise: `noise` for an "
-                    "unweighted fit, or `noise_model` for the weighted one"
+                    "planecal's default for a touch probe, as the touches do not determine it; "
+                    "declare the real noise: `noise` for an unweighted fit, or `noise_model` for "
+                    "the weighted one"
                 )
             )
             what = (
@@ -449,6 +504,7 @@ def _residual(problem: Problem, result: Result, solver: Solver, noise: float, de
                 + (f", {int(set_apart.sum())} outliers set apart" if set_apart.any() else ""),
             )
         )
+    if residual > limit or too_noisy:
         if result.cost > (1 - MIN_IMPROVEMENT) * problem.start_cost:
             findings.append(
                 Finding(

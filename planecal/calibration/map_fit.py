@@ -3,8 +3,10 @@ standard deviation sigma and Gaussian parameter errors of the per-class prior sc
 (:class:`planecal.models.priors.PriorScales`), the posterior mode minimises the shared objective
 with Lambda = sigma^2 / prior scale^2 per parameter in the problem's scaled unknowns.  Every
 prior row adds an equation, so the fit is well posed with every parameter free however few the
-touches.  sigma is declared by the user, estimated from a least-squares fit with enough degrees
-of freedom, or assumed (the paper's probe accuracy), and the summary says which."""
+touches.  sigma is declared by the user, estimated with the prior scales by restricted maximum
+likelihood (:mod:`.evidence`), estimated from a least-squares fit with enough degrees of freedom,
+chosen by cross-validation (:mod:`.model_choice`), or assumed (the paper's probe accuracy), and the
+summary says which."""
 
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ class NoiseLevel:
     sigma: float
     source: str
     unit: str | None = None  # where not the robot's length unit (a weighted fit's residuals)
+    dof: float = float("inf")  # degrees of freedom of an estimate (inf: declared or assumed)
 
     def describe(self, unit: str) -> str:
         return f"noise sigma {format_number(self.sigma)} {self.unit or unit} ({self.source})"
@@ -77,6 +80,7 @@ def noise_level(
                 residual_sigma(minimal, fit.x)[0],
                 "estimated from the residual of the least-squares fit of "
                 f"the minimal identifiable set, {dof} degrees of freedom",
+                dof=float(dof),
             )
         why = f"the least-squares fit of the minimal identifiable set ended {fit.status.value}"
     if not lengths:

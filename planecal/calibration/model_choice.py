@@ -17,10 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import stdtrit
+from scipy.special import chdtri, stdtrit
 
 from planecal.calibration.evaluation import Refits, assign_folds, default_folds
-from planecal.calibration.map_fit import NoiseLevel, map_problem, noise_level, on
+from planecal.calibration.evidence import leverage
+from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
@@ -34,6 +35,7 @@ from planecal.solvers import Solver
 
 SMALL_DATA_RATIO = 5  # fewer residuals than this per unknown: the model is large for the data
 GAIN_LEVEL = 0.05  # one-sided level of the corrected t test of the chosen model's held-out gain
+OVERFIT_FALSE_ALARM = 1e-3  # level of the held-out test of a sound fitted model (the gate's)
 
 
 def small_data(problem: Problem) -> bool:
@@ -55,6 +57,18 @@ class Selection:
         None  # the chosen model's gain over the nominal one, where a fitted model won
     )
     failures: tuple[str, ...] = ()  # per candidate, why its held-out refits failed ('' if none)
+    predictive: tuple[Predictive | None, ...] = ()  # per candidate its held-out test (None: none)
+
+    def overfitting(self, unit: str) -> list[str]:
+        """What each candidate that overfits shows (its held-out residuals beyond its predictive
+        variance), and the chosen one where it interpolates the touches (too few residual degrees
+        of freedom for its in-sample residual to mean anything): in-sample RMS against held-out."""
+        return [
+            f"{name} {'overfits' if test.overfits else 'interpolates the touches'}: "
+            + test.describe(unit)
+            for k, (name, test) in enumerate(zip(self.names, self.predictive))
+            if test is not None and (test.overfits or (k == self.chosen and test.interpolates))
+        ]
 
     def describe(self, unit: str) -> str:
         if self.chosen is None:
@@ -74,6 +88,70 @@ class Selection:
                 if self.gain is not None and not self.gain.significant
                 else ""
             )
+            + "".join(f"; {text}" for text in self.overfitting(unit))
+        )
+
+
+@dataclass(frozen=True)
+class Predictive:
+    """A fitted candidate's held-out residuals against its own predictive variance: with the
+    noise sigma, touch i held out has variance sigma^2 / (1 - h_ii) (h_ii its leverage in the fit
+    on all touches; exact for a linear model, first order here), so T = sum e_i^2 (1 - h_ii) /
+    sigma^2 is about chi-square with one degree of freedom per held-out touch (approximately:
+    the held-out residuals of leave-one-out share training touches).  T beyond the upper
+    OVERFIT_FALSE_ALARM quantile: the fit predicts new touches worse than its noise and its
+    uncertainty allow, it fitted the noise (or the model misses an error)."""
+
+    in_sample: float  # RMS of the fit's residuals on all touches
+    held_out: float  # RMS of the held-out residuals
+    expected: float  # the held-out RMS the predictive variance expects (NaN: no noise known)
+    statistic: float  # NaN where no noise is known
+    limit: float
+    dof: float  # residual degrees of freedom of the fit, N - trace of its hat matrix
+
+    @property
+    def overfits(self) -> bool:
+        return bool(self.statistic > self.limit)
+
+    @property
+    def interpolates(self) -> bool:
+        """Fewer than MIN_NOISE_DOF residual degrees of freedom left: the fit can pass through
+        the touches whatever their noise, so its in-sample residual measures nothing."""
+        return self.dof < MIN_NOISE_DOF
+
+    def describe(self, unit: str) -> str:
+        expected = (
+            f", {format_number(self.expected)} {unit} expected from its predictive variance"
+            if np.isfinite(self.expected)
+            else ""
+        )
+        return (
+            f"in-sample RMS {format_number(self.in_sample)} {unit} with "
+            f"{format_number(self.dof, 3)} residual degrees of freedom, held-out "
+            f"{format_number(self.held_out)} {unit}{expected}"
+        )
+
+    @classmethod
+    def of(cls, problem: Problem, x, held: np.ndarray, sigma: float | None) -> Predictive | None:
+        """From the fit at ``x`` on all touches, each touch's held-out residual ``held`` (NaN:
+        not held out) and the touch noise ``sigma`` (None: unknown, no test); None where the
+        residuals are not one per touch."""
+        rows = ~np.isnan(held)
+        if not (problem.formulation_rule.per_touch and problem.n_residuals == len(held)):
+            return None
+        if not rows.any():
+            return None
+        h = leverage(problem, x)
+        keep = np.clip(1.0 - h[rows], 1e-12, 1.0)
+        e2 = held[rows] ** 2
+        known = sigma is not None and sigma > 0
+        return cls(
+            rms(problem.residual(x)),
+            float(np.sqrt(np.mean(e2))),
+            float(sigma * np.sqrt(np.mean(1.0 / keep))) if known else np.nan,
+            float(np.sum(e2 * keep) / sigma**2) if known else np.nan,
+            float(chdtri(int(rows.sum()), OVERFIT_FALSE_ALARM)),
+            float(len(h) - np.sum(h)),
         )
 
 
@@ -165,12 +243,23 @@ def held_out(
 
 
 def choose_model(
-    minimal: Problem, solver: Solver, declared: NoiseLevel | None, scales: PriorScales, held=()
+    minimal: Problem,
+    solver: Solver,
+    declared: NoiseLevel | None,
+    scales: PriorScales,
+    held=(),
+    judge: float | None = None,
+    extra: tuple = (),
 ) -> tuple[Problem, Selection, NoiseLevel | None]:
     """The problem to fit on all touches, the selection that chose it, and the noise level of
-    its MAP candidate (``declared``, else estimated from the minimal set's fit, else assumed; None
-    where there is none).  ``held``: parameters the parameterisation holds at nominal (Hayati's d),
-    never in a candidate."""
+    its MAP candidate (``declared`` (or estimated from the evidence), else estimated from the
+    minimal set's fit, else assumed; None where there is none) with prior ``scales``.  ``held``:
+    parameters the parameterisation holds at nominal (Hayati's d), never in a candidate.
+    ``judge``: the touch noise the fitted candidates' held-out residuals are tested against
+    (:class:`Predictive`), which the selection reports.  ``extra``: more MAP candidates, each
+    (name, problem, its noise level): priors whose scales (and noise) the evidence chose on the
+    same touches, so the held-out touches judge them too; the noise level returned is the chosen
+    one's."""
     fitted = minimal.n_equations > minimal.n_unknowns
     p = minimal
     candidates = [("nominal model", on(p, []))] + (
@@ -186,6 +275,10 @@ def choose_model(
         InputError
     ) as exc:  # residuals that are not lengths, with too few to estimate their noise
         noise, unweighted = None, f"no MAP candidate: {exc}"
+    levels = [noise] * len(candidates)
+    for name, problem, level in extra:
+        candidates.append((name, problem))
+        levels.append(level)
     folds, scheme = default_folds(p.touches)
     fold_of = assign_folds(p.touches, folds)
     names = [name for name, _ in candidates]
@@ -199,6 +292,12 @@ def choose_model(
     held, why = held_out([problem for _, problem in candidates], solver, fold_of, refits)
     rows = fold_of >= 0
     scores = [rms(h[rows]) if not np.isnan(h[rows]).any() else np.nan for h in held]
+    predictive = tuple(
+        Predictive.of(problem, refits[c].fit.x, held[c], judge)
+        if problem.n_params and not np.isnan(scores[c])
+        else None
+        for c, (_, problem) in enumerate(candidates)
+    )
     chosen = int(np.nanargmin(scores))  # the first of equals: the nominal model on a tie
     dropped = [f"{names[c]} not scored: {why[c]}" for c in range(len(names)) if np.isnan(scores[c])]
     dropped += [unweighted] if unweighted else []
@@ -212,7 +311,15 @@ def choose_model(
     return (
         candidates[chosen][1],
         Selection(
-            scheme, names, scores, chosen, int(rows.sum()), "; ".join(dropped), gain, tuple(why)
+            scheme,
+            names,
+            scores,
+            chosen,
+            int(rows.sum()),
+            "; ".join(dropped),
+            gain,
+            tuple(why),
+            predictive,
         ),
-        noise,
+        levels[chosen] if chosen >= len(candidates) - len(extra) else noise,
     )

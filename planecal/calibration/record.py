@@ -25,6 +25,7 @@ from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
 if TYPE_CHECKING:
+    from planecal.calibration.evidence import VarianceComponents
     from planecal.calibration.findings import Findings, ParameterRow
     from planecal.calibration.gate import Plausibility
     from planecal.calibration.model_choice import Selection
@@ -76,6 +77,8 @@ class Calibration:
     classification: Classification | None = None  # the solved problem's directions, three ways
     judged_noise: NoiseLevel | None = None  # the noise level they were judged at
     prior_scales: PriorScales = field(default_factory=PriorScales)
+    # the touch noise and prior scales estimated from the data (restricted maximum likelihood)
+    variance_components: VarianceComponents | None = None
     _findings: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property

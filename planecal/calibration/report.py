@@ -222,7 +222,7 @@ def plausibility_line(plausibility, unit: str) -> str:
             f"residual RMS {format_number(p.residual_rms)} {unit} (limit "
             f"{format_number(p.residual_limit)} {unit} for {format_number(p.noise)} {unit} touch "
             "noise, "
-            f"{'declared' if p.noise_declared else 'default'}"
+            f"{'declared' if p.noise_declared else p.noise_source or 'default'}"
         )
     return (
         f"plausible: identified errors within {format_number(p.largest_prior_ratio, 3)} prior "
@@ -238,10 +238,12 @@ def plausibility_line(plausibility, unit: str) -> str:
 
 
 def model_lines(findings: Findings) -> list[str]:
-    """How the model was chosen (cross-validation), the noise level its prior was weighted with and
-    the minima of a second start."""
+    """How the model was chosen (cross-validation), the touch noise and prior scales estimated from
+    the data, the noise level its prior was weighted with and the minima of a second start."""
     c, u = findings.calibration, findings.unit
     lines = [c.selection.describe(u)] if c.selection is not None else []
+    if c.variance_components is not None:
+        lines.append(c.variance_components.describe())
     if map_noise(c) is not None:
         lines.append(f"MAP prior weighted with {c.noise.describe(u)}")
     if c.starts is not None:
@@ -520,6 +522,25 @@ def _model_section(findings: Findings) -> list[str]:
             for k, (name, value) in enumerate(
                 zip(c.selection.names, c.selection.held_rms, strict=True)
             )
+        ] + [""]
+    if c.variance_components is not None:
+        out += [
+            "| component | estimate | 95 % interval | |",
+            "|---|---|---|---|",
+        ] + [
+            _row(
+                comp.name,
+                f"{format_number(comp.value)} {comp.unit}",
+                f"{format_number(comp.low)} to {format_number(comp.high)}"
+                if comp.identified
+                else "",
+                "declared"
+                if comp.declared
+                else "estimated"
+                if comp.identified
+                else "not identified: declared or default value kept",
+            )
+            for comp in (c.variance_components.noise, *c.variance_components.scales)
         ] + [""]
     return out
 
