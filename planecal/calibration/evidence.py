@@ -29,9 +29,11 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.special import ndtri
 
 from planecal.models.formatting import format_number
+from planecal.models.numerics import cholesky, cholesky_solve
 from planecal.models.priors import PriorScales
 from planecal.models.problem import Problem
 
@@ -155,12 +157,12 @@ class _Linearisation:
         if not np.all(diagonal > 0):
             return -np.inf, None, None
         scale = 1.0 / np.sqrt(diagonal)
-        try:
-            L = np.linalg.cholesky(A * scale[:, None] * scale[None, :])
-        except np.linalg.LinAlgError:
+        U = cholesky(A * scale[:, None] * scale[None, :])
+        if U is None:
             return -np.inf, None, None
+        L = np.triu(U).T
         rhs = -(self.g / sigma2 + d * self.x) * scale
-        h = scale * np.linalg.solve(L.T, np.linalg.solve(L, rhs))
+        h = scale * cholesky_solve(U, rhs)
         moved = self.x + h
         fit = self.R @ h + self.z
         misfit = (float(fit @ fit) + self.c0) / sigma2 + float(moved @ (d * moved))
@@ -173,12 +175,42 @@ class _Linearisation:
         )
         return log_e, h, (L, scale, d)
 
+    def gradient(self, theta: np.ndarray) -> np.ndarray | None:
+        """d log E / d theta (MacKay 1992, eqs. 4.9 and 4.10 in the log-components): for log sigma
+        |e|^2 / sigma^2 - (N - gamma), for log s_c the sum over the class's unknowns of
+        (m_j^2 + (A^-1)_jj) / v_j less their number (m the MAP point, e its residual, gamma the
+        effective number of unknowns); None where A is not positive definite."""
+        _, h, factors = self.solve(theta)
+        if factors is None:
+            return None
+        L, scale, d = factors
+        sigma2 = np.exp(2 * theta[0])
+        inverse_diagonal = _inverse_diagonal(L, scale)
+        fit = self.R @ h + self.z
+        gamma = len(self.x) - float(np.sum(inverse_diagonal * d))
+        moved = (self.x + h)[: self.n_p]
+        per_unknown = (moved**2 + inverse_diagonal[: self.n_p]) * d[: self.n_p]
+        classes = len(theta) - 1
+        counts = np.bincount(self.member, minlength=classes)
+        by_class = np.bincount(self.member, per_unknown, minlength=classes) - counts
+        noise = (float(fit @ fit) + self.c0) / sigma2 - (self.N - gamma)
+        return np.concatenate([[noise], by_class])
+
     def effective_unknowns(self, theta: np.ndarray) -> float:
         """gamma = n - trace(A^-1 D): how many unknowns the MAP fit at theta spends."""
         _, _, factors = self.solve(theta)
         L, scale, d = factors
-        inverse_diagonal = np.sum(np.linalg.inv(L) ** 2, axis=0) * scale**2
+        inverse_diagonal = _inverse_diagonal(L, scale)
         return len(self.x) - float(np.sum(inverse_diagonal * d))
+
+
+def _inverse_diagonal(L: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """The diagonal of A^-1 from the Cholesky factor L of A scaled to a unit diagonal
+    (A = S^-1 L L' S^-1, S = diag(scale)): the column sums of squares of L^-1, times scale^2."""
+    inverse, info = lapack.dtrtri(L, lower=1)
+    if info:
+        raise np.linalg.LinAlgError("singular Cholesky factor")
+    return np.sum(np.tril(inverse) ** 2, axis=0) * scale**2
 
 
 def estimate(
@@ -333,23 +365,21 @@ def _held_out_noise(problem: Problem, lin: _Linearisation, theta, bound, z):
     return log_sigma, Component("noise", sigma, float(low), float(high), unit, True)
 
 
-def _derivatives(f, theta, index, step: float = 1e-3):
-    """The gradient and Hessian of ``f`` at ``theta`` over the entries ``index``, by central
-    differences."""
-    k = len(index)
-    f0, g, H = f(theta), np.empty(k), np.empty((k, k))
-    unit = np.eye(len(theta))[index] * step
-    for a in range(k):
-        up, down = f(theta + unit[a]), f(theta - unit[a])
-        g[a], H[a, a] = (up - down) / (2 * step), (up - 2 * f0 + down) / step**2
-        for b in range(a):
-            H[a, b] = H[b, a] = (
-                f(theta + unit[a] + unit[b])
-                - f(theta + unit[a] - unit[b])
-                - f(theta - unit[a] + unit[b])
-                + f(theta - unit[a] - unit[b])
-            ) / (4 * step**2)
-    return g, H
+def _derivatives(lin: _Linearisation, theta, index, step: float = 1e-4):
+    """The gradient of log E at ``theta`` over the entries ``index`` (analytic) and its Hessian
+    there (central differences of the gradient, symmetrised); None, None where A is singular."""
+    g = lin.gradient(theta)
+    if g is None:
+        return None, None
+    H = np.empty((len(index), len(index)))
+    for a, i in enumerate(index):
+        shift = np.zeros(len(theta))
+        shift[i] = step
+        up, down = lin.gradient(theta + shift), lin.gradient(theta - shift)
+        if up is None or down is None:
+            return None, None
+        H[:, a] = (up - down)[index] / (2 * step)
+    return g[index], (H + H.T) / 2
 
 
 def _maximise(lin: _Linearisation, theta, free, bounds, iterations: int = 60) -> np.ndarray:
@@ -367,8 +397,8 @@ def _maximise(lin: _Linearisation, theta, free, bounds, iterations: int = 60) ->
 
     lo, hi, ft = bounds[index, 0], bounds[index, 1], f(t)
     for _ in range(iterations):
-        g, H = _derivatives(f, t, index)
-        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+        g, H = _derivatives(lin, t, index)
+        if g is None or not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
             break
         w, V = np.linalg.eigh(-H)
         w = np.maximum(np.abs(w), 1e-9 + 1e-9 * np.abs(w).max())
@@ -429,34 +459,21 @@ def _step(problem, lin, theta, h, member, base) -> _Linearisation | None:
     return None
 
 
-def _laplace_sd(lin: _Linearisation, theta, free, step: float = 1e-2) -> np.ndarray:
+def _laplace_sd(lin: _Linearisation, theta, free) -> np.ndarray:
     """Standard deviations of the ``free`` log-components from the inverse Hessian of -log E
-    (central differences); NaN where it is not positive definite, inf for the others."""
+    (:func:`_derivatives`); NaN where it is not positive definite, inf for the others."""
     sd = np.full(len(theta), np.nan)
     index = np.flatnonzero(free)
     if not len(index):
         return sd
-    f0 = lin.solve(theta)[0]
-    H = np.empty((len(index), len(index)))
-    for a, i in enumerate(index):
-        for b, j in enumerate(index[: a + 1]):
-            e_i, e_j = np.zeros(len(theta)), np.zeros(len(theta))
-            e_i[i], e_j[j] = step, step
-            if i == j:
-                value = (lin.solve(theta + e_i)[0] - 2 * f0 + lin.solve(theta - e_i)[0]) / step**2
-            else:
-                value = (
-                    lin.solve(theta + e_i + e_j)[0]
-                    - lin.solve(theta + e_i - e_j)[0]
-                    - lin.solve(theta - e_i + e_j)[0]
-                    + lin.solve(theta - e_i - e_j)[0]
-                ) / (4 * step**2)
-            H[a, b] = H[b, a] = -value
+    _, H = _derivatives(lin, theta, index)
+    if H is None:
+        return sd
     try:
-        np.linalg.cholesky(H)
+        np.linalg.cholesky(-H)
     except np.linalg.LinAlgError:
         return sd
-    sd[index] = np.sqrt(np.diag(np.linalg.inv(H)))
+    sd[index] = np.sqrt(np.diag(np.linalg.inv(-H)))
     return sd
 
 
