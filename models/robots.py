@@ -25,6 +25,7 @@ TOP_KEYS = {
     "urdf",
     "prior",
     "plausibility",
+    "prediction",
     "provenance",
 }
 LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint"}
@@ -322,7 +323,11 @@ _FlowLinks.add_representer(list, _FlowLinks.represent_list)
 
 
 def save_robot(
-    robot: Robot, path, plausibility: list[str] | None = None, provenance: dict | None = None
+    robot: Robot,
+    path,
+    plausibility: list[str] | None = None,
+    provenance: dict | None = None,
+    prediction: dict | None = None,
 ) -> None:
     """Write ``robot.yaml`` in the robot's own convention and units (floats are kept exactly),
     atomically: the file appears complete or not at all.
@@ -337,6 +342,9 @@ def save_robot(
         The checks a result written anyway failed, noted at the top level.
     provenance : dict, optional
         Version, date, command line, input hashes and fit summary, written last.
+    prediction : dict, optional
+        What predicts new touches (a calibration's noise, planes and covariance), written
+        before the provenance; :func:`load_robot` ignores it.
 
     Returns
     -------
@@ -365,6 +373,8 @@ def save_robot(
             "status": "implausible: written although it failed these plausibility checks",
             "failed": plausibility,
         }
+    if prediction:
+        data["prediction"] = prediction
     if provenance:
         data["provenance"] = {k: v for k, v in provenance.items() if k != LINE_KEY}
     write_atomically(path, yaml.dump(data, Dumper=_FlowLinks, sort_keys=False, width=200))

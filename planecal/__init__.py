@@ -52,6 +52,7 @@ _EXPORTS = {
     "load_touches": "planecal.models.data",
     "plan": "planecal.api",
     "predict": "planecal.api",
+    "predict_touches": "planecal.api",
     "run_experiment": "planecal.experiments.runner",
     "save_robot": "planecal.models.robots",
     "simulate": "planecal.api",
@@ -78,13 +79,22 @@ __all__ = [
     "load_touches",
     "plan",
     "predict",
+    "predict_touches",
     "run_experiment",
     "save_robot",
     "simulate",
 ]
 
 if TYPE_CHECKING:  # the names as static analysis and editors see them
-    from planecal.api import export_urdf, identifiability, import_urdf, plan, predict, simulate
+    from planecal.api import (
+        export_urdf,
+        identifiability,
+        import_urdf,
+        plan,
+        predict,
+        predict_touches,
+        simulate,
+    )
     from planecal.calibration.flow import calibrate
     from planecal.calibration.record import Calibration
     from planecal.experiments.runner import run_experiment

@@ -707,6 +707,98 @@ def predict(robot: Robot, q) -> np.ndarray:
     return forward_kinematics(robot, q)
 
 
+def predict_touches(calibration, touches: TouchSet, planes: PlaneSet | None = None, *,
+                    reregister: bool = False):
+    """Each touch's signed distance from its plane and the predictive standard deviation of it.
+
+    The residual is ``n . P - c`` of the predicted tip P: the plane as the calibration identified
+    it or, where ``planes`` gives its normal or offset, as given (taken as exact).  The sd
+    propagates the covariance of the fitted unknowns (robot parameters and the identified plane
+    poses) through the touch's Jacobian and adds the touch noise estimated from the fit; with
+    the noise estimated on nu degrees of freedom the variance is Student's t's, nu / (nu - 2)
+    times that (docs/method.md states the estimator).  Per plane, the mean residual and its sd
+    (counting the correlation through the shared unknowns) say whether the plane moved or the
+    model lacks an error.
+
+    Parameters
+    ----------
+    calibration : Calibration or path
+        A calibration (:func:`planecal.calibrate`) or the calibrated robot file it saved.
+    touches : TouchSet
+        New touches of the calibration's planes (or of planes ``planes`` gives a pose of).
+    planes : PlaneSet, optional
+        What is known of the planes now; a plane the calibration did not identify needs its
+        normal and offset here.
+    reregister : bool
+        Fit each plane's offset (and its normal, where it has 3 or more touches and its normal
+        is not known) on these touches before scoring, as after re-touching a moved plane.
+
+    Returns
+    -------
+    TouchPrediction
+        ``tips``, ``residual``, ``sd`` per touch; ``planes`` (per plane its mean residual, sd,
+        whether it is flagged at the 5 % level and the re-registration's misfit);
+        ``summary()`` is what ``planecal predict --planes`` prints.
+
+    Raises
+    ------
+    InputError
+        The file has no prediction block, a plane is neither identified nor given, or the
+        readings do not fit the robot.
+
+    Examples
+    --------
+    >>> import planecal
+    >>> from planecal.models.simulate import paper_spec, simulate
+    >>> data = simulate(paper_spec(gauge=True, encoder_noise=5e-5, test_touches_per_plane=20))
+    >>> calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    >>> prediction = planecal.predict_touches(calibration, data.test_touches, data.planes)
+    >>> prediction.residual.shape, bool(prediction.sd.min() > 0)
+    ((80,), True)
+    >>> bool(0.5 < prediction.predicted_rms / prediction.realised_rms < 2)
+    True
+    """
+    from planecal.calibration.prediction import from_calibration, from_dict
+    from planecal.calibration.prediction import predict_touches as predict_with
+    from planecal.calibration.record import Calibration
+    from planecal.models.checks import expect_flag
+    from planecal.models.data import PlaneSet, TouchSet
+    from planecal.models.robots import parse_robot
+    from planecal.models.yamlio import read_yaml
+
+    expect_flag(reregister, field="reregister")
+    if not isinstance(touches, TouchSet):
+        raise TypeError(
+            f"touches must be a TouchSet (planecal.load_touches reads one), got "
+            f"{type(touches).__name__}"
+        )
+    if planes is not None and not isinstance(planes, PlaneSet):
+        raise TypeError(f"planes must be a PlaneSet or None, got {type(planes).__name__}")
+    if isinstance(calibration, Calibration):
+        model = from_calibration(calibration)
+        if model is None:
+            raise InputError(
+                f"a {calibration.problem.formulation} calibration has no touch distances to "
+                "predict: calibrate with `formulation='point-to-plane'`",
+                field="calibration",
+            )
+    else:
+        path = Path(calibration)
+        if not path.is_file():
+            raise InputError("no such calibrated robot file", file=str(calibration))
+        data = read_yaml(path)
+        model = from_dict(
+            data.get("prediction"), parse_robot(data, file=str(path)), file=str(path)
+        )
+    if touches.q.ndim != 2 or touches.q.shape[1] != model.robot.n_joints:
+        raise InputError(
+            f"expected readings of the robot's {model.robot.n_joints} joints, got shape "
+            f"{touches.q.shape}",
+            field="touches",
+        )
+    return predict_with(model, touches, planes, reregister)
+
+
 # -- URDF in and out --------------------------------------------------------------------------
 
 

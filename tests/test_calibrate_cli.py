@@ -158,6 +158,10 @@ def test_every_backend_calibrates_to_the_encoder_noise_limit(solver, gauge_case,
         provenance["inputs"]["touches"]["hash"].startswith("sha256:")
         and "calibrate" in provenance["command"]
     )
+    prediction = written.pop("prediction")  # what predict --planes needs: noise, planes, cov
+    assert set(prediction["planes"]) == set(touches.plane_labels)
+    assert len(prediction["sd"]) == len(prediction["unknowns"])
+    assert all(plane["fitted"] == ["offset"] for plane in prediction["planes"].values())
     assert {k: v for k, v in written.items() if k != "links"} == {
         k: v for k, v in given.items() if k != "links"
     }

@@ -267,7 +267,10 @@ class Calibration:
         """Write the calibrated robot file, as ``planecal calibrate -o PATH`` does: the input's
         schema, convention and units, the checks a result accepted anyway failed, and its
         provenance (version, date, ``command``, input hashes and the fit summary, with the model
-        choice where one was made); read it back with :func:`planecal.load_robot`.
+        choice where one was made), and what ``planecal predict --planes`` needs (``prediction:``:
+        the noise estimate with its 95 % interval, each plane's identified normal and offset,
+        the covariance of the fitted unknowns; docs/files.md); read it back with
+        :func:`planecal.load_robot`.
 
         Parameters
         ----------
@@ -311,8 +314,19 @@ class Calibration:
             path,
             plausibility=plausibility and plausibility.failed,
             provenance=self._provenance(self._any_findings(folds), command),
+            prediction=self._prediction(),
         )
         return path
+
+    def _prediction(self) -> dict | None:
+        """The ``prediction:`` block of the calibrated file (:mod:`.prediction`): the noise
+        estimate with its interval, each plane's identified pose and the covariance of the
+        fitted unknowns; None where the residuals are not touch distances."""
+        from planecal.calibration.prediction import from_calibration
+        from planecal.calibration.prediction import to_dict as prediction_dict
+
+        model = from_calibration(self)
+        return None if model is None else _plain(prediction_dict(model))
 
     def to_dict(self, folds: int = 0) -> dict[str, Any]:
         """The calibration as plain data (str, int, float, bool, None, lists and dicts: ready for
@@ -321,7 +335,8 @@ class Calibration:
         every parameter's nominal and calibrated value with its identified error and standard
         deviation, the identifiability counts and every unidentifiable direction (counted as the
         summary and :func:`planecal.identifiability` count them; ``fitted``: the fitted set's
-        own), the Hayati links, the plausibility verdict, the noise levels and the sources.
+        own), the Hayati links, the plausibility verdict, the noise levels, the sources and the
+        ``prediction`` block :meth:`save` writes (None for residuals that are not distances).
 
         Parameters
         ----------
@@ -429,6 +444,7 @@ class Calibration:
         record["model_choice"] = _selection(self.selection)
         record["starts"] = None if self.starts is None else dataclasses.asdict(self.starts)
         record["sources"] = dict(self.sources)
+        record["prediction"] = self._prediction()
         return _plain(record)
 
     def __repr__(self) -> str:
