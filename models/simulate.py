@@ -219,13 +219,17 @@ def induce_errors(
 def _record(spec: SimulationSpec, q0, dq, s, rng):
     """The recorded joint readings of approaches that meet the plane at travel ``s``: the trigger
     (with repeatability) stops the probe at the next approach step, which then retracts in retract
-    steps until it releases; or a false trigger fires early.  Returns (readings, false)."""
+    steps until it releases (a step of 0: where it triggers); or a false trigger fires early.
+    Returns (readings, false)."""
     trigger = (
         s + rng.normal(0.0, spec.probe_repeatability, len(s)) if spec.probe_repeatability else s
     )
     step, retract = spec.probe_step, spec.probe_step * RETRACT_FRACTION
-    stop = np.ceil(trigger / step) * step
-    recorded = stop - (np.floor((stop - trigger) / retract) + 1) * retract
+    if step > 0:
+        stop = np.ceil(trigger / step) * step
+        recorded = stop - (np.floor((stop - trigger) / retract) + 1) * retract
+    else:  # an ideal probe: it records where it triggers
+        recorded = np.array(trigger, dtype=float)
     false = rng.random(len(s)) < spec.false_trigger_rate
     recorded[false] = s[false] - rng.uniform(*spec.false_trigger_height, int(false.sum()))
     return q0 + recorded[:, None] * dq, false
