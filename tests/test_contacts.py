@@ -1,9 +1,13 @@
 """Several samples per contact: the marker column, the contacts' mean readings and the noise their
 scatter measures, checked against the scatter the simulated encoder noise must give."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+import planecal
+from planecal.calibration.flow import ImplausibleResultError
 from planecal.models.contacts import combine_samples
 from planecal.models.data import PlaneSet, TouchSet, load_touches
 from planecal.models.errors import InputError
@@ -15,8 +19,9 @@ ENCODER_SIGMA = 2e-5  # rad
 
 
 def sampled(samples: int, seed: int = 0):
-    """The paper cell's noise-free touches, each recorded ``samples`` times with encoder noise."""
-    data = simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=60))
+    """The paper cell's touches, noise-free (no probe step), each recorded ``samples`` times with
+    encoder noise."""
+    data = simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=60, probe_step=0.0))
     touches = data.touches
     rng = np.random.default_rng(seed)
     repeat = np.repeat(np.arange(len(touches)), samples)
@@ -100,3 +105,28 @@ def test_a_file_without_markers_has_none(tmp_path):
     path = tmp_path / "touches.csv"
     path.write_text("plane,q1,q2,q3\n" + "X,10,20,30\n" * 3)
     assert load_touches(path, load_robot("planar3")).markers is None
+
+
+def test_calibrate_fits_the_contacts_and_judges_them_at_their_scatter():
+    data, touches, samples = sampled(3, seed=2)
+    found = combine_samples(data.nominal, data.planes, samples)
+    calibration = planecal.calibrate(data.nominal, data.planes, samples)
+    assert len(calibration.touches) == len(touches)  # one touch per contact
+    check = calibration.plausibility
+    assert check.passed and check.noise_dof == found.dof
+    assert check.noise == pytest.approx(found.contact_sigma) and "contacts" in check.noise_source
+    assert calibration.to_dict()["samples"]["contacts"] == len(touches)
+    assert "sample 240 contacts (by marker)" in calibration.summary()
+
+
+def test_a_model_error_beyond_the_samples_scatter_is_refused_though_a_fit_would_hide_it():
+    data, touches, samples = sampled(3, seed=2)
+    exact = planecal.calibrate(data.actual, data.planes, samples, free=["d1"])
+    assert exact.plausibility.passed
+    a = data.actual.a + np.array([0, 0.05, 0, 0, 0, 0])  # a2 0.05 mm off, not fitted
+    wrong = dataclasses.replace(data.actual, a=a)
+    with pytest.raises(ImplausibleResultError, match="residual RMS .* contacts"):
+        planecal.calibrate(wrong, data.planes, samples, free=["d1"])
+    # without the markers the fit's own residual is the noise estimate, and the error hides in it
+    unmarked = TouchSet(samples.labels, samples.q)
+    assert planecal.calibrate(wrong, data.planes, unmarked, free=["d1"]).plausibility.passed

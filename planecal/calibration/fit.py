@@ -209,7 +209,8 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
         result, starts = compare_starts(backend, problem, result, scales)
     plausibility = classification = judged = None
     if result.ok:
-        noise, dof, source = gate_noise(settings, problem, result, estimated or level, variance)
+        judged_level = estimated or level or settings.declared
+        noise, dof, source = gate_noise(settings, problem, result, judged_level, variance)
         plausibility = check_result(
             problem,
             result,
@@ -220,8 +221,10 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
             geometry=check_geometry(robot, touches, settings.noise),
             noise_dof=dof,
             noise_source=source,
-            geometric=geometric_scatter(problem, result, problem_all, every, scales)
-            if np.isfinite(dof)
+            geometric=geometric_scatter(
+                problem, result, problem_all, every, scales, free in ("auto", "identifiable")
+            )
+            if np.isfinite(dof) and not measured_noise(settings)
             else None,
             scale_findings=scale_findings(scales, variance),
         )
@@ -410,17 +413,33 @@ def scale_findings(scales: PriorScales, variance: VarianceComponents | None) -> 
     ]
 
 
+def measured_noise(settings: Settings) -> bool:
+    """Whether the noise was measured by repeated samples of the contacts (a level with degrees of
+    freedom that is not the user's): no fit's residual is in it, so no mistake hides in it."""
+    level = settings.declared
+    return level is not None and np.isfinite(level.dof) and not settings.noise_declared
+
+
 def geometric_scatter(
-    problem: Problem, result: Result, problem_all: Problem, every, scales: PriorScales
+    problem: Problem,
+    result: Result,
+    problem_all: Problem,
+    every,
+    scales: PriorScales,
+    identifiable: bool,
 ) -> float | None:
     """The touches' RMS deviation from their planes that parameter errors of the declared or
     default prior scales cause (:func:`.evidence.geometric_deviation`): on the fitted problem at
-    its result where its residuals are point-to-plane lengths and it fits robot parameters (its
-    linearisation there is the one the fit ended on, kept; the directions it does not fit move no
-    touch or are weak), else on every parameter at the nominal robot; None where it cannot be
-    computed."""
-    if problem.n_params and lengths_unweighted(problem) and problem.formulation_rule.per_touch:
+    its result where it fits an ``identifiable`` set (the default free sets, which span every
+    direction that moves a touch but the weak ones) and its residuals are point-to-plane lengths
+    (its linearisation there is the one the fit ended on, kept), else on every parameter at the
+    nominal robot (a free set the user chose may leave directions out that move the touches);
+    None where it cannot be computed."""
+    lengths = lengths_unweighted(problem) and problem.formulation_rule.per_touch
+    if identifiable and problem.n_params and lengths:
         return evidence.geometric_deviation(problem, scales, x=result.x)
+    if lengths and list(problem_all.free_names) == list(every):  # its start factor is kept
+        return evidence.geometric_deviation(problem_all, scales)
     try:
         probe = Problem(
             problem_all.robot,

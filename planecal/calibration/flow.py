@@ -11,9 +11,10 @@ import numpy as np
 
 from planecal.calibration.causes import diagnose, refusal
 from planecal.calibration.fit import DEFAULT_FORMULATION, Settings, attempt, estimated_noise
-from planecal.calibration.map_fit import WEIGHTED_NOISE, declared_noise
+from planecal.calibration.map_fit import WEIGHTED_NOISE, NoiseLevel, declared_noise
 from planecal.calibration.record import Calibration
 from planecal.models.checks import expect_choice, expect_flag, expect_number, shown
+from planecal.models.contacts import Samples, combine_samples
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError, PlanecalError
 from planecal.models.formatting import format_number
@@ -133,6 +134,17 @@ def declared_classes(robot: Robot, scales: PriorScales) -> tuple[str, ...]:
     given = set(robot.prior or {})
     return tuple(
         c for c in PriorScales.CLASSES if c in given or getattr(scales, c) != getattr(default, c)
+    )
+
+
+def scatter_noise(samples: Samples, unit: str) -> NoiseLevel:
+    """The noise of a contact (its samples' mean) from the samples' scatter, with its degrees of
+    freedom: the level the fit of the contacts is weighed and judged at where none is declared
+    (:mod:`planecal.models.contacts`)."""
+    return NoiseLevel(
+        samples.contact_sigma,
+        f"{samples.describe(unit)}; a contact's mean",
+        dof=float(samples.dof),
     )
 
 
@@ -262,12 +274,18 @@ def calibrate(
     check_prior(prior, ridge)
     expect_flag(accept_implausible, field="accept_implausible")
     check_nominal(robot, file=sources.get("robot"))
+    samples = None if touches.markers is None else combine_samples(robot, planes, touches)
+    touches = touches if samples is None else samples.contacts
     declared = None if noise is None else declared_noise(noise)
+    if declared is None and samples is not None and samples.dof:
+        declared = scatter_noise(samples, robot.length_unit)
     scales = PriorScales.for_robot(robot) if prior_scales is None else prior_scales
     hayati = [] if free == "dh" else near_parallel_joints(robot, scales)  # "dh": no beta added
     robot = with_beta(robot, hayati)  # the calibrated robot carries the beta (see the module text)
     backend = make_solver(solver, max_iterations)
-    gate_noise = touch_noise(robot, None if declared is None else declared.sigma)
+    gate_noise = touch_noise(robot, None if noise is None else declared.sigma)
+    if noise is None and declared is not None:  # the samples' scatter: estimated, not declared
+        gate_noise = (declared.sigma, False)
     if formulation == WEIGHTED_FORMULATION:
         if noise is not None:
             raise InputError(
@@ -323,4 +341,5 @@ def calibrate(
         judged_noise=fit.judged_noise,
         prior_scales=scales,
         variance_components=fit.variance,
+        samples=samples,
     )

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from planecal.calibration.gate import Plausibility
     from planecal.calibration.model_choice import Selection
     from planecal.calibration.second_start import Starts
+    from planecal.models.contacts import Samples
 
 API_COMMAND = "planecal Python API"  # the provenance's command line of a file written from Python
 
@@ -79,6 +80,7 @@ class Calibration:
     prior_scales: PriorScales = field(default_factory=PriorScales)
     # the touch noise and prior scales estimated from the data (restricted maximum likelihood)
     variance_components: VarianceComponents | None = None
+    samples: Samples | None = None  # where touches repeat contacts: the samples behind ``touches``
     _findings: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -335,7 +337,8 @@ class Calibration:
         every parameter's nominal and calibrated value with its identified error and standard
         deviation, the identifiability counts and every unidentifiable direction (counted as the
         summary and :func:`planecal.identifiability` count them; ``fitted``: the fitted set's
-        own), the Hayati links, the plausibility verdict, the noise levels, the sources and the
+        own), the Hayati links, the plausibility verdict, the noise levels, the sources, the
+        ``samples`` behind the touches where they repeat contacts (else None) and the
         ``prediction`` block :meth:`save` writes (None for residuals that are not distances).
 
         Parameters
@@ -444,6 +447,16 @@ class Calibration:
         record["model_choice"] = _selection(self.selection)
         record["starts"] = None if self.starts is None else dataclasses.asdict(self.starts)
         record["sources"] = dict(self.sources)
+        record["samples"] = (
+            None
+            if self.samples is None
+            else {
+                "touches": int(self.samples.counts.sum()),
+                "contacts": len(self.samples.counts),
+                "sample_sigma": self.samples.sigma,
+                "dof": self.samples.dof,
+            }
+        )
         record["prediction"] = self._prediction()
         return _plain(record)
 

@@ -242,6 +242,8 @@ def model_lines(findings: Findings) -> list[str]:
     the data, the noise level its prior was weighted with and the minima of a second start."""
     c, u = findings.calibration, findings.unit
     lines = [c.selection.describe(u)] if c.selection is not None else []
+    if c.samples is not None:
+        lines.append(c.samples.describe(u) + "; each contact is one touch, its samples' mean")
     if c.variance_components is not None:
         lines.append(c.variance_components.describe())
     if map_noise(c) is not None:
