@@ -41,12 +41,18 @@ class Samples:
 
     def describe(self, unit: str) -> str:
         """One line: samples, contacts and the scatter's noise level."""
-        level = (
-            f"their scatter gives a sample's noise sigma {self.sigma:.4g} {unit} "
-            f"({self.dof} degrees of freedom)"
-            if self.dof
-            else "no contact has two samples, so their scatter says nothing of the noise"
-        )
+        if not self.dof:
+            level = "no contact has two samples, so their scatter says nothing of the noise"
+        elif self.sigma == 0:
+            level = (
+                "the samples of every contact read the same: a scatter below the readings' "
+                "resolution says nothing of the noise"
+            )
+        else:
+            level = (
+                f"their scatter gives a sample's noise sigma {self.sigma:.4g} {unit} "
+                f"({self.dof} degrees of freedom)"
+            )
         return (
             f"{int(self.counts.sum())} touches sample {len(self.counts)} contacts (by marker); "
             + level

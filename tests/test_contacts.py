@@ -127,6 +127,21 @@ def test_a_model_error_beyond_the_samples_scatter_is_refused_though_a_fit_would_
     wrong = dataclasses.replace(data.actual, a=a)
     with pytest.raises(ImplausibleResultError, match="residual RMS .* contacts"):
         planecal.calibrate(wrong, data.planes, samples, free=["d1"])
-    # without the markers the fit's own residual is the noise estimate, and the error hides in it
-    unmarked = TouchSet(samples.labels, samples.q)
-    assert planecal.calibrate(wrong, data.planes, unmarked, free=["d1"]).plausibility.passed
+    # without the markers the noise is estimated from the fit's own residual, which then cannot
+    # judge the fit: the summary says the residual was not judged and how to make it testable
+    unmarked = planecal.calibrate(
+        wrong, data.planes, TouchSet(samples.labels, samples.q), free=["d1"]
+    )
+    assert np.isnan(unmarked.plausibility.residual_limit)
+    assert "not judged" in unmarked.summary() and "marker column" in unmarked.summary()
+
+
+def test_identical_samples_measure_no_noise_and_leave_it_to_the_fit():
+    data, touches, _ = sampled(1)
+    repeat = np.repeat(np.arange(len(touches)), 2)  # every contact read twice, the same bits
+    markers = np.array([f"c{k}" for k in repeat])
+    twice = TouchSet(touches.labels[repeat], touches.q[repeat], markers=markers)
+    found = combine_samples(data.nominal, data.planes, twice)
+    assert found.sigma == 0 and "read the same" in found.describe("mm")
+    calibration = planecal.calibrate(data.nominal, data.planes, twice)
+    assert "contacts" not in calibration.plausibility.noise_source

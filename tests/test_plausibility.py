@@ -140,9 +140,12 @@ def test_the_controls_calibrate_and_say_they_are_plausible(case, request, tmp_pa
     code, out, _, written = calibrate(request.getfixturevalue(case), tmp_path, capsys)
     assert code == 0 and written.exists()
     assert "plausible: identified errors within" in out
-    # no default noise: the touches' own, with its degrees of freedom
+    # no default noise: the touches' own, with its degrees of freedom, which cannot judge the
+    # residual it is estimated from, and the summary says so
     assert re.search(
-        r"touch noise, estimated [^)]*, [0-9.]+ degrees of freedom\)", " ".join(out.split())
+        r"residual RMS [0-9.]+ mm \(not judged: the [0-9.]+ mm touch noise is estimated from it, "
+        r"estimated [^,]*, [0-9.]+ degrees of freedom",
+        " ".join(out.split()),
     )
     assert "plausibility" not in yaml.safe_load(written.read_text())
 
@@ -362,7 +365,8 @@ def test_noise_above_the_default_is_estimated_from_the_data_not_refused(
     code, out, err, written = calibrate(ur5_noisy, tmp_path, capsys)
     assert code == 0 and written.exists(), err
     shown = re.search(
-        r"for ([0-9.]+) mm touch noise, estimated [^)]*, ([0-9.]+) degrees of freedom\)",
+        r"not judged: the ([0-9.]+) mm touch noise is estimated from it, estimated [^,]*, "
+        r"([0-9.]+) degrees of freedom",
         " ".join(out.split()),
     )
     assert shown, out

@@ -227,6 +227,7 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
             if np.isfinite(dof) and not measured_noise(settings)
             else None,
             scale_findings=scale_findings(scales, variance),
+            noise_independent=measured_noise(settings),
         )
         judged = judging_noise(problem, result, declared or level)
         if (

@@ -277,7 +277,7 @@ def calibrate(
     samples = None if touches.markers is None else combine_samples(robot, planes, touches)
     touches = touches if samples is None else samples.contacts
     declared = None if noise is None else declared_noise(noise)
-    if declared is None and samples is not None and samples.dof:
+    if declared is None and samples is not None and samples.sigma > 0:  # (NaN: no repeats)
         declared = scatter_noise(samples, robot.length_unit)
     scales = PriorScales.for_robot(robot) if prior_scales is None else prior_scales
     hayati = [] if free == "dh" else near_parallel_joints(robot, scales)  # "dh": no beta added

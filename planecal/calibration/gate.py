@@ -269,13 +269,16 @@ def check_result(
     noise_source: str = "",
     geometric: float | None = None,
     scale_findings: list[Finding] = (),
+    noise_independent: bool = True,
 ) -> Plausibility:
     """Judge a converged ``result`` of ``problem`` by ``solver`` (which refits without outliers; see
     the module docstring); ``geometry``: the findings of :func:`check_geometry` on its touches.
     ``noise``: the touch noise, declared, assumed, or estimated from the data with ``noise_dof``
     degrees of freedom (``noise_source`` says how); ``geometric``: the scatter parameter errors
     of the prior scales cause (:func:`.evidence.geometric_deviation`), which an estimated noise
-    must not exceed; ``scale_findings``: the estimated prior scales' own findings."""
+    must not exceed; ``scale_findings``: the estimated prior scales' own findings.
+    ``noise_independent``: whether an estimated noise was measured apart from the residual judged
+    (repeated samples of the contacts); one estimated from that residual cannot judge it."""
     robot = problem.robot
     error = result.robot.parameters - problem.p0
     angles = ~robot.is_length
@@ -288,7 +291,15 @@ def check_result(
     )  # beside a mirrored or rescaled robot, the worst parameter is example enough
     prior_findings, largest = _prior(problem, result, error, scale, k, shown)
     residual_findings, residual, limit, set_apart = _residual(
-        problem, result, solver, noise, noise_declared, noise_dof, noise_source, geometric
+        problem,
+        result,
+        solver,
+        noise,
+        noise_declared,
+        noise_dof,
+        noise_source,
+        geometric,
+        noise_independent,
     )
     return Plausibility(
         list(geometry) + findings + list(scale_findings) + prior_findings + residual_findings,
@@ -427,14 +438,17 @@ def _residual(
     noise_dof: float = np.inf,
     noise_source: str = "",
     geometric: float | None = None,
+    independent: bool = True,
 ):
     """The plane residuals' sum of squares against the chi-square quantile at its degrees of
-    freedom for ``noise`` (for a noise estimated with ``noise_dof`` degrees of freedom, the F
-    quantile of the ratio of the two mean squares), outliers set apart (see
-    :func:`refit_without_outliers`); an estimated noise whose lower bound exceeds the
-    ``geometric`` scatter; and no improvement over the start where either fails.  Returns
-    (findings, RMS, its limit, outliers): the touches' RMS and the RMS the test allows (for a
-    weighted fit, over the degrees of freedom, so that 1 is the noise model's own level)."""
+    freedom for ``noise`` (for a noise estimated apart from these residuals with ``noise_dof``
+    degrees of freedom, the F quantile of the ratio of the two mean squares: a lack-of-fit test),
+    outliers set apart (see :func:`refit_without_outliers`); an estimated noise whose lower bound
+    exceeds the ``geometric`` scatter; and no improvement over the start where either fails.  A
+    noise estimated from these residuals (not ``independent``) makes the mean squares' ratio 1
+    by construction, so the residual is then not judged (its limit NaN).  Returns (findings, RMS,
+    its limit, outliers): the touches' RMS and the RMS the test allows (for a weighted fit, over
+    the degrees of freedom, so that 1 is the noise model's own level)."""
     whitened = problem.formulation_rule.whitened
     if whitened:  # residuals in units of each touch's standard deviation under the noise model
         noise, unit, noise_dof, geometric = 1.0, "sigma", np.inf, None
@@ -453,6 +467,8 @@ def _residual(
         residual, limit = float(np.sqrt(np.sum(r**2) / dof)), float(np.sqrt(quantile / dof))
     else:  # a touch-space RMS the user can check, per touch as per plane: the same test
         residual, limit = rms(r), noise * float(np.sqrt(quantile / len(r)))
+    if np.isfinite(noise_dof) and not independent:
+        limit = float("nan")  # no test of a residual against the noise estimated from it
     findings = []
     low = noise_lower_bound(noise, noise_dof)
     too_noisy = np.isfinite(noise_dof) and geometric is not None and low > geometric

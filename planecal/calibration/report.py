@@ -217,6 +217,13 @@ def plausibility_line(plausibility, unit: str) -> str:
             f"weighted residual RMS {format_number(p.residual_rms)} sigma (limit "
             f"{format_number(p.residual_limit)} for the declared noise model"
         )
+    elif np.isnan(p.residual_limit):
+        residual = (
+            f"residual RMS {format_number(p.residual_rms)} {unit} (not judged: the "
+            f"{format_number(p.noise)} {unit} touch noise is estimated from it, {p.noise_source}, "
+            "so an error the model lacks cannot show there; declare `noise`, or record each "
+            "contact several times with a marker column, to test the fit"
+        )
     else:
         residual = (
             f"residual RMS {format_number(p.residual_rms)} {unit} (limit "
@@ -526,24 +533,28 @@ def _model_section(findings: Findings) -> list[str]:
             )
         ] + [""]
     if c.variance_components is not None:
-        out += [
-            "| component | estimate | 95 % interval | |",
-            "|---|---|---|---|",
-        ] + [
-            _row(
-                comp.name,
-                f"{format_number(comp.value)} {comp.unit}",
-                f"{format_number(comp.low)} to {format_number(comp.high)}"
-                if comp.identified
-                else "",
-                "declared"
-                if comp.declared
-                else "estimated"
-                if comp.identified
-                else "not identified: declared or default value kept",
-            )
-            for comp in (c.variance_components.noise, *c.variance_components.scales)
-        ] + [""]
+        out += (
+            [
+                "| component | estimate | 95 % interval | |",
+                "|---|---|---|---|",
+            ]
+            + [
+                _row(
+                    comp.name,
+                    f"{format_number(comp.value)} {comp.unit}",
+                    f"{format_number(comp.low)} to {format_number(comp.high)}"
+                    if comp.identified
+                    else "",
+                    "declared"
+                    if comp.declared
+                    else "estimated"
+                    if comp.identified
+                    else "not identified: declared or default value kept",
+                )
+                for comp in (c.variance_components.noise, *c.variance_components.scales)
+            ]
+            + [""]
+        )
     return out
 
 
