@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .approach import Request, approach_many, draw_starts
+from .checks import shown
 from .data import MIN_TOUCHES_PER_PLANE, PlaneSet, PlaneSpec, TouchSet
 from .errors import InputError
-from .identifiability import _observability, identified_basis, scale_observable
+from .identifiability import identified_basis, observability_indices, scale_observable
 from .kinematics import Robot, tip_jacobian
 from .noise import NoiseModel, theta_columns
 from .numerics import project_out
@@ -483,7 +484,7 @@ def observability(info: Information, index, given: Information | None = None) ->
     if given is not None and len(given.rows):
         rows = np.vstack([given.rows * given.sigma[:, None], rows])
     s = np.linalg.svd(project_out(rows[:, : info.r], rows[:, info.r :]), compute_uv=False)
-    return _observability(s, len(rows))
+    return observability_indices(s, len(rows))
 
 
 def _checked_given(given, poses: dict, n_joints: int) -> TouchSet:
@@ -511,26 +512,32 @@ def _checked_given(given, poses: dict, n_joints: int) -> TouchSet:
     return given
 
 
-def _checked_region(region, n_joints: int) -> np.ndarray:
+def _checked_region(region, n_joints: int, file=None) -> np.ndarray:
+    """The task region's configurations as an array (N, n_joints) of finite readings, their
+    number within the bounds; errors name ``file``, where the configurations were read from."""
     try:
         q = np.asarray(region, dtype=float)
     except (TypeError, ValueError):
         raise InputError(
-            f"expected an array of configurations, got {type(region).__name__}", field="region"
+            f"expected an array of configurations, got {shown(region)}", file=file, field="region"
         ) from None
     if q.ndim != 2 or q.shape[1] != n_joints:
         raise InputError(
             f"expected configurations of {n_joints} joints, one a row, got shape {q.shape}",
+            file=file,
             field="region",
         )
     if not MIN_REGION_CONFIGURATIONS <= len(q) <= MAX_REGION_CONFIGURATIONS:
         raise InputError(
             f"expected {MIN_REGION_CONFIGURATIONS} to {MAX_REGION_CONFIGURATIONS} configurations "
             f"(fewer cannot tell a tip error from the alignment's translation), got {len(q)}",
+            file=file,
             field="region",
         )
     if not np.all(np.isfinite(q)):
-        raise InputError("a configuration holds a reading that is not finite", field="region")
+        raise InputError(
+            "a configuration holds a reading that is not finite", file=file, field="region"
+        )
     return q
 
 
@@ -546,6 +553,7 @@ def plan_touches(
     *,
     region=None,
     region_source: str | None = None,
+    region_file=None,
     given: TouchSet | None = None,
     until_rms: float | None = None,
 ) -> Plan:
@@ -554,9 +562,11 @@ def plan_touches(
     candidates; default: the normals and offsets of ``planes``.  The information assumes the
     calibration estimates every offset (normals as ``planes`` gives them, gauges as it has them).
     ``region``: the task region's configurations (N, n) for I, G and the predicted tip RMS
-    (default: spread over the joint limits); ``given``: touches already recorded, whose
-    information the plan starts from; ``until_rms``: add touches, ``count`` at most, until the
-    predicted tip RMS over the region reaches it (``reached`` says whether it did)."""
+    (default: spread over the joint limits), ``region_source`` saying where they are from and
+    ``region_file`` the file they were read from, named by their errors; ``given``: touches
+    already recorded, whose information the plan starts from; ``until_rms``: add touches,
+    ``count`` at most, until the predicted tip RMS over the region reaches it (``reached`` says
+    whether it did)."""
     if criterion not in CRITERIA:
         raise InputError(
             f"unknown criterion {criterion!r} (choose from {', '.join(CRITERIA)})",
@@ -572,7 +582,9 @@ def plan_touches(
     if candidates < count:
         raise InputError(f"{candidates} candidates cannot give {count} touches", field="candidates")
     given = None if given is None else _checked_given(given, poses, robot.n_joints)
-    region = None if region is None else _checked_region(region, robot.n_joints)
+    if region is not None:
+        region = _checked_region(region, robot.n_joints, region_file)
+        region_source = region_source or f"{len(region)} configurations given"
     rng = np.random.default_rng(seed)
     shares = [candidates // len(poses) + (k < candidates % len(poses)) for k in range(len(poses))]
     q = [

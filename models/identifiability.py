@@ -319,8 +319,23 @@ def _format_direction(
     )
 
 
-def _observability(s: np.ndarray, n_residuals: int) -> dict[str, float]:
-    """Observability indices O1-O4 of the non-zero singular values ``s`` (descending)."""
+def observability_indices(s: np.ndarray, n_residuals: int) -> dict[str, float]:
+    """Observability indices O1-O4 of an identification Jacobian from its non-zero singular
+    values: Borm & Menq's O1 and Sun & Hollerbach's O2-O4, larger meaning better determined.
+
+    Parameters
+    ----------
+    s : ndarray
+        The non-zero singular values, descending.
+    n_residuals : int
+        The Jacobian's rows (O1 is normalised by their root).
+
+    Returns
+    -------
+    dict
+        ``O1`` = (s1...sm)^(1/m) / sqrt(n_residuals), ``O2`` = smin / smax, ``O3`` = smin and
+        ``O4 (noise amplification)`` = smin^2 / smax.
+    """
     return {
         "O1": float(np.prod(s ** (1.0 / len(s))) / np.sqrt(n_residuals)),
         "O2": float(s[-1] / s[0]),
@@ -501,7 +516,7 @@ def analyze(
         n_residuals=problem.n_residuals,
         condition_number=float(sr[0] / sr[-1]),
         singular_values=[float(v) for v in s],
-        observability=_observability(sr, problem.n_residuals),
+        observability=observability_indices(sr, problem.n_residuals),
         unidentifiable=directions,
         scale_observable=scale_observable,
         minimal_set=minimal,
@@ -509,7 +524,7 @@ def analyze(
         parameter_rank=param_rank,
         n_parameters=k,
         n_plane_unknowns=len(names) - k,
-        robot_observability=_observability(sp[:param_rank], problem.n_residuals),
+        robot_observability=observability_indices(sp[:param_rank], problem.n_residuals),
         noise=noise,
         weak=weak,
     )

@@ -395,9 +395,25 @@ class TouchPlan:
     def touches(self) -> TouchSet:
         return self.design.touches
 
+    def _criterion_text(self) -> tuple[str, str]:
+        """What the plan's criterion measures and the unit of its values (none for D, a
+        logarithm): I and G predicted squared tip errors, A, D and E of the covariance of the
+        identifiable combinations in scaled units (lengths, angles times reach)."""
+        squared = f" {self.robot.length_unit}^2"
+        of = "of the identifiable combinations' covariance"
+        return {
+            "I": ("mean predicted squared tip error over the task region", squared),
+            "G": ("largest predicted squared tip error over the task region", squared),
+            "A": (f"trace {of}, angles times reach", squared),
+            "D": (f"log-determinant {of} in{squared}, angles times reach", ""),
+            "E": (f"largest eigenvalue {of}, angles times reach", squared),
+        }[self.design.criterion]
+
     def summary(self, output=None) -> str:
-        """The plan against random touches, as ``planecal plan`` prints it; ``output``: the file
-        it was written to, named in the first line."""
+        """The plan against random touches, as ``planecal plan`` prints it, each line within 100
+        columns (a longer one continues on indented lines); ``output``: the file it was written
+        to, named in the first line."""
+        from planecal.calibration.report import wrapped
         from planecal.models.formatting import format_number
 
         plan, names = self.design, self.robot.parameter_names
@@ -443,18 +459,19 @@ class TouchPlan:
             f"{format_number(plan.random_observability[key], 3)}"
             for key in plan.observability
         )
+        what, value_unit = self._criterion_text()
         lines += [
-            f"criterion {plan.criterion}: planned {format_number(plan.value)}, random "
-            f"{format_number(np.mean(plan.random_values))} (mean of {len(plan.random_values)} "
-            f"random designs of {len(plan.touches)} touches spread evenly over the planes"
-            f"{', after the given ones' if plan.given else ''})",
+            f"criterion {plan.criterion} ({what}): planned {format_number(plan.value)}"
+            f"{value_unit}, random {format_number(np.mean(plan.random_values))}{value_unit} "
+            f"(mean of {len(plan.random_values)} random designs of {len(plan.touches)} touches "
+            f"spread evenly over the planes{', after the given ones' if plan.given else ''})",
             f"predicted tip RMS over the task region ({plan.region.source}; translation, "
             "unidentifiable directions and an unobservable length scale removed): planned "
             f"{format_number(plan.tip_rms)} {unit} (max {format_number(plan.tip_max)}), random "
             f"{format_number(plan.random_tip_rms)} {unit} (max "
             f"{format_number(plan.random_tip_max)}) ({ratio} x)",
-            "Cramér–Rao trace of the identifiable parameters (length units^2, angles times "
-            f"reach): planned {format_number(plan.crb_trace)}, random "
+            f"Cramér–Rao trace of the identifiable parameters ({unit}^2, angles times reach): "
+            f"planned {format_number(plan.crb_trace)}, random "
             f"{format_number(plan.random_crb_trace)} "
             f"({format_number(plan.crb_trace / plan.random_crb_trace, 2)} x)",
             "observability of the scaled identification Jacobian, planned vs random (Borm & "
@@ -469,7 +486,7 @@ class TouchPlan:
                 "the length scale is NOT observable from these planes: a gauge (two parallel "
                 "planes a known distance apart) fixes it, whatever the touches"
             )
-        return "\n".join(lines)
+        return "\n".join(wrapped(lines))
 
     __str__ = summary
 
@@ -484,11 +501,11 @@ class TouchPlan:
     def __repr__(self) -> str:
         from planecal.models.formatting import format_number
 
-        plan = self.design
+        plan, unit = self.design, self._criterion_text()[1]
         return (
             f"TouchPlan({len(plan.touches)} touches on {', '.join(plan.touches.plane_labels)} "
-            f"for criterion {plan.criterion}: planned {format_number(plan.value)}, random "
-            f"{format_number(np.mean(plan.random_values))})"
+            f"for criterion {plan.criterion}: planned {format_number(plan.value)}{unit}, random "
+            f"{format_number(np.mean(plan.random_values))}{unit})"
         )
 
 
@@ -611,7 +628,7 @@ def plan(
             retract_step=ASSUMED_RETRACT_MM / LENGTH_UNITS[robot.length_unit],
             source="assumed (the paper's 0.1 mm retract step)",
         )
-    region_q, region_source = _plan_region(robot, region)
+    region_q, region_source, region_file = _plan_region(robot, region)
     try:
         design = plan_touches(
             robot,
@@ -623,6 +640,7 @@ def plan(
             seed,
             region=region_q,
             region_source=region_source,
+            region_file=region_file,
             given=given,
             until_rms=None if until_rms is None else float(until_rms),
         )
@@ -633,24 +651,16 @@ def plan(
     return TouchPlan(robot, noise, design)
 
 
-def _plan_region(robot: Robot, region) -> tuple[np.ndarray | None, str | None]:
-    """The task region's configurations (radians) and where they are from: a CSV read as the
-    robot's joint table, an array as it is, or (None, None) for the default region."""
-    if region is None:
-        return None, None
-    if isinstance(region, (str, Path)):
-        from planecal.models.data import JointColumns, load_joint_table
+def _plan_region(robot: Robot, region) -> tuple[object, str | None, str | None]:
+    """The task region as the planner takes it: a CSV's configurations (radians, read as the
+    robot's joint table) with where they are from and the file, which the planner's errors name;
+    anything else as it is (the planner checks it), with no source or file."""
+    if not isinstance(region, (str, Path)):
+        return region, None, None
+    from planecal.models.data import JointColumns, load_joint_table
 
-        q = load_joint_table(region, JointColumns.of(robot))[0]
-        return q, f"{len(q)} configurations from {region}"
-    try:
-        q = np.asarray(region, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(
-            f"expected a CSV of configurations or an array of them, got {shown(region)}",
-            field="region",
-        ) from None
-    return q, (f"{len(q)} configurations given" if q.ndim else None)
+    q = load_joint_table(region, JointColumns.of(robot))[0]
+    return q, f"{len(q)} configurations from {region}", str(region)
 
 
 # -- predict ----------------------------------------------------------------------------------

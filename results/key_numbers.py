@@ -1,12 +1,16 @@
-"""The numbers results/README.md quotes, recomputed from the committed runs.csv files:
+"""The numbers results/README.md quotes, recomputed from the committed runs.csv files and the
+touch-design study's table (design_study/tables/touch_design.csv):
 
     python results/key_numbers.py
 
-prints one Markdown paragraph per sweep config (medians over converged seeds, as the tables)."""
+prints one Markdown paragraph per sweep config (medians over converged seeds, as the tables) and
+one for the touch designs (their ratios to random touches)."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import pandas as pd
 
 from planecal.experiments.config import load_config
 from planecal.experiments.plots import growth_exponent
@@ -104,10 +108,28 @@ def runtime_scaling() -> list[str]:
     return out
 
 
+def touch_design() -> list[str]:
+    """Each planned design's predicted and realised held-out tip RMS and Cramér–Rao trace as
+    fractions of random touches', from the study ``benchmarks/bench_planning.py --study`` wrote."""
+    table = pd.read_csv(HERE / "design_study" / "tables" / "touch_design.csv")
+    planned = table[table["design"] != "random"]
+    seeds = ", ".join(sorted({str(n) for n in table["seeds"]}))
+    steps = [
+        f"{row['design']}: predicted {row['predicted / random']:.2f}, realised "
+        f"{row['realised / random']:.2f}, trace {row['trace / random']:.2f}"
+        for _, row in planned.iterrows()
+    ]
+    return [
+        f"*tip criteria*, {seeds} seeds, held-out tip RMS and Cramér–Rao trace as fractions "
+        "of random touches': " + "; ".join(steps) + "."
+    ]
+
+
 if __name__ == "__main__":
     for name, lines in (
         ("noise_robustness", noise_robustness()),
         ("design_study", design_study()),
         ("runtime_scaling", runtime_scaling()),
+        ("touch_design", touch_design()),
     ):
         print(f"{name}:\n" + "\n".join(f"- {line}" for line in lines) + "\n")

@@ -92,8 +92,11 @@ def test_plan_command_writes_the_plan_in_the_robots_angle_unit(tmp_path, capsys)
         )
         == 0
     )
-    text = capsys.readouterr().out
-    assert "planned 30 touches" in text and "length scale is NOT observable" in text
+    printed = capsys.readouterr().out
+    assert all(len(line) <= 100 for line in printed.splitlines()), printed
+    text = printed.replace("\n  ", " ")  # a line over 100 columns continues indented
+    assert text.startswith("planned 30 touches (")
+    assert "\nthe length scale is NOT observable from these planes: a gauge (two parallel " in text
     plan = load_touches(out, n_joints=6, angle_unit=robot.angle_unit)
     tips = forward_kinematics(robot, plan.q)
     for label, spec in puma_planes(gauge=False).planes.items():

@@ -144,6 +144,8 @@ def assert_contract(command: str, code, out: str, err: str, before: dict, after:
     else:
         assert out.startswith(("wrote ", "planned ")), out
         assert {k: after[k] for k in before} == before, "an input was changed"
+        if command == "plan":  # its summary's lines wrap at 100 columns
+            assert all(len(line) <= 100 for line in out.splitlines()), out
 
 
 @FUZZ
@@ -249,7 +251,11 @@ def test_plan_plans_every_candidate_and_refuses_too_few_touches_or_too_many(
         ["plan", str(robot), "--planes", str(planes), *options, "-o", str(tmp_path / "p.csv")]
     )
     if expected is None:
-        assert code == 0 and out.startswith("planned 100 touches (X 34, Y 33, Z 33) from 100")
+        assert code == 0 and all(len(line) <= 100 for line in out.splitlines()), out
+        assert out.replace("\n  ", " ").startswith(
+            "planned 100 touches (X 34, Y 33, Z 33) from 100 candidates for criterion I, weighing "
+            "by the noise model"
+        )
         assert len((tmp_path / "p.csv").read_text().splitlines()) == 101
     else:
         assert code == 2 and err == f"planecal plan: error: {expected}\n"

@@ -118,6 +118,13 @@ def default_plan():
     return planecal.plan(ROBOT, planes(), 120, noise=NOISE)
 
 
+def unwrapped(text: str) -> str:
+    """A summary with its lines checked to be within 100 columns and each continuation (a line
+    indented two columns) joined to the line it continues."""
+    assert all(len(line) <= 100 for line in text.splitlines()), text
+    return text.replace("\n  ", " ")
+
+
 # -- the tests ----------------------------------------------------------------------------------
 
 
@@ -150,9 +157,40 @@ def test_observability_indices_are_those_of_the_scaled_identification_jacobian(d
     assert found["O2"] == pytest.approx(s[-1] / s[0], rel=1e-4)
     assert found["O3"] == pytest.approx(s[-1], rel=1e-4)
     assert found["O4 (noise amplification)"] == pytest.approx(s[-1] ** 2 / s[0], rel=1e-4)
-    text = default_plan.summary()
+    text = unwrapped(default_plan.summary())
     assert "Borm & Menq" in text and "Sun & Hollerbach" in text
     assert "predicted tip RMS over the task region" in text and " mm (max " in text
+
+
+@pytest.mark.parametrize("criterion", design.CRITERIA)
+def test_the_summary_gives_each_criterion_with_its_unit(criterion):
+    """I and G are predicted squared tip errors (the squares of the tip RMS and maximum, in the
+    robot's length unit squared), A the Cramér–Rao trace and E its largest eigenvalue (scaled
+    units squared), D a log-determinant with no unit; the repr gives the same."""
+    from planecal.models.formatting import format_number
+
+    plan = planecal.plan(ROBOT, planes(), 30, candidates=200, criterion=criterion, noise=NOISE)
+    d = plan.design
+    expected = {"I": d.tip_rms**2, "G": d.tip_max**2, "A": d.crb_trace}.get(criterion)
+    if expected is not None:
+        assert d.value == pytest.approx(expected, rel=1e-9)
+    what = {
+        "I": "mean predicted squared tip error over the task region",
+        "G": "largest predicted squared tip error over the task region",
+        "A": "trace of the identifiable combinations' covariance, angles times reach",
+        "D": "log-determinant of the identifiable combinations' covariance in mm^2, angles "
+        "times reach",
+        "E": "largest eigenvalue of the identifiable combinations' covariance, angles times reach",
+    }[criterion]
+    unit = "" if criterion == "D" else " mm^2"
+    planned, random = format_number(d.value), format_number(np.mean(d.random_values))
+    assert (
+        f"criterion {criterion} ({what}): planned {planned}{unit}, random {random}{unit} (mean "
+        "of 20 random designs of 30 touches spread evenly over the planes)\n"
+    ) in unwrapped(plan.summary())
+    assert repr(plan).endswith(
+        f"criterion {criterion}: planned {planned}{unit}, random {random}{unit})"
+    )
 
 
 def test_each_candidates_i_and_g_score_is_its_exact_rank_one_update():
@@ -184,9 +222,10 @@ def test_g_plan_lowers_the_largest_tip_variance_below_random_touches():
     assert plan.design.value == pytest.approx(plan.design.tip_max**2)
 
 
-def test_a_region_from_a_csv_is_the_task_region(tmp_path):
+def test_a_region_from_a_csv_is_the_task_region(tmp_path, capsys):
     """``region=`` a CSV of configurations (the robot's angle unit): the plan's region, its
-    source named; too few configurations or the wrong joints are refused naming the region."""
+    source named; too few configurations or the wrong joints are refused naming the region (and
+    the CSV, where they were read from one)."""
     rng = np.random.default_rng(3)
     lo, hi = ROBOT.joint_bounds
     q = rng.uniform(lo, hi, (40, 6))
@@ -201,6 +240,21 @@ def test_a_region_from_a_csv_is_the_task_region(tmp_path):
         planecal.plan(ROBOT, planes(), 40, candidates=200, region=q[:5])
     with pytest.raises(InputError, match="field 'region'.*6 joints"):
         planecal.plan(ROBOT, planes(), 40, candidates=200, region=q[:, :4])
+    given = planecal.plan(ROBOT, planes(), 40, candidates=200, region=q, noise=NOISE)
+    assert given.design.region.source == "40 configurations given"
+    assert given.design.tip_rms == pytest.approx(plan.design.tip_rms, rel=1e-9)
+    few = tmp_path / "few.csv"
+    save_joints(q[:5], few, angle_unit=ROBOT.angle_unit, robot=ROBOT)
+    with pytest.raises(InputError, match="field 'region'.*got 5") as refused:
+        planecal.plan(ROBOT, planes(), 40, candidates=200, region=few)
+    assert refused.value.file == str(few) and str(refused.value).startswith(f"{few}, field")
+    planes_path = tmp_path / "planes.yaml"
+    save_planes(planes(), planes_path)
+    argv = ["plan", "puma560-paper", "--planes", str(planes_path), "--touches", "40"]
+    argv += ["--candidates", "200", "--region", str(few), "-o", str(tmp_path / "p.csv")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{few}, field '--region': expected 10 to 100000 configurations" in err
 
 
 def test_given_touches_are_the_starting_information():
@@ -240,15 +294,17 @@ def test_until_rms_adds_touches_until_the_target_or_says_it_was_not_reached():
     )
     assert needed > 1 and fewer.design.tip_rms > target
     assert same.design.tip_rms == pytest.approx(more.design.tip_rms, rel=1e-12)
-    assert f"{needed} touches after the 40 given reach the predicted tip RMS target" in str(more)
+    reached = f"{needed} touches after the 40 given reach the predicted tip RMS target"
+    assert reached in unwrapped(str(more))
     capped = planecal.plan(
         ROBOT, planes(), 30, candidates=400, given=first.touches, until_rms=1e-4, noise=NOISE
     )
     assert capped.design.reached is False and len(capped.touches) == 30
-    assert "is NOT reached: the cap of 30 touches" in capped.summary()
+    assert "is NOT reached: the cap of 30 touches" in unwrapped(capped.summary())
     done = planecal.plan(ROBOT, planes(), candidates=400, given=first.touches, until_rms=1.0)
     assert len(done.touches) == 0 and done.design.reached
-    assert "the 40 given touches already reach the predicted tip RMS target 1 mm" in str(done)
+    already = "the 40 given touches already reach the predicted tip RMS target 1 mm"
+    assert already in unwrapped(str(done))
     with pytest.raises(InputError, match="field 'until_rms'"):
         planecal.plan(ROBOT, planes(), 30, until_rms=0.0)
     with pytest.raises(InputError, match="field 'touches'.*until_rms"):
@@ -266,7 +322,7 @@ def test_plan_command_with_given_touches_and_a_target(tmp_path, capsys):
     argv += ["--given", str(given_path), "--until-rms", target, "--encoder-noise"]
     argv += [repr(float(np.degrees(ENCODER))), "--probe-step", "0.1", "-o", str(out)]
     assert cli.main(argv) == 0
-    text = capsys.readouterr().out
+    text = unwrapped(capsys.readouterr().out)
     planned = planecal.load_touches(out, ROBOT, min_per_plane=0)
     assert text.startswith(f"planned {len(planned)} touches after the 40 given")
     assert f"{len(planned)} touches after the 40 given reach the predicted tip RMS target" in text
