@@ -488,8 +488,15 @@ def load_joints(
 def load_joint_table(path, columns: JointColumns) -> tuple[np.ndarray, list[str], list[list[str]]]:
     """Joint readings (radians, lengths as written), and the other columns' names and values
     row by row (a plane label, a marker), so that results can be matched to their rows."""
+    q, _, extra_names, extra_rows = load_joint_records(path, columns)
+    return q, extra_names, extra_rows
+
+
+def load_joint_records(path, columns: JointColumns):
+    """:func:`load_joint_table`'s readings, other columns' names and rows, with each row's line
+    in the file (for messages that name it): ``(q, lines, names, rows)``."""
     touches, extra_names, extra_rows = _read_joint_csv(path, columns, with_plane=False)
-    return touches.q, extra_names, extra_rows
+    return touches.q, touches.lines, extra_names, extra_rows
 
 
 def _declared_unit(comments: list[tuple[int, str]], columns: JointColumns, file: str) -> str:

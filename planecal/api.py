@@ -717,8 +717,9 @@ def predict(robot: Robot, q) -> np.ndarray:
     return forward_kinematics(robot, q)
 
 
-def predict_touches(calibration, touches: TouchSet, planes: PlaneSet | None = None, *,
-                    reregister: bool = False):
+def predict_touches(
+    calibration, touches: TouchSet, planes: PlaneSet | None = None, *, reregister: bool = False
+):
     """Each touch's signed distance from its plane and the predictive standard deviation of it.
 
     The residual is ``n . P - c`` of the predicted tip P: the plane as the calibration identified
@@ -740,8 +741,9 @@ def predict_touches(calibration, touches: TouchSet, planes: PlaneSet | None = No
         What is known of the planes now; a plane the calibration did not identify needs its
         normal and offset here.
     reregister : bool
-        Fit each plane's offset (and its normal, where it has 3 or more touches and its normal
-        is not known) on these touches before scoring, as after re-touching a moved plane.
+        Fit each plane's offset (and its normal, where its normal is not known and its touches
+        span the plane: 3 or more, not all on one line) on these touches before scoring, as
+        after re-touching a moved plane.
 
     Returns
     -------
@@ -753,8 +755,8 @@ def predict_touches(calibration, touches: TouchSet, planes: PlaneSet | None = No
     Raises
     ------
     InputError
-        The file has no prediction block, a plane is neither identified nor given, or the
-        readings do not fit the robot.
+        ``touches`` is empty, the file has no prediction block or a damaged one, a plane is
+        neither identified nor given, or the readings do not fit the robot.
 
     Examples
     --------
@@ -784,6 +786,8 @@ def predict_touches(calibration, touches: TouchSet, planes: PlaneSet | None = No
         )
     if planes is not None and not isinstance(planes, PlaneSet):
         raise TypeError(f"planes must be a PlaneSet or None, got {type(planes).__name__}")
+    if not len(touches):
+        raise InputError("no touches to predict", field="touches")
     if isinstance(calibration, Calibration):
         model = from_calibration(calibration)
         if model is None:
@@ -797,9 +801,7 @@ def predict_touches(calibration, touches: TouchSet, planes: PlaneSet | None = No
         if not path.is_file():
             raise InputError("no such calibrated robot file", file=str(calibration))
         data = read_yaml(path)
-        model = from_dict(
-            data.get("prediction"), parse_robot(data, file=str(path)), file=str(path)
-        )
+        model = from_dict(data.get("prediction"), parse_robot(data, file=str(path)), file=str(path))
     if touches.q.ndim != 2 or touches.q.shape[1] != model.robot.n_joints:
         raise InputError(
             f"expected readings of the robot's {model.robot.n_joints} joints, got shape "

@@ -342,6 +342,13 @@ def test_a_damaged_prediction_block_is_refused_naming_its_field(tmp_path):
         "prediction.correlation_cholesky[1]": lambda b: b["correlation_cholesky"][1].append(0.5),
         "prediction.planes.X.normal": lambda b: b["planes"]["X"].__setitem__("normal", [1, 1, 0]),
         "prediction.planes": lambda b: b.__setitem__("planes", [1, 2]),
+        "prediction.effective_unknowns": lambda b: b.__setitem__("effective_unknowns", "lots"),
+        "prediction.noise_model": lambda b: b.__setitem__("noise_model", [1, 2]),
+        "prediction.noise_model.encoder_rad": lambda b: b.__setitem__(
+            "noise_model", {"encoder_rad": "x"}
+        ),
+        "prediction.noise_model.encoder": lambda b: b.__setitem__("noise_model", {"encoder": 1}),
+        "prediction.formulation": lambda b: b.__setitem__("formulation", "aligned-difference"),
     }
     for where, damage in damages.items():
         data_ = yaml.safe_load(yaml.safe_dump(good))
@@ -351,6 +358,7 @@ def test_a_damaged_prediction_block_is_refused_naming_its_field(tmp_path):
         with pytest.raises(planecal.InputError) as caught:
             planecal.predict_touches(broken, held, data.planes)
         assert caught.value.field == where, (where, str(caught.value))
+        assert caught.value.file == str(broken), (where, str(caught.value))
 
 
 def test_a_weighted_fit_scales_its_noise_model_and_predicts_from_the_file(tmp_path):
@@ -409,12 +417,18 @@ def test_a_long_chain_under_its_prior_predicts_from_the_file_what_the_object_pre
 
 
 def test_the_re_registration_statistics_match_their_dense_computation():
-    """The misfit e' M (M S M)^+ M e and the sd after re-registering (the diagonal of M S M),
-    M = I - 11'/m for a plane whose offset is refitted, computed with m x m matrices."""
+    """The misfit e' M (M S M)^+ M e in the uninflated predictive covariance S, its p-value from
+    F(m - 1, nu) (s estimated on nu degrees of freedom), and the sd after re-registering (the
+    diagonal of M S M times nu / (nu - 2)), M = I - 11'/m for a plane whose offset is refitted,
+    computed with m x m matrices."""
+    from scipy import stats
+
     data, held = puma(4, shift=0.3)
     calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
     prediction = planecal.predict_touches(calibration, held, data.planes)
     again = planecal.predict_touches(calibration, held, data.planes, reregister=True)
+    nu = yaml.safe_load(yaml.safe_dump(calibration.to_dict()["prediction"]))["noise_dof"]
+    assert prediction.inflation == pytest.approx(nu / (nu - 2))
     S = prediction.covariance()
     for check in prediction.planes:
         rows = np.flatnonzero(held.labels == check.label)
@@ -422,7 +436,9 @@ def test_the_re_registration_statistics_match_their_dense_computation():
         M = np.eye(m) - np.ones((m, m)) / m
         kept = M @ S[np.ix_(rows, rows)] @ M
         e = M @ prediction.residual[rows]
-        assert check.misfit == pytest.approx(float(e @ np.linalg.pinv(kept, rcond=1e-10) @ e))
+        misfit = float(e @ np.linalg.pinv(kept / prediction.inflation, rcond=1e-10) @ e)
+        assert check.misfit == pytest.approx(misfit)
+        assert check.misfit_p == pytest.approx(stats.f.sf(misfit / (m - 1), m - 1, nu))
         assert np.allclose(again.sd[rows], np.sqrt(np.diag(kept)), rtol=1e-8)
         assert np.allclose(again.residual[rows], e, atol=1e-9)
         assert check.misfit_dof == m - 1
@@ -453,3 +469,169 @@ def test_a_given_offset_replaces_the_identified_one_and_drops_its_uncertainty():
     by_label = {check.label: check for check in given.planes}
     assert by_label["X"].pose == "given" and by_label["Y"].pose == "normal given, offset identified"
     assert any("planes file's offset replace(s) the identified" in note for note in given.notes)
+
+
+ENCODER_SIGMA = 2e-5  # rad: the scatter of a contact's samples
+
+
+def sampled_calibration(seed: int, samples: int = 4):
+    """The paper cell, noise-free but for encoder noise on every sample: each of its 60 touches a
+    plane recorded ``samples`` times (a marker column), calibrated; 40 new single touches a plane
+    with the same encoder noise."""
+    spec = paper_spec(
+        gauge=True, seed=seed, touches_per_plane=60, probe_step=0.0, test_touches_per_plane=40
+    )
+    data = simulate(spec)
+    rng = np.random.default_rng(seed)
+    repeat = np.repeat(np.arange(len(data.touches)), samples)
+    q = data.touches.q[repeat] + rng.normal(
+        0.0, ENCODER_SIGMA, (len(repeat), data.nominal.n_joints)
+    )
+    markers = np.array([f"c{k}" for k in repeat])
+    recorded = TouchSet(data.touches.labels[repeat], q, markers=markers)
+    calibration = planecal.calibrate(data.nominal, data.planes, recorded)
+    held = data.test_touches
+    new = TouchSet(held.labels, held.q + rng.normal(0.0, ENCODER_SIGMA, held.q.shape))
+    return data, calibration, new
+
+
+def test_with_markers_a_new_touch_carries_one_samples_noise_not_a_contacts(tmp_path):
+    """The fit sees one touch per contact, the mean of its 4 samples, whose noise is half a
+    sample's: a new single touch has a sample's noise, twice the fit's s, and its intervals
+    cover at their level."""
+    z, ratio = [], []
+    for seed in range(3):
+        data, calibration, new = sampled_calibration(seed)
+        assert calibration.samples is not None and set(calibration.samples.counts) == {4}
+        block = yaml.safe_load(calibration.save(tmp_path / f"s{seed}.yaml").read_text())
+        block = block["prediction"]
+        r = calibration.problem.residual(calibration.result.x)
+        contact_s = np.sqrt(float(r @ r) / block["noise_dof"])
+        assert block["noise_mm"] == pytest.approx(2.0 * contact_s, rel=1e-9)
+        low, high = block["noise_interval_mm"]
+        assert low < block["noise_mm"] < high and high < 4.0 * contact_s
+        assert "one touch's" in block["noise_source"] and "contact" in block["noise_source"]
+        prediction = planecal.predict_touches(calibration, new, data.planes)
+        assert np.allclose(prediction.noise_sd, 2.0 * contact_s)
+        from_file = planecal.predict_touches(tmp_path / f"s{seed}.yaml", new, data.planes)
+        assert np.allclose(from_file.sd, prediction.sd, rtol=1e-4)
+        z.append(prediction.residual / prediction.sd)
+        ratio.append(prediction.predicted_rms / prediction.realised_rms)
+    z = np.concatenate(z)
+    assert 0.84 <= np.mean(np.abs(z) <= Z90) <= 0.95  # a contact's noise: about 0.6
+    assert 0.85 <= np.median(ratio) <= 1.2
+
+
+def test_repeated_or_collinear_touches_re_register_the_offset_only():
+    """A table whose normal was identified, re-touched at one point five times or at two points
+    (on a line): neither fixes a normal, so re-registration fits the offset alone, on m - 1
+    degrees of freedom, and the misfit is a finite number >= 0 with a p-value; one touch leaves
+    none, which the summary says it cannot judge."""
+    data = table_case(25, 2)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    held = data.test_touches
+    cases = {"repeat one point": [3] * 5, "lie on one line": [3, 3, 7, 7, 7, 3]}
+    for said, index in cases.items():
+        touches = TouchSet(held.labels[index], held.q[index])
+        for reregister in (False, True):
+            prediction = planecal.predict_touches(
+                calibration, touches, data.planes, reregister=reregister
+            )
+            (check,) = prediction.planes
+            assert check.refitted == "offset" and check.misfit_dof == len(index) - 1
+            assert check.misfit >= 0 and 0 <= check.misfit_p <= 1
+            assert any(said in note and "offset only" in note for note in prediction.notes)
+            if reregister:  # the offset moved by the mean residual, nothing tilted
+                rows = prediction.residual
+                assert abs(rows.mean()) < 1e-9
+    # three distinct points span the table: its normal is re-registered too
+    spread = planecal.predict_touches(
+        calibration, held.subset(np.arange(5)), data.planes, reregister=True
+    )
+    assert spread.planes[0].refitted == "offset and normal" and spread.planes[0].misfit_dof == 2
+    assert not spread.notes
+    one = planecal.predict_touches(calibration, held.subset([0]), data.planes, reregister=True)
+    assert one.planes[0].misfit_p is None
+    text = " ".join(one.summary().split())
+    assert (
+        "cannot judge the fit (re-registering its offset on 1 touch(es) leaves no degrees" in text
+    )
+    assert "within their sd" not in text and "beyond their sd" not in text
+
+
+def test_the_misfit_test_holds_its_level_with_the_noise_estimated_on_few_degrees_of_freedom():
+    """Gaussian residuals of covariance sigma^2 (diag(v) + B B') shifted by a move of the plane,
+    the level sigma^2 estimated on nu = 6 degrees of freedom: p < 0.05 on about 5 % of draws (the
+    misfit in the estimated, uninflated covariance is (m - 1) F(m - 1, nu)); chi-square on the
+    same misfit rejects about a quarter of them, chi-square on the misfit in the inflated
+    covariance about an eighth."""
+    from scipy.special import chdtrc
+
+    from planecal.calibration.prediction import _misfit_p, _reregistration
+
+    rng = np.random.default_rng(11)
+    m, nu, sigma, draws = 12, 6, 0.02, 4000
+    v = rng.uniform(0.5, 2.0, m)
+    B = 0.3 * rng.normal(size=(m, 3))
+    root = np.linalg.cholesky(np.diag(v) + B @ B.T)
+    H = -np.ones((m, 1))
+    rejected = chi_square_rejected = inflated_rejected = 0
+    for _ in range(draws):
+        e = sigma * root @ rng.normal(size=m) + rng.normal(0.0, 1.0)  # any move of the plane
+        s2 = sigma**2 * rng.chisquare(nu) / nu
+        _, misfit, dof = _reregistration(np.sqrt(s2) * B, s2 * v, nu / (nu - 2), H, e)
+        p, why = _misfit_p(misfit, dof, float(nu), m, False)
+        assert dof == m - 1 and not why
+        rejected += p < 0.05
+        chi_square_rejected += _misfit_p(misfit, dof, np.inf, m, False)[0] < 0.05
+        inflated_rejected += chdtrc(dof, misfit * (nu - 2) / nu) < 0.05
+    assert 0.04 <= rejected / draws <= 0.06
+    assert chi_square_rejected / draws > 0.2 and inflated_rejected / draws > 0.1
+
+
+def test_the_noise_on_two_or_fewer_degrees_of_freedom_gives_no_interval_and_no_verdict(tmp_path):
+    data, held = puma(3, shift=0.5)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    path = calibration.save(tmp_path / "calibrated.yaml")
+    node = yaml.safe_load(path.read_text())
+    node["prediction"]["noise_dof"] = 2.0  # a fit that left two degrees of freedom
+    path.write_text(yaml.safe_dump(node, sort_keys=False))
+    for reregister in (False, True):
+        prediction = planecal.predict_touches(path, held, data.planes, reregister=reregister)
+        assert np.isinf(prediction.inflation)
+        assert all(not c.flagged and c.misfit_p is None for c in prediction.planes)
+        text = " ".join(prediction.summary().split())
+        assert "no interval exists: the noise is estimated on 2 degrees of freedom" in text
+        assert text.count("cannot judge (no interval)") == 4
+        for verdict in ("within", "beyond", "differs from 0", "moved", "sd inf"):
+            assert verdict not in text, verdict
+
+
+def test_no_touches_to_predict_is_refused():
+    data, _ = puma(3)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    empty = TouchSet(np.array([], dtype=str), np.zeros((0, data.nominal.n_joints)))
+    with pytest.raises(planecal.InputError, match="no touches to predict") as caught:
+        planecal.predict_touches(calibration, empty, data.planes)
+    assert caught.value.field == "touches"
+
+
+def test_predict_planes_names_the_line_of_an_empty_or_unknown_plane_label(tmp_path, capsys):
+    data, held = puma(3)
+    calibrated = planecal.calibrate(data.nominal, data.planes, data.touches).save(
+        tmp_path / "calibrated.yaml"
+    )
+    paths = data.write(tmp_path / "data")
+    source = paths["touches.csv"].read_text().splitlines()
+    header, rows = source[0], source[1:]  # the header on line 1, touch k on line k + 2
+    for label, k, said in (("", 6, "empty plane label"), ("W", 9, "plane 'W' was not identified")):
+        changed = list(rows)
+        changed[k] = label + changed[k][changed[k].index(",") :]
+        for j in (k + 3, k + 5):  # more touches of it: the first one is named
+            changed[j] = label + changed[j][changed[j].index(",") :]
+        touches = tmp_path / "touches.csv"
+        touches.write_text("\n".join([header, *changed]) + "\n")
+        command = ["predict", str(calibrated), str(touches), "--planes", str(paths["planes.yaml"])]
+        assert cli.main(command) == 2
+        err = capsys.readouterr().err
+        assert f"{touches}:{k + 2}, field 'plane': {said}" in err, err

@@ -16,18 +16,22 @@ offsets) minimising ``|r|^2 + x' L x`` with Jacobian J at the fit, ``G = J'J``, 
   ``A^+ (s_p^2 L + s^2 G) A^+``, averaged over the prior where L is a prior
   (``L = s_p^2 / prior scale^2``; ``s_p`` the noise its prior was weighted with, else s): the
   posterior ``s^2 A^+`` where ``s_p = s``, ``s^2 G^+`` without a ridge.
+- where the touches repeat contacts (markers), the fit's touches are contacts, each its
+  samples' mean, and s is a contact's noise: a new touch, one sample, has s times
+  ``sqrt(1 / mean(1 / n_c))`` (n_c the samples of contact c), and so has its interval.
 - a new touch's residual ``e = n' P(p) - c`` and variance ``g' C g + s_i^2`` (g its gradient in
   the unknowns; ``s_i`` the touch noise, s or s times the noise model's sd of that touch),
   times ``nu / (nu - 2)``: with s estimated the predictive distribution is Student's t with nu
-  degrees of freedom, and that is its variance.
+  degrees of freedom, and that is its variance (none for nu <= 2: no interval, no verdict).
 - a plane's mean held-out residual and its sd ``sqrt(gbar' C gbar + mean s_i^2 / m)`` (times
   the same factor), which counts the correlation through the shared unknowns; |mean| / sd
   above the normal 97.5 % point flags it at the 5 % level.
-- re-registration: the plane's offset (and, with 3 or more touches and a normal that is not
-  known, its normal) fitted to the new touches; the residuals then have covariance
-  ``M S M`` (S the predictive covariance, M the projection off the plane's columns), and
-  ``e' (M S M)^+ e`` against chi-square with m - k degrees of freedom says whether a rigid move
-  of the plane explains them.
+- re-registration: the plane's offset (and, where its normal is not known and the touches'
+  tips span two dimensions in the plane, its normal) fitted to the new touches; the residuals
+  then have covariance ``M S M`` (S the predictive covariance without the t factor, M the
+  projection off the plane's columns H), and the misfit ``e' (M S M)^+ e`` over
+  ``m - rank H`` against F(m - rank H, nu) (chi-square with m - rank H degrees of freedom for a
+  level taken as known) says whether a rigid move of the plane explains them.
 """
 
 from __future__ import annotations
@@ -35,10 +39,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import chdtrc, chdtri, ndtri
+from scipy.special import chdtrc, chdtri, fdtrc, ndtri
 
 from planecal.calibration.map_fit import MIN_NOISE_DOF
-from planecal.models.checks import expect_number
+from planecal.models.checks import expect_choice, expect_keys, expect_number
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
@@ -181,6 +185,16 @@ def from_calibration(calibration) -> PredictiveModel | None:
         )
     prior_sigma = sigma if prior_sigma is None else prior_sigma
     cov_x = inverse @ (prior_sigma**2 * np.diag(ridge) + sigma**2 * gram) @ inverse
+    samples = calibration.samples
+    if samples is not None:
+        # the fit's touches are contacts, each its samples' mean: a new touch is one sample
+        per_touch = float(np.sqrt(1.0 / np.mean(1.0 / np.asarray(samples.counts, dtype=float))))
+        sigma, low, high = sigma * per_touch, low * per_touch, high * per_touch
+        source += (
+            f"; that is a contact's (the mean of its samples, {len(samples.counts)} contacts of "
+            f"{int(np.sum(samples.counts))} touches), one touch's is it times "
+            f"sqrt(1 / mean(1 / samples per contact)) = {format_number(per_touch, 4)}"
+        )
     D = _to_file_coordinates(problem, x)
     normals, offsets = problem.plane_state(x[problem.n_params :])
     planes = {}
@@ -430,22 +444,40 @@ def from_dict(node, robot: Robot, *, file: str) -> PredictiveModel:
             return np.nan, np.nan
         return numbers(f"prediction.{key}", value, 2)
 
+    formulation = expect_choice(
+        node.get("formulation", PER_TOUCH[0]), PER_TOUCH, field="prediction.formulation", file=file
+    )
+    effective = float(
+        expect_number(
+            get("effective_unknowns"), field="prediction.effective_unknowns", file=file, minimum=0.0
+        )
+    )
     if "noise_model" in node:
-        m = node["noise_model"] or {}
-        model = NoiseModel(
-            float(
-                expect_number(m.get("encoder_rad", 0.0), field="prediction.noise_model", file=file)
-            ),
-            float(
-                expect_number(m.get("retract_step", 0.0), field="prediction.noise_model", file=file)
-            ),
+        m = node["noise_model"]
+        terms = ("encoder_rad", "retract_step", "repeatability")
+        if not isinstance(m, dict):
+            raise InputError(
+                f"expected a mapping of {', '.join(terms)}",
+                file=file,
+                field="prediction.noise_model",
+            )
+        expect_keys(m, terms, prefix="prediction.noise_model.", file=file, ignore=(LINE_KEY,))
+        values = [
             float(
                 expect_number(
-                    m.get("repeatability", 0.0), field="prediction.noise_model", file=file
+                    m.get(term, 0.0), field=f"prediction.noise_model.{term}", file=file, minimum=0.0
                 )
-            ),
-            source="the calibrated file",
-        )
+            )
+            for term in terms
+        ]
+        if values[0] <= 0.0 and values[1] <= 0.0 and values[2] <= 0.0:
+            raise InputError(
+                f"needs one of {', '.join(terms)} positive (else every touch would weigh "
+                "infinitely)",
+                file=file,
+                field="prediction.noise_model",
+            )
+        model = NoiseModel(*values, source="the calibrated file")
         sigma = float(
             expect_number(
                 get("noise_scale"), field="prediction.noise_scale", file=file, minimum=0.0
@@ -462,14 +494,14 @@ def from_dict(node, robot: Robot, *, file: str) -> PredictiveModel:
         low, high = interval(f"noise_interval_{unit}")
     return PredictiveModel(
         robot,
-        str(node.get("formulation", "point-to-plane")),
+        formulation,
         planes,
         list(unknowns),
         covariance,
         NoiseEstimate(
             sigma, float(low), float(high), dof, model, source=str(node.get("noise_source", ""))
         ),
-        float(node.get("effective_unknowns", np.nan)),
+        effective,
     )
 
 
@@ -480,8 +512,9 @@ def from_dict(node, robot: Robot, *, file: str) -> PredictiveModel:
 class PlaneCheck:
     """One plane's held-out touches: their count, mean residual and its sd (correlation through
     the shared unknowns counted), z = mean / sd and whether it is flagged at MEAN_TEST_LEVEL;
-    where re-registration could be judged, the chi-square of the re-registered residuals, its
-    degrees of freedom and p-value; what the plane's pose came from."""
+    where re-registration could be judged, the misfit of the re-registered residuals (their
+    quadratic form in the uninflated predictive covariance), its degrees of freedom and p-value,
+    else ``unjudged``: why not; what the plane's pose came from."""
 
     label: str
     count: int
@@ -493,6 +526,8 @@ class PlaneCheck:
     misfit: float | None = None
     misfit_dof: int = 0
     misfit_p: float | None = None
+    unjudged: str = ""
+    noise_dof: float = np.inf  # nu, the noise level's degrees of freedom (inf: taken as known)
 
     @property
     def z(self) -> float:
@@ -517,6 +552,7 @@ class TouchPrediction:
     unknowns_covariance: np.ndarray | None = None  # (k, k): their covariance
     noise_sd: np.ndarray | None = None  # (m,): each touch's noise sd
     inflation: float = 1.0  # nu / (nu - 2), Student's t's variance
+    noise_dof: float = np.inf  # nu, the degrees of freedom of the noise level (inf: known)
 
     def __repr__(self) -> str:
         """The counts and RMS figures, not the arrays."""
@@ -553,11 +589,20 @@ class TouchPrediction:
         head = (
             f"{len(self.residual)} touches on {len(self.planes)} plane(s)"
             + (", planes re-registered on these touches first" if self.reregistered else "")
-            + f": residual RMS {format_number(self.realised_rms)} {unit}, predicted "
-            f"{format_number(self.predicted_rms)} {unit}"
+            + f": residual RMS {format_number(self.realised_rms)} {unit}, "
         )
         from planecal.calibration.report import wrapped
 
+        if not np.isfinite(self.inflation):  # nu <= 2: no sd, no verdict
+            why = _NO_INTERVAL.format(nu=format_number(self.noise_dof, 3))
+            lines = [head + f"predicted: none ({why})"] + [
+                f"  plane {check.label} ({check.count} touches, pose {check.pose}): mean residual "
+                + ("before re-registering " if self.reregistered else "")
+                + f"{format_number(check.mean)} {unit}: cannot judge (no interval)"
+                for check in self.planes
+            ]
+            return "\n".join(wrapped(lines + self.notes))
+        head += f"predicted {format_number(self.predicted_rms)} {unit}"
         lines = [head] + [_plane_line(check, unit, self.reregistered) for check in self.planes]
         return "\n".join(wrapped(lines + self.notes))
 
@@ -572,37 +617,44 @@ def _plane_line(check: PlaneCheck, unit: str, reregistered: bool) -> str:
     if reregistered:
         text += f"; re-registered ({check.refitted} fitted on these touches)"
         if check.misfit_p is None:
-            return text + ": no touches left to judge the fit"
+            return text + f": cannot judge the fit ({check.unjudged})"
         verdict = (
             "within their sd"
             if check.misfit_p >= MEAN_TEST_LEVEL
             else "beyond their sd: an error the model lacks, beyond any move of the plane"
         )
-        return text + (
-            f", chi-square {f(check.misfit, 3)} on {check.misfit_dof} dof, p = "
-            f"{f(check.misfit_p, 2)}: {verdict}"
-        )
+        return text + f", {_misfit_text(check)}: {verdict}"
     if not check.flagged:
         return text + ": within its sd"
     text += f": differs from 0 at the {MEAN_TEST_LEVEL:.0%} level"
     if check.misfit_p is None:
         return text + (
-            f"; {check.count} touches cannot tell a moved plane from an error the model lacks: "
+            f"; cannot tell a moved plane from an error the model lacks ({check.unjudged}): "
             "re-touch three points to re-register it (`reregister=True`); a shift that stays after "
             "re-registering is an error the model lacks"
         )
     if check.misfit_p >= MEAN_TEST_LEVEL:
         return text + (
-            f"; re-registering its {check.refitted} explains it (chi-square "
-            f"{f(check.misfit, 3)} on {check.misfit_dof} dof, p = {f(check.misfit_p, 2)}): the "
+            f"; re-registering its {check.refitted} explains it ({_misfit_text(check)}): the "
             "plane moved between sessions (re-touch three points to re-register it, "
             "`reregister=True`), or an error the model lacks shifts all its touches alike"
         )
     return text + (
-        f"; re-registering its {check.refitted} does not explain it (chi-square "
-        f"{f(check.misfit, 3)} on {check.misfit_dof} dof, p = {f(check.misfit_p, 2)}): an error "
-        "the model lacks (e.g. joint compliance), beyond any move of the plane"
+        f"; re-registering its {check.refitted} does not explain it ({_misfit_text(check)}): an "
+        "error the model lacks (e.g. joint compliance), beyond any move of the plane"
     )
+
+
+def _misfit_text(check: PlaneCheck) -> str:
+    """The re-registration's misfit test as the summary states it: chi-square for a noise level
+    taken as known, else F against the noise's degrees of freedom."""
+    f, dof = format_number, check.misfit_dof
+    test = (
+        f"chi-square {f(check.misfit, 3)} on {dof} dof"
+        if not np.isfinite(check.noise_dof)
+        else f"misfit {f(check.misfit, 3)} on {dof} dof, F({dof}, {f(check.noise_dof, 4)})"
+    )
+    return f"{test}, p = {f(check.misfit_p, 2)}"
 
 
 def predict_touches(
@@ -613,8 +665,9 @@ def predict_touches(
 ) -> TouchPrediction:
     """Residuals of ``touches`` from their planes and their predictive sd (see the module text);
     a pose the planes file gives (normal, offset) replaces the identified one and is taken as
-    exact.  ``reregister``: each plane's offset, and its normal where it has 3 or more touches
-    and its normal is not known, fitted to these touches before scoring."""
+    exact.  ``reregister``: each plane's offset, and its normal where its normal is not known
+    and its touches span the plane (3 or more, not all on one line), fitted to these touches
+    before scoring."""
     robot, labels = model.robot, np.asarray(touches.labels)
     given = {} if planes is None else planes.planes
     poses, sources, notes = {}, {}, []
@@ -624,11 +677,15 @@ def predict_touches(
         normal = None if spec is None else spec.normal
         offset = None if spec is None else spec.offset
         if known is None and (normal is None or offset is None):
+            first = touches.rows_of[label][0]
+            line = None if touches.lines is None else int(touches.lines[first])
             raise InputError(
                 f"plane {label!r} was not identified by the calibration"
                 + ("" if spec is None else " and the planes file does not give its pose")
-                + f" (identified: {', '.join(model.planes) or 'none'})",
+                + f" (identified: {', '.join(model.planes) or 'none'})"
+                + ("" if line is None else "; its first touch is on this line"),
                 file=touches.source,
+                line=line,
                 field="plane",
             )
         n = np.asarray(known.normal if normal is None else normal, dtype=float)
@@ -698,11 +755,20 @@ def predict_touches(
         n = poses[label][0]
         normal_from = poses[label][2]
         tilt = m >= 3 and normal_from is not None and normal_from.normal_fitted
-        H = [-np.ones(m)] + ([tips[rows] @ u for u in tangent_basis(n)] if tilt else [])
-        H = np.column_stack(H)
+        H = np.column_stack([-np.ones(m)] + [tips[rows] @ u for u in tangent_basis(n)])
+        if tilt and _rank(H) < 3:  # the tips repeat one point or lie on a line: no normal
+            tilt = False
+            notes.append(
+                f"plane {label}: its {m} touches "
+                + ("repeat one point" if _rank(H) < 2 else "lie on one line")
+                + ", which fixes no normal: re-registering fits its offset only"
+            )
+        H = H if tilt else H[:, :1]
         B, variance = G[rows] @ factor, noise_sd[rows] ** 2
         kept_sd, misfit, dof = _reregistration(B, variance, inflation, H, residual[rows])
-        p = None if misfit is None else float(chdtrc(dof, misfit))
+        p, unjudged = _misfit_p(misfit, dof, model.noise.dof, m, tilt)
+        if unjudged:
+            misfit = None
         rereg = _reregistered(tips[rows], n, residual[rows], tilt)
         if reregister:
             out_residual[rows] = rereg
@@ -713,12 +779,14 @@ def predict_touches(
                 m,
                 mean,
                 mean_sd,
-                abs(mean) > critical * mean_sd,
+                bool(np.isfinite(mean_sd) and abs(mean) > critical * mean_sd),
                 sources[label],
                 "offset and normal" if tilt else "offset",
                 misfit,
                 max(dof, 0),
                 p,
+                unjudged,
+                float(model.noise.dof),
             )
         )
     return TouchPrediction(
@@ -734,38 +802,73 @@ def predict_touches(
         model.covariance,
         noise_sd,
         inflation,
+        float(model.noise.dof),
     )
 
 
+def _rank(H: np.ndarray) -> int:
+    """The numerical rank of a plane's columns H (relative to its largest singular value)."""
+    return numerical_rank(np.linalg.svd(H, compute_uv=False), RANK_TOLERANCE)
+
+
 def _reregistration(B, variance, inflation: float, H, residual):
-    """For one plane's m touches with predictive covariance S = inflation (diag(variance) +
-    B B') and the plane's columns H (m, k): the sd of each residual after re-registering the
-    plane (the diagonal of M S M, M the projection off H), and the misfit e' P e, P = S^-1 -
-    S^-1 H (H' S^-1 H)^-1 H' S^-1 (= M (M S M)^+ M: chi-square with m - k degrees of freedom
-    where the residuals are Gaussian with that covariance and a move of the plane explains their
-    mean), with its degrees of freedom; None where none are left.  Woodbury's identity keeps it
-    O(m k^2): no m x m matrix."""
-    m, k = H.shape
-    Q = np.linalg.qr(H)[0]
+    """For one plane's m touches with predictive covariance inflation * S, S = diag(variance) +
+    B B', and the plane's columns H (m, k): the sd of each residual after re-registering the
+    plane (the diagonal of inflation * M S M, M the projection off H), and the misfit e' P e,
+    P = S^-1 - S^-1 Q (Q' S^-1 Q)^-1 Q' S^-1 (= M (M S M)^+ M), Q an orthonormal basis of H's
+    independent columns, with its degrees of freedom m - rank H; None where none are left.  With
+    S known and Gaussian residuals whose mean a move of the plane explains, the misfit is
+    chi-square; with S's level estimated on nu degrees of freedom, misfit / (m - rank H) is F.
+    Woodbury's identity keeps it O(m k^2): no m x m matrix."""
+    m = H.shape[0]
+    U, values, _ = np.linalg.svd(H, full_matrices=False)
+    rank = numerical_rank(values, RANK_TOLERANCE)
+    Q = U[:, :rank]
     MB = B - Q @ (Q.T @ B)
     spread = np.sum(Q**2, axis=1)
     noise_part = variance - 2.0 * variance * spread + np.sum((Q @ (Q.T * variance @ Q)) * Q, axis=1)
     kept_sd = np.sqrt(np.clip((np.sum(MB**2, axis=1) + noise_part) * inflation, 0.0, None))
-    dof = m - k
-    if dof < 1 or not np.all(variance > 0) or not np.isfinite(inflation):
+    dof = m - rank
+    if dof < 1 or not np.all(variance > 0):
         return kept_sd, None, max(dof, 0)
     scaled = B / variance[:, None]
     inner = np.eye(B.shape[1]) + B.T @ scaled
 
     def solve(X):  # S^-1 X
         X = X / variance[:, None]
-        return (X - scaled @ np.linalg.solve(inner, B.T @ X)) / inflation
+        return X - scaled @ np.linalg.solve(inner, B.T @ X)
 
-    Y = solve(np.column_stack([residual, H]))
-    Se, SH = Y[:, 0], Y[:, 1:]
-    Hse = H.T @ Se
-    misfit = float(residual @ Se - Hse @ np.linalg.solve(H.T @ SH, Hse))
-    return kept_sd, misfit, dof
+    Y = solve(np.column_stack([residual, Q]))
+    Se, SQ = Y[:, 0], Y[:, 1:]
+    Qse = Q.T @ Se
+    misfit = float(residual @ Se - Qse @ np.linalg.solve(Q.T @ SQ, Qse))
+    return kept_sd, max(misfit, 0.0), dof  # a quadratic form: >= 0 up to rounding
+
+
+def _misfit_p(misfit, dof: int, nu: float, m: int, tilt: bool) -> tuple[float | None, str]:
+    """The p-value of a re-registration's misfit on ``dof`` degrees of freedom, the noise level
+    estimated on ``nu`` (F; chi-square where nu is infinite: a level taken as known), or None and
+    why it cannot be judged."""
+    fitted = "offset and normal" if tilt else "offset"
+    if misfit is None:
+        if dof < 1:
+            return None, (
+                f"re-registering its {fitted} on {m} touch(es) leaves no degrees of freedom"
+            )
+        return None, "a touch's predicted noise sd is 0, so no misfit is defined"
+    if np.isfinite(nu) and nu <= 2:
+        return None, _NO_INTERVAL.format(nu=format_number(nu, 3))
+    with np.errstate(all="ignore"):
+        p = float(chdtrc(dof, misfit) if not np.isfinite(nu) else fdtrc(dof, nu, misfit / dof))
+    if not np.isfinite(p):
+        return None, f"its misfit {format_number(misfit, 3)} gives no finite p-value"
+    return p, ""
+
+
+_NO_INTERVAL = (
+    "no interval exists: the noise is estimated on {nu} degrees of freedom, and Student's t has no "
+    "variance on 2 or fewer"
+)
 
 
 def _reregistered(tips: np.ndarray, normal: np.ndarray, residual: np.ndarray, tilt: bool):

@@ -20,7 +20,13 @@ import sys
 from planecal.api import predict, predict_touches
 from planecal.cli import flag_terms
 from planecal.cli.outputs import check_output, writing
-from planecal.models.data import JointColumns, TouchSet, load_joint_table, load_planes
+from planecal.models.data import (
+    JointColumns,
+    TouchSet,
+    load_joint_records,
+    load_joint_table,
+    load_planes,
+)
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS, write_atomically
 from planecal.models.robots import builtin_units_text, load_robot
@@ -69,8 +75,8 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--reregister",
         action="store_true",
-        help="with --planes: fit each plane's offset (and unknown normal, 3+ touches) on these "
-        "touches before scoring, as after re-touching a moved plane",
+        help="with --planes: fit each plane's offset (and unknown normal, 3+ touches not on one "
+        "line) on these touches before scoring, as after re-touching a moved plane",
     )
 
 
@@ -110,17 +116,27 @@ def main_planes(args, output) -> int:
     """``--planes``: residuals and their predictive sd (see the module text)."""
     robot = load_robot(args.robot)
     planes = load_planes(args.planes)
-    q, extra_names, extra_rows = load_joint_table(
+    file = str(args.joints)
+    q, lines, extra_names, extra_rows = load_joint_records(
         args.joints, JointColumns.of(robot, args.joint_unit)
     )
     if "plane" not in extra_names:
         raise InputError(
             "has no plane column: `planes` scores touches of planes (header plane,q1..qN)",
-            file=str(args.joints),
+            file=file,
             field="plane",
         )
     column = extra_names.index("plane")
-    touches = TouchSet([row[column].strip() for row in extra_rows], q, str(args.joints))
+    labels = [row[column].strip() for row in extra_rows]
+    for label, line in zip(labels, lines, strict=True):
+        if not label:
+            raise InputError(
+                "empty plane label: give every touch the label of its plane",
+                file=file,
+                line=int(line),
+                field="plane",
+            )
+    touches = TouchSet(labels, q, file, lines)
     prediction = predict_touches(args.robot, touches, planes, reregister=args.reregister)
     text, summary = (
         residuals_csv(prediction, extra_names, extra_rows),
