@@ -38,21 +38,14 @@ MOVE = 0.5  # mm: how far the first plane moves for its held-out touches in the 
 
 
 def long_chain():
-    """The 15-joint chain of the small-data tests (63 parameters)."""
-    from planecal.models.kinematics import make_robot
+    """The 15-joint chain of the small-data tests (63 parameters), from their module."""
+    import importlib.util
 
-    links = [
-        {
-            "a": 60.0 + 5.0 * (i % 3),
-            "d": 30.0 * (i % 2),
-            "alpha": np.pi / 2 * (-1) ** (i + 1),
-            "theta": 0.0,
-        }
-        for i in range(15)
-    ]
-    return make_robot(
-        "chain15", "dh", links, tool=[0.0, 0.0, 50.0], joint_limits=[[-1.2, 1.2]] * 15
-    )
+    path = Path(__file__).resolve().parent.parent / "tests" / "test_small_data.py"
+    found = importlib.util.spec_from_file_location("small_data", path)
+    module = importlib.util.module_from_spec(found)
+    found.loader.exec_module(module)
+    return module.long_chain()
 
 
 def spec(case: str, seed: int):

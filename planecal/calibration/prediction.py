@@ -125,7 +125,7 @@ def noise_interval(rss: float, dof: float) -> tuple[float, float, float]:
     tail = (1.0 - NOISE_LEVEL) / 2.0
     if dof <= 0:
         return np.nan, np.nan, np.nan
-    with np.errstate(divide="ignore"):  # an upper bound of inf where dof is near 0
+    with np.errstate(divide="ignore", over="ignore"):  # an upper bound of inf near dof 0
         return (
             float(np.sqrt(rss / dof)),
             float(np.sqrt(rss / chdtri(dof, tail))),  # chdtri: the upper-tail quantile
