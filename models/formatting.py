@@ -1,12 +1,15 @@
-"""The one number formatter of tables, reports, figures and terminal output."""
+"""The one number formatter of tables, reports, figures and terminal output, and the wrapping
+of terminal summaries to their width."""
 
 from __future__ import annotations
 
 import math
+import textwrap
 
 import numpy as np
 
 MISSING = "–"
+SUMMARY_WIDTH = 100  # columns of a summary line; a longer one continues on indented lines
 # Length units a value may be shown in, largest first, with their size in metres.
 METRES_PER_UNIT = {"m": 1.0, "mm": 1e-3, "µm": 1e-6, "nm": 1e-9}
 
@@ -104,3 +107,23 @@ def format_milliseconds(seconds, digits: int = 3) -> str:
     if _missing(seconds):
         return MISSING
     return f"{format_significant(float(seconds) * 1e3, digits)} ms"
+
+
+def wrapped(lines: list[str], width: int = SUMMARY_WIDTH) -> list[str]:
+    """``lines`` (each may hold several, split at its newlines) within ``width`` columns: a longer
+    one broken at spaces, continuing on lines indented two columns past its own indent; a word
+    longer than that (a long path) stays whole."""
+    out = []
+    for line in (part for text in lines for part in text.split("\n")):
+        indent = line[: len(line) - len(line.lstrip(" "))]
+        if len(line) <= width:
+            out.append(line)
+            continue
+        out += textwrap.wrap(
+            line,
+            width,
+            subsequent_indent=indent + "  ",
+            break_long_words=False,
+            break_on_hyphens=False,
+        )
+    return out

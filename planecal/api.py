@@ -230,7 +230,7 @@ class Identifiability:
         """The report as ``planecal identifiability`` prints it: every line within 100 columns,
         at most SHOWN_DIRECTIONS directions of each kind, each by its largest terms
         (:meth:`to_dict` lists them all)."""
-        from planecal.calibration.report import wrapped
+        from planecal.models.formatting import wrapped
         from planecal.models.identifiability import SHOWN_DIRECTIONS
 
         lines = [
@@ -413,8 +413,7 @@ class TouchPlan:
         """The plan against random touches, as ``planecal plan`` prints it, each line within 100
         columns (a longer one continues on indented lines); ``output``: the file it was written
         to, named in the first line."""
-        from planecal.calibration.report import wrapped
-        from planecal.models.formatting import format_number
+        from planecal.models.formatting import format_number, wrapped
 
         plan, names = self.design, self.robot.parameter_names
         unit = self.robot.length_unit

@@ -266,19 +266,13 @@ def screen(calibration: Calibration, after: np.ndarray, refit: bool = True):
     return residuals, flagged, mad_sigma(residuals[~flagged])
 
 
-def map_noise(calibration: Calibration) -> float | None:
-    """The sigma the solved problem's prior was weighted with, where it is a MAP fit."""
-    is_map = calibration.noise is not None and np.any(calibration.problem.ridge)
-    return calibration.noise.sigma if is_map else None
-
-
 def build(calibration: Calibration, folds: int = 0, refit: bool = True) -> Findings:
     """Compute the report's content; ``folds`` >= 2 adds k-fold cross-validation (k refits),
     ``refit`` re-judges the candidate false triggers against refits without them (see
     :func:`screen`; False: in-sample only, no refit)."""
     problem, result = calibration.problem, calibration.result
     robot = calibration.nominal
-    cov, sigma, dof = covariance(problem, result.x, map_noise(calibration))
+    cov, sigma, dof = covariance(problem, result.x, calibration.map_sigma)
     # the tips of the analysis at nominal and of the solver's last evaluation, where at hand
     full, planes = calibration.problem_all, problem.judged_planes
     before = plane_residuals(robot, planes, calibration.touches, full.tips(full.x0))

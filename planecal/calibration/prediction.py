@@ -157,7 +157,6 @@ class PredictiveModel:
 def from_calibration(calibration) -> PredictiveModel | None:
     """The predictive model of a calibration (see the module text); None where its residuals are
     not touch distances (aligned-difference, normal-consistency)."""
-    from planecal.calibration.findings import map_noise
 
     problem, x = calibration.problem, np.asarray(calibration.result.x, dtype=float)
     if problem.formulation not in PER_TOUCH:
@@ -174,7 +173,7 @@ def from_calibration(calibration) -> PredictiveModel | None:
     dof = problem.n_residuals - effective
     sigma, low, high = noise_interval(factor.rss, dof)
     source = f"the fit's residual, {format_number(dof, 4)} degrees of freedom"
-    prior_sigma = map_noise(calibration)
+    prior_sigma = calibration.map_sigma
     if prior_sigma is not None and dof < MIN_NOISE_DOF:
         # a prior fit that leaves too few residual degrees of freedom: its own noise level
         sigma, low, high, dof = prior_sigma, np.nan, np.nan, np.inf
@@ -591,7 +590,7 @@ class TouchPrediction:
             + (", planes re-registered on these touches first" if self.reregistered else "")
             + f": residual RMS {format_number(self.realised_rms)} {unit}, "
         )
-        from planecal.calibration.report import wrapped
+        from planecal.models.formatting import wrapped
 
         if not np.isfinite(self.inflation):  # nu <= 2: no sd, no verdict
             why = _NO_INTERVAL.format(nu=format_number(self.noise_dof, 3))

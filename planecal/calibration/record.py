@@ -84,6 +84,12 @@ class Calibration:
     _findings: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
+    def map_sigma(self) -> float | None:
+        """The noise sigma the solved problem's prior was weighted with, where it is a MAP fit."""
+        is_map = self.noise is not None and bool(np.any(self.problem.ridge))
+        return self.noise.sigma if is_map else None
+
+    @property
     def robot(self) -> Robot:
         """The calibrated robot: :attr:`nominal` with the identified errors, in its convention and
         units (what :meth:`save` writes).
@@ -371,7 +377,6 @@ class Calibration:
         >>> f"identified 21 of the {counts['robot_parameters']} " in calibration.summary()
         True
         """
-        from planecal.calibration.findings import map_noise
         from planecal.calibration.provenance import fit_summary
         from planecal.models.parallel_axes import twist_threshold
 
@@ -417,7 +422,7 @@ class Calibration:
                 "unidentifiable": cls.n_unidentifiable,
                 "judged_noise": _noise_level(self.judged_noise),
             },
-            "under_prior": map_noise(self) is not None,
+            "under_prior": self.map_sigma is not None,
             "held_at_nominal": [row.name for row in findings.parameters if not row.free],
             "weakly_identified_held": [dataclasses.asdict(w) for w in self.weak],
             "rank": ident.rank,
@@ -440,7 +445,7 @@ class Calibration:
                 },
             }
         )
-        record["map_noise"] = _noise_level(self.noise) if map_noise(self) is not None else None
+        record["map_noise"] = _noise_level(self.noise) if self.map_sigma is not None else None
         record["noise_model"] = (
             None if self.problem.noise is None else dataclasses.asdict(self.problem.noise)
         )

@@ -3,20 +3,17 @@ short, :func:`write` writes ``report.md`` and its PNG figures."""
 
 from __future__ import annotations
 
-import textwrap
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from planecal.calibration.findings import OUTLIER_SIGMAS, Findings, map_noise
+from planecal.calibration.findings import OUTLIER_SIGMAS, Findings
 from planecal.models.files import ANGLE_UNITS, write_atomically
-from planecal.models.formatting import format_number
+from planecal.models.formatting import format_number, wrapped
 from planecal.models.identifiability import SHOWN_DIRECTIONS, listed, unidentifiable_heading
 from planecal.models.numerics import MAD_TO_SIGMA, rms
 from planecal.models.parallel_axes import twist_threshold
-
-SUMMARY_WIDTH = 100  # columns of a summary line; a longer one continues on indented lines
 
 
 def summary(findings: Findings, output=None, report_dir=None) -> str:
@@ -39,7 +36,7 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
             f"weighted by the noise model ({c.problem.noise.describe()})"
             + (
                 ""
-                if map_noise(c) is not None
+                if c.map_sigma is not None
                 else f"; residual sigma {format_number(findings.sigma)} of the model's (about 1 "
                 "when the model fits)"
             )
@@ -76,26 +73,6 @@ def summary(findings: Findings, output=None, report_dir=None) -> str:
     return "\n".join(wrapped(lines))
 
 
-def wrapped(lines: list[str], width: int = SUMMARY_WIDTH) -> list[str]:
-    """``lines`` (each may hold several, split at its newlines) within ``width`` columns: a longer
-    one broken at spaces, continuing on lines indented two columns past its own indent; a word
-    longer than that (a long path) stays whole."""
-    out = []
-    for line in (part for text in lines for part in text.split("\n")):
-        indent = line[: len(line) - len(line.lstrip(" "))]
-        if len(line) <= width:
-            out.append(line)
-            continue
-        out += textwrap.wrap(
-            line,
-            width,
-            subsequent_indent=indent + "  ",
-            break_long_words=False,
-            break_on_hyphens=False,
-        )
-    return out
-
-
 def identified_text(findings: Findings) -> str:
     """How many of the robot parameters' directions the touches identify, weakly identify and
     cannot identify, counted as ``planecal identifiability`` counts them (the robot as given,
@@ -115,7 +92,7 @@ def fitted_text(findings: Findings) -> str:
     fitted = f"fitted {k} of the {n} parameters" + (
         f" (with Hayati's {', '.join(betas)})" if betas else ""
     )
-    if map_noise(c) is not None:
+    if c.map_sigma is not None:
         return (
             f"{fitted} under the prior (MAP): it damps the weakly identified directions and sets "
             "the unidentifiable ones"
@@ -182,7 +159,7 @@ def weak_texts(findings: Findings, shown: int | None = None) -> list[str]:
         fitted_weak = c.classification is not None and c.classification.weak
         trust = (
             "damped by the prior"
-            if map_noise(c) is not None
+            if c.map_sigma is not None
             else f"{len(fitted_weak)} weak in the fitted set, not to be trusted"
             if fitted_weak
             else "none weak in the fitted set"
@@ -253,7 +230,7 @@ def model_lines(findings: Findings) -> list[str]:
         lines.append(c.samples.describe(u) + "; each contact is one touch, its samples' mean")
     if c.variance_components is not None:
         lines.append(c.variance_components.describe())
-    if map_noise(c) is not None:
+    if c.map_sigma is not None:
         lines.append(f"MAP prior weighted with {c.noise.describe(u)}")
     if c.starts is not None:
         lines.append(c.starts.describe())
@@ -409,7 +386,7 @@ def _markdown(findings: Findings, figures: list[str]) -> str:
         (
             f"Standard deviations of the MAP posterior sigma^2 (J'J+L)^-1 at the solution, sigma = "
             f"{format_number(findings.sigma)} ({c.noise.source}). "
-            if map_noise(c) is not None
+            if c.map_sigma is not None
             else "Standard deviations from sigma^2 (J'J)^-1 at the solution (with the ridge: the "
             "sandwich (J'J+L)^-1 J'J (J'J+L)^-1), residual sigma = "
             f"{format_number(findings.sigma)} ({format_number(findings.dof)} degrees of freedom). "
