@@ -359,6 +359,13 @@ def test_a_damaged_prediction_block_is_refused_naming_its_field(tmp_path):
             planecal.predict_touches(broken, held, data.planes)
         assert caught.value.field == where, (where, str(caught.value))
         assert caught.value.file == str(broken), (where, str(caught.value))
+    # a weighted fit's block without the noise model its residuals are in
+    data_ = yaml.safe_load(yaml.safe_dump(good))
+    data_["prediction"]["formulation"] = "weighted-point-to-plane"
+    broken.write_text(yaml.safe_dump(data_, sort_keys=False))
+    with pytest.raises(planecal.InputError, match="needs its noise_model") as caught:
+        planecal.predict_touches(broken, held, data.planes)
+    assert (caught.value.field, caught.value.file) == ("prediction.noise_model", str(broken))
 
 
 def test_a_weighted_fit_scales_its_noise_model_and_predicts_from_the_file(tmp_path):

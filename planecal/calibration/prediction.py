@@ -56,10 +56,8 @@ NOISE_LEVEL = 0.95  # the noise interval's coverage
 MEAN_TEST_LEVEL = 0.05  # two-sided level at which a plane's mean held-out residual is flagged
 DIGITS = 6  # significant digits of the covariance's numbers in the file
 RANK_TOLERANCE = 1e-8  # relative singular value of [J; sqrt(L)] below which a direction is null
-ESTIMATOR = (
-    "noise s^2 = RSS / (N - tr H), H the hat matrix; 95 % interval from chi-square at N - tr H "
-    "degrees of freedom; the unknowns' mean-square error A^+ (s_p^2 L + s^2 G) A^+, G = J^T J, "
-    "A = G + L (docs/files.md)"
+ESTIMATOR = (  # one line of the calibrated file: what the numbers are, docs/files.md the rest
+    "s^2 = RSS/(N - tr H), chi-square 95 % interval; covariance A^+ (s_p^2 L + s^2 J'J) A^+"
 )
 
 
@@ -484,6 +482,12 @@ def from_dict(node, robot: Robot, *, file: str) -> PredictiveModel:
         )
         low, high = interval("noise_scale_interval")
     else:
+        if formulation != PER_TOUCH[0]:  # a weighted fit's residuals are in its model's sigmas
+            raise InputError(
+                f"a {formulation} fit needs its noise_model, which the block lacks",
+                file=file,
+                field="prediction.noise_model",
+            )
         model = None
         sigma = float(
             expect_number(
