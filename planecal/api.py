@@ -801,13 +801,24 @@ def predict_touches(
             raise InputError("no such calibrated robot file", file=str(calibration))
         data = read_yaml(path)
         model = from_dict(data.get("prediction"), parse_robot(data, file=str(path)), file=str(path))
+        implausible = data.get("plausibility")
     if touches.q.ndim != 2 or touches.q.shape[1] != model.robot.n_joints:
         raise InputError(
             f"expected readings of the robot's {model.robot.n_joints} joints, got shape "
             f"{touches.q.shape}",
             field="touches",
         )
-    return predict_with(model, touches, planes, reregister)
+    prediction = predict_with(model, touches, planes, reregister)
+    if not isinstance(calibration, Calibration) and isinstance(implausible, dict):
+        failed = "; ".join(map(str, implausible.get("failed") or [])) or "unstated checks"
+        prediction.notes.append(
+            f"the calibrated file was written although it failed the plausibility gate: {failed}"
+        )
+    elif isinstance(calibration, Calibration) and calibration.plausibility is not None:
+        failed = "; ".join(calibration.plausibility.failed)
+        if failed:
+            prediction.notes.append(f"the calibration failed the plausibility gate: {failed}")
+    return prediction
 
 
 # -- URDF in and out --------------------------------------------------------------------------

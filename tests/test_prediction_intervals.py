@@ -642,3 +642,17 @@ def test_predict_planes_names_the_line_of_an_empty_or_unknown_plane_label(tmp_pa
         assert cli.main(command) == 2
         err = capsys.readouterr().err
         assert f"{touches}:{k + 2}, field 'plane': {said}" in err, err
+
+
+def test_a_calibration_written_although_implausible_says_so_in_the_prediction(tmp_path):
+    data, held = puma(4)
+    calibration = planecal.calibrate(
+        data.nominal, data.planes, data.touches, noise=1e-4, accept_implausible=True
+    )
+    assert not calibration.plausibility.passed  # 0.1 um declared: the residual is above it
+    path = calibration.save(tmp_path / "implausible.yaml")
+    for source in (calibration, path):
+        text = planecal.predict_touches(source, held, data.planes).summary()
+        assert "failed the plausibility gate" in text and "residual" in text, text
+    sound = planecal.calibrate(data.nominal, data.planes, data.touches)
+    assert "plausibility" not in planecal.predict_touches(sound, held, data.planes).summary()
