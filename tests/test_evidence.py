@@ -4,10 +4,12 @@ identify kept and said, declared values kept, and what the calibration does with
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
 import pytest
+import yaml
 from test_small_data import long_chain, table_case
 
 import planecal
@@ -16,7 +18,7 @@ from planecal.calibration.flow import ImplausibleResultError
 from planecal.models.build import build_problem
 from planecal.models.kinematics import forward_kinematics
 from planecal.models.priors import PriorScales
-from planecal.models.simulate import SimulatedPlane, SimulationSpec, simulate
+from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
 
 
 def realised_noise(ds) -> float:
@@ -181,3 +183,22 @@ def test_touches_that_scatter_more_than_any_plausible_robot_error_are_refused():
     sound = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
     assert sound.plausibility.geometric is not None
     assert sound.plausibility.noise < sound.plausibility.geometric
+
+
+def test_the_variance_components_are_in_the_calibrated_file_and_the_record(tmp_path):
+    """Goal: each estimate with its interval in the summary, the report and the calibrated file
+    alike: the file's provenance and to_dict carry what the summary line says."""
+    data = simulate(paper_spec(gauge=True, touches_per_plane=15, encoder_noise=5e-5, seed=0))
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    found = calibration.variance_components
+    assert found is not None and found.noise.estimated
+    path = calibration.save(tmp_path / "calibrated.yaml")
+    written = yaml.safe_load(path.read_text())["provenance"]["fit"]["variance_components"]
+    record = calibration.to_dict()["variance_components"]
+    json.dumps(record, allow_nan=False)
+    for block in (written, record):
+        assert block["noise"]["value"] == pytest.approx(found.sigma)
+        assert block["noise"]["interval"] == pytest.approx([found.noise.low, found.noise.high])
+        assert set(block["scales"]) == {c.name for c in found.scales}
+        for c in found.scales:
+            assert (block["scales"][c.name]["interval"] is None) == (not c.estimated)

@@ -106,6 +106,30 @@ class VarianceComponents:
         """``fallback`` with the estimated classes replaced by their estimates."""
         return replace(fallback, **{c.name: c.value for c in self.scales if c.estimated})
 
+    def to_dict(self) -> dict:
+        """Plain data for the calibrated file and ``Calibration.to_dict``: per component its value,
+        95 % interval (None where not identified or declared), unit and whether the data
+        identified it or the user declared it; the degrees of freedom and how the noise was
+        found."""
+
+        def entry(c: Component) -> dict:
+            interval = [float(c.low), float(c.high)] if c.estimated else None
+            return {
+                "value": float(c.value),
+                "interval": interval,
+                "unit": c.unit,
+                "identified": bool(c.identified),
+                "declared": bool(c.declared),
+            }
+
+        return {
+            "estimator": "restricted maximum likelihood (evidence), 95 % Laplace intervals",
+            "noise": entry(self.noise),
+            "scales": {c.name: entry(c) for c in self.scales},
+            "dof": float(self.dof),
+            "noise_cross_validated": bool(self.cross_validated),
+        }
+
     def describe(self) -> str:
         how = (
             "noise from the leave-one-out predictive likelihood, the scales by restricted "

@@ -48,6 +48,8 @@ def fit_summary(findings) -> dict:
     if findings.cv is not None:
         summary["held_out_rms_before"] = float(findings.cv.rms_before)
         summary["held_out_rms_after"] = float(findings.cv.rms_after)
+    if c.variance_components is not None:
+        summary["variance_components"] = c.variance_components.to_dict()
     choice = c.selection
     if (
         choice is not None and choice.chosen is not None

@@ -343,7 +343,8 @@ class Calibration:
         every parameter's nominal and calibrated value with its identified error and standard
         deviation, the identifiability counts and every unidentifiable direction (counted as the
         summary and :func:`planecal.identifiability` count them; ``fitted``: the fitted set's
-        own), the Hayati links, the plausibility verdict, the noise levels, the sources, the
+        own), the Hayati links, the plausibility verdict, the noise levels and the variance
+        components estimated from the touches (None where none were), the sources, the
         ``samples`` behind the touches where they repeat contacts (else None) and the
         ``prediction`` block :meth:`save` writes (None for residuals that are not distances).
 
@@ -452,6 +453,8 @@ class Calibration:
         record["model_choice"] = _selection(self.selection)
         record["starts"] = None if self.starts is None else dataclasses.asdict(self.starts)
         record["sources"] = dict(self.sources)
+        vc = self.variance_components
+        record["variance_components"] = None if vc is None else vc.to_dict()
         record["samples"] = (
             None
             if self.samples is None
