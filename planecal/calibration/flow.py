@@ -92,12 +92,10 @@ def check_prior(prior: bool, ridge) -> None:
         )
 
 
-def touch_noise(robot: Robot, noise: float | None) -> tuple[float, bool]:
-    """The RMS touch noise in the robot's length unit: ``noise`` (declared) or the
-    default; and whether it was declared."""
-    if noise is None:
-        return assumed_noise(robot), False
-    return noise, True
+def touch_noise(robot: Robot, level: NoiseLevel | None, declared: bool) -> tuple[float, bool]:
+    """The RMS touch noise the gate judges against, in the robot's length unit: ``level`` (the
+    user's, or the samples' scatter), else the default; and whether the user ``declared`` it."""
+    return (assumed_noise(robot), False) if level is None else (level.sigma, declared)
 
 
 def check_nominal(robot: Robot, *, file=None) -> None:
@@ -283,9 +281,7 @@ def calibrate(
     hayati = [] if free == "dh" else near_parallel_joints(robot, scales)  # "dh": no beta added
     robot = with_beta(robot, hayati)  # the calibrated robot carries the beta (see the module text)
     backend = make_solver(solver, max_iterations)
-    gate_noise = touch_noise(robot, None if noise is None else declared.sigma)
-    if noise is None and declared is not None:  # the samples' scatter: estimated, not declared
-        gate_noise = (declared.sigma, False)
+    gate_noise = touch_noise(robot, declared, noise is not None)
     if formulation == WEIGHTED_FORMULATION:
         if noise is not None:
             raise InputError(
