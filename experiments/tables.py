@@ -20,6 +20,7 @@ import pandas as pd
 from planecal.experiments.metrics import AXES, TABLE3_STAGES, TABLE3_STATS
 from planecal.experiments.runs import CONVERGED, SETTING_COLUMNS, SKIPPED
 from planecal.experiments.schema import Config
+from planecal.models.compliance import COMPLIANCE_UNIT
 from planecal.models.files import write_atomically
 from planecal.models.formatting import format_column, format_number
 from planecal.solvers import DEFAULT_SOLVER
@@ -321,7 +322,10 @@ def parameters_table(frame: pd.DataFrame, config: Config) -> Table:
     solver = config.report.figure_solver
     robot = config.settings[0].robot
     names = robot.parameter_names
-    units = [robot.length_unit if length else "rad" for length in robot.is_length]
+    units = [
+        robot.length_unit if length else COMPLIANCE_UNIT if compliance else "rad"
+        for length, compliance in zip(robot.is_length, robot.is_compliance)
+    ]
     table = pd.DataFrame({"parameter": names, "unit": units})
     notes = []
     picks = _first_rows(frame, config, solver)

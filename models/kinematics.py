@@ -27,6 +27,7 @@ from .chain import (
     joint_jacobian_into,
     tips_into,
 )
+from .compliance import COMPLIANCE_UNIT, MassModel, gravity_torques, reference_torque
 
 CONVENTIONS = ("dh", "mdh")
 LINK_FIELDS = ("a", "d", "alpha", "theta")
@@ -36,6 +37,7 @@ TOOL_ROTATION_NAMES = ("tool_roll", "tool_pitch", "tool_yaw")
 BASE_NAMES = ("base_x", "base_y", "base_z", "base_roll", "base_pitch", "base_yaw")
 LENGTH_NAMES = frozenset(TOOL_NAMES + BASE_NAMES[:3])
 JOINT_TYPES = ("revolute", "prismatic")
+COMPLIANCE_PREFIX = "c"  # c<i>: joint i's compliance, rad per N m
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,8 @@ class Robot:
     prior: dict[str, float] | None = (
         None  # the file's per-class prior scales (its length unit, rad)
     )
+    masses: MassModel | None = None
+    compliance: np.ndarray | None = None  # rad per N m per joint, NaN where not modelled
 
     @property
     def n_joints(self) -> int:
@@ -112,6 +116,47 @@ class Robot:
         return ~np.isnan(self.beta)
 
     @property
+    def is_compliant(self) -> np.ndarray:
+        """Per joint, whether its compliance is a parameter (``c<i>``, rad per N m)."""
+        if self.compliance is None:
+            return np.zeros(self.n_joints, dtype=bool)
+        return ~np.isnan(self.compliance)
+
+    @property
+    def is_compliance(self) -> np.ndarray:
+        """Boolean mask over :attr:`parameter_names`: True for a compliance (rad per N m)."""
+        mask = np.zeros(len(self.parameter_names), dtype=bool)
+        mask[self.compliance_index()] = True
+        return mask
+
+    def unit_of(self, index: int) -> str:
+        """The unit parameter ``index`` is written in: the length unit, the angle unit, or a
+        compliance's rad per N m."""
+        if self.is_compliance[index]:
+            return COMPLIANCE_UNIT
+        return self.length_unit if self.is_length[index] else self.angle_unit
+
+    def compliance_index(self) -> np.ndarray:
+        """Indices of the compliance parameters in the flat vector (they come last), one per
+        compliant joint in joint order."""
+        count = int(self.is_compliant.sum())
+        return np.arange(len(self.parameter_names) - count, len(self.parameter_names))
+
+    def with_compliance(self, joints, masses: MassModel | None = None) -> Robot:
+        """A copy of this robot with the compliance of ``joints`` (1-based) a parameter (its
+        value kept where it was one already, else 0) and the others not modelled; ``masses``
+        replaces the mass model."""
+        masses = self.masses if masses is None else masses
+        if masses is None:
+            raise ValueError("joint compliance needs the links' masses (a mass model)")
+        values, known = np.full(self.n_joints, np.nan), self.is_compliant
+        for j in joints:
+            values[j - 1] = self.compliance[j - 1] if known[j - 1] else 0.0
+        if (self.is_prismatic & ~np.isnan(values)).any():
+            raise ValueError("compliance is modelled on revolute joints only")
+        return replace(self, masses=masses, compliance=None if np.isnan(values).all() else values)
+
+    @property
     def parameter_names(self) -> list[str]:
         return list(self._layout_facts()[0])
 
@@ -125,12 +170,22 @@ class Robot:
         for extra in (self.tool, self.base):
             if extra is not None:
                 values += list(extra)
+        values += list(self.compliance[self.is_compliant]) if self.compliance is not None else []
         return np.array(values, dtype=float)
 
     @property
     def is_length(self) -> np.ndarray:
         """Boolean mask over :attr:`parameter_names`: True for lengths, False for angles."""
         return self._layout_facts()[1].copy()
+
+    def tip_motion_per_unit(self) -> np.ndarray:
+        """Per parameter, about how far one unit of it moves the tip (the length unit): 1 for a
+        length, the reach for an angle, the reach times the joint's reference torque
+        (:func:`.compliance.reference_torque`) for a compliance."""
+        motion = np.where(self.is_length, 1.0, self.reach)
+        if self.compliance is not None:
+            motion[self.compliance_index()] = self.reach * reference_torque(self)[self.is_compliant]
+        return motion
 
     @property
     def reach(self) -> float:
@@ -145,6 +200,7 @@ class Robot:
             tuple(self.has_beta.tolist()),
             None if self.tool is None else len(self.tool),
             self.base is not None,
+            tuple(np.flatnonzero(self.is_compliant).tolist()),
         )
 
     def with_parameters(self, values) -> Robot:
@@ -165,8 +221,12 @@ class Robot:
         if self.tool is not None:
             tool, k = values[k : k + len(self.tool)].copy(), k + len(self.tool)
         if self.base is not None:
-            base = values[k : k + 6].copy()
-        return replace(self, tool=tool, base=base, **fields)
+            base, k = values[k : k + 6].copy(), k + 6
+        compliance = None
+        if self.compliance is not None:
+            compliance = self.compliance.copy()
+            compliance[self.is_compliant] = values[k:]
+        return replace(self, tool=tool, base=base, compliance=compliance, **fields)
 
     def layout(self) -> list[dict]:
         """Per link, the index of each of its parameters in the flat vector (beta: None if
@@ -186,7 +246,11 @@ class Robot:
 
     def base_index(self) -> int:
         """Index of base_x in the flat vector (where it would be, if there is no base)."""
-        return len(self.parameter_names) - (6 if self.base is not None else 0)
+        return (
+            len(self.parameter_names)
+            - (6 if self.base is not None else 0)
+            - int(self.is_compliant.sum())
+        )
 
     def __repr__(self) -> str:
         """Its parameter table: one row per link (a, d in the length unit; alpha, theta, beta in
@@ -285,8 +349,11 @@ def make_robot(
 
 
 @functools.lru_cache(maxsize=256)
-def _parameter_layout(n_joints: int, has_beta: tuple, n_tool: int | None, has_base: bool) -> tuple:
-    """A structure's parameter names, length mask and mask of the lengths reach counts (no base)."""
+def _parameter_layout(
+    n_joints: int, has_beta: tuple, n_tool: int | None, has_base: bool, compliant: tuple = ()
+) -> tuple:
+    """A structure's parameter names, length mask and mask of the lengths reach counts (no base,
+    no compliance); ``compliant``: the 0-based joints whose compliance ``c<i>`` is a parameter."""
     names = []
     for i in range(n_joints):
         names += [f"{f}{i + 1}" for f in LINK_FIELDS]
@@ -296,6 +363,7 @@ def _parameter_layout(n_joints: int, has_beta: tuple, n_tool: int | None, has_ba
         names += list((TOOL_NAMES + TOOL_ROTATION_NAMES)[:n_tool])
     if has_base:
         names += list(BASE_NAMES)
+    names += [f"{COMPLIANCE_PREFIX}{i + 1}" for i in compliant]
     is_length = np.array(
         [n.rstrip("0123456789") in LENGTH_FIELDS or n in LENGTH_NAMES for n in names], dtype=bool
     )
@@ -315,12 +383,47 @@ def _parameter_layout(n_joints: int, has_beta: tuple, n_tool: int | None, has_ba
 CHUNK = 8192
 
 
-def _inputs(robot: Robot, q, params):
-    """The readings (a :class:`~.chain.Readings` as given, which may carry its trig) and the
-    parameters."""
+def _inputs(robot: Robot, q, params, owner=None):
+    """The readings (a :class:`~.chain.Readings` as given, which may carry its trig), the
+    parameters and, for a robot with compliant joints, the gravity torque (m, n) the readings
+    were deflected by (:mod:`.compliance`; else None)."""
     if not isinstance(q, Readings):
         q = Readings(np.atleast_2d(np.asarray(q, dtype=float)))
-    return q, robot.parameters if params is None else np.asarray(params, dtype=float)
+    p = robot.parameters if params is None else np.asarray(params, dtype=float)
+    if robot.compliance is None:
+        return q, p, None
+    torque = gravity_torques(robot, q.q)
+    c = p[robot.compliance_index()]  # (k,), or one column per configuration or per robot
+    if owner is not None:
+        c = c[:, owner]
+    joints = np.flatnonzero(robot.is_compliant)
+    deflected = q.q.copy()
+    deflected[:, joints] += (c.T if c.ndim == 2 else c) * torque[:, joints]
+    return Readings(deflected), p, torque
+
+
+def _compliance_rows(robot: Robot, M: np.ndarray, torque, rows=None) -> None:
+    """Fill the compliance parameters' rows of ``M`` (n_params, ..., m), a Jacobian over the
+    parameters: a deflection c_i tau_i enters as joint i's theta does, times the torque.
+    ``rows``: the parameter index of each row of ``M`` where it holds only some."""
+    if torque is None:
+        return
+    row = {k: r for r, k in enumerate(range(len(M)) if rows is None else rows)}
+    for joint, index in zip(np.flatnonzero(robot.is_compliant), robot.compliance_index()):
+        if index in row:
+            M[row[index]] = M[row[robot.layout()[joint]["theta"]]] * torque[:, joint]
+
+
+def _with_thetas(robot: Robot, columns):
+    """``columns`` and the theta columns their compliance rows are made from (ascending)."""
+    if columns is None or robot.compliance is None:
+        return columns
+    thetas = {
+        robot.layout()[joint]["theta"]
+        for joint, index in zip(np.flatnonzero(robot.is_compliant), robot.compliance_index())
+        if index in set(columns)
+    }
+    return sorted(set(columns) | thetas)
 
 
 def _chains(robot: Robot, p: np.ndarray, m: int, owner=None):
@@ -340,7 +443,7 @@ def forward_kinematics(robot: Robot, q, params=None, owner=None) -> np.ndarray:
     their trig (the same numbers, without a cos or sin per configuration); ``params`` overrides
     the robot's, as one vector, one column per configuration (n_params, m), or one column per
     robot (n_params, R) with ``owner`` (m,) the column of each configuration."""
-    q, p = _inputs(robot, q, params)
+    q, p, _ = _inputs(robot, q, params, owner)
     out = np.empty((len(q), 3))
     for sl, chain in _chains(robot, p, len(q), owner):
         tips_into(chain, q[sl], out[sl])
@@ -354,11 +457,15 @@ def tip_jacobian(
     (a view of a (n_params, 3, m) array), or only its ``columns`` (ascending parameter indices:
     (m, 3, len(columns)), the same numbers); ``params``, ``owner`` as in
     :func:`forward_kinematics`."""
-    q, p = _inputs(robot, q, params)
-    m = len(q)
+    q, p, torque = _inputs(robot, q, params, owner)
+    m, wanted = len(q), columns
+    columns = _with_thetas(robot, columns)
     tips, J = np.empty((m, 3)), np.empty((len(p) if columns is None else len(columns), 3, m))
     for sl, chain in _chains(robot, p, m, owner):
         jacobian_into(chain, q[sl], tips[sl], J[:, :, sl], columns)
+    _compliance_rows(robot, J, torque, columns)
+    if columns is not None and len(columns) != len(wanted):
+        J = J[[columns.index(k) for k in wanted]]
     return tips, J.transpose(2, 1, 0)
 
 
@@ -369,20 +476,22 @@ def tip_jacobian_along(
     configuration, d(n_t . P_t)/dp (n_params, m), without the (m, 3, n_params) one (what a
     point-to-plane residual needs; the same numbers to rounding as contracting
     :func:`tip_jacobian`'s); ``params``, ``owner`` as in :func:`forward_kinematics`."""
-    q, p = _inputs(robot, q, params)
+    q, p, torque = _inputs(robot, q, params, owner)
     m = len(q)
     rows = np.ascontiguousarray(np.asarray(directions, dtype=float).T)
     tips, D = np.empty((m, 3)), np.empty((len(p), m))
     for sl, chain in _chains(robot, p, m, owner):
         jacobian_along_into(chain, q[sl], rows[:, sl], tips[sl], D[:, sl])
+    _compliance_rows(robot, D, torque)
     return tips, D
 
 
 def joint_jacobian(robot: Robot, q, params=None, owner=None) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (m, 3) and dP/dq (m, 3, n) (a view of a (n, 3, m) array): a joint reading
-    enters exactly as theta (a prismatic one as d) does; ``params``, ``owner`` as in
+    enters exactly as theta (a prismatic one as d) does (at a compliant robot's deflected readings,
+    the torque's own change with q left out); ``params``, ``owner`` as in
     :func:`forward_kinematics`."""
-    q, p = _inputs(robot, q, params)
+    q, p, _ = _inputs(robot, q, params, owner)
     m = len(q)
     tips, Jq = np.empty((m, 3)), np.empty((robot.n_joints, 3, m))
     for sl, chain in _chains(robot, p, m, owner):

@@ -35,13 +35,19 @@ def assumed_noise(robot: Robot) -> float:
 @dataclass(frozen=True)
 class PriorScales:
     """One standard deviation of a parameter error per class: link lengths (a, d) in mm, the tool
-    offset and base placement ("tool") in mm, joint, twist and mounting angles in rad."""
+    offset and base placement ("tool") in mm, joint, twist and mounting angles in rad, and a
+    modelled joint compliance in rad per N m (the compliance itself: its nominal is 0), whatever
+    the file's units."""
 
     length: float = 2.0
     angle: float = 0.02
     tool: float = 5.0
+    compliance: float = (
+        1e-3  # a humanoid's hip; an industrial arm's joints are 10-100 times stiffer
+    )
 
-    CLASSES = ("length", "angle", "tool")
+    GEOMETRIC = ("length", "angle", "tool")
+    CLASSES = (*GEOMETRIC, "compliance")
 
     def updated(self, values: dict, *, file=None, line=None, prefix: str = "prior.") -> PriorScales:
         """These scales with the classes in ``values`` replaced (each a positive number)."""
@@ -62,22 +68,47 @@ class PriorScales:
         robot's length unit and rad) replacing them."""
         to_mm = mm_per_unit(robot)
         given = robot.prior or {}
-        return replace(cls(), **{k: v * (1.0 if k == "angle" else to_mm) for k, v in given.items()})
+        return replace(
+            cls(), **{k: v * class_factor(k, to_mm=to_mm, to_rad=1.0) for k, v in given.items()}
+        )
 
     def classes_of(self, robot: Robot) -> list[str]:
         """The class of each of ``robot.parameter_names``."""
         mounting = set(TOOL_NAMES + BASE_NAMES[:3])
+        compliance = set(robot.compliance_index().tolist())
         return [
-            "tool" if name in mounting else "length" if length else "angle"
-            for name, length in zip(robot.parameter_names, robot.is_length)
+            "compliance"
+            if k in compliance
+            else "tool"
+            if name in mounting
+            else "length"
+            if length
+            else "angle"
+            for k, (name, length) in enumerate(zip(robot.parameter_names, robot.is_length))
         ]
 
     def per_parameter(self, robot: Robot) -> np.ndarray:
         """The scale of each parameter in the robot's own units (lengths in its length unit,
         angles in rad, as :attr:`Robot.parameters` holds them)."""
         to_unit = 1.0 / mm_per_unit(robot)
-        size = {"length": self.length * to_unit, "angle": self.angle, "tool": self.tool * to_unit}
+        size = {
+            "length": self.length * to_unit,
+            "angle": self.angle,
+            "tool": self.tool * to_unit,
+            "compliance": self.compliance,
+        }
         return np.array([size[c] for c in self.classes_of(robot)])
+
+
+def class_factor(name: str, *, to_mm: float, to_rad: float) -> float:
+    """The factor that takes a prior class's scale from a file's or flag's units to
+    :class:`PriorScales`' (mm, rad; a compliance is rad per N m in both)."""
+    return to_rad if name == "angle" else 1.0 if name == "compliance" else to_mm
+
+
+def class_unit(name: str) -> str:
+    """The unit :class:`PriorScales` holds a class's scale in."""
+    return {"angle": "rad", "compliance": "rad/(N m)"}.get(name, "mm")
 
 
 def prior_ridge(problem, noise: float, scales: PriorScales) -> dict[str, float]:

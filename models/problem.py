@@ -85,7 +85,7 @@ class Problem:
         self._forget()
         self.start = None
         self.reach = robot.reach
-        self.param_scale = np.where(robot.is_length, 1.0, 1.0 / self.reach)[self.free_index]
+        self.param_scale = 1.0 / robot.tip_motion_per_unit()[self.free_index]
         # the plane groups do not depend on the free set: problems on the same data may share them
         self.groups = plane_groups(robot, planes, touches) if groups is None else groups
         self.formulation_rule = formulation_rule(

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from .checks import expect_choice, expect_number, expect_text
+from .compliance import DOWN, MassModel
 from .errors import InputError
 from .files import ANGLE_UNITS, LENGTH_UNITS, write_atomically
 from .kinematics import CONVENTIONS, JOINT_TYPES, LINK_FIELDS, Robot, make_robot
-from .priors import PriorScales
+from .priors import PriorScales, class_factor
 from .yamlio import LINE_KEY, check_keys, line_of, number, read_yaml
 
 BUILTIN_DIR = Path(__file__).parent / "robot_files"
@@ -24,11 +27,14 @@ TOP_KEYS = {
     "base",
     "urdf",
     "prior",
+    "payload",
+    "gravity",
     "plausibility",
     "prediction",
     "provenance",
 }
-LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint"}
+MASS_KEYS = ("mass", "com", "compliance")  # kg; the link frame, length unit; rad per N m
+LINK_KEYS = {*LINK_FIELDS, "beta", "limits", "type", "joint", *MASS_KEYS}
 FRAME_KEYS = ("x", "y", "z", "roll", "pitch", "yaw")
 URDF_KEYS = {"file", "base_link", "tip_link", "probe", "kinematics"}
 
@@ -175,7 +181,7 @@ def parse_robot(data: dict, *, file: str) -> Robot:
     name = expect_text(
         data.get("name", Path(file).stem), field="name", file=file, line=line_of(data)
     )
-    return make_robot(
+    robot = make_robot(
         name,
         convention,
         rows,
@@ -189,6 +195,88 @@ def parse_robot(data: dict, *, file: str) -> Robot:
         urdf=_urdf_source(data.get("urdf"), file),
         prior=parse_prior(data.get("prior"), to_rad, file=file),
     )
+    return _with_masses(robot, data, links, file)
+
+
+def _with_masses(robot: Robot, data: dict, links: list, file: str) -> Robot:
+    """The robot with its links' ``mass`` and ``com``, the ``payload`` and ``gravity`` and each
+    link's ``compliance`` (:mod:`.compliance`), where the file gives them: masses on every link or
+    on none, a compliance only with them and only on a revolute joint."""
+    given = [link.get("mass") is not None for link in links]
+    for i, link in enumerate(links):
+        for key in ("com", "compliance"):
+            if link.get(key) is not None and not given[i]:
+                raise InputError(
+                    f"a link's {key} needs its mass (kg)",
+                    file=file,
+                    line=line_of(link),
+                    field=f"links[{i}].{key}",
+                )
+    if not any(given):
+        for key in ("payload", "gravity"):
+            if data.get(key) is not None:
+                raise InputError(
+                    f"{key} needs the links' masses (mass, com on every link)",
+                    file=file,
+                    line=line_of(data),
+                    field=key,
+                )
+        return robot
+    if not all(given):
+        raise InputError(
+            "give every link a mass (kg) or none",
+            file=file,
+            field=f"links[{given.index(False)}].mass",
+        )
+    mass = [
+        number(link, "mass", file=file, field=f"links[{i}].mass") for i, link in enumerate(links)
+    ]
+    for i, value in enumerate(mass):
+        if value < 0:
+            raise InputError(
+                f"a mass must not be negative, got {value:g}",
+                file=file,
+                line=line_of(links[i]),
+                field=f"links[{i}].mass",
+            )
+    com = [
+        _triple(link.get("com", [0.0, 0.0, 0.0]), f"links[{i}].com", link, file)
+        for i, link in enumerate(links)
+    ]
+    payload = number(data, "payload", file=file, field="payload", default=0.0)
+    if payload < 0:
+        raise InputError(
+            f"a mass must not be negative, got {payload:g}", file=file, field="payload"
+        )
+    gravity = _triple(data.get("gravity", list(DOWN)), "gravity", data, file)
+    masses = MassModel(np.array(mass), np.array(com), payload, np.array(gravity))
+    compliant = [i + 1 for i, link in enumerate(links) if link.get("compliance") is not None]
+    if not compliant:
+        return replace(robot, masses=masses)
+    for j in compliant:
+        if robot.is_prismatic[j - 1]:
+            raise InputError(
+                "compliance is modelled on revolute joints only",
+                file=file,
+                line=line_of(links[j - 1]),
+                field=f"links[{j - 1}].compliance",
+            )
+    values = np.full(robot.n_joints, np.nan)
+    for j in compliant:
+        values[j - 1] = number(
+            links[j - 1], "compliance", file=file, field=f"links[{j - 1}].compliance"
+        )
+    return replace(robot, masses=masses, compliance=values)
+
+
+def _triple(value, field: str, node: dict, file: str) -> list[float]:
+    """Three numbers ``[x, y, z]``."""
+    if not isinstance(value, list) or len(value) != 3:
+        raise InputError("expected [x, y, z]", file=file, line=line_of(node), field=field)
+    return [
+        expect_number(v, field=f"{field}[{k}]", file=file, line=line_of(node))
+        for k, v in enumerate(value)
+    ]
 
 
 def parse_prior(node, to_rad: float, *, file: str) -> dict[str, float] | None:
@@ -200,7 +288,7 @@ def parse_prior(node, to_rad: float, *, file: str) -> dict[str, float] | None:
     check_keys(node, PriorScales.CLASSES, file=file, field_prefix="prior.")
     values = {k: v for k, v in node.items() if k in PriorScales.CLASSES}
     PriorScales().updated(values, file=file, line=line_of(node))
-    return {k: float(v) * (to_rad if k == "angle" else 1.0) for k, v in values.items()}
+    return {k: float(v) * class_factor(k, to_mm=1.0, to_rad=to_rad) for k, v in values.items()}
 
 
 def _frame(data: dict, key: str, least: int, to_rad: float, file: str) -> list[float] | None:
@@ -280,6 +368,11 @@ def robot_to_dict(robot: Robot) -> dict:
         if robot.joint_limits is not None:
             scale = 1.0 if robot.is_prismatic[i] else from_rad
             row["limits"] = [float(v * scale) for v in robot.joint_limits[i]]
+        if robot.masses is not None:
+            row["mass"] = float(robot.masses.mass[i])
+            row["com"] = [float(v) for v in robot.masses.com[i]]
+            if robot.is_compliant[i]:
+                row["compliance"] = float(robot.compliance[i])
         links.append(row)
     data = {
         "name": robot.name,
@@ -292,10 +385,17 @@ def robot_to_dict(robot: Robot) -> dict:
     data["links"] = links
     if robot.tool is not None:
         data["tool"] = _frame_dict(robot.tool, from_rad)
+    if robot.masses is not None:
+        if robot.masses.payload:
+            data["payload"] = float(robot.masses.payload)
+        if not np.array_equal(robot.masses.gravity, DOWN):
+            data["gravity"] = [float(v) for v in robot.masses.gravity]
     if robot.urdf is not None:
         data["urdf"] = dict(robot.urdf)
     if robot.prior:
-        data["prior"] = {k: v * (from_rad if k == "angle" else 1.0) for k, v in robot.prior.items()}
+        data["prior"] = {
+            k: v * class_factor(k, to_mm=1.0, to_rad=from_rad) for k, v in robot.prior.items()
+        }
     return data
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from planecal.models.compliance import gravity_torques
 from planecal.models.errors import InputError
 from planecal.models.formulations import casadi_xp
 from planecal.models.problem import Problem
@@ -168,8 +169,18 @@ class Ipopt(Solver):
 
 
 def joint_readings(problem: Problem) -> np.ndarray:
-    """The touches' joint readings as the NLP parameter: (n_joints, m) stacked column by column."""
-    return problem.touches.q.ravel()
+    """The touches' joint readings as the NLP parameter: (n_joints, m) stacked column by column,
+    each touch's gravity torques after its readings for a robot with compliant joints (the
+    deflection c_i tau_i adds to reading i, :mod:`planecal.models.compliance`)."""
+    q = problem.touches.q
+    if problem.robot.compliance is None:
+        return q.ravel()
+    return np.concatenate([q, gravity_torques(problem.robot, q)], axis=1).ravel()
+
+
+def _reading_width(problem: Problem) -> int:
+    """Numbers per touch in :func:`joint_readings`."""
+    return problem.robot.n_joints * (1 if problem.robot.compliance is None else 2)
 
 
 @functools.cache
@@ -328,13 +339,15 @@ def _touch_functions(problem: Problem, jit: bool = False):
 
     from planecal.models.kinematics import casadi_fk_function
 
-    k = problem.n_params
-    xp, q, w = ca.SX.sym("xp", k), ca.SX.sym("q", problem.robot.n_joints), ca.SX.sym("w", 3)
+    k, robot = problem.n_params, problem.robot
+    xp, q, w = ca.SX.sym("xp", k), ca.SX.sym("q", _reading_width(problem)), ca.SX.sym("w", 3)
     select = np.zeros((problem.p0.size, k))
     select[problem.free_index, np.arange(k)] = problem.param_scale
-    tip = casadi_fk_function(problem.robot, "SX")(
-        ca.DM(problem.p0) + ca.mtimes(ca.DM(select), xp), q
-    )
+    params = ca.DM(problem.p0) + ca.mtimes(ca.DM(select), xp)
+    readings = [q[j] for j in range(robot.n_joints)]
+    for joint, index in zip(np.flatnonzero(robot.is_compliant), robot.compliance_index()):
+        readings[joint] = readings[joint] + params[int(index)] * q[robot.n_joints + joint]
+    tip = casadi_fk_function(robot, "SX")(params, ca.vertcat(*readings))
     opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
     return (
         ca.Function("tip", [xp, q], [tip], opts),
@@ -355,14 +368,14 @@ def symbolic_residual(problem: Problem, jit: bool = False):
     import casadi as ca
 
     tip, tip_jac_t, tip_hess_w = _touch_functions(problem, jit)
-    n, k, m, n_joints = (
+    n, k, m, width = (
         problem.n_unknowns,
         problem.n_params,
         len(problem.touches),
-        problem.robot.n_joints,
+        _reading_width(problem),
     )
-    x, q = ca.MX.sym("x", n), ca.MX.sym("q", n_joints * m)
-    Q = ca.reshape(q, n_joints, m)
+    x, q = ca.MX.sym("x", n), ca.MX.sym("q", width * m)
+    Q = ca.reshape(q, width, m)
 
     def mapped(f, sum_output=False):  # x shared by every touch; optionally summed over touches
         return f.map(m, [True] + [False] * (f.n_in() - 1), [sum_output], {})

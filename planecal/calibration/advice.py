@@ -103,7 +103,7 @@ def tip_effect(
         return 0.0
     step = step / size
     motion = workspace @ step
-    lever = float(np.sum(np.abs(step) * np.where(robot.is_length, 1.0, robot.reach)))
+    lever = float(np.sum(np.abs(step) * robot.tip_motion_per_unit()))
     effect = float(np.sqrt(np.mean(np.sum(motion**2, axis=1))))
     return effect if effect >= MOTION_TOLERANCE * lever else 0.0
 
@@ -163,7 +163,7 @@ def advise(
         dp[robot.parameter_names.index(name)] = coefficients[name]
     J = workspace_jacobian(robot) if workspace is None else workspace
     motion = J @ dp
-    lever = float(np.sum(np.abs(dp) * np.where(robot.is_length, 1.0, robot.reach)))
+    lever = float(np.sum(np.abs(dp) * robot.tip_motion_per_unit()))
     shift = motion.mean(axis=0)
     names = " and ".join(sorted(params))
     one = len(params) == 1

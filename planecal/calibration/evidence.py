@@ -34,7 +34,7 @@ from scipy.special import ndtri
 
 from planecal.models.formatting import format_number
 from planecal.models.numerics import cholesky, cholesky_solve
-from planecal.models.priors import PriorScales
+from planecal.models.priors import PriorScales, class_unit
 from planecal.models.problem import Problem
 
 INTERVAL = 0.95  # coverage of the reported intervals
@@ -338,7 +338,7 @@ def estimate(
             gamma = lin.effective_unknowns(theta)
             cross_validated = True
     scale_components = tuple(
-        component(k + 1, c, "rad" if c == "angle" else "mm") for k, c in enumerate(present)
+        component(k + 1, c, class_unit(c)) for k, c in enumerate(present)
     )
     return VarianceComponents(
         noise_component,

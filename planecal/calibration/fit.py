@@ -272,7 +272,7 @@ def components(
         return None
     if not lengths_unweighted(problem) or not (settings.prior or small_data(problem)):
         return None
-    if declared is not None and set(settings.declared_scales) >= set(PriorScales.CLASSES):
+    if declared is not None and set(settings.declared_scales) >= modelled_classes(problem.robot):
         return None
     return evidence.estimate(
         on(problem_all, every),
@@ -382,15 +382,27 @@ def judged_scales(scales: PriorScales, variance: VarianceComponents | None) -> P
     wider = {
         c.name: max(c.high, getattr(scales, c.name))
         for c in variance.scales
-        if c.estimated and not implausible_scale(c, scales)
+        if c.estimated and not implausible_scale(c, scales, tested_classes(variance))
     }
     return replace(scales, **wider)
 
 
-def implausible_scale(component, scales: PriorScales) -> bool:
+def modelled_classes(robot: Robot) -> set[str]:
+    """The prior classes a robot's parameters can fall in: the geometric ones, and the compliance
+    where it models one."""
+    return set(PriorScales.GEOMETRIC) | ({"compliance"} if robot.compliance is not None else set())
+
+
+def tested_classes(variance: VarianceComponents) -> int:
+    """How many classes the scale test is Bonferroni-corrected over: the geometric ones, and the
+    compliance where the robot models it."""
+    return len(PriorScales.GEOMETRIC) + any(c.name == "compliance" for c in variance.scales)
+
+
+def implausible_scale(component, scales: PriorScales, classes: int) -> bool:
     """Whether an estimated class scale's lower 95 % bound exceeds the gate's limit of prior
-    scales (Bonferroni over the classes) times the declared or default one."""
-    k = sigmas_limit(len(PriorScales.CLASSES))
+    scales (Bonferroni over ``classes`` classes) times the declared or default one."""
+    k = sigmas_limit(classes)
     return component.estimated and component.low > k * getattr(scales, component.name)
 
 
@@ -400,7 +412,7 @@ def scale_findings(scales: PriorScales, variance: VarianceComponents | None) -> 
     wrong unit or robot file), not manufacturing."""
     if variance is None:
         return []
-    k = sigmas_limit(len(PriorScales.CLASSES))
+    k = sigmas_limit(tested_classes(variance))
     return [
         Finding(
             "prior",
@@ -410,7 +422,7 @@ def scale_findings(scales: PriorScales, variance: VarianceComponents | None) -> 
             f"times the prior's {format_number(getattr(scales, c.name))} {c.unit}",
         )
         for c in variance.scales
-        if implausible_scale(c, scales)
+        if implausible_scale(c, scales, tested_classes(variance))
     ]
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.special import chdtri, fdtri, ndtri
 
 from planecal.calibration.evaluation import covariance, plane_residuals
+from planecal.models.compliance import COMPLIANCE_UNIT
 from planecal.models.data import TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
@@ -281,7 +282,7 @@ def check_result(
     (repeated samples of the contacts); one estimated from that residual cannot judge it."""
     robot = problem.robot
     error = result.robot.parameters - problem.p0
-    angles = ~robot.is_length
+    angles = ~(robot.is_length | robot.is_compliance)
     error[angles] = (error[angles] + np.pi) % (2 * np.pi) - np.pi  # an angle is known modulo a turn
     scale = priors.per_parameter(robot)
     k = sigmas_limit(len(problem.free_index))
@@ -410,7 +411,13 @@ def _prior(
     for i in np.argsort(-ratio)[:shown]:
         j, name = free[i], problem.parameter_names[free[i]]
         if ratio[i] > k:
-            where = unit if problem.robot.is_length[j] else "rad"
+            where = (
+                unit
+                if problem.robot.is_length[j]
+                else COMPLIANCE_UNIT
+                if problem.robot.is_compliance[j]
+                else "rad"
+            )
             widened = (
                 f", {format_number(spread[i])} with its fit uncertainty"
                 if spread[i] > scale[j]
