@@ -8,9 +8,12 @@ strictly before anything is computed from it: at most :data:`MAX_FILE_BYTES` byt
 unique link and joint names; every joint's parent and child an existing link, no link the child
 of two joints, no cycle; every number finite and at most :data:`MAX_COORDINATE` in magnitude
 (metres, radians); vectors of exactly three numbers; axes of nonzero length; limits not
-inverted.  A violation is one :class:`InputError` naming the file, the line and the field (the
-joint or link and its attribute).  Only kinematics is read: meshes, inertias and everything else
-stay untouched in the document, which the export edits in place (:mod:`.urdf_export`).
+inverted; a link's ``<inertial>`` one ``<mass value>`` (kg, at least 0, at most
+:data:`MAX_MASS`) and at most one ``<origin>``.  A violation is one :class:`InputError` naming the
+file, the line and the field (the joint or link and its attribute).  Only kinematics and the
+links' masses and centres of mass (the inertial origin's xyz) are read: inertia tensors, meshes
+and everything else stay untouched in the document, which the export edits in place
+(:mod:`.urdf_export`).
 
 Every joint of the chain becomes a line in the base link's frame at the zero configuration
 (fixed joints fold into the link poses; a joint traversed child->parent, against the tree, keeps
@@ -20,18 +23,22 @@ consecutive lines are parallel; the base link -> frame 0 transform becomes ``bas
 last frame -> probe transform (the tip link's orientation at the probe point) the full ``tool``
 frame.  The conversion is checked against the URDF's own chain product before it is returned.
 The imported robot records a digest of each chain joint's kinematic content
-(:func:`kinematic_digests`), so an export can tell that it is given the same chain.
+(:func:`kinematic_digests`), so an export can tell that it is given the same chain.  Where the
+chain's moving links carry masses, the robot gets a :class:`~.compliance.MassModel`: each moving
+joint's body (its distal link and those fixed to it) as one mass at its centre of mass, in the
+joint's DH frame, with gravity along -z of the base link.
 """
 
 from __future__ import annotations
 
 import hashlib
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from .compliance import MassModel
 from .errors import InputError, PlanecalError
 from .files import LENGTH_UNITS
 from .kinematics import Robot, forward_kinematics, make_robot
@@ -48,6 +55,7 @@ MAX_FILE_BYTES = 16 * 2**20  # a URDF's kinematics and its visuals fit in far le
 MAX_ELEMENTS = 10_000  # links, and joints: a humanoid has some tens of each
 MAX_DEPTH = 256  # libxml2's bound on element nesting without its "huge" option
 MAX_COORDINATE = 1e4  # metres or radians: a bound on every number read from the URDF
+MAX_MASS = 1e5  # kg: a bound on a link's mass, a hundred tonnes
 MIN_AXIS = 1e-6  # an axis shorter than this has no direction
 NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 XACRO = ("http://www.ros.org/wiki/xacro", "http://ros.org/wiki/xacro")
@@ -86,7 +94,8 @@ class UrdfJoint:
 
 @dataclass
 class UrdfDocument:
-    """A parsed URDF: its bytes, the lxml tree (comments and order kept) and its kinematics."""
+    """A parsed URDF: its bytes, the lxml tree (comments and order kept), its kinematics and
+    its links' masses and centres of mass."""
 
     file: str
     data: bytes
@@ -95,6 +104,8 @@ class UrdfDocument:
     links: dict[str, object]  # name -> <link> element
     joints: dict[str, UrdfJoint]  # in document order
     parent_joint: dict[str, UrdfJoint]  # child link -> the joint that carries it
+    # link -> (mass kg, centre of mass (3,) m in the link's frame), for links with an <inertial>
+    inertials: dict[str, tuple[float, np.ndarray]] = field(default_factory=dict)
 
 
 def read_urdf(path) -> UrdfDocument:
@@ -211,10 +222,15 @@ def parse_urdf(data: bytes, *, file: str) -> UrdfDocument:
                 field=_tag(element),
             )
     links = _links(root, file)
+    inertials = {}
+    for link, element in links.items():
+        inertial = _inertial(element, link, file)
+        if inertial is not None:
+            inertials[link] = inertial
     joints = _joints(root, links, file)
     parent_joint = _tree(joints, file)
     name = root.get("name") or Path(file).stem
-    return UrdfDocument(file, data, tree, name, links, joints, parent_joint)
+    return UrdfDocument(file, data, tree, name, links, joints, parent_joint, inertials)
 
 
 def _tag(element) -> str:
@@ -319,8 +335,39 @@ def _joints(root, links: dict, file: str) -> dict[str, UrdfJoint]:
     return joints
 
 
+def _inertial(element, name: str, file: str) -> tuple[float, np.ndarray] | None:
+    """A link's mass (kg) and centre of mass (3,) (metres, in the link's frame: its
+    ``<inertial>``'s origin xyz; the rpy, checked too, only orients the inertia tensor), or None
+    where the link has no ``<inertial>``."""
+    node = _single(element, "inertial", f"link {name!r}", file)
+    if node is None:
+        return None
+    where = f"link {name!r} inertial"
+    mass = _single(node, "mass", where, file)
+    text = None if mass is None else mass.get("value")
+    if text is None:
+        raise InputError(
+            'needs <mass value="..."/> (kg)',
+            file=file,
+            line=(node if mass is None else mass).sourceline,
+            field=f"{where} mass",
+        )
+    line = mass.sourceline
+    value = _number(text.strip(), f"{where} mass", file, line, MAX_MASS, "mass (kg)")
+    if value < 0:
+        raise InputError(
+            f"must not be negative, got {text.strip()[:40]}",
+            file=file,
+            line=line,
+            field=f"{where} mass",
+        )
+    origin = _single(node, "origin", where, file)
+    _vector(origin, "rpy", where, file, (0.0, 0.0, 0.0))
+    return value + 0.0, _vector(origin, "xyz", where, file, (0.0, 0.0, 0.0))
+
+
 def _single(element, tag: str, where: str, file: str):
-    """The joint's one child element ``tag``, or None; two of them are refused."""
+    """The element's one child element ``tag``, or None; two of them are refused."""
     found = element.findall(tag)
     if len(found) > 1:
         raise InputError(
@@ -349,18 +396,24 @@ def _link_of(element, tag: str, where: str, links: dict, file: str) -> str:
     return name
 
 
-def _number(text: str, field: str, file: str, line) -> float:
-    """One finite number of at most :data:`MAX_COORDINATE` (Python's float() would also take
-    'nan', 'inf' and '1_0')."""
+def _number(
+    text: str,
+    field: str,
+    file: str,
+    line,
+    bound: float = MAX_COORDINATE,
+    what: str = "number (metres, radians)",
+) -> float:
+    """One finite number of at most ``bound`` in magnitude (Python's float() would also take
+    'nan', 'inf' and '1_0'); ``what`` names the bound in the message."""
     if not NUMBER.fullmatch(text):
         raise InputError(
             f"must be a finite number, got {text[:40]!r}", file=file, line=line, field=field
         )
     value = float(text)
-    if not abs(value) <= MAX_COORDINATE:
+    if not abs(value) <= bound:
         raise InputError(
-            f"{text[:40]} is beyond {MAX_COORDINATE:g}, the bound on a URDF number (metres, "
-            "radians)",
+            f"{text[:40]} is beyond {bound:g}, the bound on a URDF {what}",
             file=file,
             line=line,
             field=field,
@@ -673,10 +726,39 @@ def chain_to_robot(
     angle_unit: str = "rad",
     name: str | None = None,
 ) -> Robot:
-    """The chain as a :class:`Robot` whose tip is ``probe`` (metres, in the tip link's frame),
-    positions in the base link's frame; raises if it does not reproduce the URDF.  The robot's
-    ``urdf`` section records the file, the links, the probe and the chain's
-    :func:`kinematic_digests`."""
+    """The chain as a :class:`Robot` whose tip is ``probe``, positions in the base link's frame.
+
+    The robot's ``urdf`` section records the file, the links, the probe and the chain's
+    :func:`kinematic_digests`.  Where the links the chain's joints move carry ``<inertial>``
+    masses, the robot's ``masses`` is their :class:`~.compliance.MassModel` (see
+    :func:`_mass_model`; gravity is standard gravity along -z of the base link, the robot's
+    reference frame; no payload); else it is None.
+
+    Parameters
+    ----------
+    chain : UrdfChain
+        The path from the base link to the tip link (:func:`chain_of`).
+    convention : {"dh", "mdh"}
+        Standard or modified (Craig's) DH.
+    probe : (float, float, float)
+        The probe tip in the tip link's frame, metres.
+    length_unit, angle_unit : str
+        The robot's units (prismatic readings are in its length unit).
+    name : str, optional
+        The robot's name (default the URDF's).
+
+    Returns
+    -------
+    Robot
+
+    Raises
+    ------
+    InputError
+        The probe is invalid, consecutive axes are nearly but not exactly parallel, a
+        prismatic chain lacks limits, or a joint's limits leave it no travel.
+    PlanecalError
+        The converted model does not reproduce the URDF's own chain (a bug).
+    """
     probe = _probe(probe)
     moving = chain.moving
     lines = [chain.line(s) for s in moving]
@@ -738,7 +820,42 @@ def chain_to_robot(
     )
     robot = robot.with_parameters(np.where(np.abs(values) < ROUNDING, 0.0, values))
     check_conversion(chain, robot, probe)
-    return robot
+    masses = _mass_model(chain, robot, scale)
+    return robot if masses is None else replace(robot, masses=masses)
+
+
+def _mass_model(chain: UrdfChain, robot: Robot, scale: float) -> MassModel | None:
+    """The bodies the chain's moving joints turn, as one mass each at its centre of mass in the
+    joint's DH frame (frame k for joint k, in the robot's length unit at ``scale`` per metre).
+
+    Joint k's body is every path link after it up to the next moving joint (links joined by
+    fixed joints fold into it), in path order whichever way the chain traverses a joint; links
+    before the first moving joint do not move and links off the path are not counted.  A link
+    without an ``<inertial>`` weighs 0 kg, as in URDF; a massless body's centre is its frame's
+    origin.  None where the moving links have no mass at all (no inertial, or only 0 kg).
+    """
+    n, k = robot.n_joints, -1
+    owner, mass, centre = [], [], []
+    for step in chain.steps:
+        k += step.moving
+        inertial = chain.urdf.inertials.get(step.distal)
+        if k >= 0 and inertial is not None:
+            T = chain.poses[step.distal]
+            owner.append(k)
+            mass.append(inertial[0])
+            centre.append((T[:3, :3] @ inertial[1] + T[:3, 3]) * scale)
+    if not sum(mass) > 0:
+        return None
+    owner, mass, centre = np.array(owner), np.array(mass), np.array(centre)
+    body = np.bincount(owner, weights=mass, minlength=n)
+    moment = np.zeros((n, 3))
+    np.add.at(moment, owner, mass[:, None] * centre)
+    centre = moment / np.where(body > 0, body, 1.0)[:, None]
+    frames = np.array(link_frames(robot, np.zeros(n))[1 : n + 1])
+    com = np.einsum("kji,kj->ki", frames[:, :3, :3], centre - frames[:, :3, 3])  # R^T (c - o)
+    com[body == 0] = 0.0
+    com[np.abs(com) < ROUNDING] = 0.0
+    return MassModel(body, com)
 
 
 def _limits(step: ChainJoint, scale: float):
