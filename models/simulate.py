@@ -11,13 +11,14 @@ plus probe repeatability, encoder noise and optional false triggers.  Everything
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from .approach import Request, approach, approach_direction, approach_many, draw_starts
+from .checks import expect_number
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .design import plan_touches
 from .errors import InputError
@@ -123,6 +124,9 @@ class SimulationSpec:
     perturbed: tuple[str, ...] | None = None
     design: str = "random"  # or a criterion of models.design: the calibration touches are planned
     design_candidates: int = 1000
+    # (joint from 1, rad per N m): the actual robot's joint compliance under gravity (the
+    # nominal robot's masses; the nominal model has none)
+    compliance: tuple[tuple[int, float], ...] = ()
     seed: int = 0
 
     def noise_model(self) -> NoiseModel:
@@ -159,13 +163,13 @@ class SimulatedDataset:
 
     @property
     def induced_errors(self) -> dict[str, float]:
-        return dict(
-            zip(
-                self.nominal.parameter_names,
-                self.actual.parameters - self.nominal.parameters,
-                strict=True,
-            )
-        )
+        """Actual minus nominal per parameter of the actual robot (a compliance the nominal model
+        lacks counts from 0)."""
+        nominal = dict(zip(self.nominal.parameter_names, self.nominal.parameters, strict=True))
+        return {
+            name: float(value) - nominal.get(name, 0.0)
+            for name, value in zip(self.actual.parameter_names, self.actual.parameters, strict=True)
+        }
 
     def write(self, directory) -> dict[str, Path]:
         """Write the files a user brings (robot, planes, touches; angles in the robot file's unit)
@@ -339,6 +343,31 @@ def _advance(run, answer, found: list, i: int) -> Request | None:
     return None
 
 
+def with_compliance(robot: Robot, compliance: Sequence[tuple[int, float]]) -> Robot:
+    """``robot`` with joint ``j``'s compliance ``c`` (rad per N m) for each ``(j, c)`` given (an
+    InputError naming ``compliance`` where the robot has no masses or a joint is not one)."""
+    if not compliance:
+        return robot
+    if robot.masses is None:
+        raise InputError(
+            "simulating joint compliance needs the robot's link masses (mass, com per link)",
+            field="compliance",
+        )
+    values = np.full(robot.n_joints, np.nan)
+    for joint, value in compliance:
+        if not (isinstance(joint, int | np.integer) and 1 <= joint <= robot.n_joints):
+            raise InputError(
+                f"joint {joint!r} is not one of 1 to {robot.n_joints}", field="compliance"
+            )
+        if robot.is_prismatic[joint - 1]:
+            raise InputError(
+                f"joint {joint} is prismatic: compliance is modelled on revolute joints only",
+                field="compliance",
+            )
+        values[joint - 1] = expect_number(value, field="compliance", minimum=0.0)
+    return replace(robot, compliance=values)
+
+
 def _simulation(spec: SimulationSpec, nominal: Robot):
     """The simulation of ``spec`` as a generator: it yields the approach requests of its random
     starts, is sent their approaches, and returns the data set."""
@@ -349,7 +378,10 @@ def _simulation(spec: SimulationSpec, nominal: Robot):
         spec.test_configurations,
     )
     rng = np.random.default_rng(spec.seed)
-    actual = induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed)
+    actual = with_compliance(
+        induce_errors(nominal, rng, spec.length_error, spec.angle_error, spec.perturbed),
+        spec.compliance,
+    )
     true_planes = {
         p.label: (np.asarray(p.normal, float) / np.linalg.norm(p.normal), float(p.offset))
         for p in spec.planes

@@ -11,6 +11,7 @@ field is the parameter at fault (the command line shows the flag that sets it).
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -66,6 +67,7 @@ def simulate(
     noise: float = 0.0,
     tell: str = "normals",
     seed: int = 0,
+    compliance: Mapping[int, float] | None = None,
 ) -> SimulatedDataset:
     """Simulated touches by ``robot`` with induced errors, to rehearse a calibration.
 
@@ -94,6 +96,10 @@ def simulate(
         nothing, or normals and offsets.
     seed : int
         Seed of every random draw: the same seed gives the same data set.
+    compliance : dict, optional
+        ``{joint: c}`` (joints from 1, c in rad per N m): the actual robot's joints deflect by
+        c times their gravity torque (``robot`` needs its links' masses); the nominal model
+        has no compliance.
 
     Returns
     -------
@@ -177,6 +183,7 @@ def simulate(
         encoder_noise=float(noise),
         probe_step=1.0 * mm,
         approach_range=(5.0 * mm, 150.0 * mm),
+        compliance=tuple((compliance or {}).items()),
         seed=int(seed),
     )
     return simulate_spec(spec)

@@ -11,6 +11,7 @@ from planecal.cli.import_urdf import parse_numbers
 from planecal.cli.outputs import check_output_directory, writing
 from planecal.cli.predict import add_robot_argument
 from planecal.models.data import load_planes
+from planecal.models.errors import InputError
 from planecal.models.robots import load_robot
 from planecal.models.simulate import (
     FILES,
@@ -57,6 +58,13 @@ def add_arguments(parser) -> None:
         help="what planes.yaml tells the calibration: the normals (default), nothing, or all",
     )
     parser.add_argument(
+        "--compliance",
+        default=None,
+        metavar="J:C,...",
+        help="joint compliance of the actual robot under gravity: joint J (from 1) deflects by "
+        "C rad per N m times its gravity torque (the robot file needs mass and com per link)",
+    )
+    parser.add_argument(
         "--seed", type=int, default=0, help="seed of every random draw, at least 0 (default 0)"
     )
     parser.add_argument(
@@ -84,8 +92,26 @@ def main(args) -> int:
         noise=args.noise,
         tell=args.tell,
         seed=args.seed,
+        compliance=parse_compliance(args.compliance),
     )
     with writing(output, "--output"):
         paths = data.write(output)
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
+
+
+def parse_compliance(text: str | None) -> dict[int, float] | None:
+    """``J:C,...`` as ``{J: C}`` (an InputError naming ``compliance`` where it is not that)."""
+    if text is None:
+        return None
+    found = {}
+    for item in text.split(","):
+        joint, _, value = item.partition(":")
+        try:
+            found[int(joint)] = float(value)
+        except ValueError:
+            raise InputError(
+                f"expected J:C pairs (a joint from 1 and rad per N m), got {item!r}",
+                field="compliance",
+            ) from None
+    return found
