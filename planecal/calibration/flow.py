@@ -10,6 +10,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from planecal.calibration.causes import diagnose, refusal
+from planecal.calibration.compliance_choice import resolve_compliance
 from planecal.calibration.fit import DEFAULT_FORMULATION, Settings, attempt, estimated_noise
 from planecal.calibration.map_fit import WEIGHTED_NOISE, NoiseLevel, declared_noise
 from planecal.calibration.record import Calibration
@@ -167,6 +168,7 @@ def calibrate(
     max_iterations: int | None = None,
     accept_implausible: bool = False,
     sources: dict[str, str] | None = None,
+    compliance: str | Sequence | None = None,
 ) -> Calibration:
     """Calibrate ``robot`` from its ``touches`` on ``planes``: check the inputs, fit the
     identifiable parameters and gate the result, or refuse it naming the cause.
@@ -221,6 +223,12 @@ def calibrate(
     sources : dict, optional
         Where the robot, touches and planes came from (``{"robot": path, ...}``), for the
         report's provenance and the output checks.
+    compliance : str or list, optional
+        Joint compliance under gravity (needs the links' masses): the joints whose compliance
+        c_i (rad per N m, dq_i = c_i tau_i(q)) to fit, as numbers from 1 or joint names, or
+        ``"auto"``: every revolute joint gravity loads where cross-validation finds the
+        gain significant, else none (``compliance_choice`` of the result says which).  Default
+        the robot file's (a link's ``compliance:``).
 
     Returns
     -------
@@ -281,6 +289,7 @@ def calibrate(
     hayati = [] if free == "dh" else near_parallel_joints(robot, scales)  # "dh": no beta added
     robot = with_beta(robot, hayati)  # the calibrated robot carries the beta (see the module text)
     backend = make_solver(solver, max_iterations)
+    robot, compliance_choice = resolve_compliance(robot, planes, touches, compliance, backend)
     gate_noise = touch_noise(robot, declared, noise is not None)
     if formulation == WEIGHTED_FORMULATION:
         if noise is not None:
@@ -338,4 +347,5 @@ def calibrate(
         prior_scales=scales,
         variance_components=fit.variance,
         samples=samples,
+        compliance_choice=compliance_choice,
     )

@@ -25,6 +25,7 @@ from planecal.models.problem import Problem
 from planecal.solvers import Result, Solver
 
 if TYPE_CHECKING:
+    from planecal.calibration.compliance_choice import ComplianceChoice
     from planecal.calibration.evidence import VarianceComponents
     from planecal.calibration.findings import Findings, ParameterRow
     from planecal.calibration.gate import Plausibility
@@ -81,6 +82,8 @@ class Calibration:
     # the touch noise and prior scales estimated from the data (restricted maximum likelihood)
     variance_components: VarianceComponents | None = None
     samples: Samples | None = None  # where touches repeat contacts: the samples behind ``touches``
+    # whether cross-validation chose joint compliance, where the user asked it to choose
+    compliance_choice: ComplianceChoice | None = None
     _findings: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -451,6 +454,9 @@ class Calibration:
             None if self.problem.noise is None else dataclasses.asdict(self.problem.noise)
         )
         record["model_choice"] = _selection(self.selection)
+        record["compliance_choice"] = (
+            None if self.compliance_choice is None else self.compliance_choice.to_dict()
+        )
         record["starts"] = None if self.starts is None else dataclasses.asdict(self.starts)
         record["sources"] = dict(self.sources)
         vc = self.variance_components

@@ -226,6 +226,8 @@ def model_lines(findings: Findings) -> list[str]:
     the data, the noise level its prior was weighted with and the minima of a second start."""
     c, u = findings.calibration, findings.unit
     lines = [c.selection.describe(u)] if c.selection is not None else []
+    if c.compliance_choice is not None:
+        lines.append(c.compliance_choice.describe(u))
     if c.samples is not None:
         lines.append(c.samples.describe(u) + "; each contact is one touch, its samples' mean")
     if c.variance_components is not None:

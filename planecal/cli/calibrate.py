@@ -26,7 +26,7 @@ from planecal.models.files import ANGLE_UNITS, staged_directory
 from planecal.models.formulations import FORMULATIONS
 from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
-from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, mm_per_unit
+from planecal.models.priors import ASSUMED_NOISE_MM, PriorScales, class_factor, mm_per_unit
 from planecal.solvers import available
 
 PRIORS = PriorScales()
@@ -94,6 +94,7 @@ def add_arguments(parser) -> None:
         ("length", "link lengths a, d", f"{PRIORS.length:g} mm"),
         ("angle", "angles alpha, theta, beta", f"{PRIORS.angle:g} rad"),
         ("tool", "the tool offset", f"{PRIORS.tool:g} mm"),
+        ("compliance", "modelled joint compliances (rad per N m)", f"{PRIORS.compliance:g}"),
     ):
         parser.add_argument(
             f"--prior-{name}",
@@ -103,6 +104,15 @@ def add_arguments(parser) -> None:
             f"the plausibility checks and --prior; overrides the robot file's prior.{name} "
             f"(default {default})",
         )
+    parser.add_argument(
+        "--compliance",
+        default=None,
+        metavar="JOINTS|auto",
+        help="fit joint compliance under gravity, dq_i = c_i tau_i(q), needing the links' "
+        "masses (mass, com per link in the robot file, or a URDF's inertials): the joints "
+        "(numbers from 1 or names, comma separated), or auto: every revolute joint gravity loads "
+        "where cross-validation finds the gain significant",
+    )
     parser.add_argument(
         "--noise",
         type=float,
@@ -157,6 +167,7 @@ def main(args) -> int:
         accept_implausible=args.accept_implausible,
         noise_flags=noise_flags(args),
         prior_flags={k: getattr(args, f"prior_{k}") for k in PriorScales.CLASSES},
+        compliance=args.compliance,
     )
     folds = cv_folds(args.folds, report_dir, calibration)
     write_outputs(calibration, output, report_dir, folds, args.command_line)
@@ -283,5 +294,5 @@ def priors_with_flags(robot: Robot, flags: dict) -> PriorScales:
     PriorScales().updated(given, prefix="prior_")  # each positive and finite (--prior-*)
     return replace(
         PriorScales.for_robot(robot),
-        **{k: v * (to_rad if k == "angle" else to_mm) for k, v in given.items()},
+        **{k: v * class_factor(k, to_mm=to_mm, to_rad=to_rad) for k, v in given.items()},
     )

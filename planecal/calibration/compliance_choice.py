@@ -1,0 +1,177 @@
+"""Which joints' compliance a calibration models: the ones the user names, or with ``"auto"`` the
+choice cross-validation makes between the geometric model and one with a compliance on every
+revolute joint gravity loads over the touches.
+
+Both candidates are the minimal identifiable set of their robot (a compliance the planes cannot
+see is held like any unidentifiable parameter), refitted without each fold and scored by the
+held-out touches' distances from the planes fitted to the training touches, as the small-data
+model choice scores its candidates (:func:`.model_choice.held_out`).  Compliance is chosen only
+where its held-out gain over the geometric model is significant (:class:`.model_choice.Gain`, a
+one-sided corrected t test at GAIN_LEVEL): more unknowns fit noise, and a chance gain on the
+held-out touches must not add them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from planecal.calibration.evaluation import assign_folds, default_folds
+from planecal.calibration.model_choice import GAIN_LEVEL, Gain, held_out
+from planecal.models.build import build_problem
+from planecal.models.compliance import gravity_torques, reference_torque
+from planecal.models.data import PlaneSet, TouchSet
+from planecal.models.errors import InputError
+from planecal.models.formatting import format_number
+from planecal.models.kinematics import Robot
+from planecal.models.numerics import rms
+from planecal.solvers import Solver
+
+AUTO = "auto"
+CANDIDATE_FORMULATION = "point-to-plane"
+# folds of the choice where leave-one-out is not used: the corrected t test's power grows with
+# them (its variance factor 1/J + n_test/n_train is 0.45 at 5 folds, 0.21 at 10)
+CHOICE_FOLDS = 10
+LOADED = 1e-6  # of a joint's reference torque: below it, gravity does not load the joint
+
+
+@dataclass(frozen=True)
+class ComplianceChoice:
+    """The cross-validated choice: the joints tried, each candidate's held-out RMS (geometric,
+    with compliance; NaN: a refit failed), the gain test, and whether compliance was chosen."""
+
+    joints: tuple[int, ...]
+    held_rms: tuple[float, float]
+    gain: Gain
+    chosen: bool
+    scheme: str
+    n_held: int
+
+    def describe(self, unit: str) -> str:
+        names = ", ".join(map(str, self.joints))
+        verdict = (
+            "modelled"
+            if self.chosen
+            else f"not modelled (the gain is not significant at the {GAIN_LEVEL:.0%} level)"
+        )
+        return (
+            f"compliance of joints {names} {verdict}: {self.scheme} cross-validation "
+            f"({self.n_held} touches held out), held-out RMS geometric "
+            f"{format_number(self.held_rms[0])}, with compliance {format_number(self.held_rms[1])}"
+            f" {unit} (gain t {format_number(self.gain.t, 3)}, threshold "
+            f"{format_number(self.gain.threshold, 3)})"
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "joints": list(self.joints),
+            "held_out_rms": {"geometric": self.held_rms[0], "compliance": self.held_rms[1]},
+            "gain_t": self.gain.t,
+            "gain_threshold": self.gain.threshold,
+            "chosen": self.chosen,
+            "scheme": self.scheme,
+            "held_out_touches": self.n_held,
+        }
+
+
+def compliant_joints(robot: Robot, joints) -> list[int]:
+    """The 1-based joints ``joints`` names (numbers or the robot's joint names, a list or a comma
+    separated text), each revolute; an InputError naming ``compliance`` otherwise."""
+    items = joints.split(",") if isinstance(joints, str) else list(joints)
+    found = []
+    for item in items:
+        text = str(item).strip()
+        if text in robot.columns:
+            joint = robot.columns.index(text) + 1
+        elif text.isdigit() and 1 <= int(text) <= robot.n_joints:
+            joint = int(text)
+        else:
+            raise InputError(
+                f"{text!r} is not a joint of the robot (1 to {robot.n_joints}, or "
+                f"{', '.join(robot.columns)})",
+                field="compliance",
+            )
+        if robot.is_prismatic[joint - 1]:
+            raise InputError(
+                f"joint {joint} is prismatic: compliance is modelled on revolute joints only",
+                field="compliance",
+            )
+        found.append(joint)
+    if not found:
+        raise InputError("names no joint", field="compliance")
+    return sorted(set(found))
+
+
+def with_compliance(robot: Robot, joints) -> Robot:
+    """``robot`` with the compliance of ``joints`` (see :func:`compliant_joints`) a parameter."""
+    check_masses(robot)
+    return robot.with_compliance(compliant_joints(robot, joints))
+
+
+def check_masses(robot: Robot) -> None:
+    """An InputError naming ``compliance`` where the robot has no mass model."""
+    if robot.masses is None:
+        raise InputError(
+            "joint compliance needs the links' masses: give mass and com on every link of the "
+            "robot file, or import a URDF with inertials",
+            field="compliance",
+        )
+
+
+def loaded_joints(robot: Robot, touches: TouchSet) -> list[int]:
+    """The revolute joints gravity loads over the touches: the RMS of their torque above
+    LOADED of their reference torque (a vertical axis, or a joint that carries nothing, is not)."""
+    torque = np.sqrt(np.mean(gravity_torques(robot, touches.q) ** 2, axis=0))
+    loaded = (torque > LOADED * reference_torque(robot)) & ~robot.is_prismatic
+    return [j + 1 for j in np.flatnonzero(loaded)]
+
+
+def choose_compliance(
+    robot: Robot, planes: PlaneSet, touches: TouchSet, solver: Solver
+) -> tuple[Robot, ComplianceChoice | None]:
+    """The robot to calibrate, with compliance where cross-validation chooses it (see the module
+    text), and the choice (None where no fold could be held out)."""
+    check_masses(robot)
+    joints = loaded_joints(robot, touches)
+    if not joints:
+        raise InputError(
+            "gravity loads no revolute joint in these touches: no compliance to choose",
+            field="compliance",
+        )
+    compliant = robot.with_compliance(joints)
+    geometric = robot.with_compliance([]) if robot.compliance is not None else robot
+    problems = [
+        build_problem(candidate, planes, touches, CANDIDATE_FORMULATION, free="identifiable")
+        for candidate in (geometric, compliant)
+    ]
+    folds, scheme = default_folds(touches)
+    if scheme != "leave-one-out":
+        folds, scheme = CHOICE_FOLDS, f"{CHOICE_FOLDS}-fold"
+    fold_of = assign_folds(touches, folds)
+    if not (fold_of >= 0).any():
+        return robot, None
+    held, _ = held_out(problems, solver, fold_of)
+    rows = fold_of >= 0
+    scores = tuple(float(rms(h[rows])) if not np.isnan(h[rows]).any() else np.nan for h in held)
+    gain = Gain.of(held[0], held[1], fold_of)
+    chosen = bool(gain.significant and scores[1] < scores[0])
+    choice = ComplianceChoice(tuple(joints), scores, gain, chosen, scheme, int(rows.sum()))
+    return (compliant if chosen else geometric), choice
+
+
+def resolve_compliance(
+    robot: Robot, planes: PlaneSet, touches: TouchSet, compliance, solver: Solver
+) -> tuple[Robot, ComplianceChoice | None]:
+    """The robot as ``compliance`` asks (None: as given; ``"auto"``: :func:`choose_compliance`;
+    joints: :func:`with_compliance`) and the cross-validated choice where one was made."""
+    if compliance is None:
+        return robot, None
+    if isinstance(compliance, str) and compliance.strip() == AUTO:
+        return choose_compliance(robot, planes, touches, solver)
+    if not isinstance(compliance, str | Sequence):
+        raise InputError(
+            f"must be 'auto' or the joints to model, got {compliance!r}", field="compliance"
+        )
+    return with_compliance(robot, compliance), None
