@@ -72,8 +72,10 @@ class Tips:
 
 
 def structure_of(robot: Robot) -> tuple:
-    """What robots must share to run in one pass of the chain (their parameters may differ)."""
-    return robot.convention, robot.joint_types, tuple(robot.parameter_names)
+    """What robots must share to run in one pass of the chain (their parameters may differ; a
+    compliant robot's pass takes the first robot's gravity torques, so they share its masses)."""
+    masses = None if robot.masses is None else id(robot.masses)
+    return robot.convention, robot.joint_types, tuple(robot.parameter_names), masses
 
 
 def parameter_columns(vectors: Sequence[np.ndarray], counts: Sequence[int]):
