@@ -346,21 +346,22 @@ class WeightedPointToPlane(PointToPlane):
                 field="noise",
             )
         self.noise, self._readings, self._thetas = noise, touches.readings, theta_columns(robot)
-        _, J = tip_jacobian(robot, self._readings)
-        self.sigma = self.sigma_at(J, [grp.normal for grp in layout.groups])
+        _, Jq = tip_jacobian(robot, self._readings, columns=self._thetas)
+        self.sigma = self.sigma_at(Jq, [grp.normal for grp in layout.groups])
 
-    def sigma_at(self, J, normals) -> np.ndarray:
-        """Standard deviation of each touch's signed distance, from the tip Jacobian (m, 3,
-        n_params) of the robot and the plane normals (per group) at which it is evaluated."""
+    def sigma_at(self, Jq, normals) -> np.ndarray:
+        """Standard deviation of each touch's signed distance, from the joint Jacobian (m, 3, n):
+        the theta columns of the tip Jacobian of the robot, and the plane normals (per group) at
+        which it is evaluated."""
         per_touch = np.array(normals, dtype=float)[self.layout.touch_group]
-        return np.sqrt(self.noise.variance(J[:, :, self._thetas], per_touch))
+        return np.sqrt(self.noise.variance(Jq, per_touch))
 
     def reweighted(self, robot: Robot, params, normals) -> tuple[WeightedPointToPlane, float]:
         """A copy weighted at the robot ``params`` and per-group ``normals``, and the largest
         relative change of a standard deviation."""
-        _, J = tip_jacobian(robot, self._readings, params)
+        _, Jq = tip_jacobian(robot, self._readings, params, columns=self._thetas)
         other = copy.copy(self)
-        other.sigma = self.sigma_at(J, normals)
+        other.sigma = self.sigma_at(Jq, normals)
         return other, float(np.max(np.abs(other.sigma / self.sigma - 1.0)))
 
     def residual_from_tips(self, P, normals, offsets, xp=NUMPY_XP):
