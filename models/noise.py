@@ -19,6 +19,11 @@ from .errors import InputError
 from .kinematics import Robot
 
 MIN_DOF_PER_COMPONENT = 10  # residual degrees of freedom per variance component estimated
+REWEIGHTINGS = 3  # generalised least-squares passes of the variance components' fit
+EXACT_DESIGN_TOUCHES = 20_000  # above this the leverages (about n / N each) are left out
+# the least fitted variance a squared residual is weighed with, of their mean: a touch's variance
+# includes the probe's, and a near-zero fitted one would let one touch decide the fit
+VARIANCE_FLOOR = 0.01
 
 
 @dataclass(frozen=True)
@@ -71,10 +76,33 @@ def theta_columns(robot: Robot) -> list[int]:
     return [row["theta"] for row in robot.layout()]
 
 
-def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseModel:
+def variance_design(gain: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
+    """(N, 2): the expected squared residuals of a least-squares fit with residual Jacobian
+    ``jacobian`` (N, n) are E r_i^2 = a c_i + b d_i where each touch's error has variance
+    a g_i + b: r = M e with M = I - H, H = U U' the fit's hat matrix, so E r^2 = (M o M)(a g + b)
+    with c = (M o M) g = g (1 - 2 h) + diag(U G U'), G = U' diag(g) U, and d = (M o M) 1 = 1 - h,
+    h the leverages (the MINQUE of C. R. Rao, "Estimation of heteroscedastic variances in linear
+    models", JASA 65, 1970): exact for a linear model, where the leverage-blind (dof/N)(a g + b)
+    shrinks the high-leverage, high-gain touches' share."""
+    U, singular, _ = np.linalg.svd(np.asarray(jacobian, dtype=float), full_matrices=False)
+    U = U[:, singular > singular.max() * max(jacobian.shape) * np.finfo(float).eps]
+    h = np.einsum("ij,ij->i", U, U)
+    G = (U.T * gain) @ U
+    c = gain * (1.0 - 2.0 * h) + np.einsum("ij,jk,ik->i", U, G, U)
+    return np.column_stack([c, 1.0 - h])
+
+
+def estimate_noise(
+    gain: np.ndarray, residuals: np.ndarray, dof: int, design: np.ndarray | None = None
+) -> NoiseModel:
     """The two variance components (encoder, constant) from the residuals of an unweighted fit
-    with ``dof`` residual degrees of freedom: E r_i^2 = (N - n)/N (a g_i + b), g_i the encoder gain,
-    fitted by non-negative least squares.  The constant part is reported as repeatability."""
+    with ``dof`` residual degrees of freedom: E r_i^2 = a c_i + b d_i with ``design`` (c, d)
+    (:func:`variance_design`; where not given the leverage-blind (dof/N)(g_i, 1), g_i the encoder
+    gain), fitted by non-negative least squares, then re-weighted: a squared Gaussian residual has
+    variance 2 v_i^2 (v_i its fitted variance, floored at VARIANCE_FLOOR of the mean squared
+    residual), so rows divided by v_i give the generalised least-squares estimate, more efficient
+    where the variances differ (REWEIGHTINGS passes).  The constant part is reported as
+    repeatability."""
     N = len(residuals)
     if dof < 2 * MIN_DOF_PER_COMPONENT:
         raise InputError(
@@ -82,14 +110,36 @@ def estimate_noise(gain: np.ndarray, residuals: np.ndarray, dof: int) -> NoiseMo
             f"(at least {2 * MIN_DOF_PER_COMPONENT}): give the noise model (`noise_model`)",
             field="noise_model",
         )
-    from scipy.optimize import nnls  # scipy.optimize costs a third of a second to import: only here
-
-    A = np.column_stack([gain, np.ones(N)]) * (dof / N)
+    A = np.column_stack([gain, np.ones(N)]) * (dof / N) if design is None else design
     scale = np.abs(A).max(axis=0)
-    (a, b), _ = nnls(A / scale, np.asarray(residuals, dtype=float) ** 2)
+    scale[scale == 0] = 1.0
+    squares = np.asarray(residuals, dtype=float) ** 2
+    rows = np.ones(N)
+    for _ in range(REWEIGHTINGS + 1):
+        a, b = nonnegative_pair(A / scale * rows[:, None], squares * rows)
+        fitted = A / scale @ np.array([a, b])
+        rows = 1.0 / np.maximum(fitted, VARIANCE_FLOOR * float(np.mean(squares)))
     a, b = a / scale[0], b / scale[1]
     if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
         b = 1e-6 * float(np.mean(a * gain))
     return NoiseModel(
         encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated"
     )
+
+
+def nonnegative_pair(A: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """min |A x - y| over x >= 0 for two columns: the unconstrained solution where it is
+    non-negative, else the better of the two one-column fits clipped at 0 (the KKT points of a
+    two-variable problem; scipy's nnls would cost its import on the calibration's path)."""
+    full = np.linalg.lstsq(A, y, rcond=None)[0]
+    if np.all(full >= 0):
+        return float(full[0]), float(full[1])
+    candidates = []
+    for k in (0, 1):
+        column = A[:, k]
+        norm = float(column @ column)
+        x = np.zeros(2)
+        x[k] = max(float(column @ y) / norm, 0.0) if norm > 0 else 0.0
+        candidates.append((float(np.sum((A @ x - y) ** 2)), x))
+    x = min(candidates, key=lambda item: item[0])[1]
+    return float(x[0]), float(x[1])

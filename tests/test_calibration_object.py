@@ -96,7 +96,8 @@ def test_summary_report_and_file_are_what_the_command_prints_and_writes(
     theirs = yaml.safe_load(untimed((tmp / "cli.yaml").read_text()))
     assert ours == theirs and ours["provenance"]["command"] == command
     back = planecal.load_robot(written)
-    np.testing.assert_array_equal(back.parameters, calibration.robot.parameters)
+    # the file is in degrees: x * 180/pi written exactly, read back * pi/180, one rounding each way
+    np.testing.assert_array_max_ulp(back.parameters, calibration.robot.parameters, maxulp=2)
 
     report = calibration.report(tmp / "api_report", folds=0, command=command)
     assert report == tmp / "api_report" / "report.md"

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
-from test_small_data import table_case
+from test_small_data import calibrated_table_case
 
 import planecal
 from planecal import cli
@@ -362,6 +362,7 @@ def test_a_damaged_prediction_block_is_refused_naming_its_field(tmp_path):
     # a weighted fit's block without the noise model its residuals are in
     data_ = yaml.safe_load(yaml.safe_dump(good))
     data_["prediction"]["formulation"] = "weighted-point-to-plane"
+    data_["prediction"].pop("noise_model", None)
     broken.write_text(yaml.safe_dump(data_, sort_keys=False))
     with pytest.raises(planecal.InputError, match="needs its noise_model") as caught:
         planecal.predict_touches(broken, held, data.planes)
@@ -397,8 +398,7 @@ def test_a_long_chain_under_its_prior_predicts_from_the_file_what_the_object_pre
     """A 15-joint chain touching one table 25 times (every parameter under the prior): the
     prior's rows leave few residual degrees of freedom, so the noise is the level the prior was
     weighted with where they are under ten; the file predicts what the calibration does."""
-    data = table_case(25, 2)
-    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    data, calibration = calibrated_table_case(25, 2)
     assert np.count_nonzero(calibration.problem.ridge) == 63
     block = yaml.safe_load(calibration.save(tmp_path / "chain.yaml").read_text())["prediction"]
     assert block["effective_unknowns"] < calibration.problem.n_unknowns  # the prior's shrinkage
@@ -534,8 +534,7 @@ def test_repeated_or_collinear_touches_re_register_the_offset_only():
     (on a line): neither fixes a normal, so re-registration fits the offset alone, on m - 1
     degrees of freedom, and the misfit is a finite number >= 0 with a p-value; one touch leaves
     none, which the summary says it cannot judge."""
-    data = table_case(25, 2)
-    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    data, calibration = calibrated_table_case(25, 2)
     held = data.test_touches
     cases = {"repeat one point": [3] * 5, "lie on one line": [3, 3, 7, 7, 7, 3]}
     for said, index in cases.items():

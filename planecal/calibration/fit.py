@@ -40,7 +40,13 @@ from planecal.models.identifiability import (
     weak_parameters,
 )
 from planecal.models.kinematics import Robot, joint_jacobian
-from planecal.models.noise import NoiseModel, encoder_gain, estimate_noise
+from planecal.models.noise import (
+    EXACT_DESIGN_TOUCHES,
+    NoiseModel,
+    encoder_gain,
+    estimate_noise,
+    variance_design,
+)
 from planecal.models.parallel_axes import near_parallel_joints
 from planecal.models.priors import PriorScales, assumed_noise
 from planecal.models.problem import Problem
@@ -518,6 +524,14 @@ def estimated_noise(
     """The noise model's variance components (encoder, constant) estimated from the residuals of
     the unweighted point-to-plane fit with the same free set
     (:func:`models.noise.estimate_noise`)."""
+    return estimate_noise(*noise_residuals(backend, robot, planes, touches, free, ridge))
+
+
+def noise_residuals(
+    backend: Solver, robot: Robot, planes: PlaneSet, touches: TouchSet, free, ridge
+) -> tuple:
+    """What the noise components are fitted to (:func:`fit_residuals`) from the unweighted
+    point-to-plane fit with the given free set."""
     free, held = dh_free_set(robot, free, ())
     problem, problem_all, _ = identifiable_problem(
         robot, planes, touches, DEFAULT_FORMULATION, free=free, ridge=ridge, held=held
@@ -528,12 +542,21 @@ def estimated_noise(
     if not result.ok:
         raise SolverError(
             f"the unweighted fit that estimates the noise model ended {result.status.value}: give "
-            f"the "
-            "noise model (`noise_model`)"
+            "the noise model (`noise_model`)"
         )
+    return fit_residuals(problem, result)
+
+
+def fit_residuals(problem: Problem, result: Result) -> tuple:
+    """Per touch of a point-to-plane least-squares fit its encoder gain |J_q' n|^2 and residual,
+    the residuals' degrees of freedom and, up to EXACT_DESIGN_TOUCHES touches, the components'
+    design with the fit's leverages (:func:`models.noise.variance_design`; None above: the
+    leverages are about n / N)."""
     normals, _ = problem.plane_state(result.x[problem.n_params :])
     per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]
-    gain = encoder_gain(joint_jacobian(result.robot, touches.readings)[1], per_touch)
-    return estimate_noise(
-        gain, problem.residual(result.x), problem.n_residuals - problem.n_unknowns
-    )
+    gain = encoder_gain(joint_jacobian(result.robot, problem.touches.readings)[1], per_touch)
+    dof = problem.n_residuals - problem.n_unknowns
+    if problem.n_residuals > EXACT_DESIGN_TOUCHES:
+        return gain, problem.residual(result.x), dof, None
+    residuals, jacobian = problem.residual_jacobian(result.x)
+    return gain, residuals, dof, variance_design(gain, jacobian)

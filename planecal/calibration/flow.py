@@ -14,6 +14,7 @@ from planecal.calibration.compliance_choice import resolve_compliance
 from planecal.calibration.fit import DEFAULT_FORMULATION, Settings, attempt, estimated_noise
 from planecal.calibration.map_fit import WEIGHTED_NOISE, NoiseLevel, declared_noise
 from planecal.calibration.record import Calibration
+from planecal.calibration.weighting import WEIGHTED_FORMULATION, default_weighting
 from planecal.models.checks import expect_choice, expect_flag, expect_number, shown
 from planecal.models.contacts import Samples, combine_samples
 from planecal.models.data import PlaneSet, TouchSet
@@ -26,7 +27,6 @@ from planecal.models.parallel_axes import near_parallel_joints, with_beta
 from planecal.models.priors import PriorScales, assumed_noise, mm_per_unit
 from planecal.solvers import DEFAULT_SOLVER, Solver, SolverError, UnknownSolverError, get_solver
 
-WEIGHTED_FORMULATION = "weighted-point-to-plane"
 LENGTH_LIMIT_MM = 1e5  # a nominal link length beyond 100 m is a typo, not a robot
 LENGTH_RATIO_LIMIT = 100.0  # nor is one 100 times the sum of all the others
 
@@ -191,8 +191,10 @@ def calibrate(
     formulation : str, optional
         The residuals: ``"point-to-plane"``, ``"aligned-difference"``, ``"normal-consistency"``
         or ``"weighted-point-to-plane"``; default the weighted one where ``noise_model`` is
-        given, else point-to-plane.  The weighted one without a noise model estimates it from
-        the residuals of an unweighted fit first.
+        given, else point-to-plane and then, where no ``noise`` is declared and its residuals
+        can estimate the noise model, the weighted one by that estimate
+        (:mod:`.weighting`; ``weighting`` of the result says which and why).  The weighted one
+        without a noise model estimates it from the residuals of an unweighted fit first.
     free : str or list of str
         ``"auto"`` (a minimal identifiable set, or for small data the model cross-validation
         chooses: nominal, that set or a MAP fit of every parameter), ``"identifiable"``,
@@ -269,6 +271,7 @@ def calibrate(
     planecal.solvers.base.UnknownSolverError: `solver`: unknown solver 'newton9' (available: ...)
     """
     sources = {str(role): str(path) for role, path in (sources or {}).items()}
+    weigh_by_default = formulation is None and noise_model is None and noise is None
     formulation = default_formulation(noise_model) if formulation is None else formulation
     check_type(robot, Robot, "robot")
     check_type(planes, PlaneSet, "planes")
@@ -315,6 +318,9 @@ def calibrate(
         declared_scales=declared_classes(robot, scales),
     )
     fit = attempt(robot, planes, touches, settings)
+    weighting = None
+    if weigh_by_default and samples is None:
+        fit, settings, weighting = default_weighting(robot, planes, touches, settings, fit)
     result = fit.result
     if not result.ok or not (fit.plausibility.passed or accept_implausible):
         causes = diagnose(robot, planes, touches, settings, result, fit.selection)
@@ -348,4 +354,5 @@ def calibrate(
         variance_components=fit.variance,
         samples=samples,
         compliance_choice=compliance_choice,
+        weighting=weighting,
     )

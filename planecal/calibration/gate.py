@@ -453,7 +453,8 @@ def _residual(
     outliers set apart (see :func:`refit_without_outliers`); an estimated noise whose lower bound
     exceeds the ``geometric`` scatter; and no improvement over the start where either fails.  A
     noise estimated from these residuals (not ``independent``) makes the mean squares' ratio 1
-    by construction, so the residual is then not judged (its limit NaN).  Returns (findings, RMS,
+    by construction, so the residual is then not judged (its limit NaN), nor a weighted one
+    against a noise model estimated from an unweighted fit's residuals.  Returns (findings, RMS,
     its limit, outliers): the touches' RMS and the RMS the test allows (for a weighted fit, over
     the degrees of freedom, so that 1 is the noise model's own level)."""
     whitened = problem.formulation_rule.whitened
@@ -474,7 +475,9 @@ def _residual(
         residual, limit = float(np.sqrt(np.sum(r**2) / dof)), float(np.sqrt(quantile / dof))
     else:  # a touch-space RMS the user can check, per touch as per plane: the same test
         residual, limit = rms(r), noise * float(np.sqrt(quantile / len(r)))
-    if np.isfinite(noise_dof) and not independent:
+    if (np.isfinite(noise_dof) and not independent) or (
+        whitened and problem.noise is not None and problem.noise.source == "estimated"
+    ):
         limit = float("nan")  # no test of a residual against the noise estimated from it
     findings = []
     low = noise_lower_bound(noise, noise_dof)

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from planecal.calibration.gate import Plausibility
     from planecal.calibration.model_choice import Selection
     from planecal.calibration.second_start import Starts
+    from planecal.calibration.weighting import Weighting
     from planecal.models.contacts import Samples
 
 API_COMMAND = "planecal Python API"  # the provenance's command line of a file written from Python
@@ -84,6 +85,8 @@ class Calibration:
     samples: Samples | None = None  # where touches repeat contacts: the samples behind ``touches``
     # whether cross-validation chose joint compliance, where the user asked it to choose
     compliance_choice: ComplianceChoice | None = None
+    # whether the default fit was weighted by a noise model its residuals estimate, and why
+    weighting: Weighting | None = None
     _findings: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -454,6 +457,7 @@ class Calibration:
             None if self.problem.noise is None else dataclasses.asdict(self.problem.noise)
         )
         record["model_choice"] = _selection(self.selection)
+        record["weighting"] = None if self.weighting is None else self.weighting.to_dict()
         record["compliance_choice"] = (
             None if self.compliance_choice is None else self.compliance_choice.to_dict()
         )

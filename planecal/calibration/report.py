@@ -189,7 +189,14 @@ def plausibility_line(plausibility, unit: str) -> str:
     p = plausibility
     if not p.passed:
         return "IMPLAUSIBLE, kept with `accept_implausible=True`: " + "; ".join(p.failed)
-    if p.whitened:
+    if p.whitened and np.isnan(p.residual_limit):
+        residual = (
+            f"weighted residual RMS {format_number(p.residual_rms)} sigma (not judged: the noise "
+            "model is estimated from the unweighted fit's residuals, so an error the model lacks "
+            "cannot show there; declare the noise model, or record each contact several times "
+            "with a marker column, to test the fit"
+        )
+    elif p.whitened:
         residual = (
             f"weighted residual RMS {format_number(p.residual_rms)} sigma (limit "
             f"{format_number(p.residual_limit)} for the declared noise model"
@@ -228,6 +235,8 @@ def model_lines(findings: Findings) -> list[str]:
     lines = [c.selection.describe(u)] if c.selection is not None else []
     if c.compliance_choice is not None:
         lines.append(c.compliance_choice.describe(u))
+    if c.weighting is not None:
+        lines.append(c.weighting.describe())
     if c.samples is not None:
         lines.append(c.samples.describe(u) + "; each contact is one touch, its samples' mean")
     if c.variance_components is not None:

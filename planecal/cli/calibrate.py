@@ -57,9 +57,9 @@ def add_arguments(parser) -> None:
     add_input_arguments(
         parser,
         None,
-        f"{WEIGHTED_FORMULATION} when a noise flag is given, else "
-        f"{DEFAULT_FORMULATION}; {WEIGHTED_FORMULATION} without one estimates the noise "
-        "from the residuals of an unweighted fit",
+        f"{WEIGHTED_FORMULATION} when a noise flag is given, else {DEFAULT_FORMULATION} "
+        f"and then {WEIGHTED_FORMULATION} where its residuals estimate the noise model (the "
+        "summary says which and why); --formulation NAME fits that one only",
     )
     add_noise_arguments(parser, "noise model (any of them makes the weighted fit the default)")
     parser.add_argument(
