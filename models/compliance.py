@@ -135,3 +135,20 @@ def reference_torque(robot) -> np.ndarray:
     to_m = LENGTH_UNITS[robot.length_unit] / 1000.0
     bound = np.linalg.norm(robot.masses.gravity) * robot.masses.distal_mass() * robot.reach * to_m
     return np.where(bound > 0, bound, 1.0)
+
+
+def check_rigid(robot, target: str) -> None:
+    """An InputError naming ``robot`` where it models joint compliance, which ``target`` (a URDF,
+    UR's calibration) cannot hold: its geometry alone would miss the gravity deflection."""
+    if robot.compliance is None:
+        return
+    from .errors import InputError
+
+    names = [n for n, c in zip(robot.parameter_names, robot.is_compliance) if c]
+    raise InputError(
+        f"the robot models joint compliance ({', '.join(names)}), which {target} cannot hold: "
+        "its geometry alone would miss the gravity deflection; predict with the robot file, "
+        "export the JSON corrections (which carry the compliances), or calibrate without "
+        "compliance to export",
+        field="robot",
+    )

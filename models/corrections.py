@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .compliance import check_rigid
 from .errors import InputError, PlanecalError
 from .files import LENGTH_UNITS
 from .kinematics import LINK_FIELDS, Robot, forward_kinematics, make_robot
@@ -59,8 +60,13 @@ def check_same_model(nominal: Robot, calibrated: Robot) -> None:
 
 def corrections(nominal: Robot, calibrated: Robot) -> dict:
     """Per parameter its nominal value, calibrated value and correction, in the robot's length
-    unit and radians."""
+    unit and radians (a compliance in rad per N m, from a nominal 0 where the nominal model has
+    none)."""
     nominal = with_added_betas(nominal, calibrated)
+    if calibrated.compliance is not None and nominal.compliance is None:
+        nominal = nominal.with_compliance(
+            [j + 1 for j in np.flatnonzero(calibrated.is_compliant)], calibrated.masses
+        )
     check_same_model(nominal, calibrated)
     return {
         "convention": calibrated.convention,
@@ -111,6 +117,7 @@ def ur_calibration(nominal: Robot, calibrated: Robot, chain=None) -> dict:
         table, an imported nominal without its chain, or a tilt too small for DH to hold in
         double precision (the message names it and the fix).
     """
+    check_rigid(calibrated, "UR's calibration")
     nominal = with_added_betas(nominal, calibrated)
     check_same_model(nominal, calibrated)
     _check_ur_arm(calibrated)

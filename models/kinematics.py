@@ -295,6 +295,16 @@ class Robot:
                 if len(values) > 3:
                     text += f"; {', '.join(parts[3:])} rad"
                 lines.append(f"  {title}: {text}")
+        if self.masses is not None:
+            lines.append(
+                f"  masses: {_shown(float(self.masses.mass.sum()))} kg on the links, payload "
+                f"{_shown(float(self.masses.payload))} kg"
+            )
+        if self.compliance is not None:
+            parts = [
+                f"c{j + 1} {_shown(self.compliance[j])}" for j in np.flatnonzero(self.is_compliant)
+            ]
+            lines.append(f"  compliance: {', '.join(parts)} {COMPLIANCE_UNIT}")
         return "\n".join(lines)
 
 

@@ -30,6 +30,7 @@ from itertools import zip_longest
 
 import numpy as np
 
+from .compliance import check_rigid
 from .errors import InputError, PlanecalError
 from .files import LENGTH_UNITS
 from .kinematics import Robot, forward_kinematics
@@ -108,6 +109,10 @@ def nominal_for(robot: Robot, urdf_path) -> tuple[UrdfChain, Robot]:
     # a Hayati beta the calibration added (near-parallel axes) is 0 in the nominal model
     added = robot.has_beta & ~nominal.has_beta if robot.n_joints == nominal.n_joints else False
     nominal = replace(nominal, beta=np.where(added, 0.0, nominal.beta))
+    if robot.compliance is not None:  # a compliance the calibration modelled is 0 in the nominal
+        nominal = nominal.with_compliance(
+            [j + 1 for j in np.flatnonzero(robot.is_compliant)], robot.masses
+        )
     if nominal.parameter_names != robot.parameter_names or nominal.columns != robot.columns:
         raise InputError(
             f"the chain {chain.base_link} -> {chain.tip_link} of this URDF has joints "
@@ -236,6 +241,7 @@ def calibrated_urdf(robot: Robot, urdf_path, comment: str = "") -> str:
     InputError
         As :func:`nominal_for`.
     """
+    check_rigid(robot, "a URDF")
     chain, nominal = nominal_for(robot, urdf_path)
     document = chain.urdf
     body_nom, body_cal = _body_frames(nominal), _body_frames(robot)

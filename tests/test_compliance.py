@@ -275,3 +275,26 @@ def test_simulate_makes_a_compliant_cell(arm_file, tmp_path):
     assert [link.get("compliance") for link in actual["links"]][:4] == [None, 3e-4, None, 1e-3]
     assert truth.compliance is None
     assert cli_main([*command, "--compliance", "2=3e-4", "-o", str(tmp_path / "x")]) != 0
+
+
+def test_a_compliant_robot_exports_its_compliances_to_json_and_refuses_urdf(arm_file, tmp_path):
+    data = cell(arm_file)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches, compliance=[2, 4])
+    path = calibration.save(tmp_path / "calibrated.yaml")
+    for fmt in ("urdf", "ur"):
+        out = tmp_path / f"out.{fmt}"
+        assert cli_main(["export", str(path), "--format", fmt, "--urdf", str(URDF), "-o", str(out)])
+        assert not out.exists()
+    with pytest.raises(InputError, match="cannot hold") as info:
+        planecal.export_urdf(calibration.robot, URDF)
+    assert info.value.field == "robot"
+    out = tmp_path / "out.json"
+    assert (
+        cli_main(["export", str(path), "--format", "json", "--urdf", str(URDF), "-o", str(out)])
+        == 0
+    )
+    import json
+
+    written = json.loads(out.read_text())["parameters"]
+    assert written["c4"]["nominal"] == 0.0
+    assert written["c4"]["calibrated"] == pytest.approx(1e-3, rel=0.05)
