@@ -7,15 +7,16 @@ refusal must stand), and not for small data, where the evidence estimates the to
 the prior scales of every class (:mod:`.evidence`), which it does for one noise level only.
 Encoder noise puts variance s_q^2 |J_q' n|^2 on a touch's plane distance (the encoder gain g_i
 of :func:`planecal.models.noise.encoder_gain`), the probe a constant variance; with enough
-residual degrees of freedom (``MIN_DOF_PER_COMPONENT`` per component) and gains that differ
-enough between touches (their coefficient of variation at least MIN_GAIN_SPREAD; else the two
-components are confounded) :func:`planecal.models.noise.estimate_noise` fits both to the squared
-residuals of a least-squares fit, and the weighted fit follows, through the same model choice,
-priors and gate as the unweighted one.  Its residual is then not judged against that model
-(estimated from nearly the same residuals it would pass by construction).  Where the estimate's
-encoder part is 0 the weights are uniform and the unweighted fit stands; where the weighted refit
-fails to converge or fails the gate that the unweighted one passed, the unweighted fit is kept
-and the summary says why.
+residual degrees of freedom and gains that differ enough between touches (their coefficient of
+variation at least MIN_GAIN_SPREAD; else the two components are confounded)
+:func:`planecal.models.noise.estimate_noise` fits both to the squared residuals of a
+least-squares fit.  Where the estimated variances differ so little that the unweighted fit
+loses at most 1 % of efficiency (Kantorovich's inequality: ordinary least squares is at least
+4 k / (1 + k)^2 as efficient for variances within a factor k), the unweighted fit stands;
+otherwise the weighted fit follows, through the same model choice, priors and gate.  Its
+residual is not judged against a model estimated from nearly the same residuals (it would pass
+by construction).  Where the weighted refit fails to converge or fails the gate, the unweighted
+fit is kept; the summary says which and why.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ from planecal.solvers import SolverError
 
 WEIGHTED_FORMULATION = "weighted-point-to-plane"
 MIN_GAIN_SPREAD = 0.1  # coefficient of variation of the encoder gains below which a, b confound
+# the least efficiency of the unweighted fit relative to the weighted one (Kantorovich's bound
+# 4 k / (1 + k)^2 for variances differing at most k-fold) at which weighting is not worth a refit
+MIN_GAIN_EFFICIENCY = 0.99
 
 
 @dataclass(frozen=True)
@@ -94,8 +98,16 @@ def default_weighting(
         model = estimate_noise(gain, residuals, dof, design)
     except (InputError, SolverError) as exc:
         return fit, settings, Weighting(False, str(exc))
-    if model.encoder == 0.0:
-        reason = "the residuals' encoder component is estimated at 0: the weights would be uniform"
+    variance = model.encoder**2 * gain + model.constant_variance
+    ratio = float(variance.max() / variance.min())
+    efficiency = 4.0 * ratio / (1.0 + ratio) ** 2
+    if efficiency >= MIN_GAIN_EFFICIENCY:
+        reason = (
+            f"under the noise model the residuals estimate (encoder {model.encoder:.3g} rad, "
+            f"constant {model.repeatability:.3g} {robot.length_unit}) the touches' variances "
+            f"differ at most {ratio:.3g}-fold, so the unweighted fit is at least "
+            f"{efficiency:.1%} as efficient as the weighted one (Kantorovich)"
+        )
         return fit, settings, Weighting(False, reason, model)
     weighted = replace(
         settings, formulation=WEIGHTED_FORMULATION, noise_model=model, declared=WEIGHTED_NOISE
