@@ -121,3 +121,16 @@ def test_the_two_component_fit_is_scipys_nonnegative_least_squares():
     for _ in range(300):
         A, y = rng.normal(size=(25, 2)), rng.normal(size=25)
         np.testing.assert_allclose(nonnegative_pair(A, y), nnls(A, y)[0], atol=1e-10)
+
+
+def test_without_encoder_noise_the_unweighted_fit_stands():
+    """The probe's constant noise alone, on touches enough to estimate the components closely:
+    the estimated variances differ too little for weighting to gain 1 % (Kantorovich), so no
+    weighted refit is made and the summary says why."""
+    data = simulate(
+        paper_spec(gauge=True, touches_per_plane=3000, test_touches_per_plane=0, seed=5)
+    )
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    assert calibration.problem.formulation == "point-to-plane"
+    assert not calibration.weighting.weighted
+    assert "Kantorovich" in calibration.weighting.reason
