@@ -42,18 +42,9 @@ def arm_file(tmp_path_factory) -> Path:
 
 
 def cell(arm_file, compliance=TRUE, seed=0, **overrides):
-    spec = SimulationSpec(
-        robot=str(arm_file),
-        planes=PLANES,
-        touches_per_plane=60,
-        test_touches_per_plane=30,
-        length_error=1.0,
-        angle_error=0.005,
-        compliance=compliance,
-        seed=seed,
-        **overrides,
-    )
-    return simulate(spec)
+    settings = dict(touches_per_plane=60, test_touches_per_plane=30, length_error=1.0)
+    settings |= dict(angle_error=0.005, compliance=compliance, seed=seed) | overrides
+    return simulate(SimulationSpec(robot=str(arm_file), planes=PLANES, **settings))
 
 
 def synthetic_masses(robot, seed=0) -> MassModel:
@@ -298,3 +289,15 @@ def test_a_compliant_robot_exports_its_compliances_to_json_and_refuses_urdf(arm_
     written = json.loads(out.read_text())["parameters"]
     assert written["c4"]["nominal"] == 0.0
     assert written["c4"]["calibrated"] == pytest.approx(1e-3, rel=0.05)
+
+
+def test_small_data_estimates_the_compliance_prior_scale_in_its_unit(arm_file):
+    """Few touches: the evidence estimates each class's prior scale, the compliance's in rad per
+    N m (its unit scale 1, as every class's)."""
+    data = cell(arm_file, seed=2, touches_per_plane=12)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches, compliance=[2, 4])
+    scales = {c.name: c for c in calibration.variance_components.scales}
+    assert scales["compliance"].unit == "rad/(N m)"
+    assert scales["compliance"].estimated  # the simulated compliances' RMS is 7.4e-4
+    assert 2.5e-4 < scales["compliance"].value < 2.5e-3
+    assert "rad/(N m)" in calibration.summary()

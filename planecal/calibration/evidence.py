@@ -146,7 +146,7 @@ class VarianceComponents:
 def _unit_scales(problem: Problem) -> tuple[np.ndarray, list[str]]:
     """Per free robot parameter the prior standard deviation of its scaled unknown at a class
     scale of 1 (mm or rad), and its class."""
-    unit = PriorScales(length=1.0, angle=1.0, tool=1.0)
+    unit = PriorScales(**dict.fromkeys(PriorScales.CLASSES, 1.0))
     base = unit.per_parameter(problem.robot)[problem.free_index] / problem.param_scale
     classes = unit.classes_of(problem.robot)
     return base, [classes[j] for j in problem.free_index]
@@ -337,9 +337,7 @@ def estimate(
             log_e, h, _ = lin.solve(theta)
             gamma = lin.effective_unknowns(theta)
             cross_validated = True
-    scale_components = tuple(
-        component(k + 1, c, class_unit(c)) for k, c in enumerate(present)
-    )
+    scale_components = tuple(component(k + 1, c, class_unit(c)) for k, c in enumerate(present))
     return VarianceComponents(
         noise_component,
         scale_components,
