@@ -20,7 +20,14 @@ from .kinematics import Robot
 
 MIN_DOF_PER_COMPONENT = 10  # residual degrees of freedom per variance component estimated
 REWEIGHTINGS = 3  # generalised least-squares passes of the variance components' fit
-EXACT_DESIGN_TOUCHES = 20_000  # above this the leverages (about n / N each) are left out
+# residuals left out of the components' fit (false triggers): first those beyond COARSE_SIGMAS
+# robust sigmas of all residuals (wide: legitimate ones differ in variance), then in each pass
+# those beyond OUTLIER_SIGMAS standard deviations of their own fitted variance
+COARSE_SIGMAS = 8.0
+OUTLIER_SIGMAS = 4.0
+# touches the components are fitted to: above this a seeded sample, the leverages (about n / N
+# each) left out; two components estimated from 20 000 touches have relative sd about 1 %
+EXACT_DESIGN_TOUCHES = 20_000
 # the least fitted variance a squared residual is weighed with, of their mean: a touch's variance
 # includes the probe's, and a near-zero fitted one would let one touch decide the fit
 VARIANCE_FLOOR = 0.01
@@ -101,8 +108,8 @@ def estimate_noise(
     gain), fitted by non-negative least squares, then re-weighted: a squared Gaussian residual has
     variance 2 v_i^2 (v_i its fitted variance, floored at VARIANCE_FLOOR of the mean squared
     residual), so rows divided by v_i give the generalised least-squares estimate, more efficient
-    where the variances differ (REWEIGHTINGS passes).  The constant part is reported as
-    repeatability."""
+    where the variances differ (REWEIGHTINGS passes), outliers left out (see COARSE_SIGMAS).  The
+    constant part is reported as repeatability."""
     N = len(residuals)
     if dof < 2 * MIN_DOF_PER_COMPONENT:
         raise InputError(
@@ -113,12 +120,18 @@ def estimate_noise(
     A = np.column_stack([gain, np.ones(N)]) * (dof / N) if design is None else design
     scale = np.abs(A).max(axis=0)
     scale[scale == 0] = 1.0
-    squares = np.asarray(residuals, dtype=float) ** 2
-    rows = np.ones(N)
+    r = np.asarray(residuals, dtype=float)
+    squares = r**2
+    spread = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    keep = np.abs(r - np.median(r)) <= COARSE_SIGMAS * spread if spread > 0 else np.ones(N, bool)
+    rows = keep.astype(float)
     for _ in range(REWEIGHTINGS + 1):
         a, b = nonnegative_pair(A / scale * rows[:, None], squares * rows)
-        fitted = A / scale @ np.array([a, b])
-        rows = 1.0 / np.maximum(fitted, VARIANCE_FLOOR * float(np.mean(squares)))
+        fitted = np.maximum(
+            A / scale @ np.array([a, b]), VARIANCE_FLOOR * float(np.mean(squares[keep]))
+        )
+        keep = squares <= OUTLIER_SIGMAS**2 * fitted
+        rows = keep / fitted
     a, b = a / scale[0], b / scale[1]
     if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
         b = 1e-6 * float(np.mean(a * gain))

@@ -125,12 +125,28 @@ def test_the_two_component_fit_is_scipys_nonnegative_least_squares():
 
 def test_without_encoder_noise_the_unweighted_fit_stands():
     """The probe's constant noise alone, on touches enough to estimate the components closely:
-    the estimated variances differ too little for weighting to gain 1 % (Kantorovich), so no
-    weighted refit is made and the summary says why."""
+    the estimated variances differ too little for weighting to shrink any direction's variance
+    by 1 %, so no weighted refit is made and the summary says why."""
     data = simulate(
         paper_spec(gauge=True, touches_per_plane=3000, test_touches_per_plane=0, seed=5)
     )
     calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
     assert calibration.problem.formulation == "point-to-plane"
     assert not calibration.weighting.weighted
-    assert "Kantorovich" in calibration.weighting.reason
+    assert "would shrink no direction's variance" in calibration.weighting.reason
+
+
+def test_the_variance_gain_is_the_covariances_ratio():
+    """Against the covariances computed directly: the largest ratio of a direction's variance,
+    unweighted over weighted, and 1 for uniform variances."""
+    from planecal.calibration.weighting import variance_gain
+
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(80, 4))
+    v = rng.uniform(0.2, 5.0, 80)
+    ols = np.linalg.inv(J.T @ J) @ (J.T * v) @ J @ np.linalg.inv(J.T @ J)
+    gls = np.linalg.inv((J.T / v) @ J)
+    L = np.linalg.cholesky(gls)
+    expected = np.linalg.eigvalsh(np.linalg.inv(L) @ ols @ np.linalg.inv(L).T).max()
+    assert variance_gain(J, v) == pytest.approx(expected, rel=1e-9)
+    assert variance_gain(J, np.full(80, 2.0)) == pytest.approx(1.0, abs=1e-12)

@@ -524,12 +524,12 @@ def estimated_noise(
     """The noise model's variance components (encoder, constant) estimated from the residuals of
     the unweighted point-to-plane fit with the same free set
     (:func:`models.noise.estimate_noise`)."""
-    return estimate_noise(*noise_residuals(backend, robot, planes, touches, free, ridge))
+    return noise_residuals(backend, robot, planes, touches, free, ridge).estimate()
 
 
 def noise_residuals(
     backend: Solver, robot: Robot, planes: PlaneSet, touches: TouchSet, free, ridge
-) -> tuple:
+) -> ResidualSample:
     """What the noise components are fitted to (:func:`fit_residuals`) from the unweighted
     point-to-plane fit with the given free set."""
     free, held = dh_free_set(robot, free, ())
@@ -547,16 +547,46 @@ def noise_residuals(
     return fit_residuals(problem, result)
 
 
-def fit_residuals(problem: Problem, result: Result) -> tuple:
-    """Per touch of a point-to-plane least-squares fit its encoder gain |J_q' n|^2 and residual,
-    the residuals' degrees of freedom and, up to EXACT_DESIGN_TOUCHES touches, the components'
-    design with the fit's leverages (:func:`models.noise.variance_design`; None above: the
-    leverages are about n / N)."""
+@dataclass(frozen=True)
+class ResidualSample:
+    """Touches of a point-to-plane least-squares fit: each one's encoder gain |J_q' n|^2, its
+    residual and residual Jacobian row, the residuals' degrees of freedom (for a sample, its
+    share), and the components' design with the fit's leverages (None for a sample)."""
+
+    gain: np.ndarray
+    residuals: np.ndarray
+    jacobian: np.ndarray
+    dof: int
+    design: np.ndarray | None
+
+    def estimate(self) -> NoiseModel:
+        return estimate_noise(self.gain, self.residuals, self.dof, self.design)
+
+
+def fit_residuals(problem: Problem, result: Result) -> ResidualSample:
+    """The :class:`ResidualSample` of every touch of the fit, with the exact design
+    (:func:`models.noise.variance_design`); above EXACT_DESIGN_TOUCHES touches that of a seeded
+    sample of that many, on the fit's planes (two components need no more, and the kinematics
+    passes are the sample's), without the leverages (about n / N)."""
+    N, dof = problem.n_residuals, problem.n_residuals - problem.n_unknowns
+    sampled = N > EXACT_DESIGN_TOUCHES
+    if sampled:
+        rows = np.sort(np.random.default_rng(0).choice(N, EXACT_DESIGN_TOUCHES, replace=False))
+        ridge = dict(zip(problem.free_names, problem.ridge[: problem.n_params]))
+        problem = Problem(
+            problem.robot,
+            problem.planes,
+            problem.touches.subset(rows),
+            problem.formulation,
+            problem.free_names,
+            ridge,
+            None,
+            problem.groups,
+        )
     normals, _ = problem.plane_state(result.x[problem.n_params :])
     per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]
     gain = encoder_gain(joint_jacobian(result.robot, problem.touches.readings)[1], per_touch)
-    dof = problem.n_residuals - problem.n_unknowns
-    if problem.n_residuals > EXACT_DESIGN_TOUCHES:
-        return gain, problem.residual(result.x), dof, None
     residuals, jacobian = problem.residual_jacobian(result.x)
-    return gain, residuals, dof, variance_design(gain, jacobian)
+    if sampled:
+        return ResidualSample(gain, residuals, jacobian, int(dof * EXACT_DESIGN_TOUCHES / N), None)
+    return ResidualSample(gain, residuals, jacobian, dof, variance_design(gain, jacobian))

@@ -10,10 +10,10 @@ of :func:`planecal.models.noise.encoder_gain`), the probe a constant variance; w
 residual degrees of freedom and gains that differ enough between touches (their coefficient of
 variation at least MIN_GAIN_SPREAD; else the two components are confounded)
 :func:`planecal.models.noise.estimate_noise` fits both to the squared residuals of a
-least-squares fit.  Where the estimated variances differ so little that the unweighted fit
-loses at most 1 % of efficiency (Kantorovich's inequality: ordinary least squares is at least
-4 k / (1 + k)^2 as efficient for variances within a factor k), the unweighted fit stands;
-otherwise the weighted fit follows, through the same model choice, priors and gate.  Its
+least-squares fit.  Where, under the estimated variances, weighting would shrink no
+combination's variance by more than 1 % (:func:`variance_gain`: the unweighted fit's covariance
+against the weighted one's, on the fit's own Jacobian), the unweighted fit stands; otherwise the
+weighted fit follows, through the same model choice, priors and gate.  Its
 residual is not judged against a model estimated from nearly the same residuals (it would pass
 by construction).  Where the weighted refit fails to converge or fails the gate, the unweighted
 fit is kept; the summary says which and why.
@@ -31,13 +31,13 @@ from planecal.calibration.model_choice import SMALL_DATA_RATIO, small_data
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.kinematics import Robot
-from planecal.models.noise import NoiseModel, estimate_noise
+from planecal.models.noise import NoiseModel
 from planecal.solvers import SolverError
 
 WEIGHTED_FORMULATION = "weighted-point-to-plane"
 MIN_GAIN_SPREAD = 0.1  # coefficient of variation of the encoder gains below which a, b confound
-# the least efficiency of the unweighted fit relative to the weighted one (Kantorovich's bound
-# 4 k / (1 + k)^2 for variances differing at most k-fold) at which weighting is not worth a refit
+# the least efficiency of the unweighted fit relative to the weighted one, in its worst direction,
+# at which weighting is not worth a refit
 MIN_GAIN_EFFICIENCY = 0.99
 
 
@@ -83,11 +83,12 @@ def default_weighting(
         )
         return fit, settings, Weighting(False, reason)
     try:
-        gain, residuals, dof, design = (
+        sample = (
             fit_residuals(problem, fit.result)
             if problem.formulation_rule.per_touch and problem.n_residuals == len(problem.touches)
             else noise_residuals(settings.solver, robot, planes, touches, "identifiable", None)
         )
+        gain = sample.gain
         spread = float(np.std(gain) / np.mean(gain)) if np.mean(gain) > 0 else 0.0
         if spread < MIN_GAIN_SPREAD:
             reason = (
@@ -95,18 +96,15 @@ def default_weighting(
                 f"{MIN_GAIN_SPREAD:g}): encoder and constant noise cannot be told apart"
             )
             return fit, settings, Weighting(False, reason)
-        model = estimate_noise(gain, residuals, dof, design)
+        model = sample.estimate()
     except (InputError, SolverError) as exc:
         return fit, settings, Weighting(False, str(exc))
-    variance = model.encoder**2 * gain + model.constant_variance
-    ratio = float(variance.max() / variance.min())
-    efficiency = 4.0 * ratio / (1.0 + ratio) ** 2
-    if efficiency >= MIN_GAIN_EFFICIENCY:
+    gain_factor = variance_gain(sample.jacobian, model.encoder**2 * gain + model.constant_variance)
+    if gain_factor <= 1.0 / MIN_GAIN_EFFICIENCY:
         reason = (
             f"under the noise model the residuals estimate (encoder {model.encoder:.3g} rad, "
-            f"constant {model.repeatability:.3g} {robot.length_unit}) the touches' variances "
-            f"differ at most {ratio:.3g}-fold, so the unweighted fit is at least "
-            f"{efficiency:.1%} as efficient as the weighted one (Kantorovich)"
+            f"constant {model.repeatability:.3g} {robot.length_unit}) weighting would shrink no "
+            f"direction's variance by more than {1 - 1 / gain_factor:.1%}"
         )
         return fit, settings, Weighting(False, reason, model)
     weighted = replace(
@@ -132,3 +130,17 @@ def default_weighting(
         "each touch is weighted by its standard deviation under it"
     )
     return refit, weighted, Weighting(True, reason, model)
+
+
+def variance_gain(jacobian: np.ndarray, variance: np.ndarray) -> float:
+    """The largest factor by which weighting shrinks the variance of a combination of the
+    unknowns: the top eigenvalue of C_gls^-1 C_ols, C_ols = (J'J)^-1 J'VJ (J'J)^-1 the unweighted
+    fit's covariance under the variances V and C_gls = (J'V^-1 J)^-1 the weighted one's (at least
+    1: generalised least squares is the best linear unbiased estimator)."""
+    J = jacobian / np.linalg.norm(jacobian, axis=0).clip(min=1e-300)
+    gram = J.T @ J
+    inverse = np.linalg.pinv(gram)
+    ols = inverse @ (J.T * variance) @ J @ inverse
+    gls_information = (J.T / variance) @ J
+    eigenvalues = np.linalg.eigvals(gls_information @ ols)
+    return float(max(np.max(eigenvalues.real), 1.0))
