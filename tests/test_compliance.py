@@ -12,6 +12,7 @@ import pytest
 import planecal
 from planecal import solvers
 from planecal.calibration.evaluation import plane_residuals
+from planecal.calibration.flow import ImplausibleResultError
 from planecal.cli import main as cli_main
 from planecal.models.build import build_problem
 from planecal.models.compliance import MassModel, gravity_torques
@@ -301,3 +302,17 @@ def test_small_data_estimates_the_compliance_prior_scale_in_its_unit(arm_file):
     assert scales["compliance"].estimated  # the simulated compliances' RMS is 7.4e-4
     assert 2.5e-4 < scales["compliance"].value < 2.5e-3
     assert "rad/(N m)" in calibration.summary()
+
+
+def test_gravity_the_wrong_way_up_is_refused_naming_it(arm_file):
+    """Gravity along +z in the robot file: every compliance comes out negative, which no joint
+    does, and the refusal names the gravity vector."""
+    data = cell(arm_file, seed=1)
+    upside_down = replace(
+        data.nominal, masses=replace(data.nominal.masses, gravity=np.array([0.0, 0.0, 9.80665]))
+    )
+    with pytest.raises(ImplausibleResultError, match="below 0") as info:
+        planecal.calibrate(upside_down, data.planes, data.touches, compliance=[2, 4])
+    assert "gravity [0, 0, 9.807]" in str(info.value)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches, compliance=[2, 4])
+    assert calibration.plausibility.passed

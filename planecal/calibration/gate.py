@@ -291,6 +291,7 @@ def check_result(
         1 if findings else 3
     )  # beside a mirrored or rescaled robot, the worst parameter is example enough
     prior_findings, largest = _prior(problem, result, error, scale, k, shown)
+    findings += _stiffening(problem, result, k)
     residual_findings, residual, limit, set_apart = _residual(
         problem,
         result,
@@ -317,6 +318,34 @@ def check_result(
         noise_source,
         geometric,
     )
+
+
+def _stiffening(problem: Problem, result: Result, k: float) -> list[Finding]:
+    """Compliances identified below 0 by more than ``k`` of their standard deviations: a joint
+    does not yield against its load, so the torques' sign is wrong (the gravity vector, the
+    masses or the centres of mass of the robot file) or the compliance stands in for another
+    error."""
+    robot, free = problem.robot, problem.free_index
+    compliant = [i for i, j in enumerate(free) if robot.is_compliance[j]]
+    values = result.robot.parameters[free]
+    if not any(values[i] < 0 for i in compliant):
+        return []
+    sd = np.sqrt(np.diag(covariance(problem, result.x)[0])[: problem.n_params])
+    sd = sd * problem.param_scale
+    gravity = ", ".join(format_number(g) for g in robot.masses.gravity)
+    return [
+        Finding(
+            "sign",
+            problem.parameter_names[free[i]],
+            f"{problem.parameter_names[free[i]]} is {format_number(values[i])} {COMPLIANCE_UNIT}, "
+            f"{format_number(-values[i] / sd[i], 3)} standard deviations below 0 (limit "
+            f"{format_number(k, 2)}): a joint does not yield against its load, so the gravity "
+            f"torques have the wrong sign (gravity [{gravity}] m/s^2 in the reference frame, "
+            "the links' masses and centres of mass) or the compliance stands in for another error",
+        )
+        for i in compliant
+        if values[i] < -k * sd[i]
+    ]
 
 
 def noise_lower_bound(noise: float, dof: float) -> float:
