@@ -54,6 +54,28 @@ def calibrate(**options):
     return lambda robot, planes, touches, tmp: planecal.calibrate(robot, planes, touches, **options)
 
 
+_REFUSALS: dict[str, PlanecalError] = {}
+
+
+def refused_calibrate(**options):
+    """``calibrate(**options)``, for inputs it refuses: the fit runs once per inputs (the same
+    objects, the module's fixture) and later calls raise the same refusal again; a refused fit
+    is the slow path, its cause diagnosed by refits, and two tests check this one.  A fit that
+    is not refused returns its calibration."""
+
+    def call(robot, planes, touches, tmp):
+        key = repr((id(robot), id(planes), id(touches), sorted(options.items())))
+        if key in _REFUSALS:
+            raise _REFUSALS[key]
+        try:
+            return planecal.calibrate(robot, planes, touches, **options)
+        except PlanecalError as refusal:
+            _REFUSALS[key] = refusal
+            raise
+
+    return call
+
+
 def simulate_planes(**options):
     """``planecal.simulate`` of the placed planes (their true normals and offsets) with
     ``options``."""
@@ -238,7 +260,7 @@ BAD_CALLS = {
         ["raise it with `max_iterations`", "`max_iterations=4`"],
     ),
     "touch noise declared too low": (
-        calibrate(noise=1e-4),
+        refused_calibrate(noise=1e-4),
         ["declared with `noise`", "accept_implausible=True"],
     ),
     "unknown built-in robot": (
@@ -438,7 +460,7 @@ def test_the_refusals_are_the_error_types_a_caller_catches(inputs):
     with pytest.raises(SolverError, match="iteration cap"):
         planecal.calibrate(robot, planes, touches, max_iterations=1, free="identifiable")
     with pytest.raises(ImplausibleResultError):
-        planecal.calibrate(robot, planes, touches, noise=1e-4)
+        refused_calibrate(noise=1e-4)(robot, planes, touches, None)
 
 
 # -- the command line's terms -------------------------------------------------------------------

@@ -42,19 +42,22 @@ def planes() -> PlaneSet:
 
 
 def dh_tips(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Tips (m, 3) of a standard-DH chain, p = (a, d, alpha, theta offset) per link."""
-    T = np.tile(np.eye(4), (len(q), 1, 1))
+    """Tips (..., m, 3) of a standard-DH chain, p (..., 24) = (a, d, alpha, theta offset) per
+    link: one parameter vector, or a stack of them evaluated together."""
+    p = np.asarray(p, dtype=float)
+    T = np.tile(np.eye(4), (*p.shape[:-1], len(q), 1, 1))
     for j in range(q.shape[1]):
-        a, d, alpha, offset = p[4 * j : 4 * j + 4]
+        a, d, alpha, offset = (p[..., 4 * j + i, None] for i in range(4))
         t = q[:, j] + offset
-        ct, st, ca, sa = np.cos(t), np.sin(t), np.cos(alpha), np.sin(alpha)
-        A = np.zeros((len(q), 4, 4))
-        A[:, 0] = np.stack([ct, -st * ca, st * sa, a * ct], axis=1)
-        A[:, 1] = np.stack([st, ct * ca, -ct * sa, a * st], axis=1)
-        A[:, 2, 1:] = [sa, ca, d]
-        A[:, 3, 3] = 1.0
+        ct, st = np.cos(t), np.sin(t)
+        ca, sa = np.broadcast_to(np.cos(alpha), t.shape), np.broadcast_to(np.sin(alpha), t.shape)
+        A = np.zeros((*t.shape, 4, 4))
+        A[..., 0, :] = np.stack([ct, -st * ca, st * sa, a * ct], axis=-1)
+        A[..., 1, :] = np.stack([st, ct * ca, -ct * sa, a * st], axis=-1)
+        A[..., 2, 1:] = np.stack([sa, ca, np.broadcast_to(d, t.shape)], axis=-1)
+        A[..., 3, 3] = 1.0
         T = T @ A
-    return T[:, :3, 3]
+    return T[..., :3, 3]
 
 
 P0 = ROBOT.parameters
@@ -64,13 +67,11 @@ SCALE = np.where(LENGTHS, 1.0, 1.0 / REACH)  # lengths, angles times the reach
 
 
 def jacobian(q: np.ndarray, scale=SCALE, h: float = 1e-6) -> np.ndarray:
-    """d tip / d parameter (m, 3, 24) per unit of ``scale``, by central differences."""
-    columns = []
-    for k in range(24):
-        step = np.zeros(24)
-        step[k] = h * scale[k]
-        columns.append((dh_tips(P0 + step, q) - dh_tips(P0 - step, q)) / (2 * h))
-    return np.stack(columns, axis=2)
+    """d tip / d parameter (m, 3, 24) per unit of ``scale``, by central differences (the 48
+    perturbed chains evaluated as one stack)."""
+    steps = np.diag(h * np.asarray(scale, dtype=float))
+    columns = (dh_tips(P0 + steps, q) - dh_tips(P0 - steps, q)) / (2 * h)  # (24, m, 3)
+    return np.moveaxis(columns, 0, 2)
 
 
 def fisher(labels, q) -> tuple[np.ndarray, np.ndarray]:
@@ -86,31 +87,53 @@ def fisher(labels, q) -> tuple[np.ndarray, np.ndarray]:
     return np.hstack([rows, offsets]) / np.sqrt(variance)[:, None], rows - Q @ (Q.T @ rows)
 
 
+_REGION_JACOBIANS: dict[bytes, np.ndarray] = {}
+
+
+def region_jacobian(region_q: np.ndarray) -> np.ndarray:
+    """``jacobian(region_q)`` as (3 m, 24), computed once per region: the tests score many
+    designs on the same region."""
+    key = np.ascontiguousarray(region_q, dtype=float).tobytes()
+    if key not in _REGION_JACOBIANS:
+        _REGION_JACOBIANS[key] = jacobian(region_q).reshape(-1, 24)
+    return _REGION_JACOBIANS[key]
+
+
 def tip_ms(labels, q, region_q) -> float:
     """Predicted mean squared tip error over ``region_q``: the covariance of the identifiable
     part of the parameters (pseudo-inverse of the offsets' Schur complement), the tip errors it
     makes with the alignment's moves (a translation, the unidentifiable directions) projected
-    out."""
+    out; the trace of G C G' summed elementwise, not formed."""
     H, _ = fisher(labels, q)
     F = H.T @ H
     S = F[:24, :24] - F[:24, 24:] @ np.linalg.solve(F[24:, 24:], F[24:, :24])
     w, E = np.linalg.eigh(S)
     kept = w > 1e-10 * w.max()
     covariance = (E[:, kept] / w[kept]) @ E[:, kept].T
-    T = jacobian(region_q).reshape(-1, 24)
+    T = region_jacobian(region_q)
     moves = np.hstack([np.tile(np.eye(3), (len(region_q), 1)), T @ E[:, ~kept]])
     U, s, _ = np.linalg.svd(moves, full_matrices=False)
     U = U[:, s > 1e-6 * s[0]]
     G = T - U @ (U.T @ T)
-    return float(np.trace(G @ covariance @ G.T) / len(region_q))
+    return float(np.einsum("ij,ij->", G @ covariance, G) / len(region_q))
 
 
-def random_touches(count_per_plane: int, rng) -> tuple[np.ndarray, np.ndarray]:
-    labels, q = [], []
-    for label, (normal, offset) in POSES.items():
-        q.append(plane_candidates(ROBOT, normal, offset, count_per_plane, rng))
-        labels += [label] * count_per_plane
-    return np.array(labels), np.vstack(q)
+def random_designs(designs: int, count_per_plane: int, rng) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``designs`` random designs of ``count_per_plane`` touches a plane: independent random
+    reachable touches of each plane (drawn together, each from its own random start), dealt
+    out ``count_per_plane`` to a design."""
+    drawn = {
+        label: plane_candidates(ROBOT, normal, offset, designs * count_per_plane, rng)
+        for label, (normal, offset) in POSES.items()
+    }
+    labels = np.repeat(list(POSES), count_per_plane)
+    return [
+        (
+            labels,
+            np.vstack([q[k * count_per_plane : (k + 1) * count_per_plane] for q in drawn.values()]),
+        )
+        for k in range(designs)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +161,7 @@ def test_default_plan_predicts_the_tip_better_than_random_touches(default_plan):
     lo, hi = ROBOT.joint_bounds
     region = rng.uniform(lo, hi, (1000, 6))
     planned = np.sqrt(tip_ms(default_plan.touches.labels, default_plan.touches.q, region))
-    random = np.mean([np.sqrt(tip_ms(*random_touches(30, rng), region)) for _ in range(20)])
+    random = np.mean([np.sqrt(tip_ms(*design, region)) for design in random_designs(20, 30, rng)])
     assert planned <= 0.8 * random
     own = np.sqrt(tip_ms(default_plan.touches.labels, default_plan.touches.q, plan.region.q))
     assert plan.tip_rms == pytest.approx(own, rel=1e-4)

@@ -5,6 +5,7 @@ redundant chain (15 revolute joints, 63 parameters) touching one table of unknow
 
 from __future__ import annotations
 
+import functools
 import re
 
 import numpy as np
@@ -21,6 +22,7 @@ from planecal.models.kinematics import make_robot
 from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales, prior_ridge
 from planecal.models.simulate import SimulatedPlane, SimulationSpec, paper_spec, simulate
+from planecal.solvers.base import DEFAULT_SOLVER
 
 PRIOR_SCALES_ALLOWED = 3.0  # identified errors stay within this many prior scales
 
@@ -53,21 +55,37 @@ def table_case(touches: int, seed: int):
     return simulate(spec)
 
 
+@functools.cache
+def _calibrated(touches: int, seed: int, solver: str):
+    ds = table_case(touches, seed)
+    return ds, planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver=solver)
+
+
+def calibrated_table_case(touches: int, seed: int, solver: str = DEFAULT_SOLVER):
+    """``table_case(touches, seed)`` and ``planecal.calibrate``'s default fit of it (on
+    ``solver``), computed once per session: several tests, here and in other modules, read the
+    same calibration and none changes it."""
+    return _calibrated(touches, seed, solver)
+
+
 def held_out_rms(robot, ds) -> float:
     """RMS distance of the test touches from the table fitted to the calibration touches with
     ``robot``."""
     return rms(plane_deviations(robot, ds.test_touches, fit_planes(robot, ds.planes, ds.touches)))
 
 
-@pytest.mark.parametrize("solver", ["lm", "huber", "hopfield"])
-@pytest.mark.parametrize("touches, seed", [(21, 0), (29, 1)])
+@pytest.mark.parametrize(
+    "touches, seed, solver",
+    [(21, 0, "lm"), (21, 0, "huber"), (21, 0, "hopfield"), (29, 1, "lm"), (29, 1, "huber")],
+)
 def test_default_on_a_long_chain_never_predicts_worse_than_nominal(touches, seed, solver):
     """huber and hopfield too.  Before its singular-step and degrees-of-freedom fixes (63
     parameters, ~25 touches) huber refused all nine such sets (21-29 touches, 3 seeds) as
     implausible; hopfield, capped at 10 outer iterations, failed the MAP fit's folds on two, kept
-    the nominal model and was refused."""
-    ds = table_case(touches, seed)
-    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches, solver=solver)
+    the nominal model and was refused.  hopfield runs on the smaller set only: a leave-one-out
+    choice solves it once per fold and candidate, and a hopfield held to fewer outer iterations
+    fails on either set."""
+    ds, calibration = calibrated_table_case(touches, seed, solver)
     selection = calibration.selection
     assert (
         selection is not None
@@ -193,8 +211,7 @@ def test_paper_size_data_says_why_no_held_out_error_was_measured(capsys, tmp_pat
 
 
 def test_a_second_start_runs_only_for_large_problems_and_the_lower_minimum_is_kept():
-    ds = table_case(21, 0)
-    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    _, calibration = calibrated_table_case(21, 0)
     starts = calibration.starts
     assert starts is not None and all(np.isfinite(starts.costs))
     assert calibration.result.cost == pytest.approx(

@@ -8,7 +8,7 @@ import re
 
 import numpy as np
 import pytest
-from test_small_data import table_case
+from test_small_data import calibrated_table_case, table_case
 
 import planecal
 from planecal.calibration.flow import ImplausibleResultError
@@ -40,8 +40,7 @@ def test_the_summary_residual_is_the_touches_rms_and_its_limit_the_chi_square_te
     degrees of freedom over the touch count: the same decision as the sum-of-squares test."""
     from scipy.special import chdtri
 
-    ds = table_case(25, 2)
-    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    ds, calibration = calibrated_table_case(25, 2)
     p = calibration.plausibility
     deviations = plane_deviations(
         calibration.robot, ds.touches, fit_planes(calibration.robot, ds.planes, ds.touches)
