@@ -45,7 +45,7 @@ TOUCHES = "plane,q1,q2\n" + "".join(
 )
 FUZZ = settings(
     max_examples=120,
-    deadline=2000,
+    deadline=None,  # no wall-time assertion: a slow machine must not fail a correct loader
     derandomize=True,
     database=None,
     suppress_health_check=[HealthCheck.too_slow],

@@ -24,7 +24,7 @@ from planecal.models.simulate import FILES
 
 FUZZ = settings(
     max_examples=80,
-    deadline=5000,
+    deadline=None,  # no wall-time assertion: a slow machine must not fail a correct command
     derandomize=True,
     database=None,
     suppress_health_check=[HealthCheck.too_slow],
