@@ -103,13 +103,28 @@ def estimate_noise(
     gain: np.ndarray, residuals: np.ndarray, dof: int, design: np.ndarray | None = None
 ) -> NoiseModel:
     """The two variance components (encoder, constant) from the residuals of an unweighted fit
-    with ``dof`` residual degrees of freedom: E r_i^2 = a c_i + b d_i with ``design`` (c, d)
-    (:func:`variance_design`; where not given the leverage-blind (dof/N)(g_i, 1), g_i the encoder
-    gain), fitted by non-negative least squares, then re-weighted: a squared Gaussian residual has
-    variance 2 v_i^2 (v_i its fitted variance, floored at VARIANCE_FLOOR of the mean squared
-    residual), so rows divided by v_i give the generalised least-squares estimate, more efficient
-    where the variances differ (REWEIGHTINGS passes), outliers left out (see COARSE_SIGMAS).  The
-    constant part is reported as repeatability."""
+    with ``dof`` residual degrees of freedom (:func:`fit_components`); the constant part is
+    reported as repeatability."""
+    a, b, _ = fit_components(gain, residuals, dof, design)
+    if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
+        b = 1e-6 * float(np.mean(a * gain))
+    return NoiseModel(
+        encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated"
+    )
+
+
+def fit_components(
+    gain: np.ndarray, residuals: np.ndarray, dof: int, design: np.ndarray | None = None
+) -> tuple[float, float, float]:
+    """(a, b, t): E r_i^2 = a c_i + b d_i with ``design`` (c, d) (:func:`variance_design`;
+    where not given the leverage-blind (dof/N)(g_i, 1), g_i the encoder gain), fitted by
+    non-negative least squares, then re-weighted: a squared Gaussian residual has variance
+    2 v_i^2 (v_i its fitted variance, floored at VARIANCE_FLOOR of the mean squared residual), so
+    rows divided by v_i give the generalised least-squares estimate, more efficient where the
+    variances differ (REWEIGHTINGS passes), outliers left out (see COARSE_SIGMAS).  ``t`` is the
+    unconstrained last pass's a over its standard error from the heteroskedasticity-consistent
+    sandwich (H. White, *Econometrica* 48, 1980), so the residuals' own distribution, not a
+    Gaussian's, sets it: the one-sided test of an encoder component."""
     N = len(residuals)
     if dof < 2 * MIN_DOF_PER_COMPONENT:
         raise InputError(
@@ -132,12 +147,13 @@ def estimate_noise(
         )
         keep = squares <= OUTLIER_SIGMAS**2 * fitted
         rows = keep / fitted
-    a, b = a / scale[0], b / scale[1]
-    if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
-        b = 1e-6 * float(np.mean(a * gain))
-    return NoiseModel(
-        encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated"
-    )
+    X, y = A / scale * rows[:, None], squares * rows
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    bread = np.linalg.pinv(X.T @ X)
+    meat = (X.T * (y - X @ beta) ** 2) @ X
+    se = float(np.sqrt(max((bread @ meat @ bread)[0, 0], 0.0)))
+    t = float(beta[0] / se) if se > 0 else (np.inf if beta[0] > 0 else 0.0)
+    return a / scale[0], b / scale[1], t
 
 
 def nonnegative_pair(A: np.ndarray, y: np.ndarray) -> tuple[float, float]:

@@ -123,17 +123,24 @@ def test_the_two_component_fit_is_scipys_nonnegative_least_squares():
         np.testing.assert_allclose(nonnegative_pair(A, y), nnls(A, y)[0], atol=1e-10)
 
 
-def test_without_encoder_noise_the_unweighted_fit_stands():
-    """The probe's constant noise alone, on touches enough to estimate the components closely:
-    the estimated variances differ too little for weighting to shrink any direction's variance
-    by 1 %, so no weighted refit is made and the summary says why."""
-    data = simulate(
-        paper_spec(gauge=True, touches_per_plane=3000, test_touches_per_plane=0, seed=5)
-    )
+@pytest.mark.parametrize(
+    ("encoder", "why"),
+    [
+        (0.0, "does not grow with the encoder gain"),
+        (1e-5, "would shrink no direction's variance by more than"),
+    ],
+)
+def test_a_weighting_that_cannot_gain_is_not_made(encoder, why):
+    """Touches enough to estimate the components closely: without encoder noise the residuals
+    show no encoder component (seed 5: t below the 1 % level); with 1e-5 rad under the probe's
+    0.1 mm steps they show one, but weighting by it would shrink no direction's variance by 1 %.
+    Either way no weighted refit is made and the summary says why."""
+    spec = paper_spec(gauge=True, touches_per_plane=3000, encoder_noise=encoder, seed=5)
+    data = simulate(replace(spec, test_touches_per_plane=0))
     calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
     assert calibration.problem.formulation == "point-to-plane"
     assert not calibration.weighting.weighted
-    assert "would shrink no direction's variance" in calibration.weighting.reason
+    assert why in calibration.weighting.reason
 
 
 def test_the_variance_gain_is_the_covariances_ratio():

@@ -45,6 +45,7 @@ from planecal.models.noise import (
     NoiseModel,
     encoder_gain,
     estimate_noise,
+    fit_components,
     variance_design,
 )
 from planecal.models.parallel_axes import near_parallel_joints
@@ -561,6 +562,10 @@ class ResidualSample:
 
     def estimate(self) -> NoiseModel:
         return estimate_noise(self.gain, self.residuals, self.dof, self.design)
+
+    def encoder_t(self) -> float:
+        """The test statistic of an encoder component (:func:`models.noise.fit_components`)."""
+        return fit_components(self.gain, self.residuals, self.dof, self.design)[2]
 
 
 def fit_residuals(problem: Problem, result: Result) -> ResidualSample:

@@ -10,7 +10,11 @@ of :func:`planecal.models.noise.encoder_gain`), the probe a constant variance; w
 residual degrees of freedom and gains that differ enough between touches (their coefficient of
 variation at least MIN_GAIN_SPREAD; else the two components are confounded)
 :func:`planecal.models.noise.estimate_noise` fits both to the squared residuals of a
-least-squares fit.  Where, under the estimated variances, weighting would shrink no
+least-squares fit, and weighting needs the encoder part significant (a one-sided test at
+ENCODER_LEVEL, :func:`planecal.models.noise.fit_components`): a residual that grows with the
+encoder gain may also be an error the model lacks (joint compliance), which the summary says,
+and one beyond any encoder's noise (PLAUSIBLE_ENCODER) is left unweighted as such.
+Where, under the estimated variances, weighting would shrink no
 combination's variance by more than 1 % (:func:`variance_gain`: the unweighted fit's covariance
 against the weighted one's, on the fit's own Jacobian), the unweighted fit stands; otherwise the
 weighted fit follows, through the same model choice, priors and gate.  Its
@@ -24,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.special import ndtri
 
 from planecal.calibration.fit import Attempt, Settings, attempt, fit_residuals, noise_residuals
 from planecal.calibration.map_fit import WEIGHTED_NOISE
@@ -35,6 +40,10 @@ from planecal.models.noise import NoiseModel
 from planecal.solvers import SolverError
 
 WEIGHTED_FORMULATION = "weighted-point-to-plane"
+# rad: above this no joint encoder's noise (2 pi / 2^11 / sqrt 12 = 8.9e-4 rad is an 11-bit
+# encoder's quantisation; robot joints carry 17 bits and more), so an error the model lacks
+PLAUSIBLE_ENCODER = 1e-3
+ENCODER_LEVEL = 0.01  # one-sided level of the test that the residuals carry an encoder component
 MIN_GAIN_SPREAD = 0.1  # coefficient of variation of the encoder gains below which a, b confound
 # the least efficiency of the unweighted fit relative to the weighted one, in its worst direction,
 # at which weighting is not worth a refit
@@ -85,7 +94,9 @@ def default_weighting(
     try:
         sample = (
             fit_residuals(problem, fit.result)
-            if problem.formulation_rule.per_touch and problem.n_residuals == len(problem.touches)
+            if problem.formulation_rule.per_touch
+            and problem.n_residuals == len(problem.touches)
+            and not problem.ridge.any()  # a MAP fit's residuals are shrunk
             else noise_residuals(settings.solver, robot, planes, touches, "identifiable", None)
         )
         gain = sample.gain
@@ -96,9 +107,32 @@ def default_weighting(
                 f"{MIN_GAIN_SPREAD:g}): encoder and constant noise cannot be told apart"
             )
             return fit, settings, Weighting(False, reason)
-        model = sample.estimate()
+        model, t = sample.estimate(), sample.encoder_t()
     except (InputError, SolverError) as exc:
         return fit, settings, Weighting(False, str(exc))
+    threshold = float(ndtri(1.0 - ENCODER_LEVEL))
+    if not t > threshold:
+        reason = (
+            f"the residuals' variance does not grow with the encoder gain (t {t:.3g} <= "
+            f"{threshold:.3g}, the one-sided {ENCODER_LEVEL:.0%} level): no encoder component "
+            "to weight by"
+        )
+        return fit, settings, Weighting(False, reason, model)
+    if model.encoder > PLAUSIBLE_ENCODER:
+        reason = (
+            f"the residuals' variance grows with the encoder gain (t {t:.3g}) as encoder noise of "
+            f"{model.encoder:.3g} rad would make it, more than any joint encoder's (above "
+            f"{PLAUSIBLE_ENCODER:g} rad, coarser than an 11-bit encoder's quantisation): an "
+            "error the model lacks grows with the joints' lever arms (joint compliance, a gear "
+            "ratio), which weighting would hide; the unweighted fit is kept"
+            + (
+                "; the links' masses are given: `compliance` tests whether joint compliance "
+                "explains it"
+                if robot.masses is not None and robot.compliance is None
+                else ""
+            )
+        )
+        return fit, settings, Weighting(False, reason, model)
     gain_factor = variance_gain(sample.jacobian, model.encoder**2 * gain + model.constant_variance)
     if gain_factor <= 1.0 / MIN_GAIN_EFFICIENCY:
         reason = (
@@ -125,9 +159,15 @@ def default_weighting(
         )
         return fit, settings, Weighting(False, reason, model)
     reason = (
-        "the unweighted fit's residuals estimate the noise model (encoder "
-        f"{model.encoder:.3g} rad, constant {model.repeatability:.3g} {robot.length_unit}), and "
-        "each touch is weighted by its standard deviation under it"
+        f"the residuals' variance grows with the encoder gain (t {t:.3g}) as encoder noise of "
+        f"{model.encoder:.3g} rad with a constant {model.repeatability:.3g} {robot.length_unit} "
+        "would make it, or an error the model lacks that grows with the joints' lever arms; each "
+        "touch is weighted by its standard deviation under that noise model"
+        + (
+            "; the links' masses are given: `compliance` tests whether joint compliance explains it"
+            if robot.masses is not None and robot.compliance is None
+            else ""
+        )
     )
     return refit, weighted, Weighting(True, reason, model)
 
