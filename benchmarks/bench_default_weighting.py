@@ -8,10 +8,11 @@ planes of unknown pose.  Grid per robot: touches per plane 15, 40, 100 x encoder
 at 9).  Per run: :func:`planecal.calibrate` with defaults (weighted where the residuals estimate
 the noise model, :mod:`planecal.calibration.weighting`), with the true noise model declared, and
 unweighted (``formulation="point-to-plane"``); each scored by the identifiable position RMS on
-200 held-out configurations and the held-out touches' RMS distance from their planes, or
-recorded as refused.  Writes ``runs.csv`` and ``table.md`` (see :func:`table`) into ``--out``
-(default results/default_weighting); exit status 1 where the default's ratio of medians to the
-fit at the true noise model exceeds TARGET_RATIO.
+200 held-out configurations (all three aligned along the unweighted fit's unidentifiable
+directions) and the held-out touches' RMS distance from their planes, or recorded as refused.
+Writes ``runs.csv`` and ``table.md`` (see :func:`table`) into ``--out`` (default
+results/default_weighting); exit status 1 where the default's ratio of medians to the fit at the
+true noise model exceeds TARGET_RATIO.
 """
 
 from __future__ import annotations
@@ -70,26 +71,37 @@ def run(task: tuple) -> list[dict]:
         "true noise model": {"noise_model": s.noise_model()},
         "unweighted": {"formulation": "point-to-plane"},
     }
-    rows = []
+    rows, fits = [], {}
     for fit, kwargs in options.items():
-        row = dict(robot=robot, touches=touches, encoder=encoder, step=step, seed=seed, fit=fit)
         try:
-            c = planecal.calibrate(data.nominal, data.planes, data.touches, **kwargs)
+            fits[fit] = planecal.calibrate(data.nominal, data.planes, data.touches, **kwargs)
         except PlanecalError as exc:
-            rows.append(row | {"written": False, "why": str(exc).splitlines()[0][:200]})
+            fits[fit] = exc
+    # one alignment for every fit: the unweighted fit's unidentifiable directions (an alignment on
+    # each fit's own problem can settle on another minimum and score one robot far apart)
+    common = fits["unweighted"].problem_all if "unweighted" not in refused(fits) else None
+    for fit, c in fits.items():
+        row = dict(robot=robot, touches=touches, encoder=encoder, step=step, seed=seed, fit=fit)
+        if fit in refused(fits):
+            rows.append(row | {"written": False, "why": str(c).splitlines()[0][:200]})
             continue
+        problem_all = common or c.problem_all
         rows.append(
             row
             | {
                 "written": True,
                 "weighted": c.problem.is_weighted,
                 "position_um": 1e3
-                * identifiable_position_rms(c.problem_all, c.robot, data.actual, data.test_q),
+                * identifiable_position_rms(problem_all, c.robot, data.actual, data.test_q),
                 "held_out_um": 1e3 * rms(plane_residuals(c.robot, data.planes, data.test_touches)),
                 "why": "" if c.weighting is None else c.weighting.reason[:200],
             }
         )
     return rows
+
+
+def refused(fits: dict) -> set[str]:
+    return {name for name, c in fits.items() if isinstance(c, Exception)}
 
 
 def table(rows: list[dict]) -> str:
