@@ -138,10 +138,11 @@ def reference_torque(robot) -> np.ndarray:
 
 
 def check_rigid(robot, target: str) -> None:
-    """An InputError naming ``robot`` where it models joint compliance, which ``target`` (a URDF,
-    UR's calibration) cannot hold: its geometry alone would miss the gravity deflection."""
-    if robot.compliance is None:
-        return
+    """An InputError naming ``robot`` where it models a nonzero joint compliance, which ``target``
+    (a URDF, UR's calibration) cannot hold: its geometry alone would miss the gravity
+    deflection."""
+    if robot.compliance is None or not np.any(robot.compliance[robot.is_compliant]):
+        return  # every compliance 0: the geometry is the whole model
     from .errors import InputError
 
     names = [n for n, c in zip(robot.parameter_names, robot.is_compliance) if c]
@@ -152,3 +153,8 @@ def check_rigid(robot, target: str) -> None:
         "compliance to export",
         field="robot",
     )
+
+
+def modelled_joints(robot) -> set[int]:
+    """The joints (from 1) whose compliance ``robot`` models."""
+    return {int(j) + 1 for j in np.flatnonzero(robot.is_compliant)}

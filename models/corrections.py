@@ -19,7 +19,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .compliance import check_rigid
+from .compliance import COMPLIANCE_UNIT, check_rigid, modelled_joints
 from .errors import InputError, PlanecalError
 from .files import LENGTH_UNITS
 from .kinematics import LINK_FIELDS, Robot, forward_kinematics, make_robot
@@ -63,12 +63,12 @@ def corrections(nominal: Robot, calibrated: Robot) -> dict:
     unit and radians (a compliance in rad per N m, from a nominal 0 where the nominal model has
     none)."""
     nominal = with_added_betas(nominal, calibrated)
-    if calibrated.compliance is not None and nominal.compliance is None:
+    if calibrated.compliance is not None:  # a compliance the nominal lacks counts from 0
         nominal = nominal.with_compliance(
-            [j + 1 for j in np.flatnonzero(calibrated.is_compliant)], calibrated.masses
+            modelled_joints(calibrated) | modelled_joints(nominal), calibrated.masses
         )
     check_same_model(nominal, calibrated)
-    return {
+    record = {
         "convention": calibrated.convention,
         "length_unit": calibrated.length_unit,
         "angle_unit": "rad",
@@ -80,6 +80,18 @@ def corrections(nominal: Robot, calibrated: Robot) -> dict:
             )
         },
     }
+    if calibrated.compliance is not None:
+        masses = calibrated.masses
+        record["compliance"] = {
+            "unit": COMPLIANCE_UNIT,
+            "model": "joint i reads q_i + c_i tau_i(q), tau_i the gravity torque (N m) of the "
+            "masses below on the calibrated geometry",
+            "mass_kg": [float(m) for m in masses.mass],
+            "com": [[float(v) for v in row] for row in masses.com],
+            "payload_kg": float(masses.payload),
+            "gravity_m_s2": [float(g) for g in masses.gravity],
+        }
+    return record
 
 
 def ur_calibration(nominal: Robot, calibrated: Robot, chain=None) -> dict:

@@ -226,6 +226,7 @@ def _with_masses(robot: Robot, data: dict, links: list, file: str) -> Robot:
         raise InputError(
             "give every link a mass (kg) or none",
             file=file,
+            line=line_of(links[given.index(False)]),
             field=f"links[{given.index(False)}].mass",
         )
     mass = [
@@ -239,10 +240,7 @@ def _with_masses(robot: Robot, data: dict, links: list, file: str) -> Robot:
                 line=line_of(links[i]),
                 field=f"links[{i}].mass",
             )
-    com = [
-        _triple(link.get("com", [0.0, 0.0, 0.0]), f"links[{i}].com", link, file)
-        for i, link in enumerate(links)
-    ]
+    com = [_triple(link.get("com"), f"links[{i}].com", link, file) for i, link in enumerate(links)]
     payload = number(data, "payload", file=file, field="payload", default=0.0)
     if payload < 0:
         raise InputError(
@@ -263,8 +261,9 @@ def _with_masses(robot: Robot, data: dict, links: list, file: str) -> Robot:
             )
     values = np.full(robot.n_joints, np.nan)
     for j in compliant:
-        values[j - 1] = number(
-            links[j - 1], "compliance", file=file, field=f"links[{j - 1}].compliance"
+        where = f"links[{j - 1}].compliance"
+        values[j - 1] = expect_number(  # an estimate may lie a little below 0 (see the gate)
+            links[j - 1]["compliance"], field=where, file=file, line=line_of(links[j - 1])
         )
     return replace(robot, masses=masses, compliance=values)
 
@@ -272,7 +271,8 @@ def _with_masses(robot: Robot, data: dict, links: list, file: str) -> Robot:
 def _triple(value, field: str, node: dict, file: str) -> list[float]:
     """Three numbers ``[x, y, z]``."""
     if not isinstance(value, list) or len(value) != 3:
-        raise InputError("expected [x, y, z]", file=file, line=line_of(node), field=field)
+        what = "missing: a mass needs its centre of mass" if value is None else "expected"
+        raise InputError(f"{what} [x, y, z]", file=file, line=line_of(node), field=field)
     return [
         expect_number(v, field=f"{field}[{k}]", file=file, line=line_of(node))
         for k, v in enumerate(value)

@@ -30,7 +30,7 @@ from itertools import zip_longest
 
 import numpy as np
 
-from .compliance import check_rigid
+from .compliance import check_rigid, modelled_joints
 from .errors import InputError, PlanecalError
 from .files import LENGTH_UNITS
 from .kinematics import Robot, forward_kinematics
@@ -110,9 +110,7 @@ def nominal_for(robot: Robot, urdf_path) -> tuple[UrdfChain, Robot]:
     added = robot.has_beta & ~nominal.has_beta if robot.n_joints == nominal.n_joints else False
     nominal = replace(nominal, beta=np.where(added, 0.0, nominal.beta))
     if robot.compliance is not None:  # a compliance the calibration modelled is 0 in the nominal
-        nominal = nominal.with_compliance(
-            [j + 1 for j in np.flatnonzero(robot.is_compliant)], robot.masses
-        )
+        nominal = nominal.with_compliance(modelled_joints(robot), robot.masses)
     if nominal.parameter_names != robot.parameter_names or nominal.columns != robot.columns:
         raise InputError(
             f"the chain {chain.base_link} -> {chain.tip_link} of this URDF has joints "

@@ -158,6 +158,8 @@ def test_the_robot_file_keeps_masses_and_compliance(tmp_path):
         (lambda d: [link.pop("mass") for link in d["links"]], "links[0].com"),
         (lambda d: d.update(payload=-2.0), "payload"),
         (lambda d: d.update(gravity=[0.0, -9.8]), "gravity"),
+        (lambda d: d["links"][2].update(compliance="stiff"), "links[2].compliance"),
+        (lambda d: d["links"][3].pop("com"), "links[3].com"),
     ],
 )
 def test_a_bad_mass_model_names_its_field(tmp_path, edit, field):
@@ -316,3 +318,30 @@ def test_gravity_the_wrong_way_up_is_refused_naming_it(arm_file):
     assert "gravity [0, 0, 9.807]" in str(info.value)
     calibration = planecal.calibrate(data.nominal, data.planes, data.touches, compliance=[2, 4])
     assert calibration.plausibility.passed
+
+
+def test_named_joints_add_to_the_files_compliances(arm_file, tmp_path):
+    """A robot file that models joint 2's compliance, calibrated with ``compliance=[4]``: both
+    are fitted (the file's is not dropped, so joint 4 does not absorb it), and the JSON export
+    counts each from the nominal file's value."""
+    data = cell(arm_file)
+    nominal = data.nominal.with_compliance([2])
+    calibration = planecal.calibrate(nominal, data.planes, data.touches, compliance=[4])
+    np.testing.assert_allclose(
+        calibration.robot.compliance[[1, 3]], [c for _, c in TRUE], rtol=0.02
+    )
+    from planecal.models.corrections import corrections
+
+    written = corrections(nominal, calibration.robot)["parameters"]
+    assert {"c2", "c4"} <= set(written)
+
+
+def test_a_geometric_fit_of_a_compliant_arm_is_not_weighted_into_noise(arm_file):
+    """Calibrated without compliance, the arm's residual grows with the lever arms far beyond any
+    encoder's noise: the default does not weight it away as encoder noise, and says that an
+    error the model lacks, perhaps compliance, is the likelier cause."""
+    data = cell(arm_file)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches)
+    assert not calibration.weighting.weighted
+    reason = calibration.weighting.reason
+    assert "more than any joint encoder's" in reason and "`compliance` tests" in reason

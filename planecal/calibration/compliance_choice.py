@@ -1,12 +1,13 @@
 """Which joints' compliance a calibration models: the ones the user names, or with ``"auto"`` the
-choice cross-validation makes between the geometric model and one with a compliance on every
-revolute joint gravity loads over the touches.
+choice cross-validation makes between the robot as given (geometric, or with the compliances its
+file models) and one with a compliance on every revolute joint gravity loads over the touches as
+well.
 
 Both candidates are the minimal identifiable set of their robot (a compliance the planes cannot
 see is held like any unidentifiable parameter), refitted without each fold and scored by the
 held-out touches' distances from the planes fitted to the training touches, as the small-data
 model choice scores its candidates (:func:`.model_choice.held_out`).  Compliance is chosen only
-where its held-out gain over the geometric model is significant (:class:`.model_choice.Gain`, a
+where its held-out gain over the robot as given is significant (:class:`.model_choice.Gain`, a
 one-sided corrected t test at GAIN_LEVEL): more unknowns fit noise, and a chance gain on the
 held-out touches must not add them.
 """
@@ -21,7 +22,7 @@ import numpy as np
 from planecal.calibration.evaluation import assign_folds, default_folds
 from planecal.calibration.model_choice import GAIN_LEVEL, Gain, held_out
 from planecal.models.build import build_problem
-from planecal.models.compliance import gravity_torques, reference_torque
+from planecal.models.compliance import gravity_torques, modelled_joints, reference_torque
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
@@ -39,8 +40,9 @@ LOADED = 1e-6  # of a joint's reference torque: below it, gravity does not load 
 
 @dataclass(frozen=True)
 class ComplianceChoice:
-    """The cross-validated choice: the joints tried, each candidate's held-out RMS (geometric,
-    with compliance; NaN: a refit failed), the gain test, and whether compliance was chosen."""
+    """The cross-validated choice: the joints tried, each candidate's held-out RMS (the robot as
+    given, with compliance; NaN: a refit failed), the gain test, whether compliance was chosen,
+    and what the robot as given is (``baseline``: geometric, or the file's compliances)."""
 
     joints: tuple[int, ...]
     held_rms: tuple[float, float]
@@ -48,6 +50,7 @@ class ComplianceChoice:
     chosen: bool
     scheme: str
     n_held: int
+    baseline: str = "geometric"
 
     def describe(self, unit: str) -> str:
         names = ", ".join(map(str, self.joints))
@@ -58,7 +61,7 @@ class ComplianceChoice:
         )
         return (
             f"compliance of joints {names} {verdict}: {self.scheme} cross-validation "
-            f"({self.n_held} touches held out), held-out RMS geometric "
+            f"({self.n_held} touches held out), held-out RMS {self.baseline} "
             f"{format_number(self.held_rms[0])}, with compliance {format_number(self.held_rms[1])}"
             f" {unit} (gain t {format_number(self.gain.t, 3)}, threshold "
             f"{format_number(self.gain.threshold, 3)})"
@@ -67,7 +70,8 @@ class ComplianceChoice:
     def to_dict(self) -> dict:
         return {
             "joints": list(self.joints),
-            "held_out_rms": {"geometric": self.held_rms[0], "compliance": self.held_rms[1]},
+            "held_out_rms": {"as given": self.held_rms[0], "compliance": self.held_rms[1]},
+            "baseline": self.baseline,
             "gain_t": self.gain.t,
             "gain_threshold": self.gain.threshold,
             "chosen": self.chosen,
@@ -105,9 +109,12 @@ def compliant_joints(robot: Robot, joints) -> list[int]:
 
 
 def with_compliance(robot: Robot, joints) -> Robot:
-    """``robot`` with the compliance of ``joints`` (see :func:`compliant_joints`) a parameter."""
+    """``robot`` with the compliance of ``joints`` (see :func:`compliant_joints`) a parameter,
+    beside those the robot file models (each keeps its value as the nominal)."""
     check_masses(robot)
-    return robot.with_compliance(compliant_joints(robot, joints))
+    return robot.with_compliance(
+        sorted(set(compliant_joints(robot, joints)) | modelled_joints(robot))
+    )
 
 
 def check_masses(robot: Robot) -> None:
@@ -140,11 +147,10 @@ def choose_compliance(
             "gravity loads no revolute joint in these touches: no compliance to choose",
             field="compliance",
         )
-    compliant = robot.with_compliance(joints)
-    geometric = robot.with_compliance([]) if robot.compliance is not None else robot
+    compliant = robot.with_compliance(sorted(set(joints) | modelled_joints(robot)))
     problems = [
         build_problem(candidate, planes, touches, CANDIDATE_FORMULATION, free="identifiable")
-        for candidate in (geometric, compliant)
+        for candidate in (robot, compliant)
     ]
     folds, scheme = default_folds(touches)
     if scheme != "leave-one-out":
@@ -157,8 +163,16 @@ def choose_compliance(
     scores = tuple(float(rms(h[rows])) if not np.isnan(h[rows]).any() else np.nan for h in held)
     gain = Gain.of(held[0], held[1], fold_of)
     chosen = bool(gain.significant and scores[1] < scores[0])
-    choice = ComplianceChoice(tuple(joints), scores, gain, chosen, scheme, int(rows.sum()))
-    return (compliant if chosen else geometric), choice
+    baseline = (
+        "geometric"
+        if robot.compliance is None
+        else "with the file's compliance of joints "
+        + ", ".join(map(str, sorted(modelled_joints(robot))))
+    )
+    choice = ComplianceChoice(
+        tuple(joints), scores, gain, chosen, scheme, int(rows.sum()), baseline
+    )
+    return (compliant if chosen else robot), choice
 
 
 def resolve_compliance(

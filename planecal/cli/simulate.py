@@ -108,10 +108,13 @@ def parse_compliance(text: str | None) -> dict[int, float] | None:
     for item in text.split(","):
         joint, _, value = item.partition(":")
         try:
+            if int(joint) in found:
+                raise ValueError
             found[int(joint)] = float(value)
         except ValueError:
             raise InputError(
-                f"expected J:C pairs (a joint from 1 and rad per N m), got {item!r}",
+                f"expected J:C pairs (a joint from 1 and rad per N m, each joint once), got "
+                f"{item!r}",
                 field="compliance",
             ) from None
     return found
