@@ -402,7 +402,7 @@ def _inputs(robot: Robot, q, params, owner=None):
     p = robot.parameters if params is None else np.asarray(params, dtype=float)
     if robot.compliance is None:
         return q, p, None
-    torque = gravity_torques(robot, q.q)
+    torque = _torques(robot, q.q)
     c = p[robot.compliance_index()]  # (k,), or one column per configuration or per robot
     if owner is not None:
         c = c[:, owner]
@@ -410,6 +410,28 @@ def _inputs(robot: Robot, q, params, owner=None):
     deflected = q.q.copy()
     deflected[:, joints] += (c.T if c.ndim == 2 else c) * torque[:, joints]
     return Readings(deflected), p, torque
+
+
+_TORQUES: dict[tuple, tuple] = {}  # the last few readings' gravity torques, per robot geometry
+TORQUES_KEPT = 4
+TORQUES_LARGEST = 100_000  # readings remembered at most (beyond, the memory is not worth it)
+
+
+def _torques(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """:func:`.compliance.gravity_torques` of ``q`` (m, n), remembered for the last TORQUES_KEPT
+    readings (of at most TORQUES_LARGEST configurations) and robots: a fit evaluates the same
+    touches' torques at every iteration (they do not depend on the parameters it moves)."""
+    key = (id(q), q.shape, id(robot.masses), robot.parameters.tobytes())
+    found = _TORQUES.get(key)
+    if found is not None and found[0] is q:
+        return found[1]
+    torque = gravity_torques(robot, q)
+    if len(q) > TORQUES_LARGEST:
+        return torque
+    _TORQUES[key] = (q, torque)  # q held: its id stays its own while the entry lives
+    while len(_TORQUES) > TORQUES_KEPT:
+        del _TORQUES[next(iter(_TORQUES))]
+    return torque
 
 
 def _compliance_rows(robot: Robot, M: np.ndarray, torque, rows=None) -> None:

@@ -73,9 +73,10 @@ class Tips:
 
 def structure_of(robot: Robot) -> tuple:
     """What robots must share to run in one pass of the chain (their parameters may differ; a
-    compliant robot's pass takes the first robot's gravity torques, so they share its masses)."""
-    masses = None if robot.masses is None else id(robot.masses)
-    return robot.convention, robot.joint_types, tuple(robot.parameter_names), masses
+    compliant robot's pass takes the first robot's gravity torques, which depend on its masses
+    and geometry, so a compliant robot shares a pass with no other)."""
+    own = None if robot.compliance is None else id(robot)
+    return robot.convention, robot.joint_types, tuple(robot.parameter_names), own
 
 
 def parameter_columns(vectors: Sequence[np.ndarray], counts: Sequence[int]):
