@@ -829,21 +829,25 @@ def _mass_model(chain: UrdfChain, robot: Robot, scale: float) -> MassModel | Non
     joint's DH frame (frame k for joint k, in the robot's length unit at ``scale`` per metre).
 
     Joint k's body is every path link after it up to the next moving joint (links joined by
-    fixed joints fold into it), in path order whichever way the chain traverses a joint; links
-    before the first moving joint do not move and links off the path are not counted.  A link
-    without an ``<inertial>`` weighs 0 kg, as in URDF; a massless body's centre is its frame's
-    origin.  None where the moving links have no mass at all (no inertial, or only 0 kg).
+    fixed joints fold into it), in path order whichever way the chain traverses a joint, with
+    everything that hangs off those links beside the path (a hand and its fingers on the tip
+    link, the rest of a humanoid on a stance leg), placed as at its own zero configuration
+    where its joints move; links before the first moving joint do not move.  A link without an
+    ``<inertial>`` weighs 0 kg, as in URDF; a massless body's centre is its frame's origin.
+    None where the moving links have no mass at all (no inertial, or only 0 kg).
     """
     n, k = robot.n_joints, -1
     owner, mass, centre = [], [], []
     for step in chain.steps:
         k += step.moving
-        inertial = chain.urdf.inertials.get(step.distal)
-        if k >= 0 and inertial is not None:
-            T = chain.poses[step.distal]
-            owner.append(k)
-            mass.append(inertial[0])
-            centre.append((T[:3, :3] @ inertial[1] + T[:3, 3]) * scale)
+        if k < 0:
+            continue
+        for link, T in [(step.distal, chain.poses[step.distal]), *_hanging(chain, step.distal)]:
+            inertial = chain.urdf.inertials.get(link)
+            if inertial is not None:
+                owner.append(k)
+                mass.append(inertial[0])
+                centre.append((T[:3, :3] @ inertial[1] + T[:3, 3]) * scale)
     if not sum(mass) > 0:
         return None
     owner, mass, centre = np.array(owner), np.array(mass), np.array(centre)
@@ -856,6 +860,17 @@ def _mass_model(chain: UrdfChain, robot: Robot, scale: float) -> MassModel | Non
     com[body == 0] = 0.0
     com[np.abs(com) < ROUNDING] = 0.0
     return MassModel(body, com)
+
+
+def _hanging(chain: UrdfChain, link: str, pose: np.ndarray | None = None):
+    """(link, pose in the base link's frame at zero) of every link below ``link`` in the URDF's
+    tree that is not on the chain's path: the subtrees that hang off it beside the path."""
+    pose = chain.poses[link] if pose is None else pose
+    for joint in chain.urdf.joints.values():
+        if joint.parent == link and joint.child not in chain.poses:
+            below = pose @ joint.origin
+            yield joint.child, below
+            yield from _hanging(chain, joint.child, below)
 
 
 def _limits(step: ChainJoint, scale: float):

@@ -14,6 +14,7 @@ import pytest
 from lxml import etree
 from urdf_cases import arm_6r, gantry, humanoid
 
+import planecal
 from planecal.models.compliance import STANDARD_GRAVITY, gravity_torques
 from planecal.models.errors import InputError
 from planecal.models.robots import load_robot, save_robot
@@ -362,3 +363,35 @@ def test_masses_survive_robot_yaml(tmp_path, convention):
     np.testing.assert_array_equal(loaded.masses.com, robot.masses.com)
     q = random_readings(robot, 3, seed=2)
     np.testing.assert_array_equal(gravity_torques(loaded, q), gravity_torques(robot, q))
+
+
+def test_a_hand_hanging_off_the_tip_link_is_part_of_the_last_body(tmp_path):
+    """A hand fixed to the tip link beside the path (and a finger on a prismatic joint below it)
+    weighs on the joints as if rigid at the finger's zero: by hand, at q = 0 with gravity -z, a
+    horizontal arm of two links (1 kg at 0.2 m, 1 kg at 0.5 m) with the hand (2 kg at 0.7 m) and
+    the finger (0.5 kg at 1.15 m) has torques -g (0.2 + 0.5 + 1.4 + 0.575) N m on joint 1 (at
+    0) and -g (0.1 + 0.6 + 0.375) on joint 2 (at 0.4 m), the axes -y turning the arm down."""
+    urdf = tmp_path / "hand.urdf"
+    urdf.write_text("""<robot name="hand">
+  <link name="base"/>
+  <link name="upper"><inertial><origin xyz="0.2 0 0"/><mass value="1"/></inertial></link>
+  <link name="lower"><inertial><origin xyz="0.1 0 0"/><mass value="1"/></inertial></link>
+  <link name="hand"><inertial><origin xyz="0.3 0 0"/><mass value="2"/></inertial></link>
+  <link name="finger"><inertial><origin xyz="0.05 0 0"/><mass value="0.5"/></inertial></link>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/>
+    <axis xyz="0 -1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="lower"/>
+    <origin xyz="0.4 0 0"/><axis xyz="0 -1 0"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="mount" type="fixed"><parent link="lower"/><child link="hand"/>
+    <origin xyz="0 0 0"/></joint>
+  <joint name="grip" type="prismatic"><parent link="hand"/><child link="finger"/>
+    <origin xyz="0.7 0 0"/><axis xyz="1 0 0"/>
+    <limit lower="0" upper="0.05" effort="1" velocity="1"/></joint>
+</robot>""")
+    robot = planecal.import_urdf(urdf, "base", "lower", tool=(0.3, 0.0, 0.0))
+    assert robot.masses.mass.sum() == pytest.approx(4.5)
+    torque = gravity_torques(robot, np.zeros((1, 2)))[0]
+    g = 9.80665
+    expected = [-g * (0.2 + 0.5 + 1.4 + 0.575), -g * (0.1 + 0.6 + 0.375)]
+    np.testing.assert_allclose(torque, expected, rtol=1e-9)
