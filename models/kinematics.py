@@ -129,6 +129,12 @@ class Robot:
         mask[self.compliance_index()] = True
         return mask
 
+    @property
+    def is_angle(self) -> np.ndarray:
+        """Boolean mask over :attr:`parameter_names`: True for angles (rad), neither a length nor
+        a compliance."""
+        return ~(self.is_length | self.is_compliance)
+
     def unit_of(self, index: int) -> str:
         """The unit parameter ``index`` is written in: the length unit, the angle unit, or a
         compliance's rad per N m."""

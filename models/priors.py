@@ -36,15 +36,13 @@ def assumed_noise(robot: Robot) -> float:
 class PriorScales:
     """One standard deviation of a parameter error per class: link lengths (a, d) in mm, the tool
     offset and base placement ("tool") in mm, joint, twist and mounting angles in rad, and a
-    modelled joint compliance in rad per N m (the compliance itself: its nominal is 0), whatever
-    the file's units."""
+    modelled joint compliance in rad per N m (its error from the robot file's value, 0 unless the
+    file gives one), whatever the file's units."""
 
     length: float = 2.0
     angle: float = 0.02
     tool: float = 5.0
-    compliance: float = (
-        1e-3  # a humanoid's hip; an industrial arm's joints are 10-100 times stiffer
-    )
+    compliance: float = 1e-3  # a humanoid's hip; industrial arms' joints: 10-1000 times stiffer
 
     GEOMETRIC = ("length", "angle", "tool")
     CLASSES = (*GEOMETRIC, "compliance")

@@ -159,8 +159,7 @@ def parameter_rows(calibration: Calibration, cov: np.ndarray) -> list[ParameterR
     weak = {w.name: w for w in calibration.weak}
     rows = []
     for j, name in enumerate(problem.parameter_names):
-        angle = not (robot.is_length[j] or robot.is_compliance[j])
-        factor, unit = angle_factor if angle else 1.0, robot.unit_of(j)
+        factor, unit = angle_factor if robot.is_angle[j] else 1.0, robot.unit_of(j)
         unidentifiable = name in calibration.identifiability.fixed
         identified = not unidentifiable and name not in weak and not std[j] > prior[j]
         if name in problem.free_names:

@@ -282,7 +282,7 @@ def check_result(
     (repeated samples of the contacts); one estimated from that residual cannot judge it."""
     robot = problem.robot
     error = result.robot.parameters - problem.p0
-    angles = ~(robot.is_length | robot.is_compliance)
+    angles = robot.is_angle
     error[angles] = (error[angles] + np.pi) % (2 * np.pi) - np.pi  # an angle is known modulo a turn
     scale = priors.per_parameter(robot)
     k = sigmas_limit(len(problem.free_index))

@@ -261,8 +261,7 @@ def _rounded(values) -> list[float]:
 def _angle(name: str, robot: Robot) -> bool:
     """Whether the coordinate ``name`` is an angle (written in the robot file's angle unit)."""
     if name in robot.parameter_names:
-        j = robot.parameter_names.index(name)
-        return not bool(robot.is_length[j] or robot.is_compliance[j])
+        return bool(robot.is_angle[robot.parameter_names.index(name)])
     return name.startswith("tilt")
 
 
