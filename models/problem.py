@@ -197,6 +197,21 @@ class Problem:
         moved.__dict__.pop("start_cost", None)
         return moved
 
+    def on_touches(self, touches: TouchSet) -> Problem:
+        """This problem (free set, Lambda, plane groups, noise model; no bounds) on other touches
+        of its planes, so that x means the same unknowns (a refit without some touches)."""
+        return Problem(
+            self.robot,
+            self.planes,
+            touches,
+            self.formulation,
+            self.free_names,
+            dict(zip(self.free_names, self.ridge[: self.n_params])),
+            None,
+            self.groups,
+            self.noise,
+        )
+
     def parameters_at(self, x) -> np.ndarray:
         p = self.p0.copy()
         p[self.free_index] += self.param_scale * np.asarray(x)[: self.n_params]

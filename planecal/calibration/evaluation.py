@@ -191,19 +191,8 @@ class Refits:
     def _subproblem(self, train: TouchSet) -> Problem | None:
         """``problem`` on the touches ``train`` with its plane groups (None where it cannot be
         built so: the cold refit says why)."""
-        p = self.problem
         try:
-            return Problem(
-                p.robot,
-                p.planes,
-                train,
-                p.formulation,
-                p.free_names,
-                dict(zip(p.free_names, p.ridge[: p.n_params])),
-                None,
-                p.groups,
-                p.noise,
-            )
+            return self.problem.on_touches(train)
         except InputError:
             return None
 

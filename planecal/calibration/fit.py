@@ -577,17 +577,7 @@ def fit_residuals(problem: Problem, result: Result) -> ResidualSample:
     sampled = N > EXACT_DESIGN_TOUCHES
     if sampled:
         rows = np.sort(np.random.default_rng(0).choice(N, EXACT_DESIGN_TOUCHES, replace=False))
-        ridge = dict(zip(problem.free_names, problem.ridge[: problem.n_params]))
-        problem = Problem(
-            problem.robot,
-            problem.planes,
-            problem.touches.subset(rows),
-            problem.formulation,
-            problem.free_names,
-            ridge,
-            None,
-            problem.groups,
-        )
+        problem = problem.on_touches(problem.touches.subset(rows))
     normals, _ = problem.plane_state(result.x[problem.n_params :])
     per_touch = np.array(normals, dtype=float)[problem.formulation_rule.layout.touch_group]
     gain = encoder_gain(joint_jacobian(result.robot, problem.touches.readings)[1], per_touch)
