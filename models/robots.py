@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import replace
 from pathlib import Path
 
@@ -40,7 +42,18 @@ URDF_KEYS = {"file", "base_link", "tip_link", "probe", "kinematics"}
 
 
 def builtin_robots() -> list[str]:
-    return sorted(p.stem for p in BUILTIN_DIR.glob("*.yaml"))
+    return list(_builtin_names())
+
+
+@functools.cache
+def _builtin_names() -> tuple[str, ...]:
+    return tuple(sorted(p.stem for p in BUILTIN_DIR.glob("*.yaml")))
+
+
+@functools.cache
+def _builtin_file(name: str) -> dict:
+    """A built-in robot file as parsed (read once: they ship with planecal and do not change)."""
+    return read_yaml(BUILTIN_DIR / f"{name}.yaml")
 
 
 def builtin_units_text() -> str:
@@ -82,8 +95,9 @@ def load_robot(source) -> Robot:
     planecal.models.errors.InputError: no-such-robot: no such robot file or built-in robot ...
     """
     path = Path(source)
-    if not path.is_file() and str(source) in builtin_robots():
-        path = BUILTIN_DIR / f"{source}.yaml"
+    if not path.is_file() and str(source) in _builtin_names():
+        data = copy.deepcopy(_builtin_file(str(source)))
+        return parse_robot(data, file=str(BUILTIN_DIR / f"{source}.yaml"))
     if not path.exists():
         raise InputError(
             f"no such robot file or built-in robot (built-in: {', '.join(builtin_robots())})",
