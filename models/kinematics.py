@@ -148,6 +148,15 @@ class Robot:
         count = int(self.is_compliant.sum())
         return np.arange(len(self.parameter_names) - count, len(self.parameter_names))
 
+    def compliance_slots(self) -> list[tuple[int, int, int]]:
+        """Per compliant joint (0-based, in order): the joint, its compliance's index and its
+        theta's index in the flat vector (a deflection enters as theta does)."""
+        layout = self.layout()
+        return [
+            (int(j), int(k), layout[j]["theta"])
+            for j, k in zip(np.flatnonzero(self.is_compliant), self.compliance_index())
+        ]
+
     def with_compliance(self, joints, masses: MassModel | None = None) -> Robot:
         """A copy of this robot with the compliance of ``joints`` (1-based) a parameter (its
         value kept where it was one already, else 0) and the others not modelled; ``masses``
@@ -308,7 +317,8 @@ class Robot:
             )
         if self.compliance is not None:
             parts = [
-                f"c{j + 1} {_shown(self.compliance[j])}" for j in np.flatnonzero(self.is_compliant)
+                f"{COMPLIANCE_PREFIX}{j + 1} {_shown(self.compliance[j])}"
+                for j in np.flatnonzero(self.is_compliant)
             ]
             lines.append(f"  compliance: {', '.join(parts)} {COMPLIANCE_UNIT}")
         return "\n".join(lines)
@@ -447,21 +457,19 @@ def _compliance_rows(robot: Robot, M: np.ndarray, torque, rows=None) -> None:
     if torque is None:
         return
     row = {k: r for r, k in enumerate(range(len(M)) if rows is None else rows)}
-    for joint, index in zip(np.flatnonzero(robot.is_compliant), robot.compliance_index()):
+    for joint, index, theta in robot.compliance_slots():
         if index in row:
-            M[row[index]] = M[row[robot.layout()[joint]["theta"]]] * torque[:, joint]
+            M[row[index]] = M[row[theta]] * torque[:, joint]
 
 
 def _with_thetas(robot: Robot, columns):
     """``columns`` and the theta columns their compliance rows are made from (ascending)."""
     if columns is None or robot.compliance is None:
         return columns
-    thetas = {
-        robot.layout()[joint]["theta"]
-        for joint, index in zip(np.flatnonzero(robot.is_compliant), robot.compliance_index())
-        if index in set(columns)
-    }
-    return sorted(set(columns) | thetas)
+    wanted = set(columns)
+    return sorted(
+        wanted | {theta for _, index, theta in robot.compliance_slots() if index in wanted}
+    )
 
 
 def _chains(robot: Robot, p: np.ndarray, m: int, owner=None):

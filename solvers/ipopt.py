@@ -345,8 +345,8 @@ def _touch_functions(problem: Problem, jit: bool = False):
     select[problem.free_index, np.arange(k)] = problem.param_scale
     params = ca.DM(problem.p0) + ca.mtimes(ca.DM(select), xp)
     readings = [q[j] for j in range(robot.n_joints)]
-    for joint, index in zip(np.flatnonzero(robot.is_compliant), robot.compliance_index()):
-        readings[joint] = readings[joint] + params[int(index)] * q[robot.n_joints + joint]
+    for joint, index, _ in robot.compliance_slots():
+        readings[joint] = readings[joint] + params[index] * q[robot.n_joints + joint]
     tip = casadi_fk_function(robot, "SX")(params, ca.vertcat(*readings))
     opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
     return (
