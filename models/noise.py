@@ -105,12 +105,20 @@ def estimate_noise(
     """The two variance components (encoder, constant) from the residuals of an unweighted fit
     with ``dof`` residual degrees of freedom (:func:`fit_components`); the constant part is
     reported as repeatability."""
-    a, b, _ = fit_components(gain, residuals, dof, design)
+    return tested_noise(gain, residuals, dof, design)[0]
+
+
+def tested_noise(
+    gain: np.ndarray, residuals: np.ndarray, dof: int, design: np.ndarray | None = None
+) -> tuple[NoiseModel, float]:
+    """:func:`estimate_noise` and the test statistic of its encoder part, from one fit."""
+    a, b, t = fit_components(gain, residuals, dof, design)
     if b <= 0:  # keep every weight finite: a floor of 1e-6 of the mean variance
         b = 1e-6 * float(np.mean(a * gain))
-    return NoiseModel(
+    model = NoiseModel(
         encoder=float(np.sqrt(a)), repeatability=float(np.sqrt(b)), source="estimated"
     )
+    return model, t
 
 
 def fit_components(

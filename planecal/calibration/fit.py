@@ -44,8 +44,7 @@ from planecal.models.noise import (
     EXACT_DESIGN_TOUCHES,
     NoiseModel,
     encoder_gain,
-    estimate_noise,
-    fit_components,
+    tested_noise,
     variance_design,
 )
 from planecal.models.parallel_axes import near_parallel_joints
@@ -525,7 +524,7 @@ def estimated_noise(
     """The noise model's variance components (encoder, constant) estimated from the residuals of
     the unweighted point-to-plane fit with the same free set
     (:func:`models.noise.estimate_noise`)."""
-    return noise_residuals(backend, robot, planes, touches, free, ridge).estimate()
+    return noise_residuals(backend, robot, planes, touches, free, ridge).estimate()[0]
 
 
 def noise_residuals(
@@ -560,12 +559,10 @@ class ResidualSample:
     dof: int
     design: np.ndarray | None
 
-    def estimate(self) -> NoiseModel:
-        return estimate_noise(self.gain, self.residuals, self.dof, self.design)
-
-    def encoder_t(self) -> float:
-        """The test statistic of an encoder component (:func:`models.noise.fit_components`)."""
-        return fit_components(self.gain, self.residuals, self.dof, self.design)[2]
+    def estimate(self) -> tuple[NoiseModel, float]:
+        """The noise model and the test statistic of its encoder part
+        (:func:`models.noise.tested_noise`)."""
+        return tested_noise(self.gain, self.residuals, self.dof, self.design)
 
 
 def fit_residuals(problem: Problem, result: Result) -> ResidualSample:

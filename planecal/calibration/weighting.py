@@ -107,7 +107,7 @@ def default_weighting(
                 f"{MIN_GAIN_SPREAD:g}): encoder and constant noise cannot be told apart"
             )
             return fit, settings, Weighting(False, reason)
-        model, t = sample.estimate(), sample.encoder_t()
+        model, t = sample.estimate()
     except (InputError, SolverError) as exc:
         return fit, settings, Weighting(False, str(exc))
     threshold = float(ndtri(1.0 - ENCODER_LEVEL))
