@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import InputError
 from .files import LENGTH_UNITS
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
@@ -143,7 +144,6 @@ def check_rigid(robot, target: str) -> None:
     deflection."""
     if robot.compliance is None or not np.any(robot.compliance[robot.is_compliant]):
         return  # every compliance 0: the geometry is the whole model
-    from .errors import InputError
 
     names = [n for n, c in zip(robot.parameter_names, robot.is_compliance) if c]
     raise InputError(
@@ -158,3 +158,41 @@ def check_rigid(robot, target: str) -> None:
 def modelled_joints(robot) -> set[int]:
     """The joints (from 1) whose compliance ``robot`` models."""
     return {int(j) + 1 for j in np.flatnonzero(robot.is_compliant)}
+
+
+def compliant_joints(robot, joints) -> list[int]:
+    """The 1-based joints ``joints`` names (numbers or the robot's joint names, a list or a comma
+    separated text), each revolute; an InputError naming ``compliance`` otherwise."""
+    items = joints.split(",") if isinstance(joints, str) else list(joints)
+    found = []
+    for item in items:
+        text = str(item).strip()
+        if text in robot.columns:
+            joint = robot.columns.index(text) + 1
+        elif text.isdigit() and 1 <= int(text) <= robot.n_joints:
+            joint = int(text)
+        else:
+            raise InputError(
+                f"{text!r} is not a joint of the robot (1 to {robot.n_joints}, or "
+                f"{', '.join(robot.columns)})",
+                field="compliance",
+            )
+        if robot.is_prismatic[joint - 1]:
+            raise InputError(
+                f"joint {joint} is prismatic: compliance is modelled on revolute joints only",
+                field="compliance",
+            )
+        found.append(joint)
+    if not found:
+        raise InputError("names no joint", field="compliance")
+    return sorted(set(found))
+
+
+def check_masses(robot) -> None:
+    """An InputError naming ``compliance`` where the robot has no mass model."""
+    if robot.masses is None:
+        raise InputError(
+            "joint compliance needs the links' masses: give mass and com on every link of the "
+            "robot file, or import a URDF with inertials",
+            field="compliance",
+        )

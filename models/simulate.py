@@ -19,6 +19,7 @@ import yaml
 
 from .approach import Request, approach, approach_direction, approach_many, draw_starts
 from .checks import expect_number
+from .compliance import check_masses, compliant_joints
 from .data import Gauge, PlaneSet, PlaneSpec, TouchSet, save_joints, save_planes, save_touches
 from .design import plan_touches
 from .errors import InputError
@@ -348,22 +349,10 @@ def with_compliance(robot: Robot, compliance: Sequence[tuple[int, float]]) -> Ro
     InputError naming ``compliance`` where the robot has no masses or a joint is not one)."""
     if not compliance:
         return robot
-    if robot.masses is None:
-        raise InputError(
-            "simulating joint compliance needs the robot's link masses (mass, com per link)",
-            field="compliance",
-        )
+    check_masses(robot)
     values = np.full(robot.n_joints, np.nan)
     for joint, value in compliance:
-        if not (isinstance(joint, int | np.integer) and 1 <= joint <= robot.n_joints):
-            raise InputError(
-                f"joint {joint!r} is not one of 1 to {robot.n_joints}", field="compliance"
-            )
-        if robot.is_prismatic[joint - 1]:
-            raise InputError(
-                f"joint {joint} is prismatic: compliance is modelled on revolute joints only",
-                field="compliance",
-            )
+        (joint,) = compliant_joints(robot, [joint])
         values[joint - 1] = expect_number(value, field="compliance", minimum=0.0)
     return replace(robot, compliance=values)
 

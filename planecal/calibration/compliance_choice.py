@@ -22,7 +22,13 @@ import numpy as np
 from planecal.calibration.evaluation import assign_folds, default_folds
 from planecal.calibration.model_choice import GAIN_LEVEL, Gain, held_out
 from planecal.models.build import build_problem
-from planecal.models.compliance import gravity_torques, modelled_joints, reference_torque
+from planecal.models.compliance import (
+    check_masses,
+    compliant_joints,
+    gravity_torques,
+    modelled_joints,
+    reference_torque,
+)
 from planecal.models.data import PlaneSet, TouchSet
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
@@ -80,34 +86,6 @@ class ComplianceChoice:
         }
 
 
-def compliant_joints(robot: Robot, joints) -> list[int]:
-    """The 1-based joints ``joints`` names (numbers or the robot's joint names, a list or a comma
-    separated text), each revolute; an InputError naming ``compliance`` otherwise."""
-    items = joints.split(",") if isinstance(joints, str) else list(joints)
-    found = []
-    for item in items:
-        text = str(item).strip()
-        if text in robot.columns:
-            joint = robot.columns.index(text) + 1
-        elif text.isdigit() and 1 <= int(text) <= robot.n_joints:
-            joint = int(text)
-        else:
-            raise InputError(
-                f"{text!r} is not a joint of the robot (1 to {robot.n_joints}, or "
-                f"{', '.join(robot.columns)})",
-                field="compliance",
-            )
-        if robot.is_prismatic[joint - 1]:
-            raise InputError(
-                f"joint {joint} is prismatic: compliance is modelled on revolute joints only",
-                field="compliance",
-            )
-        found.append(joint)
-    if not found:
-        raise InputError("names no joint", field="compliance")
-    return sorted(set(found))
-
-
 def with_compliance(robot: Robot, joints) -> Robot:
     """``robot`` with the compliance of ``joints`` (see :func:`compliant_joints`) a parameter,
     beside those the robot file models (each keeps its value as the nominal)."""
@@ -115,16 +93,6 @@ def with_compliance(robot: Robot, joints) -> Robot:
     return robot.with_compliance(
         sorted(set(compliant_joints(robot, joints)) | modelled_joints(robot))
     )
-
-
-def check_masses(robot: Robot) -> None:
-    """An InputError naming ``compliance`` where the robot has no mass model."""
-    if robot.masses is None:
-        raise InputError(
-            "joint compliance needs the links' masses: give mass and com on every link of the "
-            "robot file, or import a URDF with inertials",
-            field="compliance",
-        )
 
 
 def loaded_joints(robot: Robot, touches: TouchSet) -> list[int]:
