@@ -40,6 +40,38 @@ def residuals(robot, params, q, normals, offsets):
     return np.einsum("mc,mc->m", normals, tips) - offsets
 
 
+PLANAR_NORMALS = {"X": np.eye(3)[0], "Y": np.eye(3)[1]}
+
+
+def planar_design(calibration, training, steps):
+    """For the planar arm touching planes X and Y: the plane offsets fitted to the ``training``
+    touches with the calibrated robot, and a function of touches giving their residuals and the
+    central-difference Jacobian in (free parameters, offset X, offset Y), with ``steps``
+    (length, angle) per parameter."""
+    fitted, free = calibration.robot, calibration.problem.free_names
+    index = [fitted.parameter_names.index(name) for name in free]
+    tips = planecal.predict(fitted, training.q)
+    offset = {k: float(np.mean(tips[training.labels == k] @ n)) for k, n in PLANAR_NORMALS.items()}
+
+    def design(touches):
+        n = np.array([PLANAR_NORMALS[k] for k in touches.labels])
+        c = np.array([offset[k] for k in touches.labels])
+        p = fitted.parameters
+        J = np.zeros((len(touches), len(free) + 2))
+        for j, i in enumerate(index):
+            step = np.zeros_like(p)
+            step[i] = steps[0] if fitted.is_length[i] else steps[1]
+            J[:, j] = (
+                residuals(fitted, p + step, touches.q, n, c)
+                - residuals(fitted, p - step, touches.q, n, c)
+            ) / (2 * step[i])
+        for j, k in enumerate(PLANAR_NORMALS):
+            J[:, len(free) + j] = -1.0 * (touches.labels == k)
+        return residuals(fitted, p, touches.q, n, c), J
+
+    return design, offset
+
+
 def test_residual_sd_matches_an_independent_least_squares_computation():
     """A planar arm touching two planes of known normal, three parameters free: the sd from
     finite differences of the residuals, sigma^2 = RSS / (N - n), C = sigma^2 (J'J)^-1,
@@ -60,29 +92,7 @@ def test_residual_sd_matches_an_independent_least_squares_computation():
     prediction = planecal.predict_touches(calibration, data.test_touches, data.planes)
 
     fitted = calibration.robot
-    index = [fitted.parameter_names.index(name) for name in free]
-    labels = ["X", "Y"]
-    normal = {"X": np.array([1.0, 0.0, 0.0]), "Y": np.array([0.0, 1.0, 0.0])}
-    tips = planecal.predict(fitted, data.touches.q)
-    offset = {k: float(np.mean(tips[data.touches.labels == k] @ normal[k])) for k in labels}
-
-    def design(touches):
-        """Residuals and their Jacobian in (free parameters, offset X, offset Y)."""
-        n = np.array([normal[k] for k in touches.labels])
-        c = np.array([offset[k] for k in touches.labels])
-        p = fitted.parameters
-        r = residuals(fitted, p, touches.q, n, c)
-        J = np.zeros((len(r), len(free) + 2))
-        for j, i in enumerate(index):
-            step = np.zeros_like(p)
-            step[i] = 1e-6 * (1.0 if fitted.is_length[i] else 1e-3)
-            J[:, j] = (
-                residuals(fitted, p + step, touches.q, n, c)
-                - residuals(fitted, p - step, touches.q, n, c)
-            ) / (2 * step[i])
-        for j, k in enumerate(labels):
-            J[:, len(free) + j] = -1.0 * (touches.labels == k)
-        return r, J
+    design, offset = planar_design(calibration, data.touches, (1e-6, 1e-9))
 
     r, J = design(data.touches)
     nu = len(r) - J.shape[1]
@@ -92,7 +102,7 @@ def test_residual_sd_matches_an_independent_least_squares_computation():
     expected = np.sqrt((np.einsum("mi,ij,mj->m", G, C, G) + sigma2) * nu / (nu - 2))
     assert np.allclose(prediction.sd, expected, rtol=1e-4)
     # the signed distances from the identified planes
-    n = np.array([normal[k] for k in data.test_touches.labels])
+    n = np.array([PLANAR_NORMALS[k] for k in data.test_touches.labels])
     c = np.array([offset[k] for k in data.test_touches.labels])
     tips = planecal.predict(fitted, data.test_touches.q)
     assert np.allclose(prediction.residual, np.einsum("mc,mc->m", n, tips) - c, atol=1e-9)
@@ -124,25 +134,7 @@ def test_residual_sd_of_a_map_fit_matches_an_independent_computation(touches):
     fitted, free = calibration.robot, calibration.problem.free_names
     index = [fitted.parameter_names.index(name) for name in free]
     scale = declared.per_parameter(fitted)[index]
-    labels, normal = ["X", "Y"], {"X": np.eye(3)[0], "Y": np.eye(3)[1]}
-    tips = planecal.predict(fitted, data.touches.q)
-    offset = {k: float(np.mean(tips[data.touches.labels == k] @ normal[k])) for k in labels}
-
-    def design(touches):
-        n = np.array([normal[k] for k in touches.labels])
-        c = np.array([offset[k] for k in touches.labels])
-        p = fitted.parameters
-        J = np.zeros((len(touches), len(free) + 2))
-        for j, i in enumerate(index):
-            step = np.zeros_like(p)
-            step[i] = 1e-5 if fitted.is_length[i] else 1e-7
-            J[:, j] = (
-                residuals(fitted, p + step, touches.q, n, c)
-                - residuals(fitted, p - step, touches.q, n, c)
-            ) / (2 * step[i])
-        for j, k in enumerate(labels):
-            J[:, len(free) + j] = -1.0 * (touches.labels == k)
-        return residuals(fitted, p, touches.q, n, c), J
+    design, _ = planar_design(calibration, data.touches, (1e-5, 1e-7))
 
     r, J = design(data.touches)
     G = J.T @ J
