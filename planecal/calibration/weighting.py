@@ -125,12 +125,7 @@ def default_weighting(
             f"{PLAUSIBLE_ENCODER:g} rad, coarser than an 11-bit encoder's quantisation): an "
             "error the model lacks grows with the joints' lever arms (joint compliance, a gear "
             "ratio), which weighting would hide; the unweighted fit is kept"
-            + (
-                "; the links' masses are given: `compliance` tests whether joint compliance "
-                "explains it"
-                if robot.masses is not None and robot.compliance is None
-                else ""
-            )
+            + compliance_hint(robot)
         )
         return fit, settings, Weighting(False, reason, model)
     gain_factor = variance_gain(sample.jacobian, model.encoder**2 * gain + model.constant_variance)
@@ -163,13 +158,16 @@ def default_weighting(
         f"{model.encoder:.3g} rad with a constant {model.repeatability:.3g} {robot.length_unit} "
         "would make it, or an error the model lacks that grows with the joints' lever arms; each "
         "touch is weighted by its standard deviation under that noise model"
-        + (
-            "; the links' masses are given: `compliance` tests whether joint compliance explains it"
-            if robot.masses is not None and robot.compliance is None
-            else ""
-        )
+        + compliance_hint(robot)
     )
     return refit, weighted, Weighting(True, reason, model)
+
+
+def compliance_hint(robot: Robot) -> str:
+    """Where the robot has masses but models no compliance: that ``compliance`` can test it."""
+    if robot.masses is None or robot.compliance is not None:
+        return ""
+    return "; the links' masses are given: `compliance` tests whether joint compliance explains it"
 
 
 def variance_gain(jacobian: np.ndarray, variance: np.ndarray) -> float:
