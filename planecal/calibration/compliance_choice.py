@@ -115,7 +115,7 @@ def choose_compliance(
             "gravity loads no revolute joint in these touches: no compliance to choose",
             field="compliance",
         )
-    compliant = robot.with_compliance(sorted(set(joints) | modelled_joints(robot)))
+    compliant = with_compliance(robot, joints)
     problems = [
         build_problem(candidate, planes, touches, CANDIDATE_FORMULATION, free="identifiable")
         for candidate in (robot, compliant)
