@@ -14,6 +14,7 @@ from test_small_data import calibrated_table_case
 
 import planecal
 from planecal import cli
+from planecal.calibration.model_choice import HeldOutScale
 from planecal.models.data import PlaneSet, PlaneSpec, TouchSet
 from planecal.models.simulate import paper_spec, simulate
 
@@ -394,16 +395,15 @@ def test_a_long_chain_under_its_prior_predicts_from_the_file_what_the_object_pre
     assert np.count_nonzero(calibration.problem.ridge) == 63
     block = yaml.safe_load(calibration.save(tmp_path / "chain.yaml").read_text())["prediction"]
     assert block["effective_unknowns"] < calibration.problem.n_unknowns  # the prior's shrinkage
-    if block["noise_dof"] is None:
-        assert (
-            block["noise_interval_mm"] is None
-            and "prior was weighted with" in (block["noise_source"])
-        )
-        assert block["noise_mm"] == calibration.noise.sigma
-    else:
-        assert block["noise_dof"] >= 10 and block["noise_dof"] == pytest.approx(
-            len(data.touches) - block["effective_unknowns"]
-        )
+    assert len(data.touches) - block["effective_unknowns"] < 10
+    # the level the prior was weighted with, times the factor the held-out touches estimate
+    scale = calibration.selection.scale
+    assert "prior was weighted with" in block["noise_source"]
+    assert "held-out touches estimate" in block["noise_source"]
+    assert block["noise_mm"] == pytest.approx(calibration.noise.sigma * np.sqrt(scale.factor))
+    assert block["noise_dof"] == pytest.approx(scale.dof) and 2 < scale.dof < scale.n_held
+    low, high = block["noise_interval_mm"]
+    assert low < block["noise_mm"] < high
     assert block["planes"]["T"]["fitted"] == ["normal", "offset"]
     held = data.test_touches.subset(np.arange(25))
     from_object = planecal.predict_touches(calibration, held, data.planes)
@@ -413,6 +413,52 @@ def test_a_long_chain_under_its_prior_predicts_from_the_file_what_the_object_pre
     # re-registering the table's normal and offset on 25 touches leaves 22 degrees of freedom
     again = planecal.predict_touches(calibration, held, data.planes, reregister=True)
     assert again.planes[0].refitted == "offset and normal" and again.planes[0].misfit_dof == 22
+
+
+def test_a_declared_noise_keeps_its_level_where_the_prior_leaves_few_degrees_of_freedom():
+    """The held-out factor rescales only a level the data chose or planecal assumed: a declared
+    noise is the user's, and the long chain's prediction keeps it, taken as known."""
+    data, _ = calibrated_table_case(25, 2)
+    calibration = planecal.calibrate(data.nominal, data.planes, data.touches, noise=0.1)
+    model = planecal.calibration.prediction.from_calibration(calibration)
+    assert calibration.selection.scale is not None and calibration.noise.given
+    assert model.noise.sigma == 0.1 and model.noise.dof == np.inf
+    assert "held-out" not in model.noise.source
+
+
+def linear_held_out_map(J, ridge, fold_of):
+    """E with E y each row's residual when its fold is held out of the exact refit of the
+    linear model (a refit per fold: the residuals are linear in y)."""
+    E = np.zeros((len(J), len(J)))
+    for fold in np.unique(fold_of):
+        out = fold_of == fold
+        fit = np.linalg.solve(J[~out].T @ J[~out] + np.diag(ridge), J[~out].T)
+        E[np.ix_(out, out)] = np.eye(out.sum())
+        E[np.ix_(out, ~out)] = -J[out] @ fit
+    return E
+
+
+@pytest.mark.parametrize("folds", [30, 6])
+def test_the_held_out_scale_is_unbiased_with_the_spread_its_degrees_of_freedom_give(folds):
+    """A linear Gaussian model of 30 residuals, 12 parameters under a prior of scale s and a
+    flat plane offset, drawn 4000 times with the noise and prior both k times what the fit was
+    weighted with: the held-out factor's mean is k^2 (the block covariance sigma^2 (I - H)_RR^-1
+    of fold R's residuals is exact here) and its variance 2 k^4 / dof (Satterthwaite's dof), for
+    leave-one-out and for six folds of five."""
+    rng = np.random.default_rng(7)
+    n, k, sigma, s, scale = 30, 12, 0.1, 2.0, 1.7
+    J = np.hstack([rng.standard_normal((n, k)), np.ones((n, 1))])
+    ridge = np.append(np.full(k, sigma**2 / s**2), 0.0)
+    fold_of = np.arange(n) % folds
+    M = np.eye(n) - J @ np.linalg.solve(J.T @ J + np.diag(ridge), J.T)
+    x = np.vstack([scale * s * rng.standard_normal((k, 4000)), rng.uniform(-50, 50, (1, 4000))])
+    y = J @ x + scale * sigma * rng.standard_normal((n, 4000))
+    held = linear_held_out_map(J, ridge, fold_of) @ y
+    found = [HeldOutScale.from_hat(M, e, fold_of, sigma) for e in held.T]
+    factors, dof = np.array([f.factor for f in found]), found[0].dof
+    assert 2 < dof < n
+    assert np.mean(factors) == pytest.approx(scale**2, rel=0.03)
+    assert np.var(factors) == pytest.approx(2 * scale**4 / dof, rel=0.12)
 
 
 def test_the_re_registration_statistics_match_their_dense_computation():

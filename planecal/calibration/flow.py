@@ -144,6 +144,7 @@ def scatter_noise(samples: Samples, unit: str) -> NoiseLevel:
         samples.contact_sigma,
         f"{samples.describe(unit)}; a contact's mean",
         dof=float(samples.dof),
+        given=True,
     )
 
 

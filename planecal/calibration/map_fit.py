@@ -33,6 +33,7 @@ class NoiseLevel:
     source: str
     unit: str | None = None  # where not the robot's length unit (a weighted fit's residuals)
     dof: float = float("inf")  # degrees of freedom of an estimate (inf: declared or assumed)
+    given: bool = False  # declared, or measured apart from the fit (repeated samples' scatter)
 
     def describe(self, unit: str) -> str:
         return f"noise sigma {format_number(self.sigma)} {self.unit or unit} ({self.source})"
@@ -46,7 +47,9 @@ WEIGHTED_NOISE = NoiseLevel(
 
 def declared_noise(value) -> NoiseLevel:
     return NoiseLevel(
-        expect_number(value, field="noise", minimum=0.0, exclusive_minimum=True), "declared"
+        expect_number(value, field="noise", minimum=0.0, exclusive_minimum=True),
+        "declared",
+        given=True,
     )
 
 

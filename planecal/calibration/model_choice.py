@@ -58,6 +58,7 @@ class Selection:
     )
     failures: tuple[str, ...] = ()  # per candidate, why its held-out refits failed ('' if none)
     predictive: tuple[Predictive | None, ...] = ()  # per candidate its held-out test (None: none)
+    scale: HeldOutScale | None = None  # the chosen MAP candidate's variance from held-out touches
 
     def overfitting(self, unit: str) -> list[str]:
         """What each candidate that overfits shows (its held-out residuals beyond its predictive
@@ -152,6 +153,66 @@ class Predictive:
             float(np.sum(e2 * keep) / sigma**2) if known else np.nan,
             float(chdtri(int(rows.sum()), OVERFIT_FALSE_ALARM)),
             float(len(h) - np.sum(h)),
+        )
+
+
+@dataclass(frozen=True)
+class HeldOutScale:
+    """The factor on a MAP candidate's whole variance, touch noise and prior together, that its
+    held-out residuals estimate.  The MAP fit depends on the noise and the prior scales only
+    through their ratio, so where the touches fix neither (too few residual degrees of freedom)
+    the common factor k^2 is what held-out touches measure: in a linear Gaussian model the
+    residuals e_R of the touches R held out together have covariance k^2 sigma^2 (I - H)_RR^-1
+    (H = J (J'J + L)^+ J' the fit's hat matrix on all touches; exact for a linear model, first
+    order here), so ``factor`` = sum_R e_R' (I - H)_RR e_R / (sigma^2 m) over the m held-out
+    touches, the cross-validation estimate of a Gaussian process's variance (Bachoc 2013).
+    ``dof``: Satterthwaite's m^2 / tr((M B)^2) (M = (I - H) on the held-out touches, B its
+    fold blocks' inverses), with which factor / k^2 is about chi-square over dof divided by dof:
+    the held-out residuals share training touches, so dof is below m."""
+
+    factor: float
+    dof: float
+    n_held: int
+
+    @classmethod
+    def of(
+        cls, problem: Problem, x, held: np.ndarray, fold_of: np.ndarray, sigma: float
+    ) -> HeldOutScale | None:
+        """From the fit at ``x`` on all touches, each touch's held-out residual ``held`` (NaN:
+        not held out), its fold and the noise ``sigma`` the candidate's prior was weighted with;
+        None where the residuals are not one per touch or a fold's block is singular."""
+        rows = np.flatnonzero((fold_of >= 0) & ~np.isnan(held))
+        per_touch = problem.formulation_rule.per_touch and problem.n_residuals == len(held)
+        if not per_touch or not len(rows) or not sigma > 0:
+            return None
+        _, J = problem.residual_jacobian(x)
+        A = J.T @ J + np.diag(problem.ridge)
+        M = np.eye(len(rows)) - J[rows] @ np.linalg.pinv(A, hermitian=True) @ J[rows].T
+        return cls.from_hat(M, held[rows], fold_of[rows], sigma)
+
+    @classmethod
+    def from_hat(
+        cls, M: np.ndarray, held: np.ndarray, fold_of: np.ndarray, sigma: float
+    ) -> HeldOutScale | None:
+        """From ``M`` = (I - H) on the held-out touches, their held-out residuals and folds."""
+        inverses, statistic = np.zeros_like(M), 0.0
+        for fold in np.unique(fold_of):
+            together = np.flatnonzero(fold_of == fold)
+            block, e = np.ix_(together, together), held[together]
+            statistic += float(e @ M[block] @ e)
+            try:
+                inverses[block] = np.linalg.inv(M[block])
+            except np.linalg.LinAlgError:
+                return None
+        C = M @ inverses
+        m = len(held)
+        return cls(statistic / (m * sigma**2), float(m**2 / np.sum(C * C.T)), m)
+
+    def describe(self) -> str:
+        return (
+            f"times {format_number(np.sqrt(self.factor), 3)}, the factor its {self.n_held} "
+            f"held-out touches estimate ({format_number(self.dof, 3)} effective degrees of "
+            "freedom), the noise and the prior scales together"
         )
 
 
@@ -308,6 +369,13 @@ def choose_model(
             f"{minimal.n_unknowns} unknowns",
         )
     gain = Gain.of(held[0], held[chosen], fold_of) if chosen else None
+    level = levels[chosen] if chosen >= len(candidates) - len(extra) else noise
+    problem = candidates[chosen][1]
+    scale = (
+        HeldOutScale.of(problem, refits[chosen].fit.x, held[chosen], fold_of, level.sigma)
+        if level is not None and np.any(problem.ridge)
+        else None
+    )
     return (
         candidates[chosen][1],
         Selection(
@@ -320,6 +388,7 @@ def choose_model(
             gain,
             tuple(why),
             predictive,
+            scale,
         ),
-        levels[chosen] if chosen >= len(candidates) - len(extra) else noise,
+        level,
     )

@@ -180,6 +180,11 @@ def from_calibration(calibration) -> PredictiveModel | None:
             f"residual leaves {format_number(problem.n_residuals - effective, 3)} of the "
             f"{MIN_NOISE_DOF} degrees of freedom needed to estimate it"
         )
+        scale = held_out_scale(calibration)
+        if scale is not None:  # noise and prior scales together, as the held-out touches say
+            sigma, low, high = noise_interval(prior_sigma**2 * scale.factor * scale.dof, scale.dof)
+            dof, prior_sigma = scale.dof, sigma
+            source += f", {scale.describe()}"
     prior_sigma = sigma if prior_sigma is None else prior_sigma
     cov_x = inverse @ (prior_sigma**2 * np.diag(ridge) + sigma**2 * gram) @ inverse
     samples = calibration.samples
@@ -224,6 +229,16 @@ def from_calibration(calibration) -> PredictiveModel | None:
         estimate,
         effective,
     )
+
+
+def held_out_scale(calibration):
+    """The model choice's held-out factor on the solved MAP fit's variance
+    (:class:`.model_choice.HeldOutScale`), where the fit is the chosen candidate and its noise
+    level was neither declared nor measured apart from the fit; else None."""
+    selection, level = calibration.selection, calibration.noise
+    if selection is None or selection.scale is None or level is None or level.given:
+        return None
+    return selection.scale
 
 
 def _to_file_coordinates(problem, x) -> np.ndarray:
