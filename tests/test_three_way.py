@@ -178,3 +178,42 @@ def test_the_summary_lists_weak_parameters_and_counts_only_what_is_identified(
 def test_direction_text_never_writes_a_coefficient_of_one():
     assert _format_direction(np.array([0.99995, -1.0, 1e-9]), ["d2", "d3", "a1"]) == "d3 - d2"
     assert _format_direction(np.array([0.5, 1.0, 0.01]), ["a5", "d5", "a1"], 0.05) == "0.5 a5 + d5"
+
+
+def test_the_counts_of_the_robot_as_given_take_the_calibrations_linearisation(
+    few_touches, monkeypatch
+):
+    """A PUMA calibrated with Hayati's beta added on joints 2-3: the summary's three-way counts
+    are of the robot as given (no beta), whose all-free problem at nominal is the calibration's
+    less the beta columns; they take its triangle, so no QR pass over the touches runs, and count
+    what a fresh analysis of the robot as given counts."""
+    from planecal.calibration import findings
+    from planecal.models.problem import Problem
+
+    data = few_touches
+    calibration = calibrate(data.nominal, data.planes, data.touches)
+    assert any(joint.added_beta for joint in calibration.hayati)
+    passes, factor = [], Problem._factor
+    monkeypatch.setattr(
+        Problem,
+        "_factor",
+        lambda self, x, triangular: passes.append(triangular) or factor(self, x, triangular),
+    )
+    counted, source = findings.three_way(calibration)
+    assert True not in passes
+    monkeypatch.undo()
+    fresh, fresh_source = findings.robot_three_way(
+        findings.given_robot(calibration),
+        data.planes,
+        data.touches,
+        calibration.problem.formulation,
+        priors=calibration.prior_scales,
+    )
+    assert source == fresh_source
+    assert counted.counts_text() == fresh.counts_text()
+    assert (counted.minimal_set, counted.unidentifiable) == (
+        fresh.minimal_set,
+        fresh.unidentifiable,
+    )
+    assert counted.noise == pytest.approx(fresh.noise, rel=1e-9)
+    assert np.allclose(counted.singular_values, fresh.singular_values, rtol=1e-9)

@@ -344,6 +344,8 @@ def robot_three_way(
     full = solved.full if solved is not None else None
     if full is None:
         full = build_problem(robot, planes, touches, formulation, free="all", noise=noise_model)
+        if solved is not None and solved.with_beta is not None:
+            full.start_from(solved.with_beta)  # its linearisation at nominal, no kinematics pass
     try:
         minimal = on(full, analyze(full, rank_tolerance=rank_tolerance).minimal_set)
         minimal.start_from(full)
@@ -362,11 +364,15 @@ class Solved:
     """What a calibration built and solved that :func:`robot_three_way` would compute again:
     ``full``, the all-free problem of the robot as given on the same touches (None where the
     calibration's robot differs: a Hayati beta added), and ``result``, the default back-end's
-    unridged least-squares fit of ``problem`` from the nominal start (None where it is not)."""
+    unridged least-squares fit of ``problem`` from the nominal start (None where it is not);
+    ``with_beta``: where the robot differs by the Hayati beta added, the calibration's all-free
+    problem, whose unknowns include the robot as given's and whose robot at beta 0 is the same
+    (so its factor at nominal, less the beta columns, is the given robot's)."""
 
     full: Problem | None
     problem: Problem | None
     result: Result | None
+    with_beta: Problem | None = None
 
     def fit_of(self, minimal: Problem) -> Result | None:
         """The kept fit where it is the fit of ``minimal`` (the same free set on ``full``)."""
@@ -385,7 +391,12 @@ def solved_here(calibration: Calibration) -> Solved:
     ridge, no second start: what the minimal set's noise fit would compute, bit for bit)."""
     given, nominal = given_robot(calibration), calibration.nominal
     same_robot = np.array_equal(given.parameters, nominal.parameters, equal_nan=True)
-    problem, result = calibration.problem, calibration.result
+    problem, result, full = calibration.problem, calibration.result, calibration.problem_all
+    same_inputs = (
+        full.touches is calibration.touches
+        and full.formulation == problem.formulation
+        and full.noise is problem.noise
+    )
     plain_fit = (
         same_robot
         and result.ok
@@ -400,6 +411,7 @@ def solved_here(calibration: Calibration) -> Solved:
         calibration.problem_all if same_robot else None,
         problem if plain_fit else None,
         result if plain_fit else None,
+        calibration.problem_all if not same_robot and same_inputs else None,
     )
 
 
