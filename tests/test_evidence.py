@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 import yaml
-from test_small_data import long_chain, table_case
+from test_small_data import held_out_rms, long_chain, table_case
 
 import planecal
 from planecal.calibration import evidence
@@ -103,13 +103,15 @@ def test_few_touches_for_many_parameters_leave_the_noise_unidentified():
     """21 touches of a 63-parameter chain: the parameter errors can absorb any noise, so the
     calibration does not take the evidence's noise, says so, lets the held-out touches choose the
     noise level of the MAP fit and names that fit as passing through the touches (its in-sample
-    residual against its held-out one)."""
+    residual against its held-out one).  The components shown are the chosen fit's: its noise
+    level as the held-out touches chose it, the scales the evidence estimates at that level."""
     ds = chain_case(21, 0, repeatability=1.0)
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
     components = calibration.variance_components
     assert components is not None and not components.noise.identified
+    assert components.sigma == calibration.noise.sigma
     text = " ".join(calibration.summary().split())
-    assert "noise sigma not identified by the touches" in text
+    assert re.search(r"noise sigma [0-9.]+ mm \(chosen by cross-validation among 4 levels", text)
     assert re.search(
         r"interpolates the touches: in-sample RMS [0-9.e-]+ mm with [0-9.e-]+ residual", text
     )
@@ -137,6 +139,32 @@ def test_the_calibration_weighs_and_judges_with_the_estimates_and_shows_them(tmp
     assert re.search(r"prior scale length [0-9.]+ mm \[[0-9.]+, [0-9.]+\]", text)
     report = calibration.report(tmp_path / "report").read_text()
     assert "| component | estimate | 95 % interval |" in report and "| noise |" in report
+
+
+def test_a_chosen_candidate_is_judged_by_the_scales_it_was_fitted_with():
+    """21 touches of the chain whose lengths are up to 10 mm off (five times the default scale):
+    the held-out touches choose a MAP fit at a noise level of the grid, with the length scale the
+    evidence estimates there.  The gate judges the identified errors by that fit's scales (it was
+    refused at the default 2 mm: "d4 moved -11.26 mm ... 5.63 standard deviations"), and the
+    written robot predicts held-out touches better than the nominal one."""
+    spec = SimulationSpec(
+        robot=long_chain(),
+        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
+        touches_per_plane=21,
+        test_touches_per_plane=100,
+        length_error=10.0,
+        encoder_noise=1e-4,
+        probe_repeatability=0.5,
+        seed=0,
+    )
+    ds = simulate(spec)
+    calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    components = calibration.variance_components
+    assert calibration.plausibility.passed
+    assert components.sigma == calibration.noise.sigma  # the chosen candidate's components
+    length = next(c for c in components.scales if c.name == "length")
+    assert length.estimated and length.low > PriorScales().length
+    assert held_out_rms(calibration.robot, ds) < held_out_rms(ds.nominal, ds) / 1.5
 
 
 def test_an_estimated_scale_far_above_the_prior_is_refused():

@@ -50,7 +50,8 @@ MAX_STEP = 1.0  # largest change of a log-component in one Newton step
 class Component:
     """One variance component: ``name`` ("noise" or a prior class), its value and 95 % interval
     (``low``/``high``, NaN where not identified) in ``unit``, and whether the data identified it
-    or it was declared (then neither estimated nor given an interval)."""
+    or it was declared (then neither estimated nor given an interval); ``chosen_by``: what chose
+    a value the data did not estimate (the held-out touches, among a grid of noise levels)."""
 
     name: str
     value: float
@@ -59,6 +60,7 @@ class Component:
     unit: str
     identified: bool
     declared: bool = False
+    chosen_by: str = ""
 
     @property
     def estimated(self) -> bool:
@@ -67,8 +69,8 @@ class Component:
     def describe(self) -> str:
         what = "noise sigma" if self.name == "noise" else f"prior scale {self.name}"
         value = f"{what} {format_number(self.value)} {self.unit}"
-        if self.declared:
-            return f"{value} (declared)"
+        if self.declared or self.chosen_by:
+            return f"{value} ({self.chosen_by or 'declared'})"
         if not self.identified and self.name == "noise":
             return f"{what} not identified by the touches (the parameter errors can absorb it)"
         if not self.identified:
@@ -120,6 +122,7 @@ class VarianceComponents:
                 "unit": c.unit,
                 "identified": bool(c.identified),
                 "declared": bool(c.declared),
+                "chosen_by": c.chosen_by or None,
             }
 
         return {

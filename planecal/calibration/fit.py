@@ -196,6 +196,9 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
             problem_all, every if free == "auto" else problem.free_names, level, map_scales
         )
     elif free == "auto" and settings.ridge is None and small_data(problem):
+        candidates = evidence_candidates(
+            problem_all, every, settings, variance, estimated or declared
+        )
         problem, selection, level = choose_model(
             problem,
             backend,
@@ -203,8 +206,10 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
             scales,
             held,
             (declared or estimated).sigma if declared or estimated else None,
-            evidence_candidates(problem_all, every, settings, variance, estimated or declared),
+            tuple(candidate[:3] for candidate in candidates),
         )
+        # a candidate of the evidence is judged by the scales it was fitted with
+        variance = next((c[3] for c in candidates if c[1] is problem), variance)
         fit = None
     check_enough_touches(problem, problem_all)
     result = run_backend(backend, problem) if fit is None else fit
@@ -304,7 +309,7 @@ def evidence_candidates(
     identify the noise, one candidate per level of CV_NOISE_GRID times the nominal robot's
     residual RMS (the most the noise can be), each with the scales the evidence estimates at that
     noise, so that the held-out touches choose the noise the in-sample ones cannot.  Each is
-    (name, problem, its noise level)."""
+    (name, problem, its noise level, its variance components: what the gate judges it by)."""
     if variance is None:
         return ()
     unit = problem_all.robot.length_unit
@@ -314,7 +319,7 @@ def evidence_candidates(
         if scales == settings.prior_scales:
             return ()
         name = "MAP fit with the prior scales from the data"
-        return ((name, map_problem(problem_all, every, level, scales), level),)
+        return ((name, map_problem(problem_all, every, level, scales), level, variance),)
     dof = everything.n_residuals - (everything.n_unknowns - everything.n_params)
     top = float(np.sqrt(everything.factor(everything.x0).rss / max(dof, 1)))
     out = []
@@ -325,18 +330,20 @@ def evidence_candidates(
         )
         if found is None:
             continue
-        noise = NoiseLevel(
-            sigma,
+        chosen_by = (
             f"chosen by cross-validation among {len(CV_NOISE_GRID)} levels up to the nominal "
-            f"robot's residual RMS, the touches not fixing it, {everything.n_residuals} held out",
-            dof=float(everything.n_residuals),  # the held-out residuals that chose it
+            f"robot's residual RMS, the touches not fixing it, {everything.n_residuals} held out"
         )
+        # the held-out residuals that chose it are its degrees of freedom
+        noise = NoiseLevel(sigma, chosen_by, dof=float(everything.n_residuals))
         name = f"MAP fit at noise {format_number(sigma)} {unit}, scales from the data"
+        found = replace(found, noise=replace(found.noise, declared=False, chosen_by=chosen_by))
         out.append(
             (
                 name,
                 map_problem(problem_all, every, noise, found.prior_scales(settings.prior_scales)),
                 noise,
+                found,
             )
         )
     return tuple(out)

@@ -533,8 +533,8 @@ def _model_section(findings: Findings) -> list[str]:
                     f"{format_number(comp.low)} to {format_number(comp.high)}"
                     if comp.identified
                     else "",
-                    "declared"
-                    if comp.declared
+                    comp.chosen_by or "declared"
+                    if comp.declared or comp.chosen_by
                     else "estimated"
                     if comp.identified
                     else "not identified: declared or default value kept",
