@@ -167,6 +167,28 @@ def test_a_chosen_candidate_is_judged_by_the_scales_it_was_fitted_with():
     assert held_out_rms(calibration.robot, ds) < held_out_rms(ds.nominal, ds) / 1.5
 
 
+def test_a_kept_nominal_model_is_refused_for_what_the_touches_do_not_identify():
+    """25 touches of the chain where every fitted model predicts the held-out touches worse than
+    the nominal robot (seed 1196 of the prediction-interval benchmark): no model was fitted, so the
+    refusal is not "the model cannot explain these touches" against the default noise but that
+    the touches identify none of the robot's errors, with both held-out figures."""
+    spec = SimulationSpec(
+        robot=long_chain(),
+        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
+        touches_per_plane=25,
+        test_touches_per_plane=25,
+        encoder_noise=1e-4,
+        seed=1196,
+    )
+    ds = simulate(spec)
+    with pytest.raises(ImplausibleResultError) as refused:
+        planecal.calibrate(ds.nominal, ds.planes, ds.touches)
+    message = " ".join(str(refused.value).split())
+    assert "the touches do not identify the robot's errors" in message, message
+    assert re.search(r"held-out RMS [0-9.]+ mm nominal, [0-9.]+ mm the best fitted", message)
+    assert "the model cannot explain these touches" not in message
+
+
 def test_an_estimated_scale_far_above_the_prior_is_refused():
     """A robot file whose lengths are up to 40 mm off (another robot's): the evidence finds length
     errors far beyond the default prior, and the gate refuses them naming the class."""

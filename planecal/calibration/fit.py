@@ -240,6 +240,7 @@ def attempt(robot: Robot, planes: PlaneSet, touches: TouchSet, settings: Setting
             scale_findings=scale_findings(scales, variance),
             noise_independent=measured_noise(settings),
         )
+        plausibility = nominal_kept(plausibility, selection, source, robot.length_unit)
         judged = judging_noise(problem, result, declared or level)
         if (
             result is not fit
@@ -384,6 +385,41 @@ def gate_noise(
         sigma, dof = residual_sigma(problem, result.x)
         return sigma, float(dof), f"estimated from the fit's residual, {dof} degrees of freedom"
     return settings.noise, np.inf, "default"
+
+
+def nominal_kept(
+    plausibility: Plausibility, selection: Selection | None, source: str, unit: str
+) -> Plausibility:
+    """Where the held-out touches kept the nominal model over fitted models they scored and its
+    residual fails against planecal's default noise (none declared or estimated), the refusal's
+    reason is that the touches identify none of the robot's errors, not that the model cannot
+    explain them: no model was fitted, and the default only says the residual is far above a
+    touch probe's noise.  The residual and no-improvement findings become that one."""
+    if selection is None or selection.chosen != 0 or source != "default":
+        return plausibility
+    scored = [
+        (held, name)
+        for name, held in zip(selection.names[1:], selection.held_rms[1:], strict=True)
+        if np.isfinite(held)
+    ]
+    kept = [f for f in plausibility.findings if f.kind not in ("residual", "no improvement")]
+    if not scored or len(kept) == len(plausibility.findings):
+        return plausibility
+    best, name = min(scored)
+    p = plausibility
+    finding = Finding(
+        "model choice",
+        "nominal model",
+        f"the nominal robot's plane residual RMS {format_number(p.residual_rms)} {unit} is far "
+        f"above a touch probe's noise (planecal's default {format_number(p.noise)} {unit}; limit "
+        f"{format_number(p.residual_limit)} {unit}), and no model fitted to these touches "
+        f"predicts the {selection.n_held} held out better (held-out RMS "
+        f"{format_number(selection.held_rms[0])} {unit} nominal, {format_number(best)} {unit} "
+        f"the best fitted, {name}): the touches do not identify the robot's errors; record more "
+        "(`planecal plan` chooses informative ones), or declare the touch noise with `noise` "
+        "where it is that large",
+    )
+    return replace(p, findings=kept + [finding])
 
 
 def judged_scales(scales: PriorScales, variance: VarianceComponents | None) -> PriorScales:
