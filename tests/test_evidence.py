@@ -44,15 +44,17 @@ def every_parameter(ds):
     return build_problem(ds.nominal, ds.planes, ds.touches, free=ds.nominal.parameter_names)
 
 
-def chain_case(touches: int, seed: int, repeatability: float = 0.3):
+def one_table(touches: int, seed: int, **options):
+    """The 15-joint chain touching one table of unknown pose; ``options`` of the simulation."""
+    table = SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False)
     spec = SimulationSpec(
-        robot=long_chain(),
-        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
-        touches_per_plane=touches,
-        probe_repeatability=repeatability,
-        seed=seed,
+        robot=long_chain(), planes=(table,), touches_per_plane=touches, seed=seed, **options
     )
     return simulate(spec)
+
+
+def chain_case(touches: int, seed: int, repeatability: float = 0.3):
+    return one_table(touches, seed, probe_repeatability=repeatability)
 
 
 def test_the_noise_and_the_scales_of_a_long_chain_are_found_with_intervals_that_cover_them():
@@ -147,17 +149,14 @@ def test_a_chosen_candidate_is_judged_by_the_scales_it_was_fitted_with():
     evidence estimates there.  The gate judges the identified errors by that fit's scales (it was
     refused at the default 2 mm: "d4 moved -11.26 mm ... 5.63 standard deviations"), and the
     written robot predicts held-out touches better than the nominal one."""
-    spec = SimulationSpec(
-        robot=long_chain(),
-        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
-        touches_per_plane=21,
+    ds = one_table(
+        21,
+        0,
         test_touches_per_plane=100,
         length_error=10.0,
         encoder_noise=1e-4,
         probe_repeatability=0.5,
-        seed=0,
     )
-    ds = simulate(spec)
     calibration = planecal.calibrate(ds.nominal, ds.planes, ds.touches)
     components = calibration.variance_components
     assert calibration.plausibility.passed
@@ -172,15 +171,7 @@ def test_a_kept_nominal_model_is_refused_for_what_the_touches_do_not_identify():
     the nominal robot (seed 1196 of the prediction-interval benchmark): no model was fitted, so the
     refusal is not "the model cannot explain these touches" against the default noise but that
     the touches identify none of the robot's errors, with both held-out figures."""
-    spec = SimulationSpec(
-        robot=long_chain(),
-        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
-        touches_per_plane=25,
-        test_touches_per_plane=25,
-        encoder_noise=1e-4,
-        seed=1196,
-    )
-    ds = simulate(spec)
+    ds = one_table(25, 1196, test_touches_per_plane=25, encoder_noise=1e-4)
     with pytest.raises(ImplausibleResultError) as refused:
         planecal.calibrate(ds.nominal, ds.planes, ds.touches)
     message = " ".join(str(refused.value).split())
@@ -192,16 +183,7 @@ def test_a_kept_nominal_model_is_refused_for_what_the_touches_do_not_identify():
 def test_an_estimated_scale_far_above_the_prior_is_refused():
     """A robot file whose lengths are up to 40 mm off (another robot's): the evidence finds length
     errors far beyond the default prior, and the gate refuses them naming the class."""
-    spec = SimulationSpec(
-        robot=long_chain(),
-        planes=(SimulatedPlane("T", (0.0, 0.0, 1.0), -200.0, normal_known=False),),
-        touches_per_plane=120,
-        length_error=40.0,
-        angle_error=0.0,
-        probe_repeatability=0.1,
-        seed=8,
-    )
-    ds = simulate(spec)
+    ds = one_table(120, 8, length_error=40.0, angle_error=0.0, probe_repeatability=0.1)
     with pytest.raises(ImplausibleResultError) as refused:
         planecal.calibrate(ds.nominal, ds.planes, ds.touches)
     message = str(refused.value)
