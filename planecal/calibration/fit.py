@@ -416,7 +416,7 @@ def nominal_kept(
         f"predicts the {selection.n_held} held out better (held-out RMS "
         f"{format_number(selection.held_rms[0])} {unit} nominal, {format_number(best)} {unit} "
         f"the best fitted, {name}): the touches do not identify the robot's errors; record more "
-        "(`planecal plan` chooses informative ones), or declare the touch noise with `noise` "
+        "(planecal's `plan` chooses informative ones), or declare the touch noise with `noise` "
         "where it is that large",
     )
     return replace(p, findings=kept + [finding])
