@@ -197,9 +197,10 @@ class Problem:
         moved.__dict__.pop("start_cost", None)
         return moved
 
-    def on_touches(self, touches: TouchSet) -> Problem:
-        """This problem (free set, Lambda, plane groups, noise model; no bounds) on other touches
-        of its planes, so that x means the same unknowns (a refit without some touches)."""
+    def on_touches(self, touches: TouchSet, share_groups: bool = True) -> Problem:
+        """This problem (free set, Lambda, noise model; no bounds) on other touches of its planes:
+        with its plane groups, so that x means the same unknowns (a refit without some touches),
+        or, ``share_groups`` False, with the groups those touches make (a plane they lack)."""
         return Problem(
             self.robot,
             self.planes,
@@ -208,7 +209,7 @@ class Problem:
             self.free_names,
             dict(zip(self.free_names, self.ridge[: self.n_params])),
             None,
-            self.groups,
+            self.groups if share_groups else None,
             self.noise,
         )
 

@@ -428,10 +428,11 @@ def judged_scales(scales: PriorScales, variance: VarianceComponents | None) -> P
     a class whose estimate is itself implausible (:func:`scale_findings`)."""
     if variance is None:
         return scales
+    classes = tested_classes(variance)
     wider = {
         c.name: max(c.high, getattr(scales, c.name))
         for c in variance.scales
-        if c.estimated and not implausible_scale(c, scales, tested_classes(variance))
+        if c.estimated and not implausible_scale(c, scales, classes)
     }
     return replace(scales, **wider)
 
@@ -461,7 +462,8 @@ def scale_findings(scales: PriorScales, variance: VarianceComponents | None) -> 
     wrong unit or robot file), not manufacturing."""
     if variance is None:
         return []
-    k = sigmas_limit(tested_classes(variance))
+    classes = tested_classes(variance)
+    k = sigmas_limit(classes)
     return [
         Finding(
             "prior",
@@ -471,7 +473,7 @@ def scale_findings(scales: PriorScales, variance: VarianceComponents | None) -> 
             f"times the prior's {format_number(getattr(scales, c.name))} {c.unit}",
         )
         for c in variance.scales
-        if implausible_scale(c, scales, tested_classes(variance))
+        if implausible_scale(c, scales, classes)
     ]
 
 

@@ -241,17 +241,7 @@ def warm_subproblem(problem: Problem, kept: TouchSet, x) -> Problem:
     own groups and the nominal start."""
     # the labels each set finds once (the problem on kept asks too)
     shared = set(kept.plane_labels) == set(problem.touches.plane_labels)
-    sub = Problem(
-        problem.robot,
-        problem.planes,
-        kept,
-        problem.formulation,
-        problem.free_names,
-        dict(zip(problem.free_names, problem.ridge[: problem.n_params])),
-        None,
-        problem.groups if shared else None,
-        problem.noise,
-    )
+    sub = problem.on_touches(kept, share_groups=shared)
     if not shared:
         return sub
     return sub.started_at(x).reweighted(x)[0]

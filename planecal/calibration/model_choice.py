@@ -377,7 +377,7 @@ def choose_model(
         else None
     )
     return (
-        candidates[chosen][1],
+        problem,
         Selection(
             scheme,
             names,
