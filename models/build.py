@@ -9,23 +9,28 @@ from .chain import Readings
 from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .identifiability import identifiable_problem
-from .kinematics import Robot, forward_kinematics, tip_jacobian
+from .kinematics import CHUNK, Robot, forward_kinematics, tip_jacobian, tip_jacobian_along
 from .problem import Problem
 
-__all__ = ["batch_residual", "batch_residual_jacobian", "build_problem"]
+__all__ = [
+    "batch_pass",
+    "batch_residual",
+    "batch_residual_jacobian",
+    "batch_tips",
+    "build_problem",
+    "fits_batch_pass",
+    "one_structure",
+]
 
 
-def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
+def _batch_kinematics(problems: list[Problem], X, jacobian: bool, along: bool = False):
     """One kinematics pass over the touches of many problems on robots of one structure, each at
     its own x (one parameter column per problem, each configuration's owner given: the constant
-    angles' trig is taken once per problem, not once per configuration), split back per problem."""
+    angles' trig is taken once per problem, not once per configuration), split back per problem:
+    tips, with ``jacobian`` (tips, tip Jacobian), with ``along`` (tips, the tip Jacobian along
+    each touch's direction, as :meth:`.Problem.take_pass` takes it)."""
     robot = problems[0].robot
-    names = robot.parameter_names
-    if any(
-        p.robot is not robot
-        and (p.robot.parameter_names != names or p.robot.convention != robot.convention)
-        for p in problems
-    ):
+    if not all(one_structure(robot, p.robot) for p in problems):
         raise InputError("a batch needs robots of one kinematic structure", field="problems")
     counts = [len(p.touches) for p in problems]
     readings = Readings.joined(
@@ -34,10 +39,28 @@ def _batch_kinematics(problems: list[Problem], X, jacobian: bool):
     params = np.array([p.parameters_at(x) for p, x in zip(problems, X)]).T
     owner = np.repeat(np.arange(len(problems)), counts)
     cuts = np.cumsum(counts)[:-1]
+    if along:
+        directions = np.concatenate(
+            [
+                p.formulation_rule.touch_directions(
+                    slice(0, len(p.touches)), p.plane_state(np.asarray(x)[p.n_params :])[0]
+                )
+                for p, x in zip(problems, X)
+            ]
+        )
+        tips, D = tip_jacobian_along(robot, readings, directions, params, owner)
+        return list(zip(np.split(tips, cuts), np.split(D, cuts, axis=1)))
     if jacobian:
         tips, J = tip_jacobian(robot, readings, params, owner)
         return list(zip(np.split(tips, cuts), np.split(J, cuts)))
     return np.split(forward_kinematics(robot, readings, params, owner), cuts)
+
+
+def one_structure(robot: Robot, other: Robot) -> bool:
+    """Whether one kinematics pass takes both robots (the same parameters and convention)."""
+    return other is robot or (
+        other.parameter_names == robot.parameter_names and other.convention == robot.convention
+    )
 
 
 def batch_residual_jacobian(problems: list[Problem], X) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -46,6 +69,49 @@ def batch_residual_jacobian(problems: list[Problem], X) -> list[tuple[np.ndarray
         p.residual_jacobian_at_tips(x, tips, J)
         for p, x, (tips, J) in zip(problems, X, _batch_kinematics(problems, X, jacobian=True))
     ]
+
+
+def batch_pass(problems: list[Problem], X, jacobian: bool) -> None:
+    """Evaluate many problems each at its own x with one kinematics pass, kept by each as its own
+    evaluation there would keep it (:meth:`.Problem.take_pass`): the residual, and with
+    ``jacobian`` the factor (a formulation with one residual per touch, at most CHUNK touches a
+    problem: :func:`fits_batch_pass`)."""
+    kinematics = _batch_kinematics(problems, X, jacobian=False, along=jacobian)
+    for p, x, pass_ in zip(problems, X, kinematics):
+        if jacobian:
+            p.take_pass(x, *pass_)
+        else:
+            p.take_pass(x, pass_)
+
+
+def fits_batch_pass(problem: Problem, robot: Robot) -> bool:
+    """Whether :func:`batch_pass` takes ``problem`` with others on ``robot``: one residual per
+    touch, at most CHUNK of them (a factor of one chunk), unknowns to evaluate, and a robot of
+    ``robot``'s structure."""
+    return (
+        problem.formulation_rule.per_touch
+        and 0 < len(problem.touches) <= CHUNK
+        and problem.n_unknowns > 0
+        and one_structure(robot, problem.robot)
+    )
+
+
+def batch_tips(robots: list[Robot], readings) -> list[np.ndarray]:
+    """``[forward_kinematics(robot, readings) for robot in robots]`` (robots of one structure, the
+    same readings), one kinematics pass for each group of them that CHUNK configurations hold."""
+    m = len(readings)
+    per_pass = max(1, CHUNK // max(m, 1))
+    tips = []
+    for lo in range(0, len(robots), per_pass):
+        group = robots[lo : lo + per_pass]
+        if len(group) == 1:
+            tips.append(forward_kinematics(group[0], readings))
+            continue
+        params = np.array([robot.parameters for robot in group]).T
+        owner = np.repeat(np.arange(len(group)), m)
+        joined = Readings.joined([readings] * len(group))
+        tips.extend(np.split(forward_kinematics(group[0], joined, params, owner), len(group)))
+    return tips
 
 
 def batch_residual(problems: list[Problem], X) -> list[np.ndarray]:

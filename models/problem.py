@@ -438,18 +438,47 @@ class Problem:
         self._factors.put(self.x0, factor, keep=True)
         self._remember(self.x0, np.asarray(residual, dtype=float))
 
+    def evaluated(self, x, jacobian: bool) -> bool:
+        """Whether the factor (``jacobian``) or the residual at ``x`` is kept: asking for it then
+        costs no kinematics pass."""
+        memo = self._factors if jacobian else self._residuals
+        return memo.get(np.asarray(x, dtype=float)) is not None
+
+    def take_pass(self, x, tips, along=None) -> None:
+        """Keep a kinematics pass over these touches at ``x`` made elsewhere (one pass over many
+        problems, :func:`.build.batch_pass`) as this problem's own evaluation there keeps it: the
+        tips (m, 3) and the residual, and with ``along``, the tip Jacobian (n_params, m) along
+        each touch's direction (a formulation with one residual per touch, at most CHUNK
+        touches), the factor, folded as its own pass folds its one chunk."""
+        x = np.asarray(x, dtype=float)
+        if along is None:
+            self._tips.put(x, tips, keep=self._is_start(x))
+            self._remember(x, self.residual_at_tips(x, tips))
+            return
+        normals, _ = self.plane_state(x[self.n_params :])
+        index = slice(0, len(self.touches))
+        J = self.formulation_rule.touch_jacobian(self, x, index, tips, along, normals)
+        with one_blas_thread():
+            factor = self._fold(x, [(index, tips, J)], triangular=False)
+        self._factors.put(x, factor, keep=self._is_start(x))
+
     def _factor(self, x, triangular: bool) -> Factor:
-        rule = self.formulation_rule
-        if not rule.per_touch:  # a residual spans several touches: factor the whole Jacobian
+        if not self.formulation_rule.per_touch:  # a residual spans touches: the whole Jacobian
             r, J = self.residual_jacobian(x)
             return factor_of(J, r, CHUNK, triangular)
+        return self._fold(x, self._touch_chunks(x, directional=True), triangular)
+
+    def _fold(self, x, chunks, triangular: bool) -> Factor:
+        """The factor at x folded from its touch ``chunks`` (slice, tips, Jacobian rows), the
+        tips and residual kept."""
+        rule = self.formulation_rule
         normals, offsets = self.plane_state(x[self.n_params :])
         builder, parts, every_tip = (
             FactorBuilder(self.n_unknowns, triangular),
             [],
             np.empty((len(self.touches), 3)),
         )
-        for index, tips, J in self._touch_chunks(x, directional=True):
+        for index, tips, J in chunks:
             every_tip[index] = tips
             parts.append(rule.touch_residual(index, tips, normals, offsets))
             builder.add(J, parts[-1])

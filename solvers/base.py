@@ -187,6 +187,7 @@ class Solver:
     supports_bounds: ClassVar[bool] = False
     supports_unknown_planes: ClassVar[bool] = True
     supports_batch: ClassVar[bool] = False  # has solve_batch(problems) -> list[Result]
+    batch_is_lone: ClassVar[bool] = False  # solve_batch gives each lone solve's Result to the bit
     supports_device: ClassVar[bool] = False  # takes a torch ``device`` option
     defaults: ClassVar[dict[str, Any]] = {}
     iteration_option: ClassVar[str] = (
@@ -457,6 +458,29 @@ def relinearise(problem: Problem, step: Callable, **options) -> Outcome:
     return relinearise_batch([problem], lambda idx, X, R, J: [step(X[0], R[0], J[0])], **options)[0]
 
 
+def batch_shape(problem: Problem) -> tuple:
+    """What problems solved in one batch share: formulation, unknowns and residual count."""
+    return problem.formulation, tuple(problem.unknown_names), problem.n_residuals
+
+
+def solve_each(solver: Solver, problems: list[Problem]) -> list[Result]:
+    """``[solver.solve(p) for p in problems]``, the problems of one shape in one batch where the
+    back-end's batch gives each its lone Result bit for bit (``batch_is_lone``), so that many
+    small solves (the model choice's refits) share their kinematics passes."""
+    if not solver.batch_is_lone or len(problems) < 2:
+        return [solver.solve(problem) for problem in problems]
+    groups: dict[tuple, list[int]] = {}
+    for i, problem in enumerate(problems):
+        groups.setdefault(batch_shape(problem), []).append(i)
+    results = [None] * len(problems)
+    for members in groups.values():
+        batch = [problems[i] for i in members]
+        solved = solver.solve_batch(batch) if len(batch) > 1 else [solver.solve(batch[0])]
+        for i, result in zip(members, solved):
+            results[i] = result
+    return results
+
+
 def check_batch(solver: Solver, problems: list[Problem]) -> None:
     """Raise unless ``solver`` takes every one of ``problems`` and they have one shape (formulation,
     unknowns, residual count), as a batched solve needs."""
@@ -464,8 +488,7 @@ def check_batch(solver: Solver, problems: list[Problem]) -> None:
         reason = solver.unsupported_reason(problem)
         if reason:
             raise UnsupportedProblemError(reason)
-    shape = lambda p: (p.formulation, tuple(p.unknown_names), p.n_residuals)  # noqa: E731
-    mismatched = [i for i, p in enumerate(problems) if shape(p) != shape(problems[0])]
+    mismatched = [i for i, p in enumerate(problems) if batch_shape(p) != batch_shape(problems[0])]
     if mismatched:
         raise InputError(
             f"solve_batch needs problems of one shape (formulation, unknowns, residual "
@@ -499,7 +522,7 @@ class LoopSolver(Solver):
     steps its own: every result is bit for bit the one
     :meth:`Solver.solve` gives, with an equal share of the batch's time."""
 
-    supports_batch = True
+    supports_batch = batch_is_lone = True
 
     def _stepper(self, problem: Problem, state) -> tuple[Callable, Callable[[Outcome], Outcome]]:
         raise NotImplementedError

@@ -12,13 +12,27 @@ same linearisation with more damping); its stops come from the shared table.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.linalg
 
+from planecal.models.build import batch_pass, fits_batch_pass
 from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds
 from planecal.models.problem import Problem
 
-from .base import Outcome, Solver, Status, check_choice, check_positive, register, termination
+from .base import (
+    Outcome,
+    Result,
+    Solver,
+    Status,
+    UnsupportedProblemError,
+    check_choice,
+    check_positive,
+    finish_batch,
+    register,
+    termination,
+)
 
 METHODS = ("normal-equations", "minpack")
 CHOLESKY_CONDITION_LIMIT = 1e10  # above this, normal equations lose too many digits: use lstsq
@@ -91,6 +105,7 @@ class LevenbergMarquardt(Solver):
 
     name = "lm"
     supports_bounds = False
+    supports_batch = batch_is_lone = True
     defaults = {
         "max_iterations": 100,
         "ftol": 1e-12,
@@ -116,15 +131,65 @@ class LevenbergMarquardt(Solver):
     def _solve(self, problem: Problem, state) -> Outcome:
         if self.options["method"] == "minpack":
             return self._solve_minpack(problem)
-        return self._solve_normal_equations(problem)
+        loop = self._normal_equations(problem)
+        try:
+            x, jacobian = next(loop)
+            while True:
+                if jacobian:
+                    problem.factor(x)
+                else:
+                    problem.residual(x)
+                x, jacobian = loop.send(None)
+        except StopIteration as end:
+            return end.value
 
-    def _solve_normal_equations(self, problem: Problem) -> Outcome:
-        """The LM loop.  A trial point's Jacobian is evaluated with its residual (and reused once
+    def solve_batch(self, problems: list[Problem]) -> list[Result]:
+        """Solve ``problems`` in lockstep: each round one kinematics pass evaluates the next point
+        of every problem that the pass takes (:func:`~planecal.models.build.batch_pass`; the
+        others are solved alone), and each problem's loop runs as it does alone, so every Result
+        is bit for bit its lone solve's, with an equal share of the batch's time."""
+        lockstep = self.options["method"] == "normal-equations" and problems
+        together = [
+            b for b, p in enumerate(problems) if lockstep and fits_batch_pass(p, problems[0].robot)
+        ]
+        if len(together) < 2:
+            return [self.solve(problem) for problem in problems]
+        results = {b: self.solve(p) for b, p in enumerate(problems) if b not in together}
+        batch = [problems[b] for b in together]
+        for problem in batch:
+            reason = self.unsupported_reason(problem)
+            if reason:
+                raise UnsupportedProblemError(reason)
+        start = time.perf_counter()
+        loops = [self._normal_equations(problem) for problem in batch]
+        due, outcomes = {b: next(loop) for b, loop in enumerate(loops)}, [None] * len(batch)
+        while due:
+            for jacobian in (True, False):
+                pending = [
+                    b for b, (x, j) in due.items() if j == jacobian and not batch[b].evaluated(x, j)
+                ]
+                if pending:
+                    batch_pass([batch[b] for b in pending], [due[b][0] for b in pending], jacobian)
+            for b in list(due):
+                try:
+                    due[b] = loops[b].send(None)
+                except StopIteration as end:
+                    outcomes[b] = end.value
+                    del due[b]
+        solved = finish_batch(self, batch, outcomes, 0.0, time.perf_counter() - start)
+        results.update(zip(together, solved))
+        return [results[b] for b in range(len(problems))]
+
+    def _normal_equations(self, problem: Problem):
+        """The LM loop, as a generator that yields each point ``(x, jacobian)`` where it needs the
+        factor (``jacobian``) or the residual before it asks the problem for them, and returns
+        the Outcome.  A trial point's Jacobian is evaluated with its residual (and reused once
         the step is accepted) unless the trial follows a rejection or the model predicts a
         negligible reduction; then the residual alone decides.  ``history``: the start cost and
         the current cost after every iteration (rejected trials repeat it)."""
         o, ridge = self.options, problem.ridge
         x = problem.x0
+        yield x, True
         here = Linearisation(problem, x, ridge)
         F = problem.cost(x, residual=problem.residual(x))
         history, iterations, jacobians, fallbacks = [F], 0, 1, 0
@@ -147,10 +212,7 @@ class LevenbergMarquardt(Solver):
             # the Jacobian comes with the residual unless this trial is likely rejected or the last
             negligible = max(o["ftol"] * F, here.rounding)
             with_jacobian = accepted and predicted > negligible
-            if with_jacobian:
-                problem.factor(
-                    x_new
-                )  # kept by the problem with its residual, for the Linearisation
+            yield x_new, with_jacobian  # then kept by the problem, the factor with its residual
             r_new = problem.residual(x_new)
             iterations += 1
             jacobians += with_jacobian

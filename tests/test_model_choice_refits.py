@@ -13,9 +13,14 @@ from test_small_data import table_case
 from planecal.calibration.evaluation import Refits, assign_folds, default_folds
 from planecal.calibration.map_fit import map_problem, noise_level, on
 from planecal.calibration.model_choice import held_out
+from planecal.models.build import batch_tips
+from planecal.models.chain import Readings
 from planecal.models.identifiability import identifiable_problem
+from planecal.models.kinematics import CHUNK, forward_kinematics
+from planecal.models.planes import fit_planes
 from planecal.models.priors import PriorScales
 from planecal.models.simulate import paper_spec, simulate
+from planecal.models.tips import plane_deviations
 from planecal.solvers import get_solver
 
 
@@ -109,3 +114,47 @@ def test_a_weighted_problem_refits_cold():
     result, _ = refits.without(np.flatnonzero(fold_of == 0))
     assert result is not None
     assert refits.counts == {"warm": 0, "downdated": 0, "cold": 1, "retried": 0}
+
+
+def test_held_out_refits_solved_together_are_the_lone_refits_to_the_bit():
+    """held_out solves a candidate's refits in lockstep and computes their tips in one pass: the
+    held-out distances are bit for bit those of each refit solved and evaluated alone."""
+    ds = table_case(21, 0)
+    minimal, problem = map_candidate(ds)
+    solver = get_solver("lm")
+    fold_of = assign_folds(problem.touches, default_folds(problem.touches)[0])
+    candidates = [on(problem, []), minimal, problem]
+    held, why = held_out(candidates, solver, fold_of)
+    touches, planes, scored = problem.touches, problem.judged_planes, [0, 0, 0]
+    for c, candidate in enumerate(candidates[1:], start=1):
+        refits = Refits(candidate, solver)
+        for k in np.unique(fold_of[fold_of >= 0]):
+            kept, rows = np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k)
+            result, failure = refits.without(rows)
+            if result is None:
+                assert np.isnan(held[c, rows]).all() and failure in why[c]
+                continue
+            tips = forward_kinematics(result.robot, touches.readings)
+            fitted = fit_planes(result.robot, planes, touches.subset(kept), tips[kept])
+            expected = plane_deviations(result.robot, touches.subset(rows), fitted, tips[rows])
+            np.testing.assert_array_equal(held[c, rows], expected)
+            scored[c] += 1
+    # the minimal set has too few touches to refit without one; the MAP candidate refits all
+    assert scored == [0, 0, len(touches)] and "too few touches" in why[1]
+
+
+def test_batch_tips_are_each_robots_own_in_passes_of_a_chunk():
+    """batch_tips groups as many robots as a chunk of configurations holds (here two of five a
+    pass, the last alone), and each robot's tips are its own pass's to the bit."""
+    ds = two_planes()
+    rng = np.random.default_rng(3)
+    robots = [
+        ds.nominal.with_parameters(
+            ds.nominal.parameters + 1e-3 * rng.standard_normal(len(ds.nominal.parameters))
+        )
+        for _ in range(5)
+    ]
+    q = np.tile(ds.touches.q, (CHUNK // len(ds.touches), 1))[: CHUNK // 2 - 7]
+    readings = Readings.with_trig(q)
+    for robot, tips in zip(robots, batch_tips(robots, readings)):
+        np.testing.assert_array_equal(tips, forward_kinematics(robot, readings))

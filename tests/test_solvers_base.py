@@ -18,6 +18,7 @@ from planecal.solvers.base import (
     Step,
     relinearise,
     relinearise_batch,
+    solve_each,
     termination,
 )
 
@@ -138,6 +139,68 @@ def test_a_loop_back_ends_batch_is_its_lone_solves_to_the_bit(name, formulation)
             and one.cost == batched.cost
         )
         assert batched.info["batch"]["size"] == len(problems)
+
+
+def lockstep_cases():
+    """Point-to-plane problems of one robot with different touch counts and free sets (so of
+    different shapes), one started from a larger problem's factor at x0, built afresh per call
+    so that no evaluation is shared between the lone and the batched solves."""
+    out = []
+    for seed, per_plane, seeded in ((1, 8, False), (2, 10, False), (3, 9, True)):
+        ds = simulate(paper_spec(gauge=True, seed=seed, touches_per_plane=per_plane))
+        problem = build_problem(ds.nominal, ds.planes, ds.touches, "point-to-plane")
+        if seeded:  # one parameter fewer, started from the larger problem's factor at x0
+            fewer = build_problem(
+                ds.nominal, ds.planes, ds.touches, "point-to-plane", free=problem.free_names[1:]
+            )
+            fewer.start_from(problem)
+            problem = fewer
+        out.append(problem)
+    return out
+
+
+def test_lm_batch_is_its_lone_solves_to_the_bit_with_one_pass_a_round(monkeypatch):
+    """lm's solve_batch runs every problem's own loop in lockstep, each round's points evaluated
+    by one kinematics pass: every Result is the lone solve's to the bit, and the passes number
+    the rounds, not the sum of the problems' evaluations."""
+    import planecal.models.build as build
+    import planecal.models.problem as problem_module
+
+    lm = REGISTRY["lm"]()
+    alone, problems = [lm.solve(p) for p in lockstep_cases()], lockstep_cases()
+    calls = {"batched": 0, "lone": 0}
+    for module, key in ((build, "batched"), (problem_module, "lone")):
+        real = module.tip_jacobian_along
+
+        def counted(*args, _real=real, _key=key, **kwargs):
+            calls[_key] += 1
+            return _real(*args, **kwargs)
+
+        monkeypatch.setattr(module, "tip_jacobian_along", counted)
+    batch = lm.solve_batch(problems)
+    for one, batched in zip(alone, batch):
+        assert one.ok and (one.status, one.message, one.iterations) == (
+            batched.status,
+            batched.message,
+            batched.iterations,
+        )
+        assert np.array_equal(one.x, batched.x) and one.history == batched.history
+        assert one.cost == batched.cost and batched.info["batch"]["size"] == len(batch)
+        assert {k: v for k, v in batched.info.items() if k != "batch"} == one.info
+    jacobians = [one.info["jacobians"] for one in alone]
+    assert calls["lone"] == 0 and calls["batched"] <= max(jacobians) < sum(jacobians) - 2
+
+
+def test_solve_each_batches_problems_of_one_shape_and_solves_the_rest_alone():
+    cases = lockstep_cases()
+    mixed = [cases[0], cases[1], cases[0].on_touches(cases[0].touches)]
+    for name in ("lm", "lstsq"):
+        solver = REGISTRY[name]()
+        alone = [solver.solve(p.on_touches(p.touches)) for p in mixed]
+        each = solve_each(solver, [p.on_touches(p.touches) for p in mixed])
+        for one, other in zip(alone, each):
+            assert np.array_equal(one.x, other.x) and one.history == other.history
+        assert [r.info.get("batch", {}).get("size") for r in each] == [2, None, 2]
 
 
 def test_a_loop_back_end_solves_problems_over_the_batch_size_one_by_one():

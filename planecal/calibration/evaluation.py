@@ -17,6 +17,7 @@ from planecal.models.planes import fit_planes
 from planecal.models.problem import Problem
 from planecal.models.tips import plane_deviations
 from planecal.solvers import Result, Solver
+from planecal.solvers.base import solve_each
 
 CV_SEED = 0
 LEAVE_ONE_OUT_BELOW = 60  # touches: below this, cross-validation leaves one out
@@ -169,24 +170,37 @@ class Refits:
 
     def without(self, held: np.ndarray) -> tuple[Result | None, str | None]:
         """The refit without the touches ``held`` (indices): (Result, None) or (None, why not)."""
-        p = self.problem
-        train = p.touches.subset(np.setdiff1d(np.arange(len(p.touches)), held))
-        skipped = _skip_reason(p, train)
-        if skipped:
-            return None, skipped
-        sub = self._subproblem(train) if self._warm_start() else None
-        if sub is not None:
-            if sub.n_equations <= sub.n_unknowns:
-                return None, f"{SKIPPED}: too few touches for the free parameters"
-            start, ceiling, downdated = self._start(held)
-            result = self.solver.solve(sub.started_at(start))
+        return self.without_each([held])[0]
+
+    def without_each(self, folds: list[np.ndarray]) -> list[tuple[Result | None, str | None]]:
+        """:meth:`without` of each of ``folds``, the warm refits solved together
+        (:func:`~planecal.solvers.base.solve_each`: one kinematics pass per round for all of
+        them where the back-end's batch is its lone solves to the bit)."""
+        p, answers, warm = self.problem, [None] * len(folds), []
+        trains = [p.touches.subset(np.setdiff1d(np.arange(len(p.touches)), h)) for h in folds]
+        for i, (held, train) in enumerate(zip(folds, trains)):
+            skipped = _skip_reason(p, train)
+            sub = None if skipped else self._subproblem(train) if self._warm_start() else None
+            if skipped:
+                answers[i] = None, skipped
+            elif sub is not None and sub.n_equations <= sub.n_unknowns:
+                answers[i] = None, f"{SKIPPED}: too few touches for the free parameters"
+            elif sub is not None:
+                start, ceiling, downdated = self._start(held)
+                warm.append((i, sub.started_at(start), ceiling, downdated))
+        solved = solve_each(self.solver, [started for _, started, _, _ in warm])
+        for (i, _, ceiling, downdated), result in zip(warm, solved):
             if result.ok and result.cost <= ceiling:
                 self.counts["warm"] += 1
                 self.counts["downdated"] += downdated
-                return result, None
-            self.counts["retried"] += 1
-        self.counts["cold"] += 1
-        return refit(p, self.solver, train)
+                answers[i] = result, None
+            else:
+                self.counts["retried"] += 1
+        for i, train in enumerate(trains):
+            if answers[i] is None:
+                self.counts["cold"] += 1
+                answers[i] = refit(p, self.solver, train)
+        return answers
 
     def _subproblem(self, train: TouchSet) -> Problem | None:
         """``problem`` on the touches ``train`` with its plane groups (None where it cannot be

@@ -22,6 +22,7 @@ from scipy.special import chdtri, stdtrit
 from planecal.calibration.evaluation import Refits, assign_folds, default_folds
 from planecal.calibration.evidence import leverage
 from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
+from planecal.models.build import batch_tips
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
@@ -271,35 +272,40 @@ def held_out(
     """Per candidate and touch, its distance from the training planes when held out (NaN where
     not held out or its refit failed), and per candidate why a fold failed ('' if none).
     ``refits``: per candidate its :class:`.evaluation.Refits` (made here where not given), whose
-    refits start from the candidate's fit on all touches.  A robot's tips come from one
-    kinematics pass over every touch (the nominal robot's from one for all folds)."""
+    refits start from the candidate's fit on all touches.  A candidate's refits are solved
+    together (:meth:`.evaluation.Refits.without_each`) and the tips of every touch under their
+    robots come from one kinematics pass (the nominal robot's from one for all folds)."""
     touches, planes = problems[0].touches, problems[0].judged_planes
     refits = refits or [Refits(problem, solver) for problem in problems]
     held = np.full((len(problems), len(touches)), np.nan)
     why = [""] * len(problems)
-    nominal_tips = None
-    for k in np.unique(fold_of[fold_of >= 0]):
-        kept, rows = np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k)
-        train = touches.subset(kept)
-        for c, problem in enumerate(problems):
-            if problem.n_params:
-                result, failure = refits[c].without(rows)
+    folds = [
+        (np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k))
+        for k in np.unique(fold_of[fold_of >= 0])
+    ]
+    if not folds:
+        return held, why
+    trains = [touches.subset(kept) for kept, _ in folds]
+    for c, problem in enumerate(problems):
+        if problem.n_params:
+            answers = refits[c].without_each([rows for _, rows in folds])
+            for result, failure in answers:
                 if result is None:
                     why[c] = why[c] or failure
-                    continue
-                robot = result.robot
-                tips = forward_kinematics(robot, touches.readings)
-            else:
-                robot = problem.robot
-                if nominal_tips is None:
-                    nominal_tips = forward_kinematics(robot, touches.readings)
-                tips = nominal_tips
-            held[c, rows] = plane_deviations(
-                robot,
-                touches.subset(rows),
-                fit_planes(robot, planes, train, tips[kept]),
-                tips[rows],
+            robots = [None if result is None else result.robot for result, _ in answers]
+            done = [i for i, robot in enumerate(robots) if robot is not None]
+            tips = dict(zip(done, batch_tips([robots[i] for i in done], touches.readings)))
+        else:  # the nominal robot: one pass serves every fold
+            robots = [problem.robot] * len(folds)
+            tips = dict.fromkeys(
+                range(len(folds)), forward_kinematics(problem.robot, touches.readings)
             )
+        for i, robot in enumerate(robots):
+            if robot is None:
+                continue
+            (kept, rows), at = folds[i], tips[i]
+            fitted = fit_planes(robot, planes, trains[i], at[kept])
+            held[c, rows] = plane_deviations(robot, touches.subset(rows), fitted, at[rows])
     return held, why
 
 
