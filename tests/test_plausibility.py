@@ -16,9 +16,10 @@ import yaml
 from planecal import cli
 from planecal.calibration.causes import compared
 from planecal.calibration.flow import check_nominal
-from planecal.calibration.gate import sigmas_limit
-from planecal.models.data import save_touches
+from planecal.calibration.gate import check_geometry, sigmas_limit
+from planecal.models.data import TouchSet, save_touches
 from planecal.models.errors import InputError
+from planecal.models.formatting import format_number
 from planecal.models.kinematics import forward_kinematics, make_robot
 from planecal.models.robots import load_robot, save_robot
 from planecal.models.simulate import SimulatedPlane, paper_spec, simulate
@@ -521,3 +522,25 @@ def test_a_slip_in_the_data_is_named_rather_than_the_model_choice_it_stopped(tmp
     )
     refused(code, err, out, "with columns q2 and q3 exchanged the touches calibrate plausibly")
     assert "the model choice kept the nominal model" not in err
+
+
+def test_geometry_spreads_are_the_readings_own():
+    """check_geometry's spreads, from per-plane sums about each plane's first touch, are reach x
+    the RMS spread of the readings computed directly, per plane and over every touch; a plane
+    whose touches all repeat one configuration away from the first touch's spreads exactly 0."""
+    robot = load_robot("puma560-paper")
+    rng = np.random.default_rng(5)
+    labels = np.array(["Y"] * 25 + ["X"] * 15 + ["Z"] * 20)
+    centres = {label: rng.uniform(-3.0, 3.0, 6) for label in "XYZ"}
+    q = np.array([centres[label] for label in labels]) + 0.01 * rng.standard_normal((60, 6))
+    q[40:] = q[45]  # plane Z: twenty copies of one configuration
+    touches = TouchSet(labels, q)
+    found = {f.subject: f.text for f in check_geometry(robot, touches, noise=1e9)}
+    every = robot.reach * np.sqrt(q.var(axis=0).sum())
+    assert f"at most {format_number(every)} mm" in found["touches"]
+    one = {f.subject: f.text for f in check_geometry(robot, touches, noise=every / 10)}
+    assert list(one) == ["plane X", "plane Y", "plane Z"]
+    for label in "XY":
+        spread = robot.reach * np.sqrt(q[labels == label].var(axis=0).sum())
+        assert f"(spread at most {format_number(spread)} mm)" in one[f"plane {label}"]
+    assert "(spread at most 0 mm)" in one["plane Z"]  # np.var's rounding gives 1e-12 mm

@@ -83,24 +83,34 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
     """Touches that carry no geometry: every touch at one joint configuration, or all touches of
     a plane at one point.  The tip spread is bounded by reach x the RMS spread of the joint
     readings (no kinematics pass); below the touch noise the touches are one point."""
-    reach, unit, q = robot.reach, robot.length_unit, touches.q
-    if len(touches) > 1 and reach * np.sqrt(q.var(axis=0).sum()) < noise:
+    reach, unit, q, rows = robot.reach, robot.length_unit, touches.q, touches.rows_of
+    labels = sorted(rows)
+    counts = np.array([len(rows[label]) for label in labels])
+    # per plane, the sums and square sums of its readings less its first touch's (exactly zero
+    # where every reading repeats it), and of all readings less the first touch's
+    sums, squares = np.zeros((len(labels), q.shape[1])), np.zeros((len(labels), q.shape[1]))
+    total, total_square = np.zeros(q.shape[1]), np.zeros(q.shape[1])
+    for k, label in enumerate(labels):
+        first = q[rows[label][0]]
+        d, shift = q[rows[label]] - first, first - q[0]
+        sums[k], squares[k] = d.sum(axis=0), np.einsum("ij,ij->j", d, d)
+        total += sums[k] + counts[k] * shift
+        total_square += squares[k] + 2.0 * shift * sums[k] + counts[k] * shift**2
+
+    def spread(total, square, count):
+        return reach * np.sqrt(np.maximum(square / count - (total / count) ** 2, 0.0).sum(axis=-1))
+
+    everything = spread(total, total_square, len(touches))
+    if len(touches) > 1 and everything < noise:
         return [
             Finding(
                 "geometry",
                 "touches",
                 f"all {len(touches)} touches repeat one joint configuration (they move the tip by "
-                f"at most {format_number(reach * np.sqrt(q.var(axis=0).sum()))} {unit}): record "
-                "each touch from its own configuration",
+                f"at most {format_number(everything)} {unit}): record each touch from its own "
+                "configuration",
             )
         ]
-    labels, plane_of, counts = np.unique(touches.labels, return_inverse=True, return_counts=True)
-    mean = np.array([np.bincount(plane_of, q[:, j]) for j in range(q.shape[1])]).T / counts[:, None]
-    square = (
-        np.array([np.bincount(plane_of, q[:, j] ** 2) for j in range(q.shape[1])]).T
-        / counts[:, None]
-    )
-    spread = reach * np.sqrt(np.maximum(square - mean**2, 0.0).sum(axis=1))
     return [
         Finding(
             "geometry",
@@ -108,7 +118,7 @@ def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Findin
             f"the {count} touches of plane {label} are one point (spread at "
             f"most {format_number(s)} {unit}): spread them over the plane",
         )
-        for label, count, s in zip(labels, counts, spread)
+        for label, count, s in zip(labels, counts, spread(sums, squares, counts[:, None]))
         if s < noise
     ]
 
