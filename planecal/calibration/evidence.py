@@ -30,8 +30,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import lapack
-from scipy.special import ndtri
 
+from planecal.models.distributions import normal_quantile
 from planecal.models.formatting import format_number
 from planecal.models.numerics import cholesky, cholesky_solve
 from planecal.models.priors import PriorScales, class_unit
@@ -296,7 +296,7 @@ def estimate(
             break
         lin = moved
     identified = free & (theta > bounds[:, 0] + EDGE) & (theta < bounds[:, 1] - EDGE)
-    z = float(ndtri(0.5 + INTERVAL / 2))
+    z = float(normal_quantile(0.5 + INTERVAL / 2))
     for _ in range(len(theta)):
         # a class the data do not identify keeps its declared or default value, the rest are
         # estimated again without it

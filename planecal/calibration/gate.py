@@ -15,11 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtri, fdtri, ndtri
 
 from planecal.calibration.evaluation import covariance, plane_residuals
 from planecal.models.compliance import COMPLIANCE_UNIT
 from planecal.models.data import TouchSet
+from planecal.models.distributions import chi2_isf, f_ppf, normal_quantile
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.kinematics import Robot, forward_kinematics, tip_jacobian
@@ -76,7 +76,7 @@ class Plausibility:
 def sigmas_limit(count: int) -> float:
     """How many standard deviations one of ``count`` normal variables may reach: the two-sided
     quantile at FALSE_ALARM shared among them (Bonferroni)."""
-    return float(-ndtri(FALSE_ALARM / (2 * max(count, 1))))
+    return float(-normal_quantile(FALSE_ALARM / (2 * max(count, 1))))
 
 
 def check_geometry(robot: Robot, touches: TouchSet, noise: float) -> list[Finding]:
@@ -353,7 +353,7 @@ def noise_lower_bound(noise: float, dof: float) -> float:
     degrees of freedom (chi-square); the level itself where it is known (``dof`` infinite)."""
     if not np.isfinite(dof):
         return noise
-    return noise * float(np.sqrt(dof / chdtri(dof, FALSE_ALARM)))
+    return noise * float(np.sqrt(dof / chi2_isf(dof, FALSE_ALARM)))
 
 
 def _sets_scale(problem: Problem) -> bool:
@@ -497,9 +497,9 @@ def _residual(
         judged, r, labels, set_apart, x = refit_without_outliers(problem, solver, x, r)
     dof = max(len(r) - fitted_unknowns(judged, x), 1.0)
     if np.isfinite(noise_dof):  # both mean squares estimated: their ratio is F(dof, noise_dof)
-        quantile = dof * float(fdtri(dof, noise_dof, 1 - FALSE_ALARM))
+        quantile = dof * float(f_ppf(dof, noise_dof, 1 - FALSE_ALARM))
     else:
-        quantile = float(chdtri(dof, FALSE_ALARM))  # of the sum of squares over noise**2
+        quantile = float(chi2_isf(dof, FALSE_ALARM))  # of the sum of squares over noise**2
     if whitened:  # each residual has unit variance: the sum of squares over its degrees of freedom
         residual, limit = float(np.sqrt(np.sum(r**2) / dof)), float(np.sqrt(quantile / dof))
     else:  # a touch-space RMS the user can check, per touch as per plane: the same test

@@ -17,13 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtri, stdtrit
 
 from planecal.calibration.evaluation import Refits, assign_folds, default_folds
 from planecal.calibration.evidence import leverage
 from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
 from planecal.models.build import batch_tips
 from planecal.models.data import MIN_TOUCHES_PER_PLANE
+from planecal.models.distributions import chi2_isf, t_ppf
 from planecal.models.errors import InputError
 from planecal.models.formatting import format_number
 from planecal.models.kinematics import forward_kinematics
@@ -152,7 +152,7 @@ class Predictive:
             float(np.sqrt(np.mean(e2))),
             float(sigma * np.sqrt(np.mean(1.0 / keep))) if known else np.nan,
             float(np.sum(e2 * keep) / sigma**2) if known else np.nan,
-            float(chdtri(int(rows.sum()), OVERFIT_FALSE_ALARM)),
+            float(chi2_isf(int(rows.sum()), OVERFIT_FALSE_ALARM)),
             float(len(h) - np.sum(h)),
         )
 
@@ -246,7 +246,7 @@ class Gain:
         spread = float(np.sqrt((1.0 / J + overlap) * np.var(means, ddof=1)))
         mean = float(np.mean(means))
         t = mean / spread if spread > 0 else (float("inf") if mean > 0 else 0.0)
-        return cls(len(d), J, t, float(stdtrit(J - 1, 1 - GAIN_LEVEL)))
+        return cls(len(d), J, t, float(t_ppf(J - 1, 1 - GAIN_LEVEL)))
 
     @property
     def significant(self) -> bool:

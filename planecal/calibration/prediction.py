@@ -39,11 +39,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import chdtrc, chdtri, fdtrc, ndtri
 
 from planecal.calibration.map_fit import MIN_NOISE_DOF
 from planecal.models.checks import expect_choice, expect_keys, expect_number
 from planecal.models.data import PlaneSet, TouchSet
+from planecal.models.distributions import chi2_isf, chi2_sf, f_sf, normal_quantile
 from planecal.models.errors import InputError
 from planecal.models.files import ANGLE_UNITS
 from planecal.models.formatting import format_number
@@ -126,8 +126,8 @@ def noise_interval(rss: float, dof: float) -> tuple[float, float, float]:
     with np.errstate(divide="ignore", over="ignore"):  # an upper bound of inf near dof 0
         return (
             float(np.sqrt(rss / dof)),
-            float(np.sqrt(rss / chdtri(dof, tail))),  # chdtri: the upper-tail quantile
-            float(np.sqrt(rss / chdtri(dof, 1.0 - tail))),
+            float(np.sqrt(rss / chi2_isf(dof, tail))),  # chi2_isf: the upper-tail quantile
+            float(np.sqrt(rss / chi2_isf(dof, 1.0 - tail))),
         )
 
 
@@ -756,7 +756,7 @@ def predict_touches(
     inflation = model.noise.inflation
     sd = np.sqrt((np.einsum("mi,ij,mj->m", G, model.covariance, G) + noise_sd**2) * inflation)
     checks = []
-    critical = ndtri(1.0 - MEAN_TEST_LEVEL / 2.0)
+    critical = normal_quantile(1.0 - MEAN_TEST_LEVEL / 2.0)
     w, V = np.linalg.eigh(model.covariance) if len(model.unknowns) else (np.zeros(0), G[:0, :0])
     factor = V * np.sqrt(np.clip(w, 0.0, None))  # C = factor factor
     out_residual, out_sd = residual.copy(), sd.copy()
@@ -877,7 +877,7 @@ def _misfit_p(misfit, dof: int, nu: float, m: int, tilt: bool) -> tuple[float | 
     if np.isfinite(nu) and nu <= 2:
         return None, _NO_INTERVAL.format(nu=format_number(nu, 3))
     with np.errstate(all="ignore"):
-        p = float(chdtrc(dof, misfit) if not np.isfinite(nu) else fdtrc(dof, nu, misfit / dof))
+        p = float(chi2_sf(dof, misfit) if not np.isfinite(nu) else f_sf(dof, nu, misfit / dof))
     if not np.isfinite(p):
         return None, f"its misfit {format_number(misfit, 3)} gives no finite p-value"
     return p, ""

@@ -28,12 +28,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.special import ndtri
 
 from planecal.calibration.fit import Attempt, Settings, attempt, fit_residuals, noise_residuals
 from planecal.calibration.map_fit import WEIGHTED_NOISE
 from planecal.calibration.model_choice import SMALL_DATA_RATIO, small_data
 from planecal.models.data import PlaneSet, TouchSet
+from planecal.models.distributions import normal_quantile
 from planecal.models.errors import InputError
 from planecal.models.kinematics import Robot
 from planecal.models.noise import NoiseModel
@@ -110,7 +110,7 @@ def default_weighting(
         model, t = sample.estimate()
     except (InputError, SolverError) as exc:
         return fit, settings, Weighting(False, str(exc))
-    threshold = float(ndtri(1.0 - ENCODER_LEVEL))
+    threshold = float(normal_quantile(1.0 - ENCODER_LEVEL))
     if not t > threshold:
         reason = (
             f"the residuals' variance does not grow with the encoder gain (t {t:.3g} <= "
