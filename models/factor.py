@@ -16,7 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
+
+from .numerics import lapack
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class FactorBuilder:
         block[rows:, -1] = r
         self.rss += float(r @ r)
         if self.triangular:
-            packed = scipy.linalg.lapack.dgeqrf(block, overwrite_a=True)[0]
+            packed = lapack.dgeqrf(block, overwrite_a=True)[0]
             self.top = np.triu(packed[: min(len(block), block.shape[1])])
         else:
             self.gram += block.T @ block

@@ -17,12 +17,11 @@ import weakref
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.linalg
 
 from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .kinematics import Robot
-from .numerics import numerical_rank, project_out
+from .numerics import numerical_rank, pivoted_qr, project_out
 from .planes import plane_groups
 from .priors import PriorScales
 from .problem import Problem
@@ -501,7 +500,7 @@ def analyze(
         [j for j, name in enumerate(problem.free_names) if name not in held], dtype=int
     )
     tie_break = 1.0 - TIE_BREAK * np.arange(len(candidates))
-    _, R, piv = scipy.linalg.qr(Jp[:, candidates] * tie_break, mode="economic", pivoting=True)
+    R, piv = pivoted_qr(Jp[:, candidates] * tie_break)
     minimal = [
         problem.free_names[j] for j in sorted(candidates[piv[: numerical_rank(np.diag(R), tol)]])
     ]

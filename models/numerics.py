@@ -6,10 +6,12 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import importlib.machinery
+import importlib.util
 import sys
+from pathlib import Path
 
 import numpy as np
-from scipy.linalg import lapack
 
 MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
 # glibc's malloc, fixed where its dynamic rule ends up after freeing a large array: blocks below
@@ -17,6 +19,57 @@ MAD_TO_SIGMA = 1.4826  # MAD of a normal sample / its standard deviation
 # at the heap's top stays mapped for reuse (see :func:`reuse_freed_memory`)
 MMAP_THRESHOLD, TRIM_THRESHOLD = 32 << 20, 64 << 20
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameter numbers (malloc.h)
+
+
+FLAPACK = "scipy.linalg._flapack"  # the compiled module scipy.linalg.lapack's functions are
+
+
+def load_lapack():
+    """scipy's LAPACK wrappers (scipy.linalg.lapack's functions are those of its compiled module
+    scipy.linalg._flapack, the same objects), loaded without the scipy.linalg package: importing
+    that costs 0.25-0.3 s (its array-API layer imports numpy.testing, numpy.f2py and more), more
+    than a small calibration's arithmetic, and the module alone 0.02 s.  scipy.linalg.lapack
+    itself where scipy.linalg is loaded already or the module is not where scipy keeps it; a
+    later import of scipy.linalg takes the module loaded here."""
+    if FLAPACK not in sys.modules and "scipy.linalg" not in sys.modules:
+        import scipy
+
+        directory = Path(scipy.__file__).parent / "linalg"
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            path = directory / f"_flapack{suffix}"
+            if path.is_file():
+                loader = importlib.machinery.ExtensionFileLoader(FLAPACK, str(path))
+                spec = importlib.util.spec_from_file_location(FLAPACK, path, loader=loader)
+                module = importlib.util.module_from_spec(spec)
+                try:
+                    loader.exec_module(module)
+                except ImportError:
+                    break
+                sys.modules[FLAPACK] = module
+                return module
+    if FLAPACK in sys.modules and "scipy.linalg" not in sys.modules:
+        return sys.modules[FLAPACK]
+    from scipy.linalg import lapack
+
+    return lapack
+
+
+lapack = load_lapack()
+
+
+def pivoted_qr(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R (min(m, n), n) and the column order of the QR factorisation of ``a`` (m, n) with column
+    pivoting (LAPACK geqp3, its optimal workspace queried first): what
+    ``scipy.linalg.qr(a, mode="economic", pivoting=True)`` returns besides Q, to the bit."""
+    a = np.asarray_chkfinite(a)
+    m, n = a.shape
+    if a.size == 0:
+        return np.empty((min(m, n), n)), np.arange(n, dtype=np.int32)
+    lwork = int(lapack.dgeqp3(a, lwork=-1)[-2][0])
+    packed, order, _, _, info = lapack.dgeqp3(a, lwork=lwork)
+    if info < 0:
+        raise ValueError(f"illegal value in {-info}th argument of internal geqp3")
+    return np.triu(packed if m < n else packed[:n]), order - 1
 
 
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:

@@ -16,7 +16,6 @@ minimises (that one is in ``info["robust_objective"]``).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from planecal.models.errors import InputError
 from planecal.models.numerics import cholesky, cholesky_solve, mad_sigma
@@ -237,6 +236,8 @@ def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np
     SINGULAR (:func:`huber_step` judges whether it is a step)."""
     factor = cholesky(H)
     if factor is None:
+        import scipy.linalg  # here only: its import costs more than a small fit (load_lapack)
+
         return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
     return cholesky_solve(factor, -g), "optimal"
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.linalg
 
 from planecal.models.build import batch_pass, fits_batch_pass
 from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds
@@ -91,6 +90,8 @@ class Linearisation:
         if not fallback:
             z = cholesky_solve(factor, -s * self.g)
         else:  # |J h + r| = |R h + z| up to a constant: the small triangle stands for J
+            import scipy.linalg  # here only: its import costs more than a small fit (load_lapack)
+
             root_ridge, factor = np.sqrt(self.ridge), self.problem.factor(self.x, triangular=True)
             stacked = np.vstack([factor.R * s, np.diag(root_ridge * s), np.sqrt(mu) * np.eye(n)])
             rhs = -np.concatenate([factor.z, root_ridge * self.x, np.zeros(n)])

@@ -9,7 +9,6 @@ raises the cost) solves the paper's eq. 8 as the stacked least-squares problem
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from planecal.models.identifiability import DEFAULT_RANK_TOLERANCE
 from planecal.models.problem import Problem
@@ -19,6 +18,8 @@ from .base import LoopSolver, Outcome, Step, check_positive, register
 
 def truncated_svd_step(J, r, x, ridge, rank_tolerance) -> tuple[np.ndarray, int]:
     """Minimum-norm step of the stacked eq. 8 system at the numerical rank, and that rank."""
+    import scipy.linalg  # here only: the default back-end's calibrations never import it
+
     root_ridge = np.sqrt(ridge)
     stacked = np.vstack([J, np.diag(root_ridge)])
     rhs = -np.concatenate([r, root_ridge * x])

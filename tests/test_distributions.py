@@ -77,3 +77,19 @@ def test_the_tails_are_monotone_and_complementary():
         tails = np.array([D._gamma_tails(a, v) for v in x])
         assert np.allclose(tails.sum(axis=1), 1.0, rtol=0, atol=1e-14)
         assert np.all(np.diff(tails[:, 1]) <= 1e-15)
+
+
+def test_pivoted_qr_is_scipys_to_the_bit():
+    """numerics.pivoted_qr (geqp3 called directly) gives what scipy.linalg.qr(mode="economic",
+    pivoting=True) gives besides Q: tall, wide, rank-deficient (two equal columns) and empty."""
+    import scipy.linalg
+
+    from planecal.models.numerics import pivoted_qr
+
+    rng = np.random.default_rng(2)
+    tall = rng.standard_normal((9, 5))
+    tall[:, 3] = tall[:, 1]
+    for a in (tall, rng.standard_normal((4, 7)), np.zeros((3, 0)), rng.standard_normal((6, 6))):
+        _, R, order = scipy.linalg.qr(a, mode="economic", pivoting=True)
+        mine, my_order = pivoted_qr(a)
+        assert np.array_equal(mine, R) and np.array_equal(my_order, order)

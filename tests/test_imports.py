@@ -1,7 +1,8 @@
 """The command line loads only what a command needs: ``--help`` and a calibration with lm (or huber,
 on an unbounded fit) import neither torch nor cvxpy (nor casadi, nor matplotlib without --report,
-nor scipy.optimize, nor pandas: the touches are read with numpy), and ``--help`` not even numpy;
-checked in a fresh interpreter so no other test's imports count."""
+nor pandas: the touches are read with numpy, nor scipy.optimize, scipy.special or the
+scipy.linalg package: LAPACK comes from its compiled module alone), and ``--help`` not even
+numpy; checked in a fresh interpreter so no other test's imports count."""
 
 import json
 import subprocess
@@ -9,7 +10,16 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "cvxpy", "casadi", "matplotlib", "scipy.optimize", "pandas")
+HEAVY = (
+    "torch",
+    "cvxpy",
+    "casadi",
+    "matplotlib",
+    "scipy.optimize",
+    "scipy.special",
+    "scipy.linalg",
+    "pandas",
+)
 HELP_ONLY = ("numpy", "scipy", "planecal.models")  # what --help needs none of
 
 PROBE = f"""
@@ -59,3 +69,24 @@ def test_calibrate_imports_no_heavy_back_end(paper_files, solver):
     )
     assert probe["code"] == 0 and not set(probe["loaded"]) & set(HEAVY)
     assert {"numpy", "planecal.models"} <= set(probe["loaded"])  # the probe sees what is loaded
+
+
+LAPACK_PROBE = """
+import sys
+from planecal.models import numerics
+alone = "scipy.linalg" not in sys.modules and "scipy.linalg._flapack" in sys.modules
+import scipy.linalg, scipy.linalg.lapack
+import numpy as np
+a = np.array([[4.0, 1.0], [1.0, 3.0]])
+same = scipy.linalg.lapack.dpotrf is numerics.lapack.dpotrf
+print(alone, same, np.allclose(scipy.linalg.cholesky(a), np.triu(numerics.cholesky(a))))
+"""
+
+
+def test_lapack_loads_alone_and_scipy_linalg_takes_it_later():
+    """numerics loads scipy's compiled LAPACK module without the scipy.linalg package; importing
+    scipy.linalg afterwards (a user's code, another back-end) works and shares it."""
+    out = subprocess.run(
+        [sys.executable, "-c", LAPACK_PROBE], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["True", "True", "True"]

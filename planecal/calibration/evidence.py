@@ -29,11 +29,10 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import lapack
 
 from planecal.models.distributions import normal_quantile
 from planecal.models.formatting import format_number
-from planecal.models.numerics import cholesky, cholesky_solve
+from planecal.models.numerics import cholesky, cholesky_solve, lapack
 from planecal.models.priors import PriorScales, class_unit
 from planecal.models.problem import Problem
 
