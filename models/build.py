@@ -85,22 +85,26 @@ def batch_pass(problems: list[Problem], X, jacobian: bool) -> None:
 
 
 def fits_batch_pass(problem: Problem, robot: Robot) -> bool:
-    """Whether :func:`batch_pass` takes ``problem`` with others on ``robot``: one residual per
-    touch, at most CHUNK of them (a factor of one chunk), unknowns to evaluate, and a robot of
-    ``robot``'s structure."""
+    """Whether :func:`batch_pass` takes ``problem`` with others on ``robot``, bit for bit as its
+    own passes: one residual per touch, at most CHUNK of them (a factor of one chunk), unknowns
+    to evaluate, a robot of ``robot``'s structure and without compliant joints (whose deflections
+    a shared pass computes per owner, equal to its own to rounding only)."""
     return (
         problem.formulation_rule.per_touch
         and 0 < len(problem.touches) <= CHUNK
         and problem.n_unknowns > 0
+        and problem.robot.compliance is None
         and one_structure(robot, problem.robot)
     )
 
 
 def batch_tips(robots: list[Robot], readings) -> list[np.ndarray]:
-    """``[forward_kinematics(robot, readings) for robot in robots]`` (robots of one structure, the
-    same readings), one kinematics pass for each group of them that CHUNK configurations hold."""
+    """``[forward_kinematics(robot, readings) for robot in robots]`` to the bit (robots of one
+    structure, the same readings), one kinematics pass for each group of them that CHUNK
+    configurations hold (a compliant robot's pass its own: see :func:`fits_batch_pass`)."""
     m = len(readings)
-    per_pass = max(1, CHUNK // max(m, 1))
+    compliant = any(robot.compliance is not None for robot in robots)
+    per_pass = 1 if compliant else max(1, CHUNK // max(m, 1))
     tips = []
     for lo in range(0, len(robots), per_pass):
         group = robots[lo : lo + per_pass]

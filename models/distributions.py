@@ -5,8 +5,8 @@ The standard library alone computes them (the regularised incomplete gamma and b
 their series and continued fractions, inverted by Newton's method inside a bracket), so that a
 calibration does not import scipy.special, whose import costs more than the small-data
 calibration's arithmetic.  Degrees of freedom may be fractional (Satterthwaite's) or as large as a
-million touches; the results agree with scipy.special's to about 1e-12 relative
-(``tests/test_distributions.py``).
+million touches; the results agree with scipy.special's to 1e-10 relative
+(``tests/test_distributions.py``; 5e-11 at most, at a million degrees of freedom).
 """
 
 from __future__ import annotations
@@ -137,8 +137,8 @@ def _log_tail(tail: float, slope: float) -> tuple[float, float]:
 def _newton(log_tail, target: float, start: float, lo: float, hi: float, rising: bool) -> float:
     """The y in (lo, hi) where log_tail(y) = (value, slope), increasing in y where ``rising``
     (else decreasing), reaches ``target``, from ``start``: Newton's steps inside the bracket the
-    evaluations narrow, a bisection where a step would leave it (a doubling while the bracket has
-    no upper end)."""
+    evaluations narrow, a bisection where a step would leave it (a step of max(1, |y|) outwards
+    while the bracket has no end on that side)."""
     y = start
     for _ in range(MAX_NEWTON):
         value, slope = log_tail(y)
