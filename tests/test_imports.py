@@ -90,3 +90,19 @@ def test_lapack_loads_alone_and_scipy_linalg_takes_it_later():
         [sys.executable, "-c", LAPACK_PROBE], capture_output=True, text=True, check=True
     )
     assert out.stdout.split() == ["True", "True", "True"]
+
+
+FALLBACK_PROBE = """
+import importlib.machinery, sys
+importlib.machinery.EXTENSION_SUFFIXES[:] = [".no-such-suffix"]  # the module is not found
+from planecal.models import numerics
+import scipy.linalg.lapack
+print("scipy.linalg" in sys.modules, numerics.lapack is scipy.linalg.lapack)
+"""
+
+
+def test_lapack_falls_back_to_scipy_linalg_where_its_module_is_not_found():
+    out = subprocess.run(
+        [sys.executable, "-c", FALLBACK_PROBE], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["True", "True"]
