@@ -70,7 +70,7 @@ def chi2_isf(k: float, p: float) -> float:
     z, c = normal_quantile(1.0 - p), 2.0 / (9.0 * k)
     cube = k * (1.0 - c + z * math.sqrt(c)) ** 3
     small = math.log(1e-3 * k) + 2.0 / k * math.log(p)  # (the lower tail near 0 ~ x^(k/2))
-    start = min(max(math.log(cube) if cube > 0 else small, small), 700.0) - math.log(2.0)
+    start = min(max(math.log(cube) if cube > 0 else small, small, -700.0), 700.0) - math.log(2.0)
 
     def tail(u):
         y = math.exp(min(u, 700.0))
@@ -79,7 +79,7 @@ def chi2_isf(k: float, p: float) -> float:
         return _log_tail(upper, -slope) if p < 0.5 else _log_tail(lower, slope)
 
     target = math.log(p) if p < 0.5 else math.log1p(-p)
-    u = _newton(tail, target, max(start, -700.0), -math.inf, math.inf, rising=p >= 0.5)
+    u = _newton(tail, target, start, -math.inf, math.inf, rising=p >= 0.5)
     return 2.0 * math.exp(u)
 
 

@@ -31,27 +31,34 @@ def load_lapack():
     than a small calibration's arithmetic, and the module alone 0.02 s.  scipy.linalg.lapack
     itself where scipy.linalg is loaded already or the module is not where scipy keeps it; a
     later import of scipy.linalg takes the module loaded here."""
-    if FLAPACK not in sys.modules and "scipy.linalg" not in sys.modules:
-        import scipy
-
-        directory = Path(scipy.__file__).parent / "linalg"
-        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-            path = directory / f"_flapack{suffix}"
-            if path.is_file():
-                loader = importlib.machinery.ExtensionFileLoader(FLAPACK, str(path))
-                spec = importlib.util.spec_from_file_location(FLAPACK, path, loader=loader)
-                module = importlib.util.module_from_spec(spec)
-                try:
-                    loader.exec_module(module)
-                except ImportError:
-                    break
-                sys.modules[FLAPACK] = module
-                return module
-    if FLAPACK in sys.modules and "scipy.linalg" not in sys.modules:
-        return sys.modules[FLAPACK]
+    if "scipy.linalg" not in sys.modules:
+        module = sys.modules.get(FLAPACK) or _load_flapack()
+        if module is not None:
+            return module
     from scipy.linalg import lapack
 
     return lapack
+
+
+def _load_flapack():
+    """scipy.linalg._flapack loaded from scipy's folder by itself, or None where it is not there."""
+    import scipy
+
+    directory = Path(scipy.__file__).parent / "linalg"
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = directory / f"_flapack{suffix}"
+        if path.is_file():
+            loader = importlib.machinery.ExtensionFileLoader(FLAPACK, str(path))
+            module = importlib.util.module_from_spec(
+                importlib.util.spec_from_file_location(FLAPACK, path, loader=loader)
+            )
+            try:
+                loader.exec_module(module)
+            except ImportError:
+                return None
+            sys.modules[FLAPACK] = module
+            return module
+    return None
 
 
 lapack = load_lapack()

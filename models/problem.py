@@ -347,7 +347,12 @@ class Problem:
         known = self._residuals.get(x)
         if known is not None:
             return known.copy()
-        tips = forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
+        return self._take_tips(
+            x, forward_kinematics(self.robot, self.touches.readings, self.parameters_at(x))
+        )
+
+    def _take_tips(self, x, tips) -> np.ndarray:
+        """Keep the tips at x and the residual they give, and return that residual."""
         self._tips.put(x, tips, keep=self._is_start(x))
         return self._remember(x, self.residual_at_tips(x, tips))
 
@@ -452,8 +457,7 @@ class Problem:
         touches), the factor, folded as its own pass folds its one chunk."""
         x = np.asarray(x, dtype=float)
         if along is None:
-            self._tips.put(x, tips, keep=self._is_start(x))
-            self._remember(x, self.residual_at_tips(x, tips))
+            self._take_tips(x, tips)
             return
         normals, _ = self.plane_state(x[self.n_params :])
         index = slice(0, len(self.touches))

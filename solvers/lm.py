@@ -149,7 +149,7 @@ class LevenbergMarquardt(Solver):
         of every problem that the pass takes (:func:`~planecal.models.build.batch_pass`; the
         others are solved alone), and each problem's loop runs as it does alone, so every Result
         is bit for bit its lone solve's, with an equal share of the batch's time."""
-        lockstep = self.options["method"] == "normal-equations" and problems
+        lockstep = self.options["method"] == "normal-equations"
         together = [
             b for b, p in enumerate(problems) if lockstep and fits_batch_pass(p, problems[0].robot)
         ]

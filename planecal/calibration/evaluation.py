@@ -180,12 +180,15 @@ class Refits:
         trains = [p.touches.subset(np.setdiff1d(np.arange(len(p.touches)), h)) for h in folds]
         for i, (held, train) in enumerate(zip(folds, trains)):
             skipped = _skip_reason(p, train)
-            sub = None if skipped else self._subproblem(train) if self._warm_start() else None
             if skipped:
                 answers[i] = None, skipped
-            elif sub is not None and sub.n_equations <= sub.n_unknowns:
+                continue
+            sub = self._subproblem(train) if self._warm_start() else None
+            if sub is None:
+                continue  # refitted cold below
+            if sub.n_equations <= sub.n_unknowns:
                 answers[i] = None, f"{SKIPPED}: too few touches for the free parameters"
-            elif sub is not None:
+            else:
                 start, ceiling, downdated = self._start(held)
                 warm.append((i, sub.started_at(start), ceiling, downdated))
         solved = solve_each(self.solver, [started for _, started, _, _ in warm])
