@@ -6,7 +6,7 @@ their series and continued fractions, inverted by Newton's method inside a brack
 calibration does not import scipy.special, whose import costs more than the small-data
 calibration's arithmetic.  Degrees of freedom may be fractional (Satterthwaite's) or as large as a
 million touches; the results agree with scipy.special's to 1e-10 relative
-(``tests/test_distributions.py``; 5e-11 at most, at a million degrees of freedom).
+(``tests/test_distributions.py``).
 """
 
 from __future__ import annotations

@@ -26,11 +26,11 @@ FLAPACK = "scipy.linalg._flapack"  # the compiled module scipy.linalg.lapack's f
 
 def load_lapack():
     """scipy's LAPACK wrappers (scipy.linalg.lapack's functions are those of its compiled module
-    scipy.linalg._flapack, the same objects), loaded without the scipy.linalg package: importing
-    that costs 0.25-0.3 s (its array-API layer imports numpy.testing, numpy.f2py and more), more
-    than a small calibration's arithmetic, and the module alone 0.02 s.  scipy.linalg.lapack
-    itself where scipy.linalg is loaded already or the module is not where scipy keeps it; a
-    later import of scipy.linalg takes the module loaded here."""
+    scipy.linalg._flapack, the same objects), loaded without the scipy.linalg package, whose
+    import (its array-API layer pulls in numpy.testing, numpy.f2py and more) costs more than a
+    small calibration's arithmetic.  scipy.linalg.lapack itself where scipy.linalg is loaded
+    already or the module is not where scipy keeps it; a later import of scipy.linalg takes the
+    module loaded here."""
     if "scipy.linalg" not in sys.modules:
         module = sys.modules.get(FLAPACK) or _load_flapack()
         if module is not None:
