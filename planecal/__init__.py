@@ -31,6 +31,8 @@ import importlib
 from types import FunctionType
 from typing import TYPE_CHECKING
 
+from planecal._version import VERSION as __version__
+
 # Each public name and the module that defines it.
 _EXPORTS = {
     "Calibration": "planecal.calibration.record",
@@ -111,11 +113,6 @@ def __getattr__(name: str):
     """A public name, imported from its module on first use and kept; a function runs under
     :func:`planecal.threads.planecal_blas` (BLAS on one thread during the call, the
     caller's setting restored after it)."""
-    if name == "__version__":  # read from the installed metadata only when asked for
-        from planecal.calibration.provenance import planecal_version
-
-        globals()[name] = planecal_version()
-        return globals()[name]
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'planecal' has no attribute {name!r}")

@@ -19,9 +19,8 @@ import time
 import warnings
 from collections.abc import Callable, Iterator, MutableMapping
 from dataclasses import dataclass, field
-from importlib.metadata import EntryPoint, entry_points
 from types import ModuleType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -31,6 +30,9 @@ from planecal.models.errors import InputError, PlanecalError, one_line
 from planecal.models.formulations import FORMULATIONS
 from planecal.models.kinematics import Robot
 from planecal.models.problem import Problem
+
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
 
 SHRINK_LIMIT = (
     0.05  # lengths shrinking by more than 5 % overall: no calibration moves them that far
@@ -657,6 +659,8 @@ class Registry(MutableMapping):
 
     def _discovered(self) -> dict[str, list[EntryPoint]]:
         if self._plugins is None:
+            from importlib.metadata import entry_points  # only where plug-ins are looked for
+
             self._plugins = {}
             for point in entry_points(group=PLUGIN_GROUP):
                 self._plugins.setdefault(point.name, []).append(point)

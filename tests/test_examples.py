@@ -33,6 +33,14 @@ def test_real_cell_example_runs_end_to_end(tmp_path):
     assert (tmp_path / "corrections.json").exists()
 
 
+def test_version_is_the_installed_metadata():
+    from importlib.metadata import version
+
+    from planecal import __version__
+
+    assert __version__ == version("planecal")
+
+
 def test_version_and_simulate_refusals(tmp_path, capsys):
     from planecal import __version__
     from planecal.cli import main as cli

@@ -109,6 +109,13 @@ def test_importing_planecal_and_its_help_load_no_plugin(plugin_site):
     assert out.stdout.split()[-2:] == ["False", "False"]
 
 
+def test_the_solver_help_lists_the_plugins_when_printed(trf_plugin, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["calibrate", "--help"])
+    listed = " ".join(capsys.readouterr().out.split()).split("back-end: ")[1].split(" (default")[0]
+    assert listed.split(", ") == [*BUILT_IN, "trf"]
+
+
 def test_calibrate_runs_a_plugin(trf_plugin, paper_files):
     data, _ = paper_files
     calibration = planecal.calibrate(data.nominal, data.planes, data.touches, solver="trf")
@@ -226,7 +233,7 @@ def test_a_broken_plugin_named_by_the_command_line_or_a_config(fake_plugins, pap
     _, paths = paper_files
     files = [paths["robot.yaml"], paths["touches.csv"], "--planes", paths["planes.yaml"]]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the listing in --solver's help warns of the others
+        warnings.simplefilter("error")  # nothing lists the others: their breakage is not news
         code = cli.main(["calibrate", *map(str, files), "--solver", "missing"])
     error = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in error

@@ -6,16 +6,14 @@ from __future__ import annotations
 
 import hashlib
 from datetime import UTC, datetime
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+
+from planecal._version import VERSION
 
 
 def planecal_version() -> str:
-    """The installed planecal's version ("0+unknown" from a source tree that is not installed)."""
-    try:
-        return version("planecal")
-    except PackageNotFoundError:
-        return "0+unknown"
+    """planecal's version, as its package metadata has it (both read :mod:`planecal._version`)."""
+    return VERSION
 
 
 def file_hash(path) -> str | None:

@@ -53,6 +53,14 @@ def add_input_arguments(
     )
 
 
+class InstalledSolvers:
+    """The installed back-ends' names, listed only when a help text is printed: listing them
+    discovers the plug-ins (``importlib.metadata``), which a run of the command need not pay."""
+
+    def __str__(self) -> str:
+        return ", ".join(available())
+
+
 def add_arguments(parser) -> None:
     add_input_arguments(
         parser,
@@ -62,11 +70,10 @@ def add_arguments(parser) -> None:
         "summary says which and why); --formulation NAME fits that one only",
     )
     add_noise_arguments(parser, "noise model (any of them makes the weighted fit the default)")
-    parser.add_argument(
-        "--solver",
-        default=DEFAULT_SOLVER,
-        help=f"back-end: {', '.join(available())} (default {DEFAULT_SOLVER})",
+    solver = parser.add_argument(
+        "--solver", default=DEFAULT_SOLVER, help="back-end: %(listed)s (default %(default)s)"
     )
+    solver.listed = InstalledSolvers()
     parser.add_argument(
         "--free",
         default="auto",
