@@ -420,7 +420,7 @@ def _frame_dict(values, from_rad: float) -> dict:
     }
 
 
-class _FlowLinks(yaml.SafeDumper):
+class _FlowLinksRepresenter:
     """Writes each link (and limits) on one line, like the files users write by hand."""
 
     def represent_dict(self, data):
@@ -432,8 +432,16 @@ class _FlowLinks(yaml.SafeDumper):
         return self.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
 
 
-_FlowLinks.add_representer(dict, _FlowLinks.represent_dict)
-_FlowLinks.add_representer(list, _FlowLinks.represent_list)
+def _flow_links_dumper(base: type) -> type:
+    """The robot file's dumper on ``base``: libyaml's emitter (``yaml.CSafeDumper``) writes the
+    same text as the pure-Python one several times faster."""
+    dumper = type(f"FlowLinks{base.__name__}", (_FlowLinksRepresenter, base), {})
+    dumper.add_representer(dict, _FlowLinksRepresenter.represent_dict)
+    dumper.add_representer(list, _FlowLinksRepresenter.represent_list)
+    return dumper
+
+
+_FlowLinks = _flow_links_dumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper))
 
 
 def save_robot(

@@ -11,6 +11,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
@@ -228,6 +229,39 @@ offset = 500.0
 [sweep]
 "noise.encoder" = [0.0, 1e-5]
 """
+
+
+@FUZZ
+@given(
+    text=st.text(max_size=300),
+    failed=st.lists(st.text(max_size=80), min_size=1, max_size=3),
+    lengths=st.lists(st.floats(-1e6, 1e6), min_size=2, max_size=2),
+)
+def test_written_robot_files_read_back_as_written(text, failed, lengths):
+    """Whatever text a provenance or a failed check carries (quotes, control characters, long
+    lines the emitter folds) and whatever lengths: the file ``save_robot`` writes (libyaml's
+    emitter) reads back to the same values, and links stay one flow line each."""
+    from planecal.models.robots import save_robot
+    from planecal.models.yamlio import read_yaml
+
+    document = copied(ROBOT)
+    document["links"][0]["a"], document["links"][1]["d"] = lengths
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "given.yaml").write_text(yaml.safe_dump(document))
+        robot = load_robot(Path(folder) / "given.yaml")
+    provenance = {"command": text, "inputs": {"touches.csv": text[::-1]}}
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "robot.yaml"
+        save_robot(robot, path, plausibility=failed, provenance=provenance)
+        lines = path.read_text().splitlines()
+        back, reloaded = read_yaml(path), load_robot(path)
+    assert sum(line.startswith("- {a: ") for line in lines) == robot.n_joints
+    assert back["provenance"]["command"] == text
+    assert back["provenance"]["inputs"]["touches.csv"] == text[::-1]
+    assert back["plausibility"]["failed"] == failed
+    assert [link["a"] for link in back["links"]][0] == lengths[0]
+    assert [link["d"] for link in back["links"]][1] == lengths[1]
+    np.testing.assert_array_equal(reloaded.parameters, robot.parameters)
 
 
 @FUZZ
