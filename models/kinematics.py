@@ -145,8 +145,8 @@ class Robot:
     def compliance_index(self) -> np.ndarray:
         """Indices of the compliance parameters in the flat vector (they come last), one per
         compliant joint in joint order."""
-        count = int(self.is_compliant.sum())
-        return np.arange(len(self.parameter_names) - count, len(self.parameter_names))
+        count, total = int(self.is_compliant.sum()), len(self._layout_facts()[0])
+        return np.arange(total - count, total)
 
     def compliance_slots(self) -> list[tuple[int, int, int]]:
         """Per compliant joint (0-based, in order): the joint, its compliance's index and its

@@ -1,8 +1,9 @@
 """The command line loads only what a command needs: ``--help`` and a calibration with lm (or huber,
 on an unbounded fit) import neither torch nor cvxpy (nor casadi, nor matplotlib without --report,
 nor pandas: the touches are read with numpy, nor scipy.optimize, scipy.special or the
-scipy.linalg package: LAPACK comes from its compiled module alone), and ``--help`` not even
-numpy; checked in a fresh interpreter so no other test's imports count."""
+scipy.linalg package: LAPACK comes from its compiled module alone, nor numpy.ma, which a plain
+``np.unique`` loads, nor importlib.metadata: the version is ``planecal._version``'s), and
+``--help`` not even numpy; checked in a fresh interpreter so no other test's imports count."""
 
 import json
 import subprocess
@@ -19,6 +20,8 @@ HEAVY = (
     "scipy.special",
     "scipy.linalg",
     "pandas",
+    "numpy.ma",
+    "importlib.metadata",
 )
 HELP_ONLY = ("numpy", "scipy", "planecal.models")  # what --help needs none of
 

@@ -153,14 +153,15 @@ def advise(
     coefficients = direction_coefficients(text, problem_all, structural)
     if coefficients is None:
         return "no automatic advice for this direction."
-    params = [n for n in coefficients if n in robot.parameter_names]
+    parameter_names = robot.parameter_names
+    params = [n for n in coefficients if n in parameter_names]
     held = [n for n in params if n not in calibration.problem.free_names]
     held_text = f" Held at nominal: {', '.join(held)}." if held else ""
     if not params:
         return "involves only plane parameters: spread more touches over those planes." + held_text
-    dp = np.zeros(len(robot.parameter_names))
+    dp = np.zeros(len(parameter_names))
     for name in params:
-        dp[robot.parameter_names.index(name)] = coefficients[name]
+        dp[parameter_names.index(name)] = coefficients[name]
     J = workspace_jacobian(robot) if workspace is None else workspace
     motion = J @ dp
     lever = float(np.sum(np.abs(dp) * robot.tip_motion_per_unit()))

@@ -177,7 +177,7 @@ class Refits:
         (:func:`~planecal.solvers.base.solve_each`: one kinematics pass per round for all of
         them where the back-end's batch is its lone solves to the bit)."""
         p, answers, warm = self.problem, [None] * len(folds), []
-        trains = [p.touches.subset(np.setdiff1d(np.arange(len(p.touches)), h)) for h in folds]
+        trains = [p.touches.subset(np.delete(np.arange(len(p.touches)), h)) for h in folds]
         for i, (held, train) in enumerate(zip(folds, trains)):
             skipped = _skip_reason(p, train)
             if skipped:

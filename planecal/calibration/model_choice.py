@@ -197,7 +197,7 @@ class HeldOutScale:
     ) -> HeldOutScale | None:
         """From ``M`` = (I - H) on the held-out touches, their held-out residuals and folds."""
         inverses, statistic = np.zeros_like(M), 0.0
-        for fold in np.unique(fold_of):
+        for fold in sorted(set(fold_of.tolist())):
             together = np.flatnonzero(fold_of == fold)
             block, e = np.ix_(together, together), held[together]
             statistic += float(e @ M[block] @ e)
@@ -281,7 +281,7 @@ def held_out(
     why = [""] * len(problems)
     folds = [
         (np.flatnonzero(fold_of != k), np.flatnonzero(fold_of == k))
-        for k in np.unique(fold_of[fold_of >= 0])
+        for k in sorted(set(fold_of[fold_of >= 0].tolist()))
     ]
     if not folds:
         return held, why
