@@ -79,6 +79,28 @@ def pivoted_qr(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.triu(packed if m < n else packed[:n]), order - 1
 
 
+def lstsq_gelsy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The least-squares solution of ``a x = b`` (``a`` (m, n), ``b`` (m,)) by complete orthogonal
+    factorisation (LAPACK gelsy, its optimal workspace queried first, rank cut at machine
+    epsilon): what ``scipy.linalg.lstsq(a, b, lapack_driver="gelsy")[0]`` returns, to the bit,
+    without the scipy.linalg package."""
+    a, b = np.asarray_chkfinite(a, dtype=float), np.asarray_chkfinite(b, dtype=float)
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros(n)
+    if m < n:  # gelsy writes the solution into b: room for n entries
+        b = np.concatenate([b, np.zeros(n - m)])
+    cond = np.finfo(float).eps
+    work, info = lapack.dgelsy_lwork(m, n, 1, cond)
+    if info != 0:
+        raise ValueError(f"internal work array size computation failed: {info}")
+    pivots = np.zeros((n, 1), dtype=np.int32)
+    x, info = lapack.dgelsy(a, b, pivots, cond, int(work.real), False, False)[1::3]
+    if info < 0:
+        raise ValueError(f"illegal value in {-info}-th argument of internal gelsy")
+    return x[:n]
+
+
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares plane through ``points`` (m, 3): its unit normal n and offset c, n . p = c."""
     centre = points.mean(axis=0)

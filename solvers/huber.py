@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from planecal.models.errors import InputError
-from planecal.models.numerics import cholesky, cholesky_solve, mad_sigma
+from planecal.models.numerics import cholesky, cholesky_solve, lstsq_gelsy, mad_sigma
 from planecal.models.problem import Problem
 
 from .base import LoopSolver, Outcome, Status, Step, check_positive, installed, register
@@ -236,9 +236,7 @@ def unbounded_direction(H: np.ndarray, g: np.ndarray, d: np.ndarray) -> tuple[np
     SINGULAR (:func:`huber_step` judges whether it is a step)."""
     factor = cholesky(H)
     if factor is None:
-        import scipy.linalg  # here only: its import costs more than a small fit (load_lapack)
-
-        return scipy.linalg.lstsq(H, -g, lapack_driver="gelsy")[0], SINGULAR
+        return lstsq_gelsy(H, -g), SINGULAR
     return cholesky_solve(factor, -g), "optimal"
 
 

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from planecal.models.build import batch_pass, fits_batch_pass
-from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds
+from planecal.models.numerics import cholesky, cholesky_solve, condition_exceeds, lstsq_gelsy
 from planecal.models.problem import Problem
 
 from .base import (
@@ -90,12 +90,10 @@ class Linearisation:
         if not fallback:
             z = cholesky_solve(factor, -s * self.g)
         else:  # |J h + r| = |R h + z| up to a constant: the small triangle stands for J
-            import scipy.linalg  # here only: its import costs more than a small fit (load_lapack)
-
             root_ridge, factor = np.sqrt(self.ridge), self.problem.factor(self.x, triangular=True)
             stacked = np.vstack([factor.R * s, np.diag(root_ridge * s), np.sqrt(mu) * np.eye(n)])
             rhs = -np.concatenate([factor.z, root_ridge * self.x, np.zeros(n)])
-            z = scipy.linalg.lstsq(stacked, rhs, lapack_driver="gelsy")[0]
+            z = lstsq_gelsy(stacked, rhs)
         return s * z, 0.5 * float(z @ (mu * z - s * self.g)), fallback
 
 

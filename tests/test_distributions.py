@@ -93,3 +93,23 @@ def test_pivoted_qr_is_scipys_to_the_bit():
         _, R, order = scipy.linalg.qr(a, mode="economic", pivoting=True)
         mine, my_order = pivoted_qr(a)
         assert np.array_equal(mine, R) and np.array_equal(my_order, order)
+
+
+def test_lstsq_gelsy_is_scipys_to_the_bit():
+    """numerics.lstsq_gelsy (gelsy called directly, lm's and huber's fallback on a nearly singular
+    system) gives what scipy.linalg.lstsq(lapack_driver="gelsy") gives: tall, wide, badly
+    scaled, rank-deficient and empty systems."""
+    import scipy.linalg
+
+    from planecal.models.numerics import lstsq_gelsy
+
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        m, n = (int(v) for v in rng.integers(1, 30, 2))
+        a = rng.standard_normal((m, n)) * 10.0 ** rng.uniform(-6, 6, n)
+        if trial % 3 == 0 and n > 2:
+            a[:, 1] = 3 * a[:, 0]
+        b = rng.standard_normal(m)
+        expected = scipy.linalg.lstsq(a, b, lapack_driver="gelsy")[0]
+        assert np.array_equal(lstsq_gelsy(a, b), expected), (m, n)
+    assert lstsq_gelsy(np.zeros((0, 3)), np.zeros(0)).tolist() == [0.0, 0.0, 0.0]
