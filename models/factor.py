@@ -65,10 +65,11 @@ def triangular(top: np.ndarray, rss: float) -> Factor:
 
 class FactorBuilder:
     """Fold chunks of rows ``(J_chunk, r_chunk)`` into the triangle (``triangular``) or the Gram
-    matrix of ``[J | r]``."""
+    matrix of ``[J | r]``; with ``both``, into the two from the same chunks, each as its own fold
+    gives it (where a consumer of the Gram matrix may need the triangle too: one pass, not two)."""
 
-    def __init__(self, n_columns: int, triangular: bool):
-        self.triangular, self.rss = triangular, 0.0
+    def __init__(self, n_columns: int, triangular: bool, both: bool = False):
+        self.triangular, self.summed, self.rss = triangular or both, not triangular, 0.0
         self.top = np.zeros((0, n_columns + 1))
         self.gram = np.zeros((n_columns + 1, n_columns + 1))
 
@@ -79,21 +80,27 @@ class FactorBuilder:
         block[rows:, :-1] = J
         block[rows:, -1] = r
         self.rss += float(r @ r)
+        if self.summed:  # the chunk's rows alone, laid out as a Gram-only fold has them
+            chunk = np.asfortranarray(block[rows:]) if rows else block
+            self.gram += chunk.T @ chunk
         if self.triangular:
             packed = lapack.dgeqrf(block, overwrite_a=True)[0]
             self.top = np.triu(packed[: min(len(block), block.shape[1])])
-        else:
-            self.gram += block.T @ block
 
     def factor(self) -> Factor:
-        if self.triangular:
+        if not self.summed:
             return triangular(self.top, self.rss)
-        return Factor(self.gram[:-1, :-1], self.gram[:-1, -1], self.rss)
+        return Factor(
+            self.gram[:-1, :-1], self.gram[:-1, -1], self.rss, self.top if self.triangular else None
+        )
 
 
-def factor_of(J: np.ndarray, r: np.ndarray, chunk: int, triangular: bool) -> Factor:
-    """The factor of a Jacobian held whole, folded ``chunk`` rows at a time."""
-    builder = FactorBuilder(J.shape[1], triangular)
+def factor_of(
+    J: np.ndarray, r: np.ndarray, chunk: int, triangular: bool, both: bool = False
+) -> Factor:
+    """The factor of a Jacobian held whole, folded ``chunk`` rows at a time (see
+    :class:`FactorBuilder`)."""
+    builder = FactorBuilder(J.shape[1], triangular, both)
     for lo in range(0, max(len(r), 1), chunk):
         builder.add(J[lo : lo + chunk], r[lo : lo + chunk])
     return builder.factor()

@@ -83,6 +83,7 @@ class Problem:
         self.free_names = list(free_names)
         self.p0 = robot.parameters
         self._forget()
+        self._fold_both = False  # a Gram factor here once needed its triangle: fold both
         self.start = None
         self.reach = robot.reach
         self.param_scale = 1.0 / robot.tip_motion_per_unit()[self.free_index]
@@ -404,6 +405,8 @@ class Problem:
         known = self._factors.get(x)
         if known is not None and (known.top is not None or not triangular):
             return known
+        if known is not None:  # a consumer of the Gram matrix needs the triangle: lm's fallback
+            self._fold_both = True  # on a nearly singular system, which recurs at its next points
         with one_blas_thread():
             result = self._factor(x, triangular)
         self._factors.put(x, result, keep=self._is_start(x))
@@ -469,16 +472,17 @@ class Problem:
     def _factor(self, x, triangular: bool) -> Factor:
         if not self.formulation_rule.per_touch:  # a residual spans touches: the whole Jacobian
             r, J = self.residual_jacobian(x)
-            return factor_of(J, r, CHUNK, triangular)
+            return factor_of(J, r, CHUNK, triangular, self._fold_both)
         return self._fold(x, self._touch_chunks(x, directional=True), triangular)
 
     def _fold(self, x, chunks, triangular: bool) -> Factor:
         """The factor at x folded from its touch ``chunks`` (slice, tips, Jacobian rows), the
-        tips and residual kept."""
+        tips and residual kept; a Gram factor with its triangle where one was asked of this
+        problem after its Gram factor (``_fold_both``)."""
         rule = self.formulation_rule
         normals, offsets = self.plane_state(x[self.n_params :])
         builder, parts, every_tip = (
-            FactorBuilder(self.n_unknowns, triangular),
+            FactorBuilder(self.n_unknowns, triangular, self._fold_both),
             [],
             np.empty((len(self.touches), 3)),
         )

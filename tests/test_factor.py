@@ -71,3 +71,52 @@ def test_lm_evaluates_at_most_one_jacobian_per_iteration(paper, monkeypatch):
     assert result.ok
     # at most one Jacobian pass per iteration; the start's comes from the identifiability analysis
     assert len(passes) == result.info["jacobians"] - 1 <= result.iterations
+
+
+def test_both_folds_give_each_factor_as_its_own_fold_does():
+    from planecal.models.factor import FactorBuilder
+
+    rng = np.random.default_rng(1)
+    J, r = rng.normal(size=(53, 6)) * [1, 1e3, 1e-3, 1, 5, 1], rng.normal(size=53)
+    folds = {}
+    for triangular, both in ((False, False), (True, False), (False, True)):
+        builder = FactorBuilder(6, triangular, both)
+        for lo in range(0, 53, 10):
+            builder.add(J[lo : lo + 10], r[lo : lo + 10])
+        folds[triangular, both] = builder.factor()
+    gram, triangle, together = folds[False, False], folds[True, False], folds[False, True]
+    np.testing.assert_array_equal(together.gram, gram.gram)
+    np.testing.assert_array_equal(together.gradient, gram.gradient)
+    np.testing.assert_array_equal(together.top, triangle.top)
+    assert together.rss == gram.rss == triangle.rss and gram.top is None
+
+
+def test_lm_folds_the_triangle_with_the_normal_equations_once_it_falls_back(paper, monkeypatch):
+    """Every parameter free: the normal equations are singular and lm's steps fall back to the
+    triangle.  After the first fallback asked for it (one pass of its own), each linearisation's
+    pass folds the triangle too, and the solve is the one that folds them apart, to the bit."""
+    from planecal.models import factor as factor_module
+    from planecal.models.build import build_problem
+
+    def problem():
+        return build_problem(paper.nominal, paper.planes, paper.touches, free="all")
+
+    def solve(fold_both: bool):
+        own = []
+        original = factor_module.FactorBuilder
+
+        def builder(n, triangular, both=False):
+            own.append(triangular)
+            return original(n, triangular, both and fold_both)
+
+        monkeypatch.setattr("planecal.models.problem.FactorBuilder", builder)
+        result = get_solver("lm").solve(problem())
+        monkeypatch.undo()
+        return result, own
+
+    together, passes = solve(True)
+    apart, passes_apart = solve(False)
+    assert together.info["lstsq_fallbacks"] >= 3 and together.ok
+    np.testing.assert_array_equal(together.x, apart.x)
+    assert together.history == apart.history
+    assert passes.count(True) == 1 < passes_apart.count(True) == together.info["lstsq_fallbacks"]
