@@ -143,6 +143,29 @@ def test_held_out_refits_solved_together_are_the_lone_refits_to_the_bit():
     assert scored == [0, 0, len(touches)] and "too few touches" in why[1]
 
 
+def test_cold_refits_solved_together_are_the_lone_cold_refits_to_the_bit(monkeypatch):
+    """Refits from the nominal robot (here every one, ``warm=False``; in a calibration those whose
+    warm start is not sound) are solved in one lockstep batch: each is bit for bit the refit
+    solved alone, in far fewer kinematics passes."""
+    from planecal.calibration.evaluation import refit
+    from planecal.solvers import lm
+
+    ds = table_case(21, 0)
+    _, problem = map_candidate(ds)
+    solver = get_solver("lm")
+    folds = [np.array([k]) for k in range(0, len(problem.touches), 3)]
+    passes = []
+    original = lm.batch_pass
+    monkeypatch.setattr(lm, "batch_pass", lambda *a: passes.append(len(a[0])) or original(*a))
+    together = Refits(problem, solver, warm=False).without_each(folds)
+    assert all(result is not None for result, _ in together) and passes and min(passes) >= 2
+    for (result, _), held in zip(together, folds):
+        alone, _ = refit(problem, solver, problem.touches.subset(np.delete(np.arange(21), held)))
+        np.testing.assert_array_equal(result.x, alone.x)
+        assert result.history == alone.history and result.status == alone.status
+    assert len(passes) < sum(result.info["evaluations"] for result, _ in together) / 2
+
+
 def test_batch_tips_are_each_robots_own_in_passes_of_a_chunk():
     """batch_tips groups as many robots as a chunk of configurations holds (here two of five a
     pass, the last alone), and each robot's tips are its own pass's to the bit."""

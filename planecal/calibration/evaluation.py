@@ -95,6 +95,13 @@ def assign_folds(touches: TouchSet, folds: int) -> np.ndarray:
 def refit(problem: Problem, solver: Solver, train: TouchSet):
     """``problem`` (its free set and Lambda) solved again on a subset of its touches: (Result,
     None), or (None, why not)."""
+    subset_problem, skipped = _refit_problem(problem, train)
+    return (None, skipped) if skipped else _answer(solver.solve(subset_problem))
+
+
+def _refit_problem(problem: Problem, train: TouchSet) -> tuple[Problem | None, str | None]:
+    """``problem``'s free set and Lambda on the touches ``train``, started from the nominal
+    robot: (Problem, None), or (None, why it cannot be refitted)."""
     skipped = _skip_reason(problem, train)
     if skipped:
         return None, skipped
@@ -112,7 +119,10 @@ def refit(problem: Problem, solver: Solver, train: TouchSet):
         return None, f"{SKIPPED}: {exc}"
     if subset_problem.n_equations <= subset_problem.n_unknowns:
         return None, f"{SKIPPED}: too few touches for the free parameters"
-    result = solver.solve(subset_problem)
+    return subset_problem, None
+
+
+def _answer(result: Result) -> tuple[Result | None, str | None]:
     return (result, None) if result.ok else (None, result.status.value)
 
 
@@ -199,10 +209,18 @@ class Refits:
                 answers[i] = result, None
             else:
                 self.counts["retried"] += 1
+        cold = []  # the refits from the nominal robot, solved together as well
         for i, train in enumerate(trains):
             if answers[i] is None:
                 self.counts["cold"] += 1
-                answers[i] = refit(p, self.solver, train)
+                subset_problem, skipped = _refit_problem(p, train)
+                if skipped:
+                    answers[i] = None, skipped
+                else:
+                    cold.append((i, subset_problem))
+        solved = solve_each(self.solver, [subset_problem for _, subset_problem in cold])
+        for (i, _), result in zip(cold, solved):
+            answers[i] = _answer(result)
         return answers
 
     def _subproblem(self, train: TouchSet) -> Problem | None:
