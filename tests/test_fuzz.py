@@ -231,7 +231,7 @@ offset = 500.0
 """
 
 
-@FUZZ
+@settings(FUZZ, max_examples=60)
 @given(
     text=st.text(max_size=300),
     failed=st.lists(st.text(max_size=80), min_size=1, max_size=3),
