@@ -165,6 +165,7 @@ class _Linearisation:
         self.rss = factor.rss
         self.x, self.N, self.n_p = np.asarray(x, float), problem.n_residuals, problem.n_params
         self.member, self.base = member, base  # class index per robot unknown, its unit scale
+        self._last = (None, None)  # theta's bytes and its solve: a search asks again where it is
 
     def prior_variance(self, log_scales: np.ndarray) -> np.ndarray:
         return (np.exp(log_scales)[self.member] * self.base) ** 2
@@ -173,7 +174,14 @@ class _Linearisation:
         """(log E, the MAP step, (the Cholesky factor of A scaled to a unit diagonal, the
         scaling, D's diagonal)) at theta = (log sigma, log s); (-inf, None, None) where A is not
         positive definite.  A is scaled to a unit diagonal before it is factored, so its
-        conditioning is its correlations', whatever the units and the ratio of sigma to s."""
+        conditioning is its correlations', whatever the units and the ratio of sigma to s.  The
+        last theta's is kept: a search's gradient is asked where its line search ended."""
+        key = np.asarray(theta, dtype=float).tobytes()
+        if self._last[0] != key:
+            self._last = (key, self._solve(theta))
+        return self._last[1]
+
+    def _solve(self, theta: np.ndarray):
         sigma2 = np.exp(2 * theta[0])
         v = self.prior_variance(theta[1:])
         d = np.zeros(len(self.x))
