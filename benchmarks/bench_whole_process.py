@@ -24,13 +24,17 @@ once per tree as well, in the same interleaving: DIR holds a ``planecal`` packag
 installed (``planecal/models``, ``planecal/solvers``, ``planecal/experiments`` inside it), put
 first on the path; the installed one is ``installed`` (``--skip-installed``: the trees only).
 Bytecode is cached under the data directory (an untimed first run writes it), as an installed
-package has it.
+package has it.  ``--instructions``: each case once per tree under valgrind's cachegrind
+(``--cache-sim=no``), its instruction count printed instead of times: on a machine whose speed
+drifts, a deterministic measure of the work the process does (not of its time: a cache miss or a
+page fault counts nothing), in the default environment only.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -123,6 +127,17 @@ def run(argv: list[str], env: dict) -> tuple[float, float]:
     return wall, usage.ru_utime + usage.ru_stime
 
 
+def instructions(argv: list[str], env: dict) -> int:
+    """The instructions one process (which must succeed) executes, counted by cachegrind."""
+    valgrind = ["valgrind", "--tool=cachegrind", "--cache-sim=no"]
+    valgrind.append("--cachegrind-out-file=/dev/null")
+    out = subprocess.run([*valgrind, *argv], capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        raise SystemExit(f"{' '.join(argv)} failed under valgrind: {out.stderr[-2000:]}")
+    counted = re.search(r"I\s+refs:\s+([\d,]+)", out.stderr)
+    return int(counted.group(1).replace(",", ""))
+
+
 def busy_processes(count: int) -> list[subprocess.Popen]:
     """``count`` processes that each keep one core busy until ended."""
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
@@ -141,6 +156,7 @@ def main(argv=None) -> None:
     parser.add_argument("--busy", action="store_true", help="also beside two busy processes")
     parser.add_argument("--tree", action="append", default=[], metavar="LABEL=DIR")
     parser.add_argument("--skip-installed", action="store_true")
+    parser.add_argument("--instructions", action="store_true", help="count, under valgrind")
     parser.add_argument(
         "--data", type=Path, default=Path(tempfile.gettempdir()) / "planecal-bench-whole"
     )
@@ -154,6 +170,20 @@ def main(argv=None) -> None:
     for label, tree in trees.items():  # untimed: writes the bytecode
         for case in args.cases:
             run(argvs[case], environment(False, caches[label], tree, write=True))
+    if args.instructions:
+        if not shutil.which("valgrind"):
+            raise SystemExit("--instructions needs valgrind on the PATH")
+        print("instructions executed (cachegrind), default environment")
+        for case in args.cases:
+            counts = {
+                label: instructions(argvs[case], environment(False, caches[label], tree))
+                for label, tree in trees.items()
+            }
+            first = next(iter(counts.values()))
+            for label, count in counts.items():
+                name = case + (f" [{label}]" if len(trees) > 1 else "")
+                print(f"  {name:30s} {count / 1e9:7.3f} G  x{count / first:.3f}")
+        return
     loads = [False, True] if args.busy else [False]
     keys = [
         (load, case, label, one)
