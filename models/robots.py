@@ -434,7 +434,8 @@ class _FlowLinksRepresenter:
 
 def _flow_links_dumper(base: type) -> type:
     """The robot file's dumper on ``base``: libyaml's emitter (``yaml.CSafeDumper``) writes the
-    same text as the pure-Python one several times faster."""
+    same YAML as the pure-Python one several times faster (it may fold a long escaped string at
+    another place)."""
     dumper = type(f"FlowLinks{base.__name__}", (_FlowLinksRepresenter, base), {})
     dumper.add_representer(dict, _FlowLinksRepresenter.represent_dict)
     dumper.add_representer(list, _FlowLinksRepresenter.represent_list)
