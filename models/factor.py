@@ -23,12 +23,14 @@ from .numerics import lapack
 @dataclass(frozen=True)
 class Factor:
     """``gram`` = J'J, ``gradient`` = J'r, ``rss`` = r'r (summed from the residuals themselves) and,
-    where computed, ``top``, the triangle of QR([J | r])."""
+    where computed, ``top``, the triangle of QR([J | r]); ``summed``: gram and gradient summed
+    over the rows where there is a triangle too (else, with one, they are R'R and R'z)."""
 
     gram: np.ndarray
     gradient: np.ndarray
     rss: float
     top: np.ndarray | None = None
+    summed: bool = False
 
     @property
     def R(self) -> np.ndarray:
@@ -90,9 +92,9 @@ class FactorBuilder:
     def factor(self) -> Factor:
         if not self.summed:
             return triangular(self.top, self.rss)
-        return Factor(
-            self.gram[:-1, :-1], self.gram[:-1, -1], self.rss, self.top if self.triangular else None
-        )
+        if not self.triangular:
+            return Factor(self.gram[:-1, :-1], self.gram[:-1, -1], self.rss)
+        return Factor(self.gram[:-1, :-1], self.gram[:-1, -1], self.rss, self.top, summed=True)
 
 
 def factor_of(

@@ -20,6 +20,7 @@ import numpy as np
 from .data import PlaneSet, TouchSet
 from .errors import InputError
 from .factor import Factor, FactorBuilder, factor_of
+from .factor import triangular as triangular_factor
 from .formulations import NUMPY_XP, contract_along, formulation_class
 from .kinematics import CHUNK, Robot, forward_kinematics, tip_jacobian, tip_jacobian_along
 from .noise import NoiseModel
@@ -403,8 +404,10 @@ class Problem:
         per touch, so the Jacobian is never held whole.  The last few are kept, as residuals are."""
         x = np.asarray(x, dtype=float)
         known = self._factors.get(x)
-        if known is not None and (known.top is not None or not triangular):
+        if known is not None and not triangular:
             return known
+        if known is not None and known.top is not None:  # the triangle's own J'J where asked
+            return triangular_factor(known.top, known.rss) if known.summed else known
         if known is not None:  # a consumer of the Gram matrix needs the triangle: lm's fallback
             self._fold_both = True  # on a nearly singular system, which recurs at its next points
         with one_blas_thread():

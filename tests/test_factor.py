@@ -120,3 +120,27 @@ def test_lm_folds_the_triangle_with_the_normal_equations_once_it_falls_back(pape
     np.testing.assert_array_equal(together.x, apart.x)
     assert together.history == apart.history
     assert passes.count(True) == 1 < passes_apart.count(True) == together.info["lstsq_fallbacks"]
+
+
+def test_each_consumer_gets_its_own_fold_where_both_were_folded(paper):
+    """After a triangle was asked where the Gram factor was held, the problem folds both: a Gram
+    consumer gets the rows' J'J and a triangle consumer R'R, each bit for bit what its own pass
+    on a fresh problem gives."""
+    from planecal.models.build import build_problem
+
+    def problem():
+        return build_problem(paper.nominal, paper.planes, paper.touches, free="all")
+
+    p, x = problem(), np.linspace(-0.01, 0.01, problem().n_unknowns)
+    p.factor(x)
+    p.factor(x, triangular=True)  # the Gram factor did not serve: both from now on
+    y = 0.5 * x
+    both = p.factor(y)
+    assert both.top is not None and both.summed
+    gram_pass, triangle_pass = problem().factor(y), problem().factor(y, triangular=True)
+    np.testing.assert_array_equal(both.gram, gram_pass.gram)
+    np.testing.assert_array_equal(both.gradient, gram_pass.gradient)
+    triangle = p.factor(y, triangular=True)
+    np.testing.assert_array_equal(triangle.top, triangle_pass.top)
+    np.testing.assert_array_equal(triangle.gram, triangle_pass.gram)
+    assert not triangle_pass.summed and gram_pass.top is None
