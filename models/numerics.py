@@ -26,8 +26,8 @@ FLAPACK = "scipy.linalg._flapack"  # the compiled module scipy.linalg.lapack's f
 
 def load_lapack():
     """scipy's LAPACK wrappers (scipy.linalg.lapack's functions are those of its compiled module
-    scipy.linalg._flapack, the same objects), loaded without the scipy.linalg package, whose
-    import (its array-API layer pulls in numpy.testing, numpy.f2py and more) costs more than a
+    scipy.linalg._flapack, the same objects), loaded without scipy's packages, whose import
+    (scipy.linalg's array-API layer pulls in numpy.testing, numpy.f2py and more) costs more than a
     small calibration's arithmetic.  scipy.linalg.lapack itself where scipy.linalg is loaded
     already or the module is not where scipy keeps it; a later import of scipy.linalg takes the
     module loaded here."""
@@ -41,10 +41,12 @@ def load_lapack():
 
 
 def _load_flapack():
-    """scipy.linalg._flapack loaded from scipy's folder by itself, or None where it is not there."""
-    import scipy
-
-    directory = Path(scipy.__file__).parent / "linalg"
+    """scipy.linalg._flapack loaded from scipy's folder by itself (found, not imported: scipy's
+    own ``__init__`` loads its test runner and more), or None where it is not there."""
+    spec = importlib.util.find_spec("scipy")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    directory = Path(spec.submodule_search_locations[0]) / "linalg"
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         path = directory / f"_flapack{suffix}"
         if path.is_file():

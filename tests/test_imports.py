@@ -1,7 +1,7 @@
 """The command line loads only what a command needs: ``--help`` and a calibration with lm (or huber,
 on an unbounded fit) import neither torch nor cvxpy (nor casadi, nor matplotlib without --report,
-nor pandas: the touches are read with numpy, nor scipy.optimize, scipy.special or the
-scipy.linalg package: LAPACK comes from its compiled module alone, nor numpy.ma, which a plain
+nor pandas: the touches are read with numpy, nor scipy's packages, scipy itself included:
+LAPACK comes from its compiled module alone, nor numpy.ma, which a plain
 ``np.unique`` loads, nor importlib.metadata: the version is ``planecal._version``'s), and
 ``--help`` not even numpy; checked in a fresh interpreter so no other test's imports count."""
 
@@ -16,6 +16,7 @@ HEAVY = (
     "cvxpy",
     "casadi",
     "matplotlib",
+    "scipy",
     "scipy.optimize",
     "scipy.special",
     "scipy.linalg",
@@ -77,7 +78,7 @@ def test_calibrate_imports_no_heavy_back_end(paper_files, solver):
 LAPACK_PROBE = """
 import sys
 from planecal.models import numerics
-alone = "scipy.linalg" not in sys.modules and "scipy.linalg._flapack" in sys.modules
+alone = "scipy" not in sys.modules and "scipy.linalg._flapack" in sys.modules
 import scipy.linalg, scipy.linalg.lapack
 import numpy as np
 a = np.array([[4.0, 1.0], [1.0, 3.0]])
