@@ -166,6 +166,34 @@ def test_cold_refits_solved_together_are_the_lone_cold_refits_to_the_bit(monkeyp
     assert len(passes) < sum(result.info["evaluations"] for result, _ in together) / 2
 
 
+def test_candidates_refitted_together_are_each_refitted_alone(monkeypatch):
+    """The model choice's candidates' refits in one lockstep (:func:`refits_together`): each
+    candidate's answers are those of its own refits to the bit, in fewer kinematics passes than
+    the candidates' refits one candidate after another."""
+    from planecal.calibration.evaluation import refits_together
+    from planecal.solvers import lm
+
+    ds = table_case(21, 0)
+    minimal, problem = map_candidate(ds)
+    solver = get_solver("lm")
+    wider = PriorScales(**{c: 3 * getattr(PriorScales(), c) for c in PriorScales.CLASSES})
+    other = map_problem(minimal, ds.nominal.parameter_names, noise_level(minimal, solver), wider)
+    folds = [np.array([k]) for k in range(0, 21, 2)]
+    passes = []
+    original = lm.batch_pass
+    monkeypatch.setattr(lm, "batch_pass", lambda *a: passes.append(1) or original(*a))
+    together = refits_together([(Refits(c, solver), folds) for c in (problem, other)], solver)
+    shared, passes[:] = len(passes), []
+    apart = [Refits(c, solver).without_each(folds) for c in (problem, other)]
+    assert 0 < shared < len(passes)
+    for mine, alone in zip(together, apart):
+        for (a, why_a), (b, why_b) in zip(mine, alone):
+            assert why_a == why_b and (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_array_equal(a.x, b.x)
+                assert a.history == b.history
+
+
 def test_batch_tips_are_each_robots_own_in_passes_of_a_chunk():
     """batch_tips groups as many robots as a chunk of configurations holds (here two of five a
     pass, the last alone), and each robot's tips are its own pass's to the bit."""

@@ -183,9 +183,13 @@ class Refits:
         return self.without_each([held])[0]
 
     def without_each(self, folds: list[np.ndarray]) -> list[tuple[Result | None, str | None]]:
-        """:meth:`without` of each of ``folds``, the warm refits solved together
-        (:func:`~planecal.solvers.base.solve_each`: one kinematics pass per round for all of
-        them where the back-end's batch is its lone solves to the bit)."""
+        """:meth:`without` of each of ``folds``, the refits solved together
+        (:func:`refits_together`)."""
+        return refits_together([(self, folds)], self.solver)[0]
+
+    def _refitting(self, folds: list[np.ndarray]):
+        """:meth:`without_each` as a generator: it yields the warm refits' problems, then the
+        cold ones', is sent each list's Results, and returns the answers."""
         p, answers, warm = self.problem, [None] * len(folds), []
         trains = [p.touches.subset(np.delete(np.arange(len(p.touches)), h)) for h in folds]
         for i, (held, train) in enumerate(zip(folds, trains)):
@@ -201,7 +205,7 @@ class Refits:
             else:
                 start, ceiling, downdated = self._start(held)
                 warm.append((i, sub.started_at(start), ceiling, downdated))
-        solved = solve_each(self.solver, [started for _, started, _, _ in warm])
+        solved = yield [started for _, started, _, _ in warm]
         for (i, _, ceiling, downdated), result in zip(warm, solved):
             if result.ok and result.cost <= ceiling:
                 self.counts["warm"] += 1
@@ -209,7 +213,7 @@ class Refits:
                 answers[i] = result, None
             else:
                 self.counts["retried"] += 1
-        cold = []  # the refits from the nominal robot, solved together as well
+        cold = []  # the refits from the nominal robot
         for i, train in enumerate(trains):
             if answers[i] is None:
                 self.counts["cold"] += 1
@@ -218,7 +222,7 @@ class Refits:
                     answers[i] = None, skipped
                 else:
                     cold.append((i, subset_problem))
-        solved = solve_each(self.solver, [subset_problem for _, subset_problem in cold])
+        solved = yield [subset_problem for _, subset_problem in cold]
         for (i, _), result in zip(cold, solved):
             answers[i] = _answer(result)
         return answers
@@ -276,3 +280,24 @@ class Refits:
         if factor is None or condition_exceeds(scaled, factor, DOWNDATE_CONDITION_LIMIT):
             return x, ceiling, False
         return x - s * cholesky_solve(factor, s * g_sub), ceiling, True
+
+
+def refits_together(
+    requests: list[tuple[Refits, list[np.ndarray]]], solver: Solver
+) -> list[list[tuple[Result | None, str | None]]]:
+    """:meth:`Refits.without_each` of each ``(refits, folds)`` request (several candidates of one
+    model choice), every request's warm refits solved in one :func:`solve_each` and then every
+    request's cold ones in another: one kinematics pass per round for all of them where the
+    back-end's batch is its lone solves to the bit, each answer the same as alone."""
+    runs = [refits._refitting(folds) for refits, folds in requests]
+    asked, answers = [next(run) for run in runs], [None] * len(runs)
+    while any(problems is not None for problems in asked):
+        solved = iter(solve_each(solver, [p for problems in asked if problems for p in problems]))
+        for k, run in enumerate(runs):
+            if asked[k] is None:
+                continue
+            try:
+                asked[k] = run.send([next(solved) for _ in asked[k]])
+            except StopIteration as end:
+                answers[k], asked[k] = end.value, None
+    return answers

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planecal.calibration.evaluation import Refits, assign_folds, default_folds
+from planecal.calibration.evaluation import Refits, assign_folds, default_folds, refits_together
 from planecal.calibration.evidence import leverage
 from planecal.calibration.map_fit import MIN_NOISE_DOF, NoiseLevel, map_problem, noise_level, on
 from planecal.models.build import batch_tips
@@ -272,9 +272,10 @@ def held_out(
     """Per candidate and touch, its distance from the training planes when held out (NaN where
     not held out or its refit failed), and per candidate why a fold failed ('' if none).
     ``refits``: per candidate its :class:`.evaluation.Refits` (made here where not given), whose
-    refits start from the candidate's fit on all touches.  A candidate's refits are solved
-    together (:meth:`.evaluation.Refits.without_each`) and the tips of every touch under their
-    robots come from one kinematics pass (the nominal robot's from one for all folds)."""
+    refits start from the candidate's fit on all touches.  Every candidate's refits are solved
+    together (:func:`.evaluation.refits_together`) and the tips of every touch under a
+    candidate's refit robots come from one kinematics pass (the nominal robot's from one for all
+    folds)."""
     touches, planes = problems[0].touches, problems[0].judged_planes
     refits = refits or [Refits(problem, solver) for problem in problems]
     held = np.full((len(problems), len(touches)), np.nan)
@@ -286,9 +287,14 @@ def held_out(
     if not folds:
         return held, why
     trains = [touches.subset(kept) for kept, _ in folds]
+    fitted = [c for c, problem in enumerate(problems) if problem.n_params]
+    held_rows = [rows for _, rows in folds]
+    answers_of = dict(
+        zip(fitted, refits_together([(refits[c], held_rows) for c in fitted], solver))
+    )
     for c, problem in enumerate(problems):
         if problem.n_params:
-            answers = refits[c].without_each([rows for _, rows in folds])
+            answers = answers_of[c]
             for result, failure in answers:
                 if result is None:
                     why[c] = why[c] or failure
