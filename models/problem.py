@@ -73,14 +73,21 @@ class Problem:
         )
         self.noise = noise
         self.parameter_names = robot.parameter_names
-        unknown = [n for n in free_names if n not in self.parameter_names]
+        position = {name: k for k, name in enumerate(self.parameter_names)}
+        unknown = [n for n in free_names if n not in position]
         if unknown:
             raise InputError(
                 f"unknown parameter(s) {', '.join(unknown)} (the robot has "
                 f"{', '.join(self.parameter_names)})",
                 field="free",
             )
-        self.free_index = np.array([self.parameter_names.index(n) for n in free_names], dtype=int)
+        if len(set(free_names)) < len(free_names):
+            twice = sorted({n for n in free_names if list(free_names).count(n) > 1})
+            raise InputError(
+                f"parameter(s) {', '.join(twice)} named more than once: each is one unknown",
+                field="free",
+            )
+        self.free_index = np.array([position[n] for n in free_names], dtype=int)
         self.free_names = list(free_names)
         self.p0 = robot.parameters
         self._forget()
@@ -135,13 +142,14 @@ class Problem:
         if np.isscalar(value):
             out[: len(self.free_names)] = float(value)
             return out
+        allowed = self.unknown_names if allow_planes else self.free_names
+        position = {name: k for k, name in enumerate(allowed)}  # the free names lead unknown_names
         for name, v in value.items():
-            allowed = self.unknown_names if allow_planes else self.free_names
-            if name not in allowed:
+            if name not in position:
                 raise InputError(
                     f"{name!r} is not a free unknown (free: {', '.join(allowed)})", field=what
                 )
-            out[self.unknown_names.index(name)] = float(v)
+            out[position[name]] = float(v)
         return out
 
     def __repr__(self) -> str:

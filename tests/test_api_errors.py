@@ -142,6 +142,10 @@ BAD_CALLS = {
         ["field 'noise'", "formulation='point-to-plane'"],
     ),
     "unknown free parameter": (calibrate(free=["a1", "zz9"]), ["field 'free'", "zz9"]),
+    "free parameter twice": (
+        calibrate(free=["a2", "d3", "a2"]),
+        ["field 'free'", "a2 named more than once"],
+    ),
     "free not a set": (calibrate(free="bogus"), ["free", "'bogus'"]),
     "free not names": (calibrate(free=3), ["field 'free'", "got 3"]),
     "free empty": (calibrate(free=[]), ["field 'free'", "got []"]),
