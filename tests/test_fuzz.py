@@ -259,8 +259,7 @@ def test_written_robot_files_read_back_as_written(text, failed, lengths):
     assert back["provenance"]["command"] == text
     assert back["provenance"]["inputs"]["touches.csv"] == text[::-1]
     assert back["plausibility"]["failed"] == failed
-    assert [link["a"] for link in back["links"]][0] == lengths[0]
-    assert [link["d"] for link in back["links"]][1] == lengths[1]
+    assert (back["links"][0]["a"], back["links"][1]["d"]) == tuple(lengths)
     np.testing.assert_array_equal(reloaded.parameters, robot.parameters)
 
 

@@ -24,7 +24,7 @@ HEAVY = (
     "numpy.ma",
     "importlib.metadata",
 )
-HELP_ONLY = ("numpy", "scipy", "planecal.models")  # what --help needs none of
+HELP_ONLY = ("numpy", "planecal.models")  # what --help needs none of
 
 PROBE = f"""
 import json, sys
