@@ -412,12 +412,14 @@ class Problem:
         per touch, so the Jacobian is never held whole.  The last few are kept, as residuals are."""
         x = np.asarray(x, dtype=float)
         known = self._factors.get(x)
-        if known is not None and not triangular:
-            return known
-        if known is not None and known.top is not None:  # the triangle's own J'J where asked
-            return triangular_factor(known.top, known.rss) if known.summed else known
-        if known is not None:  # a consumer of the Gram matrix needs the triangle: lm's fallback
-            self._fold_both = True  # on a nearly singular system, which recurs at its next points
+        if known is not None:
+            if not triangular:
+                return known
+            if known.top is not None:  # the triangle's own J'J where asked
+                return triangular_factor(known.top, known.rss) if known.summed else known
+            # a consumer of the Gram matrix needs the triangle (lm's fallback on a nearly
+            # singular system, which recurs at its next points): fold both from now on
+            self._fold_both = True
         with one_blas_thread():
             result = self._factor(x, triangular)
         self._factors.put(x, result, keep=self._is_start(x))

@@ -287,10 +287,10 @@ def held_out(
     if not folds:
         return held, why
     trains = [touches.subset(kept) for kept, _ in folds]
-    fitted = [c for c, problem in enumerate(problems) if problem.n_params]
+    refitted = [c for c, problem in enumerate(problems) if problem.n_params]
     held_rows = [rows for _, rows in folds]
     answers_of = dict(
-        zip(fitted, refits_together([(refits[c], held_rows) for c in fitted], solver))
+        zip(refitted, refits_together([(refits[c], held_rows) for c in refitted], solver))
     )
     for c, problem in enumerate(problems):
         if problem.n_params:
